@@ -1,0 +1,49 @@
+"""The protocol every arithmetic backend satisfies."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Protocol, runtime_checkable
+
+
+@runtime_checkable
+class Backend(Protocol):
+    """Elementwise arithmetic a control law may use.
+
+    Every function acts elementwise on whatever the backend's values are (numpy arrays with
+    leading batch axes, scalars inside a compiled kernel, fixed-point arrays, ...).
+
+    Attributes
+    ----------
+    name : str
+        Short name, also written to ``metrics.csv`` as the ``arithmetic`` column.
+    compiled : bool
+        True when laws built against this backend are numba-compiled scalar functions.
+    """
+
+    name: str
+    compiled: bool
+
+    def function(self, fn: Callable[..., Any]) -> Callable[..., Any]:
+        """Prepare an elementwise function for this backend (identity or compile)."""
+
+    def cast(self, value: Any, signal: str) -> Any:
+        """Quantize ``value`` to the numeric type of the named ``signal``."""
+
+    def constant(self, value: Any, signal: str) -> Any:
+        """Bring a float constant (array) into the backend, typed as ``signal``."""
+
+    def sqrt(self, a: Any) -> Any: ...
+
+    def sin(self, a: Any) -> Any: ...
+
+    def cos(self, a: Any) -> Any: ...
+
+    def atan2(self, y: Any, x: Any) -> Any: ...
+
+    def wrap_angle(self, a: Any) -> Any:
+        """Wrap an angle into the half-open interval ``(-pi, pi]``."""
+
+    def abs(self, a: Any) -> Any: ...
+
+    def where(self, cond: Any, a: Any, b: Any) -> Any: ...

@@ -1,0 +1,205 @@
+"""The unicycle / rotorcraft-like UAV of the paper (eq. 25) and its flatness maps (eq. 26).
+
+State ``x = (x1, x2, x3, x4)`` = (px, py, speed v, heading theta); input
+``u = (u1, u2)`` = (acceleration, heading rate)::
+
+    x1' = x3 cos x4,   x2' = x3 sin x4,   x3' = u1,   x4' = u2            (25)
+
+Flat output ``z = (x1, x2)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from sdtrack.errors import SingularFlatOutputError
+
+# Series of sinc(phi) = sin(phi)/phi and g(phi) = (sin phi - phi cos phi)/phi^2 in phi^2,
+# used for |phi| < _SERIES_BELOW where the closed forms lose relative accuracy.
+_SINC_SERIES = tuple((-1.0) ** n / math.factorial(2 * n + 1) for n in range(8))
+_G_SERIES = tuple((-1.0) ** (n + 1) * 2 * n / math.factorial(2 * n + 1) for n in range(1, 9))
+_SERIES_BELOW = 0.5
+
+
+def _horner(xp: Any, coefficients: tuple[float, ...]) -> Callable[[Any], Any]:
+    def poly(s):
+        acc = coefficients[-1] + 0.0 * s
+        for c in coefficients[-2::-1]:
+            acc = acc * s + c
+        return acc
+
+    return xp.function(poly)
+
+
+class Unicycle:
+    """The unicycle of eq. (25), with its exact zero-order-hold step.
+
+    Parameters
+    ----------
+    singular_speed : float
+        Flat velocities with norm below this (m/s) are treated as singular by the flatness
+        maps: the heading ``atan2(z2', z1')`` and ``u2`` are undefined there.
+    """
+
+    name = "unicycle"
+    state_names = ("x1", "x2", "x3", "x4")
+    input_names = ("u1", "u2")
+    state_labels = ("x [m]", "y [m]", "speed V [m/s]", "heading [rad]")
+    input_labels = ("u1 = V' [m/s^2]", "u2 = heading rate [rad/s]")
+
+    def __init__(self, singular_speed: float = 1e-9) -> None:
+        self.singular_speed = float(singular_speed)
+
+    @property
+    def n_states(self) -> int:
+        return 4
+
+    @property
+    def n_inputs(self) -> int:
+        return 2
+
+    def __repr__(self) -> str:
+        return "Unicycle()"
+
+    # ---- elementwise factories -----------------------------------------------------------
+
+    def vector_field(self, xp: Any) -> Callable[[tuple, tuple], tuple]:
+        """Eq. (25): ``(x3 cos x4, x3 sin x4, u1, u2)``."""
+
+        def f(x, u):
+            return (x[2] * xp.cos(x[3]), x[2] * xp.sin(x[3]), u[0] + 0.0 * x[2], u[1] + 0.0 * x[3])
+
+        return xp.function(f)
+
+    def zoh_step(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple]:
+        """Exact solution of (25) with ``u`` held constant for a time ``tau``.
+
+        With ``v(s) = v0 + a s`` and ``theta(s) = theta0 + w s``, write
+        ``phi = w tau / 2`` and ``theta_m = theta0 + phi`` (the mid-interval heading). Then
+        ``int_0^tau cos(theta(s)) ds = tau sinc(phi) cos(theta_m)`` and
+        ``int_0^tau s cos(theta(s)) ds = tau^2/2 [sinc(phi) cos(theta_m) - g(phi) sin(theta_m)]``
+        with ``g(phi) = (sin phi - phi cos phi) / phi^2`` (likewise for sin), so::
+
+            x1(tau) = x1 + (v0 tau + a tau^2/2) sinc(phi) cos(theta_m) - a tau^2/2 g(phi) sin(theta_m)
+            x2(tau) = x2 + (v0 tau + a tau^2/2) sinc(phi) sin(theta_m) + a tau^2/2 g(phi) cos(theta_m)
+            x3(tau) = v0 + a tau,   x4(tau) = theta0 + w tau
+
+        For ``|phi| < 0.5`` ``sinc`` and ``g`` are evaluated by their Taylor series (8 terms,
+        truncation < 1e-17 relative), so the step is accurate to rounding for every ``w``,
+        ``w = 0`` included. Four transcendental functions per step. The heading is not
+        wrapped. Arguments broadcast: ``tau`` may be an array for dense output.
+        """
+        sinc_series = _horner(xp, _SINC_SERIES)
+        g_series = _horner(xp, _G_SERIES)
+        below = _SERIES_BELOW
+
+        def step(x, u, tau):
+            a = u[0]
+            w = u[1]
+            phi = 0.5 * w * tau
+            small = xp.abs(phi) < below
+            phi_s = xp.where(small, 1.0, phi)
+            sp = xp.sin(phi_s)
+            cp = xp.cos(phi_s)
+            s2 = phi * phi
+            sinc = xp.where(small, sinc_series(s2), sp / phi_s)
+            g = xp.where(small, phi * g_series(s2), (sp - phi_s * cp) / (phi_s * phi_s))
+            theta_m = x[3] + phi
+            cm = xp.cos(theta_m)
+            sm = xp.sin(theta_m)
+            half_a_tau2 = 0.5 * a * tau * tau
+            travel = (x[2] * tau + half_a_tau2) * sinc
+            bend = half_a_tau2 * g
+            return (
+                x[0] + travel * cm - bend * sm,
+                x[1] + travel * sm + bend * cm,
+                x[2] + a * tau,
+                x[3] + w * tau,
+            )
+
+        return xp.function(step)
+
+    # ---- flatness maps (26), numpy, trailing component axis -----------------------------
+
+    def _check_speed(self, speed: np.ndarray, what: str) -> None:
+        bad = ~(speed > self.singular_speed)
+        if np.any(bad):
+            idx = tuple(int(i) for i in np.argwhere(bad)[0])
+            raise SingularFlatOutputError(
+                f"{what}: the flat velocity z' = (z1', z2') has norm {float(speed[idx]):.3g} m/s "
+                f"at index {idx}; the unicycle's flatness maps (26) need |z'| > "
+                f"{self.singular_speed:g} m/s (heading and heading rate are undefined at rest)"
+            )
+
+    def flat_to_state(self, z: np.ndarray, dz: np.ndarray) -> np.ndarray:
+        """Eq. (26), ``x = beta(z, z')``: ``x3 = |z'|``, ``x4 = atan2(z2', z1')``.
+
+        Raises
+        ------
+        SingularFlatOutputError
+            Where ``|z'|`` is (numerically) zero.
+        """
+        z = np.asarray(z, dtype=float)
+        dz = np.asarray(dz, dtype=float)
+        speed = np.hypot(dz[..., 0], dz[..., 1])
+        self._check_speed(speed, "flat_to_state")
+        heading = np.arctan2(dz[..., 1], dz[..., 0])
+        z, speed = np.broadcast_arrays(z, speed[..., None])
+        return np.stack([z[..., 0], z[..., 1], speed[..., 0], heading + 0.0 * z[..., 0]], axis=-1)
+
+    def flat_to_input(self, dz: np.ndarray, ddz: np.ndarray) -> np.ndarray:
+        """Eq. (26), ``u = alpha(z', z'')``.
+
+        ``u1 = (z1' z1'' + z2' z2'') / |z'|``, ``u2 = (z1' z2'' - z2' z1'') / |z'|^2``.
+        """
+        dz = np.asarray(dz, dtype=float)
+        ddz = np.asarray(ddz, dtype=float)
+        speed = np.hypot(dz[..., 0], dz[..., 1])
+        self._check_speed(speed, "flat_to_input")
+        u1 = (dz[..., 0] * ddz[..., 0] + dz[..., 1] * ddz[..., 1]) / speed
+        u2 = (dz[..., 0] * ddz[..., 1] - dz[..., 1] * ddz[..., 0]) / speed**2
+        return np.stack([u1, u2], axis=-1)
+
+    def state_to_flat(
+        self, x: np.ndarray, u: np.ndarray | None = None
+    ) -> tuple[np.ndarray, ...]:
+        """The inverse direction: ``z = (x1, x2)``, ``z' = x3 (cos x4, sin x4)`` and, given
+        ``u``, ``z'' = u1 (cos x4, sin x4) + x3 u2 (-sin x4, cos x4)``."""
+        x = np.asarray(x, dtype=float)
+        c, s = np.cos(x[..., 3]), np.sin(x[..., 3])
+        z = x[..., :2]
+        dz = np.stack([x[..., 2] * c, x[..., 2] * s], axis=-1)
+        if u is None:
+            return z, dz
+        u = np.asarray(u, dtype=float)
+        ddz = np.stack(
+            [u[..., 0] * c - x[..., 2] * u[..., 1] * s, u[..., 0] * s + x[..., 2] * u[..., 1] * c],
+            axis=-1,
+        )
+        return z, dz, ddz
+
+    def intersample(self, x: np.ndarray, u: np.ndarray, taus: np.ndarray) -> np.ndarray:
+        """Dense output: states at ``tau in taus`` after ``x`` with ``u`` held.
+
+        Parameters
+        ----------
+        x : array (..., 4)
+        u : array (..., 2)
+        taus : array (M,), values in ``[0, T]``
+
+        Returns
+        -------
+        array (..., M, 4)
+        """
+        from sdtrack.arith import FLOAT64
+
+        x = np.asarray(x, dtype=float)[..., None, :]
+        u = np.asarray(u, dtype=float)[..., None, :]
+        taus = np.asarray(taus, dtype=float)
+        step = self.zoh_step(FLOAT64)
+        out = step(tuple(x[..., i] for i in range(4)), (u[..., 0], u[..., 1]), taus)
+        return np.stack(np.broadcast_arrays(*out), axis=-1)
