@@ -62,6 +62,8 @@ def horizon_steps(t_end: float, period: float, *, rtol: float = 1e-9) -> int:
     if n < 1 or abs(n * period - t_end) > rtol * max(t_end, period):
         raise ParameterError(
             f"t_end = {t_end!r} s must be a positive integer multiple of the period "
-            f"T = {period!r} s (t_end / T = {t_end / period!r})"
+            f"T = {period!r} s (t_end / T = {t_end / period!r}); nearest multiples: "
+            f"{max(math.floor(t_end / period), 1) * period:.12g} s and "
+            f"{math.ceil(t_end / period) * period:.12g} s"
         )
     return n

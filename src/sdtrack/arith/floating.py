@@ -54,7 +54,7 @@ def _numba_namespace() -> types.ModuleType:
     instance would not do: numba cannot type it.)
     """
     ns = types.ModuleType("sdtrack_numba_float64")
-    jit = numba.njit(cache=False)
+    jit = numba.njit(cache=False, error_model="numpy")
 
     @jit
     def cast(value, signal):  # noqa: ARG001 - the signal name only matters in fixed point
@@ -98,7 +98,9 @@ def _numba_namespace() -> types.ModuleType:
 
 
 def _numba_function(fn: Callable[..., Any]) -> Callable[..., Any]:
-    return numba.njit(cache=False)(fn)
+    # error_model="numpy": a division by zero gives inf/nan (reported by the simulator as
+    # divergence) instead of raising inside the kernel.
+    return numba.njit(cache=False, error_model="numpy")(fn)
 
 
 def _numba_constant(value: Any, signal: str) -> Any:

@@ -1,0 +1,108 @@
+"""The proposed sampled-data law: estimator (29), target (31), averaging law (32).
+
+At step ``k`` (DESIGN.md §2)::
+
+    x_hat_k = y_0 (k = 0),   x_hat_k = R_q(y_{k-1}, U_{k-1}, T) (k >= 1)          (29)
+    e       = (x_hat3 cos x_hat4, x_hat3 sin x_hat4)                               (29)
+    xi      = [x_hat_{1,2} - z_d(t_k);  e - z_d'(t_k)]                             (30)
+    [z^t; t] = [z_d(t_{k+1}); z_d'(t_{k+1})] + e^{A_d T} xi                         (31)
+    U_k     = (1/T) (|t| - |e|,  wrap(atan2(t) - atan2(e)))                        (32)
+
+``A_d = [[0, I], [-k2 I, -k1 I]]`` is the error dynamics of the linearizing law (28), so
+``e^{A_d T} = Phi (x) I_2`` with the 2x2 ``Phi = expm([[0, 1], [-k2, -k1]] T)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from scipy.linalg import expm
+
+from sdtrack.controllers.base import DigitalController, gain_array
+from sdtrack.estimators import Estimator, get_estimator
+from sdtrack.validation import positive_finite
+
+
+def error_transition(k1: Any, k2: Any, period: float) -> np.ndarray:
+    """``Phi = expm([[0, 1], [-k2, -k1]] T)``, shape ``broadcast(k1, k2).shape + (2, 2)``.
+
+    Evaluated by ``scipy.linalg.expm`` once per distinct gain pair.
+    """
+    period = positive_finite("period", period)
+    k1, k2 = np.broadcast_arrays(np.asarray(k1, float), np.asarray(k2, float))
+    pairs, inverse = np.unique(np.stack([k1.ravel(), k2.ravel()], axis=-1), axis=0,
+                               return_inverse=True)
+    a = np.zeros((len(pairs), 2, 2))
+    a[:, 0, 1] = 1.0
+    a[:, 1, 0] = -pairs[:, 1]
+    a[:, 1, 1] = -pairs[:, 0]
+    phi = expm(a * period)
+    return phi[inverse.ravel()].reshape(k1.shape + (2, 2))
+
+
+class EstimatorPredictor(DigitalController):
+    """The paper's causal estimator-predictor law (29)-(32).
+
+    Parameters
+    ----------
+    k1, k2 : float or array
+        Gains of the linearized error dynamics (28) (times the 2x2 identity).
+    estimator : str or Estimator
+        ``"rk1"`` ... ``"rk5"`` (one explicit RK step; paper: ``"rk4"``), ``"exact"``
+        (closed-form ZOH step) or ``"ideal"`` (``x_hat_k = y_k``, non-causal).
+    """
+
+    name = "sd"
+    constant_names = ("period", "inv_period", "phi11", "phi12", "phi21", "phi22")
+
+    def __init__(self, k1: Any = 14.0, k2: Any = 100.0, estimator: str | Estimator = "rk4"):
+        self.k1 = gain_array("k1", k1)
+        self.k2 = gain_array("k2", k2)
+        self.estimator = get_estimator(estimator)
+        self.lag = self.estimator.lag
+
+    @property
+    def key(self) -> tuple:
+        return ("sd", self.estimator.name)
+
+    def gains(self) -> tuple[np.ndarray, ...]:
+        return (self.k1, self.k2)
+
+    def constants(self, period: float) -> tuple[np.ndarray, ...]:
+        """``(T, 1/T, Phi11, Phi12, Phi21, Phi22)``."""
+        phi = error_transition(self.k1, self.k2, period)
+        t = np.full(phi.shape[:-2], period)
+        return (t, 1.0 / t, phi[..., 0, 0], phi[..., 0, 1], phi[..., 1, 0], phi[..., 1, 1])
+
+    def build(self, xp: Any, plant: Any) -> Callable[..., tuple]:
+        estimate = self.estimator.build(xp, plant)
+
+        def law(y, u_prev, first, r_m, r_k, r_k1, p):
+            period, inv_period, phi21, phi22 = p[0], p[1], p[4], p[5]
+            if first:
+                xh = y
+            else:
+                xh = estimate(y, u_prev, period)
+            c = xp.cos(xh[3])
+            s = xp.sin(xh[3])
+            e1 = xp.cast(xh[2] * c, "flat_velocity.1")
+            e2 = xp.cast(xh[2] * s, "flat_velocity.2")
+            xi_p1 = xp.cast(xh[0] - r_k[0][0], "xi.position.1")
+            xi_p2 = xp.cast(xh[1] - r_k[0][1], "xi.position.2")
+            xi_v1 = xp.cast(e1 - r_k[1][0], "xi.velocity.1")
+            xi_v2 = xp.cast(e2 - r_k[1][1], "xi.velocity.2")
+            t1 = xp.cast(r_k1[1][0] + phi21 * xi_p1 + phi22 * xi_v1, "target_velocity.1")
+            t2 = xp.cast(r_k1[1][1] + phi21 * xi_p2 + phi22 * xi_v2, "target_velocity.2")
+            speed_t = xp.cast(xp.sqrt(t1 * t1 + t2 * t2), "target_speed")
+            speed_e = xp.cast(xp.sqrt(e1 * e1 + e2 * e2), "estimated_speed")
+            turn = xp.cast(xp.wrap_angle(xp.atan2(t2, t1) - xp.atan2(e2, e1)), "heading_change")
+            u1 = xp.cast((speed_t - speed_e) * inv_period, "u1")
+            u2 = xp.cast(turn * inv_period, "u2")
+            return (u1, u2)
+
+        return xp.function(law)
+
+    def __repr__(self) -> str:
+        return f"EstimatorPredictor(k1={self.k1}, k2={self.k2}, estimator={self.estimator.name!r})"

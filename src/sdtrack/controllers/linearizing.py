@@ -1,0 +1,110 @@
+"""The continuous linearizing law (27) and its emulation CT+Hold.
+
+::
+
+    v  = z_d'' - k1 (z' - z_d') - k2 (z - z_d),     z' = (x3 cos x4, x3 sin x4)
+    u1 = v1 cos x4 + v2 sin x4
+    u2 = (v2 cos x4 - v1 sin x4) / x3                                      (27)
+
+In closed loop with (25) the position error obeys ``e'' + k1 e' + k2 e = 0`` (28).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from sdtrack.controllers.base import DigitalController, gain_array
+from sdtrack.validation import nonnegative_int
+
+
+def linearizing_law(xp: Any) -> Callable[..., tuple]:
+    """Eq. (27) as an elementwise function ``kappa(x, r, k1, k2)``, ``r = (z_d, z_d', z_d'')``.
+
+    The heading rate divides by the speed ``x3``: at ``x3 = 0`` it is infinite (the law is
+    singular at rest), which the simulator reports as divergence.
+    """
+
+    def kappa(x, r, k1, k2):
+        c = xp.cos(x[3])
+        s = xp.sin(x[3])
+        dz1 = xp.cast(x[2] * c, "flat_velocity.1")
+        dz2 = xp.cast(x[2] * s, "flat_velocity.2")
+        v1 = xp.cast(r[2][0] - k1 * (dz1 - r[1][0]) - k2 * (x[0] - r[0][0]), "v.1")
+        v2 = xp.cast(r[2][1] - k1 * (dz2 - r[1][1]) - k2 * (x[1] - r[0][1]), "v.2")
+        u1 = xp.cast(v1 * c + v2 * s, "u1")
+        u2 = xp.cast((v2 * c - v1 * s) / x[2], "u2")
+        return (u1, u2)
+
+    return xp.function(kappa)
+
+
+class ContinuousLaw:
+    """The CT law (27) applied continuously (no sampling): the ideal reference loop.
+
+    Parameters
+    ----------
+    k1, k2 : float or array
+        Gains (times the 2x2 identity); arrays give a batch of loops.
+    """
+
+    name = "ct"
+
+    def __init__(self, k1: Any = 14.0, k2: Any = 100.0) -> None:
+        self.k1 = gain_array("k1", k1)
+        self.k2 = gain_array("k2", k2)
+
+    def gains(self) -> tuple[np.ndarray, ...]:
+        return (self.k1, self.k2)
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        return np.broadcast_shapes(self.k1.shape, self.k2.shape)
+
+    def __repr__(self) -> str:
+        return f"ContinuousLaw(k1={self.k1}, k2={self.k2})"
+
+
+class CTHold(DigitalController):
+    """CT+Hold emulation: ``U_k = kappa(y_{k-d}, t_{k-d})`` (``U_k = kappa(y_0, t_0)`` for
+    ``k < d``), the law (27) on a delayed sample, held by the ZOH (DESIGN.md §2).
+
+    Parameters
+    ----------
+    k1, k2 : float or array
+        Gains of (27).
+    delay : int, >= 0
+        Computation delay ``d`` in periods (paper: 1). ``d = 0`` is the non-causal emulation.
+    """
+
+    name = "cthold"
+    constant_names = ("k1", "k2")
+
+    def __init__(self, k1: Any = 14.0, k2: Any = 100.0, delay: int = 1) -> None:
+        self.k1 = gain_array("k1", k1)
+        self.k2 = gain_array("k2", k2)
+        self.delay = nonnegative_int("delay", delay)
+        self.lag = self.delay
+
+    @property
+    def key(self) -> tuple:
+        return ("cthold", self.delay)
+
+    def gains(self) -> tuple[np.ndarray, ...]:
+        return (self.k1, self.k2)
+
+    def constants(self, period: float) -> tuple[np.ndarray, ...]:
+        return (self.k1, self.k2)
+
+    def build(self, xp: Any, plant: Any) -> Callable[..., tuple]:
+        kappa = linearizing_law(xp)
+
+        def law(y, u_prev, first, r_m, r_k, r_k1, p):
+            return kappa(y, r_m, p[0], p[1])
+
+        return xp.function(law)
+
+    def __repr__(self) -> str:
+        return f"CTHold(k1={self.k1}, k2={self.k2}, delay={self.delay})"

@@ -1,0 +1,215 @@
+"""One-step state estimators ``x_hat_k = R_q(y_{k-1}, U_{k-1}, T)`` (paper eqs. 12, 29).
+
+A Runge-Kutta method is data, a :class:`ButcherTableau`, plus :class:`RungeKutta`, which
+turns the tableau into one straight-line elementwise step function for a plant's vector field
+and an arithmetic backend (so the same step runs on numpy arrays, inside a numba kernel, or in
+fixed point, where every stage is a named signal). Adding a method is adding a tableau.
+
+Besides the explicit RK family (``rk1`` ... ``rk5``), :class:`ExactEstimator` uses the plant's
+closed-form zero-order-hold step (no estimation error) and :class:`IdealEstimator` uses the
+current sample ``y_k`` itself (non-causal; for analysis only).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+from fractions import Fraction
+from typing import Any
+
+from sdtrack.errors import ParameterError
+
+
+def _f(v: str | int | float | Fraction) -> Fraction:
+    return Fraction(v) if not isinstance(v, Fraction) else v
+
+
+@dataclass(frozen=True)
+class ButcherTableau:
+    """An explicit Runge-Kutta method.
+
+    Parameters
+    ----------
+    name : str
+    order : int
+        Global order ``q``; the local (one-step) error is ``O(T^(q+1))``.
+    a : tuple of tuples
+        Strictly lower-triangular stage matrix, row ``i`` has ``i`` entries.
+    b : tuple
+        Weights.
+    c : tuple
+        Nodes, ``c_i = sum_j a_ij``.
+    """
+
+    name: str
+    order: int
+    a: tuple[tuple[Fraction, ...], ...]
+    b: tuple[Fraction, ...]
+    c: tuple[Fraction, ...]
+
+    def __post_init__(self) -> None:
+        s = len(self.b)
+        if len(self.c) != s or len(self.a) != s or any(len(r) != i for i, r in enumerate(self.a)):
+            raise ValueError(f"{self.name}: inconsistent tableau shapes")
+        if sum(self.b) != 1 or any(sum(r) != ci for r, ci in zip(self.a, self.c, strict=True)):
+            raise ValueError(f"{self.name}: tableau violates sum(b) = 1 or c_i = sum_j a_ij")
+
+    @property
+    def stages(self) -> int:
+        return len(self.b)
+
+
+def _tableau(name: str, order: int, a: list[list], b: list, c: list) -> ButcherTableau:
+    return ButcherTableau(
+        name,
+        order,
+        tuple(tuple(_f(v) for v in row) for row in a),
+        tuple(_f(v) for v in b),
+        tuple(_f(v) for v in c),
+    )
+
+
+EULER = _tableau("Euler", 1, [[]], [1], [0])
+HEUN = _tableau("Heun", 2, [[], [1]], ["1/2", "1/2"], [0, 1])
+KUTTA3 = _tableau("Kutta 3", 3, [[], ["1/2"], [-1, 2]], ["1/6", "2/3", "1/6"], [0, "1/2", 1])
+RK4 = _tableau(
+    "classical RK4",
+    4,
+    [[], ["1/2"], [0, "1/2"], [0, 0, 1]],
+    ["1/6", "1/3", "1/3", "1/6"],
+    [0, "1/2", "1/2", 1],
+)
+# Dormand-Prince 5(4): the 5th-order solution (its 7th stage has weight 0 and is dropped).
+DOPRI5 = _tableau(
+    "Dormand-Prince 5",
+    5,
+    [
+        [],
+        ["1/5"],
+        ["3/40", "9/40"],
+        ["44/45", "-56/15", "32/9"],
+        ["19372/6561", "-25360/2187", "64448/6561", "-212/729"],
+        ["9017/3168", "-355/33", "46732/5247", "49/176", "-5103/18656"],
+    ],
+    ["35/384", 0, "500/1113", "125/192", "-2187/6784", "11/84"],
+    [0, "1/5", "3/10", "4/5", "8/9", 1],
+)
+
+TABLEAUS: dict[str, ButcherTableau] = {
+    "rk1": EULER,
+    "rk2": HEUN,
+    "rk3": KUTTA3,
+    "rk4": RK4,
+    "rk5": DOPRI5,
+}
+
+
+class Estimator(ABC):
+    """A one-step estimator of the current state.
+
+    Attributes
+    ----------
+    name : str
+    lag : int
+        Which sample the estimate is built from: ``y_{k-lag}`` (1 for causal estimators).
+    order : int or None
+        Local error ``O(T^(order+1))``; ``None`` if exact.
+    """
+
+    name: str
+    lag: int = 1
+    order: int | None
+
+    @abstractmethod
+    def build(self, xp: Any, plant: Any) -> Callable[[tuple, tuple, Any], tuple]:
+        """Elementwise ``x_hat = R(y, u, h)`` for ``plant`` on backend ``xp``."""
+
+
+class RungeKutta(Estimator):
+    """One explicit Runge-Kutta step of the model with the held input (eq. 29)."""
+
+    def __init__(self, tableau: ButcherTableau, key: str | None = None) -> None:
+        self.tableau = tableau
+        self.name = key or tableau.name
+        self.order = tableau.order
+
+    def __repr__(self) -> str:
+        return f"RungeKutta({self.tableau.name})"
+
+    def source(self, state_names: tuple[str, ...]) -> str:
+        """Python source of the straight-line step for a state with these components."""
+        tab = self.tableau
+        n = len(state_names)
+        lines = ["def rk_step(x, u, h):"]
+        for i in range(tab.stages):
+            if i == 0:
+                arg = "x"
+            else:
+                comps = []
+                for j in range(n):
+                    terms = [
+                        f"{float(aij)!r} * k{m}[{j}]" for m, aij in enumerate(tab.a[i]) if aij != 0
+                    ]
+                    expr = f"x[{j}] + h * ({' + '.join(terms)})"
+                    comps.append(f"xp.cast({expr}, 'estimator.stage{i + 1}.{state_names[j]}')")
+                lines.append(f"    s{i} = ({', '.join(comps)},)")
+                arg = f"s{i}"
+            lines.append(f"    k{i} = f({arg}, u)")
+        outs = []
+        for j in range(n):
+            terms = [f"{float(bi)!r} * k{m}[{j}]" for m, bi in enumerate(tab.b) if bi != 0]
+            outs.append(f"xp.cast(x[{j}] + h * ({' + '.join(terms)}), 'estimate.{state_names[j]}')")
+        lines.append(f"    return ({', '.join(outs)},)")
+        return "\n".join(lines) + "\n"
+
+    def build(self, xp: Any, plant: Any) -> Callable[[tuple, tuple, Any], tuple]:
+        namespace: dict[str, Any] = {"xp": xp, "f": plant.vector_field(xp)}
+        exec(compile(self.source(plant.state_names), f"<rk:{self.name}>", "exec"), namespace)
+        return xp.function(namespace["rk_step"])
+
+
+class ExactEstimator(Estimator):
+    """The plant's closed-form ZOH step as the estimator (no estimation error)."""
+
+    name = "exact"
+    order = None
+
+    def build(self, xp: Any, plant: Any) -> Callable[[tuple, tuple, Any], tuple]:
+        step = plant.zoh_step(xp)
+        if step is None:
+            raise ParameterError(
+                f"estimator 'exact' needs a closed-form ZOH step, which {plant.name} lacks"
+            )
+        return step
+
+
+class IdealEstimator(Estimator):
+    """``x_hat_k = y_k``: the current sample, not causally available (analysis only)."""
+
+    name = "ideal"
+    lag = 0
+    order = None
+
+    def build(self, xp: Any, plant: Any) -> Callable[[tuple, tuple, Any], tuple]:
+        def identity(y, u, h):
+            return y
+
+        return xp.function(identity)
+
+
+ESTIMATOR_NAMES = (*TABLEAUS, "exact", "ideal")
+
+
+def get_estimator(name: str | Estimator) -> Estimator:
+    """Look an estimator up by name: ``rk1`` ... ``rk5``, ``exact`` or ``ideal``."""
+    if isinstance(name, Estimator):
+        return name
+    key = str(name).lower()
+    if key in TABLEAUS:
+        return RungeKutta(TABLEAUS[key], key)
+    if key == "exact":
+        return ExactEstimator()
+    if key == "ideal":
+        return IdealEstimator()
+    raise ParameterError(f"estimator must be one of {list(ESTIMATOR_NAMES)}, got {name!r}")

@@ -1,0 +1,85 @@
+"""Plots of results, and the paper's figures."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from sdtrack.errors import ParameterError  # noqa: E402
+
+PLOT_KINDS = ("position", "speed", "heading", "inputs", "error")
+
+
+def _label(result: Any) -> str:
+    if result.period is None:
+        return result.label or "CT"
+    return result.label or f"{result.controller} T = {1e3 * result.period:g} ms"
+
+
+def _stairs(ax: Any, times: np.ndarray, values: np.ndarray, **kw: Any) -> None:
+    ax.stairs(values, times, baseline=None, **kw)
+
+
+def plot_result(result: Any, kind: str = "position", ax: Any = None, **kwargs: Any) -> Any:
+    """Plot one loop of ``result`` (see :meth:`SimulationResult.plot`)."""
+    if kind not in PLOT_KINDS:
+        raise ParameterError(f"kind must be one of {PLOT_KINDS}, got {kind!r}")
+    if result.batch_shape:
+        raise ParameterError("plot draws one loop; select one with result[i]")
+    label = kwargs.pop("label", _label(result))
+    t, x = result.times, result.states
+    if kind == "inputs":
+        if ax is None:
+            _, ax = plt.subplots(2, 1, sharex=True, figsize=(7, 5))
+        for j in range(2):
+            if result.period is None:
+                ax[j].plot(t[:-1], result.inputs[:, j], label=label, **kwargs)
+            else:
+                _stairs(ax[j], t, result.inputs[:, j], label=label, **kwargs)
+            ax[j].set_ylabel(result.plant.input_labels[j])
+        ax[-1].set_xlabel("t [s]")
+        return ax
+    if ax is None:
+        _, ax = plt.subplots(figsize=(6, 5))
+    if kind == "position":
+        zd = result.reference_positions
+        ax.plot(x[:, 0], x[:, 1], label=label, **kwargs)
+        ax.plot(zd[:, 0], zd[:, 1], "k--", lw=0.8, label="reference")
+        ax.set_xlabel("x1 [m]")
+        ax.set_ylabel("x2 [m]")
+    elif kind == "speed":
+        ax.plot(t, x[:, 2], label=label, **kwargs)
+        ax.set_ylabel("speed V [m/s]")
+    elif kind == "heading":
+        ax.plot(t, x[:, 3], label=label, **kwargs)
+        ax.set_ylabel("heading [rad]")
+    else:
+        ax.semilogy(t, np.maximum(result.errors, 1e-12), label=label, **kwargs)
+        ax.set_ylabel("position error [m]")
+    if kind != "position":
+        ax.set_xlabel("t [s]")
+    ax.grid(True, alpha=0.3)
+    return ax
+
+
+def save_figure(fig: Any, stem: Any, formats: tuple[str, ...] = ("png", "pdf")) -> list[Any]:
+    """Save ``fig`` as ``stem.png`` and ``stem.pdf`` (atomically) and close it."""
+    import os
+    from pathlib import Path
+
+    written = []
+    stem = Path(stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    for fmt in formats:
+        path = stem.with_suffix(f".{fmt}")
+        tmp = path.with_name(f".{path.name}.tmp")
+        fig.savefig(tmp, format=fmt, dpi=150, bbox_inches="tight")
+        os.replace(tmp, path)
+        written.append(path)
+    plt.close(fig)
+    return written

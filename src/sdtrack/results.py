@@ -1,0 +1,177 @@
+"""The result of a simulation: data that writes CSV and plots itself."""
+
+from __future__ import annotations
+
+import csv
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sdtrack.errors import ParameterError
+from sdtrack.metrics import STEADY_STATE_FROM, position_error, tracking_metrics
+
+CSV_COLUMNS = ("t", "x1", "x2", "x3", "x4", "u1", "u2", "xd1", "xd2")
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` to ``path`` through a temporary file and a rename, so that an
+    interrupted run never leaves a half-written file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", newline="") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+@dataclass
+class SimulationResult:
+    """Times, states, inputs and reference of a batch of closed loops.
+
+    Attributes
+    ----------
+    times : array (N+1,)
+        Sampling instants ``t_k`` (for the CT loop: the output grid).
+    states : array (..., N+1, n)
+        ``x(t_k)``; leading axes are the batch.
+    inputs : array (..., N, p)
+        ``U_k``, held on ``[t_k, t_{k+1})`` (for CT: ``u(t_k)``).
+    reference : array (..., N+1, 3, 2)
+        ``z_d, z_d', z_d''`` at ``t_k`` (batch axes may be of length 1: broadcast).
+    controller : str
+        ``"ct"``, ``"cthold"`` or ``"sd"``.
+    period : float or None
+        Sample period ``T`` (``None`` for CT).
+    arithmetic : str
+    plant : FlatSystem
+    label : str
+    events : list of str
+        Things worth knowing about the run (divergence, integrator messages, ...).
+    """
+
+    times: np.ndarray
+    states: np.ndarray
+    inputs: np.ndarray
+    reference: np.ndarray
+    controller: str
+    period: float | None
+    arithmetic: str
+    plant: Any
+    label: str = ""
+    events: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        finite = np.all(np.isfinite(self.states), axis=-1)
+        if not np.all(finite):
+            bad = ~finite
+            first = np.argmax(bad, axis=-1)
+            loops = np.argwhere(np.any(bad, axis=-1))
+            n_bad = len(loops) if loops.ndim else 1
+            idx = tuple(int(i) for i in loops[0]) if loops.size else ()
+            k = int(first[idx]) if idx else int(first)
+            self.events.append(
+                f"diverged: {n_bad} loop(s) reached a non-finite state (first: loop {idx} at "
+                f"t = {self.times[k]:g} s); their errors are reported as inf"
+            )
+
+    # ---- shapes and derived data -------------------------------------------------------
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        return self.states.shape[:-2]
+
+    @property
+    def reference_positions(self) -> np.ndarray:
+        """``z_d(t_k)`` broadcast to the batch, shape ``(..., N+1, 2)``."""
+        return np.broadcast_to(self.reference[..., 0, :], self.batch_shape + self.states.shape[-2:-1] + (2,))
+
+    @property
+    def errors(self) -> np.ndarray:
+        """Position error ``|z(t_k) - z_d(t_k)|``, shape ``(..., N+1)``."""
+        return position_error(self.states[..., :2], self.reference_positions)
+
+    @property
+    def diverged(self) -> np.ndarray:
+        """True for loops whose state became non-finite."""
+        return ~np.all(np.isfinite(self.states), axis=(-2, -1))
+
+    def metrics(self, steady_state_from: float = STEADY_STATE_FROM) -> dict[str, np.ndarray]:
+        """The tracking metrics of :func:`sdtrack.metrics.tracking_metrics`, per loop."""
+        return tracking_metrics(
+            self.times,
+            self.states[..., :2],
+            self.reference_positions,
+            self.inputs,
+            self.states[..., 2],
+            steady_state_from,
+        )
+
+    def __getitem__(self, index: Any) -> SimulationResult:
+        """Select loops of the batch, e.g. ``result[3]``."""
+        if not self.batch_shape:
+            raise ParameterError("this result holds a single loop; it cannot be indexed")
+        ref = np.broadcast_to(self.reference, self.batch_shape + self.reference.shape[-3:])
+        return SimulationResult(
+            times=self.times,
+            states=self.states[index],
+            inputs=self.inputs[index],
+            reference=ref[index],
+            controller=self.controller,
+            period=self.period,
+            arithmetic=self.arithmetic,
+            plant=self.plant,
+            label=self.label,
+            events=list(self.events),
+        )
+
+    # ---- output -------------------------------------------------------------------------
+
+    def to_csv(self, path: str | os.PathLike) -> Path:
+        """Write one loop as CSV with columns ``t,x1..xn,u1..up,xd1,xd2``.
+
+        Row ``k`` holds ``t_k``, ``x(t_k)``, ``U_k`` (empty in the last row) and
+        ``z_d(t_k)``. The file is written atomically.
+        """
+        if self.batch_shape:
+            raise ParameterError(
+                f"to_csv writes one loop; this result has batch shape {self.batch_shape}; "
+                "select one with result[i]"
+            )
+        import io
+
+        n_in = self.inputs.shape[-1]
+        zd = self.reference_positions
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        header = ["t", *self.plant.state_names, *self.plant.input_names, "xd1", "xd2"]
+        w.writerow(header)
+        for k, t in enumerate(self.times):
+            u = [repr(float(v)) for v in self.inputs[k]] if k < len(self.inputs) else [""] * n_in
+            w.writerow([repr(float(t)), *(repr(float(v)) for v in self.states[k]), *u,
+                        repr(float(zd[k, 0])), repr(float(zd[k, 1]))])
+        return atomic_write_text(path, buf.getvalue())
+
+    def plot(self, kind: str = "position", ax: Any = None, **kwargs: Any) -> Any:
+        """Plot one loop: ``kind`` in ``{"position", "speed", "heading", "inputs", "error"}``.
+
+        Returns the matplotlib Axes (or array of Axes for ``"inputs"``).
+        """
+        from sdtrack.plots import plot_result
+
+        return plot_result(self, kind=kind, ax=ax, **kwargs)
+
+    def __repr__(self) -> str:
+        return (
+            f"SimulationResult(controller={self.controller!r}, period={self.period}, "
+            f"arithmetic={self.arithmetic!r}, batch_shape={self.batch_shape}, "
+            f"steps={len(self.times) - 1})"
+        )

@@ -1,0 +1,304 @@
+"""The sampled-data loop (sampler -> delay -> controller -> ZOH -> exact plant) and the CT loop.
+
+Conventions (DESIGN.md §2): ``t_k = k T``, ``k = 0 ... N``, ``N = round(t_end / T)``;
+``U_k`` is held on ``[t_k, t_{k+1})``; the sampler gives ``y_k = x(t_k)``; the law at step
+``k`` consumes ``y_{k-lag}`` (the previous sample for causal laws). The plant is stepped by
+its exact ZOH map when it has one.
+
+Batch first: ``x0`` of shape ``(..., n)``, gains of any broadcastable shape and a list of
+references give a batch of independent closed loops simulated in one call; the Python loop,
+if any, runs over time steps only. Two engines run the *same* law definition:
+
+``"numba"`` (default, float64)
+    the law, estimator and plant step compiled into one scalar kernel looping over the batch
+    and the steps; each loop's arithmetic is independent of the batch it sits in.
+``"numpy"``
+    a Python loop over time steps with the law evaluated on whole batch arrays; works with
+    any arithmetic backend.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numba
+import numpy as np
+from numba.np.unsafe.ndarray import to_fixed_tuple
+from scipy.integrate import solve_ivp
+
+from sdtrack.arith import FLOAT64, NUMBA_FLOAT64
+from sdtrack.controllers.base import DigitalController
+from sdtrack.controllers.linearizing import ContinuousLaw, linearizing_law
+from sdtrack.errors import ParameterError
+from sdtrack.references import Reference
+from sdtrack.results import SimulationResult
+from sdtrack.systems import FlatSystem, Unicycle
+from sdtrack.validation import finite_array, horizon_steps, positive_finite
+
+ENGINES = ("numba", "numpy")
+_KERNELS: dict[tuple, Callable[..., None]] = {}
+
+
+def _references(reference: Reference | Sequence[Reference]) -> list[Reference]:
+    refs = [reference] if isinstance(reference, Reference) else list(reference)
+    if not refs or not all(isinstance(r, Reference) for r in refs):
+        raise ParameterError(
+            "reference must be a Reference or a non-empty sequence of Reference objects, "
+            f"got {reference!r}"
+        )
+    return refs
+
+
+def reference_grid(refs: list[Reference], times: np.ndarray) -> np.ndarray:
+    """``[z_d, z_d', z_d'', z_d''']`` of each reference on ``times``: ``(R, len(times), 4, 2)``."""
+    return np.stack([r.derivatives(times) for r in refs])
+
+
+def _batch_setup(
+    plant: FlatSystem, controller: Any, refs: list[Reference], x0: Any
+) -> tuple[tuple[int, ...], np.ndarray]:
+    x0 = finite_array("x0", x0, last_dim=plant.n_states)
+    shapes = [x0.shape[:-1], controller.batch_shape]
+    if len(refs) > 1:
+        shapes.append((len(refs),))
+    try:
+        batch = np.broadcast_shapes(*shapes)
+    except ValueError:
+        raise ParameterError(
+            f"batch shapes do not broadcast: x0 {x0.shape[:-1]}, gains "
+            f"{controller.batch_shape}, references ({len(refs)},)"
+        ) from None
+    if len(refs) > 1 and batch != (len(refs),):
+        raise ParameterError(
+            f"a list of {len(refs)} references needs a 1-D batch of {len(refs)} loops, "
+            f"got batch shape {batch}"
+        )
+    return batch, np.ascontiguousarray(np.broadcast_to(x0, batch + (plant.n_states,)))
+
+
+def _numba_kernel(plant: FlatSystem, controller: DigitalController) -> Callable[..., None]:
+    key = (type(plant).__name__, repr(plant), controller.key)
+    if key in _KERNELS:
+        return _KERNELS[key]
+    xp = NUMBA_FLOAT64
+    law = controller.build(xp, plant)
+    step = plant.zoh_step(xp)
+    n, p, lag = plant.n_states, plant.n_inputs, controller.lag
+    n_const = len(controller.constant_names)
+
+    @numba.njit(cache=False, error_model="numpy")
+    def ref_at(r, b, k):
+        return (
+            (r[b, k, 0, 0], r[b, k, 0, 1]),
+            (r[b, k, 1, 0], r[b, k, 1, 1]),
+            (r[b, k, 2, 0], r[b, k, 2, 1]),
+        )
+
+    @numba.njit(cache=False, error_model="numpy")
+    def kernel(states, inputs, ref, consts, period):
+        n_loops = states.shape[0]
+        n_steps = inputs.shape[1]
+        for b in range(n_loops):
+            rb = b if ref.shape[0] > 1 else 0
+            pb = to_fixed_tuple(consts[b], n_const)
+            x = to_fixed_tuple(states[b, 0], n)
+            u = to_fixed_tuple(np.zeros(p), p)
+            for k in range(n_steps):
+                m = max(k - lag, 0)
+                y = to_fixed_tuple(states[b, m], n)
+                u = law(y, u, k < lag, ref_at(ref, rb, m), ref_at(ref, rb, k),
+                        ref_at(ref, rb, k + 1), pb)
+                for j in range(p):
+                    inputs[b, k, j] = u[j]
+                x = step(x, u, period)
+                for j in range(n):
+                    states[b, k + 1, j] = x[j]
+
+    _KERNELS[key] = kernel
+    return kernel
+
+
+def _run_numpy(plant, controller, xp, states, inputs, ref, consts, period) -> None:
+    law = controller.build(xp, plant)
+    step = plant.zoh_step(xp)
+    n, p, lag = plant.n_states, plant.n_inputs, controller.lag
+    rb = ref  # (R, N+1, 4, 2), R in {1, B}: broadcasts against (B,)
+
+    def ref_at(k):
+        return tuple((rb[:, k, j, 0], rb[:, k, j, 1]) for j in range(3))
+
+    pb = tuple(xp.constant(c, name) for c, name in zip(consts.T, controller.constant_names,
+                                                        strict=True))
+    x = tuple(states[:, 0, j] for j in range(n))
+    u = tuple(np.zeros(states.shape[0]) for _ in range(p))
+    for k in range(inputs.shape[1]):
+        m = max(k - lag, 0)
+        y = tuple(states[:, m, j] for j in range(n))
+        u = law(y, u, k < lag, ref_at(m), ref_at(k), ref_at(k + 1), pb)
+        for j in range(p):
+            inputs[:, k, j] = u[j]
+        x = step(x, u, period)
+        for j in range(n):
+            states[:, k + 1, j] = x[j]
+
+
+def simulate(
+    controller: DigitalController,
+    reference: Reference | Sequence[Reference],
+    x0: Any,
+    period: float,
+    t_end: float,
+    *,
+    plant: FlatSystem | None = None,
+    engine: str = "numba",
+    label: str | None = None,
+) -> SimulationResult:
+    """Simulate a batch of sampled-data closed loops.
+
+    Parameters
+    ----------
+    controller : DigitalController
+        :class:`~sdtrack.controllers.EstimatorPredictor` or :class:`~sdtrack.controllers.CTHold`.
+    reference : Reference or sequence of Reference
+        One reference for every loop, or one per loop (1-D batch).
+    x0 : array (..., n)
+        Initial states; leading axes are batch axes.
+    period : float
+        Sample period ``T`` (s), finite and > 0.
+    t_end : float
+        Horizon (s), a positive integer multiple of ``T``.
+    plant : FlatSystem, optional
+        Default :class:`~sdtrack.systems.Unicycle`.
+    engine : {"numba", "numpy"}
+    label : str, optional
+
+    Returns
+    -------
+    SimulationResult
+        States at ``t_0 ... t_N``, inputs ``U_0 ... U_{N-1}``, reference on the grid.
+    """
+    plant = plant or Unicycle()
+    if not isinstance(controller, DigitalController):
+        raise ParameterError(
+            f"controller must be a DigitalController (EstimatorPredictor or CTHold), got "
+            f"{controller!r}; use simulate_continuous for the CT law"
+        )
+    if engine not in ENGINES:
+        raise ParameterError(f"engine must be one of {ENGINES}, got {engine!r}")
+    period = positive_finite("period", period)
+    n_steps = horizon_steps(t_end, period)
+    refs = _references(reference)
+    batch, x0 = _batch_setup(plant, controller, refs, x0)
+    if plant.zoh_step(FLOAT64) is None:
+        raise ParameterError(f"plant {plant.name} has no exact ZOH step")
+    times = np.arange(n_steps + 1) * period
+    ref = reference_grid(refs, times)
+    n_loops = int(np.prod(batch))
+    consts = np.stack(
+        [np.broadcast_to(c, batch).ravel() for c in controller.constants(period)], axis=-1
+    )
+    states = np.empty((n_loops, n_steps + 1, plant.n_states))
+    states[:, 0] = x0.reshape(n_loops, plant.n_states)
+    inputs = np.empty((n_loops, n_steps, plant.n_inputs))
+    if engine == "numba":
+        _numba_kernel(plant, controller)(states, inputs, ref, np.ascontiguousarray(consts),
+                                         period)
+    else:
+        _run_numpy(plant, controller, FLOAT64, states, inputs, ref, consts, period)
+    return SimulationResult(
+        times=times,
+        states=states.reshape(batch + states.shape[1:]),
+        inputs=inputs.reshape(batch + inputs.shape[1:]),
+        reference=ref[:, :, :3, :].reshape(
+            (batch if len(refs) > 1 else (1,) * len(batch)) + ref.shape[1:2] + (3, 2)
+        ),
+        controller=controller.name,
+        period=period,
+        arithmetic=FLOAT64.name,
+        plant=plant,
+        label=label or controller.name,
+    )
+
+
+def simulate_continuous(
+    reference: Reference | Sequence[Reference],
+    x0: Any,
+    t_end: float,
+    *,
+    law: ContinuousLaw | None = None,
+    plant: FlatSystem | None = None,
+    output_period: float = 0.005,
+    rtol: float = 1e-11,
+    atol: float = 1e-11,
+    label: str = "ct",
+) -> SimulationResult:
+    """The CT law (27) in closed loop with the plant, integrated by DOP853.
+
+    The whole batch is one ODE system (so the step size is shared); states are returned every
+    ``output_period`` seconds (dense output), and ``inputs[..., k, :]`` is ``u(t_k)``.
+
+    Parameters
+    ----------
+    reference, x0, plant, label
+        As in :func:`simulate`.
+    t_end : float
+        Horizon (s), a multiple of ``output_period``.
+    law : ContinuousLaw, optional
+        Gains (default ``k1 = 14, k2 = 100``).
+    output_period : float
+        Grid of the returned samples (s).
+    rtol, atol : float
+        DOP853 tolerances.
+    """
+    plant = plant or Unicycle()
+    law = law or ContinuousLaw()
+    output_period = positive_finite("output_period", output_period)
+    positive_finite("rtol", rtol)
+    positive_finite("atol", atol)
+    n_steps = horizon_steps(t_end, output_period)
+    refs = _references(reference)
+    batch, x0 = _batch_setup(plant, law, refs, x0)
+    n = plant.n_states
+    n_loops = int(np.prod(batch))
+    kappa = linearizing_law(FLOAT64)
+    f = plant.vector_field(FLOAT64)
+    k1 = np.broadcast_to(law.k1, batch).ravel()
+    k2 = np.broadcast_to(law.k2, batch).ravel()
+
+    def closed_loop(t, y):
+        x = y.reshape(n, n_loops)
+        r = reference_grid(refs, np.asarray([t]))[:, 0]  # (R, 4, 2)
+        rt = tuple((r[:, j, 0], r[:, j, 1]) for j in range(3))
+        u = kappa(tuple(x), rt, k1, k2)
+        return np.concatenate(np.broadcast_arrays(*f(tuple(x), u)))
+
+    times = np.arange(n_steps + 1) * output_period
+    y0 = x0.reshape(n_loops, n).T.ravel()
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        sol = solve_ivp(closed_loop, (0.0, times[-1]), y0, method="DOP853", t_eval=times,
+                        rtol=rtol, atol=atol)
+    events = [] if sol.success else [f"integration stopped early: {sol.message}"]
+    states = np.full((n_loops, n_steps + 1, n), np.inf)
+    got = sol.y.reshape(n, n_loops, -1).transpose(1, 2, 0)
+    states[:, : got.shape[1]] = got
+    ref = reference_grid(refs, times)
+    rt = tuple((ref[:, :-1, j, 0], ref[:, :-1, j, 1]) for j in range(3))
+    xs = tuple(states[:, :-1, j] for j in range(n))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = kappa(xs, rt, k1[:, None], k2[:, None])
+    inputs = np.stack(np.broadcast_arrays(*u), axis=-1)
+    return SimulationResult(
+        times=times,
+        states=states.reshape(batch + states.shape[1:]),
+        inputs=inputs.reshape(batch + inputs.shape[1:]),
+        reference=ref[:, :, :3, :].reshape(
+            (batch if len(refs) > 1 else (1,) * len(batch)) + ref.shape[1:2] + (3, 2)
+        ),
+        controller="ct",
+        period=None,
+        arithmetic=FLOAT64.name,
+        plant=plant,
+        label=label,
+        events=events,
+    )
