@@ -27,7 +27,7 @@ _SERIES_BELOW = 0.5
 
 def _horner(xp: Any, coefficients: tuple[float, ...]) -> Callable[[Any], Any]:
     def poly(s):
-        acc = coefficients[-1] + 0.0 * s
+        acc = coefficients[-1]
         for c in coefficients[-2::-1]:
             acc = acc * s + c
         return acc
@@ -71,7 +71,9 @@ class Unicycle:
         """Eq. (25): ``(x3 cos x4, x3 sin x4, u1, u2)``."""
 
         def f(x, u):
-            return (x[2] * xp.cos(x[3]), x[2] * xp.sin(x[3]), u[0] + 0.0 * x[2], u[1] + 0.0 * x[3])
+            # u is returned as is (no broadcasting): for the unicycle, RK stages 2 and 3 then have
+            # identical headings, and the compiler computes their cos/sin once.
+            return (x[2] * xp.cos(x[3]), x[2] * xp.sin(x[3]), u[0], u[1])
 
         return xp.function(f)
 

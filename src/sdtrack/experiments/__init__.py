@@ -1,0 +1,1 @@
+"""Experiments: the paper's runs and figures, convergence studies."""

@@ -1,0 +1,166 @@
+"""The paper's experiment (Section IV): runs, Figures 2-4 and the metrics table.
+
+Reference ``z_d(t) = (50 sin 2t, t)``, ``t in [0, 4] s``; initial position error
+``(10, 2)``, speed and heading on the reference; gains ``k1 = 14``, ``k2 = 100``. Runs: the
+CT law (27), the SD law (29)-(32) with RK4 at T = 30 ms and 5 ms, CT+Hold (delay 1) at
+T = 30 ms and 5 ms. A digital run has ``N = round(4 / T)`` periods (DESIGN.md §2).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from sdtrack.controllers import CTHold, ContinuousLaw, EstimatorPredictor
+from sdtrack.experiments.tables import metrics_row, write_csv, write_markdown
+from sdtrack.plots import save_figure
+from sdtrack.references import Sinusoid
+from sdtrack.results import SimulationResult
+from sdtrack.simulate import simulate, simulate_continuous
+
+PAPER_T_END = 4.0
+PAPER_INITIAL_ERROR = (10.0, 2.0)
+PAPER_K1, PAPER_K2 = 14.0, 100.0
+CT_OUTPUT_PERIOD = 0.005
+
+
+def paper_horizon(period: float, t_end: float = PAPER_T_END) -> float:
+    """``N T`` with ``N = round(t_end / T)`` (DESIGN.md §2): 3.99 s at T = 30 ms."""
+    return round(t_end / period) * period
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    controller: str  # "ct" | "sd" | "cthold"
+    period: float | None
+
+    @property
+    def tag(self) -> str:
+        return "ct" if self.period is None else f"{self.controller}_T{1e3 * self.period:g}ms"
+
+
+PAPER_RUNS = (
+    RunSpec("ct", None),
+    RunSpec("sd", 0.030),
+    RunSpec("sd", 0.005),
+    RunSpec("cthold", 0.030),
+    RunSpec("cthold", 0.005),
+)
+
+
+def run(spec: RunSpec, t_end: float = PAPER_T_END) -> SimulationResult:
+    """Simulate one of the paper's runs."""
+    ref = Sinusoid.paper()
+    x0 = ref.initial_state(PAPER_INITIAL_ERROR)
+    if spec.period is None:
+        return simulate_continuous(ref, x0, paper_horizon(CT_OUTPUT_PERIOD, t_end),
+                                   law=ContinuousLaw(PAPER_K1, PAPER_K2),
+                                   output_period=CT_OUTPUT_PERIOD, label="CT")
+    if spec.controller == "sd":
+        ctrl = EstimatorPredictor(PAPER_K1, PAPER_K2, estimator="rk4")
+        label = f"SD (proposed), T = {1e3 * spec.period:g} ms"
+    else:
+        ctrl = CTHold(PAPER_K1, PAPER_K2, delay=1)
+        label = f"CT+Hold, T = {1e3 * spec.period:g} ms"
+    return simulate(ctrl, ref, x0, spec.period, paper_horizon(spec.period, t_end), label=label)
+
+
+def figure2(runs: dict[str, SimulationResult]):
+    """Position of the UAV: (a) proposed and (b) CT+Hold, at T = 30 ms."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5), sharey=False)
+    for ax, key, title in ((axes[0], "sd_T30ms", "(a) proposed SD"),
+                           (axes[1], "cthold_T30ms", "(b) CT+Hold")):
+        runs["ct"].plot("position", ax=ax, color="0.6", lw=1.0)
+        ax.lines[-1].remove()  # keep one reference line
+        runs[key].plot("position", ax=ax, color="C0" if key.startswith("sd") else "C3")
+        ax.set_title(f"{title}, T = 30 ms")
+        ax.legend(loc="best", fontsize=8)
+    fig.suptitle("Figure 2: position of the UAV")
+    return fig
+
+
+def figure3(runs: dict[str, SimulationResult]):
+    """Speed and heading: (a) proposed at 30 ms, (b) CT+Hold at 5 ms and 30 ms."""
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    cols = (("(a) proposed SD", ("sd_T30ms",)), ("(b) CT+Hold", ("cthold_T5ms", "cthold_T30ms")))
+    for c, (title, keys) in enumerate(cols):
+        for r, kind in enumerate(("speed", "heading")):
+            ax = axes[r, c]
+            runs["ct"].plot(kind, ax=ax, color="0.6", lw=1.0)
+            for key in keys:
+                runs[key].plot(kind, ax=ax)
+            ax.legend(loc="best", fontsize=8)
+        axes[0, c].set_title(title)
+    fig.suptitle("Figure 3: speed and orientation")
+    return fig
+
+
+def figure4(runs: dict[str, SimulationResult]):
+    """Discrete-time control signals at T = 30 ms."""
+    fig, axes = plt.subplots(2, 2, figsize=(11, 6), sharex=True)
+    for c, (key, title) in enumerate((("sd_T30ms", "(a) proposed SD"),
+                                      ("cthold_T30ms", "(b) CT+Hold"))):
+        runs[key].plot("inputs", ax=axes[:, c], color="C0" if c == 0 else "C3")
+        axes[0, c].set_title(f"{title}, T = 30 ms")
+        for ax in axes[:, c]:
+            ax.grid(True, alpha=0.3)
+    fig.suptitle("Figure 4: discrete-time control signals, T = 30 ms")
+    return fig
+
+
+def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[dict]:
+    """Run the paper's experiment and write everything into ``out``.
+
+    Writes ``figure2.{png,pdf}``, ``figure3.*``, ``figure4.*``, ``metrics.csv``,
+    ``metrics.md`` and ``runs/<tag>.csv`` (one per run). Returns the metric rows.
+    """
+    out = Path(out)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    runs: dict[str, SimulationResult] = {}
+    rows = []
+    for spec in PAPER_RUNS:
+        if progress:
+            progress(f"simulating {spec.tag}")
+        res = run(spec)
+        runs[spec.tag] = res
+        rel = f"runs/{spec.tag}.csv"
+        res.to_csv(out / rel)
+        extra = {}
+        if spec.controller == "sd":
+            extra["estimator"] = "rk4"
+        elif spec.controller == "cthold":
+            extra["delay"] = 1
+        rows.append(metrics_row(res, rel, **extra))
+    if progress:
+        progress("writing figures")
+    for name, make in (("figure2", figure2), ("figure3", figure3), ("figure4", figure4)):
+        save_figure(make(runs), out / name)
+    write_csv(rows, out / "metrics.csv")
+    write_markdown(
+        rows,
+        out / "metrics.md",
+        "Paper experiment: z_d = (50 sin 2t, t), initial error (10, 2) m, k1 = 14, k2 = 100",
+        notes=(
+            "Errors are |z(t_k) - z_d(t_k)| at the sampling instants (CT: every 5 ms); "
+            "`max_error_after_2s_m` is the steady-state figure. CT+Hold has a one-period "
+            "delay; SD uses one RK4 step as estimator."
+        ),
+    )
+    return rows
+
+
+def summary(rows: list[dict]) -> str:
+    """A short plain-text verdict on the paper's claims."""
+    by = {(r["controller"], r["period_s"]): r for r in rows}
+    sd = by[("sd", 0.030)]["max_error_after_2s_m"]
+    ch = by[("cthold", 0.030)]["max_error_after_2s_m"]
+    ch5 = by[("cthold", 0.005)]["max_error_after_2s_m"]
+    return (
+        f"SD at 30 ms: steady-state error {sd:.3f} m; CT+Hold at 30 ms: "
+        f"{ch if np.isfinite(ch) else float('inf'):.3g} m "
+        f"({'does not track' if ch > 1.0 else 'tracks'}); CT+Hold at 5 ms: {ch5:.3f} m"
+    )

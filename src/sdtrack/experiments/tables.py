@@ -1,0 +1,79 @@
+"""Metric tables: one row per run, written as CSV and as Markdown."""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from sdtrack.metrics import METRIC_NAMES
+from sdtrack.results import SimulationResult, atomic_write_text
+
+METRICS_COLUMNS = (
+    "controller",
+    "period_s",
+    "arithmetic",
+    *METRIC_NAMES,
+    "trajectory_file",
+    "estimator",
+    "delay",
+    "diverged",
+)
+
+
+def metrics_row(result: SimulationResult, trajectory_file: str = "", **extra: Any) -> dict:
+    """One table row for a single-loop result (``period_s`` is empty for the CT loop)."""
+    m = result.metrics()
+    row: dict[str, Any] = {
+        "controller": result.controller,
+        "period_s": "" if result.period is None else result.period,
+        "arithmetic": result.arithmetic,
+        **{k: float(v) for k, v in m.items()},
+        "trajectory_file": trajectory_file,
+        "diverged": bool(result.diverged),
+    }
+    row.update(extra)
+    return row
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ("inf" if v > 0 else "-inf")
+    return str(v)
+
+
+def write_csv(rows: Sequence[dict], path: Path, columns: Sequence[str] = METRICS_COLUMNS) -> Path:
+    """Write rows as CSV (atomically); missing values are empty."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(columns)
+    for r in rows:
+        w.writerow([_fmt(r.get(c, "")) for c in columns])
+    return atomic_write_text(path, buf.getvalue())
+
+
+def _md(v: Any) -> str:
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return "inf" if v > 0 else "-inf"
+        return f"{v:.4g}"
+    return str(v)
+
+
+def markdown_table(rows: Sequence[dict], columns: Sequence[str] = METRICS_COLUMNS) -> str:
+    """The same rows as a GitHub-flavoured Markdown table."""
+    lines = ["| " + " | ".join(columns) + " |", "|" + "|".join("---" for _ in columns) + "|"]
+    for r in rows:
+        lines.append("| " + " | ".join(_md(r.get(c, "")) for c in columns) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_markdown(rows: Sequence[dict], path: Path, title: str,
+                   columns: Sequence[str] = METRICS_COLUMNS, notes: str = "") -> Path:
+    text = f"# {title}\n\n{markdown_table(rows, columns)}"
+    if notes:
+        text += f"\n{notes}\n"
+    return atomic_write_text(path, text)
