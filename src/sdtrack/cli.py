@@ -1,0 +1,193 @@
+"""The ``sdtrack`` command line: ``reproduce``, ``simulate``, ``convergence``."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from sdtrack import __version__
+from sdtrack.errors import SdtrackError
+
+app = typer.Typer(
+    name="sdtrack",
+    help="Sampled-data trajectory tracking of differentially flat systems "
+    "(the causal estimator-predictor of Léchevin, Rabbath, Tsourdos and White).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+console = Console(stderr=True)
+out_console = Console()
+
+OutOption = Annotated[
+    Path, typer.Option("--out", "-o", help="Output folder (created if missing).")
+]
+
+
+@contextmanager
+def _progress(total: int, what: str) -> Iterator[Callable[[str], None]]:
+    with Progress(
+        SpinnerColumn(),
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+        disable=not console.is_terminal,
+    ) as prog:
+        task = prog.add_task(what, total=total)
+
+        def step(msg: str) -> None:
+            prog.update(task, description=msg, advance=1)
+            if not console.is_terminal:
+                console.print(f"[dim]... {msg}[/dim]")
+
+        yield step
+
+
+def _fail(err: Exception) -> None:
+    console.print(f"[bold red]error:[/bold red] {err}", highlight=False)
+    raise typer.Exit(code=2)
+
+
+def _metrics_table(rows: list[dict], title: str) -> Table:
+    table = Table(title=title)
+    cols = ("controller", "period_s", "arithmetic", "max_error_after_2s_m", "rms_error_m",
+            "max_abs_u1", "max_abs_u2", "min_speed")
+    heads = ("law", "T [s]", "arith", "err t>=2s [m]", "rms err [m]", "max|u1|", "max|u2|",
+             "min V")
+    for h in heads:
+        table.add_column(h, justify="right")
+    for r in rows:
+        table.add_row(*(f"{r[c]:.4g}" if isinstance(r[c], float) else str(r[c]) for c in cols))
+    return table
+
+
+def _version(value: bool) -> None:
+    if value:
+        out_console.print(f"sdtrack {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Show version.")
+    ] = False,
+) -> None:
+    """Sampled-data trajectory tracking of differentially flat systems."""
+
+
+@app.command()
+def reproduce(out: OutOption = Path("results")) -> None:
+    """Reproduce the paper: CT, SD and CT+Hold at T = 30 and 5 ms; Figures 2-4, metrics, runs."""
+    from sdtrack.experiments.paper import PAPER_RUNS, reproduce as run_paper, summary
+
+    try:
+        with _progress(len(PAPER_RUNS) + 1, "paper experiment") as step:
+            rows = run_paper(out, step)
+    except (SdtrackError, OSError) as err:
+        _fail(err)
+    out_console.print(_metrics_table(rows, "Paper experiment (float64)"))
+    out_console.print(summary(rows))
+    out_console.print(f"Wrote figures, metrics.csv, metrics.md and runs/ to {out}")
+
+
+@app.command()
+def simulate(
+    scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (see examples/).")],
+    out: OutOption = Path("results"),
+) -> None:
+    """Simulate one scenario from a TOML file; write its CSV, metrics and plots."""
+    import matplotlib.pyplot as plt
+
+    from sdtrack.experiments.tables import metrics_row, write_csv, write_markdown
+    from sdtrack.plots import save_figure
+    from sdtrack.scenario import load_scenario, run_scenario
+
+    try:
+        sc = load_scenario(scenario)
+        res = run_scenario(sc)
+        rel = f"{sc.name}.csv"
+        res.to_csv(out / rel)
+        extra = {"estimator": sc.controller.estimator} if sc.controller.kind == "sd" else {}
+        if sc.controller.kind == "cthold":
+            extra["delay"] = sc.controller.delay
+        row = metrics_row(res, rel, **extra)
+        row.update({k: float(v) for k, v in res.metrics(sc.steady_state_from).items()})
+        write_csv([row], out / "metrics.csv")
+        write_markdown([row], out / "metrics.md", f"Scenario {sc.name}")
+        fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+        res.plot("position", ax=axes[0, 0])
+        res.plot("error", ax=axes[0, 1])
+        res.plot("inputs", ax=axes[1, :])
+        axes[0, 0].legend(fontsize=8)
+        fig.suptitle(f"Scenario {sc.name}")
+        save_figure(fig, out / sc.name)
+    except (SdtrackError, OSError) as err:
+        _fail(err)
+    out_console.print(_metrics_table([row], f"Scenario {sc.name}"))
+    for ev in res.events:
+        console.print(f"[yellow]note:[/yellow] {ev}")
+    out_console.print(f"Wrote {rel}, metrics.csv, metrics.md and {sc.name}.png to {out}")
+
+
+@app.command()
+def convergence(
+    out: OutOption = Path("results"),
+    estimator: Annotated[
+        str, typer.Option(help="SD estimator: rk1..rk5, exact or ideal.")
+    ] = "rk4",
+    periods_ms: Annotated[
+        str | None,
+        typer.Option("--periods-ms", help="Comma-separated sample periods in ms "
+                     "(default 1 ... 40 ms)."),
+    ] = None,
+) -> None:
+    """Steady-state error of SD and CT+Hold against T; fitted O(T^2) slope; CSV and plot."""
+    from sdtrack.errors import ParameterError
+    from sdtrack.estimators import get_estimator
+    from sdtrack.experiments.convergence import DEFAULT_PERIODS, convergence_study
+
+    try:
+        get_estimator(estimator)
+        if periods_ms is None:
+            periods = DEFAULT_PERIODS
+        else:
+            try:
+                periods = tuple(float(p) / 1000 for p in periods_ms.split(",") if p.strip())
+            except ValueError:
+                raise ParameterError(
+                    f"--periods-ms must be comma-separated numbers (ms), got {periods_ms!r}"
+                ) from None
+        with _progress(2 * len(periods), "convergence") as step:
+            res = convergence_study(out, periods, estimator=estimator, progress=step)
+    except (SdtrackError, OSError) as err:
+        _fail(err)
+    out_console.print(
+        f"SD ({estimator}) steady-state error slope: {res['slope']:.3f} "
+        "(Proposition 1: 2 for q >= 2)"
+    )
+    out_console.print(f"Wrote convergence.csv, convergence.md and convergence.png to {out}")
+
+
+def main() -> None:
+    """Console-script entry point."""
+    try:
+        app()
+    except KeyboardInterrupt:
+        console.print("interrupted")
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,104 @@
+"""Steady-state error against the sample period: Proposition 1's O(T^2) claim, measured.
+
+For each period ``T`` the paper scenario is simulated with the SD law and with CT+Hold; the
+steady-state error is ``max_{t_k >= 2 s} |z(t_k) - z_d(t_k)|``. The convergence order is the
+least-squares slope of ``log(error)`` against ``log(T)`` for the SD law (Proposition 1: 2 for
+an estimator of order ``q >= 2``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from sdtrack.controllers import CTHold, EstimatorPredictor
+from sdtrack.errors import ParameterError
+from sdtrack.experiments.paper import PAPER_INITIAL_ERROR, PAPER_K1, PAPER_K2, paper_horizon
+from sdtrack.experiments.tables import write_csv, write_markdown
+from sdtrack.metrics import fit_loglog_slope
+from sdtrack.plots import save_figure
+from sdtrack.references import Sinusoid
+from sdtrack.simulate import simulate
+
+DEFAULT_PERIODS = tuple(
+    p / 1000 for p in (1, 1.5, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 35, 40)
+)
+CONVERGENCE_COLUMNS = ("controller", "estimator", "period_s", "max_error_after_2s_m",
+                       "rms_error_m", "diverged")
+
+
+def steady_state_errors(
+    periods: Sequence[float],
+    controller: str = "sd",
+    estimator: str = "rk4",
+    progress: Callable[[str], None] | None = None,
+) -> np.ndarray:
+    """Steady-state error of the paper scenario for each period (s)."""
+    ref = Sinusoid.paper()
+    x0 = ref.initial_state(PAPER_INITIAL_ERROR)
+    out = []
+    for t in periods:
+        if progress:
+            progress(f"{controller} T = {1e3 * t:g} ms")
+        if controller == "sd":
+            ctrl = EstimatorPredictor(PAPER_K1, PAPER_K2, estimator=estimator)
+        elif controller == "cthold":
+            ctrl = CTHold(PAPER_K1, PAPER_K2, delay=1)
+        else:
+            raise ParameterError(f"controller must be 'sd' or 'cthold', got {controller!r}")
+        res = simulate(ctrl, ref, x0, t, paper_horizon(t))
+        out.append(float(res.metrics()["max_error_after_2s_m"]))
+    return np.asarray(out)
+
+
+def convergence_study(
+    out: Path,
+    periods: Sequence[float] = DEFAULT_PERIODS,
+    estimator: str = "rk4",
+    fit_range: tuple[float, float] = (0.001, 0.040),
+    progress: Callable[[str], None] | None = None,
+) -> dict:
+    """Run the study; write ``convergence.csv``, ``convergence.md`` and
+    ``convergence.{png,pdf}`` into ``out``. Returns the fitted slope and the rows.
+
+    The slope is fitted on the periods within ``fit_range`` (default: 1 ms ... 40 ms). At
+    1 ms the SD error (~7e-5 m) is still ten times the CT loop's own residual transient at
+    t = 2 s (~7e-6 m), so it does not bias the fit.
+    """
+    periods = np.asarray(sorted(periods), float)
+    if periods.size < 2 or np.any(~np.isfinite(periods)) or np.any(periods <= 0):
+        raise ParameterError("periods must be at least two finite values > 0 (s)")
+    out = Path(out)
+    sd = steady_state_errors(periods, "sd", estimator, progress)
+    ch = steady_state_errors(periods, "cthold", progress=progress)
+    sel = (periods >= fit_range[0] - 1e-12) & (periods <= fit_range[1] + 1e-12)
+    slope = fit_loglog_slope(periods[sel], sd[sel])
+    rows = []
+    for name, errs in (("sd", sd), ("cthold", ch)):
+        for t, e in zip(periods, errs, strict=True):
+            rows.append({"controller": name, "estimator": estimator if name == "sd" else "",
+                         "period_s": float(t), "max_error_after_2s_m": float(e),
+                         "diverged": not np.isfinite(e)})
+    write_csv(rows, out / "convergence.csv", CONVERGENCE_COLUMNS[:4] + ("diverged",))
+    write_markdown(
+        rows, out / "convergence.md", "Steady-state error against the sample period",
+        CONVERGENCE_COLUMNS[:4],
+        notes=f"Fitted log-log slope of the SD error over T in [{fit_range[0] * 1e3:g}, "
+              f"{fit_range[1] * 1e3:g}] ms: **{slope:.3f}** (Proposition 1: 2).",
+    )
+    fig, ax = plt.subplots(figsize=(6.5, 5))
+    ax.loglog(periods * 1e3, sd, "o-", label=f"SD ({estimator}), slope {slope:.2f}")
+    ax.loglog(periods * 1e3, np.where(np.isfinite(ch), ch, np.nan), "s-", color="C3",
+              label="CT+Hold (delay 1)")
+    c = sd[sel][-1] / periods[sel][-1] ** 2
+    ax.loglog(periods * 1e3, c * periods**2, "k:", lw=1, label="O(T²)")
+    ax.set_xlabel("sample period T [ms]")
+    ax.set_ylabel("max error for t ≥ 2 s [m]")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    ax.set_title("Steady-state tracking error against T")
+    save_figure(fig, out / "convergence")
+    return {"slope": slope, "rows": rows}

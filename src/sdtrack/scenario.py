@@ -1,0 +1,190 @@
+"""Scenario files: one closed-loop simulation described in TOML, validated at the boundary.
+
+Example (``examples/paper.toml``)::
+
+    name = "paper"
+    plant = "unicycle"
+    period = 0.03          # s
+    t_end = 3.99           # s, a multiple of period
+    initial_error = [10.0, 2.0]
+
+    [controller]
+    kind = "sd"            # "sd" | "cthold" | "ct"
+    estimator = "rk4"      # sd only: rk1..rk5 | exact | ideal
+    k1 = 14.0
+    k2 = 100.0
+
+    [reference]
+    type = "sinusoid"
+    amplitude = [50.0, 0.0]
+    frequency = [2.0, 0.0]
+    velocity = [0.0, 1.0]
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from sdtrack.errors import ConfigError, SdtrackError
+from sdtrack.estimators import ESTIMATOR_NAMES
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+Pair = tuple[Finite, Finite]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class SinusoidConfig(_Model):
+    type: Literal["sinusoid"]
+    amplitude: Pair = (50.0, 0.0)
+    frequency: Pair = (2.0, 0.0)
+    phase: Pair = (0.0, 0.0)
+    velocity: Pair = (0.0, 1.0)
+    offset: Pair = (0.0, 0.0)
+
+
+class CircleConfig(_Model):
+    type: Literal["circle"]
+    radius: PositiveFinite = 20.0
+    angular_rate: Finite = 0.5
+    center: Pair = (0.0, 0.0)
+    phase: Finite = 0.0
+
+
+class FigureEightConfig(_Model):
+    type: Literal["figure_eight"]
+    size: PositiveFinite = 20.0
+    angular_rate: Finite = 0.4
+    center: Pair = (0.0, 0.0)
+    phase: Finite = 0.0
+
+
+class SplineConfig(_Model):
+    type: Literal["spline"]
+    times: list[Finite] = Field(min_length=3)
+    waypoints: list[Pair] = Field(min_length=3)
+    start_velocity: Pair | None = None
+    end_velocity: Pair | None = None
+
+
+ReferenceConfig = Annotated[
+    SinusoidConfig | CircleConfig | FigureEightConfig | SplineConfig, Field(discriminator="type")
+]
+
+
+class ControllerConfig(_Model):
+    kind: Literal["sd", "cthold", "ct"] = "sd"
+    estimator: str = "rk4"
+    delay: Annotated[int, Field(ge=0)] = 1
+    k1: PositiveFinite = 14.0
+    k2: PositiveFinite = 100.0
+
+    @field_validator("estimator")
+    @classmethod
+    def _known_estimator(cls, v: str) -> str:
+        if v.lower() not in ESTIMATOR_NAMES:
+            raise ValueError(f"must be one of {list(ESTIMATOR_NAMES)}, got {v!r}")
+        return v.lower()
+
+
+class Scenario(_Model):
+    """A validated scenario: plant, reference, controller, period, horizon, initial error."""
+
+    name: str = "scenario"
+    plant: Literal["unicycle"] = "unicycle"
+    period: PositiveFinite = Field(description="sample period T (s); output grid for ct")
+    t_end: PositiveFinite = Field(description="horizon (s), a multiple of period")
+    initial_error: Pair = (0.0, 0.0)
+    initial_state: tuple[Finite, Finite, Finite, Finite] | None = None
+    steady_state_from: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 2.0
+    controller: ControllerConfig = ControllerConfig()
+    reference: ReferenceConfig = SinusoidConfig(type="sinusoid")
+
+    def model_post_init(self, __context: Any) -> None:
+        n = self.t_end / self.period
+        if abs(n - round(n)) > 1e-9 * max(n, 1.0) or round(n) < 1:
+            raise ValueError(
+                f"t_end = {self.t_end} s must be a positive integer multiple of period = "
+                f"{self.period} s (t_end / period = {n!r}); nearest: "
+                f"{max(math.floor(n), 1) * self.period:.12g} or {math.ceil(n) * self.period:.12g}"
+            )
+
+
+def _format_validation(err: ValidationError, source: str) -> str:
+    lines = [f"{source}: invalid scenario"]
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        got = e.get("input")
+        got_s = "" if isinstance(got, dict) else f" (got {got!r})"
+        lines.append(f"  {loc}: {e['msg']}{got_s}")
+    return "\n".join(lines)
+
+
+def parse_scenario(data: dict, source: str = "scenario") -> Scenario:
+    """Validate a scenario dictionary; raise :class:`ConfigError` naming each bad field."""
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_format_validation(err, source)) from None
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file.
+
+    Raises
+    ------
+    ConfigError
+        If the file is missing, is not valid TOML, or holds invalid values.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read scenario file ({err.strerror})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: malformed TOML: {err}") from None
+    return parse_scenario(data, str(path))
+
+
+def build_reference(cfg: Any):
+    """The :class:`~sdtrack.references.Reference` a reference table describes."""
+    from sdtrack import references as r
+
+    kw = cfg.model_dump(exclude={"type"})
+    if isinstance(cfg, SplineConfig):
+        kw["times"] = tuple(kw["times"])
+        kw["waypoints"] = tuple(tuple(p) for p in kw["waypoints"])
+    cls = r.REFERENCES[cfg.type]
+    return cls(**kw)
+
+
+def run_scenario(sc: Scenario):
+    """Simulate a scenario; returns a :class:`~sdtrack.results.SimulationResult`."""
+    from sdtrack.controllers import CTHold, ContinuousLaw, EstimatorPredictor
+    from sdtrack.simulate import simulate, simulate_continuous
+
+    try:
+        ref = build_reference(sc.reference)
+        if sc.initial_state is not None:
+            x0 = list(sc.initial_state)
+        else:
+            x0 = ref.initial_state(sc.initial_error)
+        c = sc.controller
+        if c.kind == "ct":
+            return simulate_continuous(ref, x0, sc.t_end, law=ContinuousLaw(c.k1, c.k2),
+                                       output_period=sc.period, label=sc.name)
+        ctrl = (EstimatorPredictor(c.k1, c.k2, c.estimator) if c.kind == "sd"
+                else CTHold(c.k1, c.k2, c.delay))
+        return simulate(ctrl, ref, x0, sc.period, sc.t_end, label=sc.name)
+    except SdtrackError as err:
+        raise ConfigError(f"scenario {sc.name!r}: {err}") from None
