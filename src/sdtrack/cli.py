@@ -124,8 +124,8 @@ def simulate(
             extra["delay"] = sc.controller.delay
         row = metrics_row(res, rel, **extra)
         row.update({k: float(v) for k, v in res.metrics(sc.steady_state_from).items()})
-        write_csv([row], out / "metrics.csv")
-        write_markdown([row], out / "metrics.md", f"Scenario {sc.name}")
+        write_csv([row], out / f"{sc.name}.metrics.csv")
+        write_markdown([row], out / f"{sc.name}.metrics.md", f"Scenario {sc.name}")
         fig, axes = plt.subplots(2, 2, figsize=(11, 8))
         res.plot("position", ax=axes[0, 0])
         res.plot("error", ax=axes[0, 1])
@@ -138,7 +138,9 @@ def simulate(
     out_console.print(_metrics_table([row], f"Scenario {sc.name}"))
     for ev in res.events:
         console.print(f"[yellow]note:[/yellow] {ev}")
-    out_console.print(f"Wrote {rel}, metrics.csv, metrics.md and {sc.name}.png to {out}")
+    out_console.print(
+        f"Wrote {rel}, {sc.name}.metrics.csv, {sc.name}.metrics.md and {sc.name}.png to {out}"
+    )
 
 
 @app.command()
