@@ -2,16 +2,15 @@
 
 import numpy as np
 import pytest
+from independent import simulate_cthold, simulate_sd
 from scipy.linalg import expm
 
-from sdtrack.controllers import CTHold, ContinuousLaw, EstimatorPredictor, error_transition
+from sdtrack.controllers import ContinuousLaw, CTHold, EstimatorPredictor, error_transition
 from sdtrack.experiments.convergence import DEFAULT_PERIODS, steady_state_errors
 from sdtrack.experiments.paper import PAPER_RUNS, paper_horizon, run
 from sdtrack.metrics import fit_loglog_slope
 from sdtrack.references import Circle, FigureEight, Sinusoid
 from sdtrack.simulate import simulate, simulate_continuous
-
-from independent import simulate_cthold, simulate_sd
 
 REF = Sinusoid.paper()
 X0 = REF.initial_state((10.0, 2.0))
@@ -100,7 +99,7 @@ def test_batch_equals_single_bit_for_bit(rng):
 
 
 def test_batch_axes_and_reference_lists():
-    x0 = REF.initial_state(np.zeros((2, 3, 2)) + [1.0, 0.5])
+    x0 = REF.initial_state([*np.zeros((2, 3, 2)), 1.0, 0.5])
     res = simulate(CTHold(), REF, x0, 0.01, 0.5)
     assert res.states.shape == (2, 3, 51, 4) and res.inputs.shape == (2, 3, 50, 2)
     assert res.metrics(steady_state_from=0.25)["rms_error_m"].shape == (2, 3)

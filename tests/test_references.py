@@ -58,7 +58,7 @@ def test_figure_eight_flat_velocity_never_vanishes():
 
 def test_callable_reference_is_checked():
     def good(t):
-        out = np.zeros(np.shape(t) + (4, 2))
+        out = np.zeros((*np.shape(t), 4, 2))
         out[..., 0, 0] = t
         out[..., 1, 0] = 1.0
         return out
@@ -68,7 +68,7 @@ def test_callable_reference_is_checked():
     with pytest.raises(ParameterError, match="shape"):
         CallableReference(lambda t: np.zeros(3)).derivatives(np.arange(3.0))
     with pytest.raises(ParameterError, match="not finite"):
-        CallableReference(lambda t: np.full(np.shape(t) + (4, 2), np.nan)).derivatives(1.0)
+        CallableReference(lambda t: np.full((*np.shape(t), 4, 2), np.nan)).derivatives(1.0)
     with pytest.raises(ParameterError, match="callable"):
         CallableReference(3)
 

@@ -24,8 +24,8 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-console = Console(stderr=True)
-out_console = Console()
+console = Console(stderr=True, soft_wrap=True)
+out_console = Console(soft_wrap=True)
 
 OutOption = Annotated[
     Path, typer.Option("--out", "-o", help="Output folder (created if missing).")
@@ -90,7 +90,8 @@ def _main(
 @app.command()
 def reproduce(out: OutOption = Path("results")) -> None:
     """Reproduce the paper: CT, SD and CT+Hold at T = 30 and 5 ms; Figures 2-4, metrics, runs."""
-    from sdtrack.experiments.paper import PAPER_RUNS, reproduce as run_paper, summary
+    from sdtrack.experiments.paper import PAPER_RUNS, summary
+    from sdtrack.experiments.paper import reproduce as run_paper
 
     try:
         with _progress(len(PAPER_RUNS) + 1, "paper experiment") as step:

@@ -7,10 +7,10 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from sdtrack.errors import ParameterError  # noqa: E402
+from sdtrack.errors import ParameterError
 
 PLOT_KINDS = ("position", "speed", "heading", "inputs", "error")
 

@@ -43,9 +43,9 @@ class Reference(ABC):
         """
         t = finite_array("t", t)
         out = np.asarray(self._derivatives(t), dtype=np.float64)
-        if out.shape != t.shape + (N_DERIVATIVES + 1, 2):
+        if out.shape != (*t.shape, N_DERIVATIVES + 1, 2):
             raise ParameterError(
-                f"{type(self).__name__}: derivatives must have shape {t.shape + (4, 2)}, "
+                f"{type(self).__name__}: derivatives must have shape {(*t.shape, 4, 2)}, "
                 f"got {out.shape}"
             )
         if not np.all(np.isfinite(out)):
@@ -64,7 +64,7 @@ class Reference(ABC):
         offset = finite_array("initial_error", offset, last_dim=2)
         d = self.derivatives(np.float64(t0))
         x = Unicycle().flat_to_state(d[0], d[1])
-        x = np.broadcast_to(x, offset.shape[:-1] + (4,)).copy()
+        x = np.broadcast_to(x, (*offset.shape[:-1], 4)).copy()
         x[..., :2] += offset
         return x
 

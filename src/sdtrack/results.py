@@ -92,7 +92,8 @@ class SimulationResult:
     @property
     def reference_positions(self) -> np.ndarray:
         """``z_d(t_k)`` broadcast to the batch, shape ``(..., N+1, 2)``."""
-        return np.broadcast_to(self.reference[..., 0, :], self.batch_shape + self.states.shape[-2:-1] + (2,))
+        shape = (*self.batch_shape, self.states.shape[-2], 2)
+        return np.broadcast_to(self.reference[..., 0, :], shape)
 
     @property
     def errors(self) -> np.ndarray:

@@ -170,7 +170,7 @@ def build_reference(cfg: Any):
 
 def run_scenario(sc: Scenario):
     """Simulate a scenario; returns a :class:`~sdtrack.results.SimulationResult`."""
-    from sdtrack.controllers import CTHold, ContinuousLaw, EstimatorPredictor
+    from sdtrack.controllers import ContinuousLaw, CTHold, EstimatorPredictor
     from sdtrack.simulate import simulate, simulate_continuous
 
     try:

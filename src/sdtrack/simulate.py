@@ -74,7 +74,7 @@ def _batch_setup(
             f"a list of {len(refs)} references needs a 1-D batch of {len(refs)} loops, "
             f"got batch shape {batch}"
         )
-    return batch, np.ascontiguousarray(np.broadcast_to(x0, batch + (plant.n_states,)))
+    return batch, np.ascontiguousarray(np.broadcast_to(x0, (*batch, plant.n_states)))
 
 
 def _numba_kernel(plant: FlatSystem, controller: DigitalController) -> Callable[..., None]:

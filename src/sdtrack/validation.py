@@ -41,10 +41,8 @@ def finite_array(name: str, value: Any, *, last_dim: int | None = None) -> np.nd
             f"{name} must have shape (..., {last_dim}), got shape {arr.shape}"
         )
     if not np.all(np.isfinite(arr)):
-        bad = np.argwhere(~np.isfinite(arr))[0]
-        raise ParameterError(
-            f"{name} must be finite; found {arr[tuple(bad)]!r} at index {tuple(int(i) for i in bad)}"
-        )
+        bad = tuple(int(i) for i in np.argwhere(~np.isfinite(arr))[0])
+        raise ParameterError(f"{name} must be finite; found {arr[bad]!r} at index {bad}")
     return arr
 
 

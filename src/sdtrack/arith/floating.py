@@ -57,7 +57,7 @@ def _numba_namespace() -> types.ModuleType:
     jit = numba.njit(cache=False, error_model="numpy")
 
     @jit
-    def cast(value, signal):  # noqa: ARG001 - the signal name only matters in fixed point
+    def cast(value, signal):
         return value
 
     @jit
@@ -81,7 +81,7 @@ def _numba_namespace() -> types.ModuleType:
         return a - _TWO_PI * math.ceil((a - math.pi) / _TWO_PI)
 
     @jit
-    def abs(a):  # noqa: A001 - mirrors the array-API name
+    def abs(a):
         return math.fabs(a)
 
     @jit

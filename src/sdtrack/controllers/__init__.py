@@ -2,7 +2,7 @@
 
 from sdtrack.controllers.base import DigitalController
 from sdtrack.controllers.estimator_predictor import EstimatorPredictor, error_transition
-from sdtrack.controllers.linearizing import CTHold, ContinuousLaw, linearizing_law
+from sdtrack.controllers.linearizing import ContinuousLaw, CTHold, linearizing_law
 
 __all__ = [
     "CTHold",

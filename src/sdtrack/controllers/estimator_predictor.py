@@ -39,7 +39,7 @@ def error_transition(k1: Any, k2: Any, period: float) -> np.ndarray:
     a[:, 1, 0] = -pairs[:, 1]
     a[:, 1, 1] = -pairs[:, 0]
     phi = expm(a * period)
-    return phi[inverse.ravel()].reshape(k1.shape + (2, 2))
+    return phi[inverse.ravel()].reshape((*k1.shape, 2, 2))
 
 
 class EstimatorPredictor(DigitalController):

@@ -82,7 +82,7 @@ def convergence_study(
             rows.append({"controller": name, "estimator": estimator if name == "sd" else "",
                          "period_s": float(t), "max_error_after_2s_m": float(e),
                          "diverged": not np.isfinite(e)})
-    write_csv(rows, out / "convergence.csv", CONVERGENCE_COLUMNS[:4] + ("diverged",))
+    write_csv(rows, out / "convergence.csv", (*CONVERGENCE_COLUMNS[:4], "diverged"))
     write_markdown(
         rows, out / "convergence.md", "Steady-state error against the sample period",
         CONVERGENCE_COLUMNS[:4],

@@ -15,7 +15,7 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from sdtrack.controllers import CTHold, ContinuousLaw, EstimatorPredictor
+from sdtrack.controllers import ContinuousLaw, CTHold, EstimatorPredictor
 from sdtrack.experiments.tables import metrics_row, write_csv, write_markdown
 from sdtrack.plots import save_figure
 from sdtrack.references import Sinusoid

@@ -86,8 +86,10 @@ class Unicycle:
         ``int_0^tau s cos(theta(s)) ds = tau^2/2 [sinc(phi) cos(theta_m) - g(phi) sin(theta_m)]``
         with ``g(phi) = (sin phi - phi cos phi) / phi^2`` (likewise for sin), so::
 
-            x1(tau) = x1 + (v0 tau + a tau^2/2) sinc(phi) cos(theta_m) - a tau^2/2 g(phi) sin(theta_m)
-            x2(tau) = x2 + (v0 tau + a tau^2/2) sinc(phi) sin(theta_m) + a tau^2/2 g(phi) cos(theta_m)
+            x1(tau) = x1 + (v0 tau + a tau^2/2) sinc(phi) cos(theta_m)
+                         - a tau^2/2 g(phi) sin(theta_m)
+            x2(tau) = x2 + (v0 tau + a tau^2/2) sinc(phi) sin(theta_m)
+                         + a tau^2/2 g(phi) cos(theta_m)
             x3(tau) = v0 + a tau,   x4(tau) = theta0 + w tau
 
         For ``|phi| < 0.5`` ``sinc`` and ``g`` are evaluated by their Taylor series (8 terms,

@@ -1,0 +1,130 @@
+"""The command line end to end (through typer's runner and as a subprocess)."""
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from independent import simulate_sd
+from typer.testing import CliRunner
+
+from sdtrack.cli import app
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+runner = CliRunner()
+
+REQUIRED = ("controller,period_s,arithmetic,rms_error_m,max_error_after_2s_m,final_error_m,"
+            "max_abs_u1,max_abs_u2,min_speed,trajectory_file").split(",")
+
+
+def _rows(path):
+    with open(path) as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.fixture(scope="module")
+def reproduced(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    result = runner.invoke(app, ["reproduce", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    return out, result.output
+
+
+def test_reproduce_writes_everything(reproduced):
+    out, _ = reproduced
+    for name in ("figure2", "figure3", "figure4"):
+        for ext in ("png", "pdf"):
+            assert (out / f"{name}.{ext}").stat().st_size > 1000
+    rows = _rows(out / "metrics.csv")
+    assert set(REQUIRED) <= set(rows[0])
+    assert {(r["controller"], r["period_s"]) for r in rows} == {
+        ("ct", ""), ("sd", "0.03"), ("sd", "0.005"), ("cthold", "0.03"), ("cthold", "0.005")}
+    assert all(r["arithmetic"] == "float64" for r in rows)
+    md = (out / "metrics.md").read_text()
+    assert md.count("\n| ") == len(rows) + 1
+
+
+def test_reproduce_metrics_show_the_paper_result(reproduced):
+    out, output = reproduced
+    by = {(r["controller"], r["period_s"]): r for r in _rows(out / "metrics.csv")}
+    assert float(by[("sd", "0.03")]["max_error_after_2s_m"]) <= 0.07
+    assert float(by[("cthold", "0.03")]["max_error_after_2s_m"]) > 1.0
+    assert "does not track" in output
+
+
+def test_run_csv_conventions(reproduced):
+    """Row k: t_k, x(t_k), U_k (empty in the last row), z_d(t_k); the SD run re-simulated
+    by the independent implementation from its CSV's first row gives the same inputs."""
+    out, _ = reproduced
+    by = {(r["controller"], r["period_s"]): r for r in _rows(out / "metrics.csv")}
+    rows = _rows(out / by[("sd", "0.03")]["trajectory_file"])
+    assert list(rows[0]) == ["t", "x1", "x2", "x3", "x4", "u1", "u2", "xd1", "xd2"]
+    assert len(rows) == 134
+    assert rows[-1]["u1"] == "" and rows[-2]["u1"] != ""
+    t = np.array([float(r["t"]) for r in rows])
+    np.testing.assert_allclose(np.diff(t), 0.03, rtol=1e-9)
+    from sdtrack.references import Sinusoid
+
+    x0 = [float(rows[0][c]) for c in ("x1", "x2", "x3", "x4")]
+    _, us = simulate_sd(Sinusoid.paper(), x0, 0.03, 10)
+    got = np.array([[float(r["u1"]), float(r["u2"])] for r in rows[:10]])
+    np.testing.assert_allclose(got, us, rtol=1e-8)
+    ct = _rows(out / by[("ct", "")]["trajectory_file"])
+    np.testing.assert_allclose(float(ct[1]["t"]) - float(ct[0]["t"]), 0.005)
+
+
+@pytest.mark.parametrize("example", sorted(p.name for p in EXAMPLES.glob("*.toml")))
+def test_simulate_examples(tmp_path, example):
+    result = runner.invoke(app, ["simulate", str(EXAMPLES / example), "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    csvs = list(tmp_path.glob("*.metrics.csv"))
+    assert len(csvs) == 1
+    row = _rows(csvs[0])[0]
+    assert float(row["max_error_after_2s_m"]) < 0.5
+    assert (tmp_path / row["trajectory_file"]).exists()
+
+
+def test_convergence_command(tmp_path):
+    result = runner.invoke(app, ["convergence", "--out", str(tmp_path),
+                                 "--periods-ms", "2,4,8,16,32"])
+    assert result.exit_code == 0, result.output
+    rows = _rows(tmp_path / "convergence.csv")
+    assert {"controller", "period_s", "max_error_after_2s_m"} <= set(rows[0])
+    assert len(rows) == 10
+    slope = float(result.output.split("slope:")[1].split()[0])
+    assert 1.8 <= slope <= 2.2
+    assert (tmp_path / "convergence.png").exists()
+
+
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        (["convergence", "--periods-ms", "2,x"], "--periods-ms must be"),
+        (["convergence", "--periods-ms", "2,-4"], "periods must be"),
+        (["convergence", "--estimator", "rk9"], "estimator must be one of"),
+        (["simulate", "missing.toml"], "cannot read scenario file"),
+    ],
+)
+def test_cli_errors_are_clear(tmp_path, args, match):
+    result = runner.invoke(app, [*args, "--out", str(tmp_path)])
+    assert result.exit_code == 2
+    assert match in result.output
+    assert "Traceback" not in result.output
+
+
+def test_cli_bad_scenario(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('period = 0\nt_end = 1\n[controller]\nkind = "lqr"\n')
+    result = runner.invoke(app, ["simulate", str(bad), "--out", str(tmp_path)])
+    assert result.exit_code == 2
+    assert "period: Input should be greater than 0" in result.output
+    assert "controller.kind" in result.output
+
+
+@pytest.mark.parametrize("cmd", [[], ["reproduce"], ["simulate"], ["convergence"]])
+def test_help_everywhere(cmd):
+    result = subprocess.run([sys.executable, "-m", "sdtrack.cli", *cmd, "--help"],
+                            capture_output=True, text=True, check=False)
+    assert result.returncode == 0 and "Usage" in result.stdout

@@ -1,0 +1,131 @@
+"""Bad input gets a clear error naming the parameter and the allowed range."""
+
+import numpy as np
+import pytest
+
+from sdtrack.controllers import CTHold, EstimatorPredictor
+from sdtrack.errors import ConfigError, ParameterError
+from sdtrack.references import Sinusoid
+from sdtrack.scenario import load_scenario, parse_scenario
+from sdtrack.simulate import simulate, simulate_continuous
+
+REF = Sinusoid.paper()
+X0 = REF.initial_state((10.0, 2.0))
+
+
+@pytest.mark.parametrize("period", [0.0, -0.03, np.nan, np.inf, "fast"])
+def test_bad_period(period):
+    with pytest.raises(ParameterError, match=r"period must be a finite number > 0"):
+        simulate(EstimatorPredictor(), REF, X0, period, 1.0)
+
+
+def test_horizon_not_a_multiple_of_the_period():
+    with pytest.raises(ParameterError, match=r"multiple of the period.*3\.99 s and 4\.02 s"):
+        simulate(EstimatorPredictor(), REF, X0, 0.03, 4.0)
+
+
+@pytest.mark.parametrize("t_end", [0.0, -1.0, np.nan])
+def test_bad_horizon(t_end):
+    with pytest.raises(ParameterError, match="t_end"):
+        simulate(EstimatorPredictor(), REF, X0, 0.03, t_end)
+
+
+def test_nan_initial_state():
+    x0 = X0.copy()
+    x0[2] = np.nan
+    with pytest.raises(ParameterError, match=r"x0 must be finite.*index \(2,\)"):
+        simulate(EstimatorPredictor(), REF, x0, 0.03, 0.3)
+
+
+def test_wrong_state_shape():
+    with pytest.raises(ParameterError, match=r"x0 must have shape \(\.\.\., 4\)"):
+        simulate(EstimatorPredictor(), REF, X0[:3], 0.03, 0.3)
+
+
+@pytest.mark.parametrize("gain", [0.0, -1.0, np.nan])
+def test_bad_gains(gain):
+    with pytest.raises(ParameterError, match="k1 must be finite and > 0"):
+        EstimatorPredictor(k1=gain)
+
+
+def test_bad_delay_and_estimator():
+    with pytest.raises(ParameterError, match="delay must be an integer >= 0"):
+        CTHold(delay=-1)
+    with pytest.raises(ParameterError, match="delay must be an integer >= 0"):
+        CTHold(delay=1.5)
+    with pytest.raises(ParameterError, match="estimator must be one of"):
+        EstimatorPredictor(estimator="rk7")
+
+
+def test_unknown_controller_object():
+    with pytest.raises(ParameterError, match="controller must be a DigitalController"):
+        simulate("pid", REF, X0, 0.03, 0.3)
+
+
+def test_batch_shapes_that_do_not_broadcast():
+    with pytest.raises(ParameterError, match="do not broadcast"):
+        simulate(EstimatorPredictor(k1=np.ones(3) * 14), REF, np.tile(X0, (2, 1)), 0.03, 0.3)
+
+
+def test_reference_type_checked():
+    with pytest.raises(ParameterError, match="reference must be a Reference"):
+        simulate(EstimatorPredictor(), "sin", X0, 0.03, 0.3)
+
+
+def test_steady_state_window_after_horizon():
+    res = simulate(EstimatorPredictor(), REF, X0, 0.03, 0.3)
+    with pytest.raises(ParameterError, match="steady_state_from"):
+        res.metrics()
+
+
+def test_divergence_is_reported_not_nan():
+    """Start at rest: the CT law's heading rate divides by the speed (singular at rest)."""
+    x0 = X0.copy()
+    x0[2] = 0.0
+    res = simulate(CTHold(), REF, x0, 0.03, 2.1)
+    assert res.diverged
+    assert any("diverged" in e for e in res.events)
+    m = res.metrics()
+    assert not any(np.isnan(v) for v in m.values())
+    assert np.isinf(m["max_error_after_2s_m"])
+
+
+def test_ct_tolerance_checked():
+    with pytest.raises(ParameterError, match="rtol"):
+        simulate_continuous(REF, X0, 0.5, rtol=-1)
+
+
+# ---- scenario files ----------------------------------------------------------------------
+
+GOOD = {"period": 0.03, "t_end": 3.99, "initial_error": [10, 2]}
+
+
+@pytest.mark.parametrize(
+    "patch, match",
+    [
+        ({"period": -0.03}, r"period: Input should be greater than 0"),
+        ({"period": float("nan")}, r"period: Input should be a finite number"),
+        ({"t_end": 4.0}, r"multiple of period.*3\.99 or 4\.02"),
+        ({"controller": {"kind": "pid"}}, r"controller\.kind: Input should be 'sd', 'cthold'"),
+        ({"controller": {"estimator": "rk9"}}, r"controller\.estimator.*must be one of"),
+        ({"controller": {"k2": 0}}, r"controller\.k2: Input should be greater than 0"),
+        ({"reference": {"type": "spiral"}}, r"reference.*'sinusoid'"),
+        ({"plant": "car"}, r"plant: Input should be 'unicycle'"),
+        ({"perod": 0.01}, r"perod: Extra inputs are not permitted"),
+    ],
+)
+def test_bad_scenarios(patch, match):
+    with pytest.raises(ConfigError, match=match):
+        parse_scenario({**GOOD, **patch}, "s.toml")
+
+
+def test_malformed_toml(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text("period = 0.03\nt_end = [1,\n")
+    with pytest.raises(ConfigError, match=r"bad\.toml: malformed TOML"):
+        load_scenario(p)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read scenario file"):
+        load_scenario(tmp_path / "nope.toml")

@@ -1,0 +1,34 @@
+"""Metrics against hand computations."""
+
+import numpy as np
+
+from sdtrack.metrics import fit_loglog_slope, tracking_metrics
+
+
+def test_metrics_by_hand():
+    t = np.array([0.0, 1.0, 2.0, 3.0])
+    ref = np.zeros((4, 2))
+    pos = np.array([[3.0, 4.0], [0.0, 1.0], [0.0, 0.5], [0.3, 0.4]])
+    u = np.array([[1.0, -2.0], [-3.0, 0.5], [0.0, 0.0]])
+    speed = np.array([2.0, 1.0, 3.0, 0.5])
+    m = tracking_metrics(t, pos, ref, u, speed)
+    np.testing.assert_allclose(m["rms_error_m"], np.sqrt((25 + 1 + 0.25 + 0.25) / 4))
+    np.testing.assert_allclose(m["max_error_after_2s_m"], 0.5)
+    np.testing.assert_allclose(m["final_error_m"], 0.5)
+    np.testing.assert_allclose(m["max_abs_u1"], 3.0)
+    np.testing.assert_allclose(m["max_abs_u2"], 2.0)
+    np.testing.assert_allclose(m["min_speed"], 0.5)
+
+
+def test_metrics_batch_and_divergence():
+    t = np.linspace(0, 3, 4)
+    pos = np.zeros((2, 4, 2))
+    pos[1, 2:] = np.nan
+    m = tracking_metrics(t, pos, np.zeros((2, 4, 2)), np.zeros((2, 3, 2)), np.ones((2, 4)))
+    assert m["max_error_after_2s_m"][0] == 0 and np.isinf(m["max_error_after_2s_m"][1])
+    assert np.isinf(m["rms_error_m"][1])
+
+
+def test_slope_of_a_power_law():
+    T = np.array([0.001, 0.01, 0.1])
+    assert abs(fit_loglog_slope(T, 3 * T**2) - 2) < 1e-12
