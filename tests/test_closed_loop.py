@@ -99,7 +99,7 @@ def test_batch_equals_single_bit_for_bit(rng):
 
 
 def test_batch_axes_and_reference_lists():
-    x0 = REF.initial_state([*np.zeros((2, 3, 2)), 1.0, 0.5])
+    x0 = REF.initial_state(np.zeros((2, 3, 2)) + np.array([1.0, 0.5]))
     res = simulate(CTHold(), REF, x0, 0.01, 0.5)
     assert res.states.shape == (2, 3, 51, 4) and res.inputs.shape == (2, 3, 50, 2)
     assert res.metrics(steady_state_from=0.25)["rms_error_m"].shape == (2, 3)
