@@ -1,0 +1,85 @@
+"""Benchmark of the core simulator (float64), all figures measured in the same run.
+
+1. One paper run (SD law, RK4 estimator, T = 30 ms, N = 133 periods): sdtrack's compiled
+   kernel, sdtrack's numpy engine, and the obvious implementation, a Python loop calling
+   ``scipy.integrate.solve_ivp`` on every hold interval (``tests/independent.py``).
+2. Batches of 10 000 and 100 000 closed loops with random initial errors (uniform in
+   [-10, 10] m per axis): trajectory-steps per second, compiled kernel against the numpy
+   engine (the obvious vectorized alternative).
+
+Run: ``python benchmarks/bench_core.py [--quick]``. The machine may be shared and noisy:
+every figure is the median of several repeats.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from independent import simulate_sd  # noqa: E402
+
+from sdtrack.controllers import EstimatorPredictor  # noqa: E402
+from sdtrack.experiments.paper import paper_horizon  # noqa: E402
+from sdtrack.references import Sinusoid  # noqa: E402
+from sdtrack.simulate import simulate  # noqa: E402
+
+T = 0.03
+N = round(4.0 / T)
+
+
+def median_time(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer repeats, skip 100 000")
+    args = ap.parse_args()
+    rep = 3 if args.quick else 7
+    ref = Sinusoid.paper()
+    x0 = ref.initial_state((10.0, 2.0))
+    ctrl = EstimatorPredictor(14.0, 100.0, "rk4")
+    t_end = paper_horizon(T)
+
+    t0 = time.perf_counter()
+    simulate(ctrl, ref, x0, T, t_end)
+    compile_s = time.perf_counter() - t0
+    single = median_time(lambda: simulate(ctrl, ref, x0, T, t_end), rep * 5)
+    single_np = median_time(lambda: simulate(ctrl, ref, x0, T, t_end, engine="numpy"), rep)
+    naive = median_time(lambda: simulate_sd(ref, x0, T, N, rtol=1e-9), max(rep // 2, 2))
+    print("== one paper run: SD, RK4, T = 30 ms, 133 periods ==")
+    print(f"first call (numba compile + run)  {compile_s * 1e3:9.1f} ms")
+    print(f"sdtrack, compiled kernel          {single * 1e3:9.3f} ms")
+    print(f"sdtrack, numpy engine             {single_np * 1e3:9.3f} ms")
+    print(f"python loop + solve_ivp (DOP853)  {naive * 1e3:9.1f} ms")
+    print(f"speed-up over the solve_ivp loop  {naive / single:9.0f} x")
+
+    print("\n== batches: SD, RK4, T = 30 ms, random initial errors, one core ==")
+    print(f"{'loops':>8} {'kernel [s]':>11} {'steps/s':>10} {'numpy [s]':>10} {'steps/s':>10}"
+          f" {'ratio':>6}")
+    rng = np.random.default_rng(0)
+    sizes = (10_000,) if args.quick else (10_000, 100_000)
+    for n in sizes:
+        xb = ref.initial_state(rng.uniform(-10, 10, (n, 2)))
+        tk = median_time(lambda xb=xb: simulate(ctrl, ref, xb, T, t_end), rep)
+        tn = median_time(lambda xb=xb: simulate(ctrl, ref, xb, T, t_end, engine="numpy"),
+                         max(rep // 2, 2))
+        steps = n * N
+        print(f"{n:>8} {tk:>11.3f} {steps / tk:>10.3g} {tn:>10.3f} {steps / tn:>10.3g}"
+              f" {tn / tk:>6.1f}")
+
+
+if __name__ == "__main__":
+    main()
