@@ -23,12 +23,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from independent import simulate_sd  # noqa: E402
+from independent import simulate_sd
 
-from sdtrack.controllers import EstimatorPredictor  # noqa: E402
-from sdtrack.experiments.paper import paper_horizon  # noqa: E402
-from sdtrack.references import Sinusoid  # noqa: E402
-from sdtrack.simulate import simulate  # noqa: E402
+from sdtrack.controllers import EstimatorPredictor
+from sdtrack.experiments.paper import paper_horizon
+from sdtrack.references import Sinusoid
+from sdtrack.simulate import simulate
 
 T = 0.03
 N = round(4.0 / T)
