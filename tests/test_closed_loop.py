@@ -161,3 +161,19 @@ def test_paper_horizon():
 def test_ct_gain_batch():
     res = simulate_continuous(REF, X0, 0.5, law=ContinuousLaw(k1=np.array([14.0, 20.0])))
     assert res.states.shape[0] == 2
+
+
+def test_dense_output_between_samples():
+    """The intersample path is the plant under the held input: it passes through every sample
+    and agrees with DOP853 integration of (25) between them."""
+    from independent import hold
+
+    res = simulate(EstimatorPredictor(), REF, X0, 0.03, 0.6)
+    times, states, zd = res.dense(6)
+    assert states.shape == (121, 4) and times[-1] == pytest.approx(0.6)
+    np.testing.assert_allclose(states[::6], res.states, rtol=1e-12, atol=1e-12)
+    k, j = 7, 4
+    np.testing.assert_allclose(states[6 * k + j], hold(res.states[k], res.inputs[k], j * 0.005),
+                               rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(zd, REF(times))
+    assert res.intersample_max_error(0.3) >= res.metrics(0.3)["max_error_after_2s_m"] - 1e-15

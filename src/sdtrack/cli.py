@@ -123,8 +123,7 @@ def simulate(
         extra = {"estimator": sc.controller.estimator} if sc.controller.kind == "sd" else {}
         if sc.controller.kind == "cthold":
             extra["delay"] = sc.controller.delay
-        row = metrics_row(res, rel, **extra)
-        row.update({k: float(v) for k, v in res.metrics(sc.steady_state_from).items()})
+        row = metrics_row(res, rel, sc.steady_state_from, **extra)
         write_csv([row], out / f"{sc.name}.metrics.csv")
         write_markdown([row], out / f"{sc.name}.metrics.md", f"Scenario {sc.name}")
         fig, axes = plt.subplots(2, 2, figsize=(11, 8))

@@ -56,6 +56,8 @@ class SimulationResult:
     label : str
     events : list of str
         Things worth knowing about the run (divergence, integrator messages, ...).
+    references : list of Reference
+        The reference objects (one, or one per loop), for intersample evaluation.
     """
 
     times: np.ndarray
@@ -68,6 +70,7 @@ class SimulationResult:
     plant: Any
     label: str = ""
     events: list[str] = field(default_factory=list)
+    references: list[Any] = field(default_factory=list, repr=False)
 
     def __post_init__(self) -> None:
         finite = np.all(np.isfinite(self.states), axis=-1)
@@ -132,7 +135,54 @@ class SimulationResult:
             plant=self.plant,
             label=self.label,
             events=list(self.events),
+            references=self._refs_for(index),
         )
+
+    def _refs_for(self, index: Any) -> list[Any]:
+        if len(self.references) <= 1:
+            return list(self.references)
+        picked = np.asarray(self.references, dtype=object)[index]
+        return list(np.atleast_1d(picked))
+
+    def dense(self, points_per_period: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Intersample trajectory from the plant's exact ZOH step with the held inputs.
+
+        Returns
+        -------
+        times : array (N M + 1,)
+        states : array (..., N M + 1, n)
+        reference : array (..., N M + 1, 2), ``z_d`` on the same grid
+
+        Raises
+        ------
+        ParameterError
+            For the CT loop (already continuous) or a plant without an exact step.
+        """
+        if self.period is None or not hasattr(self.plant, "intersample"):
+            raise ParameterError("dense output needs a sampled-data result of a plant with an "
+                                 "exact ZOH step")
+        m = int(points_per_period)
+        if m < 1:
+            raise ParameterError(f"points_per_period must be an integer >= 1, got {m}")
+        taus = np.arange(m) * (self.period / m)
+        inner = self.plant.intersample(self.states[..., :-1, :], self.inputs, taus)
+        states = np.concatenate(
+            [inner.reshape((*self.batch_shape, -1, inner.shape[-1])), self.states[..., -1:, :]],
+            axis=-2,
+        )
+        times = (np.arange(states.shape[-2]) * (self.period / m))
+        if not self.references:
+            raise ParameterError("this result does not carry its reference objects")
+        zd = np.stack([r(times) for r in self.references])
+        zd = zd.reshape((*self.batch_shape, *zd.shape[-2:])) if len(self.references) > 1 else zd[0]
+        return times, states, np.broadcast_to(zd, (*self.batch_shape, *zd.shape[-2:]))
+
+    def intersample_max_error(self, steady_state_from: float = STEADY_STATE_FROM,
+                              points_per_period: int = 10) -> np.ndarray:
+        """Max position error for ``t >= steady_state_from`` on the intersample grid."""
+        times, states, zd = self.dense(points_per_period)
+        err = position_error(states[..., :2], zd)
+        return np.max(err[..., times >= steady_state_from - 1e-9], axis=-1)
 
     # ---- output -------------------------------------------------------------------------
 

@@ -218,6 +218,7 @@ def simulate(
         arithmetic=FLOAT64.name,
         plant=plant,
         label=label or controller.name,
+        references=refs,
     )
 
 
@@ -301,4 +302,5 @@ def simulate_continuous(
         plant=plant,
         label=label,
         events=events,
+        references=refs,
     )

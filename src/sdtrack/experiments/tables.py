@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from sdtrack.metrics import METRIC_NAMES
+from sdtrack.metrics import METRIC_NAMES, STEADY_STATE_FROM
 from sdtrack.results import SimulationResult, atomic_write_text
 
 METRICS_COLUMNS = (
@@ -21,12 +21,22 @@ METRICS_COLUMNS = (
     "estimator",
     "delay",
     "diverged",
+    "max_intersample_error_after_2s_m",
 )
 
 
-def metrics_row(result: SimulationResult, trajectory_file: str = "", **extra: Any) -> dict:
-    """One table row for a single-loop result (``period_s`` is empty for the CT loop)."""
-    m = result.metrics()
+def metrics_row(
+    result: SimulationResult,
+    trajectory_file: str = "",
+    steady_state_from: float = STEADY_STATE_FROM,
+    **extra: Any,
+) -> dict:
+    """One table row for a single-loop result (``period_s`` is empty for the CT loop).
+
+    Sampled-data rows also get ``max_intersample_error_after_2s_m``: the steady-state error
+    on a grid of 10 points per period between the samples (exact ZOH step).
+    """
+    m = result.metrics(steady_state_from)
     row: dict[str, Any] = {
         "controller": result.controller,
         "period_s": "" if result.period is None else result.period,
@@ -35,6 +45,10 @@ def metrics_row(result: SimulationResult, trajectory_file: str = "", **extra: An
         "trajectory_file": trajectory_file,
         "diverged": bool(result.diverged),
     }
+    if result.period is not None and result.references:
+        row["max_intersample_error_after_2s_m"] = float(
+            result.intersample_max_error(steady_state_from)
+        )
     row.update(extra)
     return row
 
