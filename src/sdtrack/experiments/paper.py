@@ -71,7 +71,7 @@ def run(spec: RunSpec, t_end: float = PAPER_T_END) -> SimulationResult:
 
 def figure2(runs: dict[str, SimulationResult]):
     """Position of the UAV: (a) proposed and (b) CT+Hold, at T = 30 ms."""
-    fig, axes = plt.subplots(1, 2, figsize=(11, 5), sharey=False)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5), sharey=False, layout="constrained")
     for ax, key, title in ((axes[0], "sd_T30ms", "(a) proposed SD"),
                            (axes[1], "cthold_T30ms", "(b) CT+Hold")):
         runs["ct"].plot("position", ax=ax, color="0.6", lw=1.0)
@@ -85,7 +85,7 @@ def figure2(runs: dict[str, SimulationResult]):
 
 def figure3(runs: dict[str, SimulationResult]):
     """Speed and heading: (a) proposed at 30 ms, (b) CT+Hold at 5 ms and 30 ms."""
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True)
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True, layout="constrained")
     cols = (("(a) proposed SD", ("sd_T30ms",)), ("(b) CT+Hold", ("cthold_T5ms", "cthold_T30ms")))
     for c, (title, keys) in enumerate(cols):
         for r, kind in enumerate(("speed", "heading")):
@@ -101,7 +101,7 @@ def figure3(runs: dict[str, SimulationResult]):
 
 def figure4(runs: dict[str, SimulationResult]):
     """Discrete-time control signals at T = 30 ms."""
-    fig, axes = plt.subplots(2, 2, figsize=(11, 6), sharex=True)
+    fig, axes = plt.subplots(2, 2, figsize=(11, 6), sharex=True, layout="constrained")
     for c, (key, title) in enumerate((("sd_T30ms", "(a) proposed SD"),
                                       ("cthold_T30ms", "(b) CT+Hold"))):
         runs[key].plot("inputs", ax=axes[:, c], color="C0" if c == 0 else "C3")
