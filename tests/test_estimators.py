@@ -127,7 +127,8 @@ def test_exact_and_ideal_estimators():
 
 def test_named_signals_appear_in_generated_step():
     src = get_estimator("rk4").source(PLANT.state_names)
-    assert "estimator.stage2.x4" in src and "estimate.x1" in src
+    assert "estimator.stage.x4" in src and "estimate.x1" in src
+    assert "estimator.coef.1/6" in get_estimator("rk4").coefficients()
 
 
 def test_unknown_estimator():

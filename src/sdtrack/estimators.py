@@ -137,10 +137,33 @@ class RungeKutta(Estimator):
     def __repr__(self) -> str:
         return f"RungeKutta({self.tableau.name})"
 
+    @staticmethod
+    def coefficient_name(value: Fraction) -> str:
+        """Signal name of a tableau coefficient: named by its value, so equal coefficients
+        are one constant (and equal stage arguments one computation)."""
+        return f"estimator.coef.{value}"
+
+    @staticmethod
+    def _identifier(name: str) -> str:
+        return "c_" + name.rsplit(".", 1)[-1].replace("/", "_").replace("-", "m")
+
+    def coefficients(self) -> dict[str, float]:
+        """The distinct non-zero coefficients ``a_ij``, ``b_j`` by signal name."""
+        tab = self.tableau
+        values = {v for row in tab.a for v in row if v != 0} | {v for v in tab.b if v != 0}
+        return {self.coefficient_name(v): float(v) for v in sorted(values)}
+
     def source(self, state_names: tuple[str, ...]) -> str:
-        """Python source of the straight-line step for a state with these components."""
+        """Python source of the straight-line step for a state with these components.
+
+        Coefficients are globals (brought in with ``xp.constant``); the stage arguments of one
+        state component share one signal, ``estimator.stage.<component>``."""
         tab = self.tableau
         n = len(state_names)
+
+        def coef(v: Fraction) -> str:
+            return self._identifier(self.coefficient_name(v))
+
         lines = ["def rk_step(x, u, h):"]
         for i in range(tab.stages):
             if i == 0:
@@ -149,22 +172,24 @@ class RungeKutta(Estimator):
                 comps = []
                 for j in range(n):
                     terms = [
-                        f"{float(aij)!r} * k{m}[{j}]" for m, aij in enumerate(tab.a[i]) if aij != 0
+                        f"{coef(aij)} * k{m}[{j}]" for m, aij in enumerate(tab.a[i]) if aij != 0
                     ]
                     expr = f"x[{j}] + h * ({' + '.join(terms)})"
-                    comps.append(f"xp.cast({expr}, 'estimator.stage{i + 1}.{state_names[j]}')")
+                    comps.append(f"xp.cast({expr}, 'estimator.stage.{state_names[j]}')")
                 lines.append(f"    s{i} = ({', '.join(comps)},)")
                 arg = f"s{i}"
             lines.append(f"    k{i} = f({arg}, u)")
         outs = []
         for j in range(n):
-            terms = [f"{float(bi)!r} * k{m}[{j}]" for m, bi in enumerate(tab.b) if bi != 0]
+            terms = [f"{coef(bi)} * k{m}[{j}]" for m, bi in enumerate(tab.b) if bi != 0]
             outs.append(f"xp.cast(x[{j}] + h * ({' + '.join(terms)}), 'estimate.{state_names[j]}')")
         lines.append(f"    return ({', '.join(outs)},)")
         return "\n".join(lines) + "\n"
 
     def build(self, xp: Any, plant: Any) -> Callable[[tuple, tuple, Any], tuple]:
         namespace: dict[str, Any] = {"xp": xp, "f": plant.vector_field(xp)}
+        for k, v in self.coefficients().items():
+            namespace[self._identifier(k)] = xp.constant(v, k)
         exec(compile(self.source(plant.state_names), f"<rk:{self.name}>", "exec"), namespace)
         return xp.function(namespace["rk_step"])
 

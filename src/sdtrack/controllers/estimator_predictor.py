@@ -85,8 +85,8 @@ class EstimatorPredictor(DigitalController):
                 xh = y
             else:
                 xh = estimate(y, u_prev, period)
-            c = xp.cos(xh[3])
-            s = xp.sin(xh[3])
+            c = xp.cast(xp.cos(xh[3]), "cos_heading")
+            s = xp.cast(xp.sin(xh[3]), "sin_heading")
             e1 = xp.cast(xh[2] * c, "flat_velocity.1")
             e2 = xp.cast(xh[2] * s, "flat_velocity.2")
             xi_p1 = xp.cast(xh[0] - r_k[0][0], "xi.position.1")
@@ -97,7 +97,9 @@ class EstimatorPredictor(DigitalController):
             t2 = xp.cast(r_k1[1][1] + phi21 * xi_p2 + phi22 * xi_v2, "target_velocity.2")
             speed_t = xp.cast(xp.sqrt(t1 * t1 + t2 * t2), "target_speed")
             speed_e = xp.cast(xp.sqrt(e1 * e1 + e2 * e2), "estimated_speed")
-            turn = xp.cast(xp.wrap_angle(xp.atan2(t2, t1) - xp.atan2(e2, e1)), "heading_change")
+            heading_t = xp.cast(xp.atan2(t2, t1), "target_heading")
+            heading_e = xp.cast(xp.atan2(e2, e1), "estimated_heading")
+            turn = xp.cast(xp.wrap_angle(heading_t - heading_e), "heading_change")
             u1 = xp.cast((speed_t - speed_e) * inv_period, "u1")
             u2 = xp.cast(turn * inv_period, "u2")
             return (u1, u2)

@@ -28,8 +28,8 @@ def linearizing_law(xp: Any) -> Callable[..., tuple]:
     """
 
     def kappa(x, r, k1, k2):
-        c = xp.cos(x[3])
-        s = xp.sin(x[3])
+        c = xp.cast(xp.cos(x[3]), "cos_heading")
+        s = xp.cast(xp.sin(x[3]), "sin_heading")
         dz1 = xp.cast(x[2] * c, "flat_velocity.1")
         dz2 = xp.cast(x[2] * s, "flat_velocity.2")
         v1 = xp.cast(r[2][0] - k1 * (dz1 - r[1][0]) - k2 * (x[0] - r[0][0]), "v.1")

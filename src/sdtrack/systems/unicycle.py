@@ -73,7 +73,9 @@ class Unicycle:
         def f(x, u):
             # u is returned as is (no broadcasting): for the unicycle, RK stages 2 and 3 then have
             # identical headings, and the compiler computes their cos/sin once.
-            return (x[2] * xp.cos(x[3]), x[2] * xp.sin(x[3]), u[0], u[1])
+            c = xp.cast(xp.cos(x[3]), "model.cos_x4")
+            s = xp.cast(xp.sin(x[3]), "model.sin_x4")
+            return (x[2] * c, x[2] * s, u[0], u[1])
 
         return xp.function(f)
 

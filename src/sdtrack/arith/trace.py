@@ -1,0 +1,418 @@
+"""Tracing a law into a bit-true fixed-point program.
+
+The law is called once with :class:`Tracer` as its backend ``xp``: every operation on a
+:class:`Node` records an instruction. The recorded program is independent of the numeric
+types; :func:`propagate` takes a type table and computes, for every instruction, the numbers
+that depend on it (alignment shifts, rounding and overflow modes, word lengths, quantized
+constants) as one int64 parameter vector. :func:`generate_source` writes the program as
+straight-line Python over raw integers calling :mod:`sdtrack.arith.intops`, which runs on
+numpy arrays or compiles with numba, for every type table alike.
+
+Arithmetic rules (DESIGN.md §3, principle 3): sums and products are exact (full precision)
+as long as they fit 62 bits, beyond which the least significant bits are dropped (floor) to
+fit ("keep MSB", a 64-bit accumulator); each ``xp.cast(value, signal)`` quantizes to the
+signal's type with its rounding and overflow modes and counts out-of-range values. A
+division or a square root must be cast directly: it is then computed with a single rounding
+to the signal's type. sin, cos and atan2 are CORDIC (``iterations`` configurable) with
+outputs at 30 and 29 fractional bits, to be cast by the law.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sdtrack.arith.fixedtypes import NumericType, float_to_raw, overflow_code, rounding_code
+from sdtrack.arith.intops import ANGLE_FRAC, MAX_CORDIC_ITERATIONS, TRIG_FRAC
+from sdtrack.errors import ParameterError
+
+ACCUMULATOR_BITS = 62
+REFERENCE_SIGNALS = tuple(
+    f"reference.{d}.{i}" for d in ("z", "dz", "ddz") for i in (1, 2)
+)
+
+
+class TraceError(ParameterError):
+    """A law uses an operation the fixed-point backend cannot express."""
+
+
+@dataclass
+class Instruction:
+    op: str
+    args: tuple[int, ...] = ()
+    signal: str | None = None
+    source: tuple | None = None  # where a leaf's value comes from
+    value: float | None = None  # the value of a law-internal constant
+
+
+@dataclass
+class Program:
+    """A traced law: instructions in execution order and the output node ids."""
+
+    instructions: list[Instruction] = field(default_factory=list)
+    outputs: tuple[int, ...] = ()
+
+    def reachable(self) -> list[int]:
+        """Ids of the instructions the outputs depend on, in execution order."""
+        need = set(self.outputs)
+        for i in range(len(self.instructions) - 1, -1, -1):
+            if i in need:
+                need.update(self.instructions[i].args)
+        return sorted(need)
+
+    def signals(self) -> set[str]:
+        """Every named signal the outputs depend on (leaves, constants and casts)."""
+        return {
+            self.instructions[i].signal
+            for i in self.reachable()
+            if self.instructions[i].signal is not None
+        }
+
+
+class Node:
+    """A traced value."""
+
+    __slots__ = ("id", "tracer")
+    __array_priority__ = 1000
+
+    def __init__(self, tracer: Tracer, id_: int) -> None:
+        self.tracer = tracer
+        self.id = id_
+
+    def _other(self, other: Any) -> Node:
+        if isinstance(other, Node):
+            return other
+        raise TraceError(
+            f"a fixed-point law met the unnamed constant {other!r}; bring constants in with "
+            "xp.constant(value, 'signal') so that they get a type"
+        )
+
+    def __add__(self, o):
+        return self.tracer._emit("add", self, self._other(o))
+
+    __radd__ = __add__
+
+    def __sub__(self, o):
+        return self.tracer._emit("sub", self, self._other(o))
+
+    def __rsub__(self, o):
+        return self.tracer._emit("sub", self._other(o), self)
+
+    def __mul__(self, o):
+        return self.tracer._emit("mul", self, self._other(o))
+
+    __rmul__ = __mul__
+
+    def __neg__(self):
+        return self.tracer._emit("neg", self)
+
+    def __truediv__(self, o):
+        return self.tracer._emit("div", self, self._other(o))
+
+    def __bool__(self):
+        raise TraceError("a fixed-point law cannot branch on a traced value")
+
+    def _no(self, *_):
+        raise TraceError("comparisons are not available in fixed-point laws")
+
+    __lt__ = __le__ = __gt__ = __ge__ = _no
+
+
+class Tracer:
+    """The backend a law is traced with (see the module docstring)."""
+
+    name = "fixed"
+    compiled = False
+
+    def __init__(self) -> None:
+        self.program = Program()
+        self._memo: dict[tuple, Node] = {}
+
+    # -- recording
+    def _emit(self, op: str, *args: Node, signal: str | None = None, **kw: Any) -> Node:
+        key = (op, tuple(a.id for a in args), signal, kw.get("source"), kw.get("value"))
+        if op != "leaf" and key in self._memo:
+            return self._memo[key]
+        self.program.instructions.append(
+            Instruction(op, tuple(a.id for a in args), signal, kw.get("source"), kw.get("value"))
+        )
+        node = Node(self, len(self.program.instructions) - 1)
+        self._memo[key] = node
+        return node
+
+    def leaf(self, signal: str, source: tuple) -> Node:
+        return self._emit("leaf", signal=signal, source=source)
+
+    # -- the backend interface
+    @staticmethod
+    def function(fn):
+        return fn
+
+    def cast(self, value: Any, signal: str) -> Node:
+        if not isinstance(value, Node):
+            raise TraceError(f"xp.cast({value!r}, {signal!r}): only traced values can be cast")
+        return self._emit("cast", value, signal=signal)
+
+    def constant(self, value: Any, signal: str) -> Node:
+        v = np.asarray(value, dtype=float)
+        if v.ndim != 0:
+            raise TraceError(f"law-internal constant {signal!r} must be a scalar")
+        return self._emit("const", signal=signal, value=float(v))
+
+    def sqrt(self, a: Node) -> Node:
+        return self._emit("sqrt", a)
+
+    def _sincos(self, a: Node) -> Node:
+        return self._emit("sincos", a)
+
+    def cos(self, a: Node) -> Node:
+        return self._emit("cos", self._sincos(a))
+
+    def sin(self, a: Node) -> Node:
+        return self._emit("sin", self._sincos(a))
+
+    def atan2(self, y: Node, x: Node) -> Node:
+        return self._emit("atan2", y, x)
+
+    def wrap_angle(self, a: Node) -> Node:
+        return self._emit("wrap", a)
+
+    def abs(self, a):
+        raise TraceError("abs is not available in fixed-point laws")
+
+    def where(self, c, a, b):
+        raise TraceError("where is not available in fixed-point laws")
+
+
+@dataclass
+class Layout:
+    """Where each instruction's parameters sit in the parameter vector, and its type."""
+
+    params: np.ndarray
+    types: dict[int, tuple[int, int]]  # node id -> (integer bits incl. sign, fraction bits)
+    slots: dict[int, list[int]]  # node id -> parameter indices
+
+
+def _signal_type(table: Any, name: str) -> NumericType:
+    return table[name]
+
+
+def _int_frac(t: NumericType) -> tuple[int, int]:
+    return t.integer_bits, t.fraction_length
+
+
+def _quant_params(t: NumericType) -> list[int]:
+    return [rounding_code(t.rounding), t.word_length, int(t.signed), overflow_code(t.overflow)]
+
+
+def propagate(program: Program, table: Any, signal_index: dict[str, int],
+              iterations: int) -> Layout:
+    """Types and parameters of every reachable instruction under ``table``.
+
+    Parameters
+    ----------
+    program : Program
+    table : mapping signal -> NumericType
+    signal_index : mapping signal -> overflow counter slot
+    iterations : int
+        CORDIC iterations for sin/cos/atan2.
+    """
+    if not 1 <= iterations <= MAX_CORDIC_ITERATIONS:
+        raise ParameterError(
+            f"cordic_iterations must be an integer in [1, {MAX_CORDIC_ITERATIONS}], "
+            f"got {iterations!r}"
+        )
+    params: list[int] = []
+    types: dict[int, tuple[int, int]] = {}
+    slots: dict[int, list[int]] = {}
+    ins = program.instructions
+    consumers: dict[int, list[str]] = {}
+    for i in program.reachable():
+        for a in ins[i].args:
+            consumers.setdefault(a, []).append(ins[i].op)
+
+    def put(i: int, values: list[int]) -> None:
+        slots[i] = list(range(len(params), len(params) + len(values)))
+        params.extend(int(v) for v in values)
+
+    for i in program.reachable():
+        inst = ins[i]
+        op = inst.op
+        if op in ("div", "sqrt"):
+            if consumers.get(i) != ["cast"]:
+                raise TraceError(
+                    f"a {'division' if op == 'div' else 'square root'} must be cast directly "
+                    "to a named signal in a fixed-point law"
+                )
+            continue  # fused into its cast
+        if op == "leaf":
+            types[i] = _int_frac(_signal_type(table, inst.signal))
+            put(i, [])
+        elif op == "const":
+            t = _signal_type(table, inst.signal)
+            raw, _ = float_to_raw(inst.value, t)
+            types[i] = _int_frac(t)
+            put(i, [int(raw)])
+        elif op in ("add", "sub"):
+            (ia, fa), (ib, fb) = types[inst.args[0]], types[inst.args[1]]
+            f = max(fa, fb)
+            iw = max(ia, ib) + 1
+            f -= max(0, iw + f - ACCUMULATOR_BITS)
+            types[i] = (iw, f)
+            put(i, [f - fa, f - fb])
+        elif op == "mul":
+            (ia, fa), (ib, fb) = types[inst.args[0]], types[inst.args[1]]
+            excess = max(0, ia + fa + ib + fb - ACCUMULATOR_BITS)
+            ra, rb = (excess + 1) // 2, excess // 2
+            types[i] = (ia + ib, fa - ra + fb - rb)
+            put(i, [-ra, -rb])
+        elif op == "neg":
+            ia, fa = types[inst.args[0]]
+            types[i] = (ia + 1, fa)
+            put(i, [])
+        elif op == "cast":
+            t = _signal_type(table, inst.signal)
+            src = ins[inst.args[0]]
+            q = _quant_params(t)
+            slot = signal_index[inst.signal]
+            if src.op == "div":
+                (ia, fa), (ib, fb) = types[src.args[0]], types[src.args[1]]
+                s = t.fraction_length - fa + fb
+                s_num = max(s, 0)
+                s_den = s_num - s
+                if ia + fa + s_num > ACCUMULATOR_BITS:
+                    s_num = ACCUMULATOR_BITS - ia - fa
+                    s_den = s_num - s
+                if ib + fb + s_den > ACCUMULATOR_BITS:
+                    s_den = ACCUMULATOR_BITS - ib - fb
+                    s_num = s + s_den
+                put(i, [s_num, s_den, *q, slot])
+            elif src.op == "sqrt":
+                ia, fa = types[src.args[0]]
+                s = 2 * t.fraction_length - fa
+                used = min(s, ACCUMULATOR_BITS - ia - fa)
+                if (s - used) % 2:
+                    used -= 1
+                up = (s - used) // 2
+                nbits = max(1, min(31, math.ceil((ia + fa + used) / 2) + 1))
+                put(i, [used, up, nbits, *q, slot])
+            else:
+                fa = types[inst.args[0]][1]
+                put(i, [fa - t.fraction_length, *q, slot])
+            types[i] = _int_frac(t)
+        elif op == "sincos":
+            ia, fa = types[inst.args[0]]
+            put(i, [ANGLE_FRAC - fa, iterations])
+            types[i] = (2, TRIG_FRAC)
+        elif op in ("cos", "sin"):
+            types[i] = (2, TRIG_FRAC)
+            put(i, [])
+        elif op == "atan2":
+            (iy, fy), (ix, fx) = types[inst.args[0]], types[inst.args[1]]
+            f = 30 - max(iy, ix)
+            put(i, [f - fy, f - fx, iterations])
+            types[i] = (3, ANGLE_FRAC)
+        elif op == "wrap":
+            ia, fa = types[inst.args[0]]
+            two_pi = max(1, round(2 * math.pi * 2.0**fa))
+            put(i, [round(math.pi * 2.0**fa), two_pi])
+            types[i] = (ia, fa)
+        else:  # pragma: no cover - every op the Tracer emits is handled above
+            raise TraceError(f"unknown instruction {op!r}")
+    for o in program.outputs:
+        if ins[o].op != "cast":
+            raise TraceError("every output of a fixed-point law must be cast to a named signal")
+    return Layout(np.asarray(params, dtype=np.int64), types, slots)
+
+
+def generate_source(program: Program, layout: Layout, name: str) -> str:
+    """Straight-line Python over raw integers; ``I`` is the intops flavour.
+
+    Signature: ``name(y, up, rm, rk, rk1, c, P, cnt)`` (measurement, previous output,
+    references at t_m, t_k, t_{k+1}, per-loop constants, parameters, overflow counters).
+    """
+    ins = program.instructions
+    lines = [f"def {name}(y, up, rm, rk, rk1, c, P, cnt):"]
+
+    def p(i: int, j: int) -> str:
+        return f"P[{layout.slots[i][j]}]"
+
+    for i in program.reachable():
+        inst = ins[i]
+        a = [f"v{j}" for j in inst.args]
+        op = inst.op
+        if op in ("div", "sqrt"):
+            continue
+        if op == "leaf":
+            kind, *idx = inst.source
+            expr = kind + "".join(f"[{k}]" for k in idx)
+        elif op == "const":
+            expr = p(i, 0)
+        elif op == "add":
+            expr = f"I.shl({a[0]}, {p(i, 0)}) + I.shl({a[1]}, {p(i, 1)})"
+        elif op == "sub":
+            expr = f"I.shl({a[0]}, {p(i, 0)}) - I.shl({a[1]}, {p(i, 1)})"
+        elif op == "mul":
+            expr = f"I.shl({a[0]}, {p(i, 0)}) * I.shl({a[1]}, {p(i, 1)})"
+        elif op == "neg":
+            expr = f"-{a[0]}"
+        elif op == "cast":
+            src = ins[inst.args[0]]
+            ps = ", ".join(p(i, j) for j in range(len(layout.slots[i])))
+            if src.op == "div":
+                x, y = (f"v{j}" for j in src.args)
+                expr = f"I.div_cast({x}, {y}, {ps}, cnt)"
+            elif src.op == "sqrt":
+                expr = f"I.sqrt_cast(v{src.args[0]}, {ps}, cnt)"
+            else:
+                expr = f"I.cast({a[0]}, {ps}, cnt)"
+            # the counter slot is the last parameter: move it after cnt
+            head, _, slot = expr.rpartition(", cnt)")[0].rpartition(", ")
+            expr = f"{head}, cnt, {slot})"
+        elif op == "sincos":
+            expr = f"I.sincos({a[0]}, {p(i, 0)}, {p(i, 1)})"
+        elif op == "cos":
+            expr = f"{a[0]}[0]"
+        elif op == "sin":
+            expr = f"{a[0]}[1]"
+        elif op == "atan2":
+            expr = f"I.atan2({a[0]}, {a[1]}, {p(i, 0)}, {p(i, 1)}, {p(i, 2)})"
+        elif op == "wrap":
+            expr = f"I.wrap_angle_raw({a[0]}, {p(i, 0)}, {p(i, 1)})"
+        else:  # pragma: no cover
+            raise TraceError(op)
+        comment = f"  # {inst.signal}" if inst.signal else ""
+        lines.append(f"    v{i} = {expr}{comment}")
+    lines.append(f"    return ({', '.join(f'v{o}' for o in program.outputs)},)")
+    return "\n".join(lines) + "\n"
+
+
+def trace_law(law_factory: Any, plant: Any, constant_names: tuple[str, ...], n_inputs: int,
+              first: bool) -> Program:
+    """Trace ``law_factory(xp, plant)`` with ``first`` fixed; leaves name their sources."""
+    tr = Tracer()
+    law = law_factory(tr, plant)
+    y = tuple(tr.leaf(f"measurement.{s}", ("y", j)) for j, s in enumerate(plant.state_names))
+    up = tuple(tr.leaf(s, ("up", j)) for j, s in enumerate(plant.input_names))
+
+    def ref(kind: str) -> tuple:
+        return tuple(
+            tuple(tr.leaf(f"reference.{d}.{c + 1}", (kind, j, c)) for c in range(2))
+            for j, d in enumerate(("z", "dz", "ddz"))
+        )
+
+    c = tuple(tr.leaf(name, ("c", j)) for j, name in enumerate(constant_names))
+    out = law(y, up, first, ref("rm"), ref("rk"), ref("rk1"), c)
+    if len(out) != n_inputs or not all(isinstance(o, Node) for o in out):
+        raise TraceError("a law must return one traced value per plant input")
+    names = [tr.program.instructions[o.id].signal for o in out]
+    if names != list(plant.input_names):
+        raise TraceError(
+            f"the outputs of a fixed-point law must be cast to the input signals "
+            f"{list(plant.input_names)}, got {names}"
+        )
+    tr.program.outputs = tuple(o.id for o in out)
+    return tr.program
