@@ -58,6 +58,8 @@ class SimulationResult:
         Things worth knowing about the run (divergence, integrator messages, ...).
     references : list of Reference
         The reference objects (one, or one per loop), for intersample evaluation.
+    overflow_counts : dict of str -> array
+        Fixed point only: per signal, the number of saturated/wrapped values of each loop.
     """
 
     times: np.ndarray
@@ -71,6 +73,7 @@ class SimulationResult:
     label: str = ""
     events: list[str] = field(default_factory=list)
     references: list[Any] = field(default_factory=list, repr=False)
+    overflow_counts: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         finite = np.all(np.isfinite(self.states), axis=-1)
@@ -136,6 +139,7 @@ class SimulationResult:
             label=self.label,
             events=list(self.events),
             references=self._refs_for(index),
+            overflow_counts={k: v[index] for k, v in self.overflow_counts.items()},
         )
 
     def _refs_for(self, index: Any) -> list[Any]:

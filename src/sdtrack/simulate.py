@@ -28,6 +28,9 @@ from numba.np.unsafe.ndarray import to_fixed_tuple
 from scipy.integrate import solve_ivp
 
 from sdtrack.arith import FLOAT64, NUMBA_FLOAT64
+from sdtrack.arith.fixed import FixedPoint, compile_law, numba_kernel, quantize_inputs, run_numpy
+from sdtrack.arith.fixed import setup as fixed_setup
+from sdtrack.arith.formats import RangeRecorder
 from sdtrack.controllers.base import DigitalController
 from sdtrack.controllers.linearizing import ContinuousLaw, linearizing_law
 from sdtrack.errors import ParameterError
@@ -120,13 +123,21 @@ def _numba_kernel(plant: FlatSystem, controller: DigitalController) -> Callable[
 
 
 def _run_numpy(plant, controller, xp, states, inputs, ref, consts, period) -> None:
+    """The loop over time steps with the law on whole batch arrays. The measurement and the
+    reference pass through ``xp.cast`` at the boundary (a range recorder sees them)."""
+    from sdtrack.arith import FLOAT64
+
     law = controller.build(xp, plant)
-    step = plant.zoh_step(xp)
+    step = plant.zoh_step(FLOAT64)
     n, p, lag = plant.n_states, plant.n_inputs, controller.lag
     rb = ref  # (R, N+1, 4, 2), R in {1, B}: broadcasts against (B,)
+    names = ("z", "dz", "ddz")
 
     def ref_at(k):
-        return tuple((rb[:, k, j, 0], rb[:, k, j, 1]) for j in range(3))
+        return tuple(
+            tuple(xp.cast(rb[:, k, j, c], f"reference.{names[j]}.{c + 1}") for c in range(2))
+            for j in range(3)
+        )
 
     pb = tuple(xp.constant(c, name) for c, name in zip(consts.T, controller.constant_names,
                                                         strict=True))
@@ -134,7 +145,8 @@ def _run_numpy(plant, controller, xp, states, inputs, ref, consts, period) -> No
     u = tuple(np.zeros(states.shape[0]) for _ in range(p))
     for k in range(inputs.shape[1]):
         m = max(k - lag, 0)
-        y = tuple(states[:, m, j] for j in range(n))
+        y = tuple(xp.cast(states[:, m, j], f"measurement.{plant.state_names[j]}")
+                  for j in range(n))
         u = law(y, u, k < lag, ref_at(m), ref_at(k), ref_at(k + 1), pb)
         for j in range(p):
             inputs[:, k, j] = u[j]
@@ -152,6 +164,7 @@ def simulate(
     *,
     plant: FlatSystem | None = None,
     engine: str = "numba",
+    arithmetic: Any = None,
     label: str | None = None,
 ) -> SimulationResult:
     """Simulate a batch of sampled-data closed loops.
@@ -171,6 +184,11 @@ def simulate(
     plant : FlatSystem, optional
         Default :class:`~sdtrack.systems.Unicycle`.
     engine : {"numba", "numpy"}
+    arithmetic : None, "float64", FixedPoint or a recording backend
+        The digital law's arithmetic: float64 (default) or bit-true fixed point
+        (:class:`~sdtrack.arith.fixed.FixedPoint`; its overflow counts land in
+        ``result.overflow_counts``). Any other backend object (e.g. a
+        :class:`~sdtrack.arith.formats.RangeRecorder`) runs the law on the numpy engine.
     label : str, optional
 
     Returns
@@ -201,11 +219,30 @@ def simulate(
     states = np.empty((n_loops, n_steps + 1, plant.n_states))
     states[:, 0] = x0.reshape(n_loops, plant.n_states)
     inputs = np.empty((n_loops, n_steps, plant.n_inputs))
-    if engine == "numba":
-        _numba_kernel(plant, controller)(states, inputs, ref, np.ascontiguousarray(consts),
-                                         period)
+    overflow_counts: dict[str, np.ndarray] = {}
+    events: list[str] = []
+    arith_name = FLOAT64.name
+    if isinstance(arithmetic, FixedPoint):
+        arith_name = arithmetic.name
+        overflow_counts = _run_fixed(plant, controller, arithmetic, engine, states, inputs,
+                                     ref, consts, period, times)
+        overflow_counts = {k: v.reshape(batch) for k, v in overflow_counts.items()}
+        hits = {k: int(v.sum()) for k, v in overflow_counts.items() if v.sum()}
+        if hits:
+            events.append("fixed-point overflows (saturations/wraps) per signal: "
+                          + ", ".join(f"{k}: {v}" for k, v in sorted(hits.items())))
+    elif arithmetic is None or arithmetic == "float64":
+        if engine == "numba":
+            _numba_kernel(plant, controller)(states, inputs, ref,
+                                             np.ascontiguousarray(consts), period)
+        else:
+            _run_numpy(plant, controller, FLOAT64, states, inputs, ref, consts, period)
+    elif hasattr(arithmetic, "cast") and hasattr(arithmetic, "constant"):
+        _run_numpy(plant, controller, arithmetic, states, inputs, ref, consts, period)
     else:
-        _run_numpy(plant, controller, FLOAT64, states, inputs, ref, consts, period)
+        raise ParameterError(
+            f"arithmetic must be None, 'float64' or a FixedPoint, got {arithmetic!r}"
+        )
     return SimulationResult(
         times=times,
         states=states.reshape(batch + states.shape[1:]),
@@ -215,11 +252,52 @@ def simulate(
         ),
         controller=controller.name,
         period=period,
-        arithmetic=FLOAT64.name,
+        arithmetic=arith_name,
         plant=plant,
         label=label or controller.name,
+        events=events,
         references=refs,
+        overflow_counts=overflow_counts,
     )
+
+
+def _run_fixed(plant, controller, fx, engine, states, inputs, ref, consts, period, times):
+    """The fixed-point loop; returns the overflow counts per signal, shape (B,)."""
+    law = compile_law(plant, controller)
+    st = fixed_setup(law, plant, fx)
+    counts = np.zeros((states.shape[0], len(law.signals)), dtype=np.int64)
+    ref_raw, const_raw = quantize_inputs(law, fx, ref, consts, controller.constant_names,
+                                         counts)
+    if engine == "numba" and fx.on_overflow == "count":
+        kernel = numba_kernel(law, plant, controller.lag, len(controller.constant_names))
+        kernel(states, inputs, ref_raw, np.ascontiguousarray(const_raw), st.p_first,
+               st.p_next, st.adc, st.out_scale, counts, period)
+    else:
+        run_numpy(law, plant, controller.lag, st, states, inputs, ref_raw, const_raw, counts,
+                  period, fx, times)
+    return {s: counts[:, i] for i, s in enumerate(law.signals)}
+
+
+def record_ranges(
+    controller: DigitalController,
+    reference: Reference | Sequence[Reference],
+    x0: Any,
+    period: float,
+    t_end: float,
+    *,
+    plant: FlatSystem | None = None,
+) -> dict[str, tuple[float, float]]:
+    """Run the float law once and return the range ``(min, max)`` of every named signal
+    (measurement, references, constants, every ``xp.cast``): the input of
+    :func:`sdtrack.arith.formats.autoscale`."""
+    plant = plant or Unicycle()
+    rec = RangeRecorder()
+    simulate(controller, reference, x0, period, t_end, plant=plant, arithmetic=rec)
+    needed = compile_law(plant, controller).signals
+    missing = [s for s in needed if s not in rec.ranges]
+    if missing:
+        raise ParameterError(f"no finite values were recorded for signals {missing}")
+    return {s: rec.ranges[s] for s in needed}
 
 
 def simulate_continuous(

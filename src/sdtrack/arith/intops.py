@@ -19,7 +19,7 @@ from collections.abc import Callable
 import numba
 import numpy as np
 
-from sdtrack.arith.fixedtypes import CEILING, CONVERGENT, FLOOR, NEAREST, ROUND, SATURATE, ZERO
+from sdtrack.arith.fixedtypes import CEILING, FLOOR, NEAREST, ROUND, SATURATE, ZERO
 
 ANGLE_FRAC = 29
 TRIG_FRAC = 30

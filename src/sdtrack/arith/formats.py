@@ -1,0 +1,218 @@
+"""Type tables (signal name -> numeric type) as TOML files, and automatic scaling.
+
+File format::
+
+    [defaults]              # optional: rounding and overflow of every signal
+    rounding = "Nearest"
+    overflow = "Saturate"
+
+    [signals]
+    "measurement.x1" = { signed = true, word = 16, frac = 9 }
+    "u2"             = { signed = true, word = 16, frac = 10, rounding = "Floor" }
+
+:func:`autoscale` chooses, for a word length, the best-precision fraction length of every
+signal from the range a float simulation recorded, with a safety margin.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sdtrack.arith.fixedtypes import MAX_WORD, MIN_WORD, NumericType
+from sdtrack.errors import ConfigError, ParameterError
+from sdtrack.results import atomic_write_text
+
+DEFAULT_MARGIN = 2.0
+
+
+@dataclass(frozen=True)
+class TypeTable(Mapping):
+    """An immutable mapping signal name -> :class:`NumericType`."""
+
+    types: dict[str, NumericType] = field(default_factory=dict)
+    source: str = "type table"
+
+    def __getitem__(self, name: str) -> NumericType:
+        try:
+            return self.types[name]
+        except KeyError:
+            raise ConfigError(f"{self.source}: no type for signal {name!r}") from None
+
+    def __iter__(self):
+        return iter(self.types)
+
+    def __len__(self) -> int:
+        return len(self.types)
+
+    def check_signals(self, needed: Iterable[str]) -> None:
+        """Raise :class:`ConfigError` naming missing and unknown signals."""
+        needed = set(needed)
+        missing = sorted(needed - set(self.types))
+        unknown = sorted(set(self.types) - needed)
+        msgs = []
+        if missing:
+            msgs.append(f"missing types for signals {missing}")
+        if unknown:
+            msgs.append(f"unknown signals {unknown} (the law has no such signal)")
+        if msgs:
+            raise ConfigError(f"{self.source}: " + "; ".join(msgs))
+
+    def restricted(self, names: Iterable[str]) -> TypeTable:
+        """The sub-table of ``names``."""
+        return TypeTable({n: self[n] for n in names}, self.source)
+
+    def to_toml(self) -> str:
+        lines = ["# sdtrack fixed-point type table: signal = { signed, word, frac, rounding, "
+                 "overflow }", "", "[signals]"]
+        for name in sorted(self.types):
+            t = self.types[name]
+            lines.append(
+                f'"{name}" = {{ signed = {str(t.signed).lower()}, word = {t.word_length}, '
+                f'frac = {t.fraction_length}, rounding = "{t.rounding}", '
+                f'overflow = "{t.overflow}" }}'
+            )
+        return "\n".join(lines) + "\n"
+
+    def save(self, path: str | Path) -> Path:
+        """Write the table as TOML (atomically)."""
+        return atomic_write_text(path, self.to_toml())
+
+    @property
+    def word_lengths(self) -> set[int]:
+        return {t.word_length for t in self.types.values()}
+
+
+def parse_type_table(data: Mapping[str, Any], source: str = "type table") -> TypeTable:
+    """Validate a type table dictionary (as read from TOML)."""
+    unknown = set(data) - {"defaults", "signals"}
+    if unknown:
+        raise ConfigError(f"{source}: unknown sections {sorted(unknown)}; allowed: "
+                          "[defaults], [signals]")
+    defaults = dict(data.get("defaults", {}))
+    bad = set(defaults) - {"rounding", "overflow"}
+    if bad:
+        raise ConfigError(f"{source}: [defaults] allows rounding and overflow, got {sorted(bad)}")
+    signals = data.get("signals")
+    if not isinstance(signals, Mapping) or not signals:
+        raise ConfigError(f"{source}: a non-empty [signals] table is required")
+    types = {}
+    for name, spec in signals.items():
+        if not isinstance(spec, Mapping):
+            raise ConfigError(f"{source}: signal {name!r} must be an inline table "
+                              "{ signed, word, frac }")
+        extra = set(spec) - {"signed", "word", "frac", "rounding", "overflow"}
+        if extra or not {"word", "frac"} <= set(spec):
+            raise ConfigError(
+                f"{source}: signal {name!r} needs word and frac (optional signed, rounding, "
+                f"overflow); got keys {sorted(spec)}"
+            )
+        try:
+            types[name] = NumericType(
+                bool(spec.get("signed", True)),
+                spec["word"],
+                spec["frac"],
+                spec.get("rounding", defaults.get("rounding", "Nearest")),
+                spec.get("overflow", defaults.get("overflow", "Saturate")),
+            )
+        except ParameterError as err:
+            raise ConfigError(f"{source}: signal {name!r}: {err}") from None
+    return TypeTable(types, source)
+
+
+def load_type_table(path: str | Path) -> TypeTable:
+    """Read and validate a type table TOML file."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read type table ({err.strerror})") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: malformed TOML: {err}") from None
+    return parse_type_table(data, str(path))
+
+
+def fraction_length_for(max_abs: float, word: int, margin: float = DEFAULT_MARGIN) -> int:
+    """Best-precision fraction length of a signed ``word``-bit type holding ``±max_abs·margin``.
+
+    The type's range ``[-2**(w-1-f), 2**(w-1-f))`` must contain ``max_abs * margin``.
+    """
+    if not MIN_WORD <= word <= MAX_WORD:
+        raise ParameterError(f"word_length must be in [{MIN_WORD}, {MAX_WORD}], got {word!r}")
+    need = float(max_abs) * float(margin)
+    if not math.isfinite(need):
+        raise ParameterError(f"cannot scale a signal whose range is not finite ({max_abs!r})")
+    if need == 0.0:
+        return word - 2
+    int_bits = math.floor(math.log2(need)) + 1  # 2**int_bits > need
+    return word - 1 - int_bits
+
+
+def autoscale(
+    ranges: Mapping[str, tuple[float, float]],
+    word: int,
+    margin: float = DEFAULT_MARGIN,
+    rounding: str = "Nearest",
+    overflow: str = "Saturate",
+) -> TypeTable:
+    """A signed ``word``-bit type table from recorded signal ranges.
+
+    Parameters
+    ----------
+    ranges : mapping signal -> (min, max)
+    word : int, 2 ... 32
+    margin : float, >= 1
+        Head-room factor on the largest magnitude (2: one spare integer bit).
+    """
+    if not (math.isfinite(margin) and margin >= 1.0):
+        raise ParameterError(f"margin must be a finite number >= 1, got {margin!r}")
+    types = {
+        name: NumericType(True, word, fraction_length_for(max(abs(lo), abs(hi)), word, margin),
+                          rounding, overflow)
+        for name, (lo, hi) in ranges.items()
+    }
+    return TypeTable(types, f"autoscaled {word}-bit table")
+
+
+class RangeRecorder:
+    """A float64 numpy backend that records the range of every named signal it sees."""
+
+    name = "float64"
+    compiled = False
+
+    def __init__(self) -> None:
+        from sdtrack.arith.floating import FLOAT64
+
+        self._f = FLOAT64
+        self.ranges: dict[str, tuple[float, float]] = {}
+        for attr in ("sqrt", "sin", "cos", "atan2", "wrap_angle", "where", "abs"):
+            setattr(self, attr, getattr(FLOAT64, attr))
+
+    @staticmethod
+    def function(fn):
+        return fn
+
+    def _record(self, value: Any, signal: str) -> None:
+        v = np.asarray(value, dtype=float)
+        v = v[np.isfinite(v)]
+        if v.size == 0:
+            return
+        lo, hi = float(v.min()), float(v.max())
+        if signal in self.ranges:
+            a, b = self.ranges[signal]
+            lo, hi = min(a, lo), max(b, hi)
+        self.ranges[signal] = (lo, hi)
+
+    def cast(self, value: Any, signal: str) -> Any:
+        self._record(value, signal)
+        return value
+
+    def constant(self, value: Any, signal: str) -> Any:
+        self._record(value, signal)
+        return np.asarray(value, dtype=np.float64)
