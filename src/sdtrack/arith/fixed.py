@@ -152,7 +152,7 @@ def quantize_inputs(law: CompiledLaw, fx: FixedPoint, ref: np.ndarray, consts: n
     """References ``(R, N+1, 4, 2)`` and per-loop constants ``(B, n_c)`` to raw integers,
     counting their overflows."""
     index = law.state["index"]
-    ref_raw = np.zeros(ref.shape[:2] + (3, 2), dtype=np.int64)
+    ref_raw = np.zeros((*ref.shape[:2], 3, 2), dtype=np.int64)
     for j, d in enumerate(("z", "dz", "ddz")):
         for c in range(2):
             name = f"reference.{d}.{c + 1}"

@@ -39,7 +39,18 @@ PI_A = round(math.pi * 2**ANGLE_FRAC)
 HALF_PI_A = round(math.pi / 2 * 2**ANGLE_FRAC)
 TWO_PI_A = round(2 * math.pi * 2**ANGLE_FRAC)
 
-# ---- the primitives (globals _sel, _zero_like and the other primitives are bound per flavour)
+
+
+def _numpy_to_int(r):
+    return np.asarray(r).astype(np.int64)
+
+
+# ---- the primitives. The helpers below are the numpy flavour's; the numba flavour rebinds
+# them (and the primitives' references to each other) to compiled scalar versions.
+_sel = np.where
+_floor = np.floor
+_rint = np.rint
+_to_int = _numpy_to_int
 
 
 def shl(v, s):
@@ -244,10 +255,6 @@ PRIMITIVES = (shl, round_shift, overflow, cast, round_division, div_cast, isqrt,
 # ---- flavours -----------------------------------------------------------------------------
 
 
-def _numpy_to_int(r):
-    return np.asarray(r).astype(np.int64)
-
-
 def _bind(globs: dict, jit: Callable | None) -> types.ModuleType:
     ns = types.ModuleType("sdtrack_intops" + ("_numba" if jit else "_numpy"))
     for f in PRIMITIVES:
@@ -260,9 +267,7 @@ def _bind(globs: dict, jit: Callable | None) -> types.ModuleType:
 
 
 def _numpy_flavour() -> types.ModuleType:
-    globs = dict(globals())
-    globs.update(_sel=np.where, _floor=np.floor, _rint=np.rint, _to_int=_numpy_to_int)
-    return _bind(globs, None)
+    return _bind(dict(globals()), None)
 
 
 def _numba_flavour() -> types.ModuleType:
