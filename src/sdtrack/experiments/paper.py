@@ -15,12 +15,17 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from sdtrack.controllers import ContinuousLaw, CTHold, EstimatorPredictor
+from importlib import resources
+
+from sdtrack.arith.fixed import FixedPoint
+from sdtrack.arith.formats import DEFAULT_MARGIN, TypeTable, autoscale, load_type_table
+from sdtrack.controllers import ContinuousLaw, CTHold, DigitalController, EstimatorPredictor
+from sdtrack.errors import ParameterError
 from sdtrack.experiments.tables import metrics_row, write_csv, write_markdown
 from sdtrack.plots import save_figure
 from sdtrack.references import Sinusoid
 from sdtrack.results import SimulationResult
-from sdtrack.simulate import simulate, simulate_continuous
+from sdtrack.simulate import record_ranges, simulate, simulate_continuous
 
 PAPER_T_END = 4.0
 PAPER_INITIAL_ERROR = (10.0, 2.0)
@@ -37,10 +42,14 @@ def paper_horizon(period: float, t_end: float = PAPER_T_END) -> float:
 class RunSpec:
     controller: str  # "ct" | "sd" | "cthold"
     period: float | None
+    word_length: int | None = None  # None: float64
 
     @property
     def tag(self) -> str:
-        return "ct" if self.period is None else f"{self.controller}_T{1e3 * self.period:g}ms"
+        if self.period is None:
+            return "ct"
+        tag = f"{self.controller}_T{1e3 * self.period:g}ms"
+        return tag if self.word_length is None else f"{tag}_fixed{self.word_length}"
 
 
 PAPER_RUNS = (
@@ -49,24 +58,58 @@ PAPER_RUNS = (
     RunSpec("sd", 0.005),
     RunSpec("cthold", 0.030),
     RunSpec("cthold", 0.005),
+    RunSpec("sd", 0.030, 16),
+    RunSpec("cthold", 0.030, 16),
 )
 
 
+def paper_controller(controller: str) -> DigitalController:
+    """The paper's SD law (RK4 estimator) or CT+Hold (delay 1), gains 14 and 100."""
+    if controller == "sd":
+        return EstimatorPredictor(PAPER_K1, PAPER_K2, estimator="rk4")
+    if controller == "cthold":
+        return CTHold(PAPER_K1, PAPER_K2, delay=1)
+    raise ParameterError(f"controller must be 'sd' or 'cthold', got {controller!r}")
+
+
+def paper_type_table(controller: str, word_length: int = 16, period: float = 0.030,
+                     margin: float = DEFAULT_MARGIN) -> TypeTable:
+    """The autoscaled type table of a law on the paper scenario: ranges recorded from its
+    own float64 run at ``period``, best precision for ``word_length`` with ``margin``.
+    The shipped 16-bit tables (``sdtrack/data/paper_*_16bit.toml``) are these."""
+    ref = Sinusoid.paper()
+    ranges = record_ranges(paper_controller(controller), ref,
+                           ref.initial_state(PAPER_INITIAL_ERROR), period,
+                           paper_horizon(period))
+    return autoscale(ranges, word_length, margin)
+
+
+def shipped_type_table(controller: str) -> TypeTable:
+    """The default 16-bit table shipped for the paper scenario."""
+    path = resources.files("sdtrack") / "data" / f"paper_{controller}_16bit.toml"
+    with resources.as_file(path) as p:
+        return load_type_table(p)
+
+
 def run(spec: RunSpec, t_end: float = PAPER_T_END) -> SimulationResult:
-    """Simulate one of the paper's runs."""
+    """Simulate one of the paper's runs (16-bit runs use the shipped tables)."""
     ref = Sinusoid.paper()
     x0 = ref.initial_state(PAPER_INITIAL_ERROR)
     if spec.period is None:
         return simulate_continuous(ref, x0, paper_horizon(CT_OUTPUT_PERIOD, t_end),
                                    law=ContinuousLaw(PAPER_K1, PAPER_K2),
                                    output_period=CT_OUTPUT_PERIOD, label="CT")
-    if spec.controller == "sd":
-        ctrl = EstimatorPredictor(PAPER_K1, PAPER_K2, estimator="rk4")
-        label = f"SD (proposed), T = {1e3 * spec.period:g} ms"
-    else:
-        ctrl = CTHold(PAPER_K1, PAPER_K2, delay=1)
-        label = f"CT+Hold, T = {1e3 * spec.period:g} ms"
-    return simulate(ctrl, ref, x0, spec.period, paper_horizon(spec.period, t_end), label=label)
+    ctrl = paper_controller(spec.controller)
+    name = "SD (proposed)" if spec.controller == "sd" else "CT+Hold"
+    label = f"{name}, T = {1e3 * spec.period:g} ms"
+    arithmetic = None
+    if spec.word_length is not None:
+        table = (shipped_type_table(spec.controller) if spec.word_length == 16
+                 else paper_type_table(spec.controller, spec.word_length, spec.period))
+        arithmetic = FixedPoint(table)
+        label += f", {spec.word_length}-bit fixed point"
+    return simulate(ctrl, ref, x0, spec.period, paper_horizon(spec.period, t_end),
+                    arithmetic=arithmetic, label=label)
 
 
 def figure2(runs: dict[str, SimulationResult]):
@@ -112,11 +155,41 @@ def figure4(runs: dict[str, SimulationResult]):
     return fig
 
 
+def figure5(runs: dict[str, SimulationResult]):
+    """Position with 16-bit fixed-point laws at T = 30 ms: (a) proposed, (b) CT+Hold."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5), layout="constrained")
+    for ax, ctrl, title in ((axes[0], "sd", "(a) proposed SD"), (axes[1], "cthold",
+                                                                 "(b) CT+Hold")):
+        runs[f"{ctrl}_T30ms"].plot("position", ax=ax, color="0.65", lw=1.0,
+                                   label=runs[f"{ctrl}_T30ms"].label + " (float64)")
+        ax.lines[-1].remove()
+        runs[f"{ctrl}_T30ms_fixed16"].plot("position", ax=ax,
+                                           color="C0" if ctrl == "sd" else "C3")
+        ax.set_title(f"{title}, T = 30 ms, 16-bit fixed point")
+        ax.legend(loc="best", fontsize=8)
+    fig.suptitle("Figure 5: position of the UAV, 16-bit fixed-point laws")
+    return fig
+
+
+def figure6(runs: dict[str, SimulationResult]):
+    """Speed and heading with 16-bit fixed-point laws at T = 30 ms."""
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True, layout="constrained")
+    for c, (ctrl, title) in enumerate((("sd", "(a) proposed SD"), ("cthold", "(b) CT+Hold"))):
+        for r, kind in enumerate(("speed", "heading")):
+            ax = axes[r, c]
+            runs["ct"].plot(kind, ax=ax, color="0.6", lw=1.0)
+            runs[f"{ctrl}_T30ms_fixed16"].plot(kind, ax=ax, color="C0" if c == 0 else "C3")
+            ax.legend(loc="best", fontsize=8)
+        axes[0, c].set_title(f"{title}, T = 30 ms, 16 bits")
+    fig.suptitle("Figure 6: speed and orientation, 16-bit fixed-point laws")
+    return fig
+
+
 def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[dict]:
     """Run the paper's experiment and write everything into ``out``.
 
-    Writes ``figure2.{png,pdf}``, ``figure3.*``, ``figure4.*``, ``metrics.csv``,
-    ``metrics.md`` and ``runs/<tag>.csv`` (one per run). Returns the metric rows.
+    Writes ``figure2.{png,pdf}`` ... ``figure6.*``, ``metrics.csv``, ``metrics.md`` and
+    ``runs/<tag>.csv`` (one per run). Returns the metric rows.
     """
     out = Path(out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
@@ -129,7 +202,7 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[
         runs[spec.tag] = res
         rel = f"runs/{spec.tag}.csv"
         res.to_csv(out / rel)
-        extra = {}
+        extra: dict = {}
         if spec.controller == "sd":
             extra["estimator"] = "rk4"
         elif spec.controller == "cthold":
@@ -137,7 +210,8 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[
         rows.append(metrics_row(res, rel, **extra))
     if progress:
         progress("writing figures")
-    for name, make in (("figure2", figure2), ("figure3", figure3), ("figure4", figure4)):
+    for name, make in (("figure2", figure2), ("figure3", figure3), ("figure4", figure4),
+                       ("figure5", figure5), ("figure6", figure6)):
         save_figure(make(runs), out / name)
     write_csv(rows, out / "metrics.csv")
     write_markdown(
@@ -147,7 +221,9 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[
         notes=(
             "Errors are |z(t_k) - z_d(t_k)| at the sampling instants (CT: every 5 ms); "
             "`max_error_after_2s_m` is the steady-state figure. CT+Hold has a one-period "
-            "delay; SD uses one RK4 step as estimator."
+            "delay; SD uses one RK4 step as estimator. `fixed16` rows run the laws bit-true "
+            "in 16-bit fixed point (shipped type tables, autoscaled from the float runs); "
+            "`overflow_count` is the number of saturated values."
         ),
     )
     return rows
@@ -155,12 +231,16 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[
 
 def summary(rows: list[dict]) -> str:
     """A short plain-text verdict on the paper's claims."""
-    by = {(r["controller"], r["period_s"]): r for r in rows}
+    by = {(r["controller"], r["period_s"]): r for r in rows if r["arithmetic"] == "float64"}
+    fx = {r["controller"]: r["max_error_after_2s_m"] for r in rows
+          if r["arithmetic"] != "float64"}
     sd = by[("sd", 0.030)]["max_error_after_2s_m"]
     ch = by[("cthold", 0.030)]["max_error_after_2s_m"]
     ch5 = by[("cthold", 0.005)]["max_error_after_2s_m"]
     return (
         f"SD at 30 ms: steady-state error {sd:.3f} m; CT+Hold at 30 ms: "
         f"{ch if np.isfinite(ch) else float('inf'):.3g} m "
-        f"({'does not track' if ch > 1.0 else 'tracks'}); CT+Hold at 5 ms: {ch5:.3f} m"
+        f"({'does not track' if ch > 1.0 else 'tracks'}); CT+Hold at 5 ms: {ch5:.3f} m; "
+        f"16-bit fixed point at 30 ms: SD {fx.get('sd', float('nan')):.3f} m, "
+        f"CT+Hold {fx.get('cthold', float('nan')):.3g} m"
     )

@@ -22,6 +22,8 @@ METRICS_COLUMNS = (
     "delay",
     "diverged",
     "max_intersample_error_after_2s_m",
+    "overflow_count",
+    "overflow_signals",
 )
 
 
@@ -45,6 +47,10 @@ def metrics_row(
         "trajectory_file": trajectory_file,
         "diverged": bool(result.diverged),
     }
+    if result.overflow_counts:
+        totals = {k: int(v.sum()) for k, v in result.overflow_counts.items()}
+        row["overflow_count"] = sum(totals.values())
+        row["overflow_signals"] = ";".join(f"{k}:{v}" for k, v in sorted(totals.items()) if v)
     if result.period is not None and result.references:
         row["max_intersample_error_after_2s_m"] = float(
             result.intersample_max_error(steady_state_from)
