@@ -117,7 +117,7 @@ def simulate(
 
     try:
         sc = load_scenario(scenario)
-        res = run_scenario(sc)
+        res = run_scenario(sc, scenario.parent)
         rel = f"{sc.name}.csv"
         res.to_csv(out / rel)
         extra = {"estimator": sc.controller.estimator} if sc.controller.kind == "sd" else {}
@@ -180,6 +180,74 @@ def convergence(
         "(Proposition 1: 2 for q >= 2)"
     )
     out_console.print(f"Wrote convergence.csv, convergence.md and convergence.png to {out}")
+
+
+@app.command()
+def wordlength(
+    out: OutOption = Path("results"),
+    words: Annotated[str, typer.Option(help="Word lengths: a range A-B or a list A,B,C.")]
+    = "8-32",
+    period_ms: Annotated[float, typer.Option("--period-ms", help="Sample period [ms].")] = 30.0,
+) -> None:
+    """Steady-state error of SD and CT+Hold against the fixed-point word length; CSV, plot."""
+    from sdtrack.errors import ParameterError
+    from sdtrack.experiments.wordlength import wordlength_study
+    from sdtrack.validation import positive_finite
+
+    try:
+        try:
+            if "-" in words:
+                lo, hi = (int(w) for w in words.split("-", 1))
+                wl = list(range(lo, hi + 1))
+            else:
+                wl = [int(w) for w in words.split(",") if w.strip()]
+        except ValueError:
+            raise ParameterError(
+                f"--words must be a range like 8-32 or a list like 8,12,16; got {words!r}"
+            ) from None
+        period = positive_finite("--period-ms", period_ms) / 1000
+        with _progress(2 * len(wl), "word length") as step:
+            rows = wordlength_study(out, wl, period=period, progress=step)
+    except (SdtrackError, OSError) as err:
+        _fail(err)
+    sd = {r["word_length"]: r["max_error_after_2s_m"] for r in rows if r["controller"] == "sd"}
+    best = min(sd.values())
+    enough = min((w for w, e in sd.items() if e <= 1.1 * best), default=None)
+    out_console.print(f"SD reaches within 10 % of its best steady-state error ({best:.4g} m) "
+                      f"from {enough} bits")
+    out_console.print(f"Wrote wordlength.csv, wordlength.md and wordlength.png to {out}")
+
+
+@app.command()
+def autoscale(
+    scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (digital law).")],
+    word: Annotated[int, typer.Option(help="Word length of every signal (2-32).")] = 16,
+    margin: Annotated[float, typer.Option(help="Head-room factor (>= 1).")] = 2.0,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Type table TOML to write.")]
+    = Path("types.toml"),
+) -> None:
+    """Record every signal's range in a float64 run of a scenario; write a type table."""
+    from sdtrack.arith.formats import autoscale as make_table
+    from sdtrack.controllers import CTHold, EstimatorPredictor
+    from sdtrack.errors import ConfigError
+    from sdtrack.scenario import build_reference, load_scenario
+    from sdtrack.simulate import record_ranges
+
+    try:
+        sc = load_scenario(scenario)
+        c = sc.controller
+        if c.kind == "ct":
+            raise ConfigError(f"{scenario}: autoscale needs a digital law (sd or cthold)")
+        ctrl = (EstimatorPredictor(c.k1, c.k2, c.estimator) if c.kind == "sd"
+                else CTHold(c.k1, c.k2, c.delay))
+        ref = build_reference(sc.reference)
+        x0 = (list(sc.initial_state) if sc.initial_state is not None
+              else ref.initial_state(sc.initial_error))
+        table = make_table(record_ranges(ctrl, ref, x0, sc.period, sc.t_end), word, margin)
+        table.save(out)
+    except (SdtrackError, OSError) as err:
+        _fail(err)
+    out_console.print(f"Wrote a {word}-bit table of {len(table)} signals to {out}")
 
 
 def main() -> None:

@@ -107,8 +107,23 @@ class Scenario(_Model):
     steady_state_from: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 2.0
     controller: ControllerConfig = ControllerConfig()
     reference: ReferenceConfig = SinusoidConfig(type="sinusoid")
+    arithmetic: Literal["float64", "fixed"] = "float64"
+    word_length: Annotated[int, Field(ge=2, le=32)] | None = None
+    type_table: str | None = Field(None, description="type table TOML, relative to the file")
+    margin: Annotated[float, Field(ge=1, allow_inf_nan=False)] = 2.0
+    cordic_iterations: Annotated[int, Field(ge=1, le=40)] | None = None
+    on_overflow: Literal["count", "error"] = "count"
 
     def model_post_init(self, __context: Any) -> None:
+        if self.arithmetic == "fixed":
+            if self.controller.kind == "ct":
+                raise ValueError("arithmetic = 'fixed' applies to the digital laws (sd, cthold), "
+                                 "not to the continuous law ct")
+            if (self.word_length is None) == (self.type_table is None):
+                raise ValueError("arithmetic = 'fixed' needs exactly one of word_length "
+                                 "(autoscaled table) or type_table (a TOML file)")
+        elif self.word_length is not None or self.type_table is not None:
+            raise ValueError("word_length and type_table need arithmetic = 'fixed'")
         n = self.t_end / self.period
         if abs(n - round(n)) > 1e-9 * max(n, 1.0) or round(n) < 1:
             raise ValueError(
@@ -168,10 +183,15 @@ def build_reference(cfg: Any):
     return cls(**kw)
 
 
-def run_scenario(sc: Scenario):
-    """Simulate a scenario; returns a :class:`~sdtrack.results.SimulationResult`."""
+def run_scenario(sc: Scenario, base_dir: str | Path = "."):
+    """Simulate a scenario; returns a :class:`~sdtrack.results.SimulationResult`.
+
+    A ``type_table`` path is resolved relative to ``base_dir`` (the scenario file's folder).
+    """
+    from sdtrack.arith.fixed import FixedPoint
+    from sdtrack.arith.formats import autoscale, load_type_table
     from sdtrack.controllers import ContinuousLaw, CTHold, EstimatorPredictor
-    from sdtrack.simulate import simulate, simulate_continuous
+    from sdtrack.simulate import record_ranges, simulate, simulate_continuous
 
     try:
         ref = build_reference(sc.reference)
@@ -185,6 +205,15 @@ def run_scenario(sc: Scenario):
                                        output_period=sc.period, label=sc.name)
         ctrl = (EstimatorPredictor(c.k1, c.k2, c.estimator) if c.kind == "sd"
                 else CTHold(c.k1, c.k2, c.delay))
-        return simulate(ctrl, ref, x0, sc.period, sc.t_end, label=sc.name)
+        arithmetic = None
+        if sc.arithmetic == "fixed":
+            if sc.type_table is not None:
+                table = load_type_table(Path(base_dir) / sc.type_table)
+            else:
+                ranges = record_ranges(ctrl, ref, x0, sc.period, sc.t_end)
+                table = autoscale(ranges, sc.word_length, sc.margin)
+            arithmetic = FixedPoint(table, sc.cordic_iterations, sc.on_overflow)
+        return simulate(ctrl, ref, x0, sc.period, sc.t_end, arithmetic=arithmetic,
+                        label=sc.name)
     except SdtrackError as err:
         raise ConfigError(f"scenario {sc.name!r}: {err}") from None

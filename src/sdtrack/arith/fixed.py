@@ -25,7 +25,6 @@ from sdtrack.arith.intops import NUMBA_INTOPS, NUMPY_INTOPS
 from sdtrack.arith.trace import REFERENCE_SIGNALS, Program, generate_source, propagate, trace_law
 from sdtrack.errors import ParameterError, SdtrackError
 
-DEFAULT_CORDIC_ITERATIONS = 24
 ON_OVERFLOW = ("count", "error")
 
 
@@ -41,22 +40,26 @@ class FixedPoint:
     ----------
     table : TypeTable
         A numeric type for every signal of the law (see :mod:`sdtrack.arith.formats`).
-    cordic_iterations : int, 1 ... 40
-        Iterations of the CORDIC sin/cos and atan2.
+    cordic_iterations : int, 1 ... 40, optional
+        Iterations of the CORDIC sin/cos and atan2; default ``min(w + 4, 40)`` for the
+        table's largest word length ``w`` (the angle error then stays below ~2^-(w+3)).
     on_overflow : {"count", "error"}
         Count saturations/wraps per signal (default), or stop at the first one with an
         error naming the signal, step and value.
     """
 
     table: TypeTable
-    cordic_iterations: int = DEFAULT_CORDIC_ITERATIONS
+    cordic_iterations: int | None = None
     on_overflow: str = "count"
 
     def __post_init__(self) -> None:
         if not isinstance(self.table, TypeTable):
             raise ParameterError(f"table must be a TypeTable, got {type(self.table).__name__}")
         it = self.cordic_iterations
-        if isinstance(it, bool) or not isinstance(it, int) or not 1 <= it <= 40:
+        if it is None:
+            object.__setattr__(self, "cordic_iterations",
+                               min(max(self.table.word_lengths, default=16) + 4, 40))
+        elif isinstance(it, bool) or not isinstance(it, int) or not 1 <= it <= 40:
             raise ParameterError(f"cordic_iterations must be an integer in [1, 40], got {it!r}")
         if self.on_overflow not in ON_OVERFLOW:
             raise ParameterError(f"on_overflow must be one of {ON_OVERFLOW}, "
