@@ -209,6 +209,7 @@ def atan2(y, x, sy, sx, n):
     """
     y = shl(y, sy)
     x = shl(x, sx)
+    origin = (x == 0) & (y == 0)
     left = x < 0
     z = _sel(left, _sel(y >= 0, PI_A, -PI_A), x * 0)
     x = _sel(left, -x, x)
@@ -219,7 +220,7 @@ def atan2(y, x, sy, sx, n):
         ys = y >> i
         x, y = _sel(d, x - ys, x + ys), _sel(d, y + xs, y - xs)
         z = _sel(d, z - ATAN_TABLE[i], z + ATAN_TABLE[i])
-    return z
+    return _sel(origin, 0, z)
 
 
 def adc(value, frac, mode, word, signed, omode, cnt, slot):
