@@ -34,23 +34,30 @@ def reproduced(tmp_path_factory):
 
 def test_reproduce_writes_everything(reproduced):
     out, _ = reproduced
-    for name in ("figure2", "figure3", "figure4"):
+    for name in ("figure2", "figure3", "figure4", "figure5", "figure6"):
         for ext in ("png", "pdf"):
             assert (out / f"{name}.{ext}").stat().st_size > 1000
     rows = _rows(out / "metrics.csv")
     assert set(REQUIRED) <= set(rows[0])
-    assert {(r["controller"], r["period_s"]) for r in rows} == {
-        ("ct", ""), ("sd", "0.03"), ("sd", "0.005"), ("cthold", "0.03"), ("cthold", "0.005")}
-    assert all(r["arithmetic"] == "float64" for r in rows)
+    assert {(r["controller"], r["period_s"], r["arithmetic"]) for r in rows} == {
+        ("ct", "", "float64"), ("sd", "0.03", "float64"), ("sd", "0.005", "float64"),
+        ("cthold", "0.03", "float64"), ("cthold", "0.005", "float64"),
+        ("sd", "0.03", "fixed16"), ("cthold", "0.03", "fixed16")}
+    fixed = [r for r in rows if r["arithmetic"] == "fixed16"]
+    assert all(r["overflow_count"].isdigit() for r in fixed)
     md = (out / "metrics.md").read_text()
     assert md.count("\n| ") == len(rows) + 1
 
 
 def test_reproduce_metrics_show_the_paper_result(reproduced):
     out, output = reproduced
-    by = {(r["controller"], r["period_s"]): r for r in _rows(out / "metrics.csv")}
-    assert float(by[("sd", "0.03")]["max_error_after_2s_m"]) <= 0.07
-    assert float(by[("cthold", "0.03")]["max_error_after_2s_m"]) > 1.0
+    by = {(r["controller"], r["period_s"], r["arithmetic"]): r
+          for r in _rows(out / "metrics.csv")}
+    assert float(by[("sd", "0.03", "float64")]["max_error_after_2s_m"]) <= 0.07
+    assert float(by[("cthold", "0.03", "float64")]["max_error_after_2s_m"]) > 1.0
+    sd16 = float(by[("sd", "0.03", "fixed16")]["max_error_after_2s_m"])
+    assert sd16 <= 0.1
+    assert sd16 < float(by[("cthold", "0.03", "fixed16")]["max_error_after_2s_m"])
     assert "does not track" in output
 
 
@@ -58,7 +65,8 @@ def test_run_csv_conventions(reproduced):
     """Row k: t_k, x(t_k), U_k (empty in the last row), z_d(t_k); the SD run re-simulated
     by the independent implementation from its CSV's first row gives the same inputs."""
     out, _ = reproduced
-    by = {(r["controller"], r["period_s"]): r for r in _rows(out / "metrics.csv")}
+    by = {(r["controller"], r["period_s"]): r for r in _rows(out / "metrics.csv")
+          if r["arithmetic"] == "float64"}
     rows = _rows(out / by[("sd", "0.03")]["trajectory_file"])
     assert list(rows[0]) == ["t", "x1", "x2", "x3", "x4", "u1", "u2", "xd1", "xd2"]
     assert len(rows) == 134
@@ -98,6 +106,32 @@ def test_convergence_command(tmp_path):
     assert (tmp_path / "convergence.png").exists()
 
 
+def test_wordlength_command(tmp_path):
+    result = runner.invoke(app, ["wordlength", "--out", str(tmp_path), "--words", "10,16,24"])
+    assert result.exit_code == 0, result.output
+    rows = _rows(tmp_path / "wordlength.csv")
+    assert {"controller", "word_length", "max_error_after_2s_m"} <= set(rows[0])
+    sd = {int(r["word_length"]): float(r["max_error_after_2s_m"]) for r in rows
+          if r["controller"] == "sd"}
+    assert sd[24] < sd[10] and sd[16] <= 0.1
+    assert (tmp_path / "wordlength.png").exists()
+
+
+def test_autoscale_command_writes_a_usable_table(tmp_path):
+    table = tmp_path / "types.toml"
+    result = runner.invoke(app, ["autoscale", str(EXAMPLES / "paper.toml"), "--word", "20",
+                                 "--out", str(table)])
+    assert result.exit_code == 0, result.output
+    scenario = tmp_path / "s.toml"
+    text = (EXAMPLES / "paper.toml").read_text()
+    scenario.write_text(text.replace('name = "paper_sd_T30ms"',
+                                     'name = "s"\narithmetic = "fixed"\ntype_table = "types.toml"'))
+    result = runner.invoke(app, ["simulate", str(scenario), "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    row = _rows(tmp_path / "s.metrics.csv")[0]
+    assert row["arithmetic"] == "fixed20" and float(row["max_error_after_2s_m"]) < 0.07
+
+
 @pytest.mark.parametrize(
     "args, match",
     [
@@ -105,6 +139,8 @@ def test_convergence_command(tmp_path):
         (["convergence", "--periods-ms", "2,-4"], "periods must be"),
         (["convergence", "--estimator", "rk9"], "estimator must be one of"),
         (["simulate", "missing.toml"], "cannot read scenario file"),
+        (["wordlength", "--words", "8-x"], "--words must be"),
+        (["wordlength", "--words", "1,16"], "word lengths must be integers in [2, 32]"),
     ],
 )
 def test_cli_errors_are_clear(tmp_path, args, match):
@@ -123,7 +159,9 @@ def test_cli_bad_scenario(tmp_path):
     assert "controller.kind" in result.output
 
 
-@pytest.mark.parametrize("cmd", [[], ["reproduce"], ["simulate"], ["convergence"]])
+@pytest.mark.parametrize(
+    "cmd", [[], ["reproduce"], ["simulate"], ["convergence"], ["wordlength"], ["autoscale"]]
+)
 def test_help_everywhere(cmd):
     result = subprocess.run([sys.executable, "-m", "sdtrack.cli", *cmd, "--help"],
                             capture_output=True, text=True, check=False)

@@ -112,6 +112,12 @@ GOOD = {"period": 0.03, "t_end": 3.99, "initial_error": [10, 2]}
         ({"reference": {"type": "spiral"}}, r"reference.*'sinusoid'"),
         ({"plant": "car"}, r"plant: Input should be 'unicycle'"),
         ({"perod": 0.01}, r"perod: Extra inputs are not permitted"),
+        ({"arithmetic": "fixed"}, r"exactly one of word_length"),
+        ({"arithmetic": "fixed", "word_length": 40}, r"word_length: Input should be less"),
+        ({"word_length": 16}, r"need arithmetic = 'fixed'"),
+        ({"arithmetic": "fixed", "word_length": 16, "controller": {"kind": "ct"}},
+         r"not to the continuous law"),
+        ({"arithmetic": "double"}, r"arithmetic: Input should be 'float64' or 'fixed'"),
     ],
 )
 def test_bad_scenarios(patch, match):
