@@ -1,0 +1,64 @@
+"""Benchmark: bit-true 16-bit fixed point against float64, same run, same law.
+
+A batch of 10 000 paper closed loops (SD with RK4 and CT+Hold, T = 30 ms, N = 133 periods,
+random initial errors in [-10, 10] m per axis): the compiled fixed-point kernel (ADC, traced
+law in integer arithmetic with CORDIC, output type, exact float plant) against the compiled
+float64 kernel, plus the fixed-point numpy engine. Medians of repeats; the machine may be
+shared and noisy.
+
+Run: ``python benchmarks/bench_fixed.py [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+from sdtrack.arith.fixed import FixedPoint
+from sdtrack.experiments.paper import paper_controller, paper_horizon, shipped_type_table
+from sdtrack.references import Sinusoid
+from sdtrack.simulate import simulate
+
+T = 0.03
+
+
+def median_time(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="1 000 loops, fewer repeats")
+    args = ap.parse_args()
+    n = 1_000 if args.quick else 10_000
+    rep = 3 if args.quick else 5
+    ref = Sinusoid.paper()
+    x0 = ref.initial_state(np.random.default_rng(0).uniform(-10, 10, (n, 2)))
+    t_end = paper_horizon(T)
+    steps = n * round(t_end / T)
+    print(f"== {n} loops, T = 30 ms, {round(t_end / T)} periods, one core ==")
+    print(f"{'law':>7} {'float64 [s]':>12} {'fixed16 [s]':>12} {'ratio':>6} "
+          f"{'fixed steps/s':>14} {'fixed numpy [s]':>16}")
+    for name in ("sd", "cthold"):
+        ctrl = paper_controller(name)
+        fx = FixedPoint(shipped_type_table(name))
+        simulate(ctrl, ref, x0[:2], T, t_end)  # compile both kernels first
+        simulate(ctrl, ref, x0[:2], T, t_end, arithmetic=fx)
+        tf = median_time(lambda c=ctrl: simulate(c, ref, x0, T, t_end), rep)
+        tx = median_time(lambda c=ctrl, f=fx: simulate(c, ref, x0, T, t_end, arithmetic=f), rep)
+        tn = median_time(lambda c=ctrl, f=fx: simulate(c, ref, x0, T, t_end, arithmetic=f,
+                                                       engine="numpy"), max(rep // 2, 1))
+        print(f"{name:>7} {tf:>12.3f} {tx:>12.3f} {tx / tf:>6.2f} {steps / tx:>14.3g} "
+              f"{tn:>16.3f}")
+
+
+if __name__ == "__main__":
+    main()
