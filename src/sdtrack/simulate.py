@@ -22,9 +22,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
-import numba
 import numpy as np
-from numba.np.unsafe.ndarray import to_fixed_tuple
 from scipy.integrate import solve_ivp
 
 from sdtrack.arith import FLOAT64, NUMBA_FLOAT64
@@ -34,6 +32,7 @@ from sdtrack.arith.formats import RangeRecorder
 from sdtrack.controllers.base import DigitalController
 from sdtrack.controllers.linearizing import ContinuousLaw, linearizing_law
 from sdtrack.errors import ParameterError
+from sdtrack.kernel import float_kernel
 from sdtrack.references import Reference
 from sdtrack.results import SimulationResult
 from sdtrack.systems import FlatSystem, Unicycle
@@ -82,44 +81,12 @@ def _batch_setup(
 
 def _numba_kernel(plant: FlatSystem, controller: DigitalController) -> Callable[..., None]:
     key = (type(plant).__name__, repr(plant), controller.key)
-    if key in _KERNELS:
-        return _KERNELS[key]
-    xp = NUMBA_FLOAT64
-    law = controller.build(xp, plant)
-    step = plant.zoh_step(xp)
-    n, p, lag = plant.n_states, plant.n_inputs, controller.lag
-    n_const = len(controller.constant_names)
-
-    @numba.njit(cache=False, error_model="numpy")
-    def ref_at(r, b, k):
-        return (
-            (r[b, k, 0, 0], r[b, k, 0, 1]),
-            (r[b, k, 1, 0], r[b, k, 1, 1]),
-            (r[b, k, 2, 0], r[b, k, 2, 1]),
+    if key not in _KERNELS:
+        _KERNELS[key] = float_kernel(
+            controller.build(NUMBA_FLOAT64, plant), plant.zoh_step(NUMBA_FLOAT64),
+            plant.n_states, plant.n_inputs, controller.lag, len(controller.constant_names),
         )
-
-    @numba.njit(cache=False, error_model="numpy")
-    def kernel(states, inputs, ref, consts, period):
-        n_loops = states.shape[0]
-        n_steps = inputs.shape[1]
-        for b in range(n_loops):
-            rb = b if ref.shape[0] > 1 else 0
-            pb = to_fixed_tuple(consts[b], n_const)
-            x = to_fixed_tuple(states[b, 0], n)
-            u = to_fixed_tuple(np.zeros(p), p)
-            for k in range(n_steps):
-                m = max(k - lag, 0)
-                y = to_fixed_tuple(states[b, m], n)
-                u = law(y, u, k < lag, ref_at(ref, rb, m), ref_at(ref, rb, k),
-                        ref_at(ref, rb, k + 1), pb)
-                for j in range(p):
-                    inputs[b, k, j] = u[j]
-                x = step(x, u, period)
-                for j in range(n):
-                    states[b, k + 1, j] = x[j]
-
-    _KERNELS[key] = kernel
-    return kernel
+    return _KERNELS[key]
 
 
 def _run_numpy(plant, controller, xp, states, inputs, ref, consts, period) -> None:
@@ -271,7 +238,8 @@ def _run_fixed(plant, controller, fx, engine, states, inputs, ref, consts, perio
     if engine == "numba" and fx.on_overflow == "count":
         kernel = numba_kernel(law, plant, controller.lag, len(controller.constant_names))
         kernel(states, inputs, ref_raw, np.ascontiguousarray(const_raw), st.p_first,
-               st.p_next, st.adc, st.out_scale, counts, period)
+               st.p_next, st.adc, st.out_scale, counts, period,
+               np.zeros(plant.n_inputs, dtype=np.int64))
     else:
         run_numpy(law, plant, controller.lag, st, states, inputs, ref_raw, const_raw, counts,
                   period, fx, times)

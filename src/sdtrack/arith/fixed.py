@@ -15,7 +15,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import numba
 import numpy as np
 from numba.np.unsafe.ndarray import to_fixed_tuple
 
@@ -24,6 +23,7 @@ from sdtrack.arith.formats import TypeTable
 from sdtrack.arith.intops import NUMBA_INTOPS, NUMPY_INTOPS
 from sdtrack.arith.trace import REFERENCE_SIGNALS, Program, generate_source, propagate, trace_law
 from sdtrack.errors import ParameterError, SdtrackError
+from sdtrack.kernel import closed_loop_kernel, jit
 
 ON_OVERFLOW = ("count", "error")
 
@@ -177,58 +177,30 @@ assert set(REFERENCE_SIGNALS) == {f"reference.{d}.{c}" for d in ("z", "dz", "ddz
 
 
 def numba_kernel(law: CompiledLaw, plant: Any, lag: int, n_const: int) -> Callable:
-    """The closed-loop kernel: ADC -> traced law -> output type -> ZOH -> exact plant."""
+    """The closed-loop kernel: ADC -> traced law -> output type -> ZOH -> exact plant.
+
+    Call as ``kernel(states, inputs, ref_raw, const_raw, p_first, p_next, adc, out_scale,
+    counts, period, u0)`` (see :func:`sdtrack.kernel.closed_loop_kernel`)."""
     if law.kernel is not None:
         return law.kernel
     from sdtrack.arith import NUMBA_FLOAT64
 
-    jit = numba.njit(cache=False, error_model="numpy")
-    law_first = jit(_exec(law.sources[0], NUMBA_INTOPS, "law_first"))
-    law_next = jit(_exec(law.sources[1], NUMBA_INTOPS, "law_next"))
-    step = plant.zoh_step(NUMBA_FLOAT64)
     adc_fn = NUMBA_INTOPS.adc
-    n, p = plant.n_states, plant.n_inputs
+    n = plant.n_states
 
     @jit
-    def ref_at(r, b, k):
-        return (
-            (r[b, k, 0, 0], r[b, k, 0, 1]),
-            (r[b, k, 1, 0], r[b, k, 1, 1]),
-            (r[b, k, 2, 0], r[b, k, 2, 1]),
-        )
+    def measure(row, adc, cnt, buf):
+        for j in range(n):
+            buf[j] = adc_fn(row[j], adc[j, 0], adc[j, 1], adc[j, 2], adc[j, 3], adc[j, 4], cnt,
+                            adc[j, 5])
+        return to_fixed_tuple(buf, n)
 
-    @jit
-    def kernel(states, inputs, ref, consts, p_first, p_next, adc, out_scale, counts, period):
-        n_loops = states.shape[0]
-        n_steps = inputs.shape[1]
-        yy = np.zeros(n, dtype=np.int64)
-        for b in range(n_loops):
-            rb = b if ref.shape[0] > 1 else 0
-            c = to_fixed_tuple(consts[b], n_const)
-            cnt = counts[b]
-            up = to_fixed_tuple(np.zeros(p, dtype=np.int64), p)
-            x = to_fixed_tuple(states[b, 0], n)
-            for k in range(n_steps):
-                m = max(k - lag, 0)
-                for j in range(n):
-                    yy[j] = adc_fn(states[b, m, j], adc[j, 0], adc[j, 1], adc[j, 2], adc[j, 3],
-                                   adc[j, 4], cnt, adc[j, 5])
-                y = to_fixed_tuple(yy, n)
-                if k < lag:
-                    u = law_first(y, up, ref_at(ref, rb, m), ref_at(ref, rb, k),
-                                  ref_at(ref, rb, k + 1), c, p_first, cnt)
-                else:
-                    u = law_next(y, up, ref_at(ref, rb, m), ref_at(ref, rb, k),
-                                 ref_at(ref, rb, k + 1), c, p_next, cnt)
-                for j in range(p):
-                    inputs[b, k, j] = u[j] * out_scale[j]
-                x = step(x, to_fixed_tuple(inputs[b, k], p), period)
-                for j in range(n):
-                    states[b, k + 1, j] = x[j]
-                up = u
-
-    law.kernel = kernel
-    return kernel
+    law.kernel = closed_loop_kernel(
+        jit(_exec(law.sources[0], NUMBA_INTOPS, "law_first")),
+        jit(_exec(law.sources[1], NUMBA_INTOPS, "law_next")),
+        measure, plant.zoh_step(NUMBA_FLOAT64), n, plant.n_inputs, lag, n_const,
+    )
+    return law.kernel
 
 
 class _Overflow(Exception):
