@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -21,7 +21,7 @@ from numba.np.unsafe.ndarray import to_fixed_tuple
 from sdtrack.arith.fixedtypes import float_to_raw, overflow_code, rounding_code
 from sdtrack.arith.formats import TypeTable
 from sdtrack.arith.intops import NUMBA_INTOPS, NUMPY_INTOPS
-from sdtrack.arith.trace import REFERENCE_SIGNALS, Program, generate_source, propagate, trace_law
+from sdtrack.arith.trace import Program, generate_source, propagate, trace_law
 from sdtrack.errors import ParameterError, SdtrackError
 from sdtrack.kernel import closed_loop_kernel, jit
 
@@ -78,10 +78,10 @@ class CompiledLaw:
 
     programs: tuple[Program, Program]
     signals: tuple[str, ...]
+    index: dict[str, int]  # signal -> overflow counter slot
     sources: tuple[str, str]
     numpy_laws: tuple[Callable, Callable]
     kernel: Callable | None = None
-    state: dict = field(default_factory=dict)
 
 
 _LAWS: dict[tuple, CompiledLaw] = {}
@@ -112,8 +112,7 @@ def compile_law(plant: Any, controller: Any) -> CompiledLaw:
     )
     numpy_laws = tuple(_exec(src, NUMPY_INTOPS, name)
                        for src, name in zip(sources, ("law_first", "law_next"), strict=True))
-    law = CompiledLaw(progs, signals, sources, numpy_laws)
-    law.state["index"] = index
+    law = CompiledLaw(progs, signals, index, sources, numpy_laws)
     _LAWS[key] = law
     return law
 
@@ -138,7 +137,7 @@ class Setup:
 def setup(law: CompiledLaw, plant: Any, fx: FixedPoint) -> Setup:
     table = fx.table
     table.check_signals(law.signals)
-    index = law.state["index"]
+    index = law.index
     pf, pn = (propagate(p, table, index, fx.cordic_iterations).params for p in law.programs)
     adc = []
     for s in plant.state_names:
@@ -154,7 +153,7 @@ def quantize_inputs(law: CompiledLaw, fx: FixedPoint, ref: np.ndarray, consts: n
                     names: tuple[str, ...], counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """References ``(R, N+1, 4, 2)`` and per-loop constants ``(B, n_c)`` to raw integers,
     counting their overflows."""
-    index = law.state["index"]
+    index = law.index
     ref_raw = np.zeros((*ref.shape[:2], 3, 2), dtype=np.int64)
     for j, d in enumerate(("z", "dz", "ddz")):
         for c in range(2):
@@ -170,10 +169,6 @@ def quantize_inputs(law: CompiledLaw, fx: FixedPoint, ref: np.ndarray, consts: n
             const_raw[:, j] = raw
             counts[:, index[name]] += flag
     return ref_raw, const_raw
-
-
-assert set(REFERENCE_SIGNALS) == {f"reference.{d}.{c}" for d in ("z", "dz", "ddz")
-                                  for c in (1, 2)}
 
 
 def numba_kernel(law: CompiledLaw, plant: Any, lag: int, n_const: int) -> Callable:

@@ -30,10 +30,6 @@ from sdtrack.arith.intops import ANGLE_FRAC, MAX_CORDIC_ITERATIONS, TRIG_FRAC
 from sdtrack.errors import ParameterError
 
 ACCUMULATOR_BITS = 62
-REFERENCE_SIGNALS = tuple(
-    f"reference.{d}.{i}" for d in ("z", "dz", "ddz") for i in (1, 2)
-)
-
 
 class TraceError(ParameterError):
     """A law uses an operation the fixed-point backend cannot express."""
