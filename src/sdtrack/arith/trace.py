@@ -31,6 +31,7 @@ from sdtrack.errors import ParameterError
 
 ACCUMULATOR_BITS = 62
 
+
 class TraceError(ParameterError):
     """A law uses an operation the fixed-point backend cannot express."""
 
@@ -356,18 +357,17 @@ def generate_source(program: Program, layout: Layout, name: str) -> str:
         elif op == "neg":
             expr = f"-{a[0]}"
         elif op == "cast":
+            # parameters: the quantization's, then the counter slot (passed after cnt)
             src = ins[inst.args[0]]
-            ps = ", ".join(p(i, j) for j in range(len(layout.slots[i])))
+            *quant, slot = (p(i, j) for j in range(len(layout.slots[i])))
+            tail = f"{', '.join(quant)}, cnt, {slot})"
             if src.op == "div":
                 x, y = (f"v{j}" for j in src.args)
-                expr = f"I.div_cast({x}, {y}, {ps}, cnt)"
+                expr = f"I.div_cast({x}, {y}, {tail}"
             elif src.op == "sqrt":
-                expr = f"I.sqrt_cast(v{src.args[0]}, {ps}, cnt)"
+                expr = f"I.sqrt_cast(v{src.args[0]}, {tail}"
             else:
-                expr = f"I.cast({a[0]}, {ps}, cnt)"
-            # the counter slot is the last parameter: move it after cnt
-            head, _, slot = expr.rpartition(", cnt)")[0].rpartition(", ")
-            expr = f"{head}, cnt, {slot})"
+                expr = f"I.cast({a[0]}, {tail}"
         elif op == "sincos":
             expr = f"I.sincos({a[0]}, {p(i, 0)}, {p(i, 1)})"
         elif op == "cos":
