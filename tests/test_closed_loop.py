@@ -177,3 +177,41 @@ def test_dense_output_between_samples():
                                rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(zd, REF(times))
     assert res.intersample_max_error(0.3) >= res.metrics(0.3)["max_error_after_2s_m"] - 1e-15
+
+
+def test_measurement_noise_enters_the_sample():
+    """CT+Hold with d = 0: U_k = kappa(x(t_k) + n_k, t_k), checked with the independent law."""
+    from independent import ct_control
+
+    rng = np.random.default_rng(3)
+    n = rng.normal(size=(41, 4)) * [0.1, 0.1, 0.05, 0.01]
+    res = simulate(CTHold(delay=0), REF, X0, 0.005, 0.2, measurement_noise=n)
+    for k in (0, 7, 39):
+        u = ct_control(res.states[k] + n[k], REF.derivatives(k * 0.005), 14.0, 100.0)
+        np.testing.assert_allclose(res.inputs[k], u, rtol=1e-12)
+    quiet = simulate(CTHold(delay=0), REF, X0, 0.005, 0.2, measurement_noise=np.zeros((41, 4)))
+    np.testing.assert_array_equal(quiet.states, simulate(CTHold(delay=0), REF, X0, 0.005,
+                                                         0.2).states)
+
+
+def test_noise_std_is_reproducible_and_engines_agree():
+    kw = dict(noise_std=[0.05, 0.05, 0.02, 0.002], seed=11)
+    a = simulate(EstimatorPredictor(), REF, np.tile(X0, (3, 1)), 0.03, 1.5, **kw)
+    b = simulate(EstimatorPredictor(), REF, np.tile(X0, (3, 1)), 0.03, 1.5, **kw)
+    c = simulate(EstimatorPredictor(), REF, np.tile(X0, (3, 1)), 0.03, 1.5, engine="numpy",
+                 **kw)
+    np.testing.assert_array_equal(a.states, b.states)
+    np.testing.assert_allclose(a.states, c.states, rtol=1e-9, atol=1e-9)
+    assert not np.array_equal(a.states[0], a.states[1])  # loops get their own noise
+
+
+def test_actuator_saturation():
+    lim = [200.0, 20.0]
+    res = simulate(EstimatorPredictor(), REF, X0, 0.03, 3.99, input_limits=lim)
+    assert np.all(np.abs(res.inputs) <= np.array(lim))
+    assert np.any(np.abs(res.inputs[:, 0]) == 200.0)
+    free = simulate(EstimatorPredictor(), REF, X0, 0.03, 3.99, input_limits=[np.inf, np.inf])
+    np.testing.assert_array_equal(free.states,
+                                  simulate(EstimatorPredictor(), REF, X0, 0.03, 3.99).states)
+    with pytest.raises(Exception, match="input_limits"):
+        simulate(EstimatorPredictor(), REF, X0, 0.03, 0.3, input_limits=[0.0, 1.0])

@@ -42,23 +42,33 @@ def closed_loop_kernel(
     n_const: int,
 ) -> Callable:
     """The kernel ``kernel(states, inputs, ref, consts, p_first, p_next, adc, out_scale,
-    counts, period, u0)``; ``states[:, 0]`` holds the initial states, the rest is filled."""
+    counts, period, u0, noise, limits)``; ``states[:, 0]`` holds the initial states, the rest
+    is filled. ``noise (B, N+1, n)`` is added to the sampled state (shape ``(0, 0, n)``: none);
+    ``limits (B or 1, p)`` saturates the actuator: the plant receives ``clip(U_k, -L, L)``."""
 
     @jit
     def kernel(states, inputs, ref, consts, p_first, p_next, adc, out_scale, counts, period,
-               u0):
+               u0, noise, limits):
         n_loops = states.shape[0]
         n_steps = inputs.shape[1]
         buf = np.zeros(n, dtype=u0.dtype)
+        sample = np.zeros(n)
+        noisy = noise.shape[0] > 0
         for b in range(n_loops):
             rb = b if ref.shape[0] > 1 else 0
+            lb = b if limits.shape[0] > 1 else 0
             c = to_fixed_tuple(consts[b], n_const)
             cnt = counts[b]
             up = to_fixed_tuple(u0, p)
             x = to_fixed_tuple(states[b, 0], n)
             for k in range(n_steps):
                 m = max(k - lag, 0)
-                y = measure(states[b, m], adc, cnt, buf)
+                if noisy:
+                    for j in range(n):
+                        sample[j] = states[b, m, j] + noise[b, m, j]
+                    y = measure(sample, adc, cnt, buf)
+                else:
+                    y = measure(states[b, m], adc, cnt, buf)
                 if k < lag:
                     u = law_first(y, up, ref_at(ref, rb, m), ref_at(ref, rb, k),
                                   ref_at(ref, rb, k + 1), c, p_first, cnt)
@@ -66,7 +76,8 @@ def closed_loop_kernel(
                     u = law_next(y, up, ref_at(ref, rb, m), ref_at(ref, rb, k),
                                  ref_at(ref, rb, k + 1), c, p_next, cnt)
                 for j in range(p):
-                    inputs[b, k, j] = u[j] * out_scale[j]
+                    v = u[j] * out_scale[j]
+                    inputs[b, k, j] = min(max(v, -limits[lb, j]), limits[lb, j])
                 x = step(x, to_fixed_tuple(inputs[b, k], p), period)
                 for j in range(n):
                     states[b, k + 1, j] = x[j]
@@ -98,9 +109,9 @@ def float_kernel(law: Callable, step: Callable, n: int, p: int, lag: int,
     unit = np.ones(p)
     zeros = np.zeros(p)
 
-    def run(states, inputs, ref, consts, period):
+    def run(states, inputs, ref, consts, period, noise, limits):
         counts = np.zeros((states.shape[0], 1), dtype=np.int64)
         kernel(states, inputs, ref, consts, no_params, no_params, no_adc, unit, counts, period,
-               zeros)
+               zeros, noise, limits)
 
     return run

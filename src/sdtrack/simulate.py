@@ -89,7 +89,18 @@ def _numba_kernel(plant: FlatSystem, controller: DigitalController) -> Callable[
     return _KERNELS[key]
 
 
-def _run_numpy(plant, controller, xp, states, inputs, ref, consts, period) -> None:
+def _sample(states, m, env):
+    """The sampled state ``y_m`` of every loop, noise added (``env`` from _disturbances)."""
+    noise = env[0]
+    return states[:, m] if noise.shape[0] == 0 else states[:, m] + noise[:, m]
+
+
+def _saturate(u, env, j):
+    lim = env[1][:, j]
+    return np.minimum(np.maximum(u, -lim), lim)
+
+
+def _run_numpy(plant, controller, xp, states, inputs, ref, consts, period, env) -> None:
     """The loop over time steps with the law on whole batch arrays. The measurement and the
     reference pass through ``xp.cast`` at the boundary (a range recorder sees them)."""
     from sdtrack.arith import FLOAT64
@@ -112,12 +123,13 @@ def _run_numpy(plant, controller, xp, states, inputs, ref, consts, period) -> No
     u = tuple(np.zeros(states.shape[0]) for _ in range(p))
     for k in range(inputs.shape[1]):
         m = max(k - lag, 0)
-        y = tuple(xp.cast(states[:, m, j], f"measurement.{plant.state_names[j]}")
+        sample = _sample(states, m, env)
+        y = tuple(xp.cast(sample[:, j], f"measurement.{plant.state_names[j]}")
                   for j in range(n))
         u = law(y, u, k < lag, ref_at(m), ref_at(k), ref_at(k + 1), pb)
         for j in range(p):
-            inputs[:, k, j] = u[j]
-        x = step(x, u, period)
+            inputs[:, k, j] = _saturate(u[j], env, j)
+        x = step(x, tuple(inputs[:, k, j] for j in range(p)), period)
         for j in range(n):
             states[:, k + 1, j] = x[j]
 
@@ -132,6 +144,10 @@ def simulate(
     plant: FlatSystem | None = None,
     engine: str = "numba",
     arithmetic: Any = None,
+    measurement_noise: Any = None,
+    noise_std: Any = None,
+    seed: int | None = None,
+    input_limits: Any = None,
     label: str | None = None,
 ) -> SimulationResult:
     """Simulate a batch of sampled-data closed loops.
@@ -156,6 +172,17 @@ def simulate(
         (:class:`~sdtrack.arith.fixed.FixedPoint`; its overflow counts land in
         ``result.overflow_counts``). Any other backend object (e.g. a
         :class:`~sdtrack.arith.formats.RangeRecorder`) runs the law on the numpy engine.
+    measurement_noise : array (..., N+1, n), optional
+        Additive noise on the sampled state, ``y_k = x(t_k) + n_k``, given sample by sample.
+    noise_std : array (..., n), optional
+        Or: Gaussian noise of these standard deviations per state component, drawn from
+        ``numpy.random.default_rng(seed)`` for the whole batch.
+    seed : int, optional
+        Seed of ``noise_std``'s generator.
+    input_limits : array (..., p), optional
+        Actuator saturation: the plant receives ``clip(U_k, -L, L)`` (> 0, inf allowed). The
+        law is not told (it keeps its own ``U_{k-1}``); the result's inputs are the applied
+        ones.
     label : str, optional
 
     Returns
@@ -186,13 +213,15 @@ def simulate(
     states = np.empty((n_loops, n_steps + 1, plant.n_states))
     states[:, 0] = x0.reshape(n_loops, plant.n_states)
     inputs = np.empty((n_loops, n_steps, plant.n_inputs))
+    env = _disturbances(plant, batch, n_steps, measurement_noise, noise_std, seed,
+                        input_limits)
     overflow_counts: dict[str, np.ndarray] = {}
     events: list[str] = []
     arith_name = FLOAT64.name
     if isinstance(arithmetic, FixedPoint):
         arith_name = arithmetic.name
         overflow_counts = _run_fixed(plant, controller, arithmetic, engine, states, inputs,
-                                     ref, consts, period, times)
+                                     ref, consts, period, times, env)
         overflow_counts = {k: v.reshape(batch) for k, v in overflow_counts.items()}
         hits = {k: int(v.sum()) for k, v in overflow_counts.items() if v.sum()}
         if hits:
@@ -201,11 +230,11 @@ def simulate(
     elif arithmetic is None or arithmetic == "float64":
         if engine == "numba":
             _numba_kernel(plant, controller)(states, inputs, ref,
-                                             np.ascontiguousarray(consts), period)
+                                             np.ascontiguousarray(consts), period, *env)
         else:
-            _run_numpy(plant, controller, FLOAT64, states, inputs, ref, consts, period)
+            _run_numpy(plant, controller, FLOAT64, states, inputs, ref, consts, period, env)
     elif hasattr(arithmetic, "cast") and hasattr(arithmetic, "constant"):
-        _run_numpy(plant, controller, arithmetic, states, inputs, ref, consts, period)
+        _run_numpy(plant, controller, arithmetic, states, inputs, ref, consts, period, env)
     else:
         raise ParameterError(
             f"arithmetic must be None, 'float64' or a FixedPoint, got {arithmetic!r}"
@@ -228,7 +257,53 @@ def simulate(
     )
 
 
-def _run_fixed(plant, controller, fx, engine, states, inputs, ref, consts, period, times):
+def _disturbances(plant, batch, n_steps, noise, noise_std, seed, limits):
+    """``(noise (B, N+1, n) or (0, 0, n), limits (B or 1, p))`` for the kernels."""
+    n_loops = int(np.prod(batch))
+    n, p = plant.n_states, plant.n_inputs
+    if noise is not None and noise_std is not None:
+        raise ParameterError("give measurement_noise or noise_std, not both")
+    if noise_std is not None:
+        std = finite_array("noise_std", noise_std, last_dim=n)
+        if np.any(std < 0):
+            raise ParameterError("noise_std must be >= 0")
+        try:
+            std = np.broadcast_to(std, (*batch, n)).reshape(n_loops, 1, n)
+        except ValueError:
+            raise ParameterError(f"noise_std shape {std.shape} does not broadcast to the "
+                                 f"batch {batch}") from None
+        rng = np.random.default_rng(seed)
+        noise = rng.standard_normal((n_loops, n_steps + 1, n)) * std
+    elif noise is not None:
+        noise = finite_array("measurement_noise", noise, last_dim=n)
+        try:
+            noise = np.broadcast_to(noise, (*batch, n_steps + 1, n)).reshape(
+                n_loops, n_steps + 1, n)
+        except ValueError:
+            raise ParameterError(
+                f"measurement_noise must broadcast to {(*batch, n_steps + 1, n)}, got "
+                f"{noise.shape}") from None
+    noise = (np.zeros((0, 0, n)) if noise is None else np.ascontiguousarray(noise, float))
+    if limits is None:
+        lim = np.full((1, p), np.inf)
+    else:
+        try:
+            lim = np.asarray(limits, dtype=float)
+        except (TypeError, ValueError):
+            raise ParameterError("input_limits must be numbers > 0") from None
+        if lim.ndim == 0 or lim.shape[-1] != p or np.any(np.isnan(lim)) or np.any(lim <= 0):
+            raise ParameterError(f"input_limits must have shape (..., {p}) with values > 0 "
+                                 f"(inf for none), got {limits!r}")
+        try:
+            lim = np.ascontiguousarray(np.broadcast_to(lim, (*batch, p)).reshape(n_loops, p))
+        except ValueError:
+            raise ParameterError(f"input_limits shape {lim.shape} does not broadcast to the "
+                                 f"batch {batch}") from None
+    return noise, lim
+
+
+def _run_fixed(plant, controller, fx, engine, states, inputs, ref, consts, period, times,
+               env):
     """The fixed-point loop; returns the overflow counts per signal, shape (B,)."""
     law = compile_law(plant, controller)
     st = fixed_setup(law, plant, fx)
@@ -239,10 +314,10 @@ def _run_fixed(plant, controller, fx, engine, states, inputs, ref, consts, perio
         kernel = numba_kernel(law, plant, controller.lag, len(controller.constant_names))
         kernel(states, inputs, ref_raw, np.ascontiguousarray(const_raw), st.p_first,
                st.p_next, st.adc, st.out_scale, counts, period,
-               np.zeros(plant.n_inputs, dtype=np.int64))
+               np.zeros(plant.n_inputs, dtype=np.int64), *env)
     else:
         run_numpy(law, plant, controller.lag, st, states, inputs, ref_raw, const_raw, counts,
-                  period, fx, times)
+                  period, fx, times, env)
     return {s: counts[:, i] for i, s in enumerate(law.signals)}
 
 

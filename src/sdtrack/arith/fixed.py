@@ -249,7 +249,8 @@ def _strict_intops() -> Any:
 
 def run_numpy(law: CompiledLaw, plant: Any, lag: int, st: Setup, states: np.ndarray,
               inputs: np.ndarray, ref_raw: np.ndarray, const_raw: np.ndarray,
-              counts: np.ndarray, period: float, fx: FixedPoint, times: np.ndarray) -> None:
+              counts: np.ndarray, period: float, fx: FixedPoint, times: np.ndarray,
+              env: tuple[np.ndarray, np.ndarray]) -> None:
     """The same loop as :func:`numba_kernel`, vectorized over the batch with numpy."""
     from sdtrack.arith import FLOAT64
 
@@ -272,7 +273,8 @@ def run_numpy(law: CompiledLaw, plant: Any, lag: int, st: Setup, states: np.ndar
     for k in range(inputs.shape[1]):
         m = max(k - lag, 0)
         try:
-            y = tuple(intops.adc(states[:, m, j], *st.adc[j, :5], cnt, st.adc[j, 5])
+            sample = states[:, m] if env[0].shape[0] == 0 else states[:, m] + env[0][:, m]
+            y = tuple(intops.adc(sample[:, j], *st.adc[j, :5], cnt, st.adc[j, 5])
                       for j in range(n))
             args = (y, up, ref_at(m), ref_at(k), ref_at(k + 1), c)
             u = laws[0](*args, st.p_first, cnt) if k < lag else laws[1](*args, st.p_next, cnt)
@@ -286,7 +288,8 @@ def run_numpy(law: CompiledLaw, plant: Any, lag: int, st: Setup, states: np.ndar
                 f"[{t.range[0]:.6g}, {t.range[1]:.6g}] of {t.describe()}"
             ) from None
         for j in range(p):
-            inputs[:, k, j] = u[j] * st.out_scale[j]
+            lim = env[1][:, j]
+            inputs[:, k, j] = np.minimum(np.maximum(u[j] * st.out_scale[j], -lim), lim)
         x = step(x, tuple(inputs[:, k, j] for j in range(p)), period)
         for j in range(n):
             states[:, k + 1, j] = x[j]
