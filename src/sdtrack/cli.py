@@ -250,6 +250,73 @@ def autoscale(
     out_console.print(f"Wrote a {word}-bit table of {len(table)} signals to {out}")
 
 
+@app.command()
+def sweep(
+    sweep_file: Annotated[Path, typer.Argument(metavar="SWEEP.toml",
+                                               help="Sweep TOML file (see examples/).")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Store folder (created).")] = Path(
+        "sweep_store"),
+    resume: Annotated[bool, typer.Option(help="Continue an interrupted sweep: compute only "
+                                         "the chunks not yet stored.")] = False,
+    scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address "
+                                                  "(tcp://host:8786).")] = None,
+    workers: Annotated[int | None, typer.Option(help="Run on a local Dask cluster of N "
+                                                "worker processes.")] = None,
+) -> None:
+    """Run a sweep (grid and Monte Carlo over closed loops) into a resumable store."""
+    from rich.progress import TimeRemainingColumn
+
+    from sdtrack.experiments.sweep import load_sweep, run_sweep
+
+    try:
+        spec = load_sweep(sweep_file)
+        with Progress(SpinnerColumn(), TextColumn("[bold]sweep"), BarColumn(),
+                      TextColumn("{task.completed}/{task.total} chunks"), TimeElapsedColumn(),
+                      TextColumn("ETA"), TimeRemainingColumn(), console=console,
+                      disable=not console.is_terminal) as prog:
+            task = prog.add_task("sweep", total=len(spec.chunks()))
+
+            def step(done: int, total: int) -> None:
+                prog.update(task, completed=done)
+                if not console.is_terminal and done < total and done % max(total // 10, 1) == 0:
+                    console.print(f"[dim]... {done}/{total} chunks[/dim]")
+
+            info = run_sweep(spec, out, resume=resume, scheduler=scheduler, workers=workers,
+                             progress=step)
+    except KeyboardInterrupt:
+        console.print(f"interrupted: finished chunks are kept in {out}; continue with "
+                      f"`sdtrack sweep {sweep_file} --out {out} --resume`")
+        raise typer.Exit(code=130) from None
+    except (SdtrackError, OSError) as err:
+        _fail(err)
+    out_console.print(f"{info['n_cases']} cases in {info['n_chunks']} chunks "
+                      f"({info['computed']} computed now) stored in {out}; "
+                      f"summary.csv written. Next: sdtrack sweep-report {out}")
+
+
+@app.command("sweep-report")
+def sweep_report_command(
+    store: Annotated[Path, typer.Argument(help="Store folder written by `sdtrack sweep`.")],
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Folder for the report "
+                                             "(default: the store).")] = None,
+    threshold: Annotated[float, typer.Option(help="Required steady-state error [m].")] = 0.1,
+    quantile: Annotated[float, typer.Option(help="Share of cases that must meet it.")] = 0.99,
+    partial: Annotated[bool, typer.Option(help="Report an unfinished sweep.")] = False,
+) -> None:
+    """Heatmaps, tracking regions, error distributions and a Markdown summary of a sweep."""
+    from sdtrack.experiments.sweep import sweep_report
+
+    try:
+        res = sweep_report(store, out, threshold=threshold, quantile=quantile, partial=partial)
+    except (SdtrackError, OSError) as err:
+        _fail(err)
+    meets = res["meets"]
+    out_console.print(f"{len(meets)} of {len(res['summary'])} grid points keep the "
+                      f"steady-state error <= {threshold:g} m for {quantile:.0%} of the cases")
+    out_console.print(f"Wrote report.md, summary.csv and {len(res['figures'])} figures to "
+                      f"{out or store}")
+
+
 def main() -> None:
     """Console-script entry point."""
     try:

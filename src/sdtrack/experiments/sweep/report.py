@@ -1,0 +1,197 @@
+"""Reading a sweep store: per-case results, statistics per grid point, plots, Markdown."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+
+from sdtrack.errors import ConfigError
+from sdtrack.experiments.sweep.spec import SweepSpec
+from sdtrack.plots import save_figure
+from sdtrack.results import atomic_write_text
+
+ERROR = "max_error_after_2s_m"
+
+
+def read_spec(store: str | Path) -> SweepSpec:
+    path = Path(store) / "spec.json"
+    if not path.exists():
+        raise ConfigError(f"{store} is not an sdtrack sweep store (no spec.json)")
+    return SweepSpec.model_validate(json.loads(path.read_text())["spec"])
+
+
+def load_results(store: str | Path, partial: bool = False) -> pd.DataFrame:
+    """Every stored case, ordered by case index.
+
+    Raises
+    ------
+    ConfigError
+        If chunks are missing and ``partial`` is false.
+    """
+    from sdtrack.experiments.sweep.execute import chunk_path, missing_chunks
+
+    store = Path(store)
+    spec = read_spec(store)
+    missing = missing_chunks(spec, store)
+    if missing and not partial:
+        raise ConfigError(f"{store}: {len(missing)} of {len(spec.chunks())} chunks are missing; "
+                          "finish the sweep with `sdtrack sweep ... --resume` (or report with "
+                          "--partial)")
+    files = [chunk_path(store, c) for c in range(len(spec.chunks()))
+             if chunk_path(store, c).exists()]
+    if not files:
+        raise ConfigError(f"{store}: no results yet")
+    df = pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
+    return df.sort_values("case", kind="stable").reset_index(drop=True)
+
+
+def summarize(df: pd.DataFrame, spec: SweepSpec) -> pd.DataFrame:
+    """Statistics of the steady-state error per grid point: count, mean, median, p90, p99,
+    max, failure rate (diverged or above the failure threshold), overflow total."""
+    keys = ["point", *spec.axes]
+
+    def stats(g: pd.DataFrame) -> pd.Series:
+        e = g[ERROR].to_numpy()
+        fin = np.isfinite(e)
+        q = np.quantile(np.where(fin, e, np.inf), [0.5, 0.9, 0.99], method="higher")
+        return pd.Series({
+            "cases": len(g),
+            "mean_error_m": float(np.mean(e[fin])) if fin.any() else math.inf,
+            "median_error_m": q[0], "p90_error_m": q[1], "p99_error_m": q[2],
+            "max_error_m": float(np.max(e)),
+            "failure_rate": float(np.mean(g["lost_tracking"])),
+            "overflows": int(g["overflow_count"].sum()),
+        })
+
+    return (df.groupby(keys, sort=True, dropna=False)[df.columns.tolist()]
+            .apply(stats).reset_index())
+
+
+def _axis_values(summary: pd.DataFrame, axis: str) -> list[Any]:
+    return sorted(summary[axis].unique())
+
+
+def _heatmap(ax: Any, summary: pd.DataFrame, x: str, y: str, column: str, title: str,
+             threshold: float | None, log: bool) -> None:
+    xs, ys = _axis_values(summary, x), _axis_values(summary, y)
+    grid = np.full((len(ys), len(xs)), np.nan)
+    # average over any other axes (the report draws one heatmap per pair)
+    agg = summary.groupby([y, x])[column].max()
+    for (yv, xv), v in agg.items():
+        grid[ys.index(yv), xs.index(xv)] = v
+    shown = np.where(np.isfinite(grid), grid, np.nanmax(grid[np.isfinite(grid)]) * 10
+                     if np.isfinite(grid).any() else 1.0)
+    from matplotlib.colors import LogNorm
+
+    norm = LogNorm(vmin=max(np.nanmin(shown), 1e-6), vmax=max(np.nanmax(shown), 1e-5)) if log \
+        else None
+    im = ax.imshow(shown, origin="lower", aspect="auto", norm=norm, cmap="viridis_r",
+                   vmin=None if log else 0, vmax=None if log else 1)
+    ax.set_xticks(range(len(xs)), [f"{v:g}" if isinstance(v, float) else str(v) for v in xs])
+    ax.set_yticks(range(len(ys)), [f"{v:g}" if isinstance(v, float) else str(v) for v in ys])
+    ax.set_xlabel(x)
+    ax.set_ylabel(y)
+    ax.set_title(title, fontsize=10)
+    for i in range(len(ys)):
+        for j in range(len(xs)):
+            v = grid[i, j]
+            ok = threshold is not None and np.isfinite(v) and v <= threshold
+            txt = "inf" if not np.isfinite(v) else f"{v:.2g}"
+            ax.text(j, i, txt + (" ✓" if ok else ""), ha="center", va="center", fontsize=7,
+                    color="white" if ok else "black")
+    plt.colorbar(im, ax=ax)
+
+
+def sweep_report(store: str | Path, out: str | Path | None = None, threshold: float = 0.1,
+                 quantile: float = 0.99, partial: bool = False) -> dict[str, Any]:
+    """Plots and a Markdown summary of a sweep store.
+
+    Writes into ``out`` (default: the store): ``report.md``, ``summary.csv``, and, when the
+    grid has the axes, ``heatmap_period_word_length.png`` (the ``quantile`` of the
+    steady-state error over T x word length, cells meeting ``threshold`` marked),
+    ``tracking_region_<x>_<y>.png`` (failure rate over T x a gain axis) and
+    ``error_distribution.png``. Returns the grid points that meet the requirement.
+    """
+    if not 0 < quantile <= 1:
+        raise ConfigError(f"quantile must be in (0, 1], got {quantile}")
+    if not (math.isfinite(threshold) and threshold > 0):
+        raise ConfigError(f"threshold must be a finite number > 0, got {threshold}")
+    store = Path(store)
+    out = Path(out) if out is not None else store
+    spec = read_spec(store)
+    df = load_results(store, partial)
+    summary = summarize(df, spec)
+    qcol = f"q{quantile:g}_error_m"
+    qs = df.groupby("point")[ERROR].apply(
+        lambda e: float(np.quantile(np.where(np.isfinite(e), e, np.inf), quantile,
+                                    method="higher")))
+    summary[qcol] = summary["point"].map(qs)
+    summary["meets"] = summary[qcol] <= threshold
+    out.mkdir(parents=True, exist_ok=True)
+    summary.to_csv(out / "summary.csv", index=False)
+    figures = []
+    axes = spec.axes
+    if "period" in axes and "word_length" in axes:
+        fig, ax = plt.subplots(figsize=(7, 5), layout="constrained")
+        _heatmap(ax, summary, "period", "word_length", qcol,
+                 f"{quantile:.0%} quantile of the steady-state error [m]; ✓: <= {threshold:g}",
+                 threshold, log=True)
+        figures += save_figure(fig, out / "heatmap_period_word_length", ("png",))
+    gains = [a for a in ("k1", "k2", "delay", "estimator") if a in axes]
+    if "period" in axes and gains:
+        fig, ax = plt.subplots(figsize=(7, 5), layout="constrained")
+        _heatmap(ax, summary, "period", gains[0], "failure_rate",
+                 f"failure rate (lost tracking: > {spec.failure_threshold:g} m or diverged)",
+                 None, log=False)
+        figures += save_figure(fig, out / f"tracking_region_period_{gains[0]}", ("png",))
+    fig, ax = plt.subplots(figsize=(7, 4.5), layout="constrained")
+    e = df[ERROR].to_numpy()
+    finite = np.isfinite(e) & (e > 0)
+    lo = np.log10(e[finite].min()) if finite.any() else -3
+    hi = np.log10(e[finite].max()) if finite.any() else 0
+    bins = np.logspace(lo - 0.05, hi + 0.05, 40)
+    for p, g in df.groupby("point"):
+        label = ", ".join(f"{a}={g[a].iloc[0]}" for a in axes) or "all cases"
+        v = g[ERROR].to_numpy()
+        ax.hist(v[np.isfinite(v)], bins=bins, histtype="step", label=label)
+        if p >= 11:
+            break
+    ax.set_xscale("log")
+    ax.axvline(threshold, color="k", ls=":", lw=1)
+    ax.set_xlabel("max error for t >= steady_state_from [m]")
+    ax.set_ylabel("cases")
+    ax.set_title("Distribution of the steady-state error (first 12 grid points)")
+    if len(df["point"].unique()) <= 12:
+        ax.legend(fontsize=7)
+    figures += save_figure(fig, out / "error_distribution", ("png",))
+    meets = summary[summary["meets"]]
+    lines = [
+        f"# Sweep {spec.name}",
+        "",
+        f"{spec.n_cases} cases ({spec.n_points} grid points x {spec.random.samples} samples), "
+        f"seed {spec.seed}, horizon {spec.t_end:g} s, steady state from "
+        f"{spec.steady_state_from:g} s.",
+        "",
+        f"**Grid points whose {quantile:.0%} quantile of the steady-state error is <= "
+        f"{threshold:g} m:** "
+        + (", ".join("(" + ", ".join(f"{a}={r[a]}" for a in axes) + ")"
+                     for _, r in meets.iterrows()) if len(meets) else "none"),
+        "",
+        "| " + " | ".join([*axes, "cases", "mean [m]", "median [m]", "p99 [m]", qcol,
+                          "failure rate", "overflows", "meets"]) + " |",
+        "|" + "---|" * (len(axes) + 8),
+    ]
+    for _, r in summary.iterrows():
+        cells = [str(r[a]) for a in axes] + [
+            str(int(r["cases"])), f"{r['mean_error_m']:.4g}", f"{r['median_error_m']:.4g}",
+            f"{r['p99_error_m']:.4g}", f"{r[qcol]:.4g}", f"{r['failure_rate']:.3f}",
+            str(int(r["overflows"])), "yes" if r["meets"] else "no"]
+        lines.append("| " + " | ".join(cells) + " |")
+    atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
+    return {"meets": meets, "summary": summary, "figures": figures}
