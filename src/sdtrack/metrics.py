@@ -26,8 +26,14 @@ METRIC_NAMES = (
 
 def position_error(positions: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """``|z(t_k) - z_d(t_k)|``, shape ``(..., N+1)``; ``inf`` where the state is not finite."""
-    err = np.hypot(positions[..., 0] - reference[..., 0], positions[..., 1] - reference[..., 1])
-    return np.where(np.isfinite(err), err, np.inf)
+    with np.errstate(over="ignore", invalid="ignore"):
+        dx = positions[..., 0] - reference[..., 0]
+        dy = positions[..., 1] - reference[..., 1]
+        dx *= dx
+        dy *= dy
+        dx += dy
+        err = np.sqrt(dx, out=dx)  # squares overflow to inf only for errors > 1e154 m
+    return np.nan_to_num(err, copy=False, nan=np.inf)
 
 
 def _nanfree_abs_max(a: np.ndarray, axis: int) -> np.ndarray:
