@@ -42,11 +42,20 @@ def main() -> None:
         run_sweep(spec, tmp / "inproc")
         t_in = time.perf_counter() - t0
         print(f"in-process          {t_in:8.1f} s   {steps / t_in:10.3g} trajectory-steps/s")
+        stamps: list[tuple[float, int]] = []
         t0 = time.perf_counter()
-        run_sweep(spec, tmp / "dask", workers=2)
+        run_sweep(spec, tmp / "dask", workers=2,
+                  progress=lambda done, total: stamps.append((time.perf_counter(), done)))
         t_dask = time.perf_counter() - t0
         print(f"Dask, 2 workers     {t_dask:8.1f} s   {steps / t_dask:10.3g} trajectory-steps/s")
         print(f"scaling ratio       {t_in / t_dask:8.2f}   (in-process time / Dask time)")
+        done = [(t, d) for t, d in stamps if d > 0]
+        if len(done) > 2:
+            (ta, da), (tb, db) = done[0], done[-1]
+            rate = (db - da) * args.chunk * round(4.0 / 0.03) / (tb - ta)
+            print(f"  of which start-up (cluster, compile, first chunk) {ta - t0:.1f} s; "
+                  f"after it {rate:.3g} trajectory-steps/s, "
+                  f"{rate / (steps / t_in):.2f}x in-process")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

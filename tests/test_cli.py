@@ -83,7 +83,9 @@ def test_run_csv_conventions(reproduced):
     np.testing.assert_allclose(float(ct[1]["t"]) - float(ct[0]["t"]), 0.005)
 
 
-@pytest.mark.parametrize("example", sorted(p.name for p in EXAMPLES.glob("*.toml")))
+@pytest.mark.parametrize(
+    "example", sorted(p.name for p in EXAMPLES.glob("*.toml") if not p.name.startswith("sweep_"))
+)
 def test_simulate_examples(tmp_path, example):
     result = runner.invoke(app, ["simulate", str(EXAMPLES / example), "--out", str(tmp_path)])
     assert result.exit_code == 0, result.output
@@ -160,9 +162,35 @@ def test_cli_bad_scenario(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "cmd", [[], ["reproduce"], ["simulate"], ["convergence"], ["wordlength"], ["autoscale"]]
+    "cmd",
+    [[], ["reproduce"], ["simulate"], ["convergence"], ["wordlength"], ["autoscale"],
+     ["sweep"], ["sweep-report"]],
 )
 def test_help_everywhere(cmd):
     result = subprocess.run([sys.executable, "-m", "sdtrack.cli", *cmd, "--help"],
                             capture_output=True, text=True, check=False)
     assert result.returncode == 0 and "Usage" in result.stdout
+
+
+def test_sweep_commands(tmp_path):
+    sweep = tmp_path / "s.toml"
+    sweep.write_text('t_end = 2.4\nsteady_state_from = 1.2\nchunk_size = 5\n'
+                     '[grid]\nperiod = [0.01, 0.03]\n[random]\nsamples = 10\n'
+                     'initial_error = { distribution = "disk", radius = 5.0 }\n')
+    store = tmp_path / "store"
+    result = runner.invoke(app, ["sweep", str(sweep), "--out", str(store)])
+    assert result.exit_code == 0, result.output
+    assert "20 cases in 4 chunks" in result.output
+    again = runner.invoke(app, ["sweep", str(sweep), "--out", str(store)])
+    assert again.exit_code == 2 and "--resume" in again.output
+    resumed = runner.invoke(app, ["sweep", str(sweep), "--out", str(store), "--resume"])
+    assert resumed.exit_code == 0 and "(0 computed now)" in resumed.output
+    report = runner.invoke(app, ["sweep-report", str(store), "--threshold", "0.1"])
+    assert report.exit_code == 0, report.output
+    assert "grid points keep the steady-state error" in report.output
+    assert (store / "report.md").exists() and (store / "error_distribution.png").exists()
+    bad = runner.invoke(app, ["sweep", str(sweep), "--out", str(tmp_path / "x"),
+                              "--workers", "2", "--scheduler", "tcp://h:1"])
+    assert bad.exit_code == 2 and "not both" in bad.output
+    bad = runner.invoke(app, ["sweep-report", str(tmp_path)])
+    assert bad.exit_code == 2 and "not an sdtrack sweep store" in bad.output
