@@ -1,12 +1,22 @@
-"""The protocol of a plant sdtrack can simulate and control.
+"""Plants sdtrack can simulate and control: differentially flat, input-affine systems.
 
-A plant is input affine, ``x' = f(x) + G(x) u`` (paper eq. 1), with a flat output
-``z = h(x)`` and flatness maps ``x = beta(z, z', ...)``, ``u = alpha(z, z', ...)`` (eq. 2).
+The class of the paper (Section II, eq. 1)::
 
-Elementwise functions (those a law or the simulator calls at every step) are *factories*:
-``plant.vector_field(xp)`` returns ``f(x, u)`` built for the arithmetic backend ``xp``, where
-``x`` and ``u`` are tuples of components (each an array with the batch shape, or a scalar
-inside a compiled kernel). Flatness maps work on numpy arrays with a trailing component axis.
+    x' = f(x) + G(x) u,      G(x) = [g1(x); 0]  (rows of the actuated states only),
+
+``g1(x)`` square and invertible, with a flat output ``z = h(x)`` of the input's dimension and
+maps ``x = beta(z, ..., z^(r-1))``, ``u = alpha(z, ..., z^(r))`` (eq. 2). A plant subclasses
+:class:`FlatPlant` and gives, on numpy arrays with a trailing component axis:
+
+* ``f(x)``, ``g1(x)`` and the indices ``actuated`` of the states ``g1`` acts on;
+* ``flat_order`` ``r`` and ``flat_output(x)``: the flag ``[z, z', ..., z^(r-1)]``
+  (shape ``(..., r, m)``), which depends on the state only;
+* ``beta(flag)`` (flag ``(..., r, m)``) and ``alpha(flag)`` (flag ``(..., r+1, m)``);
+* optionally an exact zero-order-hold step (``zoh_step``); without one the simulator
+  integrates each hold interval with ``scipy.integrate.solve_ivp`` (DOP853).
+
+Everything else (the RK estimators' vector field, the linearizing law, dense output, export
+to python-control) follows from these. See ``docs/bring_your_own_plant.md``.
 """
 
 from __future__ import annotations
@@ -15,22 +25,20 @@ from collections.abc import Callable
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+from scipy.integrate import solve_ivp
+
+from sdtrack.errors import ParameterError
 
 
 @runtime_checkable
 class FlatSystem(Protocol):
-    """A differentially flat, input-affine plant.
-
-    Attributes
-    ----------
-    name : str
-    state_names, input_names : tuple of str
-    n_states, n_inputs : int
-    """
+    """What the simulator and the laws use of a plant."""
 
     name: str
     state_names: tuple[str, ...]
     input_names: tuple[str, ...]
+    flat_order: int
+    actuated: tuple[int, ...]
 
     @property
     def n_states(self) -> int: ...
@@ -38,19 +46,178 @@ class FlatSystem(Protocol):
     @property
     def n_inputs(self) -> int: ...
 
+    def vector_field(self, xp: Any) -> Callable[[tuple, tuple], tuple]: ...
+
+    def zoh_step(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple] | None: ...
+
+    def f(self, x: np.ndarray) -> np.ndarray: ...
+
+    def g1(self, x: np.ndarray) -> np.ndarray: ...
+
+    def flat_output(self, x: np.ndarray) -> np.ndarray: ...
+
+    def beta(self, flag: np.ndarray) -> np.ndarray: ...
+
+    def alpha(self, flag: np.ndarray) -> np.ndarray: ...
+
+
+class FlatPlant:
+    """Base class of input-affine flat plants (see the module docstring).
+
+    Attributes
+    ----------
+    name : str
+    state_names, input_names : tuple of str
+    state_labels, input_labels : tuple of str
+        Axis labels for plots (default: the names).
+    flat_order : int
+        ``r``: ``beta`` needs ``z ... z^(r-1)``, ``alpha`` needs ``z ... z^(r)``.
+    actuated : tuple of int
+        The states ``g1`` acts on (``G`` is zero elsewhere).
+    rtol, atol : float
+        Tolerances of the hold-interval integration when there is no exact step.
+    """
+
+    name = "plant"
+    state_names: tuple[str, ...] = ()
+    input_names: tuple[str, ...] = ()
+    flat_order = 2
+    actuated: tuple[int, ...] = ()
+    rtol = 1e-10
+    atol = 1e-10
+
+    @property
+    def n_states(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def n_inputs(self) -> int:
+        return len(self.input_names)
+
+    @property
+    def state_labels(self) -> tuple[str, ...]:
+        return self.state_names
+
+    @property
+    def input_labels(self) -> tuple[str, ...]:
+        return self.input_names
+
+    # ---- what a plant gives ----------------------------------------------------------------
+
+    def f(self, x: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def g1(self, x: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def flat_output(self, x: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def beta(self, flag: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def alpha(self, flag: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    # ---- derived -------------------------------------------------------------------------
+
+    def G(self, x: np.ndarray) -> np.ndarray:
+        """``G(x) = [g1(x); 0]`` placed on the actuated rows, shape ``(..., n, p)``."""
+        x = np.asarray(x, dtype=float)
+        g = np.zeros((*x.shape[:-1], self.n_states, self.n_inputs))
+        g[..., list(self.actuated), :] = self.g1(x)
+        return g
+
+    def dynamics(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """``f(x) + G(x) u`` (eq. 1) on arrays."""
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        dx = np.array(self.f(x), dtype=float, copy=True)
+        dx[..., list(self.actuated)] += np.einsum("...ij,...j->...i", self.g1(x), u)
+        return dx
+
+    def linearizing_input(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The endogenous linearizing feedback: the ``u`` that gives ``z^(r) = v`` at ``x``,
+        ``alpha(flat_output(x), v)``."""
+        flag = self.flat_output(x)
+        v = np.broadcast_to(np.asarray(v, dtype=float), flag.shape[:-2] + flag.shape[-1:])
+        return self.alpha(np.concatenate([flag, v[..., None, :]], axis=-2))
+
     def vector_field(self, xp: Any) -> Callable[[tuple, tuple], tuple]:
-        """``f(x) + G(x) u`` as an elementwise function of component tuples."""
+        """Eq. (1) as a function of component tuples (numpy backends only)."""
+        if getattr(xp, "compiled", False) or not hasattr(xp, "sqrt") or xp.name != "float64":
+            raise ParameterError(f"plant {self.name!r} is defined on numpy arrays; its laws run "
+                                 "on the numpy engine in float64")
+
+        def field(x, u):
+            xa = np.stack(np.broadcast_arrays(*x), axis=-1)
+            ua = np.stack(np.broadcast_arrays(*u), axis=-1)
+            dx = self.dynamics(xa, ua)
+            return tuple(dx[..., j] for j in range(self.n_states))
+
+        return field
 
     def zoh_step(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple] | None:
-        """Exact state after holding ``u`` for ``tau`` (``None`` if no closed form)."""
+        """No exact step by default: the simulator integrates the hold interval."""
+        return None
 
-    def flat_to_state(self, z: np.ndarray, dz: np.ndarray) -> np.ndarray:
-        """``x = beta(z, z')`` on arrays with a trailing component axis."""
+    def hold_step(self) -> Callable[[tuple, tuple, float], tuple]:
+        """State after holding ``u`` for ``tau``: the exact step if there is one, else DOP853
+        on the whole batch as one system (tolerances ``rtol``, ``atol``)."""
+        from sdtrack.arith import FLOAT64
 
-    def flat_to_input(self, dz: np.ndarray, ddz: np.ndarray) -> np.ndarray:
-        """``u = alpha(z', z'')`` on arrays with a trailing component axis."""
+        exact = self.zoh_step(FLOAT64)
+        if exact is not None:
+            return exact
+        n = self.n_states
 
-    def state_to_flat(
-        self, x: np.ndarray, u: np.ndarray | None = None
-    ) -> tuple[np.ndarray, ...]:
-        """``(z, z')`` from the state, and ``z''`` too when ``u`` is given."""
+        def step(x, u, tau):
+            xa = np.stack(np.broadcast_arrays(*x), axis=-1)
+            shape = xa.shape
+            ua = np.broadcast_to(np.stack(np.broadcast_arrays(*u), axis=-1),
+                                 (*shape[:-1], self.n_inputs))
+            flat = xa.reshape(-1, n)
+            uf = ua.reshape(-1, self.n_inputs)
+            finite = np.all(np.isfinite(flat), axis=-1) & np.all(np.isfinite(uf), axis=-1)
+            out = np.full_like(flat, np.nan)
+            if np.any(finite):
+                idx = np.flatnonzero(finite)
+
+                def rhs(_, s):
+                    return self.dynamics(s.reshape(-1, n), uf[idx]).ravel()
+
+                with np.errstate(all="ignore"):
+                    sol = solve_ivp(rhs, (0.0, float(tau)), flat[idx].ravel(), method="DOP853",
+                                    rtol=self.rtol, atol=self.atol)
+                if sol.success:
+                    out[idx] = sol.y[:, -1].reshape(-1, n)
+            out = out.reshape(shape)
+            return tuple(out[..., j] for j in range(n))
+
+        return step
+
+    def intersample(self, x: np.ndarray, u: np.ndarray, taus: np.ndarray) -> np.ndarray:
+        """Dense output: states at ``taus`` after ``x`` with ``u`` held, ``(..., M, n)``."""
+        x = np.asarray(x, dtype=float)
+        step = self.hold_step()
+        out = []
+        for tau in np.asarray(taus, dtype=float):
+            if tau == 0:
+                out.append(x)
+                continue
+            s = step(tuple(np.moveaxis(x, -1, 0)), tuple(np.moveaxis(np.asarray(u, float), -1,
+                                                                     0)), tau)
+            out.append(np.stack(np.broadcast_arrays(*s), axis=-1))
+        return np.stack(out, axis=-2)
+
+    def to_control(self, name: str | None = None) -> Any:
+        """This plant as a python-control ``NonlinearIOSystem`` (needs the ``control`` extra).
+
+        States and inputs keep their names; the outputs are the flat output ``z``.
+        """
+        from sdtrack.interop import to_control
+
+        return to_control(self, name)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}()"

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from sdtrack.errors import SingularFlatOutputError
+from sdtrack.systems.base import FlatPlant
 
 # Series of sinc(phi) = sin(phi)/phi and g(phi) = (sin phi - phi cos phi)/phi^2 in phi^2,
 # used for |phi| < _SERIES_BELOW where the closed forms lose relative accuracy.
@@ -35,8 +36,11 @@ def _horner(xp: Any, coefficients: tuple[float, ...]) -> Callable[[Any], Any]:
     return xp.function(poly)
 
 
-class Unicycle:
+class Unicycle(FlatPlant):
     """The unicycle of eq. (25), with its exact zero-order-hold step.
+
+    In the form of eq. (1): ``f(x) = (x3 cos x4, x3 sin x4, 0, 0)``, ``g1 = I`` acting on
+    ``(x3, x4)``; flat output ``z = (x1, x2)`` of order ``r = 2``.
 
     Parameters
     ----------
@@ -50,20 +54,52 @@ class Unicycle:
     input_names = ("u1", "u2")
     state_labels = ("x [m]", "y [m]", "speed V [m/s]", "heading [rad]")
     input_labels = ("u1 = V' [m/s^2]", "u2 = heading rate [rad/s]")
+    flat_order = 2
+    actuated = (2, 3)
 
     def __init__(self, singular_speed: float = 1e-9) -> None:
         self.singular_speed = float(singular_speed)
 
-    @property
-    def n_states(self) -> int:
-        return 4
-
-    @property
-    def n_inputs(self) -> int:
-        return 2
-
     def __repr__(self) -> str:
         return "Unicycle()"
+
+    # ---- eq. (1) form, for the general method -----------------------------------------------
+
+    def f(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        z = np.zeros_like(x)
+        z[..., 0] = x[..., 2] * np.cos(x[..., 3])
+        z[..., 1] = x[..., 2] * np.sin(x[..., 3])
+        return z
+
+    def g1(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        return np.broadcast_to(np.eye(2), (*x.shape[:-1], 2, 2))
+
+    def flat_output(self, x: np.ndarray) -> np.ndarray:
+        """``[z, z']`` from the state, shape ``(..., 2, 2)``."""
+        return np.stack(self.state_to_flat(x), axis=-2)
+
+    def beta(self, flag: np.ndarray, check: bool = True) -> np.ndarray:
+        """Eq. (26), ``x = beta(z, z')`` from a flag ``(..., >= 2, 2)``."""
+        flag = np.asarray(flag, dtype=float)
+        if check:
+            return self.flat_to_state(flag[..., 0, :], flag[..., 1, :])
+        dz = flag[..., 1, :]
+        return np.stack([flag[..., 0, 0], flag[..., 0, 1], np.hypot(dz[..., 0], dz[..., 1]),
+                         np.arctan2(dz[..., 1], dz[..., 0])], axis=-1)
+
+    def alpha(self, flag: np.ndarray, check: bool = True) -> np.ndarray:
+        """Eq. (26), ``u = alpha(z', z'')`` from a flag ``(..., 3, 2)``."""
+        flag = np.asarray(flag, dtype=float)
+        if check:
+            return self.flat_to_input(flag[..., 1, :], flag[..., 2, :])
+        dz, ddz = flag[..., 1, :], flag[..., 2, :]
+        s2 = dz[..., 0] ** 2 + dz[..., 1] ** 2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.stack([(dz[..., 0] * ddz[..., 0] + dz[..., 1] * ddz[..., 1]) / np.sqrt(s2),
+                             (dz[..., 0] * ddz[..., 1] - dz[..., 1] * ddz[..., 0]) / s2],
+                            axis=-1)
 
     # ---- elementwise factories -----------------------------------------------------------
 
@@ -189,7 +225,7 @@ class Unicycle:
         return z, dz, ddz
 
     def intersample(self, x: np.ndarray, u: np.ndarray, taus: np.ndarray) -> np.ndarray:
-        """Dense output: states at ``tau in taus`` after ``x`` with ``u`` held.
+        """Dense output (exact): states at ``tau in taus`` after ``x`` with ``u`` held.
 
         Parameters
         ----------

@@ -1,0 +1,110 @@
+"""A kinematic car (bicycle model) with acceleration and steering angle as states.
+
+Flat output: the rear-axle point ``z = (x, y)``. State
+``x = (x, y, theta, v, a, phi)`` (position, heading, speed, acceleration, steering angle);
+input ``u = (j, omega)`` (jerk, steering rate); wheelbase ``L``::
+
+    x' = v cos theta,  y' = v sin theta,  theta' = v tan(phi) / L,
+    v' = a,            a' = j,            phi' = omega
+
+``g1 = I`` on ``(a, phi)``. With ``e = (cos theta, sin theta)``, ``n = (-sin theta,
+cos theta)`` and the lateral acceleration ``c = v^2 tan(phi) / L``::
+
+    z' = v e,   z'' = a e + c n,   z''' = (j - v theta'^2) e + (a theta' + c') n
+
+so the state needs ``z, z', z''`` and the input ``z'''`` (``r = 3``; the steering
+polynomial of the SD law is quintic)::
+
+    v = |z'|,  theta = atan2(z'),  a = z'' . e,  phi = atan(L (z'' . n) / v^2)
+    j = z''' . e + v theta'^2,  c' = z''' . n - a theta',
+    omega = L (c' v^2 - 2 c v a) / (v^4 + L^2 c^2)
+
+No closed-form hold step: the simulator integrates each hold interval.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sdtrack.errors import ParameterError
+from sdtrack.systems.base import FlatPlant
+
+
+class KinematicCar(FlatPlant):
+    """Kinematic bicycle with rear-axle flat output (see the module docstring).
+
+    Parameters
+    ----------
+    wheelbase : float, > 0 (m)
+    """
+
+    name = "car"
+    state_names = ("x", "y", "theta", "v", "a", "phi")
+    input_names = ("jerk", "steer_rate")
+    state_labels = ("x [m]", "y [m]", "heading [rad]", "speed [m/s]", "acceleration [m/s^2]",
+                    "steering angle [rad]")
+    input_labels = ("jerk [m/s^3]", "steering rate [rad/s]")
+    flat_order = 3
+    actuated = (4, 5)
+
+    def __init__(self, wheelbase: float = 2.5) -> None:
+        if not (np.isfinite(wheelbase) and wheelbase > 0):
+            raise ParameterError(f"wheelbase must be a finite number > 0 (m), got {wheelbase!r}")
+        self.wheelbase = float(wheelbase)
+
+    def __repr__(self) -> str:
+        return f"KinematicCar(wheelbase={self.wheelbase})"
+
+    def f(self, x):
+        x = np.asarray(x, dtype=float)
+        out = np.zeros_like(x)
+        th, v, a, phi = x[..., 2], x[..., 3], x[..., 4], x[..., 5]
+        out[..., 0] = v * np.cos(th)
+        out[..., 1] = v * np.sin(th)
+        out[..., 2] = v * np.tan(phi) / self.wheelbase
+        out[..., 3] = a
+        return out
+
+    def g1(self, x):
+        x = np.asarray(x, dtype=float)
+        return np.broadcast_to(np.eye(2), (*x.shape[:-1], 2, 2))
+
+    def flat_output(self, x):
+        x = np.asarray(x, dtype=float)
+        th, v, a, phi = x[..., 2], x[..., 3], x[..., 4], x[..., 5]
+        e = np.stack([np.cos(th), np.sin(th)], -1)
+        n = np.stack([-np.sin(th), np.cos(th)], -1)
+        c = v**2 * np.tan(phi) / self.wheelbase
+        return np.stack([x[..., :2], v[..., None] * e, a[..., None] * e + c[..., None] * n],
+                        axis=-2)
+
+    def _frame(self, flag):
+        dz = flag[..., 1, :]
+        v = np.hypot(dz[..., 0], dz[..., 1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            e = dz / v[..., None]
+        n = np.stack([-e[..., 1], e[..., 0]], -1)
+        ddz = flag[..., 2, :]
+        a = np.sum(ddz * e, -1)
+        c = np.sum(ddz * n, -1)
+        return v, e, n, a, c
+
+    def beta(self, flag, check=True):
+        flag = np.asarray(flag, dtype=float)
+        v, e, _, a, c = self._frame(flag)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            phi = np.arctan(self.wheelbase * c / v**2)
+        return np.stack([flag[..., 0, 0], flag[..., 0, 1], np.arctan2(e[..., 1], e[..., 0]), v,
+                         a, phi], axis=-1)
+
+    def alpha(self, flag, check=True):
+        flag = np.asarray(flag, dtype=float)
+        v, e, n, a, c = self._frame(flag)
+        d3 = flag[..., 3, :]
+        L = self.wheelbase
+        with np.errstate(divide="ignore", invalid="ignore"):
+            th_dot = c / v
+            jerk = np.sum(d3 * e, -1) + v * th_dot**2
+            c_dot = np.sum(d3 * n, -1) - a * th_dot
+            omega = L * (c_dot * v**2 - 2 * c * v * a) / (v**4 + (L * c) ** 2)
+        return np.stack([jerk, omega], axis=-1)

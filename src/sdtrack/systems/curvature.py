@@ -1,0 +1,69 @@
+"""A unicycle steered by path curvature: the paper's class with a state-dependent ``g1``.
+
+State ``x = (x1, x2, x3, x4)`` = (px, py, speed v, heading theta); input
+``u = (u1, u2)`` = (acceleration, path curvature kappa)::
+
+    x1' = x3 cos x4,   x2' = x3 sin x4,   x3' = u1,   x4' = x3 u2
+
+so ``g1(x) = diag(1, x3)`` on ``(x3, x4)``: invertible while moving, singular at rest, where
+the averaging law (11) falls back to the time average (8). This is how a car-like vehicle is
+steered (curvature is what the steering wheel sets). Flat output ``z = (x1, x2)``,
+``r = 2``::
+
+    x3 = |z'|,  x4 = atan2(z2', z1'),  u1 = z' . z'' / |z'|,  u2 = (z1' z2'' - z2' z1'') / |z'|^3
+
+No closed-form hold step (the heading is quadratic in time, the position a Fresnel
+integral): the simulator integrates each hold interval.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sdtrack.systems.base import FlatPlant
+
+
+class CurvatureUnicycle(FlatPlant):
+    """Unicycle with curvature input (see the module docstring)."""
+
+    name = "curvature_unicycle"
+    state_names = ("x1", "x2", "x3", "x4")
+    input_names = ("u1", "u2")
+    state_labels = ("x [m]", "y [m]", "speed V [m/s]", "heading [rad]")
+    input_labels = ("u1 = V' [m/s^2]", "u2 = curvature [1/m]")
+    flat_order = 2
+    actuated = (2, 3)
+
+    def f(self, x):
+        x = np.asarray(x, dtype=float)
+        out = np.zeros_like(x)
+        out[..., 0] = x[..., 2] * np.cos(x[..., 3])
+        out[..., 1] = x[..., 2] * np.sin(x[..., 3])
+        return out
+
+    def g1(self, x):
+        x = np.asarray(x, dtype=float)
+        g = np.zeros((*x.shape[:-1], 2, 2))
+        g[..., 0, 0] = 1.0
+        g[..., 1, 1] = x[..., 2]
+        return g
+
+    def flat_output(self, x):
+        x = np.asarray(x, dtype=float)
+        c, s = np.cos(x[..., 3]), np.sin(x[..., 3])
+        return np.stack([x[..., :2], np.stack([x[..., 2] * c, x[..., 2] * s], -1)], axis=-2)
+
+    def beta(self, flag, check=True):
+        flag = np.asarray(flag, dtype=float)
+        dz = flag[..., 1, :]
+        return np.stack([flag[..., 0, 0], flag[..., 0, 1], np.hypot(dz[..., 0], dz[..., 1]),
+                         np.arctan2(dz[..., 1], dz[..., 0])], axis=-1)
+
+    def alpha(self, flag, check=True):
+        flag = np.asarray(flag, dtype=float)
+        dz, ddz = flag[..., 1, :], flag[..., 2, :]
+        v = np.hypot(dz[..., 0], dz[..., 1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.stack([(dz[..., 0] * ddz[..., 0] + dz[..., 1] * ddz[..., 1]) / v,
+                             (dz[..., 0] * ddz[..., 1] - dz[..., 1] * ddz[..., 0]) / v**3],
+                            axis=-1)
