@@ -195,7 +195,8 @@ class RungeKutta(Estimator):
 
 
 class ExactEstimator(Estimator):
-    """The plant's closed-form ZOH step as the estimator (no estimation error)."""
+    """The plant's closed-form ZOH step as the estimator (no estimation error); for plants
+    without one, the DOP853 integration of the hold interval."""
 
     name = "exact"
     order = None
@@ -203,9 +204,12 @@ class ExactEstimator(Estimator):
     def build(self, xp: Any, plant: Any) -> Callable[[tuple, tuple, Any], tuple]:
         step = plant.zoh_step(xp)
         if step is None:
-            raise ParameterError(
-                f"estimator 'exact' needs a closed-form ZOH step, which {plant.name} lacks"
-            )
+            if getattr(xp, "compiled", False) or getattr(xp, "name", "") != "float64":
+                raise ParameterError(
+                    f"estimator 'exact' needs a closed-form ZOH step, which {plant.name} lacks; "
+                    "on the numpy engine in float64 it integrates the hold interval"
+                )
+            return plant.hold_step()
         return step
 
 

@@ -103,18 +103,17 @@ def _saturate(u, env, j):
 def _run_numpy(plant, controller, xp, states, inputs, ref, consts, period, env) -> None:
     """The loop over time steps with the law on whole batch arrays. The measurement and the
     reference pass through ``xp.cast`` at the boundary (a range recorder sees them)."""
-    from sdtrack.arith import FLOAT64
 
     law = controller.build(xp, plant)
-    step = plant.zoh_step(FLOAT64)
+    step = plant.hold_step()
     n, p, lag = plant.n_states, plant.n_inputs, controller.lag
     rb = ref  # (R, N+1, 4, 2), R in {1, B}: broadcasts against (B,)
-    names = ("z", "dz", "ddz")
+    names = ("z", "dz", "ddz", "dddz")
 
     def ref_at(k):
         return tuple(
             tuple(xp.cast(rb[:, k, j, c], f"reference.{names[j]}.{c + 1}") for c in range(2))
-            for j in range(3)
+            for j in range(4)
         )
 
     pb = tuple(xp.constant(c, name) for c, name in zip(consts.T, controller.constant_names,
@@ -202,8 +201,8 @@ def simulate(
     n_steps = horizon_steps(t_end, period)
     refs = _references(reference)
     batch, x0 = _batch_setup(plant, controller, refs, x0)
-    if plant.zoh_step(FLOAT64) is None:
-        raise ParameterError(f"plant {plant.name} has no exact ZOH step")
+    if getattr(controller, "numpy_only", False) or plant.zoh_step(FLOAT64) is None:
+        engine = "numpy"  # laws on numpy arrays, or hold intervals integrated by DOP853
     times = np.arange(n_steps + 1) * period
     ref = reference_grid(refs, times)
     n_loops = int(np.prod(batch))
@@ -239,6 +238,8 @@ def simulate(
         raise ParameterError(
             f"arithmetic must be None, 'float64' or a FixedPoint, got {arithmetic!r}"
         )
+    if hasattr(controller, "pop_events"):
+        events.extend(controller.pop_events())
     return SimulationResult(
         times=times,
         states=states.reshape(batch + states.shape[1:]),
@@ -383,7 +384,24 @@ def simulate_continuous(
     batch, x0 = _batch_setup(plant, law, refs, x0)
     n = plant.n_states
     n_loops = int(np.prod(batch))
-    kappa = linearizing_law(FLOAT64)
+    general = not isinstance(plant, Unicycle)
+    if general:
+        from sdtrack.controllers.general import chain_gains, flat_linearizing_input
+
+        if law.chain is None and plant.flat_order != 2:
+            raise ParameterError(f"give ContinuousLaw(gains=...) with {plant.flat_order} "
+                                 f"coefficients for the order-{plant.flat_order} plant "
+                                 f"{plant.name}")
+        chain = chain_gains(law.chain or (float(law.k2), float(law.k1)), plant.flat_order)
+
+        def kappa(x, rt, k1, k2):
+            xa = np.stack(np.broadcast_arrays(*x), -1)
+            ra = np.stack([np.stack(np.broadcast_arrays(*rt[j]), -1)
+                           for j in range(plant.flat_order + 1)], -2)
+            u = flat_linearizing_input(plant, chain, xa, ra)
+            return tuple(u[..., j] for j in range(u.shape[-1]))
+    else:
+        kappa = linearizing_law(FLOAT64)
     f = plant.vector_field(FLOAT64)
     k1 = np.broadcast_to(law.k1, batch).ravel()
     k2 = np.broadcast_to(law.k2, batch).ravel()
@@ -391,7 +409,7 @@ def simulate_continuous(
     def closed_loop(t, y):
         x = y.reshape(n, n_loops)
         r = reference_grid(refs, np.asarray([t]))[:, 0]  # (R, 4, 2)
-        rt = tuple((r[:, j, 0], r[:, j, 1]) for j in range(3))
+        rt = tuple((r[:, j, 0], r[:, j, 1]) for j in range(4))
         u = kappa(tuple(x), rt, k1, k2)
         return np.concatenate(np.broadcast_arrays(*f(tuple(x), u)))
 
@@ -405,7 +423,7 @@ def simulate_continuous(
     got = sol.y.reshape(n, n_loops, -1).transpose(1, 2, 0)
     states[:, : got.shape[1]] = got
     ref = reference_grid(refs, times)
-    rt = tuple((ref[:, :-1, j, 0], ref[:, :-1, j, 1]) for j in range(3))
+    rt = tuple((ref[:, :-1, j, 0], ref[:, :-1, j, 1]) for j in range(4))
     xs = tuple(states[:, :-1, j] for j in range(n))
     with np.errstate(divide="ignore", invalid="ignore"):
         u = kappa(xs, rt, k1[:, None], k2[:, None])

@@ -252,7 +252,6 @@ def run_numpy(law: CompiledLaw, plant: Any, lag: int, st: Setup, states: np.ndar
               counts: np.ndarray, period: float, fx: FixedPoint, times: np.ndarray,
               env: tuple[np.ndarray, np.ndarray]) -> None:
     """The same loop as :func:`numba_kernel`, vectorized over the batch with numpy."""
-    from sdtrack.arith import FLOAT64
 
     strict = fx.on_overflow == "error"
     intops = _strict_intops() if strict else NUMPY_INTOPS
@@ -260,7 +259,7 @@ def run_numpy(law: CompiledLaw, plant: Any, lag: int, st: Setup, states: np.ndar
             tuple(_exec(src, intops, nm) for src, nm in zip(law.sources,
                                                             ("law_first", "law_next"),
                                                             strict=True)))
-    step = plant.zoh_step(FLOAT64)
+    step = plant.hold_step()
     n, p = plant.n_states, plant.n_inputs
     cnt = counts.T  # (n_signals, B) view: cnt[slot] is one row per signal
     c = tuple(const_raw[:, j] for j in range(const_raw.shape[1]))

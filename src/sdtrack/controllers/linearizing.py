@@ -48,13 +48,17 @@ class ContinuousLaw:
     ----------
     k1, k2 : float or array
         Gains (times the 2x2 identity); arrays give a batch of loops.
+    gains : sequence of float, optional
+        For other plants: ``(c_0, ..., c_{r-1})`` of the error dynamics
+        ``z^(r) = -sum c_j z^(j)`` (default for ``r = 2``: ``(k2, k1)``).
     """
 
     name = "ct"
 
-    def __init__(self, k1: Any = 14.0, k2: Any = 100.0) -> None:
+    def __init__(self, k1: Any = 14.0, k2: Any = 100.0, gains: Any = None) -> None:
         self.k1 = gain_array("k1", k1)
         self.k2 = gain_array("k2", k2)
+        self.chain = None if gains is None else tuple(float(g) for g in gains)
 
     def gains(self) -> tuple[np.ndarray, ...]:
         return (self.k1, self.k2)

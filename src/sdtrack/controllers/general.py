@@ -1,0 +1,285 @@
+"""The general method of Section III for any plant of the class (1): Steps 1-3.
+
+At step ``k``, from the estimate ``x_hat_k`` (Step 3, eq. 12):
+
+1. the flat flag of the estimate ``zeta_k = [z, ..., z^(r-1)](x_hat_k)`` and the target
+   (Step 1): from the linearized error dynamics (31), ``zeta^t = zeta_d(t_{k+1}) +
+   e^{A_d T} (zeta_k - zeta_d(t_k))`` with ``A_d`` the companion matrix of
+   ``s^r + c_{r-1} s^(r-1) + ... + c_0``; or (5)/(13) in state coordinates,
+   ``x^t = x^d_{k+1} + mu (x_hat_k - x^d_k)`` with ``mu`` a scalar or an ``n x n`` matrix;
+2. the steering polynomial ``p_k`` on ``[0, T]``: per flat component the Hermite polynomial of
+   degree ``2r - 1`` matching ``z ... z^(r-1)`` of the estimate at ``0`` and of the target at
+   ``T`` (the endpoint conditions ``beta`` needs);
+3. along it ``x_k(nu) = beta(p_k(nu), ...)`` and ``u_k(nu) = alpha(p_k(nu), ...)``, and the
+   averaging law (11) (Step 2) by Gauss-Legendre quadrature over ``[0, T]``::
+
+       U_k = (int g1(x_k(nu)) dnu)^(-1) int g1(x_k(nu)) u_k(nu) dnu
+
+   with the time average (8) ``U_k = (1/T) int u_k`` where ``int g1`` is singular or
+   ill-conditioned (counted in the result's events).
+
+For the unicycle (``g1 = I``) this is the closed-form law (32) up to quadrature error.
+The law runs on numpy arrays (the numpy engine) in float64.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+from scipy.linalg import expm
+
+from sdtrack.controllers.base import DigitalController
+from sdtrack.errors import ParameterError
+from sdtrack.estimators import Estimator, get_estimator
+from sdtrack.validation import nonnegative_int
+
+
+def chain_gains(gains: Sequence[float], order: int) -> np.ndarray:
+    """Validated coefficients ``(c_0, ..., c_{r-1})`` of a Hurwitz polynomial
+    ``s^r + c_{r-1} s^(r-1) + ... + c_0``."""
+    c = np.asarray(gains, dtype=float)
+    if c.shape != (order,) or not np.all(np.isfinite(c)):
+        raise ParameterError(f"gains must be {order} finite numbers (c_0 ... c_{order - 1}) for "
+                             f"a flat output of order r = {order}, got {gains!r}")
+    roots = np.roots(np.concatenate([[1.0], c[::-1]]))
+    if np.any(roots.real >= 0):
+        raise ParameterError(f"gains {tuple(c)} give error dynamics with roots {roots}; all "
+                             "must have negative real parts")
+    return c
+
+
+def gains_from_poles(poles: Sequence[float]) -> tuple[float, ...]:
+    """``(c_0, ..., c_{r-1})`` of ``prod (s - p_i)``: e.g. ``(-5, -5, -5)`` -> (125, 75, 15)."""
+    coeffs = np.real(np.poly(np.asarray(poles)))
+    return tuple(float(v) for v in coeffs[1:][::-1])
+
+
+def companion(c: np.ndarray) -> np.ndarray:
+    """The error dynamics ``A_d`` of ``z^(r) = -sum c_j z^(j)`` (eq. 28 for r = 2)."""
+    r = len(c)
+    a = np.zeros((r, r))
+    a[:-1, 1:] = np.eye(r - 1)
+    a[-1] = -c
+    return a
+
+
+def default_gains(plant: Any, k1: float = 14.0, k2: float = 100.0) -> tuple[float, ...]:
+    """The paper's ``(k2, k1)`` for ``r = 2``; a triple pole at -5 for ``r = 3``."""
+    r = plant.flat_order
+    if r == 2:
+        return (k2, k1)
+    return gains_from_poles([-5.0] * r)
+
+
+def _flag(r: tuple, order: int) -> np.ndarray:
+    """Reference derivatives (tuples from the simulator) as an array ``(B or 1, order, 2)``."""
+    return np.stack([np.stack(np.broadcast_arrays(*r[j]), -1) for j in range(order)], axis=-2)
+
+
+class _Hermite:
+    """Hermite interpolation of degree ``2r-1`` on ``[0, T]`` evaluated at Gauss nodes."""
+
+    def __init__(self, r: int, nodes: int) -> None:
+        k = np.arange(2 * r)
+        m = np.zeros((2 * r, 2 * r))
+        for j in range(r):
+            fall = np.array([math.perm(int(i), j) for i in k], dtype=float)
+            m[j] = np.where(k == j, fall, 0.0)  # derivative j at s = 0
+            m[r + j] = fall  # derivative j at s = 1
+        self.minv = np.linalg.inv(m)
+        x, w = np.polynomial.legendre.leggauss(nodes)
+        s = 0.5 * (x + 1.0)
+        self.weights = 0.5 * w  # on [0, 1]
+        d = np.zeros((r + 1, nodes, 2 * r))
+        for j in range(r + 1):
+            for i in k:
+                if i >= j:
+                    d[j, :, i] = math.perm(int(i), j) * s ** (i - j)
+        self.d = d
+        self.r = r
+
+    def flags(self, start: np.ndarray, end: np.ndarray, period: float) -> np.ndarray:
+        """``[p, p', ..., p^(r)]`` at the nodes: ``(B, nodes, r+1, m)`` from endpoint flags
+        ``(B, r, m)``."""
+        scale = period ** np.arange(self.r)
+        rhs = np.concatenate([start * scale[:, None], end * scale[:, None]], axis=-2)
+        c = np.einsum("kl,blm->bkm", self.minv, rhs)
+        out = np.einsum("jik,bkm->bijm", self.d, c)
+        return out / (period ** np.arange(self.r + 1))[None, None, :, None]
+
+
+class FlatEstimatorPredictor(DigitalController):
+    """The general SD law of Section III (see the module docstring).
+
+    Parameters
+    ----------
+    gains : sequence of float, optional
+        ``(c_0, ..., c_{r-1})`` of the linearized error dynamics (default: the paper's
+        ``(100, 14)`` for ``r = 2``, a triple pole at -5 for ``r = 3``).
+    mu : float or (n, n) array, optional
+        Use the target (5)/(13) in state coordinates with this contraction instead.
+    estimator : str or Estimator
+        ``rk1`` ... ``rk5``, ``exact`` (the plant's hold step) or ``ideal``.
+    nodes : int
+        Gauss-Legendre nodes of the averaging integrals (default 48: the unicycle's law (32)
+        is then reproduced to ~1e-12 on the paper scenario).
+    max_condition : float
+        ``int g1`` with a larger condition number uses the time average (8).
+    """
+
+    name = "sd"
+    numpy_only = True
+    constant_names = ("period",)
+
+    def __init__(self, gains: Sequence[float] | None = None, mu: Any = None,
+                 estimator: str | Estimator = "rk4", nodes: int = 48,
+                 max_condition: float = 1e10) -> None:
+        self.gains_input = None if gains is None else tuple(float(g) for g in gains)
+        self.mu = None if mu is None else np.asarray(mu, dtype=float)
+        if self.mu is not None and (not np.all(np.isfinite(self.mu))
+                                    or (self.mu.ndim == 0 and not 0 <= self.mu < 1)):
+            raise ParameterError(f"mu must be a number in [0, 1) or an n x n matrix, got {mu!r}")
+        if self.mu is not None and self.mu.ndim == 2 and np.max(
+                np.abs(np.linalg.eigvals(self.mu))) >= 1:
+            raise ParameterError("mu must have all eigenvalues inside the unit circle")
+        self.estimator = get_estimator(estimator)
+        self.lag = self.estimator.lag
+        if isinstance(nodes, bool) or not isinstance(nodes, int) or not 2 <= nodes <= 200:
+            raise ParameterError(f"nodes must be an integer in [2, 200], got {nodes!r}")
+        self.nodes = nodes
+        if not max_condition > 1:
+            raise ParameterError("max_condition must be > 1")
+        self.max_condition = float(max_condition)
+        self.events: list[str] = []
+
+    @property
+    def key(self) -> tuple:
+        return ("flat-sd", self.estimator.name, self.gains_input, self.nodes,
+                None if self.mu is None else self.mu.tobytes())
+
+    def gains(self) -> tuple[np.ndarray, ...]:
+        return ()
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        return ()
+
+    def constants(self, period: float) -> tuple[np.ndarray, ...]:
+        return (np.asarray(period, dtype=float),)
+
+    def pop_events(self) -> list[str]:
+        ev, self.events = self.events, []
+        return ev
+
+    def build(self, xp: Any, plant: Any) -> Callable[..., tuple]:
+        if getattr(xp, "compiled", False) or getattr(xp, "name", "") != "float64":
+            raise ParameterError("the general SD law runs on the numpy engine in float64")
+        r, n = plant.flat_order, plant.n_states
+        c = chain_gains(self.gains_input or default_gains(plant), r)
+        a_d = companion(c)
+        herm = _Hermite(r, self.nodes)
+        estimate = self.estimator.build(xp, plant)
+        mu = self.mu
+        if mu is not None and mu.ndim == 2 and mu.shape != (n, n):
+            raise ParameterError(f"mu must be a scalar or a {n} x {n} matrix, got {mu.shape}")
+        cache: dict[float, np.ndarray] = {}
+        fallback = [0]
+
+        def law(y, u_prev, first, r_m, r_k, r_k1, p):
+            period = float(np.asarray(p[0]).flat[0])
+            if period not in cache:
+                cache[period] = expm(a_d * period)
+            xh = y if first else estimate(y, u_prev, period)
+            x_hat = np.stack(np.broadcast_arrays(*xh), -1)
+            zeta = plant.flat_output(x_hat)
+            zd_k, zd_k1 = _flag(r_k, r), _flag(r_k1, r)
+            if mu is None:
+                target = zd_k1 + np.einsum("ij,bjm->bim", cache[period], zeta - zd_k)
+            else:
+                xd_k = plant.beta(zd_k, check=False)
+                xd_k1 = plant.beta(zd_k1, check=False)
+                dx = x_hat - xd_k
+                xt = xd_k1 + (mu * dx if mu.ndim == 0 else dx @ mu.T)
+                target = plant.flat_output(xt)
+            flags = herm.flags(zeta, np.broadcast_to(target, zeta.shape), period)
+            xs = plant.beta(flags[..., :r, :], check=False)
+            us = plant.alpha(flags, check=False)
+            g = plant.g1(xs)
+            w = herm.weights[None, :, None, None] * period
+            g_int = np.sum(w * g, axis=1)
+            rhs = np.sum(w[..., 0] * np.einsum("bqij,bqj->bqi", g, us), axis=1)
+            with np.errstate(all="ignore"):
+                cond = np.linalg.cond(g_int)
+            ok = np.isfinite(cond) & (cond < self.max_condition)
+            out = np.sum(herm.weights[None, :, None] * us, axis=1)  # (1/T) int u: eq. (8)
+            if np.any(ok):
+                out[ok] = np.linalg.solve(g_int[ok], rhs[ok][..., None])[..., 0]
+            fallback[0] += int(np.sum(~ok & np.all(np.isfinite(out), -1)))
+            if fallback[0]:
+                self.events[:] = [f"time-averaged fallback (8) used {fallback[0]} time(s): "
+                                  f"int g1 singular or ill-conditioned (condition >= "
+                                  f"{self.max_condition:g})"]
+            return tuple(out[:, j] for j in range(out.shape[1]))
+
+        return law
+
+    def __repr__(self) -> str:
+        return (f"FlatEstimatorPredictor(gains={self.gains_input}, estimator="
+                f"{self.estimator.name!r}, nodes={self.nodes})")
+
+
+class FlatCTHold(DigitalController):
+    """CT+Hold for any plant of the class: the linearizing law
+    ``u = alpha(flag(x), z_d^(r) - sum c_j (z^(j) - z_d^(j)))`` on the sample ``y_{k-d}``."""
+
+    name = "cthold"
+    numpy_only = True
+    constant_names = ("period",)
+
+    def __init__(self, gains: Sequence[float] | None = None, delay: int = 1) -> None:
+        self.gains_input = None if gains is None else tuple(float(g) for g in gains)
+        self.delay = nonnegative_int("delay", delay)
+        self.lag = self.delay
+        self.events: list[str] = []
+
+    @property
+    def key(self) -> tuple:
+        return ("flat-cthold", self.delay, self.gains_input)
+
+    def gains(self) -> tuple[np.ndarray, ...]:
+        return ()
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        return ()
+
+    def constants(self, period: float) -> tuple[np.ndarray, ...]:
+        return (np.asarray(period, dtype=float),)
+
+    def pop_events(self) -> list[str]:
+        return []
+
+    def build(self, xp: Any, plant: Any) -> Callable[..., tuple]:
+        r = plant.flat_order
+        c = chain_gains(self.gains_input or default_gains(plant), r)
+
+        def law(y, u_prev, first, r_m, r_k, r_k1, p):
+            x = np.stack(np.broadcast_arrays(*y), -1)
+            u = flat_linearizing_input(plant, c, x, _flag(r_m, r + 1))
+            return tuple(u[:, j] for j in range(u.shape[1]))
+
+        return law
+
+
+def flat_linearizing_input(plant: Any, c: np.ndarray, x: np.ndarray,
+                           ref: np.ndarray) -> np.ndarray:
+    """``u`` making ``z^(r) = z_d^(r) - sum_j c_j (z^(j) - z_d^(j))`` at ``x``;
+    ``ref = [z_d, ..., z_d^(r)]`` of shape ``(..., r+1, m)``."""
+    r = plant.flat_order
+    flag = plant.flat_output(x)
+    v = ref[..., r, :] - np.einsum("j,...jm->...m", c, flag - ref[..., :r, :])
+    with np.errstate(all="ignore"):
+        return plant.alpha(np.concatenate([flag, v[..., None, :]], axis=-2), check=False)
