@@ -154,12 +154,35 @@ def convergence(
         typer.Option("--periods-ms", help="Comma-separated sample periods in ms "
                      "(default 1 ... 40 ms)."),
     ] = None,
+    plant: Annotated[
+        str | None,
+        typer.Option(help="Measure a plant's orders instead (unicycle, curvature_unicycle, "
+                     "car): estimator one-step slopes for q = 1..5, closed-loop slopes."),
+    ] = None,
 ) -> None:
     """Steady-state error of SD and CT+Hold against T; fitted O(T^2) slope; CSV and plot."""
     from sdtrack.errors import ParameterError
     from sdtrack.estimators import get_estimator
     from sdtrack.experiments.convergence import DEFAULT_PERIODS, convergence_study
 
+    if plant is not None:
+        from sdtrack.experiments.plant_convergence import plant_convergence
+        from sdtrack.systems import get_plant
+
+        try:
+            get_plant(plant)
+            with _progress(10, f"convergence of {plant}") as step:
+                res = plant_convergence(plant, out, progress=step)
+        except (SdtrackError, OSError) as err:
+            _fail(err)
+        table = Table(title=f"Measured orders: {plant}")
+        for h in ("quantity", "method", "expected", "slope"):
+            table.add_column(h)
+        for r in res["rows"]:
+            table.add_row(r["quantity"], r["method"], r["expected"], f"{r['slope']:.2f}")
+        out_console.print(table)
+        out_console.print(f"Wrote convergence_{plant}.csv, .md and .png to {out}")
+        return
     try:
         get_estimator(estimator)
         if periods_ms is None:

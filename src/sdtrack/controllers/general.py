@@ -174,6 +174,26 @@ class FlatEstimatorPredictor(DigitalController):
         ev, self.events = self.events, []
         return ev
 
+    def target(self, plant: Any, x_hat: np.ndarray, zd_k: np.ndarray, zd_k1: np.ndarray,
+               transition: np.ndarray) -> np.ndarray:
+        """The target flag ``[z, ..., z^(r-1)]`` at ``t_{k+1}``, shape ``(B, r, m)``.
+
+        Linear mode (31): ``zeta_d(t_{k+1}) + e^{A_d T} (zeta(x_hat) - zeta_d(t_k))``.
+        ``mu`` mode (13): the flag of ``x^d_{k+1} + mu (x_hat - x^d_k)``, angle states'
+        differences wrapped. (On unicycle-like plants a scalar ``mu`` does not correct the
+        position: the target velocity carries no position feedback; (31) does.)
+        """
+        if self.mu is None:
+            zeta = plant.flat_output(x_hat)
+            return zd_k1 + np.einsum("ij,bjm->bim", transition, zeta - zd_k)
+        xd_k = plant.beta(zd_k, check=False)
+        xd_k1 = plant.beta(zd_k1, check=False)
+        dx = x_hat - xd_k
+        for i in getattr(plant, "angles", ()):
+            dx[..., i] = np.angle(np.exp(1j * dx[..., i]))
+        mu = self.mu
+        return plant.flat_output(xd_k1 + (mu * dx if mu.ndim == 0 else dx @ mu.T))
+
     def build(self, xp: Any, plant: Any) -> Callable[..., tuple]:
         if getattr(xp, "compiled", False) or getattr(xp, "name", "") != "float64":
             raise ParameterError("the general SD law runs on the numpy engine in float64")
@@ -182,9 +202,9 @@ class FlatEstimatorPredictor(DigitalController):
         a_d = companion(c)
         herm = _Hermite(r, self.nodes)
         estimate = self.estimator.build(xp, plant)
-        mu = self.mu
-        if mu is not None and mu.ndim == 2 and mu.shape != (n, n):
-            raise ParameterError(f"mu must be a scalar or a {n} x {n} matrix, got {mu.shape}")
+        if self.mu is not None and self.mu.ndim == 2 and self.mu.shape != (n, n):
+            raise ParameterError(f"mu must be a scalar or a {n} x {n} matrix, got "
+                                 f"{self.mu.shape}")
         cache: dict[float, np.ndarray] = {}
         fallback = [0]
 
@@ -195,15 +215,7 @@ class FlatEstimatorPredictor(DigitalController):
             xh = y if first else estimate(y, u_prev, period)
             x_hat = np.stack(np.broadcast_arrays(*xh), -1)
             zeta = plant.flat_output(x_hat)
-            zd_k, zd_k1 = _flag(r_k, r), _flag(r_k1, r)
-            if mu is None:
-                target = zd_k1 + np.einsum("ij,bjm->bim", cache[period], zeta - zd_k)
-            else:
-                xd_k = plant.beta(zd_k, check=False)
-                xd_k1 = plant.beta(zd_k1, check=False)
-                dx = x_hat - xd_k
-                xt = xd_k1 + (mu * dx if mu.ndim == 0 else dx @ mu.T)
-                target = plant.flat_output(xt)
+            target = self.target(plant, x_hat, _flag(r_k, r), _flag(r_k1, r), cache[period])
             flags = herm.flags(zeta, np.broadcast_to(target, zeta.shape), period)
             xs = plant.beta(flags[..., :r, :], check=False)
             us = plant.alpha(flags, check=False)

@@ -74,6 +74,8 @@ class FlatPlant:
         ``r``: ``beta`` needs ``z ... z^(r-1)``, ``alpha`` needs ``z ... z^(r)``.
     actuated : tuple of int
         The states ``g1`` acts on (``G`` is zero elsewhere).
+    angles : tuple of int
+        States that are angles: their differences are wrapped into (-pi, pi].
     rtol, atol : float
         Tolerances of the hold-interval integration when there is no exact step.
     """
@@ -83,6 +85,7 @@ class FlatPlant:
     input_names: tuple[str, ...] = ()
     flat_order = 2
     actuated: tuple[int, ...] = ()
+    angles: tuple[int, ...] = ()
     rtol = 1e-10
     atol = 1e-10
 

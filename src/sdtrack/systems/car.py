@@ -46,6 +46,7 @@ class KinematicCar(FlatPlant):
     input_labels = ("jerk [m/s^3]", "steering rate [rad/s]")
     flat_order = 3
     actuated = (4, 5)
+    angles = (2,)
 
     def __init__(self, wheelbase: float = 2.5) -> None:
         if not (np.isfinite(wheelbase) and wheelbase > 0):

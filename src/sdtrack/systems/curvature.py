@@ -33,6 +33,7 @@ class CurvatureUnicycle(FlatPlant):
     input_labels = ("u1 = V' [m/s^2]", "u2 = curvature [1/m]")
     flat_order = 2
     actuated = (2, 3)
+    angles = (3,)
 
     def f(self, x):
         x = np.asarray(x, dtype=float)

@@ -56,6 +56,7 @@ class Unicycle(FlatPlant):
     input_labels = ("u1 = V' [m/s^2]", "u2 = heading rate [rad/s]")
     flat_order = 2
     actuated = (2, 3)
+    angles = (3,)
 
     def __init__(self, singular_speed: float = 1e-9) -> None:
         self.singular_speed = float(singular_speed)

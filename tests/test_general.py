@@ -1,0 +1,197 @@
+"""The general method (Section III) and more plants: agreement with the closed form (32),
+flatness maps, the averaging law, measured orders, python-control interop."""
+
+import numpy as np
+import pytest
+
+from sdtrack.controllers import EstimatorPredictor
+from sdtrack.controllers.general import (
+    FlatCTHold,
+    FlatEstimatorPredictor,
+    chain_gains,
+    gains_from_poles,
+)
+from sdtrack.errors import ParameterError
+from sdtrack.experiments.plant_convergence import (
+    closed_loop_errors,
+    estimator_orders,
+    plant_scenario,
+)
+from sdtrack.metrics import fit_loglog_slope
+from sdtrack.references import Circle, FigureEight, Sinusoid
+from sdtrack.simulate import simulate
+from sdtrack.systems import CurvatureUnicycle, KinematicCar, Unicycle, get_plant
+
+REF = Sinusoid.paper()
+X0 = REF.initial_state((10.0, 2.0))
+PLANTS = [Unicycle(), CurvatureUnicycle(), KinematicCar()]
+
+
+def test_general_law_reproduces_the_closed_form_on_the_paper_scenario():
+    """Requirement: within 1e-9 (measured: ~2e-12 with 48 Gauss nodes)."""
+    closed = simulate(EstimatorPredictor(), REF, X0, 0.03, 3.99)
+    general = simulate(FlatEstimatorPredictor(), REF, X0, 0.03, 3.99, plant=Unicycle())
+    assert np.max(np.abs(general.states - closed.states)) < 1e-9
+    assert np.max(np.abs(general.inputs - closed.inputs)) < 1e-9 * np.max(np.abs(closed.inputs))
+
+
+@pytest.mark.parametrize("plant", PLANTS, ids=lambda p: p.name)
+def test_flatness_maps_invert_the_dynamics(plant, rng):
+    """beta(flat_output(x)) = x, and alpha applied to the flag with the z^(r) that the
+    dynamics produce (finite difference along f + G u) returns u."""
+    x = rng.normal(size=(6, plant.n_states)) * 0.5
+    x[:, 2 if plant.n_states == 4 else 3] = rng.uniform(1, 5, 6)
+    u = rng.normal(size=(6, plant.n_inputs))
+    flag = plant.flat_output(x)
+    np.testing.assert_allclose(plant.beta(flag), x, atol=1e-12)
+    h = 1e-6
+    dx = plant.dynamics(x, u)
+    top = (plant.flat_output(x + h * dx)[:, -1] - plant.flat_output(x - h * dx)[:, -1]) / (2 * h)
+    np.testing.assert_allclose(plant.alpha(np.concatenate([flag, top[:, None]], 1)), u,
+                               atol=2e-7)
+
+
+def test_curvature_unicycle_averaging_is_not_the_time_average():
+    """g1 = diag(1, v): U2 of (11) is (heading change) / (path length), not (1/T) int kappa.
+    Checked on one step from a state on a circle: holding U lands the heading on the
+    target's to the quadrature's precision."""
+    plant = CurvatureUnicycle()
+    ref = Circle(radius=10.0, angular_rate=0.5)
+    x0 = plant.beta(ref.derivatives(0.0)[:2][None])[0]
+    res = simulate(FlatEstimatorPredictor(gains=(25.0, 10.0), estimator="ideal"), ref, x0,
+                   0.1, 0.2, plant=plant)
+    # on the reference: the target is the reference itself, the heading advances by w T
+    np.testing.assert_allclose(res.states[1, 3] - res.states[0, 3], 0.5 * 0.1, rtol=1e-8)
+    np.testing.assert_allclose(res.inputs[0, 1], 1 / 10.0, rtol=1e-8)  # curvature 1/R
+
+
+def test_fallback_when_int_g1_is_singular():
+    """Starting at rest, g1 = diag(1, 0) at the start of the steering path: the law still
+    returns a finite input, and the run reports the fallback (8) when it is used."""
+    plant = CurvatureUnicycle()
+    ref = Circle(radius=10.0, angular_rate=0.5)
+    x0 = np.array([10.5, 0.0, 0.0, 1.0])
+    ctrl = FlatEstimatorPredictor(gains=(25.0, 10.0), max_condition=1.0 + 1e-9)
+    res = simulate(ctrl, ref, x0, 0.1, 0.3, plant=plant)
+    assert np.all(np.isfinite(res.inputs))
+    assert any("fallback (8)" in e for e in res.events)
+
+
+@pytest.mark.parametrize("name", ["curvature_unicycle", "car"])
+def test_measured_orders(name):
+    """Local error of R_q is O(h^(q+1)); the SD closed loop is O(T^2) (Proposition 1) and
+    CT+Hold about O(T) (its delay). Tolerances: +-0.3 on the orders, [1.7, 2.4] for SD."""
+    sc = plant_scenario(name)
+    orders = estimator_orders(sc)
+    for key, q in zip(("rk1", "rk2", "rk3", "rk4", "rk5"), range(1, 6), strict=True):
+        assert orders[key] >= q + 1 - 0.3, (key, orders[key])
+    periods = np.asarray(sc.periods)
+    sd = closed_loop_errors(sc, "sd")
+    ch = closed_loop_errors(sc, "cthold")
+    assert 1.7 <= fit_loglog_slope(periods, sd) <= 2.4
+    assert 0.7 <= fit_loglog_slope(periods, ch) <= 1.5
+    assert np.all(sd < ch)
+
+
+def test_mu_target_in_state_coordinates(rng):
+    """(13): the target is the flag of x^d_{k+1} + mu (x_hat - x^d_k), scalar or matrix,
+    computed independently here with the unicycle's closed-form maps."""
+    plant = Unicycle()
+    x_hat = rng.normal(size=(5, 4)) + [0, 0, 5, 0]
+    zd_k, zd_k1 = REF.derivatives(0.3)[:2][None], REF.derivatives(0.33)[:2][None]
+    xd_k = plant.flat_to_state(zd_k[:, 0], zd_k[:, 1])
+    xd_k1 = plant.flat_to_state(zd_k1[:, 0], zd_k1[:, 1])
+    dx = x_hat - xd_k
+    dx[:, 3] = np.angle(np.exp(1j * dx[:, 3]))
+    mu_m = np.diag([0.5, 0.6, 0.7, 0.8])
+    for mu, xt in ((0.5, xd_k1 + 0.5 * dx), (mu_m, xd_k1 + dx @ mu_m.T)):
+        got = FlatEstimatorPredictor(mu=mu).target(plant, x_hat, zd_k, zd_k1, np.eye(2))
+        z, dz = plant.state_to_flat(xt)
+        np.testing.assert_allclose(got, np.stack([z, dz], 1), atol=1e-12)
+
+
+def test_gain_validation():
+    with pytest.raises(ParameterError, match="negative real parts"):
+        chain_gains((-1.0, 2.0), 2)
+    with pytest.raises(ParameterError, match="3 finite numbers"):
+        chain_gains((1.0, 2.0), 3)
+    assert gains_from_poles([-5, -5, -5]) == pytest.approx((125.0, 75.0, 15.0))
+    with pytest.raises(ParameterError, match="mu must be"):
+        FlatEstimatorPredictor(mu=1.5)
+    with pytest.raises(ParameterError, match="plant must be one of"):
+        get_plant("boat")
+    with pytest.raises(ParameterError, match="wheelbase"):
+        KinematicCar(wheelbase=0)
+
+
+def test_cthold_general_equals_closed_form_on_the_unicycle():
+    """alpha(flat_output(x), v) is (27) while the speed is positive. (Where (27) drives the
+    speed through zero, alpha keeps |z'| as the speed and the two laws part: alpha's
+    parametrization has the vehicle turn round instead of reversing.)"""
+    from sdtrack.controllers import CTHold
+
+    ref = FigureEight(size=20.0, angular_rate=0.4)
+    x0 = ref.initial_state((1.0, -0.5))
+    closed = simulate(CTHold(), ref, x0, 0.01, 4.0)
+    general = simulate(FlatCTHold(), ref, x0, 0.01, 4.0, plant=Unicycle())
+    assert closed.states[:, 2].min() > 0
+    np.testing.assert_allclose(general.states, closed.states, rtol=1e-9, atol=1e-9)
+
+
+# ---- python-control ------------------------------------------------------------------------
+
+control = pytest.importorskip("control")
+flatsys = pytest.importorskip("control.flatsys")
+
+
+def _unicycle_flatsys():
+    """The unicycle written for python-control, independently of sdtrack."""
+
+    def forward(x, u, params=None):
+        c, s = np.cos(x[3]), np.sin(x[3])
+        return [np.array([x[0], x[2] * c, u[0] * c - x[2] * u[1] * s]),
+                np.array([x[1], x[2] * s, u[0] * s + x[2] * u[1] * c])]
+
+    def reverse(zflag, params=None):
+        z1, z2 = zflag
+        v = np.hypot(z1[1], z2[1])
+        x = np.array([z1[0], z2[0], v, np.arctan2(z2[1], z1[1])])
+        u = np.array([(z1[1] * z1[2] + z2[1] * z2[2]) / v,
+                      (z1[1] * z2[2] - z2[1] * z1[2]) / v**2])
+        return x, u
+
+    def update(t, x, u, params=None):
+        return np.array([x[2] * np.cos(x[3]), x[2] * np.sin(x[3]), u[0], u[1]])
+
+    return flatsys.flatsys(forward, reverse, update, inputs=["u1", "u2"],
+                           states=["x1", "x2", "x3", "x4"], name="unicycle_ct")
+
+
+def test_flatsys_plant_is_driven_by_the_sd_law():
+    from sdtrack.interop import FlatsysPlant
+
+    plant = FlatsysPlant(_unicycle_flatsys(), actuated=(2, 3), flat_order=2)
+    ref = Circle(radius=20.0, angular_rate=0.5)
+    x0 = ref.initial_state((1.0, -1.0))
+    theirs = simulate(FlatEstimatorPredictor(gains=(25.0, 10.0), nodes=16), ref, x0, 0.1, 1.0,
+                      plant=plant)
+    ours = simulate(FlatEstimatorPredictor(gains=(25.0, 10.0), nodes=16), ref, x0, 0.1, 1.0,
+                    plant=Unicycle())
+    np.testing.assert_allclose(theirs.states, ours.states, rtol=1e-7, atol=1e-7)
+
+
+def test_export_to_control_matches_the_exact_step():
+    from sdtrack.arith import FLOAT64
+
+    for plant in (Unicycle(), CurvatureUnicycle()):
+        sys = plant.to_control()
+        assert isinstance(sys, control.NonlinearIOSystem)
+        x0 = np.array([1.0, 2.0, 3.0, 0.4])
+        u = np.array([0.5, 0.2])
+        resp = control.input_output_response(sys, [0.0, 0.3], np.tile(u, (2, 1)).T, x0,
+                                             return_states=True,
+                                             solve_ivp_kwargs={"rtol": 1e-11, "atol": 1e-11})
+        expected = plant.hold_step()(tuple(x0), tuple(u), 0.3)
+        np.testing.assert_allclose(resp.states[:, -1], np.broadcast_arrays(*expected), atol=1e-8)
+    np.testing.assert_allclose(Unicycle().zoh_step(FLOAT64)(tuple(x0), tuple(u), 0.3),
+                               Unicycle().hold_step()(tuple(x0), tuple(u), 0.3))
