@@ -97,7 +97,7 @@ def test_mu_target_in_state_coordinates(rng):
     """(13): the target is the flag of x^d_{k+1} + mu (x_hat - x^d_k), scalar or matrix,
     computed independently here with the unicycle's closed-form maps."""
     plant = Unicycle()
-    x_hat = rng.normal(size=(5, 4)) + [0, 0, 5, 0]
+    x_hat = rng.normal(size=(5, 4)) + np.array([0, 0, 5, 0])
     zd_k, zd_k1 = REF.derivatives(0.3)[:2][None], REF.derivatives(0.33)[:2][None]
     xd_k = plant.flat_to_state(zd_k[:, 0], zd_k[:, 1])
     xd_k1 = plant.flat_to_state(zd_k1[:, 0], zd_k1[:, 1])

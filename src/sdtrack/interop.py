@@ -22,7 +22,9 @@ def _control():
     try:
         import control
     except ImportError:  # pragma: no cover - exercised only without the extra
-        raise ParameterError("python-control is not installed: pip install 'sdtrack[control]'")
+        raise ParameterError(
+            "python-control is not installed: pip install 'sdtrack[control]'"
+        ) from None
     return control
 
 
