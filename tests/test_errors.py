@@ -110,7 +110,7 @@ GOOD = {"period": 0.03, "t_end": 3.99, "initial_error": [10, 2]}
         ({"controller": {"estimator": "rk9"}}, r"controller\.estimator.*must be one of"),
         ({"controller": {"k2": 0}}, r"controller\.k2: Input should be greater than 0"),
         ({"reference": {"type": "spiral"}}, r"reference.*'sinusoid'"),
-        ({"plant": "car"}, r"plant: Input should be 'unicycle'"),
+        ({"plant": "boat"}, r"plant.*plant must be one of \['car', 'curvature_unicycle'"),
         ({"perod": 0.01}, r"perod: Extra inputs are not permitted"),
         ({"arithmetic": "fixed"}, r"exactly one of word_length"),
         ({"arithmetic": "fixed", "word_length": 40}, r"word_length: Input should be less"),

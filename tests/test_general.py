@@ -195,3 +195,27 @@ def test_export_to_control_matches_the_exact_step():
         np.testing.assert_allclose(resp.states[:, -1], np.broadcast_arrays(*expected), atol=1e-8)
     np.testing.assert_allclose(Unicycle().zoh_step(FLOAT64)(tuple(x0), tuple(u), 0.3),
                                Unicycle().hold_step()(tuple(x0), tuple(u), 0.3))
+
+
+def test_bring_your_own_plant_example_runs(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    from sdtrack.cli import app
+
+    example = Path(__file__).resolve().parents[1] / "examples" / "my_plant.py"
+    out = subprocess.run([sys.executable, str(example)], capture_output=True, text=True,
+                         check=True).stdout
+    sd, ch = (float(line.split("error")[1].split()[0]) for line in out.splitlines())
+    assert sd < ch
+    result = CliRunner().invoke(app, ["convergence", "--plant", f"{example}:DraggedUnicycle",
+                                      "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    rows = (tmp_path / "convergence_dragged_unicycle.csv").read_text().splitlines()
+    slope = float(next(r for r in rows if "SD (rk4)" in r).split(",")[-1])
+    assert 1.8 <= slope <= 2.2
+    bad = CliRunner().invoke(app, ["convergence", "--plant", "nope.py:X"])
+    assert bad.exit_code == 2 and "cannot load it" in bad.output

@@ -181,7 +181,8 @@ def convergence(
         for r in res["rows"]:
             table.add_row(r["quantity"], r["method"], r["expected"], f"{r['slope']:.2f}")
         out_console.print(table)
-        out_console.print(f"Wrote convergence_{plant}.csv, .md and .png to {out}")
+        name = get_plant(plant).name
+        out_console.print(f"Wrote convergence_{name}.csv, .md and .png to {out}")
         return
     try:
         get_estimator(estimator)

@@ -55,10 +55,10 @@ def plot_result(result: Any, kind: str = "position", ax: Any = None, **kwargs: A
         ax.set_xlabel("x1 [m]")
         ax.set_ylabel("x2 [m]")
     elif kind == "speed":
-        ax.plot(t, x[:, 2], label=label, **kwargs)
+        ax.plot(t, x[:, getattr(result.plant, "speed_index", 2)], label=label, **kwargs)
         ax.set_ylabel("speed V [m/s]")
     elif kind == "heading":
-        ax.plot(t, x[:, 3], label=label, **kwargs)
+        ax.plot(t, x[:, getattr(result.plant, "heading_index", 3)], label=label, **kwargs)
         ax.set_ylabel("heading [rad]")
     else:
         ax.semilogy(t, np.maximum(result.errors, 1e-12), label=label, **kwargs)

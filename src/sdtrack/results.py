@@ -118,7 +118,7 @@ class SimulationResult:
             self.states[..., :2],
             self.reference_positions,
             self.inputs,
-            self.states[..., 2],
+            self.states[..., getattr(self.plant, "speed_index", 2)],
             steady_state_from,
         )
 

@@ -28,6 +28,7 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from sdtrack.errors import ConfigError, SdtrackError
@@ -86,6 +87,9 @@ class ControllerConfig(_Model):
     delay: Annotated[int, Field(ge=0)] = 1
     k1: PositiveFinite = 14.0
     k2: PositiveFinite = 100.0
+    gains: list[PositiveFinite] | None = Field(
+        None, description="(c_0 ... c_{r-1}) of the error dynamics, for plants other than the "
+        "unicycle (default: (k2, k1) for r = 2)")
 
     @field_validator("estimator")
     @classmethod
@@ -99,7 +103,8 @@ class Scenario(_Model):
     """A validated scenario: plant, reference, controller, period, horizon, initial error."""
 
     name: str = "scenario"
-    plant: Literal["unicycle"] = "unicycle"
+    plant: str = Field("unicycle", description="unicycle, curvature_unicycle, car, or "
+                       "module:Class / file.py:Class")
     period: PositiveFinite = Field(description="sample period T (s); output grid for ct")
     t_end: PositiveFinite = Field(description="horizon (s), a multiple of period")
     initial_error: Pair = (0.0, 0.0)
@@ -113,6 +118,16 @@ class Scenario(_Model):
     margin: Annotated[float, Field(ge=1, allow_inf_nan=False)] = 2.0
     cordic_iterations: Annotated[int, Field(ge=1, le=40)] | None = None
     on_overflow: Literal["count", "error"] = "count"
+
+    @field_validator("plant")
+    @classmethod
+    def _known_plant(cls, v: str) -> str:
+        from sdtrack.systems import PLANTS
+
+        if v not in PLANTS and ":" not in v:
+            raise ValueError(f"plant must be one of {sorted(PLANTS)} or 'module:Class' / "
+                             f"'file.py:Class', got {v!r}")
+        return v
 
     def model_post_init(self, __context: Any) -> None:
         if self.arithmetic == "fixed":
@@ -191,15 +206,33 @@ def run_scenario(sc: Scenario, base_dir: str | Path = "."):
     from sdtrack.arith.fixed import FixedPoint
     from sdtrack.arith.formats import autoscale, load_type_table
     from sdtrack.controllers import ContinuousLaw, CTHold, EstimatorPredictor
+    from sdtrack.controllers.general import FlatCTHold, FlatEstimatorPredictor
     from sdtrack.simulate import record_ranges, simulate, simulate_continuous
+    from sdtrack.systems import Unicycle, get_plant
 
     try:
+        plant = get_plant(sc.plant)
         ref = build_reference(sc.reference)
         if sc.initial_state is not None:
             x0 = list(sc.initial_state)
-        else:
+        elif isinstance(plant, Unicycle):
             x0 = ref.initial_state(sc.initial_error)
+        else:
+            x0 = plant.beta(ref.derivatives(0.0)[: plant.flat_order][None])[0]
+            x0[:2] += np.asarray(sc.initial_error)
         c = sc.controller
+        if not isinstance(plant, Unicycle):
+            if sc.arithmetic == "fixed":
+                raise ConfigError("arithmetic = 'fixed' is available for the unicycle's "
+                                  "closed-form laws only")
+            gains = c.gains or (None if plant.flat_order != 2 else [c.k2, c.k1])
+            if c.kind == "ct":
+                return simulate_continuous(ref, x0, sc.t_end, plant=plant,
+                                           law=ContinuousLaw(gains=gains),
+                                           output_period=sc.period, label=sc.name)
+            ctrl = (FlatEstimatorPredictor(gains=gains, estimator=c.estimator) if c.kind == "sd"
+                    else FlatCTHold(gains=gains, delay=c.delay))
+            return simulate(ctrl, ref, x0, sc.period, sc.t_end, plant=plant, label=sc.name)
         if c.kind == "ct":
             return simulate_continuous(ref, x0, sc.t_end, law=ContinuousLaw(c.k1, c.k2),
                                        output_period=sc.period, label=sc.name)

@@ -57,8 +57,10 @@ class PlantScenario:
 
 
 def plant_scenario(name: str) -> PlantScenario:
-    """The default scenario of a named plant (``unicycle``, ``curvature_unicycle``, ``car``)."""
+    """The default scenario of a plant (``unicycle``, ``curvature_unicycle``, ``car``; any
+    other plant, e.g. ``file.py:Class``, gets the figure eight at ~8 m/s and poles at -3)."""
     plant = get_plant(name)
+    name = name if name in ("unicycle", "curvature_unicycle", "car") else "other"
     if name == "unicycle":
         return PlantScenario(plant, Sinusoid(amplitude=(10.0, 0.0), frequency=(0.5, 0.0),
                                              velocity=(0.0, 3.0)),
@@ -68,9 +70,13 @@ def plant_scenario(name: str) -> PlantScenario:
         return PlantScenario(plant, FigureEight(size=20.0, angular_rate=0.4),
                              gains_from_poles([-3.0, -3.0]), 8.0, 4.0,
                              (0.0125, 0.025, 0.05, 0.1), (0.2, 0.1, 0.05, 0.025))
-    return PlantScenario(plant, FigureEight(size=20.0, angular_rate=0.3),
-                         gains_from_poles([-3.0, -3.0, -3.0]), 6.0, 3.0,
-                         (0.025, 0.05, 0.1, 0.2), (0.2, 0.1, 0.05, 0.025))
+    if name == "car":
+        return PlantScenario(plant, FigureEight(size=20.0, angular_rate=0.3),
+                             gains_from_poles([-3.0, -3.0, -3.0]), 6.0, 3.0,
+                             (0.025, 0.05, 0.1, 0.2), (0.2, 0.1, 0.05, 0.025))
+    return PlantScenario(plant, FigureEight(size=20.0, angular_rate=0.4),
+                         gains_from_poles([-3.0] * plant.flat_order), 6.0, 3.0,
+                         (0.0125, 0.025, 0.05, 0.1), (0.2, 0.1, 0.05, 0.025))
 
 
 def estimator_orders(sc: PlantScenario, samples: int = 8) -> dict[str, float]:
@@ -133,6 +139,7 @@ def plant_convergence(name: str, out: Path,
               "q": "", "expected": "about 1", "slope": slopes["cthold"]}]
     cols = ("quantity", "method", "q", "expected", "slope")
     out = Path(out)
+    name = sc.plant.name
     write_csv(rows, out / f"convergence_{name}.csv", cols)
     write_markdown(rows, out / f"convergence_{name}.md",
                    f"Measured orders for the plant {name}", cols,

@@ -86,6 +86,8 @@ class FlatPlant:
     flat_order = 2
     actuated: tuple[int, ...] = ()
     angles: tuple[int, ...] = ()
+    speed_index = 2  # the state reported as "speed" (min_speed metric, plots)
+    heading_index = 3
     rtol = 1e-10
     atol = 1e-10
 

@@ -47,6 +47,8 @@ class KinematicCar(FlatPlant):
     flat_order = 3
     actuated = (4, 5)
     angles = (2,)
+    speed_index = 3
+    heading_index = 2
 
     def __init__(self, wheelbase: float = 2.5) -> None:
         if not (np.isfinite(wheelbase) and wheelbase > 0):
