@@ -14,7 +14,6 @@ every figure is the median of several repeats.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -24,6 +23,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from independent import simulate_sd
+from timing import median_time
 
 from sdtrack.controllers import EstimatorPredictor
 from sdtrack.experiments.paper import paper_horizon
@@ -34,13 +34,6 @@ T = 0.03
 N = round(4.0 / T)
 
 
-def median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def main() -> None:

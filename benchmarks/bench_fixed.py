@@ -12,10 +12,9 @@ Run: ``python benchmarks/bench_fixed.py [--quick]``.
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import numpy as np
+from timing import median_time
 
 from sdtrack.arith.fixed import FixedPoint
 from sdtrack.experiments.paper import paper_controller, paper_horizon, shipped_type_table
@@ -25,13 +24,6 @@ from sdtrack.simulate import simulate
 T = 0.03
 
 
-def median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def main() -> None:

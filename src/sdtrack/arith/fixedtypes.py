@@ -116,43 +116,25 @@ class NumericType:
 def round_shift(v: np.ndarray, s: int, mode: int) -> np.ndarray:
     """``v * 2**-s`` rounded to an integer by ``mode`` (exact left shift for ``s <= 0``).
 
-    Pure integer arithmetic on int64 arrays (no float round trip).
+    Pure integer arithmetic on int64 arrays: the numpy flavour of
+    :func:`sdtrack.arith.intops.round_shift`, the primitive the compiled laws use.
     """
-    v = np.asarray(v, dtype=np.int64)
-    if s <= 0:
-        return v << np.int64(-s)
-    s = min(s, 62)
-    q = v >> np.int64(s)
-    r = v - (q << np.int64(s))
-    half = np.int64(1) << np.int64(s - 1)
-    if mode == FLOOR:
-        return q
-    if mode == CEILING:
-        return q + (r > 0)
-    if mode == ZERO:
-        return q + ((r > 0) & (v < 0))
-    if mode == NEAREST:
-        return q + (r >= half)
-    if mode == ROUND:
-        return q + ((r > half) | ((r == half) & (v >= 0)))
-    return q + ((r > half) | ((r == half) & ((q & 1) == 1)))
+    from sdtrack.arith.intops import NUMPY_INTOPS
+
+    return NUMPY_INTOPS.round_shift(np.asarray(v, dtype=np.int64), int(s), int(mode))
 
 
 def handle_overflow(
     v: np.ndarray, word: int, signed: bool, mode: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """Bring int64 values into the range of a ``word``-bit type; returns ``(values, flags)``
-    with ``flags`` true where the value was out of range."""
-    v = np.asarray(v, dtype=np.int64)
-    lo = -(1 << (word - 1)) if signed else 0
-    hi = (1 << (word - 1)) - 1 if signed else (1 << word) - 1
-    flag = (v < lo) | (v > hi)
-    if mode == SATURATE:
-        return np.clip(v, lo, hi), flag
-    mask = np.int64((1 << word) - 1)
-    if signed:
-        return ((v - lo) & mask) + lo, flag
-    return v & mask, flag
+    with ``flags`` true where the value was out of range (:func:`sdtrack.arith.intops.overflow`).
+    """
+    from sdtrack.arith.intops import NUMPY_INTOPS
+
+    out, flag = NUMPY_INTOPS.overflow(np.asarray(v, dtype=np.int64), int(word), bool(signed),
+                                      int(mode))
+    return np.asarray(out, dtype=np.int64), np.asarray(flag)
 
 
 def quantize_raw(raw: Any, from_fraction: int, to: NumericType) -> tuple[np.ndarray, np.ndarray]:
