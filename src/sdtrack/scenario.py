@@ -24,7 +24,6 @@ Example (``examples/paper.toml``)::
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -174,16 +173,9 @@ def load_scenario(path: str | Path) -> Scenario:
     ConfigError
         If the file is missing, is not valid TOML, or holds invalid values.
     """
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot read scenario file ({err.strerror})") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{path}: malformed TOML: {err}") from None
-    return parse_scenario(data, str(path))
+    from sdtrack.validation import read_toml
+
+    return parse_scenario(read_toml(path, "scenario file"), str(path))
 
 
 def build_reference(cfg: Any):

@@ -57,6 +57,12 @@ def reference_grid(refs: list[Reference], times: np.ndarray) -> np.ndarray:
     return np.stack([r.derivatives(times) for r in refs])
 
 
+def _result_reference(ref: np.ndarray, refs: list[Reference], batch: tuple) -> np.ndarray:
+    """``z_d, z_d', z_d''`` on the grid, with batch axes (of length 1 for a shared one)."""
+    lead = batch if len(refs) > 1 else (1,) * len(batch)
+    return ref[:, :, :3, :].reshape((*lead, ref.shape[1], 3, 2))
+
+
 def _batch_setup(
     plant: FlatSystem, controller: Any, refs: list[Reference], x0: Any
 ) -> tuple[tuple[int, ...], np.ndarray]:
@@ -244,9 +250,7 @@ def simulate(
         times=times,
         states=states.reshape(batch + states.shape[1:]),
         inputs=inputs.reshape(batch + inputs.shape[1:]),
-        reference=ref[:, :, :3, :].reshape(
-            (batch if len(refs) > 1 else (1,) * len(batch)) + ref.shape[1:2] + (3, 2)
-        ),
+        reference=_result_reference(ref, refs, batch),
         controller=controller.name,
         period=period,
         arithmetic=arith_name,
@@ -432,9 +436,7 @@ def simulate_continuous(
         times=times,
         states=states.reshape(batch + states.shape[1:]),
         inputs=inputs.reshape(batch + inputs.shape[1:]),
-        reference=ref[:, :, :3, :].reshape(
-            (batch if len(refs) > 1 else (1,) * len(batch)) + ref.shape[1:2] + (3, 2)
-        ),
+        reference=_result_reference(ref, refs, batch),
         controller="ct",
         period=None,
         arithmetic=FLOAT64.name,

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from sdtrack.errors import ParameterError
+from sdtrack.errors import ConfigError, ParameterError
 
 
 def positive_finite(name: str, value: Any) -> float:
@@ -65,3 +65,20 @@ def horizon_steps(t_end: float, period: float, *, rtol: float = 1e-9) -> int:
             f"{math.ceil(t_end / period) * period:.12g} s"
         )
     return n
+
+
+def read_toml(path: Any, what: str) -> dict:
+    """Read a TOML file; :class:`ConfigError` (naming the file and ``what`` it should be)
+    if it is missing or malformed."""
+    import tomllib
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read {what} ({err.strerror})") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: malformed TOML: {err}") from None

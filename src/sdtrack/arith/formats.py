@@ -17,7 +17,6 @@ signal from the range a float simulation recorded, with a safety margin.
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -128,14 +127,9 @@ def parse_type_table(data: Mapping[str, Any], source: str = "type table") -> Typ
 
 def load_type_table(path: str | Path) -> TypeTable:
     """Read and validate a type table TOML file."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot read type table ({err.strerror})") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{path}: malformed TOML: {err}") from None
-    return parse_type_table(data, str(path))
+    from sdtrack.validation import read_toml
+
+    return parse_type_table(read_toml(path, "type table"), str(path))
 
 
 def fraction_length_for(max_abs: float, word: int, margin: float = DEFAULT_MARGIN) -> int:

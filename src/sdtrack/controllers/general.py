@@ -111,7 +111,29 @@ class _Hermite:
         return out / (period ** np.arange(self.r + 1))[None, None, :, None]
 
 
-class FlatEstimatorPredictor(DigitalController):
+class _FlatLaw(DigitalController):
+    """What the numpy-engine laws of any plant share: one period constant, no batch gains."""
+
+    numpy_only = True
+    constant_names = ("period",)
+    events: list[str]
+
+    def gains(self) -> tuple[np.ndarray, ...]:
+        return ()
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        return ()
+
+    def constants(self, period: float) -> tuple[np.ndarray, ...]:
+        return (np.asarray(period, dtype=float),)
+
+    def pop_events(self) -> list[str]:
+        ev, self.events = self.events, []
+        return ev
+
+
+class FlatEstimatorPredictor(_FlatLaw):
     """The general SD law of Section III (see the module docstring).
 
     Parameters
@@ -131,8 +153,6 @@ class FlatEstimatorPredictor(DigitalController):
     """
 
     name = "sd"
-    numpy_only = True
-    constant_names = ("period",)
 
     def __init__(self, gains: Sequence[float] | None = None, mu: Any = None,
                  estimator: str | Estimator = "rk4", nodes: int = 48,
@@ -159,20 +179,6 @@ class FlatEstimatorPredictor(DigitalController):
     def key(self) -> tuple:
         return ("flat-sd", self.estimator.name, self.gains_input, self.nodes,
                 None if self.mu is None else self.mu.tobytes())
-
-    def gains(self) -> tuple[np.ndarray, ...]:
-        return ()
-
-    @property
-    def batch_shape(self) -> tuple[int, ...]:
-        return ()
-
-    def constants(self, period: float) -> tuple[np.ndarray, ...]:
-        return (np.asarray(period, dtype=float),)
-
-    def pop_events(self) -> list[str]:
-        ev, self.events = self.events, []
-        return ev
 
     def target(self, plant: Any, x_hat: np.ndarray, zd_k: np.ndarray, zd_k1: np.ndarray,
                transition: np.ndarray) -> np.ndarray:
@@ -243,13 +249,11 @@ class FlatEstimatorPredictor(DigitalController):
                 f"{self.estimator.name!r}, nodes={self.nodes})")
 
 
-class FlatCTHold(DigitalController):
+class FlatCTHold(_FlatLaw):
     """CT+Hold for any plant of the class: the linearizing law
     ``u = alpha(flag(x), z_d^(r) - sum c_j (z^(j) - z_d^(j)))`` on the sample ``y_{k-d}``."""
 
     name = "cthold"
-    numpy_only = True
-    constant_names = ("period",)
 
     def __init__(self, gains: Sequence[float] | None = None, delay: int = 1) -> None:
         self.gains_input = None if gains is None else tuple(float(g) for g in gains)
@@ -260,19 +264,6 @@ class FlatCTHold(DigitalController):
     @property
     def key(self) -> tuple:
         return ("flat-cthold", self.delay, self.gains_input)
-
-    def gains(self) -> tuple[np.ndarray, ...]:
-        return ()
-
-    @property
-    def batch_shape(self) -> tuple[int, ...]:
-        return ()
-
-    def constants(self, period: float) -> tuple[np.ndarray, ...]:
-        return (np.asarray(period, dtype=float),)
-
-    def pop_events(self) -> list[str]:
-        return []
 
     def build(self, xp: Any, plant: Any) -> Callable[..., tuple]:
         r = plant.flat_order
