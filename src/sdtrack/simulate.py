@@ -14,7 +14,9 @@ if any, runs over time steps only. Two engines run the *same* law definition:
     and the steps; each loop's arithmetic is independent of the batch it sits in.
 ``"numpy"``
     a Python loop over time steps with the law evaluated on whole batch arrays; works with
-    any arithmetic backend.
+    any arithmetic backend. Laws defined on numpy arrays (the general method of
+    :mod:`sdtrack.controllers.general`) and plants without a closed-form hold step (whose hold
+    intervals are integrated by DOP853) always run here.
 """
 
 from __future__ import annotations
