@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from sdtrack.systems.base import FlatPlant
+from sdtrack.systems.unicycle import Unicycle
 
 
 class CurvatureUnicycle(FlatPlant):
@@ -35,12 +36,18 @@ class CurvatureUnicycle(FlatPlant):
     actuated = (2, 3)
     angles = (3,)
 
+    # The kinematics, flat output and beta are the unicycle's (eq. 25, 26); only g1 and alpha
+    # differ.
+    _kinematics = Unicycle()
+
     def f(self, x):
-        x = np.asarray(x, dtype=float)
-        out = np.zeros_like(x)
-        out[..., 0] = x[..., 2] * np.cos(x[..., 3])
-        out[..., 1] = x[..., 2] * np.sin(x[..., 3])
-        return out
+        return self._kinematics.f(x)
+
+    def flat_output(self, x):
+        return self._kinematics.flat_output(x)
+
+    def beta(self, flag, check=True):
+        return self._kinematics.beta(flag, check)
 
     def g1(self, x):
         x = np.asarray(x, dtype=float)
@@ -48,17 +55,6 @@ class CurvatureUnicycle(FlatPlant):
         g[..., 0, 0] = 1.0
         g[..., 1, 1] = x[..., 2]
         return g
-
-    def flat_output(self, x):
-        x = np.asarray(x, dtype=float)
-        c, s = np.cos(x[..., 3]), np.sin(x[..., 3])
-        return np.stack([x[..., :2], np.stack([x[..., 2] * c, x[..., 2] * s], -1)], axis=-2)
-
-    def beta(self, flag, check=True):
-        flag = np.asarray(flag, dtype=float)
-        dz = flag[..., 1, :]
-        return np.stack([flag[..., 0, 0], flag[..., 0, 1], np.hypot(dz[..., 0], dz[..., 1]),
-                         np.arctan2(dz[..., 1], dz[..., 0])], axis=-1)
 
     def alpha(self, flag, check=True):
         flag = np.asarray(flag, dtype=float)
