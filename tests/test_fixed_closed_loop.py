@@ -191,3 +191,13 @@ def test_tracer_rejects_unnamed_constants_and_branches():
         _ = a * 0.5
     with pytest.raises(TraceError, match="cannot branch"):
         bool(a)
+
+
+def test_fixed_point_with_noise_and_saturation_engines_agree():
+    fx = FixedPoint(shipped_type_table("sd"))
+    kw = dict(noise_std=[0.02, 0.02, 0.05, 0.002], seed=4, input_limits=[500.0, 60.0],
+              arithmetic=fx)
+    a = simulate(paper_controller("sd"), REF, np.tile(X0, (3, 1)), T, 1.5, **kw)
+    b = simulate(paper_controller("sd"), REF, np.tile(X0, (3, 1)), T, 1.5, engine="numpy", **kw)
+    np.testing.assert_array_equal(a.states, b.states)
+    assert np.all(np.abs(a.inputs) <= [500.0, 60.0])

@@ -179,3 +179,17 @@ def test_malformed_sweep_file(tmp_path):
 def test_example_sweeps_are_valid():
     for p in sorted(Path(__file__).resolve().parents[1].glob("examples/sweep_*.toml")):
         assert load_sweep(p).n_cases > 0
+
+
+def test_reference_and_controller_axes(tmp_path):
+    spec = parse_sweep({"t_end": 2.4, "steady_state_from": 1.2, "chunk_size": 4,
+                        "grid": {"reference.amplitude": [[10.0, 0.0], [50.0, 0.0]],
+                                 "controller": ["sd", "cthold"]},
+                        "base": {"period": 0.03},
+                        "random": {"samples": 4}})
+    run_sweep(spec, tmp_path / "r")
+    df = _frame(tmp_path / "r")
+    assert set(df["reference.amplitude"]) == {"[10.0, 0.0]", "[50.0, 0.0]"}
+    err = df.groupby(["controller", "reference.amplitude"])["max_error_after_2s_m"].max()
+    assert err[("sd", "[50.0, 0.0]")] < 0.1 < err[("cthold", "[50.0, 0.0]")]
+    assert err[("sd", "[10.0, 0.0]")] < err[("sd", "[50.0, 0.0]")]
