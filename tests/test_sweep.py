@@ -32,13 +32,13 @@ name = "crash"
 seed = 5
 t_end = 2.4
 steady_state_from = 1.2
-chunk_size = 200
+chunk_size = 500
 
 [grid]
 period = [0.005, 0.01, 0.02, 0.03]
 
 [random]
-samples = 1000
+samples = 5000
 initial_error = { distribution = "disk", radius = 10.0 }
 '''
 
@@ -135,11 +135,11 @@ def test_resume_after_killed_process(tmp_path):
                             stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     while time.time() < deadline and not list((store / "chunks").glob("part-*.parquet")):
-        time.sleep(0.05)
+        time.sleep(0.01)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     done = len(list((store / "chunks").glob("part-*.parquet")))
-    assert 1 <= done < 20, done
+    assert 1 <= done < 40, done
     result = subprocess.run([sys.executable, "-m", "sdtrack.cli", "sweep", str(sweep), "--out",
                              str(store), "--resume"], capture_output=True, text=True, check=False)
     assert result.returncode == 0, result.stderr
