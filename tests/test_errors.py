@@ -105,7 +105,7 @@ GOOD = {"period": 0.03, "t_end": 3.99, "initial_error": [10, 2]}
     [
         ({"period": -0.03}, r"period: Input should be greater than 0"),
         ({"period": float("nan")}, r"period: Input should be a finite number"),
-        ({"t_end": 4.0}, r"multiple of period.*3\.99 or 4\.02"),
+        ({"t_end": 4.0}, r"t_end.*multiple of the period.*3\.99 s and 4\.02 s"),
         ({"controller": {"kind": "pid"}}, r"controller\.kind: Input should be 'sd', 'cthold'"),
         ({"controller": {"estimator": "rk9"}}, r"controller\.estimator.*must be one of"),
         ({"controller": {"k2": 0}}, r"controller\.k2: Input should be greater than 0"),

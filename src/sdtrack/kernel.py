@@ -115,3 +115,16 @@ def float_kernel(law: Callable, step: Callable, n: int, p: int, lag: int,
                zeros, noise, limits)
 
     return run
+
+
+def sample(states: np.ndarray, m: int, env: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """Numpy engines: the sampled state ``y_m`` of every loop, ``(B, n)``, noise added
+    (``env = (noise, limits)`` as the kernels take them)."""
+    noise = env[0]
+    return states[:, m] if noise.shape[0] == 0 else states[:, m] + noise[:, m]
+
+
+def saturate(u: np.ndarray, env: tuple[np.ndarray, np.ndarray], j: int) -> np.ndarray:
+    """Numpy engines: input component ``j`` as the saturated actuator applies it."""
+    lim = env[1][:, j]
+    return np.minimum(np.maximum(u, -lim), lim)

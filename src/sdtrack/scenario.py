@@ -23,7 +23,6 @@ Example (``examples/paper.toml``)::
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -138,13 +137,12 @@ class Scenario(_Model):
                                  "(autoscaled table) or type_table (a TOML file)")
         elif self.word_length is not None or self.type_table is not None:
             raise ValueError("word_length and type_table need arithmetic = 'fixed'")
-        n = self.t_end / self.period
-        if abs(n - round(n)) > 1e-9 * max(n, 1.0) or round(n) < 1:
-            raise ValueError(
-                f"t_end = {self.t_end} s must be a positive integer multiple of period = "
-                f"{self.period} s (t_end / period = {n!r}); nearest: "
-                f"{max(math.floor(n), 1) * self.period:.12g} or {math.ceil(n) * self.period:.12g}"
-            )
+        from sdtrack.validation import horizon_steps
+
+        try:
+            horizon_steps(self.t_end, self.period)
+        except SdtrackError as err:
+            raise ValueError(str(err)) from None
 
 
 def _format_validation(err: ValidationError, source: str) -> str:

@@ -34,7 +34,7 @@ from sdtrack.arith.formats import RangeRecorder
 from sdtrack.controllers.base import DigitalController
 from sdtrack.controllers.linearizing import ContinuousLaw, linearizing_law
 from sdtrack.errors import ParameterError
-from sdtrack.kernel import float_kernel
+from sdtrack.kernel import float_kernel, sample, saturate
 from sdtrack.references import Reference
 from sdtrack.results import SimulationResult
 from sdtrack.systems import FlatSystem, Unicycle
@@ -97,17 +97,6 @@ def _numba_kernel(plant: FlatSystem, controller: DigitalController) -> Callable[
     return _KERNELS[key]
 
 
-def _sample(states, m, env):
-    """The sampled state ``y_m`` of every loop, noise added (``env`` from _disturbances)."""
-    noise = env[0]
-    return states[:, m] if noise.shape[0] == 0 else states[:, m] + noise[:, m]
-
-
-def _saturate(u, env, j):
-    lim = env[1][:, j]
-    return np.minimum(np.maximum(u, -lim), lim)
-
-
 def _run_numpy(plant, controller, xp, states, inputs, ref, consts, period, env) -> None:
     """The loop over time steps with the law on whole batch arrays. The measurement and the
     reference pass through ``xp.cast`` at the boundary (a range recorder sees them)."""
@@ -130,12 +119,12 @@ def _run_numpy(plant, controller, xp, states, inputs, ref, consts, period, env) 
     u = tuple(np.zeros(states.shape[0]) for _ in range(p))
     for k in range(inputs.shape[1]):
         m = max(k - lag, 0)
-        sample = _sample(states, m, env)
-        y = tuple(xp.cast(sample[:, j], f"measurement.{plant.state_names[j]}")
+        y_m = sample(states, m, env)
+        y = tuple(xp.cast(y_m[:, j], f"measurement.{plant.state_names[j]}")
                   for j in range(n))
         u = law(y, u, k < lag, ref_at(m), ref_at(k), ref_at(k + 1), pb)
         for j in range(p):
-            inputs[:, k, j] = _saturate(u[j], env, j)
+            inputs[:, k, j] = saturate(u[j], env, j)
         x = step(x, tuple(inputs[:, k, j] for j in range(p)), period)
         for j in range(n):
             states[:, k + 1, j] = x[j]

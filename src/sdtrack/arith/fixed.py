@@ -23,7 +23,7 @@ from sdtrack.arith.formats import TypeTable
 from sdtrack.arith.intops import NUMBA_INTOPS, NUMPY_INTOPS
 from sdtrack.arith.trace import Program, generate_source, propagate, trace_law
 from sdtrack.errors import ParameterError, SdtrackError
-from sdtrack.kernel import closed_loop_kernel, jit
+from sdtrack.kernel import closed_loop_kernel, jit, sample, saturate
 
 ON_OVERFLOW = ("count", "error")
 
@@ -130,8 +130,7 @@ class Setup:
     p_first: np.ndarray
     p_next: np.ndarray
     adc: np.ndarray  # (n, 6): frac, mode, word, signed, omode, slot
-    out_scale: np.ndarray  # (p,)
-    out_frac: np.ndarray
+    out_scale: np.ndarray  # (p,): the real value of one output LSB
 
 
 def setup(law: CompiledLaw, plant: Any, fx: FixedPoint) -> Setup:
@@ -145,8 +144,7 @@ def setup(law: CompiledLaw, plant: Any, fx: FixedPoint) -> Setup:
         adc.append([t.fraction_length, rounding_code(t.rounding), t.word_length, int(t.signed),
                     overflow_code(t.overflow), index[f"measurement.{s}"]])
     out_frac = np.array([table[u].fraction_length for u in plant.input_names])
-    return Setup(pf, pn, np.asarray(adc, dtype=np.int64),
-                 np.ldexp(1.0, -out_frac), out_frac)
+    return Setup(pf, pn, np.asarray(adc, dtype=np.int64), np.ldexp(1.0, -out_frac))
 
 
 def quantize_inputs(law: CompiledLaw, fx: FixedPoint, ref: np.ndarray, consts: np.ndarray,
@@ -272,8 +270,8 @@ def run_numpy(law: CompiledLaw, plant: Any, lag: int, st: Setup, states: np.ndar
     for k in range(inputs.shape[1]):
         m = max(k - lag, 0)
         try:
-            sample = states[:, m] if env[0].shape[0] == 0 else states[:, m] + env[0][:, m]
-            y = tuple(intops.adc(sample[:, j], *st.adc[j, :5], cnt, st.adc[j, 5])
+            y_m = sample(states, m, env)
+            y = tuple(intops.adc(y_m[:, j], *st.adc[j, :5], cnt, st.adc[j, 5])
                       for j in range(n))
             args = (y, up, ref_at(m), ref_at(k), ref_at(k + 1), c)
             u = laws[0](*args, st.p_first, cnt) if k < lag else laws[1](*args, st.p_next, cnt)
@@ -287,8 +285,7 @@ def run_numpy(law: CompiledLaw, plant: Any, lag: int, st: Setup, states: np.ndar
                 f"[{t.range[0]:.6g}, {t.range[1]:.6g}] of {t.describe()}"
             ) from None
         for j in range(p):
-            lim = env[1][:, j]
-            inputs[:, k, j] = np.minimum(np.maximum(u[j] * st.out_scale[j], -lim), lim)
+            inputs[:, k, j] = saturate(u[j] * st.out_scale[j], env, j)
         x = step(x, tuple(inputs[:, k, j] for j in range(p)), period)
         for j in range(n):
             states[:, k + 1, j] = x[j]

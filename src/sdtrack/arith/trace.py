@@ -193,10 +193,6 @@ class Layout:
     slots: dict[int, list[int]]  # node id -> parameter indices
 
 
-def _signal_type(table: Any, name: str) -> NumericType:
-    return table[name]
-
-
 def _int_frac(t: NumericType) -> tuple[int, int]:
     return t.integer_bits, t.fraction_length
 
@@ -246,10 +242,10 @@ def propagate(program: Program, table: Any, signal_index: dict[str, int],
                 )
             continue  # fused into its cast
         if op == "leaf":
-            types[i] = _int_frac(_signal_type(table, inst.signal))
+            types[i] = _int_frac(table[inst.signal])
             put(i, [])
         elif op == "const":
-            t = _signal_type(table, inst.signal)
+            t = table[inst.signal]
             raw, _ = float_to_raw(inst.value, t)
             types[i] = _int_frac(t)
             put(i, [int(raw)])
@@ -271,7 +267,7 @@ def propagate(program: Program, table: Any, signal_index: dict[str, int],
             types[i] = (ia + 1, fa)
             put(i, [])
         elif op == "cast":
-            t = _signal_type(table, inst.signal)
+            t = table[inst.signal]
             src = ins[inst.args[0]]
             q = _quant_params(t)
             slot = signal_index[inst.signal]

@@ -121,10 +121,6 @@ class _FlatLaw(DigitalController):
     def gains(self) -> tuple[np.ndarray, ...]:
         return ()
 
-    @property
-    def batch_shape(self) -> tuple[int, ...]:
-        return ()
-
     def constants(self, period: float) -> tuple[np.ndarray, ...]:
         return (np.asarray(period, dtype=float),)
 

@@ -16,6 +16,7 @@ sampled-data error alone.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +32,6 @@ from sdtrack.controllers.general import (
     flat_linearizing_input,
     gains_from_poles,
 )
-from sdtrack.errors import ParameterError
 from sdtrack.estimators import TABLEAUS, get_estimator
 from sdtrack.experiments.tables import write_csv, write_markdown
 from sdtrack.metrics import fit_loglog_slope
@@ -91,8 +91,7 @@ def estimator_orders(sc: PlantScenario, samples: int = 8) -> dict[str, float]:
     ref = sc.reference.derivatives(ct.times[idx])[:, : plant.flat_order + 1]
     u = flat_linearizing_input(plant, chain_gains(sc.gains, plant.flat_order), x, ref)
     xt, ut = tuple(x.T), tuple(u.T)
-    exact_plant = type(plant).__new__(type(plant))
-    exact_plant.__dict__.update(plant.__dict__)
+    exact_plant = copy.copy(plant)
     exact_plant.rtol, exact_plant.atol = 1e-13, 1e-13
     exact = exact_plant.hold_step()
     out = {}
@@ -122,10 +121,7 @@ def closed_loop_errors(sc: PlantScenario, controller: str,
 def plant_convergence(name: str, out: Path,
                       progress: Callable[[str], None] | None = None) -> dict:
     """Run both measurements for a plant; write ``convergence_<plant>.csv``/``.md``/``.png``."""
-    try:
-        sc = plant_scenario(name)
-    except ParameterError:
-        raise
+    sc = plant_scenario(name)
     orders = estimator_orders(sc)
     sd = closed_loop_errors(sc, "sd", progress)
     ch = closed_loop_errors(sc, "cthold", progress)

@@ -57,10 +57,9 @@ class CurvatureUnicycle(FlatPlant):
         return g
 
     def alpha(self, flag, check=True):
+        """The unicycle's ``(u1, heading rate)`` with the heading rate divided by the speed."""
         flag = np.asarray(flag, dtype=float)
-        dz, ddz = flag[..., 1, :], flag[..., 2, :]
-        v = np.hypot(dz[..., 0], dz[..., 1])
+        u = self._kinematics.alpha(flag, check)
+        v = np.hypot(flag[..., 1, 0], flag[..., 1, 1])
         with np.errstate(divide="ignore", invalid="ignore"):
-            return np.stack([(dz[..., 0] * ddz[..., 0] + dz[..., 1] * ddz[..., 1]) / v,
-                             (dz[..., 0] * ddz[..., 1] - dz[..., 1] * ddz[..., 0]) / v**3],
-                            axis=-1)
+            return np.stack([u[..., 0], u[..., 1] / v], axis=-1)

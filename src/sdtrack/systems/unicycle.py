@@ -36,6 +36,22 @@ def _horner(xp: Any, coefficients: tuple[float, ...]) -> Callable[[Any], Any]:
     return xp.function(poly)
 
 
+def _beta(z: np.ndarray, dz: np.ndarray) -> np.ndarray:
+    """Eq. (26) without the singularity check: ``(z, |z'|, atan2(z2', z1'))``."""
+    speed = np.hypot(dz[..., 0], dz[..., 1])
+    heading = np.arctan2(dz[..., 1], dz[..., 0])
+    z, speed, heading = np.broadcast_arrays(z, speed[..., None], heading[..., None])
+    return np.stack([z[..., 0], z[..., 1], speed[..., 0], heading[..., 0]], axis=-1)
+
+
+def _alpha(dz: np.ndarray, ddz: np.ndarray) -> np.ndarray:
+    """Eq. (26) without the singularity check: ``(z'.z''/|z'|, (z' x z'')/|z'|^2)``."""
+    s2 = dz[..., 0] ** 2 + dz[..., 1] ** 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.stack([(dz[..., 0] * ddz[..., 0] + dz[..., 1] * ddz[..., 1]) / np.sqrt(s2),
+                         (dz[..., 0] * ddz[..., 1] - dz[..., 1] * ddz[..., 0]) / s2], axis=-1)
+
+
 class Unicycle(FlatPlant):
     """The unicycle of eq. (25), with its exact zero-order-hold step.
 
@@ -86,21 +102,14 @@ class Unicycle(FlatPlant):
         flag = np.asarray(flag, dtype=float)
         if check:
             return self.flat_to_state(flag[..., 0, :], flag[..., 1, :])
-        dz = flag[..., 1, :]
-        return np.stack([flag[..., 0, 0], flag[..., 0, 1], np.hypot(dz[..., 0], dz[..., 1]),
-                         np.arctan2(dz[..., 1], dz[..., 0])], axis=-1)
+        return _beta(flag[..., 0, :], flag[..., 1, :])
 
     def alpha(self, flag: np.ndarray, check: bool = True) -> np.ndarray:
         """Eq. (26), ``u = alpha(z', z'')`` from a flag ``(..., 3, 2)``."""
         flag = np.asarray(flag, dtype=float)
         if check:
             return self.flat_to_input(flag[..., 1, :], flag[..., 2, :])
-        dz, ddz = flag[..., 1, :], flag[..., 2, :]
-        s2 = dz[..., 0] ** 2 + dz[..., 1] ** 2
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.stack([(dz[..., 0] * ddz[..., 0] + dz[..., 1] * ddz[..., 1]) / np.sqrt(s2),
-                             (dz[..., 0] * ddz[..., 1] - dz[..., 1] * ddz[..., 0]) / s2],
-                            axis=-1)
+        return _alpha(flag[..., 1, :], flag[..., 2, :])
 
     # ---- elementwise factories -----------------------------------------------------------
 
@@ -186,13 +195,9 @@ class Unicycle(FlatPlant):
         SingularFlatOutputError
             Where ``|z'|`` is (numerically) zero.
         """
-        z = np.asarray(z, dtype=float)
         dz = np.asarray(dz, dtype=float)
-        speed = np.hypot(dz[..., 0], dz[..., 1])
-        self._check_speed(speed, "flat_to_state")
-        heading = np.arctan2(dz[..., 1], dz[..., 0])
-        z, speed = np.broadcast_arrays(z, speed[..., None])
-        return np.stack([z[..., 0], z[..., 1], speed[..., 0], heading + 0.0 * z[..., 0]], axis=-1)
+        self._check_speed(np.hypot(dz[..., 0], dz[..., 1]), "flat_to_state")
+        return _beta(np.asarray(z, dtype=float), dz)
 
     def flat_to_input(self, dz: np.ndarray, ddz: np.ndarray) -> np.ndarray:
         """Eq. (26), ``u = alpha(z', z'')``.
@@ -200,12 +205,8 @@ class Unicycle(FlatPlant):
         ``u1 = (z1' z1'' + z2' z2'') / |z'|``, ``u2 = (z1' z2'' - z2' z1'') / |z'|^2``.
         """
         dz = np.asarray(dz, dtype=float)
-        ddz = np.asarray(ddz, dtype=float)
-        speed = np.hypot(dz[..., 0], dz[..., 1])
-        self._check_speed(speed, "flat_to_input")
-        u1 = (dz[..., 0] * ddz[..., 0] + dz[..., 1] * ddz[..., 1]) / speed
-        u2 = (dz[..., 0] * ddz[..., 1] - dz[..., 1] * ddz[..., 0]) / speed**2
-        return np.stack([u1, u2], axis=-1)
+        self._check_speed(np.hypot(dz[..., 0], dz[..., 1]), "flat_to_input")
+        return _alpha(dz, np.asarray(ddz, dtype=float))
 
     def state_to_flat(
         self, x: np.ndarray, u: np.ndarray | None = None

@@ -81,7 +81,7 @@ def _heatmap(ax: Any, summary: pd.DataFrame, x: str, y: str, column: str, title:
              threshold: float | None, log: bool) -> None:
     xs, ys = _axis_values(summary, x), _axis_values(summary, y)
     grid = np.full((len(ys), len(xs)), np.nan)
-    # average over any other axes (the report draws one heatmap per pair)
+    # other grid axes, if any, are reduced to their worst value
     agg = summary.groupby([y, x])[column].max()
     for (yv, xv), v in agg.items():
         grid[ys.index(yv), xs.index(xv)] = v
