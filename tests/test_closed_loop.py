@@ -75,14 +75,15 @@ def test_error_transition_is_expm():
 
 
 def test_wrap_angle_half_open_interval():
-    from sdtrack.arith import FLOAT64, NUMBA_FLOAT64
+    from sdtrack.arith import FLOAT64
+    from sdtrack.engine import scalar_math
 
     a = np.array([np.pi, -np.pi, 3 * np.pi, -3 * np.pi, 0.1, 7.0, -7.0])
     w = FLOAT64.wrap_angle(a)
     assert np.all(w > -np.pi) and np.all(w <= np.pi)
     np.testing.assert_allclose(np.exp(1j * w), np.exp(1j * a), atol=1e-14)
     np.testing.assert_allclose(w[:2], [np.pi, np.pi])
-    assert [NUMBA_FLOAT64.wrap_angle(v) for v in a] == list(w)
+    assert [scalar_math.wrap_angle(v) for v in a] == list(w)
 
 
 def test_batch_equals_single_bit_for_bit(rng):

@@ -58,7 +58,7 @@ def test_bad_delay_and_estimator():
 
 
 def test_unknown_controller_object():
-    with pytest.raises(ParameterError, match="controller must be a DigitalController"):
+    with pytest.raises(ParameterError, match="controller must be a digital law"):
         simulate("pid", REF, X0, 0.03, 0.3)
 
 

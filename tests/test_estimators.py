@@ -5,9 +5,9 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from sdtrack.arith import FLOAT64, NUMBA_FLOAT64
+from sdtrack.arith import FLOAT64
 from sdtrack.errors import ParameterError
-from sdtrack.estimators import TABLEAUS, ButcherTableau, get_estimator
+from sdtrack.estimators import ESTIMATOR_NAMES, TABLEAUS, ButcherTableau, get_estimator
 from sdtrack.systems import Unicycle
 
 PLANT = Unicycle()
@@ -105,14 +105,20 @@ def test_unicycle_local_error_follows_the_quadrature_order(key):
     assert abs(slope - (p + 1)) < 0.3, (key, p, slope)
 
 
-def test_rk_step_compiles_for_numba_and_agrees():
-    x = (1.0, 2.0, 3.0, 0.5)
-    u = (0.3, -1.2)
-    for key in TABLEAUS:
-        e = get_estimator(key)
-        a = np.array(e.build(FLOAT64, PLANT)(x, u, 0.03))
-        b = np.array(e.build(NUMBA_FLOAT64, PLANT)(x, u, 0.03))
-        np.testing.assert_allclose(a, b, rtol=1e-15, atol=1e-15)
+def test_every_estimator_compiled_agrees_with_numpy_reference():
+    """The traced law of each estimator, compiled, against the same program on numpy
+    (libm and numpy's sin/cos may differ in the last ulp: 1e-12 over 30 stable steps)."""
+    from sdtrack.controllers import EstimatorPredictor
+    from sdtrack.references import Sinusoid
+    from sdtrack.simulate import simulate
+
+    ref = Sinusoid.paper()
+    x0 = ref.initial_state(np.random.default_rng(3).uniform(-5, 5, (8, 2)))
+    for key in ESTIMATOR_NAMES:
+        law = EstimatorPredictor(estimator=key)
+        a = simulate(law, ref, x0, 0.01, 0.3)
+        b = simulate(law, ref, x0, 0.01, 0.3, engine="numpy")
+        np.testing.assert_allclose(a.states, b.states, rtol=1e-12, atol=1e-12, err_msg=key)
 
 
 def test_exact_and_ideal_estimators():
@@ -125,10 +131,12 @@ def test_exact_and_ideal_estimators():
     assert ideal.build(FLOAT64, PLANT)(x, u, 0.03) == x
 
 
-def test_named_signals_appear_in_generated_step():
-    src = get_estimator("rk4").source(PLANT.state_names)
-    assert "estimator.stage.x4" in src and "estimate.x1" in src
-    assert "estimator.coef.1/6" in get_estimator("rk4").coefficients()
+def test_named_signals_appear_in_the_traced_law():
+    from sdtrack.controllers import EstimatorPredictor
+    from sdtrack.engine.program import trace_loop
+
+    signals = trace_loop(EstimatorPredictor(estimator="rk4"), PLANT, fixed=True).signals
+    assert {"estimator.stage.x4", "estimate.x1", "estimator.coef.1/6"} <= set(signals)
 
 
 def test_unknown_estimator():

@@ -4,7 +4,7 @@ accounting, type tables and determinism."""
 import numpy as np
 import pytest
 
-from sdtrack.arith.fixed import FixedPoint, FixedPointOverflowError, compile_law
+from sdtrack.arith.fixed import FixedPoint, FixedPointOverflowError
 from sdtrack.arith.fixedtypes import NumericType
 from sdtrack.arith.formats import (
     TypeTable,
@@ -14,6 +14,7 @@ from sdtrack.arith.formats import (
     parse_type_table,
 )
 from sdtrack.arith.trace import TraceError, Tracer
+from sdtrack.engine.program import trace_loop
 from sdtrack.errors import ConfigError, ParameterError
 from sdtrack.experiments.paper import (
     PAPER_INITIAL_ERROR,
@@ -127,7 +128,7 @@ def test_missing_and_unknown_signals_are_clear_errors():
 def test_shipped_tables_cover_their_laws_and_are_16_bit():
     for c in ("sd", "cthold"):
         table = shipped_type_table(c)
-        table.check_signals(compile_law(Unicycle(), paper_controller(c)).signals)
+        table.check_signals(trace_loop(paper_controller(c), Unicycle(), fixed=True).signals)
         assert table.word_lengths == {16}
 
 

@@ -6,13 +6,14 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
-from sdtrack.arith import FLOAT64, NUMBA_FLOAT64
+from sdtrack.arith import FLOAT64
+from sdtrack.engine.run import compiled_hold
 from sdtrack.errors import SingularFlatOutputError
 from sdtrack.systems import Unicycle
 
 PLANT = Unicycle()
 STEP = PLANT.zoh_step(FLOAT64)
-STEP_NUMBA = PLANT.zoh_step(NUMBA_FLOAT64)
+STEP_NUMBA = compiled_hold(PLANT)
 
 
 def dop853(x0, u, tau):

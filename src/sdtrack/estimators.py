@@ -153,45 +153,37 @@ class RungeKutta(Estimator):
         values = {v for row in tab.a for v in row if v != 0} | {v for v in tab.b if v != 0}
         return {self.coefficient_name(v): float(v) for v in sorted(values)}
 
-    def source(self, state_names: tuple[str, ...]) -> str:
-        """Python source of the straight-line step for a state with these components.
-
-        Coefficients are globals (brought in with ``xp.constant``); the stage arguments of one
-        state component share one signal, ``estimator.stage.<component>``."""
-        tab = self.tableau
-        n = len(state_names)
-
-        def coef(v: Fraction) -> str:
-            return self._identifier(self.coefficient_name(v))
-
-        lines = ["def rk_step(x, u, h):"]
-        for i in range(tab.stages):
-            if i == 0:
-                arg = "x"
-            else:
-                comps = []
-                for j in range(n):
-                    terms = [
-                        f"{coef(aij)} * k{m}[{j}]" for m, aij in enumerate(tab.a[i]) if aij != 0
-                    ]
-                    expr = f"x[{j}] + h * ({' + '.join(terms)})"
-                    comps.append(f"xp.cast({expr}, 'estimator.stage.{state_names[j]}')")
-                lines.append(f"    s{i} = ({', '.join(comps)},)")
-                arg = f"s{i}"
-            lines.append(f"    k{i} = f({arg}, u)")
-        outs = []
-        for j in range(n):
-            terms = [f"{coef(bi)} * k{m}[{j}]" for m, bi in enumerate(tab.b) if bi != 0]
-            outs.append(f"xp.cast(x[{j}] + h * ({' + '.join(terms)}), 'estimate.{state_names[j]}')")
-        lines.append(f"    return ({', '.join(outs)},)")
-        return "\n".join(lines) + "\n"
-
     def build(self, xp: Any, plant: Any) -> Callable[[tuple, tuple, Any], tuple]:
-        namespace: dict[str, Any] = {"xp": xp, "f": plant.vector_field(xp)}
-        for k, v in self.coefficients().items():
-            namespace[self._identifier(k)] = xp.constant(v, k)
-        exec(compile(self.source(plant.state_names), f"<rk:{self.name}>", "exec"), namespace)
-        return xp.function(namespace["rk_step"])
+        """The straight-line step ``x + h sum_i b_i k_i``, ``k_i = f(x + h sum_j a_ij k_j, u)``.
+
+        Coefficients enter as constants named by their value, so equal coefficients are one
+        constant and equal stage arguments one computation; the stage arguments of one state
+        component share the signal ``estimator.stage.<component>``, the result
+        ``estimate.<component>``."""
+        tab = self.tableau
+        names = plant.state_names
+        f = plant.vector_field(xp)
+        coef = {v: xp.constant(float(v), self.coefficient_name(v))
+                for v in {*(v for row in tab.a for v in row), *tab.b} if v != 0}
+
+        def combine(x, h, weights, ks, signal):
+            out = []
+            for j, name in enumerate(names):
+                terms = [coef[w] * k[j] for w, k in zip(weights, ks, strict=False) if w != 0]
+                acc = terms[0]
+                for t in terms[1:]:
+                    acc = acc + t
+                out.append(xp.cast(x[j] + h * acc, f"{signal}.{name}"))
+            return tuple(out)
+
+        def rk_step(x, u, h):
+            ks: list[tuple] = []
+            for i in range(tab.stages):
+                arg = x if i == 0 else combine(x, h, tab.a[i], ks, "estimator.stage")
+                ks.append(f(arg, u))
+            return combine(x, h, tab.b, ks, "estimate")
+
+        return xp.function(rk_step)
 
 
 class ExactEstimator(Estimator):

@@ -1,51 +1,53 @@
-"""The sampled-data loop (sampler -> delay -> controller -> ZOH -> exact plant) and the CT loop.
+"""The public entry of sampled-data simulation: checks, picks the engine, returns a result.
 
-Conventions (DESIGN.md §2): ``t_k = k T``, ``k = 0 ... N``, ``N = round(t_end / T)``;
-``U_k`` is held on ``[t_k, t_{k+1})``; the sampler gives ``y_k = x(t_k)``; the law at step
-``k`` consumes ``y_{k-lag}`` (the previous sample for causal laws). The plant is stepped by
-its exact ZOH map when it has one.
+Conventions (docs/conventions.md): ``t_k = k T``, ``k = 0 ... N``, ``N = round(t_end / T)``;
+``U_k`` is held on ``[t_k, t_{k+1})``; the sampler gives ``y_k = x(t_k)`` (plus noise). The
+law is a state machine (:mod:`sdtrack.controllers.base`) traced into a program; the one loop
+(sampler -> noise -> law -> saturation -> hold -> plant) of :mod:`sdtrack.engine.codegen`
+runs it, on two engines:
+
+``"numba"`` (default)
+    the generated kernel, compiled by numba and cached on disk (:mod:`sdtrack.engine.cache`),
+    loops over the loops of the batch; each loop's arithmetic is independent of the batch.
+``"numpy"``
+    the same loop text on numpy arrays with the batch as an axis: a debugging reference
+    that gives the same bits.
 
 Batch first: ``x0`` of shape ``(..., n)``, gains of any broadcastable shape and a list of
-references give a batch of independent closed loops simulated in one call; the Python loop,
-if any, runs over time steps only. Two engines run the *same* law definition:
-
-``"numba"`` (default, float64)
-    the law, estimator and plant step compiled into one scalar kernel looping over the batch
-    and the steps; each loop's arithmetic is independent of the batch it sits in.
-``"numpy"``
-    a Python loop over time steps with the law evaluated on whole batch arrays; works with
-    any arithmetic backend. Laws defined on numpy arrays (the general method of
-    :mod:`sdtrack.controllers.general`) and plants without a closed-form hold step (whose hold
-    intervals are integrated by DOP853) always run here.
+references give a batch of independent closed loops simulated in one call.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from sdtrack.arith import FLOAT64, NUMBA_FLOAT64
-from sdtrack.arith.fixed import FixedPoint, compile_law, numba_kernel, quantize_inputs, run_numpy
-from sdtrack.arith.fixed import setup as fixed_setup
-from sdtrack.arith.formats import RangeRecorder
-from sdtrack.controllers.base import DigitalController
+from sdtrack.arith import FLOAT64
+from sdtrack.arith.fixed import FixedPoint
+from sdtrack.controllers.base import ArrayLaw, DigitalController
 from sdtrack.controllers.linearizing import ContinuousLaw, linearizing_law
+from sdtrack.engine import run as engine_run
+from sdtrack.engine.array_loop import run_array_law
+from sdtrack.engine.program import trace_loop
 from sdtrack.errors import ParameterError
-from sdtrack.kernel import float_kernel, sample, saturate
 from sdtrack.references import Reference
 from sdtrack.results import SimulationResult
 from sdtrack.systems import FlatSystem, Unicycle
 from sdtrack.validation import finite_array, horizon_steps, positive_finite
 
-ENGINES = ("numba", "numpy")
-_KERNELS: dict[tuple, Callable[..., None]] = {}
+ENGINES = engine_run.ENGINES
 
 
 def _references(reference: Reference | Sequence[Reference]) -> list[Reference]:
-    refs = [reference] if isinstance(reference, Reference) else list(reference)
+    if isinstance(reference, Reference):
+        return [reference]
+    try:
+        refs = list(reference)
+    except TypeError:
+        refs = []
     if not refs or not all(isinstance(r, Reference) for r in refs):
         raise ParameterError(
             "reference must be a Reference or a non-empty sequence of Reference objects, "
@@ -87,51 +89,17 @@ def _batch_setup(
     return batch, np.ascontiguousarray(np.broadcast_to(x0, (*batch, plant.n_states)))
 
 
-def _numba_kernel(plant: FlatSystem, controller: DigitalController) -> Callable[..., None]:
-    key = (type(plant).__name__, repr(plant), controller.key)
-    if key not in _KERNELS:
-        _KERNELS[key] = float_kernel(
-            controller.build(NUMBA_FLOAT64, plant), plant.zoh_step(NUMBA_FLOAT64),
-            plant.n_states, plant.n_inputs, controller.lag, len(controller.constant_names),
-        )
-    return _KERNELS[key]
-
-
-def _run_numpy(plant, controller, xp, states, inputs, ref, consts, period, env) -> None:
-    """The loop over time steps with the law on whole batch arrays. The measurement and the
-    reference pass through ``xp.cast`` at the boundary (a range recorder sees them)."""
-
-    law = controller.build(xp, plant)
-    step = plant.hold_step()
-    n, p, lag = plant.n_states, plant.n_inputs, controller.lag
-    rb = ref  # (R, N+1, 4, 2), R in {1, B}: broadcasts against (B,)
-    names = ("z", "dz", "ddz", "dddz")
-
-    def ref_at(k):
-        return tuple(
-            tuple(xp.cast(rb[:, k, j, c], f"reference.{names[j]}.{c + 1}") for c in range(2))
-            for j in range(4)
-        )
-
-    pb = tuple(xp.constant(c, name) for c, name in zip(consts.T, controller.constant_names,
-                                                        strict=True))
-    x = tuple(states[:, 0, j] for j in range(n))
-    u = tuple(np.zeros(states.shape[0]) for _ in range(p))
-    for k in range(inputs.shape[1]):
-        m = max(k - lag, 0)
-        y_m = sample(states, m, env)
-        y = tuple(xp.cast(y_m[:, j], f"measurement.{plant.state_names[j]}")
-                  for j in range(n))
-        u = law(y, u, k < lag, ref_at(m), ref_at(k), ref_at(k + 1), pb)
-        for j in range(p):
-            inputs[:, k, j] = saturate(u[j], env, j)
-        x = step(x, tuple(inputs[:, k, j] for j in range(p)), period)
-        for j in range(n):
-            states[:, k + 1, j] = x[j]
+def _arithmetic(arithmetic: Any) -> FixedPoint | None:
+    if arithmetic is None or (isinstance(arithmetic, str) and arithmetic == "float64"):
+        return None
+    if isinstance(arithmetic, FixedPoint):
+        return arithmetic
+    raise ParameterError(f"arithmetic must be None, 'float64' or a FixedPoint, got "
+                         f"{arithmetic!r}")
 
 
 def simulate(
-    controller: DigitalController,
+    controller: DigitalController | ArrayLaw,
     reference: Reference | Sequence[Reference],
     x0: Any,
     period: float,
@@ -150,8 +118,9 @@ def simulate(
 
     Parameters
     ----------
-    controller : DigitalController
-        :class:`~sdtrack.controllers.EstimatorPredictor` or :class:`~sdtrack.controllers.CTHold`.
+    controller : DigitalController or ArrayLaw
+        :class:`~sdtrack.controllers.EstimatorPredictor`, :class:`~sdtrack.controllers.CTHold`
+        or a general-method law (:mod:`sdtrack.controllers.general`).
     reference : Reference or sequence of Reference
         One reference for every loop, or one per loop (1-D batch).
     x0 : array (..., n)
@@ -163,11 +132,11 @@ def simulate(
     plant : FlatSystem, optional
         Default :class:`~sdtrack.systems.Unicycle`.
     engine : {"numba", "numpy"}
-    arithmetic : None, "float64", FixedPoint or a recording backend
+        The compiled kernel, or the same loop on numpy arrays (a debugging reference).
+    arithmetic : None, "float64" or FixedPoint
         The digital law's arithmetic: float64 (default) or bit-true fixed point
         (:class:`~sdtrack.arith.fixed.FixedPoint`; its overflow counts land in
-        ``result.overflow_counts``). Any other backend object (e.g. a
-        :class:`~sdtrack.arith.formats.RangeRecorder`) runs the law on the numpy engine.
+        ``result.overflow_counts``).
     measurement_noise : array (..., N+1, n), optional
         Additive noise on the sampled state, ``y_k = x(t_k) + n_k``, given sample by sample.
     noise_std : array (..., n), optional
@@ -187,56 +156,48 @@ def simulate(
         States at ``t_0 ... t_N``, inputs ``U_0 ... U_{N-1}``, reference on the grid.
     """
     plant = plant or Unicycle()
-    if not isinstance(controller, DigitalController):
+    if not isinstance(controller, DigitalController | ArrayLaw):
         raise ParameterError(
-            f"controller must be a DigitalController (EstimatorPredictor or CTHold), got "
-            f"{controller!r}; use simulate_continuous for the CT law"
+            f"controller must be a digital law (EstimatorPredictor, CTHold, "
+            f"FlatEstimatorPredictor, FlatCTHold), got {controller!r}; use "
+            "simulate_continuous for the CT law"
         )
+    controller.supports(plant)
     if engine not in ENGINES:
         raise ParameterError(f"engine must be one of {ENGINES}, got {engine!r}")
+    fx = _arithmetic(arithmetic)
+    if isinstance(controller, ArrayLaw) and fx is not None:
+        raise ParameterError(f"{type(controller).__name__} runs in float64 only; give "
+                             "arithmetic=None")
     period = positive_finite("period", period)
     n_steps = horizon_steps(t_end, period)
     refs = _references(reference)
     batch, x0 = _batch_setup(plant, controller, refs, x0)
-    if getattr(controller, "numpy_only", False) or plant.zoh_step(FLOAT64) is None:
-        engine = "numpy"  # laws on numpy arrays, or hold intervals integrated by DOP853
     times = np.arange(n_steps + 1) * period
     ref = reference_grid(refs, times)
     n_loops = int(np.prod(batch))
-    consts = np.stack(
-        [np.broadcast_to(c, batch).ravel() for c in controller.constants(period)], axis=-1
-    )
     states = np.empty((n_loops, n_steps + 1, plant.n_states))
     states[:, 0] = x0.reshape(n_loops, plant.n_states)
     inputs = np.empty((n_loops, n_steps, plant.n_inputs))
-    env = _disturbances(plant, batch, n_steps, measurement_noise, noise_std, seed,
-                        input_limits)
+    noise, limits = _disturbances(plant, batch, n_steps, measurement_noise, noise_std, seed,
+                                  input_limits)
     overflow_counts: dict[str, np.ndarray] = {}
     events: list[str] = []
-    arith_name = FLOAT64.name
-    if isinstance(arithmetic, FixedPoint):
-        arith_name = arithmetic.name
-        overflow_counts = _run_fixed(plant, controller, arithmetic, engine, states, inputs,
-                                     ref, consts, period, times, env)
-        overflow_counts = {k: v.reshape(batch) for k, v in overflow_counts.items()}
-        hits = {k: int(v.sum()) for k, v in overflow_counts.items() if v.sum()}
-        if hits:
-            events.append("fixed-point overflows (saturations/wraps) per signal: "
-                          + ", ".join(f"{k}: {v}" for k, v in sorted(hits.items())))
-    elif arithmetic is None or arithmetic == "float64":
-        if engine == "numba":
-            _numba_kernel(plant, controller)(states, inputs, ref,
-                                             np.ascontiguousarray(consts), period, *env)
-        else:
-            _run_numpy(plant, controller, FLOAT64, states, inputs, ref, consts, period, env)
-    elif hasattr(arithmetic, "cast") and hasattr(arithmetic, "constant"):
-        _run_numpy(plant, controller, arithmetic, states, inputs, ref, consts, period, env)
-    else:
-        raise ParameterError(
-            f"arithmetic must be None, 'float64' or a FixedPoint, got {arithmetic!r}"
-        )
-    if hasattr(controller, "pop_events"):
+    if isinstance(controller, ArrayLaw):
+        consts = np.stack([np.broadcast_to(c, batch).ravel()
+                           for c in controller.constants(period)], axis=-1)
+        run_array_law(plant, controller, states, inputs, ref, consts, period, noise, limits)
         events.extend(controller.pop_events())
+    else:
+        lp, counts = engine_run.run_batch(controller, plant, fx, engine, states, inputs, ref,
+                                          controller.params(period), batch, period, times,
+                                          noise, limits)
+        if fx is not None:
+            overflow_counts = {s: counts[:, i].reshape(batch) for i, s in enumerate(lp.signals)}
+            hits = {k: int(v.sum()) for k, v in overflow_counts.items() if v.sum()}
+            if hits:
+                events.append("fixed-point overflows (saturations/wraps) per signal: "
+                              + ", ".join(f"{k}: {v}" for k, v in sorted(hits.items())))
     return SimulationResult(
         times=times,
         states=states.reshape(batch + states.shape[1:]),
@@ -244,7 +205,7 @@ def simulate(
         reference=_result_reference(ref, refs, batch),
         controller=controller.name,
         period=period,
-        arithmetic=arith_name,
+        arithmetic=FLOAT64.name if fx is None else fx.name,
         plant=plant,
         label=label or controller.name,
         events=events,
@@ -254,7 +215,7 @@ def simulate(
 
 
 def _disturbances(plant, batch, n_steps, noise, noise_std, seed, limits):
-    """``(noise (B, N+1, n) or (0, 0, n), limits (B or 1, p))`` for the kernels."""
+    """``(noise (B, N+1, n) or None, limits (B or 1, p))`` for the loop."""
     n_loops = int(np.prod(batch))
     n, p = plant.n_states, plant.n_inputs
     if noise is not None and noise_std is not None:
@@ -279,7 +240,7 @@ def _disturbances(plant, batch, n_steps, noise, noise_std, seed, limits):
             raise ParameterError(
                 f"measurement_noise must broadcast to {(*batch, n_steps + 1, n)}, got "
                 f"{noise.shape}") from None
-    noise = (np.zeros((0, 0, n)) if noise is None else np.ascontiguousarray(noise, float))
+    noise = None if noise is None else np.ascontiguousarray(noise, dtype=float)
     if limits is None:
         lim = np.full((1, p), np.inf)
     else:
@@ -298,25 +259,6 @@ def _disturbances(plant, batch, n_steps, noise, noise_std, seed, limits):
     return noise, lim
 
 
-def _run_fixed(plant, controller, fx, engine, states, inputs, ref, consts, period, times,
-               env):
-    """The fixed-point loop; returns the overflow counts per signal, shape (B,)."""
-    law = compile_law(plant, controller)
-    st = fixed_setup(law, plant, fx)
-    counts = np.zeros((states.shape[0], len(law.signals)), dtype=np.int64)
-    ref_raw, const_raw = quantize_inputs(law, fx, ref, consts, controller.constant_names,
-                                         counts)
-    if engine == "numba" and fx.on_overflow == "count":
-        kernel = numba_kernel(law, plant, controller.lag, len(controller.constant_names))
-        kernel(states, inputs, ref_raw, np.ascontiguousarray(const_raw), st.p_first,
-               st.p_next, st.adc, st.out_scale, counts, period,
-               np.zeros(plant.n_inputs, dtype=np.int64), *env)
-    else:
-        run_numpy(law, plant, controller.lag, st, states, inputs, ref_raw, const_raw, counts,
-                  period, fx, times, env)
-    return {s: counts[:, i] for i, s in enumerate(law.signals)}
-
-
 def record_ranges(
     controller: DigitalController,
     reference: Reference | Sequence[Reference],
@@ -327,16 +269,29 @@ def record_ranges(
     plant: FlatSystem | None = None,
 ) -> dict[str, tuple[float, float]]:
     """Run the float law once and return the range ``(min, max)`` of every named signal
-    (measurement, references, constants, every ``xp.cast``): the input of
+    (measurement, references, parameters, every ``xp.cast``): the input of
     :func:`sdtrack.arith.formats.autoscale`."""
     plant = plant or Unicycle()
-    rec = RangeRecorder()
-    simulate(controller, reference, x0, period, t_end, plant=plant, arithmetic=rec)
-    needed = compile_law(plant, controller).signals
-    missing = [s for s in needed if s not in rec.ranges]
+    if not isinstance(controller, DigitalController):
+        raise ParameterError(f"record_ranges needs a traced law (EstimatorPredictor, CTHold), "
+                             f"got {controller!r}")
+    controller.supports(plant)
+    period = positive_finite("period", period)
+    n_steps = horizon_steps(t_end, period)
+    refs = _references(reference)
+    batch, x0 = _batch_setup(plant, controller, refs, x0)
+    n_loops = int(np.prod(batch))
+    states = np.empty((n_loops, n_steps + 1, plant.n_states))
+    states[:, 0] = x0.reshape(n_loops, plant.n_states)
+    inputs = np.empty((n_loops, n_steps, plant.n_inputs))
+    ref = reference_grid(refs, np.arange(n_steps + 1) * period)
+    ranges = engine_run.record_ranges(controller, plant, states, inputs, ref,
+                                      controller.params(period), batch, period)
+    needed = trace_loop(controller, plant, fixed=True).signals
+    missing = [s for s in needed if s not in ranges]
     if missing:
         raise ParameterError(f"no finite values were recorded for signals {missing}")
-    return {s: rec.ranges[s] for s in needed}
+    return {s: ranges[s] for s in needed}
 
 
 def simulate_continuous(

@@ -1,4 +1,4 @@
-"""Arithmetic backends the control laws are written against (DESIGN.md §3, principle 2).
+"""Arithmetic backends the control laws are written against.
 
 A control law is written once as an *elementwise* function of the backend ``xp``: it uses
 ``xp.sqrt``, ``xp.sin``, ``xp.cos``, ``xp.atan2``, ``xp.wrap_angle``, ``xp.where``,
@@ -10,12 +10,12 @@ Backends
 --------
 ``FLOAT64``
     numpy float64 arrays with leading batch axes; ``cast`` is a no-op.
-``NUMBA_FLOAT64``
-    the same law compiled by numba into a scalar kernel that the simulator loops over the
-    batch; bit-for-bit independent of the batch size.
+``Tracer`` (:mod:`sdtrack.arith.trace`)
+    records the law as a program, which :mod:`sdtrack.engine` compiles to float64 or
+    bit-true fixed-point kernels.
 """
 
 from sdtrack.arith.base import Backend
-from sdtrack.arith.floating import FLOAT64, NUMBA_FLOAT64, get_backend
+from sdtrack.arith.floating import FLOAT64, get_backend
 
-__all__ = ["FLOAT64", "NUMBA_FLOAT64", "Backend", "get_backend"]
+__all__ = ["FLOAT64", "Backend", "get_backend"]

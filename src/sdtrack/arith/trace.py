@@ -1,14 +1,14 @@
-"""Tracing a law into a bit-true fixed-point program.
+"""Tracing a law (or a plant's hold step) into a program.
 
-The law is called once with :class:`Tracer` as its backend ``xp``: every operation on a
-:class:`Node` records an instruction. The recorded program is independent of the numeric
-types; :func:`propagate` takes a type table and computes, for every instruction, the numbers
-that depend on it (alignment shifts, rounding and overflow modes, word lengths, quantized
-constants) as one int64 parameter vector. :func:`generate_source` writes the program as
-straight-line Python over raw integers calling :mod:`sdtrack.arith.intops`, which runs on
-numpy arrays or compiles with numba, for every type table alike.
+The function is called once with :class:`Tracer` as its backend ``xp``: every operation on a
+:class:`Node` records an instruction. The recorded program is independent of the arithmetic
+and of the numeric types. :mod:`sdtrack.engine.emit` writes it as straight-line Python (float
+or integer-only), and :func:`propagate` takes a fixed-point type table and computes, for every
+instruction, the numbers that depend on it (alignment shifts, rounding and overflow modes,
+word lengths, quantized constants) as one int64 parameter vector, so one compiled program
+serves every type table.
 
-Arithmetic rules (DESIGN.md §3, principle 3): sums and products are exact (full precision)
+Fixed-point arithmetic rules: sums and products are exact (full precision)
 as long as they fit 62 bits, beyond which the least significant bits are dropped (floor) to
 fit ("keep MSB", a 64-bit accumulator); each ``xp.cast(value, signal)`` quantizes to the
 signal's type with its rounding and overflow modes and counts out-of-range values. A
@@ -82,6 +82,8 @@ class Node:
     def _other(self, other: Any) -> Node:
         if isinstance(other, Node):
             return other
+        if self.tracer.literals and isinstance(other, int | float) and not isinstance(other, bool):
+            return self.tracer.literal(float(other))
         raise TraceError(
             f"a fixed-point law met the unnamed constant {other!r}; bring constants in with "
             "xp.constant(value, 'signal') so that they get a type"
@@ -90,7 +92,8 @@ class Node:
     def __add__(self, o):
         return self.tracer._emit("add", self, self._other(o))
 
-    __radd__ = __add__
+    def __radd__(self, o):
+        return self.tracer._emit("add", self._other(o), self)
 
     def __sub__(self, o):
         return self.tracer._emit("sub", self, self._other(o))
@@ -101,7 +104,8 @@ class Node:
     def __mul__(self, o):
         return self.tracer._emit("mul", self, self._other(o))
 
-    __rmul__ = __mul__
+    def __rmul__(self, o):
+        return self.tracer._emit("mul", self._other(o), self)
 
     def __neg__(self):
         return self.tracer._emit("neg", self)
@@ -109,29 +113,55 @@ class Node:
     def __truediv__(self, o):
         return self.tracer._emit("div", self, self._other(o))
 
+    def __rtruediv__(self, o):
+        return self.tracer._emit("div", self._other(o), self)
+
     def __bool__(self):
-        raise TraceError("a fixed-point law cannot branch on a traced value")
+        raise TraceError("a traced law cannot branch on a traced value; use xp.where")
 
-    def _no(self, *_):
-        raise TraceError("comparisons are not available in fixed-point laws")
+    def _compare(self, op: str, a: Any, b: Any) -> Node:
+        if not self.tracer.literals:
+            raise TraceError("comparisons are not available in fixed-point laws")
+        return self.tracer._emit(op, self._other(a), self._other(b))
 
-    __lt__ = __le__ = __gt__ = __ge__ = _no
+    def __lt__(self, o):
+        return self._compare("lt", self, o)
+
+    def __le__(self, o):
+        return self._compare("le", self, o)
+
+    def __gt__(self, o):
+        return self._compare("lt", o, self)
+
+    def __ge__(self, o):
+        return self._compare("le", o, self)
 
 
 class Tracer:
-    """The backend a law is traced with (see the module docstring)."""
+    """The backend a law is traced with (see the module docstring).
 
-    name = "fixed"
+    Parameters
+    ----------
+    literals : bool
+        Float programs (``True``): plain Python numbers, comparisons, ``abs`` and ``where``
+        are allowed and recorded. Fixed-point programs (``False``, the default): every
+        constant must be named (``xp.constant``) so that it gets a type, and there are no
+        comparisons or selections.
+    """
+
+    name = "traced"
     compiled = False
 
-    def __init__(self) -> None:
+    def __init__(self, literals: bool = False) -> None:
+        self.literals = literals
         self.program = Program()
         self._memo: dict[tuple, Node] = {}
+        self.parameters: dict[str, float] = {}
 
     # -- recording
     def _emit(self, op: str, *args: Node, signal: str | None = None, **kw: Any) -> Node:
         key = (op, tuple(a.id for a in args), signal, kw.get("source"), kw.get("value"))
-        if op != "leaf" and key in self._memo:
+        if key in self._memo:
             return self._memo[key]
         self.program.instructions.append(
             Instruction(op, tuple(a.id for a in args), signal, kw.get("source"), kw.get("value"))
@@ -141,7 +171,15 @@ class Tracer:
         return node
 
     def leaf(self, signal: str, source: tuple) -> Node:
+        """A typed input: a measurement, a reference value, a parameter, a state entry."""
         return self._emit("leaf", signal=signal, source=source)
+
+    def sample(self, signal: str, source: tuple) -> Node:
+        """A real-valued input that reaches the law through the ADC (``measurement.*``)."""
+        return self._emit("adc", self._emit("input", source=source), signal=signal)
+
+    def literal(self, value: float) -> Node:
+        return self._emit("lit", value=float(value))
 
     # -- the backend interface
     @staticmethod
@@ -158,6 +196,12 @@ class Tracer:
         if v.ndim != 0:
             raise TraceError(f"law-internal constant {signal!r} must be a scalar")
         return self._emit("const", signal=signal, value=float(v))
+
+    def parameter(self, name: str, value: float) -> Node:
+        """A plant parameter (e.g. a wheelbase): a runtime input of the compiled program, so
+        one kernel serves every value. ``name`` is its signal (``plant.<field>``)."""
+        self.parameters[name] = float(value)
+        return self._emit("leaf", signal=name, source=("h", name))
 
     def sqrt(self, a: Node) -> Node:
         return self._emit("sqrt", a)
@@ -177,11 +221,15 @@ class Tracer:
     def wrap_angle(self, a: Node) -> Node:
         return self._emit("wrap", a)
 
-    def abs(self, a):
-        raise TraceError("abs is not available in fixed-point laws")
+    def abs(self, a: Node) -> Node:
+        if not self.literals:
+            raise TraceError("abs is not available in fixed-point laws")
+        return self._emit("abs", a)
 
-    def where(self, c, a, b):
-        raise TraceError("where is not available in fixed-point laws")
+    def where(self, c: Node, a: Any, b: Any) -> Node:
+        if not self.literals:
+            raise TraceError("where is not available in fixed-point laws")
+        return self._emit("select", c, c._other(a), c._other(b))
 
 
 @dataclass
@@ -241,7 +289,13 @@ def propagate(program: Program, table: Any, signal_index: dict[str, int],
                     "to a named signal in a fixed-point law"
                 )
             continue  # fused into its cast
-        if op == "leaf":
+        if op == "input":
+            continue  # a real value: only the ADC reads it
+        if op == "adc":
+            t = table[inst.signal]
+            put(i, [t.fraction_length, *_quant_params(t), signal_index[inst.signal]])
+            types[i] = _int_frac(t)
+        elif op == "leaf":
             types[i] = _int_frac(table[inst.signal])
             put(i, [])
         elif op == "const":
@@ -316,95 +370,7 @@ def propagate(program: Program, table: Any, signal_index: dict[str, int],
         else:  # pragma: no cover - every op the Tracer emits is handled above
             raise TraceError(f"unknown instruction {op!r}")
     for o in program.outputs:
-        if ins[o].op != "cast":
-            raise TraceError("every output of a fixed-point law must be cast to a named signal")
+        if ins[o].op not in ("cast", "adc", "leaf"):
+            raise TraceError("every output of a fixed-point law must be a named signal (a cast, "
+                             "a measurement or a parameter)")
     return Layout(np.asarray(params, dtype=np.int64), types, slots)
-
-
-def generate_source(program: Program, layout: Layout, name: str) -> str:
-    """Straight-line Python over raw integers; ``I`` is the intops flavour.
-
-    Signature: ``name(y, up, rm, rk, rk1, c, P, cnt)`` (measurement, previous output,
-    references at t_m, t_k, t_{k+1}, per-loop constants, parameters, overflow counters).
-    """
-    ins = program.instructions
-    lines = [f"def {name}(y, up, rm, rk, rk1, c, P, cnt):"]
-
-    def p(i: int, j: int) -> str:
-        return f"P[{layout.slots[i][j]}]"
-
-    for i in program.reachable():
-        inst = ins[i]
-        a = [f"v{j}" for j in inst.args]
-        op = inst.op
-        if op in ("div", "sqrt"):
-            continue
-        if op == "leaf":
-            kind, *idx = inst.source
-            expr = kind + "".join(f"[{k}]" for k in idx)
-        elif op == "const":
-            expr = p(i, 0)
-        elif op == "add":
-            expr = f"I.shl({a[0]}, {p(i, 0)}) + I.shl({a[1]}, {p(i, 1)})"
-        elif op == "sub":
-            expr = f"I.shl({a[0]}, {p(i, 0)}) - I.shl({a[1]}, {p(i, 1)})"
-        elif op == "mul":
-            expr = f"I.shl({a[0]}, {p(i, 0)}) * I.shl({a[1]}, {p(i, 1)})"
-        elif op == "neg":
-            expr = f"-{a[0]}"
-        elif op == "cast":
-            # parameters: the quantization's, then the counter slot (passed after cnt)
-            src = ins[inst.args[0]]
-            *quant, slot = (p(i, j) for j in range(len(layout.slots[i])))
-            tail = f"{', '.join(quant)}, cnt, {slot})"
-            if src.op == "div":
-                x, y = (f"v{j}" for j in src.args)
-                expr = f"I.div_cast({x}, {y}, {tail}"
-            elif src.op == "sqrt":
-                expr = f"I.sqrt_cast(v{src.args[0]}, {tail}"
-            else:
-                expr = f"I.cast({a[0]}, {tail}"
-        elif op == "sincos":
-            expr = f"I.sincos({a[0]}, {p(i, 0)}, {p(i, 1)})"
-        elif op == "cos":
-            expr = f"{a[0]}[0]"
-        elif op == "sin":
-            expr = f"{a[0]}[1]"
-        elif op == "atan2":
-            expr = f"I.atan2({a[0]}, {a[1]}, {p(i, 0)}, {p(i, 1)}, {p(i, 2)})"
-        elif op == "wrap":
-            expr = f"I.wrap_angle_raw({a[0]}, {p(i, 0)}, {p(i, 1)})"
-        else:  # pragma: no cover
-            raise TraceError(op)
-        comment = f"  # {inst.signal}" if inst.signal else ""
-        lines.append(f"    v{i} = {expr}{comment}")
-    lines.append(f"    return ({', '.join(f'v{o}' for o in program.outputs)},)")
-    return "\n".join(lines) + "\n"
-
-
-def trace_law(law_factory: Any, plant: Any, constant_names: tuple[str, ...], n_inputs: int,
-              first: bool) -> Program:
-    """Trace ``law_factory(xp, plant)`` with ``first`` fixed; leaves name their sources."""
-    tr = Tracer()
-    law = law_factory(tr, plant)
-    y = tuple(tr.leaf(f"measurement.{s}", ("y", j)) for j, s in enumerate(plant.state_names))
-    up = tuple(tr.leaf(s, ("up", j)) for j, s in enumerate(plant.input_names))
-
-    def ref(kind: str) -> tuple:
-        return tuple(
-            tuple(tr.leaf(f"reference.{d}.{c + 1}", (kind, j, c)) for c in range(2))
-            for j, d in enumerate(("z", "dz", "ddz"))
-        )
-
-    c = tuple(tr.leaf(name, ("c", j)) for j, name in enumerate(constant_names))
-    out = law(y, up, first, ref("rm"), ref("rk"), ref("rk1"), c)
-    if len(out) != n_inputs or not all(isinstance(o, Node) for o in out):
-        raise TraceError("a law must return one traced value per plant input")
-    names = [tr.program.instructions[o.id].signal for o in out]
-    if names != list(plant.input_names):
-        raise TraceError(
-            f"the outputs of a fixed-point law must be cast to the input signals "
-            f"{list(plant.input_names)}, got {names}"
-        )
-    tr.program.outputs = tuple(o.id for o in out)
-    return tr.program

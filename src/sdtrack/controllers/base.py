@@ -1,20 +1,30 @@
-"""What every controller provides to the simulator.
+"""What every digital controller provides: a law as an explicit state machine.
 
-A *digital* controller is an elementwise law ``law(y, u_prev, first, r_m, r_k, r_k1, p)``
-that returns ``U_k`` as a tuple of input components, where
+A law is written once against an arithmetic backend ``xp`` (float64 on numpy, a tracer that
+records it for the compiled float and fixed-point kernels and the C emitter) as two
+functions (the diffrax pattern of explicit solver state)::
 
-* ``y`` is the measurement the law consumes at step ``k``: the sample ``y_m``,
-  ``m = max(k - lag, 0)``;
-* ``u_prev`` is ``U_{k-1}`` (zeros at ``k = 0``), ``first`` is ``k < lag``;
-* ``r_m``, ``r_k``, ``r_k1`` are the reference ``(z_d, z_d', z_d'')`` at ``t_m``, ``t_k``,
-  ``t_{k+1}``, each a tuple of 2-tuples;
-* ``p`` is the tuple of per-loop constants returned by :meth:`DigitalController.constants`.
+    init(xp, plant, y, ref_now, ref_next, p) -> (u, state)          # k = 0
+    step(xp, plant, state, y, ref_now, ref_next, p) -> (u, state)   # k >= 1
+
+* ``y``: the sample ``y_k = x(t_k)`` (plus noise), one value per plant state, as the
+  law's ADC delivers it. Causality is the law's business: a law that may only use
+  ``y_{k-1}`` keeps ``y_k`` in its state for the next step.
+* ``ref_now``, ``ref_next``: the reference at ``t_k`` and ``t_{k+1}``,
+  ``ref[j][c]`` = component ``c`` of the ``j``-th derivative ``z_d^(j)``, ``j = 0 ... 3``.
+* ``p``: the law's runtime parameters by name (``p["k1"]``), one value per loop, from
+  :meth:`DigitalController.params`.
+* ``u``: ``U_k``, one value per plant input; ``state``: a tuple of values, the same signals
+  at every step (in fixed point each must be a named signal: a cast or a measurement).
+
+Every value a law computes that the board would store is named with
+``xp.cast(value, "signal")``; constants are either parameters (runtime data) or
+``xp.constant(value, "signal")`` (typed in fixed point). A law never branches on a value.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -34,35 +44,54 @@ def gain_array(name: str, value: Any) -> np.ndarray:
 
 
 class DigitalController(ABC):
-    """A law evaluated once per period and held by the ZOH.
+    """A law evaluated once per period and held by the ZOH (see the module docstring).
 
-    Attributes
-    ----------
-    name : str
-        ``"sd"`` or ``"cthold"`` (the ``controller`` column of ``metrics.csv``).
-    lag : int
-        The law at step ``k`` consumes the sample ``y_{k-lag}``.
-    constant_names : tuple of str
-        Signal names of the constants, each brought into the backend once with
-        ``xp.constant(value, name)`` (where a fixed-point backend quantizes it).
+    To add a law, subclass and give:
+
+    ``name`` : str
+        The ``controller`` column of ``metrics.csv``.
+    ``param_names`` : tuple of str
+        The names :meth:`params` returns, in a fixed order.
+    :attr:`structure` : tuple
+        Everything *other than parameter values* that changes the law's program (e.g. the
+        estimator, a delay). Two controllers with equal structure must trace to the same
+        program; the compiled kernel is shared between them.
+    :meth:`params`
+        The runtime parameters for a sample period, arrays broadcastable to the batch.
+    :meth:`init`, :meth:`step`
+        The state machine.
+    :meth:`supports`
+        Refuse a plant the law is not written for, before any work.
+    :meth:`gains`
+        The batch-shaped arrays among the parameters (for the batch shape).
     """
 
     name: str
-    lag: int
-    constant_names: tuple[str, ...]
+    param_names: tuple[str, ...]
 
     @property
     @abstractmethod
-    def key(self) -> tuple:
-        """What determines the compiled law (not the numeric constants)."""
+    def structure(self) -> tuple:
+        """What determines the traced program (not the numeric parameters)."""
 
     @abstractmethod
-    def constants(self, period: float) -> tuple[np.ndarray, ...]:
-        """Per-loop constants of the law (arrays broadcastable to the batch shape)."""
+    def params(self, period: float) -> dict[str, np.ndarray]:
+        """The runtime parameters by name, arrays broadcastable to the batch shape."""
 
     @abstractmethod
-    def build(self, xp: Any, plant: Any) -> Callable[..., tuple]:
-        """The elementwise law for ``plant`` on backend ``xp``."""
+    def init(self, xp: Any, plant: Any, y: tuple, ref_now: tuple, ref_next: tuple,
+             p: Any) -> tuple[tuple, tuple]:
+        """``(U_0, state)`` from the first sample."""
+
+    @abstractmethod
+    def step(self, xp: Any, plant: Any, state: tuple, y: tuple, ref_now: tuple,
+             ref_next: tuple, p: Any) -> tuple[tuple, tuple]:
+        """``(U_k, state)`` at ``k >= 1``."""
+
+    @abstractmethod
+    def supports(self, plant: Any) -> None:
+        """Raise :class:`~sdtrack.errors.ParameterError` naming the law and the plant if the
+        law cannot control ``plant`` (checked before any work)."""
 
     @property
     def batch_shape(self) -> tuple[int, ...]:
@@ -71,3 +100,39 @@ class DigitalController(ABC):
 
     @abstractmethod
     def gains(self) -> tuple[np.ndarray, ...]: ...
+
+
+class ArrayLaw(ABC):
+    """A law defined directly on numpy arrays (the general method of Section III), run by
+    :func:`sdtrack.engine.array_loop.run_array_law` in float64 only, not traced.
+
+    ``build(xp, plant)`` returns ``law(y, u_prev, first, r_m, r_k, r_k1, p)``: ``y`` the
+    sample ``y_m``, ``m = max(k - lag, 0)``, ``u_prev = U_{k-1}``, ``first = k < lag``, the
+    references at ``t_m``, ``t_k``, ``t_{k+1}`` and ``p`` the tuple of :meth:`constants`.
+    """
+
+    name: str
+    lag: int
+    constant_names: tuple[str, ...]
+    events: list[str]
+
+    @abstractmethod
+    def constants(self, period: float) -> tuple[np.ndarray, ...]: ...
+
+    @abstractmethod
+    def build(self, xp: Any, plant: Any) -> Any: ...
+
+    def supports(self, plant: Any) -> None:
+        """Every plant of the class (1), i.e. every :class:`~sdtrack.systems.FlatPlant`."""
+        from sdtrack.systems.base import FlatPlant
+
+        if not isinstance(plant, FlatPlant):
+            raise ParameterError(f"{type(self).__name__} needs a FlatPlant, got {plant!r}")
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        return ()
+
+    def pop_events(self) -> list[str]:
+        ev, self.events = self.events, []
+        return ev

@@ -1,6 +1,6 @@
 """The proposed sampled-data law: estimator (29), target (31), averaging law (32).
 
-At step ``k`` (DESIGN.md §2)::
+At step ``k`` (docs/conventions.md)::
 
     x_hat_k = y_0 (k = 0),   x_hat_k = R_q(y_{k-1}, U_{k-1}, T) (k >= 1)          (29)
     e       = (x_hat3 cos x_hat4, x_hat3 sin x_hat4)                               (29)
@@ -14,24 +14,34 @@ At step ``k`` (DESIGN.md §2)::
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import functools
 from typing import Any
 
 import numpy as np
 from scipy.linalg import expm
 
 from sdtrack.controllers.base import DigitalController, gain_array
+from sdtrack.errors import ParameterError
 from sdtrack.estimators import Estimator, get_estimator
 from sdtrack.validation import positive_finite
+
+
+@functools.lru_cache(maxsize=1024)
+def _error_transition_scalar(k1: float, k2: float, period: float) -> np.ndarray:
+    a = np.array([[0.0, 1.0], [-k2, -k1]])
+    return expm(a * period)
 
 
 def error_transition(k1: Any, k2: Any, period: float) -> np.ndarray:
     """``Phi = expm([[0, 1], [-k2, -k1]] T)``, shape ``broadcast(k1, k2).shape + (2, 2)``.
 
-    Evaluated by ``scipy.linalg.expm`` once per distinct gain pair.
+    Evaluated by ``scipy.linalg.expm`` once per distinct gain pair (and remembered for
+    scalar gains, so repeated runs of one configuration pay it once).
     """
     period = positive_finite("period", period)
     k1, k2 = np.broadcast_arrays(np.asarray(k1, float), np.asarray(k2, float))
+    if k1.ndim == 0:
+        return _error_transition_scalar(float(k1), float(k2), period).copy()
     pairs, inverse = np.unique(np.stack([k1.ravel(), k2.ravel()], axis=-1), axis=0,
                                return_inverse=True)
     a = np.zeros((len(pairs), 2, 2))
@@ -42,8 +52,49 @@ def error_transition(k1: Any, k2: Any, period: float) -> np.ndarray:
     return phi[inverse.ravel()].reshape((*k1.shape, 2, 2))
 
 
+def unicycle_only(law: Any, plant: Any) -> None:
+    """The laws written on the unicycle's states (speed ``x3``, heading ``x4``) refuse
+    other plants."""
+    from sdtrack.systems.unicycle import Unicycle
+
+    if not isinstance(plant, Unicycle):
+        raise ParameterError(
+            f"{type(law).__name__} is written for the unicycle (25) and cannot control the "
+            f"plant {getattr(plant, 'name', plant)!r}; use FlatEstimatorPredictor or "
+            "FlatCTHold (the general method of Section III) for other plants"
+        )
+
+
+def averaging_law(xp: Any, xh: tuple, r_k: tuple, r_k1: tuple, p: Any) -> tuple:
+    """Steps 2-4 of the law at ``k`` from the estimate ``x_hat_k``: flat velocity (29),
+    error ``xi`` (30), target (31) and averaging law (32)."""
+    c = xp.cast(xp.cos(xh[3]), "cos_heading")
+    s = xp.cast(xp.sin(xh[3]), "sin_heading")
+    e1 = xp.cast(xh[2] * c, "flat_velocity.1")
+    e2 = xp.cast(xh[2] * s, "flat_velocity.2")
+    xi_p1 = xp.cast(xh[0] - r_k[0][0], "xi.position.1")
+    xi_p2 = xp.cast(xh[1] - r_k[0][1], "xi.position.2")
+    xi_v1 = xp.cast(e1 - r_k[1][0], "xi.velocity.1")
+    xi_v2 = xp.cast(e2 - r_k[1][1], "xi.velocity.2")
+    phi21, phi22 = p["phi21"], p["phi22"]
+    t1 = xp.cast(r_k1[1][0] + phi21 * xi_p1 + phi22 * xi_v1, "target_velocity.1")
+    t2 = xp.cast(r_k1[1][1] + phi21 * xi_p2 + phi22 * xi_v2, "target_velocity.2")
+    speed_t = xp.cast(xp.sqrt(t1 * t1 + t2 * t2), "target_speed")
+    speed_e = xp.cast(xp.sqrt(e1 * e1 + e2 * e2), "estimated_speed")
+    heading_t = xp.cast(xp.atan2(t2, t1), "target_heading")
+    heading_e = xp.cast(xp.atan2(e2, e1), "estimated_heading")
+    turn = xp.cast(xp.wrap_angle(heading_t - heading_e), "heading_change")
+    u1 = xp.cast((speed_t - speed_e) * p["inv_period"], "u1")
+    u2 = xp.cast(turn * p["inv_period"], "u2")
+    return (u1, u2)
+
+
 class EstimatorPredictor(DigitalController):
     """The paper's causal estimator-predictor law (29)-(32).
+
+    The state is ``(y_{k-1}, U_{k-1})``: at step ``k`` the estimate is
+    ``x_hat_k = R_q(y_{k-1}, U_{k-1}, T)`` (29), computed during the previous period, and
+    ``y_k`` is kept for the next step; at ``k = 0``, ``x_hat_0 = y_0``.
 
     Parameters
     ----------
@@ -55,56 +106,42 @@ class EstimatorPredictor(DigitalController):
     """
 
     name = "sd"
-    constant_names = ("period", "inv_period", "phi11", "phi12", "phi21", "phi22")
+    param_names = ("period", "inv_period", "phi21", "phi22")
 
     def __init__(self, k1: Any = 14.0, k2: Any = 100.0, estimator: str | Estimator = "rk4"):
         self.k1 = gain_array("k1", k1)
         self.k2 = gain_array("k2", k2)
         self.estimator = get_estimator(estimator)
-        self.lag = self.estimator.lag
 
     @property
-    def key(self) -> tuple:
+    def structure(self) -> tuple:
         return ("sd", self.estimator.name)
 
     def gains(self) -> tuple[np.ndarray, ...]:
         return (self.k1, self.k2)
 
-    def constants(self, period: float) -> tuple[np.ndarray, ...]:
-        """``(T, 1/T, Phi11, Phi12, Phi21, Phi22)``."""
+    def params(self, period: float) -> dict[str, np.ndarray]:
+        """``T``, ``1/T`` and the second row ``(Phi21, Phi22)`` of ``e^{A_d T}`` (31)."""
         phi = error_transition(self.k1, self.k2, period)
         t = np.full(phi.shape[:-2], period)
-        return (t, 1.0 / t, phi[..., 0, 0], phi[..., 0, 1], phi[..., 1, 0], phi[..., 1, 1])
+        return {"period": t, "inv_period": 1.0 / t, "phi21": phi[..., 1, 0],
+                "phi22": phi[..., 1, 1]}
 
-    def build(self, xp: Any, plant: Any) -> Callable[..., tuple]:
-        estimate = self.estimator.build(xp, plant)
+    def supports(self, plant: Any) -> None:
+        unicycle_only(self, plant)
 
-        def law(y, u_prev, first, r_m, r_k, r_k1, p):
-            period, inv_period, phi21, phi22 = p[0], p[1], p[4], p[5]
-            if first:
-                xh = y
-            else:
-                xh = estimate(y, u_prev, period)
-            c = xp.cast(xp.cos(xh[3]), "cos_heading")
-            s = xp.cast(xp.sin(xh[3]), "sin_heading")
-            e1 = xp.cast(xh[2] * c, "flat_velocity.1")
-            e2 = xp.cast(xh[2] * s, "flat_velocity.2")
-            xi_p1 = xp.cast(xh[0] - r_k[0][0], "xi.position.1")
-            xi_p2 = xp.cast(xh[1] - r_k[0][1], "xi.position.2")
-            xi_v1 = xp.cast(e1 - r_k[1][0], "xi.velocity.1")
-            xi_v2 = xp.cast(e2 - r_k[1][1], "xi.velocity.2")
-            t1 = xp.cast(r_k1[1][0] + phi21 * xi_p1 + phi22 * xi_v1, "target_velocity.1")
-            t2 = xp.cast(r_k1[1][1] + phi21 * xi_p2 + phi22 * xi_v2, "target_velocity.2")
-            speed_t = xp.cast(xp.sqrt(t1 * t1 + t2 * t2), "target_speed")
-            speed_e = xp.cast(xp.sqrt(e1 * e1 + e2 * e2), "estimated_speed")
-            heading_t = xp.cast(xp.atan2(t2, t1), "target_heading")
-            heading_e = xp.cast(xp.atan2(e2, e1), "estimated_heading")
-            turn = xp.cast(xp.wrap_angle(heading_t - heading_e), "heading_change")
-            u1 = xp.cast((speed_t - speed_e) * inv_period, "u1")
-            u2 = xp.cast(turn * inv_period, "u2")
-            return (u1, u2)
+    def init(self, xp, plant, y, ref_now, ref_next, p):
+        u = averaging_law(xp, y, ref_now, ref_next, p)
+        return u, (*y, *u)
 
-        return xp.function(law)
+    def step(self, xp, plant, state, y, ref_now, ref_next, p):
+        n = plant.n_states
+        if self.estimator.lag == 0:  # "ideal": the current sample itself
+            xh = y
+        else:
+            xh = self.estimator.build(xp, plant)(state[:n], state[n:], p["period"])
+        u = averaging_law(xp, xh, ref_now, ref_next, p)
+        return u, (*y, *u)
 
     def __repr__(self) -> str:
         return f"EstimatorPredictor(k1={self.k1}, k2={self.k2}, estimator={self.estimator.name!r})"

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from scipy.linalg import expm
 
-from sdtrack.controllers.base import DigitalController
+from sdtrack.controllers.base import ArrayLaw
 from sdtrack.errors import ParameterError
 from sdtrack.estimators import Estimator, get_estimator
 from sdtrack.validation import nonnegative_int
@@ -111,22 +111,13 @@ class _Hermite:
         return out / (period ** np.arange(self.r + 1))[None, None, :, None]
 
 
-class _FlatLaw(DigitalController):
+class _FlatLaw(ArrayLaw):
     """What the numpy-engine laws of any plant share: one period constant, no batch gains."""
 
-    numpy_only = True
     constant_names = ("period",)
-    events: list[str]
-
-    def gains(self) -> tuple[np.ndarray, ...]:
-        return ()
 
     def constants(self, period: float) -> tuple[np.ndarray, ...]:
         return (np.asarray(period, dtype=float),)
-
-    def pop_events(self) -> list[str]:
-        ev, self.events = self.events, []
-        return ev
 
 
 class FlatEstimatorPredictor(_FlatLaw):

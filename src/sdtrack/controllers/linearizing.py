@@ -73,7 +73,11 @@ class ContinuousLaw:
 
 class CTHold(DigitalController):
     """CT+Hold emulation: ``U_k = kappa(y_{k-d}, t_{k-d})`` (``U_k = kappa(y_0, t_0)`` for
-    ``k < d``), the law (27) on a delayed sample, held by the ZOH (DESIGN.md §2).
+    ``k < d``), the law (27) on a delayed sample, held by the ZOH (docs/conventions.md).
+
+    The state is the delay line ``(kappa_{k-d+1}, ..., kappa_k)`` of the ``d`` values computed
+    but not yet applied: at step ``k`` the law evaluates ``kappa(y_k, t_k)``, appends it and
+    outputs the oldest entry.
 
     Parameters
     ----------
@@ -84,31 +88,37 @@ class CTHold(DigitalController):
     """
 
     name = "cthold"
-    constant_names = ("k1", "k2")
+    param_names = ("k1", "k2")
 
     def __init__(self, k1: Any = 14.0, k2: Any = 100.0, delay: int = 1) -> None:
         self.k1 = gain_array("k1", k1)
         self.k2 = gain_array("k2", k2)
         self.delay = nonnegative_int("delay", delay)
-        self.lag = self.delay
 
     @property
-    def key(self) -> tuple:
+    def structure(self) -> tuple:
         return ("cthold", self.delay)
 
     def gains(self) -> tuple[np.ndarray, ...]:
         return (self.k1, self.k2)
 
-    def constants(self, period: float) -> tuple[np.ndarray, ...]:
-        return (self.k1, self.k2)
+    def params(self, period: float) -> dict[str, np.ndarray]:
+        return {"k1": self.k1, "k2": self.k2}
 
-    def build(self, xp: Any, plant: Any) -> Callable[..., tuple]:
-        kappa = linearizing_law(xp)
+    def supports(self, plant: Any) -> None:
+        from sdtrack.controllers.estimator_predictor import unicycle_only
 
-        def law(y, u_prev, first, r_m, r_k, r_k1, p):
-            return kappa(y, r_m, p[0], p[1])
+        unicycle_only(self, plant)
 
-        return xp.function(law)
+    def init(self, xp, plant, y, ref_now, ref_next, p):
+        u = linearizing_law(xp)(y, ref_now, p["k1"], p["k2"])
+        return u, u * self.delay
+
+    def step(self, xp, plant, state, y, ref_now, ref_next, p):
+        u = linearizing_law(xp)(y, ref_now, p["k1"], p["k2"])
+        line = (*state, *u)
+        m = len(u)
+        return line[:m], line[m:]
 
     def __repr__(self) -> str:
         return f"CTHold(k1={self.k1}, k2={self.k2}, delay={self.delay})"

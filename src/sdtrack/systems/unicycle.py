@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -52,6 +53,7 @@ def _alpha(dz: np.ndarray, ddz: np.ndarray) -> np.ndarray:
                          (dz[..., 0] * ddz[..., 1] - dz[..., 1] * ddz[..., 0]) / s2], axis=-1)
 
 
+@dataclass(frozen=True)
 class Unicycle(FlatPlant):
     """The unicycle of eq. (25), with its exact zero-order-hold step.
 
@@ -74,11 +76,7 @@ class Unicycle(FlatPlant):
     actuated = (2, 3)
     angles = (3,)
 
-    def __init__(self, singular_speed: float = 1e-9) -> None:
-        self.singular_speed = float(singular_speed)
-
-    def __repr__(self) -> str:
-        return "Unicycle()"
+    singular_speed: float = 1e-9
 
     # ---- eq. (1) form, for the general method -----------------------------------------------
 

@@ -1,0 +1,1 @@
+"""The one sampled-data loop: traced programs, generated kernels and their disk cache."""

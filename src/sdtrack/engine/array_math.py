@@ -1,0 +1,40 @@
+"""The float primitives of programs run on numpy arrays (the reference engine).
+
+The same names as :mod:`sdtrack.engine.scalar_math`, elementwise over a batch axis, plus
+:func:`record`, which the range-recording programs call at every named signal.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+TWO_PI = 2.0 * math.pi
+
+sqrt = np.sqrt
+sin = np.sin
+cos = np.cos
+atan2 = np.arctan2
+abs = np.abs
+select = np.where
+
+
+def wrap_angle(a):
+    """``a`` wrapped into ``(-pi, pi]``."""
+    return a - TWO_PI * np.ceil((a - math.pi) / TWO_PI)
+
+
+def clip(v, limit):
+    """Actuator saturation: ``v`` clipped to ``[-limit, limit]``."""
+    return np.minimum(np.maximum(v, -limit), limit)
+
+
+def record(v, ranges, slot):
+    """Widen ``ranges[slot] = (min, max)`` by the finite values of ``v``; return ``v``."""
+    a = np.asarray(v, dtype=float)
+    a = a[np.isfinite(a)]
+    if a.size:
+        ranges[slot, 0] = min(ranges[slot, 0], float(a.min()))
+        ranges[slot, 1] = max(ranges[slot, 1], float(a.max()))
+    return v

@@ -1,0 +1,179 @@
+"""Running a traced loop on a batch: compiled (numba) or on numpy (the reference engine).
+
+:func:`run_batch` fills ``states (B, N+1, n)`` (``states[:, 0]`` given) and
+``inputs (B, N, p)`` for every arithmetic. What an arithmetic changes is only what it feeds
+the one loop of :mod:`sdtrack.engine.codegen`: float64 passes the reference and the
+parameters as they are; fixed point passes them quantized, with its type layout and the
+scale of one output LSB.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+from sdtrack.arith.fixed import FixedPoint, Overflow, output_scale, overflow_error, quantize_inputs
+from sdtrack.engine import cache, codegen
+from sdtrack.engine.program import LoopProgram, trace_loop
+
+ENGINES = ("numba", "numpy")
+
+
+def kernel_module(lp: LoopProgram, flavour: str) -> ModuleType:
+    """The generated module of ``lp`` in ``flavour``, from the disk cache."""
+    key = (id(lp), flavour)
+    mod = _MODULES.get(key)
+    if mod is None:
+        mod = _MODULES[key] = cache.load(codegen.module_source(lp, flavour))
+    return mod
+
+
+_MODULES: dict[tuple[int, str], ModuleType] = {}
+
+
+@dataclass
+class Feed:
+    """The arrays one run passes to the loop (see :func:`sdtrack.engine.codegen`)."""
+
+    ref: np.ndarray  # (R, N+1, 4, 2), float64 or raw int64
+    params: np.ndarray  # (B or 1, n_params), float64 or raw int64
+    p_init: np.ndarray  # fixed-point layouts (int64; empty in float)
+    p_step: np.ndarray
+    hold_params: np.ndarray  # float64 plant parameters of the hold step
+    out_scale: np.ndarray  # (p,)
+
+
+def parameter_matrix(lp: LoopProgram, law_params: dict[str, np.ndarray],
+                     batch: tuple[int, ...]) -> np.ndarray:
+    """Per-loop parameters ``(B, n_params)`` (or ``(1, n_params)`` when all loops share
+    them): the law's by name, then the plant's."""
+    cols = [np.asarray(law_params[name], dtype=float) for name in lp.law_params]
+    shared = all(c.ndim == 0 for c in cols)
+    n = 1 if shared else int(np.prod(batch))
+    out = np.empty((n, len(lp.param_names)))
+    for j, c in enumerate(cols):
+        out[:, j] = c if shared else np.broadcast_to(c, batch).ravel()
+    for j, (_, value) in enumerate(lp.plant_params):
+        out[:, len(cols) + j] = value
+    return out
+
+
+def feed(lp: LoopProgram, fx: FixedPoint | None, ref: np.ndarray, params: np.ndarray,
+         counts: np.ndarray) -> Feed:
+    """What ``fx`` (None: float64) feeds the loop; fixed-point inputs count their overflows
+    in ``counts``."""
+    hold = np.array([v for _, v in lp.hold_params], dtype=float)
+    if fx is None:
+        empty = np.zeros(1, dtype=np.int64)
+        return Feed(ref, params, empty, empty, hold, np.ones(lp.n_inputs))
+    fx.table.check_signals(lp.signals)
+    lay_init, lay_step = codegen.layouts(lp, fx.table, fx.cordic_iterations)
+    ref_raw, params_raw = quantize_inputs(fx, lp.signal_index, ref, params, lp.param_names,
+                                          counts)
+    return Feed(ref_raw, params_raw, lay_init.params, lay_step.params, hold,
+                output_scale(fx, _input_names(lp)))
+
+
+def _input_names(lp: LoopProgram) -> tuple[str, ...]:
+    ins = lp.init.instructions
+    return tuple(ins[o].signal for o in lp.init.outputs[:lp.n_inputs])
+
+
+def run_compiled(lp: LoopProgram, f: Feed, states, inputs, counts, noise, limits,
+                 period: float) -> None:
+    """All loops through the compiled kernel, one loop after the other."""
+    noisy = noise is not None
+    w = noise if noisy else np.zeros((1, 1, lp.n_states))
+    kernel_module(lp, "numba").kernel(
+        states, inputs, f.ref, f.params, f.p_init, f.p_step, f.hold_params, counts, w, limits,
+        f.out_scale, float(period), noisy)
+
+
+def run_reference(lp: LoopProgram, f: Feed, states, inputs, cnt, noise, limits,
+                  period: float, flavour: str = "numpy") -> None:
+    """All loops at once on numpy arrays (the batch as the last axis), the same loop text.
+
+    ``cnt`` is the counter array as the primitives index it: ``(n_signals, B)`` overflow
+    counters, or ``(n_signals, 2)`` ranges for ``flavour = "record"``.
+    """
+    noisy = noise is not None
+    w = noise.transpose(1, 2, 0) if noisy else None
+    with np.errstate(all="ignore"):
+        kernel_module(lp, flavour).run_loop(
+            states.transpose(1, 2, 0), inputs.transpose(1, 2, 0), f.ref.transpose(1, 2, 3, 0),
+            f.params.T, f.p_init, f.p_step, f.hold_params, cnt, w, limits.T, f.out_scale,
+            float(period), noisy)
+
+
+def run_batch(controller: Any, plant: Any, fx: FixedPoint | None, engine: str,
+              states: np.ndarray, inputs: np.ndarray, ref: np.ndarray,
+              law_params: dict[str, np.ndarray], batch: tuple[int, ...], period: float,
+              times: np.ndarray, noise: np.ndarray | None,
+              limits: np.ndarray) -> tuple[LoopProgram, np.ndarray]:
+    """Run every loop; returns the program and the overflow counts ``(B, n_signals)``."""
+    lp = trace_loop(controller, plant, fixed=fx is not None)
+    counts = np.zeros((states.shape[0], len(lp.signals)), dtype=np.int64)
+    f = feed(lp, fx, ref, parameter_matrix(lp, law_params, batch), counts)
+    if engine == "numba":
+        run_compiled(lp, f, states, inputs, counts, noise, limits, period)
+    else:
+        run_reference(lp, f, states, inputs, counts.T, noise, limits, period)
+    if fx is not None and fx.on_overflow == "error" and counts.any():
+        _raise_first_overflow(lp, fx, f, states, inputs, noise, limits, period, times,
+                              counts)
+    return lp, counts
+
+
+def _raise_first_overflow(lp, fx, f, states, inputs, noise, limits, period, times, counts):
+    """Re-run the first loop that overflowed with the raising primitives, which name the
+    signal and value; the step is where that loop's inputs stop."""
+    b = int(np.flatnonzero(counts.any(axis=1))[0])
+    one = slice(b, b + 1)
+    st = states[one].copy()
+    u = np.full(inputs[one].shape, np.nan)
+    sub = Feed(f.ref[one] if f.ref.shape[0] > 1 else f.ref,
+               f.params[one] if f.params.shape[0] > 1 else f.params, f.p_init, f.p_step,
+               f.hold_params, f.out_scale)
+    cnt = np.zeros((len(lp.signals), 1), dtype=np.int64)
+    lim = limits[one] if limits.shape[0] > 1 else limits
+    try:
+        run_reference(lp, sub, st, u, cnt, None if noise is None else noise[one], lim, period,
+                      flavour="strict")
+    except Overflow as ov:
+        k = int(np.argmax(np.isnan(u[0, :, 0]))) if np.isnan(u[0, :, 0]).any() else 0
+        raise overflow_error(fx, lp.signals[ov.slot], k, float(times[k]), b,
+                             ov.target_units) from None
+    # A reference or parameter overflowed (quantized before the loop): name it.
+    slot = int(np.flatnonzero(counts[b])[0])
+    raise overflow_error(fx, lp.signals[slot], 0, 0.0, b, float("nan"))
+
+
+def record_ranges(controller: Any, plant: Any, states: np.ndarray, inputs: np.ndarray,
+                  ref: np.ndarray, law_params: dict[str, np.ndarray], batch: tuple[int, ...],
+                  period: float) -> dict[str, tuple[float, float]]:
+    """Run the float law on numpy recording the range of every named signal."""
+    lp = trace_loop(controller, plant, fixed=False)
+    f = feed(lp, None, ref, parameter_matrix(lp, law_params, batch), np.zeros((0, 0)))
+    ranges = np.tile([np.inf, -np.inf], (len(lp.signals), 1))
+    run_reference(lp, f, states, inputs, ranges, None,
+                  np.full((1, lp.n_inputs), np.inf), period, flavour="record")
+    return {s: (float(lo), float(hi)) for s, (lo, hi) in zip(lp.signals, ranges, strict=True)
+            if lo <= hi}
+
+
+def compiled_hold(plant: Any) -> Any:
+    """The plant's traced hold step compiled by numba, as ``step(x, u, tau)`` on one loop's
+    scalars (for tests and tools; the kernels inline it)."""
+    from sdtrack.controllers.estimator_predictor import EstimatorPredictor
+
+    lp = trace_loop(EstimatorPredictor(), plant, fixed=False)
+    hold = kernel_module(lp, "numba").hold
+    h = np.array([v for _, v in lp.hold_params], dtype=float)
+
+    def step(x: tuple, u: tuple, tau: float) -> tuple:
+        return hold(tuple(float(v) for v in x), tuple(float(v) for v in u), float(tau), h)
+
+    return step
