@@ -77,10 +77,12 @@ def save_figure(fig: Any, stem: Any, formats: tuple[str, ...] = ("png", "pdf")) 
     written = []
     stem = Path(stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
-    for fmt in formats:
+    for i, fmt in enumerate(formats):
         path = stem.with_suffix(f".{fmt}")
         tmp = path.with_name(f".{path.name}.tmp")
-        fig.savefig(tmp, format=fmt, dpi=150, bbox_inches="tight")
+        fig.savefig(tmp, format=fmt, dpi=150)
+        if i == 0:
+            fig.set_layout_engine("none")  # the layout is done: keep it for the other formats
         os.replace(tmp, path)
         written.append(path)
     plt.close(fig)

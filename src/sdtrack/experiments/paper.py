@@ -120,7 +120,7 @@ def figure2(runs: dict[str, SimulationResult]):
         ax.lines[-1].remove()  # keep one reference line
         runs[key].plot("position", ax=ax, color="C0" if key.startswith("sd") else "C3")
         ax.set_title(f"{title}, T = 30 ms")
-        ax.legend(loc="best", fontsize=8)
+        ax.legend(loc="upper right", fontsize=8)
     fig.suptitle("Figure 2: position of the UAV")
     return fig
 
@@ -135,7 +135,7 @@ def figure3(runs: dict[str, SimulationResult]):
             runs["ct"].plot(kind, ax=ax, color="0.6", lw=1.0)
             for key in keys:
                 runs[key].plot(kind, ax=ax)
-            ax.legend(loc="best", fontsize=8)
+            ax.legend(loc="upper right", fontsize=8)
         axes[0, c].set_title(title)
     fig.suptitle("Figure 3: speed and orientation")
     return fig
@@ -165,7 +165,7 @@ def figure5(runs: dict[str, SimulationResult]):
         runs[f"{ctrl}_T30ms_fixed16"].plot("position", ax=ax,
                                            color="C0" if ctrl == "sd" else "C3")
         ax.set_title(f"{title}, T = 30 ms, 16-bit fixed point")
-        ax.legend(loc="best", fontsize=8)
+        ax.legend(loc="upper right", fontsize=8)
     fig.suptitle("Figure 5: position of the UAV, 16-bit fixed-point laws")
     return fig
 
@@ -178,7 +178,7 @@ def figure6(runs: dict[str, SimulationResult]):
             ax = axes[r, c]
             runs["ct"].plot(kind, ax=ax, color="0.6", lw=1.0)
             runs[f"{ctrl}_T30ms_fixed16"].plot(kind, ax=ax, color="C0" if c == 0 else "C3")
-            ax.legend(loc="best", fontsize=8)
+            ax.legend(loc="upper right", fontsize=8)
         axes[0, c].set_title(f"{title}, T = 30 ms, 16 bits")
     fig.suptitle("Figure 6: speed and orientation, 16-bit fixed-point laws")
     return fig
