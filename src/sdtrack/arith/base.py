@@ -33,6 +33,10 @@ class Backend(Protocol):
     def constant(self, value: Any, signal: str) -> Any:
         """Bring a float constant (array) into the backend, typed as ``signal``."""
 
+    def parameter(self, name: str, value: Any) -> Any:
+        """A plant parameter (``plant.<field>``): a runtime input when traced, so one
+        compiled kernel serves every value."""
+
     def sqrt(self, a: Any) -> Any: ...
 
     def sin(self, a: Any) -> Any: ...

@@ -29,6 +29,10 @@ class NumpyFloat64:
     def constant(value: Any, signal: str) -> Any:
         return np.asarray(value, dtype=np.float64)
 
+    @staticmethod
+    def parameter(name: str, value: Any) -> Any:
+        return np.asarray(value, dtype=np.float64)
+
     sqrt = staticmethod(np.sqrt)
     sin = staticmethod(np.sin)
     cos = staticmethod(np.cos)

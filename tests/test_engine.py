@@ -1,0 +1,139 @@
+"""The engine: one traced loop, kernels cached by content, plants' parameters as runtime data."""
+
+import os
+import subprocess
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from sdtrack.controllers import CTHold, EstimatorPredictor
+from sdtrack.engine import cache, codegen
+from sdtrack.engine.program import trace_loop
+from sdtrack.errors import ParameterError
+from sdtrack.references import Sinusoid
+from sdtrack.simulate import simulate
+from sdtrack.systems import KinematicCar, Unicycle
+
+REF = Sinusoid.paper()
+X0 = REF.initial_state(np.array([10.0, 2.0]))
+
+
+@dataclass(frozen=True)
+class GainUnicycle(Unicycle):
+    """A unicycle whose acceleration input passes through a gain (a plant parameter)."""
+
+    gain: float = 1.0
+
+    def _scaled(self, xp, u):
+        return (xp.parameter("plant.gain", self.gain) * u[0], u[1])
+
+    def vector_field(self, xp):
+        f = super().vector_field(xp)
+        return lambda x, u: f(x, self._scaled(xp, u))
+
+    def zoh_step(self, xp):
+        step = super().zoh_step(xp)
+        return lambda x, u, tau: step(x, self._scaled(xp, u), tau)
+
+
+def _kernel_name(law, plant, fixed=False, flavour="numba"):
+    return cache.kernel_name(codegen.module_source(trace_loop(law, plant, fixed), flavour))
+
+
+def test_plant_parameter_is_runtime_data_not_a_stale_kernel():
+    """Two values of a plant parameter share one kernel and give each their own answer,
+    equal to the numpy reference engine; gain 1 is the plain unicycle bit for bit."""
+    law = EstimatorPredictor()
+    runs = {}
+    for g in (1.0, 2.0):
+        plant = GainUnicycle(gain=g)
+        a = simulate(law, REF, X0, 0.03, 3.99, plant=plant)
+        b = simulate(law, REF, X0, 0.03, 3.99, plant=plant, engine="numpy")
+        np.testing.assert_allclose(a.states, b.states, rtol=1e-12, atol=1e-9)
+        runs[g] = a
+    assert _kernel_name(law, GainUnicycle(gain=1.0)) == _kernel_name(law, GainUnicycle(gain=2.0))
+    plain = simulate(law, REF, X0, 0.03, 3.99)
+    np.testing.assert_array_equal(runs[1.0].states, plain.states)
+    # A doubled actuator gain changes the closed loop by metres, not by rounding.
+    assert np.max(np.abs(runs[2.0].states[..., :2] - runs[1.0].states[..., :2])) > 1.0
+
+
+def test_cache_key_changes_with_law_plant_and_version(monkeypatch):
+    law = EstimatorPredictor()
+    base = _kernel_name(law, Unicycle())
+    assert _kernel_name(EstimatorPredictor(k1=3.0, k2=9.0), Unicycle()) == base  # values
+    assert _kernel_name(EstimatorPredictor(estimator="rk2"), Unicycle()) != base  # law
+    assert _kernel_name(law, GainUnicycle()) != base  # plant
+    assert _kernel_name(law, Unicycle(), fixed=True) != base  # arithmetic
+    monkeypatch.setattr(cache, "__version__", "999.0")
+    cache.runtime_fingerprint.cache_clear()
+    try:
+        assert _kernel_name(law, Unicycle()) != base  # package version
+    finally:
+        monkeypatch.undo()
+        cache.runtime_fingerprint.cache_clear()
+    assert _kernel_name(law, Unicycle()) == base
+
+
+_WARM = """
+import numpy as np
+from sdtrack.controllers import CTHold
+from sdtrack.engine import run
+from sdtrack.engine.program import trace_loop
+from sdtrack.references import Sinusoid
+from sdtrack.simulate import simulate
+from sdtrack.systems import Unicycle
+ref = Sinusoid.paper()
+r = simulate(CTHold(delay=2), ref, ref.initial_state(np.array([1.0, 1.0])), 0.01, 0.5)
+k = run.kernel_module(trace_loop(CTHold(delay=2), Unicycle(), False), "numba").kernel
+print(sum(k.stats.cache_hits.values()), sum(k.stats.cache_misses.values()),
+      repr(float(r.errors[-1])))
+"""
+
+
+def test_a_new_process_loads_the_kernel_instead_of_compiling(tmp_path):
+    env = {**os.environ, cache.ENV_VAR: str(tmp_path)}
+
+    def run():
+        out = subprocess.run([sys.executable, "-c", _WARM], env=env, capture_output=True,
+                             text=True, check=True, timeout=300)
+        hits, misses, err = out.stdout.split()
+        return int(hits), int(misses), err
+
+    cold = run()
+    assert cold[0] == 0 and cold[1] == 1  # compiled once
+    assert list(tmp_path.glob("sdtrack_kernel_*.py"))
+    warm = run()
+    assert warm[0] == 1 and warm[1] == 0  # loaded from disk
+    assert warm[2] == cold[2]
+    # A damaged cache file is rewritten from the program, not trusted.
+    for f in tmp_path.glob("sdtrack_kernel_*.py"):
+        f.write_text("raise RuntimeError('damaged')\n")
+    assert run()[2] == cold[2]
+
+
+def test_controllers_refuse_plants_they_are_not_written_for():
+    car = KinematicCar()
+    x0 = np.zeros(car.n_states)
+    for law in (EstimatorPredictor(), CTHold()):
+        with pytest.raises(ParameterError, match=rf"{type(law).__name__} .*'car'"):
+            simulate(law, REF, x0, 0.01, 0.1, plant=car)
+
+
+def test_cthold_delay_line_matches_the_definition():
+    """U_k = kappa(y_{k-d}, t_{k-d}) (kappa(y_0, t_0) for k < d), checked against the CT law
+    (27) evaluated independently on the recorded samples."""
+    from sdtrack.arith import FLOAT64
+    from sdtrack.controllers.linearizing import linearizing_law
+
+    kappa = linearizing_law(FLOAT64)
+    for d in (0, 1, 3):
+        res = simulate(CTHold(delay=d), REF, X0, 0.01, 0.5)
+        ref = REF.derivatives(res.times)
+        for k in range(res.inputs.shape[-2]):
+            m = max(k - d, 0)
+            r = tuple((ref[m, j, 0], ref[m, j, 1]) for j in range(3))
+            u = kappa(tuple(res.states[m]), r, 14.0, 100.0)
+            np.testing.assert_allclose(res.inputs[k], u, rtol=1e-13, atol=1e-12)
