@@ -14,7 +14,7 @@ from sdtrack.engine.program import trace_loop
 from sdtrack.errors import ParameterError
 from sdtrack.references import Sinusoid
 from sdtrack.simulate import simulate
-from sdtrack.systems import KinematicCar, Unicycle
+from sdtrack.systems import CurvatureUnicycle, KinematicCar, Unicycle
 
 REF = Sinusoid.paper()
 X0 = REF.initial_state(np.array([10.0, 2.0]))
@@ -137,3 +137,50 @@ def test_cthold_delay_line_matches_the_definition():
             r = tuple((ref[m, j, 0], ref[m, j, 1]) for j in range(3))
             u = kappa(tuple(res.states[m]), r, 14.0, 100.0)
             np.testing.assert_allclose(res.inputs[k], u, rtol=1e-13, atol=1e-12)
+
+
+def _random_hold_cases(plant, rng, n=100):
+    x = rng.normal(size=(n, plant.n_states))
+    u = rng.normal(size=(n, plant.n_inputs))
+    if plant.name == "car":
+        x[:, 3] = rng.uniform(1, 20, n)  # speed
+        x[:, 5] = rng.uniform(-0.5, 0.5, n)  # steering angle
+        u *= [5.0, 1.0]
+    else:
+        x[:, 2] = rng.uniform(1, 20, n)
+        u *= [5.0, 0.3]  # curvature up to ~1/m: heading rates up to ~20 rad/s
+    return x, u
+
+
+@pytest.mark.parametrize("plant", [KinematicCar(), CurvatureUnicycle()], ids=lambda p: p.name)
+def test_rk_hold_step_agrees_with_dop853(plant, rng):
+    """Plants without a closed form: hold_substeps RK4 steps per interval, within 1e-10
+    (relative to max(1, |x|)) of DOP853 at rtol = atol = 1e-13, compiled and on numpy alike."""
+    from sdtrack.engine.run import compiled_hold
+
+    x, u = _random_hold_cases(plant, rng)
+    step = compiled_hold(plant)
+    for tau in (0.01, 0.03):
+        ref = plant.dop853_step(x, u, tau)
+        got = np.stack(plant.hold_step()(tuple(x.T), tuple(u.T), tau), axis=-1)
+        assert np.max(np.abs(got - ref) / np.maximum(1.0, np.abs(ref))) < 1e-10
+        compiled = np.array([step(tuple(x[i]), tuple(u[i]), tau) for i in range(len(x))])
+        np.testing.assert_array_equal(compiled, got)
+
+
+@pytest.mark.parametrize("plant", [KinematicCar(), CurvatureUnicycle()], ids=lambda p: p.name)
+def test_every_plant_batch_equals_alone_bit_for_bit(plant, rng):
+    """The general law and the RK4 hold on a batch: each loop alone gives the same bits
+    (the hold integrates each loop on its own fixed steps, not the batch as one system)."""
+    from sdtrack.controllers.general import FlatEstimatorPredictor, default_gains
+    from sdtrack.references import FigureEight
+
+    ref = FigureEight(size=20.0, angular_rate=0.4)
+    x0 = plant.beta(ref.derivatives(np.zeros(1))[:, :plant.flat_order])[0]
+    batch = x0 + rng.normal(scale=0.3, size=(4, plant.n_states)) * (np.arange(plant.n_states) < 2)
+    law = FlatEstimatorPredictor(gains=default_gains(plant))
+    res = simulate(law, ref, batch, 0.05, 2.0, plant=plant)
+    for i in (0, 3):
+        alone = simulate(law, ref, batch[i], 0.05, 2.0, plant=plant)
+        np.testing.assert_array_equal(res.states[i], alone.states)
+    assert np.all(np.isfinite(res.states))

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from sdtrack.arith.trace import Node, Program, TraceError, Tracer
+from sdtrack.errors import ParameterError
 
 REFERENCE_DERIVATIVES = ("z", "dz", "ddz", "dddz")
 
@@ -102,8 +103,9 @@ def trace_hold(plant: Any) -> tuple[Program | None, tuple[tuple[str, float], ...
     """The plant's hold step ``x(tau) = step(x, u, tau)`` as a float program and its plant
     parameters, or ``(None, ())`` when the plant has no traceable one."""
     tr = Tracer(literals=True)
-    step = plant.zoh_step(tr)
-    if step is None:
+    try:
+        step = plant.hold(tr)
+    except ParameterError:  # dynamics defined on numpy arrays only
         return None, ()
     x = tuple(tr.leaf(None, ("x", j)) for j in range(plant.n_states))
     u = tuple(tr.leaf(None, ("u", j)) for j in range(plant.n_inputs))

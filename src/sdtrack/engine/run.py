@@ -17,7 +17,7 @@ import numpy as np
 
 from sdtrack.arith.fixed import FixedPoint, Overflow, output_scale, overflow_error, quantize_inputs
 from sdtrack.engine import cache, codegen
-from sdtrack.engine.program import LoopProgram, trace_loop
+from sdtrack.engine.program import LoopProgram, trace_hold, trace_loop
 
 ENGINES = ("numba", "numpy")
 
@@ -166,12 +166,10 @@ def record_ranges(controller: Any, plant: Any, states: np.ndarray, inputs: np.nd
 
 def compiled_hold(plant: Any) -> Any:
     """The plant's traced hold step compiled by numba, as ``step(x, u, tau)`` on one loop's
-    scalars (for tests and tools; the kernels inline it)."""
-    from sdtrack.controllers.estimator_predictor import EstimatorPredictor
-
-    lp = trace_loop(EstimatorPredictor(), plant, fixed=False)
-    hold = kernel_module(lp, "numba").hold
-    h = np.array([v for _, v in lp.hold_params], dtype=float)
+    scalars (for tests and tools; the kernels inline the same text)."""
+    program, params = trace_hold(plant)
+    hold = cache.load(codegen.hold_module_source(program, params)).hold
+    h = np.array([v for _, v in params], dtype=float)
 
     def step(x: tuple, u: tuple, tau: float) -> tuple:
         return hold(tuple(float(v) for v in x), tuple(float(v) for v in u), float(tau), h)

@@ -16,7 +16,6 @@ sampled-data error alone.
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -91,18 +90,18 @@ def estimator_orders(sc: PlantScenario, samples: int = 8) -> dict[str, float]:
     ref = sc.reference.derivatives(ct.times[idx])[:, : plant.flat_order + 1]
     u = flat_linearizing_input(plant, chain_gains(sc.gains, plant.flat_order), x, ref)
     xt, ut = tuple(x.T), tuple(u.T)
-    exact_plant = copy.copy(plant)
-    exact_plant.rtol, exact_plant.atol = 1e-13, 1e-13
-    exact = exact_plant.hold_step()
-    out = {}
     hs = np.asarray(sc.steps)
+    exact = [plant.dop853_step(x, u, h) for h in hs]  # tolerance-controlled reference
+    out = {}
     for key in TABLEAUS:
         step = get_estimator(key).build(FLOAT64, plant)
         errs = [np.max(np.linalg.norm(np.stack(np.broadcast_arrays(*step(xt, ut, h)), -1)
-                                      - np.stack(np.broadcast_arrays(*exact(xt, ut, h)), -1),
-                                      axis=-1)) for h in hs]
+                                      - ex, axis=-1)) for h, ex in zip(hs, exact, strict=True)]
         out[key] = fit_loglog_slope(hs, np.asarray(errs))
     return out
+
+
+DIVERGED_ERROR_M = 1e6
 
 
 def closed_loop_errors(sc: PlantScenario, controller: str,
@@ -114,7 +113,10 @@ def closed_loop_errors(sc: PlantScenario, controller: str,
         ctrl = (FlatEstimatorPredictor(gains=sc.gains) if controller == "sd"
                 else FlatCTHold(gains=sc.gains))
         res = simulate(ctrl, sc.reference, sc.x0(), t, round(sc.t_end / t) * t, plant=sc.plant)
-        errs.append(float(res.metrics(sc.steady_state_from)["max_error_after_2s_m"]))
+        err = float(res.metrics(sc.steady_state_from)["max_error_after_2s_m"])
+        # A loop that ends farther than DIVERGED_ERROR_M from the reference has lost it
+        # (left out of the slope fit, like a non-finite one).
+        errs.append(err if err < DIVERGED_ERROR_M else np.inf)
     return np.asarray(errs)
 
 

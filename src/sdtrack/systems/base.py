@@ -12,8 +12,12 @@ maps ``x = beta(z, ..., z^(r-1))``, ``u = alpha(z, ..., z^(r))`` (eq. 2). A plan
 * ``flat_order`` ``r`` and ``flat_output(x)``: the flag ``[z, z', ..., z^(r-1)]``
   (shape ``(..., r, m)``), which depends on the state only;
 * ``beta(flag)`` (flag ``(..., r, m)``) and ``alpha(flag)`` (flag ``(..., r+1, m)``);
-* optionally an exact zero-order-hold step (``zoh_step``); without one the simulator
-  integrates each hold interval with ``scipy.integrate.solve_ivp`` (DOP853).
+* optionally ``vector_field(xp)`` written against the backend ``xp`` (to compile its hold
+  step and trace its estimators) and an exact zero-order-hold step (``zoh_step``); without
+  one, each hold interval is ``hold_substeps`` fixed RK4 steps, per loop.
+
+Plants are frozen dataclasses: their parameters are fields, compared and hashed by value,
+and enter compiled programs through ``xp.parameter`` as runtime data.
 
 Everything else (the RK estimators' vector field, the linearizing law, dense output, export
 to python-control) follows from these. See ``docs/bring_your_own_plant.md``.
@@ -50,6 +54,8 @@ class FlatSystem(Protocol):
 
     def zoh_step(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple] | None: ...
 
+    def hold(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple]: ...
+
     def f(self, x: np.ndarray) -> np.ndarray: ...
 
     def g1(self, x: np.ndarray) -> np.ndarray: ...
@@ -76,8 +82,8 @@ class FlatPlant:
         The states ``g1`` acts on (``G`` is zero elsewhere).
     angles : tuple of int
         States that are angles: their differences are wrapped into (-pi, pi].
-    rtol, atol : float
-        Tolerances of the hold-interval integration when there is no exact step.
+    hold_substeps : int
+        RK4 steps per hold interval when there is no exact step (see :meth:`hold`).
     """
 
     name = "plant"
@@ -88,8 +94,7 @@ class FlatPlant:
     angles: tuple[int, ...] = ()
     speed_index = 2  # the state reported as "speed" (min_speed metric, plots)
     heading_index = 3
-    rtol = 1e-10
-    atol = 1e-10
+    hold_substeps = 16
 
     @property
     def n_states(self) -> int:
@@ -149,10 +154,15 @@ class FlatPlant:
         return self.alpha(np.concatenate([flag, v[..., None, :]], axis=-2))
 
     def vector_field(self, xp: Any) -> Callable[[tuple, tuple], tuple]:
-        """Eq. (1) as a function of component tuples (numpy backends only)."""
-        if getattr(xp, "compiled", False) or not hasattr(xp, "sqrt") or xp.name != "float64":
-            raise ParameterError(f"plant {self.name!r} is defined on numpy arrays; its laws run "
-                                 "on the numpy engine in float64")
+        """Eq. (1) as a function of component tuples.
+
+        This default wraps :meth:`dynamics` and works on the float64 numpy backend only. A
+        plant that writes it against ``xp`` (``xp.sin``, ``xp.cos``, operators, plant
+        parameters through ``xp.parameter``) gets compiled hold steps, and its RK
+        estimators can be traced (compiled laws, fixed point)."""
+        if getattr(xp, "name", "") != "float64":
+            raise ParameterError(f"plant {self.name!r} defines its dynamics on numpy arrays "
+                                 "only; write vector_field(xp) against xp to compile it")
 
         def field(x, u):
             xa = np.stack(np.broadcast_arrays(*x), axis=-1)
@@ -163,43 +173,55 @@ class FlatPlant:
         return field
 
     def zoh_step(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple] | None:
-        """No exact step by default: the simulator integrates the hold interval."""
+        """The exact solution over a hold interval, where a closed form exists (None here)."""
         return None
 
-    def hold_step(self) -> Callable[[tuple, tuple, float], tuple]:
-        """State after holding ``u`` for ``tau``: the exact step if there is one, else DOP853
-        on the whole batch as one system (tolerances ``rtol``, ``atol``)."""
-        from sdtrack.arith import FLOAT64
+    def hold(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple]:
+        """The state after holding ``u`` for ``tau``: :meth:`zoh_step` where it exists, else
+        ``hold_substeps`` classical RK4 steps of :meth:`vector_field` (fixed step, per loop:
+        a loop's result does not depend on the batch it is in).
 
-        exact = self.zoh_step(FLOAT64)
+        Accuracy of the RK4 hold: local error ``O((tau / hold_substeps)^5)``; for the shipped
+        plants at ``tau <= 30 ms`` it agrees with DOP853 at ``rtol = 1e-13`` to better than
+        ``1e-10`` (``tests/test_general.py``)."""
+        exact = self.zoh_step(xp)
         if exact is not None:
             return exact
+        f = self.vector_field(xp)
+        m = self.hold_substeps
         n = self.n_states
 
         def step(x, u, tau):
-            xa = np.stack(np.broadcast_arrays(*x), axis=-1)
-            shape = xa.shape
-            ua = np.broadcast_to(np.stack(np.broadcast_arrays(*u), axis=-1),
-                                 (*shape[:-1], self.n_inputs))
-            flat = xa.reshape(-1, n)
-            uf = ua.reshape(-1, self.n_inputs)
-            finite = np.all(np.isfinite(flat), axis=-1) & np.all(np.isfinite(uf), axis=-1)
-            out = np.full_like(flat, np.nan)
-            if np.any(finite):
-                idx = np.flatnonzero(finite)
+            h = tau * (1.0 / m)
+            for _ in range(m):
+                k1 = f(x, u)
+                k2 = f(tuple(x[j] + 0.5 * h * k1[j] for j in range(n)), u)
+                k3 = f(tuple(x[j] + 0.5 * h * k2[j] for j in range(n)), u)
+                k4 = f(tuple(x[j] + h * k3[j] for j in range(n)), u)
+                x = tuple(x[j] + h * (1.0 / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+                          for j in range(n))
+            return x
 
-                def rhs(_, s):
-                    return self.dynamics(s.reshape(-1, n), uf[idx]).ravel()
+        return xp.function(step)
 
-                with np.errstate(all="ignore"):
-                    sol = solve_ivp(rhs, (0.0, float(tau)), flat[idx].ravel(), method="DOP853",
-                                    rtol=self.rtol, atol=self.atol)
-                if sol.success:
-                    out[idx] = sol.y[:, -1].reshape(-1, n)
-            out = out.reshape(shape)
-            return tuple(out[..., j] for j in range(n))
+    def hold_step(self) -> Callable[[tuple, tuple, float], tuple]:
+        """:meth:`hold` on float64 numpy arrays."""
+        from sdtrack.arith import FLOAT64
 
-        return step
+        return self.hold(FLOAT64)
+
+    def dop853_step(self, x: np.ndarray, u: np.ndarray, tau: float, rtol: float = 1e-13,
+                    atol: float = 1e-13) -> np.ndarray:
+        """A tolerance-controlled reference for the hold step (DOP853, each loop on its own):
+        ``x (B, n)``, ``u (B, p)`` -> ``(B, n)``. For accuracy checks, not for simulation."""
+        x = np.atleast_2d(np.asarray(x, dtype=float))
+        u = np.broadcast_to(np.asarray(u, dtype=float), (x.shape[0], self.n_inputs))
+        out = np.empty_like(x)
+        for i in range(x.shape[0]):
+            sol = solve_ivp(lambda _, s, ui=u[i]: self.dynamics(s, ui), (0.0, float(tau)), x[i],
+                            method="DOP853", rtol=rtol, atol=atol)
+            out[i] = sol.y[:, -1]
+        return out
 
     def intersample(self, x: np.ndarray, u: np.ndarray, taus: np.ndarray) -> np.ndarray:
         """Dense output: states at ``taus`` after ``x`` with ``u`` held, ``(..., M, n)``."""

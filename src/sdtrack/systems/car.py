@@ -19,10 +19,12 @@ polynomial of the SD law is quintic)::
     j = z''' . e + v theta'^2,  c' = z''' . n - a theta',
     omega = L (c' v^2 - 2 c v a) / (v^4 + L^2 c^2)
 
-No closed-form hold step: the simulator integrates each hold interval.
+No closed-form hold step: each hold interval is integrated by fixed-step RK4 substeps.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -30,6 +32,7 @@ from sdtrack.errors import ParameterError
 from sdtrack.systems.base import FlatPlant
 
 
+@dataclass(frozen=True)
 class KinematicCar(FlatPlant):
     """Kinematic bicycle with rear-axle flat output (see the module docstring).
 
@@ -50,13 +53,29 @@ class KinematicCar(FlatPlant):
     speed_index = 3
     heading_index = 2
 
-    def __init__(self, wheelbase: float = 2.5) -> None:
-        if not (np.isfinite(wheelbase) and wheelbase > 0):
-            raise ParameterError(f"wheelbase must be a finite number > 0 (m), got {wheelbase!r}")
-        self.wheelbase = float(wheelbase)
+    wheelbase: float = 2.5
 
-    def __repr__(self) -> str:
-        return f"KinematicCar(wheelbase={self.wheelbase})"
+    def __post_init__(self) -> None:
+        try:
+            ok = bool(np.isfinite(self.wheelbase) and self.wheelbase > 0)
+        except TypeError:
+            ok = False
+        if not ok:
+            raise ParameterError(f"wheelbase must be a finite number > 0 (m), got "
+                                 f"{self.wheelbase!r}")
+        object.__setattr__(self, "wheelbase", float(self.wheelbase))
+
+    def vector_field(self, xp):
+        """The kinematics as component tuples on any backend (the wheelbase is a runtime
+        parameter)."""
+        length = xp.parameter("plant.wheelbase", self.wheelbase)
+
+        def field(x, u):
+            th, v, a, phi = x[2], x[3], x[4], x[5]
+            return (v * xp.cos(th), v * xp.sin(th), v * xp.sin(phi) / (xp.cos(phi) * length),
+                    a, u[0], u[1])
+
+        return xp.function(field)
 
     def f(self, x):
         x = np.asarray(x, dtype=float)

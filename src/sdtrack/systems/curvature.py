@@ -13,10 +13,12 @@ steered (curvature is what the steering wheel sets). Flat output ``z = (x1, x2)`
     x3 = |z'|,  x4 = atan2(z2', z1'),  u1 = z' . z'' / |z'|,  u2 = (z1' z2'' - z2' z1'') / |z'|^3
 
 No closed-form hold step (the heading is quadratic in time, the position a Fresnel
-integral): the simulator integrates each hold interval.
+integral): each hold interval is integrated by fixed-step RK4 substeps.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -24,6 +26,7 @@ from sdtrack.systems.base import FlatPlant
 from sdtrack.systems.unicycle import Unicycle
 
 
+@dataclass(frozen=True)
 class CurvatureUnicycle(FlatPlant):
     """Unicycle with curvature input (see the module docstring)."""
 
@@ -42,6 +45,14 @@ class CurvatureUnicycle(FlatPlant):
 
     def f(self, x):
         return self._kinematics.f(x)
+
+    def vector_field(self, xp):
+        """``(x3 cos x4, x3 sin x4, u1, x3 u2)`` as component tuples on any backend."""
+
+        def field(x, u):
+            return (x[2] * xp.cos(x[3]), x[2] * xp.sin(x[3]), u[0], x[2] * u[1])
+
+        return xp.function(field)
 
     def flat_output(self, x):
         return self._kinematics.flat_output(x)
