@@ -3,11 +3,14 @@ x3' = -x3 / tau + u1, in ~30 lines, then the paper's controller, its CT+Hold bas
 the measured orders. Run: python examples/my_plant.py
 """
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from sdtrack.systems import FlatPlant
 
 
+@dataclass(frozen=True)
 class DraggedUnicycle(FlatPlant):
     name = "dragged_unicycle"
     state_names = ("x1", "x2", "x3", "x4")
@@ -15,7 +18,7 @@ class DraggedUnicycle(FlatPlant):
     flat_order = 2  # the state needs z, z'; the input needs z''
     actuated = (2, 3)  # u acts on x3, x4 through g1 = I
     angles = (3,)
-    tau = 2.0  # s, speed lag
+    tau: float = 2.0  # s, speed lag (a parameter: a dataclass field)
 
     def f(self, x):
         v, th = x[..., 2], x[..., 3]

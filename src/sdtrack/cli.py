@@ -47,9 +47,7 @@ def _progress(total: int, what: str) -> Iterator[Callable[[str], None]]:
         task = prog.add_task(what, total=total)
 
         def step(msg: str) -> None:
-            prog.update(task, description=msg, advance=1)
-            if not console.is_terminal:
-                console.print(f"[dim]... {msg}[/dim]")
+            prog.update(task, description=msg, advance=1)  # silent when not a terminal
 
         yield step
 
@@ -90,11 +88,11 @@ def _main(
 @app.command()
 def reproduce(out: OutOption = Path("results")) -> None:
     """Reproduce the paper: CT, SD and CT+Hold at T = 30 and 5 ms; Figures 2-4, metrics, runs."""
-    from sdtrack.experiments.paper import PAPER_RUNS, summary
+    from sdtrack.experiments.paper import PAPER_FIGURES, PAPER_RUNS, summary
     from sdtrack.experiments.paper import reproduce as run_paper
 
     try:
-        with _progress(len(PAPER_RUNS) + 1, "paper experiment") as step:
+        with _progress(len(PAPER_RUNS) + len(PAPER_FIGURES), "paper experiment") as step:
             rows = run_paper(out, step)
     except (SdtrackError, OSError) as err:
         _fail(err)

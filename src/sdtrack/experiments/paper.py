@@ -184,6 +184,10 @@ def figure6(runs: dict[str, SimulationResult]):
     return fig
 
 
+PAPER_FIGURES = {"figure2": figure2, "figure3": figure3, "figure4": figure4,
+                 "figure5": figure5, "figure6": figure6}
+
+
 def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[dict]:
     """Run the paper's experiment and write everything into ``out``.
 
@@ -207,10 +211,9 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[
         elif spec.controller == "cthold":
             extra["delay"] = 1
         rows.append(metrics_row(res, rel, **extra))
-    if progress:
-        progress("writing figures")
-    for name, make in (("figure2", figure2), ("figure3", figure3), ("figure4", figure4),
-                       ("figure5", figure5), ("figure6", figure6)):
+    for name, make in PAPER_FIGURES.items():
+        if progress:
+            progress(f"writing {name}")
         save_figure(make(runs), out / name)
     write_csv(rows, out / "metrics.csv")
     write_markdown(
