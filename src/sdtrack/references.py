@@ -13,7 +13,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.interpolate import make_interp_spline
 
 from sdtrack.errors import ParameterError
 from sdtrack.validation import finite_array, positive_finite
@@ -226,6 +225,8 @@ class Spline(Reference):
             else (p[-1] - p[-2]) / (t[-1] - t[-2])
         )
         bc = ([(1, v0), (2, np.zeros(2))], [(1, v1), (2, np.zeros(2))])
+        from scipy.interpolate import make_interp_spline
+
         object.__setattr__(self, "_spline", make_interp_spline(t, p, k=5, bc_type=bc))
 
     def _derivatives(self, t: np.ndarray) -> np.ndarray:

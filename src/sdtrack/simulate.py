@@ -23,7 +23,6 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from sdtrack.arith import FLOAT64
 from sdtrack.arith.fixed import FixedPoint
@@ -324,6 +323,8 @@ def simulate_continuous(
     rtol, atol : float
         DOP853 tolerances.
     """
+    from scipy.integrate import solve_ivp
+
     plant = plant or Unicycle()
     law = law or ContinuousLaw()
     output_period = positive_finite("output_period", output_period)

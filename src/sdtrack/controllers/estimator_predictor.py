@@ -18,7 +18,6 @@ import functools
 from typing import Any
 
 import numpy as np
-from scipy.linalg import expm
 
 from sdtrack.controllers.base import DigitalController, gain_array
 from sdtrack.errors import ParameterError
@@ -28,6 +27,8 @@ from sdtrack.validation import positive_finite
 
 @functools.lru_cache(maxsize=1024)
 def _error_transition_scalar(k1: float, k2: float, period: float) -> np.ndarray:
+    from scipy.linalg import expm
+
     a = np.array([[0.0, 1.0], [-k2, -k1]])
     return expm(a * period)
 
@@ -42,6 +43,8 @@ def error_transition(k1: Any, k2: Any, period: float) -> np.ndarray:
     k1, k2 = np.broadcast_arrays(np.asarray(k1, float), np.asarray(k2, float))
     if k1.ndim == 0:
         return _error_transition_scalar(float(k1), float(k2), period).copy()
+    from scipy.linalg import expm
+
     pairs, inverse = np.unique(np.stack([k1.ravel(), k2.ravel()], axis=-1), axis=0,
                                return_inverse=True)
     a = np.zeros((len(pairs), 2, 2))

@@ -17,6 +17,7 @@ import numpy as np
 
 from sdtrack.arith.fixed import FixedPoint, Overflow, output_scale, overflow_error, quantize_inputs
 from sdtrack.engine import cache, codegen
+from sdtrack.engine.prefetch import mark_compiled
 from sdtrack.engine.program import LoopProgram, trace_hold, trace_loop
 
 ENGINES = ("numba", "numpy")
@@ -32,6 +33,7 @@ def kernel_module(lp: LoopProgram, flavour: str) -> ModuleType:
 
 
 _MODULES: dict[tuple[int, str], ModuleType] = {}
+_MARKED: set[int] = set()
 
 
 @dataclass
@@ -87,9 +89,12 @@ def run_compiled(lp: LoopProgram, f: Feed, states, inputs, counts, noise, limits
     """All loops through the compiled kernel, one loop after the other."""
     noisy = noise is not None
     w = noise if noisy else np.zeros((1, 1, lp.n_states))
-    kernel_module(lp, "numba").kernel(
-        states, inputs, f.ref, f.params, f.p_init, f.p_step, f.hold_params, counts, w, limits,
-        f.out_scale, float(period), noisy)
+    mod = kernel_module(lp, "numba")
+    mod.kernel(states, inputs, f.ref, f.params, f.p_init, f.p_step, f.hold_params, counts, w,
+               limits, f.out_scale, float(period), noisy)
+    if id(mod) not in _MARKED:
+        _MARKED.add(id(mod))
+        mark_compiled(mod.__name__)
 
 
 def run_reference(lp: LoopProgram, f: Feed, states, inputs, cnt, noise, limits,

@@ -19,12 +19,14 @@ import numpy as np
 from sdtrack.arith.fixed import FixedPoint
 from sdtrack.arith.formats import DEFAULT_MARGIN, TypeTable, autoscale, load_type_table
 from sdtrack.controllers import ContinuousLaw, CTHold, DigitalController, EstimatorPredictor
+from sdtrack.engine.prefetch import prefetch
 from sdtrack.errors import ParameterError
 from sdtrack.experiments.tables import metrics_row, write_csv, write_markdown
 from sdtrack.plots import save_figure
 from sdtrack.references import Sinusoid
 from sdtrack.results import SimulationResult
 from sdtrack.simulate import record_ranges, simulate, simulate_continuous
+from sdtrack.systems import Unicycle
 
 PAPER_T_END = 4.0
 PAPER_INITIAL_ERROR = (10.0, 2.0)
@@ -198,23 +200,31 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[
     (out / "runs").mkdir(parents=True, exist_ok=True)
     runs: dict[str, SimulationResult] = {}
     rows = []
-    for spec in PAPER_RUNS:
-        if progress:
-            progress(f"simulating {spec.tag}")
-        res = run(spec)
-        runs[spec.tag] = res
-        rel = f"runs/{spec.tag}.csv"
-        res.to_csv(out / rel)
-        extra: dict = {}
-        if spec.controller == "sd":
-            extra["estimator"] = "rk4"
-        elif spec.controller == "cthold":
-            extra["delay"] = 1
-        rows.append(metrics_row(res, rel, **extra))
-    for name, make in PAPER_FIGURES.items():
-        if progress:
-            progress(f"writing {name}")
-        save_figure(make(runs), out / name)
+    # The fixed-point runs come last and their kernels take longest to compile the first
+    # time: compile them on the other core while the float runs and their figures are made.
+    fixed = [s for s in PAPER_RUNS if s.word_length is not None]
+    jobs = [(paper_controller(s.controller), Unicycle(), FixedPoint(shipped_type_table(
+        s.controller))) for s in fixed if s.word_length == 16]
+    with prefetch(jobs) as pre:
+        for stage, figures in ((0, ("figure2", "figure3", "figure4")),
+                               (1, ("figure5", "figure6"))):
+            if stage == 1:
+                pre.wait()
+            for spec in PAPER_RUNS:
+                if (spec in fixed) != bool(stage):
+                    continue
+                if progress:
+                    progress(f"simulating {spec.tag}")
+                res = runs[spec.tag] = run(spec)
+                rel = f"runs/{spec.tag}.csv"
+                res.to_csv(out / rel)
+                extra: dict = {"estimator": "rk4"} if spec.controller == "sd" else (
+                    {"delay": 1} if spec.controller == "cthold" else {})
+                rows.append(metrics_row(res, rel, **extra))
+            for name in figures:
+                if progress:
+                    progress(f"writing {name}")
+                save_figure(PAPER_FIGURES[name](runs), out / name)
     write_csv(rows, out / "metrics.csv")
     write_markdown(
         rows,

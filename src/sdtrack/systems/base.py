@@ -29,7 +29,6 @@ from collections.abc import Callable
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from sdtrack.errors import ParameterError
 
@@ -214,6 +213,8 @@ class FlatPlant:
                     atol: float = 1e-13) -> np.ndarray:
         """A tolerance-controlled reference for the hold step (DOP853, each loop on its own):
         ``x (B, n)``, ``u (B, p)`` -> ``(B, n)``. For accuracy checks, not for simulation."""
+        from scipy.integrate import solve_ivp
+
         x = np.atleast_2d(np.asarray(x, dtype=float))
         u = np.broadcast_to(np.asarray(u, dtype=float), (x.shape[0], self.n_inputs))
         out = np.empty_like(x)
