@@ -5,7 +5,8 @@
    ``scipy.integrate.solve_ivp`` on every hold interval (``tests/independent.py``).
 2. Batches of 10 000 and 100 000 closed loops with random initial errors (uniform in
    [-10, 10] m per axis): trajectory-steps per second, compiled kernel against the numpy
-   engine (the obvious vectorized alternative).
+   reference engine (the same loop on arrays: the obvious vectorized alternative), and the
+   compiled kernel keeping only the metrics (``keep="metrics"``, as sweeps do).
 
 Run: ``python benchmarks/bench_core.py [--quick]``. The machine may be shared and noisy:
 every figure is the median of several repeats.
@@ -26,6 +27,7 @@ from independent import simulate_sd
 from timing import median_time
 
 from sdtrack.controllers import EstimatorPredictor
+from sdtrack.engine import run
 from sdtrack.experiments.paper import paper_horizon
 from sdtrack.references import Sinusoid
 from sdtrack.simulate import simulate
@@ -59,19 +61,25 @@ def main() -> None:
     print(f"python loop + solve_ivp (DOP853)  {naive * 1e3:9.1f} ms")
     print(f"speed-up over the solve_ivp loop  {naive / single:9.0f} x")
 
-    print("\n== batches: SD, RK4, T = 30 ms, random initial errors, one core ==")
-    print(f"{'loops':>8} {'kernel [s]':>11} {'steps/s':>10} {'numpy [s]':>10} {'steps/s':>10}"
-          f" {'ratio':>6}")
+    print("\n== batches: SD, RK4, T = 30 ms, random initial errors ==")
+    print("trajectory-steps/s: compiled on one core, on every core (numba threads), every core"
+          " keeping only the metrics; the numpy reference engine")
+    print(f"{'loops':>8} {'one core':>10} {'all cores':>10} {'metrics':>10} {'numpy':>10}"
+          f" {'1 core/numpy':>13}")
     rng = np.random.default_rng(0)
     sizes = (10_000,) if args.quick else (10_000, 100_000)
     for n in sizes:
         xb = ref.initial_state(rng.uniform(-10, 10, (n, 2)))
+        run.PARALLEL_FROM = 10**12
+        t1 = median_time(lambda xb=xb: simulate(ctrl, ref, xb, T, t_end), rep)
+        run.PARALLEL_FROM = 1
         tk = median_time(lambda xb=xb: simulate(ctrl, ref, xb, T, t_end), rep)
+        tm = median_time(lambda xb=xb: simulate(ctrl, ref, xb, T, t_end, keep="metrics"), rep)
         tn = median_time(lambda xb=xb: simulate(ctrl, ref, xb, T, t_end, engine="numpy"),
                          max(rep // 2, 2))
         steps = n * N
-        print(f"{n:>8} {tk:>11.3f} {steps / tk:>10.3g} {tn:>10.3f} {steps / tn:>10.3g}"
-              f" {tn / tk:>6.1f}")
+        print(f"{n:>8} {steps / t1:>10.3g} {steps / tk:>10.3g} {steps / tm:>10.3g}"
+              f" {steps / tn:>10.3g} {tn / t1:>13.1f}")
 
 
 if __name__ == "__main__":

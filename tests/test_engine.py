@@ -184,3 +184,48 @@ def test_every_plant_batch_equals_alone_bit_for_bit(plant, rng):
         alone = simulate(law, ref, batch[i], 0.05, 2.0, plant=plant)
         np.testing.assert_array_equal(res.states[i], alone.states)
     assert np.all(np.isfinite(res.states))
+
+
+@pytest.mark.parametrize("engine", ["numba", "numpy"])
+def test_metrics_only_run_matches_the_full_run(engine, rng):
+    """keep="metrics" folds the metrics in while running (no trajectory kept): the same
+    values as the full run's metrics (RMS: sequential sum against numpy's pairwise mean,
+    1e-14 relative), in float and fixed point, diverging loops included."""
+    from sdtrack.arith.fixed import FixedPoint
+    from sdtrack.experiments.paper import shipped_type_table
+
+    x0 = REF.initial_state(rng.uniform(-10, 10, (16, 2)))
+    x0[3, 2] = 0.0  # at rest: CT+Hold's heading rate (27) divides by the speed and diverges
+    cases = [(EstimatorPredictor(), None, [400.0, 60.0]), (CTHold(), None, None),
+             (EstimatorPredictor(), FixedPoint(shipped_type_table("sd")), [400.0, 60.0])]
+    for law, fx, limits in cases:
+        full = simulate(law, REF, x0, 0.03, 3.99, arithmetic=fx, engine=engine,
+                        input_limits=limits)
+        only = simulate(law, REF, x0, 0.03, 3.99, arithmetic=fx, engine=engine,
+                        input_limits=limits, keep="metrics", steady_state_from=2.0)
+        want = full.metrics(2.0)
+        got = only.metrics()
+        for name in want:
+            np.testing.assert_allclose(got[name], want[name], rtol=1e-14, err_msg=name)
+        np.testing.assert_array_equal(only.diverged, full.diverged)
+        if isinstance(law, CTHold):
+            assert full.diverged[3]
+        for s, v in full.overflow_counts.items():
+            np.testing.assert_array_equal(only.overflow_counts[s], v)
+    with pytest.raises(ParameterError, match="steady_state_from"):
+        only.metrics(1.0)
+    with pytest.raises(ParameterError, match="keep must be one of"):
+        simulate(EstimatorPredictor(), REF, x0, 0.03, 3.99, keep="all")
+
+
+def test_parallel_driver_gives_the_serial_bits(rng, monkeypatch):
+    """Large batches run on every core; each loop is independent, so the bits are those of
+    the serial driver."""
+    from sdtrack.engine import run
+
+    x0 = REF.initial_state(rng.uniform(-10, 10, (64, 2)))
+    law = EstimatorPredictor()
+    serial = simulate(law, REF, x0, 0.03, 1.5)
+    monkeypatch.setattr(run, "PARALLEL_FROM", 2)
+    parallel = simulate(law, REF, x0, 0.03, 1.5)
+    np.testing.assert_array_equal(parallel.states, serial.states)

@@ -230,3 +230,41 @@ class SimulationResult:
             f"arithmetic={self.arithmetic!r}, batch_shape={self.batch_shape}, "
             f"steps={len(self.times) - 1})"
         )
+
+
+@dataclass
+class MetricsResult:
+    """A metrics-only run (``simulate(..., keep="metrics")``): the tracking metrics of every
+    loop, folded in as the loop ran, and no trajectory.
+
+    Attributes
+    ----------
+    values : dict of arrays with the batch shape
+        :data:`sdtrack.metrics.METRIC_NAMES`, for the window from ``steady_state_from``.
+    diverged : array of bool
+        Loops whose state became non-finite.
+    steady_state_from : float
+    controller, period, arithmetic, plant, label, events, overflow_counts
+        As in :class:`SimulationResult`.
+    """
+
+    values: dict[str, np.ndarray]
+    diverged: np.ndarray
+    steady_state_from: float
+    controller: str
+    period: float
+    arithmetic: str
+    plant: Any
+    label: str
+    events: list[str] = field(default_factory=list)
+    overflow_counts: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def metrics(self, steady_state_from: float | None = None) -> dict[str, np.ndarray]:
+        """The metrics; ``steady_state_from`` must be the one the run was made with."""
+        if steady_state_from is not None and abs(steady_state_from
+                                                 - self.steady_state_from) > 1e-12:
+            raise ParameterError(
+                f"this metrics-only run folded its steady-state window from "
+                f"{self.steady_state_from} s; rerun with steady_state_from="
+                f"{steady_state_from} to get another window")
+        return dict(self.values)

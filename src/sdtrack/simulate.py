@@ -19,6 +19,7 @@ references give a batch of independent closed loops simulated in one call.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -32,12 +33,14 @@ from sdtrack.engine import run as engine_run
 from sdtrack.engine.array_loop import run_array_law
 from sdtrack.engine.program import trace_loop
 from sdtrack.errors import ParameterError
+from sdtrack.metrics import STEADY_STATE_FROM
 from sdtrack.references import Reference
-from sdtrack.results import SimulationResult
+from sdtrack.results import MetricsResult, SimulationResult
 from sdtrack.systems import FlatSystem, Unicycle
 from sdtrack.validation import finite_array, horizon_steps, positive_finite
 
 ENGINES = engine_run.ENGINES
+KEEP = ("trajectories", "metrics")
 
 
 def _references(reference: Reference | Sequence[Reference]) -> list[Reference]:
@@ -112,7 +115,9 @@ def simulate(
     seed: int | None = None,
     input_limits: Any = None,
     label: str | None = None,
-) -> SimulationResult:
+    keep: str = "trajectories",
+    steady_state_from: float = STEADY_STATE_FROM,
+) -> SimulationResult | MetricsResult:
     """Simulate a batch of sampled-data closed loops.
 
     Parameters
@@ -148,11 +153,19 @@ def simulate(
         law is not told (it keeps its own ``U_{k-1}``); the result's inputs are the applied
         ones.
     label : str, optional
+    keep : {"trajectories", "metrics"}
+        Keep every state and input (a :class:`~sdtrack.results.SimulationResult`), or only
+        the tracking metrics, folded in while the loop runs (a
+        :class:`~sdtrack.results.MetricsResult`: memory independent of the horizon, for
+        sweeps).
+    steady_state_from : float
+        Start (s) of the steady-state window of a metrics-only run.
 
     Returns
     -------
-    SimulationResult
-        States at ``t_0 ... t_N``, inputs ``U_0 ... U_{N-1}``, reference on the grid.
+    SimulationResult or MetricsResult
+        States at ``t_0 ... t_N``, inputs ``U_0 ... U_{N-1}``, reference on the grid; or the
+        metrics.
     """
     plant = plant or Unicycle()
     if not isinstance(controller, DigitalController | ArrayLaw):
@@ -170,18 +183,25 @@ def simulate(
                              "arithmetic=None")
     period = positive_finite("period", period)
     n_steps = horizon_steps(t_end, period)
+    if keep not in KEEP:
+        raise ParameterError(f"keep must be one of {KEEP}, got {keep!r}")
+    metrics_only = keep == "metrics"
+    times = np.arange(n_steps + 1) * period
+    steady_k = _steady_start(times, steady_state_from) if metrics_only else 0
     refs = _references(reference)
     batch, x0 = _batch_setup(plant, controller, refs, x0)
-    times = np.arange(n_steps + 1) * period
     ref = reference_grid(refs, times)
     n_loops = int(np.prod(batch))
-    states = np.empty((n_loops, n_steps + 1, plant.n_states))
+    ring = metrics_only and not isinstance(controller, ArrayLaw)
+    states = np.empty((n_loops, 2 if ring else n_steps + 1, plant.n_states))
     states[:, 0] = x0.reshape(n_loops, plant.n_states)
-    inputs = np.empty((n_loops, n_steps, plant.n_inputs))
+    inputs = np.empty((n_loops, 1 if ring else n_steps, plant.n_inputs))
     noise, limits = _disturbances(plant, batch, n_steps, measurement_noise, noise_std, seed,
                                   input_limits)
     overflow_counts: dict[str, np.ndarray] = {}
     events: list[str] = []
+    tracking = (engine_run.Tracking.start(ref, n_loops, plant.n_inputs, steady_k) if ring
+                else None)
     if isinstance(controller, ArrayLaw):
         consts = np.stack([np.broadcast_to(c, batch).ravel()
                            for c in controller.constants(period)], axis=-1)
@@ -190,13 +210,50 @@ def simulate(
     else:
         lp, counts = engine_run.run_batch(controller, plant, fx, engine, states, inputs, ref,
                                           controller.params(period), batch, period, times,
-                                          noise, limits)
+                                          noise, limits, tracking)
         if fx is not None:
             overflow_counts = {s: counts[:, i].reshape(batch) for i, s in enumerate(lp.signals)}
             hits = {k: int(v.sum()) for k, v in overflow_counts.items() if v.sum()}
             if hits:
                 events.append("fixed-point overflows (saturations/wraps) per signal: "
                               + ", ".join(f"{k}: {v}" for k, v in sorted(hits.items())))
+    arith_name = FLOAT64.name if fx is None else fx.name
+    if metrics_only:
+        if tracking is not None:
+            values, diverged = tracking.metrics(n_steps + 1), tracking.diverged
+        else:
+            full = _result(states, inputs, ref, refs, batch, times, controller, period,
+                           arith_name, plant, label, events, overflow_counts)
+            values, diverged = full.metrics(steady_state_from), full.diverged.ravel()
+        return MetricsResult(
+            values={k: np.asarray(v).reshape(batch) for k, v in values.items()},
+            diverged=diverged.reshape(batch), steady_state_from=steady_state_from,
+            controller=controller.name, period=period, arithmetic=arith_name, plant=plant,
+            label=label or controller.name, events=events, overflow_counts=overflow_counts)
+    return _result(states, inputs, ref, refs, batch, times, controller, period, arith_name,
+                   plant, label, events, overflow_counts)
+
+
+def _steady_start(times: np.ndarray, steady_state_from: float) -> int:
+    """Index of the first sample of the steady-state window (as in tracking_metrics)."""
+    try:
+        t_s = float(steady_state_from)
+    except (TypeError, ValueError):
+        t_s = math.nan
+    if not (math.isfinite(t_s) and t_s >= 0):
+        raise ParameterError(f"steady_state_from must be a finite number >= 0 (s), got "
+                             f"{steady_state_from!r}")
+    steady = times >= t_s - 1e-9 * max(1.0, abs(t_s))
+    if not np.any(steady):
+        raise ParameterError(
+            f"steady_state_from = {steady_state_from} s lies after the horizon t_end = "
+            f"{times[-1]:g} s; choose t_end >= {steady_state_from} s or a smaller "
+            "steady_state_from")
+    return int(np.argmax(steady))
+
+
+def _result(states, inputs, ref, refs, batch, times, controller, period, arith_name, plant,
+            label, events, overflow_counts) -> SimulationResult:
     return SimulationResult(
         times=times,
         states=states.reshape(batch + states.shape[1:]),
@@ -204,7 +261,7 @@ def simulate(
         reference=_result_reference(ref, refs, batch),
         controller=controller.name,
         period=period,
-        arithmetic=FLOAT64.name if fx is None else fx.name,
+        arithmetic=arith_name,
         plant=plant,
         label=label or controller.name,
         events=events,

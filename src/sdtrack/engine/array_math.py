@@ -38,3 +38,25 @@ def record(v, ranges, slot):
         ranges[slot, 0] = min(ranges[slot, 0], float(a.min()))
         ranges[slot, 1] = max(ranges[slot, 1], float(a.max()))
     return v
+
+
+def track_state(acc, x1, x2, speed, z, k, steady_k):
+    """Fold the sample ``k`` of every loop into ``acc (A, B)`` (see scalar_math)."""
+    dx = x1 - z[k, 0]
+    dy = x2 - z[k, 1]
+    e = np.sqrt(dx * dx + dy * dy)
+    bad = ~np.isfinite(e)
+    e = np.where(bad, np.inf, e)
+    acc[0] += e * e
+    if k >= steady_k:
+        acc[1] = np.maximum(acc[1], e)
+    acc[2] = e
+    sbad = ~np.isfinite(speed)
+    acc[3] = np.minimum(acc[3], np.where(sbad, -np.inf, speed))
+    acc[4] = np.where(bad | sbad, 1.0, acc[4])
+
+
+def track_input(acc, j, u):
+    """Fold the applied input component ``j`` of every loop into ``acc``."""
+    a = np.abs(u)
+    acc[5 + j] = np.maximum(acc[5 + j], np.where(np.isnan(a), np.inf, a))

@@ -9,12 +9,15 @@ Python module with four functions:
     parameters, ``P`` the fixed-point layout (unused in float), ``cnt`` the overflow counters;
 ``hold(x, u, tau, h)``
     the plant over one hold interval, in float64;
-``run_loop(X, U, R, c, Pi, Ps, h, cnt, W, L, out_scale, period, noisy)``
+``run_loop(X, U, R, Z, acc, c, Pi, Ps, h, cnt, W, L, out_scale, period, noisy, track, ...)``
     the loop (sampler -> noise -> law -> saturation -> hold -> plant) for ``X[k, j]`` the
     state ``j`` at ``t_k``: written once, it runs compiled on one loop's scalars, and on numpy
-    arrays with the batch as a trailing axis (the reference engine);
-``kernel(...)``
-    the compiled driver over the loops of a batch.
+    arrays with the batch as a trailing axis (the reference engine). With ``track`` it folds
+    the tracking metrics into ``acc`` as it goes (``Z``: the reference positions), and ``X``,
+    ``U`` may then be rings of 2 and 1 rows: a metrics-only run keeps no trajectory;
+``kernel(...)``, ``kernel_parallel(...)``
+    the compiled drivers over the loops of a batch, serial or on every core (numba's
+    threads, ``NUMBA_NUM_THREADS``); the loops are independent, so both give the same bits.
 
 Flavours differ only in the header (which primitives ``M`` and ``I`` are, and whether
 ``jit`` compiles with numba's on-disk cache): ``numba``, ``numpy``, ``strict`` (numpy,
@@ -33,17 +36,25 @@ from sdtrack.engine.program import LoopProgram
 
 FLAVOURS = ("numba", "numpy", "strict", "record")
 
+
+
+def _numpy_header(intops: str) -> str:
+    return ("import numpy as np\n\n"
+            f"{intops}\n"
+            "from sdtrack.engine import array_math as M\n\n"
+            "prange = range\n\n\n"
+            "def jit(f):\n    return f\n\n\n"
+            "pjit = jit\n")
+
+
 _HEADERS = {
-    "numba": ("from numba import njit\n\n"
+    "numba": ("import numpy as np\nfrom numba import njit, prange\n\n"
               "from sdtrack.arith.intops import NUMBA_INTOPS as I\n"
               "from sdtrack.engine import scalar_math as M\n\n"
-              "jit = njit(cache=True, error_model='numpy')\n"),
-    "numpy": ("from sdtrack.arith.intops import NUMPY_INTOPS as I\n"
-              "from sdtrack.engine import array_math as M\n\n\n"
-              "def jit(f):\n    return f\n"),
-    "strict": ("from sdtrack.arith.fixed import STRICT_INTOPS as I\n"
-               "from sdtrack.engine import array_math as M\n\n\n"
-               "def jit(f):\n    return f\n"),
+              "jit = njit(cache=True, error_model='numpy')\n"
+              "pjit = njit(cache=True, error_model='numpy', parallel=True)\n"),
+    "numpy": _numpy_header("from sdtrack.arith.intops import NUMPY_INTOPS as I"),
+    "strict": _numpy_header("from sdtrack.arith.fixed import STRICT_INTOPS as I"),
 }
 _HEADERS["record"] = _HEADERS["numpy"]
 
@@ -63,7 +74,7 @@ def _tuple(items: list[str]) -> str:
     return "(" + "".join(f"{v}, " for v in items) + ")"
 
 
-def _loop_lines(n: int, p: int) -> list[str]:
+def _loop_lines(n: int, p: int, speed: int) -> list[str]:
     def sample(k: str) -> list[str]:
         return [
             "    if noisy:",
@@ -73,21 +84,29 @@ def _loop_lines(n: int, p: int) -> list[str]:
         ]
 
     def apply(k: str, indent: str) -> list[str]:
-        out = [f"{indent}U[{k}, {j}] = M.clip(u[{j}] * out_scale[{j}], L[{j}])"
+        out = [f"{indent}U[{k} % KU, {j}] = M.clip(u[{j}] * out_scale[{j}], L[{j}])"
                for j in range(p)]
-        out.append(f"{indent}x = hold(x, {_tuple([f'U[{k}, {j}]' for j in range(p)])}, "
+        out.append(f"{indent}x = hold(x, {_tuple([f'U[{k} % KU, {j}]' for j in range(p)])}, "
                    "period, h)")
-        out += [f"{indent}X[{k} + 1, {j}] = x[{j}]" for j in range(n)]
+        out += [f"{indent}X[({k} + 1) % KX, {j}] = x[{j}]" for j in range(n)]
+        out += [f"{indent}if track:",
+                *(f"{indent}    M.track_input(acc, {j}, U[{k} % KU, {j}])" for j in range(p)),
+                f"{indent}    M.track_state(acc, x[0], x[1], x[{speed}], Z, {k} + 1, steady_k)"]
         return out
 
     body = [
         "@jit",
-        "def run_loop(X, U, R, c, Pi, Ps, h, cnt, W, L, out_scale, period, noisy):",
+        "def run_loop(X, U, R, Z, acc, c, Pi, Ps, h, cnt, W, L, out_scale, period, noisy,",
+        "             track, steady_k):",
+        "    KX = X.shape[0]  # N+1, or 2 when only the metrics are kept",
+        "    KU = U.shape[0]",
         f"    x = {_tuple([f'X[0, {j}]' for j in range(n)])}",
+        "    if track:",
+        f"        M.track_state(acc, x[0], x[1], x[{speed}], Z, 0, steady_k)",
         *sample("0"),
         "    u, s = law_init(y, R[0], R[1], c, Pi, cnt)",
         *apply("0", "    "),
-        "    for k in range(1, U.shape[0]):",
+        "    for k in range(1, R.shape[0] - 1):",
     ]
     body += ["    " + line for line in sample("k")]
     body += ["        u, s = law_step(s, y, R[k], R[k + 1], c, Ps, cnt)", *apply("k", "        ")]
@@ -95,13 +114,26 @@ def _loop_lines(n: int, p: int) -> list[str]:
         "",
         "",
         "@jit",
-        "def kernel(states, inputs, ref, c, Pi, Ps, h, counts, noise, limits, out_scale, period,",
-        "           noisy):",
+        "def kernel(states, inputs, ref, ref_pos, acc, c, Pi, Ps, h, counts, noise, limits,",
+        "           out_scale, period, noisy, track, steady_k):",
         "    for b in range(states.shape[0]):",
-        "        run_loop(states[b], inputs[b], ref[b if ref.shape[0] > 1 else 0],",
-        "                 c[b if c.shape[0] > 1 else 0], Pi, Ps, h, counts[b],",
-        "                 noise[b if noisy else 0], limits[b if limits.shape[0] > 1 else 0],",
-        "                 out_scale, period, noisy)",
+        "        rb = min(b, ref.shape[0] - 1)  # one shared reference, or one per loop",
+        "        run_loop(states[b], inputs[b], ref[rb], ref_pos[rb], acc[b],",
+        "                 c[min(b, c.shape[0] - 1)], Pi, Ps, h, counts[b],",
+        "                 noise[min(b, noise.shape[0] - 1)], limits[min(b, limits.shape[0] - 1)],",
+        "                 out_scale, period, noisy, track, steady_k)",
+        "",
+        "",
+        "@pjit",
+        "def kernel_parallel(states, inputs, ref, ref_pos, acc, c, Pi, Ps, h, counts, noise,",
+        "                    limits, out_scale, period, noisy, track, steady_k):",
+        "    for i in prange(states.shape[0]):  # loops are independent: the same bits",
+        "        b = np.int64(i)  # prange may count unsigned; keep index arithmetic signed",
+        "        rb = min(b, ref.shape[0] - 1)  # one shared reference, or one per loop",
+        "        run_loop(states[b], inputs[b], ref[rb], ref_pos[rb], acc[b],",
+        "                 c[min(b, c.shape[0] - 1)], Pi, Ps, h, counts[b],",
+        "                 noise[min(b, noise.shape[0] - 1)], limits[min(b, limits.shape[0] - 1)],",
+        "                 out_scale, period, noisy, track, steady_k)",
     ]
     return body
 
@@ -137,7 +169,7 @@ def module_source(lp: LoopProgram, flavour: str) -> str:
         "@jit",
     ]
     lines += _hold_lines(lp.hold, lp.hold_params)
-    lines += ["", "", *_loop_lines(lp.n_states, lp.n_inputs)]
+    lines += ["", "", *_loop_lines(lp.n_states, lp.n_inputs, lp.speed_index)]
     return "\n".join(lines) + "\n"
 
 

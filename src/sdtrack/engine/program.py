@@ -49,6 +49,7 @@ class LoopProgram:
     plant_params: tuple[tuple[str, float], ...]
     signals: tuple[str, ...]
     fixed: bool
+    speed_index: int
 
     @property
     def param_names(self) -> tuple[str, ...]:
@@ -160,4 +161,4 @@ def _trace(controller: Any, plant: Any, fixed: bool) -> LoopProgram:
     hold, hold_params = trace_hold(plant)
     return LoopProgram(init, step, hold, hold_params, plant.n_states, plant.n_inputs, n_state,
                        law_params, tuple(sorted(parameters.items())), tuple(sorted(signals)),
-                       fixed)
+                       fixed, int(getattr(plant, "speed_index", 2)))

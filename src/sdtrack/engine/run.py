@@ -21,6 +21,8 @@ from sdtrack.engine.prefetch import mark_compiled
 from sdtrack.engine.program import LoopProgram, trace_hold, trace_loop
 
 ENGINES = ("numba", "numpy")
+PARALLEL_FROM = 4096
+"""Batches of at least this many loops run on every core (numba's threads)."""
 
 
 def kernel_module(lp: LoopProgram, flavour: str) -> ModuleType:
@@ -34,6 +36,40 @@ def kernel_module(lp: LoopProgram, flavour: str) -> ModuleType:
 
 _MODULES: dict[tuple[int, str], ModuleType] = {}
 _MARKED: set[int] = set()
+
+
+@dataclass
+class Tracking:
+    """What a metrics-only run folds its metrics into (None: full trajectories kept)."""
+
+    ref_pos: np.ndarray  # (R, N+1, 2) float64 reference positions
+    acc: np.ndarray  # (B, 5 + p) accumulators, see engine.scalar_math.track_state
+    steady_k: int  # first step of the steady-state window
+
+    @classmethod
+    def start(cls, ref: np.ndarray, n_loops: int, n_inputs: int, steady_k: int) -> Tracking:
+        acc = np.zeros((n_loops, 5 + n_inputs))
+        acc[:, 3] = np.inf  # min speed
+        return cls(np.ascontiguousarray(ref[:, :, 0, :]), acc, steady_k)
+
+    def metrics(self, n_samples: int) -> dict[str, np.ndarray]:
+        """The metrics of :func:`sdtrack.metrics.tracking_metrics` from the accumulators
+        (the RMS sums sequentially, so it may differ from the full run's in the last ulp)."""
+        a = self.acc
+        with np.errstate(over="ignore", invalid="ignore"):
+            out = {"rms_error_m": np.sqrt(a[:, 0] / n_samples),
+                   "max_error_after_2s_m": a[:, 1], "final_error_m": a[:, 2]}
+        for j in range(a.shape[1] - 5):
+            out[f"max_abs_u{j + 1}"] = a[:, 5 + j]
+        out["min_speed"] = a[:, 3]
+        return out
+
+    @property
+    def diverged(self) -> np.ndarray:
+        return self.acc[:, 4] > 0
+
+
+_NO_TRACKING = Tracking(np.zeros((1, 1, 2)), np.zeros((1, 1)), 0)
 
 
 @dataclass
@@ -85,20 +121,25 @@ def _input_names(lp: LoopProgram) -> tuple[str, ...]:
 
 
 def run_compiled(lp: LoopProgram, f: Feed, states, inputs, counts, noise, limits,
-                 period: float) -> None:
+                 period: float, tracking: Tracking | None = None) -> None:
     """All loops through the compiled kernel, one loop after the other."""
     noisy = noise is not None
     w = noise if noisy else np.zeros((1, 1, lp.n_states))
+    tr = tracking or _NO_TRACKING
+    acc = tr.acc if tracking is not None else np.zeros((states.shape[0], 1))
     mod = kernel_module(lp, "numba")
-    mod.kernel(states, inputs, f.ref, f.params, f.p_init, f.p_step, f.hold_params, counts, w,
-               limits, f.out_scale, float(period), noisy)
+    driver = mod.kernel_parallel if states.shape[0] >= PARALLEL_FROM else mod.kernel
+    driver(states, inputs, f.ref, tr.ref_pos, acc, f.params, f.p_init, f.p_step,
+               f.hold_params, counts, w, limits, f.out_scale, float(period), noisy,
+               tracking is not None, tr.steady_k)
     if id(mod) not in _MARKED:
         _MARKED.add(id(mod))
         mark_compiled(mod.__name__)
 
 
 def run_reference(lp: LoopProgram, f: Feed, states, inputs, cnt, noise, limits,
-                  period: float, flavour: str = "numpy") -> None:
+                  period: float, flavour: str = "numpy",
+                  tracking: Tracking | None = None) -> None:
     """All loops at once on numpy arrays (the batch as the last axis), the same loop text.
 
     ``cnt`` is the counter array as the primitives index it: ``(n_signals, B)`` overflow
@@ -106,39 +147,45 @@ def run_reference(lp: LoopProgram, f: Feed, states, inputs, cnt, noise, limits,
     """
     noisy = noise is not None
     w = noise.transpose(1, 2, 0) if noisy else None
+    tr = tracking or _NO_TRACKING
     with np.errstate(all="ignore"):
         kernel_module(lp, flavour).run_loop(
             states.transpose(1, 2, 0), inputs.transpose(1, 2, 0), f.ref.transpose(1, 2, 3, 0),
-            f.params.T, f.p_init, f.p_step, f.hold_params, cnt, w, limits.T, f.out_scale,
-            float(period), noisy)
+            tr.ref_pos.transpose(1, 2, 0), tr.acc.T, f.params.T, f.p_init, f.p_step,
+            f.hold_params, cnt, w, limits.T, f.out_scale, float(period), noisy,
+            tracking is not None, tr.steady_k)
 
 
 def run_batch(controller: Any, plant: Any, fx: FixedPoint | None, engine: str,
               states: np.ndarray, inputs: np.ndarray, ref: np.ndarray,
               law_params: dict[str, np.ndarray], batch: tuple[int, ...], period: float,
               times: np.ndarray, noise: np.ndarray | None,
-              limits: np.ndarray) -> tuple[LoopProgram, np.ndarray]:
-    """Run every loop; returns the program and the overflow counts ``(B, n_signals)``."""
+              limits: np.ndarray,
+              tracking: Tracking | None = None) -> tuple[LoopProgram, np.ndarray]:
+    """Run every loop; returns the program and the overflow counts ``(B, n_signals)``.
+    With ``tracking``, ``states``/``inputs`` may be rings of 2 and 1 steps."""
     lp = trace_loop(controller, plant, fixed=fx is not None)
     counts = np.zeros((states.shape[0], len(lp.signals)), dtype=np.int64)
     f = feed(lp, fx, ref, parameter_matrix(lp, law_params, batch), counts)
+    x0 = states[:, 0].copy()
     if engine == "numba":
-        run_compiled(lp, f, states, inputs, counts, noise, limits, period)
+        run_compiled(lp, f, states, inputs, counts, noise, limits, period, tracking)
     else:
-        run_reference(lp, f, states, inputs, counts.T, noise, limits, period)
+        run_reference(lp, f, states, inputs, counts.T, noise, limits, period,
+                      tracking=tracking)
     if fx is not None and fx.on_overflow == "error" and counts.any():
-        _raise_first_overflow(lp, fx, f, states, inputs, noise, limits, period, times,
-                              counts)
+        _raise_first_overflow(lp, fx, f, x0, noise, limits, period, times, counts)
     return lp, counts
 
 
-def _raise_first_overflow(lp, fx, f, states, inputs, noise, limits, period, times, counts):
+def _raise_first_overflow(lp, fx, f, x0, noise, limits, period, times, counts):
     """Re-run the first loop that overflowed with the raising primitives, which name the
     signal and value; the step is where that loop's inputs stop."""
     b = int(np.flatnonzero(counts.any(axis=1))[0])
     one = slice(b, b + 1)
-    st = states[one].copy()
-    u = np.full(inputs[one].shape, np.nan)
+    st = np.empty((1, len(times), lp.n_states))
+    st[:, 0] = x0[b]
+    u = np.full((1, len(times) - 1, lp.n_inputs), np.nan)
     sub = Feed(f.ref[one] if f.ref.shape[0] > 1 else f.ref,
                f.params[one] if f.params.shape[0] > 1 else f.params, f.p_init, f.p_step,
                f.hold_params, f.out_scale)

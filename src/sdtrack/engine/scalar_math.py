@@ -55,3 +55,38 @@ def select(c, a, b):
 def clip(v, limit):
     """Actuator saturation: ``v`` clipped to ``[-limit, limit]``."""
     return min(max(v, -limit), limit)
+
+
+# ---- metrics-only runs: the tracking metrics accumulated in the loop -----------------------
+# acc = [sum of squared errors, max error from the steady-state step on, final error,
+#        min speed, diverged flag, max |u_1|, ..., max |u_p|] (see sdtrack.metrics).
+
+
+@jit
+def track_state(acc, x1, x2, speed, z, k, steady_k):
+    """Fold the sample ``k`` (position ``x1, x2``, speed) into ``acc``."""
+    dx = x1 - z[k, 0]
+    dy = x2 - z[k, 1]
+    e = math.sqrt(dx * dx + dy * dy)
+    if math.isnan(e) or math.isinf(e):
+        e = math.inf
+        acc[4] = 1.0
+    acc[0] += e * e
+    if k >= steady_k and e > acc[1]:
+        acc[1] = e
+    acc[2] = e
+    if math.isnan(speed) or math.isinf(speed):
+        speed = -math.inf
+        acc[4] = 1.0
+    if speed < acc[3]:
+        acc[3] = speed
+
+
+@jit
+def track_input(acc, j, u):
+    """Fold the applied input component ``j`` into ``acc``."""
+    a = math.fabs(u)
+    if math.isnan(a):
+        a = math.inf
+    if a > acc[5 + j]:
+        acc[5 + j] = a
