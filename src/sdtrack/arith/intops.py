@@ -272,7 +272,7 @@ def _numpy_flavour() -> types.ModuleType:
 
 
 def _numba_flavour() -> types.ModuleType:
-    jit = numba.njit(cache=False, error_model="numpy")
+    jit = numba.njit(cache=True, error_model="numpy")
 
     @jit
     def _sel(c, a, b):
