@@ -341,6 +341,10 @@ def sweep_report_command(
 
 def main() -> None:
     """Console-script entry point."""
+    from sdtrack.engine.run import COMPILE_NOTICE
+
+    if console.is_terminal:  # a spinner on stderr while a kernel compiles the first time
+        COMPILE_NOTICE.append(lambda msg: console.status(msg))
     try:
         app()
     except KeyboardInterrupt:

@@ -22,7 +22,8 @@ from typing import Any
 from sdtrack.engine import cache
 
 
-def _is_compiled(name: str) -> bool:
+def is_compiled(name: str) -> bool:
+    """Whether the kernel ``name`` was compiled into the cache before (a marker file)."""
     return (cache.cache_dir() / f"{name}.compiled").exists()
 
 
@@ -68,7 +69,7 @@ def prefetch(jobs: list[tuple[Any, Any, Any]]) -> Prefetch:
     from sdtrack.engine.program import trace_loop
 
     todo = [(c, p, a) for c, p, a in jobs
-            if not _is_compiled(cache.kernel_name(codegen.module_source(
+            if not is_compiled(cache.kernel_name(codegen.module_source(
                 trace_loop(c, p, fixed=a is not None), "numba")))]
     if not todo or (os.cpu_count() or 1) < 2:
         return Prefetch(None)

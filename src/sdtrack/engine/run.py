@@ -9,6 +9,8 @@ scale of one output LSB.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
@@ -17,7 +19,7 @@ import numpy as np
 
 from sdtrack.arith.fixed import FixedPoint, Overflow, output_scale, overflow_error, quantize_inputs
 from sdtrack.engine import cache, codegen
-from sdtrack.engine.prefetch import mark_compiled
+from sdtrack.engine.prefetch import is_compiled, mark_compiled
 from sdtrack.engine.program import LoopProgram, trace_hold, trace_loop
 
 ENGINES = ("numba", "numpy")
@@ -36,6 +38,9 @@ def kernel_module(lp: LoopProgram, flavour: str) -> ModuleType:
 
 _MODULES: dict[tuple[int, str], ModuleType] = {}
 _MARKED: set[int] = set()
+COMPILE_NOTICE: list[Callable[[str], AbstractContextManager]] = []
+"""A front end (the CLI) may push a factory of a status display shown while a kernel compiles
+for the first time."""
 
 
 @dataclass
@@ -129,7 +134,10 @@ def run_compiled(lp: LoopProgram, f: Feed, states, inputs, counts, noise, limits
     acc = tr.acc if tracking is not None else np.zeros((states.shape[0], 1))
     mod = kernel_module(lp, "numba")
     driver = mod.kernel_parallel if states.shape[0] >= PARALLEL_FROM else mod.kernel
-    driver(states, inputs, f.ref, tr.ref_pos, acc, f.params, f.p_init, f.p_step,
+    first = id(mod) not in _MARKED and not is_compiled(mod.__name__)
+    with (COMPILE_NOTICE[-1]("compiling a kernel (first use on this machine; cached "
+                             "afterwards)") if first and COMPILE_NOTICE else nullcontext()):
+        driver(states, inputs, f.ref, tr.ref_pos, acc, f.params, f.p_init, f.p_step,
                f.hold_params, counts, w, limits, f.out_scale, float(period), noisy,
                tracking is not None, tr.steady_k)
     if id(mod) not in _MARKED:
