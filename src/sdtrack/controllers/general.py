@@ -11,14 +11,17 @@ At step ``k``, from the estimate ``x_hat_k`` (Step 3, eq. 12):
    degree ``2r - 1`` matching ``z ... z^(r-1)`` of the estimate at ``0`` and of the target at
    ``T`` (the endpoint conditions ``beta`` needs);
 3. along it ``x_k(nu) = beta(p_k(nu), ...)`` and ``u_k(nu) = alpha(p_k(nu), ...)``, and the
-   averaging law (11) (Step 2) by Gauss-Legendre quadrature over ``[0, T]``::
+   averaging law (11) (Step 2) by an error-controlled adaptive Gauss-Kronrod quadrature over
+   ``[0, T]`` (:mod:`sdtrack.averaging`)::
 
        U_k = (int g1(x_k(nu)) dnu)^(-1) int g1(x_k(nu)) u_k(nu) dnu
 
    with the time average (8) ``U_k = (1/T) int u_k`` where ``int g1`` is singular or
-   ill-conditioned (counted in the result's events).
+   ill-conditioned (counted in the result's events, as are steps where the quadrature did
+   not reach its tolerance).
 
-For the unicycle (``g1 = I``) this is the closed-form law (32) up to quadrature error.
+For the unicycle (``g1 = I``) this is the closed-form law (32) up to the quadrature's
+tolerance (whole turns removed from the heading row as (32)'s ``wrap`` does).
 The law runs on numpy arrays (the numpy engine) in float64.
 """
 
@@ -31,10 +34,18 @@ from typing import Any
 import numpy as np
 from scipy.linalg import expm
 
+from sdtrack.averaging import (
+    adaptive_integrals,
+    fixed_gauss_integrals,
+    solve_average,
+    wrap_angle_rows,
+)
 from sdtrack.controllers.base import DigitalController
 from sdtrack.errors import ParameterError
 from sdtrack.estimators import Estimator, get_estimator
 from sdtrack.validation import nonnegative_int
+
+_TINY = np.finfo(float).tiny
 
 
 def chain_gains(gains: Sequence[float], order: int) -> np.ndarray:
@@ -80,9 +91,9 @@ def _flag(r: tuple, order: int) -> np.ndarray:
 
 
 class _Hermite:
-    """Hermite interpolation of degree ``2r-1`` on ``[0, T]`` evaluated at Gauss nodes."""
+    """Hermite interpolation of degree ``2r-1`` on ``[0, T]`` (Step 1's steering polynomial)."""
 
-    def __init__(self, r: int, nodes: int) -> None:
+    def __init__(self, r: int) -> None:
         k = np.arange(2 * r)
         m = np.zeros((2 * r, 2 * r))
         for j in range(r):
@@ -90,25 +101,26 @@ class _Hermite:
             m[j] = np.where(k == j, fall, 0.0)  # derivative j at s = 0
             m[r + j] = fall  # derivative j at s = 1
         self.minv = np.linalg.inv(m)
-        x, w = np.polynomial.legendre.leggauss(nodes)
-        s = 0.5 * (x + 1.0)
-        self.weights = 0.5 * w  # on [0, 1]
-        d = np.zeros((r + 1, nodes, 2 * r))
-        for j in range(r + 1):
-            for i in k:
-                if i >= j:
-                    d[j, :, i] = math.perm(int(i), j) * s ** (i - j)
-        self.d = d
         self.r = r
 
-    def flags(self, start: np.ndarray, end: np.ndarray, period: float) -> np.ndarray:
-        """``[p, p', ..., p^(r)]`` at the nodes: ``(B, nodes, r+1, m)`` from endpoint flags
+    def coefficients(self, start: np.ndarray, end: np.ndarray, period: float) -> np.ndarray:
+        """Monomial coefficients in ``s = nu / T`` ``(B, 2r, m)`` from endpoint flags
         ``(B, r, m)``."""
         scale = period ** np.arange(self.r)
         rhs = np.concatenate([start * scale[:, None], end * scale[:, None]], axis=-2)
-        c = np.einsum("kl,blm->bkm", self.minv, rhs)
-        out = np.einsum("jik,bkm->bijm", self.d, c)
-        return out / (period ** np.arange(self.r + 1))[None, None, :, None]
+        return np.einsum("kl,blm->bkm", self.minv, rhs)
+
+    def flags(self, coef: np.ndarray, s: np.ndarray, period: float) -> np.ndarray:
+        """``[p, p', ..., p^(r)]`` (derivatives in ``nu``) at ``s`` ``(M, K)`` from
+        coefficients ``(M, 2r, m)``: shape ``(M, K, r+1, m)``."""
+        r, deg = self.r, 2 * self.r
+        powers = s[..., None] ** np.arange(deg)  # (M, K, 2r)
+        out = []
+        for j in range(r + 1):
+            fall = np.array([math.perm(i, j) for i in range(j, deg)], dtype=float)
+            basis = fall * powers[..., : deg - j]  # s^(i-j) perm(i, j) for i = j ... 2r-1
+            out.append(np.einsum("mki,mil->mkl", basis, coef[:, j:, :]) / period**j)
+        return np.stack(out, axis=-2)
 
 
 class _FlatLaw(DigitalController):
@@ -141,17 +153,31 @@ class FlatEstimatorPredictor(_FlatLaw):
         Use the target (5)/(13) in state coordinates with this contraction instead.
     estimator : str or Estimator
         ``rk1`` ... ``rk5``, ``exact`` (the plant's hold step) or ``ideal``.
-    nodes : int
-        Gauss-Legendre nodes of the averaging integrals (default 48: the unicycle's law (32)
-        is then reproduced to ~1e-12 on the paper scenario).
+    nodes : int, optional
+        Use one fixed Gauss-Legendre rule with this many nodes for the averaging integrals
+        instead of the adaptive rule (no error control: kept for comparison; 48 nodes miss
+        the law (32) by up to a relative 3.7 where the steering speed dips).
+    rtol : float
+        Relative tolerance of the adaptive Gauss-Kronrod quadrature of (11) and (8)
+        (:func:`sdtrack.averaging.adaptive_integrals`), against ``int |integrand|``.
+    max_depth, max_intervals : int
+        Bisection depth and intervals per step of the adaptive rule; where they do not
+        suffice for ``rtol`` the run reports it in its events.
     max_condition : float
         ``int g1`` with a larger condition number uses the time average (8).
+
+    Notes
+    -----
+    The actuated angle rows of ``int g1 u`` are the heading change along the steering
+    polynomial; whole turns are removed from them (the shortest turn, as in (32)):
+    see :mod:`sdtrack.averaging`.
     """
 
     name = "sd"
 
     def __init__(self, gains: Sequence[float] | None = None, mu: Any = None,
-                 estimator: str | Estimator = "rk4", nodes: int = 48,
+                 estimator: str | Estimator = "rk4", nodes: int | None = None,
+                 rtol: float = 1e-12, max_depth: int = 30, max_intervals: int = 500,
                  max_condition: float = 1e10) -> None:
         self.gains_input = None if gains is None else tuple(float(g) for g in gains)
         self.mu = None if mu is None else np.asarray(mu, dtype=float)
@@ -163,9 +189,18 @@ class FlatEstimatorPredictor(_FlatLaw):
             raise ParameterError("mu must have all eigenvalues inside the unit circle")
         self.estimator = get_estimator(estimator)
         self.lag = self.estimator.lag
-        if isinstance(nodes, bool) or not isinstance(nodes, int) or not 2 <= nodes <= 200:
-            raise ParameterError(f"nodes must be an integer in [2, 200], got {nodes!r}")
+        if nodes is not None and (isinstance(nodes, bool) or not isinstance(nodes, int)
+                                  or not 2 <= nodes <= 200):
+            raise ParameterError(f"nodes must be None or an integer in [2, 200], got "
+                                 f"{nodes!r}")
         self.nodes = nodes
+        if not 1e-14 <= rtol < 1:
+            raise ParameterError(f"rtol must be in [1e-14, 1), got {rtol!r}")
+        self.rtol = float(rtol)
+        self.max_depth = nonnegative_int("max_depth", max_depth)
+        self.max_intervals = nonnegative_int("max_intervals", max_intervals)
+        if self.max_intervals < 1:
+            raise ParameterError("max_intervals must be >= 1")
         if not max_condition > 1:
             raise ParameterError("max_condition must be > 1")
         self.max_condition = float(max_condition)
@@ -173,7 +208,8 @@ class FlatEstimatorPredictor(_FlatLaw):
 
     @property
     def key(self) -> tuple:
-        return ("flat-sd", self.estimator.name, self.gains_input, self.nodes,
+        return ("flat-sd", self.estimator.name, self.gains_input, self.nodes, self.rtol,
+                self.max_depth, self.max_intervals,
                 None if self.mu is None else self.mu.tobytes())
 
     def target(self, plant: Any, x_hat: np.ndarray, zd_k: np.ndarray, zd_k1: np.ndarray,
@@ -202,13 +238,14 @@ class FlatEstimatorPredictor(_FlatLaw):
         r, n = plant.flat_order, plant.n_states
         c = chain_gains(self.gains_input or default_gains(plant), r)
         a_d = companion(c)
-        herm = _Hermite(r, self.nodes)
+        herm = _Hermite(r)
         estimate = self.estimator.build(xp, plant)
         if self.mu is not None and self.mu.ndim == 2 and self.mu.shape != (n, n):
             raise ParameterError(f"mu must be a scalar or a {n} x {n} matrix, got "
                                  f"{self.mu.shape}")
         cache: dict[float, np.ndarray] = {}
-        fallback = [0]
+        counts = {"fallback": 0, "unconverged": 0}
+        worst = [0.0]
 
         def law(y, u_prev, first, r_m, r_k, r_k1, p):
             period = float(np.asarray(p[0]).flat[0])
@@ -217,25 +254,31 @@ class FlatEstimatorPredictor(_FlatLaw):
             xh = y if first else estimate(y, u_prev, period)
             x_hat = np.stack(np.broadcast_arrays(*xh), -1)
             zeta = plant.flat_output(x_hat)
-            target = self.target(plant, x_hat, _flag(r_k, r), _flag(r_k1, r), cache[period])
-            flags = herm.flags(zeta, np.broadcast_to(target, zeta.shape), period)
-            xs = plant.beta(flags[..., :r, :], check=False)
-            us = plant.alpha(flags, check=False)
-            g = plant.g1(xs)
-            w = herm.weights[None, :, None, None] * period
-            g_int = np.sum(w * g, axis=1)
-            rhs = np.sum(w[..., 0] * np.einsum("bqij,bqj->bqi", g, us), axis=1)
-            with np.errstate(all="ignore"):
-                cond = np.linalg.cond(g_int)
-            ok = np.isfinite(cond) & (cond < self.max_condition)
-            out = np.sum(herm.weights[None, :, None] * us, axis=1)  # (1/T) int u: eq. (8)
-            if np.any(ok):
-                out[ok] = np.linalg.solve(g_int[ok], rhs[ok][..., None])[..., 0]
-            fallback[0] += int(np.sum(~ok & np.all(np.isfinite(out), -1)))
-            if fallback[0]:
-                self.events[:] = [f"time-averaged fallback (8) used {fallback[0]} time(s): "
-                                  f"int g1 singular or ill-conditioned (condition >= "
-                                  f"{self.max_condition:g})"]
+            target = np.broadcast_to(
+                self.target(plant, x_hat, _flag(r_k, r), _flag(r_k1, r), cache[period]),
+                zeta.shape)
+            out, fallback, res = steering_average(
+                plant, zeta, target, period, nodes=self.nodes, rtol=self.rtol,
+                max_depth=self.max_depth, max_intervals=self.max_intervals,
+                max_condition=self.max_condition, hermite=herm)
+            counts["fallback"] += int(np.sum(fallback & np.all(np.isfinite(out), -1)))
+            bad = ~res.converged
+            if np.any(bad):
+                counts["unconverged"] += int(np.sum(bad))
+                with np.errstate(all="ignore"):
+                    rel = np.max(res.error[bad] / np.maximum(res.absolute[bad], _TINY))
+                worst[0] = max(worst[0], float(rel)) if np.isfinite(rel) else np.inf
+            events = []
+            if counts["fallback"]:
+                events.append(f"time-averaged fallback (8) used {counts['fallback']} time(s): "
+                              f"int g1 singular or ill-conditioned (condition >= "
+                              f"{self.max_condition:g})")
+            if counts["unconverged"]:
+                events.append(f"averaging quadrature (11) did not reach rtol={self.rtol:g} "
+                              f"{counts['unconverged']} time(s) (max_depth={self.max_depth}, "
+                              f"max_intervals={self.max_intervals}; largest estimated "
+                              f"relative error {worst[0]:.1e})")
+            self.events[:] = events
             return tuple(out[:, j] for j in range(out.shape[1]))
 
         return law
@@ -243,6 +286,58 @@ class FlatEstimatorPredictor(_FlatLaw):
     def __repr__(self) -> str:
         return (f"FlatEstimatorPredictor(gains={self.gains_input}, estimator="
                 f"{self.estimator.name!r}, nodes={self.nodes})")
+
+
+def steering_average(plant: Any, start: np.ndarray, end: np.ndarray, period: float, *,
+                     nodes: int | None = None, rtol: float = 1e-12, max_depth: int = 30,
+                     max_intervals: int = 500, max_condition: float = 1e10,
+                     hermite: _Hermite | None = None) -> tuple[np.ndarray, np.ndarray, Any]:
+    """Steps 1-2 from the flags: the held input (11) (or (8)) along the Hermite steering
+    polynomial from the flag ``start`` at ``0`` to ``end`` at ``T`` (both ``(B, r, m)``).
+
+    Returns ``(U (B, m), fallback (B,) bool, integrals)`` with the
+    :class:`sdtrack.averaging.Integrals` of the quadrature (``nodes=None``: adaptive to
+    ``rtol``; an int: one fixed Gauss-Legendre rule). Angle rows: see
+    :func:`sdtrack.averaging.wrap_angle_rows`.
+    """
+    r = plant.flat_order
+    herm = hermite or _Hermite(r)
+    start = np.asarray(start, dtype=float)
+    end = np.broadcast_to(np.asarray(end, dtype=float), start.shape)
+    coef = herm.coefficients(start, end, period)
+    m = start.shape[-1]
+    actuated = list(plant.actuated)
+    angle_rows = [i for i, j in enumerate(actuated) if j in getattr(plant, "angles", ())]
+    angle_states = [actuated[i] for i in angle_rows]
+
+    def integrand(owner, s):
+        # (11)'s integrands along x_k = beta(p_k), u_k = alpha(p_k), then (8)'s u_k, then f
+        # on the actuated angle rows (for wrap_angle_rows)
+        flags = herm.flags(coef[owner], s, period)
+        xs = plant.beta(flags[..., :r, :], check=False)
+        with np.errstate(all="ignore"):
+            us = plant.alpha(flags, check=False)
+            g = plant.g1(xs)
+            gu = np.einsum("...ij,...j->...i", g, us)
+        parts = [np.reshape(g, (*s.shape, m * m)), gu, us]
+        if angle_rows:
+            parts.append(plant.f(xs)[..., angle_states])
+        return np.concatenate(parts, axis=-1)
+
+    if nodes is None:
+        res = adaptive_integrals(integrand, len(coef), rtol, max_depth, max_intervals)
+    else:
+        res = fixed_gauss_integrals(integrand, len(coef), nodes)
+    ints = res.value * period
+    g_int = ints[:, : m * m].reshape(-1, m, m)
+    gu_int = ints[:, m * m: m * m + m]
+    u_int = ints[:, m * m + m: m * m + 2 * m]
+    if angle_rows:
+        ends = [plant.beta(f, check=False)[:, angle_states] for f in (start, end)]
+        gu_int[:, angle_rows] = wrap_angle_rows(gu_int[:, angle_rows], ints[:, m * m + 2 * m:],
+                                                *ends)
+    out, fallback = solve_average(g_int, gu_int, u_int, period, max_condition)
+    return out, fallback, res
 
 
 class FlatCTHold(_FlatLaw):
