@@ -105,21 +105,32 @@ class _Hermite:
 
     def coefficients(self, start: np.ndarray, end: np.ndarray, period: float) -> np.ndarray:
         """Monomial coefficients in ``s = nu / T`` ``(B, 2r, m)`` from endpoint flags
-        ``(B, r, m)``."""
+        ``(B, r, m)``, of the polynomial minus its start value ``z(0)``: the position step
+        ``z(T) - z(0)`` is exact in floating point when the two are close, so the
+        derivatives of the polynomial do not inherit the rounding of the positions' size."""
         scale = period ** np.arange(self.r)
-        rhs = np.concatenate([start * scale[:, None], end * scale[:, None]], axis=-2)
-        return np.einsum("kl,blm->bkm", self.minv, rhs)
+        start = start * scale[:, None]
+        end = end * scale[:, None]
+        offset = start[..., :1, :]
+        rhs = np.concatenate([start[..., 1:, :], end[..., :1, :] - offset, end[..., 1:, :]],
+                             axis=-2)
+        c = np.einsum("kl,blm->bkm", self.minv[:, 1:], rhs)
+        c[:, 0] = 0.0
+        return np.concatenate([offset, c], axis=-2)
 
     def flags(self, coef: np.ndarray, s: np.ndarray, period: float) -> np.ndarray:
-        """``[p, p', ..., p^(r)]`` (derivatives in ``nu``) at ``s`` ``(M, K)`` from
-        coefficients ``(M, 2r, m)``: shape ``(M, K, r+1, m)``."""
+        """``[p, p', ..., p^(r)]`` (derivatives in ``nu``) at ``s`` ``(K, M)`` from
+        :meth:`coefficients` ``(M, 1 + 2r, m)``: shape ``(K, M, r+1, m)``."""
         r, deg = self.r, 2 * self.r
-        powers = s[..., None] ** np.arange(deg)  # (M, K, 2r)
+        offset, coef = coef[None, :, 0, :], coef[:, 1:]
+        s = s[..., None]
         out = []
         for j in range(r + 1):
-            fall = np.array([math.perm(i, j) for i in range(j, deg)], dtype=float)
-            basis = fall * powers[..., : deg - j]  # s^(i-j) perm(i, j) for i = j ... 2r-1
-            out.append(np.einsum("mki,mil->mkl", basis, coef[:, j:, :]) / period**j)
+            # Horner: sum_{i >= j} perm(i, j) c_i s^(i-j)
+            acc = math.perm(deg - 1, j) * coef[None, :, deg - 1, :]
+            for i in range(deg - 2, j - 1, -1):
+                acc = acc * s + math.perm(i, j) * coef[None, :, i, :]
+            out.append(acc / period**j if j else acc + offset)
         return np.stack(out, axis=-2)
 
 
@@ -177,7 +188,7 @@ class FlatEstimatorPredictor(_FlatLaw):
 
     def __init__(self, gains: Sequence[float] | None = None, mu: Any = None,
                  estimator: str | Estimator = "rk4", nodes: int | None = None,
-                 rtol: float = 1e-12, max_depth: int = 30, max_intervals: int = 500,
+                 rtol: float = 1e-12, max_depth: int = 30, max_intervals: int = 200,
                  max_condition: float = 1e10) -> None:
         self.gains_input = None if gains is None else tuple(float(g) for g in gains)
         self.mu = None if mu is None else np.asarray(mu, dtype=float)
@@ -290,7 +301,7 @@ class FlatEstimatorPredictor(_FlatLaw):
 
 def steering_average(plant: Any, start: np.ndarray, end: np.ndarray, period: float, *,
                      nodes: int | None = None, rtol: float = 1e-12, max_depth: int = 30,
-                     max_intervals: int = 500, max_condition: float = 1e10,
+                     max_intervals: int = 200, max_condition: float = 1e10,
                      hermite: _Hermite | None = None) -> tuple[np.ndarray, np.ndarray, Any]:
     """Steps 1-2 from the flags: the held input (11) (or (8)) along the Hermite steering
     polynomial from the flag ``start`` at ``0`` to ``end`` at ``T`` (both ``(B, r, m)``).
