@@ -35,7 +35,9 @@ import numpy as np
 from scipy.linalg import expm
 
 from sdtrack.averaging import (
+    Integrals,
     adaptive_integrals,
+    endpoint_average,
     fixed_gauss_integrals,
     solve_average,
     wrap_angle_rows,
@@ -310,16 +312,29 @@ def steering_average(plant: Any, start: np.ndarray, end: np.ndarray, period: flo
     :class:`sdtrack.averaging.Integrals` of the quadrature (``nodes=None``: adaptive to
     ``rtol``; an int: one fixed Gauss-Legendre rule). Angle rows: see
     :func:`sdtrack.averaging.wrap_angle_rows`.
+
+    A plant whose actuated states obey ``x_a' = u`` (``g1 = I``, no drift on them) may say
+    so with a true attribute ``identity_input_gain``: (11) is then
+    :func:`sdtrack.averaging.endpoint_average` of ``beta`` at the two ends (for the unicycle,
+    (32)), with no quadrature (empty integrals).
     """
     r = plant.flat_order
     herm = hermite or _Hermite(r)
     start = np.asarray(start, dtype=float)
     end = np.broadcast_to(np.asarray(end, dtype=float), start.shape)
-    coef = herm.coefficients(start, end, period)
     m = start.shape[-1]
     actuated = list(plant.actuated)
     angle_rows = [i for i, j in enumerate(actuated) if j in getattr(plant, "angles", ())]
     angle_states = [actuated[i] for i in angle_rows]
+    if getattr(plant, "identity_input_gain", False):
+        # x_a' = u on the actuated states: (11) in closed form, no quadrature
+        xs = [plant.beta(f, check=False)[:, actuated] for f in (start, end)]
+        out = endpoint_average(*xs, period, tuple(angle_rows))
+        b = len(out)
+        ones = np.ones(b, dtype=bool)
+        return out, ~ones, Integrals(np.full((b, 0), np.nan), np.zeros((b, 0)),
+                                     np.zeros((b, 0)), ones, np.zeros(b, dtype=np.int64))
+    coef = herm.coefficients(start, end, period)
 
     def integrand(owner, s):
         # (11)'s integrands along x_k = beta(p_k), u_k = alpha(p_k), then (8)'s u_k, then f
