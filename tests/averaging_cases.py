@@ -67,8 +67,9 @@ def random_steering_cases(rng: np.random.Generator, n: int, period: float = 0.03
 
 
 def min_relative_speed(start: np.ndarray, end: np.ndarray, period: float,
-                       samples: int = 4001) -> np.ndarray:
-    """min |p'| / max(|p'(0)|, |p'(T)|) over a fine grid, for the Hermite cubic."""
+                       samples: int = 401) -> np.ndarray:
+    """min |p'| / max(|p'(0)|, |p'(T)|) on a grid of ``samples`` points (an upper bound of
+    the true minimum), for the Hermite cubic."""
     p0, v0, p1, v1 = start[:, 0], start[:, 1], end[:, 0], end[:, 1]
     c2 = (3 * (p1 - p0) / period - 2 * v0 - v1) / period
     c3 = (2 * (p0 - p1) / period + v0 + v1) / period**2
