@@ -8,7 +8,6 @@ import pytest
 from averaging_cases import closed_form_32, random_steering_cases
 from scipy.integrate import quad
 
-import sdtrack.controllers.general as general
 from sdtrack.averaging import (
     adaptive_integrals,
     endpoint_average,
@@ -181,10 +180,10 @@ def test_fallback_8_is_taken_and_reported():
     assert any("fallback (8)" in e for e in res.events)
 
 
-def test_non_convergence_is_reported_in_the_events(monkeypatch):
+def test_non_convergence_is_reported_in_the_events():
     ref = Sinusoid.paper()
     x0 = ref.initial_state((40.0, -30.0))
     res = simulate(FlatEstimatorPredictor(max_depth=2), ref, x0, T, 0.99, plant=Unicycle())
     msg = [e for e in res.events if "did not reach" in e]
     assert len(msg) == 1 and "max_depth=2" in msg[0]
-    assert general.FlatEstimatorPredictor(max_depth=2).key != FlatEstimatorPredictor().key
+    assert FlatEstimatorPredictor(max_depth=2).key != FlatEstimatorPredictor().key

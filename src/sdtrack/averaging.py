@@ -84,6 +84,7 @@ def kronrod_rule(points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return nodes, kronrod, gauss
 
 
+_RULES = {p: kronrod_rule(p) for p in _GK}
 _EPS = np.finfo(float).eps
 _TINY = np.finfo(float).tiny
 
@@ -190,7 +191,7 @@ def adaptive_integrals(integrand: Integrand, batch: int, rtol: float = 1e-12,
     """
     if not 1e-14 <= rtol < 1:
         raise ValueError(f"rtol must be in [1e-14, 1), got {rtol!r}")
-    rule = kronrod_rule(points)
+    rule = _RULES[points] if points in _RULES else kronrod_rule(points)
     # the intervals evaluated at this level
     owner = np.arange(batch)
     a = np.zeros(batch)

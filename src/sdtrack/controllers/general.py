@@ -168,8 +168,9 @@ class FlatEstimatorPredictor(_FlatLaw):
         ``rk1`` ... ``rk5``, ``exact`` (the plant's hold step) or ``ideal``.
     nodes : int, optional
         Use one fixed Gauss-Legendre rule with this many nodes for the averaging integrals
-        instead of the adaptive rule (no error control: kept for comparison; 48 nodes miss
-        the law (32) by up to a relative 3.7 where the steering speed dips).
+        instead of the adaptive rule (no error control, kept for comparison: 48 nodes miss
+        the law (32) by a relative 0.28 at step 26 of the paper run with initial error
+        (40, -30), and by up to ~1e3 on random steering polynomials whose speed dips).
     rtol : float
         Relative tolerance of the adaptive Gauss-Kronrod quadrature of (11) and (8)
         (:func:`sdtrack.averaging.adaptive_integrals`), against ``int |integrand|``.
@@ -298,7 +299,7 @@ class FlatEstimatorPredictor(_FlatLaw):
 
     def __repr__(self) -> str:
         return (f"FlatEstimatorPredictor(gains={self.gains_input}, estimator="
-                f"{self.estimator.name!r}, nodes={self.nodes})")
+                f"{self.estimator.name!r}, nodes={self.nodes}, rtol={self.rtol:g})")
 
 
 def steering_average(plant: Any, start: np.ndarray, end: np.ndarray, period: float, *,
