@@ -83,6 +83,9 @@ class FlatPlant:
         States that are angles: their differences are wrapped into (-pi, pi].
     hold_substeps : int
         RK4 steps per hold interval when there is no exact step (see :meth:`hold`).
+    identity_input_gain : bool
+        True when the actuated states obey ``x_a' = u`` (``g1 = I``, no drift on them): the
+        averaging law (11) is then exact from the steering polynomial's endpoint states.
     """
 
     name = "plant"
@@ -94,6 +97,7 @@ class FlatPlant:
     speed_index = 2  # the state reported as "speed" (min_speed metric, plots)
     heading_index = 3
     hold_substeps = 16
+    identity_input_gain = False  # True when the actuated states obey x_a' = u exactly
 
     @property
     def n_states(self) -> int:

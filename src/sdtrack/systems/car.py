@@ -52,6 +52,7 @@ class KinematicCar(FlatPlant):
     angles = (2,)
     speed_index = 3
     heading_index = 2
+    identity_input_gain = True  # a' = jerk, phi' = steering rate
 
     wheelbase: float = 2.5
 

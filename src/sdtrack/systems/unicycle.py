@@ -75,6 +75,7 @@ class Unicycle(FlatPlant):
     flat_order = 2
     actuated = (2, 3)
     angles = (3,)
+    identity_input_gain = True  # x3' = u1, x4' = u2
 
     singular_speed: float = 1e-9
 
