@@ -22,7 +22,6 @@ from sdtrack.simulate import simulate
 from sdtrack.systems import CurvatureUnicycle, Unicycle
 
 
-
 class _QuadratureUnicycle(Unicycle):
     """The unicycle without the closed-form shortcut: (11) by the adaptive quadrature, which
     these tests measure against (32)."""
