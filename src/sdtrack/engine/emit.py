@@ -76,25 +76,29 @@ def emit_function(
         assert layout is not None
         return f"P[{layout.slots[i][j]}]"
 
+    def typed_tail(i: int) -> str:
+        """Fixed point: the quantization parameters, the counters and the counter slot."""
+        *quant, slot = (p(i, j) for j in range(len(layout.slots[i])))
+        return f"{', '.join(quant)}, cnt, {slot})"
+
+    def named(i: int, value: str) -> str | None:
+        """Float: a named signal is its value (recorded in ``record`` programs)."""
+        if record:
+            return f"M.record({value}, cnt, {signal_index[ins[i].signal]})"
+        alias[i] = value
+        return None
+
     for i in program.reachable():
         inst = ins[i]
         a = [ref(j) for j in inst.args]
         op = inst.op
         expr: str | None = None
-        if op == "input":
+        if op in ("input", "leaf"):
             expr = _leaf(inst.source, param_index, param_vector)
-        elif op == "leaf":
-            expr = _leaf(inst.source, param_index, param_vector)
-            if record and inst.signal:
+            if record and op == "leaf" and inst.signal:
                 expr = f"M.record({expr}, cnt, {signal_index[inst.signal]})"
         elif op == "adc":
-            if fixed:
-                *quant, slot = (p(i, j) for j in range(len(layout.slots[i])))
-                expr = f"I.adc({a[0]}, {', '.join(quant)}, cnt, {slot})"
-            elif record:
-                expr = f"M.record({a[0]}, cnt, {signal_index[inst.signal]})"
-            else:
-                alias[i] = a[0]
+            expr = f"I.adc({a[0]}, {typed_tail(i)}" if fixed else named(i, a[0])
         elif op == "const":
             expr = p(i, 0) if fixed else repr(inst.value)
             if record:
@@ -110,22 +114,17 @@ def emit_function(
             expr = f"{a[0]} {_FLOAT_BINARY[op]} {a[1]}"
         elif op == "neg":
             expr = f"-{a[0]}"
-        elif op == "cast":
-            if fixed:
-                src = ins[inst.args[0]]
-                *quant, slot = (p(i, j) for j in range(len(layout.slots[i])))
-                tail = f"{', '.join(quant)}, cnt, {slot})"
-                if src.op == "div":
-                    x, y = (ref(j) for j in src.args)
-                    expr = f"I.div_cast({x}, {y}, {tail}"
-                elif src.op == "sqrt":
-                    expr = f"I.sqrt_cast({ref(src.args[0])}, {tail}"
-                else:
-                    expr = f"I.cast({a[0]}, {tail}"
-            elif record:
-                expr = f"M.record({a[0]}, cnt, {signal_index[inst.signal]})"
+        elif op == "cast" and fixed:
+            src = ins[inst.args[0]]
+            if src.op == "div":
+                x, y = (ref(j) for j in src.args)
+                expr = f"I.div_cast({x}, {y}, {typed_tail(i)}"
+            elif src.op == "sqrt":
+                expr = f"I.sqrt_cast({ref(src.args[0])}, {typed_tail(i)}"
             else:
-                alias[i] = a[0]
+                expr = f"I.cast({a[0]}, {typed_tail(i)}"
+        elif op == "cast":
+            expr = named(i, a[0])
         elif op == "sincos":
             if fixed:
                 expr = f"I.sincos({a[0]}, {p(i, 0)}, {p(i, 1)})"
