@@ -229,3 +229,59 @@ def test_parallel_driver_gives_the_serial_bits(rng, monkeypatch):
     monkeypatch.setattr(run, "PARALLEL_FROM", 2)
     parallel = simulate(law, REF, x0, 0.03, 1.5)
     np.testing.assert_array_equal(parallel.states, serial.states)
+
+
+def test_general_law_is_traced_where_the_plant_allows():
+    """The general SD law on the unicycle (identity_input_gain, xp flatness maps) compiles
+    to (29)-(32) operation for operation: the paper law's bits."""
+    from sdtrack.controllers.general import FlatEstimatorPredictor
+
+    paper = simulate(EstimatorPredictor(), REF, X0, 0.03, 3.99)
+    general = simulate(FlatEstimatorPredictor(), REF, X0, 0.03, 3.99, plant=Unicycle())
+    np.testing.assert_array_equal(general.states, paper.states)
+
+
+def _car_case():
+    from sdtrack.controllers.general import FlatEstimatorPredictor
+    from sdtrack.references import FigureEight
+
+    plant = KinematicCar()
+    ref = FigureEight(size=20.0, angular_rate=0.3)
+    x0 = plant.beta(ref.derivatives(np.zeros(1))[:, :3])[0] + [0.5, -0.5, 0, 0, 0, 0]
+    return plant, ref, x0, FlatEstimatorPredictor(gains=(27.0, 27.0, 9.0))
+
+
+def test_car_general_law_compiled_agrees_with_the_numpy_law():
+    """The car's compiled law against the numpy general law (endpoint form of (11) on
+    arrays, :func:`sdtrack.averaging.endpoint_average`): an independent implementation."""
+    from sdtrack.controllers.general import FlatEstimatorPredictor
+    from sdtrack.engine.array_loop import run_array_law
+
+    plant, ref, x0, law = _car_case()
+    compiled = simulate(law, ref, x0, 0.05, 5.0, plant=plant)
+    numpy_law = FlatEstimatorPredictor(gains=(27.0, 27.0, 9.0))
+    states = np.empty_like(compiled.states)[None]
+    inputs = np.empty_like(compiled.inputs)[None]
+    states[:, 0] = x0
+    grid = ref.derivatives(compiled.times)[None]
+    run_array_law(plant, numpy_law, states, inputs, grid, np.array([[0.05]]), 0.05, None,
+                  np.full((1, 2), np.inf))
+    np.testing.assert_allclose(compiled.states, states[0], rtol=1e-9, atol=1e-9)
+
+
+def test_car_in_16_bit_fixed_point():
+    """Autoscaled 16-bit types: no overflow, tracking within 2x the float law's steady-state
+    error, and the compiled kernel and the numpy reference give the same bits."""
+    from sdtrack.arith.fixed import FixedPoint
+    from sdtrack.arith.formats import autoscale
+    from sdtrack.simulate import record_ranges
+
+    plant, ref, x0, law = _car_case()
+    table = autoscale(record_ranges(law, ref, x0, 0.05, 10.0, plant=plant), 16)
+    fl = simulate(law, ref, x0, 0.05, 10.0, plant=plant).metrics(5.0)["max_error_after_2s_m"]
+    fx = simulate(law, ref, x0, 0.05, 10.0, plant=plant, arithmetic=FixedPoint(table))
+    ref_engine = simulate(law, ref, x0, 0.05, 10.0, plant=plant, arithmetic=FixedPoint(table),
+                          engine="numpy")
+    assert sum(int(v.sum()) for v in fx.overflow_counts.values()) == 0
+    assert fx.metrics(5.0)["max_error_after_2s_m"] < 2 * fl
+    np.testing.assert_array_equal(fx.inputs, ref_engine.inputs)

@@ -91,6 +91,14 @@ def _batch_setup(
     return batch, np.ascontiguousarray(np.broadcast_to(x0, (*batch, plant.n_states)))
 
 
+def _engine_law(controller: Any, plant: Any) -> DigitalController | ArrayLaw:
+    """The law the engine runs: a traced state machine where there is one (a general-method
+    law on a plant that allows it), else the numpy law itself."""
+    traced = getattr(controller, "traced", None)
+    law = traced(plant) if traced is not None else None
+    return controller if law is None else law
+
+
 def _arithmetic(arithmetic: Any) -> FixedPoint | None:
     if arithmetic is None or (isinstance(arithmetic, str) and arithmetic == "float64"):
         return None
@@ -178,9 +186,12 @@ def simulate(
     if engine not in ENGINES:
         raise ParameterError(f"engine must be one of {ENGINES}, got {engine!r}")
     fx = _arithmetic(arithmetic)
-    if isinstance(controller, ArrayLaw) and fx is not None:
-        raise ParameterError(f"{type(controller).__name__} runs in float64 only; give "
-                             "arithmetic=None")
+    law = _engine_law(controller, plant)
+    if isinstance(law, ArrayLaw) and fx is not None:
+        raise ParameterError(
+            f"{type(controller).__name__} on the plant {plant.name!r} runs in float64 only "
+            "(fixed point needs identity_input_gain and flatness maps written against xp); "
+            "give arithmetic=None")
     period = positive_finite("period", period)
     n_steps = horizon_steps(t_end, period)
     if keep not in KEEP:
@@ -192,7 +203,7 @@ def simulate(
     batch, x0 = _batch_setup(plant, controller, refs, x0)
     ref = reference_grid(refs, times)
     n_loops = int(np.prod(batch))
-    ring = metrics_only and not isinstance(controller, ArrayLaw)
+    ring = metrics_only and not isinstance(law, ArrayLaw)
     states = np.empty((n_loops, 2 if ring else n_steps + 1, plant.n_states))
     states[:, 0] = x0.reshape(n_loops, plant.n_states)
     inputs = np.empty((n_loops, 1 if ring else n_steps, plant.n_inputs))
@@ -202,14 +213,14 @@ def simulate(
     events: list[str] = []
     tracking = (engine_run.Tracking.start(ref, n_loops, plant.n_inputs, steady_k) if ring
                 else None)
-    if isinstance(controller, ArrayLaw):
+    if isinstance(law, ArrayLaw):
         consts = np.stack([np.broadcast_to(c, batch).ravel()
-                           for c in controller.constants(period)], axis=-1)
-        run_array_law(plant, controller, states, inputs, ref, consts, period, noise, limits)
-        events.extend(controller.pop_events())
+                           for c in law.constants(period)], axis=-1)
+        run_array_law(plant, law, states, inputs, ref, consts, period, noise, limits)
+        events.extend(law.pop_events())
     else:
-        lp, counts = engine_run.run_batch(controller, plant, fx, engine, states, inputs, ref,
-                                          controller.params(period), batch, period, times,
+        lp, counts = engine_run.run_batch(law, plant, fx, engine, states, inputs, ref,
+                                          law.params(period), batch, period, times,
                                           noise, limits, tracking)
         if fx is not None:
             overflow_counts = {s: counts[:, i].reshape(batch) for i, s in enumerate(lp.signals)}
@@ -328,10 +339,13 @@ def record_ranges(
     (measurement, references, parameters, every ``xp.cast``): the input of
     :func:`sdtrack.arith.formats.autoscale`."""
     plant = plant or Unicycle()
-    if not isinstance(controller, DigitalController):
-        raise ParameterError(f"record_ranges needs a traced law (EstimatorPredictor, CTHold), "
-                             f"got {controller!r}")
+    if not isinstance(controller, DigitalController | ArrayLaw):
+        raise ParameterError(f"record_ranges needs a digital law, got {controller!r}")
     controller.supports(plant)
+    controller = _engine_law(controller, plant)
+    if not isinstance(controller, DigitalController):
+        raise ParameterError(f"{type(controller).__name__} on the plant {plant.name!r} is not "
+                             "traced, so it has no fixed-point signals to record")
     period = positive_finite("period", period)
     n_steps = horizon_steps(t_end, period)
     refs = _references(reference)

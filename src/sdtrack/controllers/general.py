@@ -42,7 +42,7 @@ from sdtrack.averaging import (
     solve_average,
     wrap_angle_rows,
 )
-from sdtrack.controllers.base import ArrayLaw
+from sdtrack.controllers.base import ArrayLaw, DigitalController
 from sdtrack.errors import ParameterError
 from sdtrack.estimators import Estimator, get_estimator
 from sdtrack.validation import nonnegative_int
@@ -288,6 +288,20 @@ class FlatEstimatorPredictor(_FlatLaw):
 
         return law
 
+    def traced(self, plant: Any) -> DigitalController | None:
+        """The same law as a traced state machine, where the plant allows: a plant whose
+        actuated states obey ``x_a' = u`` (``identity_input_gain``) with flatness maps
+        written against ``xp`` (``flat_flag``, ``state_from_flag``), the target (31) and
+        the default adaptive averaging (which is then exact, so no quadrature). It runs
+        compiled, batch-independent and in fixed point; None otherwise (the numpy law)."""
+        if (self.mu is not None or self.nodes is not None
+                or not getattr(plant, "identity_input_gain", False)
+                or not getattr(plant, "traceable_flatness", False)):
+            return None
+        r = plant.flat_order
+        return EndpointSD(chain_gains(self.gains_input or default_gains(plant), r),
+                          self.estimator, r)
+
     def __repr__(self) -> str:
         return (f"FlatEstimatorPredictor(gains={self.gains_input}, estimator="
                 f"{self.estimator.name!r}, nodes={self.nodes}, rtol={self.rtol:g})")
@@ -395,3 +409,84 @@ def flat_linearizing_input(plant: Any, c: np.ndarray, x: np.ndarray,
     v = ref[..., r, :] - np.einsum("j,...jm->...m", c, flag - ref[..., :r, :])
     with np.errstate(all="ignore"):
         return plant.alpha(np.concatenate([flag, v[..., None, :]], axis=-2), check=False)
+
+
+class EndpointSD(DigitalController):
+    """The general SD law of Section III for plants whose actuated states obey
+    ``x_a' = u``, as a state machine (what :meth:`FlatEstimatorPredictor.traced` returns).
+
+    Along the steering polynomial ``x_a' = u``, so the averaging law (11) is exact from the
+    endpoint states: ``U_k = (x_a(target) - x_a(x_hat_k)) / T`` with
+    ``x(.) = beta(flag)``, angle rows the shortest turn as in (32); the target flag is (31),
+    ``zeta^t = zeta_d(t_{k+1}) + e^{A_d T} (zeta(x_hat_k) - zeta_d(t_k))``. On the unicycle
+    this is (29)-(32) operation for operation. The state is ``(y_{k-1}, U_{k-1})``.
+    """
+
+    name = "sd"
+
+    def __init__(self, chain: np.ndarray, estimator: Estimator, order: int) -> None:
+        self.chain = np.asarray(chain, dtype=float)
+        self.estimator = estimator
+        self.order = order
+        self.param_names = ("period", "inv_period",
+                            *(f"phi.{i}.{j}" for i in range(1, order) for j in range(order)))
+
+    @property
+    def structure(self) -> tuple:
+        return ("flat-sd-endpoint", self.estimator.name, self.order)
+
+    def gains(self) -> tuple[np.ndarray, ...]:
+        return ()
+
+    def params(self, period: float) -> dict[str, np.ndarray]:
+        """``T``, ``1/T`` and the rows ``1 ... r-1`` of ``e^{A_d T}`` (row 0 only moves the
+        target position, which no actuated state depends on)."""
+        phi = expm(companion(self.chain) * period)
+        out = {"period": np.asarray(period, dtype=float),
+               "inv_period": np.asarray(1.0 / period, dtype=float)}
+        for i in range(1, self.order):
+            for j in range(self.order):
+                out[f"phi.{i}.{j}"] = np.asarray(phi[i, j])
+        return out
+
+    def supports(self, plant: Any) -> None:
+        if plant.flat_order != self.order or not getattr(plant, "identity_input_gain", False):
+            raise ParameterError(f"{type(self).__name__} of order {self.order} cannot control "
+                                 f"the plant {plant.name!r}")
+
+    def _control(self, xp: Any, plant: Any, xh: tuple, r_k: tuple, r_k1: tuple,
+                 p: Any) -> tuple:
+        r = self.order
+        zeta = plant.flat_flag(xp, xh)
+        target = [zeta[0]]  # the position row is not needed by beta's actuated rows
+        for i in range(1, r):
+            row = []
+            for m in range(len(zeta[0])):
+                acc = r_k1[i][m]
+                for j in range(r):
+                    err = xp.cast(zeta[j][m] - r_k[j][m], f"xi.{j}.{m + 1}")
+                    acc = acc + p[f"phi.{i}.{j}"] * err
+                row.append(xp.cast(acc, f"target.{i}.{m + 1}"))
+            target.append(tuple(row))
+        x_e = plant.state_from_flag(xp, zeta)
+        x_t = plant.state_from_flag(xp, tuple(target))
+        u = []
+        for j, a in enumerate(plant.actuated):
+            d = x_t[a] - x_e[a]
+            if a in plant.angles:
+                d = xp.cast(xp.wrap_angle(d), f"turn.{plant.state_names[a]}")
+            u.append(xp.cast(d * p["inv_period"], plant.input_names[j]))
+        return tuple(u)
+
+    def init(self, xp, plant, y, ref_now, ref_next, p):
+        u = self._control(xp, plant, y, ref_now, ref_next, p)
+        return u, (*y, *u)
+
+    def step(self, xp, plant, state, y, ref_now, ref_next, p):
+        n = plant.n_states
+        if self.estimator.lag == 0:
+            xh = y
+        else:
+            xh = self.estimator.build(xp, plant)(state[:n], state[n:], p["period"])
+        u = self._control(xp, plant, xh, ref_now, ref_next, p)
+        return u, (*y, *u)

@@ -175,6 +175,27 @@ class FlatPlant:
 
         return field
 
+    def flat_flag(self, xp: Any, x: tuple) -> tuple:
+        """The flag ``[z, ..., z^(r-1)]`` of the state as nested tuples ``flag[j][m]``,
+        written against ``xp`` (eq. 2 read backwards). Optional: with it and
+        :meth:`state_from_flag`, a plant whose actuated states obey ``x_a' = u``
+        (``identity_input_gain``) runs the general SD law compiled and in fixed point."""
+        raise ParameterError(f"plant {self.name!r} gives its flatness maps on numpy arrays "
+                             "only (no flat_flag(xp, x))")
+
+    def state_from_flag(self, xp: Any, flag: tuple) -> tuple:
+        """``x = beta(flag)`` (eq. 2) on nested tuples, written against ``xp``; see
+        :meth:`flat_flag`."""
+        raise ParameterError(f"plant {self.name!r} gives its flatness maps on numpy arrays "
+                             "only (no state_from_flag(xp, flag))")
+
+    @property
+    def traceable_flatness(self) -> bool:
+        """Whether :meth:`flat_flag` and :meth:`state_from_flag` are given."""
+        cls = type(self)
+        return (cls.flat_flag is not FlatPlant.flat_flag
+                and cls.state_from_flag is not FlatPlant.state_from_flag)
+
     def zoh_step(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple] | None:
         """The exact solution over a hold interval, where a closed form exists (None here)."""
         return None

@@ -73,7 +73,11 @@ class KinematicCar(FlatPlant):
 
         def field(x, u):
             th, v, a, phi = x[2], x[3], x[4], x[5]
-            return (v * xp.cos(th), v * xp.sin(th), v * xp.sin(phi) / (xp.cos(phi) * length),
+            ct = xp.cast(xp.cos(th), "model.cos_heading")
+            st = xp.cast(xp.sin(th), "model.sin_heading")
+            sp = xp.cast(xp.sin(phi), "model.sin_steer")
+            cp = xp.cast(xp.cos(phi), "model.cos_steer")
+            return (v * ct, v * st, xp.cast(v * sp / (cp * length), "model.yaw_rate"),
                     a, u[0], u[1])
 
         return xp.function(field)
@@ -91,6 +95,30 @@ class KinematicCar(FlatPlant):
     def g1(self, x):
         x = np.asarray(x, dtype=float)
         return np.broadcast_to(np.eye(2), (*x.shape[:-1], 2, 2))
+
+    def flat_flag(self, xp, x):
+        """``[z, z', z'']``: ``z' = v e``, ``z'' = a e + c n``, ``c = v^2 tan(phi) / L``."""
+        length = xp.parameter("plant.wheelbase", self.wheelbase)
+        ct = xp.cast(xp.cos(x[2]), "cos_heading")
+        st = xp.cast(xp.sin(x[2]), "sin_heading")
+        sp = xp.cast(xp.sin(x[5]), "sin_steer")
+        cp = xp.cast(xp.cos(x[5]), "cos_steer")
+        lateral = xp.cast((x[3] * x[3] * sp) / (cp * length), "lateral_acceleration")
+        return ((x[0], x[1]),
+                (xp.cast(x[3] * ct, "flag.velocity.1"), xp.cast(x[3] * st, "flag.velocity.2")),
+                (xp.cast(x[4] * ct - lateral * st, "flag.acceleration.1"),
+                 xp.cast(x[4] * st + lateral * ct, "flag.acceleration.2")))
+
+    def state_from_flag(self, xp, flag):
+        """``(z, atan2(z'), |z'|, z'' . e, atan(L (z'' . n) / |z'|^2))`` (see above)."""
+        length = xp.parameter("plant.wheelbase", self.wheelbase)
+        dz, ddz = flag[1], flag[2]
+        v = xp.cast(xp.sqrt(dz[0] * dz[0] + dz[1] * dz[1]), "flag.speed")
+        heading = xp.cast(xp.atan2(dz[1], dz[0]), "flag.heading")
+        along = xp.cast((ddz[0] * dz[0] + ddz[1] * dz[1]) / v, "flag.acceleration")
+        lateral = xp.cast((dz[0] * ddz[1] - dz[1] * ddz[0]) / v, "flag.lateral")
+        steer = xp.cast(xp.atan2(length * lateral, v * v), "flag.steer")
+        return (flag[0][0], flag[0][1], heading, v, along, steer)
 
     def flat_output(self, x):
         x = np.asarray(x, dtype=float)

@@ -112,6 +112,20 @@ class Unicycle(FlatPlant):
 
     # ---- elementwise factories -----------------------------------------------------------
 
+    def flat_flag(self, xp: Any, x: tuple) -> tuple:
+        """``[z, z'] = [(x1, x2), x3 (cos x4, sin x4)]`` (the flat velocity of (29))."""
+        c = xp.cast(xp.cos(x[3]), "cos_heading")
+        s = xp.cast(xp.sin(x[3]), "sin_heading")
+        return ((x[0], x[1]),
+                (xp.cast(x[2] * c, "flat_velocity.1"), xp.cast(x[2] * s, "flat_velocity.2")))
+
+    def state_from_flag(self, xp: Any, flag: tuple) -> tuple:
+        """Eq. (26): ``(z, |z'|, atan2(z2', z1'))``."""
+        dz = flag[1]
+        return (flag[0][0], flag[0][1],
+                xp.cast(xp.sqrt(dz[0] * dz[0] + dz[1] * dz[1]), "flag.speed"),
+                xp.cast(xp.atan2(dz[1], dz[0]), "flag.heading"))
+
     def vector_field(self, xp: Any) -> Callable[[tuple, tuple], tuple]:
         """Eq. (25): ``(x3 cos x4, x3 sin x4, u1, u2)``."""
 
