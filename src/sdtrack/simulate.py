@@ -216,8 +216,8 @@ def simulate(
     if isinstance(law, ArrayLaw):
         consts = np.stack([np.broadcast_to(c, batch).ravel()
                            for c in law.constants(period)], axis=-1)
-        run_array_law(plant, law, states, inputs, ref, consts, period, noise, limits)
-        events.extend(law.pop_events())
+        events.extend(run_array_law(plant, law, states, inputs, ref, consts, period, noise,
+                                    limits))
     else:
         lp, counts = engine_run.run_batch(law, plant, fx, engine, states, inputs, ref,
                                           law.params(period), batch, period, times,

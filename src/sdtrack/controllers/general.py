@@ -209,7 +209,6 @@ class FlatEstimatorPredictor(_FlatLaw):
         if not max_condition > 1:
             raise ParameterError("max_condition must be > 1")
         self.max_condition = float(max_condition)
-        self.events: list[str] = []
 
     @property
     def key(self) -> tuple:
@@ -237,7 +236,7 @@ class FlatEstimatorPredictor(_FlatLaw):
         mu = self.mu
         return plant.flat_output(xd_k1 + (mu * dx if mu.ndim == 0 else dx @ mu.T))
 
-    def build(self, xp: Any, plant: Any) -> Callable[..., tuple]:
+    def build(self, xp: Any, plant: Any, events: list[str]) -> Callable[..., tuple]:
         if getattr(xp, "compiled", False) or getattr(xp, "name", "") != "float64":
             raise ParameterError("the general SD law runs on the numpy engine in float64")
         r, n = plant.flat_order, plant.n_states
@@ -273,17 +272,17 @@ class FlatEstimatorPredictor(_FlatLaw):
                 with np.errstate(all="ignore"):
                     rel = np.max(res.error[bad] / np.maximum(res.absolute[bad], _TINY))
                 worst[0] = max(worst[0], float(rel)) if np.isfinite(rel) else np.inf
-            events = []
+            found = []
             if counts["fallback"]:
-                events.append(f"time-averaged fallback (8) used {counts['fallback']} time(s): "
+                found.append(f"time-averaged fallback (8) used {counts['fallback']} time(s): "
                               f"int g1 singular or ill-conditioned (condition >= "
                               f"{self.max_condition:g})")
             if counts["unconverged"]:
-                events.append(f"averaging quadrature (11) did not reach rtol={self.rtol:g} "
+                found.append(f"averaging quadrature (11) did not reach rtol={self.rtol:g} "
                               f"{counts['unconverged']} time(s) (max_depth={self.max_depth}, "
                               f"max_intervals={self.max_intervals}; largest estimated "
                               f"relative error {worst[0]:.1e})")
-            self.events[:] = events
+            events[:] = found
             return tuple(out[:, j] for j in range(out.shape[1]))
 
         return law
@@ -382,13 +381,12 @@ class FlatCTHold(_FlatLaw):
         self.gains_input = None if gains is None else tuple(float(g) for g in gains)
         self.delay = nonnegative_int("delay", delay)
         self.lag = self.delay
-        self.events: list[str] = []
 
     @property
     def key(self) -> tuple:
         return ("flat-cthold", self.delay, self.gains_input)
 
-    def build(self, xp: Any, plant: Any) -> Callable[..., tuple]:
+    def build(self, xp: Any, plant: Any, events: list[str]) -> Callable[..., tuple]:
         r = plant.flat_order
         c = chain_gains(self.gains_input or default_gains(plant), r)
 

@@ -16,9 +16,11 @@ from sdtrack.arith.floating import FLOAT64
 
 def run_array_law(plant: Any, controller: Any, states: np.ndarray, inputs: np.ndarray,
                   ref: np.ndarray, consts: np.ndarray, period: float,
-                  noise: np.ndarray | None, limits: np.ndarray) -> None:
-    """Fill ``states (B, N+1, n)`` and ``inputs (B, N, p)``; ``ref (R, N+1, 4, 2)``."""
-    law = controller.build(FLOAT64, plant)
+                  noise: np.ndarray | None, limits: np.ndarray) -> list[str]:
+    """Fill ``states (B, N+1, n)`` and ``inputs (B, N, p)``; ``ref (R, N+1, 4, 2)``.
+    Returns the law's events."""
+    events: list[str] = []
+    law = controller.build(FLOAT64, plant, events)
     step = plant.hold_step()
     n, p, lag = plant.n_states, plant.n_inputs, controller.lag
 
@@ -39,3 +41,4 @@ def run_array_law(plant: Any, controller: Any, states: np.ndarray, inputs: np.nd
         x = step(x, tuple(inputs[:, k, j] for j in range(p)), period)
         for j in range(n):
             states[:, k + 1, j] = x[j]
+    return events
