@@ -251,20 +251,24 @@ def _car_case():
     return plant, ref, x0, FlatEstimatorPredictor(gains=(27.0, 27.0, 9.0))
 
 
-def test_car_general_law_compiled_agrees_with_the_numpy_law():
-    """The car's compiled law against the numpy general law (endpoint form of (11) on
-    arrays, :func:`sdtrack.averaging.endpoint_average`): an independent implementation."""
-    from sdtrack.controllers.general import FlatEstimatorPredictor
+@pytest.mark.parametrize("kind", ["sd", "cthold"])
+def test_car_general_laws_compiled_agree_with_the_numpy_laws(kind):
+    """The car's traced laws against the numpy general laws run by their own loop (the
+    endpoint form of (11) on arrays, :func:`sdtrack.averaging.endpoint_average`; the
+    linearizing law with the array flatness maps): independent implementations."""
+    from sdtrack.controllers.general import FlatCTHold, FlatEstimatorPredictor
     from sdtrack.engine.array_loop import run_array_law
 
-    plant, ref, x0, law = _car_case()
+    plant, ref, x0, _ = _car_case()
+    gains = (27.0, 27.0, 9.0)
+    law = FlatEstimatorPredictor(gains=gains) if kind == "sd" else FlatCTHold(gains=gains)
+    assert law.traced(plant) is not None
     compiled = simulate(law, ref, x0, 0.05, 5.0, plant=plant)
-    numpy_law = FlatEstimatorPredictor(gains=(27.0, 27.0, 9.0))
     states = np.empty_like(compiled.states)[None]
     inputs = np.empty_like(compiled.inputs)[None]
     states[:, 0] = x0
     grid = ref.derivatives(compiled.times)[None]
-    run_array_law(plant, numpy_law, states, inputs, grid, np.array([[0.05]]), 0.05, None,
+    run_array_law(plant, law, states, inputs, grid, np.array([[0.05]]), 0.05, None,
                   np.full((1, 2), np.inf))
     np.testing.assert_allclose(compiled.states, states[0], rtol=1e-9, atol=1e-9)
 

@@ -43,6 +43,7 @@ from sdtrack.averaging import (
     wrap_angle_rows,
 )
 from sdtrack.controllers.base import ArrayLaw, DigitalController
+from sdtrack.controllers.linearizing import CTHold
 from sdtrack.errors import ParameterError
 from sdtrack.estimators import Estimator, get_estimator
 from sdtrack.validation import nonnegative_int
@@ -386,6 +387,15 @@ class FlatCTHold(_FlatLaw):
     def key(self) -> tuple:
         return ("flat-cthold", self.delay, self.gains_input)
 
+    def traced(self, plant: Any) -> DigitalController | None:
+        """The same law as a traced state machine where the plant gives its flatness maps
+        against ``xp`` (compiled, batch-independent, fixed point); None otherwise."""
+        if not getattr(plant, "traceable_flatness", False):
+            return None
+        r = plant.flat_order
+        return LinearizingCTHold(chain_gains(self.gains_input or default_gains(plant), r),
+                                 self.delay, r)
+
     def build(self, xp: Any, plant: Any, events: list[str]) -> Callable[..., tuple]:
         r = plant.flat_order
         c = chain_gains(self.gains_input or default_gains(plant), r)
@@ -488,3 +498,42 @@ class EndpointSD(DigitalController):
             xh = self.estimator.build(xp, plant)(state[:n], state[n:], p["period"])
         u = self._control(xp, plant, xh, ref_now, ref_next, p)
         return u, (*y, *u)
+
+
+class LinearizingCTHold(CTHold):
+    """CT+Hold of the general method as a state machine (what :meth:`FlatCTHold.traced`
+    returns): ``kappa(y, t) = alpha(flag(y), z_d^(r) - sum_j c_j (z^(j) - z_d^(j)))`` on the
+    delayed sample, with CT+Hold's delay line."""
+
+    def __init__(self, chain: np.ndarray, delay: int, order: int) -> None:
+        self.chain = np.asarray(chain, dtype=float)
+        self.delay = nonnegative_int("delay", delay)
+        self.order = order
+        self.param_names = tuple(f"c.{j}" for j in range(order))
+
+    @property
+    def structure(self) -> tuple:
+        return ("flat-cthold", self.delay, self.order)
+
+    def gains(self) -> tuple[np.ndarray, ...]:
+        return ()
+
+    def params(self, period: float) -> dict[str, np.ndarray]:
+        return {f"c.{j}": np.asarray(c) for j, c in enumerate(self.chain)}
+
+    def supports(self, plant: Any) -> None:
+        if plant.flat_order != self.order or not getattr(plant, "traceable_flatness", False):
+            raise ParameterError(f"{type(self).__name__} of order {self.order} cannot control "
+                                 f"the plant {plant.name!r}")
+
+    def kappa(self, xp: Any, plant: Any, y: tuple, ref: tuple, p: Any) -> tuple:
+        r = self.order
+        flag = plant.flat_flag(xp, y)
+        v = []
+        for m in range(len(flag[0])):
+            acc = ref[r][m]
+            for j in range(r):
+                err = xp.cast(flag[j][m] - ref[j][m], f"xi.{j}.{m + 1}")
+                acc = acc - p[f"c.{j}"] * err
+            v.append(xp.cast(acc, f"v.{m + 1}"))
+        return plant.input_from_flag(xp, (*flag, tuple(v)))

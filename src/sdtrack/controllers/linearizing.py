@@ -110,12 +110,16 @@ class CTHold(DigitalController):
 
         unicycle_only(self, plant)
 
+    def kappa(self, xp: Any, plant: Any, y: tuple, ref: tuple, p: Any) -> tuple:
+        """The continuous law evaluated on a sample: (27)."""
+        return linearizing_law(xp)(y, ref, p["k1"], p["k2"])
+
     def init(self, xp, plant, y, ref_now, ref_next, p):
-        u = linearizing_law(xp)(y, ref_now, p["k1"], p["k2"])
+        u = self.kappa(xp, plant, y, ref_now, p)
         return u, u * self.delay
 
     def step(self, xp, plant, state, y, ref_now, ref_next, p):
-        u = linearizing_law(xp)(y, ref_now, p["k1"], p["k2"])
+        u = self.kappa(xp, plant, y, ref_now, p)
         line = (*state, *u)
         m = len(u)
         return line[:m], line[m:]

@@ -189,12 +189,19 @@ class FlatPlant:
         raise ParameterError(f"plant {self.name!r} gives its flatness maps on numpy arrays "
                              "only (no state_from_flag(xp, flag))")
 
+    def input_from_flag(self, xp: Any, flag: tuple) -> tuple:
+        """``u = alpha(flag)`` (eq. 2) from ``[z, ..., z^(r)]`` on nested tuples, written
+        against ``xp``, every output cast to its input signal; see :meth:`flat_flag`."""
+        raise ParameterError(f"plant {self.name!r} gives its flatness maps on numpy arrays "
+                             "only (no input_from_flag(xp, flag))")
+
     @property
     def traceable_flatness(self) -> bool:
-        """Whether :meth:`flat_flag` and :meth:`state_from_flag` are given."""
+        """Whether :meth:`flat_flag`, :meth:`state_from_flag` and :meth:`input_from_flag`
+        are given (the general laws can then be traced)."""
         cls = type(self)
-        return (cls.flat_flag is not FlatPlant.flat_flag
-                and cls.state_from_flag is not FlatPlant.state_from_flag)
+        return all(getattr(cls, m) is not getattr(FlatPlant, m)
+                   for m in ("flat_flag", "state_from_flag", "input_from_flag"))
 
     def zoh_step(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple] | None:
         """The exact solution over a hold interval, where a closed form exists (None here)."""

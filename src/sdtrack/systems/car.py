@@ -120,6 +120,26 @@ class KinematicCar(FlatPlant):
         steer = xp.cast(xp.atan2(length * lateral, v * v), "flag.steer")
         return (flag[0][0], flag[0][1], heading, v, along, steer)
 
+    def input_from_flag(self, xp, flag):
+        """``jerk = z3 . e + v theta'^2`` and ``omega = L (c' v^2 - 2 c v a) /
+        (v^4 + L^2 c^2)`` with ``c' = z3 . n - a theta'``, ``z3`` the third derivative."""
+        length = xp.parameter("plant.wheelbase", self.wheelbase)
+        dz, ddz, d3 = flag[1], flag[2], flag[3]
+        v = xp.cast(xp.sqrt(dz[0] * dz[0] + dz[1] * dz[1]), "flag.speed")
+        along = xp.cast((ddz[0] * dz[0] + ddz[1] * dz[1]) / v, "flag.acceleration")
+        lateral = xp.cast((dz[0] * ddz[1] - dz[1] * ddz[0]) / v, "flag.lateral")
+        yaw = xp.cast(lateral / v, "flag.yaw_rate")
+        j_along = xp.cast((d3[0] * dz[0] + d3[1] * dz[1]) / v, "flag.jerk_along")
+        j_lateral = xp.cast((dz[0] * d3[1] - dz[1] * d3[0]) / v, "flag.jerk_lateral")
+        jerk = xp.cast(j_along + v * yaw * yaw, "jerk")
+        lateral_rate = xp.cast(j_lateral - along * yaw, "flag.lateral_rate")
+        cva = xp.cast(lateral * v * along, "flag.lateral_speed_acceleration")
+        v2 = xp.cast(v * v, "flag.speed_squared")
+        lc = xp.cast(length * lateral, "flag.lateral_wheelbase")
+        omega = xp.cast(length * (lateral_rate * v2 - (cva + cva)) / (v2 * v2 + lc * lc),
+                        "steer_rate")
+        return (jerk, omega)
+
     def flat_output(self, x):
         x = np.asarray(x, dtype=float)
         th, v, a, phi = x[..., 2], x[..., 3], x[..., 4], x[..., 5]

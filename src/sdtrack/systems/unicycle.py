@@ -119,6 +119,14 @@ class Unicycle(FlatPlant):
         return ((x[0], x[1]),
                 (xp.cast(x[2] * c, "flat_velocity.1"), xp.cast(x[2] * s, "flat_velocity.2")))
 
+    def input_from_flag(self, xp: Any, flag: tuple) -> tuple:
+        """Eq. (26): ``u1 = z' . z'' / |z'|``, ``u2 = (z1' z2'' - z2' z1'') / |z'|^2``."""
+        dz, ddz = flag[1], flag[2]
+        speed = xp.cast(xp.sqrt(dz[0] * dz[0] + dz[1] * dz[1]), "flag.speed")
+        u1 = xp.cast((dz[0] * ddz[0] + dz[1] * ddz[1]) / speed, "u1")
+        u2 = xp.cast((dz[0] * ddz[1] - dz[1] * ddz[0]) / (speed * speed), "u2")
+        return (u1, u2)
+
     def state_from_flag(self, xp: Any, flag: tuple) -> tuple:
         """Eq. (26): ``(z, |z'|, atan2(z2', z1'))``."""
         dz = flag[1]
