@@ -10,7 +10,7 @@ allowed) and fixed point (every constant named and typed).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from sdtrack.arith.trace import Node, Program, TraceError, Tracer
@@ -50,6 +50,8 @@ class LoopProgram:
     signals: tuple[str, ...]
     fixed: bool
     speed_index: int
+    modules: dict = field(default_factory=dict, compare=False, repr=False)
+    """The generated kernel modules of this program by flavour (filled on first use)."""
 
     @property
     def param_names(self) -> tuple[str, ...]:
@@ -124,13 +126,21 @@ def trace_loop(controller: Any, plant: Any, fixed: bool) -> LoopProgram:
     Memoized by the law's class and ``structure`` and by the plant, a frozen dataclass
     compared by value (its class and every field): two plants that differ in a parameter
     are traced apart, and give the same program text when the parameter is a runtime
-    leaf, hence the same compiled kernel.
+    leaf, hence the same compiled kernel. A plant that is not a frozen dataclass could change
+    after tracing, so it is traced anew at every call (the kernel is still shared).
     """
+    if not _frozen(plant):
+        return _trace(controller, plant, fixed)
     key = (type(controller), controller.structure, type(plant), plant, fixed)
     hit = _TRACED.get(key)
     if hit is None:
         hit = _TRACED[key] = _trace(controller, plant, fixed)
     return hit
+
+
+def _frozen(plant: Any) -> bool:
+    params = getattr(type(plant), "__dataclass_params__", None)
+    return params is not None and params.frozen
 
 
 def _trace(controller: Any, plant: Any, fixed: bool) -> LoopProgram:

@@ -29,15 +29,13 @@ PARALLEL_FROM = 4096
 
 def kernel_module(lp: LoopProgram, flavour: str) -> ModuleType:
     """The generated module of ``lp`` in ``flavour``, from the disk cache."""
-    key = (id(lp), flavour)
-    mod = _MODULES.get(key)
+    mod = lp.modules.get(flavour)
     if mod is None:
-        mod = _MODULES[key] = cache.load(codegen.module_source(lp, flavour))
+        mod = lp.modules[flavour] = cache.load(codegen.module_source(lp, flavour))
     return mod
 
 
-_MODULES: dict[tuple[int, str], ModuleType] = {}
-_MARKED: set[int] = set()
+_MARKED: set[str] = set()
 COMPILE_NOTICE: list[Callable[[str], AbstractContextManager]] = []
 """A front end (the CLI) may push a factory of a status display shown while a kernel compiles
 for the first time."""
@@ -134,14 +132,14 @@ def run_compiled(lp: LoopProgram, f: Feed, states, inputs, counts, noise, limits
     acc = tr.acc if tracking is not None else np.zeros((states.shape[0], 1))
     mod = kernel_module(lp, "numba")
     driver = mod.kernel_parallel if states.shape[0] >= PARALLEL_FROM else mod.kernel
-    first = id(mod) not in _MARKED and not is_compiled(mod.__name__)
+    first = mod.__name__ not in _MARKED and not is_compiled(mod.__name__)
     with (COMPILE_NOTICE[-1]("compiling a kernel (first use on this machine; cached "
                              "afterwards)") if first and COMPILE_NOTICE else nullcontext()):
         driver(states, inputs, f.ref, tr.ref_pos, acc, f.params, f.p_init, f.p_step,
                f.hold_params, counts, w, limits, f.out_scale, float(period), noisy,
                tracking is not None, tr.steady_k)
-    if id(mod) not in _MARKED:
-        _MARKED.add(id(mod))
+    if mod.__name__ not in _MARKED:
+        _MARKED.add(mod.__name__)
         mark_compiled(mod.__name__)
 
 
