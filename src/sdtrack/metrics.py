@@ -62,8 +62,12 @@ def tracking_metrics(
     Raises
     ------
     ParameterError
-        If no sample lies at or after ``steady_state_from``.
+        If ``steady_state_from`` is not a finite number >= 0, or no sample lies at or after
+        it.
     """
+    from sdtrack.validation import steady_state_start
+
+    steady_state_from = steady_state_start(steady_state_from)
     times = np.asarray(times)
     steady = times >= steady_state_from - 1e-9 * max(1.0, abs(steady_state_from))
     if not np.any(steady):

@@ -17,6 +17,13 @@ from sdtrack.metrics import STEADY_STATE_FROM, position_error, tracking_metrics
 CSV_COLUMNS = ("t", "x1", "x2", "x3", "x4", "u1", "u2", "xd1", "xd2")
 
 
+def _umask() -> int:
+    """The process's file-creation mask (read by setting it and putting it back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     """Write ``text`` to ``path`` through a temporary file and a rename, so that an
     interrupted run never leaves a half-written file."""
@@ -24,7 +31,8 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w", newline="") as fh:
+        os.chmod(fd, 0o666 & ~_umask())  # mkstemp makes 0600; a plain open() respects the umask
+        with os.fdopen(fd, "w", newline="", encoding="utf-8") as fh:
             fh.write(text)
         os.replace(tmp, path)
     except BaseException:

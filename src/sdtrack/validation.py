@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -71,14 +72,186 @@ def read_toml(path: Any, what: str) -> dict:
     """Read a TOML file; :class:`ConfigError` (naming the file and ``what`` it should be)
     if it is missing or malformed."""
     import tomllib
-    from pathlib import Path
 
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as err:
-        raise ConfigError(f"{path}: cannot read {what} ({err.strerror})") from None
+        raise ConfigError(f"{path}: cannot read {what} ({err.strerror or err})") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path}: {what} is not UTF-8 text ({err.reason} at byte "
+                          f"{err.start})") from None
+    except ValueError as err:  # e.g. a NUL character in the path
+        raise ConfigError(f"{path!r}: cannot read {what} ({err})") from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{path}: malformed TOML: {err}") from None
+
+
+# ---- size guards ---------------------------------------------------------------------------
+
+MAX_RUN_BYTES = 2 * 2**30
+"""Memory one simulation call may take (trajectories of all its loops), bytes."""
+
+MAX_RUN_SECONDS = 24 * 3600.0
+"""Estimated single-core time one simulation call may take, seconds."""
+
+SECONDS_PER_LOOP_STEP = 2.5e-7
+"""A conservative single-core cost of one loop over one period (float64 kernel, with the
+allocation and the metrics: ``benchmarks/bench_sweep.py`` measures ~2.6e-7 s)."""
+
+_VALUES_PER_STEP = 8
+"""float64 values per loop and step besides the state and the input: the position error, the
+reference it is measured against, a measurement-noise sample and the metrics' temporaries."""
+
+
+def format_bytes(n: float) -> str:
+    """``n`` bytes as a short human-readable size (``"1.5 GiB"``)."""
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if abs(n) < 1024 or unit == "PiB":
+            return f"{n:.3g} {unit}" if unit != "B" else f"{int(n)} B"
+        n /= 1024
+    return f"{n:.3g} PiB"  # pragma: no cover - the loop always returns
+
+
+def format_seconds(s: float) -> str:
+    """``s`` seconds as a short duration (``"3.2 h"``)."""
+    for unit, size in (("days", 86400.0), ("h", 3600.0), ("min", 60.0)):
+        if s >= size:
+            return f"{s / size:.3g} {unit}"
+    return f"{s:.3g} s"
+
+
+def run_size(n_loops: int, n_steps: int, n_states: int, n_inputs: int) -> tuple[float, float]:
+    """Estimated memory (bytes) and single-core time (seconds) of simulating ``n_loops``
+    closed loops over ``n_steps`` periods, as floats (they may be astronomically large)."""
+    loop_steps = float(n_loops) * (float(n_steps) + 1.0)
+    nbytes = 8.0 * loop_steps * (n_states + n_inputs + _VALUES_PER_STEP)
+    return nbytes, loop_steps * SECONDS_PER_LOOP_STEP
+
+
+def check_run_size(n_loops: int, n_steps: int, n_states: int, n_inputs: int, *,
+                   what: str, way_out: str = "a shorter horizon t_end or a longer period",
+                   max_bytes: float = MAX_RUN_BYTES,
+                   max_seconds: float = MAX_RUN_SECONDS) -> tuple[float, float]:
+    """Refuse a simulation that would not fit in memory or would run for days.
+
+    Parameters
+    ----------
+    n_loops, n_steps, n_states, n_inputs : int
+        Batch size, periods of the horizon, state and input dimensions.
+    what : str
+        What is being run (named in the message, e.g. ``"scenario 'paper'"``).
+    way_out : str
+        How to make it smaller (named in the message).
+    max_bytes, max_seconds : float
+        The limits (default :data:`MAX_RUN_BYTES`, :data:`MAX_RUN_SECONDS`).
+
+    Returns
+    -------
+    (bytes, seconds) : the estimate.
+
+    Raises
+    ------
+    ParameterError
+        Giving the estimate, the limit and ``way_out``.
+    """
+    nbytes, seconds = run_size(n_loops, n_steps, n_states, n_inputs)
+    if nbytes > max_bytes or seconds > max_seconds:
+        raise ParameterError(
+            f"{what}: {n_loops:,} loop(s) x {n_steps:,} periods would need about "
+            f"{format_bytes(nbytes)} of memory (limit {format_bytes(max_bytes)}) and about "
+            f"{format_seconds(seconds)} on one core (limit {format_seconds(max_seconds)}); "
+            f"make it smaller: {way_out}"
+        )
+    return nbytes, seconds
+
+
+# ---- API edges -----------------------------------------------------------------------------
+
+
+def check_reference(reference: Any) -> None:
+    """Raise :class:`ParameterError` unless ``reference`` is a Reference or a non-empty
+    sequence of them (what :func:`sdtrack.simulate.simulate` takes)."""
+    from sdtrack.references import Reference
+
+    if isinstance(reference, Reference):
+        return
+    if isinstance(reference, list | tuple) and reference and all(
+            isinstance(r, Reference) for r in reference):
+        return
+    raise ParameterError("reference must be a Reference or a non-empty sequence of Reference "
+                         f"objects, got {reference!r}")
+
+
+def steady_state_start(value: Any) -> float:
+    """``value`` as a float, or raise if it is not a finite number >= 0 (the start of the
+    steady-state window, s)."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(
+            f"steady_state_from must be a finite number >= 0 (s), got {value!r}") from None
+    if not math.isfinite(v) or v < 0.0:
+        raise ParameterError(f"steady_state_from must be a finite number >= 0 (s), got {v!r}")
+    return v
+
+
+# ---- names and output locations -----------------------------------------------------------
+
+_SAFE_NAME = r"[A-Za-z0-9][A-Za-z0-9._+-]{0,99}"
+
+
+def safe_name(name: Any, what: str = "name") -> str:
+    """Return ``name`` if it is a safe file stem, else raise :class:`ParameterError`.
+
+    A safe stem is 1 to 100 characters of letters, digits, ``.``, ``_``, ``+`` and ``-``,
+    starting with a letter or a digit: no path separator, no ``..``, not hidden, not empty.
+    """
+    import re
+
+    if not isinstance(name, str) or re.fullmatch(_SAFE_NAME, name) is None or ".." in name:
+        raise ParameterError(
+            f"{what} must be a file stem of 1-100 letters, digits, '.', '_', '+' or '-' "
+            f"starting with a letter or digit (no '/', no '..'), got {name!r}"
+        )
+    return name
+
+
+def check_output_dir(out: Any, what: str = "--out") -> Path:
+    """Check, without creating anything, that ``out`` can be (or is) a writable folder.
+
+    Raises
+    ------
+    ParameterError
+        If ``out`` (or the nearest existing parent) is a file, or is not writable.
+    """
+    import os
+
+    path = Path(out)
+    if str(out) == "" or "\x00" in str(out):
+        raise ParameterError(f"{what} must be a folder path, got {str(out)!r}")
+    probe = path
+    while not probe.exists():
+        if probe.is_symlink():
+            raise ParameterError(f"{what} {path}: {probe} is a dangling symbolic link")
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        raise ParameterError(f"{what} {path}: {probe} exists and is not a folder")
+    if probe.exists() and not os.access(probe, os.W_OK | os.X_OK):
+        raise ParameterError(f"{what} {path}: {probe} is not writable")
+    return path
+
+
+def check_output_file(out: Any, what: str = "--out") -> Path:
+    """Check, without creating anything, that ``out`` can be written as a file."""
+    path = Path(out)
+    if path.is_dir():
+        raise ParameterError(f"{what} {path} is a folder; give a file name")
+    if path.name in ("", ".", ".."):
+        raise ParameterError(f"{what} must be a file path, got {str(out)!r}")
+    check_output_dir(path.parent if str(path.parent) else ".", what)
+    return path
