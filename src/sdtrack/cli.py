@@ -10,6 +10,7 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
@@ -23,6 +24,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # help texts are plain: "[ms]" and "[m]" are units, not markup
 )
 console = Console(stderr=True, soft_wrap=True)
 out_console = Console(soft_wrap=True)
@@ -47,34 +49,58 @@ def _progress(total: int, what: str) -> Iterator[Callable[[str], None]]:
         task = prog.add_task(what, total=total)
 
         def step(msg: str) -> None:
-            prog.update(task, description=msg, advance=1)
+            prog.update(task, description=escape(msg), advance=1)
             if not console.is_terminal:
-                console.print(f"[dim]... {msg}[/dim]")
+                console.print(f"[dim]... {escape(msg)}[/dim]")
 
         yield step
 
 
 def _fail(err: Exception) -> None:
-    console.print(f"[bold red]error:[/bold red] {err}", highlight=False)
+    console.print(f"[bold red]error:[/bold red] {escape(str(err))}", highlight=False)
     raise typer.Exit(code=2)
 
 
-def _metrics_table(rows: list[dict], title: str) -> Table:
-    table = Table(title=title)
+def _say(text: str) -> None:
+    """Print a plain message on stdout (never parsed as markup)."""
+    out_console.print(text, markup=False, highlight=False)
+
+
+def _note(text: str) -> None:
+    console.print(f"[yellow]note:[/yellow] {escape(text)}", highlight=False)
+
+
+def _show_table(title: str, heads: tuple[str, ...], rows: list[tuple[str, ...]]) -> None:
+    """A Rich table on a terminal; a plain Markdown table (nothing cut) when piped."""
+    if not out_console.is_terminal:
+        lines = [f"{title}", "", "| " + " | ".join(heads) + " |",
+                 "|" + "|".join("---" for _ in heads) + "|"]
+        lines += ["| " + " | ".join(r) + " |" for r in rows]
+        sys.stdout.write("\n".join(lines) + "\n")
+        sys.stdout.flush()
+        return
+    table = Table(title=escape(title))
+    for h in heads:
+        table.add_column(escape(h), justify="right", overflow="fold")
+    for r in rows:
+        table.add_row(*(escape(c) for c in r))
+    out_console.print(table)
+
+
+def _show_metrics(rows: list[dict], title: str) -> None:
     cols = ("controller", "period_s", "arithmetic", "max_error_after_2s_m", "rms_error_m",
             "max_abs_u1", "max_abs_u2", "min_speed")
     heads = ("law", "T [s]", "arith", "err t>=2s [m]", "rms err [m]", "max|u1|", "max|u2|",
              "min V")
-    for h in heads:
-        table.add_column(h, justify="right")
-    for r in rows:
-        table.add_row(*(f"{r[c]:.4g}" if isinstance(r[c], float) else str(r[c]) for c in cols))
-    return table
+    full = not out_console.is_terminal
+    _show_table(title, heads, [
+        tuple((repr(r[c]) if full else f"{r[c]:.4g}") if isinstance(r[c], float) else str(r[c])
+              for c in cols) for r in rows])
 
 
 def _version(value: bool) -> None:
     if value:
-        out_console.print(f"sdtrack {__version__}")
+        _say(f"sdtrack {__version__}")
         raise typer.Exit()
 
 
@@ -89,18 +115,20 @@ def _main(
 
 @app.command()
 def reproduce(out: OutOption = Path("results")) -> None:
-    """Reproduce the paper: CT, SD and CT+Hold at T = 30 and 5 ms; Figures 2-4, metrics, runs."""
+    """Reproduce the paper: CT, SD and CT+Hold at T = 30 and 5 ms; Figures 2-6, metrics, runs."""
     from sdtrack.experiments.paper import PAPER_RUNS, summary
     from sdtrack.experiments.paper import reproduce as run_paper
+    from sdtrack.outdir import staged_output
 
     try:
-        with _progress(len(PAPER_RUNS) + 1, "paper experiment") as step:
-            rows = run_paper(out, step)
+        with _progress(len(PAPER_RUNS) + 1, "paper experiment") as step, \
+                staged_output(out) as stage:
+            rows = run_paper(stage, step)
     except (SdtrackError, OSError) as err:
         _fail(err)
-    out_console.print(_metrics_table(rows, "Paper experiment (float64)"))
-    out_console.print(summary(rows))
-    out_console.print(f"Wrote figures, metrics.csv, metrics.md and runs/ to {out}")
+    _show_metrics(rows, "Paper experiment (float64)")
+    _say(summary(rows))
+    _say(f"Wrote figures, metrics.csv, metrics.md and runs/ to {out}")
 
 
 @app.command()
@@ -112,35 +140,41 @@ def simulate(
     import matplotlib.pyplot as plt
 
     from sdtrack.experiments.tables import metrics_row, write_csv, write_markdown
+    from sdtrack.outdir import staged_output
     from sdtrack.plots import save_figure
-    from sdtrack.scenario import load_scenario, run_scenario
+    from sdtrack.scenario import check_scenario, load_scenario, run_scenario
+    from sdtrack.validation import check_output_dir
 
     try:
         sc = load_scenario(scenario)
+        check_output_dir(out)
+        check_scenario(sc, scenario.parent)
         res = run_scenario(sc, scenario.parent)
         rel = f"{sc.name}.csv"
-        res.to_csv(out / rel)
         extra = {"estimator": sc.controller.estimator} if sc.controller.kind == "sd" else {}
         if sc.controller.kind == "cthold":
             extra["delay"] = sc.controller.delay
         row = metrics_row(res, rel, sc.steady_state_from, **extra)
-        write_csv([row], out / f"{sc.name}.metrics.csv")
-        write_markdown([row], out / f"{sc.name}.metrics.md", f"Scenario {sc.name}")
-        fig, axes = plt.subplots(2, 2, figsize=(11, 8))
-        res.plot("position", ax=axes[0, 0])
-        res.plot("error", ax=axes[0, 1])
-        res.plot("inputs", ax=axes[1, :])
-        axes[0, 0].legend(fontsize=8)
-        fig.suptitle(f"Scenario {sc.name}")
-        save_figure(fig, out / sc.name)
+        with staged_output(out) as stage:
+            res.to_csv(stage / rel)
+            write_csv([row], stage / f"{sc.name}.metrics.csv")
+            write_markdown([row], stage / f"{sc.name}.metrics.md", f"Scenario {sc.name}")
+            fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+            try:
+                res.plot("position", ax=axes[0, 0])
+                res.plot("error", ax=axes[0, 1])
+                res.plot("inputs", ax=axes[1, :])
+                axes[0, 0].legend(fontsize=8)
+                fig.suptitle(f"Scenario {sc.name}")
+                save_figure(fig, stage / sc.name)
+            finally:
+                plt.close(fig)
     except (SdtrackError, OSError) as err:
         _fail(err)
-    out_console.print(_metrics_table([row], f"Scenario {sc.name}"))
+    _show_metrics([row], f"Scenario {sc.name}")
     for ev in res.events:
-        console.print(f"[yellow]note:[/yellow] {ev}")
-    out_console.print(
-        f"Wrote {rel}, {sc.name}.metrics.csv, {sc.name}.metrics.md and {sc.name}.png to {out}"
-    )
+        _note(ev)
+    _say(f"Wrote {rel}, {sc.name}.metrics.csv, {sc.name}.metrics.md and {sc.name}.png to {out}")
 
 
 @app.command()
@@ -157,32 +191,33 @@ def convergence(
     plant: Annotated[
         str | None,
         typer.Option(help="Measure a plant's orders instead (unicycle, curvature_unicycle, "
-                     "car): estimator one-step slopes for q = 1..5, closed-loop slopes."),
+                     "car, module:Class or file.py:Class): estimator one-step slopes for "
+                     "q = 1..5, closed-loop slopes."),
     ] = None,
 ) -> None:
     """Steady-state error of SD and CT+Hold against T; fitted O(T^2) slope; CSV and plot."""
     from sdtrack.errors import ParameterError
     from sdtrack.estimators import get_estimator
     from sdtrack.experiments.convergence import DEFAULT_PERIODS, convergence_study
+    from sdtrack.outdir import staged_output
+    from sdtrack.validation import check_output_dir
 
     if plant is not None:
         from sdtrack.experiments.plant_convergence import plant_convergence
-        from sdtrack.systems import get_plant
+        from sdtrack.plantfile import load_plant
 
         try:
-            get_plant(plant)
-            with _progress(10, f"convergence of {plant}") as step:
-                res = plant_convergence(plant, out, progress=step)
+            name = load_plant(plant).name
+            check_output_dir(out)
+            with _progress(10, f"convergence of {plant}") as step, \
+                    staged_output(out) as stage:
+                res = plant_convergence(plant, stage, progress=step)
         except (SdtrackError, OSError) as err:
             _fail(err)
-        table = Table(title=f"Measured orders: {plant}")
-        for h in ("quantity", "method", "expected", "slope"):
-            table.add_column(h)
-        for r in res["rows"]:
-            table.add_row(r["quantity"], r["method"], r["expected"], f"{r['slope']:.2f}")
-        out_console.print(table)
-        name = get_plant(plant).name
-        out_console.print(f"Wrote convergence_{name}.csv, .md and .png to {out}")
+        _show_table(f"Measured orders: {plant}", ("quantity", "method", "expected", "slope"),
+                    [(r["quantity"], r["method"], r["expected"], f"{r['slope']:.2f}")
+                     for r in res["rows"]])
+        _say(f"Wrote convergence_{name}.csv, .md and .png to {out}")
         return
     try:
         get_estimator(estimator)
@@ -195,15 +230,35 @@ def convergence(
                 raise ParameterError(
                     f"--periods-ms must be comma-separated numbers (ms), got {periods_ms!r}"
                 ) from None
-        with _progress(2 * len(periods), "convergence") as step:
-            res = convergence_study(out, periods, estimator=estimator, progress=step)
+        check_output_dir(out)
+        with _progress(2 * len(periods), "convergence") as step, staged_output(out) as stage:
+            res = convergence_study(stage, periods, estimator=estimator, progress=step)
     except (SdtrackError, OSError) as err:
         _fail(err)
-    out_console.print(
-        f"SD ({estimator}) steady-state error slope: {res['slope']:.3f} "
-        "(Proposition 1: 2 for q >= 2)"
-    )
-    out_console.print(f"Wrote convergence.csv, convergence.md and convergence.png to {out}")
+    _say(f"SD ({estimator}) steady-state error slope: {res['slope']:.3f} "
+         "(Proposition 1: 2 for q >= 2)")
+    _say(f"Wrote convergence.csv, convergence.md and convergence.png to {out}")
+
+
+def _parse_words(words: str) -> list[int]:
+    """``"8-32"`` or ``"8,12,16"`` as a list of word lengths within the allowed range."""
+    from sdtrack.arith.fixedtypes import MAX_WORD, MIN_WORD
+    from sdtrack.errors import ParameterError
+
+    bad = ParameterError(f"--words must be a range like 8-32 or a list like 8,12,16 of word "
+                         f"lengths in [{MIN_WORD}, {MAX_WORD}]; got {words!r}")
+    try:
+        if "-" in words:
+            lo, hi = (int(w) for w in words.split("-", 1))
+            if not MIN_WORD <= lo <= hi <= MAX_WORD:
+                raise bad
+            return list(range(lo, hi + 1))
+        wl = [int(w) for w in words.split(",") if w.strip()]
+    except ValueError:
+        raise bad from None
+    if not wl or not all(MIN_WORD <= w <= MAX_WORD for w in wl):
+        raise bad
+    return wl
 
 
 @app.command()
@@ -214,32 +269,28 @@ def wordlength(
     period_ms: Annotated[float, typer.Option("--period-ms", help="Sample period [ms].")] = 30.0,
 ) -> None:
     """Steady-state error of SD and CT+Hold against the fixed-point word length; CSV, plot."""
-    from sdtrack.errors import ParameterError
+    from sdtrack.experiments.paper import PAPER_T_END
     from sdtrack.experiments.wordlength import wordlength_study
-    from sdtrack.validation import positive_finite
+    from sdtrack.outdir import staged_output
+    from sdtrack.validation import check_output_dir, check_run_size, positive_finite
 
     try:
-        try:
-            if "-" in words:
-                lo, hi = (int(w) for w in words.split("-", 1))
-                wl = list(range(lo, hi + 1))
-            else:
-                wl = [int(w) for w in words.split(",") if w.strip()]
-        except ValueError:
-            raise ParameterError(
-                f"--words must be a range like 8-32 or a list like 8,12,16; got {words!r}"
-            ) from None
+        wl = _parse_words(words)
         period = positive_finite("--period-ms", period_ms) / 1000
-        with _progress(2 * len(wl), "word length") as step:
-            rows = wordlength_study(out, wl, period=period, progress=step)
+        check_run_size(1, max(round(PAPER_T_END / period), 1), 4, 2,
+                       what=f"wordlength at T = {period_ms:g} ms",
+                       way_out="a longer period (--period-ms)")
+        check_output_dir(out)
+        with _progress(2 * len(wl), "word length") as step, staged_output(out) as stage:
+            rows = wordlength_study(stage, wl, period=period, progress=step)
     except (SdtrackError, OSError) as err:
         _fail(err)
     sd = {r["word_length"]: r["max_error_after_2s_m"] for r in rows if r["controller"] == "sd"}
     best = min(sd.values())
     enough = min((w for w, e in sd.items() if e <= 1.1 * best), default=None)
-    out_console.print(f"SD reaches within 10 % of its best steady-state error ({best:.4g} m) "
-                      f"from {enough} bits")
-    out_console.print(f"Wrote wordlength.csv, wordlength.md and wordlength.png to {out}")
+    _say(f"SD reaches within 10 % of its best steady-state error ({best:.4g} m) "
+         f"from {enough} bits")
+    _say(f"Wrote wordlength.csv, wordlength.md and wordlength.png to {out}")
 
 
 @app.command()
@@ -254,14 +305,20 @@ def autoscale(
     from sdtrack.arith.formats import autoscale as make_table
     from sdtrack.controllers import CTHold, EstimatorPredictor
     from sdtrack.errors import ConfigError
-    from sdtrack.scenario import build_reference, load_scenario
+    from sdtrack.scenario import build_reference, check_scenario, load_scenario
     from sdtrack.simulate import record_ranges
+    from sdtrack.validation import check_output_file
 
     try:
         sc = load_scenario(scenario)
+        check_output_file(out)
         c = sc.controller
         if c.kind == "ct":
             raise ConfigError(f"{scenario}: autoscale needs a digital law (sd or cthold)")
+        if sc.plant != "unicycle":
+            raise ConfigError(f"{scenario}: autoscale needs plant = 'unicycle' (fixed point is "
+                              "available for the unicycle's closed-form laws only)")
+        check_scenario(sc, scenario.parent)
         ctrl = (EstimatorPredictor(c.k1, c.k2, c.estimator) if c.kind == "sd"
                 else CTHold(c.k1, c.k2, c.delay))
         ref = build_reference(sc.reference)
@@ -271,7 +328,7 @@ def autoscale(
         table.save(out)
     except (SdtrackError, OSError) as err:
         _fail(err)
-    out_console.print(f"Wrote a {word}-bit table of {len(table)} signals to {out}")
+    _say(f"Wrote a {word}-bit table of {len(table)} signals to {out}")
 
 
 @app.command()
@@ -291,14 +348,20 @@ def sweep(
     from rich.progress import TimeRemainingColumn
 
     from sdtrack.experiments.sweep import load_sweep, run_sweep
+    from sdtrack.experiments.sweep.execute import check_sweep
+    from sdtrack.validation import format_seconds
 
     try:
         spec = load_sweep(sweep_file)
+        seconds = check_sweep(spec, out, resume=resume, scheduler=scheduler, workers=workers)
+        if not resume:
+            _note(f"{spec.n_cases:,} cases in {spec.n_chunks:,} chunks; about "
+                  f"{format_seconds(seconds)} on one core")
         with Progress(SpinnerColumn(), TextColumn("[bold]sweep"), BarColumn(),
                       TextColumn("{task.completed}/{task.total} chunks"), TimeElapsedColumn(),
                       TextColumn("ETA"), TimeRemainingColumn(), console=console,
                       disable=not console.is_terminal) as prog:
-            task = prog.add_task("sweep", total=len(spec.chunks()))
+            task = prog.add_task("sweep", total=spec.n_chunks)
 
             def step(done: int, total: int) -> None:
                 prog.update(task, completed=done)
@@ -309,13 +372,13 @@ def sweep(
                              progress=step)
     except KeyboardInterrupt:
         console.print(f"interrupted: finished chunks are kept in {out}; continue with "
-                      f"`sdtrack sweep {sweep_file} --out {out} --resume`")
+                      f"`sdtrack sweep {sweep_file} --out {out} --resume`", markup=False,
+                      highlight=False)
         raise typer.Exit(code=130) from None
     except (SdtrackError, OSError) as err:
         _fail(err)
-    out_console.print(f"{info['n_cases']} cases in {info['n_chunks']} chunks "
-                      f"({info['computed']} computed now) stored in {out}; "
-                      f"summary.csv written. Next: sdtrack sweep-report {out}")
+    _say(f"{info['n_cases']} cases in {info['n_chunks']} chunks ({info['computed']} computed "
+         f"now) stored in {out}; summary.csv written. Next: sdtrack sweep-report {out}")
 
 
 @app.command("sweep-report")
@@ -329,16 +392,20 @@ def sweep_report_command(
 ) -> None:
     """Heatmaps, tracking regions, error distributions and a Markdown summary of a sweep."""
     from sdtrack.experiments.sweep import sweep_report
+    from sdtrack.experiments.sweep.store import read_spec
+    from sdtrack.outdir import staged_output
 
     try:
-        res = sweep_report(store, out, threshold=threshold, quantile=quantile, partial=partial)
+        read_spec(store)
+        with staged_output(out if out is not None else store) as stage:
+            res = sweep_report(store, stage, threshold=threshold, quantile=quantile,
+                               partial=partial)
     except (SdtrackError, OSError) as err:
         _fail(err)
     meets = res["meets"]
-    out_console.print(f"{len(meets)} of {len(res['summary'])} grid points keep the "
-                      f"steady-state error <= {threshold:g} m for {quantile:.0%} of the cases")
-    out_console.print(f"Wrote report.md, summary.csv and {len(res['figures'])} figures to "
-                      f"{out or store}")
+    _say(f"{len(meets)} of {len(res['summary'])} grid points keep the steady-state error "
+         f"<= {threshold:g} m for {quantile:.0%} of the cases")
+    _say(f"Wrote report.md, summary.csv and {len(res['figures'])} figures to {out or store}")
 
 
 def main() -> None:

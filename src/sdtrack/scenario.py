@@ -117,6 +117,16 @@ class Scenario(_Model):
     cordic_iterations: Annotated[int, Field(ge=1, le=40)] | None = None
     on_overflow: Literal["count", "error"] = "count"
 
+    @field_validator("name")
+    @classmethod
+    def _safe_name(cls, v: str) -> str:
+        from sdtrack.validation import safe_name
+
+        try:
+            return safe_name(v, "name")
+        except SdtrackError as err:
+            raise ValueError(str(err)) from None
+
     @field_validator("plant")
     @classmethod
     def _known_plant(cls, v: str) -> str:
@@ -143,6 +153,9 @@ class Scenario(_Model):
             horizon_steps(self.t_end, self.period)
         except SdtrackError as err:
             raise ValueError(str(err)) from None
+        if self.steady_state_from >= self.t_end:
+            raise ValueError(f"steady_state_from = {self.steady_state_from} s must lie before "
+                             f"t_end = {self.t_end} s (the steady-state window needs samples)")
 
 
 def _format_validation(err: ValidationError, source: str) -> str:
@@ -188,21 +201,50 @@ def build_reference(cfg: Any):
     return cls(**kw)
 
 
+def check_scenario(sc: Scenario, base_dir: str | Path = "."):
+    """Every check a scenario needs before it runs: load its plant (a relative ``file.py``
+    from ``base_dir``), build its reference, refuse a run too large for memory or time, read
+    its type table. Returns ``(plant, reference, type table or None)``.
+
+    Raises
+    ------
+    ConfigError
+        Naming the scenario and the cause.
+    """
+    from sdtrack.arith.formats import load_type_table
+    from sdtrack.plantfile import load_plant
+    from sdtrack.validation import check_run_size, horizon_steps
+
+    try:
+        plant = load_plant(sc.plant, base_dir)
+        ref = build_reference(sc.reference)
+        check_run_size(1, horizon_steps(sc.t_end, sc.period), plant.n_states, plant.n_inputs,
+                       what=f"scenario {sc.name!r}",
+                       way_out="a shorter t_end or a longer period")
+        table = None
+        if sc.arithmetic == "fixed" and sc.type_table is not None:
+            table = load_type_table(Path(base_dir) / sc.type_table)
+    except SdtrackError as err:
+        raise ConfigError(f"scenario {sc.name!r}: {err}") from None
+    return plant, ref, table
+
+
 def run_scenario(sc: Scenario, base_dir: str | Path = "."):
     """Simulate a scenario; returns a :class:`~sdtrack.results.SimulationResult`.
 
-    A ``type_table`` path is resolved relative to ``base_dir`` (the scenario file's folder).
+    A ``type_table`` path and a ``file.py`` plant are resolved relative to ``base_dir`` (the
+    scenario file's folder). With a type table, the result's events warn about every signal
+    whose type cannot hold the range of a float64 run.
     """
     from sdtrack.arith.fixed import FixedPoint
-    from sdtrack.arith.formats import autoscale, load_type_table
+    from sdtrack.arith.formats import autoscale, range_warnings
     from sdtrack.controllers import ContinuousLaw, CTHold, EstimatorPredictor
     from sdtrack.controllers.general import FlatCTHold, FlatEstimatorPredictor
     from sdtrack.simulate import record_ranges, simulate, simulate_continuous
-    from sdtrack.systems import Unicycle, get_plant
+    from sdtrack.systems import Unicycle
 
+    plant, ref, table = check_scenario(sc, base_dir)
     try:
-        plant = get_plant(sc.plant)
-        ref = build_reference(sc.reference)
         if sc.initial_state is not None:
             x0 = list(sc.initial_state)
         elif isinstance(plant, Unicycle):
@@ -229,14 +271,17 @@ def run_scenario(sc: Scenario, base_dir: str | Path = "."):
         ctrl = (EstimatorPredictor(c.k1, c.k2, c.estimator) if c.kind == "sd"
                 else CTHold(c.k1, c.k2, c.delay))
         arithmetic = None
+        warnings: list[str] = []
         if sc.arithmetic == "fixed":
-            if sc.type_table is not None:
-                table = load_type_table(Path(base_dir) / sc.type_table)
-            else:
-                ranges = record_ranges(ctrl, ref, x0, sc.period, sc.t_end)
+            ranges = record_ranges(ctrl, ref, x0, sc.period, sc.t_end)
+            if table is None:
                 table = autoscale(ranges, sc.word_length, sc.margin)
+            else:
+                warnings = range_warnings(table, ranges)
             arithmetic = FixedPoint(table, sc.cordic_iterations, sc.on_overflow)
-        return simulate(ctrl, ref, x0, sc.period, sc.t_end, arithmetic=arithmetic,
-                        label=sc.name)
+        res = simulate(ctrl, ref, x0, sc.period, sc.t_end, arithmetic=arithmetic,
+                       label=sc.name)
+        res.events.extend(warnings)
+        return res
     except SdtrackError as err:
         raise ConfigError(f"scenario {sc.name!r}: {err}") from None

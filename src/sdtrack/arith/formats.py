@@ -25,10 +25,17 @@ from typing import Any
 import numpy as np
 
 from sdtrack.arith.fixedtypes import MAX_WORD, MIN_WORD, NumericType
+from sdtrack.arith.trace import ACCUMULATOR_BITS
 from sdtrack.errors import ConfigError, ParameterError
 from sdtrack.results import atomic_write_text
 
 DEFAULT_MARGIN = 2.0
+
+
+def max_fraction_length(word: int) -> int:
+    """The largest ``|frac|`` the fixed-point arithmetic represents for a ``word``-bit type:
+    the scaling must keep the word inside the accumulator (:data:`ACCUMULATOR_BITS`)."""
+    return ACCUMULATOR_BITS - int(word)
 
 
 @dataclass(frozen=True)
@@ -94,7 +101,9 @@ def parse_type_table(data: Mapping[str, Any], source: str = "type table") -> Typ
     if unknown:
         raise ConfigError(f"{source}: unknown sections {sorted(unknown)}; allowed: "
                           "[defaults], [signals]")
-    defaults = dict(data.get("defaults", {}))
+    defaults = data.get("defaults", {})
+    if not isinstance(defaults, Mapping):
+        raise ConfigError(f"{source}: [defaults] must be a table (rounding, overflow)")
     bad = set(defaults) - {"rounding", "overflow"}
     if bad:
         raise ConfigError(f"{source}: [defaults] allows rounding and overflow, got {sorted(bad)}")
@@ -112,9 +121,13 @@ def parse_type_table(data: Mapping[str, Any], source: str = "type table") -> Typ
                 f"{source}: signal {name!r} needs word and frac (optional signed, rounding, "
                 f"overflow); got keys {sorted(spec)}"
             )
+        signed = spec.get("signed", True)
+        if not isinstance(signed, bool):
+            raise ConfigError(f"{source}: signal {name!r}: signed must be true or false, got "
+                              f"{signed!r}")
         try:
-            types[name] = NumericType(
-                bool(spec.get("signed", True)),
+            t = NumericType(
+                signed,
                 spec["word"],
                 spec["frac"],
                 spec.get("rounding", defaults.get("rounding", "Nearest")),
@@ -122,7 +135,39 @@ def parse_type_table(data: Mapping[str, Any], source: str = "type table") -> Typ
             )
         except ParameterError as err:
             raise ConfigError(f"{source}: signal {name!r}: {err}") from None
+        lim = max_fraction_length(t.word_length)
+        if abs(t.fraction_length) > lim:
+            raise ConfigError(
+                f"{source}: signal {name!r}: frac = {t.fraction_length} cannot be represented "
+                f"with word = {t.word_length}: the {ACCUMULATOR_BITS}-bit accumulator allows "
+                f"frac in [{-lim}, {lim}]"
+            )
+        types[name] = t
     return TypeTable(types, source)
+
+
+def range_warnings(table: Mapping[str, NumericType],
+                   ranges: Mapping[str, tuple[float, float]]) -> list[str]:
+    """Warnings for signals whose type cannot hold the range a float run recorded.
+
+    A type is flagged when the recorded magnitude exceeds its range (it saturates or wraps),
+    or when the whole recorded range is below half its least significant bit (the signal
+    quantizes to zero).
+    """
+    out = []
+    for name in sorted(set(table) & set(ranges)):
+        t = table[name]
+        lo, hi = ranges[name]
+        big = max(abs(lo), abs(hi))
+        tmin, tmax = t.range
+        if hi > tmax or lo < tmin:
+            out.append(f"type {t.describe()} of signal {name!r} holds [{tmin:.6g}, {tmax:.6g}] "
+                       f"but a float64 run reaches [{lo:.6g}, {hi:.6g}]: it will overflow")
+        elif 0.0 < big < 0.5 * t.lsb:
+            out.append(f"type {t.describe()} of signal {name!r} has a resolution of "
+                       f"{t.lsb:.6g} but the signal stays within +-{big:.6g}: it quantizes "
+                       "to 0")
+    return out
 
 
 def load_type_table(path: str | Path) -> TypeTable:
@@ -145,7 +190,8 @@ def fraction_length_for(max_abs: float, word: int, margin: float = DEFAULT_MARGI
     if need == 0.0:
         return word - 2
     int_bits = math.floor(math.log2(need)) + 1  # 2**int_bits > need
-    return word - 1 - int_bits
+    lim = max_fraction_length(word)
+    return min(max(word - 1 - int_bits, -lim), lim)
 
 
 def autoscale(

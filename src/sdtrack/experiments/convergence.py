@@ -71,6 +71,13 @@ def convergence_study(
     periods = np.asarray(sorted(periods), float)
     if periods.size < 2 or np.any(~np.isfinite(periods)) or np.any(periods <= 0):
         raise ParameterError("periods must be at least two finite values > 0 (s)")
+    from sdtrack.experiments.paper import PAPER_T_END
+    from sdtrack.validation import check_run_size
+
+    for t in periods:
+        check_run_size(1, max(round(PAPER_T_END / t), 1), 4, 2,
+                       what=f"convergence at T = {t:g} s",
+                       way_out="longer sample periods (--periods-ms)")
     out = Path(out)
     sd = steady_state_errors(periods, "sd", estimator, progress)
     ch = steady_state_errors(periods, "cthold", progress=progress)

@@ -1,23 +1,19 @@
 """Running a sweep: chunks of cases through the batched kernels, in-process or on Dask, into
-a store that survives interruption.
+a store that survives interruption (:mod:`sdtrack.experiments.sweep.store`).
 
-Store layout (a folder)::
-
-    spec.json                  the sweep as validated, its fingerprint, sizes, sdtrack version
-    chunks/part-000000.parquet one file per chunk: every case's parameters and metrics
-    summary.csv, summary.parquet   statistics per grid point, once every chunk is in
-
-A chunk file is written to a temporary name and renamed into place, so it is either complete
-or absent: an interrupted sweep (Ctrl-C, killed worker or process) resumes with
-``resume=True`` by computing the absent chunks only, and never duplicates a finished one.
-Every case's numbers depend only on the spec and its index, so in-process and Dask runs give
-bit-identical stores.
+Everything is checked before the store is touched: the spec, the output folder, the
+scheduler address, and the size (a chunk's memory, the sweep's time, the number of chunks).
+An interrupted sweep (Ctrl-C, killed worker or process, full disk) resumes with
+``resume=True``: it computes the chunks that are absent or corrupt (checksum or case range
+not as in the manifest) and never duplicates a valid one. Every case's numbers depend only
+on the spec and its index, so in-process, Dask and resumed runs give bit-identical stores.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
 from collections.abc import Callable
 from functools import lru_cache
 from pathlib import Path
@@ -26,15 +22,96 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from sdtrack import __version__
 from sdtrack.errors import ConfigError, ParameterError
 from sdtrack.experiments.sweep.spec import SweepSpec
+from sdtrack.experiments.sweep.store import (
+    CHUNK_DIR,
+    check_store_for,
+    chunk_path,
+    describe_chunks,
+    new_store,
+    repair_manifest_end,
+    verify_store,
+    write_chunk,
+)
 
-CHUNK_DIR = "chunks"
+__all__ = ["CHUNK_DIR", "check_sweep", "chunk_path", "run_chunk", "run_sweep", "sweep_size"]
+
+MAX_CHUNKS = 1_000_000
+"""Chunks a sweep may have (every grid point is at least one chunk)."""
+
+MAX_SWEEP_SECONDS = 30 * 86400.0
+"""Estimated single-core time a sweep may take."""
+
+FIXED_POINT_COST = 4.0
+"""Cost of a bit-true fixed-point loop-step relative to a float64 one (an estimate)."""
+
+_SCHEDULER = re.compile(r"(tcp|tls|ucx|ws|wss|inproc)://[A-Za-z0-9._\-\[\]:]+(:\d{1,5})?/?")
 
 
-def chunk_path(store: Path, chunk: int) -> Path:
-    return Path(store) / CHUNK_DIR / f"part-{chunk:06d}.parquet"
+def sweep_size(spec: SweepSpec) -> tuple[float, float]:
+    """Estimated memory of one chunk (bytes) and single-core time of the sweep (seconds)."""
+    from sdtrack.validation import run_size
+
+    steps = [max(round(spec.t_end / p), 1) for p in spec.periods()]
+    points_per_period = spec.n_points / len(steps)
+    loops = min(spec.chunk_size, spec.random.samples)
+    chunk_bytes, _ = run_size(loops, max(steps), 4, 2)
+    fixed = spec.base.arithmetic == "fixed" or "fixed" in spec.grid.get("arithmetic", [])
+    factor = FIXED_POINT_COST if fixed else 1.0
+    seconds = sum(run_size(spec.random.samples, n, 4, 2)[1] for n in steps)
+    return chunk_bytes, seconds * points_per_period * factor
+
+
+def check_sweep(spec: SweepSpec, store: str | Path, *, resume: bool = False,
+                scheduler: str | None = None, workers: int | None = None) -> float:
+    """Every check a sweep needs before anything is written; returns its estimated
+    single-core time (s).
+
+    Raises
+    ------
+    ParameterError
+        For a malformed scheduler address or worker count, an output folder that cannot be
+        written, too many chunks, a chunk too large for memory, or a sweep that would run
+        longer than :data:`MAX_SWEEP_SECONDS`; each message gives the estimate and the way out.
+    ConfigError
+        If ``store`` already holds a sweep (without ``resume``), holds another one, or is a
+        folder that is not a store.
+    """
+    from sdtrack.validation import (
+        check_output_dir,
+        check_run_size,
+        format_seconds,
+    )
+
+    if scheduler is not None and workers is not None:
+        raise ParameterError("give --scheduler or --workers, not both")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or not 1 <= workers <= 1024):
+        raise ParameterError(f"workers must be an integer in [1, 1024], got {workers!r}")
+    if scheduler is not None and (not isinstance(scheduler, str)
+                                  or _SCHEDULER.fullmatch(scheduler) is None):
+        raise ParameterError(f"scheduler must be a Dask address like tcp://host:8786, got "
+                             f"{scheduler!r}")
+    store = check_output_dir(store, "--out")
+    check_store_for(spec, store, resume)
+    if spec.n_chunks > MAX_CHUNKS:
+        raise ParameterError(
+            f"sweep {spec.name!r}: {spec.n_chunks:,} chunks ({spec.n_points:,} grid points x "
+            f"{spec.chunks_per_point:,}) exceed the limit of {MAX_CHUNKS:,}; every grid "
+            "point is at least one chunk: use fewer grid points (or a larger chunk_size)")
+    _, seconds = sweep_size(spec)
+    check_run_size(min(spec.chunk_size, spec.random.samples),
+                   max(max(round(spec.t_end / p), 1) for p in spec.periods()), 4, 2,
+                   what=f"sweep {spec.name!r}: one chunk",
+                   way_out="a smaller chunk_size, a shorter t_end or longer periods")
+    if seconds > MAX_SWEEP_SECONDS:
+        raise ParameterError(
+            f"sweep {spec.name!r}: {spec.n_cases:,} cases would take about "
+            f"{format_seconds(seconds)} on one core (limit {format_seconds(MAX_SWEEP_SECONDS)})"
+            "; make it smaller: fewer samples or grid points, a shorter t_end or longer "
+            "periods")
+    return seconds
 
 
 def _encode(v: Any) -> Any:
@@ -76,10 +153,10 @@ def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
     from sdtrack.simulate import simulate
 
     spec = SweepSpec.model_validate_json(spec_json)
-    point_index, lo, hi = spec.chunks()[chunk]
-    point = spec.grid_points()[point_index]
+    point_index, lo, hi = spec.chunk(chunk)
+    point = spec.grid_point(point_index)
     base = spec.case_base(point)
-    draws = {k: v[lo:hi] for k, v in spec.draws(point_index).items()}
+    draws = spec.draws(point_index, lo, hi)
     n = hi - lo
     ref = build_reference(base.reference)
     err0 = draws.get("initial_error", np.broadcast_to(base.initial_error, (n, 2)))
@@ -126,44 +203,6 @@ def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
     return pd.DataFrame(table)
 
 
-def _write_chunk(store: Path, chunk: int, df: pd.DataFrame) -> None:
-    path = chunk_path(store, chunk)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    df.to_parquet(tmp, index=False)
-    os.replace(tmp, path)
-
-
-def init_store(spec: SweepSpec, store: Path, resume: bool) -> None:
-    """Create the store, or check that the one to resume was made from this spec."""
-    store = Path(store)
-    meta_path = store / "spec.json"
-    if meta_path.exists():
-        if not resume:
-            raise ConfigError(f"{store} already holds a sweep; continue it with --resume or "
-                              "choose another --out")
-        meta = json.loads(meta_path.read_text())
-        if meta.get("fingerprint") != spec.fingerprint():
-            raise ConfigError(f"{store} was made from a different sweep (fingerprint "
-                              f"{meta.get('fingerprint', '?')[:12]}...); resume needs the same "
-                              "sweep file")
-    else:
-        if store.exists() and any(store.iterdir()):
-            raise ConfigError(f"{store} exists and is not an sdtrack sweep store")
-        (store / CHUNK_DIR).mkdir(parents=True, exist_ok=True)
-        meta = {"fingerprint": spec.fingerprint(), "spec": spec.model_dump(mode="json"),
-                "n_cases": spec.n_cases, "n_chunks": len(spec.chunks()),
-                "sdtrack_version": __version__}
-        tmp = meta_path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(meta, indent=2))
-        os.replace(tmp, meta_path)
-    for leftover in (store / CHUNK_DIR).glob(".*.tmp"):
-        leftover.unlink(missing_ok=True)  # a chunk that was being written when interrupted
-
-
-def missing_chunks(spec: SweepSpec, store: Path) -> list[int]:
-    return [c for c in range(len(spec.chunks())) if not chunk_path(store, c).exists()]
-
-
 def run_sweep(
     spec: SweepSpec,
     store: str | Path,
@@ -181,7 +220,7 @@ def run_sweep(
     store : path
         The store folder (created; must not hold another sweep).
     resume : bool
-        Continue an interrupted sweep: compute only the chunks not yet stored.
+        Continue an interrupted sweep: compute only the chunks absent or corrupt.
     scheduler : str, optional
         Address of a Dask distributed scheduler (its workers need sdtrack installed).
     workers : int, optional
@@ -192,28 +231,48 @@ def run_sweep(
     Returns
     -------
     dict with ``n_cases``, ``n_chunks``, ``computed`` (chunks computed by this call).
+
+    Raises
+    ------
+    ParameterError, ConfigError
+        From :func:`check_sweep`, before anything is written.
     """
-    if scheduler is not None and workers is not None:
-        raise ParameterError("give --scheduler or --workers, not both")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
-                                or workers < 1):
-        raise ParameterError(f"workers must be an integer >= 1, got {workers!r}")
     store = Path(store)
-    init_store(spec, store, resume)
-    todo = missing_chunks(spec, store)
-    total = len(spec.chunks())
-    done = total - len(todo)
-    if progress:
-        progress(done, total)
-    spec_json = spec.model_dump_json()
-    if scheduler is None and workers is None:
-        for c in todo:
-            _write_chunk(store, c, run_chunk(spec_json, c))
-            done += 1
-            if progress:
-                progress(done, total)
-    else:
-        done = _run_dask(spec, spec_json, store, todo, scheduler, workers, progress, done, total)
+    check_sweep(spec, store, resume=resume, scheduler=scheduler, workers=workers)
+    client, cluster = _connect(scheduler, workers) if (scheduler or workers) else (None, None)
+    try:
+        if check_store_for(spec, store, resume):
+            repair_manifest_end(store)
+            for leftover in (store / CHUNK_DIR).glob(".*.tmp"):
+                leftover.unlink(missing_ok=True)  # a chunk being written when interrupted
+        else:
+            new_store(spec, store)
+        missing, corrupt = verify_store(spec, store)
+        for c in corrupt:
+            chunk_path(store, c).unlink()
+        todo = sorted(missing + corrupt)
+        total = spec.n_chunks
+        done = total - len(todo)
+        if progress:
+            progress(done, total)
+        spec_json = spec.model_dump_json()
+        if client is None:
+            for c in todo:
+                write_chunk(spec, store, c, run_chunk(spec_json, c))
+                done += 1
+                if progress:
+                    progress(done, total)
+        else:
+            _run_dask(client, spec, spec_json, store, todo, progress, done, total)
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    missing, corrupt = verify_store(spec, store)
+    if missing or corrupt:
+        raise ConfigError(f"{store}: chunks {describe_chunks(missing + corrupt)} were not "
+                          "stored intact; run the sweep again with --resume")
     from sdtrack.experiments.sweep.report import load_results, summarize
 
     summary = summarize(load_results(store), spec)
@@ -224,30 +283,34 @@ def run_sweep(
     return {"n_cases": spec.n_cases, "n_chunks": total, "computed": len(todo)}
 
 
-def _run_dask(spec, spec_json, store, todo, scheduler, workers, progress, done, total) -> int:
-    from dask.distributed import Client, LocalCluster, as_completed
+def _connect(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
+    """A Dask client (and the local cluster it runs on, if any)."""
+    from dask.distributed import Client, LocalCluster
 
-    cluster = None
     if scheduler is not None:
-        client = Client(scheduler)
-    else:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
-        client = Client(cluster)
+        try:
+            return Client(scheduler, timeout=10), None
+        except (OSError, TimeoutError, ValueError, TypeError) as err:
+            raise ParameterError(f"scheduler {scheduler!r}: cannot connect ({err})") from None
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                           dashboard_address=None)
+    return Client(cluster), cluster
+
+
+def _run_dask(client, spec, spec_json, store, todo, progress, done, total) -> int:
+    from dask.distributed import as_completed
+
     futures = []
     try:
         futures = [client.submit(run_chunk, spec_json, c, key=f"sdtrack-chunk-{c}-"
                                  f"{spec.fingerprint()[:12]}", retries=2) for c in todo]
         chunk_of = {f.key: c for f, c in zip(futures, todo, strict=True)}
         for fut in as_completed(futures):
-            _write_chunk(store, chunk_of[fut.key], fut.result())
+            write_chunk(spec, store, chunk_of[fut.key], fut.result())
             done += 1
             if progress:
                 progress(done, total)
     finally:
         for f in futures:
             f.cancel()
-        client.close()
-        if cluster is not None:
-            cluster.close()
     return done

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -13,17 +12,11 @@ import pandas as pd
 
 from sdtrack.errors import ConfigError
 from sdtrack.experiments.sweep.spec import SweepSpec
+from sdtrack.experiments.sweep.store import read_spec
 from sdtrack.plots import save_figure
 from sdtrack.results import atomic_write_text
 
 ERROR = "max_error_after_2s_m"
-
-
-def read_spec(store: str | Path) -> SweepSpec:
-    path = Path(store) / "spec.json"
-    if not path.exists():
-        raise ConfigError(f"{store} is not an sdtrack sweep store (no spec.json)")
-    return SweepSpec.model_validate(json.loads(path.read_text())["spec"])
 
 
 def load_results(store: str | Path, partial: bool = False) -> pd.DataFrame:
@@ -32,19 +25,26 @@ def load_results(store: str | Path, partial: bool = False) -> pd.DataFrame:
     Raises
     ------
     ConfigError
-        If chunks are missing and ``partial`` is false.
+        If ``spec.json`` is corrupt, a chunk is corrupt (its checksum or case range is not
+        the manifest's; the message names the chunks), or chunks are missing and ``partial``
+        is false.
     """
-    from sdtrack.experiments.sweep.execute import chunk_path, missing_chunks
+    from sdtrack.experiments.sweep.store import chunk_path, describe_chunks, verify_store
 
     store = Path(store)
     spec = read_spec(store)
-    missing = missing_chunks(spec, store)
+    missing, corrupt = verify_store(spec, store)
+    if corrupt:
+        raise ConfigError(f"{store}: {len(corrupt)} of {spec.n_chunks} chunks are corrupt "
+                          f"({describe_chunks(corrupt)}: checksum or case range not as in the "
+                          "manifest); recompute them with `sdtrack sweep SWEEP.toml --out "
+                          f"{store} --resume`")
     if missing and not partial:
-        raise ConfigError(f"{store}: {len(missing)} of {len(spec.chunks())} chunks are missing; "
-                          "finish the sweep with `sdtrack sweep ... --resume` (or report with "
-                          "--partial)")
-    files = [chunk_path(store, c) for c in range(len(spec.chunks()))
-             if chunk_path(store, c).exists()]
+        raise ConfigError(f"{store}: {len(missing)} of {spec.n_chunks} chunks are missing "
+                          f"({describe_chunks(missing)}); finish the sweep with `sdtrack sweep "
+                          "... --resume` (or report with --partial)")
+    lost = set(missing)
+    files = [chunk_path(store, c) for c in range(spec.n_chunks) if c not in lost]
     if not files:
         raise ConfigError(f"{store}: no results yet")
     df = pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)

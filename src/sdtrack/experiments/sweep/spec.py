@@ -24,16 +24,19 @@ Grid axes: ``period``, ``word_length``, ``arithmetic``, ``controller``, ``estima
 state component, or a list of 4), ``input_limit`` (pairs), ``initial_error`` (pairs) and
 ``reference.<parameter>``. Random axes: ``initial_error`` (``disk`` of a radius, ``uniform``
 box, ``normal``), ``k1``, ``k2``, ``noise_std`` (``uniform`` or ``normal``, scalar).
-Case ``i`` of grid point ``g`` is drawn from ``numpy.random.default_rng([seed, g])``, so a
-case's numbers do not depend on how the sweep is chunked or scheduled.
+The samples of grid point ``g`` are drawn in blocks of :data:`DRAW_BLOCK`: block ``b`` from
+``numpy.random.default_rng([seed, g, b])``. A case's numbers do not depend on how the sweep
+is chunked or scheduled, and a chunk draws only the blocks it needs, so its cost does not
+grow with the sweep's size. Nothing is expanded up front: grid points and chunks are
+computed from their index.
 """
 
 from __future__ import annotations
 
 import hashlib
-import itertools
 import json
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -51,6 +54,13 @@ GRID_AXES = ("period", "word_length", "arithmetic", "controller", "estimator", "
              "k2", "noise_std", "input_limit", "initial_error")
 RANDOM_AXES = ("initial_error", "k1", "k2", "noise_std")
 KERNEL_AXES = ("period", "word_length", "arithmetic", "controller", "estimator", "delay")
+DRAW_BLOCK = 1024
+"""Samples per random-number block (see the module docstring)."""
+DRAW_SCHEME = f"blocks-{DRAW_BLOCK}"
+"""Part of a store's fingerprint: a store drawn another way cannot be resumed."""
+MAX_JOINT_REFERENCE_POINTS = 10_000
+"""Combinations of ``reference.*`` grid values validated jointly (each value is validated
+alone in any case)."""
 
 
 class _Model(BaseModel):
@@ -138,15 +148,31 @@ class RandomAxes(_Model):
             raise ValueError("initial_error bounds must be numbers or pairs")
         for k in ("k1", "k2", "noise_std"):
             d = getattr(self, k)
-            if d is not None and d.distribution == "disk":
+            if d is None:
+                continue
+            if d.distribution == "disk":
                 raise ValueError(f"{k}: 'disk' is for initial_error only")
+            if any(np.ndim(getattr(d, b)) != 0 for b in ("low", "high", "mean")
+                   if getattr(d, b) is not None):
+                raise ValueError(f"{k}: low, high and mean must be numbers (a scalar axis)")
+        for k in ("k1", "k2"):
+            d = getattr(self, k)
+            if d is None:
+                continue
+            if d.distribution != "uniform":
+                raise ValueError(f"{k}: a gain must be > 0, and a {d.distribution!r} "
+                                 "distribution can draw values <= 0; use distribution = "
+                                 "'uniform' with low > 0")
+            if not d.low > 0:
+                raise ValueError(f"{k}: a gain must be > 0; uniform needs low > 0, got low = "
+                                 f"{d.low}")
 
 
 class SweepSpec(_Model):
     """A validated sweep: base case, grid axes, random axes, horizon and chunking."""
 
     name: str = "sweep"
-    seed: Annotated[int, Field(ge=0)] = 0
+    seed: Annotated[int, Field(ge=0, lt=2**63)] = 0
     t_end: PositiveFinite = 4.0
     steady_state_from: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 2.0
     failure_threshold: PositiveFinite = 1.0
@@ -154,6 +180,28 @@ class SweepSpec(_Model):
     base: BaseCase = BaseCase()
     grid: dict[str, list[Any]] = Field(default_factory=dict)
     random: RandomAxes = RandomAxes()
+
+    @field_validator("name")
+    @classmethod
+    def _safe_name(cls, v: str) -> str:
+        from sdtrack.errors import SdtrackError
+        from sdtrack.validation import safe_name
+
+        try:
+            return safe_name(v, "name")
+        except SdtrackError as err:
+            raise ValueError(str(err)) from None
+
+    @field_validator("grid", mode="before")
+    @classmethod
+    def _dotted(cls, g: Any) -> Any:
+        """``reference.amplitude = [...]`` written unquoted in ``[grid]`` is a nested TOML
+        table ``{reference = {amplitude = [...]}}``: read it as the axis it means."""
+        if isinstance(g, dict) and isinstance(g.get("reference"), dict):
+            g = dict(g)
+            for k, v in g.pop("reference").items():
+                g[f"reference.{k}"] = v
+        return g
 
     @field_validator("grid")
     @classmethod
@@ -167,15 +215,20 @@ class SweepSpec(_Model):
         return g
 
     def model_post_init(self, __context: Any) -> None:
-        # every grid point must be a valid base case
-        for point in self.grid_points():
-            try:
-                self.case_base(point)
-            except ValidationError as err:
-                raise ValueError(
-                    f"grid point {point}: "
-                    + "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in err.errors())
-                ) from None
+        # every grid value must give a valid base case; the grid's axes are independent, so
+        # that is checked value by value, never by expanding the grid. The reference's
+        # parameters act together: their combinations are checked jointly (when not huge)
+        # by building the reference.
+        for axis, values in self.grid.items():
+            for v in values:
+                self._check_point({axis: v})
+        ref_axes = [a for a in self.grid if a.startswith("reference.")]
+        if ref_axes and math.prod(len(self.grid[a]) for a in ref_axes) \
+                <= MAX_JOINT_REFERENCE_POINTS:
+            for i in range(math.prod(len(self.grid[a]) for a in ref_axes)):
+                self._check_point(_unravel({a: self.grid[a] for a in ref_axes}, i))
+        else:
+            self._check_point({})
         if self.steady_state_from >= self.t_end:
             raise ValueError(f"steady_state_from = {self.steady_state_from} s must lie before "
                              f"t_end = {self.t_end} s")
@@ -186,11 +239,31 @@ class SweepSpec(_Model):
     def axes(self) -> tuple[str, ...]:
         return tuple(self.grid)
 
-    def grid_points(self) -> list[dict[str, Any]]:
-        if not self.grid:
-            return [{}]
-        return [dict(zip(self.grid, vals, strict=True))
-                for vals in itertools.product(*self.grid.values())]
+    def _check_point(self, point: dict[str, Any]) -> None:
+        from sdtrack.errors import SdtrackError
+        from sdtrack.scenario import build_reference
+
+        try:
+            base = self.case_base(point)
+        except ValidationError as err:
+            raise ValueError(
+                f"grid point {point}: "
+                + "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in err.errors())
+            ) from None
+        try:
+            build_reference(base.reference)
+        except (SdtrackError, TypeError) as err:
+            raise ValueError(f"grid point {point}: reference: {err}") from None
+
+    def grid_point(self, index: int) -> dict[str, Any]:
+        """Grid point ``index`` (full factorial, the last axis varying fastest)."""
+        if not 0 <= index < self.n_points:
+            raise IndexError(f"grid point {index} out of range [0, {self.n_points})")
+        return _unravel(self.grid, index)
+
+    def grid_points(self) -> Sequence[dict[str, Any]]:
+        """Every grid point, as a lazy sequence."""
+        return _Lazy(self.n_points, self.grid_point)
 
     def case_base(self, point: dict[str, Any]) -> BaseCase:
         """The base case with a grid point's values."""
@@ -206,41 +279,91 @@ class SweepSpec(_Model):
 
     @property
     def n_points(self) -> int:
-        return len(self.grid_points())
+        return math.prod(len(v) for v in self.grid.values())
 
     @property
     def n_cases(self) -> int:
         return self.n_points * self.random.samples
 
-    def chunks(self) -> list[tuple[int, int, int]]:
-        """``(grid point, first sample, end sample)`` of every chunk, in order."""
-        out = []
-        s, c = self.random.samples, self.chunk_size
-        for g in range(self.n_points):
-            out.extend((g, i, min(i + c, s)) for i in range(0, s, c))
-        return out
+    @property
+    def chunks_per_point(self) -> int:
+        return -(-self.random.samples // self.chunk_size)
 
-    def draws(self, point: int) -> dict[str, np.ndarray]:
-        """The random axes' values of every sample of a grid point."""
-        rng = np.random.default_rng([self.seed, point])
-        n = self.random.samples
-        out = {}
-        for axis, dim in (("initial_error", 2), ("k1", 1), ("k2", 1), ("noise_std", 1)):
-            d = getattr(self.random, axis)
-            if d is not None:
-                v = d.draw(rng, n, dim)
-                out[axis] = v if dim > 1 else v[:, 0]
-        for k in ("k1", "k2"):
-            if k in out and np.any(out[k] <= 0):
-                raise ConfigError(f"random axis {k} drew a value <= 0; gains must be > 0")
+    @property
+    def n_chunks(self) -> int:
+        return self.n_points * self.chunks_per_point
+
+    def chunk(self, index: int) -> tuple[int, int, int]:
+        """``(grid point, first sample, end sample)`` of chunk ``index``."""
+        if not 0 <= index < self.n_chunks:
+            raise IndexError(f"chunk {index} out of range [0, {self.n_chunks})")
+        g, j = divmod(index, self.chunks_per_point)
+        lo = j * self.chunk_size
+        return g, lo, min(lo + self.chunk_size, self.random.samples)
+
+    def chunks(self) -> Sequence[tuple[int, int, int]]:
+        """``(grid point, first sample, end sample)`` of every chunk, in order (lazy)."""
+        return _Lazy(self.n_chunks, self.chunk)
+
+    def periods(self) -> list[float]:
+        """The sample periods the sweep runs (the grid's, or the base case's)."""
+        return [float(p) for p in self.grid.get("period", [self.base.period])]
+
+    def draws(self, point: int, lo: int = 0, hi: int | None = None) -> dict[str, np.ndarray]:
+        """The random axes' values of samples ``lo ... hi - 1`` of a grid point.
+
+        Only the blocks of :data:`DRAW_BLOCK` samples that hold them are drawn.
+        """
+        hi = self.random.samples if hi is None else hi
+        if not 0 <= lo <= hi <= self.random.samples:
+            raise IndexError(f"samples [{lo}, {hi}) out of range [0, {self.random.samples}]")
+        parts: dict[str, list[np.ndarray]] = {}
+        first = lo // DRAW_BLOCK
+        for b in range(first, -(-hi // DRAW_BLOCK)):
+            rng = np.random.default_rng([self.seed, point, b])
+            for axis, dim in (("initial_error", 2), ("k1", 1), ("k2", 1), ("noise_std", 1)):
+                d = getattr(self.random, axis)
+                if d is not None:
+                    v = d.draw(rng, DRAW_BLOCK, dim)
+                    parts.setdefault(axis, []).append(v if dim > 1 else v[:, 0])
+        start = lo - first * DRAW_BLOCK
+        out = {k: np.concatenate(v)[start:start + hi - lo] for k, v in parts.items()}
         if "noise_std" in out:
             out["noise_std"] = np.abs(out["noise_std"])
         return out
 
     def fingerprint(self) -> str:
-        """SHA-256 of the canonical JSON of the spec (what a store was made from)."""
-        text = json.dumps(self.model_dump(mode="json"), sort_keys=True)
+        """SHA-256 of the canonical JSON of the spec and the draw scheme (what a store was
+        made from)."""
+        text = json.dumps({"spec": self.model_dump(mode="json"), "draws": DRAW_SCHEME},
+                          sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()
+
+
+class _Lazy(Sequence):
+    """A read-only sequence of ``n`` items computed by ``item(i)``."""
+
+    def __init__(self, n: int, item: Any) -> None:
+        self._n, self._item = n, item
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, i: Any) -> Any:
+        if isinstance(i, slice):
+            return [self._item(j) for j in range(*i.indices(self._n))]
+        if i < 0:
+            i += self._n
+        return self._item(i)
+
+
+def _unravel(grid: dict[str, list[Any]], index: int) -> dict[str, Any]:
+    """Point ``index`` of the full factorial of ``grid`` (the last axis varying fastest)."""
+    point = {}
+    for axis in reversed(list(grid)):
+        index, j = divmod(index, len(grid[axis]))
+        point[axis] = grid[axis][j]
+    return dict(reversed(list(point.items())))
 
 
 def parse_sweep(data: dict, source: str = "sweep") -> SweepSpec:

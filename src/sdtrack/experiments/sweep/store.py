@@ -1,0 +1,202 @@
+"""The sweep store on disk: its layout, its manifest and its verification.
+
+Layout (a folder)::
+
+    spec.json                  the sweep as validated, its fingerprint, sizes, sdtrack version
+    manifest.jsonl             one line per stored chunk: its index, case range, rows, SHA-256
+    chunks/part-000000.parquet one file per chunk: every case's parameters and metrics
+    summary.csv, summary.parquet   statistics per grid point, once every chunk is in
+
+A chunk is written to a temporary name, renamed into place, then recorded in the manifest
+(appended, one line). A chunk file is *valid* when the manifest's last line for it matches
+the file's checksum and its case range: a truncated, overwritten or swapped chunk, or one
+whose manifest line was never written (the process was killed in between), is *corrupt*.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from sdtrack import __version__
+from sdtrack.errors import ConfigError
+from sdtrack.experiments.sweep.spec import SweepSpec
+
+CHUNK_DIR = "chunks"
+MANIFEST = "manifest.jsonl"
+SPEC = "spec.json"
+
+
+def chunk_path(store: str | Path, chunk: int) -> Path:
+    """The file of chunk ``chunk``."""
+    return Path(store) / CHUNK_DIR / f"part-{chunk:06d}.parquet"
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def read_meta(store: str | Path) -> dict[str, Any]:
+    """The contents of ``spec.json``.
+
+    Raises
+    ------
+    ConfigError
+        If the store has no ``spec.json`` or it is unreadable or corrupt.
+    """
+    path = Path(store) / SPEC
+    if not path.is_file():
+        raise ConfigError(f"{store} is not an sdtrack sweep store (no {SPEC})")
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(meta, dict) or not isinstance(meta.get("spec"), dict):
+            raise ValueError("no 'spec' object")
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read it ({err.strerror or err})") from None
+    except ValueError as err:  # JSONDecodeError, UnicodeDecodeError, the check above
+        raise ConfigError(f"{path} is corrupt ({err}); the store cannot be used: delete it "
+                          "and run the sweep again") from None
+    return meta
+
+
+def read_spec(store: str | Path) -> SweepSpec:
+    """The sweep a store was made from (see :func:`read_meta` for the errors)."""
+    from pydantic import ValidationError
+
+    meta = read_meta(store)
+    try:
+        return SweepSpec.model_validate(meta["spec"])
+    except ValidationError as err:
+        raise ConfigError(f"{Path(store) / SPEC} is corrupt (its sweep does not validate: "
+                          f"{err.error_count()} error(s)); the store cannot be used: delete "
+                          "it and run the sweep again") from None
+
+
+def new_store(spec: SweepSpec, store: Path) -> None:
+    """Create an empty store for ``spec`` (the folder must be absent or empty)."""
+    (store / CHUNK_DIR).mkdir(parents=True, exist_ok=True)
+    meta = {"fingerprint": spec.fingerprint(), "spec": spec.model_dump(mode="json"),
+            "n_cases": spec.n_cases, "n_chunks": spec.n_chunks,
+            "sdtrack_version": __version__}
+    tmp = store / f".{SPEC}.tmp"
+    tmp.write_text(json.dumps(meta, indent=2), encoding="utf-8")
+    os.replace(tmp, store / SPEC)
+    (store / MANIFEST).touch()
+
+
+def check_store_for(spec: SweepSpec, store: Path, resume: bool) -> bool:
+    """Check, without changing anything, that ``store`` may receive ``spec``.
+
+    Returns True if the store exists (and is to be resumed), False if it is to be created.
+
+    Raises
+    ------
+    ConfigError
+        If the store holds a sweep and ``resume`` is false, holds another sweep, is corrupt,
+        or is a non-empty folder that is not a store.
+    """
+    if (store / SPEC).exists():
+        if not resume:
+            raise ConfigError(f"{store} already holds a sweep; continue it with --resume or "
+                              "choose another --out")
+        meta = read_meta(store)
+        if meta.get("fingerprint") != spec.fingerprint():
+            raise ConfigError(f"{store} was made from a different sweep (or another sdtrack "
+                              f"version; fingerprint {str(meta.get('fingerprint', '?'))[:12]}"
+                              "...); resume needs the same sweep file")
+        return True
+    if store.exists() and (not store.is_dir() or any(store.iterdir())):
+        raise ConfigError(f"{store} exists and is not an sdtrack sweep store")
+    return False
+
+
+def read_manifest(store: Path) -> dict[int, dict[str, Any]]:
+    """Chunk -> its last manifest entry; lines that do not parse (torn) are ignored."""
+    out: dict[int, dict[str, Any]] = {}
+    try:
+        text = (Path(store) / MANIFEST).read_text(encoding="utf-8", errors="replace")
+    except FileNotFoundError:
+        return out
+    for line in text.splitlines():
+        try:
+            entry = json.loads(line)
+            out[int(entry["chunk"])] = entry
+        except (ValueError, KeyError, TypeError):
+            continue
+    return out
+
+
+def repair_manifest_end(store: Path) -> None:
+    """End the manifest with a newline, so that a line torn by a kill stays alone."""
+    path = Path(store) / MANIFEST
+    if not path.exists():
+        path.touch()
+        return
+    with open(path, "rb+") as fh:
+        fh.seek(0, os.SEEK_END)
+        if fh.tell() > 0:
+            fh.seek(-1, os.SEEK_END)
+            if fh.read(1) != b"\n":
+                fh.write(b"\n")
+
+
+def expected_entry(spec: SweepSpec, chunk: int) -> dict[str, int]:
+    """The case range and row count chunk ``chunk`` must hold."""
+    point, lo, hi = spec.chunk(chunk)
+    first = point * spec.random.samples + lo
+    return {"chunk": chunk, "first_case": first, "end_case": first + hi - lo, "rows": hi - lo}
+
+
+def write_chunk(spec: SweepSpec, store: Path, chunk: int, df: Any) -> None:
+    """Store a chunk's frame: temporary file, rename, manifest line."""
+    path = chunk_path(store, chunk)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        df.to_parquet(tmp, index=False)
+        digest = file_sha256(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    line = json.dumps({**expected_entry(spec, chunk), "sha256": digest}) + "\n"
+    with open(Path(store) / MANIFEST, "a", encoding="utf-8") as fh:
+        fh.write(line)
+
+
+def verify_store(spec: SweepSpec, store: Path) -> tuple[list[int], list[int]]:
+    """``(missing, corrupt)`` chunk indices of a store (see the module docstring)."""
+    store = Path(store)
+    manifest = read_manifest(store)
+    try:
+        present = set(os.listdir(store / CHUNK_DIR))
+    except FileNotFoundError:
+        present = set()
+    missing, corrupt = [], []
+    for c in range(spec.n_chunks):
+        path = chunk_path(store, c)
+        if path.name not in present:
+            missing.append(c)
+            continue
+        entry = manifest.get(c)
+        want = expected_entry(spec, c)
+        try:
+            ok = (entry is not None and all(entry.get(k) == v for k, v in want.items())
+                  and entry.get("sha256") == file_sha256(path))
+        except OSError:  # not a readable file
+            ok = False
+        if not ok:
+            corrupt.append(c)
+    return missing, corrupt
+
+
+def describe_chunks(chunks: list[int], limit: int = 10) -> str:
+    """``"part-000003, part-000007 (and 5 more)"``."""
+    names = ", ".join(chunk_path(".", c).stem for c in chunks[:limit])
+    return names + (f" (and {len(chunks) - limit} more)" if len(chunks) > limit else "")
