@@ -245,8 +245,8 @@ def _parse_words(words: str) -> list[int]:
     from sdtrack.arith.fixedtypes import MAX_WORD, MIN_WORD
     from sdtrack.errors import ParameterError
 
-    bad = ParameterError(f"--words must be a range like 8-32 or a list like 8,12,16 of word "
-                         f"lengths in [{MIN_WORD}, {MAX_WORD}]; got {words!r}")
+    bad = ParameterError(f"--words must be a range like 8-32 or a list like 8,12,16; word "
+                         f"lengths must be integers in [{MIN_WORD}, {MAX_WORD}]; got {words!r}")
     try:
         if "-" in words:
             lo, hi = (int(w) for w in words.split("-", 1))

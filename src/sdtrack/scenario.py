@@ -163,8 +163,9 @@ def _format_validation(err: ValidationError, source: str) -> str:
     for e in err.errors():
         loc = ".".join(str(p) for p in e["loc"]) or "(top level)"
         got = e.get("input")
-        got_s = "" if isinstance(got, dict) else f" (got {got!r})"
-        lines.append(f"  {loc}: {e['msg']}{got_s}")
+        msg = e["msg"].removeprefix("Value error, ")
+        got_s = "" if isinstance(got, dict) or repr(got) in msg else f" (got {got!r})"
+        lines.append(f"  {loc}: {msg}{got_s}")
     return "\n".join(lines)
 
 
@@ -219,7 +220,7 @@ def check_scenario(sc: Scenario, base_dir: str | Path = "."):
         plant = load_plant(sc.plant, base_dir)
         ref = build_reference(sc.reference)
         check_run_size(1, horizon_steps(sc.t_end, sc.period), plant.n_states, plant.n_inputs,
-                       what=f"scenario {sc.name!r}",
+                       what=f"t_end = {sc.t_end:g} s at period = {sc.period:g} s",
                        way_out="a shorter t_end or a longer period")
         table = None
         if sc.arithmetic == "fixed" and sc.type_table is not None:

@@ -117,7 +117,7 @@ def format_bytes(n: float) -> str:
 
 def format_seconds(s: float) -> str:
     """``s`` seconds as a short duration (``"3.2 h"``)."""
-    for unit, size in (("days", 86400.0), ("h", 3600.0), ("min", 60.0)):
+    for unit, size in (("d", 86400.0), ("h", 3600.0), ("min", 60.0)):
         if s >= size:
             return f"{s / size:.3g} {unit}"
     return f"{s:.3g} s"
