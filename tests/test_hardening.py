@@ -205,11 +205,31 @@ def test_relative_plant_resolved_from_the_scenario_folder(tmp_path, monkeypatch)
 
 # ---- 6. type tables -------------------------------------------------------------------------
 
-@pytest.mark.parametrize("frac", [64, -64, 47, -47])
+@pytest.mark.parametrize("frac", [64, -64, 61, -61])
 def test_fraction_length_beyond_the_accumulator_refused(frac):
-    with pytest.raises(ConfigError, match=r"frac = .* allows frac in \[-46, 46\]"):
+    with pytest.raises(ConfigError, match=r"frac = .* allows frac in \[-60, 60\]"):
         parse_type_table({"signals": {"u1": {"word": 16, "frac": frac}}})
-    parse_type_table({"signals": {"u1": {"word": 16, "frac": int(np.sign(frac)) * 46}}})
+    parse_type_table({"signals": {"u1": {"word": 16, "frac": int(np.sign(frac)) * 60}}})
+
+
+def test_every_representable_fraction_length_runs():
+    """The extremes the validator accepts run without an exception, on both engines."""
+    from sdtrack.arith.fixed import FixedPoint
+    from sdtrack.arith.fixedtypes import NumericType
+    from sdtrack.arith.formats import TypeTable
+    from sdtrack.controllers import CTHold, EstimatorPredictor
+    from sdtrack.simulate import record_ranges, simulate
+
+    ref = Sinusoid.paper()
+    x0 = ref.initial_state((10.0, 2.0))
+    for ctrl in (EstimatorPredictor(), CTHold()):
+        names = record_ranges(ctrl, ref, x0, 0.03, 0.09)
+        for frac in (-max_fraction_length(16), max_fraction_length(16)):
+            for word in (2, 32):
+                table = TypeTable({k: NumericType(True, word, frac) for k in names})
+                for engine in ("numba", "numpy"):
+                    simulate(ctrl, ref, x0, 0.03, 0.09, arithmetic=FixedPoint(table),
+                             engine=engine)
 
 
 def test_autoscale_stays_representable():

@@ -40,7 +40,7 @@ def _import(name: str, where: str) -> Any:
     if where.endswith(".py"):
         path = Path(where)
         if not path.is_file():
-            raise ParameterError(f"plant {name!r}: no such file {str(path)!r}")
+            raise ParameterError(f"plant {name!r}: cannot load it (no such file {str(path)!r})")
         spec = importlib.util.spec_from_file_location(f"sdtrack_plant_{path.stem}", path)
         if spec is None or spec.loader is None:
             raise ParameterError(f"plant {name!r}: {str(path)!r} is not a Python module")

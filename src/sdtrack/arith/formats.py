@@ -32,10 +32,15 @@ from sdtrack.results import atomic_write_text
 DEFAULT_MARGIN = 2.0
 
 
+MAX_FRACTION_LENGTH = 60
+"""The largest ``|frac|`` the fixed-point arithmetic represents: the accumulator holds
+:data:`~sdtrack.arith.trace.ACCUMULATOR_BITS` bits, and from ``2**61`` on the scalings and
+quantized constants :func:`~sdtrack.arith.trace.propagate` derives overflow int64."""
+
+
 def max_fraction_length(word: int) -> int:
-    """The largest ``|frac|`` the fixed-point arithmetic represents for a ``word``-bit type:
-    the scaling must keep the word inside the accumulator (:data:`ACCUMULATOR_BITS`)."""
-    return ACCUMULATOR_BITS - int(word)
+    """The largest ``|frac|`` a ``word``-bit type may have (:data:`MAX_FRACTION_LENGTH`)."""
+    return MAX_FRACTION_LENGTH
 
 
 @dataclass(frozen=True)
@@ -139,8 +144,8 @@ def parse_type_table(data: Mapping[str, Any], source: str = "type table") -> Typ
         if abs(t.fraction_length) > lim:
             raise ConfigError(
                 f"{source}: signal {name!r}: frac = {t.fraction_length} cannot be represented "
-                f"with word = {t.word_length}: the {ACCUMULATOR_BITS}-bit accumulator allows "
-                f"frac in [{-lim}, {lim}]"
+                f"with word = {t.word_length}: the {ACCUMULATOR_BITS}-bit fixed-point "
+                f"arithmetic allows frac in [{-lim}, {lim}]"
             )
         types[name] = t
     return TypeTable(types, source)
