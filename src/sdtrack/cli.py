@@ -304,7 +304,7 @@ def autoscale(
     """Record every signal's range in a float64 run of a scenario; write a type table."""
     from sdtrack.arith.formats import autoscale as make_table
     from sdtrack.controllers import CTHold, EstimatorPredictor
-    from sdtrack.errors import ConfigError
+    from sdtrack.errors import ConfigError, ParameterError
     from sdtrack.scenario import build_reference, check_scenario, load_scenario
     from sdtrack.simulate import record_ranges
     from sdtrack.validation import check_output_file
@@ -326,8 +326,10 @@ def autoscale(
               else ref.initial_state(sc.initial_error))
         table = make_table(record_ranges(ctrl, ref, x0, sc.period, sc.t_end), word, margin)
         table.save(out)
-    except (SdtrackError, OSError) as err:
+    except (ConfigError, ParameterError, OSError) as err:
         _fail(err)
+    except SdtrackError as err:  # e.g. a reference at rest: the flatness maps are singular
+        _fail(ConfigError(f"{scenario}: {err}"))
     _say(f"Wrote a {word}-bit table of {len(table)} signals to {out}")
 
 

@@ -251,7 +251,7 @@ class SweepSpec(_Model):
                 + "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in err.errors())
             ) from None
         try:
-            build_reference(base.reference)
+            build_reference(base.reference).initial_state(base.initial_error)
         except (SdtrackError, TypeError) as err:
             raise ValueError(f"grid point {point}: reference: {err}") from None
 
