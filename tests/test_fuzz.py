@@ -17,6 +17,7 @@ import json
 import math
 import os
 import shutil
+import time
 from collections import Counter
 from pathlib import Path
 
@@ -106,6 +107,8 @@ def _drop_missing(d):
 
 
 PAIR = st.lists(st.floats(-20, 20), min_size=2, max_size=2)
+SMALL_PAIR = st.lists(st.floats(-1, 1), min_size=2, max_size=2)  # large initial errors of
+# the car make its DOP853 hold intervals take tens of seconds: not what is fuzzed here
 REFERENCE = st.one_of(
     st.fixed_dictionaries({"type": field(st.just("sinusoid")), "amplitude": field(PAIR),
                            "velocity": field(st.just([0.0, 1.0]))}),
@@ -121,8 +124,8 @@ CONTROLLER = st.fixed_dictionaries({
     "kind": field(st.sampled_from(["sd", "cthold", "ct"])),
     "estimator": field(st.sampled_from(["rk4", "RK4"])),  # one kernel: few compilations
     "delay": field(st.just(1)),
-    "k1": field(st.floats(5, 20)),
-    "k2": field(st.floats(50, 150)),
+    "k1": field(st.sampled_from([14.0, 10.0])),  # scalar gains are compiled in: few values
+    "k2": field(st.sampled_from([100.0, 60.0])),
 })
 PERIOD_STEPS = st.tuples(st.sampled_from([0.03, 0.05]), st.integers(2, 4))
 
@@ -136,7 +139,7 @@ def scenarios(draw) -> dict:
         "period": field(st.just(period)),
         "t_end": field(st.just(round(period * steps, 10))),
         "steady_state_from": field(st.just(period)),
-        "initial_error": field(PAIR),
+        "initial_error": field(SMALL_PAIR),
         "controller": field(CONTROLLER),
         "reference": field(REFERENCE),
         "arithmetic": field(st.just("float64"), p_valid=0.7),
@@ -278,6 +281,7 @@ def _fast_figures_and_recorded_errors(monkeypatch):
     return seen
 
 
+SECONDS: Counter = Counter()
 OUTCOMES: Counter = Counter()
 """(command, exit status) of every fuzzed run, checked by the last test."""
 
@@ -300,8 +304,10 @@ def _run(label: str, case_dir: Path, inputs: dict[str, str | bytes], args: list[
     before = _files(case_dir)
     seen.clear()
     monkeypatch.chdir(case_dir)
+    t0 = time.perf_counter()
     res = runner.invoke(COMMAND, [*args, "--out", "out"])
     OUTCOMES[label, res.exit_code] += 1
+    SECONDS[label, res.exit_code] += time.perf_counter() - t0
     if res.exit_code != 0:
         assert res.exit_code == 2 and isinstance(res.exception, SystemExit), (
             f"{args}: exit {res.exit_code}, {res.exception!r}\n{inputs}\n{res.output}")
@@ -362,7 +368,7 @@ def test_fuzz_reached_success_and_refusal():
     together they generated at least 10 000 files."""
     if not OUTCOMES:
         pytest.skip("run together with the fuzz tests")
-    print(dict(OUTCOMES))
+    print(dict(OUTCOMES), {k: round(v, 1) for k, v in SECONDS.items()})
     runs = Counter()
     for (label, code), n in OUTCOMES.items():
         assert code in (0, 2)

@@ -142,14 +142,13 @@ def simulate(
     from sdtrack.experiments.tables import metrics_row, write_csv, write_markdown
     from sdtrack.outdir import staged_output
     from sdtrack.plots import save_figure
-    from sdtrack.scenario import check_scenario, load_scenario, run_scenario
+    from sdtrack.scenario import load_scenario, run_scenario
     from sdtrack.validation import check_output_dir
 
     try:
         sc = load_scenario(scenario)
         check_output_dir(out)
-        check_scenario(sc, scenario.parent)
-        res = run_scenario(sc, scenario.parent)
+        res = run_scenario(sc, scenario.parent)  # checks the plant, size, table first
         rel = f"{sc.name}.csv"
         extra = {"estimator": sc.controller.estimator} if sc.controller.kind == "sd" else {}
         if sc.controller.kind == "cthold":
