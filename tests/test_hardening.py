@@ -212,6 +212,15 @@ def test_fraction_length_beyond_the_accumulator_refused(frac):
     parse_type_table({"signals": {"u1": {"word": 16, "frac": int(np.sign(frac)) * 60}}})
 
 
+def test_check_representable_for_api_tables():
+    from sdtrack.arith.fixedtypes import NumericType
+    from sdtrack.arith.formats import check_representable
+
+    check_representable({"u1": NumericType(True, 16, 60)})
+    with pytest.raises(ParameterError, match=r"signal 'u1': frac = 64"):
+        check_representable({"u1": NumericType(True, 16, 64)})
+
+
 def test_every_representable_fraction_length_runs():
     """The extremes the validator accepts run without an exception, on both engines."""
     from sdtrack.arith.fixed import FixedPoint

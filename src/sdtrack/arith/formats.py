@@ -140,15 +140,25 @@ def parse_type_table(data: Mapping[str, Any], source: str = "type table") -> Typ
             )
         except ParameterError as err:
             raise ConfigError(f"{source}: signal {name!r}: {err}") from None
+        try:
+            check_representable({name: t}, source)
+        except ParameterError as err:
+            raise ConfigError(str(err)) from None
+        types[name] = t
+    return TypeTable(types, source)
+
+
+def check_representable(table: Mapping[str, NumericType], source: str = "type table") -> None:
+    """Raise :class:`ParameterError` naming the first type whose fraction length the
+    fixed-point arithmetic cannot represent (``|frac| > MAX_FRACTION_LENGTH``)."""
+    for name, t in table.items():
         lim = max_fraction_length(t.word_length)
         if abs(t.fraction_length) > lim:
-            raise ConfigError(
+            raise ParameterError(
                 f"{source}: signal {name!r}: frac = {t.fraction_length} cannot be represented "
                 f"with word = {t.word_length}: the {ACCUMULATOR_BITS}-bit fixed-point "
                 f"arithmetic allows frac in [{-lim}, {lim}]"
             )
-        types[name] = t
-    return TypeTable(types, source)
 
 
 def range_warnings(table: Mapping[str, NumericType],

@@ -35,10 +35,11 @@ from sdtrack.controllers.general import (
 from sdtrack.estimators import TABLEAUS, get_estimator
 from sdtrack.experiments.tables import write_csv, write_markdown
 from sdtrack.metrics import fit_loglog_slope
+from sdtrack.plantfile import load_plant
 from sdtrack.plots import save_figure
 from sdtrack.references import FigureEight, Reference, Sinusoid
 from sdtrack.simulate import simulate, simulate_continuous
-from sdtrack.systems import FlatPlant, get_plant
+from sdtrack.systems import FlatPlant
 
 
 @dataclass
@@ -59,7 +60,7 @@ class PlantScenario:
 def plant_scenario(name: str) -> PlantScenario:
     """The default scenario of a plant (``unicycle``, ``curvature_unicycle``, ``car``; any
     other plant, e.g. ``file.py:Class``, gets the figure eight at ~8 m/s and poles at -3)."""
-    plant = get_plant(name)
+    plant = load_plant(name)
     name = name if name in ("unicycle", "curvature_unicycle", "car") else "other"
     if name == "unicycle":
         return PlantScenario(plant, Sinusoid(amplitude=(10.0, 0.0), frequency=(0.5, 0.0),
