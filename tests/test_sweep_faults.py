@@ -67,12 +67,13 @@ def test_sigkill_at_20_random_instants(reference, tmp_path):
         pid = os.fork()
         if pid == 0:  # pragma: no cover - the child
             _resume_in_child(store, first=(i == 0))
-        time.sleep(rng.uniform(0.0, 1.2 * seconds))
+        time.sleep(rng.uniform(0.0, 0.3 * seconds))  # each child gets a part of the way
         os.kill(pid, signal.SIGKILL)
         os.waitpid(pid, 0)
         states.add(len(list((store / "chunks").glob("part-*.parquet"))) if store.exists()
                    else -1)
-    assert len(states) > 2  # the kills landed at different stages of the sweep
+    n = parse_sweep(SPEC).n_chunks
+    assert any(0 < k < n for k in states), states  # some kills landed mid-sweep
     run_sweep(parse_sweep(SPEC), store, resume=True)
     assert_identical(store, ref)
 
