@@ -59,6 +59,13 @@ def test_check_run_size_gives_the_estimate():
         check_run_size(10**6, 10**4, 4, 2, what="thing", way_out="way")
 
 
+def test_huge_sweep_horizon_refused_before_the_store(tmp_path):
+    sweep = _write(tmp_path / "w.toml", json_to_toml({**TINY_SWEEP, "t_end": 1e9}))
+    res = runner.invoke(app, ["sweep", str(sweep), "--out", str(tmp_path / "s")])
+    assert res.exit_code == 2 and "one chunk" in res.output and "TiB" in res.output
+    assert "smaller chunk_size" in res.output and not (tmp_path / "s").exists()
+
+
 def test_huge_samples_chunk_cost_does_not_grow():
     spec = parse_sweep({"t_end": 4.0, "grid": {"period": [0.01 * (i + 1) for i in range(10)]},
                         "random": {"samples": 10**8, "initial_error":
