@@ -360,3 +360,32 @@ def json_to_toml(d: dict, prefix: str = "") -> str:
     tables = [f"\n[{prefix}{k}]\n" + "\n".join(f'"{a}" = {val(b)}' for a, b in v.items())
               for k, v in d.items() if isinstance(v, dict)]
     return "\n".join(head) + "\n" + "\n".join(tables) + "\n"
+
+
+def test_diverged_loop_skips_the_intersample_integration(monkeypatch):
+    """A diverged loop of a plant without an exact step once took ~25 s per 3 periods
+    integrating its hold intervals for the intersample metric and the plot."""
+    import matplotlib.pyplot as plt
+
+    from sdtrack.controllers import EstimatorPredictor
+    from sdtrack.experiments.tables import metrics_row
+    from sdtrack.results import SimulationResult
+    from sdtrack.simulate import simulate
+
+    ref = Sinusoid.paper()
+    res = simulate(EstimatorPredictor(), ref, ref.initial_state((1.0, 0.0)), 0.03, 0.3)
+    states = res.states.copy()
+    states[5:] = np.inf
+    bad = SimulationResult(res.times, states, res.inputs, res.reference, res.controller,
+                           res.period, res.arithmetic, res.plant, references=res.references)
+    assert bad.diverged
+
+    def no_dense(*args, **kwargs):
+        raise AssertionError("dense() called for a diverged loop")
+
+    monkeypatch.setattr(SimulationResult, "dense", no_dense)
+    row = metrics_row(bad, "x.csv", 0.1)
+    assert row["max_intersample_error_after_2s_m"] == np.inf
+    fig, ax = plt.subplots()
+    bad.plot("position", ax=ax)
+    plt.close(fig)

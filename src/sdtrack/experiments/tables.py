@@ -36,7 +36,8 @@ def metrics_row(
     """One table row for a single-loop result (``period_s`` is empty for the CT loop).
 
     Sampled-data rows also get ``max_intersample_error_after_2s_m``: the steady-state error
-    on a grid of 10 points per period between the samples (exact ZOH step).
+    on a grid of 10 points per period between the samples (exact ZOH step); ``inf`` for a
+    diverged loop.
     """
     m = result.metrics(steady_state_from)
     row: dict[str, Any] = {
@@ -52,7 +53,9 @@ def metrics_row(
         row["overflow_count"] = sum(totals.values())
         row["overflow_signals"] = ";".join(f"{k}:{v}" for k, v in sorted(totals.items()) if v)
     if result.period is not None and result.references:
-        row["max_intersample_error_after_2s_m"] = float(
+        # a diverged loop's error is inf between the samples too; integrating its hold
+        # intervals (plants without an exact step) can take minutes
+        row["max_intersample_error_after_2s_m"] = math.inf if bool(result.diverged) else float(
             result.intersample_max_error(steady_state_from)
         )
     row.update(extra)
