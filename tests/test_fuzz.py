@@ -107,8 +107,8 @@ def _drop_missing(d):
 
 
 PAIR = st.lists(st.floats(-20, 20), min_size=2, max_size=2)
-SMALL_PAIR = st.lists(st.floats(-1, 1), min_size=2, max_size=2)  # large initial errors of
-# the car make its DOP853 hold intervals take tens of seconds: not what is fuzzed here
+SMALL_PAIR = st.lists(st.floats(-1, 1), min_size=2, max_size=2)  # a car with a large
+# initial error diverges, and DOP853 then takes seconds per hold interval: kept out for speed
 REFERENCE = st.one_of(
     st.fixed_dictionaries({"type": field(st.just("sinusoid")), "amplitude": field(PAIR),
                            "velocity": field(st.just([0.0, 1.0]))}),
