@@ -52,13 +52,21 @@ def assert_identical(store: Path, ref: Path) -> None:
 
 
 def _resume_in_child(store: Path, first: bool) -> None:
+    code = 1
     try:
         run_sweep(parse_sweep(SPEC), store, resume=not first)
+        code = 0
     finally:
-        os._exit(0)
+        os._exit(code)  # 1: the resume raised (a store the kill left unusable)
+
+
+def _chunks(store: Path) -> int:
+    return len(list((store / "chunks").glob("part-*.parquet"))) if store.exists() else -1
 
 
 def test_sigkill_at_20_random_instants(reference, tmp_path):
+    """Half the kills come at a random instant after the child stored a new chunk (so the
+    sweep progresses even on a loaded machine), half at a random instant after its start."""
     ref, seconds = reference
     store = tmp_path / "s"
     rng = random.Random(2026)
@@ -67,11 +75,21 @@ def test_sigkill_at_20_random_instants(reference, tmp_path):
         pid = os.fork()
         if pid == 0:  # pragma: no cover - the child
             _resume_in_child(store, first=(i == 0))
-        time.sleep(rng.uniform(0.0, 0.3 * seconds))  # each child gets a part of the way
-        os.kill(pid, signal.SIGKILL)
-        os.waitpid(pid, 0)
-        states.add(len(list((store / "chunks").glob("part-*.parquet"))) if store.exists()
-                   else -1)
+        status = None
+        if i % 2:
+            target, deadline = _chunks(store) + 1, time.time() + 60
+            while _chunks(store) < target and time.time() < deadline:
+                done, st = os.waitpid(pid, os.WNOHANG)
+                if done:
+                    status = st
+                    break
+                time.sleep(0.002)
+        if status is None:
+            time.sleep(rng.uniform(0.0, 0.3 * seconds))
+            os.kill(pid, signal.SIGKILL)
+            status = os.waitpid(pid, 0)[1]
+        assert os.WIFSIGNALED(status) or os.WEXITSTATUS(status) == 0, (i, status)
+        states.add(_chunks(store))
     n = parse_sweep(SPEC).n_chunks
     assert any(0 < k < n for k in states), states  # some kills landed mid-sweep
     run_sweep(parse_sweep(SPEC), store, resume=True)
@@ -157,3 +175,19 @@ def test_resume_of_another_sweep_is_refused(reference, tmp_path):
     with pytest.raises(ConfigError, match="different sweep"):
         run_sweep(parse_sweep({**SPEC, "seed": 12}), store, resume=True)
     assert {p: p.read_bytes() for p in store.rglob("*") if p.is_file()} == before
+
+
+def test_killed_while_creating_the_store(reference, tmp_path):
+    """A kill before spec.json was renamed into place leaves only its temporary file: the
+    next run starts the store afresh; a kill right after leaves no chunks folder or
+    manifest: the resume makes them."""
+    ref, _ = reference
+    store = tmp_path / "s"
+    store.mkdir()
+    (store / ".spec.json.tmp").write_text('{"fingerprint": "abc')
+    run_sweep(parse_sweep(SPEC), store)
+    assert_identical(store, ref)
+    shutil.rmtree(store / "chunks")
+    (store / MANIFEST).unlink()
+    run_sweep(parse_sweep(SPEC), store, resume=True)
+    assert_identical(store, ref)

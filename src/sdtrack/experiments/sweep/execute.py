@@ -30,6 +30,7 @@ from sdtrack.experiments.sweep.store import (
     chunk_path,
     describe_chunks,
     new_store,
+    open_store,
     repair_manifest_end,
     verify_store,
     write_chunk,
@@ -242,6 +243,7 @@ def run_sweep(
     client, cluster = _connect(scheduler, workers) if (scheduler or workers) else (None, None)
     try:
         if check_store_for(spec, store, resume):
+            open_store(store)
             repair_manifest_end(store)
             for leftover in (store / CHUNK_DIR).glob(".*.tmp"):
                 leftover.unlink(missing_ok=True)  # a chunk being written when interrupted

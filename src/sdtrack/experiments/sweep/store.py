@@ -80,14 +80,25 @@ def read_spec(store: str | Path) -> SweepSpec:
 
 
 def new_store(spec: SweepSpec, store: Path) -> None:
-    """Create an empty store for ``spec`` (the folder must be absent or empty)."""
-    (store / CHUNK_DIR).mkdir(parents=True, exist_ok=True)
+    """Create an empty store for ``spec`` (the folder must be absent or empty).
+
+    ``spec.json`` comes first (written to a temporary name and renamed), so that a store
+    killed while being created is either resumable or still looks empty.
+    """
+    store.mkdir(parents=True, exist_ok=True)
     meta = {"fingerprint": spec.fingerprint(), "spec": spec.model_dump(mode="json"),
             "n_cases": spec.n_cases, "n_chunks": spec.n_chunks,
             "sdtrack_version": __version__}
     tmp = store / f".{SPEC}.tmp"
     tmp.write_text(json.dumps(meta, indent=2), encoding="utf-8")
     os.replace(tmp, store / SPEC)
+    open_store(store)
+
+
+def open_store(store: Path) -> None:
+    """Make sure the chunk folder and the manifest exist (a store killed right after its
+    ``spec.json`` was written lacks them)."""
+    (store / CHUNK_DIR).mkdir(exist_ok=True)
     (store / MANIFEST).touch()
 
 
@@ -112,9 +123,10 @@ def check_store_for(spec: SweepSpec, store: Path, resume: bool) -> bool:
                               f"version; fingerprint {str(meta.get('fingerprint', '?'))[:12]}"
                               "...); resume needs the same sweep file")
         return True
-    if store.exists() and (not store.is_dir() or any(store.iterdir())):
+    if store.exists() and (not store.is_dir()
+                           or any(p.name != f".{SPEC}.tmp" for p in store.iterdir())):
         raise ConfigError(f"{store} exists and is not an sdtrack sweep store")
-    return False
+    return False  # absent, empty, or left by a kill before its spec.json was in place
 
 
 def read_manifest(store: Path) -> dict[int, dict[str, Any]]:
