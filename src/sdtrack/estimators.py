@@ -121,6 +121,11 @@ class Estimator(ABC):
     lag: int = 1
     order: int | None
 
+    @property
+    def structure(self) -> tuple:
+        """What determines the traced step (never a free-text name alone)."""
+        return (type(self).__name__,)
+
     @abstractmethod
     def build(self, xp: Any, plant: Any) -> Callable[[tuple, tuple, Any], tuple]:
         """Elementwise ``x_hat = R(y, u, h)`` for ``plant`` on backend ``xp``."""
@@ -136,6 +141,10 @@ class RungeKutta(Estimator):
 
     def __repr__(self) -> str:
         return f"RungeKutta({self.tableau.name})"
+
+    @property
+    def structure(self) -> tuple:
+        return ("rk", self.tableau)
 
     @staticmethod
     def coefficient_name(value: Fraction) -> str:
@@ -187,22 +196,14 @@ class RungeKutta(Estimator):
 
 
 class ExactEstimator(Estimator):
-    """The plant's closed-form ZOH step as the estimator (no estimation error); for plants
-    without one, the DOP853 integration of the hold interval."""
+    """The plant's own hold step as the estimator (no estimation error against the
+    simulated plant): the closed-form ZOH step, or the plant's fixed RK4 substeps."""
 
     name = "exact"
     order = None
 
     def build(self, xp: Any, plant: Any) -> Callable[[tuple, tuple, Any], tuple]:
-        step = plant.zoh_step(xp)
-        if step is None:
-            if getattr(xp, "compiled", False) or getattr(xp, "name", "") != "float64":
-                raise ParameterError(
-                    f"estimator 'exact' needs a closed-form ZOH step, which {plant.name} lacks; "
-                    "on the numpy engine in float64 it integrates the hold interval"
-                )
-            return plant.hold_step()
-        return step
+        return plant.hold(xp)
 
 
 class IdealEstimator(Estimator):

@@ -41,6 +41,29 @@ def _nanfree_abs_max(a: np.ndarray, axis: int) -> np.ndarray:
     return np.where(np.all(np.isfinite(a), axis=axis), np.max(a, axis=axis, initial=0.0), np.inf)
 
 
+def steady_window(times: np.ndarray, steady_state_from: float) -> np.ndarray:
+    """The samples ``t_k >= steady_state_from`` (to a relative 1e-9) of the steady state.
+
+    Raises
+    ------
+    ParameterError
+        If ``steady_state_from`` is not a finite number >= 0, or no sample lies at or after
+        it.
+    """
+    from sdtrack.validation import steady_state_start
+
+    steady_state_from = steady_state_start(steady_state_from)
+    times = np.asarray(times)
+    steady = times >= steady_state_from - 1e-9 * max(1.0, abs(steady_state_from))
+    if not np.any(steady):
+        raise ParameterError(
+            f"steady_state_from = {steady_state_from} s lies after the horizon "
+            f"t_end = {times[-1]:g} s; choose t_end >= {steady_state_from} s or a smaller "
+            f"steady_state_from"
+        )
+    return steady
+
+
 def tracking_metrics(
     times: np.ndarray,
     positions: np.ndarray,
@@ -62,16 +85,10 @@ def tracking_metrics(
     Raises
     ------
     ParameterError
-        If no sample lies at or after ``steady_state_from``.
+        If ``steady_state_from`` is not a finite number >= 0, or no sample lies at or after
+        it.
     """
-    times = np.asarray(times)
-    steady = times >= steady_state_from - 1e-9 * max(1.0, abs(steady_state_from))
-    if not np.any(steady):
-        raise ParameterError(
-            f"steady_state_from = {steady_state_from} s lies after the horizon "
-            f"t_end = {times[-1]:g} s; choose t_end >= {steady_state_from} s or a smaller "
-            f"steady_state_from"
-        )
+    steady = steady_window(times, steady_state_from)
     err = position_error(positions, reference)
     with np.errstate(over="ignore", invalid="ignore"):
         rms = np.sqrt(np.mean(err**2, axis=-1))

@@ -19,7 +19,6 @@ references give a batch of independent closed loops simulated in one call.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -33,29 +32,26 @@ from sdtrack.engine import run as engine_run
 from sdtrack.engine.array_loop import run_array_law
 from sdtrack.engine.program import trace_loop
 from sdtrack.errors import ParameterError
-from sdtrack.metrics import STEADY_STATE_FROM
+from sdtrack.metrics import STEADY_STATE_FROM, steady_window
 from sdtrack.references import Reference
 from sdtrack.results import MetricsResult, SimulationResult
 from sdtrack.systems import FlatSystem, Unicycle
-from sdtrack.validation import finite_array, horizon_steps, positive_finite
+from sdtrack.validation import (
+    check_reference,
+    check_run_size,
+    finite_array,
+    horizon_steps,
+    positive_finite,
+    steady_state_start,
+)
 
 ENGINES = engine_run.ENGINES
 KEEP = ("trajectories", "metrics")
 
 
 def _references(reference: Reference | Sequence[Reference]) -> list[Reference]:
-    if isinstance(reference, Reference):
-        return [reference]
-    try:
-        refs = list(reference)
-    except TypeError:
-        refs = []
-    if not refs or not all(isinstance(r, Reference) for r in refs):
-        raise ParameterError(
-            "reference must be a Reference or a non-empty sequence of Reference objects, "
-            f"got {reference!r}"
-        )
-    return refs
+    check_reference(reference)
+    return [reference] if isinstance(reference, Reference) else list(reference)
 
 
 def reference_grid(refs: list[Reference], times: np.ndarray) -> np.ndarray:
@@ -198,9 +194,17 @@ def simulate(
         raise ParameterError(f"keep must be one of {KEEP}, got {keep!r}")
     metrics_only = keep == "metrics"
     times = np.arange(n_steps + 1) * period
-    steady_k = _steady_start(times, steady_state_from) if metrics_only else 0
+    steady_state_start(steady_state_from)  # a finite number >= 0, whatever is kept
+    steady_k = int(np.argmax(steady_window(times, steady_state_from))) if metrics_only else 0
     refs = _references(reference)
     batch, x0 = _batch_setup(plant, controller, refs, x0)
+    check_run_size(int(np.prod(batch)), n_steps, plant.n_states, plant.n_inputs,
+                   what="simulate()", keep_trajectories=not metrics_only,
+                   way_out="a shorter t_end, a longer period, fewer loops per call or "
+                           "keep='metrics'")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)
+                             or seed < 0):
+        raise ParameterError(f"seed must be an integer >= 0 or None, got {seed!r}")
     ref = reference_grid(refs, times)
     n_loops = int(np.prod(batch))
     ring = metrics_only and not isinstance(law, ArrayLaw)
@@ -243,24 +247,6 @@ def simulate(
             label=label or controller.name, events=events, overflow_counts=overflow_counts)
     return _result(states, inputs, ref, refs, batch, times, controller, period, arith_name,
                    plant, label, events, overflow_counts)
-
-
-def _steady_start(times: np.ndarray, steady_state_from: float) -> int:
-    """Index of the first sample of the steady-state window (as in tracking_metrics)."""
-    try:
-        t_s = float(steady_state_from)
-    except (TypeError, ValueError):
-        t_s = math.nan
-    if not (math.isfinite(t_s) and t_s >= 0):
-        raise ParameterError(f"steady_state_from must be a finite number >= 0 (s), got "
-                             f"{steady_state_from!r}")
-    steady = times >= t_s - 1e-9 * max(1.0, abs(t_s))
-    if not np.any(steady):
-        raise ParameterError(
-            f"steady_state_from = {steady_state_from} s lies after the horizon t_end = "
-            f"{times[-1]:g} s; choose t_end >= {steady_state_from} s or a smaller "
-            "steady_state_from")
-    return int(np.argmax(steady))
 
 
 def _result(states, inputs, ref, refs, batch, times, controller, period, arith_name, plant,
@@ -404,6 +390,9 @@ def simulate_continuous(
     n_steps = horizon_steps(t_end, output_period)
     refs = _references(reference)
     batch, x0 = _batch_setup(plant, law, refs, x0)
+    check_run_size(int(np.prod(batch)), n_steps, plant.n_states, plant.n_inputs,
+                   what="simulate_continuous()",
+                   way_out="a shorter t_end, a longer output_period or fewer loops")
     n = plant.n_states
     n_loops = int(np.prod(batch))
     general = not isinstance(plant, Unicycle)

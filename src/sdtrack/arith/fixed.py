@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from sdtrack.arith.fixedtypes import float_to_raw
-from sdtrack.arith.formats import TypeTable
+from sdtrack.arith.formats import TypeTable, check_representable
 from sdtrack.arith.intops import NUMPY_INTOPS
 from sdtrack.engine.program import REFERENCE_DERIVATIVES
 from sdtrack.errors import ParameterError, SdtrackError
@@ -53,6 +53,7 @@ class FixedPoint:
     def __post_init__(self) -> None:
         if not isinstance(self.table, TypeTable):
             raise ParameterError(f"table must be a TypeTable, got {type(self.table).__name__}")
+        check_representable(self.table, self.table.source)
         it = self.cordic_iterations
         if it is None:
             object.__setattr__(self, "cordic_iterations",

@@ -118,7 +118,7 @@ class EstimatorPredictor(DigitalController):
 
     @property
     def structure(self) -> tuple:
-        return ("sd", self.estimator.name)
+        return ("sd", self.estimator.structure)
 
     def gains(self) -> tuple[np.ndarray, ...]:
         return (self.k1, self.k2)

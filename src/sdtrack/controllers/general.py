@@ -27,6 +27,7 @@ The law runs on numpy arrays (the numpy engine) in float64.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -43,12 +44,22 @@ from sdtrack.averaging import (
     wrap_angle_rows,
 )
 from sdtrack.controllers.base import ArrayLaw, DigitalController
-from sdtrack.controllers.linearizing import CTHold
+from sdtrack.controllers.linearizing import MAX_DELAY, CTHold
 from sdtrack.errors import ParameterError
 from sdtrack.estimators import Estimator, get_estimator
 from sdtrack.validation import nonnegative_int
 
 _TINY = np.finfo(float).tiny
+
+
+def traceable(plant: Any, *maps: str) -> bool:
+    """Whether ``plant`` writes these flatness maps against ``xp`` (overrides the
+    :class:`~sdtrack.systems.FlatPlant` defaults, which work on numpy arrays only)."""
+    from sdtrack.systems.base import FlatPlant
+
+    cls = type(plant)
+    return isinstance(plant, FlatPlant) and all(
+        getattr(cls, m) is not getattr(FlatPlant, m) for m in maps)
 
 
 def chain_gains(gains: Sequence[float], order: int) -> np.ndarray:
@@ -296,7 +307,7 @@ class FlatEstimatorPredictor(_FlatLaw):
         compiled, batch-independent and in fixed point; None otherwise (the numpy law)."""
         if (self.mu is not None or self.nodes is not None
                 or not getattr(plant, "identity_input_gain", False)
-                or not getattr(plant, "traceable_flatness", False)):
+                or not traceable(plant, "flat_flag", "state_from_flag")):
             return None
         r = plant.flat_order
         return EndpointSD(chain_gains(self.gains_input or default_gains(plant), r),
@@ -380,7 +391,7 @@ class FlatCTHold(_FlatLaw):
 
     def __init__(self, gains: Sequence[float] | None = None, delay: int = 1) -> None:
         self.gains_input = None if gains is None else tuple(float(g) for g in gains)
-        self.delay = nonnegative_int("delay", delay)
+        self.delay = nonnegative_int("delay", delay, MAX_DELAY)
         self.lag = self.delay
 
     @property
@@ -390,7 +401,7 @@ class FlatCTHold(_FlatLaw):
     def traced(self, plant: Any) -> DigitalController | None:
         """The same law as a traced state machine where the plant gives its flatness maps
         against ``xp`` (compiled, batch-independent, fixed point); None otherwise."""
-        if not getattr(plant, "traceable_flatness", False):
+        if not traceable(plant, "flat_flag", "input_from_flag"):
             return None
         r = plant.flat_order
         return LinearizingCTHold(chain_gains(self.gains_input or default_gains(plant), r),
@@ -419,6 +430,12 @@ def flat_linearizing_input(plant: Any, c: np.ndarray, x: np.ndarray,
         return plant.alpha(np.concatenate([flag, v[..., None, :]], axis=-2), check=False)
 
 
+@functools.lru_cache(maxsize=256)
+def _transition(chain: tuple[float, ...], period: float) -> np.ndarray:
+    """``e^{A_d T}`` of the companion matrix of ``chain`` (remembered per configuration)."""
+    return expm(companion(np.asarray(chain)) * period)
+
+
 class EndpointSD(DigitalController):
     """The general SD law of Section III for plants whose actuated states obey
     ``x_a' = u``, as a state machine (what :meth:`FlatEstimatorPredictor.traced` returns).
@@ -441,7 +458,7 @@ class EndpointSD(DigitalController):
 
     @property
     def structure(self) -> tuple:
-        return ("flat-sd-endpoint", self.estimator.name, self.order)
+        return ("flat-sd-endpoint", self.estimator.structure, self.order)
 
     def gains(self) -> tuple[np.ndarray, ...]:
         return ()
@@ -449,7 +466,7 @@ class EndpointSD(DigitalController):
     def params(self, period: float) -> dict[str, np.ndarray]:
         """``T``, ``1/T`` and the rows ``1 ... r-1`` of ``e^{A_d T}`` (row 0 only moves the
         target position, which no actuated state depends on)."""
-        phi = expm(companion(self.chain) * period)
+        phi = _transition(tuple(self.chain), float(period))
         out = {"period": np.asarray(period, dtype=float),
                "inv_period": np.asarray(1.0 / period, dtype=float)}
         for i in range(1, self.order):
@@ -507,7 +524,7 @@ class LinearizingCTHold(CTHold):
 
     def __init__(self, chain: np.ndarray, delay: int, order: int) -> None:
         self.chain = np.asarray(chain, dtype=float)
-        self.delay = nonnegative_int("delay", delay)
+        self.delay = nonnegative_int("delay", delay, MAX_DELAY)
         self.order = order
         self.param_names = tuple(f"c.{j}" for j in range(order))
 
@@ -522,7 +539,8 @@ class LinearizingCTHold(CTHold):
         return {f"c.{j}": np.asarray(c) for j, c in enumerate(self.chain)}
 
     def supports(self, plant: Any) -> None:
-        if plant.flat_order != self.order or not getattr(plant, "traceable_flatness", False):
+        if plant.flat_order != self.order or not traceable(plant, "flat_flag",
+                                                           "input_from_flag"):
             raise ParameterError(f"{type(self).__name__} of order {self.order} cannot control "
                                  f"the plant {plant.name!r}")
 

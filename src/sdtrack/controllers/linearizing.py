@@ -71,6 +71,11 @@ class ContinuousLaw:
         return f"ContinuousLaw(k1={self.k1}, k2={self.k2})"
 
 
+MAX_DELAY = 64
+"""Longest computation delay (periods) of CT+Hold: its delay line is part of the law's
+state, compiled into the kernel."""
+
+
 class CTHold(DigitalController):
     """CT+Hold emulation: ``U_k = kappa(y_{k-d}, t_{k-d})`` (``U_k = kappa(y_0, t_0)`` for
     ``k < d``), the law (27) on a delayed sample, held by the ZOH (docs/conventions.md).
@@ -83,7 +88,7 @@ class CTHold(DigitalController):
     ----------
     k1, k2 : float or array
         Gains of (27).
-    delay : int, >= 0
+    delay : int, 0 ... 64
         Computation delay ``d`` in periods (paper: 1). ``d = 0`` is the non-causal emulation.
     """
 
@@ -93,7 +98,7 @@ class CTHold(DigitalController):
     def __init__(self, k1: Any = 14.0, k2: Any = 100.0, delay: int = 1) -> None:
         self.k1 = gain_array("k1", k1)
         self.k2 = gain_array("k2", k2)
-        self.delay = nonnegative_int("delay", delay)
+        self.delay = nonnegative_int("delay", delay, MAX_DELAY)
 
     @property
     def structure(self) -> tuple:

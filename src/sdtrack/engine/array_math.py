@@ -8,16 +8,32 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 TWO_PI = 2.0 * math.pi
 
-sqrt = np.sqrt
-sin = np.sin
-cos = np.cos
-atan2 = np.arctan2
+sqrt = np.sqrt  # correctly rounded everywhere
 abs = np.abs
 select = np.where
+
+
+# numpy's own sin, cos and arctan2 may be SIMD implementations that differ from the C
+# library's in the last ulp; these ufuncs call the C library, as the compiled kernels do, so
+# the reference engine gives the kernels' bits.
+@numba.vectorize(["float64(float64)"], cache=True)
+def sin(a):
+    return math.sin(a)
+
+
+@numba.vectorize(["float64(float64)"], cache=True)
+def cos(a):
+    return math.cos(a)
+
+
+@numba.vectorize(["float64(float64, float64)"], cache=True)
+def atan2(y, x):
+    return math.atan2(y, x)
 
 
 def wrap_angle(a):

@@ -72,6 +72,11 @@ def _write(path: Path, source: str) -> None:
         raise
 
 
+@cache
+def _private_dir() -> Path:
+    return Path(tempfile.mkdtemp(prefix="sdtrack-kernels-"))
+
+
 def load(source: str) -> ModuleType:
     """Import the kernel module with this text, writing it to the cache first if needed."""
     name = kernel_name(source)
@@ -85,7 +90,7 @@ def load(source: str) -> ModuleType:
             _write(path, source)
     except OSError:
         # An unwritable cache: keep the kernel in a private folder for this process only.
-        path = Path(tempfile.mkdtemp(prefix="sdtrack-kernels-")) / f"{name}.py"
+        path = _private_dir() / f"{name}.py"
         _write(path, source)
     spec = importlib.util.spec_from_file_location(name, path)
     assert spec is not None and spec.loader is not None

@@ -73,12 +73,16 @@ def prefetch(jobs: list[tuple[Any, Any, Any]]) -> Prefetch:
                 trace_loop(c, p, fixed=a is not None), "numba")))]
     if not todo or (os.cpu_count() or 1) < 2:
         return Prefetch(None)
+    try:
+        payload = pickle.dumps(todo)
+    except (pickle.PicklingError, TypeError, AttributeError):
+        return Prefetch(None)  # e.g. a law defined in a notebook: compile in the foreground
     proc = subprocess.Popen([sys.executable, "-m", "sdtrack.engine.prefetch"],
                             stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     try:
         assert proc.stdin is not None
-        proc.stdin.write(pickle.dumps(todo))
+        proc.stdin.write(payload)
         proc.stdin.close()
     except OSError:
         proc.kill()

@@ -139,8 +139,19 @@ def trace_loop(controller: Any, plant: Any, fixed: bool) -> LoopProgram:
 
 
 def _frozen(plant: Any) -> bool:
-    params = getattr(type(plant), "__dataclass_params__", None)
-    return params is not None and params.frozen
+    """A plant compared and hashed by all it holds: a frozen dataclass declared on its own
+    class (a subclass that only inherits the decorator may hold undeclared attributes)."""
+    cls = type(plant)
+    params = cls.__dict__.get("__dataclass_params__")
+    if params is None or not params.frozen or "__dataclass_fields__" not in cls.__dict__:
+        return False
+    if set(vars(plant)) - set(cls.__dataclass_fields__):
+        return False
+    try:
+        hash(plant)
+    except TypeError:
+        return False
+    return True
 
 
 def _trace(controller: Any, plant: Any, fixed: bool) -> LoopProgram:

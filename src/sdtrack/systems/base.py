@@ -195,6 +195,150 @@ class FlatPlant:
         raise ParameterError(f"plant {self.name!r} gives its flatness maps on numpy arrays "
                              "only (no input_from_flag(xp, flag))")
 
+    def zoh_step(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple] | None: ...
+
+    def hold(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple]: ...
+
+    def f(self, x: np.ndarray) -> np.ndarray: ...
+
+    def g1(self, x: np.ndarray) -> np.ndarray: ...
+
+    def flat_output(self, x: np.ndarray) -> np.ndarray: ...
+
+    def beta(self, flag: np.ndarray) -> np.ndarray: ...
+
+    def alpha(self, flag: np.ndarray) -> np.ndarray: ...
+
+
+class FlatPlant:
+    """Base class of input-affine flat plants (see the module docstring).
+
+    Attributes
+    ----------
+    name : str
+    state_names, input_names : tuple of str
+    state_labels, input_labels : tuple of str
+        Axis labels for plots (default: the names).
+    flat_order : int
+        ``r``: ``beta`` needs ``z ... z^(r-1)``, ``alpha`` needs ``z ... z^(r)``.
+    actuated : tuple of int
+        The states ``g1`` acts on (``G`` is zero elsewhere).
+    angles : tuple of int
+        States that are angles: their differences are wrapped into (-pi, pi].
+    hold_substeps : int
+        RK4 steps per hold interval when there is no exact step (see :meth:`hold`).
+    identity_input_gain : bool
+        True when the actuated states obey ``x_a' = u`` (``g1 = I``, no drift on them): the
+        averaging law (11) is then exact from the steering polynomial's endpoint states.
+    """
+
+    name = "plant"
+    state_names: tuple[str, ...] = ()
+    input_names: tuple[str, ...] = ()
+    flat_order = 2
+    actuated: tuple[int, ...] = ()
+    angles: tuple[int, ...] = ()
+    speed_index = 2  # the state reported as "speed" (min_speed metric, plots)
+    heading_index = 3
+    hold_substeps = 16
+    identity_input_gain = False  # True when the actuated states obey x_a' = u exactly
+
+    @property
+    def n_states(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def n_inputs(self) -> int:
+        return len(self.input_names)
+
+    @property
+    def state_labels(self) -> tuple[str, ...]:
+        return self.state_names
+
+    @property
+    def input_labels(self) -> tuple[str, ...]:
+        return self.input_names
+
+    # ---- what a plant gives ----------------------------------------------------------------
+
+    def f(self, x: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def g1(self, x: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def flat_output(self, x: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def beta(self, flag: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def alpha(self, flag: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    # ---- derived -------------------------------------------------------------------------
+
+    def G(self, x: np.ndarray) -> np.ndarray:
+        """``G(x) = [g1(x); 0]`` placed on the actuated rows, shape ``(..., n, p)``."""
+        x = np.asarray(x, dtype=float)
+        g = np.zeros((*x.shape[:-1], self.n_states, self.n_inputs))
+        g[..., list(self.actuated), :] = self.g1(x)
+        return g
+
+    def dynamics(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """``f(x) + G(x) u`` (eq. 1) on arrays."""
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        dx = np.array(self.f(x), dtype=float, copy=True)
+        dx[..., list(self.actuated)] += np.einsum("...ij,...j->...i", self.g1(x), u)
+        return dx
+
+    def linearizing_input(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """The endogenous linearizing feedback: the ``u`` that gives ``z^(r) = v`` at ``x``,
+        ``alpha(flat_output(x), v)``."""
+        flag = self.flat_output(x)
+        v = np.broadcast_to(np.asarray(v, dtype=float), flag.shape[:-2] + flag.shape[-1:])
+        return self.alpha(np.concatenate([flag, v[..., None, :]], axis=-2))
+
+    def vector_field(self, xp: Any) -> Callable[[tuple, tuple], tuple]:
+        """Eq. (1) as a function of component tuples.
+
+        This default wraps :meth:`dynamics` and works on the float64 numpy backend only. A
+        plant that writes it against ``xp`` (``xp.sin``, ``xp.cos``, operators, plant
+        parameters through ``xp.parameter``) gets compiled hold steps, and its RK
+        estimators can be traced (compiled laws, fixed point)."""
+        if getattr(xp, "name", "") != "float64":
+            raise ParameterError(f"plant {self.name!r} defines its dynamics on numpy arrays "
+                                 "only; write vector_field(xp) against xp to compile it")
+
+        def field(x, u):
+            xa = np.stack(np.broadcast_arrays(*x), axis=-1)
+            ua = np.stack(np.broadcast_arrays(*u), axis=-1)
+            dx = self.dynamics(xa, ua)
+            return tuple(dx[..., j] for j in range(self.n_states))
+
+        return field
+
+    def flat_flag(self, xp: Any, x: tuple) -> tuple:
+        """The flag ``[z, ..., z^(r-1)]`` of the state as nested tuples ``flag[j][m]``,
+        written against ``xp`` (eq. 2 read backwards). Optional: with it and
+        :meth:`state_from_flag`, a plant whose actuated states obey ``x_a' = u``
+        (``identity_input_gain``) runs the general SD law compiled and in fixed point."""
+        raise ParameterError(f"plant {self.name!r} gives its flatness maps on numpy arrays "
+                             "only (no flat_flag(xp, x))")
+
+    def state_from_flag(self, xp: Any, flag: tuple) -> tuple:
+        """``x = beta(flag)`` (eq. 2) on nested tuples, written against ``xp``; see
+        :meth:`flat_flag`."""
+        raise ParameterError(f"plant {self.name!r} gives its flatness maps on numpy arrays "
+                             "only (no state_from_flag(xp, flag))")
+
+    def input_from_flag(self, xp: Any, flag: tuple) -> tuple:
+        """``u = alpha(flag)`` (eq. 2) from ``[z, ..., z^(r)]`` on nested tuples, written
+        against ``xp``, every output cast to its input signal; see :meth:`flat_flag`."""
+        raise ParameterError(f"plant {self.name!r} gives its flatness maps on numpy arrays "
+                             "only (no input_from_flag(xp, flag))")
+
     @property
     def traceable_flatness(self) -> bool:
         """Whether :meth:`flat_flag`, :meth:`state_from_flag` and :meth:`input_from_flag`
@@ -214,7 +358,7 @@ class FlatPlant:
 
         Accuracy of the RK4 hold: local error ``O((tau / hold_substeps)^5)``; for the shipped
         plants at ``tau <= 30 ms`` it agrees with DOP853 at ``rtol = 1e-13`` to better than
-        ``1e-10`` (``tests/test_general.py``)."""
+        ``1e-10`` (``tests/test_engine.py``)."""
         exact = self.zoh_step(xp)
         if exact is not None:
             return exact
