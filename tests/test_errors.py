@@ -49,10 +49,9 @@ def test_bad_gains(gain):
 
 
 def test_bad_delay_and_estimator():
-    with pytest.raises(ParameterError, match="delay must be an integer >= 0"):
-        CTHold(delay=-1)
-    with pytest.raises(ParameterError, match="delay must be an integer >= 0"):
-        CTHold(delay=1.5)
+    for bad in (-1, 1.5, 65, 10**17):  # the delay line is compiled state: at most 64
+        with pytest.raises(ParameterError, match=r"delay must be an integer in \[0, 64\]"):
+            CTHold(delay=bad)
     with pytest.raises(ParameterError, match="estimator must be one of"):
         EstimatorPredictor(estimator="rk7")
 

@@ -46,6 +46,8 @@ from sdtrack.validation import (
 )
 
 ENGINES = engine_run.ENGINES
+MAX_CT_STEPS = 50_000
+"""DOP853 steps after which the CT loop is reported as singular or too stiff and stopped."""
 KEEP = ("trajectories", "metrics")
 
 
@@ -380,7 +382,7 @@ def simulate_continuous(
     rtol, atol : float
         DOP853 tolerances.
     """
-    from scipy.integrate import solve_ivp
+    from scipy.integrate import DOP853
 
     plant = plant or Unicycle()
     law = law or ContinuousLaw()
@@ -426,13 +428,28 @@ def simulate_continuous(
 
     times = np.arange(n_steps + 1) * output_period
     y0 = x0.reshape(n_loops, n).T.ravel()
+    out = np.full((n_steps + 1, y0.size), np.inf)
+    out[0] = y0
+    events: list[str] = []
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        sol = solve_ivp(closed_loop, (0.0, times[-1]), y0, method="DOP853", t_eval=times,
-                        rtol=rtol, atol=atol)
-    events = [] if sol.success else [f"integration stopped early: {sol.message}"]
-    states = np.full((n_loops, n_steps + 1, n), np.inf)
-    got = sol.y.reshape(n, n_loops, -1).transpose(1, 2, 0)
-    states[:, : got.shape[1]] = got
+        solver = DOP853(closed_loop, 0.0, y0, times[-1], rtol=rtol, atol=atol)
+        i, steps = 1, 0
+        while i <= n_steps:
+            message = solver.step()
+            steps += 1
+            if solver.status == "failed":
+                events.append(f"integration stopped early at t = {solver.t:.6g} s: {message}")
+                break
+            dense = solver.dense_output()
+            while i <= n_steps and times[i] <= solver.t:
+                out[i] = dense(times[i])
+                i += 1
+            if i <= n_steps and steps >= MAX_CT_STEPS:
+                events.append(f"integration stopped early at t = {solver.t:.6g} s after "
+                              f"{steps} DOP853 steps (the closed loop is singular or too stiff "
+                              "for the tolerances)")
+                break
+    states = out.reshape(n_steps + 1, n, n_loops).transpose(2, 0, 1).copy()
     ref = reference_grid(refs, times)
     rt = tuple((ref[:, :-1, j, 0], ref[:, :-1, j, 1]) for j in range(4))
     xs = tuple(states[:, :-1, j] for j in range(n))
