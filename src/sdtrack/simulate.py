@@ -46,8 +46,9 @@ from sdtrack.validation import (
 )
 
 ENGINES = engine_run.ENGINES
-MAX_CT_STEPS = 50_000
-"""DOP853 steps after which the CT loop is reported as singular or too stiff and stopped."""
+MAX_CT_STEPS = 5_000
+"""DOP853 steps after which the CT loop is reported as singular or too stiff and stopped
+(the paper's CT run takes 298)."""
 KEEP = ("trajectories", "metrics")
 
 
