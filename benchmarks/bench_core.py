@@ -7,6 +7,8 @@
    [-10, 10] m per axis): trajectory-steps per second, compiled kernel against the numpy
    reference engine (the same loop on arrays: the obvious vectorized alternative), and the
    compiled kernel keeping only the metrics (``keep="metrics"``, as sweeps do).
+3. The kinematic car (general SD law of Section III, r = 3) at T = 10 ms over 10 s: the traced
+   law compiled, against the same law on numpy arrays run by its loop over time steps.
 
 Run: ``python benchmarks/bench_core.py [--quick]``. The machine may be shared and noisy:
 every figure is the median of several repeats.
@@ -80,6 +82,35 @@ def main() -> None:
         steps = n * N
         print(f"{n:>8} {steps / t1:>10.3g} {steps / tk:>10.3g} {steps / tm:>10.3g}"
               f" {steps / tn:>10.3g} {tn / t1:>13.1f}")
+    car_runs(rep)
+
+
+def car_runs(rep: int) -> None:
+    from sdtrack.controllers.general import FlatEstimatorPredictor
+    from sdtrack.engine.array_loop import run_array_law
+    from sdtrack.references import FigureEight
+    from sdtrack.systems import KinematicCar
+
+    plant, ref = KinematicCar(), FigureEight(size=20.0, angular_rate=0.3)
+    x0 = plant.beta(ref.derivatives(np.zeros(1))[:, :3])[0] + [0.5, -0.5, 0, 0, 0, 0]
+    law = FlatEstimatorPredictor(gains=(27.0, 27.0, 9.0))
+    period, t_end = 0.01, 10.0
+    simulate(law, ref, x0, period, t_end, plant=plant)
+    tc = median_time(lambda: simulate(law, ref, x0, period, t_end, plant=plant), rep)
+    n = round(t_end / period)
+    grid = ref.derivatives(np.arange(n + 1) * period)[None]
+
+    def numpy_law():
+        states = np.empty((1, n + 1, 6))
+        states[:, 0] = x0
+        run_array_law(plant, law, states, np.empty((1, n, 2)), grid, np.array([[period]]),
+                      period, None, np.full((1, 2), np.inf))
+
+    tn = median_time(numpy_law, max(rep // 2, 1))
+    print("\n== car, general SD law, T = 10 ms, 1000 periods, one run ==")
+    print(f"traced, compiled kernel           {tc * 1e3:9.2f} ms")
+    print(f"the law on numpy arrays           {tn * 1e3:9.1f} ms")
+    print(f"ratio                             {tn / tc:9.0f} x")
 
 
 if __name__ == "__main__":

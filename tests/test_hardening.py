@@ -190,9 +190,10 @@ def test_plant_file_errors(tmp_path, body, match):
 
 
 def test_plant_needing_arguments(tmp_path):
-    src = (EXAMPLES / "my_plant.py").read_text().replace(
-        "    tau = 2.0  # s, speed lag\n",
-        "    def __init__(self, tau):\n        self.tau = tau\n")
+    line = "    tau: float = 2.0  # s, speed lag (a parameter: a dataclass field)\n"
+    src = (EXAMPLES / "my_plant.py").read_text()
+    assert line in src
+    src = src.replace(line, "    tau: float  # no default: the constructor needs it\n")
     _write(tmp_path / "p.py", src)
     res = runner.invoke(app, ["convergence", "--plant", f"{tmp_path / 'p.py'}:DraggedUnicycle",
                               "--out", str(tmp_path / "o")])
