@@ -289,3 +289,13 @@ def test_car_in_16_bit_fixed_point():
     assert sum(int(v.sum()) for v in fx.overflow_counts.values()) == 0
     assert fx.metrics(5.0)["max_error_after_2s_m"] < 2 * fl
     np.testing.assert_array_equal(fx.inputs, ref_engine.inputs)
+
+
+def test_reference_engine_gives_the_kernel_bits_in_float(rng):
+    """The numpy reference engine calls the C library's sin, cos and atan2 as the compiled
+    kernel does (numpy's own may be SIMD versions differing in the last ulp): same bits."""
+    x0 = REF.initial_state(rng.uniform(-10, 10, (200, 2)))
+    for law in (EstimatorPredictor(), CTHold()):
+        a = simulate(law, REF, x0, 0.03, 1.5)
+        b = simulate(law, REF, x0, 0.03, 1.5, engine="numpy")
+        np.testing.assert_array_equal(a.states, b.states)
