@@ -1,4 +1,4 @@
-"""Tracking metrics (DESIGN.md §2), evaluated at the sampling instants, batch-first.
+"""Tracking metrics (docs/conventions.md), evaluated at the sampling instants, batch-first.
 
 All functions take arrays with leading batch axes and a time axis: ``times (N+1,)``,
 ``positions``/``reference (..., N+1, 2)``, ``inputs (..., N, p)``, ``speed (..., N+1)``.
@@ -72,7 +72,7 @@ def tracking_metrics(
     speed: np.ndarray,
     steady_state_from: float = STEADY_STATE_FROM,
 ) -> dict[str, np.ndarray]:
-    """The metrics of DESIGN.md §2.
+    """The metrics of docs/conventions.md.
 
     Returns
     -------

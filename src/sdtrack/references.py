@@ -57,7 +57,7 @@ class Reference(ABC):
 
     def initial_state(self, offset: Sequence[float] = (0.0, 0.0), t0: float = 0.0) -> np.ndarray:
         """The paper's initial state: position ``z_d(t0) + offset``, speed and heading on the
-        reference, ``x(0) = (z_d + offset, |z_d'|, atan2(z_d'))`` (DESIGN.md §1)."""
+        reference, ``x(0) = (z_d + offset, |z_d'|, atan2(z_d'))`` (docs/conventions.md)."""
         from sdtrack.systems import Unicycle
 
         offset = finite_array("initial_error", offset, last_dim=2)

@@ -1,4 +1,4 @@
-"""Argument checks used at sdtrack's public boundary (DESIGN.md §3, principle 6)."""
+"""Argument checks used at sdtrack's public boundary."""
 
 from __future__ import annotations
 

@@ -22,8 +22,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from sdtrack.arith.fixedtypes import MAX_WORD, MIN_WORD, NumericType
 from sdtrack.arith.trace import ACCUMULATOR_BITS
 from sdtrack.errors import ConfigError, ParameterError
@@ -233,41 +231,3 @@ def autoscale(
         for name, (lo, hi) in ranges.items()
     }
     return TypeTable(types, f"autoscaled {word}-bit table")
-
-
-class RangeRecorder:
-    """A float64 numpy backend that records the range of every named signal it sees."""
-
-    name = "float64"
-    compiled = False
-
-    def __init__(self) -> None:
-        from sdtrack.arith.floating import FLOAT64
-
-        self._f = FLOAT64
-        self.ranges: dict[str, tuple[float, float]] = {}
-        for attr in ("sqrt", "sin", "cos", "atan2", "wrap_angle", "where", "abs"):
-            setattr(self, attr, getattr(FLOAT64, attr))
-
-    @staticmethod
-    def function(fn):
-        return fn
-
-    def _record(self, value: Any, signal: str) -> None:
-        v = np.asarray(value, dtype=float)
-        v = v[np.isfinite(v)]
-        if v.size == 0:
-            return
-        lo, hi = float(v.min()), float(v.max())
-        if signal in self.ranges:
-            a, b = self.ranges[signal]
-            lo, hi = min(a, lo), max(b, hi)
-        self.ranges[signal] = (lo, hi)
-
-    def cast(self, value: Any, signal: str) -> Any:
-        self._record(value, signal)
-        return value
-
-    def constant(self, value: Any, signal: str) -> Any:
-        self._record(value, signal)
-        return np.asarray(value, dtype=np.float64)

@@ -3,7 +3,7 @@
 Reference ``z_d(t) = (50 sin 2t, t)``, ``t in [0, 4] s``; initial position error
 ``(10, 2)``, speed and heading on the reference; gains ``k1 = 14``, ``k2 = 100``. Runs: the
 CT law (27), the SD law (29)-(32) with RK4 at T = 30 ms and 5 ms, CT+Hold (delay 1) at
-T = 30 ms and 5 ms. A digital run has ``N = round(4 / T)`` periods (DESIGN.md §2).
+T = 30 ms and 5 ms. A digital run has ``N = round(4 / T)`` periods (docs/conventions.md).
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ CT_OUTPUT_PERIOD = 0.005
 
 
 def paper_horizon(period: float, t_end: float = PAPER_T_END) -> float:
-    """``N T`` with ``N = round(t_end / T)`` (DESIGN.md §2): 3.99 s at T = 30 ms."""
+    """``N T`` with ``N = round(t_end / T)`` (docs/conventions.md): 3.99 s at T = 30 ms."""
     return round(t_end / period) * period
 
 
