@@ -27,10 +27,11 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from sdtrack.errors import ConfigError, SdtrackError
 from sdtrack.estimators import ESTIMATOR_NAMES
+from sdtrack.validation import name_field
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -100,7 +101,7 @@ class ControllerConfig(_Model):
 class Scenario(_Model):
     """A validated scenario: plant, reference, controller, period, horizon, initial error."""
 
-    name: str = "scenario"
+    name: Annotated[str, AfterValidator(name_field)] = "scenario"
     plant: str = Field("unicycle", description="unicycle, curvature_unicycle, car, or "
                        "module:Class / file.py:Class")
     period: PositiveFinite = Field(description="sample period T (s); output grid for ct")
@@ -116,16 +117,6 @@ class Scenario(_Model):
     margin: Annotated[float, Field(ge=1, allow_inf_nan=False)] = 2.0
     cordic_iterations: Annotated[int, Field(ge=1, le=40)] | None = None
     on_overflow: Literal["count", "error"] = "count"
-
-    @field_validator("name")
-    @classmethod
-    def _safe_name(cls, v: str) -> str:
-        from sdtrack.validation import safe_name
-
-        try:
-            return safe_name(v, "name")
-        except SdtrackError as err:
-            raise ValueError(str(err)) from None
 
     @field_validator("plant")
     @classmethod

@@ -226,6 +226,14 @@ def safe_name(name: Any, what: str = "name") -> str:
     return name
 
 
+def name_field(value: str) -> str:
+    """:func:`safe_name` as a pydantic field validator (it reports a ``ValueError``)."""
+    try:
+        return safe_name(value, "name")
+    except ParameterError as err:
+        raise ValueError(str(err)) from None
+
+
 def check_output_dir(out: Any, what: str = "--out") -> Path:
     """Check, without creating anything, that ``out`` can be (or is) a writable folder.
 

@@ -41,11 +41,12 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from sdtrack.errors import ConfigError
 from sdtrack.estimators import ESTIMATOR_NAMES
 from sdtrack.scenario import ReferenceConfig, SinusoidConfig, _format_validation
+from sdtrack.validation import name_field
 
 PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -171,7 +172,7 @@ class RandomAxes(_Model):
 class SweepSpec(_Model):
     """A validated sweep: base case, grid axes, random axes, horizon and chunking."""
 
-    name: str = "sweep"
+    name: Annotated[str, AfterValidator(name_field)] = "sweep"
     seed: Annotated[int, Field(ge=0, lt=2**63)] = 0
     t_end: PositiveFinite = 4.0
     steady_state_from: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 2.0
@@ -180,17 +181,6 @@ class SweepSpec(_Model):
     base: BaseCase = BaseCase()
     grid: dict[str, list[Any]] = Field(default_factory=dict)
     random: RandomAxes = RandomAxes()
-
-    @field_validator("name")
-    @classmethod
-    def _safe_name(cls, v: str) -> str:
-        from sdtrack.errors import SdtrackError
-        from sdtrack.validation import safe_name
-
-        try:
-            return safe_name(v, "name")
-        except SdtrackError as err:
-            raise ValueError(str(err)) from None
 
     @field_validator("grid", mode="before")
     @classmethod
