@@ -23,6 +23,7 @@ Example (``examples/paper.toml``)::
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -252,29 +253,54 @@ def scenario_law(sc: Scenario, plant: Any) -> Any:
             else FlatCTHold(gains=gains, delay=c.delay))
 
 
-def run_scenario(sc: Scenario, base_dir: str | Path = "."):
-    """Simulate a scenario; returns a :class:`~sdtrack.results.SimulationResult`.
+@dataclass(frozen=True)
+class DigitalRun:
+    """A digital scenario ready to run: what :func:`sdtrack.simulate.simulate` is given.
 
-    A ``type_table`` path and a ``file.py`` plant are resolved relative to ``base_dir`` (the
-    scenario file's folder). With a type table, the result's events warn about every signal
-    whose type cannot hold the range of a float64 run.
+    ``arithmetic`` is the :class:`~sdtrack.arith.fixed.FixedPoint` of a fixed-point scenario
+    (its table autoscaled or read), else None; ``warnings`` are the type table's range
+    warnings.
+    """
+
+    name: str
+    controller: Any
+    plant: Any
+    reference: Any
+    x0: Any
+    period: float
+    t_end: float
+    arithmetic: Any
+    warnings: tuple[str, ...] = ()
+
+    def simulate(self):
+        """The scenario's :class:`~sdtrack.results.SimulationResult`."""
+        from sdtrack.simulate import simulate
+
+        res = simulate(self.controller, self.reference, self.x0, self.period, self.t_end,
+                       plant=self.plant, arithmetic=self.arithmetic, label=self.name)
+        res.events.extend(self.warnings)
+        return res
+
+
+def digital_run(sc: Scenario, base_dir: str | Path = ".") -> DigitalRun:
+    """The digital law of a scenario with its plant, reference, initial state and arithmetic
+    (a fixed-point table is autoscaled from a float64 run, or read and range-checked).
+
+    Raises
+    ------
+    ConfigError
+        For a continuous-law scenario, or naming the scenario and the cause.
     """
     from sdtrack.arith.fixed import FixedPoint
     from sdtrack.arith.formats import autoscale, range_warnings
-    from sdtrack.controllers import ContinuousLaw
-    from sdtrack.simulate import record_ranges, simulate, simulate_continuous
-    from sdtrack.systems import Unicycle
+    from sdtrack.simulate import record_ranges
 
+    if sc.controller.kind == "ct":
+        raise ConfigError(f"scenario {sc.name!r}: the continuous law ct has no digital "
+                          "implementation; use kind = 'sd' or 'cthold'")
     plant, ref, table = check_scenario(sc, base_dir)
     try:
         x0 = scenario_initial_state(sc, plant, ref)
-        if sc.controller.kind == "ct":
-            c = sc.controller
-            gains = c.gains or (None if plant.flat_order != 2 else [c.k2, c.k1])
-            law = (ContinuousLaw(c.k1, c.k2) if isinstance(plant, Unicycle)
-                   else ContinuousLaw(gains=gains))
-            return simulate_continuous(ref, x0, sc.t_end, plant=plant, law=law,
-                                       output_period=sc.period, label=sc.name)
         ctrl = scenario_law(sc, plant)
         arithmetic = None
         warnings: list[str] = []
@@ -285,9 +311,37 @@ def run_scenario(sc: Scenario, base_dir: str | Path = "."):
             else:
                 warnings = range_warnings(table, ranges)
             arithmetic = FixedPoint(table, sc.cordic_iterations, sc.on_overflow)
-        res = simulate(ctrl, ref, x0, sc.period, sc.t_end, plant=plant, arithmetic=arithmetic,
-                       label=sc.name)
-        res.events.extend(warnings)
-        return res
+    except SdtrackError as err:
+        raise ConfigError(f"scenario {sc.name!r}: {err}") from None
+    return DigitalRun(sc.name, ctrl, plant, ref, x0, sc.period, sc.t_end, arithmetic,
+                      tuple(warnings))
+
+
+def run_scenario(sc: Scenario, base_dir: str | Path = "."):
+    """Simulate a scenario; returns a :class:`~sdtrack.results.SimulationResult`.
+
+    A ``type_table`` path and a ``file.py`` plant are resolved relative to ``base_dir`` (the
+    scenario file's folder). With a type table, the result's events warn about every signal
+    whose type cannot hold the range of a float64 run.
+    """
+    from sdtrack.controllers import ContinuousLaw
+    from sdtrack.simulate import simulate_continuous
+    from sdtrack.systems import Unicycle
+
+    if sc.controller.kind != "ct":
+        run = digital_run(sc, base_dir)
+        try:
+            return run.simulate()
+        except SdtrackError as err:
+            raise ConfigError(f"scenario {sc.name!r}: {err}") from None
+    plant, ref, _ = check_scenario(sc, base_dir)
+    try:
+        x0 = scenario_initial_state(sc, plant, ref)
+        c = sc.controller
+        gains = c.gains or (None if plant.flat_order != 2 else [c.k2, c.k1])
+        law = (ContinuousLaw(c.k1, c.k2) if isinstance(plant, Unicycle)
+               else ContinuousLaw(gains=gains))
+        return simulate_continuous(ref, x0, sc.t_end, plant=plant, law=law,
+                                   output_period=sc.period, label=sc.name)
     except SdtrackError as err:
         raise ConfigError(f"scenario {sc.name!r}: {err}") from None

@@ -43,6 +43,16 @@ def gain_array(name: str, value: Any) -> np.ndarray:
     return arr
 
 
+COMMON_SIGNALS = {
+    "measurement": "the sample y_k = x(t_k), through the ADC",
+    "reference": "z_d and its derivatives at t_k and t_{k+1}",
+    "estimator": "the estimator R_q(y_{k-1}, U_{k-1}, T) (29)",
+    "model": "the plant model (1) inside the estimator (29)",
+    "plant": "a plant parameter",
+}
+"""What the signals every law shares are (see :meth:`DigitalController.equation`)."""
+
+
 class DigitalController(ABC):
     """A law evaluated once per period and held by the ZOH (see the module docstring).
 
@@ -64,10 +74,23 @@ class DigitalController(ABC):
         Refuse a plant the law is not written for, before any work.
     :meth:`gains`
         The batch-shaped arrays among the parameters (for the batch shape).
+    ``equations`` : dict, optional
+        Signal name (or the prefix before a ``.``) -> what it is, with its equation number;
+        the comments of generated C (:mod:`sdtrack.codegen`) quote it.
     """
 
     name: str
     param_names: tuple[str, ...]
+    equations: dict[str, str] = {}  # noqa: RUF012 - read-only class data
+
+    def equation(self, signal: str) -> str:
+        """What ``signal`` is, from :attr:`equations` (the longest matching prefix)."""
+        parts = signal.split(".")
+        for n in range(len(parts), 0, -1):
+            hit = self.equations.get(".".join(parts[:n]))
+            if hit is not None:
+                return hit
+        return COMMON_SIGNALS.get(parts[0], "intermediate")
 
     @property
     @abstractmethod

@@ -110,6 +110,24 @@ class EstimatorPredictor(DigitalController):
 
     name = "sd"
     param_names = ("period", "inv_period", "phi21", "phi22")
+    equations = {  # noqa: RUF012 - read-only class data
+        "period": "the sample period T (29)",
+        "inv_period": "1/T (32)",
+        "phi21": "Phi_21 of e^{A_d T} (31)",
+        "phi22": "Phi_22 of e^{A_d T} (31)",
+        "cos_heading": "cos x_hat4 (29)",
+        "sin_heading": "sin x_hat4 (29)",
+        "flat_velocity": "e = x_hat3 (cos x_hat4, sin x_hat4) (29)",
+        "xi": "xi, the flat-output error (30)",
+        "target_velocity": "t, the target flat velocity (31)",
+        "target_speed": "|t| (32)",
+        "estimated_speed": "|e| (32)",
+        "target_heading": "atan2(t) (32)",
+        "estimated_heading": "atan2(e) (32)",
+        "heading_change": "wrap(atan2(t) - atan2(e)) (32)",
+        "u1": "U_k1 = (|t| - |e|) / T (32)",
+        "u2": "U_k2 = wrap(atan2(t) - atan2(e)) / T (32)",
+    }
 
     def __init__(self, k1: Any = 14.0, k2: Any = 100.0, estimator: str | Estimator = "rk4"):
         self.k1 = gain_array("k1", k1)

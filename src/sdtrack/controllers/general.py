@@ -448,6 +448,17 @@ class EndpointSD(DigitalController):
     """
 
     name = "sd"
+    equations = {  # noqa: RUF012 - read-only class data
+        "period": "the sample period T (29)",
+        "inv_period": "1/T in the averaging law (11)",
+        "phi": "a row of e^{A_d T} (31)",
+        "flag": "the flat flag zeta(x_hat_k) of the estimate (Step 1)",
+        "xi": "the flag error zeta(x_hat_k) - zeta_d(t_k) (30)",
+        "target": "the target flag zeta^t (31)",
+        "turn": "an angle row of beta(target) - x_hat, shortest turn as in (32)",
+        "u1": "U_k1, the endpoint average (11)",
+        "u2": "U_k2, the endpoint average (11)",
+    }
 
     def __init__(self, chain: np.ndarray, estimator: Estimator, order: int) -> None:
         self.chain = np.asarray(chain, dtype=float)

@@ -94,6 +94,18 @@ class CTHold(DigitalController):
 
     name = "cthold"
     param_names = ("k1", "k2")
+    equations = {  # noqa: RUF012 - read-only class data
+        "k1": "gain k1 (27)",
+        "k2": "gain k2 (27)",
+        "cos_heading": "cos x4 (27)",
+        "sin_heading": "sin x4 (27)",
+        "flat_velocity": "z' = x3 (cos x4, sin x4) (27)",
+        "v": "v = z_d'' - k1 (z' - z_d') - k2 (z - z_d) (27)",
+        "u1": "u1 = v1 cos x4 + v2 sin x4 (27), held d periods",
+        "u2": "u2 = (v2 cos x4 - v1 sin x4) / x3 (27), held d periods",
+        "xi": "the flat-flag error zeta - zeta_d (28)",
+        "flag": "the flat flag zeta(y) of the sample",
+    }
 
     def __init__(self, k1: Any = 14.0, k2: Any = 100.0, delay: int = 1) -> None:
         self.k1 = gain_array("k1", k1)

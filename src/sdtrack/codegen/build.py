@@ -1,0 +1,78 @@
+"""Compiling generated C on the host: finding the compiler, the strict flags, a shared library.
+
+Every build uses the flags the generated code must pass warning-free
+(:data:`STRICT_FLAGS`), with ``-Werror``: a warning fails the build.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import shutil
+import subprocess
+from importlib import resources
+from pathlib import Path
+
+from sdtrack.errors import SdtrackError
+
+STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wconversion", "-pedantic", "-Werror")
+HOST_FLAGS = ("-O2", "-ffp-contract=off")
+
+
+class ToolchainError(SdtrackError):
+    """A compiler or emulator the command needs is missing or failed."""
+
+
+def find_cc() -> str:
+    """The host C compiler: ``$CC``, else ``cc``, ``gcc`` or ``clang`` on the PATH."""
+    wanted = [os.environ["CC"]] if os.environ.get("CC") else ["cc", "gcc", "clang"]
+    for name in wanted:
+        path = shutil.which(name)
+        if path:
+            return path
+    raise ToolchainError(
+        f"no C compiler found (looked for {', '.join(wanted)} on the PATH); install one "
+        "(Debian: apt-get install gcc) or set CC")
+
+
+def harness_file(name: str) -> str:
+    """The text of a packaged C file (``codegen/c/<name>``)."""
+    return resources.files("sdtrack.codegen").joinpath("c", name).read_text(encoding="utf-8")
+
+
+def run_tool(cmd: list[str], what: str, cwd: Path | None = None,
+             timeout: float = 300) -> subprocess.CompletedProcess:
+    """Run a build tool; a failure is a :class:`ToolchainError` quoting its output."""
+    try:
+        proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, timeout=timeout,
+                              check=False)
+    except (OSError, subprocess.TimeoutExpired) as err:
+        raise ToolchainError(f"{what} failed: {err}") from None
+    if proc.returncode != 0:
+        out = (proc.stderr or proc.stdout).strip().splitlines()
+        raise ToolchainError(f"{what} failed (exit {proc.returncode}): "
+                             + " | ".join(out[:8]))
+    return proc
+
+
+def compile_shared(folder: Path, cc: str | None = None) -> Path:
+    """Compile ``folder/sdtrack_law.c`` and the SIL helpers into a shared library."""
+    cc = cc or find_cc()
+    (folder / "sil_harness.c").write_text(harness_file("sil_harness.c"), encoding="utf-8")
+    lib = folder / "libsdtrack_law.so"
+    run_tool([cc, *STRICT_FLAGS, *HOST_FLAGS, "-fPIC", "-shared", "sdtrack_law.c",
+              "sil_harness.c", "-o", lib.name, "-lm"], "compiling the generated C", folder)
+    return lib
+
+
+def load_library(path: Path) -> ctypes.CDLL:
+    """Load a compiled law with its functions' signatures declared."""
+    lib = ctypes.CDLL(str(path.resolve()))
+    dbl = ctypes.POINTER(ctypes.c_double)
+    lib.sdtrack_init.argtypes = [ctypes.c_void_p]
+    lib.sdtrack_init.restype = None
+    lib.sdtrack_step_f64.argtypes = [ctypes.c_void_p, dbl, dbl, dbl]
+    lib.sdtrack_step_f64.restype = None
+    lib.sdtrack_sil_state_size.restype = ctypes.c_size_t
+    lib.sdtrack_sil_overflows_offset.restype = ctypes.c_size_t
+    return lib

@@ -1,0 +1,64 @@
+/* ---- CORDIC (the C twins of sdtrack.arith.intops.sincos and atan2) ---------------------
+ * Angles carry SD_ANGLE_FRAC fractional bits, sine and cosine SD_TRIG_FRAC; SD_CORDIC_N
+ * rotations with the arctangents SD_ATAN and the gain compensation SD_CORDIC_GAIN_INV. */
+
+/* (cos a, sin a) of a * 2^s: wrapped into (-pi, pi], reflected into [-pi/2, pi/2]. */
+static inline void sd_sincos(int64_t a, int s, int64_t *cos_out, int64_t *sin_out)
+{
+    int64_t z = sd_wrap_angle(sd_shl(a, s), SD_PI_A, SD_TWO_PI_A);
+    const int flip = z > SD_HALF_PI_A || z < -SD_HALF_PI_A;
+    int64_t x = SD_CORDIC_GAIN_INV;
+    int64_t y = 0;
+    int i;
+    if (z > SD_HALF_PI_A) {
+        z -= SD_PI_A;
+    } else if (z < -SD_HALF_PI_A) {
+        z += SD_PI_A;
+    }
+    for (i = 0; i < SD_CORDIC_N; i++) {
+        const int64_t xs = sd_asr(x, i);
+        const int64_t ys = sd_asr(y, i);
+        if (z >= 0) {
+            x -= ys;
+            y += xs;
+            z -= SD_ATAN[i];
+        } else {
+            x += ys;
+            y -= xs;
+            z += SD_ATAN[i];
+        }
+    }
+    *cos_out = flip ? -x : x;
+    *sin_out = flip ? -y : y;
+}
+
+/* atan2(y 2^sy, x 2^sx) in (-pi, pi] by vectoring; atan2(0, 0) = 0. */
+static inline int64_t sd_atan2(int64_t y, int64_t x, int sy, int sx)
+{
+    int64_t z = 0;
+    int i;
+    y = sd_shl(y, sy);
+    x = sd_shl(x, sx);
+    if (x == 0 && y == 0) {
+        return 0;
+    }
+    if (x < 0) {
+        z = y >= 0 ? SD_PI_A : -SD_PI_A;
+        x = -x;
+        y = -y;
+    }
+    for (i = 0; i < SD_CORDIC_N; i++) {
+        const int64_t xs = sd_asr(x, i);
+        const int64_t ys = sd_asr(y, i);
+        if (y < 0) {
+            x -= ys;
+            y += xs;
+            z -= SD_ATAN[i];
+        } else {
+            x += ys;
+            y -= xs;
+            z += SD_ATAN[i];
+        }
+    }
+    return z;
+}
