@@ -405,6 +405,9 @@ def sweep_report_command(
     _say(f"Wrote report.md, summary.csv and {len(res['figures'])} figures to {out or store}")
 
 
+from sdtrack import cli_codegen  # noqa: E402, F401 - registers codegen, sil and pil
+
+
 def main() -> None:
     """Console-script entry point."""
     from sdtrack.engine.run import COMPILE_NOTICE

@@ -7,6 +7,7 @@ Every build uses the flags the generated code must pass warning-free
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import os
 import shutil
 import subprocess
@@ -59,7 +60,10 @@ def compile_shared(folder: Path, cc: str | None = None) -> Path:
     """Compile ``folder/sdtrack_law.c`` and the SIL helpers into a shared library."""
     cc = cc or find_cc()
     (folder / "sil_harness.c").write_text(harness_file("sil_harness.c"), encoding="utf-8")
-    lib = folder / "libsdtrack_law.so"
+    # Named by the content: a process cannot load two libraries from one path (the loader
+    # hands back the first), and two builds of one law are the same library.
+    text = (folder / "sdtrack_law.c").read_bytes() + (folder / "sdtrack_law.h").read_bytes()
+    lib = folder / f"libsdtrack_law_{hashlib.sha256(text).hexdigest()[:16]}.so"
     run_tool([cc, *STRICT_FLAGS, *HOST_FLAGS, "-fPIC", "-shared", "sdtrack_law.c",
               "sil_harness.c", "-o", lib.name, "-lm"], "compiling the generated C", folder)
     return lib

@@ -91,12 +91,16 @@ class Context:
     table: Mapping[str, NumericType] | None
     equation: Callable[[str], str]
     real: str = "double"
-    taken: dict[str, int] = field(default_factory=dict)
+    taken: set[str] = field(default_factory=set)
 
     def unique(self, base: str) -> str:
-        n = self.taken.get(base, 0) + 1
-        self.taken[base] = n
-        return base if n == 1 else f"{base}_{n}"
+        """``base``, or ``base_2``, ``base_3``, ... if taken in this function."""
+        name, n = base, 1
+        while name in self.taken:
+            n += 1
+            name = f"{base}_{n}"
+        self.taken.add(name)
+        return name
 
 
 def emit_body(program: Program, ctx: Context, layout: Layout | None) -> tuple[list[str],
@@ -147,8 +151,9 @@ class _Writer:
         t = f", {table[signal].describe()}" if table is not None and signal in table else ""
         return f"  /* {signal}{t}: {self.ctx.equation(signal)} */"
 
-    def declare(self, i: int, ctype: str, expr: str, signal: str | None = None) -> None:
-        var = self.ctx.unique(identifier(signal)) if signal else f"v{i}"
+    def declare(self, i: int, ctype: str, expr: str, signal: str | None = None,
+                suffix: str = "") -> None:
+        var = self.ctx.unique(identifier(signal) + suffix) if signal else f"v{i}"
         self.name[i] = var
         self.lines.append(f"    const {ctype} {var} = {expr};"
                           + (self.comment(signal) if signal else ""))
@@ -175,8 +180,8 @@ class _Writer:
                 expr = self.ctx.read(inst.source)
                 ctype = (self.named_type(sig) if kind == "s" and sig
                          else ("sdtrack_raw" if self.fixed else self.ctx.real))
-            if sig:
-                self.declare(i, ctype, expr, sig)
+            if sig:  # z_d at t_{k+1} is reference.*_next
+                self.declare(i, ctype, expr, sig, "_next" if kind == "rk1" else "")
             else:
                 self.name[i] = expr
         elif op == "adc":

@@ -204,12 +204,8 @@ def generate(controller: Any, plant: Any, period: float, arithmetic: FixedPoint 
     refs = _reference_slots((lp.init, lp.step))
     n_der = max((j for j, _ in refs), default=0) + 1
     states = _state_signals(lp)
-    fields = []
-    taken: dict[str, int] = {}
-    for sig in states:
-        base = identifier(sig)
-        taken[base] = taken.get(base, 0) + 1
-        fields.append(base if taken[base] == 1 else f"{base}_{taken[base]}")
+    names = Context(read=str, parameter=str, signal_slot={}, table=None, equation=str)
+    fields = [names.unique(identifier(sig)) for sig in states]
     real = "float" if float32 else "double"
     table = None
     if fixed:

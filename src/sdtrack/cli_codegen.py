@@ -1,0 +1,102 @@
+"""The code-generation commands of the ``sdtrack`` CLI: ``codegen``, ``sil``, ``pil``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from sdtrack.cli import OutOption, _fail, _note, _say, app
+from sdtrack.errors import ParameterError, SdtrackError
+
+ScenarioArg = Annotated[Path, typer.Argument(help="Scenario TOML file (digital law: sd or "
+                                                  "cthold).")]
+Float32 = Annotated[bool, typer.Option("--float32", help="Floating-point laws: C in float "
+                                       "instead of double.")]
+FLOAT_SIL_TOLERANCE = 1e-12
+"""Largest relative mismatch of a double-precision SIL run that passes."""
+
+
+def _digital(scenario: Path):
+    from sdtrack.scenario import digital_run, load_scenario
+
+    return digital_run(load_scenario(scenario), scenario.parent)
+
+
+def _check_empty(out: Path, force: bool) -> None:
+    from sdtrack.validation import check_output_dir
+
+    check_output_dir(out)
+    if out.is_dir() and any(out.iterdir()) and not force:
+        raise ParameterError(f"--out {out} exists and is not empty; choose an empty folder "
+                             "or pass --force to replace the generated files in it")
+
+
+@app.command()
+def codegen(
+    scenario: ScenarioArg,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for sdtrack_law.h, "
+                                      "sdtrack_law.c and README.md (created).")],
+    float32: Float32 = False,
+    force: Annotated[bool, typer.Option("--force", help="Write into a folder that is not "
+                                        "empty.")] = False,
+) -> None:
+    """Generate C99 for a scenario's law: integer-only in fixed point, bit-true to simulate."""
+    from sdtrack.codegen import generate
+    from sdtrack.outdir import staged_output
+
+    try:
+        _check_empty(out, force)
+        run = _digital(scenario)
+        if float32 and run.arithmetic is not None:
+            raise ParameterError("--float32 applies to floating-point scenarios; this one is "
+                                 "fixed point (arithmetic = 'fixed')")
+        claw = generate(run.controller, run.plant, run.period, run.arithmetic,
+                        float32=float32, title=run.name)
+        with staged_output(out) as stage:
+            claw.write(stage)
+    except (SdtrackError, OSError) as err:
+        _fail(err)
+    for w in run.warnings:
+        _note(w)
+    kind = "integer-only fixed point" if claw.fixed else claw.real
+    _say(f"Wrote sdtrack_law.h, sdtrack_law.c and README.md ({kind}) to {out}")
+
+
+@app.command()
+def sil(
+    scenario: ScenarioArg,
+    out: OutOption = Path("results"),
+    float32: Float32 = False,
+) -> None:
+    """Software in the loop: the generated C, compiled here, in closed loop with the plant,
+    against the simulation (fixed point: 0 LSB expected). Exit 1 on a mismatch."""
+    from sdtrack.codegen.build import find_cc
+    from sdtrack.codegen.sil import run_sil
+    from sdtrack.outdir import staged_output
+    from sdtrack.validation import check_output_dir
+
+    try:
+        check_output_dir(out)
+        find_cc()
+        run = _digital(scenario)
+        if float32 and run.arithmetic is not None:
+            raise ParameterError("--float32 applies to floating-point scenarios; this one is "
+                                 "fixed point (arithmetic = 'fixed')")
+        res = run_sil(run.controller, run.reference, run.x0, run.period, run.t_end,
+                      plant=run.plant, arithmetic=run.arithmetic, float32=float32,
+                      title=run.name)
+        name = f"{run.name}.sil.csv"
+        with staged_output(out) as stage:
+            res.to_csv(stage / name)
+    except (SdtrackError, OSError) as err:
+        _fail(err)
+    _say(res.report())
+    _say(f"Wrote {name} (C and simulation side by side) to {out}")
+    worst = max(res.mismatch().values(), default=0.0)
+    ok = res.bit_true if res.fixed else (float32 or worst <= FLOAT_SIL_TOLERANCE)
+    if not ok:
+        _say("SIL FAILED: the C differs from the simulation")
+        raise typer.Exit(code=1)
+    _say("SIL passed" + (" (bit-true)" if res.bit_true else f" (<= {worst:.2g} relative)"))
