@@ -100,3 +100,35 @@ def sil(
         _say("SIL FAILED: the C differs from the simulation")
         raise typer.Exit(code=1)
     _say("SIL passed" + (" (bit-true)" if res.bit_true else f" (<= {worst:.2g} relative)"))
+
+
+@app.command()
+def pil(
+    scenario: ScenarioArg,
+    out: OutOption = Path("results"),
+) -> None:
+    """Processor in the loop: the integer step cross-compiled for a Cortex-M4 and run under
+    QEMU on the simulation's samples; bit-for-bit check, flash, RAM, stack. Exit 1 on a
+    mismatch."""
+    from sdtrack.codegen.pil import cross_tools, run_pil
+    from sdtrack.outdir import staged_output
+    from sdtrack.results import atomic_write_text
+    from sdtrack.validation import check_output_dir
+
+    try:
+        check_output_dir(out)
+        cross_tools()
+        run = _digital(scenario)
+        res = run_pil(run.controller, run.reference, run.x0, run.period, run.t_end,
+                      plant=run.plant, arithmetic=run.arithmetic, title=run.name)
+        name = f"{run.name}.pil.md"
+        with staged_output(out) as stage:
+            atomic_write_text(stage / name, f"# PIL: {run.name}\n\n```text\n{res.report()}\n```\n")
+    except (SdtrackError, OSError) as err:
+        _fail(err)
+    _say(res.report())
+    _say(f"Wrote {name} to {out}")
+    if not res.bit_true:
+        _say("PIL FAILED: the target differs from the simulation")
+        raise typer.Exit(code=1)
+    _say("PIL passed (bit-true on the emulated Cortex-M4)")
