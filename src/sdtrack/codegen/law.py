@@ -352,8 +352,10 @@ class _Generator:
                 "                  const sdtrack_raw ref[2][SDTRACK_NDER][SDTRACK_NZ],",
                 "                  sdtrack_raw u[SDTRACK_NU]);",
                 "",
+                "#ifndef SDTRACK_NO_NAMES /* -DSDTRACK_NO_NAMES saves their flash */",
                 "/* The signal of each overflow counter. */",
                 "extern const char *const sdtrack_signal_names[SDTRACK_NSIGNALS];",
+                "#endif",
                 "",
                 "#ifndef SDTRACK_NO_F64",
             ]
@@ -445,7 +447,9 @@ class _Generator:
     def fixed_api(self) -> list[str]:
         lp, plant = self.lp, self.plant
         names = ",\n    ".join(f'"{s}"' for s in lp.signals)
-        lines = [f"const char *const sdtrack_signal_names[SDTRACK_NSIGNALS] = {{\n    {names}}};",
+        lines = ["#ifndef SDTRACK_NO_NAMES",
+                 f"const char *const sdtrack_signal_names[SDTRACK_NSIGNALS] = {{\n    {names}}};",
+                 "#endif",
                  "",
                  "void sdtrack_step(sdtrack_state *s, const sdtrack_raw y[SDTRACK_NX],",
                  "                  const sdtrack_raw ref[2][SDTRACK_NDER][SDTRACK_NZ],",

@@ -8,7 +8,8 @@ compares every raw output with the simulation's, bit for bit. It reports:
 
 flash
     the program's code and constant bytes minus those of the same program with a stub law
-    (so the law's share, the compiler-runtime routines it pulls in included);
+    (so the law's share, the compiler-runtime routines it pulls in included), built as a
+    board would: the integer step alone (:data:`LAW_ONLY`);
 RAM
     ``sizeof(sdtrack_state)``, which the caller provides, and the law's own static data (none);
 stack
@@ -41,6 +42,8 @@ TARGET_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-Os")
 QEMU_ARGS = ("-M", "mps2-an386", "-cpu", "cortex-m4", "-nographic", "-semihosting-config",
              "enable=on,target=native", "-icount", "shift=0")
 INSTRUCTIONS_PER_TICK = 40  # SysTick at 25 MHz, one instruction per ns under -icount shift=0
+LAW_ONLY = ("-DSDTRACK_NO_F64", "-DSDTRACK_NO_NAMES")
+"""The board build: the integer step alone (no double wrapper, no signal-name strings)."""
 DEBIAN_PACKAGES = "gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm"
 
 
@@ -204,7 +207,7 @@ def _build_and_run(folder, tools, claw, y, r, expected, over_sim, plant, timeout
     (folder / "pil_data.h").write_text(data, encoding="utf-8")
     gcc = tools[CROSS_GCC]
     harness = [gcc, *TARGET_FLAGS, "-std=gnu99", "-Wall", "-ffunction-sections", "-c"]
-    run_tool([gcc, *TARGET_FLAGS, *STRICT_FLAGS, "-DSDTRACK_NO_F64", "-ffunction-sections",
+    run_tool([gcc, *TARGET_FLAGS, *STRICT_FLAGS, *LAW_ONLY, "-ffunction-sections",
               "-fstack-usage", "-fcallgraph-info=su", "-c", "sdtrack_law.c", "-o",
               "sdtrack_law.o"], "cross-compiling the generated C", folder)
     run_tool([*harness, "pil_startup.c", "-o", "pil_startup.o"], "cross-compiling the start-up",

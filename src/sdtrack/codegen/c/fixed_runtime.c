@@ -51,13 +51,33 @@ static inline int64_t sd_neg(int64_t a)
     return (int64_t)(0u - (uint64_t)a);
 }
 
-static inline int64_t sd_floor_div(int64_t num, int64_t den)  /* floor(num / den), den > 0 */
+/* floor(num / den) for den > 0, by restoring division: no call into the compiler's 64-bit
+ * division routine, which a 32-bit core would link (about 1 KiB of flash). */
+static inline int64_t sd_floor_div(int64_t num, int64_t den)
 {
-    int64_t q = num / den;
-    if (num % den != 0 && num < 0) {
-        q -= 1;
+    const int negative = num < 0;
+    uint64_t n = negative ? 0u - (uint64_t)num : (uint64_t)num;
+    const uint64_t d = (uint64_t)den;
+    uint64_t q = 0u;
+    uint64_t r = 0u;
+    int i;
+    if (n < d) {
+        q = 0u;
+        r = n;
+    } else {
+        for (i = 63; i >= 0; i--) {
+            r = (r << 1) | ((n >> i) & 1u);
+            q <<= 1;
+            if (r >= d) {
+                r -= d;
+                q |= 1u;
+            }
+        }
     }
-    return q;
+    if (!negative) {
+        return (int64_t)q;
+    }
+    return (int64_t)(0u - q - (r != 0u ? 1u : 0u)); /* floor of a negative quotient */
 }
 
 static inline int64_t sd_round_shift(int64_t v, int s, int mode)  /* v * 2^-s rounded by mode */
@@ -188,6 +208,10 @@ static inline int64_t sd_sqrt_cast(int64_t a, int s, int up, int nbits, int mode
 /* Wrap into (-pi_q, pi_q] with the quantized pi of the angle's own type. */
 static inline int64_t sd_wrap_angle(int64_t a, int64_t pi_raw, int64_t two_pi_raw)
 {
-    const int64_t k = -sd_floor_div(pi_raw - a, two_pi_raw);
+    int64_t k;
+    if (a <= pi_raw && a > pi_raw - two_pi_raw) {
+        return a; /* already in range: the common case needs no division */
+    }
+    k = -sd_floor_div(pi_raw - a, two_pi_raw);
     return a - k * two_pi_raw;
 }
