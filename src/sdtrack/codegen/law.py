@@ -164,6 +164,30 @@ def _adc_signals(prog: Program) -> set[str]:
             if prog.instructions[i].op == "adc"}
 
 
+def cordic_source(n: int) -> list[str]:
+    """The CORDIC constants for ``n`` iterations and the CORDIC primitives (C lines)."""
+    table = ", ".join(str(int(v)) for v in ATAN_TABLE[:n])
+    return [
+        f"#define SD_ANGLE_FRAC {ANGLE_FRAC}",
+        f"#define SD_TRIG_FRAC {TRIG_FRAC}",
+        f"#define SD_CORDIC_N {n}",
+        f"#define SD_PI_A ((int64_t){PI_A})",
+        f"#define SD_HALF_PI_A ((int64_t){HALF_PI_A})",
+        f"#define SD_TWO_PI_A ((int64_t){TWO_PI_A})",
+        f"#define SD_CORDIC_GAIN_INV ((int64_t){int(CORDIC_GAIN_INV[n])})",
+        "/* round(atan(2^-i) 2^SD_ANGLE_FRAC) */",
+        f"static const int32_t SD_ATAN[SD_CORDIC_N] = {{{table}}};",
+        "",
+        _runtime("cordic_runtime.c"),
+    ]
+
+
+def runtime_source(name: str) -> str:
+    """A packaged C runtime file (``fixed_runtime.c``, ``cordic_runtime.c``,
+    ``quantize_runtime.c``)."""
+    return _runtime(name)
+
+
 def _pow2(e: int) -> str:
     return f"0x1p{e}"
 
@@ -406,21 +430,7 @@ class _Generator:
     def cordic_lines(self) -> list[str]:
         if not self.uses(("sincos", "atan2")):
             return []
-        n = self.fx.cordic_iterations
-        table = ", ".join(str(int(v)) for v in ATAN_TABLE[:n])
-        return [
-            f"#define SD_ANGLE_FRAC {ANGLE_FRAC}",
-            f"#define SD_TRIG_FRAC {TRIG_FRAC}",
-            f"#define SD_CORDIC_N {n}",
-            f"#define SD_PI_A ((int64_t){PI_A})",
-            f"#define SD_HALF_PI_A ((int64_t){HALF_PI_A})",
-            f"#define SD_TWO_PI_A ((int64_t){TWO_PI_A})",
-            f"#define SD_CORDIC_GAIN_INV ((int64_t){int(CORDIC_GAIN_INV[n])})",
-            "/* round(atan(2^-i) 2^SD_ANGLE_FRAC) */",
-            f"static const int32_t SD_ATAN[SD_CORDIC_N] = {{{table}}};",
-            "",
-            _runtime("cordic_runtime.c"),
-        ]
+        return cordic_source(self.fx.cordic_iterations)
 
     def float_runtime(self) -> list[str]:
         f = "f" if self.real == "float" else ""

@@ -1,0 +1,293 @@
+"""Generated C: its primitives against sdtrack.arith.intops, SIL bit-exactness against the
+Python simulation (an independent implementation of the same arithmetic), the C99 rules,
+PIL on an emulated Cortex-M4, and the refusals at the CLI."""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import itertools
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from sdtrack.arith.fixed import FixedPoint
+from sdtrack.arith.formats import TypeTable, autoscale
+from sdtrack.arith.intops import NUMPY_INTOPS as I
+from sdtrack.cli import app
+from sdtrack.codegen import generate
+from sdtrack.codegen.build import HOST_FLAGS, STRICT_FLAGS
+from sdtrack.codegen.law import cordic_source, runtime_source
+from sdtrack.codegen.sil import run_sil
+from sdtrack.controllers import CTHold, EstimatorPredictor
+from sdtrack.references import Sinusoid
+from sdtrack.simulate import record_ranges
+from sdtrack.systems import Unicycle
+
+CC = shutil.which("cc") or shutil.which("gcc")
+needs_cc = pytest.mark.skipif(CC is None, reason="no C compiler on this machine")
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+REF = Sinusoid()
+X0 = REF.initial_state((10.0, 2.0))
+PLANT = Unicycle()
+PERIOD, T_END = 0.03, 3.99
+
+
+def _table(law, word, rounding="Nearest", overflow="Saturate", margin=2.0) -> TypeTable:
+    ranges = record_ranges(law, REF, X0, PERIOD, T_END, plant=PLANT)
+    t = autoscale(ranges, word, margin)
+    return TypeTable({k: dataclasses.replace(v, rounding=rounding, overflow=overflow)
+                      for k, v in t.types.items()})
+
+
+# ---- the C primitives against intops ----------------------------------------------------
+
+@pytest.fixture(scope="module")
+def prims(tmp_path_factory):
+    if CC is None:
+        pytest.skip("no C compiler on this machine")
+    d = tmp_path_factory.mktemp("prims")
+    src = "\n".join(["#include <stdint.h>", runtime_source("fixed_runtime.c"),
+                     *cordic_source(24), runtime_source("quantize_runtime.c"),
+                     (Path(__file__).parent / "c" / "primitives.c").read_text()])
+    (d / "p.c").write_text(src)
+    subprocess.run([CC, *STRICT_FLAGS, *HOST_FLAGS, "-fPIC", "-shared", "p.c", "-o", "p.so"],
+                   cwd=d, check=True)
+    lib = ctypes.CDLL(str(d / "p.so"))
+    i64, i, u32p, dbl = ctypes.c_int64, ctypes.c_int, ctypes.POINTER(ctypes.c_uint32), \
+        ctypes.c_double
+    sigs = {"t_round_shift": [i64, i, i], "t_cast": [i64, i, i, i, i, i, u32p],
+            "t_div_cast": [i64, i64, i, i, i, i, i, i, u32p],
+            "t_sqrt_cast": [i64, i, i, i, i, i, i, i, u32p], "t_wrap": [i64, i64, i64],
+            "t_atan2": [i64, i64, i, i], "t_quantize": [dbl, dbl, i, i, i, i, dbl, u32p]}
+    for name, args in sigs.items():
+        getattr(lib, name).argtypes = args
+        getattr(lib, name).restype = i64
+    lib.t_sincos.argtypes = [i64, i, ctypes.POINTER(i64), ctypes.POINTER(i64)]
+    return lib
+
+
+def _cnt():
+    return np.zeros((1, 1), dtype=np.int64)
+
+
+def test_c_primitives_equal_intops(prims):
+    """Every primitive the generated C calls gives intops' bits (and overflow flags) on random
+    values of both signs, ties included, every rounding and overflow mode."""
+    rng = np.random.default_rng(7)
+    c = ctypes.c_uint32(0)
+    for _ in range(3000):
+        v = int(rng.integers(-2**40, 2**40))
+        if rng.random() < 0.3:
+            v = (v >> 8) << 8 | int(rng.choice([0, 64, 128, 192]))  # exact ties at s = 8
+        s = int(rng.integers(-6, 30))
+        mode = int(rng.integers(0, 6))
+        word = int(rng.integers(2, 33))
+        sgn, om = int(rng.integers(0, 2)), int(rng.integers(0, 2))
+        assert prims.t_round_shift(v, s, mode) == int(I.round_shift(np.int64(v), s, mode))
+        cn = _cnt()
+        c.value = 0
+        got = prims.t_cast(v, s, mode, word, sgn, om, ctypes.byref(c))
+        assert got == int(I.cast(np.array([v]), s, mode, word, sgn, om, cn, 0)[0])
+        assert c.value == cn[0, 0]
+        b = int(rng.integers(-2**20, 2**20)) if rng.random() > 0.02 else 0
+        sn, sd = int(rng.integers(0, 12)), int(rng.integers(0, 6))
+        cn, c.value = _cnt(), 0
+        got = prims.t_div_cast(v, b, sn, sd, mode, word, sgn, om, ctypes.byref(c))
+        want = I.div_cast(np.array([v]), np.array([b]), sn, sd, mode, word, sgn, om, cn, 0)
+        assert got == int(want[0]) and c.value == cn[0, 0]
+        a = int(rng.integers(-2**10, 2**40))
+        up, ss = int(rng.integers(0, 3)), int(rng.integers(0, 10))
+        cn, c.value = _cnt(), 0
+        got = prims.t_sqrt_cast(a, ss, up, 31, mode, word, sgn, om, ctypes.byref(c))
+        want = I.sqrt_cast(np.array([a]), ss, up, 31, mode, word, sgn, om, cn, 0)
+        assert got == int(want[0]) and c.value == cn[0, 0]
+        pi_raw = int(rng.integers(3, 2**20))
+        two_pi = 2 * pi_raw + int(rng.integers(-1, 2))
+        assert prims.t_wrap(v, pi_raw, two_pi) == int(I.wrap_angle_raw(
+            np.array([v]), pi_raw, two_pi)[0])
+        x, y = (int(rng.integers(-2**28, 2**28)) for _ in range(2))
+        assert prims.t_atan2(y, x, 1, 1) == int(I.atan2(np.array([y]), np.array([x]), 1, 1,
+                                                        24)[0])
+        cc, ss_ = ctypes.c_int64(), ctypes.c_int64()
+        prims.t_sincos(v, -11, ctypes.byref(cc), ctypes.byref(ss_))
+        wc, ws = I.sincos(np.array([v]), -11, 24)
+        assert (cc.value, ss_.value) == (int(wc[0]), int(ws[0]))
+        real = float(rng.standard_normal() * 10.0 ** rng.integers(-3, 4))
+        if rng.random() < 0.2:
+            real = float(np.round(real * 4) / 4 + 0.125 * rng.integers(0, 2))  # ties
+        frac = int(rng.integers(-4, 20))
+        cn, c.value = _cnt(), 0
+        got = prims.t_quantize(real, 2.0 ** frac, mode, word, sgn, om, 4.0e18, ctypes.byref(c))
+        want = I.adc(np.array([real]), frac, mode, word, sgn, om, cn, 0)
+        assert got == int(want[0]) and c.value == cn[0, 0]
+
+
+# ---- SIL: the compiled C in closed loop against the simulation ---------------------------
+
+@needs_cc
+@pytest.mark.parametrize("law", [EstimatorPredictor(), CTHold(delay=1)], ids=["sd", "cthold"])
+@pytest.mark.parametrize("word", [8, 12, 16, 24, 32])
+def test_sil_bit_true_every_word_length(law, word):
+    res = run_sil(law, REF, X0, PERIOD, T_END, plant=PLANT,
+                  arithmetic=FixedPoint(_table(law, word)))
+    assert res.bit_true, res.report()
+    assert res.overflows_c == res.overflows_sim
+
+
+@needs_cc
+@pytest.mark.parametrize("rounding,overflow", list(itertools.product(
+    ("Floor", "Ceiling", "Zero", "Nearest", "Round", "Convergent"), ("Saturate", "Wrap"))))
+def test_sil_bit_true_every_rounding_and_overflow_mode(rounding, overflow):
+    """At 10 bits with no head-room (margin 1) the paper's SD law saturates or wraps in most
+    modes: the C must do so exactly where the simulation does."""
+    law = EstimatorPredictor()
+    res = run_sil(law, REF, X0, PERIOD, T_END, plant=PLANT,
+                  arithmetic=FixedPoint(_table(law, 10, rounding, overflow, margin=1.0)))
+    assert res.bit_true, res.report()
+    assert res.overflows_c == res.overflows_sim
+
+
+@needs_cc
+def test_sil_general_method_car_fixed_and_float():
+    from sdtrack.scenario import digital_run, load_scenario
+
+    sc = load_scenario(EXAMPLES / "car.toml")
+    for update in ({}, {"arithmetic": "fixed", "word_length": 16}):
+        run = digital_run(sc.model_copy(update=update), EXAMPLES)
+        res = run_sil(run.controller, run.reference, run.x0, run.period, run.t_end,
+                      plant=run.plant, arithmetic=run.arithmetic)
+        if run.arithmetic is None:
+            assert max(res.mismatch().values()) <= 1e-12
+        else:
+            assert res.bit_true, res.report()
+
+
+@needs_cc
+def test_sil_float64_and_float32():
+    """double: within 1e-12 of the simulation (-ffp-contract=off, same libm). float: the
+    closed loop tracks within 1 % of the double law's error (float's 24-bit mantissa is far
+    below the law's 0.067 m discretization error)."""
+    law = EstimatorPredictor()
+    res = run_sil(law, REF, X0, PERIOD, T_END, plant=PLANT)
+    assert max(res.mismatch().values()) <= 1e-12
+    single = run_sil(law, REF, X0, PERIOD, T_END, plant=PLANT, float32=True)
+    z = REF.derivatives(single.times)[:, 0, :]
+    late = single.times >= 2.0
+    err = {name: np.max(np.hypot(*(x[late, :2] - z[late]).T))
+           for name, x in (("c", single.states_c), ("sim", single.states_sim))}
+    assert err["c"] == pytest.approx(err["sim"], rel=0.01)
+
+
+# ---- the C99 rules ----------------------------------------------------------------------
+
+@needs_cc
+def test_fixed_point_step_is_integer_only_and_c99(tmp_path):
+    law = EstimatorPredictor()
+    claw = generate(law, PLANT, PERIOD, FixedPoint(_table(law, 16)))
+    claw.write(tmp_path)
+    assert "#include <math.h>" not in claw.source and "malloc" not in claw.source
+    # -mgeneral-regs-only: any float or double in the step is a compile error on x86-64;
+    # -fno-pic: the const name table then lies in .rodata, not in relocated data.
+    flags = [*STRICT_FLAGS, "-Wvla", "-O2", "-fno-pic", "-DSDTRACK_NO_F64", "-c", "sdtrack_law.c"]
+    extra = ["-mgeneral-regs-only"] if subprocess.run(
+        [CC, "-dumpmachine"], capture_output=True, text=True).stdout.startswith("x86_64") else []
+    subprocess.run([CC, *flags, *extra], cwd=tmp_path, check=True)
+    nm = subprocess.run(["nm", "sdtrack_law.o"], cwd=tmp_path, capture_output=True, text=True)
+    kinds = {line.split()[-2] for line in nm.stdout.splitlines() if len(line.split()) == 3}
+    assert not kinds & set("bBdD"), nm.stdout  # no global mutable state
+
+
+# ---- the CLI: codegen, sil, the refusals -------------------------------------------------
+
+runner = CliRunner()
+
+
+@needs_cc
+def test_cli_sil_outputs_equal_the_simulate_csv(tmp_path):
+    """The C's U_k are the u columns of `sdtrack simulate`'s CSV, written the same way."""
+    sc = EXAMPLES / "paper_fixed16.toml"
+    assert runner.invoke(app, ["simulate", str(sc), "--out", str(tmp_path / "sim")]).exit_code \
+        == 0
+    r = runner.invoke(app, ["sil", str(sc), "--out", str(tmp_path / "sil")])
+    assert r.exit_code == 0, r.output
+    import csv
+
+    sim = list(csv.DictReader(open(tmp_path / "sim" / "paper_sd_T30ms_fixed16.csv")))
+    sil = list(csv.DictReader(open(tmp_path / "sil" / "paper_sd_T30ms_fixed16.sil.csv")))
+    assert len(sil) == len(sim) - 1
+    for a, b in zip(sim, sil, strict=False):
+        assert (a["u1"], a["u2"]) == (b["u1_c"], b["u2_c"])
+
+
+def test_cli_codegen_writes_three_files_and_refuses_a_full_folder(tmp_path):
+    out = tmp_path / "c"
+    r = runner.invoke(app, ["codegen", str(EXAMPLES / "paper_fixed16.toml"), "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in out.iterdir()) == ["README.md", "sdtrack_law.c",
+                                                    "sdtrack_law.h"]
+    before = {p: p.read_bytes() for p in out.iterdir()}
+    r = runner.invoke(app, ["codegen", str(EXAMPLES / "paper.toml"), "--out", str(out)])
+    assert r.exit_code == 2 and "--force" in r.output
+    assert {p: p.read_bytes() for p in out.iterdir()} == before
+
+
+@pytest.mark.parametrize("scenario,fragment", [
+    ("curvature_unicycle.toml", "not traced"),
+])
+def test_cli_codegen_refuses_untraced_laws(tmp_path, scenario, fragment):
+    out = tmp_path / "c"
+    r = runner.invoke(app, ["codegen", str(EXAMPLES / scenario), "--out", str(out)])
+    assert r.exit_code == 2 and fragment in r.output and "Traceback" not in r.output
+    assert not out.exists()
+
+
+def test_cli_codegen_refuses_a_table_without_a_signal(tmp_path):
+    table = tmp_path / "t.toml"
+    table.write_text('[signals]\n"u1" = { signed = true, word = 16, frac = 8 }\n')
+    sc = tmp_path / "s.toml"
+    sc.write_text((EXAMPLES / "paper.toml").read_text().replace(
+        'name = "', 'arithmetic = "fixed"\ntype_table = "t.toml"\nname = "', 1))
+    r = runner.invoke(app, ["codegen", str(sc), "--out", str(tmp_path / "c")])
+    assert r.exit_code == 2 and "missing types" in r.output
+    assert not (tmp_path / "c").exists()
+
+
+def test_cli_sil_without_a_compiler(tmp_path, monkeypatch):
+    monkeypatch.setenv("CC", "no-such-compiler-here")
+    r = runner.invoke(app, ["sil", str(EXAMPLES / "paper.toml"), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "no C compiler" in r.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_cli_pil_without_the_cross_toolchain(tmp_path, monkeypatch):
+    monkeypatch.setenv("PATH", str(tmp_path))
+    r = runner.invoke(app, ["pil", str(EXAMPLES / "paper_fixed16.toml"), "--out",
+                            str(tmp_path / "o")])
+    assert r.exit_code == 2 and "arm-none-eabi-gcc" in r.output
+    assert not (tmp_path / "o").exists()
+
+
+# ---- PIL on the emulated Cortex-M4 -------------------------------------------------------
+
+HAVE_CROSS = all(shutil.which(t) for t in ("arm-none-eabi-gcc", "arm-none-eabi-size",
+                                           "qemu-system-arm"))
+
+
+@pytest.mark.skipif(not HAVE_CROSS, reason="PIL needs gcc-arm-none-eabi, "
+                    "libnewlib-arm-none-eabi and qemu-system-arm (Debian packages)")
+def test_pil_paper_sd_16bit_bit_true_on_cortex_m4(tmp_path):
+    from sdtrack.codegen.pil import run_pil
+    from sdtrack.scenario import digital_run, load_scenario
+
+    run = digital_run(load_scenario(EXAMPLES / "paper_fixed16.toml"), EXAMPLES)
+    res = run_pil(run.controller, run.reference, run.x0, run.period, run.t_end,
+                  plant=run.plant, arithmetic=run.arithmetic, workdir=tmp_path)
+    assert res.bit_true, res.report()
+    assert res.flash_bytes <= 4096  # the issue's target for the 16-bit paper SD step
+    assert res.static_ram_bytes == 0  # no global mutable state on the target either
+    assert 0 < res.stack_bytes and res.instructions_per_step > 0
