@@ -288,6 +288,7 @@ def test_pil_paper_sd_16bit_bit_true_on_cortex_m4(tmp_path):
     res = run_pil(run.controller, run.reference, run.x0, run.period, run.t_end,
                   plant=run.plant, arithmetic=run.arithmetic, workdir=tmp_path)
     assert res.bit_true, res.report()
-    assert res.flash_bytes <= 4096  # the target for the 16-bit paper SD step
+    assert res.flash_bytes <= 4096  # the targets for the 16-bit paper SD step
+    assert 0 < res.stack_bytes <= 256
     assert res.static_ram_bytes == 0  # no global mutable state on the target either
-    assert 0 < res.stack_bytes and res.instructions_per_step > 0
+    assert res.instructions_per_step > 0

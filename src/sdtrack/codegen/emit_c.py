@@ -6,8 +6,9 @@ The program is the one the simulation runs (:func:`sdtrack.engine.program.trace_
 literal, because a generated file serves one type table and one set of gains:
 
 fixed point
-    integer-only: every intermediate is an ``int64_t`` raw value, every operation one of the
-    primitives of ``c/fixed_runtime.c`` and ``c/cordic_runtime.c`` (the C twins of
+    integer-only: every intermediate is a raw integer, ``int32_t`` where its propagated type
+    fits 32 bits and ``int64_t`` elsewhere, every operation one of the primitives of
+    ``c/fixed_runtime.c`` and ``c/cordic_runtime.c`` (the C twins of
     :mod:`sdtrack.arith.intops`) with its shifts, modes and word lengths as constants, so the
     bits are the simulation's;
 float
@@ -58,11 +59,12 @@ def c_double(value: float, single: bool = False) -> str:
     return text + ("f" if single else "")
 
 
-def shift_expr(value: str, s: int) -> str:
-    """``value * 2**s`` as the simulation's ``I.shl`` computes it."""
+def shift_expr(value: str, s: int, bits: int = 64) -> str:
+    """``value * 2**s`` as the simulation's ``I.shl`` computes it (on ``bits``-bit values)."""
     if s == 0:
         return value
-    return f"sd_lsl({value}, {s})" if s > 0 else f"sd_asr({value}, {-s})"
+    w = "" if bits == 64 else "32"
+    return f"sd_lsl{w}({value}, {s})" if s > 0 else f"sd_asr{w}({value}, {-s})"
 
 
 @dataclass
@@ -126,6 +128,7 @@ class _Writer:
         self.single = ctx.real == "float"
         self.lines: list[str] = []
         self.name: dict[int, str | tuple[str, str]] = {}
+        self.ctype: dict[int, str] = {}
 
     # -- helpers
     def ref(self, j: int) -> str:
@@ -155,6 +158,7 @@ class _Writer:
                 suffix: str = "") -> None:
         var = self.ctx.unique(identifier(signal) + suffix) if signal else f"v{i}"
         self.name[i] = var
+        self.ctype[i] = ctype
         self.lines.append(f"    const {ctype} {var} = {expr};"
                           + (self.comment(signal) if signal else ""))
 
@@ -209,10 +213,22 @@ class _Writer:
             return  # fused into its cast
         if op in _FIXED_BINARY:
             sa, sb = self.par(i)
-            self.declare(i, "int64_t", f"{_FIXED_BINARY[op]}({shift_expr(a[0], sa)}, "
-                                       f"{shift_expr(a[1], sb)})")
+            x, y = inst.args
+            if self.narrow(i):  # the exact result fits 32 bits: so do the operands
+                self.declare(i, "int32_t", f"{_FIXED_BINARY[op]}32("
+                             f"{shift_expr(self.as32(x), sa, 32)}, "
+                             f"{shift_expr(self.as32(y), sb, 32)})")
+            elif op == "mul" and self.narrow(x) and self.narrow(y):  # 32 x 32 -> 64 bits
+                self.declare(i, "int64_t", f"sd_mul_wide({shift_expr(self.as32(x), sa, 32)}, "
+                                           f"{shift_expr(self.as32(y), sb, 32)})")
+            else:
+                self.declare(i, "int64_t", f"{_FIXED_BINARY[op]}({shift_expr(a[0], sa)}, "
+                                           f"{shift_expr(a[1], sb)})")
         elif op == "neg":
-            self.declare(i, "int64_t", f"sd_neg({a[0]})")
+            if self.narrow(i):
+                self.declare(i, "int32_t", f"sd_neg32({self.as32(inst.args[0])})")
+            else:
+                self.declare(i, "int64_t", f"sd_neg({a[0]})")
         elif op == "cast":
             src = self.ins[inst.args[0]]
             ctype = self.named_type(inst.signal)
@@ -247,6 +263,19 @@ class _Writer:
             self.declare(i, "int64_t", f"sd_wrap_angle({a[0]}, {pi_raw}, {two_pi_raw})")
         else:
             raise TraceError(f"the C emitter cannot write the fixed-point instruction {op!r}")
+
+    def narrow(self, j: int) -> bool:
+        """Whether node ``j``'s propagated type (sign included) fits 32 bits, so that 32-bit
+        arithmetic on it is exact (the layout bounds every value by its type)."""
+        assert self.layout is not None
+        t = self.layout.types.get(j)
+        return t is not None and t[0] + t[1] <= 32
+
+    def as32(self, j: int) -> str:
+        """Node ``j`` as an ``int32_t`` operand (a value-preserving conversion)."""
+        v = self.ref(j)
+        return v if self.ctype.get(j) in ("int32_t", "int16_t", "int8_t", "uint16_t",
+                                          "uint8_t") else f"(int32_t){v}"
 
     def float_op(self, i: int) -> None:
         inst = self.ins[i]

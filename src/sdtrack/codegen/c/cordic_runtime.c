@@ -2,22 +2,24 @@
  * Angles carry SD_ANGLE_FRAC fractional bits, sine and cosine SD_TRIG_FRAC; SD_CORDIC_N
  * rotations with the arctangents SD_ATAN and the gain compensation SD_CORDIC_GAIN_INV. */
 
-/* (cos a, sin a) of a * 2^s: wrapped into (-pi, pi], reflected into [-pi/2, pi/2]. */
+/* (cos a, sin a) of a * 2^s: wrapped into (-pi, pi], reflected into [-pi/2, pi/2]. After the
+ * wrap every value fits 32 bits: |z| <= pi 2^29, and the rotated vector's length never
+ * exceeds its final 2^SD_TRIG_FRAC, so x, y, x -+ y 2^-i stay below 2^31. */
 static inline void sd_sincos(int64_t a, int s, int64_t *cos_out, int64_t *sin_out)
 {
-    int64_t z = sd_wrap_angle(sd_shl(a, s), SD_PI_A, SD_TWO_PI_A);
+    int32_t z = (int32_t)sd_wrap_angle(sd_shl(a, s), SD_PI_A, SD_TWO_PI_A);
     const int flip = z > SD_HALF_PI_A || z < -SD_HALF_PI_A;
-    int64_t x = SD_CORDIC_GAIN_INV;
-    int64_t y = 0;
+    int32_t x = (int32_t)SD_CORDIC_GAIN_INV;
+    int32_t y = 0;
     int i;
     if (z > SD_HALF_PI_A) {
-        z -= SD_PI_A;
+        z = (int32_t)(z - SD_PI_A);
     } else if (z < -SD_HALF_PI_A) {
-        z += SD_PI_A;
+        z = (int32_t)(z + SD_PI_A);
     }
     for (i = 0; i < SD_CORDIC_N; i++) {
-        const int64_t xs = sd_asr(x, i);
-        const int64_t ys = sd_asr(y, i);
+        const int32_t xs = sd_asr32(x, i);
+        const int32_t ys = sd_asr32(y, i);
         if (z >= 0) {
             x -= ys;
             y += xs;
@@ -28,8 +30,8 @@ static inline void sd_sincos(int64_t a, int s, int64_t *cos_out, int64_t *sin_ou
             z += SD_ATAN[i];
         }
     }
-    *cos_out = flip ? -x : x;
-    *sin_out = flip ? -y : y;
+    *cos_out = flip ? -(int64_t)x : (int64_t)x;
+    *sin_out = flip ? -(int64_t)y : (int64_t)y;
 }
 
 /* atan2(y 2^sy, x 2^sx) in (-pi, pi] by vectoring; atan2(0, 0) = 0. */

@@ -53,7 +53,54 @@ static inline int64_t sd_neg(int64_t a)
 
 /* floor(num / den) for den > 0, by restoring division: no call into the compiler's 64-bit
  * division routine, which a 32-bit core would link (about 1 KiB of flash). */
-static inline int64_t sd_floor_div(int64_t num, int64_t den)
+/* 32-bit twins, used where the propagated type of the result fits 32 bits (then every
+ * operand does too and the int64 result would be the same number). */
+static inline int32_t sd_lsl32(int32_t v, int s)
+{
+    return (int32_t)((uint32_t)v << s);
+}
+
+static inline int32_t sd_asr32(int32_t v, int s)
+{
+    if (s > 31) {
+        s = 31;
+    }
+    return v >= 0 ? (int32_t)((uint32_t)v >> s) : (int32_t)~(~(uint32_t)v >> s);
+}
+
+static inline int32_t sd_add32(int32_t a, int32_t b)
+{
+    return (int32_t)((uint32_t)a + (uint32_t)b);
+}
+
+static inline int32_t sd_sub32(int32_t a, int32_t b)
+{
+    return (int32_t)((uint32_t)a - (uint32_t)b);
+}
+
+static inline int32_t sd_mul32(int32_t a, int32_t b)
+{
+    return (int32_t)((uint32_t)a * (uint32_t)b);
+}
+
+static inline int32_t sd_neg32(int32_t a)
+{
+    return (int32_t)(0u - (uint32_t)a);
+}
+
+static inline int64_t sd_mul_wide(int32_t a, int32_t b) /* exact 32 x 32 -> 64 bits */
+{
+    return (int64_t)a * (int64_t)b;
+}
+
+#if defined(__GNUC__)
+/* Kept out of line: its frame then adds to the stack only on the rare slow paths. */
+#define SD_OUT_OF_LINE __attribute__((noinline, unused)) static
+#else
+#define SD_OUT_OF_LINE static inline
+#endif
+
+SD_OUT_OF_LINE int64_t sd_floor_div(int64_t num, int64_t den)
 {
     const int negative = num < 0;
     uint64_t n = negative ? 0u - (uint64_t)num : (uint64_t)num;
