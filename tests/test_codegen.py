@@ -292,3 +292,53 @@ def test_pil_paper_sd_16bit_bit_true_on_cortex_m4(tmp_path):
     assert 0 < res.stack_bytes <= 256
     assert res.static_ram_bytes == 0  # no global mutable state on the target either
     assert res.instructions_per_step > 0
+
+
+# ---- the reference on the board (--with-reference) ---------------------------------------
+
+@needs_cc
+@pytest.mark.parametrize("reference", [Sinusoid(), Sinusoid(amplitude=(3.0, 2.0),
+                                                            frequency=(0.7, 1.3),
+                                                            phase=(0.4, -2.0),
+                                                            velocity=(0.5, -1.0),
+                                                            offset=(1.0, -4.0))],
+                         ids=["paper", "general"])
+@pytest.mark.parametrize("law", [EstimatorPredictor(), CTHold()], ids=["sd", "cthold"])
+def test_generated_reference_within_one_lsb_of_the_quantized_exact_one(reference, law,
+                                                                      tmp_path):
+    """The integer reference (phase accumulator + the law's CORDIC + one rounding) is within
+    one LSB of the exact reference quantized as the simulation quantizes it (SD reads z, z',
+    CT+Hold z''); in float64 it is the formula to 1e-12."""
+    from sdtrack.codegen.build import compile_shared, load_library
+    from sdtrack.codegen.reference import quantized_reference
+
+    x0 = reference.initial_state((1.0, -1.0))
+    ranges = record_ranges(law, reference, x0, PERIOD, T_END, plant=PLANT)
+    fx = FixedPoint(autoscale(ranges, 16, 2.0))
+    times = np.arange(round(T_END / PERIOD) + 1) * PERIOD
+    for arithmetic in (fx, None):
+        claw = generate(law, PLANT, PERIOD, arithmetic, reference=reference)
+        d = tmp_path / ("fixed" if arithmetic else "float")
+        d.mkdir()
+        claw.write(d)
+        lib = load_library(compile_shared(d))
+        el = ctypes.c_int32 if arithmetic else ctypes.c_double
+        out = (el * (claw.n_der * 2))()
+        got = np.empty((len(times), claw.n_der, 2))
+        for k in range(len(times)):
+            lib.sdtrack_reference(ctypes.c_uint32(k), out)
+            got[k] = np.array(out[:]).reshape(claw.n_der, 2)
+        if arithmetic:
+            want = quantized_reference(reference, times, fx.table, set(claw.reference_types))
+            for (j, m), raw in want.items():
+                assert np.max(np.abs(got[:, j, m] - raw)) <= 1, (j, m)
+        else:
+            exact = reference.derivatives(times)[:, :claw.n_der, :]
+            assert np.allclose(got, exact, rtol=1e-12, atol=1e-12)
+
+
+def test_with_reference_refuses_a_spline(tmp_path):
+    r = runner.invoke(app, ["codegen", str(EXAMPLES / "spline_sd.toml"), "--out",
+                            str(tmp_path / "c"), "--with-reference"])
+    assert r.exit_code == 2 and "sinusoid and circle" in r.output
+    assert not (tmp_path / "c").exists()

@@ -41,6 +41,9 @@ def codegen(
     float32: Float32 = False,
     force: Annotated[bool, typer.Option("--force", help="Write into a folder that is not "
                                         "empty.")] = False,
+    with_reference: Annotated[bool, typer.Option(
+        "--with-reference", help="Also generate the scenario's reference (sinusoid or circle) "
+        "in the law's arithmetic: sdtrack_reference, sdtrack_step_at.")] = False,
 ) -> None:
     """Generate C99 for a scenario's law: integer-only in fixed point, bit-true to simulate."""
     from sdtrack.codegen import generate
@@ -53,7 +56,8 @@ def codegen(
             raise ParameterError("--float32 applies to floating-point scenarios; this one is "
                                  "fixed point (arithmetic = 'fixed')")
         claw = generate(run.controller, run.plant, run.period, run.arithmetic,
-                        float32=float32, title=run.name)
+                        float32=float32, title=run.name,
+                        reference=run.reference if with_reference else None)
         with staged_output(out) as stage:
             claw.write(stage)
     except (SdtrackError, OSError) as err:

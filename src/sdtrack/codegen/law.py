@@ -193,7 +193,7 @@ def _pow2(e: int) -> str:
 
 
 def generate(controller: Any, plant: Any, period: float, arithmetic: FixedPoint | None = None,
-             *, float32: bool = False, title: str = "") -> CLaw:
+             *, float32: bool = False, title: str = "", reference: Any = None) -> CLaw:
     """The C of ``controller`` on ``plant`` at ``period`` in ``arithmetic``.
 
     Parameters
@@ -210,6 +210,9 @@ def generate(controller: Any, plant: Any, period: float, arithmetic: FixedPoint 
         Floating point in ``float`` instead of ``double`` (not with ``arithmetic``).
     title : str
         A line for the files' comments (e.g. the scenario's name).
+    reference : Sinusoid or Circle, optional
+        Also generate this reference in the law's arithmetic (``sdtrack_reference``,
+        ``sdtrack_step_at``; :mod:`sdtrack.codegen.reference`).
 
     Raises
     ------
@@ -238,8 +241,12 @@ def generate(controller: Any, plant: Any, period: float, arithmetic: FixedPoint 
             table.check_signals(lp.signals)
         except Exception as err:
             raise TraceError(str(err)) from None
+    if reference is not None:
+        from sdtrack.codegen.reference import sinusoid_parameters
+
+        sinusoid_parameters(reference)  # refuses a reference with no board implementation
     gen = _Generator(law, plant, lp, values, table, arithmetic, real, states, fields, refs,
-                     n_der, period, title)
+                     n_der, period, title, reference)
     header, source = gen.header(), gen.source()
     meas = tuple(table[f"measurement.{s}"] for s in plant.state_names) if fixed else ()
     inputs = tuple(table[s] for s in gen.input_signals) if fixed else ()
@@ -254,8 +261,9 @@ def generate(controller: Any, plant: Any, period: float, arithmetic: FixedPoint 
 
 class _Generator:
     def __init__(self, law, plant, lp, values, table, fx, real, states, fields, refs, n_der,
-                 period, title) -> None:
+                 period, title, reference=None) -> None:
         self.law, self.plant, self.lp = law, plant, lp
+        self.reference = reference
         self.values, self.table, self.fx, self.real = values, table, fx, real
         self.states, self.fields, self.refs, self.n_der = states, fields, refs, n_der
         self.period, self.title = period, title
@@ -393,6 +401,20 @@ class _Generator:
         ]
         if self.fixed:
             lines.append("#endif")
+        if self.reference is not None:
+            el = "sdtrack_raw" if self.fixed else "double"
+            y_el = "sdtrack_raw" if self.fixed else "double"
+            lines += [
+                "",
+                "/* The shipped reference in the law's arithmetic: z_d^(j)(t_k), t_k = k T,",
+                "   ref[j][m] = j-th derivative of flat output m (see README.md). */",
+                f"void sdtrack_reference(uint32_t k, {el} ref[SDTRACK_NDER][SDTRACK_NZ]);",
+                "",
+                "/* Sampling instant k on the law's own reference (the paper's experiment",
+                "   stand-alone): sdtrack_reference at k and k + 1, then the step. */",
+                f"void sdtrack_step_at(sdtrack_state *s, uint32_t k, const {y_el} "
+                f"y[SDTRACK_NX], {el} u[SDTRACK_NU]);",
+            ]
         lines += ["", "#endif /* SDTRACK_LAW_H */", ""]
         return "\n".join(lines)
 
@@ -421,7 +443,55 @@ class _Generator:
             lines += self.fixed_api()
         else:
             lines += self.float_api()
+        if self.reference is not None:
+            lines += ["", *self.reference_api()]
         return "\n".join(lines) + "\n"
+
+    def reference_api(self) -> list[str]:
+        from sdtrack.codegen import reference as r
+
+        cast = "(const sdtrack_raw (*)[SDTRACK_NDER][SDTRACK_NZ])" if self.fixed else \
+            "(const double (*)[SDTRACK_NDER][SDTRACK_NZ])"
+        if self.fixed:
+            lines = [*r.slot_defines(self.table, self.lp.signal_index, self.refs), "",
+                     *r.fixed_reference_lines(self.reference, self.period, self.table,
+                                              self.refs, "sdtrack_raw"), "",
+                     "void sdtrack_reference(uint32_t k, sdtrack_raw ref[SDTRACK_NDER]"
+                     "[SDTRACK_NZ])",
+                     "{",
+                     "    reference_at(k, ref, 0);",
+                     "}",
+                     "",
+                     "void sdtrack_step_at(sdtrack_state *s, uint32_t k, const sdtrack_raw "
+                     "y[SDTRACK_NX], sdtrack_raw u[SDTRACK_NU])",
+                     "{",
+                     "    sdtrack_raw ref[2][SDTRACK_NDER][SDTRACK_NZ];",
+                     "    /* each instant counted once, as the simulation quantizes its grid */",
+                     "    reference_at(k, ref[0], s->started == 0 ? s->overflows : 0);",
+                     "    reference_at(k + 1u, ref[1], s->overflows);",
+                     f"    sdtrack_step(s, y, {cast}ref, u);",
+                     "}"]
+            return lines
+        real = self.real
+        conv = [f"    {real} r[SDTRACK_NDER][SDTRACK_NZ];",
+                "    int j, m;",
+                "    reference_at(k, r);",
+                "    for (j = 0; j < SDTRACK_NDER; j++) {",
+                "        for (m = 0; m < SDTRACK_NZ; m++) {",
+                "            ref[j][m] = (double)r[j][m];",
+                "        }",
+                "    }"]
+        return [*r.float_reference_lines(self.reference, self.period, self.refs, real), "",
+                "void sdtrack_reference(uint32_t k, double ref[SDTRACK_NDER][SDTRACK_NZ])",
+                "{", *conv, "}", "",
+                "void sdtrack_step_at(sdtrack_state *s, uint32_t k, const double y[SDTRACK_NX],"
+                " double u[SDTRACK_NU])",
+                "{",
+                "    double ref[2][SDTRACK_NDER][SDTRACK_NZ];",
+                "    sdtrack_reference(k, ref[0]);",
+                "    sdtrack_reference(k + 1u, ref[1]);",
+                f"    sdtrack_step_f64(s, y, {cast}ref, u);",
+                "}"]
 
     def uses(self, ops: tuple[str, ...]) -> bool:
         return any(prog.instructions[i].op in ops
