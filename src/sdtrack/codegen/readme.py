@@ -75,6 +75,18 @@ def readme_text(claw: Any, plant: Any, period: float, title: str, gen: Any) -> s
             "simulation's overflow counts do.",
             "",
         ]
+    if gen.reference is not None:
+        el = "sdtrack_raw" if claw.fixed else "double"
+        lines += [
+            "## The reference on the board",
+            "",
+            f"`sdtrack_reference(k, ref)` writes `z_d^(j)(k T)` of the scenario's "
+            f"{type(gen.reference).__name__.lower()} into `{el} ref[SDTRACK_NDER][SDTRACK_NZ]` "
+            "(in the formats above), in the law's arithmetic; `sdtrack_step_at(&law, k, y, u)` "
+            "takes the reference at `k` and `k + 1` and runs the step, so the board needs only "
+            "its samples and the period counter `k`.",
+            "",
+        ]
     lines += [
         "## Build",
         "",
