@@ -299,3 +299,25 @@ def test_reference_engine_gives_the_kernel_bits_in_float(rng):
         a = simulate(law, REF, x0, 0.03, 1.5)
         b = simulate(law, REF, x0, 0.03, 1.5, engine="numpy")
         np.testing.assert_array_equal(a.states, b.states)
+
+
+def test_reference_overflow_reported_at_its_first_sample():
+    """``on_overflow = "error"`` names the first sample of a reference that leaves its type:
+    z_d2 = t in sfix16_14 (range [-2, 2 - 2^-14]) first overflows at t = 67 T = 2.01 s."""
+    import re
+
+    from sdtrack.arith.fixed import FixedPoint, FixedPointOverflowError
+    from sdtrack.arith.fixedtypes import NumericType
+    from sdtrack.arith.formats import TypeTable, autoscale
+    from sdtrack.controllers import EstimatorPredictor
+    from sdtrack.references import Sinusoid
+    from sdtrack.simulate import record_ranges, simulate
+
+    ref, law = Sinusoid(), EstimatorPredictor()
+    x0 = ref.initial_state((10.0, 2.0))
+    types = dict(autoscale(record_ranges(law, ref, x0, 0.03, 3.99), 16, 2.0).types)
+    types["reference.z.2"] = NumericType(True, 16, 14)
+    with pytest.raises(FixedPointOverflowError, match=re.escape("'reference.z.2' at step k = 67 "
+                                                                "(t = 2.01 s)")):
+        simulate(law, ref, x0, 0.03, 3.99,
+                 arithmetic=FixedPoint(TypeTable(types), on_overflow="error"))

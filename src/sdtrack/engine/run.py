@@ -180,11 +180,11 @@ def run_batch(controller: Any, plant: Any, fx: FixedPoint | None, engine: str,
         run_reference(lp, f, states, inputs, counts.T, noise, limits, period,
                       tracking=tracking)
     if fx is not None and fx.on_overflow == "error" and counts.any():
-        _raise_first_overflow(lp, fx, f, x0, noise, limits, period, times, counts)
+        _raise_first_overflow(lp, fx, f, x0, noise, limits, period, times, counts, ref)
     return lp, counts
 
 
-def _raise_first_overflow(lp, fx, f, x0, noise, limits, period, times, counts):
+def _raise_first_overflow(lp, fx, f, x0, noise, limits, period, times, counts, ref):
     """Re-run the first loop that overflowed with the raising primitives, which name the
     signal and value; the step is where that loop's inputs stop."""
     b = int(np.flatnonzero(counts.any(axis=1))[0])
@@ -204,9 +204,22 @@ def _raise_first_overflow(lp, fx, f, x0, noise, limits, period, times, counts):
         k = int(np.argmax(np.isnan(u[0, :, 0]))) if np.isnan(u[0, :, 0]).any() else 0
         raise overflow_error(fx, lp.signals[ov.slot], k, float(times[k]), b,
                              ov.target_units) from None
-    # A reference or parameter overflowed (quantized before the loop): name it.
+    # A reference or parameter overflowed (quantized before the loop): name it, with the
+    # first sample of the reference that does not fit (a parameter is used from k = 0).
     slot = int(np.flatnonzero(counts[b])[0])
-    raise overflow_error(fx, lp.signals[slot], 0, 0.0, b, float("nan"))
+    signal = lp.signals[slot]
+    k, value = 0, float("nan")
+    if signal.startswith("reference."):
+        from sdtrack.arith.fixedtypes import float_to_raw
+        from sdtrack.engine.program import REFERENCE_DERIVATIVES
+
+        _, deriv, comp = signal.split(".")
+        series = ref[min(b, ref.shape[0] - 1), :, REFERENCE_DERIVATIVES.index(deriv),
+                     int(comp) - 1]
+        flags = np.asarray(float_to_raw(series, fx.table[signal])[1])
+        k = int(np.argmax(flags))
+        value = float(np.ldexp(series[k], fx.table[signal].fraction_length))
+    raise overflow_error(fx, signal, k, float(times[k]), b, value)
 
 
 def record_ranges(controller: Any, plant: Any, states: np.ndarray, inputs: np.ndarray,
