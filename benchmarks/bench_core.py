@@ -7,7 +7,9 @@
    [-10, 10] m per axis): trajectory-steps per second, compiled kernel against the numpy
    reference engine (the same loop on arrays: the obvious vectorized alternative), and the
    compiled kernel keeping only the metrics (``keep="metrics"``, as sweeps do).
-3. The kinematic car (general SD law of Section III, r = 3) at T = 10 ms over 10 s: the traced
+3. The C engine (``engine="c"``, :mod:`sdtrack.engine.c_kernel`): the same batches, against
+   the numba kernel on one core, keeping trajectories or only the metrics.
+4. The kinematic car (general SD law of Section III, r = 3) at T = 10 ms over 10 s: the traced
    law compiled, against the same law on numpy arrays run by its loop over time steps.
 
 Run: ``python benchmarks/bench_core.py [--quick]``. The machine may be shared and noisy:
@@ -82,7 +84,38 @@ def main() -> None:
         steps = n * N
         print(f"{n:>8} {steps / t1:>10.3g} {steps / tk:>10.3g} {steps / tm:>10.3g}"
               f" {steps / tn:>10.3g} {tn / t1:>13.1f}")
+    c_engine_runs(ctrl, ref, t_end, rep, sizes)
     car_runs(rep)
+
+
+def c_engine_runs(ctrl, ref, t_end, rep, sizes) -> None:
+    """The C engine (the loop as C vectorized across loops, libmvec) beside the numba
+    kernel, both on one core and then on every core."""
+    from sdtrack.codegen.build import ToolchainError
+
+    rng = np.random.default_rng(1)
+    try:
+        simulate(ctrl, ref, ref.initial_state((1.0, 1.0)), T, t_end, engine="c")
+    except ToolchainError as err:
+        print(f"\n(C engine skipped: {err})")
+        return
+    print("\n== the C engine (engine='c'): the same batches, trajectory-steps/s ==")
+    print(f"{'loops':>8} {'numba 1 core':>13} {'C 1 core':>10} {'C/numba':>8} "
+          f"{'C metrics':>10} {'C all cores':>12} {'C all, metrics':>15}")
+    for n in sizes:
+        xb = ref.initial_state(rng.uniform(-10, 10, (n, 2)))
+        steps = n * N
+
+        def timed(engine, keep="trajectories", xb=xb):
+            return median_time(lambda: simulate(ctrl, ref, xb, T, t_end, engine=engine,
+                                                keep=keep), rep)
+
+        run.PARALLEL_FROM = 10**12
+        tn, tc, tcm = timed("numba"), timed("c"), timed("c", "metrics")
+        run.PARALLEL_FROM = 1
+        tca, tcam = timed("c"), timed("c", "metrics")
+        print(f"{n:>8} {steps / tn:>13.3g} {steps / tc:>10.3g} {tn / tc:>8.2f} "
+              f"{steps / tcm:>10.3g} {steps / tca:>12.3g} {steps / tcam:>15.3g}")
 
 
 def car_runs(rep: int) -> None:

@@ -321,3 +321,83 @@ def test_reference_overflow_reported_at_its_first_sample():
                                                                 "(t = 2.01 s)")):
         simulate(law, ref, x0, 0.03, 3.99,
                  arithmetic=FixedPoint(TypeTable(types), on_overflow="error"))
+
+
+# ---- the C engine -----------------------------------------------------------------------
+
+needs_cc = pytest.mark.skipif(
+    not any(__import__("shutil").which(c) for c in ("cc", "gcc", "clang")),
+    reason="the C engine needs a C compiler")
+
+
+@needs_cc
+def test_c_engine_matches_the_numba_kernel_and_keeps_loops_independent():
+    """engine='c' runs the same program with libmvec's vector sin/cos/atan2 (<= 4 ulp): on
+    the contractive SD loop the states stay within 1e-10 m of the numba kernel's (scale
+    50 m, so ~1e-12 relative); a loop gives the same bits alone, in any lane, in any batch,
+    serial or threaded; metrics-only folds the same metrics."""
+    from sdtrack.controllers import EstimatorPredictor
+    from sdtrack.engine import run as engine_run
+    from sdtrack.references import Sinusoid
+    from sdtrack.simulate import simulate
+
+    ref, law = Sinusoid(), EstimatorPredictor()
+    x0 = ref.initial_state(np.random.default_rng(3).uniform(-10, 10, (37, 2)))
+    lim = np.array([400.0, 60.0])
+    noise = 1e-3 * np.random.default_rng(4).standard_normal((37, 134, 4))
+    kw = dict(input_limits=lim, measurement_noise=noise)
+    a = simulate(law, ref, x0, 0.03, 3.99, **kw)
+    c = simulate(law, ref, x0, 0.03, 3.99, engine="c", **kw)
+    assert np.max(np.abs(a.states - c.states)) < 1e-10
+    assert np.all(np.abs(c.inputs) <= lim)
+    alone = simulate(law, ref, x0[5], 0.03, 3.99, engine="c", input_limits=lim,
+                     measurement_noise=noise[5])
+    assert np.array_equal(alone.states, c.states[5])
+    old = engine_run.PARALLEL_FROM
+    try:
+        engine_run.PARALLEL_FROM = 1  # threaded slices
+        threaded = simulate(law, ref, x0, 0.03, 3.99, engine="c", **kw)
+    finally:
+        engine_run.PARALLEL_FROM = old
+    assert np.array_equal(threaded.states, c.states)
+    m = simulate(law, ref, x0, 0.03, 3.99, engine="c", keep="metrics", **kw)
+    full = c.metrics()
+    for k in ("max_error_after_2s_m", "final_error_m", "max_abs_u1", "max_abs_u2",
+              "min_speed"):
+        assert np.array_equal(m.values[k], full[k]), k
+    assert np.allclose(m.values["rms_error_m"], full["rms_error_m"], rtol=1e-12, atol=0)
+
+
+@needs_cc
+def test_c_engine_general_law_and_cthold():
+    from sdtrack.controllers import CTHold
+    from sdtrack.controllers.general import FlatEstimatorPredictor
+    from sdtrack.references import FigureEight, Sinusoid
+    from sdtrack.simulate import simulate
+    from sdtrack.systems import KinematicCar
+
+    plant, ref = KinematicCar(), FigureEight(size=20.0, angular_rate=0.3)
+    x0 = plant.beta(ref.derivatives(np.zeros(1))[:, :3])[0] + [0.5, -0.5, 0, 0, 0, 0]
+    law = FlatEstimatorPredictor(gains=(27.0, 27.0, 9.0))
+    a = simulate(law, ref, x0, 0.05, 10.0, plant=plant)
+    c = simulate(law, ref, x0, 0.05, 10.0, plant=plant, engine="c")
+    assert np.max(np.abs(a.states - c.states)) < 1e-9
+    sin = Sinusoid()
+    x0 = sin.initial_state((10.0, 2.0))
+    a = simulate(CTHold(delay=1), sin, x0, 0.005, 3.99)  # 5 ms: CT+Hold tracks (0.19 m)
+    c = simulate(CTHold(delay=1), sin, x0, 0.005, 3.99, engine="c")
+    assert np.max(np.abs(a.states - c.states)) < 1e-9
+
+
+def test_c_engine_refuses_fixed_point():
+    from sdtrack.arith.fixed import FixedPoint
+    from sdtrack.controllers import EstimatorPredictor
+    from sdtrack.errors import ParameterError
+    from sdtrack.experiments.paper import shipped_type_table
+    from sdtrack.references import Sinusoid
+    from sdtrack.simulate import simulate
+
+    ref = Sinusoid()
+    with pytest.raises(ParameterError, match="engine='c' runs traced float64"):
+        simulate(EstimatorPredictor(), ref, ref.initial_state((1.0, 1.0)), 0.03, 3.99,
+                 engine="c", arithmetic=FixedPoint(shipped_type_table("sd")))

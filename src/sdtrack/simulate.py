@@ -142,8 +142,10 @@ def simulate(
         Horizon (s), a positive integer multiple of ``T``.
     plant : FlatSystem, optional
         Default :class:`~sdtrack.systems.Unicycle`.
-    engine : {"numba", "numpy"}
-        The compiled kernel, or the same loop on numpy arrays (a debugging reference).
+    engine : {"numba", "numpy", "c"}
+        The compiled kernel, the same loop on numpy arrays (a debugging reference), or the
+        loop as C vectorized across loops (:mod:`sdtrack.engine.c_kernel`: float64, needs a
+        C compiler; its vector sin/cos/atan2 differ from libm's in the last bits).
     arithmetic : None, "float64" or FixedPoint
         The digital law's arithmetic: float64 (default) or bit-true fixed point
         (:class:`~sdtrack.arith.fixed.FixedPoint`; its overflow counts land in
@@ -186,6 +188,9 @@ def simulate(
         raise ParameterError(f"engine must be one of {ENGINES}, got {engine!r}")
     fx = _arithmetic(arithmetic)
     law = _engine_law(controller, plant)
+    if engine == "c" and (fx is not None or isinstance(law, ArrayLaw)):
+        raise ParameterError("engine='c' runs traced float64 laws; use engine='numba' for "
+                             "fixed point and for laws on numpy arrays")
     if isinstance(law, ArrayLaw) and fx is not None:
         raise ParameterError(
             f"{type(controller).__name__} on the plant {plant.name!r} runs in float64 only "

@@ -22,7 +22,7 @@ from sdtrack.engine import cache, codegen
 from sdtrack.engine.prefetch import is_compiled, mark_compiled
 from sdtrack.engine.program import LoopProgram, trace_hold, trace_loop
 
-ENGINES = ("numba", "numpy")
+ENGINES = ("numba", "numpy", "c")
 PARALLEL_FROM = 4096
 """Batches of at least this many loops run on every core (numba's threads)."""
 
@@ -176,6 +176,13 @@ def run_batch(controller: Any, plant: Any, fx: FixedPoint | None, engine: str,
     x0 = states[:, 0].copy()
     if engine == "numba":
         run_compiled(lp, f, states, inputs, counts, noise, limits, period, tracking)
+    elif engine == "c":
+        import os
+
+        from sdtrack.engine.c_kernel import run_c
+
+        threads = (os.cpu_count() or 1) if states.shape[0] >= PARALLEL_FROM else 1
+        run_c(lp, f, states, inputs, noise, limits, period, tracking, threads)
     else:
         run_reference(lp, f, states, inputs, counts.T, noise, limits, period,
                       tracking=tracking)
