@@ -144,8 +144,9 @@ def simulate(
         Default :class:`~sdtrack.systems.Unicycle`.
     engine : {"numba", "numpy", "c"}
         The compiled kernel, the same loop on numpy arrays (a debugging reference), or the
-        loop as C vectorized across loops (:mod:`sdtrack.engine.c_kernel`: float64, needs a
-        C compiler; its vector sin/cos/atan2 differ from libm's in the last bits).
+        loop as generated C (:mod:`sdtrack.engine.c_kernel`, needs a C compiler; in float64
+        vectorized across loops, its vector sin/cos/atan2 differing from libm's in the last
+        bits; in fixed point the integer-only law, the same bits as the numba kernel).
     arithmetic : None, "float64" or FixedPoint
         The digital law's arithmetic: float64 (default) or bit-true fixed point
         (:class:`~sdtrack.arith.fixed.FixedPoint`; its overflow counts land in
@@ -188,9 +189,9 @@ def simulate(
         raise ParameterError(f"engine must be one of {ENGINES}, got {engine!r}")
     fx = _arithmetic(arithmetic)
     law = _engine_law(controller, plant)
-    if engine == "c" and (fx is not None or isinstance(law, ArrayLaw)):
-        raise ParameterError("engine='c' runs traced float64 laws; use engine='numba' for "
-                             "fixed point and for laws on numpy arrays")
+    if engine == "c" and isinstance(law, ArrayLaw):
+        raise ParameterError("engine='c' runs traced laws; use engine='numba' for laws on "
+                             "numpy arrays")
     if isinstance(law, ArrayLaw) and fx is not None:
         raise ParameterError(
             f"{type(controller).__name__} on the plant {plant.name!r} runs in float64 only "

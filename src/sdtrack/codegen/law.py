@@ -98,6 +98,8 @@ class CLaw:
     measurement_types: tuple[NumericType, ...] = ()
     reference_types: dict = field(default_factory=dict)
     law_name: str = ""
+    adc: tuple[str, ...] = ()
+    """Fixed point: the C statements ``yr[j] = ADC(y[j])`` (for drivers of the raw step)."""
 
     def write(self, folder: Path) -> list[Path]:
         """Write the three files into ``folder`` (which must exist); returns their paths."""
@@ -193,7 +195,8 @@ def _pow2(e: int) -> str:
 
 
 def generate(controller: Any, plant: Any, period: float, arithmetic: FixedPoint | None = None,
-             *, float32: bool = False, title: str = "", reference: Any = None) -> CLaw:
+             *, float32: bool = False, title: str = "", reference: Any = None,
+             runtime_parameters: bool = False) -> CLaw:
     """The C of ``controller`` on ``plant`` at ``period`` in ``arithmetic``.
 
     Parameters
@@ -213,6 +216,11 @@ def generate(controller: Any, plant: Any, period: float, arithmetic: FixedPoint 
     reference : Sinusoid or Circle, optional
         Also generate this reference in the law's arithmetic (``sdtrack_reference``,
         ``sdtrack_step_at``; :mod:`sdtrack.codegen.reference`).
+    runtime_parameters : bool
+        Read the law's and the plant's parameters from ``sdtrack_state.par`` (raw in fixed
+        point, in the order of the traced program's ``param_names``) instead of writing them
+        as literals: the form the C engine (:mod:`sdtrack.engine.c_kernel`) runs batches
+        of loops with different gains in.
 
     Raises
     ------
@@ -226,7 +234,7 @@ def generate(controller: Any, plant: Any, period: float, arithmetic: FixedPoint 
         raise ParameterError("float32 applies to floating-point laws, not to fixed point")
     law = engine_law(controller, plant)
     lp = trace_loop(law, plant, fixed=fixed)
-    values = _scalar_params(law, period, lp)
+    values = {} if runtime_parameters else _scalar_params(law, period, lp)
     n, p = lp.n_states, lp.n_inputs
     refs = _reference_slots((lp.init, lp.step))
     n_der = max((j for j, _ in refs), default=0) + 1
@@ -246,14 +254,15 @@ def generate(controller: Any, plant: Any, period: float, arithmetic: FixedPoint 
 
         sinusoid_parameters(reference)  # refuses a reference with no board implementation
     gen = _Generator(law, plant, lp, values, table, arithmetic, real, states, fields, refs,
-                     n_der, period, title, reference)
+                     n_der, period, title, reference, runtime_parameters)
     header, source = gen.header(), gen.source()
     meas = tuple(table[f"measurement.{s}"] for s in plant.state_names) if fixed else ()
     inputs = tuple(table[s] for s in gen.input_signals) if fixed else ()
     rtypes = ({(j, m): table[f"reference.{REFERENCE_DERIVATIVES[j]}.{m + 1}"]
                for j, m in refs} if fixed else {})
     claw = CLaw(header, source, "", fixed, real, n, p, n_der, tuple(lp.signals), inputs, meas,
-                rtypes, type(controller).__name__)
+                rtypes, type(controller).__name__,
+                tuple(gen.adc_lines()) if fixed else ())
     from sdtrack.codegen.readme import readme_text
 
     return CLaw(**{**claw.__dict__, "readme": readme_text(claw, plant, period, title, gen)})
@@ -261,9 +270,10 @@ def generate(controller: Any, plant: Any, period: float, arithmetic: FixedPoint 
 
 class _Generator:
     def __init__(self, law, plant, lp, values, table, fx, real, states, fields, refs, n_der,
-                 period, title, reference=None) -> None:
+                 period, title, reference=None, runtime_parameters=False) -> None:
         self.law, self.plant, self.lp = law, plant, lp
         self.reference = reference
+        self.runtime = runtime_parameters
         self.values, self.table, self.fx, self.real = values, table, fx, real
         self.states, self.fields, self.refs, self.n_der = states, fields, refs, n_der
         self.period, self.title = period, title
@@ -285,6 +295,9 @@ class _Generator:
         return "int64_t" if wide else "int32_t"
 
     def parameter(self, name: str) -> str:
+        if self.runtime:
+            ctype = storage_type(self.table[name]) if self.fixed else self.real
+            return f"({ctype})s->par[{self.lp.param_index[name]}]"
         v = self.values[name]
         if not self.fixed:
             return c_double(v, self.real == "float")
@@ -372,6 +385,10 @@ class _Generator:
         if self.fixed:
             lines.append("    uint32_t overflows[SDTRACK_NSIGNALS]; /* saturations/wraps per "
                          "signal, as the simulation counts them */")
+        if self.runtime:
+            el = "sdtrack_raw" if self.fixed else self.real
+            lines.append(f"    {el} par[{max(len(lp.param_names), 1)}]; /* the parameters "
+                         f"{', '.join(lp.param_names)}, set before the first step */")
         lines += ["} sdtrack_state;", "",
                   "/* Start (or restart) the law: the next call is the sample k = 0. */",
                   "void sdtrack_init(sdtrack_state *s);", ""]
@@ -525,7 +542,7 @@ class _Generator:
         return lines
 
     def fixed_api(self) -> list[str]:
-        lp, plant = self.lp, self.plant
+        lp = self.lp
         names = ",\n    ".join(f'"{s}"' for s in lp.signals)
         lines = ["#ifndef SDTRACK_NO_NAMES",
                  f"const char *const sdtrack_signal_names[SDTRACK_NSIGNALS] = {{\n    {names}}};",
@@ -562,22 +579,9 @@ class _Generator:
                  "            }",
                  "        }",
                  "    }",
-                 "    /* the ADC: each sample in its measurement type */"]
+                 *self.adc_lines()]
         index = lp.signal_index
-        in_init, in_step = _adc_signals(lp.init), _adc_signals(lp.step)
         raw = "sdtrack_raw"
-        for j, name in enumerate(plant.state_names):
-            sig = f"measurement.{name}"
-            t = self.table[sig]
-            if (sig in in_init) == (sig in in_step):
-                cnt = f"&s->overflows[{index[sig]}]" if sig in in_init else "&ignored"
-            else:
-                slot = f"&s->overflows[{index[sig]}]"
-                cnt = f"first ? {slot} : &ignored" if sig in in_init else \
-                    f"first ? &ignored : {slot}"
-            lines.append(f"    yr[{j}] = ({raw})sd_quantize(y[{j}], {_pow2(t.fraction_length)}, "
-                         f"{self.quant(t)}, {c_double(ADC_LIMIT)}, {cnt}); /* {sig}, "
-                         f"{t.describe()} */")
         lines.append("    /* the reference samples in their types (each instant counted once, "
                      "as the simulation quantizes its grid once) */")
         for j, m in sorted(self.refs):
@@ -598,6 +602,26 @@ class _Generator:
             lines.append(f"    u[{j}] = (double)ur[{j}] * {_pow2(-t.fraction_length)}; "
                          f"/* {sig}, {t.describe()} */")
         lines += ["}", "#endif /* SDTRACK_NO_F64 */"]
+        return lines
+
+    def adc_lines(self) -> list[str]:
+        """``yr[j]`` = the ADC of ``y[j]`` (``s``, ``first`` and ``ignored`` in scope), each
+        overflow counted where the simulation counts it: in a program that reads it."""
+        lp, index = self.lp, self.lp.signal_index
+        in_init, in_step = _adc_signals(lp.init), _adc_signals(lp.step)
+        lines = ["    /* the ADC: each sample in its measurement type */"]
+        for j, name in enumerate(self.plant.state_names):
+            sig = f"measurement.{name}"
+            t = self.table[sig]
+            if (sig in in_init) == (sig in in_step):
+                cnt = f"&s->overflows[{index[sig]}]" if sig in in_init else "&ignored"
+            else:
+                slot = f"&s->overflows[{index[sig]}]"
+                cnt = f"first ? {slot} : &ignored" if sig in in_init else \
+                    f"first ? &ignored : {slot}"
+            lines.append(f"    yr[{j}] = (sdtrack_raw)sd_quantize(y[{j}], "
+                         f"{_pow2(t.fraction_length)}, {self.quant(t)}, {c_double(ADC_LIMIT)}, "
+                         f"{cnt}); /* {sig}, {t.describe()} */")
         return lines
 
     @staticmethod

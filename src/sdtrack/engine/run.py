@@ -182,7 +182,8 @@ def run_batch(controller: Any, plant: Any, fx: FixedPoint | None, engine: str,
         from sdtrack.engine.c_kernel import run_c
 
         threads = (os.cpu_count() or 1) if states.shape[0] >= PARALLEL_FROM else 1
-        run_c(lp, f, states, inputs, noise, limits, period, tracking, threads)
+        run_c(lp, f, states, inputs, noise, limits, period, tracking, threads,
+              fixed=None if fx is None else (controller, plant, fx), counts=counts)
     else:
         run_reference(lp, f, states, inputs, counts.T, noise, limits, period,
                       tracking=tracking)
