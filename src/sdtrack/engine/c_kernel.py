@@ -437,6 +437,18 @@ def compiler_id(cc: str) -> str:
 
 
 @cache
+def available() -> bool:
+    """Whether a C compiler is on this machine (the C engine can run)."""
+    from sdtrack.codegen.build import ToolchainError
+
+    try:
+        _cc()
+    except ToolchainError:
+        return False
+    return True
+
+
+@cache
 def _cc() -> tuple[str, str]:
     from sdtrack.codegen.build import find_cc
 
