@@ -389,15 +389,27 @@ def test_c_engine_general_law_and_cthold():
     assert np.max(np.abs(a.states - c.states)) < 1e-9
 
 
-def test_c_engine_refuses_fixed_point():
+@needs_cc
+@pytest.mark.parametrize("controller", ["sd", "cthold"])
+def test_c_engine_fixed_point_gives_the_numba_kernels_bits(controller):
+    """In fixed point the C engine runs the generated integer-only law (an independent
+    implementation of the primitives) with the scalar libm plant: states, inputs and overflow
+    counts equal the numba kernel's, with per-loop gains read at run time."""
     from sdtrack.arith.fixed import FixedPoint
-    from sdtrack.controllers import EstimatorPredictor
-    from sdtrack.errors import ParameterError
+    from sdtrack.controllers import CTHold, EstimatorPredictor
     from sdtrack.experiments.paper import shipped_type_table
     from sdtrack.references import Sinusoid
     from sdtrack.simulate import simulate
 
     ref = Sinusoid()
-    with pytest.raises(ParameterError, match="engine='c' runs traced float64"):
-        simulate(EstimatorPredictor(), ref, ref.initial_state((1.0, 1.0)), 0.03, 3.99,
-                 engine="c", arithmetic=FixedPoint(shipped_type_table("sd")))
+    rng = np.random.default_rng(5)
+    x0 = ref.initial_state(rng.uniform(-10, 10, (9, 2)))
+    k1, k2 = rng.uniform(10, 18, 9), rng.uniform(80, 120, 9)
+    law = EstimatorPredictor(k1, k2) if controller == "sd" else CTHold(k1, k2)
+    fx = FixedPoint(shipped_type_table(controller))
+    a = simulate(law, ref, x0, 0.03, 3.99, arithmetic=fx)
+    c = simulate(law, ref, x0, 0.03, 3.99, arithmetic=fx, engine="c")
+    assert np.array_equal(a.states, c.states, equal_nan=True)
+    assert np.array_equal(a.inputs, c.inputs, equal_nan=True)
+    for name, counts in a.overflow_counts.items():
+        assert np.array_equal(counts, c.overflow_counts[name]), name
