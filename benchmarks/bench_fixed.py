@@ -17,6 +17,7 @@ import numpy as np
 from timing import median_time
 
 from sdtrack.arith.fixed import FixedPoint
+from sdtrack.engine import run
 from sdtrack.experiments.paper import paper_controller, paper_horizon, shipped_type_table
 from sdtrack.references import Sinusoid
 from sdtrack.simulate import simulate
@@ -50,6 +51,34 @@ def main() -> None:
                                                        engine="numpy"), max(rep // 2, 1))
         print(f"{name:>7} {tf:>12.3f} {tx:>12.3f} {tx / tf:>6.2f} {steps / tx:>14.3g} "
               f"{tn:>16.3f}")
+    c_engine(ref, x0, t_end, rep)
+
+
+def c_engine(ref, x0, t_end, rep) -> None:
+    """The C engine (engine='c'): fixed point as the generated integer-only law, float64
+    vectorized across loops; against the numba kernel."""
+    from sdtrack.engine.c_kernel import available
+
+    if not available():
+        print("\n(C engine skipped: no C compiler)")
+        return
+    print("\n== the C engine: the same batch, one core ==")
+    print(f"{'law':>7} {'C float64 [s]':>14} {'C fixed16 [s]':>14} {'fixed/float':>12} "
+          f"{'numba fixed16 [s]':>18} {'numba/C fixed':>14} {'C fixed/numba float':>20}")
+    run.PARALLEL_FROM = 10**12
+    for name in ("sd", "cthold"):
+        ctrl = paper_controller(name)
+        fx = FixedPoint(shipped_type_table(name))
+
+        def timed(engine, arith, c=ctrl):
+            simulate(c, ref, x0[:2], T, t_end, arithmetic=arith, engine=engine)
+            return median_time(lambda: simulate(c, ref, x0, T, t_end, arithmetic=arith,
+                                                engine=engine), rep)
+
+        cf, cx, nx, nf = timed("c", None), timed("c", fx), timed("numba", fx), timed("numba",
+                                                                                     None)
+        print(f"{name:>7} {cf:>14.3f} {cx:>14.3f} {cx / cf:>12.2f} {nx:>18.3f} "
+              f"{nx / cx:>14.2f} {cx / nf:>20.2f}")
 
 
 if __name__ == "__main__":

@@ -274,10 +274,12 @@ class DigitalRun:
 
     def simulate(self):
         """The scenario's :class:`~sdtrack.results.SimulationResult`."""
+        from sdtrack.engine.c_kernel import preferred_engine
         from sdtrack.simulate import simulate
 
         res = simulate(self.controller, self.reference, self.x0, self.period, self.t_end,
-                       plant=self.plant, arithmetic=self.arithmetic, label=self.name)
+                       plant=self.plant, arithmetic=self.arithmetic, label=self.name,
+                       engine=preferred_engine(self.arithmetic))
         res.events.extend(self.warnings)
         return res
 

@@ -448,6 +448,13 @@ def available() -> bool:
     return True
 
 
+def preferred_engine(arithmetic: Any) -> str:
+    """The engine the commands use: fixed point on the C engine where a C compiler is found
+    (the numba kernel's bits, compiled in a fraction of a second instead of several seconds),
+    everything else on the numba kernel."""
+    return "c" if arithmetic is not None and available() else "numba"
+
+
 @cache
 def _cc() -> tuple[str, str]:
     from sdtrack.codegen.build import find_cc

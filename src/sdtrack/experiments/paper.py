@@ -19,6 +19,7 @@ import numpy as np
 from sdtrack.arith.fixed import FixedPoint
 from sdtrack.arith.formats import DEFAULT_MARGIN, TypeTable, autoscale, load_type_table
 from sdtrack.controllers import ContinuousLaw, CTHold, DigitalController, EstimatorPredictor
+from sdtrack.engine.c_kernel import preferred_engine
 from sdtrack.engine.prefetch import prefetch
 from sdtrack.errors import ParameterError
 from sdtrack.experiments.tables import metrics_row, write_csv, write_markdown
@@ -110,15 +111,7 @@ def run(spec: RunSpec, t_end: float = PAPER_T_END) -> SimulationResult:
         arithmetic = FixedPoint(table)
         label += f", {spec.word_length}-bit fixed point"
     return simulate(ctrl, ref, x0, spec.period, paper_horizon(spec.period, t_end),
-                    arithmetic=arithmetic, label=label, engine=_engine(arithmetic))
-
-
-def _engine(arithmetic) -> str:
-    """Fixed point runs on the C engine where a C compiler is found (the same bits as the
-    numba kernel, compiled in a fraction of the time), float64 on the numba kernel."""
-    from sdtrack.engine.c_kernel import available
-
-    return "c" if arithmetic is not None and available() else "numba"
+                    arithmetic=arithmetic, label=label, engine=preferred_engine(arithmetic))
 
 
 def figure2(runs: dict[str, SimulationResult]):
@@ -212,7 +205,7 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[
     # time: compile them on the other core while the float runs and their figures are made.
     fixed = [s for s in PAPER_RUNS if s.word_length is not None]
     jobs = [(paper_controller(s.controller), Unicycle(), FixedPoint(shipped_type_table(
-        s.controller))) for s in fixed if s.word_length == 16 and _engine(True) == "numba"]
+        s.controller))) for s in fixed if s.word_length == 16 and preferred_engine(True) == "numba"]
     with prefetch(jobs) as pre:
         for stage, figures in ((0, ("figure2", "figure3", "figure4")),
                                (1, ("figure5", "figure6"))):
