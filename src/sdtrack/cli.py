@@ -163,7 +163,7 @@ def simulate(
                 res.plot("inputs", ax=axes[1, :])
                 axes[0, 0].legend(fontsize=8)
                 fig.suptitle(f"Scenario {sc.name}")
-                save_figure(fig, stage / sc.name)
+                save_figure(fig, stage / sc.name, formats=("png",))  # what the message names
             finally:
                 plt.close(fig)
     except (SdtrackError, OSError) as err:
