@@ -57,7 +57,7 @@ def main() -> None:
 def c_engine(ref, x0, t_end, rep) -> None:
     """The C engine (engine='c'): fixed point as the generated integer-only law, float64
     vectorized across loops; against the numba kernel."""
-    from sdtrack.engine.c_kernel import available
+    from sdtrack.engine.c_build import available
 
     if not available():
         print("\n(C engine skipped: no C compiler)")

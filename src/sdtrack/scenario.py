@@ -274,7 +274,7 @@ class DigitalRun:
 
     def simulate(self):
         """The scenario's :class:`~sdtrack.results.SimulationResult`."""
-        from sdtrack.engine.c_kernel import preferred_engine
+        from sdtrack.engine.c_build import preferred_engine
         from sdtrack.simulate import simulate
 
         res = simulate(self.controller, self.reference, self.x0, self.period, self.t_end,

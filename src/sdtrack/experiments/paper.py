@@ -19,7 +19,7 @@ import numpy as np
 from sdtrack.arith.fixed import FixedPoint
 from sdtrack.arith.formats import DEFAULT_MARGIN, TypeTable, autoscale, load_type_table
 from sdtrack.controllers import ContinuousLaw, CTHold, DigitalController, EstimatorPredictor
-from sdtrack.engine.c_kernel import preferred_engine
+from sdtrack.engine.c_build import preferred_engine
 from sdtrack.engine.prefetch import prefetch
 from sdtrack.errors import ParameterError
 from sdtrack.experiments.tables import metrics_row, write_csv, write_markdown

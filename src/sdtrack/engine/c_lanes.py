@@ -1,0 +1,307 @@
+"""The C engine's float64 loop in *lane form*: the text :mod:`sdtrack.engine.c_kernel` compiles.
+
+The loops of a batch are taken :data:`LANES` at a time, every traced instruction is one short
+``#pragma omp simd`` loop over the lanes (``v12[l] = v10[l] * v11[l]``), and the compiler turns
+each into SIMD instructions, ``sin``, ``cos`` and ``atan2`` into calls of glibc's vector math
+library (libmvec). :func:`kernel_source`'s ``sdtrack_kernel`` is the C twin of the one loop of
+:mod:`sdtrack.engine.codegen` (sampler, noise, law, saturation, hold, metrics).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from sdtrack import __version__
+from sdtrack.arith.trace import Program, TraceError
+from sdtrack.engine.program import LoopProgram
+
+LANES = 8
+"""Loops computed together (two AVX2 vectors of doubles per instruction)."""
+FLAGS = ("-std=c99", "-O3", "-march=native", "-fopenmp-simd", "-fno-math-errno",
+         "-ffp-contract=off", "-fPIC", "-shared")
+# glibc declares the vector variants of sin, cos, atan2 (libmvec) under __FAST_MATH__ only;
+# defining the macro changes declarations, not the arithmetic (no -ffast-math).
+DEFINES = ("-D__FAST_MATH__",)
+_BINARY = {"add": "+", "sub": "-", "mul": "*", "div": "/", "lt": "<", "le": "<="}
+
+
+def _lit(value: float) -> str:
+    if not math.isfinite(value):
+        raise TraceError(f"the constant {value!r} has no C literal")
+    text = repr(float(value))
+    return text if ("." in text or "e" in text) else text + ".0"
+
+
+def _lanes(program: Program, read: Any, outputs: list[str]) -> list[str]:
+    """``program`` in lane form: one loop over the lanes per instruction. ``read(source)``
+    gives the lane expression of a leaf; ``outputs[i]`` the lane lvalue of output ``i``."""
+    ins = program.instructions
+    lines: list[str] = []
+    expr: dict[int, str] = {}  # node -> lane expression (with [l])
+
+    def loop(target: str, value: str) -> None:
+        # omp simd keeps the loop a loop (not unrolled into scalars), so that the
+        # vectorizer can call libmvec's vector sin, cos and atan2
+        lines.append("#pragma omp simd")
+        lines.append(f"    for (l = 0; l < {LANES}; l++) {target}[l] = {value};")
+
+    for i in program.reachable():
+        inst = ins[i]
+        op = inst.op
+        a = [expr[j] for j in inst.args] if op not in ("cos", "sin") else []
+        if op in ("input", "leaf"):
+            expr[i] = read(inst.source)
+            continue
+        if op in ("adc", "cast"):
+            expr[i] = a[0]
+            continue
+        if op in ("const", "lit"):
+            expr[i] = _lit(inst.value)
+            continue
+        if op == "sincos":
+            expr[i] = a[0]
+            continue
+        ctype = "long long" if op in ("lt", "le") else "double"
+        lines.append(f"    {ctype} v{i}[{LANES}];")
+        if op in _BINARY:
+            value = f"{a[0]} {_BINARY[op]} {a[1]}"
+        elif op == "neg":
+            value = f"-{a[0]}"
+        elif op == "sin":
+            value = f"sin({expr[inst.args[0]]})"
+        elif op == "cos":  # + 0.0: cos is even, and it keeps gcc from fusing sin and cos
+            value = f"cos({expr[inst.args[0]]} + 0.0)"  # into a scalar sincos call
+        elif op == "sqrt":
+            value = f"sqrt({a[0]})"
+        elif op == "atan2":
+            value = f"atan2({a[0]}, {a[1]})"
+        elif op == "wrap":
+            value = f"sd_wrap_angle({a[0]})"
+        elif op == "abs":
+            value = f"fabs({a[0]})"
+        elif op == "select":
+            value = f"{a[0]} ? {a[1]} : {a[2]}"
+        else:
+            raise TraceError(f"the C engine cannot write the instruction {op!r}")
+        loop(f"v{i}", value)
+        expr[i] = f"v{i}[l]"
+    for target, o in zip(outputs, program.outputs, strict=True):
+        lines.append(f"    for (l = 0; l < {LANES}; l++) {target} = {expr[o]};")
+    return lines
+
+
+def _law_read(lp: LoopProgram):
+    index = lp.param_index
+
+    def read(source: tuple) -> str:
+        kind, *idx = source
+        if kind == "y":
+            return f"Y[{idx[0]}][l]"
+        if kind == "rk":
+            return f"RK[{idx[0] * 2 + idx[1]}][l]"
+        if kind == "rk1":
+            return f"RK1[{idx[0] * 2 + idx[1]}][l]"
+        if kind == "s":
+            return f"S[{idx[0]}][l]"
+        if kind in ("p", "h"):
+            return f"P[{index[idx[0]]}][l]"
+        raise TraceError(f"the C engine cannot read {source!r}")
+
+    return read
+
+
+def _hold_read(lp: LoopProgram):
+    index = {name: i for i, (name, _) in enumerate(lp.hold_params)}
+
+    def read(source: tuple) -> str:
+        kind, *idx = source
+        if kind == "x":
+            return f"X[{idx[0]}][l]"
+        if kind == "u":
+            return f"UA[{idx[0]}][l]"
+        if kind == "tau":
+            return "tau"
+        if kind == "h":
+            return f"hp[{index[idx[0]]}]"
+        raise TraceError(f"the C engine cannot read {source!r}")
+
+    return read
+
+
+def kernel_source(lp: LoopProgram) -> str:
+    """The C text of ``lp``'s loop (float programs only)."""
+    if lp.fixed:
+        raise TraceError("the C engine runs float64 programs")
+    if lp.hold is None:
+        raise TraceError("the plant's hold step cannot be traced: write its vector_field(xp) "
+                         "against xp to compile it")
+    n, p, ns, npar = lp.n_states, lp.n_inputs, max(lp.n_state, 1), max(len(lp.param_names), 1)
+    W = LANES
+    law_args = (f"const double Y[{n}][{W}], const double RK[8][{W}], const double RK1[8][{W}], "
+                f"const double P[{npar}][{W}], const double S[{ns}][{W}], double SN[{ns}][{W}], "
+                f"double UN[{p}][{W}]")
+    outs = [f"UN[{j}][l]" for j in range(p)] + [f"SN[{j}][l]" for j in range(lp.n_state)]
+    lines = [
+        f"/* Generated by sdtrack {__version__}: the C engine's loop. Do not edit. */",
+        "#include <math.h>",
+        "#include <stdint.h>",
+        "#include <string.h>",
+        "",
+        "static inline double sd_wrap_angle(double a)",
+        "{",
+        f"    return a - {_lit(2 * math.pi)} * ceil((a - {_lit(math.pi)}) / {_lit(2 * math.pi)});",
+        "}",
+        "",
+        f"static void law_init(const double Y[{n}][{W}], const double RK[8][{W}], "
+        f"const double RK1[8][{W}],",
+        f"                     const double P[{npar}][{W}], double SN[{ns}][{W}], "
+        f"double UN[{p}][{W}])",
+        "{",
+        "    int l;",
+        *_lanes(lp.init, _law_read(lp), outs),
+        "    (void)Y; (void)RK; (void)RK1; (void)P; (void)SN;",
+        "}",
+        "",
+        f"static void law_step({law_args})",
+        "{",
+        "    int l;",
+        *_lanes(lp.step, _law_read(lp), outs),
+        "    (void)Y; (void)RK; (void)RK1; (void)P; (void)S; (void)SN;",
+        "}",
+        "",
+        f"static void hold(double X[{n}][{W}], const double UA[{p}][{W}], double tau, "
+        "const double *hp)",
+        "{",
+        "    int l;",
+        f"    double XN[{n}][{W}]; /* X is read until the last instruction */",
+        *_lanes(lp.hold, _hold_read(lp), [f"XN[{j}][l]" for j in range(n)]),
+        "    memcpy(X, XN, sizeof XN);",
+        "    (void)hp; (void)tau; (void)UA;",
+        "}",
+        "",
+        *track_lines(),
+        "",
+        *_driver_lines(lp, n, p, ns),
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def track_lines() -> list[str]:
+    """The metrics-only accumulators (the C twins of ``scalar_math.track_state`` and
+    ``track_input``)."""
+    return [
+        "static void track_state(double *acc, double x1, double x2, double speed,",
+        "                        const double *z, int64_t k, int64_t steady_k)",
+        "{",
+        "    const double dx = x1 - z[2 * k], dy = x2 - z[2 * k + 1];",
+        "    double e = sqrt(dx * dx + dy * dy);",
+        "    if (isnan(e) || isinf(e)) {",
+        "        e = INFINITY;",
+        "        acc[4] = 1.0;",
+        "    }",
+        "    acc[0] += e * e;",
+        "    if (k >= steady_k && e > acc[1]) {",
+        "        acc[1] = e;",
+        "    }",
+        "    acc[2] = e;",
+        "    if (isnan(speed) || isinf(speed)) {",
+        "        speed = -INFINITY;",
+        "        acc[4] = 1.0;",
+        "    }",
+        "    if (speed < acc[3]) {",
+        "        acc[3] = speed;",
+        "    }",
+        "}",
+        "",
+        "static void track_input(double *acc, int j, double u)",
+        "{",
+        "    double a = fabs(u);",
+        "    if (isnan(a)) {",
+        "        a = INFINITY;",
+        "    }",
+        "    if (a > acc[5 + j]) {",
+        "        acc[5 + j] = a;",
+        "    }",
+        "}",
+    ]
+
+
+def _driver_lines(lp: LoopProgram, n: int, p: int, ns: int) -> list[str]:
+    W = LANES
+    npar = max(len(lp.param_names), 1)
+    speed = lp.speed_index
+    return [
+        "/* Every loop of the batch, LANES at a time. states (B, N+1, n) and inputs (B, N, p)",
+        " * are written when keep != 0; acc (B, 5 + p) is folded when track != 0. */",
+        "void sdtrack_kernel(int64_t n_loops, int64_t n_steps, const double *x0,",
+        "                    const double *ref, int64_t n_ref, const double *ref_pos,",
+        "                    const double *par, int64_t n_par, const double *hp,",
+        "                    const double *lim, int64_t n_lim, const double *noise, int64_t noisy,",
+        "                    double period, double *states, double *inputs, int64_t keep,",
+        "                    double *acc, int64_t track, int64_t steady_k)",
+        "{",
+        "    int64_t b0;",
+        f"    for (b0 = 0; b0 < n_loops; b0 += {W}) {{",
+        f"        double X[{n}][{W}], Y[{n}][{W}], S[{ns}][{W}], SN[{ns}][{W}], UN[{p}][{W}];",
+        f"        double UA[{p}][{W}], P[{npar}][{W}], L[{p}][{W}], RK[8][{W}], RK1[8][{W}];",
+        f"        int64_t b[{W}], rr[{W}];",
+        "        int64_t k;",
+        "        int l, j;",
+        f"        for (l = 0; l < {W}; l++) {{",
+        "            b[l] = b0 + l < n_loops ? b0 + l : n_loops - 1; /* padding lanes repeat */",
+        "            rr[l] = b[l] < n_ref - 1 ? b[l] : n_ref - 1;",
+        f"            for (j = 0; j < {n}; j++) X[j][l] = x0[b[l] * {n} + j];",
+        f"            for (j = 0; j < {len(lp.param_names)}; j++)",
+        f"                P[j][l] = par[(b[l] < n_par - 1 ? b[l] : n_par - 1) * {npar} + j];",
+        f"            for (j = 0; j < {p}; j++) L[j][l] = lim[(b[l] < n_lim - 1 ? b[l] : "
+        f"n_lim - 1) * {p} + j];",
+        f"            for (j = 0; j < {ns}; j++) S[j][l] = 0.0;",
+        "            if (track && b0 + l < n_loops)",
+        f"                track_state(acc + b[l] * {5 + p}, X[0][l], X[1][l], X[{speed}][l],",
+        "                            ref_pos + rr[l] * (n_steps + 1) * 2, 0, steady_k);",
+        "        }",
+        "        for (k = 0; k < n_steps; k++) {",
+        f"            for (l = 0; l < {W}; l++) {{",
+        "                const double *r0 = ref + (rr[l] * (n_steps + 1) + k) * 8;",
+        "                for (j = 0; j < 8; j++) {",
+        "                    RK[j][l] = r0[j];",
+        "                    RK1[j][l] = r0[8 + j];",
+        "                }",
+        f"                for (j = 0; j < {n}; j++)",
+        f"                    Y[j][l] = noisy ? X[j][l] + noise[(b[l] * (n_steps + 1) + k) * "
+        f"{n} + j] : X[j][l];",
+        "            }",
+        "            if (k == 0) {",
+        "                law_init(Y, RK, RK1, P, SN, UN);",
+        "            } else {",
+        "                law_step(Y, RK, RK1, P, S, SN, UN);",
+        "            }",
+        "            memcpy(S, SN, sizeof S);",
+        f"            for (j = 0; j < {p}; j++) {{",
+        f"                for (l = 0; l < {W}; l++) {{",
+        "                    const double m = -L[j][l] > UN[j][l] ? -L[j][l] : UN[j][l];",
+        "                    UA[j][l] = L[j][l] < m ? L[j][l] : m; /* clip, as M.clip */",
+        "                }",
+        "            }",
+        "            hold(X, UA, period, hp);",
+        f"            for (l = 0; l < {W} && b0 + l < n_loops; l++) {{",
+        "                if (keep) {",
+        f"                    for (j = 0; j < {p}; j++) inputs[(b[l] * n_steps + k) * {p} + j] "
+        "= UA[j][l];",
+        f"                    for (j = 0; j < {n}; j++)",
+        f"                        states[(b[l] * (n_steps + 1) + k + 1) * {n} + j] = X[j][l];",
+        "                }",
+        "                if (track) {",
+        f"                    for (j = 0; j < {p}; j++) track_input(acc + b[l] * {5 + p}, j, "
+        "UA[j][l]);",
+        f"                    track_state(acc + b[l] * {5 + p}, X[0][l], X[1][l], X[{speed}][l],",
+        "                                ref_pos + rr[l] * (n_steps + 1) * 2, k + 1, steady_k);",
+        "                }",
+        "            }",
+        "        }",
+        "    }",
+        "}",
+    ]
+
+
