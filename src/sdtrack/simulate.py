@@ -36,6 +36,7 @@ from sdtrack.metrics import STEADY_STATE_FROM, steady_window
 from sdtrack.references import Reference
 from sdtrack.results import MetricsResult, SimulationResult
 from sdtrack.systems import FlatSystem, Unicycle
+from sdtrack.timing import Timing
 from sdtrack.validation import (
     check_reference,
     check_run_size,
@@ -124,6 +125,7 @@ def simulate(
     label: str | None = None,
     keep: str = "trajectories",
     steady_state_from: float = STEADY_STATE_FROM,
+    timing: Timing | None = None,
 ) -> SimulationResult | MetricsResult:
     """Simulate a batch of sampled-data closed loops.
 
@@ -167,6 +169,11 @@ def simulate(
         sweeps).
     steady_state_from : float
         Start (s) of the steady-state window of a metrics-only run.
+    timing : Timing, optional
+        The board's timing faults (:class:`sdtrack.timing.Timing`: jitter, latency, overruns,
+        lost samples and actuator messages, drift, or a trace), drawn per loop from its seed.
+        States stay on the nominal grid ``t_k = k T``; ``inputs[..., k, :]`` is the input
+        applied at the end of step ``k``. Default: perfect timing.
 
     Returns
     -------
@@ -208,8 +215,9 @@ def simulate(
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)
                              or seed < 0):
         raise ParameterError(f"seed must be an integer >= 0 or None, got {seed!r}")
-    ref = reference_grid(refs, times)
     n_loops = int(np.prod(batch))
+    table = _timing_table(timing, law, period, n_steps, n_loops)
+    ref = reference_grid(refs, times)
     ring = metrics_only and not isinstance(law, ArrayLaw)
     states = np.empty((n_loops, 2 if ring else n_steps + 1, plant.n_states))
     states[:, 0] = x0.reshape(n_loops, plant.n_states)
@@ -228,7 +236,7 @@ def simulate(
     else:
         lp, counts = engine_run.run_batch(law, plant, fx, engine, states, inputs, ref,
                                           law.params(period), batch, period, times,
-                                          noise, limits, tracking)
+                                          noise, limits, tracking, table)
         if fx is not None:
             overflow_counts = {s: counts[:, i].reshape(batch) for i, s in enumerate(lp.signals)}
             hits = {k: int(v.sum()) for k, v in overflow_counts.items() if v.sum()}
@@ -250,6 +258,22 @@ def simulate(
             label=label or controller.name, events=events, overflow_counts=overflow_counts)
     return _result(states, inputs, ref, refs, batch, times, controller, period, arith_name,
                    plant, label, events, overflow_counts)
+
+
+def _timing_table(timing: Any, law: Any, period: float, n_steps: int,
+                  n_loops: int) -> np.ndarray | None:
+    """The per-loop timing table (None: perfect timing), checked before any work."""
+    if timing is None:
+        return None
+    if not isinstance(timing, Timing):
+        raise ParameterError(f"timing must be a sdtrack.timing.Timing or None, got {timing!r}")
+    timing.check(period, n_steps, n_loops)
+    if isinstance(law, ArrayLaw):
+        raise ParameterError(f"{type(law).__name__} on this plant is not traced and runs with "
+                             "perfect timing only; give timing=None")
+    if timing.perfect:
+        return None
+    return timing.table(period, n_steps, n_loops)
 
 
 def _result(states, inputs, ref, refs, batch, times, controller, period, arith_name, plant,
@@ -323,10 +347,12 @@ def record_ranges(
     t_end: float,
     *,
     plant: FlatSystem | None = None,
+    timing: Timing | None = None,
 ) -> dict[str, tuple[float, float]]:
     """Run the float law once and return the range ``(min, max)`` of every named signal
     (measurement, references, parameters, every ``xp.cast``): the input of
-    :func:`sdtrack.arith.formats.autoscale`."""
+    :func:`sdtrack.arith.formats.autoscale`. With ``timing`` the run follows its draws (the
+    ranges of a timestamp-aware law's timing signals then cover its faults)."""
     plant = plant or Unicycle()
     if not isinstance(controller, DigitalController | ArrayLaw):
         raise ParameterError(f"record_ranges needs a digital law, got {controller!r}")
@@ -343,9 +369,10 @@ def record_ranges(
     states = np.empty((n_loops, n_steps + 1, plant.n_states))
     states[:, 0] = x0.reshape(n_loops, plant.n_states)
     inputs = np.empty((n_loops, n_steps, plant.n_inputs))
+    table = _timing_table(timing, controller, period, n_steps, n_loops)
     ref = reference_grid(refs, np.arange(n_steps + 1) * period)
     ranges = engine_run.record_ranges(controller, plant, states, inputs, ref,
-                                      controller.params(period), batch, period)
+                                      controller.params(period), batch, period, table)
     needed = trace_loop(controller, plant, fixed=True).signals
     missing = [s for s in needed if s not in ranges]
     if missing:

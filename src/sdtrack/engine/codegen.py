@@ -9,12 +9,19 @@ Python module with four functions:
     parameters, ``P`` the fixed-point layout (unused in float), ``cnt`` the overflow counters;
 ``hold(x, u, tau, h)``
     the plant over one hold interval, in float64;
-``run_loop(X, U, R, Z, acc, c, Pi, Ps, h, cnt, W, L, out_scale, period, noisy, track, ...)``
+``run_loop(X, U, R, Z, acc, c, Pi, Ps, h, cnt, W, L, out_scale, period, noisy, track,
+steady_k, TM, timed)``
     the loop (sampler -> noise -> law -> saturation -> hold -> plant) for ``X[k, j]`` the
     state ``j`` at ``t_k``: written once, it runs compiled on one loop's scalars, and on numpy
     arrays with the batch as a trailing axis (the reference engine). With ``track`` it folds
     the tracking metrics into ``acc`` as it goes (``Z``: the reference positions), and ``X``,
-    ``U`` may then be rings of 2 and 1 rows: a metrics-only run keeps no trajectory;
+    ``U`` may then be rings of 2 and 1 rows: a metrics-only run keeps no trajectory. With
+    ``timed`` it follows the loop's timing table ``TM`` (:data:`sdtrack.timing.COLUMNS`):
+    actual sample instants, the hold split at the actuation instant, skipped and discarded
+    steps, lost samples and actuator messages; ``X`` stays on the nominal grid ``k T`` and
+    ``U[k]`` is the input applied at the end of step ``k``. Without it the loop is the nominal
+    one, operation for operation. A law that reads timing leaves (``("ti", c)``) takes the
+    step's row ``TM[k]`` as a last argument ``ti`` and always runs timed;
 ``kernel(...)``, ``kernel_parallel(...)``
     the compiled drivers over the loops of a batch, serial or on every core (numba's
     threads, ``NUMBA_NUM_THREADS``); the loops are independent, so both give the same bits.
@@ -74,7 +81,90 @@ def _tuple(items: list[str]) -> str:
     return "(" + "".join(f"{v}, " for v in items) + ")"
 
 
-def _loop_lines(n: int, p: int, speed: int) -> list[str]:
+def _sel(cond: str, a: str, b: str, m: int) -> str:
+    """The tuple ``a if cond else b``, component by component (branch-free on numpy)."""
+    return _tuple([f"M.select({cond}, {a}[{j}], {b}[{j}])" for j in range(m)])
+
+
+def _timed_lines(n: int, p: int, speed: int, law_ti: bool) -> list[str]:
+    """The loop under a timing table ``TM`` (:mod:`sdtrack.timing`), steps ``k = 0 ... N-1``.
+
+    Per step: a late output may be written at the release ``s_k`` (``pre``); the law runs
+    (or its state and output are discarded, ``run``) on the sample, or on the previous one if
+    it is lost (``fresh``); the applied input is held ``d1``, the pending output reaches the
+    plant (``apply``), and that is held ``d2``. The plant state at the grid instant ``k T``,
+    which lies in step ``k`` (offset ``<= 0``) or step ``k - 1``, is the exact hold from the
+    start of the segment that contains it: ``X[k]`` and the metrics are on the nominal grid.
+    """
+    ti0, tik = (", TM[0]", ", tk") if law_ti else ("", "")
+
+    def seg(tau: str, into: str, ind: str) -> list[str]:
+        """``into``: the hold from the start of the segment of step ``k`` holding ``s_k + tau``
+        (before the actuation: from ``xa`` with ``aa``; after: from ``xb`` with ``a``)."""
+        return [f"{ind}inb = {tau} >= tk[4]",
+                f"{ind}{into} = hold({_sel('inb', 'xb', 'xa', n)}, "
+                f"{_sel('inb', 'a', 'aa', p)}, M.select(inb, {tau} - tk[4], {tau}), h)"]
+
+    pending = _tuple([f"M.clip(u[{j}] * out_scale[{j}], L[{j}])" for j in range(p)])
+    lines = [
+        "    if timed:",
+        f"        u, s = law_init(y, R[0], R[1], c, Pi, cnt{ti0})",
+        f"        q = {pending}  # the pending output",
+        "        a = q  # the applied input: U_0 until the first actuation",
+        "        xg = x",
+        "        N = R.shape[0] - 1",
+        "        for k in range(N):",
+        "            tk = TM[k]",
+        "            if k > 0:",
+        f"                a = {_sel('tk[7] > 0.5', 'q', 'a', p)}",
+        "                fresh = tk[2] > 0.5",
+        "                if noisy:",
+        f"                    yn = {_tuple([f'x[{j}] + W[k, {j}]' for j in range(n)])}",
+        "                else:",
+        "                    yn = x",
+        f"                y = {_sel('fresh', 'yn', 'y', n)}",
+        f"                u, sn = law_step(s, y, R[k], R[k + 1], c, Ps, cnt{tik})",
+        "                ran = tk[6] > 0.5",
+        "                s = _keep_state(ran, sn, s)",
+        f"                qn = {pending}",
+        f"                q = {_sel('ran', 'qn', 'q', p)}",
+        "            xa = x",
+        "            aa = a",
+        "            x = hold(x, a, tk[4], h)",
+        "            xb = x",
+        f"            a = {_sel('tk[8] > 0.5', 'q', 'a', p)}",
+        "            x = hold(x, a, tk[5], h)",
+        "            if k > 0:",
+        *seg("-tk[3]", "xe", " " * 16),
+        f"                xk = {_sel('tk[3] <= 0.0', 'xe', 'xg', n)}",
+        *(f"                X[k % KX, {j}] = xk[{j}]" for j in range(n)),
+        "                if track:",
+        f"                    M.track_state(acc, xk[0], xk[1], xk[{speed}], Z, k, steady_k)",
+        *seg("period - tk[3]", "xg", " " * 12),
+        *(f"            U[k % KU, {j}] = a[{j}]" for j in range(p)),
+        "            if track:",
+        *(f"                M.track_input(acc, {j}, a[{j}])" for j in range(p)),
+        "        eN = TM[N, 3]",
+        "        xe = hold(x, a, -eN, h)",
+        f"        xk = {_sel('eN <= 0.0', 'xe', 'xg', n)}",
+        *(f"        X[N % KX, {j}] = xk[{j}]" for j in range(n)),
+        "        if track:",
+        f"            M.track_state(acc, xk[0], xk[1], xk[{speed}], Z, N, steady_k)",
+        "        return",
+    ]
+    return lines
+
+
+def _keep_lines(m: int) -> list[str]:
+    return ["@jit",
+            "def _keep_state(ran, new, old):",
+            f"    return {_sel('ran', 'new', 'old', m)}" if m else "    return old",
+            "", ""]
+
+
+def _loop_lines(n: int, p: int, speed: int, law_ti: bool = False) -> list[str]:
+    ti = ", TM[0]" if law_ti else ""  # never reached: a law that reads timing runs timed
+
     def sample(k: str) -> list[str]:
         return [
             "    if noisy:",
@@ -94,46 +184,48 @@ def _loop_lines(n: int, p: int, speed: int) -> list[str]:
                 f"{indent}    M.track_state(acc, x[0], x[1], x[{speed}], Z, {k} + 1, steady_k)"]
         return out
 
+    args = ("states, inputs, ref, ref_pos, acc, c, Pi, Ps, h, counts, noise, limits,\n"
+            "           out_scale, period, noisy, track, steady_k, timing, timed")
+    call = ["        run_loop(states[b], inputs[b], ref[rb], ref_pos[rb], acc[b],",
+            "                 c[min(b, c.shape[0] - 1)], Pi, Ps, h, counts[b],",
+            "                 noise[min(b, noise.shape[0] - 1)],",
+            "                 limits[min(b, limits.shape[0] - 1)], out_scale, period, noisy,",
+            "                 track, steady_k,",
+            "                 timing[min(b, timing.shape[0] - 1)], timed)"]
     body = [
         "@jit",
         "def run_loop(X, U, R, Z, acc, c, Pi, Ps, h, cnt, W, L, out_scale, period, noisy,",
-        "             track, steady_k):",
+        "             track, steady_k, TM, timed):",
         "    KX = X.shape[0]  # N+1, or 2 when only the metrics are kept",
         "    KU = U.shape[0]",
         f"    x = {_tuple([f'X[0, {j}]' for j in range(n)])}",
         "    if track:",
         f"        M.track_state(acc, x[0], x[1], x[{speed}], Z, 0, steady_k)",
         *sample("0"),
-        "    u, s = law_init(y, R[0], R[1], c, Pi, cnt)",
+        *_timed_lines(n, p, speed, law_ti),
+        f"    u, s = law_init(y, R[0], R[1], c, Pi, cnt{ti})",
         *apply("0", "    "),
         "    for k in range(1, R.shape[0] - 1):",
     ]
     body += ["    " + line for line in sample("k")]
-    body += ["        u, s = law_step(s, y, R[k], R[k + 1], c, Ps, cnt)", *apply("k", "        ")]
+    body += [f"        u, s = law_step(s, y, R[k], R[k + 1], c, Ps, cnt{ti})",
+             *apply("k", "        ")]
     body += [
         "",
         "",
         "@jit",
-        "def kernel(states, inputs, ref, ref_pos, acc, c, Pi, Ps, h, counts, noise, limits,",
-        "           out_scale, period, noisy, track, steady_k):",
+        f"def kernel({args}):",
         "    for b in range(states.shape[0]):",
         "        rb = min(b, ref.shape[0] - 1)  # one shared reference, or one per loop",
-        "        run_loop(states[b], inputs[b], ref[rb], ref_pos[rb], acc[b],",
-        "                 c[min(b, c.shape[0] - 1)], Pi, Ps, h, counts[b],",
-        "                 noise[min(b, noise.shape[0] - 1)], limits[min(b, limits.shape[0] - 1)],",
-        "                 out_scale, period, noisy, track, steady_k)",
+        *call,
         "",
         "",
         "@pjit",
-        "def kernel_parallel(states, inputs, ref, ref_pos, acc, c, Pi, Ps, h, counts, noise,",
-        "                    limits, out_scale, period, noisy, track, steady_k):",
+        f"def kernel_parallel({args}):",
         "    for i in prange(states.shape[0]):  # loops are independent: the same bits",
         "        b = np.int64(i)  # prange may count unsigned; keep index arithmetic signed",
         "        rb = min(b, ref.shape[0] - 1)  # one shared reference, or one per loop",
-        "        run_loop(states[b], inputs[b], ref[rb], ref_pos[rb], acc[b],",
-        "                 c[min(b, c.shape[0] - 1)], Pi, Ps, h, counts[b],",
-        "                 noise[min(b, noise.shape[0] - 1)], limits[min(b, limits.shape[0] - 1)],",
-        "                 out_scale, period, noisy, track, steady_k)",
+        *call,
     ]
     return body
 
@@ -147,6 +239,7 @@ def module_source(lp: LoopProgram, flavour: str) -> str:
     record = flavour == "record"
     common = dict(param_index=lp.param_index, signal_index=lp.signal_index, record=record,
                   returns=(lp.n_inputs, lp.n_state))
+    ti = ", ti" if lp.timing_leaves else ""
     lines = [
         f'"""Kernel generated by sdtrack {__version__} ({"fixed point" if fixed else "float64"},'
         f' {flavour}).',
@@ -157,19 +250,20 @@ def module_source(lp: LoopProgram, flavour: str) -> str:
         _HEADERS[flavour],
         "",
         "@jit",
-        *emit_function(lp.init, "law_init", "y, rk, rk1, c, P, cnt", layout=lay_init,
+        *emit_function(lp.init, "law_init", f"y, rk, rk1, c, P, cnt{ti}", layout=lay_init,
                        **common),
         "",
         "",
         "@jit",
-        *emit_function(lp.step, "law_step", "s, y, rk, rk1, c, P, cnt", layout=lay_step,
+        *emit_function(lp.step, "law_step", f"s, y, rk, rk1, c, P, cnt{ti}", layout=lay_step,
                        **common),
         "",
         "",
         "@jit",
     ]
     lines += _hold_lines(lp.hold, lp.hold_params)
-    lines += ["", "", *_loop_lines(lp.n_states, lp.n_inputs, lp.speed_index)]
+    lines += ["", "", *_keep_lines(lp.n_state),
+              *_loop_lines(lp.n_states, lp.n_inputs, lp.speed_index, bool(lp.timing_leaves))]
     return "\n".join(lines) + "\n"
 
 

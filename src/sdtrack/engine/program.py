@@ -36,6 +36,17 @@ class LoopProgram:
         The plant's runtime parameters and their values, after the law's in that vector.
     signals : tuple of str
         Every named signal of the law (overflow counters, type-table entries).
+    timing_leaves : tuple of str
+        The per-step timing inputs the law reads (a timestamp-aware law), a subset of
+        :data:`sdtrack.timing.LAW_COLUMNS` in that order; empty for every other law.
+
+    Leaf sources (``Instruction.source`` of the ``input``/``leaf`` instructions, which an
+    emitter maps to its arguments): ``("y", j)`` the sampled state ``j`` (through the ADC);
+    ``("rk", j, c)``/``("rk1", j, c)`` component ``c`` of ``z_d^(j)`` at ``t_k``/``t_{k+1}``;
+    ``("p", name)`` a law parameter; ``("h", name)`` a plant parameter; ``("s", j)`` the law
+    state entry ``j``; ``("ti", c)`` column ``c`` of the step's timing row (through the ADC:
+    signals ``timing.interval``, ``timing.remaining``, ``timing.fresh``, see
+    :mod:`sdtrack.timing`); in the hold step ``("x", j)``, ``("u", j)``, ``("tau",)``.
     """
 
     init: Program
@@ -50,6 +61,7 @@ class LoopProgram:
     signals: tuple[str, ...]
     fixed: bool
     speed_index: int
+    timing_leaves: tuple[str, ...] = ()
     modules: dict = field(default_factory=dict, compare=False, repr=False)
     """The generated kernel modules of this program by flavour (filled on first use)."""
 
@@ -73,9 +85,14 @@ def _references(tr: Tracer, kind: str) -> tuple:
     )
 
 
-def _inputs(tr: Tracer, plant: Any, law_params: tuple[str, ...]) -> tuple:
+def _inputs(tr: Tracer, plant: Any, law_params: tuple[str, ...],
+            timing_leaves: tuple[str, ...] = ()) -> tuple:
+    from sdtrack.timing import LAW_COLUMNS
+
     y = tuple(tr.sample(f"measurement.{s}", ("y", j)) for j, s in enumerate(plant.state_names))
     p = {name: tr.leaf(name, ("p", name)) for name in law_params}
+    for name in timing_leaves:  # per-step inputs, read by p["timing.<name>"]
+        p[f"timing.{name}"] = tr.sample(f"timing.{name}", ("ti", LAW_COLUMNS.index(name)))
     return y, _references(tr, "rk"), _references(tr, "rk1"), p
 
 
@@ -154,10 +171,21 @@ def _frozen(plant: Any) -> bool:
     return True
 
 
+def _timing_leaves(controller: Any) -> tuple[str, ...]:
+    from sdtrack.timing import LAW_COLUMNS
+
+    wanted = tuple(getattr(controller, "timing_inputs", ()))
+    unknown = [w for w in wanted if w not in LAW_COLUMNS]
+    if unknown:
+        raise TraceError(f"unknown timing inputs {unknown}; a law may read {list(LAW_COLUMNS)}")
+    return tuple(c for c in LAW_COLUMNS if c in wanted)
+
+
 def _trace(controller: Any, plant: Any, fixed: bool) -> LoopProgram:
     law_params = tuple(controller.param_names)
+    timing_leaves = _timing_leaves(controller)
     tr = Tracer(literals=not fixed)
-    y, rk, rk1, p = _inputs(tr, plant, law_params)
+    y, rk, rk1, p = _inputs(tr, plant, law_params, timing_leaves)
     u, state = controller.init(tr, plant, y, rk, rk1, p)
     init = _outputs(tr, plant, u, state, fixed, "init")
     n_state = len(init.outputs) - plant.n_inputs
@@ -166,7 +194,7 @@ def _trace(controller: Any, plant: Any, fixed: bool) -> LoopProgram:
     parameters = dict(tr.parameters)
 
     tr = Tracer(literals=not fixed)
-    y, rk, rk1, p = _inputs(tr, plant, law_params)
+    y, rk, rk1, p = _inputs(tr, plant, law_params, timing_leaves)
     s = tuple(tr.leaf(sig, ("s", j)) for j, sig in enumerate(state_signals))
     u, state = controller.step(tr, plant, s, y, rk, rk1, p)
     step = _outputs(tr, plant, u, state, fixed, "step")
@@ -182,4 +210,4 @@ def _trace(controller: Any, plant: Any, fixed: bool) -> LoopProgram:
     hold, hold_params = trace_hold(plant)
     return LoopProgram(init, step, hold, hold_params, plant.n_states, plant.n_inputs, n_state,
                        law_params, tuple(sorted(parameters.items())), tuple(sorted(signals)),
-                       fixed, int(getattr(plant, "speed_index", 2)))
+                       fixed, int(getattr(plant, "speed_index", 2)), timing_leaves)

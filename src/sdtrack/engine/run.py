@@ -123,11 +123,29 @@ def _input_names(lp: LoopProgram) -> tuple[str, ...]:
     return tuple(ins[o].signal for o in lp.init.outputs[:lp.n_inputs])
 
 
+_NO_TIMING = np.zeros((1, 1, 9))
+
+
+def _timing_rows(lp: LoopProgram, timing: np.ndarray | None, period: float,
+                 n_steps: int) -> np.ndarray | None:
+    """The timing table the loop follows: the given one; perfect timing for a law that reads
+    timing leaves; None (the nominal loop) otherwise."""
+    if timing is None and lp.timing_leaves:
+        from sdtrack.timing import perfect_table
+
+        return perfect_table(period, n_steps)
+    return timing
+
+
 def run_compiled(lp: LoopProgram, f: Feed, states, inputs, counts, noise, limits,
-                 period: float, tracking: Tracking | None = None) -> None:
-    """All loops through the compiled kernel, one loop after the other."""
+                 period: float, tracking: Tracking | None = None,
+                 timing: np.ndarray | None = None) -> None:
+    """All loops through the compiled kernel, one loop after the other; ``timing`` is the
+    table ``(B or 1, N+1, columns)`` of :mod:`sdtrack.timing` (None: the nominal loop)."""
     noisy = noise is not None
     w = noise if noisy else np.zeros((1, 1, lp.n_states))
+    timing = _timing_rows(lp, timing, period, f.ref.shape[1] - 1)
+    timed = timing is not None
     tr = tracking or _NO_TRACKING
     acc = tr.acc if tracking is not None else np.zeros((states.shape[0], 1))
     mod = kernel_module(lp, "numba")
@@ -137,7 +155,7 @@ def run_compiled(lp: LoopProgram, f: Feed, states, inputs, counts, noise, limits
                              "afterwards)") if first and COMPILE_NOTICE else nullcontext()):
         driver(states, inputs, f.ref, tr.ref_pos, acc, f.params, f.p_init, f.p_step,
                f.hold_params, counts, w, limits, f.out_scale, float(period), noisy,
-               tracking is not None, tr.steady_k)
+               tracking is not None, tr.steady_k, timing if timed else _NO_TIMING, timed)
     if mod.__name__ not in _MARKED:
         _MARKED.add(mod.__name__)
         mark_compiled(mod.__name__)
@@ -145,7 +163,8 @@ def run_compiled(lp: LoopProgram, f: Feed, states, inputs, counts, noise, limits
 
 def run_reference(lp: LoopProgram, f: Feed, states, inputs, cnt, noise, limits,
                   period: float, flavour: str = "numpy",
-                  tracking: Tracking | None = None) -> None:
+                  tracking: Tracking | None = None,
+                  timing: np.ndarray | None = None) -> None:
     """All loops at once on numpy arrays (the batch as the last axis), the same loop text.
 
     ``cnt`` is the counter array as the primitives index it: ``(n_signals, B)`` overflow
@@ -154,12 +173,16 @@ def run_reference(lp: LoopProgram, f: Feed, states, inputs, cnt, noise, limits,
     noisy = noise is not None
     w = noise.transpose(1, 2, 0) if noisy else None
     tr = tracking or _NO_TRACKING
+    timing = _timing_rows(lp, timing, period, f.ref.shape[1] - 1)
+    tm = None
+    if timing is not None:  # one table per loop along the batch axis
+        tm = np.broadcast_to(timing, (states.shape[0], *timing.shape[1:])).transpose(1, 2, 0)
     with np.errstate(all="ignore"):
         kernel_module(lp, flavour).run_loop(
             states.transpose(1, 2, 0), inputs.transpose(1, 2, 0), f.ref.transpose(1, 2, 3, 0),
             tr.ref_pos.transpose(1, 2, 0), tr.acc.T, f.params.T, f.p_init, f.p_step,
             f.hold_params, cnt, w, limits.T, f.out_scale, float(period), noisy,
-            tracking is not None, tr.steady_k)
+            tracking is not None, tr.steady_k, tm, tm is not None)
 
 
 def run_batch(controller: Any, plant: Any, fx: FixedPoint | None, engine: str,
@@ -167,24 +190,26 @@ def run_batch(controller: Any, plant: Any, fx: FixedPoint | None, engine: str,
               law_params: dict[str, np.ndarray], batch: tuple[int, ...], period: float,
               times: np.ndarray, noise: np.ndarray | None,
               limits: np.ndarray,
-              tracking: Tracking | None = None) -> tuple[LoopProgram, np.ndarray]:
+              tracking: Tracking | None = None,
+              timing: np.ndarray | None = None) -> tuple[LoopProgram, np.ndarray]:
     """Run every loop; returns the program and the overflow counts ``(B, n_signals)``.
-    With ``tracking``, ``states``/``inputs`` may be rings of 2 and 1 steps."""
+    With ``tracking``, ``states``/``inputs`` may be rings of 2 and 1 steps; ``timing`` is the
+    per-loop table of :func:`sdtrack.timing.timing_table` (None: perfect timing)."""
     lp = trace_loop(controller, plant, fixed=fx is not None)
     counts = np.zeros((states.shape[0], len(lp.signals)), dtype=np.int64)
     f = feed(lp, fx, ref, parameter_matrix(lp, law_params, batch), counts)
     x0 = states[:, 0].copy()
     if engine == "numba":
-        run_compiled(lp, f, states, inputs, counts, noise, limits, period, tracking)
+        run_compiled(lp, f, states, inputs, counts, noise, limits, period, tracking, timing)
     else:
         run_reference(lp, f, states, inputs, counts.T, noise, limits, period,
-                      tracking=tracking)
+                      tracking=tracking, timing=timing)
     if fx is not None and fx.on_overflow == "error" and counts.any():
-        _raise_first_overflow(lp, fx, f, x0, noise, limits, period, times, counts)
+        _raise_first_overflow(lp, fx, f, x0, noise, limits, period, times, counts, timing)
     return lp, counts
 
 
-def _raise_first_overflow(lp, fx, f, x0, noise, limits, period, times, counts):
+def _raise_first_overflow(lp, fx, f, x0, noise, limits, period, times, counts, timing=None):
     """Re-run the first loop that overflowed with the raising primitives, which name the
     signal and value; the step is where that loop's inputs stop."""
     b = int(np.flatnonzero(counts.any(axis=1))[0])
@@ -198,8 +223,9 @@ def _raise_first_overflow(lp, fx, f, x0, noise, limits, period, times, counts):
     cnt = np.zeros((len(lp.signals), 1), dtype=np.int64)
     lim = limits[one] if limits.shape[0] > 1 else limits
     try:
+        tm = None if timing is None else timing[one] if timing.shape[0] > 1 else timing
         run_reference(lp, sub, st, u, cnt, None if noise is None else noise[one], lim, period,
-                      flavour="strict")
+                      flavour="strict", timing=tm)
     except Overflow as ov:
         k = int(np.argmax(np.isnan(u[0, :, 0]))) if np.isnan(u[0, :, 0]).any() else 0
         raise overflow_error(fx, lp.signals[ov.slot], k, float(times[k]), b,
@@ -211,13 +237,15 @@ def _raise_first_overflow(lp, fx, f, x0, noise, limits, period, times, counts):
 
 def record_ranges(controller: Any, plant: Any, states: np.ndarray, inputs: np.ndarray,
                   ref: np.ndarray, law_params: dict[str, np.ndarray], batch: tuple[int, ...],
-                  period: float) -> dict[str, tuple[float, float]]:
-    """Run the float law on numpy recording the range of every named signal."""
+                  period: float,
+                  timing: np.ndarray | None = None) -> dict[str, tuple[float, float]]:
+    """Run the float law on numpy recording the range of every named signal (under the
+    timing table ``timing``, if given)."""
     lp = trace_loop(controller, plant, fixed=False)
     f = feed(lp, None, ref, parameter_matrix(lp, law_params, batch), np.zeros((0, 0)))
     ranges = np.tile([np.inf, -np.inf], (len(lp.signals), 1))
     run_reference(lp, f, states, inputs, ranges, None,
-                  np.full((1, lp.n_inputs), np.inf), period, flavour="record")
+                  np.full((1, lp.n_inputs), np.inf), period, flavour="record", timing=timing)
     return {s: (float(lo), float(hi)) for s, (lo, hi) in zip(lp.signals, ranges, strict=True)
             if lo <= hi}
 
