@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from sdtrack.controllers import timestamps as ts
 from sdtrack.controllers.base import DigitalController, gain_array
 from sdtrack.errors import ParameterError
 from sdtrack.estimators import Estimator, get_estimator
@@ -68,9 +69,14 @@ def unicycle_only(law: Any, plant: Any) -> None:
         )
 
 
-def averaging_law(xp: Any, xh: tuple, r_k: tuple, r_k1: tuple, p: Any) -> tuple:
+def averaging_law(xp: Any, xh: tuple, r_k: tuple, r_k1: tuple, p: Any,
+                  phi: tuple | None = None, inv_period: Any = None) -> tuple:
     """Steps 2-4 of the law at ``k`` from the estimate ``x_hat_k``: flat velocity (29),
-    error ``xi`` (30), target (31) and averaging law (32)."""
+    error ``xi`` (30), target (31) and averaging law (32).
+
+    ``phi = (Phi21, Phi22)`` and ``inv_period`` default to the parameters of ``e^{A_d T}``
+    and ``1/T``; a timestamp-aware law gives those of the actual time left
+    (:mod:`sdtrack.controllers.timestamps`) and ``r_k`` at the sample's instant."""
     c = xp.cast(xp.cos(xh[3]), "cos_heading")
     s = xp.cast(xp.sin(xh[3]), "sin_heading")
     e1 = xp.cast(xh[2] * c, "flat_velocity.1")
@@ -79,7 +85,8 @@ def averaging_law(xp: Any, xh: tuple, r_k: tuple, r_k1: tuple, p: Any) -> tuple:
     xi_p2 = xp.cast(xh[1] - r_k[0][1], "xi.position.2")
     xi_v1 = xp.cast(e1 - r_k[1][0], "xi.velocity.1")
     xi_v2 = xp.cast(e2 - r_k[1][1], "xi.velocity.2")
-    phi21, phi22 = p["phi21"], p["phi22"]
+    phi21, phi22 = (p["phi21"], p["phi22"]) if phi is None else phi
+    inv_period = p["inv_period"] if inv_period is None else inv_period
     t1 = xp.cast(r_k1[1][0] + phi21 * xi_p1 + phi22 * xi_v1, "target_velocity.1")
     t2 = xp.cast(r_k1[1][1] + phi21 * xi_p2 + phi22 * xi_v2, "target_velocity.2")
     speed_t = xp.cast(xp.sqrt(t1 * t1 + t2 * t2), "target_speed")
@@ -87,8 +94,8 @@ def averaging_law(xp: Any, xh: tuple, r_k: tuple, r_k1: tuple, p: Any) -> tuple:
     heading_t = xp.cast(xp.atan2(t2, t1), "target_heading")
     heading_e = xp.cast(xp.atan2(e2, e1), "estimated_heading")
     turn = xp.cast(xp.wrap_angle(heading_t - heading_e), "heading_change")
-    u1 = xp.cast((speed_t - speed_e) * p["inv_period"], "u1")
-    u2 = xp.cast(turn * p["inv_period"], "u2")
+    u1 = xp.cast((speed_t - speed_e) * inv_period, "u1")
+    u2 = xp.cast(turn * inv_period, "u2")
     return (u1, u2)
 
 
@@ -106,19 +113,36 @@ class EstimatorPredictor(DigitalController):
     estimator : str or Estimator
         ``"rk1"`` ... ``"rk5"`` (one explicit RK step; paper: ``"rk4"``), ``"exact"``
         (closed-form ZOH step) or ``"ideal"`` (``x_hat_k = y_k``, non-causal).
+    timestamps : bool
+        Use the board's timestamps (:mod:`sdtrack.controllers.timestamps`): the estimator
+        (29) integrates over the measured interval, (30)-(32) use the reference at the
+        sample's instant and the actual time left to the next nominal instant, and on a lost
+        sample the estimator predicts from its previous estimate.
+    lost_samples : {"stale", "predict"}, optional
+        What the law does with a lost sample (:mod:`sdtrack.timing`): ``"stale"`` reads the
+        previous sample as if it were new (the law as written), ``"predict"`` keeps its own
+        estimate ``x_hat_k`` instead, so that the next estimate predicts from it. Default:
+        ``"predict"`` with ``timestamps``, else ``"stale"``. With ``"predict"`` the state is
+        ``(m_{k-1}, U_{k-1})``, ``m`` the sample or, where it was lost, the estimate.
     """
 
     name = "sd"
-    param_names = ("period", "inv_period", "phi21", "phi22")
 
-    def __init__(self, k1: Any = 14.0, k2: Any = 100.0, estimator: str | Estimator = "rk4"):
+    def __init__(self, k1: Any = 14.0, k2: Any = 100.0, estimator: str | Estimator = "rk4",
+                 timestamps: bool = False, lost_samples: str | None = None):
         self.k1 = gain_array("k1", k1)
         self.k2 = gain_array("k2", k2)
         self.estimator = get_estimator(estimator)
+        self.timestamps, self.predict_lost = ts.timing_options(timestamps, lost_samples)
+        self.param_names = ("period", "inv_period", "phi21", "phi22") + (
+            ("k1", "k2") if timestamps else ())
+        self.timing_inputs = ts.timing_inputs(self.timestamps, self.predict_lost)
+        if timestamps:
+            self.name = "sd_ts"
 
     @property
     def structure(self) -> tuple:
-        return ("sd", self.estimator.structure)
+        return ("sd", self.estimator.structure, *self.timing_inputs)
 
     def gains(self) -> tuple[np.ndarray, ...]:
         return (self.k1, self.k2)
@@ -127,24 +151,44 @@ class EstimatorPredictor(DigitalController):
         """``T``, ``1/T`` and the second row ``(Phi21, Phi22)`` of ``e^{A_d T}`` (31)."""
         phi = error_transition(self.k1, self.k2, period)
         t = np.full(phi.shape[:-2], period)
-        return {"period": t, "inv_period": 1.0 / t, "phi21": phi[..., 1, 0],
-                "phi22": phi[..., 1, 1]}
+        out = {"period": t, "inv_period": 1.0 / t, "phi21": phi[..., 1, 0],
+               "phi22": phi[..., 1, 1]}
+        if self.timestamps:
+            out.update(k1=self.k1, k2=self.k2)
+        return out
 
     def supports(self, plant: Any) -> None:
         unicycle_only(self, plant)
 
+    def _control(self, xp: Any, xh: tuple, ref_now: tuple, ref_next: tuple, p: Any) -> tuple:
+        if not self.timestamps:
+            return averaging_law(xp, xh, ref_now, ref_next, p)
+        o = ts.offset(xp, p)
+        r_s = ts.reference_at(xp, ref_now, o, 2)
+        rows = ts.transition_rows(xp, {1: [p["phi21"], p["phi22"]]}, [p["k2"], p["k1"]], -o)
+        return averaging_law(xp, xh, r_s, ref_next, p, tuple(rows[1]),
+                             ts.inverse_remaining(xp, p))
+
     def init(self, xp, plant, y, ref_now, ref_next, p):
-        u = averaging_law(xp, y, ref_now, ref_next, p)
+        u = self._control(xp, y, ref_now, ref_next, p)
+        if self.predict_lost:
+            return u, (*ts.held_sample(xp, plant, y, y, None), *u)
         return u, (*y, *u)
 
     def step(self, xp, plant, state, y, ref_now, ref_next, p):
         n = plant.n_states
+        tau = p["timing.interval"] if self.timestamps else p["period"]
         if self.estimator.lag == 0:  # "ideal": the current sample itself
             xh = y
         else:
-            xh = self.estimator.build(xp, plant)(state[:n], state[n:], p["period"])
-        u = averaging_law(xp, xh, ref_now, ref_next, p)
+            xh = self.estimator.build(xp, plant)(state[:n], state[n:], tau)
+        u = self._control(xp, xh, ref_now, ref_next, p)
+        if self.predict_lost:
+            return u, (*ts.held_sample(xp, plant, y, xh, p["timing.fresh"]), *u)
         return u, (*y, *u)
 
     def __repr__(self) -> str:
-        return f"EstimatorPredictor(k1={self.k1}, k2={self.k2}, estimator={self.estimator.name!r})"
+        extra = (", timestamps=True" if self.timestamps else "") + (
+            ", lost_samples='predict'" if self.predict_lost and not self.timestamps else "")
+        return (f"EstimatorPredictor(k1={self.k1}, k2={self.k2}, "
+                f"estimator={self.estimator.name!r}{extra})")

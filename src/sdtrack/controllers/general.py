@@ -43,6 +43,7 @@ from sdtrack.averaging import (
     solve_average,
     wrap_angle_rows,
 )
+from sdtrack.controllers import timestamps as ts
 from sdtrack.controllers.base import ArrayLaw, DigitalController
 from sdtrack.controllers.linearizing import MAX_DELAY, CTHold
 from sdtrack.errors import ParameterError
@@ -182,6 +183,12 @@ class FlatEstimatorPredictor(_FlatLaw):
         suffice for ``rtol`` the run reports it in its events.
     max_condition : float
         ``int g1`` with a larger condition number uses the time average (8).
+    timestamps : bool
+        Use the board's timestamps (:mod:`sdtrack.controllers.timestamps`); needs the traced
+        law (:meth:`traced`).
+    lost_samples : {"stale", "predict"}, optional
+        As in :class:`~sdtrack.controllers.EstimatorPredictor`; ``"predict"`` needs the
+        traced law.
 
     Notes
     -----
@@ -195,7 +202,12 @@ class FlatEstimatorPredictor(_FlatLaw):
     def __init__(self, gains: Sequence[float] | None = None, mu: Any = None,
                  estimator: str | Estimator = "rk4", nodes: int | None = None,
                  rtol: float = 1e-12, max_depth: int = 30, max_intervals: int = 200,
-                 max_condition: float = 1e10) -> None:
+                 max_condition: float = 1e10, timestamps: bool = False,
+                 lost_samples: str | None = None) -> None:
+        self.timestamps, self.predict_lost = ts.timing_options(timestamps, lost_samples)
+        self.lost_samples = lost_samples
+        if timestamps:
+            self.name = "sd_ts"
         self.gains_input = None if gains is None else tuple(float(g) for g in gains)
         self.mu = None if mu is None else np.asarray(mu, dtype=float)
         if self.mu is not None and (not np.all(np.isfinite(self.mu))
@@ -226,7 +238,16 @@ class FlatEstimatorPredictor(_FlatLaw):
     def key(self) -> tuple:
         return ("flat-sd", self.estimator.name, self.gains_input, self.nodes, self.rtol,
                 self.max_depth, self.max_intervals,
-                None if self.mu is None else self.mu.tobytes())
+                None if self.mu is None else self.mu.tobytes(), self.timestamps,
+                self.predict_lost)
+
+    def supports(self, plant: Any) -> None:
+        super().supports(plant)
+        if (self.timestamps or self.predict_lost) and self.traced(plant) is None:
+            raise ParameterError(
+                f"timestamps and lost_samples='predict' need the traced general SD law, which "
+                f"the plant {plant.name!r} does not allow (identity_input_gain and flatness "
+                "maps written against xp, no mu, no nodes)")
 
     def target(self, plant: Any, x_hat: np.ndarray, zd_k: np.ndarray, zd_k1: np.ndarray,
                transition: np.ndarray) -> np.ndarray:
@@ -311,7 +332,7 @@ class FlatEstimatorPredictor(_FlatLaw):
             return None
         r = plant.flat_order
         return EndpointSD(chain_gains(self.gains_input or default_gains(plant), r),
-                          self.estimator, r)
+                          self.estimator, r, self.timestamps, self.lost_samples)
 
     def __repr__(self) -> str:
         return (f"FlatEstimatorPredictor(gains={self.gains_input}, estimator="
@@ -445,20 +466,28 @@ class EndpointSD(DigitalController):
     ``x(.) = beta(flag)``, angle rows the shortest turn as in (32); the target flag is (31),
     ``zeta^t = zeta_d(t_{k+1}) + e^{A_d T} (zeta(x_hat_k) - zeta_d(t_k))``. On the unicycle
     this is (29)-(32) operation for operation. The state is ``(y_{k-1}, U_{k-1})``.
+    ``timestamps`` and ``lost_samples`` as in
+    :class:`~sdtrack.controllers.EstimatorPredictor` (:mod:`sdtrack.controllers.timestamps`).
     """
 
     name = "sd"
 
-    def __init__(self, chain: np.ndarray, estimator: Estimator, order: int) -> None:
+    def __init__(self, chain: np.ndarray, estimator: Estimator, order: int,
+                 timestamps: bool = False, lost_samples: str | None = None) -> None:
         self.chain = np.asarray(chain, dtype=float)
         self.estimator = estimator
         self.order = order
+        self.timestamps, self.predict_lost = ts.timing_options(timestamps, lost_samples)
+        self.timing_inputs = ts.timing_inputs(self.timestamps, self.predict_lost)
         self.param_names = ("period", "inv_period",
-                            *(f"phi.{i}.{j}" for i in range(1, order) for j in range(order)))
+                            *(f"phi.{i}.{j}" for i in range(1, order) for j in range(order)),
+                            *((f"c.{j}" for j in range(order)) if timestamps else ()))
+        if timestamps:
+            self.name = "sd_ts"
 
     @property
     def structure(self) -> tuple:
-        return ("flat-sd-endpoint", self.estimator.structure, self.order)
+        return ("flat-sd-endpoint", self.estimator.structure, self.order, *self.timing_inputs)
 
     def gains(self) -> tuple[np.ndarray, ...]:
         return ()
@@ -472,6 +501,8 @@ class EndpointSD(DigitalController):
         for i in range(1, self.order):
             for j in range(self.order):
                 out[f"phi.{i}.{j}"] = np.asarray(phi[i, j])
+        if self.timestamps:
+            out.update({f"c.{j}": np.asarray(c) for j, c in enumerate(self.chain)})
         return out
 
     def supports(self, plant: Any) -> None:
@@ -483,6 +514,13 @@ class EndpointSD(DigitalController):
                  p: Any) -> tuple:
         r = self.order
         zeta = plant.flat_flag(xp, xh)
+        phi = {i: [p[f"phi.{i}.{j}"] for j in range(r)] for i in range(1, r)}
+        inv = p["inv_period"]
+        if self.timestamps:  # at the sample's instant, to the next nominal one
+            o = ts.offset(xp, p)
+            r_k = ts.reference_at(xp, r_k, o, r)
+            phi = ts.transition_rows(xp, phi, [p[f"c.{j}"] for j in range(r)], -o)
+            inv = ts.inverse_remaining(xp, p)
         target = [zeta[0]]  # the position row is not needed by beta's actuated rows
         for i in range(1, r):
             row = []
@@ -490,7 +528,7 @@ class EndpointSD(DigitalController):
                 acc = r_k1[i][m]
                 for j in range(r):
                     err = xp.cast(zeta[j][m] - r_k[j][m], f"xi.{j}.{m + 1}")
-                    acc = acc + p[f"phi.{i}.{j}"] * err
+                    acc = acc + phi[i][j] * err
                 row.append(xp.cast(acc, f"target.{i}.{m + 1}"))
             target.append(tuple(row))
         x_e = plant.state_from_flag(xp, zeta)
@@ -500,20 +538,25 @@ class EndpointSD(DigitalController):
             d = x_t[a] - x_e[a]
             if a in plant.angles:
                 d = xp.cast(xp.wrap_angle(d), f"turn.{plant.state_names[a]}")
-            u.append(xp.cast(d * p["inv_period"], plant.input_names[j]))
+            u.append(xp.cast(d * inv, plant.input_names[j]))
         return tuple(u)
 
     def init(self, xp, plant, y, ref_now, ref_next, p):
         u = self._control(xp, plant, y, ref_now, ref_next, p)
+        if self.predict_lost:
+            return u, (*ts.held_sample(xp, plant, y, y, None), *u)
         return u, (*y, *u)
 
     def step(self, xp, plant, state, y, ref_now, ref_next, p):
         n = plant.n_states
+        tau = p["timing.interval"] if self.timestamps else p["period"]
         if self.estimator.lag == 0:
             xh = y
         else:
-            xh = self.estimator.build(xp, plant)(state[:n], state[n:], p["period"])
+            xh = self.estimator.build(xp, plant)(state[:n], state[n:], tau)
         u = self._control(xp, plant, xh, ref_now, ref_next, p)
+        if self.predict_lost:
+            return u, (*ts.held_sample(xp, plant, y, xh, p["timing.fresh"]), *u)
         return u, (*y, *u)
 
 

@@ -1,0 +1,118 @@
+"""What a timestamp-aware SD law computes from the board's timestamps.
+
+The board stamps each sample with its own clock, ``sigma_k``. A timestamp-aware law reads
+three per-step leaves (:mod:`sdtrack.timing`): ``p["timing.interval"]`` the measured time
+since the last step it ran, ``p["timing.remaining"] = h_k = (k + 1) T - sigma_k`` the time
+left to the next nominal instant, and ``p["timing.fresh"]`` (1, or 0 for a lost sample).
+With them, the estimator (29) integrates over the actual interval, the error (30) is taken
+against the reference at the sample's instant, the target (31) uses ``e^{A_d h_k}`` and the
+averaging law (32) divides by ``h_k``:
+
+    xi       = [x_hat_{1,2} - z_d(sigma_k);  e - z_d'(sigma_k)]                      (30)
+    [z^t; t] = [z_d(t_{k+1}); z_d'(t_{k+1})] + e^{A_d h_k} xi                          (31)
+    U_k      = (1/h_k) (|t| - |e|,  wrap(atan2(t) - atan2(e)))                        (32)
+
+Everything is written against ``xp`` (no branch, no library call), so the law is traced,
+compiled and runs in fixed point like the others: ``z_d(sigma_k)`` is the Taylor series of
+the reference from ``t_k`` over the offset ``o_k = sigma_k - t_k = T - h_k`` with the
+derivatives the loop feeds (up to ``z_d'''``), and ``e^{A_d h_k} = e^{A_d T} e^{A_d
+(h_k - T)}`` with the second factor's series to :data:`TERMS` terms (``|A_d (h - T)|`` is
+below 1.5 for ``|h - T| < T/2`` at the paper's gains and ``T``: remainder below 4e-3).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sdtrack.errors import ParameterError
+
+TIMING_INPUTS = ("interval", "remaining", "fresh")
+"""The timing leaves a timestamp-aware law reads."""
+LOST_SAMPLES = ("stale", "predict")
+TERMS = 6
+"""Terms of the series of ``e^{A_d (h - T)}``."""
+
+
+def timing_options(timestamps: Any, lost_samples: Any) -> tuple[bool, bool]:
+    """``(timestamps, predict on a lost sample)`` from a law's options, checked."""
+    if not isinstance(timestamps, bool):
+        raise ParameterError(f"timestamps must be True or False, got {timestamps!r}")
+    if lost_samples is None:
+        lost_samples = "predict" if timestamps else "stale"
+    if lost_samples not in LOST_SAMPLES:
+        raise ParameterError(f"lost_samples must be one of {LOST_SAMPLES}, got "
+                             f"{lost_samples!r}")
+    return timestamps, lost_samples == "predict"
+
+
+def timing_inputs(timestamps: bool, predict_lost: bool) -> tuple[str, ...]:
+    """The timing leaves a law with these options reads."""
+    if timestamps:
+        return TIMING_INPUTS
+    return ("fresh",) if predict_lost else ()
+
+
+def one(xp: Any) -> Any:
+    return xp.constant(1.0, "timestamp.one")
+
+
+def offset(xp: Any, p: Any) -> Any:
+    """``o_k = sigma_k - t_k = T - h_k``: how late the sample is by the board's clock."""
+    return xp.cast(p["period"] - p["timing.remaining"], "timestamp.offset")
+
+
+def inverse_remaining(xp: Any, p: Any) -> Any:
+    """``1 / h_k``."""
+    return xp.cast(one(xp) / p["timing.remaining"], "timestamp.inv_remaining")
+
+
+def reference_at(xp: Any, ref: tuple, o: Any, orders: int) -> tuple:
+    """``z_d^(j)(t_k + o)`` for ``j < orders``: Taylor series from ``t_k`` with the
+    derivatives of ``ref`` (``ref[j][c]``, ``j = 0 ... 3``)."""
+    top = len(ref) - 1
+    powers = [None, o]
+    for m in range(2, top + 1):
+        powers.append(xp.cast(powers[-1] * o * xp.constant(1.0 / m, f"timestamp.inv.{m}"),
+                              f"timestamp.offset_power.{m}"))  # o^m / m!
+    out = []
+    for j in range(orders):
+        row = []
+        for c in range(len(ref[j])):
+            acc = ref[j][c]
+            for m in range(1, top - j + 1):
+                acc = acc + ref[j + m][c] * powers[m]
+            row.append(xp.cast(acc, f"timestamp.reference.{j}.{c + 1}"))
+        out.append(tuple(row))
+    return tuple(out)
+
+
+def transition_rows(xp: Any, rows: dict[int, list], chain: list, eps: Any) -> dict[int, list]:
+    """Rows of ``e^{A_d (T + eps)} = e^{A_d T} e^{A_d eps}`` from rows of ``e^{A_d T}``.
+
+    ``A_d`` is the companion matrix of ``s^r + c_{r-1} s^(r-1) + ... + c_0`` (``chain`` the
+    ``c_j``): a row vector times ``A_d`` is ``(-r_{r-1} c_0, r_0 - r_{r-1} c_1, ...)``.
+    """
+    r = len(chain)
+    out = {}
+    for i, row in rows.items():
+        acc, term = list(row), list(row)
+        for n in range(1, TERMS + 1):
+            last = term[r - 1]
+            ta = [-(last * chain[0])] + [term[j - 1] - last * chain[j] for j in range(1, r)]
+            step = xp.constant(1.0 / n, f"timestamp.inv.{n}") if n > 1 else None
+            term = [xp.cast(v * eps if step is None else v * eps * step,
+                            f"timestamp.phi.{i}.{j}.term.{n}") for j, v in enumerate(ta)]
+            acc = [a + t for a, t in zip(acc, term, strict=True)]
+        out[i] = [xp.cast(a, f"timestamp.phi.{i}.{j}") for j, a in enumerate(acc)]
+    return out
+
+
+def held_sample(xp: Any, plant: Any, y: tuple, x_hat: tuple, fresh: Any) -> tuple:
+    """What the law keeps for its next estimate: the sample, or on a lost sample
+    (``fresh = 0``) its own estimate ``x_hat_k``, so that the estimator predicts from it."""
+    if fresh is None:
+        return tuple(xp.cast(v, f"held_sample.{s}") for v, s in zip(y, plant.state_names,
+                                                                     strict=True))
+    stale = one(xp) - fresh
+    return tuple(xp.cast(fresh * v + stale * e, f"held_sample.{s}")
+                 for v, e, s in zip(y, x_hat, plant.state_names, strict=True))
