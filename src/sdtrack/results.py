@@ -68,6 +68,9 @@ class SimulationResult:
         The reference objects (one, or one per loop), for intersample evaluation.
     overflow_counts : dict of str -> array
         Fixed point only: per signal, the number of saturated/wrapped values of each loop.
+    sample_times, sample_states : arrays (..., N+1) and (..., N+1, n), or None
+        A run with timing faults (:mod:`sdtrack.timing`): the actual sample instants ``s_k``
+        and the states there (``states`` stay on the nominal grid ``t_k``).
     """
 
     times: np.ndarray
@@ -82,6 +85,8 @@ class SimulationResult:
     events: list[str] = field(default_factory=list)
     references: list[Any] = field(default_factory=list, repr=False)
     overflow_counts: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    sample_times: np.ndarray | None = field(default=None, repr=False)
+    sample_states: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         finite = np.all(np.isfinite(self.states), axis=-1)
@@ -113,6 +118,31 @@ class SimulationResult:
     def errors(self) -> np.ndarray:
         """Position error ``|z(t_k) - z_d(t_k)|``, shape ``(..., N+1)``."""
         return position_error(self.states[..., :2], self.reference_positions)
+
+    def sample_errors(self) -> np.ndarray:
+        """Position error at the actual sample instants, ``|z(s_k) - z_d(s_k)|``, shape
+        ``(..., N+1)`` (the nominal grid's :attr:`errors` for a run with perfect timing):
+        what the board samples, the paper's error at the sampling instants."""
+        if self.sample_times is None:
+            return self.errors
+        if not self.references:
+            raise ParameterError("this result does not carry its reference objects")
+        t = self.sample_times
+        if len(self.references) == 1:
+            zd = self.references[0](t.ravel()).reshape((*t.shape, 2))
+        else:
+            flat = t.reshape(len(self.references), -1)
+            zd = np.stack([r(row) for r, row in zip(self.references, flat, strict=True)])
+            zd = zd.reshape((*t.shape, 2))
+        return position_error(self.sample_states[..., :2], zd)
+
+    def max_sample_error(self, steady_state_from: float = STEADY_STATE_FROM) -> np.ndarray:
+        """Max of :meth:`sample_errors` over the samples at ``t_k >= steady_state_from``
+        (the nominal instants, as the grid's ``max_error_after_2s_m``)."""
+        from sdtrack.metrics import steady_window
+
+        return np.max(self.sample_errors()[..., steady_window(self.times, steady_state_from)],
+                      axis=-1)
 
     @property
     def diverged(self) -> np.ndarray:
@@ -148,6 +178,8 @@ class SimulationResult:
             events=list(self.events),
             references=self._refs_for(index),
             overflow_counts={k: v[index] for k, v in self.overflow_counts.items()},
+            sample_times=None if self.sample_times is None else self.sample_times[index],
+            sample_states=None if self.sample_states is None else self.sample_states[index],
         )
 
     def _refs_for(self, index: Any) -> list[Any]:
@@ -173,6 +205,10 @@ class SimulationResult:
         if self.period is None or not hasattr(self.plant, "intersample"):
             raise ParameterError("dense output needs a sampled-data result of a plant with an "
                                  "exact ZOH step")
+        if self.sample_times is not None:
+            raise ParameterError("dense output holds the inputs on the nominal periods; a run "
+                                 "with timing faults has other hold intervals (use its states "
+                                 "on the grid and at the sample instants)")
         m = int(points_per_period)
         if m < 1:
             raise ParameterError(f"points_per_period must be an integer >= 1, got {m}")

@@ -228,6 +228,8 @@ def simulate(
     events: list[str] = []
     tracking = (engine_run.Tracking.start(ref, n_loops, plant.n_inputs, steady_k) if ring
                 else None)
+    sample_states = (np.empty((n_loops, n_steps + 1, plant.n_states))
+                     if table is not None and not metrics_only else None)
     if isinstance(law, ArrayLaw):
         consts = np.stack([np.broadcast_to(c, batch).ravel()
                            for c in law.constants(period)], axis=-1)
@@ -236,7 +238,7 @@ def simulate(
     else:
         lp, counts = engine_run.run_batch(law, plant, fx, engine, states, inputs, ref,
                                           law.params(period), batch, period, times,
-                                          noise, limits, tracking, table)
+                                          noise, limits, tracking, table, sample_states)
         if fx is not None:
             overflow_counts = {s: counts[:, i].reshape(batch) for i, s in enumerate(lp.signals)}
             hits = {k: int(v.sum()) for k, v in overflow_counts.items() if v.sum()}
@@ -256,8 +258,12 @@ def simulate(
             diverged=diverged.reshape(batch), steady_state_from=steady_state_from,
             controller=controller.name, period=period, arithmetic=arith_name, plant=plant,
             label=label or controller.name, events=events, overflow_counts=overflow_counts)
-    return _result(states, inputs, ref, refs, batch, times, controller, period, arith_name,
-                   plant, label, events, overflow_counts)
+    res = _result(states, inputs, ref, refs, batch, times, controller, period, arith_name,
+                  plant, label, events, overflow_counts)
+    if sample_states is not None:
+        res.sample_times = (times + table[:, :, 3]).reshape((*batch, n_steps + 1))
+        res.sample_states = sample_states.reshape((*batch, *sample_states.shape[1:]))
+    return res
 
 
 def _timing_table(timing: Any, law: Any, period: float, n_steps: int,

@@ -10,7 +10,7 @@ Python module with four functions:
 ``hold(x, u, tau, h)``
     the plant over one hold interval, in float64;
 ``run_loop(X, U, R, Z, acc, c, Pi, Ps, h, cnt, W, L, out_scale, period, noisy, track,
-steady_k, TM, timed)``
+steady_k, TM, timed, XS)``
     the loop (sampler -> noise -> law -> saturation -> hold -> plant) for ``X[k, j]`` the
     state ``j`` at ``t_k``: written once, it runs compiled on one loop's scalars, and on numpy
     arrays with the batch as a trailing axis (the reference engine). With ``track`` it folds
@@ -19,7 +19,8 @@ steady_k, TM, timed)``
     ``timed`` it follows the loop's timing table ``TM`` (:data:`sdtrack.timing.COLUMNS`):
     actual sample instants, the hold split at the actuation instant, skipped and discarded
     steps, lost samples and actuator messages; ``X`` stays on the nominal grid ``k T`` and
-    ``U[k]`` is the input applied at the end of step ``k``. Without it the loop is the nominal
+    ``U[k]`` is the input applied at the end of step ``k``; ``XS[k]`` the state at the actual
+    sample instant ``s_k``. Without it the loop is the nominal
     one, operation for operation. A law that reads timing leaves (``("ti", c)``) takes the
     step's row ``TM[k]`` as a last argument ``ti`` and always runs timed;
 ``kernel(...)``, ``kernel_parallel(...)``
@@ -97,6 +98,7 @@ def _timed_lines(n: int, p: int, speed: int, law_ti: bool) -> list[str]:
     start of the segment that contains it: ``X[k]`` and the metrics are on the nominal grid.
     """
     ti0, tik = (", TM[0]", ", tk") if law_ti else ("", "")
+    # XS[k]: the plant at the sample instant s_k (a ring of 1 row in metrics-only runs)
 
     def seg(tau: str, into: str, ind: str) -> list[str]:
         """``into``: the hold from the start of the segment of step ``k`` holding ``s_k + tau``
@@ -113,6 +115,7 @@ def _timed_lines(n: int, p: int, speed: int, law_ti: bool) -> list[str]:
         "        a = q  # the applied input: U_0 until the first actuation",
         "        xg = x",
         "        N = R.shape[0] - 1",
+        "        KS = XS.shape[0]",
         "        for k in range(N):",
         "            tk = TM[k]",
         "            if k > 0:",
@@ -128,6 +131,7 @@ def _timed_lines(n: int, p: int, speed: int, law_ti: bool) -> list[str]:
         "                s = _keep_state(ran, sn, s)",
         f"                qn = {pending}",
         f"                q = {_sel('ran', 'qn', 'q', p)}",
+        *(f"            XS[k % KS, {j}] = x[{j}]" for j in range(n)),
         "            xa = x",
         "            aa = a",
         "            x = hold(x, a, tk[4], h)",
@@ -144,6 +148,7 @@ def _timed_lines(n: int, p: int, speed: int, law_ti: bool) -> list[str]:
         *(f"            U[k % KU, {j}] = a[{j}]" for j in range(p)),
         "            if track:",
         *(f"                M.track_input(acc, {j}, a[{j}])" for j in range(p)),
+        *(f"        XS[N % KS, {j}] = x[{j}]" for j in range(n)),
         "        eN = TM[N, 3]",
         "        xe = hold(x, a, -eN, h)",
         f"        xk = {_sel('eN <= 0.0', 'xe', 'xg', n)}",
@@ -185,17 +190,18 @@ def _loop_lines(n: int, p: int, speed: int, law_ti: bool = False) -> list[str]:
         return out
 
     args = ("states, inputs, ref, ref_pos, acc, c, Pi, Ps, h, counts, noise, limits,\n"
-            "           out_scale, period, noisy, track, steady_k, timing, timed")
+            "           out_scale, period, noisy, track, steady_k, timing, timed, sample_states")
     call = ["        run_loop(states[b], inputs[b], ref[rb], ref_pos[rb], acc[b],",
             "                 c[min(b, c.shape[0] - 1)], Pi, Ps, h, counts[b],",
             "                 noise[min(b, noise.shape[0] - 1)],",
             "                 limits[min(b, limits.shape[0] - 1)], out_scale, period, noisy,",
             "                 track, steady_k,",
-            "                 timing[min(b, timing.shape[0] - 1)], timed)"]
+            "                 timing[min(b, timing.shape[0] - 1)], timed,",
+            "                 sample_states[min(b, sample_states.shape[0] - 1)])"]
     body = [
         "@jit",
         "def run_loop(X, U, R, Z, acc, c, Pi, Ps, h, cnt, W, L, out_scale, period, noisy,",
-        "             track, steady_k, TM, timed):",
+        "             track, steady_k, TM, timed, XS):",
         "    KX = X.shape[0]  # N+1, or 2 when only the metrics are kept",
         "    KU = U.shape[0]",
         f"    x = {_tuple([f'X[0, {j}]' for j in range(n)])}",

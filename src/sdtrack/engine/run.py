@@ -137,11 +137,20 @@ def _timing_rows(lp: LoopProgram, timing: np.ndarray | None, period: float,
     return timing
 
 
+def _sample_states(lp: LoopProgram, sample_states: np.ndarray | None,
+                   n_loops: int) -> np.ndarray:
+    return (sample_states if sample_states is not None
+            else np.empty((n_loops, 1, lp.n_states)))
+
+
 def run_compiled(lp: LoopProgram, f: Feed, states, inputs, counts, noise, limits,
                  period: float, tracking: Tracking | None = None,
-                 timing: np.ndarray | None = None) -> None:
+                 timing: np.ndarray | None = None,
+                 sample_states: np.ndarray | None = None) -> None:
     """All loops through the compiled kernel, one loop after the other; ``timing`` is the
-    table ``(B or 1, N+1, columns)`` of :mod:`sdtrack.timing` (None: the nominal loop)."""
+    table ``(B or 1, N+1, columns)`` of :mod:`sdtrack.timing` (None: the nominal loop), and
+    a timed run writes the states at the actual sample instants into ``sample_states``
+    ``(B, N+1, n)`` if given."""
     noisy = noise is not None
     w = noise if noisy else np.zeros((1, 1, lp.n_states))
     timing = _timing_rows(lp, timing, period, f.ref.shape[1] - 1)
@@ -155,7 +164,8 @@ def run_compiled(lp: LoopProgram, f: Feed, states, inputs, counts, noise, limits
                              "afterwards)") if first and COMPILE_NOTICE else nullcontext()):
         driver(states, inputs, f.ref, tr.ref_pos, acc, f.params, f.p_init, f.p_step,
                f.hold_params, counts, w, limits, f.out_scale, float(period), noisy,
-               tracking is not None, tr.steady_k, timing if timed else _NO_TIMING, timed)
+               tracking is not None, tr.steady_k, timing if timed else _NO_TIMING, timed,
+               _sample_states(lp, sample_states, states.shape[0]))
     if mod.__name__ not in _MARKED:
         _MARKED.add(mod.__name__)
         mark_compiled(mod.__name__)
@@ -164,7 +174,8 @@ def run_compiled(lp: LoopProgram, f: Feed, states, inputs, counts, noise, limits
 def run_reference(lp: LoopProgram, f: Feed, states, inputs, cnt, noise, limits,
                   period: float, flavour: str = "numpy",
                   tracking: Tracking | None = None,
-                  timing: np.ndarray | None = None) -> None:
+                  timing: np.ndarray | None = None,
+                  sample_states: np.ndarray | None = None) -> None:
     """All loops at once on numpy arrays (the batch as the last axis), the same loop text.
 
     ``cnt`` is the counter array as the primitives index it: ``(n_signals, B)`` overflow
@@ -182,7 +193,8 @@ def run_reference(lp: LoopProgram, f: Feed, states, inputs, cnt, noise, limits,
             states.transpose(1, 2, 0), inputs.transpose(1, 2, 0), f.ref.transpose(1, 2, 3, 0),
             tr.ref_pos.transpose(1, 2, 0), tr.acc.T, f.params.T, f.p_init, f.p_step,
             f.hold_params, cnt, w, limits.T, f.out_scale, float(period), noisy,
-            tracking is not None, tr.steady_k, tm, tm is not None)
+            tracking is not None, tr.steady_k, tm, tm is not None,
+            _sample_states(lp, sample_states, states.shape[0]).transpose(1, 2, 0))
 
 
 def run_batch(controller: Any, plant: Any, fx: FixedPoint | None, engine: str,
@@ -191,19 +203,22 @@ def run_batch(controller: Any, plant: Any, fx: FixedPoint | None, engine: str,
               times: np.ndarray, noise: np.ndarray | None,
               limits: np.ndarray,
               tracking: Tracking | None = None,
-              timing: np.ndarray | None = None) -> tuple[LoopProgram, np.ndarray]:
+              timing: np.ndarray | None = None,
+              sample_states: np.ndarray | None = None) -> tuple[LoopProgram, np.ndarray]:
     """Run every loop; returns the program and the overflow counts ``(B, n_signals)``.
     With ``tracking``, ``states``/``inputs`` may be rings of 2 and 1 steps; ``timing`` is the
-    per-loop table of :func:`sdtrack.timing.timing_table` (None: perfect timing)."""
+    per-loop table of :func:`sdtrack.timing.timing_table` (None: perfect timing), and
+    ``sample_states`` (if given) receives the states at its actual sample instants."""
     lp = trace_loop(controller, plant, fixed=fx is not None)
     counts = np.zeros((states.shape[0], len(lp.signals)), dtype=np.int64)
     f = feed(lp, fx, ref, parameter_matrix(lp, law_params, batch), counts)
     x0 = states[:, 0].copy()
     if engine == "numba":
-        run_compiled(lp, f, states, inputs, counts, noise, limits, period, tracking, timing)
+        run_compiled(lp, f, states, inputs, counts, noise, limits, period, tracking, timing,
+                     sample_states)
     else:
         run_reference(lp, f, states, inputs, counts.T, noise, limits, period,
-                      tracking=tracking, timing=timing)
+                      tracking=tracking, timing=timing, sample_states=sample_states)
     if fx is not None and fx.on_overflow == "error" and counts.any():
         _raise_first_overflow(lp, fx, f, x0, noise, limits, period, times, counts, timing)
     return lp, counts
