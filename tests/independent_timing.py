@@ -65,7 +65,7 @@ def simulate_timed(law, ref, x0, period, n_steps, sample_times, computation_time
             busy_until = done if policy != "abort" or done < s[1] else s[1]
             continue
         if k == n_steps:
-            break
+            continue  # the horizon ends: no job
         if busy_until > when:
             continue  # skipped release: the CPU is still busy
         y = x.copy() if not sample_lost[k] else register
