@@ -48,7 +48,8 @@ def plot_result(result: Any, kind: str = "position", ax: Any = None, **kwargs: A
         _, ax = plt.subplots(figsize=(6, 5))
     if kind == "position":
         zd = result.reference_positions
-        if result.period is not None and result.references and not result.diverged:
+        if (result.period is not None and result.references and not result.diverged
+                and result.sample_times is None):
             _, x, _ = result.dense(10)  # the path between samples, from the exact ZOH step
         ax.plot(x[:, 0], x[:, 1], label=label, **kwargs)
         ax.plot(zd[:, 0], zd[:, 1], "k--", lw=0.8, label="reference")

@@ -19,6 +19,9 @@ Example (``examples/paper.toml``)::
     amplitude = [50.0, 0.0]
     frequency = [2.0, 0.0]
     velocity = [0.0, 1.0]
+
+    [timing]               # optional: the board's timing faults (sdtrack.timing_config)
+    jitter_fraction = 0.1
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationErr
 
 from sdtrack.errors import ConfigError, SdtrackError
 from sdtrack.estimators import ESTIMATOR_NAMES
+from sdtrack.timing_config import TimingConfig
 from sdtrack.validation import name_field
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -89,6 +93,10 @@ class ControllerConfig(_Model):
     gains: list[PositiveFinite] | None = Field(
         None, description="(c_0 ... c_{r-1}) of the error dynamics, for plants other than the "
         "unicycle (default: (k2, k1) for r = 2)")
+    timestamps: bool = Field(False, description="sd: use the board's timestamps")
+    lost_samples: Literal["stale", "predict"] | None = Field(
+        None, description="sd: on a lost sample read the stale one, or predict from the "
+        "estimate (default: predict with timestamps, else stale)")
 
     @field_validator("estimator")
     @classmethod
@@ -117,6 +125,7 @@ class Scenario(_Model):
     margin: Annotated[float, Field(ge=1, allow_inf_nan=False)] = 2.0
     cordic_iterations: Annotated[int, Field(ge=1, le=40)] | None = None
     on_overflow: Literal["count", "error"] = "count"
+    timing: TimingConfig | None = None
 
     @field_validator("plant")
     @classmethod
@@ -147,6 +156,15 @@ class Scenario(_Model):
         if self.steady_state_from >= self.t_end:
             raise ValueError(f"steady_state_from = {self.steady_state_from} s must lie before "
                              f"t_end = {self.t_end} s (the steady-state window needs samples)")
+        c = self.controller
+        if c.kind != "sd" and (c.timestamps or c.lost_samples is not None):
+            raise ValueError(f"controller.timestamps and controller.lost_samples apply to the "
+                             f"sd law, not to {c.kind!r}")
+        if self.timing is not None:
+            if c.kind == "ct":
+                raise ValueError("[timing] applies to the digital laws (sd, cthold), not to "
+                                 "the continuous law ct")
+            self.timing.check(self.period, horizon_steps(self.t_end, self.period))
 
 
 def _format_validation(err: ValidationError, source: str) -> str:
@@ -216,9 +234,22 @@ def check_scenario(sc: Scenario, base_dir: str | Path = "."):
         table = None
         if sc.arithmetic == "fixed" and sc.type_table is not None:
             table = load_type_table(Path(base_dir) / sc.type_table)
+        scenario_timing(sc, base_dir)
     except SdtrackError as err:
         raise ConfigError(f"scenario {sc.name!r}: {err}") from None
     return plant, ref, table
+
+
+def scenario_timing(sc: Scenario, base_dir: str | Path = "."):
+    """The scenario's :class:`~sdtrack.timing.Timing` (its trace read from ``base_dir`` and
+    checked against the horizon), or None."""
+    from sdtrack.validation import horizon_steps
+
+    if sc.timing is None:
+        return None
+    timing = sc.timing.build(sc.period, base_dir)
+    timing.check(sc.period, horizon_steps(sc.t_end, sc.period), 1)
+    return timing
 
 
 def scenario_initial_state(sc: Scenario, plant: Any, ref: Any) -> Any:
@@ -245,10 +276,11 @@ def scenario_law(sc: Scenario, plant: Any) -> Any:
 
     c = sc.controller
     if isinstance(plant, Unicycle):
-        return (EstimatorPredictor(c.k1, c.k2, c.estimator) if c.kind == "sd"
-                else CTHold(c.k1, c.k2, c.delay))
+        return (EstimatorPredictor(c.k1, c.k2, c.estimator, c.timestamps, c.lost_samples)
+                if c.kind == "sd" else CTHold(c.k1, c.k2, c.delay))
     gains = c.gains or (None if plant.flat_order != 2 else [c.k2, c.k1])
-    return (FlatEstimatorPredictor(gains=gains, estimator=c.estimator) if c.kind == "sd"
+    return (FlatEstimatorPredictor(gains=gains, estimator=c.estimator, timestamps=c.timestamps,
+                                   lost_samples=c.lost_samples) if c.kind == "sd"
             else FlatCTHold(gains=gains, delay=c.delay))
 
 
@@ -276,17 +308,19 @@ def run_scenario(sc: Scenario, base_dir: str | Path = "."):
             return simulate_continuous(ref, x0, sc.t_end, plant=plant, law=law,
                                        output_period=sc.period, label=sc.name)
         ctrl = scenario_law(sc, plant)
+        timing = scenario_timing(sc, base_dir)
         arithmetic = None
         warnings: list[str] = []
         if sc.arithmetic == "fixed":
-            ranges = record_ranges(ctrl, ref, x0, sc.period, sc.t_end, plant=plant)
+            ranges = record_ranges(ctrl, ref, x0, sc.period, sc.t_end, plant=plant,
+                                   timing=timing)
             if table is None:
                 table = autoscale(ranges, sc.word_length, sc.margin)
             else:
                 warnings = range_warnings(table, ranges)
             arithmetic = FixedPoint(table, sc.cordic_iterations, sc.on_overflow)
         res = simulate(ctrl, ref, x0, sc.period, sc.t_end, plant=plant, arithmetic=arithmetic,
-                       label=sc.name)
+                       label=sc.name, timing=timing)
         res.events.extend(warnings)
         return res
     except SdtrackError as err:

@@ -37,7 +37,8 @@ def metrics_row(
 
     Sampled-data rows also get ``max_intersample_error_after_2s_m``: the steady-state error
     on a grid of 10 points per period between the samples (exact ZOH step); ``inf`` for a
-    diverged loop.
+    diverged loop; empty for a run with timing faults (its hold intervals are not the
+    nominal periods: see its ``sample_errors``).
     """
     m = result.metrics(steady_state_from)
     row: dict[str, Any] = {
@@ -52,7 +53,7 @@ def metrics_row(
         totals = {k: int(v.sum()) for k, v in result.overflow_counts.items()}
         row["overflow_count"] = sum(totals.values())
         row["overflow_signals"] = ";".join(f"{k}:{v}" for k, v in sorted(totals.items()) if v)
-    if result.period is not None and result.references:
+    if result.period is not None and result.references and result.sample_times is None:
         # a diverged loop's error is inf between the samples too; integrating its hold
         # intervals (plants without an exact step) can take minutes
         row["max_intersample_error_after_2s_m"] = math.inf if bool(result.diverged) else float(
