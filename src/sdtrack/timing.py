@@ -214,6 +214,9 @@ class Timing:
         Seed of the draws (``>= 0``).
     trace : TimingTrace, optional
         Recorded instants (and optionally computation times and losses) instead of draws.
+    loop_ids : array of int (B,) or (B, m), optional
+        The random stream of each loop of the batch, ``default_rng([seed, STREAM, *id])``
+        (default: ``0 ... B - 1``); a sweep gives ``(sweep seed, case)``.
     """
 
     jitter: float = 0.0
@@ -226,6 +229,7 @@ class Timing:
     drift_ppm: float = 0.0
     seed: int = 0
     trace: TimingTrace | None = field(default=None, repr=False)
+    loop_ids: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         inf = math.inf
@@ -301,12 +305,16 @@ class Timing:
                 "use a smaller drift or a shorter horizon")
         if self.trace is not None:
             _check_trace(self.trace, T, n_steps, n_loops)
+        if self.loop_ids is not None and len(self.loop_ids) != n_loops:
+            raise ParameterError(f"timing.loop_ids has {len(self.loop_ids)} rows; the batch "
+                                 f"has {n_loops} loops")
 
     def table(self, period: float, n_steps: int, n_loops: int,
               loop_ids: np.ndarray | None = None) -> np.ndarray:
         """The per-step table ``(n_loops, N+1, len(COLUMNS))`` the loop reads."""
         self.check(period, n_steps, n_loops)
-        return timing_table(self, period, n_steps, n_loops, loop_ids)
+        return timing_table(self, period, n_steps, n_loops,
+                            self.loop_ids if loop_ids is None else loop_ids)
 
 
 def _check_trace(trace: TimingTrace, T: float, n_steps: int, n_loops: int) -> None:
@@ -344,14 +352,16 @@ def timing_table(timing: Timing, period: float, n_steps: int, n_loops: int,
     ----------
     timing : Timing
         Already checked against ``period`` and ``n_steps`` (:meth:`Timing.check`).
-    loop_ids : array of int, optional
-        The stream index of each loop (default ``0 ... n_loops - 1``).
+    loop_ids : array of int (n_loops,) or (n_loops, m), optional
+        The stream of each loop (default ``0 ... n_loops - 1``).
     """
     T, N = float(period), int(n_steps)
     ids = np.arange(n_loops) if loop_ids is None else np.asarray(loop_ids, dtype=np.int64)
+    ids = ids.reshape(n_loops, -1)
     rnd = np.empty((n_loops, 4, N + 1))
     for b, i in enumerate(ids):
-        rnd[b] = np.random.default_rng([timing.seed, STREAM, int(i)]).random((4, N + 1))
+        rnd[b] = np.random.default_rng([timing.seed, STREAM, *(int(v) for v in i)]).random(
+            (4, N + 1))
     k = np.arange(N + 1)
     tr = timing.trace
     if tr is not None:

@@ -47,6 +47,10 @@ MAX_SWEEP_SECONDS = 30 * 86400.0
 FIXED_POINT_COST = 4.0
 """Cost of a bit-true fixed-point loop-step relative to a float64 one (an estimate)."""
 
+TIMING_COST = 3.0
+"""Cost of a loop-step with timing faults relative to a nominal one (four hold steps instead
+of one, an estimate)."""
+
 _SCHEDULER = re.compile(r"(tcp|tls|ucx|ws|wss|inproc)://[A-Za-z0-9._\-\[\]:]+(:\d{1,5})?/?")
 
 
@@ -60,6 +64,8 @@ def sweep_size(spec: SweepSpec) -> tuple[float, float]:
     chunk_bytes, _ = run_size(loops, max(steps), 4, 2)
     fixed = spec.base.arithmetic == "fixed" or "fixed" in spec.grid.get("arithmetic", [])
     factor = FIXED_POINT_COST if fixed else 1.0
+    if spec.base.timing is not None or any(a.startswith("timing.") for a in spec.grid):
+        factor *= TIMING_COST
     seconds = sum(run_size(spec.random.samples, n, 4, 2)[1] for n in steps)
     return chunk_bytes, seconds * points_per_period * factor
 
@@ -94,6 +100,7 @@ def check_sweep(spec: SweepSpec, store: str | Path, *, resume: bool = False,
                                   or _SCHEDULER.fullmatch(scheduler) is None):
         raise ParameterError(f"scheduler must be a Dask address like tcp://host:8786, got "
                              f"{scheduler!r}")
+    _check_trace(spec)
     store = check_output_dir(store, "--out")
     check_store_for(spec, store, resume)
     if spec.n_chunks > MAX_CHUNKS:
@@ -115,6 +122,23 @@ def check_sweep(spec: SweepSpec, store: str | Path, *, resume: bool = False,
     return seconds
 
 
+def _check_trace(spec: SweepSpec) -> None:
+    """A timing trace must be readable and fit every period's horizon."""
+    timing = spec.base.timing
+    if timing is None or timing.trace is None:
+        return
+    if any(a.startswith("timing.") for a in spec.grid):
+        raise ParameterError(f"sweep {spec.name!r}: a timing trace fixes the instants; it "
+                             "cannot be combined with timing.* grid axes")
+    for period in spec.periods():
+        n = max(round(spec.t_end / period), 1)
+        try:
+            timing.build(period, Path("/")).check(period, n, min(spec.chunk_size,
+                                                               spec.random.samples))
+        except ParameterError as err:
+            raise ParameterError(f"sweep {spec.name!r} at period {period:g} s: {err}") from None
+
+
 def _encode(v: Any) -> Any:
     """A grid value as a table cell: numbers as they are, lists as JSON text."""
     return v if isinstance(v, int | float | str | bool) else json.dumps(v)
@@ -130,17 +154,30 @@ def _type_table(base_json: str, t_end: float):
 
     base = BaseCase.model_validate_json(base_json)
     ref = build_reference(base.reference)
+    timing = None if base.timing is None else base.timing.build(base.period, Path("/"))
     ranges = record_ranges(_controller(base, base.k1, base.k2), ref,
-                           ref.initial_state(base.initial_error), base.period, t_end)
+                           ref.initial_state(base.initial_error), base.period, t_end,
+                           timing=timing)
     return autoscale(ranges, base.word_length, base.margin)
 
 
 def _controller(base: Any, k1: Any, k2: Any):
     from sdtrack.controllers import CTHold, EstimatorPredictor
 
-    if base.controller == "sd":
-        return EstimatorPredictor(k1, k2, base.estimator)
+    if base.controller in ("sd", "sd_ts"):
+        return EstimatorPredictor(k1, k2, base.estimator, timestamps=base.controller == "sd_ts")
     return CTHold(k1, k2, base.delay)
+
+
+def _timing(spec: SweepSpec, base: Any, case_ids: np.ndarray):
+    """The cases' timing (None: perfect): draws from ``(timing.seed, seed, case)``."""
+    if base.timing is None:
+        return None
+    from dataclasses import replace
+
+    timing = base.timing.build(base.period, Path("/"))
+    ids = np.stack([np.full(len(case_ids), spec.seed), case_ids], axis=-1)
+    return replace(timing, loop_ids=ids)
 
 
 def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
@@ -179,7 +216,7 @@ def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
         arithmetic = FixedPoint(_type_table(base.model_dump_json(), t_end))
     res = simulate(_controller(base, k1, k2), ref, ref.initial_state(err0), base.period, t_end,
                    arithmetic=arithmetic, measurement_noise=noise,
-                   input_limits=base.input_limit)
+                   input_limits=base.input_limit, timing=_timing(spec, base, case_ids))
     metrics = res.metrics(spec.steady_state_from)
     table: dict[str, Any] = {
         "case": case_ids,

@@ -19,10 +19,14 @@ Example (``examples/sweep_period_wordlength.toml``)::
     samples = 1000
     initial_error = { distribution = "disk", radius = 10.0 }
 
-Grid axes: ``period``, ``word_length``, ``arithmetic``, ``controller``, ``estimator``,
-``delay``, ``k1``, ``k2``, ``noise_std`` (one value: the same standard deviation on every
-state component, or a list of 4), ``input_limit`` (pairs), ``initial_error`` (pairs) and
-``reference.<parameter>``. Random axes: ``initial_error`` (``disk`` of a radius, ``uniform``
+Grid axes: ``period``, ``word_length``, ``arithmetic``, ``controller`` (``sd``, ``sd_ts``
+the SD law with timestamps, ``cthold``), ``estimator``, ``delay``, ``k1``, ``k2``,
+``noise_std`` (one value: the same standard deviation on every state component, or a list
+of 4), ``input_limit`` (pairs), ``initial_error`` (pairs), ``reference.<parameter>`` and
+``timing.<field>`` (the fields of :class:`sdtrack.timing_config.TimingConfig`; the base
+case's ``timing`` table holds the others). The timing draws of case ``c`` come from
+``numpy.random.default_rng([timing.seed, sdtrack.timing.STREAM, seed, c])``.
+Random axes: ``initial_error`` (``disk`` of a radius, ``uniform``
 box, ``normal``), ``k1``, ``k2``, ``noise_std`` (``uniform`` or ``normal``, scalar).
 The samples of grid point ``g`` are drawn in blocks of :data:`DRAW_BLOCK`: block ``b`` from
 ``numpy.random.default_rng([seed, g, b])``. A case's numbers do not depend on how the sweep
@@ -46,6 +50,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationErr
 from sdtrack.errors import ConfigError
 from sdtrack.estimators import ESTIMATOR_NAMES
 from sdtrack.scenario import ReferenceConfig, SinusoidConfig, _format_validation
+from sdtrack.timing_config import TimingConfig
 from sdtrack.validation import name_field
 
 PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False)]
@@ -71,7 +76,7 @@ class _Model(BaseModel):
 class BaseCase(_Model):
     """The parameters of one closed loop (every case starts from these)."""
 
-    controller: Literal["sd", "cthold"] = "sd"
+    controller: Literal["sd", "sd_ts", "cthold"] = "sd"
     estimator: str = "rk4"
     delay: Annotated[int, Field(ge=0)] = 1
     k1: PositiveFinite = 14.0
@@ -84,6 +89,7 @@ class BaseCase(_Model):
     noise_std: tuple[Annotated[float, Field(ge=0, allow_inf_nan=False)], ...] = (0.0,) * 4
     input_limit: tuple[PositiveFinite, PositiveFinite] | None = None  # None: no saturation
     reference: ReferenceConfig = SinusoidConfig(type="sinusoid")
+    timing: TimingConfig | None = None
 
     @field_validator("estimator")
     @classmethod
@@ -187,19 +193,23 @@ class SweepSpec(_Model):
     def _dotted(cls, g: Any) -> Any:
         """``reference.amplitude = [...]`` written unquoted in ``[grid]`` is a nested TOML
         table ``{reference = {amplitude = [...]}}``: read it as the axis it means."""
-        if isinstance(g, dict) and isinstance(g.get("reference"), dict):
-            g = dict(g)
-            for k, v in g.pop("reference").items():
-                g[f"reference.{k}"] = v
+        for table in ("reference", "timing"):
+            if isinstance(g, dict) and isinstance(g.get(table), dict):
+                g = dict(g)
+                for k, v in g.pop(table).items():
+                    g[f"{table}.{k}"] = v
         return g
 
     @field_validator("grid")
     @classmethod
     def _grid(cls, g: dict[str, list[Any]]) -> dict[str, list[Any]]:
         for axis, values in g.items():
-            if axis not in GRID_AXES and not axis.startswith("reference."):
-                raise ValueError(f"unknown grid axis {axis!r}; allowed: {list(GRID_AXES)} and "
-                                 "reference.<parameter>")
+            if axis.startswith("timing.") and axis[7:] not in TimingConfig.model_fields:
+                raise ValueError(f"unknown grid axis {axis!r}; timing axes: "
+                                 f"{['timing.' + f for f in TimingConfig.model_fields]}")
+            if axis not in GRID_AXES and not axis.startswith(("reference.", "timing.")):
+                raise ValueError(f"unknown grid axis {axis!r}; allowed: {list(GRID_AXES)}, "
+                                 "reference.<parameter> and timing.<field>")
             if not isinstance(values, list) or not values:
                 raise ValueError(f"grid axis {axis!r} needs a non-empty list of values")
         return g
@@ -219,6 +229,12 @@ class SweepSpec(_Model):
                 self._check_point(_unravel({a: self.grid[a] for a in ref_axes}, i))
         else:
             self._check_point({})
+        # the timing's limits depend on the period: period and timing axes jointly
+        time_axes = [a for a in self.grid if a == "period" or a.startswith("timing.")]
+        if len(time_axes) > 1 and math.prod(len(self.grid[a]) for a in time_axes) \
+                <= MAX_JOINT_REFERENCE_POINTS:
+            for i in range(math.prod(len(self.grid[a]) for a in time_axes)):
+                self._check_point(_unravel({a: self.grid[a] for a in time_axes}, i))
         if self.steady_state_from >= self.t_end:
             raise ValueError(f"steady_state_from = {self.steady_state_from} s must lie before "
                              f"t_end = {self.t_end} s")
@@ -244,6 +260,11 @@ class SweepSpec(_Model):
             build_reference(base.reference).initial_state(base.initial_error)
         except (SdtrackError, TypeError) as err:
             raise ValueError(f"grid point {point}: reference: {err}") from None
+        if base.timing is not None:
+            try:
+                base.timing.check(base.period, max(round(self.t_end / base.period), 1))
+            except SdtrackError as err:
+                raise ValueError(f"grid point {point}: {err}") from None
 
     def grid_point(self, index: int) -> dict[str, Any]:
         """Grid point ``index`` (full factorial, the last axis varying fastest)."""
@@ -259,12 +280,16 @@ class SweepSpec(_Model):
         """The base case with a grid point's values."""
         data = self.base.model_dump()
         ref = dict(data["reference"])
+        timing = dict(data["timing"] or {})
         for axis, v in point.items():
             if axis.startswith("reference."):
                 ref[axis.split(".", 1)[1]] = v
+            elif axis.startswith("timing."):
+                timing[axis.split(".", 1)[1]] = v
             else:
                 data[axis] = v
         data["reference"] = ref
+        data["timing"] = timing if (timing or data["timing"] is not None) else None
         return BaseCase.model_validate(data)
 
     @property
@@ -366,7 +391,12 @@ def parse_sweep(data: dict, source: str = "sweep") -> SweepSpec:
 
 
 def load_sweep(path: str | Path) -> SweepSpec:
-    """Read and validate a sweep TOML file."""
+    """Read and validate a sweep TOML file (a timing trace is found relative to it)."""
     from sdtrack.validation import read_toml
 
-    return parse_sweep(read_toml(path, "sweep file"), str(path))
+    data = read_toml(path, "sweep file")
+    base = data.get("base")
+    timing = base.get("timing") if isinstance(base, dict) else None
+    if isinstance(timing, dict) and isinstance(timing.get("trace"), str):
+        timing["trace"] = str((Path(path).parent / timing["trace"]).resolve())
+    return parse_sweep(data, str(path))
