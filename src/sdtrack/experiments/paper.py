@@ -186,15 +186,24 @@ def figure6(runs: dict[str, SimulationResult]):
     return fig
 
 
+def figure7(runs: dict[str, SimulationResult]):
+    """Timing faults: error against jitter and against latency, SD (with and without
+    timestamps) and CT+Hold at 30 ms and 5 ms (:mod:`sdtrack.experiments.timing_study`)."""
+    from sdtrack.experiments import timing_study
+
+    return timing_study.figure()
+
+
 PAPER_FIGURES = {"figure2": figure2, "figure3": figure3, "figure4": figure4,
-                 "figure5": figure5, "figure6": figure6}
+                 "figure5": figure5, "figure6": figure6, "figure7": figure7}
 
 
 def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[dict]:
     """Run the paper's experiment and write everything into ``out``.
 
-    Writes ``figure2.{png,pdf}`` ... ``figure6.*``, ``metrics.csv``, ``metrics.md`` and
-    ``runs/<tag>.csv`` (one per run). Returns the metric rows.
+    Writes ``figure2.{png,pdf}`` ... ``figure7.*``, ``metrics.csv``, ``metrics.md``,
+    ``runs/<tag>.csv`` (one per run) and the timing-fault table ``timing.csv``/``timing.md``.
+    Returns the metric rows.
     """
     out = Path(out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
@@ -207,7 +216,7 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[
         s.controller))) for s in fixed if s.word_length == 16]
     with prefetch(jobs) as pre:
         for stage, figures in ((0, ("figure2", "figure3", "figure4")),
-                               (1, ("figure5", "figure6"))):
+                               (1, ("figure5", "figure6", "figure7"))):
             if stage == 1:
                 pre.wait()
             for spec in PAPER_RUNS:
@@ -225,6 +234,9 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[
                 if progress:
                     progress(f"writing {name}")
                 save_figure(PAPER_FIGURES[name](runs), out / name)
+    from sdtrack.experiments import timing_study
+
+    timing_study.write_tables(out)
     write_csv(rows, out / "metrics.csv")
     write_markdown(
         rows,
