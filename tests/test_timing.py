@@ -3,6 +3,7 @@ event-driven simulation, analytic limits and the issue's claims."""
 
 import numpy as np
 import pytest
+from independent import hold
 from independent_timing import cthold0, sd_timestamps_step, simulate_timed
 
 from sdtrack.arith.fixed import FixedPoint
@@ -121,6 +122,39 @@ def test_timestamp_law_is_the_sd_law_at_the_actual_instants():
     # |A_d (h - T)| <= 0.6 here: the 6-term series leaves ~1e-5 of relative error in Phi(h)
     np.testing.assert_allclose(ours.sample_states, at_samples, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(ours.states, grid, rtol=1e-5, atol=1e-5)
+
+
+def test_timestamp_law_compensates_a_measured_latency():
+    """Latency 0.4 T and jitter: the traced law against (30)-(32) from the state predicted
+    (DOP853) to the expected write s_k + lambda, reference there, target at t_{k+1} +
+    lambda."""
+    n, lam = 60, 0.4 * T
+    rng = np.random.default_rng(8)
+    times = np.arange(n + 1) * T + rng.uniform(-0.2, 0.2, n + 1) * T
+    times[0] = 0.0
+    comp, none = np.full(n + 1, lam), np.zeros(n + 1, bool)
+    ours = simulate(EstimatorPredictor(estimator="exact", timestamps=True), REF, X0, T, n * T,
+                    timing=Timing(trace=TimingTrace(times, comp)))
+    last = {}
+
+    def law(y, k, s_k, _):
+        if k == 0:
+            last["u"] = sd_timestamps_step(y, REF, 0.0, T)
+            return last["u"]
+        x_write = hold(y, last["u"], lam)
+        last["u"] = sd_timestamps_step(x_write, REF, s_k + lam, (k + 1) * T + lam)
+        return last["u"]
+
+    grid, at_samples = simulate_timed(law, REF, X0, T, n, times, comp, none, none, "skip")
+    # the reference's series now spans o + lambda <= 18 ms: z_d^(4) o^3 / 6 ~ 8e-4 m/s on
+    # the velocity, amplified at the reference's turning point (t = pi/4)
+    np.testing.assert_allclose(ours.sample_states, at_samples, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(ours.states, grid, rtol=1e-4, atol=1e-4)
+    plain = simulate(EstimatorPredictor(), REF, X0, T, N * T, timing=Timing(latency=lam))
+    ts = simulate(EstimatorPredictor(timestamps=True), REF, X0, T, N * T,
+                  timing=Timing(latency=lam))
+    assert ts.metrics()["max_error_after_2s_m"] <= 1.1 * PERFECT
+    assert plain.metrics()["max_error_after_2s_m"] >= 10 * PERFECT
 
 
 def test_latency_tending_to_T_is_cthold_with_a_one_period_delay():

@@ -42,7 +42,8 @@ import numpy as np
 
 from sdtrack.errors import ConfigError, ParameterError
 
-COLUMNS = ("interval", "remaining", "fresh", "offset", "d1", "d2", "run", "pre", "apply")
+COLUMNS = ("interval", "remaining", "fresh", "offset", "d1", "d2", "run", "pre", "apply",
+           "delay")
 """Columns of the per-step table the loop reads, ``TM[k, c]``:
 
 ``interval``, ``remaining``, ``fresh``
@@ -60,10 +61,14 @@ COLUMNS = ("interval", "remaining", "fresh", "offset", "d1", "d2", "run", "pre",
 ``pre``
     1 if a late output is written to the actuator at the release ``s_k`` (overrun ``hold``);
 ``apply``
-    1 if the pending output reaches the plant at ``s_k + d1`` (0: none, or lost).
+    1 if the pending output reaches the plant at ``s_k + d1`` (0: none, or lost);
+``delay``
+    what a timestamp-aware law reads too: the board-measured time from the sample of the
+    last step it ran to the write of that step's output (its computation time, or for the
+    overrun policy ``hold`` the release it was written at); 0 at ``k = 0``.
 """
-LAW_COLUMNS = COLUMNS[:3]
-"""The timing leaves a law may read, in the order of their columns."""
+LAW_COLUMNS = ("interval", "remaining", "fresh", "delay")
+"""The timing leaves a law may read (columns ``COLUMNS.index(name)`` of the table)."""
 OVERRUN_POLICIES = ("skip", "hold", "abort")
 MAX_DRIFT_PPM = 1e5
 MAX_OVERRUN_PERIODS = 10.0
@@ -403,6 +408,7 @@ def _events(offset: np.ndarray, comp: np.ndarray, lost_s: np.ndarray, lost_a: np
     late = np.full(B, np.nan)  # completion of an overrunning job whose output waits
     late_lost = np.zeros(B, dtype=bool)
     last = np.zeros(B, dtype=np.int64)  # the last step the law ran
+    wrote = np.zeros(B)  # board time from the last run's sample to its output's write
     for k in range(n1):
         sk = s[:, k]
         nxt = s[:, k + 1] if k < N else np.full(B, np.inf)
@@ -417,6 +423,8 @@ def _events(offset: np.ndarray, comp: np.ndarray, lost_s: np.ndarray, lost_a: np
             apply = done & ~late_lost
             late = np.where(done, np.nan, late)
         tm[:, k, col["pre"]] = pre & ~late_lost
+        wrote = np.where(pre, (1.0 + rho) * (sk - s[np.arange(B), last]), wrote)
+        tm[:, k, col["delay"]] = wrote if k > 0 else 0.0
         late = np.where(pre, np.nan, late)
         c = comp[:, k]
         fits = c < nxt - sk
@@ -433,6 +441,7 @@ def _events(offset: np.ndarray, comp: np.ndarray, lost_s: np.ndarray, lost_a: np
             late_lost = np.where(over, lost_a[:, k], late_lost)
         if k == 0:
             run = np.ones(B, dtype=bool)  # the first step always counts (U_0)
+        wrote = np.where(run, (1.0 + rho) * c, wrote)
         tm[:, k, col["interval"]] = (k - last) * T + (board[:, k] - board[np.arange(B), last])
         tm[:, k, col["remaining"]] = T - board[:, k]
         tm[:, k, col["fresh"]] = run & ~lost_s[:, k]

@@ -115,9 +115,11 @@ class EstimatorPredictor(DigitalController):
         (closed-form ZOH step) or ``"ideal"`` (``x_hat_k = y_k``, non-causal).
     timestamps : bool
         Use the board's timestamps (:mod:`sdtrack.controllers.timestamps`): the estimator
-        (29) integrates over the measured interval, (30)-(32) use the reference at the
-        sample's instant and the actual time left to the next nominal instant, and on a lost
-        sample the estimator predicts from its previous estimate.
+        (29) integrates over the measured interval (``U_{k-2}`` until the measured write of
+        ``U_{k-1}``, then ``U_{k-1}``) and predicts to the expected write of ``U_k``;
+        (30)-(32) use the reference there and the actual time left to the next nominal
+        instant; on a lost sample the estimator predicts from its previous estimate. The
+        state is ``(m_{k-1}, U_{k-1}, U_{k-2})``.
     lost_samples : {"stale", "predict"}, optional
         What the law does with a lost sample (:mod:`sdtrack.timing`): ``"stale"`` reads the
         previous sample as if it were new (the law as written), ``"predict"`` keeps its own
@@ -164,24 +166,34 @@ class EstimatorPredictor(DigitalController):
         if not self.timestamps:
             return averaging_law(xp, xh, ref_now, ref_next, p)
         o = ts.offset(xp, p)
-        r_s = ts.reference_at(xp, ref_now, o, 2)
+        r_s = ts.reference_at(xp, ref_now, ts.actuation_offset(xp, o, p), 2)
+        r_t = ts.reference_at(xp, ref_next, p["timing.delay"], 2, "target")
         rows = ts.transition_rows(xp, {1: [p["phi21"], p["phi22"]]}, [p["k2"], p["k1"]], -o)
-        return averaging_law(xp, xh, r_s, ref_next, p, tuple(rows[1]),
-                             ts.inverse_remaining(xp, p))
+        return averaging_law(xp, xh, r_s, r_t, p, tuple(rows[1]), ts.inverse_remaining(xp, p))
 
     def init(self, xp, plant, y, ref_now, ref_next, p):
         u = self._control(xp, y, ref_now, ref_next, p)
+        if self.timestamps:  # (m_0, U_0, U_{-1} = U_0: the plant holds U_0 from t = 0)
+            return u, (*ts.held_sample(xp, plant, y, y, None), *u, *u)
         if self.predict_lost:
             return u, (*ts.held_sample(xp, plant, y, y, None), *u)
         return u, (*y, *u)
 
     def step(self, xp, plant, state, y, ref_now, ref_next, p):
-        n = plant.n_states
-        tau = p["timing.interval"] if self.timestamps else p["period"]
+        n, m = plant.n_states, plant.n_inputs
+        if self.timestamps:
+            if self.estimator.lag == 0:
+                xs = xh = y
+            else:
+                xs, xh = ts.estimates(xp, self.estimator.build(xp, plant), state[:n],
+                                      state[n:n + m], state[n + m:], p)
+            u = self._control(xp, xh, ref_now, ref_next, p)
+            return u, (*ts.held_sample(xp, plant, y, xs, p["timing.fresh"]), *u,
+                       *state[n:n + m])
         if self.estimator.lag == 0:  # "ideal": the current sample itself
             xh = y
         else:
-            xh = self.estimator.build(xp, plant)(state[:n], state[n:], tau)
+            xh = self.estimator.build(xp, plant)(state[:n], state[n:], p["period"])
         u = self._control(xp, xh, ref_now, ref_next, p)
         if self.predict_lost:
             return u, (*ts.held_sample(xp, plant, y, xh, p["timing.fresh"]), *u)

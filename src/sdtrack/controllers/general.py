@@ -516,9 +516,10 @@ class EndpointSD(DigitalController):
         zeta = plant.flat_flag(xp, xh)
         phi = {i: [p[f"phi.{i}.{j}"] for j in range(r)] for i in range(1, r)}
         inv = p["inv_period"]
-        if self.timestamps:  # at the sample's instant, to the next nominal one
+        if self.timestamps:  # from the expected write of U_k, to the next nominal instant
             o = ts.offset(xp, p)
-            r_k = ts.reference_at(xp, r_k, o, r)
+            r_k = ts.reference_at(xp, r_k, ts.actuation_offset(xp, o, p), r)
+            r_k1 = ts.reference_at(xp, r_k1, p["timing.delay"], r, "target")
             phi = ts.transition_rows(xp, phi, [p[f"c.{j}"] for j in range(r)], -o)
             inv = ts.inverse_remaining(xp, p)
         target = [zeta[0]]  # the position row is not needed by beta's actuated rows
@@ -543,17 +544,27 @@ class EndpointSD(DigitalController):
 
     def init(self, xp, plant, y, ref_now, ref_next, p):
         u = self._control(xp, plant, y, ref_now, ref_next, p)
+        if self.timestamps:  # (m_0, U_0, U_{-1} = U_0)
+            return u, (*ts.held_sample(xp, plant, y, y, None), *u, *u)
         if self.predict_lost:
             return u, (*ts.held_sample(xp, plant, y, y, None), *u)
         return u, (*y, *u)
 
     def step(self, xp, plant, state, y, ref_now, ref_next, p):
-        n = plant.n_states
-        tau = p["timing.interval"] if self.timestamps else p["period"]
+        n, m = plant.n_states, plant.n_inputs
+        if self.timestamps:
+            if self.estimator.lag == 0:
+                xs = xh = y
+            else:
+                xs, xh = ts.estimates(xp, self.estimator.build(xp, plant), state[:n],
+                                      state[n:n + m], state[n + m:], p)
+            u = self._control(xp, plant, xh, ref_now, ref_next, p)
+            return u, (*ts.held_sample(xp, plant, y, xs, p["timing.fresh"]), *u,
+                       *state[n:n + m])
         if self.estimator.lag == 0:
             xh = y
         else:
-            xh = self.estimator.build(xp, plant)(state[:n], state[n:], tau)
+            xh = self.estimator.build(xp, plant)(state[:n], state[n:], p["period"])
         u = self._control(xp, plant, xh, ref_now, ref_next, p)
         if self.predict_lost:
             return u, (*ts.held_sample(xp, plant, y, xh, p["timing.fresh"]), *u)

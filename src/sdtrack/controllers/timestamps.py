@@ -1,15 +1,18 @@
 """What a timestamp-aware SD law computes from the board's timestamps.
 
 The board stamps each sample with its own clock, ``sigma_k``. A timestamp-aware law reads
-three per-step leaves (:mod:`sdtrack.timing`): ``p["timing.interval"]`` the measured time
+four per-step leaves (:mod:`sdtrack.timing`): ``p["timing.interval"]`` the measured time
 since the last step it ran, ``p["timing.remaining"] = h_k = (k + 1) T - sigma_k`` the time
-left to the next nominal instant, and ``p["timing.fresh"]`` (1, or 0 for a lost sample).
-With them, the estimator (29) integrates over the actual interval, the error (30) is taken
-against the reference at the sample's instant, the target (31) uses ``e^{A_d h_k}`` and the
+left to the next nominal instant, ``p["timing.fresh"]`` (1, or 0 for a lost sample) and
+``p["timing.delay"] = lambda`` the measured time from the last step's sample to the write
+of its output (the latency). With them, the estimator (29) integrates over the actual
+interval, ``U_{k-2}`` until ``lambda`` and ``U_{k-1}`` after, and predicts ``lambda`` further
+to the expected write of ``U_k``; the error (30) is taken against the reference there, the
+target (31) at the next nominal instant plus ``lambda`` uses ``e^{A_d h_k}``, and the
 averaging law (32) divides by ``h_k``:
 
-    xi       = [x_hat_{1,2} - z_d(sigma_k);  e - z_d'(sigma_k)]                      (30)
-    [z^t; t] = [z_d(t_{k+1}); z_d'(t_{k+1})] + e^{A_d h_k} xi                          (31)
+    xi       = [x_hat_{1,2} - z_d(sigma_k + lambda);  e - z_d'(sigma_k + lambda)]    (30)
+    [z^t; t] = [z_d(t_{k+1} + lambda); z_d'(t_{k+1} + lambda)] + e^{A_d h_k} xi      (31)
     U_k      = (1/h_k) (|t| - |e|,  wrap(atan2(t) - atan2(e)))                        (32)
 
 Everything is written against ``xp`` (no branch, no library call), so the law is traced,
@@ -26,7 +29,7 @@ from typing import Any
 
 from sdtrack.errors import ParameterError
 
-TIMING_INPUTS = ("interval", "remaining", "fresh")
+TIMING_INPUTS = ("interval", "remaining", "fresh", "delay")
 """The timing leaves a timestamp-aware law reads."""
 LOST_SAMPLES = ("stale", "predict")
 TERMS = 6
@@ -66,14 +69,31 @@ def inverse_remaining(xp: Any, p: Any) -> Any:
     return xp.cast(one(xp) / p["timing.remaining"], "timestamp.inv_remaining")
 
 
-def reference_at(xp: Any, ref: tuple, o: Any, orders: int) -> tuple:
-    """``z_d^(j)(t_k + o)`` for ``j < orders``: Taylor series from ``t_k`` with the
+def actuation_offset(xp: Any, o: Any, p: Any) -> Any:
+    """``o_k + lambda``: from ``t_k`` to the expected write of ``U_k``, ``lambda`` the
+    measured delay of the last output (the latency, assumed to repeat)."""
+    return xp.cast(o + p["timing.delay"], "timestamp.actuation_offset")
+
+
+def estimates(xp: Any, estimator: Any, m: tuple, u1: tuple, u2: tuple, p: Any) -> tuple:
+    """``(x_hat(s_k), x_hat(s_k + lambda))`` from the held sample ``m`` of the last step:
+    ``U_{k-2}`` (``u2``) until ``U_{k-1}`` (``u1``) was written ``lambda`` after it, then
+    ``U_{k-1}`` to the sample ``s_k`` (29), then on to the expected write of ``U_k``."""
+    lam = p["timing.delay"]
+    mid = estimator(m, u2, lam)
+    rest = xp.cast(p["timing.interval"] - lam, "timestamp.hold_interval")
+    x_s = estimator(mid, u1, rest)
+    return x_s, estimator(x_s, u1, lam)
+
+
+def reference_at(xp: Any, ref: tuple, o: Any, orders: int, name: str = "reference") -> tuple:
+    """``z_d^(j)(t + o)`` for ``j < orders``: Taylor series from ``t`` with the
     derivatives of ``ref`` (``ref[j][c]``, ``j = 0 ... 3``)."""
     top = len(ref) - 1
     powers = [None, o]
     for m in range(2, top + 1):
         powers.append(xp.cast(powers[-1] * o * xp.constant(1.0 / m, f"timestamp.inv.{m}"),
-                              f"timestamp.offset_power.{m}"))  # o^m / m!
+                              f"timestamp.{name}_offset_power.{m}"))  # o^m / m!
     out = []
     for j in range(orders):
         row = []
@@ -81,7 +101,7 @@ def reference_at(xp: Any, ref: tuple, o: Any, orders: int) -> tuple:
             acc = ref[j][c]
             for m in range(1, top - j + 1):
                 acc = acc + ref[j + m][c] * powers[m]
-            row.append(xp.cast(acc, f"timestamp.reference.{j}.{c + 1}"))
+            row.append(xp.cast(acc, f"timestamp.{name}.{j}.{c + 1}"))
         out.append(tuple(row))
     return tuple(out)
 

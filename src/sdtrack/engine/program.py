@@ -45,7 +45,7 @@ class LoopProgram:
     ``("rk", j, c)``/``("rk1", j, c)`` component ``c`` of ``z_d^(j)`` at ``t_k``/``t_{k+1}``;
     ``("p", name)`` a law parameter; ``("h", name)`` a plant parameter; ``("s", j)`` the law
     state entry ``j``; ``("ti", c)`` column ``c`` of the step's timing row (through the ADC:
-    signals ``timing.interval``, ``timing.remaining``, ``timing.fresh``, see
+    signals ``timing.interval``, ``timing.remaining``, ``timing.fresh``, ``timing.delay``, see
     :mod:`sdtrack.timing`); in the hold step ``("x", j)``, ``("u", j)``, ``("tau",)``.
     """
 
@@ -87,12 +87,12 @@ def _references(tr: Tracer, kind: str) -> tuple:
 
 def _inputs(tr: Tracer, plant: Any, law_params: tuple[str, ...],
             timing_leaves: tuple[str, ...] = ()) -> tuple:
-    from sdtrack.timing import LAW_COLUMNS
+    from sdtrack.timing import COLUMNS
 
     y = tuple(tr.sample(f"measurement.{s}", ("y", j)) for j, s in enumerate(plant.state_names))
     p = {name: tr.leaf(name, ("p", name)) for name in law_params}
     for name in timing_leaves:  # per-step inputs, read by p["timing.<name>"]
-        p[f"timing.{name}"] = tr.sample(f"timing.{name}", ("ti", LAW_COLUMNS.index(name)))
+        p[f"timing.{name}"] = tr.sample(f"timing.{name}", ("ti", COLUMNS.index(name)))
     return y, _references(tr, "rk"), _references(tr, "rk1"), p
 
 

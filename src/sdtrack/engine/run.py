@@ -123,7 +123,7 @@ def _input_names(lp: LoopProgram) -> tuple[str, ...]:
     return tuple(ins[o].signal for o in lp.init.outputs[:lp.n_inputs])
 
 
-_NO_TIMING = np.zeros((1, 1, 9))
+_NO_TIMING = np.zeros((1, 1, 10))  # len(sdtrack.timing.COLUMNS)
 
 
 def _timing_rows(lp: LoopProgram, timing: np.ndarray | None, period: float,
