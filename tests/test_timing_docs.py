@@ -83,8 +83,8 @@ def test_latency_table_and_worked_example():
         "max_error_after_2s_m"])
     assert_quoted(DOC, r"the error rises from 0.067 m to ([\d.]+) m", plain)
     assert_quoted(DOC, r"to the target at `t_\{k\+1\} \+ 12 ms`: ([\d.]+) m", ts)
-    cthold = [r for r in rows if r["study"] == "latency" and r["law"] == "cthold"
-              and r["period_s"] == 0.03 and r["fraction"] == 0.4][0]
+    cthold = next(r for r in rows if r["study"] == "latency" and r["law"] == "cthold"
+              and r["period_s"] == 0.03 and r["fraction"] == 0.4)
     assert_quoted(DOC, r"CT\+Hold without delay at the same latency: ([\d.]+) m",
                   cthold["median_max_error_after_2s_m"])
     jit = load_scenario(ROOT / "examples/paper_jitter.toml")
