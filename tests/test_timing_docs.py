@@ -76,10 +76,10 @@ def test_latency_table_and_worked_example():
             for q, g in zip(quoted, got, strict=True):
                 assert q == pytest.approx(g, rel=5e-3)
     sc = load_scenario(ROOT / "examples/paper_latency.toml")
-    plain = float(run_scenario(sc, ROOT / "examples").metrics()["max_error_after_2s_m"])
+    ts = float(run_scenario(sc, ROOT / "examples").metrics()["max_error_after_2s_m"])
     data = sc.model_dump()
-    data["controller"]["timestamps"] = True
-    ts = float(run_scenario(parse_scenario(data), ROOT / "examples").metrics()[
+    data["controller"]["timestamps"] = False
+    plain = float(run_scenario(parse_scenario(data), ROOT / "examples").metrics()[
         "max_error_after_2s_m"])
     assert_quoted(DOC, r"the error rises from 0.067 m to ([\d.]+) m", plain)
     assert_quoted(DOC, r"to the target at `t_\{k\+1\} \+ 12 ms`: ([\d.]+) m", ts)

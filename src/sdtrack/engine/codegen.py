@@ -41,8 +41,11 @@ from sdtrack.arith.formats import TypeTable
 from sdtrack.arith.trace import Layout, Program, TraceError, propagate
 from sdtrack.engine.emit import emit_function
 from sdtrack.engine.program import LoopProgram
+from sdtrack.timing import COLUMNS
 
 FLAVOURS = ("numba", "numpy", "strict", "record")
+_TM = {name.upper(): j for j, name in enumerate(COLUMNS)}
+"""Columns of the timing table, by name (``{OFFSET}`` in the loop's text)."""
 
 
 
@@ -103,9 +106,9 @@ def _timed_lines(n: int, p: int, speed: int, law_ti: bool) -> list[str]:
     def seg(tau: str, into: str, ind: str) -> list[str]:
         """``into``: the hold from the start of the segment of step ``k`` holding ``s_k + tau``
         (before the actuation: from ``xa`` with ``aa``; after: from ``xb`` with ``a``)."""
-        return [f"{ind}inb = {tau} >= tk[4]",
+        return [f"{ind}inb = {tau} >= tk[{{D1}}]",
                 f"{ind}{into} = hold({_sel('inb', 'xb', 'xa', n)}, "
-                f"{_sel('inb', 'a', 'aa', p)}, M.select(inb, {tau} - tk[4], {tau}), h)"]
+                f"{_sel('inb', 'a', 'aa', p)}, M.select(inb, {tau} - tk[{{D1}}], {tau}), h)"]
 
     pending = _tuple([f"M.clip(u[{j}] * out_scale[{j}], L[{j}])" for j in range(p)])
     lines = [
@@ -119,37 +122,37 @@ def _timed_lines(n: int, p: int, speed: int, law_ti: bool) -> list[str]:
         "        for k in range(N):",
         "            tk = TM[k]",
         "            if k > 0:",
-        f"                a = {_sel('tk[7] > 0.5', 'q', 'a', p)}",
-        "                fresh = tk[2] > 0.5",
+        f"                a = {_sel('tk[{PRE}] > 0.5', 'q', 'a', p)}",
+        "                fresh = tk[{FRESH}] > 0.5",
         "                if noisy:",
         f"                    yn = {_tuple([f'x[{j}] + W[k, {j}]' for j in range(n)])}",
         "                else:",
         "                    yn = x",
         f"                y = {_sel('fresh', 'yn', 'y', n)}",
         f"                u, sn = law_step(s, y, R[k], R[k + 1], c, Ps, cnt{tik})",
-        "                ran = tk[6] > 0.5",
+        "                ran = tk[{RUN}] > 0.5",
         "                s = _keep_state(ran, sn, s)",
         f"                qn = {pending}",
         f"                q = {_sel('ran', 'qn', 'q', p)}",
         *(f"            XS[k % KS, {j}] = x[{j}]" for j in range(n)),
         "            xa = x",
         "            aa = a",
-        "            x = hold(x, a, tk[4], h)",
+        "            x = hold(x, a, tk[{D1}], h)",
         "            xb = x",
-        f"            a = {_sel('tk[8] > 0.5', 'q', 'a', p)}",
-        "            x = hold(x, a, tk[5], h)",
+        f"            a = {_sel('tk[{APPLY}] > 0.5', 'q', 'a', p)}",
+        "            x = hold(x, a, tk[{D2}], h)",
         "            if k > 0:",
-        *seg("-tk[3]", "xe", " " * 16),
-        f"                xk = {_sel('tk[3] <= 0.0', 'xe', 'xg', n)}",
+        *seg("-tk[{OFFSET}]", "xe", " " * 16),
+        f"                xk = {_sel('tk[{OFFSET}] <= 0.0', 'xe', 'xg', n)}",
         *(f"                X[k % KX, {j}] = xk[{j}]" for j in range(n)),
         "                if track:",
         f"                    M.track_state(acc, xk[0], xk[1], xk[{speed}], Z, k, steady_k)",
-        *seg("period - tk[3]", "xg", " " * 12),
+        *seg("period - tk[{OFFSET}]", "xg", " " * 12),
         *(f"            U[k % KU, {j}] = a[{j}]" for j in range(p)),
         "            if track:",
         *(f"                M.track_input(acc, {j}, a[{j}])" for j in range(p)),
         *(f"        XS[N % KS, {j}] = x[{j}]" for j in range(n)),
-        "        eN = TM[N, 3]",
+        "        eN = TM[N, {OFFSET}]",
         "        xe = hold(x, a, -eN, h)",
         f"        xk = {_sel('eN <= 0.0', 'xe', 'xg', n)}",
         *(f"        X[N % KX, {j}] = xk[{j}]" for j in range(n)),
@@ -157,7 +160,7 @@ def _timed_lines(n: int, p: int, speed: int, law_ti: bool) -> list[str]:
         f"            M.track_state(acc, xk[0], xk[1], xk[{speed}], Z, N, steady_k)",
         "        return",
     ]
-    return lines
+    return [line.format_map(_TM) for line in lines]
 
 
 def _keep_lines(m: int) -> list[str]:
