@@ -214,6 +214,10 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[
     fixed = [s for s in PAPER_RUNS if s.word_length is not None]
     jobs = [(paper_controller(s.controller), Unicycle(), FixedPoint(shipped_type_table(
         s.controller))) for s in fixed if s.word_length == 16]
+    from sdtrack.experiments import timing_study
+
+    jobs += [(timing_study.law(name, latency), Unicycle(), None)  # Figure 7's new kernels
+             for name, latency in (("sd_ts", False), ("cthold", True))]
     with prefetch(jobs) as pre:
         for stage, figures in ((0, ("figure2", "figure3", "figure4")),
                                (1, ("figure5", "figure6", "figure7"))):
