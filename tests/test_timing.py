@@ -282,3 +282,35 @@ def test_timestamps_restore_the_error_under_jitter(seed):
             assert ratio <= bound_ts
         for ratio in _median_ratio(plain, jitter, seed):
             assert ratio >= above_plain
+
+
+# ---- fixed point ---------------------------------------------------------------------------
+
+def test_timestamp_law_in_fixed_point():
+    """The timing leaves reach the law through the ADC like the samples: autoscaled under
+    the faults, the bit-true law follows the float one (24 bits: steady-state error within
+    1 mm), both engines give the same bits, and a table too narrow for them is reported by
+    signal."""
+    from sdtrack.arith.formats import autoscale
+    from sdtrack.errors import SdtrackError
+    from sdtrack.simulate import record_ranges
+
+    law = EstimatorPredictor(timestamps=True)
+    t = Timing(jitter=0.006, latency=0.009, sample_loss=0.1, seed=3)
+    ranges = record_ranges(law, REF, X0, T, N * T, timing=t)
+    assert {"timing.interval", "timing.remaining", "timing.fresh", "timing.delay"} <= set(ranges)
+    assert ranges["timing.delay"] == pytest.approx((0.0, 0.009))
+    x0 = np.broadcast_to(X0, (2, 4))
+    fl = simulate(law, REF, x0, T, N * T, timing=t)
+    fx = FixedPoint(autoscale(ranges, 24, 2.0))
+    a = simulate(law, REF, x0, T, N * T, timing=t, arithmetic=fx)
+    b = simulate(law, REF, x0, T, N * T, timing=t, arithmetic=fx, engine="numpy")
+    np.testing.assert_array_equal(a.states, b.states)
+    np.testing.assert_allclose(a.metrics()["max_error_after_2s_m"],
+                               fl.metrics()["max_error_after_2s_m"], atol=1e-3)
+    assert not any(v.any() for v in a.overflow_counts.values())
+    narrow = dict(ranges)
+    narrow["timing.interval"] = (0.0, T / 6)  # a type for 5 ms, not 30 +- 12 ms
+    strict = FixedPoint(autoscale(narrow, 16, 2.0), on_overflow="error")
+    with pytest.raises(SdtrackError, match=r"signal 'timing\.interval'"):
+        simulate(law, REF, X0, T, N * T, timing=t, arithmetic=strict)
