@@ -22,13 +22,14 @@ array), one table per loop:
   probabilities or a trace.
 
 The board measures its instants with its own clock, ``sigma_k = (1 + rho) s_k``; it cannot
-see ``rho``. A timestamp-aware law reads three per-step leaves: the measured interval since
+see ``rho``. A timestamp-aware law reads four per-step leaves: the measured interval since
 the last step it ran, the time left to its next nominal instant ``(k + 1) T - sigma_k``,
-and whether the sample is fresh.
+whether the sample is fresh, and the measured delay from the last step's sample to the
+write of its output.
 
 Draws are deterministic: loop ``b`` of a batch draws from
-``numpy.random.default_rng([seed, STREAM, b])`` (or ``[seed, STREAM, id]`` for given loop ids,
-as sweeps do), whatever the batch it runs in.
+``numpy.random.default_rng([seed, STREAM, b])`` (or ``[seed, STREAM, *id]`` for given loop
+ids, as sweeps do), whatever the batch it runs in.
 """
 
 from __future__ import annotations

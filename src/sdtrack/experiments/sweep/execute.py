@@ -133,7 +133,7 @@ def _check_trace(spec: SweepSpec) -> None:
     for period in spec.periods():
         n = max(round(spec.t_end / period), 1)
         try:
-            timing.build(period, Path("/")).check(period, n, min(spec.chunk_size,
+            timing.build(period, Path(".")).check(period, n, min(spec.chunk_size,
                                                                spec.random.samples))
         except ParameterError as err:
             raise ParameterError(f"sweep {spec.name!r} at period {period:g} s: {err}") from None
@@ -154,7 +154,7 @@ def _type_table(base_json: str, t_end: float):
 
     base = BaseCase.model_validate_json(base_json)
     ref = build_reference(base.reference)
-    timing = None if base.timing is None else base.timing.build(base.period, Path("/"))
+    timing = None if base.timing is None else base.timing.build(base.period, Path("."))
     ranges = record_ranges(_controller(base, base.k1, base.k2), ref,
                            ref.initial_state(base.initial_error), base.period, t_end,
                            timing=timing)
@@ -175,7 +175,7 @@ def _timing(spec: SweepSpec, base: Any, case_ids: np.ndarray):
         return None
     from dataclasses import replace
 
-    timing = base.timing.build(base.period, Path("/"))
+    timing = base.timing.build(base.period, Path("."))
     ids = np.stack([np.full(len(case_ids), spec.seed), case_ids], axis=-1)
     return replace(timing, loop_ids=ids)
 
