@@ -314,3 +314,37 @@ def test_timestamp_law_in_fixed_point():
     strict = FixedPoint(autoscale(narrow, 16, 2.0), on_overflow="error")
     with pytest.raises(SdtrackError, match=r"signal 'timing\.interval'"):
         simulate(law, REF, X0, T, N * T, timing=t, arithmetic=strict)
+
+
+# ---- sweeps ---------------------------------------------------------------------------------
+
+def test_sweep_timing_draws_do_not_depend_on_the_chunking(tmp_path):
+    from sdtrack.experiments.sweep import load_results, parse_sweep, run_sweep
+
+    spec = {"name": "t", "seed": 4, "t_end": 0.6, "steady_state_from": 0.3,
+            "base": {"controller": "sd_ts", "timing": {"jitter_fraction": 0.2,
+                                                       "sample_loss": 0.1}},
+            "grid": {"period": [0.01, 0.03]}, "random": {"samples": 12}}
+    a = run_sweep(parse_sweep({**spec, "chunk_size": 12}), tmp_path / "a")
+    b = run_sweep(parse_sweep({**spec, "chunk_size": 5}), tmp_path / "b")
+    assert a["n_cases"] == b["n_cases"] == 24
+    ra, rb = load_results(tmp_path / "a"), load_results(tmp_path / "b")
+    np.testing.assert_array_equal(ra["max_error_after_2s_m"], rb["max_error_after_2s_m"])
+    assert ra["max_error_after_2s_m"].nunique() == 24  # every case its own draw
+
+
+def test_sweep_with_a_trace_file(tmp_path):
+    from sdtrack.experiments.sweep import load_results, load_sweep, run_sweep
+
+    n = 20
+    times = np.arange(n + 1) * T + np.where(np.arange(n + 1) % 2, 0.004, 0.0)
+    (tmp_path / "trace.csv").write_text(
+        "sample_time\n" + "\n".join(repr(float(t)) for t in times) + "\n")
+    (tmp_path / "w.toml").write_text(
+        'name = "tr"\nt_end = 0.6\nsteady_state_from = 0.3\n[base]\ncontroller = "sd_ts"\n'
+        'period = 0.03\ntiming = { trace = "trace.csv" }\n[random]\nsamples = 2\n')
+    run_sweep(load_sweep(tmp_path / "w.toml"), tmp_path / "s")
+    got = load_results(tmp_path / "s")["max_error_after_2s_m"].to_numpy()
+    one = simulate(EstimatorPredictor(timestamps=True), REF, X0, T, n * T,
+                   timing=Timing(trace=TimingTrace(times)))
+    np.testing.assert_allclose(got, one.metrics(0.3)["max_error_after_2s_m"], rtol=1e-12)
