@@ -181,6 +181,13 @@ def test_lost_samples_are_predicted_exactly_by_an_exact_estimator():
     stale = simulate(EstimatorPredictor(estimator="exact"), REF, X0, T, N * T, timing=t)
     assert stale.metrics()["max_error_after_2s_m"] > 10 * nominal.metrics()[
         "max_error_after_2s_m"]
+    ts = simulate(EstimatorPredictor(estimator="exact", timestamps=True), REF, X0, T, N * T,
+                  timing=t)  # predicts by default
+    np.testing.assert_allclose(ts.states, nominal.states, rtol=1e-9, atol=1e-9)
+    ts_stale = simulate(EstimatorPredictor(estimator="exact", timestamps=True,
+                                           lost_samples="stale"), REF, X0, T, N * T, timing=t)
+    assert ts_stale.metrics()["max_error_after_2s_m"] > 10 * nominal.metrics()[
+        "max_error_after_2s_m"]
 
 
 def test_issue_row_twenty_percent_lost_samples():

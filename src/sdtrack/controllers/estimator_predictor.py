@@ -144,7 +144,8 @@ class EstimatorPredictor(DigitalController):
 
     @property
     def structure(self) -> tuple:
-        return ("sd", self.estimator.structure, *self.timing_inputs)
+        return ("sd", self.estimator.structure, *self.timing_inputs,
+                *(("predict",) if self.predict_lost else ()))
 
     def gains(self) -> tuple[np.ndarray, ...]:
         return (self.k1, self.k2)
@@ -188,8 +189,8 @@ class EstimatorPredictor(DigitalController):
                 xs, xh = ts.estimates(xp, self.estimator.build(xp, plant), state[:n],
                                       state[n:n + m], state[n + m:], p)
             u = self._control(xp, xh, ref_now, ref_next, p)
-            return u, (*ts.held_sample(xp, plant, y, xs, p["timing.fresh"]), *u,
-                       *state[n:n + m])
+            fresh = p["timing.fresh"] if self.predict_lost else None  # None: keep y
+            return u, (*ts.held_sample(xp, plant, y, xs, fresh), *u, *state[n:n + m])
         if self.estimator.lag == 0:  # "ideal": the current sample itself
             xh = y
         else:

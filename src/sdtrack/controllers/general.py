@@ -487,7 +487,8 @@ class EndpointSD(DigitalController):
 
     @property
     def structure(self) -> tuple:
-        return ("flat-sd-endpoint", self.estimator.structure, self.order, *self.timing_inputs)
+        return ("flat-sd-endpoint", self.estimator.structure, self.order, *self.timing_inputs,
+                *(("predict",) if self.predict_lost else ()))
 
     def gains(self) -> tuple[np.ndarray, ...]:
         return ()
@@ -559,8 +560,8 @@ class EndpointSD(DigitalController):
                 xs, xh = ts.estimates(xp, self.estimator.build(xp, plant), state[:n],
                                       state[n:n + m], state[n + m:], p)
             u = self._control(xp, plant, xh, ref_now, ref_next, p)
-            return u, (*ts.held_sample(xp, plant, y, xs, p["timing.fresh"]), *u,
-                       *state[n:n + m])
+            fresh = p["timing.fresh"] if self.predict_lost else None  # None: keep y
+            return u, (*ts.held_sample(xp, plant, y, xs, fresh), *u, *state[n:n + m])
         if self.estimator.lag == 0:
             xh = y
         else:

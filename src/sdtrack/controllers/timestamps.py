@@ -19,8 +19,9 @@ Everything is written against ``xp`` (no branch, no library call), so the law is
 compiled and runs in fixed point like the others: ``z_d(sigma_k)`` is the Taylor series of
 the reference from ``t_k`` over the offset ``o_k = sigma_k - t_k = T - h_k`` with the
 derivatives the loop feeds (up to ``z_d'''``), and ``e^{A_d h_k} = e^{A_d T} e^{A_d
-(h_k - T)}`` with the second factor's series to :data:`TERMS` terms (``|A_d (h - T)|`` is
-below 1.5 for ``|h - T| < T/2`` at the paper's gains and ``T``: remainder below 4e-3).
+(h_k - T)}`` with the second factor's series to :data:`TERMS` terms (the 2-norm
+``|A_d (h - T)|`` is below 1.5 for ``|h - T| < T/2`` at the paper's gains and ``T``: a
+relative remainder below 4e-3, below 1e-5 for ``|h - T| < 0.2 T``).
 """
 
 from __future__ import annotations
@@ -129,7 +130,8 @@ def transition_rows(xp: Any, rows: dict[int, list], chain: list, eps: Any) -> di
 
 def held_sample(xp: Any, plant: Any, y: tuple, x_hat: tuple, fresh: Any) -> tuple:
     """What the law keeps for its next estimate: the sample, or on a lost sample
-    (``fresh = 0``) its own estimate ``x_hat_k``, so that the estimator predicts from it."""
+    (``fresh = 0``) its own estimate ``x_hat_k``, so that the estimator predicts from it
+    (``fresh = None``: the sample, stale or not)."""
     if fresh is None:
         return tuple(xp.cast(v, f"held_sample.{s}") for v, s in zip(y, plant.state_names,
                                                                      strict=True))
