@@ -65,7 +65,7 @@ def main() -> None:
         grid, at = errors(law, lost, loops)
         med = float(np.median(grid))
         print(f"{'20 % of samples lost':<34} {label:<16} {med:11.4f} "
-              f"{float(np.max(grid)):8.3f} {med / perfect:7.2f} {float(np.median(at)):10.4f} "
+              f"{float(np.max(grid)):8.3g} {med / perfect:7.2f} {float(np.median(at)):10.4f} "
               f"{float(np.median(at)) / perfect:7.2f}")
 
     print(f"\n== issue targets: median ratio to perfect timing, {loops} loops per seed ==")

@@ -397,22 +397,25 @@ def timing_table(timing: Timing, period: float, n_steps: int, n_loops: int,
 def _events(offset: np.ndarray, comp: np.ndarray, lost_s: np.ndarray, lost_a: np.ndarray,
             T: float, policy: str, rho: float) -> np.ndarray:
     """The scheduler: which steps run, when outputs reach the plant (vectorized over loops,
-    sequential over steps)."""
+    sequential over steps; arrays step-major while it works)."""
     B, n1 = offset.shape
     N = n1 - 1
     col = {c: j for j, c in enumerate(COLUMNS)}
-    tm = np.zeros((B, n1, len(COLUMNS)))
-    s = np.arange(n1) * T + offset  # actual instants (plant time)
-    interval = T + (offset[:, 1:] - offset[:, :-1])
-    board = (1.0 + rho) * offset + rho * np.arange(n1) * T  # sigma_k - k T
+    tm = np.zeros((n1, len(COLUMNS), B))
+    offset = np.ascontiguousarray(offset.T)
+    comp, lost_s, lost_a = (np.ascontiguousarray(a.T) for a in (comp, lost_s, lost_a))
+    steps = np.arange(n1)[:, None]
+    s = steps * T + offset  # actual instants (plant time)
+    board = (1.0 + rho) * offset + rho * steps * T  # sigma_k - k T
+    loops = np.arange(B)
     busy = np.full(B, -np.inf)  # completion time of the job in progress
     late = np.full(B, np.nan)  # completion of an overrunning job whose output waits
     late_lost = np.zeros(B, dtype=bool)
     last = np.zeros(B, dtype=np.int64)  # the last step the law ran
     wrote = np.zeros(B)  # board time from the last run's sample to its output's write
     for k in range(n1):
-        sk = s[:, k]
-        nxt = s[:, k + 1] if k < N else np.full(B, np.inf)
+        sk = s[k]
+        nxt = s[k + 1] if k < N else np.full(B, np.inf)
         waiting = ~np.isnan(late)
         pre = waiting & (late <= sk)
         run = busy <= sk
@@ -423,38 +426,39 @@ def _events(offset: np.ndarray, comp: np.ndarray, lost_s: np.ndarray, lost_a: np
             d1 = np.where(done, late - sk, d1)
             apply = done & ~late_lost
             late = np.where(done, np.nan, late)
-        tm[:, k, col["pre"]] = pre & ~late_lost
-        wrote = np.where(pre, (1.0 + rho) * (sk - s[np.arange(B), last]), wrote)
-        tm[:, k, col["delay"]] = wrote if k > 0 else 0.0
+        row = tm[k]
+        row[col["pre"]] = pre & ~late_lost
+        wrote = np.where(pre, (1.0 + rho) * (sk - s[last, loops]), wrote)
+        row[col["delay"]] = wrote if k > 0 else 0.0
         late = np.where(pre, np.nan, late)
-        c = comp[:, k]
+        c = comp[k]
         fits = c < nxt - sk
         ok = run & fits
         over = run & ~fits
         d1 = np.where(ok, c, d1)
-        apply = np.where(ok, ~lost_a[:, k], apply)
+        apply = np.where(ok, ~lost_a[k], apply)
         busy = np.where(run, sk + c, busy)
         if policy == "abort":
             run = run & ~over
             busy = np.where(over, nxt, busy)
         else:
             late = np.where(over, sk + c, late)
-            late_lost = np.where(over, lost_a[:, k], late_lost)
+            late_lost = np.where(over, lost_a[k], late_lost)
         if k == 0:
             run = np.ones(B, dtype=bool)  # the first step always counts (U_0)
         wrote = np.where(run, (1.0 + rho) * c, wrote)
-        tm[:, k, col["interval"]] = (k - last) * T + (board[:, k] - board[np.arange(B), last])
-        tm[:, k, col["remaining"]] = T - board[:, k]
-        tm[:, k, col["fresh"]] = run & ~lost_s[:, k]
-        tm[:, k, col["offset"]] = offset[:, k]
+        row[col["interval"]] = (k - last) * T + (board[k] - board[last, loops])
+        row[col["remaining"]] = T - board[k]
+        row[col["fresh"]] = run & ~lost_s[k]
+        row[col["offset"]] = offset[k]
         if k < N:
-            tm[:, k, col["d1"]] = d1
-            tm[:, k, col["d2"]] = interval[:, k] - d1
-        tm[:, k, col["run"]] = run
-        tm[:, k, col["apply"]] = apply
+            row[col["d1"]] = d1
+            row[col["d2"]] = T + (offset[k + 1] - offset[k]) - d1
+        row[col["run"]] = run
+        row[col["apply"]] = apply
         last = np.where(run, k, last)
-    tm[:, 0, col["interval"]] = T
-    return tm
+    tm[0, col["interval"]] = T
+    return np.ascontiguousarray(tm.transpose(2, 0, 1))
 
 
 def perfect_table(period: float, n_steps: int) -> np.ndarray:
