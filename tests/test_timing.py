@@ -355,3 +355,21 @@ def test_sweep_with_a_trace_file(tmp_path):
     one = simulate(EstimatorPredictor(timestamps=True), REF, X0, T, n * T,
                    timing=Timing(trace=TimingTrace(times)))
     np.testing.assert_allclose(got, one.metrics(0.3)["max_error_after_2s_m"], rtol=1e-12)
+
+
+def test_autoscale_command_records_the_scenario_timing(tmp_path):
+    """`sdtrack autoscale` of a scenario with a [timing] table sizes the timing signals for
+    its faults: +-3 ms of jitter, measured intervals up to 36 ms, times the margin 2 (under
+    perfect timing the type would end at 0.0625 s)."""
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    from sdtrack.arith.formats import load_type_table
+    from sdtrack.cli import app
+
+    example = Path(__file__).resolve().parents[1] / "examples" / "paper_jitter.toml"
+    res = CliRunner().invoke(app, ["autoscale", str(example), "--out", str(tmp_path / "t.toml")])
+    assert res.exit_code == 0, res.output
+    hi = load_type_table(tmp_path / "t.toml")["timing.interval"].range[1]
+    assert hi >= 2 * (T + 2 * 0.003)

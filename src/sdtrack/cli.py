@@ -306,6 +306,7 @@ def autoscale(
         load_scenario,
         scenario_initial_state,
         scenario_law,
+        scenario_timing,
     )
     from sdtrack.simulate import record_ranges
     from sdtrack.validation import check_output_file
@@ -319,7 +320,9 @@ def autoscale(
         plant, ref, _ = check_scenario(sc, scenario.parent)
         x0 = scenario_initial_state(sc, plant, ref)
         table = make_table(record_ranges(scenario_law(sc, plant), ref, x0, sc.period,
-                                         sc.t_end, plant=plant), word, margin)
+                                         sc.t_end, plant=plant,
+                                         timing=scenario_timing(sc, scenario.parent)),
+                           word, margin)
         table.save(out)
     except (ConfigError, ParameterError, OSError) as err:
         _fail(err)
