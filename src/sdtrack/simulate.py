@@ -36,7 +36,7 @@ from sdtrack.metrics import STEADY_STATE_FROM, steady_window
 from sdtrack.references import Reference
 from sdtrack.results import MetricsResult, SimulationResult
 from sdtrack.systems import FlatSystem, Unicycle
-from sdtrack.timing import Timing
+from sdtrack.timing import COLUMNS, Timing
 from sdtrack.validation import (
     check_reference,
     check_run_size,
@@ -261,7 +261,8 @@ def simulate(
     res = _result(states, inputs, ref, refs, batch, times, controller, period, arith_name,
                   plant, label, events, overflow_counts)
     if sample_states is not None:
-        res.sample_times = (times + table[:, :, 3]).reshape((*batch, n_steps + 1))
+        offset = table[:, :, COLUMNS.index("offset")]
+        res.sample_times = (times + offset).reshape((*batch, n_steps + 1))
         res.sample_states = sample_states.reshape((*batch, *sample_states.shape[1:]))
     return res
 

@@ -21,6 +21,7 @@ from sdtrack.arith.fixed import FixedPoint, Overflow, output_scale, overflow_err
 from sdtrack.engine import cache, codegen
 from sdtrack.engine.prefetch import is_compiled, mark_compiled
 from sdtrack.engine.program import LoopProgram, trace_hold, trace_loop
+from sdtrack.timing import COLUMNS
 
 ENGINES = ("numba", "numpy")
 PARALLEL_FROM = 4096
@@ -123,7 +124,7 @@ def _input_names(lp: LoopProgram) -> tuple[str, ...]:
     return tuple(ins[o].signal for o in lp.init.outputs[:lp.n_inputs])
 
 
-_NO_TIMING = np.zeros((1, 1, 10))  # len(sdtrack.timing.COLUMNS)
+_NO_TIMING = np.zeros((1, 1, len(COLUMNS)))
 
 
 def _timing_rows(lp: LoopProgram, timing: np.ndarray | None, period: float,
