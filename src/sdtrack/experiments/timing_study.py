@@ -20,8 +20,9 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 
-from sdtrack.controllers import CTHold, EstimatorPredictor
+from sdtrack.controllers import CTHold, DigitalController, EstimatorPredictor
 from sdtrack.experiments.tables import write_csv, write_markdown
 from sdtrack.references import Sinusoid
 from sdtrack.simulate import simulate
@@ -38,7 +39,7 @@ COLUMNS = ("study", "law", "period_s", "fraction", "loops", "median_max_error_af
            "median_max_sample_error_after_2s_m", "diverged_loops")
 
 
-def law(name: str, latency: bool = False):
+def law(name: str, latency: bool = False) -> DigitalController:
     """The paper's gains: SD with RK4, with or without timestamps; CT+Hold with its
     one-period delay, or none when the latency is the delay."""
     if name == "cthold":
@@ -46,7 +47,8 @@ def law(name: str, latency: bool = False):
     return EstimatorPredictor(14.0, 100.0, "rk4", timestamps=name == "sd_ts")
 
 
-def median_errors(controller, period: float, timing: Timing, loops: int) -> dict:
+def median_errors(controller: DigitalController, period: float, timing: Timing,
+                  loops: int) -> dict:
     """Medians over ``loops`` loops of the paper scenario (each its own timing draw)."""
     ref = Sinusoid.paper()
     x0 = np.broadcast_to(ref.initial_state((10.0, 2.0)), (loops, 4))
@@ -78,7 +80,7 @@ def study(loops: int = LOOPS, seed: int = SEED) -> tuple[dict, ...]:
     return tuple(rows)
 
 
-def figure(rows: tuple[dict, ...] | None = None):
+def figure(rows: tuple[dict, ...] | None = None) -> Figure:
     """Error against jitter (top) and against latency (bottom), at 30 ms and 5 ms."""
     rows = study() if rows is None else rows
     fig, axes = plt.subplots(2, len(PERIODS), figsize=(11, 7), layout="constrained")
