@@ -436,8 +436,12 @@ class _Generator:
         return "\n".join(lines)
 
     def law_description(self) -> str:
-        return repr(self.law) if type(self.law).__repr__ is not object.__repr__ else \
-            type(self.law).__name__
+        if type(self.law).__repr__ is not object.__repr__:
+            try:
+                return repr(self.law)
+            except AttributeError:  # a traced law that inherits a repr of fields it lacks
+                pass
+        return type(self.law).__name__
 
     def source(self) -> str:
         lp = self.lp
