@@ -208,8 +208,10 @@ runner = CliRunner()
 
 
 @needs_cc
-def test_cli_sil_outputs_equal_the_simulate_csv(tmp_path):
-    """The C's U_k are the u columns of `sdtrack simulate`'s CSV, written the same way."""
+def test_cli_sil_outputs_equal_the_simulate_csv(tmp_path, monkeypatch):
+    """The C's U_k are the u columns of `sdtrack simulate`'s CSV, written the same way (the
+    simulation on the numba kernel, not on generated C)."""
+    monkeypatch.setenv("SDTRACK_ENGINE", "numba")
     sc = EXAMPLES / "paper_fixed16.toml"
     assert runner.invoke(app, ["simulate", str(sc), "--out", str(tmp_path / "sim")]).exit_code \
         == 0
@@ -304,19 +306,22 @@ def test_pil_paper_sd_16bit_bit_true_on_cortex_m4(tmp_path):
                                                             offset=(1.0, -4.0))],
                          ids=["paper", "general"])
 @pytest.mark.parametrize("law", [EstimatorPredictor(), CTHold()], ids=["sd", "cthold"])
-def test_generated_reference_within_one_lsb_of_the_quantized_exact_one(reference, law,
-                                                                      tmp_path):
+@pytest.mark.parametrize("word", [16, 24, 32])
+def test_generated_reference_within_its_bound_of_the_quantized_exact_one(reference, law, word,
+                                                                        tmp_path):
     """The integer reference (phase accumulator + the law's CORDIC + one rounding) is within
-    one LSB of the exact reference quantized as the simulation quantizes it (SD reads z, z',
-    CT+Hold z''); in float64 it is the formula to 1e-12."""
+    ``1 + |A w^j| (n + 4) 2^(f - 30)`` LSB of the exact reference quantized as the simulation
+    quantizes it: one LSB of rounding plus the CORDIC's accumulated floor shifts (n of them,
+    2^-30 each) and the angle's 2^-29 (SD reads z, z', CT+Hold z''). That is one LSB at 16
+    and 24 bits for the paper's sinusoid. In float64 it is the formula to 1e-12."""
     from sdtrack.codegen.build import compile_shared, load_library
-    from sdtrack.codegen.reference import quantized_reference
+    from sdtrack.codegen.reference import error_bound_lsb, quantized_reference, sinusoid_parameters
 
     x0 = reference.initial_state((1.0, -1.0))
     ranges = record_ranges(law, reference, x0, PERIOD, T_END, plant=PLANT)
-    fx = FixedPoint(autoscale(ranges, 16, 2.0))
+    fx = FixedPoint(autoscale(ranges, word, 2.0))
     times = np.arange(round(T_END / PERIOD) + 1) * PERIOD
-    for arithmetic in (fx, None):
+    for arithmetic in ((fx, None) if word == 16 else (fx,)):
         claw = generate(law, PLANT, PERIOD, arithmetic, reference=reference)
         d = tmp_path / ("fixed" if arithmetic else "float")
         d.mkdir()
@@ -330,9 +335,15 @@ def test_generated_reference_within_one_lsb_of_the_quantized_exact_one(reference
             got[k] = np.array(out[:]).reshape(claw.n_der, 2)
         if arithmetic:
             want = quantized_reference(reference, times, fx.table, set(claw.reference_types))
+            params = sinusoid_parameters(reference)
             for (j, m), raw in want.items():
-                assert np.max(np.abs(got[:, j, m] - raw)) <= 1, (j, m)
-        else:
+                a, w = params[m][0], params[m][1]
+                bound = error_bound_lsb(a * w**j, claw.reference_types[j, m].fraction_length,
+                                        fx.cordic_iterations)
+                assert np.max(np.abs(got[:, j, m] - raw)) <= bound, (j, m, bound)
+                if word <= 24 and reference == Sinusoid():
+                    assert bound < 2  # one LSB
+        else:  # float64, once
             exact = reference.derivatives(times)[:, :claw.n_der, :]
             assert np.allclose(got, exact, rtol=1e-12, atol=1e-12)
 
@@ -342,3 +353,53 @@ def test_with_reference_refuses_a_spline(tmp_path):
                             str(tmp_path / "c"), "--with-reference"])
     assert r.exit_code == 2 and "sinusoid and circle" in r.output
     assert not (tmp_path / "c").exists()
+
+
+def test_every_named_signal_is_commented_with_its_equation():
+    """No named signal of the shipped laws falls back to the "intermediate" comment."""
+    import re
+
+    from sdtrack.scenario import digital_run, load_scenario
+
+    for name, update in (("paper_fixed16", {}), ("figure_eight_cthold", {}),
+                         ("car", {"arithmetic": "fixed", "word_length": 16})):
+        run = digital_run(load_scenario(EXAMPLES / f"{name}.toml").model_copy(update=update),
+                          EXAMPLES)
+        claw = generate(run.controller, run.plant, run.period, run.arithmetic)
+        assert not re.findall(r"/\* ([\w.]+)[^*]*: intermediate \*/", claw.source), name
+
+
+@needs_cc
+def test_sil_counts_a_saturated_parameter_as_the_simulation_does():
+    """A gain that does not fit its type is saturated and counted once per loop by the
+    simulation's quantizer; sdtrack_init counts it once too."""
+    law = EstimatorPredictor()
+    table = _table(law, 16)
+    types = dict(table.types)
+    types["inv_period"] = dataclasses.replace(types["inv_period"], fraction_length=12)  # 33.3
+    res = run_sil(law, REF, X0, PERIOD, T_END, plant=PLANT,
+                  arithmetic=FixedPoint(TypeTable(types)))
+    assert res.overflows_sim["inv_period"] == 1
+    assert res.bit_true, res.report()
+
+
+def test_c_primitives_at_the_extremes_equal_both_intops_flavours(prims):
+    """The edges: samples of +-inf, NaN and beyond 2^63 LSB through the ADC, shifts of 64 bits
+    and more, in the C, the numpy and the numba primitives alike."""
+    from sdtrack.arith.intops import NUMBA_INTOPS as J
+
+    c = ctypes.c_uint32(0)
+    for value in (np.inf, -np.inf, np.nan, 1e19, -1e19, 4.0e18, 2.0**62, -0.0, 0.5, -0.5,
+                  2.5, -2.5):
+        for mode, om, sgn in itertools.product(range(6), range(2), range(2)):
+            cn, c.value = _cnt(), 0
+            got = prims.t_quantize(value, 2.0**8, mode, 16, sgn, om, 4.0e18, ctypes.byref(c))
+            want = int(I.adc(np.array([value]), 8, mode, 16, sgn, om, cn, 0)[0])
+            cj = np.zeros(1, dtype=np.int64)
+            assert got == want == int(J.adc(value, 8, mode, 16, sgn, om, cj, 0)), (value, mode)
+            assert c.value == cn[0, 0] == cj[0]
+    for v, s in itertools.product((5, -5, 2**40 + 3, -(2**40) - 3), (-70, -64, -63, 62, 63,
+                                                                       64, 70)):
+        for mode in range(6):
+            want = int(I.round_shift(np.int64(v), s, mode))
+            assert prims.t_round_shift(v, s, mode) == want == int(J.round_shift(v, s, mode))

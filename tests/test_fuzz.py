@@ -39,6 +39,14 @@ EXAMPLES = {"simulate": 2500, "autoscale": 2000, "sweep": 2000, "types": 1500}
 FILES_PER_RUN = {"simulate": 2, "autoscale": 1, "sweep": 1, "types": 1}
 
 
+@pytest.fixture(autouse=True)
+def _numba_engine(monkeypatch):
+    """The commands would compile a C kernel for every random type table (the C engine bakes
+    the table in); the CLI's robustness is the same on the numba kernel, which compiles one
+    kernel per program."""
+    monkeypatch.setenv("SDTRACK_ENGINE", "numba")
+
+
 def fuzz_settings(test: str):
     return settings(max_examples=max(int(EXAMPLES[test] * SCALE), 1), deadline=None,
                     derandomize=True, database=None, suppress_health_check=list(HealthCheck))

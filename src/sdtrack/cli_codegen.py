@@ -16,6 +16,9 @@ Float32 = Annotated[bool, typer.Option("--float32", help="Floating-point laws: C
                                        "instead of double.")]
 FLOAT_SIL_TOLERANCE = 1e-12
 """Largest relative mismatch of a double-precision SIL run that passes."""
+FLOAT32_SIL_TOLERANCE = 1e-3
+"""... and of a ``--float32`` one: float's 2^-24 rounding, amplified by the closed loop (the
+paper scenario: 2e-4)."""
 
 
 def _digital(scenario: Path):
@@ -99,7 +102,8 @@ def sil(
     _say(res.report())
     _say(f"Wrote {name} (C and simulation side by side) to {out}")
     worst = max(res.mismatch().values(), default=0.0)
-    ok = res.bit_true if res.fixed else (float32 or worst <= FLOAT_SIL_TOLERANCE)
+    tolerance = FLOAT32_SIL_TOLERANCE if float32 else FLOAT_SIL_TOLERANCE
+    ok = res.bit_true if res.fixed else worst <= tolerance  # inf (NaN on one side) fails
     if not ok:
         _say("SIL FAILED: the C differs from the simulation")
         raise typer.Exit(code=1)

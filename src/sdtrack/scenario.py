@@ -307,16 +307,17 @@ class DigitalRun:
 
     def simulate(self):
         """The scenario's :class:`~sdtrack.results.SimulationResult`."""
-        from sdtrack.engine.c_build import preferred_engine
+        from sdtrack.engine.c_build import run_preferring_c
         from sdtrack.simulate import simulate
 
         c = self.controller
         timed = self.timing is not None or bool(getattr(c, "timestamps", False)
                                                 or getattr(c, "predict_lost", False))
-        res = simulate(self.controller, self.reference, self.x0, self.period, self.t_end,
-                       plant=self.plant, arithmetic=self.arithmetic, label=self.name,
-                       timing=self.timing,
-                       engine="numba" if timed else preferred_engine(self.arithmetic))
+        res = run_preferring_c(
+            lambda engine: simulate(self.controller, self.reference, self.x0, self.period,
+                                    self.t_end, plant=self.plant, arithmetic=self.arithmetic,
+                                    label=self.name, timing=self.timing, engine=engine),
+            self.arithmetic, timed)
         res.events.extend(self.warnings)
         return res
 

@@ -54,16 +54,23 @@ _to_int = _numpy_to_int
 
 
 def shl(v, s):
-    """``v * 2**s``: left shift for ``s >= 0``, arithmetic (floor) right shift otherwise."""
+    """``v * 2**s``: left shift for ``s >= 0``, arithmetic (floor) right shift otherwise.
+
+    Shifts of 64 bits or more give what a wider register would (0, or the sign for a right
+    shift), the same in every flavour and in the generated C."""
     if s >= 0:
+        if s > 63:
+            return v * 0
         return v << s
+    if s < -63:
+        s = -63
     return v >> (-s)
 
 
 def round_shift(v, s, mode):
     """``v * 2**-s`` rounded by ``mode`` (``s <= 0``: exact left shift)."""
     if s <= 0:
-        return v << (-s)
+        return shl(v, -s)
     if s > 62:
         s = 62
     q = v >> s
@@ -279,8 +286,8 @@ def _numba_flavour() -> types.ModuleType:
         return a if c else b
 
     @jit
-    def _floor(x):
-        return math.floor(x)
+    def _floor(x):  # in float, as numpy's: the clip to +-lim comes before the int conversion
+        return np.floor(x)
 
     @jit
     def _rint(x):

@@ -52,7 +52,7 @@ def run_tool(cmd: list[str], what: str, cwd: Path | None = None,
     if proc.returncode != 0:
         out = (proc.stderr or proc.stdout).strip().splitlines()
         raise ToolchainError(f"{what} failed (exit {proc.returncode}): "
-                             + " | ".join(out[:8]))
+                             + (" | ".join(out[:8]) or f"no output from {cmd[0]}"))
     return proc
 
 

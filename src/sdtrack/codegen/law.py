@@ -279,6 +279,7 @@ class _Generator:
         self.period, self.title = period, title
         self.fixed = table is not None
         self.notes: list[str] = []
+        self.saturated: set[int] = set()  # counter slots of parameters that do not fit
         ins = lp.init.instructions
         self.input_signals = tuple(ins[o].signal for o in lp.init.outputs[:lp.n_inputs])
         if self.fixed:
@@ -304,7 +305,9 @@ class _Generator:
         raw, flag = float_to_raw(v, self.table[name])
         if bool(np.asarray(flag)):
             self.notes.append(f"parameter {name} = {v!r} does not fit "
-                              f"{self.table[name].describe()}: saturated as in the simulation")
+                              f"{self.table[name].describe()}: saturated as in the simulation, "
+                              "and counted once by sdtrack_init")
+            self.saturated.add(self.lp.signal_index[name])
         return str(int(raw))
 
     def read(self, source: tuple) -> str:
@@ -320,7 +323,8 @@ class _Generator:
     def context(self) -> Context:
         return Context(read=self.read, parameter=self.parameter,
                        signal_slot=self.lp.signal_index, table=self.table,
-                       equation=self.law.equation, real=self.real)
+                       equation=lambda sig: self.law.signal_equation(sig, self.plant),
+                       real=self.real)
 
     def function(self, prog: Program, name: str, layout: Any) -> list[str]:
         el = "sdtrack_raw" if self.fixed else self.real
@@ -542,6 +546,9 @@ class _Generator:
         if self.fixed:
             lines += ["    {", "        int i;", "        for (i = 0; i < SDTRACK_NSIGNALS; i++) {",
                       "            s->overflows[i] = 0u;", "        }", "    }"]
+            # a parameter that does not fit its type: the simulation counts it once per loop
+            lines += [f"    s->overflows[{slot}] = 1u; /* {self.lp.signals[slot]} saturated */"
+                      for slot in sorted(self.saturated)]
         lines += ["}", ""]
         return lines
 

@@ -32,6 +32,7 @@ def readme_text(claw: Any, plant: Any, period: float, title: str, gen: Any) -> s
         '#include "sdtrack_law.h"',
         "",
         "static sdtrack_state law;          /* sdtrack_init(&law) once at start-up */",
+        "static uint32_t k;                 /* the sampling instant */",
         "",
         "void control_timer_isr(void)       /* every SDTRACK_PERIOD seconds, at t_k */",
         "{",
@@ -39,7 +40,8 @@ def readme_text(claw: Any, plant: Any, period: float, title: str, gen: Any) -> s
         "    read_sensors(y);               /* y_k */",
         "    reference_at(k, ref[0]);       /* z_d, z_d', ... at t_k */",
         "    reference_at(k + 1, ref[1]);   /* ... and at t_{k+1} */",
-        "    sdtrack_step_f64(&law, y, ref, u);",
+        "    /* C99 converts double (*)[..] to const double (*)[..] only with a cast */",
+        "    sdtrack_step_f64(&law, y, (const double (*)[SDTRACK_NDER][SDTRACK_NZ])ref, u);",
         "    write_actuators(u);            /* U_k, held until t_{k+1} */",
         "    k++;",
         "}",
@@ -55,7 +57,9 @@ def readme_text(claw: Any, plant: Any, period: float, title: str, gen: Any) -> s
             "`ref` as its reference quantizer does, calls the integer-only `sdtrack_step`, and "
             "returns the real value of each raw output. A board whose ADC delivers raw counts "
             "calls `sdtrack_step` directly (compile with `-DSDTRACK_NO_F64` to leave out every "
-            "`double`). Raw value r of a type with fraction length f stands for r 2^-f.",
+            "`double`). Raw value r of a type with fraction length f stands for r 2^-f; raw "
+            "inputs must lie in their types' ranges (an ADC or a planner saturates them), as "
+            "the simulation's always do.",
             "",
             "| argument | signal | format |",
             "|---|---|---|",

@@ -9,9 +9,10 @@ fixed point
     the phase does not drift); its top 32 bits become a CORDIC angle and the same CORDIC as
     the law's (:mod:`sdtrack.arith.intops`) gives ``sin`` and ``cos``. Every term is summed
     with :data:`GUARD_BITS` bits beyond the output type and cast to the reference signal's
-    type once, with its rounding and overflow mode: the result is within one LSB of the exact
-    reference quantized as the simulation quantizes it (the ramp ``v t_k = k (v T)`` carries
-    ``v T`` to ``2^-(frac + 20)``, so it drifts by one LSB per ``2^20`` periods);
+    type once, with its rounding and overflow mode: the result is within
+    :func:`error_bound_lsb` of the exact reference quantized as the simulation quantizes it
+    (one LSB up to 24-bit types for the paper's sinusoid; the ramp ``v t_k = k (v T)``
+    carries ``v T`` to ``2^-(frac + 20)``, so it drifts by one LSB per ``2^20`` periods);
 floating point
     the formula in ``double`` (or ``float``) with ``<math.h>``.
 
@@ -101,6 +102,11 @@ def fixed_reference_lines(reference: Any, period: float, table: Any,
             g = t.fraction_length + GUARD_BITS
             coef, cf = _coefficient(a * w**j * (-1 if j >= 2 else 1))
             trig = "sw" if j in (0, 2) else "cw"
+            for value, what in ((a * w**j, "amplitude term"), (v * period, "ramp step"),
+                                (c if j == 0 else v if j == 1 else 0.0, "offset")):
+                if abs(value) * 2.0**g >= 2.0**62:
+                    raise TraceError(f"--with-reference: the {what} of {sig} ({value:.6g}) is "
+                                     f"far outside the range of {t.describe()}")
             terms = []
             if coef != 0:
                 terms.append(f"sd_shl(sd_mul({coef}, {trig}), {g - cf - TRIG_FRAC})")
@@ -118,6 +124,13 @@ def fixed_reference_lines(reference: Any, period: float, table: Any,
         lines.append("    }")
     lines.append("}")
     return lines
+
+
+def error_bound_lsb(amplitude: float, frac: int, iterations: int) -> float:
+    """The largest distance (LSB) of the generated reference from the exact one quantized:
+    one LSB of rounding plus the CORDIC's accumulated rounding, ``(n + 4) 2^-30`` relative to
+    the term's amplitude ``|A w^j|`` (one LSB up to 24-bit types for the paper's sinusoid)."""
+    return 1.0 + abs(amplitude) * (iterations + 4) * 2.0 ** (frac - TRIG_FRAC)
 
 
 def _slot_name(sig: str) -> str:

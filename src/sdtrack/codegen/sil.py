@@ -79,8 +79,10 @@ class SilResult:
 
     @property
     def bit_true(self) -> bool:
-        """Every output equal to the simulation's at every step (fixed point: 0 LSB)."""
-        return all(v == 0.0 for v in self.mismatch().values())
+        """Every output equal to the simulation's at every step (fixed point: 0 LSB, and the
+        same overflow count for every signal)."""
+        return (all(v == 0.0 for v in self.mismatch().values())
+                and self.overflows_c == self.overflows_sim)
 
     def to_csv(self, path: str | Path) -> Path:
         """Columns ``k, t, <u>_c, <u>_sim, ...`` and the state columns of both, atomically."""

@@ -46,7 +46,9 @@ def gain_array(name: str, value: Any) -> np.ndarray:
 COMMON_SIGNALS = {
     "measurement": "the sample y_k = x(t_k), through the ADC",
     "reference": "z_d and its derivatives at t_k and t_{k+1}",
-    "estimator": "the estimator R_q(y_{k-1}, U_{k-1}, T) (29)",
+    "estimator": "a stage of the estimator R_q(y_{k-1}, U_{k-1}, T) (29)",
+    "estimate": "the estimate x_hat_k = R_q(y_{k-1}, U_{k-1}, T) (29)",
+    "timing": "the board's timestamps (docs/timing.md)",
     "model": "the plant model (1) inside the estimator (29)",
     "plant": "a plant parameter",
 }
@@ -91,6 +93,13 @@ class DigitalController(ABC):
             if hit is not None:
                 return hit
         return COMMON_SIGNALS.get(parts[0], "intermediate")
+
+    def signal_equation(self, signal: str, plant: Any = None) -> str:
+        """:meth:`equation`, else what the plant's flatness maps say (``plant.equations``)."""
+        found = self.equation(signal)
+        if found == "intermediate" and plant is not None:
+            found = getattr(plant, "equations", {}).get(signal.split(".")[0], found)
+        return found
 
     @property
     @abstractmethod

@@ -11,11 +11,14 @@ import hashlib
 import os
 import subprocess
 import tempfile
+from collections.abc import Callable
 from functools import cache
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from sdtrack import __version__
+
+T = TypeVar("T")
 
 
 def compiler_id(cc: str) -> str:
@@ -24,23 +27,56 @@ def compiler_id(cc: str) -> str:
     return (out.stdout or out.stderr).splitlines()[0] if (out.stdout or out.stderr) else cc
 
 
+_PROBE = "#include <math.h>\n#include <stdint.h>\nint64_t f(double x) { return (int64_t)sin(x); }\n"
+
+
 @cache
 def available() -> bool:
-    """Whether a C compiler is on this machine (the C engine can run)."""
+    """Whether a working C compiler is on this machine: found, and compiling a file that
+    includes the C library's headers."""
     from sdtrack.codegen.build import ToolchainError
 
     try:
-        host_cc()
+        cc, _ = host_cc()
     except ToolchainError:
         return False
-    return True
+    with tempfile.TemporaryDirectory(prefix="sdtrack-probe-") as tmp:
+        (Path(tmp) / "probe.c").write_text(_PROBE, encoding="utf-8")
+        try:
+            proc = subprocess.run([cc, "-std=c99", "-c", "probe.c", "-o", "probe.o"], cwd=tmp,
+                                  capture_output=True, timeout=60, check=False)
+        except (OSError, subprocess.TimeoutExpired):
+            return False
+    return proc.returncode == 0
 
 
 def preferred_engine(arithmetic: Any) -> str:
-    """The engine the commands use: fixed point on the C engine where a C compiler is found
+    """The engine the commands use: fixed point on the C engine where a C compiler works
     (the numba kernel's bits, compiled in a fraction of a second instead of several seconds),
-    everything else on the numba kernel."""
+    everything else on the numba kernel. ``$SDTRACK_ENGINE`` (``numba`` or ``c``) overrides
+    the choice for fixed point."""
+    choice = os.environ.get(ENGINE_VAR, "")
+    if choice in ("numba", "c"):
+        return choice if arithmetic is not None else "numba"
     return "c" if arithmetic is not None and available() else "numba"
+
+
+ENGINE_VAR = "SDTRACK_ENGINE"
+
+
+def run_preferring_c(run: Callable[[str], T], arithmetic: Any, timed: bool = False) -> T:
+    """``run(engine)`` on :func:`preferred_engine`'s choice; if the C engine cannot build
+    this loop (a compiler that fails, a hold step it cannot write), on the numba kernel,
+    which runs it or names what it cannot run."""
+    from sdtrack.arith.trace import TraceError
+    from sdtrack.codegen.build import ToolchainError
+
+    if timed or preferred_engine(arithmetic) != "c":
+        return run("numba")
+    try:
+        return run("c")
+    except (ToolchainError, TraceError):
+        return run("numba")
 
 
 @cache

@@ -34,6 +34,9 @@ def fixed_kernel_source(lp: LoopProgram, controller: Any, plant: Any, fx: Any) -
         return {"x": lambda: f"x[{idx[0]}]", "u": lambda: f"u[{idx[0]}]",
                 "tau": lambda: "tau", "h": lambda: f"hp[{hold_index.get(idx[0], 0)}]"}[kind]()
 
+    if lp.hold is None:
+        raise TraceError("the plant's hold step cannot be traced: write its vector_field(xp) "
+                         "against xp to compile it")
     if any(lp.hold.instructions[i].op == "wrap" for i in lp.hold.reachable()):
         raise TraceError("the C engine's fixed-point loop cannot write a hold step that "
                          "wraps angles; use engine='numba'")

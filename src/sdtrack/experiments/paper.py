@@ -19,7 +19,7 @@ import numpy as np
 from sdtrack.arith.fixed import FixedPoint
 from sdtrack.arith.formats import DEFAULT_MARGIN, TypeTable, autoscale, load_type_table
 from sdtrack.controllers import ContinuousLaw, CTHold, DigitalController, EstimatorPredictor
-from sdtrack.engine.c_build import preferred_engine
+from sdtrack.engine.c_build import preferred_engine, run_preferring_c
 from sdtrack.engine.prefetch import prefetch
 from sdtrack.errors import ParameterError
 from sdtrack.experiments.tables import metrics_row, write_csv, write_markdown
@@ -110,8 +110,9 @@ def run(spec: RunSpec, t_end: float = PAPER_T_END) -> SimulationResult:
                  else paper_type_table(spec.controller, spec.word_length, spec.period))
         arithmetic = FixedPoint(table)
         label += f", {spec.word_length}-bit fixed point"
-    return simulate(ctrl, ref, x0, spec.period, paper_horizon(spec.period, t_end),
-                    arithmetic=arithmetic, label=label, engine=preferred_engine(arithmetic))
+    return run_preferring_c(
+        lambda engine: simulate(ctrl, ref, x0, spec.period, paper_horizon(spec.period, t_end),
+                                arithmetic=arithmetic, label=label, engine=engine), arithmetic)
 
 
 def figure2(runs: dict[str, SimulationResult]):

@@ -44,6 +44,15 @@ class KinematicCar(FlatPlant):
     name = "car"
     state_names = ("x", "y", "theta", "v", "a", "phi")
     input_names = ("jerk", "steer_rate")
+    equations = {  # noqa: RUF012 - read-only class data: the signals of the maps above
+        "cos_heading": "cos theta: e = (cos theta, sin theta) in z' = v e",
+        "sin_heading": "sin theta: e = (cos theta, sin theta) in z' = v e",
+        "cos_steer": "cos phi in c = v^2 tan(phi) / L",
+        "sin_steer": "sin phi in c = v^2 tan(phi) / L",
+        "lateral_acceleration": "c = v^2 tan(phi) / L, z'' = a e + c n",
+        "jerk": "U_k1 = j = z3 . e + v theta'^2 (z3 the third derivative), average (11)",
+        "steer_rate": "U_k2 = omega = L (c' v^2 - 2 c v a) / (v^4 + L^2 c^2), average (11)",
+    }
     state_labels = ("x [m]", "y [m]", "heading [rad]", "speed [m/s]", "acceleration [m/s^2]",
                     "steering angle [rad]")
     input_labels = ("jerk [m/s^3]", "steering rate [rad/s]")

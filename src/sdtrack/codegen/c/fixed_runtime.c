@@ -13,9 +13,9 @@
 #define SD_SATURATE 0
 #define SD_WRAP 1
 
-static inline int64_t sd_lsl(int64_t v, int s)  /* v * 2^s, modulo 2^64 */
+static inline int64_t sd_lsl(int64_t v, int s)  /* v * 2^s, modulo 2^64 (0 from s = 64) */
 {
-    return (int64_t)((uint64_t)v << s);
+    return s > 63 ? 0 : (int64_t)((uint64_t)v << s);
 }
 
 static inline int64_t sd_asr(int64_t v, int s)  /* floor(v / 2^s) */
@@ -57,7 +57,7 @@ static inline int64_t sd_neg(int64_t a)
  * operand does too and the int64 result would be the same number). */
 static inline int32_t sd_lsl32(int32_t v, int s)
 {
-    return (int32_t)((uint32_t)v << s);
+    return s > 31 ? 0 : (int32_t)((uint32_t)v << s);
 }
 
 static inline int32_t sd_asr32(int32_t v, int s)
@@ -259,6 +259,6 @@ static inline int64_t sd_wrap_angle(int64_t a, int64_t pi_raw, int64_t two_pi_ra
     if (a <= pi_raw && a > pi_raw - two_pi_raw) {
         return a; /* already in range: the common case needs no division */
     }
-    k = -sd_floor_div(pi_raw - a, two_pi_raw);
-    return a - k * two_pi_raw;
+    k = sd_neg(sd_floor_div(sd_sub(pi_raw, a), two_pi_raw));
+    return sd_sub(a, sd_mul(k, two_pi_raw));
 }
