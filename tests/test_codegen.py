@@ -276,8 +276,13 @@ def test_cli_pil_without_the_cross_toolchain(tmp_path, monkeypatch):
 
 # ---- PIL on the emulated Cortex-M4 -------------------------------------------------------
 
-HAVE_CROSS = all(shutil.which(t) for t in ("arm-none-eabi-gcc", "arm-none-eabi-size",
-                                           "qemu-system-arm"))
+def _have_cross() -> bool:
+    from sdtrack.codegen.pil import cross_available
+
+    return cross_available()
+
+
+HAVE_CROSS = _have_cross()
 
 
 @pytest.mark.skipif(not HAVE_CROSS, reason="PIL needs gcc-arm-none-eabi, "

@@ -48,14 +48,28 @@ DEBIAN_PACKAGES = "gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm"
 
 
 def cross_tools() -> dict[str, str]:
-    """The cross compiler, ``size`` and QEMU, or a :class:`ToolchainError` naming what is
-    missing and the Debian packages that provide it."""
+    """The cross compiler, ``size`` and QEMU (and newlib's semihosting specs), or a
+    :class:`ToolchainError` naming what is missing and the Debian packages that provide it."""
     tools = {t: shutil.which(t) for t in (CROSS_GCC, CROSS_SIZE, QEMU)}
     missing = [t for t, path in tools.items() if path is None]
+    if not missing:
+        specs = run_tool([str(tools[CROSS_GCC]), "-print-file-name=rdimon.specs"],
+                         "asking the cross compiler for newlib").stdout.strip()
+        if not Path(specs).is_file():  # gcc-arm-none-eabi only suggests newlib
+            missing.append("newlib's rdimon.specs")
     if missing:
-        raise ToolchainError(f"PIL needs {', '.join(missing)} on the PATH (Debian: apt-get "
-                             f"install {DEBIAN_PACKAGES})")
+        raise ToolchainError(f"PIL needs {', '.join(missing)} (Debian: apt-get install "
+                             f"{DEBIAN_PACKAGES})")
     return {t: str(p) for t, p in tools.items()}
+
+
+def cross_available() -> bool:
+    """Whether :func:`cross_tools` finds everything PIL needs."""
+    try:
+        cross_tools()
+    except ToolchainError:
+        return False
+    return True
 
 
 @dataclass

@@ -80,6 +80,26 @@ def run_preferring_c(run: Callable[[str], T], arithmetic: Any, timed: bool = Fal
 
 
 @cache
+def native_target() -> str:
+    """What ``-march=native`` means here (gcc's resolved ``-march``, else the machine): part
+    of the key of a library built for this CPU, so a shared cache never hands it to
+    another."""
+    import platform
+
+    cc, _ = host_cc()
+    try:
+        out = subprocess.run([cc, "-march=native", "-Q", "--help=target"], capture_output=True,
+                             text=True, timeout=60, check=False).stdout
+    except (OSError, subprocess.TimeoutExpired):
+        out = ""
+    for line in out.splitlines():
+        parts = line.split()
+        if len(parts) == 2 and parts[0] == "-march=":
+            return parts[1]
+    return f"{platform.machine()} {platform.processor()}"
+
+
+@cache
 def host_cc() -> tuple[str, str]:
     """The host C compiler (:func:`sdtrack.codegen.build.find_cc`) and its identity."""
     from sdtrack.codegen.build import find_cc

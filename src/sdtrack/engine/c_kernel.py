@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from sdtrack.engine.c_build import build
+from sdtrack.engine.c_build import build, native_target
 from sdtrack.engine.c_fixed import fixed_kernel_source
 from sdtrack.engine.c_lanes import DEFINES, FLAGS, LANES, kernel_source
 from sdtrack.engine.program import LoopProgram
@@ -37,7 +37,7 @@ def load(lp: LoopProgram) -> Any:
     if fn is not None:
         return fn
     source = kernel_source(lp)
-    lib = build({"kernel.c": source}, "kernel.c", source, FLAGS + DEFINES)
+    lib = build({"kernel.c": source}, "kernel.c", source + native_target(), FLAGS + DEFINES)
     fn = ctypes.CDLL(str(lib)).sdtrack_kernel
     i64, dp = ctypes.c_int64, ctypes.c_void_p
     fn.argtypes = [i64, i64, dp, dp, i64, dp, dp, i64, dp, dp, i64, dp, i64, ctypes.c_double,
