@@ -408,3 +408,29 @@ def test_c_primitives_at_the_extremes_equal_both_intops_flavours(prims):
         for mode in range(6):
             want = int(I.round_shift(np.int64(v), s, mode))
             assert prims.t_round_shift(v, s, mode) == want == int(J.round_shift(v, s, mode))
+
+
+@needs_cc
+@pytest.mark.parametrize("timing", [
+    dict(jitter=0.003, seed=1), dict(latency=0.012, seed=2),
+    dict(sample_loss=0.2, actuator_loss=0.1, seed=3),
+    dict(overrun_probability=0.2, overrun_time=0.04, overrun_policy="skip", seed=4),
+    dict(overrun_probability=0.2, overrun_time=0.04, overrun_policy="hold", seed=5),
+    dict(overrun_probability=0.2, overrun_time=0.04, overrun_policy="abort", seed=6)],
+    ids=["jitter", "latency", "losses", "skip", "hold", "abort"])
+@pytest.mark.parametrize("law", [EstimatorPredictor(timestamps=True), EstimatorPredictor(),
+                                 CTHold()], ids=["sd_ts", "sd", "cthold"])
+def test_sil_with_timing_faults_is_bit_true(law, timing):
+    """SIL follows the simulation's timing draws around the C step (its own implementation of
+    the timed loop's event order; the timestamp-aware law gets its timestamps through
+    sdtrack_set_timestamps): the same inputs, states and overflow counts in float64 and in
+    16-bit fixed point."""
+    from sdtrack.timing import Timing
+
+    tm = Timing(**timing)
+    res = run_sil(law, REF, X0, PERIOD, T_END, plant=PLANT, timing=tm)
+    assert res.bit_true and np.array_equal(res.states_c, res.states_sim), res.report()
+    ranges = record_ranges(law, REF, X0, PERIOD, T_END, plant=PLANT, timing=tm)
+    res = run_sil(law, REF, X0, PERIOD, T_END, plant=PLANT, timing=tm,
+                  arithmetic=FixedPoint(autoscale(ranges, 16, 2.0)))
+    assert res.bit_true and np.array_equal(res.states_c, res.states_sim), res.report()

@@ -93,7 +93,7 @@ def sil(
                                  "fixed point (arithmetic = 'fixed')")
         res = run_sil(run.controller, run.reference, run.x0, run.period, run.t_end,
                       plant=run.plant, arithmetic=run.arithmetic, float32=float32,
-                      title=run.name)
+                      title=run.name, timing=run.timing)
         name = f"{run.name}.sil.csv"
         with staged_output(out) as stage:
             res.to_csv(stage / name)
@@ -127,6 +127,9 @@ def pil(
         check_output_dir(out)
         cross_tools()
         run = _digital(scenario)
+        if run.timing is not None and not run.timing.perfect:
+            raise ParameterError("sdtrack pil replays perfect-timing runs; check a scenario "
+                                 "with a [timing] table with sdtrack sil")
         res = run_pil(run.controller, run.reference, run.x0, run.period, run.t_end,
                       plant=run.plant, arithmetic=run.arithmetic, title=run.name)
         name = f"{run.name}.pil.md"

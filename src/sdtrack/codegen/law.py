@@ -100,6 +100,8 @@ class CLaw:
     law_name: str = ""
     adc: tuple[str, ...] = ()
     """Fixed point: the C statements ``yr[j] = ADC(y[j])`` (for drivers of the raw step)."""
+    timing_leaves: tuple[str, ...] = ()
+    """The timestamps a timestamp-aware law reads (``sdtrack_set_timestamps``)."""
 
     def write(self, folder: Path) -> list[Path]:
         """Write the three files into ``folder`` (which must exist); returns their paths."""
@@ -262,7 +264,7 @@ def generate(controller: Any, plant: Any, period: float, arithmetic: FixedPoint 
                for j, m in refs} if fixed else {})
     claw = CLaw(header, source, "", fixed, real, n, p, n_der, tuple(lp.signals), inputs, meas,
                 rtypes, type(controller).__name__,
-                tuple(gen.adc_lines()) if fixed else ())
+                tuple(gen.adc_lines()) if fixed else (), tuple(lp.timing_leaves))
     from sdtrack.codegen.readme import readme_text
 
     return CLaw(**{**claw.__dict__, "readme": readme_text(claw, plant, period, title, gen)})
@@ -280,6 +282,9 @@ class _Generator:
         self.fixed = table is not None
         self.notes: list[str] = []
         self.saturated: set[int] = set()  # counter slots of parameters that do not fit
+        from sdtrack.timing import COLUMNS
+
+        self.timing_columns = [COLUMNS.index(name) for name in lp.timing_leaves]
         ins = lp.init.instructions
         self.input_signals = tuple(ins[o].signal for o in lp.init.outputs[:lp.n_inputs])
         if self.fixed:
@@ -318,6 +323,8 @@ class _Generator:
             return f"ref[{0 if kind == 'rk' else 1}][{idx[0]}][{idx[1]}]"
         if kind == "s":
             return f"s->{self.fields[idx[0]]}"
+        if kind == "ti":  # a timestamp, set by sdtrack_set_timestamps before the step
+            return f"s->ti[{self.timing_columns.index(idx[0])}]"
         raise TraceError(f"the C emitter cannot read the input {source!r}")
 
     def context(self) -> Context:
@@ -375,6 +382,9 @@ class _Generator:
             f"#define SDTRACK_PERIOD {c_double(self.period)} /* s */",
             f"#define SDTRACK_FIXED_POINT {int(self.fixed)}",
         ]
+        if lp.timing_leaves:
+            lines.append(f"#define SDTRACK_NTI {len(lp.timing_leaves)} /* timestamps: "
+                         f"{', '.join(lp.timing_leaves)} (docs/timing.md) */")
         if self.fixed:
             lines += [f"#define SDTRACK_NSIGNALS {len(lp.signals)}",
                       "",
@@ -393,6 +403,10 @@ class _Generator:
             el = "sdtrack_raw" if self.fixed else self.real
             lines.append(f"    {el} par[{max(len(lp.param_names), 1)}]; /* the parameters "
                          f"{', '.join(lp.param_names)}, set before the first step */")
+        if lp.timing_leaves:
+            el = "sdtrack_raw" if self.fixed else self.real
+            lines.append(f"    {el} ti[SDTRACK_NTI]; /* the board's timestamps of this step: "
+                         f"{', '.join(lp.timing_leaves)} */")
         lines += ["} sdtrack_state;", "",
                   "/* Start (or restart) the law: the next call is the sample k = 0. */",
                   "void sdtrack_init(sdtrack_state *s);", ""]
@@ -422,6 +436,19 @@ class _Generator:
         ]
         if self.fixed:
             lines.append("#endif")
+        if lp.timing_leaves:
+            lines += [
+                "",
+                "/* A timestamp-aware law: before each step, the board's measurements of this",
+                f"   step ({', '.join(lp.timing_leaves)}; seconds, fresh = 1 or 0 for a lost",
+                "   sample, see docs/timing.md). */",
+                "void sdtrack_set_timestamps(sdtrack_state *s, const double ti[SDTRACK_NTI]);",
+            ]
+            if self.fixed:
+                lines += ["/* ... or raw, in the types of timing.<name> (no SDTRACK_NO_F64 "
+                          "needed). */",
+                          "void sdtrack_set_timestamps_raw(sdtrack_state *s, const sdtrack_raw "
+                          "ti[SDTRACK_NTI]);"]
         if self.reference is not None:
             el = "sdtrack_raw" if self.fixed else "double"
             y_el = "sdtrack_raw" if self.fixed else "double"
@@ -470,7 +497,44 @@ class _Generator:
             lines += self.float_api()
         if self.reference is not None:
             lines += ["", *self.reference_api()]
+        if lp.timing_leaves:
+            lines += ["", *self.timestamps_api()]
         return "\n".join(lines) + "\n"
+
+    def timestamps_api(self) -> list[str]:
+        """``sdtrack_set_timestamps``: the step's timing inputs into the state (in fixed point
+        through the ADC of their ``timing.<name>`` types, counted as the simulation counts)."""
+        lp = self.lp
+        lines = ["void sdtrack_set_timestamps(sdtrack_state *s, const double ti[SDTRACK_NTI])",
+                 "{"]
+        if not self.fixed:
+            lines += [f"    s->ti[{j}] = ({self.real})ti[{j}]; /* timing.{name} */"
+                      for j, name in enumerate(lp.timing_leaves)]
+            return [*lines, "}"]
+        raw = ["void sdtrack_set_timestamps_raw(sdtrack_state *s, const sdtrack_raw "
+               "ti[SDTRACK_NTI])",
+               "{",
+               *(f"    s->ti[{j}] = ti[{j}]; /* timing.{name}, "
+                 f"{self.table['timing.' + name].describe()} */"
+                 for j, name in enumerate(lp.timing_leaves)),
+               "}", "", "#ifndef SDTRACK_NO_F64"]
+        lines = raw + lines
+        index = lp.signal_index
+        in_init, in_step = _adc_signals(lp.init), _adc_signals(lp.step)
+        lines += ["    uint32_t ignored = 0u;", "    const int first = s->started == 0;"]
+        for j, name in enumerate(lp.timing_leaves):
+            sig = f"timing.{name}"
+            t = self.table[sig]
+            slot = f"&s->overflows[{index[sig]}]"
+            if (sig in in_init) == (sig in in_step):
+                cnt = slot if sig in in_init else "&ignored"
+            else:
+                cnt = f"first ? {slot} : &ignored" if sig in in_init else \
+                    f"first ? &ignored : {slot}"
+            lines.append(f"    s->ti[{j}] = (sdtrack_raw)sd_quantize(ti[{j}], "
+                         f"{_pow2(t.fraction_length)}, {self.quant(t)}, {c_double(ADC_LIMIT)}, "
+                         f"{cnt}); /* {sig}, {t.describe()} */")
+        return [*lines, "    (void)first;", "    (void)ignored;", "}", "#endif"]
 
     def reference_api(self) -> list[str]:
         from sdtrack.codegen import reference as r

@@ -115,70 +115,173 @@ class SilResult:
 
 def run_sil(controller: Any, reference: Any, x0: Any, period: float, t_end: float, *,
             plant: Any, arithmetic: Any = None, float32: bool = False,
-            workdir: str | Path | None = None, title: str = "") -> SilResult:
+            workdir: str | Path | None = None, title: str = "",
+            timing: Any = None) -> SilResult:
     """Run the generated C of ``controller`` in closed loop and compare it with
     :func:`sdtrack.simulate.simulate` of the same arguments.
 
     Parameters
     ----------
-    controller, reference, x0, period, t_end, plant, arithmetic
-        As for :func:`sdtrack.simulate.simulate` (one loop, scalar gains).
+    controller, reference, x0, period, t_end, plant, arithmetic, timing
+        As for :func:`sdtrack.simulate.simulate` (one loop, scalar gains). With ``timing``
+        the loop follows the same draws (:mod:`sdtrack.timing`): sample instants, the hold
+        split at the actuation, skipped or aborted steps (the C state is restored, as the
+        simulation discards it), lost samples and actuator messages; a timestamp-aware law
+        gets the step's timestamps through ``sdtrack_set_timestamps``.
     float32 : bool
         Generate ``float`` C (floating-point laws only).
     workdir : path, optional
         Where the C and the library are written (default: a temporary folder, removed).
     """
-    from sdtrack.engine.run import compiled_hold
-    from sdtrack.simulate import reference_grid, simulate
+    from sdtrack.simulate import simulate
 
     sim = simulate(controller, reference, x0, period, t_end, plant=plant,
-                   arithmetic=arithmetic)
+                   arithmetic=arithmetic, timing=timing)
     claw = generate(controller, plant, period, arithmetic, float32=float32, title=title)
+    table = None
+    if timing is not None and not timing.perfect:
+        table = timing.table(float(period), len(sim.times) - 1, 1)[0]
     if workdir is None:
         with tempfile.TemporaryDirectory(prefix="sdtrack-sil-") as tmp:
-            return _closed_loop(claw, Path(tmp), sim, plant, reference, period,
-                                compiled_hold, reference_grid)
+            return _closed_loop(claw, Path(tmp), sim, plant, reference, period, table)
     folder = Path(workdir)
     folder.mkdir(parents=True, exist_ok=True)
-    return _closed_loop(claw, folder, sim, plant, reference, period, compiled_hold,
-                        reference_grid)
+    return _closed_loop(claw, folder, sim, plant, reference, period, table)
 
 
-def _closed_loop(claw, folder, sim, plant, reference, period, compiled_hold,
-                 reference_grid) -> SilResult:
-    claw.write(folder)
-    lib = load_library(compile_shared(folder))
-    size = lib.sdtrack_sil_state_size()
-    state = ctypes.create_string_buffer(size)
-    lib.sdtrack_init(state)
+class _Board:
+    """The compiled law through ctypes: the step on a sample, state saved and restored."""
+
+    def __init__(self, claw: CLaw, folder: Path, period: float, n_steps: int) -> None:
+        from sdtrack.timing import COLUMNS, perfect_table
+
+        claw.write(folder)
+        self.lib = lib = load_library(compile_shared(folder))
+        self.state = ctypes.create_string_buffer(lib.sdtrack_sil_state_size())
+        lib.sdtrack_init(self.state)
+        self.claw = claw
+        dbl = ctypes.POINTER(ctypes.c_double)
+        self.y = np.empty(claw.n_states)
+        self.r = np.empty((2, claw.n_der, 2))
+        self.u = np.empty(claw.n_inputs)
+        self.ti = np.empty(max(len(claw.timing_leaves), 1))
+        self.ptr = [a.ctypes.data_as(dbl) for a in (self.y, self.r, self.u, self.ti)]
+        self.cols = [COLUMNS.index(c) for c in claw.timing_leaves]
+        if self.cols:
+            lib.sdtrack_set_timestamps.argtypes = [ctypes.c_void_p, dbl]
+        self.perfect = perfect_table(float(period), n_steps)[0]
+        self.off = lib.sdtrack_sil_overflows_offset()
+
+    def step(self, y, r_now, r_next, row) -> np.ndarray:
+        """U_k of the law on this sample (``row``: the step's timing row, None: perfect)."""
+        self.y[:] = y
+        self.r[0], self.r[1] = r_now, r_next
+        if self.cols:
+            self.ti[:len(self.cols)] = row[self.cols]
+            self.lib.sdtrack_set_timestamps(self.state, self.ptr[3])
+        self.lib.sdtrack_step_f64(self.state, self.ptr[0], self.ptr[1], self.ptr[2])
+        return self.u.copy()
+
+    def discard_since(self, saved: bytes) -> None:
+        """Restore the law's state to ``saved``, keeping the overflow counts (the simulation
+        counts the saturations of a discarded step too)."""
+        n = 4 * len(self.claw.signals) if self.claw.fixed else 0
+        counts = self.state.raw[self.off:self.off + n]
+        ctypes.memmove(self.state, saved, len(saved))
+        if n:
+            ctypes.memmove(ctypes.addressof(self.state) + self.off, counts, n)
+
+    def counts(self) -> np.ndarray:
+        n = len(self.claw.signals)
+        return np.frombuffer(self.state.raw[self.off:self.off + 4 * n], dtype=np.uint32)
+
+
+def _closed_loop(claw, folder, sim, plant, reference, period, table) -> SilResult:
+    from sdtrack.engine.run import compiled_hold
+    from sdtrack.simulate import reference_grid
+
     times = sim.times
     n_steps = len(times) - 1
+    board = _Board(claw, folder, period, n_steps)
     ref = np.ascontiguousarray(reference_grid([reference], times)[0, :, :claw.n_der, :])
     hold = compiled_hold(plant)
-    x = np.array(sim.states[0], dtype=float)
-    states = np.empty((n_steps + 1, claw.n_states))
-    states[0] = x
-    inputs = np.empty((n_steps, claw.n_inputs))
-    y = np.empty(claw.n_states)
-    r = np.empty((2, claw.n_der, 2))
-    u = np.empty(claw.n_inputs)
-    dbl = ctypes.POINTER(ctypes.c_double)
-    py, pr, pu = (a.ctypes.data_as(dbl) for a in (y, r, u))
-    for k in range(n_steps):
-        y[:] = x
-        r[0], r[1] = ref[k], ref[k + 1]
-        lib.sdtrack_step_f64(state, py, pr, pu)
-        inputs[k] = u
-        x = np.asarray(hold(tuple(x), tuple(u), float(period)), dtype=float)
-        states[k + 1] = x
+    x0 = np.array(sim.states[0], dtype=float)
+    limits = np.full(claw.n_inputs, np.inf)
+    if table is None:
+        states, inputs = _nominal(board, hold, x0, ref, period, n_steps)
+    else:
+        states, inputs = _timed(board, hold, x0, ref, period, n_steps, table, limits)
     lsb = None
     over_c: dict[str, int] = {}
     over_sim: dict[str, int] = {}
     if claw.fixed:
         lsb = np.array([t.lsb for t in claw.input_types])
-        off = lib.sdtrack_sil_overflows_offset()
-        counts = np.frombuffer(state.raw[off:off + 4 * len(claw.signals)], dtype=np.uint32)
-        over_c = {s: int(c) for s, c in zip(claw.signals, counts, strict=True)}
+        over_c = {s: int(c) for s, c in zip(claw.signals, board.counts(), strict=True)}
         over_sim = {s: int(np.sum(sim.overflow_counts.get(s, 0))) for s in claw.signals}
     return SilResult(times, inputs, np.asarray(sim.inputs), states, np.asarray(sim.states),
                      tuple(plant.input_names), lsb, claw, over_c, over_sim)
+
+
+def _nominal(board, hold, x, ref, period, n_steps):
+    states = np.empty((n_steps + 1, len(x)))
+    inputs = np.empty((n_steps, board.claw.n_inputs))
+    states[0] = x
+    for k in range(n_steps):
+        u = board.step(x, ref[k], ref[k + 1], board.perfect[k])
+        inputs[k] = u
+        x = np.asarray(hold(tuple(x), tuple(u), float(period)), dtype=float)
+        states[k + 1] = x
+    return states, inputs
+
+
+def _timed(board, hold, x, ref, period, n_steps, tm, limits):
+    """The timed loop of :mod:`sdtrack.engine.codegen` (``_timed_lines``) around the C step,
+    on the same timing table: a second implementation of its event order."""
+    from sdtrack.timing import COLUMNS
+
+    c = {name: j for j, name in enumerate(COLUMNS)}
+    states = np.empty((n_steps + 1, len(x)))
+    inputs = np.empty((n_steps, board.claw.n_inputs))
+
+    def h(x0, u, tau):
+        return np.asarray(hold(tuple(x0), tuple(u), float(tau)), dtype=float)
+
+    def clip(u):
+        return np.minimum(np.maximum(u, -limits), limits)
+
+    states[0] = x
+    y = x.copy()
+    q = clip(board.step(y, ref[0], ref[1], tm[0]))  # the pending output
+    a = q.copy()  # the applied input: U_0 until the first actuation
+    xg = x
+    for k in range(n_steps):
+        tk = tm[k]
+        if k > 0:
+            if tk[c["pre"]] > 0.5:
+                a = q
+            if tk[c["fresh"]] > 0.5:
+                y = x.copy()
+            saved = board.state.raw
+            u = board.step(y, ref[k], ref[k + 1], tk)
+            if tk[c["run"]] > 0.5:
+                q = clip(u)
+            else:
+                board.discard_since(saved)
+        xa, aa = x, a
+        x = h(x, a, tk[c["d1"]])
+        xb = x
+        if tk[c["apply"]] > 0.5:
+            a = q
+        x = h(x, a, tk[c["d2"]])
+
+        def segment(tau, tk=tk, xa=xa, aa=aa, xb=xb, a=a):
+            inb = tau >= tk[c["d1"]]
+            return h(xb if inb else xa, a if inb else aa, tau - tk[c["d1"]] if inb else tau)
+
+        if k > 0:
+            states[k] = segment(-tk[c["offset"]]) if tk[c["offset"]] <= 0.0 else xg
+        xg = segment(period - tk[c["offset"]])
+        inputs[k] = a
+    e_n = tm[n_steps, c["offset"]]
+    states[n_steps] = h(x, a, -e_n) if e_n <= 0.0 else xg
+    return states, inputs
