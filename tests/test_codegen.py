@@ -434,3 +434,18 @@ def test_sil_with_timing_faults_is_bit_true(law, timing):
     res = run_sil(law, REF, X0, PERIOD, T_END, plant=PLANT, timing=tm,
                   arithmetic=FixedPoint(autoscale(ranges, 16, 2.0)))
     assert res.bit_true and np.array_equal(res.states_c, res.states_sim), res.report()
+
+
+@needs_cc
+@pytest.mark.parametrize("fixed", [False, True], ids=["float64", "fixed16"])
+def test_sil_under_actuator_limits(fixed):
+    """With |u1| <= 200, |u2| <= 40 the saturation binds (the SD law asks for more): SIL clips
+    as the simulation does and stays bit-true."""
+    from sdtrack.experiments.paper import shipped_type_table
+
+    law = EstimatorPredictor()
+    fx = FixedPoint(shipped_type_table("sd")) if fixed else None
+    res = run_sil(law, REF, X0, PERIOD, T_END, plant=PLANT, arithmetic=fx,
+                  input_limits=(200.0, 40.0))
+    assert res.bit_true, res.report()
+    assert np.array_equal(np.abs(res.inputs_c).max(axis=0), [200.0, 40.0])

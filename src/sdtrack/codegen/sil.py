@@ -116,14 +116,15 @@ class SilResult:
 def run_sil(controller: Any, reference: Any, x0: Any, period: float, t_end: float, *,
             plant: Any, arithmetic: Any = None, float32: bool = False,
             workdir: str | Path | None = None, title: str = "",
-            timing: Any = None) -> SilResult:
+            timing: Any = None, input_limits: Any = None) -> SilResult:
     """Run the generated C of ``controller`` in closed loop and compare it with
     :func:`sdtrack.simulate.simulate` of the same arguments.
 
     Parameters
     ----------
-    controller, reference, x0, period, t_end, plant, arithmetic, timing
-        As for :func:`sdtrack.simulate.simulate` (one loop, scalar gains). With ``timing``
+    controller, reference, x0, period, t_end, plant, arithmetic, timing, input_limits
+        As for :func:`sdtrack.simulate.simulate` (one loop, scalar gains; the plant gets
+        ``clip(U_k, -L, L)``, as the simulation's saturation). With ``timing``
         the loop follows the same draws (:mod:`sdtrack.timing`): sample instants, the hold
         split at the actuation, skipped or aborted steps (the C state is restored, as the
         simulation discards it), lost samples and actuator messages; a timestamp-aware law
@@ -136,17 +137,21 @@ def run_sil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
     from sdtrack.simulate import simulate
 
     sim = simulate(controller, reference, x0, period, t_end, plant=plant,
-                   arithmetic=arithmetic, timing=timing)
+                   arithmetic=arithmetic, timing=timing, input_limits=input_limits)
+    limits = (np.full(len(plant.input_names), np.inf) if input_limits is None
+              else np.broadcast_to(np.asarray(input_limits, dtype=float),
+                                   (len(plant.input_names),)))
     claw = generate(controller, plant, period, arithmetic, float32=float32, title=title)
     table = None
     if timing is not None and not timing.perfect:
         table = timing.table(float(period), len(sim.times) - 1, 1)[0]
     if workdir is None:
         with tempfile.TemporaryDirectory(prefix="sdtrack-sil-") as tmp:
-            return _closed_loop(claw, Path(tmp), sim, plant, reference, period, table)
+            return _closed_loop(claw, Path(tmp), sim, plant, reference, period, table,
+                                limits)
     folder = Path(workdir)
     folder.mkdir(parents=True, exist_ok=True)
-    return _closed_loop(claw, folder, sim, plant, reference, period, table)
+    return _closed_loop(claw, folder, sim, plant, reference, period, table, limits)
 
 
 class _Board:
@@ -196,7 +201,7 @@ class _Board:
         return np.frombuffer(self.state.raw[self.off:self.off + 4 * n], dtype=np.uint32)
 
 
-def _closed_loop(claw, folder, sim, plant, reference, period, table) -> SilResult:
+def _closed_loop(claw, folder, sim, plant, reference, period, table, limits) -> SilResult:
     from sdtrack.engine.run import compiled_hold
     from sdtrack.simulate import reference_grid
 
@@ -206,9 +211,8 @@ def _closed_loop(claw, folder, sim, plant, reference, period, table) -> SilResul
     ref = np.ascontiguousarray(reference_grid([reference], times)[0, :, :claw.n_der, :])
     hold = compiled_hold(plant)
     x0 = np.array(sim.states[0], dtype=float)
-    limits = np.full(claw.n_inputs, np.inf)
     if table is None:
-        states, inputs = _nominal(board, hold, x0, ref, period, n_steps)
+        states, inputs = _nominal(board, hold, x0, ref, period, n_steps, limits)
     else:
         states, inputs = _timed(board, hold, x0, ref, period, n_steps, table, limits)
     lsb = None
@@ -222,12 +226,18 @@ def _closed_loop(claw, folder, sim, plant, reference, period, table) -> SilResul
                      tuple(plant.input_names), lsb, claw, over_c, over_sim)
 
 
-def _nominal(board, hold, x, ref, period, n_steps):
+def _clip(u: np.ndarray, limits: np.ndarray) -> np.ndarray:
+    """The actuator saturation, as ``scalar_math.clip`` (NaN passes)."""
+    m = np.where(-limits > u, -limits, u)
+    return np.where(limits < m, limits, m)
+
+
+def _nominal(board, hold, x, ref, period, n_steps, limits):
     states = np.empty((n_steps + 1, len(x)))
     inputs = np.empty((n_steps, board.claw.n_inputs))
     states[0] = x
     for k in range(n_steps):
-        u = board.step(x, ref[k], ref[k + 1], board.perfect[k])
+        u = _clip(board.step(x, ref[k], ref[k + 1], board.perfect[k]), limits)
         inputs[k] = u
         x = np.asarray(hold(tuple(x), tuple(u), float(period)), dtype=float)
         states[k + 1] = x
@@ -247,7 +257,7 @@ def _timed(board, hold, x, ref, period, n_steps, tm, limits):
         return np.asarray(hold(tuple(x0), tuple(u), float(tau)), dtype=float)
 
     def clip(u):
-        return np.minimum(np.maximum(u, -limits), limits)
+        return _clip(u, limits)
 
     states[0] = x
     y = x.copy()
