@@ -27,6 +27,7 @@ import numpy as np
 from sdtrack.arith import FLOAT64
 from sdtrack.arith.fixed import FixedPoint
 from sdtrack.controllers.base import ArrayLaw, DigitalController
+from sdtrack.controllers.predictive import PredictiveSD
 from sdtrack.controllers.linearizing import ContinuousLaw, linearizing_law
 from sdtrack.engine import run as engine_run
 from sdtrack.engine.array_loop import run_array_law
@@ -175,6 +176,12 @@ def simulate(
         metrics.
     """
     plant = plant or Unicycle()
+    if isinstance(controller, PredictiveSD):
+        return _simulate_predictive(controller, reference, x0, period, t_end, plant=plant,
+                                    engine=engine, arithmetic=arithmetic,
+                                    measurement_noise=measurement_noise, noise_std=noise_std,
+                                    seed=seed, input_limits=input_limits, label=label,
+                                    keep=keep, steady_state_from=steady_state_from)
     if not isinstance(controller, DigitalController | ArrayLaw):
         raise ParameterError(
             f"controller must be a digital law (EstimatorPredictor, CTHold, "
@@ -250,6 +257,51 @@ def simulate(
             label=label or controller.name, events=events, overflow_counts=overflow_counts)
     return _result(states, inputs, ref, refs, batch, times, controller, period, arith_name,
                    plant, label, events, overflow_counts)
+
+
+def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, engine,
+                         arithmetic, measurement_noise, noise_std, seed, input_limits, label,
+                         keep, steady_state_from):
+    """:func:`simulate` for the multistep predictive law (its own compiled loop,
+    :mod:`sdtrack.engine.predictive_kernel`; float64; both engines run it)."""
+    controller.supports(plant)
+    if engine not in ENGINES:
+        raise ParameterError(f"engine must be one of {ENGINES}, got {engine!r}")
+    if _arithmetic(arithmetic) is not None:
+        raise ParameterError("PredictiveSD runs in float64 only; give arithmetic=None")
+    period = positive_finite("period", period)
+    n_steps = horizon_steps(t_end, period)
+    if keep not in KEEP:
+        raise ParameterError(f"keep must be one of {KEEP}, got {keep!r}")
+    steady_state_start(steady_state_from)
+    refs = _references(reference)
+    batch, x0 = _batch_setup(plant, controller, refs, x0)
+    controller.check_run(n_steps, x0)
+    check_run_size(int(np.prod(batch)), n_steps, plant.n_states, plant.n_inputs,
+                   what="simulate()", keep_trajectories=True,
+                   way_out="a shorter t_end, a longer period or fewer loops per call")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)
+                             or seed < 0):
+        raise ParameterError(f"seed must be an integer >= 0 or None, got {seed!r}")
+    times = np.arange(n_steps + 1) * period
+    ref = reference_grid(refs, times)
+    n_loops = int(np.prod(batch))
+    states = np.empty((n_loops, n_steps + 1, plant.n_states))
+    states[:, 0] = x0.reshape(n_loops, plant.n_states)
+    inputs = np.empty((n_loops, n_steps, plant.n_inputs))
+    noise, limits = _disturbances(plant, batch, n_steps, measurement_noise, noise_std, seed,
+                                  input_limits)
+    controller.run(states, inputs, refs, period, noise, limits)
+    full = _result(states, inputs, ref, refs, batch, times, controller, period, FLOAT64.name,
+                   plant, label, [], {})
+    if keep == "trajectories":
+        return full
+    values = full.metrics(steady_state_from)
+    return MetricsResult(
+        values={k: np.asarray(v).reshape(batch) for k, v in values.items()},
+        diverged=full.diverged.reshape(batch), steady_state_from=steady_state_from,
+        controller=controller.name, period=period, arithmetic=FLOAT64.name, plant=plant,
+        label=label or controller.name, events=[], overflow_counts={})
 
 
 def _result(states, inputs, ref, refs, batch, times, controller, period, arith_name, plant,
@@ -328,6 +380,12 @@ def record_ranges(
     (measurement, references, parameters, every ``xp.cast``): the input of
     :func:`sdtrack.arith.formats.autoscale`."""
     plant = plant or Unicycle()
+    if isinstance(controller, PredictiveSD):
+        return _simulate_predictive(controller, reference, x0, period, t_end, plant=plant,
+                                    engine=engine, arithmetic=arithmetic,
+                                    measurement_noise=measurement_noise, noise_std=noise_std,
+                                    seed=seed, input_limits=input_limits, label=label,
+                                    keep=keep, steady_state_from=steady_state_from)
     if not isinstance(controller, DigitalController | ArrayLaw):
         raise ParameterError(f"record_ranges needs a digital law, got {controller!r}")
     controller.supports(plant)

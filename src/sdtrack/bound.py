@@ -1,0 +1,310 @@
+"""The yardstick: the best zero-order-hold input sequence found with full preview.
+
+For a scenario's period ``T``, ``N`` periods, initial state ``x(0)`` and limits, the bound
+fits ``U_0 ... U_{N-1}`` knowing the whole reference (docs/predictive.md)::
+
+    (B2)  min  1/2 sum_k sum_{m=1..M} |z(t_k + m T/M) - z_d(t_k + m T/M)|^2
+    (Binf) min  e  subject to  |z(t_k) - z_d(t_k)| <= e  for t_k >= steady_state_from
+    both  subject to  |u_1| <= L_1, |u_2| <= L_2, V(t_k) >= V_min,
+
+with the exact plant (the ZOH step of (25)) and its exact Jacobian
+(:func:`sdtrack.engine.predictive_kernel.residuals`). (B2) is solved by
+``scipy.optimize.least_squares`` (trust-region reflective, box limits; ``V >= V_min`` by a
+quadratic penalty of weight ``1e3`` per m/s, then made exactly feasible by raising the
+accelerations where the speed would fall below), (Binf) by SLSQP from (B2)'s optimum
+(an epigraph formulation). Both start from several initial sequences: the saturated SD law's
+inputs, the predictive law's, and perturbations of them. The reported error is the metric
+``max |z(t_k) - z_d(t_k)|, t_k >= steady_state_from`` of the best sequence found: a local
+optimum, a yardstick, not a proof of optimality.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sdtrack.errors import ParameterError, SdtrackError
+from sdtrack.metrics import STEADY_STATE_FROM
+
+
+class BoundNotConverged(SdtrackError, RuntimeError):
+    """The bound's optimizer did not converge: no number is reported."""
+
+
+OBJECTIVES = ("ls", "max")
+
+
+@dataclass
+class BoundResult:
+    """One bound: the best sequence found, its metric, and how the optimizer got there."""
+
+    objective: str
+    error: float  # max position error at t_k >= steady_state_from (m)
+    inputs: np.ndarray  # (N, 2)
+    status: str  # the optimizer's status message (best start)
+    starts: list[dict] = field(default_factory=list)  # per start: error, cost, status, converged
+    min_speed: float = math.nan
+    max_abs_u: tuple[float, float] = (math.nan, math.nan)
+
+    def as_row(self) -> dict:
+        return {"objective": self.objective, "bound_m": self.error, "status": self.status,
+                "starts": len(self.starts),
+                "converged_starts": sum(s["converged"] for s in self.starts),
+                "spread_m": (max(s["error"] for s in self.starts)
+                             - min(s["error"] for s in self.starts)),
+                "min_speed": self.min_speed, "max_abs_u1": self.max_abs_u[0],
+                "max_abs_u2": self.max_abs_u[1]}
+
+
+@dataclass
+class _Problem:
+    x0: np.ndarray
+    zref: np.ndarray  # complex, (N M + 1,)
+    period: float
+    points: int
+    n_steps: int
+    limits: tuple[float, float]
+    v_min: float | None
+    steady_k: int
+
+    def trajectory(self, u: np.ndarray) -> np.ndarray:
+        from sdtrack.engine.predictive_kernel import zoh_state
+
+        x = np.empty((self.n_steps + 1, 4))
+        x[0] = self.x0
+        for k in range(self.n_steps):
+            x[k + 1] = zoh_state(x[k], u[2 * k], u[2 * k + 1], self.period)
+        return x
+
+    def residuals(self, u: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        from sdtrack.engine.predictive_kernel import residuals
+
+        rows = 2 * self.points * self.n_steps
+        r = np.empty(rows)
+        j = np.empty((rows, 2 * self.n_steps)) if jac else np.empty((1, 1))
+        residuals(self.x0, np.ascontiguousarray(u), self.zref, 0, self.period, self.points,
+                  self.n_steps, r, j, jac)
+        return r, (j if jac else None)
+
+    def speeds(self, u: np.ndarray) -> np.ndarray:
+        """``V(t_1) ... V(t_N)``: affine in the accelerations."""
+        return self.x0[2] + self.period * np.cumsum(u[0::2])
+
+    def speed_matrix(self) -> np.ndarray:
+        """``dV(t_k)/du``: ``T`` on the accelerations of the periods before ``t_k``."""
+        n = self.n_steps
+        a = np.zeros((n, 2 * n))
+        for k in range(n):
+            a[k, 0:2 * k + 1:2] = self.period
+        return a
+
+    def feasible(self, u: np.ndarray) -> np.ndarray:
+        """``u`` within the limits and ``V >= V_min`` (the accelerations raised where the
+        speed would fall below, sequentially; a no-op on a feasible sequence)."""
+        lo, hi = self.bounds()
+        u = np.clip(u, lo, hi)
+        if self.v_min is None:
+            return u
+        v = self.x0[2]
+        for k in range(self.n_steps):
+            low = min(max(-self.limits[0], (self.v_min - v) / self.period), self.limits[0])
+            u[2 * k] = max(u[2 * k], low)
+            v = v + self.period * u[2 * k]
+        return u
+
+    def metric(self, u: np.ndarray) -> float:
+        x = self.trajectory(u)
+        z = self.zref[:: self.points]
+        err = np.abs(x[:, 0] + 1j * x[:, 1] - z)
+        return float(np.max(err[self.steady_k:]))
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        hi = np.tile(np.asarray(self.limits, float), self.n_steps)
+        return -hi, hi
+
+
+def _least_squares(prob: _Problem, u0: np.ndarray, max_nfev: int) -> tuple[np.ndarray, dict]:
+    from scipy.optimize import least_squares
+
+    lo, hi = prob.bounds()
+    u = np.clip(u0, lo, hi)
+    a_speed = prob.speed_matrix()
+    weights = [0.0] if prob.v_min is None else [1e3]
+    status, message, converged = 0, "", True
+    for w in weights:
+        def fun(v, w=w):
+            r, _ = prob.residuals(v, False)
+            if w == 0.0:
+                return r
+            return np.concatenate([r, w * np.minimum(prob.speeds(v) - prob.v_min, 0.0)])
+
+        def jac(v, w=w):
+            _, j = prob.residuals(v, True)
+            if w == 0.0:
+                return j
+            active = (prob.speeds(v) - prob.v_min) < 0.0
+            return np.vstack([j, w * a_speed * active[:, None]])
+
+        sol = least_squares(fun, u, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac",
+                            xtol=1e-10, ftol=1e-10, gtol=1e-8, max_nfev=max_nfev)
+        u = sol.x
+        status, message = sol.status, sol.message
+        converged = converged and sol.status > 0
+    u = prob.feasible(u)
+    violation = 0.0 if prob.v_min is None else float(max(0.0, np.max(prob.v_min
+                                                                     - prob.speeds(u))))
+    return u, {"status": f"least_squares: {message} (status {status})",
+               "converged": bool(converged and violation < 1e-6), "violation": violation,
+               "cost": float(0.5 * np.sum(prob.residuals(u, False)[0] ** 2))}
+
+
+def _minimax(prob: _Problem, u0: np.ndarray, maxiter: int) -> tuple[np.ndarray, dict]:
+    """(Binf) by SLSQP on ``(U, e)``: ``min e`` s.t. ``e^2 - |err_k|^2 >= 0``."""
+    from scipy.optimize import minimize
+
+    from sdtrack.engine.predictive_kernel import residuals
+
+    n = prob.n_steps
+    sk = prob.steady_k
+    lo, hi = prob.bounds()
+    # the sample-instant errors are the last point of every period (tau = T)
+    m = prob.points
+
+    def errs(v):
+        r = np.empty(2 * m * n)
+        j = np.empty((2 * m * n, 2 * n))
+        residuals(prob.x0, np.ascontiguousarray(v), prob.zref, 0, prob.period, m, n, r, j,
+                  True)
+        idx = np.arange(n) * m + (m - 1)  # point at t_{k+1}
+        ex, ey = r[2 * idx], r[2 * idx + 1]
+        jx, jy = j[2 * idx], j[2 * idx + 1]
+        keep = np.arange(1, n + 1) >= sk
+        return ex[keep], ey[keep], jx[keep], jy[keep]
+
+    def cons(z):
+        ex, ey, _, _ = errs(z[:-1])
+        return z[-1] ** 2 - ex * ex - ey * ey
+
+    def cons_jac(z):
+        ex, ey, jx, jy = errs(z[:-1])
+        g = -2 * (ex[:, None] * jx + ey[:, None] * jy)
+        return np.hstack([g, 2 * z[-1] * np.ones((len(ex), 1))])
+
+    constraints = [{"type": "ineq", "fun": cons, "jac": cons_jac}]
+    if prob.v_min is not None:
+        a_speed = np.hstack([prob.speed_matrix(), np.zeros((n, 1))])
+        constraints.append({"type": "ineq",
+                            "fun": lambda z: prob.speeds(z[:-1]) - prob.v_min,
+                            "jac": lambda z: a_speed})
+    scale = np.tile(np.asarray([max(1.0, min(x, 1e3)) for x in prob.limits]), n)
+    u = np.clip(u0, lo, hi)
+    z0 = np.concatenate([u / scale, [prob.metric(u) * 1.01]])
+
+    def unscale(z):
+        return np.concatenate([z[:-1] * scale, z[-1:]])
+
+    sol = minimize(lambda z: z[-1], z0, jac=lambda z: np.eye(len(z))[-1],
+                   method="SLSQP",
+                   bounds=[*zip(lo / scale, hi / scale, strict=True), (0.0, None)],
+                   constraints=[{"type": c["type"],
+                                 "fun": (lambda z, c=c: c["fun"](unscale(z))),
+                                 "jac": (lambda z, c=c: c["jac"](unscale(z))
+                                         * np.concatenate([scale, [1.0]]))}
+                                for c in constraints],
+                   options={"maxiter": maxiter, "ftol": 1e-12})
+    u = unscale(sol.x)[:-1]
+    violation = 0.0 if prob.v_min is None else float(max(0.0, np.max(prob.v_min
+                                                                     - prob.speeds(u))))
+    return u, {"status": f"SLSQP: {sol.message} (status {sol.status})",
+               "converged": bool(sol.success and violation < 1e-6), "violation": violation,
+               "cost": float(sol.x[-1])}
+
+
+def optimal_bound(reference, x0, period: float, t_end: float, *, limits=None,
+                  v_min: float | None = None, objective: str = "ls", points: int = 4,
+                  starts: list[np.ndarray] | None = None,
+                  steady_state_from: float = STEADY_STATE_FROM,
+                  max_nfev: int = 2000) -> BoundResult:
+    """The yardstick (module docstring) for one scenario.
+
+    Parameters
+    ----------
+    reference : Reference
+    x0 : array (4,)
+        The initial state.
+    period, t_end : float
+        ``T`` and the horizon ``N T``.
+    limits : (L1, L2), optional
+        Box limits on the inputs (inf: none).
+    v_min : float, optional
+        Lower bound on the speed at every sampling instant.
+    objective : {"ls", "max"}
+        (B2) least squares, or (Binf) the max error by its epigraph (started from (B2)).
+    points : int
+        ``M`` points per period in (B2).
+    starts : list of arrays (N, 2), optional
+        Initial sequences; default: the saturated SD law's inputs and the predictive law's.
+
+    Raises
+    ------
+    BoundNotConverged
+        If no start converged (the best converged start is reported; the others, and the
+        spread of their errors, are in ``starts``).
+    """
+    from sdtrack.validation import horizon_steps, positive_finite, steady_state_start
+
+    if objective not in OBJECTIVES:
+        raise ParameterError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
+    period = positive_finite("period", period)
+    n = horizon_steps(t_end, period)
+    lims = (math.inf, math.inf) if limits is None else tuple(float(v) for v in limits)
+    if len(lims) != 2 or not all(v > 0 for v in lims):
+        raise ParameterError(f"limits must be a pair of numbers > 0, got {limits!r}")
+    x0 = np.asarray(x0, float)
+    if v_min is not None and x0[2] < v_min:
+        raise ParameterError(f"infeasible start: x(0) has speed {x0[2]:g} m/s below "
+                             f"v_min = {v_min:g} m/s")
+    times = np.arange(n + 1) * period
+    sk = int(np.argmax(times >= steady_state_start(steady_state_from) - 1e-9))
+    t = np.arange(n * points + 1) * (period / points)
+    z = reference.derivatives(t)[:, 0, :]
+    prob = _Problem(x0, np.ascontiguousarray(z[:, 0] + 1j * z[:, 1]), period, points, n,
+                    lims, v_min, sk)
+    if starts is None:
+        starts = default_starts(reference, x0, period, t_end, lims, v_min)
+    rows: list[dict] = []
+    best: tuple[float, np.ndarray, str] | None = None
+    for s in starts:
+        u0 = np.asarray(s, float).reshape(-1)
+        u, info = _least_squares(prob, u0, max_nfev)
+        if objective == "max" and info["converged"]:
+            u, info = _minimax(prob, u, maxiter=max_nfev)
+        err = prob.metric(u)
+        rows.append({"error": err, **info})
+        if info["converged"] and (best is None or err < best[0]):
+            best = (err, u, info["status"])
+    if best is None:
+        raise BoundNotConverged("the bound's optimizer did not converge from any start ("
+                                + "; ".join(r["status"] for r in rows) + ")")
+    u = best[1]
+    x = prob.trajectory(u)
+    return BoundResult(objective, best[0], u.reshape(n, 2), best[2], rows,
+                       float(np.min(x[:, 2])),
+                       (float(np.max(np.abs(u[0::2]))), float(np.max(np.abs(u[1::2])))))
+
+
+def default_starts(reference, x0, period, t_end, limits, v_min) -> list[np.ndarray]:
+    """The initial sequences of the bound: the SD law (29)-(32) saturated, and the
+    predictive law (P1) with ``H = 5`` under the same limits."""
+    from sdtrack.controllers import EstimatorPredictor
+    from sdtrack.controllers.predictive import PredictiveSD
+    from sdtrack.simulate import simulate
+
+    lim = np.asarray(limits, float)
+    sd = simulate(EstimatorPredictor(estimator="exact"), reference, x0, period, t_end,
+                  input_limits=lim)
+    pred = simulate(PredictiveSD(5, limits=limits, v_min=v_min, iterations=4), reference, x0,
+                    period, t_end, input_limits=lim)
+    return [sd.inputs, pred.inputs]

@@ -1,0 +1,162 @@
+"""The multistep predictive SD law: causal receding-horizon tracking under actuator limits.
+
+At step ``k`` (docs/predictive.md)::
+
+    x_hat_k = y_0 (k = 0),   x_hat_k = Phi_T(y_{k-1}, U_{k-1}) (k >= 1)            (29)
+    min over U_k ... U_{k+H-1} of  1/2 sum_{i<H} sum_{m=1..M} |z(t_{k+i} + m T/M) - z_d(.)|^2
+        subject to |u_1| <= L_1, |u_2| <= L_2, V(t_{k+i+1}) >= V_min                 (P1)
+    apply U_k; shift the plan; repeat at k + 1.
+
+``Phi_T`` is the exact ZOH step of (25) (``systems.unicycle.Unicycle.zoh_step``), used both
+as the estimator (29) and as the predictor over the ``H`` periods of (P1). (P1) is solved
+by a fixed number of projected Gauss-Newton steps with the exact Jacobian
+(:mod:`sdtrack.engine.predictive_kernel`), warm-started from the previous plan shifted by one
+period, and at ``k = 0`` from the SD law's (30)-(32) input held over the horizon: the cost
+per step is bounded and deterministic.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from sdtrack.controllers.estimator_predictor import error_transition, unicycle_only
+from sdtrack.errors import ParameterError
+
+MAX_HORIZON = 64
+MAX_POINTS = 16
+MAX_ITERATIONS = 50
+
+
+def _int_in(name: str, value: Any, low: int, high: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or not (
+            low <= value <= high):
+        raise ParameterError(f"{name} must be an integer in [{low}, {high}], got {value!r}")
+    return int(value)
+
+
+def _limit(name: str, value: Any) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ParameterError(f"{name} must be a number > 0 (inf for none), got "
+                             f"{value!r}") from None
+    if not v > 0:  # NaN too
+        raise ParameterError(f"{name} must be > 0 (inf for none), got {value!r}")
+    return v
+
+
+class PredictiveSD:
+    """The multistep predictive SD law (P1) on the unicycle (25).
+
+    It is not traced like the one-step laws: a Gauss-Newton solve over ``2H`` inputs is a
+    loop over small matrices, which the compiled kernel
+    :mod:`sdtrack.engine.predictive_kernel` runs directly (straight-line tracing of it
+    is tens of thousands of operations for ``H = 10``). It keeps the laws' causality: the
+    estimate is (29) from ``y_{k-1}, U_{k-1}``.
+
+    Parameters
+    ----------
+    horizon : int
+        ``H``, the number of periods planned (1 ... 64).
+    points : int
+        ``M``, position errors per period in (P1), at ``t_k + m T / M``, ``m = 1 ... M``.
+    iterations : int
+        Gauss-Newton steps per period (``k >= 1``), warm-started from the shifted plan.
+    first_iterations : int
+        Gauss-Newton steps at ``k = 0`` (a cold start from the SD law's input).
+    damping : float
+        Levenberg-Marquardt factor on the diagonal of the normal equations (>= 0).
+    limits : (float, float), optional
+        ``(L_1, L_2)``: the plan keeps ``|u_1| <= L_1`` and ``|u_2| <= L_2`` (inf: none).
+    v_min : float, optional
+        The plan keeps the speed ``V >= v_min`` at the end of every period (hence over it:
+        the speed is affine over a hold interval).
+    k1, k2 : float
+        Gains of the SD law (30)-(32) that gives the initial guess at ``k = 0``.
+    """
+
+    name = "predictive"
+
+    def __init__(self, horizon: int = 5, *, points: int = 4, iterations: int = 2,
+                 first_iterations: int = 10, damping: float = 1e-3, effort: float = 1e-4,
+                 limits: Any = None, v_min: float | None = None,
+                 k1: float = 14.0, k2: float = 100.0):
+        self.horizon = _int_in("horizon", horizon, 1, MAX_HORIZON)
+        self.points = _int_in("points", points, 1, MAX_POINTS)
+        self.iterations = _int_in("iterations", iterations, 1, MAX_ITERATIONS)
+        self.first_iterations = _int_in("first_iterations", first_iterations, 1,
+                                        MAX_ITERATIONS)
+        if not (isinstance(damping, int | float) and math.isfinite(damping) and damping >= 0):
+            raise ParameterError(f"damping must be a finite number >= 0, got {damping!r}")
+        self.damping = float(damping)
+        if not (isinstance(effort, int | float) and math.isfinite(effort) and effort >= 0):
+            raise ParameterError(f"effort must be a finite number >= 0, got {effort!r}")
+        self.effort = float(effort)
+        if limits is None:
+            limits = (math.inf, math.inf)
+        if np.ndim(limits) != 1 or len(limits) != 2:
+            raise ParameterError(f"limits must be a pair (L1, L2) of numbers > 0, got "
+                                 f"{limits!r}")
+        self.limits = (_limit("limits.u1", limits[0]), _limit("limits.u2", limits[1]))
+        if v_min is not None and not (isinstance(v_min, int | float)
+                                      and math.isfinite(v_min)):
+            raise ParameterError(f"v_min must be a finite number (m/s) or None, got {v_min!r}")
+        self.v_min = None if v_min is None else float(v_min)
+        if not (math.isfinite(k1) and k1 > 0 and math.isfinite(k2) and k2 > 0):
+            raise ParameterError(f"k1, k2 must be finite and > 0, got {k1!r}, {k2!r}")
+        self.k1, self.k2 = float(k1), float(k2)
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        return ()
+
+    def supports(self, plant: Any) -> None:
+        unicycle_only(self, plant)
+
+    def check_run(self, n_steps: int, x0: np.ndarray) -> None:
+        """Refuse, before any work, a horizon longer than the run and a start below
+        ``v_min``."""
+        if self.horizon > n_steps:
+            raise ParameterError(f"horizon H = {self.horizon} is longer than the run's "
+                                 f"{n_steps} periods; choose H in [1, {n_steps}]")
+        if self.v_min is not None:
+            low = float(np.min(x0[..., 2]))
+            if low < self.v_min:
+                raise ParameterError(f"infeasible start: x(0) has speed {low:g} m/s below "
+                                     f"v_min = {self.v_min:g} m/s")
+
+    def reference_positions(self, refs: list, n_steps: int, period: float) -> np.ndarray:
+        """``z_d`` at ``t = j T / M``, ``j = 0 ... (N + H) M``, as complex numbers,
+        ``(R, (N + H) M + 1)``: the preview (P1) needs ``H`` periods past ``t_k``."""
+        m = self.points
+        t = np.arange((n_steps + self.horizon) * m + 1) * (period / m)
+        z = np.stack([r.derivatives(t)[:, 0, :] for r in refs])
+        return np.ascontiguousarray(z[..., 0] + 1j * z[..., 1])
+
+    def run(self, states: np.ndarray, inputs: np.ndarray, refs: list, period: float,
+            noise: np.ndarray | None, saturation: np.ndarray) -> None:
+        """Fill ``states (B, N+1, 4)`` (``states[:, 0]`` given) and ``inputs (B, N, 2)``."""
+        from sdtrack.engine import predictive_kernel as pk
+        from sdtrack.engine.run import PARALLEL_FROM
+
+        n_steps = inputs.shape[1]
+        zref = self.reference_positions(refs, n_steps, period)
+        ref0 = np.stack([r.derivatives(np.array([0.0, period])) for r in refs])
+        ref0 = np.ascontiguousarray(np.stack([ref0[:, 0, 0], ref0[:, 0, 1], ref0[:, 1, 1]], 1))
+        phi = error_transition(self.k1, self.k2, period)
+        v_min = -math.inf if self.v_min is None else self.v_min
+        plan = np.array([[*self.limits, v_min, phi[1, 0], phi[1, 1]]])
+        noisy = noise is not None
+        w = noise if noisy else np.zeros((1, 1, 4))
+        driver = pk.kernel_parallel if states.shape[0] >= PARALLEL_FROM else pk.kernel
+        driver(states, inputs, zref, ref0, w, noisy, period, self.points, self.horizon,
+               self.iterations, self.first_iterations, self.damping,
+               self.effort * (period * period / 2) ** 2, plan,
+               np.ascontiguousarray(saturation, dtype=float))
+
+    def __repr__(self) -> str:
+        return (f"PredictiveSD(horizon={self.horizon}, points={self.points}, "
+                f"iterations={self.iterations}, limits={self.limits}, v_min={self.v_min})")

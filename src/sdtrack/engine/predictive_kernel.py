@@ -1,0 +1,335 @@
+"""The compiled loop of the multistep predictive SD law (docs/predictive.md).
+
+Hand-written numba rather than traced: a Gauss-Newton iteration over ``2H`` inputs and
+``2 M H`` residuals unrolls into tens of thousands of straight-line operations for
+``H = 10`` (the normal equations alone are ``(2 M H) (2H)^2 / 2`` products), which numba
+compiles in minutes; written as loops over small arrays it compiles once, in seconds, and
+runs in microseconds per step.
+
+Notation (docs/predictive.md): positions are complex numbers ``P = x1 + i x2``. Over a hold
+interval with speed ``v``, heading ``theta`` and input ``(a, w)`` held, the displacement
+after ``tau`` is (the exact ZOH of the unicycle (25))::
+
+    D(tau) = int_0^tau (v + a s) e^{i (theta + w s)} ds = v J0 + a J1,
+    J_n(tau) = int_0^tau s^n e^{i (theta + w s)} ds,
+
+with, for ``phi = w tau / 2`` and ``e = e^{i (theta + phi)}``::
+
+    J0 = tau sinc(phi) e,  J1 = tau^2/2 (sinc + i g) e,  J2 = tau^3/4 (sinc + h + 2 i g) e,
+
+``g(phi) = (sin phi - phi cos phi)/phi^2``, ``h(phi) = ((phi^2 - 2) sin phi + 2 phi cos phi)
+/ phi^3``. Its derivatives are ``dD/dv = J0``, ``dD/dtheta = i D``, ``dD/da = J1``,
+``dD/dw = i (v J1 + a J2)``: the Jacobian of the predicted positions is exact.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+_SERIES_BELOW = 0.5
+_N_SERIES = 10
+# sinc = sum (-1)^n phi^2n / (2n+1)!, g = sum (-1)^n phi^(2n+1) / ((2n+1)! (2n+3)),
+# h = sum (-1)^n phi^2n / ((2n)! (2n+3))  (moments of e^{i phi s} on [-1, 1], halved)
+_SINC = np.array([(-1.0) ** n / math.factorial(2 * n + 1) for n in range(_N_SERIES)])
+_G = np.array([(-1.0) ** n / (math.factorial(2 * n + 1) * (2 * n + 3))
+               for n in range(_N_SERIES)])
+_H = np.array([(-1.0) ** n / (math.factorial(2 * n) * (2 * n + 3)) for n in range(_N_SERIES)])
+
+
+@njit(cache=True)
+def shape_functions(phi):
+    """``(sinc, g, h)`` of ``phi`` (series below ``|phi| < 0.5``, closed forms above)."""
+    if abs(phi) < _SERIES_BELOW:
+        s2 = phi * phi
+        a = _SINC[-1]
+        b = _G[-1]
+        c = _H[-1]
+        for n in range(_N_SERIES - 2, -1, -1):
+            a = a * s2 + _SINC[n]
+            b = b * s2 + _G[n]
+            c = c * s2 + _H[n]
+        return a, phi * b, c
+    sp = math.sin(phi)
+    cp = math.cos(phi)
+    return (sp / phi, (sp - phi * cp) / (phi * phi),
+            ((phi * phi - 2.0) * sp + 2.0 * phi * cp) / (phi * phi * phi))
+
+
+@njit(cache=True)
+def zoh_moments(theta, w, tau):
+    """``(J0, J1, J2)`` of the module docstring."""
+    phi = 0.5 * w * tau
+    sinc, g, h = shape_functions(phi)
+    e = complex(math.cos(theta + phi), math.sin(theta + phi))
+    return (tau * sinc * e, 0.5 * tau * tau * complex(sinc, g) * e,
+            0.25 * tau * tau * tau * complex(sinc + h, 2.0 * g) * e)
+
+
+@njit(cache=True)
+def zoh_state(x, a, w, tau):
+    """The exact ZOH step of (25) (the estimator (29) with ``q`` = exact)."""
+    j0, j1, _ = zoh_moments(x[3], w, tau)
+    d = x[2] * j0 + a * j1
+    return np.array([x[0] + d.real, x[1] + d.imag, x[2] + a * tau, x[3] + w * tau])
+
+
+@njit(cache=True)
+def residuals(x, u, zref, k0, period, n_pts, horizon, r, jac, want_jac):
+    """Position errors at ``n_pts`` points per period over ``horizon`` periods from ``x``
+    (``r[2 q], r[2 q + 1]``: point ``q``), and their exact Jacobian in ``jac`` if asked.
+
+    ``zref[k0 + q + 1]``: the reference position at the ``q``-th point (complex).
+    Returns the cost ``|r|^2 / 2``.
+    """
+    p = complex(x[0], x[1])
+    v = x[2]
+    th = x[3]
+    n = 2 * horizon
+    dp = np.zeros(n, dtype=np.complex128)
+    cost = 0.0
+    dt = period / n_pts
+    q = 0
+    for i in range(horizon):
+        a = u[2 * i]
+        w = u[2 * i + 1]
+        for m in range(1, n_pts + 1):
+            tau = m * dt
+            j0, j1, j2 = zoh_moments(th, w, tau)
+            d = v * j0 + a * j1
+            e = p + d - zref[k0 + q + 1]
+            r[2 * q] = e.real
+            r[2 * q + 1] = e.imag
+            cost += 0.5 * (e.real * e.real + e.imag * e.imag)
+            if want_jac:
+                jd = 1j * d
+                for col in range(n):
+                    jac[2 * q, col] = 0.0
+                    jac[2 * q + 1, col] = 0.0
+                for ll in range(i):
+                    ga = dp[2 * ll] + j0 * period
+                    gw = dp[2 * ll + 1] + jd * period
+                    jac[2 * q, 2 * ll] = ga.real
+                    jac[2 * q + 1, 2 * ll] = ga.imag
+                    jac[2 * q, 2 * ll + 1] = gw.real
+                    jac[2 * q + 1, 2 * ll + 1] = gw.imag
+                gw = 1j * (v * j1 + a * j2)
+                jac[2 * q, 2 * i] = j1.real
+                jac[2 * q + 1, 2 * i] = j1.imag
+                jac[2 * q, 2 * i + 1] = gw.real
+                jac[2 * q + 1, 2 * i + 1] = gw.imag
+                if m == n_pts:
+                    for ll in range(i):
+                        dp[2 * ll] += j0 * period
+                        dp[2 * ll + 1] += jd * period
+                    dp[2 * i] = j1
+                    dp[2 * i + 1] = gw
+            if m == n_pts:
+                p = p + d
+            q += 1
+        v = v + a * period
+        th = th + w * period
+    return cost
+
+
+@njit(cache=True)
+def project(u, v0, period, lim1, lim2, v_min, lo, hi):
+    """Project ``u`` in place on ``|a| <= lim1``, ``|w| <= lim2`` and speeds ``>= v_min`` at
+    the end of every period (sequentially: ``a_i >= (v_min - v_i) / T``); the bounds of each
+    input at the projected point land in ``lo``, ``hi``."""
+    v = v0
+    for i in range(u.shape[0] // 2):
+        lo_a = max(-lim1, (v_min - v) / period)
+        lo_a = min(lo_a, lim1)
+        lo[2 * i] = lo_a
+        hi[2 * i] = lim1
+        lo[2 * i + 1] = -lim2
+        hi[2 * i + 1] = lim2
+        u[2 * i] = min(max(u[2 * i], lo_a), lim1)
+        u[2 * i + 1] = min(max(u[2 * i + 1], -lim2), lim2)
+        v = v + u[2 * i] * period
+
+
+@njit(cache=True)
+def cholesky_solve(a, b, x):
+    """Solve ``a x = b`` in place for a symmetric positive definite ``a`` (overwritten by
+    its Cholesky factor)."""
+    n = b.shape[0]
+    for j in range(n):
+        s = a[j, j]
+        for k in range(j):
+            s -= a[j, k] * a[j, k]
+        d = math.sqrt(max(s, 1e-300))
+        a[j, j] = d
+        for i in range(j + 1, n):
+            s = a[i, j]
+            for k in range(j):
+                s -= a[i, k] * a[j, k]
+            a[i, j] = s / d
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= a[i, k] * x[k]
+        x[i] = s / a[i, i]
+    for i in range(n - 1, -1, -1):
+        s = x[i]
+        for k in range(i + 1, n):
+            s -= a[k, i] * x[k]
+        x[i] = s / a[i, i]
+
+
+@njit(cache=True)
+def effort(u, weight):
+    """``weight / 2 |u|^2``: the effort term of (P1)."""
+    s = 0.0
+    for i in range(u.shape[0]):
+        s += u[i] * u[i]
+    return 0.5 * weight * s
+
+
+@njit(cache=True)
+def gauss_newton(x, u, zref, k0, period, n_pts, iterations, damping, weight, lim1, lim2,
+                 v_min, work_r, work_j, trial):
+    """``iterations`` projected Gauss-Newton steps on ``u`` (in place, feasible on return).
+
+    Each step solves ``(J'J + damping diag(J'J) + eps I) du = -J'r`` on the inputs not held
+    at an active bound (bound reached and the gradient pushing out), projects, and halves the
+    step up to 4 times while the cost does not decrease (a fixed, bounded amount of work).
+    """
+    n = u.shape[0]
+    lo = np.empty(n)
+    hi = np.empty(n)
+    a = np.empty((n, n))
+    g = np.empty(n)
+    du = np.zeros(n)
+    project(u, x[2], period, lim1, lim2, v_min, lo, hi)
+    horizon = n // 2
+    for _ in range(iterations):
+        cost = residuals(x, u, zref, k0, period, n_pts, horizon, work_r, work_j, True)
+        cost += effort(u, weight)
+        rows = work_r.shape[0]
+        for i in range(n):
+            s = 0.0
+            for q in range(rows):
+                s += work_j[q, i] * work_r[q]
+            g[i] = s + weight * u[i]
+            for j in range(i + 1):
+                s = 0.0
+                for q in range(rows):
+                    s += work_j[q, i] * work_j[q, j]
+                a[i, j] = s
+                a[j, i] = s
+        for i in range(n):
+            active = ((u[i] <= lo[i] and g[i] > 0.0) or (u[i] >= hi[i] and g[i] < 0.0))
+            if active:
+                for j in range(n):
+                    a[i, j] = 0.0
+                    a[j, i] = 0.0
+                a[i, i] = 1.0
+                g[i] = 0.0
+            else:
+                a[i, i] = a[i, i] * (1.0 + damping) + weight + 1e-18
+        for i in range(n):
+            g[i] = -g[i]
+        cholesky_solve(a, g, du)
+        step = 1.0
+        for _half in range(5):
+            for i in range(n):
+                trial[i] = u[i] + step * du[i]
+            project(trial, x[2], period, lim1, lim2, v_min, lo, hi)
+            c = residuals(x, trial, zref, k0, period, n_pts, horizon, work_r, work_j, False)
+            c += effort(trial, weight)
+            if c < cost:
+                break
+            step *= 0.5
+        if c < cost:
+            for i in range(n):
+                u[i] = trial[i]
+        project(u, x[2], period, lim1, lim2, v_min, lo, hi)
+
+
+@njit(cache=True)
+def sd_input(x, z, dz, dz1, phi21, phi22, period):
+    """The paper's law (30)-(32) from the estimate ``x``: the initial guess at ``k = 0``."""
+    e1 = x[2] * math.cos(x[3])
+    e2 = x[2] * math.sin(x[3])
+    t1 = dz1[0] + phi21 * (x[0] - z[0]) + phi22 * (e1 - dz[0])
+    t2 = dz1[1] + phi21 * (x[1] - z[1]) + phi22 * (e2 - dz[1])
+    turn = math.atan2(t2, t1) - math.atan2(e2, e1)
+    turn = turn - 2.0 * math.pi * math.floor((turn + math.pi) / (2.0 * math.pi))
+    return (math.sqrt(t1 * t1 + t2 * t2) - math.sqrt(e1 * e1 + e2 * e2)) / period, turn / period
+
+
+@njit(cache=True)
+def run_loop(X, U, zref, ref0, W, noisy, period, n_pts, horizon, iterations, first_iterations,
+             damping, weight, lim1, lim2, v_min, sat1, sat2, phi21, phi22):
+    """One closed loop: sampler -> noise -> estimator (29) -> predictive law -> saturation
+    ``(sat1, sat2)`` -> exact hold, for ``k = 0 ... N - 1`` (``X[0]`` given).
+
+    ``zref[k M + j]``: the reference position at ``t_k + j T / M`` (complex), ``j`` up to
+    ``(N + H) M``; ``ref0``: ``z_d(0), z_d'(0), z_d'(T)`` for the initial guess.
+    """
+    n_steps = U.shape[0]
+    n = 2 * horizon
+    u = np.empty(n)
+    trial = np.empty(n)
+    work_r = np.empty(2 * n_pts * horizon)
+    work_j = np.empty((2 * n_pts * horizon, n))
+    y_prev = np.empty(4)
+    x = X[0].copy()
+    for k in range(n_steps):
+        y = x.copy()
+        if noisy:
+            for j in range(4):
+                y[j] += W[k, j]
+        if k == 0:
+            xh = y.copy()
+            a0, w0 = sd_input(xh, ref0[0], ref0[1], ref0[2], phi21, phi22, period)
+            for i in range(horizon):
+                u[2 * i] = a0
+                u[2 * i + 1] = w0
+            its = first_iterations
+        else:
+            xh = zoh_state(y_prev, U[k - 1, 0], U[k - 1, 1], period)  # (29)
+            for i in range(n - 2):  # warm start: the previous plan, shifted
+                u[i] = u[i + 2]
+            its = iterations
+        gauss_newton(xh, u, zref, k * n_pts, period, n_pts, its, damping, weight, lim1, lim2,
+                     v_min, work_r, work_j, trial)
+        y_prev[:] = y
+        U[k, 0] = min(max(u[0], -sat1), sat1)
+        U[k, 1] = min(max(u[1], -sat2), sat2)
+        x = zoh_state(x, U[k, 0], U[k, 1], period)
+        X[k + 1] = x
+
+
+@njit(cache=True)
+def kernel(states, inputs, zref, ref0, noise, noisy, period, n_pts, horizon, iterations,
+           first_iterations, damping, weight, plan, sat):
+    """Every loop of a batch, serially (``plan[b] = (L1, L2, V_min)``, ``sat[b]``: the
+    actuator saturation; one row shared when the array has one)."""
+    for b in range(states.shape[0]):
+        _one(b, states, inputs, zref, ref0, noise, noisy, period, n_pts, horizon,
+             iterations, first_iterations, damping, weight, plan, sat)
+
+
+@njit(cache=True, parallel=True)
+def kernel_parallel(states, inputs, zref, ref0, noise, noisy, period, n_pts, horizon,
+                    iterations, first_iterations, damping, weight, plan, sat):
+    """:func:`kernel` on every core (the loops are independent: the same bits)."""
+    for i in prange(states.shape[0]):
+        _one(np.int64(i), states, inputs, zref, ref0, noise, noisy, period, n_pts, horizon,
+             iterations, first_iterations, damping, weight, plan, sat)
+
+
+@njit(cache=True)
+def _one(b, states, inputs, zref, ref0, noise, noisy, period, n_pts, horizon, iterations,
+         first_iterations, damping, weight, plan, sat):
+    rb = min(b, zref.shape[0] - 1)
+    pb = plan[min(b, plan.shape[0] - 1)]
+    sb = sat[min(b, sat.shape[0] - 1)]
+    run_loop(states[b], inputs[b], zref[rb], ref0[rb], noise[min(b, noise.shape[0] - 1)],
+             noisy, period, n_pts, horizon, iterations, first_iterations, damping, weight,
+             pb[0], pb[1], pb[2], sb[0], sb[1], pb[3], pb[4])
