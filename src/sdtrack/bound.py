@@ -62,6 +62,7 @@ class BoundResult:
 class _Problem:
     x0: np.ndarray
     zref: np.ndarray  # complex, (N M + 1,)
+    zvel: np.ndarray  # complex, (N + 1,), unused (no terminal term)
     period: float
     points: int
     n_steps: int
@@ -82,11 +83,11 @@ class _Problem:
         from sdtrack.engine.predictive_kernel import residuals
 
         rows = 2 * self.points * self.n_steps
-        r = np.empty(rows)
-        j = np.empty((rows, 2 * self.n_steps)) if jac else np.empty((1, 1))
-        residuals(self.x0, np.ascontiguousarray(u), self.zref, 0, self.period, self.points,
-                  self.n_steps, r, j, jac)
-        return r, (j if jac else None)
+        r = np.empty(rows + 2)
+        j = np.empty((rows + 2, 2 * self.n_steps)) if jac else np.empty((1, 1))
+        residuals(self.x0, np.ascontiguousarray(u), self.zref, self.zvel, 0, self.period,
+                  self.points, self.n_steps, 0.0, r, j, jac)  # no terminal term
+        return r[:rows], (j[:rows] if jac else None)
 
     def speeds(self, u: np.ndarray) -> np.ndarray:
         """``V(t_1) ... V(t_N)``: affine in the accelerations."""
@@ -173,10 +174,10 @@ def _minimax(prob: _Problem, u0: np.ndarray, maxiter: int) -> tuple[np.ndarray, 
     m = prob.points
 
     def errs(v):
-        r = np.empty(2 * m * n)
-        j = np.empty((2 * m * n, 2 * n))
-        residuals(prob.x0, np.ascontiguousarray(v), prob.zref, 0, prob.period, m, n, r, j,
-                  True)
+        r = np.empty(2 * m * n + 2)
+        j = np.empty((2 * m * n + 2, 2 * n))
+        residuals(prob.x0, np.ascontiguousarray(v), prob.zref, prob.zvel, 0, prob.period, m,
+                  n, 0.0, r, j, True)
         idx = np.arange(n) * m + (m - 1)  # point at t_{k+1}
         ex, ey = r[2 * idx], r[2 * idx + 1]
         jx, jy = j[2 * idx], j[2 * idx + 1]
@@ -270,8 +271,8 @@ def optimal_bound(reference, x0, period: float, t_end: float, *, limits=None,
     sk = int(np.argmax(times >= steady_state_start(steady_state_from) - 1e-9))
     t = np.arange(n * points + 1) * (period / points)
     z = reference.derivatives(t)[:, 0, :]
-    prob = _Problem(x0, np.ascontiguousarray(z[:, 0] + 1j * z[:, 1]), period, points, n,
-                    lims, v_min, sk)
+    prob = _Problem(x0, np.ascontiguousarray(z[:, 0] + 1j * z[:, 1]),
+                    np.zeros(n + 1, complex), period, points, n, lims, v_min, sk)
     if starts is None:
         starts = default_starts(reference, x0, period, t_end, lims, v_min)
     rows: list[dict] = []

@@ -4,6 +4,7 @@ At step ``k`` (docs/predictive.md)::
 
     x_hat_k = y_0 (k = 0),   x_hat_k = Phi_T(y_{k-1}, U_{k-1}) (k >= 1)            (29)
     min over U_k ... U_{k+H-1} of  1/2 sum_{i<H} sum_{m=1..M} |z(t_{k+i} + m T/M) - z_d(.)|^2
+        + 1/2 (terminal T)^2 |z'(t_{k+H}) - z_d'(t_{k+H})|^2 + effort term
         subject to |u_1| <= L_1, |u_2| <= L_2, V(t_{k+i+1}) >= V_min                 (P1)
     apply U_k; shift the plan; repeat at k + 1.
 
@@ -69,6 +70,12 @@ class PredictiveSD:
         Gauss-Newton steps at ``k = 0`` (a cold start from the SD law's input).
     damping : float
         Levenberg-Marquardt factor on the diagonal of the normal equations (>= 0).
+    effort : float
+        Weight of the effort term ``effort (T^2/2)^2 |U|^2 / 2`` of (P1) (>= 0): the
+        displacement an input gives over a period, in m, against the position errors.
+    terminal : float
+        Weight of the terminal flat-velocity error ``terminal T |z'(t_{k+H}) -
+        z_d'(t_{k+H})|`` of (P1) (>= 0).
     limits : (float, float), optional
         ``(L_1, L_2)``: the plan keeps ``|u_1| <= L_1`` and ``|u_2| <= L_2`` (inf: none).
     v_min : float, optional
@@ -80,8 +87,9 @@ class PredictiveSD:
 
     name = "predictive"
 
-    def __init__(self, horizon: int = 5, *, points: int = 4, iterations: int = 2,
-                 first_iterations: int = 10, damping: float = 1e-3, effort: float = 1e-4,
+    def __init__(self, horizon: int = 5, *, points: int = 4, iterations: int = 3,
+                 first_iterations: int = 20, damping: float = 1e-3, effort: float = 1e-4,
+                 terminal: float = 0.3,
                  limits: Any = None, v_min: float | None = None,
                  k1: float = 14.0, k2: float = 100.0):
         self.horizon = _int_in("horizon", horizon, 1, MAX_HORIZON)
@@ -95,6 +103,10 @@ class PredictiveSD:
         if not (isinstance(effort, int | float) and math.isfinite(effort) and effort >= 0):
             raise ParameterError(f"effort must be a finite number >= 0, got {effort!r}")
         self.effort = float(effort)
+        if not (isinstance(terminal, int | float) and math.isfinite(terminal)
+                and terminal >= 0):
+            raise ParameterError(f"terminal must be a finite number >= 0, got {terminal!r}")
+        self.terminal = float(terminal)
         if limits is None:
             limits = (math.inf, math.inf)
         if np.ndim(limits) != 1 or len(limits) != 2:
@@ -144,6 +156,9 @@ class PredictiveSD:
 
         n_steps = inputs.shape[1]
         zref = self.reference_positions(refs, n_steps, period)
+        tv = np.arange(n_steps + self.horizon + 1) * period
+        dz = np.stack([r.derivatives(tv)[:, 1, :] for r in refs])
+        zvel = np.ascontiguousarray(dz[..., 0] + 1j * dz[..., 1])
         ref0 = np.stack([r.derivatives(np.array([0.0, period])) for r in refs])
         ref0 = np.ascontiguousarray(np.stack([ref0[:, 0, 0], ref0[:, 0, 1], ref0[:, 1, 1]], 1))
         phi = error_transition(self.k1, self.k2, period)
@@ -152,9 +167,9 @@ class PredictiveSD:
         noisy = noise is not None
         w = noise if noisy else np.zeros((1, 1, 4))
         driver = pk.kernel_parallel if states.shape[0] >= PARALLEL_FROM else pk.kernel
-        driver(states, inputs, zref, ref0, w, noisy, period, self.points, self.horizon,
+        driver(states, inputs, zref, zvel, ref0, w, noisy, period, self.points, self.horizon,
                self.iterations, self.first_iterations, self.damping,
-               self.effort * (period * period / 2) ** 2, plan,
+               self.effort * (period * period / 2) ** 2, self.terminal, plan,
                np.ascontiguousarray(saturation, dtype=float))
 
     def __repr__(self) -> str:

@@ -30,6 +30,10 @@ import numpy as np
 from numba import njit, prange
 
 _SERIES_BELOW = 0.5
+MAX_DV = 10.0
+"""A Gauss-Newton step changes the speed at the end of a period by at most this (m/s)."""
+MAX_DTH = 0.5
+"""... and the heading turned over a period by at most this (rad)."""
 _N_SERIES = 10
 # sinc = sum (-1)^n phi^2n / (2n+1)!, g = sum (-1)^n phi^(2n+1) / ((2n+1)! (2n+3)),
 # h = sum (-1)^n phi^2n / ((2n)! (2n+3))  (moments of e^{i phi s} on [-1, 1], halved)
@@ -77,12 +81,14 @@ def zoh_state(x, a, w, tau):
 
 
 @njit(cache=True)
-def residuals(x, u, zref, k0, period, n_pts, horizon, r, jac, want_jac):
+def residuals(x, u, zref, zvel, k0, period, n_pts, horizon, terminal, r, jac, want_jac):
     """Position errors at ``n_pts`` points per period over ``horizon`` periods from ``x``
     (``r[2 q], r[2 q + 1]``: point ``q``), and their exact Jacobian in ``jac`` if asked.
 
-    ``zref[k0 + q + 1]``: the reference position at the ``q``-th point (complex).
-    Returns the cost ``|r|^2 / 2``.
+    ``zref[k0 + q + 1]``: the reference position at the ``q``-th point (complex). The last
+    two rows are the terminal flat-velocity error ``terminal T (z'(t_H) - z_d'(t_H))``,
+    ``zvel[k0 // n_pts + horizon]`` the reference velocity there. Returns the cost
+    ``|r|^2 / 2``.
     """
     p = complex(x[0], x[1])
     v = x[2]
@@ -131,6 +137,21 @@ def residuals(x, u, zref, k0, period, n_pts, horizon, r, jac, want_jac):
             q += 1
         v = v + a * period
         th = th + w * period
+    # terminal flat velocity z' = v e^{i th}: dz'/da_l = T e^{i th}, dz'/dw_l = i z' T
+    eth = complex(math.cos(th), math.sin(th))
+    zd = v * eth
+    e = terminal * period * (zd - zvel[k0 // n_pts + horizon])
+    r[2 * q] = e.real
+    r[2 * q + 1] = e.imag
+    cost += 0.5 * (e.real * e.real + e.imag * e.imag)
+    if want_jac:
+        ga = terminal * period * period * eth
+        gw = terminal * period * period * 1j * zd
+        for ll in range(horizon):
+            jac[2 * q, 2 * ll] = ga.real
+            jac[2 * q + 1, 2 * ll] = ga.imag
+            jac[2 * q, 2 * ll + 1] = gw.real
+            jac[2 * q + 1, 2 * ll + 1] = gw.imag
     return cost
 
 
@@ -190,8 +211,8 @@ def effort(u, weight):
 
 
 @njit(cache=True)
-def gauss_newton(x, u, zref, k0, period, n_pts, iterations, damping, weight, lim1, lim2,
-                 v_min, work_r, work_j, trial):
+def gauss_newton(x, u, zref, zvel, k0, period, n_pts, iterations, damping, weight, terminal,
+                 lim1, lim2, v_min, work_r, work_j, trial, max_dv=MAX_DV, max_dth=MAX_DTH):
     """``iterations`` projected Gauss-Newton steps on ``u`` (in place, feasible on return).
 
     Each step solves ``(J'J + damping diag(J'J) + eps I) du = -J'r`` on the inputs not held
@@ -207,7 +228,8 @@ def gauss_newton(x, u, zref, k0, period, n_pts, iterations, damping, weight, lim
     project(u, x[2], period, lim1, lim2, v_min, lo, hi)
     horizon = n // 2
     for _ in range(iterations):
-        cost = residuals(x, u, zref, k0, period, n_pts, horizon, work_r, work_j, True)
+        cost = residuals(x, u, zref, zvel, k0, period, n_pts, horizon, terminal, work_r, work_j,
+                         True)
         cost += effort(u, weight)
         rows = work_r.shape[0]
         for i in range(n):
@@ -234,12 +256,17 @@ def gauss_newton(x, u, zref, k0, period, n_pts, iterations, damping, weight, lim
         for i in range(n):
             g[i] = -g[i]
         cholesky_solve(a, g, du)
-        step = 1.0
+        worst = 1.0  # trust region: at most max_dv, max_dth per period per iteration
+        for i in range(horizon):
+            worst = max(worst, abs(du[2 * i]) * period / max_dv,
+                        abs(du[2 * i + 1]) * period / max_dth)
+        step = 1.0 / worst
         for _half in range(5):
             for i in range(n):
                 trial[i] = u[i] + step * du[i]
             project(trial, x[2], period, lim1, lim2, v_min, lo, hi)
-            c = residuals(x, trial, zref, k0, period, n_pts, horizon, work_r, work_j, False)
+            c = residuals(x, trial, zref, zvel, k0, period, n_pts, horizon, terminal, work_r,
+                          work_j, False)
             c += effort(trial, weight)
             if c < cost:
                 break
@@ -263,8 +290,8 @@ def sd_input(x, z, dz, dz1, phi21, phi22, period):
 
 
 @njit(cache=True)
-def run_loop(X, U, zref, ref0, W, noisy, period, n_pts, horizon, iterations, first_iterations,
-             damping, weight, lim1, lim2, v_min, sat1, sat2, phi21, phi22):
+def run_loop(X, U, zref, zvel, ref0, W, noisy, period, n_pts, horizon, iterations, first_iterations,
+             damping, weight, terminal, lim1, lim2, v_min, sat1, sat2, phi21, phi22):
     """One closed loop: sampler -> noise -> estimator (29) -> predictive law -> saturation
     ``(sat1, sat2)`` -> exact hold, for ``k = 0 ... N - 1`` (``X[0]`` given).
 
@@ -275,8 +302,8 @@ def run_loop(X, U, zref, ref0, W, noisy, period, n_pts, horizon, iterations, fir
     n = 2 * horizon
     u = np.empty(n)
     trial = np.empty(n)
-    work_r = np.empty(2 * n_pts * horizon)
-    work_j = np.empty((2 * n_pts * horizon, n))
+    work_r = np.empty(2 * n_pts * horizon + 2)
+    work_j = np.empty((2 * n_pts * horizon + 2, n))
     y_prev = np.empty(4)
     x = X[0].copy()
     for k in range(n_steps):
@@ -296,8 +323,8 @@ def run_loop(X, U, zref, ref0, W, noisy, period, n_pts, horizon, iterations, fir
             for i in range(n - 2):  # warm start: the previous plan, shifted
                 u[i] = u[i + 2]
             its = iterations
-        gauss_newton(xh, u, zref, k * n_pts, period, n_pts, its, damping, weight, lim1, lim2,
-                     v_min, work_r, work_j, trial)
+        gauss_newton(xh, u, zref, zvel, k * n_pts, period, n_pts, its, damping, weight,
+                     terminal, lim1, lim2, v_min, work_r, work_j, trial)
         y_prev[:] = y
         U[k, 0] = min(max(u[0], -sat1), sat1)
         U[k, 1] = min(max(u[1], -sat2), sat2)
@@ -306,30 +333,30 @@ def run_loop(X, U, zref, ref0, W, noisy, period, n_pts, horizon, iterations, fir
 
 
 @njit(cache=True)
-def kernel(states, inputs, zref, ref0, noise, noisy, period, n_pts, horizon, iterations,
-           first_iterations, damping, weight, plan, sat):
+def kernel(states, inputs, zref, zvel, ref0, noise, noisy, period, n_pts, horizon, iterations,
+           first_iterations, damping, weight, terminal, plan, sat):
     """Every loop of a batch, serially (``plan[b] = (L1, L2, V_min)``, ``sat[b]``: the
     actuator saturation; one row shared when the array has one)."""
     for b in range(states.shape[0]):
-        _one(b, states, inputs, zref, ref0, noise, noisy, period, n_pts, horizon,
-             iterations, first_iterations, damping, weight, plan, sat)
+        _one(b, states, inputs, zref, zvel, ref0, noise, noisy, period, n_pts, horizon,
+             iterations, first_iterations, damping, weight, terminal, plan, sat)
 
 
 @njit(cache=True, parallel=True)
-def kernel_parallel(states, inputs, zref, ref0, noise, noisy, period, n_pts, horizon,
-                    iterations, first_iterations, damping, weight, plan, sat):
+def kernel_parallel(states, inputs, zref, zvel, ref0, noise, noisy, period, n_pts, horizon,
+                    iterations, first_iterations, damping, weight, terminal, plan, sat):
     """:func:`kernel` on every core (the loops are independent: the same bits)."""
     for i in prange(states.shape[0]):
-        _one(np.int64(i), states, inputs, zref, ref0, noise, noisy, period, n_pts, horizon,
-             iterations, first_iterations, damping, weight, plan, sat)
+        _one(np.int64(i), states, inputs, zref, zvel, ref0, noise, noisy, period, n_pts, horizon,
+             iterations, first_iterations, damping, weight, terminal, plan, sat)
 
 
 @njit(cache=True)
-def _one(b, states, inputs, zref, ref0, noise, noisy, period, n_pts, horizon, iterations,
-         first_iterations, damping, weight, plan, sat):
+def _one(b, states, inputs, zref, zvel, ref0, noise, noisy, period, n_pts, horizon, iterations,
+         first_iterations, damping, weight, terminal, plan, sat):
     rb = min(b, zref.shape[0] - 1)
     pb = plan[min(b, plan.shape[0] - 1)]
     sb = sat[min(b, sat.shape[0] - 1)]
-    run_loop(states[b], inputs[b], zref[rb], ref0[rb], noise[min(b, noise.shape[0] - 1)],
-             noisy, period, n_pts, horizon, iterations, first_iterations, damping, weight,
+    run_loop(states[b], inputs[b], zref[rb], zvel[rb], ref0[rb], noise[min(b, noise.shape[0] - 1)],
+             noisy, period, n_pts, horizon, iterations, first_iterations, damping, weight, terminal,
              pb[0], pb[1], pb[2], sb[0], sb[1], pb[3], pb[4])
