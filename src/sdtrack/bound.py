@@ -309,3 +309,62 @@ def default_starts(reference, x0, period, t_end, limits, v_min) -> list[np.ndarr
     pred = simulate(PredictiveSD(5, limits=limits, v_min=v_min, iterations=4), reference, x0,
                     period, t_end, input_limits=lim)
     return [sd.inputs, pred.inputs]
+
+
+def scenario_bound(sc, base_dir=".", objective: str = "ls") -> tuple[BoundResult, list[dict]]:
+    """The bound of a scenario and the metrics rows of its law, the saturated SD law
+    (29)-(32) and the predictive law (P1) (``H`` of the scenario, default 10), each with
+    ``bound_ratio`` = error / bound.
+
+    Raises
+    ------
+    ConfigError
+        For a scenario the bound cannot take (not the unicycle, a continuous law, fixed
+        point) or a bad input (``v_min``, the start).
+    BoundNotConverged
+        If the optimizer did not converge.
+    """
+    from sdtrack.controllers import EstimatorPredictor
+    from sdtrack.controllers.predictive import PredictiveSD
+    from sdtrack.errors import ConfigError
+    from sdtrack.experiments.tables import metrics_row
+    from sdtrack.scenario import (
+        check_scenario,
+        scenario_initial_state,
+        scenario_input_limits,
+        scenario_law,
+    )
+    from sdtrack.simulate import simulate
+    from sdtrack.systems import Unicycle
+
+    plant, ref, _ = check_scenario(sc, base_dir)
+    if not isinstance(plant, Unicycle) or sc.controller.kind == "ct":
+        raise ConfigError(f"scenario {sc.name!r}: the bound is computed for the unicycle and a "
+                          "digital law (kind = 'sd', 'cthold' or 'predictive')")
+    if sc.arithmetic != "float64":
+        raise ConfigError(f"scenario {sc.name!r}: the bound compares float64 laws; give "
+                          "arithmetic = 'float64'")
+    v_min = sc.limits.v_min if sc.limits else None
+    limits = scenario_input_limits(sc) or (math.inf, math.inf)
+    try:
+        x0 = np.asarray(scenario_initial_state(sc, plant, ref), float)
+        laws = {"scenario": scenario_law(sc, plant)}
+        if sc.controller.kind != "sd":
+            laws["sd"] = EstimatorPredictor(sc.controller.k1, sc.controller.k2, "exact")
+        if sc.controller.kind != "predictive":
+            laws["predictive"] = PredictiveSD(10, limits=limits, v_min=v_min)
+        runs = {k: simulate(law, ref, x0, sc.period, sc.t_end, input_limits=limits,
+                            label=f"{sc.name}.{k}") for k, law in laws.items()}
+        starts = [r.inputs for r in runs.values()]
+        bound = optimal_bound(ref, x0, sc.period, sc.t_end, limits=limits, v_min=v_min,
+                              objective=objective, starts=starts,
+                              steady_state_from=sc.steady_state_from)
+    except ParameterError as err:
+        raise ConfigError(f"scenario {sc.name!r}: {err}") from None
+    rows = []
+    for k, res in runs.items():
+        row = metrics_row(res, f"{sc.name}.{k}", sc.steady_state_from)
+        row["bound_m"] = bound.error
+        row["bound_ratio"] = row["max_error_after_2s_m"] / bound.error
+        rows.append(row)
+    return bound, rows

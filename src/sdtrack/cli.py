@@ -405,6 +405,47 @@ def sweep_report_command(
     _say(f"Wrote report.md, summary.csv and {len(res['figures'])} figures to {out or store}")
 
 
+@app.command()
+def bound(
+    scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (unicycle).")],
+    objective: Annotated[str, typer.Option(
+        help="ls: least squares at 4 points per period; max: the max error at the samples "
+             "t >= steady_state_from (epigraph, from the ls optimum).")] = "ls",
+    out: OutOption = Path("results"),
+) -> None:
+    """The yardstick: the best ZOH input sequence found with full preview, within the
+    scenario's limits; the laws' errors against it (bound_ratio)."""
+    from sdtrack.bound import OBJECTIVES, scenario_bound
+    from sdtrack.errors import ParameterError
+    from sdtrack.experiments.tables import write_csv
+    from sdtrack.outdir import staged_output
+    from sdtrack.scenario import load_scenario
+    from sdtrack.validation import check_output_dir
+
+    try:
+        if objective not in OBJECTIVES:
+            raise ParameterError(f"--objective must be one of {list(OBJECTIVES)}, got "
+                                 f"{objective!r}")
+        sc = load_scenario(scenario)
+        check_output_dir(out)
+        result, rows = scenario_bound(sc, scenario.parent, objective)
+        with staged_output(out) as stage:
+            write_csv(rows, stage / f"{sc.name}.bound.csv")
+    except (SdtrackError, OSError) as err:
+        _fail(err)
+    b = result.as_row()
+    _say(f"bound ({objective}): {b['bound_m']:.6g} m (max error for t >= "
+         f"{sc.steady_state_from:g} s; best of {b['starts']} starts, {b['converged_starts']} "
+         f"converged, spread {b['spread_m']:.3g} m); {b['status']}")
+    _say("a yardstick (the best sequence found, a local optimum), not a proof")
+    _show_table(f"Scenario {sc.name}: laws against the bound",
+                ("law", "err t>=2s [m]", "bound [m]", "ratio", "max|u1|", "max|u2|", "min V"),
+                [(r["controller"], f"{r['max_error_after_2s_m']:.4g}", f"{r['bound_m']:.4g}",
+                  f"{r['bound_ratio']:.3g}", f"{r['max_abs_u1']:.4g}",
+                  f"{r['max_abs_u2']:.4g}", f"{r['min_speed']:.4g}") for r in rows])
+    _say(f"Wrote {sc.name}.bound.csv to {out}")
+
+
 def main() -> None:
     """Console-script entry point."""
     from sdtrack.engine.run import COMPILE_NOTICE

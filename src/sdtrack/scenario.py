@@ -9,7 +9,7 @@ Example (``examples/paper.toml``)::
     initial_error = [10.0, 2.0]
 
     [controller]
-    kind = "sd"            # "sd" | "cthold" | "ct"
+    kind = "sd"            # "sd" | "cthold" | "ct" | "predictive" (horizon, points, iterations)
     estimator = "rk4"      # sd only: rk1..rk5 | exact | ideal
     k1 = 14.0
     k2 = 100.0
@@ -80,8 +80,20 @@ ReferenceConfig = Annotated[
 ]
 
 
+class LimitsConfig(_Model):
+    """Actuator limits ``|u_1| <= u1``, ``|u_2| <= u2`` (every digital law is saturated; the
+    predictive law plans within them) and the predictive law's ``V >= v_min``."""
+
+    u1: Annotated[float, Field(gt=0)] = float("inf")
+    u2: Annotated[float, Field(gt=0)] = float("inf")
+    v_min: Finite | None = None
+
+
 class ControllerConfig(_Model):
-    kind: Literal["sd", "cthold", "ct"] = "sd"
+    kind: Literal["sd", "cthold", "ct", "predictive"] = "sd"
+    horizon: Annotated[int, Field(ge=1, le=64)] = 5
+    points: Annotated[int, Field(ge=1, le=16)] = 4
+    iterations: Annotated[int, Field(ge=1, le=50)] = 3
     estimator: str = "rk4"
     delay: Annotated[int, Field(ge=0, le=64)] = 1
     k1: PositiveFinite = 14.0
@@ -110,6 +122,7 @@ class Scenario(_Model):
     initial_state: tuple[Finite, Finite, Finite, Finite] | None = None
     steady_state_from: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 2.0
     controller: ControllerConfig = ControllerConfig()
+    limits: LimitsConfig | None = None
     reference: ReferenceConfig = SinusoidConfig(type="sinusoid")
     arithmetic: Literal["float64", "fixed"] = "float64"
     word_length: Annotated[int, Field(ge=2, le=32)] | None = None
@@ -129,6 +142,15 @@ class Scenario(_Model):
         return v
 
     def model_post_init(self, __context: Any) -> None:
+        kind = self.controller.kind
+        if kind == "predictive" and self.arithmetic == "fixed":
+            raise ValueError("kind = 'predictive' runs in float64 only (arithmetic = 'float64')")
+        if self.limits is not None:
+            if kind == "ct":
+                raise ValueError("limits apply to the digital laws, not to the continuous law ct")
+            if self.limits.v_min is not None and kind != "predictive":
+                raise ValueError("limits.v_min is kept by kind = 'predictive' only (the other "
+                                 "laws saturate their inputs and cannot keep a speed bound)")
         if self.arithmetic == "fixed":
             if self.controller.kind == "ct":
                 raise ValueError("arithmetic = 'fixed' applies to the digital laws (sd, cthold), "
@@ -213,6 +235,10 @@ def check_scenario(sc: Scenario, base_dir: str | Path = "."):
         check_run_size(1, horizon_steps(sc.t_end, sc.period), plant.n_states, plant.n_inputs,
                        what=f"t_end = {sc.t_end:g} s at period = {sc.period:g} s",
                        way_out="a shorter t_end or a longer period")
+        if sc.controller.kind == "predictive" or sc.limits is not None:
+            from sdtrack.controllers.predictive import check_speed_bound
+
+            check_speed_bound(ref, sc.limits.v_min if sc.limits else None, sc.t_end)
         table = None
         if sc.arithmetic == "fixed" and sc.type_table is not None:
             table = load_type_table(Path(base_dir) / sc.type_table)
@@ -244,12 +270,23 @@ def scenario_law(sc: Scenario, plant: Any) -> Any:
     from sdtrack.systems import Unicycle
 
     c = sc.controller
+    if c.kind == "predictive":
+        from sdtrack.controllers.predictive import PredictiveSD
+
+        lim = sc.limits or LimitsConfig()
+        return PredictiveSD(c.horizon, points=c.points, iterations=c.iterations,
+                            limits=(lim.u1, lim.u2), v_min=lim.v_min, k1=c.k1, k2=c.k2)
     if isinstance(plant, Unicycle):
         return (EstimatorPredictor(c.k1, c.k2, c.estimator) if c.kind == "sd"
                 else CTHold(c.k1, c.k2, c.delay))
     gains = c.gains or (None if plant.flat_order != 2 else [c.k2, c.k1])
     return (FlatEstimatorPredictor(gains=gains, estimator=c.estimator) if c.kind == "sd"
             else FlatCTHold(gains=gains, delay=c.delay))
+
+
+def scenario_input_limits(sc: Scenario) -> tuple[float, float] | None:
+    """The actuator saturation ``(L_1, L_2)`` of a scenario's ``[limits]`` (None: none)."""
+    return None if sc.limits is None else (sc.limits.u1, sc.limits.u2)
 
 
 def run_scenario(sc: Scenario, base_dir: str | Path = "."):
@@ -286,7 +323,7 @@ def run_scenario(sc: Scenario, base_dir: str | Path = "."):
                 warnings = range_warnings(table, ranges)
             arithmetic = FixedPoint(table, sc.cordic_iterations, sc.on_overflow)
         res = simulate(ctrl, ref, x0, sc.period, sc.t_end, plant=plant, arithmetic=arithmetic,
-                       label=sc.name)
+                       label=sc.name, input_limits=scenario_input_limits(sc))
         res.events.extend(warnings)
         return res
     except SdtrackError as err:

@@ -175,3 +175,18 @@ class PredictiveSD:
     def __repr__(self) -> str:
         return (f"PredictiveSD(horizon={self.horizon}, points={self.points}, "
                 f"iterations={self.iterations}, limits={self.limits}, v_min={self.v_min})")
+
+
+def check_speed_bound(reference: Any, v_min: float | None, t_end: float,
+                      samples_per_second: int = 2000) -> None:
+    """Refuse ``v_min`` at or above the reference's own speed somewhere on ``[0, t_end]``
+    (the reference needs less speed there than the law may take)."""
+    if v_min is None:
+        return
+    t = np.linspace(0.0, t_end, max(int(samples_per_second * t_end), 2) + 1)
+    speed = np.hypot(*reference.derivatives(t)[:, 1, :].T)
+    i = int(np.argmin(speed))
+    if v_min >= speed[i]:
+        raise ParameterError(f"v_min = {v_min:g} m/s is not below the reference's speed "
+                             f"{speed[i]:.4g} m/s at t = {t[i]:.4g} s: the reference needs "
+                             "less there; choose v_min below it")
