@@ -364,6 +364,7 @@ def scenario_bound(sc, base_dir=".", objective: str = "ls") -> tuple[BoundResult
     rows = []
     for k, res in runs.items():
         row = metrics_row(res, f"{sc.name}.{k}", sc.steady_state_from)
+        row["bound_objective"] = objective
         row["bound_m"] = bound.error
         row["bound_ratio"] = row["max_error_after_2s_m"] / bound.error
         rows.append(row)

@@ -417,7 +417,7 @@ def bound(
     scenario's limits; the laws' errors against it (bound_ratio)."""
     from sdtrack.bound import OBJECTIVES, scenario_bound
     from sdtrack.errors import ParameterError
-    from sdtrack.experiments.tables import write_csv
+    from sdtrack.experiments.tables import METRICS_COLUMNS, write_csv
     from sdtrack.outdir import staged_output
     from sdtrack.scenario import load_scenario
     from sdtrack.validation import check_output_dir
@@ -430,7 +430,8 @@ def bound(
         check_output_dir(out)
         result, rows = scenario_bound(sc, scenario.parent, objective)
         with staged_output(out) as stage:
-            write_csv(rows, stage / f"{sc.name}.bound.csv")
+            write_csv(rows, stage / f"{sc.name}.bound.csv",
+                      (*METRICS_COLUMNS, "bound_objective", "bound_m", "bound_ratio"))
     except (SdtrackError, OSError) as err:
         _fail(err)
     b = result.as_row()

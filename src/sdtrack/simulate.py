@@ -27,8 +27,8 @@ import numpy as np
 from sdtrack.arith import FLOAT64
 from sdtrack.arith.fixed import FixedPoint
 from sdtrack.controllers.base import ArrayLaw, DigitalController
-from sdtrack.controllers.predictive import PredictiveSD
 from sdtrack.controllers.linearizing import ContinuousLaw, linearizing_law
+from sdtrack.controllers.predictive import PredictiveSD
 from sdtrack.engine import run as engine_run
 from sdtrack.engine.array_loop import run_array_law
 from sdtrack.engine.program import trace_loop
@@ -380,12 +380,6 @@ def record_ranges(
     (measurement, references, parameters, every ``xp.cast``): the input of
     :func:`sdtrack.arith.formats.autoscale`."""
     plant = plant or Unicycle()
-    if isinstance(controller, PredictiveSD):
-        return _simulate_predictive(controller, reference, x0, period, t_end, plant=plant,
-                                    engine=engine, arithmetic=arithmetic,
-                                    measurement_noise=measurement_noise, noise_std=noise_std,
-                                    seed=seed, input_limits=input_limits, label=label,
-                                    keep=keep, steady_state_from=steady_state_from)
     if not isinstance(controller, DigitalController | ArrayLaw):
         raise ParameterError(f"record_ranges needs a digital law, got {controller!r}")
     controller.supports(plant)

@@ -47,6 +47,10 @@ MAX_SWEEP_SECONDS = 30 * 86400.0
 FIXED_POINT_COST = 4.0
 """Cost of a bit-true fixed-point loop-step relative to a float64 one (an estimate)."""
 
+PREDICTIVE_COST_PER_PERIOD = 50.0
+"""Cost of a predictive loop-step per period of its horizon relative to a one-step law's
+(an estimate: a few microseconds per planned period, benchmarks/bench_predictive.py)."""
+
 _SCHEDULER = re.compile(r"(tcp|tls|ucx|ws|wss|inproc)://[A-Za-z0-9._\-\[\]:]+(:\d{1,5})?/?")
 
 
@@ -60,6 +64,8 @@ def sweep_size(spec: SweepSpec) -> tuple[float, float]:
     chunk_bytes, _ = run_size(loops, max(steps), 4, 2)
     fixed = spec.base.arithmetic == "fixed" or "fixed" in spec.grid.get("arithmetic", [])
     factor = FIXED_POINT_COST if fixed else 1.0
+    if spec.base.controller == "predictive" or "predictive" in spec.grid.get("controller", []):
+        factor *= PREDICTIVE_COST_PER_PERIOD * max(spec.grid.get("horizon", [spec.base.horizon]))
     seconds = sum(run_size(spec.random.samples, n, 4, 2)[1] for n in steps)
     return chunk_bytes, seconds * points_per_period * factor
 
@@ -140,6 +146,11 @@ def _controller(base: Any, k1: Any, k2: Any):
 
     if base.controller == "sd":
         return EstimatorPredictor(k1, k2, base.estimator)
+    if base.controller == "predictive":
+        from sdtrack.controllers.predictive import PredictiveSD
+
+        return PredictiveSD(base.horizon, limits=base.input_limit, v_min=base.v_min,
+                            k1=base.k1, k2=base.k2)
     return CTHold(k1, k2, base.delay)
 
 

@@ -22,8 +22,9 @@ Example (``examples/sweep_period_wordlength.toml``)::
 Grid axes: ``period``, ``word_length``, ``arithmetic``, ``controller``, ``estimator``,
 ``delay``, ``k1``, ``k2``, ``noise_std`` (one value: the same standard deviation on every
 state component, or a list of 4), ``input_limit`` (pairs), ``initial_error`` (pairs) and
-``reference.<parameter>``. Random axes: ``initial_error`` (``disk`` of a radius, ``uniform``
-box, ``normal``), ``k1``, ``k2``, ``noise_std`` (``uniform`` or ``normal``, scalar).
+``reference.<parameter>``, and for ``controller = "predictive"`` ``horizon`` and ``v_min``
+(its plan keeps ``input_limit`` too). Random axes: ``initial_error`` (``disk`` of a radius,
+``uniform`` box, ``normal``), ``k1``, ``k2``, ``noise_std`` (``uniform`` or ``normal``, scalar).
 The samples of grid point ``g`` are drawn in blocks of :data:`DRAW_BLOCK`: block ``b`` from
 ``numpy.random.default_rng([seed, g, b])``. A case's numbers do not depend on how the sweep
 is chunked or scheduled, and a chunk draws only the blocks it needs, so its cost does not
@@ -52,7 +53,7 @@ PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 GRID_AXES = ("period", "word_length", "arithmetic", "controller", "estimator", "delay", "k1",
-             "k2", "noise_std", "input_limit", "initial_error")
+             "k2", "noise_std", "input_limit", "initial_error", "horizon", "v_min")
 RANDOM_AXES = ("initial_error", "k1", "k2", "noise_std")
 KERNEL_AXES = ("period", "word_length", "arithmetic", "controller", "estimator", "delay")
 DRAW_BLOCK = 1024
@@ -71,7 +72,9 @@ class _Model(BaseModel):
 class BaseCase(_Model):
     """The parameters of one closed loop (every case starts from these)."""
 
-    controller: Literal["sd", "cthold"] = "sd"
+    controller: Literal["sd", "cthold", "predictive"] = "sd"
+    horizon: Annotated[int, Field(ge=1, le=64)] = 10  # predictive only
+    v_min: Finite | None = None  # predictive only: V >= v_min
     estimator: str = "rk4"
     delay: Annotated[int, Field(ge=0)] = 1
     k1: PositiveFinite = 14.0
@@ -91,6 +94,12 @@ class BaseCase(_Model):
         if v.lower() not in ESTIMATOR_NAMES:
             raise ValueError(f"must be one of {list(ESTIMATOR_NAMES)}, got {v!r}")
         return v.lower()
+
+    def model_post_init(self, __context: Any) -> None:
+        if self.controller == "predictive" and self.arithmetic == "fixed":
+            raise ValueError("controller 'predictive' runs in float64 only")
+        if self.v_min is not None and self.controller != "predictive":
+            raise ValueError("v_min is kept by controller 'predictive' only")
 
     @field_validator("noise_std", mode="before")
     @classmethod

@@ -1,0 +1,251 @@
+"""The multistep predictive SD law (P1) and its yardstick, the optimal ZOH bound (issue 12).
+
+Tolerances: the Jacobian is checked against central differences (truncation ~h^2 ~ 1e-12
+relative, rounding ~1e-16/h ~ 1e-10: 1e-6 is a wide margin); the exact ZOH step against the
+plant's own (an independent implementation: the same function to rounding, 1e-12); the
+tracking targets are the issue's numbers.
+"""
+
+import math
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from sdtrack.arith import FLOAT64
+from sdtrack.bound import BoundNotConverged, optimal_bound
+from sdtrack.cli import app
+from sdtrack.controllers import EstimatorPredictor
+from sdtrack.controllers.predictive import PredictiveSD, check_speed_bound
+from sdtrack.engine import predictive_kernel as pk
+from sdtrack.errors import ParameterError
+from sdtrack.references import Circle, Sinusoid
+from sdtrack.simulate import simulate
+from sdtrack.systems import Unicycle
+
+runner = CliRunner()
+PAPER = Sinusoid(amplitude=(50.0, 0.0), frequency=(2.0, 0.0), velocity=(0.0, 1.0))
+X0 = PAPER.initial_state((10.0, 2.0))
+T, T_END = 0.03, 3.99
+
+
+def _err(res):
+    return float(res.metrics()["max_error_after_2s_m"])
+
+
+def test_zoh_step_is_the_plants():
+    step = Unicycle().zoh_step(FLOAT64)
+    x = np.array([1.0, -2.0, 7.0, 0.3])
+    for a, w in [(0.0, 0.0), (5.0, 1e-9), (-40.0, 3.0), (100.0, 33.4), (9.0, -200.0)]:
+        want = np.array(step(tuple(x), (a, w), T))
+        assert np.allclose(pk.zoh_state(x, a, w, T), want, rtol=1e-12, atol=1e-12)
+
+
+def test_jacobian_against_central_differences():
+    rng = np.random.default_rng(3)
+    h_, m = 4, 4
+    x = np.array([1.0, 2.0, 3.0, 0.4])
+    u = rng.normal(size=2 * h_) * np.tile([50.0, 20.0], h_)
+    zref = rng.normal(size=h_ * m + 2) + 1j * rng.normal(size=h_ * m + 2)
+    zvel = rng.normal(size=h_ + 2) + 1j * rng.normal(size=h_ + 2)
+    rows = 2 * m * h_ + 2
+    r, jac = np.empty(rows), np.empty((rows, 2 * h_))
+    pk.residuals(x, u, zref, zvel, 0, T, m, h_, 0.7, r, jac, True)
+    num = np.empty_like(jac)
+    rp, rm, scratch = np.empty(rows), np.empty(rows), np.empty((1, 1))
+    for j in range(2 * h_):
+        h = 1e-6 * max(1.0, abs(u[j]))
+        up, um = u.copy(), u.copy()
+        up[j] += h
+        um[j] -= h
+        pk.residuals(x, up, zref, zvel, 0, T, m, h_, 0.7, rp, scratch, False)
+        pk.residuals(x, um, zref, zvel, 0, T, m, h_, 0.7, rm, scratch, False)
+        num[:, j] = (rp - rm) / (2 * h)
+    assert np.max(np.abs(jac - num)) <= 1e-6 * np.max(np.abs(jac))
+
+
+def test_law_is_causal():
+    """U_k depends on y_{k-1}, never on y_k (estimator (29)): noise on the sample y_k
+    changes U_{k+1} onward, not U_k."""
+    law = PredictiveSD(5)
+    n = round(1.2 / T)
+    noise = np.zeros((n + 1, 4))
+    base = simulate(law, PAPER, X0, T, n * T, measurement_noise=noise)
+    k = 20
+    noise[k, 0] = 0.05
+    hit = simulate(law, PAPER, X0, T, n * T, measurement_noise=noise)
+    assert np.array_equal(base.inputs[:k + 1], hit.inputs[:k + 1])
+    assert not np.array_equal(base.inputs[k + 1], hit.inputs[k + 1])
+
+
+def test_tracks_without_limits_within_the_target():
+    """Issue 12: <= 0.015 m at T = 30 ms without limits (the paper's law: 0.067 m)."""
+    assert _err(simulate(PredictiveSD(10), PAPER, X0, T, T_END)) <= 0.015
+    assert _err(simulate(EstimatorPredictor(), PAPER, X0, T, T_END)) > 0.05
+
+
+def test_plans_within_the_limits_and_v_min():
+    """|u| <= (400, 60), V >= 0.5: <= 0.02 m (the saturated SD law: 0.42 m); the applied
+    inputs never reach the actuator's clip and the speed never falls below v_min."""
+    lim = (400.0, 60.0)
+    law = PredictiveSD(10, limits=lim, v_min=0.5)
+    res = simulate(law, PAPER, X0, T, T_END)  # no actuator clip: the plan itself is feasible
+    assert _err(res) <= 0.02
+    assert np.all(np.abs(res.inputs) <= np.asarray(lim) * (1 + 1e-12))
+    assert res.states[..., 2].min() >= 0.5 - 1e-9
+    sd = simulate(EstimatorPredictor(), PAPER, X0, T, T_END, input_limits=lim)
+    assert _err(sd) > 0.3
+
+
+@pytest.mark.parametrize("lim", [(200.0, 40.0), (400.0, 30.0)])
+def test_tighter_limits_far_below_the_saturated_law(lim):
+    """With the tighter pairs and V >= 0.5 the yardstick itself lies above 2 cm
+    (benchmarks/bench_predictive.py); the law stays within 0.1 m, against 0.84-1.11 m."""
+    res = simulate(PredictiveSD(10, limits=lim, v_min=0.5), PAPER, X0, T, T_END,
+                   input_limits=lim)
+    sd = simulate(EstimatorPredictor(), PAPER, X0, T, T_END, input_limits=lim)
+    assert _err(res) <= 0.1 < 0.5 < _err(sd)
+    assert res.states[..., 2].min() >= 0.5 - 1e-9
+
+
+def test_monte_carlo_percentile():
+    """Initial errors in a 10 m disk, |u| <= (400, 60), V >= 0.5: 99th percentile <= 0.05 m
+    (300 draws here; the benchmark runs 10 000)."""
+    rng = np.random.default_rng(5)
+    r = 10 * np.sqrt(rng.uniform(size=300))
+    a = rng.uniform(-math.pi, math.pi, 300)
+    x0 = np.stack([PAPER.initial_state(e) for e in np.stack([r * np.cos(a), r * np.sin(a)], 1)])
+    res = simulate(PredictiveSD(10, limits=(400, 60), v_min=0.5), PAPER, x0, T, T_END,
+                   input_limits=(400, 60), keep="metrics")
+    e = res.values["max_error_after_2s_m"]
+    assert np.percentile(e, 99) <= 0.05
+    assert np.all(res.values["min_speed"] >= 0.5 - 1e-9)
+    assert np.all(res.values["max_abs_u2"] <= 60.0 * (1 + 1e-12))
+
+
+# ---- the bound -----------------------------------------------------------------------------
+
+CIRCLE = Circle(radius=20.0, angular_rate=0.5)
+
+
+def test_bound_of_an_exactly_trackable_reference_is_zero():
+    """A circle is a ZOH trajectory (constant speed, constant turn rate): from its own state
+    the optimum is 0 m, whatever the start."""
+    x0 = CIRCLE.initial_state((0.0, 0.0))
+    u0 = np.zeros((40, 2))
+    b = optimal_bound(CIRCLE, x0, T, 40 * T, starts=[u0, u0 + np.array([3.0, -0.2])],
+                      steady_state_from=0.6)
+    assert b.error <= 1e-8
+    assert all(s["converged"] and s["error"] <= 1e-8 for s in b.starts)
+
+
+@pytest.mark.parametrize("objective", ["ls", "max"])
+def test_bound_is_below_every_law(objective):
+    """The minimax yardstick is no worse than any law it starts from (their inputs are
+    feasible sequences); the least-squares one (a sum over intersample points, not the max
+    metric) no worse than the saturated SD law; both converge from each start."""
+    ref = PAPER
+    x0 = ref.initial_state((1.0, 0.5))
+    lim = (400.0, 60.0)
+    t_end, ss = 0.9, 0.6
+    sd = simulate(EstimatorPredictor(estimator="exact"), ref, x0, T, t_end, input_limits=lim)
+    pred = simulate(PredictiveSD(5, limits=lim, v_min=0.5), ref, x0, T, t_end)
+    b = optimal_bound(ref, x0, T, t_end, limits=lim, v_min=0.5, objective=objective,
+                      starts=[sd.inputs, pred.inputs], steady_state_from=ss)
+    errs = [float(r.metrics(ss)["max_error_after_2s_m"]) for r in (sd, pred)]
+    assert b.error <= (min(errs) if objective == "max" else errs[0]) * (1 + 1e-9)
+    assert b.min_speed >= 0.5 - 1e-9 and b.max_abs_u[1] <= 60 * (1 + 1e-12)
+    assert all(s["converged"] for s in b.starts)
+
+
+def test_bound_not_converged_is_no_number():
+    x0 = PAPER.initial_state((1.0, 0.5))
+    with pytest.raises(BoundNotConverged, match="did not converge"):
+        optimal_bound(PAPER, x0, T, 1.2, limits=(400, 60), v_min=0.5, max_nfev=1,
+                      starts=[np.zeros((40, 2))], steady_state_from=0.6)
+
+
+# ---- bad input: refused before any work, naming the parameter --------------------------------
+
+def test_horizon_refusals():
+    with pytest.raises(ParameterError, match=r"horizon must be an integer in \[1, 64\]"):
+        PredictiveSD(0)
+    with pytest.raises(ParameterError, match="horizon H = 10 is longer than the run's 5"):
+        simulate(PredictiveSD(10), PAPER, X0, T, 5 * T)
+
+
+@pytest.mark.parametrize("lim", [(0.0, 60.0), (400.0, -1.0), (float("nan"), 1.0)])
+def test_limits_must_be_positive(lim):
+    with pytest.raises(ParameterError, match=r"limits\.u[12] must be > 0"):
+        PredictiveSD(5, limits=lim)
+
+
+def test_v_min_above_the_reference_speed_refused():
+    # the paper's reference slows to 1 m/s at its turns
+    with pytest.raises(ParameterError, match=r"v_min = 1\.5 m/s is not below the reference's "
+                                             r"speed 1 m/s"):
+        check_speed_bound(PAPER, 1.5, T_END)
+    check_speed_bound(PAPER, 0.5, T_END)
+
+
+def test_infeasible_start_refused():
+    x0 = X0.copy()
+    x0[2] = 0.2
+    with pytest.raises(ParameterError, match=r"infeasible start: x\(0\) has speed 0.2 m/s "
+                                             r"below v_min = 0\.5"):
+        simulate(PredictiveSD(5, v_min=0.5), PAPER, x0, T, T_END)
+    with pytest.raises(ParameterError, match="infeasible start"):
+        optimal_bound(PAPER, x0, T, T_END, v_min=0.5)
+
+
+def _scenario(tmp_path, body):
+    p = tmp_path / "s.toml"
+    p.write_text('name = "s"\nperiod = 0.03\nt_end = 0.9\nsteady_state_from = 0.6\n' + body)
+    return p
+
+
+@pytest.mark.parametrize("body, message", [
+    ('[controller]\nkind = "predictive"\nhorizon = 0\n', "controller.horizon"),
+    ('[controller]\nkind = "predictive"\nhorizon = 40\n', "horizon H = 40 is longer"),
+    ('[controller]\nkind = "predictive"\n[limits]\nu1 = 0.0\n', "limits.u1"),
+    ('[controller]\nkind = "predictive"\n[limits]\nv_min = 2.0\n', "v_min = 2 m/s is not below"),
+    ('initial_state = [0.0, 0.0, 0.1, 0.0]\n[controller]\nkind = "predictive"\n[limits]\n'
+     'v_min = 0.5\n', "infeasible start"),
+    ('[limits]\nv_min = 0.5\n', "kept by kind = 'predictive' only"),
+    ('arithmetic = "fixed"\nword_length = 16\n[controller]\nkind = "predictive"\n',
+     "float64 only"),
+])
+def test_scenario_refusals_exit_2(tmp_path, body, message):
+    res = runner.invoke(app, ["simulate", str(_scenario(tmp_path, body)), "--out",
+                              str(tmp_path / "o")])
+    assert res.exit_code == 2, res.output
+    assert message in res.output and "Traceback" not in res.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_bound_cli_reports_non_convergence_as_such(tmp_path, monkeypatch):
+    import sdtrack.bound as bound
+
+    real = bound.optimal_bound
+    monkeypatch.setattr(bound, "optimal_bound", lambda *a, **k: real(*a, **{**k, "max_nfev": 1}))
+    sc = _scenario(tmp_path, '[controller]\nkind = "predictive"\n[limits]\nu1 = 400.0\n'
+                             'u2 = 60.0\nv_min = 0.5\n')
+    res = runner.invoke(app, ["bound", str(sc), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2 and "did not converge" in res.output
+    assert not (tmp_path / "o").exists()
+    bad = runner.invoke(app, ["bound", str(sc), "--objective", "minmax"])
+    assert bad.exit_code == 2 and "--objective must be one of" in bad.output
+
+
+def test_bound_cli_rows_carry_the_ratio(tmp_path):
+    sc = _scenario(tmp_path, 'initial_error = [1.0, 0.5]\n[controller]\nkind = "predictive"\n'
+                             'horizon = 5\n[limits]\nu1 = 400.0\nu2 = 60.0\nv_min = 0.5\n')
+    res = runner.invoke(app, ["bound", str(sc), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 0, res.output
+    rows = (tmp_path / "o" / "s.bound.csv").read_text().splitlines()
+    head = rows[0].split(",")
+    for line in rows[1:]:
+        row = dict(zip(head, line.split(","), strict=True))
+        assert math.isclose(float(row["bound_ratio"]),
+                            float(row["max_error_after_2s_m"]) / float(row["bound_m"]),
+                            rel_tol=1e-12)
