@@ -238,6 +238,9 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[
             "`overflow_count` is the number of saturated values."
         ),
     )
+    from sdtrack.experiments.predictive import write_outputs  # issue 12: beyond the paper
+
+    write_outputs(out, progress)
     return rows
 
 
