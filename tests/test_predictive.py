@@ -139,11 +139,23 @@ def test_bound_of_an_exactly_trackable_reference_is_zero():
     assert all(s["converged"] and s["error"] <= 1e-8 for s in b.starts)
 
 
+def _window_error(res, ref, ss, points=4):
+    """A law's max error over ``points`` per period of the window ``t >= ss`` (the plant's
+    own dense output: independent of the bound's code)."""
+    taus = np.arange(1, points + 1) * (res.period / points)
+    x = Unicycle().intersample(res.states[:-1], res.inputs, taus)  # (N, M, 4)
+    t = res.times[:-1, None] + taus[None, :]
+    z = ref.derivatives(t.ravel())[:, 0, :].reshape(*t.shape, 2)
+    e = np.hypot(x[..., 0] - z[..., 0], x[..., 1] - z[..., 1])
+    return float(np.max(e[t >= ss - 1e-9]))
+
+
 @pytest.mark.parametrize("objective", ["ls", "max"])
 def test_bound_is_below_every_law(objective):
-    """The minimax yardstick is no worse than any law it starts from (their inputs are
-    feasible sequences); the least-squares one (a sum over intersample points, not the max
-    metric) no worse than the saturated SD law; both converge from each start."""
+    """The yardstick is no worse than the laws it starts from (their inputs are feasible
+    sequences) on its own objective: the max error over the window's points for "max", the
+    sum of squares for "ls" (whose sample metric is then no worse than the saturated SD
+    law's); it keeps the limits and converges from each start."""
     ref = PAPER
     x0 = ref.initial_state((1.0, 0.5))
     lim = (400.0, 60.0)
@@ -152,8 +164,11 @@ def test_bound_is_below_every_law(objective):
     pred = simulate(PredictiveSD(5, limits=lim, v_min=0.5), ref, x0, T, t_end)
     b = optimal_bound(ref, x0, T, t_end, limits=lim, v_min=0.5, objective=objective,
                       starts=[sd.inputs, pred.inputs], steady_state_from=ss)
-    errs = [float(r.metrics(ss)["max_error_after_2s_m"]) for r in (sd, pred)]
-    assert b.error <= (min(errs) if objective == "max" else errs[0]) * (1 + 1e-9)
+    if objective == "max":
+        assert b.intersample_error <= min(_window_error(r, ref, ss) for r in (sd, pred)) * (
+            1 + 1e-9)
+    else:
+        assert b.error <= float(sd.metrics(ss)["max_error_after_2s_m"])
     assert b.min_speed >= 0.5 - 1e-9 and b.max_abs_u[1] <= 60 * (1 + 1e-12)
     assert all(s["converged"] for s in b.starts)
 

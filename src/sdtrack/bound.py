@@ -4,7 +4,8 @@ For a scenario's period ``T``, ``N`` periods, initial state ``x(0)`` and limits,
 fits ``U_0 ... U_{N-1}`` knowing the whole reference (docs/predictive.md)::
 
     (B2)  min  1/2 sum_k sum_{m=1..M} |z(t_k + m T/M) - z_d(t_k + m T/M)|^2
-    (Binf) min  e  subject to  |z(t_k) - z_d(t_k)| <= e  for t_k >= steady_state_from
+    (Binf) min  e  subject to  |z(t) - z_d(t)| <= e  at the M points per period with
+           t >= steady_state_from
     both  subject to  |u_1| <= L_1, |u_2| <= L_2, V(t_k) >= V_min,
 
 with the exact plant (the ZOH step of (25)) and its exact Jacobian
@@ -14,8 +15,11 @@ quadratic penalty of weight ``1e3`` per m/s, then made exactly feasible by raisi
 accelerations where the speed would fall below), (Binf) by SLSQP from (B2)'s optimum
 (an epigraph formulation). Both start from several initial sequences: the saturated SD law's
 inputs, the predictive law's, and perturbations of them. The reported error is the metric
-``max |z(t_k) - z_d(t_k)|, t_k >= steady_state_from`` of the best sequence found: a local
-optimum, a yardstick, not a proof of optimality.
+``max |z(t_k) - z_d(t_k)|, t_k >= steady_state_from`` of the best sequence found (and its max
+over the points between the samples): a local optimum, a yardstick, not a proof of
+optimality. (Binf) bounds the points between the samples too: at the samples alone the
+problem is degenerate, since two inputs per period can place the position exactly at the
+next sample (a deadbeat sequence, error 0 without limits).
 """
 
 from __future__ import annotations
@@ -45,11 +49,13 @@ class BoundResult:
     inputs: np.ndarray  # (N, 2)
     status: str  # the optimizer's status message (best start)
     starts: list[dict] = field(default_factory=list)  # per start: error, cost, status, converged
+    intersample_error: float = math.nan  # the same max over the M points per period
     min_speed: float = math.nan
     max_abs_u: tuple[float, float] = (math.nan, math.nan)
 
     def as_row(self) -> dict:
-        return {"objective": self.objective, "bound_m": self.error, "status": self.status,
+        return {"objective": self.objective, "bound_m": self.error,
+                "bound_intersample_m": self.intersample_error, "status": self.status,
                 "starts": len(self.starts),
                 "converged_starts": sum(s["converged"] for s in self.starts),
                 "spread_m": (max(s["error"] for s in self.starts)
@@ -121,13 +127,31 @@ class _Problem:
         err = np.abs(x[:, 0] + 1j * x[:, 1] - z)
         return float(np.max(err[self.steady_k:]))
 
+    def intersample_metric(self, u: np.ndarray) -> float:
+        """The max error over the ``M`` points per period of the steady-state window."""
+        r, _ = self.residuals(u, False)
+        e = np.hypot(r[0::2], r[1::2])
+        return float(np.max(e[self.steady_k * self.points - 1:]))
+
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         hi = np.tile(np.asarray(self.limits, float), self.n_steps)
         return -hi, hi
 
 
-def _least_squares(prob: _Problem, u0: np.ndarray, max_nfev: int) -> tuple[np.ndarray, dict]:
+def _solve(fun, u, jac, lo, hi, max_nfev):
+    """``least_squares``: trust-region reflective, then, if it did not converge, dogbox from
+    where it stopped (each converges where the other stalls on these problems)."""
     from scipy.optimize import least_squares
+
+    kw = dict(jac=jac, bounds=(lo, hi), x_scale="jac", xtol=1e-10, ftol=1e-10, gtol=1e-8,
+              max_nfev=max_nfev)
+    sol = least_squares(fun, u, method="trf", **kw)
+    if sol.status <= 0 and np.all(np.isfinite(hi)):
+        sol = least_squares(fun, sol.x, method="dogbox", **kw)
+    return sol
+
+
+def _least_squares(prob: _Problem, u0: np.ndarray, max_nfev: int) -> tuple[np.ndarray, dict]:
 
     lo, hi = prob.bounds()
     u = np.clip(u0, lo, hi)
@@ -148,8 +172,7 @@ def _least_squares(prob: _Problem, u0: np.ndarray, max_nfev: int) -> tuple[np.nd
             active = (prob.speeds(v) - prob.v_min) < 0.0
             return np.vstack([j, w * a_speed * active[:, None]])
 
-        sol = least_squares(fun, u, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac",
-                            xtol=1e-10, ftol=1e-10, gtol=1e-8, max_nfev=max_nfev)
+        sol = _solve(fun, u, jac, lo, hi, max_nfev)
         u = sol.x
         status, message = sol.status, sol.message
         converged = converged and sol.status > 0
@@ -161,8 +184,50 @@ def _least_squares(prob: _Problem, u0: np.ndarray, max_nfev: int) -> tuple[np.nd
                "cost": float(0.5 * np.sum(prob.residuals(u, False)[0] ** 2))}
 
 
+def _pnorm(prob: _Problem, u0: np.ndarray, max_nfev: int,
+           powers: tuple[int, ...] = (8, 32)) -> tuple[np.ndarray, dict]:
+    """The max error of the window approached by ``sum_q (|e_q| / e0)^p``, ``p`` continued
+    8 then 32 (``least_squares`` on ``(|e_q| / e0)^(p/2)``, box limits, ``V_min`` penalty):
+    the start of the epigraph step, where SLSQP's linearization holds."""
+
+    lo, hi = prob.bounds()
+    u = prob.feasible(np.asarray(u0, float))
+    m, n, sk = prob.points, prob.n_steps, prob.steady_k
+    idx = np.flatnonzero(np.arange(1, n * m + 1) >= sk * m)
+    a_speed = prob.speed_matrix()
+    w = 0.0 if prob.v_min is None else 1e3
+    converged, message, status = True, "", 0
+    for p in powers:
+        e0 = max(prob.intersample_metric(u), 1e-12)
+
+        def parts(v, jac, p=p, e0=e0):
+            r, j = prob.residuals(v, jac)
+            ex, ey = r[2 * idx], r[2 * idx + 1]
+            f = (ex * ex + ey * ey) / e0**2
+            rho = f ** (p / 4)
+            pen = w * np.minimum(prob.speeds(v) - prob.v_min, 0.0) if w else np.zeros(0)
+            if not jac:
+                return np.concatenate([rho, pen]), None
+            df = 2 * (ex[:, None] * j[2 * idx] + ey[:, None] * j[2 * idx + 1]) / e0**2
+            drho = (p / 4) * (f ** (p / 4 - 1))[:, None] * df
+            if w:
+                active = (prob.speeds(v) - prob.v_min) < 0.0
+                drho = np.vstack([drho, w * a_speed * active[:, None]])
+            return np.concatenate([rho, pen]), drho
+
+        sol = _solve(lambda v: parts(v, False)[0], u, lambda v: parts(v, True)[1], lo, hi,
+                     max_nfev if p == powers[-1] else max_nfev // 10)
+        u = prob.feasible(sol.x)
+        status, message = sol.status, sol.message
+        converged = sol.status > 0  # the earlier powers only warm-start the last
+    return u, {"status": f"least_squares p = {powers[-1]}: {message} (status {status})",
+               "converged": bool(converged), "violation": 0.0,
+               "cost": prob.intersample_metric(u)}
+
+
 def _minimax(prob: _Problem, u0: np.ndarray, maxiter: int) -> tuple[np.ndarray, dict]:
-    """(Binf) by SLSQP on ``(U, e)``: ``min e`` s.t. ``e^2 - |err_k|^2 >= 0``."""
+    """(Binf) by SLSQP on ``(U, e)``: ``min e`` s.t. ``e^2 - |err_q|^2 >= 0`` at every point
+    ``q`` (``M`` per period) of the steady-state window."""
     from scipy.optimize import minimize
 
     from sdtrack.engine.predictive_kernel import residuals
@@ -170,7 +235,6 @@ def _minimax(prob: _Problem, u0: np.ndarray, maxiter: int) -> tuple[np.ndarray, 
     n = prob.n_steps
     sk = prob.steady_k
     lo, hi = prob.bounds()
-    # the sample-instant errors are the last point of every period (tau = T)
     m = prob.points
 
     def errs(v):
@@ -178,49 +242,44 @@ def _minimax(prob: _Problem, u0: np.ndarray, maxiter: int) -> tuple[np.ndarray, 
         j = np.empty((2 * m * n + 2, 2 * n))
         residuals(prob.x0, np.ascontiguousarray(v), prob.zref, prob.zvel, 0, prob.period, m,
                   n, 0.0, r, j, True)
-        idx = np.arange(n) * m + (m - 1)  # point at t_{k+1}
-        ex, ey = r[2 * idx], r[2 * idx + 1]
-        jx, jy = j[2 * idx], j[2 * idx + 1]
-        keep = np.arange(1, n + 1) >= sk
-        return ex[keep], ey[keep], jx[keep], jy[keep]
+        idx = np.flatnonzero(np.arange(1, n * m + 1) >= sk * m)  # points t >= t_sk
+        return r[2 * idx], r[2 * idx + 1], j[2 * idx], j[2 * idx + 1]
+
+    # variables: the inputs as displacements over a period (u T^2 / 2, m) and e / e0
+    scale = np.full(2 * n, 2.0 / prob.period**2)
+    u = np.clip(u0, lo, hi)
+    e0 = max(prob.intersample_metric(u), 1e-9)
+    z0 = np.concatenate([u / scale, [1.01]])
+
+    def unscale(z):
+        return z[:-1] * scale
 
     def cons(z):
-        ex, ey, _, _ = errs(z[:-1])
-        return z[-1] ** 2 - ex * ex - ey * ey
+        ex, ey, _, _ = errs(unscale(z))
+        return z[-1] ** 2 - (ex * ex + ey * ey) / e0**2
 
     def cons_jac(z):
-        ex, ey, jx, jy = errs(z[:-1])
-        g = -2 * (ex[:, None] * jx + ey[:, None] * jy)
+        ex, ey, jx, jy = errs(unscale(z))
+        g = -2 * (ex[:, None] * jx + ey[:, None] * jy) * scale / e0**2
         return np.hstack([g, 2 * z[-1] * np.ones((len(ex), 1))])
 
     constraints = [{"type": "ineq", "fun": cons, "jac": cons_jac}]
     if prob.v_min is not None:
-        a_speed = np.hstack([prob.speed_matrix(), np.zeros((n, 1))])
+        a_speed = np.hstack([prob.speed_matrix() * scale, np.zeros((n, 1))])
         constraints.append({"type": "ineq",
-                            "fun": lambda z: prob.speeds(z[:-1]) - prob.v_min,
+                            "fun": lambda z: prob.speeds(unscale(z)) - prob.v_min,
                             "jac": lambda z: a_speed})
-    scale = np.tile(np.asarray([max(1.0, min(x, 1e3)) for x in prob.limits]), n)
-    u = np.clip(u0, lo, hi)
-    z0 = np.concatenate([u / scale, [prob.metric(u) * 1.01]])
-
-    def unscale(z):
-        return np.concatenate([z[:-1] * scale, z[-1:]])
-
-    sol = minimize(lambda z: z[-1], z0, jac=lambda z: np.eye(len(z))[-1],
-                   method="SLSQP",
+    last = np.zeros(2 * n + 1)
+    last[-1] = 1.0
+    sol = minimize(lambda z: z[-1], z0, jac=lambda z: last, method="SLSQP",
                    bounds=[*zip(lo / scale, hi / scale, strict=True), (0.0, None)],
-                   constraints=[{"type": c["type"],
-                                 "fun": (lambda z, c=c: c["fun"](unscale(z))),
-                                 "jac": (lambda z, c=c: c["jac"](unscale(z))
-                                         * np.concatenate([scale, [1.0]]))}
-                                for c in constraints],
-                   options={"maxiter": maxiter, "ftol": 1e-12})
-    u = unscale(sol.x)[:-1]
+                   constraints=constraints, options={"maxiter": maxiter, "ftol": 1e-10})
+    u = prob.feasible(unscale(sol.x))
     violation = 0.0 if prob.v_min is None else float(max(0.0, np.max(prob.v_min
                                                                      - prob.speeds(u))))
     return u, {"status": f"SLSQP: {sol.message} (status {sol.status})",
                "converged": bool(sol.success and violation < 1e-6), "violation": violation,
-               "cost": float(sol.x[-1])}
+               "cost": float(sol.x[-1] * e0)}
 
 
 def optimal_bound(reference, x0, period: float, t_end: float, *, limits=None,
@@ -281,7 +340,14 @@ def optimal_bound(reference, x0, period: float, t_end: float, *, limits=None,
         u0 = np.asarray(s, float).reshape(-1)
         u, info = _least_squares(prob, u0, max_nfev)
         if objective == "max" and info["converged"]:
-            u, info = _minimax(prob, u, maxiter=max_nfev)
+            u, info = _pnorm(prob, u, max_nfev)
+            if info["converged"]:
+                u_e, info_e = _minimax(prob, u, maxiter=max_nfev)
+                if info_e["converged"] and (prob.intersample_metric(u_e)
+                                            <= prob.intersample_metric(u)):
+                    u, info = u_e, info_e
+                else:
+                    info["status"] += f"; epigraph polish not taken ({info_e['status']})"
         err = prob.metric(u)
         rows.append({"error": err, **info})
         if info["converged"] and (best is None or err < best[0]):
@@ -292,7 +358,7 @@ def optimal_bound(reference, x0, period: float, t_end: float, *, limits=None,
     u = best[1]
     x = prob.trajectory(u)
     return BoundResult(objective, best[0], u.reshape(n, 2), best[2], rows,
-                       float(np.min(x[:, 2])),
+                       prob.intersample_metric(u), float(np.min(x[:, 2])),
                        (float(np.max(np.abs(u[0::2]))), float(np.max(np.abs(u[1::2])))))
 
 

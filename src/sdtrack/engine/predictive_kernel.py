@@ -233,16 +233,20 @@ def gauss_newton(x, u, zref, zvel, k0, period, n_pts, iterations, damping, weigh
         cost += effort(u, weight)
         rows = work_r.shape[0]
         for i in range(n):
-            s = 0.0
-            for q in range(rows):
-                s += work_j[q, i] * work_r[q]
-            g[i] = s + weight * u[i]
-            for j in range(i + 1):
-                s = 0.0
-                for q in range(rows):
-                    s += work_j[q, i] * work_j[q, j]
-                a[i, j] = s
-                a[j, i] = s
+            g[i] = weight * u[i]
+            for j in range(n):
+                a[i, j] = 0.0
+        for q in range(rows):  # J'J, J'r; a row of period p has columns 0 ... 2p + 1 only
+            ncol = min(n, 2 * (q // (2 * n_pts)) + 2) if q < rows - 2 else n
+            rq = work_r[q]
+            for i in range(ncol):
+                jqi = work_j[q, i]
+                g[i] += jqi * rq
+                for j in range(i + 1):
+                    a[i, j] += jqi * work_j[q, j]
+        for i in range(n):
+            for j in range(i):
+                a[j, i] = a[i, j]
         for i in range(n):
             active = ((u[i] <= lo[i] and g[i] > 0.0) or (u[i] >= hi[i] and g[i] < 0.0))
             if active:
