@@ -1,0 +1,26 @@
+"""The predictive SD law against its peer, the same problem (P1) solved by IPOPT (extra
+``mpc``; skipped without CasADi). Issue 12: within 10 % of the NMPC's error."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("casadi")
+
+from sdtrack.controllers.nmpc import nmpc_error, simulate_nmpc
+from sdtrack.controllers.predictive import PredictiveSD
+from sdtrack.references import Sinusoid
+from sdtrack.simulate import simulate
+
+PAPER = Sinusoid(amplitude=(50.0, 0.0), frequency=(2.0, 0.0), velocity=(0.0, 1.0))
+
+
+def test_law_within_ten_percent_of_the_nmpc():
+    x0 = PAPER.initial_state((10.0, 2.0))
+    law = PredictiveSD(10, limits=(400.0, 60.0), v_min=0.5)
+    run = simulate_nmpc(law, PAPER, x0, 0.03, 3.99)
+    assert run.failures == 0
+    assert np.all(run.states[:, 2] >= 0.5 - 1e-6)  # IPOPT's constraint tolerance
+    assert np.all(np.abs(run.inputs) <= [400.0, 60.0])
+    peer = nmpc_error(run, PAPER, 0.03)
+    ours = float(simulate(law, PAPER, x0, 0.03, 3.99).metrics()["max_error_after_2s_m"])
+    assert ours <= 1.1 * peer
