@@ -21,6 +21,7 @@ from sdtrack.engine import predictive_kernel as pk
 from sdtrack.errors import ParameterError
 from sdtrack.references import Circle, Sinusoid
 from sdtrack.simulate import simulate
+from sdtrack.steering import SteeringSD
 from sdtrack.systems import Unicycle
 
 runner = CliRunner()
@@ -264,3 +265,52 @@ def test_bound_cli_rows_carry_the_ratio(tmp_path):
         assert math.isclose(float(row["bound_ratio"]),
                             float(row["max_error_after_2s_m"]) / float(row["bound_m"]),
                             rel_tol=1e-12)
+
+
+# ---- constraint-aware steering ----------------------------------------------------------------
+
+def test_steering_without_limits_is_the_papers_law():
+    a = simulate(SteeringSD(), PAPER, X0, T, T_END)
+    b = simulate(EstimatorPredictor(estimator="exact"), PAPER, X0, T, T_END)
+    assert np.allclose(a.inputs, b.inputs, rtol=1e-9, atol=1e-9)
+
+
+def test_steering_picks_the_closest_reachable_velocity():
+    """Against a brute-force search of the reachable end-of-period flat velocities."""
+    from sdtrack.steering import steering_law
+
+    rng = np.random.default_rng(11)
+    lim, v_min = (200.0, 40.0), 0.5
+    law = SteeringSD(lim, v_min)
+    p = {k: float(v) for k, v in law.params(T).items()}
+    for _ in range(20):
+        xh = (0.0, 0.0, rng.uniform(1, 30), rng.uniform(-3, 3))
+        ref_k = ((rng.normal(), rng.normal()), (rng.normal() * 20, rng.normal() * 20))
+        ref_k1 = (ref_k[0], (rng.normal() * 20, rng.normal() * 20))
+        u1, u2 = steering_law(FLOAT64, xh, ref_k, ref_k1, p)
+        assert abs(u1) <= lim[0] * (1 + 1e-12) and abs(u2) <= lim[1] * (1 + 1e-12)
+        assert xh[2] + u1 * T >= v_min - 1e-12
+        # the target (31), computed here again
+        e = xh[2] * np.exp(1j * xh[3])
+        t = (complex(*ref_k1[1]) + p["phi21"] * (complex(xh[0], xh[1]) - complex(*ref_k[0]))
+             + p["phi22"] * (e - complex(*ref_k[1])))
+        a = np.linspace(-lim[0], lim[0], 801)
+        w = np.linspace(-lim[1], lim[1], 801)
+        aa, ww = np.meshgrid(a, w)
+        ok = xh[2] + aa * T >= v_min
+        dist = np.abs((xh[2] + aa * T) * np.exp(1j * (xh[3] + ww * T)) - t)
+        best = np.min(dist[ok])
+        got = abs((xh[2] + u1 * T) * np.exp(1j * (xh[3] + u2 * T)) - t)
+        assert got <= best + 1e-9
+
+
+@pytest.mark.parametrize("lim", [(400.0, 60.0), (200.0, 40.0), (400.0, 30.0)])
+def test_steering_beats_saturating_afterwards(lim):
+    """Within the limits and V >= 0.5, at most 0.6 of the saturated law's error (measured:
+    0.14 against 0.42 m, 0.45 against 0.84 m, 0.49 against 1.11 m)."""
+    res = simulate(SteeringSD(lim, 0.5), PAPER, X0, T, T_END)  # no actuator clip needed
+    sat = simulate(EstimatorPredictor(estimator="exact"), PAPER, X0, T, T_END,
+                   input_limits=lim)
+    assert np.all(np.abs(res.inputs) <= np.asarray(lim) * (1 + 1e-12))
+    assert res.states[..., 2].min() >= 0.5 - 1e-9
+    assert _err(res) <= 0.6 * _err(sat)

@@ -379,7 +379,8 @@ def default_starts(reference, x0, period, t_end, limits, v_min) -> list[np.ndarr
 
 def scenario_bound(sc, base_dir=".", objective: str = "ls") -> tuple[BoundResult, list[dict]]:
     """The bound of a scenario and the metrics rows of its law, the saturated SD law
-    (29)-(32) and the predictive law (P1) (``H`` of the scenario, default 10), each with
+    (29)-(32), the SD law with constraint-aware steering and the predictive law (P1)
+    (``H = 10`` unless the scenario's own), each with
     ``bound_ratio`` = error / bound.
 
     Raises
@@ -419,6 +420,10 @@ def scenario_bound(sc, base_dir=".", objective: str = "ls") -> tuple[BoundResult
             laws["sd"] = EstimatorPredictor(sc.controller.k1, sc.controller.k2, "exact")
         if sc.controller.kind != "predictive":
             laws["predictive"] = PredictiveSD(10, limits=limits, v_min=v_min)
+        if sc.controller.kind != "sd_steer":
+            from sdtrack.steering import SteeringSD
+
+            laws["sd_steer"] = SteeringSD(limits, v_min, sc.controller.k1, sc.controller.k2)
         runs = {k: simulate(law, ref, x0, sc.period, sc.t_end, input_limits=limits,
                             label=f"{sc.name}.{k}") for k, law in laws.items()}
         starts = [r.inputs for r in runs.values()]

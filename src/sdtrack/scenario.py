@@ -10,6 +10,7 @@ Example (``examples/paper.toml``)::
 
     [controller]
     kind = "sd"            # "sd" | "cthold" | "ct" | "predictive" (horizon, points, iterations)
+                           # | "sd_steer" (constraint-aware steering within [limits])
     estimator = "rk4"      # sd only: rk1..rk5 | exact | ideal
     k1 = 14.0
     k2 = 100.0
@@ -90,7 +91,7 @@ class LimitsConfig(_Model):
 
 
 class ControllerConfig(_Model):
-    kind: Literal["sd", "cthold", "ct", "predictive"] = "sd"
+    kind: Literal["sd", "cthold", "ct", "predictive", "sd_steer"] = "sd"
     horizon: Annotated[int, Field(ge=1, le=64)] = 5
     points: Annotated[int, Field(ge=1, le=16)] = 4
     iterations: Annotated[int, Field(ge=1, le=50)] = 3
@@ -143,14 +144,15 @@ class Scenario(_Model):
 
     def model_post_init(self, __context: Any) -> None:
         kind = self.controller.kind
-        if kind == "predictive" and self.arithmetic == "fixed":
-            raise ValueError("kind = 'predictive' runs in float64 only (arithmetic = 'float64')")
+        if kind in ("predictive", "sd_steer") and self.arithmetic == "fixed":
+            raise ValueError(f"kind = {kind!r} runs in float64 only (arithmetic = 'float64')")
         if self.limits is not None:
             if kind == "ct":
                 raise ValueError("limits apply to the digital laws, not to the continuous law ct")
-            if self.limits.v_min is not None and kind != "predictive":
-                raise ValueError("limits.v_min is kept by kind = 'predictive' only (the other "
-                                 "laws saturate their inputs and cannot keep a speed bound)")
+            if self.limits.v_min is not None and kind not in ("predictive", "sd_steer"):
+                raise ValueError("limits.v_min is kept by kind = 'predictive' or 'sd_steer' "
+                                 "only (the other laws saturate their inputs and cannot keep "
+                                 "a speed bound)")
         if self.arithmetic == "fixed":
             if self.controller.kind == "ct":
                 raise ValueError("arithmetic = 'fixed' applies to the digital laws (sd, cthold), "
@@ -235,7 +237,7 @@ def check_scenario(sc: Scenario, base_dir: str | Path = "."):
         check_run_size(1, horizon_steps(sc.t_end, sc.period), plant.n_states, plant.n_inputs,
                        what=f"t_end = {sc.t_end:g} s at period = {sc.period:g} s",
                        way_out="a shorter t_end or a longer period")
-        if sc.controller.kind == "predictive" or sc.limits is not None:
+        if sc.limits is not None:
             from sdtrack.controllers.predictive import check_speed_bound
 
             check_speed_bound(ref, sc.limits.v_min if sc.limits else None, sc.t_end)
@@ -276,6 +278,11 @@ def scenario_law(sc: Scenario, plant: Any) -> Any:
         lim = sc.limits or LimitsConfig()
         return PredictiveSD(c.horizon, points=c.points, iterations=c.iterations,
                             limits=(lim.u1, lim.u2), v_min=lim.v_min, k1=c.k1, k2=c.k2)
+    if c.kind == "sd_steer":
+        from sdtrack.steering import SteeringSD
+
+        lim = sc.limits or LimitsConfig()
+        return SteeringSD((lim.u1, lim.u2), lim.v_min, c.k1, c.k2, c.estimator)
     if isinstance(plant, Unicycle):
         return (EstimatorPredictor(c.k1, c.k2, c.estimator) if c.kind == "sd"
                 else CTHold(c.k1, c.k2, c.delay))

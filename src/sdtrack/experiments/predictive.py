@@ -37,9 +37,15 @@ def limits_label(lim) -> str:
 
 
 def laws(lim, horizon: int = DEFAULT_H) -> dict:
-    """The laws compared: SD (29)-(32) and CT+Hold saturated, and (P1) planning within."""
+    """The laws compared: SD (29)-(32) and CT+Hold saturated, the SD law steering within the
+    limits (:mod:`sdtrack.steering`), and (P1) planning within them."""
+    from sdtrack.steering import SteeringSD
+
     return {"sd (29)-(32), saturated": EstimatorPredictor(),
             "ct+hold d=1, saturated": CTHold(),
+            "sd, constraint-aware steering": SteeringSD(
+                (math.inf, math.inf) if lim is None else lim,
+                None if lim is None else V_MIN),
             f"predictive H={horizon}": PredictiveSD(
                 horizon, limits=lim, v_min=None if lim is None else V_MIN)}
 

@@ -12,6 +12,7 @@ on the spec and its index, so in-process, Dask and resumed runs give bit-identic
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 from collections.abc import Callable
@@ -151,6 +152,11 @@ def _controller(base: Any, k1: Any, k2: Any):
 
         return PredictiveSD(base.horizon, limits=base.input_limit, v_min=base.v_min,
                             k1=base.k1, k2=base.k2)
+    if base.controller == "sd_steer":
+        from sdtrack.steering import SteeringSD
+
+        return SteeringSD(base.input_limit or (math.inf, math.inf), base.v_min, k1, k2,
+                          base.estimator)
     return CTHold(k1, k2, base.delay)
 
 

@@ -72,7 +72,7 @@ class _Model(BaseModel):
 class BaseCase(_Model):
     """The parameters of one closed loop (every case starts from these)."""
 
-    controller: Literal["sd", "cthold", "predictive"] = "sd"
+    controller: Literal["sd", "cthold", "predictive", "sd_steer"] = "sd"
     horizon: Annotated[int, Field(ge=1, le=64)] = 10  # predictive only
     v_min: Finite | None = None  # predictive only: V >= v_min
     estimator: str = "rk4"
@@ -96,10 +96,10 @@ class BaseCase(_Model):
         return v.lower()
 
     def model_post_init(self, __context: Any) -> None:
-        if self.controller == "predictive" and self.arithmetic == "fixed":
-            raise ValueError("controller 'predictive' runs in float64 only")
-        if self.v_min is not None and self.controller != "predictive":
-            raise ValueError("v_min is kept by controller 'predictive' only")
+        if self.controller in ("predictive", "sd_steer") and self.arithmetic == "fixed":
+            raise ValueError(f"controller {self.controller!r} runs in float64 only")
+        if self.v_min is not None and self.controller not in ("predictive", "sd_steer"):
+            raise ValueError("v_min is kept by controller 'predictive' or 'sd_steer' only")
 
     @field_validator("noise_std", mode="before")
     @classmethod
