@@ -4,8 +4,9 @@
    law (29)-(32) compiled, (P1) solved per step by ``scipy.optimize.least_squares`` with a
    numerical Jacobian (the obvious implementation), and the NMPC peer (IPOPT, if CasADi is
    installed).
-2. The laws under the limit pairs at T = 30 ms, against the bound (both objectives):
-   error, bound, ratio.
+2. The laws under the limit pairs at T = 30 ms, against the bound (both objectives, started
+   from the saturated SD law's inputs, the predictive law's with H = 10 and 5, and the NMPC
+   peer's): error, bound, ratio.
 3. Monte Carlo: 10 000 initial errors in a 10 m disk, |u| <= (400, 60), V >= 0.5 m/s.
 4. The error against H (1-10) and T (10-60 ms).
 5. The NMPC peer: error and time per step beside the law's.
@@ -113,6 +114,11 @@ def limits_section(quick: bool) -> None:
                                T_END).inputs,
                       simulate(PredictiveSD(5, limits=lim_, v_min=v_min), ref, x0, T,
                                T_END).inputs]
+            if casadi_available():  # the NMPC's plan too: another local optimum's basin
+                from sdtrack.controllers.nmpc import simulate_nmpc
+
+                starts.append(simulate_nmpc(PredictiveSD(10, limits=lim_, v_min=v_min), ref,
+                                            x0, T, T_END).inputs)
             for objective in ("ls", "max"):
                 t0 = time.perf_counter()
                 try:

@@ -272,10 +272,10 @@ def gauss_newton(x, u, zref, zvel, k0, period, n_pts, iterations, damping, weigh
             c = residuals(x, trial, zref, zvel, k0, period, n_pts, horizon, terminal, work_r,
                           work_j, False)
             c += effort(trial, weight)
-            if c < cost:
+            if c <= cost:
                 break
             step *= 0.5
-        if c < cost:
+        if c <= cost:
             for i in range(n):
                 u[i] = trial[i]
         project(u, x[2], period, lim1, lim2, v_min, lo, hi)
