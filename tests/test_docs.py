@@ -70,3 +70,36 @@ def test_paper_table():
     assert abs(err["cthold_T30ms_fixed16"] - about) <= 0.15 * about
     assert_quoted("docs/fixed_point.md", r"steady-state error of ([\d.]+) m, as in float64",
                   err["sd_T30ms_fixed16"])
+
+
+def test_predictive_numbers():
+    """README and docs/predictive.md: the laws under |u| <= (400, 60), V >= 0.5 at 30 ms."""
+    from sdtrack.controllers import EstimatorPredictor
+    from sdtrack.controllers.predictive import PredictiveSD
+    from sdtrack.references import Sinusoid
+    from sdtrack.simulate import simulate
+    from sdtrack.steering import SteeringSD
+
+    ref = Sinusoid.paper()
+    x0 = ref.initial_state((10.0, 2.0))
+    lim = (400.0, 60.0)
+
+    def err(law, lim=lim):
+        return float(simulate(law, ref, x0, 0.03, 3.99, input_limits=lim)
+                     .metrics()["max_error_after_2s_m"])
+
+    assert_quoted("README.md", r"saturated afterwards misses by ([\d.]+) m",
+                  err(EstimatorPredictor()))
+    assert_quoted("README.md", r"steering \(`kind = \"sd_steer\"`\) misses by ([\d.]+) m",
+                  err(SteeringSD(lim, 0.5)))
+    assert_quoted("README.md", r"at `H = 10` it misses by ([\d.]+) m",
+                  err(PredictiveSD(10, limits=lim, v_min=0.5)))
+    doc = "docs/predictive.md"
+    for pair, pat_s, pat_sat in (((400.0, 60.0), r"it gives ([\d.]+) m against",
+                                  r"it gives [\d.]+ m against ([\d.]+) m"),
+                                 ((200.0, 40.0), r"([\d.]+) against [\d.]+ m at `\(200",
+                                  r"[\d.]+ against ([\d.]+) m at `\(200"),
+                                 ((400.0, 30.0), r"([\d.]+) against [\d.]+ m at `\(400, 30",
+                                  r"[\d.]+ against ([\d.]+) m at `\(400, 30")):
+        assert_quoted(doc, pat_s, err(SteeringSD(pair, 0.5), pair))
+        assert_quoted(doc, pat_sat, err(EstimatorPredictor(estimator="exact"), pair))

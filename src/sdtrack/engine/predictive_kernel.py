@@ -216,8 +216,9 @@ def gauss_newton(x, u, zref, zvel, k0, period, n_pts, iterations, damping, weigh
     """``iterations`` projected Gauss-Newton steps on ``u`` (in place, feasible on return).
 
     Each step solves ``(J'J + damping diag(J'J) + eps I) du = -J'r`` on the inputs not held
-    at an active bound (bound reached and the gradient pushing out), projects, and halves the
-    step up to 4 times while the cost does not decrease (a fixed, bounded amount of work).
+    at an active bound (bound reached and the gradient pushing out), scales it into the trust
+    region (at most ``max_dv`` of speed and ``max_dth`` of heading per period), projects, and
+    halves it up to 4 times while the cost rises (a fixed, bounded amount of work).
     """
     n = u.shape[0]
     lo = np.empty(n)
