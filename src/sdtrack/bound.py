@@ -342,7 +342,7 @@ def optimal_bound(reference, x0, period: float, t_end: float, *, limits=None,
         if objective == "max" and info["converged"]:
             u, info = _pnorm(prob, u, max_nfev)
             if info["converged"]:
-                u_e, info_e = _minimax(prob, u, maxiter=max_nfev)
+                u_e, info_e = _minimax(prob, u, maxiter=200)
                 if info_e["converged"] and (prob.intersample_metric(u_e)
                                             <= prob.intersample_metric(u)):
                     u, info = u_e, info_e
