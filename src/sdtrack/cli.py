@@ -409,8 +409,9 @@ def sweep_report_command(
 def bound(
     scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (unicycle).")],
     objective: Annotated[str, typer.Option(
-        help="ls: least squares at 4 points per period; max: the max error at the samples "
-             "t >= steady_state_from (epigraph, from the ls optimum).")] = "ls",
+        help="ls: least squares at 4 points per period; max: the max error over those "
+             "points for t >= steady_state_from (p-norm continuation and an epigraph "
+             "step, from the ls optimum).")] = "ls",
     out: OutOption = Path("results"),
 ) -> None:
     """The yardstick: the best ZOH input sequence found with full preview, within the

@@ -130,9 +130,11 @@ def simulate(
 
     Parameters
     ----------
-    controller : DigitalController or ArrayLaw
-        :class:`~sdtrack.controllers.EstimatorPredictor`, :class:`~sdtrack.controllers.CTHold`
-        or a general-method law (:mod:`sdtrack.controllers.general`).
+    controller : DigitalController, ArrayLaw or PredictiveSD
+        :class:`~sdtrack.controllers.EstimatorPredictor`, :class:`~sdtrack.controllers.CTHold`,
+        a general-method law (:mod:`sdtrack.controllers.general`) or the multistep predictive
+        law :class:`~sdtrack.controllers.predictive.PredictiveSD` (its own compiled loop,
+        float64, both engines running it).
     reference : Reference or sequence of Reference
         One reference for every loop, or one per loop (1-D batch).
     x0 : array (..., n)
