@@ -194,3 +194,15 @@ def test_sweep_commands(tmp_path):
     assert bad.exit_code == 2 and "not both" in bad.output
     bad = runner.invoke(app, ["sweep-report", str(tmp_path)])
     assert bad.exit_code == 2 and "not an sdtrack sweep store" in bad.output
+
+
+def test_reproduce_shows_the_predictive_law(reproduced):
+    """Issue 12's table and figure: the predictive law within 2 cm under |u| <= (400, 60),
+    V >= 0.5, where the saturated SD law misses by more than 0.3 m."""
+    out, _ = reproduced
+    assert (out / "figure_predictive.png").stat().st_size > 1000
+    md = (out / "predictive.md").read_text()
+    rows = {line.split(" | ")[0].strip("| "): line.split(" | ")[1:]
+            for line in md.splitlines() if line.startswith("| ")}
+    assert float(rows["predictive H=10"][1]) <= 0.02
+    assert float(rows["sd (29)-(32), saturated"][1]) > 0.3
