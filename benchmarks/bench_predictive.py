@@ -123,7 +123,7 @@ def limits_section(quick: bool) -> None:
                 t0 = time.perf_counter()
                 try:
                     b = optimal_bound(ref, x0, T, T_END, limits=lim_, v_min=v_min,
-                                      objective=objective, starts=starts)
+                                      objective=objective, starts=starts, max_nfev=500)
                 except BoundNotConverged as err:
                     print(f"bound {objective} {ex.limits_label(lim)}: NOT CONVERGED ({err})")
                     continue

@@ -227,7 +227,7 @@ def _scenario(tmp_path, body):
     ('[controller]\nkind = "predictive"\n[limits]\nv_min = 2.0\n', "v_min = 2 m/s is not below"),
     ('initial_state = [0.0, 0.0, 0.1, 0.0]\n[controller]\nkind = "predictive"\n[limits]\n'
      'v_min = 0.5\n', "infeasible start"),
-    ('[limits]\nv_min = 0.5\n', "kept by kind = 'predictive' only"),
+    ('[limits]\nv_min = 0.5\n', "kept by kind = 'predictive' or 'sd_steer' only"),
     ('arithmetic = "fixed"\nword_length = 16\n[controller]\nkind = "predictive"\n',
      "float64 only"),
 ])
