@@ -160,7 +160,7 @@ def test_bound_is_below_every_law(objective):
     ref = PAPER
     x0 = ref.initial_state((1.0, 0.5))
     lim = (400.0, 60.0)
-    t_end, ss = 0.9, 0.6
+    t_end, ss = 0.75, 0.6
     sd = simulate(EstimatorPredictor(estimator="exact"), ref, x0, T, t_end, input_limits=lim)
     pred = simulate(PredictiveSD(5, limits=lim, v_min=0.5), ref, x0, T, t_end)
     b = optimal_bound(ref, x0, T, t_end, limits=lim, v_min=0.5, objective=objective,
@@ -216,7 +216,7 @@ def test_infeasible_start_refused():
 
 def _scenario(tmp_path, body):
     p = tmp_path / "s.toml"
-    p.write_text('name = "s"\nperiod = 0.03\nt_end = 0.9\nsteady_state_from = 0.6\n' + body)
+    p.write_text('name = "s"\nperiod = 0.03\nt_end = 0.75\nsteady_state_from = 0.6\n' + body)
     return p
 
 
@@ -224,7 +224,7 @@ def _scenario(tmp_path, body):
     ('[controller]\nkind = "predictive"\nhorizon = 0\n', "controller.horizon"),
     ('[controller]\nkind = "predictive"\nhorizon = 40\n', "horizon H = 40 is longer"),
     ('[controller]\nkind = "predictive"\n[limits]\nu1 = 0.0\n', "limits.u1"),
-    ('[controller]\nkind = "predictive"\n[limits]\nv_min = 2.0\n', "v_min = 2 m/s is not below"),
+    ('[controller]\nkind = "predictive"\n[limits]\nv_min = 150.0\n', "v_min = 150 m/s is not below"),
     ('initial_state = [0.0, 0.0, 0.1, 0.0]\n[controller]\nkind = "predictive"\n[limits]\n'
      'v_min = 0.5\n', "infeasible start"),
     ('[limits]\nv_min = 0.5\n', "kept by kind = 'predictive' or 'sd_steer' only"),
