@@ -224,7 +224,8 @@ def _scenario(tmp_path, body):
     ('[controller]\nkind = "predictive"\nhorizon = 0\n', "controller.horizon"),
     ('[controller]\nkind = "predictive"\nhorizon = 40\n', "horizon H = 40 is longer"),
     ('[controller]\nkind = "predictive"\n[limits]\nu1 = 0.0\n', "limits.u1"),
-    ('[controller]\nkind = "predictive"\n[limits]\nv_min = 150.0\n', "v_min = 150 m/s is not below"),
+    ('[controller]\nkind = "predictive"\n[limits]\nv_min = 150.0\n',
+     "v_min = 150 m/s is not below"),
     ('initial_state = [0.0, 0.0, 0.1, 0.0]\n[controller]\nkind = "predictive"\n[limits]\n'
      'v_min = 0.5\n', "infeasible start"),
     ('[limits]\nv_min = 0.5\n', "kept by kind = 'predictive' or 'sd_steer' only"),
