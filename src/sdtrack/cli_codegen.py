@@ -93,7 +93,7 @@ def sil(
                                  "fixed point (arithmetic = 'fixed')")
         res = run_sil(run.controller, run.reference, run.x0, run.period, run.t_end,
                       plant=run.plant, arithmetic=run.arithmetic, float32=float32,
-                      title=run.name, timing=run.timing)
+                      title=run.name, timing=run.timing, input_limits=run.input_limits)
         name = f"{run.name}.sil.csv"
         with staged_output(out) as stage:
             res.to_csv(stage / name)
@@ -131,7 +131,8 @@ def pil(
             raise ParameterError("sdtrack pil replays perfect-timing runs; check a scenario "
                                  "with a [timing] table with sdtrack sil")
         res = run_pil(run.controller, run.reference, run.x0, run.period, run.t_end,
-                      plant=run.plant, arithmetic=run.arithmetic, title=run.name)
+                      plant=run.plant, arithmetic=run.arithmetic, title=run.name,
+                      input_limits=run.input_limits)
         name = f"{run.name}.pil.md"
         with staged_output(out) as stage:
             atomic_write_text(stage / name, f"# PIL: {run.name}\n\n```text\n{res.report()}\n```\n")

@@ -9,7 +9,8 @@ Example (``examples/paper.toml``)::
     initial_error = [10.0, 2.0]
 
     [controller]
-    kind = "sd"            # "sd" | "cthold" | "ct"
+    kind = "sd"            # "sd" | "cthold" | "ct" | "predictive" (horizon, points, iterations)
+                           # | "sd_steer" (constraint-aware steering within [limits])
     estimator = "rk4"      # sd only: rk1..rk5 | exact | ideal
     k1 = 14.0
     k2 = 100.0
@@ -85,8 +86,20 @@ ReferenceConfig = Annotated[
 ]
 
 
+class LimitsConfig(_Model):
+    """Actuator limits ``|u_1| <= u1``, ``|u_2| <= u2`` (every digital law is saturated; the
+    predictive law plans within them) and the predictive law's ``V >= v_min``."""
+
+    u1: Annotated[float, Field(gt=0)] = float("inf")
+    u2: Annotated[float, Field(gt=0)] = float("inf")
+    v_min: Finite | None = None
+
+
 class ControllerConfig(_Model):
-    kind: Literal["sd", "cthold", "ct"] = "sd"
+    kind: Literal["sd", "cthold", "ct", "predictive", "sd_steer"] = "sd"
+    horizon: Annotated[int, Field(ge=1, le=64)] = 5
+    points: Annotated[int, Field(ge=1, le=16)] = 4
+    iterations: Annotated[int, Field(ge=1, le=50)] = 3
     estimator: str = "rk4"
     delay: Annotated[int, Field(ge=0, le=64)] = 1
     k1: PositiveFinite = 14.0
@@ -119,6 +132,7 @@ class Scenario(_Model):
     initial_state: tuple[Finite, Finite, Finite, Finite] | None = None
     steady_state_from: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 2.0
     controller: ControllerConfig = ControllerConfig()
+    limits: LimitsConfig | None = None
     reference: ReferenceConfig = SinusoidConfig(type="sinusoid")
     arithmetic: Literal["float64", "fixed"] = "float64"
     word_length: Annotated[int, Field(ge=2, le=32)] | None = None
@@ -139,6 +153,16 @@ class Scenario(_Model):
         return v
 
     def model_post_init(self, __context: Any) -> None:
+        kind = self.controller.kind
+        if kind in ("predictive", "sd_steer") and self.arithmetic == "fixed":
+            raise ValueError(f"kind = {kind!r} runs in float64 only (arithmetic = 'float64')")
+        if self.limits is not None:
+            if kind == "ct":
+                raise ValueError("limits apply to the digital laws, not to the continuous law ct")
+            if self.limits.v_min is not None and kind not in ("predictive", "sd_steer"):
+                raise ValueError("limits.v_min is kept by kind = 'predictive' or 'sd_steer' "
+                                 "only (the other laws saturate their inputs and cannot keep "
+                                 "a speed bound)")
         if self.arithmetic == "fixed":
             if self.controller.kind == "ct":
                 raise ValueError("arithmetic = 'fixed' applies to the digital laws (sd, cthold), "
@@ -232,6 +256,10 @@ def check_scenario(sc: Scenario, base_dir: str | Path = "."):
         check_run_size(1, horizon_steps(sc.t_end, sc.period), plant.n_states, plant.n_inputs,
                        what=f"t_end = {sc.t_end:g} s at period = {sc.period:g} s",
                        way_out="a shorter t_end or a longer period")
+        if sc.limits is not None:
+            from sdtrack.controllers.predictive import check_speed_bound
+
+            check_speed_bound(ref, sc.limits.v_min if sc.limits else None, sc.t_end)
         table = None
         if sc.arithmetic == "fixed" and sc.type_table is not None:
             table = load_type_table(Path(base_dir) / sc.type_table)
@@ -276,6 +304,17 @@ def scenario_law(sc: Scenario, plant: Any) -> Any:
     from sdtrack.systems import Unicycle
 
     c = sc.controller
+    if c.kind == "predictive":
+        from sdtrack.controllers.predictive import PredictiveSD
+
+        lim = sc.limits or LimitsConfig()
+        return PredictiveSD(c.horizon, points=c.points, iterations=c.iterations,
+                            limits=(lim.u1, lim.u2), v_min=lim.v_min, k1=c.k1, k2=c.k2)
+    if c.kind == "sd_steer":
+        from sdtrack.steering import SteeringSD
+
+        lim = sc.limits or LimitsConfig()
+        return SteeringSD((lim.u1, lim.u2), lim.v_min, c.k1, c.k2, c.estimator)
     if isinstance(plant, Unicycle):
         return (EstimatorPredictor(c.k1, c.k2, c.estimator, c.timestamps, c.lost_samples)
                 if c.kind == "sd" else CTHold(c.k1, c.k2, c.delay))
@@ -291,7 +330,8 @@ class DigitalRun:
 
     ``arithmetic`` is the :class:`~sdtrack.arith.fixed.FixedPoint` of a fixed-point scenario
     (its table autoscaled or read), else None; ``warnings`` are the type table's range
-    warnings; ``timing`` the scenario's timing model (None: perfect timing).
+    warnings; ``timing`` the scenario's timing model (None: perfect timing); ``input_limits``
+    the actuator saturation of its ``[limits]`` (None: none).
     """
 
     name: str
@@ -304,6 +344,7 @@ class DigitalRun:
     arithmetic: Any
     warnings: tuple[str, ...] = ()
     timing: Any = None
+    input_limits: Any = None
 
     def simulate(self):
         """The scenario's :class:`~sdtrack.results.SimulationResult`."""
@@ -316,7 +357,8 @@ class DigitalRun:
         res = run_preferring_c(
             lambda engine: simulate(self.controller, self.reference, self.x0, self.period,
                                     self.t_end, plant=self.plant, arithmetic=self.arithmetic,
-                                    label=self.name, timing=self.timing, engine=engine),
+                                    label=self.name, timing=self.timing, engine=engine,
+                                    input_limits=self.input_limits),
             self.arithmetic, timed)
         res.events.extend(self.warnings)
         return res
@@ -356,7 +398,12 @@ def digital_run(sc: Scenario, base_dir: str | Path = ".") -> DigitalRun:
     except SdtrackError as err:
         raise ConfigError(f"scenario {sc.name!r}: {err}") from None
     return DigitalRun(sc.name, ctrl, plant, ref, x0, sc.period, sc.t_end, arithmetic,
-                      tuple(warnings), timing)
+                      tuple(warnings), timing, scenario_input_limits(sc))
+
+
+def scenario_input_limits(sc: Scenario) -> tuple[float, float] | None:
+    """The actuator saturation ``(L_1, L_2)`` of a scenario's ``[limits]`` (None: none)."""
+    return None if sc.limits is None else (sc.limits.u1, sc.limits.u2)
 
 
 def run_scenario(sc: Scenario, base_dir: str | Path = "."):

@@ -169,7 +169,7 @@ def _stack_depth(ci: str, root: str = "sdtrack_step") -> int:
 
 def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: float, *,
             plant: Any, arithmetic: Any, workdir: str | Path | None = None,
-            title: str = "", timeout: float = 120.0) -> PilResult:
+            title: str = "", timeout: float = 120.0, input_limits: Any = None) -> PilResult:
     """Replay the simulation's samples through the generated integer step on QEMU.
 
     Parameters
@@ -188,11 +188,13 @@ def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
                              "(arithmetic = 'fixed')")
     tools = cross_tools()
     sim = simulate(controller, reference, x0, period, t_end, plant=plant,
-                   arithmetic=arithmetic)
+                   arithmetic=arithmetic, input_limits=input_limits)
     claw = generate(controller, plant, period, arithmetic, title=title)
     ref = reference_grid([reference], sim.times)[0, :, :claw.n_der, :]
     y, r = raw_samples(claw, np.asarray(sim.states), ref)
     lsb = np.array([t.lsb for t in claw.input_types])
+    limits = None if input_limits is None else np.broadcast_to(
+        np.asarray(input_limits, dtype=float), lsb.shape)
     expected = np.asarray(sim.inputs) / lsb
     if not np.all(np.isfinite(expected)):
         raise ParameterError("the simulation's inputs are not finite; PIL replays runs whose "
@@ -205,13 +207,15 @@ def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
     if workdir is None:
         with tempfile.TemporaryDirectory(prefix="sdtrack-pil-") as tmp:
             return _build_and_run(Path(tmp), tools, claw, y, r, expected, over_sim, plant,
-                                  timeout)
+                                  timeout, limits)
     folder = Path(workdir)
     folder.mkdir(parents=True, exist_ok=True)
-    return _build_and_run(folder, tools, claw, y, r, expected, over_sim, plant, timeout)
+    return _build_and_run(folder, tools, claw, y, r, expected, over_sim, plant, timeout,
+                          limits)
 
 
-def _build_and_run(folder, tools, claw, y, r, expected, over_sim, plant, timeout) -> PilResult:
+def _build_and_run(folder, tools, claw, y, r, expected, over_sim, plant, timeout,
+                   limits=None) -> PilResult:
     claw.write(folder)
     for name in ("pil_main.c", "pil_startup.c", "pil_cortex_m4.ld"):
         (folder / name).write_text(harness_file(name), encoding="utf-8")
@@ -244,6 +248,10 @@ def _build_and_run(folder, tools, claw, y, r, expected, over_sim, plant, timeout
     out = proc.stdout
     rows = [list(map(int, m.group(1).split())) for m in re.finditer(r"^u (.+)$", out, re.M)]
     got = np.array([row[1:] for row in rows], dtype=np.int64).reshape(-1, claw.n_inputs)
+    if limits is not None:  # the target's U_k through the actuator saturation, as simulated
+        lsb = np.array([t.lsb for t in claw.input_types])
+        real = np.clip(got * lsb, -limits, limits)
+        got = np.rint(real / lsb).astype(np.int64)
     if got.shape != expected.shape:
         raise ToolchainError(f"the emulated program printed {len(got)} of {len(expected)} "
                              f"steps: {out.strip().splitlines()[-1:]}")

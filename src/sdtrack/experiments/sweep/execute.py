@@ -12,6 +12,7 @@ on the spec and its index, so in-process, Dask and resumed runs give bit-identic
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 from collections.abc import Callable
@@ -50,6 +51,9 @@ FIXED_POINT_COST = 4.0
 TIMING_COST = 3.0
 """Cost of a loop-step with timing faults relative to a nominal one (four hold steps instead
 of one, an estimate)."""
+PREDICTIVE_COST_PER_PERIOD = 50.0
+"""Cost of a predictive loop-step per period of its horizon relative to a one-step law's
+(an estimate: a few microseconds per planned period, benchmarks/bench_predictive.py)."""
 
 _SCHEDULER = re.compile(r"(tcp|tls|ucx|ws|wss|inproc)://[A-Za-z0-9._\-\[\]:]+(:\d{1,5})?/?")
 
@@ -66,6 +70,8 @@ def sweep_size(spec: SweepSpec) -> tuple[float, float]:
     factor = FIXED_POINT_COST if fixed else 1.0
     if spec.base.timing is not None or any(a.startswith("timing.") for a in spec.grid):
         factor *= TIMING_COST
+    if spec.base.controller == "predictive" or "predictive" in spec.grid.get("controller", []):
+        factor *= PREDICTIVE_COST_PER_PERIOD * max(spec.grid.get("horizon", [spec.base.horizon]))
     seconds = sum(run_size(spec.random.samples, n, 4, 2)[1] for n in steps)
     return chunk_bytes, seconds * points_per_period * factor
 
@@ -166,6 +172,16 @@ def _controller(base: Any, k1: Any, k2: Any):
 
     if base.controller in ("sd", "sd_ts"):
         return EstimatorPredictor(k1, k2, base.estimator, timestamps=base.controller == "sd_ts")
+    if base.controller == "predictive":
+        from sdtrack.controllers.predictive import PredictiveSD
+
+        return PredictiveSD(base.horizon, limits=base.input_limit, v_min=base.v_min,
+                            k1=base.k1, k2=base.k2)
+    if base.controller == "sd_steer":
+        from sdtrack.steering import SteeringSD
+
+        return SteeringSD(base.input_limit or (math.inf, math.inf), base.v_min, k1, k2,
+                          base.estimator)
     return CTHold(k1, k2, base.delay)
 
 

@@ -20,11 +20,13 @@ Example (``examples/sweep_period_wordlength.toml``)::
     initial_error = { distribution = "disk", radius = 10.0 }
 
 Grid axes: ``period``, ``word_length``, ``arithmetic``, ``controller`` (``sd``, ``sd_ts``
-the SD law with timestamps, ``cthold``), ``estimator``, ``delay``, ``k1``, ``k2``,
-``noise_std`` (one value: the same standard deviation on every state component, or a list
-of 4), ``input_limit`` (pairs), ``initial_error`` (pairs), ``reference.<parameter>`` and
-``timing.<field>`` (the fields of :class:`sdtrack.timing_config.TimingConfig`; the base
-case's ``timing`` table holds the others). The timing draws of case ``c`` come from
+the SD law with timestamps, ``cthold``, ``predictive``, ``sd_steer``), ``estimator``,
+``delay``, ``k1``, ``k2``, ``noise_std`` (one value: the same standard deviation on every
+state component, or a list of 4), ``input_limit`` (pairs), ``initial_error`` (pairs),
+``reference.<parameter>``, ``timing.<field>`` (the fields of
+:class:`sdtrack.timing_config.TimingConfig`; the base case's ``timing`` table holds the
+others) and for ``controller = "predictive"`` ``horizon`` and ``v_min`` (its plan keeps
+``input_limit`` too). The timing draws of case ``c`` come from
 ``numpy.random.default_rng([timing.seed, sdtrack.timing.STREAM, seed, c])``.
 Random axes: ``initial_error`` (``disk`` of a radius, ``uniform``
 box, ``normal``), ``k1``, ``k2``, ``noise_std`` (``uniform`` or ``normal``, scalar).
@@ -57,7 +59,7 @@ PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 GRID_AXES = ("period", "word_length", "arithmetic", "controller", "estimator", "delay", "k1",
-             "k2", "noise_std", "input_limit", "initial_error")
+             "k2", "noise_std", "input_limit", "initial_error", "horizon", "v_min")
 RANDOM_AXES = ("initial_error", "k1", "k2", "noise_std")
 KERNEL_AXES = ("period", "word_length", "arithmetic", "controller", "estimator", "delay")
 DRAW_BLOCK = 1024
@@ -76,7 +78,9 @@ class _Model(BaseModel):
 class BaseCase(_Model):
     """The parameters of one closed loop (every case starts from these)."""
 
-    controller: Literal["sd", "sd_ts", "cthold"] = "sd"
+    controller: Literal["sd", "sd_ts", "cthold", "predictive", "sd_steer"] = "sd"
+    horizon: Annotated[int, Field(ge=1, le=64)] = 10  # predictive only
+    v_min: Finite | None = None  # predictive only: V >= v_min
     estimator: str = "rk4"
     delay: Annotated[int, Field(ge=0)] = 1
     k1: PositiveFinite = 14.0
@@ -97,6 +101,12 @@ class BaseCase(_Model):
         if v.lower() not in ESTIMATOR_NAMES:
             raise ValueError(f"must be one of {list(ESTIMATOR_NAMES)}, got {v!r}")
         return v.lower()
+
+    def model_post_init(self, __context: Any) -> None:
+        if self.controller in ("predictive", "sd_steer") and self.arithmetic == "fixed":
+            raise ValueError(f"controller {self.controller!r} runs in float64 only")
+        if self.v_min is not None and self.controller not in ("predictive", "sd_steer"):
+            raise ValueError("v_min is kept by controller 'predictive' or 'sd_steer' only")
 
     @field_validator("noise_std", mode="before")
     @classmethod
