@@ -127,7 +127,8 @@ def engine_law(controller: Any, plant: Any) -> DigitalController:
     if law is None or isinstance(law, ArrayLaw) or not isinstance(law, DigitalController):
         raise TraceError(
             f"{type(controller).__name__} on the plant {getattr(plant, 'name', plant)!r} is "
-            "not traced (it runs on numpy only), so no C can be generated for it; the tracer "
+            "not a traced law (it runs as its own kernel or on numpy arrays), so no C can be "
+            "generated for it; the tracer "
             "covers the paper's laws on the unicycle and the general laws on plants with "
             "x_a' = u and flatness maps written against xp (e.g. the car)")
     return law
