@@ -78,6 +78,8 @@ class SteeringSD(EstimatorPredictor):
     def __init__(self, limits: Any = (math.inf, math.inf), v_min: float | None = None,
                  k1: Any = 14.0, k2: Any = 100.0, estimator: str = "exact"):
         super().__init__(k1, k2, estimator)
+        self.param_names = type(self).param_names  # the base law sets its own per instance
+        self.name = type(self).name
         from sdtrack.controllers.predictive import _limit
 
         if np.ndim(limits) != 1 or len(limits) != 2:
