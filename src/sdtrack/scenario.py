@@ -83,7 +83,7 @@ ReferenceConfig = Annotated[
 
 class LimitsConfig(_Model):
     """Actuator limits ``|u_1| <= u1``, ``|u_2| <= u2`` (every digital law is saturated; the
-    predictive law plans within them) and the predictive law's ``V >= v_min``."""
+    predictive and steering laws plan within them) and their ``V >= v_min``."""
 
     u1: Annotated[float, Field(gt=0)] = float("inf")
     u2: Annotated[float, Field(gt=0)] = float("inf")
@@ -92,7 +92,7 @@ class LimitsConfig(_Model):
 
 class ControllerConfig(_Model):
     kind: Literal["sd", "cthold", "ct", "predictive", "sd_steer"] = "sd"
-    horizon: Annotated[int, Field(ge=1, le=64)] = 5
+    horizon: Annotated[int, Field(ge=1, le=64)] = 10
     points: Annotated[int, Field(ge=1, le=16)] = 4
     iterations: Annotated[int, Field(ge=1, le=50)] = 3
     estimator: str = "rk4"
@@ -240,7 +240,7 @@ def check_scenario(sc: Scenario, base_dir: str | Path = "."):
         if sc.limits is not None:
             from sdtrack.controllers.predictive import check_speed_bound
 
-            check_speed_bound(ref, sc.limits.v_min if sc.limits else None, sc.t_end)
+            check_speed_bound(ref, sc.limits.v_min, sc.t_end)
         table = None
         if sc.arithmetic == "fixed" and sc.type_table is not None:
             table = load_type_table(Path(base_dir) / sc.type_table)

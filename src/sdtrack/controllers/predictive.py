@@ -61,7 +61,7 @@ class PredictiveSD:
     Parameters
     ----------
     horizon : int
-        ``H``, the number of periods planned (1 ... 64).
+        ``H``, the number of periods planned (1 ... 64; default 10).
     points : int
         ``M``, position errors per period in (P1), at ``t_k + m T / M``, ``m = 1 ... M``.
     iterations : int
@@ -87,7 +87,7 @@ class PredictiveSD:
 
     name = "predictive"
 
-    def __init__(self, horizon: int = 5, *, points: int = 4, iterations: int = 3,
+    def __init__(self, horizon: int = 10, *, points: int = 4, iterations: int = 3,
                  first_iterations: int = 20, damping: float = 1e-3, effort: float = 1e-4,
                  terminal: float = 0.3,
                  limits: Any = None, v_min: float | None = None,

@@ -22,9 +22,10 @@ Example (``examples/sweep_period_wordlength.toml``)::
 Grid axes: ``period``, ``word_length``, ``arithmetic``, ``controller``, ``estimator``,
 ``delay``, ``k1``, ``k2``, ``noise_std`` (one value: the same standard deviation on every
 state component, or a list of 4), ``input_limit`` (pairs), ``initial_error`` (pairs) and
-``reference.<parameter>``, and for ``controller = "predictive"`` ``horizon`` and ``v_min``
-(its plan keeps ``input_limit`` too). Random axes: ``initial_error`` (``disk`` of a radius,
-``uniform`` box, ``normal``), ``k1``, ``k2``, ``noise_std`` (``uniform`` or ``normal``, scalar).
+``reference.<parameter>``; ``horizon`` for ``controller = "predictive"`` and ``v_min`` for it
+and ``"sd_steer"`` (both plan within ``input_limit``). Random axes: ``initial_error``
+(``disk`` of a radius, ``uniform`` box, ``normal``), ``k1``, ``k2``, ``noise_std``
+(``uniform`` or ``normal``, scalar).
 The samples of grid point ``g`` are drawn in blocks of :data:`DRAW_BLOCK`: block ``b`` from
 ``numpy.random.default_rng([seed, g, b])``. A case's numbers do not depend on how the sweep
 is chunked or scheduled, and a chunk draws only the blocks it needs, so its cost does not
@@ -74,7 +75,7 @@ class BaseCase(_Model):
 
     controller: Literal["sd", "cthold", "predictive", "sd_steer"] = "sd"
     horizon: Annotated[int, Field(ge=1, le=64)] = 10  # predictive only
-    v_min: Finite | None = None  # predictive only: V >= v_min
+    v_min: Finite | None = None  # predictive and sd_steer: V >= v_min
     estimator: str = "rk4"
     delay: Annotated[int, Field(ge=0)] = 1
     k1: PositiveFinite = 14.0
