@@ -10,11 +10,13 @@ fits ``U_0 ... U_{N-1}`` knowing the whole reference (docs/predictive.md)::
 
 with the exact plant (the ZOH step of (25)) and its exact Jacobian
 (:func:`sdtrack.engine.predictive_kernel.residuals`). (B2) is solved by
-``scipy.optimize.least_squares`` (trust-region reflective, box limits; ``V >= V_min`` by a
-quadratic penalty of weight ``1e3`` per m/s, then made exactly feasible by raising the
-accelerations where the speed would fall below), (Binf) by SLSQP from (B2)'s optimum
-(an epigraph formulation). Both start from several initial sequences: the saturated SD law's
-inputs, the predictive law's, and perturbations of them. The reported error is the metric
+``scipy.optimize.least_squares`` (trust-region reflective, then dogbox where it stalls; box
+limits; ``V >= V_min`` by a quadratic penalty of weight ``1e3`` per m/s, then made exactly
+feasible by raising the accelerations where the speed would fall below). (Binf) starts from
+(B2)'s optimum: a p-norm continuation (``p = 8, 32``) by ``least_squares``, then the epigraph
+step by SLSQP, taken where SLSQP reports success. Both start from several initial
+sequences (by default the saturated SD law's inputs and the predictive law's; the CLI adds
+the scenario's law and the steering law). The reported error is the metric
 ``max |z(t_k) - z_d(t_k)|, t_k >= steady_state_from`` of the best sequence found (and its max
 over the points between the samples): a local optimum, a yardstick, not a proof of
 optimality. (Binf) bounds the points between the samples too: at the samples alone the
