@@ -189,8 +189,8 @@ def test_sweep_timing_axes_are_checked_with_every_period(tmp_path):
         parse_sweep({**SWEEP, "grid": {"timing.jitter": [0.001]}})
     with pytest.raises(ConfigError, match=r"unknown grid axis 'timing.jiter'"):
         parse_sweep({**SWEEP, "grid": {"timing.jiter": [0.1]}})
-    with pytest.raises(ConfigError, match=r"controller: Input should be 'sd', 'sd_ts' or "
-                                          r"'cthold'"):
+    with pytest.raises(ConfigError, match=r"controller: Input should be 'sd', 'sd_ts', "
+                                          r"'cthold', 'predictive' or 'sd_steer'"):
         parse_sweep({**SWEEP, "grid": {"controller": ["sd_timestamps"]}})
     spec = parse_sweep({**SWEEP, "base": {"timing": {"trace": str(tmp_path / "none.csv")}}})
     with pytest.raises(ConfigError, match="cannot read the timing trace"):

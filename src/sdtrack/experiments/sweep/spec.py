@@ -25,8 +25,8 @@ the SD law with timestamps, ``cthold``, ``predictive``, ``sd_steer``), ``estimat
 state component, or a list of 4), ``input_limit`` (pairs), ``initial_error`` (pairs),
 ``reference.<parameter>``, ``timing.<field>`` (the fields of
 :class:`sdtrack.timing_config.TimingConfig`; the base case's ``timing`` table holds the
-others) and for ``controller = "predictive"`` ``horizon`` and ``v_min`` (its plan keeps
-``input_limit`` too). The timing draws of case ``c`` come from
+others), ``horizon`` for ``controller = "predictive"`` and ``v_min`` for it and ``"sd_steer"``
+(both plan within ``input_limit``). The timing draws of case ``c`` come from
 ``numpy.random.default_rng([timing.seed, sdtrack.timing.STREAM, seed, c])``.
 Random axes: ``initial_error`` (``disk`` of a radius, ``uniform``
 box, ``normal``), ``k1``, ``k2``, ``noise_std`` (``uniform`` or ``normal``, scalar).
@@ -80,7 +80,7 @@ class BaseCase(_Model):
 
     controller: Literal["sd", "sd_ts", "cthold", "predictive", "sd_steer"] = "sd"
     horizon: Annotated[int, Field(ge=1, le=64)] = 10  # predictive only
-    v_min: Finite | None = None  # predictive only: V >= v_min
+    v_min: Finite | None = None  # predictive and sd_steer: V >= v_min
     estimator: str = "rk4"
     delay: Annotated[int, Field(ge=0)] = 1
     k1: PositiveFinite = 14.0
