@@ -43,10 +43,21 @@ def storage_type(t: NumericType) -> str:
     raise TraceError(f"no C storage type for {t.describe()}")  # pragma: no cover
 
 
+_RESERVED = frozenset(
+    "s y u ref ti yr rr ur first ignored i j m k l auto break case char const continue default "
+    "do double else enum extern float for goto if inline int long register restrict return "
+    "short signed sizeof static struct switch typedef union unsigned void volatile while "
+    "_Bool _Complex _Imaginary".split())
+"""The generated functions' own names and C99's keywords: no signal may take them."""
+
+
 def identifier(signal: str) -> str:
     """A C identifier for a signal name (``xi.position.1`` -> ``xi_position_1``)."""
     name = re.sub(r"[^0-9A-Za-z_]", "_", signal).strip("_") or "signal"
-    return f"s_{name}" if name[0].isdigit() else name
+    if (name[0].isdigit() or name in _RESERVED or name.startswith(("sd_", "SD_"))
+            or re.fullmatch(r"v\d+(_cos|_sin)?", name)):  # the unnamed intermediates' names
+        name = f"sig_{name}"
+    return name
 
 
 def c_double(value: float, single: bool = False) -> str:
