@@ -394,71 +394,97 @@ def timing_table(timing: Timing, period: float, n_steps: int, n_loops: int,
                    timing.overrun_policy, timing.rho)
 
 
+_POLICIES = ("skip", "hold", "abort")
+
+
 def _events(offset: np.ndarray, comp: np.ndarray, lost_s: np.ndarray, lost_a: np.ndarray,
             T: float, policy: str, rho: float) -> np.ndarray:
-    """The scheduler: which steps run, when outputs reach the plant (vectorized over loops,
-    sequential over steps; arrays step-major while it works)."""
+    """The scheduler: which steps run, when outputs reach the plant (one loop after the
+    other, compiled: :func:`_schedule`)."""
+    B, n1 = offset.shape
+    tm = np.zeros((B, n1, len(COLUMNS)))
+    _schedule()(np.ascontiguousarray(offset, dtype=float), np.ascontiguousarray(comp, dtype=float),
+                np.ascontiguousarray(lost_s, dtype=np.bool_),
+                np.ascontiguousarray(lost_a, dtype=np.bool_), float(T),
+                _POLICIES.index(policy), float(rho), tm)
+    return tm
+
+
+def _schedule_loops(offset, comp, lost_s, lost_a, T, policy, rho, tm):
+    """Fill ``tm (B, N+1, columns)``: for each loop, step by step, the release, the job, the
+    write of its output and what reaches the plant (policy 0 skip, 1 hold, 2 abort)."""
     B, n1 = offset.shape
     N = n1 - 1
-    col = {c: j for j, c in enumerate(COLUMNS)}
-    tm = np.zeros((n1, len(COLUMNS), B))
-    offset = np.ascontiguousarray(offset.T)
-    comp, lost_s, lost_a = (np.ascontiguousarray(a.T) for a in (comp, lost_s, lost_a))
-    steps = np.arange(n1)[:, None]
-    s = steps * T + offset  # actual instants (plant time)
-    board = (1.0 + rho) * offset + rho * steps * T  # sigma_k - k T
-    loops = np.arange(B)
-    busy = np.full(B, -np.inf)  # completion time of the job in progress
-    late = np.full(B, np.nan)  # completion of an overrunning job whose output waits
-    late_lost = np.zeros(B, dtype=bool)
-    last = np.zeros(B, dtype=np.int64)  # the last step the law ran
-    wrote = np.zeros(B)  # board time from the last run's sample to its output's write
-    for k in range(n1):
-        sk = s[k]
-        nxt = s[k + 1] if k < N else np.full(B, np.inf)
-        waiting = ~np.isnan(late)
-        pre = waiting & (late <= sk)
-        run = busy <= sk
-        d1 = np.zeros(B)
-        apply = np.zeros(B, dtype=bool)
-        if policy == "skip":  # applied as soon as it is done, inside this step
-            done = waiting & ~pre & (late < nxt)
-            d1 = np.where(done, late - sk, d1)
-            apply = done & ~late_lost
-            late = np.where(done, np.nan, late)
-        row = tm[k]
-        row[col["pre"]] = pre & ~late_lost
-        wrote = np.where(pre, (1.0 + rho) * (sk - s[last, loops]), wrote)
-        row[col["delay"]] = wrote if k > 0 else 0.0
-        late = np.where(pre, np.nan, late)
-        c = comp[k]
-        fits = c < nxt - sk
-        ok = run & fits
-        over = run & ~fits
-        d1 = np.where(ok, c, d1)
-        apply = np.where(ok, ~lost_a[k], apply)
-        busy = np.where(run, sk + c, busy)
-        if policy == "abort":
-            run = run & ~over
-            busy = np.where(over, nxt, busy)
-        else:
-            late = np.where(over, sk + c, late)
-            late_lost = np.where(over, lost_a[k], late_lost)
-        if k == 0:
-            run = np.ones(B, dtype=bool)  # the first step always counts (U_0)
-        wrote = np.where(run, (1.0 + rho) * c, wrote)
-        row[col["interval"]] = (k - last) * T + (board[k] - board[last, loops])
-        row[col["remaining"]] = T - board[k]
-        row[col["fresh"]] = run & ~lost_s[k]
-        row[col["offset"]] = offset[k]
-        if k < N:
-            row[col["d1"]] = d1
-            row[col["d2"]] = T + (offset[k + 1] - offset[k]) - d1
-        row[col["run"]] = run
-        row[col["apply"]] = apply
-        last = np.where(run, k, last)
-    tm[0, col["interval"]] = T
-    return np.ascontiguousarray(tm.transpose(2, 0, 1))
+    c_interval, c_remaining, c_fresh, c_offset, c_d1, c_d2, c_run, c_pre, c_apply, c_delay = \
+        0, 1, 2, 3, 4, 5, 6, 7, 8, 9
+    for b in range(B):
+        busy = -np.inf  # completion time of the job in progress
+        late = np.nan  # completion of an overrunning job whose output waits
+        late_lost = False
+        last = 0  # the last step the law ran
+        wrote = 0.0  # board time from the last run's sample to its output's write
+        for k in range(n1):
+            sk = k * T + offset[b, k]  # the actual instant (plant time)
+            nxt = (k + 1) * T + offset[b, k + 1] if k < N else np.inf
+            s_last = last * T + offset[b, last]
+            waiting = not np.isnan(late)
+            pre = waiting and late <= sk
+            run = busy <= sk
+            d1 = 0.0
+            apply = False
+            if policy == 0 and waiting and not pre and late < nxt:  # skip: applied when done
+                d1 = late - sk
+                apply = not late_lost
+                late = np.nan
+            tm[b, k, c_pre] = 1.0 if (pre and not late_lost) else 0.0
+            if pre:
+                wrote = (1.0 + rho) * (sk - s_last)
+                late = np.nan
+            tm[b, k, c_delay] = wrote if k > 0 else 0.0
+            c = comp[b, k]
+            fits = c < nxt - sk
+            if run and fits:
+                d1 = c
+                apply = not lost_a[b, k]
+            if run:
+                busy = sk + c
+            if policy == 2:
+                if run and not fits:
+                    run = False
+                    busy = nxt
+            elif run and not fits:
+                late = sk + c
+                late_lost = lost_a[b, k]
+            if k == 0:
+                run = True  # the first step always counts (U_0)
+            if run:
+                wrote = (1.0 + rho) * c
+            board_k = (1.0 + rho) * offset[b, k] + rho * k * T  # sigma_k - k T
+            board_last = (1.0 + rho) * offset[b, last] + rho * last * T
+            tm[b, k, c_interval] = (k - last) * T + (board_k - board_last)
+            tm[b, k, c_remaining] = T - board_k
+            tm[b, k, c_fresh] = 1.0 if (run and not lost_s[b, k]) else 0.0
+            tm[b, k, c_offset] = offset[b, k]
+            if k < N:
+                tm[b, k, c_d1] = d1
+                tm[b, k, c_d2] = T + (offset[b, k + 1] - offset[b, k]) - d1
+            tm[b, k, c_run] = 1.0 if run else 0.0
+            tm[b, k, c_apply] = 1.0 if apply else 0.0
+            if run:
+                last = k
+        tm[b, 0, c_interval] = T
+
+
+_SCHEDULE: list = []
+
+
+def _schedule():
+    """:func:`_schedule_loops` compiled by numba (cached on disk), made on first use."""
+    if not _SCHEDULE:
+        import numba
+
+        _SCHEDULE.append(numba.njit(cache=True)(_schedule_loops))
+    return _SCHEDULE[0]
 
 
 def perfect_table(period: float, n_steps: int) -> np.ndarray:
