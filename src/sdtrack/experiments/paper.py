@@ -8,7 +8,7 @@ T = 30 ms and 5 ms. A digital run has ``N = round(4 / T)`` periods (docs/convent
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -200,6 +200,38 @@ PAPER_FIGURES = {"figure2": figure2, "figure3": figure3, "figure4": figure4,
                  "figure5": figure5, "figure6": figure6, "figure7": figure7}
 
 
+_FIGURE_RUNS: dict[str, SimulationResult] = {}
+
+
+def _save_one(name: str, out: Path) -> str:
+    save_figure(PAPER_FIGURES[name](_FIGURE_RUNS), out / name)
+    return name
+
+
+def save_figures(runs: dict[str, SimulationResult], out: Path,
+                 names: tuple[str, ...]) -> Iterator[str]:
+    """Draw and save the figures ``names`` of ``runs`` into ``out``, yielding each name once
+    written: on Linux with more than one core in forked worker processes (which inherit
+    ``runs``; a figure is about half a second of text layout and encoding, and the figures
+    are independent), else one after the other."""
+    import os
+    import sys
+
+    _FIGURE_RUNS.clear()
+    _FIGURE_RUNS.update(runs)
+    workers = min(len(names), os.cpu_count() or 1)
+    if workers < 2 or not sys.platform.startswith("linux"):
+        for name in names:
+            yield _save_one(name, out)
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+        for fut in [pool.submit(_save_one, name, out) for name in names]:
+            yield fut.result()
+
+
 def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[dict]:
     """Run the paper's experiment and write everything into ``out``.
 
@@ -221,8 +253,7 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[
     jobs += [(timing_study.law(name, latency), Unicycle(), None)  # Figure 7's new kernels
              for name, latency in (("sd_ts", False), ("cthold", True))]
     with prefetch(jobs) as pre:
-        for stage, figures in ((0, ("figure2", "figure3", "figure4")),
-                               (1, ("figure5", "figure6", "figure7"))):
+        for stage in (0, 1):
             if stage == 1:
                 pre.wait()
             for spec in PAPER_RUNS:
@@ -236,12 +267,11 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[
                 extra: dict = {"estimator": "rk4"} if spec.controller == "sd" else (
                     {"delay": 1} if spec.controller == "cthold" else {})
                 rows.append(metrics_row(res, rel, **extra))
-            for name in figures:
-                if progress:
-                    progress(f"writing {name}")
-                save_figure(PAPER_FIGURES[name](runs), out / name)
-    from sdtrack.experiments import timing_study
-
+            if stage == 1:  # every run is done: the figures, at once where possible
+                timing_study.study()  # computed here, so forked workers inherit it
+                for name in save_figures(runs, out, tuple(PAPER_FIGURES)):
+                    if progress:
+                        progress(f"wrote {name}")
     timing_study.write_tables(out)
     write_csv(rows, out / "metrics.csv")
     write_markdown(
