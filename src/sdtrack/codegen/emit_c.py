@@ -22,6 +22,7 @@ law's source it belongs to; unnamed intermediates are ``v<id>``.
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -70,6 +71,19 @@ def c_double(value: float, single: bool = False) -> str:
     return text + ("f" if single else "")
 
 
+def wrap_angle_source(real: str = "double") -> list[str]:
+    """The C of the float ``sd_wrap_angle``: ``a`` wrapped into ``(-pi, pi]`` as the
+    simulation's ``scalar_math.wrap_angle`` computes it."""
+    single = real == "float"
+    f = "f" if single else ""
+    two_pi, pi = c_double(2 * math.pi, single), c_double(math.pi, single)
+    return ["/* a wrapped into (-pi, pi], as the simulation's wrap_angle */",
+            f"static inline {real} sd_wrap_angle({real} a)",
+            "{",
+            f"    return a - {two_pi} * ceil{f}((a - {pi}) / {two_pi});",
+            "}"]
+
+
 def shift_expr(value: str, s: int, bits: int = 64) -> str:
     """``value * 2**s`` as the simulation's ``I.shl`` computes it (on ``bits``-bit values)."""
     if s == 0:
@@ -88,8 +102,6 @@ class Context:
         Leaf source -> C expression (``y[0]``, ``ref[1][2][0]``, ``s->x1``).
     parameter : callable
         Parameter name -> literal C expression (raw integer or real value).
-    signal_slot : mapping
-        Signal -> index of its overflow counter (``s->overflows[i]``).
     table : mapping, optional
         Signal -> NumericType (fixed point); None for float.
     real : str
@@ -100,7 +112,6 @@ class Context:
 
     read: Callable[[tuple], str]
     parameter: Callable[[str], str]
-    signal_slot: Mapping[str, int]
     table: Mapping[str, NumericType] | None
     equation: Callable[[str], str]
     real: str = "double"

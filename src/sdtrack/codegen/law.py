@@ -16,7 +16,6 @@ and, in fixed point, the integer-only ``sdtrack_step`` on raw values (``sdtrack_
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -50,6 +49,7 @@ from sdtrack.codegen.emit_c import (
     emit_body,
     identifier,
     storage_type,
+    wrap_angle_source,
 )
 from sdtrack.controllers.base import ArrayLaw, DigitalController
 from sdtrack.engine import codegen
@@ -242,7 +242,7 @@ def generate(controller: Any, plant: Any, period: float, arithmetic: FixedPoint 
     refs = _reference_slots((lp.init, lp.step))
     n_der = max((j for j, _ in refs), default=0) + 1
     states = _state_signals(lp)
-    names = Context(read=str, parameter=str, signal_slot={}, table=None, equation=str)
+    names = Context(read=str, parameter=str, table=None, equation=str)
     fields = [names.unique(identifier(sig)) for sig in states]
     real = "float" if float32 else "double"
     table = None
@@ -330,7 +330,7 @@ class _Generator:
 
     def context(self) -> Context:
         return Context(read=self.read, parameter=self.parameter,
-                       signal_slot=self.lp.signal_index, table=self.table,
+                       table=self.table,
                        equation=lambda sig: self.law.signal_equation(sig, self.plant),
                        real=self.real)
 
@@ -593,16 +593,7 @@ class _Generator:
         return cordic_source(self.fx.cordic_iterations)
 
     def float_runtime(self) -> list[str]:
-        f = "f" if self.real == "float" else ""
-        single = self.real == "float"
-        return [
-            "#include <math.h>", "",
-            "/* a wrapped into (-pi, pi], as the simulation's wrap_angle */",
-            f"static inline {self.real} sd_wrap_angle({self.real} a)",
-            "{",
-            f"    return a - {c_double(2 * math.pi, single)} * ceil{f}((a - "
-            f"{c_double(math.pi, single)}) / {c_double(2 * math.pi, single)});",
-            "}", ""]
+        return ["#include <math.h>", "", *wrap_angle_source(self.real), ""]
 
     def init_function(self) -> list[str]:
         lines = ["void sdtrack_init(sdtrack_state *s)", "{", "    s->started = 0;"]

@@ -51,6 +51,16 @@ def sinusoid_parameters(reference: Any) -> list[tuple[float, float, float, float
                      "to sdtrack_step instead)")
 
 
+def _zero_lines(zero: str) -> list[str]:
+    """``ref[j][m] = zero`` for every entry (the ones the law does not read stay so)."""
+    return ["    int j, m;",
+            "    for (j = 0; j < SDTRACK_NDER; j++) {",
+            "        for (m = 0; m < SDTRACK_NZ; m++) {",
+            f"            ref[j][m] = {zero};",
+            "        }",
+            "    }"]
+
+
 def _coefficient(value: float) -> tuple[int, int]:
     """``value`` as ``(raw, frac)`` with ``|raw| < 2^30``."""
     if value == 0.0:
@@ -73,12 +83,7 @@ def fixed_reference_lines(reference: Any, period: float, table: Any,
              "                         uint32_t *counts)",
              "{",
              "    uint32_t ignored = 0u;",
-             "    int j, m;",
-             "    for (j = 0; j < SDTRACK_NDER; j++) {",
-             "        for (m = 0; m < SDTRACK_NZ; m++) {",
-             "            ref[j][m] = 0;",
-             "        }",
-             "    }"]
+             *_zero_lines("0")]
     for m, (a, w, phi, v, c) in enumerate(params):
         used = sorted(j for j, mm in slots if mm == m)
         if not used:
@@ -155,12 +160,7 @@ def float_reference_lines(reference: Any, period: float, slots: set[tuple[int, i
              f"static void reference_at(uint32_t k, {real} ref[SDTRACK_NDER][SDTRACK_NZ])",
              "{",
              f"    const {real} t = ({real})k * {c_double(period, single)};",
-             "    int j, m;",
-             "    for (j = 0; j < SDTRACK_NDER; j++) {",
-             "        for (m = 0; m < SDTRACK_NZ; m++) {",
-             f"            ref[j][m] = {c_double(0.0, single)};",
-             "        }",
-             "    }"]
+             *_zero_lines(c_double(0.0, single))]
     for m, (a, w, phi, v, c) in enumerate(params):
         used = sorted(j for j, mm in slots if mm == m)
         if not used:

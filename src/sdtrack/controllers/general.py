@@ -555,32 +555,12 @@ class EndpointSD(DigitalController):
         return tuple(u)
 
     def init(self, xp, plant, y, ref_now, ref_next, p):
-        u = self._control(xp, plant, y, ref_now, ref_next, p)
-        if self.timestamps:  # (m_0, U_0, U_{-1} = U_0)
-            return u, (*ts.held_sample(xp, plant, y, y, None), *u, *u)
-        if self.predict_lost:
-            return u, (*ts.held_sample(xp, plant, y, y, None), *u)
-        return u, (*y, *u)
+        return ts.sd_init(self, xp, plant, y,
+                          lambda xh: self._control(xp, plant, xh, ref_now, ref_next, p))
 
     def step(self, xp, plant, state, y, ref_now, ref_next, p):
-        n, m = plant.n_states, plant.n_inputs
-        if self.timestamps:
-            if self.estimator.lag == 0:
-                xs = xh = y
-            else:
-                xs, xh = ts.estimates(xp, self.estimator.build(xp, plant), state[:n],
-                                      state[n:n + m], state[n + m:], p)
-            u = self._control(xp, plant, xh, ref_now, ref_next, p)
-            fresh = p["timing.fresh"] if self.predict_lost else None  # None: keep y
-            return u, (*ts.held_sample(xp, plant, y, xs, fresh), *u, *state[n:n + m])
-        if self.estimator.lag == 0:
-            xh = y
-        else:
-            xh = self.estimator.build(xp, plant)(state[:n], state[n:], p["period"])
-        u = self._control(xp, plant, xh, ref_now, ref_next, p)
-        if self.predict_lost:
-            return u, (*ts.held_sample(xp, plant, y, xh, p["timing.fresh"]), *u)
-        return u, (*y, *u)
+        return ts.sd_step(self, xp, plant, state, y, p,
+                          lambda xh: self._control(xp, plant, xh, ref_now, ref_next, p))
 
 
 class LinearizingCTHold(CTHold):

@@ -138,3 +138,40 @@ def held_sample(xp: Any, plant: Any, y: tuple, x_hat: tuple, fresh: Any) -> tupl
     stale = one(xp) - fresh
     return tuple(xp.cast(fresh * v + stale * e, f"held_sample.{s}")
                  for v, e, s in zip(y, x_hat, plant.state_names, strict=True))
+
+
+def sd_init(law: Any, xp: Any, plant: Any, y: tuple, control: Any) -> tuple:
+    """``init`` of an SD law with these timing options (:class:`EstimatorPredictor` and the
+    general ``EndpointSD`` share it): ``U_0 = control(y_0)``; the state is ``(y, U_0)``, with
+    the held sample ``m_0`` for a law that predicts lost samples and ``U_{-1} = U_0`` (the
+    plant holds ``U_0`` from ``t = 0``) for a timestamp-aware one."""
+    u = control(y)
+    if law.timestamps:
+        return u, (*held_sample(xp, plant, y, y, None), *u, *u)
+    if law.predict_lost:
+        return u, (*held_sample(xp, plant, y, y, None), *u)
+    return u, (*y, *u)
+
+
+def sd_step(law: Any, xp: Any, plant: Any, state: tuple, y: tuple, p: Any,
+            control: Any) -> tuple:
+    """``step`` of an SD law (see :func:`sd_init`): the estimate (29) from the state, over the
+    measured interval for a timestamp-aware law, then ``U_k = control(x_hat_k)``."""
+    n, m = plant.n_states, plant.n_inputs
+    if law.timestamps:
+        if law.estimator.lag == 0:
+            xs = xh = y
+        else:
+            xs, xh = estimates(xp, law.estimator.build(xp, plant), state[:n], state[n:n + m],
+                               state[n + m:], p)
+        u = control(xh)
+        fresh = p["timing.fresh"] if law.predict_lost else None  # None: keep y
+        return u, (*held_sample(xp, plant, y, xs, fresh), *u, *state[n:n + m])
+    if law.estimator.lag == 0:  # "ideal": the current sample itself
+        xh = y
+    else:
+        xh = law.estimator.build(xp, plant)(state[:n], state[n:], p["period"])
+    u = control(xh)
+    if law.predict_lost:
+        return u, (*held_sample(xp, plant, y, xh, p["timing.fresh"]), *u)
+    return u, (*y, *u)

@@ -40,7 +40,7 @@ def fixed_kernel_source(lp: LoopProgram, controller: Any, plant: Any, fx: Any) -
     if any(lp.hold.instructions[i].op == "wrap" for i in lp.hold.reachable()):
         raise TraceError("the C engine's fixed-point loop cannot write a hold step that "
                          "wraps angles; use engine='numba'")
-    ctx = Context(read=hold_read, parameter=str, signal_slot={}, table=None, equation=str)
+    ctx = Context(read=hold_read, parameter=str, table=None, equation=str)
     body, outs = emit_body(lp.hold, ctx, None)
     lsb = [repr(t.lsb) for t in claw.input_types]
     speed = lp.speed_index

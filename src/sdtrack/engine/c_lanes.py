@@ -9,11 +9,11 @@ library (libmvec). :func:`kernel_source`'s ``sdtrack_kernel`` is the C twin of t
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 from sdtrack import __version__
 from sdtrack.arith.trace import Program, TraceError
+from sdtrack.codegen.emit_c import c_double, wrap_angle_source
 from sdtrack.engine.program import LoopProgram
 
 LANES = 8
@@ -24,13 +24,6 @@ FLAGS = ("-std=c99", "-O3", "-march=native", "-fopenmp-simd", "-fno-math-errno",
 # defining the macro changes declarations, not the arithmetic (no -ffast-math).
 DEFINES = ("-D__FAST_MATH__",)
 _BINARY = {"add": "+", "sub": "-", "mul": "*", "div": "/", "lt": "<", "le": "<="}
-
-
-def _lit(value: float) -> str:
-    if not math.isfinite(value):
-        raise TraceError(f"the constant {value!r} has no C literal")
-    text = repr(float(value))
-    return text if ("." in text or "e" in text) else text + ".0"
 
 
 def _lanes(program: Program, read: Any, outputs: list[str]) -> list[str]:
@@ -57,7 +50,7 @@ def _lanes(program: Program, read: Any, outputs: list[str]) -> list[str]:
             expr[i] = a[0]
             continue
         if op in ("const", "lit"):
-            expr[i] = _lit(inst.value)
+            expr[i] = c_double(inst.value)
             continue
         if op == "sincos":
             expr[i] = a[0]
@@ -148,10 +141,7 @@ def kernel_source(lp: LoopProgram) -> str:
         "#include <stdint.h>",
         "#include <string.h>",
         "",
-        "static inline double sd_wrap_angle(double a)",
-        "{",
-        f"    return a - {_lit(2 * math.pi)} * ceil((a - {_lit(math.pi)}) / {_lit(2 * math.pi)});",
-        "}",
+        *wrap_angle_source(),
         "",
         f"static void law_init(const double Y[{n}][{W}], const double RK[8][{W}], "
         f"const double RK1[8][{W}],",
