@@ -86,7 +86,8 @@ from sdtrack.references import Sinusoid
 from sdtrack.simulate import simulate
 from sdtrack.systems import Unicycle
 ref = Sinusoid.paper()
-r = simulate(CTHold(delay=2), ref, ref.initial_state(np.array([1.0, 1.0])), 0.01, 0.5)
+r = simulate(CTHold(delay=2), ref, ref.initial_state(np.array([1.0, 1.0])), 0.01, 0.5,
+             engine="numba")
 k = run.kernel_module(trace_loop(CTHold(delay=2), Unicycle(), False), "numba").kernel
 print(sum(k.stats.cache_hits.values()), sum(k.stats.cache_misses.values()),
       repr(float(r.errors[-1])))
@@ -332,10 +333,10 @@ needs_cc = pytest.mark.skipif(
 
 @needs_cc
 def test_c_engine_matches_the_numba_kernel_and_keeps_loops_independent():
-    """engine='c' runs the same program with libmvec's vector sin/cos/atan2 (<= 4 ulp): on
-    the contractive SD loop the states stay within 1e-10 m of the numba kernel's (scale
-    50 m, so ~1e-12 relative); a loop gives the same bits alone, in any lane, in any batch,
-    serial or threaded; metrics-only folds the same metrics."""
+    """engine='c' runs the same program in the same IEEE order with the C library's scalar
+    sin/cos/atan2, as the numba kernel does: the same bits (with noise and binding limits);
+    a loop gives the same bits alone, in any lane, in any batch, serial or threaded;
+    metrics-only folds the same metrics."""
     from sdtrack.controllers import EstimatorPredictor
     from sdtrack.engine import run as engine_run
     from sdtrack.references import Sinusoid
@@ -346,9 +347,9 @@ def test_c_engine_matches_the_numba_kernel_and_keeps_loops_independent():
     lim = np.array([400.0, 60.0])
     noise = 1e-3 * np.random.default_rng(4).standard_normal((37, 134, 4))
     kw = dict(input_limits=lim, measurement_noise=noise)
-    a = simulate(law, ref, x0, 0.03, 3.99, **kw)
+    a = simulate(law, ref, x0, 0.03, 3.99, engine="numba", **kw)
     c = simulate(law, ref, x0, 0.03, 3.99, engine="c", **kw)
-    assert np.max(np.abs(a.states - c.states)) < 1e-10
+    assert np.array_equal(a.states, c.states) and np.array_equal(a.inputs, c.inputs)
     assert np.all(np.abs(c.inputs) <= lim)
     alone = simulate(law, ref, x0[5], 0.03, 3.99, engine="c", input_limits=lim,
                      measurement_noise=noise[5])
@@ -379,14 +380,14 @@ def test_c_engine_general_law_and_cthold():
     plant, ref = KinematicCar(), FigureEight(size=20.0, angular_rate=0.3)
     x0 = plant.beta(ref.derivatives(np.zeros(1))[:, :3])[0] + [0.5, -0.5, 0, 0, 0, 0]
     law = FlatEstimatorPredictor(gains=(27.0, 27.0, 9.0))
-    a = simulate(law, ref, x0, 0.05, 10.0, plant=plant)
+    a = simulate(law, ref, x0, 0.05, 10.0, plant=plant, engine="numba")
     c = simulate(law, ref, x0, 0.05, 10.0, plant=plant, engine="c")
-    assert np.max(np.abs(a.states - c.states)) < 1e-9
+    assert np.array_equal(a.states, c.states)
     sin = Sinusoid()
     x0 = sin.initial_state((10.0, 2.0))
-    a = simulate(CTHold(delay=1), sin, x0, 0.005, 3.99)  # 5 ms: CT+Hold tracks (0.19 m)
+    a = simulate(CTHold(delay=1), sin, x0, 0.005, 3.99, engine="numba")  # tracks: 0.19 m
     c = simulate(CTHold(delay=1), sin, x0, 0.005, 3.99, engine="c")
-    assert np.max(np.abs(a.states - c.states)) < 1e-9
+    assert np.array_equal(a.states, c.states)
 
 
 @needs_cc
@@ -407,7 +408,7 @@ def test_c_engine_fixed_point_gives_the_numba_kernels_bits(controller):
     k1, k2 = rng.uniform(10, 18, 9), rng.uniform(80, 120, 9)
     law = EstimatorPredictor(k1, k2) if controller == "sd" else CTHold(k1, k2)
     fx = FixedPoint(shipped_type_table(controller))
-    a = simulate(law, ref, x0, 0.03, 3.99, arithmetic=fx)
+    a = simulate(law, ref, x0, 0.03, 3.99, arithmetic=fx, engine="numba")
     c = simulate(law, ref, x0, 0.03, 3.99, arithmetic=fx, engine="c")
     assert np.array_equal(a.states, c.states, equal_nan=True)
     assert np.array_equal(a.inputs, c.inputs, equal_nan=True)

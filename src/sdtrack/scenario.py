@@ -348,18 +348,11 @@ class DigitalRun:
 
     def simulate(self):
         """The scenario's :class:`~sdtrack.results.SimulationResult`."""
-        from sdtrack.engine.c_build import run_preferring_c
         from sdtrack.simulate import simulate
 
-        c = self.controller
-        timed = self.timing is not None or bool(getattr(c, "timestamps", False)
-                                                or getattr(c, "predict_lost", False))
-        res = run_preferring_c(
-            lambda engine: simulate(self.controller, self.reference, self.x0, self.period,
-                                    self.t_end, plant=self.plant, arithmetic=self.arithmetic,
-                                    label=self.name, timing=self.timing, engine=engine,
-                                    input_limits=self.input_limits),
-            self.arithmetic, timed)
+        res = simulate(self.controller, self.reference, self.x0, self.period, self.t_end,
+                       plant=self.plant, arithmetic=self.arithmetic, label=self.name,
+                       timing=self.timing, input_limits=self.input_limits)
         res.events.extend(self.warnings)
         return res
 

@@ -117,7 +117,7 @@ def simulate(
     t_end: float,
     *,
     plant: FlatSystem | None = None,
-    engine: str = "numba",
+    engine: str = "auto",
     arithmetic: Any = None,
     measurement_noise: Any = None,
     noise_std: Any = None,
@@ -147,11 +147,14 @@ def simulate(
         Horizon (s), a positive integer multiple of ``T``.
     plant : FlatSystem, optional
         Default :class:`~sdtrack.systems.Unicycle`.
-    engine : {"numba", "numpy", "c"}
-        The compiled kernel, the same loop on numpy arrays (a debugging reference), or the
-        loop as generated C (:mod:`sdtrack.engine.c_kernel`, needs a C compiler; in float64
-        vectorized across loops, its vector sin/cos/atan2 differing from libm's in the last
-        bits; in fixed point the integer-only law, the same bits as the numba kernel).
+    engine : {"auto", "numba", "numpy", "c"}
+        ``"c"``: the loop as generated C compiled on this machine
+        (:mod:`sdtrack.engine.c_kernel`; needs a C compiler; perfect timing only); ``"numba"``:
+        the compiled numba kernel; ``"numpy"``: the same loop on numpy arrays (a debugging
+        reference). All three give the same bits, in float64 and in fixed point.
+        ``"auto"`` (default): the C engine where a C compiler works and the loop is one it
+        runs (it compiles in a fraction of a second, numba in seconds), else numba;
+        ``$SDTRACK_ENGINE`` (``numba`` or ``c``) overrides the choice.
     arithmetic : None, "float64" or FixedPoint
         The digital law's arithmetic: float64 (default) or bit-true fixed point
         (:class:`~sdtrack.arith.fixed.FixedPoint`; its overflow counts land in

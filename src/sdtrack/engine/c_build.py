@@ -11,14 +11,10 @@ import hashlib
 import os
 import subprocess
 import tempfile
-from collections.abc import Callable
 from functools import cache
 from pathlib import Path
-from typing import Any, TypeVar
 
 from sdtrack import __version__
-
-T = TypeVar("T")
 
 
 def compiler_id(cc: str) -> str:
@@ -50,33 +46,20 @@ def available() -> bool:
     return proc.returncode == 0
 
 
-def preferred_engine(arithmetic: Any) -> str:
-    """The engine the commands use: fixed point on the C engine where a C compiler works
-    (the numba kernel's bits, compiled in a fraction of a second instead of several seconds),
-    everything else on the numba kernel. ``$SDTRACK_ENGINE`` (``numba`` or ``c``) overrides
-    the choice for fixed point."""
-    choice = os.environ.get(ENGINE_VAR, "")
-    if choice in ("numba", "c"):
-        return choice if arithmetic is not None else "numba"
-    return "c" if arithmetic is not None and available() else "numba"
-
-
 ENGINE_VAR = "SDTRACK_ENGINE"
 
 
-def run_preferring_c(run: Callable[[str], T], arithmetic: Any, timed: bool = False) -> T:
-    """``run(engine)`` on :func:`preferred_engine`'s choice; if the C engine cannot build
-    this loop (a compiler that fails, a hold step it cannot write), on the numba kernel,
-    which runs it or names what it cannot run."""
-    from sdtrack.arith.trace import TraceError
-    from sdtrack.codegen.build import ToolchainError
-
-    if timed or preferred_engine(arithmetic) != "c":
-        return run("numba")
-    try:
-        return run("c")
-    except (ToolchainError, TraceError):
-        return run("numba")
+def auto_engine(timed: bool = False) -> str:
+    """What ``engine="auto"`` (the default) runs: the C engine where a C compiler works
+    (the numba kernel's bits, compiled in a fraction of a second instead of several
+    seconds), the numba kernel for a timed loop (which the C engine does not run) or without
+    a compiler. ``$SDTRACK_ENGINE`` (``numba`` or ``c``) overrides the choice."""
+    if timed:
+        return "numba"
+    choice = os.environ.get(ENGINE_VAR, "")
+    if choice in ("numba", "c"):
+        return choice
+    return "c" if available() else "numba"
 
 
 @cache

@@ -5,10 +5,9 @@ hold) are written as C and compiled once into the kernel cache (:mod:`sdtrack.en
 
 float64
     :mod:`sdtrack.engine.c_lanes`: the loops of a batch :data:`~sdtrack.engine.c_lanes.LANES`
-    at a time, vectorized, with glibc's vector ``sin``, ``cos`` and ``atan2`` (libmvec). Those
-    are accurate to 4 ulp instead of libm's < 1 ulp, so the states differ from the numba
-    kernel's in the last bits (``tests/test_engine.py`` bounds the difference); everything
-    else is IEEE arithmetic in the program's order (``-ffp-contract=off``, no fast-math);
+    at a time, the arithmetic vectorized, the C library's scalar ``sin``, ``cos`` and
+    ``atan2``, IEEE arithmetic in the program's order (``-ffp-contract=off``, no fast-math):
+    the states are the numba kernel's bits (``tests/test_engine.py``);
 fixed point
     :mod:`sdtrack.engine.c_fixed`: the integer-only law of :mod:`sdtrack.codegen` with the
     scalar C library for the float plant, one loop after the other: the states, inputs and
@@ -27,7 +26,7 @@ import numpy as np
 
 from sdtrack.engine.c_build import build, native_target
 from sdtrack.engine.c_fixed import fixed_kernel_source
-from sdtrack.engine.c_lanes import DEFINES, FLAGS, LANES, kernel_source
+from sdtrack.engine.c_lanes import FLAGS, LANES, kernel_source
 from sdtrack.engine.program import LoopProgram
 
 
@@ -37,7 +36,7 @@ def load(lp: LoopProgram) -> Any:
     if fn is not None:
         return fn
     source = kernel_source(lp)
-    lib = build({"kernel.c": source}, "kernel.c", source + native_target(), FLAGS + DEFINES)
+    lib = build({"kernel.c": source}, "kernel.c", source + native_target(), FLAGS)
     fn = ctypes.CDLL(str(lib)).sdtrack_kernel
     i64, dp = ctypes.c_int64, ctypes.c_void_p
     fn.argtypes = [i64, i64, dp, dp, i64, dp, dp, i64, dp, dp, i64, dp, i64, ctypes.c_double,

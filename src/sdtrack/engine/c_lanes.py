@@ -2,8 +2,12 @@
 
 The loops of a batch are taken :data:`LANES` at a time, every traced instruction is one short
 ``#pragma omp simd`` loop over the lanes (``v12[l] = v10[l] * v11[l]``), and the compiler turns
-each into SIMD instructions, ``sin``, ``cos`` and ``atan2`` into calls of glibc's vector math
-library (libmvec). :func:`kernel_source`'s ``sdtrack_kernel`` is the C twin of the one loop of
+the arithmetic into SIMD instructions. ``sin``, ``cos`` and ``atan2`` stay calls of the C
+library's scalar functions, as in the numba kernel, and every other operation is IEEE
+arithmetic in the program's order (``-ffp-contract=off``, no fast-math): the states are the
+numba kernel's bits. (glibc's vector variants, libmvec, are accurate to 4 ulp only and
+measured no faster here: the loop is bound by the law's arithmetic and memory traffic.)
+:func:`kernel_source`'s ``sdtrack_kernel`` is the C twin of the one loop of
 :mod:`sdtrack.engine.codegen` (sampler, noise, law, saturation, hold, metrics).
 """
 
@@ -20,9 +24,6 @@ LANES = 8
 """Loops computed together (two AVX2 vectors of doubles per instruction)."""
 FLAGS = ("-std=c99", "-O3", "-march=native", "-fopenmp-simd", "-fno-math-errno",
          "-ffp-contract=off", "-fPIC", "-shared")
-# glibc declares the vector variants of sin, cos, atan2 (libmvec) under __FAST_MATH__ only;
-# defining the macro changes declarations, not the arithmetic (no -ffast-math).
-DEFINES = ("-D__FAST_MATH__",)
 _BINARY = {"add": "+", "sub": "-", "mul": "*", "div": "/", "lt": "<", "le": "<="}
 
 
@@ -34,8 +35,7 @@ def _lanes(program: Program, read: Any, outputs: list[str]) -> list[str]:
     expr: dict[int, str] = {}  # node -> lane expression (with [l])
 
     def loop(target: str, value: str) -> None:
-        # omp simd keeps the loop a loop (not unrolled into scalars), so that the
-        # vectorizer can call libmvec's vector sin, cos and atan2
+        # omp simd keeps the loop a loop (not unrolled into scalars) for the vectorizer
         lines.append("#pragma omp simd")
         lines.append(f"    for (l = 0; l < {LANES}; l++) {target}[l] = {value};")
 

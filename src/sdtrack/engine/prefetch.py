@@ -2,7 +2,8 @@
 
 A kernel is compiled once per machine (then loaded from the disk cache, see
 :mod:`sdtrack.engine.cache`), but that first compilation takes seconds. A command that knows
-which kernels it will need later (``sdtrack reproduce`` needs the fixed-point ones last)
+which numba kernels it will need later (``sdtrack reproduce``: the timed loops of its
+timing study)
 starts :func:`prefetch` with them: a child process runs each configuration for one period,
 which compiles and caches its kernel on the other core, and the foreground
 :meth:`Prefetch.wait`\\ s for it just before the first run that needs one, then loads it. The
@@ -102,7 +103,8 @@ def _main() -> None:
         x0 = np.zeros(plant.n_states)
         x0[:2] = ref.derivatives(np.zeros(1))[0, 0]
         x0[plant.speed_index] = 1.0
-        simulate(controller, ref, x0, 0.01, 0.02, plant=plant, arithmetic=arithmetic)
+        simulate(controller, ref, x0, 0.01, 0.02, plant=plant, arithmetic=arithmetic,
+                 engine="numba")
 
 
 if __name__ == "__main__":

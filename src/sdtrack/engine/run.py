@@ -24,7 +24,7 @@ from sdtrack.engine.program import LoopProgram, trace_hold, trace_loop
 from sdtrack.errors import ParameterError
 from sdtrack.timing import COLUMNS
 
-ENGINES = ("numba", "numpy", "c")
+ENGINES = ("auto", "numba", "numpy", "c")
 PARALLEL_FROM = 4096
 """Batches of at least this many loops run on every core (numba's threads)."""
 
@@ -215,27 +215,53 @@ def run_batch(controller: Any, plant: Any, fx: FixedPoint | None, engine: str,
     counts = np.zeros((states.shape[0], len(lp.signals)), dtype=np.int64)
     f = feed(lp, fx, ref, parameter_matrix(lp, law_params, batch), counts)
     x0 = states[:, 0].copy()
+    timed = timing is not None or bool(lp.timing_leaves)
+    if engine == "auto":
+        from sdtrack.engine.c_build import auto_engine
+
+        engine = auto_engine(timed)
+        if engine == "c" and not _run_c(lp, f, states, inputs, noise, limits, period,
+                                        tracking, fx, controller, plant, counts,
+                                        fall_back=True):
+            engine = "numba"
+    elif engine == "c":
+        if timed:
+            raise ParameterError("engine='c' runs perfect timing; use engine='numba' (or "
+                                 "'auto') for a timing model or a timestamp-aware law")
+        _run_c(lp, f, states, inputs, noise, limits, period, tracking, fx, controller, plant,
+               counts)
     if engine == "numba":
         run_compiled(lp, f, states, inputs, counts, noise, limits, period, tracking, timing,
                      sample_states)
-    elif engine == "c":
-        import os
-
-        from sdtrack.engine.c_kernel import run_c
-
-        if timing is not None or lp.timing_leaves:
-            raise ParameterError("engine='c' runs perfect timing; use engine='numba' for a "
-                                 "timing model or a timestamp-aware law")
-        threads = (os.cpu_count() or 1) if states.shape[0] >= PARALLEL_FROM else 1
-        run_c(lp, f, states, inputs, noise, limits, period, tracking, threads,
-              fixed=None if fx is None else (controller, plant, fx), counts=counts)
-    else:
+    elif engine == "numpy":
         run_reference(lp, f, states, inputs, counts.T, noise, limits, period,
                       tracking=tracking, timing=timing, sample_states=sample_states)
     if fx is not None and fx.on_overflow == "error" and counts.any():
         _raise_first_overflow(lp, fx, f, x0, noise, limits, period, times, counts, ref,
                               timing)
     return lp, counts
+
+
+def _run_c(lp, f, states, inputs, noise, limits, period, tracking, fx, controller, plant,
+           counts, fall_back: bool = False) -> bool:
+    """Run every loop on the C engine. With ``fall_back``, return False instead of raising
+    when it cannot build this loop (no working compiler, a hold step it cannot write): the
+    caller then runs the numba kernel, which runs it or names what it cannot run."""
+    import os
+
+    from sdtrack.arith.trace import TraceError
+    from sdtrack.codegen.build import ToolchainError
+    from sdtrack.engine.c_kernel import run_c
+
+    threads = (os.cpu_count() or 1) if states.shape[0] >= PARALLEL_FROM else 1
+    try:
+        run_c(lp, f, states, inputs, noise, limits, period, tracking, threads,
+              fixed=None if fx is None else (controller, plant, fx), counts=counts)
+    except (ToolchainError, TraceError):
+        if not fall_back:
+            raise
+        return False
+    return True
 
 
 def _raise_first_overflow(lp, fx, f, x0, noise, limits, period, times, counts, ref,

@@ -19,7 +19,7 @@ import numpy as np
 from sdtrack.arith.fixed import FixedPoint
 from sdtrack.arith.formats import DEFAULT_MARGIN, TypeTable, autoscale, load_type_table
 from sdtrack.controllers import ContinuousLaw, CTHold, DigitalController, EstimatorPredictor
-from sdtrack.engine.c_build import preferred_engine, run_preferring_c
+from sdtrack.engine.c_build import auto_engine
 from sdtrack.engine.prefetch import prefetch
 from sdtrack.errors import ParameterError
 from sdtrack.experiments.tables import metrics_row, write_csv, write_markdown
@@ -110,9 +110,8 @@ def run(spec: RunSpec, t_end: float = PAPER_T_END) -> SimulationResult:
                  else paper_type_table(spec.controller, spec.word_length, spec.period))
         arithmetic = FixedPoint(table)
         label += f", {spec.word_length}-bit fixed point"
-    return run_preferring_c(
-        lambda engine: simulate(ctrl, ref, x0, spec.period, paper_horizon(spec.period, t_end),
-                                arithmetic=arithmetic, label=label, engine=engine), arithmetic)
+    return simulate(ctrl, ref, x0, spec.period, paper_horizon(spec.period, t_end),
+                    arithmetic=arithmetic, label=label)
 
 
 def figure2(runs: dict[str, SimulationResult]):
@@ -247,7 +246,7 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[
     # time: compile them on the other core while the float runs and their figures are made.
     fixed = [s for s in PAPER_RUNS if s.word_length is not None]
     jobs = [(paper_controller(s.controller), Unicycle(), FixedPoint(shipped_type_table(
-        s.controller))) for s in fixed if s.word_length == 16 and preferred_engine(True) == "numba"]
+        s.controller))) for s in fixed if s.word_length == 16 and auto_engine() == "numba"]
     from sdtrack.experiments import timing_study
 
     jobs += [(timing_study.law(name, latency), Unicycle(), None)  # Figure 7's new kernels
