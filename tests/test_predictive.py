@@ -79,6 +79,36 @@ def test_law_is_causal():
     assert not np.array_equal(base.inputs[k + 1], hit.inputs[k + 1])
 
 
+@pytest.mark.skipif(not __import__("shutil").which("cc") and not __import__("shutil").which(
+    "gcc"), reason="the C loop needs a C compiler")
+def test_c_loop_gives_the_numba_kernels_bits():
+    """engine/c/predictive.c is a second text of the kernel: with noise, binding limits,
+    several horizons, a batch with per-loop references, serial or threaded, the states and
+    inputs are the numba kernel's bits."""
+    from sdtrack.engine import run as engine_run
+
+    rng = np.random.default_rng(11)
+    ref = Sinusoid.paper()
+    x0 = ref.initial_state(rng.uniform(-10, 10, (7, 2)))
+    noise = 1e-3 * rng.standard_normal((7, 134, 4))
+    for law, lim in ((PredictiveSD(10), None),
+                     (PredictiveSD(4, limits=(400.0, 60.0), v_min=0.5), (300.0, 50.0))):
+        kw = dict(measurement_noise=noise, input_limits=lim)
+        a = simulate(law, ref, x0, 0.03, 3.99, engine="numba", **kw)
+        b = simulate(law, ref, x0, 0.03, 3.99, engine="c", **kw)
+        assert np.array_equal(a.states, b.states) and np.array_equal(a.inputs, b.inputs)
+    refs = [Sinusoid.paper(), Circle(radius=20.0, angular_rate=0.5)]
+    x0 = np.stack([r.initial_state((1.0, -1.0)) for r in refs])
+    a = simulate(PredictiveSD(5), refs, x0, 0.03, 1.5, engine="numba")
+    old = engine_run.PARALLEL_FROM
+    try:
+        engine_run.PARALLEL_FROM = 1  # threaded slices
+        b = simulate(PredictiveSD(5), refs, x0, 0.03, 1.5, engine="c")
+    finally:
+        engine_run.PARALLEL_FROM = old
+    assert np.array_equal(a.states, b.states)
+
+
 def test_tracks_without_limits_within_the_target():
     """Issue 12: <= 0.015 m at T = 30 ms without limits (the paper's law: 0.067 m)."""
     assert _err(simulate(PredictiveSD(10), PAPER, X0, T, T_END)) <= 0.015

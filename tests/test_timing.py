@@ -88,15 +88,29 @@ def test_loop_matches_an_independent_event_simulation(policy):
     np.testing.assert_allclose(ours.sample_times, times, rtol=0, atol=1e-15)
 
 
-def test_engines_agree_bit_for_bit_under_faults():
+@pytest.mark.parametrize("policy", ["skip", "hold", "abort"])
+def test_engines_agree_bit_for_bit_under_faults(policy):
+    """The numba kernel, the numpy reference and the C engine's timed loop (an independent
+    C text of the same loop) give the same bits under every fault at once, for each
+    overrun policy, for laws with and without timestamps or lost-sample prediction, keeping
+    trajectories or only the metrics."""
     t = Timing(jitter=0.006, latency=0.01, overrun_probability=0.1, overrun_time=0.04,
-               sample_loss=0.1, actuator_loss=0.1, drift_ppm=300.0, seed=4)
-    x0 = np.broadcast_to(X0, (3, 4))
-    for law in (EstimatorPredictor(timestamps=True), CTHold(delay=1)):
-        a = simulate(law, REF, x0, T, N * T, timing=t)
-        b = simulate(law, REF, x0, T, N * T, timing=t, engine="numpy")
-        np.testing.assert_array_equal(a.states, b.states)
-        np.testing.assert_array_equal(a.sample_states, b.sample_states)
+               overrun_policy=policy, sample_loss=0.1, actuator_loss=0.1, drift_ppm=300.0,
+               seed=4)
+    x0 = REF.initial_state(np.random.default_rng(8).uniform(-10, 10, (11, 2)))
+    laws = (EstimatorPredictor(timestamps=True), EstimatorPredictor(lost_samples="predict"),
+            EstimatorPredictor(), CTHold(delay=1), CTHold(delay=0))
+    for law in laws:
+        a = simulate(law, REF, x0, T, N * T, timing=t, engine="numba")
+        for engine in ("numpy", "c"):
+            b = simulate(law, REF, x0, T, N * T, timing=t, engine=engine)
+            np.testing.assert_array_equal(a.states, b.states, err_msg=f"{law} {engine}")
+            np.testing.assert_array_equal(a.inputs, b.inputs, err_msg=f"{law} {engine}")
+            np.testing.assert_array_equal(a.sample_states, b.sample_states)
+        m = simulate(law, REF, x0, T, N * T, timing=t, engine="c", keep="metrics")
+        full = a.metrics()
+        for k in ("max_error_after_2s_m", "final_error_m", "max_abs_u1", "min_speed"):
+            np.testing.assert_array_equal(m.values[k], full[k], err_msg=k)
     fx = FixedPoint(shipped_type_table("cthold"))
     a = simulate(CTHold(delay=1), REF, x0, T, N * T, timing=t, arithmetic=fx)
     b = simulate(CTHold(delay=1), REF, x0, T, N * T, timing=t, arithmetic=fx, engine="numpy")

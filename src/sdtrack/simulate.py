@@ -333,7 +333,7 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
     inputs = np.empty((n_loops, n_steps, plant.n_inputs))
     noise, limits = _disturbances(plant, batch, n_steps, measurement_noise, noise_std, seed,
                                   input_limits)
-    controller.run(states, inputs, refs, period, noise, limits)
+    controller.run(states, inputs, refs, period, noise, limits, engine=engine)
     full = _result(states, inputs, ref, refs, batch, times, controller, period, FLOAT64.name,
                    plant, label, [], {})
     if keep == "trajectories":

@@ -19,6 +19,7 @@ per step is bounded and deterministic.
 from __future__ import annotations
 
 import math
+import os
 from typing import Any
 
 import numpy as np
@@ -149,8 +150,10 @@ class PredictiveSD:
         return np.ascontiguousarray(z[..., 0] + 1j * z[..., 1])
 
     def run(self, states: np.ndarray, inputs: np.ndarray, refs: list, period: float,
-            noise: np.ndarray | None, saturation: np.ndarray) -> None:
-        """Fill ``states (B, N+1, 4)`` (``states[:, 0]`` given) and ``inputs (B, N, 2)``."""
+            noise: np.ndarray | None, saturation: np.ndarray, engine: str = "auto") -> None:
+        """Fill ``states (B, N+1, 4)`` (``states[:, 0]`` given) and ``inputs (B, N, 2)``:
+        on the C loop (``engine`` ``"c"``, or ``"auto"`` where a C compiler works,
+        :mod:`sdtrack.engine.c_predictive`) or on the numba kernel (the same bits)."""
         from sdtrack.engine import predictive_kernel as pk
         from sdtrack.engine.run import PARALLEL_FROM
 
@@ -166,11 +169,25 @@ class PredictiveSD:
         plan = np.array([[*self.limits, v_min, phi[1, 0], phi[1, 1]]])
         noisy = noise is not None
         w = noise if noisy else np.zeros((1, 1, 4))
-        driver = pk.kernel_parallel if states.shape[0] >= PARALLEL_FROM else pk.kernel
-        driver(states, inputs, zref, zvel, ref0, w, noisy, period, self.points, self.horizon,
-               self.iterations, self.first_iterations, self.damping,
-               self.effort * (period * period / 2) ** 2, self.terminal, plan,
-               np.ascontiguousarray(saturation, dtype=float))
+        args = (states, inputs, zref, zvel, ref0, w, noisy, period, self.points, self.horizon,
+                self.iterations, self.first_iterations, self.damping,
+                self.effort * (period * period / 2) ** 2, self.terminal, plan,
+                np.ascontiguousarray(saturation, dtype=float))
+        parallel = states.shape[0] >= PARALLEL_FROM
+        if engine in ("auto", "c"):
+            from sdtrack.arith.trace import TraceError
+            from sdtrack.codegen.build import ToolchainError
+            from sdtrack.engine import c_predictive
+            from sdtrack.engine.c_build import auto_engine
+
+            if engine == "c" or auto_engine() == "c":
+                try:
+                    c_predictive.run(*args, threads=(os.cpu_count() or 1) if parallel else 1)
+                    return
+                except (ToolchainError, TraceError):
+                    if engine == "c":
+                        raise
+        (pk.kernel_parallel if parallel else pk.kernel)(*args)
 
     def __repr__(self) -> str:
         return (f"PredictiveSD(horizon={self.horizon}, points={self.points}, "

@@ -40,7 +40,7 @@ def load(lp: LoopProgram) -> Any:
     fn = ctypes.CDLL(str(lib)).sdtrack_kernel
     i64, dp = ctypes.c_int64, ctypes.c_void_p
     fn.argtypes = [i64, i64, dp, dp, i64, dp, dp, i64, dp, dp, i64, dp, i64, ctypes.c_double,
-                   dp, dp, i64, dp, i64, i64]
+                   dp, dp, i64, dp, i64, i64, dp, i64, i64, dp]
     fn.restype = None
     lp.modules["c"] = fn
     return fn
@@ -71,14 +71,21 @@ def load_fixed(lp: LoopProgram, controller: Any, plant: Any, fx: Any) -> Any:
 def run_c(lp: LoopProgram, f: Any, states: np.ndarray, inputs: np.ndarray,
           noise: np.ndarray | None, limits: np.ndarray, period: float,
           tracking: Any = None, threads: int = 1, fixed: Any = None,
-          counts: np.ndarray | None = None) -> None:
+          counts: np.ndarray | None = None, timing: np.ndarray | None = None,
+          sample_states: np.ndarray | None = None) -> None:
     """Every loop through the C engine (see :func:`sdtrack.engine.run.run_compiled`).
+
+    ``timing`` (float64 only) is the table ``(B or 1, N+1, columns)`` of :mod:`sdtrack.timing`
+    (None: the nominal loop); a timed run writes the states at the actual sample instants into
+    ``sample_states (B, N+1, n)`` if given.
 
     ``fixed = (controller, plant, FixedPoint)`` runs the fixed-point kernel (``f`` then holds
     the raw reference and parameters) and adds its overflow counts to ``counts (B, n_sig)``.
     With ``threads > 1`` the batch is cut into that many slices run at once (ctypes
     releases the GIL); the loops are independent, so the bits do not change.
     """
+    if fixed is not None and timing is not None:
+        raise ValueError("the C engine's fixed-point loop runs perfect timing")
     fn = load(lp) if fixed is None else load_fixed(lp, *fixed)
     n_loops = states.shape[0]
     n_steps = f.ref.shape[1] - 1
@@ -104,6 +111,10 @@ def run_c(lp: LoopProgram, f: Any, states: np.ndarray, inputs: np.ndarray,
     if not (acc.flags.c_contiguous and states.flags.c_contiguous
             and inputs.flags.c_contiguous):
         raise ValueError("run_c needs C-contiguous states, inputs and accumulators")
+    tm = arr(timing) if timing is not None else np.zeros((1, 1, 1))
+    xs = sample_states
+    if xs is not None and not (xs.flags.c_contiguous and xs.dtype == np.float64):
+        raise ValueError("run_c needs C-contiguous float64 sample states")
 
     def rows(a: np.ndarray, lo: int, hi: int) -> np.ndarray:
         return a[lo:hi] if a.shape[0] > 1 else a  # per-loop rows, or one shared row
@@ -112,13 +123,17 @@ def run_c(lp: LoopProgram, f: Any, states: np.ndarray, inputs: np.ndarray,
         r, rp = rows(ref, lo, hi), rows(ref_pos, lo, hi)
         pa, li = rows(par, lo, hi), rows(lim, lo, hi)
         wn = w[lo:hi] if w is not None else np.zeros(1)
+        tl = rows(tm, lo, hi)
+        timed = () if fixed is not None else (
+            tl.ctypes.data, tl.shape[0], int(timing is not None),
+            xs[lo:hi].ctypes.data if xs is not None else None)
         fn(hi - lo, n_steps, x0[lo:hi].ctypes.data, r.ctypes.data, r.shape[0],
            rp.ctypes.data, pa.ctypes.data, pa.shape[0], hp.ctypes.data, li.ctypes.data,
            li.shape[0], wn.ctypes.data, int(w is not None), float(period),
            states[lo:hi].ctypes.data, inputs[lo:hi].ctypes.data, int(tracking is None),
            acc[lo:hi].ctypes.data, int(tracking is not None),
            int(tracking.steady_k if tracking is not None else 0),
-           *(() if fixed is None else (cnt[lo:hi].ctypes.data,)))
+           *(timed if fixed is None else (cnt[lo:hi].ctypes.data,)))
 
     threads = max(1, min(int(threads), n_loops // LANES or 1))
     if threads == 1:

@@ -219,17 +219,18 @@ def run_batch(controller: Any, plant: Any, fx: FixedPoint | None, engine: str,
     if engine == "auto":
         from sdtrack.engine.c_build import auto_engine
 
-        engine = auto_engine(timed)
+        engine = auto_engine(timed and fx is not None)
         if engine == "c" and not _run_c(lp, f, states, inputs, noise, limits, period,
-                                        tracking, fx, controller, plant, counts,
-                                        fall_back=True):
+                                        tracking, fx, controller, plant, counts, timing,
+                                        sample_states, fall_back=True):
             engine = "numba"
     elif engine == "c":
-        if timed:
-            raise ParameterError("engine='c' runs perfect timing; use engine='numba' (or "
-                                 "'auto') for a timing model or a timestamp-aware law")
+        if timed and fx is not None:
+            raise ParameterError("engine='c' runs fixed point with perfect timing; use "
+                                 "engine='numba' (or 'auto') for a timing model or a "
+                                 "timestamp-aware law in fixed point")
         _run_c(lp, f, states, inputs, noise, limits, period, tracking, fx, controller, plant,
-               counts)
+               counts, timing, sample_states)
     if engine == "numba":
         run_compiled(lp, f, states, inputs, counts, noise, limits, period, tracking, timing,
                      sample_states)
@@ -243,7 +244,7 @@ def run_batch(controller: Any, plant: Any, fx: FixedPoint | None, engine: str,
 
 
 def _run_c(lp, f, states, inputs, noise, limits, period, tracking, fx, controller, plant,
-           counts, fall_back: bool = False) -> bool:
+           counts, timing, sample_states, fall_back: bool = False) -> bool:
     """Run every loop on the C engine. With ``fall_back``, return False instead of raising
     when it cannot build this loop (no working compiler, a hold step it cannot write): the
     caller then runs the numba kernel, which runs it or names what it cannot run."""
@@ -256,7 +257,9 @@ def _run_c(lp, f, states, inputs, noise, limits, period, tracking, fx, controlle
     threads = (os.cpu_count() or 1) if states.shape[0] >= PARALLEL_FROM else 1
     try:
         run_c(lp, f, states, inputs, noise, limits, period, tracking, threads,
-              fixed=None if fx is None else (controller, plant, fx), counts=counts)
+              fixed=None if fx is None else (controller, plant, fx), counts=counts,
+              timing=_timing_rows(lp, timing, period, f.ref.shape[1] - 1),
+              sample_states=sample_states)
     except (ToolchainError, TraceError):
         if not fall_back:
             raise

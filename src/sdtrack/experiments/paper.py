@@ -242,15 +242,13 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[
     (out / "runs").mkdir(parents=True, exist_ok=True)
     runs: dict[str, SimulationResult] = {}
     rows = []
-    # The fixed-point runs come last and their kernels take longest to compile the first
-    # time: compile them on the other core while the float runs and their figures are made.
+    # The fixed-point runs come last. Without a C compiler their numba kernels take longest
+    # to compile the first time: compile them on the other core while the float runs go.
     fixed = [s for s in PAPER_RUNS if s.word_length is not None]
     jobs = [(paper_controller(s.controller), Unicycle(), FixedPoint(shipped_type_table(
         s.controller))) for s in fixed if s.word_length == 16 and auto_engine() == "numba"]
     from sdtrack.experiments import timing_study
 
-    jobs += [(timing_study.law(name, latency), Unicycle(), None)  # Figure 7's new kernels
-             for name, latency in (("sd_ts", False), ("cthold", True))]
     with prefetch(jobs) as pre:
         for stage in (0, 1):
             if stage == 1:

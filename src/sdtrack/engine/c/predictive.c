@@ -1,0 +1,433 @@
+/* The multistep predictive SD law's loop (P1) in C: the twin of
+ * sdtrack/engine/predictive_kernel.py, statement for statement (see that module and
+ * docs/predictive.md for the mathematics). Complex numbers are pairs of doubles and every
+ * complex product is written as numba computes it, (a c - b d) + i (a d + b c), a real
+ * factor promoted to (x + 0 i) first; with -ffp-contract=off and the C library's sin, cos,
+ * atan2 and sqrt the results are the numba kernel's bits.
+ *
+ * sdtrack_predictive runs loops [0, n_loops) of a batch one after the other; the caller
+ * passes each thread its own slice. Work arrays are allocated per loop (host code). */
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+typedef struct {
+    double re, im;
+} cplx;
+
+static cplx cx(double re, double im)
+{
+    cplx r;
+    r.re = re;
+    r.im = im;
+    return r;
+}
+
+static cplx cmul(cplx a, cplx b)
+{
+    return cx(a.re * b.re - a.im * b.im, a.re * b.im + a.im * b.re);
+}
+
+static cplx rmul(double x, cplx b) /* a float times a complex: x promoted to x + 0 i */
+{
+    return cmul(cx(x, 0.0), b);
+}
+
+static cplx cadd(cplx a, cplx b)
+{
+    return cx(a.re + b.re, a.im + b.im);
+}
+
+static cplx csub(cplx a, cplx b)
+{
+    return cx(a.re - b.re, a.im - b.im);
+}
+
+/* Python's max(a, b) and min(a, b): the first argument unless the second beats it. */
+static double pmax(double a, double b)
+{
+    return b > a ? b : a;
+}
+
+static double pmin(double a, double b)
+{
+    return b < a ? b : a;
+}
+
+#define N_SERIES 10
+#define SERIES_BELOW 0.5
+
+typedef struct {
+    const double *sinc, *g, *h; /* the series coefficients, from the Python module */
+} series;
+
+static void shape_functions(const series *c, double phi, double *sinc, double *g, double *h)
+{
+    if (fabs(phi) < SERIES_BELOW) {
+        const double s2 = phi * phi;
+        double a = c->sinc[N_SERIES - 1], b = c->g[N_SERIES - 1], d = c->h[N_SERIES - 1];
+        int n;
+        for (n = N_SERIES - 2; n >= 0; n--) {
+            a = a * s2 + c->sinc[n];
+            b = b * s2 + c->g[n];
+            d = d * s2 + c->h[n];
+        }
+        *sinc = a;
+        *g = phi * b;
+        *h = d;
+        return;
+    }
+    {
+        const double sp = sin(phi), cp = cos(phi);
+        *sinc = sp / phi;
+        *g = (sp - phi * cp) / (phi * phi);
+        *h = ((phi * phi - 2.0) * sp + 2.0 * phi * cp) / (phi * phi * phi);
+    }
+}
+
+static void zoh_moments(const series *c, double theta, double w, double tau, cplx *j0, cplx *j1,
+                        cplx *j2)
+{
+    const double phi = 0.5 * w * tau;
+    double sinc, g, h;
+    cplx e;
+    shape_functions(c, phi, &sinc, &g, &h);
+    e = cx(cos(theta + phi), sin(theta + phi));
+    *j0 = rmul(tau * sinc, e);
+    *j1 = cmul(rmul(0.5 * tau * tau, cx(sinc, g)), e);
+    *j2 = cmul(rmul(0.25 * tau * tau * tau, cx(sinc + h, 2.0 * g)), e);
+}
+
+static void zoh_state(const series *c, const double x[4], double a, double w, double tau,
+                      double out[4])
+{
+    cplx j0, j1, j2, d;
+    zoh_moments(c, x[3], w, tau, &j0, &j1, &j2);
+    d = cadd(rmul(x[2], j0), rmul(a, j1));
+    out[0] = x[0] + d.re;
+    out[1] = x[1] + d.im;
+    out[2] = x[2] + a * tau;
+    out[3] = x[3] + w * tau;
+}
+
+typedef struct {
+    const cplx *zref, *zvel;
+    double period, terminal;
+    int64_t n_pts, horizon;
+    const series *c;
+} problem;
+
+static double residuals(const problem *pb, const double x[4], const double *u, int64_t k0,
+                        double *r, double *jac, cplx *dp, int want_jac)
+{
+    const int64_t horizon = pb->horizon, n_pts = pb->n_pts, n = 2 * horizon;
+    const double period = pb->period, dt = period / (double)n_pts;
+    cplx p = cx(x[0], x[1]), eth, zd, e;
+    double v = x[2], th = x[3], cost = 0.0;
+    int64_t q = 0, i, m, col, ll;
+    for (i = 0; i < n; i++) dp[i] = cx(0.0, 0.0);
+    for (i = 0; i < horizon; i++) {
+        const double a = u[2 * i], w = u[2 * i + 1];
+        for (m = 1; m <= n_pts; m++) {
+            const double tau = (double)m * dt;
+            cplx j0, j1, j2, d;
+            zoh_moments(pb->c, th, w, tau, &j0, &j1, &j2);
+            d = cadd(rmul(v, j0), rmul(a, j1));
+            e = csub(cadd(p, d), pb->zref[k0 + q + 1]);
+            r[2 * q] = e.re;
+            r[2 * q + 1] = e.im;
+            cost += 0.5 * (e.re * e.re + e.im * e.im);
+            if (want_jac) {
+                const cplx jd = cmul(cx(0.0, 1.0), d);
+                cplx gw;
+                double *r0 = jac + 2 * q * n, *r1 = jac + (2 * q + 1) * n;
+                for (col = 0; col < n; col++) {
+                    r0[col] = 0.0;
+                    r1[col] = 0.0;
+                }
+                for (ll = 0; ll < i; ll++) {
+                    const cplx ga = cadd(dp[2 * ll], cmul(j0, cx(period, 0.0)));
+                    const cplx gl = cadd(dp[2 * ll + 1], cmul(jd, cx(period, 0.0)));
+                    r0[2 * ll] = ga.re;
+                    r1[2 * ll] = ga.im;
+                    r0[2 * ll + 1] = gl.re;
+                    r1[2 * ll + 1] = gl.im;
+                }
+                gw = cmul(cx(0.0, 1.0), cadd(rmul(v, j1), rmul(a, j2)));
+                r0[2 * i] = j1.re;
+                r1[2 * i] = j1.im;
+                r0[2 * i + 1] = gw.re;
+                r1[2 * i + 1] = gw.im;
+                if (m == n_pts) {
+                    for (ll = 0; ll < i; ll++) {
+                        dp[2 * ll] = cadd(dp[2 * ll], cmul(j0, cx(period, 0.0)));
+                        dp[2 * ll + 1] = cadd(dp[2 * ll + 1], cmul(jd, cx(period, 0.0)));
+                    }
+                    dp[2 * i] = j1;
+                    dp[2 * i + 1] = gw;
+                }
+            }
+            if (m == n_pts) p = cadd(p, d);
+            q++;
+        }
+        v = v + a * period;
+        th = th + w * period;
+    }
+    /* terminal flat velocity z' = v e^{i th}: dz'/da_l = T e^{i th}, dz'/dw_l = i z' T */
+    eth = cx(cos(th), sin(th));
+    zd = rmul(v, eth);
+    e = rmul(pb->terminal * period, csub(zd, pb->zvel[k0 / n_pts + horizon]));
+    r[2 * q] = e.re;
+    r[2 * q + 1] = e.im;
+    cost += 0.5 * (e.re * e.re + e.im * e.im);
+    if (want_jac) {
+        const double tpp = pb->terminal * period * period;
+        const cplx ga = rmul(tpp, eth);
+        const cplx gw = cmul(rmul(tpp, cx(0.0, 1.0)), zd);
+        double *r0 = jac + 2 * q * n, *r1 = jac + (2 * q + 1) * n;
+        for (ll = 0; ll < horizon; ll++) {
+            r0[2 * ll] = ga.re;
+            r1[2 * ll] = ga.im;
+            r0[2 * ll + 1] = gw.re;
+            r1[2 * ll + 1] = gw.im;
+        }
+    }
+    return cost;
+}
+
+static void project(double *u, int64_t n, double v0, double period, double lim1, double lim2,
+                    double v_min, double *lo, double *hi)
+{
+    double v = v0;
+    int64_t i;
+    for (i = 0; i < n / 2; i++) {
+        double lo_a = pmax(-lim1, (v_min - v) / period);
+        lo_a = pmin(lo_a, lim1);
+        lo[2 * i] = lo_a;
+        hi[2 * i] = lim1;
+        lo[2 * i + 1] = -lim2;
+        hi[2 * i + 1] = lim2;
+        u[2 * i] = pmin(pmax(u[2 * i], lo_a), lim1);
+        u[2 * i + 1] = pmin(pmax(u[2 * i + 1], -lim2), lim2);
+        v = v + u[2 * i] * period;
+    }
+}
+
+static void cholesky_solve(double *a, double *b, double *x, int64_t n)
+{
+    int64_t i, j, k;
+    for (j = 0; j < n; j++) {
+        double s = a[j * n + j], d;
+        for (k = 0; k < j; k++) s -= a[j * n + k] * a[j * n + k];
+        d = sqrt(pmax(s, 1e-300));
+        a[j * n + j] = d;
+        for (i = j + 1; i < n; i++) {
+            s = a[i * n + j];
+            for (k = 0; k < j; k++) s -= a[i * n + k] * a[j * n + k];
+            a[i * n + j] = s / d;
+        }
+    }
+    for (i = 0; i < n; i++) {
+        double s = b[i];
+        for (k = 0; k < i; k++) s -= a[i * n + k] * x[k];
+        x[i] = s / a[i * n + i];
+    }
+    for (i = n - 1; i >= 0; i--) {
+        double s = x[i];
+        for (k = i + 1; k < n; k++) s -= a[k * n + i] * x[k];
+        x[i] = s / a[i * n + i];
+    }
+}
+
+static double effort(const double *u, int64_t n, double weight)
+{
+    double s = 0.0;
+    int64_t i;
+    for (i = 0; i < n; i++) s += u[i] * u[i];
+    return 0.5 * weight * s;
+}
+
+typedef struct {
+    double *r, *jac, *trial, *lo, *hi, *a, *g, *du, *u, *ystore;
+    cplx *dp;
+} work;
+
+static void gauss_newton(const problem *pb, const double x[4], double *u, int64_t k0,
+                         int64_t iterations, double damping, double weight, double lim1,
+                         double lim2, double v_min, const work *wk, double max_dv,
+                         double max_dth)
+{
+    const int64_t n = 2 * pb->horizon, horizon = pb->horizon, n_pts = pb->n_pts;
+    const int64_t rows = 2 * n_pts * horizon + 2;
+    const double period = pb->period;
+    double *lo = wk->lo, *hi = wk->hi, *a = wk->a, *g = wk->g, *du = wk->du, *trial = wk->trial;
+    int64_t it, i, j, q;
+    for (i = 0; i < n; i++) du[i] = 0.0;
+    project(u, n, x[2], period, lim1, lim2, v_min, lo, hi);
+    for (it = 0; it < iterations; it++) {
+        double cost = residuals(pb, x, u, k0, wk->r, wk->jac, wk->dp, 1), worst, step, c = 0.0;
+        int half;
+        cost += effort(u, n, weight);
+        for (i = 0; i < n; i++) {
+            g[i] = weight * u[i];
+            for (j = 0; j < n; j++) a[i * n + j] = 0.0;
+        }
+        for (q = 0; q < rows; q++) { /* J'J, J'r; a row of period p has columns 0 ... 2p + 1 */
+            const int64_t ncol = q < rows - 2 ? (n < 2 * (q / (2 * n_pts)) + 2 ? n
+                                                  : 2 * (q / (2 * n_pts)) + 2) : n;
+            const double rq = wk->r[q];
+            for (i = 0; i < ncol; i++) {
+                const double jqi = wk->jac[q * n + i];
+                g[i] += jqi * rq;
+                for (j = 0; j <= i; j++) a[i * n + j] += jqi * wk->jac[q * n + j];
+            }
+        }
+        for (i = 0; i < n; i++)
+            for (j = 0; j < i; j++) a[j * n + i] = a[i * n + j];
+        for (i = 0; i < n; i++) {
+            const int active = (u[i] <= lo[i] && g[i] > 0.0) || (u[i] >= hi[i] && g[i] < 0.0);
+            if (active) {
+                for (j = 0; j < n; j++) {
+                    a[i * n + j] = 0.0;
+                    a[j * n + i] = 0.0;
+                }
+                a[i * n + i] = 1.0;
+                g[i] = 0.0;
+            } else {
+                a[i * n + i] = a[i * n + i] * (1.0 + damping) + weight + 1e-18;
+            }
+        }
+        for (i = 0; i < n; i++) g[i] = -g[i];
+        cholesky_solve(a, g, du, n);
+        worst = 1.0; /* trust region: at most max_dv, max_dth per period per iteration */
+        for (i = 0; i < horizon; i++)
+            worst = pmax(pmax(worst, fabs(du[2 * i]) * period / max_dv),
+                         fabs(du[2 * i + 1]) * period / max_dth);
+        step = 1.0 / worst;
+        for (half = 0; half < 5; half++) {
+            for (i = 0; i < n; i++) trial[i] = u[i] + step * du[i];
+            project(trial, n, x[2], period, lim1, lim2, v_min, lo, hi);
+            c = residuals(pb, x, trial, k0, wk->r, wk->jac, wk->dp, 0);
+            c += effort(trial, n, weight);
+            if (c <= cost) break;
+            step *= 0.5;
+        }
+        if (c <= cost)
+            for (i = 0; i < n; i++) u[i] = trial[i];
+        project(u, n, x[2], period, lim1, lim2, v_min, lo, hi);
+    }
+}
+
+static void sd_input(const double x[4], const double z[2], const double dz[2],
+                     const double dz1[2], double phi21, double phi22, double period, double *a,
+                     double *w)
+{
+    const double e1 = x[2] * cos(x[3]), e2 = x[2] * sin(x[3]);
+    const double t1 = dz1[0] + phi21 * (x[0] - z[0]) + phi22 * (e1 - dz[0]);
+    const double t2 = dz1[1] + phi21 * (x[1] - z[1]) + phi22 * (e2 - dz[1]);
+    const double pi = 3.141592653589793;
+    double turn = atan2(t2, t1) - atan2(e2, e1);
+    turn = turn - 2.0 * pi * floor((turn + pi) / (2.0 * pi));
+    *a = (sqrt(t1 * t1 + t2 * t2) - sqrt(e1 * e1 + e2 * e2)) / period;
+    *w = turn / period;
+}
+
+/* One closed loop: sampler -> noise -> estimator (29) -> (P1) -> saturation -> exact hold.
+ * Returns 0, or -1 when the work arrays cannot be allocated. */
+static int run_loop(const problem *pb, double *X, double *U, int64_t n_steps, const double *ref0,
+                    const double *W, int64_t noisy, int64_t iterations,
+                    int64_t first_iterations, double damping, double weight, double lim1,
+                    double lim2, double v_min, double sat1, double sat2, double phi21,
+                    double phi22, double max_dv, double max_dth)
+{
+    const int64_t n = 2 * pb->horizon, rows = 2 * pb->n_pts * pb->horizon + 2;
+    double *mem = malloc(sizeof(double) * (size_t)(rows + rows * n + 8 * n + n * n));
+    cplx *dp = malloc(sizeof(cplx) * (size_t)n);
+    work wk;
+    double x[4], y[4], y_prev[4], xh[4];
+    int64_t k, i, j;
+    if (mem == NULL || dp == NULL) {
+        free(mem);
+        free(dp);
+        return -1;
+    }
+    wk.r = mem;
+    wk.jac = wk.r + rows;
+    wk.trial = wk.jac + rows * n;
+    wk.lo = wk.trial + n;
+    wk.hi = wk.lo + n;
+    wk.g = wk.hi + n;
+    wk.du = wk.g + n;
+    wk.u = wk.du + n;
+    wk.a = wk.u + n;
+    wk.ystore = NULL;
+    wk.dp = dp;
+    for (j = 0; j < 4; j++) x[j] = X[j];
+    for (k = 0; k < n_steps; k++) {
+        int64_t its;
+        for (j = 0; j < 4; j++) y[j] = noisy ? x[j] + W[k * 4 + j] : x[j];
+        if (k == 0) {
+            double a0, w0;
+            for (j = 0; j < 4; j++) xh[j] = y[j];
+            sd_input(xh, ref0, ref0 + 2, ref0 + 4, phi21, phi22, pb->period, &a0, &w0);
+            for (i = 0; i < pb->horizon; i++) {
+                wk.u[2 * i] = a0;
+                wk.u[2 * i + 1] = w0;
+            }
+            its = first_iterations;
+        } else {
+            zoh_state(pb->c, y_prev, U[(k - 1) * 2], U[(k - 1) * 2 + 1], pb->period, xh);
+            for (i = 0; i < n - 2; i++) wk.u[i] = wk.u[i + 2]; /* the previous plan, shifted */
+            its = iterations;
+        }
+        gauss_newton(pb, xh, wk.u, k * pb->n_pts, its, damping, weight, lim1, lim2, v_min, &wk,
+                     max_dv, max_dth);
+        for (j = 0; j < 4; j++) y_prev[j] = y[j];
+        U[k * 2] = pmin(pmax(wk.u[0], -sat1), sat1);
+        U[k * 2 + 1] = pmin(pmax(wk.u[1], -sat2), sat2);
+        zoh_state(pb->c, x, U[k * 2], U[k * 2 + 1], pb->period, x);
+        for (j = 0; j < 4; j++) X[(k + 1) * 4 + j] = x[j];
+    }
+    free(mem);
+    free(dp);
+    return 0;
+}
+
+/* Every loop of a batch (plan[b] = (L1, L2, V_min, phi21, phi22), sat[b] the actuator
+ * saturation; one row shared when the array has one). zref (R, zlen) and zvel (R, zvlen)
+ * are complex128, ref0 (R, 3, 2). Returns the number of loops that could not run. */
+int64_t sdtrack_predictive(int64_t n_loops, int64_t n_steps, double *states, double *inputs,
+                           const double *zref, int64_t n_zref, int64_t zlen, const double *zvel,
+                           int64_t zvlen, const double *ref0, const double *noise,
+                           int64_t n_noise, int64_t noisy, double period, int64_t n_pts,
+                           int64_t horizon, int64_t iterations, int64_t first_iterations,
+                           double damping, double weight, double terminal, const double *plan,
+                           int64_t n_plan, const double *sat, int64_t n_sat,
+                           const double *coefficients, double max_dv, double max_dth)
+{
+    series c;
+    int64_t b, failed = 0;
+    c.sinc = coefficients;
+    c.g = coefficients + N_SERIES;
+    c.h = coefficients + 2 * N_SERIES;
+    for (b = 0; b < n_loops; b++) {
+        const int64_t rb = b < n_zref - 1 ? b : n_zref - 1;
+        const double *pl = plan + (b < n_plan - 1 ? b : n_plan - 1) * 5;
+        const double *sb = sat + (b < n_sat - 1 ? b : n_sat - 1) * 2;
+        const double *w = noise + (b < n_noise - 1 ? b : n_noise - 1) * (n_steps + 1) * 4;
+        problem pb;
+        pb.zref = (const cplx *)(zref + 2 * rb * zlen);
+        pb.zvel = (const cplx *)(zvel + 2 * rb * zvlen);
+        pb.period = period;
+        pb.terminal = terminal;
+        pb.n_pts = n_pts;
+        pb.horizon = horizon;
+        pb.c = &c;
+        if (run_loop(&pb, states + b * (n_steps + 1) * 4, inputs + b * n_steps * 2, n_steps,
+                     ref0 + rb * 6, w, noisy, iterations, first_iterations, damping, weight,
+                     pl[0], pl[1], pl[2], sb[0], sb[1], pl[3], pl[4], max_dv, max_dth) != 0)
+            failed++;
+    }
+    return failed;
+}

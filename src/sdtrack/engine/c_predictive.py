@@ -1,0 +1,91 @@
+"""The predictive law's loop on the C engine: ``engine/c/predictive.c``, compiled once.
+
+The C file is the statement-for-statement twin of :mod:`sdtrack.engine.predictive_kernel`
+(the same bits, ``tests/test_predictive.py``). It compiles in a fraction of a second where
+numba takes several, and it is the law as a board would run it.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from importlib import resources
+from typing import Any
+
+import numpy as np
+
+from sdtrack.engine.c_build import build, native_target
+
+FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-math-errno", "-fPIC", "-shared")
+_LIB: dict[str, Any] = {}
+
+
+def source() -> str:
+    """The packaged C text."""
+    return resources.files("sdtrack.engine").joinpath("c", "predictive.c").read_text(
+        encoding="utf-8")
+
+
+def load() -> Any:
+    """``sdtrack_predictive``, compiled once into the kernel cache."""
+    fn = _LIB.get("fn")
+    if fn is not None:
+        return fn
+    text = source()
+    lib = build({"predictive.c": text}, "predictive.c", text + native_target(), FLAGS)
+    fn = ctypes.CDLL(str(lib)).sdtrack_predictive
+    i64, dp, d = ctypes.c_int64, ctypes.c_void_p, ctypes.c_double
+    fn.argtypes = [i64, i64, dp, dp, dp, i64, i64, dp, i64, dp, dp, i64, i64, d, i64, i64, i64,
+                   i64, d, d, d, dp, i64, dp, i64, dp, d, d]
+    fn.restype = i64
+    _LIB["fn"] = fn
+    return fn
+
+
+def run(states: np.ndarray, inputs: np.ndarray, zref: np.ndarray, zvel: np.ndarray,
+        ref0: np.ndarray, noise: np.ndarray, noisy: bool, period: float, n_pts: int,
+        horizon: int, iterations: int, first_iterations: int, damping: float, weight: float,
+        terminal: float, plan: np.ndarray, sat: np.ndarray, threads: int = 1) -> None:
+    """The arguments of :func:`sdtrack.engine.predictive_kernel.kernel`, on the C loop (a
+    batch cut into ``threads`` slices run at once; the loops are independent)."""
+    from sdtrack.engine import predictive_kernel as pk
+
+    fn = load()
+    coef = np.ascontiguousarray(np.concatenate([pk._SINC, pk._G, pk._H]), dtype=np.float64)
+
+    def arr(a: np.ndarray, dtype: Any = np.float64) -> np.ndarray:
+        return np.ascontiguousarray(a, dtype=dtype)
+
+    zref, zvel = arr(zref, np.complex128), arr(zvel, np.complex128)
+    ref0, noise, plan, sat = arr(ref0), arr(noise), arr(plan), arr(sat)
+    if not (states.flags.c_contiguous and inputs.flags.c_contiguous
+            and states.dtype == inputs.dtype == np.float64):
+        raise ValueError("the C predictive loop needs C-contiguous float64 states and inputs")
+    n_steps = inputs.shape[1]
+
+    def rows(a: np.ndarray, lo: int, hi: int) -> np.ndarray:
+        return a[lo:hi] if a.shape[0] > 1 else a
+
+    def one(lo: int, hi: int) -> None:
+        zr, zv, r0 = rows(zref, lo, hi), rows(zvel, lo, hi), rows(ref0, lo, hi)
+        w, pl, sa = rows(noise, lo, hi), rows(plan, lo, hi), rows(sat, lo, hi)
+        failed = fn(hi - lo, n_steps, states[lo:hi].ctypes.data, inputs[lo:hi].ctypes.data,
+                    zr.ctypes.data, zr.shape[0], zr.shape[1], zv.ctypes.data, zv.shape[1],
+                    r0.ctypes.data, w.ctypes.data, w.shape[0], int(noisy), float(period),
+                    int(n_pts), int(horizon), int(iterations), int(first_iterations),
+                    float(damping), float(weight), float(terminal), pl.ctypes.data,
+                    pl.shape[0], sa.ctypes.data, sa.shape[0], coef.ctypes.data,
+                    float(pk.MAX_DV), float(pk.MAX_DTH))
+        if failed:
+            raise MemoryError(f"the C predictive loop could not allocate its work arrays for "
+                              f"{failed} loops")
+
+    n_loops = states.shape[0]
+    threads = max(1, min(int(threads), n_loops))
+    if threads == 1:
+        one(0, n_loops)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    cuts = np.linspace(0, n_loops, threads + 1).astype(int)
+    with ThreadPoolExecutor(threads) as pool:
+        list(pool.map(one, cuts[:-1], cuts[1:]))
