@@ -7,8 +7,9 @@
    [-10, 10] m per axis): trajectory-steps per second, compiled kernel against the numpy
    reference engine (the same loop on arrays: the obvious vectorized alternative), and the
    compiled kernel keeping only the metrics (``keep="metrics"``, as sweeps do).
-3. The C engine (``engine="c"``, :mod:`sdtrack.engine.c_kernel`): the same batches, against
-   the numba kernel on one core, keeping trajectories or only the metrics.
+3. The C engine (:mod:`sdtrack.engine.c_kernel`): the same batches, against the numba kernel
+   on one core; ``engine="c"`` (the numba kernel's bits) and ``engine="c-vector"`` (glibc's
+   vector sin/cos/atan2), keeping trajectories or only the metrics.
 4. The kinematic car (general SD law of Section III, r = 3) at T = 10 ms over 10 s: the traced
    law compiled, against the same law on numpy arrays run by its loop over time steps.
 
@@ -89,19 +90,21 @@ def main() -> None:
 
 
 def c_engine_runs(ctrl, ref, t_end, rep, sizes) -> None:
-    """The C engine (the loop as C vectorized across loops, libmvec) beside the numba
-    kernel, both on one core and then on every core."""
+    """The C engine beside the numba kernel: ``engine="c"`` (the numba kernel's bits) and
+    ``engine="c-vector"`` (libmvec's vector sin/cos/atan2), on one core and on every core."""
     from sdtrack.codegen.build import ToolchainError
 
     rng = np.random.default_rng(1)
     try:
-        simulate(ctrl, ref, ref.initial_state((1.0, 1.0)), T, t_end, engine="c")
+        for engine in ("c", "c-vector"):
+            simulate(ctrl, ref, ref.initial_state((1.0, 1.0)), T, t_end, engine=engine)
     except ToolchainError as err:
         print(f"\n(C engine skipped: {err})")
         return
-    print("\n== the C engine (engine='c'): the same batches, trajectory-steps/s ==")
-    print(f"{'loops':>8} {'numba 1 core':>13} {'C 1 core':>10} {'C/numba':>8} "
-          f"{'C metrics':>10} {'C all cores':>12} {'C all, metrics':>15}")
+    print("\n== the C engine: the same batches, trajectory-steps/s ==")
+    print(f"{'loops':>8} {'numba 1 core':>13} {'c 1 core':>9} {'c/numba':>8} "
+          f"{'c-vector 1':>11} {'vector/numba':>13} {'vector metrics':>15} "
+          f"{'vector all':>11} {'vector all, metrics':>20}")
     for n in sizes:
         xb = ref.initial_state(rng.uniform(-10, 10, (n, 2)))
         steps = n * N
@@ -111,11 +114,13 @@ def c_engine_runs(ctrl, ref, t_end, rep, sizes) -> None:
                                                 keep=keep), rep)
 
         run.PARALLEL_FROM = 10**12
-        tn, tc, tcm = timed("numba"), timed("c"), timed("c", "metrics")
+        tn, tc = timed("numba"), timed("c")
+        tv, tvm = timed("c-vector"), timed("c-vector", "metrics")
         run.PARALLEL_FROM = 1
-        tca, tcam = timed("c"), timed("c", "metrics")
-        print(f"{n:>8} {steps / tn:>13.3g} {steps / tc:>10.3g} {tn / tc:>8.2f} "
-              f"{steps / tcm:>10.3g} {steps / tca:>12.3g} {steps / tcam:>15.3g}")
+        tva, tvam = timed("c-vector"), timed("c-vector", "metrics")
+        print(f"{n:>8} {steps / tn:>13.3g} {steps / tc:>9.3g} {tn / tc:>8.2f} "
+              f"{steps / tv:>11.3g} {tn / tv:>13.2f} {steps / tvm:>15.3g} "
+              f"{steps / tva:>11.3g} {steps / tvam:>20.3g}")
 
 
 def car_runs(rep: int) -> None:

@@ -370,6 +370,32 @@ def test_c_engine_matches_the_numba_kernel_and_keeps_loops_independent():
 
 
 @needs_cc
+def test_c_vector_engine_is_within_last_bits_and_keeps_loops_independent():
+    """engine='c-vector' calls libmvec's vector sin/cos/atan2 (<= 4 ulp): on the contractive
+    SD loop the states stay within 1e-10 m of the exact engines' (scale 50 m: ~1e-12
+    relative), and a loop gives the same bits alone, in any lane, in any batch, threaded."""
+    from sdtrack.controllers import EstimatorPredictor
+    from sdtrack.engine import run as engine_run
+    from sdtrack.references import Sinusoid
+    from sdtrack.simulate import simulate
+
+    ref, law = Sinusoid(), EstimatorPredictor()
+    x0 = ref.initial_state(np.random.default_rng(3).uniform(-10, 10, (37, 2)))
+    a = simulate(law, ref, x0, 0.03, 3.99, engine="c")
+    v = simulate(law, ref, x0, 0.03, 3.99, engine="c-vector")
+    assert 0 < np.max(np.abs(a.states - v.states)) < 1e-10  # not the same library
+    alone = simulate(law, ref, x0[5], 0.03, 3.99, engine="c-vector")
+    assert np.array_equal(alone.states, v.states[5])
+    old = engine_run.PARALLEL_FROM
+    try:
+        engine_run.PARALLEL_FROM = 1
+        threaded = simulate(law, ref, x0, 0.03, 3.99, engine="c-vector")
+    finally:
+        engine_run.PARALLEL_FROM = old
+    assert np.array_equal(threaded.states, v.states)
+
+
+@needs_cc
 def test_c_engine_general_law_and_cthold():
     from sdtrack.controllers import CTHold
     from sdtrack.controllers.general import FlatEstimatorPredictor

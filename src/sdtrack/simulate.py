@@ -147,11 +147,14 @@ def simulate(
         Horizon (s), a positive integer multiple of ``T``.
     plant : FlatSystem, optional
         Default :class:`~sdtrack.systems.Unicycle`.
-    engine : {"auto", "numba", "numpy", "c"}
+    engine : {"auto", "numba", "numpy", "c", "c-vector"}
         ``"c"``: the loop as generated C compiled on this machine
-        (:mod:`sdtrack.engine.c_kernel`; needs a C compiler; perfect timing only); ``"numba"``:
-        the compiled numba kernel; ``"numpy"``: the same loop on numpy arrays (a debugging
-        reference). All three give the same bits, in float64 and in fixed point.
+        (:mod:`sdtrack.engine.c_kernel`; needs a C compiler; fixed point with perfect timing
+        only); ``"numba"``: the compiled numba kernel; ``"numpy"``: the same loop on numpy
+        arrays (a debugging reference). All three give the same bits, in float64 and in fixed
+        point. ``"c-vector"``: ``"c"`` with glibc's vector sin/cos/atan2 (libmvec, <= 4 ulp):
+        about twice the float64 throughput on large batches, the states within 1e-12
+        relative of the others but not their bits (in fixed point it is ``"c"``).
         ``"auto"`` (default): the C engine where a C compiler works and the loop is one it
         runs (it compiles in a fraction of a second, numba in seconds), else numba;
         ``$SDTRACK_ENGINE`` (``numba`` or ``c``) overrides the choice.
@@ -208,9 +211,9 @@ def simulate(
         raise ParameterError(f"engine must be one of {ENGINES}, got {engine!r}")
     fx = _arithmetic(arithmetic)
     law = _engine_law(controller, plant)
-    if engine == "c" and isinstance(law, ArrayLaw):
-        raise ParameterError("engine='c' runs traced laws; use engine='numba' for laws on "
-                             "numpy arrays")
+    if engine in ("c", "c-vector") and isinstance(law, ArrayLaw):
+        raise ParameterError(f"engine={engine!r} runs traced laws; use engine='auto' or "
+                             "'numba' for laws on numpy arrays")
     if isinstance(law, ArrayLaw) and fx is not None:
         raise ParameterError(
             f"{type(controller).__name__} on the plant {plant.name!r} runs in float64 only "

@@ -174,18 +174,18 @@ class PredictiveSD:
                 self.effort * (period * period / 2) ** 2, self.terminal, plan,
                 np.ascontiguousarray(saturation, dtype=float))
         parallel = states.shape[0] >= PARALLEL_FROM
-        if engine in ("auto", "c"):
+        if engine in ("auto", "c", "c-vector"):
             from sdtrack.arith.trace import TraceError
             from sdtrack.codegen.build import ToolchainError
             from sdtrack.engine import c_predictive
             from sdtrack.engine.c_build import auto_engine
 
-            if engine == "c" or auto_engine() == "c":
+            if engine != "auto" or auto_engine() == "c":
                 try:
                     c_predictive.run(*args, threads=(os.cpu_count() or 1) if parallel else 1)
                     return
                 except (ToolchainError, TraceError):
-                    if engine == "c":
+                    if engine != "auto":
                         raise
         (pk.kernel_parallel if parallel else pk.kernel)(*args)
 

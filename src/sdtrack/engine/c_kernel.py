@@ -5,9 +5,12 @@ hold) are written as C and compiled once into the kernel cache (:mod:`sdtrack.en
 
 float64
     :mod:`sdtrack.engine.c_lanes`: the loops of a batch :data:`~sdtrack.engine.c_lanes.LANES`
-    at a time, the arithmetic vectorized, the C library's scalar ``sin``, ``cos`` and
-    ``atan2``, IEEE arithmetic in the program's order (``-ffp-contract=off``, no fast-math):
-    the states are the numba kernel's bits (``tests/test_engine.py``);
+    at a time, the arithmetic vectorized, IEEE arithmetic in the program's order
+    (``-ffp-contract=off``, no fast-math). ``engine="c"`` calls the C library's scalar
+    ``sin``, ``cos`` and ``atan2``: the states are the numba kernel's bits
+    (``tests/test_engine.py``). ``engine="c-vector"`` calls glibc's vector variants
+    (libmvec, <= 4 ulp): about twice the throughput on large batches, the states within
+    1e-12 relative of the others (tested), not their bits;
 fixed point
     :mod:`sdtrack.engine.c_fixed`: the integer-only law of :mod:`sdtrack.codegen` with the
     scalar C library for the float plant, one loop after the other: the states, inputs and
@@ -26,23 +29,26 @@ import numpy as np
 
 from sdtrack.engine.c_build import build, native_target
 from sdtrack.engine.c_fixed import fixed_kernel_source
-from sdtrack.engine.c_lanes import FLAGS, LANES, kernel_source
+from sdtrack.engine.c_lanes import FLAGS, LANES, VECTOR_DEFINES, kernel_source
 from sdtrack.engine.program import LoopProgram
 
 
-def load(lp: LoopProgram) -> Any:
-    """``sdtrack_kernel`` of a float program, compiled once into the kernel cache."""
-    fn = lp.modules.get("c")
+def load(lp: LoopProgram, vector: bool = False) -> Any:
+    """``sdtrack_kernel`` of a float program, compiled once into the kernel cache (with
+    libmvec's vector sin/cos/atan2 if ``vector``)."""
+    flavour = "c-vector" if vector else "c"
+    fn = lp.modules.get(flavour)
     if fn is not None:
         return fn
-    source = kernel_source(lp)
-    lib = build({"kernel.c": source}, "kernel.c", source + native_target(), FLAGS)
+    source = kernel_source(lp, vector)
+    flags = FLAGS + (VECTOR_DEFINES if vector else ())
+    lib = build({"kernel.c": source}, "kernel.c", source + native_target(), flags)
     fn = ctypes.CDLL(str(lib)).sdtrack_kernel
     i64, dp = ctypes.c_int64, ctypes.c_void_p
     fn.argtypes = [i64, i64, dp, dp, i64, dp, dp, i64, dp, dp, i64, dp, i64, ctypes.c_double,
                    dp, dp, i64, dp, i64, i64, dp, i64, i64, dp]
     fn.restype = None
-    lp.modules["c"] = fn
+    lp.modules[flavour] = fn
     return fn
 
 
@@ -72,12 +78,12 @@ def run_c(lp: LoopProgram, f: Any, states: np.ndarray, inputs: np.ndarray,
           noise: np.ndarray | None, limits: np.ndarray, period: float,
           tracking: Any = None, threads: int = 1, fixed: Any = None,
           counts: np.ndarray | None = None, timing: np.ndarray | None = None,
-          sample_states: np.ndarray | None = None) -> None:
+          sample_states: np.ndarray | None = None, vector: bool = False) -> None:
     """Every loop through the C engine (see :func:`sdtrack.engine.run.run_compiled`).
 
     ``timing`` (float64 only) is the table ``(B or 1, N+1, columns)`` of :mod:`sdtrack.timing`
     (None: the nominal loop); a timed run writes the states at the actual sample instants into
-    ``sample_states (B, N+1, n)`` if given.
+    ``sample_states (B, N+1, n)`` if given. ``vector``: libmvec's sin/cos/atan2 (float64).
 
     ``fixed = (controller, plant, FixedPoint)`` runs the fixed-point kernel (``f`` then holds
     the raw reference and parameters) and adds its overflow counts to ``counts (B, n_sig)``.
@@ -86,7 +92,7 @@ def run_c(lp: LoopProgram, f: Any, states: np.ndarray, inputs: np.ndarray,
     """
     if fixed is not None and timing is not None:
         raise ValueError("the C engine's fixed-point loop runs perfect timing")
-    fn = load(lp) if fixed is None else load_fixed(lp, *fixed)
+    fn = load(lp, vector) if fixed is None else load_fixed(lp, *fixed)
     n_loops = states.shape[0]
     n_steps = f.ref.shape[1] - 1
 

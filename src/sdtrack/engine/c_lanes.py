@@ -2,17 +2,19 @@
 
 The loops of a batch are taken :data:`LANES` at a time, every traced instruction is one short
 ``#pragma omp simd`` loop over the lanes (``v12[l] = v10[l] * v11[l]``), and the compiler turns
-the arithmetic into SIMD instructions. ``sin``, ``cos`` and ``atan2`` stay calls of the C
-library's scalar functions, as in the numba kernel, and every other operation is IEEE
-arithmetic in the program's order (``-ffp-contract=off``, no fast-math): the states are the
-numba kernel's bits. (glibc's vector variants, libmvec, are accurate to 4 ulp only and
-measured no faster here: the loop is bound by the law's arithmetic and memory traffic.)
+the arithmetic into SIMD instructions. Every operation is IEEE arithmetic in the program's
+order (``-ffp-contract=off``, no fast-math). For ``engine="c"`` ``sin``, ``cos`` and
+``atan2`` are calls of the C library's scalar functions, as in the numba kernel: the states
+are the numba kernel's bits. For ``engine="c-vector"`` (:data:`VECTOR_DEFINES`) they are
+glibc's vector variants (libmvec): about twice the throughput on large batches, accurate to
+4 ulp instead of libm's < 1, so the states differ from the other engines' in the last bits.
 :func:`kernel_source`'s ``sdtrack_kernel`` is the C twin of the one loop of
 :mod:`sdtrack.engine.codegen` (sampler, noise, law, saturation, hold, metrics).
 """
 
 from __future__ import annotations
 
+import re
 from typing import Any
 
 from sdtrack import __version__
@@ -23,12 +25,18 @@ from sdtrack.timing import COLUMNS
 
 LANES = 8
 """Loops computed together (two AVX2 vectors of doubles per instruction)."""
-FLAGS = ("-std=c99", "-O3", "-march=native", "-fopenmp-simd", "-fno-math-errno",
+FLAGS = ("-std=c99", "-O2", "-march=native", "-fopenmp-simd", "-fno-math-errno",
          "-ffp-contract=off", "-fPIC", "-shared")
+"""``-O2``: as fast as ``-O3`` here (the ``omp simd`` loops vectorize either way), compiled
+in a third of the time."""
+VECTOR_DEFINES = ("-D__FAST_MATH__",)
+"""For ``engine="c-vector"``: glibc declares the vector variants of ``sin``, ``cos`` and
+``atan2`` (libmvec) under ``__FAST_MATH__`` only; the macro changes declarations, not the
+arithmetic (no ``-ffast-math``)."""
 _BINARY = {"add": "+", "sub": "-", "mul": "*", "div": "/", "lt": "<", "le": "<="}
 
 
-def _lanes(program: Program, read: Any, outputs: list[str]) -> list[str]:
+def _lanes(program: Program, read: Any, outputs: list[str], width: int = 8) -> list[str]:
     """``program`` in lane form: one loop over the lanes per instruction. ``read(source)``
     gives the lane expression of a leaf; ``outputs[i]`` the lane lvalue of output ``i``."""
     ins = program.instructions
@@ -38,7 +46,7 @@ def _lanes(program: Program, read: Any, outputs: list[str]) -> list[str]:
     def loop(target: str, value: str) -> None:
         # omp simd keeps the loop a loop (not unrolled into scalars) for the vectorizer
         lines.append("#pragma omp simd")
-        lines.append(f"    for (l = 0; l < {LANES}; l++) {target}[l] = {value};")
+        lines.append(f"    for (l = 0; l < {width}; l++) {target}[l] = {value};")
 
     for i in program.reachable():
         inst = ins[i]
@@ -57,7 +65,7 @@ def _lanes(program: Program, read: Any, outputs: list[str]) -> list[str]:
             expr[i] = a[0]
             continue
         ctype = "long long" if op in ("lt", "le") else "double"
-        lines.append(f"    {ctype} v{i}[{LANES}];")
+        lines.append(f"    {ctype} v{i}[{width}];")
         if op in _BINARY:
             value = f"{a[0]} {_BINARY[op]} {a[1]}"
         elif op == "neg":
@@ -81,7 +89,7 @@ def _lanes(program: Program, read: Any, outputs: list[str]) -> list[str]:
         loop(f"v{i}", value)
         expr[i] = f"v{i}[l]"
     for target, o in zip(outputs, program.outputs, strict=True):
-        lines.append(f"    for (l = 0; l < {LANES}; l++) {target} = {expr[o]};")
+        lines.append(f"    for (l = 0; l < {width}; l++) {target} = {expr[o]};")
     return lines
 
 
@@ -125,20 +133,18 @@ def _hold_read(lp: LoopProgram):
     return read
 
 
-def kernel_source(lp: LoopProgram) -> str:
-    """The C text of ``lp``'s loop (float programs only)."""
+def kernel_source(lp: LoopProgram, vector: bool = False) -> str:
+    """The C text of ``lp``'s loop (float programs only). A batch runs in blocks of
+    :data:`LANES` loops; with the scalar C library (not ``vector``) its last ``B mod LANES``
+    loops run one at a time (the same bits: lanes are independent and the functions scalar),
+    so that a small batch does not pay for 8 lanes."""
     if lp.fixed:
         raise TraceError("the C engine runs float64 programs")
     if lp.hold is None:
         raise TraceError("the plant's hold step cannot be traced: write its vector_field(xp) "
                          "against xp to compile it")
     n, p, ns, npar = lp.n_states, lp.n_inputs, max(lp.n_state, 1), max(len(lp.param_names), 1)
-    W = LANES
-    nc = len(COLUMNS)
-    law_args = (f"const double Y[{n}][{W}], const double RK[8][{W}], const double RK1[8][{W}], "
-                f"const double P[{npar}][{W}], const double S[{ns}][{W}], "
-                f"const double TI[{nc}][{W}], double SN[{ns}][{W}], double UN[{p}][{W}]")
-    outs = [f"UN[{j}][l]" for j in range(p)] + [f"SN[{j}][l]" for j in range(lp.n_state)]
+    widths = (LANES,) if vector else (LANES, 1)
     lines = [
         f"/* Generated by sdtrack {__version__}: the C engine's loop. Do not edit. */",
         "#include <math.h>",
@@ -147,6 +153,32 @@ def kernel_source(lp: LoopProgram) -> str:
         "",
         *wrap_angle_source(),
         "",
+        *track_lines(),
+        "",
+    ]
+    for width in widths:
+        lines += _renamed(_unit_lines(lp, width, n, p, ns, npar), width)
+    lines += _export_lines(widths)
+    return "\n".join(lines) + "\n"
+
+
+_UNIT_FUNCTIONS = ("law_init", "law_step", "hold", "load_rows", "timed_block", "kernel_block")
+
+
+def _renamed(lines: list[str], width: int) -> list[str]:
+    """``lines`` with the unit's functions named for ``width`` (``hold_8``, ``hold_1``)."""
+    pattern = re.compile(r"\b(" + "|".join(_UNIT_FUNCTIONS) + r")\(")
+    return [pattern.sub(lambda m: f"{m.group(1)}_{width}(", line) for line in lines]
+
+
+def _unit_lines(lp: LoopProgram, W: int, n: int, p: int, ns: int, npar: int) -> list[str]:
+    """The law, the hold, the timed and the nominal loop for blocks of ``W`` lanes."""
+    nc = len(COLUMNS)
+    law_args = (f"const double Y[{n}][{W}], const double RK[8][{W}], const double RK1[8][{W}], "
+                f"const double P[{npar}][{W}], const double S[{ns}][{W}], "
+                f"const double TI[{nc}][{W}], double SN[{ns}][{W}], double UN[{p}][{W}]")
+    outs = [f"UN[{j}][l]" for j in range(p)] + [f"SN[{j}][l]" for j in range(lp.n_state)]
+    return [
         f"static void law_init(const double Y[{n}][{W}], const double RK[8][{W}], "
         f"const double RK1[8][{W}],",
         f"                     const double P[{npar}][{W}], const double TI[{nc}][{W}], "
@@ -154,14 +186,14 @@ def kernel_source(lp: LoopProgram) -> str:
         f"                     double UN[{p}][{W}])",
         "{",
         "    int l;",
-        *_lanes(lp.init, _law_read(lp), outs),
+        *_lanes(lp.init, _law_read(lp), outs, W),
         "    (void)Y; (void)RK; (void)RK1; (void)P; (void)TI; (void)SN;",
         "}",
         "",
         f"static void law_step({law_args})",
         "{",
         "    int l;",
-        *_lanes(lp.step, _law_read(lp), outs),
+        *_lanes(lp.step, _law_read(lp), outs, W),
         "    (void)Y; (void)RK; (void)RK1; (void)P; (void)S; (void)TI; (void)SN;",
         "}",
         "",
@@ -170,18 +202,41 @@ def kernel_source(lp: LoopProgram) -> str:
         "{",
         "    int l;",
         f"    double XN[{n}][{W}]; /* X is read until the last instruction */",
-        *_lanes(lp.hold, _hold_read(lp), [f"XN[{j}][l]" for j in range(n)]),
+        *_lanes(lp.hold, _hold_read(lp), [f"XN[{j}][l]" for j in range(n)], W),
         "    memcpy(X, XN, sizeof XN);",
         "    (void)hp; (void)TAU; (void)UA;",
         "}",
         "",
-        *track_lines(),
+        *_timed_lines(lp, n, p, ns, W),
         "",
-        *_timed_lines(lp, n, p, ns),
+        *_driver_lines(lp, n, p, ns, W),
         "",
-        *_driver_lines(lp, n, p, ns),
     ]
-    return "\n".join(lines) + "\n"
+
+
+def _export_lines(widths: tuple[int, ...]) -> list[str]:
+    """``sdtrack_kernel``: the batch in blocks of the widest unit, the rest one by one."""
+    args = ("n_steps, x0, ref, n_ref, ref_pos, par, n_par, hp, lim, n_lim, noise, noisy, "
+            "period, states, inputs, keep, acc, track, steady_k, tm, n_tm, timed, xs")
+    full = f"n_loops - n_loops % {LANES}" if len(widths) > 1 else "n_loops"
+    lines = [
+        "/* Every loop of the batch. states (B, N+1, n) and inputs (B, N, p) are written when",
+        " * keep != 0; acc (B, 5 + p) is folded when track != 0; tm (n_tm, N+1, columns) is",
+        " * followed when timed != 0, the states at the sample instants written to xs if given. */",
+        "void sdtrack_kernel(int64_t n_loops, int64_t n_steps, const double *x0,",
+        "                    const double *ref, int64_t n_ref, const double *ref_pos,",
+        "                    const double *par, int64_t n_par, const double *hp,",
+        "                    const double *lim, int64_t n_lim, const double *noise, int64_t noisy,",
+        "                    double period, double *states, double *inputs, int64_t keep,",
+        "                    double *acc, int64_t track, int64_t steady_k, const double *tm,",
+        "                    int64_t n_tm, int64_t timed, double *xs)",
+        "{",
+        f"    const int64_t full = {full};",
+        f"    kernel_block_{LANES}(0, full, {args});",
+    ]
+    if len(widths) > 1:
+        lines.append(f"    kernel_block_1(full, n_loops, {args});")
+    return [*lines, "}"]
 
 
 def track_lines() -> list[str]:
@@ -224,11 +279,10 @@ def track_lines() -> list[str]:
     ]
 
 
-def _timed_lines(lp: LoopProgram, n: int, p: int, ns: int) -> list[str]:
+def _timed_lines(lp: LoopProgram, n: int, p: int, ns: int, W: int) -> list[str]:
     """``timed_block``: one block of lanes under their timing tables, the C twin of the
     timed loop of :func:`sdtrack.engine.codegen._timed_lines` (the same holds, in the same
     order, and the same selections)."""
-    W = LANES
     nc = len(COLUMNS)
     c = {name: j for j, name in enumerate(COLUMNS)}
     speed = lp.speed_index
@@ -379,14 +433,12 @@ def _timed_lines(lp: LoopProgram, n: int, p: int, ns: int) -> list[str]:
     ]
 
 
-def _driver_lines(lp: LoopProgram, n: int, p: int, ns: int) -> list[str]:
-    W = LANES
+def _driver_lines(lp: LoopProgram, n: int, p: int, ns: int, W: int) -> list[str]:
     npar = max(len(lp.param_names), 1)
     speed = lp.speed_index
     return [
-        "/* Every loop of the batch, LANES at a time. states (B, N+1, n) and inputs (B, N, p)",
-        " * are written when keep != 0; acc (B, 5 + p) is folded when track != 0. */",
-        "void sdtrack_kernel(int64_t n_loops, int64_t n_steps, const double *x0,",
+        f"/* Loops [lo, n_loops) of the batch, {W} at a time (see sdtrack_kernel). */",
+        "static void kernel_block(int64_t lo, int64_t n_loops, int64_t n_steps, const double *x0,",
         "                    const double *ref, int64_t n_ref, const double *ref_pos,",
         "                    const double *par, int64_t n_par, const double *hp,",
         "                    const double *lim, int64_t n_lim, const double *noise, int64_t noisy,",
@@ -395,7 +447,7 @@ def _driver_lines(lp: LoopProgram, n: int, p: int, ns: int) -> list[str]:
         "                    int64_t n_tm, int64_t timed, double *xs)",
         "{",
         "    int64_t b0;",
-        f"    for (b0 = 0; b0 < n_loops; b0 += {W}) {{",
+        f"    for (b0 = lo; b0 < n_loops; b0 += {W}) {{",
         f"        double X[{n}][{W}], Y[{n}][{W}], S[{ns}][{W}], SN[{ns}][{W}], UN[{p}][{W}];",
         f"        double UA[{p}][{W}], P[{npar}][{W}], L[{p}][{W}], RK[8][{W}], RK1[8][{W}];",
         f"        double TAU[{W}], TI[{len(COLUMNS)}][{W}];",

@@ -24,7 +24,7 @@ from sdtrack.engine.program import LoopProgram, trace_hold, trace_loop
 from sdtrack.errors import ParameterError
 from sdtrack.timing import COLUMNS
 
-ENGINES = ("auto", "numba", "numpy", "c")
+ENGINES = ("auto", "numba", "numpy", "c", "c-vector")
 PARALLEL_FROM = 4096
 """Batches of at least this many loops run on every core (numba's threads)."""
 
@@ -224,13 +224,13 @@ def run_batch(controller: Any, plant: Any, fx: FixedPoint | None, engine: str,
                                         tracking, fx, controller, plant, counts, timing,
                                         sample_states, fall_back=True):
             engine = "numba"
-    elif engine == "c":
+    elif engine in ("c", "c-vector"):
         if timed and fx is not None:
-            raise ParameterError("engine='c' runs fixed point with perfect timing; use "
+            raise ParameterError(f"engine={engine!r} runs fixed point with perfect timing; use "
                                  "engine='numba' (or 'auto') for a timing model or a "
                                  "timestamp-aware law in fixed point")
         _run_c(lp, f, states, inputs, noise, limits, period, tracking, fx, controller, plant,
-               counts, timing, sample_states)
+               counts, timing, sample_states, vector=engine == "c-vector")
     if engine == "numba":
         run_compiled(lp, f, states, inputs, counts, noise, limits, period, tracking, timing,
                      sample_states)
@@ -244,7 +244,8 @@ def run_batch(controller: Any, plant: Any, fx: FixedPoint | None, engine: str,
 
 
 def _run_c(lp, f, states, inputs, noise, limits, period, tracking, fx, controller, plant,
-           counts, timing, sample_states, fall_back: bool = False) -> bool:
+           counts, timing, sample_states, fall_back: bool = False,
+           vector: bool = False) -> bool:
     """Run every loop on the C engine. With ``fall_back``, return False instead of raising
     when it cannot build this loop (no working compiler, a hold step it cannot write): the
     caller then runs the numba kernel, which runs it or names what it cannot run."""
@@ -259,7 +260,7 @@ def _run_c(lp, f, states, inputs, noise, limits, period, tracking, fx, controlle
         run_c(lp, f, states, inputs, noise, limits, period, tracking, threads,
               fixed=None if fx is None else (controller, plant, fx), counts=counts,
               timing=_timing_rows(lp, timing, period, f.ref.shape[1] - 1),
-              sample_states=sample_states)
+              sample_states=sample_states, vector=vector)
     except (ToolchainError, TraceError):
         if not fall_back:
             raise
