@@ -16,7 +16,6 @@ import math
 import types
 from collections.abc import Callable
 
-import numba
 import numpy as np
 
 from sdtrack.arith.fixedtypes import CEILING, FLOOR, NEAREST, ROUND, SATURATE, ZERO
@@ -279,6 +278,8 @@ def _numpy_flavour() -> types.ModuleType:
 
 
 def _numba_flavour() -> types.ModuleType:
+    import numba
+
     jit = numba.njit(cache=True, error_model="numpy")
 
     @jit
@@ -303,4 +304,12 @@ def _numba_flavour() -> types.ModuleType:
 
 
 NUMPY_INTOPS = _numpy_flavour()
-NUMBA_INTOPS = _numba_flavour()
+
+
+def __getattr__(name: str) -> types.ModuleType:
+    """``NUMBA_INTOPS``, the numba flavour, built on first use: importing numba takes a
+    quarter of a second that a run on the C engine does not need."""
+    if name == "NUMBA_INTOPS":
+        mod = globals()["NUMBA_INTOPS"] = _numba_flavour()
+        return mod
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

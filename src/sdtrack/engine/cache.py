@@ -19,10 +19,9 @@ import os
 import sys
 import tempfile
 from functools import cache
+from importlib import metadata
 from pathlib import Path
 from types import ModuleType
-
-import numba
 
 from sdtrack import __version__
 
@@ -45,7 +44,7 @@ def cache_dir() -> Path:
 @cache
 def runtime_fingerprint() -> str:
     """Hash of the package version, numba's version and the primitives' sources."""
-    h = hashlib.sha256(f"sdtrack {__version__} numba {numba.__version__}".encode())
+    h = hashlib.sha256(f"sdtrack {__version__} numba {metadata.version('numba')}".encode())
     root = Path(__file__).resolve().parent.parent
     for rel in _RUNTIME_MODULES:
         h.update((root / rel).read_bytes())
