@@ -43,10 +43,11 @@ def main() -> None:
     for name in ("sd", "cthold"):
         ctrl = paper_controller(name)
         fx = FixedPoint(shipped_type_table(name))
-        simulate(ctrl, ref, x0[:2], T, t_end)  # compile both kernels first
-        simulate(ctrl, ref, x0[:2], T, t_end, arithmetic=fx)
-        tf = median_time(lambda c=ctrl: simulate(c, ref, x0, T, t_end), rep)
-        tx = median_time(lambda c=ctrl, f=fx: simulate(c, ref, x0, T, t_end, arithmetic=f), rep)
+        simulate(ctrl, ref, x0[:2], T, t_end, engine="numba")  # compile both kernels first
+        simulate(ctrl, ref, x0[:2], T, t_end, arithmetic=fx, engine="numba")
+        tf = median_time(lambda c=ctrl: simulate(c, ref, x0, T, t_end, engine="numba"), rep)
+        tx = median_time(lambda c=ctrl, f=fx: simulate(c, ref, x0, T, t_end, arithmetic=f,
+                                                       engine="numba"), rep)
         tn = median_time(lambda c=ctrl, f=fx: simulate(c, ref, x0, T, t_end, arithmetic=f,
                                                        engine="numpy"), max(rep // 2, 1))
         print(f"{name:>7} {tf:>12.3f} {tx:>12.3f} {tx / tf:>6.2f} {steps / tx:>14.3g} "
@@ -55,8 +56,9 @@ def main() -> None:
 
 
 def c_engine(ref, x0, t_end, rep) -> None:
-    """The C engine (engine='c'): fixed point as the generated integer-only law, float64
-    vectorized across loops; against the numba kernel."""
+    """The C engine: fixed point as the generated integer-only law, float64 in lanes
+    (``engine="c"``, the scalar C library; ``"c-vector"``, libmvec); against the numba
+    kernel."""
     from sdtrack.engine.c_build import available
 
     if not available():
@@ -64,7 +66,8 @@ def c_engine(ref, x0, t_end, rep) -> None:
         return
     print("\n== the C engine: the same batch, one core ==")
     print(f"{'law':>7} {'C float64 [s]':>14} {'C fixed16 [s]':>14} {'fixed/float':>12} "
-          f"{'numba fixed16 [s]':>18} {'numba/C fixed':>14} {'C fixed/numba float':>20}")
+          f"{'fixed/c-vector':>15} {'numba fixed16 [s]':>18} {'numba/C fixed':>14} "
+          f"{'C fixed/numba float':>20}")
     run.PARALLEL_FROM = 10**12
     for name in ("sd", "cthold"):
         ctrl = paper_controller(name)
@@ -75,10 +78,10 @@ def c_engine(ref, x0, t_end, rep) -> None:
             return median_time(lambda: simulate(c, ref, x0, T, t_end, arithmetic=arith,
                                                 engine=engine), rep)
 
-        cf, cx, nx, nf = timed("c", None), timed("c", fx), timed("numba", fx), timed("numba",
-                                                                                     None)
-        print(f"{name:>7} {cf:>14.3f} {cx:>14.3f} {cx / cf:>12.2f} {nx:>18.3f} "
-              f"{nx / cx:>14.2f} {cx / nf:>20.2f}")
+        cf, cv, cx = timed("c", None), timed("c-vector", None), timed("c", fx)
+        nx, nf = timed("numba", fx), timed("numba", None)
+        print(f"{name:>7} {cf:>14.3f} {cx:>14.3f} {cx / cf:>12.2f} {cx / cv:>15.2f} "
+              f"{nx:>18.3f} {nx / cx:>14.2f} {cx / nf:>20.2f}")
 
 
 if __name__ == "__main__":

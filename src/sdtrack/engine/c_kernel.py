@@ -23,6 +23,7 @@ A loop gives the same bits alone or in any batch, serial or threaded.
 from __future__ import annotations
 
 import ctypes
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -33,6 +34,50 @@ from sdtrack.engine.c_lanes import FLAGS, LANES, VECTOR_DEFINES, kernel_source
 from sdtrack.engine.program import LoopProgram
 
 
+def float_library(lp: LoopProgram, vector: bool = False) -> Path:
+    """The compiled library of a float program (built once into the kernel cache)."""
+    source = kernel_source(lp, vector)
+    flags = FLAGS + (VECTOR_DEFINES if vector else ())
+    return build({"kernel.c": source}, "kernel.c", source + native_target(), flags)
+
+
+def fixed_library(lp: LoopProgram, controller: Any, plant: Any, fx: Any) -> Path:
+    """The compiled library of a fixed-point program under ``fx``'s table."""
+    header, law, driver = fixed_kernel_source(lp, controller, plant, fx)
+    return build({"sdtrack_law.h": header, "sdtrack_law.c": law, "kernel.c": driver},
+                 "kernel.c", header + law + driver, FIXED_FLAGS)
+
+
+def prebuild(jobs: list[Any]) -> Any:
+    """Compile the libraries of ``jobs`` (``(controller, plant, arithmetic)``, or a function
+    that builds one) at once, one compiler per core, in the background; returns the executor
+    (``shutdown()`` waits). A failure is left for the run that needs the library, which
+    reports it."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    from sdtrack.engine.program import trace_loop
+
+    def one(job: Any) -> None:
+        try:
+            if callable(job):
+                job()
+                return
+            controller, plant, fx = job
+            lp = trace_loop(controller, plant, fixed=fx is not None)
+            if fx is None:
+                float_library(lp)
+            else:
+                fixed_library(lp, controller, plant, fx)
+        except Exception:  # reported by the run that needs the library
+            pass
+
+    pool = ThreadPoolExecutor(max(1, os.cpu_count() or 1))
+    for job in jobs:
+        pool.submit(one, job)
+    return pool
+
+
 def load(lp: LoopProgram, vector: bool = False) -> Any:
     """``sdtrack_kernel`` of a float program, compiled once into the kernel cache (with
     libmvec's vector sin/cos/atan2 if ``vector``)."""
@@ -40,10 +85,7 @@ def load(lp: LoopProgram, vector: bool = False) -> Any:
     fn = lp.modules.get(flavour)
     if fn is not None:
         return fn
-    source = kernel_source(lp, vector)
-    flags = FLAGS + (VECTOR_DEFINES if vector else ())
-    lib = build({"kernel.c": source}, "kernel.c", source + native_target(), flags)
-    fn = ctypes.CDLL(str(lib)).sdtrack_kernel
+    fn = ctypes.CDLL(str(float_library(lp, vector))).sdtrack_kernel
     i64, dp = ctypes.c_int64, ctypes.c_void_p
     fn.argtypes = [i64, i64, dp, dp, i64, dp, dp, i64, dp, dp, i64, dp, i64, ctypes.c_double,
                    dp, dp, i64, dp, i64, i64, dp, i64, i64, dp]
@@ -62,10 +104,7 @@ def load_fixed(lp: LoopProgram, controller: Any, plant: Any, fx: Any) -> Any:
     fn = lp.modules.get(key)
     if fn is not None:
         return fn
-    header, law, driver = fixed_kernel_source(lp, controller, plant, fx)
-    lib = build({"sdtrack_law.h": header, "sdtrack_law.c": law, "kernel.c": driver},
-                 "kernel.c", header + law + driver, FIXED_FLAGS)
-    fn = ctypes.CDLL(str(lib)).sdtrack_kernel_fixed
+    fn = ctypes.CDLL(str(fixed_library(lp, controller, plant, fx))).sdtrack_kernel_fixed
     i64, dp = ctypes.c_int64, ctypes.c_void_p
     fn.argtypes = [i64, i64, dp, dp, i64, dp, dp, i64, dp, dp, i64, dp, i64, ctypes.c_double,
                    dp, dp, i64, dp, i64, i64, dp]

@@ -25,14 +25,18 @@ def source() -> str:
         encoding="utf-8")
 
 
+def library() -> Any:
+    """The compiled library (built once into the kernel cache)."""
+    text = source()
+    return build({"predictive.c": text}, "predictive.c", text + native_target(), FLAGS)
+
+
 def load() -> Any:
     """``sdtrack_predictive``, compiled once into the kernel cache."""
     fn = _LIB.get("fn")
     if fn is not None:
         return fn
-    text = source()
-    lib = build({"predictive.c": text}, "predictive.c", text + native_target(), FLAGS)
-    fn = ctypes.CDLL(str(lib)).sdtrack_predictive
+    fn = ctypes.CDLL(str(library())).sdtrack_predictive
     i64, dp, d = ctypes.c_int64, ctypes.c_void_p, ctypes.c_double
     fn.argtypes = [i64, i64, dp, dp, dp, i64, i64, dp, i64, dp, dp, i64, i64, d, i64, i64, i64,
                    i64, d, d, d, dp, i64, dp, i64, dp, d, d]

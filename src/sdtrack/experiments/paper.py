@@ -231,6 +231,22 @@ def save_figures(runs: dict[str, SimulationResult], out: Path,
             yield fut.result()
 
 
+def _prebuild_c():
+    """Start compiling every C library ``reproduce`` needs, one compiler per core (each
+    takes a fraction of a second; one after the other they would add seconds)."""
+    from sdtrack.engine import c_kernel, c_predictive
+    from sdtrack.experiments import predictive, timing_study
+    from sdtrack.steering import SteeringSD
+
+    laws = [paper_controller("sd"), paper_controller("cthold"), timing_study.law("sd_ts"),
+            timing_study.law("cthold", True),
+            SteeringSD(predictive.LIMIT_SETS[1], predictive.V_MIN)]
+    jobs: list = [(law, Unicycle(), None) for law in laws]
+    jobs += [(paper_controller(c), Unicycle(), FixedPoint(shipped_type_table(c)))
+             for c in ("sd", "cthold")]
+    return c_kernel.prebuild([c_predictive.library, *jobs])
+
+
 def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[dict]:
     """Run the paper's experiment and write everything into ``out``.
 
@@ -249,6 +265,7 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[
         s.controller))) for s in fixed if s.word_length == 16 and auto_engine() == "numba"]
     from sdtrack.experiments import timing_study
 
+    builds = _prebuild_c() if auto_engine() == "c" else None
     with prefetch(jobs) as pre:
         for stage in (0, 1):
             if stage == 1:
@@ -270,6 +287,8 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[
                     if progress:
                         progress(f"wrote {name}")
     timing_study.write_tables(out)
+    if builds is not None:
+        builds.shutdown()
     write_csv(rows, out / "metrics.csv")
     write_markdown(
         rows,
