@@ -60,15 +60,15 @@ def main() -> None:
     single_np = median_time(lambda: simulate(ctrl, ref, x0, T, t_end, engine="numpy"), rep)
     naive = median_time(lambda: simulate_sd(ref, x0, T, N, rtol=1e-9), max(rep // 2, 2))
     print("== one paper run: SD, RK4, T = 30 ms, 133 periods ==")
-    print(f"first call (numba compile + run)  {compile_s * 1e3:9.1f} ms")
-    print(f"sdtrack, compiled kernel          {single * 1e3:9.3f} ms")
+    print(f"first call (compile + run, auto)  {compile_s * 1e3:9.1f} ms")
+    print(f"sdtrack, engine='auto' (C)        {single * 1e3:9.3f} ms")
     print(f"sdtrack, numpy engine             {single_np * 1e3:9.3f} ms")
     print(f"python loop + solve_ivp (DOP853)  {naive * 1e3:9.1f} ms")
     print(f"speed-up over the solve_ivp loop  {naive / single:9.0f} x")
 
     print("\n== batches: SD, RK4, T = 30 ms, random initial errors ==")
-    print("trajectory-steps/s: compiled on one core, on every core (numba threads), every core"
-          " keeping only the metrics; the numpy reference engine")
+    print("trajectory-steps/s: the numba kernel on one core, on every core (numba threads),"
+          " every core keeping only the metrics; the numpy reference engine")
     print(f"{'loops':>8} {'one core':>10} {'all cores':>10} {'metrics':>10} {'numpy':>10}"
           f" {'1 core/numpy':>13}")
     rng = np.random.default_rng(0)
@@ -76,10 +76,11 @@ def main() -> None:
     for n in sizes:
         xb = ref.initial_state(rng.uniform(-10, 10, (n, 2)))
         run.PARALLEL_FROM = 10**12
-        t1 = median_time(lambda xb=xb: simulate(ctrl, ref, xb, T, t_end), rep)
+        t1 = median_time(lambda xb=xb: simulate(ctrl, ref, xb, T, t_end, engine="numba"), rep)
         run.PARALLEL_FROM = 1
-        tk = median_time(lambda xb=xb: simulate(ctrl, ref, xb, T, t_end), rep)
-        tm = median_time(lambda xb=xb: simulate(ctrl, ref, xb, T, t_end, keep="metrics"), rep)
+        tk = median_time(lambda xb=xb: simulate(ctrl, ref, xb, T, t_end, engine="numba"), rep)
+        tm = median_time(lambda xb=xb: simulate(ctrl, ref, xb, T, t_end, keep="metrics",
+                                                engine="numba"), rep)
         tn = median_time(lambda xb=xb: simulate(ctrl, ref, xb, T, t_end, engine="numpy"),
                          max(rep // 2, 2))
         steps = n * N
