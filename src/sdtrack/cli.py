@@ -119,7 +119,8 @@ def reproduce(out: OutOption = Path("results")) -> None:
     from sdtrack.outdir import staged_output
 
     try:
-        with _progress(len(PAPER_RUNS) + len(PAPER_FIGURES), "paper experiment") as step, \
+        # the runs, the figures, the predictive study and its figure
+        with _progress(len(PAPER_RUNS) + len(PAPER_FIGURES) + 2, "paper experiment") as step, \
                 staged_output(out) as stage:
             rows = run_paper(stage, step)
     except (SdtrackError, OSError) as err:

@@ -70,6 +70,17 @@ def plot_result(result: Any, kind: str = "position", ax: Any = None, **kwargs: A
     return ax
 
 
+def panel_figure(nrows: int, ncols: int, figsize: tuple[float, float], **kw: Any) -> Any:
+    """``plt.subplots`` with fixed margins in inches instead of a layout engine: room for a
+    suptitle, axes titles and labels. Without an engine a figure is laid out once, not at
+    every save, and costs about a third less to write as PNG and PDF."""
+    w, h = figsize
+    fig, axes = plt.subplots(nrows, ncols, figsize=figsize, **kw)
+    fig.subplots_adjust(left=0.85 / w, right=1 - 0.2 / w, bottom=0.6 / h, top=1 - 0.75 / h,
+                        wspace=0.28, hspace=0.32 if kw.get("sharex") else 0.45)
+    return fig, axes
+
+
 def save_figure(fig: Any, stem: Any, formats: tuple[str, ...] = ("png", "pdf")) -> list[Any]:
     """Save ``fig`` as ``stem.png`` and ``stem.pdf`` (atomically) and close it."""
     import os

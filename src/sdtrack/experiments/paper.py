@@ -8,12 +8,11 @@ T = 30 ms and 5 ms. A digital run has ``N = round(4 / T)`` periods (docs/convent
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-import matplotlib.pyplot as plt
 import numpy as np
 
 from sdtrack.arith.fixed import FixedPoint
@@ -23,7 +22,7 @@ from sdtrack.engine.c_build import auto_engine
 from sdtrack.engine.prefetch import prefetch
 from sdtrack.errors import ParameterError
 from sdtrack.experiments.tables import metrics_row, write_csv, write_markdown
-from sdtrack.plots import save_figure
+from sdtrack.plots import panel_figure, save_figure
 from sdtrack.references import Sinusoid
 from sdtrack.results import SimulationResult
 from sdtrack.simulate import record_ranges, simulate, simulate_continuous
@@ -116,7 +115,7 @@ def run(spec: RunSpec, t_end: float = PAPER_T_END) -> SimulationResult:
 
 def figure2(runs: dict[str, SimulationResult]):
     """Position of the UAV: (a) proposed and (b) CT+Hold, at T = 30 ms."""
-    fig, axes = plt.subplots(1, 2, figsize=(11, 5), sharey=False, layout="constrained")
+    fig, axes = panel_figure(1, 2, (11, 5))
     for ax, key, title in ((axes[0], "sd_T30ms", "(a) proposed SD"),
                            (axes[1], "cthold_T30ms", "(b) CT+Hold")):
         runs["ct"].plot("position", ax=ax, color="0.6", lw=1.0)
@@ -130,7 +129,7 @@ def figure2(runs: dict[str, SimulationResult]):
 
 def figure3(runs: dict[str, SimulationResult]):
     """Speed and heading: (a) proposed at 30 ms, (b) CT+Hold at 5 ms and 30 ms."""
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True, layout="constrained")
+    fig, axes = panel_figure(2, 2, (11, 7), sharex=True)
     cols = (("(a) proposed SD", ("sd_T30ms",)), ("(b) CT+Hold", ("cthold_T5ms", "cthold_T30ms")))
     for c, (title, keys) in enumerate(cols):
         for r, kind in enumerate(("speed", "heading")):
@@ -146,7 +145,7 @@ def figure3(runs: dict[str, SimulationResult]):
 
 def figure4(runs: dict[str, SimulationResult]):
     """Discrete-time control signals at T = 30 ms."""
-    fig, axes = plt.subplots(2, 2, figsize=(11, 6), sharex=True, layout="constrained")
+    fig, axes = panel_figure(2, 2, (11, 6), sharex=True)
     for c, (key, title) in enumerate((("sd_T30ms", "(a) proposed SD"),
                                       ("cthold_T30ms", "(b) CT+Hold"))):
         runs[key].plot("inputs", ax=axes[:, c], color="C0" if c == 0 else "C3")
@@ -159,7 +158,7 @@ def figure4(runs: dict[str, SimulationResult]):
 
 def figure5(runs: dict[str, SimulationResult]):
     """Position with 16-bit fixed-point laws at T = 30 ms: (a) proposed, (b) CT+Hold."""
-    fig, axes = plt.subplots(1, 2, figsize=(11, 5), layout="constrained")
+    fig, axes = panel_figure(1, 2, (11, 5))
     for ax, ctrl, title in ((axes[0], "sd", "(a) proposed SD"), (axes[1], "cthold",
                                                                  "(b) CT+Hold")):
         runs[f"{ctrl}_T30ms"].plot("position", ax=ax, color="0.65", lw=1.0,
@@ -175,7 +174,7 @@ def figure5(runs: dict[str, SimulationResult]):
 
 def figure6(runs: dict[str, SimulationResult]):
     """Speed and heading with 16-bit fixed-point laws at T = 30 ms."""
-    fig, axes = plt.subplots(2, 2, figsize=(11, 7), sharex=True, layout="constrained")
+    fig, axes = panel_figure(2, 2, (11, 7), sharex=True)
     for c, (ctrl, title) in enumerate((("sd", "(a) proposed SD"), ("cthold", "(b) CT+Hold"))):
         for r, kind in enumerate(("speed", "heading")):
             ax = axes[r, c]
@@ -199,36 +198,62 @@ PAPER_FIGURES = {"figure2": figure2, "figure3": figure3, "figure4": figure4,
                  "figure5": figure5, "figure6": figure6, "figure7": figure7}
 
 
-_FIGURE_RUNS: dict[str, SimulationResult] = {}
-
-
-def _save_one(name: str, out: Path) -> str:
-    save_figure(PAPER_FIGURES[name](_FIGURE_RUNS), out / name)
+def draw_figure(name: str, runs: dict[str, SimulationResult], out: Path) -> str:
+    """Draw the figure ``name`` of ``runs`` and save it as ``out/name.{png,pdf}``."""
+    save_figure(PAPER_FIGURES[name](runs), out / name)
     return name
 
 
-def save_figures(runs: dict[str, SimulationResult], out: Path,
-                 names: tuple[str, ...]) -> Iterator[str]:
-    """Draw and save the figures ``names`` of ``runs`` into ``out``, yielding each name once
-    written: on Linux with more than one core in forked worker processes (which inherit
-    ``runs``; a figure is about half a second of text layout and encoding, and the figures
-    are independent), else one after the other."""
-    import os
-    import sys
+def draw_timing_figure(rows: tuple[dict, ...], out: Path) -> str:
+    """Figure 7 of the timing study's ``rows``."""
+    from sdtrack.experiments import timing_study
 
-    _FIGURE_RUNS.clear()
-    _FIGURE_RUNS.update(runs)
-    workers = min(len(names), os.cpu_count() or 1)
-    if workers < 2 or not sys.platform.startswith("linux"):
-        for name in names:
-            yield _save_one(name, out)
-        return
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    save_figure(timing_study.figure(rows), out / "figure7")
+    return "figure7"
 
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
-        for fut in [pool.submit(_save_one, name, out) for name in names]:
-            yield fut.result()
+
+FIGURE_RUNS = {"figure2": ("ct", "sd_T30ms", "cthold_T30ms"),
+               "figure3": ("ct", "sd_T30ms", "cthold_T5ms", "cthold_T30ms"),
+               "figure4": ("sd_T30ms", "cthold_T30ms"),
+               "figure5": ("sd_T30ms", "cthold_T30ms", "sd_T30ms_fixed16",
+                           "cthold_T30ms_fixed16"),
+               "figure6": ("ct", "sd_T30ms_fixed16", "cthold_T30ms_fixed16")}
+"""The runs each of Figures 2-6 draws (what a worker process is sent)."""
+
+
+class Workers:
+    """Work handed to other processes where that pays: on Linux with two cores or more, a
+    pool of forked workers (a figure is about half a second of text layout and encoding,
+    the CT run a DOP853 integration, and they are independent of each other); elsewhere
+    each job runs at once, in this process. Use as a context manager; ``submit(fn, *args)``
+    returns a future."""
+
+    def __init__(self) -> None:
+        import os
+        import sys
+
+        self.pool = None
+        if (os.cpu_count() or 1) >= 2 and sys.platform.startswith("linux"):
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            self.pool = ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("fork"))
+
+    def submit(self, fn: Callable, *args):
+        from concurrent.futures import Future
+
+        if self.pool is not None:
+            return self.pool.submit(fn, *args)
+        fut: Future = Future()
+        fut.set_result(fn(*args))
+        return fut
+
+    def __enter__(self) -> Workers:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=exc[0] is None, cancel_futures=exc[0] is not None)
 
 
 def _prebuild_c():
@@ -251,61 +276,86 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[
     """Run the paper's experiment and write everything into ``out``.
 
     Writes ``figure2.{png,pdf}`` ... ``figure7.*``, ``metrics.csv``, ``metrics.md``,
-    ``runs/<tag>.csv`` (one per run) and the timing-fault table ``timing.csv``/``timing.md``.
-    Returns the metric rows.
+    ``runs/<tag>.csv`` (one per run), the timing-fault table ``timing.csv``/``timing.md`` and
+    the predictive law's ``predictive.md`` and ``figure_predictive.*``. Returns the metric
+    rows.
+
+    The work is a pipeline over two processes (:class:`Workers`): the CT run starts in a
+    worker, each figure is handed to one as soon as its runs exist, and this process goes on
+    with the digital runs, the timing study and the predictive study meanwhile.
     """
+    from sdtrack.experiments import predictive, timing_study
+
     out = Path(out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     runs: dict[str, SimulationResult] = {}
-    rows = []
-    # The fixed-point runs come last. Without a C compiler their numba kernels take longest
-    # to compile the first time: compile them on the other core while the float runs go.
+    rows: dict[str, dict] = {}
+    # Without a C compiler the fixed-point numba kernels take longest to compile the first
+    # time: compile them on the other core while the float runs go.
     fixed = [s for s in PAPER_RUNS if s.word_length is not None]
     jobs = [(paper_controller(s.controller), Unicycle(), FixedPoint(shipped_type_table(
         s.controller))) for s in fixed if s.word_length == 16 and auto_engine() == "numba"]
-    from sdtrack.experiments import timing_study
+    figures = []
 
-    builds = _prebuild_c() if auto_engine() == "c" else None
-    with prefetch(jobs) as pre:
-        for stage in (0, 1):
-            if stage == 1:
-                pre.wait()
-            for spec in PAPER_RUNS:
-                if (spec in fixed) != bool(stage):
-                    continue
-                if progress:
-                    progress(f"simulating {spec.tag}")
-                res = runs[spec.tag] = run(spec)
-                rel = f"runs/{spec.tag}.csv"
-                res.to_csv(out / rel)
-                extra: dict = {"estimator": "rk4"} if spec.controller == "sd" else (
-                    {"delay": 1} if spec.controller == "cthold" else {})
-                rows.append(metrics_row(res, rel, **extra))
-            if stage == 1:  # every run is done: the figures, at once where possible
-                timing_study.study()  # computed here, so forked workers inherit it
-                for name in save_figures(runs, out, tuple(PAPER_FIGURES)):
-                    if progress:
-                        progress(f"wrote {name}")
-    timing_study.write_tables(out)
-    if builds is not None:
-        builds.shutdown()
-    write_csv(rows, out / "metrics.csv")
-    write_markdown(
-        rows,
-        out / "metrics.md",
-        "Paper experiment: z_d = (50 sin 2t, t), initial error (10, 2) m, k1 = 14, k2 = 100",
-        notes=(
-            "Errors are |z(t_k) - z_d(t_k)| at the sampling instants (CT: every 5 ms); "
-            "`max_error_after_2s_m` is the steady-state figure. CT+Hold has a one-period "
-            "delay; SD uses one RK4 step as estimator. `fixed16` rows run the laws bit-true "
-            "in 16-bit fixed point (shipped type tables, autoscaled from the float runs); "
-            "`overflow_count` is the number of saturated values."
-        ),
-    )
-    from sdtrack.experiments.predictive import write_outputs  # issue 12: beyond the paper
+    def note(what: str) -> None:
+        if progress:
+            progress(what)
 
-    write_outputs(out, progress)
-    return rows
+    def keep(spec: RunSpec, res: SimulationResult) -> None:
+        runs[spec.tag] = res
+        rel = f"runs/{spec.tag}.csv"
+        res.to_csv(out / rel)
+        extra: dict = {"estimator": "rk4"} if spec.controller == "sd" else (
+            {"delay": 1} if spec.controller == "cthold" else {})
+        rows[spec.tag] = metrics_row(res, rel, **extra)
+        note(f"simulated {spec.tag}")
+
+    with Workers() as workers:  # forked before any thread of this process starts
+        ct = workers.submit(run, PAPER_RUNS[0])
+        builds = _prebuild_c() if auto_engine() == "c" else None
+        with prefetch(jobs) as pre:
+            for stage in (0, 1):
+                if stage == 1:
+                    pre.wait()
+                for spec in PAPER_RUNS[1:]:
+                    if (spec in fixed) == bool(stage):
+                        keep(spec, run(spec))
+        drawn: set[str] = set()
+
+        def draw_ready() -> None:  # every figure whose runs exist, to a worker
+            for name, needs in FIGURE_RUNS.items():
+                if name not in drawn and all(k in runs for k in needs):
+                    drawn.add(name)
+                    figures.append(workers.submit(draw_figure, name,
+                                                  {k: runs[k] for k in needs}, out))
+
+        draw_ready()  # those without the CT run, while a worker integrates it
+        study = timing_study.study()
+        figures.append(workers.submit(draw_timing_figure, study, out))
+        timing_study.write_tables(out, study)
+        keep(PAPER_RUNS[0], ct.result())
+        draw_ready()
+        write_csv([rows[s.tag] for s in PAPER_RUNS], out / "metrics.csv")
+        write_markdown(
+            [rows[s.tag] for s in PAPER_RUNS],
+            out / "metrics.md",
+            "Paper experiment: z_d = (50 sin 2t, t), initial error (10, 2) m, k1 = 14, k2 = 100",
+            notes=(
+                "Errors are |z(t_k) - z_d(t_k)| at the sampling instants (CT: every 5 ms); "
+                "`max_error_after_2s_m` is the steady-state figure. CT+Hold has a one-period "
+                "delay; SD uses one RK4 step as estimator. `fixed16` rows run the laws bit-true "
+                "in 16-bit fixed point (shipped type tables, autoscaled from the float runs); "
+                "`overflow_count` is the number of saturated values."
+            ),
+        )
+        predictive.write_outputs(  # issue 12: beyond the paper
+            out, progress, submit=lambda fn, *args: figures.append(workers.submit(fn, *args)))
+        for fut in figures:
+            done = fut.result()
+            note(f"wrote {done if isinstance(done, str) else Path(done[0]).stem}")
+        if builds is not None:
+            builds.shutdown()
+    return [rows[s.tag] for s in PAPER_RUNS]
 
 
 def summary(rows: list[dict]) -> str:

@@ -18,12 +18,12 @@ from __future__ import annotations
 import functools
 from pathlib import Path
 
-import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
 from sdtrack.controllers import CTHold, DigitalController, EstimatorPredictor
 from sdtrack.experiments.tables import write_csv, write_markdown
+from sdtrack.plots import panel_figure
 from sdtrack.references import Sinusoid
 from sdtrack.simulate import simulate
 from sdtrack.timing import Timing
@@ -83,7 +83,7 @@ def study(loops: int = LOOPS, seed: int = SEED) -> tuple[dict, ...]:
 def figure(rows: tuple[dict, ...] | None = None) -> Figure:
     """Error against jitter (top) and against latency (bottom), at 30 ms and 5 ms."""
     rows = study() if rows is None else rows
-    fig, axes = plt.subplots(2, len(PERIODS), figsize=(11, 7), layout="constrained")
+    fig, axes = panel_figure(2, len(PERIODS), (11, 7))
     for r, (what, xlabel) in enumerate((("jitter", "jitter half-width / T"),
                                         ("latency", "latency tau_c / T"))):
         for c, period in enumerate(PERIODS):
