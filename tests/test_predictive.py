@@ -284,18 +284,57 @@ def test_bound_cli_reports_non_convergence_as_such(tmp_path, monkeypatch):
     assert bad.exit_code == 2 and "--objective must be one of" in bad.output
 
 
-def test_bound_cli_rows_carry_the_ratio(tmp_path):
-    sc = _scenario(tmp_path, 'initial_error = [1.0, 0.5]\n[controller]\nkind = "predictive"\n'
-                             'horizon = 5\n[limits]\nu1 = 400.0\nu2 = 60.0\nv_min = 0.5\n')
+def _csv_rows(path):
+    lines = path.read_text().splitlines()
+    head = lines[0].split(",")
+    return [dict(zip(head, line.split(","), strict=True)) for line in lines[1:]]
+
+
+def test_bound_cli_rows_carry_the_ratio(tmp_path, monkeypatch):
+    """`sdtrack bound` rows carry error / bound; the bound is recorded, so a later
+    `sdtrack simulate` of the same problem (any law) gains the same columns, and a different
+    problem (another period) does not."""
+    from sdtrack.engine import cache
+
+    monkeypatch.setenv(cache.ENV_VAR, str(tmp_path / "cache"))
+    body = ('initial_error = [1.0, 0.5]\n[limits]\nu1 = 400.0\nu2 = 60.0\nv_min = 0.5\n'
+            '[controller]\nkind = "{kind}"\n')
+    sc = _scenario(tmp_path, body.format(kind="predictive") + "horizon = 5\n")
     res = runner.invoke(app, ["bound", str(sc), "--out", str(tmp_path / "o")])
     assert res.exit_code == 0, res.output
-    rows = (tmp_path / "o" / "s.bound.csv").read_text().splitlines()
-    head = rows[0].split(",")
-    for line in rows[1:]:
-        row = dict(zip(head, line.split(","), strict=True))
+    rows = _csv_rows(tmp_path / "o" / "s.bound.csv")
+    for row in rows:
         assert math.isclose(float(row["bound_ratio"]),
                             float(row["max_error_after_2s_m"]) / float(row["bound_m"]),
                             rel_tol=1e-12)
+    steer = _scenario(tmp_path, body.format(kind="sd_steer"))
+    res = runner.invoke(app, ["simulate", str(steer), "--out", str(tmp_path / "s")])
+    assert res.exit_code == 0, res.output
+    (row,) = _csv_rows(tmp_path / "s" / "s.metrics.csv")
+    assert float(row["bound_m"]) == float(rows[0]["bound_m"]) and row["bound_objective"] == "ls"
+    assert math.isclose(float(row["bound_ratio"]),
+                        float(row["max_error_after_2s_m"]) / float(row["bound_m"]),
+                        rel_tol=1e-12)
+    other = tmp_path / "t.toml"
+    other.write_text(steer.read_text().replace("period = 0.03", "period = 0.025"))
+    res = runner.invoke(app, ["simulate", str(other), "--out", str(tmp_path / "t")])
+    assert res.exit_code == 0, res.output
+    assert "bound_m" not in _csv_rows(tmp_path / "t" / "s.metrics.csv")[0]
+
+
+def test_bound_store_keeps_the_best_bound_found(tmp_path, monkeypatch):
+    from sdtrack import bound_store
+    from sdtrack.engine import cache
+
+    monkeypatch.setenv(cache.ENV_VAR, str(tmp_path))
+    args = (PAPER, X0, T, T_END, (400.0, 60.0), 0.5, 2.0)
+    key = bound_store.problem_key(*args, "max", 4)
+    bound_store.record(key, 0.02, "max", "ok")
+    bound_store.record(key, 0.03, "max", "ok")  # a worse local optimum: not kept
+    assert bound_store.lookup(*args) == {"bound_objective": "max", "bound_m": 0.02}
+    bound_store.record(key, 0.015, "max", "ok")
+    assert bound_store.lookup(*args)["bound_m"] == 0.015
+    assert bound_store.lookup(PAPER, X0, T, T_END, (400.0, 60.0), None, 2.0) is None
 
 
 # ---- constraint-aware steering ----------------------------------------------------------------

@@ -359,6 +359,11 @@ def optimal_bound(reference, x0, period: float, t_end: float, *, limits=None,
                                 + "; ".join(r["status"] for r in rows) + ")")
     u = best[1]
     x = prob.trajectory(u)
+    from sdtrack import bound_store
+
+    bound_store.record(bound_store.problem_key(reference, x0, period, t_end, lims, v_min,
+                                               steady_state_from, objective, points),
+                       best[0], objective, best[2])
     return BoundResult(objective, best[0], u.reshape(n, 2), best[2], rows,
                        prob.intersample_metric(u), float(np.min(x[:, 2])),
                        (float(np.max(np.abs(u[0::2]))), float(np.max(np.abs(u[1::2])))))
@@ -377,6 +382,19 @@ def default_starts(reference, x0, period, t_end, limits, v_min) -> list[np.ndarr
     pred = simulate(PredictiveSD(5, limits=limits, v_min=v_min, iterations=4), reference, x0,
                     period, t_end, input_limits=lim)
     return [sd.inputs, pred.inputs]
+
+
+def stored_scenario_bound(sc, plant, ref, x0) -> dict | None:
+    """The bound recorded for a scenario's problem (:mod:`sdtrack.bound_store`; the unicycle
+    and a digital law only), or None: what ``sdtrack simulate`` adds to its metrics row."""
+    from sdtrack import bound_store
+    from sdtrack.scenario import scenario_input_limits
+    from sdtrack.systems import Unicycle
+
+    if not isinstance(plant, Unicycle) or sc.controller.kind == "ct":
+        return None
+    return bound_store.lookup(ref, x0, sc.period, sc.t_end, scenario_input_limits(sc),
+                              sc.limits.v_min if sc.limits else None, sc.steady_state_from)
 
 
 def scenario_bound(sc, base_dir=".", objective: str = "ls") -> tuple[BoundResult, list[dict]]:

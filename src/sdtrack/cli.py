@@ -90,6 +90,8 @@ def _show_metrics(rows: list[dict], title: str) -> None:
             "max_abs_u1", "max_abs_u2", "min_speed")
     heads = ("law", "T [s]", "arith", "err t>=2s [m]", "rms err [m]", "max|u1|", "max|u2|",
              "min V")
+    if all("bound_ratio" in r for r in rows):  # against the recorded bound
+        cols, heads = (*cols, "bound_m", "bound_ratio"), (*heads, "bound [m]", "ratio")
     full = not out_console.is_terminal
     _show_table(title, heads, [
         tuple((repr(r[c]) if full else f"{r[c]:.4g}") if isinstance(r[c], float) else str(r[c])
@@ -138,7 +140,13 @@ def simulate(
     """Simulate one scenario from a TOML file; write its CSV, metrics and plots."""
     import matplotlib.pyplot as plt
 
-    from sdtrack.experiments.tables import metrics_row, write_csv, write_markdown
+    from sdtrack.bound_store import BOUND_COLUMNS
+    from sdtrack.experiments.tables import (
+        METRICS_COLUMNS,
+        metrics_row,
+        write_csv,
+        write_markdown,
+    )
     from sdtrack.outdir import staged_output
     from sdtrack.plots import save_figure
     from sdtrack.scenario import load_scenario, run_scenario
@@ -153,10 +161,18 @@ def simulate(
         if sc.controller.kind == "cthold":
             extra["delay"] = sc.controller.delay
         row = metrics_row(res, rel, sc.steady_state_from, **extra)
+        if res.states.ndim == 2:  # one loop: against its bound, if `sdtrack bound` found one
+            from sdtrack.bound import stored_scenario_bound
+            from sdtrack.bound_store import with_bound
+
+            row = with_bound(row, stored_scenario_bound(sc, res.plant, res.references[0],
+                                                        res.states[0]))
+        columns = METRICS_COLUMNS + (BOUND_COLUMNS if "bound_m" in row else ())
         with staged_output(out) as stage:
             res.to_csv(stage / rel)
-            write_csv([row], stage / f"{sc.name}.metrics.csv")
-            write_markdown([row], stage / f"{sc.name}.metrics.md", f"Scenario {sc.name}")
+            write_csv([row], stage / f"{sc.name}.metrics.csv", columns)
+            write_markdown([row], stage / f"{sc.name}.metrics.md", f"Scenario {sc.name}",
+                           columns)
             fig, axes = plt.subplots(2, 2, figsize=(11, 8))
             try:
                 res.plot("position", ax=axes[0, 0])
@@ -170,6 +186,9 @@ def simulate(
     except (SdtrackError, OSError) as err:
         _fail(err)
     _show_metrics([row], f"Scenario {sc.name}")
+    if "bound_m" in row:
+        _say(f"against the {row['bound_objective']} bound recorded by `sdtrack bound`: "
+             f"{row['bound_ratio']:.3g} x")
     for ev in res.events:
         _note(ev)
     _say(f"Wrote {rel}, {sc.name}.metrics.csv, {sc.name}.metrics.md and {sc.name}.png to {out}")
@@ -421,6 +440,7 @@ def bound(
     """The yardstick: the best ZOH input sequence found with full preview, within the
     scenario's limits; the laws' errors against it (bound_ratio)."""
     from sdtrack.bound import OBJECTIVES, scenario_bound
+    from sdtrack.bound_store import BOUND_COLUMNS
     from sdtrack.errors import ParameterError
     from sdtrack.experiments.tables import METRICS_COLUMNS, write_csv
     from sdtrack.outdir import staged_output
@@ -436,7 +456,7 @@ def bound(
         result, rows = scenario_bound(sc, scenario.parent, objective)
         with staged_output(out) as stage:
             write_csv(rows, stage / f"{sc.name}.bound.csv",
-                      (*METRICS_COLUMNS, "bound_objective", "bound_m", "bound_ratio"))
+                      (*METRICS_COLUMNS, *BOUND_COLUMNS))
     except (SdtrackError, OSError) as err:
         _fail(err)
     b = result.as_row()

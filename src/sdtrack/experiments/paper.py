@@ -348,8 +348,8 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[
                 "`overflow_count` is the number of saturated values."
             ),
         )
-        predictive.write_outputs(  # issue 12: beyond the paper
-            out, progress, submit=lambda fn, *args: figures.append(workers.submit(fn, *args)))
+        # issue 12, beyond the paper; its figure drawn here while the workers draw theirs
+        predictive.write_outputs(out, progress)
         for fut in figures:
             done = fut.result()
             note(f"wrote {done if isinstance(done, str) else Path(done[0]).stem}")

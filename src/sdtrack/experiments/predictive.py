@@ -79,6 +79,23 @@ def limits_table(period: float = 0.03, horizon: int = DEFAULT_H,
     return rows
 
 
+def recorded_bounds(period: float = 0.03) -> dict:
+    """The bounds recorded for the table's problems (:mod:`sdtrack.bound_store`: computed by
+    ``sdtrack bound`` or ``benchmarks/bench_predictive.py``), by limit label."""
+    from sdtrack.bound_store import lookup
+    from sdtrack.metrics import STEADY_STATE_FROM
+
+    ref = paper_reference()
+    x0 = ref.initial_state(PAPER_INITIAL_ERROR)
+    out = {}
+    for lim in LIMIT_SETS:
+        b = lookup(ref, x0, period, paper_horizon(period), lim,
+                   None if lim is None else V_MIN, STEADY_STATE_FROM)
+        if b is not None:
+            out[limits_label(lim)] = b["bound_m"]
+    return out
+
+
 def horizon_period_grid(lim=(400.0, 60.0), horizons=HORIZONS, periods=PERIODS) -> np.ndarray:
     """The predictive law's error against ``H`` (rows) and ``T`` (columns) under ``lim``."""
     out = np.empty((len(horizons), len(periods)))
@@ -132,7 +149,7 @@ def write_outputs(out: Path, progress=None, bounds: dict | None = None,
 
     if progress:
         progress("predictive law under limits")
-    rows = limits_table(bounds=bounds)
+    rows = limits_table(bounds=recorded_bounds() if bounds is None else bounds)
     grid = horizon_period_grid()
     (submit or (lambda fn, *args: fn(*args)))(figure, grid, Path(out) / "figure_predictive")
     smallest = smallest_tracking_horizon(grid)
