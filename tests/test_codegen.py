@@ -302,6 +302,34 @@ def test_pil_paper_sd_16bit_bit_true_on_cortex_m4(tmp_path):
     assert res.instructions_per_step > 0
 
 
+@pytest.mark.skipif(not HAVE_CROSS, reason="PIL needs gcc-arm-none-eabi, "
+                    "libnewlib-arm-none-eabi and qemu-system-arm (Debian packages)")
+@pytest.mark.parametrize("law", [EstimatorPredictor(timestamps=True), CTHold()],
+                         ids=["sd_ts", "cthold"])
+def test_pil_under_timing_faults_is_bit_true(law, tmp_path):
+    """The board replays the timed run: the sample the law read (the previous one when it
+    was lost), the raw timestamps of a timestamp-aware law, the state of an aborted or
+    skipped step discarded on the board; the applied inputs rebuilt from the board's outputs
+    by the release and actuation events are the simulation's, with the same overflow
+    counts. Jitter, latency, losses and overruns at once, with the abort policy (the one
+    that discards a computed state)."""
+    from sdtrack.codegen.pil import run_pil
+    from sdtrack.timing import Timing
+
+    tm = Timing(jitter=0.004, latency=0.008, sample_loss=0.15, actuator_loss=0.1,
+                overrun_probability=0.2, overrun_time=0.04, overrun_policy="abort", seed=9)
+    ranges = record_ranges(law, REF, X0, PERIOD, T_END, plant=PLANT, timing=tm)
+    fx = FixedPoint(autoscale(ranges, 16, 2.0))
+    res = run_pil(law, REF, X0, PERIOD, T_END, plant=PLANT, arithmetic=fx, timing=tm,
+                  workdir=tmp_path)
+    assert res.bit_true, res.report()
+    table = tm.table(PERIOD, round(T_END / PERIOD), 1)[0]
+    from sdtrack.timing import COLUMNS
+
+    assert (table[:, COLUMNS.index("run")] < 0.5).any()  # the draw does discard steps
+    assert (table[:, COLUMNS.index("fresh")] < 0.5).any()  # and loses samples
+
+
 # ---- the reference on the board (--with-reference) ---------------------------------------
 
 @needs_cc

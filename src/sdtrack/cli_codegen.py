@@ -127,12 +127,9 @@ def pil(
         check_output_dir(out)
         cross_tools()
         run = _digital(scenario)
-        if run.timing is not None and not run.timing.perfect:
-            raise ParameterError("sdtrack pil replays perfect-timing runs; check a scenario "
-                                 "with a [timing] table with sdtrack sil")
         res = run_pil(run.controller, run.reference, run.x0, run.period, run.t_end,
                       plant=run.plant, arithmetic=run.arithmetic, title=run.name,
-                      input_limits=run.input_limits)
+                      input_limits=run.input_limits, timing=run.timing)
         name = f"{run.name}.pil.md"
         with staged_output(out) as stage:
             atomic_write_text(stage / name, f"# PIL: {run.name}\n\n```text\n{res.report()}\n```\n")

@@ -169,12 +169,20 @@ def _stack_depth(ci: str, root: str = "sdtrack_step") -> int:
 
 def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: float, *,
             plant: Any, arithmetic: Any, workdir: str | Path | None = None,
-            title: str = "", timeout: float = 120.0, input_limits: Any = None) -> PilResult:
+            title: str = "", timeout: float = 120.0, input_limits: Any = None,
+            timing: Any = None) -> PilResult:
     """Replay the simulation's samples through the generated integer step on QEMU.
+
+    Under ``timing`` (:class:`sdtrack.timing.Timing`) the replay is the timed run's: each step
+    gets the sample the law read (the one at the actual sample instant, or the previous one
+    when it was lost) and, for a timestamp-aware law, its raw timestamps; the board discards
+    the state of a step the simulation discarded; the applied inputs are rebuilt from the
+    board's outputs by the same release and actuation events, and compared with the
+    simulation's.
 
     Parameters
     ----------
-    controller, reference, x0, period, t_end, plant, arithmetic
+    controller, reference, x0, period, t_end, plant, arithmetic, timing
         As for :func:`sdtrack.simulate.simulate`; ``arithmetic`` must be fixed point.
     workdir : path, optional
         Where the C, the objects and the image are written (default: a temporary folder).
@@ -188,10 +196,23 @@ def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
                              "(arithmetic = 'fixed')")
     tools = cross_tools()
     sim = simulate(controller, reference, x0, period, t_end, plant=plant,
-                   arithmetic=arithmetic, input_limits=input_limits)
+                   arithmetic=arithmetic, input_limits=input_limits, timing=timing)
     claw = generate(controller, plant, period, arithmetic, title=title)
     ref = reference_grid([reference], sim.times)[0, :, :claw.n_der, :]
-    y, r = raw_samples(claw, np.asarray(sim.states), ref)
+    n_steps = len(sim.times) - 1
+    table = _timing_rows(timing, claw, period, n_steps)
+    sampled = np.asarray(sim.states if sim.sample_states is None else sim.sample_states)
+    if table is not None:  # the sample the law read: the previous one when it was lost
+        from sdtrack.timing import COLUMNS
+
+        fresh = table[:, COLUMNS.index("fresh")] > 0.5
+        sampled = sampled.copy()
+        for k in range(1, n_steps):
+            if not fresh[k]:
+                sampled[k] = sampled[k - 1]
+    y, r = raw_samples(claw, sampled, ref)
+    ti = (None if table is None or not claw.timing_leaves
+          else raw_timestamps(claw, table, arithmetic.table))
     lsb = np.array([t.lsb for t in claw.input_types])
     limits = None if input_limits is None else np.broadcast_to(
         np.asarray(input_limits, dtype=float), lsb.shape)
@@ -202,26 +223,109 @@ def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
     expected = np.rint(expected).astype(np.int64)
     # The ADC and the reference quantizer run on the host here (raw_samples): the target
     # counts what the integer step itself saturates.
-    over_sim = {s: 0 if s.startswith(("measurement.", "reference.")) else
+    over_sim = {s: 0 if s.startswith(("measurement.", "reference.", "timing.")) else
                 int(np.sum(sim.overflow_counts.get(s, 0))) for s in claw.signals}
+    replay = _Replay(y, r, ti, table)
     if workdir is None:
         with tempfile.TemporaryDirectory(prefix="sdtrack-pil-") as tmp:
-            return _build_and_run(Path(tmp), tools, claw, y, r, expected, over_sim, plant,
+            return _build_and_run(Path(tmp), tools, claw, replay, expected, over_sim, plant,
                                   timeout, limits)
     folder = Path(workdir)
     folder.mkdir(parents=True, exist_ok=True)
-    return _build_and_run(folder, tools, claw, y, r, expected, over_sim, plant, timeout,
+    return _build_and_run(folder, tools, claw, replay, expected, over_sim, plant, timeout,
                           limits)
 
 
-def _build_and_run(folder, tools, claw, y, r, expected, over_sim, plant, timeout,
+def _timing_rows(timing: Any, claw: CLaw, period: float, n_steps: int) -> np.ndarray | None:
+    """The run's timing table ``(N+1, columns)``: the scenario's draw (one loop), perfect
+    timing for a timestamp-aware law, None for the nominal loop."""
+    from sdtrack.timing import perfect_table
+
+    if timing is not None and not timing.perfect:
+        return timing.table(period, n_steps, 1)[0]
+    return perfect_table(period, n_steps)[0] if claw.timing_leaves else None
+
+
+def raw_timestamps(claw: CLaw, table: np.ndarray, types: Any) -> np.ndarray:
+    """The raw timestamps of each step ``(N, n_ti)``, through the ADC of their
+    ``timing.<name>`` types, as ``sdtrack_set_timestamps`` quantizes them."""
+    from sdtrack.arith.intops import NUMPY_INTOPS as I
+    from sdtrack.timing import COLUMNS
+
+    cols = []
+    for name in claw.timing_leaves:
+        t = types[f"timing.{name}"]
+        values = table[:-1, COLUMNS.index(name)]
+        cnt = np.zeros((1, values.size), dtype=np.int64)
+        cols.append(np.asarray(I.adc(values, t.fraction_length, rounding_code(t.rounding),
+                                     t.word_length, int(t.signed), overflow_code(t.overflow),
+                                     cnt, 0), dtype=np.int64))
+    return np.stack(cols, axis=-1)
+
+
+@dataclass
+class _Replay:
+    """What the board replays: raw samples, references and timestamps, and the timing table
+    (None: the nominal loop)."""
+
+    y: np.ndarray
+    r: np.ndarray
+    ti: np.ndarray | None
+    table: np.ndarray | None
+
+    def data(self) -> str:
+        text = (f"#define PIL_STEPS {len(self.y)}\n"
+                + _c_array("pil_y", "sdtrack_raw", "[PIL_STEPS][SDTRACK_NX]", self.y)
+                + _c_array("pil_ref", "sdtrack_raw",
+                           "[PIL_STEPS][2][SDTRACK_NDER][SDTRACK_NZ]", self.r))
+        if self.table is not None:
+            from sdtrack.timing import COLUMNS
+
+            run = (self.table[:-1, COLUMNS.index("run")] > 0.5).astype(np.int64)
+            run[0] = 1  # the first step initializes the law
+            text = ("#define PIL_TIMED 1\n" + text
+                    + "static const unsigned char pil_run[PIL_STEPS] = {"
+                    + ", ".join(str(int(v)) for v in run) + "};\n")
+        if self.ti is not None:
+            text += _c_array("pil_ti", "sdtrack_raw", "[PIL_STEPS][SDTRACK_NTI]", self.ti)
+        return text
+
+    def applied(self, outputs: np.ndarray, lsb: np.ndarray,
+                limits: np.ndarray | None) -> np.ndarray:
+        """The raw inputs the plant got at the end of each step: the board's ``outputs``
+        through the actuator saturation and, under timing, the events of the timed loop
+        (``sdtrack.engine.codegen._timed_lines``): a late output released at ``s_k``, the
+        pending output applied at the actuation, a discarded step's output dropped."""
+        lim = np.full(lsb.shape, np.inf) if limits is None else limits
+        real = outputs * lsb
+        m = np.where(-lim > real, -lim, real)
+        clipped = np.where(lim < m, lim, m)
+        if self.table is not None:
+            from sdtrack.timing import COLUMNS
+
+            c = {name: COLUMNS.index(name) for name in ("pre", "run", "apply")}
+            q = clipped[0]
+            a = q
+            rows = []
+            for k, tk in enumerate(self.table[:-1]):
+                if k > 0:
+                    if tk[c["pre"]] > 0.5:
+                        a = q
+                    if tk[c["run"]] > 0.5:
+                        q = clipped[k]
+                if tk[c["apply"]] > 0.5:
+                    a = q
+                rows.append(a)
+            clipped = np.array(rows)
+        return np.rint(clipped / lsb).astype(np.int64)
+
+
+def _build_and_run(folder, tools, claw, replay, expected, over_sim, plant, timeout,
                    limits=None) -> PilResult:
     claw.write(folder)
     for name in ("pil_main.c", "pil_startup.c", "pil_cortex_m4.ld"):
         (folder / name).write_text(harness_file(name), encoding="utf-8")
-    data = (f"#define PIL_STEPS {len(y)}\n"
-            + _c_array("pil_y", "sdtrack_raw", "[PIL_STEPS][SDTRACK_NX]", y)
-            + _c_array("pil_ref", "sdtrack_raw", "[PIL_STEPS][2][SDTRACK_NDER][SDTRACK_NZ]", r))
+    data = replay.data()
     (folder / "pil_data.h").write_text(data, encoding="utf-8")
     gcc = tools[CROSS_GCC]
     harness = [gcc, *TARGET_FLAGS, "-std=gnu99", "-Wall", "-ffunction-sections", "-c"]
@@ -248,10 +352,8 @@ def _build_and_run(folder, tools, claw, y, r, expected, over_sim, plant, timeout
     out = proc.stdout
     rows = [list(map(int, m.group(1).split())) for m in re.finditer(r"^u (.+)$", out, re.M)]
     got = np.array([row[1:] for row in rows], dtype=np.int64).reshape(-1, claw.n_inputs)
-    if limits is not None:  # the target's U_k through the actuator saturation, as simulated
-        lsb = np.array([t.lsb for t in claw.input_types])
-        real = np.clip(got * lsb, -limits, limits)
-        got = np.rint(real / lsb).astype(np.int64)
+    if got.shape == expected.shape:  # the target's U_k as the plant got it, as simulated
+        got = replay.applied(got, np.array([t.lsb for t in claw.input_types]), limits)
     if got.shape != expected.shape:
         raise ToolchainError(f"the emulated program printed {len(got)} of {len(expected)} "
                              f"steps: {out.strip().splitlines()[-1:]}")

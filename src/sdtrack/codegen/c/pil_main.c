@@ -1,7 +1,13 @@
 /* The PIL program: replays the recorded raw samples through sdtrack_step and prints every
- * raw output (and the SysTick count of the whole replay) through semihosting. */
+ * raw output (and the SysTick count of the whole replay) through semihosting.
+ *
+ * With PIL_TIMED (a run under timing faults) pil_run[k] = 0 marks a step whose computation
+ * the board discards (an aborted or skipped overrun): its state is restored, its overflow
+ * counts kept, as the simulation does. A timestamp-aware law (SDTRACK_NTI) gets the step's
+ * raw timestamps pil_ti[k] first. */
 #include <stdio.h>
 #include <stdlib.h>
+#include <string.h>
 
 #include "sdtrack_law.h"
 #include "pil_data.h"
@@ -20,6 +26,13 @@ void sdtrack_step(sdtrack_state *s, const sdtrack_raw y[SDTRACK_NX],
         u[j] = y[j] + ref[1][0][0] + s->started;
     }
 }
+
+#ifdef SDTRACK_NTI
+void sdtrack_set_timestamps_raw(sdtrack_state *s, const sdtrack_raw ti[SDTRACK_NTI])
+{
+    s->started = (int32_t)ti[0];
+}
+#endif
 #endif
 
 #define SYST_CSR (*(volatile uint32_t *)0xE000E010u)
@@ -35,6 +48,12 @@ int main(void)
     sdtrack_init(&law);
     for (k = 0; k < PIL_STEPS; k++) {
         uint32_t before, after;
+#ifdef PIL_TIMED
+        sdtrack_state saved = law;
+#endif
+#ifdef SDTRACK_NTI
+        sdtrack_set_timestamps_raw(&law, pil_ti[k]);
+#endif
         SYST_RVR = 0x00FFFFFFu;
         SYST_CVR = 0u;
         SYST_CSR = 5u; /* enabled, processor clock, no interrupt */
@@ -43,6 +62,12 @@ int main(void)
         after = SYST_CVR;
         SYST_CSR = 0u;
         ticks += (before - after) & 0x00FFFFFFu;
+#ifdef PIL_TIMED
+        if (!pil_run[k]) { /* discarded: the state before it, with its overflow counts */
+            memcpy(saved.overflows, law.overflows, sizeof law.overflows);
+            law = saved;
+        }
+#endif
         printf("u %d", k);
         for (j = 0; j < SDTRACK_NU; j++) {
             printf(" %ld", (long)u[j]);
