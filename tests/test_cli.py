@@ -1,6 +1,7 @@
 """The command line end to end (through typer's runner and as a subprocess)."""
 
 import csv
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -206,3 +207,26 @@ def test_reproduce_shows_the_predictive_law(reproduced):
             for line in md.splitlines() if line.startswith("| ")}
     assert float(rows["predictive H=10"][1]) <= 0.02
     assert float(rows["sd (29)-(32), saturated"][1]) > 0.3
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux") or (os.cpu_count() or 1) < 2,
+                    reason="reproduce uses worker processes on Linux with two cores or more")
+def test_reproduce_survives_a_killed_worker(tmp_path, monkeypatch):
+    """A figure worker killed mid-draw (the OOM killer, say) breaks the pool: every job it
+    had is drawn again in the main process, and every figure is written."""
+    import signal
+
+    from sdtrack.experiments import paper
+
+    main, draw = os.getpid(), paper.draw_figure
+
+    def killed_in_a_worker(name, runs, out):
+        if name == "figure4" and os.getpid() != main:
+            os.kill(os.getpid(), signal.SIGKILL)
+        return draw(name, runs, out)
+
+    monkeypatch.setattr(paper, "draw_figure", killed_in_a_worker)
+    paper.reproduce(tmp_path)
+    names = {p.stem for p in tmp_path.glob("figure*.png")}
+    assert names == {*paper.PAPER_FIGURES, "figure_predictive"}
+    assert all((tmp_path / f"{n}.pdf").stat().st_size > 0 for n in names)

@@ -12,6 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -221,12 +222,32 @@ FIGURE_RUNS = {"figure2": ("ct", "sd_T30ms", "cthold_T30ms"),
 """The runs each of Figures 2-6 draws (what a worker process is sent)."""
 
 
+@dataclass
+class _Job:
+    """One job of :class:`Workers`: its future in the pool (None: run here)."""
+
+    future: Any
+    fn: Callable
+    args: tuple
+
+    def result(self) -> Any:
+        if self.future is not None:
+            from concurrent.futures.process import BrokenProcessPool
+
+            try:
+                return self.future.result()
+            except BrokenProcessPool:
+                pass
+        return self.fn(*self.args)
+
+
 class Workers:
     """Work handed to other processes where that pays: on Linux with two cores or more, a
     pool of forked workers (a figure is about half a second of text layout and encoding,
     the CT run a DOP853 integration, and they are independent of each other); elsewhere
     each job runs at once, in this process. Use as a context manager; ``submit(fn, *args)``
-    returns a future."""
+    returns a job whose ``result()`` is ``fn(*args)``: if the pool breaks (a worker killed),
+    the job runs again here instead."""
 
     def __init__(self) -> None:
         import os
@@ -239,14 +260,16 @@ class Workers:
 
             self.pool = ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("fork"))
 
-    def submit(self, fn: Callable, *args):
-        from concurrent.futures import Future
-
+    def submit(self, fn: Callable, *args) -> _Job:
+        fut = None
         if self.pool is not None:
-            return self.pool.submit(fn, *args)
-        fut: Future = Future()
-        fut.set_result(fn(*args))
-        return fut
+            from concurrent.futures.process import BrokenProcessPool
+
+            try:
+                fut = self.pool.submit(fn, *args)
+            except BrokenProcessPool:
+                fut = None
+        return _Job(fut, fn, args)
 
     def __enter__(self) -> Workers:
         return self
