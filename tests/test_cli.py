@@ -12,6 +12,7 @@ from independent import simulate_sd
 from typer.testing import CliRunner
 
 from sdtrack.cli import app
+from sdtrack.experiments.paper import draw_figure as _draw_figure
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 runner = CliRunner()
@@ -209,23 +210,26 @@ def test_reproduce_shows_the_predictive_law(reproduced):
     assert float(rows["sd (29)-(32), saturated"][1]) > 0.3
 
 
+_MAIN_PID = os.getpid()
+
+
+def _figure_killed_in_a_worker(name, runs, out):
+    """Figure 4 kills the worker process drawing it (module level: jobs are pickled)."""
+    import signal
+
+    if name == "figure4" and os.getpid() != _MAIN_PID:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return _draw_figure(name, runs, out)
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux") or (os.cpu_count() or 1) < 2,
                     reason="reproduce uses worker processes on Linux with two cores or more")
 def test_reproduce_survives_a_killed_worker(tmp_path, monkeypatch):
     """A figure worker killed mid-draw (the OOM killer, say) breaks the pool: every job it
     had is drawn again in the main process, and every figure is written."""
-    import signal
-
     from sdtrack.experiments import paper
 
-    main, draw = os.getpid(), paper.draw_figure
-
-    def killed_in_a_worker(name, runs, out):
-        if name == "figure4" and os.getpid() != main:
-            os.kill(os.getpid(), signal.SIGKILL)
-        return draw(name, runs, out)
-
-    monkeypatch.setattr(paper, "draw_figure", killed_in_a_worker)
+    monkeypatch.setattr(paper, "draw_figure", _figure_killed_in_a_worker)
     paper.reproduce(tmp_path)
     names = {p.stem for p in tmp_path.glob("figure*.png")}
     assert names == {*paper.PAPER_FIGURES, "figure_predictive"}
