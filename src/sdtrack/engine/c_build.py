@@ -49,12 +49,13 @@ def available() -> bool:
 ENGINE_VAR = "SDTRACK_ENGINE"
 
 
-def auto_engine(timed: bool = False) -> str:
+def auto_engine(numba_only: bool = False) -> str:
     """What ``engine="auto"`` (the default) runs: the C engine where a C compiler works
     (the numba kernel's bits, compiled in a fraction of a second instead of several
-    seconds), the numba kernel for a timed loop (which the C engine does not run) or without
-    a compiler. ``$SDTRACK_ENGINE`` (``numba`` or ``c``) overrides the choice."""
-    if timed:
+    seconds); the numba kernel without a compiler, or for a loop the C engine does not run
+    (``numba_only``: fixed point under a timing model). ``$SDTRACK_ENGINE`` (``numba`` or
+    ``c``) overrides the choice."""
+    if numba_only:
         return "numba"
     choice = os.environ.get(ENGINE_VAR, "")
     if choice in ("numba", "c"):

@@ -36,7 +36,7 @@ arithmetic (no ``-ffast-math``)."""
 _BINARY = {"add": "+", "sub": "-", "mul": "*", "div": "/", "lt": "<", "le": "<="}
 
 
-def _lanes(program: Program, read: Any, outputs: list[str], width: int = 8) -> list[str]:
+def _lanes(program: Program, read: Any, outputs: list[str], width: int = LANES) -> list[str]:
     """``program`` in lane form: one loop over the lanes per instruction. ``read(source)``
     gives the lane expression of a leaf; ``outputs[i]`` the lane lvalue of output ``i``."""
     ins = program.instructions
