@@ -218,6 +218,7 @@ def _figure_killed_in_a_worker(name, runs, out):
     import signal
 
     if name == "figure4" and os.getpid() != _MAIN_PID:
+        (out / "killed-a-worker").touch()  # the evidence that a worker did die
         os.kill(os.getpid(), signal.SIGKILL)
     return _draw_figure(name, runs, out)
 
@@ -231,6 +232,7 @@ def test_reproduce_survives_a_killed_worker(tmp_path, monkeypatch):
 
     monkeypatch.setattr(paper, "draw_figure", _figure_killed_in_a_worker)
     paper.reproduce(tmp_path)
+    assert (tmp_path / "killed-a-worker").exists()
     names = {p.stem for p in tmp_path.glob("figure*.png")}
     assert names == {*paper.PAPER_FIGURES, "figure_predictive"}
     assert all((tmp_path / f"{n}.pdf").stat().st_size > 0 for n in names)

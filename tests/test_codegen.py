@@ -306,7 +306,7 @@ def test_pil_paper_sd_16bit_bit_true_on_cortex_m4(tmp_path):
                     "libnewlib-arm-none-eabi and qemu-system-arm (Debian packages)")
 @pytest.mark.parametrize("law", [EstimatorPredictor(timestamps=True), CTHold()],
                          ids=["sd_ts", "cthold"])
-def test_pil_under_timing_faults_is_bit_true(law, tmp_path):
+def test_pil_under_timing_faults_is_bit_true(law, tmp_path, monkeypatch):
     """The board replays the timed run: the sample the law read (the previous one when it
     was lost), the raw timestamps of a timestamp-aware law, the state of an aborted or
     skipped step discarded on the board; the applied inputs rebuilt from the board's outputs
@@ -323,11 +323,22 @@ def test_pil_under_timing_faults_is_bit_true(law, tmp_path):
     res = run_pil(law, REF, X0, PERIOD, T_END, plant=PLANT, arithmetic=fx, timing=tm,
                   workdir=tmp_path)
     assert res.bit_true, res.report()
-    table = tm.table(PERIOD, round(T_END / PERIOD), 1)[0]
+    from sdtrack.codegen import pil
     from sdtrack.timing import COLUMNS
 
+    table = tm.table(PERIOD, round(T_END / PERIOD), 1)[0]
     assert (table[:, COLUMNS.index("run")] < 0.5).any()  # the draw does discard steps
     assert (table[:, COLUMNS.index("fresh")] < 0.5).any()  # and loses samples
+    keep_all = pil._Replay.data
+
+    def no_discard(self):  # a board that keeps the state of every step
+        self.table = self.table.copy()
+        self.table[:, COLUMNS.index("run")] = 1.0
+        return keep_all(self)
+
+    monkeypatch.setattr(pil._Replay, "data", no_discard)
+    wrong = run_pil(law, REF, X0, PERIOD, T_END, plant=PLANT, arithmetic=fx, timing=tm)
+    assert not wrong.bit_true  # the replay's discards are what make it bit-true
 
 
 # ---- the reference on the board (--with-reference) ---------------------------------------

@@ -292,12 +292,14 @@ def test_car_in_16_bit_fixed_point():
     np.testing.assert_array_equal(fx.inputs, ref_engine.inputs)
 
 
-def test_reference_engine_gives_the_kernel_bits_in_float(rng):
+@pytest.mark.parametrize("engine", ["numba", "auto"])
+def test_reference_engine_gives_the_kernel_bits_in_float(rng, engine):
     """The numpy reference engine calls the C library's sin, cos and atan2 as the compiled
-    kernel does (numpy's own may be SIMD versions differing in the last ulp): same bits."""
+    kernels do (numpy's own may be SIMD versions differing in the last ulp): same bits as
+    the numba kernel and as the default engine (the C one where a compiler works)."""
     x0 = REF.initial_state(rng.uniform(-10, 10, (200, 2)))
     for law in (EstimatorPredictor(), CTHold()):
-        a = simulate(law, REF, x0, 0.03, 1.5)
+        a = simulate(law, REF, x0, 0.03, 1.5, engine=engine)
         b = simulate(law, REF, x0, 0.03, 1.5, engine="numpy")
         np.testing.assert_array_equal(a.states, b.states)
 
@@ -383,7 +385,8 @@ def test_c_vector_engine_is_within_last_bits_and_keeps_loops_independent():
     x0 = ref.initial_state(np.random.default_rng(3).uniform(-10, 10, (37, 2)))
     a = simulate(law, ref, x0, 0.03, 3.99, engine="c")
     v = simulate(law, ref, x0, 0.03, 3.99, engine="c-vector")
-    assert 0 < np.max(np.abs(a.states - v.states)) < 1e-10  # not the same library
+    # (0 where the compiler finds no vector variants: the scalar library's bits)
+    assert np.max(np.abs(a.states - v.states)) < 1e-10
     alone = simulate(law, ref, x0[5], 0.03, 3.99, engine="c-vector")
     assert np.array_equal(alone.states, v.states[5])
     old = engine_run.PARALLEL_FROM
@@ -440,3 +443,16 @@ def test_c_engine_fixed_point_gives_the_numba_kernels_bits(controller):
     assert np.array_equal(a.inputs, c.inputs, equal_nan=True)
     for name, counts in a.overflow_counts.items():
         assert np.array_equal(counts, c.overflow_counts[name]), name
+
+
+def test_unknown_engine_override_is_refused(monkeypatch):
+    """$SDTRACK_ENGINE is an input at the boundary: a value that names no engine is refused
+    with the allowed ones, not silently ignored."""
+    monkeypatch.setenv("SDTRACK_ENGINE", "gpu")
+    with pytest.raises(ParameterError, match=r"\$SDTRACK_ENGINE must be 'numba' or 'c'.*'gpu'"):
+        simulate(EstimatorPredictor(), REF, X0, 0.03, 0.3)
+    monkeypatch.setenv("SDTRACK_ENGINE", "numba")
+    forced = simulate(EstimatorPredictor(), REF, X0, 0.03, 0.3)
+    monkeypatch.delenv("SDTRACK_ENGINE")
+    np.testing.assert_array_equal(forced.states, simulate(EstimatorPredictor(), REF, X0,
+                                                          0.03, 0.3).states)

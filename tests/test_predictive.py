@@ -322,6 +322,20 @@ def test_bound_cli_rows_carry_the_ratio(tmp_path, monkeypatch):
     assert "bound_m" not in _csv_rows(tmp_path / "t" / "s.metrics.csv")[0]
 
 
+def test_recorded_bounds_reach_the_reproduce_table(tmp_path, monkeypatch):
+    """A bound recorded for t_end = 3.99 (a scenario, the benchmark) is found for the
+    table's horizon 133 * 0.03 = 3.9899999999999998: the key counts periods."""
+    from sdtrack import bound_store
+    from sdtrack.engine import cache
+    from sdtrack.experiments import predictive as ex
+
+    monkeypatch.setenv(cache.ENV_VAR, str(tmp_path))
+    lim = ex.LIMIT_SETS[1]
+    bound_store.record(bound_store.problem_key(PAPER, X0, 0.03, 3.99, lim, ex.V_MIN, 2.0,
+                                               "ls", 4), 0.0123, "ls", "ok")
+    assert ex.recorded_bounds() == {ex.limits_label(lim): 0.0123}
+
+
 def test_bound_store_keeps_the_best_bound_found(tmp_path, monkeypatch):
     from sdtrack import bound_store
     from sdtrack.engine import cache

@@ -6,8 +6,11 @@ initial state, ``T``, the horizon, the limits, ``V_min``, the steady-state windo
 objective and the points per period) in the user's cache folder (``bounds/`` in the kernel
 cache, :func:`sdtrack.engine.cache.cache_dir`). A metrics row of a run of the same problem
 (``sdtrack simulate``, the predictive table of ``sdtrack reproduce``) then gains
-``bound_objective``, ``bound_m`` and ``bound_ratio`` = error / bound. A record cannot go
-stale: a different problem has a different hash, and the package version is part of it.
+``bound_objective``, ``bound_m`` and ``bound_ratio`` = error / bound. The package version is
+part of the hash, and the reference enters by its ``repr`` (its parameters; a reference
+defined by a user function, by that function's name). The bound is of the noise-free,
+perfect-timing float problem: a noisy, timed or fixed-point run of the same problem is set
+against it too (how far its faults leave it from the ideal).
 """
 
 from __future__ import annotations
@@ -33,10 +36,13 @@ def problem_key(reference: Any, x0: Any, period: float, t_end: float, limits: An
                 v_min: float | None, steady_state_from: float, objective: str,
                 points: int) -> str:
     """The hash naming one bound problem."""
+    from sdtrack.validation import horizon_steps
+
     lims = (math.inf, math.inf) if limits is None else tuple(float(v) for v in limits)
     text = json.dumps({"version": __version__, "reference": repr(reference),
                        "x0": [float(v).hex() for v in np.asarray(x0, float).ravel()],
-                       "period": float(period).hex(), "t_end": float(t_end).hex(),
+                       "period": float(period).hex(),
+                       "periods": horizon_steps(t_end, period),  # 3.99 and 133 * 0.03 alike
                        "limits": [repr(v) for v in lims],
                        "v_min": None if v_min is None else float(v_min).hex(),
                        "steady": float(steady_state_from).hex(), "objective": objective,

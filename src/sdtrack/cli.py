@@ -116,15 +116,17 @@ def _main(
 @app.command()
 def reproduce(out: OutOption = Path("results")) -> None:
     """Reproduce the paper: CT, SD and CT+Hold at T = 30 and 5 ms; Figures 2-6, metrics, runs."""
-    from sdtrack.experiments.paper import PAPER_FIGURES, PAPER_RUNS, summary
+    from sdtrack.experiments.paper import PAPER_FIGURES, PAPER_RUNS, Workers, summary
     from sdtrack.experiments.paper import reproduce as run_paper
     from sdtrack.outdir import staged_output
 
     try:
-        # the runs, the figures, the predictive study and its figure
-        with _progress(len(PAPER_RUNS) + len(PAPER_FIGURES) + 2, "paper experiment") as step, \
+        # the workers fork first, before the progress display starts its thread; then the
+        # runs, the figures and the predictive study are the steps
+        with Workers() as workers, \
+                _progress(len(PAPER_RUNS) + len(PAPER_FIGURES) + 1, "paper experiment") as step, \
                 staged_output(out) as stage:
-            rows = run_paper(stage, step)
+            rows = run_paper(stage, step, workers)
     except (SdtrackError, OSError) as err:
         _fail(err)
     _show_metrics(rows, "Paper experiment (float64)")

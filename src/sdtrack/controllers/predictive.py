@@ -184,7 +184,7 @@ class PredictiveSD:
                 try:
                     c_predictive.run(*args, threads=(os.cpu_count() or 1) if parallel else 1)
                     return
-                except (ToolchainError, TraceError):
+                except (ToolchainError, TraceError, OSError):
                     if engine != "auto":
                         raise
         (pk.kernel_parallel if parallel else pk.kernel)(*args)

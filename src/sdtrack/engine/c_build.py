@@ -60,6 +60,10 @@ def auto_engine(numba_only: bool = False) -> str:
     choice = os.environ.get(ENGINE_VAR, "")
     if choice in ("numba", "c"):
         return choice
+    if choice:
+        from sdtrack.errors import ParameterError
+
+        raise ParameterError(f"${ENGINE_VAR} must be 'numba' or 'c' (or unset), got {choice!r}")
     return "c" if available() else "numba"
 
 

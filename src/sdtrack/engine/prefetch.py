@@ -2,8 +2,8 @@
 
 A kernel is compiled once per machine (then loaded from the disk cache, see
 :mod:`sdtrack.engine.cache`), but that first compilation takes seconds. A command that knows
-which numba kernels it will need later (``sdtrack reproduce``: the timed loops of its
-timing study)
+which numba kernels it will need later (``sdtrack reproduce`` without a C compiler: its
+16-bit fixed-point kernels)
 starts :func:`prefetch` with them: a child process runs each configuration for one period,
 which compiles and caches its kernel on the other core, and the foreground
 :meth:`Prefetch.wait`\\ s for it just before the first run that needs one, then loads it. The

@@ -247,8 +247,9 @@ def _run_c(lp, f, states, inputs, noise, limits, period, tracking, fx, controlle
            counts, timing, sample_states, fall_back: bool = False,
            vector: bool = False) -> bool:
     """Run every loop on the C engine. With ``fall_back``, return False instead of raising
-    when it cannot build this loop (no working compiler, a hold step it cannot write): the
-    caller then runs the numba kernel, which runs it or names what it cannot run."""
+    when it cannot build or load this loop (no working compiler, a hold step it cannot
+    write, a cache folder the loader may not map): the caller then runs the numba kernel,
+    which runs it or names what it cannot run."""
     import os
 
     from sdtrack.arith.trace import TraceError
@@ -261,7 +262,7 @@ def _run_c(lp, f, states, inputs, noise, limits, period, tracking, fx, controlle
               fixed=None if fx is None else (controller, plant, fx), counts=counts,
               timing=_timing_rows(lp, timing, period, f.ref.shape[1] - 1),
               sample_states=sample_states, vector=vector)
-    except (ToolchainError, TraceError):
+    except (ToolchainError, TraceError, OSError):
         if not fall_back:
             raise
         return False

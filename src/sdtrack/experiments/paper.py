@@ -236,7 +236,7 @@ class _Job:
 
             try:
                 return self.future.result()
-            except BrokenProcessPool:
+            except (BrokenProcessPool, OSError):  # the worker died: run it here
                 pass
         return self.fn(*self.args)
 
@@ -259,6 +259,11 @@ class Workers:
             from concurrent.futures import ProcessPoolExecutor
 
             self.pool = ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("fork"))
+            try:  # fork both workers now, before this process starts any thread
+                self.pool.submit(int).result()
+            except (OSError, RuntimeError):  # no fork here (limits of a container): no pool
+                self.pool.shutdown(wait=False, cancel_futures=True)
+                self.pool = None
 
     def submit(self, fn: Callable, *args) -> _Job:
         fut = None
@@ -267,7 +272,7 @@ class Workers:
 
             try:
                 fut = self.pool.submit(fn, *args)
-            except BrokenProcessPool:
+            except (BrokenProcessPool, OSError):
                 fut = None
         return _Job(fut, fn, args)
 
@@ -295,7 +300,8 @@ def _prebuild_c():
     return c_kernel.prebuild([c_predictive.library, *jobs])
 
 
-def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[dict]:
+def reproduce(out: Path, progress: Callable[[str], None] | None = None,
+              workers: Workers | None = None) -> list[dict]:
     """Run the paper's experiment and write everything into ``out``.
 
     Writes ``figure2.{png,pdf}`` ... ``figure7.*``, ``metrics.csv``, ``metrics.md``,
@@ -303,10 +309,14 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[
     the predictive law's ``predictive.md`` and ``figure_predictive.*``. Returns the metric
     rows.
 
-    The work is a pipeline over two processes (:class:`Workers`): the CT run starts in a
-    worker, each figure is handed to one as soon as its runs exist, and this process goes on
-    with the digital runs, the timing study and the predictive study meanwhile.
+    The work is a pipeline over two processes (:class:`Workers`; given, or made here): the
+    CT run starts in a worker, each figure is handed to one as soon as its runs exist, and
+    this process goes on with the digital runs, the timing study and the predictive study
+    meanwhile. A caller that starts threads (a progress display) makes the workers first:
+    they fork when made.
     """
+    from contextlib import ExitStack
+
     from sdtrack.experiments import predictive, timing_study
 
     out = Path(out)
@@ -333,9 +343,12 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[
         rows[spec.tag] = metrics_row(res, rel, **extra)
         note(f"simulated {spec.tag}")
 
-    with Workers() as workers:  # forked before any thread of this process starts
+    with ExitStack() as stack:  # on the way out: the compilers joined, then the workers
+        if workers is None:
+            workers = stack.enter_context(Workers())
         ct = workers.submit(run, PAPER_RUNS[0])
-        builds = _prebuild_c() if auto_engine() == "c" else None
+        if auto_engine() == "c":
+            stack.enter_context(_prebuild_c())
         with prefetch(jobs) as pre:
             for stage in (0, 1):
                 if stage == 1:
@@ -374,10 +387,7 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None) -> list[
         # issue 12, beyond the paper; its figure drawn here while the workers draw theirs
         predictive.write_outputs(out, progress)
         for fut in figures:
-            done = fut.result()
-            note(f"wrote {done if isinstance(done, str) else Path(done[0]).stem}")
-        if builds is not None:
-            builds.shutdown()
+            note(f"wrote {fut.result()}")
     return [rows[s.tag] for s in PAPER_RUNS]
 
 

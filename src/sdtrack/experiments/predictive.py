@@ -140,18 +140,17 @@ def smallest_tracking_horizon(grid: np.ndarray, target: float = 0.02,
     return out
 
 
-def write_outputs(out: Path, progress=None, bounds: dict | None = None,
-                  submit=None) -> list[dict]:
+def write_outputs(out: Path, progress=None, bounds: dict | None = None) -> list[dict]:
     """``predictive.md`` (the laws under limits at T = 30 ms, and the error against H and T)
-    and ``figure_predictive.{png,pdf}`` into ``out``; returns the table's rows. ``submit(fn,
-    *args)``, if given, runs the drawing (e.g. in a worker process)."""
+    and ``figure_predictive.{png,pdf}`` into ``out``; returns the table's rows (with the
+    bound and ratio of each limit set whose bound is recorded, or given in ``bounds``)."""
     from sdtrack.results import atomic_write_text
 
     if progress:
         progress("predictive law under limits")
     rows = limits_table(bounds=recorded_bounds() if bounds is None else bounds)
     grid = horizon_period_grid()
-    (submit or (lambda fn, *args: fn(*args)))(figure, grid, Path(out) / "figure_predictive")
+    figure(grid, Path(out) / "figure_predictive")
     smallest = smallest_tracking_horizon(grid)
     heads = [k for k in rows[0] if k not in ("law", "period_s")]
     lines = ["# The predictive SD law (P1) under actuator limits", "",
