@@ -250,6 +250,41 @@ def test_overrun_policies():
         np.testing.assert_allclose(tab[:-1, d1] + tab[:-1, COL["d2"]], 1.0)
 
 
+@pytest.mark.parametrize("ppm", [1e5, -1e5, 2e4])
+def test_large_drift_matches_an_independent_event_simulation(ppm):
+    """Under a drift of up to +-10 % the board's samples wander many periods from their
+    nominal instants: a step holds none, one or two grid instants, and with a fast clock the
+    last grid instants come after the last sample. The grid states and the states at the
+    sample instants agree with DOP853 over every event interval; every engine gives the same
+    bits, keeping trajectories or only the metrics."""
+    n, period = 40, 0.01
+    ref = Sinusoid(amplitude=(2.0, 0.0), frequency=(1.0, 0.0), velocity=(0.0, 1.0))
+    x0 = ref.initial_state((0.3, -0.2))
+    timing = Timing(drift_ppm=ppm, jitter=0.002, seed=3)
+    ours = simulate(CTHold(delay=0), ref, x0, period, n * period, timing=timing)
+    times = ours.sample_times
+    if abs(ppm) >= 1e5:  # the last sample is periods away from its nominal instant
+        assert abs(times[-1] - n * period) > 2 * period
+    zeros = np.zeros(n + 1)
+    grid, at_samples = simulate_timed(cthold0(ref, period=period), ref, x0, period, n, times,
+                                      zeros, zeros.astype(bool), zeros.astype(bool), "skip")
+    np.testing.assert_allclose(ours.states, grid, rtol=1e-8, atol=1e-9)
+    np.testing.assert_allclose(ours.sample_states, at_samples, rtol=1e-8, atol=1e-9)
+    x0s = np.broadcast_to(x0, (9, 4))
+    for law in (CTHold(delay=0), EstimatorPredictor(timestamps=True)):
+        a = simulate(law, ref, x0s, period, n * period, timing=timing, engine="numba")
+        for engine in ("numpy", "c"):
+            b = simulate(law, ref, x0s, period, n * period, timing=timing, engine=engine)
+            np.testing.assert_array_equal(a.states, b.states, err_msg=engine)
+            np.testing.assert_array_equal(a.sample_states, b.sample_states, err_msg=engine)
+        full = a.metrics(0.2)
+        for engine in ("numba", "numpy", "c"):
+            m = simulate(law, ref, x0s, period, n * period, timing=timing, engine=engine,
+                         keep="metrics", steady_state_from=0.2)
+            for k in ("max_error_after_2s_m", "final_error_m", "min_speed"):
+                np.testing.assert_array_equal(m.values[k], full[k], err_msg=f"{engine} {k}")
+
+
 def test_drift_moves_the_samples_and_the_board_cannot_see_it():
     ppm = 500.0
     tab = Timing(drift_ppm=ppm).table(T, N, 1)[0]

@@ -92,11 +92,14 @@ def test_latency_table_and_worked_example():
                   float(run_scenario(jit, ROOT / "examples").metrics()["max_error_after_2s_m"]))
 
 
-def test_drift_limit_at_the_paper_horizon():
-    quoted = float(_quoted(DOC, r"about (\d+) ppm without jitter"))
-    Timing(drift_ppm=0.99 * quoted).check(T, N, 1)
-    with pytest.raises(ParameterError, match="drift_ppm"):
-        Timing(drift_ppm=1.01 * quoted).check(T, N, 1)
+def test_drift_up_to_the_quoted_limit_with_the_quoted_jitter_bound():
+    """docs/timing.md: any drift up to 1e5 ppm is taken; with a fast clock the jitter must
+    stay below half the sample spacing T / (1 + drift) / 2."""
+    assert float(_quoted(DOC, r"drift up to \+-(\d+) ppm")) == 1e5
+    Timing(drift_ppm=1e5).check(T, N, 1)
+    Timing(drift_ppm=-1e5, jitter=0.0149).check(T, N, 1)
+    with pytest.raises(ParameterError, match="half the sample spacing"):
+        Timing(drift_ppm=1e5, jitter=0.0137).check(T, N, 1)
 
 
 def test_example_sweep_answer(tmp_path):

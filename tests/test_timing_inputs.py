@@ -34,8 +34,8 @@ def _run(timing):
     ({"latency": 0.03}, r"timing.latency = 0.03 s must lie in \[0, T\) = \[0, 0.03\) s"),
     ({"overrun_probability": 0.1, "overrun_time": 0.02}, r"timing.overrun_time .* \[T, 10 T\]"),
     ({"overrun_probability": 0.1, "overrun_time": 0.31}, r"timing.overrun_time .* \[T, 10 T\]"),
-    ({"drift_ppm": 30000.0}, r"timing.drift_ppm = 30000 moves the last of the N = 20 samples.*"
-                            r"shorter horizon"),
+    ({"drift_ppm": 1e5, "jitter": 0.014}, r"timing.jitter = 0.014 s must be < half the sample "
+                                          r"spacing.*0.0136364 s with timing.drift_ppm = 100000"),
 ])
 def test_period_dependent_limits_refused_before_work(kwargs, message):
     with pytest.raises(ParameterError, match=message):

@@ -44,7 +44,7 @@ import numpy as np
 from sdtrack.errors import ConfigError, ParameterError
 
 COLUMNS = ("interval", "remaining", "fresh", "offset", "d1", "d2", "run", "pre", "apply",
-           "delay")
+           "delay", "grid")
 """Columns of the per-step table the loop reads, ``TM[k, c]``:
 
 ``interval``, ``remaining``, ``fresh``
@@ -52,7 +52,7 @@ COLUMNS = ("interval", "remaining", "fresh", "offset", "d1", "d2", "run", "pre",
     ``("ti", c)``): the board-measured time since the last step the law ran, the board time to
     the next nominal instant ``(k + 1) T - sigma_k``, and 1 for a fresh sample (0: lost);
 ``offset``
-    ``s_k - k T`` (plant time; ``< T/2`` in magnitude);
+    ``s_k - k T`` (plant time; any size under clock drift);
 ``d1``, ``d2``
     the two hold intervals of step ``k``: the applied input is held ``d1`` after ``s_k``,
     then the input after the actuation is held ``d2``, ``d1 + d2 = s_{k+1} - s_k``;
@@ -66,7 +66,12 @@ COLUMNS = ("interval", "remaining", "fresh", "offset", "d1", "d2", "run", "pre",
 ``delay``
     what a timestamp-aware law reads too: the board-measured time from the sample of the
     last step it ran to the write of that step's output (its computation time, or for the
-    overrun policy ``hold`` the release it was written at); 0 at ``k = 0``.
+    overrun policy ``hold`` the release it was written at); 0 at ``k = 0``;
+``grid``
+    the most grid instants ``g T`` that one step ``[s_k, s_{k+1})`` of the loop holds (the
+    same in every row): the loop writes the states on the nominal grid from the step that
+    holds each instant, up to this many per step (1 under perfect timing; under drift, a step
+    may hold none or several).
 """
 LAW_COLUMNS = ("interval", "remaining", "fresh", "delay")
 """The timing leaves a law may read (columns ``COLUMNS.index(name)`` of the table)."""
@@ -302,13 +307,12 @@ class Timing:
         if self.overrun_time is not None and not T <= self.overrun_time <= MAX_OVERRUN_PERIODS * T:
             raise ParameterError(f"timing.overrun_time = {self.overrun_time:g} s must lie in "
                                  f"[T, 10 T] = [{T:g}, {MAX_OVERRUN_PERIODS * T:g}] s")
-        drift = n_steps * T * abs(1.0 / (1.0 + self.rho) - 1.0)
-        if drift + self.jitter >= T / 2:
+        spacing = T / (1.0 + self.rho)  # the nominal spacing of the samples, in plant time
+        if self.jitter >= spacing / 2:
             raise ParameterError(
-                f"timing.drift_ppm = {self.drift_ppm:g} moves the last of the N = {n_steps} "
-                f"samples by {drift:.3g} s, which with the jitter ({self.jitter:g} s) reaches "
-                f"T/2 = {T / 2:g} s; the loop keeps sample k nearest its nominal instant k T: "
-                "use a smaller drift or a shorter horizon")
+                f"timing.jitter = {self.jitter:g} s must be < half the sample spacing, "
+                f"T / (1 + drift) / 2 = {spacing / 2:g} s with timing.drift_ppm = "
+                f"{self.drift_ppm:g} (larger jitter reorders samples)")
         if self.trace is not None:
             _check_trace(self.trace, T, n_steps, n_loops)
         if self.loop_ids is not None and len(self.loop_ids) != n_loops:
@@ -407,7 +411,29 @@ def _events(offset: np.ndarray, comp: np.ndarray, lost_s: np.ndarray, lost_a: np
                 np.ascontiguousarray(lost_s, dtype=np.bool_),
                 np.ascontiguousarray(lost_a, dtype=np.bool_), float(T),
                 _POLICIES.index(policy), float(rho), tm)
+    tm[:, :, COLUMNS.index("grid")] = grid_points(tm[:, :, COLUMNS.index("offset")], T)[:, None]
     return tm
+
+
+def grid_points(offset: np.ndarray, T: float) -> np.ndarray:
+    """Per loop, the most grid instants ``g T`` (``1 <= g <= N``) in one step
+    ``[s_k, s_{k+1})``, found by the loop's own test: instant ``g`` lies before the next
+    sample when ``(g - k - 1) T - offset_{k+1} < 0`` (so the decisions are the loop's)."""
+    B, n1 = offset.shape
+    N = n1 - 1
+    glo = np.ones(B, dtype=np.int64)  # the next grid instant to write
+    most = np.zeros(B, dtype=np.int64)
+    for k in range(N):
+        cnt = np.zeros(B, dtype=np.int64)
+        while True:
+            g = glo + cnt
+            inside = (g <= N) & ((g - k - 1) * T - offset[:, k + 1] < 0.0)
+            if not inside.any():
+                break
+            cnt += inside
+        most = np.maximum(most, cnt)
+        glo += cnt
+    return most
 
 
 def _schedule_loops(offset, comp, lost_s, lost_a, T, policy, rho, tm):

@@ -263,7 +263,7 @@ def _timed(board, hold, x, ref, period, n_steps, tm, limits):
     y = x.copy()
     q = clip(board.step(y, ref[0], ref[1], tm[0]))  # the pending output
     a = q.copy()  # the applied input: U_0 until the first actuation
-    xg = x
+    glo = 1  # the next grid instant to write
     for k in range(n_steps):
         tk = tm[k]
         if k > 0:
@@ -288,10 +288,11 @@ def _timed(board, hold, x, ref, period, n_steps, tm, limits):
             inb = tau >= tk[c["d1"]]
             return h(xb if inb else xa, a if inb else aa, tau - tk[c["d1"]] if inb else tau)
 
-        if k > 0:
-            states[k] = segment(-tk[c["offset"]]) if tk[c["offset"]] <= 0.0 else xg
-        xg = segment(period - tk[c["offset"]])
+        # every grid instant g T before the next sample, s_{k+1} (the loop's own test)
+        while glo <= n_steps and (glo - k - 1) * period - tm[k + 1, c["offset"]] < 0.0:
+            states[glo] = segment((glo - k) * period - tk[c["offset"]])
+            glo += 1
         inputs[k] = a
-    e_n = tm[n_steps, c["offset"]]
-    states[n_steps] = h(x, a, -e_n) if e_n <= 0.0 else xg
+    for g in range(glo, n_steps + 1):  # the instants after the last sample
+        states[g] = h(x, a, (g - n_steps) * period - tm[n_steps, c["offset"]])
     return states, inputs

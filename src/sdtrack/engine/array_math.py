@@ -72,6 +72,56 @@ def track_state(acc, x1, x2, speed, z, k, steady_k):
     acc[4] = np.where(bad | sbad, 1.0, acc[4])
 
 
+def track_state_at(acc, x1, x2, speed, z, g, steady_k, inside):
+    """:func:`track_state` of grid instant ``g[b]`` for the loops ``b`` where ``inside``."""
+    idx = np.nonzero(inside)[0]
+    if not idx.size:
+        return
+    shape = np.shape(inside)
+    gi = np.broadcast_to(g, shape)[idx]
+
+    def at(v):
+        return np.broadcast_to(v, shape)[idx]
+
+    zi = idx if z.shape[-1] > 1 else np.zeros_like(idx)  # one shared reference, or per loop
+    dx = at(x1) - z[gi, 0, zi]
+    dy = at(x2) - z[gi, 1, zi]
+    e = np.sqrt(dx * dx + dy * dy)
+    bad = ~np.isfinite(e)
+    e = np.where(bad, np.inf, e)
+    acc[0, idx] += e * e
+    acc[1, idx] = np.where(gi >= steady_k, np.maximum(acc[1, idx], e), acc[1, idx])
+    acc[2, idx] = e
+    sp = at(speed)
+    sbad = ~np.isfinite(sp)
+    acc[3, idx] = np.minimum(acc[3, idx], np.where(sbad, -np.inf, sp))
+    acc[4, idx] = np.where(bad | sbad, 1.0, acc[4, idx])
+
+
+def put(X, row, j, value, inside):
+    """``X[row[b], j, b] = value[b]`` for the loops ``b`` where ``inside``."""
+    idx = np.nonzero(inside)[0]
+    if idx.size:
+        shape = np.shape(inside)
+        X[np.broadcast_to(row, shape)[idx], j, idx] = np.broadcast_to(value, shape)[idx]
+
+
+def both(a, b):
+    return np.logical_and(a, b)
+
+
+def most(v):
+    return int(np.max(v))
+
+
+def least(v):
+    return int(np.min(v))
+
+
+def like_int(v, value):
+    return np.full(np.shape(v), value, dtype=np.int64)
+
+
 def track_input(acc, j, u):
     """Fold the applied input component ``j`` of every loop into ``acc``."""
     a = np.abs(u)

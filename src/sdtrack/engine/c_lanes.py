@@ -282,44 +282,29 @@ def track_lines() -> list[str]:
 def _timed_lines(lp: LoopProgram, n: int, p: int, ns: int, W: int) -> list[str]:
     """``timed_block``: one block of lanes under their timing tables, the C twin of the
     timed loop of :func:`sdtrack.engine.codegen._timed_lines` (the same holds, in the same
-    order, and the same selections)."""
+    order, the same selections, the grid instants written by the same test)."""
     nc = len(COLUMNS)
     c = {name: j for j, name in enumerate(COLUMNS)}
     speed = lp.speed_index
     pre, fresh, run, d1, d2 = (f"TK[{c[k]}][l]" for k in ("pre", "fresh", "run", "d1", "d2"))
-    apply, off = f"TK[{c['apply']}][l]", f"TK[{c['offset']}][l]"
+    apply, off, grid = f"TK[{c['apply']}][l]", f"TK[{c['offset']}][l]", f"TK[{c['grid']}][l]"
 
     def each(body: str, m: int) -> list[str]:
         return [f"        for (j = 0; j < {m}; j++)", f"            for (l = 0; l < {W}; l++) "
                 + body]
 
-    def seg(tau: str, into: str) -> list[str]:
-        """``into``: the hold from the start of the segment of this step holding
-        ``s_k + tau`` (before the actuation: from ``XA`` with ``AA``; after: from ``XB``
-        with ``A``)."""
+    def put(g: str, inside: str, ind: str) -> list[str]:
+        """``X[g] = XT`` and its metrics, for the lanes where ``inside``."""
         return [
-            f"        for (l = 0; l < {W}; l++) {{",
-            f"            const double tau = {tau};",
-            f"            const int inb = tau >= {d1};",
-            f"            for (j = 0; j < {n}; j++) XT[j][l] = inb ? XB[j][l] : XA[j][l];",
-            f"            for (j = 0; j < {p}; j++) AT[j][l] = inb ? A[j][l] : AA[j][l];",
-            f"            TT[l] = inb ? tau - {d1} : tau;",
-            "        }",
-            "        hold(XT, AT, TT, hp);",
-            f"        memcpy({into}, XT, sizeof XT);",
-        ]
-
-    def store_state(k: str) -> list[str]:
-        return [
-            "        for (l = 0; l < nl; l++) {",
-            "            if (keep)",
-            f"                for (j = 0; j < {n}; j++) states[(b[l] * (n_steps + 1) + {k}) * {n}"
-            " + j] = XK[j][l];",
-            "            if (track)",
-            f"                track_state(acc + b[l] * {5 + p}, XK[0][l], XK[1][l], "
-            f"XK[{speed}][l],",
-            f"                            ref_pos + rr[l] * (n_steps + 1) * 2, {k}, steady_k);",
-            "        }",
+            f"{ind}for (l = 0; l < nl; l++) {{",
+            f"{ind}    if (!({inside})) continue;",
+            f"{ind}    if (keep)",
+            f"{ind}        for (j = 0; j < {n}; j++) states[(b[l] * (n_steps + 1) + {g}) * {n}"
+            " + j] = XT[j][l];",
+            f"{ind}    if (track)",
+            f"{ind}        track_state(acc + b[l] * {5 + p}, XT[0][l], XT[1][l], XT[{speed}][l],",
+            f"{ind}                    ref_pos + rr[l] * (n_steps + 1) * 2, {g}, steady_k);",
+            f"{ind}}}",
         ]
 
     def sample_state(k: str) -> list[str]:
@@ -331,6 +316,7 @@ def _timed_lines(lp: LoopProgram, n: int, p: int, ns: int, W: int) -> list[str]:
         ]
 
     clip = "-L[j][l] > UN[j][l] ? -L[j][l] : UN[j][l]"
+    next_off = f"tm[(tr[l] * (n_steps + 1) + k + 1) * {nc} + {c['offset']}]"
     return [
         "static void load_rows(const double *tab, const int64_t *row, int64_t n_steps, int64_t k,",
         f"                      int width, double out[][{W}])",
@@ -352,10 +338,9 @@ def _timed_lines(lp: LoopProgram, n: int, p: int, ns: int, W: int) -> list[str]:
         "{",
         f"    double Y[{n}][{W}], S[{ns}][{W}], SN[{ns}][{W}], UN[{p}][{W}], Q[{p}][{W}];",
         f"    double A[{p}][{W}], AA[{p}][{W}], AT[{p}][{W}], XA[{n}][{W}], XB[{n}][{W}];",
-        f"    double XG[{n}][{W}], XE[{n}][{W}], XK[{n}][{W}], XT[{n}][{W}];",
-        f"    double RK[8][{W}], RK1[8][{W}], TK[{nc}][{W}], TT[{W}];",
-        "    int64_t k;",
-        "    int l, j;",
+        f"    double XT[{n}][{W}], RK[8][{W}], RK1[8][{W}], TK[{nc}][{W}], TT[{W}];",
+        f"    int64_t glo[{W}], g0[{W}], k, g, gmin;",
+        f"    int ins[{W}], mg = 0, m, l, j;",
         "    load_rows(ref, rr, n_steps, 0, 8, RK);",
         "    load_rows(ref, rr, n_steps, 1, 8, RK1);",
         f"    load_rows(tm, tr, n_steps, 0, {nc}, TK);",
@@ -367,11 +352,14 @@ def _timed_lines(lp: LoopProgram, n: int, p: int, ns: int, W: int) -> list[str]:
         "    memcpy(S, SN, sizeof S);",
         f"    for (j = 0; j < {p}; j++)",
         f"        for (l = 0; l < {W}; l++) {{",
-        f"            const double m = {clip};",
-        "            Q[j][l] = L[j][l] < m ? L[j][l] : m; /* the pending output */",
+        f"            const double mm = {clip};",
+        "            Q[j][l] = L[j][l] < mm ? L[j][l] : mm; /* the pending output */",
         "            A[j][l] = Q[j][l]; /* the applied input: U_0 until the first actuation */",
         "        }",
-        "    memcpy(XG, X, sizeof XG);",
+        f"    for (l = 0; l < {W}; l++) {{ /* grid instants one step may hold; the next one */",
+        f"        if ((int){grid} > mg) mg = (int){grid};",
+        "        glo[l] = 1;",
+        "    }",
         "    for (k = 0; k < n_steps; k++) {",
         f"        load_rows(tm, tr, n_steps, k, {nc}, TK);",
         "        if (k > 0) {",
@@ -390,8 +378,8 @@ def _timed_lines(lp: LoopProgram, n: int, p: int, ns: int, W: int) -> list[str]:
         f"                const int ran = {run} > 0.5;",
         f"                for (j = 0; j < {ns}; j++) S[j][l] = ran ? SN[j][l] : S[j][l];",
         f"                for (j = 0; j < {p}; j++) {{",
-        f"                    const double m = {clip};",
-        "                    const double qn = L[j][l] < m ? L[j][l] : m;",
+        f"                    const double mm = {clip};",
+        "                    const double qn = L[j][l] < mm ? L[j][l] : mm;",
         "                    Q[j][l] = ran ? qn : Q[j][l];",
         "                }",
         "            }",
@@ -405,12 +393,22 @@ def _timed_lines(lp: LoopProgram, n: int, p: int, ns: int, W: int) -> list[str]:
         *each(f"A[j][l] = {apply} > 0.5 ? Q[j][l] : A[j][l];", p),
         f"        for (l = 0; l < {W}; l++) TT[l] = {d2};",
         "        hold(X, A, TT, hp);",
-        "        if (k > 0) {",
-        *("    " + line for line in seg(f"-{off}", "XE")),
-        *("    " + line for line in each(f"XK[j][l] = {off} <= 0.0 ? XE[j][l] : XG[j][l];", n)),
-        *("    " + line for line in store_state("k")),
+        "        memcpy(g0, glo, sizeof g0);",
+        "        for (m = 0; m < mg; m++) { /* the grid instants in [s_k, s_{k+1}) */",
+        f"            for (l = 0; l < {W}; l++) {{",
+        "                const int64_t gl = g0[l] + m;",
+        f"                const double tau = (double)(gl - k) * period - {off};",
+        f"                const int inb = tau >= {d1};",
+        f"                ins[l] = gl <= n_steps && (double)(gl - k - 1) * period - {next_off}"
+        " < 0.0;",
+        f"                for (j = 0; j < {n}; j++) XT[j][l] = inb ? XB[j][l] : XA[j][l];",
+        f"                for (j = 0; j < {p}; j++) AT[j][l] = inb ? A[j][l] : AA[j][l];",
+        f"                TT[l] = inb ? tau - {d1} : tau;",
+        "            }",
+        "            hold(XT, AT, TT, hp);",
+        *put("g0[l] + m", "ins[l]", "            "),
+        f"            for (l = 0; l < {W}; l++) glo[l] += ins[l] ? 1 : 0;",
         "        }",
-        *seg(f"period - {off}", "XG"),
         "        for (l = 0; l < nl; l++) {",
         "            if (keep)",
         f"                for (j = 0; j < {p}; j++) inputs[(b[l] * n_steps + k) * {p} + j] = "
@@ -422,13 +420,15 @@ def _timed_lines(lp: LoopProgram, n: int, p: int, ns: int, W: int) -> list[str]:
         "    }",
         *sample_state("n_steps"),
         f"    load_rows(tm, tr, n_steps, n_steps, {nc}, TK);",
-        "    memcpy(XT, X, sizeof XT);",
-        f"    for (l = 0; l < {W}; l++) TT[l] = -{off};",
-        "    hold(XT, A, TT, hp);",
-        f"    for (j = 0; j < {n}; j++)",
-        f"        for (l = 0; l < {W}; l++) XK[j][l] = {off} <= 0.0 ? XT[j][l] : XG[j][l];",
-        *(line[4:] for line in store_state("n_steps")),
-        "    (void)period;",
+        "    gmin = glo[0];",
+        f"    for (l = 1; l < {W}; l++) gmin = glo[l] < gmin ? glo[l] : gmin;",
+        "    for (g = gmin; g <= n_steps; g++) { /* the instants after the last sample */",
+        "        memcpy(XT, X, sizeof XT);",
+        f"        for (l = 0; l < {W}; l++) TT[l] = (double)(g - n_steps) * period - {off};",
+        "        hold(XT, A, TT, hp);",
+        *put("g", "g >= glo[l]", "        "),
+        "    }",
+        "    (void)AT;",
         "}",
     ]
 

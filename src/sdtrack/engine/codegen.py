@@ -96,9 +96,12 @@ def _timed_lines(n: int, p: int, speed: int, law_ti: bool) -> list[str]:
     Per step: a late output may be written at the release ``s_k`` (``pre``); the law runs
     (or its state and output are discarded, ``run``) on the sample, or on the previous one if
     it is lost (``fresh``); the applied input is held ``d1``, the pending output reaches the
-    plant (``apply``), and that is held ``d2``. The plant state at the grid instant ``k T``,
-    which lies in step ``k`` (offset ``<= 0``) or step ``k - 1``, is the exact hold from the
-    start of the segment that contains it: ``X[k]`` and the metrics are on the nominal grid.
+    plant (``apply``), and that is held ``d2``. The plant state at each grid instant ``g T``
+    that lies in the step (``(g - k - 1) T < offset_{k+1}``; up to ``grid`` of them, none or
+    several under clock drift) is the exact hold from the start of the segment that contains
+    it, and the instants after the last sample are held from it: ``X[g]`` and the metrics are
+    on the nominal grid, written in the grid's order. ``glo`` is the next instant to write
+    (per loop: an array on numpy).
     """
     ti0, tik = (", TM[0]", ", tk") if law_ti else ("", "")
     # XS[k]: the plant at the sample instant s_k (a ring of 1 row in metrics-only runs)
@@ -110,15 +113,23 @@ def _timed_lines(n: int, p: int, speed: int, law_ti: bool) -> list[str]:
                 f"{ind}{into} = hold({_sel('inb', 'xb', 'xa', n)}, "
                 f"{_sel('inb', 'a', 'aa', p)}, M.select(inb, {tau} - tk[{{D1}}], {tau}), h)"]
 
+    def put(ind: str, g: str, value: str, inside: str) -> list[str]:
+        """``X[g] = value`` and its metrics, where ``inside`` (loop by loop on numpy)."""
+        return [*(f"{ind}M.put(X, {g} % KX, {j}, {value}[{j}], {inside})" for j in range(n)),
+                f"{ind}if track:",
+                f"{ind}    M.track_state_at(acc, {value}[0], {value}[1], {value}[{speed}], Z, "
+                f"{g}, steady_k, {inside})"]
+
     pending = _tuple([f"M.clip(u[{j}] * out_scale[{j}], L[{j}])" for j in range(p)])
     lines = [
         "    if timed:",
         f"        u, s = law_init(y, R[0], R[1], c, Pi, cnt{ti0})",
         f"        q = {pending}  # the pending output",
         "        a = q  # the applied input: U_0 until the first actuation",
-        "        xg = x",
         "        N = R.shape[0] - 1",
         "        KS = XS.shape[0]",
+        "        MG = M.most(TM[0, {GRID}])  # grid instants one step may hold",
+        "        glo = M.like_int(TM[0, {GRID}], 1)  # the next grid instant to write",
         "        for k in range(N):",
         "            tk = TM[k]",
         "            if k > 0:",
@@ -141,23 +152,22 @@ def _timed_lines(n: int, p: int, speed: int, law_ti: bool) -> list[str]:
         "            xb = x",
         f"            a = {_sel('tk[{APPLY}] > 0.5', 'q', 'a', p)}",
         "            x = hold(x, a, tk[{D2}], h)",
-        "            if k > 0:",
-        *seg("-tk[{OFFSET}]", "xe", " " * 16),
-        f"                xk = {_sel('tk[{OFFSET}] <= 0.0', 'xe', 'xg', n)}",
-        *(f"                X[k % KX, {j}] = xk[{j}]" for j in range(n)),
-        "                if track:",
-        f"                    M.track_state(acc, xk[0], xk[1], xk[{speed}], Z, k, steady_k)",
-        *seg("period - tk[{OFFSET}]", "xg", " " * 12),
+        "            g0 = glo",
+        "            for m in range(MG):",
+        "                g = g0 + m",
+        "                inside = M.both(g <= N, (g - k - 1) * period - TM[k + 1, {OFFSET}] < 0.0)",
+        "                tau = (g - k) * period - tk[{OFFSET}]",
+        *seg("tau", "xe", " " * 16),
+        *put(" " * 16, "g", "xe", "inside"),
+        "                glo = M.select(inside, glo + 1, glo)",
         *(f"            U[k % KU, {j}] = a[{j}]" for j in range(p)),
         "            if track:",
         *(f"                M.track_input(acc, {j}, a[{j}])" for j in range(p)),
         *(f"        XS[N % KS, {j}] = x[{j}]" for j in range(n)),
         "        eN = TM[N, {OFFSET}]",
-        "        xe = hold(x, a, -eN, h)",
-        f"        xk = {_sel('eN <= 0.0', 'xe', 'xg', n)}",
-        *(f"        X[N % KX, {j}] = xk[{j}]" for j in range(n)),
-        "        if track:",
-        f"            M.track_state(acc, xk[0], xk[1], xk[{speed}], Z, N, steady_k)",
+        "        for g in range(M.least(glo), N + 1):  # after the last sample",
+        "            xe = hold(x, a, (g - N) * period - eN, h)",
+        *put(" " * 12, "g", "xe", "g >= glo"),
         "        return",
     ]
     return [line.format_map(_TM) for line in lines]

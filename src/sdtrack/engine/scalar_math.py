@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 import numba
+import numpy as np
 
 jit = numba.njit(cache=True, error_model="numpy")
 TWO_PI = 2.0 * math.pi
@@ -80,6 +81,43 @@ def track_state(acc, x1, x2, speed, z, k, steady_k):
         acc[4] = 1.0
     if speed < acc[3]:
         acc[3] = speed
+
+
+@jit
+def track_state_at(acc, x1, x2, speed, z, g, steady_k, inside):
+    """:func:`track_state` of grid instant ``g`` where ``inside`` (the timed loop's grid)."""
+    if inside:
+        track_state(acc, x1, x2, speed, z, g, steady_k)
+
+
+@jit
+def put(X, row, j, value, inside):
+    """``X[row, j] = value`` where ``inside``."""
+    if inside:
+        X[row, j] = value
+
+
+@jit
+def both(a, b):
+    return a and b
+
+
+@jit
+def most(v):
+    """The loop's count (the largest over the loops on numpy)."""
+    return np.int64(v)
+
+
+@jit
+def least(v):
+    """The loop's index (the smallest over the loops on numpy)."""
+    return np.int64(v)
+
+
+@jit
+def like_int(v, value):
+    """The integer ``value`` (one per loop on numpy)."""
+    return np.int64(value)
 
 
 @jit
