@@ -285,6 +285,26 @@ def test_large_drift_matches_an_independent_event_simulation(ppm):
                 np.testing.assert_array_equal(m.values[k], full[k], err_msg=f"{engine} {k}")
 
 
+@pytest.mark.parametrize("ppm, jitter", [(1e5, 0.004), (-1e5, 0.0049), (0.0, 0.0049),
+                                         (3e4, 0.0)])
+def test_grid_column_counts_the_instants_of_the_fullest_step(ppm, jitter):
+    """The table's ``grid`` (how many grid instants the loop tries per step) against an
+    independent count: the instants ``g T`` in ``[s_k, s_{k+1})`` by searchsorted on the
+    sample instants. Fewer would write instants from the wrong step."""
+    n, period = 60, 0.01
+    tab = Timing(drift_ppm=ppm, jitter=jitter, seed=5).table(period, n, 6)
+    s = np.arange(n + 1) * period + tab[:, :, COL["offset"]]
+    g = np.arange(1, n + 1) * period
+    for b in range(6):
+        step = np.searchsorted(s[b], g, side="right") - 1  # the step holding each instant
+        inner = step[step < n]
+        most = np.bincount(inner).max() if inner.size else 0
+        assert tab[b, 0, COL["grid"]] == most
+        assert np.all(tab[b, :, COL["grid"]] == most)
+    if ppm == 0.0 and jitter == 0.0049:
+        assert tab[:, 0, COL["grid"]].max() == 2  # jitter alone: up to two per step
+
+
 def test_drift_moves_the_samples_and_the_board_cannot_see_it():
     ppm = 500.0
     tab = Timing(drift_ppm=ppm).table(T, N, 1)[0]

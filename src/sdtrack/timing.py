@@ -205,8 +205,8 @@ class Timing:
     Parameters
     ----------
     jitter : float
-        Half-width (s) of the uniform sampling jitter, ``0 <= jitter < T/2`` (larger would
-        reorder samples).
+        Half-width (s) of the uniform sampling jitter, ``0 <= jitter < min(T, T / (1 + rho))
+        / 2`` (larger would reorder samples).
     latency : float
         Computation latency ``tau_c`` (s), ``0 <= tau_c < T``.
     overrun_probability : float
@@ -219,8 +219,9 @@ class Timing:
     sample_loss, actuator_loss : float
         Probabilities in ``[0, 1)`` of a lost sample and of a lost actuator message.
     drift_ppm : float
-        The board clock's rate error in ppm, ``|rho| <= 1e5`` (``> 0``: fast, samples early).
-        The drift accumulated over the horizon plus the jitter must stay below ``T/2``.
+        The board clock's rate error in ppm, ``|rho| <= 1e5`` (``> 0``: fast, samples early),
+        over any horizon. A fast clock's ``N`` samples end before ``N T``: the grid instants
+        after the last one show the plant under the last input.
     seed : int
         Seed of the draws (``>= 0``).
     trace : TimingTrace, optional

@@ -250,6 +250,7 @@ def _timed(board, hold, x, ref, period, n_steps, tm, limits):
     from sdtrack.timing import COLUMNS
 
     c = {name: j for j, name in enumerate(COLUMNS)}
+    period = float(period)  # as the table was built
     states = np.empty((n_steps + 1, len(x)))
     inputs = np.empty((n_steps, board.claw.n_inputs))
 
@@ -293,6 +294,9 @@ def _timed(board, hold, x, ref, period, n_steps, tm, limits):
             states[glo] = segment((glo - k) * period - tk[c["offset"]])
             glo += 1
         inputs[k] = a
-    for g in range(glo, n_steps + 1):  # the instants after the last sample
-        states[g] = h(x, a, (g - n_steps) * period - tm[n_steps, c["offset"]])
+    tf = 0.0 * tm[n_steps, c["offset"]]  # after the last sample: held instant to instant
+    for g in range(glo, n_steps + 1):
+        tau = (g - n_steps) * period - tm[n_steps, c["offset"]]
+        x = states[g] = h(x, a, tau - tf)
+        tf = tau
     return states, inputs

@@ -99,7 +99,8 @@ def _timed_lines(n: int, p: int, speed: int, law_ti: bool) -> list[str]:
     plant (``apply``), and that is held ``d2``. The plant state at each grid instant ``g T``
     that lies in the step (``(g - k - 1) T < offset_{k+1}``; up to ``grid`` of them, none or
     several under clock drift) is the exact hold from the start of the segment that contains
-    it, and the instants after the last sample are held from it: ``X[g]`` and the metrics are
+    it, and the instants after the last sample are held from it, one instant to the next (a
+    hold of about ``T`` each, where a fixed-step RK hold is accurate): ``X[g]`` and the metrics are
     on the nominal grid, written in the grid's order. ``glo`` is the next instant to write
     (per loop: an array on numpy).
     """
@@ -165,9 +166,15 @@ def _timed_lines(n: int, p: int, speed: int, law_ti: bool) -> list[str]:
         *(f"                M.track_input(acc, {j}, a[{j}])" for j in range(p)),
         *(f"        XS[N % KS, {j}] = x[{j}]" for j in range(n)),
         "        eN = TM[N, {OFFSET}]",
-        "        for g in range(M.least(glo), N + 1):  # after the last sample",
-        "            xe = hold(x, a, (g - N) * period - eN, h)",
-        *put(" " * 12, "g", "xe", "g >= glo"),
+        "        xf = x  # after the last sample: held from it, instant to instant",
+        "        tf = 0.0 * eN  # the time of xf after s_N",
+        "        for g in range(M.least(glo), N + 1):",
+        "            tau = (g - N) * period - eN",
+        "            xe = hold(xf, a, tau - tf, h)",
+        "            inside = g >= glo",
+        *put(" " * 12, "g", "xe", "inside"),
+        f"            xf = {_sel('inside', 'xe', 'xf', n)}",
+        "            tf = M.select(inside, tau, tf)",
         "        return",
     ]
     return [line.format_map(_TM) for line in lines]
