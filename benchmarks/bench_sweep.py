@@ -5,7 +5,7 @@ Reports wall time, trajectory-steps per second and the scaling ratio (in-process
 Dask time; 2 would be perfect on this 2-core machine). The Dask figure includes starting the
 cluster and compiling the kernel in each worker, as a user would pay it.
 
-Run: ``python benchmarks/bench_sweep.py [--cases N] [--chunk N]``.
+Run: ``python benchmarks/bench_sweep.py [--cases N] [--chunk N] [--engine E]``.
 """
 
 from __future__ import annotations
@@ -23,9 +23,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=1_000_000)
     ap.add_argument("--chunk", type=int, default=10_000)
+    ap.add_argument("--engine", default="auto", choices=("auto", "numba", "c", "c-vector"),
+                    help="the sweep's engine (default auto)")
     args = ap.parse_args()
     spec = parse_sweep({
         "name": "bench", "seed": 1, "t_end": 4.0, "chunk_size": args.chunk,
+        "engine": args.engine,
         "base": {"controller": "sd", "period": 0.03},
         "random": {"samples": args.cases,
                    "initial_error": {"distribution": "disk", "radius": 10.0}},
@@ -37,6 +40,7 @@ def main() -> None:
     try:
         run_sweep(warm, tmp / "warm")
         print(f"== {args.cases} closed loops, SD RK4, T = 30 ms, {round(4.0 / 0.03)} periods, "
+              f"engine {args.engine}, "
               f"chunks of {args.chunk} ==")
         t0 = time.perf_counter()
         run_sweep(spec, tmp / "inproc")

@@ -4,14 +4,20 @@ Conventions (docs/conventions.md): ``t_k = k T``, ``k = 0 ... N``, ``N = round(t
 ``U_k`` is held on ``[t_k, t_{k+1})``; the sampler gives ``y_k = x(t_k)`` (plus noise). The
 law is a state machine (:mod:`sdtrack.controllers.base`) traced into a program; the one loop
 (sampler -> noise -> law -> saturation -> hold -> plant) of :mod:`sdtrack.engine.codegen`
-runs it, on two engines:
+runs it, on the engine :func:`simulate`'s ``engine`` names:
 
-``"numba"`` (default)
-    the generated kernel, compiled by numba and cached on disk (:mod:`sdtrack.engine.cache`),
-    loops over the loops of the batch; each loop's arithmetic is independent of the batch.
+``"auto"`` (default)
+    the C engine where a C compiler works, else numba (:func:`sdtrack.engine.c_build.auto_engine`);
+``"c"``, ``"c-vector"``
+    the loop as generated C (:mod:`sdtrack.engine.c_kernel`), compiled and cached on disk;
+    ``"c-vector"`` with glibc's vector sin/cos/atan2 (last bits differ);
+``"numba"``
+    the generated kernel, compiled by numba and cached on disk (:mod:`sdtrack.engine.cache`);
 ``"numpy"``
-    the same loop text on numpy arrays with the batch as an axis: a debugging reference
-    that gives the same bits.
+    the same loop text on numpy arrays with the batch as an axis: a debugging reference.
+
+Every engine but ``"c-vector"`` gives the same bits, and each loop's arithmetic is
+independent of the batch it runs in.
 
 Batch first: ``x0`` of shape ``(..., n)``, gains of any broadcastable shape and a list of
 references give a batch of independent closed loops simulated in one call.

@@ -233,7 +233,8 @@ def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
     res = simulate(_controller(base, k1, k2), ref, ref.initial_state(err0), base.period, t_end,
                    arithmetic=arithmetic, measurement_noise=noise,
                    input_limits=base.input_limit, timing=_timing(spec, base, case_ids),
-                   keep="metrics", steady_state_from=spec.steady_state_from)
+                   keep="metrics", steady_state_from=spec.steady_state_from,
+                   engine=spec.engine)
     metrics = res.values  # folded in the loop: no trajectory is kept
     table: dict[str, Any] = {
         "case": case_ids,

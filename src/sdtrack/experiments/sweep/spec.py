@@ -194,6 +194,9 @@ class SweepSpec(_Model):
     steady_state_from: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 2.0
     failure_threshold: PositiveFinite = 1.0
     chunk_size: Annotated[int, Field(ge=1, le=10**6)] = 10_000
+    engine: Literal["auto", "numba", "c", "c-vector"] = "auto"
+    """The engine every chunk runs on (:func:`sdtrack.simulate.simulate`): ``auto`` gives
+    every engine's bits; ``c-vector`` about twice the throughput, within 1e-12 relative."""
     base: BaseCase = BaseCase()
     grid: dict[str, list[Any]] = Field(default_factory=dict)
     random: RandomAxes = RandomAxes()
