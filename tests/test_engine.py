@@ -385,8 +385,10 @@ def test_c_vector_engine_is_within_last_bits_and_keeps_loops_independent():
     x0 = ref.initial_state(np.random.default_rng(3).uniform(-10, 10, (37, 2)))
     a = simulate(law, ref, x0, 0.03, 3.99, engine="c")
     v = simulate(law, ref, x0, 0.03, 3.99, engine="c-vector")
-    # (0 where the compiler finds no vector variants: the scalar library's bits)
-    assert np.max(np.abs(a.states - v.states)) < 1e-10
+    diff = np.max(np.abs(a.states - v.states))
+    assert diff < 1e-10
+    if __import__("platform").machine() == "x86_64":  # glibc has vector variants here:
+        assert diff > 0  # not the same library (elsewhere the scalar library's bits)
     alone = simulate(law, ref, x0[5], 0.03, 3.99, engine="c-vector")
     assert np.array_equal(alone.states, v.states[5])
     old = engine_run.PARALLEL_FROM

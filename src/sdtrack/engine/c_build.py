@@ -11,8 +11,12 @@ import hashlib
 import os
 import subprocess
 import tempfile
+from collections.abc import Callable
 from functools import cache
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from sdtrack import __version__
 
@@ -65,6 +69,26 @@ def auto_engine(numba_only: bool = False) -> str:
 
         raise ParameterError(f"${ENGINE_VAR} must be 'numba' or 'c' (or unset), got {choice!r}")
     return "c" if available() else "numba"
+
+
+def batch_rows(a: Any, lo: int, hi: int) -> Any:
+    """Rows ``lo:hi`` of a per-loop array, or its one shared row."""
+    return a[lo:hi] if a.shape[0] > 1 else a
+
+
+def run_sliced(run: Callable[[int, int], None], n_loops: int, threads: int) -> None:
+    """``run(lo, hi)`` over ``threads`` slices of the batch at once (a compiled loop called
+    through ctypes releases the GIL; the loops are independent, so the bits do not change),
+    or over the whole batch when ``threads`` is 1."""
+    threads = max(1, min(int(threads), n_loops))
+    if threads == 1:
+        run(0, n_loops)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    cuts = np.linspace(0, n_loops, threads + 1).astype(int)
+    with ThreadPoolExecutor(threads) as pool:
+        list(pool.map(run, cuts[:-1], cuts[1:]))
 
 
 @cache

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from sdtrack.engine.c_build import build, native_target
+from sdtrack.engine.c_build import batch_rows, build, native_target, run_sliced
 from sdtrack.engine.c_fixed import fixed_kernel_source
 from sdtrack.engine.c_lanes import FLAGS, LANES, VECTOR_DEFINES, kernel_source
 from sdtrack.engine.program import LoopProgram
@@ -161,14 +161,11 @@ def run_c(lp: LoopProgram, f: Any, states: np.ndarray, inputs: np.ndarray,
     if xs is not None and not (xs.flags.c_contiguous and xs.dtype == np.float64):
         raise ValueError("run_c needs C-contiguous float64 sample states")
 
-    def rows(a: np.ndarray, lo: int, hi: int) -> np.ndarray:
-        return a[lo:hi] if a.shape[0] > 1 else a  # per-loop rows, or one shared row
-
     def run(lo: int, hi: int) -> None:
-        r, rp = rows(ref, lo, hi), rows(ref_pos, lo, hi)
-        pa, li = rows(par, lo, hi), rows(lim, lo, hi)
+        r, rp = batch_rows(ref, lo, hi), batch_rows(ref_pos, lo, hi)
+        pa, li = batch_rows(par, lo, hi), batch_rows(lim, lo, hi)
         wn = w[lo:hi] if w is not None else np.zeros(1)
-        tl = rows(tm, lo, hi)
+        tl = batch_rows(tm, lo, hi)
         timed = () if fixed is not None else (
             tl.ctypes.data, tl.shape[0], int(timing is not None),
             xs[lo:hi].ctypes.data if xs is not None else None)
@@ -180,12 +177,4 @@ def run_c(lp: LoopProgram, f: Any, states: np.ndarray, inputs: np.ndarray,
            int(tracking.steady_k if tracking is not None else 0),
            *(timed if fixed is None else (cnt[lo:hi].ctypes.data,)))
 
-    threads = max(1, min(int(threads), n_loops // LANES or 1))
-    if threads == 1:
-        run(0, n_loops)
-        return
-    from concurrent.futures import ThreadPoolExecutor
-
-    cuts = np.linspace(0, n_loops, threads + 1).astype(int)
-    with ThreadPoolExecutor(threads) as pool:
-        list(pool.map(run, cuts[:-1], cuts[1:]))
+    run_sliced(run, n_loops, min(int(threads), n_loops // LANES or 1))

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from sdtrack.engine.c_build import build, native_target
+from sdtrack.engine.c_build import batch_rows, build, native_target, run_sliced
 
 FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-math-errno", "-fPIC", "-shared")
 _LIB: dict[str, Any] = {}
@@ -66,12 +66,9 @@ def run(states: np.ndarray, inputs: np.ndarray, zref: np.ndarray, zvel: np.ndarr
         raise ValueError("the C predictive loop needs C-contiguous float64 states and inputs")
     n_steps = inputs.shape[1]
 
-    def rows(a: np.ndarray, lo: int, hi: int) -> np.ndarray:
-        return a[lo:hi] if a.shape[0] > 1 else a
-
     def one(lo: int, hi: int) -> None:
-        zr, zv, r0 = rows(zref, lo, hi), rows(zvel, lo, hi), rows(ref0, lo, hi)
-        w, pl, sa = rows(noise, lo, hi), rows(plan, lo, hi), rows(sat, lo, hi)
+        zr, zv, r0 = batch_rows(zref, lo, hi), batch_rows(zvel, lo, hi), batch_rows(ref0, lo, hi)
+        w, pl, sa = batch_rows(noise, lo, hi), batch_rows(plan, lo, hi), batch_rows(sat, lo, hi)
         failed = fn(hi - lo, n_steps, states[lo:hi].ctypes.data, inputs[lo:hi].ctypes.data,
                     zr.ctypes.data, zr.shape[0], zr.shape[1], zv.ctypes.data, zv.shape[1],
                     r0.ctypes.data, w.ctypes.data, w.shape[0], int(noisy), float(period),
@@ -83,13 +80,4 @@ def run(states: np.ndarray, inputs: np.ndarray, zref: np.ndarray, zvel: np.ndarr
             raise MemoryError(f"the C predictive loop could not allocate its work arrays for "
                               f"{failed} loops")
 
-    n_loops = states.shape[0]
-    threads = max(1, min(int(threads), n_loops))
-    if threads == 1:
-        one(0, n_loops)
-        return
-    from concurrent.futures import ThreadPoolExecutor
-
-    cuts = np.linspace(0, n_loops, threads + 1).astype(int)
-    with ThreadPoolExecutor(threads) as pool:
-        list(pool.map(one, cuts[:-1], cuts[1:]))
+    run_sliced(one, states.shape[0], threads)
