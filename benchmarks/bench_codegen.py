@@ -85,9 +85,9 @@ def main() -> None:
     x0 = np.broadcast_to(run.x0, (n_loops, 4))
     steps = n_loops * round(run.t_end / run.period)
 
-    def kernel():
+    def kernel():  # the numba kernel by name: the default engine is the C one
         simulate(run.controller, run.reference, x0, run.period, run.t_end, plant=run.plant,
-                 arithmetic=run.arithmetic, keep="metrics")
+                 arithmetic=run.arithmetic, keep="metrics", engine="numba")
 
     kernel()  # compile or load, then time
     py_ns = median_time(kernel, 3 if args.quick else 7) / steps * 1e9
