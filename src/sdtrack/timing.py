@@ -412,29 +412,7 @@ def _events(offset: np.ndarray, comp: np.ndarray, lost_s: np.ndarray, lost_a: np
                 np.ascontiguousarray(lost_s, dtype=np.bool_),
                 np.ascontiguousarray(lost_a, dtype=np.bool_), float(T),
                 _POLICIES.index(policy), float(rho), tm)
-    tm[:, :, COLUMNS.index("grid")] = grid_points(tm[:, :, COLUMNS.index("offset")], T)[:, None]
     return tm
-
-
-def grid_points(offset: np.ndarray, T: float) -> np.ndarray:
-    """Per loop, the most grid instants ``g T`` (``1 <= g <= N``) in one step
-    ``[s_k, s_{k+1})``, found by the loop's own test: instant ``g`` lies before the next
-    sample when ``(g - k - 1) T - offset_{k+1} < 0`` (so the decisions are the loop's)."""
-    B, n1 = offset.shape
-    N = n1 - 1
-    glo = np.ones(B, dtype=np.int64)  # the next grid instant to write
-    most = np.zeros(B, dtype=np.int64)
-    for k in range(N):
-        cnt = np.zeros(B, dtype=np.int64)
-        while True:
-            g = glo + cnt
-            inside = (g <= N) & ((g - k - 1) * T - offset[:, k + 1] < 0.0)
-            if not inside.any():
-                break
-            cnt += inside
-        most = np.maximum(most, cnt)
-        glo += cnt
-    return most
 
 
 def _schedule_loops(offset, comp, lost_s, lost_a, T, policy, rho, tm):
@@ -442,8 +420,8 @@ def _schedule_loops(offset, comp, lost_s, lost_a, T, policy, rho, tm):
     write of its output and what reaches the plant (policy 0 skip, 1 hold, 2 abort)."""
     B, n1 = offset.shape
     N = n1 - 1
-    c_interval, c_remaining, c_fresh, c_offset, c_d1, c_d2, c_run, c_pre, c_apply, c_delay = \
-        0, 1, 2, 3, 4, 5, 6, 7, 8, 9
+    (c_interval, c_remaining, c_fresh, c_offset, c_d1, c_d2, c_run, c_pre, c_apply, c_delay,
+     c_grid) = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10
     for b in range(B):
         busy = -np.inf  # completion time of the job in progress
         late = np.nan  # completion of an overrunning job whose output waits
@@ -500,6 +478,17 @@ def _schedule_loops(offset, comp, lost_s, lost_a, T, policy, rho, tm):
             if run:
                 last = k
         tm[b, 0, c_interval] = T
+        # the most grid instants g T one step [s_k, s_{k+1}) holds, by the loop's own test
+        glo = 1
+        most = 0
+        for k in range(N):
+            cnt = 0
+            while glo + cnt <= N and (glo + cnt - k - 1) * T - offset[b, k + 1] < 0.0:
+                cnt += 1
+            most = max(most, cnt)
+            glo += cnt
+        for k in range(n1):
+            tm[b, k, c_grid] = most
 
 
 _SCHEDULE: list = []
