@@ -107,6 +107,10 @@ class ControllerConfig(_Model):
     gains: list[PositiveFinite] | None = Field(
         None, description="(c_0 ... c_{r-1}) of the error dynamics, for plants other than the "
         "unicycle (default: (k2, k1) for r = 2)")
+    nodes: Annotated[int, Field(ge=2, le=200)] | None = Field(
+        None, description="sd, general law: a fixed Gauss-Legendre rule with this many nodes "
+        "for the averaging (11) instead of the adaptive one; on the curvature unicycle the "
+        "law is then compiled and available in fixed point")
     timestamps: bool = Field(False, description="sd: use the board's timestamps")
     lost_samples: Literal["stale", "predict"] | None = Field(
         None, description="sd: on a lost sample read the stale one, or predict from the "
@@ -182,6 +186,9 @@ class Scenario(_Model):
             raise ValueError(f"steady_state_from = {self.steady_state_from} s must lie before "
                              f"t_end = {self.t_end} s (the steady-state window needs samples)")
         c = self.controller
+        if c.nodes is not None and (c.kind != "sd" or self.plant == "unicycle"):
+            raise ValueError("controller.nodes applies to the sd law of the general method on "
+                             "plants other than the unicycle (whose law (32) is exact)")
         if c.kind != "sd" and (c.timestamps or c.lost_samples is not None):
             raise ValueError(f"controller.timestamps and controller.lost_samples apply to the "
                              f"sd law, not to {c.kind!r}")
@@ -319,8 +326,9 @@ def scenario_law(sc: Scenario, plant: Any) -> Any:
         return (EstimatorPredictor(c.k1, c.k2, c.estimator, c.timestamps, c.lost_samples)
                 if c.kind == "sd" else CTHold(c.k1, c.k2, c.delay))
     gains = c.gains or (None if plant.flat_order != 2 else [c.k2, c.k1])
-    return (FlatEstimatorPredictor(gains=gains, estimator=c.estimator, timestamps=c.timestamps,
-                                   lost_samples=c.lost_samples) if c.kind == "sd"
+    return (FlatEstimatorPredictor(gains=gains, estimator=c.estimator, nodes=c.nodes,
+                                   timestamps=c.timestamps, lost_samples=c.lost_samples)
+            if c.kind == "sd"
             else FlatCTHold(gains=gains, delay=c.delay))
 
 

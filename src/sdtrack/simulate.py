@@ -223,8 +223,9 @@ def simulate(
     if isinstance(law, ArrayLaw) and fx is not None:
         raise ParameterError(
             f"{type(controller).__name__} on the plant {plant.name!r} runs in float64 only "
-            "(fixed point needs identity_input_gain and flatness maps written against xp); "
-            "give arithmetic=None")
+            "(fixed point needs flatness maps written against xp and identity_input_gain, or "
+            "diagonal_input_gain with a fixed rule: FlatEstimatorPredictor(nodes=N)); give "
+            "arithmetic=None")
     period = positive_finite("period", period)
     n_steps = horizon_steps(t_end, period)
     if keep not in KEEP:
@@ -439,7 +440,9 @@ def record_ranges(
     controller = _engine_law(controller, plant)
     if not isinstance(controller, DigitalController):
         raise ParameterError(f"{type(controller).__name__} on the plant {plant.name!r} is not "
-                             "traced, so it has no fixed-point signals to record")
+                             "traced, so it has no fixed-point signals to record (on a plant "
+                             "with a diagonal g1 give the general SD law a fixed rule, "
+                             "nodes = N)")
     period = positive_finite("period", period)
     n_steps = horizon_steps(t_end, period)
     refs = _references(reference)

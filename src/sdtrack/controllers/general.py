@@ -22,7 +22,11 @@ At step ``k``, from the estimate ``x_hat_k`` (Step 3, eq. 12):
 
 For the unicycle (``g1 = I``) this is the closed-form law (32) up to the quadrature's
 tolerance (whole turns removed from the heading row as (32)'s ``wrap`` does).
-The law runs on numpy arrays (the numpy engine) in float64.
+With the adaptive rule the law runs on numpy arrays (the numpy engine) in float64. Where the
+plant allows, :meth:`FlatEstimatorPredictor.traced` gives the same law as a traced state
+machine, compiled and in fixed point: :class:`EndpointSD` (``g1 = I``: (11) exact from the
+endpoints) and :class:`QuadratureSD` (``g1`` diagonal, given ``nodes``: ``int g1`` by a fixed
+Gauss rule, what a board runs).
 """
 
 from __future__ import annotations
@@ -172,9 +176,13 @@ class FlatEstimatorPredictor(_FlatLaw):
         ``rk1`` ... ``rk5``, ``exact`` (the plant's hold step) or ``ideal``.
     nodes : int, optional
         Use one fixed Gauss-Legendre rule with this many nodes for the averaging integrals
-        instead of the adaptive rule (no error control, kept for comparison: 48 nodes miss
-        the law (32) by a relative 0.28 at step 26 of the paper run with initial error
-        (40, -30), and by up to ~1e3 on random steering polynomials whose speed dips).
+        instead of the adaptive rule (no error control). On a plant with a diagonal ``g1``
+        (``diagonal_input_gain``, the curvature unicycle) this is the compiled, fixed-point
+        law :class:`QuadratureSD`, where the rule integrates only ``int g1`` (the path
+        length) and ``int g1 u`` is exact from the endpoints. Elsewhere it runs on numpy and
+        integrates both (kept for comparison: 48 nodes miss the law (32) by a relative 0.28
+        at step 26 of the paper run with initial error (40, -30), and by up to ~1e3 on
+        random steering polynomials whose speed dips).
     rtol : float
         Relative tolerance of the adaptive Gauss-Kronrod quadrature of (11) and (8)
         (:func:`sdtrack.averaging.adaptive_integrals`), against ``int |integrand|``.
@@ -321,18 +329,31 @@ class FlatEstimatorPredictor(_FlatLaw):
         return law
 
     def traced(self, plant: Any) -> DigitalController | None:
-        """The same law as a traced state machine, where the plant allows: a plant whose
-        actuated states obey ``x_a' = u`` (``identity_input_gain``) with flatness maps
-        written against ``xp`` (``flat_flag``, ``state_from_flag``), the target (31) and
-        the default adaptive averaging (which is then exact, so no quadrature). It runs
-        compiled, batch-independent and in fixed point; None otherwise (the numpy law)."""
-        if (self.mu is not None or self.nodes is not None
-                or not getattr(plant, "identity_input_gain", False)
-                or not traceable(plant, "flat_flag", "state_from_flag")):
+        """The same law as a traced state machine, where the plant allows, with flatness maps
+        written against ``xp`` (``flat_flag``, ``state_from_flag``) and the target (31):
+
+        * a plant whose actuated states obey ``x_a' = u`` (``identity_input_gain``) with the
+          default adaptive averaging, which is then exact (no quadrature): :class:`EndpointSD`;
+        * a plant with ``x_a,j' = g_j(x) u_j`` (``diagonal_input_gain``, ``input_gain``)
+          given ``nodes``: (11) with ``int g1`` by that fixed Gauss rule,
+          :class:`QuadratureSD` (no timestamps).
+
+        It runs compiled, batch-independent and in fixed point; None otherwise (the numpy
+        law, e.g. the adaptive rule on a state-dependent ``g1``)."""
+        if self.mu is not None or not traceable(plant, "flat_flag", "state_from_flag"):
             return None
         r = plant.flat_order
-        return EndpointSD(chain_gains(self.gains_input or default_gains(plant), r),
-                          self.estimator, r, self.timestamps, self.lost_samples)
+        chain = chain_gains(self.gains_input or default_gains(plant), r)
+        if getattr(plant, "identity_input_gain", False):
+            if self.nodes is not None:
+                return None
+            return EndpointSD(chain, self.estimator, r, self.timestamps, self.lost_samples)
+        if (self.nodes is None or self.timestamps
+                or not getattr(plant, "diagonal_input_gain", False)
+                or not traceable(plant, "input_gain")):
+            return None
+        return QuadratureSD(chain, self.estimator, r, self.nodes, unit_gain_rows(plant),
+                            self.lost_samples)
 
     def __repr__(self) -> str:
         return (f"FlatEstimatorPredictor(gains={self.gains_input}, estimator="
@@ -601,3 +622,161 @@ class LinearizingCTHold(CTHold):
                 acc = acc - p[f"c.{j}"] * err
             v.append(xp.cast(acc, f"v.{m + 1}"))
         return plant.input_from_flag(xp, (*flag, tuple(v)))
+
+
+def unit_gain_rows(plant: Any) -> tuple[bool, ...]:
+    """Which diagonal entries of the plant's :meth:`input_gain` are the constant ``1.0``."""
+    from sdtrack.arith.trace import Node, Tracer
+
+    tr = Tracer(literals=True)
+    x = tuple(tr.leaf(None, ("x", j)) for j in range(plant.n_states))
+    gains = tuple(plant.input_gain(tr, x))
+    if len(gains) != len(plant.actuated):
+        raise ParameterError(f"plant {plant.name!r}: input_gain must give one entry per "
+                             f"actuated state ({len(plant.actuated)}), got {len(gains)}")
+    return tuple(not isinstance(g, Node) and g == 1.0 for g in gains)
+
+
+def steering_nodes(order: int, nodes: int, period: float) -> tuple[np.ndarray, np.ndarray]:
+    """The steering polynomial's flag at the nodes of the ``nodes``-point Gauss-Legendre rule
+    on ``[0, T]``, as weights on the law's inputs, and the rule's weights.
+
+    With the inputs ``v = (zeta_1 ... zeta_{r-1}, z^t - z, zeta^t_1 ... zeta^t_{r-1})`` (the
+    estimate's and the target's flag derivatives and the position step, per component),
+    ``p^(j)(nu_i) = [j = 0] z + sum_l K[i, j, l] v_l`` is the Hermite polynomial of Step 1
+    (degree ``2r - 1``) and ``int_0^T h dnu ~ sum_i w_i h(nu_i)``.
+
+    Returns
+    -------
+    K : (nodes, r, 2r - 1) array
+    w : (nodes,) array
+        ``T`` times the rule's weights on ``[0, 1]``.
+    """
+    herm = _Hermite(order)
+    x, w = np.polynomial.legendre.leggauss(nodes)
+    s = 0.5 * (x + 1.0)
+    r = order
+    lifts = np.array([*range(1, r), 0, *range(1, r)], dtype=float)  # derivative order of v_l
+    k = np.zeros((nodes, r, 2 * r - 1))
+    for j in range(r):
+        for i in range(j, 2 * r):
+            k[:, j, :] += (math.perm(i, j) * s[:, None] ** (i - j)
+                           * herm.minv[i, 1:][None, :])
+        k[:, j, :] *= period ** (lifts - j)[None, :]
+    return k, 0.5 * w * period
+
+
+class QuadratureSD(EndpointSD):
+    """The general SD law of Section III for plants whose actuated states obey
+    ``x_a,j' = g_j(x) u_j`` (``diagonal_input_gain``), as a state machine (what
+    :meth:`FlatEstimatorPredictor.traced` returns for such a plant when given ``nodes``).
+
+    With ``g1`` diagonal, ``int g_j(x_k) u_j dnu`` along the steering polynomial is the
+    increment of ``x_a,j`` between its endpoint states, so the averaging law (11) is::
+
+        U_kj = (x_a,j(target) - x_a,j(x_hat_k)) / int_0^T g_j(x_k(nu)) dnu            (11)
+
+    angle rows the shortest turn as in (32), rows with ``g_j = 1`` divided by ``T`` exactly,
+    and ``int g_j`` by a fixed ``nodes``-point Gauss-Legendre rule along
+    ``x_k(nu) = beta(p_k(nu))`` (:func:`steering_nodes`; the target flag is (31)). For the
+    curvature unicycle ``U = (dv / T, dtheta / L)`` with ``L`` the steering polynomial's path
+    length. A fixed rule is what a board runs (a bounded, deterministic cost), so the law is
+    traced, compiled, and runs in fixed point; its error is the rule's on ``int g_j`` alone.
+    Where ``int g_j`` vanishes (at rest) it has no fallback (8): the loop diverges and is
+    reported so. Timestamps are not supported (the rule is laid out for ``T``).
+    """
+
+    def __init__(self, chain: np.ndarray, estimator: Estimator, order: int, nodes: int,
+                 unit_rows: Sequence[bool], lost_samples: str | None = None) -> None:
+        super().__init__(chain, estimator, order, False, lost_samples)
+        self.nodes = nodes
+        self.unit_rows = tuple(bool(g) for g in unit_rows)
+        r = order
+        self.param_names = ("period", "inv_period",
+                            *(f"phi.{i}.{j}" for i in range(r) for j in range(r)),
+                            *(f"steer.{i}.{j}.{l}" for i in range(nodes) for j in range(r)
+                              for l in range(2 * r - 1)),
+                            *(f"quad.weight.{i}" for i in range(nodes)))
+        self.equations = {**EndpointSD.equations,
+                          "steer": "the steering polynomial's flag at a Gauss node (Step 1)",
+                          "averaging": "int g_j along the steering polynomial (11)"}
+
+    @property
+    def structure(self) -> tuple:
+        return ("flat-sd-quadrature", self.estimator.structure, self.order, self.nodes,
+                self.unit_rows, *self.timing_inputs)
+
+    def params(self, period: float) -> dict[str, np.ndarray]:
+        """``T``, ``1/T``, ``e^{A_d T}`` and the rule of :func:`steering_nodes`."""
+        phi = _transition(tuple(self.chain), float(period))
+        r = self.order
+        out = {"period": np.asarray(period, dtype=float),
+               "inv_period": np.asarray(1.0 / period, dtype=float)}
+        out.update({f"phi.{i}.{j}": np.asarray(phi[i, j]) for i in range(r) for j in range(r)})
+        k, w = steering_nodes(r, self.nodes, float(period))
+        for i in range(self.nodes):
+            out[f"quad.weight.{i}"] = np.asarray(w[i])
+            for j in range(r):
+                for l in range(2 * r - 1):
+                    out[f"steer.{i}.{j}.{l}"] = np.asarray(k[i, j, l])
+        return out
+
+    def supports(self, plant: Any) -> None:
+        if (plant.flat_order != self.order or not getattr(plant, "diagonal_input_gain", False)
+                or not traceable(plant, "flat_flag", "state_from_flag", "input_gain")):
+            raise ParameterError(f"{type(self).__name__} of order {self.order} cannot control "
+                                 f"the plant {plant.name!r}")
+
+    def _control(self, xp: Any, plant: Any, xh: tuple, r_k: tuple, r_k1: tuple,
+                 p: Any) -> tuple:
+        r = self.order
+        zeta = plant.flat_flag(xp, xh)
+        n_out = len(zeta[0])
+        target = []
+        for i in range(r):  # (31), the position row too: the polynomial joins the two
+            row = []
+            for m in range(n_out):
+                acc = r_k1[i][m]
+                for j in range(r):
+                    err = xp.cast(zeta[j][m] - r_k[j][m], f"xi.{j}.{m + 1}")
+                    acc = acc + p[f"phi.{i}.{j}"] * err
+                row.append(xp.cast(acc, f"target.{i}.{m + 1}"))
+            target.append(tuple(row))
+        target = tuple(target)
+        inputs = [(*(zeta[j][m] for j in range(1, r)),
+                   xp.cast(target[0][m] - zeta[0][m], f"steer.step.{m + 1}"),
+                   *(target[j][m] for j in range(1, r))) for m in range(n_out)]
+        sums: list[Any] = [None] * len(plant.actuated)
+        for i in range(self.nodes):
+            flag = tuple(
+                tuple(xp.cast(_dot(p, f"steer.{i}.{j}", inputs[m],
+                                   zeta[0][m] if j == 0 else None), f"steer.flag.{j}.{m + 1}")
+                      for m in range(n_out))
+                for j in range(r))
+            gains = plant.input_gain(xp, plant.state_from_flag(xp, flag))
+            for j, g in enumerate(gains):
+                if not self.unit_rows[j]:
+                    term = p[f"quad.weight.{i}"] * g
+                    sums[j] = term if sums[j] is None else sums[j] + term
+        x_e = plant.state_from_flag(xp, zeta)
+        x_t = plant.state_from_flag(xp, target)
+        u = []
+        for j, a in enumerate(plant.actuated):
+            d = x_t[a] - x_e[a]
+            if a in plant.angles:
+                d = xp.cast(xp.wrap_angle(d), f"turn.{plant.state_names[a]}")
+            if self.unit_rows[j]:
+                u.append(xp.cast(d * p["inv_period"], plant.input_names[j]))
+            else:
+                g_int = xp.cast(sums[j], f"averaging.int_g.{j + 1}")
+                u.append(xp.cast(d / g_int, plant.input_names[j]))
+        return tuple(u)
+
+
+def _dot(p: Any, prefix: str, values: tuple, start: Any) -> Any:
+    """``start + sum_l p[prefix.l] values[l]`` (no ``start``: the sum alone)."""
+    acc = start
+    for ell, v in enumerate(values):
+        term = p[f"{prefix}.{ell}"] * v
+        acc = term if acc is None else acc + term
+    return acc

@@ -86,6 +86,10 @@ class FlatPlant:
     identity_input_gain : bool
         True when the actuated states obey ``x_a' = u`` (``g1 = I``, no drift on them): the
         averaging law (11) is then exact from the steering polynomial's endpoint states.
+    diagonal_input_gain : bool
+        True when the actuated states obey ``x_a,j' = g_j(x) u_j`` (``g1`` diagonal, no drift
+        on them) and :meth:`input_gain` gives the ``g_j``: (11) then needs only ``int g_j``
+        along the steering polynomial (a fixed Gauss rule in the compiled law).
     """
 
     name = "plant"
@@ -98,6 +102,7 @@ class FlatPlant:
     heading_index = 3
     hold_substeps = 16
     identity_input_gain = False  # True when the actuated states obey x_a' = u exactly
+    diagonal_input_gain = False  # True when x_a,j' = g_j(x) u_j (see input_gain)
 
     @property
     def n_states(self) -> int:
@@ -194,6 +199,15 @@ class FlatPlant:
         against ``xp``, every output cast to its input signal; see :meth:`flat_flag`."""
         raise ParameterError(f"plant {self.name!r} gives its flatness maps on numpy arrays "
                              "only (no input_from_flag(xp, flag))")
+
+    def input_gain(self, xp: Any, x: tuple) -> tuple:
+        """The diagonal ``(g_1(x), ..., g_p(x))`` of ``g1(x)`` on the actuated states, written
+        against ``xp`` (the float ``1.0`` where ``g_j = 1``), for a plant with
+        ``diagonal_input_gain``: with :meth:`flat_flag` and :meth:`state_from_flag` it runs
+        the general SD law compiled and in fixed point
+        (:class:`~sdtrack.controllers.general.QuadratureSD`)."""
+        raise ParameterError(f"plant {self.name!r} gives no diagonal input gain "
+                             "(no input_gain(xp, x))")
 
     def zoh_step(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple] | None:
         """The exact solution over a hold interval, where a closed form exists (None here)."""

@@ -14,6 +14,12 @@ steered (curvature is what the steering wheel sets). Flat output ``z = (x1, x2)`
 
 No closed-form hold step (the heading is quadratic in time, the position a Fresnel
 integral): each hold interval is integrated by fixed-step RK4 substeps.
+
+The actuated states obey ``x3' = u1``, ``x4' = x3 u2``: ``g1`` is diagonal
+(``diagonal_input_gain``, :meth:`CurvatureUnicycle.input_gain`), so the general SD law's
+averaging (11) is ``U = (dx3 / T, dx4 / int x3)`` with only the path length
+``int_0^T |p'(nu)| dnu`` of the steering polynomial left to a quadrature
+(:class:`sdtrack.controllers.general.QuadratureSD`).
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ class CurvatureUnicycle(FlatPlant):
     flat_order = 2
     actuated = (2, 3)
     angles = (3,)
+    diagonal_input_gain = True  # x3' = u1, x4' = x3 u2
 
     # The kinematics, flat output and beta are the unicycle's (eq. 25, 26); only g1 and alpha
     # differ.
@@ -50,9 +57,31 @@ class CurvatureUnicycle(FlatPlant):
         """``(x3 cos x4, x3 sin x4, u1, x3 u2)`` as component tuples on any backend."""
 
         def field(x, u):
-            return (x[2] * xp.cos(x[3]), x[2] * xp.sin(x[3]), u[0], x[2] * u[1])
+            c = xp.cast(xp.cos(x[3]), "model.cos_x4")
+            s = xp.cast(xp.sin(x[3]), "model.sin_x4")
+            return (x[2] * c, x[2] * s, u[0], xp.cast(x[2] * u[1], "model.heading_rate"))
 
         return xp.function(field)
+
+    def flat_flag(self, xp, x):
+        """``[z, z'] = [(x1, x2), x3 (cos x4, sin x4)]``, as the unicycle's."""
+        return self._kinematics.flat_flag(xp, x)
+
+    def state_from_flag(self, xp, flag):
+        """``(z, |z'|, atan2(z2', z1'))``, as the unicycle's (eq. 26)."""
+        return self._kinematics.state_from_flag(xp, flag)
+
+    def input_from_flag(self, xp, flag):
+        """``u1 = z' . z'' / |z'|``, ``u2 = (z1' z2'' - z2' z1'') / |z'|^3`` (the curvature)."""
+        dz, ddz = flag[1], flag[2]
+        speed = xp.cast(xp.sqrt(dz[0] * dz[0] + dz[1] * dz[1]), "flag.speed")
+        u1 = xp.cast((dz[0] * ddz[0] + dz[1] * ddz[1]) / speed, "u1")
+        turn = xp.cast((dz[0] * ddz[1] - dz[1] * ddz[0]) / (speed * speed), "flag.heading_rate")
+        return (u1, xp.cast(turn / speed, "u2"))
+
+    def input_gain(self, xp, x):
+        """The diagonal of ``g1(x)`` on the actuated states ``(x3, x4)``: ``(1, x3)``."""
+        return (1.0, x[2])
 
     def flat_output(self, x):
         return self._kinematics.flat_output(x)
