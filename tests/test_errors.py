@@ -117,6 +117,11 @@ GOOD = {"period": 0.03, "t_end": 3.99, "initial_error": [10, 2]}
         ({"arithmetic": "fixed", "word_length": 16, "controller": {"kind": "ct"}},
          r"not to the continuous law"),
         ({"arithmetic": "double"}, r"arithmetic: Input should be 'float64' or 'fixed'"),
+        ({"plant": "curvature_unicycle", "controller": {"nodes": 1}},
+         r"controller\.nodes: Input should be greater than or equal to 2"),
+        ({"plant": "curvature_unicycle", "controller": {"kind": "cthold", "nodes": 8}},
+         r"controller\.nodes applies to the sd law of the general method"),
+        ({"controller": {"nodes": 8}}, r"plants other than the unicycle"),
     ],
 )
 def test_bad_scenarios(patch, match):

@@ -694,8 +694,8 @@ class QuadratureSD(EndpointSD):
         r = order
         self.param_names = ("period", "inv_period",
                             *(f"phi.{i}.{j}" for i in range(r) for j in range(r)),
-                            *(f"steer.{i}.{j}.{l}" for i in range(nodes) for j in range(r)
-                              for l in range(2 * r - 1)),
+                            *(f"steer.{i}.{j}.{v}" for i in range(nodes) for j in range(r)
+                              for v in range(2 * r - 1)),
                             *(f"quad.weight.{i}" for i in range(nodes)))
         self.equations = {**EndpointSD.equations,
                           "steer": "the steering polynomial's flag at a Gauss node (Step 1)",
@@ -717,8 +717,8 @@ class QuadratureSD(EndpointSD):
         for i in range(self.nodes):
             out[f"quad.weight.{i}"] = np.asarray(w[i])
             for j in range(r):
-                for l in range(2 * r - 1):
-                    out[f"steer.{i}.{j}.{l}"] = np.asarray(k[i, j, l])
+                for v in range(2 * r - 1):
+                    out[f"steer.{i}.{j}.{v}"] = np.asarray(k[i, j, v])
         return out
 
     def supports(self, plant: Any) -> None:
