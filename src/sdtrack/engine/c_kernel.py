@@ -94,7 +94,7 @@ def load(lp: LoopProgram, vector: bool = False) -> Any:
     return fn
 
 
-FIXED_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fPIC", "-shared")
+FIXED_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fPIC", "-shared", "-DSDTRACK_UNROLL")
 
 
 def load_fixed(lp: LoopProgram, controller: Any, plant: Any, fx: Any) -> Any:

@@ -13,6 +13,15 @@
 #define SD_SATURATE 0
 #define SD_WRAP 1
 
+/* Compiled with SDTRACK_UNROLL (the host engine does), GCC unrolls the CORDIC rotations and
+ * the square root's digits: constant shifts, no loop counter. A board build keeps the loops
+ * (less flash); the bits are the same. */
+#if defined(SDTRACK_UNROLL) && defined(__GNUC__) && !defined(__clang__)
+#define SD_UNROLL _Pragma("GCC unroll 64")
+#else
+#define SD_UNROLL
+#endif
+
 static inline int64_t sd_lsl(int64_t v, int s)  /* v * 2^s, modulo 2^64 (0 from s = 64) */
 {
     return s > 63 ? 0 : (int64_t)((uint64_t)v << s);
@@ -230,15 +239,13 @@ static inline int64_t sd_sqrt_cast(int64_t a, int s, int up, int nbits, int mode
     int i;
     uint32_t hit = 0;
     int64_t out;
-    for (i = 0; i < nbits; i++) {
+    SD_UNROLL
+    for (i = 0; i < nbits; i++) {  /* branch-free: a constant time per call */
         const int64_t bit = (int64_t)1 << (2 * (nbits - 1 - i));
         const int64_t t = root + bit;
-        if (n >= t) {
-            n -= t;
-            root = (root >> 1) + bit;
-        } else {
-            root >>= 1;
-        }
+        const int64_t take = -(int64_t)(n >= t);
+        n -= t & take;
+        root = (root >> 1) + (bit & take);
     }
     if (mode == SD_CEILING) {
         root += n > 0;
