@@ -2,7 +2,8 @@
 
 The paper's SD law (T = 30 ms, 133 periods): the generated 16-bit fixed-point step
 (``sdtrack_step`` on raw samples) and the float64 step (``sdtrack_step_f64``), compiled with
-``cc -O2 -ffp-contract=off``, replay the recorded samples of one closed loop many times
+``cc -O2 -ffp-contract=off`` (the fixed-point one also with ``-DSDTRACK_UNROLL``, as the C
+engine builds it: the same bits), replay the recorded samples of one closed loop many times
 (``benchmarks/bench_step.c``: the median of 15 rounds, ns per step). Beside them, the same
 law in the compiled Python fixed-point kernel: a batch of 1000 loops, median wall time per
 loop-step (law, ADC and the exact plant hold; the C figures are the law alone).
@@ -40,7 +41,7 @@ def _c_doubles(name: str, dims: str, values: np.ndarray) -> str:
     return f"static const double {name}{dims} = {{\n    {rows}}};\n"
 
 
-def c_step_ns(run, fixed: bool, repeats: int) -> float:
+def c_step_ns(run, fixed: bool, repeats: int, extra: tuple[str, ...] = ()) -> float:
     cc = find_cc()
     arith = run.arithmetic if fixed else None
     sim = simulate(run.controller, run.reference, run.x0, run.period, run.t_end,
@@ -66,8 +67,8 @@ def c_step_ns(run, fixed: bool, repeats: int) -> float:
                     + _c_doubles("pil_ref", "[PIL_STEPS][2][SDTRACK_NDER][SDTRACK_NZ]", r))
         (d / "bench_data.h").write_text(data)
         (d / "bench_step.c").write_text((HERE / "bench_step.c").read_text())
-        subprocess.run([cc, *STRICT_FLAGS, *HOST_FLAGS, "sdtrack_law.c", "bench_step.c", "-o",
-                        "bench", "-lm"], cwd=d, check=True)
+        subprocess.run([cc, *STRICT_FLAGS, *HOST_FLAGS, *extra, "sdtrack_law.c", "bench_step.c",
+                        "-o", "bench", "-lm"], cwd=d, check=True)
         out = subprocess.run([str(d / "bench"), str(repeats)], capture_output=True, text=True,
                              check=True)
         return float(out.stdout.split()[0])
@@ -80,6 +81,7 @@ def main() -> None:
     repeats = 50 if args.quick else 300
     run = digital_run(load_scenario(EXAMPLES / "paper_fixed16.toml"), EXAMPLES)
     fixed_ns = c_step_ns(run, True, repeats)
+    unrolled_ns = c_step_ns(run, True, repeats, ("-DSDTRACK_UNROLL",))
     float_ns = c_step_ns(run, False, repeats)
     n_loops = 1000
     x0 = np.broadcast_to(run.x0, (n_loops, 4))
@@ -93,6 +95,7 @@ def main() -> None:
     py_ns = median_time(kernel, 3 if args.quick else 7) / steps * 1e9
     print("== the paper's SD law, T = 30 ms, one step on the host (medians) ==")
     print(f"generated C, 16-bit fixed point (sdtrack_step, -O2): {fixed_ns:8.1f} ns/step")
+    print(f"the same, -O2 -DSDTRACK_UNROLL (CORDIC unrolled):     {unrolled_ns:8.1f} ns/step")
     print(f"generated C, float64 (sdtrack_step_f64, -O2):        {float_ns:8.1f} ns/step")
     print(f"Python fixed-point kernel (numba, law + ADC + plant): {py_ns:8.1f} ns/step")
     print(f"ratio Python kernel / generated fixed-point C:       {py_ns / fixed_ns:8.2f}")
