@@ -442,3 +442,29 @@ def test_autoscale_command_records_the_scenario_timing(tmp_path):
     assert res.exit_code == 0, res.output
     hi = load_type_table(tmp_path / "t.toml")["timing.interval"].range[1]
     assert hi >= 2 * (T + 2 * 0.003)
+
+
+@pytest.mark.parametrize("policy", [0, 1, 2])
+def test_c_scheduler_gives_the_numba_schedulers_bits(policy, rng):
+    """The scheduler's C twin (what a timed run uses where a C compiler works) against the
+    numba one, on random offsets, computation times (overruns of up to 3 periods
+    included), losses and drift: the same table, bit for bit."""
+    from sdtrack.engine.c_build import available
+    from sdtrack.timing import COLUMNS, _schedule
+
+    if not available():
+        pytest.skip("no C compiler")
+    T, n1, B = 0.03, 200, 64
+    offset = rng.uniform(-0.4, 0.4, (B, n1)) * T
+    offset[:, 0] = 0.0
+    comp = np.where(rng.random((B, n1)) < 0.1, rng.uniform(1.0, 3.0, (B, n1)) * T,
+                    rng.uniform(0.0, 0.9, (B, n1)) * T)
+    lost_s = rng.random((B, n1)) < 0.2
+    lost_a = rng.random((B, n1)) < 0.2
+    tables = []
+    for engine in ("c", "numba"):
+        tm = np.zeros((B, n1, len(COLUMNS)))
+        _schedule(engine)(offset, comp, lost_s, lost_a, T, policy, 3e-4, tm)
+        tables.append(tm)
+    assert np.any(tables[1][..., COLUMNS.index("run")] == 0)  # overruns did skip steps
+    np.testing.assert_array_equal(tables[0], tables[1])

@@ -82,17 +82,29 @@ def panel_figure(nrows: int, ncols: int, figsize: tuple[float, float], **kw: Any
 
 
 def save_figure(fig: Any, stem: Any, formats: tuple[str, ...] = ("png", "pdf")) -> list[Any]:
-    """Save ``fig`` as ``stem.png`` and ``stem.pdf`` (atomically) and close it."""
+    """Save ``fig`` as ``stem.png`` and ``stem.pdf`` (atomically) and close it.
+
+    What costs most in writing a figure is matplotlib making tick objects: logarithmic axes
+    get minor ticks at 2 and 5 times each power of ten only (matplotlib's default is 2 ... 9,
+    four times as many), and PNGs are compressed at zlib level 1 (a fast level; the files are
+    about a tenth larger)."""
     import os
     from pathlib import Path
 
+    from matplotlib import ticker
+
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            if axis.get_scale() == "log":
+                axis.set_minor_locator(ticker.LogLocator(subs=(2.0, 5.0)))
     written = []
     stem = Path(stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
     for i, fmt in enumerate(formats):
         path = stem.with_suffix(f".{fmt}")
         tmp = path.with_name(f".{path.name}.tmp")
-        fig.savefig(tmp, format=fmt, dpi=150)
+        fig.savefig(tmp, format=fmt, dpi=150,
+                    **({"pil_kwargs": {"compress_level": 1}} if fmt == "png" else {}))
         if i == 0:
             fig.set_layout_engine("none")  # the layout is done: keep it for the other formats
         os.replace(tmp, path)

@@ -491,16 +491,33 @@ def _schedule_loops(offset, comp, lost_s, lost_a, T, policy, rho, tm):
             tm[b, k, c_grid] = most
 
 
-_SCHEDULE: list = []
+_SCHEDULE_BY: dict = {}
 
 
-def _schedule():
-    """:func:`_schedule_loops` compiled by numba (cached on disk), made on first use."""
-    if not _SCHEDULE:
+def _schedule(engine: str | None = None):
+    """:func:`_schedule_loops` compiled, made on first use: its C twin
+    (:mod:`sdtrack.engine.c_schedule`) where the C engine is the default
+    (:func:`~sdtrack.engine.c_build.auto_engine`) and builds, else numba (cached on disk).
+    ``engine`` ("c" or "numba") forces one."""
+    from sdtrack.engine.c_build import auto_engine
+
+    which = engine or auto_engine()
+    if which == "c" and "c" not in _SCHEDULE_BY:
+        from sdtrack.codegen.build import ToolchainError
+        from sdtrack.engine import c_schedule
+
+        try:
+            c_schedule.load()
+            _SCHEDULE_BY["c"] = c_schedule.schedule
+        except (ToolchainError, OSError):
+            if engine == "c":
+                raise
+            which = "numba"
+    if which != "c" and "numba" not in _SCHEDULE_BY:
         import numba
 
-        _SCHEDULE.append(numba.njit(cache=True)(_schedule_loops))
-    return _SCHEDULE[0]
+        _SCHEDULE_BY["numba"] = numba.njit(cache=True)(_schedule_loops)
+    return _SCHEDULE_BY["c" if which == "c" and "c" in _SCHEDULE_BY else "numba"]
 
 
 def perfect_table(period: float, n_steps: int) -> np.ndarray:

@@ -154,7 +154,6 @@ class PredictiveSD:
         """Fill ``states (B, N+1, 4)`` (``states[:, 0]`` given) and ``inputs (B, N, 2)``:
         on the C loop (``engine`` ``"c"``, or ``"auto"`` where a C compiler works,
         :mod:`sdtrack.engine.c_predictive`) or on the numba kernel (the same bits)."""
-        from sdtrack.engine import predictive_kernel as pk
         from sdtrack.engine.run import PARALLEL_FROM
 
         n_steps = inputs.shape[1]
@@ -187,6 +186,8 @@ class PredictiveSD:
                 except (ToolchainError, TraceError, OSError):
                     if engine != "auto":
                         raise
+        from sdtrack.engine import predictive_kernel as pk
+
         (pk.kernel_parallel if parallel else pk.kernel)(*args)
 
     def __repr__(self) -> str:

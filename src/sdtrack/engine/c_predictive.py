@@ -51,10 +51,10 @@ def run(states: np.ndarray, inputs: np.ndarray, zref: np.ndarray, zvel: np.ndarr
         terminal: float, plan: np.ndarray, sat: np.ndarray, threads: int = 1) -> None:
     """The arguments of :func:`sdtrack.engine.predictive_kernel.kernel`, on the C loop (a
     batch cut into ``threads`` slices run at once; the loops are independent)."""
-    from sdtrack.engine import predictive_kernel as pk
+    from sdtrack.engine import zoh_series as zs
 
     fn = load()
-    coef = np.ascontiguousarray(np.concatenate([pk._SINC, pk._G, pk._H]), dtype=np.float64)
+    coef = np.ascontiguousarray(np.concatenate([zs.SINC, zs.G, zs.H]), dtype=np.float64)
 
     def arr(a: np.ndarray, dtype: Any = np.float64) -> np.ndarray:
         return np.ascontiguousarray(a, dtype=dtype)
@@ -75,7 +75,7 @@ def run(states: np.ndarray, inputs: np.ndarray, zref: np.ndarray, zvel: np.ndarr
                     int(n_pts), int(horizon), int(iterations), int(first_iterations),
                     float(damping), float(weight), float(terminal), pl.ctypes.data,
                     pl.shape[0], sa.ctypes.data, sa.shape[0], coef.ctypes.data,
-                    float(pk.MAX_DV), float(pk.MAX_DTH))
+                    float(zs.MAX_DV), float(zs.MAX_DTH))
         if failed:
             raise MemoryError(f"the C predictive loop could not allocate its work arrays for "
                               f"{failed} loops")

@@ -29,18 +29,12 @@ import math
 import numpy as np
 from numba import njit, prange
 
-_SERIES_BELOW = 0.5
-MAX_DV = 10.0
-"""A Gauss-Newton step changes the speed at the end of a period by at most this (m/s)."""
-MAX_DTH = 0.5
-"""... and the heading turned over a period by at most this (rad)."""
-_N_SERIES = 10
-# sinc = sum (-1)^n phi^2n / (2n+1)!, g = sum (-1)^n phi^(2n+1) / ((2n+1)! (2n+3)),
-# h = sum (-1)^n phi^2n / ((2n)! (2n+3))  (moments of e^{i phi s} on [-1, 1], halved)
-_SINC = np.array([(-1.0) ** n / math.factorial(2 * n + 1) for n in range(_N_SERIES)])
-_G = np.array([(-1.0) ** n / (math.factorial(2 * n + 1) * (2 * n + 3))
-               for n in range(_N_SERIES)])
-_H = np.array([(-1.0) ** n / (math.factorial(2 * n) * (2 * n + 3)) for n in range(_N_SERIES)])
+from sdtrack.engine.zoh_series import MAX_DTH, MAX_DV
+from sdtrack.engine.zoh_series import N_SERIES as _N_SERIES
+from sdtrack.engine.zoh_series import SERIES_BELOW as _SERIES_BELOW
+from sdtrack.engine.zoh_series import SINC as _SINC
+from sdtrack.engine.zoh_series import G as _G
+from sdtrack.engine.zoh_series import H as _H
 
 
 @njit(cache=True)

@@ -287,7 +287,7 @@ class Workers:
 def _prebuild_c():
     """Start compiling every C library ``reproduce`` needs, one compiler per core (each
     takes a fraction of a second; one after the other they would add seconds)."""
-    from sdtrack.engine import c_kernel, c_predictive
+    from sdtrack.engine import c_kernel, c_predictive, c_schedule
     from sdtrack.experiments import predictive, timing_study
     from sdtrack.steering import SteeringSD
 
@@ -297,7 +297,7 @@ def _prebuild_c():
     jobs: list = [(law, Unicycle(), None) for law in laws]
     jobs += [(paper_controller(c), Unicycle(), FixedPoint(shipped_type_table(c)))
              for c in ("sd", "cthold")]
-    return c_kernel.prebuild([c_predictive.library, *jobs])
+    return c_kernel.prebuild([c_predictive.library, c_schedule.library, *jobs])
 
 
 def reproduce(out: Path, progress: Callable[[str], None] | None = None,
@@ -349,6 +349,7 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None,
         ct = workers.submit(run, PAPER_RUNS[0])
         if auto_engine() == "c":
             stack.enter_context(_prebuild_c())
+        study = workers.submit(timing_study.study)  # its loops are C libraries built above
         with prefetch(jobs) as pre:
             for stage in (0, 1):
                 if stage == 1:
@@ -366,9 +367,6 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None,
                                                   {k: runs[k] for k in needs}, out))
 
         draw_ready()  # those without the CT run, while a worker integrates it
-        study = timing_study.study()
-        figures.append(workers.submit(draw_timing_figure, study, out))
-        timing_study.write_tables(out, study)
         keep(PAPER_RUNS[0], ct.result())
         draw_ready()
         write_csv([rows[s.tag] for s in PAPER_RUNS], out / "metrics.csv")
@@ -386,6 +384,9 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None,
         )
         # issue 12, beyond the paper; its figure drawn here while the workers draw theirs
         predictive.write_outputs(out, progress)
+        rows_timing = study.result()
+        timing_study.write_tables(out, rows_timing)
+        figures.append(workers.submit(draw_timing_figure, rows_timing, out))
         for fut in figures:
             note(f"wrote {fut.result()}")
     return [rows[s.tag] for s in PAPER_RUNS]
