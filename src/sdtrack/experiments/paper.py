@@ -213,6 +213,16 @@ def draw_timing_figure(rows: tuple[dict, ...], out: Path) -> str:
     return "figure7"
 
 
+def timing_study_figure(out: Path) -> tuple[dict, ...]:
+    """The timing study's rows, with its Figure 7 drawn into ``out`` (one job for a worker:
+    the figure starts as soon as the rows exist)."""
+    from sdtrack.experiments import timing_study
+
+    rows = timing_study.study()
+    draw_timing_figure(rows, out)
+    return rows
+
+
 FIGURE_RUNS = {"figure2": ("ct", "sd_T30ms", "cthold_T30ms"),
                "figure3": ("ct", "sd_T30ms", "cthold_T5ms", "cthold_T30ms"),
                "figure4": ("sd_T30ms", "cthold_T30ms"),
@@ -349,7 +359,7 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None,
         ct = workers.submit(run, PAPER_RUNS[0])
         if auto_engine() == "c":
             stack.enter_context(_prebuild_c())
-        study = workers.submit(timing_study.study)  # its loops are C libraries built above
+        study = workers.submit(timing_study_figure, out)  # C libraries built above
         with prefetch(jobs) as pre:
             for stage in (0, 1):
                 if stage == 1:
@@ -384,9 +394,8 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None,
         )
         # issue 12, beyond the paper; its figure drawn here while the workers draw theirs
         predictive.write_outputs(out, progress)
-        rows_timing = study.result()
-        timing_study.write_tables(out, rows_timing)
-        figures.append(workers.submit(draw_timing_figure, rows_timing, out))
+        timing_study.write_tables(out, study.result())
+        note("wrote figure7")
         for fut in figures:
             note(f"wrote {fut.result()}")
     return [rows[s.tag] for s in PAPER_RUNS]
