@@ -353,13 +353,13 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None,
         rows[spec.tag] = metrics_row(res, rel, **extra)
         note(f"simulated {spec.tag}")
 
-    with ExitStack() as stack:  # on the way out: the compilers joined, then the workers
+    with ExitStack() as stack:  # on the way out: the workers joined
         if workers is None:
             workers = stack.enter_context(Workers())
         ct = workers.submit(run, PAPER_RUNS[0])
-        if auto_engine() == "c":
-            stack.enter_context(_prebuild_c())
-        study = workers.submit(timing_study_figure, out)  # C libraries built above
+        if auto_engine() == "c":  # what is missing compiled now, one compiler per core, so
+            _prebuild_c().shutdown(wait=True)  # that no two processes build one library
+        study = workers.submit(timing_study_figure, out)
         with prefetch(jobs) as pre:
             for stage in (0, 1):
                 if stage == 1:
