@@ -48,6 +48,21 @@ def test_steering_nodes_reproduce_a_cubic_and_its_velocity(rng):
     np.testing.assert_allclose(w @ poly(nu), poly.integ()(T) - poly.integ()(0.0), rtol=1e-13)
 
 
+def test_steering_nodes_reproduce_a_quintic_for_order_3(rng):
+    """r = 3 (the car's order): a quintic from its flags [z, z', z''] at both ends; value,
+    velocity and acceleration at the nodes."""
+    n = 5
+    k, _ = steering_nodes(3, n, T)
+    nu = 0.5 * (np.polynomial.legendre.leggauss(n)[0] + 1.0) * T
+    for _ in range(10):
+        p = np.polynomial.Polynomial(rng.normal(size=6) * 10.0 ** np.arange(6))
+        d1, d2 = p.deriv(1), p.deriv(2)
+        v = np.array([d1(0.0), d2(0.0), p(T) - p(0.0), d1(T), d2(T)])
+        np.testing.assert_allclose(p(0.0) + k[:, 0] @ v, p(nu), rtol=1e-12)
+        np.testing.assert_allclose(k[:, 1] @ v, d1(nu), rtol=1e-11)
+        np.testing.assert_allclose(k[:, 2] @ v, d2(nu), rtol=1e-10)
+
+
 def test_quadrature_law_is_heading_change_over_path_length(rng):
     """One step of the compiled law against (11) computed here: U1 = dv / T and
     U2 = wrap(dtheta) / L, with L the steering cubic's path length by scipy's quad, on the
@@ -189,9 +204,24 @@ def test_16_bit_fixed_point(kind):
 
 
 def test_refusals_name_the_option():
-    with pytest.raises(ParameterError, match="timestamps"):
-        simulate(FlatEstimatorPredictor(gains=GAINS, nodes=8, timestamps=True), REF, X0, T,
-                 1.0, plant=PLANT)
+    """Each refusal says what to change, before any work."""
+    from sdtrack.systems import Unicycle
+
+    cases = [
+        (FlatEstimatorPredictor(gains=GAINS, nodes=8, timestamps=True), PLANT,
+         "QuadratureSD, the fixed-rule law, does not run with timestamps"),
+        (FlatEstimatorPredictor(gains=GAINS, lost_samples="predict"), PLANT,
+         r"give nodes=N"),
+        (FlatEstimatorPredictor(nodes=8, lost_samples="predict"), Unicycle(),
+         r"\(11\) is exact there, give no nodes"),
+        (FlatEstimatorPredictor(gains=GAINS, mu=0.5, timestamps=True), PLANT, "no mu"),
+    ]
+    for law, plant, match in cases:
+        x0 = X0 if plant is PLANT else Unicycle().beta(REF.derivatives(np.zeros(1))[:, :2])[0]
+        with pytest.raises(ParameterError, match=match):
+            simulate(law, REF, x0, T, 1.0, plant=plant)
+    with pytest.raises(ParameterError, match=r"nodes must be an integer in \[1, 200\]"):
+        QuadratureSD(np.array(GAINS), FlatEstimatorPredictor().estimator, 2, 0, (True, False))
     from sdtrack.arith.fixed import FixedPoint
     from sdtrack.experiments.paper import shipped_type_table
 

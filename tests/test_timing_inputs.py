@@ -87,8 +87,8 @@ def test_timing_needs_a_traced_law_and_a_timing_object():
     with pytest.raises(ParameterError, match="runs with perfect timing only"):
         simulate(FlatEstimatorPredictor(), ref, x0, T, N * T, plant=plant,
                  timing=Timing(jitter=0.001))
-    with pytest.raises(ParameterError, match="timestamps and lost_samples='predict' need the "
-                                             "traced general SD law"):
+    with pytest.raises(ParameterError, match=r"timestamps need the traced general SD law: .* "
+                                             r"give nodes=N"):
         simulate(FlatEstimatorPredictor(timestamps=True), ref, x0, T, N * T, plant=plant)
     with pytest.raises(ParameterError, match=r"timing must be a sdtrack\.timing\.Timing"):
         _run({"jitter": 0.001})

@@ -84,9 +84,9 @@ def panel_figure(nrows: int, ncols: int, figsize: tuple[float, float], **kw: Any
 def save_figure(fig: Any, stem: Any, formats: tuple[str, ...] = ("png", "pdf")) -> list[Any]:
     """Save ``fig`` as ``stem.png`` and ``stem.pdf`` (atomically) and close it.
 
-    What costs most in writing a figure is matplotlib making tick objects: logarithmic axes
-    get minor ticks at 2 and 5 times each power of ten only (matplotlib's default is 2 ... 9,
-    four times as many), and PNGs are compressed at zlib level 1 (a fast level; the files are
+    What costs most in writing a figure is matplotlib making tick objects: base-10
+    logarithmic axes with matplotlib's default minor ticks (2 ... 9 times each power of ten)
+    get them at 2 and 5 only, and PNGs are compressed at zlib level 1 (a fast level; the files are
     about a tenth larger)."""
     import os
     from pathlib import Path
@@ -95,8 +95,11 @@ def save_figure(fig: Any, stem: Any, formats: tuple[str, ...] = ("png", "pdf")) 
 
     for ax in fig.axes:
         for axis in (ax.xaxis, ax.yaxis):
-            if axis.get_scale() == "log":
+            # only matplotlib's own minor locator of a base-10 axis: a caller's stays
+            if (axis.get_scale() == "log" and axis.isDefault_minloc
+                    and getattr(axis.get_transform(), "base", None) == 10):
                 axis.set_minor_locator(ticker.LogLocator(subs=(2.0, 5.0)))
+                axis.isDefault_minloc = True
     written = []
     stem = Path(stem)
     stem.parent.mkdir(parents=True, exist_ok=True)

@@ -305,7 +305,8 @@ def _timing_table(timing: Any, law: Any, period: float, n_steps: int,
     timing.check(period, n_steps, n_loops)
     if isinstance(law, ArrayLaw):
         raise ParameterError(f"{type(law).__name__} on this plant is not traced and runs with "
-                             "perfect timing only; give timing=None")
+                             "perfect timing only; give timing=None (on a plant with a "
+                             "diagonal g1, the general SD law with nodes=N is traced)")
     if timing.perfect:
         return None
     return timing.table(period, n_steps, n_loops)

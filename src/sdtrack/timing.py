@@ -502,7 +502,7 @@ def _schedule(engine: str | None = None):
     from sdtrack.engine.c_build import auto_engine
 
     which = engine or auto_engine()
-    if which == "c" and "c" not in _SCHEDULE_BY:
+    if which == "c" and ("c" not in _SCHEDULE_BY or (engine == "c" and not _SCHEDULE_BY["c"])):
         from sdtrack.codegen.build import ToolchainError
         from sdtrack.engine import c_schedule
 
@@ -512,12 +512,14 @@ def _schedule(engine: str | None = None):
         except (ToolchainError, OSError):
             if engine == "c":
                 raise
-            which = "numba"
+            _SCHEDULE_BY["c"] = None  # not tried again at every timed run
+    if which == "c" and _SCHEDULE_BY.get("c") is None:
+        which = "numba"
     if which != "c" and "numba" not in _SCHEDULE_BY:
         import numba
 
         _SCHEDULE_BY["numba"] = numba.njit(cache=True)(_schedule_loops)
-    return _SCHEDULE_BY["c" if which == "c" and "c" in _SCHEDULE_BY else "numba"]
+    return _SCHEDULE_BY[which]
 
 
 def perfect_table(period: float, n_steps: int) -> np.ndarray:

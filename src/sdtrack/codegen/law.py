@@ -130,7 +130,8 @@ def engine_law(controller: Any, plant: Any) -> DigitalController:
             "not a traced law (it runs as its own kernel or on numpy arrays), so no C can be "
             "generated for it; the tracer "
             "covers the paper's laws on the unicycle and the general laws on plants with "
-            "x_a' = u and flatness maps written against xp (e.g. the car)")
+            "x_a' = u and flatness maps written against xp (e.g. the car), and with a "
+            "diagonal g1 given a fixed rule, nodes = N (the curvature unicycle)")
     return law
 
 

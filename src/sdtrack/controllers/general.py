@@ -253,9 +253,30 @@ class FlatEstimatorPredictor(_FlatLaw):
         super().supports(plant)
         if (self.timestamps or self.predict_lost) and self.traced(plant) is None:
             raise ParameterError(
-                f"timestamps and lost_samples='predict' need the traced general SD law, which "
-                f"the plant {plant.name!r} does not allow (identity_input_gain and flatness "
-                "maps written against xp, no mu, no nodes)")
+                f"{'timestamps' if self.timestamps else 'lost_samples=' + repr('predict')} "
+                f"{'needs' if not self.timestamps else 'need'} the traced general SD law: "
+                f"{self._untraced_reason(plant)}")
+
+    def _untraced_reason(self, plant: Any) -> str:
+        """Why :meth:`traced` gives None on ``plant`` with these options (for an error)."""
+        name = plant.name
+        if self.mu is not None:
+            return "mu excludes it (give no mu: the target (31))"
+        if not traceable(plant, "flat_flag", "state_from_flag"):
+            return (f"the plant {name!r} does not allow it (no flat_flag(xp, x) and "
+                    "state_from_flag(xp, flag) written against xp)")
+        if getattr(plant, "identity_input_gain", False):
+            return (f"on the plant {name!r} (x_a' = u) nodes excludes it: (11) is exact "
+                    "there, give no nodes")
+        if not (getattr(plant, "diagonal_input_gain", False)
+                and traceable(plant, "input_gain")):
+            return (f"the plant {name!r} does not allow it (neither identity_input_gain nor "
+                    "diagonal_input_gain with input_gain(xp, x))")
+        if self.nodes is None:
+            return (f"on the plant {name!r} (g1 depends on the state) it needs a fixed rule: "
+                    "give nodes=N")
+        return ("QuadratureSD, the fixed-rule law, does not run with timestamps (its rule is "
+                "laid out for T)")
 
     def target(self, plant: Any, x_hat: np.ndarray, zd_k: np.ndarray, zd_k1: np.ndarray,
                transition: np.ndarray) -> np.ndarray:
@@ -689,6 +710,8 @@ class QuadratureSD(EndpointSD):
     def __init__(self, chain: np.ndarray, estimator: Estimator, order: int, nodes: int,
                  unit_rows: Sequence[bool], lost_samples: str | None = None) -> None:
         super().__init__(chain, estimator, order, False, lost_samples)
+        if isinstance(nodes, bool) or not isinstance(nodes, int) or not 1 <= nodes <= 200:
+            raise ParameterError(f"nodes must be an integer in [1, 200], got {nodes!r}")
         self.nodes = nodes
         self.unit_rows = tuple(bool(g) for g in unit_rows)
         r = order
@@ -723,9 +746,11 @@ class QuadratureSD(EndpointSD):
 
     def supports(self, plant: Any) -> None:
         if (plant.flat_order != self.order or not getattr(plant, "diagonal_input_gain", False)
-                or not traceable(plant, "flat_flag", "state_from_flag", "input_gain")):
-            raise ParameterError(f"{type(self).__name__} of order {self.order} cannot control "
-                                 f"the plant {plant.name!r}")
+                or not traceable(plant, "flat_flag", "state_from_flag", "input_gain")
+                or len(self.unit_rows) != len(plant.actuated)):
+            raise ParameterError(f"{type(self).__name__} of order {self.order} with "
+                                 f"{len(self.unit_rows)} input gains cannot control the plant "
+                                 f"{plant.name!r}")
 
     def _control(self, xp: Any, plant: Any, xh: tuple, r_k: tuple, r_k1: tuple,
                  p: Any) -> tuple:

@@ -52,8 +52,15 @@ def schedule(offset: np.ndarray, comp: np.ndarray, lost_s: np.ndarray, lost_a: n
     comp = np.ascontiguousarray(comp, dtype=np.float64)
     lost_s = np.ascontiguousarray(lost_s, dtype=np.uint8)
     lost_a = np.ascontiguousarray(lost_a, dtype=np.uint8)
-    if not (tm.flags.c_contiguous and tm.dtype == np.float64 and tm.shape[:2] == offset.shape):
-        raise ValueError("the timing table must be a C-contiguous float64 (B, N+1, columns)")
+    from sdtrack.timing import COLUMNS
+
+    if not (tm.flags.c_contiguous and tm.dtype == np.float64
+            and tm.shape == (*offset.shape, len(COLUMNS))):
+        raise ValueError(f"the timing table must be a C-contiguous float64 (B, N+1, "
+                         f"{len(COLUMNS)}) array for offsets {offset.shape}, got {tm.shape}")
+    if offset.ndim != 2 or not comp.shape == lost_s.shape == lost_a.shape == offset.shape:
+        raise ValueError(f"offset, comp, lost_s and lost_a must share one (B, N+1) shape, got "
+                         f"{offset.shape}, {comp.shape}, {lost_s.shape}, {lost_a.shape}")
     fn(offset.shape[0], offset.shape[1], offset.ctypes.data, comp.ctypes.data,
        lost_s.ctypes.data, lost_a.ctypes.data, float(T), int(policy), float(rho),
        tm.ctypes.data)
