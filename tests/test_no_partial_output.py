@@ -96,6 +96,39 @@ def test_reproduce_failing_halfway(out, monkeypatch):
     assert len(calls) == 2
 
 
+def _slow_study(out):
+    """A worker's job that writes into the output folder late (as Figure 7 does)."""
+    import time
+
+    time.sleep(1.0)
+    Path(out).mkdir(parents=True, exist_ok=True)  # as save_figure does
+    (Path(out) / "late.txt").write_text("written by a worker\n")
+    return ()
+
+
+def test_reproduce_failing_while_a_worker_writes(out, monkeypatch):
+    """A run fails while a worker still draws: the workers' jobs end before the staging
+    folder goes, so nothing appears afterwards (a worker's late write would recreate it)."""
+    import time
+
+    import sdtrack.experiments.paper as paper
+
+    real, calls = paper.run, []
+
+    def run(spec):
+        calls.append(spec)
+        if len(calls) == 2:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(spec)
+
+    monkeypatch.setattr(paper, "run", run)
+    monkeypatch.setattr(paper, "timing_study_figure", _slow_study)
+    root = out.parent.parent
+    _fails_cleanly(["reproduce"], out)
+    time.sleep(1.5)
+    assert not [p for p in root.rglob("*") if p.name == "late.txt" or "staging" in p.name]
+
+
 @pytest.mark.parametrize("args", [["--periods-ms", "2,x"], ["--estimator", "rk9"],
                                   ["--periods-ms", "1e-9,40"], ["--plant", "nope.py:X"]])
 def test_convergence_refused(out, args):

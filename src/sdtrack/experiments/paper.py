@@ -250,6 +250,15 @@ class _Job:
                 pass
         return self.fn(*self.args)
 
+    def settle(self) -> None:
+        """Cancel the job if it has not started, else wait for it to end (its outcome
+        ignored): on a failure, no worker may still write into the output folder when the
+        caller removes it."""
+        if self.future is not None and not self.future.cancel():
+            from concurrent.futures import wait
+
+            wait([self.future])
+
 
 class Workers:
     """Work handed to other processes where that pays: on Linux with two cores or more, a
@@ -264,6 +273,7 @@ class Workers:
         import sys
 
         self.pool = None
+        self.jobs: list[_Job] = []
         if (os.cpu_count() or 1) >= 2 and sys.platform.startswith("linux"):
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
@@ -284,7 +294,14 @@ class Workers:
                 fut = self.pool.submit(fn, *args)
             except (BrokenProcessPool, OSError):
                 fut = None
-        return _Job(fut, fn, args)
+        job = _Job(fut, fn, args)
+        self.jobs.append(job)
+        return job
+
+    def settle(self) -> None:
+        """:meth:`_Job.settle` every job submitted so far."""
+        for job in self.jobs:
+            job.settle()
 
     def __enter__(self) -> Workers:
         return self
@@ -356,6 +373,14 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None,
     with ExitStack() as stack:  # on the way out: the workers joined
         if workers is None:
             workers = stack.enter_context(Workers())
+        pool = workers
+
+        def settle_on_error(kind, *_) -> bool:  # a failure: no job may go on writing into out
+            if kind is not None:
+                pool.settle()
+            return False
+
+        stack.push(settle_on_error)
         ct = workers.submit(run, PAPER_RUNS[0])
         if auto_engine() == "c":  # what is missing compiled now, one compiler per core, so
             _prebuild_c().shutdown(wait=True)  # that no two processes build one library

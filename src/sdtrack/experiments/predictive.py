@@ -47,7 +47,9 @@ def laws(lim, horizon: int = DEFAULT_H) -> dict:
                 (math.inf, math.inf) if lim is None else lim,
                 None if lim is None else V_MIN),
             f"predictive H={horizon}": PredictiveSD(
-                horizon, limits=lim, v_min=None if lim is None else V_MIN)}
+                horizon, limits=lim, v_min=None if lim is None else V_MIN),
+            # the same limits, no speed floor: what the feasibility study measured
+            f"predictive H={horizon}, no speed floor": PredictiveSD(horizon, limits=lim)}
 
 
 def error(law, lim, period: float, x0=None) -> float:
@@ -69,12 +71,15 @@ def limits_table(period: float = 0.03, horizon: int = DEFAULT_H,
     for name in names:
         row = {"law": name, "period_s": period}
         for lim in LIMIT_SETS:
-            e = error(laws(lim, horizon)[name], lim, period)
+            law = laws(lim, horizon)[name]
+            e = error(law, lim, period)
             key = limits_label(lim)
             row[key] = e
             if bounds and key in bounds:
+                # the bounds keep V >= V_MIN: no ratio for a planner that is not held to it
+                held = lim is None or getattr(law, "v_min", V_MIN) is not None
                 row[f"{key} bound"] = bounds[key]
-                row[f"{key} ratio"] = e / bounds[key]
+                row[f"{key} ratio"] = e / bounds[key] if held else math.nan
         rows.append(row)
     return rows
 
@@ -157,8 +162,11 @@ def write_outputs(out: Path, progress=None, bounds: dict | None = None) -> list[
              "Paper scenario, T = 30 ms; max error for t >= 2 s [m]. The SD and CT+Hold laws "
              "are saturated after the fact; (P1) plans within the limits and V >= 0.5 m/s.",
              "", "| law | " + " | ".join(heads) + " |", "|---" * (len(heads) + 1) + "|"]
-    lines += ["| " + r["law"] + " | " + " | ".join(f"{r[h]:.4g}" for h in heads) + " |"
-              for r in rows]
+    lines += ["| " + r["law"] + " | " + " | ".join(
+        "-" if math.isnan(r[h]) else f"{r[h]:.4g}" for h in heads) + " |" for r in rows]
+    lines += ["", "The row without a speed floor keeps the limits on u only (it may slow down "
+              "and reverse, as the laws of the issue's feasibility study did); its ratio to "
+              "the bounds, which keep V >= 0.5 m/s, is not shown."]
     lines += ["", f"Error of (P1) against H (rows) and T (columns), {limits_label(LIMIT_SETS[1])}:",
               "", "| H | " + " | ".join(f"T = {1e3 * t:g} ms" for t in PERIODS) + " |",
               "|---" * (len(PERIODS) + 1) + "|"]
