@@ -2,6 +2,8 @@
 rule for its one quadrature (QuadratureSD), CT+Hold, 16-bit fixed point, against the numpy
 laws and against independent computations."""
 
+from dataclasses import dataclass
+
 import numpy as np
 import pytest
 from averaging_cases import random_steering_cases
@@ -209,7 +211,7 @@ def test_refusals_name_the_option():
 
     cases = [
         (FlatEstimatorPredictor(gains=GAINS, nodes=8, timestamps=True), PLANT,
-         "QuadratureSD, the fixed-rule law, does not run with timestamps"),
+         "QuadratureSD, whose fixed rule is laid out for T: it does not run with timestamps"),
         (FlatEstimatorPredictor(gains=GAINS, lost_samples="predict"), PLANT,
          r"give nodes=N"),
         (FlatEstimatorPredictor(nodes=8, lost_samples="predict"), Unicycle(),
@@ -220,11 +222,46 @@ def test_refusals_name_the_option():
         x0 = X0 if plant is PLANT else Unicycle().beta(REF.derivatives(np.zeros(1))[:, :2])[0]
         with pytest.raises(ParameterError, match=match):
             simulate(law, REF, x0, T, 1.0, plant=plant)
-    with pytest.raises(ParameterError, match=r"nodes must be an integer in \[1, 200\]"):
-        QuadratureSD(np.array(GAINS), FlatEstimatorPredictor().estimator, 2, 0, (True, False))
+    for nodes, rows, match in ((1, (True, False), r"nodes must be an integer in \[2, 200\]"),
+                               (8, "ab", "unit_rows must be a tuple of booleans"),
+                               (8, (True, True), r"does not match the plant"),
+                               ):
+        with pytest.raises(ParameterError, match=match):
+            law = QuadratureSD(np.array(GAINS), "rk4", 2, nodes, rows)
+            simulate(law, REF, X0, T, 1.0, plant=PLANT)
+    with pytest.raises(ParameterError, match="negative real parts"):
+        QuadratureSD(np.array([-9.0, 6.0]), "rk4", 2, 8, (True, False))
     from sdtrack.arith.fixed import FixedPoint
     from sdtrack.experiments.paper import shipped_type_table
 
     with pytest.raises(ParameterError, match="nodes=N"):
         simulate(FlatEstimatorPredictor(gains=GAINS), REF, X0, T, 1.0, plant=PLANT,
                  arithmetic=FixedPoint(shipped_type_table("sd")))
+
+
+@dataclass(frozen=True)
+class _RaisingGain(CurvatureUnicycle):
+    def input_gain(self, xp, x):
+        raise ValueError("boom")
+
+
+@dataclass(frozen=True)
+class _WrongGain(CurvatureUnicycle):
+    def input_gain(self, xp, x):  # twice g1's: a different law, if it ran
+        return (1.0, 2.0 * x[2])
+
+
+@dataclass(frozen=True)
+class _ConstantGain(CurvatureUnicycle):
+    def input_gain(self, xp, x):
+        return (1.0, 10.0)
+
+
+@pytest.mark.parametrize("plant, match", [
+    (_RaisingGain(), r"input_gain\(xp, x\) failed on traced values \(ValueError: boom\)"),
+    (_WrongGain(), r"input_gain\(xp, x\) is not the diagonal of g1\(x\)"),
+    (_ConstantGain(), "a traced expression of x or the float 1.0"),
+])
+def test_a_plants_input_gain_is_checked_before_any_work(plant, match):
+    with pytest.raises(ParameterError, match=match):
+        simulate(FlatEstimatorPredictor(gains=GAINS, nodes=8), REF, X0, T, 1.0, plant=plant)

@@ -88,7 +88,7 @@ def test_timing_needs_a_traced_law_and_a_timing_object():
         simulate(FlatEstimatorPredictor(), ref, x0, T, N * T, plant=plant,
                  timing=Timing(jitter=0.001))
     with pytest.raises(ParameterError, match=r"timestamps need the traced general SD law: .* "
-                                             r"give nodes=N"):
+                                             r"does not run with timestamps"):
         simulate(FlatEstimatorPredictor(timestamps=True), ref, x0, T, N * T, plant=plant)
     with pytest.raises(ParameterError, match=r"timing must be a sdtrack\.timing\.Timing"):
         _run({"jitter": 0.001})

@@ -296,8 +296,11 @@ def solve_average(g_int: np.ndarray, gu_int: np.ndarray, u_int: np.ndarray, peri
     fallback : (B,) bool array
         Where the time average (8) was used.
     """
+    finite = np.all(np.isfinite(g_int), axis=(-2, -1))
+    cond = np.full(len(g_int), np.inf)
     with np.errstate(all="ignore"):
-        cond = np.linalg.cond(g_int)
+        if np.any(finite):  # (np.linalg.cond fails on a matrix that is not finite)
+            cond[finite] = np.linalg.cond(g_int[finite])
     ok = np.isfinite(cond) & (cond < max_condition)
     out = u_int / period
     if np.any(ok):

@@ -34,7 +34,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from sdtrack.errors import ConfigError, SdtrackError
+from sdtrack.errors import ConfigError, ParameterError, SdtrackError
 from sdtrack.estimators import ESTIMATOR_NAMES
 from sdtrack.timing_config import TimingConfig
 from sdtrack.validation import name_field
@@ -107,7 +107,7 @@ class ControllerConfig(_Model):
     gains: list[PositiveFinite] | None = Field(
         None, description="(c_0 ... c_{r-1}) of the error dynamics, for plants other than the "
         "unicycle (default: (k2, k1) for r = 2)")
-    nodes: Annotated[int, Field(ge=2, le=200)] | None = Field(
+    nodes: Annotated[int, Field(ge=2, le=200, strict=True)] | None = Field(
         None, description="sd, general law: a fixed Gauss-Legendre rule with this many nodes "
         "for the averaging (11) instead of the adaptive one; on the curvature unicycle the "
         "law is then compiled and available in fixed point")
@@ -115,6 +115,14 @@ class ControllerConfig(_Model):
     lost_samples: Literal["stale", "predict"] | None = Field(
         None, description="sd: on a lost sample read the stale one, or predict from the "
         "estimate (default: predict with timestamps, else stale)")
+
+    @field_validator("nodes", mode="before")
+    @classmethod
+    def _nodes_range(cls, v: Any) -> Any:
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int)
+                              or not 2 <= v <= 200):
+            raise ValueError(f"must be an integer in [2, 200] (Gauss-Legendre nodes), got {v!r}")
+        return v
 
     @field_validator("estimator")
     @classmethod
@@ -323,6 +331,10 @@ def scenario_law(sc: Scenario, plant: Any) -> Any:
         lim = sc.limits or LimitsConfig()
         return SteeringSD((lim.u1, lim.u2), lim.v_min, c.k1, c.k2, c.estimator)
     if isinstance(plant, Unicycle):
+        if c.nodes is not None:
+            raise ParameterError(f"controller.nodes applies to the general SD law on plants "
+                                 f"other than the unicycle ({plant.name!r} here: its law (32) "
+                                 "is exact)")
         return (EstimatorPredictor(c.k1, c.k2, c.estimator, c.timestamps, c.lost_samples)
                 if c.kind == "sd" else CTHold(c.k1, c.k2, c.delay))
     gains = c.gains or (None if plant.flat_order != 2 else [c.k2, c.k1])

@@ -106,6 +106,12 @@ def _engine_law(controller: Any, plant: Any) -> DigitalController | ArrayLaw:
     return controller if law is None else law
 
 
+def _not_traced(controller: Any, plant: Any, generic: str) -> str:
+    """Why ``controller`` is not traced on ``plant`` (its own reason where it has one)."""
+    why = getattr(controller, "untraced_reason", None)
+    return why(plant) if why is not None else generic
+
+
 def _arithmetic(arithmetic: Any) -> FixedPoint | None:
     if arithmetic is None or (isinstance(arithmetic, str) and arithmetic == "float64"):
         return None
@@ -222,10 +228,11 @@ def simulate(
                              "'numba' for laws on numpy arrays")
     if isinstance(law, ArrayLaw) and fx is not None:
         raise ParameterError(
-            f"{type(controller).__name__} on the plant {plant.name!r} runs in float64 only "
-            "(fixed point needs flatness maps written against xp and identity_input_gain, or "
-            "diagonal_input_gain with a fixed rule: FlatEstimatorPredictor(nodes=N)); give "
-            "arithmetic=None")
+            f"{type(controller).__name__} on the plant {plant.name!r} runs in float64 only, "
+            "fixed point needs the traced law: " + _not_traced(
+                controller, plant, "flatness maps written against xp and identity_input_gain, "
+                "or diagonal_input_gain with a fixed rule, FlatEstimatorPredictor(nodes=N)")
+            + "; or give arithmetic=None")
     period = positive_finite("period", period)
     n_steps = horizon_steps(t_end, period)
     if keep not in KEEP:
@@ -441,9 +448,9 @@ def record_ranges(
     controller = _engine_law(controller, plant)
     if not isinstance(controller, DigitalController):
         raise ParameterError(f"{type(controller).__name__} on the plant {plant.name!r} is not "
-                             "traced, so it has no fixed-point signals to record (on a plant "
-                             "with a diagonal g1 give the general SD law a fixed rule, "
-                             "nodes = N)")
+                             "traced, so it has no fixed-point signals to record: " + _not_traced(
+                                 controller, plant, "on a plant with a diagonal g1 give the "
+                                 "general SD law a fixed rule, nodes = N"))
     period = positive_finite("period", period)
     n_steps = horizon_steps(t_end, period)
     refs = _references(reference)

@@ -124,6 +124,11 @@ def engine_law(controller: Any, plant: Any) -> DigitalController:
     controller.supports(plant)
     traced = getattr(controller, "traced", None)
     law = traced(plant) if traced is not None else controller
+    why = getattr(controller, "untraced_reason", None)
+    if law is None and why is not None:
+        raise TraceError(f"{type(controller).__name__} on the plant "
+                         f"{getattr(plant, 'name', plant)!r} is not a traced law, so no C can "
+                         f"be generated for it: {why(plant)}")
     if law is None or isinstance(law, ArrayLaw) or not isinstance(law, DigitalController):
         raise TraceError(
             f"{type(controller).__name__} on the plant {getattr(plant, 'name', plant)!r} is "

@@ -255,9 +255,9 @@ class FlatEstimatorPredictor(_FlatLaw):
             raise ParameterError(
                 f"{'timestamps' if self.timestamps else 'lost_samples=' + repr('predict')} "
                 f"{'needs' if not self.timestamps else 'need'} the traced general SD law: "
-                f"{self._untraced_reason(plant)}")
+                f"{self.untraced_reason(plant)}")
 
-    def _untraced_reason(self, plant: Any) -> str:
+    def untraced_reason(self, plant: Any) -> str:
         """Why :meth:`traced` gives None on ``plant`` with these options (for an error)."""
         name = plant.name
         if self.mu is not None:
@@ -272,11 +272,12 @@ class FlatEstimatorPredictor(_FlatLaw):
                 and traceable(plant, "input_gain")):
             return (f"the plant {name!r} does not allow it (neither identity_input_gain nor "
                     "diagonal_input_gain with input_gain(xp, x))")
-        if self.nodes is None:
-            return (f"on the plant {name!r} (g1 depends on the state) it needs a fixed rule: "
-                    "give nodes=N")
-        return ("QuadratureSD, the fixed-rule law, does not run with timestamps (its rule is "
-                "laid out for T)")
+        if self.timestamps:
+            return (f"on the plant {name!r} (g1 depends on the state) the traced law is "
+                    "QuadratureSD, whose fixed rule is laid out for T: it does not run with "
+                    "timestamps (lost_samples='predict' without timestamps does)")
+        return (f"on the plant {name!r} (g1 depends on the state) it needs a fixed rule: "
+                "give nodes=N (an integer in [2, 200])")
 
     def target(self, plant: Any, x_hat: np.ndarray, zd_k: np.ndarray, zd_k1: np.ndarray,
                transition: np.ndarray) -> np.ndarray:
@@ -525,10 +526,13 @@ class EndpointSD(DigitalController):
         "u2": "U_k2, the endpoint average (11)",
     }
 
-    def __init__(self, chain: np.ndarray, estimator: Estimator, order: int,
+    def __init__(self, chain: np.ndarray, estimator: str | Estimator, order: int,
                  timestamps: bool = False, lost_samples: str | None = None) -> None:
-        self.chain = np.asarray(chain, dtype=float)
-        self.estimator = estimator
+        if isinstance(order, bool) or not isinstance(order, int) or order < 1:
+            raise ParameterError(f"order must be an integer >= 1 (the flat output's r), got "
+                                 f"{order!r}")
+        self.chain = chain_gains(chain, order)
+        self.estimator = get_estimator(estimator)
         self.order = order
         self.timestamps, self.predict_lost = ts.timing_options(timestamps, lost_samples)
         self.timing_inputs = ts.timing_inputs(self.timestamps, self.predict_lost)
@@ -646,16 +650,44 @@ class LinearizingCTHold(CTHold):
 
 
 def unit_gain_rows(plant: Any) -> tuple[bool, ...]:
-    """Which diagonal entries of the plant's :meth:`input_gain` are the constant ``1.0``."""
+    """Which diagonal entries of the plant's :meth:`input_gain` are the constant ``1.0``;
+    checked first: one traced value (or ``1.0``) per actuated state, and equal to the
+    diagonal of the plant's ``g1`` (off-diagonal zero) at a few states."""
+    from sdtrack.arith import FLOAT64
     from sdtrack.arith.trace import Node, Tracer
 
+    name = plant.name
     tr = Tracer(literals=True)
     x = tuple(tr.leaf(None, ("x", j)) for j in range(plant.n_states))
-    gains = tuple(plant.input_gain(tr, x))
+    try:
+        gains = tuple(plant.input_gain(tr, x))
+    except Exception as err:  # a user's plant: say which method and why, not a traceback
+        raise ParameterError(f"plant {name!r}: input_gain(xp, x) failed on traced values "
+                             f"({type(err).__name__}: {err}); write it against xp "
+                             "(operators, xp.sqrt, xp.cos, ...)") from None
     if len(gains) != len(plant.actuated):
-        raise ParameterError(f"plant {plant.name!r}: input_gain must give one entry per "
+        raise ParameterError(f"plant {name!r}: input_gain must give one entry per "
                              f"actuated state ({len(plant.actuated)}), got {len(gains)}")
-    return tuple(not isinstance(g, Node) and g == 1.0 for g in gains)
+    unit = tuple(not isinstance(g, Node) and g == 1.0 for g in gains)
+    if not all(u or isinstance(g, Node) for u, g in zip(unit, gains, strict=True)):
+        raise ParameterError(f"plant {name!r}: each entry of input_gain must be a traced "
+                             f"expression of x or the float 1.0, got {gains!r}")
+    states = np.random.default_rng(0).normal(size=(8, plant.n_states)) + 2.0
+    try:
+        with np.errstate(all="ignore"):
+            got = [np.broadcast_to(np.asarray(g, dtype=float), (8,))
+                   for g in plant.input_gain(FLOAT64, tuple(states.T))]
+            g1 = np.asarray(plant.g1(states), dtype=float)
+    except Exception as err:
+        raise ParameterError(f"plant {name!r}: input_gain or g1 failed on numpy states "
+                             f"({type(err).__name__}: {err})") from None
+    want = np.stack([g1[:, j, j] for j in range(len(gains))], -1)
+    off = g1 - np.einsum("bj,jk->bjk", want, np.eye(len(gains)))
+    if not (np.allclose(np.stack(got, -1), want, rtol=1e-12, atol=1e-12, equal_nan=True)
+            and np.allclose(off, 0.0, atol=1e-12, equal_nan=True)):
+        raise ParameterError(f"plant {name!r}: input_gain(xp, x) is not the diagonal of "
+                             "g1(x) (or g1 is not diagonal), checked at 8 states")
+    return unit
 
 
 def steering_nodes(order: int, nodes: int, period: float) -> tuple[np.ndarray, np.ndarray]:
@@ -710,9 +742,13 @@ class QuadratureSD(EndpointSD):
     def __init__(self, chain: np.ndarray, estimator: Estimator, order: int, nodes: int,
                  unit_rows: Sequence[bool], lost_samples: str | None = None) -> None:
         super().__init__(chain, estimator, order, False, lost_samples)
-        if isinstance(nodes, bool) or not isinstance(nodes, int) or not 1 <= nodes <= 200:
-            raise ParameterError(f"nodes must be an integer in [1, 200], got {nodes!r}")
+        if isinstance(nodes, bool) or not isinstance(nodes, int) or not 2 <= nodes <= 200:
+            raise ParameterError(f"nodes must be an integer in [2, 200], got {nodes!r}")
         self.nodes = nodes
+        if (not isinstance(unit_rows, tuple | list)
+                or not all(isinstance(g, bool | np.bool_) for g in unit_rows)):
+            raise ParameterError(f"unit_rows must be a tuple of booleans (which input gains "
+                                 f"are 1, unit_gain_rows(plant)), got {unit_rows!r}")
         self.unit_rows = tuple(bool(g) for g in unit_rows)
         r = order
         self.param_names = ("period", "inv_period",
@@ -746,11 +782,13 @@ class QuadratureSD(EndpointSD):
 
     def supports(self, plant: Any) -> None:
         if (plant.flat_order != self.order or not getattr(plant, "diagonal_input_gain", False)
-                or not traceable(plant, "flat_flag", "state_from_flag", "input_gain")
-                or len(self.unit_rows) != len(plant.actuated)):
-            raise ParameterError(f"{type(self).__name__} of order {self.order} with "
-                                 f"{len(self.unit_rows)} input gains cannot control the plant "
-                                 f"{plant.name!r}")
+                or not traceable(plant, "flat_flag", "state_from_flag", "input_gain")):
+            raise ParameterError(f"{type(self).__name__} of order {self.order} cannot control "
+                                 f"the plant {plant.name!r}")
+        if self.unit_rows != unit_gain_rows(plant):
+            raise ParameterError(f"{type(self).__name__} with unit_rows={self.unit_rows} does "
+                                 f"not match the plant {plant.name!r}'s input gains "
+                                 f"({unit_gain_rows(plant)})")
 
     def _control(self, xp: Any, plant: Any, xh: tuple, r_k: tuple, r_k1: tuple,
                  p: Any) -> tuple:
