@@ -2,6 +2,7 @@
 
 import csv
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -204,10 +205,16 @@ def test_reproduce_shows_the_predictive_law(reproduced):
     out, _ = reproduced
     assert (out / "figure_predictive.png").stat().st_size > 1000
     md = (out / "predictive.md").read_text()
-    rows = {line.split(" | ")[0].strip("| "): line.split(" | ")[1:]
-            for line in md.splitlines() if line.startswith("| ")}
-    assert float(rows["predictive H=10"][1]) <= 0.02
-    assert float(rows["sd (29)-(32), saturated"][1]) > 0.3
+    lines = [line for line in md.splitlines() if line.startswith("| ")]
+    cells = [[c.strip().replace("\\|", "|") for c in re.split(r"(?<!\\)\|", line)[1:-1]]
+             for line in lines]
+    head = cells[0]
+    col = head.index("|u| <= (400, 60), V >= 0.5")
+    rows = {c[0]: c for c in cells[1:]}
+    assert float(rows["predictive H=10"][col]) <= 0.02
+    assert float(rows["sd (29)-(32), saturated"][col]) > 0.3
+    bound = float(rows["predictive H=10"][head.index("|u| <= (400, 60), V >= 0.5 bound")])
+    assert 0.005 < bound < 0.02  # the shipped bound, on a machine that never computed one
 
 
 _MAIN_PID = os.getpid()

@@ -330,10 +330,27 @@ def test_recorded_bounds_reach_the_reproduce_table(tmp_path, monkeypatch):
     from sdtrack.experiments import predictive as ex
 
     monkeypatch.setenv(cache.ENV_VAR, str(tmp_path))
-    lim = ex.LIMIT_SETS[1]
-    bound_store.record(bound_store.problem_key(PAPER, X0, 0.03, 3.99, lim, ex.V_MIN, 2.0,
-                                               "ls", 4), 0.0123, "ls", "ok")
-    assert ex.recorded_bounds() == {ex.limits_label(lim): 0.0123}
+    lim, higher = ex.LIMIT_SETS[1], ex.LIMIT_SETS[2]
+    shipped = ex.shipped_bounds()
+    assert set(shipped) == {ex.limits_label(v) for v in ex.LIMIT_SETS}
+    assert ex.recorded_bounds() == shipped  # a machine that never ran a bound
+    for limits, value in ((lim, 0.0123), (higher, 1.0)):
+        bound_store.record(bound_store.problem_key(PAPER, X0, 0.03, 3.99, limits, ex.V_MIN,
+                                                   2.0, "ls", 4), value, "ls", "ok")
+    got = ex.recorded_bounds()
+    assert got[ex.limits_label(lim)] == 0.0123  # lower than the shipped one: it replaces it
+    assert got[ex.limits_label(higher)] == shipped[ex.limits_label(higher)]  # higher: not
+
+
+def test_shipped_bound_is_what_the_bound_finds():
+    """The shipped bound of the problem without limits is what optimal_bound finds from the
+    SD law's inputs here (a few seconds), to 1e-6 relative (the optimizer's ftol)."""
+    from sdtrack.experiments import predictive as ex
+
+    start = simulate(EstimatorPredictor(estimator="exact"), PAPER, X0, 0.03, 3.99).inputs
+    b = optimal_bound(PAPER, X0, 0.03, 3.99, objective="ls", starts=[start], max_nfev=500)
+    np.testing.assert_allclose(b.error, ex.shipped_bounds()[ex.limits_label(None)],
+                               rtol=1e-6)
 
 
 def test_bound_store_keeps_the_best_bound_found(tmp_path, monkeypatch):

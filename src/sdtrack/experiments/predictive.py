@@ -84,20 +84,38 @@ def limits_table(period: float = 0.03, horizon: int = DEFAULT_H,
     return rows
 
 
+def shipped_bounds() -> dict:
+    """The best bounds found for the table's problems at T = 30 ms, shipped with the package
+    (``sdtrack/data/paper_bounds.toml``, printed by ``benchmarks/bench_predictive.py``), by
+    limit label: so that the table has its bounds on a machine that never ran one."""
+    import tomllib
+    from importlib import resources
+
+    text = (resources.files("sdtrack") / "data" / "paper_bounds.toml").read_text("utf-8")
+    out: dict = {}
+    for entry in tomllib.loads(text)["bound"]:
+        key = entry["limits"]
+        out[key] = min(out.get(key, math.inf), float(entry["bound_m"]))
+    return out
+
+
 def recorded_bounds(period: float = 0.03) -> dict:
-    """The bounds recorded for the table's problems (:mod:`sdtrack.bound_store`: computed by
-    ``sdtrack bound`` or ``benchmarks/bench_predictive.py``), by limit label."""
+    """The bounds of the table's problems, by limit label: the lowest of those recorded on
+    this machine (:mod:`sdtrack.bound_store`: computed by ``sdtrack bound`` or
+    ``benchmarks/bench_predictive.py``) and, at 30 ms, the shipped ones
+    (:func:`shipped_bounds`)."""
     from sdtrack.bound_store import lookup
     from sdtrack.metrics import STEADY_STATE_FROM
 
     ref = paper_reference()
     x0 = ref.initial_state(PAPER_INITIAL_ERROR)
-    out = {}
+    out = dict(shipped_bounds()) if period == 0.03 else {}
     for lim in LIMIT_SETS:
         b = lookup(ref, x0, period, paper_horizon(period), lim,
                    None if lim is None else V_MIN, STEADY_STATE_FROM)
+        key = limits_label(lim)
         if b is not None:
-            out[limits_label(lim)] = b["bound_m"]
+            out[key] = min(out.get(key, math.inf), b["bound_m"])
     return out
 
 
@@ -161,7 +179,8 @@ def write_outputs(out: Path, progress=None, bounds: dict | None = None) -> list[
     lines = ["# The predictive SD law (P1) under actuator limits", "",
              "Paper scenario, T = 30 ms; max error for t >= 2 s [m]. The SD and CT+Hold laws "
              "are saturated after the fact; (P1) plans within the limits and V >= 0.5 m/s.",
-             "", "| law | " + " | ".join(heads) + " |", "|---" * (len(heads) + 1) + "|"]
+             "", "| law | " + " | ".join(h.replace("|", "\\|") for h in heads) + " |",
+             "|---" * (len(heads) + 1) + "|"]
     lines += ["| " + r["law"] + " | " + " | ".join(
         "-" if math.isnan(r[h]) else f"{r[h]:.4g}" for h in heads) + " |" for r in rows]
     lines += ["", "The row without a speed floor keeps the limits on u only (it may slow down "
