@@ -2,13 +2,13 @@
 
 The paper's SD law (T = 30 ms, 133 periods): the generated 16-bit fixed-point step
 (``sdtrack_step`` on raw samples) and the float64 step (``sdtrack_step_f64``), compiled with
-``cc -O2 -ffp-contract=off`` (the fixed-point one also with ``-DSDTRACK_UNROLL``, as the C
-engine builds it: the same bits; replaying one loop's samples over and over, the branches of
-the default build are learnt by the predictor, so the branch-free build gains nothing here,
-where it does on the C engine's batches of different loops), replay the recorded samples of one closed loop many times
-(``benchmarks/bench_step.c``: the median of 15 rounds, ns per step). Beside them, the same
-law in the compiled Python fixed-point kernel: a batch of 1000 loops, median wall time per
-loop-step (law, ADC and the exact plant hold; the C figures are the law alone).
+``cc -O2 -ffp-contract=off``, replay the recorded samples of one closed loop many times
+(``benchmarks/bench_step.c``: the median of 15 rounds, ns per step). The fixed-point step is
+also built with ``-DSDTRACK_UNROLL``, as the C engine builds it (the same bits): replaying one
+loop's samples over and over, the predictor learns the default build's branches, so the
+branch-free build gains nothing here, where it does on the C engine's batches of loops.
+Beside them, the same law in the compiled Python fixed-point kernel: a batch of 1000 loops,
+median wall time per loop-step (law, ADC and the exact plant hold; the C figures are the law alone).
 
 Run: ``python benchmarks/bench_codegen.py [--quick]``.
 """
