@@ -175,6 +175,29 @@ def test_help_everywhere(cmd):
     assert result.returncode == 0 and "Usage" in result.stdout
 
 
+@pytest.mark.parametrize("example", ["paper_jitter.toml", "predictive.toml", "car.toml"])
+def test_runs_on_the_c_engine_never_import_numba(tmp_path, example):
+    """Where a C compiler works, a timed run (the scheduler's C twin), the predictive law
+    (its C loop) and the car's general law run without numba: here it cannot be imported at
+    all (importing it costs a process about 0.4 s). (Autoscaling a type table does import
+    it: the numpy reference engine that records the ranges calls libm through numba.)"""
+    from sdtrack.engine.c_build import available
+
+    if not available():
+        pytest.skip("no C compiler: the numba kernels are the engine")
+    fake = tmp_path / "fake" / "numba"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text('raise ImportError("numba was imported")\n')
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(fake.parent), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    env.pop("SDTRACK_ENGINE", None)
+    res = subprocess.run([sys.executable, "-m", "sdtrack.cli", "simulate",
+                          str(EXAMPLES / example), "--out", str(tmp_path / "out")],
+                         capture_output=True, text=True, check=False, env=env)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "numba was imported" not in res.stdout + res.stderr
+
+
 def test_sweep_commands(tmp_path):
     sweep = tmp_path / "s.toml"
     sweep.write_text('t_end = 2.4\nsteady_state_from = 1.2\nchunk_size = 5\n'
