@@ -175,12 +175,13 @@ def test_help_everywhere(cmd):
     assert result.returncode == 0 and "Usage" in result.stdout
 
 
-@pytest.mark.parametrize("example", ["paper_jitter.toml", "predictive.toml", "car.toml"])
+@pytest.mark.parametrize("example", ["paper_jitter.toml", "predictive.toml", "car.toml",
+                                     "curvature_unicycle_fixed16.toml"])
 def test_runs_on_the_c_engine_never_import_numba(tmp_path, example):
     """Where a C compiler works, a timed run (the scheduler's C twin), the predictive law
-    (its C loop) and the car's general law run without numba: here it cannot be imported at
-    all (importing it costs a process about 0.4 s). (Autoscaling a type table does import
-    it: the numpy reference engine that records the ranges calls libm through numba.)"""
+    (its C loop), the car's general law and an autoscaled fixed-point run (its ranges
+    recorded by the numpy reference engine, which calls libm through engine/c/libm.c) run
+    without numba: here it cannot be imported at all (it costs a process about 0.4 s)."""
     from sdtrack.engine.c_build import available
 
     if not available():

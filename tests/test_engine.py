@@ -458,3 +458,23 @@ def test_unknown_engine_override_is_refused(monkeypatch):
     monkeypatch.delenv("SDTRACK_ENGINE")
     np.testing.assert_array_equal(forced.states, simulate(EstimatorPredictor(), REF, X0,
                                                           0.03, 0.3).states)
+
+
+def test_reference_engines_libm_twins_agree_bit_for_bit(rng):
+    """The numpy reference engine's sin, cos and atan2: the C library through
+    engine/c/libm.c (with a compiler) and through numba ufuncs (without) give the same
+    bits, on ordinary and on huge arguments, scalars and arrays alike."""
+    from sdtrack.engine import array_math, c_libm
+    from sdtrack.engine.c_build import available
+
+    if not available():
+        pytest.skip("no C compiler")
+    c, nb = c_libm.functions(), array_math._numba_ufuncs()
+    a = np.concatenate([rng.normal(scale=10.0, size=5000), [0.0, -0.0, 1e22, -3e300, np.pi]])
+    b = rng.normal(size=a.size)
+    for name in ("sin", "cos"):
+        np.testing.assert_array_equal(c[name](a), nb[name](a))
+        assert c[name](0.5) == nb[name](0.5)
+    np.testing.assert_array_equal(c["atan2"](a, b), nb["atan2"](a, b))
+    np.testing.assert_array_equal(c["atan2"](a.reshape(5, -1), 1.0),
+                                  nb["atan2"](a.reshape(5, -1), 1.0))

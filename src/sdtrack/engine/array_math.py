@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
 TWO_PI = 2.0 * math.pi
@@ -17,23 +16,60 @@ sqrt = np.sqrt  # correctly rounded everywhere
 abs = np.abs
 select = np.where
 
-
 # numpy's own sin, cos and arctan2 may be SIMD implementations that differ from the C
-# library's in the last ulp; these ufuncs call the C library, as the compiled kernels do, so
-# the reference engine gives the kernels' bits.
-@numba.vectorize(["float64(float64)"], cache=True)
+# library's in the last ulp; these call the C library, as the compiled kernels do, so the
+# reference engine gives the kernels' bits: through a small C library where the C engine is
+# the default (engine/c/libm.c, no numba import), else through numba ufuncs.
+_LIBM: dict = {}
+
+
+def _libm() -> dict:
+    if not _LIBM:
+        from sdtrack.engine.c_build import auto_engine
+
+        if auto_engine() == "c":
+            from sdtrack.codegen.build import ToolchainError
+            from sdtrack.engine import c_libm
+
+            try:
+                _LIBM.update(c_libm.functions())
+            except (ToolchainError, OSError):
+                pass
+        if not _LIBM:
+            _LIBM.update(_numba_ufuncs())
+    return _LIBM
+
+
+def _numba_ufuncs() -> dict:
+    import numba
+
+    def one(a):
+        return math.sin(a)
+
+    def two(a):
+        return math.cos(a)
+
+    def three(y, x):
+        return math.atan2(y, x)
+
+    return {"sin": numba.vectorize(["float64(float64)"], cache=True)(one),
+            "cos": numba.vectorize(["float64(float64)"], cache=True)(two),
+            "atan2": numba.vectorize(["float64(float64, float64)"], cache=True)(three)}
+
+
 def sin(a):
-    return math.sin(a)
+    """The C library's ``sin``, elementwise."""
+    return _libm()["sin"](a)
 
 
-@numba.vectorize(["float64(float64)"], cache=True)
 def cos(a):
-    return math.cos(a)
+    """The C library's ``cos``, elementwise."""
+    return _libm()["cos"](a)
 
 
-@numba.vectorize(["float64(float64, float64)"], cache=True)
 def atan2(y, x):
-    return math.atan2(y, x)
+    """The C library's ``atan2``, elementwise."""
+    return _libm()["atan2"](y, x)
 
 
 def wrap_angle(a):

@@ -1,0 +1,47 @@
+"""The C library's ``sin``, ``cos`` and ``atan2`` over numpy arrays: ``engine/c/libm.c``.
+
+What the numpy reference engine (:mod:`sdtrack.engine.array_math`) calls where the C engine
+is the default: the scalar functions the compiled kernels call, so it gives their bits,
+without importing numba (about 0.4 s per process).
+"""
+
+from __future__ import annotations
+
+import ctypes
+from importlib import resources
+from typing import Any
+
+import numpy as np
+
+from sdtrack.engine.c_build import build
+
+FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fPIC", "-shared")
+
+
+def source() -> str:
+    """The packaged C text."""
+    return resources.files("sdtrack.engine").joinpath("c", "libm.c").read_text(
+        encoding="utf-8")
+
+
+def functions() -> dict[str, Any]:
+    """``{"sin": f, "cos": f, "atan2": f}`` on arrays (numbers broadcast like ufuncs)."""
+    text = source()
+    lib = ctypes.CDLL(str(build({"libm.c": text}, "libm.c", text, FLAGS)))
+    i64, dp = ctypes.c_int64, ctypes.c_void_p
+    for name, n_in in (("sdtrack_sin", 1), ("sdtrack_cos", 1), ("sdtrack_atan2", 2)):
+        getattr(lib, name).argtypes = [i64, *([dp] * n_in), dp]
+        getattr(lib, name).restype = None
+
+    def elementwise(fn: Any) -> Any:
+        def call(*args: Any) -> Any:
+            arrays = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in args))
+            flat = [np.ascontiguousarray(a).ravel() for a in arrays]
+            out = np.empty(flat[0].size)
+            fn(out.size, *(a.ctypes.data for a in flat), out.ctypes.data)
+            return out.reshape(arrays[0].shape)[()]
+
+        return call
+
+    return {"sin": elementwise(lib.sdtrack_sin), "cos": elementwise(lib.sdtrack_cos),
+            "atan2": elementwise(lib.sdtrack_atan2)}
