@@ -785,10 +785,10 @@ class QuadratureSD(EndpointSD):
                 or not traceable(plant, "flat_flag", "state_from_flag", "input_gain")):
             raise ParameterError(f"{type(self).__name__} of order {self.order} cannot control "
                                  f"the plant {plant.name!r}")
-        if self.unit_rows != unit_gain_rows(plant):
+        rows = unit_gain_rows(plant)
+        if self.unit_rows != rows:
             raise ParameterError(f"{type(self).__name__} with unit_rows={self.unit_rows} does "
-                                 f"not match the plant {plant.name!r}'s input gains "
-                                 f"({unit_gain_rows(plant)})")
+                                 f"not match the plant {plant.name!r}'s input gains ({rows})")
 
     def _control(self, xp: Any, plant: Any, xh: tuple, r_k: tuple, r_k1: tuple,
                  p: Any) -> tuple:

@@ -40,21 +40,26 @@ def _libm() -> dict:
     return _LIBM
 
 
+def _libm_sin(a):
+    return math.sin(a)
+
+
+def _libm_cos(a):
+    return math.cos(a)
+
+
+def _libm_atan2(y, x):
+    return math.atan2(y, x)
+
+
 def _numba_ufuncs() -> dict:
+    """The module-level scalar functions above as numba ufuncs (cached on disk)."""
     import numba
 
-    def one(a):
-        return math.sin(a)
-
-    def two(a):
-        return math.cos(a)
-
-    def three(y, x):
-        return math.atan2(y, x)
-
-    return {"sin": numba.vectorize(["float64(float64)"], cache=True)(one),
-            "cos": numba.vectorize(["float64(float64)"], cache=True)(two),
-            "atan2": numba.vectorize(["float64(float64, float64)"], cache=True)(three)}
+    one, two = ["float64(float64)"], ["float64(float64, float64)"]
+    return {"sin": numba.vectorize(one, cache=True)(_libm_sin),
+            "cos": numba.vectorize(one, cache=True)(_libm_cos),
+            "atan2": numba.vectorize(two, cache=True)(_libm_atan2)}
 
 
 def sin(a):

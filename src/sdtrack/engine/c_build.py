@@ -140,3 +140,17 @@ def build(files: dict[str, str], main: str, key_text: str, flags: tuple[str, ...
     return lib
 
 
+
+
+PORTABLE_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fPIC", "-shared")
+"""Flags of a packaged C file with no machine-specific code (IEEE order, no fast-math)."""
+
+
+def packaged_library(name: str, flags: tuple[str, ...] = PORTABLE_FLAGS,
+                     native: bool = False) -> Path:
+    """The C file ``sdtrack/engine/c/<name>`` compiled once into the kernel cache; ``native``
+    keys it by this CPU too (what ``-march=native`` means here)."""
+    from importlib import resources
+
+    text = resources.files("sdtrack.engine").joinpath("c", name).read_text(encoding="utf-8")
+    return build({name: text}, name, text + (native_target() if native else ""), flags)

@@ -8,26 +8,16 @@ without importing numba (about 0.4 s per process).
 from __future__ import annotations
 
 import ctypes
-from importlib import resources
 from typing import Any
 
 import numpy as np
 
-from sdtrack.engine.c_build import build
-
-FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fPIC", "-shared")
-
-
-def source() -> str:
-    """The packaged C text."""
-    return resources.files("sdtrack.engine").joinpath("c", "libm.c").read_text(
-        encoding="utf-8")
+from sdtrack.engine.c_build import packaged_library
 
 
 def functions() -> dict[str, Any]:
     """``{"sin": f, "cos": f, "atan2": f}`` on arrays (numbers broadcast like ufuncs)."""
-    text = source()
-    lib = ctypes.CDLL(str(build({"libm.c": text}, "libm.c", text, FLAGS)))
+    lib = ctypes.CDLL(str(packaged_library("libm.c")))
     i64, dp = ctypes.c_int64, ctypes.c_void_p
     for name, n_in in (("sdtrack_sin", 1), ("sdtrack_cos", 1), ("sdtrack_atan2", 2)):
         getattr(lib, name).argtypes = [i64, *([dp] * n_in), dp]

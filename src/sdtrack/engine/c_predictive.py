@@ -8,27 +8,19 @@ numba takes several, and it is the law as a board would run it.
 from __future__ import annotations
 
 import ctypes
-from importlib import resources
 from typing import Any
 
 import numpy as np
 
-from sdtrack.engine.c_build import batch_rows, build, native_target, run_sliced
+from sdtrack.engine.c_build import batch_rows, packaged_library, run_sliced
 
 FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-math-errno", "-fPIC", "-shared")
 _LIB: dict[str, Any] = {}
 
 
-def source() -> str:
-    """The packaged C text."""
-    return resources.files("sdtrack.engine").joinpath("c", "predictive.c").read_text(
-        encoding="utf-8")
-
-
 def library() -> Any:
     """The compiled library (built once into the kernel cache)."""
-    text = source()
-    return build({"predictive.c": text}, "predictive.c", text + native_target(), FLAGS)
+    return packaged_library("predictive.c", FLAGS, native=True)
 
 
 def load() -> Any:

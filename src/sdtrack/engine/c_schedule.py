@@ -9,27 +9,18 @@ same bits, ``tests/test_timing.py``). Where a C compiler works it is what
 from __future__ import annotations
 
 import ctypes
-from importlib import resources
 from typing import Any
 
 import numpy as np
 
-from sdtrack.engine.c_build import build
+from sdtrack.engine.c_build import packaged_library
 
-FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fPIC", "-shared")
 _LIB: dict[str, Any] = {}
-
-
-def source() -> str:
-    """The packaged C text."""
-    return resources.files("sdtrack.engine").joinpath("c", "schedule.c").read_text(
-        encoding="utf-8")
 
 
 def library() -> Any:
     """The compiled library (built once into the kernel cache; portable C, no -march)."""
-    text = source()
-    return build({"schedule.c": text}, "schedule.c", text, FLAGS)
+    return packaged_library("schedule.c")
 
 
 def load() -> Any:
