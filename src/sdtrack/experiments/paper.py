@@ -260,6 +260,13 @@ class _Job:
             wait([self.future])
 
 
+PRELOAD = ("scipy.linalg", "scipy.integrate", "matplotlib.backends.backend_agg",
+           "matplotlib.backends.backend_pdf")
+"""Modules the workers' jobs import (the CT run's DOP853, the figures' PNG and PDF writers):
+imported before the fork, so that the workers inherit them instead of each importing them
+again (about 0.4 s of one core per worker)."""
+
+
 class Workers:
     """Work handed to other processes where that pays: on Linux with two cores or more, a
     pool of forked workers (a figure is about half a second of text layout and encoding,
@@ -275,8 +282,12 @@ class Workers:
         self.pool = None
         self.jobs: list[_Job] = []
         if (os.cpu_count() or 1) >= 2 and sys.platform.startswith("linux"):
+            import importlib
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
+
+            for name in PRELOAD:  # once here, not once in each worker
+                importlib.import_module(name)
 
             self.pool = ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("fork"))
             try:  # fork both workers now, before this process starts any thread
