@@ -5,7 +5,9 @@ timing condition; each loop of a batch its own draw (docs/timing.md). Figures ar
 (and the largest) over the loops of the steady-state error (max after 2 s) on the nominal
 grid and at the actual sample instants; ratios against perfect timing (0.0670429 m) and
 against the law as written. Then the issue's targets (<= 1.1x at +-10 % jitter, <= 1.5x at
-+-20 %) for several seeds, and the cost of the timed loop.
++-20 %) for several seeds; at +-10 % the loops of every seed pooled, beside a non-causal
+yardstick told the next sample instant (benchmarks/timing_oracle.py); and the cost of the
+timed loop.
 
 Run: ``python benchmarks/bench_timing.py [--quick]``.
 """
@@ -16,6 +18,7 @@ import argparse
 
 import numpy as np
 from timing import median_time
+from timing_oracle import max_sample_errors
 
 from sdtrack.controllers import EstimatorPredictor
 from sdtrack.references import Sinusoid
@@ -79,6 +82,43 @@ def main() -> None:
                 f"samples {sum(r <= target for r in s)}/{seeds}")
             print(f"+-{f:.0%}  {label:<11} grid {' '.join(f'{r:.3f}' for r in g)}   "
                   f"samples {' '.join(f'{r:.3f}' for r in s)}{verdict}")
+
+    print("\n== +-10 % jitter: every seed's loops pooled, and the non-causal yardstick "
+          "(benchmarks/timing_oracle.py) on the same draws ==")
+    pooled, oracle, worst = [], [], 0.0
+    for seed in range(seeds):
+        res = simulate(ts, REF, np.broadcast_to(X0, (loops, 4)), T, N * T,
+                       timing=Timing(jitter=0.1 * T, seed=seed))
+        lib = res.max_sample_error()
+        plain_np = max_sample_errors(REF, X0, T, res.sample_times, oracle=False)
+        worst = max(worst, float(np.max(np.abs(plain_np - lib) / lib)))
+        pooled.append(lib / perfect)
+        oracle.append(max_sample_errors(REF, X0, T, res.sample_times, oracle=True) / perfect)
+    pooled, oracle = np.concatenate(pooled), np.concatenate(oracle)
+    rng = np.random.default_rng(0)
+    boot = [np.median(rng.choice(pooled, pooled.size)) for _ in range(200)]
+    print(f"timestamps law, {pooled.size} loops: median {np.median(pooled):.3f}x perfect "
+          f"(95 % bootstrap interval {np.percentile(boot, 2.5):.3f}-"
+          f"{np.percentile(boot, 97.5):.3f}); the plain numpy law agrees draw by draw to "
+          f"{worst:.1e} relative")
+    fives = np.median(pooled[:pooled.size // 5 * 5].reshape(-1, 5), axis=1)
+    print(f"medians of 5 loops (the issue's sample size), {fives.size} groups: 5th-95th "
+          f"percentile {np.percentile(fives, 5):.2f}x-{np.percentile(fives, 95):.2f}x, "
+          f"{np.mean(fives <= 1.03):.0%} at or below 1.03x")
+    print(f"oracle (told s_k+1, plans for it), same draws: median {np.median(oracle):.3f}x "
+          f"perfect")
+    nominal = np.arange(N + 1)[None] * T
+    wide = simulate(ts, REF, np.broadcast_to(X0, (loops, 4)), T, N * T,
+                    timing=Timing(jitter=0.2 * T)).sample_times
+    for lead in (0.0, 1.5e-3, 3e-3):  # a causal variant: plan for an instant before the next
+        alone = float(max_sample_errors(REF, X0, T, nominal, oracle=False, lead=lead)[0])
+        cols = []
+        for name, times in (("+-10 %", res.sample_times), ("+-20 %", wide)):
+            e = max_sample_errors(REF, X0, T, times, oracle=False, lead=lead)
+            cols.append(f"{name} median {np.median(e):.4f} m, 95th percentile "
+                        f"{np.percentile(e, 95):.3f} m")
+        print(f"planning {1e3 * lead:g} ms early: perfect timing {alone:.4f} m; "
+              + "; ".join(cols))
 
     n = 2_000 if args.quick else 10_000
     x0 = REF.initial_state(np.random.default_rng(0).uniform(-10, 10, (n, 2)))
