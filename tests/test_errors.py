@@ -42,10 +42,23 @@ def test_wrong_state_shape():
         simulate(EstimatorPredictor(), REF, X0[:3], 0.03, 0.3)
 
 
-@pytest.mark.parametrize("gain", [0.0, -1.0, np.nan])
+@pytest.mark.parametrize("gain", [0.0, -1.0, np.nan, 1e9, 1e300, True, "14", [14.0, True]])
 def test_bad_gains(gain):
-    with pytest.raises(ParameterError, match="k1 must be finite and > 0"):
+    # a bool or a string is not a gain (float(True) is 1.0); 1e300 made e^{A_d T} NaN
+    with pytest.raises(ParameterError, match=r"k1 must be (a number )?in \(0, 1e\+08\]"):
         EstimatorPredictor(k1=gain)
+
+
+@pytest.mark.parametrize("value", [True, "0.03", np.bool_(True), None])
+def test_a_bool_or_a_string_is_not_a_period(value):
+    with pytest.raises(ParameterError, match="period must be a finite number > 0"):
+        simulate(EstimatorPredictor(), REF, X0, value, 0.3)
+
+
+@pytest.mark.parametrize("x0", [["1", "2", "3", "4"], [True, 0.0, 1.0, 0.0]])
+def test_a_bool_or_a_string_is_not_a_state(x0):
+    with pytest.raises(ParameterError, match="x0 must be an array of numbers"):
+        simulate(EstimatorPredictor(), REF, x0, 0.03, 0.3)
 
 
 def test_bad_delay_and_estimator():

@@ -86,9 +86,9 @@ def test_huge_grid_not_materialised(tmp_path):
     t0 = time.perf_counter()
     spec = parse_sweep({"grid": {"k1": list(np.linspace(1, 20, 1000)),
                                  "k2": list(np.linspace(1, 200, 1000)),
-                                 "delay": list(range(1000))}, "base": {"controller": "cthold"}})
+                                 "delay": list(range(65))}, "base": {"controller": "cthold"}})
     assert time.perf_counter() - t0 < 5.0
-    assert spec.n_points == 10**9 and spec.grid_point(10**9 - 1)["delay"] == 999
+    assert spec.n_points == 65 * 10**6 and spec.grid_point(65 * 10**6 - 1)["delay"] == 64
     with pytest.raises(ParameterError, match="chunks"):
         run_sweep(spec, tmp_path / "s")
     assert not (tmp_path / "s").exists()

@@ -40,6 +40,22 @@ class BoundNotConverged(SdtrackError, RuntimeError):
 
 
 OBJECTIVES = ("ls", "max")
+MAX_BOUND_PERIODS = 1000
+"""The longest run the bound takes. It fits ``2 N`` inputs with a dense Jacobian of
+``2 N M`` rows: ``32 M N^2`` bytes, and work per iteration growing as ``N^3``. The paper's
+``N = 133`` takes a minute or two; ``N = 1000`` would take hours."""
+
+
+def check_bound_size(n_steps: int, points: int) -> None:
+    """Refuse, before any work, a run longer than :data:`MAX_BOUND_PERIODS` periods."""
+    if n_steps > MAX_BOUND_PERIODS:
+        from sdtrack.validation import format_bytes
+
+        raise ParameterError(
+            f"the bound fits all {2 * n_steps} inputs of a {n_steps}-period run at once (a "
+            f"dense Jacobian of {format_bytes(8.0 * 2 * n_steps * points * 2 * n_steps)}, "
+            f"work growing as N^3); N must be at most {MAX_BOUND_PERIODS} periods: shorten "
+            "t_end or lengthen the period")
 
 
 @dataclass
@@ -321,6 +337,7 @@ def optimal_bound(reference, x0, period: float, t_end: float, *, limits=None,
         raise ParameterError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
     period = positive_finite("period", period)
     n = horizon_steps(t_end, period)
+    check_bound_size(n, points)
     lims = (math.inf, math.inf) if limits is None else tuple(float(v) for v in limits)
     if len(lims) != 2 or not all(v > 0 for v in lims):
         raise ParameterError(f"limits must be a pair of numbers > 0, got {limits!r}")
@@ -423,8 +440,17 @@ def scenario_bound(sc, base_dir=".", objective: str = "ls") -> tuple[BoundResult
     )
     from sdtrack.simulate import simulate
     from sdtrack.systems import Unicycle
+    from sdtrack.validation import horizon_steps
 
     plant, ref, _ = check_scenario(sc, base_dir)
+    if sc.timing is not None:
+        raise ConfigError(f"scenario {sc.name!r}: the bound is the best ZOH input sequence "
+                          "held on the nominal grid t_k = k T; remove the [timing] table "
+                          "(the laws' timed runs are for `sdtrack simulate`)")
+    try:
+        check_bound_size(horizon_steps(sc.t_end, sc.period), 4)
+    except ParameterError as err:
+        raise ConfigError(f"scenario {sc.name!r}: {err}") from None
     if not isinstance(plant, Unicycle) or sc.controller.kind == "ct":
         raise ConfigError(f"scenario {sc.name!r}: the bound is computed for the unicycle and a "
                           "digital law (kind = 'sd', 'cthold' or 'predictive')")

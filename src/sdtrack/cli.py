@@ -29,8 +29,19 @@ app = typer.Typer(
 console = Console(stderr=True, soft_wrap=True)
 out_console = Console(soft_wrap=True)
 
+def _out_path(text: str | Path) -> Path:
+    """``--out`` as a path; an empty one is refused (``Path("")`` would be the current
+    folder)."""
+    if isinstance(text, Path):  # the default
+        return text
+    if not text.strip():
+        raise typer.BadParameter(f"must be a folder path, got {text!r}")
+    return Path(text)
+
+
 OutOption = Annotated[
-    Path, typer.Option("--out", "-o", help="Output folder (created if missing).")
+    Path, typer.Option("--out", "-o", help="Output folder (created if missing).",
+                       parser=_out_path)
 ]
 
 
@@ -288,6 +299,7 @@ def wordlength(
     period_ms: Annotated[float, typer.Option("--period-ms", help="Sample period [ms].")] = 30.0,
 ) -> None:
     """Steady-state error of SD and CT+Hold against the fixed-point word length; CSV, plot."""
+    from sdtrack.errors import ParameterError
     from sdtrack.experiments.paper import PAPER_T_END
     from sdtrack.experiments.wordlength import wordlength_study
     from sdtrack.outdir import staged_output
@@ -296,6 +308,10 @@ def wordlength(
     try:
         wl = _parse_words(words)
         period = positive_finite("--period-ms", period_ms) / 1000
+        if period > PAPER_T_END / 4:
+            raise ParameterError(f"--period-ms must be in (0, {1e3 * PAPER_T_END / 4:g}] (the "
+                                 f"paper's {PAPER_T_END:g} s run needs samples in its "
+                                 f"steady-state window), got {period_ms:g}")
         check_run_size(1, max(round(PAPER_T_END / period), 1), 4, 2,
                        what=f"wordlength at T = {period_ms:g} ms",
                        way_out="a longer period (--period-ms)")

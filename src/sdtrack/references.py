@@ -51,6 +51,12 @@ class Reference(ABC):
             raise ParameterError(f"{type(self).__name__}: reference is not finite on the grid")
         return out
 
+    @property
+    def domain(self) -> tuple[float, float]:
+        """The times ``(t_first, t_last)`` the reference is defined on (a run must stay
+        within them); every time, unless a subclass says otherwise."""
+        return (-np.inf, np.inf)
+
     def __call__(self, t: float | np.ndarray) -> np.ndarray:
         """The flat output ``z_d(t)``, shape ``t.shape + (2,)``."""
         return self.derivatives(t)[..., 0, :]
@@ -188,7 +194,9 @@ class Spline(Reference):
 
     Degree 5 makes ``z'''`` continuous. At both ends the velocity is given (default: the
     chord direction between the first two / last two waypoints) and the acceleration is
-    zero. Outside ``[times[0], times[-1]]`` the spline is extrapolated.
+    zero. It is defined on ``[times[0], times[-1]]`` (:attr:`domain`): ``simulate`` refuses
+    a run that would read it past its last waypoint (a spline extrapolated grows without
+    bound).
 
     Parameters
     ----------
@@ -228,6 +236,11 @@ class Spline(Reference):
         from scipy.interpolate import make_interp_spline
 
         object.__setattr__(self, "_spline", make_interp_spline(t, p, k=5, bc_type=bc))
+
+    @property
+    def domain(self) -> tuple[float, float]:
+        """From the first waypoint's time to the last (no extrapolation)."""
+        return (float(self.times[0]), float(self.times[-1]))
 
     def _derivatives(self, t: np.ndarray) -> np.ndarray:
         sp = self._spline

@@ -39,8 +39,11 @@ from sdtrack.estimators import ESTIMATOR_NAMES
 from sdtrack.timing_config import TimingConfig
 from sdtrack.validation import name_field
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+LARGEST = 1e9
+"""The largest magnitude a scenario's number may have (a position of a million km, a rate
+of 1e9 rad/s): beyond it, the squares and cubes the laws form can overflow to inf."""
+Finite = Annotated[float, Field(strict=True, ge=-LARGEST, le=LARGEST, allow_inf_nan=False)]
+PositiveFinite = Annotated[float, Field(strict=True, gt=0, le=LARGEST, allow_inf_nan=False)]
 Pair = tuple[Finite, Finite]
 
 
@@ -90,28 +93,29 @@ class LimitsConfig(_Model):
     """Actuator limits ``|u_1| <= u1``, ``|u_2| <= u2`` (every digital law is saturated; the
     predictive and steering laws plan within them) and their ``V >= v_min``."""
 
-    u1: Annotated[float, Field(gt=0)] = float("inf")
-    u2: Annotated[float, Field(gt=0)] = float("inf")
+    u1: Annotated[float, Field(strict=True, gt=0)] = float("inf")
+    u2: Annotated[float, Field(strict=True, gt=0)] = float("inf")
     v_min: Finite | None = None
 
 
 class ControllerConfig(_Model):
     kind: Literal["sd", "cthold", "ct", "predictive", "sd_steer"] = "sd"
-    horizon: Annotated[int, Field(ge=1, le=64)] = 10
-    points: Annotated[int, Field(ge=1, le=16)] = 4
-    iterations: Annotated[int, Field(ge=1, le=50)] = 3
+    horizon: Annotated[int, Field(strict=True, ge=1, le=64)] = 10
+    points: Annotated[int, Field(strict=True, ge=1, le=16)] = 4
+    iterations: Annotated[int, Field(strict=True, ge=1, le=50)] = 3
     estimator: str = "rk4"
-    delay: Annotated[int, Field(ge=0, le=64)] = 1
+    delay: Annotated[int, Field(strict=True, ge=0, le=64)] = 1
     k1: PositiveFinite = 14.0
     k2: PositiveFinite = 100.0
     gains: list[PositiveFinite] | None = Field(
-        None, description="(c_0 ... c_{r-1}) of the error dynamics, for plants other than the "
-        "unicycle (default: (k2, k1) for r = 2)")
+        None, min_length=1, description="(c_0 ... c_{r-1}) of the error dynamics, for plants "
+        "other than the unicycle (default: (k2, k1) for r = 2)")
     nodes: Annotated[int, Field(ge=2, le=200, strict=True)] | None = Field(
         None, description="sd, general law: a fixed Gauss-Legendre rule with this many nodes "
         "for the averaging (11) instead of the adaptive one; on the curvature unicycle the "
         "law is then compiled and available in fixed point")
-    timestamps: bool = Field(False, description="sd: use the board's timestamps")
+    timestamps: Annotated[bool, Field(strict=True)] = Field(
+        False, description="sd: use the board's timestamps")
     lost_samples: Literal["stale", "predict"] | None = Field(
         None, description="sd: on a lost sample read the stale one, or predict from the "
         "estimate (default: predict with timestamps, else stale)")
@@ -142,15 +146,15 @@ class Scenario(_Model):
     t_end: PositiveFinite = Field(description="horizon (s), a multiple of period")
     initial_error: Pair = (0.0, 0.0)
     initial_state: tuple[Finite, Finite, Finite, Finite] | None = None
-    steady_state_from: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 2.0
+    steady_state_from: Annotated[float, Field(strict=True, ge=0, allow_inf_nan=False)] = 2.0
     controller: ControllerConfig = ControllerConfig()
     limits: LimitsConfig | None = None
     reference: ReferenceConfig = SinusoidConfig(type="sinusoid")
     arithmetic: Literal["float64", "fixed"] = "float64"
-    word_length: Annotated[int, Field(ge=2, le=32)] | None = None
+    word_length: Annotated[int, Field(strict=True, ge=2, le=32)] | None = None
     type_table: str | None = Field(None, description="type table TOML, relative to the file")
-    margin: Annotated[float, Field(ge=1, allow_inf_nan=False)] = 2.0
-    cordic_iterations: Annotated[int, Field(ge=1, le=40)] | None = None
+    margin: Annotated[float, Field(strict=True, ge=1, allow_inf_nan=False)] = 2.0
+    cordic_iterations: Annotated[int, Field(strict=True, ge=1, le=40)] | None = None
     on_overflow: Literal["count", "error"] = "count"
     timing: TimingConfig | None = None
 
@@ -176,6 +180,10 @@ class Scenario(_Model):
                                  "only (the other laws saturate their inputs and cannot keep "
                                  "a speed bound)")
         if self.arithmetic == "fixed":
+            if self.controller.estimator == "exact" and self.controller.kind == "sd":
+                raise ValueError("controller.estimator = 'exact' (the closed-form ZOH step) "
+                                 "runs in float64 only; with arithmetic = 'fixed' use one of "
+                                 "'rk1' ... 'rk5' (the paper's is 'rk4')")
             if self.controller.kind == "ct":
                 raise ValueError("arithmetic = 'fixed' applies to the digital laws (sd, cthold), "
                                  "not to the continuous law ct")

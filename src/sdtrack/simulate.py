@@ -60,9 +60,19 @@ MAX_CT_STEPS = 5_000
 KEEP = ("trajectories", "metrics")
 
 
-def _references(reference: Reference | Sequence[Reference]) -> list[Reference]:
+def _references(reference: Reference | Sequence[Reference],
+                t_last: float | None = None) -> list[Reference]:
+    """The references as a list; each must be defined up to ``t_last`` (s), the last instant
+    a run reads it at (a spline is not extrapolated past its last waypoint)."""
     check_reference(reference)
-    return [reference] if isinstance(reference, Reference) else list(reference)
+    refs = [reference] if isinstance(reference, Reference) else list(reference)
+    for ref in refs:
+        end = ref.domain[1]
+        if t_last is not None and t_last > end * (1 + 1e-12) + 1e-12:
+            raise ParameterError(f"the reference {ref!r} ends at t = {end:g} s; the run reads "
+                                 f"it up to t = {t_last:g} s: give a t_end within it (or "
+                                 "waypoints that cover the run)")
+    return refs
 
 
 def reference_grid(refs: list[Reference], times: np.ndarray) -> np.ndarray:
@@ -233,6 +243,10 @@ def simulate(
                 controller, plant, "flatness maps written against xp and identity_input_gain, "
                 "or diagonal_input_gain with a fixed rule, FlatEstimatorPredictor(nodes=N)")
             + "; or give arithmetic=None")
+    if fx is not None and getattr(getattr(controller, "estimator", None), "name", "") == "exact":
+        raise ParameterError("estimator 'exact' (the closed-form ZOH step, with its series "
+                             "switch) runs in float64 only; in fixed point use one of "
+                             "'rk1' ... 'rk5' (the paper's is 'rk4')")
     period = positive_finite("period", period)
     n_steps = horizon_steps(t_end, period)
     if keep not in KEEP:
@@ -241,8 +255,13 @@ def simulate(
     times = np.arange(n_steps + 1) * period
     steady_state_start(steady_state_from)  # a finite number >= 0, whatever is kept
     steady_k = int(np.argmax(steady_window(times, steady_state_from))) if metrics_only else 0
-    refs = _references(reference)
+    refs = _references(reference, n_steps * period)
     batch, x0 = _batch_setup(plant, controller, refs, x0)
+    if getattr(controller, "v_min", None) is not None:  # the steering law keeps V >= v_min
+        from sdtrack.controllers.predictive import check_speed_bound
+
+        for ref in refs:
+            check_speed_bound(ref, controller.v_min, n_steps * period)
     check_run_size(int(np.prod(batch)), n_steps, plant.n_states, plant.n_inputs,
                    what="simulate()", keep_trajectories=not metrics_only,
                    way_out="a shorter t_end, a longer period, fewer loops per call or "
@@ -334,9 +353,13 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
     if keep not in KEEP:
         raise ParameterError(f"keep must be one of {KEEP}, got {keep!r}")
     steady_state_start(steady_state_from)
-    refs = _references(reference)
+    refs = _references(reference, (n_steps + controller.horizon) * period)
     batch, x0 = _batch_setup(plant, controller, refs, x0)
     controller.check_run(n_steps, x0)
+    from sdtrack.controllers.predictive import check_speed_bound
+
+    for ref in refs:  # V >= v_min must leave the reference room
+        check_speed_bound(ref, controller.v_min, n_steps * period)
     check_run_size(int(np.prod(batch)), n_steps, plant.n_states, plant.n_inputs,
                    what="simulate()", keep_trajectories=True,
                    way_out="a shorter t_end, a longer period or fewer loops per call")
@@ -443,7 +466,9 @@ def record_ranges(
     ranges of a timestamp-aware law's timing signals then cover its faults)."""
     plant = plant or Unicycle()
     if not isinstance(controller, DigitalController | ArrayLaw):
-        raise ParameterError(f"record_ranges needs a digital law, got {controller!r}")
+        raise ParameterError(f"the signal ranges of a type table come from a traced "
+                             f"one-step law (sd, cthold); {type(controller).__name__} runs "
+                             "in float64 only and has no fixed-point table")
     controller.supports(plant)
     controller = _engine_law(controller, plant)
     if not isinstance(controller, DigitalController):
@@ -453,7 +478,7 @@ def record_ranges(
                                  "general SD law a fixed rule, nodes = N"))
     period = positive_finite("period", period)
     n_steps = horizon_steps(t_end, period)
-    refs = _references(reference)
+    refs = _references(reference, n_steps * period)
     batch, x0 = _batch_setup(plant, controller, refs, x0)
     n_loops = int(np.prod(batch))
     states = np.empty((n_loops, n_steps + 1, plant.n_states))
@@ -508,7 +533,7 @@ def simulate_continuous(
     positive_finite("rtol", rtol)
     positive_finite("atol", atol)
     n_steps = horizon_steps(t_end, output_period)
-    refs = _references(reference)
+    refs = _references(reference, n_steps * output_period)
     batch, x0 = _batch_setup(plant, law, refs, x0)
     check_run_size(int(np.prod(batch)), n_steps, plant.n_states, plant.n_inputs,
                    what="simulate_continuous()",

@@ -86,10 +86,11 @@ def _number(name: str, value: Any, lo: float, hi: float, *, lo_open: bool = Fals
             hi_open: bool = False, unit: str = "") -> float:
     allowed = (f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
                f"{' ' + unit if unit else ''}")
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be a number in {allowed}, got {value!r}") from None
+    from sdtrack.validation import is_number
+
+    if not is_number(value):
+        raise ParameterError(f"{name} must be a number in {allowed}, got {value!r}")
+    v = float(value)
     if (not math.isfinite(v) or v < lo or v > hi or (lo_open and v == lo)
             or (hi_open and v == hi)):
         raise ParameterError(f"{name} must be a number in {allowed}, got {value!r}")
@@ -342,7 +343,8 @@ def _check_trace(trace: TimingTrace, T: float, n_steps: int, n_loops: int) -> No
     if np.any(steps <= 0):
         b, k = (int(i) for i in np.argwhere(steps <= 0)[0])
         raise ParameterError(f"timing trace sample_times must be strictly increasing; loop "
-                             f"{b}: t_{k + 1} = {times[b, k + 1]!r} <= t_{k} = {times[b, k]!r}")
+                             f"{b}: t_{k + 1} = {float(times[b, k + 1])!r} <= t_{k} = "
+                             f"{float(times[b, k])!r}")
     off = times - times[:, :1] - np.arange(n_steps + 1) * T
     if np.any(np.abs(off) >= T / 2):
         b, k = (int(i) for i in np.argwhere(np.abs(off) >= T / 2)[0])

@@ -28,8 +28,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from sdtrack.timing import MAX_DRIFT_PPM, MAX_OVERRUN_PERIODS, Timing, read_trace
 
-Seconds = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-Probability = Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)]
+Seconds = Annotated[float, Field(strict=True, ge=0, allow_inf_nan=False)]
+Probability = Annotated[float, Field(strict=True, ge=0, lt=1, allow_inf_nan=False)]
 
 
 class TimingConfig(BaseModel):
@@ -38,19 +38,21 @@ class TimingConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     jitter: Seconds | None = Field(None, description="half-width of the uniform jitter (s)")
-    jitter_fraction: Annotated[float, Field(ge=0, lt=0.5, allow_inf_nan=False)] | None = None
+    jitter_fraction: Annotated[float, Field(strict=True, ge=0, lt=0.5,
+                                            allow_inf_nan=False)] | None = None
     latency: Seconds | None = Field(None, description="computation latency tau_c (s)")
-    latency_fraction: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] | None = None
+    latency_fraction: Annotated[float, Field(strict=True, ge=0, lt=1,
+                                             allow_inf_nan=False)] | None = None
     overrun_probability: Probability = 0.0
-    overrun_time: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
-    overrun_periods: Annotated[float, Field(ge=1, le=MAX_OVERRUN_PERIODS,
+    overrun_time: Annotated[float, Field(strict=True, gt=0, allow_inf_nan=False)] | None = None
+    overrun_periods: Annotated[float, Field(strict=True, ge=1, le=MAX_OVERRUN_PERIODS,
                                             allow_inf_nan=False)] | None = None
     overrun_policy: Literal["skip", "hold", "abort"] = "skip"
     sample_loss: Probability = 0.0
     actuator_loss: Probability = 0.0
-    drift_ppm: Annotated[float, Field(ge=-MAX_DRIFT_PPM, le=MAX_DRIFT_PPM,
+    drift_ppm: Annotated[float, Field(strict=True, ge=-MAX_DRIFT_PPM, le=MAX_DRIFT_PPM,
                                       allow_inf_nan=False)] = 0.0
-    seed: Annotated[int, Field(ge=0, lt=2**63)] = 0
+    seed: Annotated[int, Field(strict=True, ge=0, lt=2**63)] = 0
     trace: str | None = Field(None, description="CSV of recorded sample instants")
 
     def model_post_init(self, __context: object) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 from pathlib import Path
 from typing import Any
 
@@ -11,12 +12,21 @@ import numpy as np
 from sdtrack.errors import ConfigError, ParameterError
 
 
+def is_number(value: Any) -> bool:
+    """True for a real number (Python or numpy, or a 0-d numeric array); False for a bool, a
+    string or anything else (``float(True)`` and ``float("0.03")`` would pass silently)."""
+    if isinstance(value, bool | np.bool_):
+        return False
+    if isinstance(value, numbers.Real):
+        return True
+    return isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf"
+
+
 def positive_finite(name: str, value: Any) -> float:
     """Return ``value`` as a float, or raise if it is not a finite number > 0."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be a finite number > 0, got {value!r}") from None
+    if not is_number(value):
+        raise ParameterError(f"{name} must be a finite number > 0, got {value!r}")
+    v = float(value)
     if not math.isfinite(v) or v <= 0.0:
         raise ParameterError(f"{name} must be a finite number > 0, got {v!r}")
     return v
@@ -35,7 +45,13 @@ def nonnegative_int(name: str, value: Any, maximum: int | None = None) -> int:
 def finite_array(name: str, value: Any, *, last_dim: int | None = None) -> np.ndarray:
     """Return ``value`` as a float64 array, or raise if it holds NaN/inf or has a bad shape."""
     try:
-        arr = np.asarray(value, dtype=np.float64)
+        raw = np.asarray(value)
+        if isinstance(value, list | tuple):  # [1, True] is an int array: look at each entry
+            raw = np.asarray(value, dtype=object)
+        if raw.dtype.kind not in "iufO" or (raw.dtype.kind == "O" and not all(
+                is_number(v) for v in raw.ravel())):
+            raise TypeError  # bools, strings
+        arr = raw.astype(np.float64)
     except (TypeError, ValueError):
         raise ParameterError(f"{name} must be an array of numbers, got {value!r}") from None
     if last_dim is not None and (arr.ndim == 0 or arr.shape[-1] != last_dim):

@@ -62,9 +62,14 @@ def identifier(signal: str) -> str:
 
 
 def c_double(value: float, single: bool = False) -> str:
-    """A C literal that reads back as exactly ``value`` (shortest round-trip decimal)."""
+    """A C literal that reads back as exactly ``value`` (shortest round-trip decimal;
+    ``HUGE_VAL``/``HUGE_VALF`` of ``<math.h>`` for an infinity, e.g. a law without a speed
+    floor, ``v_min = -inf``)."""
     text = repr(float(value))
-    if text in ("inf", "-inf", "nan"):
+    if text in ("inf", "-inf"):
+        huge = "HUGE_VALF" if single else "HUGE_VAL"
+        return huge if text == "inf" else f"(-{huge})"
+    if text == "nan":
         raise TraceError(f"the constant {value!r} has no C literal")
     if "." not in text and "e" not in text:
         text += ".0"

@@ -189,11 +189,16 @@ def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
     timeout : float
         Seconds the emulator may run.
     """
+    from sdtrack.controllers.base import DigitalController
     from sdtrack.simulate import reference_grid, simulate
 
+    if not isinstance(controller, DigitalController):
+        raise ParameterError(f"PIL runs the generated step of a traced one-step law (sd, "
+                             f"cthold, sd_steer), got {type(controller).__name__}, which has "
+                             "no generated C")
     if arithmetic is None:
         raise ParameterError("PIL runs the integer-only step: give a fixed-point scenario "
-                             "(arithmetic = 'fixed')")
+                             "(arithmetic = 'fixed'; the laws sd and cthold)")
     tools = cross_tools()
     sim = simulate(controller, reference, x0, period, t_end, plant=plant,
                    arithmetic=arithmetic, input_limits=input_limits, timing=timing)

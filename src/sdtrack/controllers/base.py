@@ -31,15 +31,22 @@ import numpy as np
 
 from sdtrack.errors import ParameterError
 
+MAX_GAIN = 1e8
+"""The largest gain a law takes: ``k2 = 1e8`` is an error dynamics of 1e4 rad/s, far past
+any sample rate; beyond about 1e300 ``e^{A_d T}`` itself is not finite."""
+
 
 def gain_array(name: str, value: Any) -> np.ndarray:
-    """A gain as a float array (scalar or batch-shaped); finite and > 0."""
+    """A gain as a float array (scalar or batch-shaped), each in ``(0, MAX_GAIN]``."""
+    from sdtrack.validation import finite_array
+
     try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be a number > 0 (or an array of them)") from None
-    if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
-        raise ParameterError(f"{name} must be finite and > 0, got {value!r}")
+        arr = finite_array(name, value)
+    except ParameterError:
+        raise ParameterError(f"{name} must be a number in (0, {MAX_GAIN:g}] (or an array of "
+                             f"them), got {value!r}") from None
+    if np.any(arr <= 0) or np.any(arr > MAX_GAIN):
+        raise ParameterError(f"{name} must be in (0, {MAX_GAIN:g}], got {value!r}")
     return arr
 
 

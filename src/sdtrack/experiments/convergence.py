@@ -72,7 +72,23 @@ def convergence_study(
     if periods.size < 2 or np.any(~np.isfinite(periods)) or np.any(periods <= 0):
         raise ParameterError("periods must be at least two finite values > 0 (s)")
     from sdtrack.experiments.paper import PAPER_T_END
+    from sdtrack.metrics import STEADY_STATE_FROM
     from sdtrack.validation import check_run_size
+
+    if np.unique(periods).size != periods.size:
+        raise ParameterError(f"periods must be distinct (a slope needs two), got "
+                             f"{[float(p) for p in periods]} s")
+    fit = periods[(periods >= fit_range[0]) & (periods <= fit_range[1])]
+    if np.unique(fit).size < 2:
+        raise ParameterError(f"at least two periods must lie in the fit range "
+                             f"[{1e3 * fit_range[0]:g}, {1e3 * fit_range[1]:g}] ms, got "
+                             f"{[1e3 * float(p) for p in periods]} ms")
+    longest = (PAPER_T_END - STEADY_STATE_FROM) / 2
+    if periods[-1] > longest:
+        raise ParameterError(f"periods must be at most {1e3 * longest:g} ms (two samples in "
+                             f"the steady-state window after "
+                             f"{STEADY_STATE_FROM:g} s of the {PAPER_T_END:g} s run), got "
+                             f"{1e3 * periods[-1]:g} ms")
 
     for t in periods:
         check_run_size(1, max(round(PAPER_T_END / t), 1), 4, 2,

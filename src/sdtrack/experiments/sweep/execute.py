@@ -51,6 +51,10 @@ FIXED_POINT_COST = 4.0
 TIMING_COST = 3.0
 """Cost of a loop-step with timing faults relative to a nominal one (four hold steps instead
 of one, an estimate)."""
+CHUNK_SECONDS = 0.02
+"""Single-core time of a chunk beyond its loop-steps: building its case, starting the run,
+writing its file (an estimate: 600 chunks of two short loops take about 12 s of one core)."""
+
 PREDICTIVE_COST_PER_PERIOD = 50.0
 """Cost of a predictive loop-step per period of its horizon relative to a one-step law's
 (an estimate: a few microseconds per planned period, benchmarks/bench_predictive.py)."""
@@ -73,7 +77,7 @@ def sweep_size(spec: SweepSpec) -> tuple[float, float]:
     if spec.base.controller == "predictive" or "predictive" in spec.grid.get("controller", []):
         factor *= PREDICTIVE_COST_PER_PERIOD * max(spec.grid.get("horizon", [spec.base.horizon]))
     seconds = sum(run_size(spec.random.samples, n, 4, 2)[1] for n in steps)
-    return chunk_bytes, seconds * points_per_period * factor
+    return chunk_bytes, seconds * points_per_period * factor + spec.n_chunks * CHUNK_SECONDS
 
 
 def check_sweep(spec: SweepSpec, store: str | Path, *, resume: bool = False,
@@ -196,6 +200,13 @@ def _timing(spec: SweepSpec, base: Any, case_ids: np.ndarray):
     return replace(timing, loop_ids=ids)
 
 
+@lru_cache(maxsize=4)
+def _spec_of(spec_json: str) -> SweepSpec:
+    """The spec of a store, validated once per process (its checks visit every grid value:
+    once per chunk, a sweep's cost grew with the square of its chunks)."""
+    return SweepSpec.model_validate_json(spec_json)
+
+
 def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
     """Simulate one chunk of a sweep; one row per case (parameters and metrics).
 
@@ -206,7 +217,7 @@ def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
     from sdtrack.scenario import build_reference
     from sdtrack.simulate import simulate
 
-    spec = SweepSpec.model_validate_json(spec_json)
+    spec = _spec_of(spec_json)
     point_index, lo, hi = spec.chunk(chunk)
     point = spec.grid_point(point_index)
     base = spec.case_base(point)

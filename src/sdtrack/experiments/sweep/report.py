@@ -171,6 +171,9 @@ def sweep_report(store: str | Path, out: str | Path | None = None, threshold: fl
         ax.legend(fontsize=7)
     figures += save_figure(fig, out / "error_distribution", ("png",))
     meets = summary[summary["meets"]]
+    # The p99 column is the requested quantile when it is 0.99 (the same np.quantile call):
+    # the quantile's own column only for another quantile.
+    qcols = [] if quantile == 0.99 else [qcol]
     lines = [
         f"# Sweep {spec.name}",
         "",
@@ -183,15 +186,15 @@ def sweep_report(store: str | Path, out: str | Path | None = None, threshold: fl
         + (", ".join("(" + ", ".join(f"{a}={r[a]}" for a in axes) + ")"
                      for _, r in meets.iterrows()) if len(meets) else "none"),
         "",
-        "| " + " | ".join([*axes, "cases", "mean [m]", "median [m]", "p99 [m]", qcol,
+        "| " + " | ".join([*axes, "cases", "mean [m]", "median [m]", "p99 [m]", *qcols,
                           "failure rate", "overflows", "meets"]) + " |",
-        "|" + "---|" * (len(axes) + 8),
+        "|" + "---|" * (len(axes) + 7 + len(qcols)),
     ]
     for _, r in summary.iterrows():
         cells = [str(r[a]) for a in axes] + [
             str(int(r["cases"])), f"{r['mean_error_m']:.4g}", f"{r['median_error_m']:.4g}",
-            f"{r['p99_error_m']:.4g}", f"{r[qcol]:.4g}", f"{r['failure_rate']:.3f}",
-            str(int(r["overflows"])), "yes" if r["meets"] else "no"]
+            f"{r['p99_error_m']:.4g}", *(f"{r[c]:.4g}" for c in qcols),
+            f"{r['failure_rate']:.3f}", str(int(r["overflows"])), "yes" if r["meets"] else "no"]
         lines.append("| " + " | ".join(cells) + " |")
     atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
     return {"meets": meets, "summary": summary, "figures": figures}

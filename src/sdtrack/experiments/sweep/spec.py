@@ -51,12 +51,12 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationErr
 
 from sdtrack.errors import ConfigError
 from sdtrack.estimators import ESTIMATOR_NAMES
-from sdtrack.scenario import ReferenceConfig, SinusoidConfig, _format_validation
+from sdtrack.scenario import LARGEST, ReferenceConfig, SinusoidConfig, _format_validation
 from sdtrack.timing_config import TimingConfig
 from sdtrack.validation import name_field
 
-PositiveFinite = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
+PositiveFinite = Annotated[float, Field(strict=True, gt=0, le=LARGEST, allow_inf_nan=False)]
+Finite = Annotated[float, Field(strict=True, ge=-LARGEST, le=LARGEST, allow_inf_nan=False)]
 
 GRID_AXES = ("period", "word_length", "arithmetic", "controller", "estimator", "delay", "k1",
              "k2", "noise_std", "input_limit", "initial_error", "horizon", "v_min")
@@ -67,8 +67,8 @@ DRAW_BLOCK = 1024
 DRAW_SCHEME = f"blocks-{DRAW_BLOCK}"
 """Part of a store's fingerprint: a store drawn another way cannot be resumed."""
 MAX_JOINT_REFERENCE_POINTS = 10_000
-"""Combinations of ``reference.*`` grid values validated jointly (each value is validated
-alone in any case)."""
+"""Combinations of the grid values that act together (``reference.*``; ``period`` with
+``timing.*``) a sweep may have: each is validated before it starts."""
 
 
 class _Model(BaseModel):
@@ -79,18 +79,19 @@ class BaseCase(_Model):
     """The parameters of one closed loop (every case starts from these)."""
 
     controller: Literal["sd", "sd_ts", "cthold", "predictive", "sd_steer"] = "sd"
-    horizon: Annotated[int, Field(ge=1, le=64)] = 10  # predictive only
+    horizon: Annotated[int, Field(strict=True, ge=1, le=64)] = 10  # predictive only
     v_min: Finite | None = None  # predictive and sd_steer: V >= v_min
     estimator: str = "rk4"
-    delay: Annotated[int, Field(ge=0)] = 1
+    delay: Annotated[int, Field(strict=True, ge=0, le=64)] = 1
     k1: PositiveFinite = 14.0
     k2: PositiveFinite = 100.0
     period: PositiveFinite = 0.03
     arithmetic: Literal["float64", "fixed"] = "float64"
-    word_length: Annotated[int, Field(ge=2, le=32)] = 16
-    margin: Annotated[float, Field(ge=1, allow_inf_nan=False)] = 2.0
+    word_length: Annotated[int, Field(strict=True, ge=2, le=32)] = 16
+    margin: Annotated[float, Field(strict=True, ge=1, allow_inf_nan=False)] = 2.0
     initial_error: tuple[Finite, Finite] = (10.0, 2.0)
-    noise_std: tuple[Annotated[float, Field(ge=0, allow_inf_nan=False)], ...] = (0.0,) * 4
+    noise_std: tuple[Annotated[float, Field(strict=True, ge=0, le=LARGEST,
+                                            allow_inf_nan=False)], ...] = (0.0,) * 4
     input_limit: tuple[PositiveFinite, PositiveFinite] | None = None  # None: no saturation
     reference: ReferenceConfig = SinusoidConfig(type="sinusoid")
     timing: TimingConfig | None = None
@@ -107,10 +108,15 @@ class BaseCase(_Model):
             raise ValueError(f"controller {self.controller!r} runs in float64 only")
         if self.v_min is not None and self.controller not in ("predictive", "sd_steer"):
             raise ValueError("v_min is kept by controller 'predictive' or 'sd_steer' only")
+        if self.arithmetic == "fixed" and self.estimator == "exact":
+            raise ValueError("estimator = 'exact' (the closed-form ZOH step) runs in float64 "
+                             "only; with arithmetic = 'fixed' use one of 'rk1' ... 'rk5'")
 
     @field_validator("noise_std", mode="before")
     @classmethod
     def _noise(cls, v: Any) -> Any:
+        if isinstance(v, bool) or not isinstance(v, int | float | list | tuple):
+            raise ValueError(f"must be one number or a list of 4 numbers, got {v!r}")
         if isinstance(v, int | float):
             return (float(v),) * 4
         if len(v) != 4:
@@ -123,7 +129,7 @@ class Distribution(_Model):
     low: Finite | tuple[Finite, Finite] | None = None
     high: Finite | tuple[Finite, Finite] | None = None
     mean: Finite | tuple[Finite, Finite] | None = None
-    std: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = None
+    std: Annotated[float, Field(strict=True, ge=0, le=LARGEST, allow_inf_nan=False)] | None = None
     radius: PositiveFinite | None = None
 
     def model_post_init(self, __context: Any) -> None:
@@ -151,7 +157,7 @@ class Distribution(_Model):
 
 
 class RandomAxes(_Model):
-    samples: Annotated[int, Field(ge=1, le=10**8)] = 1
+    samples: Annotated[int, Field(strict=True, ge=1, le=10**8)] = 1
     initial_error: Distribution | None = None
     k1: Distribution | None = None
     k2: Distribution | None = None
@@ -189,11 +195,11 @@ class SweepSpec(_Model):
     """A validated sweep: base case, grid axes, random axes, horizon and chunking."""
 
     name: Annotated[str, AfterValidator(name_field)] = "sweep"
-    seed: Annotated[int, Field(ge=0, lt=2**63)] = 0
+    seed: Annotated[int, Field(strict=True, ge=0, lt=2**63)] = 0
     t_end: PositiveFinite = 4.0
-    steady_state_from: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 2.0
+    steady_state_from: Annotated[float, Field(strict=True, ge=0, allow_inf_nan=False)] = 2.0
     failure_threshold: PositiveFinite = 1.0
-    chunk_size: Annotated[int, Field(ge=1, le=10**6)] = 10_000
+    chunk_size: Annotated[int, Field(strict=True, ge=1, le=10**6)] = 10_000
     engine: Literal["auto", "numba", "c", "c-vector"] = "auto"
     """The engine every chunk runs on (:func:`sdtrack.simulate.simulate`): ``auto`` gives
     every engine's bits; ``c-vector`` about twice the throughput, within 1e-12 relative."""
@@ -235,19 +241,34 @@ class SweepSpec(_Model):
         for axis, values in self.grid.items():
             for v in values:
                 self._check_point({axis: v})
-        ref_axes = [a for a in self.grid if a.startswith("reference.")]
-        if ref_axes and math.prod(len(self.grid[a]) for a in ref_axes) \
-                <= MAX_JOINT_REFERENCE_POINTS:
-            for i in range(math.prod(len(self.grid[a]) for a in ref_axes)):
-                self._check_point(_unravel({a: self.grid[a] for a in ref_axes}, i))
-        else:
-            self._check_point({})
-        # the timing's limits depend on the period: period and timing axes jointly
-        time_axes = [a for a in self.grid if a == "period" or a.startswith("timing.")]
-        if len(time_axes) > 1 and math.prod(len(self.grid[a]) for a in time_axes) \
-                <= MAX_JOINT_REFERENCE_POINTS:
-            for i in range(math.prod(len(self.grid[a]) for a in time_axes)):
-                self._check_point(_unravel({a: self.grid[a] for a in time_axes}, i))
+        self._check_point({})
+        # axes that act together are checked on every combination: the reference's
+        # parameters (with the largest v_min, which must stay below the reference's speed),
+        # and the timing's limits, which depend on the period
+        joint = {"reference": [a for a in self.grid if a.startswith("reference.")],
+                 "timing": [a for a in self.grid if a == "period" or a.startswith("timing.")]}
+        for what, axes in joint.items():
+            if len(axes) < (1 if what == "reference" else 2):
+                continue
+            n = math.prod(len(self.grid[a]) for a in axes)
+            if n > MAX_JOINT_REFERENCE_POINTS:
+                raise ValueError(
+                    f"the {what} axes {axes} combine into {n:,} cases, each checked before "
+                    f"the sweep starts; at most {MAX_JOINT_REFERENCE_POINTS:,}: use fewer "
+                    "values")
+            fixed = {"v_min": max(self.grid["v_min"])} if (
+                what == "reference" and "v_min" in self.grid) else {}
+            for i in range(n):
+                self._check_point({**_unravel({a: self.grid[a] for a in axes}, i), **fixed})
+        # the longest horizon must fit the shortest run
+        if "predictive" in self.grid.get("controller", [self.base.controller]):
+            h = max(self.grid.get("horizon", [self.base.horizon]))
+            p = max(self.grid.get("period", [self.base.period]))
+            n = max(round(self.t_end / p), 1)
+            if h > n:
+                raise ValueError(f"horizon H = {h} is longer than the run's {n} periods at "
+                                 f"period = {p:g} s (t_end = {self.t_end:g} s); choose H in "
+                                 f"[1, {n}]")
         if self.steady_state_from >= self.t_end:
             raise ValueError(f"steady_state_from = {self.steady_state_from} s must lie before "
                              f"t_end = {self.t_end} s")
@@ -266,18 +287,24 @@ class SweepSpec(_Model):
             base = self.case_base(point)
         except ValidationError as err:
             raise ValueError(
-                f"grid point {point}: "
-                + "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in err.errors())
+                f"grid point {point or '(base)'}: "
+                + "; ".join((f"{'.'.join(map(str, e['loc']))}: " if e["loc"] else "")
+                            + e["msg"].removeprefix("Value error, ") for e in err.errors())
             ) from None
         try:
-            build_reference(base.reference).initial_state(base.initial_error)
+            ref = build_reference(base.reference)
+            ref.initial_state(base.initial_error)
+            if base.v_min is not None and base.controller in ("predictive", "sd_steer"):
+                from sdtrack.controllers.predictive import check_speed_bound
+
+                check_speed_bound(ref, base.v_min, self.t_end)
         except (SdtrackError, TypeError) as err:
-            raise ValueError(f"grid point {point}: reference: {err}") from None
+            raise ValueError(f"grid point {point or '(base)'}: reference: {err}") from None
         if base.timing is not None:
             try:
                 base.timing.check(base.period, max(round(self.t_end / base.period), 1))
             except SdtrackError as err:
-                raise ValueError(f"grid point {point}: {err}") from None
+                raise ValueError(f"grid point {point or '(base)'}: {err}") from None
 
     def grid_point(self, index: int) -> dict[str, Any]:
         """Grid point ``index`` (full factorial, the last axis varying fastest)."""
@@ -408,6 +435,9 @@ def load_sweep(path: str | Path) -> SweepSpec:
     from sdtrack.validation import read_toml
 
     data = read_toml(path, "sweep file")
+    if not data:
+        raise ConfigError(f"{path}: the sweep file is empty; give its [base] case, [grid] "
+                          "axes or [random] axes (docs/sweeps.md)")
     base = data.get("base")
     timing = base.get("timing") if isinstance(base, dict) else None
     if isinstance(timing, dict) and isinstance(timing.get("trace"), str):
