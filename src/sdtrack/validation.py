@@ -45,13 +45,12 @@ def nonnegative_int(name: str, value: Any, maximum: int | None = None) -> int:
 def finite_array(name: str, value: Any, *, last_dim: int | None = None) -> np.ndarray:
     """Return ``value`` as a float64 array, or raise if it holds NaN/inf or has a bad shape."""
     try:
-        raw = np.asarray(value)
-        if isinstance(value, list | tuple):  # [1, True] is an int array: look at each entry
-            raw = np.asarray(value, dtype=object)
+        # [1, True] would be an int array: a list's entries are looked at one by one
+        raw = np.asarray(value, dtype=object if isinstance(value, list | tuple) else None)
         if raw.dtype.kind not in "iufO" or (raw.dtype.kind == "O" and not all(
                 is_number(v) for v in raw.ravel())):
             raise TypeError  # bools, strings
-        arr = raw.astype(np.float64)
+        arr = raw.astype(np.float64, copy=False)
     except (TypeError, ValueError):
         raise ParameterError(f"{name} must be an array of numbers, got {value!r}") from None
     if last_dim is not None and (arr.ndim == 0 or arr.shape[-1] != last_dim):
