@@ -63,6 +63,9 @@ def test_exact_estimator_in_fixed_point_is_named():
     ({"base": {"noise_std": True}}, "noise_std"),
     ({"chunk_size": True}, "chunk_size"),
     ({"base": {"noise_std": 1e300}}, "noise_std"),
+    ({"grid": {"k1": [5e8]}}, "k1: Input should be less than or equal to 100000000"),
+    ({"random": {"samples": 2, "k1": {"distribution": "uniform", "low": 1.0, "high": 3.6e8}}},
+     r"k1: a gain must be at most 1e\+08"),  # found by tests/test_fuzz.py: refused mid-run
 ])
 def test_sweep_inputs_refused_before_the_store(sweep, match):
     with pytest.raises(ConfigError, match=match):

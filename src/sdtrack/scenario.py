@@ -34,6 +34,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from sdtrack.controllers.base import MAX_GAIN
 from sdtrack.errors import ConfigError, ParameterError, SdtrackError
 from sdtrack.estimators import ESTIMATOR_NAMES
 from sdtrack.timing_config import TimingConfig
@@ -44,6 +45,7 @@ LARGEST = 1e9
 of 1e9 rad/s): beyond it, the squares and cubes the laws form can overflow to inf."""
 Finite = Annotated[float, Field(strict=True, ge=-LARGEST, le=LARGEST, allow_inf_nan=False)]
 PositiveFinite = Annotated[float, Field(strict=True, gt=0, le=LARGEST, allow_inf_nan=False)]
+Gain = Annotated[float, Field(strict=True, gt=0, le=MAX_GAIN, allow_inf_nan=False)]
 Pair = tuple[Finite, Finite]
 
 
@@ -105,9 +107,9 @@ class ControllerConfig(_Model):
     iterations: Annotated[int, Field(strict=True, ge=1, le=50)] = 3
     estimator: str = "rk4"
     delay: Annotated[int, Field(strict=True, ge=0, le=64)] = 1
-    k1: PositiveFinite = 14.0
-    k2: PositiveFinite = 100.0
-    gains: list[PositiveFinite] | None = Field(
+    k1: Gain = 14.0
+    k2: Gain = 100.0
+    gains: list[Gain] | None = Field(
         None, min_length=1, description="(c_0 ... c_{r-1}) of the error dynamics, for plants "
         "other than the unicycle (default: (k2, k1) for r = 2)")
     nodes: Annotated[int, Field(ge=2, le=200, strict=True)] | None = Field(

@@ -49,6 +49,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from sdtrack.controllers.base import MAX_GAIN
 from sdtrack.errors import ConfigError
 from sdtrack.estimators import ESTIMATOR_NAMES
 from sdtrack.scenario import LARGEST, ReferenceConfig, SinusoidConfig, _format_validation
@@ -57,6 +58,7 @@ from sdtrack.validation import name_field
 
 PositiveFinite = Annotated[float, Field(strict=True, gt=0, le=LARGEST, allow_inf_nan=False)]
 Finite = Annotated[float, Field(strict=True, ge=-LARGEST, le=LARGEST, allow_inf_nan=False)]
+Gain = Annotated[float, Field(strict=True, gt=0, le=MAX_GAIN, allow_inf_nan=False)]
 
 GRID_AXES = ("period", "word_length", "arithmetic", "controller", "estimator", "delay", "k1",
              "k2", "noise_std", "input_limit", "initial_error", "horizon", "v_min")
@@ -83,8 +85,8 @@ class BaseCase(_Model):
     v_min: Finite | None = None  # predictive and sd_steer: V >= v_min
     estimator: str = "rk4"
     delay: Annotated[int, Field(strict=True, ge=0, le=64)] = 1
-    k1: PositiveFinite = 14.0
-    k2: PositiveFinite = 100.0
+    k1: Gain = 14.0
+    k2: Gain = 100.0
     period: PositiveFinite = 0.03
     arithmetic: Literal["float64", "fixed"] = "float64"
     word_length: Annotated[int, Field(strict=True, ge=2, le=32)] = 16
@@ -189,6 +191,9 @@ class RandomAxes(_Model):
             if not d.low > 0:
                 raise ValueError(f"{k}: a gain must be > 0; uniform needs low > 0, got low = "
                                  f"{d.low}")
+            if d.high > MAX_GAIN:
+                raise ValueError(f"{k}: a gain must be at most {MAX_GAIN:g}; uniform needs "
+                                 f"high <= {MAX_GAIN:g}, got high = {d.high}")
 
 
 class SweepSpec(_Model):
