@@ -26,7 +26,7 @@ from sdtrack.experiments.tables import write_csv, write_markdown
 from sdtrack.plots import panel_figure
 from sdtrack.references import Sinusoid
 from sdtrack.simulate import simulate
-from sdtrack.timing import Timing
+from sdtrack.timing import Timing, TimingTrace
 
 PERIODS = (0.030, 0.005)
 JITTER_FRACTIONS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.4)
@@ -72,12 +72,28 @@ def study(loops: int = LOOPS, seed: int = SEED) -> tuple[dict, ...]:
                 rows.append({"study": "jitter", "law": name, "period_s": period,
                              "fraction": f, "loops": loops,
                              **median_errors(law(name), period, t, loops)})
-            for f in LATENCY_FRACTIONS:
-                t = Timing(latency=f * period)
-                rows.append({"study": "latency", "law": name, "period_s": period,
-                             "fraction": f, "loops": 1,
-                             **median_errors(law(name, latency=True), period, t, 1)})
+            rows += latency_rows(name, period)
     return tuple(rows)
+
+
+def latency_rows(name: str, period: float) -> list[dict]:
+    """The latency rows of a law at a period: one loop per latency of
+    :data:`LATENCY_FRACTIONS`, all in one batch (a trace of computation times, one row per
+    loop: the same bits as one ``Timing(latency=...)`` run each, batch independence)."""
+    ref = Sinusoid.paper()
+    n = round(4.0 / period)
+    fractions = np.asarray(LATENCY_FRACTIONS)
+    trace = TimingTrace(np.arange(n + 1) * period,
+                        computation_times=np.repeat((fractions * period)[:, None], n + 1, 1))
+    x0 = np.broadcast_to(ref.initial_state((10.0, 2.0)), (fractions.size, 4))
+    res = simulate(law(name, latency=True), ref, x0, period, n * period,
+                   timing=Timing(trace=trace))
+    grid = res.metrics()["max_error_after_2s_m"]
+    at = res.max_sample_error()
+    return [{"study": "latency", "law": name, "period_s": period, "fraction": float(f),
+             "loops": 1, "median_max_error_after_2s_m": float(grid[i]),
+             "median_max_sample_error_after_2s_m": float(at[i]),
+             "diverged_loops": int(res.diverged[i])} for i, f in enumerate(fractions)]
 
 
 def figure(rows: tuple[dict, ...] | None = None) -> Figure:
