@@ -170,7 +170,8 @@ def test_a_spline_is_not_read_past_its_last_waypoint():
     ref = Spline(times=(0.0, 1.0, 2.0), waypoints=((0.0, 0.0), (1.0, 0.5), (2.0, 0.0)))
     x0 = ref.initial_state()
     simulate(EstimatorPredictor(), ref, x0, 0.02, 2.0)  # within it
-    with pytest.raises(ParameterError, match="ends at t = 2 s; the run reads it up to"):
+    with pytest.raises(ParameterError,
+                       match=r"\(Spline\) ends at t = 2 s; t_end = 30 s must not exceed"):
         simulate(EstimatorPredictor(), ref, x0, 0.02, 30.0)
 
 
@@ -180,3 +181,37 @@ def test_an_infinite_constant_has_a_c_literal():
     # a steering law without a speed floor has v_min = -inf: "no C literal" before
     assert c_double(-np.inf) == "(-HUGE_VAL)" and c_double(np.inf, single=True) == "HUGE_VALF"
     assert float(c_double(0.1)) == 0.1
+
+
+def test_numpy_integers_and_bools_are_integers_and_bools():
+    # strict types must not refuse what numpy gives (np.int64 is not an int)
+    spec = parse_sweep({"t_end": 3.99, "base": {"controller": "cthold"},
+                        "grid": {"delay": list(np.arange(1, 4))},
+                        "random": {"samples": np.int64(5)}}, "sw")
+    assert spec.random.samples == 5 and spec.n_points == 3
+    sc = parse_scenario({**BASE, "controller": {"kind": "predictive", "horizon": np.int64(5)},
+                         "timing": {"seed": np.int64(3)}}, "s")
+    assert sc.controller.horizon == 5 and sc.timing.seed == 3
+    assert parse_scenario({**BASE, "controller": {"timestamps": np.bool_(True)}},
+                          "s").controller.timestamps is True
+    assert parse_sweep({"t_end": 3.99, "base": {"noise_std": np.zeros(4)}},
+                       "sw").base.noise_std == (0.0,) * 4
+
+
+SPLINE = {"type": "spline", "times": [0.0, 1.0, 2.0],
+          "waypoints": [[0.0, 0.0], [1.0, 0.5], [2.0, 0.0]]}
+
+
+def test_a_sweep_on_a_spline_shorter_than_its_run_is_refused_before_the_store():
+    with pytest.raises(ConfigError, match="the reference ends at t = 2 s, before t_end = 3 s"):
+        parse_sweep({"t_end": 3.0, "steady_state_from": 1.0, "base": {"reference": SPLINE}},
+                    "sw")
+
+
+def test_a_predictive_run_to_a_spline_s_end_is_taken():
+    # its last plans preview past the end; that is no reason to refuse the run (nor the
+    # bound, which adds a predictive law to any scenario)
+    ref = Spline(times=(0.0, 1.0, 2.0), waypoints=((0.0, 0.0), (1.0, 0.5), (2.0, 0.0)))
+    res = simulate(PredictiveSD(5), ref, ref.initial_state(), 0.02, 2.0,
+                   steady_state_from=1.0)
+    assert np.all(np.isfinite(res.states))

@@ -288,6 +288,16 @@ HAVE_CROSS = _have_cross()
 
 @pytest.mark.skipif(not HAVE_CROSS, reason="PIL needs gcc-arm-none-eabi, "
                     "libnewlib-arm-none-eabi and qemu-system-arm (Debian packages)")
+def test_pil_of_the_general_law_on_the_curvature_unicycle(tmp_path):
+    """The general law is a numpy-array law that the generator traces (nodes = N): PIL takes
+    it (an isinstance check on the controller once refused it)."""
+    res = runner.invoke(app, ["pil", str(EXAMPLES / "curvature_unicycle_fixed16.toml"),
+                              "--out", str(tmp_path / "o")])
+    assert res.exit_code == 0 and "PIL passed" in res.output, res.output
+
+
+@pytest.mark.skipif(not HAVE_CROSS, reason="PIL needs gcc-arm-none-eabi, "
+                    "libnewlib-arm-none-eabi and qemu-system-arm (Debian packages)")
 def test_pil_paper_sd_16bit_bit_true_on_cortex_m4(tmp_path):
     from sdtrack.codegen.pil import run_pil
     from sdtrack.scenario import digital_run, load_scenario

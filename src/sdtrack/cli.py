@@ -333,7 +333,8 @@ def autoscale(
     scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (digital law).")],
     word: Annotated[int, typer.Option(help="Word length of every signal (2-32).")] = 16,
     margin: Annotated[float, typer.Option(help="Head-room factor (>= 1).")] = 2.0,
-    out: Annotated[Path, typer.Option("--out", "-o", help="Type table TOML to write.")]
+    out: Annotated[Path, typer.Option("--out", "-o", help="Type table TOML to write.",
+                                      parser=_out_path)]
     = Path("types.toml"),
 ) -> None:
     """Record every signal's range in a float64 run of a scenario; write a type table."""
@@ -373,7 +374,8 @@ def autoscale(
 def sweep(
     sweep_file: Annotated[Path, typer.Argument(metavar="SWEEP.toml",
                                                help="Sweep TOML file (see examples/).")],
-    out: Annotated[Path, typer.Option("--out", "-o", help="Store folder (created).")] = Path(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Store folder (created).",
+                                      parser=_out_path)] = Path(
         "sweep_store"),
     resume: Annotated[bool, typer.Option(help="Continue an interrupted sweep: compute only "
                                          "the chunks not yet stored.")] = False,
@@ -423,7 +425,7 @@ def sweep(
 def sweep_report_command(
     store: Annotated[Path, typer.Argument(help="Store folder written by `sdtrack sweep`.")],
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Folder for the report "
-                                             "(default: the store).")] = None,
+                                             "(default: the store).", parser=_out_path)] = None,
     threshold: Annotated[float, typer.Option(help="Required steady-state error [m].")] = 0.1,
     quantile: Annotated[float, typer.Option(help="Share of cases that must meet it.")] = 0.99,
     partial: Annotated[bool, typer.Option(help="Report an unfinished sweep.")] = False,

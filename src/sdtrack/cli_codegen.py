@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from sdtrack.cli import OutOption, _fail, _note, _say, app
+from sdtrack.cli import OutOption, _fail, _note, _out_path, _say, app
 from sdtrack.errors import ParameterError, SdtrackError
 
 ScenarioArg = Annotated[Path, typer.Argument(help="Scenario TOML file (digital law: sd or "
@@ -40,7 +40,8 @@ def _check_empty(out: Path, force: bool) -> None:
 def codegen(
     scenario: ScenarioArg,
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for sdtrack_law.h, "
-                                      "sdtrack_law.c and README.md (created).")],
+                                      "sdtrack_law.c and README.md (created).",
+                                      parser=_out_path)],
     float32: Float32 = False,
     force: Annotated[bool, typer.Option("--force", help="Write into a folder that is not "
                                         "empty.")] = False,

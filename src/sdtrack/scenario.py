@@ -32,13 +32,21 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+)
 
 from sdtrack.controllers.base import MAX_GAIN
 from sdtrack.errors import ConfigError, ParameterError, SdtrackError
 from sdtrack.estimators import ESTIMATOR_NAMES
 from sdtrack.timing_config import TimingConfig
-from sdtrack.validation import name_field
+from sdtrack.validation import bool_input, integer_input, name_field
 
 LARGEST = 1e9
 """The largest magnitude a scenario's number may have (a position of a million km, a rate
@@ -102,11 +110,11 @@ class LimitsConfig(_Model):
 
 class ControllerConfig(_Model):
     kind: Literal["sd", "cthold", "ct", "predictive", "sd_steer"] = "sd"
-    horizon: Annotated[int, Field(strict=True, ge=1, le=64)] = 10
-    points: Annotated[int, Field(strict=True, ge=1, le=16)] = 4
-    iterations: Annotated[int, Field(strict=True, ge=1, le=50)] = 3
+    horizon: Annotated[int, BeforeValidator(integer_input), Field(ge=1, le=64)] = 10
+    points: Annotated[int, BeforeValidator(integer_input), Field(ge=1, le=16)] = 4
+    iterations: Annotated[int, BeforeValidator(integer_input), Field(ge=1, le=50)] = 3
     estimator: str = "rk4"
-    delay: Annotated[int, Field(strict=True, ge=0, le=64)] = 1
+    delay: Annotated[int, BeforeValidator(integer_input), Field(ge=0, le=64)] = 1
     k1: Gain = 14.0
     k2: Gain = 100.0
     gains: list[Gain] | None = Field(
@@ -116,7 +124,7 @@ class ControllerConfig(_Model):
         None, description="sd, general law: a fixed Gauss-Legendre rule with this many nodes "
         "for the averaging (11) instead of the adaptive one; on the curvature unicycle the "
         "law is then compiled and available in fixed point")
-    timestamps: Annotated[bool, Field(strict=True)] = Field(
+    timestamps: Annotated[bool, BeforeValidator(bool_input)] = Field(
         False, description="sd: use the board's timestamps")
     lost_samples: Literal["stale", "predict"] | None = Field(
         None, description="sd: on a lost sample read the stale one, or predict from the "
@@ -153,10 +161,11 @@ class Scenario(_Model):
     limits: LimitsConfig | None = None
     reference: ReferenceConfig = SinusoidConfig(type="sinusoid")
     arithmetic: Literal["float64", "fixed"] = "float64"
-    word_length: Annotated[int, Field(strict=True, ge=2, le=32)] | None = None
+    word_length: Annotated[int, BeforeValidator(integer_input), Field(ge=2, le=32)] | None = None
     type_table: str | None = Field(None, description="type table TOML, relative to the file")
     margin: Annotated[float, Field(strict=True, ge=1, allow_inf_nan=False)] = 2.0
-    cordic_iterations: Annotated[int, Field(strict=True, ge=1, le=40)] | None = None
+    cordic_iterations: Annotated[int, BeforeValidator(integer_input),
+                                 Field(ge=1, le=40)] | None = None
     on_overflow: Literal["count", "error"] = "count"
     timing: TimingConfig | None = None
 

@@ -62,16 +62,17 @@ KEEP = ("trajectories", "metrics")
 
 def _references(reference: Reference | Sequence[Reference],
                 t_last: float | None = None) -> list[Reference]:
-    """The references as a list; each must be defined up to ``t_last`` (s), the last instant
-    a run reads it at (a spline is not extrapolated past its last waypoint)."""
+    """The references as a list; each must be defined up to ``t_last`` (s), the run's end (a
+    spline is not extrapolated past its last waypoint; the predictive law's last plans look
+    up to ``H`` periods past the end, where a spline is extrapolated)."""
     check_reference(reference)
     refs = [reference] if isinstance(reference, Reference) else list(reference)
     for ref in refs:
         end = ref.domain[1]
         if t_last is not None and t_last > end * (1 + 1e-12) + 1e-12:
-            raise ParameterError(f"the reference {ref!r} ends at t = {end:g} s; the run reads "
-                                 f"it up to t = {t_last:g} s: give a t_end within it (or "
-                                 "waypoints that cover the run)")
+            raise ParameterError(f"the reference ({type(ref).__name__}) ends at t = {end:g} s; "
+                                 f"t_end = {t_last:g} s must not exceed it (or give waypoints "
+                                 "that cover the run)")
     return refs
 
 
@@ -353,7 +354,7 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
     if keep not in KEEP:
         raise ParameterError(f"keep must be one of {KEEP}, got {keep!r}")
     steady_state_start(steady_state_from)
-    refs = _references(reference, (n_steps + controller.horizon) * period)
+    refs = _references(reference, n_steps * period)  # (the last plans preview past it)
     batch, x0 = _batch_setup(plant, controller, refs, x0)
     controller.check_run(n_steps, x0)
     from sdtrack.controllers.predictive import check_speed_bound

@@ -24,9 +24,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
 from sdtrack.timing import MAX_DRIFT_PPM, MAX_OVERRUN_PERIODS, Timing, read_trace
+from sdtrack.validation import integer_input
 
 Seconds = Annotated[float, Field(strict=True, ge=0, allow_inf_nan=False)]
 Probability = Annotated[float, Field(strict=True, ge=0, lt=1, allow_inf_nan=False)]
@@ -52,7 +53,7 @@ class TimingConfig(BaseModel):
     actuator_loss: Probability = 0.0
     drift_ppm: Annotated[float, Field(strict=True, ge=-MAX_DRIFT_PPM, le=MAX_DRIFT_PPM,
                                       allow_inf_nan=False)] = 0.0
-    seed: Annotated[int, Field(strict=True, ge=0, lt=2**63)] = 0
+    seed: Annotated[int, BeforeValidator(integer_input), Field(ge=0, lt=2**63)] = 0
     trace: str | None = Field(None, description="CSV of recorded sample instants")
 
     def model_post_init(self, __context: object) -> None:

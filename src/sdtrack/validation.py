@@ -22,6 +22,23 @@ def is_number(value: Any) -> bool:
     return isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf"
 
 
+def integer_input(value: Any) -> Any:
+    """A configuration's integer field, before pydantic reads it: numpy integers as ints;
+    bools, floats (``16.0``) and strings refused (pydantic's lax mode reads ``true`` as 1)."""
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"must be an integer, got {value!r}")
+    return value
+
+
+def bool_input(value: Any) -> Any:
+    """A configuration's true/false field: a bool (numpy's too); not ``1`` or ``"yes"``."""
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    raise ValueError(f"must be true or false, got {value!r}")
+
+
 def positive_finite(name: str, value: Any) -> float:
     """Return ``value`` as a float, or raise if it is not a finite number > 0."""
     if not is_number(value):

@@ -189,13 +189,14 @@ def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
     timeout : float
         Seconds the emulator may run.
     """
-    from sdtrack.controllers.base import DigitalController
+    from sdtrack.arith.trace import TraceError
+    from sdtrack.codegen.law import engine_law
     from sdtrack.simulate import reference_grid, simulate
 
-    if not isinstance(controller, DigitalController):
-        raise ParameterError(f"PIL runs the generated step of a traced one-step law (sd, "
-                             f"cthold, sd_steer), got {type(controller).__name__}, which has "
-                             "no generated C")
+    try:
+        engine_law(controller, plant)  # a traced law, or why there is no C for it
+    except TraceError as err:
+        raise ParameterError(f"PIL runs the generated step of a traced law: {err}") from None
     if arithmetic is None:
         raise ParameterError("PIL runs the integer-only step: give a fixed-point scenario "
                              "(arithmetic = 'fixed'; the laws sd and cthold)")

@@ -201,7 +201,7 @@ def check_speed_bound(reference: Any, v_min: float | None, t_end: float,
     (the reference needs less speed there than the law may take)."""
     if v_min is None:
         return
-    t = np.linspace(0.0, t_end, max(int(samples_per_second * t_end), 2) + 1)
+    t = np.linspace(0.0, t_end, min(max(int(samples_per_second * t_end), 2), 200_000) + 1)
     speed = np.hypot(*reference.derivatives(t)[:, 1, :].T)
     i = int(np.argmin(speed))
     if v_min >= speed[i]:

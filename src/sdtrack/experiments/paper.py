@@ -264,7 +264,7 @@ PRELOAD = ("scipy.linalg", "scipy.integrate", "matplotlib.backends.backend_agg",
            "matplotlib.backends.backend_pdf")
 """Modules the workers' jobs import (the CT run's DOP853, the figures' PNG and PDF writers):
 imported before the fork, so that the workers inherit them instead of each importing them
-again (about 0.4 s of one core per worker)."""
+again (about 0.2 s of one core per worker)."""
 
 
 class Workers:

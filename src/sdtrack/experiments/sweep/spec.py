@@ -47,14 +47,22 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+)
 
 from sdtrack.controllers.base import MAX_GAIN
-from sdtrack.errors import ConfigError
+from sdtrack.errors import ConfigError, ParameterError
 from sdtrack.estimators import ESTIMATOR_NAMES
 from sdtrack.scenario import LARGEST, ReferenceConfig, SinusoidConfig, _format_validation
 from sdtrack.timing_config import TimingConfig
-from sdtrack.validation import name_field
+from sdtrack.validation import integer_input, name_field
 
 PositiveFinite = Annotated[float, Field(strict=True, gt=0, le=LARGEST, allow_inf_nan=False)]
 Finite = Annotated[float, Field(strict=True, ge=-LARGEST, le=LARGEST, allow_inf_nan=False)]
@@ -81,15 +89,16 @@ class BaseCase(_Model):
     """The parameters of one closed loop (every case starts from these)."""
 
     controller: Literal["sd", "sd_ts", "cthold", "predictive", "sd_steer"] = "sd"
-    horizon: Annotated[int, Field(strict=True, ge=1, le=64)] = 10  # predictive only
+    # predictive only
+    horizon: Annotated[int, BeforeValidator(integer_input), Field(ge=1, le=64)] = 10
     v_min: Finite | None = None  # predictive and sd_steer: V >= v_min
     estimator: str = "rk4"
-    delay: Annotated[int, Field(strict=True, ge=0, le=64)] = 1
+    delay: Annotated[int, BeforeValidator(integer_input), Field(ge=0, le=64)] = 1
     k1: Gain = 14.0
     k2: Gain = 100.0
     period: PositiveFinite = 0.03
     arithmetic: Literal["float64", "fixed"] = "float64"
-    word_length: Annotated[int, Field(strict=True, ge=2, le=32)] = 16
+    word_length: Annotated[int, BeforeValidator(integer_input), Field(ge=2, le=32)] = 16
     margin: Annotated[float, Field(strict=True, ge=1, allow_inf_nan=False)] = 2.0
     initial_error: tuple[Finite, Finite] = (10.0, 2.0)
     noise_std: tuple[Annotated[float, Field(strict=True, ge=0, le=LARGEST,
@@ -117,10 +126,14 @@ class BaseCase(_Model):
     @field_validator("noise_std", mode="before")
     @classmethod
     def _noise(cls, v: Any) -> Any:
-        if isinstance(v, bool) or not isinstance(v, int | float | list | tuple):
-            raise ValueError(f"must be one number or a list of 4 numbers, got {v!r}")
-        if isinstance(v, int | float):
+        from sdtrack.validation import is_number
+
+        if isinstance(v, np.ndarray) and v.ndim == 1:
+            v = v.tolist()
+        if is_number(v):
             return (float(v),) * 4
+        if not isinstance(v, list | tuple):
+            raise ValueError(f"must be one number or a list of 4 numbers, got {v!r}")
         if len(v) != 4:
             raise ValueError("must be one number or a list of 4 (one per state component)")
         return v
@@ -159,7 +172,7 @@ class Distribution(_Model):
 
 
 class RandomAxes(_Model):
-    samples: Annotated[int, Field(strict=True, ge=1, le=10**8)] = 1
+    samples: Annotated[int, BeforeValidator(integer_input), Field(ge=1, le=10**8)] = 1
     initial_error: Distribution | None = None
     k1: Distribution | None = None
     k2: Distribution | None = None
@@ -200,11 +213,11 @@ class SweepSpec(_Model):
     """A validated sweep: base case, grid axes, random axes, horizon and chunking."""
 
     name: Annotated[str, AfterValidator(name_field)] = "sweep"
-    seed: Annotated[int, Field(strict=True, ge=0, lt=2**63)] = 0
+    seed: Annotated[int, BeforeValidator(integer_input), Field(ge=0, lt=2**63)] = 0
     t_end: PositiveFinite = 4.0
     steady_state_from: Annotated[float, Field(strict=True, ge=0, allow_inf_nan=False)] = 2.0
     failure_threshold: PositiveFinite = 1.0
-    chunk_size: Annotated[int, Field(strict=True, ge=1, le=10**6)] = 10_000
+    chunk_size: Annotated[int, BeforeValidator(integer_input), Field(ge=1, le=10**6)] = 10_000
     engine: Literal["auto", "numba", "c", "c-vector"] = "auto"
     """The engine every chunk runs on (:func:`sdtrack.simulate.simulate`): ``auto`` gives
     every engine's bits; ``c-vector`` about twice the throughput, within 1e-12 relative."""
@@ -241,8 +254,7 @@ class SweepSpec(_Model):
     def model_post_init(self, __context: Any) -> None:
         # every grid value must give a valid base case; the grid's axes are independent, so
         # that is checked value by value, never by expanding the grid. The reference's
-        # parameters act together: their combinations are checked jointly (when not huge)
-        # by building the reference.
+        # parameters act together: their combinations are checked jointly below.
         for axis, values in self.grid.items():
             for v in values:
                 self._check_point({axis: v})
@@ -261,8 +273,8 @@ class SweepSpec(_Model):
                     f"the {what} axes {axes} combine into {n:,} cases, each checked before "
                     f"the sweep starts; at most {MAX_JOINT_REFERENCE_POINTS:,}: use fewer "
                     "values")
-            fixed = {"v_min": max(self.grid["v_min"])} if (
-                what == "reference" and "v_min" in self.grid) else {}
+            floors = [v for v in self.grid.get("v_min", []) if v is not None]
+            fixed = {"v_min": max(floors)} if what == "reference" and floors else {}
             for i in range(n):
                 self._check_point({**_unravel({a: self.grid[a] for a in axes}, i), **fixed})
         # the longest horizon must fit the shortest run
@@ -299,6 +311,9 @@ class SweepSpec(_Model):
         try:
             ref = build_reference(base.reference)
             ref.initial_state(base.initial_error)
+            if ref.domain[1] < self.t_end:
+                raise ParameterError(f"the reference ends at t = {ref.domain[1]:g} s, "
+                                     f"before t_end = {self.t_end:g} s")
             if base.v_min is not None and base.controller in ("predictive", "sd_steer"):
                 from sdtrack.controllers.predictive import check_speed_bound
 
