@@ -63,9 +63,10 @@ def test_exact_estimator_in_fixed_point_is_named():
     ({"base": {"noise_std": True}}, "noise_std"),
     ({"chunk_size": True}, "chunk_size"),
     ({"base": {"noise_std": 1e300}}, "noise_std"),
-    ({"grid": {"k1": [5e8]}}, "k1: Input should be less than or equal to 100000000"),
-    ({"random": {"samples": 2, "k1": {"distribution": "uniform", "low": 1.0, "high": 3.6e8}}},
-     r"k1: a gain must be at most 1e\+08"),  # found by tests/test_fuzz.py: refused mid-run
+    ({"grid": {"k1": [5e12]}}, "k1: Input should be less than or equal to 1000000000000"),
+    # found by tests/test_fuzz.py: a random gain axis was refused mid-run
+    ({"random": {"samples": 2, "k1": {"distribution": "uniform", "low": 1.0, "high": 3.6e12}}},
+     r"random\.k1\.high.*less than or equal to 1000000000"),
 ])
 def test_sweep_inputs_refused_before_the_store(sweep, match):
     with pytest.raises(ConfigError, match=match):
@@ -153,10 +154,14 @@ def test_wordlength_period_beyond_the_run(tmp_path):
 
 @pytest.mark.parametrize("make", [
     lambda: Timing(jitter=True), lambda: Timing(drift_ppm="5"),
-    lambda: EstimatorPredictor(k2="100"),
+    lambda: EstimatorPredictor(k2="100"), lambda: PredictiveSD(limits=(True, 60.0)),
+    lambda: simulate(EstimatorPredictor(), REF, X0, 0.03, 3.99, input_limits=(True, 60.0)),
+    lambda: simulate(EstimatorPredictor(), REF, X0, 0.03, 3.99, steady_state_from=True),
+    lambda: simulate(EstimatorPredictor(), REF, [10**400, 0.0, 1.0, 0.0], 0.03, 3.99),
 ])
 def test_api_numbers_are_numbers(make):
-    with pytest.raises(ParameterError, match="must be"):
+    with pytest.raises(ParameterError, match=r"must be (a finite number|a number|an array of "
+                                             r"numbers|numbers)"):
         make()
 
 
@@ -170,6 +175,9 @@ def test_a_spline_is_not_read_past_its_last_waypoint():
     ref = Spline(times=(0.0, 1.0, 2.0), waypoints=((0.0, 0.0), (1.0, 0.5), (2.0, 0.0)))
     x0 = ref.initial_state()
     simulate(EstimatorPredictor(), ref, x0, 0.02, 2.0)  # within it
+    late = Spline(times=(1.0, 2.0, 3.0), waypoints=((0.0, 0.0), (1.0, 0.5), (2.0, 0.0)))
+    with pytest.raises(ParameterError, match=r"\(Spline\) starts at t = 1 s; a run starts"):
+        simulate(EstimatorPredictor(), late, x0, 0.02, 2.0)
     with pytest.raises(ParameterError,
                        match=r"\(Spline\) ends at t = 2 s; t_end = 30 s must not exceed"):
         simulate(EstimatorPredictor(), ref, x0, 0.02, 30.0)

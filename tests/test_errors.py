@@ -42,10 +42,10 @@ def test_wrong_state_shape():
         simulate(EstimatorPredictor(), REF, X0[:3], 0.03, 0.3)
 
 
-@pytest.mark.parametrize("gain", [0.0, -1.0, np.nan, 1e9, 1e300, True, "14", [14.0, True]])
+@pytest.mark.parametrize("gain", [0.0, -1.0, np.nan, 1e13, 1e300, True, "14", [14.0, True]])
 def test_bad_gains(gain):
     # a bool or a string is not a gain (float(True) is 1.0); 1e300 made e^{A_d T} NaN
-    with pytest.raises(ParameterError, match=r"k1 must be (a number )?in \(0, 1e\+08\]"):
+    with pytest.raises(ParameterError, match=r"k1 must be (a number )?in \(0, 1e\+12\]"):
         EstimatorPredictor(k1=gain)
 
 

@@ -49,6 +49,7 @@ from sdtrack.validation import (
     check_run_size,
     finite_array,
     horizon_steps,
+    is_number,
     positive_finite,
     steady_state_start,
 )
@@ -68,7 +69,11 @@ def _references(reference: Reference | Sequence[Reference],
     check_reference(reference)
     refs = [reference] if isinstance(reference, Reference) else list(reference)
     for ref in refs:
-        end = ref.domain[1]
+        start, end = ref.domain
+        if start > 1e-12:
+            raise ParameterError(f"the reference ({type(ref).__name__}) starts at t = "
+                                 f"{start:g} s; a run starts at t = 0: give a first waypoint "
+                                 "at t = 0")
         if t_last is not None and t_last > end * (1 + 1e-12) + 1e-12:
             raise ParameterError(f"the reference ({type(ref).__name__}) ends at t = {end:g} s; "
                                  f"t_end = {t_last:g} s must not exceed it (or give waypoints "
@@ -436,10 +441,15 @@ def _disturbances(plant, batch, n_steps, noise, noise_std, seed, limits):
     if limits is None:
         lim = np.full((1, p), np.inf)
     else:
-        try:
-            lim = np.asarray(limits, dtype=float)
+        try:  # numbers (inf: none), not bools or strings
+            raw = np.asarray(limits, dtype=object if isinstance(limits, list | tuple) else None)
+            if raw.dtype.kind not in "iufO" or (raw.dtype.kind == "O" and not all(
+                    is_number(v) for v in raw.ravel())):
+                raise TypeError
+            lim = raw.astype(float)
         except (TypeError, ValueError):
-            raise ParameterError("input_limits must be numbers > 0") from None
+            raise ParameterError(f"input_limits must be numbers > 0 (inf for none), got "
+                                 f"{limits!r}") from None
         if lim.ndim == 0 or lim.shape[-1] != p or np.any(np.isnan(lim)) or np.any(lim <= 0):
             raise ParameterError(f"input_limits must have shape (..., {p}) with values > 0 "
                                  f"(inf for none), got {limits!r}")

@@ -68,7 +68,7 @@ def finite_array(name: str, value: Any, *, last_dim: int | None = None) -> np.nd
                 is_number(v) for v in raw.ravel())):
             raise TypeError  # bools, strings
         arr = raw.astype(np.float64, copy=False)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # 10**400 does not fit a float
         raise ParameterError(f"{name} must be an array of numbers, got {value!r}") from None
     if last_dim is not None and (arr.ndim == 0 or arr.shape[-1] != last_dim):
         raise ParameterError(
@@ -227,11 +227,10 @@ def check_reference(reference: Any) -> None:
 def steady_state_start(value: Any) -> float:
     """``value`` as a float, or raise if it is not a finite number >= 0 (the start of the
     steady-state window, s)."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(
-            f"steady_state_from must be a finite number >= 0 (s), got {value!r}") from None
+    if not is_number(value):
+        raise ParameterError(f"steady_state_from must be a finite number >= 0 (s), got "
+                             f"{value!r}")
+    v = float(value)
     if not math.isfinite(v) or v < 0.0:
         raise ParameterError(f"steady_state_from must be a finite number >= 0 (s), got {v!r}")
     return v

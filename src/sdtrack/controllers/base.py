@@ -31,9 +31,10 @@ import numpy as np
 
 from sdtrack.errors import ParameterError
 
-MAX_GAIN = 1e8
-"""The largest gain a law takes: ``k2 = 1e8`` is an error dynamics of 1e4 rad/s, far past
-any sample rate; beyond about 1e300 ``e^{A_d T}`` itself is not finite."""
+MAX_GAIN = 1e12
+"""The largest gain a law takes. A coefficient ``c_0 = w^r`` of the error dynamics places an
+``r``-fold pole at ``w``: 1e12 is 1e4 rad/s at ``r = 3`` (the car), 1e6 rad/s at ``r = 2``,
+far past any sample rate; gains near 1e300 made ``e^{A_d T}`` NaN."""
 
 
 def gain_array(name: str, value: Any) -> np.ndarray:

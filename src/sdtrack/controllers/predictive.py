@@ -40,11 +40,11 @@ def _int_in(name: str, value: Any, low: int, high: int) -> int:
 
 
 def _limit(name: str, value: Any) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be a number > 0 (inf for none), got "
-                             f"{value!r}") from None
+    from sdtrack.validation import is_number
+
+    if not is_number(value):
+        raise ParameterError(f"{name} must be a number > 0 (inf for none), got {value!r}")
+    v = float(value)
     if not v > 0:  # NaN too
         raise ParameterError(f"{name} must be > 0 (inf for none), got {value!r}")
     return v

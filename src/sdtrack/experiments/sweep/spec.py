@@ -311,6 +311,9 @@ class SweepSpec(_Model):
         try:
             ref = build_reference(base.reference)
             ref.initial_state(base.initial_error)
+            if ref.domain[0] > 0:
+                raise ParameterError(f"the reference starts at t = {ref.domain[0]:g} s, "
+                                     "after t = 0")
             if ref.domain[1] < self.t_end:
                 raise ParameterError(f"the reference ends at t = {ref.domain[1]:g} s, "
                                      f"before t_end = {self.t_end:g} s")
