@@ -337,6 +337,8 @@ def optimal_bound(reference, x0, period: float, t_end: float, *, limits=None,
         raise ParameterError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
     period = positive_finite("period", period)
     n = horizon_steps(t_end, period)
+    if isinstance(points, bool) or not isinstance(points, int) or not 1 <= points <= 16:
+        raise ParameterError(f"points must be an integer in [1, 16], got {points!r}")
     check_bound_size(n, points)
     lims = (math.inf, math.inf) if limits is None else tuple(float(v) for v in limits)
     if len(lims) != 2 or not all(v > 0 for v in lims):

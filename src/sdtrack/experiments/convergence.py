@@ -78,7 +78,7 @@ def convergence_study(
     if np.unique(periods).size != periods.size:
         raise ParameterError(f"periods must be distinct (a slope needs two), got "
                              f"{[float(p) for p in periods]} s")
-    fit = periods[(periods >= fit_range[0]) & (periods <= fit_range[1])]
+    fit = periods[(periods >= fit_range[0] - 1e-12) & (periods <= fit_range[1] + 1e-12)]
     if np.unique(fit).size < 2:
         raise ParameterError(f"at least two periods must lie in the fit range "
                              f"[{1e3 * fit_range[0]:g}, {1e3 * fit_range[1]:g}] ms, got "
