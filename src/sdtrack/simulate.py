@@ -49,7 +49,7 @@ from sdtrack.validation import (
     check_run_size,
     finite_array,
     horizon_steps,
-    is_number,
+    number_array,
     positive_finite,
     steady_state_start,
 )
@@ -79,6 +79,17 @@ def _references(reference: Reference | Sequence[Reference],
                                  f"t_end = {t_last:g} s must not exceed it (or give waypoints "
                                  "that cover the run)")
     return refs
+
+
+def _check_speed_floor(controller: Any, refs: list[Reference], t_end: float) -> None:
+    """A law that keeps ``V >= v_min`` (the predictive and steering laws) must leave every
+    reference room: ``v_min`` below its speed on ``[0, t_end]``."""
+    v_min = getattr(controller, "v_min", None)
+    if v_min is not None:
+        from sdtrack.controllers.predictive import check_speed_bound
+
+        for ref in refs:
+            check_speed_bound(ref, v_min, t_end)
 
 
 def reference_grid(refs: list[Reference], times: np.ndarray) -> np.ndarray:
@@ -263,11 +274,7 @@ def simulate(
     steady_k = int(np.argmax(steady_window(times, steady_state_from))) if metrics_only else 0
     refs = _references(reference, n_steps * period)
     batch, x0 = _batch_setup(plant, controller, refs, x0)
-    if getattr(controller, "v_min", None) is not None:  # the steering law keeps V >= v_min
-        from sdtrack.controllers.predictive import check_speed_bound
-
-        for ref in refs:
-            check_speed_bound(ref, controller.v_min, n_steps * period)
+    _check_speed_floor(controller, refs, n_steps * period)
     check_run_size(int(np.prod(batch)), n_steps, plant.n_states, plant.n_inputs,
                    what="simulate()", keep_trajectories=not metrics_only,
                    way_out="a shorter t_end, a longer period, fewer loops per call or "
@@ -362,10 +369,7 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
     refs = _references(reference, n_steps * period)  # (the last plans preview past it)
     batch, x0 = _batch_setup(plant, controller, refs, x0)
     controller.check_run(n_steps, x0)
-    from sdtrack.controllers.predictive import check_speed_bound
-
-    for ref in refs:  # V >= v_min must leave the reference room
-        check_speed_bound(ref, controller.v_min, n_steps * period)
+    _check_speed_floor(controller, refs, n_steps * period)
     check_run_size(int(np.prod(batch)), n_steps, plant.n_states, plant.n_inputs,
                    what="simulate()", keep_trajectories=True,
                    way_out="a shorter t_end, a longer period or fewer loops per call")
@@ -442,12 +446,8 @@ def _disturbances(plant, batch, n_steps, noise, noise_std, seed, limits):
         lim = np.full((1, p), np.inf)
     else:
         try:  # numbers (inf: none), not bools or strings
-            raw = np.asarray(limits, dtype=object if isinstance(limits, list | tuple) else None)
-            if raw.dtype.kind not in "iufO" or (raw.dtype.kind == "O" and not all(
-                    is_number(v) for v in raw.ravel())):
-                raise TypeError
-            lim = raw.astype(float)
-        except (TypeError, ValueError):
+            lim = number_array("input_limits", limits)
+        except ParameterError:
             raise ParameterError(f"input_limits must be numbers > 0 (inf for none), got "
                                  f"{limits!r}") from None
         if lim.ndim == 0 or lim.shape[-1] != p or np.any(np.isnan(lim)) or np.any(lim <= 0):

@@ -59,17 +59,23 @@ def nonnegative_int(name: str, value: Any, maximum: int | None = None) -> int:
     return int(value)
 
 
-def finite_array(name: str, value: Any, *, last_dim: int | None = None) -> np.ndarray:
-    """Return ``value`` as a float64 array, or raise if it holds NaN/inf or has a bad shape."""
+def number_array(name: str, value: Any) -> np.ndarray:
+    """``value`` as a float64 array (infinities and NaN kept), or raise if it holds anything
+    but numbers: a bool or a string is refused (``[1, True]`` would be an int array, so a
+    list's entries are looked at one by one)."""
     try:
-        # [1, True] would be an int array: a list's entries are looked at one by one
         raw = np.asarray(value, dtype=object if isinstance(value, list | tuple) else None)
         if raw.dtype.kind not in "iufO" or (raw.dtype.kind == "O" and not all(
                 is_number(v) for v in raw.ravel())):
             raise TypeError  # bools, strings
-        arr = raw.astype(np.float64, copy=False)
+        return raw.astype(np.float64, copy=False)
     except (TypeError, ValueError, OverflowError):  # 10**400 does not fit a float
         raise ParameterError(f"{name} must be an array of numbers, got {value!r}") from None
+
+
+def finite_array(name: str, value: Any, *, last_dim: int | None = None) -> np.ndarray:
+    """Return ``value`` as a float64 array, or raise if it holds NaN/inf or has a bad shape."""
+    arr = number_array(name, value)
     if last_dim is not None and (arr.ndim == 0 or arr.shape[-1] != last_dim):
         raise ParameterError(
             f"{name} must have shape (..., {last_dim}), got shape {arr.shape}"

@@ -18,6 +18,7 @@ per step is bounded and deterministic.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from typing import Any
@@ -195,16 +196,28 @@ class PredictiveSD:
                 f"iterations={self.iterations}, limits={self.limits}, v_min={self.v_min})")
 
 
-def check_speed_bound(reference: Any, v_min: float | None, t_end: float,
-                      samples_per_second: int = 2000) -> None:
-    """Refuse ``v_min`` at or above the reference's own speed somewhere on ``[0, t_end]``
-    (the reference needs less speed there than the law may take)."""
-    if v_min is None:
-        return
+@functools.lru_cache(maxsize=64)
+def _slowest(reference: Any, t_end: float, samples_per_second: int) -> tuple[float, float]:
+    """``(speed, t)`` where the reference is slowest on ``[0, t_end]``, sampled at
+    ``samples_per_second`` (at most 200 000 instants)."""
     t = np.linspace(0.0, t_end, min(max(int(samples_per_second * t_end), 2), 200_000) + 1)
     speed = np.hypot(*reference.derivatives(t)[:, 1, :].T)
     i = int(np.argmin(speed))
-    if v_min >= speed[i]:
+    return float(speed[i]), float(t[i])
+
+
+def check_speed_bound(reference: Any, v_min: float | None, t_end: float,
+                      samples_per_second: int = 2000) -> None:
+    """Refuse ``v_min`` at or above the reference's own speed somewhere on ``[0, t_end]``
+    (the reference needs less speed there than the law may take). The slowest instant is
+    remembered per reference and horizon: every run of a law with a speed floor checks it."""
+    if v_min is None:
+        return
+    try:
+        speed, t = _slowest(reference, float(t_end), samples_per_second)
+    except TypeError:  # a reference that cannot be hashed: sampled again
+        speed, t = _slowest.__wrapped__(reference, float(t_end), samples_per_second)
+    if v_min >= speed:
         raise ParameterError(f"v_min = {v_min:g} m/s is not below the reference's speed "
-                             f"{speed[i]:.4g} m/s at t = {t[i]:.4g} s: the reference needs "
+                             f"{speed:.4g} m/s at t = {t:.4g} s: the reference needs "
                              "less there; choose v_min below it")

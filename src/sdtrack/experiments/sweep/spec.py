@@ -204,9 +204,6 @@ class RandomAxes(_Model):
             if not d.low > 0:
                 raise ValueError(f"{k}: a gain must be > 0; uniform needs low > 0, got low = "
                                  f"{d.low}")
-            if d.high > MAX_GAIN:
-                raise ValueError(f"{k}: a gain must be at most {MAX_GAIN:g}; uniform needs "
-                                 f"high <= {MAX_GAIN:g}, got high = {d.high}")
 
 
 class SweepSpec(_Model):
