@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -506,6 +507,12 @@ def main() -> None:
     except KeyboardInterrupt:
         console.print("interrupted")
         sys.exit(130)
+    finally:
+        # The process ends here: the interpreter's last garbage collections need not walk
+        # the hundreds of thousands of objects that numpy, scipy, numba and matplotlib made
+        # (a tenth to a quarter of a second of a warm run). Moved to gc's permanent
+        # generation, they are freed with the process.
+        gc.freeze()
 
 
 if __name__ == "__main__":

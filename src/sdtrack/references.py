@@ -11,6 +11,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -102,13 +103,18 @@ class Sinusoid(Reference):
         """The paper's reference ``z_d(t) = (50 sin 2t, t)``."""
         return cls()
 
+    @cached_property
+    def _arrays(self) -> tuple[np.ndarray, ...]:
+        """``A, w, phi, v, c`` as arrays (made once: the CT run evaluates the reference
+        thousands of times)."""
+        return tuple(np.asarray(getattr(self, name)) for name in
+                     ("amplitude", "frequency", "phase", "velocity", "offset"))
+
     def _derivatives(self, t: np.ndarray) -> np.ndarray:
-        a = np.asarray(self.amplitude)
-        w = np.asarray(self.frequency)
-        arg = w * t[..., None] + np.asarray(self.phase)
+        a, w, phase, v, offset = self._arrays
+        arg = w * t[..., None] + phase
         s, c = np.sin(arg), np.cos(arg)
-        v = np.asarray(self.velocity)
-        z = a * s + v * t[..., None] + np.asarray(self.offset)
+        z = a * s + v * t[..., None] + offset
         dz = a * w * c + v
         ddz = -a * w**2 * s
         dddz = -a * w**3 * c

@@ -573,14 +573,18 @@ def simulate_continuous(
     k1 = np.broadcast_to(law.k1, batch).ravel()
     k2 = np.broadcast_to(law.k2, batch).ravel()
 
+    times = np.arange(n_steps + 1) * output_period
+    ref = reference_grid(refs, times)  # checked (shape, finite) on the output grid first
+    derivatives = [r._derivatives for r in refs]  # then unchecked at the solver's instants
+
     def closed_loop(t, y):
         x = y.reshape(n, n_loops)
-        r = reference_grid(refs, np.asarray([t]))[:, 0]  # (R, 4, 2)
+        tt = np.float64(t)
+        r = np.stack([np.asarray(d(tt), dtype=np.float64) for d in derivatives])  # (R, 4, 2)
         rt = tuple((r[:, j, 0], r[:, j, 1]) for j in range(4))
         u = kappa(tuple(x), rt, k1, k2)
         return np.concatenate(np.broadcast_arrays(*f(tuple(x), u)))
 
-    times = np.arange(n_steps + 1) * output_period
     y0 = x0.reshape(n_loops, n).T.ravel()
     out = np.full((n_steps + 1, y0.size), np.inf)
     out[0] = y0
@@ -604,7 +608,6 @@ def simulate_continuous(
                               "for the tolerances)")
                 break
     states = out.reshape(n_steps + 1, n, n_loops).transpose(2, 0, 1).copy()
-    ref = reference_grid(refs, times)
     rt = tuple((ref[:, :-1, j, 0], ref[:, :-1, j, 1]) for j in range(4))
     xs = tuple(states[:, :-1, j] for j in range(n))
     with np.errstate(divide="ignore", invalid="ignore"):

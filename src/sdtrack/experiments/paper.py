@@ -276,6 +276,7 @@ class Workers:
     the job runs again here instead."""
 
     def __init__(self) -> None:
+        import gc
         import os
         import sys
 
@@ -288,6 +289,11 @@ class Workers:
 
             for name in PRELOAD:  # once here, not once in each worker
                 importlib.import_module(name)
+            # What is imported so far lives as long as the processes: out of the collector's
+            # way, it is not walked by every full collection, in this process and in the
+            # workers, and forked pages stay shared (the use gc.freeze's documentation
+            # gives: freeze right before a fork)
+            gc.freeze()
 
             self.pool = ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("fork"))
             try:  # fork both workers now, before this process starts any thread
