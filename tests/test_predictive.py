@@ -109,6 +109,80 @@ def test_c_loop_gives_the_numba_kernels_bits():
     assert np.array_equal(a.states, b.states)
 
 
+def _qp_instance(rng, horizon):
+    """A random subproblem of (P1)'s shape: A = J'J (damped) of a random J, bounds around
+    d = 0 (some at 0: inputs on their limits), floor slacks >= 0 (some at 0)."""
+    n = 2 * horizon
+    jac = rng.standard_normal((3 * n, n)) * rng.uniform(0.1, 10.0, n)
+    a = jac.T @ jac
+    a[np.diag_indices(n)] = a.diagonal() * (1 + 1e-3) + 1e-9
+    g = rng.standard_normal(n) * rng.uniform(0.1, 100.0)
+    lo = -rng.uniform(0.0, 2.0, n) * (rng.uniform(size=n) > 0.2)
+    hi = rng.uniform(0.0, 2.0, n) * (rng.uniform(size=n) > 0.2)
+    slack = rng.uniform(0.0, 0.05, horizon) * (rng.uniform(size=horizon) > 0.3)
+    return a, g, lo, hi, slack
+
+
+def _qp(a, g, lo, hi, slack, period):
+    n, h = g.size, slack.size
+    work = [np.empty(n, np.int64), np.empty(h, np.int64), np.empty(n, np.int64),
+            np.empty(h, np.int64), np.empty((n, n)), np.empty(n), np.empty(n),
+            np.empty((h, n)), np.empty((h, h)), np.empty(h), np.empty(n), np.empty(n)]
+    d = np.empty(n)
+    changes = pk.qp_step(a, g, lo, hi, slack, period, d, 4 * n + 4, *work)
+    return d, changes
+
+
+def test_qp_step_solves_the_subproblem():
+    """The law's Gauss-Newton subproblem (box limits and the cumulative speed floors) is
+    solved, not approximated: on random strictly convex instances the active-set result is
+    feasible, satisfies the KKT conditions with multipliers found independently (scipy's
+    NNLS on the constraints active at it: residual <= 1e-7 of the gradient's scale; for a
+    convex problem that certifies the optimum), and its cost is no higher than SLSQP's
+    (tolerance 1e-14), less what SLSQP gains to first order by ending slightly outside."""
+    from scipy.optimize import minimize, nnls
+
+    rng = np.random.default_rng(3)
+    period = 0.03
+    for trial in range(120):
+        horizon = (1, 2, 3, 5, 8, 10)[trial % 6]
+        a, g, lo, hi, slack = _qp_instance(rng, horizon)
+        n = 2 * horizon
+        d, changes = _qp(a, g, lo, hi, slack, period)
+        assert changes < 4 * n + 4  # stopped at a solution, not at the cap
+        floors = period * np.tril(np.ones((horizon, horizon)))  # rows on d[0::2]
+        c = np.zeros((horizon, n))
+        c[:, 0::2] = floors
+        scale = 1e-12 * (1 + np.abs(lo).max() + np.abs(hi).max())
+        assert np.all(d >= lo - scale) and np.all(d <= hi + scale)
+        assert np.all(c @ d + slack >= -scale)
+        # KKT: grad = sum of the active constraints' normals times multipliers >= 0
+        grad = a @ d + g
+        normals = [np.eye(n)[i] for i in range(n) if d[i] <= lo[i] + scale]
+        normals += [-np.eye(n)[i] for i in range(n) if d[i] >= hi[i] - scale]
+        normals += [c[j] for j in range(horizon) if c[j] @ d + slack[j] <= scale]
+        if normals:
+            _, res = nnls(np.array(normals).T, grad)
+        else:
+            res = np.linalg.norm(grad)
+        assert res <= 1e-7 * (np.abs(g).max() + np.abs(a).max() * np.abs(d).max())
+
+        def cost(v, a=a, g=g):
+            return 0.5 * v @ a @ v + g @ v
+
+        ref = minimize(cost, np.zeros(n), jac=lambda v, a=a, g=g: a @ v + g, method="SLSQP",
+                       bounds=list(zip(lo, hi, strict=True)),
+                       constraints=[{"type": "ineq", "fun": lambda v, c=c, s=slack: c @ v + s,
+                                     "jac": lambda v, c=c: c}],
+                       options={"ftol": 1e-14, "maxiter": 1000})
+        # SLSQP ends no lower, but for what it gains by ending a little outside (first order:
+        # the gradient times the largest violation, in input units)
+        x = ref.x
+        viol = max(0.0, (lo - x).max(), (x - hi).max(), (-(c @ x + slack)).max() / period)
+        allowance = np.abs(a @ x + g).sum() * viol
+        assert cost(d) <= cost(x) + allowance + 1e-12 * abs(cost(x))
+
+
 def test_tracks_without_limits_within_the_target():
     """Issue 12: <= 0.015 m at T = 30 ms without limits (the paper's law: 0.067 m)."""
     assert _err(simulate(PredictiveSD(10), PAPER, X0, T, T_END)) <= 0.015

@@ -168,10 +168,9 @@ def project(u, v0, period, lim1, lim2, v_min, lo, hi):
 
 
 @njit(cache=True)
-def cholesky_solve(a, b, x):
-    """Solve ``a x = b`` in place for a symmetric positive definite ``a`` (overwritten by
-    its Cholesky factor)."""
-    n = b.shape[0]
+def cholesky_factor(a, n):
+    """Overwrite the leading ``n x n`` block of the symmetric positive definite ``a`` with its
+    Cholesky factor ``L`` (lower triangle)."""
     for j in range(n):
         s = a[j, j]
         for k in range(j):
@@ -183,6 +182,11 @@ def cholesky_solve(a, b, x):
             for k in range(j):
                 s -= a[i, k] * a[j, k]
             a[i, j] = s / d
+
+
+@njit(cache=True)
+def cholesky_subst(a, n, b, x):
+    """Solve ``L L' x = b`` with the factor of :func:`cholesky_factor`."""
     for i in range(n):
         s = b[i]
         for k in range(i):
@@ -205,23 +209,207 @@ def effort(u, weight):
 
 
 @njit(cache=True)
+def qp_step(a, g, lo, hi, slack, period, d, max_changes, fixed, floor, free_idx, rowj, hf, rhs, y,
+            z, sm, lam, dn, step):
+    """The Gauss-Newton subproblem of (P1), solved by a primal active-set method::
+
+        min  d' A d / 2 + g' d   s.t.  lo <= d <= hi,
+                                       T (d[0] + d[2] + ... + d[2 j]) + slack[j] >= 0  (j < H)
+
+    (``d[2 i]`` moves ``a_i``: the speed floors ``V_{j+1} >= V_min`` along the step; ``lo <= 0
+    <= hi`` and ``slack >= 0``, so that ``d = 0`` is feasible). It starts from ``d = 0`` with
+    the constraints active there. Each change of the working set solves the
+    equality-constrained problem on the free inputs by range space (Cholesky of ``A`` on
+    them, then of the active floors' Schur complement), moves towards its solution up to the
+    first constraint in the way and adds that constraint, or, at the solution, drops the
+    constraint with the most negative multiplier; it stops when none is negative. At most
+    ``max_changes`` changes, and ``d`` is feasible wherever it stops (to ``1e-12`` of the
+    bounds' scale: a step that would cross a constraint by less does not stop at it, so
+    that rounding cannot make a degenerate constraint, implied by the others, enter and
+    leave the working set in turn).
+
+    ``fixed[i]`` is -1 or +1 for an input held at its lower or upper bound, 0 for a free one;
+    ``floor[j]`` is 1 for an active floor. The other arguments are work arrays. Returns the
+    number of changes made.
+    """
+    n = d.shape[0]
+    horizon = n // 2
+    for i in range(n):
+        d[i] = 0.0
+        fixed[i] = -1 if lo[i] >= 0.0 else (1 if hi[i] <= 0.0 else 0)
+    for j in range(horizon):
+        floor[j] = 1 if slack[j] <= 0.0 else 0
+    scale = 0.0
+    for i in range(n):
+        scale = max(scale, abs(g[i]))
+    tol = 1e-10 * scale + 1e-300
+    bscale = 1.0  # feasibility tolerance: a constraint blocks a step past it by more
+    for i in range(n):
+        if -lo[i] > bscale and lo[i] > -1e300:
+            bscale = -lo[i]
+        if hi[i] > bscale and hi[i] < 1e300:
+            bscale = hi[i]
+    ftol = 1e-12 * bscale
+    changes = 0
+    while changes < max_changes:
+        changes += 1
+        nf = 0
+        for i in range(n):
+            if fixed[i] == 0:
+                free_idx[nf] = i
+                nf += 1
+        for r in range(nf):  # the free inputs' block of A and right-hand side
+            i = free_idx[r]
+            s = -g[i]
+            for k in range(n):
+                if fixed[k] != 0:
+                    s -= a[i, k] * d[k]
+            rhs[r] = s
+            for c in range(r + 1):
+                hf[r, c] = a[i, free_idx[c]]
+        cholesky_factor(hf, nf)
+        cholesky_subst(hf, nf, rhs, y)
+        m = 0  # the active floors' rows C (T on the free a_l, l <= j): z = A_FF^-1 C'
+        for j in range(horizon):
+            if floor[j] == 1:
+                t = slack[j]  # C d_F = -(slack + the held inputs' part)
+                for ll in range(j + 1):
+                    if fixed[2 * ll] != 0:
+                        t += period * d[2 * ll]
+                for r in range(nf):
+                    rhs[r] = period if (free_idx[r] % 2 == 0 and free_idx[r] // 2 <= j) else 0.0
+                cholesky_subst(hf, nf, rhs, z[m])
+                s = -t
+                for r in range(nf):
+                    s -= rhs[r] * y[r]
+                lam[m] = s
+                rowj[m] = j
+                m += 1
+        for p in range(m):  # their Schur complement S = C A_FF^-1 C'
+            for q in range(p + 1):
+                s = 0.0
+                for r in range(nf):
+                    if free_idx[r] % 2 == 0 and free_idx[r] // 2 <= rowj[q]:
+                        s += period * z[p, r]
+                sm[p, q] = s
+        redundant = -1
+        for p in range(m):  # Cholesky of S: a floor with no free input of its own is implied
+            s = sm[p, p]
+            for k in range(p):
+                s -= sm[p, k] * sm[p, k]
+            if s <= 1e-13 * (abs(sm[p, p]) + 1e-300):
+                redundant = rowj[p]
+                break
+            dd = math.sqrt(s)
+            sm[p, p] = dd
+            for i in range(p + 1, m):
+                s = sm[i, p]
+                for k in range(p):
+                    s -= sm[i, k] * sm[p, k]
+                sm[i, p] = s / dd
+        if redundant >= 0:
+            floor[redundant] = 0
+            continue
+        cholesky_subst(sm, m, lam, lam)
+        for i in range(n):
+            step[i] = 0.0
+        for r in range(nf):  # the working set's solution d_F = y + Z lam, and the step to it
+            s = y[r]
+            for p in range(m):
+                s += z[p, r] * lam[p]
+            dn[r] = s
+            step[free_idx[r]] = s - d[free_idx[r]]
+        alpha = 1.0  # the first constraint in the way
+        block = -1
+        for r in range(nf):
+            i = free_idx[r]
+            if step[i] < 0.0 and d[i] + alpha * step[i] < lo[i] - ftol:
+                alpha = max((lo[i] - d[i]) / step[i], 0.0)
+                block = i
+            elif step[i] > 0.0 and d[i] + alpha * step[i] > hi[i] + ftol:
+                alpha = max((hi[i] - d[i]) / step[i], 0.0)
+                block = i
+        value = 0.0
+        slope = 0.0
+        for j in range(horizon):
+            value += period * d[2 * j]
+            slope += period * step[2 * j]
+            if floor[j] == 0 and slope < 0.0 and value + slack[j] + alpha * slope < -period * ftol:
+                alpha = max((value + slack[j]) / -slope, 0.0)
+                block = n + j
+        for r in range(nf):
+            i = free_idx[r]
+            d[i] = d[i] + alpha * step[i]
+        if block >= n:
+            floor[block - n] = 1
+            continue
+        if block >= 0:
+            if step[block] < 0.0:
+                fixed[block] = -1
+                d[block] = lo[block]
+            else:
+                fixed[block] = 1
+                d[block] = hi[block]
+            continue
+        worst = -tol  # at the working set's solution: the most negative multiplier
+        drop = -1
+        for p in range(m):
+            if lam[p] < worst:
+                worst = lam[p]
+                drop = n + rowj[p]
+        for i in range(n):
+            if fixed[i] != 0:
+                s = g[i]
+                for k in range(n):
+                    s += a[i, k] * d[k]
+                if i % 2 == 0:
+                    for p in range(m):
+                        if i // 2 <= rowj[p]:
+                            s -= period * lam[p]
+                mu = s if fixed[i] < 0 else -s
+                if mu < worst:
+                    worst = mu
+                    drop = i
+        if drop < 0:
+            break
+        if drop >= n:
+            floor[drop - n] = 0
+        else:
+            fixed[drop] = 0
+    return changes
+
+
+@njit(cache=True)
 def gauss_newton(x, u, zref, zvel, k0, period, n_pts, iterations, damping, weight, terminal,
                  lim1, lim2, v_min, work_r, work_j, trial, max_dv=MAX_DV, max_dth=MAX_DTH):
-    """``iterations`` projected Gauss-Newton steps on ``u`` (in place, feasible on return).
+    """``iterations`` Gauss-Newton steps on ``u`` (in place, feasible on return).
 
-    Each step solves ``(J'J + damping diag(J'J) + eps I) du = -J'r`` on the inputs not held
-    at an active bound (bound reached and the gradient pushing out), scales it into the trust
-    region (at most ``max_dv`` of speed and ``max_dth`` of heading per period), projects, and
-    halves it up to 4 times while the cost rises (a fixed, bounded amount of work).
+    Each step solves the subproblem ``min d' (J'J + damping diag(J'J) + eps I) d / 2 + (J'r +
+    eps u)' d`` within the limits, the speed floors and the trust region (at most ``max_dv``
+    of speed and ``max_dth`` of heading per period) exactly, by :func:`qp_step`, then halves
+    the step up to 4 times while the cost rises (a fixed, bounded amount of work).
     """
     n = u.shape[0]
+    horizon = n // 2
     lo = np.empty(n)
     hi = np.empty(n)
     a = np.empty((n, n))
     g = np.empty(n)
     du = np.zeros(n)
+    slack = np.empty(horizon)
+    fixed = np.empty(n, dtype=np.int64)
+    floor = np.empty(horizon, dtype=np.int64)
+    free_idx = np.empty(n, dtype=np.int64)
+    rowj = np.empty(horizon, dtype=np.int64)
+    hf = np.empty((n, n))
+    rhs = np.empty(n)
+    y = np.empty(n)
+    z = np.empty((horizon, n))
+    sm = np.empty((horizon, horizon))
+    lam = np.empty(horizon)
+    dn = np.empty(n)
+    pstep = np.empty(n)
     project(u, x[2], period, lim1, lim2, v_min, lo, hi)
-    horizon = n // 2
     for _ in range(iterations):
         cost = residuals(x, u, zref, zvel, k0, period, n_pts, horizon, terminal, work_r, work_j,
                          True)
@@ -242,24 +430,18 @@ def gauss_newton(x, u, zref, zvel, k0, period, n_pts, iterations, damping, weigh
         for i in range(n):
             for j in range(i):
                 a[j, i] = a[i, j]
-        for i in range(n):
-            active = ((u[i] <= lo[i] and g[i] > 0.0) or (u[i] >= hi[i] and g[i] < 0.0))
-            if active:
-                for j in range(n):
-                    a[i, j] = 0.0
-                    a[j, i] = 0.0
-                a[i, i] = 1.0
-                g[i] = 0.0
-            else:
-                a[i, i] = a[i, i] * (1.0 + damping) + weight + 1e-18
-        for i in range(n):
-            g[i] = -g[i]
-        cholesky_solve(a, g, du)
-        worst = 1.0  # trust region: at most max_dv, max_dth per period per iteration
-        for i in range(horizon):
-            worst = max(worst, abs(du[2 * i]) * period / max_dv,
-                        abs(du[2 * i + 1]) * period / max_dth)
-        step = 1.0 / worst
+            a[i, i] = a[i, i] * (1.0 + damping) + weight + 1e-18
+        v = x[2]
+        for i in range(horizon):  # the step's bounds: limits and trust region; floors' slack
+            lo[2 * i] = max(-lim1 - u[2 * i], -max_dv / period)
+            hi[2 * i] = min(lim1 - u[2 * i], max_dv / period)
+            lo[2 * i + 1] = max(-lim2 - u[2 * i + 1], -max_dth / period)
+            hi[2 * i + 1] = min(lim2 - u[2 * i + 1], max_dth / period)
+            v = v + u[2 * i] * period
+            slack[i] = v - v_min
+        qp_step(a, g, lo, hi, slack, period, du, 4 * n + 4, fixed, floor, free_idx, rowj, hf,
+                rhs, y, z, sm, lam, dn, pstep)
+        step = 1.0
         for _half in range(5):
             for i in range(n):
                 trial[i] = u[i] + step * du[i]

@@ -214,29 +214,36 @@ static void project(double *u, int64_t n, double v0, double period, double lim1,
     }
 }
 
-static void cholesky_solve(double *a, double *b, double *x, int64_t n)
+/* The leading n x n block of a (row stride ld) overwritten by its Cholesky factor. */
+static void cholesky_factor(double *a, int64_t ld, int64_t n)
 {
     int64_t i, j, k;
     for (j = 0; j < n; j++) {
-        double s = a[j * n + j], d;
-        for (k = 0; k < j; k++) s -= a[j * n + k] * a[j * n + k];
+        double s = a[j * ld + j], d;
+        for (k = 0; k < j; k++) s -= a[j * ld + k] * a[j * ld + k];
         d = sqrt(pmax(s, 1e-300));
-        a[j * n + j] = d;
+        a[j * ld + j] = d;
         for (i = j + 1; i < n; i++) {
-            s = a[i * n + j];
-            for (k = 0; k < j; k++) s -= a[i * n + k] * a[j * n + k];
-            a[i * n + j] = s / d;
+            s = a[i * ld + j];
+            for (k = 0; k < j; k++) s -= a[i * ld + k] * a[j * ld + k];
+            a[i * ld + j] = s / d;
         }
     }
+}
+
+/* Solve L L' x = b with the factor of cholesky_factor (x may be b). */
+static void cholesky_subst(const double *a, int64_t ld, int64_t n, const double *b, double *x)
+{
+    int64_t i, k;
     for (i = 0; i < n; i++) {
         double s = b[i];
-        for (k = 0; k < i; k++) s -= a[i * n + k] * x[k];
-        x[i] = s / a[i * n + i];
+        for (k = 0; k < i; k++) s -= a[i * ld + k] * x[k];
+        x[i] = s / a[i * ld + i];
     }
     for (i = n - 1; i >= 0; i--) {
         double s = x[i];
-        for (k = i + 1; k < n; k++) s -= a[k * n + i] * x[k];
-        x[i] = s / a[i * n + i];
+        for (k = i + 1; k < n; k++) s -= a[k * ld + i] * x[k];
+        x[i] = s / a[i * ld + i];
     }
 }
 
@@ -249,9 +256,167 @@ static double effort(const double *u, int64_t n, double weight)
 }
 
 typedef struct {
-    double *r, *jac, *trial, *lo, *hi, *a, *g, *du, *u, *ystore;
+    double *r, *jac, *trial, *lo, *hi, *a, *g, *du, *u, *slack, *hf, *rhs, *y, *z, *sm, *lam,
+        *dn, *step;
+    int64_t *fixed, *floor, *free_idx, *rowj;
     cplx *dp;
 } work;
+
+/* The Gauss-Newton subproblem of (P1) by a primal active-set method: qp_step of
+ * predictive_kernel.py, statement for statement (a: n x n, g, lo, hi: n, slack: H). */
+static int64_t qp_step(const double *a, const double *g, const double *lo, const double *hi,
+                       const double *slack, double period, double *d, int64_t n,
+                       int64_t max_changes, const work *wk)
+{
+    const int64_t horizon = n / 2;
+    int64_t *fixed = wk->fixed, *floor = wk->floor, *free_idx = wk->free_idx, *rowj = wk->rowj;
+    double *hf = wk->hf, *rhs = wk->rhs, *y = wk->y, *z = wk->z, *sm = wk->sm, *lam = wk->lam;
+    double *dn = wk->dn, *step = wk->step;
+    double scale = 0.0, tol, bscale = 1.0, ftol;
+    int64_t changes = 0, i, j, k, r, c, p, q, ll;
+    for (i = 0; i < n; i++) {
+        d[i] = 0.0;
+        fixed[i] = lo[i] >= 0.0 ? -1 : (hi[i] <= 0.0 ? 1 : 0);
+    }
+    for (j = 0; j < horizon; j++) floor[j] = slack[j] <= 0.0 ? 1 : 0;
+    for (i = 0; i < n; i++) scale = pmax(scale, fabs(g[i]));
+    tol = 1e-10 * scale + 1e-300;
+    for (i = 0; i < n; i++) { /* feasibility tolerance: a constraint blocks a step past it */
+        if (-lo[i] > bscale && lo[i] > -1e300) bscale = -lo[i];
+        if (hi[i] > bscale && hi[i] < 1e300) bscale = hi[i];
+    }
+    ftol = 1e-12 * bscale;
+    while (changes < max_changes) {
+        int64_t nf = 0, m = 0, redundant = -1, block = -1, drop = -1;
+        double alpha = 1.0, value = 0.0, slope = 0.0, worst;
+        changes += 1;
+        for (i = 0; i < n; i++)
+            if (fixed[i] == 0) free_idx[nf++] = i;
+        for (r = 0; r < nf; r++) { /* the free inputs' block of A and right-hand side */
+            double s;
+            i = free_idx[r];
+            s = -g[i];
+            for (k = 0; k < n; k++)
+                if (fixed[k] != 0) s -= a[i * n + k] * d[k];
+            rhs[r] = s;
+            for (c = 0; c <= r; c++) hf[r * n + c] = a[i * n + free_idx[c]];
+        }
+        cholesky_factor(hf, n, nf);
+        cholesky_subst(hf, n, nf, rhs, y);
+        for (j = 0; j < horizon; j++) { /* the active floors' rows: z = A_FF^-1 C' */
+            if (floor[j] == 1) {
+                double t = slack[j], s;
+                for (ll = 0; ll <= j; ll++)
+                    if (fixed[2 * ll] != 0) t += period * d[2 * ll];
+                for (r = 0; r < nf; r++)
+                    rhs[r] = (free_idx[r] % 2 == 0 && free_idx[r] / 2 <= j) ? period : 0.0;
+                cholesky_subst(hf, n, nf, rhs, z + m * n);
+                s = -t;
+                for (r = 0; r < nf; r++) s -= rhs[r] * y[r];
+                lam[m] = s;
+                rowj[m] = j;
+                m += 1;
+            }
+        }
+        for (p = 0; p < m; p++) /* their Schur complement S = C A_FF^-1 C' */
+            for (q = 0; q <= p; q++) {
+                double s = 0.0;
+                for (r = 0; r < nf; r++)
+                    if (free_idx[r] % 2 == 0 && free_idx[r] / 2 <= rowj[q]) s += period * z[p * n + r];
+                sm[p * horizon + q] = s;
+            }
+        for (p = 0; p < m; p++) { /* Cholesky of S: a floor with no free input is implied */
+            double s = sm[p * horizon + p], dd;
+            for (k = 0; k < p; k++) s -= sm[p * horizon + k] * sm[p * horizon + k];
+            if (s <= 1e-13 * (fabs(sm[p * horizon + p]) + 1e-300)) {
+                redundant = rowj[p];
+                break;
+            }
+            dd = sqrt(s);
+            sm[p * horizon + p] = dd;
+            for (i = p + 1; i < m; i++) {
+                s = sm[i * horizon + p];
+                for (k = 0; k < p; k++) s -= sm[i * horizon + k] * sm[p * horizon + k];
+                sm[i * horizon + p] = s / dd;
+            }
+        }
+        if (redundant >= 0) {
+            floor[redundant] = 0;
+            continue;
+        }
+        cholesky_subst(sm, horizon, m, lam, lam);
+        for (i = 0; i < n; i++) step[i] = 0.0;
+        for (r = 0; r < nf; r++) { /* the working set's solution d_F = y + Z lam */
+            double s = y[r];
+            for (p = 0; p < m; p++) s += z[p * n + r] * lam[p];
+            dn[r] = s;
+            step[free_idx[r]] = s - d[free_idx[r]];
+        }
+        for (r = 0; r < nf; r++) { /* the first constraint in the way */
+            i = free_idx[r];
+            if (step[i] < 0.0 && d[i] + alpha * step[i] < lo[i] - ftol) {
+                alpha = pmax((lo[i] - d[i]) / step[i], 0.0);
+                block = i;
+            } else if (step[i] > 0.0 && d[i] + alpha * step[i] > hi[i] + ftol) {
+                alpha = pmax((hi[i] - d[i]) / step[i], 0.0);
+                block = i;
+            }
+        }
+        for (j = 0; j < horizon; j++) {
+            value += period * d[2 * j];
+            slope += period * step[2 * j];
+            if (floor[j] == 0 && slope < 0.0 &&
+                value + slack[j] + alpha * slope < -period * ftol) {
+                alpha = pmax((value + slack[j]) / -slope, 0.0);
+                block = n + j;
+            }
+        }
+        for (r = 0; r < nf; r++) {
+            i = free_idx[r];
+            d[i] = d[i] + alpha * step[i];
+        }
+        if (block >= n) {
+            floor[block - n] = 1;
+            continue;
+        }
+        if (block >= 0) {
+            if (step[block] < 0.0) {
+                fixed[block] = -1;
+                d[block] = lo[block];
+            } else {
+                fixed[block] = 1;
+                d[block] = hi[block];
+            }
+            continue;
+        }
+        worst = -tol; /* at the working set's solution: the most negative multiplier */
+        for (p = 0; p < m; p++)
+            if (lam[p] < worst) {
+                worst = lam[p];
+                drop = n + rowj[p];
+            }
+        for (i = 0; i < n; i++) {
+            if (fixed[i] != 0) {
+                double s = g[i], mu;
+                for (k = 0; k < n; k++) s += a[i * n + k] * d[k];
+                if (i % 2 == 0)
+                    for (p = 0; p < m; p++)
+                        if (i / 2 <= rowj[p]) s -= period * lam[p];
+                mu = fixed[i] < 0 ? s : -s;
+                if (mu < worst) {
+                    worst = mu;
+                    drop = i;
+                }
+            }
+        }
+        if (drop < 0) break;
+        if (drop >= n)
+            floor[drop - n] = 0;
+        else
+            fixed[drop] = 0;
+    }
+    return changes;
+}
 
 static void gauss_newton(const problem *pb, const double x[4], double *u, int64_t k0,
                          int64_t iterations, double damping, double weight, double lim1,
@@ -262,11 +427,13 @@ static void gauss_newton(const problem *pb, const double x[4], double *u, int64_
     const int64_t rows = 2 * n_pts * horizon + 2;
     const double period = pb->period;
     double *lo = wk->lo, *hi = wk->hi, *a = wk->a, *g = wk->g, *du = wk->du, *trial = wk->trial;
+    double *slack = wk->slack;
     int64_t it, i, j, q;
     for (i = 0; i < n; i++) du[i] = 0.0;
     project(u, n, x[2], period, lim1, lim2, v_min, lo, hi);
     for (it = 0; it < iterations; it++) {
-        double cost = residuals(pb, x, u, k0, wk->r, wk->jac, wk->dp, 1), worst, step, c = 0.0;
+        double cost = residuals(pb, x, u, k0, wk->r, wk->jac, wk->dp, 1), step, c = 0.0;
+        double v = x[2];
         int half;
         cost += effort(u, n, weight);
         for (i = 0; i < n; i++) {
@@ -283,28 +450,20 @@ static void gauss_newton(const problem *pb, const double x[4], double *u, int64_
                 for (j = 0; j <= i; j++) a[i * n + j] += jqi * wk->jac[q * n + j];
             }
         }
-        for (i = 0; i < n; i++)
-            for (j = 0; j < i; j++) a[j * n + i] = a[i * n + j];
         for (i = 0; i < n; i++) {
-            const int active = (u[i] <= lo[i] && g[i] > 0.0) || (u[i] >= hi[i] && g[i] < 0.0);
-            if (active) {
-                for (j = 0; j < n; j++) {
-                    a[i * n + j] = 0.0;
-                    a[j * n + i] = 0.0;
-                }
-                a[i * n + i] = 1.0;
-                g[i] = 0.0;
-            } else {
-                a[i * n + i] = a[i * n + i] * (1.0 + damping) + weight + 1e-18;
-            }
+            for (j = 0; j < i; j++) a[j * n + i] = a[i * n + j];
+            a[i * n + i] = a[i * n + i] * (1.0 + damping) + weight + 1e-18;
         }
-        for (i = 0; i < n; i++) g[i] = -g[i];
-        cholesky_solve(a, g, du, n);
-        worst = 1.0; /* trust region: at most max_dv, max_dth per period per iteration */
-        for (i = 0; i < horizon; i++)
-            worst = pmax(pmax(worst, fabs(du[2 * i]) * period / max_dv),
-                         fabs(du[2 * i + 1]) * period / max_dth);
-        step = 1.0 / worst;
+        for (i = 0; i < horizon; i++) { /* the step's bounds: limits, trust region; slack */
+            lo[2 * i] = pmax(-lim1 - u[2 * i], -max_dv / period);
+            hi[2 * i] = pmin(lim1 - u[2 * i], max_dv / period);
+            lo[2 * i + 1] = pmax(-lim2 - u[2 * i + 1], -max_dth / period);
+            hi[2 * i + 1] = pmin(lim2 - u[2 * i + 1], max_dth / period);
+            v = v + u[2 * i] * period;
+            slack[i] = v - v_min;
+        }
+        qp_step(a, g, lo, hi, slack, period, du, n, 4 * n + 4, wk);
+        step = 1.0;
         for (half = 0; half < 5; half++) {
             for (i = 0; i < n; i++) trial[i] = u[i] + step * du[i];
             project(trial, n, x[2], period, lim1, lim2, v_min, lo, hi);
@@ -341,14 +500,17 @@ static int run_loop(const problem *pb, double *X, double *U, int64_t n_steps, co
                     double lim2, double v_min, double sat1, double sat2, double phi21,
                     double phi22, double max_dv, double max_dth)
 {
-    const int64_t n = 2 * pb->horizon, rows = 2 * pb->n_pts * pb->horizon + 2;
-    double *mem = malloc(sizeof(double) * (size_t)(rows + rows * n + 8 * n + n * n));
+    const int64_t n = 2 * pb->horizon, h = pb->horizon, rows = 2 * pb->n_pts * pb->horizon + 2;
+    double *mem = malloc(sizeof(double) *
+                         (size_t)(rows + rows * n + 11 * n + 2 * n * n + 2 * h + h * n + h * h));
+    int64_t *imem = malloc(sizeof(int64_t) * (size_t)(2 * n + 2 * h));
     cplx *dp = malloc(sizeof(cplx) * (size_t)n);
     work wk;
     double x[4], y[4], y_prev[4], xh[4];
     int64_t k, i, j;
-    if (mem == NULL || dp == NULL) {
+    if (mem == NULL || imem == NULL || dp == NULL) {
         free(mem);
+        free(imem);
         free(dp);
         return -1;
     }
@@ -361,7 +523,19 @@ static int run_loop(const problem *pb, double *X, double *U, int64_t n_steps, co
     wk.du = wk.g + n;
     wk.u = wk.du + n;
     wk.a = wk.u + n;
-    wk.ystore = NULL;
+    wk.hf = wk.a + n * n;
+    wk.rhs = wk.hf + n * n;
+    wk.y = wk.rhs + n;
+    wk.dn = wk.y + n;
+    wk.step = wk.dn + n;
+    wk.slack = wk.step + n;
+    wk.lam = wk.slack + h;
+    wk.z = wk.lam + h;
+    wk.sm = wk.z + h * n;
+    wk.fixed = imem;
+    wk.free_idx = imem + n;
+    wk.floor = imem + 2 * n;
+    wk.rowj = imem + 2 * n + h;
     wk.dp = dp;
     for (j = 0; j < 4; j++) x[j] = X[j];
     for (k = 0; k < n_steps; k++) {
@@ -390,6 +564,7 @@ static int run_loop(const problem *pb, double *X, double *U, int64_t n_steps, co
         for (j = 0; j < 4; j++) X[(k + 1) * 4 + j] = x[j];
     }
     free(mem);
+    free(imem);
     free(dp);
     return 0;
 }
