@@ -202,14 +202,20 @@ def test_plans_within_the_limits_and_v_min():
     assert _err(sd) > 0.3
 
 
-@pytest.mark.parametrize("lim", [(200.0, 40.0), (400.0, 30.0)])
-def test_tighter_limits_far_below_the_saturated_law(lim):
-    """With the tighter pairs and V >= 0.5 the yardstick itself lies above 2 cm
-    (benchmarks/bench_predictive.py); the law stays within 0.1 m, against 0.84-1.11 m."""
+@pytest.mark.parametrize("lim", [(400.0, 60.0), (200.0, 40.0), (400.0, 30.0)])
+def test_within_ten_percent_of_the_bound(lim):
+    """Under each limit pair with V >= 0.5 the law is within 10 % of the best ZOH sequence
+    found with full preview (the shipped bound, src/sdtrack/data/paper_bounds.toml, from
+    benchmarks/bench_predictive.py: a least-squares fit of the whole input sequence, a
+    different method on a different problem). Under (200, 40) and (400, 30) that bound lies
+    above 2 cm; the saturated SD law gives 0.42-1.11 m."""
+    from sdtrack.experiments.predictive import limits_label, shipped_bounds
+
+    bound = shipped_bounds()[limits_label(lim)]
     res = simulate(PredictiveSD(10, limits=lim, v_min=0.5), PAPER, X0, T, T_END,
                    input_limits=lim)
     sd = simulate(EstimatorPredictor(), PAPER, X0, T, T_END, input_limits=lim)
-    assert _err(res) <= 0.1 < 0.5 < _err(sd)
+    assert _err(res) <= 1.1 * bound < 0.4 < _err(sd)
     assert res.states[..., 2].min() >= 0.5 - 1e-9
 
 

@@ -10,10 +10,11 @@ At step ``k`` (docs/predictive.md)::
 
 ``Phi_T`` is the exact ZOH step of (25) (``systems.unicycle.Unicycle.zoh_step``), used both
 as the estimator (29) and as the predictor over the ``H`` periods of (P1). (P1) is solved
-by a fixed number of projected Gauss-Newton steps with the exact Jacobian
-(:mod:`sdtrack.engine.predictive_kernel`), warm-started from the previous plan shifted by one
-period, and at ``k = 0`` from the SD law's (30)-(32) input held over the horizon: the cost
-per step is bounded and deterministic.
+by a fixed number of Gauss-Newton steps with the exact Jacobian, each subproblem (a convex
+QP within the limits, the speed floors and a trust region) solved by a bounded active-set
+method (:mod:`sdtrack.engine.predictive_kernel`), warm-started from the previous plan
+shifted by one period, and at ``k = 0`` from the SD law's (30)-(32) input held over the
+horizon: the cost per step is bounded and deterministic.
 """
 
 from __future__ import annotations
