@@ -111,7 +111,8 @@ def test_c_loop_gives_the_numba_kernels_bits():
 
 def _qp_instance(rng, horizon):
     """A random subproblem of (P1)'s shape: A = J'J (damped) of a random J, bounds around
-    d = 0 (some at 0: inputs on their limits), floor slacks >= 0 (some at 0)."""
+    d = 0 (some at 0: inputs on their limits; some infinite), floor slacks >= 0 (some at 0,
+    and every one infinite in a fifth of the instances: no speed floor)."""
     n = 2 * horizon
     jac = rng.standard_normal((3 * n, n)) * rng.uniform(0.1, 10.0, n)
     a = jac.T @ jac
@@ -119,7 +120,11 @@ def _qp_instance(rng, horizon):
     g = rng.standard_normal(n) * rng.uniform(0.1, 100.0)
     lo = -rng.uniform(0.0, 2.0, n) * (rng.uniform(size=n) > 0.2)
     hi = rng.uniform(0.0, 2.0, n) * (rng.uniform(size=n) > 0.2)
+    lo[rng.uniform(size=n) < 0.1] = -math.inf
+    hi[rng.uniform(size=n) < 0.1] = math.inf
     slack = rng.uniform(0.0, 0.05, horizon) * (rng.uniform(size=horizon) > 0.3)
+    if rng.uniform() < 0.2:
+        slack[:] = math.inf
     return a, g, lo, hi, slack
 
 
@@ -127,10 +132,33 @@ def _qp(a, g, lo, hi, slack, period):
     n, h = g.size, slack.size
     work = [np.empty(n, np.int64), np.empty(h, np.int64), np.empty(n, np.int64),
             np.empty(h, np.int64), np.empty((n, n)), np.empty(n), np.empty(n),
-            np.empty((h, n)), np.empty((h, h)), np.empty(h), np.empty(n), np.empty(n)]
+            np.empty((h, n)), np.empty((h, h)), np.empty(h), np.empty(n)]
     d = np.empty(n)
-    changes = pk.qp_step(a, g, lo, hi, slack, period, d, 4 * n + 4, *work)
-    return d, changes
+    passes = pk.qp_step(a, g, lo, hi, slack, period, d, 4 * n + 4, *work)
+    return d, passes
+
+
+def test_qp_step_c_gives_the_numba_bits():
+    """The C twin of qp_step (engine/c/predictive.c, exported for this test) gives the numba
+    function's bits and pass counts on random instances, degenerate ones included."""
+    import ctypes
+
+    from sdtrack.engine import c_predictive
+
+    fn = ctypes.CDLL(str(c_predictive.library())).sdtrack_qp_step
+    dp = ctypes.c_void_p
+    fn.argtypes = [dp, dp, dp, dp, dp, ctypes.c_double, dp, ctypes.c_int64, ctypes.c_int64]
+    fn.restype = ctypes.c_int64
+    rng = np.random.default_rng(8)
+    for trial in range(300):
+        horizon = (1, 2, 3, 5, 10, 31)[trial % 6]
+        a, g, lo, hi, slack = (np.ascontiguousarray(v) for v in _qp_instance(rng, horizon))
+        d, passes = _qp(a, g, lo, hi, slack, 0.03)
+        dc = np.empty_like(d)
+        n = d.size
+        got = fn(a.ctypes.data, g.ctypes.data, lo.ctypes.data, hi.ctypes.data,
+                 slack.ctypes.data, 0.03, dc.ctypes.data, n, 4 * n + 4)
+        assert got == passes and np.array_equal(dc, d), trial
 
 
 def test_qp_step_solves_the_subproblem():
@@ -138,8 +166,9 @@ def test_qp_step_solves_the_subproblem():
     solved, not approximated: on random strictly convex instances the active-set result is
     feasible, satisfies the KKT conditions with multipliers found independently (scipy's
     NNLS on the constraints active at it: residual <= 1e-7 of the gradient's scale; for a
-    convex problem that certifies the optimum), and its cost is no higher than SLSQP's
-    (tolerance 1e-14), less what SLSQP gains to first order by ending slightly outside."""
+    convex problem that certifies the optimum), and its cost is no higher than SLSQP's (run
+    with ftol 1e-14), to 1e-12 relative, less what SLSQP gains to first order by ending
+    slightly outside."""
     from scipy.optimize import minimize, nnls
 
     rng = np.random.default_rng(3)
@@ -148,19 +177,20 @@ def test_qp_step_solves_the_subproblem():
         horizon = (1, 2, 3, 5, 8, 10)[trial % 6]
         a, g, lo, hi, slack = _qp_instance(rng, horizon)
         n = 2 * horizon
-        d, changes = _qp(a, g, lo, hi, slack, period)
-        assert changes < 4 * n + 4  # stopped at a solution, not at the cap
+        d, passes = _qp(a, g, lo, hi, slack, period)
+        assert passes < 4 * n + 4  # stopped at a solution, not at the cap
         floors = period * np.tril(np.ones((horizon, horizon)))  # rows on d[0::2]
         c = np.zeros((horizon, n))
         c[:, 0::2] = floors
-        scale = 1e-12 * (1 + np.abs(lo).max() + np.abs(hi).max())
+        finite = np.concatenate([lo[np.isfinite(lo)], hi[np.isfinite(hi)], [0.0]])
+        scale = 1e-12 * (1 + np.abs(finite).max())
         assert np.all(d >= lo - scale) and np.all(d <= hi + scale)
         assert np.all(c @ d + slack >= -scale)
         # KKT: grad = sum of the active constraints' normals times multipliers >= 0
         grad = a @ d + g
         normals = [np.eye(n)[i] for i in range(n) if d[i] <= lo[i] + scale]
         normals += [-np.eye(n)[i] for i in range(n) if d[i] >= hi[i] - scale]
-        normals += [c[j] for j in range(horizon) if c[j] @ d + slack[j] <= scale]
+        normals += [c[j] for j in range(horizon) if c[j] @ d + slack[j] <= period * scale]
         if normals:
             _, res = nnls(np.array(normals).T, grad)
         else:

@@ -86,3 +86,35 @@ def test_callable_reference_is_checked():
 def test_bad_reference_parameters(make, match):
     with pytest.raises(ParameterError, match=match):
         make()
+
+
+def _paper_array_fn(t):
+    """The paper's reference written for float arrays, as CallableReference documents."""
+    t = np.asarray(t, dtype=float)
+    z = np.stack([50 * np.sin(2 * t), t], -1)
+    dz = np.stack([100 * np.cos(2 * t), np.ones_like(t)], -1)
+    ddz = np.stack([-200 * np.sin(2 * t), np.zeros_like(t)], -1)
+    dddz = np.stack([-400 * np.cos(2 * t), np.zeros_like(t)], -1)
+    return np.stack([z, dz, ddz, dddz], -2)
+
+
+def test_ct_run_with_a_callable_reference():
+    """The CT run evaluates a CallableReference between its output instants the way the
+    class documents it (a float array in): the same states as the built-in Sinusoid it
+    copies (the same formulas: 1e-9 m, the integrator's tolerance), and a reference that is
+    not finite only between the 5 ms output instants is refused by name, not integrated."""
+    from sdtrack.simulate import simulate_continuous
+
+    paper = Sinusoid.paper()
+    x0 = paper.initial_state((1.0, 0.5))
+    a = simulate_continuous(CallableReference(_paper_array_fn), x0, 1.0)
+    b = simulate_continuous(paper, x0, 1.0)
+    np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-9)
+
+    def gaps(t):
+        out = _paper_array_fn(t)
+        off_grid = np.abs(np.asarray(t) * 1000 % 5 - 2.5) < 0.1  # 2.4-2.6 ms past each
+        return np.where(off_grid[..., None, None], np.nan, out)
+
+    with pytest.raises(ParameterError, match="not finite"):
+        simulate_continuous(CallableReference(gaps), x0, 1.0)

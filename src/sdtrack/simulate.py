@@ -575,12 +575,19 @@ def simulate_continuous(
 
     times = np.arange(n_steps + 1) * output_period
     ref = reference_grid(refs, times)  # checked (shape, finite) on the output grid first
-    derivatives = [r._derivatives for r in refs]  # then unchecked at the solver's instants
+    derivatives = [r._derivatives for r in refs]  # then checked here, at less cost
 
     def closed_loop(t, y):
         x = y.reshape(n, n_loops)
-        tt = np.float64(t)
-        r = np.stack([np.asarray(d(tt), dtype=np.float64) for d in derivatives])  # (R, 4, 2)
+        tt = np.array([t], dtype=np.float64)
+        r = np.stack([np.asarray(d(tt), dtype=np.float64) for d in derivatives])  # (R, 1, 4, 2)
+        if r.shape != (len(refs), 1, 4, 2) or not np.isfinite(r).all():
+            bad = next(rf for rf, d in zip(refs, derivatives, strict=True)
+                       if np.asarray(d(tt)).shape != (1, 4, 2)
+                       or not np.isfinite(np.asarray(d(tt), dtype=np.float64)).all())
+            bad.derivatives(tt)  # raises the reference's own error (shape or not finite)
+            raise ParameterError(f"{type(bad).__name__}: reference is not finite at t = {t:g}")
+        r = r[:, 0]  # (R, 4, 2)
         rt = tuple((r[:, j, 0], r[:, j, 1]) for j in range(4))
         u = kappa(tuple(x), rt, k1, k2)
         return np.concatenate(np.broadcast_arrays(*f(tuple(x), u)))

@@ -209,8 +209,8 @@ def effort(u, weight):
 
 
 @njit(cache=True)
-def qp_step(a, g, lo, hi, slack, period, d, max_changes, fixed, floor, free_idx, rowj, hf, rhs, y,
-            z, sm, lam, dn, step):
+def qp_step(a, g, lo, hi, slack, period, d, max_changes, fixed, on_floor, free_idx, rowj, hf,
+            rhs, y, z, sm, lam, step):
     """The Gauss-Newton subproblem of (P1), solved by a primal active-set method::
 
         min  d' A d / 2 + g' d   s.t.  lo <= d <= hi,
@@ -218,19 +218,20 @@ def qp_step(a, g, lo, hi, slack, period, d, max_changes, fixed, floor, free_idx,
 
     (``d[2 i]`` moves ``a_i``: the speed floors ``V_{j+1} >= V_min`` along the step; ``lo <= 0
     <= hi`` and ``slack >= 0``, so that ``d = 0`` is feasible). It starts from ``d = 0`` with
-    the constraints active there. Each change of the working set solves the
-    equality-constrained problem on the free inputs by range space (Cholesky of ``A`` on
-    them, then of the active floors' Schur complement), moves towards its solution up to the
-    first constraint in the way and adds that constraint, or, at the solution, drops the
-    constraint with the most negative multiplier; it stops when none is negative. At most
-    ``max_changes`` changes, and ``d`` is feasible wherever it stops (to ``1e-12`` of the
-    bounds' scale: a step that would cross a constraint by less does not stop at it, so
-    that rounding cannot make a degenerate constraint, implied by the others, enter and
-    leave the working set in turn).
+    the constraints active there. Each pass solves the equality-constrained problem of the
+    working set on the free inputs by range space (Cholesky of ``A`` on them, then of the
+    active floors' Schur complement). It moves towards that solution up to the first
+    constraint in the way and adds that constraint; or, at the solution, it drops the
+    constraint with the most negative multiplier, and it stops when none is negative (the
+    KKT conditions hold). An active floor whose row on the free inputs is implied by the
+    other active floors' (no free input of its own) is left out. At most ``max_changes``
+    passes, and ``d`` is feasible wherever it stops, to ``1e-12`` of the bounds' scale: a
+    step that would cross a constraint by less does not stop at it, so that rounding cannot
+    make a degenerate constraint enter and leave the working set in turn.
 
     ``fixed[i]`` is -1 or +1 for an input held at its lower or upper bound, 0 for a free one;
-    ``floor[j]`` is 1 for an active floor. The other arguments are work arrays. Returns the
-    number of changes made.
+    ``on_floor[j]`` is 1 for an active floor. The other arguments are work arrays. Returns the
+    number of passes.
     """
     n = d.shape[0]
     horizon = n // 2
@@ -238,7 +239,7 @@ def qp_step(a, g, lo, hi, slack, period, d, max_changes, fixed, floor, free_idx,
         d[i] = 0.0
         fixed[i] = -1 if lo[i] >= 0.0 else (1 if hi[i] <= 0.0 else 0)
     for j in range(horizon):
-        floor[j] = 1 if slack[j] <= 0.0 else 0
+        on_floor[j] = 1 if slack[j] <= 0.0 else 0
     scale = 0.0
     for i in range(n):
         scale = max(scale, abs(g[i]))
@@ -271,7 +272,7 @@ def qp_step(a, g, lo, hi, slack, period, d, max_changes, fixed, floor, free_idx,
         cholesky_subst(hf, nf, rhs, y)
         m = 0  # the active floors' rows C (T on the free a_l, l <= j): z = A_FF^-1 C'
         for j in range(horizon):
-            if floor[j] == 1:
+            if on_floor[j] == 1:
                 t = slack[j]  # C d_F = -(slack + the held inputs' part)
                 for ll in range(j + 1):
                     if fixed[2 * ll] != 0:
@@ -293,7 +294,7 @@ def qp_step(a, g, lo, hi, slack, period, d, max_changes, fixed, floor, free_idx,
                         s += period * z[p, r]
                 sm[p, q] = s
         redundant = -1
-        for p in range(m):  # Cholesky of S: a floor with no free input of its own is implied
+        for p in range(m):  # Cholesky of S: a floor implied by the others is left out
             s = sm[p, p]
             for k in range(p):
                 s -= sm[p, k] * sm[p, k]
@@ -308,7 +309,7 @@ def qp_step(a, g, lo, hi, slack, period, d, max_changes, fixed, floor, free_idx,
                     s -= sm[i, k] * sm[p, k]
                 sm[i, p] = s / dd
         if redundant >= 0:
-            floor[redundant] = 0
+            on_floor[redundant] = 0
             continue
         cholesky_subst(sm, m, lam, lam)
         for i in range(n):
@@ -317,7 +318,6 @@ def qp_step(a, g, lo, hi, slack, period, d, max_changes, fixed, floor, free_idx,
             s = y[r]
             for p in range(m):
                 s += z[p, r] * lam[p]
-            dn[r] = s
             step[free_idx[r]] = s - d[free_idx[r]]
         alpha = 1.0  # the first constraint in the way
         block = -1
@@ -334,14 +334,15 @@ def qp_step(a, g, lo, hi, slack, period, d, max_changes, fixed, floor, free_idx,
         for j in range(horizon):
             value += period * d[2 * j]
             slope += period * step[2 * j]
-            if floor[j] == 0 and slope < 0.0 and value + slack[j] + alpha * slope < -period * ftol:
+            if (on_floor[j] == 0 and slope < 0.0
+                    and value + slack[j] + alpha * slope < -period * ftol):
                 alpha = max((value + slack[j]) / -slope, 0.0)
                 block = n + j
         for r in range(nf):
             i = free_idx[r]
             d[i] = d[i] + alpha * step[i]
         if block >= n:
-            floor[block - n] = 1
+            on_floor[block - n] = 1
             continue
         if block >= 0:
             if step[block] < 0.0:
@@ -373,7 +374,7 @@ def qp_step(a, g, lo, hi, slack, period, d, max_changes, fixed, floor, free_idx,
         if drop < 0:
             break
         if drop >= n:
-            floor[drop - n] = 0
+            on_floor[drop - n] = 0
         else:
             fixed[drop] = 0
     return changes
@@ -398,7 +399,7 @@ def gauss_newton(x, u, zref, zvel, k0, period, n_pts, iterations, damping, weigh
     du = np.zeros(n)
     slack = np.empty(horizon)
     fixed = np.empty(n, dtype=np.int64)
-    floor = np.empty(horizon, dtype=np.int64)
+    on_floor = np.empty(horizon, dtype=np.int64)
     free_idx = np.empty(n, dtype=np.int64)
     rowj = np.empty(horizon, dtype=np.int64)
     hf = np.empty((n, n))
@@ -407,7 +408,6 @@ def gauss_newton(x, u, zref, zvel, k0, period, n_pts, iterations, damping, weigh
     z = np.empty((horizon, n))
     sm = np.empty((horizon, horizon))
     lam = np.empty(horizon)
-    dn = np.empty(n)
     pstep = np.empty(n)
     project(u, x[2], period, lim1, lim2, v_min, lo, hi)
     for _ in range(iterations):
@@ -438,9 +438,9 @@ def gauss_newton(x, u, zref, zvel, k0, period, n_pts, iterations, damping, weigh
             lo[2 * i + 1] = max(-lim2 - u[2 * i + 1], -max_dth / period)
             hi[2 * i + 1] = min(lim2 - u[2 * i + 1], max_dth / period)
             v = v + u[2 * i] * period
-            slack[i] = v - v_min
-        qp_step(a, g, lo, hi, slack, period, du, 4 * n + 4, fixed, floor, free_idx, rowj, hf,
-                rhs, y, z, sm, lam, dn, pstep)
+            slack[i] = max(v - v_min, 0.0)  # below a floor no input can lift: keep the speed
+        qp_step(a, g, lo, hi, slack, period, du, 4 * n + 4, fixed, on_floor, free_idx, rowj, hf,
+                rhs, y, z, sm, lam, pstep)
         step = 1.0
         for _half in range(5):
             for i in range(n):

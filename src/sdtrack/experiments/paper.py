@@ -281,6 +281,7 @@ class Workers:
         import sys
 
         self.pool = None
+        self.frozen = False
         self.jobs: list[_Job] = []
         if (os.cpu_count() or 1) >= 2 and sys.platform.startswith("linux"):
             import importlib
@@ -289,11 +290,12 @@ class Workers:
 
             for name in PRELOAD:  # once here, not once in each worker
                 importlib.import_module(name)
-            # What is imported so far lives as long as the processes: out of the collector's
-            # way, it is not walked by every full collection, in this process and in the
-            # workers, and forked pages stay shared (the use gc.freeze's documentation
-            # gives: freeze right before a fork)
+            # What is imported so far outlives the pool: out of the collector's way while the
+            # pool works, it is not walked by every full collection, in this process and in
+            # the workers, and forked pages stay shared (the use gc.freeze's documentation
+            # gives: freeze right before a fork). Unfrozen on exit.
             gc.freeze()
+            self.frozen = True
 
             self.pool = ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("fork"))
             try:  # fork both workers now, before this process starts any thread
@@ -326,6 +328,10 @@ class Workers:
     def __exit__(self, *exc) -> None:
         if self.pool is not None:
             self.pool.shutdown(wait=exc[0] is None, cancel_futures=exc[0] is not None)
+        if self.frozen:  # back to the collector (a library caller's process goes on)
+            import gc
+
+            gc.unfreeze()
 
 
 def _prebuild_c():

@@ -257,8 +257,8 @@ static double effort(const double *u, int64_t n, double weight)
 
 typedef struct {
     double *r, *jac, *trial, *lo, *hi, *a, *g, *du, *u, *slack, *hf, *rhs, *y, *z, *sm, *lam,
-        *dn, *step;
-    int64_t *fixed, *floor, *free_idx, *rowj;
+        *step;
+    int64_t *fixed, *on_floor, *free_idx, *rowj;
     cplx *dp;
 } work;
 
@@ -269,16 +269,16 @@ static int64_t qp_step(const double *a, const double *g, const double *lo, const
                        int64_t max_changes, const work *wk)
 {
     const int64_t horizon = n / 2;
-    int64_t *fixed = wk->fixed, *floor = wk->floor, *free_idx = wk->free_idx, *rowj = wk->rowj;
+    int64_t *fixed = wk->fixed, *on_floor = wk->on_floor, *free_idx = wk->free_idx, *rowj = wk->rowj;
     double *hf = wk->hf, *rhs = wk->rhs, *y = wk->y, *z = wk->z, *sm = wk->sm, *lam = wk->lam;
-    double *dn = wk->dn, *step = wk->step;
+    double *step = wk->step;
     double scale = 0.0, tol, bscale = 1.0, ftol;
     int64_t changes = 0, i, j, k, r, c, p, q, ll;
     for (i = 0; i < n; i++) {
         d[i] = 0.0;
         fixed[i] = lo[i] >= 0.0 ? -1 : (hi[i] <= 0.0 ? 1 : 0);
     }
-    for (j = 0; j < horizon; j++) floor[j] = slack[j] <= 0.0 ? 1 : 0;
+    for (j = 0; j < horizon; j++) on_floor[j] = slack[j] <= 0.0 ? 1 : 0;
     for (i = 0; i < n; i++) scale = pmax(scale, fabs(g[i]));
     tol = 1e-10 * scale + 1e-300;
     for (i = 0; i < n; i++) { /* feasibility tolerance: a constraint blocks a step past it */
@@ -304,7 +304,7 @@ static int64_t qp_step(const double *a, const double *g, const double *lo, const
         cholesky_factor(hf, n, nf);
         cholesky_subst(hf, n, nf, rhs, y);
         for (j = 0; j < horizon; j++) { /* the active floors' rows: z = A_FF^-1 C' */
-            if (floor[j] == 1) {
+            if (on_floor[j] == 1) {
                 double t = slack[j], s;
                 for (ll = 0; ll <= j; ll++)
                     if (fixed[2 * ll] != 0) t += period * d[2 * ll];
@@ -325,7 +325,7 @@ static int64_t qp_step(const double *a, const double *g, const double *lo, const
                     if (free_idx[r] % 2 == 0 && free_idx[r] / 2 <= rowj[q]) s += period * z[p * n + r];
                 sm[p * horizon + q] = s;
             }
-        for (p = 0; p < m; p++) { /* Cholesky of S: a floor with no free input is implied */
+        for (p = 0; p < m; p++) { /* Cholesky of S: a floor implied by the others is left out */
             double s = sm[p * horizon + p], dd;
             for (k = 0; k < p; k++) s -= sm[p * horizon + k] * sm[p * horizon + k];
             if (s <= 1e-13 * (fabs(sm[p * horizon + p]) + 1e-300)) {
@@ -341,7 +341,7 @@ static int64_t qp_step(const double *a, const double *g, const double *lo, const
             }
         }
         if (redundant >= 0) {
-            floor[redundant] = 0;
+            on_floor[redundant] = 0;
             continue;
         }
         cholesky_subst(sm, horizon, m, lam, lam);
@@ -349,7 +349,6 @@ static int64_t qp_step(const double *a, const double *g, const double *lo, const
         for (r = 0; r < nf; r++) { /* the working set's solution d_F = y + Z lam */
             double s = y[r];
             for (p = 0; p < m; p++) s += z[p * n + r] * lam[p];
-            dn[r] = s;
             step[free_idx[r]] = s - d[free_idx[r]];
         }
         for (r = 0; r < nf; r++) { /* the first constraint in the way */
@@ -365,7 +364,7 @@ static int64_t qp_step(const double *a, const double *g, const double *lo, const
         for (j = 0; j < horizon; j++) {
             value += period * d[2 * j];
             slope += period * step[2 * j];
-            if (floor[j] == 0 && slope < 0.0 &&
+            if (on_floor[j] == 0 && slope < 0.0 &&
                 value + slack[j] + alpha * slope < -period * ftol) {
                 alpha = pmax((value + slack[j]) / -slope, 0.0);
                 block = n + j;
@@ -376,7 +375,7 @@ static int64_t qp_step(const double *a, const double *g, const double *lo, const
             d[i] = d[i] + alpha * step[i];
         }
         if (block >= n) {
-            floor[block - n] = 1;
+            on_floor[block - n] = 1;
             continue;
         }
         if (block >= 0) {
@@ -411,11 +410,46 @@ static int64_t qp_step(const double *a, const double *g, const double *lo, const
         }
         if (drop < 0) break;
         if (drop >= n)
-            floor[drop - n] = 0;
+            on_floor[drop - n] = 0;
         else
             fixed[drop] = 0;
     }
     return changes;
+}
+
+/* One subproblem on the caller's arrays, work allocated here: qp_step as the tests call it
+ * (tests/test_predictive.py, against the numba kernel's bits). Returns the number of passes,
+ * or -1 when the work arrays cannot be allocated. */
+int64_t sdtrack_qp_step(const double *a, const double *g, const double *lo, const double *hi,
+                        const double *slack, double period, double *d, int64_t n,
+                        int64_t max_changes)
+{
+    const int64_t h = n / 2;
+    double *mem = malloc(sizeof(double) * (size_t)(n * n + 3 * n + h + h * n + h * h));
+    int64_t *imem = malloc(sizeof(int64_t) * (size_t)(2 * n + 2 * h));
+    work wk;
+    int64_t passes;
+    if (mem == NULL || imem == NULL) {
+        free(mem);
+        free(imem);
+        return -1;
+    }
+    memset(&wk, 0, sizeof wk);
+    wk.hf = mem;
+    wk.rhs = wk.hf + n * n;
+    wk.y = wk.rhs + n;
+    wk.step = wk.y + n;
+    wk.lam = wk.step + n;
+    wk.z = wk.lam + h;
+    wk.sm = wk.z + h * n;
+    wk.fixed = imem;
+    wk.free_idx = imem + n;
+    wk.on_floor = imem + 2 * n;
+    wk.rowj = imem + 2 * n + h;
+    passes = qp_step(a, g, lo, hi, slack, period, d, n, max_changes, &wk);
+    free(mem);
+    free(imem);
+    return passes;
 }
 
 static void gauss_newton(const problem *pb, const double x[4], double *u, int64_t k0,
@@ -460,7 +494,7 @@ static void gauss_newton(const problem *pb, const double x[4], double *u, int64_
             lo[2 * i + 1] = pmax(-lim2 - u[2 * i + 1], -max_dth / period);
             hi[2 * i + 1] = pmin(lim2 - u[2 * i + 1], max_dth / period);
             v = v + u[2 * i] * period;
-            slack[i] = v - v_min;
+            slack[i] = pmax(v - v_min, 0.0); /* below a floor no input can lift */
         }
         qp_step(a, g, lo, hi, slack, period, du, n, 4 * n + 4, wk);
         step = 1.0;
@@ -502,7 +536,7 @@ static int run_loop(const problem *pb, double *X, double *U, int64_t n_steps, co
 {
     const int64_t n = 2 * pb->horizon, h = pb->horizon, rows = 2 * pb->n_pts * pb->horizon + 2;
     double *mem = malloc(sizeof(double) *
-                         (size_t)(rows + rows * n + 11 * n + 2 * n * n + 2 * h + h * n + h * h));
+                         (size_t)(rows + rows * n + 9 * n + 2 * n * n + 2 * h + h * n + h * h));
     int64_t *imem = malloc(sizeof(int64_t) * (size_t)(2 * n + 2 * h));
     cplx *dp = malloc(sizeof(cplx) * (size_t)n);
     work wk;
@@ -526,15 +560,14 @@ static int run_loop(const problem *pb, double *X, double *U, int64_t n_steps, co
     wk.hf = wk.a + n * n;
     wk.rhs = wk.hf + n * n;
     wk.y = wk.rhs + n;
-    wk.dn = wk.y + n;
-    wk.step = wk.dn + n;
+    wk.step = wk.y + n;
     wk.slack = wk.step + n;
     wk.lam = wk.slack + h;
     wk.z = wk.lam + h;
     wk.sm = wk.z + h * n;
     wk.fixed = imem;
     wk.free_idx = imem + n;
-    wk.floor = imem + 2 * n;
+    wk.on_floor = imem + 2 * n;
     wk.rowj = imem + 2 * n + h;
     wk.dp = dp;
     for (j = 0; j < 4; j++) x[j] = X[j];
