@@ -510,7 +510,7 @@ def main() -> None:
     finally:
         # The process ends here: the interpreter's last garbage collections need not walk
         # the hundreds of thousands of objects that numpy, scipy, numba and matplotlib made
-        # (a tenth to a quarter of a second of a warm run). Moved to gc's permanent
+        # (a noticeable part of a warm run's wall time). Moved to gc's permanent
         # generation, they are freed with the process.
         gc.freeze()
 

@@ -582,11 +582,9 @@ def simulate_continuous(
         tt = np.array([t], dtype=np.float64)
         r = np.stack([np.asarray(d(tt), dtype=np.float64) for d in derivatives])  # (R, 1, 4, 2)
         if r.shape != (len(refs), 1, 4, 2) or not np.isfinite(r).all():
-            bad = next(rf for rf, d in zip(refs, derivatives, strict=True)
-                       if np.asarray(d(tt)).shape != (1, 4, 2)
-                       or not np.isfinite(np.asarray(d(tt), dtype=np.float64)).all())
-            bad.derivatives(tt)  # raises the reference's own error (shape or not finite)
-            raise ParameterError(f"{type(bad).__name__}: reference is not finite at t = {t:g}")
+            for rf in refs:
+                rf.derivatives(tt)  # raises the reference's own error (shape or not finite)
+            raise ParameterError(f"the references' derivatives are not finite at t = {t:g}")
         r = r[:, 0]  # (R, 4, 2)
         rt = tuple((r[:, j, 0], r[:, j, 1]) for j in range(4))
         u = kappa(tuple(x), rt, k1, k2)
