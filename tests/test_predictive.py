@@ -109,6 +109,29 @@ def test_c_loop_gives_the_numba_kernels_bits():
     assert np.array_equal(a.states, b.states)
 
 
+def test_pass_limit_is_reported_and_the_plan_stays_feasible():
+    """The QP's pass limit is a budget: with the default no paper run reaches it, without
+    limits or under any pair (no event); with qp_passes = 1 under (200, 40) many
+    subproblems stop there, simulate() says so in the events, and the inputs still keep the
+    limits and the speed floor (each stopped step is feasible). Both engines count the same
+    stops and give the same bits."""
+    for pair in (None, (400.0, 60.0), (200.0, 40.0), (400.0, 30.0)):
+        res = simulate(PredictiveSD(10, limits=pair, v_min=pair and 0.5), PAPER, X0, T, T_END)
+        assert not res.events
+    lim = (200.0, 40.0)
+    law = PredictiveSD(10, limits=lim, v_min=0.5, qp_passes=1)
+    runs = [simulate(law, PAPER, X0, T, T_END, engine=e) for e in ("numba", "c")]
+    for r in runs:
+        msg = [e for e in r.events if "stopped at its limit of 1 pass in" in e]
+        assert len(msg) == 1 and "in 1 of 1 loops" in msg[0]
+        assert np.all(np.abs(r.inputs) <= np.asarray(lim) * (1 + 1e-12))
+        assert r.states[:, 2].min() >= 0.5 - 1e-9
+    assert runs[0].events == runs[1].events
+    assert np.array_equal(runs[0].states, runs[1].states)
+    m = simulate(law, PAPER, X0, T, T_END, keep="metrics")
+    assert m.events == runs[1].events
+
+
 def _qp_instance(rng, horizon):
     """A random subproblem of (P1)'s shape: A = J'J (damped) of a random J, bounds around
     d = 0 (some at 0: inputs on their limits; some infinite), floor slacks >= 0 (some at 0,
@@ -178,7 +201,7 @@ def test_qp_step_solves_the_subproblem():
         a, g, lo, hi, slack = _qp_instance(rng, horizon)
         n = 2 * horizon
         d, passes = _qp(a, g, lo, hi, slack, period)
-        assert passes < 4 * n + 4  # stopped at a solution, not at the cap
+        assert 0 < passes < 4 * n + 4  # stopped at a solution, not at the cap
         floors = period * np.tril(np.ones((horizon, horizon)))  # rows on d[0::2]
         c = np.zeros((horizon, n))
         c[:, 0::2] = floors
@@ -260,6 +283,7 @@ def test_monte_carlo_percentile():
                    input_limits=(400, 60), keep="metrics")
     e = res.values["max_error_after_2s_m"]
     assert np.percentile(e, 99) <= 0.05
+    assert not res.events  # no subproblem stopped at the QP's pass limit
     assert np.all(res.values["min_speed"] >= 0.5 - 1e-9)
     assert np.all(res.values["max_abs_u2"] <= 60.0 * (1 + 1e-12))
 
@@ -328,6 +352,9 @@ def test_horizon_refusals():
         PredictiveSD(0)
     with pytest.raises(ParameterError, match="horizon H = 10 is longer than the run's 5"):
         simulate(PredictiveSD(10), PAPER, X0, T, 5 * T)
+    for bad in (0, 10_001, 2.5, True):
+        with pytest.raises(ParameterError, match=r"qp_passes must be an integer in \[1, 10000\]"):
+            PredictiveSD(10, qp_passes=bad)
 
 
 @pytest.mark.parametrize("lim", [(0.0, 60.0), (400.0, -1.0), (float("nan"), 1.0)])
@@ -363,6 +390,7 @@ def _scenario(tmp_path, body):
 @pytest.mark.parametrize("body, message", [
     ('[controller]\nkind = "predictive"\nhorizon = 0\n', "controller.horizon"),
     ('[controller]\nkind = "predictive"\nhorizon = 40\n', "horizon H = 40 is longer"),
+    ('[controller]\nkind = "predictive"\nqp_passes = 0\n', "controller.qp_passes"),
     ('[controller]\nkind = "predictive"\n[limits]\nu1 = 0.0\n', "limits.u1"),
     ('[controller]\nkind = "predictive"\n[limits]\nv_min = 150.0\n',
      "v_min = 150 m/s is not below"),

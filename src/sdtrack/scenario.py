@@ -9,7 +9,8 @@ Example (``examples/paper.toml``)::
     initial_error = [10.0, 2.0]
 
     [controller]
-    kind = "sd"            # "sd" | "cthold" | "ct" | "predictive" (horizon, points, iterations)
+    kind = "sd"            # "sd" | "cthold" | "ct" | "predictive" (horizon, points, iterations,
+                           # qp_passes)
                            # | "sd_steer" (constraint-aware steering within [limits])
     estimator = "rk4"      # sd only: rk1..rk5 | exact | ideal
     k1 = 14.0
@@ -113,6 +114,9 @@ class ControllerConfig(_Model):
     horizon: Annotated[int, BeforeValidator(integer_input), Field(ge=1, le=64)] = 10
     points: Annotated[int, BeforeValidator(integer_input), Field(ge=1, le=16)] = 4
     iterations: Annotated[int, BeforeValidator(integer_input), Field(ge=1, le=50)] = 3
+    qp_passes: Annotated[int, BeforeValidator(integer_input), Field(ge=1, le=10_000)] | None = (
+        Field(None, description="predictive: the most active-set passes per subproblem "
+              "(default 4 * 2H + 4)"))
     estimator: str = "rk4"
     delay: Annotated[int, BeforeValidator(integer_input), Field(ge=0, le=64)] = 1
     k1: Gain = 14.0
@@ -343,7 +347,8 @@ def scenario_law(sc: Scenario, plant: Any) -> Any:
 
         lim = sc.limits or LimitsConfig()
         return PredictiveSD(c.horizon, points=c.points, iterations=c.iterations,
-                            limits=(lim.u1, lim.u2), v_min=lim.v_min, k1=c.k1, k2=c.k2)
+                            limits=(lim.u1, lim.u2), v_min=lim.v_min, k1=c.k1, k2=c.k2,
+                            qp_passes=c.qp_passes)
     if c.kind == "sd_steer":
         from sdtrack.steering import SteeringSD
 

@@ -384,9 +384,17 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
     inputs = np.empty((n_loops, n_steps, plant.n_inputs))
     noise, limits = _disturbances(plant, batch, n_steps, measurement_noise, noise_std, seed,
                                   input_limits)
-    controller.run(states, inputs, refs, period, noise, limits, engine=engine)
+    capped = controller.run(states, inputs, refs, period, noise, limits, engine=engine)
+    events = []
+    if capped.any():  # a bounded solver's budget reached: said, not hidden
+        passes = controller.qp_passes or 4 * 2 * controller.horizon + 4
+        events.append(f"the predictive law's QP stopped at its limit of {passes} "
+                      f"pass{'' if passes == 1 else 'es'} in "
+                      f"{int(capped.sum())} subproblems, in {int(np.count_nonzero(capped))} of "
+                      f"{n_loops} loops: their steps are feasible, not optimal (raise "
+                      "qp_passes)")
     full = _result(states, inputs, ref, refs, batch, times, controller, period, FLOAT64.name,
-                   plant, label, [], {})
+                   plant, label, events, {})
     if keep == "trajectories":
         return full
     values = full.metrics(steady_state_from)
@@ -394,7 +402,7 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
         values={k: np.asarray(v).reshape(batch) for k, v in values.items()},
         diverged=full.diverged.reshape(batch), steady_state_from=steady_state_from,
         controller=controller.name, period=period, arithmetic=FLOAT64.name, plant=plant,
-        label=label or controller.name, events=[], overflow_counts={})
+        label=label or controller.name, events=events, overflow_counts={})
 
 
 def _result(states, inputs, ref, refs, batch, times, controller, period, arith_name, plant,

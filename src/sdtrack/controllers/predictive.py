@@ -32,6 +32,7 @@ from sdtrack.errors import ParameterError
 MAX_HORIZON = 64
 MAX_POINTS = 16
 MAX_ITERATIONS = 50
+MAX_QP_PASSES = 10_000
 
 
 def _int_in(name: str, value: Any, low: int, high: int) -> int:
@@ -86,6 +87,10 @@ class PredictiveSD:
         the speed is affine over a hold interval).
     k1, k2 : float
         Gains of the SD law (30)-(32) that gives the initial guess at ``k = 0``.
+    qp_passes : int, optional
+        The most passes of the active-set QP that solves each Gauss-Newton subproblem
+        (1 ... 10 000; default ``4 * 2H + 4``). A subproblem stopped there keeps a feasible,
+        not an optimal, step; ``simulate()`` reports how many did in the result's events.
     """
 
     name = "predictive"
@@ -94,7 +99,7 @@ class PredictiveSD:
                  first_iterations: int = 20, damping: float = 1e-3, effort: float = 1e-4,
                  terminal: float = 0.3,
                  limits: Any = None, v_min: float | None = None,
-                 k1: float = 14.0, k2: float = 100.0):
+                 k1: float = 14.0, k2: float = 100.0, qp_passes: int | None = None):
         self.horizon = _int_in("horizon", horizon, 1, MAX_HORIZON)
         self.points = _int_in("points", points, 1, MAX_POINTS)
         self.iterations = _int_in("iterations", iterations, 1, MAX_ITERATIONS)
@@ -123,6 +128,8 @@ class PredictiveSD:
         if not (math.isfinite(k1) and k1 > 0 and math.isfinite(k2) and k2 > 0):
             raise ParameterError(f"k1, k2 must be finite and > 0, got {k1!r}, {k2!r}")
         self.k1, self.k2 = float(k1), float(k2)
+        self.qp_passes = (None if qp_passes is None
+                          else _int_in("qp_passes", qp_passes, 1, MAX_QP_PASSES))
 
     @property
     def batch_shape(self) -> tuple[int, ...]:
@@ -152,10 +159,12 @@ class PredictiveSD:
         return np.ascontiguousarray(z[..., 0] + 1j * z[..., 1])
 
     def run(self, states: np.ndarray, inputs: np.ndarray, refs: list, period: float,
-            noise: np.ndarray | None, saturation: np.ndarray, engine: str = "auto") -> None:
+            noise: np.ndarray | None, saturation: np.ndarray,
+            engine: str = "auto") -> np.ndarray:
         """Fill ``states (B, N+1, 4)`` (``states[:, 0]`` given) and ``inputs (B, N, 2)``:
         on the C loop (``engine`` ``"c"``, or ``"auto"`` where a C compiler works,
-        :mod:`sdtrack.engine.c_predictive`) or on the numba kernel (the same bits)."""
+        :mod:`sdtrack.engine.c_predictive`) or on the numba kernel (the same bits). Returns,
+        per loop, how many subproblems stopped at the pass limit ``qp_passes``."""
         from sdtrack.engine.run import PARALLEL_FROM
 
         n_steps = inputs.shape[1]
@@ -173,7 +182,8 @@ class PredictiveSD:
         args = (states, inputs, zref, zvel, ref0, w, noisy, period, self.points, self.horizon,
                 self.iterations, self.first_iterations, self.damping,
                 self.effort * (period * period / 2) ** 2, self.terminal, plan,
-                np.ascontiguousarray(saturation, dtype=float))
+                np.ascontiguousarray(saturation, dtype=float), self.qp_passes or 0,
+                np.zeros(states.shape[0], dtype=np.int64))
         parallel = states.shape[0] >= PARALLEL_FROM
         if engine in ("auto", "c", "c-vector"):
             from sdtrack.arith.trace import TraceError
@@ -184,17 +194,19 @@ class PredictiveSD:
             if engine != "auto" or auto_engine() == "c":
                 try:
                     c_predictive.run(*args, threads=(os.cpu_count() or 1) if parallel else 1)
-                    return
+                    return args[-1]
                 except (ToolchainError, TraceError, OSError):
                     if engine != "auto":
                         raise
         from sdtrack.engine import predictive_kernel as pk
 
         (pk.kernel_parallel if parallel else pk.kernel)(*args)
+        return args[-1]
 
     def __repr__(self) -> str:
         return (f"PredictiveSD(horizon={self.horizon}, points={self.points}, "
-                f"iterations={self.iterations}, limits={self.limits}, v_min={self.v_min})")
+                f"iterations={self.iterations}, limits={self.limits}, v_min={self.v_min}, "
+                f"qp_passes={self.qp_passes})")
 
 
 @functools.lru_cache(maxsize=64)

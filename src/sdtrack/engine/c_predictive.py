@@ -31,7 +31,7 @@ def load() -> Any:
     fn = ctypes.CDLL(str(library())).sdtrack_predictive
     i64, dp, d = ctypes.c_int64, ctypes.c_void_p, ctypes.c_double
     fn.argtypes = [i64, i64, dp, dp, dp, i64, i64, dp, i64, dp, dp, i64, i64, d, i64, i64, i64,
-                   i64, d, d, d, dp, i64, dp, i64, dp, d, d]
+                   i64, d, d, d, dp, i64, dp, i64, dp, d, d, i64, dp]
     fn.restype = i64
     _LIB["fn"] = fn
     return fn
@@ -40,7 +40,8 @@ def load() -> Any:
 def run(states: np.ndarray, inputs: np.ndarray, zref: np.ndarray, zvel: np.ndarray,
         ref0: np.ndarray, noise: np.ndarray, noisy: bool, period: float, n_pts: int,
         horizon: int, iterations: int, first_iterations: int, damping: float, weight: float,
-        terminal: float, plan: np.ndarray, sat: np.ndarray, threads: int = 1) -> None:
+        terminal: float, plan: np.ndarray, sat: np.ndarray, qp_passes: int,
+        capped: np.ndarray, threads: int = 1) -> None:
     """The arguments of :func:`sdtrack.engine.predictive_kernel.kernel`, on the C loop (a
     batch cut into ``threads`` slices run at once; the loops are independent)."""
     from sdtrack.engine import zoh_series as zs
@@ -56,6 +57,10 @@ def run(states: np.ndarray, inputs: np.ndarray, zref: np.ndarray, zvel: np.ndarr
     if not (states.flags.c_contiguous and inputs.flags.c_contiguous
             and states.dtype == inputs.dtype == np.float64):
         raise ValueError("the C predictive loop needs C-contiguous float64 states and inputs")
+    if not (capped.flags.c_contiguous and capped.dtype == np.int64
+            and capped.shape == (states.shape[0],)):
+        raise ValueError("the C predictive loop needs a C-contiguous int64 capped array, one "
+                         "count per loop")
     n_steps = inputs.shape[1]
 
     def one(lo: int, hi: int) -> None:
@@ -67,7 +72,7 @@ def run(states: np.ndarray, inputs: np.ndarray, zref: np.ndarray, zvel: np.ndarr
                     int(n_pts), int(horizon), int(iterations), int(first_iterations),
                     float(damping), float(weight), float(terminal), pl.ctypes.data,
                     pl.shape[0], sa.ctypes.data, sa.shape[0], coef.ctypes.data,
-                    float(zs.MAX_DV), float(zs.MAX_DTH))
+                    float(zs.MAX_DV), float(zs.MAX_DTH), int(qp_passes), capped[lo:hi].ctypes.data)
         if failed:
             raise MemoryError(f"the C predictive loop could not allocate its work arrays for "
                               f"{failed} loops")

@@ -231,7 +231,7 @@ def qp_step(a, g, lo, hi, slack, period, d, max_changes, fixed, on_floor, free_i
 
     ``fixed[i]`` is -1 or +1 for an input held at its lower or upper bound, 0 for a free one;
     ``on_floor[j]`` is 1 for an active floor. The other arguments are work arrays. Returns the
-    number of passes.
+    number of passes, negated when it stopped at ``max_changes`` rather than at a solution.
     """
     n = d.shape[0]
     horizon = n // 2
@@ -372,18 +372,21 @@ def qp_step(a, g, lo, hi, slack, period, d, max_changes, fixed, on_floor, free_i
                     worst = mu
                     drop = i
         if drop < 0:
-            break
+            return changes
         if drop >= n:
             on_floor[drop - n] = 0
         else:
             fixed[drop] = 0
-    return changes
+    return -changes
 
 
 @njit(cache=True)
 def gauss_newton(x, u, zref, zvel, k0, period, n_pts, iterations, damping, weight, terminal,
-                 lim1, lim2, v_min, work_r, work_j, trial, max_dv=MAX_DV, max_dth=MAX_DTH):
-    """``iterations`` Gauss-Newton steps on ``u`` (in place, feasible on return).
+                 lim1, lim2, v_min, work_r, work_j, trial, qp_passes=0, max_dv=MAX_DV,
+                 max_dth=MAX_DTH):
+    """``iterations`` Gauss-Newton steps on ``u`` (in place, feasible on return); returns
+    how many of their subproblems stopped at the pass limit ``qp_passes`` of
+    :func:`qp_step` (0: ``4 * 2H + 4``) instead of at a solution.
 
     Each step solves the subproblem ``min d' (J'J + damping diag(J'J) + eps I) d / 2 + (J'r +
     eps u)' d`` within the limits, the speed floors and the trust region (at most ``max_dv``
@@ -409,6 +412,8 @@ def gauss_newton(x, u, zref, zvel, k0, period, n_pts, iterations, damping, weigh
     sm = np.empty((horizon, horizon))
     lam = np.empty(horizon)
     pstep = np.empty(n)
+    max_passes = qp_passes if qp_passes > 0 else 4 * n + 4
+    capped = 0
     project(u, x[2], period, lim1, lim2, v_min, lo, hi)
     for _ in range(iterations):
         cost = residuals(x, u, zref, zvel, k0, period, n_pts, horizon, terminal, work_r, work_j,
@@ -439,8 +444,9 @@ def gauss_newton(x, u, zref, zvel, k0, period, n_pts, iterations, damping, weigh
             hi[2 * i + 1] = min(lim2 - u[2 * i + 1], max_dth / period)
             v = v + u[2 * i] * period
             slack[i] = max(v - v_min, 0.0)  # below a floor no input can lift: keep the speed
-        qp_step(a, g, lo, hi, slack, period, du, 4 * n + 4, fixed, on_floor, free_idx, rowj, hf,
-                rhs, y, z, sm, lam, pstep)
+        if qp_step(a, g, lo, hi, slack, period, du, max_passes, fixed, on_floor, free_idx,
+                   rowj, hf, rhs, y, z, sm, lam, pstep) < 0:
+            capped += 1
         step = 1.0
         for _half in range(5):
             for i in range(n):
@@ -456,6 +462,7 @@ def gauss_newton(x, u, zref, zvel, k0, period, n_pts, iterations, damping, weigh
             for i in range(n):
                 u[i] = trial[i]
         project(u, x[2], period, lim1, lim2, v_min, lo, hi)
+    return capped
 
 
 @njit(cache=True)
@@ -472,9 +479,10 @@ def sd_input(x, z, dz, dz1, phi21, phi22, period):
 
 @njit(cache=True)
 def run_loop(X, U, zref, zvel, ref0, W, noisy, period, n_pts, horizon, iterations, first_iterations,
-             damping, weight, terminal, lim1, lim2, v_min, sat1, sat2, phi21, phi22):
+             damping, weight, terminal, lim1, lim2, v_min, sat1, sat2, phi21, phi22, qp_passes):
     """One closed loop: sampler -> noise -> estimator (29) -> predictive law -> saturation
-    ``(sat1, sat2)`` -> exact hold, for ``k = 0 ... N - 1`` (``X[0]`` given).
+    ``(sat1, sat2)`` -> exact hold, for ``k = 0 ... N - 1`` (``X[0]`` given). Returns how many
+    subproblems stopped at the pass limit (:func:`gauss_newton`).
 
     ``zref[k M + j]``: the reference position at ``t_k + j T / M`` (complex), ``j`` up to
     ``(N + H) M``; ``ref0``: ``z_d(0), z_d'(0), z_d'(T)`` for the initial guess.
@@ -487,6 +495,7 @@ def run_loop(X, U, zref, zvel, ref0, W, noisy, period, n_pts, horizon, iteration
     work_j = np.empty((2 * n_pts * horizon + 2, n))
     y_prev = np.empty(4)
     x = X[0].copy()
+    capped = 0
     for k in range(n_steps):
         y = x.copy()
         if noisy:
@@ -504,40 +513,47 @@ def run_loop(X, U, zref, zvel, ref0, W, noisy, period, n_pts, horizon, iteration
             for i in range(n - 2):  # warm start: the previous plan, shifted
                 u[i] = u[i + 2]
             its = iterations
-        gauss_newton(xh, u, zref, zvel, k * n_pts, period, n_pts, its, damping, weight,
-                     terminal, lim1, lim2, v_min, work_r, work_j, trial)
+        capped += gauss_newton(xh, u, zref, zvel, k * n_pts, period, n_pts, its, damping,
+                               weight, terminal, lim1, lim2, v_min, work_r, work_j, trial,
+                               qp_passes)
         y_prev[:] = y
         U[k, 0] = min(max(u[0], -sat1), sat1)
         U[k, 1] = min(max(u[1], -sat2), sat2)
         x = zoh_state(x, U[k, 0], U[k, 1], period)
         X[k + 1] = x
+    return capped
 
 
 @njit(cache=True)
 def kernel(states, inputs, zref, zvel, ref0, noise, noisy, period, n_pts, horizon, iterations,
-           first_iterations, damping, weight, terminal, plan, sat):
+           first_iterations, damping, weight, terminal, plan, sat, qp_passes, capped):
     """Every loop of a batch, serially (``plan[b] = (L1, L2, V_min)``, ``sat[b]``: the
-    actuator saturation; one row shared when the array has one)."""
+    actuator saturation; one row shared when the array has one). ``capped[b]``: how many
+    of loop ``b``'s subproblems stopped at the pass limit ``qp_passes`` (0: the default)."""
     for b in range(states.shape[0]):
         _one(b, states, inputs, zref, zvel, ref0, noise, noisy, period, n_pts, horizon,
-             iterations, first_iterations, damping, weight, terminal, plan, sat)
+             iterations, first_iterations, damping, weight, terminal, plan, sat, qp_passes,
+             capped)
 
 
 @njit(cache=True, parallel=True)
 def kernel_parallel(states, inputs, zref, zvel, ref0, noise, noisy, period, n_pts, horizon,
-                    iterations, first_iterations, damping, weight, terminal, plan, sat):
+                    iterations, first_iterations, damping, weight, terminal, plan, sat,
+                    qp_passes, capped):
     """:func:`kernel` on every core (the loops are independent: the same bits)."""
     for i in prange(states.shape[0]):
         _one(np.int64(i), states, inputs, zref, zvel, ref0, noise, noisy, period, n_pts, horizon,
-             iterations, first_iterations, damping, weight, terminal, plan, sat)
+             iterations, first_iterations, damping, weight, terminal, plan, sat, qp_passes,
+             capped)
 
 
 @njit(cache=True)
 def _one(b, states, inputs, zref, zvel, ref0, noise, noisy, period, n_pts, horizon, iterations,
-         first_iterations, damping, weight, terminal, plan, sat):
+         first_iterations, damping, weight, terminal, plan, sat, qp_passes, capped):
     rb = min(b, zref.shape[0] - 1)
     pb = plan[min(b, plan.shape[0] - 1)]
     sb = sat[min(b, sat.shape[0] - 1)]
-    run_loop(states[b], inputs[b], zref[rb], zvel[rb], ref0[rb], noise[min(b, noise.shape[0] - 1)],
-             noisy, period, n_pts, horizon, iterations, first_iterations, damping, weight, terminal,
-             pb[0], pb[1], pb[2], sb[0], sb[1], pb[3], pb[4])
+    capped[b] = run_loop(states[b], inputs[b], zref[rb], zvel[rb], ref0[rb],
+                         noise[min(b, noise.shape[0] - 1)], noisy, period, n_pts, horizon,
+                         iterations, first_iterations, damping, weight, terminal, pb[0], pb[1],
+                         pb[2], sb[0], sb[1], pb[3], pb[4], qp_passes)

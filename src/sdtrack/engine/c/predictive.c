@@ -263,13 +263,15 @@ typedef struct {
 } work;
 
 /* The Gauss-Newton subproblem of (P1) by a primal active-set method: qp_step of
- * predictive_kernel.py, statement for statement (a: n x n, g, lo, hi: n, slack: H). */
+ * predictive_kernel.py, statement for statement (a: n x n, g, lo, hi: n, slack: H).
+ * Returns the number of passes, negated when it stopped at max_changes. */
 static int64_t qp_step(const double *a, const double *g, const double *lo, const double *hi,
                        const double *slack, double period, double *d, int64_t n,
                        int64_t max_changes, const work *wk)
 {
     const int64_t horizon = n / 2;
-    int64_t *fixed = wk->fixed, *on_floor = wk->on_floor, *free_idx = wk->free_idx, *rowj = wk->rowj;
+    int64_t *fixed = wk->fixed, *on_floor = wk->on_floor, *free_idx = wk->free_idx;
+    int64_t *rowj = wk->rowj;
     double *hf = wk->hf, *rhs = wk->rhs, *y = wk->y, *z = wk->z, *sm = wk->sm, *lam = wk->lam;
     double *step = wk->step;
     double scale = 0.0, tol, bscale = 1.0, ftol;
@@ -322,7 +324,8 @@ static int64_t qp_step(const double *a, const double *g, const double *lo, const
             for (q = 0; q <= p; q++) {
                 double s = 0.0;
                 for (r = 0; r < nf; r++)
-                    if (free_idx[r] % 2 == 0 && free_idx[r] / 2 <= rowj[q]) s += period * z[p * n + r];
+                    if (free_idx[r] % 2 == 0 && free_idx[r] / 2 <= rowj[q])
+                        s += period * z[p * n + r];
                 sm[p * horizon + q] = s;
             }
         for (p = 0; p < m; p++) { /* Cholesky of S: a floor implied by the others is left out */
@@ -408,18 +411,18 @@ static int64_t qp_step(const double *a, const double *g, const double *lo, const
                 }
             }
         }
-        if (drop < 0) break;
+        if (drop < 0) return changes;
         if (drop >= n)
             on_floor[drop - n] = 0;
         else
             fixed[drop] = 0;
     }
-    return changes;
+    return -changes;
 }
 
 /* One subproblem on the caller's arrays, work allocated here: qp_step as the tests call it
- * (tests/test_predictive.py, against the numba kernel's bits). Returns the number of passes,
- * or -1 when the work arrays cannot be allocated. */
+ * (tests/test_predictive.py, against the numba kernel's bits). Returns qp_step's pass count,
+ * or 0 when the work arrays cannot be allocated. */
 int64_t sdtrack_qp_step(const double *a, const double *g, const double *lo, const double *hi,
                         const double *slack, double period, double *d, int64_t n,
                         int64_t max_changes)
@@ -432,7 +435,7 @@ int64_t sdtrack_qp_step(const double *a, const double *g, const double *lo, cons
     if (mem == NULL || imem == NULL) {
         free(mem);
         free(imem);
-        return -1;
+        return 0;
     }
     memset(&wk, 0, sizeof wk);
     wk.hf = mem;
@@ -452,17 +455,19 @@ int64_t sdtrack_qp_step(const double *a, const double *g, const double *lo, cons
     return passes;
 }
 
-static void gauss_newton(const problem *pb, const double x[4], double *u, int64_t k0,
-                         int64_t iterations, double damping, double weight, double lim1,
-                         double lim2, double v_min, const work *wk, double max_dv,
-                         double max_dth)
+/* Returns how many subproblems stopped at the pass limit (qp_passes; 0: 4 n + 4). */
+static int64_t gauss_newton(const problem *pb, const double x[4], double *u, int64_t k0,
+                            int64_t iterations, double damping, double weight, double lim1,
+                            double lim2, double v_min, const work *wk, int64_t qp_passes,
+                            double max_dv, double max_dth)
 {
     const int64_t n = 2 * pb->horizon, horizon = pb->horizon, n_pts = pb->n_pts;
     const int64_t rows = 2 * n_pts * horizon + 2;
     const double period = pb->period;
     double *lo = wk->lo, *hi = wk->hi, *a = wk->a, *g = wk->g, *du = wk->du, *trial = wk->trial;
     double *slack = wk->slack;
-    int64_t it, i, j, q;
+    const int64_t max_passes = qp_passes > 0 ? qp_passes : 4 * n + 4;
+    int64_t it, i, j, q, capped = 0;
     for (i = 0; i < n; i++) du[i] = 0.0;
     project(u, n, x[2], period, lim1, lim2, v_min, lo, hi);
     for (it = 0; it < iterations; it++) {
@@ -496,7 +501,7 @@ static void gauss_newton(const problem *pb, const double x[4], double *u, int64_
             v = v + u[2 * i] * period;
             slack[i] = pmax(v - v_min, 0.0); /* below a floor no input can lift */
         }
-        qp_step(a, g, lo, hi, slack, period, du, n, 4 * n + 4, wk);
+        if (qp_step(a, g, lo, hi, slack, period, du, n, max_passes, wk) < 0) capped += 1;
         step = 1.0;
         for (half = 0; half < 5; half++) {
             for (i = 0; i < n; i++) trial[i] = u[i] + step * du[i];
@@ -510,6 +515,7 @@ static void gauss_newton(const problem *pb, const double x[4], double *u, int64_
             for (i = 0; i < n; i++) u[i] = trial[i];
         project(u, n, x[2], period, lim1, lim2, v_min, lo, hi);
     }
+    return capped;
 }
 
 static void sd_input(const double x[4], const double z[2], const double dz[2],
@@ -526,13 +532,15 @@ static void sd_input(const double x[4], const double z[2], const double dz[2],
     *w = turn / period;
 }
 
-/* One closed loop: sampler -> noise -> estimator (29) -> (P1) -> saturation -> exact hold.
- * Returns 0, or -1 when the work arrays cannot be allocated. */
+/* One closed loop: sampler -> noise -> estimator (29) -> (P1) -> saturation -> exact hold;
+ * *capped: how many subproblems stopped at the pass limit. Returns 0, or -1 when the work
+ * arrays cannot be allocated. */
 static int run_loop(const problem *pb, double *X, double *U, int64_t n_steps, const double *ref0,
                     const double *W, int64_t noisy, int64_t iterations,
                     int64_t first_iterations, double damping, double weight, double lim1,
                     double lim2, double v_min, double sat1, double sat2, double phi21,
-                    double phi22, double max_dv, double max_dth)
+                    double phi22, int64_t qp_passes, int64_t *capped, double max_dv,
+                    double max_dth)
 {
     const int64_t n = 2 * pb->horizon, h = pb->horizon, rows = 2 * pb->n_pts * pb->horizon + 2;
     double *mem = malloc(sizeof(double) *
@@ -570,6 +578,7 @@ static int run_loop(const problem *pb, double *X, double *U, int64_t n_steps, co
     wk.on_floor = imem + 2 * n;
     wk.rowj = imem + 2 * n + h;
     wk.dp = dp;
+    *capped = 0;
     for (j = 0; j < 4; j++) x[j] = X[j];
     for (k = 0; k < n_steps; k++) {
         int64_t its;
@@ -588,8 +597,8 @@ static int run_loop(const problem *pb, double *X, double *U, int64_t n_steps, co
             for (i = 0; i < n - 2; i++) wk.u[i] = wk.u[i + 2]; /* the previous plan, shifted */
             its = iterations;
         }
-        gauss_newton(pb, xh, wk.u, k * pb->n_pts, its, damping, weight, lim1, lim2, v_min, &wk,
-                     max_dv, max_dth);
+        *capped += gauss_newton(pb, xh, wk.u, k * pb->n_pts, its, damping, weight, lim1, lim2,
+                                v_min, &wk, qp_passes, max_dv, max_dth);
         for (j = 0; j < 4; j++) y_prev[j] = y[j];
         U[k * 2] = pmin(pmax(wk.u[0], -sat1), sat1);
         U[k * 2 + 1] = pmin(pmax(wk.u[1], -sat2), sat2);
@@ -604,7 +613,9 @@ static int run_loop(const problem *pb, double *X, double *U, int64_t n_steps, co
 
 /* Every loop of a batch (plan[b] = (L1, L2, V_min, phi21, phi22), sat[b] the actuator
  * saturation; one row shared when the array has one). zref (R, zlen) and zvel (R, zvlen)
- * are complex128, ref0 (R, 3, 2). Returns the number of loops that could not run. */
+ * are complex128, ref0 (R, 3, 2). capped[b]: how many of loop b's subproblems stopped at
+ * the pass limit qp_passes (0: the default). Returns the number of loops that could not
+ * run. */
 int64_t sdtrack_predictive(int64_t n_loops, int64_t n_steps, double *states, double *inputs,
                            const double *zref, int64_t n_zref, int64_t zlen, const double *zvel,
                            int64_t zvlen, const double *ref0, const double *noise,
@@ -612,7 +623,8 @@ int64_t sdtrack_predictive(int64_t n_loops, int64_t n_steps, double *states, dou
                            int64_t horizon, int64_t iterations, int64_t first_iterations,
                            double damping, double weight, double terminal, const double *plan,
                            int64_t n_plan, const double *sat, int64_t n_sat,
-                           const double *coefficients, double max_dv, double max_dth)
+                           const double *coefficients, double max_dv, double max_dth,
+                           int64_t qp_passes, int64_t *capped)
 {
     series c;
     int64_t b, failed = 0;
@@ -634,7 +646,8 @@ int64_t sdtrack_predictive(int64_t n_loops, int64_t n_steps, double *states, dou
         pb.c = &c;
         if (run_loop(&pb, states + b * (n_steps + 1) * 4, inputs + b * n_steps * 2, n_steps,
                      ref0 + rb * 6, w, noisy, iterations, first_iterations, damping, weight,
-                     pl[0], pl[1], pl[2], sb[0], sb[1], pl[3], pl[4], max_dv, max_dth) != 0)
+                     pl[0], pl[1], pl[2], sb[0], sb[1], pl[3], pl[4], qp_passes, capped + b,
+                     max_dv, max_dth) != 0)
             failed++;
     }
     return failed;
