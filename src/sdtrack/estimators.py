@@ -221,6 +221,11 @@ class IdealEstimator(Estimator):
 
 
 ESTIMATOR_NAMES = (*TABLEAUS, "exact", "ideal")
+EXACT_IN_FLOAT64_ONLY = ("'exact' (the closed-form ZOH step, with its series switch) runs in "
+                         "float64 only; in fixed point use one of 'rk1' ... 'rk5' (the "
+                         "paper's is 'rk4')")
+"""Why the exact estimator is refused with fixed-point arithmetic, wherever it is asked for
+(``simulate()``, scenario and sweep files), after the name of the field."""
 
 
 def get_estimator(name: str | Estimator) -> Estimator:

@@ -45,7 +45,7 @@ from pydantic import (
 
 from sdtrack.controllers.base import MAX_GAIN
 from sdtrack.errors import ConfigError, ParameterError, SdtrackError
-from sdtrack.estimators import ESTIMATOR_NAMES
+from sdtrack.estimators import ESTIMATOR_NAMES, EXACT_IN_FLOAT64_ONLY
 from sdtrack.timing_config import TimingConfig
 from sdtrack.validation import bool_input, integer_input, name_field
 
@@ -196,9 +196,7 @@ class Scenario(_Model):
                                  "a speed bound)")
         if self.arithmetic == "fixed":
             if self.controller.estimator == "exact" and self.controller.kind == "sd":
-                raise ValueError("controller.estimator = 'exact' (the closed-form ZOH step) "
-                                 "runs in float64 only; with arithmetic = 'fixed' use one of "
-                                 "'rk1' ... 'rk5' (the paper's is 'rk4')")
+                raise ValueError(f"controller.estimator = {EXACT_IN_FLOAT64_ONLY}")
             if self.controller.kind == "ct":
                 raise ValueError("arithmetic = 'fixed' applies to the digital laws (sd, cthold), "
                                  "not to the continuous law ct")

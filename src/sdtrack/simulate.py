@@ -39,6 +39,7 @@ from sdtrack.engine import run as engine_run
 from sdtrack.engine.array_loop import run_array_law
 from sdtrack.engine.program import trace_loop
 from sdtrack.errors import ParameterError
+from sdtrack.estimators import EXACT_IN_FLOAT64_ONLY
 from sdtrack.metrics import STEADY_STATE_FROM, steady_window
 from sdtrack.references import Reference
 from sdtrack.results import MetricsResult, SimulationResult
@@ -261,9 +262,7 @@ def simulate(
                 "or diagonal_input_gain with a fixed rule, FlatEstimatorPredictor(nodes=N)")
             + "; or give arithmetic=None")
     if fx is not None and getattr(getattr(controller, "estimator", None), "name", "") == "exact":
-        raise ParameterError("estimator 'exact' (the closed-form ZOH step, with its series "
-                             "switch) runs in float64 only; in fixed point use one of "
-                             "'rk1' ... 'rk5' (the paper's is 'rk4')")
+        raise ParameterError(f"estimator {EXACT_IN_FLOAT64_ONLY}")
     period = positive_finite("period", period)
     n_steps = horizon_steps(t_end, period)
     if keep not in KEEP:

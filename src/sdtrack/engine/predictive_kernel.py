@@ -168,13 +168,17 @@ def project(u, v0, period, lim1, lim2, v_min, lo, hi):
 
 
 @njit(cache=True)
-def cholesky_factor(a, n):
+def cholesky_factor(a, n, rel_tol):
     """Overwrite the leading ``n x n`` block of the symmetric positive definite ``a`` with its
-    Cholesky factor ``L`` (lower triangle)."""
+    Cholesky factor ``L`` (lower triangle). Returns -1, or the first column ``j`` whose pivot
+    is at most ``rel_tol`` times ``a[j, j]`` (the factor then stops there; ``-inf``: never
+    stop, a pivot below 1e-300 is taken as 1e-300)."""
     for j in range(n):
         s = a[j, j]
         for k in range(j):
             s -= a[j, k] * a[j, k]
+        if s <= rel_tol * (abs(a[j, j]) + 1e-300):
+            return j
         d = math.sqrt(max(s, 1e-300))
         a[j, j] = d
         for i in range(j + 1, n):
@@ -182,6 +186,7 @@ def cholesky_factor(a, n):
             for k in range(j):
                 s -= a[i, k] * a[j, k]
             a[i, j] = s / d
+    return -1
 
 
 @njit(cache=True)
@@ -268,7 +273,7 @@ def qp_step(a, g, lo, hi, slack, period, d, max_changes, fixed, on_floor, free_i
             rhs[r] = s
             for c in range(r + 1):
                 hf[r, c] = a[i, free_idx[c]]
-        cholesky_factor(hf, nf)
+        cholesky_factor(hf, nf, -math.inf)
         cholesky_subst(hf, nf, rhs, y)
         m = 0  # the active floors' rows C (T on the free a_l, l <= j): z = A_FF^-1 C'
         for j in range(horizon):
@@ -293,23 +298,9 @@ def qp_step(a, g, lo, hi, slack, period, d, max_changes, fixed, on_floor, free_i
                     if free_idx[r] % 2 == 0 and free_idx[r] // 2 <= rowj[q]:
                         s += period * z[p, r]
                 sm[p, q] = s
-        redundant = -1
-        for p in range(m):  # Cholesky of S: a floor implied by the others is left out
-            s = sm[p, p]
-            for k in range(p):
-                s -= sm[p, k] * sm[p, k]
-            if s <= 1e-13 * (abs(sm[p, p]) + 1e-300):
-                redundant = rowj[p]
-                break
-            dd = math.sqrt(s)
-            sm[p, p] = dd
-            for i in range(p + 1, m):
-                s = sm[i, p]
-                for k in range(p):
-                    s -= sm[i, k] * sm[p, k]
-                sm[i, p] = s / dd
+        redundant = cholesky_factor(sm, m, 1e-13)  # a floor implied by the others: left out
         if redundant >= 0:
-            on_floor[redundant] = 0
+            on_floor[rowj[redundant]] = 0
             continue
         cholesky_subst(sm, m, lam, lam)
         for i in range(n):

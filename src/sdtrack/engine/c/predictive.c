@@ -214,13 +214,16 @@ static void project(double *u, int64_t n, double v0, double period, double lim1,
     }
 }
 
-/* The leading n x n block of a (row stride ld) overwritten by its Cholesky factor. */
-static void cholesky_factor(double *a, int64_t ld, int64_t n)
+/* The leading n x n block of a (row stride ld) overwritten by its Cholesky factor. Returns
+ * -1, or the first column j whose pivot is at most rel_tol times a[j][j] (the factor stops
+ * there; -INFINITY: never stop, a pivot below 1e-300 is taken as 1e-300). */
+static int64_t cholesky_factor(double *a, int64_t ld, int64_t n, double rel_tol)
 {
     int64_t i, j, k;
     for (j = 0; j < n; j++) {
         double s = a[j * ld + j], d;
         for (k = 0; k < j; k++) s -= a[j * ld + k] * a[j * ld + k];
+        if (s <= rel_tol * (fabs(a[j * ld + j]) + 1e-300)) return j;
         d = sqrt(pmax(s, 1e-300));
         a[j * ld + j] = d;
         for (i = j + 1; i < n; i++) {
@@ -229,6 +232,7 @@ static void cholesky_factor(double *a, int64_t ld, int64_t n)
             a[i * ld + j] = s / d;
         }
     }
+    return -1;
 }
 
 /* Solve L L' x = b with the factor of cholesky_factor (x may be b). */
@@ -303,7 +307,7 @@ static int64_t qp_step(const double *a, const double *g, const double *lo, const
             rhs[r] = s;
             for (c = 0; c <= r; c++) hf[r * n + c] = a[i * n + free_idx[c]];
         }
-        cholesky_factor(hf, n, nf);
+        cholesky_factor(hf, n, nf, -INFINITY);
         cholesky_subst(hf, n, nf, rhs, y);
         for (j = 0; j < horizon; j++) { /* the active floors' rows: z = A_FF^-1 C' */
             if (on_floor[j] == 1) {
@@ -328,23 +332,9 @@ static int64_t qp_step(const double *a, const double *g, const double *lo, const
                         s += period * z[p * n + r];
                 sm[p * horizon + q] = s;
             }
-        for (p = 0; p < m; p++) { /* Cholesky of S: a floor implied by the others is left out */
-            double s = sm[p * horizon + p], dd;
-            for (k = 0; k < p; k++) s -= sm[p * horizon + k] * sm[p * horizon + k];
-            if (s <= 1e-13 * (fabs(sm[p * horizon + p]) + 1e-300)) {
-                redundant = rowj[p];
-                break;
-            }
-            dd = sqrt(s);
-            sm[p * horizon + p] = dd;
-            for (i = p + 1; i < m; i++) {
-                s = sm[i * horizon + p];
-                for (k = 0; k < p; k++) s -= sm[i * horizon + k] * sm[p * horizon + k];
-                sm[i * horizon + p] = s / dd;
-            }
-        }
+        redundant = cholesky_factor(sm, horizon, m, 1e-13); /* a floor implied by the others */
         if (redundant >= 0) {
-            on_floor[redundant] = 0;
+            on_floor[rowj[redundant]] = 0;
             continue;
         }
         cholesky_subst(sm, horizon, m, lam, lam);
@@ -420,6 +410,35 @@ static int64_t qp_step(const double *a, const double *g, const double *lo, const
     return -changes;
 }
 
+/* The work arrays of qp_step for n = 2H inputs: how many doubles and int64s, and where each
+ * lies in blocks of that size (one layout for the loop and the tests' entry point). */
+static int64_t qp_doubles(int64_t n)
+{
+    const int64_t h = n / 2;
+    return n * n + 3 * n + h + h * n + h * h;
+}
+
+static int64_t qp_ints(int64_t n)
+{
+    return 2 * n + 2 * (n / 2);
+}
+
+static void qp_layout(work *wk, double *mem, int64_t *imem, int64_t n)
+{
+    const int64_t h = n / 2;
+    wk->hf = mem;
+    wk->rhs = wk->hf + n * n;
+    wk->y = wk->rhs + n;
+    wk->step = wk->y + n;
+    wk->lam = wk->step + n;
+    wk->z = wk->lam + h;
+    wk->sm = wk->z + h * n;
+    wk->fixed = imem;
+    wk->free_idx = imem + n;
+    wk->on_floor = imem + 2 * n;
+    wk->rowj = imem + 2 * n + h;
+}
+
 /* One subproblem on the caller's arrays, work allocated here: qp_step as the tests call it
  * (tests/test_predictive.py, against the numba kernel's bits). Returns qp_step's pass count,
  * or 0 when the work arrays cannot be allocated. */
@@ -427,9 +446,8 @@ int64_t sdtrack_qp_step(const double *a, const double *g, const double *lo, cons
                         const double *slack, double period, double *d, int64_t n,
                         int64_t max_changes)
 {
-    const int64_t h = n / 2;
-    double *mem = malloc(sizeof(double) * (size_t)(n * n + 3 * n + h + h * n + h * h));
-    int64_t *imem = malloc(sizeof(int64_t) * (size_t)(2 * n + 2 * h));
+    double *mem = malloc(sizeof(double) * (size_t)qp_doubles(n));
+    int64_t *imem = malloc(sizeof(int64_t) * (size_t)qp_ints(n));
     work wk;
     int64_t passes;
     if (mem == NULL || imem == NULL) {
@@ -438,17 +456,7 @@ int64_t sdtrack_qp_step(const double *a, const double *g, const double *lo, cons
         return 0;
     }
     memset(&wk, 0, sizeof wk);
-    wk.hf = mem;
-    wk.rhs = wk.hf + n * n;
-    wk.y = wk.rhs + n;
-    wk.step = wk.y + n;
-    wk.lam = wk.step + n;
-    wk.z = wk.lam + h;
-    wk.sm = wk.z + h * n;
-    wk.fixed = imem;
-    wk.free_idx = imem + n;
-    wk.on_floor = imem + 2 * n;
-    wk.rowj = imem + 2 * n + h;
+    qp_layout(&wk, mem, imem, n);
     passes = qp_step(a, g, lo, hi, slack, period, d, n, max_changes, &wk);
     free(mem);
     free(imem);
@@ -543,9 +551,9 @@ static int run_loop(const problem *pb, double *X, double *U, int64_t n_steps, co
                     double max_dth)
 {
     const int64_t n = 2 * pb->horizon, h = pb->horizon, rows = 2 * pb->n_pts * pb->horizon + 2;
-    double *mem = malloc(sizeof(double) *
-                         (size_t)(rows + rows * n + 9 * n + 2 * n * n + 2 * h + h * n + h * h));
-    int64_t *imem = malloc(sizeof(int64_t) * (size_t)(2 * n + 2 * h));
+    double *mem = malloc(sizeof(double) * (size_t)(rows + rows * n + 6 * n + n * n + h +
+                                                   qp_doubles(n)));
+    int64_t *imem = malloc(sizeof(int64_t) * (size_t)qp_ints(n));
     cplx *dp = malloc(sizeof(cplx) * (size_t)n);
     work wk;
     double x[4], y[4], y_prev[4], xh[4];
@@ -565,18 +573,8 @@ static int run_loop(const problem *pb, double *X, double *U, int64_t n_steps, co
     wk.du = wk.g + n;
     wk.u = wk.du + n;
     wk.a = wk.u + n;
-    wk.hf = wk.a + n * n;
-    wk.rhs = wk.hf + n * n;
-    wk.y = wk.rhs + n;
-    wk.step = wk.y + n;
-    wk.slack = wk.step + n;
-    wk.lam = wk.slack + h;
-    wk.z = wk.lam + h;
-    wk.sm = wk.z + h * n;
-    wk.fixed = imem;
-    wk.free_idx = imem + n;
-    wk.on_floor = imem + 2 * n;
-    wk.rowj = imem + 2 * n + h;
+    wk.slack = wk.a + n * n;
+    qp_layout(&wk, wk.slack + h, imem, n);
     wk.dp = dp;
     *capped = 0;
     for (j = 0; j < 4; j++) x[j] = X[j];

@@ -59,7 +59,7 @@ from pydantic import (
 
 from sdtrack.controllers.base import MAX_GAIN
 from sdtrack.errors import ConfigError, ParameterError
-from sdtrack.estimators import ESTIMATOR_NAMES
+from sdtrack.estimators import ESTIMATOR_NAMES, EXACT_IN_FLOAT64_ONLY
 from sdtrack.scenario import LARGEST, ReferenceConfig, SinusoidConfig, _format_validation
 from sdtrack.timing_config import TimingConfig
 from sdtrack.validation import integer_input, name_field
@@ -120,8 +120,7 @@ class BaseCase(_Model):
         if self.v_min is not None and self.controller not in ("predictive", "sd_steer"):
             raise ValueError("v_min is kept by controller 'predictive' or 'sd_steer' only")
         if self.arithmetic == "fixed" and self.estimator == "exact":
-            raise ValueError("estimator = 'exact' (the closed-form ZOH step) runs in float64 "
-                             "only; with arithmetic = 'fixed' use one of 'rk1' ... 'rk5'")
+            raise ValueError(f"estimator = {EXACT_IN_FLOAT64_ONLY}")
 
     @field_validator("noise_std", mode="before")
     @classmethod
