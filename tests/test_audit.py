@@ -197,9 +197,10 @@ def test_numpy_integers_and_bools_are_integers_and_bools():
                         "grid": {"delay": list(np.arange(1, 4))},
                         "random": {"samples": np.int64(5)}}, "sw")
     assert spec.random.samples == 5 and spec.n_points == 3
-    sc = parse_scenario({**BASE, "controller": {"kind": "predictive", "horizon": np.int64(5)},
-                         "timing": {"seed": np.int64(3)}}, "s")
-    assert sc.controller.horizon == 5 and sc.timing.seed == 3
+    sc = parse_scenario({**BASE, "controller": {"kind": "predictive", "horizon": np.int64(5)}},
+                        "s")
+    assert sc.controller.horizon == 5
+    assert parse_scenario({**BASE, "timing": {"seed": np.int64(3)}}, "s").timing.seed == 3
     assert parse_scenario({**BASE, "controller": {"timestamps": np.bool_(True)}},
                           "s").controller.timestamps is True
     assert parse_sweep({"t_end": 3.99, "base": {"noise_std": np.zeros(4)}},

@@ -128,7 +128,8 @@ GOOD = {"period": 0.03, "t_end": 3.99, "initial_error": [10, 2]}
         ({"arithmetic": "fixed", "word_length": 40}, r"word_length: Input should be less"),
         ({"word_length": 16}, r"need arithmetic = 'fixed'"),
         ({"arithmetic": "fixed", "word_length": 16, "controller": {"kind": "ct"}},
-         r"not to the continuous law"),
+         r"controller 'ct' \(the continuous-time law \(27\)\) does not support bit-true "
+         r"fixed point \(arithmetic = 'fixed'\): it is not sampled"),
         ({"arithmetic": "double"}, r"arithmetic: Input should be 'float64' or 'fixed'"),
         ({"plant": "curvature_unicycle", "controller": {"nodes": 1}},
          r"controller\.nodes.*must be an integer in \[2, 200\]"),

@@ -156,7 +156,7 @@ def test_scenario_trace_is_checked_against_the_horizon(tmp_path):
 
 
 def test_scenario_timing_applies_to_digital_laws_only():
-    with pytest.raises(ConfigError, match=r"\[timing\] applies to the digital laws"):
+    with pytest.raises(ConfigError, match=r"controller 'ct' .* does not support timing faults"):
         parse_scenario({**_toml(SCENARIO), "controller": {"kind": "ct"},
                         "timing": {"jitter": 0.001}})
     with pytest.raises(ConfigError, match=r"timestamps and controller.lost_samples apply to "

@@ -82,13 +82,15 @@ def sil(
     against the simulation (fixed point: 0 LSB expected). Exit 1 on a mismatch."""
     from sdtrack.codegen.build import find_cc
     from sdtrack.codegen.sil import run_sil
+    from sdtrack.controllers.registry import require
     from sdtrack.outdir import staged_output
     from sdtrack.validation import check_output_dir
 
     try:
         check_output_dir(out)
-        find_cc()
         run = _digital(scenario)
+        require(run.controller, "sil")
+        find_cc()
         if float32 and run.arithmetic is not None:
             raise ParameterError("--float32 applies to floating-point scenarios; this one is "
                                  "fixed point (arithmetic = 'fixed')")
@@ -120,14 +122,16 @@ def pil(
     QEMU on the simulation's samples; bit-for-bit check, flash, RAM, stack. Exit 1 on a
     mismatch."""
     from sdtrack.codegen.pil import cross_tools, run_pil
+    from sdtrack.controllers.registry import require
     from sdtrack.outdir import staged_output
     from sdtrack.results import atomic_write_text
     from sdtrack.validation import check_output_dir
 
     try:
         check_output_dir(out)
-        cross_tools()
         run = _digital(scenario)
+        require(run.controller, "pil")  # the law's refusal before the toolchain's
+        cross_tools()
         res = run_pil(run.controller, run.reference, run.x0, run.period, run.t_end,
                       plant=run.plant, arithmetic=run.arithmetic, title=run.name,
                       input_limits=run.input_limits, timing=run.timing)

@@ -184,12 +184,17 @@ class Scenario(_Model):
         return v
 
     def model_post_init(self, __context: Any) -> None:
+        from sdtrack.controllers.registry import refusal
+
         kind = self.controller.kind
-        if kind in ("predictive", "sd_steer") and self.arithmetic == "fixed":
-            raise ValueError(f"kind = {kind!r} runs in float64 only (arithmetic = 'float64')")
+        law = "sd_ts" if kind == "sd" and self.controller.timestamps else kind
+        for feature, asked in (("fixed", self.arithmetic == "fixed"),
+                               ("limits", self.limits is not None),
+                               ("timing", self.timing is not None)):
+            message = refusal(law, feature) if asked else None
+            if message is not None:
+                raise ValueError(message)
         if self.limits is not None:
-            if kind == "ct":
-                raise ValueError("limits apply to the digital laws, not to the continuous law ct")
             if self.limits.v_min is not None and kind not in ("predictive", "sd_steer"):
                 raise ValueError("limits.v_min is kept by kind = 'predictive' or 'sd_steer' "
                                  "only (the other laws saturate their inputs and cannot keep "
@@ -197,9 +202,6 @@ class Scenario(_Model):
         if self.arithmetic == "fixed":
             if self.controller.estimator == "exact" and self.controller.kind == "sd":
                 raise ValueError(f"controller.estimator = {EXACT_IN_FLOAT64_ONLY}")
-            if self.controller.kind == "ct":
-                raise ValueError("arithmetic = 'fixed' applies to the digital laws (sd, cthold), "
-                                 "not to the continuous law ct")
             if (self.word_length is None) == (self.type_table is None):
                 raise ValueError("arithmetic = 'fixed' needs exactly one of word_length "
                                  "(autoscaled table) or type_table (a TOML file)")
@@ -222,9 +224,6 @@ class Scenario(_Model):
             raise ValueError(f"controller.timestamps and controller.lost_samples apply to the "
                              f"sd law, not to {c.kind!r}")
         if self.timing is not None:
-            if c.kind == "ct":
-                raise ValueError("[timing] applies to the digital laws (sd, cthold), not to "
-                                 "the continuous law ct")
             self.timing.check(self.period, horizon_steps(self.t_end, self.period))
 
 

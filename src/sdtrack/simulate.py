@@ -48,6 +48,7 @@ from sdtrack.timing import COLUMNS, Timing
 from sdtrack.validation import (
     check_reference,
     check_run_size,
+    describe,
     finite_array,
     horizon_steps,
     number_array,
@@ -146,7 +147,7 @@ def _arithmetic(arithmetic: Any) -> FixedPoint | None:
     if isinstance(arithmetic, FixedPoint):
         return arithmetic
     raise ParameterError(f"arithmetic must be None, 'float64' or a FixedPoint, got "
-                         f"{arithmetic!r}")
+                         f"{describe(arithmetic)}")
 
 
 def simulate(
@@ -234,6 +235,7 @@ def simulate(
         metrics.
     """
     plant = plant or Unicycle()
+    _check_features(controller, timing, arithmetic, keep)
     if isinstance(controller, PredictiveSD):
         return _simulate_predictive(controller, reference, x0, period, t_end, plant=plant,
                                     engine=engine, arithmetic=arithmetic,
@@ -333,13 +335,30 @@ def simulate(
     return res
 
 
+def _check_features(controller: Any, timing: Any, arithmetic: Any, keep: Any) -> None:
+    """The features a run asks for, against the law registry (one refusal each)."""
+    from sdtrack.controllers.registry import LAWS, require
+
+    if timing is not None and not isinstance(timing, Timing):
+        hint = ("; a recorded trace is given as Timing(trace=...)"
+                if type(timing).__name__ == "TimingTrace" else "")
+        raise ParameterError(f"timing must be a sdtrack.timing.Timing or None, got "
+                             f"{describe(timing)}{hint}")
+    if getattr(controller, "name", None) not in LAWS:
+        return  # a law of the user's own (the loop's features), or not a law (refused later)
+    if timing is not None:
+        require(controller, "timing")
+    if _arithmetic(arithmetic) is not None:
+        require(controller, "fixed")
+    if keep == "metrics":
+        require(controller, "metrics")
+
+
 def _timing_table(timing: Any, law: Any, period: float, n_steps: int,
                   n_loops: int) -> np.ndarray | None:
     """The per-loop timing table (None: perfect timing), checked before any work."""
     if timing is None:
         return None
-    if not isinstance(timing, Timing):
-        raise ParameterError(f"timing must be a sdtrack.timing.Timing or None, got {timing!r}")
     timing.check(period, n_steps, n_loops)
     if isinstance(law, ArrayLaw):
         raise ParameterError(f"{type(law).__name__} on this plant is not traced and runs with "
@@ -358,8 +377,6 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
     controller.supports(plant)
     if engine not in ENGINES:
         raise ParameterError(f"engine must be one of {ENGINES}, got {engine!r}")
-    if _arithmetic(arithmetic) is not None:
-        raise ParameterError("PredictiveSD runs in float64 only; give arithmetic=None")
     period = positive_finite("period", period)
     n_steps = horizon_steps(t_end, period)
     if keep not in KEEP:
@@ -383,7 +400,8 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
     inputs = np.empty((n_loops, n_steps, plant.n_inputs))
     noise, limits = _disturbances(plant, batch, n_steps, measurement_noise, noise_std, seed,
                                   input_limits)
-    capped = controller.run(states, inputs, refs, period, noise, limits, engine=engine)
+    capped = controller.run(states, inputs, refs, period, noise, limits, engine=engine,
+                            batch=batch)
     events = []
     if capped.any():  # a bounded solver's budget reached: said, not hidden
         passes = controller.qp_passes or 4 * 2 * controller.horizon + 4

@@ -12,6 +12,23 @@ import numpy as np
 from sdtrack.errors import ConfigError, ParameterError
 
 
+def describe(value: Any) -> str:
+    """A value as an error message quotes it: its type, and its shape for an array or a
+    sequence, never the data (``Timing(trace=...)``, ``ndarray of shape (3, 4)``); short
+    scalars and strings as they are."""
+    if value is None or isinstance(value, bool | int | float | complex | np.generic):
+        return repr(value)
+    if isinstance(value, str):
+        return repr(value) if len(value) <= 60 else f"str of length {len(value)}"
+    shape = getattr(value, "shape", None)
+    if isinstance(shape, tuple):
+        return f"{type(value).__name__} of shape {shape}"
+    if isinstance(value, list | tuple):
+        return f"{type(value).__name__} of length {len(value)}"
+    text = repr(value)
+    return text if len(text) <= 80 else f"{type(value).__name__}(...)"
+
+
 def is_number(value: Any) -> bool:
     """True for a real number (Python or numpy, or a 0-d numeric array); False for a bool, a
     string or anything else (``float(True)`` and ``float("0.03")`` would pass silently)."""

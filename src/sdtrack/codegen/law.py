@@ -238,7 +238,12 @@ def generate(controller: Any, plant: Any, period: float, arithmetic: FixedPoint 
     ParameterError
         If the gains are not scalar.
     """
+    from sdtrack.controllers.registry import require
+
+    require(controller, "codegen")
     fixed = arithmetic is not None
+    if fixed:
+        require(controller, "fixed")
     if fixed and float32:
         raise ParameterError("float32 applies to floating-point laws, not to fixed point")
     law = engine_law(controller, plant)

@@ -191,8 +191,10 @@ def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
     """
     from sdtrack.arith.trace import TraceError
     from sdtrack.codegen.law import engine_law
+    from sdtrack.controllers.registry import require
     from sdtrack.simulate import reference_grid, simulate
 
+    require(controller, "pil")
     try:
         engine_law(controller, plant)  # a traced law, or why there is no C for it
     except TraceError as err:

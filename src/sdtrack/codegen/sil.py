@@ -134,8 +134,10 @@ def run_sil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
     workdir : path, optional
         Where the C and the library are written (default: a temporary folder, removed).
     """
+    from sdtrack.controllers.registry import require
     from sdtrack.simulate import simulate
 
+    require(controller, "sil")
     sim = simulate(controller, reference, x0, period, t_end, plant=plant,
                    arithmetic=arithmetic, timing=timing, input_limits=input_limits)
     limits = (np.full(len(plant.input_names), np.inf) if input_limits is None

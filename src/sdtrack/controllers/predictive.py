@@ -85,8 +85,9 @@ class PredictiveSD:
     v_min : float, optional
         The plan keeps the speed ``V >= v_min`` at the end of every period (hence over it:
         the speed is affine over a hold interval).
-    k1, k2 : float
-        Gains of the SD law (30)-(32) that gives the initial guess at ``k = 0``.
+    k1, k2 : float or array
+        Gains of the SD law (30)-(32) that gives the initial guess at ``k = 0``, each in
+        ``(0, 1e12]``; arrays give each loop of a batch its own (a sweep's gain axes).
     qp_passes : int, optional
         The most passes of the active-set QP that solves each Gauss-Newton subproblem
         (1 ... 10 000; default ``4 * 2H + 4``). A subproblem stopped there keeps a feasible,
@@ -99,7 +100,7 @@ class PredictiveSD:
                  first_iterations: int = 20, damping: float = 1e-3, effort: float = 1e-4,
                  terminal: float = 0.3,
                  limits: Any = None, v_min: float | None = None,
-                 k1: float = 14.0, k2: float = 100.0, qp_passes: int | None = None):
+                 k1: Any = 14.0, k2: Any = 100.0, qp_passes: int | None = None):
         self.horizon = _int_in("horizon", horizon, 1, MAX_HORIZON)
         self.points = _int_in("points", points, 1, MAX_POINTS)
         self.iterations = _int_in("iterations", iterations, 1, MAX_ITERATIONS)
@@ -125,18 +126,35 @@ class PredictiveSD:
                                       and math.isfinite(v_min)):
             raise ParameterError(f"v_min must be a finite number (m/s) or None, got {v_min!r}")
         self.v_min = None if v_min is None else float(v_min)
-        if not (math.isfinite(k1) and k1 > 0 and math.isfinite(k2) and k2 > 0):
-            raise ParameterError(f"k1, k2 must be finite and > 0, got {k1!r}, {k2!r}")
-        self.k1, self.k2 = float(k1), float(k2)
+        from sdtrack.controllers.base import gain_array
+
+        self.k1, self.k2 = gain_array("k1", k1), gain_array("k2", k2)
+        try:
+            np.broadcast_shapes(self.k1.shape, self.k2.shape)
+        except ValueError:
+            raise ParameterError(f"k1 and k2 must broadcast together, got shapes "
+                                 f"{self.k1.shape} and {self.k2.shape}") from None
         self.qp_passes = (None if qp_passes is None
                           else _int_in("qp_passes", qp_passes, 1, MAX_QP_PASSES))
 
     @property
     def batch_shape(self) -> tuple[int, ...]:
-        return ()
+        """The broadcast shape of the gains (``()`` for scalar gains): a batch of loops may
+        give each its own ``k1``, ``k2`` (a sweep's gain axes)."""
+        return np.broadcast_shapes(self.k1.shape, self.k2.shape)
 
     def supports(self, plant: Any) -> None:
+        """The unicycle (25) itself: the solver predicts with the exact ZOH of (25), so a
+        plant whose hold step differs (a subclass with other dynamics or parameters that
+        enter them) is refused rather than controlled as if it were the unicycle."""
         unicycle_only(self, plant)
+        if not _is_unicycle_model(plant):
+            raise ParameterError(
+                f"PredictiveSD predicts with the exact ZOH step of the unicycle (25), and the "
+                f"plant {type(plant).__name__} ({getattr(plant, 'name', '?')!r}) has another "
+                "hold step (its dynamics or their parameters differ); its predictions would "
+                "not be this plant's: use EstimatorPredictor or SteeringSD, whose estimator "
+                "runs the plant's own step")
 
     def check_run(self, n_steps: int, x0: np.ndarray) -> None:
         """Refuse, before any work, a horizon longer than the run and a start below
@@ -158,9 +176,21 @@ class PredictiveSD:
         z = np.stack([r.derivatives(t)[:, 0, :] for r in refs])
         return np.ascontiguousarray(z[..., 0] + 1j * z[..., 1])
 
+    def plan_rows(self, period: float, batch: tuple[int, ...]) -> np.ndarray:
+        """The kernel's per-loop constants ``(L1, L2, V_min, Phi_21, Phi_22)`` (31): one row
+        shared by every loop for scalar gains, else one per loop of ``batch``."""
+        phi = error_transition(self.k1, self.k2, period)
+        if phi.ndim > 2:
+            phi = np.broadcast_to(phi, (*batch, 2, 2)).reshape(-1, 2, 2)
+        phi = phi.reshape(-1, 2, 2)
+        rows = np.empty((phi.shape[0], 5))
+        rows[:, :3] = [*self.limits, -math.inf if self.v_min is None else self.v_min]
+        rows[:, 3], rows[:, 4] = phi[:, 1, 0], phi[:, 1, 1]
+        return rows
+
     def run(self, states: np.ndarray, inputs: np.ndarray, refs: list, period: float,
             noise: np.ndarray | None, saturation: np.ndarray,
-            engine: str = "auto") -> np.ndarray:
+            engine: str = "auto", batch: tuple[int, ...] | None = None) -> np.ndarray:
         """Fill ``states (B, N+1, 4)`` (``states[:, 0]`` given) and ``inputs (B, N, 2)``:
         on the C loop (``engine`` ``"c"``, or ``"auto"`` where a C compiler works,
         :mod:`sdtrack.engine.c_predictive`) or on the numba kernel (the same bits). Returns,
@@ -174,9 +204,7 @@ class PredictiveSD:
         zvel = np.ascontiguousarray(dz[..., 0] + 1j * dz[..., 1])
         ref0 = np.stack([r.derivatives(np.array([0.0, period])) for r in refs])
         ref0 = np.ascontiguousarray(np.stack([ref0[:, 0, 0], ref0[:, 0, 1], ref0[:, 1, 1]], 1))
-        phi = error_transition(self.k1, self.k2, period)
-        v_min = -math.inf if self.v_min is None else self.v_min
-        plan = np.array([[*self.limits, v_min, phi[1, 0], phi[1, 1]]])
+        plan = self.plan_rows(period, (states.shape[0],) if batch is None else batch)
         noisy = noise is not None
         w = noise if noisy else np.zeros((1, 1, 4))
         args = (states, inputs, zref, zvel, ref0, w, noisy, period, self.points, self.horizon,
@@ -234,3 +262,31 @@ def check_speed_bound(reference: Any, v_min: float | None, t_end: float,
         raise ParameterError(f"v_min = {v_min:g} m/s is not below the reference's speed "
                              f"{speed:.4g} m/s at t = {t:.4g} s: the reference needs "
                              "less there; choose v_min below it")
+
+
+def _hold_key(plant: Any) -> tuple:
+    """The plant's traced hold step (instructions and parameters), comparable by value."""
+    from sdtrack.engine.program import trace_hold
+
+    program, params = trace_hold(plant)
+    if program is None:
+        return ()
+    return (tuple((i.op, i.args, i.source, i.value) for i in program.instructions),
+            program.outputs, params)
+
+
+@functools.lru_cache(maxsize=16)
+def _unicycle_hold_key() -> tuple:
+    from sdtrack.systems.unicycle import Unicycle
+
+    return _hold_key(Unicycle())
+
+
+def _is_unicycle_model(plant: Any) -> bool:
+    """Whether ``plant``'s hold step is the unicycle's (25) exact ZOH, operation for
+    operation (the model the predictive kernel is written on)."""
+    from sdtrack.systems.unicycle import Unicycle
+
+    if type(plant) is Unicycle:
+        return True
+    return _hold_key(plant) == _unicycle_hold_key()

@@ -180,7 +180,7 @@ def _controller(base: Any, k1: Any, k2: Any):
         from sdtrack.controllers.predictive import PredictiveSD
 
         return PredictiveSD(base.horizon, limits=base.input_limit, v_min=base.v_min,
-                            k1=base.k1, k2=base.k2)
+                            k1=k1, k2=k2)
     if base.controller == "sd_steer":
         from sdtrack.steering import SteeringSD
 

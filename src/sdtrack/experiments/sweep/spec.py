@@ -115,8 +115,13 @@ class BaseCase(_Model):
         return v.lower()
 
     def model_post_init(self, __context: Any) -> None:
-        if self.controller in ("predictive", "sd_steer") and self.arithmetic == "fixed":
-            raise ValueError(f"controller {self.controller!r} runs in float64 only")
+        from sdtrack.controllers.registry import refusal
+
+        for feature, asked in (("fixed", self.arithmetic == "fixed"),
+                               ("timing", self.timing is not None)):
+            message = refusal(self.controller, feature) if asked else None
+            if message is not None:
+                raise ValueError(message)
         if self.v_min is not None and self.controller not in ("predictive", "sd_steer"):
             raise ValueError("v_min is kept by controller 'predictive' or 'sd_steer' only")
         if self.arithmetic == "fixed" and self.estimator == "exact":

@@ -1,0 +1,124 @@
+"""The law registry: what each law kind supports, as data, and the one refusal of the rest.
+
+Every feature of a run (timing faults, fixed point, actuator limits, measurement noise,
+metrics-only runs, sweeps, code generation, SIL, PIL) either works on a law or is refused at
+the boundary, before any work, with the one message :func:`refusal` writes from this table.
+The boundaries (:func:`sdtrack.simulate.simulate`, scenario and sweep files,
+``sdtrack codegen``/``sil``/``pil``) call :func:`require`; none of them states a law's
+support on its own.
+
+A law kind is the ``name`` of a law object (``EstimatorPredictor.name == "sd"``, ``"sd_ts"``
+with timestamps) and the ``kind`` of a scenario's ``[controller]`` table (a sweep's
+``controller``). The general-method laws of Section III (:mod:`sdtrack.controllers.general`)
+share the kinds ``sd`` and ``cthold``; what they need of a plant to be traced (and so to run
+in fixed point or as C) is the plant's business (:meth:`FlatEstimatorPredictor.traced`).
+
+To add a law kind, add a :class:`LawKind` to :data:`LAWS`: the features it cannot run, each
+with the reason and what to use instead. ``docs/architecture.md`` holds the table
+:func:`feature_table` writes, and a test runs every cell of it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from sdtrack.errors import ParameterError
+
+FEATURES: dict[str, str] = {
+    "timing": "timing faults ([timing], simulate(timing=...))",
+    "fixed": "bit-true fixed point (arithmetic = 'fixed')",
+    "limits": "actuator limits ([limits], input_limits=...)",
+    "noise": "measurement noise",
+    "metrics": "metrics-only runs (keep = 'metrics')",
+    "sweep": "sweeps (sdtrack sweep)",
+    "codegen": "C code generation (sdtrack codegen)",
+    "sil": "software in the loop (sdtrack sil)",
+    "pil": "processor in the loop (sdtrack pil; the integer-only step, in fixed point)",
+}
+"""The features a law either supports or refuses, by key, with what the key means."""
+
+
+@dataclass(frozen=True)
+class LawKind:
+    """One law kind: its title and the features it refuses, each with its reason."""
+
+    kind: str
+    title: str
+    refuses: dict[str, str] = field(default_factory=dict)
+
+    def supports(self, feature: str) -> bool:
+        if feature not in FEATURES:
+            raise KeyError(f"unknown feature {feature!r}; features: {tuple(FEATURES)}")
+        return feature not in self.refuses
+
+
+_PIL_FIXED = ("PIL runs the integer-only step on the board, and this law runs in float64 "
+              "only; use sd, sd_ts or cthold in fixed point (arithmetic = 'fixed')")
+_PREDICTIVE_LOOP = ("its Gauss-Newton solver runs in its own compiled loop, which has no "
+                    "timing model, no fixed-point arithmetic and no C export yet; use sd, "
+                    "sd_ts, cthold or sd_steer for")
+
+LAWS: dict[str, LawKind] = {law.kind: law for law in (
+    LawKind("sd", "the SD estimator-predictor (29)-(32)"),
+    LawKind("sd_ts", "the timestamp-aware SD law"),
+    LawKind("cthold", "the CT+Hold emulation of (27)"),
+    LawKind("sd_steer", "the SD law with constraint-aware steering",
+            {"fixed": "its steering clips against limits in float64 only; use sd or cthold "
+                      "for fixed point",
+             "pil": _PIL_FIXED}),
+    LawKind("predictive", "the multistep predictive SD law",
+            {"timing": f"{_PREDICTIVE_LOOP} timing faults (or remove the [timing] table)",
+             "fixed": f"{_PREDICTIVE_LOOP} fixed point",
+             "codegen": f"{_PREDICTIVE_LOOP} generated C",
+             "sil": f"{_PREDICTIVE_LOOP} SIL",
+             "pil": f"{_PREDICTIVE_LOOP} PIL"}),
+    LawKind("ct", "the continuous-time law (27)",
+            {f: "it is not sampled: it runs in the continuous-time simulation "
+                "(simulate_continuous); use sd or cthold"
+             for f in FEATURES if f != "metrics"}),
+)}
+"""Every law kind, by ``kind`` (the law's ``name``)."""
+
+
+def law_kind(law: Any) -> LawKind:
+    """The registry entry of a law object or a kind name."""
+    kind = law if isinstance(law, str) else getattr(law, "name", None)
+    if kind not in LAWS:
+        raise ParameterError(f"unknown law {law!r}; the law kinds are {tuple(LAWS)}")
+    return LAWS[kind]
+
+
+def refusal(law: Any, feature: str) -> str | None:
+    """The one message refusing ``feature`` to ``law`` (None: it supports it). A law of
+    the user's own (a :class:`~sdtrack.controllers.base.DigitalController` of another
+    ``name``) runs in the one loop and has every feature the loop gives a traced law."""
+    kind = law if isinstance(law, str) else getattr(law, "name", None)
+    if kind not in LAWS:
+        if feature not in FEATURES:
+            raise KeyError(f"unknown feature {feature!r}; features: {tuple(FEATURES)}")
+        return None
+    entry = LAWS[kind]
+    if entry.supports(feature):
+        return None
+    return (f"controller {entry.kind!r} ({entry.title}) does not support "
+            f"{FEATURES[feature]}: {entry.refuses[feature]}")
+
+
+def require(law: Any, feature: str) -> None:
+    """Raise :class:`~sdtrack.errors.ParameterError` with :func:`refusal` if ``law`` does
+    not support ``feature``; the boundaries call this before any work."""
+    message = refusal(law, feature)
+    if message is not None:
+        raise ParameterError(message)
+
+
+def feature_table() -> str:
+    """The law x feature table of ``docs/architecture.md`` (Markdown), from :data:`LAWS`."""
+    head = "| law | " + " | ".join(FEATURES) + " |"
+    rule = "|---|" + "---|" * len(FEATURES)
+    rows = []
+    for entry in LAWS.values():
+        cells = ["yes" if entry.supports(f) else "no" for f in FEATURES]
+        rows.append(f"| `{entry.kind}` | " + " | ".join(cells) + " |")
+    return "\n".join([head, rule, *rows])
