@@ -398,7 +398,7 @@ def _scenario(tmp_path, body):
      'v_min = 0.5\n', "infeasible start"),
     ('[limits]\nv_min = 0.5\n', "kept by kind = 'predictive' or 'sd_steer' only"),
     ('arithmetic = "fixed"\nword_length = 16\n[controller]\nkind = "predictive"\n',
-     "float64 only"),
+     "does not support bit-true fixed point"),
 ])
 def test_scenario_refusals_exit_2(tmp_path, body, message):
     res = runner.invoke(app, ["simulate", str(_scenario(tmp_path, body)), "--out",
@@ -553,3 +553,25 @@ def test_steering_beats_saturating_afterwards(lim):
     assert np.all(np.abs(res.inputs) <= np.asarray(lim) * (1 + 1e-12))
     assert res.states[..., 2].min() >= 0.5 - 1e-9
     assert _err(res) <= 0.6 * _err(sat)
+
+
+@pytest.mark.parametrize("engine", ["numba", "c"])
+@pytest.mark.parametrize(("k1", "k2", "x0"), [(14.0, 100.0, (10.0, 2.0, 20.0, 0.3)),
+                                              (3.0, 7.0, (-5.0, 1.0, 5.0, 2.0))])
+def test_initial_guess_is_the_sd_law(engine, k1, k2, x0):
+    """The SD target inside the predictive kernels, against an independent (30)-(32).
+
+    At ``k = 0`` the kernel starts from the SD law's input; one Gauss-Newton step with
+    damping 1e12 moves it by ``|J^T r| / 1e12`` (measured 1e-10 relative), so ``U_0`` is the
+    SD input to 1e-8. ``tests/independent.py`` computes it with ``scipy.linalg.expm`` and no
+    code of sdtrack; a wrong gain, sign or angle wrap in either kernel's copy moves it by
+    O(1).
+    """
+    from independent import sd_control
+
+    x0 = np.asarray(x0, float)
+    law = PredictiveSD(3, first_iterations=1, damping=1e12, k1=k1, k2=k2)
+    res = simulate(law, PAPER, x0, T, 4 * T, engine=engine)
+    d = PAPER.derivatives(np.array([0.0, T]))
+    np.testing.assert_allclose(res.inputs[0], sd_control(x0, d[0], d[1], T, k1, k2),
+                               rtol=1e-8)
