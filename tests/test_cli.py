@@ -141,7 +141,8 @@ def test_autoscale_command_writes_a_usable_table(tmp_path):
     "args, match",
     [
         (["convergence", "--periods-ms", "2,x"], "--periods-ms must be"),
-        (["convergence", "--periods-ms", "2,-4"], "periods must be"),
+        (["convergence", "--periods-ms", "2,-4"],
+         "--periods-ms must be at least two finite periods > 0 (ms), got '2,-4'"),
         (["convergence", "--estimator", "rk9"], "estimator must be one of"),
         (["simulate", "missing.toml"], "cannot read scenario file"),
         (["wordlength", "--words", "8-x"], "--words must be"),

@@ -27,6 +27,7 @@ next sample (a deadbeat sequence, error 0 without limits).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -304,7 +305,8 @@ def optimal_bound(reference, x0, period: float, t_end: float, *, limits=None,
                   v_min: float | None = None, objective: str = "ls", points: int = 4,
                   starts: list[np.ndarray] | None = None,
                   steady_state_from: float = STEADY_STATE_FROM,
-                  max_nfev: int = 2000) -> BoundResult:
+                  max_nfev: int = 2000,
+                  progress: Callable[[str], None] | None = None) -> BoundResult:
     """The yardstick (module docstring) for one scenario.
 
     Parameters
@@ -324,6 +326,9 @@ def optimal_bound(reference, x0, period: float, t_end: float, *, limits=None,
         ``M`` points per period in (B2).
     starts : list of arrays (N, 2), optional
         Initial sequences; default: the saturated SD law's inputs and the predictive law's.
+    progress : callable, optional
+        Called with a short description after each optimizer phase of each start:
+        :func:`phases_per_start` times per start (for a progress display).
 
     Raises
     ------
@@ -357,18 +362,31 @@ def optimal_bound(reference, x0, period: float, t_end: float, *, limits=None,
         starts = default_starts(reference, x0, period, t_end, lims, v_min)
     rows: list[dict] = []
     best: tuple[float, np.ndarray, str] | None = None
-    for s in starts:
+
+    def done(i: int, what: str, count: int = 1) -> None:
+        for _ in range(count):
+            if progress:
+                progress(f"bound: start {i + 1}/{len(starts)}, {what}")
+
+    for i, s in enumerate(starts):
         u0 = np.asarray(s, float).reshape(-1)
         u, info = _least_squares(prob, u0, max_nfev)
+        done(i, "least squares")
         if objective == "max" and info["converged"]:
             u, info = _pnorm(prob, u, max_nfev)
+            done(i, "p-norm continuation")
             if info["converged"]:
                 u_e, info_e = _minimax(prob, u, maxiter=200)
+                done(i, "epigraph step")
                 if info_e["converged"] and (prob.intersample_metric(u_e)
                                             <= prob.intersample_metric(u)):
                     u, info = u_e, info_e
                 else:
                     info["status"] += f"; epigraph polish not taken ({info_e['status']})"
+            else:
+                done(i, "epigraph step skipped")
+        elif objective == "max":
+            done(i, "not converged, skipped", 2)
         err = prob.metric(u)
         rows.append({"error": err, **info})
         if info["converged"] and (best is None or err < best[0]):
@@ -386,6 +404,19 @@ def optimal_bound(reference, x0, period: float, t_end: float, *, limits=None,
     return BoundResult(objective, best[0], u.reshape(n, 2), best[2], rows,
                        prob.intersample_metric(u), float(np.min(x[:, 2])),
                        (float(np.max(np.abs(u[0::2]))), float(np.max(np.abs(u[1::2])))))
+
+
+def phases_per_start(objective: str) -> int:
+    """How many optimizer phases :func:`optimal_bound` runs per start: 1 for ``ls``; 3 for
+    ``max`` (least squares, p-norm continuation, epigraph step)."""
+    return 1 if objective == "ls" else 3
+
+
+def scenario_bound_steps(sc, objective: str = "ls") -> int:
+    """How many times :func:`scenario_bound` calls its ``progress``: one per law simulated,
+    then :func:`phases_per_start` per start (one start per law)."""
+    laws = 1 + sum(sc.controller.kind != k for k in ("sd", "predictive", "sd_steer"))
+    return laws * (1 + phases_per_start(objective))
 
 
 def default_starts(reference, x0, period, t_end, limits, v_min) -> list[np.ndarray]:
@@ -416,11 +447,14 @@ def stored_scenario_bound(sc, plant, ref, x0) -> dict | None:
                               sc.limits.v_min if sc.limits else None, sc.steady_state_from)
 
 
-def scenario_bound(sc, base_dir=".", objective: str = "ls") -> tuple[BoundResult, list[dict]]:
+def scenario_bound(sc, base_dir=".", objective: str = "ls",
+                   progress: Callable[[str], None] | None = None
+                   ) -> tuple[BoundResult, list[dict]]:
     """The bound of a scenario and the metrics rows of its law, the saturated SD law
     (29)-(32), the SD law with constraint-aware steering and the predictive law (P1)
     (``H = 10`` unless the scenario's own), each with
-    ``bound_ratio`` = error / bound.
+    ``bound_ratio`` = error / bound. ``progress`` is called with a short description after
+    each law's run and each optimizer phase (:func:`scenario_bound_steps` times in all).
 
     Raises
     ------
@@ -472,12 +506,16 @@ def scenario_bound(sc, base_dir=".", objective: str = "ls") -> tuple[BoundResult
             from sdtrack.steering import SteeringSD
 
             laws["sd_steer"] = SteeringSD(limits, v_min, sc.controller.k1, sc.controller.k2)
-        runs = {k: simulate(law, ref, x0, sc.period, sc.t_end, input_limits=limits,
-                            label=f"{sc.name}.{k}") for k, law in laws.items()}
+        runs = {}
+        for k, law in laws.items():
+            runs[k] = simulate(law, ref, x0, sc.period, sc.t_end, input_limits=limits,
+                               label=f"{sc.name}.{k}")
+            if progress:
+                progress(f"simulated the {k} law")
         starts = [r.inputs for r in runs.values()]
         bound = optimal_bound(ref, x0, sc.period, sc.t_end, limits=limits, v_min=v_min,
                               objective=objective, starts=starts,
-                              steady_state_from=sc.steady_state_from)
+                              steady_state_from=sc.steady_state_from, progress=progress)
     except ParameterError as err:
         raise ConfigError(f"scenario {sc.name!r}: {err}") from None
     rows = []

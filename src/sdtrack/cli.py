@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import gc
+import math
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -16,7 +17,7 @@ from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeEl
 from rich.table import Table
 
 from sdtrack import __version__
-from sdtrack.errors import SdtrackError
+from sdtrack.errors import ParameterError, SdtrackError
 
 app = typer.Typer(
     name="sdtrack",
@@ -30,6 +31,7 @@ app = typer.Typer(
 console = Console(stderr=True, soft_wrap=True)
 out_console = Console(soft_wrap=True)
 
+
 def _out_path(text: str | Path) -> Path:
     """``--out`` as a path; an empty one is refused (``Path("")`` would be the current
     folder)."""
@@ -38,6 +40,36 @@ def _out_path(text: str | Path) -> Path:
     if not text.strip():
         raise typer.BadParameter(f"must be a folder path, got {text!r}")
     return Path(text)
+
+
+def _number(option: str, unit: str, integer: bool = False) -> Callable[[Any], float | int]:
+    """A parser for a numeric option: an error names the option (``Invalid value for
+    '--word'``), its unit and the text given when the text is not a number; the command
+    checks the range."""
+    kind = "an integer" if integer else "a number"
+
+    def parse(text: Any) -> float | int:
+        if not isinstance(text, str):  # the default
+            return text
+        try:
+            return int(text) if integer else float(text)
+        except ValueError:
+            raise typer.BadParameter(f"must be {kind} ({unit}), got {text!r}") from None
+
+    return parse
+
+
+def _check_range(option: str, value: float, unit: str, lo: float, hi: float = math.inf,
+                 lo_open: bool = True, what: str = "a finite number") -> None:
+    """Refuse ``value`` outside ``(lo, hi]`` (``[lo, hi]`` if not ``lo_open``), naming
+    ``option``, its unit and the value."""
+    above = value > lo if lo_open else value >= lo
+    if not (math.isfinite(value) and above and value <= hi):
+        if math.isinf(hi):
+            allowed = f"{'>' if lo_open else '>='} {lo:g}"
+        else:
+            allowed = f"in {'(' if lo_open else '['}{lo:g}, {hi:g}]"
+        raise ParameterError(f"{option} must be {what} {allowed} ({unit}), got {value!r}")
 
 
 OutOption = Annotated[
@@ -97,17 +129,39 @@ def _show_table(title: str, heads: tuple[str, ...], rows: list[tuple[str, ...]])
     out_console.print(table)
 
 
+def _cell(v: Any, full: bool = False) -> str:
+    """A table cell: 4 significant digits for a number on a terminal; ``full`` (the piped
+    Markdown table, read by programs) gives every digit, as the CSV files do."""
+    if isinstance(v, float):
+        return repr(v) if full else f"{v:.4g}"
+    return str(v)
+
+
+def _error_head(rows: list[dict]) -> tuple[str, bool]:
+    """The console head of ``max_error_after_2s_m`` with its real window (``err t>=5s``),
+    and whether the rows' windows differ (then each row shows its own)."""
+    from sdtrack.metrics import STEADY_STATE_FROM, WINDOW_COLUMN, window_label
+
+    windows = {float(r.get(WINDOW_COLUMN, STEADY_STATE_FROM)) for r in rows}
+    if len(windows) == 1:
+        return f"{window_label(windows.pop())} [m]", False
+    return "err t>=from [m]", True
+
+
 def _show_metrics(rows: list[dict], title: str) -> None:
+    from sdtrack.metrics import WINDOW_COLUMN
+
+    head, per_row = _error_head(rows)
     cols = ("controller", "period_s", "arithmetic", "max_error_after_2s_m", "rms_error_m",
             "max_abs_u1", "max_abs_u2", "min_speed")
-    heads = ("law", "T [s]", "arith", "err t>=2s [m]", "rms err [m]", "max|u1|", "max|u2|",
-             "min V")
+    heads = ("law", "T [s]", "arith", head, "rms err [m]", "max|u1|", "max|u2|", "min V")
+    if per_row:
+        cols = (*cols[:4], WINDOW_COLUMN, *cols[4:])
+        heads = (*heads[:4], "from [s]", *heads[4:])
     if all("bound_ratio" in r for r in rows):  # against the recorded bound
         cols, heads = (*cols, "bound_m", "bound_ratio"), (*heads, "bound [m]", "ratio")
     full = not out_console.is_terminal
-    _show_table(title, heads, [
-        tuple((repr(r[c]) if full else f"{r[c]:.4g}") if isinstance(r[c], float) else str(r[c])
-              for c in cols) for r in rows])
+    _show_table(title, heads, [tuple(_cell(r[c], full) for c in cols) for r in rows])
 
 
 def _version(value: bool) -> None:
@@ -152,6 +206,29 @@ def simulate(
     out: OutOption = Path("results"),
 ) -> None:
     """Simulate one scenario from a TOML file; write its CSV, metrics and plots."""
+    from sdtrack.scenario import load_scenario
+    from sdtrack.validation import check_output_dir
+
+    try:
+        sc = load_scenario(scenario)
+        check_output_dir(out)
+        with _progress(3, f"scenario {sc.name}") as step:
+            row, res, rel = _simulate_scenario(sc, scenario.parent, out, step)
+    except (SdtrackError, OSError) as err:
+        _fail(err)
+    _show_metrics([row], f"Scenario {sc.name}")
+    if "bound_m" in row:
+        _say(f"against the {row['bound_objective']} bound recorded by `sdtrack bound`: "
+             f"{row['bound_ratio']:.3g} x")
+    for ev in res.events:
+        _note(ev)
+    _say(f"Wrote {rel}, {sc.name}.metrics.csv, {sc.name}.metrics.md and {sc.name}.png to {out}")
+
+
+def _simulate_scenario(sc: Any, base_dir: Path, out: Path,
+                       step: Callable[[str], None]) -> tuple[dict, Any, str]:
+    """The work of ``simulate``: the run, its metrics row and its files in ``out``
+    (``step`` after each of the three)."""
     import matplotlib.pyplot as plt
 
     from sdtrack.bound_store import BOUND_COLUMNS
@@ -163,49 +240,40 @@ def simulate(
     )
     from sdtrack.outdir import staged_output
     from sdtrack.plots import save_figure
-    from sdtrack.scenario import load_scenario, run_scenario
-    from sdtrack.validation import check_output_dir
+    from sdtrack.scenario import run_scenario
 
-    try:
-        sc = load_scenario(scenario)
-        check_output_dir(out)
-        res = run_scenario(sc, scenario.parent)  # checks the plant, size, table first
-        rel = f"{sc.name}.csv"
-        extra = {"estimator": sc.controller.estimator} if sc.controller.kind == "sd" else {}
-        if sc.controller.kind == "cthold":
-            extra["delay"] = sc.controller.delay
-        row = metrics_row(res, rel, sc.steady_state_from, **extra)
-        if res.states.ndim == 2:  # one loop: against its bound, if `sdtrack bound` found one
-            from sdtrack.bound import stored_scenario_bound
-            from sdtrack.bound_store import with_bound
+    res = run_scenario(sc, base_dir)  # checks the plant, size, table first
+    step(f"simulated {sc.name}")
+    rel = f"{sc.name}.csv"
+    extra = {"estimator": sc.controller.estimator} if sc.controller.kind == "sd" else {}
+    if sc.controller.kind == "cthold":
+        extra["delay"] = sc.controller.delay
+    row = metrics_row(res, rel, sc.steady_state_from, **extra)
+    if res.states.ndim == 2:  # one loop: against its bound, if `sdtrack bound` found one
+        from sdtrack.bound import stored_scenario_bound
+        from sdtrack.bound_store import with_bound
 
-            row = with_bound(row, stored_scenario_bound(sc, res.plant, res.references[0],
-                                                        res.states[0]))
-        columns = METRICS_COLUMNS + (BOUND_COLUMNS if "bound_m" in row else ())
-        with staged_output(out) as stage:
-            res.to_csv(stage / rel)
-            write_csv([row], stage / f"{sc.name}.metrics.csv", columns)
-            write_markdown([row], stage / f"{sc.name}.metrics.md", f"Scenario {sc.name}",
-                           columns)
-            fig, axes = plt.subplots(2, 2, figsize=(11, 8))
-            try:
-                res.plot("position", ax=axes[0, 0])
-                res.plot("error", ax=axes[0, 1])
-                res.plot("inputs", ax=axes[1, :])
-                axes[0, 0].legend(fontsize=8)
-                fig.suptitle(f"Scenario {sc.name}")
-                save_figure(fig, stage / sc.name, formats=("png",))  # what the message names
-            finally:
-                plt.close(fig)
-    except (SdtrackError, OSError) as err:
-        _fail(err)
-    _show_metrics([row], f"Scenario {sc.name}")
-    if "bound_m" in row:
-        _say(f"against the {row['bound_objective']} bound recorded by `sdtrack bound`: "
-             f"{row['bound_ratio']:.3g} x")
-    for ev in res.events:
-        _note(ev)
-    _say(f"Wrote {rel}, {sc.name}.metrics.csv, {sc.name}.metrics.md and {sc.name}.png to {out}")
+        row = with_bound(row, stored_scenario_bound(sc, res.plant, res.references[0],
+                                                    res.states[0]))
+    columns = METRICS_COLUMNS + (BOUND_COLUMNS if "bound_m" in row else ())
+    step(f"metrics of {sc.name}")
+    with staged_output(out) as stage:
+        res.to_csv(stage / rel)
+        write_csv([row], stage / f"{sc.name}.metrics.csv", columns)
+        write_markdown([row], stage / f"{sc.name}.metrics.md", f"Scenario {sc.name}",
+                       columns)
+        fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+        try:
+            res.plot("position", ax=axes[0, 0])
+            res.plot("error", ax=axes[0, 1])
+            res.plot("inputs", ax=axes[1, :])
+            axes[0, 0].legend(fontsize=8)
+            fig.suptitle(f"Scenario {sc.name}")
+            save_figure(fig, stage / sc.name, formats=("png",))  # what the message names
+        finally:
+            plt.close(fig)
+    step(f"wrote {sc.name}")
+    return row, res, rel
 
 
 @app.command()
@@ -227,18 +295,15 @@ def convergence(
     ] = None,
 ) -> None:
     """Steady-state error of SD and CT+Hold against T; fitted O(T^2) slope; CSV and plot."""
-    from sdtrack.errors import ParameterError
-    from sdtrack.estimators import get_estimator
-    from sdtrack.experiments.convergence import DEFAULT_PERIODS, convergence_study
+    from sdtrack.experiments.convergence import DEFAULT_PERIODS, check_periods, convergence_study
     from sdtrack.outdir import staged_output
     from sdtrack.validation import check_output_dir
 
     if plant is not None:
         from sdtrack.experiments.plant_convergence import plant_convergence
-        from sdtrack.plantfile import load_plant
 
         try:
-            name = load_plant(plant).name
+            name = _load_plant_option(plant).name
             check_output_dir(out)
             with _progress(10, f"convergence of {plant}") as step, \
                     staged_output(out) as stage:
@@ -248,19 +313,22 @@ def convergence(
         _show_table(f"Measured orders: {plant}", ("quantity", "method", "expected", "slope"),
                     [(r["quantity"], r["method"], r["expected"], f"{r['slope']:.2f}")
                      for r in res["rows"]])
-        _say(f"Wrote convergence_{name}.csv, .md and .png to {out}")
+        _say(f"Wrote convergence_{name}.csv, convergence_{name}.md, convergence_{name}.png "
+             f"and convergence_{name}.pdf to {out}")
         return
     try:
-        get_estimator(estimator)
+        _check_estimator(estimator)
         if periods_ms is None:
             periods = DEFAULT_PERIODS
         else:
             try:
-                periods = tuple(float(p) / 1000 for p in periods_ms.split(",") if p.strip())
+                ms = [float(p) for p in periods_ms.split(",") if p.strip()]
             except ValueError:
                 raise ParameterError(
                     f"--periods-ms must be comma-separated numbers (ms), got {periods_ms!r}"
                 ) from None
+            periods = tuple(check_periods([v / 1000 for v in ms], option="--periods-ms",
+                                          unit="ms", given=repr(periods_ms)))
         check_output_dir(out)
         with _progress(2 * len(periods), "convergence") as step, staged_output(out) as stage:
             res = convergence_study(stage, periods, estimator=estimator, progress=step)
@@ -268,16 +336,39 @@ def convergence(
         _fail(err)
     _say(f"SD ({estimator}) steady-state error slope: {res['slope']:.3f} "
          "(Proposition 1: 2 for q >= 2)")
-    _say(f"Wrote convergence.csv, convergence.md and convergence.png to {out}")
+    _say(f"Wrote convergence.csv, convergence.md, convergence.png and convergence.pdf to {out}")
+
+
+def _check_estimator(estimator: str) -> None:
+    """``--estimator`` as a known estimator, or an error naming the option."""
+    from sdtrack.estimators import TABLEAUS, get_estimator
+
+    try:
+        get_estimator(estimator)
+    except SdtrackError:
+        raise ParameterError(f"--estimator must be one of {[*TABLEAUS, 'exact', 'ideal']}, "
+                             f"got {estimator!r}") from None
+
+
+def _load_plant_option(plant: str) -> Any:
+    """``--plant`` loaded, or its error with the option named."""
+    from sdtrack.plantfile import load_plant
+
+    try:
+        return load_plant(plant)
+    except SdtrackError as err:
+        text = str(err)
+        text = ("--" + text) if text.startswith("plant ") else f"--plant {plant!r}: {text}"
+        raise ParameterError(text) from None
 
 
 def _parse_words(words: str) -> list[int]:
     """``"8-32"`` or ``"8,12,16"`` as a list of word lengths within the allowed range."""
     from sdtrack.arith.fixedtypes import MAX_WORD, MIN_WORD
-    from sdtrack.errors import ParameterError
 
     bad = ParameterError(f"--words must be a range like 8-32 or a list like 8,12,16; word "
-                         f"lengths must be integers in [{MIN_WORD}, {MAX_WORD}]; got {words!r}")
+                         f"lengths must be integers in [{MIN_WORD}, {MAX_WORD}] (bits); got "
+                         f"{words!r}")
     try:
         if "-" in words:
             lo, hi = (int(w) for w in words.split("-", 1))
@@ -297,22 +388,23 @@ def wordlength(
     out: OutOption = Path("results"),
     words: Annotated[str, typer.Option(help="Word lengths: a range A-B or a list A,B,C.")]
     = "8-32",
-    period_ms: Annotated[float, typer.Option("--period-ms", help="Sample period [ms].")] = 30.0,
+    period_ms: Annotated[float, typer.Option("--period-ms", help="Sample period [ms].",
+                                             parser=_number("--period-ms", "ms"))] = 30.0,
 ) -> None:
     """Steady-state error of SD and CT+Hold against the fixed-point word length; CSV, plot."""
-    from sdtrack.errors import ParameterError
     from sdtrack.experiments.paper import PAPER_T_END
     from sdtrack.experiments.wordlength import wordlength_study
     from sdtrack.outdir import staged_output
-    from sdtrack.validation import check_output_dir, check_run_size, positive_finite
+    from sdtrack.validation import check_output_dir, check_run_size
 
     try:
         wl = _parse_words(words)
-        period = positive_finite("--period-ms", period_ms) / 1000
+        _check_range("--period-ms", period_ms, "ms", 0.0)
+        period = period_ms / 1000
         if period > PAPER_T_END / 4:
-            raise ParameterError(f"--period-ms must be in (0, {1e3 * PAPER_T_END / 4:g}] (the "
-                                 f"paper's {PAPER_T_END:g} s run needs samples in its "
-                                 f"steady-state window), got {period_ms:g}")
+            raise ParameterError(f"--period-ms must be in (0, {1e3 * PAPER_T_END / 4:g}] ms "
+                                 f"(the paper's {PAPER_T_END:g} s run needs samples in its "
+                                 f"steady-state window), got {period_ms!r}")
         check_run_size(1, max(round(PAPER_T_END / period), 1), 4, 2,
                        what=f"wordlength at T = {period_ms:g} ms",
                        way_out="a longer period (--period-ms)")
@@ -326,21 +418,24 @@ def wordlength(
     enough = min((w for w, e in sd.items() if e <= 1.1 * best), default=None)
     _say(f"SD reaches within 10 % of its best steady-state error ({best:.4g} m) "
          f"from {enough} bits")
-    _say(f"Wrote wordlength.csv, wordlength.md and wordlength.png to {out}")
+    _say(f"Wrote wordlength.csv, wordlength.md, wordlength.png and wordlength.pdf to {out}")
 
 
 @app.command()
 def autoscale(
     scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (digital law).")],
-    word: Annotated[int, typer.Option(help="Word length of every signal (2-32).")] = 16,
-    margin: Annotated[float, typer.Option(help="Head-room factor (>= 1).")] = 2.0,
+    word: Annotated[int, typer.Option(help="Word length of every signal [bits] (2-32).",
+                                      parser=_number("--word", "bits", integer=True))] = 16,
+    margin: Annotated[float, typer.Option(help="Head-room factor (>= 1).",
+                                          parser=_number("--margin", "a factor"))] = 2.0,
     out: Annotated[Path, typer.Option("--out", "-o", help="Type table TOML to write.",
                                       parser=_out_path)]
     = Path("types.toml"),
 ) -> None:
     """Record every signal's range in a float64 run of a scenario; write a type table."""
+    from sdtrack.arith.fixedtypes import MAX_WORD, MIN_WORD
     from sdtrack.arith.formats import autoscale as make_table
-    from sdtrack.errors import ConfigError, ParameterError
+    from sdtrack.errors import ConfigError
     from sdtrack.scenario import (
         check_scenario,
         load_scenario,
@@ -352,6 +447,9 @@ def autoscale(
     from sdtrack.validation import check_output_file
 
     try:
+        _check_range("--word", word, "bits", MIN_WORD, MAX_WORD, lo_open=False,
+                     what="an integer")
+        _check_range("--margin", margin, "a head-room factor", 1.0, lo_open=False)
         sc = load_scenario(scenario)
         check_output_file(out)
         c = sc.controller
@@ -375,15 +473,16 @@ def autoscale(
 def sweep(
     sweep_file: Annotated[Path, typer.Argument(metavar="SWEEP.toml",
                                                help="Sweep TOML file (see examples/).")],
-    out: Annotated[Path, typer.Option("--out", "-o", help="Store folder (created).",
-                                      parser=_out_path)] = Path(
-        "sweep_store"),
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Store folder (created; "
+                                             "required).", parser=_out_path)] = None,
     resume: Annotated[bool, typer.Option(help="Continue an interrupted sweep: compute only "
                                          "the chunks not yet stored.")] = False,
     scheduler: Annotated[str | None, typer.Option(help="Dask scheduler address "
                                                   "(tcp://host:8786).")] = None,
     workers: Annotated[int | None, typer.Option(help="Run on a local Dask cluster of N "
-                                                "worker processes.")] = None,
+                                                "worker processes.",
+                                                parser=_number("--workers", "worker processes",
+                                                               integer=True))] = None,
 ) -> None:
     """Run a sweep (grid and Monte Carlo over closed loops) into a resumable store."""
     from rich.progress import TimeRemainingColumn
@@ -393,8 +492,21 @@ def sweep(
     from sdtrack.validation import format_seconds
 
     try:
+        if out is None:
+            raise ParameterError("--out is required: the folder of the sweep store to create "
+                                 f"(e.g. `sdtrack sweep {sweep_file} --out sweep_store`)")
+        if workers is not None:
+            _check_range("--workers", workers, "worker processes", 1, 1024, lo_open=False,
+                         what="an integer")
         spec = load_sweep(sweep_file)
-        seconds = check_sweep(spec, out, resume=resume, scheduler=scheduler, workers=workers)
+        try:
+            seconds = check_sweep(spec, out, resume=resume, scheduler=scheduler,
+                                  workers=workers)
+        except ParameterError as err:  # name the options as the command line spells them
+            text = str(err)
+            if text.startswith(("scheduler ", "workers ")):
+                raise ParameterError(f"--{text}") from None
+            raise
         if not resume:
             _note(f"{spec.n_cases:,} cases in {spec.n_chunks:,} chunks; about "
                   f"{format_seconds(seconds)} on one core")
@@ -427,8 +539,11 @@ def sweep_report_command(
     store: Annotated[Path, typer.Argument(help="Store folder written by `sdtrack sweep`.")],
     out: Annotated[Path | None, typer.Option("--out", "-o", help="Folder for the report "
                                              "(default: the store).", parser=_out_path)] = None,
-    threshold: Annotated[float, typer.Option(help="Required steady-state error [m].")] = 0.1,
-    quantile: Annotated[float, typer.Option(help="Share of cases that must meet it.")] = 0.99,
+    threshold: Annotated[float, typer.Option(help="Required steady-state error [m].",
+                                             parser=_number("--threshold", "m"))] = 0.1,
+    quantile: Annotated[float, typer.Option(
+        help="Share of cases that must meet it (0-1].",
+        parser=_number("--quantile", "a share of the cases"))] = 0.99,
     partial: Annotated[bool, typer.Option(help="Report an unfinished sweep.")] = False,
 ) -> None:
     """Heatmaps, tracking regions, error distributions and a Markdown summary of a sweep."""
@@ -437,7 +552,9 @@ def sweep_report_command(
     from sdtrack.outdir import staged_output
 
     try:
-        read_spec(store)
+        _check_range("--threshold", threshold, "m", 0.0)
+        _check_range("--quantile", quantile, "a share of the cases", 0.0, 1.0)
+        spec = read_spec(store)
         with staged_output(out if out is not None else store) as stage:
             res = sweep_report(store, stage, threshold=threshold, quantile=quantile,
                                partial=partial)
@@ -445,7 +562,8 @@ def sweep_report_command(
         _fail(err)
     meets = res["meets"]
     _say(f"{len(meets)} of {len(res['summary'])} grid points keep the steady-state error "
-         f"<= {threshold:g} m for {quantile:.0%} of the cases")
+         f"(max for t >= {spec.steady_state_from:g} s) <= {threshold:g} m for "
+         f"{quantile:.0%} of the cases")
     _say(f"Wrote report.md, summary.csv and {len(res['figures'])} figures to {out or store}")
 
 
@@ -460,9 +578,8 @@ def bound(
 ) -> None:
     """The yardstick: the best ZOH input sequence found with full preview, within the
     scenario's limits; the laws' errors against it (bound_ratio)."""
-    from sdtrack.bound import OBJECTIVES, scenario_bound
+    from sdtrack.bound import OBJECTIVES, scenario_bound, scenario_bound_steps
     from sdtrack.bound_store import BOUND_COLUMNS
-    from sdtrack.errors import ParameterError
     from sdtrack.experiments.tables import METRICS_COLUMNS, write_csv
     from sdtrack.outdir import staged_output
     from sdtrack.scenario import load_scenario
@@ -474,7 +591,8 @@ def bound(
                                  f"{objective!r}")
         sc = load_scenario(scenario)
         check_output_dir(out)
-        result, rows = scenario_bound(sc, scenario.parent, objective)
+        with _progress(scenario_bound_steps(sc, objective), f"bound ({objective})") as step:
+            result, rows = scenario_bound(sc, scenario.parent, objective, progress=step)
         with staged_output(out) as stage:
             write_csv(rows, stage / f"{sc.name}.bound.csv",
                       (*METRICS_COLUMNS, *BOUND_COLUMNS))
@@ -486,7 +604,8 @@ def bound(
          f"converged, spread {b['spread_m']:.3g} m); {b['status']}")
     _say("a yardstick (the best sequence found, a local optimum), not a proof")
     _show_table(f"Scenario {sc.name}: laws against the bound",
-                ("law", "err t>=2s [m]", "bound [m]", "ratio", "max|u1|", "max|u2|", "min V"),
+                ("law", _error_head(rows)[0], "bound [m]", "ratio", "max|u1|", "max|u2|",
+                 "min V"),
                 [(r["controller"], f"{r['max_error_after_2s_m']:.4g}", f"{r['bound_m']:.4g}",
                   f"{r['bound_ratio']:.3g}", f"{r['max_abs_u1']:.4g}",
                   f"{r['max_abs_u2']:.4g}", f"{r['min_speed']:.4g}") for r in rows])

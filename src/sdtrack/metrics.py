@@ -14,6 +14,11 @@ from sdtrack.errors import ParameterError
 STEADY_STATE_FROM = 2.0
 """Start (s) of the steady-state window: the initial-error transient is over by then."""
 
+WINDOW_COLUMN = "steady_state_from_s"
+"""The column beside ``max_error_after_2s_m`` in every table: the start (s) of the window
+the metric was taken over. The metric keeps its historical name whatever the window (a
+scenario's ``steady_state_from``); this column says which window it is."""
+
 METRIC_NAMES = (
     "rms_error_m",
     "max_error_after_2s_m",
@@ -22,6 +27,11 @@ METRIC_NAMES = (
     "max_abs_u2",
     "min_speed",
 )
+
+
+def window_label(steady_state_from: float = STEADY_STATE_FROM) -> str:
+    """The console label of the steady-state error, ``"err t>=5s"`` for a window from 5 s."""
+    return f"err t>={steady_state_from:g}s"
 
 
 def position_error(positions: np.ndarray, reference: np.ndarray) -> np.ndarray:

@@ -41,6 +41,23 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return path
 
 
+def format_time(t: float) -> str:
+    """An instant as a CSV cell: 12 significant digits, as the shortest float that reads so.
+
+    ``t_k = k T`` is a float product that carries rounding noise in its last bits
+    (``133 * 0.03 = 3.9899999999999998``); 12 significant digits drop that noise and keep
+    every instant of a grid of up to 10^9 periods distinct.
+
+    Examples
+    --------
+    >>> format_time(133 * 0.03)
+    '3.99'
+    >>> format_time(0.0)
+    '0.0'
+    """
+    return repr(float(f"{float(t):.12g}"))
+
+
 @dataclass
 class SimulationResult:
     """Times, states, inputs and reference of a batch of closed loops.
@@ -238,7 +255,10 @@ class SimulationResult:
         """Write one loop as CSV with columns ``t,x1..xn,u1..up,xd1,xd2``.
 
         Row ``k`` holds ``t_k``, ``x(t_k)``, ``U_k`` (empty in the last row) and
-        ``z_d(t_k)``. The file is written atomically.
+        ``z_d(t_k)``. The file is written atomically. Every value but ``t`` is written in
+        full precision (``repr``); ``t_k = k T`` is written to 12 significant digits
+        (:func:`format_time`), so that it reads as written (``3.99``, not the product's
+        ``3.9899999999999998``).
         """
         if self.batch_shape:
             raise ParameterError(
@@ -255,7 +275,7 @@ class SimulationResult:
         w.writerow(header)
         for k, t in enumerate(self.times):
             u = [repr(float(v)) for v in self.inputs[k]] if k < len(self.inputs) else [""] * n_in
-            w.writerow([repr(float(t)), *(repr(float(v)) for v in self.states[k]), *u,
+            w.writerow([format_time(t), *(repr(float(v)) for v in self.states[k]), *u,
                         repr(float(zd[k, 0])), repr(float(zd[k, 1]))])
         return atomic_write_text(path, buf.getvalue())
 

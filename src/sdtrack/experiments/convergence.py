@@ -16,9 +16,15 @@ import numpy as np
 
 from sdtrack.controllers import CTHold, EstimatorPredictor
 from sdtrack.errors import ParameterError
-from sdtrack.experiments.paper import PAPER_INITIAL_ERROR, PAPER_K1, PAPER_K2, paper_horizon
+from sdtrack.experiments.paper import (
+    PAPER_INITIAL_ERROR,
+    PAPER_K1,
+    PAPER_K2,
+    PAPER_T_END,
+    paper_horizon,
+)
 from sdtrack.experiments.tables import write_csv, write_markdown
-from sdtrack.metrics import fit_loglog_slope
+from sdtrack.metrics import STEADY_STATE_FROM, fit_loglog_slope
 from sdtrack.plots import save_figure
 from sdtrack.references import Sinusoid
 from sdtrack.simulate import simulate
@@ -27,7 +33,7 @@ DEFAULT_PERIODS = tuple(
     p / 1000 for p in (1, 1.5, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 35, 40)
 )
 CONVERGENCE_COLUMNS = ("controller", "estimator", "period_s", "max_error_after_2s_m",
-                       "rms_error_m", "diverged")
+                       "steady_state_from_s", "rms_error_m", "diverged")
 
 
 def steady_state_errors(
@@ -54,6 +60,63 @@ def steady_state_errors(
     return np.asarray(out)
 
 
+def check_periods(
+    periods: Sequence[float],
+    fit_range: tuple[float, float] = (0.001, 0.040),
+    option: str = "periods",
+    unit: str = "s",
+    given: str | None = None,
+) -> np.ndarray:
+    """The sample periods of a convergence study, sorted, or an error naming ``option``.
+
+    Parameters
+    ----------
+    periods : sequence of float
+        The periods (s).
+    fit_range : (float, float)
+        The periods (s) the slope is fitted over: at least two must lie in it.
+    option, unit : str
+        How the caller names the periods and their unit in messages (``"--periods-ms"``,
+        ``"ms"`` for the command line; ``"s"`` or ``"ms"``).
+    given : str, optional
+        The value as the caller gave it, echoed in messages (default: the periods in
+        ``unit``).
+
+    Returns
+    -------
+    array
+        The periods (s), sorted.
+
+    Raises
+    ------
+    ParameterError
+        Fewer than two periods, a period not finite or not > 0, two equal periods, fewer
+        than two in ``fit_range``, or one longer than half the steady-state window of the
+        paper's run.
+    """
+    scale = {"s": 1.0, "ms": 1e3}[unit]
+    values = np.asarray(periods, float).ravel()
+    shown = given if given is not None else repr([float(f"{scale * p:.12g}") for p in values])
+    got = f"got {shown}" + (f" {unit}" if given is None else "")
+    if values.size < 2 or np.any(~np.isfinite(values)) or np.any(values <= 0):
+        raise ParameterError(f"{option} must be at least two finite periods > 0 ({unit}), "
+                             f"{got}")
+    values = np.sort(values)
+    if np.unique(values).size != values.size:
+        raise ParameterError(f"{option}: periods must be distinct (a slope needs two), {got}")
+    fit = values[(values >= fit_range[0] - 1e-12) & (values <= fit_range[1] + 1e-12)]
+    if np.unique(fit).size < 2:
+        raise ParameterError(f"{option}: at least two periods must lie in the fit range "
+                             f"[{scale * fit_range[0]:g}, {scale * fit_range[1]:g}] {unit}, "
+                             f"{got}")
+    longest = (PAPER_T_END - STEADY_STATE_FROM) / 2
+    if values[-1] > longest:
+        raise ParameterError(f"{option}: periods must be at most {scale * longest:g} {unit} "
+                             f"(two samples in the steady-state window after "
+                             f"{STEADY_STATE_FROM:g} s of the {PAPER_T_END:g} s run), {got}")
+    return values
+
+
 def convergence_study(
     out: Path,
     periods: Sequence[float] = DEFAULT_PERIODS,
@@ -64,32 +127,14 @@ def convergence_study(
     """Run the study; write ``convergence.csv``, ``convergence.md`` and
     ``convergence.{png,pdf}`` into ``out``. Returns the fitted slope and the rows.
 
-    The slope is fitted on the periods within ``fit_range`` (default: 1 ms ... 40 ms). At
+    The periods are checked by :func:`check_periods`. The slope is fitted on the periods
+    within ``fit_range`` (default: 1 ms ... 40 ms). At
     1 ms the SD error (~7e-5 m) is still ten times the CT loop's own residual transient at
     t = 2 s (~7e-6 m), so it does not bias the fit.
     """
-    periods = np.asarray(sorted(periods), float)
-    if periods.size < 2 or np.any(~np.isfinite(periods)) or np.any(periods <= 0):
-        raise ParameterError("periods must be at least two finite values > 0 (s)")
-    from sdtrack.experiments.paper import PAPER_T_END
-    from sdtrack.metrics import STEADY_STATE_FROM
     from sdtrack.validation import check_run_size
 
-    if np.unique(periods).size != periods.size:
-        raise ParameterError(f"periods must be distinct (a slope needs two), got "
-                             f"{[float(p) for p in periods]} s")
-    fit = periods[(periods >= fit_range[0] - 1e-12) & (periods <= fit_range[1] + 1e-12)]
-    if np.unique(fit).size < 2:
-        raise ParameterError(f"at least two periods must lie in the fit range "
-                             f"[{1e3 * fit_range[0]:g}, {1e3 * fit_range[1]:g}] ms, got "
-                             f"{[1e3 * float(p) for p in periods]} ms")
-    longest = (PAPER_T_END - STEADY_STATE_FROM) / 2
-    if periods[-1] > longest:
-        raise ParameterError(f"periods must be at most {1e3 * longest:g} ms (two samples in "
-                             f"the steady-state window after "
-                             f"{STEADY_STATE_FROM:g} s of the {PAPER_T_END:g} s run), got "
-                             f"{1e3 * periods[-1]:g} ms")
-
+    periods = check_periods(periods, fit_range)
     for t in periods:
         check_run_size(1, max(round(PAPER_T_END / t), 1), 4, 2,
                        what=f"convergence at T = {t:g} s",
@@ -104,11 +149,12 @@ def convergence_study(
         for t, e in zip(periods, errs, strict=True):
             rows.append({"controller": name, "estimator": estimator if name == "sd" else "",
                          "period_s": float(t), "max_error_after_2s_m": float(e),
+                         "steady_state_from_s": STEADY_STATE_FROM,
                          "diverged": not np.isfinite(e)})
-    write_csv(rows, out / "convergence.csv", (*CONVERGENCE_COLUMNS[:4], "diverged"))
+    write_csv(rows, out / "convergence.csv", (*CONVERGENCE_COLUMNS[:5], "diverged"))
     write_markdown(
         rows, out / "convergence.md", "Steady-state error against the sample period",
-        CONVERGENCE_COLUMNS[:4],
+        CONVERGENCE_COLUMNS[:5],
         notes=f"Fitted log-log slope of the SD error over T in [{fit_range[0] * 1e3:g}, "
               f"{fit_range[1] * 1e3:g}] ms: **{slope:.3f}** (Proposition 1: 2).",
     )
@@ -119,7 +165,7 @@ def convergence_study(
     c = sd[sel][-1] / periods[sel][-1] ** 2
     ax.loglog(periods * 1e3, c * periods**2, "k:", lw=1, label="O(T²)")
     ax.set_xlabel("sample period T [ms]")
-    ax.set_ylabel("max error for t ≥ 2 s [m]")
+    ax.set_ylabel(f"max error for t ≥ {STEADY_STATE_FROM:g} s [m]")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     ax.set_title("Steady-state tracking error against T")

@@ -9,14 +9,26 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from sdtrack.metrics import METRIC_NAMES, STEADY_STATE_FROM
+from sdtrack.metrics import METRIC_NAMES, STEADY_STATE_FROM, WINDOW_COLUMN
 from sdtrack.results import SimulationResult, atomic_write_text
+
+
+def with_window(names: Sequence[str]) -> tuple[str, ...]:
+    """``names`` with :data:`~sdtrack.metrics.WINDOW_COLUMN` right after
+    ``max_error_after_2s_m`` (the window that metric was taken over)."""
+    out: list[str] = []
+    for n in names:
+        out.append(n)
+        if n == "max_error_after_2s_m":
+            out.append(WINDOW_COLUMN)
+    return tuple(out)
+
 
 METRICS_COLUMNS = (
     "controller",
     "period_s",
     "arithmetic",
-    *METRIC_NAMES,
+    *with_window(METRIC_NAMES),
     "trajectory_file",
     "estimator",
     "delay",
@@ -35,6 +47,8 @@ def metrics_row(
 ) -> dict:
     """One table row for a single-loop result (``period_s`` is empty for the CT loop).
 
+    ``max_error_after_2s_m`` is the max error for ``t_k >= steady_state_from``, and
+    ``steady_state_from_s`` says that window's start (the name keeps its historical 2 s).
     Sampled-data rows also get ``max_intersample_error_after_2s_m``: the steady-state error
     on a grid of 10 points per period between the samples (exact ZOH step); ``inf`` for a
     diverged loop; empty for a run with timing faults (its hold intervals are not the
@@ -46,6 +60,7 @@ def metrics_row(
         "period_s": "" if result.period is None else result.period,
         "arithmetic": result.arithmetic,
         **{k: float(v) for k, v in m.items()},
+        WINDOW_COLUMN: float(steady_state_from),
         "trajectory_file": trajectory_file,
         "diverged": bool(result.diverged),
     }

@@ -19,13 +19,14 @@ from sdtrack.arith.formats import DEFAULT_MARGIN, autoscale
 from sdtrack.errors import ParameterError
 from sdtrack.experiments.paper import PAPER_INITIAL_ERROR, paper_controller, paper_horizon
 from sdtrack.experiments.tables import write_csv, write_markdown
+from sdtrack.metrics import STEADY_STATE_FROM
 from sdtrack.plots import save_figure
 from sdtrack.references import Sinusoid
 from sdtrack.simulate import record_ranges, simulate
 
 DEFAULT_WORDS = tuple(range(8, 33))
 WORDLENGTH_COLUMNS = ("controller", "period_s", "word_length", "max_error_after_2s_m",
-                      "rms_error_m", "overflow_count", "diverged")
+                      "steady_state_from_s", "rms_error_m", "overflow_count", "diverged")
 
 
 def wordlength_study(
@@ -64,6 +65,7 @@ def wordlength_study(
             rows.append({
                 "controller": name, "period_s": period, "word_length": w,
                 "max_error_after_2s_m": float(m["max_error_after_2s_m"]),
+                "steady_state_from_s": STEADY_STATE_FROM,
                 "rms_error_m": float(m["rms_error_m"]),
                 "overflow_count": int(sum(int(v.sum()) for v in res.overflow_counts.values())),
                 "diverged": bool(res.diverged),
@@ -82,7 +84,7 @@ def wordlength_study(
                     label=f"{label}, fixed point")
         ax.axhline(floats[name], color=color, ls=":", lw=1, label=f"{label}, float64")
     ax.set_xlabel("word length [bits]")
-    ax.set_ylabel("max error for t ≥ 2 s [m]")
+    ax.set_ylabel(f"max error for t ≥ {STEADY_STATE_FROM:g} s [m]")
     ax.set_title(f"Steady-state error against word length, T = {1e3 * period:g} ms")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)

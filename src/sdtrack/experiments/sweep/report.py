@@ -13,6 +13,7 @@ import pandas as pd
 from sdtrack.errors import ConfigError
 from sdtrack.experiments.sweep.spec import SweepSpec
 from sdtrack.experiments.sweep.store import read_spec
+from sdtrack.metrics import WINDOW_COLUMN
 from sdtrack.plots import save_figure
 from sdtrack.results import atomic_write_text
 
@@ -53,7 +54,9 @@ def load_results(store: str | Path, partial: bool = False) -> pd.DataFrame:
 
 def summarize(df: pd.DataFrame, spec: SweepSpec) -> pd.DataFrame:
     """Statistics of the steady-state error per grid point: count, mean, median, p90, p99,
-    max, failure rate (diverged or above the failure threshold), overflow total."""
+    max, failure rate (diverged or above the failure threshold), overflow total, and
+    ``steady_state_from_s``: the start of the window the errors are taken over (the sweep's
+    ``steady_state_from``)."""
     keys = ["point", *spec.axes]
 
     def stats(g: pd.DataFrame) -> pd.Series:
@@ -67,6 +70,7 @@ def summarize(df: pd.DataFrame, spec: SweepSpec) -> pd.DataFrame:
             "max_error_m": float(np.max(e)),
             "failure_rate": float(np.mean(g["lost_tracking"])),
             "overflows": int(g["overflow_count"].sum()),
+            WINDOW_COLUMN: float(spec.steady_state_from),
         })
 
     return (df.groupby(keys, sort=True, dropna=False)[df.columns.tolist()]
@@ -140,7 +144,8 @@ def sweep_report(store: str | Path, out: str | Path | None = None, threshold: fl
     if "period" in axes and "word_length" in axes:
         fig, ax = plt.subplots(figsize=(7, 5), layout="constrained")
         _heatmap(ax, summary, "period", "word_length", qcol,
-                 f"{quantile:.0%} quantile of the steady-state error [m]; ✓: <= {threshold:g}",
+                 f"{quantile:.0%} quantile of the max error for t >= "
+                 f"{spec.steady_state_from:g} s [m]; ✓: <= {threshold:g}",
                  threshold, log=True)
         figures += save_figure(fig, out / "heatmap_period_word_length", ("png",))
     gains = [a for a in ("k1", "k2", "delay", "estimator") if a in axes]
@@ -164,7 +169,7 @@ def sweep_report(store: str | Path, out: str | Path | None = None, threshold: fl
             break
     ax.set_xscale("log")
     ax.axvline(threshold, color="k", ls=":", lw=1)
-    ax.set_xlabel("max error for t >= steady_state_from [m]")
+    ax.set_xlabel(f"max error for t >= {spec.steady_state_from:g} s (steady_state_from) [m]")
     ax.set_ylabel("cases")
     ax.set_title("Distribution of the steady-state error (first 12 grid points)")
     if len(df["point"].unique()) <= 12:
@@ -180,6 +185,9 @@ def sweep_report(store: str | Path, out: str | Path | None = None, threshold: fl
         f"{spec.n_cases} cases ({spec.n_points} grid points x {spec.random.samples} samples), "
         f"seed {spec.seed}, horizon {spec.t_end:g} s, steady state from "
         f"{spec.steady_state_from:g} s.",
+        "",
+        f"The steady-state error is `max_error_after_2s_m`: the max error for t >= "
+        f"{spec.steady_state_from:g} s (column `{WINDOW_COLUMN}` of summary.csv).",
         "",
         f"**Grid points whose {quantile:.0%} quantile of the steady-state error is <= "
         f"{threshold:g} m:** "
