@@ -1,10 +1,14 @@
-"""The predictive SD law against its peer, the same problem (P1) solved by IPOPT (extra
-``mpc``; skipped without CasADi). Issue 12: within 10 % of the NMPC's error."""
+"""The predictive SD law against its peer, the same problem (P1) solved by IPOPT (CasADi:
+the extras ``mpc`` and ``test``; skipped without it, except in CI, where it must run).
+Issue 12: within 10 % of the NMPC's error."""
+
+import os
 
 import numpy as np
 import pytest
 
-pytest.importorskip("casadi")
+if os.environ.get("CI") != "true":
+    pytest.importorskip("casadi")
 
 from sdtrack.controllers.nmpc import nmpc_error, simulate_nmpc
 from sdtrack.controllers.predictive import PredictiveSD
