@@ -69,7 +69,7 @@ def c_step_ns(run, fixed: bool, repeats: int, extra: tuple[str, ...] = ()) -> fl
                     + _c_doubles("pil_ref", "[PIL_STEPS][2][SDTRACK_NDER][SDTRACK_NZ]", r))
         (d / "bench_data.h").write_text(data)
         (d / "bench_step.c").write_text((HERE / "bench_step.c").read_text())
-        subprocess.run([cc, *STRICT_FLAGS, *HOST_FLAGS, *extra, "sdtrack_law.c", "bench_step.c",
+        subprocess.run([*cc, *STRICT_FLAGS, *HOST_FLAGS, *extra, "sdtrack_law.c", "bench_step.c",
                         "-o", "bench", "-lm"], cwd=d, check=True)
         out = subprocess.run([str(d / "bench"), str(repeats)], capture_output=True, text=True,
                              check=True)

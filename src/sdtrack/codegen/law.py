@@ -493,7 +493,13 @@ class _Generator:
                  " * C99, no heap, no recursion, no global mutable state.", " */",
                  '#include "sdtrack_law.h"', ""]
         if self.fixed:
-            lines += [_runtime("fixed_runtime.c"), *self.cordic_lines()]
+            # The runtime holds every primitive; a law uses some. gcc does not warn of an
+            # unused static inline function, clang (-Wunused-function) does, and -Werror
+            # builds of the deliverable must pass with either.
+            lines += ["#if defined(__clang__)", "#pragma clang diagnostic push",
+                      '#pragma clang diagnostic ignored "-Wunused-function"', "#endif",
+                      _runtime("fixed_runtime.c"), *self.cordic_lines(),
+                      "#if defined(__clang__)", "#pragma clang diagnostic pop", "#endif", ""]
         else:
             lines += self.float_runtime()
         init = self.function(lp.init, "law_init", self.lay_init)

@@ -21,10 +21,12 @@ import numpy as np
 from sdtrack import __version__
 
 
-def compiler_id(cc: str) -> str:
-    """The compiler's first ``--version`` line: part of the cache key."""
-    out = subprocess.run([cc, "--version"], capture_output=True, text=True, check=False)
-    return (out.stdout or out.stderr).splitlines()[0] if (out.stdout or out.stderr) else cc
+def compiler_id(cc: tuple[str, ...]) -> str:
+    """The compiler's first ``--version`` line (with the command, which tells ``zig cc``
+    from the clang it wraps): part of the cache key."""
+    out = subprocess.run([*cc, "--version"], capture_output=True, text=True, check=False)
+    text = (out.stdout or out.stderr).strip()
+    return " ".join([*(Path(c).name for c in cc), text.splitlines()[0] if text else ""])
 
 
 _PROBE = "#include <math.h>\n#include <stdint.h>\nint64_t f(double x) { return (int64_t)sin(x); }\n"
@@ -43,7 +45,7 @@ def available() -> bool:
     with tempfile.TemporaryDirectory(prefix="sdtrack-probe-") as tmp:
         (Path(tmp) / "probe.c").write_text(_PROBE, encoding="utf-8")
         try:
-            proc = subprocess.run([cc, "-std=c99", "-c", "probe.c", "-o", "probe.o"], cwd=tmp,
+            proc = subprocess.run([*cc, "-std=c99", "-c", "probe.c", "-o", "probe.o"], cwd=tmp,
                                   capture_output=True, timeout=60, check=False)
         except (OSError, subprocess.TimeoutExpired):
             return False
@@ -100,7 +102,7 @@ def native_target() -> str:
 
     cc, _ = host_cc()
     try:
-        out = subprocess.run([cc, "-march=native", "-Q", "--help=target"], capture_output=True,
+        out = subprocess.run([*cc, "-march=native", "-Q", "--help=target"], capture_output=True,
                              text=True, timeout=60, check=False).stdout
     except (OSError, subprocess.TimeoutExpired):
         out = ""
@@ -112,8 +114,9 @@ def native_target() -> str:
 
 
 @cache
-def host_cc() -> tuple[str, str]:
-    """The host C compiler (:func:`sdtrack.codegen.build.find_cc`) and its identity."""
+def host_cc() -> tuple[tuple[str, ...], str]:
+    """The host C compiler's command (:func:`sdtrack.codegen.build.find_cc`) and its
+    identity."""
     from sdtrack.codegen.build import find_cc
 
     cc = find_cc()
@@ -134,7 +137,7 @@ def build(files: dict[str, str], main: str, key_text: str, flags: tuple[str, ...
         with tempfile.TemporaryDirectory(dir=folder, prefix=".build-") as tmp:
             for name, text in files.items():
                 (Path(tmp) / name).write_text(text, encoding="utf-8")
-            run_tool([cc, *flags, main, "-o", "kernel.so", "-lm"],
+            run_tool([*cc, *flags, main, "-o", "kernel.so", "-lm"],
                      "compiling the C engine's kernel", Path(tmp))
             os.replace(Path(tmp) / "kernel.so", lib)  # atomic for concurrent processes
     return lib

@@ -1,0 +1,32 @@
+"""Run by ``tests/test_zig.py`` in a process whose PATH has no C compiler: everything
+compiled must come from ``zig cc`` (the ziglang wheel) and give the bits the numba kernels
+give (IEEE order: ``-ffp-contract=off`` on both compilers; fixed point is integers)."""
+
+import numpy as np
+
+from sdtrack.arith.fixed import FixedPoint
+from sdtrack.codegen.build import ZIG_CC, find_cc
+from sdtrack.codegen.sil import run_sil
+from sdtrack.controllers import CTHold, EstimatorPredictor
+from sdtrack.controllers.predictive import PredictiveSD
+from sdtrack.experiments.paper import shipped_type_table
+from sdtrack.references import Sinusoid
+from sdtrack.simulate import simulate
+from sdtrack.systems import Unicycle
+
+assert find_cc() == ZIG_CC, find_cc()
+ref = Sinusoid(amplitude=(50.0, 0.0), frequency=(2.0, 0.0), velocity=(0.0, 1.0))
+x0 = ref.initial_state(np.random.default_rng(3).uniform(-10, 10, (3, 2)))
+cases = [(EstimatorPredictor(), None), (CTHold(delay=1), None), (PredictiveSD(5), None),
+         (EstimatorPredictor(), FixedPoint(shipped_type_table("sd"))),
+         (CTHold(), FixedPoint(shipped_type_table("cthold")))]
+for law, fx in cases:
+    a = simulate(law, ref, x0, 0.03, 1.5, arithmetic=fx, engine="numba")
+    c = simulate(law, ref, x0, 0.03, 1.5, arithmetic=fx, engine="c")
+    assert np.array_equal(a.states, c.states, equal_nan=True), (law, fx)
+    assert np.array_equal(a.inputs, c.inputs, equal_nan=True), (law, fx)
+for fx in (None, FixedPoint(shipped_type_table("sd"))):
+    sil = run_sil(EstimatorPredictor(), ref, x0[0], 0.03, 1.5, plant=Unicycle(),
+                  arithmetic=fx)
+    assert max(sil.mismatch().values()) <= (0.0 if fx else 1e-12), sil.mismatch()
+print("zig cc: C engine and SIL agree")
