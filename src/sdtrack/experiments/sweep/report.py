@@ -21,7 +21,9 @@ ERROR = "max_error_after_2s_m"
 
 
 def load_results(store: str | Path, partial: bool = False) -> pd.DataFrame:
-    """Every stored case, ordered by case index.
+    """Every stored case, ordered by case index, with the column ``steady_state_from_s``
+    beside ``max_error_after_2s_m`` (added from ``spec.json`` for a store written before
+    its chunks carried it).
 
     Raises
     ------
@@ -30,7 +32,12 @@ def load_results(store: str | Path, partial: bool = False) -> pd.DataFrame:
         the manifest's; the message names the chunks), or chunks are missing and ``partial``
         is false.
     """
-    from sdtrack.experiments.sweep.store import chunk_path, describe_chunks, verify_store
+    from sdtrack.experiments.sweep.store import (
+        chunk_path,
+        describe_chunks,
+        verify_store,
+        with_window,
+    )
 
     store = Path(store)
     spec = read_spec(store)
@@ -48,7 +55,7 @@ def load_results(store: str | Path, partial: bool = False) -> pd.DataFrame:
     files = [chunk_path(store, c) for c in range(spec.n_chunks) if c not in lost]
     if not files:
         raise ConfigError(f"{store}: no results yet")
-    df = pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
+    df = pd.concat([with_window(pd.read_parquet(f), spec) for f in files], ignore_index=True)
     return df.sort_values("case", kind="stable").reset_index(drop=True)
 
 

@@ -2,10 +2,16 @@
 
 Layout (a folder)::
 
-    spec.json                  the sweep as validated, its fingerprint, sizes, sdtrack version
+    spec.json                  the sweep as validated, its fingerprint, sizes, sdtrack version,
+                               the steady-state window of its metrics (steady_state_from_s)
     manifest.jsonl             one line per stored chunk: its index, case range, rows, SHA-256
     chunks/part-000000.parquet one file per chunk: every case's parameters and metrics
     summary.csv, summary.parquet   statistics per grid point, once every chunk is in
+
+Every case row carries ``steady_state_from_s`` beside ``max_error_after_2s_m``: the start (s)
+of the window that metric was taken over (the sweep's ``steady_state_from``; the metric keeps
+its historical name whatever the window). Stores written before that column existed lack it
+in their chunks; :func:`with_window` adds it from their ``spec.json`` when they are read.
 
 A chunk is written to a temporary name, renamed into place, then recorded in the manifest
 (appended, one line). A chunk file is *valid* when the manifest's last line for it matches
@@ -24,6 +30,7 @@ from typing import Any
 from sdtrack import __version__
 from sdtrack.errors import ConfigError
 from sdtrack.experiments.sweep.spec import SweepSpec
+from sdtrack.metrics import WINDOW_COLUMN
 
 CHUNK_DIR = "chunks"
 MANIFEST = "manifest.jsonl"
@@ -88,6 +95,7 @@ def new_store(spec: SweepSpec, store: Path) -> None:
     store.mkdir(parents=True, exist_ok=True)
     meta = {"fingerprint": spec.fingerprint(), "spec": spec.model_dump(mode="json"),
             "n_cases": spec.n_cases, "n_chunks": spec.n_chunks,
+            WINDOW_COLUMN: float(spec.steady_state_from),
             "sdtrack_version": __version__}
     tmp = store / f".{SPEC}.tmp"
     tmp.write_text(json.dumps(meta, indent=2), encoding="utf-8")
@@ -166,8 +174,35 @@ def expected_entry(spec: SweepSpec, chunk: int) -> dict[str, int]:
     return {"chunk": chunk, "first_case": first, "end_case": first + hi - lo, "rows": hi - lo}
 
 
+def with_window(df: Any, spec: SweepSpec) -> Any:
+    """``df`` with the column ``steady_state_from_s`` (the sweep's ``steady_state_from``)
+    right after ``max_error_after_2s_m``; ``df`` itself if it has the column already.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        Case rows of a sweep (a chunk, or every chunk of a store).
+    spec : SweepSpec
+        The sweep they come from.
+
+    Returns
+    -------
+    pandas.DataFrame
+        A copy with the column, or ``df``.
+    """
+    if WINDOW_COLUMN in df.columns:
+        return df
+    df = df.copy()
+    at = (df.columns.get_loc("max_error_after_2s_m") + 1
+          if "max_error_after_2s_m" in df.columns else len(df.columns))
+    df.insert(at, WINDOW_COLUMN, float(spec.steady_state_from))
+    return df
+
+
 def write_chunk(spec: SweepSpec, store: Path, chunk: int, df: Any) -> None:
-    """Store a chunk's frame: temporary file, rename, manifest line."""
+    """Store a chunk's frame (with its window column, :func:`with_window`): temporary file,
+    rename, manifest line."""
+    df = with_window(df, spec)
     path = chunk_path(store, chunk)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
