@@ -160,11 +160,15 @@ def test_scenario_files_refuse_with_the_registry_message(kind):
 
 # ---- the four defects --------------------------------------------------------------------
 
-def test_predictive_with_timing_is_refused_not_ignored(tmp_path):
-    """Defect 1: the predictive law returned the perfect-timing states bit for bit."""
+def test_predictive_with_timing_runs_it_not_ignores_it():
+    """Defect 1: the predictive law returned the perfect-timing states bit for bit. It runs
+    the timing model now (tests/test_timing.py checks it against the event-driven oracle);
+    a bad timing argument is refused by type."""
     law = PredictiveSD(10)
-    with _refused(law, "timing"):
-        _run(law, timing=Timing(jitter=0.01, latency=0.02, sample_loss=0.3))
+    faulty = _run(law, timing=Timing(jitter=0.001, latency=0.001, sample_loss=0.1, seed=2))
+    nominal = _run(law)
+    assert np.max(np.abs(faulty.states - nominal.states)) > 1e-3
+    assert faulty.sample_states is not None
     with pytest.raises(ParameterError, match=r"timing must be a sdtrack\.timing\.Timing or "
                                              r"None, got 'garbage'"):
         _run(law, timing="garbage")
@@ -178,20 +182,17 @@ def test_a_timing_error_quotes_type_and_shape_not_the_array():
     assert "Timing(trace=...)" in text and "0.03" not in text and len(text) < 200
 
 
-def test_predictive_scenario_and_sweep_with_timing_are_refused():
+def test_predictive_scenario_with_timing_runs_it():
     """Defect 2: a [timing] table on the predictive law wrote the metrics without it."""
-    with pytest.raises(ConfigError, match=re.escape(refusal("predictive", "timing"))):
-        parse_scenario({"name": "p", "period": T, "t_end": T_END,
-                        "controller": {"kind": "predictive", "horizon": 5},
-                        "timing": {"jitter_fraction": 0.3, "sample_loss": 0.3}})
-    with pytest.raises(ConfigError, match=re.escape(refusal("predictive", "timing"))):
-        parse_sweep({"t_end": T_END, "steady_state_from": STEADY,
-                     "base": {"controller": "predictive", "horizon": 5},
-                     "grid": {"timing.jitter_fraction": [0.0, 0.3]}})
-    with pytest.raises(ConfigError, match=re.escape(refusal("predictive", "timing"))):
-        parse_sweep({"t_end": T_END, "steady_state_from": STEADY,
-                     "grid": {"controller": ["sd", "predictive"]},
-                     "base": {"timing": {"jitter_fraction": 0.1}}})
+    from sdtrack.scenario import run_scenario
+
+    body = {"name": "p", "period": T, "t_end": T_END, "steady_state_from": STEADY,
+            "controller": {"kind": "predictive", "horizon": 5}}
+    timed = parse_scenario({**body, "timing": {"jitter_fraction": 0.1, "sample_loss": 0.1}},
+                           "p")
+    a, b = run_scenario(timed, "."), run_scenario(parse_scenario(body, "p"), ".")
+    assert np.max(np.abs(a.states - b.states)) > 1e-3
+    assert a.sample_states is not None
 
 
 def _direct(spec, row, controller):
@@ -216,8 +217,10 @@ def _direct(spec, row, controller):
 
 @pytest.mark.parametrize("controller", ["predictive", "sd"])
 def test_every_recorded_sweep_axis_reaches_the_law(controller):
-    """Defect 3: a predictive sweep stored three k1 draws beside identical metrics."""
-    grid = ({"horizon": [3, 5]} if controller == "predictive"
+    """Defect 3: a predictive sweep stored three k1 draws beside identical metrics; and
+    (defect 2) its timing axis reached nothing."""
+    grid = ({"horizon": [3, 5], "timing.jitter_fraction": [0.0, 0.05]}
+            if controller == "predictive"
             else {"timing.jitter_fraction": [0.0, 0.2], "period": [0.02, 0.03]})
     spec = parse_sweep({"t_end": T_END, "steady_state_from": STEADY, "seed": 11,
                         "chunk_size": 3, "grid": grid,

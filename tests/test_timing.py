@@ -468,3 +468,95 @@ def test_c_scheduler_gives_the_numba_schedulers_bits(policy, rng):
         tables.append(tm)
     assert np.any(tables[1][..., COLUMNS.index("run")] == 0)  # overruns did skip steps
     np.testing.assert_array_equal(tables[0], tables[1])
+
+
+def _predictive_oracle_law(law, ref, period, n):
+    """The predictive law as the board runs it, step by step, for the event-driven oracle:
+    its state is the last sample it read, the last input it sent and its plan; each run
+    estimates (29) with DOP853 (``independent.hold``), shifts the plan and calls the
+    kernel's Gauss-Newton solver (the solver is checked against KKT, SLSQP and IPOPT in
+    tests/test_predictive.py and tests/test_nmpc.py; here the loop around it is under
+    test)."""
+    from sdtrack.engine import predictive_kernel as pk
+
+    m, h = law.points, law.horizon
+    t = np.arange((n + h) * m + 1) * (period / m)
+    z = ref.derivatives(t)[:, 0, :]
+    zref = np.ascontiguousarray(z[:, 0] + 1j * z[:, 1])
+    dz = ref.derivatives(np.arange(n + h + 1) * period)[:, 1, :]
+    zvel = np.ascontiguousarray(dz[:, 0] + 1j * dz[:, 1])
+    rows = 2 * m * h + 2
+    work = (np.empty(rows), np.empty((rows, 2 * h)), np.empty(2 * h))
+    weight = law.effort * (period * period / 2) ** 2
+    mem = {}
+
+    def gn(x, k, its):
+        pk.gauss_newton(np.asarray(x, float), mem["u"], zref, zvel, k * m, period, m, its,
+                        law.damping, weight, law.terminal, np.inf, np.inf, -np.inf, *work)
+
+    def step(y, k, s_k, last):
+        if k == 0:
+            d = ref.derivatives(np.array([0.0, period]))
+            from independent import sd_control
+
+            mem["u"] = np.tile(sd_control(y, d[0], d[1], period, 14.0, 100.0), h)
+            gn(y, 0, law.first_iterations)
+        else:
+            x_hat = hold(mem["y"], mem["out"], period)  # (29)
+            mem["u"][:-2] = mem["u"][2:].copy()
+            gn(x_hat, k, law.iterations)
+        mem["y"], mem["out"] = np.array(y, float), mem["u"][:2].copy()
+        return mem["out"]
+
+    return step
+
+
+def _mild_fault_trace(n, period, seed):
+    """Jitter +-2 %, computation 1-5 % of T, two overruns (1.05 T, 1.1 T), one lost sample,
+    one lost actuator message: faults the predictive law survives (under
+    :func:`_fault_trace`'s it loses tracking, and its loop is then too sensitive to rounding
+    to compare trajectories)."""
+    rng = np.random.default_rng(seed)
+    times = np.arange(n + 1) * period + rng.uniform(-0.02, 0.02, n + 1) * period
+    times[0] = 0.0
+    comp = rng.uniform(0.01, 0.05, n + 1) * period
+    comp[[9, 25]] = np.array([1.05, 1.1]) * period
+    lost_s = np.zeros(n + 1, bool)
+    lost_s[17] = True
+    lost_a = np.zeros(n + 1, bool)
+    lost_a[13] = True
+    return times, comp, lost_s, lost_a
+
+
+@pytest.mark.parametrize("policy", ["skip", "hold", "abort"])
+def test_predictive_law_under_faults_matches_an_independent_event_simulation(policy):
+    """Issue 20, defect 1: the predictive law runs the timing model (it used to ignore it).
+    Jitter, latency, overruns, lost samples and actuator messages: its grid states and its
+    states at the sample instants agree with the event-driven oracle (DOP853 between every
+    event), the law stepped there as a board would run it; both kernels give the same bits;
+    and the faults change the result.
+
+    Tolerance: DOP853 at rtol 1e-12 over 40 steps, through the closed loop's sensitivity:
+    the largest difference measured over 3 policies x 4 traces was 1.3e-8 m on positions of
+    ~100 m; atol 1e-7 and rtol 1e-8 leave a margin of ten.
+    """
+    from sdtrack.controllers.predictive import PredictiveSD
+
+    n, period = 40, 0.03
+    x0 = REF.initial_state((0.3, -0.2))
+    law = PredictiveSD(10)
+    nominal = simulate(law, REF, x0, period, n * period)
+    for seed in (1, 2):
+        times, comp, lost_s, lost_a = _mild_fault_trace(n, period, seed)
+        timing = Timing(trace=TimingTrace(times, comp, lost_s, lost_a), overrun_policy=policy)
+        ours = simulate(law, REF, x0, period, n * period, timing=timing, engine="c")
+        grid, at_samples = simulate_timed(_predictive_oracle_law(law, REF, period, n), REF,
+                                          x0, period, n, times, comp, lost_s, lost_a, policy)
+        np.testing.assert_allclose(ours.states, grid, rtol=1e-8, atol=1e-7)
+        np.testing.assert_allclose(ours.sample_states, at_samples, rtol=1e-8, atol=1e-7)
+        np.testing.assert_allclose(ours.sample_times, times, rtol=0, atol=1e-15)
+        twin = simulate(law, REF, x0, period, n * period, timing=timing, engine="numba")
+        for name in ("states", "inputs", "sample_states"):
+            np.testing.assert_array_equal(getattr(ours, name), getattr(twin, name),
+                                          err_msg=name)
+        assert np.max(np.abs(ours.states - nominal.states)) > 1e-2

@@ -241,7 +241,8 @@ def simulate(
                                     engine=engine, arithmetic=arithmetic,
                                     measurement_noise=measurement_noise, noise_std=noise_std,
                                     seed=seed, input_limits=input_limits, label=label,
-                                    keep=keep, steady_state_from=steady_state_from)
+                                    keep=keep, steady_state_from=steady_state_from,
+                                    timing=timing)
     if not isinstance(controller, DigitalController | ArrayLaw):
         raise ParameterError(
             f"controller must be a digital law (EstimatorPredictor, CTHold, "
@@ -371,9 +372,10 @@ def _timing_table(timing: Any, law: Any, period: float, n_steps: int,
 
 def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, engine,
                          arithmetic, measurement_noise, noise_std, seed, input_limits, label,
-                         keep, steady_state_from):
+                         keep, steady_state_from, timing):
     """:func:`simulate` for the multistep predictive law (its own compiled loop,
-    :mod:`sdtrack.engine.predictive_kernel`; float64; both engines run it)."""
+    :mod:`sdtrack.engine.predictive_kernel`; float64; both engines run it, with or without
+    timing faults)."""
     controller.supports(plant)
     if engine not in ENGINES:
         raise ParameterError(f"engine must be one of {ENGINES}, got {engine!r}")
@@ -400,8 +402,10 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
     inputs = np.empty((n_loops, n_steps, plant.n_inputs))
     noise, limits = _disturbances(plant, batch, n_steps, measurement_noise, noise_std, seed,
                                   input_limits)
+    table = _timing_table(timing, controller, period, n_steps, n_loops)
+    sample_states = None if table is None else np.empty_like(states)
     capped = controller.run(states, inputs, refs, period, noise, limits, engine=engine,
-                            batch=batch)
+                            batch=batch, table=table, sample_states=sample_states)
     events = []
     if capped.any():  # a bounded solver's budget reached: said, not hidden
         passes = controller.qp_passes or 4 * 2 * controller.horizon + 4
@@ -412,6 +416,10 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
                       "qp_passes)")
     full = _result(states, inputs, ref, refs, batch, times, controller, period, FLOAT64.name,
                    plant, label, events, {})
+    if sample_states is not None:
+        full.sample_times = (times + table[:, :, COLUMNS.index("offset")]).reshape(
+            (*batch, n_steps + 1))
+        full.sample_states = sample_states.reshape((*batch, *sample_states.shape[1:]))
     if keep == "trajectories":
         return full
     values = full.metrics(steady_state_from)

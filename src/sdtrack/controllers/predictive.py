@@ -190,11 +190,20 @@ class PredictiveSD:
 
     def run(self, states: np.ndarray, inputs: np.ndarray, refs: list, period: float,
             noise: np.ndarray | None, saturation: np.ndarray,
-            engine: str = "auto", batch: tuple[int, ...] | None = None) -> np.ndarray:
+            engine: str = "auto", batch: tuple[int, ...] | None = None,
+            table: np.ndarray | None = None,
+            sample_states: np.ndarray | None = None) -> np.ndarray:
         """Fill ``states (B, N+1, 4)`` (``states[:, 0]`` given) and ``inputs (B, N, 2)``:
         on the C loop (``engine`` ``"c"``, or ``"auto"`` where a C compiler works,
         :mod:`sdtrack.engine.c_predictive`) or on the numba kernel (the same bits). Returns,
-        per loop, how many subproblems stopped at the pass limit ``qp_passes``."""
+        per loop, how many subproblems stopped at the pass limit ``qp_passes``.
+
+        ``table`` (B or 1, N+1, len(:data:`sdtrack.timing.COLUMNS`)): the loops' timing
+        tables (None: perfect timing); the loop then follows it
+        (:func:`sdtrack.engine.predictive_kernel.run_loop`), ``states`` stay on the nominal
+        grid, ``inputs[:, k]`` is the input applied at the end of step ``k`` and
+        ``sample_states`` (shaped like ``states``) receives the states at the sample
+        instants."""
         from sdtrack.engine.run import PARALLEL_FROM
 
         n_steps = inputs.shape[1]
@@ -211,7 +220,7 @@ class PredictiveSD:
                 self.iterations, self.first_iterations, self.damping,
                 self.effort * (period * period / 2) ** 2, self.terminal, plan,
                 np.ascontiguousarray(saturation, dtype=float), self.qp_passes or 0,
-                np.zeros(states.shape[0], dtype=np.int64))
+                np.zeros(states.shape[0], dtype=np.int64), *_timed_args(table, sample_states))
         parallel = states.shape[0] >= PARALLEL_FROM
         if engine in ("auto", "c", "c-vector"):
             from sdtrack.arith.trace import TraceError
@@ -222,14 +231,14 @@ class PredictiveSD:
             if engine != "auto" or auto_engine() == "c":
                 try:
                     c_predictive.run(*args, threads=(os.cpu_count() or 1) if parallel else 1)
-                    return args[-1]
+                    return args[-4]
                 except (ToolchainError, TraceError, OSError):
                     if engine != "auto":
                         raise
         from sdtrack.engine import predictive_kernel as pk
 
         (pk.kernel_parallel if parallel else pk.kernel)(*args)
-        return args[-1]
+        return args[-4]
 
     def __repr__(self) -> str:
         return (f"PredictiveSD(horizon={self.horizon}, points={self.points}, "
@@ -262,6 +271,18 @@ def check_speed_bound(reference: Any, v_min: float | None, t_end: float,
         raise ParameterError(f"v_min = {v_min:g} m/s is not below the reference's speed "
                              f"{speed:.4g} m/s at t = {t:.4g} s: the reference needs "
                              "less there; choose v_min below it")
+
+
+def _timed_args(table: np.ndarray | None,
+                sample_states: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, bool]:
+    """``(tm, xs, timed)`` of the kernels: placeholders for perfect timing."""
+    if table is None:
+        from sdtrack.timing import COLUMNS
+
+        return np.zeros((1, 1, len(COLUMNS))), np.zeros((1, 1, 4)), False
+    if sample_states is None:
+        raise ValueError("a timed run needs sample_states, shaped like the states")
+    return np.ascontiguousarray(table, dtype=float), sample_states, True
 
 
 def _hold_key(plant: Any) -> tuple:

@@ -56,8 +56,8 @@ class LawKind:
 _PIL_FIXED = ("PIL runs the integer-only step on the board, and this law runs in float64 "
               "only; use sd, sd_ts or cthold in fixed point (arithmetic = 'fixed')")
 _PREDICTIVE_LOOP = ("its Gauss-Newton solver runs in its own compiled loop, which has no "
-                    "timing model, no fixed-point arithmetic and no C export yet; use sd, "
-                    "sd_ts, cthold or sd_steer for")
+                    "fixed-point arithmetic and no C export yet; use sd, sd_ts, cthold or "
+                    "sd_steer for")
 
 LAWS: dict[str, LawKind] = {law.kind: law for law in (
     LawKind("sd", "the SD estimator-predictor (29)-(32)"),
@@ -68,8 +68,7 @@ LAWS: dict[str, LawKind] = {law.kind: law for law in (
                       "for fixed point",
              "pil": _PIL_FIXED}),
     LawKind("predictive", "the multistep predictive SD law",
-            {"timing": f"{_PREDICTIVE_LOOP} timing faults (or remove the [timing] table)",
-             "fixed": f"{_PREDICTIVE_LOOP} fixed point",
+            {"fixed": f"{_PREDICTIVE_LOOP} fixed point",
              "codegen": f"{_PREDICTIVE_LOOP} generated C",
              "sil": f"{_PREDICTIVE_LOOP} SIL",
              "pil": f"{_PREDICTIVE_LOOP} PIL"}),

@@ -35,6 +35,10 @@ from sdtrack.engine.zoh_series import SERIES_BELOW as _SERIES_BELOW
 from sdtrack.engine.zoh_series import SINC as _SINC
 from sdtrack.engine.zoh_series import G as _G
 from sdtrack.engine.zoh_series import H as _H
+from sdtrack.timing import COLUMNS as _COLUMNS
+
+_D1, _D2, _RUN, _PRE, _APPLY, _FRESH, _OFFSET, _GRID = (
+    _COLUMNS.index(c) for c in ("d1", "d2", "run", "pre", "apply", "fresh", "offset", "grid"))
 
 
 @njit(cache=True)
@@ -469,14 +473,26 @@ def sd_input(x, z, dz, dz1, phi21, phi22, period):
 
 
 @njit(cache=True)
-def run_loop(X, U, zref, zvel, ref0, W, noisy, period, n_pts, horizon, iterations, first_iterations,
-             damping, weight, terminal, lim1, lim2, v_min, sat1, sat2, phi21, phi22, qp_passes):
+def run_loop(X, U, XS, TM, timed, zref, zvel, ref0, W, noisy, period, n_pts, horizon,
+             iterations, first_iterations, damping, weight, terminal, lim1, lim2, v_min, sat1,
+             sat2, phi21, phi22, qp_passes):
     """One closed loop: sampler -> noise -> estimator (29) -> predictive law -> saturation
     ``(sat1, sat2)`` -> exact hold, for ``k = 0 ... N - 1`` (``X[0]`` given). Returns how many
     subproblems stopped at the pass limit (:func:`gauss_newton`).
 
     ``zref[k M + j]``: the reference position at ``t_k + j T / M`` (complex), ``j`` up to
     ``(N + H) M``; ``ref0``: ``z_d(0), z_d'(0), z_d'(T)`` for the initial guess.
+
+    The law is a state machine: its state is the last sample it read ``y_{k-1}``, the last
+    input it sent ``U_{k-1}`` (after the saturation) and its plan; a step computes the
+    estimate (29) from the first two, shifts the plan by one period (the warm start) and
+    runs :func:`gauss_newton` from the estimate. With ``timed`` the loop follows the timing
+    table ``TM`` (``sdtrack.timing.COLUMNS``) as the traced loop does
+    (``sdtrack.engine.codegen``): actual sample instants (``XS[k]``: the state at ``s_k``),
+    lost samples (the law reads the previous one), skipped and discarded steps (the law's
+    state is kept), the hold split at the actuation instant, lost actuator messages and late
+    outputs; ``X`` stays on the nominal grid and ``U[k]`` is the input applied at the end
+    of step ``k``.
     """
     n_steps = U.shape[0]
     n = 2 * horizon
@@ -484,67 +500,132 @@ def run_loop(X, U, zref, zvel, ref0, W, noisy, period, n_pts, horizon, iteration
     trial = np.empty(n)
     work_r = np.empty(2 * n_pts * horizon + 2)
     work_j = np.empty((2 * n_pts * horizon + 2, n))
-    y_prev = np.empty(4)
     x = X[0].copy()
-    capped = 0
+    y = x.copy()
+    if noisy:
+        for j in range(4):
+            y[j] += W[0, j]
+    a0, w0 = sd_input(y, ref0[0], ref0[1], ref0[2], phi21, phi22, period)
+    for i in range(horizon):
+        u[2 * i] = a0
+        u[2 * i + 1] = w0
+    capped = gauss_newton(y, u, zref, zvel, 0, period, n_pts, first_iterations, damping,
+                          weight, terminal, lim1, lim2, v_min, work_r, work_j, trial,
+                          qp_passes)
+    y_prev = y.copy()
+    o1 = min(max(u[0], -sat1), sat1)  # the law's last output, U_{k-1} of (29)
+    o2 = min(max(u[1], -sat2), sat2)
+    if not timed:
+        for k in range(n_steps):
+            if k > 0:
+                y = x.copy()
+                if noisy:
+                    for j in range(4):
+                        y[j] += W[k, j]
+                xh = zoh_state(y_prev, o1, o2, period)  # (29)
+                for i in range(n - 2):  # warm start: the previous plan, shifted
+                    u[i] = u[i + 2]
+                capped += gauss_newton(xh, u, zref, zvel, k * n_pts, period, n_pts,
+                                       iterations, damping, weight, terminal, lim1, lim2,
+                                       v_min, work_r, work_j, trial, qp_passes)
+                y_prev[:] = y
+                o1 = min(max(u[0], -sat1), sat1)
+                o2 = min(max(u[1], -sat2), sat2)
+            U[k, 0] = o1
+            U[k, 1] = o2
+            x = zoh_state(x, o1, o2, period)
+            X[k + 1] = x
+        return capped
+    q1, q2 = o1, o2  # the pending output
+    a1, a2 = o1, o2  # the applied input: U_0 until the first actuation
+    most = int(TM[0, _GRID])  # grid instants one step may hold
+    glo = 1  # the next grid instant to write
     for k in range(n_steps):
-        y = x.copy()
-        if noisy:
-            for j in range(4):
-                y[j] += W[k, j]
-        if k == 0:
-            xh = y.copy()
-            a0, w0 = sd_input(xh, ref0[0], ref0[1], ref0[2], phi21, phi22, period)
-            for i in range(horizon):
-                u[2 * i] = a0
-                u[2 * i + 1] = w0
-            its = first_iterations
-        else:
-            xh = zoh_state(y_prev, U[k - 1, 0], U[k - 1, 1], period)  # (29)
-            for i in range(n - 2):  # warm start: the previous plan, shifted
-                u[i] = u[i + 2]
-            its = iterations
-        capped += gauss_newton(xh, u, zref, zvel, k * n_pts, period, n_pts, its, damping,
-                               weight, terminal, lim1, lim2, v_min, work_r, work_j, trial,
-                               qp_passes)
-        y_prev[:] = y
-        U[k, 0] = min(max(u[0], -sat1), sat1)
-        U[k, 1] = min(max(u[1], -sat2), sat2)
-        x = zoh_state(x, U[k, 0], U[k, 1], period)
-        X[k + 1] = x
+        if k > 0:
+            if TM[k, _PRE] > 0.5:
+                a1, a2 = q1, q2
+            if TM[k, _FRESH] > 0.5:
+                y = x.copy()
+                if noisy:
+                    for j in range(4):
+                        y[j] += W[k, j]
+            if TM[k, _RUN] > 0.5:
+                xh = zoh_state(y_prev, o1, o2, period)  # (29)
+                for i in range(n - 2):
+                    u[i] = u[i + 2]
+                capped += gauss_newton(xh, u, zref, zvel, k * n_pts, period, n_pts,
+                                       iterations, damping, weight, terminal, lim1, lim2,
+                                       v_min, work_r, work_j, trial, qp_passes)
+                y_prev[:] = y
+                o1 = min(max(u[0], -sat1), sat1)
+                o2 = min(max(u[1], -sat2), sat2)
+                q1, q2 = o1, o2
+        XS[k] = x
+        d1 = TM[k, _D1]
+        xa = x
+        b1, b2 = a1, a2
+        x = zoh_state(x, a1, a2, d1)
+        xb = x
+        if TM[k, _APPLY] > 0.5:
+            a1, a2 = q1, q2
+        x = zoh_state(x, a1, a2, TM[k, _D2])
+        g0 = glo
+        for m in range(most):
+            g = g0 + m
+            if g <= n_steps and (g - k - 1) * period - TM[k + 1, _OFFSET] < 0.0:
+                tau = (g - k) * period - TM[k, _OFFSET]
+                if tau >= d1:
+                    X[g] = zoh_state(xb, a1, a2, tau - d1)
+                else:
+                    X[g] = zoh_state(xa, b1, b2, tau)
+                glo += 1
+        U[k, 0] = a1
+        U[k, 1] = a2
+    XS[n_steps] = x
+    tf = 0.0  # after the last sample: held from it, instant to instant
+    for g in range(glo, n_steps + 1):
+        tau = (g - n_steps) * period - TM[n_steps, _OFFSET]
+        x = zoh_state(x, a1, a2, tau - tf)
+        X[g] = x
+        tf = tau
     return capped
 
 
 @njit(cache=True)
 def kernel(states, inputs, zref, zvel, ref0, noise, noisy, period, n_pts, horizon, iterations,
-           first_iterations, damping, weight, terminal, plan, sat, qp_passes, capped):
+           first_iterations, damping, weight, terminal, plan, sat, qp_passes, capped, tm, xs,
+           timed):
     """Every loop of a batch, serially (``plan[b] = (L1, L2, V_min)``, ``sat[b]``: the
     actuator saturation; one row shared when the array has one). ``capped[b]``: how many
-    of loop ``b``'s subproblems stopped at the pass limit ``qp_passes`` (0: the default)."""
+    of loop ``b``'s subproblems stopped at the pass limit ``qp_passes`` (0: the default).
+    With ``timed``, ``tm[b]`` is loop ``b``'s timing table and ``xs[b]`` receives its states
+    at the sample instants (:func:`run_loop`)."""
     for b in range(states.shape[0]):
         _one(b, states, inputs, zref, zvel, ref0, noise, noisy, period, n_pts, horizon,
              iterations, first_iterations, damping, weight, terminal, plan, sat, qp_passes,
-             capped)
+             capped, tm, xs, timed)
 
 
 @njit(cache=True, parallel=True)
 def kernel_parallel(states, inputs, zref, zvel, ref0, noise, noisy, period, n_pts, horizon,
                     iterations, first_iterations, damping, weight, terminal, plan, sat,
-                    qp_passes, capped):
+                    qp_passes, capped, tm, xs, timed):
     """:func:`kernel` on every core (the loops are independent: the same bits)."""
     for i in prange(states.shape[0]):
         _one(np.int64(i), states, inputs, zref, zvel, ref0, noise, noisy, period, n_pts, horizon,
              iterations, first_iterations, damping, weight, terminal, plan, sat, qp_passes,
-             capped)
+             capped, tm, xs, timed)
 
 
 @njit(cache=True)
 def _one(b, states, inputs, zref, zvel, ref0, noise, noisy, period, n_pts, horizon, iterations,
-         first_iterations, damping, weight, terminal, plan, sat, qp_passes, capped):
+         first_iterations, damping, weight, terminal, plan, sat, qp_passes, capped, tm, xs,
+         timed):
     rb = min(b, zref.shape[0] - 1)
     pb = plan[min(b, plan.shape[0] - 1)]
     sb = sat[min(b, sat.shape[0] - 1)]
-    capped[b] = run_loop(states[b], inputs[b], zref[rb], zvel[rb], ref0[rb],
+    capped[b] = run_loop(states[b], inputs[b], xs[min(b, xs.shape[0] - 1)],
+                         tm[min(b, tm.shape[0] - 1)], timed, zref[rb], zvel[rb], ref0[rb],
                          noise[min(b, noise.shape[0] - 1)], noisy, period, n_pts, horizon,
                          iterations, first_iterations, damping, weight, terminal, pb[0], pb[1],
                          pb[2], sb[0], sb[1], pb[3], pb[4], qp_passes)
