@@ -9,6 +9,7 @@ from independent_timing import cthold0, sd_timestamps_step, simulate_timed
 from sdtrack.arith.fixed import FixedPoint
 from sdtrack.controllers import CTHold, EstimatorPredictor
 from sdtrack.controllers.general import FlatEstimatorPredictor
+from sdtrack.errors import ParameterError
 from sdtrack.experiments.paper import shipped_type_table
 from sdtrack.references import Sinusoid
 from sdtrack.simulate import simulate
@@ -470,9 +471,10 @@ def test_c_scheduler_gives_the_numba_schedulers_bits(policy, rng):
     np.testing.assert_array_equal(tables[0], tables[1])
 
 
-def _predictive_oracle_law(law, ref, period, n):
+def _predictive_oracle_law(law, ref, period, n, lost):
     """The predictive law as the board runs it, step by step, for the event-driven oracle:
-    its state is the last sample it read, the last input it sent and its plan; each run
+    its state is the last sample it read (with ``lost_samples = "predict"``, its estimate in
+    place of a lost one: ``lost[k]``), the last input it sent and its plan; each run
     estimates (29) with DOP853 (``independent.hold``), shifts the plan and calls the
     kernel's Gauss-Newton solver (the solver is checked against KKT, SLSQP and IPOPT in
     tests/test_predictive.py and tests/test_nmpc.py; here the loop around it is under
@@ -505,6 +507,8 @@ def _predictive_oracle_law(law, ref, period, n):
             x_hat = hold(mem["y"], mem["out"], period)  # (29)
             mem["u"][:-2] = mem["u"][2:].copy()
             gn(x_hat, k, law.iterations)
+            if lost[k] and law.lost_samples == "predict":
+                y = x_hat
         mem["y"], mem["out"] = np.array(y, float), mem["u"][:2].copy()
         return mem["out"]
 
@@ -528,8 +532,10 @@ def _mild_fault_trace(n, period, seed):
     return times, comp, lost_s, lost_a
 
 
+@pytest.mark.parametrize("lost_samples", ["stale", "predict"])
 @pytest.mark.parametrize("policy", ["skip", "hold", "abort"])
-def test_predictive_law_under_faults_matches_an_independent_event_simulation(policy):
+def test_predictive_law_under_faults_matches_an_independent_event_simulation(policy,
+                                                                            lost_samples):
     """Issue 20, defect 1: the predictive law runs the timing model (it used to ignore it).
     Jitter, latency, overruns, lost samples and actuator messages: its grid states and its
     states at the sample instants agree with the event-driven oracle (DOP853 between every
@@ -544,14 +550,15 @@ def test_predictive_law_under_faults_matches_an_independent_event_simulation(pol
 
     n, period = 40, 0.03
     x0 = REF.initial_state((0.3, -0.2))
-    law = PredictiveSD(10)
+    law = PredictiveSD(10, lost_samples=lost_samples)
     nominal = simulate(law, REF, x0, period, n * period)
     for seed in (1, 2):
         times, comp, lost_s, lost_a = _mild_fault_trace(n, period, seed)
         timing = Timing(trace=TimingTrace(times, comp, lost_s, lost_a), overrun_policy=policy)
         ours = simulate(law, REF, x0, period, n * period, timing=timing, engine="c")
-        grid, at_samples = simulate_timed(_predictive_oracle_law(law, REF, period, n), REF,
-                                          x0, period, n, times, comp, lost_s, lost_a, policy)
+        grid, at_samples = simulate_timed(_predictive_oracle_law(law, REF, period, n, lost_s),
+                                          REF, x0, period, n, times, comp, lost_s, lost_a,
+                                          policy)
         np.testing.assert_allclose(ours.states, grid, rtol=1e-8, atol=1e-7)
         np.testing.assert_allclose(ours.sample_states, at_samples, rtol=1e-8, atol=1e-7)
         np.testing.assert_allclose(ours.sample_times, times, rtol=0, atol=1e-15)
@@ -560,3 +567,23 @@ def test_predictive_law_under_faults_matches_an_independent_event_simulation(pol
             np.testing.assert_array_equal(getattr(ours, name), getattr(twin, name),
                                           err_msg=name)
         assert np.max(np.abs(ours.states - nominal.states)) > 1e-2
+
+
+def test_predictive_law_predicting_over_lost_samples_loses_nothing():
+    """With no noise the estimate (29) is the exact ZOH of the plant, so a law that keeps its
+    estimate in a lost sample's place (``lost_samples = "predict"``) has the state it would
+    have read: the run is the nominal one to rounding. Reading the stale sample as new
+    costs metres (the paper's 100 m/s reference moves 3 m in a period)."""
+    from sdtrack.controllers.predictive import PredictiveSD
+
+    x0 = REF.initial_state(np.random.default_rng(0).uniform(-10, 10, (8, 2)))
+    lossy = Timing(sample_loss=0.2, seed=1)
+    nominal = simulate(PredictiveSD(10), REF, x0, T, N * T)
+    predicted = simulate(PredictiveSD(10, lost_samples="predict"), REF, x0, T, N * T,
+                         timing=lossy)
+    stale = simulate(PredictiveSD(10), REF, x0, T, N * T, timing=lossy)
+    np.testing.assert_allclose(predicted.states, nominal.states, rtol=1e-9, atol=1e-9)
+    assert np.median(stale.metrics()["max_error_after_2s_m"]) > 1.0
+    with pytest.raises(ParameterError, match=r"lost_samples must be one of \('stale', "
+                                             r"'predict'\), got 'guess'"):
+        PredictiveSD(10, lost_samples="guess")

@@ -159,9 +159,13 @@ def test_scenario_timing_applies_to_digital_laws_only():
     with pytest.raises(ConfigError, match=r"controller 'ct' .* does not support timing faults"):
         parse_scenario({**_toml(SCENARIO), "controller": {"kind": "ct"},
                         "timing": {"jitter": 0.001}})
-    with pytest.raises(ConfigError, match=r"timestamps and controller.lost_samples apply to "
-                                          r"the sd law"):
+    with pytest.raises(ConfigError, match=r"controller.timestamps applies to the sd law, not "
+                                          r"to 'cthold'"):
         parse_scenario({**_toml(SCENARIO), "controller": {"kind": "cthold", "timestamps": True}})
+    with pytest.raises(ConfigError, match=r"controller.lost_samples applies to the sd and "
+                                          r"predictive laws, not to 'cthold'"):
+        parse_scenario({**_toml(SCENARIO), "controller": {"kind": "cthold",
+                                                          "lost_samples": "predict"}})
 
 
 def test_cli_refuses_bad_timing_in_one_line(tmp_path):

@@ -131,8 +131,8 @@ class ControllerConfig(_Model):
     timestamps: Annotated[bool, BeforeValidator(bool_input)] = Field(
         False, description="sd: use the board's timestamps")
     lost_samples: Literal["stale", "predict"] | None = Field(
-        None, description="sd: on a lost sample read the stale one, or predict from the "
-        "estimate (default: predict with timestamps, else stale)")
+        None, description="sd and predictive: on a lost sample read the stale one, or "
+        "predict from the estimate (default: predict with timestamps, else stale)")
 
     @field_validator("nodes", mode="before")
     @classmethod
@@ -220,9 +220,11 @@ class Scenario(_Model):
         if c.nodes is not None and (c.kind != "sd" or self.plant == "unicycle"):
             raise ValueError("controller.nodes applies to the sd law of the general method on "
                              "plants other than the unicycle (whose law (32) is exact)")
-        if c.kind != "sd" and (c.timestamps or c.lost_samples is not None):
-            raise ValueError(f"controller.timestamps and controller.lost_samples apply to the "
-                             f"sd law, not to {c.kind!r}")
+        if c.kind != "sd" and c.timestamps:
+            raise ValueError(f"controller.timestamps applies to the sd law, not to {c.kind!r}")
+        if c.kind not in ("sd", "predictive") and c.lost_samples is not None:
+            raise ValueError(f"controller.lost_samples applies to the sd and predictive laws, "
+                             f"not to {c.kind!r}")
         if self.timing is not None:
             self.timing.check(self.period, horizon_steps(self.t_end, self.period))
 
@@ -345,7 +347,7 @@ def scenario_law(sc: Scenario, plant: Any) -> Any:
         lim = sc.limits or LimitsConfig()
         return PredictiveSD(c.horizon, points=c.points, iterations=c.iterations,
                             limits=(lim.u1, lim.u2), v_min=lim.v_min, k1=c.k1, k2=c.k2,
-                            qp_passes=c.qp_passes)
+                            qp_passes=c.qp_passes, lost_samples=c.lost_samples or "stale")
     if c.kind == "sd_steer":
         from sdtrack.steering import SteeringSD
 

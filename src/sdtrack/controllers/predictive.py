@@ -92,6 +92,11 @@ class PredictiveSD:
         The most passes of the active-set QP that solves each Gauss-Newton subproblem
         (1 ... 10 000; default ``4 * 2H + 4``). A subproblem stopped there keeps a feasible,
         not an optimal, step; ``simulate()`` reports how many did in the result's events.
+    lost_samples : {"stale", "predict"}, optional
+        What the law does with a lost sample under timing faults (:mod:`sdtrack.timing`):
+        ``"stale"`` (default, the law as written) reads the previous sample as if it were
+        new; ``"predict"`` remembers its own estimate ``x_hat_k`` in the lost sample's place,
+        so that the next estimate (29) predicts from it (as ``EstimatorPredictor`` does).
     """
 
     name = "predictive"
@@ -100,7 +105,8 @@ class PredictiveSD:
                  first_iterations: int = 20, damping: float = 1e-3, effort: float = 1e-4,
                  terminal: float = 0.3,
                  limits: Any = None, v_min: float | None = None,
-                 k1: Any = 14.0, k2: Any = 100.0, qp_passes: int | None = None):
+                 k1: Any = 14.0, k2: Any = 100.0, qp_passes: int | None = None,
+                 lost_samples: str = "stale"):
         self.horizon = _int_in("horizon", horizon, 1, MAX_HORIZON)
         self.points = _int_in("points", points, 1, MAX_POINTS)
         self.iterations = _int_in("iterations", iterations, 1, MAX_ITERATIONS)
@@ -136,6 +142,12 @@ class PredictiveSD:
                                  f"{self.k1.shape} and {self.k2.shape}") from None
         self.qp_passes = (None if qp_passes is None
                           else _int_in("qp_passes", qp_passes, 1, MAX_QP_PASSES))
+        from sdtrack.controllers.timestamps import LOST_SAMPLES
+
+        if lost_samples not in LOST_SAMPLES:
+            raise ParameterError(f"lost_samples must be one of {LOST_SAMPLES}, got "
+                                 f"{lost_samples!r}")
+        self.lost_samples = lost_samples
 
     @property
     def batch_shape(self) -> tuple[int, ...]:
@@ -220,7 +232,8 @@ class PredictiveSD:
                 self.iterations, self.first_iterations, self.damping,
                 self.effort * (period * period / 2) ** 2, self.terminal, plan,
                 np.ascontiguousarray(saturation, dtype=float), self.qp_passes or 0,
-                np.zeros(states.shape[0], dtype=np.int64), *_timed_args(table, sample_states))
+                np.zeros(states.shape[0], dtype=np.int64),
+                *_timed_args(table, sample_states, self.lost_samples == "predict"))
         parallel = states.shape[0] >= PARALLEL_FROM
         if engine in ("auto", "c", "c-vector"):
             from sdtrack.arith.trace import TraceError
@@ -243,7 +256,7 @@ class PredictiveSD:
     def __repr__(self) -> str:
         return (f"PredictiveSD(horizon={self.horizon}, points={self.points}, "
                 f"iterations={self.iterations}, limits={self.limits}, v_min={self.v_min}, "
-                f"qp_passes={self.qp_passes})")
+                f"qp_passes={self.qp_passes}, lost_samples={self.lost_samples!r})")
 
 
 @functools.lru_cache(maxsize=64)
@@ -273,16 +286,17 @@ def check_speed_bound(reference: Any, v_min: float | None, t_end: float,
                              "less there; choose v_min below it")
 
 
-def _timed_args(table: np.ndarray | None,
-                sample_states: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, bool]:
-    """``(tm, xs, timed)`` of the kernels: placeholders for perfect timing."""
+def _timed_args(table: np.ndarray | None, sample_states: np.ndarray | None,
+                predict_lost: bool) -> tuple[np.ndarray, np.ndarray, int]:
+    """``(tm, xs, timed)`` of the kernels: placeholders and 0 for perfect timing; 2 when the
+    law predicts over a lost sample, else 1."""
     if table is None:
         from sdtrack.timing import COLUMNS
 
-        return np.zeros((1, 1, len(COLUMNS))), np.zeros((1, 1, 4)), False
+        return np.zeros((1, 1, len(COLUMNS))), np.zeros((1, 1, 4)), 0
     if sample_states is None:
         raise ValueError("a timed run needs sample_states, shaped like the states")
-    return np.ascontiguousarray(table, dtype=float), sample_states, True
+    return np.ascontiguousarray(table, dtype=float), sample_states, 2 if predict_lost else 1
 
 
 def _hold_key(plant: Any) -> tuple:

@@ -46,7 +46,7 @@ def run(states: np.ndarray, inputs: np.ndarray, zref: np.ndarray, zvel: np.ndarr
         ref0: np.ndarray, noise: np.ndarray, noisy: bool, period: float, n_pts: int,
         horizon: int, iterations: int, first_iterations: int, damping: float, weight: float,
         terminal: float, plan: np.ndarray, sat: np.ndarray, qp_passes: int,
-        capped: np.ndarray, tm: np.ndarray, xs: np.ndarray, timed: bool,
+        capped: np.ndarray, tm: np.ndarray, xs: np.ndarray, timed: int,
         threads: int = 1) -> None:
     """The arguments of :func:`sdtrack.engine.predictive_kernel.kernel`, on the C loop (a
     batch cut into ``threads`` slices run at once; the loops are independent)."""

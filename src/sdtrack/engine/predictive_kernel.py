@@ -489,10 +489,11 @@ def run_loop(X, U, XS, TM, timed, zref, zvel, ref0, W, noisy, period, n_pts, hor
     runs :func:`gauss_newton` from the estimate. With ``timed`` the loop follows the timing
     table ``TM`` (``sdtrack.timing.COLUMNS``) as the traced loop does
     (``sdtrack.engine.codegen``): actual sample instants (``XS[k]``: the state at ``s_k``),
-    lost samples (the law reads the previous one), skipped and discarded steps (the law's
-    state is kept), the hold split at the actuation instant, lost actuator messages and late
-    outputs; ``X`` stays on the nominal grid and ``U[k]`` is the input applied at the end
-    of step ``k``.
+    lost samples (the law reads the previous one; with ``timed == 2`` it knows the sample
+    is lost and remembers its estimate ``x_hat_k`` in its place, ``lost_samples =
+    "predict"``), skipped and discarded steps (the law's state is kept), the hold split at
+    the actuation instant, lost actuator messages and late outputs; ``X`` stays on the
+    nominal grid and ``U[k]`` is the input applied at the end of step ``k``.
     """
     n_steps = U.shape[0]
     n = 2 * horizon
@@ -544,7 +545,8 @@ def run_loop(X, U, XS, TM, timed, zref, zvel, ref0, W, noisy, period, n_pts, hor
         if k > 0:
             if TM[k, _PRE] > 0.5:
                 a1, a2 = q1, q2
-            if TM[k, _FRESH] > 0.5:
+            fresh = TM[k, _FRESH] > 0.5
+            if fresh:
                 y = x.copy()
                 if noisy:
                     for j in range(4):
@@ -556,7 +558,10 @@ def run_loop(X, U, XS, TM, timed, zref, zvel, ref0, W, noisy, period, n_pts, hor
                 capped += gauss_newton(xh, u, zref, zvel, k * n_pts, period, n_pts,
                                        iterations, damping, weight, terminal, lim1, lim2,
                                        v_min, work_r, work_j, trial, qp_passes)
-                y_prev[:] = y
+                if fresh or timed != 2:
+                    y_prev[:] = y
+                else:
+                    y_prev[:] = xh
                 o1 = min(max(u[0], -sat1), sat1)
                 o2 = min(max(u[1], -sat2), sat2)
                 q1, q2 = o1, o2

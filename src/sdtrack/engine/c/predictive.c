@@ -555,7 +555,8 @@ static void sd_input(const double x[4], const double z[2], const double dz[2],
 /* One closed loop, the twin of predictive_kernel.run_loop (its docstring): the law's state
  * is the last sample read (y_prev), the last input sent (o1, o2) and the plan (wk.u); with
  * timed, the loop follows the timing table TM and writes the states at the sample instants
- * into XS. Returns -1 if the work arrays cannot be allocated. */
+ * into XS (timed == 2: on a lost sample the law remembers its estimate, lost_samples =
+ * "predict"). Returns -1 if the work arrays cannot be allocated. */
 static int run_loop(const problem *pb, double *X, double *U, double *XS, const double *TM,
                     int64_t timed, int64_t n_steps, const double *ref0, const double *W,
                     int64_t noisy, int64_t iterations, int64_t first_iterations,
@@ -572,6 +573,7 @@ static int run_loop(const problem *pb, double *X, double *U, double *XS, const d
     double x[4], y[4], y_prev[4], xh[4], xa[4], xb[4];
     double a0, w0, o1, o2, q1, q2, a1, a2, b1, b2, d1, tf;
     int64_t k, i, j, g, m, most, glo, g0;
+    int fresh;
     if (mem == NULL || imem == NULL || dp == NULL) {
         free(mem);
         free(imem);
@@ -634,7 +636,8 @@ static int run_loop(const problem *pb, double *X, double *U, double *XS, const d
                     a1 = q1;
                     a2 = q2;
                 }
-                if (tk[TM_FRESH] > 0.5)
+                fresh = tk[TM_FRESH] > 0.5;
+                if (fresh)
                     for (j = 0; j < 4; j++) y[j] = noisy ? x[j] + W[k * 4 + j] : x[j];
                 if (tk[TM_RUN] > 0.5) {
                     zoh_state(pb->c, y_prev, o1, o2, pb->period, xh);
@@ -642,7 +645,7 @@ static int run_loop(const problem *pb, double *X, double *U, double *XS, const d
                     *capped += gauss_newton(pb, xh, wk.u, k * pb->n_pts, iterations, damping,
                                             weight, lim1, lim2, v_min, &wk, qp_passes, max_dv,
                                             max_dth);
-                    for (j = 0; j < 4; j++) y_prev[j] = y[j];
+                    for (j = 0; j < 4; j++) y_prev[j] = (fresh || timed != 2) ? y[j] : xh[j];
                     o1 = pmin(pmax(wk.u[0], -sat1), sat1);
                     o2 = pmin(pmax(wk.u[1], -sat2), sat2);
                     q1 = o1;
