@@ -285,3 +285,9 @@ def test_predictive_gains_per_loop_are_each_loops_own():
 def test_features_are_the_documented_ones():
     assert set(FEATURES) == {"timing", "fixed", "limits", "noise", "metrics", "sweep",
                              "codegen", "sil", "pil"}
+
+
+def test_the_predictive_law_refuses_the_engine_it_has_no_form_for():
+    """engine='numpy' ran the numba kernel without a word: an argument silently ignored."""
+    with pytest.raises(ParameterError, match=r"engine='numpy' .* has no numpy form"):
+        _run(PredictiveSD(5), engine="numpy")

@@ -379,6 +379,10 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
     controller.supports(plant)
     if engine not in ENGINES:
         raise ParameterError(f"engine must be one of {ENGINES}, got {engine!r}")
+    if engine == "numpy":  # it would silently run another engine
+        raise ParameterError("engine='numpy' runs traced laws on numpy arrays, and the "
+                             "predictive law's solver has no numpy form: use engine='auto', "
+                             "'c' or 'numba' (the same bits)")
     period = positive_finite("period", period)
     n_steps = horizon_steps(t_end, period)
     if keep not in KEEP:
