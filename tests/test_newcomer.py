@@ -4,8 +4,11 @@ name the option, its unit and the value, `sweep` without `--out` refused, and "W
 messages that name exactly the files written."""
 
 import csv
+import io
 import json
 import re
+import subprocess
+import sys
 from decimal import Decimal
 from pathlib import Path
 
@@ -224,3 +227,84 @@ def test_sweep_store_names_its_window(tmp_path):
     (store / MANIFEST).write_text("\n".join(lines) + "\n")
     old = load_results(store)
     pd.testing.assert_frame_equal(old, new)
+
+
+SMALL_BOUND = """name = "small_bound"
+plant = "unicycle"
+period = 0.03
+t_end = 0.9
+steady_state_from = 0.6
+initial_error = [10.0, 2.0]
+
+[controller]
+kind = "predictive"
+horizon = 5
+
+[limits]
+u1 = 400.0
+u2 = 60.0
+v_min = 0.5
+
+[reference]
+type = "sinusoid"
+amplitude = [50.0, 0.0]
+frequency = [2.0, 0.0]
+velocity = [0.0, 1.0]
+"""
+
+
+def _on_a_terminal(monkeypatch) -> io.StringIO:
+    """Make the CLI's stderr console a terminal writing into the returned buffer."""
+    buf = io.StringIO()
+    monkeypatch.setattr(cli, "console", Console(file=buf, force_terminal=True, width=200,
+                                                color_system=None))
+    return buf
+
+
+@pytest.mark.parametrize(("args", "total"), [
+    (["simulate", str(CAR)], 3),
+    (["autoscale", str(EXAMPLES / "paper.toml")], 2),
+    (["convergence", "--periods-ms", "10,20"], 4),
+    (["convergence", "--plant", "car"], 8),
+    (["wordlength", "--words", "12,16"], 4),
+    (["bound", "small_bound.toml"], 6),
+    (["sweep-report", "store"], 3),
+], ids=["simulate", "autoscale", "convergence", "plant", "wordlength", "bound", "report"])
+def test_progress_on_a_terminal_counts_every_step(args, total, tmp_path, monkeypatch):
+    """On a terminal a command shows done/total and the elapsed time; the count ends at its
+    total: no step is missed, none counted twice. (Off a terminal nothing is shown:
+    test_console_head_names_the_scenario_window.)"""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "small_bound.toml").write_text(SMALL_BOUND)
+    if args[0] == "sweep-report":
+        run_sweep(parse_sweep(TINY_SWEEP), tmp_path / "store")
+    out = ["--out", "types.toml"] if args[0] == "autoscale" else ["--out", "o"]
+    buf = _on_a_terminal(monkeypatch)
+    res = runner.invoke(app, [*args, *out])
+    assert res.exit_code == 0, res.output
+    # the count column, then the elapsed time (h:mm:ss)
+    counts = {(int(a), int(b)) for a, b in re.findall(r"(\d+)/(\d+) +\d:\d\d:\d\d",
+                                                      buf.getvalue())}
+    assert {b for _, b in counts} == {total}
+    assert max(a for a, _ in counts) == total
+
+
+def test_blas_runs_on_one_thread_unless_the_user_chose():
+    """`sdtrack bound` spent most of its time in OpenBLAS's threads waiting for each other
+    on a loaded machine (README, Performance): the console script sets one BLAS thread,
+    unless a thread variable is already set."""
+    env: dict[str, str] = {}
+    assert cli.single_threaded_blas(env)
+    assert env == {"OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    for var in cli.BLAS_THREAD_VARIABLES:
+        env = {var: "2"}
+        assert not cli.single_threaded_blas(env) and env == {var: "2"}
+
+
+def test_the_cli_module_does_not_import_numpy():
+    """The variables take effect only before numpy loads its BLAS: importing the CLI (what
+    the console script does before calling main) must not import numpy."""
+    code = "import sys, sdtrack.cli; print('numpy' in sys.modules)"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60, check=True)
+    assert proc.stdout.strip() == "False"

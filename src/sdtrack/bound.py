@@ -22,6 +22,15 @@ over the points between the samples): a local optimum, a yardstick, not a proof 
 optimality. (Binf) bounds the points between the samples too: at the samples alone the
 problem is degenerate, since two inputs per period can place the position exactly at the
 next sample (a deadbeat sequence, error 0 without limits).
+
+Nearly all of the time goes to ``least_squares``' SVD of the dense Jacobian, one per
+iteration, of ``2 N M`` residual rows, ``N`` speed-penalty rows and the ``2 N`` rows the
+trust-region reflective method appends, by ``2 N`` columns (1463 x 266 for the paper's
+``N = 133``, ``M = 4``; 650 of them for ``examples/predictive.toml``). A multithreaded BLAS
+makes these slower, not faster, on a machine whose cores are busy (its threads wait for each
+other): the CLI runs BLAS on one thread (:func:`sdtrack.cli.single_threaded_blas`); a
+program calling this module gets the same by setting ``OPENBLAS_NUM_THREADS=1`` before it
+imports numpy (README, Performance).
 """
 
 from __future__ import annotations

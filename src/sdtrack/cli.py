@@ -300,12 +300,13 @@ def convergence(
     from sdtrack.validation import check_output_dir
 
     if plant is not None:
-        from sdtrack.experiments.plant_convergence import plant_convergence
+        from sdtrack.experiments.plant_convergence import plant_convergence, plant_scenario
 
         try:
             name = _load_plant_option(plant).name
             check_output_dir(out)
-            with _progress(10, f"convergence of {plant}") as step, \
+            runs = 2 * len(plant_scenario(plant).periods)  # SD and CT+Hold at each period
+            with _progress(runs, f"convergence of {plant}") as step, \
                     staged_output(out) as stage:
                 res = plant_convergence(plant, stage, progress=step)
         except (SdtrackError, OSError) as err:
@@ -455,13 +456,15 @@ def autoscale(
         c = sc.controller
         if c.kind == "ct":
             raise ConfigError(f"{scenario}: autoscale needs a digital law (sd or cthold)")
-        plant, ref, _ = check_scenario(sc, scenario.parent)
-        x0 = scenario_initial_state(sc, plant, ref)
-        table = make_table(record_ranges(scenario_law(sc, plant), ref, x0, sc.period,
-                                         sc.t_end, plant=plant,
-                                         timing=scenario_timing(sc, scenario.parent)),
-                           word, margin)
-        table.save(out)
+        with _progress(2, f"recording the ranges of {sc.name} (float64 run)") as step:
+            plant, ref, _ = check_scenario(sc, scenario.parent)
+            x0 = scenario_initial_state(sc, plant, ref)
+            ranges = record_ranges(scenario_law(sc, plant), ref, x0, sc.period, sc.t_end,
+                                   plant=plant, timing=scenario_timing(sc, scenario.parent))
+            step(f"writing the {word}-bit table")
+            table = make_table(ranges, word, margin)
+            table.save(out)
+            step(f"wrote {out.name}")
     except (ConfigError, ParameterError, OSError) as err:
         _fail(err)
     except SdtrackError as err:  # e.g. a reference at rest: the flatness maps are singular
@@ -548,6 +551,7 @@ def sweep_report_command(
 ) -> None:
     """Heatmaps, tracking regions, error distributions and a Markdown summary of a sweep."""
     from sdtrack.experiments.sweep import sweep_report
+    from sdtrack.experiments.sweep.report import report_steps
     from sdtrack.experiments.sweep.store import read_spec
     from sdtrack.outdir import staged_output
 
@@ -555,9 +559,10 @@ def sweep_report_command(
         _check_range("--threshold", threshold, "m", 0.0)
         _check_range("--quantile", quantile, "a share of the cases", 0.0, 1.0)
         spec = read_spec(store)
-        with staged_output(out if out is not None else store) as stage:
+        with _progress(report_steps(spec), f"reading the {spec.n_cases:,} cases") as step, \
+                staged_output(out if out is not None else store) as stage:
             res = sweep_report(store, stage, threshold=threshold, quantile=quantile,
-                               partial=partial)
+                               partial=partial, progress=step)
     except (SdtrackError, OSError) as err:
         _fail(err)
     meets = res["meets"]
@@ -612,11 +617,48 @@ def bound(
     _say(f"Wrote {sc.name}.bound.csv to {out}")
 
 
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "MKL_NUM_THREADS",
+                         "BLIS_NUM_THREADS", "OMP_NUM_THREADS")
+"""The environment variables that set the thread count of numpy's and scipy's BLAS."""
+
+
+def single_threaded_blas(environ: dict[str, str] | None = None) -> bool:
+    """Run BLAS and LAPACK on one thread unless the user chose a thread count.
+
+    Sets ``OPENBLAS_NUM_THREADS`` and ``MKL_NUM_THREADS`` to 1 in ``environ`` (default
+    ``os.environ``) when none of :data:`BLAS_THREAD_VARIABLES` is set; it takes effect only
+    before numpy is first imported, so the console script calls it first. No command needs
+    threaded BLAS: the loops run in sdtrack's own kernels, parallel over loops where they
+    are (numba's and the C engine's threads, which these variables leave alone). Threaded
+    BLAS cost ``sdtrack bound`` most of its time: its ``least_squares`` takes an SVD of a
+    dense 1463 x 266 Jacobian per iteration, and OpenBLAS's threads (one per core) wait for
+    each other whenever another process holds a core (README, Performance).
+
+    Parameters
+    ----------
+    environ : dict, optional
+        The environment to change (default ``os.environ``).
+
+    Returns
+    -------
+    bool
+        Whether it set the variables (False: the user's choice stands).
+    """
+    import os
+
+    env = os.environ if environ is None else environ
+    if any(env.get(v) for v in BLAS_THREAD_VARIABLES):
+        return False
+    env["OPENBLAS_NUM_THREADS"] = env["MKL_NUM_THREADS"] = "1"
+    return True
+
+
 from sdtrack import cli_codegen  # noqa: E402, F401 - registers codegen, sil and pil
 
 
 def main() -> None:
     """Console-script entry point."""
+    single_threaded_blas()  # before numpy is imported (the next import brings it in)
     from sdtrack.engine.run import COMPILE_NOTICE
 
     if console.is_terminal:  # a spinner on stderr while a kernel compiles the first time

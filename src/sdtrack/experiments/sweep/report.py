@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -119,24 +120,94 @@ def _heatmap(ax: Any, summary: pd.DataFrame, x: str, y: str, column: str, title:
     plt.colorbar(im, ax=ax)
 
 
+def report_figures(spec: SweepSpec) -> list[str]:
+    """The names (without ``.png``) of the figures :func:`sweep_report` draws for a sweep:
+    the heatmap over T x word length, the tracking region over T x the first gain, delay
+    or estimator axis, when the grid has those axes, and the error distribution."""
+    axes = spec.axes
+    names = []
+    if "period" in axes and "word_length" in axes:
+        names.append("heatmap_period_word_length")
+    gains = [a for a in ("k1", "k2", "delay", "estimator") if a in axes]
+    if "period" in axes and gains:
+        names.append(f"tracking_region_period_{gains[0]}")
+    return [*names, "error_distribution"]
+
+
+def report_steps(spec: SweepSpec) -> int:
+    """How many times :func:`sweep_report` calls its ``progress``: once when the store is
+    read, once per figure (:func:`report_figures`), once when ``report.md`` is written."""
+    return len(report_figures(spec)) + 2
+
+
 def sweep_report(store: str | Path, out: str | Path | None = None, threshold: float = 0.1,
-                 quantile: float = 0.99, partial: bool = False) -> dict[str, Any]:
+                 quantile: float = 0.99, partial: bool = False,
+                 progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Plots and a Markdown summary of a sweep store.
 
     Writes into ``out`` (default: the store): ``report.md``, ``summary.csv``, and, when the
     grid has the axes, ``heatmap_period_word_length.png`` (the ``quantile`` of the
     steady-state error over T x word length, cells meeting ``threshold`` marked),
     ``tracking_region_<x>_<y>.png`` (failure rate over T x a gain axis) and
-    ``error_distribution.png``. Returns the grid points that meet the requirement.
+    ``error_distribution.png`` (:func:`report_figures`).
+
+    Parameters
+    ----------
+    store : path
+        A store written by :func:`sdtrack.experiments.sweep.run_sweep`.
+    out : path, optional
+        The folder to write into (default: the store).
+    threshold : float
+        The required steady-state error (m), > 0.
+    quantile : float
+        The share of the cases of a grid point that must meet it, in (0, 1].
+    partial : bool
+        Report an unfinished sweep (its stored chunks).
+    progress : callable, optional
+        Called with a short description after each step (:func:`report_steps` times).
+
+    Returns
+    -------
+    dict
+        ``meets`` (the grid points that meet the requirement), ``summary`` (every grid
+        point) and ``figures`` (the files drawn).
+
+    Raises
+    ------
+    ConfigError
+        For a ``quantile`` or ``threshold`` out of range, or a store :func:`load_results`
+        refuses.
     """
     if not 0 < quantile <= 1:
         raise ConfigError(f"quantile must be in (0, 1], got {quantile}")
     if not (math.isfinite(threshold) and threshold > 0):
         raise ConfigError(f"threshold must be a finite number > 0, got {threshold}")
+    step = progress or (lambda _msg: None)
     store = Path(store)
     out = Path(out) if out is not None else store
     spec = read_spec(store)
     df = load_results(store, partial)
+    summary = _summary_with_quantile(df, spec, threshold, quantile)
+    out.mkdir(parents=True, exist_ok=True)
+    summary.to_csv(out / "summary.csv", index=False)
+    step(f"read {len(df):,} cases")
+    figures = []
+    for name in report_figures(spec):
+        fig, ax = plt.subplots(figsize=(7, 4.5 if name == "error_distribution" else 5),
+                               layout="constrained")
+        _draw(name, ax, df, summary, spec, threshold, quantile)
+        figures += save_figure(fig, out / name, ("png",))
+        step(f"drew {name}.png")
+    meets = summary[summary["meets"]]
+    atomic_write_text(out / "report.md",
+                      _report_text(spec, summary, meets, threshold, quantile))
+    step("wrote report.md")
+    return {"meets": meets, "summary": summary, "figures": figures}
+
+
+def _summary_with_quantile(df: pd.DataFrame, spec: SweepSpec, threshold: float,
+                           quantile: float) -> pd.DataFrame:
+    """:func:`summarize` with the ``quantile``'s column and whether it meets ``threshold``."""
     summary = summarize(df, spec)
     qcol = f"q{quantile:g}_error_m"
     qs = df.groupby("point")[ERROR].apply(
@@ -144,32 +215,35 @@ def sweep_report(store: str | Path, out: str | Path | None = None, threshold: fl
                                     method="higher")))
     summary[qcol] = summary["point"].map(qs)
     summary["meets"] = summary[qcol] <= threshold
-    out.mkdir(parents=True, exist_ok=True)
-    summary.to_csv(out / "summary.csv", index=False)
-    figures = []
-    axes = spec.axes
-    if "period" in axes and "word_length" in axes:
-        fig, ax = plt.subplots(figsize=(7, 5), layout="constrained")
-        _heatmap(ax, summary, "period", "word_length", qcol,
+    return summary
+
+
+def _draw(name: str, ax: Any, df: pd.DataFrame, summary: pd.DataFrame, spec: SweepSpec,
+          threshold: float, quantile: float) -> None:
+    """Draw the figure ``name`` (one of :func:`report_figures`) on ``ax``."""
+    if name == "heatmap_period_word_length":
+        _heatmap(ax, summary, "period", "word_length", f"q{quantile:g}_error_m",
                  f"{quantile:.0%} quantile of the max error for t >= "
                  f"{spec.steady_state_from:g} s [m]; ✓: <= {threshold:g}",
                  threshold, log=True)
-        figures += save_figure(fig, out / "heatmap_period_word_length", ("png",))
-    gains = [a for a in ("k1", "k2", "delay", "estimator") if a in axes]
-    if "period" in axes and gains:
-        fig, ax = plt.subplots(figsize=(7, 5), layout="constrained")
-        _heatmap(ax, summary, "period", gains[0], "failure_rate",
+    elif name.startswith("tracking_region_period_"):
+        _heatmap(ax, summary, "period", name.removeprefix("tracking_region_period_"),
+                 "failure_rate",
                  f"failure rate (lost tracking: > {spec.failure_threshold:g} m or diverged)",
                  None, log=False)
-        figures += save_figure(fig, out / f"tracking_region_period_{gains[0]}", ("png",))
-    fig, ax = plt.subplots(figsize=(7, 4.5), layout="constrained")
+    else:
+        _distribution(ax, df, spec, threshold)
+
+
+def _distribution(ax: Any, df: pd.DataFrame, spec: SweepSpec, threshold: float) -> None:
+    """Histograms of the steady-state error of the first 12 grid points."""
     e = df[ERROR].to_numpy()
     finite = np.isfinite(e) & (e > 0)
     lo = np.log10(e[finite].min()) if finite.any() else -3
     hi = np.log10(e[finite].max()) if finite.any() else 0
     bins = np.logspace(lo - 0.05, hi + 0.05, 40)
     for p, g in df.groupby("point"):
-        label = ", ".join(f"{a}={g[a].iloc[0]}" for a in axes) or "all cases"
+        label = ", ".join(f"{a}={g[a].iloc[0]}" for a in spec.axes) or "all cases"
         v = g[ERROR].to_numpy()
         ax.hist(v[np.isfinite(v)], bins=bins, histtype="step", label=label)
         if p >= 11:
@@ -181,11 +255,15 @@ def sweep_report(store: str | Path, out: str | Path | None = None, threshold: fl
     ax.set_title("Distribution of the steady-state error (first 12 grid points)")
     if len(df["point"].unique()) <= 12:
         ax.legend(fontsize=7)
-    figures += save_figure(fig, out / "error_distribution", ("png",))
-    meets = summary[summary["meets"]]
+
+
+def _report_text(spec: SweepSpec, summary: pd.DataFrame, meets: pd.DataFrame,
+                 threshold: float, quantile: float) -> str:
+    """The text of ``report.md``."""
+    axes = spec.axes
     # The p99 column is the requested quantile when it is 0.99 (the same np.quantile call):
     # the quantile's own column only for another quantile.
-    qcols = [] if quantile == 0.99 else [qcol]
+    qcols = [] if quantile == 0.99 else [f"q{quantile:g}_error_m"]
     lines = [
         f"# Sweep {spec.name}",
         "",
@@ -211,5 +289,4 @@ def sweep_report(store: str | Path, out: str | Path | None = None, threshold: fl
             f"{r['p99_error_m']:.4g}", *(f"{r[c]:.4g}" for c in qcols),
             f"{r['failure_rate']:.3f}", str(int(r["overflows"])), "yes" if r["meets"] else "no"]
         lines.append("| " + " | ".join(cells) + " |")
-    atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
-    return {"meets": meets, "summary": summary, "figures": figures}
+    return "\n".join(lines) + "\n"
