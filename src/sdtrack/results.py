@@ -85,6 +85,11 @@ class SimulationResult:
         The reference objects (one, or one per loop), for intersample evaluation.
     overflow_counts : dict of str -> array
         Fixed point only: per signal, the number of saturated/wrapped values of each loop.
+    counters : dict of str -> array
+        The run's status channel (:mod:`sdtrack.status`): per counter the law and the loop
+        keep (``qp_capped``, ``averaging_fallback``, ``quadrature_unconverged``,
+        ``overflows``), its count in each loop (batch shape); the events say the same in
+        words.
     sample_times, sample_states : arrays (..., N+1) and (..., N+1, n), or None
         A run with timing faults (:mod:`sdtrack.timing`): the actual sample instants ``s_k``
         and the states there (``states`` stay on the nominal grid ``t_k``).
@@ -102,6 +107,7 @@ class SimulationResult:
     events: list[str] = field(default_factory=list)
     references: list[Any] = field(default_factory=list, repr=False)
     overflow_counts: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    counters: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     sample_times: np.ndarray | None = field(default=None, repr=False)
     sample_states: np.ndarray | None = field(default=None, repr=False)
 
@@ -195,6 +201,7 @@ class SimulationResult:
             events=list(self.events),
             references=self._refs_for(index),
             overflow_counts={k: v[index] for k, v in self.overflow_counts.items()},
+            counters={k: v[index] for k, v in self.counters.items()},
             sample_times=None if self.sample_times is None else self.sample_times[index],
             sample_states=None if self.sample_states is None else self.sample_states[index],
         )
@@ -308,7 +315,7 @@ class MetricsResult:
     diverged : array of bool
         Loops whose state became non-finite.
     steady_state_from : float
-    controller, period, arithmetic, plant, label, events, overflow_counts
+    controller, period, arithmetic, plant, label, events, overflow_counts, counters
         As in :class:`SimulationResult`.
     """
 
@@ -322,6 +329,7 @@ class MetricsResult:
     label: str
     events: list[str] = field(default_factory=list)
     overflow_counts: dict[str, np.ndarray] = field(default_factory=dict)
+    counters: dict[str, np.ndarray] = field(default_factory=dict)
 
     def metrics(self, steady_state_from: float | None = None) -> dict[str, np.ndarray]:
         """The metrics; ``steady_state_from`` must be the one the run was made with."""

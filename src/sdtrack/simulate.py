@@ -43,6 +43,7 @@ from sdtrack.estimators import EXACT_IN_FLOAT64_ONLY
 from sdtrack.metrics import STEADY_STATE_FROM, steady_window
 from sdtrack.references import Reference
 from sdtrack.results import MetricsResult, SimulationResult
+from sdtrack.status import LoopStatus
 from sdtrack.systems import FlatSystem, Unicycle
 from sdtrack.timing import COLUMNS, Timing
 from sdtrack.validation import (
@@ -294,7 +295,8 @@ def simulate(
     noise, limits = _disturbances(plant, batch, n_steps, measurement_noise, noise_std, seed,
                                   input_limits)
     overflow_counts: dict[str, np.ndarray] = {}
-    events: list[str] = []
+    status = LoopStatus(n_loops)
+    events = status.events
     tracking = (engine_run.Tracking.start(ref, n_loops, plant.n_inputs, steady_k) if ring
                 else None)
     sample_states = (np.empty((n_loops, n_steps + 1, plant.n_states))
@@ -302,33 +304,36 @@ def simulate(
     if isinstance(law, ArrayLaw):
         consts = np.stack([np.broadcast_to(c, batch).ravel()
                            for c in law.constants(period)], axis=-1)
-        events.extend(run_array_law(plant, law, states, inputs, ref, consts, period, noise,
-                                    limits))
+        status = run_array_law(plant, law, states, inputs, ref, consts, period, noise, limits)
+        events = status.events
     else:
         lp, counts = engine_run.run_batch(law, plant, fx, engine, states, inputs, ref,
                                           law.params(period), batch, period, times,
                                           noise, limits, tracking, table, sample_states)
         if fx is not None:
             overflow_counts = {s: counts[:, i].reshape(batch) for i, s in enumerate(lp.signals)}
+            status.count("overflows", counts.sum(axis=1))
             hits = {k: int(v.sum()) for k, v in overflow_counts.items() if v.sum()}
             if hits:
                 events.append("fixed-point overflows (saturations/wraps) per signal: "
                               + ", ".join(f"{k}: {v}" for k, v in sorted(hits.items())))
     arith_name = FLOAT64.name if fx is None else fx.name
+    counters = {k: v.reshape(batch) for k, v in status.counters.items()}
     if metrics_only:
         if tracking is not None:
             values, diverged = tracking.metrics(n_steps + 1), tracking.diverged
         else:
             full = _result(states, inputs, ref, refs, batch, times, controller, period,
-                           arith_name, plant, label, events, overflow_counts)
+                           arith_name, plant, label, events, overflow_counts, counters)
             values, diverged = full.metrics(steady_state_from), full.diverged.ravel()
         return MetricsResult(
             values={k: np.asarray(v).reshape(batch) for k, v in values.items()},
             diverged=diverged.reshape(batch), steady_state_from=steady_state_from,
             controller=controller.name, period=period, arithmetic=arith_name, plant=plant,
-            label=label or controller.name, events=events, overflow_counts=overflow_counts)
+            label=label or controller.name, events=events, overflow_counts=overflow_counts,
+            counters=counters)
     res = _result(states, inputs, ref, refs, batch, times, controller, period, arith_name,
-                  plant, label, events, overflow_counts)
+                  plant, label, events, overflow_counts, counters)
     if sample_states is not None:
         offset = table[:, :, COLUMNS.index("offset")]
         res.sample_times = (times + offset).reshape((*batch, n_steps + 1))
@@ -411,6 +416,7 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
     capped = controller.run(states, inputs, refs, period, noise, limits, engine=engine,
                             batch=batch, table=table, sample_states=sample_states)
     events = []
+    counters = {"qp_capped": capped.reshape(batch)}
     if capped.any():  # a bounded solver's budget reached: said, not hidden
         passes = controller.qp_passes or 4 * 2 * controller.horizon + 4
         events.append(f"the predictive law's QP stopped at its limit of {passes} "
@@ -419,7 +425,7 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
                       f"{n_loops} loops: their steps are feasible, not optimal (raise "
                       "qp_passes)")
     full = _result(states, inputs, ref, refs, batch, times, controller, period, FLOAT64.name,
-                   plant, label, events, {})
+                   plant, label, events, {}, counters)
     if sample_states is not None:
         full.sample_times = (times + table[:, :, COLUMNS.index("offset")]).reshape(
             (*batch, n_steps + 1))
@@ -431,11 +437,12 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
         values={k: np.asarray(v).reshape(batch) for k, v in values.items()},
         diverged=full.diverged.reshape(batch), steady_state_from=steady_state_from,
         controller=controller.name, period=period, arithmetic=FLOAT64.name, plant=plant,
-        label=label or controller.name, events=events, overflow_counts={})
+        label=label or controller.name, events=events, overflow_counts={},
+        counters=counters)
 
 
 def _result(states, inputs, ref, refs, batch, times, controller, period, arith_name, plant,
-            label, events, overflow_counts) -> SimulationResult:
+            label, events, overflow_counts, counters) -> SimulationResult:
     return SimulationResult(
         times=times,
         states=states.reshape(batch + states.shape[1:]),
@@ -449,6 +456,7 @@ def _result(states, inputs, ref, refs, batch, times, controller, period, arith_n
         events=events,
         references=refs,
         overflow_counts=overflow_counts,
+        counters=counters,
     )
 
 

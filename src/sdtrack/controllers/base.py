@@ -146,11 +146,12 @@ class ArrayLaw(ABC):
     """A law defined directly on numpy arrays (the general method of Section III), run by
     :func:`sdtrack.engine.array_loop.run_array_law` in float64 only, not traced.
 
-    ``build(xp, plant, events)`` returns ``law(y, u_prev, first, r_m, r_k, r_k1, p)``: ``y``
+    ``build(xp, plant, status)`` returns ``law(y, u_prev, first, r_m, r_k, r_k1, p)``: ``y``
     the sample ``y_m``, ``m = max(k - lag, 0)``, ``u_prev = U_{k-1}``, ``first = k < lag``,
     the references at ``t_m``, ``t_k``, ``t_{k+1}`` and ``p`` the tuple of :meth:`constants`;
-    the law keeps ``events`` (a list owned by the run) up to date with what is worth
-    reporting. The controller itself is never mutated.
+    the law counts what is worth reporting, loop by loop, in ``status`` (a
+    :class:`~sdtrack.status.LoopStatus` owned by the run: its counters, and its events kept
+    up to date). The controller itself is never mutated.
     """
 
     name: str
@@ -161,7 +162,7 @@ class ArrayLaw(ABC):
     def constants(self, period: float) -> tuple[np.ndarray, ...]: ...
 
     @abstractmethod
-    def build(self, xp: Any, plant: Any, events: list[str]) -> Any: ...
+    def build(self, xp: Any, plant: Any, status: Any) -> Any: ...
 
     def supports(self, plant: Any) -> None:
         """Every plant of the class (1), i.e. every :class:`~sdtrack.systems.FlatPlant`."""

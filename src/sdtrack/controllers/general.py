@@ -299,7 +299,7 @@ class FlatEstimatorPredictor(_FlatLaw):
         mu = self.mu
         return plant.flat_output(xd_k1 + (mu * dx if mu.ndim == 0 else dx @ mu.T))
 
-    def build(self, xp: Any, plant: Any, events: list[str]) -> Callable[..., tuple]:
+    def build(self, xp: Any, plant: Any, status: Any) -> Callable[..., tuple]:
         if getattr(xp, "compiled", False) or getattr(xp, "name", "") != "float64":
             raise ParameterError("the general SD law runs on the numpy engine in float64")
         r, n = plant.flat_order, plant.n_states
@@ -311,7 +311,6 @@ class FlatEstimatorPredictor(_FlatLaw):
             raise ParameterError(f"mu must be a scalar or a {n} x {n} matrix, got "
                                  f"{self.mu.shape}")
         cache: dict[float, np.ndarray] = {}
-        counts = {"fallback": 0, "unconverged": 0}
         worst = [0.0]
 
         def law(y, u_prev, first, r_m, r_k, r_k1, p):
@@ -328,24 +327,25 @@ class FlatEstimatorPredictor(_FlatLaw):
                 plant, zeta, target, period, nodes=self.nodes, rtol=self.rtol,
                 max_depth=self.max_depth, max_intervals=self.max_intervals,
                 max_condition=self.max_condition, hermite=herm)
-            counts["fallback"] += int(np.sum(fallback & np.all(np.isfinite(out), -1)))
+            status.count("averaging_fallback", fallback & np.all(np.isfinite(out), -1))
             bad = ~res.converged
+            status.count("quadrature_unconverged", bad)
             if np.any(bad):
-                counts["unconverged"] += int(np.sum(bad))
                 with np.errstate(all="ignore"):
                     rel = np.max(res.error[bad] / np.maximum(res.absolute[bad], _TINY))
                 worst[0] = max(worst[0], float(rel)) if np.isfinite(rel) else np.inf
             found = []
-            if counts["fallback"]:
-                found.append(f"time-averaged fallback (8) used {counts['fallback']} time(s): "
-                              f"int g1 singular or ill-conditioned (condition >= "
-                              f"{self.max_condition:g})")
-            if counts["unconverged"]:
+            if status.total("averaging_fallback"):
+                found.append(f"time-averaged fallback (8) used "
+                             f"{status.total('averaging_fallback')} time(s): int g1 singular "
+                             f"or ill-conditioned (condition >= {self.max_condition:g})")
+            if status.total("quadrature_unconverged"):
                 found.append(f"averaging quadrature (11) did not reach rtol={self.rtol:g} "
-                              f"{counts['unconverged']} time(s) (max_depth={self.max_depth}, "
-                              f"max_intervals={self.max_intervals}; largest estimated "
-                              f"relative error {worst[0]:.1e})")
-            events[:] = found
+                             f"{status.total('quadrature_unconverged')} time(s) "
+                             f"(max_depth={self.max_depth}, max_intervals="
+                             f"{self.max_intervals}; largest estimated relative error "
+                             f"{worst[0]:.1e})")
+            status.events[:] = found
             return tuple(out[:, j] for j in range(out.shape[1]))
 
         return law
@@ -471,7 +471,7 @@ class FlatCTHold(_FlatLaw):
         return LinearizingCTHold(chain_gains(self.gains_input or default_gains(plant), r),
                                  self.delay, r)
 
-    def build(self, xp: Any, plant: Any, events: list[str]) -> Callable[..., tuple]:
+    def build(self, xp: Any, plant: Any, status: Any) -> Callable[..., tuple]:
         r = plant.flat_order
         c = chain_gains(self.gains_input or default_gains(plant), r)
 

@@ -12,15 +12,16 @@ from typing import Any
 import numpy as np
 
 from sdtrack.arith.floating import FLOAT64
+from sdtrack.status import LoopStatus
 
 
 def run_array_law(plant: Any, controller: Any, states: np.ndarray, inputs: np.ndarray,
                   ref: np.ndarray, consts: np.ndarray, period: float,
-                  noise: np.ndarray | None, limits: np.ndarray) -> list[str]:
+                  noise: np.ndarray | None, limits: np.ndarray) -> LoopStatus:
     """Fill ``states (B, N+1, n)`` and ``inputs (B, N, p)``; ``ref (R, N+1, 4, 2)``.
-    Returns the law's events."""
-    events: list[str] = []
-    law = controller.build(FLOAT64, plant, events)
+    Returns the law's status channel (its per-loop counters and events)."""
+    status = LoopStatus(states.shape[0])
+    law = controller.build(FLOAT64, plant, status)
     step = plant.hold_step()
     n, p, lag = plant.n_states, plant.n_inputs, controller.lag
 
@@ -41,4 +42,4 @@ def run_array_law(plant: Any, controller: Any, states: np.ndarray, inputs: np.nd
         x = step(x, tuple(inputs[:, k, j] for j in range(p)), period)
         for j in range(n):
             states[:, k + 1, j] = x[j]
-    return events
+    return status
