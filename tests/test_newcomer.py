@@ -41,6 +41,20 @@ TINY_SWEEP = {  # a window that is not the default 2 s
     "random": {"samples": 20, "initial_error": {"distribution": "disk", "radius": 2.0}},
 }
 
+TINY_SWEEP_TOML = """name = "tiny_window"
+seed = 3
+t_end = 0.9
+steady_state_from = 0.6
+chunk_size = 10
+
+[grid]
+period = [0.03, 0.05]
+
+[random]
+samples = 20
+initial_error = { distribution = "disk", radius = 2.0 }
+"""
+
 
 def _rows(path: Path) -> list[dict]:
     with open(path, newline="") as fh:
@@ -268,14 +282,17 @@ def _on_a_terminal(monkeypatch) -> io.StringIO:
     (["convergence", "--plant", "car"], 8),
     (["wordlength", "--words", "12,16"], 4),
     (["bound", "small_bound.toml"], 6),
+    (["sweep", "tiny.toml"], 4),
     (["sweep-report", "store"], 3),
-], ids=["simulate", "autoscale", "convergence", "plant", "wordlength", "bound", "report"])
+], ids=["simulate", "autoscale", "convergence", "plant", "wordlength", "bound", "sweep",
+        "report"])
 def test_progress_on_a_terminal_counts_every_step(args, total, tmp_path, monkeypatch):
     """On a terminal a command shows done/total and the elapsed time; the count ends at its
     total: no step is missed, none counted twice. (Off a terminal nothing is shown:
     test_console_head_names_the_scenario_window.)"""
     monkeypatch.chdir(tmp_path)
     (tmp_path / "small_bound.toml").write_text(SMALL_BOUND)
+    (tmp_path / "tiny.toml").write_text(TINY_SWEEP_TOML)
     if args[0] == "sweep-report":
         run_sweep(parse_sweep(TINY_SWEEP), tmp_path / "store")
     out = ["--out", "types.toml"] if args[0] == "autoscale" else ["--out", "o"]
@@ -283,8 +300,8 @@ def test_progress_on_a_terminal_counts_every_step(args, total, tmp_path, monkeyp
     res = runner.invoke(app, [*args, *out])
     assert res.exit_code == 0, res.output
     # the count column, then the elapsed time (h:mm:ss)
-    counts = {(int(a), int(b)) for a, b in re.findall(r"(\d+)/(\d+) +\d:\d\d:\d\d",
-                                                      buf.getvalue())}
+    counts = {(int(a), int(b)) for a, b in re.findall(
+        r"(\d+)/(\d+)(?: chunks)? +\d:\d\d:\d\d", buf.getvalue())}
     assert {b for _, b in counts} == {total}
     assert max(a for a, _ in counts) == total
 

@@ -102,7 +102,7 @@ def test_sentences_around_the_table(swept):
     assert_quoted(DOC, r"where 30 ms gives ([\d.]+) m", q[(0.03, 14)])
 
 
-def _table(report):
+def _report_table(report):
     """The lines of the first Markdown table of a report (header, rule, rows)."""
     lines = report.read_text().splitlines()
     start = next(i for i, line in enumerate(lines) if line.startswith("|"))
@@ -114,11 +114,11 @@ def _table(report):
 def test_report_has_no_duplicate_quantile_column(swept, tmp_path):
     store, summary, _ = swept
     assert (summary["q0.99_error_m"] == summary["p99_error_m"]).all()
-    header = _table(store / "report.md")[0]
+    header = _report_table(store / "report.md")[0]
     assert "p99 [m]" in header and "q0.99_error_m" not in header
     other = runner.invoke(app, ["sweep-report", str(store), "--out", str(tmp_path),
                                 "--quantile", "0.9"])
     assert other.exit_code == 0, other.output
-    lines = _table(tmp_path / "report.md")
+    lines = _report_table(tmp_path / "report.md")
     assert "p99 [m]" in lines[0] and "q0.9_error_m" in lines[0]
     assert len({line.count("|") for line in lines}) == 1  # every row has every column

@@ -516,13 +516,11 @@ def sweep(
         with Progress(SpinnerColumn(), TextColumn("[bold]sweep"), BarColumn(),
                       TextColumn("{task.completed}/{task.total} chunks"), TimeElapsedColumn(),
                       TextColumn("ETA"), TimeRemainingColumn(), console=console,
-                      disable=not console.is_terminal) as prog:
+                      transient=True, disable=not console.is_terminal) as prog:
             task = prog.add_task("sweep", total=spec.n_chunks)
 
             def step(done: int, total: int) -> None:
-                prog.update(task, completed=done)
-                if not console.is_terminal and done < total and done % max(total // 10, 1) == 0:
-                    console.print(f"[dim]... {done}/{total} chunks[/dim]")
+                prog.update(task, completed=done)  # silent off a terminal
 
             info = run_sweep(spec, out, resume=resume, scheduler=scheduler, workers=workers,
                              progress=step)
