@@ -37,6 +37,7 @@ from sdtrack.controllers.linearizing import ContinuousLaw, linearizing_law
 from sdtrack.controllers.predictive import PredictiveSD
 from sdtrack.engine import run as engine_run
 from sdtrack.engine.array_loop import run_array_law
+from sdtrack.engine.predictive_run import run_predictive
 from sdtrack.engine.program import trace_loop
 from sdtrack.errors import ParameterError
 from sdtrack.estimators import EXACT_IN_FLOAT64_ONLY
@@ -413,8 +414,9 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
                                   input_limits)
     table = _timing_table(timing, controller, period, n_steps, n_loops)
     sample_states = None if table is None else np.empty_like(states)
-    capped = controller.run(states, inputs, refs, period, noise, limits, engine=engine,
-                            batch=batch, table=table, sample_states=sample_states)
+    capped = run_predictive(controller, states, inputs, refs, period, noise, limits,
+                            engine=engine, batch=batch, table=table,
+                            sample_states=sample_states)
     events = []
     counters = {"qp_capped": capped.reshape(batch)}
     if capped.any():  # a bounded solver's budget reached: said, not hidden

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import functools
 import math
-import os
 from typing import Any
 
 import numpy as np
@@ -57,8 +56,8 @@ class PredictiveSD:
     """The multistep predictive SD law (P1) on the unicycle (25).
 
     It is not traced like the one-step laws: a Gauss-Newton solve over ``2H`` inputs is a
-    loop over small matrices, which the compiled kernel
-    :mod:`sdtrack.engine.predictive_kernel` runs directly (straight-line tracing of it
+    loop over small matrices, which its compiled loops
+    (:mod:`sdtrack.engine.predictive_run`) run directly (straight-line tracing of it
     is tens of thousands of operations for ``H = 10``). It keeps the laws' causality: the
     estimate is (29) from ``y_{k-1}, U_{k-1}``.
 
@@ -200,59 +199,6 @@ class PredictiveSD:
         rows[:, 3], rows[:, 4] = phi[:, 1, 0], phi[:, 1, 1]
         return rows
 
-    def run(self, states: np.ndarray, inputs: np.ndarray, refs: list, period: float,
-            noise: np.ndarray | None, saturation: np.ndarray,
-            engine: str = "auto", batch: tuple[int, ...] | None = None,
-            table: np.ndarray | None = None,
-            sample_states: np.ndarray | None = None) -> np.ndarray:
-        """Fill ``states (B, N+1, 4)`` (``states[:, 0]`` given) and ``inputs (B, N, 2)``:
-        on the C loop (``engine`` ``"c"``, or ``"auto"`` where a C compiler works,
-        :mod:`sdtrack.engine.c_predictive`) or on the numba kernel (the same bits). Returns,
-        per loop, how many subproblems stopped at the pass limit ``qp_passes``.
-
-        ``table`` (B or 1, N+1, len(:data:`sdtrack.timing.COLUMNS`)): the loops' timing
-        tables (None: perfect timing); the loop then follows it
-        (:func:`sdtrack.engine.predictive_kernel.run_loop`), ``states`` stay on the nominal
-        grid, ``inputs[:, k]`` is the input applied at the end of step ``k`` and
-        ``sample_states`` (shaped like ``states``) receives the states at the sample
-        instants."""
-        from sdtrack.engine.run import PARALLEL_FROM
-
-        n_steps = inputs.shape[1]
-        zref = self.reference_positions(refs, n_steps, period)
-        tv = np.arange(n_steps + self.horizon + 1) * period
-        dz = np.stack([r.derivatives(tv)[:, 1, :] for r in refs])
-        zvel = np.ascontiguousarray(dz[..., 0] + 1j * dz[..., 1])
-        ref0 = np.stack([r.derivatives(np.array([0.0, period])) for r in refs])
-        ref0 = np.ascontiguousarray(np.stack([ref0[:, 0, 0], ref0[:, 0, 1], ref0[:, 1, 1]], 1))
-        plan = self.plan_rows(period, (states.shape[0],) if batch is None else batch)
-        noisy = noise is not None
-        w = noise if noisy else np.zeros((1, 1, 4))
-        args = (states, inputs, zref, zvel, ref0, w, noisy, period, self.points, self.horizon,
-                self.iterations, self.first_iterations, self.damping,
-                self.effort * (period * period / 2) ** 2, self.terminal, plan,
-                np.ascontiguousarray(saturation, dtype=float), self.qp_passes or 0,
-                np.zeros(states.shape[0], dtype=np.int64),
-                *_timed_args(table, sample_states, self.lost_samples == "predict"))
-        parallel = states.shape[0] >= PARALLEL_FROM
-        if engine in ("auto", "c", "c-vector"):
-            from sdtrack.arith.trace import TraceError
-            from sdtrack.codegen.build import ToolchainError
-            from sdtrack.engine import c_predictive
-            from sdtrack.engine.c_build import auto_engine
-
-            if engine != "auto" or auto_engine() == "c":
-                try:
-                    c_predictive.run(*args, threads=(os.cpu_count() or 1) if parallel else 1)
-                    return args[-4]
-                except (ToolchainError, TraceError, OSError):
-                    if engine != "auto":
-                        raise
-        from sdtrack.engine import predictive_kernel as pk
-
-        (pk.kernel_parallel if parallel else pk.kernel)(*args)
-        return args[-4]
-
     def __repr__(self) -> str:
         return (f"PredictiveSD(horizon={self.horizon}, points={self.points}, "
                 f"iterations={self.iterations}, limits={self.limits}, v_min={self.v_min}, "
@@ -284,19 +230,6 @@ def check_speed_bound(reference: Any, v_min: float | None, t_end: float,
         raise ParameterError(f"v_min = {v_min:g} m/s is not below the reference's speed "
                              f"{speed:.4g} m/s at t = {t:.4g} s: the reference needs "
                              "less there; choose v_min below it")
-
-
-def _timed_args(table: np.ndarray | None, sample_states: np.ndarray | None,
-                predict_lost: bool) -> tuple[np.ndarray, np.ndarray, int]:
-    """``(tm, xs, timed)`` of the kernels: placeholders and 0 for perfect timing; 2 when the
-    law predicts over a lost sample, else 1."""
-    if table is None:
-        from sdtrack.timing import COLUMNS
-
-        return np.zeros((1, 1, len(COLUMNS))), np.zeros((1, 1, 4)), 0
-    if sample_states is None:
-        raise ValueError("a timed run needs sample_states, shaped like the states")
-    return np.ascontiguousarray(table, dtype=float), sample_states, 2 if predict_lost else 1
 
 
 def _hold_key(plant: Any) -> tuple:

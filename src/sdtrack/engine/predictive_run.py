@@ -1,0 +1,82 @@
+"""Running the multistep predictive law (P1): its per-run inputs and the choice of kernel.
+
+:class:`~sdtrack.controllers.predictive.PredictiveSD` holds the law's parameters and its
+per-step inputs (the reference preview, the per-loop constants); this module feeds them to
+one of its two compiled loops, the C file ``engine/c/predictive.c``
+(:mod:`sdtrack.engine.c_predictive`) or the numba kernel
+(:mod:`sdtrack.engine.predictive_kernel`), which give the same bits.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import numpy as np
+
+from sdtrack.engine.run import PARALLEL_FROM
+from sdtrack.timing import COLUMNS
+
+
+def run_predictive(law: Any, states: np.ndarray, inputs: np.ndarray, refs: list,
+                   period: float, noise: np.ndarray | None, saturation: np.ndarray,
+                   engine: str = "auto", batch: tuple[int, ...] | None = None,
+                   table: np.ndarray | None = None,
+                   sample_states: np.ndarray | None = None) -> np.ndarray:
+    """Fill ``states (B, N+1, 4)`` (``states[:, 0]`` given) and ``inputs (B, N, 2)`` with
+    ``law``'s closed loops: on the C loop (``engine`` ``"c"``, or ``"auto"`` where a C
+    compiler works) or on the numba kernel (the same bits). Returns, per loop, how many
+    subproblems stopped at the pass limit ``qp_passes``.
+
+    ``table`` (B or 1, N+1, len(:data:`sdtrack.timing.COLUMNS`)): the loops' timing tables
+    (None: perfect timing); the loop then follows it
+    (:func:`sdtrack.engine.predictive_kernel.run_loop`), ``states`` stay on the nominal
+    grid, ``inputs[:, k]`` is the input applied at the end of step ``k`` and
+    ``sample_states`` (shaped like ``states``) receives the states at the sample instants.
+    """
+    n_steps = inputs.shape[1]
+    zref = law.reference_positions(refs, n_steps, period)
+    tv = np.arange(n_steps + law.horizon + 1) * period
+    dz = np.stack([r.derivatives(tv)[:, 1, :] for r in refs])
+    zvel = np.ascontiguousarray(dz[..., 0] + 1j * dz[..., 1])
+    ref0 = np.stack([r.derivatives(np.array([0.0, period])) for r in refs])
+    ref0 = np.ascontiguousarray(np.stack([ref0[:, 0, 0], ref0[:, 0, 1], ref0[:, 1, 1]], 1))
+    plan = law.plan_rows(period, (states.shape[0],) if batch is None else batch)
+    noisy = noise is not None
+    w = noise if noisy else np.zeros((1, 1, 4))
+    args = (states, inputs, zref, zvel, ref0, w, noisy, period, law.points, law.horizon,
+            law.iterations, law.first_iterations, law.damping,
+            law.effort * (period * period / 2) ** 2, law.terminal, plan,
+            np.ascontiguousarray(saturation, dtype=float), law.qp_passes or 0,
+            np.zeros(states.shape[0], dtype=np.int64),
+            *_timed_args(table, sample_states, law.lost_samples == "predict"))
+    capped = args[18]
+    parallel = states.shape[0] >= PARALLEL_FROM
+    if engine in ("auto", "c", "c-vector"):
+        from sdtrack.arith.trace import TraceError
+        from sdtrack.codegen.build import ToolchainError
+        from sdtrack.engine import c_predictive
+        from sdtrack.engine.c_build import auto_engine
+
+        if engine != "auto" or auto_engine() == "c":
+            try:
+                c_predictive.run(*args, threads=(os.cpu_count() or 1) if parallel else 1)
+                return capped
+            except (ToolchainError, TraceError, OSError):
+                if engine != "auto":
+                    raise
+    from sdtrack.engine import predictive_kernel as pk
+
+    (pk.kernel_parallel if parallel else pk.kernel)(*args)
+    return capped
+
+
+def _timed_args(table: np.ndarray | None, sample_states: np.ndarray | None,
+                predict_lost: bool) -> tuple[np.ndarray, np.ndarray, int]:
+    """``(tm, xs, timed)`` of the kernels: placeholders and 0 for perfect timing; 2 when the
+    law predicts over a lost sample, else 1."""
+    if table is None:
+        return np.zeros((1, 1, len(COLUMNS))), np.zeros((1, 1, 4)), 0
+    if sample_states is None:
+        raise ValueError("a timed run needs sample_states, shaped like the states")
+    return np.ascontiguousarray(table, dtype=float), sample_states, 2 if predict_lost else 1
