@@ -7,6 +7,7 @@ import csv
 import io
 import json
 import re
+import shutil
 import subprocess
 import sys
 from decimal import Decimal
@@ -53,6 +54,30 @@ period = [0.03, 0.05]
 [random]
 samples = 20
 initial_error = { distribution = "disk", radius = 2.0 }
+"""
+
+
+SMALL_BOUND = """name = "small_bound"
+plant = "unicycle"
+period = 0.03
+t_end = 0.6
+steady_state_from = 0.3
+initial_error = [10.0, 2.0]
+
+[controller]
+kind = "predictive"
+horizon = 5
+
+[limits]
+u1 = 400.0
+u2 = 60.0
+v_min = 0.5
+
+[reference]
+type = "sinusoid"
+amplitude = [50.0, 0.0]
+frequency = [2.0, 0.0]
+velocity = [0.0, 1.0]
 """
 
 
@@ -186,10 +211,17 @@ def test_sweep_without_out_is_refused_and_writes_nothing(tmp_path, monkeypatch):
 @pytest.mark.parametrize("args", [
     ["simulate", str(CAR)],
     ["convergence", "--periods-ms", "10,20"],
+    ["convergence", "--plant", "car"],
     ["wordlength", "--words", "12,16"],
+    ["bound", "small_bound.toml"],
     ["codegen", str(EXAMPLES / "paper_fixed16.toml")],
-], ids=["simulate", "convergence", "wordlength", "codegen"])
-def test_wrote_names_exactly_the_files_written(args, tmp_path):
+    ["sil", str(EXAMPLES / "paper_fixed16.toml")],
+], ids=["simulate", "convergence", "plant", "wordlength", "bound", "codegen", "sil"])
+def test_wrote_names_exactly_the_files_written(args, tmp_path, monkeypatch):
+    if args[0] == "sil" and shutil.which("cc") is None and shutil.which("gcc") is None:
+        pytest.skip("SIL compiles the generated C: no C compiler")
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "small_bound.toml").write_text(SMALL_BOUND)
     out = tmp_path / "o"
     res = runner.invoke(app, [*args, "--out", str(out)])
     assert res.exit_code == 0, res.output
@@ -243,28 +275,6 @@ def test_sweep_store_names_its_window(tmp_path):
     pd.testing.assert_frame_equal(old, new)
 
 
-SMALL_BOUND = """name = "small_bound"
-plant = "unicycle"
-period = 0.03
-t_end = 0.9
-steady_state_from = 0.6
-initial_error = [10.0, 2.0]
-
-[controller]
-kind = "predictive"
-horizon = 5
-
-[limits]
-u1 = 400.0
-u2 = 60.0
-v_min = 0.5
-
-[reference]
-type = "sinusoid"
-amplitude = [50.0, 0.0]
-frequency = [2.0, 0.0]
-velocity = [0.0, 1.0]
-"""
 
 
 def _on_a_terminal(monkeypatch) -> io.StringIO:
