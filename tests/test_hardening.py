@@ -17,9 +17,9 @@ from sdtrack.errors import ConfigError, ParameterError
 from sdtrack.experiments.sweep import load_results, parse_sweep, run_sweep
 from sdtrack.experiments.sweep.execute import check_sweep
 from sdtrack.experiments.sweep.store import chunk_path
-from sdtrack.references import Sinusoid
+from sdtrack.references import Sinusoid, check_reference
 from sdtrack.scenario import check_scenario, load_scenario, parse_scenario
-from sdtrack.validation import check_reference, check_run_size
+from sdtrack.validation import check_run_size
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 runner = CliRunner()
@@ -390,3 +390,9 @@ def test_diverged_loop_skips_the_intersample_integration(monkeypatch):
     fig, ax = plt.subplots()
     bad.plot("position", ax=ax)
     plt.close(fig)
+
+
+def test_a_bad_reference_is_described_not_printed():
+    """An error quotes a value's type and shape, never a whole array (issue 20)."""
+    with pytest.raises(ParameterError, match=r"got ndarray of shape \(1000, 2\)$"):
+        check_reference(np.zeros((1000, 2)))

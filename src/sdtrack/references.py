@@ -12,11 +12,12 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 
 from sdtrack.errors import ParameterError
-from sdtrack.validation import finite_array, positive_finite
+from sdtrack.validation import describe, finite_array, positive_finite
 
 N_DERIVATIVES = 3
 
@@ -283,3 +284,15 @@ REFERENCES: dict[str, type[Reference]] = {
     "figure_eight": FigureEight,
     "spline": Spline,
 }
+
+
+def check_reference(reference: Any) -> None:
+    """Raise :class:`ParameterError` unless ``reference`` is a Reference or a non-empty
+    sequence of them (what :func:`sdtrack.simulate.simulate` takes)."""
+    if isinstance(reference, Reference):
+        return
+    if isinstance(reference, list | tuple) and reference and all(
+            isinstance(r, Reference) for r in reference):
+        return
+    raise ParameterError("reference must be a Reference or a non-empty sequence of Reference "
+                         f"objects, got {describe(reference)}")

@@ -42,13 +42,12 @@ from sdtrack.engine.program import trace_loop
 from sdtrack.errors import ParameterError
 from sdtrack.estimators import EXACT_IN_FLOAT64_ONLY
 from sdtrack.metrics import STEADY_STATE_FROM, steady_window
-from sdtrack.references import Reference
+from sdtrack.references import Reference, check_reference
 from sdtrack.results import MetricsResult, SimulationResult
 from sdtrack.status import LoopStatus
 from sdtrack.systems import FlatSystem, Unicycle
 from sdtrack.timing import COLUMNS, Timing
 from sdtrack.validation import (
-    check_reference,
     check_run_size,
     describe,
     finite_array,

@@ -230,23 +230,6 @@ def check_run_size(n_loops: int, n_steps: int, n_states: int, n_inputs: int, *,
     return nbytes, seconds
 
 
-# ---- API edges -----------------------------------------------------------------------------
-
-
-def check_reference(reference: Any) -> None:
-    """Raise :class:`ParameterError` unless ``reference`` is a Reference or a non-empty
-    sequence of them (what :func:`sdtrack.simulate.simulate` takes)."""
-    from sdtrack.references import Reference
-
-    if isinstance(reference, Reference):
-        return
-    if isinstance(reference, list | tuple) and reference and all(
-            isinstance(r, Reference) for r in reference):
-        return
-    raise ParameterError("reference must be a Reference or a non-empty sequence of Reference "
-                         f"objects, got {reference!r}")
-
-
 def steady_state_start(value: Any) -> float:
     """``value`` as a float, or raise if it is not a finite number >= 0 (the start of the
     steady-state window, s)."""
