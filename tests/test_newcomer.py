@@ -294,8 +294,10 @@ def _on_a_terminal(monkeypatch) -> io.StringIO:
     (["bound", "small_bound.toml"], 6),
     (["sweep", "tiny.toml"], 4),
     (["sweep-report", "store"], 3),
+    (["codegen", str(EXAMPLES / "paper_fixed16.toml")], 3),
+    (["sil", str(EXAMPLES / "paper.toml")], 3),
 ], ids=["simulate", "autoscale", "convergence", "plant", "wordlength", "bound", "sweep",
-        "report"])
+        "report", "codegen", "sil"])
 def test_progress_on_a_terminal_counts_every_step(args, total, tmp_path, monkeypatch):
     """On a terminal a command shows done/total and the elapsed time; the count ends at its
     total: no step is missed, none counted twice. (Off a terminal nothing is shown:

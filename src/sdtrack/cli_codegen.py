@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from sdtrack.cli import OutOption, _fail, _note, _out_path, _say, app
+from sdtrack.cli import OutOption, _fail, _note, _out_path, _progress, _say, app
 from sdtrack.errors import ParameterError, SdtrackError
 
 ScenarioArg = Annotated[Path, typer.Argument(help="Scenario TOML file (digital law: sd or "
@@ -55,15 +55,19 @@ def codegen(
 
     try:
         _check_empty(out, force)
-        run = _digital(scenario)
-        if float32 and run.arithmetic is not None:
-            raise ParameterError("--float32 applies to floating-point scenarios; this one is "
-                                 "fixed point (arithmetic = 'fixed')")
-        claw = generate(run.controller, run.plant, run.period, run.arithmetic,
-                        float32=float32, title=run.name,
-                        reference=run.reference if with_reference else None)
-        with staged_output(out) as stage:
-            claw.write(stage)
+        with _progress(3, f"codegen {scenario.name}") as step:
+            run = _digital(scenario)
+            step(f"scenario {run.name} (type table, limits, timing)")
+            if float32 and run.arithmetic is not None:
+                raise ParameterError("--float32 applies to floating-point scenarios; this one "
+                                     "is fixed point (arithmetic = 'fixed')")
+            claw = generate(run.controller, run.plant, run.period, run.arithmetic,
+                            float32=float32, title=run.name,
+                            reference=run.reference if with_reference else None)
+            step("generated the C")
+            with staged_output(out) as stage:
+                claw.write(stage)
+            step(f"wrote {out}")
     except (SdtrackError, OSError) as err:
         _fail(err)
     for w in run.warnings:
@@ -88,18 +92,22 @@ def sil(
 
     try:
         check_output_dir(out)
-        run = _digital(scenario)
-        require(run.controller, "sil")
-        find_cc()
-        if float32 and run.arithmetic is not None:
-            raise ParameterError("--float32 applies to floating-point scenarios; this one is "
-                                 "fixed point (arithmetic = 'fixed')")
-        res = run_sil(run.controller, run.reference, run.x0, run.period, run.t_end,
-                      plant=run.plant, arithmetic=run.arithmetic, float32=float32,
-                      title=run.name, timing=run.timing, input_limits=run.input_limits)
-        name = f"{run.name}.sil.csv"
-        with staged_output(out) as stage:
-            res.to_csv(stage / name)
+        with _progress(3, f"sil {scenario.name}") as step:
+            run = _digital(scenario)
+            require(run.controller, "sil")
+            find_cc()
+            if float32 and run.arithmetic is not None:
+                raise ParameterError("--float32 applies to floating-point scenarios; this one "
+                                     "is fixed point (arithmetic = 'fixed')")
+            step(f"scenario {run.name}")
+            res = run_sil(run.controller, run.reference, run.x0, run.period, run.t_end,
+                          plant=run.plant, arithmetic=run.arithmetic, float32=float32,
+                          title=run.name, timing=run.timing, input_limits=run.input_limits)
+            step("compiled the C and ran it in closed loop")
+            name = f"{run.name}.sil.csv"
+            with staged_output(out) as stage:
+                res.to_csv(stage / name)
+            step(f"wrote {name}")
     except (SdtrackError, OSError) as err:
         _fail(err)
     _say(res.report())
@@ -129,15 +137,20 @@ def pil(
 
     try:
         check_output_dir(out)
-        run = _digital(scenario)
-        require(run.controller, "pil")  # the law's refusal before the toolchain's
-        cross_tools()
-        res = run_pil(run.controller, run.reference, run.x0, run.period, run.t_end,
-                      plant=run.plant, arithmetic=run.arithmetic, title=run.name,
-                      input_limits=run.input_limits, timing=run.timing)
-        name = f"{run.name}.pil.md"
-        with staged_output(out) as stage:
-            atomic_write_text(stage / name, f"# PIL: {run.name}\n\n```text\n{res.report()}\n```\n")
+        with _progress(3, f"pil {scenario.name}") as step:
+            run = _digital(scenario)
+            require(run.controller, "pil")  # the law's refusal before the toolchain's
+            cross_tools()
+            step(f"scenario {run.name}")
+            res = run_pil(run.controller, run.reference, run.x0, run.period, run.t_end,
+                          plant=run.plant, arithmetic=run.arithmetic, title=run.name,
+                          input_limits=run.input_limits, timing=run.timing)
+            step("cross-compiled the step and ran it under QEMU")
+            name = f"{run.name}.pil.md"
+            with staged_output(out) as stage:
+                atomic_write_text(stage / name,
+                                  f"# PIL: {run.name}\n\n```text\n{res.report()}\n```\n")
+            step(f"wrote {name}")
     except (SdtrackError, OSError) as err:
         _fail(err)
     _say(res.report())
