@@ -150,10 +150,17 @@ PORTABLE_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fPIC", "-shared")
 
 
 def packaged_library(name: str, flags: tuple[str, ...] = PORTABLE_FLAGS,
-                     native: bool = False) -> Path:
-    """The C file ``sdtrack/engine/c/<name>`` compiled once into the kernel cache; ``native``
+                     native: bool = False, includes: tuple[str, ...] = ()) -> Path:
+    """The C file ``sdtrack/engine/c/<name>`` compiled once into the kernel cache, with the
+    files of that folder it includes (``includes``, part of the key); ``native``
     keys it by this CPU too (what ``-march=native`` means here)."""
+    files = {n: packaged_source(n) for n in (name, *includes)}
+    key = "\n".join(files[n] for n in (name, *includes))
+    return build(files, name, key + (native_target() if native else ""), flags)
+
+
+def packaged_source(name: str) -> str:
+    """The text of the packaged C file ``sdtrack/engine/c/<name>``."""
     from importlib import resources
 
-    text = resources.files("sdtrack.engine").joinpath("c", name).read_text(encoding="utf-8")
-    return build({name: text}, name, text + (native_target() if native else ""), flags)
+    return resources.files("sdtrack.engine").joinpath("c", name).read_text(encoding="utf-8")

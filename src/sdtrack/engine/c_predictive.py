@@ -25,7 +25,8 @@ _LIB: dict[str, Any] = {}
 
 def library() -> Any:
     """The compiled library (built once into the kernel cache)."""
-    return packaged_library("predictive.c", FLAGS, native=True)
+    return packaged_library("predictive.c", FLAGS, native=True,
+                            includes=("predictive_solver.c",))
 
 
 def load() -> Any:

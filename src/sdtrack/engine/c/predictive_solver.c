@@ -1,0 +1,519 @@
+/* The multistep predictive SD law's solver (P1) in C: the twin of
+ * sdtrack/engine/predictive_kernel.py, statement for statement (see that module and
+ * docs/predictive.md for the mathematics). Complex numbers are pairs of doubles and every
+ * complex product is written as numba computes it, (a c - b d) + i (a d + b c), a real
+ * factor promoted to (x + 0 i) first; with -ffp-contract=off and the C library's sin, cos,
+ * atan2 and sqrt the results are the numba kernel's bits.
+ *
+ * Every function is static and works on the caller's arrays (the work struct): no heap.
+ * Two files include this text: engine/c/predictive.c (the simulation's loop) and the
+ * deliverable sdtrack_law.c that `sdtrack codegen` writes for the predictive law. */
+#include <math.h>
+#include <stdint.h>
+
+#ifndef SDTRACK_CPLX
+#define SDTRACK_CPLX
+typedef struct {
+    double re, im;
+} sdtrack_cplx;
+#endif
+typedef sdtrack_cplx cplx;
+static cplx cx(double re, double im)
+{
+    cplx r;
+    r.re = re;
+    r.im = im;
+    return r;
+}
+
+static cplx cmul(cplx a, cplx b)
+{
+    return cx(a.re * b.re - a.im * b.im, a.re * b.im + a.im * b.re);
+}
+
+static cplx rmul(double x, cplx b) /* a float times a complex: x promoted to x + 0 i */
+{
+    return cmul(cx(x, 0.0), b);
+}
+
+static cplx cadd(cplx a, cplx b)
+{
+    return cx(a.re + b.re, a.im + b.im);
+}
+
+static cplx csub(cplx a, cplx b)
+{
+    return cx(a.re - b.re, a.im - b.im);
+}
+
+/* Python's max(a, b) and min(a, b): the first argument unless the second beats it. */
+static double pmax(double a, double b)
+{
+    return b > a ? b : a;
+}
+
+static double pmin(double a, double b)
+{
+    return b < a ? b : a;
+}
+
+#define N_SERIES 10
+#define SERIES_BELOW 0.5
+
+typedef struct {
+    const double *sinc, *g, *h; /* the series coefficients, from the Python module */
+} series;
+
+static void shape_functions(const series *c, double phi, double *sinc, double *g, double *h)
+{
+    if (fabs(phi) < SERIES_BELOW) {
+        const double s2 = phi * phi;
+        double a = c->sinc[N_SERIES - 1], b = c->g[N_SERIES - 1], d = c->h[N_SERIES - 1];
+        int n;
+        for (n = N_SERIES - 2; n >= 0; n--) {
+            a = a * s2 + c->sinc[n];
+            b = b * s2 + c->g[n];
+            d = d * s2 + c->h[n];
+        }
+        *sinc = a;
+        *g = phi * b;
+        *h = d;
+        return;
+    }
+    {
+        const double sp = sin(phi), cp = cos(phi);
+        *sinc = sp / phi;
+        *g = (sp - phi * cp) / (phi * phi);
+        *h = ((phi * phi - 2.0) * sp + 2.0 * phi * cp) / (phi * phi * phi);
+    }
+}
+
+static void zoh_moments(const series *c, double theta, double w, double tau, cplx *j0, cplx *j1,
+                        cplx *j2)
+{
+    const double phi = 0.5 * w * tau;
+    double sinc, g, h;
+    cplx e;
+    shape_functions(c, phi, &sinc, &g, &h);
+    e = cx(cos(theta + phi), sin(theta + phi));
+    *j0 = rmul(tau * sinc, e);
+    *j1 = cmul(rmul(0.5 * tau * tau, cx(sinc, g)), e);
+    *j2 = cmul(rmul(0.25 * tau * tau * tau, cx(sinc + h, 2.0 * g)), e);
+}
+
+static void zoh_state(const series *c, const double x[4], double a, double w, double tau,
+                      double out[4])
+{
+    cplx j0, j1, j2, d;
+    zoh_moments(c, x[3], w, tau, &j0, &j1, &j2);
+    d = cadd(rmul(x[2], j0), rmul(a, j1));
+    out[0] = x[0] + d.re;
+    out[1] = x[1] + d.im;
+    out[2] = x[2] + a * tau;
+    out[3] = x[3] + w * tau;
+}
+
+typedef struct {
+    const cplx *zref, *zvel;
+    double period, terminal;
+    int64_t n_pts, horizon;
+    const series *c;
+} problem;
+
+static double residuals(const problem *pb, const double x[4], const double *u, int64_t k0,
+                        double *r, double *jac, cplx *dp, int want_jac)
+{
+    const int64_t horizon = pb->horizon, n_pts = pb->n_pts, n = 2 * horizon;
+    const double period = pb->period, dt = period / (double)n_pts;
+    cplx p = cx(x[0], x[1]), eth, zd, e;
+    double v = x[2], th = x[3], cost = 0.0;
+    int64_t q = 0, i, m, col, ll;
+    for (i = 0; i < n; i++) dp[i] = cx(0.0, 0.0);
+    for (i = 0; i < horizon; i++) {
+        const double a = u[2 * i], w = u[2 * i + 1];
+        for (m = 1; m <= n_pts; m++) {
+            const double tau = (double)m * dt;
+            cplx j0, j1, j2, d;
+            zoh_moments(pb->c, th, w, tau, &j0, &j1, &j2);
+            d = cadd(rmul(v, j0), rmul(a, j1));
+            e = csub(cadd(p, d), pb->zref[k0 + q + 1]);
+            r[2 * q] = e.re;
+            r[2 * q + 1] = e.im;
+            cost += 0.5 * (e.re * e.re + e.im * e.im);
+            if (want_jac) {
+                const cplx jd = cmul(cx(0.0, 1.0), d);
+                cplx gw;
+                double *r0 = jac + 2 * q * n, *r1 = jac + (2 * q + 1) * n;
+                for (col = 0; col < n; col++) {
+                    r0[col] = 0.0;
+                    r1[col] = 0.0;
+                }
+                for (ll = 0; ll < i; ll++) {
+                    const cplx ga = cadd(dp[2 * ll], cmul(j0, cx(period, 0.0)));
+                    const cplx gl = cadd(dp[2 * ll + 1], cmul(jd, cx(period, 0.0)));
+                    r0[2 * ll] = ga.re;
+                    r1[2 * ll] = ga.im;
+                    r0[2 * ll + 1] = gl.re;
+                    r1[2 * ll + 1] = gl.im;
+                }
+                gw = cmul(cx(0.0, 1.0), cadd(rmul(v, j1), rmul(a, j2)));
+                r0[2 * i] = j1.re;
+                r1[2 * i] = j1.im;
+                r0[2 * i + 1] = gw.re;
+                r1[2 * i + 1] = gw.im;
+                if (m == n_pts) {
+                    for (ll = 0; ll < i; ll++) {
+                        dp[2 * ll] = cadd(dp[2 * ll], cmul(j0, cx(period, 0.0)));
+                        dp[2 * ll + 1] = cadd(dp[2 * ll + 1], cmul(jd, cx(period, 0.0)));
+                    }
+                    dp[2 * i] = j1;
+                    dp[2 * i + 1] = gw;
+                }
+            }
+            if (m == n_pts) p = cadd(p, d);
+            q++;
+        }
+        v = v + a * period;
+        th = th + w * period;
+    }
+    /* terminal flat velocity z' = v e^{i th}: dz'/da_l = T e^{i th}, dz'/dw_l = i z' T */
+    eth = cx(cos(th), sin(th));
+    zd = rmul(v, eth);
+    e = rmul(pb->terminal * period, csub(zd, pb->zvel[k0 / n_pts + horizon]));
+    r[2 * q] = e.re;
+    r[2 * q + 1] = e.im;
+    cost += 0.5 * (e.re * e.re + e.im * e.im);
+    if (want_jac) {
+        const double tpp = pb->terminal * period * period;
+        const cplx ga = rmul(tpp, eth);
+        const cplx gw = cmul(rmul(tpp, cx(0.0, 1.0)), zd);
+        double *r0 = jac + 2 * q * n, *r1 = jac + (2 * q + 1) * n;
+        for (ll = 0; ll < horizon; ll++) {
+            r0[2 * ll] = ga.re;
+            r1[2 * ll] = ga.im;
+            r0[2 * ll + 1] = gw.re;
+            r1[2 * ll + 1] = gw.im;
+        }
+    }
+    return cost;
+}
+
+static void project(double *u, int64_t n, double v0, double period, double lim1, double lim2,
+                    double v_min, double *lo, double *hi)
+{
+    double v = v0;
+    int64_t i;
+    for (i = 0; i < n / 2; i++) {
+        double lo_a = pmax(-lim1, (v_min - v) / period);
+        lo_a = pmin(lo_a, lim1);
+        lo[2 * i] = lo_a;
+        hi[2 * i] = lim1;
+        lo[2 * i + 1] = -lim2;
+        hi[2 * i + 1] = lim2;
+        u[2 * i] = pmin(pmax(u[2 * i], lo_a), lim1);
+        u[2 * i + 1] = pmin(pmax(u[2 * i + 1], -lim2), lim2);
+        v = v + u[2 * i] * period;
+    }
+}
+
+/* The leading n x n block of a (row stride ld) overwritten by its Cholesky factor. Returns
+ * -1, or the first column j whose pivot is at most rel_tol times a[j][j] (the factor stops
+ * there; -INFINITY: never stop, a pivot below 1e-300 is taken as 1e-300). */
+static int64_t cholesky_factor(double *a, int64_t ld, int64_t n, double rel_tol)
+{
+    int64_t i, j, k;
+    for (j = 0; j < n; j++) {
+        double s = a[j * ld + j], d;
+        for (k = 0; k < j; k++) s -= a[j * ld + k] * a[j * ld + k];
+        if (s <= rel_tol * (fabs(a[j * ld + j]) + 1e-300)) return j;
+        d = sqrt(pmax(s, 1e-300));
+        a[j * ld + j] = d;
+        for (i = j + 1; i < n; i++) {
+            s = a[i * ld + j];
+            for (k = 0; k < j; k++) s -= a[i * ld + k] * a[j * ld + k];
+            a[i * ld + j] = s / d;
+        }
+    }
+    return -1;
+}
+
+/* Solve L L' x = b with the factor of cholesky_factor (x may be b). */
+static void cholesky_subst(const double *a, int64_t ld, int64_t n, const double *b, double *x)
+{
+    int64_t i, k;
+    for (i = 0; i < n; i++) {
+        double s = b[i];
+        for (k = 0; k < i; k++) s -= a[i * ld + k] * x[k];
+        x[i] = s / a[i * ld + i];
+    }
+    for (i = n - 1; i >= 0; i--) {
+        double s = x[i];
+        for (k = i + 1; k < n; k++) s -= a[k * ld + i] * x[k];
+        x[i] = s / a[i * ld + i];
+    }
+}
+
+static double effort(const double *u, int64_t n, double weight)
+{
+    double s = 0.0;
+    int64_t i;
+    for (i = 0; i < n; i++) s += u[i] * u[i];
+    return 0.5 * weight * s;
+}
+
+typedef struct {
+    double *r, *jac, *trial, *lo, *hi, *a, *g, *du, *u, *slack, *hf, *rhs, *y, *z, *sm, *lam,
+        *step;
+    int64_t *fixed, *on_floor, *free_idx, *rowj;
+    cplx *dp;
+} work;
+
+/* The Gauss-Newton subproblem of (P1) by a primal active-set method: qp_step of
+ * predictive_kernel.py, statement for statement (a: n x n, g, lo, hi: n, slack: H).
+ * Returns the number of passes, negated when it stopped at max_changes. */
+static int64_t qp_step(const double *a, const double *g, const double *lo, const double *hi,
+                       const double *slack, double period, double *d, int64_t n,
+                       int64_t max_changes, const work *wk)
+{
+    const int64_t horizon = n / 2;
+    int64_t *fixed = wk->fixed, *on_floor = wk->on_floor, *free_idx = wk->free_idx;
+    int64_t *rowj = wk->rowj;
+    double *hf = wk->hf, *rhs = wk->rhs, *y = wk->y, *z = wk->z, *sm = wk->sm, *lam = wk->lam;
+    double *step = wk->step;
+    double scale = 0.0, tol, bscale = 1.0, ftol;
+    int64_t changes = 0, i, j, k, r, c, p, q, ll;
+    for (i = 0; i < n; i++) {
+        d[i] = 0.0;
+        fixed[i] = lo[i] >= 0.0 ? -1 : (hi[i] <= 0.0 ? 1 : 0);
+    }
+    for (j = 0; j < horizon; j++) on_floor[j] = slack[j] <= 0.0 ? 1 : 0;
+    for (i = 0; i < n; i++) scale = pmax(scale, fabs(g[i]));
+    tol = 1e-10 * scale + 1e-300;
+    for (i = 0; i < n; i++) { /* feasibility tolerance: a constraint blocks a step past it */
+        if (-lo[i] > bscale && lo[i] > -1e300) bscale = -lo[i];
+        if (hi[i] > bscale && hi[i] < 1e300) bscale = hi[i];
+    }
+    ftol = 1e-12 * bscale;
+    while (changes < max_changes) {
+        int64_t nf = 0, m = 0, redundant = -1, block = -1, drop = -1;
+        double alpha = 1.0, value = 0.0, slope = 0.0, worst;
+        changes += 1;
+        for (i = 0; i < n; i++)
+            if (fixed[i] == 0) free_idx[nf++] = i;
+        for (r = 0; r < nf; r++) { /* the free inputs' block of A and right-hand side */
+            double s;
+            i = free_idx[r];
+            s = -g[i];
+            for (k = 0; k < n; k++)
+                if (fixed[k] != 0) s -= a[i * n + k] * d[k];
+            rhs[r] = s;
+            for (c = 0; c <= r; c++) hf[r * n + c] = a[i * n + free_idx[c]];
+        }
+        cholesky_factor(hf, n, nf, -INFINITY);
+        cholesky_subst(hf, n, nf, rhs, y);
+        for (j = 0; j < horizon; j++) { /* the active floors' rows: z = A_FF^-1 C' */
+            if (on_floor[j] == 1) {
+                double t = slack[j], s;
+                for (ll = 0; ll <= j; ll++)
+                    if (fixed[2 * ll] != 0) t += period * d[2 * ll];
+                for (r = 0; r < nf; r++)
+                    rhs[r] = (free_idx[r] % 2 == 0 && free_idx[r] / 2 <= j) ? period : 0.0;
+                cholesky_subst(hf, n, nf, rhs, z + m * n);
+                s = -t;
+                for (r = 0; r < nf; r++) s -= rhs[r] * y[r];
+                lam[m] = s;
+                rowj[m] = j;
+                m += 1;
+            }
+        }
+        for (p = 0; p < m; p++) /* their Schur complement S = C A_FF^-1 C' */
+            for (q = 0; q <= p; q++) {
+                double s = 0.0;
+                for (r = 0; r < nf; r++)
+                    if (free_idx[r] % 2 == 0 && free_idx[r] / 2 <= rowj[q])
+                        s += period * z[p * n + r];
+                sm[p * horizon + q] = s;
+            }
+        redundant = cholesky_factor(sm, horizon, m, 1e-13); /* a floor implied by the others */
+        if (redundant >= 0) {
+            on_floor[rowj[redundant]] = 0;
+            continue;
+        }
+        cholesky_subst(sm, horizon, m, lam, lam);
+        for (i = 0; i < n; i++) step[i] = 0.0;
+        for (r = 0; r < nf; r++) { /* the working set's solution d_F = y + Z lam */
+            double s = y[r];
+            for (p = 0; p < m; p++) s += z[p * n + r] * lam[p];
+            step[free_idx[r]] = s - d[free_idx[r]];
+        }
+        for (r = 0; r < nf; r++) { /* the first constraint in the way */
+            i = free_idx[r];
+            if (step[i] < 0.0 && d[i] + alpha * step[i] < lo[i] - ftol) {
+                alpha = pmax((lo[i] - d[i]) / step[i], 0.0);
+                block = i;
+            } else if (step[i] > 0.0 && d[i] + alpha * step[i] > hi[i] + ftol) {
+                alpha = pmax((hi[i] - d[i]) / step[i], 0.0);
+                block = i;
+            }
+        }
+        for (j = 0; j < horizon; j++) {
+            value += period * d[2 * j];
+            slope += period * step[2 * j];
+            if (on_floor[j] == 0 && slope < 0.0 &&
+                value + slack[j] + alpha * slope < -period * ftol) {
+                alpha = pmax((value + slack[j]) / -slope, 0.0);
+                block = n + j;
+            }
+        }
+        for (r = 0; r < nf; r++) {
+            i = free_idx[r];
+            d[i] = d[i] + alpha * step[i];
+        }
+        if (block >= n) {
+            on_floor[block - n] = 1;
+            continue;
+        }
+        if (block >= 0) {
+            if (step[block] < 0.0) {
+                fixed[block] = -1;
+                d[block] = lo[block];
+            } else {
+                fixed[block] = 1;
+                d[block] = hi[block];
+            }
+            continue;
+        }
+        worst = -tol; /* at the working set's solution: the most negative multiplier */
+        for (p = 0; p < m; p++)
+            if (lam[p] < worst) {
+                worst = lam[p];
+                drop = n + rowj[p];
+            }
+        for (i = 0; i < n; i++) {
+            if (fixed[i] != 0) {
+                double s = g[i], mu;
+                for (k = 0; k < n; k++) s += a[i * n + k] * d[k];
+                if (i % 2 == 0)
+                    for (p = 0; p < m; p++)
+                        if (i / 2 <= rowj[p]) s -= period * lam[p];
+                mu = fixed[i] < 0 ? s : -s;
+                if (mu < worst) {
+                    worst = mu;
+                    drop = i;
+                }
+            }
+        }
+        if (drop < 0) return changes;
+        if (drop >= n)
+            on_floor[drop - n] = 0;
+        else
+            fixed[drop] = 0;
+    }
+    return -changes;
+}
+
+/* The work arrays of qp_step for n = 2H inputs: how many doubles and int64s, and where each
+ * lies in blocks of that size (one layout for the loop and the tests' entry point). */
+static int64_t qp_doubles(int64_t n)
+{
+    const int64_t h = n / 2;
+    return n * n + 3 * n + h + h * n + h * h;
+}
+
+static int64_t qp_ints(int64_t n)
+{
+    return 2 * n + 2 * (n / 2);
+}
+
+static void qp_layout(work *wk, double *mem, int64_t *imem, int64_t n)
+{
+    const int64_t h = n / 2;
+    wk->hf = mem;
+    wk->rhs = wk->hf + n * n;
+    wk->y = wk->rhs + n;
+    wk->step = wk->y + n;
+    wk->lam = wk->step + n;
+    wk->z = wk->lam + h;
+    wk->sm = wk->z + h * n;
+    wk->fixed = imem;
+    wk->free_idx = imem + n;
+    wk->on_floor = imem + 2 * n;
+    wk->rowj = imem + 2 * n + h;
+}
+
+/* Returns how many subproblems stopped at the pass limit (qp_passes; 0: 4 n + 4). */
+static int64_t gauss_newton(const problem *pb, const double x[4], double *u, int64_t k0,
+                            int64_t iterations, double damping, double weight, double lim1,
+                            double lim2, double v_min, const work *wk, int64_t qp_passes,
+                            double max_dv, double max_dth)
+{
+    const int64_t n = 2 * pb->horizon, horizon = pb->horizon, n_pts = pb->n_pts;
+    const int64_t rows = 2 * n_pts * horizon + 2;
+    const double period = pb->period;
+    double *lo = wk->lo, *hi = wk->hi, *a = wk->a, *g = wk->g, *du = wk->du, *trial = wk->trial;
+    double *slack = wk->slack;
+    const int64_t max_passes = qp_passes > 0 ? qp_passes : 4 * n + 4;
+    int64_t it, i, j, q, capped = 0;
+    for (i = 0; i < n; i++) du[i] = 0.0;
+    project(u, n, x[2], period, lim1, lim2, v_min, lo, hi);
+    for (it = 0; it < iterations; it++) {
+        double cost = residuals(pb, x, u, k0, wk->r, wk->jac, wk->dp, 1), step, c = 0.0;
+        double v = x[2];
+        int half;
+        cost += effort(u, n, weight);
+        for (i = 0; i < n; i++) {
+            g[i] = weight * u[i];
+            for (j = 0; j < n; j++) a[i * n + j] = 0.0;
+        }
+        for (q = 0; q < rows; q++) { /* J'J, J'r; a row of period p has columns 0 ... 2p + 1 */
+            const int64_t ncol = q < rows - 2 ? (n < 2 * (q / (2 * n_pts)) + 2 ? n
+                                                  : 2 * (q / (2 * n_pts)) + 2) : n;
+            const double rq = wk->r[q];
+            for (i = 0; i < ncol; i++) {
+                const double jqi = wk->jac[q * n + i];
+                g[i] += jqi * rq;
+                for (j = 0; j <= i; j++) a[i * n + j] += jqi * wk->jac[q * n + j];
+            }
+        }
+        for (i = 0; i < n; i++) {
+            for (j = 0; j < i; j++) a[j * n + i] = a[i * n + j];
+            a[i * n + i] = a[i * n + i] * (1.0 + damping) + weight + 1e-18;
+        }
+        for (i = 0; i < horizon; i++) { /* the step's bounds: limits, trust region; slack */
+            lo[2 * i] = pmax(-lim1 - u[2 * i], -max_dv / period);
+            hi[2 * i] = pmin(lim1 - u[2 * i], max_dv / period);
+            lo[2 * i + 1] = pmax(-lim2 - u[2 * i + 1], -max_dth / period);
+            hi[2 * i + 1] = pmin(lim2 - u[2 * i + 1], max_dth / period);
+            v = v + u[2 * i] * period;
+            slack[i] = pmax(v - v_min, 0.0); /* below a floor no input can lift */
+        }
+        if (qp_step(a, g, lo, hi, slack, period, du, n, max_passes, wk) < 0) capped += 1;
+        step = 1.0;
+        for (half = 0; half < 5; half++) {
+            for (i = 0; i < n; i++) trial[i] = u[i] + step * du[i];
+            project(trial, n, x[2], period, lim1, lim2, v_min, lo, hi);
+            c = residuals(pb, x, trial, k0, wk->r, wk->jac, wk->dp, 0);
+            c += effort(trial, n, weight);
+            if (c <= cost) break;
+            step *= 0.5;
+        }
+        if (c <= cost)
+            for (i = 0; i < n; i++) u[i] = trial[i];
+        project(u, n, x[2], period, lim1, lim2, v_min, lo, hi);
+    }
+    return capped;
+}
+
+static void sd_input(const double x[4], const double z[2], const double dz[2],
+                     const double dz1[2], double phi21, double phi22, double period, double *a,
+                     double *w)
+{
+    const double e1 = x[2] * cos(x[3]), e2 = x[2] * sin(x[3]);
+    const double t1 = dz1[0] + phi21 * (x[0] - z[0]) + phi22 * (e1 - dz[0]);
+    const double t2 = dz1[1] + phi21 * (x[1] - z[1]) + phi22 * (e2 - dz[1]);
+    const double pi = 3.141592653589793;
+    double turn = atan2(t2, t1) - atan2(e2, e1);
+    turn = turn - 2.0 * pi * floor((turn + pi) / (2.0 * pi));
+    *a = (sqrt(t1 * t1 + t2 * t2) - sqrt(e1 * e1 + e2 * e2)) / period;
+    *w = turn / period;
+}
