@@ -240,7 +240,6 @@ def test_cli_codegen_writes_three_files_and_refuses_a_full_folder(tmp_path):
 
 @pytest.mark.parametrize("scenario,fragment", [
     ("curvature_unicycle.toml", "not a traced law"),
-    ("predictive.toml", "does not support C code generation"),
 ])
 def test_cli_codegen_refuses_untraced_laws(tmp_path, scenario, fragment):
     out = tmp_path / "c"

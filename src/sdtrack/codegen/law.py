@@ -244,6 +244,14 @@ def generate(controller: Any, plant: Any, period: float, arithmetic: FixedPoint 
     fixed = arithmetic is not None
     if fixed:
         require(controller, "fixed")
+    if getattr(controller, "name", None) == "predictive":
+        from sdtrack.codegen.predictive import generate_predictive
+
+        if reference is not None:
+            raise ParameterError("--with-reference (reference=...): the predictive law "
+                                 "takes its reference preview from the caller at each step; "
+                                 "generate it without the reference")
+        return generate_predictive(controller, period, float32=float32, title=title)
     if fixed and float32:
         raise ParameterError("float32 applies to floating-point laws, not to fixed point")
     law = engine_law(controller, plant)

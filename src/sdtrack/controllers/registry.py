@@ -55,9 +55,8 @@ class LawKind:
 
 _PIL_FIXED = ("PIL runs the integer-only step on the board, and this law runs in float64 "
               "only; use sd, sd_ts or cthold in fixed point (arithmetic = 'fixed')")
-_PREDICTIVE_LOOP = ("its Gauss-Newton solver runs in its own compiled loop, which has no "
-                    "fixed-point arithmetic and no C export yet; use sd, sd_ts, cthold or "
-                    "sd_steer for")
+_PREDICTIVE_LOOP = ("its Gauss-Newton solver is written in double precision only (no "
+                    "fixed-point form); use sd, sd_ts or cthold for")
 
 LAWS: dict[str, LawKind] = {law.kind: law for law in (
     LawKind("sd", "the SD estimator-predictor (29)-(32)"),
@@ -69,9 +68,7 @@ LAWS: dict[str, LawKind] = {law.kind: law for law in (
              "pil": _PIL_FIXED}),
     LawKind("predictive", "the multistep predictive SD law",
             {"fixed": f"{_PREDICTIVE_LOOP} fixed point",
-             "codegen": f"{_PREDICTIVE_LOOP} generated C",
-             "sil": f"{_PREDICTIVE_LOOP} SIL",
-             "pil": f"{_PREDICTIVE_LOOP} PIL"}),
+             "pil": f"{_PREDICTIVE_LOOP} PIL's integer-only step"}),
     LawKind("ct", "the continuous-time law (27)",
             {f: "it is not sampled: it runs in the continuous-time simulation "
                 "(simulate_continuous); use sd or cthold"

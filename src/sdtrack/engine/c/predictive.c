@@ -9,6 +9,17 @@
 
 #include "predictive_solver.c"
 
+/* How many doubles and int64s qp_layout lays out for n = 2H inputs. */
+static int64_t qp_doubles(int64_t n)
+{
+    return SD_QP_DOUBLES(n);
+}
+
+static int64_t qp_ints(int64_t n)
+{
+    return SD_QP_INTS(n);
+}
+
 /* One subproblem on the caller's arrays, work allocated here: qp_step as the tests call it
  * (tests/test_predictive.py, against the numba kernel's bits). Returns qp_step's pass count,
  * or 0 when the work arrays cannot be allocated. */
@@ -58,8 +69,7 @@ static int run_loop(const problem *pb, double *X, double *U, double *XS, const d
                     int64_t *capped, double max_dv, double max_dth)
 {
     const int64_t n = 2 * pb->horizon, h = pb->horizon, rows = 2 * pb->n_pts * pb->horizon + 2;
-    double *mem = malloc(sizeof(double) * (size_t)(rows + rows * n + 6 * n + n * n + h +
-                                                   qp_doubles(n)));
+    double *mem = malloc(sizeof(double) * (size_t)SD_WORK_DOUBLES(h, pb->n_pts));
     int64_t *imem = malloc(sizeof(int64_t) * (size_t)qp_ints(n));
     cplx *dp = malloc(sizeof(cplx) * (size_t)n);
     work wk;

@@ -412,19 +412,19 @@ static int64_t qp_step(const double *a, const double *g, const double *lo, const
     return -changes;
 }
 
-/* The work arrays of qp_step for n = 2H inputs: how many doubles and int64s, and where each
- * lies in blocks of that size (one layout for the loop and the tests' entry point). */
-static int64_t qp_doubles(int64_t n)
-{
-    const int64_t h = n / 2;
-    return n * n + 3 * n + h + h * n + h * h;
-}
+/* The work arrays' sizes: the QP's for n = 2H inputs, and all of gauss_newton's for a
+ * horizon H and M points per period (residuals, Jacobian, trial, bounds, gradient, step,
+ * plan, normal matrix, floor slacks, then the QP's), in doubles and int64s. */
+#define SD_QP_DOUBLES(n) ((n) * (n) + 3 * (n) + (n) / 2 + (n) / 2 * (n) + (n) / 2 * ((n) / 2))
+#define SD_QP_INTS(n) (2 * (n) + 2 * ((n) / 2))
+#define SD_ROWS(h, m) (2 * (m) * (h) + 2)
+#define SD_WORK_DOUBLES(h, m)                                                                  \
+    (SD_ROWS(h, m) + SD_ROWS(h, m) * 2 * (h) + 12 * (h) + 4 * (h) * (h) + (h)                  \
+     + SD_QP_DOUBLES(2 * (h)))
 
-static int64_t qp_ints(int64_t n)
-{
-    return 2 * n + 2 * (n / 2);
-}
-
+/* Where each work array of qp_step for n = 2H inputs lies in blocks of qp_doubles(n)
+ * doubles and qp_ints(n) int64s (engine/c/predictive.c; one layout for the loop, the tests'
+ * entry point and the deliverable). */
 static void qp_layout(work *wk, double *mem, int64_t *imem, int64_t n)
 {
     const int64_t h = n / 2;
