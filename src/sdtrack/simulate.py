@@ -46,7 +46,7 @@ from sdtrack.references import Reference, check_reference
 from sdtrack.results import MetricsResult, SimulationResult
 from sdtrack.status import LoopStatus
 from sdtrack.systems import FlatSystem, Unicycle
-from sdtrack.timing import COLUMNS, Timing
+from sdtrack.timing import COLUMNS, Timing, TimingTrace
 from sdtrack.validation import (
     check_run_size,
     describe,
@@ -347,7 +347,7 @@ def _check_features(controller: Any, timing: Any, arithmetic: Any, keep: Any) ->
 
     if timing is not None and not isinstance(timing, Timing):
         hint = ("; a recorded trace is given as Timing(trace=...)"
-                if type(timing).__name__ == "TimingTrace" else "")
+                if isinstance(timing, TimingTrace) else "")
         raise ParameterError(f"timing must be a sdtrack.timing.Timing or None, got "
                              f"{describe(timing)}{hint}")
     if getattr(controller, "name", None) not in LAWS:
