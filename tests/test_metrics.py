@@ -32,3 +32,29 @@ def test_metrics_batch_and_divergence():
 def test_slope_of_a_power_law():
     T = np.array([0.001, 0.01, 0.1])
     assert abs(fit_loglog_slope(T, 3 * T**2) - 2) < 1e-12
+
+
+def test_the_window_starts_at_its_first_sample():
+    """The steady-state window holds t_k >= steady_state_from, its first sample included.
+    Started on an instant whose error is larger than every later one, the windowed maximum
+    is that error, computed here from the states alone; a window one sample late would miss
+    it. Both result paths (the full run's metrics and the in-loop fold of a metrics-only
+    run) and both compiled engines."""
+    from sdtrack.controllers import EstimatorPredictor
+    from sdtrack.references import Sinusoid
+    from sdtrack.simulate import simulate
+
+    ref = Sinusoid.paper()
+    x0 = ref.initial_state((10.0, 2.0))
+    period = 0.03
+    full = simulate(EstimatorPredictor(), ref, x0, period, 3.99)
+    e = np.hypot(*(full.states[:, :2] - ref.derivatives(full.times)[:, 0, :]).T)
+    j = next(k for k in range(10, len(e) - 1) if e[k] > e[k + 1:].max())
+    start = float(full.times[j])
+    for engine in ("c", "numba"):
+        run = simulate(EstimatorPredictor(), ref, x0, period, 3.99, engine=engine)
+        only = simulate(EstimatorPredictor(), ref, x0, period, 3.99, engine=engine,
+                        keep="metrics", steady_state_from=start)
+        for got in (run.metrics(start)["max_error_after_2s_m"],
+                    only.values["max_error_after_2s_m"]):
+            np.testing.assert_allclose(got, e[j], rtol=1e-12)

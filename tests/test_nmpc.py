@@ -31,3 +31,27 @@ def test_law_within_ten_percent_of_the_nmpc(lim):
     peer = nmpc_error(run, PAPER, 0.03)
     ours = float(simulate(law, PAPER, x0, 0.03, 3.99).metrics()["max_error_after_2s_m"])
     assert ours <= 1.1 * peer
+
+
+def test_the_peer_s_zoh_step_is_the_plant_s():
+    """The NMPC's own CasADi copy of the exact ZOH step (25), against DOP853 (an independent
+    integration, rtol 1e-12): series branch (|phi| < 1e-3), either side of the switch and
+    large turns. Closed form: cancellation in g leaves ~eps / phi^2 ~ 2e-10 relative at the
+    switch, on a term of order a tau^2 phi; 1e-9 of the step's size is a wide margin."""
+    import casadi as ca
+    from independent import hold
+
+    from sdtrack.controllers.nmpc import _zoh
+
+    x, u, tau = ca.SX.sym("x", 4), ca.SX.sym("u", 2), ca.SX.sym("tau")
+    step = ca.Function("zoh", [x, u, tau], [_zoh(ca, x, u[0], u[1], tau)])
+    rng = np.random.default_rng(4)
+    for w in (0.0, 1e-5, 0.0599, 0.0601, 3.0, -40.0, 200.0):
+        for _ in range(5):
+            x0 = np.array([*rng.uniform(-50, 50, 2), rng.uniform(0.5, 100), rng.uniform(-4, 4)])
+            a, t = rng.uniform(-300, 300), rng.uniform(0.005, 0.04)
+            got = np.asarray(step(x0, [a, w], t)).ravel()
+            want = hold(x0, np.array([a, w]), t)
+            scale = np.abs(x0[2]) * t + abs(a) * t * t + 1.0
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-9 * scale,
+                                       err_msg=f"w = {w}")

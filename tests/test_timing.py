@@ -72,14 +72,24 @@ def _fault_trace(n, period, seed):
     return times, comp, lost_s, lost_a
 
 
+def _lost_late_trace(n, period, seed):
+    """:func:`_fault_trace` with the messages of two overrunning jobs (steps 5 and 20) lost
+    as well: the output that skip applies late, or hold writes at a later release, must not
+    reach the plant either."""
+    times, comp, lost_s, lost_a = _fault_trace(n, period, seed)
+    lost_a[[5, 20]] = True
+    return times, comp, lost_s, lost_a
+
+
+@pytest.mark.parametrize("trace", [_fault_trace, _lost_late_trace], ids=["faults", "lost-late"])
 @pytest.mark.parametrize("policy", ["skip", "hold", "abort"])
-def test_loop_matches_an_independent_event_simulation(policy):
+def test_loop_matches_an_independent_event_simulation(policy, trace):
     """Jitter, latency, overruns, lost samples and actuator messages: the grid states and
     the states at the sample instants agree with DOP853 over every event interval."""
     n, period = 40, 0.01
     ref = Sinusoid(amplitude=(2.0, 0.0), frequency=(1.0, 0.0), velocity=(0.0, 1.0))
     x0 = ref.initial_state((0.3, -0.2))
-    times, comp, lost_s, lost_a = _fault_trace(n, period, 1)
+    times, comp, lost_s, lost_a = trace(n, period, 1)
     timing = Timing(trace=TimingTrace(times, comp, lost_s, lost_a), overrun_policy=policy)
     ours = simulate(CTHold(delay=0), ref, x0, period, n * period, timing=timing)
     grid, at_samples = simulate_timed(cthold0(ref, period=period), ref, x0, period, n, times,
