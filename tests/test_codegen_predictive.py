@@ -113,3 +113,32 @@ def test_what_the_generated_predictive_law_cannot_do_is_refused():
         run_sil(law, PAPER, X0, T, 1.2, plant=Unicycle(), timing=Timing(jitter=0.003))
     with pytest.raises(ParameterError, match="written in double only"):
         run_sil(law, PAPER, X0, T, 1.2, plant=Unicycle(), float32=True)
+
+
+def test_pil_closes_the_loop_on_the_cortex_m4(tmp_path):
+    """The double-precision step on QEMU's Cortex-M4 (newlib's libm, double in software),
+    the loop closed on the target by the law's own ZOH step: inputs and states within 1e-9
+    relative of the simulation (measured 1e-12: newlib's sin and cos against glibc's, carried
+    by a loop that tracks). The state's size on the target is the host's (the same C99
+    layout), and a longer horizon costs more instructions per step."""
+    from sdtrack.codegen.pil import cross_available, run_pil
+
+    if not cross_available():
+        pytest.skip("PIL needs gcc-arm-none-eabi, libnewlib-arm-none-eabi and qemu-system-arm "
+                    "(Debian packages)")
+    import ctypes
+
+    runs = {}
+    for h in (5, 10):
+        law = PredictiveSD(h)
+        res = run_pil(law, PAPER, X0, T, 3.99, plant=Unicycle(), arithmetic=None,
+                      workdir=tmp_path / f"h{h}")
+        assert res.passed and max(res.mismatch().values()) <= 1e-9, res.report()
+        sil = tmp_path / f"sil{h}"
+        run_sil(law, PAPER, X0, T, 0.3, plant=Unicycle(), workdir=sil)
+        lib = ctypes.CDLL(str(next(sil.glob("libsdtrack_law_*.so")).resolve()))
+        lib.sdtrack_state_size.restype = ctypes.c_size_t
+        assert res.state_bytes == lib.sdtrack_state_size()
+        assert res.flash_bytes > 0 and res.stack_bytes > 0
+        runs[h] = res
+    assert runs[10].instructions_per_step > runs[5].instructions_per_step

@@ -127,8 +127,9 @@ def pil(
     out: OutOption = Path("results"),
 ) -> None:
     """Processor in the loop: the integer step cross-compiled for a Cortex-M4 and run under
-    QEMU on the simulation's samples; bit-for-bit check, flash, RAM, stack. Exit 1 on a
-    mismatch."""
+    QEMU on the simulation's samples (bit for bit), or the predictive law's double step in a
+    closed loop on the target (1e-9 relative); flash, RAM, stack, instructions per step.
+    Exit 1 on a mismatch."""
     from sdtrack.codegen.pil import cross_tools, run_pil
     from sdtrack.controllers.registry import require
     from sdtrack.outdir import staged_output
@@ -155,7 +156,8 @@ def pil(
         _fail(err)
     _say(res.report())
     _say(f"Wrote {name} to {out}")
-    if not res.bit_true:
+    if not res.passed:
         _say("PIL FAILED: the target differs from the simulation")
         raise typer.Exit(code=1)
-    _say("PIL passed (bit-true on the emulated Cortex-M4)")
+    _say("PIL passed (bit-true on the emulated Cortex-M4)" if res.fixed_point else
+         "PIL passed (within 1e-9 relative, double precision, on the emulated Cortex-M4)")

@@ -87,6 +87,7 @@ class PilResult:
     overflows_target: dict[str, int]
     overflows_sim: dict[str, int]
     claw: CLaw
+    fixed_point = True  # raw integer outputs, compared bit for bit
 
     def mismatch(self) -> dict[str, int]:
         """Per input: the largest ``|raw_target - raw_sim|`` (LSB)."""
@@ -98,6 +99,11 @@ class PilResult:
     def bit_true(self) -> bool:
         return all(v == 0 for v in self.mismatch().values()) and \
             self.overflows_target == self.overflows_sim
+
+    @property
+    def passed(self) -> bool:
+        """The integer step passes only bit for bit."""
+        return self.bit_true
 
     def report(self) -> str:
         lines = [f"{n}: max mismatch {v} LSB over {len(self.outputs_sim)} steps"
@@ -195,6 +201,12 @@ def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
     from sdtrack.simulate import reference_grid, simulate
 
     require(controller, "pil")
+    if getattr(controller, "name", None) == "predictive":
+        from sdtrack.codegen.predictive import run_predictive_pil
+
+        return run_predictive_pil(controller, reference, x0, period, t_end, plant=plant,
+                                  input_limits=input_limits, timing=timing, workdir=workdir,
+                                  title=title, timeout=max(timeout, 600.0))
     try:
         engine_law(controller, plant)  # a traced law, or why there is no C for it
     except TraceError as err:

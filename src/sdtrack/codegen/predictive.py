@@ -162,6 +162,12 @@ void sdtrack_step(sdtrack_state *s, const double y[SDTRACK_NX],
 /* sizeof(sdtrack_state), for callers through a foreign-function interface. */
 size_t sdtrack_state_size(void);
 
+#ifdef SDTRACK_PLANT_STEP
+/* Built with -DSDTRACK_PLANT_STEP: the plant's exact ZOH step over tau (a PIL run's). */
+void sdtrack_plant_step(const double x[SDTRACK_NX], const double u[SDTRACK_NU], double tau,
+                        double out[SDTRACK_NX]);
+#endif
+
 #endif
 """
     solver = packaged_source("predictive_solver.c")
@@ -278,6 +284,16 @@ size_t sdtrack_state_size(void)
 {{
     return sizeof(sdtrack_state);
 }}
+
+#ifdef SDTRACK_PLANT_STEP
+/* The unicycle's exact ZOH step (25), the solver's own, for a processor-in-the-loop run
+ * that closes the loop on the target (sdtrack pil). */
+void sdtrack_plant_step(const double x[SDTRACK_NX], const double u[SDTRACK_NU], double tau,
+                        double out[SDTRACK_NX])
+{{
+    zoh_state(&SD_SERIES, x, u[0], u[1], tau, out);
+}}
+#endif
 """
     readme = _readme(what, h, m, period, doubles, ints)
     return PredictiveCLaw(header=header, source=source, readme=readme, horizon=h, points=m)
@@ -397,3 +413,165 @@ def _closed_loop(law, claw, folder, sim, reference, period, result_type):
     return result_type(times=sim.times, inputs_c=np.array(inputs), inputs_sim=sim.inputs,
                        states_c=np.array(states), states_sim=sim.states,
                        input_names=tuple(sim.plant.input_names), lsb=None, claw=claw)
+
+
+PIL_TOLERANCE = 1e-9
+"""Largest relative mismatch of a PIL run of the predictive law that passes: newlib's
+``sin``, ``cos`` and ``atan2`` may differ from the host's C library in the last bit, and
+the closed loop carries such differences on (it does not amplify them: it tracks)."""
+
+
+@dataclass
+class PredictivePilResult:
+    """A PIL run of the predictive law on the emulated Cortex-M4, the loop closed on the
+    target through the plant's exact ZOH step: its inputs and states beside the
+    simulation's, and the footprint (as :class:`~sdtrack.codegen.pil.PilResult`; double
+    precision, so a relative mismatch instead of LSBs)."""
+
+    inputs_target: np.ndarray
+    inputs_sim: np.ndarray
+    states_target: np.ndarray
+    states_sim: np.ndarray
+    input_names: tuple[str, ...]
+    flash_bytes: int
+    state_bytes: int
+    static_ram_bytes: int
+    stack_bytes: int
+    instructions_per_step: float
+    horizon: int
+    claw: PredictiveCLaw
+
+    def mismatch(self) -> dict[str, float]:
+        """Per input, and over the states: the largest difference relative to
+        ``max(|value_sim|, 1)``."""
+        def worst(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+            d = np.abs(a - b) / np.maximum(np.abs(b), 1.0)
+            return np.where(np.isnan(d), np.inf, d)
+
+        du = worst(self.inputs_target, self.inputs_sim)
+        out = {n: float(du[:, j].max()) if du.size else 0.0
+               for j, n in enumerate(self.input_names)}
+        out["states"] = float(worst(self.states_target, self.states_sim).max())
+        return out
+
+    fixed_point = False
+
+    @property
+    def passed(self) -> bool:
+        return all(v <= PIL_TOLERANCE for v in self.mismatch().values())
+
+    def report(self) -> str:
+        lines = [f"{n}: max mismatch {v:.3g} relative over {len(self.inputs_sim)} steps"
+                 for n, v in self.mismatch().items()]
+        lines += [f"flash: {self.flash_bytes} B (the law's code and constants, the C library's "
+                  "double routines included, Cortex-M4 -Os)",
+                  f"RAM: {self.state_bytes} B of sdtrack_state (H = {self.horizon}), "
+                  f"{self.static_ram_bytes} B static",
+                  f"stack: {self.stack_bytes} B (deepest call chain from sdtrack_step, the C "
+                  "library's routines not counted)",
+                  f"instructions per step: ~{self.instructions_per_step:.0f} (QEMU icount; "
+                  "double precision runs in software on the M4's single-precision FPU)"]
+        return "\n".join(lines)
+
+
+def run_predictive_pil(law: Any, reference: Any, x0: Any, period: float, t_end: float, *,
+                       plant: Any, input_limits: Any = None, timing: Any = None,
+                       workdir: str | Path | None = None, title: str = "",
+                       timeout: float = 600.0) -> PredictivePilResult:
+    """Replay the simulation's samples and reference preview through the generated
+    predictive law on QEMU's Cortex-M4 (``mps2-an386``), double precision, and compare its
+    inputs with the simulation's.
+
+    Raises
+    ------
+    ParameterError
+        For a timing model (the replay is the nominal loop's).
+    ToolchainError
+        If the cross toolchain or QEMU is missing.
+    """
+    from sdtrack.codegen.pil import cross_tools
+    from sdtrack.simulate import simulate
+
+    if timing is not None:
+        raise ParameterError("PIL of the predictive law replays the nominal sample instants; "
+                             "give timing=None (remove the [timing] table) for sdtrack pil")
+    tools = cross_tools()
+    sim = simulate(law, reference, x0, period, t_end, plant=plant, input_limits=input_limits)
+    claw = generate_predictive(law, period, title=title, input_limits=input_limits)
+    n = len(sim.inputs)
+    zref = law.reference_positions([reference], n, period)[0]
+    dz = reference.derivatives(np.arange(n + law.horizon + 1) * period)[:, 1, :]
+    d0 = reference.derivatives(np.array([0.0, period]))
+
+    def rows(name: str, values: np.ndarray, dims: str) -> str:
+        body = ", ".join(float(v).hex() for v in np.asarray(values, float).ravel())
+        return f"static const double {name}{dims} = {{{body}}};\n"
+
+    data = (f"#define PIL_STEPS {n}\n"
+            + rows("pil_x0", np.asarray(sim.states)[0], "[SDTRACK_NX]")
+            + rows("pil_ref0", [*d0[0, 0], *d0[0, 1], *d0[1, 1]], "[6]")
+            + rows("pil_zref", np.stack([zref.real, zref.imag], -1), f"[{2 * zref.size}]")
+            + rows("pil_zvel", dz, f"[{dz.size}]"))
+    if workdir is None:
+        with tempfile.TemporaryDirectory(prefix="sdtrack-pil-") as tmp:
+            return _pil_build_and_run(Path(tmp), tools, claw, data, sim, law, timeout)
+    folder = Path(workdir)
+    folder.mkdir(parents=True, exist_ok=True)
+    return _pil_build_and_run(folder, tools, claw, data, sim, law, timeout)
+
+
+def _pil_build_and_run(folder, tools, claw, data, sim, law, timeout) -> PredictivePilResult:
+    import re
+
+    from sdtrack.codegen.build import STRICT_FLAGS, ToolchainError, harness_file, run_tool
+    from sdtrack.codegen.pil import (
+        CROSS_GCC,
+        INSTRUCTIONS_PER_TICK,
+        QEMU,
+        QEMU_ARGS,
+        TARGET_FLAGS,
+        _flash,
+        _ram,
+        _stack_depth,
+    )
+
+    claw.write(folder)
+    for name in ("pil_predictive_main.c", "pil_startup.c", "pil_cortex_m4.ld"):
+        (folder / name).write_text(harness_file(name), encoding="utf-8")
+    (folder / "pil_data.h").write_text(data, encoding="utf-8")
+    gcc = tools[CROSS_GCC]
+    harness = [gcc, *TARGET_FLAGS, "-std=gnu99", "-Wall", "-ffunction-sections", "-c"]
+    run_tool([gcc, *TARGET_FLAGS, *STRICT_FLAGS, "-DSDTRACK_PLANT_STEP", "-ffunction-sections",
+              "-fstack-usage", "-fcallgraph-info=su", "-c", "sdtrack_law.c", "-o",
+              "sdtrack_law.o"], "cross-compiling the generated C", folder)
+    run_tool([*harness, "pil_startup.c", "-o", "pil_startup.o"], "cross-compiling the start-up",
+             folder)
+    run_tool([*harness, "-DSDTRACK_PLANT_STEP", "pil_predictive_main.c", "-o", "pil_main.o"],
+             "cross-compiling the PIL program", folder)
+    run_tool([*harness, "-DSDTRACK_PLANT_STEP", "-DPIL_NO_LAW", "pil_predictive_main.c", "-o",
+              "pil_stub.o"], "cross-compiling the PIL baseline", folder)
+    link = [gcc, *TARGET_FLAGS, "--specs=rdimon.specs", "-T", "pil_cortex_m4.ld",
+            "-Wl,--gc-sections"]
+    run_tool([*link, "pil_startup.o", "pil_main.o", "sdtrack_law.o", "-o", "pil.elf", "-lm"],
+             "linking the PIL image", folder)
+    run_tool([*link, "pil_startup.o", "pil_stub.o", "-o", "pil_stub.elf", "-lm"],
+             "linking the PIL baseline", folder)
+    flash = _flash(tools, folder / "pil.elf") - _flash(tools, folder / "pil_stub.elf")
+    static = _ram(tools, folder / "sdtrack_law.o")
+    stack = _stack_depth((folder / "sdtrack_law.ci").read_text(encoding="utf-8"))
+    out = run_tool([tools[QEMU], *QEMU_ARGS, "-kernel", "pil.elf"], "running the emulator",
+                   folder, timeout=timeout).stdout
+    def read(tag: str) -> np.ndarray:
+        bits = [m.group(1).split() for m in re.finditer(rf"^{tag} \d+ (.+)$", out, re.M)]
+        return np.array([[np.frombuffer(bytes.fromhex(b), ">f8")[0] for b in row]
+                         for row in bits])
+
+    got, states = read("u"), read("x")
+    if got.shape != np.shape(sim.inputs) or states.shape != np.shape(sim.states):
+        raise ToolchainError(f"the emulated program printed {len(got)} of {len(sim.inputs)} "
+                             f"steps: {out.strip().splitlines()[-1:]}")
+    ticks = int(re.search(r"^ticks (\d+)", out, re.M).group(1))
+    state = int(re.search(r"^state (\d+)", out, re.M).group(1))
+    return PredictivePilResult(got, np.asarray(sim.inputs), states, np.asarray(sim.states),
+                               tuple(sim.plant.input_names), flash, state, static, stack,
+                               ticks * INSTRUCTIONS_PER_TICK / len(got), law.horizon, claw)

@@ -34,7 +34,8 @@ FEATURES: dict[str, str] = {
     "sweep": "sweeps (sdtrack sweep)",
     "codegen": "C code generation (sdtrack codegen)",
     "sil": "software in the loop (sdtrack sil)",
-    "pil": "processor in the loop (sdtrack pil; the integer-only step, in fixed point)",
+    "pil": "processor in the loop (sdtrack pil: the integer-only step in fixed point; the "
+           "predictive law's double step)",
 }
 """The features a law either supports or refuses, by key, with what the key means."""
 
@@ -67,8 +68,7 @@ LAWS: dict[str, LawKind] = {law.kind: law for law in (
                       "for fixed point",
              "pil": _PIL_FIXED}),
     LawKind("predictive", "the multistep predictive SD law",
-            {"fixed": f"{_PREDICTIVE_LOOP} fixed point",
-             "pil": f"{_PREDICTIVE_LOOP} PIL's integer-only step"}),
+            {"fixed": f"{_PREDICTIVE_LOOP} fixed point"}),
     LawKind("ct", "the continuous-time law (27)",
             {f: "it is not sampled: it runs in the continuous-time simulation "
                 "(simulate_continuous); use sd or cthold"
