@@ -19,7 +19,9 @@ simulation's inputs to 1e-12 relative (measured: bit for bit).
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import math
+import re
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -352,7 +354,6 @@ def run_predictive_sil(law: Any, reference: Any, x0: Any, period: float, t_end: 
         For a timing model (the generated law runs on the board's timer; SIL of the
         predictive law replays the nominal instants only) or per-loop gains.
     """
-    from sdtrack.codegen.sil import SilResult
     from sdtrack.simulate import simulate
 
     if timing is not None:
@@ -362,19 +363,23 @@ def run_predictive_sil(law: Any, reference: Any, x0: Any, period: float, t_end: 
     claw = generate_predictive(law, period, title=title, input_limits=input_limits)
     if workdir is None:
         with tempfile.TemporaryDirectory(prefix="sdtrack-sil-") as tmp:
-            return _closed_loop(law, claw, Path(tmp), sim, reference, period, SilResult)
+            return _closed_loop(law, claw, Path(tmp), sim, reference, period)
     folder = Path(workdir)
     folder.mkdir(parents=True, exist_ok=True)
-    return _closed_loop(law, claw, folder, sim, reference, period, SilResult)
+    return _closed_loop(law, claw, folder, sim, reference, period)
 
 
-def _closed_loop(law, claw, folder, sim, reference, period, result_type):
+def _pointer(a: np.ndarray) -> Any:
+    return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+
+def _closed_loop(law, claw, folder, sim, reference, period) -> Any:
+    """SIL: the compiled law through ctypes, the plant by the simulation's own ZOH step."""
     from sdtrack.codegen.build import HOST_FLAGS, STRICT_FLAGS, find_cc, run_tool
+    from sdtrack.codegen.sil import SilResult
     from sdtrack.engine.predictive_kernel import zoh_state
 
     claw.write(folder)
-    import hashlib
-
     lib = folder / f"libsdtrack_law_{hashlib.sha256(claw.source.encode()).hexdigest()[:16]}.so"
     run_tool([*find_cc(), *STRICT_FLAGS, *HOST_FLAGS, "-fPIC", "-shared", "sdtrack_law.c",
               "-o", lib.name, "-lm"], "compiling the generated C", folder)
@@ -399,20 +404,17 @@ def _closed_loop(law, claw, folder, sim, reference, period, result_type):
         zr = np.ascontiguousarray(np.stack([window.real, window.imag], -1).ravel())
         zv = np.ascontiguousarray(dz[k:k + h + 1].ravel())
         y = np.ascontiguousarray(x)
-
-        def ptr(a: np.ndarray) -> Any:
-            return a.ctypes.data_as(dp)
-
         if k == 0:
-            c.sdtrack_start(state, ptr(y), ptr(ref0), ptr(zr), ptr(zv), ptr(u))
+            c.sdtrack_start(state, _pointer(y), _pointer(ref0), _pointer(zr), _pointer(zv),
+                            _pointer(u))
         else:
-            c.sdtrack_step(state, ptr(y), ptr(zr), ptr(zv), ptr(u))
+            c.sdtrack_step(state, _pointer(y), _pointer(zr), _pointer(zv), _pointer(u))
         inputs.append(u.copy())
         x = zoh_state(x, float(u[0]), float(u[1]), float(period))
         states.append(x.copy())
-    return result_type(times=sim.times, inputs_c=np.array(inputs), inputs_sim=sim.inputs,
-                       states_c=np.array(states), states_sim=sim.states,
-                       input_names=tuple(sim.plant.input_names), lsb=None, claw=claw)
+    return SilResult(times=sim.times, inputs_c=np.array(inputs), inputs_sim=sim.inputs,
+                     states_c=np.array(states), states_sim=sim.states,
+                     input_names=tuple(sim.plant.input_names), lsb=None, claw=claw)
 
 
 PIL_TOLERANCE = 1e-9
@@ -521,8 +523,6 @@ def run_predictive_pil(law: Any, reference: Any, x0: Any, period: float, t_end: 
 
 
 def _pil_build_and_run(folder, tools, claw, data, sim, law, timeout) -> PredictivePilResult:
-    import re
-
     from sdtrack.codegen.build import STRICT_FLAGS, ToolchainError, harness_file, run_tool
     from sdtrack.codegen.pil import (
         CROSS_GCC,
