@@ -107,6 +107,12 @@ def test_what_the_generated_predictive_law_cannot_do_is_refused():
         generate(law, Unicycle(), T, float32=True)
     with pytest.raises(ParameterError, match="takes its reference preview from the caller"):
         generate(law, Unicycle(), T, reference=PAPER)
+    with pytest.raises(ParameterError, match="runtime_parameters=True"):
+        generate(law, Unicycle(), T, runtime_parameters=True)
+    from sdtrack.systems import KinematicCar
+
+    with pytest.raises(ParameterError, match="is written for the unicycle"):
+        generate(law, KinematicCar(), T)
     with pytest.raises(ParameterError, match="one k1 and one k2"):
         generate(PredictiveSD(5, k1=np.array([10.0, 14.0])), Unicycle(), T)
     with pytest.raises(ParameterError, match="nominal sample instants"):

@@ -105,13 +105,19 @@ class CLaw:
 
     def write(self, folder: Path) -> list[Path]:
         """Write the three files into ``folder`` (which must exist); returns their paths."""
-        out = []
-        for name, text in (("sdtrack_law.h", self.header), ("sdtrack_law.c", self.source),
-                           ("README.md", self.readme)):
-            path = Path(folder) / name
-            path.write_text(text, encoding="utf-8")
-            out.append(path)
-        return out
+        return write_law(folder, self.header, self.source, self.readme)
+
+
+def write_law(folder: Path, header: str, source: str, readme: str) -> list[Path]:
+    """``sdtrack_law.h``, ``sdtrack_law.c`` and ``README.md`` into ``folder`` (which must
+    exist), for every generated law; returns their paths."""
+    out = []
+    for name, text in (("sdtrack_law.h", header), ("sdtrack_law.c", source),
+                       ("README.md", readme)):
+        path = Path(folder) / name
+        path.write_text(text, encoding="utf-8")
+        out.append(path)
+    return out
 
 
 def _runtime(name: str) -> str:
@@ -244,13 +250,19 @@ def generate(controller: Any, plant: Any, period: float, arithmetic: FixedPoint 
     fixed = arithmetic is not None
     if fixed:
         require(controller, "fixed")
-    if getattr(controller, "name", None) == "predictive":
+    from sdtrack.controllers.predictive import PredictiveSD
+
+    if isinstance(controller, PredictiveSD):  # not traced: its solver's own C text
         from sdtrack.codegen.predictive import generate_predictive
 
+        controller.supports(plant)  # the unicycle (25): the solver predicts with its ZOH
         if reference is not None:
             raise ParameterError("--with-reference (reference=...): the predictive law "
                                  "takes its reference preview from the caller at each step; "
                                  "generate it without the reference")
+        if runtime_parameters:
+            raise ParameterError("runtime_parameters=True: the predictive law's constants are "
+                                 "written into its C; give runtime_parameters=False")
         return generate_predictive(controller, period, float32=float32, title=title)
     if fixed and float32:
         raise ParameterError("float32 applies to floating-point laws, not to fixed point")

@@ -110,11 +110,21 @@ class PilResult:
                  for n, v in self.mismatch().items()]
         same = self.overflows_target == self.overflows_sim
         lines += [f"overflow counts: {'same as' if same else 'DIFFERENT from'} the simulation",
-                  f"flash: {self.flash_bytes} B (the law's code and constants, Cortex-M4 -Os)",
-                  f"RAM: {self.state_bytes} B of sdtrack_state, {self.static_ram_bytes} B static",
-                  f"stack: {self.stack_bytes} B (deepest call chain from sdtrack_step)",
-                  f"instructions per step: ~{self.instructions_per_step:.0f} (QEMU icount)"]
+                  *footprint_lines(self)]
         return "\n".join(lines)
+
+
+def footprint_lines(res: Any, flash_note: str = "", state_note: str = "",
+                    stack_note: str = "", step_note: str = "") -> list[str]:
+    """The footprint part of a PIL report (flash, RAM, stack, instructions per step), each
+    line with what it counts; ``*_note`` adds to a line's parenthesis."""
+    return [f"flash: {res.flash_bytes} B (the law's code and constants{flash_note}, "
+            "Cortex-M4 -Os)",
+            f"RAM: {res.state_bytes} B of sdtrack_state{state_note}, "
+            f"{res.static_ram_bytes} B static",
+            f"stack: {res.stack_bytes} B (deepest call chain from sdtrack_step{stack_note})",
+            f"instructions per step: ~{res.instructions_per_step:.0f} (QEMU icount"
+            f"{step_note})"]
 
 
 def raw_samples(claw: CLaw, states: np.ndarray, ref: np.ndarray,
@@ -201,7 +211,9 @@ def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
     from sdtrack.simulate import reference_grid, simulate
 
     require(controller, "pil")
-    if getattr(controller, "name", None) == "predictive":
+    from sdtrack.controllers.predictive import PredictiveSD
+
+    if isinstance(controller, PredictiveSD):  # not traced: its solver's own C text
         from sdtrack.codegen.predictive import run_predictive_pil
 
         return run_predictive_pil(controller, reference, x0, period, t_end, plant=plant,

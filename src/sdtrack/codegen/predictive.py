@@ -51,13 +51,9 @@ class PredictiveCLaw:
 
     def write(self, folder: Path) -> list[Path]:
         """Write the three files into ``folder`` (which must exist); returns their paths."""
-        out = []
-        for name, text in (("sdtrack_law.h", self.header), ("sdtrack_law.c", self.source),
-                           ("README.md", self.readme)):
-            path = Path(folder) / name
-            path.write_text(text, encoding="utf-8")
-            out.append(path)
-        return out
+        from sdtrack.codegen.law import write_law
+
+        return write_law(folder, self.header, self.source, self.readme)
 
 
 def _c(value: float) -> str:
@@ -188,60 +184,24 @@ static const double SD_COEF[3 * N_SERIES] = {{{coef}}};
 static const series SD_SERIES = {{SD_COEF, SD_COEF + N_SERIES, SD_COEF + 2 * N_SERIES}};
 
 #define SD_PERIOD {_c(period)}
-#define SD_DAMPING {_c(law.damping)}
-#define SD_WEIGHT {_c(law.effort * (period * period / 2) ** 2)}
-#define SD_TERMINAL {_c(law.terminal)}
-#define SD_LIM1 {_c(lim1)}
-#define SD_LIM2 {_c(lim2)}
-#define SD_VMIN {_c(v_min)}
-#define SD_SAT1 {_c(sat[0])}
-#define SD_SAT2 {_c(sat[1])}
-#define SD_PHI21 {_c(phi21)}
-#define SD_PHI22 {_c(phi22)}
-#define SD_ITERATIONS {law.iterations}
-#define SD_FIRST_ITERATIONS {law.first_iterations}
-#define SD_QP_PASSES {law.qp_passes or 0}
-#define SD_MAX_DV {_c(zs.MAX_DV)}
-#define SD_MAX_DTH {_c(zs.MAX_DTH)}
 
-/* The work arrays in the state, laid out as engine/c/predictive.c's run_loop lays them. */
-static void sd_layout(sdtrack_state *s, work *wk)
-{{
-    const int64_t n = 2 * SDTRACK_H, rows = 2 * SDTRACK_M * SDTRACK_H + 2;
-    wk->r = s->work;
-    wk->jac = wk->r + rows;
-    wk->trial = wk->jac + rows * n;
-    wk->lo = wk->trial + n;
-    wk->hi = wk->lo + n;
-    wk->g = wk->hi + n;
-    wk->du = wk->g + n;
-    wk->u = wk->du + n;
-    wk->a = wk->u + n;
-    wk->slack = wk->a + n * n;
-    qp_layout(wk, wk->slack + SDTRACK_H, s->iwork, n);
-    wk->dp = s->dp;
-}}
+static const plan_options SD_OPTIONS = {{
+    {_c(law.damping)}, {_c(law.effort * (period * period / 2) ** 2)}, /* damping, weight */
+    {_c(lim1)}, {_c(lim2)}, {_c(v_min)}, /* the plan's limits and speed floor */
+    {_c(sat[0])}, {_c(sat[1])}, /* the actuator saturation */
+    {_c(phi21)}, {_c(phi22)}, /* Phi_21, Phi_22 of e^(A_d T) (31): the initial guess */
+    {_c(zs.MAX_DV)}, {_c(zs.MAX_DTH)}, /* the trust region per period */
+    {law.iterations}, {law.first_iterations}, {law.qp_passes or 0}}};
 
 static void sd_problem(problem *pb, const double *zref, const double *zvel)
 {{
     pb->zref = (const cplx *)(const void *)zref;
     pb->zvel = (const cplx *)(const void *)zvel;
     pb->period = SD_PERIOD;
-    pb->terminal = SD_TERMINAL;
+    pb->terminal = {_c(law.terminal)};
     pb->n_pts = SDTRACK_M;
     pb->horizon = SDTRACK_H;
     pb->c = &SD_SERIES;
-}}
-
-static void sd_send(sdtrack_state *s, const work *wk, const double y[SDTRACK_NX],
-                    double u[SDTRACK_NU])
-{{
-    int j;
-    for (j = 0; j < SDTRACK_NX; j++) s->y_prev[j] = y[j];
-    s->out[0] = pmin(pmax(wk->u[0], -SD_SAT1), SD_SAT1);
-    s->out[1] = pmin(pmax(wk->u[1], -SD_SAT2), SD_SAT2);
-    u[0] = s->out[0];
-    u[1] = s->out[1];
 }}
 
 void sdtrack_start(sdtrack_state *s, const double y[SDTRACK_NX], const double ref0[6],
@@ -250,19 +210,11 @@ void sdtrack_start(sdtrack_state *s, const double y[SDTRACK_NX], const double re
 {{
     problem pb;
     work wk;
-    double a0, w0;
-    int64_t i;
     sd_problem(&pb, zref, zvel);
-    sd_layout(s, &wk);
-    sd_input(y, ref0, ref0 + 2, ref0 + 4, SD_PHI21, SD_PHI22, SD_PERIOD, &a0, &w0);
-    for (i = 0; i < SDTRACK_H; i++) {{
-        wk.u[2 * i] = a0;
-        wk.u[2 * i + 1] = w0;
-    }}
-    s->capped = gauss_newton(&pb, y, wk.u, 0, SD_FIRST_ITERATIONS, SD_DAMPING, SD_WEIGHT,
-                             SD_LIM1, SD_LIM2, SD_VMIN, &wk, SD_QP_PASSES, SD_MAX_DV,
-                             SD_MAX_DTH);
-    sd_send(s, &wk, y, u);
+    work_layout(&wk, s->work, s->iwork, s->dp, SDTRACK_H, SDTRACK_M);
+    s->capped = plan_start(&pb, &wk, &SD_OPTIONS, y, ref0, s->y_prev, s->out);
+    u[0] = s->out[0];
+    u[1] = s->out[1];
 }}
 
 void sdtrack_step(sdtrack_state *s, const double y[SDTRACK_NX],
@@ -271,15 +223,11 @@ void sdtrack_step(sdtrack_state *s, const double y[SDTRACK_NX],
 {{
     problem pb;
     work wk;
-    double xh[SDTRACK_NX];
-    int64_t i;
     sd_problem(&pb, zref, zvel);
-    sd_layout(s, &wk);
-    zoh_state(&SD_SERIES, s->y_prev, s->out[0], s->out[1], SD_PERIOD, xh); /* (29) */
-    for (i = 0; i < 2 * SDTRACK_H - 2; i++) wk.u[i] = wk.u[i + 2]; /* the plan, shifted */
-    s->capped += gauss_newton(&pb, xh, wk.u, 0, SD_ITERATIONS, SD_DAMPING, SD_WEIGHT, SD_LIM1,
-                              SD_LIM2, SD_VMIN, &wk, SD_QP_PASSES, SD_MAX_DV, SD_MAX_DTH);
-    sd_send(s, &wk, y, u);
+    work_layout(&wk, s->work, s->iwork, s->dp, SDTRACK_H, SDTRACK_M);
+    s->capped += plan_step(&pb, &wk, &SD_OPTIONS, y, 0, 0, s->y_prev, s->out);
+    u[0] = s->out[0];
+    u[1] = s->out[1];
 }}
 
 size_t sdtrack_state_size(void)
@@ -465,14 +413,13 @@ class PredictivePilResult:
     def report(self) -> str:
         lines = [f"{n}: max mismatch {v:.3g} relative over {len(self.inputs_sim)} steps"
                  for n, v in self.mismatch().items()]
-        lines += [f"flash: {self.flash_bytes} B (the law's code and constants, the C library's "
-                  "double routines included, Cortex-M4 -Os)",
-                  f"RAM: {self.state_bytes} B of sdtrack_state (H = {self.horizon}), "
-                  f"{self.static_ram_bytes} B static",
-                  f"stack: {self.stack_bytes} B (deepest call chain from sdtrack_step, the C "
-                  "library's routines not counted)",
-                  f"instructions per step: ~{self.instructions_per_step:.0f} (QEMU icount; "
-                  "double precision runs in software on the M4's single-precision FPU)"]
+        from sdtrack.codegen.pil import footprint_lines
+
+        lines += footprint_lines(
+            self, flash_note=", the C library's double routines included",
+            state_note=f" (H = {self.horizon})",
+            stack_note=", the C library's routines not counted",
+            step_note="; double precision runs in software on the M4's single-precision FPU")
         return "\n".join(lines)
 
 

@@ -139,7 +139,9 @@ def run_sil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
     from sdtrack.simulate import simulate
 
     require(controller, "sil")
-    if getattr(controller, "name", None) == "predictive":
+    from sdtrack.controllers.predictive import PredictiveSD
+
+    if isinstance(controller, PredictiveSD):  # not traced: its solver's own C text
         from sdtrack.codegen.predictive import run_predictive_sil
 
         if float32:

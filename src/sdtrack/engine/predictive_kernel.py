@@ -473,6 +473,53 @@ def sd_input(x, z, dz, dz1, phi21, phi22, period):
 
 
 @njit(cache=True)
+def _remember(u, y, y_prev, sat1, sat2):
+    """The law's memory after a step: the sample it read into ``y_prev``; returns the
+    saturated first input of the plan ``(U_k1, U_k2)``."""
+    y_prev[:] = y
+    return min(max(u[0], -sat1), sat1), min(max(u[1], -sat2), sat2)
+
+
+@njit(cache=True)
+def plan_start(y, u, zref, zvel, ref0, period, n_pts, first_iterations, damping, weight,
+               terminal, lim1, lim2, v_min, sat1, sat2, phi21, phi22, qp_passes, work_r,
+               work_j, trial, y_prev):
+    """``k = 0`` of the law's state machine: the SD law's input (30)-(32) from the first
+    sample ``y`` as the plan ``u``, ``first_iterations`` Gauss-Newton steps from ``y``, the
+    memory into ``y_prev``. Returns ``(capped, U_01, U_02)``."""
+    a0, w0 = sd_input(y, ref0[0], ref0[1], ref0[2], phi21, phi22, period)
+    for i in range(u.shape[0] // 2):
+        u[2 * i] = a0
+        u[2 * i + 1] = w0
+    capped = gauss_newton(y, u, zref, zvel, 0, period, n_pts, first_iterations, damping,
+                          weight, terminal, lim1, lim2, v_min, work_r, work_j, trial,
+                          qp_passes)
+    o1, o2 = _remember(u, y, y_prev, sat1, sat2)
+    return capped, o1, o2
+
+
+@njit(cache=True)
+def plan_step(y, keep_estimate, k0, u, o1, o2, zref, zvel, period, n_pts, iterations, damping,
+              weight, terminal, lim1, lim2, v_min, sat1, sat2, qp_passes, work_r, work_j,
+              trial, y_prev):
+    """``k >= 1``: the estimate (29) from the memory ``y_prev`` and the last input sent
+    ``(o1, o2)``, the plan ``u`` shifted by one period (the warm start), ``iterations``
+    Gauss-Newton steps from the estimate (``k0``: the preview's offset in ``zref``), then the
+    new memory from the sample ``y`` (or, with ``keep_estimate``, from the estimate:
+    ``lost_samples = "predict"``). Returns ``(capped, U_k1, U_k2)``."""
+    xh = zoh_state(y_prev, o1, o2, period)  # (29)
+    for i in range(u.shape[0] - 2):
+        u[i] = u[i + 2]
+    capped = gauss_newton(xh, u, zref, zvel, k0, period, n_pts, iterations, damping, weight,
+                          terminal, lim1, lim2, v_min, work_r, work_j, trial, qp_passes)
+    if keep_estimate:
+        o1, o2 = _remember(u, xh, y_prev, sat1, sat2)
+    else:
+        o1, o2 = _remember(u, y, y_prev, sat1, sat2)
+    return capped, o1, o2
+
+
+@njit(cache=True)
 def run_loop(X, U, XS, TM, timed, zref, zvel, ref0, W, noisy, period, n_pts, horizon,
              iterations, first_iterations, damping, weight, terminal, lim1, lim2, v_min, sat1,
              sat2, phi21, phi22, qp_passes):
@@ -483,17 +530,16 @@ def run_loop(X, U, XS, TM, timed, zref, zvel, ref0, W, noisy, period, n_pts, hor
     ``zref[k M + j]``: the reference position at ``t_k + j T / M`` (complex), ``j`` up to
     ``(N + H) M``; ``ref0``: ``z_d(0), z_d'(0), z_d'(T)`` for the initial guess.
 
-    The law is a state machine: its state is the last sample it read ``y_{k-1}``, the last
-    input it sent ``U_{k-1}`` (after the saturation) and its plan; a step computes the
-    estimate (29) from the first two, shifts the plan by one period (the warm start) and
-    runs :func:`gauss_newton` from the estimate. With ``timed`` the loop follows the timing
-    table ``TM`` (``sdtrack.timing.COLUMNS``) as the traced loop does
-    (``sdtrack.engine.codegen``): actual sample instants (``XS[k]``: the state at ``s_k``),
-    lost samples (the law reads the previous one; with ``timed == 2`` it knows the sample
-    is lost and remembers its estimate ``x_hat_k`` in its place, ``lost_samples =
-    "predict"``), skipped and discarded steps (the law's state is kept), the hold split at
-    the actuation instant, lost actuator messages and late outputs; ``X`` stays on the
-    nominal grid and ``U[k]`` is the input applied at the end of step ``k``.
+    The law is the state machine :func:`plan_start`, :func:`plan_step` (its memory: the
+    last sample it read ``y_{k-1}``, the last input it sent ``U_{k-1}`` after the
+    saturation, its plan). With ``timed`` the loop follows the timing table ``TM``
+    (``sdtrack.timing.COLUMNS``) as the traced loop does (``sdtrack.engine.codegen``): actual
+    sample instants (``XS[k]``: the state at ``s_k``), lost samples (the law reads the
+    previous one; with ``timed == 2`` it knows the sample is lost and remembers its estimate
+    ``x_hat_k`` in its place, ``lost_samples = "predict"``), skipped and discarded steps
+    (the law's state is kept), the hold split at the actuation instant, lost actuator
+    messages and late outputs; ``X`` stays on the nominal grid and ``U[k]`` is the input
+    applied at the end of step ``k``.
     """
     n_steps = U.shape[0]
     n = 2 * horizon
@@ -506,16 +552,10 @@ def run_loop(X, U, XS, TM, timed, zref, zvel, ref0, W, noisy, period, n_pts, hor
     if noisy:
         for j in range(4):
             y[j] += W[0, j]
-    a0, w0 = sd_input(y, ref0[0], ref0[1], ref0[2], phi21, phi22, period)
-    for i in range(horizon):
-        u[2 * i] = a0
-        u[2 * i + 1] = w0
-    capped = gauss_newton(y, u, zref, zvel, 0, period, n_pts, first_iterations, damping,
-                          weight, terminal, lim1, lim2, v_min, work_r, work_j, trial,
-                          qp_passes)
-    y_prev = y.copy()
-    o1 = min(max(u[0], -sat1), sat1)  # the law's last output, U_{k-1} of (29)
-    o2 = min(max(u[1], -sat2), sat2)
+    y_prev = np.empty(4)
+    capped, o1, o2 = plan_start(y, u, zref, zvel, ref0, period, n_pts, first_iterations,
+                                damping, weight, terminal, lim1, lim2, v_min, sat1, sat2,
+                                phi21, phi22, qp_passes, work_r, work_j, trial, y_prev)
     if not timed:
         for k in range(n_steps):
             if k > 0:
@@ -523,15 +563,11 @@ def run_loop(X, U, XS, TM, timed, zref, zvel, ref0, W, noisy, period, n_pts, hor
                 if noisy:
                     for j in range(4):
                         y[j] += W[k, j]
-                xh = zoh_state(y_prev, o1, o2, period)  # (29)
-                for i in range(n - 2):  # warm start: the previous plan, shifted
-                    u[i] = u[i + 2]
-                capped += gauss_newton(xh, u, zref, zvel, k * n_pts, period, n_pts,
-                                       iterations, damping, weight, terminal, lim1, lim2,
-                                       v_min, work_r, work_j, trial, qp_passes)
-                y_prev[:] = y
-                o1 = min(max(u[0], -sat1), sat1)
-                o2 = min(max(u[1], -sat2), sat2)
+                c, o1, o2 = plan_step(y, False, k * n_pts, u, o1, o2, zref, zvel, period,
+                                      n_pts, iterations, damping, weight, terminal, lim1,
+                                      lim2, v_min, sat1, sat2, qp_passes, work_r, work_j,
+                                      trial, y_prev)
+                capped += c
             U[k, 0] = o1
             U[k, 1] = o2
             x = zoh_state(x, o1, o2, period)
@@ -552,18 +588,11 @@ def run_loop(X, U, XS, TM, timed, zref, zvel, ref0, W, noisy, period, n_pts, hor
                     for j in range(4):
                         y[j] += W[k, j]
             if TM[k, _RUN] > 0.5:
-                xh = zoh_state(y_prev, o1, o2, period)  # (29)
-                for i in range(n - 2):
-                    u[i] = u[i + 2]
-                capped += gauss_newton(xh, u, zref, zvel, k * n_pts, period, n_pts,
-                                       iterations, damping, weight, terminal, lim1, lim2,
-                                       v_min, work_r, work_j, trial, qp_passes)
-                if fresh or timed != 2:
-                    y_prev[:] = y
-                else:
-                    y_prev[:] = xh
-                o1 = min(max(u[0], -sat1), sat1)
-                o2 = min(max(u[1], -sat2), sat2)
+                c, o1, o2 = plan_step(y, not fresh and timed == 2, k * n_pts, u, o1, o2, zref,
+                                      zvel, period, n_pts, iterations, damping, weight,
+                                      terminal, lim1, lim2, v_min, sat1, sat2, qp_passes,
+                                      work_r, work_j, trial, y_prev)
+                capped += c
                 q1, q2 = o1, o2
         XS[k] = x
         d1 = TM[k, _D1]

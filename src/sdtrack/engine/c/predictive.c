@@ -57,25 +57,23 @@ int64_t sdtrack_qp_step(const double *a, const double *g, const double *lo, cons
 #define TM_GRID 10
 
 /* One closed loop, the twin of predictive_kernel.run_loop (its docstring): the law's state
- * is the last sample read (y_prev), the last input sent (o1, o2) and the plan (wk.u); with
- * timed, the loop follows the timing table TM and writes the states at the sample instants
- * into XS (timed == 2: on a lost sample the law remembers its estimate, lost_samples =
- * "predict"). Returns -1 if the work arrays cannot be allocated. */
-static int run_loop(const problem *pb, double *X, double *U, double *XS, const double *TM,
-                    int64_t timed, int64_t n_steps, const double *ref0, const double *W,
-                    int64_t noisy, int64_t iterations, int64_t first_iterations,
-                    double damping, double weight, double lim1, double lim2, double v_min,
-                    double sat1, double sat2, double phi21, double phi22, int64_t qp_passes,
-                    int64_t *capped, double max_dv, double max_dth)
+ * machine (plan_start, plan_step: its memory y_prev and out, its plan in wk.u) in the
+ * nominal loop or, with timed, in the loop that follows the timing table TM and writes the
+ * states at the sample instants into XS (timed == 2: on a lost sample the law remembers its
+ * estimate, lost_samples = "predict"). Returns -1 if the work arrays cannot be
+ * allocated. */
+static int run_loop(const problem *pb, const plan_options *o, double *X, double *U,
+                    double *XS, const double *TM, int64_t timed, int64_t n_steps,
+                    const double *ref0, const double *W, int64_t noisy, int64_t *capped)
 {
-    const int64_t n = 2 * pb->horizon, h = pb->horizon, rows = 2 * pb->n_pts * pb->horizon + 2;
-    double *mem = malloc(sizeof(double) * (size_t)SD_WORK_DOUBLES(h, pb->n_pts));
+    const int64_t n = 2 * pb->horizon;
+    double *mem = malloc(sizeof(double) * (size_t)SD_WORK_DOUBLES(pb->horizon, pb->n_pts));
     int64_t *imem = malloc(sizeof(int64_t) * (size_t)qp_ints(n));
     cplx *dp = malloc(sizeof(cplx) * (size_t)n);
     work wk;
-    double x[4], y[4], y_prev[4], xh[4], xa[4], xb[4];
-    double a0, w0, o1, o2, q1, q2, a1, a2, b1, b2, d1, tf;
-    int64_t k, i, j, g, m, most, glo, g0;
+    double x[4], y[4], y_prev[4], out[2], xa[4], xb[4];
+    double q1, q2, a1, a2, b1, b2, d1, tf;
+    int64_t k, j, g, m, most, glo, g0;
     int fresh;
     if (mem == NULL || imem == NULL || dp == NULL) {
         free(mem);
@@ -83,53 +81,26 @@ static int run_loop(const problem *pb, double *X, double *U, double *XS, const d
         free(dp);
         return -1;
     }
-    wk.r = mem;
-    wk.jac = wk.r + rows;
-    wk.trial = wk.jac + rows * n;
-    wk.lo = wk.trial + n;
-    wk.hi = wk.lo + n;
-    wk.g = wk.hi + n;
-    wk.du = wk.g + n;
-    wk.u = wk.du + n;
-    wk.a = wk.u + n;
-    wk.slack = wk.a + n * n;
-    qp_layout(&wk, wk.slack + h, imem, n);
-    wk.dp = dp;
+    work_layout(&wk, mem, imem, dp, pb->horizon, pb->n_pts);
     for (j = 0; j < 4; j++) x[j] = X[j];
     for (j = 0; j < 4; j++) y[j] = noisy ? x[j] + W[j] : x[j];
-    sd_input(y, ref0, ref0 + 2, ref0 + 4, phi21, phi22, pb->period, &a0, &w0);
-    for (i = 0; i < pb->horizon; i++) {
-        wk.u[2 * i] = a0;
-        wk.u[2 * i + 1] = w0;
-    }
-    *capped = gauss_newton(pb, y, wk.u, 0, first_iterations, damping, weight, lim1, lim2,
-                           v_min, &wk, qp_passes, max_dv, max_dth);
-    for (j = 0; j < 4; j++) y_prev[j] = y[j];
-    o1 = pmin(pmax(wk.u[0], -sat1), sat1); /* the law's last output, U_{k-1} of (29) */
-    o2 = pmin(pmax(wk.u[1], -sat2), sat2);
+    *capped = plan_start(pb, &wk, o, y, ref0, y_prev, out);
     if (!timed) {
         for (k = 0; k < n_steps; k++) {
             if (k > 0) {
                 for (j = 0; j < 4; j++) y[j] = noisy ? x[j] + W[k * 4 + j] : x[j];
-                zoh_state(pb->c, y_prev, o1, o2, pb->period, xh); /* (29) */
-                for (i = 0; i < n - 2; i++) wk.u[i] = wk.u[i + 2]; /* the plan, shifted */
-                *capped += gauss_newton(pb, xh, wk.u, k * pb->n_pts, iterations, damping,
-                                        weight, lim1, lim2, v_min, &wk, qp_passes, max_dv,
-                                        max_dth);
-                for (j = 0; j < 4; j++) y_prev[j] = y[j];
-                o1 = pmin(pmax(wk.u[0], -sat1), sat1);
-                o2 = pmin(pmax(wk.u[1], -sat2), sat2);
+                *capped += plan_step(pb, &wk, o, y, 0, k * pb->n_pts, y_prev, out);
             }
-            U[k * 2] = o1;
-            U[k * 2 + 1] = o2;
-            zoh_state(pb->c, x, o1, o2, pb->period, x);
+            U[k * 2] = out[0];
+            U[k * 2 + 1] = out[1];
+            zoh_state(pb->c, x, out[0], out[1], pb->period, x);
             for (j = 0; j < 4; j++) X[(k + 1) * 4 + j] = x[j];
         }
     } else {
-        q1 = o1; /* the pending output */
-        q2 = o2;
-        a1 = o1; /* the applied input: U_0 until the first actuation */
-        a2 = o2;
+        q1 = out[0]; /* the pending output */
+        q2 = out[1];
+        a1 = out[0]; /* the applied input: U_0 until the first actuation */
+        a2 = out[1];
         most = (int64_t)TM[TM_GRID];
         glo = 1;
         for (k = 0; k < n_steps; k++) {
@@ -143,16 +114,10 @@ static int run_loop(const problem *pb, double *X, double *U, double *XS, const d
                 if (fresh)
                     for (j = 0; j < 4; j++) y[j] = noisy ? x[j] + W[k * 4 + j] : x[j];
                 if (tk[TM_RUN] > 0.5) {
-                    zoh_state(pb->c, y_prev, o1, o2, pb->period, xh);
-                    for (i = 0; i < n - 2; i++) wk.u[i] = wk.u[i + 2];
-                    *capped += gauss_newton(pb, xh, wk.u, k * pb->n_pts, iterations, damping,
-                                            weight, lim1, lim2, v_min, &wk, qp_passes, max_dv,
-                                            max_dth);
-                    for (j = 0; j < 4; j++) y_prev[j] = (fresh || timed != 2) ? y[j] : xh[j];
-                    o1 = pmin(pmax(wk.u[0], -sat1), sat1);
-                    o2 = pmin(pmax(wk.u[1], -sat2), sat2);
-                    q1 = o1;
-                    q2 = o2;
+                    *capped += plan_step(pb, &wk, o, y, !fresh && timed == 2, k * pb->n_pts,
+                                         y_prev, out);
+                    q1 = out[0];
+                    q2 = out[1];
                 }
             }
             for (j = 0; j < 4; j++) XS[k * 4 + j] = x[j];
@@ -230,6 +195,21 @@ int64_t sdtrack_predictive(int64_t n_loops, int64_t n_steps, double *states, dou
                                     * TM_COLS;
         double *xsb = xs + (timed ? b * (n_steps + 1) * 4 : 0);
         problem pb;
+        plan_options o;
+        o.damping = damping;
+        o.weight = weight;
+        o.lim1 = pl[0];
+        o.lim2 = pl[1];
+        o.v_min = pl[2];
+        o.sat1 = sb[0];
+        o.sat2 = sb[1];
+        o.phi21 = pl[3];
+        o.phi22 = pl[4];
+        o.max_dv = max_dv;
+        o.max_dth = max_dth;
+        o.iterations = iterations;
+        o.first_iterations = first_iterations;
+        o.qp_passes = qp_passes;
         pb.zref = (const cplx *)(zref + 2 * rb * zlen);
         pb.zvel = (const cplx *)(zvel + 2 * rb * zvlen);
         pb.period = period;
@@ -237,10 +217,8 @@ int64_t sdtrack_predictive(int64_t n_loops, int64_t n_steps, double *states, dou
         pb.n_pts = n_pts;
         pb.horizon = horizon;
         pb.c = &c;
-        if (run_loop(&pb, states + b * (n_steps + 1) * 4, inputs + b * n_steps * 2, xsb, tb,
-                     timed, n_steps, ref0 + rb * 6, w, noisy, iterations, first_iterations, damping, weight,
-                     pl[0], pl[1], pl[2], sb[0], sb[1], pl[3], pl[4], qp_passes, capped + b,
-                     max_dv, max_dth) != 0)
+        if (run_loop(&pb, &o, states + b * (n_steps + 1) * 4, inputs + b * n_steps * 2, xsb,
+                     tb, timed, n_steps, ref0 + rb * 6, w, noisy, capped + b) != 0)
             failed++;
     }
     return failed;

@@ -517,3 +517,78 @@ static void sd_input(const double x[4], const double z[2], const double dz[2],
     *a = (sqrt(t1 * t1 + t2 * t2) - sqrt(e1 * e1 + e2 * e2)) / period;
     *w = turn / period;
 }
+
+/* The work arrays of gauss_newton for a horizon H and M points per period in blocks of
+ * SD_WORK_DOUBLES(H, M) doubles, SD_QP_INTS(2 H) int64s and 2 H complex numbers (one
+ * layout for the simulation's loop and the deliverable). */
+static void work_layout(work *wk, double *mem, int64_t *imem, cplx *dp, int64_t horizon,
+                        int64_t n_pts)
+{
+    const int64_t n = 2 * horizon, rows = SD_ROWS(horizon, n_pts);
+    wk->r = mem;
+    wk->jac = wk->r + rows;
+    wk->trial = wk->jac + rows * n;
+    wk->lo = wk->trial + n;
+    wk->hi = wk->lo + n;
+    wk->g = wk->hi + n;
+    wk->du = wk->g + n;
+    wk->u = wk->du + n;
+    wk->a = wk->u + n;
+    wk->slack = wk->a + n * n;
+    qp_layout(wk, wk->slack + horizon, imem, n);
+    wk->dp = dp;
+}
+
+/* The law's options: limits, weights, gains of the initial guess, iteration counts. */
+typedef struct {
+    double damping, weight, lim1, lim2, v_min, sat1, sat2, phi21, phi22, max_dv, max_dth;
+    int64_t iterations, first_iterations, qp_passes;
+} plan_options;
+
+/* The law's memory after a step: the sample it read (y_prev; with keep_estimate, the
+ * estimate in a lost sample's place) and the saturated first input of the plan (out). */
+static void plan_remember(const work *wk, const plan_options *o, const double y[4],
+                          double y_prev[4], double out[2])
+{
+    int j;
+    for (j = 0; j < 4; j++) y_prev[j] = y[j];
+    out[0] = pmin(pmax(wk->u[0], -o->sat1), o->sat1);
+    out[1] = pmin(pmax(wk->u[1], -o->sat2), o->sat2);
+}
+
+/* k = 0 of the law's state machine: the SD law's input (30)-(32) from the first sample y as
+ * the plan, first_iterations Gauss-Newton steps from y. ref0 = z_d(0), z_d'(0), z_d'(T).
+ * Returns the subproblems stopped at the pass limit. */
+static int64_t plan_start(const problem *pb, work *wk, const plan_options *o,
+                          const double y[4], const double ref0[6], double y_prev[4],
+                          double out[2])
+{
+    double a0, w0;
+    int64_t i, capped;
+    sd_input(y, ref0, ref0 + 2, ref0 + 4, o->phi21, o->phi22, pb->period, &a0, &w0);
+    for (i = 0; i < pb->horizon; i++) {
+        wk->u[2 * i] = a0;
+        wk->u[2 * i + 1] = w0;
+    }
+    capped = gauss_newton(pb, y, wk->u, 0, o->first_iterations, o->damping, o->weight,
+                          o->lim1, o->lim2, o->v_min, wk, o->qp_passes, o->max_dv, o->max_dth);
+    plan_remember(wk, o, y, y_prev, out);
+    return capped;
+}
+
+/* k >= 1: the estimate (29) from the memory, the plan shifted by one period (the warm
+ * start), iterations Gauss-Newton steps from the estimate (k0: the preview's offset in
+ * pb->zref), then the new memory from the sample y (or, with keep_estimate, from the
+ * estimate: lost_samples = "predict"). Returns the subproblems stopped at the pass limit. */
+static int64_t plan_step(const problem *pb, work *wk, const plan_options *o, const double y[4],
+                         int keep_estimate, int64_t k0, double y_prev[4], double out[2])
+{
+    double xh[4];
+    int64_t i, capped;
+    zoh_state(pb->c, y_prev, out[0], out[1], pb->period, xh); /* (29) */
+    for (i = 0; i < 2 * pb->horizon - 2; i++) wk->u[i] = wk->u[i + 2];
+    capped = gauss_newton(pb, xh, wk->u, k0, o->iterations, o->damping, o->weight, o->lim1,
+                          o->lim2, o->v_min, wk, o->qp_passes, o->max_dv, o->max_dth);
+    plan_remember(wk, o, keep_estimate ? xh : y, y_prev, out);
+    return capped;
+}
