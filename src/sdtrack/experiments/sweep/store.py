@@ -13,6 +13,13 @@ of the window that metric was taken over (the sweep's ``steady_state_from``; the
 its historical name whatever the window). Stores written before that column existed lack it
 in their chunks; :func:`with_window` adds it from their ``spec.json`` when they are read.
 
+Every case row also carries the counters of its run's status channel
+(:data:`sdtrack.status.COUNTERS`), one integer column per counter, named by
+:data:`COUNTER_COLUMNS`: the counter's own name, except ``overflows``, stored as
+``overflow_count`` (its name in the stores written before the other counters were).
+Stores written before carry only ``overflow_count``; :func:`with_counters` adds the other
+columns, filled with 0, when they are read.
+
 A chunk is written to a temporary name, renamed into place, then recorded in the manifest
 (appended, one line). A chunk file is *valid* when the manifest's last line for it matches
 the file's checksum and its case range: a truncated, overwritten or swapped chunk, or one
@@ -31,10 +38,14 @@ from sdtrack import __version__
 from sdtrack.errors import ConfigError
 from sdtrack.experiments.sweep.spec import SweepSpec
 from sdtrack.metrics import WINDOW_COLUMN
+from sdtrack.status import COUNTERS
 
 CHUNK_DIR = "chunks"
 MANIFEST = "manifest.jsonl"
 SPEC = "spec.json"
+COUNTER_COLUMNS: dict[str, str] = {
+    name: "overflow_count" if name == "overflows" else name for name in COUNTERS}
+"""The case column of every status counter (:data:`sdtrack.status.COUNTERS`), in its order."""
 
 
 def chunk_path(store: str | Path, chunk: int) -> Path:
@@ -196,6 +207,38 @@ def with_window(df: Any, spec: SweepSpec) -> Any:
     at = (df.columns.get_loc("max_error_after_2s_m") + 1
           if "max_error_after_2s_m" in df.columns else len(df.columns))
     df.insert(at, WINDOW_COLUMN, float(spec.steady_state_from))
+    return df
+
+
+def with_counters(df: Any) -> Any:
+    """``df`` with a column for every status counter (:data:`COUNTER_COLUMNS`); ``df``
+    itself if it has them all.
+
+    A store written before its chunks carried every counter has ``overflow_count`` only:
+    the missing counters' columns are added, filled with 0, each where a new chunk has it
+    (:data:`COUNTER_COLUMNS`' order, before ``overflow_count``). A 0 there means *not
+    recorded*: such a store's predictive cases may have had QP stops at the default pass
+    limit that nobody counted (the SD, CT+Hold and steering laws count none of these).
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        Case rows of a sweep (a chunk, or every chunk of a store).
+
+    Returns
+    -------
+    pandas.DataFrame
+        A copy with the columns, or ``df``.
+    """
+    columns = list(COUNTER_COLUMNS.values())
+    missing = [c for c in columns if c not in df.columns]
+    if not missing:
+        return df
+    df = df.copy()
+    for column in missing:
+        after = [c for c in columns[columns.index(column) + 1:] if c in df.columns]
+        at = df.columns.get_loc(after[0]) if after else len(df.columns)
+        df.insert(at, column, 0)  # int64
     return df
 
 
