@@ -25,8 +25,9 @@ the SD law with timestamps, ``cthold``, ``predictive``, ``sd_steer``), ``estimat
 state component, or a list of 4), ``input_limit`` (pairs), ``initial_error`` (pairs),
 ``reference.<parameter>``, ``timing.<field>`` (the fields of
 :class:`sdtrack.timing_config.TimingConfig`; the base case's ``timing`` table holds the
-others), ``horizon`` for ``controller = "predictive"`` and ``v_min`` for it and ``"sd_steer"``
-(both plan within ``input_limit``). The timing draws of case ``c`` come from
+others), ``horizon`` and ``qp_passes`` (its QP's pass limit; default ``4 * 2H + 4``) for
+``controller = "predictive"`` and ``v_min`` for it and ``"sd_steer"`` (both plan within
+``input_limit``). The timing draws of case ``c`` come from
 ``numpy.random.default_rng([timing.seed, sdtrack.timing.STREAM, seed, c])``.
 Random axes: ``initial_error`` (``disk`` of a radius, ``uniform``
 box, ``normal``), ``k1``, ``k2``, ``noise_std`` (``uniform`` or ``normal``, scalar).
@@ -58,6 +59,7 @@ from pydantic import (
 )
 
 from sdtrack.controllers.base import MAX_GAIN
+from sdtrack.controllers.predictive import MAX_QP_PASSES
 from sdtrack.errors import ConfigError, ParameterError
 from sdtrack.estimators import ESTIMATOR_NAMES, EXACT_IN_FLOAT64_ONLY
 from sdtrack.scenario import LARGEST, ReferenceConfig, SinusoidConfig, _format_validation
@@ -69,7 +71,8 @@ Finite = Annotated[float, Field(strict=True, ge=-LARGEST, le=LARGEST, allow_inf_
 Gain = Annotated[float, Field(strict=True, gt=0, le=MAX_GAIN, allow_inf_nan=False)]
 
 GRID_AXES = ("period", "word_length", "arithmetic", "controller", "estimator", "delay", "k1",
-             "k2", "noise_std", "input_limit", "initial_error", "horizon", "v_min")
+             "k2", "noise_std", "input_limit", "initial_error", "horizon", "v_min",
+             "qp_passes")
 RANDOM_AXES = ("initial_error", "k1", "k2", "noise_std")
 KERNEL_AXES = ("period", "word_length", "arithmetic", "controller", "estimator", "delay")
 DRAW_BLOCK = 1024
@@ -92,6 +95,8 @@ class BaseCase(_Model):
     # predictive only
     horizon: Annotated[int, BeforeValidator(integer_input), Field(ge=1, le=64)] = 10
     v_min: Finite | None = None  # predictive and sd_steer: V >= v_min
+    qp_passes: Annotated[int, BeforeValidator(integer_input),
+                         Field(ge=1, le=MAX_QP_PASSES)] | None = None  # predictive
     estimator: str = "rk4"
     delay: Annotated[int, BeforeValidator(integer_input), Field(ge=0, le=64)] = 1
     k1: Gain = 14.0
@@ -124,6 +129,8 @@ class BaseCase(_Model):
                 raise ValueError(message)
         if self.v_min is not None and self.controller not in ("predictive", "sd_steer"):
             raise ValueError("v_min is kept by controller 'predictive' or 'sd_steer' only")
+        if self.qp_passes is not None and self.controller != "predictive":
+            raise ValueError("qp_passes is kept by controller 'predictive' only")
         if self.arithmetic == "fixed" and self.estimator == "exact":
             raise ValueError(f"estimator = {EXACT_IN_FLOAT64_ONLY}")
 
