@@ -27,6 +27,7 @@ from sdtrack.errors import ConfigError, ParameterError
 from sdtrack.experiments.sweep.spec import SweepSpec
 from sdtrack.experiments.sweep.store import (
     CHUNK_DIR,
+    COUNTER_COLUMNS,
     check_store_for,
     chunk_path,
     describe_chunks,
@@ -180,7 +181,7 @@ def _controller(base: Any, k1: Any, k2: Any):
         from sdtrack.controllers.predictive import PredictiveSD
 
         return PredictiveSD(base.horizon, limits=base.input_limit, v_min=base.v_min,
-                            k1=k1, k2=k2)
+                            k1=k1, k2=k2, qp_passes=base.qp_passes)
     if base.controller == "sd_steer":
         from sdtrack.steering import SteeringSD
 
@@ -209,6 +210,11 @@ def _spec_of(spec_json: str) -> SweepSpec:
 
 def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
     """Simulate one chunk of a sweep; one row per case (parameters and metrics).
+
+    Beside the metrics, a row holds every counter of the run's status channel
+    (:data:`sdtrack.status.COUNTERS`), one column each, named by
+    :data:`~sdtrack.experiments.sweep.store.COUNTER_COLUMNS`: the case's own
+    ``result.counters[name]`` (0 where the law never counts it).
 
     A pure function of ``(spec, chunk)``: the same inputs give the same bits on any machine
     process or worker.
@@ -264,8 +270,9 @@ def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
     table["diverged"] = res.diverged
     table["lost_tracking"] = res.diverged | ~(metrics["max_error_after_2s_m"]
                                               <= spec.failure_threshold)
-    table["overflow_count"] = (np.sum([v for v in res.overflow_counts.values()], axis=0)
-                               if res.overflow_counts else np.zeros(n, dtype=np.int64))
+    for name, column in COUNTER_COLUMNS.items():  # the status channel, every counter
+        table[column] = (np.asarray(res.counters[name], dtype=np.int64).reshape(n)
+                         if name in res.counters else np.zeros(n, dtype=np.int64))
     table["arithmetic_name"] = [res.arithmetic] * n
     return pd.DataFrame(table)
 
