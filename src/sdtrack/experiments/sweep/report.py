@@ -13,7 +13,7 @@ import pandas as pd
 
 from sdtrack.errors import ConfigError
 from sdtrack.experiments.sweep.spec import SweepSpec
-from sdtrack.experiments.sweep.store import read_spec
+from sdtrack.experiments.sweep.store import COUNTER_COLUMNS, read_spec
 from sdtrack.metrics import WINDOW_COLUMN
 from sdtrack.plots import save_figure
 from sdtrack.results import atomic_write_text
@@ -24,7 +24,10 @@ ERROR = "max_error_after_2s_m"
 def load_results(store: str | Path, partial: bool = False) -> pd.DataFrame:
     """Every stored case, ordered by case index, with the column ``steady_state_from_s``
     beside ``max_error_after_2s_m`` (added from ``spec.json`` for a store written before
-    its chunks carried it).
+    its chunks carried it) and a column per status counter
+    (:data:`~sdtrack.experiments.sweep.store.COUNTER_COLUMNS`; a store written before its
+    chunks carried them all has its missing counters filled with 0,
+    :func:`~sdtrack.experiments.sweep.store.with_counters`).
 
     Raises
     ------
@@ -37,6 +40,7 @@ def load_results(store: str | Path, partial: bool = False) -> pd.DataFrame:
         chunk_path,
         describe_chunks,
         verify_store,
+        with_counters,
         with_window,
     )
 
@@ -56,13 +60,16 @@ def load_results(store: str | Path, partial: bool = False) -> pd.DataFrame:
     files = [chunk_path(store, c) for c in range(spec.n_chunks) if c not in lost]
     if not files:
         raise ConfigError(f"{store}: no results yet")
-    df = pd.concat([with_window(pd.read_parquet(f), spec) for f in files], ignore_index=True)
+    df = pd.concat([with_counters(with_window(pd.read_parquet(f), spec)) for f in files],
+                   ignore_index=True)
     return df.sort_values("case", kind="stable").reset_index(drop=True)
 
 
 def summarize(df: pd.DataFrame, spec: SweepSpec) -> pd.DataFrame:
     """Statistics of the steady-state error per grid point: count, mean, median, p90, p99,
-    max, failure rate (diverged or above the failure threshold), overflow total, and
+    max, failure rate (diverged or above the failure threshold), the total of every status
+    counter over the point's cases (one column per :data:`sdtrack.status.COUNTERS` name:
+    ``qp_capped``, ``averaging_fallback``, ``quadrature_unconverged``, ``overflows``), and
     ``steady_state_from_s``: the start of the window the errors are taken over (the sweep's
     ``steady_state_from``)."""
     keys = ["point", *spec.axes]
@@ -77,7 +84,7 @@ def summarize(df: pd.DataFrame, spec: SweepSpec) -> pd.DataFrame:
             "median_error_m": q[0], "p90_error_m": q[1], "p99_error_m": q[2],
             "max_error_m": float(np.max(e)),
             "failure_rate": float(np.mean(g["lost_tracking"])),
-            "overflows": int(g["overflow_count"].sum()),
+            **{name: int(g[column].sum()) for name, column in COUNTER_COLUMNS.items()},
             WINDOW_COLUMN: float(spec.steady_state_from),
         })
 
@@ -259,8 +266,11 @@ def _distribution(ax: Any, df: pd.DataFrame, spec: SweepSpec, threshold: float) 
 
 def _report_text(spec: SweepSpec, summary: pd.DataFrame, meets: pd.DataFrame,
                  threshold: float, quantile: float) -> str:
-    """The text of ``report.md``."""
+    """The text of ``report.md``: its table has the ``overflows`` total per grid point, and
+    the total of every other status counter that is nonzero in some grid point (the whole
+    channel is in ``summary.csv``)."""
     axes = spec.axes
+    counters = [c for c in COUNTER_COLUMNS if c == "overflows" or summary[c].any()]
     # The p99 column is the requested quantile when it is 0.99 (the same np.quantile call):
     # the quantile's own column only for another quantile.
     qcols = [] if quantile == 0.99 else [f"q{quantile:g}_error_m"]
@@ -280,13 +290,14 @@ def _report_text(spec: SweepSpec, summary: pd.DataFrame, meets: pd.DataFrame,
                      for _, r in meets.iterrows()) if len(meets) else "none"),
         "",
         "| " + " | ".join([*axes, "cases", "mean [m]", "median [m]", "p99 [m]", *qcols,
-                          "failure rate", "overflows", "meets"]) + " |",
-        "|" + "---|" * (len(axes) + 7 + len(qcols)),
+                          "failure rate", *counters, "meets"]) + " |",
+        "|" + "---|" * (len(axes) + 6 + len(qcols) + len(counters)),
     ]
     for _, r in summary.iterrows():
         cells = [str(r[a]) for a in axes] + [
             str(int(r["cases"])), f"{r['mean_error_m']:.4g}", f"{r['median_error_m']:.4g}",
             f"{r['p99_error_m']:.4g}", *(f"{r[c]:.4g}" for c in qcols),
-            f"{r['failure_rate']:.3f}", str(int(r["overflows"])), "yes" if r["meets"] else "no"]
+            f"{r['failure_rate']:.3f}", *(str(int(r[c])) for c in counters),
+            "yes" if r["meets"] else "no"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
