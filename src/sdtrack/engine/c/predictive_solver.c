@@ -1,24 +1,68 @@
 /* The multistep predictive SD law's solver (P1) in C: the twin of
  * sdtrack/engine/predictive_kernel.py, statement for statement (see that module and
- * docs/predictive.md for the mathematics). Complex numbers are pairs of doubles and every
+ * docs/predictive.md for the mathematics). Complex numbers are pairs of reals and every
  * complex product is written as numba computes it, (a c - b d) + i (a d + b c), a real
  * factor promoted to (x + 0 i) first; with -ffp-contract=off and the C library's sin, cos,
- * atan2 and sqrt the results are the numba kernel's bits.
+ * atan2 and sqrt the results (in double) are the numba kernel's bits.
  *
  * Every function is static and works on the caller's arrays (the work struct): no heap.
  * Two files include this text: engine/c/predictive.c (the simulation's loop) and the
- * deliverable sdtrack_law.c that `sdtrack codegen` writes for the predictive law. */
+ * deliverable sdtrack_law.c that `sdtrack codegen` writes for the predictive law.
+ *
+ * The real type sd_real is SD_REAL: double unless SD_FLOAT32 is defined before this text
+ * (the deliverable's float32 build, for a single-precision FPU such as the Cortex-M4's).
+ * SD_K(x) writes the literal x in that type (0.5 or 0.5f) and SD_SIN ... SD_FLOOR are the
+ * <math.h> functions of that type, so that a float build has no double operation in it. In
+ * double every macro gives the text the solver had before it had them (the same bits).
+ * SD_TINY and SD_HUGE are the guards of a vanishing pivot and of an infinite bound (1e-300
+ * and 1e300 do not exist in float: 1e-30f and 1e30f). The QP's three relative tolerances
+ * are 1e-10 (a multiplier), 1e-12 (feasibility) and 1e-13 (a redundant floor's pivot) in
+ * double, far above its rounding (2^-53 = 1.1e-16); in float (2^-24 = 6e-8) those values
+ * would be below one rounding, so they are about 100, 10 and 100 float roundings: 1e-5,
+ * 1e-6 and 1e-5 (on the paper scenario at H = 5 and 10 the float inputs are the same with
+ * the double values: the tolerances do not bind there). */
 #include <math.h>
 #include <stdint.h>
+
+#ifdef SD_FLOAT32
+#define SD_REAL float
+#define SD_K(x) x##f
+#define SD_SIN sinf
+#define SD_COS cosf
+#define SD_SQRT sqrtf
+#define SD_FABS fabsf
+#define SD_ATAN2 atan2f
+#define SD_FLOOR floorf
+#define SD_TINY 1e-30f
+#define SD_HUGE 1e30f
+#define SD_QP_TOL 1e-5f
+#define SD_FEAS_TOL 1e-6f
+#define SD_REDUNDANT 1e-5f
+#else
+#define SD_REAL double
+#define SD_K(x) x
+#define SD_SIN sin
+#define SD_COS cos
+#define SD_SQRT sqrt
+#define SD_FABS fabs
+#define SD_ATAN2 atan2
+#define SD_FLOOR floor
+#define SD_TINY 1e-300
+#define SD_HUGE 1e300
+#define SD_QP_TOL 1e-10
+#define SD_FEAS_TOL 1e-12
+#define SD_REDUNDANT 1e-13
+#endif
+typedef SD_REAL sd_real;
 
 #ifndef SDTRACK_CPLX
 #define SDTRACK_CPLX
 typedef struct {
-    double re, im;
+    sd_real re, im;
 } sdtrack_cplx;
 #endif
 typedef sdtrack_cplx cplx;
-static cplx cx(double re, double im)
+static cplx cx(sd_real re, sd_real im)
 {
     cplx r;
     r.re = re;
@@ -31,9 +75,9 @@ static cplx cmul(cplx a, cplx b)
     return cx(a.re * b.re - a.im * b.im, a.re * b.im + a.im * b.re);
 }
 
-static cplx rmul(double x, cplx b) /* a float times a complex: x promoted to x + 0 i */
+static cplx rmul(sd_real x, cplx b) /* a float times a complex: x promoted to x + 0 i */
 {
-    return cmul(cx(x, 0.0), b);
+    return cmul(cx(x, SD_K(0.0)), b);
 }
 
 static cplx cadd(cplx a, cplx b)
@@ -47,28 +91,28 @@ static cplx csub(cplx a, cplx b)
 }
 
 /* Python's max(a, b) and min(a, b): the first argument unless the second beats it. */
-static double pmax(double a, double b)
+static sd_real pmax(sd_real a, sd_real b)
 {
     return b > a ? b : a;
 }
 
-static double pmin(double a, double b)
+static sd_real pmin(sd_real a, sd_real b)
 {
     return b < a ? b : a;
 }
 
 #define N_SERIES 10
-#define SERIES_BELOW 0.5
+#define SERIES_BELOW SD_K(0.5)
 
 typedef struct {
-    const double *sinc, *g, *h; /* the series coefficients, from the Python module */
+    const sd_real *sinc, *g, *h; /* the series coefficients, from the Python module */
 } series;
 
-static void shape_functions(const series *c, double phi, double *sinc, double *g, double *h)
+static void shape_functions(const series *c, sd_real phi, sd_real *sinc, sd_real *g, sd_real *h)
 {
-    if (fabs(phi) < SERIES_BELOW) {
-        const double s2 = phi * phi;
-        double a = c->sinc[N_SERIES - 1], b = c->g[N_SERIES - 1], d = c->h[N_SERIES - 1];
+    if (SD_FABS(phi) < SERIES_BELOW) {
+        const sd_real s2 = phi * phi;
+        sd_real a = c->sinc[N_SERIES - 1], b = c->g[N_SERIES - 1], d = c->h[N_SERIES - 1];
         int n;
         for (n = N_SERIES - 2; n >= 0; n--) {
             a = a * s2 + c->sinc[n];
@@ -81,28 +125,28 @@ static void shape_functions(const series *c, double phi, double *sinc, double *g
         return;
     }
     {
-        const double sp = sin(phi), cp = cos(phi);
+        const sd_real sp = SD_SIN(phi), cp = SD_COS(phi);
         *sinc = sp / phi;
         *g = (sp - phi * cp) / (phi * phi);
-        *h = ((phi * phi - 2.0) * sp + 2.0 * phi * cp) / (phi * phi * phi);
+        *h = ((phi * phi - SD_K(2.0)) * sp + SD_K(2.0) * phi * cp) / (phi * phi * phi);
     }
 }
 
-static void zoh_moments(const series *c, double theta, double w, double tau, cplx *j0, cplx *j1,
+static void zoh_moments(const series *c, sd_real theta, sd_real w, sd_real tau, cplx *j0, cplx *j1,
                         cplx *j2)
 {
-    const double phi = 0.5 * w * tau;
-    double sinc, g, h;
+    const sd_real phi = SD_K(0.5) * w * tau;
+    sd_real sinc, g, h;
     cplx e;
     shape_functions(c, phi, &sinc, &g, &h);
-    e = cx(cos(theta + phi), sin(theta + phi));
+    e = cx(SD_COS(theta + phi), SD_SIN(theta + phi));
     *j0 = rmul(tau * sinc, e);
-    *j1 = cmul(rmul(0.5 * tau * tau, cx(sinc, g)), e);
-    *j2 = cmul(rmul(0.25 * tau * tau * tau, cx(sinc + h, 2.0 * g)), e);
+    *j1 = cmul(rmul(SD_K(0.5) * tau * tau, cx(sinc, g)), e);
+    *j2 = cmul(rmul(SD_K(0.25) * tau * tau * tau, cx(sinc + h, SD_K(2.0) * g)), e);
 }
 
-static void zoh_state(const series *c, const double x[4], double a, double w, double tau,
-                      double out[4])
+static void zoh_state(const series *c, const sd_real x[4], sd_real a, sd_real w, sd_real tau,
+                      sd_real out[4])
 {
     cplx j0, j1, j2, d;
     zoh_moments(c, x[3], w, tau, &j0, &j1, &j2);
@@ -115,56 +159,56 @@ static void zoh_state(const series *c, const double x[4], double a, double w, do
 
 typedef struct {
     const cplx *zref, *zvel;
-    double period, terminal;
+    sd_real period, terminal;
     int64_t n_pts, horizon;
     const series *c;
 } problem;
 
-static double residuals(const problem *pb, const double x[4], const double *u, int64_t k0,
-                        double *r, double *jac, cplx *dp, int want_jac)
+static sd_real residuals(const problem *pb, const sd_real x[4], const sd_real *u, int64_t k0,
+                        sd_real *r, sd_real *jac, cplx *dp, int want_jac)
 {
     const int64_t horizon = pb->horizon, n_pts = pb->n_pts, n = 2 * horizon;
-    const double period = pb->period, dt = period / (double)n_pts;
+    const sd_real period = pb->period, dt = period / (sd_real)n_pts;
     cplx p = cx(x[0], x[1]), eth, zd, e;
-    double v = x[2], th = x[3], cost = 0.0;
+    sd_real v = x[2], th = x[3], cost = SD_K(0.0);
     int64_t q = 0, i, m, col, ll;
-    for (i = 0; i < n; i++) dp[i] = cx(0.0, 0.0);
+    for (i = 0; i < n; i++) dp[i] = cx(SD_K(0.0), SD_K(0.0));
     for (i = 0; i < horizon; i++) {
-        const double a = u[2 * i], w = u[2 * i + 1];
+        const sd_real a = u[2 * i], w = u[2 * i + 1];
         for (m = 1; m <= n_pts; m++) {
-            const double tau = (double)m * dt;
+            const sd_real tau = (sd_real)m * dt;
             cplx j0, j1, j2, d;
             zoh_moments(pb->c, th, w, tau, &j0, &j1, &j2);
             d = cadd(rmul(v, j0), rmul(a, j1));
             e = csub(cadd(p, d), pb->zref[k0 + q + 1]);
             r[2 * q] = e.re;
             r[2 * q + 1] = e.im;
-            cost += 0.5 * (e.re * e.re + e.im * e.im);
+            cost += SD_K(0.5) * (e.re * e.re + e.im * e.im);
             if (want_jac) {
-                const cplx jd = cmul(cx(0.0, 1.0), d);
+                const cplx jd = cmul(cx(SD_K(0.0), SD_K(1.0)), d);
                 cplx gw;
-                double *r0 = jac + 2 * q * n, *r1 = jac + (2 * q + 1) * n;
+                sd_real *r0 = jac + 2 * q * n, *r1 = jac + (2 * q + 1) * n;
                 for (col = 0; col < n; col++) {
-                    r0[col] = 0.0;
-                    r1[col] = 0.0;
+                    r0[col] = SD_K(0.0);
+                    r1[col] = SD_K(0.0);
                 }
                 for (ll = 0; ll < i; ll++) {
-                    const cplx ga = cadd(dp[2 * ll], cmul(j0, cx(period, 0.0)));
-                    const cplx gl = cadd(dp[2 * ll + 1], cmul(jd, cx(period, 0.0)));
+                    const cplx ga = cadd(dp[2 * ll], cmul(j0, cx(period, SD_K(0.0))));
+                    const cplx gl = cadd(dp[2 * ll + 1], cmul(jd, cx(period, SD_K(0.0))));
                     r0[2 * ll] = ga.re;
                     r1[2 * ll] = ga.im;
                     r0[2 * ll + 1] = gl.re;
                     r1[2 * ll + 1] = gl.im;
                 }
-                gw = cmul(cx(0.0, 1.0), cadd(rmul(v, j1), rmul(a, j2)));
+                gw = cmul(cx(SD_K(0.0), SD_K(1.0)), cadd(rmul(v, j1), rmul(a, j2)));
                 r0[2 * i] = j1.re;
                 r1[2 * i] = j1.im;
                 r0[2 * i + 1] = gw.re;
                 r1[2 * i + 1] = gw.im;
                 if (m == n_pts) {
                     for (ll = 0; ll < i; ll++) {
-                        dp[2 * ll] = cadd(dp[2 * ll], cmul(j0, cx(period, 0.0)));
-                        dp[2 * ll + 1] = cadd(dp[2 * ll + 1], cmul(jd, cx(period, 0.0)));
+                        dp[2 * ll] = cadd(dp[2 * ll], cmul(j0, cx(period, SD_K(0.0))));
+                        dp[2 * ll + 1] = cadd(dp[2 * ll + 1], cmul(jd, cx(period, SD_K(0.0))));
                     }
                     dp[2 * i] = j1;
                     dp[2 * i + 1] = gw;
@@ -177,17 +221,17 @@ static double residuals(const problem *pb, const double x[4], const double *u, i
         th = th + w * period;
     }
     /* terminal flat velocity z' = v e^{i th}: dz'/da_l = T e^{i th}, dz'/dw_l = i z' T */
-    eth = cx(cos(th), sin(th));
+    eth = cx(SD_COS(th), SD_SIN(th));
     zd = rmul(v, eth);
     e = rmul(pb->terminal * period, csub(zd, pb->zvel[k0 / n_pts + horizon]));
     r[2 * q] = e.re;
     r[2 * q + 1] = e.im;
-    cost += 0.5 * (e.re * e.re + e.im * e.im);
+    cost += SD_K(0.5) * (e.re * e.re + e.im * e.im);
     if (want_jac) {
-        const double tpp = pb->terminal * period * period;
+        const sd_real tpp = pb->terminal * period * period;
         const cplx ga = rmul(tpp, eth);
-        const cplx gw = cmul(rmul(tpp, cx(0.0, 1.0)), zd);
-        double *r0 = jac + 2 * q * n, *r1 = jac + (2 * q + 1) * n;
+        const cplx gw = cmul(rmul(tpp, cx(SD_K(0.0), SD_K(1.0))), zd);
+        sd_real *r0 = jac + 2 * q * n, *r1 = jac + (2 * q + 1) * n;
         for (ll = 0; ll < horizon; ll++) {
             r0[2 * ll] = ga.re;
             r1[2 * ll] = ga.im;
@@ -198,13 +242,13 @@ static double residuals(const problem *pb, const double x[4], const double *u, i
     return cost;
 }
 
-static void project(double *u, int64_t n, double v0, double period, double lim1, double lim2,
-                    double v_min, double *lo, double *hi)
+static void project(sd_real *u, int64_t n, sd_real v0, sd_real period, sd_real lim1, sd_real lim2,
+                    sd_real v_min, sd_real *lo, sd_real *hi)
 {
-    double v = v0;
+    sd_real v = v0;
     int64_t i;
     for (i = 0; i < n / 2; i++) {
-        double lo_a = pmax(-lim1, (v_min - v) / period);
+        sd_real lo_a = pmax(-lim1, (v_min - v) / period);
         lo_a = pmin(lo_a, lim1);
         lo[2 * i] = lo_a;
         hi[2 * i] = lim1;
@@ -219,14 +263,14 @@ static void project(double *u, int64_t n, double v0, double period, double lim1,
 /* The leading n x n block of a (row stride ld) overwritten by its Cholesky factor. Returns
  * -1, or the first column j whose pivot is at most rel_tol times a[j][j] (the factor stops
  * there; -INFINITY: never stop, a pivot below 1e-300 is taken as 1e-300). */
-static int64_t cholesky_factor(double *a, int64_t ld, int64_t n, double rel_tol)
+static int64_t cholesky_factor(sd_real *a, int64_t ld, int64_t n, sd_real rel_tol)
 {
     int64_t i, j, k;
     for (j = 0; j < n; j++) {
-        double s = a[j * ld + j], d;
+        sd_real s = a[j * ld + j], d;
         for (k = 0; k < j; k++) s -= a[j * ld + k] * a[j * ld + k];
-        if (s <= rel_tol * (fabs(a[j * ld + j]) + 1e-300)) return j;
-        d = sqrt(pmax(s, 1e-300));
+        if (s <= rel_tol * (SD_FABS(a[j * ld + j]) + SD_TINY)) return j;
+        d = SD_SQRT(pmax(s, SD_TINY));
         a[j * ld + j] = d;
         for (i = j + 1; i < n; i++) {
             s = a[i * ld + j];
@@ -238,31 +282,31 @@ static int64_t cholesky_factor(double *a, int64_t ld, int64_t n, double rel_tol)
 }
 
 /* Solve L L' x = b with the factor of cholesky_factor (x may be b). */
-static void cholesky_subst(const double *a, int64_t ld, int64_t n, const double *b, double *x)
+static void cholesky_subst(const sd_real *a, int64_t ld, int64_t n, const sd_real *b, sd_real *x)
 {
     int64_t i, k;
     for (i = 0; i < n; i++) {
-        double s = b[i];
+        sd_real s = b[i];
         for (k = 0; k < i; k++) s -= a[i * ld + k] * x[k];
         x[i] = s / a[i * ld + i];
     }
     for (i = n - 1; i >= 0; i--) {
-        double s = x[i];
+        sd_real s = x[i];
         for (k = i + 1; k < n; k++) s -= a[k * ld + i] * x[k];
         x[i] = s / a[i * ld + i];
     }
 }
 
-static double effort(const double *u, int64_t n, double weight)
+static sd_real effort(const sd_real *u, int64_t n, sd_real weight)
 {
-    double s = 0.0;
+    sd_real s = SD_K(0.0);
     int64_t i;
     for (i = 0; i < n; i++) s += u[i] * u[i];
-    return 0.5 * weight * s;
+    return SD_K(0.5) * weight * s;
 }
 
 typedef struct {
-    double *r, *jac, *trial, *lo, *hi, *a, *g, *du, *u, *slack, *hf, *rhs, *y, *z, *sm, *lam,
+    sd_real *r, *jac, *trial, *lo, *hi, *a, *g, *du, *u, *slack, *hf, *rhs, *y, *z, *sm, *lam,
         *step;
     int64_t *fixed, *on_floor, *free_idx, *rowj;
     cplx *dp;
@@ -271,37 +315,37 @@ typedef struct {
 /* The Gauss-Newton subproblem of (P1) by a primal active-set method: qp_step of
  * predictive_kernel.py, statement for statement (a: n x n, g, lo, hi: n, slack: H).
  * Returns the number of passes, negated when it stopped at max_changes. */
-static int64_t qp_step(const double *a, const double *g, const double *lo, const double *hi,
-                       const double *slack, double period, double *d, int64_t n,
+static int64_t qp_step(const sd_real *a, const sd_real *g, const sd_real *lo, const sd_real *hi,
+                       const sd_real *slack, sd_real period, sd_real *d, int64_t n,
                        int64_t max_changes, const work *wk)
 {
     const int64_t horizon = n / 2;
     int64_t *fixed = wk->fixed, *on_floor = wk->on_floor, *free_idx = wk->free_idx;
     int64_t *rowj = wk->rowj;
-    double *hf = wk->hf, *rhs = wk->rhs, *y = wk->y, *z = wk->z, *sm = wk->sm, *lam = wk->lam;
-    double *step = wk->step;
-    double scale = 0.0, tol, bscale = 1.0, ftol;
+    sd_real *hf = wk->hf, *rhs = wk->rhs, *y = wk->y, *z = wk->z, *sm = wk->sm, *lam = wk->lam;
+    sd_real *step = wk->step;
+    sd_real scale = SD_K(0.0), tol, bscale = SD_K(1.0), ftol;
     int64_t changes = 0, i, j, k, r, c, p, q, ll;
     for (i = 0; i < n; i++) {
-        d[i] = 0.0;
-        fixed[i] = lo[i] >= 0.0 ? -1 : (hi[i] <= 0.0 ? 1 : 0);
+        d[i] = SD_K(0.0);
+        fixed[i] = lo[i] >= SD_K(0.0) ? -1 : (hi[i] <= SD_K(0.0) ? 1 : 0);
     }
-    for (j = 0; j < horizon; j++) on_floor[j] = slack[j] <= 0.0 ? 1 : 0;
-    for (i = 0; i < n; i++) scale = pmax(scale, fabs(g[i]));
-    tol = 1e-10 * scale + 1e-300;
+    for (j = 0; j < horizon; j++) on_floor[j] = slack[j] <= SD_K(0.0) ? 1 : 0;
+    for (i = 0; i < n; i++) scale = pmax(scale, SD_FABS(g[i]));
+    tol = SD_QP_TOL * scale + SD_TINY;
     for (i = 0; i < n; i++) { /* feasibility tolerance: a constraint blocks a step past it */
-        if (-lo[i] > bscale && lo[i] > -1e300) bscale = -lo[i];
-        if (hi[i] > bscale && hi[i] < 1e300) bscale = hi[i];
+        if (-lo[i] > bscale && lo[i] > -SD_HUGE) bscale = -lo[i];
+        if (hi[i] > bscale && hi[i] < SD_HUGE) bscale = hi[i];
     }
-    ftol = 1e-12 * bscale;
+    ftol = SD_FEAS_TOL * bscale;
     while (changes < max_changes) {
         int64_t nf = 0, m = 0, redundant = -1, block = -1, drop = -1;
-        double alpha = 1.0, value = 0.0, slope = 0.0, worst;
+        sd_real alpha = SD_K(1.0), value = SD_K(0.0), slope = SD_K(0.0), worst;
         changes += 1;
         for (i = 0; i < n; i++)
             if (fixed[i] == 0) free_idx[nf++] = i;
         for (r = 0; r < nf; r++) { /* the free inputs' block of A and right-hand side */
-            double s;
+            sd_real s;
             i = free_idx[r];
             s = -g[i];
             for (k = 0; k < n; k++)
@@ -313,11 +357,11 @@ static int64_t qp_step(const double *a, const double *g, const double *lo, const
         cholesky_subst(hf, n, nf, rhs, y);
         for (j = 0; j < horizon; j++) { /* the active floors' rows: z = A_FF^-1 C' */
             if (on_floor[j] == 1) {
-                double t = slack[j], s;
+                sd_real t = slack[j], s;
                 for (ll = 0; ll <= j; ll++)
                     if (fixed[2 * ll] != 0) t += period * d[2 * ll];
                 for (r = 0; r < nf; r++)
-                    rhs[r] = (free_idx[r] % 2 == 0 && free_idx[r] / 2 <= j) ? period : 0.0;
+                    rhs[r] = (free_idx[r] % 2 == 0 && free_idx[r] / 2 <= j) ? period : SD_K(0.0);
                 cholesky_subst(hf, n, nf, rhs, z + m * n);
                 s = -t;
                 for (r = 0; r < nf; r++) s -= rhs[r] * y[r];
@@ -328,40 +372,41 @@ static int64_t qp_step(const double *a, const double *g, const double *lo, const
         }
         for (p = 0; p < m; p++) /* their Schur complement S = C A_FF^-1 C' */
             for (q = 0; q <= p; q++) {
-                double s = 0.0;
+                sd_real s = SD_K(0.0);
                 for (r = 0; r < nf; r++)
                     if (free_idx[r] % 2 == 0 && free_idx[r] / 2 <= rowj[q])
                         s += period * z[p * n + r];
                 sm[p * horizon + q] = s;
             }
-        redundant = cholesky_factor(sm, horizon, m, 1e-13); /* a floor implied by the others */
+        /* a floor implied by the others */
+        redundant = cholesky_factor(sm, horizon, m, SD_REDUNDANT);
         if (redundant >= 0) {
             on_floor[rowj[redundant]] = 0;
             continue;
         }
         cholesky_subst(sm, horizon, m, lam, lam);
-        for (i = 0; i < n; i++) step[i] = 0.0;
+        for (i = 0; i < n; i++) step[i] = SD_K(0.0);
         for (r = 0; r < nf; r++) { /* the working set's solution d_F = y + Z lam */
-            double s = y[r];
+            sd_real s = y[r];
             for (p = 0; p < m; p++) s += z[p * n + r] * lam[p];
             step[free_idx[r]] = s - d[free_idx[r]];
         }
         for (r = 0; r < nf; r++) { /* the first constraint in the way */
             i = free_idx[r];
-            if (step[i] < 0.0 && d[i] + alpha * step[i] < lo[i] - ftol) {
-                alpha = pmax((lo[i] - d[i]) / step[i], 0.0);
+            if (step[i] < SD_K(0.0) && d[i] + alpha * step[i] < lo[i] - ftol) {
+                alpha = pmax((lo[i] - d[i]) / step[i], SD_K(0.0));
                 block = i;
-            } else if (step[i] > 0.0 && d[i] + alpha * step[i] > hi[i] + ftol) {
-                alpha = pmax((hi[i] - d[i]) / step[i], 0.0);
+            } else if (step[i] > SD_K(0.0) && d[i] + alpha * step[i] > hi[i] + ftol) {
+                alpha = pmax((hi[i] - d[i]) / step[i], SD_K(0.0));
                 block = i;
             }
         }
         for (j = 0; j < horizon; j++) {
             value += period * d[2 * j];
             slope += period * step[2 * j];
-            if (on_floor[j] == 0 && slope < 0.0 &&
+            if (on_floor[j] == 0 && slope < SD_K(0.0) &&
                 value + slack[j] + alpha * slope < -period * ftol) {
-                alpha = pmax((value + slack[j]) / -slope, 0.0);
+                alpha = pmax((value + slack[j]) / -slope, SD_K(0.0));
                 block = n + j;
             }
         }
@@ -374,7 +419,7 @@ static int64_t qp_step(const double *a, const double *g, const double *lo, const
             continue;
         }
         if (block >= 0) {
-            if (step[block] < 0.0) {
+            if (step[block] < SD_K(0.0)) {
                 fixed[block] = -1;
                 d[block] = lo[block];
             } else {
@@ -391,7 +436,7 @@ static int64_t qp_step(const double *a, const double *g, const double *lo, const
             }
         for (i = 0; i < n; i++) {
             if (fixed[i] != 0) {
-                double s = g[i], mu;
+                sd_real s = g[i], mu;
                 for (k = 0; k < n; k++) s += a[i * n + k] * d[k];
                 if (i % 2 == 0)
                     for (p = 0; p < m; p++)
@@ -414,7 +459,7 @@ static int64_t qp_step(const double *a, const double *g, const double *lo, const
 
 /* The work arrays' sizes: the QP's for n = 2H inputs, and all of gauss_newton's for a
  * horizon H and M points per period (residuals, Jacobian, trial, bounds, gradient, step,
- * plan, normal matrix, floor slacks, then the QP's), in doubles and int64s. */
+ * plan, normal matrix, floor slacks, then the QP's), in reals and int64s. */
 #define SD_QP_DOUBLES(n) ((n) * (n) + 3 * (n) + (n) / 2 + (n) / 2 * (n) + (n) / 2 * ((n) / 2))
 #define SD_QP_INTS(n) (2 * (n) + 2 * ((n) / 2))
 #define SD_ROWS(h, m) (2 * (m) * (h) + 2)
@@ -423,9 +468,9 @@ static int64_t qp_step(const double *a, const double *g, const double *lo, const
      + SD_QP_DOUBLES(2 * (h)))
 
 /* Where each work array of qp_step for n = 2H inputs lies in blocks of qp_doubles(n)
- * doubles and qp_ints(n) int64s (engine/c/predictive.c; one layout for the loop, the tests'
+ * reals and qp_ints(n) int64s (engine/c/predictive.c; one layout for the loop, the tests'
  * entry point and the deliverable). */
-static void qp_layout(work *wk, double *mem, int64_t *imem, int64_t n)
+static void qp_layout(work *wk, sd_real *mem, int64_t *imem, int64_t n)
 {
     const int64_t h = n / 2;
     wk->hf = mem;
@@ -442,42 +487,42 @@ static void qp_layout(work *wk, double *mem, int64_t *imem, int64_t n)
 }
 
 /* Returns how many subproblems stopped at the pass limit (qp_passes; 0: 4 n + 4). */
-static int64_t gauss_newton(const problem *pb, const double x[4], double *u, int64_t k0,
-                            int64_t iterations, double damping, double weight, double lim1,
-                            double lim2, double v_min, const work *wk, int64_t qp_passes,
-                            double max_dv, double max_dth)
+static int64_t gauss_newton(const problem *pb, const sd_real x[4], sd_real *u, int64_t k0,
+                            int64_t iterations, sd_real damping, sd_real weight, sd_real lim1,
+                            sd_real lim2, sd_real v_min, const work *wk, int64_t qp_passes,
+                            sd_real max_dv, sd_real max_dth)
 {
     const int64_t n = 2 * pb->horizon, horizon = pb->horizon, n_pts = pb->n_pts;
     const int64_t rows = 2 * n_pts * horizon + 2;
-    const double period = pb->period;
-    double *lo = wk->lo, *hi = wk->hi, *a = wk->a, *g = wk->g, *du = wk->du, *trial = wk->trial;
-    double *slack = wk->slack;
+    const sd_real period = pb->period;
+    sd_real *lo = wk->lo, *hi = wk->hi, *a = wk->a, *g = wk->g, *du = wk->du, *trial = wk->trial;
+    sd_real *slack = wk->slack;
     const int64_t max_passes = qp_passes > 0 ? qp_passes : 4 * n + 4;
     int64_t it, i, j, q, capped = 0;
-    for (i = 0; i < n; i++) du[i] = 0.0;
+    for (i = 0; i < n; i++) du[i] = SD_K(0.0);
     project(u, n, x[2], period, lim1, lim2, v_min, lo, hi);
     for (it = 0; it < iterations; it++) {
-        double cost = residuals(pb, x, u, k0, wk->r, wk->jac, wk->dp, 1), step, c = 0.0;
-        double v = x[2];
+        sd_real cost = residuals(pb, x, u, k0, wk->r, wk->jac, wk->dp, 1), step, c = SD_K(0.0);
+        sd_real v = x[2];
         int half;
         cost += effort(u, n, weight);
         for (i = 0; i < n; i++) {
             g[i] = weight * u[i];
-            for (j = 0; j < n; j++) a[i * n + j] = 0.0;
+            for (j = 0; j < n; j++) a[i * n + j] = SD_K(0.0);
         }
         for (q = 0; q < rows; q++) { /* J'J, J'r; a row of period p has columns 0 ... 2p + 1 */
             const int64_t ncol = q < rows - 2 ? (n < 2 * (q / (2 * n_pts)) + 2 ? n
                                                   : 2 * (q / (2 * n_pts)) + 2) : n;
-            const double rq = wk->r[q];
+            const sd_real rq = wk->r[q];
             for (i = 0; i < ncol; i++) {
-                const double jqi = wk->jac[q * n + i];
+                const sd_real jqi = wk->jac[q * n + i];
                 g[i] += jqi * rq;
                 for (j = 0; j <= i; j++) a[i * n + j] += jqi * wk->jac[q * n + j];
             }
         }
         for (i = 0; i < n; i++) {
             for (j = 0; j < i; j++) a[j * n + i] = a[i * n + j];
-            a[i * n + i] = a[i * n + i] * (1.0 + damping) + weight + 1e-18;
+            a[i * n + i] = a[i * n + i] * (SD_K(1.0) + damping) + weight + SD_K(1e-18);
         }
         for (i = 0; i < horizon; i++) { /* the step's bounds: limits, trust region; slack */
             lo[2 * i] = pmax(-lim1 - u[2 * i], -max_dv / period);
@@ -485,17 +530,17 @@ static int64_t gauss_newton(const problem *pb, const double x[4], double *u, int
             lo[2 * i + 1] = pmax(-lim2 - u[2 * i + 1], -max_dth / period);
             hi[2 * i + 1] = pmin(lim2 - u[2 * i + 1], max_dth / period);
             v = v + u[2 * i] * period;
-            slack[i] = pmax(v - v_min, 0.0); /* below a floor no input can lift */
+            slack[i] = pmax(v - v_min, SD_K(0.0)); /* below a floor no input can lift */
         }
         if (qp_step(a, g, lo, hi, slack, period, du, n, max_passes, wk) < 0) capped += 1;
-        step = 1.0;
+        step = SD_K(1.0);
         for (half = 0; half < 5; half++) {
             for (i = 0; i < n; i++) trial[i] = u[i] + step * du[i];
             project(trial, n, x[2], period, lim1, lim2, v_min, lo, hi);
             c = residuals(pb, x, trial, k0, wk->r, wk->jac, wk->dp, 0);
             c += effort(trial, n, weight);
             if (c <= cost) break;
-            step *= 0.5;
+            step *= SD_K(0.5);
         }
         if (c <= cost)
             for (i = 0; i < n; i++) u[i] = trial[i];
@@ -504,24 +549,24 @@ static int64_t gauss_newton(const problem *pb, const double x[4], double *u, int
     return capped;
 }
 
-static void sd_input(const double x[4], const double z[2], const double dz[2],
-                     const double dz1[2], double phi21, double phi22, double period, double *a,
-                     double *w)
+static void sd_input(const sd_real x[4], const sd_real z[2], const sd_real dz[2],
+                     const sd_real dz1[2], sd_real phi21, sd_real phi22, sd_real period, sd_real *a,
+                     sd_real *w)
 {
-    const double e1 = x[2] * cos(x[3]), e2 = x[2] * sin(x[3]);
-    const double t1 = dz1[0] + phi21 * (x[0] - z[0]) + phi22 * (e1 - dz[0]);
-    const double t2 = dz1[1] + phi21 * (x[1] - z[1]) + phi22 * (e2 - dz[1]);
-    const double pi = 3.141592653589793;
-    double turn = atan2(t2, t1) - atan2(e2, e1);
-    turn = turn - 2.0 * pi * floor((turn + pi) / (2.0 * pi));
-    *a = (sqrt(t1 * t1 + t2 * t2) - sqrt(e1 * e1 + e2 * e2)) / period;
+    const sd_real e1 = x[2] * SD_COS(x[3]), e2 = x[2] * SD_SIN(x[3]);
+    const sd_real t1 = dz1[0] + phi21 * (x[0] - z[0]) + phi22 * (e1 - dz[0]);
+    const sd_real t2 = dz1[1] + phi21 * (x[1] - z[1]) + phi22 * (e2 - dz[1]);
+    const sd_real pi = SD_K(3.141592653589793);
+    sd_real turn = SD_ATAN2(t2, t1) - SD_ATAN2(e2, e1);
+    turn = turn - SD_K(2.0) * pi * SD_FLOOR((turn + pi) / (SD_K(2.0) * pi));
+    *a = (SD_SQRT(t1 * t1 + t2 * t2) - SD_SQRT(e1 * e1 + e2 * e2)) / period;
     *w = turn / period;
 }
 
 /* The work arrays of gauss_newton for a horizon H and M points per period in blocks of
- * SD_WORK_DOUBLES(H, M) doubles, SD_QP_INTS(2 H) int64s and 2 H complex numbers (one
+ * SD_WORK_DOUBLES(H, M) reals, SD_QP_INTS(2 H) int64s and 2 H complex numbers (one
  * layout for the simulation's loop and the deliverable). */
-static void work_layout(work *wk, double *mem, int64_t *imem, cplx *dp, int64_t horizon,
+static void work_layout(work *wk, sd_real *mem, int64_t *imem, cplx *dp, int64_t horizon,
                         int64_t n_pts)
 {
     const int64_t n = 2 * horizon, rows = SD_ROWS(horizon, n_pts);
@@ -541,14 +586,14 @@ static void work_layout(work *wk, double *mem, int64_t *imem, cplx *dp, int64_t 
 
 /* The law's options: limits, weights, gains of the initial guess, iteration counts. */
 typedef struct {
-    double damping, weight, lim1, lim2, v_min, sat1, sat2, phi21, phi22, max_dv, max_dth;
+    sd_real damping, weight, lim1, lim2, v_min, sat1, sat2, phi21, phi22, max_dv, max_dth;
     int64_t iterations, first_iterations, qp_passes;
 } plan_options;
 
 /* The law's memory after a step: the sample it read (y_prev; with keep_estimate, the
  * estimate in a lost sample's place) and the saturated first input of the plan (out). */
-static void plan_remember(const work *wk, const plan_options *o, const double y[4],
-                          double y_prev[4], double out[2])
+static void plan_remember(const work *wk, const plan_options *o, const sd_real y[4],
+                          sd_real y_prev[4], sd_real out[2])
 {
     int j;
     for (j = 0; j < 4; j++) y_prev[j] = y[j];
@@ -560,10 +605,10 @@ static void plan_remember(const work *wk, const plan_options *o, const double y[
  * the plan, first_iterations Gauss-Newton steps from y. ref0 = z_d(0), z_d'(0), z_d'(T).
  * Returns the subproblems stopped at the pass limit. */
 static int64_t plan_start(const problem *pb, work *wk, const plan_options *o,
-                          const double y[4], const double ref0[6], double y_prev[4],
-                          double out[2])
+                          const sd_real y[4], const sd_real ref0[6], sd_real y_prev[4],
+                          sd_real out[2])
 {
-    double a0, w0;
+    sd_real a0, w0;
     int64_t i, capped;
     sd_input(y, ref0, ref0 + 2, ref0 + 4, o->phi21, o->phi22, pb->period, &a0, &w0);
     for (i = 0; i < pb->horizon; i++) {
@@ -580,10 +625,10 @@ static int64_t plan_start(const problem *pb, work *wk, const plan_options *o,
  * start), iterations Gauss-Newton steps from the estimate (k0: the preview's offset in
  * pb->zref), then the new memory from the sample y (or, with keep_estimate, from the
  * estimate: lost_samples = "predict"). Returns the subproblems stopped at the pass limit. */
-static int64_t plan_step(const problem *pb, work *wk, const plan_options *o, const double y[4],
-                         int keep_estimate, int64_t k0, double y_prev[4], double out[2])
+static int64_t plan_step(const problem *pb, work *wk, const plan_options *o, const sd_real y[4],
+                         int keep_estimate, int64_t k0, sd_real y_prev[4], sd_real out[2])
 {
-    double xh[4];
+    sd_real xh[4];
     int64_t i, capped;
     zoh_state(pb->c, y_prev, out[0], out[1], pb->period, xh); /* (29) */
     for (i = 0; i < 2 * pb->horizon - 2; i++) wk->u[i] = wk->u[i + 2];
