@@ -17,6 +17,12 @@ from typer.testing import CliRunner
 from sdtrack.cli import app
 from sdtrack.codegen import generate
 from sdtrack.codegen.build import HOST_FLAGS, STRICT_FLAGS, ToolchainError, find_cc
+from sdtrack.codegen.predictive import (
+    FLOAT32_FLAGS,
+    FLOAT32_TOLERANCE,
+    FPU_FLAGS,
+    state_bytes,
+)
 from sdtrack.codegen.sil import run_sil
 from sdtrack.controllers.predictive import PredictiveSD
 from sdtrack.errors import ParameterError
@@ -103,8 +109,6 @@ def test_the_deliverable_is_strict_c99_without_a_heap(tmp_path):
 
 def test_what_the_generated_predictive_law_cannot_do_is_refused():
     law = PredictiveSD(5)
-    with pytest.raises(ParameterError, match="written in double only"):
-        generate(law, Unicycle(), T, float32=True)
     with pytest.raises(ParameterError, match="takes its reference preview from the caller"):
         generate(law, Unicycle(), T, reference=PAPER)
     with pytest.raises(ParameterError, match="runtime_parameters=True"):
@@ -117,8 +121,12 @@ def test_what_the_generated_predictive_law_cannot_do_is_refused():
         generate(PredictiveSD(5, k1=np.array([10.0, 14.0])), Unicycle(), T)
     with pytest.raises(ParameterError, match="nominal sample instants"):
         run_sil(law, PAPER, X0, T, 1.2, plant=Unicycle(), timing=Timing(jitter=0.003))
-    with pytest.raises(ParameterError, match="written in double only"):
-        run_sil(law, PAPER, X0, T, 1.2, plant=Unicycle(), float32=True)
+    from sdtrack.codegen.pil import run_pil
+    from sdtrack.controllers import EstimatorPredictor
+
+    with pytest.raises(ParameterError, match="float32 applies to the predictive law only"):
+        run_pil(EstimatorPredictor(), PAPER, X0, T, 1.2, plant=Unicycle(), arithmetic=None,
+                float32=True)
 
 
 def test_pil_closes_the_loop_on_the_cortex_m4(tmp_path):
@@ -148,3 +156,139 @@ def test_pil_closes_the_loop_on_the_cortex_m4(tmp_path):
         assert res.flash_bytes > 0 and res.stack_bytes > 0
         runs[h] = res
     assert runs[10].instructions_per_step > runs[5].instructions_per_step
+
+
+def _m4_float32(folder, name):
+    """Cross-compile the float32 deliverable for a Cortex-M4 with its FPU, every warning an
+    error and -Wdouble-promotion on."""
+    return subprocess.run(["arm-none-eabi-gcc", *STRICT_FLAGS, *FLOAT32_FLAGS, "-O2",
+                           "-mcpu=cortex-m4", "-mthumb", *FPU_FLAGS, "-DSDTRACK_PLANT_STEP",
+                           "-c", "sdtrack_law.c", "-o", name], cwd=folder,
+                          capture_output=True, text=True, check=False)
+
+
+def test_the_float32_deliverable_has_no_double_in_it(tmp_path):
+    """--float32 writes the same solver text built with SD_FLOAT32: strict C99 with
+    -Wdouble-promotion -Werror on the host and for a Cortex-M4 with -mfloat-abi=hard
+    -mfpu=fpv4-sp-d16, so no float is promoted to double anywhere (a literal without f, a
+    double function); the M4 object calls no soft double routine (__aeabi_d*), no malloc,
+    and the float functions of <math.h>; the double build of the same law calls the double
+    ones. The README's state size is sizeof(sdtrack_state), computed with the ABI's
+    alignment, on the host."""
+    import ctypes
+
+    cc = _cc()
+    claw = generate(PredictiveSD(10), Unicycle(), T, float32=True)
+    assert claw.real == "float"
+    claw.write(tmp_path)
+    assert "#define SD_FLOAT32" in claw.source and "typedef float sdtrack_real" in claw.header
+    proc = _compile(tmp_path, cc, *HOST_FLAGS, *FLOAT32_FLAGS)
+    assert proc.returncode == 0, proc.stderr
+    lib = subprocess.run([*cc, *STRICT_FLAGS, *HOST_FLAGS, *FLOAT32_FLAGS, "-fPIC", "-shared",
+                          "sdtrack_law.c", "-o", "law.so", "-lm"], cwd=tmp_path,
+                         capture_output=True, text=True, check=False)
+    assert lib.returncode == 0, lib.stderr
+    so = ctypes.CDLL(str((tmp_path / "law.so").resolve()))
+    so.sdtrack_state_size.restype = ctypes.c_size_t
+    size = so.sdtrack_state_size()
+    assert size == state_bytes(10, PredictiveSD(10).points, float32=True)
+    assert f"{size} bytes at H = 10" in claw.readme
+    if not shutil.which("arm-none-eabi-gcc"):
+        pytest.skip("the Cortex-M4 build needs gcc-arm-none-eabi (Debian package)")
+    arm = _m4_float32(tmp_path, "law_m4.o")
+    assert arm.returncode == 0, arm.stderr
+    calls = _undefined("arm-none-eabi-nm", tmp_path / "law_m4.o")
+    assert not {c for c in calls if c.startswith("__aeabi_d")}, calls
+    assert not calls & {"malloc", "free", "calloc", "sin", "cos", "sqrt", "atan2"}
+    assert {"sinf", "cosf", "atan2f"} <= calls
+    d64 = tmp_path / "d64"
+    d64.mkdir()
+    generate(PredictiveSD(10), Unicycle(), T).write(d64)
+    arm = subprocess.run(["arm-none-eabi-gcc", *STRICT_FLAGS, "-O2", "-mcpu=cortex-m4",
+                          "-mthumb", "-c", "sdtrack_law.c", "-o", "law_m4.o"], cwd=d64,
+                         capture_output=True, text=True, check=False)
+    assert arm.returncode == 0, arm.stderr
+    calls = _undefined("arm-none-eabi-nm", d64 / "law_m4.o")
+    assert {"sin", "cos", "atan2", "__aeabi_dmul"} <= calls
+
+
+@pytest.mark.parametrize(("law", "limits"), [
+    (PredictiveSD(10), None),
+    (PredictiveSD(5, limits=(400.0, 60.0), v_min=0.5), (400.0, 60.0)),
+], ids=["H10", "H5-limits"])
+def test_float32_sil_stays_within_float_s_resolution_of_the_simulation(law, limits,
+                                                                       tmp_path):
+    """The float32 law in closed loop with the simulation's double plant step, against the
+    double simulate(). The tolerance (FLOAT32_TOLERANCE, 5e-2 relative to max(|value|, 1))
+    is derived from float's unit roundoff u = 2^-24: the law fits positions of up to 50 m
+    (the paper's sinusoid), held to u 50 = 3e-6 m, and one period's input moves a position
+    by T^2 / 2 = 4.5e-4 m per m/s^2, so each rounding of a residual moves a planned input by
+    about u 50 / (T^2 / 2) = 6.6e-3; the pass mark is 7.5 of those (the residuals, the
+    normal matrix and the line search all round; the loop tracks, so steps do not add up).
+    Measured: inputs 2.3e-3 (H10) and 8.3e-3 (H5 with limits), states 2.3e-4 and 1.9e-3.
+    The mismatch is not 0 either: above 1e-9, the C does compute in float."""
+    _cc()
+    res = run_sil(law, PAPER, X0, T, 3.99, plant=Unicycle(), input_limits=limits,
+                  float32=True, workdir=tmp_path)
+    assert res.claw.real == "float"
+    worst = max(res.mismatch().values())
+    assert 1e-9 < worst <= FLOAT32_TOLERANCE, res.report()
+    states = np.abs(res.states_c - res.states_sim) / np.maximum(np.abs(res.states_sim), 1.0)
+    assert states.max() <= FLOAT32_TOLERANCE
+    if limits is not None:
+        assert np.all(np.abs(res.inputs_c) <= np.asarray(limits))
+
+
+def test_cli_codegen_and_sil_of_the_predictive_example_in_float32(tmp_path):
+    """sdtrack codegen --float32 writes float C; sdtrack sil --float32 passes at the
+    predictive law's float budget (the other laws' 1e-3 is not its)."""
+    _cc()
+    out = tmp_path / "c"
+    r = runner.invoke(app, ["codegen", str(EXAMPLES / "predictive.toml"), "--out", str(out),
+                            "--float32"])
+    assert r.exit_code == 0 and "(float)" in r.output, r.output
+    assert "sdtrack_real" in (out / "sdtrack_law.h").read_text()
+    r = runner.invoke(app, ["sil", str(EXAMPLES / "predictive.toml"), "--float32", "--out",
+                            str(tmp_path / "s")])
+    assert r.exit_code == 0 and "SIL passed (<=" in r.output, r.output
+
+
+def test_float32_pil_runs_on_the_cortex_m4_s_fpu(tmp_path):
+    """The float32 step on QEMU's Cortex-M4 with -mfloat-abi=hard -mfpu=fpv4-sp-d16, the FPU
+    enabled at reset (CPACR, pil_startup_fpu.c), the loop closed on the target by the law's
+    own float ZOH step: within FLOAT32_TOLERANCE of the double simulation (its derivation:
+    test_float32_sil_...; the target adds the plant's float step and newlib's sinf, cosf;
+    measured 1.0e-2 at H = 5, 6.2e-4 at H = 10 with the example's limits). The image holds no
+    soft double routine (the double image does); the state is the host's sizeof; and the
+    FPU does the work: the same image started without CPACR faults at the first float
+    instruction, and each step takes fewer instructions than the double step."""
+    from sdtrack.codegen.pil import cross_available, run_pil
+
+    if not cross_available():
+        pytest.skip("PIL needs gcc-arm-none-eabi, libnewlib-arm-none-eabi and qemu-system-arm "
+                    "(Debian packages)")
+    for h in (5, 10):
+        law = PredictiveSD(h)
+        f32 = run_pil(law, PAPER, X0, T, 3.99, plant=Unicycle(), arithmetic=None,
+                      float32=True, workdir=tmp_path / f"f{h}")
+        f64 = run_pil(law, PAPER, X0, T, 3.99, plant=Unicycle(), arithmetic=None,
+                      workdir=tmp_path / f"d{h}")
+        assert f32.real == "float" and f32.tolerance == FLOAT32_TOLERANCE
+        assert f32.passed and max(f32.mismatch().values()) <= FLOAT32_TOLERANCE, f32.report()
+        assert f32.double_routines == () and "__aeabi_dmul" in f64.double_routines
+        assert f32.state_bytes == state_bytes(h, law.points, float32=True)
+        assert f32.state_bytes < f64.state_bytes
+        assert f32.flash_bytes > 0 and f32.stack_bytes > 0
+        assert f32.instructions_per_step < f64.instructions_per_step
+    folder = tmp_path / "f5"
+    gcc = ["arm-none-eabi-gcc", "-mcpu=cortex-m4", "-mthumb", "-Os", *FPU_FLAGS]
+    subprocess.run([*gcc, "-c", "pil_startup.c", "-o", "off.o"], cwd=folder, check=True)
+    subprocess.run([*gcc, "--specs=rdimon.specs", "-T", "pil_cortex_m4.ld", "-Wl,--gc-sections",
+                    "off.o", "pil_main.o", "sdtrack_law.o", "-o", "off.elf", "-lm"],
+                   cwd=folder, check=True)
+    from sdtrack.codegen.pil import QEMU_ARGS
+
+    run = subprocess.run(["qemu-system-arm", *QEMU_ARGS, "-kernel", "off.elf"], cwd=folder,
+                         capture_output=True, text=True, timeout=120, check=False)
+    assert run.returncode != 0 and "PIL: fault" in run.stdout + run.stderr
+    assert "ticks" not in run.stdout

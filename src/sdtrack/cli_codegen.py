@@ -113,7 +113,8 @@ def sil(
     _say(res.report())
     _say(f"Wrote {name} (C and simulation side by side) to {out}")
     worst = max(res.mismatch().values(), default=0.0)
-    tolerance = FLOAT32_SIL_TOLERANCE if float32 else FLOAT_SIL_TOLERANCE
+    tolerance = (getattr(res.claw, "float32_tolerance", FLOAT32_SIL_TOLERANCE) if float32
+                 else FLOAT_SIL_TOLERANCE)  # the predictive law's own float32 budget
     ok = res.bit_true if res.fixed else worst <= tolerance  # inf (NaN on one side) fails
     if not ok:
         _say("SIL FAILED: the C differs from the simulation")
@@ -125,6 +126,8 @@ def sil(
 def pil(
     scenario: ScenarioArg,
     out: OutOption = Path("results"),
+    float32: Annotated[bool, typer.Option("--float32", help="The predictive law: its float "
+                                          "build on the M4's FPU.")] = False,
 ) -> None:
     """Processor in the loop: the integer step cross-compiled for a Cortex-M4 and run under
     QEMU on the simulation's samples (bit for bit), or the predictive law's double step in a
@@ -145,7 +148,7 @@ def pil(
             step(f"scenario {run.name}")
             res = run_pil(run.controller, run.reference, run.x0, run.period, run.t_end,
                           plant=run.plant, arithmetic=run.arithmetic, title=run.name,
-                          input_limits=run.input_limits, timing=run.timing)
+                          input_limits=run.input_limits, timing=run.timing, float32=float32)
             step("cross-compiled the step and ran it under QEMU")
             name = f"{run.name}.pil.md"
             with staged_output(out) as stage:
@@ -160,4 +163,5 @@ def pil(
         _say("PIL FAILED: the target differs from the simulation")
         raise typer.Exit(code=1)
     _say("PIL passed (bit-true on the emulated Cortex-M4)" if res.fixed_point else
-         "PIL passed (within 1e-9 relative, double precision, on the emulated Cortex-M4)")
+         f"PIL passed (within {res.tolerance:g} relative, {res.real}, on the emulated "
+         "Cortex-M4)")

@@ -186,7 +186,7 @@ def _stack_depth(ci: str, root: str = "sdtrack_step") -> int:
 def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: float, *,
             plant: Any, arithmetic: Any, workdir: str | Path | None = None,
             title: str = "", timeout: float = 120.0, input_limits: Any = None,
-            timing: Any = None) -> PilResult:
+            timing: Any = None, float32: bool = False) -> PilResult:
     """Replay the simulation's samples through the generated integer step on QEMU.
 
     Under ``timing`` (:class:`sdtrack.timing.Timing`) the replay is the timed run's: each step
@@ -204,6 +204,8 @@ def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
         Where the C, the objects and the image are written (default: a temporary folder).
     timeout : float
         Seconds the emulator may run.
+    float32 : bool
+        The predictive law's float build on the M4's FPU (that law only).
     """
     from sdtrack.arith.trace import TraceError
     from sdtrack.codegen.law import engine_law
@@ -218,7 +220,10 @@ def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
 
         return run_predictive_pil(controller, reference, x0, period, t_end, plant=plant,
                                   input_limits=input_limits, timing=timing, workdir=workdir,
-                                  title=title, timeout=max(timeout, 600.0))
+                                  title=title, timeout=max(timeout, 600.0), float32=float32)
+    if float32:
+        raise ParameterError("float32=True (--float32): PIL runs the integer-only step of "
+                             "this law; float32 applies to the predictive law only")
     try:
         engine_law(controller, plant)  # a traced law, or why there is no C for it
     except TraceError as err:

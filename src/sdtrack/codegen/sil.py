@@ -22,7 +22,6 @@ import numpy as np
 
 from sdtrack.codegen.build import compile_shared, load_library
 from sdtrack.codegen.law import CLaw, generate
-from sdtrack.errors import ParameterError
 from sdtrack.results import atomic_write_text
 
 
@@ -144,12 +143,9 @@ def run_sil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
     if isinstance(controller, PredictiveSD):  # not traced: its solver's own C text
         from sdtrack.codegen.predictive import run_predictive_sil
 
-        if float32:
-            raise ParameterError("--float32 (float32=True): the predictive law's solver is "
-                                 "written in double only")
         return run_predictive_sil(controller, reference, x0, period, t_end, plant=plant,
                                   input_limits=input_limits, timing=timing, workdir=workdir,
-                                  title=title)
+                                  title=title, float32=float32)
     sim = simulate(controller, reference, x0, period, t_end, plant=plant,
                    arithmetic=arithmetic, timing=timing, input_limits=input_limits)
     limits = (np.full(len(plant.input_names), np.inf) if input_limits is None
