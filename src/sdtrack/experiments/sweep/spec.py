@@ -31,6 +31,10 @@ others), ``horizon`` and ``qp_passes`` (its QP's pass limit; default ``4 * 2H + 
 ``numpy.random.default_rng([timing.seed, sdtrack.timing.STREAM, seed, c])``.
 Random axes: ``initial_error`` (``disk`` of a radius, ``uniform``
 box, ``normal``), ``k1``, ``k2``, ``noise_std`` (``uniform`` or ``normal``, scalar).
+Every axis reaches the simulation: an axis is a grid or a random one, not both, and a grid
+axis only some cases use (``word_length``: fixed point; ``delay``: ``cthold``;
+``estimator``: ``sd``, ``sd_ts``, ``sd_steer``; ``horizon``: ``predictive``) needs a case
+that does.
 The samples of grid point ``g`` are drawn in blocks of :data:`DRAW_BLOCK`: block ``b`` from
 ``numpy.random.default_rng([seed, g, b])``. A case's numbers do not depend on how the sweep
 is chunked or scheduled, and a chunk draws only the blocks it needs, so its cost does not
@@ -260,6 +264,23 @@ class SweepSpec(_Model):
         return g
 
     def model_post_init(self, __context: Any) -> None:
+        # an axis must reach the simulation: a random axis replaces the grid's values of the
+        # same name, and a law's or the fixed point's own axis does nothing without them
+        both = [a for a in RANDOM_AXES if a in self.grid and getattr(self.random, a)]
+        if both:
+            raise ValueError(f"{both} are both grid and random axes: the random draws would "
+                             "replace the grid's values; keep one of each")
+        laws = set(self.grid.get("controller", [self.base.controller]))
+        for axis, used, by in (
+                ("word_length", "fixed" in self.grid.get("arithmetic", [self.base.arithmetic]),
+                 "arithmetic = 'fixed'"),
+                ("delay", "cthold" in laws, "controller 'cthold'"),
+                ("estimator", bool(laws & {"sd", "sd_ts", "sd_steer"}),
+                 "controller 'sd', 'sd_ts' or 'sd_steer'"),
+                ("horizon", "predictive" in laws, "controller 'predictive'")):
+            if axis in self.grid and not used:
+                raise ValueError(f"grid axis {axis!r} is used by {by} only, and no case of "
+                                 "this sweep has it: every case would be the same")
         # every grid value must give a valid base case; the grid's axes are independent, so
         # that is checked value by value, never by expanding the grid. The reference's
         # parameters act together: their combinations are checked jointly below.
