@@ -89,9 +89,9 @@ def main() -> None:
     x0 = np.broadcast_to(run.x0, (n_loops, 4))
     steps = n_loops * round(run.t_end / run.period)
 
-    def kernel():  # the numba kernel by name: the default engine is the C one
+    def kernel():  # the C engine's fixed-point loop (the simulation, one core)
         simulate(run.controller, run.reference, x0, run.period, run.t_end, plant=run.plant,
-                 arithmetic=run.arithmetic, keep="metrics", engine="numba")
+                 arithmetic=run.arithmetic, keep="metrics", engine="c")
 
     kernel()  # compile or load, then time
     py_ns = median_time(kernel, 3 if args.quick else 7) / steps * 1e9
@@ -99,8 +99,8 @@ def main() -> None:
     print(f"generated C, 16-bit fixed point (sdtrack_step, -O2): {fixed_ns:8.1f} ns/step")
     print(f"the same, -O2 -DSDTRACK_UNROLL (CORDIC unrolled):     {unrolled_ns:8.1f} ns/step")
     print(f"generated C, float64 (sdtrack_step_f64, -O2):        {float_ns:8.1f} ns/step")
-    print(f"Python fixed-point kernel (numba, law + ADC + plant): {py_ns:8.1f} ns/step")
-    print(f"ratio Python kernel / generated fixed-point C:       {py_ns / fixed_ns:8.2f}")
+    print(f"simulation's fixed-point loop (law + ADC + plant):   {py_ns:8.1f} ns/step")
+    print(f"ratio simulation loop-step / generated step:         {py_ns / fixed_ns:8.2f}")
     print(f"ratio generated fixed point / float64 C:             {fixed_ns / float_ns:8.2f}")
 
 

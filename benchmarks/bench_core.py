@@ -1,16 +1,16 @@
 """Benchmark of the core simulator (float64), all figures measured in the same run.
 
-1. One paper run (SD law, RK4 estimator, T = 30 ms, N = 133 periods): sdtrack's compiled
-   kernel, sdtrack's numpy engine, and the obvious implementation, a Python loop calling
-   ``scipy.integrate.solve_ivp`` on every hold interval (``tests/independent.py``).
+1. One paper run (SD law, RK4 estimator, T = 30 ms, N = 133 periods): sdtrack's default
+   engine (the C one where a compiler works), sdtrack's numpy engine, and the obvious
+   implementation, a Python loop calling ``scipy.integrate.solve_ivp`` on every hold interval
+   (``tests/independent.py``).
 2. Batches of 10 000 and 100 000 closed loops with random initial errors (uniform in
-   [-10, 10] m per axis): trajectory-steps per second, compiled kernel against the numpy
-   reference engine (the same loop on arrays: the obvious vectorized alternative), and the
-   compiled kernel keeping only the metrics (``keep="metrics"``, as sweeps do).
-3. The C engine (:mod:`sdtrack.engine.c_kernel`): the same batches, against the numba kernel
-   on one core; ``engine="c"`` (the numba kernel's bits) and ``engine="c-vector"`` (glibc's
-   vector sin/cos/atan2), keeping trajectories or only the metrics.
-4. The kinematic car (general SD law of Section III, r = 3) at T = 10 ms over 10 s: the traced
+   [-10, 10] m per axis): trajectory-steps per second of the C engine, ``engine="c"`` (the
+   reference loop's bits) and ``engine="c-vector"`` (glibc's vector sin/cos/atan2), on one
+   core and on every core, keeping trajectories or only the metrics (``keep="metrics"``, as
+   sweeps do), against the numpy reference engine (the same loop on arrays: the obvious
+   vectorized alternative).
+3. The kinematic car (general SD law of Section III, r = 3) at T = 10 ms over 10 s: the traced
    law compiled, against the same law on numpy arrays run by its loop over time steps.
 
 Run: ``python benchmarks/bench_core.py [--quick]``. The machine may be shared and noisy:
@@ -66,62 +66,47 @@ def main() -> None:
     print(f"python loop + solve_ivp (DOP853)  {naive * 1e3:9.1f} ms")
     print(f"speed-up over the solve_ivp loop  {naive / single:9.0f} x")
 
-    print("\n== batches: SD, RK4, T = 30 ms, random initial errors ==")
-    print("trajectory-steps/s: the numba kernel on one core, on every core (numba threads),"
-          " every core keeping only the metrics; the numpy reference engine")
-    print(f"{'loops':>8} {'one core':>10} {'all cores':>10} {'metrics':>10} {'numpy':>10}"
-          f" {'1 core/numpy':>13}")
-    rng = np.random.default_rng(0)
     sizes = (10_000,) if args.quick else (10_000, 100_000)
-    for n in sizes:
-        xb = ref.initial_state(rng.uniform(-10, 10, (n, 2)))
-        run.PARALLEL_FROM = 10**12
-        t1 = median_time(lambda xb=xb: simulate(ctrl, ref, xb, T, t_end, engine="numba"), rep)
-        run.PARALLEL_FROM = 1
-        tk = median_time(lambda xb=xb: simulate(ctrl, ref, xb, T, t_end, engine="numba"), rep)
-        tm = median_time(lambda xb=xb: simulate(ctrl, ref, xb, T, t_end, keep="metrics",
-                                                engine="numba"), rep)
-        tn = median_time(lambda xb=xb: simulate(ctrl, ref, xb, T, t_end, engine="numpy"),
-                         max(rep // 2, 2))
-        steps = n * N
-        print(f"{n:>8} {steps / t1:>10.3g} {steps / tk:>10.3g} {steps / tm:>10.3g}"
-              f" {steps / tn:>10.3g} {tn / t1:>13.1f}")
     c_engine_runs(ctrl, ref, t_end, rep, sizes)
     car_runs(rep)
 
 
 def c_engine_runs(ctrl, ref, t_end, rep, sizes) -> None:
-    """The C engine beside the numba kernel: ``engine="c"`` (the numba kernel's bits) and
-    ``engine="c-vector"`` (libmvec's vector sin/cos/atan2), on one core and on every core."""
+    """The C engine's throughput, ``engine="c"`` and ``engine="c-vector"``, on one core and
+    on every core, against the numpy reference engine on the same batches."""
     from sdtrack.codegen.build import ToolchainError
 
-    rng = np.random.default_rng(1)
+    rng = np.random.default_rng(0)
     try:
         for engine in ("c", "c-vector"):
             simulate(ctrl, ref, ref.initial_state((1.0, 1.0)), T, t_end, engine=engine)
     except ToolchainError as err:
         print(f"\n(C engine skipped: {err})")
         return
-    print("\n== the C engine: the same batches, trajectory-steps/s ==")
-    print(f"{'loops':>8} {'numba 1 core':>13} {'c 1 core':>9} {'c/numba':>8} "
-          f"{'c-vector 1':>11} {'vector/numba':>13} {'vector metrics':>15} "
-          f"{'vector all':>11} {'vector all, metrics':>20}")
+    print("\n== batches: SD, RK4, T = 30 ms, random initial errors ==")
+    print("trajectory-steps/s; 1: one core, all: every core (threads over slices of the "
+          "batch), m: keeping only the metrics")
+    print(f"{'loops':>8} {'c 1':>9} {'c all':>9} {'c all m':>9} {'vec 1':>9} {'vec 1 m':>9} "
+          f"{'vec all':>9} {'vec all m':>10} {'numpy':>9} {'c 1/numpy':>10} "
+          f"{'vec 1/c 1':>10}")
     for n in sizes:
         xb = ref.initial_state(rng.uniform(-10, 10, (n, 2)))
         steps = n * N
 
-        def timed(engine, keep="trajectories", xb=xb):
+        def timed(engine, keep="trajectories", xb=xb, r=rep):
             return median_time(lambda: simulate(ctrl, ref, xb, T, t_end, engine=engine,
-                                                keep=keep), rep)
+                                                keep=keep), r)
 
         run.PARALLEL_FROM = 10**12
-        tn, tc = timed("numba"), timed("c")
-        tv, tvm = timed("c-vector"), timed("c-vector", "metrics")
+        tc, tv, tvm = timed("c"), timed("c-vector"), timed("c-vector", "metrics")
+        tn = timed("numpy", r=max(rep // 2, 2))
         run.PARALLEL_FROM = 1
+        tca, tcam = timed("c"), timed("c", "metrics")
         tva, tvam = timed("c-vector"), timed("c-vector", "metrics")
-        print(f"{n:>8} {steps / tn:>13.3g} {steps / tc:>9.3g} {tn / tc:>8.2f} "
-              f"{steps / tv:>11.3g} {tn / tv:>13.2f} {steps / tvm:>15.3g} "
-              f"{steps / tva:>11.3g} {steps / tvam:>20.3g}")
+        print(f"{n:>8} {steps / tc:>9.3g} {steps / tca:>9.3g} {steps / tcam:>9.3g} "
+              f"{steps / tv:>9.3g} {steps / tvm:>9.3g} {steps / tva:>9.3g} "
+              f"{steps / tvam:>10.3g} {steps / tn:>9.3g} {tn / tc:>10.1f} {tc / tv:>10.2f}")
+    run.PARALLEL_FROM = 4096
 
 
 def car_runs(rep: int) -> None:

@@ -33,7 +33,7 @@ from sdtrack.bound import BoundNotConverged, optimal_bound
 from sdtrack.controllers import EstimatorPredictor
 from sdtrack.controllers.nmpc import casadi_available
 from sdtrack.controllers.predictive import PredictiveSD
-from sdtrack.engine import predictive_kernel as pk
+from sdtrack.engine import c_predictive as pk
 from sdtrack.experiments import predictive as ex
 from sdtrack.references import Sinusoid
 from sdtrack.simulate import simulate

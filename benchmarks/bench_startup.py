@@ -46,14 +46,12 @@ def main() -> None:
     args = ap.parse_args()
     rep = args.repeats
     tmp = Path(tempfile.mkdtemp(prefix="sdtrack-bench-"))
-    warm_env = {**os.environ, "SDTRACK_CACHE_DIR": str(tmp / "warm-kernels"),
-                "NUMBA_CACHE_DIR": str(tmp / "warm-numba")}
+    warm_env = {**os.environ, "SDTRACK_CACHE_DIR": str(tmp / "warm-kernels")}
     wall([*SDTRACK, "reproduce", "--out", str(tmp / "prime")], warm_env)  # fill the cache
 
     cold = []
     for i in range(rep):
-        env = {**os.environ, "SDTRACK_CACHE_DIR": str(tmp / f"cold{i}-kernels"),
-               "NUMBA_CACHE_DIR": str(tmp / f"cold{i}-numba")}
+        env = {**os.environ, "SDTRACK_CACHE_DIR": str(tmp / f"cold{i}-kernels")}
         cold.append(wall([*SDTRACK, "reproduce", "--out", str(tmp / f"cold{i}")], env))
     warm = [wall([*SDTRACK, "reproduce", "--out", str(tmp / f"warm{i}")], warm_env)
             for i in range(rep)]
@@ -62,7 +60,7 @@ def main() -> None:
     sim = [wall([*SDTRACK, "simulate", str(ROOT / "examples" / "paper.toml"), "--out",
                  str(tmp / f"sim{i}")], warm_env) for i in range(rep)]
 
-    os.environ.update({k: warm_env[k] for k in ("SDTRACK_CACHE_DIR", "NUMBA_CACHE_DIR")})
+    os.environ["SDTRACK_CACHE_DIR"] = warm_env["SDTRACK_CACHE_DIR"]
     from sdtrack.controllers import EstimatorPredictor
     from sdtrack.references import Sinusoid
     from sdtrack.simulate import simulate

@@ -23,7 +23,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=1_000_000)
     ap.add_argument("--chunk", type=int, default=10_000)
-    ap.add_argument("--engine", default="auto", choices=("auto", "numba", "c", "c-vector"),
+    ap.add_argument("--engine", default="auto", choices=("auto", "numpy", "c", "c-vector"),
                     help="the sweep's engine (default auto)")
     args = ap.parse_args()
     spec = parse_sweep({

@@ -178,15 +178,15 @@ def test_help_everywhere(cmd):
 
 @pytest.mark.parametrize("example", ["paper_jitter.toml", "predictive.toml", "car.toml",
                                      "curvature_unicycle_fixed16.toml"])
-def test_runs_on_the_c_engine_never_import_numba(tmp_path, example):
-    """Where a C compiler works, a timed run (the scheduler's C twin), the predictive law
-    (its C loop), the car's general law and an autoscaled fixed-point run (its ranges
-    recorded by the numpy reference engine, which calls libm through engine/c/libm.c) run
-    without numba: here it cannot be imported at all (it costs a process about 0.4 s)."""
+def test_runs_never_import_numba(tmp_path, example):
+    """numba is no dependency: a timed run (the scheduler's C twin), the predictive law (its
+    C loop), the car's general law and an autoscaled fixed-point run (its ranges recorded by
+    the numpy reference engine, which calls libm through engine/c/libm.c) run with numba
+    made impossible to import."""
     from sdtrack.engine.c_build import available
 
     if not available():
-        pytest.skip("no C compiler: the numba kernels are the engine")
+        pytest.skip("no C compiler: the predictive law needs one")
     fake = tmp_path / "fake" / "numba"
     fake.mkdir(parents=True)
     (fake / "__init__.py").write_text('raise ImportError("numba was imported")\n')

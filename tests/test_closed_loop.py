@@ -76,14 +76,14 @@ def test_error_transition_is_expm():
 
 def test_wrap_angle_half_open_interval():
     from sdtrack.arith import FLOAT64
-    from sdtrack.engine import scalar_math
+    from sdtrack.engine import array_math
 
     a = np.array([np.pi, -np.pi, 3 * np.pi, -3 * np.pi, 0.1, 7.0, -7.0])
     w = FLOAT64.wrap_angle(a)
     assert np.all(w > -np.pi) and np.all(w <= np.pi)
     np.testing.assert_allclose(np.exp(1j * w), np.exp(1j * a), atol=1e-14)
     np.testing.assert_allclose(w[:2], [np.pi, np.pi])
-    assert [scalar_math.wrap_angle(v) for v in a] == list(w)
+    assert [array_math.wrap_angle(v) for v in a] == list(w)
 
 
 def test_batch_equals_single_bit_for_bit(rng):
@@ -114,10 +114,10 @@ def test_batch_axes_and_reference_lists():
 
 
 @pytest.mark.parametrize("ctrl", [EstimatorPredictor(), CTHold(delay=1)], ids=["sd", "cthold"])
-def test_numba_and_numpy_engines_agree(ctrl):
-    a = simulate(ctrl, REF, X0, 0.005, 2.0, engine="numba")
+def test_default_and_numpy_engines_agree(ctrl):
+    a = simulate(ctrl, REF, X0, 0.005, 2.0)
     b = simulate(ctrl, REF, X0, 0.005, 2.0, engine="numpy")
-    np.testing.assert_allclose(a.states, b.states, rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(a.states, b.states)
 
 
 def test_paper_claim_sd_tracks_at_30ms(paper_runs):

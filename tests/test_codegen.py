@@ -210,8 +210,8 @@ runner = CliRunner()
 @needs_cc
 def test_cli_sil_outputs_equal_the_simulate_csv(tmp_path, monkeypatch):
     """The C's U_k are the u columns of `sdtrack simulate`'s CSV, written the same way (the
-    simulation on the numba kernel, not on generated C)."""
-    monkeypatch.setenv("SDTRACK_ENGINE", "numba")
+    simulation on the Python reference loop, not on generated C)."""
+    monkeypatch.setenv("SDTRACK_ENGINE", "numpy")
     sc = EXAMPLES / "paper_fixed16.toml"
     assert runner.invoke(app, ["simulate", str(sc), "--out", str(tmp_path / "sim")]).exit_code \
         == 0
@@ -437,11 +437,9 @@ def test_sil_counts_a_saturated_parameter_as_the_simulation_does():
     assert res.bit_true, res.report()
 
 
-def test_c_primitives_at_the_extremes_equal_both_intops_flavours(prims):
+def test_c_primitives_at_the_extremes_equal_the_numpy_primitives(prims):
     """The edges: samples of +-inf, NaN and beyond 2^63 LSB through the ADC, shifts of 64 bits
-    and more, in the C, the numpy and the numba primitives alike."""
-    from sdtrack.arith.intops import NUMBA_INTOPS as J
-
+    and more, in the C and the numpy primitives alike (scalars in, as one loop feeds them)."""
     c = ctypes.c_uint32(0)
     for value in (np.inf, -np.inf, np.nan, 1e19, -1e19, 4.0e18, 2.0**62, -0.0, 0.5, -0.5,
                   2.5, -2.5):
@@ -449,14 +447,13 @@ def test_c_primitives_at_the_extremes_equal_both_intops_flavours(prims):
             cn, c.value = _cnt(), 0
             got = prims.t_quantize(value, 2.0**8, mode, 16, sgn, om, 4.0e18, ctypes.byref(c))
             want = int(I.adc(np.array([value]), 8, mode, 16, sgn, om, cn, 0)[0])
-            cj = np.zeros(1, dtype=np.int64)
-            assert got == want == int(J.adc(value, 8, mode, 16, sgn, om, cj, 0)), (value, mode)
-            assert c.value == cn[0, 0] == cj[0]
+            assert got == want, (value, mode)
+            assert c.value == cn[0, 0]
     for v, s in itertools.product((5, -5, 2**40 + 3, -(2**40) - 3), (-70, -64, -63, 62, 63,
                                                                        64, 70)):
         for mode in range(6):
             want = int(I.round_shift(np.int64(v), s, mode))
-            assert prims.t_round_shift(v, s, mode) == want == int(J.round_shift(v, s, mode))
+            assert prims.t_round_shift(v, s, mode) == want
 
 
 @needs_cc

@@ -38,7 +38,7 @@ class GainUnicycle(Unicycle):
         return lambda x, u, tau: step(x, self._scaled(xp, u), tau)
 
 
-def _kernel_name(law, plant, fixed=False, flavour="numba"):
+def _kernel_name(law, plant, fixed=False, flavour="numpy"):
     return cache.kernel_name(codegen.module_source(trace_loop(law, plant, fixed), flavour))
 
 
@@ -78,41 +78,42 @@ def test_cache_key_changes_with_law_plant_and_version(monkeypatch):
 
 
 _WARM = """
+import sys
 import numpy as np
 from sdtrack.controllers import CTHold
-from sdtrack.engine import run
-from sdtrack.engine.program import trace_loop
 from sdtrack.references import Sinusoid
 from sdtrack.simulate import simulate
-from sdtrack.systems import Unicycle
 ref = Sinusoid.paper()
 r = simulate(CTHold(delay=2), ref, ref.initial_state(np.array([1.0, 1.0])), 0.01, 0.5,
-             engine="numba")
-k = run.kernel_module(trace_loop(CTHold(delay=2), Unicycle(), False), "numba").kernel
-print(sum(k.stats.cache_hits.values()), sum(k.stats.cache_misses.values()),
-      repr(float(r.errors[-1])))
+             engine=sys.argv[1])
+print(repr(float(r.errors[-1])))
 """
 
 
+@pytest.mark.skipif(not __import__("shutil").which("gcc") and not __import__("shutil").which(
+    "cc"), reason="the C engine needs a C compiler")
 def test_a_new_process_loads_the_kernel_instead_of_compiling(tmp_path):
+    """The C engine's library and the reference loop's module are built once into the cache
+    folder; a new process loads them (the files stay untouched) and gives the same answer; a
+    damaged module is rewritten from the program, not trusted."""
     env = {**os.environ, cache.ENV_VAR: str(tmp_path)}
 
-    def run():
-        out = subprocess.run([sys.executable, "-c", _WARM], env=env, capture_output=True,
-                             text=True, check=True, timeout=300)
-        hits, misses, err = out.stdout.split()
-        return int(hits), int(misses), err
+    def run(engine):
+        out = subprocess.run([sys.executable, "-c", _WARM, engine], env=env,
+                             capture_output=True, text=True, check=True, timeout=300)
+        return out.stdout.strip()
 
-    cold = run()
-    assert cold[0] == 0 and cold[1] == 1  # compiled once
-    assert list(tmp_path.glob("sdtrack_kernel_*.py"))
-    warm = run()
-    assert warm[0] == 1 and warm[1] == 0  # loaded from disk
-    assert warm[2] == cold[2]
-    # A damaged cache file is rewritten from the program, not trusted.
-    for f in tmp_path.glob("sdtrack_kernel_*.py"):
+    cold = run("c")
+    libs = {f: f.stat().st_mtime_ns for f in tmp_path.glob("sdtrack_c_*.so")}
+    assert libs  # compiled once
+    assert run("c") == cold
+    assert {f: f.stat().st_mtime_ns for f in tmp_path.glob("sdtrack_c_*.so")} == libs
+    assert run("numpy") == cold  # the reference loop: the C engine's bits
+    modules = list(tmp_path.glob("sdtrack_kernel_*.py"))
+    assert modules
+    for f in modules:
         f.write_text("raise RuntimeError('damaged')\n")
-    assert run()[2] == cold[2]
+    assert run("numpy") == cold
 
 
 def test_controllers_refuse_plants_they_are_not_written_for():
@@ -156,11 +157,11 @@ def _random_hold_cases(plant, rng, n=100):
 @pytest.mark.parametrize("plant", [KinematicCar(), CurvatureUnicycle()], ids=lambda p: p.name)
 def test_rk_hold_step_agrees_with_dop853(plant, rng):
     """Plants without a closed form: hold_substeps RK4 steps per interval, within 1e-10
-    (relative to max(1, |x|)) of DOP853 at rtol = atol = 1e-13, compiled and on numpy alike."""
-    from sdtrack.engine.run import compiled_hold
+    (relative to max(1, |x|)) of DOP853 at rtol = atol = 1e-13, traced and on numpy alike."""
+    from sdtrack.engine.run import reference_hold
 
     x, u = _random_hold_cases(plant, rng)
-    step = compiled_hold(plant)
+    step = reference_hold(plant)
     for tau in (0.01, 0.03):
         ref = plant.dop853_step(x, u, tau)
         got = np.stack(plant.hold_step()(tuple(x.T), tuple(u.T), tau), axis=-1)
@@ -187,7 +188,7 @@ def test_every_plant_batch_equals_alone_bit_for_bit(plant, rng):
     assert np.all(np.isfinite(res.states))
 
 
-@pytest.mark.parametrize("engine", ["numba", "numpy"])
+@pytest.mark.parametrize("engine", ["auto", "numpy"])
 def test_metrics_only_run_matches_the_full_run(engine, rng):
     """keep="metrics" folds the metrics in while running (no trajectory kept): the same
     values as the full run's metrics (RMS: sequential sum against numpy's pairwise mean,
@@ -292,14 +293,13 @@ def test_car_in_16_bit_fixed_point():
     np.testing.assert_array_equal(fx.inputs, ref_engine.inputs)
 
 
-@pytest.mark.parametrize("engine", ["numba", "auto"])
-def test_reference_engine_gives_the_kernel_bits_in_float(rng, engine):
-    """The numpy reference engine calls the C library's sin, cos and atan2 as the compiled
-    kernels do (numpy's own may be SIMD versions differing in the last ulp): same bits as
-    the numba kernel and as the default engine (the C one where a compiler works)."""
+def test_reference_engine_gives_the_kernel_bits_in_float(rng):
+    """The numpy reference engine calls the C library's sin, cos and atan2 as the C engine
+    does (numpy's own may be SIMD versions differing in the last ulp): the default engine's
+    bits (the C one where a compiler works)."""
     x0 = REF.initial_state(rng.uniform(-10, 10, (200, 2)))
     for law in (EstimatorPredictor(), CTHold()):
-        a = simulate(law, REF, x0, 0.03, 1.5, engine=engine)
+        a = simulate(law, REF, x0, 0.03, 1.5)
         b = simulate(law, REF, x0, 0.03, 1.5, engine="numpy")
         np.testing.assert_array_equal(a.states, b.states)
 
@@ -334,9 +334,10 @@ needs_cc = pytest.mark.skipif(
 
 
 @needs_cc
-def test_c_engine_matches_the_numba_kernel_and_keeps_loops_independent():
+def test_c_engine_matches_the_reference_loop_and_keeps_loops_independent():
     """engine='c' runs the same program in the same IEEE order with the C library's scalar
-    sin/cos/atan2, as the numba kernel does: the same bits (with noise and binding limits);
+    sin/cos/atan2, as the Python reference loop does: the same bits (with noise and binding
+    limits);
     a loop gives the same bits alone, in any lane, in any batch, serial or threaded;
     metrics-only folds the same metrics."""
     from sdtrack.controllers import EstimatorPredictor
@@ -349,7 +350,7 @@ def test_c_engine_matches_the_numba_kernel_and_keeps_loops_independent():
     lim = np.array([400.0, 60.0])
     noise = 1e-3 * np.random.default_rng(4).standard_normal((37, 134, 4))
     kw = dict(input_limits=lim, measurement_noise=noise)
-    a = simulate(law, ref, x0, 0.03, 3.99, engine="numba", **kw)
+    a = simulate(law, ref, x0, 0.03, 3.99, engine="numpy", **kw)
     c = simulate(law, ref, x0, 0.03, 3.99, engine="c", **kw)
     assert np.array_equal(a.states, c.states) and np.array_equal(a.inputs, c.inputs)
     assert np.all(np.abs(c.inputs) <= lim)
@@ -411,22 +412,23 @@ def test_c_engine_general_law_and_cthold():
     plant, ref = KinematicCar(), FigureEight(size=20.0, angular_rate=0.3)
     x0 = plant.beta(ref.derivatives(np.zeros(1))[:, :3])[0] + [0.5, -0.5, 0, 0, 0, 0]
     law = FlatEstimatorPredictor(gains=(27.0, 27.0, 9.0))
-    a = simulate(law, ref, x0, 0.05, 10.0, plant=plant, engine="numba")
+    a = simulate(law, ref, x0, 0.05, 10.0, plant=plant, engine="numpy")
     c = simulate(law, ref, x0, 0.05, 10.0, plant=plant, engine="c")
     assert np.array_equal(a.states, c.states)
     sin = Sinusoid()
     x0 = sin.initial_state((10.0, 2.0))
-    a = simulate(CTHold(delay=1), sin, x0, 0.005, 3.99, engine="numba")  # tracks: 0.19 m
+    a = simulate(CTHold(delay=1), sin, x0, 0.005, 3.99, engine="numpy")  # tracks: 0.19 m
     c = simulate(CTHold(delay=1), sin, x0, 0.005, 3.99, engine="c")
     assert np.array_equal(a.states, c.states)
 
 
 @needs_cc
 @pytest.mark.parametrize("controller", ["sd", "cthold"])
-def test_c_engine_fixed_point_gives_the_numba_kernels_bits(controller):
+def test_c_engine_fixed_point_gives_the_reference_loops_bits(controller):
     """In fixed point the C engine runs the generated integer-only law (an independent
     implementation of the primitives) with the scalar libm plant: states, inputs and overflow
-    counts equal the numba kernel's, with per-loop gains read at run time."""
+    counts equal the Python reference loop's (numpy primitives), with per-loop gains read at
+    run time."""
     from sdtrack.arith.fixed import FixedPoint
     from sdtrack.controllers import CTHold, EstimatorPredictor
     from sdtrack.experiments.paper import shipped_type_table
@@ -439,7 +441,7 @@ def test_c_engine_fixed_point_gives_the_numba_kernels_bits(controller):
     k1, k2 = rng.uniform(10, 18, 9), rng.uniform(80, 120, 9)
     law = EstimatorPredictor(k1, k2) if controller == "sd" else CTHold(k1, k2)
     fx = FixedPoint(shipped_type_table(controller))
-    a = simulate(law, ref, x0, 0.03, 3.99, arithmetic=fx, engine="numba")
+    a = simulate(law, ref, x0, 0.03, 3.99, arithmetic=fx, engine="numpy")
     c = simulate(law, ref, x0, 0.03, 3.99, arithmetic=fx, engine="c")
     assert np.array_equal(a.states, c.states, equal_nan=True)
     assert np.array_equal(a.inputs, c.inputs, equal_nan=True)
@@ -451,9 +453,14 @@ def test_unknown_engine_override_is_refused(monkeypatch):
     """$SDTRACK_ENGINE is an input at the boundary: a value that names no engine is refused
     with the allowed ones, not silently ignored."""
     monkeypatch.setenv("SDTRACK_ENGINE", "gpu")
-    with pytest.raises(ParameterError, match=r"\$SDTRACK_ENGINE must be 'numba' or 'c'.*'gpu'"):
+    with pytest.raises(ParameterError, match=r"\$SDTRACK_ENGINE must be 'c' or 'numpy'.*'gpu'"):
         simulate(EstimatorPredictor(), REF, X0, 0.03, 0.3)
     monkeypatch.setenv("SDTRACK_ENGINE", "numba")
+    with pytest.raises(ParameterError, match=r"\$SDTRACK_ENGINE must be 'c' or 'numpy'"):
+        simulate(EstimatorPredictor(), REF, X0, 0.03, 0.3)
+    with pytest.raises(ParameterError, match=r"engine='numba' is gone.*'numpy'"):
+        simulate(EstimatorPredictor(), REF, X0, 0.03, 0.3, engine="numba")
+    monkeypatch.setenv("SDTRACK_ENGINE", "numpy")
     forced = simulate(EstimatorPredictor(), REF, X0, 0.03, 0.3)
     monkeypatch.delenv("SDTRACK_ENGINE")
     np.testing.assert_array_equal(forced.states, simulate(EstimatorPredictor(), REF, X0,
@@ -462,14 +469,14 @@ def test_unknown_engine_override_is_refused(monkeypatch):
 
 def test_reference_engines_libm_twins_agree_bit_for_bit(rng):
     """The numpy reference engine's sin, cos and atan2: the C library through
-    engine/c/libm.c (with a compiler) and through numba ufuncs (without) give the same
+    engine/c/libm.c (with a compiler) and through Python's math module (without) give the same
     bits, on ordinary and on huge arguments, scalars and arrays alike."""
     from sdtrack.engine import array_math, c_libm
     from sdtrack.engine.c_build import available
 
     if not available():
         pytest.skip("no C compiler")
-    c, nb = c_libm.functions(), array_math._numba_ufuncs()
+    c, nb = c_libm.functions(), array_math.math_module_libm()
     a = np.concatenate([rng.normal(scale=10.0, size=5000), [0.0, -0.0, 1e22, -3e300, np.pi]])
     b = rng.normal(size=a.size)
     for name in ("sin", "cos"):

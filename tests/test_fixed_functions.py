@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sdtrack.arith.fixedtypes import CEILING, FLOOR, NEAREST, SATURATE
-from sdtrack.arith.intops import ANGLE_FRAC, NUMBA_INTOPS, NUMPY_INTOPS, TRIG_FRAC
+from sdtrack.arith.intops import ANGLE_FRAC, NUMPY_INTOPS, TRIG_FRAC
 
 RNG = np.random.default_rng(2024)
 
@@ -102,19 +102,3 @@ def test_wrap_angle_raw():
     w = NUMPY_INTOPS.wrap_angle_raw(a, pi_raw, two_pi)
     assert np.all((w > -pi_raw) & (w <= pi_raw))
     assert np.all((a - w) % two_pi == 0)
-
-
-def test_flavours_agree_bit_for_bit():
-    a = RNG.integers(-(2**34), 2**34, 200)
-    b = RNG.integers(1, 2**20, 200)
-    cnt_v, c1 = _cnt(200), np.zeros(4, dtype=np.int64)
-    cv, sv = NUMPY_INTOPS.sincos(a, 3, 22)
-    zv = NUMPY_INTOPS.atan2(a, b, -6, 8, 22)
-    dv = NUMPY_INTOPS.div_cast(a, b, 4, 0, NEAREST, 32, 1, SATURATE, cnt_v, 0)
-    qv = NUMPY_INTOPS.sqrt_cast(np.abs(a), 2, 0, 31, NEAREST, 32, 1, SATURATE, cnt_v, 1)
-    for i in range(0, 200, 7):
-        ai, bi = int(a[i]), int(b[i])
-        assert NUMBA_INTOPS.sincos(ai, 3, 22) == (cv[i], sv[i])
-        assert NUMBA_INTOPS.atan2(ai, bi, -6, 8, 22) == zv[i]
-        assert NUMBA_INTOPS.div_cast(ai, bi, 4, 0, NEAREST, 32, 1, SATURATE, c1, 0) == dv[i]
-        assert NUMBA_INTOPS.sqrt_cast(abs(ai), 2, 0, 31, NEAREST, 32, 1, SATURATE, c1, 1) == qv[i]

@@ -18,7 +18,7 @@ from sdtrack.arith.fixedtypes import (
     quantize_raw,
     rounding_code,
 )
-from sdtrack.arith.intops import NUMBA_INTOPS, NUMPY_INTOPS
+from sdtrack.arith.intops import NUMPY_INTOPS
 from sdtrack.errors import ParameterError
 
 APY_Q = {
@@ -98,7 +98,7 @@ def test_float_to_raw_rounds_the_exact_value(x, frac, rounding):
     assert int(float_to_raw(x, t)[0]) == q
 
 
-def test_compiled_and_numpy_primitives_agree_with_the_quantizer():
+def test_numpy_primitives_agree_with_the_quantizer():
     rng = np.random.default_rng(5)
     raw = rng.integers(-(2**45), 2**45, 300)
     for mode in ROUNDING_MODES:
@@ -110,11 +110,6 @@ def test_compiled_and_numpy_primitives_agree_with_the_quantizer():
                                     0)
             np.testing.assert_array_equal(vec, ref)
             np.testing.assert_array_equal(cnt[0], flags)
-            c1 = np.zeros(1, dtype=np.int64)
-            scal = [NUMBA_INTOPS.cast(int(v), 17, rounding_code(mode), 16, 1, overflow_code(om),
-                                      c1, 0) for v in raw[:40]]
-            np.testing.assert_array_equal(scal, ref[:40])
-            assert c1[0] == flags[:40].sum()
 
 
 def test_nan_reaches_the_adc_as_an_overflow():

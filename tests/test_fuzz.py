@@ -40,11 +40,11 @@ FILES_PER_RUN = {"simulate": 2, "autoscale": 1, "sweep": 1, "types": 1}
 
 
 @pytest.fixture(autouse=True)
-def _numba_engine(monkeypatch):
+def _reference_engine(monkeypatch):
     """The commands would compile a C kernel for every random type table (the C engine bakes
-    the table in); the CLI's robustness is the same on the numba kernel, which compiles one
-    kernel per program."""
-    monkeypatch.setenv("SDTRACK_ENGINE", "numba")
+    the table in); the CLI's robustness is the same on the numpy reference engine, which
+    compiles nothing (and the valid runs are 2 to 4 periods long)."""
+    monkeypatch.setenv("SDTRACK_ENGINE", "numpy")
 
 
 def fuzz_settings(test: str):

@@ -244,7 +244,7 @@ def test_every_representable_fraction_length_runs():
         for frac in (-max_fraction_length(16), max_fraction_length(16)):
             for word in (2, 32):
                 table = TypeTable({k: NumericType(True, word, frac) for k in names})
-                for engine in ("numba", "numpy"):
+                for engine in ("auto", "numpy"):
                     simulate(ctrl, ref, x0, 0.03, 0.09, arithmetic=FixedPoint(table),
                              engine=engine)
 

@@ -51,7 +51,7 @@ def test_the_window_starts_at_its_first_sample():
     e = np.hypot(*(full.states[:, :2] - ref.derivatives(full.times)[:, 0, :]).T)
     j = next(k for k in range(10, len(e) - 1) if e[k] > e[k + 1:].max())
     start = float(full.times[j])
-    for engine in ("c", "numba"):
+    for engine in ("auto", "numpy"):
         run = simulate(EstimatorPredictor(), ref, x0, period, 3.99, engine=engine)
         only = simulate(EstimatorPredictor(), ref, x0, period, 3.99, engine=engine,
                         keep="metrics", steady_state_from=start)

@@ -7,13 +7,13 @@ from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
 from sdtrack.arith import FLOAT64
-from sdtrack.engine.run import compiled_hold
+from sdtrack.engine.run import reference_hold
 from sdtrack.errors import SingularFlatOutputError
 from sdtrack.systems import Unicycle
 
 PLANT = Unicycle()
 STEP = PLANT.zoh_step(FLOAT64)
-STEP_NUMBA = compiled_hold(PLANT)
+STEP_TRACED = reference_hold(PLANT)
 
 
 def dop853(x0, u, tau):
@@ -57,12 +57,14 @@ def test_series_branch_is_continuous_at_switch():
     assert np.max(np.abs(lo - hi)) < 1e-13
 
 
-def test_numba_and_numpy_steps_agree(rng):
+def test_traced_and_numpy_steps_agree(rng):
+    """The hold step as the loops run it (traced, emitted, one loop's scalars) is the plant's
+    zoh_step on numpy arrays."""
     xs = rng.normal(size=(500, 4)) * [10, 10, 20, 3]
     us = rng.normal(size=(500, 2)) * [5, 30]
     vec = np.stack(STEP(tuple(xs.T), tuple(us.T), 0.03), axis=-1)
     for i in range(0, 500, 50):
-        scalar = np.array(STEP_NUMBA(tuple(xs[i]), tuple(us[i]), 0.03))
+        scalar = np.array(STEP_TRACED(tuple(xs[i]), tuple(us[i]), 0.03))
         np.testing.assert_allclose(scalar, vec[i], rtol=1e-14, atol=1e-13)
 
 

@@ -17,7 +17,7 @@ from sdtrack.bound import BoundNotConverged, optimal_bound
 from sdtrack.cli import app
 from sdtrack.controllers import EstimatorPredictor
 from sdtrack.controllers.predictive import PredictiveSD, check_speed_bound
-from sdtrack.engine import predictive_kernel as pk
+from sdtrack.engine import c_predictive as pk
 from sdtrack.errors import ParameterError
 from sdtrack.references import Circle, Sinusoid
 from sdtrack.simulate import simulate
@@ -79,57 +79,57 @@ def test_law_is_causal():
     assert not np.array_equal(base.inputs[k + 1], hit.inputs[k + 1])
 
 
-@pytest.mark.skipif(not __import__("shutil").which("cc") and not __import__("shutil").which(
-    "gcc"), reason="the C loop needs a C compiler")
-def test_c_loop_gives_the_numba_kernels_bits():
-    """engine/c/predictive.c is a second text of the kernel: with noise, binding limits,
-    several horizons, a batch with per-loop references, serial or threaded, the states and
-    inputs are the numba kernel's bits."""
-    from sdtrack.engine import run as engine_run
+def test_each_loop_is_the_same_alone_or_in_any_batch():
+    """With noise, binding limits, several horizons and per-loop references, a loop's states
+    and inputs are the same bits alone, in a batch and in threaded slices of it: the loops
+    share nothing (the C loop keeps every work array per loop)."""
+    from sdtrack.engine import predictive_run
 
     rng = np.random.default_rng(11)
     ref = Sinusoid.paper()
-    x0 = ref.initial_state(rng.uniform(-10, 10, (7, 2)))
-    noise = 1e-3 * rng.standard_normal((7, 134, 4))
+    x0 = ref.initial_state(rng.uniform(-10, 10, (5, 2)))
+    noise = 1e-3 * rng.standard_normal((5, 134, 4))
     for law, lim in ((PredictiveSD(10), None),
                      (PredictiveSD(4, limits=(400.0, 60.0), v_min=0.5), (300.0, 50.0))):
         kw = dict(measurement_noise=noise, input_limits=lim)
-        a = simulate(law, ref, x0, 0.03, 3.99, engine="numba", **kw)
-        b = simulate(law, ref, x0, 0.03, 3.99, engine="c", **kw)
-        assert np.array_equal(a.states, b.states) and np.array_equal(a.inputs, b.inputs)
+        batch = simulate(law, ref, x0, 0.03, 3.99, **kw)
+        for b in (0, 3):
+            one = simulate(law, ref, x0[b], 0.03, 3.99, measurement_noise=noise[b],
+                           input_limits=lim)
+            assert np.array_equal(one.states, batch.states[b])
+            assert np.array_equal(one.inputs, batch.inputs[b])
     refs = [Sinusoid.paper(), Circle(radius=20.0, angular_rate=0.5)]
     x0 = np.stack([r.initial_state((1.0, -1.0)) for r in refs])
-    a = simulate(PredictiveSD(5), refs, x0, 0.03, 1.5, engine="numba")
-    old = engine_run.PARALLEL_FROM
+    a = simulate(PredictiveSD(5), refs, x0, 0.03, 1.5)
+    old = predictive_run.PARALLEL_FROM
     try:
-        engine_run.PARALLEL_FROM = 1  # threaded slices
-        b = simulate(PredictiveSD(5), refs, x0, 0.03, 1.5, engine="c")
+        predictive_run.PARALLEL_FROM = 1  # threaded slices
+        b = simulate(PredictiveSD(5), refs, x0, 0.03, 1.5)
     finally:
-        engine_run.PARALLEL_FROM = old
+        predictive_run.PARALLEL_FROM = old
     assert np.array_equal(a.states, b.states)
+    assert not np.array_equal(a.states[0], a.states[1])  # the references did reach the loops
 
 
 def test_pass_limit_is_reported_and_the_plan_stays_feasible():
     """The QP's pass limit is a budget: with the default no paper run reaches it, without
     limits or under any pair (no event); with qp_passes = 1 under (200, 40) many
     subproblems stop there, simulate() says so in the events, and the inputs still keep the
-    limits and the speed floor (each stopped step is feasible). Both engines count the same
-    stops and give the same bits."""
+    limits and the speed floor (each stopped step is feasible). A metrics-only run counts
+    the same stops."""
     for pair in (None, (400.0, 60.0), (200.0, 40.0), (400.0, 30.0)):
         res = simulate(PredictiveSD(10, limits=pair, v_min=pair and 0.5), PAPER, X0, T, T_END)
         assert not res.events
     lim = (200.0, 40.0)
     law = PredictiveSD(10, limits=lim, v_min=0.5, qp_passes=1)
-    runs = [simulate(law, PAPER, X0, T, T_END, engine=e) for e in ("numba", "c")]
+    runs = [simulate(law, PAPER, X0, T, T_END)]
     for r in runs:
         msg = [e for e in r.events if "stopped at its limit of 1 pass in" in e]
         assert len(msg) == 1 and "in 1 of 1 loops" in msg[0]
         assert np.all(np.abs(r.inputs) <= np.asarray(lim) * (1 + 1e-12))
         assert r.states[:, 2].min() >= 0.5 - 1e-9
-    assert runs[0].events == runs[1].events
-    assert np.array_equal(runs[0].states, runs[1].states)
     m = simulate(law, PAPER, X0, T, T_END, keep="metrics")
-    assert m.events == runs[1].events
+    assert m.events == runs[0].events
 
 
 def _qp_instance(rng, horizon):
@@ -152,36 +152,7 @@ def _qp_instance(rng, horizon):
 
 
 def _qp(a, g, lo, hi, slack, period):
-    n, h = g.size, slack.size
-    work = [np.empty(n, np.int64), np.empty(h, np.int64), np.empty(n, np.int64),
-            np.empty(h, np.int64), np.empty((n, n)), np.empty(n), np.empty(n),
-            np.empty((h, n)), np.empty((h, h)), np.empty(h), np.empty(n)]
-    d = np.empty(n)
-    passes = pk.qp_step(a, g, lo, hi, slack, period, d, 4 * n + 4, *work)
-    return d, passes
-
-
-def test_qp_step_c_gives_the_numba_bits():
-    """The C twin of qp_step (engine/c/predictive.c, exported for this test) gives the numba
-    function's bits and pass counts on random instances, degenerate ones included."""
-    import ctypes
-
-    from sdtrack.engine import c_predictive
-
-    fn = ctypes.CDLL(str(c_predictive.library())).sdtrack_qp_step
-    dp = ctypes.c_void_p
-    fn.argtypes = [dp, dp, dp, dp, dp, ctypes.c_double, dp, ctypes.c_int64, ctypes.c_int64]
-    fn.restype = ctypes.c_int64
-    rng = np.random.default_rng(8)
-    for trial in range(300):
-        horizon = (1, 2, 3, 5, 10, 31)[trial % 6]
-        a, g, lo, hi, slack = (np.ascontiguousarray(v) for v in _qp_instance(rng, horizon))
-        d, passes = _qp(a, g, lo, hi, slack, 0.03)
-        dc = np.empty_like(d)
-        n = d.size
-        got = fn(a.ctypes.data, g.ctypes.data, lo.ctypes.data, hi.ctypes.data,
-                 slack.ctypes.data, 0.03, dc.ctypes.data, n, 4 * n + 4)
-        assert got == passes and np.array_equal(dc, d), trial
+    return pk.qp_step(a, g, lo, hi, slack, period, 4 * g.size + 4)
 
 
 def test_qp_step_solves_the_subproblem():
@@ -555,23 +526,21 @@ def test_steering_beats_saturating_afterwards(lim):
     assert _err(res) <= 0.6 * _err(sat)
 
 
-@pytest.mark.parametrize("engine", ["numba", "c"])
 @pytest.mark.parametrize(("k1", "k2", "x0"), [(14.0, 100.0, (10.0, 2.0, 20.0, 0.3)),
                                               (3.0, 7.0, (-5.0, 1.0, 5.0, 2.0))])
-def test_initial_guess_is_the_sd_law(engine, k1, k2, x0):
-    """The SD target inside the predictive kernels, against an independent (30)-(32).
+def test_initial_guess_is_the_sd_law(k1, k2, x0):
+    """The SD target inside the predictive law's solver, against an independent (30)-(32).
 
     At ``k = 0`` the kernel starts from the SD law's input; one Gauss-Newton step with
     damping 1e12 moves it by ``|J^T r| / 1e12`` (measured 1e-10 relative), so ``U_0`` is the
     SD input to 1e-8. ``tests/independent.py`` computes it with ``scipy.linalg.expm`` and no
-    code of sdtrack; a wrong gain, sign or angle wrap in either kernel's copy moves it by
-    O(1).
+    code of sdtrack; a wrong gain, sign or angle wrap in the solver moves it by O(1).
     """
     from independent import sd_control
 
     x0 = np.asarray(x0, float)
     law = PredictiveSD(3, first_iterations=1, damping=1e12, k1=k1, k2=k2)
-    res = simulate(law, PAPER, x0, T, 4 * T, engine=engine)
+    res = simulate(law, PAPER, x0, T, 4 * T)
     d = PAPER.derivatives(np.array([0.0, T]))
     np.testing.assert_allclose(res.inputs[0], sd_control(x0, d[0], d[1], T, k1, k2),
                                rtol=1e-8)

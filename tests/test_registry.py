@@ -288,6 +288,9 @@ def test_features_are_the_documented_ones():
 
 
 def test_the_predictive_law_refuses_the_engine_it_has_no_form_for():
-    """engine='numpy' ran the numba kernel without a word: an argument silently ignored."""
+    """engine='numpy' once ran another engine without a word: an argument silently
+    ignored. It is refused, and so is the removed engine='numba', with what replaced it."""
     with pytest.raises(ParameterError, match=r"engine='numpy' .* has no numpy form"):
         _run(PredictiveSD(5), engine="numpy")
+    with pytest.raises(ParameterError, match=r"engine='numba' is gone"):
+        _run(PredictiveSD(5), engine="numba")

@@ -196,19 +196,21 @@ def test_reference_and_controller_axes(tmp_path):
 
 
 def test_sweep_engine_option(tmp_path):
-    """``engine`` picks the engine of every chunk: numba and C give the same bits; c-vector
-    (libmvec) stays within 1e-10 m of them on these contractive loops; another name is
-    refused by the file's validation, naming the field."""
+    """``engine`` picks the engine of every chunk: the numpy reference and C give the same
+    bits; c-vector (libmvec) stays within 1e-10 m of them on these contractive loops;
+    another name (the removed numba too) is refused by the file's validation, naming the
+    field."""
     base = {**SMALL, "grid": {"period": [0.01, 0.03]}, "base": {}}
     frames = {}
-    for engine in ("numba", "c", "c-vector"):
+    for engine in ("numpy", "c", "c-vector"):
         run_sweep(parse_sweep({**base, "engine": engine}), tmp_path / engine)
         frames[engine] = _frame(tmp_path / engine)
     err = "max_error_after_2s_m"
-    np.testing.assert_array_equal(frames["numba"][err], frames["c"][err])
+    np.testing.assert_array_equal(frames["numpy"][err], frames["c"][err])
     np.testing.assert_allclose(frames["c-vector"][err], frames["c"][err], rtol=0, atol=1e-10)
     from sdtrack.errors import ConfigError
 
-    with pytest.raises(ConfigError, match=r"engine: Input should be 'auto', 'numba', 'c' or "
-                                          r"'c-vector' \(got 'gpu'\)"):
-        parse_sweep({**base, "engine": "gpu"})
+    for bad in ("gpu", "numba"):
+        with pytest.raises(ConfigError, match=r"engine: Input should be 'auto', 'numpy', 'c' or "
+                                              rf"'c-vector' \(got '{bad}'\)"):
+            parse_sweep({**base, "engine": bad})

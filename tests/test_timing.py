@@ -101,8 +101,8 @@ def test_loop_matches_an_independent_event_simulation(policy, trace):
 
 @pytest.mark.parametrize("policy", ["skip", "hold", "abort"])
 def test_engines_agree_bit_for_bit_under_faults(policy):
-    """The numba kernel, the numpy reference and the C engine's timed loop (an independent
-    C text of the same loop) give the same bits under every fault at once, for each
+    """The Python reference loop (numpy) and the C engine's timed loop (an independent C
+    text of the same loop) give the same bits under every fault at once, for each
     overrun policy, for laws with and without timestamps or lost-sample prediction, keeping
     trajectories or only the metrics."""
     t = Timing(jitter=0.006, latency=0.01, overrun_probability=0.1, overrun_time=0.04,
@@ -112,8 +112,8 @@ def test_engines_agree_bit_for_bit_under_faults(policy):
     laws = (EstimatorPredictor(timestamps=True), EstimatorPredictor(lost_samples="predict"),
             EstimatorPredictor(), CTHold(delay=1), CTHold(delay=0))
     for law in laws:
-        a = simulate(law, REF, x0, T, N * T, timing=t, engine="numba")
-        for engine in ("numpy", "c"):
+        a = simulate(law, REF, x0, T, N * T, timing=t, engine="numpy")
+        for engine in ("c",):
             b = simulate(law, REF, x0, T, N * T, timing=t, engine=engine)
             np.testing.assert_array_equal(a.states, b.states, err_msg=f"{law} {engine}")
             np.testing.assert_array_equal(a.inputs, b.inputs, err_msg=f"{law} {engine}")
@@ -283,13 +283,13 @@ def test_large_drift_matches_an_independent_event_simulation(ppm):
     np.testing.assert_allclose(ours.sample_states, at_samples, rtol=1e-8, atol=1e-9)
     x0s = np.broadcast_to(x0, (9, 4))
     for law in (CTHold(delay=0), EstimatorPredictor(timestamps=True)):
-        a = simulate(law, ref, x0s, period, n * period, timing=timing, engine="numba")
-        for engine in ("numpy", "c"):
+        a = simulate(law, ref, x0s, period, n * period, timing=timing, engine="numpy")
+        for engine in ("c",):
             b = simulate(law, ref, x0s, period, n * period, timing=timing, engine=engine)
             np.testing.assert_array_equal(a.states, b.states, err_msg=engine)
             np.testing.assert_array_equal(a.sample_states, b.sample_states, err_msg=engine)
         full = a.metrics(0.2)
-        for engine in ("numba", "numpy", "c"):
+        for engine in ("numpy", "c"):
             m = simulate(law, ref, x0s, period, n * period, timing=timing, engine=engine,
                          keep="metrics", steady_state_from=0.2)
             for k in ("max_error_after_2s_m", "final_error_m", "min_speed"):
@@ -456,16 +456,16 @@ def test_autoscale_command_records_the_scenario_timing(tmp_path):
 
 
 @pytest.mark.parametrize("policy", [0, 1, 2])
-def test_c_scheduler_gives_the_numba_schedulers_bits(policy, rng):
+def test_c_scheduler_gives_the_python_schedulers_bits(policy, rng):
     """The scheduler's C twin (what a timed run uses where a C compiler works) against the
-    numba one, on random offsets, computation times (overruns of up to 3 periods
-    included), losses and drift: the same table, bit for bit."""
+    Python original (without a compiler), on random offsets, computation times (overruns
+    of up to 3 periods included), losses and drift: the same table, bit for bit."""
     from sdtrack.engine.c_build import available
     from sdtrack.timing import COLUMNS, _schedule
 
     if not available():
         pytest.skip("no C compiler")
-    T, n1, B = 0.03, 200, 64
+    T, n1, B = 0.03, 120, 24
     offset = rng.uniform(-0.4, 0.4, (B, n1)) * T
     offset[:, 0] = 0.0
     comp = np.where(rng.random((B, n1)) < 0.1, rng.uniform(1.0, 3.0, (B, n1)) * T,
@@ -473,7 +473,7 @@ def test_c_scheduler_gives_the_numba_schedulers_bits(policy, rng):
     lost_s = rng.random((B, n1)) < 0.2
     lost_a = rng.random((B, n1)) < 0.2
     tables = []
-    for engine in ("c", "numba"):
+    for engine in ("c", "python"):
         tm = np.zeros((B, n1, len(COLUMNS)))
         _schedule(engine)(offset, comp, lost_s, lost_a, T, policy, 3e-4, tm)
         tables.append(tm)
@@ -486,10 +486,10 @@ def _predictive_oracle_law(law, ref, period, n, lost):
     its state is the last sample it read (with ``lost_samples = "predict"``, its estimate in
     place of a lost one: ``lost[k]``), the last input it sent and its plan; each run
     estimates (29) with DOP853 (``independent.hold``), shifts the plan and calls the
-    kernel's Gauss-Newton solver (the solver is checked against KKT, SLSQP and IPOPT in
+    law's Gauss-Newton solver (the solver is checked against KKT, SLSQP and IPOPT in
     tests/test_predictive.py and tests/test_nmpc.py; here the loop around it is under
     test)."""
-    from sdtrack.engine import predictive_kernel as pk
+    from sdtrack.engine import c_predictive as pk
 
     m, h = law.points, law.horizon
     t = np.arange((n + h) * m + 1) * (period / m)
@@ -497,14 +497,12 @@ def _predictive_oracle_law(law, ref, period, n, lost):
     zref = np.ascontiguousarray(z[:, 0] + 1j * z[:, 1])
     dz = ref.derivatives(np.arange(n + h + 1) * period)[:, 1, :]
     zvel = np.ascontiguousarray(dz[:, 0] + 1j * dz[:, 1])
-    rows = 2 * m * h + 2
-    work = (np.empty(rows), np.empty((rows, 2 * h)), np.empty(2 * h))
     weight = law.effort * (period * period / 2) ** 2
     mem = {}
 
     def gn(x, k, its):
         pk.gauss_newton(np.asarray(x, float), mem["u"], zref, zvel, k * m, period, m, its,
-                        law.damping, weight, law.terminal, np.inf, np.inf, -np.inf, *work)
+                        law.damping, weight, law.terminal, np.inf, np.inf, -np.inf)
 
     def step(y, k, s_k, last):
         if k == 0:
@@ -572,10 +570,6 @@ def test_predictive_law_under_faults_matches_an_independent_event_simulation(pol
         np.testing.assert_allclose(ours.states, grid, rtol=1e-8, atol=1e-7)
         np.testing.assert_allclose(ours.sample_states, at_samples, rtol=1e-8, atol=1e-7)
         np.testing.assert_allclose(ours.sample_times, times, rtol=0, atol=1e-15)
-        twin = simulate(law, REF, x0, period, n * period, timing=timing, engine="numba")
-        for name in ("states", "inputs", "sample_states"):
-            np.testing.assert_array_equal(getattr(ours, name), getattr(twin, name),
-                                          err_msg=name)
         assert np.max(np.abs(ours.states - nominal.states)) > 1e-2
 
 

@@ -1,6 +1,6 @@
 """The fallback compiler: with no C compiler on the PATH (and no CC), the C engine and SIL
 compile with ``zig cc`` from the ziglang wheel (the test extra; extra ``zig`` for users)
-and give the numba kernels' bits (issue 20: "where no system C compiler exists, the loop
+and give the Python reference loop's bits (issue 20: "where no system C compiler exists, the loop
 must still compile"). Skipped without the wheel, except in CI, where it must run."""
 
 import os

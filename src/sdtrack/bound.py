@@ -9,7 +9,7 @@ fits ``U_0 ... U_{N-1}`` knowing the whole reference (docs/predictive.md)::
     both  subject to  |u_1| <= L_1, |u_2| <= L_2, V(t_k) >= V_min,
 
 with the exact plant (the ZOH step of (25)) and its exact Jacobian
-(:func:`sdtrack.engine.predictive_kernel.residuals`). (B2) is solved by
+(:func:`sdtrack.engine.c_predictive.residuals`, the law's own). (B2) is solved by
 ``scipy.optimize.least_squares`` (trust-region reflective, then dogbox where it stalls; box
 limits; ``V >= V_min`` by a quadratic penalty of weight ``1e3`` per m/s, then made exactly
 feasible by raising the accelerations where the speed would fall below). (Binf) starts from
@@ -105,7 +105,7 @@ class _Problem:
     steady_k: int
 
     def trajectory(self, u: np.ndarray) -> np.ndarray:
-        from sdtrack.engine.predictive_kernel import zoh_state
+        from sdtrack.engine.c_predictive import zoh_state
 
         x = np.empty((self.n_steps + 1, 4))
         x[0] = self.x0
@@ -114,7 +114,7 @@ class _Problem:
         return x
 
     def residuals(self, u: np.ndarray, jac: bool) -> tuple[np.ndarray, np.ndarray | None]:
-        from sdtrack.engine.predictive_kernel import residuals
+        from sdtrack.engine.c_predictive import residuals
 
         rows = 2 * self.points * self.n_steps
         r = np.empty(rows + 2)
@@ -258,7 +258,7 @@ def _minimax(prob: _Problem, u0: np.ndarray, maxiter: int) -> tuple[np.ndarray, 
     ``q`` (``M`` per period) of the steady-state window."""
     from scipy.optimize import minimize
 
-    from sdtrack.engine.predictive_kernel import residuals
+    from sdtrack.engine.c_predictive import residuals
 
     n = prob.n_steps
     sk = prob.steady_k

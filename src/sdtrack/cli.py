@@ -627,7 +627,7 @@ def single_threaded_blas(environ: dict[str, str] | None = None) -> bool:
     ``os.environ``) when none of :data:`BLAS_THREAD_VARIABLES` is set; it takes effect only
     before numpy is first imported, so the console script calls it first. No command needs
     threaded BLAS: the loops run in sdtrack's own kernels, parallel over loops where they
-    are (numba's and the C engine's threads, which these variables leave alone). Threaded
+    are (the C engine's threads, which these variables leave alone). Threaded
     BLAS cost ``sdtrack bound`` most of its time: its ``least_squares`` takes an SVD of a
     dense 1463 x 266 Jacobian per iteration, and OpenBLAS's threads (one per core) wait for
     each other whenever another process holds a core (README, Performance).
@@ -657,7 +657,7 @@ from sdtrack import cli_codegen  # noqa: E402, F401 - registers codegen, sil and
 def main() -> None:
     """Console-script entry point."""
     single_threaded_blas()  # before numpy is imported (the next import brings it in)
-    from sdtrack.engine.run import COMPILE_NOTICE
+    from sdtrack.engine.c_build import COMPILE_NOTICE
 
     if console.is_terminal:  # a spinner on stderr while a kernel compiles the first time
         COMPILE_NOTICE.append(lambda msg: console.status(msg))
@@ -668,7 +668,7 @@ def main() -> None:
         sys.exit(130)
     finally:
         # The process ends here: the interpreter's last garbage collections need not walk
-        # the hundreds of thousands of objects that numpy, scipy, numba and matplotlib made
+        # the hundreds of thousands of objects that numpy, scipy and matplotlib made
         # (a noticeable part of a warm run's wall time). Moved to gc's permanent
         # generation, they are freed with the process.
         gc.freeze()

@@ -2,7 +2,7 @@
 
 A Runge-Kutta method is data, a :class:`ButcherTableau`, plus :class:`RungeKutta`, which
 turns the tableau into one straight-line elementwise step function for a plant's vector field
-and an arithmetic backend (so the same step runs on numpy arrays, inside a numba kernel, or in
+and an arithmetic backend (so the same step runs on numpy arrays, inside the traced loop, or in
 fixed point, where every stage is a named signal). Adding a method is adding a tableau.
 
 Besides the explicit RK family (``rk1`` ... ``rk5``), :class:`ExactEstimator` uses the plant's

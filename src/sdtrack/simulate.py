@@ -7,14 +7,14 @@ law is a state machine (:mod:`sdtrack.controllers.base`) traced into a program; 
 runs it, on the engine :func:`simulate`'s ``engine`` names:
 
 ``"auto"`` (default)
-    the C engine where a C compiler works, else numba (:func:`sdtrack.engine.c_build.auto_engine`);
+    the C engine where a C compiler works (the system's, or ``zig cc``), else the numpy
+    reference (:func:`sdtrack.engine.c_build.auto_engine`);
 ``"c"``, ``"c-vector"``
     the loop as generated C (:mod:`sdtrack.engine.c_kernel`), compiled and cached on disk;
     ``"c-vector"`` with glibc's vector sin/cos/atan2 (last bits differ);
-``"numba"``
-    the generated kernel, compiled by numba and cached on disk (:mod:`sdtrack.engine.cache`);
 ``"numpy"``
-    the same loop text on numpy arrays with the batch as an axis: a debugging reference.
+    the Python reference loop (:mod:`sdtrack.engine.codegen`) on numpy arrays with the
+    batch as an axis.
 
 Every engine but ``"c-vector"`` gives the same bits, and each loop's arithmetic is
 independent of the batch it runs in.
@@ -189,17 +189,17 @@ def simulate(
         Horizon (s), a positive integer multiple of ``T``.
     plant : FlatSystem, optional
         Default :class:`~sdtrack.systems.Unicycle`.
-    engine : {"auto", "numba", "numpy", "c", "c-vector"}
+    engine : {"auto", "numpy", "c", "c-vector"}
         ``"c"``: the loop as generated C compiled on this machine
         (:mod:`sdtrack.engine.c_kernel`; needs a C compiler; fixed point with perfect timing
-        only); ``"numba"``: the compiled numba kernel; ``"numpy"``: the same loop on numpy
-        arrays (a debugging reference). All three give the same bits, in float64 and in fixed
-        point. ``"c-vector"``: ``"c"`` with glibc's vector sin/cos/atan2 (libmvec, <= 4 ulp):
-        about twice the float64 throughput on large batches, the states within 1e-12
-        relative of the others but not their bits (in fixed point it is ``"c"``).
+        only); ``"numpy"``: the Python reference loop on numpy arrays. Both give the same
+        bits, in float64 and in fixed point. ``"c-vector"``: ``"c"`` with glibc's vector
+        sin/cos/atan2 (libmvec, <= 4 ulp): about twice the float64 throughput on large
+        batches, the states within 1e-12 relative of the others but not their bits (in
+        fixed point it is ``"c"``).
         ``"auto"`` (default): the C engine where a C compiler works and the loop is one it
-        runs (it compiles in a fraction of a second, numba in seconds), else numba;
-        ``$SDTRACK_ENGINE`` (``numba`` or ``c``) overrides the choice.
+        runs, else ``"numpy"``; ``$SDTRACK_ENGINE`` (``c`` or ``numpy``) overrides the
+        choice. The predictive law runs on C only.
     arithmetic : None, "float64" or FixedPoint
         The digital law's arithmetic: float64 (default) or bit-true fixed point
         (:class:`~sdtrack.arith.fixed.FixedPoint`; its overflow counts land in
@@ -251,13 +251,12 @@ def simulate(
             "simulate_continuous for the CT law"
         )
     controller.supports(plant)
-    if engine not in ENGINES:
-        raise ParameterError(f"engine must be one of {ENGINES}, got {engine!r}")
+    engine_run.check_engine(engine)
     fx = _arithmetic(arithmetic)
     law = _engine_law(controller, plant)
     if engine in ("c", "c-vector") and isinstance(law, ArrayLaw):
         raise ParameterError(f"engine={engine!r} runs traced laws; use engine='auto' or "
-                             "'numba' for laws on numpy arrays")
+                             "'numpy' for laws on numpy arrays")
     if isinstance(law, ArrayLaw) and fx is not None:
         raise ParameterError(
             f"{type(controller).__name__} on the plant {plant.name!r} runs in float64 only, "
@@ -379,15 +378,14 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
                          arithmetic, measurement_noise, noise_std, seed, input_limits, label,
                          keep, steady_state_from, timing):
     """:func:`simulate` for the multistep predictive law (its own compiled loop,
-    :mod:`sdtrack.engine.predictive_kernel`; float64; both engines run it, with or without
+    ``engine/c/predictive.c``; float64; with or without
     timing faults)."""
     controller.supports(plant)
-    if engine not in ENGINES:
-        raise ParameterError(f"engine must be one of {ENGINES}, got {engine!r}")
+    engine_run.check_engine(engine)
     if engine == "numpy":  # it would silently run another engine
         raise ParameterError("engine='numpy' runs traced laws on numpy arrays, and the "
-                             "predictive law's solver has no numpy form: use engine='auto', "
-                             "'c' or 'numba' (the same bits)")
+                             "predictive law's solver has no numpy form: use engine='auto' "
+                             "or 'c'")
     period = positive_finite("period", period)
     n_steps = horizon_steps(t_end, period)
     if keep not in KEEP:

@@ -497,13 +497,13 @@ _SCHEDULE_BY: dict = {}
 
 
 def _schedule(engine: str | None = None):
-    """:func:`_schedule_loops` compiled, made on first use: its C twin
-    (:mod:`sdtrack.engine.c_schedule`) where the C engine is the default
-    (:func:`~sdtrack.engine.c_build.auto_engine`) and builds, else numba (cached on disk).
-    ``engine`` ("c" or "numba") forces one."""
-    from sdtrack.engine.c_build import auto_engine
+    """:func:`_schedule_loops`, compiled where it can be: its C twin
+    (:mod:`sdtrack.engine.c_schedule`, the same bits) where a C compiler works, else this
+    module's Python (one loop step at a time: slow on large batches). ``engine`` ("c" or
+    "python") forces one."""
+    from sdtrack.engine.c_build import available
 
-    which = engine or auto_engine()
+    which = engine or ("c" if available() else "python")
     if which == "c" and ("c" not in _SCHEDULE_BY or (engine == "c" and not _SCHEDULE_BY["c"])):
         from sdtrack.codegen.build import ToolchainError
         from sdtrack.engine import c_schedule
@@ -515,13 +515,9 @@ def _schedule(engine: str | None = None):
             if engine == "c":
                 raise
             _SCHEDULE_BY["c"] = None  # not tried again at every timed run
-    if which == "c" and _SCHEDULE_BY.get("c") is None:
-        which = "numba"
-    if which != "c" and "numba" not in _SCHEDULE_BY:
-        import numba
-
-        _SCHEDULE_BY["numba"] = numba.njit(cache=True)(_schedule_loops)
-    return _SCHEDULE_BY[which]
+    if which == "c" and _SCHEDULE_BY.get("c") is not None:
+        return _SCHEDULE_BY["c"]
+    return _schedule_loops
 
 
 def perfect_table(period: float, n_steps: int) -> np.ndarray:

@@ -11,18 +11,15 @@ class Backend(Protocol):
     """Elementwise arithmetic a control law may use.
 
     Every function acts elementwise on whatever the backend's values are (numpy arrays with
-    leading batch axes, scalars inside a compiled kernel, fixed-point arrays, ...).
+    leading batch axes, traced nodes, fixed-point arrays, ...).
 
     Attributes
     ----------
     name : str
         Short name, also written to ``metrics.csv`` as the ``arithmetic`` column.
-    compiled : bool
-        True when laws built against this backend are numba-compiled scalar functions.
     """
 
     name: str
-    compiled: bool
 
     def function(self, fn: Callable[..., Any]) -> Callable[..., Any]:
         """Prepare an elementwise function for this backend (identity or compile)."""

@@ -15,7 +15,6 @@ class NumpyFloat64:
     """float64 numpy backend: values are arrays with leading batch axes (or scalars)."""
 
     name = "float64"
-    compiled = False
 
     @staticmethod
     def function(fn: Callable[..., Any]) -> Callable[..., Any]:

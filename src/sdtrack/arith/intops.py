@@ -1,10 +1,11 @@
 """Integer primitives of the bit-true fixed-point backend.
 
-Written once, as plain functions over int64 values, and instantiated twice: for numpy arrays
-(the batch as one array) and compiled by numba (one loop's scalars). Every type-dependent
-number (shift amounts, word lengths, modes, counter slots) is an argument, so one compiled law
-serves every type table. Nothing here goes through floating point except :func:`adc`, the
-analog-to-digital converter at the input boundary.
+Written once, as plain functions over int64 numpy arrays (the batch as one array); their C
+twins are the runtime of :mod:`sdtrack.codegen.emit_c`, tied bit for bit by the tests and
+both checked against apytypes. Every type-dependent number (shift amounts, word lengths,
+modes, counter slots) is an argument, so one law serves every type table. Nothing here goes
+through floating point except :func:`adc`, the analog-to-digital converter at the input
+boundary.
 
 Internal precisions: CORDIC angles carry :data:`ANGLE_FRAC` = 29 fractional bits
 (pi < 4 fits 32 bits), CORDIC sine/cosine :data:`TRIG_FRAC` = 30.
@@ -14,7 +15,6 @@ from __future__ import annotations
 
 import math
 import types
-from collections.abc import Callable
 
 import numpy as np
 
@@ -44,8 +44,7 @@ def _numpy_to_int(r):
     return np.asarray(r).astype(np.int64)
 
 
-# ---- the primitives. The helpers below are the numpy flavour's; the numba flavour rebinds
-# them (and the primitives' references to each other) to compiled scalar versions.
+# ---- the primitives, over numpy arrays.
 _sel = np.where
 _floor = np.floor
 _rint = np.rint
@@ -259,57 +258,7 @@ def adc(value, frac, mode, word, signed, omode, cnt, slot):
 PRIMITIVES = (shl, round_shift, overflow, cast, round_division, div_cast, isqrt, sqrt_cast,
               wrap_angle_raw, sincos, atan2, adc)
 
-# ---- flavours -----------------------------------------------------------------------------
+# ---- the primitives as one namespace -----------------------------------------------------
 
-
-def _bind(globs: dict, jit: Callable | None) -> types.ModuleType:
-    ns = types.ModuleType("sdtrack_intops" + ("_numba" if jit else "_numpy"))
-    for f in PRIMITIVES:
-        g = types.FunctionType(f.__code__, globs, f.__name__, f.__defaults__)
-        g.__doc__ = f.__doc__
-        g = jit(g) if jit else g
-        globs[f.__name__] = g
-        setattr(ns, f.__name__, g)
-    return ns
-
-
-def _numpy_flavour() -> types.ModuleType:
-    return _bind(dict(globals()), None)
-
-
-def _numba_flavour() -> types.ModuleType:
-    import numba
-
-    jit = numba.njit(cache=True, error_model="numpy")
-
-    @jit
-    def _sel(c, a, b):
-        return a if c else b
-
-    @jit
-    def _floor(x):  # in float, as numpy's: the clip to +-lim comes before the int conversion
-        return np.floor(x)
-
-    @jit
-    def _rint(x):
-        return np.rint(x)
-
-    @jit
-    def _to_int(r):
-        return np.int64(r)
-
-    globs = dict(globals())
-    globs.update(_sel=_sel, _floor=_floor, _rint=_rint, _to_int=_to_int)
-    return _bind(globs, jit)
-
-
-NUMPY_INTOPS = _numpy_flavour()
-
-
-def __getattr__(name: str) -> types.ModuleType:
-    """``NUMBA_INTOPS``, the numba flavour, built on first use: importing numba takes a
-    quarter of a second that a run on the C engine does not need."""
-    if name == "NUMBA_INTOPS":
-        mod = globals()["NUMBA_INTOPS"] = _numba_flavour()
-        return mod
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+NUMPY_INTOPS = types.SimpleNamespace(**{f.__name__: f for f in PRIMITIVES})
+"""The primitives on numpy arrays (or numbers): what the reference loop calls as ``I``."""

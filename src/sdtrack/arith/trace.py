@@ -150,7 +150,6 @@ class Tracer:
     """
 
     name = "traced"
-    compiled = False
 
     def __init__(self, literals: bool = False) -> None:
         self.literals = literals

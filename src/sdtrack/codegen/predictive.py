@@ -1,8 +1,8 @@
 """The predictive law (P1) as C for a board: ``sdtrack codegen`` and SIL for ``PredictiveSD``.
 
 The deliverable ``sdtrack_law.c`` is the simulation's own solver text,
-``engine/c/predictive_solver.c`` (the twin of :mod:`sdtrack.engine.predictive_kernel`, the
-numba kernel's bits), with the law's constants written in and one state machine around it:
+``engine/c/predictive_solver.c`` (the law's one implementation, which the simulation's C loop
+compiles too), with the law's constants written in and one state machine around it:
 ``sdtrack_start`` at ``k = 0`` (the SD law's input (30)-(32) as the initial plan, then
 ``first_iterations`` Gauss-Newton steps) and ``sdtrack_step`` at ``k >= 1`` (the estimate
 (29) from the last sample and the last input sent, the plan shifted by one period, then
@@ -405,7 +405,7 @@ def _closed_loop(law, claw, folder, sim, reference, period) -> Any:
     """SIL: the compiled law through ctypes, the plant by the simulation's own ZOH step."""
     from sdtrack.codegen.build import HOST_FLAGS, STRICT_FLAGS, find_cc, run_tool
     from sdtrack.codegen.sil import SilResult
-    from sdtrack.engine.predictive_kernel import zoh_state
+    from sdtrack.engine.c_predictive import zoh_state
 
     claw.write(folder)
     lib = folder / f"libsdtrack_law_{hashlib.sha256(claw.source.encode()).hexdigest()[:16]}.so"

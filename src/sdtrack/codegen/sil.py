@@ -212,14 +212,14 @@ class _Board:
 
 
 def _closed_loop(claw, folder, sim, plant, reference, period, table, limits) -> SilResult:
-    from sdtrack.engine.run import compiled_hold
+    from sdtrack.engine.run import reference_hold
     from sdtrack.simulate import reference_grid
 
     times = sim.times
     n_steps = len(times) - 1
     board = _Board(claw, folder, period, n_steps)
     ref = np.ascontiguousarray(reference_grid([reference], times)[0, :, :claw.n_der, :])
-    hold = compiled_hold(plant)
+    hold = reference_hold(plant)
     x0 = np.array(sim.states[0], dtype=float)
     if table is None:
         states, inputs = _nominal(board, hold, x0, ref, period, n_steps, limits)

@@ -57,7 +57,7 @@ def simulate_nmpc(law: PredictiveSD, reference, x0, period: float, t_end: float,
     ``v_min``) solved by IPOPT at every step; the plant is the exact ZOH step."""
     import casadi as ca
 
-    from sdtrack.engine.predictive_kernel import zoh_state
+    from sdtrack.engine.c_predictive import zoh_state
     from sdtrack.validation import horizon_steps
 
     n_steps = horizon_steps(t_end, period)
@@ -98,7 +98,7 @@ def simulate_nmpc(law: PredictiveSD, reference, x0, period: float, t_end: float,
     plan = np.zeros(2 * h)
     failures = 0
     from sdtrack.controllers.estimator_predictor import error_transition
-    from sdtrack.engine.predictive_kernel import sd_input
+    from sdtrack.engine.c_predictive import sd_input
 
     phi = error_transition(law.k1, law.k2, period)
     r0 = reference.derivatives(np.array([0.0, period]))

@@ -12,9 +12,9 @@ At step ``k`` (docs/predictive.md)::
 as the estimator (29) and as the predictor over the ``H`` periods of (P1). (P1) is solved
 by a fixed number of Gauss-Newton steps with the exact Jacobian, each subproblem (a convex
 QP within the limits, the speed floors and a trust region) solved by a bounded active-set
-method (:mod:`sdtrack.engine.predictive_kernel`), warm-started from the previous plan
-shifted by one period, and at ``k = 0`` from the SD law's (30)-(32) input held over the
-horizon: the cost per step is bounded and deterministic.
+method (``engine/c/predictive_solver.c``, :mod:`sdtrack.engine.c_predictive`), warm-started
+from the previous plan shifted by one period, and at ``k = 0`` from the SD law's (30)-(32)
+input held over the horizon: the cost per step is bounded and deterministic.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """The float primitives of programs run on numpy arrays (the reference engine).
 
-The same names as :mod:`sdtrack.engine.scalar_math`, elementwise over a batch axis, plus
-:func:`record`, which the range-recording programs call at every named signal.
+Elementwise over a batch axis (the C engine's loop calls the same operations on one lane),
+plus :func:`record`, which the range-recording programs call at every named signal.
 """
 
 from __future__ import annotations
@@ -17,17 +17,18 @@ abs = np.abs
 select = np.where
 
 # numpy's own sin, cos and arctan2 may be SIMD implementations that differ from the C
-# library's in the last ulp; these call the C library, as the compiled kernels do, so the
-# reference engine gives the kernels' bits: through a small C library where the C engine is
-# the default (engine/c/libm.c, no numba import), else through numba ufuncs.
+# library's in the last ulp; these call the C library, as the C engine does, so the reference
+# engine gives its bits: through a small C library where a C compiler works
+# (engine/c/libm.c), else through Python's math module (which calls the same C library,
+# element by element).
 _LIBM: dict = {}
 
 
 def _libm() -> dict:
     if not _LIBM:
-        from sdtrack.engine.c_build import auto_engine
+        from sdtrack.engine.c_build import available
 
-        if auto_engine() == "c":
+        if available():
             from sdtrack.codegen.build import ToolchainError
             from sdtrack.engine import c_libm
 
@@ -36,30 +37,16 @@ def _libm() -> dict:
             except (ToolchainError, OSError):
                 pass
         if not _LIBM:
-            _LIBM.update(_numba_ufuncs())
+            _LIBM.update(math_module_libm())
     return _LIBM
 
 
-def _libm_sin(a):
-    return math.sin(a)
-
-
-def _libm_cos(a):
-    return math.cos(a)
-
-
-def _libm_atan2(y, x):
-    return math.atan2(y, x)
-
-
-def _numba_ufuncs() -> dict:
-    """The module-level scalar functions above as numba ufuncs (cached on disk)."""
-    import numba
-
-    one, two = ["float64(float64)"], ["float64(float64, float64)"]
-    return {"sin": numba.vectorize(one, cache=True)(_libm_sin),
-            "cos": numba.vectorize(one, cache=True)(_libm_cos),
-            "atan2": numba.vectorize(two, cache=True)(_libm_atan2)}
+def math_module_libm() -> dict:
+    """``sin``, ``cos`` and ``atan2`` of Python's math module (the C library's) over arrays,
+    element by element: the reference engine's functions without a C compiler."""
+    return {"sin": np.vectorize(math.sin, otypes=[float]),
+            "cos": np.vectorize(math.cos, otypes=[float]),
+            "atan2": np.vectorize(math.atan2, otypes=[float])}
 
 
 def sin(a):
@@ -98,7 +85,8 @@ def record(v, ranges, slot):
 
 
 def track_state(acc, x1, x2, speed, z, k, steady_k):
-    """Fold the sample ``k`` of every loop into ``acc (A, B)`` (see scalar_math)."""
+    """Fold the sample ``k`` of every loop into ``acc (A, B)`` (its C twin: ``track_state``
+    of :func:`sdtrack.engine.c_lanes.track_lines`)."""
     dx = x1 - z[k, 0]
     dy = x2 - z[k, 1]
     e = np.sqrt(dx * dx + dy * dy)

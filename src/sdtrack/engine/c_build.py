@@ -11,7 +11,9 @@ import hashlib
 import os
 import subprocess
 import tempfile
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -53,24 +55,27 @@ def available() -> bool:
 
 
 ENGINE_VAR = "SDTRACK_ENGINE"
+COMPILE_NOTICE: list[Callable[[str], Any]] = []
+"""A front end (the CLI) may push a factory of a status display (a context manager) shown
+while a C library compiles for the first time."""
+PARALLEL_FROM = 4096
+"""Batches of at least this many loops run on every core (one thread per slice)."""
 
 
-def auto_engine(numba_only: bool = False) -> str:
-    """What ``engine="auto"`` (the default) runs: the C engine where a C compiler works
-    (the numba kernel's bits, compiled in a fraction of a second instead of several
-    seconds); the numba kernel without a compiler, or for a loop the C engine does not run
-    (``numba_only``: fixed point under a timing model). ``$SDTRACK_ENGINE`` (``numba`` or
-    ``c``) overrides the choice."""
-    if numba_only:
-        return "numba"
+def auto_engine(c_runs: bool = True) -> str:
+    """What ``engine="auto"`` (the default) runs: the C engine (``"c"``) where a C compiler
+    works (the system's ``cc``, or ``zig cc`` from the ziglang wheel) and the C engine runs
+    the loop (``c_runs``; not: fixed point under a timing model), else the numpy reference
+    engine (``"numpy"``, the same bits). ``$SDTRACK_ENGINE`` (``c`` or ``numpy``) overrides
+    the choice."""
     choice = os.environ.get(ENGINE_VAR, "")
-    if choice in ("numba", "c"):
-        return choice
-    if choice:
+    if choice and choice not in ("numpy", "c"):
         from sdtrack.errors import ParameterError
 
-        raise ParameterError(f"${ENGINE_VAR} must be 'numba' or 'c' (or unset), got {choice!r}")
-    return "c" if available() else "numba"
+        raise ParameterError(f"${ENGINE_VAR} must be 'c' or 'numpy' (or unset), got {choice!r}")
+    if not c_runs or choice == "numpy":
+        return "numpy"
+    return "c" if choice == "c" or available() else "numpy"
 
 
 def batch_rows(a: Any, lo: int, hi: int) -> Any:
@@ -123,6 +128,24 @@ def host_cc() -> tuple[tuple[str, ...], str]:
     return cc, compiler_id(cc)
 
 
+_NOTICE_LOCK = threading.Lock()
+
+
+@contextmanager
+def _compile_notice() -> Iterator[None]:
+    """The front end's notice while a library compiles (one at a time: compilers running
+    side by side on other threads show none)."""
+    if not COMPILE_NOTICE or not _NOTICE_LOCK.acquire(blocking=False):
+        yield
+        return
+    try:
+        with COMPILE_NOTICE[-1]("compiling a C kernel (first use on this machine; cached "
+                                "afterwards)"):
+            yield
+    finally:
+        _NOTICE_LOCK.release()
+
+
 def build(files: dict[str, str], main: str, key_text: str, flags: tuple[str, ...]) -> Path:
     """Compile ``main`` (with the other ``files`` beside it) into a cached shared library."""
     from sdtrack.codegen.build import run_tool
@@ -134,7 +157,7 @@ def build(files: dict[str, str], main: str, key_text: str, flags: tuple[str, ...
     folder.mkdir(parents=True, exist_ok=True)
     lib = folder / f"sdtrack_c_{key.hexdigest()[:24]}.so"
     if not lib.exists():
-        with tempfile.TemporaryDirectory(dir=folder, prefix=".build-") as tmp:
+        with _compile_notice(), tempfile.TemporaryDirectory(dir=folder, prefix=".build-") as tmp:
             for name, text in files.items():
                 (Path(tmp) / name).write_text(text, encoding="utf-8")
             run_tool([*cc, *flags, main, "-o", "kernel.so", "-lm"],

@@ -2,7 +2,7 @@
 
 The generated integer-only law of :mod:`sdtrack.codegen` (parameters read at run time), the
 ADC, the exact float64 hold with the C library's scalar ``sin``/``cos`` (so the states are the
-numba kernel's bits) and the loop, one loop after the other (CORDIC does not vectorize).
+reference engine's bits) and the loop, one loop after the other (CORDIC does not vectorize).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from sdtrack.engine.program import LoopProgram
 def fixed_kernel_source(lp: LoopProgram, controller: Any, plant: Any, fx: Any) -> str:
     """The C of a fixed-point loop: the generated integer-only law (:mod:`sdtrack.codegen`,
     parameters at run time), the ADC, the exact float64 hold with the C library's scalar
-    ``sin``/``cos`` (so the states are the numba kernel's bits) and the loop, one loop after
+    ``sin``/``cos`` (so the states are the reference engine's bits) and the loop, one loop after
     the other (CORDIC does not vectorize)."""
     from sdtrack.codegen.emit_c import Context, emit_body
     from sdtrack.codegen.law import generate
@@ -39,7 +39,7 @@ def fixed_kernel_source(lp: LoopProgram, controller: Any, plant: Any, fx: Any) -
                          "against xp to compile it")
     if any(lp.hold.instructions[i].op == "wrap" for i in lp.hold.reachable()):
         raise TraceError("the C engine's fixed-point loop cannot write a hold step that "
-                         "wraps angles; use engine='numba'")
+                         "wraps angles; use engine='numpy'")
     ctx = Context(read=hold_read, parameter=str, table=None, equation=str)
     body, outs = emit_body(lp.hold, ctx, None)
     lsb = [repr(t.lsb) for t in claw.input_types]

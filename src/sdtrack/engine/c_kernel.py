@@ -1,20 +1,21 @@
 """The C engine (``engine="c"``): the one loop as generated C, compiled on this machine.
 
-The same traced programs as the numba kernel (the law's ``init`` and ``step``, the plant's
-hold) are written as C and compiled once into the kernel cache (:mod:`sdtrack.engine.c_build`):
+The same traced programs as the Python reference loop (:mod:`sdtrack.engine.codegen`: the
+law's ``init`` and ``step``, the plant's hold) are written as C and compiled once into the
+kernel cache (:mod:`sdtrack.engine.c_build`):
 
 float64
     :mod:`sdtrack.engine.c_lanes`: the loops of a batch :data:`~sdtrack.engine.c_lanes.LANES`
     at a time, the arithmetic vectorized, IEEE arithmetic in the program's order
     (``-ffp-contract=off``, no fast-math). ``engine="c"`` calls the C library's scalar
-    ``sin``, ``cos`` and ``atan2``: the states are the numba kernel's bits
+    ``sin``, ``cos`` and ``atan2``: the states are the reference engine's bits
     (``tests/test_engine.py``). ``engine="c-vector"`` calls glibc's vector variants
     (libmvec, <= 4 ulp): about twice the throughput on large batches, the states within
     1e-12 relative of the others (tested), not their bits;
 fixed point
     :mod:`sdtrack.engine.c_fixed`: the integer-only law of :mod:`sdtrack.codegen` with the
     scalar C library for the float plant, one loop after the other: the states, inputs and
-    overflow counts are the numba kernel's bits. A type table is compiled in, so each table
+    overflow counts are the reference engine's bits. A type table is compiled in, so each table
     is its own library.
 
 A loop gives the same bits alone or in any batch, serial or threaded.
@@ -118,7 +119,8 @@ def run_c(lp: LoopProgram, f: Any, states: np.ndarray, inputs: np.ndarray,
           tracking: Any = None, threads: int = 1, fixed: Any = None,
           counts: np.ndarray | None = None, timing: np.ndarray | None = None,
           sample_states: np.ndarray | None = None, vector: bool = False) -> None:
-    """Every loop through the C engine (see :func:`sdtrack.engine.run.run_compiled`).
+    """Every loop through the C engine (the arguments of
+    :func:`sdtrack.engine.run.run_reference`, batch first).
 
     ``timing`` (float64 only) is the table ``(B or 1, N+1, columns)`` of :mod:`sdtrack.timing`
     (None: the nominal loop); a timed run writes the states at the actual sample instants into

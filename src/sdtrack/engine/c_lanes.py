@@ -4,8 +4,8 @@ The loops of a batch are taken :data:`LANES` at a time, every traced instruction
 ``#pragma omp simd`` loop over the lanes (``v12[l] = v10[l] * v11[l]``), and the compiler turns
 the arithmetic into SIMD instructions. Every operation is IEEE arithmetic in the program's
 order (``-ffp-contract=off``, no fast-math). For ``engine="c"`` ``sin``, ``cos`` and
-``atan2`` are calls of the C library's scalar functions, as in the numba kernel: the states
-are the numba kernel's bits. For ``engine="c-vector"`` (:data:`VECTOR_DEFINES`) they are
+``atan2`` are calls of the C library's scalar functions, as in the reference engine: the
+states are its bits. For ``engine="c-vector"`` (:data:`VECTOR_DEFINES`) they are
 glibc's vector variants (libmvec): about twice the throughput on large batches, accurate to
 4 ulp instead of libm's < 1, so the states differ from the other engines' in the last bits.
 :func:`kernel_source`'s ``sdtrack_kernel`` is the C twin of the one loop of

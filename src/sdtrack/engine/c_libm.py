@@ -2,7 +2,7 @@
 
 What the numpy reference engine (:mod:`sdtrack.engine.array_math`) calls where the C engine
 is the default: the scalar functions the compiled kernels call, so it gives their bits,
-without importing numba (about 0.4 s per process).
+where Python's ``math`` module would go one element at a time.
 """
 
 from __future__ import annotations

@@ -1,8 +1,9 @@
 """The predictive law's loop on the C engine: ``engine/c/predictive.c``, compiled once.
 
-The C file is the statement-for-statement twin of :mod:`sdtrack.engine.predictive_kernel`
-(the same bits, ``tests/test_predictive.py``). It compiles in a fraction of a second where
-numba takes several, and it is the law as a board would run it.
+The law's one product implementation: the C file holds the solver
+(``engine/c/predictive_solver.c``, the deliverable's too) and the closed loop around it. Its
+oracles: the KKT conditions and SLSQP for the QP, the event-driven timing oracle, the NMPC
+peer (``tests/test_predictive.py``, ``tests/test_timing.py``, ``tests/test_nmpc.py``).
 """
 
 from __future__ import annotations
@@ -43,14 +44,142 @@ def load() -> Any:
     return fn
 
 
+def _exports() -> Any:
+    """The library with the argument types of its exported solver pieces set."""
+    lib = _LIB.get("lib")
+    if lib is not None:
+        return lib
+    lib = ctypes.CDLL(str(library()))
+    i64, dp, d = ctypes.c_int64, ctypes.c_void_p, ctypes.c_double
+    lib.sdtrack_zoh_state.argtypes = [dp, dp, d, d, d, dp]
+    lib.sdtrack_zoh_state.restype = None
+    lib.sdtrack_residuals.argtypes = [dp, dp, dp, dp, dp, i64, d, i64, i64, d, dp, dp, i64]
+    lib.sdtrack_residuals.restype = d
+    lib.sdtrack_sd_input.argtypes = [dp, dp, dp, dp, d, d, d, dp]
+    lib.sdtrack_sd_input.restype = None
+    lib.sdtrack_qp_step.argtypes = [dp, dp, dp, dp, dp, d, dp, i64, i64]
+    lib.sdtrack_qp_step.restype = i64
+    lib.sdtrack_gauss_newton.argtypes = [dp, dp, dp, dp, dp, i64, d, i64, i64, i64, d, d, d, d,
+                                         d, d, i64, d, d]
+    lib.sdtrack_gauss_newton.restype = i64
+    _LIB["lib"] = lib
+    return lib
+
+
+def _coefficients() -> np.ndarray:
+    from sdtrack.engine import zoh_series as zs
+
+    return np.ascontiguousarray(np.concatenate([zs.SINC, zs.G, zs.H]), dtype=np.float64)
+
+
+def _f64(a: Any) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def zoh_state(x: Any, a: float, w: float, tau: float) -> np.ndarray:
+    """The exact ZOH step of the unicycle (25) from ``x`` over ``tau`` with the inputs
+    ``(a, w)`` held: the estimator (29) with ``R_q`` exact, as the law's solver computes it
+    (``zoh_state`` of ``engine/c/predictive_solver.c``)."""
+    x = _f64(x)
+    out = np.empty(4)
+    _exports().sdtrack_zoh_state(_coefficients().ctypes.data, x.ctypes.data, float(a),
+                                 float(w), float(tau), out.ctypes.data)
+    return out
+
+
+def residuals(x: Any, u: np.ndarray, zref: np.ndarray, zvel: np.ndarray, k0: int,
+              period: float, n_pts: int, horizon: int, terminal: float, r: np.ndarray,
+              jac: np.ndarray, want_jac: bool) -> float:
+    """The residuals of (P1) from ``x`` under the plan ``u`` into ``r`` (``r[2 q]``,
+    ``r[2 q + 1]``: the position error at the ``q``-th of ``n_pts`` points per period, then
+    the terminal flat-velocity error ``terminal T (z'(t_H) - z_d'(t_H))``), their exact
+    Jacobian into ``jac`` (rows of ``2 horizon``) if ``want_jac``; returns the cost
+    ``|r|^2 / 2``. ``zref[k0 + q + 1]``, ``zvel[k0 // n_pts + horizon]``: the reference
+    positions and velocity (complex)."""
+    x, u = _f64(x), _f64(u)
+    zr = np.ascontiguousarray(zref, dtype=np.complex128)
+    zv = np.ascontiguousarray(zvel, dtype=np.complex128)
+    rows = 2 * n_pts * horizon + 2
+    if r.shape != (rows,) or r.dtype != np.float64 or not r.flags.c_contiguous:
+        raise ValueError(f"residuals needs r as a C-contiguous float64 array of {rows}")
+    if want_jac and (jac.shape != (rows, 2 * horizon) or jac.dtype != np.float64
+                     or not jac.flags.c_contiguous):
+        raise ValueError(f"residuals needs jac as a C-contiguous float64 array "
+                         f"({rows}, {2 * horizon})")
+    cost = _exports().sdtrack_residuals(
+        _coefficients().ctypes.data, x.ctypes.data, u.ctypes.data, zr.ctypes.data,
+        zv.ctypes.data, int(k0), float(period), int(n_pts), int(horizon), float(terminal),
+        r.ctypes.data, jac.ctypes.data if want_jac else None, int(bool(want_jac)))
+    if np.isnan(cost):
+        raise MemoryError("the predictive law's residuals could not allocate their work array")
+    return float(cost)
+
+
+def sd_input(x: Any, z: Any, dz: Any, dz1: Any, phi21: float, phi22: float,
+             period: float) -> tuple[float, float]:
+    """The SD law's input (29)-(31) at the estimate ``x``, as the predictive law starts its
+    plan from it: ``z``, ``dz`` the reference and its velocity at ``t_k``, ``dz1`` the
+    velocity at ``t_{k+1}``, ``phi21``, ``phi22`` the error transition's second row."""
+    out = np.empty(2)
+    _exports().sdtrack_sd_input(_f64(x).ctypes.data, _f64(z).ctypes.data,
+                                _f64(dz).ctypes.data, _f64(dz1).ctypes.data, float(phi21),
+                                float(phi22), float(period), out.ctypes.data)
+    return float(out[0]), float(out[1])
+
+
+def qp_step(a: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, slack: np.ndarray,
+            period: float, max_changes: int) -> tuple[np.ndarray, int]:
+    """One Gauss-Newton subproblem of the law, ``min d' A d / 2 + g' d`` within the box
+    ``lo <= d <= hi`` and the cumulative speed floors ``T sum_{i<=j} d_{2i} + slack_j >= 0``,
+    by the solver's active-set method (``qp_step`` of ``engine/c/predictive_solver.c``):
+    returns ``d`` and the passes it took (``max_changes``: its cap)."""
+    a, g, lo, hi, slack = (_f64(v) for v in (a, g, lo, hi, slack))
+    n = g.size
+    if a.shape != (n, n) or lo.shape != (n,) or hi.shape != (n,) or 2 * slack.size != n:
+        raise ValueError("qp_step needs A (n, n), g, lo, hi (n,) and slack (n / 2,)")
+    d = np.empty(n)
+    passes = _exports().sdtrack_qp_step(a.ctypes.data, g.ctypes.data, lo.ctypes.data,
+                                        hi.ctypes.data, slack.ctypes.data, float(period),
+                                        d.ctypes.data, n, int(max_changes))
+    if passes == 0:
+        raise MemoryError("qp_step could not allocate its work arrays")
+    return d, int(passes)
+
+
+def gauss_newton(x: Any, u: np.ndarray, zref: np.ndarray, zvel: np.ndarray, k0: int,
+                 period: float, n_pts: int, iterations: int, damping: float, weight: float,
+                 terminal: float, lim1: float, lim2: float, v_min: float,
+                 qp_passes: int = 0) -> int:
+    """``iterations`` of the law's Gauss-Newton steps on the plan ``u`` (``2 H`` inputs,
+    float64, C-contiguous; in place, feasible on return) from the estimate ``x`` at the
+    reference point ``k0`` (see :func:`residuals`), each subproblem solved by
+    :func:`qp_step` within ``|a| <= lim1``, ``|w| <= lim2``, the speed floor ``v_min`` and
+    the trust region of :mod:`sdtrack.engine.zoh_series`. Returns how many subproblems
+    stopped at the pass limit ``qp_passes`` (0: ``4 * 2H + 4``)."""
+    from sdtrack.engine import zoh_series as zs
+
+    if u.dtype != np.float64 or not u.flags.c_contiguous or u.ndim != 1 or u.size % 2:
+        raise ValueError("gauss_newton needs the plan u as a C-contiguous float64 array of 2 H")
+    zr = np.ascontiguousarray(zref, dtype=np.complex128)
+    zv = np.ascontiguousarray(zvel, dtype=np.complex128)
+    capped = _exports().sdtrack_gauss_newton(
+        _coefficients().ctypes.data, _f64(x).ctypes.data, u.ctypes.data, zr.ctypes.data,
+        zv.ctypes.data, int(k0), float(period), int(n_pts), u.size // 2, int(iterations),
+        float(damping), float(weight), float(terminal), float(lim1), float(lim2),
+        float(v_min), int(qp_passes), float(zs.MAX_DV), float(zs.MAX_DTH))
+    if capped < 0:
+        raise MemoryError("gauss_newton could not allocate its work arrays")
+    return int(capped)
+
+
 def run(states: np.ndarray, inputs: np.ndarray, zref: np.ndarray, zvel: np.ndarray,
         ref0: np.ndarray, noise: np.ndarray, noisy: bool, period: float, n_pts: int,
         horizon: int, iterations: int, first_iterations: int, damping: float, weight: float,
         terminal: float, plan: np.ndarray, sat: np.ndarray, qp_passes: int,
         capped: np.ndarray, tm: np.ndarray, xs: np.ndarray, timed: int,
         threads: int = 1) -> None:
-    """The arguments of :func:`sdtrack.engine.predictive_kernel.kernel`, on the C loop (a
-    batch cut into ``threads`` slices run at once; the loops are independent)."""
+    """Every loop of the batch on the C loop (``sdtrack_predictive``), cut into ``threads``
+    slices run at once (the loops are independent)."""
     from sdtrack.engine import zoh_series as zs
 
     fn = load()

@@ -2,8 +2,8 @@
 
 The C file is the statement-for-statement twin of :func:`sdtrack.timing._schedule_loops` (the
 same bits, ``tests/test_timing.py``). Where a C compiler works it is what
-:func:`sdtrack.timing.timing_table` runs: a timed simulation then needs no numba at all
-(loading numba and its cached scheduler costs a process about 0.4 s).
+:func:`sdtrack.timing.timing_table` runs where a C compiler works (else the Python
+original, one step at a time).
 """
 
 from __future__ import annotations

@@ -1,10 +1,10 @@
 """The on-disk kernel cache: generated modules named by the hash of their content.
 
-A kernel module's text (:func:`sdtrack.engine.codegen.module_source`) is hashed together with
-the package version, numba's version and the source of every module the text imports (the
-float and integer primitives). The module is written once to ``<cache>/<hash>.py`` and
-imported from there, and numba's own cache (``cache=True``) keeps its machine code beside it,
-so a new process loads a kernel instead of compiling it. Since the name *is* the content, a
+A reference-loop module's text (:func:`sdtrack.engine.codegen.module_source`) is hashed
+together with the package version and the source of every module the text imports (the float
+and integer primitives). The module is written once to ``<cache>/<hash>.py`` and imported from
+there; the C engine's libraries live in the same folder (:mod:`sdtrack.engine.c_build`), so a
+new process loads a kernel instead of compiling it. Since the name *is* the content, a
 changed law, plant, primitive or package version gives a new name: an entry can never be
 stale, only unused.
 
@@ -19,14 +19,13 @@ import os
 import sys
 import tempfile
 from functools import cache
-from importlib import metadata
 from pathlib import Path
 from types import ModuleType
 
 from sdtrack import __version__
 
 ENV_VAR = "SDTRACK_CACHE_DIR"
-_RUNTIME_MODULES = ("engine/scalar_math.py", "engine/array_math.py", "arith/intops.py",
+_RUNTIME_MODULES = ("engine/array_math.py", "arith/intops.py",
                     "arith/fixedtypes.py", "arith/fixed.py")
 _LOADED: dict[str, ModuleType] = {}
 
@@ -43,8 +42,8 @@ def cache_dir() -> Path:
 
 @cache
 def runtime_fingerprint() -> str:
-    """Hash of the package version, numba's version and the primitives' sources."""
-    h = hashlib.sha256(f"sdtrack {__version__} numba {metadata.version('numba')}".encode())
+    """Hash of the package version and the primitives' sources."""
+    h = hashlib.sha256(f"sdtrack {__version__}".encode())
     root = Path(__file__).resolve().parent.parent
     for rel in _RUNTIME_MODULES:
         h.update((root / rel).read_bytes())

@@ -1,7 +1,10 @@
-"""The kernel module of a traced loop: the law, the hold step and the one sampled-data loop.
+"""The Python reference loop: a traced loop's law, hold step and sampled-data loop as a module.
 
 :func:`module_source` writes a :class:`~sdtrack.engine.program.LoopProgram` as the text of a
-Python module with four functions:
+Python module with three functions, run on numpy arrays with the batch as a trailing axis
+(the reference engine, ``engine="numpy"``). Its C twin is the C engine's loop
+(:mod:`sdtrack.engine.c_lanes`, :mod:`sdtrack.engine.c_fixed`), which gives its bits
+(``tests/test_engine.py``):
 
 ``law_init(y, rk, rk1, c, P, cnt) -> (u, state)`` and ``law_step(state, y, rk, rk1, c, P, cnt)``
     the law's state machine: ``y`` the sample as the law reads it, ``rk``/``rk1`` the
@@ -12,8 +15,7 @@ Python module with four functions:
 ``run_loop(X, U, R, Z, acc, c, Pi, Ps, h, cnt, W, L, out_scale, period, noisy, track,
 steady_k, TM, timed, XS)``
     the loop (sampler -> noise -> law -> saturation -> hold -> plant) for ``X[k, j]`` the
-    state ``j`` at ``t_k``: written once, it runs compiled on one loop's scalars, and on numpy
-    arrays with the batch as a trailing axis (the reference engine). With ``track`` it folds
+    state ``j`` at ``t_k``, every loop of the batch at once. With ``track`` it folds
     the tracking metrics into ``acc`` as it goes (``Z``: the reference positions), and ``X``,
     ``U`` may then be rings of 2 and 1 rows: a metrics-only run keeps no trajectory. With
     ``timed`` it follows the loop's timing table ``TM`` (:data:`sdtrack.timing.COLUMNS`):
@@ -22,15 +24,11 @@ steady_k, TM, timed, XS)``
     ``U[k]`` is the input applied at the end of step ``k``; ``XS[k]`` the state at the actual
     sample instant ``s_k``. Without it the loop is the nominal
     one, operation for operation. A law that reads timing leaves (``("ti", c)``) takes the
-    step's row ``TM[k]`` as a last argument ``ti`` and always runs timed;
-``kernel(...)``, ``kernel_parallel(...)``
-    the compiled drivers over the loops of a batch, serial or on every core (numba's
-    threads, ``NUMBA_NUM_THREADS``); the loops are independent, so both give the same bits.
+    step's row ``TM[k]`` as a last argument ``ti`` and always runs timed.
 
-Flavours differ only in the header (which primitives ``M`` and ``I`` are, and whether
-``jit`` compiles with numba's on-disk cache): ``numba``, ``numpy``, ``strict`` (numpy,
-raising at the first fixed-point overflow) and ``record`` (numpy, float, recording every
-signal's range).
+Flavours differ only in the header (which primitives ``M`` and ``I`` are): ``numpy``,
+``strict`` (raising at the first fixed-point overflow) and ``record`` (float, recording
+every signal's range).
 """
 
 from __future__ import annotations
@@ -43,7 +41,7 @@ from sdtrack.engine.emit import emit_function
 from sdtrack.engine.program import LoopProgram
 from sdtrack.timing import COLUMNS
 
-FLAVOURS = ("numba", "numpy", "strict", "record")
+FLAVOURS = ("numpy", "strict", "record")
 _TM = {name.upper(): j for j, name in enumerate(COLUMNS)}
 """Columns of the timing table, by name (``{OFFSET}`` in the loop's text)."""
 
@@ -52,18 +50,10 @@ _TM = {name.upper(): j for j, name in enumerate(COLUMNS)}
 def _numpy_header(intops: str) -> str:
     return ("import numpy as np\n\n"
             f"{intops}\n"
-            "from sdtrack.engine import array_math as M\n\n"
-            "prange = range\n\n\n"
-            "def jit(f):\n    return f\n\n\n"
-            "pjit = jit\n")
+            "from sdtrack.engine import array_math as M\n")
 
 
 _HEADERS = {
-    "numba": ("import numpy as np\nfrom numba import njit, prange\n\n"
-              "from sdtrack.arith.intops import NUMBA_INTOPS as I\n"
-              "from sdtrack.engine import scalar_math as M\n\n"
-              "jit = njit(cache=True, error_model='numpy')\n"
-              "pjit = njit(cache=True, error_model='numpy', parallel=True)\n"),
     "numpy": _numpy_header("from sdtrack.arith.intops import NUMPY_INTOPS as I"),
     "strict": _numpy_header("from sdtrack.arith.fixed import STRICT_INTOPS as I"),
 }
@@ -181,8 +171,7 @@ def _timed_lines(n: int, p: int, speed: int, law_ti: bool) -> list[str]:
 
 
 def _keep_lines(m: int) -> list[str]:
-    return ["@jit",
-            "def _keep_state(ran, new, old):",
+    return ["def _keep_state(ran, new, old):",
             f"    return {_sel('ran', 'new', 'old', m)}" if m else "    return old",
             "", ""]
 
@@ -209,17 +198,7 @@ def _loop_lines(n: int, p: int, speed: int, law_ti: bool = False) -> list[str]:
                 f"{indent}    M.track_state(acc, x[0], x[1], x[{speed}], Z, {k} + 1, steady_k)"]
         return out
 
-    args = ("states, inputs, ref, ref_pos, acc, c, Pi, Ps, h, counts, noise, limits,\n"
-            "           out_scale, period, noisy, track, steady_k, timing, timed, sample_states")
-    call = ["        run_loop(states[b], inputs[b], ref[rb], ref_pos[rb], acc[b],",
-            "                 c[min(b, c.shape[0] - 1)], Pi, Ps, h, counts[b],",
-            "                 noise[min(b, noise.shape[0] - 1)],",
-            "                 limits[min(b, limits.shape[0] - 1)], out_scale, period, noisy,",
-            "                 track, steady_k,",
-            "                 timing[min(b, timing.shape[0] - 1)], timed,",
-            "                 sample_states[min(b, sample_states.shape[0] - 1)])"]
     body = [
-        "@jit",
         "def run_loop(X, U, R, Z, acc, c, Pi, Ps, h, cnt, W, L, out_scale, period, noisy,",
         "             track, steady_k, TM, timed, XS):",
         "    KX = X.shape[0]  # N+1, or 2 when only the metrics are kept",
@@ -236,23 +215,6 @@ def _loop_lines(n: int, p: int, speed: int, law_ti: bool = False) -> list[str]:
     body += ["    " + line for line in sample("k")]
     body += [f"        u, s = law_step(s, y, R[k], R[k + 1], c, Ps, cnt{ti})",
              *apply("k", "        ")]
-    body += [
-        "",
-        "",
-        "@jit",
-        f"def kernel({args}):",
-        "    for b in range(states.shape[0]):",
-        "        rb = min(b, ref.shape[0] - 1)  # one shared reference, or one per loop",
-        *call,
-        "",
-        "",
-        "@pjit",
-        f"def kernel_parallel({args}):",
-        "    for i in prange(states.shape[0]):  # loops are independent: the same bits",
-        "        b = np.int64(i)  # prange may count unsigned; keep index arithmetic signed",
-        "        rb = min(b, ref.shape[0] - 1)  # one shared reference, or one per loop",
-        *call,
-    ]
     return body
 
 
@@ -275,17 +237,14 @@ def module_source(lp: LoopProgram, flavour: str) -> str:
         "",
         _HEADERS[flavour],
         "",
-        "@jit",
         *emit_function(lp.init, "law_init", f"y, rk, rk1, c, P, cnt{ti}", layout=lay_init,
                        **common),
         "",
         "",
-        "@jit",
         *emit_function(lp.step, "law_step", f"s, y, rk, rk1, c, P, cnt{ti}", layout=lay_step,
                        **common),
         "",
         "",
-        "@jit",
     ]
     lines += _hold_lines(lp.hold, lp.hold_params)
     lines += ["", "", *_keep_lines(lp.n_state),
@@ -303,7 +262,7 @@ def _hold_lines(hold: Program | None, params: tuple[tuple[str, float], ...]) -> 
 
 
 def hold_module_source(hold: Program, params: tuple[tuple[str, float], ...],
-                       flavour: str = "numba") -> str:
+                       flavour: str = "numpy") -> str:
     """A module with the hold step alone (for tools and tests)."""
     return "\n".join(['"""Hold step generated by sdtrack."""', "", _HEADERS[flavour], "",
-                      "@jit", *_hold_lines(hold, params)]) + "\n"
+                      *_hold_lines(hold, params)]) + "\n"

@@ -2,9 +2,9 @@
 
 :class:`~sdtrack.controllers.predictive.PredictiveSD` holds the law's parameters and its
 per-step inputs (the reference preview, the per-loop constants); this module feeds them to
-one of its two compiled loops, the C file ``engine/c/predictive.c``
-(:mod:`sdtrack.engine.c_predictive`) or the numba kernel
-(:mod:`sdtrack.engine.predictive_kernel`), which give the same bits.
+its compiled loop, the C file ``engine/c/predictive.c`` (:mod:`sdtrack.engine.c_predictive`).
+The law's solver has no numpy form: without a C compiler it is refused with
+:data:`NEEDS_C`.
 """
 
 from __future__ import annotations
@@ -14,8 +14,12 @@ from typing import Any
 
 import numpy as np
 
-from sdtrack.engine.run import PARALLEL_FROM
+from sdtrack.engine.c_build import PARALLEL_FROM
 from sdtrack.timing import COLUMNS
+
+NEEDS_C = ("the predictive law's solver runs compiled C only, and no C compiler works here: "
+           "install one (gcc or clang), or the ziglang wheel (pip install \"sdtrack[zig]\") "
+           "for zig cc")
 
 
 def run_predictive(law: Any, states: np.ndarray, inputs: np.ndarray, refs: list,
@@ -25,12 +29,13 @@ def run_predictive(law: Any, states: np.ndarray, inputs: np.ndarray, refs: list,
                    sample_states: np.ndarray | None = None) -> np.ndarray:
     """Fill ``states (B, N+1, 4)`` (``states[:, 0]`` given) and ``inputs (B, N, 2)`` with
     ``law``'s closed loops: on the C loop (``engine`` ``"c"``, or ``"auto"`` where a C
-    compiler works) or on the numba kernel (the same bits). Returns, per loop, how many
+    compiler works; else a :class:`~sdtrack.errors.ParameterError` saying what to
+    install). Returns, per loop, how many
     subproblems stopped at the pass limit ``qp_passes``.
 
     ``table`` (B or 1, N+1, len(:data:`sdtrack.timing.COLUMNS`)): the loops' timing tables
     (None: perfect timing); the loop then follows it
-    (:func:`sdtrack.engine.predictive_kernel.run_loop`), ``states`` stay on the nominal
+    (``run_loop`` of ``engine/c/predictive.c``), ``states`` stay on the nominal
     grid, ``inputs[:, k]`` is the input applied at the end of step ``k`` and
     ``sample_states`` (shaped like ``states``) receives the states at the sample instants.
     """
@@ -52,22 +57,17 @@ def run_predictive(law: Any, states: np.ndarray, inputs: np.ndarray, refs: list,
             *_timed_args(table, sample_states, law.lost_samples == "predict"))
     capped = args[18]
     parallel = states.shape[0] >= PARALLEL_FROM
-    if engine in ("auto", "c", "c-vector"):
-        from sdtrack.arith.trace import TraceError
-        from sdtrack.codegen.build import ToolchainError
-        from sdtrack.engine import c_predictive
-        from sdtrack.engine.c_build import auto_engine
+    from sdtrack.codegen.build import ToolchainError
+    from sdtrack.engine import c_predictive
+    from sdtrack.engine.c_build import available
+    from sdtrack.errors import ParameterError
 
-        if engine != "auto" or auto_engine() == "c":
-            try:
-                c_predictive.run(*args, threads=(os.cpu_count() or 1) if parallel else 1)
-                return capped
-            except (ToolchainError, TraceError, OSError):
-                if engine != "auto":
-                    raise
-    from sdtrack.engine import predictive_kernel as pk
-
-    (pk.kernel_parallel if parallel else pk.kernel)(*args)
+    if engine == "auto" and not available():
+        raise ParameterError(NEEDS_C)
+    try:
+        c_predictive.run(*args, threads=(os.cpu_count() or 1) if parallel else 1)
+    except ToolchainError as exc:
+        raise ParameterError(f"{NEEDS_C} ({exc})") from None
     return capped
 
 

@@ -1,4 +1,4 @@
-"""Running a traced loop on a batch: compiled (numba) or on numpy (the reference engine).
+"""Running a traced loop on a batch: compiled C, or on numpy (the reference engine).
 
 :func:`run_batch` fills ``states (B, N+1, n)`` (``states[:, 0]`` given) and
 ``inputs (B, N, p)`` for every arithmetic. What an arithmetic changes is only what it feeds
@@ -9,8 +9,6 @@ scale of one output LSB.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
@@ -19,14 +17,15 @@ import numpy as np
 
 from sdtrack.arith.fixed import FixedPoint, Overflow, output_scale, overflow_error, quantize_inputs
 from sdtrack.engine import cache, codegen
-from sdtrack.engine.prefetch import is_compiled, mark_compiled
-from sdtrack.engine.program import LoopProgram, trace_hold, trace_loop
+from sdtrack.engine.c_build import PARALLEL_FROM
+from sdtrack.engine.program import LoopProgram, trace_loop
 from sdtrack.errors import ParameterError
 from sdtrack.timing import COLUMNS
 
-ENGINES = ("auto", "numba", "numpy", "c", "c-vector")
-PARALLEL_FROM = 4096
-"""Batches of at least this many loops run on every core (numba's threads)."""
+ENGINES = ("auto", "numpy", "c", "c-vector")
+REMOVED_ENGINES = {"numba": "engine='numba' is gone: the C engine ('c', the default where a C "
+                            "compiler works, or zig cc from the ziglang wheel) gives its bits, "
+                            "and 'numpy' runs the same loop without a compiler"}
 
 
 def kernel_module(lp: LoopProgram, flavour: str) -> ModuleType:
@@ -37,10 +36,14 @@ def kernel_module(lp: LoopProgram, flavour: str) -> ModuleType:
     return mod
 
 
-_MARKED: set[str] = set()
-COMPILE_NOTICE: list[Callable[[str], AbstractContextManager]] = []
-"""A front end (the CLI) may push a factory of a status display shown while a kernel compiles
-for the first time."""
+def check_engine(engine: Any) -> str:
+    """``engine`` if it is one of :data:`ENGINES`, else a :class:`ParameterError` naming them
+    (and what replaced a removed one)."""
+    if isinstance(engine, str) and engine in REMOVED_ENGINES:
+        raise ParameterError(REMOVED_ENGINES[engine])
+    if not isinstance(engine, str) or engine not in ENGINES:
+        raise ParameterError(f"engine must be one of {ENGINES}, got {engine!r}")
+    return engine
 
 
 @dataclass
@@ -48,7 +51,7 @@ class Tracking:
     """What a metrics-only run folds its metrics into (None: full trajectories kept)."""
 
     ref_pos: np.ndarray  # (R, N+1, 2) float64 reference positions
-    acc: np.ndarray  # (B, 5 + p) accumulators, see engine.scalar_math.track_state
+    acc: np.ndarray  # (B, 5 + p) accumulators, see engine.array_math.track_state
     steady_k: int  # first step of the steady-state window
 
     @classmethod
@@ -145,34 +148,6 @@ def _sample_states(lp: LoopProgram, sample_states: np.ndarray | None,
             else np.empty((n_loops, 1, lp.n_states)))
 
 
-def run_compiled(lp: LoopProgram, f: Feed, states, inputs, counts, noise, limits,
-                 period: float, tracking: Tracking | None = None,
-                 timing: np.ndarray | None = None,
-                 sample_states: np.ndarray | None = None) -> None:
-    """All loops through the compiled kernel, one loop after the other; ``timing`` is the
-    table ``(B or 1, N+1, columns)`` of :mod:`sdtrack.timing` (None: the nominal loop), and
-    a timed run writes the states at the actual sample instants into ``sample_states``
-    ``(B, N+1, n)`` if given."""
-    noisy = noise is not None
-    w = noise if noisy else np.zeros((1, 1, lp.n_states))
-    timing = _timing_rows(lp, timing, period, f.ref.shape[1] - 1)
-    timed = timing is not None
-    tr = tracking or _NO_TRACKING
-    acc = tr.acc if tracking is not None else np.zeros((states.shape[0], 1))
-    mod = kernel_module(lp, "numba")
-    driver = mod.kernel_parallel if states.shape[0] >= PARALLEL_FROM else mod.kernel
-    first = mod.__name__ not in _MARKED and not is_compiled(mod.__name__)
-    with (COMPILE_NOTICE[-1]("compiling a kernel (first use on this machine; cached "
-                             "afterwards)") if first and COMPILE_NOTICE else nullcontext()):
-        driver(states, inputs, f.ref, tr.ref_pos, acc, f.params, f.p_init, f.p_step,
-               f.hold_params, counts, w, limits, f.out_scale, float(period), noisy,
-               tracking is not None, tr.steady_k, timing if timed else _NO_TIMING, timed,
-               _sample_states(lp, sample_states, states.shape[0]))
-    if mod.__name__ not in _MARKED:
-        _MARKED.add(mod.__name__)
-        mark_compiled(mod.__name__)
-
-
 def run_reference(lp: LoopProgram, f: Feed, states, inputs, cnt, noise, limits,
                   period: float, flavour: str = "numpy",
                   tracking: Tracking | None = None,
@@ -219,22 +194,19 @@ def run_batch(controller: Any, plant: Any, fx: FixedPoint | None, engine: str,
     if engine == "auto":
         from sdtrack.engine.c_build import auto_engine
 
-        engine = auto_engine(timed and fx is not None)
+        engine = auto_engine(c_runs=not (timed and fx is not None))
         if engine == "c" and not _run_c(lp, f, states, inputs, noise, limits, period,
                                         tracking, fx, controller, plant, counts, timing,
                                         sample_states, fall_back=True):
-            engine = "numba"
+            engine = "numpy"
     elif engine in ("c", "c-vector"):
         if timed and fx is not None:
             raise ParameterError(f"engine={engine!r} runs fixed point with perfect timing; use "
-                                 "engine='numba' (or 'auto') for a timing model or a "
+                                 "engine='numpy' (or 'auto') for a timing model or a "
                                  "timestamp-aware law in fixed point")
         _run_c(lp, f, states, inputs, noise, limits, period, tracking, fx, controller, plant,
                counts, timing, sample_states, vector=engine == "c-vector")
-    if engine == "numba":
-        run_compiled(lp, f, states, inputs, counts, noise, limits, period, tracking, timing,
-                     sample_states)
-    elif engine == "numpy":
+    if engine == "numpy":
         run_reference(lp, f, states, inputs, counts.T, noise, limits, period,
                       tracking=tracking, timing=timing, sample_states=sample_states)
     if fx is not None and fx.on_overflow == "error" and counts.any():
@@ -248,8 +220,8 @@ def _run_c(lp, f, states, inputs, noise, limits, period, tracking, fx, controlle
            vector: bool = False) -> bool:
     """Run every loop on the C engine. With ``fall_back``, return False instead of raising
     when it cannot build or load this loop (no working compiler, a hold step it cannot
-    write, a cache folder the loader may not map): the caller then runs the numba kernel,
-    which runs it or names what it cannot run."""
+    write, a cache folder the loader may not map): the caller then runs the numpy
+    reference engine, which runs it or names what it cannot run."""
     import os
 
     from sdtrack.arith.trace import TraceError
@@ -324,14 +296,18 @@ def record_ranges(controller: Any, plant: Any, states: np.ndarray, inputs: np.nd
             if lo <= hi}
 
 
-def compiled_hold(plant: Any) -> Any:
-    """The plant's traced hold step compiled by numba, as ``step(x, u, tau)`` on one loop's
-    scalars (for tests and tools; the kernels inline the same text)."""
+def reference_hold(plant: Any) -> Any:
+    """The plant's traced hold step as the reference engine runs it, as ``step(x, u, tau)``
+    on one loop's scalars (for tests and tools; the loops run the same text)."""
+    from sdtrack.engine.program import trace_hold
+
     program, params = trace_hold(plant)
     hold = cache.load(codegen.hold_module_source(program, params)).hold
     h = np.array([v for _, v in params], dtype=float)
 
     def step(x: tuple, u: tuple, tau: float) -> tuple:
-        return hold(tuple(float(v) for v in x), tuple(float(v) for v in u), float(tau), h)
+        out = hold(tuple(np.float64(v) for v in x), tuple(np.float64(v) for v in u),
+                   np.float64(tau), h)
+        return tuple(float(v) for v in out)
 
     return step

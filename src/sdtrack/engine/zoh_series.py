@@ -1,10 +1,7 @@
-"""The series and step bounds the predictive law's loops share (numba kernel and C twin).
+"""The series coefficients and step bounds of the predictive law's solver.
 
-Kept apart from :mod:`sdtrack.engine.predictive_kernel` so that the C loop can read them
-without importing numba (about 0.4 s per process). numba freezes them into the kernels it
-caches on disk and only notices edits of ``predictive_kernel.py``: after changing a value
-here, touch that file (or clear the kernel cache). ``tests/test_predictive.py`` compares the
-numba and C loops bit for bit, so a stale kernel fails there.
+``engine/c/predictive_solver.c`` takes them at run time (:mod:`sdtrack.engine.c_predictive`),
+and ``sdtrack codegen`` writes them into the deliverable: one set of numbers for both.
 """
 
 from __future__ import annotations

@@ -20,7 +20,6 @@ from sdtrack.arith.fixed import FixedPoint
 from sdtrack.arith.formats import DEFAULT_MARGIN, TypeTable, autoscale, load_type_table
 from sdtrack.controllers import ContinuousLaw, CTHold, DigitalController, EstimatorPredictor
 from sdtrack.engine.c_build import auto_engine
-from sdtrack.engine.prefetch import prefetch
 from sdtrack.errors import ParameterError
 from sdtrack.experiments.tables import metrics_row, write_csv, write_markdown
 from sdtrack.plots import panel_figure, save_figure
@@ -373,11 +372,6 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None,
     (out / "runs").mkdir(parents=True, exist_ok=True)
     runs: dict[str, SimulationResult] = {}
     rows: dict[str, dict] = {}
-    # Without a C compiler the fixed-point numba kernels take longest to compile the first
-    # time: compile them on the other core while the float runs go.
-    fixed = [s for s in PAPER_RUNS if s.word_length is not None]
-    jobs = [(paper_controller(s.controller), Unicycle(), FixedPoint(shipped_type_table(
-        s.controller))) for s in fixed if s.word_length == 16 and auto_engine() == "numba"]
     figures = []
 
     def note(what: str) -> None:
@@ -408,13 +402,8 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None,
         if auto_engine() == "c":  # what is missing compiled now, one compiler per core, so
             _prebuild_c().shutdown(wait=True)  # that no two processes build one library
         study = workers.submit(timing_study_figure, out)
-        with prefetch(jobs) as pre:
-            for stage in (0, 1):
-                if stage == 1:
-                    pre.wait()
-                for spec in PAPER_RUNS[1:]:
-                    if (spec in fixed) == bool(stage):
-                        keep(spec, run(spec))
+        for spec in PAPER_RUNS[1:]:
+            keep(spec, run(spec))
         drawn: set[str] = set()
 
         def draw_ready() -> None:  # every figure whose runs exist, to a worker

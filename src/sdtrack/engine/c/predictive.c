@@ -1,6 +1,6 @@
 /* The multistep predictive SD law's loop (P1) in C: the simulation's closed loops around
- * the solver of predictive_solver.c (the twin of sdtrack/engine/predictive_kernel.py,
- * statement for statement: the numba kernel's bits).
+ * the solver of predictive_solver.c, and the solver's pieces exported for the bound, the
+ * NMPC peer and the tests (sdtrack/engine/c_predictive.py).
  *
  * sdtrack_predictive runs loops [0, n_loops) of a batch one after the other; the caller
  * passes each thread its own slice. Work arrays are allocated per loop (host code). */
@@ -21,7 +21,7 @@ static int64_t qp_ints(int64_t n)
 }
 
 /* One subproblem on the caller's arrays, work allocated here: qp_step as the tests call it
- * (tests/test_predictive.py, against the numba kernel's bits). Returns qp_step's pass count,
+ * (tests/test_predictive.py, against the KKT conditions and SLSQP). Returns qp_step's pass count,
  * or 0 when the work arrays cannot be allocated. */
 int64_t sdtrack_qp_step(const double *a, const double *g, const double *lo, const double *hi,
                         const double *slack, double period, double *d, int64_t n,
@@ -44,6 +44,97 @@ int64_t sdtrack_qp_step(const double *a, const double *g, const double *lo, cons
     return passes;
 }
 
+/* The series coefficients of shape_functions, as sdtrack_predictive takes them. */
+static series series_of(const double *coefficients)
+{
+    series c;
+    c.sinc = coefficients;
+    c.g = coefficients + N_SERIES;
+    c.h = coefficients + 2 * N_SERIES;
+    return c;
+}
+
+/* The exact ZOH step of the unicycle (25) over tau from x with inputs (a, w), into out: the
+ * estimator (29) with R_q exact (sdtrack.engine.c_predictive.zoh_state). */
+void sdtrack_zoh_state(const double *coefficients, const double x[4], double a, double w,
+                       double tau, double out[4])
+{
+    const series c = series_of(coefficients);
+    zoh_state(&c, x, a, w, tau, out);
+}
+
+/* The residuals of (P1) and, if want_jac, their Jacobian (rows of 2 H columns) over a
+ * horizon from x (sdtrack.engine.c_predictive.residuals). Returns the cost |r|^2 / 2, or
+ * NAN when the work array cannot be allocated. */
+double sdtrack_residuals(const double *coefficients, const double x[4], const double *u,
+                         const double *zref, const double *zvel, int64_t k0, double period,
+                         int64_t n_pts, int64_t horizon, double terminal, double *r,
+                         double *jac, int64_t want_jac)
+{
+    const series c = series_of(coefficients);
+    cplx *dp = malloc(sizeof(cplx) * (size_t)(2 * horizon));
+    problem pb;
+    double cost;
+    if (dp == NULL)
+        return NAN;
+    pb.zref = (const cplx *)zref;
+    pb.zvel = (const cplx *)zvel;
+    pb.period = period;
+    pb.terminal = terminal;
+    pb.n_pts = n_pts;
+    pb.horizon = horizon;
+    pb.c = &c;
+    cost = residuals(&pb, x, u, k0, r, jac, dp, (int)want_jac);
+    free(dp);
+    return cost;
+}
+
+/* iterations Gauss-Newton steps of the law on the plan u (2 H, in place; feasible on
+ * return) from the estimate x at the reference point k0, work allocated here
+ * (sdtrack.engine.c_predictive.gauss_newton). Returns how many subproblems stopped at the
+ * pass limit, or -1 when the work arrays cannot be allocated. */
+int64_t sdtrack_gauss_newton(const double *coefficients, const double x[4], double *u,
+                             const double *zref, const double *zvel, int64_t k0,
+                             double period, int64_t n_pts, int64_t horizon,
+                             int64_t iterations, double damping, double weight,
+                             double terminal, double lim1, double lim2, double v_min,
+                             int64_t qp_passes, double max_dv, double max_dth)
+{
+    const series c = series_of(coefficients);
+    const int64_t n = 2 * horizon;
+    double *mem = malloc(sizeof(double) * (size_t)SD_WORK_DOUBLES(horizon, n_pts));
+    int64_t *imem = malloc(sizeof(int64_t) * (size_t)qp_ints(n));
+    cplx *dp = malloc(sizeof(cplx) * (size_t)n);
+    problem pb;
+    work wk;
+    int64_t capped = -1;
+    if (mem != NULL && imem != NULL && dp != NULL) {
+        pb.zref = (const cplx *)zref;
+        pb.zvel = (const cplx *)zvel;
+        pb.period = period;
+        pb.terminal = terminal;
+        pb.n_pts = n_pts;
+        pb.horizon = horizon;
+        pb.c = &c;
+        work_layout(&wk, mem, imem, dp, horizon, n_pts);
+        capped = gauss_newton(&pb, x, u, k0, iterations, damping, weight, lim1, lim2, v_min,
+                              &wk, qp_passes, max_dv, max_dth);
+    }
+    free(mem);
+    free(imem);
+    free(dp);
+    return capped;
+}
+
+/* The SD law's input (29)-(31) at the estimate x (sdtrack.engine.c_predictive.sd_input):
+ * out = (a, w). */
+void sdtrack_sd_input(const double x[4], const double z[2], const double dz[2],
+                      const double dz1[2], double phi21, double phi22, double period,
+                      double out[2])
+{
+    sd_input(x, z, dz, dz1, phi21, phi22, period, &out[0], &out[1]);
+}
+
 /* The timing table's columns (sdtrack.timing.COLUMNS; engine/c_predictive.py checks the
  * order): TM[k * TM_COLS + c]. */
 #define TM_COLS 11
@@ -56,7 +147,7 @@ int64_t sdtrack_qp_step(const double *a, const double *g, const double *lo, cons
 #define TM_APPLY 8
 #define TM_GRID 10
 
-/* One closed loop, the twin of predictive_kernel.run_loop (its docstring): the law's state
+/* One closed loop: the law's state
  * machine (plan_start, plan_step: its memory y_prev and out, its plan in wk.u) in the
  * nominal loop or, with timed, in the loop that follows the timing table TM and writes the
  * states at the sample instants into XS (timed == 2: on a lost sample the law remembers its
@@ -181,11 +272,8 @@ int64_t sdtrack_predictive(int64_t n_loops, int64_t n_steps, double *states, dou
                            int64_t qp_passes, int64_t *capped, const double *tm,
                            int64_t n_tm, double *xs, int64_t timed)
 {
-    series c;
+    const series c = series_of(coefficients);
     int64_t b, failed = 0;
-    c.sinc = coefficients;
-    c.g = coefficients + N_SERIES;
-    c.h = coefficients + 2 * N_SERIES;
     for (b = 0; b < n_loops; b++) {
         const int64_t rb = b < n_zref - 1 ? b : n_zref - 1;
         const double *pl = plan + (b < n_plan - 1 ? b : n_plan - 1) * 5;

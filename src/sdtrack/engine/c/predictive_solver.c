@@ -1,9 +1,25 @@
-/* The multistep predictive SD law's solver (P1) in C: the twin of
- * sdtrack/engine/predictive_kernel.py, statement for statement (see that module and
- * docs/predictive.md for the mathematics). Complex numbers are pairs of reals and every
- * complex product is written as numba computes it, (a c - b d) + i (a d + b c), a real
- * factor promoted to (x + 0 i) first; with -ffp-contract=off and the C library's sin, cos,
- * atan2 and sqrt the results (in double) are the numba kernel's bits.
+/* The multistep predictive SD law's solver (P1) in C (docs/predictive.md): the law's one
+ * implementation. Written as loops over small arrays rather than traced: a Gauss-Newton
+ * iteration over 2H inputs and 2MH residuals would unroll into tens of thousands of
+ * straight-line operations at H = 10 (the normal equations alone are (2MH)(2H)^2/2
+ * products).
+ *
+ * Notation: positions are complex numbers P = x1 + i x2. Over a hold interval with speed v,
+ * heading theta and input (a, w) held, the displacement after tau is (the exact ZOH of the
+ * unicycle (25))
+ *
+ *     D(tau) = int_0^tau (v + a s) e^{i (theta + w s)} ds = v J0 + a J1,
+ *     J_n(tau) = int_0^tau s^n e^{i (theta + w s)} ds,
+ *
+ * with, for phi = w tau / 2 and e = e^{i (theta + phi)},
+ *
+ *     J0 = tau sinc(phi) e,  J1 = tau^2/2 (sinc + i g) e,  J2 = tau^3/4 (sinc + h + 2 i g) e,
+ *
+ * g(phi) = (sin phi - phi cos phi)/phi^2, h(phi) = ((phi^2 - 2) sin phi + 2 phi cos phi)/phi^3
+ * (their series below |phi| = 0.5). The derivatives are dD/dv = J0, dD/dtheta = i D,
+ * dD/da = J1, dD/dw = i (v J1 + a J2): the Jacobian of the predicted positions is exact.
+ * Complex numbers are pairs of reals, every product written (a c - b d) + i (a d + b c), a
+ * real factor promoted to (x + 0 i) first; compiled with -ffp-contract=off.
  *
  * Every function is static and works on the caller's arrays (the work struct): no heap.
  * Two files include this text: engine/c/predictive.c (the simulation's loop) and the
@@ -312,9 +328,24 @@ typedef struct {
     cplx *dp;
 } work;
 
-/* The Gauss-Newton subproblem of (P1) by a primal active-set method: qp_step of
- * predictive_kernel.py, statement for statement (a: n x n, g, lo, hi: n, slack: H).
- * Returns the number of passes, negated when it stopped at max_changes. */
+/* The Gauss-Newton subproblem of (P1) by a primal active-set method (a: n x n, g, lo, hi: n,
+ * slack: H):
+ *
+ *     min  d' A d / 2 + g' d   s.t.  lo <= d <= hi,
+ *                                    T (d[0] + d[2] + ... + d[2 j]) + slack[j] >= 0  (j < H)
+ *
+ * (d[2 i] moves a_i: the speed floors V_{j+1} >= V_min along the step; lo <= 0 <= hi and
+ * slack >= 0, so that d = 0 is feasible). It starts from d = 0 with the constraints active
+ * there. Each pass solves the equality-constrained problem of the working set on the free
+ * inputs by range space (Cholesky of A on them, then of the active floors' Schur
+ * complement). It moves towards that solution up to the first constraint in the way and
+ * adds that constraint; or, at the solution, it drops the constraint with the most negative
+ * multiplier, and it stops when none is negative (the KKT conditions hold). An active floor
+ * whose row on the free inputs is implied by the other active floors' is left out. At most
+ * max_changes passes, and d is feasible wherever it stops, to SD_FEAS_TOL of the bounds'
+ * scale: a step that would cross a constraint by less does not stop at it, so that rounding
+ * cannot make a degenerate constraint enter and leave the working set in turn. Returns the
+ * number of passes, negated when it stopped at max_changes. */
 static int64_t qp_step(const sd_real *a, const sd_real *g, const sd_real *lo, const sd_real *hi,
                        const sd_real *slack, sd_real period, sd_real *d, int64_t n,
                        int64_t max_changes, const work *wk)

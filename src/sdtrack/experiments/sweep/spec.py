@@ -230,7 +230,7 @@ class SweepSpec(_Model):
     steady_state_from: Annotated[float, Field(strict=True, ge=0, allow_inf_nan=False)] = 2.0
     failure_threshold: PositiveFinite = 1.0
     chunk_size: Annotated[int, BeforeValidator(integer_input), Field(ge=1, le=10**6)] = 10_000
-    engine: Literal["auto", "numba", "c", "c-vector"] = "auto"
+    engine: Literal["auto", "numpy", "c", "c-vector"] = "auto"
     """The engine every chunk runs on (:func:`sdtrack.simulate.simulate`): ``auto`` gives
     every engine's bits; ``c-vector`` about twice the throughput, within 1e-12 relative."""
     base: BaseCase = BaseCase()
