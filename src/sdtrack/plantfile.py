@@ -17,9 +17,12 @@ import numpy as np
 
 from sdtrack.errors import ParameterError
 from sdtrack.systems import PLANTS, FlatPlant
+from sdtrack.systems.base import check_dimensions
 
-REQUIRED_METHODS = ("f", "g1", "flat_output", "beta", "alpha")
-"""What a :class:`FlatPlant` subclass must define (the base class only raises)."""
+REQUIRED_METHODS = {"f": "vector_field", "g1": "vector_field", "flat_output": "flat_flag",
+                    "beta": "state_from_flag", "alpha": "input_from_flag"}
+"""What a :class:`FlatPlant` subclass must define: each numpy map, or the ``xp`` map the base
+class derives it from (the definition; a plant of the shipped kind writes only those)."""
 
 
 def _describe(err: BaseException) -> str:
@@ -109,8 +112,9 @@ def load_plant(name: str, base_dir: str | Path | None = None) -> FlatPlant:
     ParameterError
         If the module cannot be imported (missing, syntax error, error while importing), the
         class is missing, is not a :class:`FlatPlant` subclass, lacks one of
-        :data:`REQUIRED_METHODS`, cannot be constructed without arguments, or one of its maps
-        fails or returns the wrong shape on a test point.
+        :data:`REQUIRED_METHODS`, cannot be constructed without arguments, one of its maps
+        fails or returns the wrong shape on a test point, or its declared dimensions disagree
+        (:func:`sdtrack.systems.base.check_dimensions`: ``flat_dim``, ``position_states``).
     """
     if not isinstance(name, str) or not name:
         raise ParameterError(f"plant must be a non-empty string, got {name!r}")
@@ -128,10 +132,14 @@ def load_plant(name: str, base_dir: str | Path | None = None) -> FlatPlant:
         raise ParameterError(f"plant {name!r}: {where!r} defines no {cls_name!r}")
     if not (isinstance(cls, type) and issubclass(cls, FlatPlant)):
         raise ParameterError(f"plant {name!r}: {cls_name} must be a FlatPlant subclass")
-    missing = [m for m in REQUIRED_METHODS if getattr(cls, m) is getattr(FlatPlant, m)]
+    def gives(method: str) -> bool:
+        return getattr(cls, method) is not getattr(FlatPlant, method)
+
+    missing = [m for m, xp in REQUIRED_METHODS.items() if not (gives(m) or gives(xp))]
     if missing:
+        need = ", ".join(f"{m} (or {xp}(xp, ...))" for m, xp in REQUIRED_METHODS.items())
         raise ParameterError(f"plant {name!r}: {cls_name} does not define {missing} "
-                             f"(a FlatPlant needs {list(REQUIRED_METHODS)})")
+                             f"(a FlatPlant needs {need})")
     try:
         plant = cls()
     except TypeError as err:
@@ -140,4 +148,5 @@ def load_plant(name: str, base_dir: str | Path | None = None) -> FlatPlant:
     except Exception as err:
         raise ParameterError(f"plant {name!r}: {cls_name}() failed ({_describe(err)})") from None
     _smoke_test(name, plant)
+    check_dimensions(plant)
     return plant

@@ -652,7 +652,8 @@ class LinearizingCTHold(CTHold):
 def unit_gain_rows(plant: Any) -> tuple[bool, ...]:
     """Which diagonal entries of the plant's :meth:`input_gain` are the constant ``1.0``;
     checked first: one traced value (or ``1.0``) per actuated state, and equal to the
-    diagonal of the plant's ``g1`` (off-diagonal zero) at a few states."""
+    diagonal of ``g1`` read off the plant's dynamics (1) (off-diagonal zero; ``g1`` itself
+    is derived from ``input_gain``) at a few states."""
     from sdtrack.arith import FLOAT64
     from sdtrack.arith.trace import Node, Tracer
 
@@ -677,16 +678,17 @@ def unit_gain_rows(plant: Any) -> tuple[bool, ...]:
         with np.errstate(all="ignore"):
             got = [np.broadcast_to(np.asarray(g, dtype=float), (8,))
                    for g in plant.input_gain(FLOAT64, tuple(states.T))]
-            g1 = np.asarray(plant.g1(states), dtype=float)
+            g1 = np.asarray(plant.field_g1(states), dtype=float)
     except Exception as err:
-        raise ParameterError(f"plant {name!r}: input_gain or g1 failed on numpy states "
-                             f"({type(err).__name__}: {err})") from None
+        raise ParameterError(f"plant {name!r}: input_gain or the dynamics failed on numpy "
+                             f"states ({type(err).__name__}: {err})") from None
     want = np.stack([g1[:, j, j] for j in range(len(gains))], -1)
     off = g1 - np.einsum("bj,jk->bjk", want, np.eye(len(gains)))
     if not (np.allclose(np.stack(got, -1), want, rtol=1e-12, atol=1e-12, equal_nan=True)
             and np.allclose(off, 0.0, atol=1e-12, equal_nan=True)):
         raise ParameterError(f"plant {name!r}: input_gain(xp, x) is not the diagonal of "
-                             "g1(x) (or g1 is not diagonal), checked at 8 states")
+                             "g1(x) of its dynamics (or g1 is not diagonal), checked at 8 "
+                             "states")
     return unit
 
 

@@ -6,15 +6,27 @@ The class of the paper (Section II, eq. 1)::
 
 ``g1(x)`` square and invertible, with a flat output ``z = h(x)`` of the input's dimension and
 maps ``x = beta(z, ..., z^(r-1))``, ``u = alpha(z, ..., z^(r))`` (eq. 2). A plant subclasses
-:class:`FlatPlant` and gives, on numpy arrays with a trailing component axis:
+:class:`FlatPlant` and declares ``state_names``, ``input_names``, ``flat_order`` ``r``,
+``actuated`` (the states ``g1`` acts on), ``position_states`` (the states that are the
+position, default ``(0, 1)``) and ``flat_dim`` ``m`` (the flat output's dimension, equal to
+the number of inputs in the class (1)). Its maps are written **once**, against the backend
+``xp``, on component tuples:
 
-* ``f(x)``, ``g1(x)`` and the indices ``actuated`` of the states ``g1`` acts on;
-* ``flat_order`` ``r`` and ``flat_output(x)``: the flag ``[z, z', ..., z^(r-1)]``
-  (shape ``(..., r, m)``), which depends on the state only;
-* ``beta(flag)`` (flag ``(..., r, m)``) and ``alpha(flag)`` (flag ``(..., r+1, m)``);
-* optionally ``vector_field(xp)`` written against the backend ``xp`` (to compile its hold
-  step and trace its estimators) and an exact zero-order-hold step (``zoh_step``); without
-  one, each hold interval is ``hold_substeps`` fixed RK4 steps, per loop.
+* ``vector_field(xp)``: ``f(x) + G(x) u`` (eq. 1);
+* ``flat_flag(xp, x)``: the flag ``[z, z', ..., z^(r-1)]``, which depends on the state only;
+* ``state_from_flag(xp, flag)`` and ``input_from_flag(xp, flag)``: ``beta`` and ``alpha``
+  (eq. 2);
+* ``input_gain(xp, x)`` where ``g1`` is diagonal (``diagonal_input_gain``);
+* optionally an exact zero-order-hold step (``zoh_step``); without one, each hold interval
+  is ``hold_substeps`` fixed RK4 steps, per loop.
+
+The numpy maps on arrays with a trailing component axis (``f``, ``g1``, ``dynamics``,
+``flat_output`` of shape ``(..., r, m)``, ``beta`` on ``(..., r, m)``, ``alpha`` on
+``(..., r+1, m)``) are derived: the ``xp`` maps evaluated on the float64 numpy backend
+:data:`sdtrack.arith.FLOAT64` on the components of the arrays, so the two cannot drift
+apart. A plant may instead give the numpy maps alone (a user's plant file may): it then runs
+on numpy only, and the laws that need an ``xp`` map refuse it
+(:mod:`sdtrack.systems.capabilities`).
 
 Plants are frozen dataclasses: their parameters are fields, compared and hashed by value,
 and enter compiled programs through ``xp.parameter`` as runtime data.
@@ -79,6 +91,14 @@ class FlatPlant:
         ``r``: ``beta`` needs ``z ... z^(r-1)``, ``alpha`` needs ``z ... z^(r)``.
     actuated : tuple of int
         The states ``g1`` acts on (``G`` is zero elsewhere).
+    position_states : tuple of int
+        The states that are the position compared with the reference ``z_d`` (the metrics,
+        plots and results read them; default ``(0, 1)``).
+    flat_dim : int
+        ``m``, the flat output's dimension: the number of inputs for the class (1)
+        (:func:`check_dimensions` checks it).
+    speed_index, heading_index : int
+        The states reported as the speed (``min_speed``, plots) and the heading (plots).
     angles : tuple of int
         States that are angles: their differences are wrapped into (-pi, pi].
     hold_substeps : int
@@ -98,6 +118,8 @@ class FlatPlant:
     flat_order = 2
     actuated: tuple[int, ...] = ()
     angles: tuple[int, ...] = ()
+    position_states: tuple[int, ...] = (0, 1)
+    flat_dim = 2
     speed_index = 2  # the state reported as "speed" (min_speed metric, plots)
     heading_index = 3
     hold_substeps = 16
@@ -120,22 +142,105 @@ class FlatPlant:
     def input_labels(self) -> tuple[str, ...]:
         return self.input_names
 
-    # ---- what a plant gives ----------------------------------------------------------------
+    # ---- the numpy maps, derived from the xp maps ------------------------------------------
+    # A plant that writes its maps against xp gets these from them (evaluated on FLOAT64);
+    # a plant defined on numpy arrays only overrides them instead.
+
+    def gives(self, method: str) -> bool:
+        """Whether the plant's class writes ``method`` itself (overrides the default here)."""
+        return getattr(type(self), method) is not getattr(FlatPlant, method)
+
+    def _numpy_only(self, method: str, needs: str) -> NotImplementedError:
+        return NotImplementedError(f"plant {self.name!r} gives neither {method} on numpy "
+                                   f"arrays nor {needs} written against xp")
 
     def f(self, x: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
+        """The drift ``f(x)`` of eq. (1), shape ``(..., n)``: ``vector_field`` at ``u = 0``."""
+        if not self.gives("vector_field"):
+            raise self._numpy_only("f(x)", "vector_field(xp)")
+        from sdtrack.arith import FLOAT64
+
+        x = np.asarray(x, dtype=float)
+        zero = np.zeros(x.shape[:-1])
+        out = self.vector_field(FLOAT64)(_components(x), (zero,) * self.n_inputs)
+        return _stack(out, x.shape[:-1])
 
     def g1(self, x: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
+        """``g1(x)`` of eq. (1) on the actuated states, shape ``(..., p, p)``: the identity
+        (``identity_input_gain``), the diagonal :meth:`input_gain` (``diagonal_input_gain``),
+        else the columns ``vector_field(x, e_j) - vector_field(x, 0)`` on the actuated rows
+        (exact for the affine (1) up to the rounding of the drift)."""
+        from sdtrack.arith import FLOAT64
+
+        x = np.asarray(x, dtype=float)
+        lead, p = x.shape[:-1], self.n_inputs
+        if self.identity_input_gain:
+            return np.broadcast_to(np.eye(p), (*lead, p, p))
+        if self.diagonal_input_gain and self.gives("input_gain"):
+            diag = _stack(self.input_gain(FLOAT64, _components(x)), lead)
+            return diag[..., :, None] * np.eye(p)
+        if not self.gives("vector_field"):
+            raise self._numpy_only("g1(x)", "vector_field(xp)")
+        return self.field_g1(x)
+
+    def field_g1(self, x: np.ndarray) -> np.ndarray:
+        """``g1(x)`` read off the dynamics (1), shape ``(..., p, p)``: the columns
+        ``dynamics(x, e_j) - dynamics(x, 0)`` on the actuated rows (exact for the affine (1)
+        up to the rounding of the drift). What a declared ``input_gain`` is checked
+        against."""
+        x = np.asarray(x, dtype=float)
+        lead, p = x.shape[:-1], self.n_inputs
+        rows = list(self.actuated)
+        drift = self.dynamics(x, np.zeros((*lead, p)))[..., rows]
+        cols = [self.dynamics(x, np.broadcast_to(np.eye(p)[j], (*lead, p)))[..., rows] - drift
+                for j in range(p)]
+        return np.stack(cols, axis=-1)
 
     def flat_output(self, x: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
+        """The flag ``[z, ..., z^(r-1)]`` of the state (eq. 2 read backwards), shape
+        ``(..., r, m)``: :meth:`flat_flag` on arrays."""
+        if not self.gives("flat_flag"):
+            raise self._numpy_only("flat_output(x)", "flat_flag(xp, x)")
+        from sdtrack.arith import FLOAT64
 
-    def beta(self, flag: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
+        x = np.asarray(x, dtype=float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            flag = self.flat_flag(FLOAT64, _components(x))
+        return np.stack([_stack(row, x.shape[:-1]) for row in flag], axis=-2)
 
-    def alpha(self, flag: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
+    def beta(self, flag: np.ndarray, check: bool = True) -> np.ndarray:
+        """``x = beta(z, ..., z^(r-1))`` (eq. 2) from a flag ``(..., >= r, m)`` (its first
+        ``r`` rows): :meth:`state_from_flag` on arrays. ``check``: :meth:`check_flag`
+        first."""
+        if not self.gives("state_from_flag"):
+            raise self._numpy_only("beta(flag)", "state_from_flag(xp, flag)")
+        from sdtrack.arith import FLOAT64
+
+        flag = np.asarray(flag, dtype=float)[..., : self.flat_order, :]
+        if check:
+            self.check_flag(flag, "beta")
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = self.state_from_flag(FLOAT64, _flag_components(flag))
+        return _stack(x, flag.shape[:-2])
+
+    def alpha(self, flag: np.ndarray, check: bool = True) -> np.ndarray:
+        """``u = alpha(z, ..., z^(r))`` (eq. 2) from a flag ``(..., r+1, m)``:
+        :meth:`input_from_flag` on arrays. ``check``: :meth:`check_flag` first."""
+        if not self.gives("input_from_flag"):
+            raise self._numpy_only("alpha(flag)", "input_from_flag(xp, flag)")
+        from sdtrack.arith import FLOAT64
+
+        flag = np.asarray(flag, dtype=float)
+        if check:
+            self.check_flag(flag, "alpha")
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = self.input_from_flag(FLOAT64, _flag_components(flag))
+        return _stack(u, flag.shape[:-2])
+
+    def check_flag(self, flag: np.ndarray, what: str) -> None:
+        """Raise :class:`~sdtrack.errors.SingularFlatOutputError` where ``flag`` (``(..., k,
+        m)``) lies outside the domain of the flatness maps (2), naming ``what`` and the
+        index; the default checks nothing (the unicycle's maps (26) need ``|z'| > 0``)."""
 
     # ---- derived -------------------------------------------------------------------------
 
@@ -147,9 +252,15 @@ class FlatPlant:
         return g
 
     def dynamics(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """``f(x) + G(x) u`` (eq. 1) on arrays."""
+        """``f(x) + G(x) u`` (eq. 1) on arrays: :meth:`vector_field` on arrays where the plant
+        writes it against ``xp``, else from the numpy ``f`` and ``g1``."""
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
+        if self.gives("vector_field"):
+            from sdtrack.arith import FLOAT64
+
+            lead = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+            return _stack(self.vector_field(FLOAT64)(_components(x), _components(u)), lead)
         dx = np.array(self.f(x), dtype=float, copy=True)
         dx[..., list(self.actuated)] += np.einsum("...ij,...j->...i", self.g1(x), u)
         return dx
@@ -287,3 +398,47 @@ class FlatPlant:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
+
+
+def _components(a: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The components ``a[..., j]`` of an array with a trailing component axis."""
+    return tuple(a[..., j] for j in range(a.shape[-1]))
+
+
+def _flag_components(flag: np.ndarray) -> tuple[tuple[np.ndarray, ...], ...]:
+    """A flag ``(..., k, m)`` as the nested tuples ``flag[j][c]`` the ``xp`` maps take."""
+    return tuple(tuple(flag[..., j, c] for c in range(flag.shape[-1]))
+                 for j in range(flag.shape[-2]))
+
+
+def _stack(values: Any, lead: tuple[int, ...]) -> np.ndarray:
+    """Component values (arrays or plain numbers) as one array ``(*lead, len(values))``."""
+    return np.stack([np.broadcast_to(np.asarray(v, dtype=float), lead) for v in values],
+                    axis=-1)
+
+
+def check_dimensions(plant: FlatPlant) -> None:
+    """Check the declared dimensions of ``plant`` against each other: ``flat_dim`` equals the
+    number of inputs (the class (1): ``g1`` is square, ``z`` of the input's dimension),
+    ``position_states`` are ``flat_dim`` distinct state indices (the position is the flat
+    output's first row, compared with the planar reference ``z_d``), and ``actuated`` has
+    one state per input.
+
+    Raises
+    ------
+    ParameterError
+        Naming the plant and the attribute.
+    """
+    name, n, p = plant.name, plant.n_states, plant.n_inputs
+    if plant.flat_dim != p:
+        raise ParameterError(f"plant {name!r}: flat_dim = {plant.flat_dim!r} must equal the "
+                             f"number of inputs {p} (the class (1): z has the input's "
+                             "dimension)")
+    pos = tuple(plant.position_states)
+    if (len(pos) != plant.flat_dim or len(set(pos)) != len(pos)
+            or not all(isinstance(i, int) and 0 <= i < n for i in pos)):
+        raise ParameterError(f"plant {name!r}: position_states must be {plant.flat_dim} "
+                             f"distinct state indices in [0, {n}), got {pos!r}")
+    if len(plant.actuated) != p:
+        raise ParameterError(f"plant {name!r}: actuated must name one state per input "
+                             f"({p}), got {tuple(plant.actuated)!r}")

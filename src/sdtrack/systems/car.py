@@ -20,11 +20,15 @@ polynomial of the SD law is quintic)::
     omega = L (c' v^2 - 2 c v a) / (v^4 + L^2 c^2)
 
 No closed-form hold step: each hold interval is integrated by fixed-step RK4 substeps.
+The maps are written once, against ``xp``; the numpy ``f``, ``g1``, ``flat_output``, ``beta``
+and ``alpha`` are derived from them (:class:`~sdtrack.systems.base.FlatPlant`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -75,7 +79,7 @@ class KinematicCar(FlatPlant):
                                  f"{self.wheelbase!r}")
         object.__setattr__(self, "wheelbase", float(self.wheelbase))
 
-    def vector_field(self, xp):
+    def vector_field(self, xp: Any) -> Callable[[tuple, tuple], tuple]:
         """The kinematics as component tuples on any backend (the wheelbase is a runtime
         parameter)."""
         length = xp.parameter("plant.wheelbase", self.wheelbase)
@@ -91,21 +95,7 @@ class KinematicCar(FlatPlant):
 
         return xp.function(field)
 
-    def f(self, x):
-        x = np.asarray(x, dtype=float)
-        out = np.zeros_like(x)
-        th, v, a, phi = x[..., 2], x[..., 3], x[..., 4], x[..., 5]
-        out[..., 0] = v * np.cos(th)
-        out[..., 1] = v * np.sin(th)
-        out[..., 2] = v * np.tan(phi) / self.wheelbase
-        out[..., 3] = a
-        return out
-
-    def g1(self, x):
-        x = np.asarray(x, dtype=float)
-        return np.broadcast_to(np.eye(2), (*x.shape[:-1], 2, 2))
-
-    def flat_flag(self, xp, x):
+    def flat_flag(self, xp: Any, x: tuple) -> tuple:
         """``[z, z', z'']``: ``z' = v e``, ``z'' = a e + c n``, ``c = v^2 tan(phi) / L``."""
         length = xp.parameter("plant.wheelbase", self.wheelbase)
         ct = xp.cast(xp.cos(x[2]), "cos_heading")
@@ -118,7 +108,7 @@ class KinematicCar(FlatPlant):
                 (xp.cast(x[4] * ct - lateral * st, "flag.acceleration.1"),
                  xp.cast(x[4] * st + lateral * ct, "flag.acceleration.2")))
 
-    def state_from_flag(self, xp, flag):
+    def state_from_flag(self, xp: Any, flag: tuple) -> tuple:
         """``(z, atan2(z'), |z'|, z'' . e, atan(L (z'' . n) / |z'|^2))`` (see above)."""
         length = xp.parameter("plant.wheelbase", self.wheelbase)
         dz, ddz = flag[1], flag[2]
@@ -129,7 +119,7 @@ class KinematicCar(FlatPlant):
         steer = xp.cast(xp.atan2(length * lateral, v * v), "flag.steer")
         return (flag[0][0], flag[0][1], heading, v, along, steer)
 
-    def input_from_flag(self, xp, flag):
+    def input_from_flag(self, xp: Any, flag: tuple) -> tuple:
         """``jerk = z3 . e + v theta'^2`` and ``omega = L (c' v^2 - 2 c v a) /
         (v^4 + L^2 c^2)`` with ``c' = z3 . n - a theta'``, ``z3`` the third derivative."""
         length = xp.parameter("plant.wheelbase", self.wheelbase)
@@ -148,43 +138,3 @@ class KinematicCar(FlatPlant):
         omega = xp.cast(length * (lateral_rate * v2 - (cva + cva)) / (v2 * v2 + lc * lc),
                         "steer_rate")
         return (jerk, omega)
-
-    def flat_output(self, x):
-        x = np.asarray(x, dtype=float)
-        th, v, a, phi = x[..., 2], x[..., 3], x[..., 4], x[..., 5]
-        e = np.stack([np.cos(th), np.sin(th)], -1)
-        n = np.stack([-np.sin(th), np.cos(th)], -1)
-        c = v**2 * np.tan(phi) / self.wheelbase
-        return np.stack([x[..., :2], v[..., None] * e, a[..., None] * e + c[..., None] * n],
-                        axis=-2)
-
-    def _frame(self, flag):
-        dz = flag[..., 1, :]
-        v = np.hypot(dz[..., 0], dz[..., 1])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            e = dz / v[..., None]
-        n = np.stack([-e[..., 1], e[..., 0]], -1)
-        ddz = flag[..., 2, :]
-        a = np.sum(ddz * e, -1)
-        c = np.sum(ddz * n, -1)
-        return v, e, n, a, c
-
-    def beta(self, flag, check=True):
-        flag = np.asarray(flag, dtype=float)
-        v, e, _, a, c = self._frame(flag)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            phi = np.arctan(self.wheelbase * c / v**2)
-        return np.stack([flag[..., 0, 0], flag[..., 0, 1], np.arctan2(e[..., 1], e[..., 0]), v,
-                         a, phi], axis=-1)
-
-    def alpha(self, flag, check=True):
-        flag = np.asarray(flag, dtype=float)
-        v, e, n, a, c = self._frame(flag)
-        d3 = flag[..., 3, :]
-        L = self.wheelbase
-        with np.errstate(divide="ignore", invalid="ignore"):
-            th_dot = c / v
-            jerk = np.sum(d3 * e, -1) + v * th_dot**2
-            c_dot = np.sum(d3 * n, -1) - a * th_dot
-            omega = L * (c_dot * v**2 - 2 * c * v * a) / (v**4 + (L * c) ** 2)
-        return np.stack([jerk, omega], axis=-1)

@@ -24,7 +24,9 @@ averaging (11) is ``U = (dx3 / T, dx4 / int x3)`` with only the path length
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -46,14 +48,12 @@ class CurvatureUnicycle(FlatPlant):
     angles = (3,)
     diagonal_input_gain = True  # x3' = u1, x4' = x3 u2
 
-    # The kinematics, flat output and beta are the unicycle's (eq. 25, 26); only g1 and alpha
-    # differ.
+    # The flat output and beta are the unicycle's (eq. 26); g1 and alpha differ. The numpy
+    # maps (f, g1, flat_output, beta, alpha) are derived from the xp maps below
+    # (systems.base.FlatPlant).
     _kinematics = Unicycle()
 
-    def f(self, x):
-        return self._kinematics.f(x)
-
-    def vector_field(self, xp):
+    def vector_field(self, xp: Any) -> Callable[[tuple, tuple], tuple]:
         """``(x3 cos x4, x3 sin x4, u1, x3 u2)`` as component tuples on any backend."""
 
         def field(x, u):
@@ -63,15 +63,15 @@ class CurvatureUnicycle(FlatPlant):
 
         return xp.function(field)
 
-    def flat_flag(self, xp, x):
+    def flat_flag(self, xp: Any, x: tuple) -> tuple:
         """``[z, z'] = [(x1, x2), x3 (cos x4, sin x4)]``, as the unicycle's."""
         return self._kinematics.flat_flag(xp, x)
 
-    def state_from_flag(self, xp, flag):
+    def state_from_flag(self, xp: Any, flag: tuple) -> tuple:
         """``(z, |z'|, atan2(z2', z1'))``, as the unicycle's (eq. 26)."""
         return self._kinematics.state_from_flag(xp, flag)
 
-    def input_from_flag(self, xp, flag):
+    def input_from_flag(self, xp: Any, flag: tuple) -> tuple:
         """``u1 = z' . z'' / |z'|``, ``u2 = (z1' z2'' - z2' z1'') / |z'|^3`` (the curvature)."""
         dz, ddz = flag[1], flag[2]
         speed = xp.cast(xp.sqrt(dz[0] * dz[0] + dz[1] * dz[1]), "flag.speed")
@@ -79,27 +79,10 @@ class CurvatureUnicycle(FlatPlant):
         turn = xp.cast((dz[0] * ddz[1] - dz[1] * ddz[0]) / (speed * speed), "flag.heading_rate")
         return (u1, xp.cast(turn / speed, "u2"))
 
-    def input_gain(self, xp, x):
+    def input_gain(self, xp: Any, x: tuple) -> tuple:
         """The diagonal of ``g1(x)`` on the actuated states ``(x3, x4)``: ``(1, x3)``."""
         return (1.0, x[2])
 
-    def flat_output(self, x):
-        return self._kinematics.flat_output(x)
-
-    def beta(self, flag, check=True):
-        return self._kinematics.beta(flag, check)
-
-    def g1(self, x):
-        x = np.asarray(x, dtype=float)
-        g = np.zeros((*x.shape[:-1], 2, 2))
-        g[..., 0, 0] = 1.0
-        g[..., 1, 1] = x[..., 2]
-        return g
-
-    def alpha(self, flag, check=True):
-        """The unicycle's ``(u1, heading rate)`` with the heading rate divided by the speed."""
-        flag = np.asarray(flag, dtype=float)
-        u = self._kinematics.alpha(flag, check)
-        v = np.hypot(flag[..., 1, 0], flag[..., 1, 1])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.stack([u[..., 0], u[..., 1] / v], axis=-1)
+    def check_flag(self, flag: np.ndarray, what: str) -> None:
+        """The unicycle's singularity (26): ``|z'| > 0``; ``u2`` divides by ``|z'|^3``."""
+        self._kinematics.check_flag(flag, what)

@@ -37,22 +37,6 @@ def _horner(xp: Any, coefficients: tuple[float, ...]) -> Callable[[Any], Any]:
     return xp.function(poly)
 
 
-def _beta(z: np.ndarray, dz: np.ndarray) -> np.ndarray:
-    """Eq. (26) without the singularity check: ``(z, |z'|, atan2(z2', z1'))``."""
-    speed = np.hypot(dz[..., 0], dz[..., 1])
-    heading = np.arctan2(dz[..., 1], dz[..., 0])
-    z, speed, heading = np.broadcast_arrays(z, speed[..., None], heading[..., None])
-    return np.stack([z[..., 0], z[..., 1], speed[..., 0], heading[..., 0]], axis=-1)
-
-
-def _alpha(dz: np.ndarray, ddz: np.ndarray) -> np.ndarray:
-    """Eq. (26) without the singularity check: ``(z'.z''/|z'|, (z' x z'')/|z'|^2)``."""
-    s2 = dz[..., 0] ** 2 + dz[..., 1] ** 2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.stack([(dz[..., 0] * ddz[..., 0] + dz[..., 1] * ddz[..., 1]) / np.sqrt(s2),
-                         (dz[..., 0] * ddz[..., 1] - dz[..., 1] * ddz[..., 0]) / s2], axis=-1)
-
-
 @dataclass(frozen=True)
 class Unicycle(FlatPlant):
     """The unicycle of eq. (25), with its exact zero-order-hold step.
@@ -79,38 +63,10 @@ class Unicycle(FlatPlant):
 
     singular_speed: float = 1e-9
 
-    # ---- eq. (1) form, for the general method -----------------------------------------------
+    # The numpy maps f, g1, flat_output, beta and alpha are derived from the xp maps below
+    # (systems.base.FlatPlant).
 
-    def f(self, x: np.ndarray) -> np.ndarray:
-        x = np.asarray(x, dtype=float)
-        z = np.zeros_like(x)
-        z[..., 0] = x[..., 2] * np.cos(x[..., 3])
-        z[..., 1] = x[..., 2] * np.sin(x[..., 3])
-        return z
-
-    def g1(self, x: np.ndarray) -> np.ndarray:
-        x = np.asarray(x, dtype=float)
-        return np.broadcast_to(np.eye(2), (*x.shape[:-1], 2, 2))
-
-    def flat_output(self, x: np.ndarray) -> np.ndarray:
-        """``[z, z']`` from the state, shape ``(..., 2, 2)``."""
-        return np.stack(self.state_to_flat(x), axis=-2)
-
-    def beta(self, flag: np.ndarray, check: bool = True) -> np.ndarray:
-        """Eq. (26), ``x = beta(z, z')`` from a flag ``(..., >= 2, 2)``."""
-        flag = np.asarray(flag, dtype=float)
-        if check:
-            return self.flat_to_state(flag[..., 0, :], flag[..., 1, :])
-        return _beta(flag[..., 0, :], flag[..., 1, :])
-
-    def alpha(self, flag: np.ndarray, check: bool = True) -> np.ndarray:
-        """Eq. (26), ``u = alpha(z', z'')`` from a flag ``(..., 3, 2)``."""
-        flag = np.asarray(flag, dtype=float)
-        if check:
-            return self.flat_to_input(flag[..., 1, :], flag[..., 2, :])
-        return _alpha(flag[..., 1, :], flag[..., 2, :])
-
-    # ---- elementwise factories -----------------------------------------------------------
+    # ---- the maps, written once against xp ------------------------------------------------
 
     def flat_flag(self, xp: Any, x: tuple) -> tuple:
         """``[z, z'] = [(x1, x2), x3 (cos x4, sin x4)]`` (the flat velocity of (29))."""
@@ -196,7 +152,7 @@ class Unicycle(FlatPlant):
 
         return xp.function(step)
 
-    # ---- flatness maps (26), numpy, trailing component axis -----------------------------
+    # ---- the singularity of (26), and the checked maps of docs/conventions.md -------------
 
     def _check_speed(self, speed: np.ndarray, what: str) -> None:
         bad = ~(speed > self.singular_speed)
@@ -208,38 +164,59 @@ class Unicycle(FlatPlant):
                 f"{self.singular_speed:g} m/s (heading and heading rate are undefined at rest)"
             )
 
+    def check_flag(self, flag: np.ndarray, what: str) -> None:
+        """(26) is singular where the flat velocity ``z'`` (the flag's row 1) vanishes.
+
+        Raises
+        ------
+        SingularFlatOutputError
+            Where ``|z'| <= singular_speed``, naming ``what`` and the index.
+        """
+        dz = np.asarray(flag, dtype=float)[..., 1, :]
+        self._check_speed(np.hypot(dz[..., 0], dz[..., 1]), what)
+
     def flat_to_state(self, z: np.ndarray, dz: np.ndarray) -> np.ndarray:
-        """Eq. (26), ``x = beta(z, z')``: ``x3 = |z'|``, ``x4 = atan2(z2', z1')``.
+        """Eq. (26), ``x = beta(z, z')``: ``x3 = |z'|``, ``x4 = atan2(z2', z1')``, checked.
+
+        The speed is ``np.hypot(z1', z2')``, not :meth:`beta`'s ``sqrt(z1' z1' + z2' z2')``
+        (the law's arithmetic, written once in :meth:`state_from_flag`): the two differ in
+        the last bit for about one flat velocity in six, and this is the initial state of
+        every run from :meth:`sdtrack.references.Reference.initial_state`, whose bits the
+        published results depend on.
 
         Raises
         ------
         SingularFlatOutputError
             Where ``|z'|`` is (numerically) zero.
         """
+        z = np.asarray(z, dtype=float)
         dz = np.asarray(dz, dtype=float)
-        self._check_speed(np.hypot(dz[..., 0], dz[..., 1]), "flat_to_state")
-        return _beta(np.asarray(z, dtype=float), dz)
+        speed = np.hypot(dz[..., 0], dz[..., 1])
+        self._check_speed(speed, "flat_to_state")
+        heading = np.arctan2(dz[..., 1], dz[..., 0])
+        z, speed, heading = np.broadcast_arrays(z, speed[..., None], heading[..., None])
+        return np.stack([z[..., 0], z[..., 1], speed[..., 0], heading[..., 0]], axis=-1)
 
     def flat_to_input(self, dz: np.ndarray, ddz: np.ndarray) -> np.ndarray:
-        """Eq. (26), ``u = alpha(z', z'')``.
-
-        ``u1 = (z1' z1'' + z2' z2'') / |z'|``, ``u2 = (z1' z2'' - z2' z1'') / |z'|^2``.
-        """
-        dz = np.asarray(dz, dtype=float)
-        self._check_speed(np.hypot(dz[..., 0], dz[..., 1]), "flat_to_input")
-        return _alpha(dz, np.asarray(ddz, dtype=float))
+        """Eq. (26), ``u = alpha(z', z'')`` (:meth:`alpha`, checked):
+        ``u1 = (z1' z1'' + z2' z2'') / |z'|``, ``u2 = (z1' z2'' - z2' z1'') / |z'|^2``."""
+        dz, ddz = np.broadcast_arrays(np.asarray(dz, dtype=float), np.asarray(ddz, dtype=float))
+        flag = np.stack([np.zeros_like(dz), dz, ddz], axis=-2)
+        self.check_flag(flag, "flat_to_input")
+        return self.alpha(flag, check=False)
 
     def state_to_flat(
         self, x: np.ndarray, u: np.ndarray | None = None
     ) -> tuple[np.ndarray, ...]:
-        """The inverse direction: ``z = (x1, x2)``, ``z' = x3 (cos x4, sin x4)`` and, given
-        ``u``, ``z'' = u1 (cos x4, sin x4) + x3 u2 (-sin x4, cos x4)``."""
+        """The inverse direction: ``z = (x1, x2)``, ``z' = x3 (cos x4, sin x4)``
+        (:meth:`flat_output`) and, given ``u``, the derivative of ``z'`` along (25),
+        ``z'' = u1 (cos x4, sin x4) + x3 u2 (-sin x4, cos x4)``."""
         x = np.asarray(x, dtype=float)
-        c, s = np.cos(x[..., 3]), np.sin(x[..., 3])
-        z = x[..., :2]
-        dz = np.stack([x[..., 2] * c, x[..., 2] * s], axis=-1)
+        flag = self.flat_output(x)
+        z, dz = flag[..., 0, :], flag[..., 1, :]
         if u is None:
             return z, dz
+        c, s = np.cos(x[..., 3]), np.sin(x[..., 3])
         u = np.asarray(u, dtype=float)
         ddz = np.stack(
             [u[..., 0] * c - x[..., 2] * u[..., 1] * s, u[..., 0] * s + x[..., 2] * u[..., 1] * c],
