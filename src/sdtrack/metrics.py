@@ -1,7 +1,8 @@
 """Tracking metrics (docs/conventions.md), evaluated at the sampling instants, batch-first.
 
 All functions take arrays with leading batch axes and a time axis: ``times (N+1,)``,
-``positions``/``reference (..., N+1, 2)``, ``inputs (..., N, p)``, ``speed (..., N+1)``.
+``positions``/``reference (..., N+1, 2)`` (the positions are the plant's
+``position_states``, :func:`positions`), ``inputs (..., N, p)``, ``speed (..., N+1)``.
 A loop whose state became non-finite (it diverged) gets ``inf`` position errors, never NaN.
 """
 
@@ -32,6 +33,17 @@ METRIC_NAMES = (
 def window_label(steady_state_from: float = STEADY_STATE_FROM) -> str:
     """The console label of the steady-state error, ``"err t>=5s"`` for a window from 5 s."""
     return f"err t>={steady_state_from:g}s"
+
+
+def positions(states: np.ndarray, position_states: tuple[int, ...]) -> np.ndarray:
+    """The position ``z`` the metrics compare with ``z_d``: the states ``position_states``
+    (the plant's declaration, :attr:`sdtrack.systems.FlatPlant.position_states`) of
+    ``states (..., n)``, shape ``(..., len(position_states))`` (a view for adjacent
+    indices)."""
+    idx = tuple(int(i) for i in position_states)
+    if idx == tuple(range(idx[0], idx[0] + len(idx))):
+        return states[..., idx[0]: idx[0] + len(idx)]
+    return states[..., list(idx)]
 
 
 def position_error(positions: np.ndarray, reference: np.ndarray) -> np.ndarray:

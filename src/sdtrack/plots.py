@@ -51,15 +51,16 @@ def plot_result(result: Any, kind: str = "position", ax: Any = None, **kwargs: A
         if (result.period is not None and result.references and not result.diverged
                 and result.sample_times is None):
             _, x, _ = result.dense(10)  # the path between samples, from the exact ZOH step
-        ax.plot(x[:, 0], x[:, 1], label=label, **kwargs)
+        i, j = result.plant.position_states
+        ax.plot(x[:, i], x[:, j], label=label, **kwargs)
         ax.plot(zd[:, 0], zd[:, 1], "k--", lw=0.8, label="reference")
         ax.set_xlabel("x1 [m]")
         ax.set_ylabel("x2 [m]")
     elif kind == "speed":
-        ax.plot(t, x[:, getattr(result.plant, "speed_index", 2)], label=label, **kwargs)
+        ax.plot(t, x[:, result.plant.speed_index], label=label, **kwargs)
         ax.set_ylabel("speed V [m/s]")
     elif kind == "heading":
-        ax.plot(t, x[:, getattr(result.plant, "heading_index", 3)], label=label, **kwargs)
+        ax.plot(t, x[:, result.plant.heading_index], label=label, **kwargs)
         ax.set_ylabel("heading [rad]")
     else:
         ax.semilogy(t, np.maximum(result.errors, 1e-12), label=label, **kwargs)

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from sdtrack.errors import ParameterError
-from sdtrack.metrics import STEADY_STATE_FROM, position_error, tracking_metrics
+from sdtrack.metrics import STEADY_STATE_FROM, position_error, positions, tracking_metrics
 
 CSV_COLUMNS = ("t", "x1", "x2", "x3", "x4", "u1", "u2", "xd1", "xd2")
 
@@ -138,9 +138,14 @@ class SimulationResult:
         return np.broadcast_to(self.reference[..., 0, :], shape)
 
     @property
+    def positions(self) -> np.ndarray:
+        """The position ``z(t_k)``: the plant's ``position_states``, shape ``(..., N+1, 2)``."""
+        return positions(self.states, self.plant.position_states)
+
+    @property
     def errors(self) -> np.ndarray:
         """Position error ``|z(t_k) - z_d(t_k)|``, shape ``(..., N+1)``."""
-        return position_error(self.states[..., :2], self.reference_positions)
+        return position_error(self.positions, self.reference_positions)
 
     def sample_errors(self) -> np.ndarray:
         """Position error at the actual sample instants, ``|z(s_k) - z_d(s_k)|``, shape
@@ -157,7 +162,7 @@ class SimulationResult:
             flat = t.reshape(len(self.references), -1)
             zd = np.stack([r(row) for r, row in zip(self.references, flat, strict=True)])
             zd = zd.reshape((*t.shape, 2))
-        return position_error(self.sample_states[..., :2], zd)
+        return position_error(positions(self.sample_states, self.plant.position_states), zd)
 
     def max_sample_error(self, steady_state_from: float = STEADY_STATE_FROM) -> np.ndarray:
         """Max of :meth:`sample_errors` over the samples at ``t_k >= steady_state_from``
@@ -176,10 +181,10 @@ class SimulationResult:
         """The tracking metrics of :func:`sdtrack.metrics.tracking_metrics`, per loop."""
         return tracking_metrics(
             self.times,
-            self.states[..., :2],
+            self.positions,
             self.reference_positions,
             self.inputs,
-            self.states[..., getattr(self.plant, "speed_index", 2)],
+            self.states[..., self.plant.speed_index],
             steady_state_from,
         )
 
@@ -253,7 +258,7 @@ class SimulationResult:
                               points_per_period: int = 10) -> np.ndarray:
         """Max position error for ``t >= steady_state_from`` on the intersample grid."""
         times, states, zd = self.dense(points_per_period)
-        err = position_error(states[..., :2], zd)
+        err = position_error(positions(states, self.plant.position_states), zd)
         return np.max(err[..., times >= steady_state_from - 1e-9], axis=-1)
 
     # ---- output -------------------------------------------------------------------------
