@@ -264,8 +264,10 @@ def test_predictive_law_runs_only_on_the_plant_it_predicts_with():
     """Defect 4: PredictiveSD simulated its own unicycle whatever plant it was given."""
     sd = EstimatorPredictor(14.0, 100.0, "exact")
     assert np.max(np.abs(_run(sd, plant=_GainTwo()).states - _run(sd).states)) > 1.0
-    with pytest.raises(ParameterError, match=r"PredictiveSD predicts with the exact ZOH step "
-                                             r"of the unicycle \(25\), and the plant _GainTwo"):
+    with pytest.raises(ParameterError, match=r"PredictiveSD cannot control the plant "
+                                             r"'unicycle' \(_GainTwo\): it requires the plant "
+                                             r"capability 'unicycle_hold', the unicycle's exact "
+                                             r"ZOH step of \(25\)"):
         _run(PredictiveSD(3), plant=_GainTwo())
     same = _run(PredictiveSD(3), plant=_SameUnicycle())
     np.testing.assert_array_equal(same.states, _run(PredictiveSD(3)).states)

@@ -137,9 +137,11 @@ def _engine_law(controller: Any, plant: Any) -> DigitalController | ArrayLaw:
 
 
 def _not_traced(controller: Any, plant: Any, generic: str) -> str:
-    """Why ``controller`` is not traced on ``plant`` (its own reason where it has one)."""
-    why = getattr(controller, "untraced_reason", None)
-    return why(plant) if why is not None else generic
+    """Why ``controller`` is not traced on ``plant``: the registry's one reason (the option or
+    plant capability its traced form lacks), else ``generic``."""
+    from sdtrack.controllers.registry import traced_refusal
+
+    return traced_refusal(controller, plant) or generic
 
 
 def _arithmetic(arithmetic: Any) -> FixedPoint | None:

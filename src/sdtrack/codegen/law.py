@@ -127,14 +127,16 @@ def _runtime(name: str) -> str:
 def engine_law(controller: Any, plant: Any) -> DigitalController:
     """The traced law the simulation runs for ``controller`` on ``plant``, or a clear error
     when there is none (a general law on a plant whose maps are numpy-only)."""
+    from sdtrack.controllers.registry import traced_refusal
+
     controller.supports(plant)
     traced = getattr(controller, "traced", None)
     law = traced(plant) if traced is not None else controller
-    why = getattr(controller, "untraced_reason", None)
-    if law is None and why is not None:
+    why = traced_refusal(controller, plant) if law is None else None
+    if why is not None:
         raise TraceError(f"{type(controller).__name__} on the plant "
                          f"{getattr(plant, 'name', plant)!r} is not a traced law, so no C can "
-                         f"be generated for it: {why(plant)}")
+                         f"be generated for it: {why}")
     if law is None or isinstance(law, ArrayLaw) or not isinstance(law, DigitalController):
         raise TraceError(
             f"{type(controller).__name__} on the plant {getattr(plant, 'name', plant)!r} is "

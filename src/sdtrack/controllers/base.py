@@ -80,8 +80,13 @@ class DigitalController(ABC):
         The runtime parameters for a sample period, arrays broadcastable to the batch.
     :meth:`init`, :meth:`step`
         The state machine.
+    ``requires`` : frozenset of str
+        The plant capabilities the law needs (:data:`~sdtrack.systems.capabilities.
+        CAPABILITIES`, e.g. ``{"xp_flag", "xp_beta"}``); ``docs/architecture.md`` tabulates
+        them for the shipped laws.
     :meth:`supports`
-        Refuse a plant the law is not written for, before any work.
+        Refuse a plant the law is not written for, before any work: at least
+        ``registry.require_plant(self, plant)`` (one message naming the missing capability).
     :meth:`gains`
         The batch-shaped arrays among the parameters (for the batch shape).
     ``equations`` : dict, optional
@@ -91,6 +96,9 @@ class DigitalController(ABC):
 
     name: str
     param_names: tuple[str, ...]
+    requires: frozenset[str] = frozenset()
+    """The plant capabilities the law requires (:mod:`sdtrack.systems.capabilities`),
+    checked by :func:`sdtrack.controllers.registry.require_plant`."""
     equations: dict[str, str] = {}  # noqa: RUF012 - read-only class data
 
     def equation(self, signal: str) -> str:
@@ -157,6 +165,8 @@ class ArrayLaw(ABC):
     name: str
     lag: int
     constant_names: tuple[str, ...]
+    requires: frozenset[str] = frozenset()
+    """The plant capabilities the law on numpy arrays requires (none: every plant of (1))."""
 
     @abstractmethod
     def constants(self, period: float) -> tuple[np.ndarray, ...]: ...
@@ -170,6 +180,19 @@ class ArrayLaw(ABC):
 
         if not isinstance(plant, FlatPlant):
             raise ParameterError(f"{type(self).__name__} needs a FlatPlant, got {plant!r}")
+        from sdtrack.controllers.registry import require_plant
+
+        require_plant(self, plant)
+
+    def traced(self, plant: Any) -> DigitalController | None:
+        """The same law as a traced state machine on ``plant``, or None (see
+        :meth:`traced_refusal`)."""
+        return None
+
+    def traced_refusal(self, plant: Any) -> str | None:
+        """Why :meth:`traced` gives None on ``plant`` (the option or the plant capability
+        its traced form lacks), or None when it gives a law."""
+        return f"{type(self).__name__} runs on numpy arrays only"
 
     @property
     def batch_shape(self) -> tuple[int, ...]:

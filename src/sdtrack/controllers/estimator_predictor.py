@@ -21,7 +21,7 @@ import numpy as np
 
 from sdtrack.controllers import timestamps as ts
 from sdtrack.controllers.base import DigitalController, gain_array
-from sdtrack.errors import ParameterError
+from sdtrack.controllers.registry import require_plant
 from sdtrack.estimators import Estimator, get_estimator
 from sdtrack.validation import positive_finite
 
@@ -54,19 +54,6 @@ def error_transition(k1: Any, k2: Any, period: float) -> np.ndarray:
     a[:, 1, 1] = -pairs[:, 0]
     phi = expm(a * period)
     return phi[inverse.ravel()].reshape((*k1.shape, 2, 2))
-
-
-def unicycle_only(law: Any, plant: Any) -> None:
-    """The laws written on the unicycle's states (speed ``x3``, heading ``x4``) refuse
-    other plants."""
-    from sdtrack.systems.unicycle import Unicycle
-
-    if not isinstance(plant, Unicycle):
-        raise ParameterError(
-            f"{type(law).__name__} is written for the unicycle (25) and cannot control the "
-            f"plant {getattr(plant, 'name', plant)!r}; use FlatEstimatorPredictor or "
-            "FlatCTHold (the general method of Section III) for other plants"
-        )
 
 
 def averaging_law(xp: Any, xh: tuple, r_k: tuple, r_k1: tuple, p: Any,
@@ -129,6 +116,7 @@ class EstimatorPredictor(DigitalController):
     """
 
     name = "sd"
+    requires = frozenset({"unicycle_states"})
     equations = {  # noqa: RUF012 - read-only class data
         "period": "the sample period T (29)",
         "inv_period": "1/T (32)",
@@ -179,7 +167,8 @@ class EstimatorPredictor(DigitalController):
         return out
 
     def supports(self, plant: Any) -> None:
-        unicycle_only(self, plant)
+        """The unicycle (25): the law is written on its speed ``x3`` and heading ``x4``."""
+        require_plant(self, plant)
 
     def _control(self, xp: Any, xh: tuple, ref_now: tuple, ref_next: tuple, p: Any) -> tuple:
         if not self.timestamps:

@@ -50,21 +50,13 @@ from sdtrack.averaging import (
 from sdtrack.controllers import timestamps as ts
 from sdtrack.controllers.base import ArrayLaw, DigitalController
 from sdtrack.controllers.linearizing import MAX_DELAY, CTHold
+from sdtrack.controllers.registry import require_plant
 from sdtrack.errors import ParameterError
 from sdtrack.estimators import Estimator, get_estimator
+from sdtrack.systems.capabilities import capabilities
 from sdtrack.validation import nonnegative_int
 
 _TINY = np.finfo(float).tiny
-
-
-def traceable(plant: Any, *maps: str) -> bool:
-    """Whether ``plant`` writes these flatness maps against ``xp`` (overrides the
-    :class:`~sdtrack.systems.FlatPlant` defaults, which work on numpy arrays only)."""
-    from sdtrack.systems.base import FlatPlant
-
-    cls = type(plant)
-    return isinstance(plant, FlatPlant) and all(
-        getattr(cls, m) is not getattr(FlatPlant, m) for m in maps)
 
 
 def chain_gains(gains: Sequence[float], order: int) -> np.ndarray:
@@ -251,33 +243,45 @@ class FlatEstimatorPredictor(_FlatLaw):
 
     def supports(self, plant: Any) -> None:
         super().supports(plant)
-        if (self.timestamps or self.predict_lost) and self.traced(plant) is None:
-            raise ParameterError(
-                f"{'timestamps' if self.timestamps else 'lost_samples=' + repr('predict')} "
-                f"{'needs' if not self.timestamps else 'need'} the traced general SD law: "
-                f"{self.untraced_reason(plant)}")
+        if self.timestamps or self.predict_lost:
+            why = self.traced_refusal(plant)
+            if why is not None:
+                raise ParameterError(
+                    f"{'timestamps' if self.timestamps else 'lost_samples=' + repr('predict')} "
+                    f"{'needs' if not self.timestamps else 'need'} the traced general SD law: "
+                    f"{why}")
 
-    def untraced_reason(self, plant: Any) -> str:
-        """Why :meth:`traced` gives None on ``plant`` with these options (for an error)."""
+    def traced_refusal(self, plant: Any) -> str | None:
+        """Why :meth:`traced` gives None on ``plant`` with these options (None: it gives a
+        law): an option that excludes the traced law, or the plant capabilities
+        (:mod:`sdtrack.systems.capabilities`) its traced form requires
+        (:attr:`EndpointSD.requires`, :attr:`QuadratureSD.requires`), in one message."""
+        from sdtrack.controllers.registry import plant_refusal
+        from sdtrack.systems.capabilities import capabilities
+
         name = plant.name
+        have = capabilities(plant)
         if self.mu is not None:
             return "mu excludes it (give no mu: the target (31))"
-        if not traceable(plant, "flat_flag", "state_from_flag"):
-            return (f"the plant {name!r} does not allow it (no flat_flag(xp, x) and "
-                    "state_from_flag(xp, flag) written against xp)")
-        if getattr(plant, "identity_input_gain", False):
-            return (f"on the plant {name!r} (x_a' = u) nodes excludes it: (11) is exact "
-                    "there, give no nodes")
-        if not (getattr(plant, "diagonal_input_gain", False)
-                and traceable(plant, "input_gain")):
-            return (f"the plant {name!r} does not allow it (neither identity_input_gain nor "
-                    "diagonal_input_gain with input_gain(xp, x))")
-        if self.timestamps:
-            return (f"on the plant {name!r} (g1 depends on the state) the traced law is "
-                    "QuadratureSD, whose fixed rule is laid out for T: it does not run with "
-                    "timestamps (lost_samples='predict' without timestamps does)")
-        return (f"on the plant {name!r} (g1 depends on the state) it needs a fixed rule: "
-                "give nodes=N (an integer in [2, 200])")
+        if "identity_input_gain" in have:
+            if self.nodes is not None:
+                return (f"on the plant {name!r} (x_a' = u) nodes excludes it: (11) is exact "
+                        "there, give no nodes")
+            return plant_refusal("the traced general SD law (EndpointSD)", plant,
+                                 EndpointSD.requires)
+        if "diagonal_input_gain" in have:
+            if self.timestamps:
+                return (f"on the plant {name!r} (g1 depends on the state) the traced law is "
+                        "QuadratureSD, whose fixed rule is laid out for T: it does not run "
+                        "with timestamps (lost_samples='predict' without timestamps does)")
+            if self.nodes is None:
+                return (f"on the plant {name!r} (g1 depends on the state) it needs a fixed "
+                        "rule: give nodes=N (an integer in [2, 200])")
+            return plant_refusal("the traced general SD law (QuadratureSD)", plant,
+                                 QuadratureSD.requires)
+        return plant_refusal("the traced general SD law (EndpointSD, or QuadratureSD with "
+                             "nodes)", plant,
+                             EndpointSD.requires if self.nodes is None else QuadratureSD.requires)
 
     def target(self, plant: Any, x_hat: np.ndarray, zd_k: np.ndarray, zd_k1: np.ndarray,
                transition: np.ndarray) -> np.ndarray:
@@ -294,7 +298,7 @@ class FlatEstimatorPredictor(_FlatLaw):
         xd_k = plant.beta(zd_k, check=False)
         xd_k1 = plant.beta(zd_k1, check=False)
         dx = x_hat - xd_k
-        for i in getattr(plant, "angles", ()):
+        for i in plant.angles:
             dx[..., i] = np.angle(np.exp(1j * dx[..., i]))
         mu = self.mu
         return plant.flat_output(xd_k1 + (mu * dx if mu.ndim == 0 else dx @ mu.T))
@@ -361,19 +365,14 @@ class FlatEstimatorPredictor(_FlatLaw):
           :class:`QuadratureSD` (no timestamps).
 
         It runs compiled, batch-independent and in fixed point; None otherwise (the numpy
-        law, e.g. the adaptive rule on a state-dependent ``g1``)."""
-        if self.mu is not None or not traceable(plant, "flat_flag", "state_from_flag"):
+        law, e.g. the adaptive rule on a state-dependent ``g1``; :meth:`traced_refusal` says
+        why)."""
+        if self.traced_refusal(plant) is not None:
             return None
         r = plant.flat_order
         chain = chain_gains(self.gains_input or default_gains(plant), r)
-        if getattr(plant, "identity_input_gain", False):
-            if self.nodes is not None:
-                return None
+        if self.nodes is None:
             return EndpointSD(chain, self.estimator, r, self.timestamps, self.lost_samples)
-        if (self.nodes is None or self.timestamps
-                or not getattr(plant, "diagonal_input_gain", False)
-                or not traceable(plant, "input_gain")):
-            return None
         return QuadratureSD(chain, self.estimator, r, self.nodes, unit_gain_rows(plant),
                             self.lost_samples)
 
@@ -395,7 +394,8 @@ def steering_average(plant: Any, start: np.ndarray, end: np.ndarray, period: flo
     :func:`sdtrack.averaging.wrap_angle_rows`.
 
     A plant whose actuated states obey ``x_a' = u`` (``g1 = I``, no drift on them) may say
-    so with a true attribute ``identity_input_gain``: (11) is then
+    so with a true attribute ``identity_input_gain`` (the capability of that name): (11) is
+    then
     :func:`sdtrack.averaging.endpoint_average` of ``beta`` at the two ends (for the unicycle,
     (32)), with no quadrature (empty integrals).
     """
@@ -405,9 +405,9 @@ def steering_average(plant: Any, start: np.ndarray, end: np.ndarray, period: flo
     end = np.broadcast_to(np.asarray(end, dtype=float), start.shape)
     m = start.shape[-1]
     actuated = list(plant.actuated)
-    angle_rows = [i for i, j in enumerate(actuated) if j in getattr(plant, "angles", ())]
+    angle_rows = [i for i, j in enumerate(actuated) if j in plant.angles]
     angle_states = [actuated[i] for i in angle_rows]
-    if getattr(plant, "identity_input_gain", False):
+    if "identity_input_gain" in capabilities(plant):
         # x_a' = u on the actuated states: (11) in closed form, no quadrature
         xs = [plant.beta(f, check=False)[:, actuated] for f in (start, end)]
         out = endpoint_average(*xs, period, tuple(angle_rows))
@@ -462,10 +462,18 @@ class FlatCTHold(_FlatLaw):
     def key(self) -> tuple:
         return ("flat-cthold", self.delay, self.gains_input)
 
+    def traced_refusal(self, plant: Any) -> str | None:
+        """Why :meth:`traced` gives None on ``plant``: the plant capabilities
+        :attr:`LinearizingCTHold.requires` it lacks (None: it gives a law)."""
+        from sdtrack.controllers.registry import plant_refusal
+
+        return plant_refusal("the traced general CT+Hold (LinearizingCTHold)", plant,
+                             LinearizingCTHold.requires)
+
     def traced(self, plant: Any) -> DigitalController | None:
         """The same law as a traced state machine where the plant gives its flatness maps
         against ``xp`` (compiled, batch-independent, fixed point); None otherwise."""
-        if not traceable(plant, "flat_flag", "input_from_flag"):
+        if self.traced_refusal(plant) is not None:
             return None
         r = plant.flat_order
         return LinearizingCTHold(chain_gains(self.gains_input or default_gains(plant), r),
@@ -514,6 +522,7 @@ class EndpointSD(DigitalController):
     """
 
     name = "sd"
+    requires = frozenset({"xp_dynamics", "xp_flag", "xp_beta", "identity_input_gain"})
     equations = {  # noqa: RUF012 - read-only class data
         "period": "the sample period T (29)",
         "inv_period": "1/T in the averaging law (11)",
@@ -564,9 +573,8 @@ class EndpointSD(DigitalController):
         return out
 
     def supports(self, plant: Any) -> None:
-        if plant.flat_order != self.order or not getattr(plant, "identity_input_gain", False):
-            raise ParameterError(f"{type(self).__name__} of order {self.order} cannot control "
-                                 f"the plant {plant.name!r}")
+        _order(self, plant)
+        require_plant(self, plant)
 
     def _control(self, xp: Any, plant: Any, xh: tuple, r_k: tuple, r_k1: tuple,
                  p: Any) -> tuple:
@@ -614,6 +622,8 @@ class LinearizingCTHold(CTHold):
     returns): ``kappa(y, t) = alpha(flag(y), z_d^(r) - sum_j c_j (z^(j) - z_d^(j)))`` on the
     delayed sample, with CT+Hold's delay line."""
 
+    requires = frozenset({"xp_dynamics", "xp_flag", "xp_alpha"})
+
     def __init__(self, chain: np.ndarray, delay: int, order: int) -> None:
         self.chain = np.asarray(chain, dtype=float)
         self.delay = nonnegative_int("delay", delay, MAX_DELAY)
@@ -631,10 +641,8 @@ class LinearizingCTHold(CTHold):
         return {f"c.{j}": np.asarray(c) for j, c in enumerate(self.chain)}
 
     def supports(self, plant: Any) -> None:
-        if plant.flat_order != self.order or not traceable(plant, "flat_flag",
-                                                           "input_from_flag"):
-            raise ParameterError(f"{type(self).__name__} of order {self.order} cannot control "
-                                 f"the plant {plant.name!r}")
+        _order(self, plant)
+        require_plant(self, plant)
 
     def kappa(self, xp: Any, plant: Any, y: tuple, ref: tuple, p: Any) -> tuple:
         r = self.order
@@ -741,6 +749,8 @@ class QuadratureSD(EndpointSD):
     reported so. Timestamps are not supported (the rule is laid out for ``T``).
     """
 
+    requires = frozenset({"xp_dynamics", "xp_flag", "xp_beta", "diagonal_input_gain"})
+
     def __init__(self, chain: np.ndarray, estimator: Estimator, order: int, nodes: int,
                  unit_rows: Sequence[bool], lost_samples: str | None = None) -> None:
         super().__init__(chain, estimator, order, False, lost_samples)
@@ -783,10 +793,8 @@ class QuadratureSD(EndpointSD):
         return out
 
     def supports(self, plant: Any) -> None:
-        if (plant.flat_order != self.order or not getattr(plant, "diagonal_input_gain", False)
-                or not traceable(plant, "flat_flag", "state_from_flag", "input_gain")):
-            raise ParameterError(f"{type(self).__name__} of order {self.order} cannot control "
-                                 f"the plant {plant.name!r}")
+        _order(self, plant)
+        require_plant(self, plant)
         rows = unit_gain_rows(plant)
         if self.unit_rows != rows:
             raise ParameterError(f"{type(self).__name__} with unit_rows={self.unit_rows} does "
@@ -836,6 +844,14 @@ class QuadratureSD(EndpointSD):
                 g_int = xp.cast(sums[j], f"averaging.int_g.{j + 1}")
                 u.append(xp.cast(d / g_int, plant.input_names[j]))
         return tuple(u)
+
+
+def _order(law: Any, plant: Any) -> None:
+    """A traced general law is laid out for one flat order ``r``: refuse another plant's."""
+    if plant.flat_order != law.order:
+        raise ParameterError(f"{type(law).__name__} of order {law.order} cannot control the "
+                             f"plant {plant.name!r}, whose flat output has order r = "
+                             f"{plant.flat_order}")
 
 
 def _dot(p: Any, prefix: str, values: tuple, start: Any) -> Any:

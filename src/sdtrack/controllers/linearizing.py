@@ -93,6 +93,7 @@ class CTHold(DigitalController):
     """
 
     name = "cthold"
+    requires = frozenset({"unicycle_states"})
     param_names = ("k1", "k2")
     equations = {  # noqa: RUF012 - read-only class data
         "k1": "gain k1 (27)",
@@ -123,9 +124,10 @@ class CTHold(DigitalController):
         return {"k1": self.k1, "k2": self.k2}
 
     def supports(self, plant: Any) -> None:
-        from sdtrack.controllers.estimator_predictor import unicycle_only
+        """The unicycle (25): (27) is written on its speed ``x3`` and heading ``x4``."""
+        from sdtrack.controllers.registry import require_plant
 
-        unicycle_only(self, plant)
+        require_plant(self, plant)
 
     def kappa(self, xp: Any, plant: Any, y: tuple, ref: tuple, p: Any) -> tuple:
         """The continuous law evaluated on a sample: (27)."""

@@ -25,7 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from sdtrack.controllers.estimator_predictor import error_transition, unicycle_only
+from sdtrack.controllers.estimator_predictor import error_transition
+from sdtrack.controllers.registry import require_plant
 from sdtrack.errors import ParameterError
 
 MAX_HORIZON = 64
@@ -99,6 +100,7 @@ class PredictiveSD:
     """
 
     name = "predictive"
+    requires = frozenset({"unicycle_states", "unicycle_hold"})
 
     def __init__(self, horizon: int = 10, *, points: int = 4, iterations: int = 3,
                  first_iterations: int = 20, damping: float = 1e-3, effort: float = 1e-4,
@@ -158,14 +160,7 @@ class PredictiveSD:
         """The unicycle (25) itself: the solver predicts with the exact ZOH of (25), so a
         plant whose hold step differs (a subclass with other dynamics or parameters that
         enter them) is refused rather than controlled as if it were the unicycle."""
-        unicycle_only(self, plant)
-        if not _is_unicycle_model(plant):
-            raise ParameterError(
-                f"PredictiveSD predicts with the exact ZOH step of the unicycle (25), and the "
-                f"plant {type(plant).__name__} ({getattr(plant, 'name', '?')!r}) has another "
-                "hold step (its dynamics or their parameters differ); its predictions would "
-                "not be this plant's: use EstimatorPredictor or SteeringSD, whose estimator "
-                "runs the plant's own step")
+        require_plant(self, plant)
 
     def check_run(self, n_steps: int, x0: np.ndarray) -> None:
         """Refuse, before any work, a horizon longer than the run and a start below
@@ -230,31 +225,3 @@ def check_speed_bound(reference: Any, v_min: float | None, t_end: float,
         raise ParameterError(f"v_min = {v_min:g} m/s is not below the reference's speed "
                              f"{speed:.4g} m/s at t = {t:.4g} s: the reference needs "
                              "less there; choose v_min below it")
-
-
-def _hold_key(plant: Any) -> tuple:
-    """The plant's traced hold step (instructions and parameters), comparable by value."""
-    from sdtrack.engine.program import trace_hold
-
-    program, params = trace_hold(plant)
-    if program is None:
-        return ()
-    return (tuple((i.op, i.args, i.source, i.value) for i in program.instructions),
-            program.outputs, params)
-
-
-@functools.lru_cache(maxsize=16)
-def _unicycle_hold_key() -> tuple:
-    from sdtrack.systems.unicycle import Unicycle
-
-    return _hold_key(Unicycle())
-
-
-def _is_unicycle_model(plant: Any) -> bool:
-    """Whether ``plant``'s hold step is the unicycle's (25) exact ZOH, operation for
-    operation (the model the predictive kernel is written on)."""
-    from sdtrack.systems.unicycle import Unicycle
-
-    if type(plant) is Unicycle:
-        return True
-    return _hold_key(plant) == _unicycle_hold_key()

@@ -118,3 +118,90 @@ def feature_table() -> str:
         cells = ["yes" if entry.supports(f) else "no" for f in FEATURES]
         rows.append(f"| `{entry.kind}` | " + " | ".join(cells) + " |")
     return "\n".join([head, rule, *rows])
+
+
+# ---- what a law requires of a plant -------------------------------------------------------
+
+
+def plant_refusal(law: str, plant: Any, requires: Any) -> str | None:
+    """The one message refusing ``plant`` to the law (or law configuration) named ``law``,
+    which requires the plant capabilities ``requires``
+    (:data:`sdtrack.systems.capabilities.CAPABILITIES`); None when the plant has them all.
+    The message names the law, the plant, each missing capability and how to provide it."""
+    from sdtrack.systems.capabilities import CAPABILITIES, capabilities
+
+    have = capabilities(plant)
+    missing = [c for c in CAPABILITIES if c in requires and c not in have]
+    unknown = sorted(set(requires) - set(CAPABILITIES))
+    if unknown:
+        raise KeyError(f"unknown plant capabilities {unknown}; capabilities: "
+                       f"{tuple(CAPABILITIES)}")
+    if not missing:
+        return None
+    what = "; ".join(f"{c!r}, {CAPABILITIES[c].description} ({CAPABILITIES[c].provide})"
+                     for c in missing)
+    plural = "capability" if len(missing) == 1 else "capabilities"
+    return (f"{law} cannot control the plant {getattr(plant, 'name', plant)!r} "
+            f"({type(plant).__name__}): it requires the plant {plural} {what}")
+
+
+def require_plant(law: Any, plant: Any, requires: Any = None, label: str | None = None) -> None:
+    """Raise :class:`~sdtrack.errors.ParameterError` with :func:`plant_refusal` if ``plant``
+    lacks a capability ``law`` requires (default: the law's ``requires``); every law's
+    ``supports`` calls this before any work."""
+    message = plant_refusal(label or type(law).__name__, plant,
+                            law.requires if requires is None else requires)
+    if message is not None:
+        raise ParameterError(message)
+
+
+def traced_refusal(controller: Any, plant: Any) -> str | None:
+    """Why ``controller`` has no traced state machine on ``plant`` (None: it has one, or it
+    is one): a law on numpy arrays (:class:`~sdtrack.controllers.base.ArrayLaw`) says which
+    option or plant capability its traced form lacks."""
+    from sdtrack.controllers.base import ArrayLaw
+
+    if isinstance(controller, ArrayLaw):
+        return controller.traced_refusal(plant)
+    return None
+
+
+def requirement_rows() -> list[tuple[str, str, frozenset[str]]]:
+    """``(law, kinds, requires)`` for every shipped law configuration: the data of
+    :func:`requirements_table`, read from each law class's ``requires``."""
+    from sdtrack.controllers import CTHold, EstimatorPredictor
+    from sdtrack.controllers.general import (
+        EndpointSD,
+        FlatCTHold,
+        FlatEstimatorPredictor,
+        LinearizingCTHold,
+        QuadratureSD,
+    )
+    from sdtrack.controllers.predictive import PredictiveSD
+    from sdtrack.steering import SteeringSD
+
+    return [
+        ("`EstimatorPredictor`", "sd, sd_ts", EstimatorPredictor.requires),
+        ("`SteeringSD`", "sd_steer", SteeringSD.requires),
+        ("`PredictiveSD`", "predictive", PredictiveSD.requires),
+        ("`CTHold`", "cthold", CTHold.requires),
+        ("`FlatEstimatorPredictor` on numpy arrays", "sd", FlatEstimatorPredictor.requires),
+        ("`FlatEstimatorPredictor` traced: `EndpointSD`", "sd, sd_ts", EndpointSD.requires),
+        ("`FlatEstimatorPredictor(nodes=N)` traced: `QuadratureSD`", "sd",
+         QuadratureSD.requires),
+        ("`FlatCTHold` on numpy arrays", "cthold", FlatCTHold.requires),
+        ("`FlatCTHold` traced: `LinearizingCTHold`", "cthold", LinearizingCTHold.requires),
+    ]
+
+
+def requirements_table() -> str:
+    """The law x plant-capability table of ``docs/architecture.md`` (Markdown): ``yes``
+    where the law requires the capability, from :func:`requirement_rows`."""
+    from sdtrack.systems.capabilities import CAPABILITIES
+
+    head = "| law | kind | " + " | ".join(f"`{c}`" for c in CAPABILITIES) + " |"
+    rule = "|---|---|" + "---|" * len(CAPABILITIES)
+    rows = [f"| {law} | {kinds} | " + " | ".join("yes" if c in req else "" for c in
+                                                  CAPABILITIES) + " |"
+            for law, kinds, req in requirement_rows()]
+    return "\n".join([head, rule, *rows])
