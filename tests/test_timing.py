@@ -403,6 +403,39 @@ def test_timestamp_law_in_fixed_point():
         simulate(law, REF, X0, T, N * T, timing=t, arithmetic=strict)
 
 
+@pytest.mark.parametrize("policy", ["skip", "hold", "abort"])
+def test_c_engine_runs_fixed_point_under_faults_with_the_reference_bits(policy):
+    """The C engine's fixed-point loop (the deliverable's integer step in engine/c/loop.c)
+    under every fault at once: states, inputs, sample states and overflow counts (those of
+    discarded runs included, as the reference loop counts them) are the Python reference
+    loop's bits, for SD, the timestamp-aware SD and CT+Hold, with per-loop gains, and with a
+    12-bit table narrow enough to saturate."""
+    from sdtrack.arith.formats import autoscale
+    from sdtrack.simulate import record_ranges
+
+    if not __import__("sdtrack.engine.c_build", fromlist=["available"]).available():
+        pytest.skip("no C compiler")
+    t = Timing(jitter=0.006, latency=0.01, overrun_probability=0.15, overrun_time=0.04,
+               overrun_policy=policy, sample_loss=0.1, actuator_loss=0.1, drift_ppm=300.0,
+               seed=7)
+    rng = np.random.default_rng(9)
+    x0 = REF.initial_state(rng.uniform(-10, 10, (5, 2)))
+    k1 = rng.uniform(10.0, 18.0, 5)
+    for law in (EstimatorPredictor(k1, 100.0), EstimatorPredictor(k1, 100.0, timestamps=True),
+                CTHold(k1, 100.0, delay=1)):
+        ranges = record_ranges(law, REF, x0, T, N * T, timing=t)
+        for word, margin in ((12, 1.0),):
+            fx = FixedPoint(autoscale(ranges, word, margin))
+            a = simulate(law, REF, x0, T, N * T, timing=t, arithmetic=fx, engine="c")
+            b = simulate(law, REF, x0, T, N * T, timing=t, arithmetic=fx, engine="numpy")
+            for name in ("states", "inputs", "sample_states"):
+                np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+            assert a.overflow_counts.keys() == b.overflow_counts.keys()
+            for sig, v in b.overflow_counts.items():
+                np.testing.assert_array_equal(a.overflow_counts[sig], v, err_msg=sig)
+            assert sum(int(v.sum()) for v in a.overflow_counts.values()) > 0
+
+
 # ---- sweeps ---------------------------------------------------------------------------------
 
 def test_sweep_timing_draws_do_not_depend_on_the_chunking(tmp_path):

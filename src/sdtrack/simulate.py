@@ -193,8 +193,8 @@ def simulate(
         Default :class:`~sdtrack.systems.Unicycle`.
     engine : {"auto", "numpy", "c", "c-vector"}
         ``"c"``: the loop as generated C compiled on this machine
-        (:mod:`sdtrack.engine.c_kernel`; needs a C compiler; fixed point with perfect timing
-        only); ``"numpy"``: the Python reference loop on numpy arrays. Both give the same
+        (:mod:`sdtrack.engine.c_kernel`, the loop of ``engine/c/loop.c``; needs a C
+        compiler); ``"numpy"``: the Python reference loop on numpy arrays. Both give the same
         bits, in float64 and in fixed point. ``"c-vector"``: ``"c"`` with glibc's vector
         sin/cos/atan2 (libmvec, <= 4 ulp): about twice the float64 throughput on large
         batches, the states within 1e-12 relative of the others but not their bits (in

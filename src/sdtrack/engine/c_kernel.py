@@ -29,24 +29,30 @@ from typing import Any
 
 import numpy as np
 
-from sdtrack.engine.c_build import batch_rows, build, native_target, run_sliced
+from sdtrack.engine.c_build import batch_rows, build, native_target, packaged_source, run_sliced
 from sdtrack.engine.c_fixed import fixed_kernel_source
-from sdtrack.engine.c_lanes import FLAGS, LANES, VECTOR_DEFINES, kernel_source
+from sdtrack.engine.c_lanes import FLAGS, LANES, LOOP_FILES, VECTOR_DEFINES, kernel_source
 from sdtrack.engine.program import LoopProgram
+
+
+def _loop_files() -> dict[str, str]:
+    return {name: packaged_source(name) for name in LOOP_FILES}
 
 
 def float_library(lp: LoopProgram, vector: bool = False) -> Path:
     """The compiled library of a float program (built once into the kernel cache)."""
     source = kernel_source(lp, vector)
     flags = FLAGS + (VECTOR_DEFINES if vector else ())
-    return build({"kernel.c": source}, "kernel.c", source + native_target(), flags)
+    files = {"kernel.c": source, **_loop_files()}
+    return build(files, "kernel.c", "".join(files.values()) + native_target(), flags)
 
 
 def fixed_library(lp: LoopProgram, controller: Any, plant: Any, fx: Any) -> Path:
     """The compiled library of a fixed-point program under ``fx``'s table."""
     header, law, driver = fixed_kernel_source(lp, controller, plant, fx)
-    return build({"sdtrack_law.h": header, "sdtrack_law.c": law, "kernel.c": driver},
-                 "kernel.c", header + law + driver, FIXED_FLAGS)
+    files = {"sdtrack_law.h": header, "sdtrack_law.c": law, "kernel.c": driver,
+             **_loop_files()}
+    return build(files, "kernel.c", "".join(files.values()), FIXED_FLAGS)
 
 
 def prebuild(jobs: list[Any]) -> Any:
@@ -86,12 +92,18 @@ def load(lp: LoopProgram, vector: bool = False) -> Any:
     fn = lp.modules.get(flavour)
     if fn is not None:
         return fn
-    fn = ctypes.CDLL(str(float_library(lp, vector))).sdtrack_kernel
+    fn = _kernel(float_library(lp, vector))
+    lp.modules[flavour] = fn
+    return fn
+
+
+def _kernel(lib: Path) -> Any:
+    """``sdtrack_kernel`` of a compiled library (``engine/c/loop_export.c``)."""
+    fn = ctypes.CDLL(str(lib)).sdtrack_kernel
     i64, dp = ctypes.c_int64, ctypes.c_void_p
     fn.argtypes = [i64, i64, dp, dp, i64, dp, dp, i64, dp, dp, i64, dp, i64, ctypes.c_double,
-                   dp, dp, i64, dp, i64, i64, dp, i64, i64, dp]
+                   dp, dp, i64, dp, i64, i64, dp, i64, i64, dp, dp]
     fn.restype = None
-    lp.modules[flavour] = fn
     return fn
 
 
@@ -99,17 +111,13 @@ FIXED_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fPIC", "-shared", "-DSD
 
 
 def load_fixed(lp: LoopProgram, controller: Any, plant: Any, fx: Any) -> Any:
-    """``sdtrack_kernel_fixed`` for ``fx``'s type table (the layout is compiled in, so a table
-    is a library), compiled once into the kernel cache."""
+    """``sdtrack_kernel`` of ``fx``'s type table (the layout is compiled in, so a table is a
+    library), compiled once into the kernel cache."""
     key = ("c-fixed", tuple(sorted(fx.table.types.items())), fx.cordic_iterations)
     fn = lp.modules.get(key)
     if fn is not None:
         return fn
-    fn = ctypes.CDLL(str(fixed_library(lp, controller, plant, fx))).sdtrack_kernel_fixed
-    i64, dp = ctypes.c_int64, ctypes.c_void_p
-    fn.argtypes = [i64, i64, dp, dp, i64, dp, dp, i64, dp, dp, i64, dp, i64, ctypes.c_double,
-                   dp, dp, i64, dp, i64, i64, dp]
-    fn.restype = None
+    fn = _kernel(fixed_library(lp, controller, plant, fx))
     lp.modules[key] = fn
     return fn
 
@@ -122,7 +130,7 @@ def run_c(lp: LoopProgram, f: Any, states: np.ndarray, inputs: np.ndarray,
     """Every loop through the C engine (the arguments of
     :func:`sdtrack.engine.run.run_reference`, batch first).
 
-    ``timing`` (float64 only) is the table ``(B or 1, N+1, columns)`` of :mod:`sdtrack.timing`
+    ``timing`` is the table ``(B or 1, N+1, columns)`` of :mod:`sdtrack.timing`
     (None: the nominal loop); a timed run writes the states at the actual sample instants into
     ``sample_states (B, N+1, n)`` if given. ``vector``: libmvec's sin/cos/atan2 (float64).
 
@@ -131,8 +139,6 @@ def run_c(lp: LoopProgram, f: Any, states: np.ndarray, inputs: np.ndarray,
     With ``threads > 1`` the batch is cut into that many slices run at once (ctypes
     releases the GIL); the loops are independent, so the bits do not change.
     """
-    if fixed is not None and timing is not None:
-        raise ValueError("the C engine's fixed-point loop runs perfect timing")
     fn = load(lp, vector) if fixed is None else load_fixed(lp, *fixed)
     n_loops = states.shape[0]
     n_steps = f.ref.shape[1] - 1
@@ -168,15 +174,13 @@ def run_c(lp: LoopProgram, f: Any, states: np.ndarray, inputs: np.ndarray,
         pa, li = batch_rows(par, lo, hi), batch_rows(lim, lo, hi)
         wn = w[lo:hi] if w is not None else np.zeros(1)
         tl = batch_rows(tm, lo, hi)
-        timed = () if fixed is not None else (
-            tl.ctypes.data, tl.shape[0], int(timing is not None),
-            xs[lo:hi].ctypes.data if xs is not None else None)
         fn(hi - lo, n_steps, x0[lo:hi].ctypes.data, r.ctypes.data, r.shape[0],
            rp.ctypes.data, pa.ctypes.data, pa.shape[0], hp.ctypes.data, li.ctypes.data,
            li.shape[0], wn.ctypes.data, int(w is not None), float(period),
            states[lo:hi].ctypes.data, inputs[lo:hi].ctypes.data, int(tracking is None),
            acc[lo:hi].ctypes.data, int(tracking is not None),
            int(tracking.steady_k if tracking is not None else 0),
-           *(timed if fixed is None else (cnt[lo:hi].ctypes.data,)))
+           tl.ctypes.data, tl.shape[0], int(timing is not None),
+           xs[lo:hi].ctypes.data if xs is not None else None, cnt[lo:hi].ctypes.data)
 
     run_sliced(run, n_loops, min(int(threads), n_loops // LANES or 1))

@@ -190,20 +190,15 @@ def run_batch(controller: Any, plant: Any, fx: FixedPoint | None, engine: str,
     counts = np.zeros((states.shape[0], len(lp.signals)), dtype=np.int64)
     f = feed(lp, fx, ref, parameter_matrix(lp, law_params, batch), counts)
     x0 = states[:, 0].copy()
-    timed = timing is not None or bool(lp.timing_leaves)
     if engine == "auto":
         from sdtrack.engine.c_build import auto_engine
 
-        engine = auto_engine(c_runs=not (timed and fx is not None))
+        engine = auto_engine()
         if engine == "c" and not _run_c(lp, f, states, inputs, noise, limits, period,
                                         tracking, fx, controller, plant, counts, timing,
                                         sample_states, fall_back=True):
             engine = "numpy"
     elif engine in ("c", "c-vector"):
-        if timed and fx is not None:
-            raise ParameterError(f"engine={engine!r} runs fixed point with perfect timing; use "
-                                 "engine='numpy' (or 'auto') for a timing model or a "
-                                 "timestamp-aware law in fixed point")
         _run_c(lp, f, states, inputs, noise, limits, period, tracking, fx, controller, plant,
                counts, timing, sample_states, vector=engine == "c-vector")
     if engine == "numpy":
