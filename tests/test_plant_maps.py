@@ -244,16 +244,13 @@ def test_declared_dimensions_are_checked():
         check_dimensions(BadDim())
 
 
-@pytest.mark.xfail(strict=True, reason="the engine's metrics-only fold reads the position "
-                   "from states 0 and 1 (engine/codegen.py track_state(acc, x[0], x[1], ...), "
-                   "engine/c_lanes.py POS_X 0, POS_Y 1): engine-owned, to follow the "
-                   "declared position_states")
 def test_a_metrics_only_run_reads_the_declared_position_states():
     ref = FigureEight(size=20.0, angular_rate=0.4)
     x0 = Unicycle().beta(ref.derivatives(np.zeros(1))[:, :2])[0] + [1.0, -0.5, 0.2, 0.1]
     law = FlatEstimatorPredictor(gains=(100.0, 14.0))
-    run = {keep: simulate(law, ref, x0[PERM], 0.02, 6.0, plant=PermutedUnicycle(),
-                          steady_state_from=3.0, keep=keep).metrics(3.0)
-           for keep in ("trajectories", "metrics")}
-    for k, v in run["trajectories"].items():
-        np.testing.assert_allclose(run["metrics"][k], v, rtol=1e-12, err_msg=k)
+    for engine in ("auto", "numpy"):  # the C loop (POS_X, POS_Y) and the reference loop
+        run = {keep: simulate(law, ref, x0[PERM], 0.02, 6.0, plant=PermutedUnicycle(),
+                              steady_state_from=3.0, keep=keep, engine=engine).metrics(3.0)
+               for keep in ("trajectories", "metrics")}
+        for k, v in run["trajectories"].items():
+            np.testing.assert_allclose(run["metrics"][k], v, rtol=1e-12, err_msg=k)

@@ -174,7 +174,8 @@ def loop_defines(lp: LoopProgram, ref_t: str, par_t: str) -> list[str]:
     """The sizes and types ``engine/c/loop.c`` reads, for ``lp``."""
     return ['#include "loop.h"', f"#define N_X {lp.n_states}", f"#define N_U {lp.n_inputs}",
             f"#define N_P {max(len(lp.param_names), 1)}", f"#define SPEED {lp.speed_index}",
-            "#define POS_X 0", "#define POS_Y 1", f"#define REF_T {ref_t}",
+            f"#define POS_X {lp.position_index[0]}", f"#define POS_Y {lp.position_index[1]}",
+            f"#define REF_T {ref_t}",
             f"#define PAR_T {par_t}", ""]
 
 

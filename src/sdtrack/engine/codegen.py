@@ -80,7 +80,8 @@ def _sel(cond: str, a: str, b: str, m: int) -> str:
     return _tuple([f"M.select({cond}, {a}[{j}], {b}[{j}])" for j in range(m)])
 
 
-def _timed_lines(n: int, p: int, speed: int, law_ti: bool) -> list[str]:
+def _timed_lines(n: int, p: int, speed: int, law_ti: bool,
+                 pos: tuple[int, int] = (0, 1)) -> list[str]:
     """The loop under a timing table ``TM`` (:mod:`sdtrack.timing`), steps ``k = 0 ... N-1``.
 
     Per step: a late output may be written at the release ``s_k`` (``pre``); the law runs
@@ -108,7 +109,8 @@ def _timed_lines(n: int, p: int, speed: int, law_ti: bool) -> list[str]:
         """``X[g] = value`` and its metrics, where ``inside`` (loop by loop on numpy)."""
         return [*(f"{ind}M.put(X, {g} % KX, {j}, {value}[{j}], {inside})" for j in range(n)),
                 f"{ind}if track:",
-                f"{ind}    M.track_state_at(acc, {value}[0], {value}[1], {value}[{speed}], Z, "
+                f"{ind}    M.track_state_at(acc, {value}[{pos[0]}], {value}[{pos[1]}], "
+                f"{value}[{speed}], Z, "
                 f"{g}, steady_k, {inside})"]
 
     pending = _tuple([f"M.clip(u[{j}] * out_scale[{j}], L[{j}])" for j in range(p)])
@@ -176,7 +178,8 @@ def _keep_lines(m: int) -> list[str]:
             "", ""]
 
 
-def _loop_lines(n: int, p: int, speed: int, law_ti: bool = False) -> list[str]:
+def _loop_lines(n: int, p: int, speed: int, law_ti: bool = False,
+                pos: tuple[int, int] = (0, 1)) -> list[str]:
     ti = ", TM[0]" if law_ti else ""  # never reached: a law that reads timing runs timed
 
     def sample(k: str) -> list[str]:
@@ -195,7 +198,8 @@ def _loop_lines(n: int, p: int, speed: int, law_ti: bool = False) -> list[str]:
         out += [f"{indent}X[({k} + 1) % KX, {j}] = x[{j}]" for j in range(n)]
         out += [f"{indent}if track:",
                 *(f"{indent}    M.track_input(acc, {j}, U[{k} % KU, {j}])" for j in range(p)),
-                f"{indent}    M.track_state(acc, x[0], x[1], x[{speed}], Z, {k} + 1, steady_k)"]
+                f"{indent}    M.track_state(acc, x[{pos[0]}], x[{pos[1]}], x[{speed}], Z, "
+                f"{k} + 1, steady_k)"]
         return out
 
     body = [
@@ -205,9 +209,9 @@ def _loop_lines(n: int, p: int, speed: int, law_ti: bool = False) -> list[str]:
         "    KU = U.shape[0]",
         f"    x = {_tuple([f'X[0, {j}]' for j in range(n)])}",
         "    if track:",
-        f"        M.track_state(acc, x[0], x[1], x[{speed}], Z, 0, steady_k)",
+        f"        M.track_state(acc, x[{pos[0]}], x[{pos[1]}], x[{speed}], Z, 0, steady_k)",
         *sample("0"),
-        *_timed_lines(n, p, speed, law_ti),
+        *_timed_lines(n, p, speed, law_ti, pos),
         f"    u, s = law_init(y, R[0], R[1], c, Pi, cnt{ti})",
         *apply("0", "    "),
         "    for k in range(1, R.shape[0] - 1):",
@@ -248,7 +252,8 @@ def module_source(lp: LoopProgram, flavour: str) -> str:
     ]
     lines += _hold_lines(lp.hold, lp.hold_params)
     lines += ["", "", *_keep_lines(lp.n_state),
-              *_loop_lines(lp.n_states, lp.n_inputs, lp.speed_index, bool(lp.timing_leaves))]
+              *_loop_lines(lp.n_states, lp.n_inputs, lp.speed_index, bool(lp.timing_leaves),
+                           lp.position_index)]
     return "\n".join(lines) + "\n"
 
 

@@ -62,6 +62,9 @@ class LoopProgram:
     fixed: bool
     speed_index: int
     timing_leaves: tuple[str, ...] = ()
+    position_index: tuple[int, int] = (0, 1)
+    """The states that are the position, as the plant declares them (``position_states``):
+    what the loop's metrics-only fold compares with the reference."""
     modules: dict = field(default_factory=dict, compare=False, repr=False)
     """The generated kernel modules of this program by flavour (filled on first use)."""
 
@@ -210,4 +213,5 @@ def _trace(controller: Any, plant: Any, fixed: bool) -> LoopProgram:
     hold, hold_params = trace_hold(plant)
     return LoopProgram(init, step, hold, hold_params, plant.n_states, plant.n_inputs, n_state,
                        law_params, tuple(sorted(parameters.items())), tuple(sorted(signals)),
-                       fixed, int(getattr(plant, "speed_index", 2)), timing_leaves)
+                       fixed, int(plant.speed_index), timing_leaves,
+                       tuple(int(i) for i in plant.position_states))
