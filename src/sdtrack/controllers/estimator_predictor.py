@@ -14,7 +14,6 @@ At step ``k`` (docs/conventions.md)::
 
 from __future__ import annotations
 
-import functools
 from typing import Any
 
 import numpy as np
@@ -23,37 +22,16 @@ from sdtrack.controllers import timestamps as ts
 from sdtrack.controllers.base import DigitalController, gain_array
 from sdtrack.controllers.registry import require_plant
 from sdtrack.estimators import Estimator, get_estimator
+from sdtrack.transition import error_transition_2x2
 from sdtrack.validation import positive_finite
 
 
-@functools.lru_cache(maxsize=1024)
-def _error_transition_scalar(k1: float, k2: float, period: float) -> np.ndarray:
-    from scipy.linalg import expm
-
-    a = np.array([[0.0, 1.0], [-k2, -k1]])
-    return expm(a * period)
-
-
 def error_transition(k1: Any, k2: Any, period: float) -> np.ndarray:
-    """``Phi = expm([[0, 1], [-k2, -k1]] T)``, shape ``broadcast(k1, k2).shape + (2, 2)``.
-
-    Evaluated by ``scipy.linalg.expm`` once per distinct gain pair (and remembered for
-    scalar gains, so repeated runs of one configuration pay it once).
-    """
+    """``Phi = expm([[0, 1], [-k2, -k1]] T)`` (eq. 31), shape ``broadcast(k1, k2).shape +
+    (2, 2)``: in closed form, elementwise (:func:`sdtrack.transition.error_transition_2x2`),
+    so that a sweep's per-loop gains cost what shared ones do."""
     period = positive_finite("period", period)
-    k1, k2 = np.broadcast_arrays(np.asarray(k1, float), np.asarray(k2, float))
-    if k1.ndim == 0:
-        return _error_transition_scalar(float(k1), float(k2), period).copy()
-    from scipy.linalg import expm
-
-    pairs, inverse = np.unique(np.stack([k1.ravel(), k2.ravel()], axis=-1), axis=0,
-                               return_inverse=True)
-    a = np.zeros((len(pairs), 2, 2))
-    a[:, 0, 1] = 1.0
-    a[:, 1, 0] = -pairs[:, 1]
-    a[:, 1, 1] = -pairs[:, 0]
-    phi = expm(a * period)
-    return phi[inverse.ravel()].reshape((*k1.shape, 2, 2))
+    return error_transition_2x2(k1, k2, period)
 
 
 def averaging_law(xp: Any, xh: tuple, r_k: tuple, r_k1: tuple, p: Any,

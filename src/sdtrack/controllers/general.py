@@ -308,7 +308,6 @@ class FlatEstimatorPredictor(_FlatLaw):
             raise ParameterError("the general SD law runs on the numpy engine in float64")
         r, n = plant.flat_order, plant.n_states
         c = chain_gains(self.gains_input or default_gains(plant), r)
-        a_d = companion(c)
         herm = _Hermite(r)
         estimate = self.estimator.build(xp, plant)
         if self.mu is not None and self.mu.ndim == 2 and self.mu.shape != (n, n):
@@ -320,7 +319,7 @@ class FlatEstimatorPredictor(_FlatLaw):
         def law(y, u_prev, first, r_m, r_k, r_k1, p):
             period = float(np.asarray(p[0]).flat[0])
             if period not in cache:
-                cache[period] = expm(a_d * period)
+                cache[period] = _transition(tuple(float(v) for v in c), period)
             xh = y if first else estimate(y, u_prev, period)
             x_hat = np.stack(np.broadcast_arrays(*xh), -1)
             zeta = plant.flat_output(x_hat)
@@ -504,7 +503,13 @@ def flat_linearizing_input(plant: Any, c: np.ndarray, x: np.ndarray,
 
 @functools.lru_cache(maxsize=256)
 def _transition(chain: tuple[float, ...], period: float) -> np.ndarray:
-    """``e^{A_d T}`` of the companion matrix of ``chain`` (remembered per configuration)."""
+    """``e^{A_d T}`` of the companion matrix of ``chain`` (remembered per configuration):
+    for ``r = 2`` the SD law's closed form (:func:`sdtrack.transition.error_transition_2x2`,
+    so that the general law on the unicycle is the paper law's bits), else ``expm``."""
+    if len(chain) == 2:
+        from sdtrack.transition import error_transition_2x2
+
+        return error_transition_2x2(chain[1], chain[0], period)
     return expm(companion(np.asarray(chain)) * period)
 
 
