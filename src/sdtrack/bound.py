@@ -448,9 +448,9 @@ def stored_scenario_bound(sc, plant, ref, x0) -> dict | None:
     and a digital law only), or None: what ``sdtrack simulate`` adds to its metrics row."""
     from sdtrack import bound_store
     from sdtrack.scenario import scenario_input_limits
-    from sdtrack.systems import Unicycle
+    from sdtrack.systems.capabilities import capabilities
 
-    if not isinstance(plant, Unicycle) or sc.controller.kind == "ct":
+    if "unicycle_states" not in capabilities(plant) or sc.controller.kind == "ct":
         return None
     return bound_store.lookup(ref, x0, sc.period, sc.t_end, scenario_input_limits(sc),
                               sc.limits.v_min if sc.limits else None, sc.steady_state_from)
@@ -484,7 +484,7 @@ def scenario_bound(sc, base_dir=".", objective: str = "ls",
         scenario_law,
     )
     from sdtrack.simulate import simulate
-    from sdtrack.systems import Unicycle
+    from sdtrack.systems.capabilities import capabilities
     from sdtrack.validation import horizon_steps
 
     plant, ref, _ = check_scenario(sc, base_dir)
@@ -496,7 +496,7 @@ def scenario_bound(sc, base_dir=".", objective: str = "ls",
         check_bound_size(horizon_steps(sc.t_end, sc.period), 4)
     except ParameterError as err:
         raise ConfigError(f"scenario {sc.name!r}: {err}") from None
-    if not isinstance(plant, Unicycle) or sc.controller.kind == "ct":
+    if "unicycle_states" not in capabilities(plant) or sc.controller.kind == "ct":
         raise ConfigError(f"scenario {sc.name!r}: the bound is computed for the unicycle and a "
                           "digital law (kind = 'sd', 'cthold' or 'predictive')")
     if sc.arithmetic != "float64":

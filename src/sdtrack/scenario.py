@@ -321,14 +321,14 @@ def scenario_timing(sc: Scenario, base_dir: str | Path = "."):
 def scenario_initial_state(sc: Scenario, plant: Any, ref: Any) -> Any:
     """``x(0)``: the scenario's ``initial_state``, or the reference's state (``beta`` of its
     flag at 0) plus the ``initial_error`` on the position."""
-    from sdtrack.systems import Unicycle
+    from sdtrack.systems.capabilities import capabilities
 
     if sc.initial_state is not None:
         return list(sc.initial_state)
-    if isinstance(plant, Unicycle):
+    if "unicycle_states" in capabilities(plant):
         return ref.initial_state(sc.initial_error)
     x0 = plant.beta(ref.derivatives(0.0)[: plant.flat_order][None])[0]
-    x0[:2] += np.asarray(sc.initial_error)
+    x0[list(plant.position_states)] += np.asarray(sc.initial_error)
     return x0
 
 
@@ -338,7 +338,7 @@ def scenario_law(sc: Scenario, plant: Any) -> Any:
     where the plant allows it)."""
     from sdtrack.controllers import CTHold, EstimatorPredictor
     from sdtrack.controllers.general import FlatCTHold, FlatEstimatorPredictor
-    from sdtrack.systems import Unicycle
+    from sdtrack.systems.capabilities import capabilities
 
     c = sc.controller
     if c.kind == "predictive":
@@ -353,7 +353,7 @@ def scenario_law(sc: Scenario, plant: Any) -> Any:
 
         lim = sc.limits or LimitsConfig()
         return SteeringSD((lim.u1, lim.u2), lim.v_min, c.k1, c.k2, c.estimator)
-    if isinstance(plant, Unicycle):
+    if "unicycle_states" in capabilities(plant):
         if c.nodes is not None:
             raise ParameterError(f"controller.nodes applies to the general SD law on plants "
                                  f"other than the unicycle ({plant.name!r} here: its law (32) "
@@ -451,7 +451,7 @@ def run_scenario(sc: Scenario, base_dir: str | Path = "."):
     """
     from sdtrack.controllers import ContinuousLaw
     from sdtrack.simulate import simulate_continuous
-    from sdtrack.systems import Unicycle
+    from sdtrack.systems.capabilities import capabilities
 
     if sc.controller.kind != "ct":
         run = digital_run(sc, base_dir)
@@ -464,7 +464,7 @@ def run_scenario(sc: Scenario, base_dir: str | Path = "."):
         x0 = scenario_initial_state(sc, plant, ref)
         c = sc.controller
         gains = c.gains or (None if plant.flat_order != 2 else [c.k2, c.k1])
-        law = (ContinuousLaw(c.k1, c.k2) if isinstance(plant, Unicycle)
+        law = (ContinuousLaw(c.k1, c.k2) if "unicycle_states" in capabilities(plant)
                else ContinuousLaw(gains=gains))
         return simulate_continuous(ref, x0, sc.t_end, plant=plant, law=law,
                                    output_period=sc.period, label=sc.name)

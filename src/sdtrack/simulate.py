@@ -46,6 +46,7 @@ from sdtrack.references import Reference, check_reference
 from sdtrack.results import MetricsResult, SimulationResult
 from sdtrack.status import LoopStatus
 from sdtrack.systems import FlatSystem, Unicycle
+from sdtrack.systems.capabilities import capabilities
 from sdtrack.timing import COLUMNS, Timing, TimingTrace
 from sdtrack.validation import (
     check_run_size,
@@ -597,7 +598,7 @@ def simulate_continuous(
                    way_out="a shorter t_end, a longer output_period or fewer loops")
     n = plant.n_states
     n_loops = int(np.prod(batch))
-    general = not isinstance(plant, Unicycle)
+    general = "unicycle_states" not in capabilities(plant)
     if general:
         from sdtrack.controllers.general import chain_gains, flat_linearizing_input
 

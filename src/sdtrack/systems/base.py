@@ -54,6 +54,8 @@ class FlatSystem(Protocol):
     input_names: tuple[str, ...]
     flat_order: int
     actuated: tuple[int, ...]
+    position_states: tuple[int, ...]
+    speed_index: int
 
     @property
     def n_states(self) -> int: ...
