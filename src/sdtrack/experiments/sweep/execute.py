@@ -38,7 +38,8 @@ from sdtrack.experiments.sweep.store import (
     write_chunk,
 )
 
-__all__ = ["CHUNK_DIR", "check_sweep", "chunk_path", "run_chunk", "run_sweep", "sweep_size"]
+__all__ = ["CHUNK_DIR", "check_case", "check_sweep", "chunk_path", "run_chunk", "run_sweep",
+           "sweep_size"]
 
 MAX_CHUNKS = 1_000_000
 """Chunks a sweep may have (every grid point is at least one chunk)."""
@@ -188,6 +189,41 @@ def _controller(base: Any, k1: Any, k2: Any):
         return SteeringSD(base.input_limit or (math.inf, math.inf), base.v_min, k1, k2,
                           base.estimator)
     return CTHold(k1, k2, base.delay)
+
+
+def check_case(base: Any, engine: str) -> None:
+    """Build the law of a case as :func:`run_chunk` does and check what its run asks of it.
+
+    The features are those :func:`sdtrack.simulate.simulate` requires of the law
+    (:func:`sdtrack.controllers.registry.require`: a sweep, a metrics-only run, and timing
+    or fixed point when the case has them), and the engine the predictive law runs on.
+
+    Parameters
+    ----------
+    base : BaseCase
+        The case (:meth:`SweepSpec.case_base` of a grid point).
+    engine : str
+        The sweep's engine.
+
+    Raises
+    ------
+    ParameterError
+        From the law's constructor or the registry, or for the predictive law on
+        ``engine = 'numpy'``.
+    """
+    from sdtrack.controllers.registry import require
+
+    law = _controller(base, base.k1, base.k2)
+    require(law, "sweep")
+    require(law, "metrics")
+    if base.timing is not None:
+        require(law, "timing")
+    if base.arithmetic == "fixed":
+        require(law, "fixed")
+    if engine == "numpy" and base.controller == "predictive":
+        raise ParameterError("engine = 'numpy' runs traced laws on numpy arrays, and the "
+                             "predictive law's solver has no numpy form: use engine = 'auto' "
+                             "or 'c'")
 
 
 def _timing(spec: SweepSpec, base: Any, case_ids: np.ndarray):

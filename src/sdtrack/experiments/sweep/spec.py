@@ -34,7 +34,10 @@ box, ``normal``), ``k1``, ``k2``, ``noise_std`` (``uniform`` or ``normal``, scal
 Every axis reaches the simulation: an axis is a grid or a random one, not both, and a grid
 axis only some cases use (``word_length``: fixed point; ``delay``: ``cthold``;
 ``estimator``: ``sd``, ``sd_ts``, ``sd_steer``; ``horizon``: ``predictive``) needs a case
-that does.
+that does. The axes a case's law is built from (:data:`LAW_AXES`) act together: every
+distinct combination of their values is built as the case the sweep runs and checked before
+it starts, and the first that cannot run (``controller = 'sd_steer'`` with
+``arithmetic = 'fixed'``) is refused with the values that make it so.
 The samples of grid point ``g`` are drawn in blocks of :data:`DRAW_BLOCK`: block ``b`` from
 ``numpy.random.default_rng([seed, g, b])``. A case's numbers do not depend on how the sweep
 is chunked or scheduled, and a chunk draws only the blocks it needs, so its cost does not
@@ -83,6 +86,13 @@ DRAW_BLOCK = 1024
 """Samples per random-number block (see the module docstring)."""
 DRAW_SCHEME = f"blocks-{DRAW_BLOCK}"
 """Part of a store's fingerprint: a store drawn another way cannot be resumed."""
+LAW_AXES = ("controller", "arithmetic", "estimator", "v_min", "qp_passes", "horizon", "delay",
+            "input_limit")
+"""The grid axes a case's law is built from and checked with (the base case's rules across
+fields, the law's constructor, the law registry's features): they act together, and every
+distinct combination of their grid values is checked before the sweep starts."""
+MAX_JOINT_LAW_POINTS = 10_000
+"""Distinct combinations of the :data:`LAW_AXES` values a sweep may have."""
 MAX_JOINT_REFERENCE_POINTS = 10_000
 """Combinations of the grid values that act together (``reference.*``; ``period`` with
 ``timing.*``) a sweep may have: each is validated before it starts."""
@@ -281,16 +291,23 @@ class SweepSpec(_Model):
             if axis in self.grid and not used:
                 raise ValueError(f"grid axis {axis!r} is used by {by} only, and no case of "
                                  "this sweep has it: every case would be the same")
-        # every grid value must give a valid base case; the grid's axes are independent, so
-        # that is checked value by value, never by expanding the grid. The reference's
-        # parameters act together: their combinations are checked jointly below.
+        # every grid value must give a valid case. The axes the law is built from act
+        # together (LAW_AXES): every distinct combination of theirs is built as the case
+        # the sweep runs and checked, below. The others are independent of them and of one
+        # another, so they are checked value by value, never by expanding the grid; the
+        # reference's parameters, and the timing's limits with the period, act together:
+        # their combinations are checked jointly.
+        # (the base case's law is built here only when no law axis replaces its values)
+        build = not any(a in self.grid for a in LAW_AXES)
         for axis, values in self.grid.items():
-            for v in values:
-                self._check_point({axis: v})
-        self._check_point({})
+            if axis not in LAW_AXES:
+                for v in values:
+                    self._check_point({axis: v}, law=build)
+        self._check_point({}, law=build)
+        law = self._check_law_combinations()
         # axes that act together are checked on every combination: the reference's
-        # parameters (with the largest v_min, which must stay below the reference's speed),
-        # and the timing's limits, which depend on the period
+        # parameters (with the largest v_min, which must stay below the reference's speed,
+        # on a law that keeps it), and the timing's limits, which depend on the period
         joint = {"reference": [a for a in self.grid if a.startswith("reference.")],
                  "timing": [a for a in self.grid if a == "period" or a.startswith("timing.")]}
         for what, axes in joint.items():
@@ -302,10 +319,10 @@ class SweepSpec(_Model):
                     f"the {what} axes {axes} combine into {n:,} cases, each checked before "
                     f"the sweep starts; at most {MAX_JOINT_REFERENCE_POINTS:,}: use fewer "
                     "values")
-            floors = [v for v in self.grid.get("v_min", []) if v is not None]
-            fixed = {"v_min": max(floors)} if what == "reference" and floors else {}
+            fixed = law if what == "reference" else {}
             for i in range(n):
-                self._check_point({**_unravel({a: self.grid[a] for a in axes}, i), **fixed})
+                self._check_point({**_unravel({a: self.grid[a] for a in axes}, i), **fixed},
+                                  law=False)
         # the longest horizon must fit the shortest run
         if "predictive" in self.grid.get("controller", [self.base.controller]):
             h = max(self.grid.get("horizon", [self.base.horizon]))
@@ -325,38 +342,99 @@ class SweepSpec(_Model):
     def axes(self) -> tuple[str, ...]:
         return tuple(self.grid)
 
-    def _check_point(self, point: dict[str, Any]) -> None:
+    def _check_point(self, point: dict[str, Any], *, law: bool = True) -> None:
+        """Refuse the case of ``point`` (grid values over the base case), naming it."""
+        reason = self._refusal(point, law=law)
+        if reason is not None:
+            raise ValueError(f"grid point {point or '(base)'}: {reason}")
+
+    def _refusal(self, point: dict[str, Any], *, law: bool = True, reference: bool = True,
+                 timing: bool = True) -> str | None:
+        """Why the case of ``point`` cannot run (None: it can).
+
+        The case is built as :func:`~sdtrack.experiments.sweep.execute.run_chunk` builds it
+        (:meth:`case_base`; with ``law``, its law too, by
+        :func:`~sdtrack.experiments.sweep.execute.check_case`); ``reference`` and ``timing``
+        also check its reference over the run and its timing against its period.
+        """
         from sdtrack.errors import SdtrackError
+        from sdtrack.experiments.sweep.execute import check_case
         from sdtrack.scenario import build_reference
 
         try:
             base = self.case_base(point)
         except ValidationError as err:
-            raise ValueError(
-                f"grid point {point or '(base)'}: "
-                + "; ".join((f"{'.'.join(map(str, e['loc']))}: " if e["loc"] else "")
-                            + e["msg"].removeprefix("Value error, ") for e in err.errors())
-            ) from None
-        try:
-            ref = build_reference(base.reference)
-            ref.initial_state(base.initial_error)
-            if ref.domain[0] > 0:
-                raise ParameterError(f"the reference starts at t = {ref.domain[0]:g} s, "
-                                     "after t = 0")
-            if ref.domain[1] < self.t_end:
-                raise ParameterError(f"the reference ends at t = {ref.domain[1]:g} s, "
-                                     f"before t_end = {self.t_end:g} s")
-            if base.v_min is not None and base.controller in ("predictive", "sd_steer"):
-                from sdtrack.controllers.predictive import check_speed_bound
+            return "; ".join((f"{'.'.join(map(str, e['loc']))}: " if e["loc"] else "")
+                             + e["msg"].removeprefix("Value error, ") for e in err.errors())
+        if law:
+            try:
+                check_case(base, self.engine)
+            except SdtrackError as err:
+                return str(err)
+        if reference:
+            try:
+                ref = build_reference(base.reference)
+                ref.initial_state(base.initial_error)
+                if ref.domain[0] > 0:
+                    raise ParameterError(f"the reference starts at t = {ref.domain[0]:g} s, "
+                                         "after t = 0")
+                if ref.domain[1] < self.t_end:
+                    raise ParameterError(f"the reference ends at t = {ref.domain[1]:g} s, "
+                                         f"before t_end = {self.t_end:g} s")
+                if base.v_min is not None and base.controller in ("predictive", "sd_steer"):
+                    from sdtrack.controllers.predictive import check_speed_bound
 
-                check_speed_bound(ref, base.v_min, self.t_end)
-        except (SdtrackError, TypeError) as err:
-            raise ValueError(f"grid point {point or '(base)'}: reference: {err}") from None
-        if base.timing is not None:
+                    check_speed_bound(ref, base.v_min, self.t_end)
+            except (SdtrackError, TypeError) as err:
+                return f"reference: {err}"
+        if timing and base.timing is not None:
             try:
                 base.timing.check(base.period, max(round(self.t_end / base.period), 1))
             except SdtrackError as err:
-                raise ValueError(f"grid point {point or '(base)'}: {err}") from None
+                return str(err)
+        return None
+
+    def _check_law_combinations(self) -> dict[str, Any]:
+        """Refuse the first combination of the grid's :data:`LAW_AXES` values whose case
+        cannot run; return the combination (values of the law axes in the grid) the
+        reference's combinations are checked with: a law that keeps ``v_min``, with the
+        largest ``v_min`` of the grid.
+
+        Every distinct combination is checked once (not every grid point): the other axes
+        do not change whether a law can be built and run. A ``timing.*`` axis takes its
+        first value (whether the case has a timing is what matters to its law); the
+        reference is checked here only when no ``reference.*`` axis replaces the base's.
+        """
+        axes = [a for a in LAW_AXES if a in self.grid]
+        if not axes:
+            return {}
+        values = {a: _distinct(self.grid[a]) for a in axes}
+        n = math.prod(len(v) for v in values.values())
+        if n > MAX_JOINT_LAW_POINTS:
+            raise ValueError(f"the law axes {axes} combine into {n:,} distinct cases, each "
+                             "checked before the sweep starts; at most "
+                             f"{MAX_JOINT_LAW_POINTS:,}: use fewer values")
+        timing = {a: v[0] for a, v in self.grid.items() if a.startswith("timing.")}
+        check_reference = not any(a.startswith("reference.") for a in self.grid)
+
+        def refusal(combo: dict[str, Any]) -> str | None:
+            return self._refusal({**combo, **timing}, reference=check_reference,
+                                 timing=False)
+
+        best: dict[str, Any] = {}
+        best_floor = -math.inf
+        for i in range(n):
+            combo = _unravel(values, i)
+            reason = refusal(combo)
+            if reason is not None:
+                culprits = _culprits(combo, values, refusal)
+                named = " with ".join(f"{a} = {v!r}" for a, v in culprits.items())
+                raise ValueError(f"grid: {named}: {reason}")
+            floor = combo.get("v_min", self.base.v_min)
+            keeps = combo.get("controller", self.base.controller) in ("predictive", "sd_steer")
+            if keeps and floor is not None and floor > best_floor:
+                best, best_floor = combo, floor
+        return best or _unravel(values, 0)
 
     def grid_point(self, index: int) -> dict[str, Any]:
         """Grid point ``index`` (full factorial, the last axis varying fastest)."""
@@ -462,6 +540,49 @@ class _Lazy(Sequence):
         if i < 0:
             i += self._n
         return self._item(i)
+
+
+_BASE = object()
+"""An axis left at the base case's value (:func:`_culprits`)."""
+
+
+def _distinct(values: list[Any]) -> list[Any]:
+    """``values`` without repeats (first occurrence kept), compared as JSON."""
+    seen: dict[str, Any] = {}
+    for v in values:
+        seen.setdefault(json.dumps(v, sort_keys=True, default=repr), v)
+    return list(seen.values())
+
+
+def _culprits(combo: dict[str, Any], values: dict[str, list[Any]],
+              refusal: Any) -> dict[str, Any]:
+    """The values of ``combo`` that make it invalid: the smallest part of it (found axis by
+    axis) that fails with every combination of the other axes' values, each of them also
+    at the base case's value (an axis whose one grid value is the culprit is named).
+
+    Parameters
+    ----------
+    combo : dict
+        A combination of the law axes that ``refusal`` refuses.
+    values : dict
+        Every axis's distinct values.
+    refusal : callable
+        ``refusal(combination)``: why its case cannot run, or None.
+
+    Returns
+    -------
+    dict
+        The axes kept, with their values in ``combo``, in ``combo``'s order.
+    """
+    kept = dict(combo)
+    for axis in list(combo):
+        trial = {a: v for a, v in kept.items() if a != axis}
+        free = {a: [*values[a], _BASE] for a in values if a not in trial}
+        if all(refusal({**trial, **{a: v for a, v in _unravel(free, i).items()
+                                    if v is not _BASE}}) is not None
+               for i in range(math.prod(len(v) for v in free.values()))):
+            kept = trial
+    return kept or dict(combo)
 
 
 def _unravel(grid: dict[str, list[Any]], index: int) -> dict[str, Any]:
