@@ -32,7 +32,7 @@ from independent import simulate_sd
 from timing import median_time
 
 from sdtrack.controllers import EstimatorPredictor
-from sdtrack.engine import run
+from sdtrack.engine import c_build
 from sdtrack.experiments.paper import paper_horizon
 from sdtrack.references import Sinusoid
 from sdtrack.simulate import simulate
@@ -97,16 +97,16 @@ def c_engine_runs(ctrl, ref, t_end, rep, sizes) -> None:
             return median_time(lambda: simulate(ctrl, ref, xb, T, t_end, engine=engine,
                                                 keep=keep), r)
 
-        run.PARALLEL_FROM = 10**12
+        c_build.PARALLEL_FROM = 10**12
         tc, tv, tvm = timed("c"), timed("c-vector"), timed("c-vector", "metrics")
         tn = timed("numpy", r=max(rep // 2, 2))
-        run.PARALLEL_FROM = 1
+        c_build.PARALLEL_FROM = 1
         tca, tcam = timed("c"), timed("c", "metrics")
         tva, tvam = timed("c-vector"), timed("c-vector", "metrics")
         print(f"{n:>8} {steps / tc:>9.3g} {steps / tca:>9.3g} {steps / tcam:>9.3g} "
               f"{steps / tv:>9.3g} {steps / tvm:>9.3g} {steps / tva:>9.3g} "
               f"{steps / tvam:>10.3g} {steps / tn:>9.3g} {tn / tc:>10.1f} {tc / tv:>10.2f}")
-    run.PARALLEL_FROM = 4096
+    c_build.PARALLEL_FROM = 4096
 
 
 def car_runs(rep: int) -> None:

@@ -18,7 +18,7 @@ import numpy as np
 from timing import median_time
 
 from sdtrack.arith.fixed import FixedPoint
-from sdtrack.engine import run
+from sdtrack.engine import c_build
 from sdtrack.experiments.paper import paper_controller, paper_horizon, shipped_type_table
 from sdtrack.references import Sinusoid
 from sdtrack.simulate import simulate
@@ -47,7 +47,7 @@ def main() -> None:
     print(f"{'law':>7} {'C float64 [s]':>14} {'C fixed16 [s]':>14} {'fixed/float':>12} "
           f"{'fixed/c-vector':>15} {'fixed steps/s':>14} {'numpy fixed16 [s]':>18} "
           f"{'numpy/C fixed':>14}")
-    run.PARALLEL_FROM = 10**12
+    c_build.PARALLEL_FROM = 10**12
     for name in ("sd", "cthold"):
         ctrl = paper_controller(name)
         fx = FixedPoint(shipped_type_table(name))
@@ -61,7 +61,7 @@ def main() -> None:
         nx = timed("numpy", fx, r=max(rep // 2, 1))
         print(f"{name:>7} {cf:>14.3f} {cx:>14.3f} {cx / cf:>12.2f} {cx / cv:>15.2f} "
               f"{steps / cx:>14.3g} {nx:>18.3f} {nx / cx:>14.1f}")
-    run.PARALLEL_FROM = 4096
+    c_build.PARALLEL_FROM = 4096
 
 
 if __name__ == "__main__":

@@ -114,8 +114,10 @@ def test_batch_axes_and_reference_lists():
 
 
 @pytest.mark.parametrize("ctrl", [EstimatorPredictor(), CTHold(delay=1)], ids=["sd", "cthold"])
-def test_default_and_numpy_engines_agree(ctrl):
-    a = simulate(ctrl, REF, X0, 0.005, 2.0)
+@pytest.mark.skipif(not __import__("sdtrack.engine.c_build", fromlist=["x"]).available(),
+                    reason="the C engine needs a C compiler")
+def test_c_and_numpy_engines_agree(ctrl):
+    a = simulate(ctrl, REF, X0, 0.005, 2.0, engine="c")
     b = simulate(ctrl, REF, X0, 0.005, 2.0, engine="numpy")
     np.testing.assert_array_equal(a.states, b.states)
 

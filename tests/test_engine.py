@@ -220,16 +220,18 @@ def test_metrics_only_run_matches_the_full_run(engine, rng):
         simulate(EstimatorPredictor(), REF, x0, 0.03, 3.99, keep="all")
 
 
+@pytest.mark.skipif(not __import__("sdtrack.engine.c_build", fromlist=["x"]).available(),
+                    reason="the C engine needs a C compiler")
 def test_parallel_driver_gives_the_serial_bits(rng, monkeypatch):
-    """Large batches run on every core; each loop is independent, so the bits are those of
-    the serial driver."""
-    from sdtrack.engine import run
+    """Large batches run on every core (the C engine's threads over slices of the batch);
+    each loop is independent, so the bits are those of the serial run."""
+    from sdtrack.engine import c_build
 
     x0 = REF.initial_state(rng.uniform(-10, 10, (64, 2)))
     law = EstimatorPredictor()
-    serial = simulate(law, REF, x0, 0.03, 1.5)
-    monkeypatch.setattr(run, "PARALLEL_FROM", 2)
-    parallel = simulate(law, REF, x0, 0.03, 1.5)
+    serial = simulate(law, REF, x0, 0.03, 1.5, engine="c")
+    monkeypatch.setattr(c_build, "PARALLEL_FROM", 2)
+    parallel = simulate(law, REF, x0, 0.03, 1.5, engine="c")
     np.testing.assert_array_equal(parallel.states, serial.states)
 
 
@@ -293,13 +295,15 @@ def test_car_in_16_bit_fixed_point():
     np.testing.assert_array_equal(fx.inputs, ref_engine.inputs)
 
 
+@pytest.mark.skipif(not __import__("sdtrack.engine.c_build", fromlist=["x"]).available(),
+                    reason="the C engine needs a C compiler")
 def test_reference_engine_gives_the_kernel_bits_in_float(rng):
     """The numpy reference engine calls the C library's sin, cos and atan2 as the C engine
-    does (numpy's own may be SIMD versions differing in the last ulp): the default engine's
-    bits (the C one where a compiler works)."""
+    does (numpy's own may be SIMD versions differing in the last ulp): the C engine's bits,
+    on a batch of 200 (lanes of 8)."""
     x0 = REF.initial_state(rng.uniform(-10, 10, (200, 2)))
     for law in (EstimatorPredictor(), CTHold()):
-        a = simulate(law, REF, x0, 0.03, 1.5)
+        a = simulate(law, REF, x0, 0.03, 1.5, engine="c")
         b = simulate(law, REF, x0, 0.03, 1.5, engine="numpy")
         np.testing.assert_array_equal(a.states, b.states)
 
@@ -341,7 +345,7 @@ def test_c_engine_matches_the_reference_loop_and_keeps_loops_independent():
     a loop gives the same bits alone, in any lane, in any batch, serial or threaded;
     metrics-only folds the same metrics."""
     from sdtrack.controllers import EstimatorPredictor
-    from sdtrack.engine import run as engine_run
+    from sdtrack.engine import c_build
     from sdtrack.references import Sinusoid
     from sdtrack.simulate import simulate
 
@@ -357,12 +361,12 @@ def test_c_engine_matches_the_reference_loop_and_keeps_loops_independent():
     alone = simulate(law, ref, x0[5], 0.03, 3.99, engine="c", input_limits=lim,
                      measurement_noise=noise[5])
     assert np.array_equal(alone.states, c.states[5])
-    old = engine_run.PARALLEL_FROM
+    old = c_build.PARALLEL_FROM
     try:
-        engine_run.PARALLEL_FROM = 1  # threaded slices
+        c_build.PARALLEL_FROM = 1  # threaded slices
         threaded = simulate(law, ref, x0, 0.03, 3.99, engine="c", **kw)
     finally:
-        engine_run.PARALLEL_FROM = old
+        c_build.PARALLEL_FROM = old
     assert np.array_equal(threaded.states, c.states)
     m = simulate(law, ref, x0, 0.03, 3.99, engine="c", keep="metrics", **kw)
     full = c.metrics()
@@ -378,7 +382,7 @@ def test_c_vector_engine_is_within_last_bits_and_keeps_loops_independent():
     SD loop the states stay within 1e-10 m of the exact engines' (scale 50 m: ~1e-12
     relative), and a loop gives the same bits alone, in any lane, in any batch, threaded."""
     from sdtrack.controllers import EstimatorPredictor
-    from sdtrack.engine import run as engine_run
+    from sdtrack.engine import c_build
     from sdtrack.references import Sinusoid
     from sdtrack.simulate import simulate
 
@@ -392,12 +396,12 @@ def test_c_vector_engine_is_within_last_bits_and_keeps_loops_independent():
         assert diff > 0  # not the same library (elsewhere the scalar library's bits)
     alone = simulate(law, ref, x0[5], 0.03, 3.99, engine="c-vector")
     assert np.array_equal(alone.states, v.states[5])
-    old = engine_run.PARALLEL_FROM
+    old = c_build.PARALLEL_FROM
     try:
-        engine_run.PARALLEL_FROM = 1
+        c_build.PARALLEL_FROM = 1
         threaded = simulate(law, ref, x0, 0.03, 3.99, engine="c-vector")
     finally:
-        engine_run.PARALLEL_FROM = old
+        c_build.PARALLEL_FROM = old
     assert np.array_equal(threaded.states, v.states)
 
 
@@ -477,11 +481,64 @@ def test_reference_engines_libm_twins_agree_bit_for_bit(rng):
     if not available():
         pytest.skip("no C compiler")
     c, nb = c_libm.functions(), array_math.math_module_libm()
-    a = np.concatenate([rng.normal(scale=10.0, size=5000), [0.0, -0.0, 1e22, -3e300, np.pi]])
+    a = np.concatenate([rng.normal(scale=10.0, size=5000), [0.0, -0.0, 1e22, -3e300, np.pi,
+                                                           np.inf, -np.inf, np.nan]])
     b = rng.normal(size=a.size)
     for name in ("sin", "cos"):
         np.testing.assert_array_equal(c[name](a), nb[name](a))
         assert c[name](0.5) == nb[name](0.5)
     np.testing.assert_array_equal(c["atan2"](a, b), nb["atan2"](a, b))
-    np.testing.assert_array_equal(c["atan2"](a.reshape(5, -1), 1.0),
-                                  nb["atan2"](a.reshape(5, -1), 1.0))
+    np.testing.assert_array_equal(c["atan2"](a.reshape(4, -1), 1.0),
+                                  nb["atan2"](a.reshape(4, -1), 1.0))
+
+
+_NO_CC = """
+import numpy as np
+from sdtrack.controllers import CTHold
+from sdtrack.controllers.predictive import PredictiveSD
+from sdtrack.errors import SdtrackError
+from sdtrack.references import Sinusoid
+from sdtrack.simulate import simulate
+ref = Sinusoid.paper()
+x0 = ref.initial_state((10.0, 2.0))
+r = simulate(CTHold(delay=3), ref, x0, 0.2, 400.0)  # diverges: sin(inf) is NaN
+print("auto", bool(r.diverged), bool(np.isnan(r.states).any() or np.isinf(r.states).any()))
+try:
+    simulate(PredictiveSD(3), ref, x0, 0.03, 0.3)
+except SdtrackError as err:
+    print("predictive refused:", err)
+"""
+
+
+def test_without_a_compiler_the_reference_engine_runs_and_the_predictive_law_is_refused(
+        tmp_path):
+    """With no C compiler ($CC names none): engine='auto' runs the numpy reference loop (a
+    diverging loop gives NaN/inf states, as C's sin(inf) does, not Python's ValueError), the
+    predictive law is refused with what to install, and $SDTRACK_ENGINE=c is an error
+    naming the compiler, not a silent fallback."""
+    env = {k: v for k, v in os.environ.items() if k != "SDTRACK_ENGINE"}
+    env.update(CC=str(tmp_path / "no-such-cc"), SDTRACK_CACHE_DIR=str(tmp_path / "cache"))
+    out = subprocess.run([sys.executable, "-c", _NO_CC], env=env, capture_output=True,
+                         text=True, timeout=600, check=False)
+    assert out.returncode == 0, out.stderr
+    assert "auto True True" in out.stdout
+    assert "predictive refused:" in out.stdout and "ziglang" in out.stdout
+    env["SDTRACK_ENGINE"] = "c"
+    forced = subprocess.run([sys.executable, "-c", _NO_CC.split("r = ")[0] + (
+        "simulate(CTHold(), ref, x0, 0.03, 0.3)")], env=env, capture_output=True, text=True,
+        timeout=600, check=False)
+    assert forced.returncode != 0
+    assert "no-such-cc" in forced.stderr or "compiler" in forced.stderr
+
+
+def test_the_engine_variable_reaches_the_predictive_law(monkeypatch):
+    """$SDTRACK_ENGINE is checked for the predictive law too: a value that names no engine
+    is refused, and numpy (which has no form of its solver) is refused, not ignored."""
+    from sdtrack.controllers.predictive import PredictiveSD
+
+    monkeypatch.setenv("SDTRACK_ENGINE", "gpu")
+    with pytest.raises(ParameterError, match=r"\$SDTRACK_ENGINE must be 'c' or 'numpy'"):
+        simulate(PredictiveSD(3), REF, X0, 0.03, 0.3)
+    monkeypatch.setenv("SDTRACK_ENGINE", "numpy")
+    with pytest.raises(ParameterError, match=r"SDTRACK_ENGINE=numpy .* no numpy form"):
+        simulate(PredictiveSD(3), REF, X0, 0.03, 0.3)

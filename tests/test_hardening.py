@@ -235,6 +235,7 @@ def test_every_representable_fraction_length_runs():
     from sdtrack.arith.fixedtypes import NumericType
     from sdtrack.arith.formats import TypeTable
     from sdtrack.controllers import CTHold, EstimatorPredictor
+    from sdtrack.engine.c_build import available
     from sdtrack.simulate import record_ranges, simulate
 
     ref = Sinusoid.paper()
@@ -244,7 +245,7 @@ def test_every_representable_fraction_length_runs():
         for frac in (-max_fraction_length(16), max_fraction_length(16)):
             for word in (2, 32):
                 table = TypeTable({k: NumericType(True, word, frac) for k in names})
-                for engine in ("auto", "numpy"):
+                for engine in ("c", "numpy") if available() else ("numpy",):
                     simulate(ctrl, ref, x0, 0.03, 0.09, arithmetic=FixedPoint(table),
                              engine=engine)
 

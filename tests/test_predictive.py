@@ -83,7 +83,7 @@ def test_each_loop_is_the_same_alone_or_in_any_batch():
     """With noise, binding limits, several horizons and per-loop references, a loop's states
     and inputs are the same bits alone, in a batch and in threaded slices of it: the loops
     share nothing (the C loop keeps every work array per loop)."""
-    from sdtrack.engine import predictive_run
+    from sdtrack.engine import c_build
 
     rng = np.random.default_rng(11)
     ref = Sinusoid.paper()
@@ -101,12 +101,12 @@ def test_each_loop_is_the_same_alone_or_in_any_batch():
     refs = [Sinusoid.paper(), Circle(radius=20.0, angular_rate=0.5)]
     x0 = np.stack([r.initial_state((1.0, -1.0)) for r in refs])
     a = simulate(PredictiveSD(5), refs, x0, 0.03, 1.5)
-    old = predictive_run.PARALLEL_FROM
+    old = c_build.PARALLEL_FROM
     try:
-        predictive_run.PARALLEL_FROM = 1  # threaded slices
+        c_build.PARALLEL_FROM = 1  # threaded slices
         b = simulate(PredictiveSD(5), refs, x0, 0.03, 1.5)
     finally:
-        predictive_run.PARALLEL_FROM = old
+        c_build.PARALLEL_FROM = old
     assert np.array_equal(a.states, b.states)
     assert not np.array_equal(a.states[0], a.states[1])  # the references did reach the loops
 

@@ -73,6 +73,37 @@ def test_series_branch_is_continuous():
             assert np.max(np.abs(got - want)) / np.abs(want).max() < 1e-15
 
 
+def _spectral_long_double(k1, k2, period):
+    """Phi from the eigenvalues in long double, for real poles: Sylvester's formula
+    E1 I + (E1 - E2) / (l1 - l2) (M - l1 I) written plainly (no expm1), each eigenvalue from
+    the quadratic formula; an independent evaluation with 11 more bits where it is exact."""
+    ld = np.longdouble
+    k1, k2, t = ld(k1), ld(k2), ld(period)
+    r = np.sqrt(k1 * k1 / 4 - k2)
+    l1, l2 = -k2 / (k1 / 2 + r), -k1 / 2 - r
+    e1, e2 = np.exp(l1 * t), np.exp(l2 * t)
+    d = (e1 - e2) / (l1 - l2)
+    return np.array([[e1 - l1 * d, d], [-k2 * d, e1 + l2 * d]])
+
+
+def test_large_gains_stay_finite_and_accurate(rng):
+    """Gains up to the accepted 1e12 with real poles far apart (cosh and sinh of the
+    closed form would overflow where e^{sT} underflows): finite, within 1e-15 of the
+    long-double spectral form (measured 1.3e-16), and Phi(T)^2 = Phi(2 T)."""
+    k1 = 10 ** rng.uniform(3, 12, 300)
+    k2 = k1 * 10 ** rng.uniform(-3, 0, 300)  # k1^2 / 4 > k2: real poles
+    for period in (0.03, 1.0):
+        phi = error_transition_2x2(k1, k2, period)
+        assert np.all(np.isfinite(phi))
+        for i in range(0, 300, 7):
+            want = _spectral_long_double(k1[i], k2[i], period)
+            scale = float(np.abs(want).max())
+            assert float(np.abs(phi[i] - want).max()) <= 1e-15 * scale
+        two = error_transition_2x2(k1, k2, 2 * period)
+        scale = np.abs(two).max(axis=(-1, -2), keepdims=True) + 1.0
+        assert np.max(np.abs(phi @ phi - two) / scale) < 1e-14
+
+
 def test_shapes_broadcast():
     phi = error_transition_2x2(np.array([[14.0], [3.0]]), np.array([100.0, 7.0, 50.0]), 0.03)
     assert phi.shape == (2, 3, 2, 2)

@@ -78,7 +78,7 @@ def c_double(value: float, single: bool = False) -> str:
 
 def wrap_angle_source(real: str = "double") -> list[str]:
     """The C of the float ``sd_wrap_angle``: ``a`` wrapped into ``(-pi, pi]`` as the
-    simulation's ``scalar_math.wrap_angle`` computes it."""
+    simulation's ``array_math.wrap_angle`` computes it."""
     single = real == "float"
     f = "f" if single else ""
     two_pi, pi = c_double(2 * math.pi, single), c_double(math.pi, single)

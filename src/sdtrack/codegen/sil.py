@@ -237,7 +237,7 @@ def _closed_loop(claw, folder, sim, plant, reference, period, table, limits) -> 
 
 
 def _clip(u: np.ndarray, limits: np.ndarray) -> np.ndarray:
-    """The actuator saturation, as ``scalar_math.clip`` (NaN passes)."""
+    """The actuator saturation, as ``array_math.clip`` (NaN passes)."""
     m = np.where(-limits > u, -limits, u)
     return np.where(limits < m, limits, m)
 

@@ -41,11 +41,20 @@ def _libm() -> dict:
     return _LIBM
 
 
+def _nan_outside(fn):
+    """``fn`` of a finite argument, NaN of an infinite one (as C's ``sin`` and ``cos`` give;
+    Python's raise ``ValueError``), NaN of NaN."""
+    def call(a):
+        return fn(a) if math.isfinite(a) else math.nan
+
+    return call
+
+
 def math_module_libm() -> dict:
     """``sin``, ``cos`` and ``atan2`` of Python's math module (the C library's) over arrays,
     element by element: the reference engine's functions without a C compiler."""
-    return {"sin": np.vectorize(math.sin, otypes=[float]),
-            "cos": np.vectorize(math.cos, otypes=[float]),
+    return {"sin": np.vectorize(_nan_outside(math.sin), otypes=[float]),
+            "cos": np.vectorize(_nan_outside(math.cos), otypes=[float]),
             "atan2": np.vectorize(math.atan2, otypes=[float])}
 
 
@@ -86,7 +95,7 @@ def record(v, ranges, slot):
 
 def track_state(acc, x1, x2, speed, z, k, steady_k):
     """Fold the sample ``k`` of every loop into ``acc (A, B)`` (its C twin: ``track_state``
-    of :func:`sdtrack.engine.c_lanes.track_lines`)."""
+    in ``engine/c/loop.h``)."""
     dx = x1 - z[k, 0]
     dy = x2 - z[k, 1]
     e = np.sqrt(dx * dx + dy * dy)

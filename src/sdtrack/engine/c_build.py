@@ -62,18 +62,18 @@ PARALLEL_FROM = 4096
 """Batches of at least this many loops run on every core (one thread per slice)."""
 
 
-def auto_engine(c_runs: bool = True) -> str:
+def auto_engine() -> str:
     """What ``engine="auto"`` (the default) runs: the C engine (``"c"``) where a C compiler
-    works (the system's ``cc``, or ``zig cc`` from the ziglang wheel) and the C engine runs
-    the loop (``c_runs``; not: fixed point under a timing model), else the numpy reference
-    engine (``"numpy"``, the same bits). ``$SDTRACK_ENGINE`` (``c`` or ``numpy``) overrides
-    the choice."""
+    works (the system's ``cc``, or ``zig cc`` from the ziglang wheel), else the numpy
+    reference engine (``"numpy"``, the same bits). ``$SDTRACK_ENGINE`` (``c`` or ``numpy``)
+    overrides the choice; with ``c`` a loop the C engine cannot build is an error, not a
+    fallback."""
     choice = os.environ.get(ENGINE_VAR, "")
     if choice and choice not in ("numpy", "c"):
         from sdtrack.errors import ParameterError
 
         raise ParameterError(f"${ENGINE_VAR} must be 'c' or 'numpy' (or unset), got {choice!r}")
-    if not c_runs or choice == "numpy":
+    if choice == "numpy":
         return "numpy"
     return "c" if choice == "c" or available() else "numpy"
 

@@ -224,6 +224,8 @@ def _unit_lines(lp: LoopProgram, W: int) -> list[str]:
         "                            double UN[N_U][W])",
         "{",
         "    int l;",
+        *(["    memset(SN, 0, sizeof *SN); /* no state: its one padding row */"]
+          if lp.n_state == 0 else []),
         *_lanes(lp.step, _law_read(lp), outs, W),
         "    (void)Y; (void)RK; (void)RK1; (void)P; (void)S; (void)TI; (void)SN;",
         "}",

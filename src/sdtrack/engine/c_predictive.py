@@ -81,6 +81,8 @@ def zoh_state(x: Any, a: float, w: float, tau: float) -> np.ndarray:
     ``(a, w)`` held: the estimator (29) with ``R_q`` exact, as the law's solver computes it
     (``zoh_state`` of ``engine/c/predictive_solver.c``)."""
     x = _f64(x)
+    if x.shape != (4,):
+        raise ValueError(f"zoh_state needs the unicycle's 4 states, got shape {x.shape}")
     out = np.empty(4)
     _exports().sdtrack_zoh_state(_coefficients().ctypes.data, x.ctypes.data, float(a),
                                  float(w), float(tau), out.ctypes.data)
@@ -97,6 +99,9 @@ def residuals(x: Any, u: np.ndarray, zref: np.ndarray, zvel: np.ndarray, k0: int
     ``|r|^2 / 2``. ``zref[k0 + q + 1]``, ``zvel[k0 // n_pts + horizon]``: the reference
     positions and velocity (complex)."""
     x, u = _f64(x), _f64(u)
+    if x.shape != (4,) or int(horizon) < 1 or int(n_pts) < 1 or u.shape != (2 * horizon,):
+        raise ValueError("residuals needs 4 states, horizon >= 1, n_pts >= 1 and 2 horizon "
+                         f"inputs, got {x.shape}, {horizon}, {n_pts}, {u.shape}")
     zr = np.ascontiguousarray(zref, dtype=np.complex128)
     zv = np.ascontiguousarray(zvel, dtype=np.complex128)
     rows = 2 * n_pts * horizon + 2
@@ -132,7 +137,10 @@ def qp_step(a: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray, slack:
     """One Gauss-Newton subproblem of the law, ``min d' A d / 2 + g' d`` within the box
     ``lo <= d <= hi`` and the cumulative speed floors ``T sum_{i<=j} d_{2i} + slack_j >= 0``,
     by the solver's active-set method (``qp_step`` of ``engine/c/predictive_solver.c``):
-    returns ``d`` and the passes it took (``max_changes``: its cap)."""
+    returns ``d`` and the passes it took, negated when it stopped at the cap ``max_changes``
+    (>= 1) rather than at a solution."""
+    if int(max_changes) < 1:
+        raise ValueError(f"qp_step needs max_changes >= 1, got {max_changes}")
     a, g, lo, hi, slack = (_f64(v) for v in (a, g, lo, hi, slack))
     n = g.size
     if a.shape != (n, n) or lo.shape != (n,) or hi.shape != (n,) or 2 * slack.size != n:

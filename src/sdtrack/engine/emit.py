@@ -3,8 +3,8 @@
 One emitter, two arithmetics:
 
 ``float``
-    IEEE double precision through the primitives ``M`` (:mod:`sdtrack.engine.scalar_math`
-    compiled, :mod:`sdtrack.engine.array_math` on numpy arrays); casts and the ADC are the
+    IEEE double precision through the primitives ``M`` (:mod:`sdtrack.engine.array_math`, on
+    numpy arrays); casts and the ADC are the
     identity, or record the signal's range when ``record`` is set.
 ``fixed``
     raw int64 values through the integer primitives ``I`` (:mod:`sdtrack.arith.intops`), with

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from sdtrack.engine.c_build import PARALLEL_FROM
+from sdtrack.engine import c_build
 from sdtrack.timing import COLUMNS
 
 NEEDS_C = ("the predictive law's solver runs compiled C only, and no C compiler works here: "
@@ -56,19 +56,31 @@ def run_predictive(law: Any, states: np.ndarray, inputs: np.ndarray, refs: list,
             np.zeros(states.shape[0], dtype=np.int64),
             *_timed_args(table, sample_states, law.lost_samples == "predict"))
     capped = args[18]
-    parallel = states.shape[0] >= PARALLEL_FROM
+    parallel = states.shape[0] >= c_build.PARALLEL_FROM
     from sdtrack.codegen.build import ToolchainError
     from sdtrack.engine import c_predictive
-    from sdtrack.engine.c_build import available
     from sdtrack.errors import ParameterError
 
-    if engine == "auto" and not available():
-        raise ParameterError(NEEDS_C)
+    if engine == "auto":
+        problem = c_required()
+        if problem:
+            raise ParameterError(problem)
     try:
         c_predictive.run(*args, threads=(os.cpu_count() or 1) if parallel else 1)
     except ToolchainError as exc:
         raise ParameterError(f"{NEEDS_C} ({exc})") from None
     return capped
+
+
+def c_required() -> str | None:
+    """Why the predictive law cannot run here under ``engine="auto"`` (None: it can): no
+    working C compiler, or ``$SDTRACK_ENGINE`` asking for the numpy reference engine, which
+    has no form of the law's solver (checked, like every value of the variable, first)."""
+    choice = c_build.auto_engine()
+    if os.environ.get(c_build.ENGINE_VAR, "") == "numpy":
+        return (f"${c_build.ENGINE_VAR}=numpy asks for the numpy reference engine, and the "
+                "predictive law's solver has no numpy form: unset it, or set it to 'c'")
+    return None if choice == "c" else NEEDS_C
 
 
 def _timed_args(table: np.ndarray | None, sample_states: np.ndarray | None,

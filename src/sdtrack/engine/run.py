@@ -17,10 +17,8 @@ import numpy as np
 
 from sdtrack.arith.fixed import FixedPoint, Overflow, output_scale, overflow_error, quantize_inputs
 from sdtrack.engine import cache, codegen
-from sdtrack.engine.c_build import PARALLEL_FROM
 from sdtrack.engine.program import LoopProgram, trace_loop
 from sdtrack.errors import ParameterError
-from sdtrack.timing import COLUMNS
 
 ENGINES = ("auto", "numpy", "c", "c-vector")
 REMOVED_ENGINES = {"numba": "engine='numba' is gone: the C engine ('c', the default where a C "
@@ -128,9 +126,6 @@ def _input_names(lp: LoopProgram) -> tuple[str, ...]:
     return tuple(ins[o].signal for o in lp.init.outputs[:lp.n_inputs])
 
 
-_NO_TIMING = np.zeros((1, 1, len(COLUMNS)))
-
-
 def _timing_rows(lp: LoopProgram, timing: np.ndarray | None, period: float,
                  n_steps: int) -> np.ndarray | None:
     """The timing table the loop follows: the given one; perfect timing for a law that reads
@@ -191,12 +186,15 @@ def run_batch(controller: Any, plant: Any, fx: FixedPoint | None, engine: str,
     f = feed(lp, fx, ref, parameter_matrix(lp, law_params, batch), counts)
     x0 = states[:, 0].copy()
     if engine == "auto":
-        from sdtrack.engine.c_build import auto_engine
+        import os
+
+        from sdtrack.engine.c_build import ENGINE_VAR, auto_engine
 
         engine = auto_engine()
+        forced = os.environ.get(ENGINE_VAR, "") == "c"  # no fallback: say why C cannot run
         if engine == "c" and not _run_c(lp, f, states, inputs, noise, limits, period,
                                         tracking, fx, controller, plant, counts, timing,
-                                        sample_states, fall_back=True):
+                                        sample_states, fall_back=not forced):
             engine = "numpy"
     elif engine in ("c", "c-vector"):
         _run_c(lp, f, states, inputs, noise, limits, period, tracking, fx, controller, plant,
@@ -221,9 +219,10 @@ def _run_c(lp, f, states, inputs, noise, limits, period, tracking, fx, controlle
 
     from sdtrack.arith.trace import TraceError
     from sdtrack.codegen.build import ToolchainError
+    from sdtrack.engine import c_build
     from sdtrack.engine.c_kernel import run_c
 
-    threads = (os.cpu_count() or 1) if states.shape[0] >= PARALLEL_FROM else 1
+    threads = (os.cpu_count() or 1) if states.shape[0] >= c_build.PARALLEL_FROM else 1
     try:
         run_c(lp, f, states, inputs, noise, limits, period, tracking, threads,
               fixed=None if fx is None else (controller, plant, fx), counts=counts,

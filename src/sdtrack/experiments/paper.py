@@ -366,8 +366,13 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None,
     """
     from contextlib import ExitStack
 
+    from sdtrack.engine.predictive_run import c_required
     from sdtrack.experiments import predictive, timing_study
 
+    problem = c_required()  # before any work or file: the predictive study needs C
+    if problem:
+        raise ParameterError(f"sdtrack reproduce runs the predictive law's study "
+                             f"(docs/predictive.md): {problem}")
     out = Path(out)
     (out / "runs").mkdir(parents=True, exist_ok=True)
     runs: dict[str, SimulationResult] = {}

@@ -186,7 +186,6 @@ static void UNIT(timed_block)(int nl, const int64_t b[W], const int64_t rr[W],
             TF[l] = (double)(g - n_steps) * period - TK[TM_OFFSET][l];
         }
     }
-    (void)AT;
 }
 
 /* Loops [lo, n_loops) of the batch, W at a time: the nominal loop, or timed_block when

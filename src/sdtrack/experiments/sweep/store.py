@@ -89,8 +89,11 @@ def read_spec(store: str | Path) -> SweepSpec:
     from pydantic import ValidationError
 
     meta = read_meta(store)
+    spec = dict(meta["spec"])
+    if spec.get("engine") == "numba":  # a store of a version with the numba engine: the
+        spec["engine"] = "auto"  # C engine gives its bits, and reading needs no engine
     try:
-        return SweepSpec.model_validate(meta["spec"])
+        return SweepSpec.model_validate(spec)
     except ValidationError as err:
         raise ConfigError(f"{Path(store) / SPEC} is corrupt (its sweep does not validate: "
                           f"{err.error_count()} error(s)); the store cannot be used: delete "
