@@ -27,7 +27,7 @@ _LIB: dict[str, Any] = {}
 def library() -> Any:
     """The compiled library (built once into the kernel cache)."""
     return packaged_library("predictive.c", FLAGS, native=True,
-                            includes=("predictive_solver.c",))
+                            includes=("predictive_solver.c", "loop.h"))
 
 
 def load() -> Any:

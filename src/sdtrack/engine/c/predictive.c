@@ -7,6 +7,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "loop.h"
 #include "predictive_solver.c"
 
 /* How many doubles and int64s qp_layout lays out for n = 2H inputs. */
@@ -54,6 +55,22 @@ static series series_of(const double *coefficients)
     return c;
 }
 
+/* The problem of one loop: its reference preview (complex positions and velocities), the
+ * period, the terminal weight, M points per period over H periods, the series. */
+static problem problem_of(const double *zref, const double *zvel, double period,
+                          double terminal, int64_t n_pts, int64_t horizon, const series *c)
+{
+    problem pb;
+    pb.zref = (const cplx *)zref;
+    pb.zvel = (const cplx *)zvel;
+    pb.period = period;
+    pb.terminal = terminal;
+    pb.n_pts = n_pts;
+    pb.horizon = horizon;
+    pb.c = c;
+    return pb;
+}
+
 /* The exact ZOH step of the unicycle (25) over tau from x with inputs (a, w), into out: the
  * estimator (29) with R_q exact (sdtrack.engine.c_predictive.zoh_state). */
 void sdtrack_zoh_state(const double *coefficients, const double x[4], double a, double w,
@@ -73,17 +90,10 @@ double sdtrack_residuals(const double *coefficients, const double x[4], const do
 {
     const series c = series_of(coefficients);
     cplx *dp = malloc(sizeof(cplx) * (size_t)(2 * horizon));
-    problem pb;
+    const problem pb = problem_of(zref, zvel, period, terminal, n_pts, horizon, &c);
     double cost;
     if (dp == NULL)
         return NAN;
-    pb.zref = (const cplx *)zref;
-    pb.zvel = (const cplx *)zvel;
-    pb.period = period;
-    pb.terminal = terminal;
-    pb.n_pts = n_pts;
-    pb.horizon = horizon;
-    pb.c = &c;
     cost = residuals(&pb, x, u, k0, r, jac, dp, (int)want_jac);
     free(dp);
     return cost;
@@ -105,17 +115,10 @@ int64_t sdtrack_gauss_newton(const double *coefficients, const double x[4], doub
     double *mem = malloc(sizeof(double) * (size_t)SD_WORK_DOUBLES(horizon, n_pts));
     int64_t *imem = malloc(sizeof(int64_t) * (size_t)qp_ints(n));
     cplx *dp = malloc(sizeof(cplx) * (size_t)n);
-    problem pb;
+    const problem pb = problem_of(zref, zvel, period, terminal, n_pts, horizon, &c);
     work wk;
     int64_t capped = -1;
     if (mem != NULL && imem != NULL && dp != NULL) {
-        pb.zref = (const cplx *)zref;
-        pb.zvel = (const cplx *)zvel;
-        pb.period = period;
-        pb.terminal = terminal;
-        pb.n_pts = n_pts;
-        pb.horizon = horizon;
-        pb.c = &c;
         work_layout(&wk, mem, imem, dp, horizon, n_pts);
         capped = gauss_newton(&pb, x, u, k0, iterations, damping, weight, lim1, lim2, v_min,
                               &wk, qp_passes, max_dv, max_dth);
@@ -135,17 +138,9 @@ void sdtrack_sd_input(const double x[4], const double z[2], const double dz[2],
     sd_input(x, z, dz, dz1, phi21, phi22, period, &out[0], &out[1]);
 }
 
-/* The timing table's columns (sdtrack.timing.COLUMNS; engine/c_predictive.py checks the
- * order): TM[k * TM_COLS + c]. */
-#define TM_COLS 11
-#define TM_FRESH 2
-#define TM_OFFSET 3
-#define TM_D1 4
-#define TM_D2 5
-#define TM_RUN 6
-#define TM_PRE 7
-#define TM_APPLY 8
-#define TM_GRID 10
+/* The timing table's columns (sdtrack.timing.COLUMNS, engine/c/loop.h; engine/c_lanes.py
+ * checks the order): TM[k * TM_COLS + c]. */
+#define TM_COLS N_TM
 
 /* One closed loop: the law's state
  * machine (plan_start, plan_step: its memory y_prev and out, its plan in wk.u) in the
@@ -298,13 +293,8 @@ int64_t sdtrack_predictive(int64_t n_loops, int64_t n_steps, double *states, dou
         o.iterations = iterations;
         o.first_iterations = first_iterations;
         o.qp_passes = qp_passes;
-        pb.zref = (const cplx *)(zref + 2 * rb * zlen);
-        pb.zvel = (const cplx *)(zvel + 2 * rb * zvlen);
-        pb.period = period;
-        pb.terminal = terminal;
-        pb.n_pts = n_pts;
-        pb.horizon = horizon;
-        pb.c = &c;
+        pb = problem_of(zref + 2 * rb * zlen, zvel + 2 * rb * zvlen, period, terminal, n_pts,
+                        horizon, &c);
         if (run_loop(&pb, &o, states + b * (n_steps + 1) * 4, inputs + b * n_steps * 2, xsb,
                      tb, timed, n_steps, ref0 + rb * 6, w, noisy, capped + b) != 0)
             failed++;
