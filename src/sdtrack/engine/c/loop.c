@@ -21,6 +21,9 @@
  *   UNIT(law_keep)(ran, SN, S)   S = SN in the lanes where ran
  *   UNIT(law_counts)(SN, counts, b, nl)   the overflows of the last call into the loops'
  *                          counters, and zero them in SN (float64: nothing)
+ *   LAW_IN_PLACE           (optional) law_step may be called with S == SN, and the state
+ *                          keeps counting: the nominal loop then steps it in place and takes
+ *                          its counts once, at the end
  *   UNIT(hold)(X, UA, TAU, hp)   the plant over a hold of TAU[l] with UA held
  *
  * with engine/c/loop.h (its constants and the metrics-only accumulators) included once
@@ -238,6 +241,13 @@ static void UNIT(kernel_block)(int64_t lo, int64_t n_loops, int64_t n_steps, con
                 for (l = 0; l < W; l++)
                     Y[j][l] = noisy ? X[j][l] + noise[(b[l] * (n_steps + 1) + k) * N_X + j]
                                     : X[j][l];
+#ifdef LAW_IN_PLACE /* the law steps its state in place: no copy, counts taken at the end */
+            if (k == 0) {
+                UNIT(law_init)(Y, RK, RK1, P, TI, &S, UN);
+            } else {
+                UNIT(law_step)(Y, RK, RK1, P, &S, TI, &S, UN);
+            }
+#else
             if (k == 0) {
                 UNIT(law_init)(Y, RK, RK1, P, TI, &SN, UN);
             } else {
@@ -245,6 +255,7 @@ static void UNIT(kernel_block)(int64_t lo, int64_t n_loops, int64_t n_steps, con
             }
             UNIT(law_counts)(&SN, counts, b, nl);
             S = SN;
+#endif
             for (j = 0; j < N_U; j++)
                 for (l = 0; l < W; l++) UA[j][l] = UNIT(clip)(UN[j][l], L[j][l]);
             UNIT(hold)(X, UA, TAU, hp);
@@ -261,5 +272,9 @@ static void UNIT(kernel_block)(int64_t lo, int64_t n_loops, int64_t n_steps, con
                 }
             }
         }
+#ifdef LAW_IN_PLACE
+        if (n_steps > 0) UNIT(law_counts)(&S, counts, b, nl);
+#endif
+        (void)SN;
     }
 }
