@@ -14,6 +14,7 @@ At step ``k`` (docs/conventions.md)::
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
@@ -26,11 +27,19 @@ from sdtrack.transition import error_transition_2x2
 from sdtrack.validation import positive_finite
 
 
+@functools.lru_cache(maxsize=1024)
+def _error_transition_scalar(k1: float, k2: float, period: float) -> np.ndarray:
+    return error_transition_2x2(k1, k2, period)
+
+
 def error_transition(k1: Any, k2: Any, period: float) -> np.ndarray:
     """``Phi = expm([[0, 1], [-k2, -k1]] T)`` (eq. 31), shape ``broadcast(k1, k2).shape +
     (2, 2)``: in closed form, elementwise (:func:`sdtrack.transition.error_transition_2x2`),
-    so that a sweep's per-loop gains cost what shared ones do."""
+    so that a sweep's per-loop gains cost what shared ones do; remembered for scalar gains
+    (the same numbers), so that repeated runs of one configuration pay it once."""
     period = positive_finite("period", period)
+    if np.ndim(k1) == 0 and np.ndim(k2) == 0:
+        return _error_transition_scalar(float(k1), float(k2), period).copy()
     return error_transition_2x2(k1, k2, period)
 
 
