@@ -15,6 +15,9 @@ from sdtrack.controllers.predictive import PredictiveSD
 from sdtrack.references import Sinusoid
 from sdtrack.simulate import simulate
 
+pytestmark = pytest.mark.skipif(
+    not __import__("sdtrack.engine.c_build", fromlist=["available"]).available(),
+    reason="the predictive law's solver runs compiled C only (no C compiler here)")
 PAPER = Sinusoid(amplitude=(50.0, 0.0), frequency=(2.0, 0.0), velocity=(0.0, 1.0))
 
 

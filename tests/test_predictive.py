@@ -24,6 +24,9 @@ from sdtrack.simulate import simulate
 from sdtrack.steering import SteeringSD
 from sdtrack.systems import Unicycle
 
+pytestmark = pytest.mark.skipif(
+    not __import__("sdtrack.engine.c_build", fromlist=["available"]).available(),
+    reason="the predictive law's solver runs compiled C only (no C compiler here)")
 runner = CliRunner()
 PAPER = Sinusoid(amplitude=(50.0, 0.0), frequency=(2.0, 0.0), velocity=(0.0, 1.0))
 X0 = PAPER.initial_state((10.0, 2.0))
