@@ -4,6 +4,7 @@ import os
 import subprocess
 import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -77,19 +78,6 @@ def test_cache_key_changes_with_law_plant_and_version(monkeypatch):
     assert _kernel_name(law, Unicycle()) == base
 
 
-_WARM = """
-import sys
-import numpy as np
-from sdtrack.controllers import CTHold
-from sdtrack.references import Sinusoid
-from sdtrack.simulate import simulate
-ref = Sinusoid.paper()
-r = simulate(CTHold(delay=2), ref, ref.initial_state(np.array([1.0, 1.0])), 0.01, 0.5,
-             engine=sys.argv[1])
-print(repr(float(r.errors[-1])))
-"""
-
-
 @pytest.mark.skipif(not __import__("shutil").which("gcc") and not __import__("shutil").which(
     "cc"), reason="the C engine needs a C compiler")
 def test_a_new_process_loads_the_kernel_instead_of_compiling(tmp_path):
@@ -99,7 +87,8 @@ def test_a_new_process_loads_the_kernel_instead_of_compiling(tmp_path):
     env = {**os.environ, cache.ENV_VAR: str(tmp_path)}
 
     def run(engine):
-        out = subprocess.run([sys.executable, "-c", _WARM, engine], env=env,
+        out = subprocess.run([sys.executable, str(Path(__file__).with_name("warm_check.py")),
+                              engine], env=env,
                              capture_output=True, text=True, check=True, timeout=300)
         return out.stdout.strip()
 
@@ -492,24 +481,6 @@ def test_reference_engines_libm_twins_agree_bit_for_bit(rng):
                                   nb["atan2"](a.reshape(4, -1), 1.0))
 
 
-_NO_CC = """
-import numpy as np
-from sdtrack.controllers import CTHold
-from sdtrack.controllers.predictive import PredictiveSD
-from sdtrack.errors import SdtrackError
-from sdtrack.references import Sinusoid
-from sdtrack.simulate import simulate
-ref = Sinusoid.paper()
-x0 = ref.initial_state((10.0, 2.0))
-r = simulate(CTHold(delay=3), ref, x0, 0.2, 400.0)  # diverges: sin(inf) is NaN
-print("auto", bool(r.diverged), bool(np.isnan(r.states).any() or np.isinf(r.states).any()))
-try:
-    simulate(PredictiveSD(3), ref, x0, 0.03, 0.3)
-except SdtrackError as err:
-    print("predictive refused:", err)
-"""
-
-
 def test_without_a_compiler_the_reference_engine_runs_and_the_predictive_law_is_refused(
         tmp_path):
     """With no C compiler ($CC names none): engine='auto' runs the numpy reference loop (a
@@ -518,15 +489,15 @@ def test_without_a_compiler_the_reference_engine_runs_and_the_predictive_law_is_
     naming the compiler, not a silent fallback."""
     env = {k: v for k, v in os.environ.items() if k != "SDTRACK_ENGINE"}
     env.update(CC=str(tmp_path / "no-such-cc"), SDTRACK_CACHE_DIR=str(tmp_path / "cache"))
-    out = subprocess.run([sys.executable, "-c", _NO_CC], env=env, capture_output=True,
+    check = str(Path(__file__).with_name("no_cc_check.py"))
+    out = subprocess.run([sys.executable, check, "auto"], env=env, capture_output=True,
                          text=True, timeout=600, check=False)
     assert out.returncode == 0, out.stderr
     assert "auto True True" in out.stdout
     assert "predictive refused:" in out.stdout and "ziglang" in out.stdout
     env["SDTRACK_ENGINE"] = "c"
-    forced = subprocess.run([sys.executable, "-c", _NO_CC.split("r = ")[0] + (
-        "simulate(CTHold(), ref, x0, 0.03, 0.3)")], env=env, capture_output=True, text=True,
-        timeout=600, check=False)
+    forced = subprocess.run([sys.executable, check, "forced"], env=env, capture_output=True,
+                            text=True, timeout=600, check=False)
     assert forced.returncode != 0
     assert "no-such-cc" in forced.stderr or "compiler" in forced.stderr
 

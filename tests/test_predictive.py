@@ -158,6 +158,35 @@ def _qp(a, g, lo, hi, slack, period):
     return pk.qp_step(a, g, lo, hi, slack, period, 4 * g.size + 4)
 
 
+def test_qp_step_counts_its_passes_and_stops_feasible_at_its_cap():
+    """The pass count is the law's qp_capped counter: on random instances that take p > 1
+    passes to solve, a cap of c < p stops after exactly c passes, reported as -c (the
+    active-set method adds or drops one constraint per pass), and the step it returns is
+    still feasible; a cap of p returns +p and the same step as no cap."""
+    rng = np.random.default_rng(21)
+    period, seen = 0.03, 0
+    for trial in range(200):
+        horizon = (2, 3, 5, 8)[trial % 4]
+        a, g, lo, hi, slack = _qp_instance(rng, horizon)
+        n = g.size
+        d, passes = _qp(a, g, lo, hi, slack, period)
+        if passes < 3:
+            continue
+        seen += 1
+        cap = int(rng.integers(1, passes))
+        dc, pc = pk.qp_step(a, g, lo, hi, slack, period, cap)
+        assert pc == -cap
+        floors = np.zeros((horizon, n))
+        floors[:, 0::2] = period * np.tril(np.ones((horizon, horizon)))
+        finite = np.concatenate([lo[np.isfinite(lo)], hi[np.isfinite(hi)], [0.0]])
+        tol = 1e-12 * (1 + np.abs(finite).max())
+        assert np.all(dc >= lo - tol) and np.all(dc <= hi + tol)
+        assert np.all(floors @ dc + slack >= -tol)
+        de, pe = pk.qp_step(a, g, lo, hi, slack, period, passes)
+        assert pe == passes and np.array_equal(de, d)
+    assert seen >= 20  # enough instances needed several passes
+
+
 def test_qp_step_solves_the_subproblem():
     """The law's Gauss-Newton subproblem (box limits and the cumulative speed floors) is
     solved, not approximated: on random strictly convex instances the active-set result is
