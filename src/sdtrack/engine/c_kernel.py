@@ -92,17 +92,17 @@ def load(lp: LoopProgram, vector: bool = False) -> Any:
     fn = lp.modules.get(flavour)
     if fn is not None:
         return fn
-    fn = _kernel(float_library(lp, vector))
+    fn = kernel_function(float_library(lp, vector))
     lp.modules[flavour] = fn
     return fn
 
 
-def _kernel(lib: Path) -> Any:
+def kernel_function(lib: Path) -> Any:
     """``sdtrack_kernel`` of a compiled library (``engine/c/loop_export.c``)."""
     fn = ctypes.CDLL(str(lib)).sdtrack_kernel
     i64, dp = ctypes.c_int64, ctypes.c_void_p
     fn.argtypes = [i64, i64, dp, dp, i64, dp, dp, i64, dp, dp, i64, dp, i64, ctypes.c_double,
-                   dp, dp, i64, dp, i64, i64, dp, i64, i64, dp, dp]
+                   dp, dp, i64, dp, i64, i64, dp, i64, i64, dp, dp, dp]
     fn.restype = None
     return fn
 
@@ -117,7 +117,7 @@ def load_fixed(lp: LoopProgram, controller: Any, plant: Any, fx: Any) -> Any:
     fn = lp.modules.get(key)
     if fn is not None:
         return fn
-    fn = _kernel(fixed_library(lp, controller, plant, fx))
+    fn = kernel_function(fixed_library(lp, controller, plant, fx))
     lp.modules[key] = fn
     return fn
 
@@ -181,6 +181,6 @@ def run_c(lp: LoopProgram, f: Any, states: np.ndarray, inputs: np.ndarray,
            acc[lo:hi].ctypes.data, int(tracking is not None),
            int(tracking.steady_k if tracking is not None else 0),
            tl.ctypes.data, tl.shape[0], int(timing is not None),
-           xs[lo:hi].ctypes.data if xs is not None else None, cnt[lo:hi].ctypes.data)
+           xs[lo:hi].ctypes.data if xs is not None else None, cnt[lo:hi].ctypes.data, None)
 
     run_sliced(run, n_loops, min(int(threads), n_loops // LANES or 1))

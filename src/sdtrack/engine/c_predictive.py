@@ -1,9 +1,11 @@
-"""The predictive law's loop on the C engine: ``engine/c/predictive.c``, compiled once.
+"""The predictive law on the C engine: ``engine/c/predictive.c``, compiled once.
 
-The law's one product implementation: the C file holds the solver
-(``engine/c/predictive_solver.c``, the deliverable's too) and the closed loop around it. Its
-oracles: the KKT conditions and SLSQP for the QP, the event-driven timing oracle, the NMPC
-peer (``tests/test_predictive.py``, ``tests/test_timing.py``, ``tests/test_nmpc.py``).
+The law's one product implementation: its solver (``engine/c/predictive_solver.c``, the
+deliverable's too) as a state machine in the one loop of ``engine/c/loop.c``, the loop every
+traced law runs in too (:func:`run`), and the solver's pieces for the bound, the NMPC peer
+and the tests. Its oracles: the KKT conditions and SLSQP for the QP, the event-driven timing
+oracle, the NMPC peer (``tests/test_predictive.py``, ``tests/test_timing.py``,
+``tests/test_nmpc.py``).
 """
 
 from __future__ import annotations
@@ -17,8 +19,8 @@ from sdtrack.engine.c_build import batch_rows, packaged_library, run_sliced
 from sdtrack.timing import COLUMNS
 
 if COLUMNS != ("interval", "remaining", "fresh", "offset", "d1", "d2", "run", "pre", "apply",
-               "delay", "grid"):  # the TM_* indices of predictive.c
-    raise ImportError("engine/c/predictive.c's timing columns differ from sdtrack.timing")
+               "delay", "grid"):  # the TM_* indices of engine/c/loop.h
+    raise ImportError("engine/c/loop.h's timing columns differ from sdtrack.timing")
 
 FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-math-errno", "-fPIC", "-shared")
 _LIB: dict[str, Any] = {}
@@ -27,21 +29,8 @@ _LIB: dict[str, Any] = {}
 def library() -> Any:
     """The compiled library (built once into the kernel cache)."""
     return packaged_library("predictive.c", FLAGS, native=True,
-                            includes=("predictive_solver.c", "loop.h"))
-
-
-def load() -> Any:
-    """``sdtrack_predictive``, compiled once into the kernel cache."""
-    fn = _LIB.get("fn")
-    if fn is not None:
-        return fn
-    fn = ctypes.CDLL(str(library())).sdtrack_predictive
-    i64, dp, d = ctypes.c_int64, ctypes.c_void_p, ctypes.c_double
-    fn.argtypes = [i64, i64, dp, dp, dp, i64, i64, dp, i64, dp, dp, i64, i64, d, i64, i64, i64,
-                   i64, d, d, d, dp, i64, dp, i64, dp, d, d, i64, dp, dp, i64, dp, i64]
-    fn.restype = i64
-    _LIB["fn"] = fn
-    return fn
+                            includes=("predictive_solver.c", "loop.h", "loop.c",
+                                      "loop_export.c"))
 
 
 def _exports() -> Any:
@@ -180,52 +169,92 @@ def gauss_newton(x: Any, u: np.ndarray, zref: np.ndarray, zvel: np.ndarray, k0: 
     return int(capped)
 
 
+class RunContext(ctypes.Structure):
+    """``run_context`` of ``engine/c/predictive.c``: what the law reads besides its
+    per-loop parameters (field for field, in order)."""
+
+    _fields_ = [("zref", ctypes.c_void_p), ("zvel", ctypes.c_void_p),
+                ("ref0", ctypes.c_void_p), ("coefficients", ctypes.c_void_p),
+                ("n_zref", ctypes.c_int64), ("zlen", ctypes.c_int64),
+                ("zvlen", ctypes.c_int64), ("period", ctypes.c_double),
+                ("terminal", ctypes.c_double), ("damping", ctypes.c_double),
+                ("weight", ctypes.c_double), ("max_dv", ctypes.c_double),
+                ("max_dth", ctypes.c_double), ("n_pts", ctypes.c_int64),
+                ("horizon", ctypes.c_int64), ("iterations", ctypes.c_int64),
+                ("first_iterations", ctypes.c_int64), ("qp_passes", ctypes.c_int64),
+                ("predict_lost", ctypes.c_int64)]
+
+
+def _loop_kernel() -> Any:
+    """``sdtrack_kernel`` of the predictive library: the one loop of ``engine/c/loop.c``
+    with the law as its state machine."""
+    fn = _LIB.get("kernel")
+    if fn is None:
+        from sdtrack.engine.c_kernel import kernel_function
+
+        fn = _LIB["kernel"] = kernel_function(library())
+    return fn
+
+
 def run(states: np.ndarray, inputs: np.ndarray, zref: np.ndarray, zvel: np.ndarray,
-        ref0: np.ndarray, noise: np.ndarray, noisy: bool, period: float, n_pts: int,
-        horizon: int, iterations: int, first_iterations: int, damping: float, weight: float,
-        terminal: float, plan: np.ndarray, sat: np.ndarray, qp_passes: int,
-        capped: np.ndarray, tm: np.ndarray, xs: np.ndarray, timed: int,
-        threads: int = 1) -> None:
-    """Every loop of the batch on the C loop (``sdtrack_predictive``), cut into ``threads``
-    slices run at once (the loops are independent)."""
+             ref0: np.ndarray, noise: np.ndarray, noisy: bool, period: float, n_pts: int,
+             horizon: int, iterations: int, first_iterations: int, damping: float,
+             weight: float, terminal: float, plan: np.ndarray, sat: np.ndarray,
+             qp_passes: int, capped: np.ndarray, tm: np.ndarray, xs: np.ndarray, timed: int,
+             threads: int = 1) -> None:
+    """Every loop of the batch through the one loop (``engine/c/loop.c``), the law its state
+    machine; a batch cut into ``threads`` slices run at once (the loops are independent).
+    ``plan`` (B or 1, 5): each loop's L1, L2, V_min, phi21, phi22; ``sat`` (B or 1, 2) the
+    actuator's limits, which the law knows; ``timed``: 0 perfect timing, 1 a timing table
+    ``tm``, 2 the same predicting over lost samples. ``capped`` receives, per loop, the
+    subproblems stopped at the pass limit."""
     from sdtrack.engine import zoh_series as zs
 
-    fn = load()
-    coef = np.ascontiguousarray(np.concatenate([zs.SINC, zs.G, zs.H]), dtype=np.float64)
+    fn = _loop_kernel()
+    n_loops, n_steps = states.shape[0], inputs.shape[1]
+    zref = np.ascontiguousarray(zref, dtype=np.complex128)
+    zvel = np.ascontiguousarray(zvel, dtype=np.complex128)
+    ref0 = _f64(ref0)
+    rows = max(plan.shape[0], sat.shape[0])
+    par = _f64(np.concatenate([np.broadcast_to(plan, (rows, 5)),
+                               np.broadcast_to(sat, (rows, 2))], axis=1))
+    lim = _f64(np.broadcast_to(sat, (rows, 2)))
+    coef = _coefficients()
 
-    def arr(a: np.ndarray, dtype: Any = np.float64) -> np.ndarray:
-        return np.ascontiguousarray(a, dtype=dtype)
-
-    zref, zvel = arr(zref, np.complex128), arr(zvel, np.complex128)
-    ref0, noise, plan, sat, tm = arr(ref0), arr(noise), arr(plan), arr(sat), arr(tm)
+    def context(lo: int, hi: int) -> RunContext:  # loop b of a slice is loop lo + b
+        zr, zv, r0 = batch_rows(zref, lo, hi), batch_rows(zvel, lo, hi), batch_rows(ref0, lo, hi)
+        return RunContext(zr.ctypes.data, zv.ctypes.data, r0.ctypes.data, coef.ctypes.data,
+                          zr.shape[0], zref.shape[1], zvel.shape[1], float(period),
+                          float(terminal), float(damping), float(weight), float(zs.MAX_DV),
+                          float(zs.MAX_DTH), int(n_pts), int(horizon), int(iterations),
+                          int(first_iterations), int(qp_passes), int(timed == 2))
+    if not (states.flags.c_contiguous and inputs.flags.c_contiguous
+            and states.dtype == inputs.dtype == np.float64):
+        raise ValueError("the C predictive loop needs C-contiguous float64 states and inputs")
     if timed and not (xs.flags.c_contiguous and xs.dtype == np.float64
                       and xs.shape == states.shape):
         raise ValueError("the C predictive loop needs C-contiguous float64 sample states "
                          "shaped like the states")
-    if not (states.flags.c_contiguous and inputs.flags.c_contiguous
-            and states.dtype == inputs.dtype == np.float64):
-        raise ValueError("the C predictive loop needs C-contiguous float64 states and inputs")
-    if not (capped.flags.c_contiguous and capped.dtype == np.int64
-            and capped.shape == (states.shape[0],)):
-        raise ValueError("the C predictive loop needs a C-contiguous int64 capped array, one "
-                         "count per loop")
-    n_steps = inputs.shape[1]
+    x0 = _f64(states[:, 0])
+    ref = np.zeros((1, n_steps + 1, 8))  # the law reads its preview from ctx, not rows
+    ref_pos, acc = np.zeros((1, 1, 2)), np.zeros((n_loops, 1))
+    w = _f64(noise) if noisy else np.zeros(1)
+    tmc = _f64(tm)
+    counts = np.zeros((n_loops, 2), dtype=np.int64)
 
     def one(lo: int, hi: int) -> None:
-        zr, zv, r0 = batch_rows(zref, lo, hi), batch_rows(zvel, lo, hi), batch_rows(ref0, lo, hi)
-        w, pl, sa = batch_rows(noise, lo, hi), batch_rows(plan, lo, hi), batch_rows(sat, lo, hi)
-        tb = batch_rows(tm, lo, hi)
-        xsb = xs[lo:hi] if timed else xs
-        failed = fn(hi - lo, n_steps, states[lo:hi].ctypes.data, inputs[lo:hi].ctypes.data,
-                    zr.ctypes.data, zr.shape[0], zr.shape[1], zv.ctypes.data, zv.shape[1],
-                    r0.ctypes.data, w.ctypes.data, w.shape[0], int(noisy), float(period),
-                    int(n_pts), int(horizon), int(iterations), int(first_iterations),
-                    float(damping), float(weight), float(terminal), pl.ctypes.data,
-                    pl.shape[0], sa.ctypes.data, sa.shape[0], coef.ctypes.data,
-                    float(zs.MAX_DV), float(zs.MAX_DTH), int(qp_passes), capped[lo:hi].ctypes.data,
-                    tb.ctypes.data, tb.shape[0], xsb.ctypes.data, int(timed))
-        if failed:
-            raise MemoryError(f"the C predictive loop could not allocate its work arrays for "
-                              f"{failed} loops")
+        pa, li, tb = batch_rows(par, lo, hi), batch_rows(lim, lo, hi), batch_rows(tmc, lo, hi)
+        fn(hi - lo, n_steps, x0[lo:hi].ctypes.data, ref.ctypes.data, 1, ref_pos.ctypes.data,
+           pa.ctypes.data, pa.shape[0], coef.ctypes.data, li.ctypes.data, li.shape[0],
+           w[lo:hi].ctypes.data if noisy else w.ctypes.data, int(noisy), float(period),
+           states[lo:hi].ctypes.data, inputs[lo:hi].ctypes.data, 1, acc[lo:hi].ctypes.data, 0,
+           0, tb.ctypes.data, tb.shape[0], int(bool(timed)),
+           xs[lo:hi].ctypes.data if timed else None, counts[lo:hi].ctypes.data,
+           ctypes.byref(context(lo, hi)))
 
-    run_sliced(one, states.shape[0], threads)
+    run_sliced(one, n_loops, threads)
+    failed = int(counts[:, 1].sum())
+    if failed:
+        raise MemoryError(f"the C predictive loop could not allocate its work arrays for "
+                          f"{failed} loops")
+    capped += counts[:, 0]

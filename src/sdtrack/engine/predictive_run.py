@@ -35,7 +35,7 @@ def run_predictive(law: Any, states: np.ndarray, inputs: np.ndarray, refs: list,
 
     ``table`` (B or 1, N+1, len(:data:`sdtrack.timing.COLUMNS`)): the loops' timing tables
     (None: perfect timing); the loop then follows it
-    (``run_loop`` of ``engine/c/predictive.c``), ``states`` stay on the nominal
+    (the timed loop of ``engine/c/loop.c``), ``states`` stay on the nominal
     grid, ``inputs[:, k]`` is the input applied at the end of step ``k`` and
     ``sample_states`` (shaped like ``states``) receives the states at the sample instants.
     """

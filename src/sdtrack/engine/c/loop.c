@@ -14,10 +14,15 @@
  *   REF_T, PAR_T           the element types of the reference and of the parameters
  *                          (double in float64; int64_t raw values in fixed point)
  *   law_state              the law's state for W lanes (a struct: copied by assignment)
- *   UNIT(law_init)(Y, RK, RK1, P, TI, SN, UN), UNIT(law_step)(Y, RK, RK1, P, S, TI, SN, UN)
+ *   UNIT(law_init)(Y, RK, RK1, P, TI, SN, UN, ctx, b, k),
+ *   UNIT(law_step)(Y, RK, RK1, P, S, TI, SN, UN, ctx, b, k)
  *                          the law's state machine: the samples Y, the reference rows at t_k
- *                          and t_{k+1}, the parameters, the step's timing row TI, the state
- *                          S in, SN out, and the outputs UN (in input units)
+ *                          and t_{k+1}, the parameters, the step's timing row TI (in the
+ *                          nominal loop: fresh and run, nothing else), the state S in, SN
+ *                          out, the outputs UN (in input units); ctx is the run's context
+ *                          (what a law that is not traced needs: the predictive law's
+ *                          preview and options), b the lanes' loops, k the step
+ *   UNIT(law_finish)(S, nl)     the law's resources released at the end of a block
  *   UNIT(law_keep)(ran, SN, S)   S = SN in the lanes where ran
  *   UNIT(law_counts)(SN, counts, b, nl)   the overflows of the last call into the loops'
  *                          counters, and zero them in SN (float64: nothing)
@@ -69,7 +74,8 @@ static void UNIT(timed_block)(int nl, const int64_t b[W], const int64_t rr[W],
                               const double *ref_pos, const double *noise, int64_t noisy,
                               double period, const double *hp, const double *tm,
                               double *states, double *inputs, int64_t keep, double *acc,
-                              int64_t track, int64_t steady_k, double *xs, int64_t *counts)
+                              int64_t track, int64_t steady_k, double *xs, int64_t *counts,
+                              const void *ctx)
 {
     double Y[N_X][W], UN[N_U][W], Q[N_U][W], A[N_U][W], AA[N_U][W], AT[N_U][W];
     double XA[N_X][W], XB[N_X][W], XT[N_X][W], TK[N_TM][W], TT[W], TF[W];
@@ -83,7 +89,7 @@ static void UNIT(timed_block)(int nl, const int64_t b[W], const int64_t rr[W],
     for (j = 0; j < N_X; j++)
         for (l = 0; l < W; l++)
             Y[j][l] = noisy ? X[j][l] + noise[b[l] * (n_steps + 1) * N_X + j] : X[j][l];
-    UNIT(law_init)(Y, RK, RK1, P, TK, &SN, UN);
+    UNIT(law_init)(Y, RK, RK1, P, TK, &SN, UN, ctx, b, 0);
     UNIT(law_counts)(&SN, counts, b, nl);
     S = SN;
     for (j = 0; j < N_U; j++)
@@ -108,7 +114,7 @@ static void UNIT(timed_block)(int nl, const int64_t b[W], const int64_t rr[W],
                                                               + j] : X[j][l];
                     Y[j][l] = TK[TM_FRESH][l] > 0.5 ? yn : Y[j][l];
                 }
-            UNIT(law_step)(Y, RK, RK1, P, &S, TK, &SN, UN);
+            UNIT(law_step)(Y, RK, RK1, P, &S, TK, &SN, UN, ctx, b, k);
             UNIT(law_counts)(&SN, counts, b, nl);
             for (l = 0; l < W; l++) ran[l] = TK[TM_RUN][l] > 0.5;
             UNIT(law_keep)(ran, &SN, &S);
@@ -189,6 +195,7 @@ static void UNIT(timed_block)(int nl, const int64_t b[W], const int64_t rr[W],
             TF[l] = (double)(g - n_steps) * period - TK[TM_OFFSET][l];
         }
     }
+    UNIT(law_finish)(&S, nl);
 }
 
 /* Loops [lo, n_loops) of the batch, W at a time: the nominal loop, or timed_block when
@@ -200,7 +207,7 @@ static void UNIT(kernel_block)(int64_t lo, int64_t n_loops, int64_t n_steps, con
                                int64_t noisy, double period, double *states, double *inputs,
                                int64_t keep, double *acc, int64_t track, int64_t steady_k,
                                const double *tm, int64_t n_tm, int64_t timed, double *xs,
-                               int64_t *counts)
+                               int64_t *counts, const void *ctx)
 {
     int64_t b0;
     for (b0 = lo; b0 < n_loops; b0 += W) {
@@ -219,6 +226,8 @@ static void UNIT(kernel_block)(int64_t lo, int64_t n_loops, int64_t n_steps, con
             tr[l] = b[l] < n_tm - 1 ? b[l] : n_tm - 1;
             TAU[l] = period;
             for (j = 0; j < N_TM; j++) TI[j][l] = 0.0;
+            TI[TM_FRESH][l] = 1.0; /* the nominal loop: every sample fresh, every run kept */
+            TI[TM_RUN][l] = 1.0;
             for (j = 0; j < N_X; j++) X[j][l] = x0[b[l] * N_X + j];
             for (j = 0; j < N_P; j++)
                 P[j][l] = par[(b[l] < n_par - 1 ? b[l] : n_par - 1) * N_P + j];
@@ -231,7 +240,7 @@ static void UNIT(kernel_block)(int64_t lo, int64_t n_loops, int64_t n_steps, con
         if (timed) {
             UNIT(timed_block)(nl, b, rr, tr, n_steps, X, P, L, ref, ref_pos, noise, noisy,
                               period, hp, tm, states, inputs, keep, acc, track, steady_k, xs,
-                              counts);
+                              counts, ctx);
             continue;
         }
         for (k = 0; k < n_steps; k++) {
@@ -243,15 +252,15 @@ static void UNIT(kernel_block)(int64_t lo, int64_t n_loops, int64_t n_steps, con
                                     : X[j][l];
 #ifdef LAW_IN_PLACE /* the law steps its state in place: no copy, counts taken at the end */
             if (k == 0) {
-                UNIT(law_init)(Y, RK, RK1, P, TI, &S, UN);
+                UNIT(law_init)(Y, RK, RK1, P, TI, &S, UN, ctx, b, k);
             } else {
-                UNIT(law_step)(Y, RK, RK1, P, &S, TI, &S, UN);
+                UNIT(law_step)(Y, RK, RK1, P, &S, TI, &S, UN, ctx, b, k);
             }
 #else
             if (k == 0) {
-                UNIT(law_init)(Y, RK, RK1, P, TI, &SN, UN);
+                UNIT(law_init)(Y, RK, RK1, P, TI, &SN, UN, ctx, b, k);
             } else {
-                UNIT(law_step)(Y, RK, RK1, P, &S, TI, &SN, UN);
+                UNIT(law_step)(Y, RK, RK1, P, &S, TI, &SN, UN, ctx, b, k);
             }
             UNIT(law_counts)(&SN, counts, b, nl);
             S = SN;
@@ -275,6 +284,7 @@ static void UNIT(kernel_block)(int64_t lo, int64_t n_loops, int64_t n_steps, con
 #ifdef LAW_IN_PLACE
         if (n_steps > 0) UNIT(law_counts)(&S, counts, b, nl);
 #endif
+        if (n_steps > 0) UNIT(law_finish)(&S, nl);
         (void)SN;
     }
 }

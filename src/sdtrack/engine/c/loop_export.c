@@ -6,13 +6,15 @@
  * states (B, N+1, n) and inputs (B, N, p) are written when keep != 0; acc (B, 5 + p) is
  * folded when track != 0; tm (n_tm, N+1, columns) is followed when timed != 0, the states at
  * the sample instants written to xs if given; counts (B, signals) receives the fixed-point
- * overflow counts (unused in float64). ref and par hold REF_T and PAR_T values. */
+ * overflow counts (unused in float64; the predictive law's counters). ref and par hold REF_T
+ * and PAR_T values; ctx is the law's run context (NULL for a traced law). */
 void sdtrack_kernel(int64_t n_loops, int64_t n_steps, const double *x0, const void *ref,
                     int64_t n_ref, const double *ref_pos, const void *par, int64_t n_par,
                     const double *hp, const double *lim, int64_t n_lim, const double *noise,
                     int64_t noisy, double period, double *states, double *inputs, int64_t keep,
                     double *acc, int64_t track, int64_t steady_k, const double *tm,
-                    int64_t n_tm, int64_t timed, double *xs, int64_t *counts)
+                    int64_t n_tm, int64_t timed, double *xs, int64_t *counts,
+                    const void *ctx)
 {
 #ifdef KERNEL_TAIL
     const int64_t full = n_loops - n_loops % KERNEL_FULL_W;
@@ -21,10 +23,10 @@ void sdtrack_kernel(int64_t n_loops, int64_t n_steps, const double *x0, const vo
 #endif
     KERNEL_FULL(0, full, n_steps, x0, (const REF_T *)ref, n_ref, ref_pos, (const PAR_T *)par,
                 n_par, hp, lim, n_lim, noise, noisy, period, states, inputs, keep, acc, track,
-                steady_k, tm, n_tm, timed, xs, counts);
+                steady_k, tm, n_tm, timed, xs, counts, ctx);
 #ifdef KERNEL_TAIL
     KERNEL_TAIL(full, n_loops, n_steps, x0, (const REF_T *)ref, n_ref, ref_pos,
                 (const PAR_T *)par, n_par, hp, lim, n_lim, noise, noisy, period, states, inputs,
-                keep, acc, track, steady_k, tm, n_tm, timed, xs, counts);
+                keep, acc, track, steady_k, tm, n_tm, timed, xs, counts, ctx);
 #endif
 }

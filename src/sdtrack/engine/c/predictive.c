@@ -1,9 +1,8 @@
-/* The multistep predictive SD law's loop (P1) in C: the simulation's closed loops around
- * the solver of predictive_solver.c, and the solver's pieces exported for the bound, the
- * NMPC peer and the tests (sdtrack/engine/c_predictive.py).
- *
- * sdtrack_predictive runs loops [0, n_loops) of a batch one after the other; the caller
- * passes each thread its own slice. Work arrays are allocated per loop (host code). */
+/* The multistep predictive SD law (P1) in the simulation: the solver of predictive_solver.c
+ * as a state machine in the one loop of loop.c (sdtrack_kernel: the nominal loop and every
+ * timing fault, as for the traced laws), and the solver's pieces exported for the bound,
+ * the NMPC peer and the tests (sdtrack/engine/c_predictive.py). Work arrays are allocated
+ * per loop (host code). */
 #include <stdlib.h>
 #include <string.h>
 
@@ -45,7 +44,7 @@ int64_t sdtrack_qp_step(const double *a, const double *g, const double *lo, cons
     return passes;
 }
 
-/* The series coefficients of shape_functions, as sdtrack_predictive takes them. */
+/* The series coefficients of shape_functions, from sdtrack.engine.zoh_series. */
 static series series_of(const double *coefficients)
 {
     series c;
@@ -138,166 +137,179 @@ void sdtrack_sd_input(const double x[4], const double z[2], const double dz[2],
     sd_input(x, z, dz, dz1, phi21, phi22, period, &out[0], &out[1]);
 }
 
-/* The timing table's columns (sdtrack.timing.COLUMNS, engine/c/loop.h; engine/c_lanes.py
- * checks the order): TM[k * TM_COLS + c]. */
-#define TM_COLS N_TM
+/* ---- the law in the one loop (engine/c/loop.c) ------------------------------------------ */
 
-/* One closed loop: the law's state
- * machine (plan_start, plan_step: its memory y_prev and out, its plan in wk.u) in the
- * nominal loop or, with timed, in the loop that follows the timing table TM and writes the
- * states at the sample instants into XS (timed == 2: on a lost sample the law remembers its
- * estimate, lost_samples = "predict"). Returns -1 if the work arrays cannot be
- * allocated. */
-static int run_loop(const problem *pb, const plan_options *o, double *X, double *U,
-                    double *XS, const double *TM, int64_t timed, int64_t n_steps,
-                    const double *ref0, const double *W, int64_t noisy, int64_t *capped)
-{
-    const int64_t n = 2 * pb->horizon;
-    double *mem = malloc(sizeof(double) * (size_t)SD_WORK_DOUBLES(pb->horizon, pb->n_pts));
-    int64_t *imem = malloc(sizeof(int64_t) * (size_t)qp_ints(n));
-    cplx *dp = malloc(sizeof(cplx) * (size_t)n);
+/* The run's context, what the law reads besides its parameters (sdtrack.engine.c_predictive
+ * passes it as a ctypes Structure of the same fields): the loops' reference previews
+ * zref (R, zlen) and zvel (R, zvlen) as complex128, ref0 (R, 3, 2), the series
+ * coefficients, and the options every loop shares. */
+typedef struct {
+    const double *zref, *zvel, *ref0, *coefficients;
+    int64_t n_zref, zlen, zvlen;
+    double period, terminal, damping, weight, max_dv, max_dth;
+    int64_t n_pts, horizon, iterations, first_iterations, qp_passes, predict_lost;
+} run_context;
+
+/* One loop's law: its work arrays (the plan in wk.u), its memory y_prev and out, the
+ * subproblems stopped at the pass limit, and whether its arrays could be allocated. The
+ * struct is copied by the loop; the arrays it points to are the loop's one plan. */
+typedef struct {
+    double *mem;
+    int64_t *imem;
+    cplx *dp;
     work wk;
-    double x[4], y[4], y_prev[4], out[2], xa[4], xb[4];
-    double q1, q2, a1, a2, b1, b2, d1, tf;
-    int64_t k, j, g, m, most, glo, g0;
-    int fresh;
-    if (mem == NULL || imem == NULL || dp == NULL) {
-        free(mem);
-        free(imem);
-        free(dp);
-        return -1;
-    }
-    work_layout(&wk, mem, imem, dp, pb->horizon, pb->n_pts);
-    for (j = 0; j < 4; j++) x[j] = X[j];
-    for (j = 0; j < 4; j++) y[j] = noisy ? x[j] + W[j] : x[j];
-    *capped = plan_start(pb, &wk, o, y, ref0, y_prev, out);
-    if (!timed) {
-        for (k = 0; k < n_steps; k++) {
-            if (k > 0) {
-                for (j = 0; j < 4; j++) y[j] = noisy ? x[j] + W[k * 4 + j] : x[j];
-                *capped += plan_step(pb, &wk, o, y, 0, k * pb->n_pts, y_prev, out);
-            }
-            U[k * 2] = out[0];
-            U[k * 2 + 1] = out[1];
-            zoh_state(pb->c, x, out[0], out[1], pb->period, x);
-            for (j = 0; j < 4; j++) X[(k + 1) * 4 + j] = x[j];
-        }
-    } else {
-        q1 = out[0]; /* the pending output */
-        q2 = out[1];
-        a1 = out[0]; /* the applied input: U_0 until the first actuation */
-        a2 = out[1];
-        most = (int64_t)TM[TM_GRID];
-        glo = 1;
-        for (k = 0; k < n_steps; k++) {
-            const double *tk = TM + k * TM_COLS;
-            if (k > 0) {
-                if (tk[TM_PRE] > 0.5) {
-                    a1 = q1;
-                    a2 = q2;
-                }
-                fresh = tk[TM_FRESH] > 0.5;
-                if (fresh)
-                    for (j = 0; j < 4; j++) y[j] = noisy ? x[j] + W[k * 4 + j] : x[j];
-                if (tk[TM_RUN] > 0.5) {
-                    *capped += plan_step(pb, &wk, o, y, !fresh && timed == 2, k * pb->n_pts,
-                                         y_prev, out);
-                    q1 = out[0];
-                    q2 = out[1];
-                }
-            }
-            for (j = 0; j < 4; j++) XS[k * 4 + j] = x[j];
-            d1 = tk[TM_D1];
-            for (j = 0; j < 4; j++) xa[j] = x[j];
-            b1 = a1;
-            b2 = a2;
-            zoh_state(pb->c, x, a1, a2, d1, x);
-            for (j = 0; j < 4; j++) xb[j] = x[j];
-            if (tk[TM_APPLY] > 0.5) {
-                a1 = q1;
-                a2 = q2;
-            }
-            zoh_state(pb->c, x, a1, a2, tk[TM_D2], x);
-            g0 = glo;
-            for (m = 0; m < most; m++) {
-                g = g0 + m;
-                if (g <= n_steps
-                    && (double)(g - k - 1) * pb->period - TM[(k + 1) * TM_COLS + TM_OFFSET] < 0.0) {
-                    const double tau = (double)(g - k) * pb->period - tk[TM_OFFSET];
-                    if (tau >= d1)
-                        zoh_state(pb->c, xb, a1, a2, tau - d1, X + g * 4);
-                    else
-                        zoh_state(pb->c, xa, b1, b2, tau, X + g * 4);
-                    glo++;
-                }
-            }
-            U[k * 2] = a1;
-            U[k * 2 + 1] = a2;
-        }
-        for (j = 0; j < 4; j++) XS[n_steps * 4 + j] = x[j];
-        tf = 0.0; /* after the last sample: held from it, instant to instant */
-        for (g = glo; g <= n_steps; g++) {
-            const double tau = (double)(g - n_steps) * pb->period
-                               - TM[n_steps * TM_COLS + TM_OFFSET];
-            zoh_state(pb->c, x, a1, a2, tau - tf, x);
-            for (j = 0; j < 4; j++) X[g * 4 + j] = x[j];
-            tf = tau;
-        }
-    }
-    free(mem);
-    free(imem);
-    free(dp);
-    return 0;
+    series c;
+    problem pb;
+    plan_options o;
+    double y_prev[4], out[2];
+    int64_t capped, failed;
+} predictive_law;
+
+#define N_X 4
+#define N_U 2
+#define N_P 7 /* L1, L2, V_min, phi21, phi22, the saturation's two limits */
+#define SPEED 2
+#define POS_X 0
+#define POS_Y 1
+#define REF_T double
+#define PAR_T double
+#define W 1
+#define UNIT(name) name##_1
+#define LAW_IN_PLACE
+typedef struct {
+    predictive_law s[W];
+} law_state;
+
+/* The loop's law ready to step: the problem and options of loop b (the pointers into its
+ * preview and to the series, which the copies of the struct do not carry). */
+static void law_bind(predictive_law *p, const run_context *cx, const double P[N_P][W],
+                     int l, int64_t b)
+{
+    const int64_t rb = b < cx->n_zref - 1 ? b : cx->n_zref - 1;
+    p->c = series_of(cx->coefficients);
+    p->pb = problem_of(cx->zref + 2 * rb * cx->zlen, cx->zvel + 2 * rb * cx->zvlen,
+                       cx->period, cx->terminal, cx->n_pts, cx->horizon, &p->c);
+    p->o.damping = cx->damping;
+    p->o.weight = cx->weight;
+    p->o.lim1 = P[0][l];
+    p->o.lim2 = P[1][l];
+    p->o.v_min = P[2][l];
+    p->o.phi21 = P[3][l];
+    p->o.phi22 = P[4][l];
+    p->o.sat1 = P[5][l];
+    p->o.sat2 = P[6][l];
+    p->o.max_dv = cx->max_dv;
+    p->o.max_dth = cx->max_dth;
+    p->o.iterations = cx->iterations;
+    p->o.first_iterations = cx->first_iterations;
+    p->o.qp_passes = cx->qp_passes;
 }
 
-/* Every loop of a batch (plan[b] = (L1, L2, V_min, phi21, phi22), sat[b] the actuator
- * saturation; one row shared when the array has one). zref (R, zlen) and zvel (R, zvlen)
- * are complex128, ref0 (R, 3, 2). capped[b]: how many of loop b's subproblems stopped at
- * the pass limit qp_passes (0: the default). With timed, tm (n_tm, N + 1, TM_COLS) holds
- * the loops' timing tables (one shared when n_tm is 1) and xs (B, N + 1, 4) receives the
- * states at the sample instants. Returns the number of loops that could not run. */
-int64_t sdtrack_predictive(int64_t n_loops, int64_t n_steps, double *states, double *inputs,
-                           const double *zref, int64_t n_zref, int64_t zlen, const double *zvel,
-                           int64_t zvlen, const double *ref0, const double *noise,
-                           int64_t n_noise, int64_t noisy, double period, int64_t n_pts,
-                           int64_t horizon, int64_t iterations, int64_t first_iterations,
-                           double damping, double weight, double terminal, const double *plan,
-                           int64_t n_plan, const double *sat, int64_t n_sat,
-                           const double *coefficients, double max_dv, double max_dth,
-                           int64_t qp_passes, int64_t *capped, const double *tm,
-                           int64_t n_tm, double *xs, int64_t timed)
+/* k = 0: the work arrays allocated, plan_start on the first sample. */
+static void UNIT(law_init)(const double Y[N_X][W], const double RK[N_REF][W],
+                           const double RK1[N_REF][W], const double P[N_P][W],
+                           const double TI[N_TM][W], law_state *SN, double UN[N_U][W],
+                           const void *ctx, const int64_t b[W], int64_t k)
 {
-    const series c = series_of(coefficients);
-    int64_t b, failed = 0;
-    for (b = 0; b < n_loops; b++) {
-        const int64_t rb = b < n_zref - 1 ? b : n_zref - 1;
-        const double *pl = plan + (b < n_plan - 1 ? b : n_plan - 1) * 5;
-        const double *sb = sat + (b < n_sat - 1 ? b : n_sat - 1) * 2;
-        const double *w = noise + (b < n_noise - 1 ? b : n_noise - 1) * (n_steps + 1) * 4;
-        const double *tb = tm + (b < n_tm - 1 ? b : n_tm - 1) * (timed ? (n_steps + 1) : 1)
-                                    * TM_COLS;
-        double *xsb = xs + (timed ? b * (n_steps + 1) * 4 : 0);
-        problem pb;
-        plan_options o;
-        o.damping = damping;
-        o.weight = weight;
-        o.lim1 = pl[0];
-        o.lim2 = pl[1];
-        o.v_min = pl[2];
-        o.sat1 = sb[0];
-        o.sat2 = sb[1];
-        o.phi21 = pl[3];
-        o.phi22 = pl[4];
-        o.max_dv = max_dv;
-        o.max_dth = max_dth;
-        o.iterations = iterations;
-        o.first_iterations = first_iterations;
-        o.qp_passes = qp_passes;
-        pb = problem_of(zref + 2 * rb * zlen, zvel + 2 * rb * zvlen, period, terminal, n_pts,
-                        horizon, &c);
-        if (run_loop(&pb, &o, states + b * (n_steps + 1) * 4, inputs + b * n_steps * 2, xsb,
-                     tb, timed, n_steps, ref0 + rb * 6, w, noisy, capped + b) != 0)
-            failed++;
+    const run_context *cx = (const run_context *)ctx;
+    const int64_t n = 2 * cx->horizon;
+    int l, j;
+    for (l = 0; l < W; l++) {
+        predictive_law *p = &SN->s[l];
+        const int64_t rb = b[l] < cx->n_zref - 1 ? b[l] : cx->n_zref - 1;
+        double y[4];
+        memset(p, 0, sizeof *p);
+        p->mem = malloc(sizeof(double) * (size_t)SD_WORK_DOUBLES(cx->horizon, cx->n_pts));
+        p->imem = malloc(sizeof(int64_t) * (size_t)qp_ints(n));
+        p->dp = malloc(sizeof(cplx) * (size_t)n);
+        law_bind(p, cx, P, l, b[l]);
+        if (p->mem == NULL || p->imem == NULL || p->dp == NULL) {
+            p->failed = 1;
+            UN[0][l] = UN[1][l] = NAN;
+            continue;
+        }
+        work_layout(&p->wk, p->mem, p->imem, p->dp, cx->horizon, cx->n_pts);
+        for (j = 0; j < 4; j++) y[j] = Y[j][l];
+        p->capped += plan_start(&p->pb, &p->wk, &p->o, y, cx->ref0 + rb * 6, p->y_prev,
+                                p->out);
+        UN[0][l] = p->out[0];
+        UN[1][l] = p->out[1];
     }
-    return failed;
+    (void)RK; (void)RK1; (void)TI; (void)k;
 }
+
+/* k >= 1: plan_step from the sample (or, on a lost one with lost_samples = "predict", the
+ * law's own estimate); a step the board does not run leaves the law as it is. */
+static void UNIT(law_step)(const double Y[N_X][W], const double RK[N_REF][W],
+                           const double RK1[N_REF][W], const double P[N_P][W],
+                           const law_state *S, const double TI[N_TM][W], law_state *SN,
+                           double UN[N_U][W], const void *ctx, const int64_t b[W], int64_t k)
+{
+    const run_context *cx = (const run_context *)ctx;
+    int l, j;
+    for (l = 0; l < W; l++) {
+        predictive_law *p = &SN->s[l];
+        double y[4];
+        if (S != SN) *p = S->s[l];
+        if (!p->failed && TI[TM_RUN][l] > 0.5) {
+            law_bind(p, cx, P, l, b[l]);
+            work_layout(&p->wk, p->mem, p->imem, p->dp, cx->horizon, cx->n_pts);
+            for (j = 0; j < 4; j++) y[j] = Y[j][l];
+            p->capped += plan_step(&p->pb, &p->wk, &p->o, y,
+                                   TI[TM_FRESH][l] <= 0.5 && cx->predict_lost, k * cx->n_pts,
+                                   p->y_prev, p->out);
+        }
+        UN[0][l] = p->failed ? NAN : p->out[0];
+        UN[1][l] = p->failed ? NAN : p->out[1];
+    }
+    (void)RK; (void)RK1;
+}
+
+static void UNIT(law_keep)(const int ran[W], const law_state *SN, law_state *S)
+{
+    int l;
+    for (l = 0; l < W; l++)
+        if (ran[l]) S->s[l] = SN->s[l];
+}
+
+/* counts (B, 2): the subproblems stopped at the pass limit, and 1 for a loop whose work
+ * arrays could not be allocated. */
+static void UNIT(law_counts)(law_state *SN, int64_t *counts, const int64_t b[W], int nl)
+{
+    int l;
+    for (l = 0; l < nl; l++) {
+        counts[b[l] * 2] += SN->s[l].capped;
+        counts[b[l] * 2 + 1] = SN->s[l].failed;
+        SN->s[l].capped = 0;
+    }
+}
+
+static void UNIT(law_finish)(law_state *S, int nl)
+{
+    int l;
+    for (l = 0; l < W; l++) {
+        free(S->s[l].mem);
+        free(S->s[l].imem);
+        free(S->s[l].dp);
+    }
+    (void)nl;
+}
+
+/* The plant: the unicycle's exact ZOH step (25), the series coefficients in hp. */
+static void UNIT(hold)(double X[N_X][W], const double UA[N_U][W], const double TAU[W],
+                       const double *hp)
+{
+    const series c = series_of(hp);
+    double x[4];
+    int l, j;
+    for (l = 0; l < W; l++) {
+        for (j = 0; j < 4; j++) x[j] = X[j][l];
+        zoh_state(&c, x, UA[0][l], UA[1][l], TAU[l], x);
+        for (j = 0; j < 4; j++) X[j][l] = x[j];
+    }
+}
+
+#include "loop.c"
+#define KERNEL_FULL kernel_block_1
+#define KERNEL_FULL_W 1
+#include "loop_export.c"
