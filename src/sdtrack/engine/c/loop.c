@@ -4,8 +4,8 @@
  *
  * It is written once, in lane form: the loops of a batch are taken W at a time and every
  * per-loop value is an array of W lanes. The file that includes it (the C engine's kernel,
- * written by sdtrack/engine/c_lanes.py for float64 or c_fixed.py for fixed point) defines,
- * before each #include:
+ * written by sdtrack/engine/c_lanes.py for float64 or c_fixed.py for fixed point, and
+ * engine/c/predictive.c for the predictive law) defines, before each #include:
  *
  *   W                      the lanes of a block (8 or 1)
  *   UNIT(name)             the block's name for a function (name ## _8)
@@ -24,17 +24,17 @@
  *                          preview and options), b the lanes' loops, k the step
  *   UNIT(law_finish)(S, nl)     the law's resources released at the end of a block
  *   UNIT(law_keep)(ran, SN, S)   S = SN in the lanes where ran
- *   UNIT(law_counts)(SN, counts, b, nl)   the overflows of the last call into the loops'
- *                          counters, and zero them in SN (float64: nothing)
+ *   UNIT(law_counts)(SN, counts, b, nl)   the law's counters of the last call (overflows,
+ *                          the predictive law's capped subproblems) into the loops' counts,
+ *                          and zero them in SN (float64 traced laws: nothing)
  *   LAW_IN_PLACE           (optional) law_step may be called with S == SN, and the state
  *                          keeps counting: the nominal loop then steps it in place and takes
  *                          its counts once, at the end
  *   UNIT(hold)(X, UA, TAU, hp)   the plant over a hold of TAU[l] with UA held
  *
  * with engine/c/loop.h (its constants and the metrics-only accumulators) included once
- * before. Every operation on a
- * value is the reference loop's, in its order (the C engine's bits are the reference's,
- * tests/test_engine.py, tests/test_timing.py). */
+ * before. Every operation on a value is the reference loop's, in its order (the C engine's
+ * bits are the reference's, tests/test_engine.py, tests/test_timing.py). */
 
 
 /* out[j][l] = tab[(row[l] (N + 1) + k) width + j]: the rows of step k of per-loop tables. */
