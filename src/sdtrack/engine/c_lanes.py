@@ -244,11 +244,7 @@ def _unit_lines(lp: LoopProgram, W: int) -> list[str]:
         "{",
         "    (void)SN; (void)counts; (void)b; (void)nl; /* float64: no overflow counters */",
         "}",
-        "",
-        "static void UNIT(law_finish)(law_state *S, int nl)",
-        "{",
-        "    (void)S; (void)nl; /* nothing held */",
-        "}",
+
         "",
         "static void UNIT(hold)(double X[N_X][W], const double UA[N_U][W], const double TAU[W],",
         "                       const double *hp)",

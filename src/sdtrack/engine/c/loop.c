@@ -22,7 +22,8 @@
  *                          out, the outputs UN (in input units); ctx is the run's context
  *                          (what a law that is not traced needs: the predictive law's
  *                          preview and options), b the lanes' loops, k the step
- *   UNIT(law_finish)(S, nl)     the law's resources released at the end of a block
+ *   UNIT(law_finish)(S, nl)     the law's resources released at the end of a block, with
+ *                          LAW_FINISH defined (a law that holds none leaves both out)
  *   UNIT(law_keep)(ran, SN, S)   S = SN in the lanes where ran
  *   UNIT(law_counts)(SN, counts, b, nl)   the law's counters of the last call (overflows,
  *                          the predictive law's capped subproblems) into the loops' counts,
@@ -36,6 +37,13 @@
  * before. Every operation on a value is the reference loop's, in its order (the C engine's
  * bits are the reference's, tests/test_engine.py, tests/test_timing.py). */
 
+
+#ifndef LAW_FINISH
+static void UNIT(law_finish)(law_state *S, int nl)
+{
+    (void)S; (void)nl; /* the law holds nothing beyond its state */
+}
+#endif
 
 /* out[j][l] = tab[(row[l] (N + 1) + k) width + j]: the rows of step k of per-loop tables. */
 static void UNIT(load_rows)(const double *tab, const int64_t *row, int64_t n_steps, int64_t k,

@@ -176,6 +176,7 @@ typedef struct {
 #define W 1
 #define UNIT(name) name##_1
 #define LAW_IN_PLACE
+#define LAW_FINISH
 typedef struct {
     predictive_law s[W];
 } law_state;
