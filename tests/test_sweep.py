@@ -62,6 +62,11 @@ def test_sweep_runs_and_reports(tmp_path):
     assert {(r.period, r.word_length) for r in rep["meets"].itertuples()} == expected
     assert (tmp_path / "s" / "heatmap_period_word_length.png").exists()
     assert (tmp_path / "s" / "report.md").read_text().count("\n|") >= 5
+    import csv
+
+    rows = list(csv.DictReader(open(tmp_path / "s" / "summary.csv", encoding="utf-8")))
+    assert sum(int(r["cases"]) for r in rows) == 400  # counts written as integers
+    assert all(r["overflows"].isdigit() for r in rows)
 
 
 def test_cases_do_not_depend_on_chunking(tmp_path):

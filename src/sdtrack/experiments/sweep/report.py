@@ -88,8 +88,11 @@ def summarize(df: pd.DataFrame, spec: SweepSpec) -> pd.DataFrame:
             WINDOW_COLUMN: float(spec.steady_state_from),
         })
 
-    return (df.groupby(keys, sort=True, dropna=False)[df.columns.tolist()]
-            .apply(stats).reset_index())
+    out = (df.groupby(keys, sort=True, dropna=False)[df.columns.tolist()]
+           .apply(stats).reset_index())
+    counts = ["cases", *COUNTER_COLUMNS]  # counts, not measurements: integers in summary.csv
+    out[counts] = out[counts].astype("int64")
+    return out
 
 
 def _axis_values(summary: pd.DataFrame, axis: str) -> list[Any]:
