@@ -202,7 +202,8 @@ def simulate(
         fixed point it is ``"c"``).
         ``"auto"`` (default): the C engine where a C compiler works and the loop is one it
         runs, else ``"numpy"``; ``$SDTRACK_ENGINE`` (``c`` or ``numpy``) overrides the
-        choice. The predictive law runs on C only.
+        choice. The predictive law runs on C only (its solver calls no vectorizable ``sin``
+        or ``cos``: ``"c-vector"`` runs it as ``"c"``, with the same bits).
     arithmetic : None, "float64" or FixedPoint
         The digital law's arithmetic: float64 (default) or bit-true fixed point
         (:class:`~sdtrack.arith.fixed.FixedPoint`; its overflow counts land in

@@ -11,6 +11,7 @@ oracle, the NMPC peer (``tests/test_predictive.py``, ``tests/test_timing.py``,
 from __future__ import annotations
 
 import ctypes
+import functools
 from typing import Any
 
 import numpy as np
@@ -55,10 +56,15 @@ def _exports() -> Any:
     return lib
 
 
+@functools.cache
 def _coefficients() -> np.ndarray:
+    """The series coefficients the solver reads (made once: the bound calls the solver's
+    pieces thousands of times)."""
     from sdtrack.engine import zoh_series as zs
 
-    return np.ascontiguousarray(np.concatenate([zs.SINC, zs.G, zs.H]), dtype=np.float64)
+    out = np.ascontiguousarray(np.concatenate([zs.SINC, zs.G, zs.H]), dtype=np.float64)
+    out.flags.writeable = False
+    return out
 
 
 def _f64(a: Any) -> np.ndarray:

@@ -49,13 +49,12 @@ def run_predictive(law: Any, states: np.ndarray, inputs: np.ndarray, refs: list,
     plan = law.plan_rows(period, (states.shape[0],) if batch is None else batch)
     noisy = noise is not None
     w = noise if noisy else np.zeros((1, 1, 4))
+    capped = np.zeros(states.shape[0], dtype=np.int64)
     args = (states, inputs, zref, zvel, ref0, w, noisy, period, law.points, law.horizon,
             law.iterations, law.first_iterations, law.damping,
             law.effort * (period * period / 2) ** 2, law.terminal, plan,
-            np.ascontiguousarray(saturation, dtype=float), law.qp_passes or 0,
-            np.zeros(states.shape[0], dtype=np.int64),
+            np.ascontiguousarray(saturation, dtype=float), law.qp_passes or 0, capped,
             *_timed_args(table, sample_states, law.lost_samples == "predict"))
-    capped = args[18]
     parallel = states.shape[0] >= c_build.PARALLEL_FROM
     from sdtrack.codegen.build import ToolchainError
     from sdtrack.engine import c_predictive
