@@ -28,12 +28,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from averaging_cases import closed_form_32, random_steering_cases
 from timing import median_time
 
-from sdtrack.controllers import EstimatorPredictor
-from sdtrack.controllers.general import FlatEstimatorPredictor, steering_average
 from sdtrack.experiments.plant_convergence import plant_scenario
-from sdtrack.references import Sinusoid
-from sdtrack.simulate import simulate
-from sdtrack.systems import Unicycle
+from sdtrack.laws import EstimatorPredictor
+from sdtrack.laws.flat import FlatEstimatorPredictor, steering_average
+from sdtrack.model.plants import Unicycle
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.simulate import simulate
 
 T = 0.03
 RULES = {"fixed 48-node Gauss-Legendre": 48, "adaptive G10-K21, rtol 1e-12": None}

@@ -23,11 +23,11 @@ from pathlib import Path
 import numpy as np
 from timing import median_time
 
-from sdtrack.codegen import generate
-from sdtrack.codegen.build import HOST_FLAGS, STRICT_FLAGS, find_cc
-from sdtrack.codegen.pil import _c_array, raw_samples
-from sdtrack.scenario import digital_run, load_scenario
-from sdtrack.simulate import reference_grid, simulate
+from sdtrack.config.scenario import digital_run, load_scenario
+from sdtrack.deploy import generate
+from sdtrack.deploy.pil import _c_array, raw_samples
+from sdtrack.engine.compiler import HOST_FLAGS, STRICT_FLAGS, find_cc
+from sdtrack.run.simulate import reference_grid, simulate
 
 HERE = Path(__file__).resolve().parent
 EXAMPLES = HERE.parent / "examples"

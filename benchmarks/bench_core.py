@@ -31,11 +31,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from independent import simulate_sd
 from timing import median_time
 
-from sdtrack.controllers import EstimatorPredictor
 from sdtrack.engine import c_build
 from sdtrack.experiments.paper import paper_horizon
-from sdtrack.references import Sinusoid
-from sdtrack.simulate import simulate
+from sdtrack.laws import EstimatorPredictor
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.simulate import simulate
 
 T = 0.03
 N = round(4.0 / T)
@@ -74,7 +74,7 @@ def main() -> None:
 def c_engine_runs(ctrl, ref, t_end, rep, sizes) -> None:
     """The C engine's throughput, ``engine="c"`` and ``engine="c-vector"``, on one core and
     on every core, against the numpy reference engine on the same batches."""
-    from sdtrack.codegen.build import ToolchainError
+    from sdtrack.engine.compiler import ToolchainError
 
     rng = np.random.default_rng(0)
     try:
@@ -110,10 +110,10 @@ def c_engine_runs(ctrl, ref, t_end, rep, sizes) -> None:
 
 
 def car_runs(rep: int) -> None:
-    from sdtrack.controllers.general import FlatEstimatorPredictor
     from sdtrack.engine.array_loop import run_array_law
-    from sdtrack.references import FigureEight
-    from sdtrack.systems import KinematicCar
+    from sdtrack.laws.flat import FlatEstimatorPredictor
+    from sdtrack.model.plants import KinematicCar
+    from sdtrack.model.references import FigureEight
 
     plant, ref = KinematicCar(), FigureEight(size=20.0, angular_rate=0.3)
     x0 = plant.beta(ref.derivatives(np.zeros(1))[:, :3])[0] + [0.5, -0.5, 0, 0, 0, 0]

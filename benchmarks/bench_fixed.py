@@ -17,11 +17,11 @@ import argparse
 import numpy as np
 from timing import median_time
 
-from sdtrack.arith.fixed import FixedPoint
 from sdtrack.engine import c_build
 from sdtrack.experiments.paper import paper_controller, paper_horizon, shipped_type_table
-from sdtrack.references import Sinusoid
-from sdtrack.simulate import simulate
+from sdtrack.fixed.fixed import FixedPoint
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.simulate import simulate
 
 T = 0.03
 

@@ -4,7 +4,7 @@
    gains shared by every loop against a k1 of its own per loop, on ``engine="c-vector"`` and
    ``engine="c"``. Target: per-loop <= 1.3 x shared.
 2. The SD law's error transition ``expm([[0, 1], [-k2, -k1]] T)`` for 25 000 gain pairs: its
-   closed form (``sdtrack.transition``) against ``scipy.linalg.expm`` on the stacked matrices
+   closed form (``sdtrack.laws.transition``) against ``scipy.linalg.expm`` on the stacked matrices
    (the obvious alternative, and what the law called before).
 3. A gain sweep (random k1 and k2, random initial errors) from the start of ``run_sweep`` to
    its summary, against the kernel alone on the same cases (``simulate(keep="metrics")`` on
@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 from timing import median_time
 
-from sdtrack.controllers import EstimatorPredictor
-from sdtrack.references import Sinusoid
-from sdtrack.simulate import simulate
+from sdtrack.laws import EstimatorPredictor
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.simulate import simulate
 
 T, T_END, N = 0.03, 3.99, 133
 
@@ -55,7 +55,7 @@ def per_loop_section(rep: int) -> None:
 def transition_section(rep: int) -> None:
     from scipy.linalg import expm
 
-    from sdtrack.transition import error_transition_2x2
+    from sdtrack.laws.transition import error_transition_2x2
 
     n = 25_000
     rng = np.random.default_rng(1)
@@ -65,7 +65,7 @@ def transition_section(rep: int) -> None:
     tc = median_time(lambda: error_transition_2x2(k1, k2, T), rep * 3)
     ts = median_time(lambda: expm(a * T), rep)
     print(f"\n== 2. the error transition of {n} gain pairs ==")
-    print(f"closed form (sdtrack.transition)   {tc * 1e3:9.2f} ms")
+    print(f"closed form (sdtrack.laws.transition)   {tc * 1e3:9.2f} ms")
     print(f"scipy.linalg.expm, stacked         {ts * 1e3:9.1f} ms")
     print(f"ratio                              {ts / tc:9.0f} x")
 

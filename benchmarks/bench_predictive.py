@@ -29,14 +29,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from timing import median_time
 
-from sdtrack.bound import BoundNotConverged, optimal_bound
-from sdtrack.controllers import EstimatorPredictor
-from sdtrack.controllers.nmpc import casadi_available
-from sdtrack.controllers.predictive import PredictiveSD
 from sdtrack.engine import c_predictive as pk
 from sdtrack.experiments import predictive as ex
-from sdtrack.references import Sinusoid
-from sdtrack.simulate import simulate
+from sdtrack.experiments.bound import BoundNotConverged, optimal_bound
+from sdtrack.laws import EstimatorPredictor
+from sdtrack.laws.nmpc import casadi_available
+from sdtrack.laws.predictive import PredictiveSD
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.simulate import simulate
 
 T, T_END = 0.03, 3.99
 N = 133
@@ -115,7 +115,7 @@ def limits_section(quick: bool) -> None:
                       simulate(PredictiveSD(5, limits=lim_, v_min=v_min), ref, x0, T,
                                T_END).inputs]
             if casadi_available():  # the NMPC's plan too: another local optimum's basin
-                from sdtrack.controllers.nmpc import simulate_nmpc
+                from sdtrack.laws.nmpc import simulate_nmpc
 
                 starts.append(simulate_nmpc(PredictiveSD(10, limits=lim_, v_min=v_min), ref,
                                             x0, T, T_END).inputs)
@@ -195,7 +195,7 @@ def nmpc_section(law_cost: dict) -> None:
     if not casadi_available():
         print("CasADi is not installed (pip install sdtrack[mpc]): skipped")
         return
-    from sdtrack.controllers.nmpc import nmpc_error, simulate_nmpc
+    from sdtrack.laws.nmpc import nmpc_error, simulate_nmpc
 
     ref = Sinusoid.paper()
     x0 = ref.initial_state((10.0, 2.0))

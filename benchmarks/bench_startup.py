@@ -28,7 +28,7 @@ import numpy as np
 from timing import median_time
 
 ROOT = Path(__file__).resolve().parents[1]
-SDTRACK = [sys.executable, "-m", "sdtrack.cli"]
+SDTRACK = [sys.executable, "-m", "sdtrack.cli.main"]
 TARGETS = {"reproduce, empty cache": 10.0, "reproduce, warm": 3.0,
            "simulate paper.toml, warm": 1.5}
 
@@ -61,9 +61,9 @@ def main() -> None:
                  str(tmp / f"sim{i}")], warm_env) for i in range(rep)]
 
     os.environ["SDTRACK_CACHE_DIR"] = warm_env["SDTRACK_CACHE_DIR"]
-    from sdtrack.controllers import EstimatorPredictor
-    from sdtrack.references import Sinusoid
-    from sdtrack.simulate import simulate
+    from sdtrack.laws import EstimatorPredictor
+    from sdtrack.model.references import Sinusoid
+    from sdtrack.run.simulate import simulate
 
     ref = Sinusoid.paper()
     x0 = ref.initial_state(np.array([10.0, 2.0]))

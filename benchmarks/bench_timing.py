@@ -20,10 +20,10 @@ import numpy as np
 from timing import median_time
 from timing_oracle import max_sample_errors
 
-from sdtrack.controllers import EstimatorPredictor
-from sdtrack.references import Sinusoid
-from sdtrack.simulate import simulate
-from sdtrack.timing import Timing, TimingTrace
+from sdtrack.laws import EstimatorPredictor
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.simulate import simulate
+from sdtrack.run.timing import Timing, TimingTrace
 
 T, N = 0.03, 133
 REF = Sinusoid.paper()

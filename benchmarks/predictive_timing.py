@@ -17,11 +17,11 @@ import argparse
 import numpy as np
 from timing import median_time
 
-from sdtrack.controllers import EstimatorPredictor
-from sdtrack.controllers.predictive import PredictiveSD
-from sdtrack.references import Sinusoid
-from sdtrack.simulate import simulate
-from sdtrack.timing import Timing
+from sdtrack.laws import EstimatorPredictor
+from sdtrack.laws.predictive import PredictiveSD
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.simulate import simulate
+from sdtrack.run.timing import Timing
 
 T, N = 0.03, 266
 REF = Sinusoid.paper()

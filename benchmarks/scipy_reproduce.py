@@ -24,7 +24,7 @@ from scipy.integrate import solve_ivp
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from independent import ct_control, simulate_cthold, simulate_sd, unicycle
 
-from sdtrack.references import Sinusoid
+from sdtrack.model.references import Sinusoid
 
 
 def ct_run(ref, x0, t_end=4.0, dt=0.005):

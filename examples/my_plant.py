@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sdtrack.systems import FlatPlant
+from sdtrack.model.plants import FlatPlant
 
 
 @dataclass(frozen=True)
@@ -45,9 +45,9 @@ class DraggedUnicycle(FlatPlant):
 
 
 if __name__ == "__main__":
-    from sdtrack.controllers.general import FlatCTHold, FlatEstimatorPredictor
-    from sdtrack.references import FigureEight
-    from sdtrack.simulate import simulate
+    from sdtrack.laws.flat import FlatCTHold, FlatEstimatorPredictor
+    from sdtrack.model.references import FigureEight
+    from sdtrack.run.simulate import simulate
 
     plant, ref = DraggedUnicycle(), FigureEight(size=20.0, angular_rate=0.4)
     x0 = plant.beta(ref.derivatives(0.0)[:2][None])[0] + [1.0, -1.0, 0.0, 0.0]

@@ -17,7 +17,7 @@ def _bound_store_of_the_test(tmp_path_factory, monkeypatch):
     """The bounds a test computes (``optimal_bound`` records every converged one) go to a
     folder of that test, never into the user's store, where they would change what later
     commands print."""
-    from sdtrack import bound_store
+    from sdtrack.experiments import bound_store
 
     folder = tmp_path_factory.mktemp("bounds")
     monkeypatch.setattr(bound_store, "_folder", lambda: folder)

@@ -2,7 +2,7 @@
 
 One loop, time-ordered events (releases, actuations, grid instants) in a Python list, the
 plant integrated by DOP853 between consecutive events, the scheduler written as plain
-if/else per release. It shares no code with ``sdtrack.timing`` or the generated loop, so
+if/else per release. It shares no code with ``sdtrack.run.timing`` or the generated loop, so
 agreement is evidence that the table and the loop do what ``docs/timing.md`` says.
 """
 

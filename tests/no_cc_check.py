@@ -6,11 +6,11 @@ import sys
 
 import numpy as np
 
-from sdtrack.controllers import CTHold
-from sdtrack.controllers.predictive import PredictiveSD
 from sdtrack.errors import SdtrackError
-from sdtrack.references import Sinusoid
-from sdtrack.simulate import simulate
+from sdtrack.laws import CTHold
+from sdtrack.laws.predictive import PredictiveSD
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.simulate import simulate
 
 ref = Sinusoid.paper()
 x0 = ref.initial_state((10.0, 2.0))

@@ -7,15 +7,15 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from sdtrack.cli import app
-from sdtrack.controllers import EstimatorPredictor
-from sdtrack.controllers.predictive import PredictiveSD
+from sdtrack.cli.main import app
+from sdtrack.config.scenario import parse_scenario
 from sdtrack.errors import ConfigError, ParameterError
 from sdtrack.experiments.sweep import parse_sweep
-from sdtrack.references import Sinusoid, Spline
-from sdtrack.scenario import parse_scenario
-from sdtrack.simulate import simulate
-from sdtrack.timing import Timing
+from sdtrack.laws import EstimatorPredictor
+from sdtrack.laws.predictive import PredictiveSD
+from sdtrack.model.references import Sinusoid, Spline
+from sdtrack.run.simulate import simulate
+from sdtrack.run.timing import Timing
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 REF = Sinusoid.paper()
@@ -74,7 +74,7 @@ def test_sweep_inputs_refused_before_the_store(sweep, match):
 
 
 def test_an_empty_sweep_file_is_refused(tmp_path):
-    from sdtrack.experiments.sweep.spec import load_sweep
+    from sdtrack.config.sweep import load_sweep
 
     (tmp_path / "s.toml").write_text("")
     with pytest.raises(ConfigError, match="the sweep file is empty"):
@@ -84,8 +84,8 @@ def test_an_empty_sweep_file_is_refused(tmp_path):
 def test_a_chunk_validates_its_spec_once_per_process(monkeypatch):
     """Each chunk validated the whole spec again, which visits every grid value: a sweep's
     cost grew with the square of its chunks (600 chunks: 128 s, now 19 s)."""
+    from sdtrack.config.sweep import SweepSpec
     from sdtrack.experiments.sweep import execute
-    from sdtrack.experiments.sweep.spec import SweepSpec
 
     spec = parse_sweep({"t_end": 0.6, "steady_state_from": 0.3,
                         "grid": {"k1": [10.0, 11.0, 12.0]}}, "sw")
@@ -184,7 +184,7 @@ def test_a_spline_is_not_read_past_its_last_waypoint():
 
 
 def test_an_infinite_constant_has_a_c_literal():
-    from sdtrack.codegen.emit_c import c_double
+    from sdtrack.ir.emit_c import c_double
 
     # a steering law without a speed floor has v_min = -inf: "no C literal" before
     assert c_double(-np.inf) == "(-HUGE_VAL)" and c_double(np.inf, single=True) == "HUGE_VALF"

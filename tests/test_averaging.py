@@ -8,18 +8,18 @@ import pytest
 from averaging_cases import closed_form_32, random_steering_cases
 from scipy.integrate import quad
 
-from sdtrack.averaging import (
+from sdtrack.laws import EstimatorPredictor
+from sdtrack.laws.averaging import (
     adaptive_integrals,
     endpoint_average,
     fixed_gauss_integrals,
     kronrod_rule,
     solve_average,
 )
-from sdtrack.controllers import EstimatorPredictor
-from sdtrack.controllers.general import FlatEstimatorPredictor, steering_average
-from sdtrack.references import Circle, Sinusoid
-from sdtrack.simulate import simulate
-from sdtrack.systems import CurvatureUnicycle, Unicycle
+from sdtrack.laws.flat import FlatEstimatorPredictor, steering_average
+from sdtrack.model.plants import CurvatureUnicycle, Unicycle
+from sdtrack.model.references import Circle, Sinusoid
+from sdtrack.run.simulate import simulate
 
 
 class _QuadratureUnicycle(Unicycle):

@@ -16,29 +16,29 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sdtrack.arith.fixed import FixedPoint
-from sdtrack.controllers import CTHold, EstimatorPredictor
-from sdtrack.controllers.general import (
+from sdtrack.errors import ParameterError
+from sdtrack.experiments.paper import shipped_type_table
+from sdtrack.fixed.fixed import FixedPoint
+from sdtrack.laws import CTHold, EstimatorPredictor
+from sdtrack.laws.flat import (
     EndpointSD,
     FlatCTHold,
     FlatEstimatorPredictor,
     LinearizingCTHold,
     QuadratureSD,
 )
-from sdtrack.controllers.predictive import PredictiveSD
-from sdtrack.controllers.registry import (
+from sdtrack.laws.predictive import PredictiveSD
+from sdtrack.laws.registry import (
     plant_refusal,
     requirement_rows,
     requirements_table,
     traced_refusal,
 )
-from sdtrack.errors import ParameterError
-from sdtrack.experiments.paper import shipped_type_table
-from sdtrack.references import FigureEight
-from sdtrack.simulate import simulate
-from sdtrack.steering import SteeringSD
-from sdtrack.systems import CurvatureUnicycle, KinematicCar, Unicycle
-from sdtrack.systems.capabilities import CAPABILITIES, capabilities
+from sdtrack.laws.steering import SteeringSD
+from sdtrack.model.plants import CurvatureUnicycle, KinematicCar, Unicycle
+from sdtrack.model.plants.capabilities import CAPABILITIES, capabilities
+from sdtrack.model.references import FigureEight
+from sdtrack.run.simulate import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "examples"))
@@ -183,7 +183,7 @@ def test_the_traced_general_laws_are_chosen_from_the_capabilities():
 
 
 def test_capabilities_are_computed_once_per_plant(monkeypatch):
-    import sdtrack.systems.capabilities as caps
+    import sdtrack.model.plants.capabilities as caps
 
     calls = []
     real = caps._compute

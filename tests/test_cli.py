@@ -12,7 +12,7 @@ import pytest
 from independent import simulate_sd
 from typer.testing import CliRunner
 
-from sdtrack.cli import app
+from sdtrack.cli.main import app
 from sdtrack.experiments.paper import draw_figure as _draw_figure
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -76,7 +76,7 @@ def test_run_csv_conventions(reproduced):
     assert rows[-1]["u1"] == "" and rows[-2]["u1"] != ""
     t = np.array([float(r["t"]) for r in rows])
     np.testing.assert_allclose(np.diff(t), 0.03, rtol=1e-9)
-    from sdtrack.references import Sinusoid
+    from sdtrack.model.references import Sinusoid
 
     x0 = [float(rows[0][c]) for c in ("x1", "x2", "x3", "x4")]
     _, us = simulate_sd(Sinusoid.paper(), x0, 0.03, 10)
@@ -171,7 +171,7 @@ def test_cli_bad_scenario(tmp_path):
      ["sweep"], ["sweep-report"]],
 )
 def test_help_everywhere(cmd):
-    result = subprocess.run([sys.executable, "-m", "sdtrack.cli", *cmd, "--help"],
+    result = subprocess.run([sys.executable, "-m", "sdtrack.cli.main", *cmd, "--help"],
                             capture_output=True, text=True, check=False)
     assert result.returncode == 0 and "Usage" in result.stdout
 
@@ -193,7 +193,7 @@ def test_runs_never_import_numba(tmp_path, example):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(
         [str(fake.parent), *filter(None, [os.environ.get("PYTHONPATH")])])}
     env.pop("SDTRACK_ENGINE", None)
-    res = subprocess.run([sys.executable, "-m", "sdtrack.cli", "simulate",
+    res = subprocess.run([sys.executable, "-m", "sdtrack.cli.main", "simulate",
                           str(EXAMPLES / example), "--out", str(tmp_path / "out")],
                          capture_output=True, text=True, check=False, env=env)
     assert res.returncode == 0, res.stdout + res.stderr

@@ -5,12 +5,12 @@ import pytest
 from independent import simulate_cthold, simulate_sd
 from scipy.linalg import expm
 
-from sdtrack.controllers import ContinuousLaw, CTHold, EstimatorPredictor, error_transition
 from sdtrack.experiments.convergence import DEFAULT_PERIODS, steady_state_errors
 from sdtrack.experiments.paper import PAPER_RUNS, paper_horizon, run
-from sdtrack.metrics import fit_loglog_slope
-from sdtrack.references import Circle, FigureEight, Sinusoid
-from sdtrack.simulate import simulate, simulate_continuous
+from sdtrack.laws import ContinuousLaw, CTHold, EstimatorPredictor, error_transition
+from sdtrack.model.references import Circle, FigureEight, Sinusoid
+from sdtrack.run.metrics import fit_loglog_slope
+from sdtrack.run.simulate import simulate, simulate_continuous
 
 REF = Sinusoid.paper()
 X0 = REF.initial_state((10.0, 2.0))
@@ -75,8 +75,8 @@ def test_error_transition_is_expm():
 
 
 def test_wrap_angle_half_open_interval():
-    from sdtrack.arith import FLOAT64
     from sdtrack.engine import array_math
+    from sdtrack.ir import FLOAT64
 
     a = np.array([np.pi, -np.pi, 3 * np.pi, -3 * np.pi, 0.1, 7.0, -7.0])
     w = FLOAT64.wrap_angle(a)

@@ -1,4 +1,4 @@
-"""Generated C: its primitives against sdtrack.arith.intops, SIL bit-exactness against the
+"""Generated C: its primitives against sdtrack.fixed.intops, SIL bit-exactness against the
 Python simulation (an independent implementation of the same arithmetic), the C99 rules,
 PIL on an emulated Cortex-M4, and the refusals at the CLI."""
 
@@ -15,18 +15,18 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from sdtrack.arith.fixed import FixedPoint
-from sdtrack.arith.formats import TypeTable, autoscale
-from sdtrack.arith.intops import NUMPY_INTOPS as I
-from sdtrack.cli import app
-from sdtrack.codegen import generate
-from sdtrack.codegen.build import HOST_FLAGS, STRICT_FLAGS
-from sdtrack.codegen.law import cordic_source, runtime_source
-from sdtrack.codegen.sil import run_sil
-from sdtrack.controllers import CTHold, EstimatorPredictor
-from sdtrack.references import Sinusoid
-from sdtrack.simulate import record_ranges
-from sdtrack.systems import Unicycle
+from sdtrack.cli.main import app
+from sdtrack.deploy import generate
+from sdtrack.deploy.law import cordic_source, runtime_source
+from sdtrack.deploy.sil import run_sil
+from sdtrack.engine.compiler import HOST_FLAGS, STRICT_FLAGS
+from sdtrack.fixed.fixed import FixedPoint
+from sdtrack.fixed.formats import TypeTable, autoscale
+from sdtrack.fixed.intops import NUMPY_INTOPS as I
+from sdtrack.laws import CTHold, EstimatorPredictor
+from sdtrack.model.plants import Unicycle
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.simulate import record_ranges
 
 CC = shutil.which("cc") or shutil.which("gcc")
 needs_cc = pytest.mark.skipif(CC is None, reason="no C compiler on this machine")
@@ -154,7 +154,7 @@ def test_sil_bit_true_every_rounding_and_overflow_mode(rounding, overflow):
 
 @needs_cc
 def test_sil_general_method_car_fixed_and_float():
-    from sdtrack.scenario import digital_run, load_scenario
+    from sdtrack.config.scenario import digital_run, load_scenario
 
     sc = load_scenario(EXAMPLES / "car.toml")
     for update in ({}, {"arithmetic": "fixed", "word_length": 16}):
@@ -277,7 +277,7 @@ def test_cli_pil_without_the_cross_toolchain(tmp_path, monkeypatch):
 # ---- PIL on the emulated Cortex-M4 -------------------------------------------------------
 
 def _have_cross() -> bool:
-    from sdtrack.codegen.pil import cross_available
+    from sdtrack.deploy.pil import cross_available
 
     return cross_available()
 
@@ -298,8 +298,8 @@ def test_pil_of_the_general_law_on_the_curvature_unicycle(tmp_path):
 @pytest.mark.skipif(not HAVE_CROSS, reason="PIL needs gcc-arm-none-eabi, "
                     "libnewlib-arm-none-eabi and qemu-system-arm (Debian packages)")
 def test_pil_paper_sd_16bit_bit_true_on_cortex_m4(tmp_path):
-    from sdtrack.codegen.pil import run_pil
-    from sdtrack.scenario import digital_run, load_scenario
+    from sdtrack.config.scenario import digital_run, load_scenario
+    from sdtrack.deploy.pil import run_pil
 
     run = digital_run(load_scenario(EXAMPLES / "paper_fixed16.toml"), EXAMPLES)
     res = run_pil(run.controller, run.reference, run.x0, run.period, run.t_end,
@@ -322,8 +322,8 @@ def test_pil_under_timing_faults_is_bit_true(law, tmp_path, monkeypatch):
     by the release and actuation events are the simulation's, with the same overflow
     counts. Jitter, latency, losses and overruns at once, with the abort policy (the one
     that discards a computed state)."""
-    from sdtrack.codegen.pil import run_pil
-    from sdtrack.timing import Timing
+    from sdtrack.deploy.pil import run_pil
+    from sdtrack.run.timing import Timing
 
     tm = Timing(jitter=0.004, latency=0.008, sample_loss=0.15, actuator_loss=0.1,
                 overrun_probability=0.2, overrun_time=0.04, overrun_policy="abort", seed=9)
@@ -332,8 +332,8 @@ def test_pil_under_timing_faults_is_bit_true(law, tmp_path, monkeypatch):
     res = run_pil(law, REF, X0, PERIOD, T_END, plant=PLANT, arithmetic=fx, timing=tm,
                   workdir=tmp_path)
     assert res.bit_true, res.report()
-    from sdtrack.codegen import pil
-    from sdtrack.timing import COLUMNS
+    from sdtrack.deploy import pil
+    from sdtrack.run.timing import COLUMNS
 
     table = tm.table(PERIOD, round(T_END / PERIOD), 1)[0]
     assert (table[:, COLUMNS.index("run")] < 0.5).any()  # the draw does discard steps
@@ -368,8 +368,8 @@ def test_generated_reference_within_its_bound_of_the_quantized_exact_one(referen
     quantizes it: one LSB of rounding plus the CORDIC's accumulated floor shifts (n of them,
     2^-30 each) and the angle's 2^-29 (SD reads z, z', CT+Hold z''). That is one LSB at 16
     and 24 bits for the paper's sinusoid. In float64 it is the formula to 1e-12."""
-    from sdtrack.codegen.build import compile_shared, load_library
-    from sdtrack.codegen.reference import error_bound_lsb, quantized_reference, sinusoid_parameters
+    from sdtrack.deploy.reference import error_bound_lsb, quantized_reference, sinusoid_parameters
+    from sdtrack.engine.compiler import compile_shared, load_library
 
     x0 = reference.initial_state((1.0, -1.0))
     ranges = record_ranges(law, reference, x0, PERIOD, T_END, plant=PLANT)
@@ -413,7 +413,7 @@ def test_every_named_signal_is_commented_with_its_equation():
     """No named signal of the shipped laws falls back to the "intermediate" comment."""
     import re
 
-    from sdtrack.scenario import digital_run, load_scenario
+    from sdtrack.config.scenario import digital_run, load_scenario
 
     for name, update in (("paper_fixed16", {}), ("figure_eight_cthold", {}),
                          ("car", {"arithmetic": "fixed", "word_length": 16})):
@@ -471,7 +471,7 @@ def test_sil_with_timing_faults_is_bit_true(law, timing):
     the timed loop's event order; the timestamp-aware law gets its timestamps through
     sdtrack_set_timestamps): the same inputs, states and overflow counts in float64 and in
     16-bit fixed point."""
-    from sdtrack.timing import Timing
+    from sdtrack.run.timing import Timing
 
     tm = Timing(**timing)
     res = run_sil(law, REF, X0, PERIOD, T_END, plant=PLANT, timing=tm)

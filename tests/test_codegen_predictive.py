@@ -14,21 +14,21 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from sdtrack.cli import app
-from sdtrack.codegen import generate
-from sdtrack.codegen.build import HOST_FLAGS, STRICT_FLAGS, ToolchainError, find_cc
-from sdtrack.codegen.predictive import (
+from sdtrack.cli.main import app
+from sdtrack.deploy import generate
+from sdtrack.deploy.predictive import (
     FLOAT32_FLAGS,
     FLOAT32_TOLERANCE,
     FPU_FLAGS,
     state_bytes,
 )
-from sdtrack.codegen.sil import run_sil
-from sdtrack.controllers.predictive import PredictiveSD
+from sdtrack.deploy.sil import run_sil
+from sdtrack.engine.compiler import HOST_FLAGS, STRICT_FLAGS, ToolchainError, find_cc
 from sdtrack.errors import ParameterError
-from sdtrack.references import Sinusoid
-from sdtrack.systems import Unicycle
-from sdtrack.timing import Timing
+from sdtrack.laws.predictive import PredictiveSD
+from sdtrack.model.plants import Unicycle
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.timing import Timing
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 PAPER = Sinusoid.paper()
@@ -113,7 +113,7 @@ def test_what_the_generated_predictive_law_cannot_do_is_refused():
         generate(law, Unicycle(), T, reference=PAPER)
     with pytest.raises(ParameterError, match="runtime_parameters=True"):
         generate(law, Unicycle(), T, runtime_parameters=True)
-    from sdtrack.systems import KinematicCar
+    from sdtrack.model.plants import KinematicCar
 
     with pytest.raises(ParameterError, match="is written for the unicycle"):
         generate(law, KinematicCar(), T)
@@ -121,8 +121,8 @@ def test_what_the_generated_predictive_law_cannot_do_is_refused():
         generate(PredictiveSD(5, k1=np.array([10.0, 14.0])), Unicycle(), T)
     with pytest.raises(ParameterError, match="nominal sample instants"):
         run_sil(law, PAPER, X0, T, 1.2, plant=Unicycle(), timing=Timing(jitter=0.003))
-    from sdtrack.codegen.pil import run_pil
-    from sdtrack.controllers import EstimatorPredictor
+    from sdtrack.deploy.pil import run_pil
+    from sdtrack.laws import EstimatorPredictor
 
     with pytest.raises(ParameterError, match="float32 applies to the predictive law only"):
         run_pil(EstimatorPredictor(), PAPER, X0, T, 1.2, plant=Unicycle(), arithmetic=None,
@@ -135,7 +135,7 @@ def test_pil_closes_the_loop_on_the_cortex_m4(tmp_path):
     relative of the simulation (measured 1e-12: newlib's sin and cos against glibc's, carried
     by a loop that tracks). The state's size on the target is the host's (the same C99
     layout), and a longer horizon costs more instructions per step."""
-    from sdtrack.codegen.pil import cross_available, run_pil
+    from sdtrack.deploy.pil import cross_available, run_pil
 
     if not cross_available():
         pytest.skip("PIL needs gcc-arm-none-eabi, libnewlib-arm-none-eabi and qemu-system-arm "
@@ -262,7 +262,7 @@ def test_float32_pil_runs_on_the_cortex_m4_s_fpu(tmp_path):
     soft double routine (the double image does); the state is the host's sizeof; and the
     FPU does the work: the same image started without CPACR faults at the first float
     instruction, and each step takes fewer instructions than the double step."""
-    from sdtrack.codegen.pil import cross_available, run_pil
+    from sdtrack.deploy.pil import cross_available, run_pil
 
     if not cross_available():
         pytest.skip("PIL needs gcc-arm-none-eabi, libnewlib-arm-none-eabi and qemu-system-arm "
@@ -286,7 +286,7 @@ def test_float32_pil_runs_on_the_cortex_m4_s_fpu(tmp_path):
     subprocess.run([*gcc, "--specs=rdimon.specs", "-T", "pil_cortex_m4.ld", "-Wl,--gc-sections",
                     "off.o", "pil_main.o", "sdtrack_law.o", "-o", "off.elf", "-lm"],
                    cwd=folder, check=True)
-    from sdtrack.codegen.pil import QEMU_ARGS
+    from sdtrack.deploy.pil import QEMU_ARGS
 
     run = subprocess.run(["qemu-system-arm", *QEMU_ARGS, "-kernel", "off.elf"], cwd=folder,
                          capture_output=True, text=True, timeout=120, check=False)

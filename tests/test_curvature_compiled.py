@@ -9,17 +9,17 @@ import pytest
 from averaging_cases import random_steering_cases
 from scipy.integrate import quad
 
-from sdtrack.controllers.general import (
+from sdtrack.errors import ParameterError
+from sdtrack.laws.flat import (
     FlatCTHold,
     FlatEstimatorPredictor,
     LinearizingCTHold,
     QuadratureSD,
     steering_nodes,
 )
-from sdtrack.errors import ParameterError
-from sdtrack.references import FigureEight
-from sdtrack.simulate import simulate
-from sdtrack.systems import CurvatureUnicycle
+from sdtrack.model.plants import CurvatureUnicycle
+from sdtrack.model.references import FigureEight
+from sdtrack.run.simulate import simulate
 
 PLANT = CurvatureUnicycle()
 REF = FigureEight(size=20.0, angular_rate=0.4)
@@ -107,7 +107,7 @@ def _speed_ratio(start, end):
 def _one_step(law, p, start, end):
     """The law's control from the flag ``start`` to the target flag ``end``: the target (31)
     is made the given one by a zero transition and a reference equal to ``end``."""
-    from sdtrack.arith import FLOAT64
+    from sdtrack.ir import FLOAT64
 
     p = dict(p)
     for i in range(2):
@@ -189,9 +189,9 @@ def test_16_bit_fixed_point(kind):
     """Autoscaled 16-bit types: no overflow, tracking within 1.5x the float law's
     steady-state error (measured 1.24x for SD, 1.00x for CT+Hold), and the compiled kernel
     and the numpy reference engine give the same bits."""
-    from sdtrack.arith.fixed import FixedPoint
-    from sdtrack.arith.formats import autoscale
-    from sdtrack.simulate import record_ranges
+    from sdtrack.fixed.fixed import FixedPoint
+    from sdtrack.fixed.formats import autoscale
+    from sdtrack.run.simulate import record_ranges
 
     law = (FlatEstimatorPredictor(gains=GAINS, nodes=8) if kind == "sd"
            else FlatCTHold(gains=GAINS))
@@ -207,7 +207,7 @@ def test_16_bit_fixed_point(kind):
 
 def test_refusals_name_the_option():
     """Each refusal says what to change, before any work."""
-    from sdtrack.systems import Unicycle
+    from sdtrack.model.plants import Unicycle
 
     cases = [
         (FlatEstimatorPredictor(gains=GAINS, nodes=8, timestamps=True), PLANT,
@@ -231,8 +231,8 @@ def test_refusals_name_the_option():
             simulate(law, REF, X0, T, 1.0, plant=PLANT)
     with pytest.raises(ParameterError, match="negative real parts"):
         QuadratureSD(np.array([-9.0, 6.0]), "rk4", 2, 8, (True, False))
-    from sdtrack.arith.fixed import FixedPoint
     from sdtrack.experiments.paper import shipped_type_table
+    from sdtrack.fixed.fixed import FixedPoint
 
     with pytest.raises(ParameterError, match="nodes=N"):
         simulate(FlatEstimatorPredictor(gains=GAINS), REF, X0, T, 1.0, plant=PLANT,

@@ -74,11 +74,11 @@ def test_paper_table():
 
 def test_predictive_numbers():
     """README and docs/predictive.md: the laws under |u| <= (400, 60), V >= 0.5 at 30 ms."""
-    from sdtrack.controllers import EstimatorPredictor
-    from sdtrack.controllers.predictive import PredictiveSD
-    from sdtrack.references import Sinusoid
-    from sdtrack.simulate import simulate
-    from sdtrack.steering import SteeringSD
+    from sdtrack.laws import EstimatorPredictor
+    from sdtrack.laws.predictive import PredictiveSD
+    from sdtrack.laws.steering import SteeringSD
+    from sdtrack.model.references import Sinusoid
+    from sdtrack.run.simulate import simulate
 
     ref = Sinusoid.paper()
     x0 = ref.initial_state((10.0, 2.0))

@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sdtrack.controllers import CTHold, EstimatorPredictor
 from sdtrack.engine import cache, codegen
-from sdtrack.engine.program import trace_loop
 from sdtrack.errors import ParameterError
-from sdtrack.references import Sinusoid
-from sdtrack.simulate import simulate
-from sdtrack.systems import CurvatureUnicycle, KinematicCar, Unicycle
+from sdtrack.ir.program import trace_loop
+from sdtrack.laws import CTHold, EstimatorPredictor
+from sdtrack.model.plants import CurvatureUnicycle, KinematicCar, Unicycle
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.simulate import simulate
 
 REF = Sinusoid.paper()
 X0 = REF.initial_state(np.array([10.0, 2.0]))
@@ -116,8 +116,8 @@ def test_controllers_refuse_plants_they_are_not_written_for():
 def test_cthold_delay_line_matches_the_definition():
     """U_k = kappa(y_{k-d}, t_{k-d}) (kappa(y_0, t_0) for k < d), checked against the CT law
     (27) evaluated independently on the recorded samples."""
-    from sdtrack.arith import FLOAT64
-    from sdtrack.controllers.linearizing import linearizing_law
+    from sdtrack.ir import FLOAT64
+    from sdtrack.laws.cthold import linearizing_law
 
     kappa = linearizing_law(FLOAT64)
     for d in (0, 1, 3):
@@ -163,8 +163,8 @@ def test_rk_hold_step_agrees_with_dop853(plant, rng):
 def test_every_plant_batch_equals_alone_bit_for_bit(plant, rng):
     """The general law and the RK4 hold on a batch: each loop alone gives the same bits
     (the hold integrates each loop on its own fixed steps, not the batch as one system)."""
-    from sdtrack.controllers.general import FlatEstimatorPredictor, default_gains
-    from sdtrack.references import FigureEight
+    from sdtrack.laws.flat import FlatEstimatorPredictor, default_gains
+    from sdtrack.model.references import FigureEight
 
     ref = FigureEight(size=20.0, angular_rate=0.4)
     x0 = plant.beta(ref.derivatives(np.zeros(1))[:, :plant.flat_order])[0]
@@ -182,8 +182,8 @@ def test_metrics_only_run_matches_the_full_run(engine, rng):
     """keep="metrics" folds the metrics in while running (no trajectory kept): the same
     values as the full run's metrics (RMS: sequential sum against numpy's pairwise mean,
     1e-14 relative), in float and fixed point, diverging loops included."""
-    from sdtrack.arith.fixed import FixedPoint
     from sdtrack.experiments.paper import shipped_type_table
+    from sdtrack.fixed.fixed import FixedPoint
 
     x0 = REF.initial_state(rng.uniform(-10, 10, (16, 2)))
     x0[3, 2] = 0.0  # at rest: CT+Hold's heading rate (27) divides by the speed and diverges
@@ -227,7 +227,7 @@ def test_parallel_driver_gives_the_serial_bits(rng, monkeypatch):
 def test_general_law_is_traced_where_the_plant_allows():
     """The general SD law on the unicycle (identity_input_gain, xp flatness maps) compiles
     to (29)-(32) operation for operation: the paper law's bits."""
-    from sdtrack.controllers.general import FlatEstimatorPredictor
+    from sdtrack.laws.flat import FlatEstimatorPredictor
 
     paper = simulate(EstimatorPredictor(), REF, X0, 0.03, 3.99)
     general = simulate(FlatEstimatorPredictor(), REF, X0, 0.03, 3.99, plant=Unicycle())
@@ -235,8 +235,8 @@ def test_general_law_is_traced_where_the_plant_allows():
 
 
 def _car_case():
-    from sdtrack.controllers.general import FlatEstimatorPredictor
-    from sdtrack.references import FigureEight
+    from sdtrack.laws.flat import FlatEstimatorPredictor
+    from sdtrack.model.references import FigureEight
 
     plant = KinematicCar()
     ref = FigureEight(size=20.0, angular_rate=0.3)
@@ -247,10 +247,10 @@ def _car_case():
 @pytest.mark.parametrize("kind", ["sd", "cthold"])
 def test_car_general_laws_compiled_agree_with_the_numpy_laws(kind):
     """The car's traced laws against the numpy general laws run by their own loop (the
-    endpoint form of (11) on arrays, :func:`sdtrack.averaging.endpoint_average`; the
+    endpoint form of (11) on arrays, :func:`sdtrack.laws.averaging.endpoint_average`; the
     linearizing law with the array flatness maps): independent implementations."""
-    from sdtrack.controllers.general import FlatCTHold, FlatEstimatorPredictor
     from sdtrack.engine.array_loop import run_array_law
+    from sdtrack.laws.flat import FlatCTHold, FlatEstimatorPredictor
 
     plant, ref, x0, _ = _car_case()
     gains = (27.0, 27.0, 9.0)
@@ -269,9 +269,9 @@ def test_car_general_laws_compiled_agree_with_the_numpy_laws(kind):
 def test_car_in_16_bit_fixed_point():
     """Autoscaled 16-bit types: no overflow, tracking within 2x the float law's steady-state
     error, and the compiled kernel and the numpy reference give the same bits."""
-    from sdtrack.arith.fixed import FixedPoint
-    from sdtrack.arith.formats import autoscale
-    from sdtrack.simulate import record_ranges
+    from sdtrack.fixed.fixed import FixedPoint
+    from sdtrack.fixed.formats import autoscale
+    from sdtrack.run.simulate import record_ranges
 
     plant, ref, x0, law = _car_case()
     table = autoscale(record_ranges(law, ref, x0, 0.05, 10.0, plant=plant), 16)
@@ -302,12 +302,12 @@ def test_reference_overflow_reported_at_its_first_sample():
     z_d2 = t in sfix16_14 (range [-2, 2 - 2^-14]) first overflows at t = 67 T = 2.01 s."""
     import re
 
-    from sdtrack.arith.fixed import FixedPoint, FixedPointOverflowError
-    from sdtrack.arith.fixedtypes import NumericType
-    from sdtrack.arith.formats import TypeTable, autoscale
-    from sdtrack.controllers import EstimatorPredictor
-    from sdtrack.references import Sinusoid
-    from sdtrack.simulate import record_ranges, simulate
+    from sdtrack.fixed.fixed import FixedPoint, FixedPointOverflowError
+    from sdtrack.fixed.fixedtypes import NumericType
+    from sdtrack.fixed.formats import TypeTable, autoscale
+    from sdtrack.laws import EstimatorPredictor
+    from sdtrack.model.references import Sinusoid
+    from sdtrack.run.simulate import record_ranges, simulate
 
     ref, law = Sinusoid(), EstimatorPredictor()
     x0 = ref.initial_state((10.0, 2.0))
@@ -333,10 +333,10 @@ def test_c_engine_matches_the_reference_loop_and_keeps_loops_independent():
     limits);
     a loop gives the same bits alone, in any lane, in any batch, serial or threaded;
     metrics-only folds the same metrics."""
-    from sdtrack.controllers import EstimatorPredictor
     from sdtrack.engine import c_build
-    from sdtrack.references import Sinusoid
-    from sdtrack.simulate import simulate
+    from sdtrack.laws import EstimatorPredictor
+    from sdtrack.model.references import Sinusoid
+    from sdtrack.run.simulate import simulate
 
     ref, law = Sinusoid(), EstimatorPredictor()
     x0 = ref.initial_state(np.random.default_rng(3).uniform(-10, 10, (37, 2)))
@@ -370,10 +370,10 @@ def test_c_vector_engine_is_within_last_bits_and_keeps_loops_independent():
     """engine='c-vector' calls libmvec's vector sin/cos/atan2 (<= 4 ulp): on the contractive
     SD loop the states stay within 1e-10 m of the exact engines' (scale 50 m: ~1e-12
     relative), and a loop gives the same bits alone, in any lane, in any batch, threaded."""
-    from sdtrack.controllers import EstimatorPredictor
     from sdtrack.engine import c_build
-    from sdtrack.references import Sinusoid
-    from sdtrack.simulate import simulate
+    from sdtrack.laws import EstimatorPredictor
+    from sdtrack.model.references import Sinusoid
+    from sdtrack.run.simulate import simulate
 
     ref, law = Sinusoid(), EstimatorPredictor()
     x0 = ref.initial_state(np.random.default_rng(3).uniform(-10, 10, (37, 2)))
@@ -396,11 +396,11 @@ def test_c_vector_engine_is_within_last_bits_and_keeps_loops_independent():
 
 @needs_cc
 def test_c_engine_general_law_and_cthold():
-    from sdtrack.controllers import CTHold
-    from sdtrack.controllers.general import FlatEstimatorPredictor
-    from sdtrack.references import FigureEight, Sinusoid
-    from sdtrack.simulate import simulate
-    from sdtrack.systems import KinematicCar
+    from sdtrack.laws import CTHold
+    from sdtrack.laws.flat import FlatEstimatorPredictor
+    from sdtrack.model.plants import KinematicCar
+    from sdtrack.model.references import FigureEight, Sinusoid
+    from sdtrack.run.simulate import simulate
 
     plant, ref = KinematicCar(), FigureEight(size=20.0, angular_rate=0.3)
     x0 = plant.beta(ref.derivatives(np.zeros(1))[:, :3])[0] + [0.5, -0.5, 0, 0, 0, 0]
@@ -422,11 +422,11 @@ def test_c_engine_fixed_point_gives_the_reference_loops_bits(controller):
     implementation of the primitives) with the scalar libm plant: states, inputs and overflow
     counts equal the Python reference loop's (numpy primitives), with per-loop gains read at
     run time."""
-    from sdtrack.arith.fixed import FixedPoint
-    from sdtrack.controllers import CTHold, EstimatorPredictor
     from sdtrack.experiments.paper import shipped_type_table
-    from sdtrack.references import Sinusoid
-    from sdtrack.simulate import simulate
+    from sdtrack.fixed.fixed import FixedPoint
+    from sdtrack.laws import CTHold, EstimatorPredictor
+    from sdtrack.model.references import Sinusoid
+    from sdtrack.run.simulate import simulate
 
     ref = Sinusoid()
     rng = np.random.default_rng(5)
@@ -505,7 +505,7 @@ def test_without_a_compiler_the_reference_engine_runs_and_the_predictive_law_is_
 def test_the_engine_variable_reaches_the_predictive_law(monkeypatch):
     """$SDTRACK_ENGINE is checked for the predictive law too: a value that names no engine
     is refused, and numpy (which has no form of its solver) is refused, not ignored."""
-    from sdtrack.controllers.predictive import PredictiveSD
+    from sdtrack.laws.predictive import PredictiveSD
 
     monkeypatch.setenv("SDTRACK_ENGINE", "gpu")
     with pytest.raises(ParameterError, match=r"\$SDTRACK_ENGINE must be 'c' or 'numpy'"):

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from sdtrack.controllers import CTHold, EstimatorPredictor
+from sdtrack.config.scenario import load_scenario, parse_scenario
 from sdtrack.errors import ConfigError, ParameterError
-from sdtrack.references import Sinusoid
-from sdtrack.scenario import load_scenario, parse_scenario
-from sdtrack.simulate import simulate, simulate_continuous
+from sdtrack.laws import CTHold, EstimatorPredictor
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.simulate import simulate, simulate_continuous
 
 REF = Sinusoid.paper()
 X0 = REF.initial_state((10.0, 2.0))

@@ -5,10 +5,10 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from sdtrack.arith import FLOAT64
 from sdtrack.errors import ParameterError
-from sdtrack.estimators import ESTIMATOR_NAMES, TABLEAUS, ButcherTableau, get_estimator
-from sdtrack.systems import Unicycle
+from sdtrack.ir import FLOAT64
+from sdtrack.model.estimators import ESTIMATOR_NAMES, TABLEAUS, ButcherTableau, get_estimator
+from sdtrack.model.plants import Unicycle
 
 PLANT = Unicycle()
 EXACT = PLANT.zoh_step(FLOAT64)
@@ -108,9 +108,9 @@ def test_unicycle_local_error_follows_the_quadrature_order(key):
 def test_every_estimator_compiled_agrees_with_numpy_reference():
     """The traced law of each estimator, compiled, against the same program on numpy
     (libm and numpy's sin/cos may differ in the last ulp: 1e-12 over 30 stable steps)."""
-    from sdtrack.controllers import EstimatorPredictor
-    from sdtrack.references import Sinusoid
-    from sdtrack.simulate import simulate
+    from sdtrack.laws import EstimatorPredictor
+    from sdtrack.model.references import Sinusoid
+    from sdtrack.run.simulate import simulate
 
     ref = Sinusoid.paper()
     x0 = ref.initial_state(np.random.default_rng(3).uniform(-5, 5, (8, 2)))
@@ -132,8 +132,8 @@ def test_exact_and_ideal_estimators():
 
 
 def test_named_signals_appear_in_the_traced_law():
-    from sdtrack.controllers import EstimatorPredictor
-    from sdtrack.engine.program import trace_loop
+    from sdtrack.ir.program import trace_loop
+    from sdtrack.laws import EstimatorPredictor
 
     signals = trace_loop(EstimatorPredictor(estimator="rk4"), PLANT, fixed=True).signals
     assert {"estimator.stage.x4", "estimate.x1", "estimator.coef.1/6"} <= set(signals)

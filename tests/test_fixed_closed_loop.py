@@ -4,17 +4,6 @@ accounting, type tables and determinism."""
 import numpy as np
 import pytest
 
-from sdtrack.arith.fixed import FixedPoint, FixedPointOverflowError
-from sdtrack.arith.fixedtypes import NumericType
-from sdtrack.arith.formats import (
-    TypeTable,
-    autoscale,
-    fraction_length_for,
-    load_type_table,
-    parse_type_table,
-)
-from sdtrack.arith.trace import TraceError, Tracer
-from sdtrack.engine.program import trace_loop
 from sdtrack.errors import ConfigError, ParameterError
 from sdtrack.experiments.paper import (
     PAPER_INITIAL_ERROR,
@@ -22,9 +11,20 @@ from sdtrack.experiments.paper import (
     paper_horizon,
     shipped_type_table,
 )
-from sdtrack.references import Sinusoid
-from sdtrack.simulate import record_ranges, simulate
-from sdtrack.systems import Unicycle
+from sdtrack.fixed.fixed import FixedPoint, FixedPointOverflowError
+from sdtrack.fixed.fixedtypes import NumericType
+from sdtrack.fixed.formats import (
+    TypeTable,
+    autoscale,
+    fraction_length_for,
+    load_type_table,
+    parse_type_table,
+)
+from sdtrack.ir.program import trace_loop
+from sdtrack.ir.trace import TraceError, Tracer
+from sdtrack.model.plants import Unicycle
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.simulate import record_ranges, simulate
 
 REF = Sinusoid.paper()
 X0 = REF.initial_state(PAPER_INITIAL_ERROR)

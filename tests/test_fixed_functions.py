@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from sdtrack.arith.fixedtypes import CEILING, FLOOR, NEAREST, SATURATE
-from sdtrack.arith.intops import ANGLE_FRAC, NUMPY_INTOPS, TRIG_FRAC
+from sdtrack.fixed.fixedtypes import CEILING, FLOOR, NEAREST, SATURATE
+from sdtrack.fixed.intops import ANGLE_FRAC, NUMPY_INTOPS, TRIG_FRAC
 
 RNG = np.random.default_rng(2024)
 

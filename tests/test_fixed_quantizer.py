@@ -9,7 +9,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from sdtrack.arith.fixedtypes import (
+from sdtrack.errors import ParameterError
+from sdtrack.fixed.fixedtypes import (
     OVERFLOW_MODES,
     ROUNDING_MODES,
     NumericType,
@@ -18,8 +19,7 @@ from sdtrack.arith.fixedtypes import (
     quantize_raw,
     rounding_code,
 )
-from sdtrack.arith.intops import NUMPY_INTOPS
-from sdtrack.errors import ParameterError
+from sdtrack.fixed.intops import NUMPY_INTOPS
 
 APY_Q = {
     "Floor": apy.QuantizationMode.TO_NEG,

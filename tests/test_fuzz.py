@@ -27,8 +27,8 @@ from click.testing import CliRunner
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import sdtrack.cli as cli
-import sdtrack.plots
+import sdtrack.cli.main as cli
+import sdtrack.run.plots
 from sdtrack.errors import ConfigError, ParameterError
 
 runner = CliRunner()
@@ -169,10 +169,10 @@ def _base_table() -> dict:
     """The autoscaled 16-bit table of TABLE_SCENARIO, as TOML data."""
     import tomllib
 
-    from sdtrack.arith.formats import autoscale
-    from sdtrack.controllers import EstimatorPredictor
-    from sdtrack.references import Sinusoid
-    from sdtrack.simulate import record_ranges
+    from sdtrack.fixed.formats import autoscale
+    from sdtrack.laws import EstimatorPredictor
+    from sdtrack.model.references import Sinusoid
+    from sdtrack.run.simulate import record_ranges
 
     ref = Sinusoid.paper()
     ranges = record_ranges(EstimatorPredictor(), ref, ref.initial_state((0.0, 0.0)), 0.03, 0.09)
@@ -277,7 +277,7 @@ def _fast_figures_and_recorded_errors(monkeypatch):
         plt.close(fig)
         return paths
 
-    monkeypatch.setattr(sdtrack.plots, "save_figure", fake_save)
+    monkeypatch.setattr(sdtrack.run.plots, "save_figure", fake_save)
     seen: list[BaseException] = []
     real_fail = cli._fail
 

@@ -4,23 +4,23 @@ flatness maps, the averaging law, measured orders, python-control interop."""
 import numpy as np
 import pytest
 
-from sdtrack.controllers import EstimatorPredictor
-from sdtrack.controllers.general import (
-    FlatCTHold,
-    FlatEstimatorPredictor,
-    chain_gains,
-    gains_from_poles,
-)
 from sdtrack.errors import ParameterError
 from sdtrack.experiments.plant_convergence import (
     closed_loop_errors,
     estimator_orders,
     plant_scenario,
 )
-from sdtrack.metrics import fit_loglog_slope
-from sdtrack.references import Circle, FigureEight, Sinusoid
-from sdtrack.simulate import simulate
-from sdtrack.systems import CurvatureUnicycle, KinematicCar, Unicycle, get_plant
+from sdtrack.laws import EstimatorPredictor
+from sdtrack.laws.flat import (
+    FlatCTHold,
+    FlatEstimatorPredictor,
+    chain_gains,
+    gains_from_poles,
+)
+from sdtrack.model.plants import CurvatureUnicycle, KinematicCar, Unicycle, get_plant
+from sdtrack.model.references import Circle, FigureEight, Sinusoid
+from sdtrack.run.metrics import fit_loglog_slope
+from sdtrack.run.simulate import simulate
 
 REF = Sinusoid.paper()
 X0 = REF.initial_state((10.0, 2.0))
@@ -128,7 +128,7 @@ def test_cthold_general_equals_closed_form_on_the_unicycle():
     """alpha(flat_output(x), v) is (27) while the speed is positive. (Where (27) drives the
     speed through zero, alpha keeps |z'| as the speed and the two laws part: alpha's
     parametrization has the vehicle turn round instead of reversing.)"""
-    from sdtrack.controllers import CTHold
+    from sdtrack.laws import CTHold
 
     ref = FigureEight(size=20.0, angular_rate=0.4)
     x0 = ref.initial_state((1.0, -0.5))
@@ -168,7 +168,7 @@ def _unicycle_flatsys():
 
 
 def test_flatsys_plant_is_driven_by_the_sd_law():
-    from sdtrack.interop import FlatsysPlant
+    from sdtrack.deploy.interop import FlatsysPlant
 
     plant = FlatsysPlant(_unicycle_flatsys(), actuated=(2, 3), flat_order=2)
     ref = Circle(radius=20.0, angular_rate=0.5)
@@ -181,10 +181,11 @@ def test_flatsys_plant_is_driven_by_the_sd_law():
 
 
 def test_export_to_control_matches_the_exact_step():
-    from sdtrack.arith import FLOAT64
+    from sdtrack.deploy.interop import to_control
+    from sdtrack.ir import FLOAT64
 
     for plant in (Unicycle(), CurvatureUnicycle()):
-        sys = plant.to_control()
+        sys = to_control(plant)
         assert isinstance(sys, control.NonlinearIOSystem)
         x0 = np.array([1.0, 2.0, 3.0, 0.4])
         u = np.array([0.5, 0.2])
@@ -204,7 +205,7 @@ def test_bring_your_own_plant_example_runs(tmp_path):
 
     from typer.testing import CliRunner
 
-    from sdtrack.cli import app
+    from sdtrack.cli.main import app
 
     example = Path(__file__).resolve().parents[1] / "examples" / "my_plant.py"
     out = subprocess.run([sys.executable, str(example)], capture_output=True, text=True,

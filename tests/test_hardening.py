@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from sdtrack.arith.formats import fraction_length_for, max_fraction_length, parse_type_table
-from sdtrack.cli import app
+from sdtrack.cli.main import app
+from sdtrack.config.scenario import check_scenario, load_scenario, parse_scenario
 from sdtrack.errors import ConfigError, ParameterError
 from sdtrack.experiments.sweep import load_results, parse_sweep, run_sweep
 from sdtrack.experiments.sweep.execute import check_sweep
 from sdtrack.experiments.sweep.store import chunk_path
-from sdtrack.references import Sinusoid, check_reference
-from sdtrack.scenario import check_scenario, load_scenario, parse_scenario
+from sdtrack.fixed.formats import fraction_length_for, max_fraction_length, parse_type_table
+from sdtrack.model.references import Sinusoid, check_reference
 from sdtrack.validation import check_run_size
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -171,7 +171,7 @@ def test_piped_table_has_header_and_full_numbers(tmp_path):
 
 # ---- 5. plants ------------------------------------------------------------------------------
 
-PLANT_HEAD = "from sdtrack.systems import FlatPlant\n"
+PLANT_HEAD = "from sdtrack.model.plants import FlatPlant\n"
 
 
 @pytest.mark.parametrize("body, match", [
@@ -221,8 +221,8 @@ def test_fraction_length_beyond_the_accumulator_refused(frac):
 
 
 def test_check_representable_for_api_tables():
-    from sdtrack.arith.fixedtypes import NumericType
-    from sdtrack.arith.formats import check_representable
+    from sdtrack.fixed.fixedtypes import NumericType
+    from sdtrack.fixed.formats import check_representable
 
     check_representable({"u1": NumericType(True, 16, 60)})
     with pytest.raises(ParameterError, match=r"signal 'u1': frac = 64"):
@@ -231,12 +231,12 @@ def test_check_representable_for_api_tables():
 
 def test_every_representable_fraction_length_runs():
     """The extremes the validator accepts run without an exception, on both engines."""
-    from sdtrack.arith.fixed import FixedPoint
-    from sdtrack.arith.fixedtypes import NumericType
-    from sdtrack.arith.formats import TypeTable
-    from sdtrack.controllers import CTHold, EstimatorPredictor
     from sdtrack.engine.c_build import available
-    from sdtrack.simulate import record_ranges, simulate
+    from sdtrack.fixed.fixed import FixedPoint
+    from sdtrack.fixed.fixedtypes import NumericType
+    from sdtrack.fixed.formats import TypeTable
+    from sdtrack.laws import CTHold, EstimatorPredictor
+    from sdtrack.run.simulate import record_ranges, simulate
 
     ref = Sinusoid.paper()
     x0 = ref.initial_state((10.0, 2.0))
@@ -340,8 +340,8 @@ def test_api_edges():
     with pytest.raises(ParameterError, match="reference must be a Reference"):
         check_reference([])
     check_reference(Sinusoid.paper())
-    from sdtrack.controllers import EstimatorPredictor
-    from sdtrack.simulate import simulate
+    from sdtrack.laws import EstimatorPredictor
+    from sdtrack.run.simulate import simulate
 
     ref = Sinusoid.paper()
     res = simulate(EstimatorPredictor(), ref, ref.initial_state((1.0, 0.0)), 0.03, 0.3)
@@ -369,10 +369,10 @@ def test_diverged_loop_skips_the_intersample_integration(monkeypatch):
     integrating its hold intervals for the intersample metric and the plot."""
     import matplotlib.pyplot as plt
 
-    from sdtrack.controllers import EstimatorPredictor
     from sdtrack.experiments.tables import metrics_row
-    from sdtrack.results import SimulationResult
-    from sdtrack.simulate import simulate
+    from sdtrack.laws import EstimatorPredictor
+    from sdtrack.run.results import SimulationResult
+    from sdtrack.run.simulate import simulate
 
     ref = Sinusoid.paper()
     res = simulate(EstimatorPredictor(), ref, ref.initial_state((1.0, 0.0)), 0.03, 0.3)

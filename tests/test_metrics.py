@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from sdtrack.metrics import fit_loglog_slope, tracking_metrics
+from sdtrack.run.metrics import fit_loglog_slope, tracking_metrics
 
 
 def test_metrics_by_hand():
@@ -40,9 +40,9 @@ def test_the_window_starts_at_its_first_sample():
     is that error, computed here from the states alone; a window one sample late would miss
     it. Both result paths (the full run's metrics and the in-loop fold of a metrics-only
     run) and both compiled engines."""
-    from sdtrack.controllers import EstimatorPredictor
-    from sdtrack.references import Sinusoid
-    from sdtrack.simulate import simulate
+    from sdtrack.laws import EstimatorPredictor
+    from sdtrack.model.references import Sinusoid
+    from sdtrack.run.simulate import simulate
 
     ref = Sinusoid.paper()
     x0 = ref.initial_state((10.0, 2.0))

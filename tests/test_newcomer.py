@@ -19,8 +19,8 @@ import pytest
 from rich.console import Console
 from typer.testing import CliRunner
 
-from sdtrack import cli
-from sdtrack.cli import app
+from sdtrack.cli import main as cli
+from sdtrack.cli.main import app
 from sdtrack.experiments.sweep import load_results, parse_sweep, run_sweep
 from sdtrack.experiments.sweep.store import (
     MANIFEST,
@@ -29,7 +29,7 @@ from sdtrack.experiments.sweep.store import (
     expected_entry,
     file_sha256,
 )
-from sdtrack.metrics import WINDOW_COLUMN
+from sdtrack.run.metrics import WINDOW_COLUMN
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 CAR = EXAMPLES / "car.toml"  # steady_state_from = 5.0, T = 50 ms, 10 s
@@ -333,7 +333,7 @@ def test_blas_runs_on_one_thread_unless_the_user_chose():
 def test_the_cli_module_does_not_import_numpy():
     """The variables take effect only before numpy loads its BLAS: importing the CLI (what
     the console script does before calling main) must not import numpy."""
-    code = "import sys, sdtrack.cli; print('numpy' in sys.modules)"
+    code = "import sys, sdtrack.cli.main; print('numpy' in sys.modules)"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=60, check=True)
     assert proc.stdout.strip() == "False"

@@ -10,10 +10,10 @@ import pytest
 if os.environ.get("CI") != "true":
     pytest.importorskip("casadi")
 
-from sdtrack.controllers.nmpc import nmpc_error, simulate_nmpc
-from sdtrack.controllers.predictive import PredictiveSD
-from sdtrack.references import Sinusoid
-from sdtrack.simulate import simulate
+from sdtrack.laws.nmpc import nmpc_error, simulate_nmpc
+from sdtrack.laws.predictive import PredictiveSD
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.simulate import simulate
 
 pytestmark = pytest.mark.skipif(
     not __import__("sdtrack.engine.c_build", fromlist=["available"]).available(),
@@ -44,7 +44,7 @@ def test_the_peer_s_zoh_step_is_the_plant_s():
     import casadi as ca
     from independent import hold
 
-    from sdtrack.controllers.nmpc import _zoh
+    from sdtrack.laws.nmpc import _zoh
 
     x, u, tau = ca.SX.sym("x", 4), ca.SX.sym("u", 2), ca.SX.sym("tau")
     step = ca.Function("zoh", [x, u, tau], [_zoh(ca, x, u[0], u[1], tau)])

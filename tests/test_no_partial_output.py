@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from sdtrack.cli import app
+from sdtrack.cli.main import app
 from sdtrack.experiments.sweep import parse_sweep, run_sweep
 
 runner = CliRunner()
@@ -74,9 +74,9 @@ def test_simulate_refused(out, files, case):
 
 
 def test_simulate_full_disk_at_the_figure(out, files, monkeypatch):
-    import sdtrack.plots
+    import sdtrack.run.plots
 
-    monkeypatch.setattr(sdtrack.plots, "save_figure", _full_disk)
+    monkeypatch.setattr(sdtrack.run.plots, "save_figure", _full_disk)
     _fails_cleanly(["simulate", str(files["good"])], out)
 
 

@@ -6,10 +6,10 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
-from sdtrack.arith import FLOAT64
 from sdtrack.engine.run import reference_hold
 from sdtrack.errors import SingularFlatOutputError
-from sdtrack.systems import Unicycle
+from sdtrack.ir import FLOAT64
+from sdtrack.model.plants import Unicycle
 
 PLANT = Unicycle()
 STEP = PLANT.zoh_step(FLOAT64)

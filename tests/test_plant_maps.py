@@ -17,12 +17,12 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from sdtrack.controllers.general import FlatCTHold, FlatEstimatorPredictor
 from sdtrack.errors import ParameterError, SingularFlatOutputError
-from sdtrack.references import FigureEight
-from sdtrack.simulate import simulate
-from sdtrack.systems import CurvatureUnicycle, FlatPlant, KinematicCar, Unicycle
-from sdtrack.systems.base import check_dimensions
+from sdtrack.laws.flat import FlatCTHold, FlatEstimatorPredictor
+from sdtrack.model.plants import CurvatureUnicycle, FlatPlant, KinematicCar, Unicycle
+from sdtrack.model.plants.base import check_dimensions
+from sdtrack.model.references import FigureEight
+from sdtrack.run.simulate import simulate
 
 RNG = np.random.default_rng(7)
 EPS = np.finfo(float).eps

@@ -12,17 +12,17 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from sdtrack.arith import FLOAT64
-from sdtrack.bound import BoundNotConverged, optimal_bound
-from sdtrack.cli import app
-from sdtrack.controllers import EstimatorPredictor
-from sdtrack.controllers.predictive import PredictiveSD, check_speed_bound
+from sdtrack.cli.main import app
 from sdtrack.engine import c_predictive as pk
 from sdtrack.errors import ParameterError
-from sdtrack.references import Circle, Sinusoid
-from sdtrack.simulate import simulate
-from sdtrack.steering import SteeringSD
-from sdtrack.systems import Unicycle
+from sdtrack.experiments.bound import BoundNotConverged, optimal_bound
+from sdtrack.ir import FLOAT64
+from sdtrack.laws import EstimatorPredictor
+from sdtrack.laws.predictive import PredictiveSD, check_speed_bound
+from sdtrack.laws.steering import SteeringSD
+from sdtrack.model.plants import Unicycle
+from sdtrack.model.references import Circle, Sinusoid
+from sdtrack.run.simulate import simulate
 
 pytestmark = pytest.mark.skipif(
     not __import__("sdtrack.engine.c_build", fromlist=["available"]).available(),
@@ -412,7 +412,7 @@ def test_scenario_refusals_exit_2(tmp_path, body, message):
 
 
 def test_bound_cli_reports_non_convergence_as_such(tmp_path, monkeypatch):
-    import sdtrack.bound as bound
+    import sdtrack.experiments.bound as bound
 
     real = bound.optimal_bound
     monkeypatch.setattr(bound, "optimal_bound", lambda *a, **k: real(*a, **{**k, "max_nfev": 1}))
@@ -466,8 +466,8 @@ def test_bound_cli_rows_carry_the_ratio(tmp_path, monkeypatch):
 def test_recorded_bounds_reach_the_reproduce_table(tmp_path, monkeypatch):
     """A bound recorded for t_end = 3.99 (a scenario, the benchmark) is found for the
     table's horizon 133 * 0.03 = 3.9899999999999998: the key counts periods."""
-    from sdtrack import bound_store
     from sdtrack.engine import cache
+    from sdtrack.experiments import bound_store
     from sdtrack.experiments import predictive as ex
 
     monkeypatch.setenv(cache.ENV_VAR, str(tmp_path))
@@ -495,8 +495,8 @@ def test_shipped_bound_is_what_the_bound_finds():
 
 
 def test_bound_store_keeps_the_best_bound_found(tmp_path, monkeypatch):
-    from sdtrack import bound_store
     from sdtrack.engine import cache
+    from sdtrack.experiments import bound_store
 
     monkeypatch.setenv(cache.ENV_VAR, str(tmp_path))
     args = (PAPER, X0, T, T_END, (400.0, 60.0), 0.5, 2.0)
@@ -519,7 +519,7 @@ def test_steering_without_limits_is_the_papers_law():
 
 def test_steering_picks_the_closest_reachable_velocity():
     """Against a brute-force search of the reachable end-of-period flat velocities."""
-    from sdtrack.steering import steering_law
+    from sdtrack.laws.steering import steering_law
 
     rng = np.random.default_rng(11)
     lim, v_min = (200.0, 40.0), 0.5

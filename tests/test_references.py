@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from sdtrack.errors import ParameterError
-from sdtrack.references import CallableReference, Circle, FigureEight, Sinusoid, Spline
+from sdtrack.model.references import CallableReference, Circle, FigureEight, Sinusoid, Spline
 
 REFS = [
     Sinusoid.paper(),
@@ -103,7 +103,7 @@ def test_ct_run_with_a_callable_reference():
     class documents it (a float array in): the same states as the built-in Sinusoid it
     copies (the same formulas: 1e-9 m, the integrator's tolerance), and a reference that is
     not finite only between the 5 ms output instants is refused by name, not integrated."""
-    from sdtrack.simulate import simulate_continuous
+    from sdtrack.run.simulate import simulate_continuous
 
     paper = Sinusoid.paper()
     x0 = paper.initial_state((1.0, 0.5))

@@ -18,20 +18,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sdtrack.arith.fixed import FixedPoint
-from sdtrack.arith.formats import autoscale
-from sdtrack.controllers import CTHold, EstimatorPredictor
-from sdtrack.controllers.predictive import PredictiveSD
-from sdtrack.controllers.registry import FEATURES, LAWS, feature_table, refusal
+from sdtrack.config.scenario import parse_scenario
 from sdtrack.errors import ConfigError, ParameterError
 from sdtrack.experiments.sweep import parse_sweep
 from sdtrack.experiments.sweep.execute import run_chunk
-from sdtrack.references import Sinusoid
-from sdtrack.scenario import parse_scenario
-from sdtrack.simulate import record_ranges, simulate
-from sdtrack.steering import SteeringSD
-from sdtrack.systems import Unicycle
-from sdtrack.timing import Timing, TimingTrace
+from sdtrack.fixed.fixed import FixedPoint
+from sdtrack.fixed.formats import autoscale
+from sdtrack.laws import CTHold, EstimatorPredictor
+from sdtrack.laws.predictive import PredictiveSD
+from sdtrack.laws.registry import FEATURES, LAWS, feature_table, refusal
+from sdtrack.laws.steering import SteeringSD
+from sdtrack.model.plants import Unicycle
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.simulate import record_ranges, simulate
+from sdtrack.run.timing import Timing, TimingTrace
 
 PAPER = Sinusoid.paper()
 X0 = PAPER.initial_state((10.0, 2.0))
@@ -108,9 +108,9 @@ def test_limits_noise_and_metrics_only(kind):
 
 @pytest.mark.parametrize("kind", sorted(LAW_OBJECTS))
 def test_codegen_and_sil_run_or_are_refused(kind, tmp_path):
-    from sdtrack.codegen import generate
-    from sdtrack.codegen.build import ToolchainError, find_cc
-    from sdtrack.codegen.sil import run_sil
+    from sdtrack.deploy import generate
+    from sdtrack.deploy.sil import run_sil
+    from sdtrack.engine.compiler import ToolchainError, find_cc
 
     law = LAW_OBJECTS[kind]()
     if refusal(law, "codegen") is not None:
@@ -133,7 +133,7 @@ def test_codegen_and_sil_run_or_are_refused(kind, tmp_path):
 @pytest.mark.parametrize("kind", sorted(k for k in LAW_OBJECTS
                                         if refusal(k, "pil") is not None))
 def test_pil_refusals(kind):
-    from sdtrack.codegen.pil import run_pil
+    from sdtrack.deploy.pil import run_pil
 
     law = LAW_OBJECTS[kind]()
     with _refused(law, "pil"):
@@ -169,7 +169,7 @@ def test_predictive_with_timing_runs_it_not_ignores_it():
     nominal = _run(law)
     assert np.max(np.abs(faulty.states - nominal.states)) > 1e-3
     assert faulty.sample_states is not None
-    with pytest.raises(ParameterError, match=r"timing must be a sdtrack\.timing\.Timing or "
+    with pytest.raises(ParameterError, match=r"timing must be a sdtrack\.run\.timing\.Timing or "
                                              r"None, got 'garbage'"):
         _run(law, timing="garbage")
 
@@ -184,7 +184,7 @@ def test_a_timing_error_quotes_type_and_shape_not_the_array():
 
 def test_predictive_scenario_with_timing_runs_it():
     """Defect 2: a [timing] table on the predictive law wrote the metrics without it."""
-    from sdtrack.scenario import run_scenario
+    from sdtrack.config.scenario import run_scenario
 
     body = {"name": "p", "period": T, "t_end": T_END, "steady_state_from": STEADY,
             "controller": {"kind": "predictive", "horizon": 5}}

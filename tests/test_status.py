@@ -10,15 +10,15 @@ import re
 import numpy as np
 import pytest
 
-from sdtrack.arith.fixed import FixedPoint
-from sdtrack.arith.formats import autoscale
-from sdtrack.controllers import EstimatorPredictor
-from sdtrack.controllers.general import FlatEstimatorPredictor
-from sdtrack.controllers.predictive import PredictiveSD
-from sdtrack.references import Circle, Sinusoid
-from sdtrack.simulate import record_ranges, simulate
-from sdtrack.status import COUNTERS, LoopStatus
-from sdtrack.systems import CurvatureUnicycle, Unicycle
+from sdtrack.fixed.fixed import FixedPoint
+from sdtrack.fixed.formats import autoscale
+from sdtrack.laws import EstimatorPredictor
+from sdtrack.laws.flat import FlatEstimatorPredictor
+from sdtrack.laws.predictive import PredictiveSD
+from sdtrack.laws.status import COUNTERS, LoopStatus
+from sdtrack.model.plants import CurvatureUnicycle, Unicycle
+from sdtrack.model.references import Circle, Sinusoid
+from sdtrack.run.simulate import record_ranges, simulate
 
 PAPER = Sinusoid.paper()
 T = 0.03

@@ -135,7 +135,7 @@ def test_resume_after_killed_process(tmp_path):
     sweep.write_text(SWEEP_TOML)
     store = tmp_path / "killed"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "sdtrack.cli", "sweep", str(sweep),
+    proc = subprocess.Popen([sys.executable, "-m", "sdtrack.cli.main", "sweep", str(sweep),
                              "--out", str(store)], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
@@ -145,7 +145,7 @@ def test_resume_after_killed_process(tmp_path):
     proc.wait()
     done = len(list((store / "chunks").glob("part-*.parquet")))
     assert 1 <= done < 40, done
-    result = subprocess.run([sys.executable, "-m", "sdtrack.cli", "sweep", str(sweep), "--out",
+    result = subprocess.run([sys.executable, "-m", "sdtrack.cli.main", "sweep", str(sweep), "--out",
                              str(store), "--resume"], capture_output=True, text=True, check=False)
     assert result.returncode == 0, result.stderr
     reference = tmp_path / "reference"

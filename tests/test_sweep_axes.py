@@ -2,7 +2,7 @@
 
 Each case of a small sweep is built again by hand, from its stored row (the grid axes'
 columns, ``initial_error_x/y``, ``k1_value``, ``k2_value``, ``noise_std_value``) and the base
-case of the store's ``spec.json``, and run alone through :func:`sdtrack.simulate` with the
+case of the store's ``spec.json``, and run alone through :func:`sdtrack.run.simulate` with the
 laws', references' and timing's own constructors (none of the sweep's code): its metrics,
 failure flags and counters must be the stored ones bit for bit. The sweep runs each grid
 point as one batch with per-loop gain arrays on the engine of its ``engine`` option
@@ -23,10 +23,6 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from sdtrack.arith.fixed import FixedPoint
-from sdtrack.arith.formats import autoscale
-from sdtrack.controllers import CTHold, EstimatorPredictor
-from sdtrack.controllers.predictive import PredictiveSD
 from sdtrack.errors import ConfigError
 from sdtrack.experiments.sweep import load_results, parse_sweep, run_sweep
 from sdtrack.experiments.sweep.store import (
@@ -36,11 +32,15 @@ from sdtrack.experiments.sweep.store import (
     read_spec,
     write_chunk,
 )
-from sdtrack.references import REFERENCES
-from sdtrack.simulate import record_ranges, simulate
-from sdtrack.status import COUNTERS
-from sdtrack.steering import SteeringSD
-from sdtrack.timing import Timing
+from sdtrack.fixed.fixed import FixedPoint
+from sdtrack.fixed.formats import autoscale
+from sdtrack.laws import CTHold, EstimatorPredictor
+from sdtrack.laws.predictive import PredictiveSD
+from sdtrack.laws.status import COUNTERS
+from sdtrack.laws.steering import SteeringSD
+from sdtrack.model.references import REFERENCES
+from sdtrack.run.simulate import record_ranges, simulate
+from sdtrack.run.timing import Timing
 
 NOISE_SEED = 7919
 """The measurement noise of case ``c``: ``default_rng([seed, 7919, c])`` (docs/sweeps.md)."""
@@ -246,8 +246,8 @@ def test_every_recorded_axis_reaches_the_simulation(stores, name):
 def test_the_sweeps_cover_every_axis_kind():
     """The sweeps above use every grid axis, every timing field but the trace, both
     reference parameters kinds and every random axis, for the SD and the predictive law."""
-    from sdtrack.experiments.sweep.spec import GRID_AXES, RANDOM_AXES
-    from sdtrack.timing_config import TimingConfig
+    from sdtrack.config.sweep import GRID_AXES, RANDOM_AXES
+    from sdtrack.config.timing import TimingConfig
 
     grid = {a for s in SWEEPS.values() for a in s["grid"]}
     assert set(GRID_AXES) <= grid

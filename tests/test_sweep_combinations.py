@@ -19,10 +19,10 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from sdtrack.cli import app
+from sdtrack.cli.main import app
+from sdtrack.config import sweep as spec_mod
 from sdtrack.errors import ConfigError
 from sdtrack.experiments.sweep import execute, load_results, parse_sweep
-from sdtrack.experiments.sweep import spec as spec_mod
 from sdtrack.experiments.sweep.store import chunk_path
 
 runner = CliRunner()

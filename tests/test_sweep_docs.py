@@ -11,11 +11,11 @@ import pytest
 from test_docs import _quoted, assert_quoted
 from typer.testing import CliRunner
 
-from sdtrack.cli import app
-from sdtrack.controllers import EstimatorPredictor
+from sdtrack.cli.main import app
 from sdtrack.experiments.sweep import load_results
-from sdtrack.references import Sinusoid
-from sdtrack.simulate import simulate
+from sdtrack.laws import EstimatorPredictor
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.simulate import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = "docs/sweeps.md"

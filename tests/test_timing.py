@@ -6,14 +6,14 @@ import pytest
 from independent import hold
 from independent_timing import cthold0, sd_timestamps_step, simulate_timed
 
-from sdtrack.arith.fixed import FixedPoint
-from sdtrack.controllers import CTHold, EstimatorPredictor
-from sdtrack.controllers.general import FlatEstimatorPredictor
 from sdtrack.errors import ParameterError
 from sdtrack.experiments.paper import shipped_type_table
-from sdtrack.references import Sinusoid
-from sdtrack.simulate import simulate
-from sdtrack.timing import COLUMNS, Timing, TimingTrace, timing_table
+from sdtrack.fixed.fixed import FixedPoint
+from sdtrack.laws import CTHold, EstimatorPredictor
+from sdtrack.laws.flat import FlatEstimatorPredictor
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.simulate import simulate
+from sdtrack.run.timing import COLUMNS, Timing, TimingTrace, timing_table
 
 REF = Sinusoid.paper()
 X0 = REF.initial_state((10.0, 2.0))
@@ -378,9 +378,9 @@ def test_timestamp_law_in_fixed_point():
     the faults, the bit-true law follows the float one (24 bits: steady-state error within
     1 mm), both engines give the same bits, and a table too narrow for them is reported by
     signal."""
-    from sdtrack.arith.formats import autoscale
     from sdtrack.errors import SdtrackError
-    from sdtrack.simulate import record_ranges
+    from sdtrack.fixed.formats import autoscale
+    from sdtrack.run.simulate import record_ranges
 
     law = EstimatorPredictor(timestamps=True)
     t = Timing(jitter=0.006, latency=0.009, sample_loss=0.1, seed=3)
@@ -410,8 +410,8 @@ def test_c_engine_runs_fixed_point_under_faults_with_the_reference_bits(policy):
     discarded runs included, as the reference loop counts them) are the Python reference
     loop's bits, for SD, the timestamp-aware SD and CT+Hold, with per-loop gains, and with a
     12-bit table narrow enough to saturate."""
-    from sdtrack.arith.formats import autoscale
-    from sdtrack.simulate import record_ranges
+    from sdtrack.fixed.formats import autoscale
+    from sdtrack.run.simulate import record_ranges
 
     if not __import__("sdtrack.engine.c_build", fromlist=["available"]).available():
         pytest.skip("no C compiler")
@@ -478,8 +478,8 @@ def test_autoscale_command_records_the_scenario_timing(tmp_path):
 
     from typer.testing import CliRunner
 
-    from sdtrack.arith.formats import load_type_table
-    from sdtrack.cli import app
+    from sdtrack.cli.main import app
+    from sdtrack.fixed.formats import load_type_table
 
     example = Path(__file__).resolve().parents[1] / "examples" / "paper_jitter.toml"
     res = CliRunner().invoke(app, ["autoscale", str(example), "--out", str(tmp_path / "t.toml")])
@@ -494,7 +494,7 @@ def test_c_scheduler_gives_the_python_schedulers_bits(policy, rng):
     Python original (without a compiler), on random offsets, computation times (overruns
     of up to 3 periods included), losses and drift: the same table, bit for bit."""
     from sdtrack.engine.c_build import available
-    from sdtrack.timing import COLUMNS, _schedule
+    from sdtrack.run.timing import COLUMNS, _schedule
 
     if not available():
         pytest.skip("no C compiler")
@@ -587,7 +587,7 @@ def test_predictive_law_under_faults_matches_an_independent_event_simulation(pol
     the largest difference measured over 3 policies x 4 traces was 1.3e-8 m on positions of
     ~100 m; atol 1e-7 and rtol 1e-8 leave a margin of ten.
     """
-    from sdtrack.controllers.predictive import PredictiveSD
+    from sdtrack.laws.predictive import PredictiveSD
 
     n, period = 40, 0.03
     x0 = REF.initial_state((0.3, -0.2))
@@ -611,7 +611,7 @@ def test_predictive_law_predicting_over_lost_samples_loses_nothing():
     estimate in a lost sample's place (``lost_samples = "predict"``) has the state it would
     have read: the run is the nominal one to rounding. Reading the stale sample as new
     costs metres (the paper's 100 m/s reference moves 3 m in a period)."""
-    from sdtrack.controllers.predictive import PredictiveSD
+    from sdtrack.laws.predictive import PredictiveSD
 
     x0 = REF.initial_state(np.random.default_rng(0).uniform(-10, 10, (8, 2)))
     lossy = Timing(sample_loss=0.2, seed=1)

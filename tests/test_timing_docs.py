@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 from test_docs import _quoted, assert_quoted
 
-from sdtrack.controllers import EstimatorPredictor
+from sdtrack.config.scenario import load_scenario, parse_scenario, run_scenario
 from sdtrack.errors import ParameterError
 from sdtrack.experiments import timing_study
 from sdtrack.experiments.sweep import load_results, load_sweep, run_sweep
 from sdtrack.experiments.sweep.report import sweep_report
-from sdtrack.references import Sinusoid
-from sdtrack.scenario import load_scenario, parse_scenario, run_scenario
-from sdtrack.simulate import simulate
-from sdtrack.timing import Timing
+from sdtrack.laws import EstimatorPredictor
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.simulate import simulate
+from sdtrack.run.timing import Timing
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = "docs/timing.md"

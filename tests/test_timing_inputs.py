@@ -5,17 +5,17 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from sdtrack.cli import app
-from sdtrack.controllers import EstimatorPredictor
-from sdtrack.controllers.general import FlatEstimatorPredictor
+from sdtrack.cli.main import app
+from sdtrack.config.scenario import load_scenario, parse_scenario, run_scenario
 from sdtrack.errors import ConfigError, ParameterError
 from sdtrack.experiments.sweep import parse_sweep
 from sdtrack.experiments.sweep.execute import check_sweep
-from sdtrack.references import Sinusoid
-from sdtrack.scenario import load_scenario, parse_scenario, run_scenario
-from sdtrack.simulate import simulate
-from sdtrack.systems import CurvatureUnicycle
-from sdtrack.timing import Timing, TimingTrace, read_trace
+from sdtrack.laws import EstimatorPredictor
+from sdtrack.laws.flat import FlatEstimatorPredictor
+from sdtrack.model.plants import CurvatureUnicycle
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.simulate import simulate
+from sdtrack.run.timing import Timing, TimingTrace, read_trace
 
 REF = Sinusoid.paper()
 X0 = REF.initial_state((10.0, 2.0))
@@ -90,7 +90,7 @@ def test_timing_needs_a_traced_law_and_a_timing_object():
     with pytest.raises(ParameterError, match=r"timestamps need the traced general SD law: .* "
                                              r"does not run with timestamps"):
         simulate(FlatEstimatorPredictor(timestamps=True), ref, x0, T, N * T, plant=plant)
-    with pytest.raises(ParameterError, match=r"timing must be a sdtrack\.timing\.Timing"):
+    with pytest.raises(ParameterError, match=r"timing must be a sdtrack\.run\.timing\.Timing"):
         _run({"jitter": 0.001})
     with pytest.raises(ParameterError, match="lost_samples must be one of"):
         EstimatorPredictor(lost_samples="drop")

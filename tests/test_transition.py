@@ -10,7 +10,7 @@ ODE ``Phi' = A Phi`` by central differences in ``T``.
 import numpy as np
 from scipy.linalg import expm
 
-from sdtrack.transition import SERIES_BELOW, error_transition_2x2
+from sdtrack.laws.transition import SERIES_BELOW, error_transition_2x2
 
 
 def _gains(rng, n):

@@ -31,7 +31,7 @@ def test_everything_compiles_with_zig_cc_when_cc_is_hidden(tmp_path):
 def test_no_compiler_at_all_names_what_to_install(monkeypatch, tmp_path):
     import importlib.util
 
-    from sdtrack.codegen import build
+    from sdtrack.engine import compiler as build
 
     monkeypatch.setenv("PATH", str(tmp_path))
     monkeypatch.delenv("CC", raising=False)

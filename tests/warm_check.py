@@ -5,9 +5,9 @@ import sys
 
 import numpy as np
 
-from sdtrack.controllers import CTHold
-from sdtrack.references import Sinusoid
-from sdtrack.simulate import simulate
+from sdtrack.laws import CTHold
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.simulate import simulate
 
 ref = Sinusoid.paper()
 r = simulate(CTHold(delay=2), ref, ref.initial_state(np.array([1.0, 1.0])), 0.01, 0.5,

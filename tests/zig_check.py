@@ -5,15 +5,15 @@ are the C library's, through a zig-compiled engine/c/libm.c; fixed point is inte
 
 import numpy as np
 
-from sdtrack.arith.fixed import FixedPoint
-from sdtrack.codegen.build import ZIG_CC, find_cc
-from sdtrack.codegen.sil import run_sil
-from sdtrack.controllers import CTHold, EstimatorPredictor
-from sdtrack.controllers.predictive import PredictiveSD
+from sdtrack.deploy.sil import run_sil
+from sdtrack.engine.compiler import ZIG_CC, find_cc
 from sdtrack.experiments.paper import shipped_type_table
-from sdtrack.references import Sinusoid
-from sdtrack.simulate import simulate
-from sdtrack.systems import Unicycle
+from sdtrack.fixed.fixed import FixedPoint
+from sdtrack.laws import CTHold, EstimatorPredictor
+from sdtrack.laws.predictive import PredictiveSD
+from sdtrack.model.plants import Unicycle
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.simulate import simulate
 
 assert find_cc() == ZIG_CC, find_cc()
 ref = Sinusoid(amplitude=(50.0, 0.0), frequency=(2.0, 0.0), velocity=(0.0, 1.0))

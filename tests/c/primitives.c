@@ -1,5 +1,5 @@
 /* The C integer primitives of generated laws, exported for tests/test_codegen.py, which
- * compares them with sdtrack.arith.intops on random values. The runtime files are
+ * compares them with sdtrack.fixed.intops on random values. The runtime files are
  * concatenated in front of this one by the test. */
 int64_t t_round_shift(int64_t v, int s, int mode);
 int64_t t_cast(int64_t v, int s, int mode, int word, int sgn, int omode, uint32_t *count);

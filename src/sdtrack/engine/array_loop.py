@@ -1,4 +1,4 @@
-"""The loop of laws defined on numpy arrays (:class:`~sdtrack.controllers.base.ArrayLaw`).
+"""The loop of laws defined on numpy arrays (:class:`~sdtrack.laws.contract.ArrayLaw`).
 
 The general method of Section III (Hermite steering polynomial, averaging quadrature) is
 written on arrays and is not traced yet, so it has this float64 loop over time steps, with
@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from sdtrack.arith.floating import FLOAT64
-from sdtrack.status import LoopStatus
+from sdtrack.ir.floating import FLOAT64
+from sdtrack.laws.status import LoopStatus
 
 
 def run_array_law(plant: Any, controller: Any, states: np.ndarray, inputs: np.ndarray,

@@ -29,8 +29,8 @@ def _libm() -> dict:
         from sdtrack.engine.c_build import available
 
         if available():
-            from sdtrack.codegen.build import ToolchainError
             from sdtrack.engine import c_libm
+            from sdtrack.engine.compiler import ToolchainError
 
             try:
                 _LIBM.update(c_libm.functions())

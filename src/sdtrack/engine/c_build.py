@@ -38,7 +38,7 @@ _PROBE = "#include <math.h>\n#include <stdint.h>\nint64_t f(double x) { return (
 def available() -> bool:
     """Whether a working C compiler is on this machine: found, and compiling a file that
     includes the C library's headers."""
-    from sdtrack.codegen.build import ToolchainError
+    from sdtrack.engine.compiler import ToolchainError
 
     try:
         cc, _ = host_cc()
@@ -120,9 +120,9 @@ def native_target() -> str:
 
 @cache
 def host_cc() -> tuple[tuple[str, ...], str]:
-    """The host C compiler's command (:func:`sdtrack.codegen.build.find_cc`) and its
+    """The host C compiler's command (:func:`sdtrack.engine.compiler.find_cc`) and its
     identity."""
-    from sdtrack.codegen.build import find_cc
+    from sdtrack.engine.compiler import find_cc
 
     cc = find_cc()
     return cc, compiler_id(cc)
@@ -148,8 +148,8 @@ def _compile_notice() -> Iterator[None]:
 
 def build(files: dict[str, str], main: str, key_text: str, flags: tuple[str, ...]) -> Path:
     """Compile ``main`` (with the other ``files`` beside it) into a cached shared library."""
-    from sdtrack.codegen.build import run_tool
     from sdtrack.engine.cache import cache_dir
+    from sdtrack.engine.compiler import run_tool
 
     cc, ident = host_cc()
     key = hashlib.sha256("\n".join([__version__, ident, *flags, key_text]).encode())

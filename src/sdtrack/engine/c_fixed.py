@@ -1,6 +1,6 @@
 """The C engine's fixed-point loop: the text :mod:`sdtrack.engine.c_kernel` compiles.
 
-The generated integer-only law of :mod:`sdtrack.codegen` (parameters read at run time, the
+The generated integer-only law of :mod:`sdtrack.deploy` (parameters read at run time, the
 deliverable's own ``sdtrack_step``) as the state machine of the one loop
 ``engine/c/loop.c``, the ADC, the exact float64 hold with the C library's scalar
 ``sin``/``cos`` (so the states are the reference engine's bits), one loop after the other
@@ -12,22 +12,22 @@ from __future__ import annotations
 from typing import Any
 
 from sdtrack import __version__
-from sdtrack.arith.trace import TraceError
-from sdtrack.engine.program import LoopProgram
-from sdtrack.timing import COLUMNS
+from sdtrack.ir.columns import COLUMNS
+from sdtrack.ir.program import LoopProgram
+from sdtrack.ir.trace import TraceError
 
 
 def fixed_kernel_source(lp: LoopProgram, controller: Any, plant: Any,
                         fx: Any) -> tuple[str, str, str]:
-    """The C of a fixed-point loop: the generated integer-only law (:mod:`sdtrack.codegen`,
+    """The C of a fixed-point loop: the generated integer-only law (:mod:`sdtrack.deploy`,
     parameters at run time) as the state machine ``engine/c/loop.c`` calls, with the ADC and
     the timestamps before each step, the exact float64 hold with the C library's scalar
     ``sin``/``cos`` (so the states are the reference engine's bits), one loop after the other
     (CORDIC does not vectorize), nominal or under a timing table. Returns the law's header,
     its source and the kernel's text."""
-    from sdtrack.codegen.emit_c import Context, emit_body
-    from sdtrack.codegen.law import generate
+    from sdtrack.deploy.law import generate
     from sdtrack.engine.c_lanes import export_lines, loop_defines, unit_begin, unit_end
+    from sdtrack.ir.emit_c import Context, emit_body
 
     claw = generate(controller, plant, 1.0, fx, runtime_parameters=True)
     n, p = lp.n_states, lp.n_inputs

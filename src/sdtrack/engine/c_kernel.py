@@ -13,7 +13,7 @@ float64
     (libmvec, <= 4 ulp): about twice the throughput on large batches, the states within
     1e-12 relative of the others (tested), not their bits;
 fixed point
-    :mod:`sdtrack.engine.c_fixed`: the integer-only law of :mod:`sdtrack.codegen` with the
+    :mod:`sdtrack.engine.c_fixed`: the integer-only law of :mod:`sdtrack.deploy` with the
     scalar C library for the float plant, one loop after the other: the states, inputs and
     overflow counts are the reference engine's bits. A type table is compiled in, so each table
     is its own library.
@@ -32,7 +32,7 @@ import numpy as np
 from sdtrack.engine.c_build import batch_rows, build, native_target, packaged_source, run_sliced
 from sdtrack.engine.c_fixed import fixed_kernel_source
 from sdtrack.engine.c_lanes import FLAGS, LANES, LOOP_FILES, VECTOR_DEFINES, kernel_source
-from sdtrack.engine.program import LoopProgram
+from sdtrack.ir.program import LoopProgram
 
 
 def _loop_files() -> dict[str, str]:
@@ -63,7 +63,7 @@ def prebuild(jobs: list[Any]) -> Any:
     import os
     from concurrent.futures import ThreadPoolExecutor
 
-    from sdtrack.engine.program import trace_loop
+    from sdtrack.ir.program import trace_loop
 
     def one(job: Any) -> None:
         try:
@@ -130,7 +130,7 @@ def run_c(lp: LoopProgram, f: Any, states: np.ndarray, inputs: np.ndarray,
     """Every loop through the C engine (the arguments of
     :func:`sdtrack.engine.run.run_reference`, batch first).
 
-    ``timing`` is the table ``(B or 1, N+1, columns)`` of :mod:`sdtrack.timing`
+    ``timing`` is the table ``(B or 1, N+1, columns)`` of :mod:`sdtrack.run.timing`
     (None: the nominal loop); a timed run writes the states at the actual sample instants into
     ``sample_states (B, N+1, n)`` if given. ``vector``: libmvec's sin/cos/atan2 (float64).
 

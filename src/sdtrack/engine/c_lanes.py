@@ -19,10 +19,10 @@ from __future__ import annotations
 from typing import Any
 
 from sdtrack import __version__
-from sdtrack.arith.trace import Program, TraceError
-from sdtrack.codegen.emit_c import c_double, wrap_angle_source
-from sdtrack.engine.program import LoopProgram
-from sdtrack.timing import COLUMNS
+from sdtrack.ir.columns import COLUMNS
+from sdtrack.ir.emit_c import c_double, wrap_angle_source
+from sdtrack.ir.program import LoopProgram
+from sdtrack.ir.trace import Program, TraceError
 
 LANES = 8
 """Loops computed together (two AVX2 vectors of doubles per instruction)."""
@@ -36,7 +36,7 @@ VECTOR_DEFINES = ("-D__FAST_MATH__",)
 arithmetic (no ``-ffast-math``)."""
 if COLUMNS != ("interval", "remaining", "fresh", "offset", "d1", "d2", "run", "pre", "apply",
                "delay", "grid"):  # the TM_* indices of engine/c/loop.c
-    raise ImportError("engine/c/loop.c's timing columns differ from sdtrack.timing")
+    raise ImportError("engine/c/loop.c's timing columns differ from sdtrack.run.timing")
 _BINARY = {"add": "+", "sub": "-", "mul": "*", "div": "/", "lt": "<", "le": "<="}
 
 

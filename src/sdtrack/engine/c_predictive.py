@@ -17,11 +17,11 @@ from typing import Any
 import numpy as np
 
 from sdtrack.engine.c_build import batch_rows, packaged_library, run_sliced
-from sdtrack.timing import COLUMNS
+from sdtrack.ir.columns import COLUMNS
 
 if COLUMNS != ("interval", "remaining", "fresh", "offset", "d1", "d2", "run", "pre", "apply",
                "delay", "grid"):  # the TM_* indices of engine/c/loop.h
-    raise ImportError("engine/c/loop.h's timing columns differ from sdtrack.timing")
+    raise ImportError("engine/c/loop.h's timing columns differ from sdtrack.run.timing")
 
 FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-math-errno", "-fPIC", "-shared")
 _LIB: dict[str, Any] = {}

@@ -1,8 +1,8 @@
 """The timing model's scheduler on the C engine: ``engine/c/schedule.c``, compiled once.
 
-The C file is the statement-for-statement twin of :func:`sdtrack.timing._schedule_loops` (the
+The C file is the statement-for-statement twin of :func:`sdtrack.run.timing._schedule_loops` (the
 same bits, ``tests/test_timing.py``). Where a C compiler works it is what
-:func:`sdtrack.timing.timing_table` runs where a C compiler works (else the Python
+:func:`sdtrack.run.timing.timing_table` runs where a C compiler works (else the Python
 original, one step at a time).
 """
 
@@ -37,13 +37,13 @@ def load() -> Any:
 
 def schedule(offset: np.ndarray, comp: np.ndarray, lost_s: np.ndarray, lost_a: np.ndarray,
              T: float, policy: int, rho: float, tm: np.ndarray) -> None:
-    """Fill ``tm`` as :func:`sdtrack.timing._schedule_loops` does (the same arguments)."""
+    """Fill ``tm`` as :func:`sdtrack.run.timing._schedule_loops` does (the same arguments)."""
     fn = load()
     offset = np.ascontiguousarray(offset, dtype=np.float64)
     comp = np.ascontiguousarray(comp, dtype=np.float64)
     lost_s = np.ascontiguousarray(lost_s, dtype=np.uint8)
     lost_a = np.ascontiguousarray(lost_a, dtype=np.uint8)
-    from sdtrack.timing import COLUMNS
+    from sdtrack.ir.columns import COLUMNS
 
     if not (tm.flags.c_contiguous and tm.dtype == np.float64
             and tm.shape == (*offset.shape, len(COLUMNS))):

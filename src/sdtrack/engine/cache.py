@@ -25,8 +25,8 @@ from types import ModuleType
 from sdtrack import __version__
 
 ENV_VAR = "SDTRACK_CACHE_DIR"
-_RUNTIME_MODULES = ("engine/array_math.py", "arith/intops.py",
-                    "arith/fixedtypes.py", "arith/fixed.py")
+_RUNTIME_MODULES = ("engine/array_math.py", "fixed/intops.py",
+                    "fixed/fixedtypes.py", "fixed/fixed.py")
 _LOADED: dict[str, ModuleType] = {}
 
 

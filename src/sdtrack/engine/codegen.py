@@ -1,6 +1,6 @@
 """The Python reference loop: a traced loop's law, hold step and sampled-data loop as a module.
 
-:func:`module_source` writes a :class:`~sdtrack.engine.program.LoopProgram` as the text of a
+:func:`module_source` writes a :class:`~sdtrack.ir.program.LoopProgram` as the text of a
 Python module with three functions, run on numpy arrays with the batch as a trailing axis
 (the reference engine, ``engine="numpy"``). Its C twin is the C engine's loop
 (:mod:`sdtrack.engine.c_lanes`, :mod:`sdtrack.engine.c_fixed`), which gives its bits
@@ -18,7 +18,7 @@ steady_k, TM, timed, XS)``
     state ``j`` at ``t_k``, every loop of the batch at once. With ``track`` it folds
     the tracking metrics into ``acc`` as it goes (``Z``: the reference positions), and ``X``,
     ``U`` may then be rings of 2 and 1 rows: a metrics-only run keeps no trajectory. With
-    ``timed`` it follows the loop's timing table ``TM`` (:data:`sdtrack.timing.COLUMNS`):
+    ``timed`` it follows the loop's timing table ``TM`` (:data:`sdtrack.run.timing.COLUMNS`):
     actual sample instants, the hold split at the actuation instant, skipped and discarded
     steps, lost samples and actuator messages; ``X`` stays on the nominal grid ``k T`` and
     ``U[k]`` is the input applied at the end of step ``k``; ``XS[k]`` the state at the actual
@@ -34,12 +34,12 @@ every signal's range).
 from __future__ import annotations
 
 from sdtrack import __version__
-from sdtrack.arith.fixedtypes import NumericType
-from sdtrack.arith.formats import TypeTable
-from sdtrack.arith.trace import Layout, Program, TraceError, propagate
-from sdtrack.engine.emit import emit_function
-from sdtrack.engine.program import LoopProgram
-from sdtrack.timing import COLUMNS
+from sdtrack.fixed.fixedtypes import NumericType
+from sdtrack.fixed.formats import TypeTable
+from sdtrack.ir.columns import COLUMNS
+from sdtrack.ir.emit import emit_function
+from sdtrack.ir.program import LoopProgram
+from sdtrack.ir.trace import Layout, Program, TraceError, propagate
 
 FLAVOURS = ("numpy", "strict", "record")
 _TM = {name.upper(): j for j, name in enumerate(COLUMNS)}
@@ -54,8 +54,8 @@ def _numpy_header(intops: str) -> str:
 
 
 _HEADERS = {
-    "numpy": _numpy_header("from sdtrack.arith.intops import NUMPY_INTOPS as I"),
-    "strict": _numpy_header("from sdtrack.arith.fixed import STRICT_INTOPS as I"),
+    "numpy": _numpy_header("from sdtrack.fixed.intops import NUMPY_INTOPS as I"),
+    "strict": _numpy_header("from sdtrack.fixed.fixed import STRICT_INTOPS as I"),
 }
 _HEADERS["record"] = _HEADERS["numpy"]
 
@@ -82,7 +82,7 @@ def _sel(cond: str, a: str, b: str, m: int) -> str:
 
 def _timed_lines(n: int, p: int, speed: int, law_ti: bool,
                  pos: tuple[int, int] = (0, 1)) -> list[str]:
-    """The loop under a timing table ``TM`` (:mod:`sdtrack.timing`), steps ``k = 0 ... N-1``.
+    """The loop under a timing table ``TM`` (:mod:`sdtrack.run.timing`), steps ``k = 0 ... N-1``.
 
     Per step: a late output may be written at the release ``s_k`` (``pre``); the law runs
     (or its state and output are discarded, ``run``) on the sample, or on the previous one if

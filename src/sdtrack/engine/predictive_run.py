@@ -1,6 +1,6 @@
 """Running the multistep predictive law (P1): its per-run inputs and the choice of kernel.
 
-:class:`~sdtrack.controllers.predictive.PredictiveSD` holds the law's parameters and its
+:class:`~sdtrack.laws.predictive.PredictiveSD` holds the law's parameters and its
 per-step inputs (the reference preview, the per-loop constants); this module feeds them to
 its compiled loop, the C file ``engine/c/predictive.c`` (:mod:`sdtrack.engine.c_predictive`).
 The law's solver has no numpy form: without a C compiler it is refused with
@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from sdtrack.engine import c_build
-from sdtrack.timing import COLUMNS
+from sdtrack.ir.columns import COLUMNS
 
 NEEDS_C = ("the predictive law's solver runs compiled C only, and no C compiler works here: "
            "install one (gcc or clang), or the ziglang wheel (pip install \"sdtrack[zig]\") "
@@ -33,7 +33,7 @@ def run_predictive(law: Any, states: np.ndarray, inputs: np.ndarray, refs: list,
     install). Returns, per loop, how many
     subproblems stopped at the pass limit ``qp_passes``.
 
-    ``table`` (B or 1, N+1, len(:data:`sdtrack.timing.COLUMNS`)): the loops' timing tables
+    ``table`` (B or 1, N+1, len(:data:`sdtrack.run.timing.COLUMNS`)): the loops' timing tables
     (None: perfect timing); the loop then follows it
     (the timed loop of ``engine/c/loop.c``), ``states`` stay on the nominal
     grid, ``inputs[:, k]`` is the input applied at the end of step ``k`` and
@@ -56,8 +56,8 @@ def run_predictive(law: Any, states: np.ndarray, inputs: np.ndarray, refs: list,
             np.ascontiguousarray(saturation, dtype=float), law.qp_passes or 0, capped,
             *_timed_args(table, sample_states, law.lost_samples == "predict"))
     parallel = states.shape[0] >= c_build.PARALLEL_FROM
-    from sdtrack.codegen.build import ToolchainError
     from sdtrack.engine import c_predictive
+    from sdtrack.engine.compiler import ToolchainError
     from sdtrack.errors import ParameterError
 
     if engine == "auto":

@@ -15,10 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from sdtrack.arith.fixed import FixedPoint, Overflow, output_scale, overflow_error, quantize_inputs
 from sdtrack.engine import cache, codegen
-from sdtrack.engine.program import LoopProgram, trace_loop
 from sdtrack.errors import ParameterError
+from sdtrack.fixed.fixed import FixedPoint, Overflow, output_scale, overflow_error, quantize_inputs
+from sdtrack.ir.program import LoopProgram, trace_loop
 
 ENGINES = ("auto", "numpy", "c", "c-vector")
 REMOVED_ENGINES = {"numba": "engine='numba' is gone: the C engine ('c', the default where a C "
@@ -59,7 +59,7 @@ class Tracking:
         return cls(np.ascontiguousarray(ref[:, :, 0, :]), acc, steady_k)
 
     def metrics(self, n_samples: int) -> dict[str, np.ndarray]:
-        """The metrics of :func:`sdtrack.metrics.tracking_metrics` from the accumulators
+        """The metrics of :func:`sdtrack.run.metrics.tracking_metrics` from the accumulators
         (the RMS sums sequentially, so it may differ from the full run's in the last ulp)."""
         a = self.acc
         with np.errstate(over="ignore", invalid="ignore"):
@@ -131,7 +131,7 @@ def _timing_rows(lp: LoopProgram, timing: np.ndarray | None, period: float,
     """The timing table the loop follows: the given one; perfect timing for a law that reads
     timing leaves; None (the nominal loop) otherwise."""
     if timing is None and lp.timing_leaves:
-        from sdtrack.timing import perfect_table
+        from sdtrack.run.timing import perfect_table
 
         return perfect_table(period, n_steps)
     return timing
@@ -179,7 +179,7 @@ def run_batch(controller: Any, plant: Any, fx: FixedPoint | None, engine: str,
               sample_states: np.ndarray | None = None) -> tuple[LoopProgram, np.ndarray]:
     """Run every loop; returns the program and the overflow counts ``(B, n_signals)``.
     With ``tracking``, ``states``/``inputs`` may be rings of 2 and 1 steps; ``timing`` is the
-    per-loop table of :func:`sdtrack.timing.timing_table` (None: perfect timing), and
+    per-loop table of :func:`sdtrack.run.timing.timing_table` (None: perfect timing), and
     ``sample_states`` (if given) receives the states at its actual sample instants."""
     lp = trace_loop(controller, plant, fixed=fx is not None)
     counts = np.zeros((states.shape[0], len(lp.signals)), dtype=np.int64)
@@ -217,10 +217,10 @@ def _run_c(lp, f, states, inputs, noise, limits, period, tracking, fx, controlle
     reference engine, which runs it or names what it cannot run."""
     import os
 
-    from sdtrack.arith.trace import TraceError
-    from sdtrack.codegen.build import ToolchainError
     from sdtrack.engine import c_build
     from sdtrack.engine.c_kernel import run_c
+    from sdtrack.engine.compiler import ToolchainError
+    from sdtrack.ir.trace import TraceError
 
     threads = (os.cpu_count() or 1) if states.shape[0] >= c_build.PARALLEL_FROM else 1
     try:
@@ -263,8 +263,8 @@ def _raise_first_overflow(lp, fx, f, x0, noise, limits, period, times, counts, r
     signal = lp.signals[slot]
     k, value = 0, float("nan")
     if signal.startswith("reference."):
-        from sdtrack.arith.fixedtypes import float_to_raw
-        from sdtrack.engine.program import REFERENCE_DERIVATIVES
+        from sdtrack.fixed.fixedtypes import float_to_raw
+        from sdtrack.ir.program import REFERENCE_DERIVATIVES
 
         _, deriv, comp = signal.split(".")
         series = ref[min(b, ref.shape[0] - 1), :, REFERENCE_DERIVATIVES.index(deriv),
@@ -293,7 +293,7 @@ def record_ranges(controller: Any, plant: Any, states: np.ndarray, inputs: np.nd
 def reference_hold(plant: Any) -> Any:
     """The plant's traced hold step as the reference engine runs it, as ``step(x, u, tau)``
     on one loop's scalars (for tests and tools; the loops run the same text)."""
-    from sdtrack.engine.program import trace_hold
+    from sdtrack.ir.program import trace_hold
 
     program, params = trace_hold(plant)
     hold = cache.load(codegen.hold_module_source(program, params)).hold

@@ -14,7 +14,6 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from sdtrack.controllers import CTHold, EstimatorPredictor
 from sdtrack.errors import ParameterError
 from sdtrack.experiments.paper import (
     PAPER_INITIAL_ERROR,
@@ -24,10 +23,11 @@ from sdtrack.experiments.paper import (
     paper_horizon,
 )
 from sdtrack.experiments.tables import write_csv, write_markdown
-from sdtrack.metrics import STEADY_STATE_FROM, fit_loglog_slope
-from sdtrack.plots import save_figure
-from sdtrack.references import Sinusoid
-from sdtrack.simulate import simulate
+from sdtrack.laws import CTHold, EstimatorPredictor
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.metrics import STEADY_STATE_FROM, fit_loglog_slope
+from sdtrack.run.plots import save_figure
+from sdtrack.run.simulate import simulate
 
 DEFAULT_PERIODS = tuple(
     p / 1000 for p in (1, 1.5, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 35, 40)

@@ -16,17 +16,17 @@ from typing import Any
 
 import numpy as np
 
-from sdtrack.arith.fixed import FixedPoint
-from sdtrack.arith.formats import DEFAULT_MARGIN, TypeTable, autoscale, load_type_table
-from sdtrack.controllers import ContinuousLaw, CTHold, DigitalController, EstimatorPredictor
 from sdtrack.engine.c_build import auto_engine
 from sdtrack.errors import ParameterError
 from sdtrack.experiments.tables import metrics_row, write_csv, write_markdown
-from sdtrack.plots import panel_figure, save_figure
-from sdtrack.references import Sinusoid
-from sdtrack.results import SimulationResult
-from sdtrack.simulate import record_ranges, simulate, simulate_continuous
-from sdtrack.systems import Unicycle
+from sdtrack.fixed.fixed import FixedPoint
+from sdtrack.fixed.formats import DEFAULT_MARGIN, TypeTable, autoscale, load_type_table
+from sdtrack.laws import ContinuousLaw, CTHold, DigitalController, EstimatorPredictor
+from sdtrack.model.plants import Unicycle
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.plots import panel_figure, save_figure
+from sdtrack.run.results import SimulationResult
+from sdtrack.run.simulate import record_ranges, simulate, simulate_continuous
 
 PAPER_T_END = 4.0
 PAPER_INITIAL_ERROR = (10.0, 2.0)
@@ -338,7 +338,7 @@ def _prebuild_c():
     takes a fraction of a second; one after the other they would add seconds)."""
     from sdtrack.engine import c_kernel, c_predictive, c_schedule
     from sdtrack.experiments import predictive, timing_study
-    from sdtrack.steering import SteeringSD
+    from sdtrack.laws.steering import SteeringSD
 
     laws = [paper_controller("sd"), paper_controller("cthold"), timing_study.law("sd_ts"),
             timing_study.law("cthold", True),

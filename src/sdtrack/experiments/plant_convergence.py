@@ -23,22 +23,22 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from sdtrack.controllers import ContinuousLaw
-from sdtrack.controllers.general import (
+from sdtrack.experiments.tables import write_csv, write_markdown
+from sdtrack.laws import ContinuousLaw
+from sdtrack.laws.flat import (
     FlatCTHold,
     FlatEstimatorPredictor,
     chain_gains,
     flat_linearizing_input,
     gains_from_poles,
 )
-from sdtrack.estimators import TABLEAUS, get_estimator
-from sdtrack.experiments.tables import write_csv, write_markdown
-from sdtrack.metrics import fit_loglog_slope
-from sdtrack.plantfile import load_plant
-from sdtrack.plots import save_figure
-from sdtrack.references import FigureEight, Reference, Sinusoid
-from sdtrack.simulate import simulate, simulate_continuous
-from sdtrack.systems import FlatPlant
+from sdtrack.model.estimators import TABLEAUS, get_estimator
+from sdtrack.model.plantfile import load_plant
+from sdtrack.model.plants import FlatPlant
+from sdtrack.model.references import FigureEight, Reference, Sinusoid
+from sdtrack.run.metrics import fit_loglog_slope
+from sdtrack.run.plots import save_figure
+from sdtrack.run.simulate import simulate, simulate_continuous
 
 
 @dataclass
@@ -81,7 +81,7 @@ def plant_scenario(name: str) -> PlantScenario:
 
 def estimator_orders(sc: PlantScenario, samples: int = 8) -> dict[str, float]:
     """Fitted slope of the one-step error of ``rk1`` ... ``rk5`` against ``h``."""
-    from sdtrack.arith import FLOAT64
+    from sdtrack.ir import FLOAT64
 
     plant = sc.plant
     ct = simulate_continuous(sc.reference, sc.x0(), sc.t_end, plant=plant,

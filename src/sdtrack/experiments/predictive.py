@@ -14,12 +14,12 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from sdtrack.controllers import CTHold, EstimatorPredictor
-from sdtrack.controllers.predictive import PredictiveSD
 from sdtrack.experiments.paper import PAPER_INITIAL_ERROR, paper_horizon
-from sdtrack.plots import save_figure
-from sdtrack.references import Sinusoid
-from sdtrack.simulate import simulate
+from sdtrack.laws import CTHold, EstimatorPredictor
+from sdtrack.laws.predictive import PredictiveSD
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.plots import save_figure
+from sdtrack.run.simulate import simulate
 
 LIMIT_SETS = (None, (400.0, 60.0), (200.0, 40.0), (400.0, 30.0))
 V_MIN = 0.5
@@ -38,8 +38,8 @@ def limits_label(lim) -> str:
 
 def laws(lim, horizon: int = DEFAULT_H) -> dict:
     """The laws compared: SD (29)-(32) and CT+Hold saturated, the SD law steering within the
-    limits (:mod:`sdtrack.steering`), and (P1) planning within them."""
-    from sdtrack.steering import SteeringSD
+    limits (:mod:`sdtrack.laws.steering`), and (P1) planning within them."""
+    from sdtrack.laws.steering import SteeringSD
 
     return {"sd (29)-(32), saturated": EstimatorPredictor(),
             "ct+hold d=1, saturated": CTHold(),
@@ -101,11 +101,11 @@ def shipped_bounds() -> dict:
 
 def recorded_bounds(period: float = 0.03) -> dict:
     """The bounds of the table's problems, by limit label: the lowest of those recorded on
-    this machine (:mod:`sdtrack.bound_store`: computed by ``sdtrack bound`` or
+    this machine (:mod:`sdtrack.experiments.bound_store`: computed by ``sdtrack bound`` or
     ``benchmarks/bench_predictive.py``) and, at 30 ms, the shipped ones
     (:func:`shipped_bounds`)."""
-    from sdtrack.bound_store import lookup
-    from sdtrack.metrics import STEADY_STATE_FROM
+    from sdtrack.experiments.bound_store import lookup
+    from sdtrack.run.metrics import STEADY_STATE_FROM
 
     ref = paper_reference()
     x0 = ref.initial_state(PAPER_INITIAL_ERROR)
@@ -167,7 +167,7 @@ def write_outputs(out: Path, progress=None, bounds: dict | None = None) -> list[
     """``predictive.md`` (the laws under limits at T = 30 ms, and the error against H and T)
     and ``figure_predictive.{png,pdf}`` into ``out``; returns the table's rows (with the
     bound and ratio of each limit set whose bound is recorded, or given in ``bounds``)."""
-    from sdtrack.results import atomic_write_text
+    from sdtrack.run.results import atomic_write_text
 
     if progress:
         progress("predictive law under limits")

@@ -9,12 +9,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from sdtrack.metrics import METRIC_NAMES, STEADY_STATE_FROM, WINDOW_COLUMN
-from sdtrack.results import SimulationResult, atomic_write_text
+from sdtrack.run.metrics import METRIC_NAMES, STEADY_STATE_FROM, WINDOW_COLUMN
+from sdtrack.run.results import SimulationResult, atomic_write_text
 
 
 def with_window(names: Sequence[str]) -> tuple[str, ...]:
-    """``names`` with :data:`~sdtrack.metrics.WINDOW_COLUMN` right after
+    """``names`` with :data:`~sdtrack.run.metrics.WINDOW_COLUMN` right after
     ``max_error_after_2s_m`` (the window that metric was taken over)."""
     out: list[str] = []
     for n in names:

@@ -1,7 +1,7 @@
 """Timing faults on the paper's scenario: error against jitter and against latency.
 
 For the SD law as written (29)-(32), the SD law with timestamps
-(:mod:`sdtrack.controllers.timestamps`) and CT+Hold, at T = 30 ms and 5 ms:
+(:mod:`sdtrack.laws.timestamps`) and CT+Hold, at T = 30 ms and 5 ms:
 
 * jitter: sample instants uniform in ``[t_k - f T, t_k + f T]``, every loop its own draw;
   CT+Hold with its one-period delay (the paper's);
@@ -21,12 +21,12 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from sdtrack.controllers import CTHold, DigitalController, EstimatorPredictor
 from sdtrack.experiments.tables import write_csv, write_markdown
-from sdtrack.plots import panel_figure
-from sdtrack.references import Sinusoid
-from sdtrack.simulate import simulate
-from sdtrack.timing import Timing, TimingTrace
+from sdtrack.laws import CTHold, DigitalController, EstimatorPredictor
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.plots import panel_figure
+from sdtrack.run.simulate import simulate
+from sdtrack.run.timing import Timing, TimingTrace
 
 PERIODS = (0.030, 0.005)
 JITTER_FRACTIONS = (0.0, 0.05, 0.1, 0.2, 0.3, 0.4)

@@ -13,16 +13,16 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from sdtrack.arith.fixed import FixedPoint
-from sdtrack.arith.fixedtypes import MAX_WORD, MIN_WORD
-from sdtrack.arith.formats import DEFAULT_MARGIN, autoscale
 from sdtrack.errors import ParameterError
 from sdtrack.experiments.paper import PAPER_INITIAL_ERROR, paper_controller, paper_horizon
 from sdtrack.experiments.tables import write_csv, write_markdown
-from sdtrack.metrics import STEADY_STATE_FROM
-from sdtrack.plots import save_figure
-from sdtrack.references import Sinusoid
-from sdtrack.simulate import record_ranges, simulate
+from sdtrack.fixed.fixed import FixedPoint
+from sdtrack.fixed.fixedtypes import MAX_WORD, MIN_WORD
+from sdtrack.fixed.formats import DEFAULT_MARGIN, autoscale
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.metrics import STEADY_STATE_FROM
+from sdtrack.run.plots import save_figure
+from sdtrack.run.simulate import record_ranges, simulate
 
 DEFAULT_WORDS = tuple(range(8, 33))
 WORDLENGTH_COLUMNS = ("controller", "period_s", "word_length", "max_error_after_2s_m",

@@ -42,7 +42,7 @@ static void track_input(double *acc, int j, double u)
     }
 }
 
-#define N_TM 11 /* the columns of the timing table, sdtrack.timing.COLUMNS */
+#define N_TM 11 /* the columns of the timing table, sdtrack.run.timing.COLUMNS */
 #define TM_FRESH 2
 #define TM_OFFSET 3
 #define TM_D1 4

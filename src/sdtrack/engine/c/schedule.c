@@ -1,5 +1,5 @@
 /* The timing model's scheduler: the statement-for-statement twin of
- * sdtrack.timing._schedule_loops (the same bits, tests/test_timing.py). For each loop, step by
+ * sdtrack.run.timing._schedule_loops (the same bits, tests/test_timing.py). For each loop, step by
  * step: the release, the job, the write of its output and what reaches the plant (policy 0
  * skip, 1 hold, 2 abort). Arrays are C-contiguous: offset, comp (B, N+1) doubles, lost_s,
  * lost_a (B, N+1) bytes, tm (B, N+1, SD_COLUMNS) doubles, zero on entry. */

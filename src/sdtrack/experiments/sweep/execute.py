@@ -23,8 +23,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from sdtrack.config.sweep import SweepSpec
 from sdtrack.errors import ConfigError, ParameterError
-from sdtrack.experiments.sweep.spec import SweepSpec
 from sdtrack.experiments.sweep.store import (
     CHUNK_DIR,
     COUNTER_COLUMNS,
@@ -159,10 +159,10 @@ def _encode(v: Any) -> Any:
 @lru_cache(maxsize=64)
 def _type_table(base_json: str, t_end: float):
     """The autoscaled table of a grid point (from its nominal float run)."""
-    from sdtrack.arith.formats import autoscale
-    from sdtrack.experiments.sweep.spec import BaseCase
-    from sdtrack.scenario import build_reference
-    from sdtrack.simulate import record_ranges
+    from sdtrack.config.scenario import build_reference
+    from sdtrack.config.sweep import BaseCase
+    from sdtrack.fixed.formats import autoscale
+    from sdtrack.run.simulate import record_ranges
 
     base = BaseCase.model_validate_json(base_json)
     ref = build_reference(base.reference)
@@ -174,17 +174,17 @@ def _type_table(base_json: str, t_end: float):
 
 
 def _controller(base: Any, k1: Any, k2: Any):
-    from sdtrack.controllers import CTHold, EstimatorPredictor
+    from sdtrack.laws import CTHold, EstimatorPredictor
 
     if base.controller in ("sd", "sd_ts"):
         return EstimatorPredictor(k1, k2, base.estimator, timestamps=base.controller == "sd_ts")
     if base.controller == "predictive":
-        from sdtrack.controllers.predictive import PredictiveSD
+        from sdtrack.laws.predictive import PredictiveSD
 
         return PredictiveSD(base.horizon, limits=base.input_limit, v_min=base.v_min,
                             k1=k1, k2=k2, qp_passes=base.qp_passes)
     if base.controller == "sd_steer":
-        from sdtrack.steering import SteeringSD
+        from sdtrack.laws.steering import SteeringSD
 
         return SteeringSD(base.input_limit or (math.inf, math.inf), base.v_min, k1, k2,
                           base.estimator)
@@ -194,8 +194,8 @@ def _controller(base: Any, k1: Any, k2: Any):
 def check_case(base: Any, engine: str) -> None:
     """Build the law of a case as :func:`run_chunk` does and check what its run asks of it.
 
-    The features are those :func:`sdtrack.simulate.simulate` requires of the law
-    (:func:`sdtrack.controllers.registry.require`: a sweep, a metrics-only run, and timing
+    The features are those :func:`sdtrack.run.simulate.simulate` requires of the law
+    (:func:`sdtrack.laws.registry.require`: a sweep, a metrics-only run, and timing
     or fixed point when the case has them), and the engine the predictive law runs on.
 
     Parameters
@@ -211,7 +211,7 @@ def check_case(base: Any, engine: str) -> None:
         From the law's constructor or the registry, or for the predictive law on
         ``engine = 'numpy'``.
     """
-    from sdtrack.controllers.registry import require
+    from sdtrack.laws.registry import require
 
     law = _controller(base, base.k1, base.k2)
     require(law, "sweep")
@@ -248,16 +248,16 @@ def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
     """Simulate one chunk of a sweep; one row per case (parameters and metrics).
 
     Beside the metrics, a row holds every counter of the run's status channel
-    (:data:`sdtrack.status.COUNTERS`), one column each, named by
+    (:data:`sdtrack.laws.status.COUNTERS`), one column each, named by
     :data:`~sdtrack.experiments.sweep.store.COUNTER_COLUMNS`: the case's own
     ``result.counters[name]`` (0 where the law never counts it).
 
     A pure function of ``(spec, chunk)``: the same inputs give the same bits on any machine
     process or worker.
     """
-    from sdtrack.arith.fixed import FixedPoint
-    from sdtrack.scenario import build_reference
-    from sdtrack.simulate import simulate
+    from sdtrack.config.scenario import build_reference
+    from sdtrack.fixed.fixed import FixedPoint
+    from sdtrack.run.simulate import simulate
 
     spec = _spec_of(spec_json)
     point_index, lo, hi = spec.chunk(chunk)

@@ -11,12 +11,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
+from sdtrack.config.sweep import SweepSpec
 from sdtrack.errors import ConfigError
-from sdtrack.experiments.sweep.spec import SweepSpec
 from sdtrack.experiments.sweep.store import COUNTER_COLUMNS, read_spec
-from sdtrack.metrics import WINDOW_COLUMN
-from sdtrack.plots import save_figure
-from sdtrack.results import atomic_write_text
+from sdtrack.run.metrics import WINDOW_COLUMN
+from sdtrack.run.plots import save_figure
+from sdtrack.run.results import atomic_write_text
 
 ERROR = "max_error_after_2s_m"
 
@@ -68,7 +68,7 @@ def load_results(store: str | Path, partial: bool = False) -> pd.DataFrame:
 def summarize(df: pd.DataFrame, spec: SweepSpec) -> pd.DataFrame:
     """Statistics of the steady-state error per grid point: count, mean, median, p90, p99,
     max, failure rate (diverged or above the failure threshold), the total of every status
-    counter over the point's cases (one column per :data:`sdtrack.status.COUNTERS` name:
+    counter over the point's cases (one column per :data:`sdtrack.laws.status.COUNTERS` name:
     ``qp_capped``, ``averaging_fallback``, ``quadrature_unconverged``, ``overflows``), and
     ``steady_state_from_s``: the start of the window the errors are taken over (the sweep's
     ``steady_state_from``)."""

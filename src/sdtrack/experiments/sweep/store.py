@@ -14,7 +14,7 @@ its historical name whatever the window). Stores written before that column exis
 in their chunks; :func:`with_window` adds it from their ``spec.json`` when they are read.
 
 Every case row also carries the counters of its run's status channel
-(:data:`sdtrack.status.COUNTERS`), one integer column per counter, named by
+(:data:`sdtrack.laws.status.COUNTERS`), one integer column per counter, named by
 :data:`COUNTER_COLUMNS`: the counter's own name, except ``overflows``, stored as
 ``overflow_count`` (its name in the stores written before the other counters were).
 Stores written before carry only ``overflow_count``; :func:`with_counters` adds the other
@@ -35,17 +35,17 @@ from pathlib import Path
 from typing import Any
 
 from sdtrack import __version__
+from sdtrack.config.sweep import SweepSpec
 from sdtrack.errors import ConfigError
-from sdtrack.experiments.sweep.spec import SweepSpec
-from sdtrack.metrics import WINDOW_COLUMN
-from sdtrack.status import COUNTERS
+from sdtrack.laws.status import COUNTERS
+from sdtrack.run.metrics import WINDOW_COLUMN
 
 CHUNK_DIR = "chunks"
 MANIFEST = "manifest.jsonl"
 SPEC = "spec.json"
 COUNTER_COLUMNS: dict[str, str] = {
     name: "overflow_count" if name == "overflows" else name for name in COUNTERS}
-"""The case column of every status counter (:data:`sdtrack.status.COUNTERS`), in its order."""
+"""The case column of every status counter (:data:`sdtrack.laws.status.COUNTERS`), in its order."""
 
 
 def chunk_path(store: str | Path, chunk: int) -> Path:

@@ -1,0 +1,618 @@
+"""Sweep files: grid axes and random axes over the closed loop's parameters.
+
+Example (``examples/sweep_period_wordlength.toml``)::
+
+    name = "period_wordlength"
+    seed = 2026
+    t_end = 4.0            # each period T runs N = round(t_end / T) periods
+    chunk_size = 5000
+
+    [base]                 # every case starts from these
+    controller = "sd"
+    arithmetic = "fixed"
+
+    [grid]                 # full factorial
+    period = [0.01, 0.02, 0.03]
+    word_length = [10, 12, 16]
+
+    [random]               # `samples` draws per grid point
+    samples = 1000
+    initial_error = { distribution = "disk", radius = 10.0 }
+
+Grid axes: ``period``, ``word_length``, ``arithmetic``, ``controller`` (``sd``, ``sd_ts``
+the SD law with timestamps, ``cthold``, ``predictive``, ``sd_steer``), ``estimator``,
+``delay``, ``k1``, ``k2``, ``noise_std`` (one value: the same standard deviation on every
+state component, or a list of 4), ``input_limit`` (pairs), ``initial_error`` (pairs),
+``reference.<parameter>``, ``timing.<field>`` (the fields of
+:class:`sdtrack.config.timing.TimingConfig`; the base case's ``timing`` table holds the
+others), ``horizon`` and ``qp_passes`` (its QP's pass limit; default ``4 * 2H + 4``) for
+``controller = "predictive"`` and ``v_min`` for it and ``"sd_steer"`` (both plan within
+``input_limit``). The timing draws of case ``c`` come from
+``numpy.random.default_rng([timing.seed, sdtrack.run.timing.STREAM, seed, c])``.
+Random axes: ``initial_error`` (``disk`` of a radius, ``uniform``
+box, ``normal``), ``k1``, ``k2``, ``noise_std`` (``uniform`` or ``normal``, scalar).
+Every axis reaches the simulation: an axis is a grid or a random one, not both, and a grid
+axis only some cases use (``word_length``: fixed point; ``delay``: ``cthold``;
+``estimator``: ``sd``, ``sd_ts``, ``sd_steer``; ``horizon``: ``predictive``) needs a case
+that does. The axes a case's law is built from (:data:`LAW_AXES`) act together: every
+distinct combination of their values is built as the case the sweep runs and checked before
+it starts, and the first that cannot run (``controller = 'sd_steer'`` with
+``arithmetic = 'fixed'``) is refused with the values that make it so.
+The samples of grid point ``g`` are drawn in blocks of :data:`DRAW_BLOCK`: block ``b`` from
+``numpy.random.default_rng([seed, g, b])``. A case's numbers do not depend on how the sweep
+is chunked or scheduled, and a chunk draws only the blocks it needs, so its cost does not
+grow with the sweep's size. Nothing is expanded up front: grid points and chunks are
+computed from their index.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+)
+
+from sdtrack.config.scenario import LARGEST, ReferenceConfig, SinusoidConfig, _format_validation
+from sdtrack.config.timing import TimingConfig
+from sdtrack.errors import ConfigError, ParameterError
+from sdtrack.laws.contract import MAX_GAIN
+from sdtrack.laws.predictive import MAX_QP_PASSES
+from sdtrack.model.estimators import ESTIMATOR_NAMES, EXACT_IN_FLOAT64_ONLY
+from sdtrack.validation import integer_input, name_field
+
+PositiveFinite = Annotated[float, Field(strict=True, gt=0, le=LARGEST, allow_inf_nan=False)]
+Finite = Annotated[float, Field(strict=True, ge=-LARGEST, le=LARGEST, allow_inf_nan=False)]
+Gain = Annotated[float, Field(strict=True, gt=0, le=MAX_GAIN, allow_inf_nan=False)]
+
+GRID_AXES = ("period", "word_length", "arithmetic", "controller", "estimator", "delay", "k1",
+             "k2", "noise_std", "input_limit", "initial_error", "horizon", "v_min",
+             "qp_passes")
+RANDOM_AXES = ("initial_error", "k1", "k2", "noise_std")
+KERNEL_AXES = ("period", "word_length", "arithmetic", "controller", "estimator", "delay")
+DRAW_BLOCK = 1024
+"""Samples per random-number block (see the module docstring)."""
+DRAW_SCHEME = f"blocks-{DRAW_BLOCK}"
+"""Part of a store's fingerprint: a store drawn another way cannot be resumed."""
+LAW_AXES = ("controller", "arithmetic", "estimator", "v_min", "qp_passes", "horizon", "delay",
+            "input_limit")
+"""The grid axes a case's law is built from and checked with (the base case's rules across
+fields, the law's constructor, the law registry's features): they act together, and every
+distinct combination of their grid values is checked before the sweep starts."""
+MAX_JOINT_LAW_POINTS = 10_000
+"""Distinct combinations of the :data:`LAW_AXES` values a sweep may have."""
+MAX_JOINT_REFERENCE_POINTS = 10_000
+"""Combinations of the grid values that act together (``reference.*``; ``period`` with
+``timing.*``) a sweep may have: each is validated before it starts."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class BaseCase(_Model):
+    """The parameters of one closed loop (every case starts from these)."""
+
+    controller: Literal["sd", "sd_ts", "cthold", "predictive", "sd_steer"] = "sd"
+    # predictive only
+    horizon: Annotated[int, BeforeValidator(integer_input), Field(ge=1, le=64)] = 10
+    v_min: Finite | None = None  # predictive and sd_steer: V >= v_min
+    qp_passes: Annotated[int, BeforeValidator(integer_input),
+                         Field(ge=1, le=MAX_QP_PASSES)] | None = None  # predictive
+    estimator: str = "rk4"
+    delay: Annotated[int, BeforeValidator(integer_input), Field(ge=0, le=64)] = 1
+    k1: Gain = 14.0
+    k2: Gain = 100.0
+    period: PositiveFinite = 0.03
+    arithmetic: Literal["float64", "fixed"] = "float64"
+    word_length: Annotated[int, BeforeValidator(integer_input), Field(ge=2, le=32)] = 16
+    margin: Annotated[float, Field(strict=True, ge=1, allow_inf_nan=False)] = 2.0
+    initial_error: tuple[Finite, Finite] = (10.0, 2.0)
+    noise_std: tuple[Annotated[float, Field(strict=True, ge=0, le=LARGEST,
+                                            allow_inf_nan=False)], ...] = (0.0,) * 4
+    input_limit: tuple[PositiveFinite, PositiveFinite] | None = None  # None: no saturation
+    reference: ReferenceConfig = SinusoidConfig(type="sinusoid")
+    timing: TimingConfig | None = None
+
+    @field_validator("estimator")
+    @classmethod
+    def _estimator(cls, v: str) -> str:
+        if v.lower() not in ESTIMATOR_NAMES:
+            raise ValueError(f"must be one of {list(ESTIMATOR_NAMES)}, got {v!r}")
+        return v.lower()
+
+    def model_post_init(self, __context: Any) -> None:
+        from sdtrack.laws.registry import refusal
+
+        for feature, asked in (("fixed", self.arithmetic == "fixed"),
+                               ("timing", self.timing is not None)):
+            message = refusal(self.controller, feature) if asked else None
+            if message is not None:
+                raise ValueError(message)
+        if self.v_min is not None and self.controller not in ("predictive", "sd_steer"):
+            raise ValueError("v_min is kept by controller 'predictive' or 'sd_steer' only")
+        if self.qp_passes is not None and self.controller != "predictive":
+            raise ValueError("qp_passes is kept by controller 'predictive' only")
+        if self.arithmetic == "fixed" and self.estimator == "exact":
+            raise ValueError(f"estimator = {EXACT_IN_FLOAT64_ONLY}")
+
+    @field_validator("noise_std", mode="before")
+    @classmethod
+    def _noise(cls, v: Any) -> Any:
+        from sdtrack.validation import is_number
+
+        if isinstance(v, np.ndarray) and v.ndim == 1:
+            v = v.tolist()
+        if is_number(v):
+            return (float(v),) * 4
+        if not isinstance(v, list | tuple):
+            raise ValueError(f"must be one number or a list of 4 numbers, got {v!r}")
+        if len(v) != 4:
+            raise ValueError("must be one number or a list of 4 (one per state component)")
+        return v
+
+
+class Distribution(_Model):
+    distribution: Literal["uniform", "normal", "disk"]
+    low: Finite | tuple[Finite, Finite] | None = None
+    high: Finite | tuple[Finite, Finite] | None = None
+    mean: Finite | tuple[Finite, Finite] | None = None
+    std: Annotated[float, Field(strict=True, ge=0, le=LARGEST, allow_inf_nan=False)] | None = None
+    radius: PositiveFinite | None = None
+
+    def model_post_init(self, __context: Any) -> None:
+        need = {"uniform": ("low", "high"), "normal": ("mean", "std"), "disk": ("radius",)}
+        missing = [k for k in need[self.distribution] if getattr(self, k) is None]
+        if missing:
+            raise ValueError(f"distribution {self.distribution!r} needs {missing}")
+        if self.distribution == "uniform" and np.any(np.asarray(self.low) > np.asarray(self.high)):
+            raise ValueError("uniform: low must be <= high")
+
+    def draw(self, rng: np.random.Generator, n: int, dim: int) -> np.ndarray:
+        """``n`` draws of dimension ``dim`` (1: scalar axis)."""
+        if self.distribution == "disk":
+            if dim != 2:
+                raise ConfigError("distribution 'disk' is for the 2-D initial_error only")
+            r = self.radius * np.sqrt(rng.uniform(0, 1, n))
+            a = rng.uniform(-math.pi, math.pi, n)
+            return np.stack([r * np.cos(a), r * np.sin(a)], axis=-1)
+        if self.distribution == "uniform":
+            out = rng.uniform(np.broadcast_to(self.low, (dim,)), np.broadcast_to(self.high, (dim,)),
+                              (n, dim))
+        else:
+            out = rng.normal(np.broadcast_to(self.mean, (dim,)), self.std, (n, dim))
+        return out
+
+
+class RandomAxes(_Model):
+    samples: Annotated[int, BeforeValidator(integer_input), Field(ge=1, le=10**8)] = 1
+    initial_error: Distribution | None = None
+    k1: Distribution | None = None
+    k2: Distribution | None = None
+    noise_std: Distribution | None = None
+
+    def model_post_init(self, __context: Any) -> None:
+        if self.initial_error is not None and self.initial_error.distribution != "disk" and any(
+            np.ndim(getattr(self.initial_error, k)) not in (0, 1)
+            for k in ("low", "high", "mean") if getattr(self.initial_error, k) is not None
+        ):
+            raise ValueError("initial_error bounds must be numbers or pairs")
+        for k in ("k1", "k2", "noise_std"):
+            d = getattr(self, k)
+            if d is None:
+                continue
+            if d.distribution == "disk":
+                raise ValueError(f"{k}: 'disk' is for initial_error only")
+            if any(np.ndim(getattr(d, b)) != 0 for b in ("low", "high", "mean")
+                   if getattr(d, b) is not None):
+                raise ValueError(f"{k}: low, high and mean must be numbers (a scalar axis)")
+        for k in ("k1", "k2"):
+            d = getattr(self, k)
+            if d is None:
+                continue
+            if d.distribution != "uniform":
+                raise ValueError(f"{k}: a gain must be > 0, and a {d.distribution!r} "
+                                 "distribution can draw values <= 0; use distribution = "
+                                 "'uniform' with low > 0")
+            if not d.low > 0:
+                raise ValueError(f"{k}: a gain must be > 0; uniform needs low > 0, got low = "
+                                 f"{d.low}")
+
+
+class SweepSpec(_Model):
+    """A validated sweep: base case, grid axes, random axes, horizon and chunking."""
+
+    name: Annotated[str, AfterValidator(name_field)] = "sweep"
+    seed: Annotated[int, BeforeValidator(integer_input), Field(ge=0, lt=2**63)] = 0
+    t_end: PositiveFinite = 4.0
+    steady_state_from: Annotated[float, Field(strict=True, ge=0, allow_inf_nan=False)] = 2.0
+    failure_threshold: PositiveFinite = 1.0
+    chunk_size: Annotated[int, BeforeValidator(integer_input), Field(ge=1, le=10**6)] = 10_000
+    engine: Literal["auto", "numpy", "c", "c-vector"] = "auto"
+    """The engine every chunk runs on (:func:`sdtrack.run.simulate.simulate`): ``auto`` gives
+    every engine's bits; ``c-vector`` about twice the throughput, within 1e-12 relative."""
+    base: BaseCase = BaseCase()
+    grid: dict[str, list[Any]] = Field(default_factory=dict)
+    random: RandomAxes = RandomAxes()
+
+    @field_validator("grid", mode="before")
+    @classmethod
+    def _dotted(cls, g: Any) -> Any:
+        """``reference.amplitude = [...]`` written unquoted in ``[grid]`` is a nested TOML
+        table ``{reference = {amplitude = [...]}}``: read it as the axis it means."""
+        for table in ("reference", "timing"):
+            if isinstance(g, dict) and isinstance(g.get(table), dict):
+                g = dict(g)
+                for k, v in g.pop(table).items():
+                    g[f"{table}.{k}"] = v
+        return g
+
+    @field_validator("grid")
+    @classmethod
+    def _grid(cls, g: dict[str, list[Any]]) -> dict[str, list[Any]]:
+        for axis, values in g.items():
+            if axis.startswith("timing.") and axis[7:] not in TimingConfig.model_fields:
+                raise ValueError(f"unknown grid axis {axis!r}; timing axes: "
+                                 f"{['timing.' + f for f in TimingConfig.model_fields]}")
+            if axis not in GRID_AXES and not axis.startswith(("reference.", "timing.")):
+                raise ValueError(f"unknown grid axis {axis!r}; allowed: {list(GRID_AXES)}, "
+                                 "reference.<parameter> and timing.<field>")
+            if not isinstance(values, list) or not values:
+                raise ValueError(f"grid axis {axis!r} needs a non-empty list of values")
+        return g
+
+    def model_post_init(self, __context: Any) -> None:
+        # an axis must reach the simulation: a random axis replaces the grid's values of the
+        # same name, and a law's or the fixed point's own axis does nothing without them
+        both = [a for a in RANDOM_AXES if a in self.grid and getattr(self.random, a)]
+        if both:
+            raise ValueError(f"{both} are both grid and random axes: the random draws would "
+                             "replace the grid's values; keep one of each")
+        laws = set(self.grid.get("controller", [self.base.controller]))
+        for axis, used, by in (
+                ("word_length", "fixed" in self.grid.get("arithmetic", [self.base.arithmetic]),
+                 "arithmetic = 'fixed'"),
+                ("delay", "cthold" in laws, "controller 'cthold'"),
+                ("estimator", bool(laws & {"sd", "sd_ts", "sd_steer"}),
+                 "controller 'sd', 'sd_ts' or 'sd_steer'"),
+                ("horizon", "predictive" in laws, "controller 'predictive'")):
+            if axis in self.grid and not used:
+                raise ValueError(f"grid axis {axis!r} is used by {by} only, and no case of "
+                                 "this sweep has it: every case would be the same")
+        # every grid value must give a valid case. The axes the law is built from act
+        # together (LAW_AXES): every distinct combination of theirs is built as the case
+        # the sweep runs and checked, below. The others are independent of them and of one
+        # another, so they are checked value by value, never by expanding the grid; the
+        # reference's parameters, and the timing's limits with the period, act together:
+        # their combinations are checked jointly.
+        # (the base case's law is built here only when no law axis replaces its values)
+        build = not any(a in self.grid for a in LAW_AXES)
+        for axis, values in self.grid.items():
+            if axis not in LAW_AXES:
+                for v in values:
+                    self._check_point({axis: v}, law=build)
+        self._check_point({}, law=build)
+        law = self._check_law_combinations()
+        # axes that act together are checked on every combination: the reference's
+        # parameters (with the largest v_min, which must stay below the reference's speed,
+        # on a law that keeps it), and the timing's limits, which depend on the period
+        joint = {"reference": [a for a in self.grid if a.startswith("reference.")],
+                 "timing": [a for a in self.grid if a == "period" or a.startswith("timing.")]}
+        for what, axes in joint.items():
+            if len(axes) < (1 if what == "reference" else 2):
+                continue
+            n = math.prod(len(self.grid[a]) for a in axes)
+            if n > MAX_JOINT_REFERENCE_POINTS:
+                raise ValueError(
+                    f"the {what} axes {axes} combine into {n:,} cases, each checked before "
+                    f"the sweep starts; at most {MAX_JOINT_REFERENCE_POINTS:,}: use fewer "
+                    "values")
+            fixed = law if what == "reference" else {}
+            for i in range(n):
+                self._check_point({**_unravel({a: self.grid[a] for a in axes}, i), **fixed},
+                                  law=False)
+        # the longest horizon must fit the shortest run
+        if "predictive" in self.grid.get("controller", [self.base.controller]):
+            h = max(self.grid.get("horizon", [self.base.horizon]))
+            p = max(self.grid.get("period", [self.base.period]))
+            n = max(round(self.t_end / p), 1)
+            if h > n:
+                raise ValueError(f"horizon H = {h} is longer than the run's {n} periods at "
+                                 f"period = {p:g} s (t_end = {self.t_end:g} s); choose H in "
+                                 f"[1, {n}]")
+        if self.steady_state_from >= self.t_end:
+            raise ValueError(f"steady_state_from = {self.steady_state_from} s must lie before "
+                             f"t_end = {self.t_end} s")
+
+    # ---- expansion -----------------------------------------------------------------------
+
+    @property
+    def axes(self) -> tuple[str, ...]:
+        return tuple(self.grid)
+
+    def _check_point(self, point: dict[str, Any], *, law: bool = True) -> None:
+        """Refuse the case of ``point`` (grid values over the base case), naming it."""
+        reason = self._refusal(point, law=law)
+        if reason is not None:
+            raise ValueError(f"grid point {point or '(base)'}: {reason}")
+
+    def _refusal(self, point: dict[str, Any], *, law: bool = True, reference: bool = True,
+                 timing: bool = True) -> str | None:
+        """Why the case of ``point`` cannot run (None: it can).
+
+        The case is built as :func:`~sdtrack.experiments.sweep.execute.run_chunk` builds it
+        (:meth:`case_base`; with ``law``, its law too, by
+        :func:`~sdtrack.experiments.sweep.execute.check_case`); ``reference`` and ``timing``
+        also check its reference over the run and its timing against its period.
+        """
+        from sdtrack.config.scenario import build_reference
+        from sdtrack.errors import SdtrackError
+        from sdtrack.experiments.sweep.execute import check_case
+
+        try:
+            base = self.case_base(point)
+        except ValidationError as err:
+            return "; ".join((f"{'.'.join(map(str, e['loc']))}: " if e["loc"] else "")
+                             + e["msg"].removeprefix("Value error, ") for e in err.errors())
+        if law:
+            try:
+                check_case(base, self.engine)
+            except SdtrackError as err:
+                return str(err)
+        if reference:
+            try:
+                ref = build_reference(base.reference)
+                ref.initial_state(base.initial_error)
+                if ref.domain[0] > 0:
+                    raise ParameterError(f"the reference starts at t = {ref.domain[0]:g} s, "
+                                         "after t = 0")
+                if ref.domain[1] < self.t_end:
+                    raise ParameterError(f"the reference ends at t = {ref.domain[1]:g} s, "
+                                         f"before t_end = {self.t_end:g} s")
+                if base.v_min is not None and base.controller in ("predictive", "sd_steer"):
+                    from sdtrack.laws.predictive import check_speed_bound
+
+                    check_speed_bound(ref, base.v_min, self.t_end)
+            except (SdtrackError, TypeError) as err:
+                return f"reference: {err}"
+        if timing and base.timing is not None:
+            try:
+                base.timing.check(base.period, max(round(self.t_end / base.period), 1))
+            except SdtrackError as err:
+                return str(err)
+        return None
+
+    def _check_law_combinations(self) -> dict[str, Any]:
+        """Refuse the first combination of the grid's :data:`LAW_AXES` values whose case
+        cannot run; return the combination (values of the law axes in the grid) the
+        reference's combinations are checked with: a law that keeps ``v_min``, with the
+        largest ``v_min`` of the grid.
+
+        Every distinct combination is checked once (not every grid point): the other axes
+        do not change whether a law can be built and run. A ``timing.*`` axis takes its
+        first value (whether the case has a timing is what matters to its law); the
+        reference is checked here only when no ``reference.*`` axis replaces the base's.
+        """
+        axes = [a for a in LAW_AXES if a in self.grid]
+        if not axes:
+            return {}
+        values = {a: _distinct(self.grid[a]) for a in axes}
+        n = math.prod(len(v) for v in values.values())
+        if n > MAX_JOINT_LAW_POINTS:
+            raise ValueError(f"the law axes {axes} combine into {n:,} distinct cases, each "
+                             "checked before the sweep starts; at most "
+                             f"{MAX_JOINT_LAW_POINTS:,}: use fewer values")
+        timing = {a: v[0] for a, v in self.grid.items() if a.startswith("timing.")}
+        check_reference = not any(a.startswith("reference.") for a in self.grid)
+
+        def refusal(combo: dict[str, Any]) -> str | None:
+            return self._refusal({**combo, **timing}, reference=check_reference,
+                                 timing=False)
+
+        best: dict[str, Any] = {}
+        best_floor = -math.inf
+        for i in range(n):
+            combo = _unravel(values, i)
+            reason = refusal(combo)
+            if reason is not None:
+                culprits = _culprits(combo, values, refusal)
+                named = " with ".join(f"{a} = {v!r}" for a, v in culprits.items())
+                raise ValueError(f"grid: {named}: {reason}")
+            floor = combo.get("v_min", self.base.v_min)
+            keeps = combo.get("controller", self.base.controller) in ("predictive", "sd_steer")
+            if keeps and floor is not None and floor > best_floor:
+                best, best_floor = combo, floor
+        return best or _unravel(values, 0)
+
+    def grid_point(self, index: int) -> dict[str, Any]:
+        """Grid point ``index`` (full factorial, the last axis varying fastest)."""
+        if not 0 <= index < self.n_points:
+            raise IndexError(f"grid point {index} out of range [0, {self.n_points})")
+        return _unravel(self.grid, index)
+
+    def grid_points(self) -> Sequence[dict[str, Any]]:
+        """Every grid point, as a lazy sequence."""
+        return _Lazy(self.n_points, self.grid_point)
+
+    def case_base(self, point: dict[str, Any]) -> BaseCase:
+        """The base case with a grid point's values."""
+        data = self.base.model_dump()
+        ref = dict(data["reference"])
+        timing = dict(data["timing"] or {})
+        for axis, v in point.items():
+            if axis.startswith("reference."):
+                ref[axis.split(".", 1)[1]] = v
+            elif axis.startswith("timing."):
+                timing[axis.split(".", 1)[1]] = v
+            else:
+                data[axis] = v
+        data["reference"] = ref
+        data["timing"] = timing if (timing or data["timing"] is not None) else None
+        return BaseCase.model_validate(data)
+
+    @property
+    def n_points(self) -> int:
+        return math.prod(len(v) for v in self.grid.values())
+
+    @property
+    def n_cases(self) -> int:
+        return self.n_points * self.random.samples
+
+    @property
+    def chunks_per_point(self) -> int:
+        return -(-self.random.samples // self.chunk_size)
+
+    @property
+    def n_chunks(self) -> int:
+        return self.n_points * self.chunks_per_point
+
+    def chunk(self, index: int) -> tuple[int, int, int]:
+        """``(grid point, first sample, end sample)`` of chunk ``index``."""
+        if not 0 <= index < self.n_chunks:
+            raise IndexError(f"chunk {index} out of range [0, {self.n_chunks})")
+        g, j = divmod(index, self.chunks_per_point)
+        lo = j * self.chunk_size
+        return g, lo, min(lo + self.chunk_size, self.random.samples)
+
+    def chunks(self) -> Sequence[tuple[int, int, int]]:
+        """``(grid point, first sample, end sample)`` of every chunk, in order (lazy)."""
+        return _Lazy(self.n_chunks, self.chunk)
+
+    def periods(self) -> list[float]:
+        """The sample periods the sweep runs (the grid's, or the base case's)."""
+        return [float(p) for p in self.grid.get("period", [self.base.period])]
+
+    def draws(self, point: int, lo: int = 0, hi: int | None = None) -> dict[str, np.ndarray]:
+        """The random axes' values of samples ``lo ... hi - 1`` of a grid point.
+
+        Only the blocks of :data:`DRAW_BLOCK` samples that hold them are drawn.
+        """
+        hi = self.random.samples if hi is None else hi
+        if not 0 <= lo <= hi <= self.random.samples:
+            raise IndexError(f"samples [{lo}, {hi}) out of range [0, {self.random.samples}]")
+        parts: dict[str, list[np.ndarray]] = {}
+        first = lo // DRAW_BLOCK
+        for b in range(first, -(-hi // DRAW_BLOCK)):
+            rng = np.random.default_rng([self.seed, point, b])
+            for axis, dim in (("initial_error", 2), ("k1", 1), ("k2", 1), ("noise_std", 1)):
+                d = getattr(self.random, axis)
+                if d is not None:
+                    v = d.draw(rng, DRAW_BLOCK, dim)
+                    parts.setdefault(axis, []).append(v if dim > 1 else v[:, 0])
+        start = lo - first * DRAW_BLOCK
+        out = {k: np.concatenate(v)[start:start + hi - lo] for k, v in parts.items()}
+        if "noise_std" in out:
+            out["noise_std"] = np.abs(out["noise_std"])
+        return out
+
+    def fingerprint(self) -> str:
+        """SHA-256 of the canonical JSON of the spec and the draw scheme (what a store was
+        made from)."""
+        text = json.dumps({"spec": self.model_dump(mode="json"), "draws": DRAW_SCHEME},
+                          sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()
+
+
+class _Lazy(Sequence):
+    """A read-only sequence of ``n`` items computed by ``item(i)``."""
+
+    def __init__(self, n: int, item: Any) -> None:
+        self._n, self._item = n, item
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, i: Any) -> Any:
+        if isinstance(i, slice):
+            return [self._item(j) for j in range(*i.indices(self._n))]
+        if i < 0:
+            i += self._n
+        return self._item(i)
+
+
+_BASE = object()
+"""An axis left at the base case's value (:func:`_culprits`)."""
+
+
+def _distinct(values: list[Any]) -> list[Any]:
+    """``values`` without repeats (first occurrence kept), compared as JSON."""
+    seen: dict[str, Any] = {}
+    for v in values:
+        seen.setdefault(json.dumps(v, sort_keys=True, default=repr), v)
+    return list(seen.values())
+
+
+def _culprits(combo: dict[str, Any], values: dict[str, list[Any]],
+              refusal: Any) -> dict[str, Any]:
+    """The values of ``combo`` that make it invalid: the smallest part of it (found axis by
+    axis) that fails with every combination of the other axes' values, each of them also
+    at the base case's value (an axis whose one grid value is the culprit is named).
+
+    Parameters
+    ----------
+    combo : dict
+        A combination of the law axes that ``refusal`` refuses.
+    values : dict
+        Every axis's distinct values.
+    refusal : callable
+        ``refusal(combination)``: why its case cannot run, or None.
+
+    Returns
+    -------
+    dict
+        The axes kept, with their values in ``combo``, in ``combo``'s order.
+    """
+    kept = dict(combo)
+    for axis in list(combo):
+        trial = {a: v for a, v in kept.items() if a != axis}
+        free = {a: [*values[a], _BASE] for a in values if a not in trial}
+        if all(refusal({**trial, **{a: v for a, v in _unravel(free, i).items()
+                                    if v is not _BASE}}) is not None
+               for i in range(math.prod(len(v) for v in free.values()))):
+            kept = trial
+    return kept or dict(combo)
+
+
+def _unravel(grid: dict[str, list[Any]], index: int) -> dict[str, Any]:
+    """Point ``index`` of the full factorial of ``grid`` (the last axis varying fastest)."""
+    point = {}
+    for axis in reversed(list(grid)):
+        index, j = divmod(index, len(grid[axis]))
+        point[axis] = grid[axis][j]
+    return dict(reversed(list(point.items())))
+
+
+def parse_sweep(data: dict, source: str = "sweep") -> SweepSpec:
+    """Validate a sweep dictionary; raise :class:`ConfigError` naming each bad field."""
+    try:
+        return SweepSpec.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_format_validation(err, source).replace("invalid scenario",
+                                                                  "invalid sweep")) from None
+
+
+def load_sweep(path: str | Path) -> SweepSpec:
+    """Read and validate a sweep TOML file (a timing trace is found relative to it)."""
+    from sdtrack.validation import read_toml
+
+    data = read_toml(path, "sweep file")
+    if not data:
+        raise ConfigError(f"{path}: the sweep file is empty; give its [base] case, [grid] "
+                          "axes or [random] axes (docs/sweeps.md)")
+    base = data.get("base")
+    timing = base.get("timing") if isinstance(base, dict) else None
+    if isinstance(timing, dict) and isinstance(timing.get("trace"), str):
+        timing["trace"] = str((Path(path).parent / timing["trace"]).resolve())
+    return parse_sweep(data, str(path))

@@ -1,0 +1,418 @@
+"""Processor in the loop: the integer step on an emulated Cortex-M4.
+
+:func:`run_pil` generates the fixed-point law, cross-compiles it for ARM Cortex-M4 (Thumb-2,
+``arm-none-eabi-gcc -Os``, newlib with semihosting), links it with a start-up file, a linker
+script for QEMU's ``mps2-an386`` board and a program that replays the simulation's raw samples
+(``y_k`` through the ADC, the reference samples), runs it under ``qemu-system-arm`` and
+compares every raw output with the simulation's, bit for bit. It reports:
+
+flash
+    the program's code and constant bytes minus those of the same program with a stub law
+    (so the law's share, the compiler-runtime routines it pulls in included), built as a
+    board would: the integer step alone (:data:`LAW_ONLY`);
+RAM
+    ``sizeof(sdtrack_state)``, which the caller provides, and the law's own static data (none);
+stack
+    the deepest call chain from ``sdtrack_step`` in gcc's ``-fcallgraph-info=su`` report;
+instructions per step
+    from the SysTick count under ``-icount shift=0`` (one instruction per virtual ns, SysTick
+    at the board's 25 MHz: 40 instructions per tick), an estimate to within one tick per step.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sdtrack.deploy.law import CLaw, generate
+from sdtrack.engine.compiler import STRICT_FLAGS, ToolchainError, harness_file, run_tool
+from sdtrack.errors import ParameterError
+from sdtrack.fixed.fixedtypes import overflow_code, rounding_code
+
+CROSS_GCC = "arm-none-eabi-gcc"
+CROSS_SIZE = "arm-none-eabi-size"
+QEMU = "qemu-system-arm"
+TARGET_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-Os")
+QEMU_ARGS = ("-M", "mps2-an386", "-cpu", "cortex-m4", "-nographic", "-semihosting-config",
+             "enable=on,target=native", "-icount", "shift=0")
+INSTRUCTIONS_PER_TICK = 40  # SysTick at 25 MHz, one instruction per ns under -icount shift=0
+LAW_ONLY = ("-DSDTRACK_NO_F64", "-DSDTRACK_NO_NAMES")
+"""The board build: the integer step alone (no double wrapper, no signal-name strings)."""
+DEBIAN_PACKAGES = "gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm"
+
+
+def cross_tools() -> dict[str, str]:
+    """The cross compiler, ``size`` and QEMU (and newlib's semihosting specs), or a
+    :class:`ToolchainError` naming what is missing and the Debian packages that provide it."""
+    tools = {t: shutil.which(t) for t in (CROSS_GCC, CROSS_SIZE, QEMU)}
+    missing = [t for t, path in tools.items() if path is None]
+    if not missing:
+        specs = run_tool([str(tools[CROSS_GCC]), "-print-file-name=rdimon.specs"],
+                         "asking the cross compiler for newlib").stdout.strip()
+        if not Path(specs).is_file():  # gcc-arm-none-eabi only suggests newlib
+            missing.append("newlib's rdimon.specs")
+    if missing:
+        raise ToolchainError(f"PIL needs {', '.join(missing)} (Debian: apt-get install "
+                             f"{DEBIAN_PACKAGES})")
+    return {t: str(p) for t, p in tools.items()}
+
+
+def cross_available() -> bool:
+    """Whether :func:`cross_tools` finds everything PIL needs."""
+    try:
+        cross_tools()
+    except ToolchainError:
+        return False
+    return True
+
+
+@dataclass
+class PilResult:
+    """A PIL run: the target's raw outputs beside the simulation's, and the footprint."""
+
+    outputs_target: np.ndarray  # (N, p) raw
+    outputs_sim: np.ndarray  # (N, p) raw
+    input_names: tuple[str, ...]
+    flash_bytes: int
+    state_bytes: int
+    static_ram_bytes: int
+    stack_bytes: int
+    instructions_per_step: float
+    overflows_target: dict[str, int]
+    overflows_sim: dict[str, int]
+    claw: CLaw
+    fixed_point = True  # raw integer outputs, compared bit for bit
+
+    def mismatch(self) -> dict[str, int]:
+        """Per input: the largest ``|raw_target - raw_sim|`` (LSB)."""
+        d = np.abs(self.outputs_target - self.outputs_sim)
+        return {n: int(d[:, j].max()) if d.size else 0
+                for j, n in enumerate(self.input_names)}
+
+    @property
+    def bit_true(self) -> bool:
+        return all(v == 0 for v in self.mismatch().values()) and \
+            self.overflows_target == self.overflows_sim
+
+    @property
+    def passed(self) -> bool:
+        """The integer step passes only bit for bit."""
+        return self.bit_true
+
+    def report(self) -> str:
+        lines = [f"{n}: max mismatch {v} LSB over {len(self.outputs_sim)} steps"
+                 for n, v in self.mismatch().items()]
+        same = self.overflows_target == self.overflows_sim
+        lines += [f"overflow counts: {'same as' if same else 'DIFFERENT from'} the simulation",
+                  *footprint_lines(self)]
+        return "\n".join(lines)
+
+
+def footprint_lines(res: Any, flash_note: str = "", state_note: str = "",
+                    stack_note: str = "", step_note: str = "") -> list[str]:
+    """The footprint part of a PIL report (flash, RAM, stack, instructions per step), each
+    line with what it counts; ``*_note`` adds to a line's parenthesis."""
+    return [f"flash: {res.flash_bytes} B (the law's code and constants{flash_note}, "
+            "Cortex-M4 -Os)",
+            f"RAM: {res.state_bytes} B of sdtrack_state{state_note}, "
+            f"{res.static_ram_bytes} B static",
+            f"stack: {res.stack_bytes} B (deepest call chain from sdtrack_step{stack_note})",
+            f"instructions per step: ~{res.instructions_per_step:.0f} (QEMU icount"
+            f"{step_note})"]
+
+
+def raw_samples(claw: CLaw, states: np.ndarray, ref: np.ndarray,
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """The raw ``y_k`` (through the ADC) and ``ref`` of each step, as the f64 API computes
+    them: ``(N, nx)`` and ``(N, 2, nder, 2)`` int64."""
+    from sdtrack.fixed.intops import NUMPY_INTOPS as I
+
+    n_steps = ref.shape[0] - 1
+
+    def q(values: np.ndarray, t: Any, limit_adc: bool) -> np.ndarray:
+        mode, ov = rounding_code(t.rounding), overflow_code(t.overflow)
+        if limit_adc:
+            cnt = np.zeros((1, values.size), dtype=np.int64)
+            return np.asarray(I.adc(values, t.fraction_length, mode, t.word_length,
+                                    int(t.signed), ov, cnt, 0), dtype=np.int64)
+        from sdtrack.fixed.fixedtypes import float_to_raw
+
+        return np.asarray(float_to_raw(values, t)[0], dtype=np.int64)
+
+    y = np.stack([q(states[:n_steps, j], t, True)
+                  for j, t in enumerate(claw.measurement_types)], axis=-1)
+    r = np.zeros((n_steps, 2, claw.n_der, 2), dtype=np.int64)
+    for (j, m), t in claw.reference_types.items():
+        raw = q(ref[:, j, m], t, False)
+        r[:, 0, j, m] = raw[:-1]
+        r[:, 1, j, m] = raw[1:]
+    return y, r
+
+
+def _c_array(name: str, ctype: str, dims: str, values: np.ndarray) -> str:
+    def nest(a: np.ndarray) -> str:
+        if a.ndim == 1:
+            return "{" + ", ".join(str(int(v)) for v in a) + "}"
+        return "{" + ", ".join(nest(b) for b in a) + "}"
+
+    rows = ",\n    ".join(nest(v) for v in values)
+    return f"static const {ctype} {name}{dims} = {{\n    {rows}}};\n"
+
+
+def _stack_depth(ci: str, root: str = "sdtrack_step") -> int:
+    """The deepest stack of a call chain from ``root`` in a gcc ``.ci`` call graph (bytes of
+    the functions gcc reports; runtime routines without a report count 0)."""
+    size = {m.group(1): int(m.group(2)) for m in re.finditer(
+        r'node: \{ title: "([^"]+)" label: "[^"]*\\n(\d+) bytes', ci)}
+    calls: dict[str, set[str]] = {}
+    for m in re.finditer(r'edge: \{ sourcename: "([^"]+)" targetname: "([^"]+)"', ci):
+        calls.setdefault(m.group(1), set()).add(m.group(2))
+
+    def deepest(f: str, seen: frozenset) -> int:
+        if f in seen:  # the generated code has no recursion; guard anyway
+            raise ToolchainError(f"recursion through {f} in the generated code")
+        return size.get(f, 0) + max((deepest(g, seen | {f}) for g in calls.get(f, ())),
+                                    default=0)
+
+    return deepest(root, frozenset())
+
+
+def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: float, *,
+            plant: Any, arithmetic: Any, workdir: str | Path | None = None,
+            title: str = "", timeout: float = 120.0, input_limits: Any = None,
+            timing: Any = None, float32: bool = False) -> PilResult:
+    """Replay the simulation's samples through the generated integer step on QEMU.
+
+    Under ``timing`` (:class:`sdtrack.run.timing.Timing`) the replay is the timed run's: each step
+    gets the sample the law read (the one at the actual sample instant, or the previous one
+    when it was lost) and, for a timestamp-aware law, its raw timestamps; the board discards
+    the state of a step the simulation discarded; the applied inputs are rebuilt from the
+    board's outputs by the same release and actuation events, and compared with the
+    simulation's.
+
+    Parameters
+    ----------
+    controller, reference, x0, period, t_end, plant, arithmetic, timing
+        As for :func:`sdtrack.run.simulate.simulate`; ``arithmetic`` must be fixed point.
+    workdir : path, optional
+        Where the C, the objects and the image are written (default: a temporary folder).
+    timeout : float
+        Seconds the emulator may run.
+    float32 : bool
+        The predictive law's float build on the M4's FPU (that law only).
+    """
+    from sdtrack.deploy.law import engine_law
+    from sdtrack.ir.trace import TraceError
+    from sdtrack.laws.registry import require
+    from sdtrack.run.simulate import reference_grid, simulate
+
+    require(controller, "pil")
+    from sdtrack.laws.predictive import PredictiveSD
+
+    if isinstance(controller, PredictiveSD):  # not traced: its solver's own C text
+        from sdtrack.deploy.predictive import run_predictive_pil
+
+        return run_predictive_pil(controller, reference, x0, period, t_end, plant=plant,
+                                  input_limits=input_limits, timing=timing, workdir=workdir,
+                                  title=title, timeout=max(timeout, 600.0), float32=float32)
+    if float32:
+        raise ParameterError("float32=True (--float32): PIL runs the integer-only step of "
+                             "this law; float32 applies to the predictive law only")
+    try:
+        engine_law(controller, plant)  # a traced law, or why there is no C for it
+    except TraceError as err:
+        raise ParameterError(f"PIL runs the generated step of a traced law: {err}") from None
+    if arithmetic is None:
+        raise ParameterError("PIL runs the integer-only step: give a fixed-point scenario "
+                             "(arithmetic = 'fixed'; the laws sd and cthold)")
+    tools = cross_tools()
+    sim = simulate(controller, reference, x0, period, t_end, plant=plant,
+                   arithmetic=arithmetic, input_limits=input_limits, timing=timing)
+    claw = generate(controller, plant, period, arithmetic, title=title)
+    ref = reference_grid([reference], sim.times)[0, :, :claw.n_der, :]
+    n_steps = len(sim.times) - 1
+    table = _timing_rows(timing, claw, period, n_steps)
+    sampled = np.asarray(sim.states if sim.sample_states is None else sim.sample_states)
+    if table is not None:  # the sample the law read: the previous one when it was lost
+        from sdtrack.ir.columns import COLUMNS
+
+        fresh = table[:, COLUMNS.index("fresh")] > 0.5
+        sampled = sampled.copy()
+        for k in range(1, n_steps):
+            if not fresh[k]:
+                sampled[k] = sampled[k - 1]
+    y, r = raw_samples(claw, sampled, ref)
+    ti = (None if table is None or not claw.timing_leaves
+          else raw_timestamps(claw, table, arithmetic.table))
+    lsb = np.array([t.lsb for t in claw.input_types])
+    limits = None if input_limits is None else np.broadcast_to(
+        np.asarray(input_limits, dtype=float), lsb.shape)
+    expected = np.asarray(sim.inputs) / lsb
+    if not np.all(np.isfinite(expected)):
+        raise ParameterError("the simulation's inputs are not finite; PIL replays runs whose "
+                             "outputs are numbers")
+    expected = np.rint(expected).astype(np.int64)
+    # The ADC and the reference quantizer run on the host here (raw_samples): the target
+    # counts what the integer step itself saturates.
+    over_sim = {s: 0 if s.startswith(("measurement.", "reference.", "timing.")) else
+                int(np.sum(sim.overflow_counts.get(s, 0))) for s in claw.signals}
+    replay = _Replay(y, r, ti, table)
+    if workdir is None:
+        with tempfile.TemporaryDirectory(prefix="sdtrack-pil-") as tmp:
+            return _build_and_run(Path(tmp), tools, claw, replay, expected, over_sim, plant,
+                                  timeout, limits)
+    folder = Path(workdir)
+    folder.mkdir(parents=True, exist_ok=True)
+    return _build_and_run(folder, tools, claw, replay, expected, over_sim, plant, timeout,
+                          limits)
+
+
+def _timing_rows(timing: Any, claw: CLaw, period: float, n_steps: int) -> np.ndarray | None:
+    """The run's timing table ``(N+1, columns)``: the scenario's draw (one loop), perfect
+    timing for a timestamp-aware law, None for the nominal loop."""
+    from sdtrack.run.timing import perfect_table
+
+    if timing is not None and not timing.perfect:
+        return timing.table(period, n_steps, 1)[0]
+    return perfect_table(period, n_steps)[0] if claw.timing_leaves else None
+
+
+def raw_timestamps(claw: CLaw, table: np.ndarray, types: Any) -> np.ndarray:
+    """The raw timestamps of each step ``(N, n_ti)``, through the ADC of their
+    ``timing.<name>`` types, as ``sdtrack_set_timestamps`` quantizes them."""
+    from sdtrack.fixed.intops import NUMPY_INTOPS as I
+    from sdtrack.ir.columns import COLUMNS
+
+    cols = []
+    for name in claw.timing_leaves:
+        t = types[f"timing.{name}"]
+        values = table[:-1, COLUMNS.index(name)]
+        cnt = np.zeros((1, values.size), dtype=np.int64)
+        cols.append(np.asarray(I.adc(values, t.fraction_length, rounding_code(t.rounding),
+                                     t.word_length, int(t.signed), overflow_code(t.overflow),
+                                     cnt, 0), dtype=np.int64))
+    return np.stack(cols, axis=-1)
+
+
+@dataclass
+class _Replay:
+    """What the board replays: raw samples, references and timestamps, and the timing table
+    (None: the nominal loop)."""
+
+    y: np.ndarray
+    r: np.ndarray
+    ti: np.ndarray | None
+    table: np.ndarray | None
+
+    def data(self) -> str:
+        text = (f"#define PIL_STEPS {len(self.y)}\n"
+                + _c_array("pil_y", "sdtrack_raw", "[PIL_STEPS][SDTRACK_NX]", self.y)
+                + _c_array("pil_ref", "sdtrack_raw",
+                           "[PIL_STEPS][2][SDTRACK_NDER][SDTRACK_NZ]", self.r))
+        if self.table is not None:
+            from sdtrack.ir.columns import COLUMNS
+
+            run = (self.table[:-1, COLUMNS.index("run")] > 0.5).astype(np.int64)
+            run[0] = 1  # the first step initializes the law
+            text = ("#define PIL_TIMED 1\n" + text
+                    + "static const unsigned char pil_run[PIL_STEPS] = {"
+                    + ", ".join(str(int(v)) for v in run) + "};\n")
+        if self.ti is not None:
+            text += _c_array("pil_ti", "sdtrack_raw", "[PIL_STEPS][SDTRACK_NTI]", self.ti)
+        return text
+
+    def applied(self, outputs: np.ndarray, lsb: np.ndarray,
+                limits: np.ndarray | None) -> np.ndarray:
+        """The raw inputs the plant got at the end of each step: the board's ``outputs``
+        through the actuator saturation and, under timing, the events of the timed loop
+        (``sdtrack.engine.codegen._timed_lines``): a late output released at ``s_k``, the
+        pending output applied at the actuation, a discarded step's output dropped."""
+        lim = np.full(lsb.shape, np.inf) if limits is None else limits
+        real = outputs * lsb
+        m = np.where(-lim > real, -lim, real)
+        clipped = np.where(lim < m, lim, m)
+        if self.table is not None:
+            from sdtrack.ir.columns import COLUMNS
+
+            c = {name: COLUMNS.index(name) for name in ("pre", "run", "apply")}
+            q = clipped[0]
+            a = q
+            rows = []
+            for k, tk in enumerate(self.table[:-1]):
+                if k > 0:
+                    if tk[c["pre"]] > 0.5:
+                        a = q
+                    if tk[c["run"]] > 0.5:
+                        q = clipped[k]
+                if tk[c["apply"]] > 0.5:
+                    a = q
+                rows.append(a)
+            clipped = np.array(rows)
+        return np.rint(clipped / lsb).astype(np.int64)
+
+
+def _build_and_run(folder, tools, claw, replay, expected, over_sim, plant, timeout,
+                   limits=None) -> PilResult:
+    claw.write(folder)
+    for name in ("pil_main.c", "pil_startup.c", "pil_cortex_m4.ld"):
+        (folder / name).write_text(harness_file(name), encoding="utf-8")
+    data = replay.data()
+    (folder / "pil_data.h").write_text(data, encoding="utf-8")
+    gcc = tools[CROSS_GCC]
+    harness = [gcc, *TARGET_FLAGS, "-std=gnu99", "-Wall", "-ffunction-sections", "-c"]
+    run_tool([gcc, *TARGET_FLAGS, *STRICT_FLAGS, *LAW_ONLY, "-ffunction-sections",
+              "-fstack-usage", "-fcallgraph-info=su", "-c", "sdtrack_law.c", "-o",
+              "sdtrack_law.o"], "cross-compiling the generated C", folder)
+    run_tool([*harness, "pil_startup.c", "-o", "pil_startup.o"], "cross-compiling the start-up",
+             folder)
+    run_tool([*harness, "pil_main.c", "-o", "pil_main.o"], "cross-compiling the PIL program",
+             folder)
+    run_tool([*harness, "-DPIL_NO_LAW", "pil_main.c", "-o", "pil_stub.o"],
+             "cross-compiling the PIL baseline", folder)
+    link = [gcc, *TARGET_FLAGS, "--specs=rdimon.specs", "-T", "pil_cortex_m4.ld",
+            "-Wl,--gc-sections"]
+    run_tool([*link, "pil_startup.o", "pil_main.o", "sdtrack_law.o", "-o", "pil.elf"],
+             "linking the PIL image", folder)
+    run_tool([*link, "pil_startup.o", "pil_stub.o", "-o", "pil_stub.elf"],
+             "linking the PIL baseline", folder)
+    flash = _flash(tools, folder / "pil.elf") - _flash(tools, folder / "pil_stub.elf")
+    static = _ram(tools, folder / "sdtrack_law.o")
+    stack = _stack_depth((folder / "sdtrack_law.ci").read_text(encoding="utf-8"))
+    proc = run_tool([tools[QEMU], *QEMU_ARGS, "-kernel", "pil.elf"], "running the emulator",
+                    folder, timeout=timeout)
+    out = proc.stdout
+    rows = [list(map(int, m.group(1).split())) for m in re.finditer(r"^u (.+)$", out, re.M)]
+    got = np.array([row[1:] for row in rows], dtype=np.int64).reshape(-1, claw.n_inputs)
+    if got.shape == expected.shape:  # the target's U_k as the plant got it, as simulated
+        got = replay.applied(got, np.array([t.lsb for t in claw.input_types]), limits)
+    if got.shape != expected.shape:
+        raise ToolchainError(f"the emulated program printed {len(got)} of {len(expected)} "
+                             f"steps: {out.strip().splitlines()[-1:]}")
+    ticks = int(re.search(r"^ticks (\d+)", out, re.M).group(1))
+    state = int(re.search(r"^state (\d+)", out, re.M).group(1))
+    counts = list(map(int, re.search(r"^overflows(.*)$", out, re.M).group(1).split()))
+    return PilResult(got, expected, tuple(plant.input_names), flash, state, static, stack,
+                     ticks * INSTRUCTIONS_PER_TICK / len(expected),
+                     dict(zip(claw.signals, counts, strict=True)), over_sim, claw)
+
+
+def _sizes(tools, path: Path) -> tuple[int, int, int]:
+    proc = run_tool([tools[CROSS_SIZE], str(path)], "measuring the image")
+    text, data, bss = (int(v) for v in proc.stdout.strip().splitlines()[1].split()[:3])
+    return text, data, bss
+
+
+def _flash(tools, path: Path) -> int:
+    text, data, _ = _sizes(tools, path)
+    return text + data
+
+
+def _ram(tools, path: Path) -> int:
+    _, data, bss = _sizes(tools, path)
+    return data + bss

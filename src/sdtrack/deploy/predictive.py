@@ -1,0 +1,676 @@
+"""The predictive law (P1) as C for a board: ``sdtrack codegen`` and SIL for ``PredictiveSD``.
+
+The deliverable ``sdtrack_law.c`` is the simulation's own solver text,
+``engine/c/predictive_solver.c`` (the law's one implementation, which the simulation's C loop
+compiles too), with the law's constants written in and one state machine around it:
+``sdtrack_start`` at ``k = 0`` (the SD law's input (30)-(32) as the initial plan, then
+``first_iterations`` Gauss-Newton steps) and ``sdtrack_step`` at ``k >= 1`` (the estimate
+(29) from the last sample and the last input sent, the plan shifted by one period, then
+``iterations`` steps). Every work array lives in ``sdtrack_state``, sized by the horizon at
+generation: no heap, no recursion, no global mutable state. The reference preview is a
+per-step input: the positions at ``t_k + j T / M``, ``j = 0 ... H M``, and the velocities at
+``t_k ... t_{k+H}``.
+
+SIL (:func:`run_predictive_sil`) compiles it with the strict flags and runs it through
+ctypes in closed loop with the simulation's plant step; in float64 it gives the
+simulation's inputs to 1e-12 relative (measured: bit for bit).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import math
+import re
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sdtrack import __version__
+from sdtrack.errors import ParameterError
+
+
+@dataclass(frozen=True)
+class PredictiveCLaw:
+    """Generated C for the predictive law: ``sdtrack_law.h``, ``sdtrack_law.c`` and a
+    README (the fields :class:`~sdtrack.deploy.law.CLaw` has that a caller reads)."""
+
+    header: str
+    source: str
+    readme: str
+    horizon: int
+    points: int
+    fixed: bool = False
+    real: str = "double"
+    n_states: int = 4
+    n_inputs: int = 2
+    law_name: str = "the multistep predictive SD law (P1)"
+
+    @property
+    def float32_tolerance(self) -> float:
+        """The relative mismatch a ``--float32`` SIL run passes at
+        (:data:`FLOAT32_TOLERANCE`)."""
+        return FLOAT32_TOLERANCE
+
+    def write(self, folder: Path) -> list[Path]:
+        """Write the three files into ``folder`` (which must exist); returns their paths."""
+        from sdtrack.deploy.law import write_law
+
+        return write_law(folder, self.header, self.source, self.readme)
+
+
+def _c(value: float, single: bool = False) -> str:
+    """A literal of the law's real type: the shortest decimal of the double ``value``, or of
+    its float rounding with an ``f`` suffix (``single``, so that the float build has no
+    double constant); ``HUGE_VAL``/``HUGE_VALF`` for an infinite bound."""
+    if math.isinf(value):
+        huge = "HUGE_VALF" if single else "HUGE_VAL"
+        return huge if value > 0 else f"(-{huge})"
+    if single:
+        return repr(float(np.float32(value))) + "f"
+    return repr(float(value))
+
+
+FLOAT32_FLAGS = ("-Wdouble-promotion",)
+"""Added to the strict flags for a float32 build: a float promoted to double (a literal
+without ``f``, a double function) does not compile."""
+
+
+def work_sizes(horizon: int, points: int) -> tuple[int, int]:
+    """``(reals, int64s)`` of the solver's work arrays for ``H``, ``M`` (reals: doubles, or
+    floats in a float32 build), written as numbers into the header; the source checks them
+    against the solver's ``SD_WORK_DOUBLES`` and ``SD_QP_INTS`` at compile time."""
+    n, h = 2 * horizon, horizon
+    rows = 2 * points * horizon + 2
+    qp = n * n + 3 * n + h + h * n + h * h
+    return rows + rows * n + 6 * n + n * n + h + qp, 2 * n + 2 * h
+
+
+def state_bytes(horizon: int, points: int, float32: bool = False) -> int:
+    """``sizeof(sdtrack_state)`` for ``H``, ``M`` with the C ABI's alignment (an ``int64_t``
+    on an 8-byte boundary, as on x86-64 and the ARM EABI): the last sample and input (6
+    reals), the capped count, the reals and int64s of :func:`work_sizes`, ``2 H`` complex."""
+    reals, ints = work_sizes(horizon, points)
+    size = 4 if float32 else 8
+
+    def align(offset: int) -> int:
+        return -(-offset // 8) * 8
+
+    end = align(align(6 * size) + 8 + reals * size) + 8 * ints + 4 * horizon * size
+    return align(end)
+
+
+def generate_predictive(law: Any, period: float, *, float32: bool = False, title: str = "",
+                        input_limits: Any = None) -> PredictiveCLaw:
+    """The C of ``law`` (a :class:`~sdtrack.laws.predictive.PredictiveSD` with scalar
+    gains) at ``period``.
+
+    Parameters
+    ----------
+    law : PredictiveSD
+        One law (scalar gains).
+    period : float
+        The sample period ``T`` (s), written into the C.
+    float32 : bool
+        The solver in ``float`` (``SD_FLOAT32``: float literals, ``sinf`` ... ``sqrtf``, no
+        double operation; a single-precision FPU such as the Cortex-M4's) instead of
+        ``double`` (the simulation's text and bits).
+    title : str
+        A line for the files' comments.
+    input_limits : array-like, optional
+        The actuator saturation after the plan (as :func:`sdtrack.run.simulate.simulate`'s;
+        default the law's own limits, which the plan keeps, so that the clip is a guard).
+
+    Returns
+    -------
+    PredictiveCLaw
+
+    Raises
+    ------
+    ParameterError
+        For per-loop gains, or a bad period or limits.
+    """
+    from sdtrack.engine import zoh_series as zs
+    from sdtrack.engine.c_build import packaged_source
+    from sdtrack.validation import positive_finite
+
+    if law.batch_shape:
+        raise ParameterError(f"the generated predictive law has one k1 and one k2; got gains "
+                             f"of shape {law.batch_shape}")
+    period = positive_finite("period", period)
+    sat = np.broadcast_to(np.asarray(law.limits if input_limits is None else input_limits,
+                                     dtype=float), (2,))
+    if sat.shape != (2,) or np.any(~(sat > 0)):
+        raise ParameterError(f"input_limits must be 2 numbers > 0 (inf for none), got shape "
+                             f"{np.shape(input_limits)}")
+    lim1, lim2, v_min, phi21, phi22 = (float(v) for v in law.plan_rows(period, ())[0])
+    weight = law.effort * (period * period / 2) ** 2
+    h, m = law.horizon, law.points
+    doubles, ints = work_sizes(h, m)
+    real = "float" if float32 else "double"
+
+    def lit(value: float) -> str:
+        return _c(value, float32)
+
+    coef = ", ".join(lit(c) for c in (*zs.SINC, *zs.G, *zs.H))
+    solver_type = ("#define SD_FLOAT32 /* the solver in float: float literals, sinf ... sqrtf */\n"
+                   if float32 else "")
+    what = (f"the multistep predictive SD law (P1), H = {h}, M = {m}, on the unicycle (25), "
+            f"T = {period:g} s" + (f" ({title})" if title else ""))
+    header = f"""/* sdtrack_law.h: generated by sdtrack {__version__}. Do not edit.
+ * {what}.
+ * C99, {real}, no heap, no recursion, no global mutable state. */
+#ifndef SDTRACK_LAW_H
+#define SDTRACK_LAW_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#define SDTRACK_PERIOD {lit(period)}
+#define SDTRACK_NX 4
+#define SDTRACK_NU 2
+#define SDTRACK_H {h}
+#define SDTRACK_M {m}
+#define SDTRACK_PREVIEW (SDTRACK_H * SDTRACK_M + 1)
+#define SDTRACK_WORK_DOUBLES {doubles}
+#define SDTRACK_WORK_INTS {ints}
+
+typedef {real} sdtrack_real; /* the law's real type */
+#define SDTRACK_REAL_BITS {32 if float32 else 64}
+
+#ifndef SDTRACK_CPLX
+#define SDTRACK_CPLX
+typedef struct {{
+    {real} re, im;
+}} sdtrack_cplx;
+#endif
+
+/* The law's state: the last sample it read, the last input it sent, its plan (inside the
+ * work arrays) and its solver's work arrays. */
+typedef struct {{
+    {real} y_prev[SDTRACK_NX];
+    {real} out[SDTRACK_NU];
+    int64_t capped; /* subproblems stopped at the QP's pass limit so far */
+    {real} work[SDTRACK_WORK_DOUBLES];
+    int64_t iwork[SDTRACK_WORK_INTS];
+    sdtrack_cplx dp[2 * SDTRACK_H];
+}} sdtrack_state;
+
+/* k = 0: y the first sample (x, y, V, theta); ref0 = z_d(0), z_d'(0), z_d'(T) (x, y each);
+ * zref[2 j], zref[2 j + 1]: z_d(t_k + j T / M), j = 0 ... H M; zvel[2 i], zvel[2 i + 1]:
+ * z_d'(t_k + i T), i = 0 ... H. Writes U_0 (u1 = V', u2 = theta') into u. */
+void sdtrack_start(sdtrack_state *s, const {real} y[SDTRACK_NX], const {real} ref0[6],
+                   const {real} zref[2 * SDTRACK_PREVIEW], const {real} zvel[2 * (SDTRACK_H + 1)],
+                   {real} u[SDTRACK_NU]);
+
+/* k >= 1: the sample y_k and the preview from t_k; writes U_k. */
+void sdtrack_step(sdtrack_state *s, const {real} y[SDTRACK_NX],
+                  const {real} zref[2 * SDTRACK_PREVIEW], const {real} zvel[2 * (SDTRACK_H + 1)],
+                  {real} u[SDTRACK_NU]);
+
+/* sizeof(sdtrack_state), for callers through a foreign-function interface. */
+size_t sdtrack_state_size(void);
+
+#ifdef SDTRACK_PLANT_STEP
+/* Built with -DSDTRACK_PLANT_STEP: the plant's exact ZOH step over tau (a PIL run's). */
+void sdtrack_plant_step(const {real} x[SDTRACK_NX], const {real} u[SDTRACK_NU], {real} tau,
+                        {real} out[SDTRACK_NX]);
+#endif
+
+#endif
+"""
+    solver = packaged_source("predictive_solver.c")
+    source = f"""/* sdtrack_law.c: generated by sdtrack {__version__}. Do not edit.
+ * {what}.
+ * C99, {real}, no heap, no recursion, no global mutable state. */
+#include "sdtrack_law.h"
+
+{solver_type}{solver}
+/* The state's work arrays are the solver's sizes (a compile error otherwise). */
+typedef char sd_work_doubles_fit[SDTRACK_WORK_DOUBLES == SD_WORK_DOUBLES(SDTRACK_H, SDTRACK_M)
+                                 ? 1 : -1];
+typedef char sd_work_ints_fit[SDTRACK_WORK_INTS == SD_QP_INTS(2 * SDTRACK_H) ? 1 : -1];
+
+static const {real} SD_COEF[3 * N_SERIES] = {{{coef}}};
+static const series SD_SERIES = {{SD_COEF, SD_COEF + N_SERIES, SD_COEF + 2 * N_SERIES}};
+
+#define SD_PERIOD {lit(period)}
+
+static const plan_options SD_OPTIONS = {{
+    {lit(law.damping)}, {lit(weight)}, /* damping, weight */
+    {lit(lim1)}, {lit(lim2)}, {lit(v_min)}, /* the plan's limits and speed floor */
+    {lit(sat[0])}, {lit(sat[1])}, /* the actuator saturation */
+    {lit(phi21)}, {lit(phi22)}, /* Phi_21, Phi_22 of e^(A_d T) (31): the initial guess */
+    {lit(zs.MAX_DV)}, {lit(zs.MAX_DTH)}, /* the trust region per period */
+    {law.iterations}, {law.first_iterations}, {law.qp_passes or 0}}};
+
+static void sd_problem(problem *pb, const {real} *zref, const {real} *zvel)
+{{
+    pb->zref = (const cplx *)(const void *)zref;
+    pb->zvel = (const cplx *)(const void *)zvel;
+    pb->period = SD_PERIOD;
+    pb->terminal = {lit(law.terminal)};
+    pb->n_pts = SDTRACK_M;
+    pb->horizon = SDTRACK_H;
+    pb->c = &SD_SERIES;
+}}
+
+void sdtrack_start(sdtrack_state *s, const {real} y[SDTRACK_NX], const {real} ref0[6],
+                   const {real} zref[2 * SDTRACK_PREVIEW], const {real} zvel[2 * (SDTRACK_H + 1)],
+                   {real} u[SDTRACK_NU])
+{{
+    problem pb;
+    work wk;
+    sd_problem(&pb, zref, zvel);
+    work_layout(&wk, s->work, s->iwork, s->dp, SDTRACK_H, SDTRACK_M);
+    s->capped = plan_start(&pb, &wk, &SD_OPTIONS, y, ref0, s->y_prev, s->out);
+    u[0] = s->out[0];
+    u[1] = s->out[1];
+}}
+
+void sdtrack_step(sdtrack_state *s, const {real} y[SDTRACK_NX],
+                  const {real} zref[2 * SDTRACK_PREVIEW], const {real} zvel[2 * (SDTRACK_H + 1)],
+                  {real} u[SDTRACK_NU])
+{{
+    problem pb;
+    work wk;
+    sd_problem(&pb, zref, zvel);
+    work_layout(&wk, s->work, s->iwork, s->dp, SDTRACK_H, SDTRACK_M);
+    s->capped += plan_step(&pb, &wk, &SD_OPTIONS, y, 0, 0, s->y_prev, s->out);
+    u[0] = s->out[0];
+    u[1] = s->out[1];
+}}
+
+size_t sdtrack_state_size(void)
+{{
+    return sizeof(sdtrack_state);
+}}
+
+#ifdef SDTRACK_PLANT_STEP
+/* The unicycle's exact ZOH step (25), the solver's own, for a processor-in-the-loop run
+ * that closes the loop on the target (sdtrack pil). */
+void sdtrack_plant_step(const {real} x[SDTRACK_NX], const {real} u[SDTRACK_NU], {real} tau,
+                        {real} out[SDTRACK_NX])
+{{
+    zoh_state(&SD_SERIES, x, u[0], u[1], tau, out);
+}}
+#endif
+"""
+    readme = _readme(what, h, m, period, real, state_bytes(h, m, float32))
+    return PredictiveCLaw(header=header, source=source, readme=readme, horizon=h, points=m,
+                          real=real)
+
+
+def _readme(what: str, h: int, m: int, period: float, real: str, size: int) -> str:
+    return f"""# Generated law: {what}
+
+`sdtrack_law.h` and `sdtrack_law.c` hold the law's solver, the text the simulation's C loop
+compiles (`engine/c/predictive_solver.c`), with its constants written in. C99, {real}, no
+heap, no recursion, no global mutable state, no VLAs. `sdtrack_state` holds every work
+array: {size} bytes at H = {h}, M = {m}.
+
+## Use
+
+```c
+#include "sdtrack_law.h"
+
+static sdtrack_state law;
+static uint32_t k;
+
+void control_timer_isr(void)   /* every SDTRACK_PERIOD = {period:g} s, at t_k */
+{{
+    {real} y[SDTRACK_NX], zref[2 * SDTRACK_PREVIEW], zvel[2 * (SDTRACK_H + 1)], u[SDTRACK_NU];
+    read_sensors(y);           /* y_k = (x, y, V, theta) */
+    reference_preview(k, zref, zvel);  /* z_d(t_k + j T / M), j = 0 ... H M; z_d'(t_k + i T) */
+    if (k == 0) {{
+        {real} ref0[6];        /* z_d(0), z_d'(0), z_d'(T) */
+        reference_start(ref0);
+        sdtrack_start(&law, y, ref0, zref, zvel, u);
+    }} else {{
+        sdtrack_step(&law, y, zref, zvel, u);
+    }}
+    write_actuators(u);        /* U_k = (V', theta'), held until t_(k+1) */
+    k++;
+}}
+```
+
+The law is causal as the paper's: `U_k` comes from the estimate (29) made from `y_(k-1)` and
+`U_(k-1)`; `y_k` is kept for the next step. `law.capped` counts the QP subproblems stopped
+at their pass limit (a feasible, not an optimal, step).
+"""
+
+
+def run_predictive_sil(law: Any, reference: Any, x0: Any, period: float, t_end: float, *,
+                       plant: Any, input_limits: Any = None, timing: Any = None,
+                       workdir: str | Path | None = None, title: str = "",
+                       float32: bool = False) -> Any:
+    """The generated C of ``law`` in closed loop with the simulation's plant step, beside
+    :func:`sdtrack.run.simulate.simulate` of the same arguments (a
+    :class:`~sdtrack.deploy.sil.SilResult`).
+
+    With ``float32`` the law is the float build (:func:`generate_predictive`): it reads the
+    sample and the preview rounded to float and its inputs drive the simulation's double
+    plant step (a board's float law on a real plant); see :data:`FLOAT32_TOLERANCE`.
+
+    Raises
+    ------
+    ParameterError
+        For a timing model (the generated law runs on the board's timer; SIL of the
+        predictive law replays the nominal instants only) or per-loop gains.
+    """
+    from sdtrack.run.simulate import simulate
+
+    if timing is not None:
+        raise ParameterError("SIL of the predictive law runs the nominal sample instants; "
+                             "give timing=None (remove the [timing] table) for sdtrack sil")
+    sim = simulate(law, reference, x0, period, t_end, plant=plant, input_limits=input_limits)
+    claw = generate_predictive(law, period, title=title, input_limits=input_limits,
+                               float32=float32)
+    if workdir is None:
+        with tempfile.TemporaryDirectory(prefix="sdtrack-sil-") as tmp:
+            return _closed_loop(law, claw, Path(tmp), sim, reference, period)
+    folder = Path(workdir)
+    folder.mkdir(parents=True, exist_ok=True)
+    return _closed_loop(law, claw, folder, sim, reference, period)
+
+
+FLOAT32_TOLERANCE = 5e-2
+"""Largest relative mismatch (inputs, and states, relative to ``max(|value_sim|, 1)``) of a
+float32 SIL or PIL run of the predictive law against the double simulation that passes.
+
+Float holds a position of magnitude ``Z`` to ``u Z`` (``u = 2^-24``; the paper's reference
+reaches ``Z = 50`` m: ``3e-6`` m), and within one period an input moves the positions the
+law fits by at most ``T^2 / 2`` per unit (``4.5e-4`` m per m/s^2 at ``T = 0.03`` s; a turn
+rate by ``V T^2 / 2``), so each rounding of a residual ``z - z_d`` can move a planned input
+by ``u Z / (T^2 / 2) = 6.6e-3`` (absolute; the measure's scale at ``|u| <= 1``). The
+residuals, the Gauss-Newton normal matrix and (on the target) the plant step all round in
+float; the closed loop does not add the steps' errors up (it tracks, and a deviation decays
+as the law's error dynamics). The pass mark is 7.5 such units. Measured on the paper
+scenario at H = 5 and 10, with and without limits: SIL at most ``8.3e-3`` (inputs) and
+``1.9e-3`` (states), PIL at most ``1.0e-2`` and ``1.1e-3``; the worst at a small input
+(``u1 = -1.7`` m/s^2 off by ``0.017``), where the relative measure is an absolute one. The
+other laws' ``--float32`` SIL passes at ``1e-3``
+(:data:`sdtrack.cli.codegen.FLOAT32_SIL_TOLERANCE`): their step fits no positions."""
+
+
+def _pointer(a: np.ndarray) -> Any:
+    ctype = ctypes.c_float if a.dtype == np.float32 else ctypes.c_double
+    return a.ctypes.data_as(ctypes.POINTER(ctype))
+
+
+def _closed_loop(law, claw, folder, sim, reference, period) -> Any:
+    """SIL: the compiled law through ctypes, the plant by the simulation's own ZOH step."""
+    from sdtrack.deploy.sil import SilResult
+    from sdtrack.engine.c_predictive import zoh_state
+    from sdtrack.engine.compiler import HOST_FLAGS, STRICT_FLAGS, find_cc, run_tool
+
+    claw.write(folder)
+    lib = folder / f"libsdtrack_law_{hashlib.sha256(claw.source.encode()).hexdigest()[:16]}.so"
+    single = claw.real == "float"
+    real = np.float32 if single else np.float64
+    run_tool([*find_cc(), *STRICT_FLAGS, *HOST_FLAGS, *(FLOAT32_FLAGS if single else ()),
+              "-fPIC", "-shared", "sdtrack_law.c", "-o", lib.name, "-lm"],
+             "compiling the generated C", folder)
+    c = ctypes.CDLL(str(lib.resolve()))
+    dp = ctypes.POINTER(ctypes.c_float if single else ctypes.c_double)
+    c.sdtrack_state_size.restype = ctypes.c_size_t
+    c.sdtrack_start.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, dp]
+    c.sdtrack_step.argtypes = [ctypes.c_void_p, dp, dp, dp, dp]
+    state = ctypes.create_string_buffer(int(c.sdtrack_state_size()))
+    n = len(sim.inputs)
+    h, m = law.horizon, law.points
+    zref = law.reference_positions([reference], n, period)[0]
+    tv = np.arange(n + h + 1) * period
+    dz = reference.derivatives(tv)[:, 1, :]
+    d0 = reference.derivatives(np.array([0.0, period]))
+    ref0 = np.ascontiguousarray([*d0[0, 0], *d0[0, 1], *d0[1, 1]], dtype=real)
+    x = np.array(sim.states[0], dtype=float)
+    states, inputs = [x.copy()], []
+    u = np.zeros(2, dtype=real)
+    for k in range(n):
+        window = zref[k * m:k * m + h * m + 1]
+        zr = np.ascontiguousarray(np.stack([window.real, window.imag], -1).ravel(), dtype=real)
+        zv = np.ascontiguousarray(dz[k:k + h + 1].ravel(), dtype=real)
+        y = np.ascontiguousarray(x, dtype=real)
+        if k == 0:
+            c.sdtrack_start(state, _pointer(y), _pointer(ref0), _pointer(zr), _pointer(zv),
+                            _pointer(u))
+        else:
+            c.sdtrack_step(state, _pointer(y), _pointer(zr), _pointer(zv), _pointer(u))
+        inputs.append(u.astype(float))
+        x = zoh_state(x, float(u[0]), float(u[1]), float(period))
+        states.append(x.copy())
+    return SilResult(times=sim.times, inputs_c=np.array(inputs), inputs_sim=sim.inputs,
+                     states_c=np.array(states), states_sim=sim.states,
+                     input_names=tuple(sim.plant.input_names), lsb=None, claw=claw)
+
+
+PIL_TOLERANCE = 1e-9
+"""Largest relative mismatch of a double PIL run of the predictive law that passes:
+newlib's ``sin``, ``cos`` and ``atan2`` may differ from the host's C library in the last
+bit, and the closed loop carries such differences on (it does not amplify them: it
+tracks). A float32 run passes within :data:`FLOAT32_TOLERANCE`."""
+
+FPU_FLAGS = ("-mfloat-abi=hard", "-mfpu=fpv4-sp-d16")
+"""The float32 PIL build: the Cortex-M4's single-precision FPU, hard-float calling
+convention (newlib's ``thumb/v7e-m+fp/hard`` libraries)."""
+
+
+@dataclass
+class PredictivePilResult:
+    """A PIL run of the predictive law on the emulated Cortex-M4, the loop closed on the
+    target through the plant's exact ZOH step: its inputs and states beside the
+    simulation's, and the footprint (as :class:`~sdtrack.deploy.pil.PilResult`; floating
+    point, so a relative mismatch instead of LSBs). ``real`` is the law's type on the
+    target (``double``: in software; ``float``: on the FPU), ``double_routines`` the soft
+    double routines (``__aeabi_d*``) linked into the image."""
+
+    inputs_target: np.ndarray
+    inputs_sim: np.ndarray
+    states_target: np.ndarray
+    states_sim: np.ndarray
+    input_names: tuple[str, ...]
+    flash_bytes: int
+    state_bytes: int
+    static_ram_bytes: int
+    stack_bytes: int
+    instructions_per_step: float
+    horizon: int
+    claw: PredictiveCLaw
+    real: str = "double"
+    double_routines: tuple[str, ...] = ()
+
+    def mismatch(self) -> dict[str, float]:
+        """Per input, and over the states: the largest difference relative to
+        ``max(|value_sim|, 1)``."""
+        def worst(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+            d = np.abs(a - b) / np.maximum(np.abs(b), 1.0)
+            return np.where(np.isnan(d), np.inf, d)
+
+        du = worst(self.inputs_target, self.inputs_sim)
+        out = {n: float(du[:, j].max()) if du.size else 0.0
+               for j, n in enumerate(self.input_names)}
+        out["states"] = float(worst(self.states_target, self.states_sim).max())
+        return out
+
+    fixed_point = False
+
+    @property
+    def tolerance(self) -> float:
+        """The relative mismatch that passes: :data:`PIL_TOLERANCE` in double,
+        :data:`FLOAT32_TOLERANCE` in float."""
+        return FLOAT32_TOLERANCE if self.real == "float" else PIL_TOLERANCE
+
+    @property
+    def passed(self) -> bool:
+        """Within :attr:`tolerance`; a float image must also hold no soft double routine
+        (the law runs on the FPU alone)."""
+        within = all(v <= self.tolerance for v in self.mismatch().values())
+        return within and (self.real == "double" or not self.double_routines)
+
+    def report(self) -> str:
+        lines = [f"{n}: max mismatch {v:.3g} relative over {len(self.inputs_sim)} steps"
+                 for n, v in self.mismatch().items()]
+        from sdtrack.deploy.pil import footprint_lines
+
+        if self.real == "float":
+            notes = dict(flash_note=", the C library's float routines included",
+                         step_note="; float32 on the M4's FPU, -mfpu=fpv4-sp-d16")
+            lines.append(f"soft double routines in the image: "
+                         f"{', '.join(self.double_routines) or 'none'}")
+        else:
+            notes = dict(flash_note=", the C library's double routines included",
+                         step_note="; double precision runs in software on the M4's "
+                                   "single-precision FPU")
+        lines += footprint_lines(self, state_note=f" (H = {self.horizon})",
+                                 stack_note=", the C library's routines not counted", **notes)
+        return "\n".join(lines)
+
+
+def run_predictive_pil(law: Any, reference: Any, x0: Any, period: float, t_end: float, *,
+                       plant: Any, input_limits: Any = None, timing: Any = None,
+                       workdir: str | Path | None = None, title: str = "",
+                       timeout: float = 600.0, float32: bool = False) -> PredictivePilResult:
+    """Run the generated predictive law on QEMU's Cortex-M4 (``mps2-an386``) in closed loop,
+    from the simulation's ``x(0)`` and reference preview, the plant integrated on the target
+    by the law's own ZOH step, and compare its inputs and states with the simulation's.
+
+    Parameters
+    ----------
+    law, reference, x0, period, t_end, plant, input_limits, timing
+        As for :func:`sdtrack.run.simulate.simulate` (``timing`` must be None).
+    workdir : path, optional
+        Where the C, the objects and the images are written (default: a temporary folder).
+    title : str
+        A line for the generated files' comments.
+    timeout : float
+        Seconds the emulator may run.
+    float32 : bool
+        The float build (:func:`generate_predictive`) on the M4's FPU (:data:`FPU_FLAGS`,
+        the FPU enabled at reset by ``pil_startup_fpu.c``), the preview and the plant in
+        float too; else double, in software.
+
+    Returns
+    -------
+    PredictivePilResult
+
+    Raises
+    ------
+    ParameterError
+        For a timing model (the run is the nominal loop's).
+    ToolchainError
+        If the cross toolchain or QEMU is missing.
+    """
+    from sdtrack.deploy.pil import cross_tools
+    from sdtrack.run.simulate import simulate
+
+    if timing is not None:
+        raise ParameterError("PIL of the predictive law replays the nominal sample instants; "
+                             "give timing=None (remove the [timing] table) for sdtrack pil")
+    tools = cross_tools()
+    sim = simulate(law, reference, x0, period, t_end, plant=plant, input_limits=input_limits)
+    claw = generate_predictive(law, period, title=title, input_limits=input_limits,
+                               float32=float32)
+    n = len(sim.inputs)
+    zref = law.reference_positions([reference], n, period)[0]
+    dz = reference.derivatives(np.arange(n + law.horizon + 1) * period)[:, 1, :]
+    d0 = reference.derivatives(np.array([0.0, period]))
+
+    def rows(name: str, values: np.ndarray, dims: str) -> str:
+        v = np.asarray(values, float).ravel()
+        if float32:  # exact hexadecimal floats of the float roundings
+            body = ", ".join(float(x).hex() + "f" for x in v.astype(np.float32))
+        else:
+            body = ", ".join(float(x).hex() for x in v)
+        return f"static const {claw.real} {name}{dims} = {{{body}}};\n"
+
+    data = (f"#define PIL_STEPS {n}\n"
+            + rows("pil_x0", np.asarray(sim.states)[0], "[SDTRACK_NX]")
+            + rows("pil_ref0", [*d0[0, 0], *d0[0, 1], *d0[1, 1]], "[6]")
+            + rows("pil_zref", np.stack([zref.real, zref.imag], -1), f"[{2 * zref.size}]")
+            + rows("pil_zvel", dz, f"[{dz.size}]"))
+    if workdir is None:
+        with tempfile.TemporaryDirectory(prefix="sdtrack-pil-") as tmp:
+            return _pil_build_and_run(Path(tmp), tools, claw, data, sim, law, timeout)
+    folder = Path(workdir)
+    folder.mkdir(parents=True, exist_ok=True)
+    return _pil_build_and_run(folder, tools, claw, data, sim, law, timeout)
+
+
+def double_routines(tools: dict[str, str], elf: Path) -> tuple[str, ...]:
+    """The soft double routines (``__aeabi_d*``, the run-time ABI's double arithmetic,
+    comparisons and conversions) defined in an ARM image, by the cross ``nm`` beside
+    ``gcc``."""
+    from sdtrack.deploy.pil import CROSS_GCC
+    from sdtrack.engine.compiler import run_tool
+
+    nm = str(Path(tools[CROSS_GCC]).with_name("arm-none-eabi-nm"))
+    out = run_tool([nm, str(elf)], "listing the image's symbols").stdout
+    return tuple(sorted({ln.split()[-1] for ln in out.splitlines()
+                         if ln.split() and ln.split()[-1].startswith("__aeabi_d")}))
+
+
+def _pil_build_and_run(folder, tools, claw, data, sim, law, timeout) -> PredictivePilResult:
+    from sdtrack.deploy.pil import (
+        CROSS_GCC,
+        INSTRUCTIONS_PER_TICK,
+        QEMU,
+        QEMU_ARGS,
+        TARGET_FLAGS,
+        _flash,
+        _ram,
+        _stack_depth,
+    )
+    from sdtrack.engine.compiler import STRICT_FLAGS, ToolchainError, harness_file, run_tool
+
+    single = claw.real == "float"
+    target = (*TARGET_FLAGS, *(FPU_FLAGS if single else ()))
+    startup = "pil_startup_fpu.c" if single else "pil_startup.c"
+    claw.write(folder)
+    for name in ("pil_predictive_main.c", "pil_startup.c", "pil_startup_fpu.c",
+                 "pil_cortex_m4.ld"):
+        (folder / name).write_text(harness_file(name), encoding="utf-8")
+    (folder / "pil_data.h").write_text(data, encoding="utf-8")
+    gcc = tools[CROSS_GCC]
+    harness = [gcc, *target, "-std=gnu99", "-Wall", "-ffunction-sections", "-c"]
+    run_tool([gcc, *target, *STRICT_FLAGS, *(FLOAT32_FLAGS if single else ()),
+              "-DSDTRACK_PLANT_STEP", "-ffunction-sections", "-fstack-usage",
+              "-fcallgraph-info=su", "-c", "sdtrack_law.c", "-o", "sdtrack_law.o"],
+             "cross-compiling the generated C", folder)
+    run_tool([*harness, startup, "-o", "pil_startup.o"], "cross-compiling the start-up",
+             folder)
+    run_tool([*harness, "-DSDTRACK_PLANT_STEP", "pil_predictive_main.c", "-o", "pil_main.o"],
+             "cross-compiling the PIL program", folder)
+    run_tool([*harness, "-DSDTRACK_PLANT_STEP", "-DPIL_NO_LAW", "pil_predictive_main.c", "-o",
+              "pil_stub.o"], "cross-compiling the PIL baseline", folder)
+    link = [gcc, *target, "--specs=rdimon.specs", "-T", "pil_cortex_m4.ld",
+            "-Wl,--gc-sections"]
+    run_tool([*link, "pil_startup.o", "pil_main.o", "sdtrack_law.o", "-o", "pil.elf", "-lm"],
+             "linking the PIL image", folder)
+    run_tool([*link, "pil_startup.o", "pil_stub.o", "-o", "pil_stub.elf", "-lm"],
+             "linking the PIL baseline", folder)
+    flash = _flash(tools, folder / "pil.elf") - _flash(tools, folder / "pil_stub.elf")
+    static = _ram(tools, folder / "sdtrack_law.o")
+    stack = _stack_depth((folder / "sdtrack_law.ci").read_text(encoding="utf-8"))
+    out = run_tool([tools[QEMU], *QEMU_ARGS, "-kernel", "pil.elf"], "running the emulator",
+                   folder, timeout=timeout).stdout
+    word = ">f4" if single else ">f8"
+
+    def read(tag: str) -> np.ndarray:
+        bits = [m.group(1).split() for m in re.finditer(rf"^{tag} \d+ (.+)$", out, re.M)]
+        return np.array([[float(np.frombuffer(bytes.fromhex(b), word)[0]) for b in row]
+                         for row in bits])
+
+    got, states = read("u"), read("x")
+    if got.shape != np.shape(sim.inputs) or states.shape != np.shape(sim.states):
+        raise ToolchainError(f"the emulated program printed {len(got)} of {len(sim.inputs)} "
+                             f"steps: {out.strip().splitlines()[-1:]}")
+    ticks = int(re.search(r"^ticks (\d+)", out, re.M).group(1))
+    state = int(re.search(r"^state (\d+)", out, re.M).group(1))
+    return PredictivePilResult(got, np.asarray(sim.inputs), states, np.asarray(sim.states),
+                               tuple(sim.plant.input_names), flash, state, static, stack,
+                               ticks * INSTRUCTIONS_PER_TICK / len(got), law.horizon, claw,
+                               claw.real, double_routines(tools, folder / "pil.elf"))

@@ -1,0 +1,217 @@
+"""A closed loop as traced programs: the law's ``init`` and ``step``, the plant's hold.
+
+:func:`trace_loop` calls the law's state machine (``init``, ``step``) and the plant's hold
+step once each with a :class:`~sdtrack.ir.trace.Tracer` and keeps what it recorded. The
+result depends on the *structure* of the law and the plant (which estimator, which delay,
+which plant class), never on parameter values: gains, ``e^{A_d T}`` and plant parameters are
+named leaves, filled in at run time. Two programs exist per law, float (plain numbers
+allowed) and fixed point (every constant named and typed).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from sdtrack.errors import ParameterError
+from sdtrack.ir.trace import Node, Program, TraceError, Tracer
+
+REFERENCE_DERIVATIVES = ("z", "dz", "ddz", "dddz")
+
+
+@dataclass(frozen=True)
+class LoopProgram:
+    """The traced law (``init`` at ``k = 0``, ``step`` after) and hold step of one loop.
+
+    Attributes
+    ----------
+    init, step : Program
+        Outputs: ``U_k`` (``n_inputs`` values), then the law state (``n_state`` values).
+    hold : Program or None
+        The plant state after holding ``u`` for ``tau``; None for plants whose hold step
+        cannot be traced (integrated on numpy by the legacy general-law path).
+    law_params : tuple of str
+        Names of the law's runtime parameters, in the order of the parameter vector.
+    plant_params : tuple of (str, float)
+        The plant's runtime parameters and their values, after the law's in that vector.
+    signals : tuple of str
+        Every named signal of the law (overflow counters, type-table entries).
+    timing_leaves : tuple of str
+        The per-step timing inputs the law reads (a timestamp-aware law), a subset of
+        :data:`sdtrack.run.timing.LAW_COLUMNS` in that order; empty for every other law.
+
+    Leaf sources (``Instruction.source`` of the ``input``/``leaf`` instructions, which an
+    emitter maps to its arguments): ``("y", j)`` the sampled state ``j`` (through the ADC);
+    ``("rk", j, c)``/``("rk1", j, c)`` component ``c`` of ``z_d^(j)`` at ``t_k``/``t_{k+1}``;
+    ``("p", name)`` a law parameter; ``("h", name)`` a plant parameter; ``("s", j)`` the law
+    state entry ``j``; ``("ti", c)`` column ``c`` of the step's timing row (through the ADC:
+    signals ``timing.interval``, ``timing.remaining``, ``timing.fresh``, ``timing.delay``, see
+    :mod:`sdtrack.run.timing`); in the hold step ``("x", j)``, ``("u", j)``, ``("tau",)``.
+    """
+
+    init: Program
+    step: Program
+    hold: Program | None
+    hold_params: tuple[tuple[str, float], ...]
+    n_states: int
+    n_inputs: int
+    n_state: int
+    law_params: tuple[str, ...]
+    plant_params: tuple[tuple[str, float], ...]
+    signals: tuple[str, ...]
+    fixed: bool
+    speed_index: int
+    timing_leaves: tuple[str, ...] = ()
+    position_index: tuple[int, int] = (0, 1)
+    """The states that are the position, as the plant declares them (``position_states``):
+    what the loop's metrics-only fold compares with the reference."""
+    modules: dict = field(default_factory=dict, compare=False, repr=False)
+    """The generated kernel modules of this program by flavour (filled on first use)."""
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        return self.law_params + tuple(name for name, _ in self.plant_params)
+
+    @property
+    def param_index(self) -> dict[str, int]:
+        return {name: i for i, name in enumerate(self.param_names)}
+
+    @property
+    def signal_index(self) -> dict[str, int]:
+        return {s: i for i, s in enumerate(self.signals)}
+
+
+def _references(tr: Tracer, kind: str) -> tuple:
+    return tuple(
+        tuple(tr.leaf(f"reference.{d}.{c + 1}", (kind, j, c)) for c in range(2))
+        for j, d in enumerate(REFERENCE_DERIVATIVES)
+    )
+
+
+def _inputs(tr: Tracer, plant: Any, law_params: tuple[str, ...],
+            timing_leaves: tuple[str, ...] = ()) -> tuple:
+    from sdtrack.ir.columns import COLUMNS
+
+    y = tuple(tr.sample(f"measurement.{s}", ("y", j)) for j, s in enumerate(plant.state_names))
+    p = {name: tr.leaf(name, ("p", name)) for name in law_params}
+    for name in timing_leaves:  # per-step inputs, read by p["timing.<name>"]
+        p[f"timing.{name}"] = tr.sample(f"timing.{name}", ("ti", COLUMNS.index(name)))
+    return y, _references(tr, "rk"), _references(tr, "rk1"), p
+
+
+def _outputs(tr: Tracer, plant: Any, u: Any, state: Any, fixed: bool, what: str) -> Program:
+    u, state = tuple(u), tuple(state)
+    if len(u) != plant.n_inputs or not all(isinstance(o, Node) for o in (*u, *state)):
+        raise TraceError(f"the law's {what} must return (u, state): {plant.n_inputs} traced "
+                         "inputs and a tuple of traced state values")
+    ins = tr.program.instructions
+    if fixed:
+        names = [ins[o.id].signal if ins[o.id].op in ("cast", "leaf") else None for o in u]
+        if names != list(plant.input_names):
+            raise TraceError(f"the outputs of a fixed-point law must be cast to the input "
+                             f"signals {list(plant.input_names)}, got {names}")
+        for o in state:
+            if ins[o.id].op not in ("cast", "adc", "leaf"):
+                raise TraceError("every state value of a fixed-point law must be a named "
+                                 "signal (a cast, a measurement or a parameter)")
+    tr.program.outputs = tuple(o.id for o in (*u, *state))
+    return tr.program
+
+
+def _state_signal(program: Program, node: int, j: int) -> str:
+    return program.instructions[node].signal or f"state.{j}"
+
+
+def trace_hold(plant: Any) -> tuple[Program | None, tuple[tuple[str, float], ...]]:
+    """The plant's hold step ``x(tau) = step(x, u, tau)`` as a float program and its plant
+    parameters, or ``(None, ())`` when the plant has no traceable one."""
+    tr = Tracer(literals=True)
+    try:
+        step = plant.hold(tr)
+    except ParameterError:  # dynamics defined on numpy arrays only
+        return None, ()
+    x = tuple(tr.leaf(None, ("x", j)) for j in range(plant.n_states))
+    u = tuple(tr.leaf(None, ("u", j)) for j in range(plant.n_inputs))
+    out = step(x, u, tr.leaf(None, ("tau",)))
+    tr.program.outputs = tuple(o.id for o in out)
+    return tr.program, tuple(sorted(tr.parameters.items()))
+
+
+_TRACED: dict[tuple, LoopProgram] = {}
+
+
+def trace_loop(controller: Any, plant: Any, fixed: bool) -> LoopProgram:
+    """Trace ``controller`` on ``plant``.
+
+    Memoized by the law's class and ``structure`` and by the plant, a frozen dataclass
+    compared by value (its class and every field): two plants that differ in a parameter
+    are traced apart, and give the same program text when the parameter is a runtime
+    leaf, hence the same compiled kernel. A plant that is not a frozen dataclass could change
+    after tracing, so it is traced anew at every call (the kernel is still shared).
+    """
+    if not _frozen(plant):
+        return _trace(controller, plant, fixed)
+    key = (type(controller), controller.structure, type(plant), plant, fixed)
+    hit = _TRACED.get(key)
+    if hit is None:
+        hit = _TRACED[key] = _trace(controller, plant, fixed)
+    return hit
+
+
+def _frozen(plant: Any) -> bool:
+    """A plant compared and hashed by all it holds: a frozen dataclass declared on its own
+    class (a subclass that only inherits the decorator may hold undeclared attributes)."""
+    cls = type(plant)
+    params = cls.__dict__.get("__dataclass_params__")
+    if params is None or not params.frozen or "__dataclass_fields__" not in cls.__dict__:
+        return False
+    if set(vars(plant)) - set(cls.__dataclass_fields__):
+        return False
+    try:
+        hash(plant)
+    except TypeError:
+        return False
+    return True
+
+
+def _timing_leaves(controller: Any) -> tuple[str, ...]:
+    from sdtrack.ir.columns import LAW_COLUMNS
+
+    wanted = tuple(getattr(controller, "timing_inputs", ()))
+    unknown = [w for w in wanted if w not in LAW_COLUMNS]
+    if unknown:
+        raise TraceError(f"unknown timing inputs {unknown}; a law may read {list(LAW_COLUMNS)}")
+    return tuple(c for c in LAW_COLUMNS if c in wanted)
+
+
+def _trace(controller: Any, plant: Any, fixed: bool) -> LoopProgram:
+    law_params = tuple(controller.param_names)
+    timing_leaves = _timing_leaves(controller)
+    tr = Tracer(literals=not fixed)
+    y, rk, rk1, p = _inputs(tr, plant, law_params, timing_leaves)
+    u, state = controller.init(tr, plant, y, rk, rk1, p)
+    init = _outputs(tr, plant, u, state, fixed, "init")
+    n_state = len(init.outputs) - plant.n_inputs
+    state_signals = [_state_signal(init, o, j)
+                     for j, o in enumerate(init.outputs[plant.n_inputs:])]
+    parameters = dict(tr.parameters)
+
+    tr = Tracer(literals=not fixed)
+    y, rk, rk1, p = _inputs(tr, plant, law_params, timing_leaves)
+    s = tuple(tr.leaf(sig, ("s", j)) for j, sig in enumerate(state_signals))
+    u, state = controller.step(tr, plant, s, y, rk, rk1, p)
+    step = _outputs(tr, plant, u, state, fixed, "step")
+    got = [_state_signal(step, o, j) for j, o in enumerate(step.outputs[plant.n_inputs:])]
+    if got != state_signals:
+        raise TraceError(f"the law's step must return a state of the same signals as its init: "
+                         f"{state_signals}, got {got}")
+    parameters.update(tr.parameters)
+
+    signals = {f"measurement.{s}" for s in plant.state_names}
+    for prog in (init, step):
+        signals |= prog.signals()
+    hold, hold_params = trace_hold(plant)
+    return LoopProgram(init, step, hold, hold_params, plant.n_states, plant.n_inputs, n_state,
+                       law_params, tuple(sorted(parameters.items())), tuple(sorted(signals)),
+                       fixed, int(plant.speed_index), timing_leaves,
+                       tuple(int(i) for i in plant.position_states))

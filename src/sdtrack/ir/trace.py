@@ -1,0 +1,375 @@
+"""Tracing a law (or a plant's hold step) into a program.
+
+The function is called once with :class:`Tracer` as its backend ``xp``: every operation on a
+:class:`Node` records an instruction. The recorded program is independent of the arithmetic
+and of the numeric types. :mod:`sdtrack.ir.emit` writes it as straight-line Python (float
+or integer-only), and :func:`propagate` takes a fixed-point type table and computes, for every
+instruction, the numbers that depend on it (alignment shifts, rounding and overflow modes,
+word lengths, quantized constants) as one int64 parameter vector, so one compiled program
+serves every type table.
+
+Fixed-point arithmetic rules: sums and products are exact (full precision)
+as long as they fit 62 bits, beyond which the least significant bits are dropped (floor) to
+fit ("keep MSB", a 64-bit accumulator); each ``xp.cast(value, signal)`` quantizes to the
+signal's type with its rounding and overflow modes and counts out-of-range values. A
+division or a square root must be cast directly: it is then computed with a single rounding
+to the signal's type. sin, cos and atan2 are CORDIC (``iterations`` configurable) with
+outputs at 30 and 29 fractional bits, to be cast by the law.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sdtrack.errors import ParameterError
+from sdtrack.fixed.fixedtypes import NumericType, float_to_raw, overflow_code, rounding_code
+from sdtrack.fixed.intops import ANGLE_FRAC, MAX_CORDIC_ITERATIONS, TRIG_FRAC
+
+ACCUMULATOR_BITS = 62
+
+
+class TraceError(ParameterError):
+    """A law uses an operation the fixed-point backend cannot express."""
+
+
+@dataclass
+class Instruction:
+    op: str
+    args: tuple[int, ...] = ()
+    signal: str | None = None
+    source: tuple | None = None  # where a leaf's value comes from
+    value: float | None = None  # the value of a law-internal constant
+
+
+@dataclass
+class Program:
+    """A traced law: instructions in execution order and the output node ids."""
+
+    instructions: list[Instruction] = field(default_factory=list)
+    outputs: tuple[int, ...] = ()
+
+    def reachable(self) -> list[int]:
+        """Ids of the instructions the outputs depend on, in execution order."""
+        need = set(self.outputs)
+        for i in range(len(self.instructions) - 1, -1, -1):
+            if i in need:
+                need.update(self.instructions[i].args)
+        return sorted(need)
+
+    def signals(self) -> set[str]:
+        """Every named signal the outputs depend on (leaves, constants and casts)."""
+        return {
+            self.instructions[i].signal
+            for i in self.reachable()
+            if self.instructions[i].signal is not None
+        }
+
+
+class Node:
+    """A traced value."""
+
+    __slots__ = ("id", "tracer")
+    __array_priority__ = 1000
+
+    def __init__(self, tracer: Tracer, id_: int) -> None:
+        self.tracer = tracer
+        self.id = id_
+
+    def _other(self, other: Any) -> Node:
+        if isinstance(other, Node):
+            return other
+        if self.tracer.literals and isinstance(other, int | float) and not isinstance(other, bool):
+            return self.tracer.literal(float(other))
+        raise TraceError(
+            f"a fixed-point law met the unnamed constant {other!r}; bring constants in with "
+            "xp.constant(value, 'signal') so that they get a type"
+        )
+
+    def __add__(self, o):
+        return self.tracer._emit("add", self, self._other(o))
+
+    def __radd__(self, o):
+        return self.tracer._emit("add", self._other(o), self)
+
+    def __sub__(self, o):
+        return self.tracer._emit("sub", self, self._other(o))
+
+    def __rsub__(self, o):
+        return self.tracer._emit("sub", self._other(o), self)
+
+    def __mul__(self, o):
+        return self.tracer._emit("mul", self, self._other(o))
+
+    def __rmul__(self, o):
+        return self.tracer._emit("mul", self._other(o), self)
+
+    def __neg__(self):
+        return self.tracer._emit("neg", self)
+
+    def __truediv__(self, o):
+        return self.tracer._emit("div", self, self._other(o))
+
+    def __rtruediv__(self, o):
+        return self.tracer._emit("div", self._other(o), self)
+
+    def __bool__(self):
+        raise TraceError("a traced law cannot branch on a traced value; use xp.where")
+
+    def _compare(self, op: str, a: Any, b: Any) -> Node:
+        if not self.tracer.literals:
+            raise TraceError("comparisons are not available in fixed-point laws")
+        return self.tracer._emit(op, self._other(a), self._other(b))
+
+    def __lt__(self, o):
+        return self._compare("lt", self, o)
+
+    def __le__(self, o):
+        return self._compare("le", self, o)
+
+    def __gt__(self, o):
+        return self._compare("lt", o, self)
+
+    def __ge__(self, o):
+        return self._compare("le", o, self)
+
+
+class Tracer:
+    """The backend a law is traced with (see the module docstring).
+
+    Parameters
+    ----------
+    literals : bool
+        Float programs (``True``): plain Python numbers, comparisons, ``abs`` and ``where``
+        are allowed and recorded. Fixed-point programs (``False``, the default): every
+        constant must be named (``xp.constant``) so that it gets a type, and there are no
+        comparisons or selections.
+    """
+
+    name = "traced"
+
+    def __init__(self, literals: bool = False) -> None:
+        self.literals = literals
+        self.program = Program()
+        self._memo: dict[tuple, Node] = {}
+        self.parameters: dict[str, float] = {}
+
+    # -- recording
+    def _emit(self, op: str, *args: Node, signal: str | None = None, **kw: Any) -> Node:
+        key = (op, tuple(a.id for a in args), signal, kw.get("source"), kw.get("value"))
+        if key in self._memo:
+            return self._memo[key]
+        self.program.instructions.append(
+            Instruction(op, tuple(a.id for a in args), signal, kw.get("source"), kw.get("value"))
+        )
+        node = Node(self, len(self.program.instructions) - 1)
+        self._memo[key] = node
+        return node
+
+    def leaf(self, signal: str, source: tuple) -> Node:
+        """A typed input: a measurement, a reference value, a parameter, a state entry."""
+        return self._emit("leaf", signal=signal, source=source)
+
+    def sample(self, signal: str, source: tuple) -> Node:
+        """A real-valued input that reaches the law through the ADC (``measurement.*``)."""
+        return self._emit("adc", self._emit("input", source=source), signal=signal)
+
+    def literal(self, value: float) -> Node:
+        return self._emit("lit", value=float(value))
+
+    # -- the backend interface
+    @staticmethod
+    def function(fn):
+        return fn
+
+    def cast(self, value: Any, signal: str) -> Node:
+        if not isinstance(value, Node):
+            raise TraceError(f"xp.cast({value!r}, {signal!r}): only traced values can be cast")
+        return self._emit("cast", value, signal=signal)
+
+    def constant(self, value: Any, signal: str) -> Node:
+        v = np.asarray(value, dtype=float)
+        if v.ndim != 0:
+            raise TraceError(f"law-internal constant {signal!r} must be a scalar")
+        return self._emit("const", signal=signal, value=float(v))
+
+    def parameter(self, name: str, value: float) -> Node:
+        """A plant parameter (e.g. a wheelbase): a runtime input of the compiled program, so
+        one kernel serves every value. ``name`` is its signal (``plant.<field>``)."""
+        self.parameters[name] = float(value)
+        return self._emit("leaf", signal=name, source=("h", name))
+
+    def sqrt(self, a: Node) -> Node:
+        return self._emit("sqrt", a)
+
+    def _sincos(self, a: Node) -> Node:
+        return self._emit("sincos", a)
+
+    def cos(self, a: Node) -> Node:
+        return self._emit("cos", self._sincos(a))
+
+    def sin(self, a: Node) -> Node:
+        return self._emit("sin", self._sincos(a))
+
+    def atan2(self, y: Node, x: Node) -> Node:
+        return self._emit("atan2", y, x)
+
+    def wrap_angle(self, a: Node) -> Node:
+        return self._emit("wrap", a)
+
+    def abs(self, a: Node) -> Node:
+        if not self.literals:
+            raise TraceError("abs is not available in fixed-point laws")
+        return self._emit("abs", a)
+
+    def where(self, c: Node, a: Any, b: Any) -> Node:
+        if not self.literals:
+            raise TraceError("where is not available in fixed-point laws")
+        return self._emit("select", c, c._other(a), c._other(b))
+
+
+@dataclass
+class Layout:
+    """Where each instruction's parameters sit in the parameter vector, and its type."""
+
+    params: np.ndarray
+    types: dict[int, tuple[int, int]]  # node id -> (integer bits incl. sign, fraction bits)
+    slots: dict[int, list[int]]  # node id -> parameter indices
+
+
+def _int_frac(t: NumericType) -> tuple[int, int]:
+    return t.integer_bits, t.fraction_length
+
+
+def _quant_params(t: NumericType) -> list[int]:
+    return [rounding_code(t.rounding), t.word_length, int(t.signed), overflow_code(t.overflow)]
+
+
+def propagate(program: Program, table: Any, signal_index: dict[str, int],
+              iterations: int) -> Layout:
+    """Types and parameters of every reachable instruction under ``table``.
+
+    Parameters
+    ----------
+    program : Program
+    table : mapping signal -> NumericType
+    signal_index : mapping signal -> overflow counter slot
+    iterations : int
+        CORDIC iterations for sin/cos/atan2.
+    """
+    if not 1 <= iterations <= MAX_CORDIC_ITERATIONS:
+        raise ParameterError(
+            f"cordic_iterations must be an integer in [1, {MAX_CORDIC_ITERATIONS}], "
+            f"got {iterations!r}"
+        )
+    params: list[int] = []
+    types: dict[int, tuple[int, int]] = {}
+    slots: dict[int, list[int]] = {}
+    ins = program.instructions
+    consumers: dict[int, list[str]] = {}
+    for i in program.reachable():
+        for a in ins[i].args:
+            consumers.setdefault(a, []).append(ins[i].op)
+
+    def put(i: int, values: list[int]) -> None:
+        slots[i] = list(range(len(params), len(params) + len(values)))
+        params.extend(int(v) for v in values)
+
+    for i in program.reachable():
+        inst = ins[i]
+        op = inst.op
+        if op in ("div", "sqrt"):
+            if consumers.get(i) != ["cast"]:
+                raise TraceError(
+                    f"a {'division' if op == 'div' else 'square root'} must be cast directly "
+                    "to a named signal in a fixed-point law"
+                )
+            continue  # fused into its cast
+        if op == "input":
+            continue  # a real value: only the ADC reads it
+        if op == "adc":
+            t = table[inst.signal]
+            put(i, [t.fraction_length, *_quant_params(t), signal_index[inst.signal]])
+            types[i] = _int_frac(t)
+        elif op == "leaf":
+            types[i] = _int_frac(table[inst.signal])
+            put(i, [])
+        elif op == "const":
+            t = table[inst.signal]
+            raw, _ = float_to_raw(inst.value, t)
+            types[i] = _int_frac(t)
+            put(i, [int(raw)])
+        elif op in ("add", "sub"):
+            (ia, fa), (ib, fb) = types[inst.args[0]], types[inst.args[1]]
+            f = max(fa, fb)
+            iw = max(ia, ib) + 1
+            f -= max(0, iw + f - ACCUMULATOR_BITS)
+            types[i] = (iw, f)
+            put(i, [f - fa, f - fb])
+        elif op == "mul":
+            (ia, fa), (ib, fb) = types[inst.args[0]], types[inst.args[1]]
+            excess = max(0, ia + fa + ib + fb - ACCUMULATOR_BITS)
+            ra, rb = (excess + 1) // 2, excess // 2
+            types[i] = (ia + ib, fa - ra + fb - rb)
+            put(i, [-ra, -rb])
+        elif op == "neg":
+            ia, fa = types[inst.args[0]]
+            types[i] = (ia + 1, fa)
+            put(i, [])
+        elif op == "cast":
+            t = table[inst.signal]
+            src = ins[inst.args[0]]
+            q = _quant_params(t)
+            slot = signal_index[inst.signal]
+            if src.op == "div":
+                (ia, fa), (ib, fb) = types[src.args[0]], types[src.args[1]]
+                s = t.fraction_length - fa + fb
+                s_num = max(s, 0)
+                s_den = s_num - s
+                if ia + fa + s_num > ACCUMULATOR_BITS:
+                    s_num = ACCUMULATOR_BITS - ia - fa
+                    s_den = s_num - s
+                if ib + fb + s_den > ACCUMULATOR_BITS:
+                    s_den = ACCUMULATOR_BITS - ib - fb
+                    s_num = s + s_den
+                put(i, [s_num, s_den, *q, slot])
+            elif src.op == "sqrt":
+                ia, fa = types[src.args[0]]
+                s = 2 * t.fraction_length - fa
+                used = min(s, ACCUMULATOR_BITS - ia - fa)
+                if (s - used) % 2:
+                    used -= 1
+                up = (s - used) // 2
+                nbits = max(1, min(31, math.ceil((ia + fa + used) / 2) + 1))
+                put(i, [used, up, nbits, *q, slot])
+            else:
+                fa = types[inst.args[0]][1]
+                put(i, [fa - t.fraction_length, *q, slot])
+            types[i] = _int_frac(t)
+        elif op == "sincos":
+            ia, fa = types[inst.args[0]]
+            put(i, [ANGLE_FRAC - fa, iterations])
+            types[i] = (2, TRIG_FRAC)
+        elif op in ("cos", "sin"):
+            types[i] = (2, TRIG_FRAC)
+            put(i, [])
+        elif op == "atan2":
+            (iy, fy), (ix, fx) = types[inst.args[0]], types[inst.args[1]]
+            f = 30 - max(iy, ix)
+            put(i, [f - fy, f - fx, iterations])
+            types[i] = (3, ANGLE_FRAC)
+        elif op == "wrap":
+            ia, fa = types[inst.args[0]]
+            two_pi = max(1, round(2 * math.pi * 2.0**fa))
+            put(i, [round(math.pi * 2.0**fa), two_pi])
+            types[i] = (ia, fa)
+        else:  # pragma: no cover - every op the Tracer emits is handled above
+            raise TraceError(f"unknown instruction {op!r}")
+    for o in program.outputs:
+        if ins[o].op not in ("cast", "adc", "leaf"):
+            raise TraceError("every output of a fixed-point law must be a named signal (a cast, "
+                             "a measurement or a parameter)")
+    return Layout(np.asarray(params, dtype=np.int64), types, slots)
