@@ -110,7 +110,6 @@ def c_engine_runs(ctrl, ref, t_end, rep, sizes) -> None:
 
 
 def car_runs(rep: int) -> None:
-    from sdtrack.engine.array_loop import run_array_law
     from sdtrack.laws.flat import FlatEstimatorPredictor
     from sdtrack.model.plants import KinematicCar
     from sdtrack.model.references import FigureEight
@@ -121,19 +120,15 @@ def car_runs(rep: int) -> None:
     period, t_end = 0.01, 10.0
     simulate(law, ref, x0, period, t_end, plant=plant)
     tc = median_time(lambda: simulate(law, ref, x0, period, t_end, plant=plant), rep)
-    n = round(t_end / period)
-    grid = ref.derivatives(np.arange(n + 1) * period)[None]
+    arrays = law.with_externs(plant)
 
     def numpy_law():
-        states = np.empty((1, n + 1, 6))
-        states[:, 0] = x0
-        run_array_law(plant, law, states, np.empty((1, n, 2)), grid, np.array([[period]]),
-                      period, None, np.full((1, 2), np.inf))
+        simulate(arrays, ref, x0, period, t_end, plant=plant)
 
     tn = median_time(numpy_law, max(rep // 2, 1))
     print("\n== car, general SD law, T = 10 ms, 1000 periods, one run ==")
     print(f"traced, compiled kernel           {tc * 1e3:9.2f} ms")
-    print(f"the law on numpy arrays           {tn * 1e3:9.1f} ms")
+    print(f"the law with externs (numpy)      {tn * 1e3:9.1f} ms")
     print(f"ratio                             {tn / tc:9.0f} x")
 
 

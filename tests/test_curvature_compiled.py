@@ -169,19 +169,12 @@ def test_batch_equals_alone_bit_for_bit(kind, rng):
 
 def test_cthold_compiled_agrees_with_the_numpy_law():
     """The traced linearizing law (u2 = curvature = (z' x z'') / |z'|^3) against the numpy
-    law's alpha run by its own loop."""
-    from sdtrack.engine.array_loop import run_array_law
-
+    law's alpha (an extern of the same loop)."""
     law = FlatCTHold(gains=GAINS)
     assert isinstance(law.traced(PLANT), LinearizingCTHold)
     compiled = simulate(law, REF, X0, T, 10.0, plant=PLANT)
-    states = np.empty_like(compiled.states)[None]
-    inputs = np.empty_like(compiled.inputs)[None]
-    states[:, 0] = X0
-    grid = REF.derivatives(compiled.times)[None]
-    run_array_law(PLANT, law, states, inputs, grid, np.array([[T]]), T, None,
-                  np.full((1, 2), np.inf))
-    np.testing.assert_allclose(compiled.states, states[0], rtol=1e-9, atol=1e-9)
+    arrays = simulate(law.with_externs(PLANT), REF, X0, T, 10.0, plant=PLANT)
+    np.testing.assert_allclose(compiled.states, arrays.states, rtol=1e-9, atol=1e-9)
 
 
 @pytest.mark.parametrize("kind", ["sd", "cthold"])

@@ -246,10 +246,9 @@ def _car_case():
 
 @pytest.mark.parametrize("kind", ["sd", "cthold"])
 def test_car_general_laws_compiled_agree_with_the_numpy_laws(kind):
-    """The car's traced laws against the numpy general laws run by their own loop (the
+    """The car's traced laws against the numpy general laws as externs of the same loop (the
     endpoint form of (11) on arrays, :func:`sdtrack.laws.averaging.endpoint_average`; the
     linearizing law with the array flatness maps): independent implementations."""
-    from sdtrack.engine.array_loop import run_array_law
     from sdtrack.laws.flat import FlatCTHold, FlatEstimatorPredictor
 
     plant, ref, x0, _ = _car_case()
@@ -257,13 +256,8 @@ def test_car_general_laws_compiled_agree_with_the_numpy_laws(kind):
     law = FlatEstimatorPredictor(gains=gains) if kind == "sd" else FlatCTHold(gains=gains)
     assert law.traced(plant) is not None
     compiled = simulate(law, ref, x0, 0.05, 5.0, plant=plant)
-    states = np.empty_like(compiled.states)[None]
-    inputs = np.empty_like(compiled.inputs)[None]
-    states[:, 0] = x0
-    grid = ref.derivatives(compiled.times)[None]
-    run_array_law(plant, law, states, inputs, grid, np.array([[0.05]]), 0.05, None,
-                  np.full((1, 2), np.inf))
-    np.testing.assert_allclose(compiled.states, states[0], rtol=1e-9, atol=1e-9)
+    arrays = simulate(law.with_externs(plant), ref, x0, 0.05, 5.0, plant=plant)
+    np.testing.assert_allclose(compiled.states, arrays.states, rtol=1e-9, atol=1e-9)
 
 
 def test_car_in_16_bit_fixed_point():

@@ -54,7 +54,7 @@ from sdtrack.ir.emit_c import (
 )
 from sdtrack.ir.program import REFERENCE_DERIVATIVES, LoopProgram, trace_loop
 from sdtrack.ir.trace import Program, TraceError
-from sdtrack.laws.contract import ArrayLaw, DigitalController
+from sdtrack.laws.contract import DigitalController, GeneralLaw
 
 ADC_LIMIT = 4.0e18  # the ADC's clip before the int64 conversion (intops.adc)
 REFERENCE_LIMIT = 2.0**62  # float_to_raw's clip
@@ -137,7 +137,7 @@ def engine_law(controller: Any, plant: Any) -> DigitalController:
         raise TraceError(f"{type(controller).__name__} on the plant "
                          f"{getattr(plant, 'name', plant)!r} is not a traced law, so no C can "
                          f"be generated for it: {why}")
-    if law is None or isinstance(law, ArrayLaw) or not isinstance(law, DigitalController):
+    if law is None or isinstance(law, GeneralLaw) or not isinstance(law, DigitalController):
         raise TraceError(
             f"{type(controller).__name__} on the plant {getattr(plant, 'name', plant)!r} is "
             "not a traced law (it runs as its own kernel or on numpy arrays), so no C can be "

@@ -20,7 +20,7 @@ from typing import Any
 
 from sdtrack import __version__
 from sdtrack.ir.columns import COLUMNS
-from sdtrack.ir.emit_c import c_double, wrap_angle_source
+from sdtrack.ir.emit_c import c_double, c_extern, extern_sources, wrap_angle_source
 from sdtrack.ir.program import LoopProgram
 from sdtrack.ir.trace import Program, TraceError
 
@@ -67,6 +67,21 @@ def _lanes(program: Program, read: Any, outputs: list[str], width: int = LANES) 
             continue
         if op == "sincos":
             expr[i] = a[0]
+            continue
+        if op == "call":  # an extern's C symbol, lane by lane (refused without one)
+            ext = c_extern(inst.source[1])
+            args = ", ".join(a) or "0.0"
+            lines += [f"    double v{i}[{ext.n_out}][{width}];",
+                      f"    for (l = 0; l < {width}; l++) {{",
+                      f"        const double in_[] = {{{args}}};",
+                      f"        double out_[{ext.n_out}];",
+                      f"        {ext.c_symbol}(in_, out_);",
+                      f"        for (int j_ = 0; j_ < {ext.n_out}; j_++) v{i}[j_][l] = out_[j_];",
+                      "    }"]
+            expr[i] = f"v{i}"
+            continue
+        if op == "out":
+            expr[i] = f"{a[0]}[{inst.source[1]}][l]"
             continue
         ctype = "long long" if op in ("lt", "le") else "double"
         lines.append(f"    {ctype} v{i}[{width}];")
@@ -158,6 +173,7 @@ def kernel_source(lp: LoopProgram, vector: bool = False) -> str:
         "",
         *wrap_angle_source(),
         "",
+        *extern_sources(lp.init, lp.step, lp.hold),
         *loop_defines(lp, "double", "double"),
     ]
     for width in widths:

@@ -44,6 +44,26 @@ def check_engine(engine: Any) -> str:
     return engine
 
 
+def c_refusal(lp: LoopProgram) -> str | None:
+    """Why the C engine cannot run ``lp`` (None: it can): the one message of the first extern
+    it calls that has no C form (:func:`sdtrack.ir.externs.no_c_form`)."""
+    from sdtrack.ir import externs
+
+    for name in lp.externs:
+        ext = externs.get(name)
+        if ext.c_symbol is None:
+            return externs.no_c_form(ext)
+    return None
+
+
+def check_loop_engine(lp: LoopProgram, engine: str) -> None:
+    """Refuse ``engine="c"``/``"c-vector"`` for a loop the C engine cannot run, with
+    :func:`c_refusal`'s message, before any work (``"auto"`` runs it on numpy)."""
+    why = c_refusal(lp) if engine in ("c", "c-vector") else None
+    if why is not None:
+        raise ParameterError(f"engine={engine!r}: {why}")
+
+
 @dataclass
 class Tracking:
     """What a metrics-only run folds its metrics into (None: full trajectories kept)."""
@@ -177,12 +197,15 @@ def run_batch(controller: Any, plant: Any, fx: FixedPoint | None, engine: str,
               tracking: Tracking | None = None,
               timing: np.ndarray | None = None,
               sample_states: np.ndarray | None = None) -> tuple[LoopProgram, np.ndarray]:
-    """Run every loop; returns the program and the overflow counts ``(B, n_signals)``.
+    """Run every loop; returns the program and the counts ``(B, n_signals + n_counters)``:
+    the overflow counts per signal, then the status counters of its externs
+    (``lp.counters``).
     With ``tracking``, ``states``/``inputs`` may be rings of 2 and 1 steps; ``timing`` is the
     per-loop table of :func:`sdtrack.run.timing.timing_table` (None: perfect timing), and
     ``sample_states`` (if given) receives the states at its actual sample instants."""
     lp = trace_loop(controller, plant, fixed=fx is not None)
-    counts = np.zeros((states.shape[0], len(lp.signals)), dtype=np.int64)
+    check_loop_engine(lp, engine)
+    counts = np.zeros((states.shape[0], len(lp.signals) + len(lp.counters)), dtype=np.int64)
     f = feed(lp, fx, ref, parameter_matrix(lp, law_params, batch), counts)
     x0 = states[:, 0].copy()
     if engine == "auto":
@@ -192,6 +215,10 @@ def run_batch(controller: Any, plant: Any, fx: FixedPoint | None, engine: str,
 
         engine = auto_engine()
         forced = os.environ.get(ENGINE_VAR, "") == "c"  # no fallback: say why C cannot run
+        if forced:
+            check_loop_engine(lp, "c")
+        elif engine == "c" and c_refusal(lp) is not None:
+            engine = "numpy"  # an extern without a C form: the reference engine runs it
         if engine == "c" and not _run_c(lp, f, states, inputs, noise, limits, period,
                                         tracking, fx, controller, plant, counts, timing,
                                         sample_states, fall_back=not forced):

@@ -11,6 +11,9 @@ One emitter, two arithmetics:
     every type-dependent number read from the parameter vector ``P`` laid out by
     :func:`sdtrack.ir.trace.propagate`; nothing here depends on the type table.
 
+An external function call (``xp.call``, :mod:`sdtrack.ir.externs`) is written as a call of
+:func:`sdtrack.ir.externs.call` (``X.call``) on the batch, float programs only.
+
 The text depends on the program only, so it is the content the kernel cache is keyed by.
 """
 
@@ -34,6 +37,20 @@ def _leaf(source: tuple, param_index: Mapping[str, int], param_vector: str) -> s
     return f"{kind}[{', '.join(str(i) for i in idx)}]"
 
 
+def _call(name: str, args: list[str], counter_index: Mapping[str, int] | None) -> str:
+    """``X.call(name, cnt, slots, *args)``: the extern on the batch, its counts into the rows
+    of ``cnt`` its counters have (none without ``counter_index``)."""
+    from sdtrack.ir.externs import get
+
+    ext = get(name)
+    if ext.counters and counter_index is not None:
+        slots = "(" + "".join(f"{counter_index[c]}, " for c in ext.counters) + ")"
+        cnt = "cnt"
+    else:
+        slots, cnt = "()", "None"
+    return f"X.call({name!r}, {cnt}, {slots}{''.join(f', {v}' for v in args)})"
+
+
 def emit_function(
     program: Program,
     name: str,
@@ -45,6 +62,7 @@ def emit_function(
     record: bool = False,
     returns: tuple[int, ...] | None = None,
     param_vector: str = "c",
+    counter_index: Mapping[str, int] | None = None,
 ) -> list[str]:
     """The lines of ``def name(args): ...`` computing ``program``'s outputs.
 
@@ -63,6 +81,9 @@ def emit_function(
         Float only: call ``M.record(value, cnt, slot)`` at every named signal.
     returns : tuple of int, optional
         How many outputs go in each returned tuple (default: one tuple of all).
+    counter_index : mapping, optional
+        Status counter -> row of ``cnt`` where an extern's counts go (float programs; None:
+        the function has no ``cnt`` and its externs count nothing).
     """
     ins = program.instructions
     fixed = layout is not None
@@ -142,6 +163,10 @@ def emit_function(
             expr = f"M.{op}({a[0]})"
         elif op == "select":
             expr = f"M.select({a[0]}, {a[1]}, {a[2]})"
+        elif op == "call":
+            expr = _call(inst.source[1], a, None if record else counter_index)
+        elif op == "out":
+            alias[i] = f"{a[0]}[{inst.source[1]}]"
         else:  # pragma: no cover - every op the Tracer records is handled above
             raise TraceError(f"unknown instruction {op!r}")
         if expr is not None:

@@ -15,6 +15,10 @@ float
     ``double`` (or ``float``) expressions in the order the program records them, with
     ``<math.h>`` for ``sqrt``, ``sin``, ``cos``, ``atan2`` and ``ceil``.
 
+An external function call (``xp.call``, :mod:`sdtrack.ir.externs`) is a call of the
+extern's C symbol, ``symbol(in, out)`` on arrays of ``double``; an extern without a C form is
+refused with the one message of :func:`sdtrack.ir.externs.no_c_form`.
+
 Every named signal (a measurement, a reference sample, a parameter, a constant, each
 ``xp.cast``) becomes a commented local variable of its storage type, with the equation of the
 law's source it belongs to; unnamed intermediates are ``v<id>``.
@@ -28,12 +32,32 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
 from sdtrack.fixed.fixedtypes import NumericType
+from sdtrack.ir.externs import Extern, no_c_form
+from sdtrack.ir.externs import get as get_extern
 from sdtrack.ir.trace import Layout, Program, TraceError
 
 ROUNDING_C = ("SD_FLOOR", "SD_CEILING", "SD_ZERO", "SD_NEAREST", "SD_ROUND", "SD_CONVERGENT")
 OVERFLOW_C = ("SD_SATURATE", "SD_WRAP")
 _INFIX = {"add": "+", "sub": "-", "mul": "*", "div": "/", "lt": "<", "le": "<="}
 _FIXED_BINARY = {"add": "sd_add", "sub": "sd_sub", "mul": "sd_mul"}
+
+
+def c_extern(name: str) -> Extern:
+    """The registered extern ``name`` if it has a C form, else a :class:`TraceError` with the
+    one message of :func:`sdtrack.ir.externs.no_c_form`."""
+    ext = get_extern(name)
+    if ext.c_symbol is None:
+        raise TraceError(no_c_form(ext))
+    return ext
+
+
+def extern_sources(*programs: Program) -> list[str]:
+    """The C definitions of the externs ``programs`` call (each once), refusing any without a
+    C form (:func:`c_extern`)."""
+    names: list[str] = []
+    for program in programs:
+        names += [n for n in program.externs() if n not in names]
+    return [c_extern(n).c_source for n in names]
 
 
 def storage_type(t: NumericType) -> str:
@@ -329,5 +353,13 @@ class _Writer:
             self.declare(i, real, f"fabs{f}({a[0]})")
         elif op == "select":
             self.declare(i, real, f"{a[0]} ? {a[1]} : {a[2]}")
+        elif op == "call":
+            ext = c_extern(inst.source[1])
+            self.name[i] = f"v{i}"
+            args = ", ".join(f"(double){v}" for v in a) or "0.0"
+            self.lines += [f"    double v{i}[{ext.n_out}];",
+                           f"    {ext.c_symbol}((const double[]){{{args}}}, v{i});"]
+        elif op == "out":
+            self.declare(i, real, f"({real})v{inst.args[0]}[{inst.source[1]}]")
         else:
             raise TraceError(f"the C emitter cannot write the instruction {op!r}")

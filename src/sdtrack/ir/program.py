@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from sdtrack.errors import ParameterError
+from sdtrack.ir.externs import Extern, config_name, register
+from sdtrack.ir.externs import get as get_extern
 from sdtrack.ir.trace import Node, Program, TraceError, Tracer
 
 REFERENCE_DERIVATIVES = ("z", "dz", "ddz", "dddz")
@@ -28,8 +30,8 @@ class LoopProgram:
     init, step : Program
         Outputs: ``U_k`` (``n_inputs`` values), then the law state (``n_state`` values).
     hold : Program or None
-        The plant state after holding ``u`` for ``tau``; None for plants whose hold step
-        cannot be traced (integrated on numpy by the legacy general-law path).
+        The plant state after holding ``u`` for ``tau`` (for a plant defined on numpy arrays
+        only, one extern call of its numpy hold step).
     law_params : tuple of str
         Names of the law's runtime parameters, in the order of the parameter vector.
     plant_params : tuple of (str, float)
@@ -65,6 +67,9 @@ class LoopProgram:
     position_index: tuple[int, int] = (0, 1)
     """The states that are the position, as the plant declares them (``position_states``):
     what the loop's metrics-only fold compares with the reference."""
+    counters: tuple[str, ...] = ()
+    """The status counters the program's externs count (:mod:`sdtrack.ir.externs`): rows
+    ``len(signals) + j`` of the loop's counter array."""
     modules: dict = field(default_factory=dict, compare=False, repr=False)
     """The generated kernel modules of this program by flavour (filled on first use)."""
 
@@ -79,6 +84,20 @@ class LoopProgram:
     @property
     def signal_index(self) -> dict[str, int]:
         return {s: i for i, s in enumerate(self.signals)}
+
+    @property
+    def counter_index(self) -> dict[str, int]:
+        """Status counter -> its row in the loop's counter array (after the signals')."""
+        return {c: len(self.signals) + j for j, c in enumerate(self.counters)}
+
+    @property
+    def externs(self) -> tuple[str, ...]:
+        """Every extern the law and the hold call (:mod:`sdtrack.ir.externs`)."""
+        names: list[str] = []
+        for prog in (self.init, self.step, self.hold):
+            if prog is not None:
+                names += [n for n in prog.externs() if n not in names]
+        return tuple(names)
 
 
 def _references(tr: Tracer, kind: str) -> tuple:
@@ -122,14 +141,34 @@ def _state_signal(program: Program, node: int, j: int) -> str:
     return program.instructions[node].signal or f"state.{j}"
 
 
+def hold_extern(plant: Any) -> Extern:
+    """The hold step of a plant defined on numpy arrays only, as an extern: its
+    ``hold_step()`` on the batch (no C form)."""
+    n, p = plant.n_states, plant.n_inputs
+    step = plant.hold_step()
+
+    def numpy(*args):
+        return tuple(step(args[:n], args[n:n + p], args[n + p]))
+
+    return register(Extern(config_name("plant.hold", plant), n + p + 1, n, numpy,
+                           title=f"the hold step of the plant {getattr(plant, 'name', '?')!r} "
+                                 "on numpy arrays",
+                           why_no_c="the plant's dynamics are defined on numpy arrays only "
+                                    "(write vector_field(xp) or zoh_step(xp) against xp)"))
+
+
 def trace_hold(plant: Any) -> tuple[Program | None, tuple[tuple[str, float], ...]]:
     """The plant's hold step ``x(tau) = step(x, u, tau)`` as a float program and its plant
-    parameters, or ``(None, ())`` when the plant has no traceable one."""
+    parameters: traced, or for a plant whose dynamics are defined on numpy arrays only one
+    call of its numpy hold step (:func:`hold_extern`)."""
     tr = Tracer(literals=True)
     try:
         step = plant.hold(tr)
     except ParameterError:  # dynamics defined on numpy arrays only
-        return None, ()
+        name = hold_extern(plant).name
+
+        def step(x, u, tau):
+            return tr.call(name, *x, *u, tau)
     x = tuple(tr.leaf(None, ("x", j)) for j in range(plant.n_states))
     u = tuple(tr.leaf(None, ("u", j)) for j in range(plant.n_inputs))
     out = step(x, u, tr.leaf(None, ("tau",)))
@@ -211,7 +250,11 @@ def _trace(controller: Any, plant: Any, fixed: bool) -> LoopProgram:
     for prog in (init, step):
         signals |= prog.signals()
     hold, hold_params = trace_hold(plant)
+    counters: list[str] = []
+    for prog in (init, step):
+        for name in prog.externs():
+            counters += [c for c in get_extern(name).counters if c not in counters]
     return LoopProgram(init, step, hold, hold_params, plant.n_states, plant.n_inputs, n_state,
                        law_params, tuple(sorted(parameters.items())), tuple(sorted(signals)),
                        fixed, int(plant.speed_index), timing_leaves,
-                       tuple(int(i) for i in plant.position_states))
+                       tuple(int(i) for i in plant.position_states), tuple(counters))

@@ -52,6 +52,15 @@ class Program:
     instructions: list[Instruction] = field(default_factory=list)
     outputs: tuple[int, ...] = ()
 
+    def externs(self) -> tuple[str, ...]:
+        """The externs the outputs call (:mod:`sdtrack.ir.externs`), in call order."""
+        names: list[str] = []
+        for i in self.reachable():
+            inst = self.instructions[i]
+            if inst.op == "call" and inst.source[1] not in names:
+                names.append(inst.source[1])
+        return tuple(names)
+
     def reachable(self) -> list[int]:
         """Ids of the instructions the outputs depend on, in execution order."""
         need = set(self.outputs)
@@ -230,6 +239,29 @@ class Tracer:
             raise TraceError("where is not available in fixed-point laws")
         return self._emit("select", c, c._other(a), c._other(b))
 
+    def call(self, name: str, *args: Any) -> tuple[Node, ...]:
+        """The outputs of the registered extern ``name`` on ``args``
+        (:mod:`sdtrack.ir.externs`): one ``call`` instruction and one ``out`` per output.
+        Float programs only: an extern computes in float64."""
+        from sdtrack.ir.externs import get, no_fixed_form
+
+        ext = get(name)
+        if not self.literals:
+            raise TraceError(no_fixed_form(ext))
+        if len(args) != ext.n_in:
+            raise TraceError(f"the extern {name!r} takes {ext.n_in} inputs, got {len(args)}")
+        nodes = []
+        for a in args:
+            if isinstance(a, Node):
+                nodes.append(a)
+            elif isinstance(a, int | float) and not isinstance(a, bool):
+                nodes.append(self.literal(float(a)))
+            else:
+                raise TraceError(f"the extern {name!r} takes traced values or numbers, got "
+                                 f"{type(a).__name__}")
+        node = self._emit("call", *nodes, source=("extern", name))
+        return tuple(self._emit("out", node, source=("out", j)) for j in range(ext.n_out))
+
 
 @dataclass
 class Layout:
@@ -366,6 +398,8 @@ def propagate(program: Program, table: Any, signal_index: dict[str, int],
             two_pi = max(1, round(2 * math.pi * 2.0**fa))
             put(i, [round(math.pi * 2.0**fa), two_pi])
             types[i] = (ia, fa)
+        elif op in ("call", "out"):  # the fixed-point Tracer refuses xp.call
+            raise TraceError("an external function call has no fixed-point form")
         else:  # pragma: no cover - every op the Tracer emits is handled above
             raise TraceError(f"unknown instruction {op!r}")
     for o in program.outputs:

@@ -20,6 +20,9 @@ functions (the diffrax pattern of explicit solver state)::
 Every value a law computes that the board would store is named with
 ``xp.cast(value, "signal")``; constants are either parameters (runtime data) or
 ``xp.constant(value, "signal")`` (typed in fixed point). A law never branches on a value.
+What it cannot write with ``xp`` (a solver, an adaptive quadrature, a map defined on numpy
+arrays) it calls as an extern, ``xp.call(name, *args)`` (:mod:`sdtrack.ir.externs`): float64
+on the numpy reference engine, or C where the extern has a C form.
 """
 
 from __future__ import annotations
@@ -110,6 +113,14 @@ class DigitalController(ABC):
                 return hit
         return COMMON_SIGNALS.get(parts[0], "intermediate")
 
+    def counter_events(self, totals: dict[str, int]) -> list[str]:
+        """The run's events for its nonzero status counters (``totals``: counter -> count over
+        every loop; :data:`sdtrack.laws.status.COUNTERS`), one line each; a law whose externs
+        count says more by overriding this."""
+        from sdtrack.laws.status import COUNTERS
+
+        return [f"{COUNTERS[name]}: {total}" for name, total in totals.items() if total]
+
     def signal_equation(self, signal: str, plant: Any = None) -> str:
         """:meth:`equation`, else what the plant's flatness maps say (``plant.equations``)."""
         found = self.equation(signal)
@@ -150,29 +161,19 @@ class DigitalController(ABC):
     def gains(self) -> tuple[np.ndarray, ...]: ...
 
 
-class ArrayLaw(ABC):
-    """A law defined directly on numpy arrays (the general method of Section III), run by
-    :func:`sdtrack.engine.array_loop.run_array_law` in float64 only, not traced.
-
-    ``build(xp, plant, status)`` returns ``law(y, u_prev, first, r_m, r_k, r_k1, p)``: ``y``
-    the sample ``y_m``, ``m = max(k - lag, 0)``, ``u_prev = U_{k-1}``, ``first = k < lag``,
-    the references at ``t_m``, ``t_k``, ``t_{k+1}`` and ``p`` the tuple of :meth:`constants`;
-    the law counts what is worth reporting, loop by loop, in ``status`` (a
-    :class:`~sdtrack.laws.status.LoopStatus` owned by the run: its counters, and its events kept
-    up to date). The controller itself is never mutated.
+class GeneralLaw(ABC):
+    """A law of the general method of Section III (:mod:`sdtrack.laws.flat`) as the user
+    configures it: on each plant it is one state machine of the one loop,
+    :meth:`state_machine`. That is a law the tracer records to the end where the plant
+    allows (:meth:`traced`), else the same law with its non-traceable part (the adaptive
+    quadrature of (11), flatness maps defined on numpy arrays) an extern
+    (:mod:`sdtrack.ir.externs`), run on the numpy reference engine in float64.
     """
 
     name: str
-    lag: int
-    constant_names: tuple[str, ...]
     requires: frozenset[str] = frozenset()
-    """The plant capabilities the law on numpy arrays requires (none: every plant of (1))."""
-
-    @abstractmethod
-    def constants(self, period: float) -> tuple[np.ndarray, ...]: ...
-
-    @abstractmethod
-    def build(self, xp: Any, plant: Any, status: Any) -> Any: ...
+    """The plant capabilities the law requires in its extern form (none: every plant of
+    (1))."""
 
     def supports(self, plant: Any) -> None:
         """Every plant of the class (1), i.e. every :class:`~sdtrack.model.plants.FlatPlant`."""
@@ -184,15 +185,20 @@ class ArrayLaw(ABC):
 
         require_plant(self, plant)
 
+    @abstractmethod
+    def state_machine(self, plant: Any) -> DigitalController:
+        """The state machine the loop runs on ``plant``: :meth:`traced`, else the law with
+        externs."""
+
     def traced(self, plant: Any) -> DigitalController | None:
-        """The same law as a traced state machine on ``plant``, or None (see
-        :meth:`traced_refusal`)."""
+        """The same law as a state machine the tracer records to the end (no extern), or
+        None (see :meth:`traced_refusal`)."""
         return None
 
     def traced_refusal(self, plant: Any) -> str | None:
         """Why :meth:`traced` gives None on ``plant`` (the option or the plant capability
         its traced form lacks), or None when it gives a law."""
-        return f"{type(self).__name__} runs on numpy arrays only"
+        return f"{type(self).__name__} has no traced form"
 
     @property
     def batch_shape(self) -> tuple[int, ...]:

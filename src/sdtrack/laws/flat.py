@@ -22,9 +22,11 @@ At step ``k``, from the estimate ``x_hat_k`` (Step 3, eq. 12):
 
 For the unicycle (``g1 = I``) this is the closed-form law (32) up to the quadrature's
 tolerance (whole turns removed from the heading row as (32)'s ``wrap`` does).
-With the adaptive rule the law runs on numpy arrays (the numpy engine) in float64. Where the
-plant allows, :meth:`FlatEstimatorPredictor.traced` gives the same law as a traced state
-machine, compiled and in fixed point: :class:`EndpointSD` (``g1 = I``: (11) exact from the
+With the adaptive rule the law is a state machine whose averaging step is an extern
+(:class:`~sdtrack.laws.flat_externs.AveragingSD`), run by the one loop on the numpy reference
+engine in float64. Where the plant allows, :meth:`FlatEstimatorPredictor.traced` gives the
+same law as a state machine the tracer records to the end, compiled and in fixed point:
+:class:`EndpointSD` (``g1 = I``: (11) exact from the
 endpoints) and :class:`QuadratureSD` (``g1`` diagonal, given ``nodes``: ``int g1`` by a fixed
 Gauss rule, what a board runs).
 """
@@ -33,7 +35,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -49,7 +51,7 @@ from sdtrack.laws.averaging import (
     solve_average,
     wrap_angle_rows,
 )
-from sdtrack.laws.contract import ArrayLaw, DigitalController
+from sdtrack.laws.contract import DigitalController, GeneralLaw
 from sdtrack.laws.cthold import MAX_DELAY, CTHold
 from sdtrack.laws.registry import require_plant
 from sdtrack.model.estimators import Estimator, get_estimator
@@ -96,11 +98,6 @@ def default_gains(plant: Any, k1: float = 14.0, k2: float = 100.0) -> tuple[floa
     return gains_from_poles([-5.0] * r)
 
 
-def _flag(r: tuple, order: int) -> np.ndarray:
-    """Reference derivatives (tuples from the simulator) as an array ``(B or 1, order, 2)``."""
-    return np.stack([np.stack(np.broadcast_arrays(*r[j]), -1) for j in range(order)], axis=-2)
-
-
 class _Hermite:
     """Hermite interpolation of degree ``2r-1`` on ``[0, T]`` (Step 1's steering polynomial)."""
 
@@ -145,16 +142,7 @@ class _Hermite:
         return np.stack(out, axis=-2)
 
 
-class _FlatLaw(ArrayLaw):
-    """What the numpy-engine laws of any plant share: one period constant, no batch gains."""
-
-    constant_names = ("period",)
-
-    def constants(self, period: float) -> tuple[np.ndarray, ...]:
-        return (np.asarray(period, dtype=float),)
-
-
-class FlatEstimatorPredictor(_FlatLaw):
+class FlatEstimatorPredictor(GeneralLaw):
     """The general SD law of Section III (see the module docstring).
 
     Parameters
@@ -243,13 +231,10 @@ class FlatEstimatorPredictor(_FlatLaw):
 
     def supports(self, plant: Any) -> None:
         super().supports(plant)
-        if self.timestamps or self.predict_lost:
+        if self.timestamps:  # (lost_samples='predict' runs with externs too)
             why = self.traced_refusal(plant)
             if why is not None:
-                raise ParameterError(
-                    f"{'timestamps' if self.timestamps else 'lost_samples=' + repr('predict')} "
-                    f"{'needs' if not self.timestamps else 'need'} the traced general SD law: "
-                    f"{why}")
+                raise ParameterError(f"timestamps need the traced general SD law: {why}")
 
     def traced_refusal(self, plant: Any) -> str | None:
         """Why :meth:`traced` gives None on ``plant`` with these options (None: it gives a
@@ -285,7 +270,8 @@ class FlatEstimatorPredictor(_FlatLaw):
 
     def target(self, plant: Any, x_hat: np.ndarray, zd_k: np.ndarray, zd_k1: np.ndarray,
                transition: np.ndarray) -> np.ndarray:
-        """The target flag ``[z, ..., z^(r-1)]`` at ``t_{k+1}``, shape ``(B, r, m)``.
+        """The target flag ``[z, ..., z^(r-1)]`` at ``t_{k+1}``, shape ``(B, r, m)``
+        (``transition``: ``e^{A_d T}``, ``(r, r)`` or one per loop ``(B, r, r)``).
 
         Linear mode (31): ``zeta_d(t_{k+1}) + e^{A_d T} (zeta(x_hat) - zeta_d(t_k))``.
         ``mu`` mode (13): the flag of ``x^d_{k+1} + mu (x_hat - x^d_k)``, angle states'
@@ -294,7 +280,8 @@ class FlatEstimatorPredictor(_FlatLaw):
         """
         if self.mu is None:
             zeta = plant.flat_output(x_hat)
-            return zd_k1 + np.einsum("ij,bjm->bim", transition, zeta - zd_k)
+            rule = "bij,bjm->bim" if np.ndim(transition) == 3 else "ij,bjm->bim"  # per loop
+            return zd_k1 + np.einsum(rule, transition, zeta - zd_k)
         xd_k = plant.beta(zd_k, check=False)
         xd_k1 = plant.beta(zd_k1, check=False)
         dx = x_hat - xd_k
@@ -303,55 +290,19 @@ class FlatEstimatorPredictor(_FlatLaw):
         mu = self.mu
         return plant.flat_output(xd_k1 + (mu * dx if mu.ndim == 0 else dx @ mu.T))
 
-    def build(self, xp: Any, plant: Any, status: Any) -> Callable[..., tuple]:
-        if getattr(xp, "compiled", False) or getattr(xp, "name", "") != "float64":
-            raise ParameterError("the general SD law runs on the numpy engine in float64")
-        r, n = plant.flat_order, plant.n_states
-        c = chain_gains(self.gains_input or default_gains(plant), r)
-        herm = _Hermite(r)
-        estimate = self.estimator.build(xp, plant)
-        if self.mu is not None and self.mu.ndim == 2 and self.mu.shape != (n, n):
-            raise ParameterError(f"mu must be a scalar or a {n} x {n} matrix, got "
-                                 f"{self.mu.shape}")
-        cache: dict[float, np.ndarray] = {}
-        worst = [0.0]
+    def state_machine(self, plant: Any) -> DigitalController:
+        """:meth:`traced` where the plant allows, else :class:`~sdtrack.laws.flat_externs.
+        AveragingSD`: the same law with (11) by the adaptive quadrature (or ``nodes``) as an
+        extern, on the numpy reference engine."""
+        law = self.traced(plant)
+        return law if law is not None else self.with_externs(plant)
 
-        def law(y, u_prev, first, r_m, r_k, r_k1, p):
-            period = float(np.asarray(p[0]).flat[0])
-            if period not in cache:
-                cache[period] = _transition(tuple(float(v) for v in c), period)
-            xh = y if first else estimate(y, u_prev, period)
-            x_hat = np.stack(np.broadcast_arrays(*xh), -1)
-            zeta = plant.flat_output(x_hat)
-            target = np.broadcast_to(
-                self.target(plant, x_hat, _flag(r_k, r), _flag(r_k1, r), cache[period]),
-                zeta.shape)
-            out, fallback, res = steering_average(
-                plant, zeta, target, period, nodes=self.nodes, rtol=self.rtol,
-                max_depth=self.max_depth, max_intervals=self.max_intervals,
-                max_condition=self.max_condition, hermite=herm)
-            status.count("averaging_fallback", fallback & np.all(np.isfinite(out), -1))
-            bad = ~res.converged
-            status.count("quadrature_unconverged", bad)
-            if np.any(bad):
-                with np.errstate(all="ignore"):
-                    rel = np.max(res.error[bad] / np.maximum(res.absolute[bad], _TINY))
-                worst[0] = max(worst[0], float(rel)) if np.isfinite(rel) else np.inf
-            found = []
-            if status.total("averaging_fallback"):
-                found.append(f"time-averaged fallback (8) used "
-                             f"{status.total('averaging_fallback')} time(s): int g1 singular "
-                             f"or ill-conditioned (condition >= {self.max_condition:g})")
-            if status.total("quadrature_unconverged"):
-                found.append(f"averaging quadrature (11) did not reach rtol={self.rtol:g} "
-                             f"{status.total('quadrature_unconverged')} time(s) "
-                             f"(max_depth={self.max_depth}, max_intervals="
-                             f"{self.max_intervals}; largest estimated relative error "
-                             f"{worst[0]:.1e})")
-            status.events[:] = found
-            return tuple(out[:, j] for j in range(out.shape[1]))
+    def with_externs(self, plant: Any) -> DigitalController:
+        """The law with (11) as an extern on ``plant``, even where it is traced (there, an
+        independent computation of the traced law's averaging step)."""
+        from sdtrack.laws.flat_externs import AveragingSD
 
-        return law
+        return AveragingSD(self, plant)
 
     def traced(self, plant: Any) -> DigitalController | None:
         """The same law as a traced state machine, where the plant allows, with flatness maps
@@ -363,9 +314,9 @@ class FlatEstimatorPredictor(_FlatLaw):
           given ``nodes``: (11) with ``int g1`` by that fixed Gauss rule,
           :class:`QuadratureSD` (no timestamps).
 
-        It runs compiled, batch-independent and in fixed point; None otherwise (the numpy
-        law, e.g. the adaptive rule on a state-dependent ``g1``; :meth:`traced_refusal` says
-        why)."""
+        It runs compiled, batch-independent and in fixed point; None otherwise (then
+        :meth:`state_machine` is the law with externs, e.g. the adaptive rule on a
+        state-dependent ``g1``; :meth:`traced_refusal` says why)."""
         if self.traced_refusal(plant) is not None:
             return None
         r = plant.flat_order
@@ -446,7 +397,7 @@ def steering_average(plant: Any, start: np.ndarray, end: np.ndarray, period: flo
     return out, fallback, res
 
 
-class FlatCTHold(_FlatLaw):
+class FlatCTHold(GeneralLaw):
     """CT+Hold for any plant of the class: the linearizing law
     ``u = alpha(flag(x), z_d^(r) - sum c_j (z^(j) - z_d^(j)))`` on the sample ``y_{k-d}``."""
 
@@ -478,16 +429,20 @@ class FlatCTHold(_FlatLaw):
         return LinearizingCTHold(chain_gains(self.gains_input or default_gains(plant), r),
                                  self.delay, r)
 
-    def build(self, xp: Any, plant: Any, status: Any) -> Callable[..., tuple]:
+    def state_machine(self, plant: Any) -> DigitalController:
+        """:meth:`traced` where the plant allows, else :class:`~sdtrack.laws.flat_externs.
+        ArrayMapsCTHold`: the same law with the plant's numpy flatness maps as an extern."""
+        law = self.traced(plant)
+        return law if law is not None else self.with_externs(plant)
+
+    def with_externs(self, plant: Any) -> DigitalController:
+        """The law on the plant's numpy flatness maps (an extern), even where it is traced
+        (there, an independent computation of the traced law)."""
+        from sdtrack.laws.flat_externs import ArrayMapsCTHold
+
         r = plant.flat_order
-        c = chain_gains(self.gains_input or default_gains(plant), r)
-
-        def law(y, u_prev, first, r_m, r_k, r_k1, p):
-            x = np.stack(np.broadcast_arrays(*y), -1)
-            u = flat_linearizing_input(plant, c, x, _flag(r_m, r + 1))
-            return tuple(u[:, j] for j in range(u.shape[1]))
-
-        return law
+        return ArrayMapsCTHold(chain_gains(self.gains_input or default_gains(plant), r),
+                               self.delay, plant)
 
 
 def flat_linearizing_input(plant: Any, c: np.ndarray, x: np.ndarray,

@@ -156,12 +156,13 @@ def require_plant(law: Any, plant: Any, requires: Any = None, label: str | None 
 
 
 def traced_refusal(controller: Any, plant: Any) -> str | None:
-    """Why ``controller`` has no traced state machine on ``plant`` (None: it has one, or it
-    is one): a law on numpy arrays (:class:`~sdtrack.laws.contract.ArrayLaw`) says which
-    option or plant capability its traced form lacks."""
-    from sdtrack.laws.contract import ArrayLaw
+    """Why ``controller`` has no state machine the tracer records to the end on ``plant``
+    (None: it has one, or it is one): a general-method law
+    (:class:`~sdtrack.laws.contract.GeneralLaw`) says which option or plant capability its
+    traced form lacks (it then runs with externs)."""
+    from sdtrack.laws.contract import GeneralLaw
 
-    if isinstance(controller, ArrayLaw):
+    if isinstance(controller, GeneralLaw):
         return controller.traced_refusal(plant)
     return None
 
@@ -185,11 +186,12 @@ def requirement_rows() -> list[tuple[str, str, frozenset[str]]]:
         ("`SteeringSD`", "sd_steer", SteeringSD.requires),
         ("`PredictiveSD`", "predictive", PredictiveSD.requires),
         ("`CTHold`", "cthold", CTHold.requires),
-        ("`FlatEstimatorPredictor` on numpy arrays", "sd", FlatEstimatorPredictor.requires),
+        ("`FlatEstimatorPredictor` with externs: `AveragingSD`", "sd",
+         FlatEstimatorPredictor.requires),
         ("`FlatEstimatorPredictor` traced: `EndpointSD`", "sd, sd_ts", EndpointSD.requires),
         ("`FlatEstimatorPredictor(nodes=N)` traced: `QuadratureSD`", "sd",
          QuadratureSD.requires),
-        ("`FlatCTHold` on numpy arrays", "cthold", FlatCTHold.requires),
+        ("`FlatCTHold` with externs: `ArrayMapsCTHold`", "cthold", FlatCTHold.requires),
         ("`FlatCTHold` traced: `LinearizingCTHold`", "cthold", LinearizingCTHold.requires),
     ]
 

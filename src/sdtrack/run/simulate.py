@@ -31,14 +31,13 @@ from typing import Any
 import numpy as np
 
 from sdtrack.engine import run as engine_run
-from sdtrack.engine.array_loop import run_array_law
 from sdtrack.engine.predictive_run import run_predictive
 from sdtrack.errors import ParameterError
 from sdtrack.fixed.fixed import FixedPoint
 from sdtrack.ir import FLOAT64
 from sdtrack.ir.columns import COLUMNS
 from sdtrack.ir.program import trace_loop
-from sdtrack.laws.contract import ArrayLaw, DigitalController
+from sdtrack.laws.contract import DigitalController, GeneralLaw
 from sdtrack.laws.cthold import ContinuousLaw, linearizing_law
 from sdtrack.laws.predictive import PredictiveSD
 from sdtrack.laws.status import LoopStatus
@@ -130,12 +129,28 @@ def _batch_setup(
     return batch, np.ascontiguousarray(np.broadcast_to(x0, (*batch, plant.n_states)))
 
 
-def _engine_law(controller: Any, plant: Any) -> DigitalController | ArrayLaw:
-    """The law the engine runs: a traced state machine where there is one (a general-method
-    law on a plant that allows it), else the numpy law itself."""
-    traced = getattr(controller, "traced", None)
-    law = traced(plant) if traced is not None else None
-    return controller if law is None else law
+def _engine_law(controller: Any, plant: Any) -> DigitalController:
+    """The state machine the loop runs: a general-method law's on ``plant`` (traced where the
+    plant allows, else with externs), else the law itself."""
+    if isinstance(controller, GeneralLaw):
+        return controller.state_machine(plant)
+    return controller
+
+
+def _check_externs(controller: Any, law: DigitalController, plant: Any, fixed: bool,
+                   engine: str) -> None:
+    """Refuse, before any work, fixed point or the C engine to a law that calls an extern
+    without that form (:mod:`sdtrack.ir.externs`): one message each."""
+    from sdtrack.ir import externs
+
+    lp = trace_loop(law, plant, fixed=False)
+    if fixed and lp.externs:
+        first = externs.get(lp.externs[0])
+        raise ParameterError(
+            f"{type(controller).__name__} on the plant {plant.name!r} runs in float64 only, "
+            "fixed point needs the traced law: " + _not_traced(
+                controller, plant, externs.no_fixed_form(first)) + "; or give arithmetic=None")
+    engine_run.check_loop_engine(lp, engine)
 
 
 def _not_traced(controller: Any, plant: Any, generic: str) -> str:
@@ -156,7 +171,7 @@ def _arithmetic(arithmetic: Any) -> FixedPoint | None:
 
 
 def simulate(
-    controller: DigitalController | ArrayLaw,
+    controller: DigitalController | GeneralLaw,
     reference: Reference | Sequence[Reference],
     x0: Any,
     period: float,
@@ -178,9 +193,10 @@ def simulate(
 
     Parameters
     ----------
-    controller : DigitalController, ArrayLaw or PredictiveSD
+    controller : DigitalController, GeneralLaw or PredictiveSD
         :class:`~sdtrack.laws.EstimatorPredictor`, :class:`~sdtrack.laws.CTHold`,
-        a general-method law (:mod:`sdtrack.laws.flat`) or the multistep predictive
+        a general-method law (:mod:`sdtrack.laws.flat`; where it is not traced to the end,
+        it calls externs and runs on the numpy reference engine) or the multistep predictive
         law :class:`~sdtrack.laws.predictive.PredictiveSD` (its own compiled loop,
         float64, both engines running it).
     reference : Reference or sequence of Reference
@@ -249,7 +265,7 @@ def simulate(
                                     seed=seed, input_limits=input_limits, label=label,
                                     keep=keep, steady_state_from=steady_state_from,
                                     timing=timing)
-    if not isinstance(controller, DigitalController | ArrayLaw):
+    if not isinstance(controller, DigitalController | GeneralLaw):
         raise ParameterError(
             f"controller must be a digital law (EstimatorPredictor, CTHold, "
             f"FlatEstimatorPredictor, FlatCTHold), got {controller!r}; use "
@@ -259,16 +275,8 @@ def simulate(
     engine_run.check_engine(engine)
     fx = _arithmetic(arithmetic)
     law = _engine_law(controller, plant)
-    if engine in ("c", "c-vector") and isinstance(law, ArrayLaw):
-        raise ParameterError(f"engine={engine!r} runs traced laws; use engine='auto' or "
-                             "'numpy' for laws on numpy arrays")
-    if isinstance(law, ArrayLaw) and fx is not None:
-        raise ParameterError(
-            f"{type(controller).__name__} on the plant {plant.name!r} runs in float64 only, "
-            "fixed point needs the traced law: " + _not_traced(
-                controller, plant, "flatness maps written against xp and identity_input_gain, "
-                "or diagonal_input_gain with a fixed rule, FlatEstimatorPredictor(nodes=N)")
-            + "; or give arithmetic=None")
+    if fx is not None or engine in ("c", "c-vector"):
+        _check_externs(controller, law, plant, fx is not None, engine)
     if fx is not None and getattr(getattr(controller, "estimator", None), "name", "") == "exact":
         raise ParameterError(f"estimator {EXACT_IN_FLOAT64_ONLY}")
     period = positive_finite("period", period)
@@ -292,7 +300,7 @@ def simulate(
     n_loops = int(np.prod(batch))
     table = _timing_table(timing, law, period, n_steps, n_loops)
     ref = reference_grid(refs, times)
-    ring = metrics_only and not isinstance(law, ArrayLaw)
+    ring = metrics_only
     states = np.empty((n_loops, 2 if ring else n_steps + 1, plant.n_states))
     states[:, 0] = x0.reshape(n_loops, plant.n_states)
     inputs = np.empty((n_loops, 1 if ring else n_steps, plant.n_inputs))
@@ -305,22 +313,21 @@ def simulate(
                 else None)
     sample_states = (np.empty((n_loops, n_steps + 1, plant.n_states))
                      if table is not None and not metrics_only else None)
-    if isinstance(law, ArrayLaw):
-        consts = np.stack([np.broadcast_to(c, batch).ravel()
-                           for c in law.constants(period)], axis=-1)
-        status = run_array_law(plant, law, states, inputs, ref, consts, period, noise, limits)
-        events = status.events
-    else:
-        lp, counts = engine_run.run_batch(law, plant, fx, engine, states, inputs, ref,
-                                          law.params(period), batch, period, times,
-                                          noise, limits, tracking, table, sample_states)
-        if fx is not None:
-            overflow_counts = {s: counts[:, i].reshape(batch) for i, s in enumerate(lp.signals)}
-            status.count("overflows", counts.sum(axis=1))
-            hits = {k: int(v.sum()) for k, v in overflow_counts.items() if v.sum()}
-            if hits:
-                events.append("fixed-point overflows (saturations/wraps) per signal: "
-                              + ", ".join(f"{k}: {v}" for k, v in sorted(hits.items())))
+    lp, counts = engine_run.run_batch(law, plant, fx, engine, states, inputs, ref,
+                                      law.params(period), batch, period, times,
+                                      noise, limits, tracking, table, sample_states)
+    n_sig = len(lp.signals)
+    if fx is not None:
+        overflow_counts = {s: counts[:, i].reshape(batch) for i, s in enumerate(lp.signals)}
+        status.count("overflows", counts[:, :n_sig].sum(axis=1))
+        hits = {k: int(v.sum()) for k, v in overflow_counts.items() if v.sum()}
+        if hits:
+            events.append("fixed-point overflows (saturations/wraps) per signal: "
+                          + ", ".join(f"{k}: {v}" for k, v in sorted(hits.items())))
+    for j, name in enumerate(lp.counters):  # the externs' status counters
+        status.count(name, counts[:, n_sig + j])
+    if lp.counters:
+        events += law.counter_events({c: status.total(c) for c in lp.counters})
     arith_name = FLOAT64.name if fx is None else fx.name
     counters = {k: v.reshape(batch) for k, v in status.counters.items()}
     if metrics_only:
@@ -370,10 +377,6 @@ def _timing_table(timing: Any, law: Any, period: float, n_steps: int,
     if timing is None:
         return None
     timing.check(period, n_steps, n_loops)
-    if isinstance(law, ArrayLaw):
-        raise ParameterError(f"{type(law).__name__} on this plant is not traced and runs with "
-                             "perfect timing only; give timing=None (on a plant with a "
-                             "diagonal g1, the general SD law with nodes=N is traced)")
     if timing.perfect:
         return None
     return timing.table(period, n_steps, n_loops)
@@ -525,17 +528,20 @@ def record_ranges(
     :func:`sdtrack.fixed.formats.autoscale`. With ``timing`` the run follows its draws (the
     ranges of a timestamp-aware law's timing signals then cover its faults)."""
     plant = plant or Unicycle()
-    if not isinstance(controller, DigitalController | ArrayLaw):
+    if not isinstance(controller, DigitalController | GeneralLaw):
         raise ParameterError(f"the signal ranges of a type table come from a traced "
                              f"one-step law (sd, cthold); {type(controller).__name__} runs "
                              "in float64 only and has no fixed-point table")
     controller.supports(plant)
-    controller = _engine_law(controller, plant)
-    if not isinstance(controller, DigitalController):
+    law = _engine_law(controller, plant)
+    if trace_loop(law, plant, fixed=False).externs:
+        from sdtrack.ir import externs
+
+        first = externs.get(trace_loop(law, plant, fixed=False).externs[0])
         raise ParameterError(f"{type(controller).__name__} on the plant {plant.name!r} is not "
                              "traced, so it has no fixed-point signals to record: " + _not_traced(
-                                 controller, plant, "on a plant with a diagonal g1 give the "
-                                 "general SD law a fixed rule, nodes = N"))
+                                 controller, plant, externs.no_fixed_form(first)))
+    controller = law
     period = positive_finite("period", period)
     n_steps = horizon_steps(t_end, period)
     refs = _references(reference, n_steps * period)
