@@ -1,5 +1,8 @@
 """The general method (Section III) and more plants: agreement with the closed form (32),
-flatness maps, the averaging law, measured orders, python-control interop."""
+flatness maps, the averaging law, measured orders, python-control interop, and the general
+laws with externs in the one loop (timing faults, metrics-only runs, counters, refusals)."""
+
+import re
 
 import numpy as np
 import pytest
@@ -220,3 +223,149 @@ def test_bring_your_own_plant_example_runs(tmp_path):
     assert 1.8 <= slope <= 2.2
     bad = CliRunner().invoke(app, ["convergence", "--plant", "nope.py:X"])
     assert bad.exit_code == 2 and "cannot load it" in bad.output
+
+
+# ---- the general laws with externs in the one loop --------------------------------------
+
+
+class _QuadratureUnicycle(Unicycle):
+    """The unicycle without the closed-form shortcut: (11) by the adaptive quadrature (an
+    extern), which (32) checks."""
+
+    identity_input_gain = False
+
+
+def _sd_oracle_law(ref, period, k1=14.0, k2=100.0):
+    """The SD law (29)-(32) as a board runs it, for the event-driven oracle: at each run the
+    estimate from the sample and input of its last run (RK4, tests/independent.py), then
+    (30)-(32); independent of sdtrack."""
+    from independent import rk4, sd_control
+
+    mem = {}
+
+    def law(y, k, s_k, last):
+        d = ref.derivatives(np.array([k * period, (k + 1) * period]))
+        x_hat = y if k == 0 else rk4(mem["y"], mem["u"], period)
+        u = sd_control(x_hat, d[0], d[1], period, k1, k2)
+        mem["y"], mem["u"] = np.array(y, float), u
+        return u
+
+    return law
+
+
+def _faults(n, period, seed):
+    """Jitter +-20 %, computation 10-50 % of T, four overruns, lost samples and actuator
+    messages (the trace of tests/test_timing.py's loop-against-oracle test)."""
+    rng = np.random.default_rng(seed)
+    times = np.arange(n + 1) * period + rng.uniform(-0.2, 0.2, n + 1) * period
+    times[0] = 0.0
+    comp = rng.uniform(0.1, 0.5, n + 1) * period
+    comp[[5, 12, 20, 27]] = np.array([1.3, 2.5, 1.05, 3.2]) * period
+    lost_s = np.zeros(n + 1, bool)
+    lost_s[[7, 8, 15, 30]] = True
+    lost_a = np.zeros(n + 1, bool)
+    lost_a[[10, 13, 22, 33]] = True
+    return times, comp, lost_s, lost_a
+
+
+@pytest.mark.parametrize("policy", ["skip", "hold", "abort"])
+def test_general_sd_law_with_externs_under_faults_matches_the_event_oracle(policy):
+    """The adaptive general SD law (its averaging step an extern) gains the loop's timing
+    faults: under jitter, overruns, lost samples and actuator messages its grid states and
+    its states at the sample instants agree with the independent event-driven simulation
+    (DOP853 between every event, (30)-(32) as the law; tests/independent_timing.py), and the
+    faults change the run. Tolerance: (11) by the quadrature is (32) to its rtol 1e-12
+    (test_averaging.py) and DOP853 runs at rtol 1e-12, so through 40 steps of the loop's
+    sensitivity a few 1e-12 of the ~2 m states; measured 5e-15 (3 traces x 3 policies);
+    1e-10 leaves a margin for the accumulated 1e-12 steps."""
+    from independent_timing import simulate_timed
+
+    from sdtrack.run.timing import Timing, TimingTrace
+
+    n, period = 40, 0.01
+    ref = Sinusoid(amplitude=(2.0, 0.0), frequency=(1.0, 0.0), velocity=(0.0, 1.0))
+    x0 = ref.initial_state((0.3, -0.2))
+    plant = _QuadratureUnicycle()
+    law = FlatEstimatorPredictor()
+    assert law.traced(plant) is None  # the law with its extern runs
+    times, comp, lost_s, lost_a = _faults(n, period, 1)
+    timing = Timing(trace=TimingTrace(times, comp, lost_s, lost_a), overrun_policy=policy)
+    ours = simulate(law, ref, x0, period, n * period, plant=plant, timing=timing)
+    grid, at_samples = simulate_timed(_sd_oracle_law(ref, period), ref, x0, period, n, times,
+                                      comp, lost_s, lost_a, policy)
+    np.testing.assert_allclose(ours.states, grid, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(ours.sample_states, at_samples, rtol=1e-10, atol=1e-10)
+    nominal = simulate(law, ref, x0, period, n * period, plant=plant)
+    assert np.max(np.abs(ours.states - nominal.states)) > 1e-3
+    assert ours.counters["quadrature_unconverged"] == 0
+
+
+def test_general_cthold_with_externs_under_faults_matches_the_event_oracle():
+    """The general CT+Hold on numpy flatness maps (an extern) with d = 0 under the same
+    faults: the event oracle with (27) at each release (CT+Hold's own oracle law); the
+    tolerance as for the SD law (measured 2e-15)."""
+    from independent_timing import cthold0, simulate_timed
+
+    from sdtrack.laws.flat_externs import ArrayMapsCTHold
+    from sdtrack.run.timing import Timing, TimingTrace
+
+    n, period = 40, 0.01
+    ref = Sinusoid(amplitude=(2.0, 0.0), frequency=(1.0, 0.0), velocity=(0.0, 1.0))
+    x0 = ref.initial_state((0.3, -0.2))
+    law = FlatCTHold(delay=0).with_externs(Unicycle())
+    assert isinstance(law, ArrayMapsCTHold)
+    times, comp, lost_s, lost_a = _faults(n, period, 2)
+    timing = Timing(trace=TimingTrace(times, comp, lost_s, lost_a), overrun_policy="skip")
+    ours = simulate(law, ref, x0, period, n * period, timing=timing)
+    grid, at_samples = simulate_timed(cthold0(ref, period=period), ref, x0, period, n, times,
+                                      comp, lost_s, lost_a, "skip")
+    np.testing.assert_allclose(ours.states, grid, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(ours.sample_states, at_samples, rtol=1e-10, atol=1e-10)
+
+
+def test_general_law_with_externs_runs_metrics_only_and_per_loop_counters():
+    """A metrics-only run (what sweeps use) gives the full run's metrics (the RMS summed in
+    another order: 1e-12 relative), and the counters of (8) and (11) are per loop: of two
+    loops, the one starting at rest (int g1 = diag(T, int v) with int v small: condition
+    above 6) counts the fallback and an unconverged quadrature, the moving one (condition
+    int v / T = 5 at its speed of 5 m/s) neither, alone or in the batch."""
+    plant = CurvatureUnicycle()
+    ref = Circle(radius=10.0, angular_rate=0.5)
+    moving = plant.beta(ref.derivatives(0.0)[:2][None])[0] + [0.3, 0.0, 0.0, 0.0]
+    rest = np.array([10.5, 0.0, 0.0, 1.0])
+    law = FlatEstimatorPredictor(gains=(25.0, 10.0), max_condition=6.0)
+    x0 = np.stack([moving, rest])
+    full = simulate(law, ref, x0, 0.1, 2.0, plant=plant)
+    metrics = simulate(law, ref, x0, 0.1, 2.0, plant=plant, keep="metrics")
+    for name, value in full.metrics().items():
+        np.testing.assert_allclose(metrics.values[name], value, rtol=1e-12, err_msg=name)
+    for name in ("averaging_fallback", "quadrature_unconverged"):
+        counts = full.counters[name]
+        assert counts[0] == 0 and counts[1] > 0, name
+        np.testing.assert_array_equal(metrics.counters[name], counts)
+    alone = simulate(law, ref, rest, 0.1, 2.0, plant=plant)
+    for name in ("averaging_fallback", "quadrature_unconverged"):
+        assert alone.counters[name] == full.counters[name][1]
+    np.testing.assert_array_equal(alone.states, full.states[1])
+    assert any("fallback (8) used" in e for e in full.events)
+
+
+def test_the_general_law_with_externs_is_refused_c_and_fixed_point_with_one_message():
+    from sdtrack.experiments.paper import shipped_type_table
+    from sdtrack.fixed.fixed import FixedPoint
+    from sdtrack.ir.externs import get, no_c_form
+
+    plant = CurvatureUnicycle()
+    ref = Circle(radius=10.0, angular_rate=0.5)
+    x0 = plant.beta(ref.derivatives(0.0)[:2][None])[0]
+    law = FlatEstimatorPredictor(gains=(25.0, 10.0))
+    machine = law.state_machine(plant)
+    message = no_c_form(get(machine.averaging.name))
+    assert "FlatEstimatorPredictor(nodes=N)" in message
+    with pytest.raises(ParameterError, match=re.escape(message)):
+        simulate(law, ref, x0, 0.1, 0.5, plant=plant, engine="c")
+    with pytest.raises(ParameterError, match=r"fixed point needs the traced law: .*give nodes=N"):
+        simulate(law, ref, x0, 0.1, 0.5, plant=plant,
+                 arithmetic=FixedPoint(shipped_type_table("sd")))
+    with pytest.raises(ParameterError, match="was built for the plant"):
+        simulate(machine, ref, x0, 0.1, 0.5, plant=KinematicCar())

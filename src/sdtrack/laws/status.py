@@ -19,6 +19,7 @@ COUNTERS: dict[str, str] = {
                           "int g1 singular or ill-conditioned",
     "quadrature_unconverged": "steps where the general SD law's averaging quadrature (11) "
                               "did not reach its rtol",
+    "solver_failed": "steps where the NMPC peer's IPOPT did not report success",
     "overflows": "fixed-point values saturated or wrapped, all signals (per signal: "
                  "overflow_counts)",
 }
