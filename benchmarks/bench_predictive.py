@@ -115,7 +115,7 @@ def limits_section(quick: bool) -> None:
                       simulate(PredictiveSD(5, limits=lim_, v_min=v_min), ref, x0, T,
                                T_END).inputs]
             if casadi_available():  # the NMPC's plan too: another local optimum's basin
-                from sdtrack.laws.nmpc import simulate_nmpc
+                from sdtrack.experiments.nmpc import simulate_nmpc
 
                 starts.append(simulate_nmpc(PredictiveSD(10, limits=lim_, v_min=v_min), ref,
                                             x0, T, T_END).inputs)
@@ -195,7 +195,7 @@ def nmpc_section(law_cost: dict) -> None:
     if not casadi_available():
         print("CasADi is not installed (pip install sdtrack[mpc]): skipped")
         return
-    from sdtrack.laws.nmpc import nmpc_error, simulate_nmpc
+    from sdtrack.experiments.nmpc import nmpc_error, simulate_nmpc
 
     ref = Sinusoid.paper()
     x0 = ref.initial_state((10.0, 2.0))

@@ -205,10 +205,6 @@ def test_refusals_name_the_option():
     cases = [
         (FlatEstimatorPredictor(gains=GAINS, nodes=8, timestamps=True), PLANT,
          "QuadratureSD, whose fixed rule is laid out for T: it does not run with timestamps"),
-        (FlatEstimatorPredictor(gains=GAINS, lost_samples="predict"), PLANT,
-         r"give nodes=N"),
-        (FlatEstimatorPredictor(nodes=8, lost_samples="predict"), Unicycle(),
-         r"\(11\) is exact there, give no nodes"),
         (FlatEstimatorPredictor(gains=GAINS, mu=0.5, timestamps=True), PLANT, "no mu"),
     ]
     for law, plant, match in cases:

@@ -369,3 +369,25 @@ def test_the_general_law_with_externs_is_refused_c_and_fixed_point_with_one_mess
                  arithmetic=FixedPoint(shipped_type_table("sd")))
     with pytest.raises(ParameterError, match="was built for the plant"):
         simulate(machine, ref, x0, 0.1, 0.5, plant=KinematicCar())
+
+
+def test_general_law_with_externs_predicts_lost_samples():
+    """lost_samples='predict' runs with the extern form too (the traced state machine of
+    the SD law around the extern): noise-free, with the exact estimator (the plant's own hold
+    step) the prediction is the state itself, so 20 % lost samples change nothing (to
+    rounding: 1e-9), while the law reading the stale sample as new tracks worse."""
+    from sdtrack.run.timing import Timing
+
+    plant = CurvatureUnicycle()
+    ref = Circle(radius=10.0, angular_rate=0.5)
+    x0 = plant.beta(ref.derivatives(0.0)[:2][None])[0] + [0.3, -0.2, 0.0, 0.0]
+    lossy = Timing(sample_loss=0.2, seed=5)
+    nominal = simulate(FlatEstimatorPredictor(gains=(25.0, 10.0), estimator="exact"), ref, x0,
+                       0.05, 3.0, plant=plant)
+    pred = simulate(FlatEstimatorPredictor(gains=(25.0, 10.0), estimator="exact",
+                                           lost_samples="predict"), ref, x0, 0.05, 3.0,
+                    plant=plant, timing=lossy)
+    np.testing.assert_allclose(pred.states, nominal.states, rtol=1e-9, atol=1e-9)
+    stale = simulate(FlatEstimatorPredictor(gains=(25.0, 10.0), estimator="exact"), ref, x0,
+                     0.05, 3.0, plant=plant, timing=lossy)
+    assert np.max(np.abs(stale.states - nominal.states)) > 1e-3

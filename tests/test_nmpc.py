@@ -14,7 +14,8 @@ if os.environ.get("CI") != "true":
     pytest.importorskip("casadi")
 
 from sdtrack.errors import ParameterError
-from sdtrack.laws.nmpc import NMPCPeer, nmpc_error, simulate_nmpc
+from sdtrack.experiments.nmpc import nmpc_error, simulate_nmpc
+from sdtrack.laws.nmpc import NMPCPeer
 from sdtrack.laws.predictive import PredictiveSD
 from sdtrack.model.references import Sinusoid
 from sdtrack.run.simulate import simulate
