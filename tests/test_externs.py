@@ -173,3 +173,17 @@ def test_the_tracer_checks_a_call_at_the_boundary():
                counters=("averaging_fallback",))
     assert config_name("k", Unicycle()) == config_name("k", Unicycle())
     assert config_name("k", Unicycle()) != config_name("k", Unicycle(), 1)
+
+
+@needs_cc
+def test_the_generated_c_calls_an_extern_s_c_form_and_sil_agrees(tmp_path):
+    """Code generation writes the extern's C definition and its call; SIL (the generated C
+    in closed loop) agrees with the simulation to 1e-12 (double, the same operations; the
+    SIL tolerance of docs/codegen.md for float64)."""
+    from sdtrack.deploy.sil import run_sil
+
+    law = ScaledCTHold()
+    res = run_sil(law, REF, X0, T, 60 * T, plant=Unicycle(), workdir=tmp_path)
+    assert "test_scale(" in (tmp_path / "sdtrack_law.c").read_text()
+    assert max(res.mismatch().values()) <= 1e-12
+    np.testing.assert_allclose(res.states_c, res.states_sim, rtol=1e-12, atol=1e-12)

@@ -48,6 +48,7 @@ from sdtrack.ir.emit_c import (
     Context,
     c_double,
     emit_body,
+    extern_sources,
     identifier,
     storage_type,
     wrap_angle_source,
@@ -632,7 +633,8 @@ class _Generator:
         return cordic_source(self.fx.cordic_iterations)
 
     def float_runtime(self) -> list[str]:
-        return ["#include <math.h>", "", *wrap_angle_source(self.real), ""]
+        return ["#include <math.h>", "", *wrap_angle_source(self.real), "",
+                *extern_sources(self.lp.init, self.lp.step)]
 
     def init_function(self) -> list[str]:
         lines = ["void sdtrack_init(sdtrack_state *s)", "{", "    s->started = 0;"]

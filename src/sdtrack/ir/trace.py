@@ -15,6 +15,10 @@ signal's type with its rounding and overflow modes and counts out-of-range value
 division or a square root must be cast directly: it is then computed with a single rounding
 to the signal's type. sin, cos and atan2 are CORDIC (``iterations`` configurable) with
 outputs at 30 and 29 fractional bits, to be cast by the law.
+
+What the tracer cannot record is an external function call, ``xp.call(name, *args)``
+(:mod:`sdtrack.ir.externs`): one ``call`` instruction with the extern's name as its source
+and one ``out`` instruction per output; float programs only.
 """
 
 from __future__ import annotations
