@@ -93,4 +93,4 @@ def test_a_counter_has_a_name_from_the_list():
     with pytest.raises(KeyError, match="unknown counter 'typo'"):
         status.count("typo", 1)
     assert set(COUNTERS) == {"qp_capped", "averaging_fallback", "quadrature_unconverged",
-                             "overflows"}
+                             "solver_failed", "overflows"}

@@ -80,13 +80,16 @@ def test_traces_that_do_not_fit_the_horizon_are_refused():
         Timing(jitter=0.001, trace=TimingTrace(k))
 
 
-def test_timing_needs_a_traced_law_and_a_timing_object():
+def test_timing_needs_a_timing_object_and_timestamps_a_traced_law():
+    """The general law with its adaptive quadrature an extern runs the faults (it used to be
+    refused them); its timestamps need the traced law."""
     ref = Sinusoid(amplitude=(5.0, 0.0), frequency=(1.0, 0.0), velocity=(0.0, 2.0))
     plant = CurvatureUnicycle()
     x0 = plant.beta(ref.derivatives(0.0)[:2][None])[0]
-    with pytest.raises(ParameterError, match="runs with perfect timing only"):
-        simulate(FlatEstimatorPredictor(), ref, x0, T, N * T, plant=plant,
-                 timing=Timing(jitter=0.001))
+    jittered = simulate(FlatEstimatorPredictor(), ref, x0, T, N * T, plant=plant,
+                        timing=Timing(jitter=0.1 * T, seed=2))
+    nominal = simulate(FlatEstimatorPredictor(), ref, x0, T, N * T, plant=plant)
+    assert np.max(np.abs(jittered.states - nominal.states)) > 1e-6
     with pytest.raises(ParameterError, match=r"timestamps need the traced general SD law: .* "
                                              r"does not run with timestamps"):
         simulate(FlatEstimatorPredictor(timestamps=True), ref, x0, T, N * T, plant=plant)
