@@ -70,6 +70,8 @@ class LoopProgram:
     counters: tuple[str, ...] = ()
     """The status counters the program's externs count (:mod:`sdtrack.ir.externs`): rows
     ``len(signals) + j`` of the loop's counter array."""
+    externs: tuple[str, ...] = ()
+    """Every extern the law and the hold call (:mod:`sdtrack.ir.externs`)."""
     modules: dict = field(default_factory=dict, compare=False, repr=False)
     """The generated kernel modules of this program by flavour (filled on first use)."""
 
@@ -90,14 +92,6 @@ class LoopProgram:
         """Status counter -> its row in the loop's counter array (after the signals')."""
         return {c: len(self.signals) + j for j, c in enumerate(self.counters)}
 
-    @property
-    def externs(self) -> tuple[str, ...]:
-        """Every extern the law and the hold call (:mod:`sdtrack.ir.externs`)."""
-        names: list[str] = []
-        for prog in (self.init, self.step, self.hold):
-            if prog is not None:
-                names += [n for n in prog.externs() if n not in names]
-        return tuple(names)
 
 
 def _references(tr: Tracer, kind: str) -> tuple:
@@ -251,10 +245,14 @@ def _trace(controller: Any, plant: Any, fixed: bool) -> LoopProgram:
         signals |= prog.signals()
     hold, hold_params = trace_hold(plant)
     counters: list[str] = []
-    for prog in (init, step):
+    externs: list[str] = []
+    for prog in (init, step, hold):
         for name in prog.externs():
-            counters += [c for c in get_extern(name).counters if c not in counters]
+            externs += [name] if name not in externs else []
+            counters += [c for c in get_extern(name).counters
+                         if c not in counters and prog is not hold]
     return LoopProgram(init, step, hold, hold_params, plant.n_states, plant.n_inputs, n_state,
                        law_params, tuple(sorted(parameters.items())), tuple(sorted(signals)),
                        fixed, int(plant.speed_index), timing_leaves,
-                       tuple(int(i) for i in plant.position_states), tuple(counters))
+                       tuple(int(i) for i in plant.position_states), tuple(counters),
+                       tuple(externs))

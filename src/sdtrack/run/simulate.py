@@ -218,7 +218,9 @@ def simulate(
         batches, the states within 1e-12 relative of the others but not their bits (in
         fixed point it is ``"c"``).
         ``"auto"`` (default): the C engine where a C compiler works and the loop is one it
-        runs, else ``"numpy"``; ``$SDTRACK_ENGINE`` (``c`` or ``numpy``) overrides the
+        runs, else ``"numpy"`` (e.g. a law calling an extern without a C form,
+        :mod:`sdtrack.ir.externs`; ``"c"`` refuses it with the extern's message);
+        ``$SDTRACK_ENGINE`` (``c`` or ``numpy``) overrides the
         choice. The predictive law runs on C only (its solver calls no vectorizable ``sin``
         or ``cos``: ``"c-vector"`` runs it as ``"c"``, with the same bits).
     arithmetic : None, "float64" or FixedPoint
