@@ -76,6 +76,21 @@ def test_timing_faults_act_or_are_refused(kind):
 
 
 @pytest.mark.parametrize("kind", sorted(LAW_OBJECTS))
+def test_a_truth_plant_acts_or_is_refused(kind):
+    from sdtrack.model.truth import perturb
+
+    law = LAW_OBJECTS[kind]()
+    truth = perturb(Unicycle(), bias={"x4": 0.5}, lag=0.01)
+    if refusal(law, "truth") is not None:
+        with _refused(law, "truth"):
+            _run(law, truth=truth)
+        return
+    a, b = _run(law), _run(law, truth=truth)
+    assert b.states.shape[-1] == 6  # the loop integrates the truth: its actuator states too
+    assert np.max(np.abs(a.states[..., :2] - b.states[..., :2])) > 1e-3
+
+
+@pytest.mark.parametrize("kind", sorted(LAW_OBJECTS))
 def test_fixed_point_runs_or_is_refused(kind):
     law = LAW_OBJECTS[kind]()
     if refusal(law, "fixed") is not None:
@@ -148,7 +163,8 @@ def test_scenario_files_refuse_with_the_registry_message(kind):
     asks = {"timing": {"timing": {"jitter_fraction": 0.1}},
             "fixed": {"arithmetic": "fixed", "word_length": 16,
                       "controller": {**base["controller"], "estimator": "rk4"}},
-            "limits": {"limits": {"u1": 100.0, "u2": 50.0}}}
+            "limits": {"limits": {"u1": 100.0, "u2": 50.0}},
+            "truth": {"truth": {"lag": 0.01}}}
     for feature, patch in asks.items():
         message = refusal(kind, feature)
         if message is None:
@@ -286,7 +302,7 @@ def test_predictive_gains_per_loop_are_each_loops_own():
 
 def test_features_are_the_documented_ones():
     assert set(FEATURES) == {"timing", "fixed", "limits", "noise", "metrics", "sweep",
-                             "codegen", "sil", "pil"}
+                             "codegen", "sil", "pil", "truth"}
 
 
 def test_the_predictive_law_refuses_the_engine_it_has_no_form_for():

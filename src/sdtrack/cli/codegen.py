@@ -21,10 +21,15 @@ FLOAT32_SIL_TOLERANCE = 1e-3
 paper scenario: 2e-4)."""
 
 
-def _digital(scenario: Path):
+def _digital(scenario: Path, command: str = "codegen"):
     from sdtrack.config.scenario import digital_run, load_scenario
 
-    return digital_run(load_scenario(scenario), scenario.parent)
+    sc = load_scenario(scenario)
+    if sc.truth is not None and command in ("sil", "pil"):
+        raise ParameterError(f"{scenario}: sdtrack {command} closes the loop on the law's "
+                             "model; a [truth] table is run by sdtrack simulate (remove it "
+                             f"for {command})")
+    return digital_run(sc, scenario.parent)
 
 
 def _check_empty(out: Path, force: bool) -> None:
@@ -93,7 +98,7 @@ def sil(
     try:
         check_output_dir(out)
         with _progress(3, f"sil {scenario.name}") as step:
-            run = _digital(scenario)
+            run = _digital(scenario, "sil")
             require(run.controller, "sil")
             find_cc()
             if float32 and run.arithmetic is not None:
@@ -142,7 +147,7 @@ def pil(
     try:
         check_output_dir(out)
         with _progress(3, f"pil {scenario.name}") as step:
-            run = _digital(scenario)
+            run = _digital(scenario, "pil")
             require(run.controller, "pil")  # the law's refusal before the toolchain's
             cross_tools()
             step(f"scenario {run.name}")

@@ -440,6 +440,7 @@ def autoscale(
         scenario_initial_state,
         scenario_law,
         scenario_timing,
+        scenario_truth,
     )
     from sdtrack.errors import ConfigError
     from sdtrack.fixed.fixedtypes import MAX_WORD, MIN_WORD
@@ -460,7 +461,8 @@ def autoscale(
             plant, ref, _ = check_scenario(sc, scenario.parent)
             x0 = scenario_initial_state(sc, plant, ref)
             ranges = record_ranges(scenario_law(sc, plant), ref, x0, sc.period, sc.t_end,
-                                   plant=plant, timing=scenario_timing(sc, scenario.parent))
+                                   plant=plant, timing=scenario_timing(sc, scenario.parent),
+                                   truth=scenario_truth(sc, plant))
             step(f"writing the {word}-bit table")
             table = make_table(ranges, word, margin)
             table.save(out)

@@ -24,6 +24,9 @@ Example (``examples/paper.toml``)::
 
     [timing]               # optional: the board's timing faults (sdtrack.config.timing)
     jitter_fraction = 0.1
+
+    [truth]                # optional: the vehicle apart from the law's model
+    lag = 0.01             # (sdtrack.config.truth)
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ from pydantic import (
 )
 
 from sdtrack.config.timing import TimingConfig
+from sdtrack.config.truth import TruthConfig
 from sdtrack.errors import ConfigError, ParameterError, SdtrackError
 from sdtrack.laws.contract import MAX_GAIN
 from sdtrack.model.estimators import ESTIMATOR_NAMES, EXACT_IN_FLOAT64_ONLY
@@ -172,6 +176,7 @@ class Scenario(_Model):
                                  Field(ge=1, le=40)] | None = None
     on_overflow: Literal["count", "error"] = "count"
     timing: TimingConfig | None = None
+    truth: TruthConfig | None = None
 
     @field_validator("plant")
     @classmethod
@@ -190,7 +195,8 @@ class Scenario(_Model):
         law = "sd_ts" if kind == "sd" and self.controller.timestamps else kind
         for feature, asked in (("fixed", self.arithmetic == "fixed"),
                                ("limits", self.limits is not None),
-                               ("timing", self.timing is not None)):
+                               ("timing", self.timing is not None),
+                               ("truth", self.truth is not None)):
             message = refusal(law, feature) if asked else None
             if message is not None:
                 raise ValueError(message)
@@ -301,9 +307,22 @@ def check_scenario(sc: Scenario, base_dir: str | Path = "."):
         if sc.arithmetic == "fixed" and sc.type_table is not None:
             table = load_type_table(Path(base_dir) / sc.type_table)
         scenario_timing(sc, base_dir)
+        scenario_truth(sc, plant)
     except SdtrackError as err:
         raise ConfigError(f"scenario {sc.name!r}: {err}") from None
     return plant, ref, table
+
+
+def scenario_truth(sc: Scenario, plant: Any):
+    """The scenario's truth (:mod:`sdtrack.model.truth`) on its ``plant``, checked against
+    the period, or None (the loop integrates the plant itself)."""
+    if sc.truth is None:
+        return None
+    from sdtrack.model.truth import as_truth
+
+    truth = sc.truth.build(plant)
+    as_truth(plant, truth, sc.period)  # names, inputs and the RK4 step at this period
+    return truth
 
 
 def scenario_timing(sc: Scenario, base_dir: str | Path = "."):
@@ -374,7 +393,8 @@ class DigitalRun:
     ``arithmetic`` is the :class:`~sdtrack.fixed.fixed.FixedPoint` of a fixed-point scenario
     (its table autoscaled or read), else None; ``warnings`` are the type table's range
     warnings; ``timing`` the scenario's timing model (None: perfect timing); ``input_limits``
-    the actuator saturation of its ``[limits]`` (None: none).
+    the actuator saturation of its ``[limits]`` (None: none); ``truth`` the vehicle of its
+    ``[truth]`` (None: the plant itself).
     """
 
     name: str
@@ -388,6 +408,7 @@ class DigitalRun:
     warnings: tuple[str, ...] = ()
     timing: Any = None
     input_limits: Any = None
+    truth: Any = None
 
     def simulate(self):
         """The scenario's :class:`~sdtrack.run.results.SimulationResult`."""
@@ -395,7 +416,8 @@ class DigitalRun:
 
         res = simulate(self.controller, self.reference, self.x0, self.period, self.t_end,
                        plant=self.plant, arithmetic=self.arithmetic, label=self.name,
-                       timing=self.timing, input_limits=self.input_limits)
+                       timing=self.timing, input_limits=self.input_limits,
+                       truth=self.truth)
         res.events.extend(self.warnings)
         return res
 
@@ -421,11 +443,12 @@ def digital_run(sc: Scenario, base_dir: str | Path = ".") -> DigitalRun:
         x0 = scenario_initial_state(sc, plant, ref)
         ctrl = scenario_law(sc, plant)
         timing = scenario_timing(sc, base_dir)
+        truth = scenario_truth(sc, plant)
         arithmetic = None
         warnings: list[str] = []
         if sc.arithmetic == "fixed":
             ranges = record_ranges(ctrl, ref, x0, sc.period, sc.t_end, plant=plant,
-                                   timing=timing)
+                                   timing=timing, truth=truth)
             if table is None:
                 table = autoscale(ranges, sc.word_length, sc.margin)
             else:
@@ -434,7 +457,7 @@ def digital_run(sc: Scenario, base_dir: str | Path = ".") -> DigitalRun:
     except SdtrackError as err:
         raise ConfigError(f"scenario {sc.name!r}: {err}") from None
     return DigitalRun(sc.name, ctrl, plant, ref, x0, sc.period, sc.t_end, arithmetic,
-                      tuple(warnings), timing, scenario_input_limits(sc))
+                      tuple(warnings), timing, scenario_input_limits(sc), truth)
 
 
 def scenario_input_limits(sc: Scenario) -> tuple[float, float] | None:

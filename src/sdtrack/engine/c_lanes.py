@@ -172,7 +172,13 @@ LOOP_FILES = ("loop.h", "loop.c", "loop_export.c")
 
 def loop_defines(lp: LoopProgram, ref_t: str, par_t: str) -> list[str]:
     """The sizes and types ``engine/c/loop.c`` reads, for ``lp``."""
+    truth = [f"#define N_Y {lp.n_measured}", "#define MEAS(j) (j)"]
+    if lp.measure:  # a truth plant apart from the law's model: the law samples its states
+        truth = [f"#define N_Y {lp.n_measured}",
+                 f"static const int sample_index[N_Y] = {{{', '.join(map(str, lp.measure))}}};",
+                 "#define MEAS(j) sample_index[j]"]
     return ['#include "loop.h"', f"#define N_X {lp.n_states}", f"#define N_U {lp.n_inputs}",
+            *truth,
             f"#define N_P {max(len(lp.param_names), 1)}", f"#define SPEED {lp.speed_index}",
             f"#define POS_X {lp.position_index[0]}", f"#define POS_Y {lp.position_index[1]}",
             f"#define REF_T {ref_t}",
@@ -203,7 +209,7 @@ def _unit_lines(lp: LoopProgram, W: int) -> list[str]:
     """The law (a state machine on ``law_state``) and the hold for blocks of ``W`` lanes, as
     ``engine/c/loop.c`` calls them."""
     ns = max(lp.n_state, 1)
-    law_args = ("const double Y[N_X][W], const double RK[N_REF][W], const double RK1[N_REF][W], "
+    law_args = ("const double Y[N_Y][W], const double RK[N_REF][W], const double RK1[N_REF][W], "
                 "const double P[N_P][W]")
     outs = [f"UN[{j}][l]" for j in range(lp.n_inputs)] + [f"SN->v[{j}][l]"
                                                           for j in range(lp.n_state)]

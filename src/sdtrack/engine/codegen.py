@@ -81,7 +81,8 @@ def _sel(cond: str, a: str, b: str, m: int) -> str:
 
 
 def _timed_lines(n: int, p: int, speed: int, law_ti: bool,
-                 pos: tuple[int, int] = (0, 1)) -> list[str]:
+                 pos: tuple[int, int] = (0, 1), meas: tuple[int, ...] | None = None
+                 ) -> list[str]:
     """The loop under a timing table ``TM`` (:mod:`sdtrack.run.timing`), steps ``k = 0 ... N-1``.
 
     Per step: a late output may be written at the release ``s_k`` (``pre``); the law runs
@@ -96,6 +97,8 @@ def _timed_lines(n: int, p: int, speed: int, law_ti: bool,
     (per loop: an array on numpy).
     """
     ti0, tik = (", TM[0]", ", tk") if law_ti else ("", "")
+    meas = tuple(range(n)) if meas is None else meas
+    clean = "x" if meas == tuple(range(n)) else _tuple([f"x[{i}]" for i in meas])
     # XS[k]: the plant at the sample instant s_k (a ring of 1 row in metrics-only runs)
 
     def seg(tau: str, into: str, ind: str) -> list[str]:
@@ -129,10 +132,10 @@ def _timed_lines(n: int, p: int, speed: int, law_ti: bool,
         f"                a = {_sel('tk[{PRE}] > 0.5', 'q', 'a', p)}",
         "                fresh = tk[{FRESH}] > 0.5",
         "                if noisy:",
-        f"                    yn = {_tuple([f'x[{j}] + W[k, {j}]' for j in range(n)])}",
+        f"                    yn = {_tuple([f'x[{i}] + W[k, {j}]' for j, i in enumerate(meas)])}",
         "                else:",
-        "                    yn = x",
-        f"                y = {_sel('fresh', 'yn', 'y', n)}",
+        f"                    yn = {clean}",
+        f"                y = {_sel('fresh', 'yn', 'y', len(meas))}",
         f"                u, sn = law_step(s, y, R[k], R[k + 1], c, Ps, cnt{tik})",
         "                ran = tk[{RUN}] > 0.5",
         "                s = _keep_state(ran, sn, s)",
@@ -179,15 +182,18 @@ def _keep_lines(m: int) -> list[str]:
 
 
 def _loop_lines(n: int, p: int, speed: int, law_ti: bool = False,
-                pos: tuple[int, int] = (0, 1)) -> list[str]:
+                pos: tuple[int, int] = (0, 1), meas: tuple[int, ...] | None = None
+                ) -> list[str]:
     ti = ", TM[0]" if law_ti else ""  # never reached: a law that reads timing runs timed
+    meas = tuple(range(n)) if meas is None else meas  # y_j = x[meas[j]] (a truth's states)
 
     def sample(k: str) -> list[str]:
+        clean = "x" if meas == tuple(range(n)) else _tuple([f"x[{i}]" for i in meas])
         return [
             "    if noisy:",
-            f"        y = {_tuple([f'x[{j}] + W[{k}, {j}]' for j in range(n)])}",
+            f"        y = {_tuple([f'x[{i}] + W[{k}, {j}]' for j, i in enumerate(meas)])}",
             "    else:",
-            "        y = x",
+            f"        y = {clean}",
         ]
 
     def apply(k: str, indent: str) -> list[str]:
@@ -211,7 +217,7 @@ def _loop_lines(n: int, p: int, speed: int, law_ti: bool = False,
         "    if track:",
         f"        M.track_state(acc, x[{pos[0]}], x[{pos[1]}], x[{speed}], Z, 0, steady_k)",
         *sample("0"),
-        *_timed_lines(n, p, speed, law_ti, pos),
+        *_timed_lines(n, p, speed, law_ti, pos, meas),
         f"    u, s = law_init(y, R[0], R[1], c, Pi, cnt{ti})",
         *apply("0", "    "),
         "    for k in range(1, R.shape[0] - 1):",
@@ -253,7 +259,7 @@ def module_source(lp: LoopProgram, flavour: str) -> str:
     lines += _hold_lines(lp.hold, lp.hold_params)
     lines += ["", "", *_keep_lines(lp.n_state),
               *_loop_lines(lp.n_states, lp.n_inputs, lp.speed_index, bool(lp.timing_leaves),
-                           lp.position_index)]
+                           lp.position_index, lp.sample_index)]
     return "\n".join(lines) + "\n"
 
 

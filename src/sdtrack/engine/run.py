@@ -176,12 +176,15 @@ def run_batch(controller: Any, plant: Any, fx: FixedPoint | None, engine: str,
               limits: np.ndarray,
               tracking: Tracking | None = None,
               timing: np.ndarray | None = None,
-              sample_states: np.ndarray | None = None) -> tuple[LoopProgram, np.ndarray]:
+              sample_states: np.ndarray | None = None,
+              truth: Any = None) -> tuple[LoopProgram, np.ndarray]:
     """Run every loop; returns the program and the overflow counts ``(B, n_signals)``.
     With ``tracking``, ``states``/``inputs`` may be rings of 2 and 1 steps; ``timing`` is the
     per-loop table of :func:`sdtrack.run.timing.timing_table` (None: perfect timing), and
-    ``sample_states`` (if given) receives the states at its actual sample instants."""
-    lp = trace_loop(controller, plant, fixed=fx is not None)
+    ``sample_states`` (if given) receives the states at its actual sample instants. With
+    ``truth`` (a :class:`~sdtrack.model.truth.Truth`) the loop integrates it: ``states`` are
+    the truth's, ``noise`` is on the model's states the law samples."""
+    lp = trace_loop(controller, plant, fixed=fx is not None, truth=truth)
     counts = np.zeros((states.shape[0], len(lp.signals)), dtype=np.int64)
     f = feed(lp, fx, ref, parameter_matrix(lp, law_params, batch), counts)
     x0 = states[:, 0].copy()
@@ -278,10 +281,11 @@ def _raise_first_overflow(lp, fx, f, x0, noise, limits, period, times, counts, r
 def record_ranges(controller: Any, plant: Any, states: np.ndarray, inputs: np.ndarray,
                   ref: np.ndarray, law_params: dict[str, np.ndarray], batch: tuple[int, ...],
                   period: float,
-                  timing: np.ndarray | None = None) -> dict[str, tuple[float, float]]:
+                  timing: np.ndarray | None = None,
+                  truth: Any = None) -> dict[str, tuple[float, float]]:
     """Run the float law on numpy recording the range of every named signal (under the
-    timing table ``timing``, if given)."""
-    lp = trace_loop(controller, plant, fixed=False)
+    timing table ``timing``, if given; on ``truth``, if given, as :func:`run_batch`)."""
+    lp = trace_loop(controller, plant, fixed=False, truth=truth)
     f = feed(lp, None, ref, parameter_matrix(lp, law_params, batch), np.zeros((0, 0)))
     ranges = np.tile([np.inf, -np.inf], (len(lp.signals), 1))
     run_reference(lp, f, states, inputs, ranges, None,

@@ -29,7 +29,8 @@ class LoopProgram:
         Outputs: ``U_k`` (``n_inputs`` values), then the law state (``n_state`` values).
     hold : Program or None
         The plant state after holding ``u`` for ``tau``; None for plants whose hold step
-        cannot be traced (integrated on numpy by the legacy general-law path).
+        cannot be traced (integrated on numpy by the legacy general-law path). With a truth
+        (:mod:`sdtrack.model.truth`) it is the truth's hold, and ``n_states`` its states.
     law_params : tuple of str
         Names of the law's runtime parameters, in the order of the parameter vector.
     plant_params : tuple of (str, float)
@@ -65,8 +66,21 @@ class LoopProgram:
     position_index: tuple[int, int] = (0, 1)
     """The states that are the position, as the plant declares them (``position_states``):
     what the loop's metrics-only fold compares with the reference."""
+    measure: tuple[int, ...] = ()
+    """With a truth: the loop state each of the law's samples reads (``y_j = x[measure[j]]``,
+    in the model's state order); empty when the loop integrates the model itself."""
     modules: dict = field(default_factory=dict, compare=False, repr=False)
     """The generated kernel modules of this program by flavour (filled on first use)."""
+
+    @property
+    def n_measured(self) -> int:
+        """The law's samples per step: the model's states (``n_states`` without a truth)."""
+        return len(self.measure) if self.measure else self.n_states
+
+    @property
+    def sample_index(self) -> tuple[int, ...]:
+        """The loop state each sample reads (the identity without a truth)."""
+        return self.measure if self.measure else tuple(range(self.n_states))
 
     @property
     def param_names(self) -> tuple[str, ...]:
@@ -140,8 +154,9 @@ def trace_hold(plant: Any) -> tuple[Program | None, tuple[tuple[str, float], ...
 _TRACED: dict[tuple, LoopProgram] = {}
 
 
-def trace_loop(controller: Any, plant: Any, fixed: bool) -> LoopProgram:
-    """Trace ``controller`` on ``plant``.
+def trace_loop(controller: Any, plant: Any, fixed: bool, truth: Any = None) -> LoopProgram:
+    """Trace ``controller`` on ``plant`` (its model), the loop integrating ``truth`` (a
+    :class:`~sdtrack.model.truth.Truth`) if given, else ``plant``.
 
     Memoized by the law's class and ``structure`` and by the plant, a frozen dataclass
     compared by value (its class and every field): two plants that differ in a parameter
@@ -149,12 +164,13 @@ def trace_loop(controller: Any, plant: Any, fixed: bool) -> LoopProgram:
     leaf, hence the same compiled kernel. A plant that is not a frozen dataclass could change
     after tracing, so it is traced anew at every call (the kernel is still shared).
     """
-    if not _frozen(plant):
-        return _trace(controller, plant, fixed)
-    key = (type(controller), controller.structure, type(plant), plant, fixed)
+    if not _frozen(plant) or (truth is not None and not _frozen(getattr(truth.plant, "base",
+                                                                         truth.plant))):
+        return _trace(controller, plant, fixed, truth)
+    key = (type(controller), controller.structure, type(plant), plant, fixed, truth)
     hit = _TRACED.get(key)
     if hit is None:
-        hit = _TRACED[key] = _trace(controller, plant, fixed)
+        hit = _TRACED[key] = _trace(controller, plant, fixed, truth)
     return hit
 
 
@@ -184,7 +200,7 @@ def _timing_leaves(controller: Any) -> tuple[str, ...]:
     return tuple(c for c in LAW_COLUMNS if c in wanted)
 
 
-def _trace(controller: Any, plant: Any, fixed: bool) -> LoopProgram:
+def _trace(controller: Any, plant: Any, fixed: bool, truth: Any = None) -> LoopProgram:
     law_params = tuple(controller.param_names)
     timing_leaves = _timing_leaves(controller)
     tr = Tracer(literals=not fixed)
@@ -210,8 +226,11 @@ def _trace(controller: Any, plant: Any, fixed: bool) -> LoopProgram:
     signals = {f"measurement.{s}" for s in plant.state_names}
     for prog in (init, step):
         signals |= prog.signals()
-    hold, hold_params = trace_hold(plant)
-    return LoopProgram(init, step, hold, hold_params, plant.n_states, plant.n_inputs, n_state,
-                       law_params, tuple(sorted(parameters.items())), tuple(sorted(signals)),
-                       fixed, int(plant.speed_index), timing_leaves,
-                       tuple(int(i) for i in plant.position_states))
+    loop_plant = plant if truth is None else truth.plant
+    hold, hold_params = trace_hold(loop_plant)
+    measure = () if truth is None else truth.indices(plant)
+    return LoopProgram(init, step, hold, hold_params, loop_plant.n_states, plant.n_inputs,
+                       n_state, law_params, tuple(sorted(parameters.items())),
+                       tuple(sorted(signals)), fixed, int(loop_plant.speed_index),
+                       timing_leaves, tuple(int(i) for i in loop_plant.position_states),
+                       measure)

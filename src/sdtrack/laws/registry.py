@@ -36,6 +36,7 @@ FEATURES: dict[str, str] = {
     "sil": "software in the loop (sdtrack sil)",
     "pil": "processor in the loop (sdtrack pil: the integer-only step in fixed point; the "
            "predictive law's double step)",
+    "truth": "a truth plant apart from the law's model ([truth], simulate(truth=...))",
 }
 """The features a law either supports or refuses, by key, with what the key means."""
 
@@ -68,7 +69,9 @@ LAWS: dict[str, LawKind] = {law.kind: law for law in (
                       "for fixed point",
              "pil": _PIL_FIXED}),
     LawKind("predictive", "the multistep predictive SD law",
-            {"fixed": f"{_PREDICTIVE_LOOP} fixed point"}),
+            {"fixed": f"{_PREDICTIVE_LOOP} fixed point",
+             "truth": "its compiled loop integrates its own model, the unicycle's exact "
+                      "step; use sd, sd_ts or cthold on a truth"}),
     LawKind("ct", "the continuous-time law (27)",
             {f: "it is not sampled: it runs in the continuous-time simulation "
                 "(simulate_continuous); use sd or cthold"

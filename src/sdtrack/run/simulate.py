@@ -46,6 +46,7 @@ from sdtrack.model.estimators import EXACT_IN_FLOAT64_ONLY
 from sdtrack.model.plants import FlatSystem, Unicycle
 from sdtrack.model.plants.capabilities import capabilities
 from sdtrack.model.references import Reference, check_reference
+from sdtrack.model.truth import as_truth
 from sdtrack.run.metrics import STEADY_STATE_FROM, steady_window
 from sdtrack.run.results import MetricsResult, SimulationResult
 from sdtrack.run.timing import Timing, TimingTrace
@@ -173,6 +174,7 @@ def simulate(
     keep: str = "trajectories",
     steady_state_from: float = STEADY_STATE_FROM,
     timing: Timing | None = None,
+    truth: Any = None,
 ) -> SimulationResult | MetricsResult:
     """Simulate a batch of sampled-data closed loops.
 
@@ -233,6 +235,14 @@ def simulate(
         lost samples and actuator messages, drift, or a trace), drawn per loop from its seed.
         States stay on the nominal grid ``t_k = k T``; ``inputs[..., k, :]`` is the input
         applied at the end of step ``k``. Default: perfect timing.
+    truth : plant or Truth, optional
+        The simulated vehicle, apart from the law's model ``plant``
+        (:mod:`sdtrack.model.truth`: e.g. ``perturb(plant, bias={"x4": 0.5}, lag=0.01)``,
+        another parameter value of the model, or a ``Truth(plant, measure=...)``). The loop
+        integrates it; the law samples the model's states from it (by name, or as
+        ``measure`` maps them), with ``measurement_noise`` on those. ``x0`` is the model's
+        initial state; the truth's own states start at their ``initial`` values (default 0).
+        The result's states are the truth's. Default: the loop integrates ``plant``.
 
     Returns
     -------
@@ -241,7 +251,7 @@ def simulate(
         metrics.
     """
     plant = plant or Unicycle()
-    _check_features(controller, timing, arithmetic, keep)
+    _check_features(controller, timing, arithmetic, keep, truth)
     if isinstance(controller, PredictiveSD):
         return _simulate_predictive(controller, reference, x0, period, t_end, plant=plant,
                                     engine=engine, arithmetic=arithmetic,
@@ -282,7 +292,16 @@ def simulate(
     refs = _references(reference, n_steps * period)
     batch, x0 = _batch_setup(plant, controller, refs, x0)
     _check_speed_floor(controller, refs, n_steps * period)
-    check_run_size(int(np.prod(batch)), n_steps, plant.n_states, plant.n_inputs,
+    truth = as_truth(plant, truth, period)
+    loop_plant = plant if truth is None else truth.plant  # what the loop integrates
+    if truth is not None:
+        if isinstance(law, ArrayLaw):
+            raise ParameterError(f"{type(law).__name__} on this plant is not traced and runs "
+                                 "on its own model only; give truth=None (on a plant with "
+                                 "xp maps, the general SD law is traced)")
+        x0 = truth.initial_state(plant, x0)
+    n_x = loop_plant.n_states
+    check_run_size(int(np.prod(batch)), n_steps, n_x, plant.n_inputs,
                    what="simulate()", keep_trajectories=not metrics_only,
                    way_out="a shorter t_end, a longer period, fewer loops per call or "
                            "keep='metrics'")
@@ -293,8 +312,8 @@ def simulate(
     table = _timing_table(timing, law, period, n_steps, n_loops)
     ref = reference_grid(refs, times)
     ring = metrics_only and not isinstance(law, ArrayLaw)
-    states = np.empty((n_loops, 2 if ring else n_steps + 1, plant.n_states))
-    states[:, 0] = x0.reshape(n_loops, plant.n_states)
+    states = np.empty((n_loops, 2 if ring else n_steps + 1, n_x))
+    states[:, 0] = x0.reshape(n_loops, n_x)
     inputs = np.empty((n_loops, 1 if ring else n_steps, plant.n_inputs))
     noise, limits = _disturbances(plant, batch, n_steps, measurement_noise, noise_std, seed,
                                   input_limits)
@@ -303,7 +322,7 @@ def simulate(
     events = status.events
     tracking = (engine_run.Tracking.start(ref, n_loops, plant.n_inputs, steady_k) if ring
                 else None)
-    sample_states = (np.empty((n_loops, n_steps + 1, plant.n_states))
+    sample_states = (np.empty((n_loops, n_steps + 1, n_x))
                      if table is not None and not metrics_only else None)
     if isinstance(law, ArrayLaw):
         consts = np.stack([np.broadcast_to(c, batch).ravel()
@@ -313,7 +332,8 @@ def simulate(
     else:
         lp, counts = engine_run.run_batch(law, plant, fx, engine, states, inputs, ref,
                                           law.params(period), batch, period, times,
-                                          noise, limits, tracking, table, sample_states)
+                                          noise, limits, tracking, table, sample_states,
+                                          truth)
         if fx is not None:
             overflow_counts = {s: counts[:, i].reshape(batch) for i, s in enumerate(lp.signals)}
             status.count("overflows", counts.sum(axis=1))
@@ -328,16 +348,16 @@ def simulate(
             values, diverged = tracking.metrics(n_steps + 1), tracking.diverged
         else:
             full = _result(states, inputs, ref, refs, batch, times, controller, period,
-                           arith_name, plant, label, events, overflow_counts, counters)
+                           arith_name, loop_plant, label, events, overflow_counts, counters)
             values, diverged = full.metrics(steady_state_from), full.diverged.ravel()
         return MetricsResult(
             values={k: np.asarray(v).reshape(batch) for k, v in values.items()},
             diverged=diverged.reshape(batch), steady_state_from=steady_state_from,
-            controller=controller.name, period=period, arithmetic=arith_name, plant=plant,
-            label=label or controller.name, events=events, overflow_counts=overflow_counts,
-            counters=counters)
+            controller=controller.name, period=period, arithmetic=arith_name,
+            plant=loop_plant, label=label or controller.name, events=events,
+            overflow_counts=overflow_counts, counters=counters)
     res = _result(states, inputs, ref, refs, batch, times, controller, period, arith_name,
-                  plant, label, events, overflow_counts, counters)
+                  loop_plant, label, events, overflow_counts, counters)
     if sample_states is not None:
         offset = table[:, :, COLUMNS.index("offset")]
         res.sample_times = (times + offset).reshape((*batch, n_steps + 1))
@@ -345,7 +365,8 @@ def simulate(
     return res
 
 
-def _check_features(controller: Any, timing: Any, arithmetic: Any, keep: Any) -> None:
+def _check_features(controller: Any, timing: Any, arithmetic: Any, keep: Any,
+                    truth: Any = None) -> None:
     """The features a run asks for, against the law registry (one refusal each)."""
     from sdtrack.laws.registry import LAWS, require
 
@@ -362,6 +383,8 @@ def _check_features(controller: Any, timing: Any, arithmetic: Any, keep: Any) ->
         require(controller, "fixed")
     if keep == "metrics":
         require(controller, "metrics")
+    if truth is not None:
+        require(controller, "truth")
 
 
 def _timing_table(timing: Any, law: Any, period: float, n_steps: int,
@@ -519,11 +542,14 @@ def record_ranges(
     *,
     plant: FlatSystem | None = None,
     timing: Timing | None = None,
+    truth: Any = None,
 ) -> dict[str, tuple[float, float]]:
     """Run the float law once and return the range ``(min, max)`` of every named signal
     (measurement, references, parameters, every ``xp.cast``): the input of
     :func:`sdtrack.fixed.formats.autoscale`. With ``timing`` the run follows its draws (the
-    ranges of a timestamp-aware law's timing signals then cover its faults)."""
+    ranges of a timestamp-aware law's timing signals then cover its faults); with ``truth``
+    (as :func:`simulate`'s) the law samples the truth, and the ranges are the ones it meets
+    there."""
     plant = plant or Unicycle()
     if not isinstance(controller, DigitalController | ArrayLaw):
         raise ParameterError(f"the signal ranges of a type table come from a traced "
@@ -541,13 +567,18 @@ def record_ranges(
     refs = _references(reference, n_steps * period)
     batch, x0 = _batch_setup(plant, controller, refs, x0)
     n_loops = int(np.prod(batch))
-    states = np.empty((n_loops, n_steps + 1, plant.n_states))
-    states[:, 0] = x0.reshape(n_loops, plant.n_states)
+    if truth is not None:
+        _check_features(controller, None, None, "trajectories", truth)
+        truth = as_truth(plant, truth, period)
+        x0 = truth.initial_state(plant, x0)
+    n_x = x0.shape[-1]
+    states = np.empty((n_loops, n_steps + 1, n_x))
+    states[:, 0] = x0.reshape(n_loops, n_x)
     inputs = np.empty((n_loops, n_steps, plant.n_inputs))
     table = _timing_table(timing, controller, period, n_steps, n_loops)
     ref = reference_grid(refs, np.arange(n_steps + 1) * period)
     ranges = engine_run.record_ranges(controller, plant, states, inputs, ref,
-                                      controller.params(period), batch, period, table)
+                                      controller.params(period), batch, period, table, truth)
     needed = trace_loop(controller, plant, fixed=True).signals
     missing = [s for s in needed if s not in ranges]
     if missing:

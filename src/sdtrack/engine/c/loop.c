@@ -10,6 +10,8 @@
  *   W                      the lanes of a block (8 or 1)
  *   UNIT(name)             the block's name for a function (name ## _8)
  *   N_X, N_U, N_P          states, inputs, law parameters (N_P >= 1)
+ *   N_Y, MEAS(j)           (optional) the law's samples and the state each reads, for a
+ *                          truth plant apart from the law's model (default: N_X, j)
  *   SPEED, POS_X, POS_Y    the states of the speed and of the position
  *   REF_T, PAR_T           the element types of the reference and of the parameters
  *                          (double in float64; int64_t raw values in fixed point)
@@ -37,6 +39,11 @@
  * before. Every operation on a value is the reference loop's, in its order (the C engine's
  * bits are the reference's, tests/test_engine.py, tests/test_timing.py). */
 
+
+#ifndef N_Y /* the law samples every state (a kernel that leaves N_Y out: its own model) */
+#define N_Y N_X
+#define MEAS(j) (j)
+#endif
 
 #ifndef LAW_FINISH
 static void UNIT(law_finish)(law_state *S, int nl)
@@ -85,7 +92,7 @@ static void UNIT(timed_block)(int nl, const int64_t b[W], const int64_t rr[W],
                               int64_t track, int64_t steady_k, double *xs, int64_t *counts,
                               const void *ctx)
 {
-    double Y[N_X][W], UN[N_U][W], Q[N_U][W], A[N_U][W], AA[N_U][W], AT[N_U][W];
+    double Y[N_Y][W], UN[N_U][W], Q[N_U][W], A[N_U][W], AA[N_U][W], AT[N_U][W];
     double XA[N_X][W], XB[N_X][W], XT[N_X][W], TK[N_TM][W], TT[W], TF[W];
     REF_T RK[N_REF][W], RK1[N_REF][W];
     law_state S, SN;
@@ -94,9 +101,10 @@ static void UNIT(timed_block)(int nl, const int64_t b[W], const int64_t rr[W],
     UNIT(load_ref)(ref, rr, n_steps, 0, RK);
     UNIT(load_ref)(ref, rr, n_steps, 1, RK1);
     UNIT(load_rows)(tm, tr, n_steps, 0, N_TM, TK);
-    for (j = 0; j < N_X; j++)
+    for (j = 0; j < N_Y; j++)
         for (l = 0; l < W; l++)
-            Y[j][l] = noisy ? X[j][l] + noise[b[l] * (n_steps + 1) * N_X + j] : X[j][l];
+            Y[j][l] = noisy ? X[MEAS(j)][l] + noise[b[l] * (n_steps + 1) * N_Y + j]
+                            : X[MEAS(j)][l];
     UNIT(law_init)(Y, RK, RK1, P, TK, &SN, UN, ctx, b, 0);
     UNIT(law_counts)(&SN, counts, b, nl);
     S = SN;
@@ -116,10 +124,10 @@ static void UNIT(timed_block)(int nl, const int64_t b[W], const int64_t rr[W],
             UNIT(load_ref)(ref, rr, n_steps, k + 1, RK1);
             for (j = 0; j < N_U; j++)
                 for (l = 0; l < W; l++) A[j][l] = TK[TM_PRE][l] > 0.5 ? Q[j][l] : A[j][l];
-            for (j = 0; j < N_X; j++)
+            for (j = 0; j < N_Y; j++)
                 for (l = 0; l < W; l++) {
-                    const double yn = noisy ? X[j][l] + noise[(b[l] * (n_steps + 1) + k) * N_X
-                                                              + j] : X[j][l];
+                    const double yn = noisy ? X[MEAS(j)][l] + noise[(b[l] * (n_steps + 1) + k)
+                                                                    * N_Y + j] : X[MEAS(j)][l];
                     Y[j][l] = TK[TM_FRESH][l] > 0.5 ? yn : Y[j][l];
                 }
             UNIT(law_step)(Y, RK, RK1, P, &S, TK, &SN, UN, ctx, b, k);
@@ -219,7 +227,7 @@ static void UNIT(kernel_block)(int64_t lo, int64_t n_loops, int64_t n_steps, con
 {
     int64_t b0;
     for (b0 = lo; b0 < n_loops; b0 += W) {
-        double X[N_X][W], Y[N_X][W], UN[N_U][W], UA[N_U][W], L[N_U][W];
+        double X[N_X][W], Y[N_Y][W], UN[N_U][W], UA[N_U][W], L[N_U][W];
         double TAU[W], TI[N_TM][W];
         PAR_T P[N_P][W];
         REF_T RK[N_REF][W], RK1[N_REF][W];
@@ -254,10 +262,10 @@ static void UNIT(kernel_block)(int64_t lo, int64_t n_loops, int64_t n_steps, con
         for (k = 0; k < n_steps; k++) {
             UNIT(load_ref)(ref, rr, n_steps, k, RK);
             UNIT(load_ref)(ref, rr, n_steps, k + 1, RK1);
-            for (j = 0; j < N_X; j++)
+            for (j = 0; j < N_Y; j++)
                 for (l = 0; l < W; l++)
-                    Y[j][l] = noisy ? X[j][l] + noise[(b[l] * (n_steps + 1) + k) * N_X + j]
-                                    : X[j][l];
+                    Y[j][l] = noisy ? X[MEAS(j)][l] + noise[(b[l] * (n_steps + 1) + k) * N_Y + j]
+                                    : X[MEAS(j)][l];
 #ifdef LAW_IN_PLACE /* the law steps its state in place: no copy, counts taken at the end */
             if (k == 0) {
                 UNIT(law_init)(Y, RK, RK1, P, TI, &S, UN, ctx, b, k);

@@ -1,0 +1,368 @@
+"""The simulated vehicle apart from the law's model: a truth plant and its measurement.
+
+A law is designed on a model, a :class:`~sdtrack.model.plants.base.FlatPlant`. A real vehicle
+never is that model: motors lag, drag slows it, a gyro has a bias, a parameter is known to
+20 %. :func:`~sdtrack.run.simulate.simulate` with ``truth=`` integrates the *truth* in the
+one sampled-data loop and lets the law sample the model's states from it (the loop's
+``X`` holds the truth's states; the law reads ``y_k = M x(t_k)``, ``M`` the measurement).
+
+A truth is any plant with a vector field written against ``xp`` (it need not be flat), plus a
+measurement map to the model's states: :class:`Truth`. The perturbations a user reaches for
+first are :class:`Perturbed` (built by :func:`perturb`): the model's own dynamics (1) with
+
+* ``bias``: a constant added to a state's derivative, ``x_j' = ... + b_j`` (an acceleration
+  or turn-rate bias, a constant wind);
+* ``drag``: a linear drag on a state, ``x_j' = ... - x_j / tau_j`` (``tau_j > 0`` seconds);
+* ``lag``: first-order actuators, ``a_i' = (u_i - a_i) / tau_i``, the plant driven by the
+  actuator states ``a_i`` (named ``"<input>_act"``, appended after the model's states) in
+  place of ``u_i``.
+
+Its hold is exact where the model's is and the perturbation keeps it so (biases on states
+with ``x_a' = u``: the model's exact step with ``u + b``); otherwise ``hold_substeps``
+classical RK4 steps of the truth's vector field per hold interval, chosen by
+:func:`rk4_substeps` from the period and the fastest time constant so that a period's hold
+agrees with a tolerance-controlled reference to ``1e-9`` m (``tests/test_truth.py``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from sdtrack.errors import ParameterError
+
+ACT_SUFFIX = "_act"
+"""An actuator state is named after its input: ``u1`` -> ``u1_act``."""
+
+RK4_STEPS_PER_TAU = 48
+"""RK4 steps per fastest time constant of a truth (lag or drag). RK4's global error on the
+stiff mode ``a' = -a / tau`` is about ``(h / tau)^4 / 120`` relative; at 48 steps per ``tau``
+the position error over a 30 ms period stays below ``1e-10`` m on the paper's runs
+(``tests/test_truth.py`` measures it against DOP853 at ``rtol = 1e-13``)."""
+
+MAX_SUBSTEPS = 4096
+"""The most RK4 steps a hold interval may take (a lag of ``T / 85`` at 48 steps per ``tau``);
+a faster truth is refused, naming the time constant."""
+
+
+def _pairs(what: str, value: Any, names: tuple[str, ...], *, positive: bool
+           ) -> tuple[tuple[str, float], ...]:
+    """``{name: value}`` as sorted pairs, every name in ``names`` and every value finite
+    (and > 0 with ``positive``)."""
+    if value is None:
+        return ()
+    if not isinstance(value, Mapping):
+        raise ParameterError(f"{what} must be a table {{state or input name: value}}, got "
+                             f"{type(value).__name__}")
+    out = []
+    for name, v in value.items():
+        if name not in names:
+            raise ParameterError(f"{what}: unknown name {name!r}; allowed: {list(names)}")
+        try:
+            f = float(v)
+        except (TypeError, ValueError):
+            raise ParameterError(f"{what}.{name} must be a number, got {v!r}") from None
+        if not math.isfinite(f) or (positive and f <= 0):
+            rng = "> 0 (seconds)" if positive else "finite"
+            raise ParameterError(f"{what}.{name} must be {rng}, got {v!r}")
+        out.append((str(name), f))
+    return tuple(sorted(out))
+
+
+@dataclass(frozen=True)
+class Perturbed:
+    """The model plant's dynamics (1) with biases, drags and first-order actuator lags.
+
+    Build it with :func:`perturb` (which checks the names and values). Parameters enter the
+    compiled hold as runtime data (``truth.bias.<state>``, ``truth.drag.<state>``,
+    ``truth.lag.<input>``): truths that differ only in values share one kernel.
+
+    Parameters
+    ----------
+    base : FlatPlant
+        The model whose dynamics are perturbed (its ``vector_field(xp)`` is used).
+    bias, drag, lag : tuple of (name, float)
+        See the module docstring; ``lag`` by input name, the others by state name.
+    hold_substeps : int
+        RK4 steps per hold interval when the hold is not exact (:func:`rk4_substeps`).
+    """
+
+    base: Any
+    bias: tuple[tuple[str, float], ...] = ()
+    drag: tuple[tuple[str, float], ...] = ()
+    lag: tuple[tuple[str, float], ...] = ()
+    hold_substeps: int = 16
+    initial: tuple[tuple[str, float], ...] = field(default=())
+    """Initial values of the truth's own states (the actuator states), default 0."""
+
+    name = "perturbed"
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return tuple(self.base.state_names) + tuple(f"{u}{ACT_SUFFIX}" for u, _ in self.lag)
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        return tuple(self.base.input_names)
+
+    @property
+    def n_states(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def n_inputs(self) -> int:
+        return len(self.input_names)
+
+    @property
+    def position_states(self) -> tuple[int, ...]:
+        return tuple(self.base.position_states)
+
+    @property
+    def speed_index(self) -> int:
+        return int(self.base.speed_index)
+
+    @property
+    def state_labels(self) -> tuple[str, ...]:
+        return tuple(self.base.state_labels) + tuple(
+            f"actuator {u} [{lab}]" for (u, _), lab in
+            zip(self.lag, (self.base.input_labels[self.base.input_names.index(u)]
+                           for u, _ in self.lag), strict=True))
+
+    @property
+    def input_labels(self) -> tuple[str, ...]:
+        return tuple(self.base.input_labels)
+
+    @property
+    def heading_index(self) -> int:
+        return int(getattr(self.base, "heading_index", 3))
+
+    @property
+    def angles(self) -> tuple[int, ...]:
+        return tuple(getattr(self.base, "angles", ()))
+
+    @property
+    def time_constants(self) -> tuple[float, ...]:
+        """The drag and lag time constants (s): what the RK4 step is chosen from."""
+        return tuple(v for _, v in self.drag) + tuple(v for _, v in self.lag)
+
+    @property
+    def exact(self) -> bool:
+        """True when the hold is the model's exact step with ``u + b``: no drag, no lag, and
+        every bias on a state the model drives as ``x_a' = u``."""
+        gives = getattr(self.base, "gives", None)
+        if self.drag or self.lag or gives is None or not gives("zoh_step"):
+            return False
+        if not getattr(self.base, "identity_input_gain", False):
+            return not self.bias
+        actuated = {self.base.state_names[j] for j in self.base.actuated}
+        return all(name in actuated for name, _ in self.bias)
+
+    def vector_field(self, xp: Any) -> Callable[[tuple, tuple], tuple]:
+        """``x' = f(x) + G(x) a + b - D x`` and ``a' = (u - a) / tau`` (the module
+        docstring), the model's ``vector_field(xp)`` inside."""
+        f = self.base.vector_field(xp)
+        names = tuple(self.base.state_names)
+        n = len(names)
+        lagged = {u: i for i, (u, _) in enumerate(self.lag)}
+        bias = {names.index(s): xp.parameter(f"truth.bias.{s}", v) for s, v in self.bias}
+        drag = {names.index(s): xp.parameter(f"truth.drag.{s}", v) for s, v in self.drag}
+        lag = [xp.parameter(f"truth.lag.{u}", v) for u, v in self.lag]
+        inputs = tuple(self.base.input_names)
+
+        def field_(x, u):
+            drive = tuple(x[n + lagged[name]] if name in lagged else u[i]
+                          for i, name in enumerate(inputs))
+            dx = list(f(tuple(x[:n]), drive))
+            for j, b in bias.items():
+                dx[j] = dx[j] + b
+            for j, tau in drag.items():
+                dx[j] = dx[j] - x[j] / tau
+            for i, (name, _) in enumerate(self.lag):
+                dx.append((u[inputs.index(name)] - x[n + i]) / lag[i])
+            return tuple(dx)
+
+        return xp.function(field_)
+
+    def zoh_step(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple] | None:
+        """The model's exact step with ``u + b`` (see :attr:`exact`), else None."""
+        if not self.exact:
+            return None
+        step = self.base.zoh_step(xp)
+        names = tuple(self.base.state_names)
+        inputs_of = {names[j]: i for i, j in enumerate(self.base.actuated)}
+        bias = {inputs_of[s]: xp.parameter(f"truth.bias.{s}", v) for s, v in self.bias}
+
+        def exact(x, u, tau):
+            return step(x, tuple(u[i] + bias[i] if i in bias else u[i]
+                                 for i in range(len(u))), tau)
+
+        return xp.function(exact)
+
+    def hold(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple]:
+        """The state after holding ``u`` for ``tau``: :meth:`zoh_step` where it exists, else
+        ``hold_substeps`` classical RK4 steps of :meth:`vector_field` (the plants' own RK4
+        hold, :meth:`~sdtrack.model.plants.base.FlatPlant.hold`)."""
+        from sdtrack.model.plants.base import FlatPlant
+
+        return FlatPlant.hold(self, xp)
+
+    def dynamics(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The vector field on float64 arrays ``(..., n)``, ``(..., p)`` (for references)."""
+        from sdtrack.ir import FLOAT64
+
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        out = self.vector_field(FLOAT64)(tuple(np.moveaxis(x, -1, 0)),
+                                         tuple(np.moveaxis(u, -1, 0)))
+        lead = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        return np.stack([np.broadcast_to(c, lead) for c in out], axis=-1)
+
+    def hold_step(self) -> Callable[[tuple, tuple, float], tuple]:
+        """:meth:`hold` on float64 numpy arrays."""
+        from sdtrack.ir import FLOAT64
+
+        return self.hold(FLOAT64)
+
+    def intersample(self, x: np.ndarray, u: np.ndarray, taus: np.ndarray) -> np.ndarray:
+        """Dense output: states at ``taus`` after ``x`` with ``u`` held, ``(..., M, n)``."""
+        from sdtrack.model.plants.base import FlatPlant
+
+        return FlatPlant.intersample(self, x, u, taus)
+
+    def for_period(self, period: float) -> Perturbed:
+        """This truth with the RK4 step of :func:`rk4_substeps` for ``period``."""
+        return replace(self, hold_substeps=rk4_substeps(self, period))
+
+    def __repr__(self) -> str:
+        parts = [f"{k}={dict(getattr(self, k))}" for k in ("bias", "drag", "lag")
+                 if getattr(self, k)]
+        return f"perturb({self.base!r}{''.join(', ' + p for p in parts)})"
+
+
+def rk4_substeps(truth: Any, period: float) -> int:
+    """RK4 steps per hold interval for ``truth`` at sample period ``period``: at least the
+    model's own ``hold_substeps`` and :data:`RK4_STEPS_PER_TAU` per fastest time constant
+    (a hold interval is at most about one period long)."""
+    base = int(getattr(getattr(truth, "base", truth), "hold_substeps", 16))
+    taus = getattr(truth, "time_constants", ())
+    if not taus:
+        return base
+    need = math.ceil(RK4_STEPS_PER_TAU * period / min(taus))
+    if need > MAX_SUBSTEPS:
+        raise ParameterError(f"truth: a time constant of {min(taus):g} s is too fast for the "
+                             f"sample period {period:g} s (it needs {need} RK4 steps per "
+                             f"period; at most {MAX_SUBSTEPS}: a time constant >= "
+                             f"{RK4_STEPS_PER_TAU * period / MAX_SUBSTEPS:.3g} s)")
+    return max(base, need)
+
+
+def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
+            drag: Mapping[str, float] | None = None,
+            lag: float | Mapping[str, float] | None = None,
+            initial: Mapping[str, float] | None = None) -> Perturbed:
+    """The truth ``model`` perturbed (see the module docstring).
+
+    Parameters
+    ----------
+    model : FlatPlant
+        The law's model; it must write its ``vector_field`` against ``xp``.
+    bias : {state: value}, optional
+        ``x_j' += value`` (units of the state per second).
+    drag : {state: tau}, optional
+        ``x_j' -= x_j / tau``, ``tau > 0`` seconds.
+    lag : float or {input: tau}, optional
+        First-order actuators with time constant ``tau > 0`` s: one for every input, or by
+        input name.
+    initial : {actuator state: value}, optional
+        Initial actuator states (default 0).
+
+    Raises
+    ------
+    ParameterError
+        Naming the parameter: an unknown state or input name, a non-finite bias, a drag or
+        lag time constant that is not > 0, a model without ``vector_field(xp)``.
+    """
+    from sdtrack.model.plants.base import FlatPlant
+
+    if isinstance(model, FlatPlant) and not model.gives("vector_field"):
+        raise ParameterError(f"truth: plant {model.name!r} defines its dynamics on numpy "
+                             "arrays only; a truth needs vector_field(xp)")
+    states = tuple(model.state_names)
+    inputs = tuple(model.input_names)
+    if lag is not None and not isinstance(lag, Mapping):
+        lag = {u: lag for u in inputs}
+    lags = _pairs("lag", lag, inputs, positive=True)
+    lags = tuple(sorted(lags, key=lambda p: inputs.index(p[0])))  # in input order
+    act = tuple(f"{u}{ACT_SUFFIX}" for u, _ in lags)
+    return Perturbed(model, _pairs("bias", bias, states, positive=False),
+                     _pairs("drag", drag, states, positive=True), lags,
+                     initial=_pairs("initial", initial, act, positive=False))
+
+
+@dataclass(frozen=True)
+class Truth:
+    """A truth plant and the measurement that gives the model's states from it.
+
+    Parameters
+    ----------
+    plant : object
+        Any plant with ``state_names``, ``input_names`` (the model's, in its order),
+        ``position_states``, ``speed_index`` and a ``hold(xp)`` (a :class:`Perturbed`, or any
+        :class:`~sdtrack.model.plants.base.FlatPlant`: another parameter value of the model).
+    measure : tuple of (model state, truth state), optional
+        The truth state each model state is measured as; by default the state of the same
+        name.
+    """
+
+    plant: Any
+    measure: tuple[tuple[str, str], ...] = ()
+
+    def indices(self, model: Any) -> tuple[int, ...]:
+        """The truth state each of ``model``'s states reads, in the model's order."""
+        given = dict(self.measure)
+        names = tuple(self.plant.state_names)
+        out = []
+        for s in model.state_names:
+            t = given.get(s, s)
+            if t not in names:
+                raise ParameterError(f"truth: the measurement does not cover the model's "
+                                     f"state {s!r} (the truth's states are {list(names)}; "
+                                     f"map it with measure = {{{s!r} = '<truth state>'}})")
+            out.append(names.index(t))
+        return tuple(out)
+
+    def initial_state(self, model: Any, x0: np.ndarray) -> np.ndarray:
+        """The truth's initial state from the model's ``x0 (..., n)``: the measured states
+        from ``x0``, the truth's own states from its ``initial`` values (default 0)."""
+        x0 = np.asarray(x0, dtype=float)
+        own = dict(getattr(self.plant, "initial", ()))
+        out = np.zeros((*x0.shape[:-1], len(self.plant.state_names)))
+        for j, name in enumerate(self.plant.state_names):
+            out[..., j] = own.get(name, 0.0)
+        out[..., list(self.indices(model))] = x0
+        return out
+
+
+def as_truth(model: Any, truth: Any, period: float) -> Truth | None:
+    """``truth`` (a plant or a :class:`Truth`) checked against ``model`` and made ready
+    for ``period`` (the RK4 step of a :class:`Perturbed`); None for ``truth=None``."""
+    if truth is None:
+        return None
+    if not isinstance(truth, Truth):
+        truth = Truth(truth)
+    plant = truth.plant
+    for attr in ("state_names", "input_names", "hold"):
+        if not hasattr(plant, attr):
+            raise ParameterError(f"truth must be a plant (with state_names, input_names and "
+                                 f"hold(xp)) or a Truth, got {type(plant).__name__}")
+    if tuple(plant.input_names) != tuple(model.input_names):
+        raise ParameterError(f"truth: its inputs {list(plant.input_names)} must be the "
+                             f"model's {list(model.input_names)}, in that order")
+    if isinstance(plant, Perturbed):
+        truth = replace(truth, plant=plant.for_period(period))
+    truth.indices(model)
+    return truth

@@ -1,0 +1,299 @@
+"""A truth plant apart from the law's model (sdtrack.model.truth), in the one loop.
+
+The oracle is a plain closed loop written here: the paper's SD law of ``tests/independent.py``
+(RK4 estimator on the *model*) against a truth whose perturbed dynamics are written out by
+hand below and integrated by DOP853 on every hold interval. It shares no code with the
+truth's traced vector field or the loop.
+"""
+
+from __future__ import annotations
+
+import independent
+import independent_timing
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from sdtrack.errors import ParameterError
+from sdtrack.fixed.fixed import FixedPoint
+from sdtrack.laws import CTHold, EstimatorPredictor
+from sdtrack.laws.predictive import PredictiveSD
+from sdtrack.model.plants import Unicycle
+from sdtrack.model.references import Sinusoid
+from sdtrack.model.truth import RK4_STEPS_PER_TAU, Truth, perturb, rk4_substeps
+from sdtrack.run.simulate import simulate
+from sdtrack.run.timing import Timing, TimingTrace
+
+REF = Sinusoid.paper()
+X0 = REF.initial_state((10.0, 2.0))
+T = 0.03
+
+
+def _truth_field(bias=(0.0, 0.0), drag_v=None, lag=None):
+    """The unicycle (25) with an acceleration and turn-rate bias, a speed drag and
+    first-order actuators, written out by hand."""
+    def f(x, u):
+        a, w = (x[4], x[5]) if lag else (u[0], u[1])
+        dv = a + bias[0] - (x[2] / drag_v if drag_v else 0.0)
+        out = [x[2] * np.cos(x[3]), x[2] * np.sin(x[3]), dv, w + bias[1]]
+        if lag:
+            out += [(u[0] - x[4]) / lag, (u[1] - x[5]) / lag]
+        return np.array(out)
+    return f
+
+
+def _oracle_sd(field, x0, n, k1=14.0, k2=100.0):
+    """The SD loop of tests/independent.py, the law on the model, the plant ``field``."""
+    xs, us, u_prev = [np.asarray(x0, float)], [], np.zeros(2)
+    for k in range(n):
+        d = REF.derivatives(np.array([k * T, (k + 1) * T]))
+        y_prev = xs[max(k - 1, 0)][:4]
+        x_hat = xs[0][:4] if k == 0 else independent.rk4(y_prev, u_prev, T)
+        u = independent.sd_control(x_hat, d[0], d[1], T, k1, k2)
+        sol = solve_ivp(lambda t, s, u=u: field(s, u), (0.0, T), xs[k], method="DOP853",
+                        rtol=1e-12, atol=1e-12)
+        xs.append(sol.y[:, -1])
+        us.append(u)
+        u_prev = u
+    return np.array(xs), np.array(us)
+
+
+CASES = {
+    "acceleration bias": (dict(bias={"x3": 5.0}), dict(bias=(5.0, 0.0))),
+    "turn-rate bias": (dict(bias={"x4": 0.5}), dict(bias=(0.0, 0.5))),
+    "speed drag": (dict(drag={"x3": 1.0}), dict(drag_v=1.0)),
+    "actuator lag": (dict(lag=0.01), dict(lag=0.01)),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_the_loop_drives_the_truth_and_the_law_samples_the_model(case):
+    """States and inputs agree with the hand-written truth integrated by DOP853 (the law's
+    own arithmetic is the same float64 formulas: the bound is the truth's integration,
+    RK4 at 48 steps per time constant, amplified by the closed loop over 40 periods)."""
+    ours_kw, theirs_kw = CASES[case]
+    n = 40
+    ours = simulate(EstimatorPredictor(estimator="rk4"), REF, X0, T, n * T,
+                    truth=perturb(Unicycle(), **ours_kw))
+    x0 = np.concatenate([X0, np.zeros(2)]) if "lag" in theirs_kw else X0
+    xs, us = _oracle_sd(_truth_field(**theirs_kw), x0, n)
+    assert ours.states.shape == xs.shape
+    np.testing.assert_allclose(ours.states, xs, rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(ours.inputs, us, rtol=1e-7, atol=1e-7)
+    nominal = simulate(EstimatorPredictor(estimator="rk4"), REF, X0, T, n * T)
+    assert np.max(np.abs(nominal.states[:, :2] - ours.states[:, :2])) > 1e-3  # it acts
+
+
+@pytest.mark.parametrize("tau", [0.005, 0.01, 0.02])
+def test_a_lag_truth_holds_a_period_to_1e_9_m(tau):
+    """The issue's accuracy: the hold over one period of a lagged truth within 1e-9 m of
+    DOP853 at rtol = 1e-13 (RK4 with the step of rk4_substeps; a 5 ms lag at T = 30 ms is
+    T / tau = 6, where a coarse RK4 goes unstable)."""
+    truth = perturb(Unicycle(), lag=tau).for_period(T)
+    assert truth.hold_substeps == max(16, int(np.ceil(RK4_STEPS_PER_TAU * T / tau)))
+    rng = np.random.default_rng(3)
+    x = np.column_stack([rng.normal(0, 5, (20, 2)), rng.uniform(0.5, 20, 20),
+                         rng.uniform(-3, 3, 20), rng.normal(0, 30, (20, 2))])
+    u = np.column_stack([rng.normal(0, 50, 20), rng.normal(0, 10, 20)])
+    step = truth.hold_step()
+    got = np.stack(step(tuple(x.T), tuple(u.T), T), axis=-1)
+    field = _truth_field(lag=tau)
+    for i in range(20):
+        ref = solve_ivp(lambda t, s, i=i: field(s, u[i]), (0.0, T), x[i], method="DOP853",
+                        rtol=1e-13, atol=1e-13).y[:, -1]
+        assert np.max(np.abs(got[i, :2] - ref[:2])) < 1e-9
+
+
+def test_a_bias_on_an_integrator_is_the_exact_step_with_a_shifted_input():
+    truth = perturb(Unicycle(), bias={"x3": 5.0, "x4": -0.5})
+    assert truth.exact
+    x, u = np.array([1.0, 2.0, 3.0, 0.4]), np.array([0.5, 0.2])
+    got = np.array(truth.hold_step()(tuple(x), tuple(u), 0.2))
+    ref = solve_ivp(lambda t, s: _truth_field(bias=(5.0, -0.5))(s, u), (0.0, 0.2), x,
+                    method="DOP853", rtol=1e-13, atol=1e-13).y[:, -1]
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-11)
+    assert not perturb(Unicycle(), drag={"x3": 2.0}).exact
+
+
+def test_substeps_follow_the_fastest_time_constant_and_refuse_an_absurd_one():
+    assert rk4_substeps(perturb(Unicycle(), bias={"x3": 1.0}), T) == Unicycle.hold_substeps
+    assert rk4_substeps(perturb(Unicycle(), drag={"x3": 0.01}, lag=0.005), T) == 288
+    with pytest.raises(ParameterError, match="time constant of 1e-06 s is too fast"):
+        rk4_substeps(perturb(Unicycle(), lag=1e-6), T)
+
+
+@pytest.mark.parametrize("engine", ["numpy", "c"])
+def test_engines_and_arithmetics_run_the_truth(engine):
+    """The same bits on both engines (float64 and fixed point) and under timing faults;
+    fixed point stays within quantization of float64 on the lagged truth."""
+    truth = perturb(Unicycle(), lag=0.01, bias={"x4": 0.3})
+    law = CTHold(delay=1)
+    timing = Timing(jitter=0.003, latency=0.01, sample_loss=0.1, seed=2)
+    runs = {e: simulate(law, REF, X0, T, 1.2, truth=truth, engine=e, timing=timing)
+            for e in ("numpy", engine)}
+    np.testing.assert_array_equal(runs["numpy"].states, runs[engine].states)
+    assert runs[engine].states.shape[-1] == 6
+    from sdtrack.experiments.paper import paper_type_table
+
+    fx = FixedPoint(paper_type_table("cthold"))
+    biased = perturb(Unicycle(), bias={"x4": 0.3})  # a loop that stays near the reference
+    fixed = simulate(law, REF, X0, T, 1.2, truth=biased, engine=engine, arithmetic=fx)
+    flt = simulate(law, REF, X0, T, 1.2, truth=biased, engine=engine)
+    nominal = np.max(np.abs(simulate(law, REF, X0, T, 1.2, arithmetic=fx).states[:, :2]
+                            - simulate(law, REF, X0, T, 1.2).states[:, :2]))
+    assert np.max(np.abs(fixed.states[:, :2] - flt.states[:, :2])) < 3 * nominal + 1e-3
+    lagged = {e: simulate(law, REF, X0, T, 1.2, truth=truth, engine=e, arithmetic=fx,
+                          timing=timing) for e in ("numpy", engine)}
+    np.testing.assert_array_equal(lagged["numpy"].states, lagged[engine].states)
+    assert np.isfinite(lagged[engine].states).all()
+
+
+def test_timing_faults_on_a_truth_match_the_event_driven_oracle(monkeypatch):
+    """The event-driven oracle of tests/independent_timing.py with its plant swapped for the
+    hand-written lagged truth: grid states and sample-instant states agree."""
+    field = _truth_field(lag=0.008, bias=(0.0, 0.2))
+
+    def hold(x, u, h, rtol=1e-12, atol=1e-12):
+        return solve_ivp(lambda t, s: field(s, u), (0.0, h), x, method="DOP853",
+                         rtol=rtol, atol=atol).y[:, -1]
+
+    monkeypatch.setattr(independent_timing, "hold", hold)
+    n, period = 30, 0.01
+    ref = Sinusoid(amplitude=(2.0, 0.0), frequency=(1.0, 0.0), velocity=(0.0, 1.0))
+    x0 = ref.initial_state((0.3, -0.2))
+    rng = np.random.default_rng(5)
+    times = np.arange(n + 1) * period + np.r_[0.0, rng.uniform(-0.002, 0.002, n)]
+    comp = rng.uniform(0.001, 0.004, n + 1)
+    lost_s, lost_a = rng.random(n + 1) < 0.1, rng.random(n + 1) < 0.1
+    lost_s[0] = lost_a[0] = False
+    timing = Timing(trace=TimingTrace(times, comp, lost_s, lost_a), overrun_policy="skip")
+    truth = perturb(Unicycle(), lag=0.008, bias={"x4": 0.2})
+    ours = simulate(CTHold(delay=0), ref, x0, period, n * period, timing=timing, truth=truth)
+    law = independent_timing.cthold0(ref, period=period)
+    grid, at_samples = independent_timing.simulate_timed(
+        lambda y, k, s, last: law(y[:4], k, s, last), ref, np.concatenate([x0, [0.0, 0.0]]),
+        period, n, times, comp, lost_s, lost_a, "skip")
+    np.testing.assert_allclose(ours.states, grid, rtol=1e-8, atol=1e-9)
+    np.testing.assert_allclose(ours.sample_states, at_samples, rtol=1e-8, atol=1e-9)
+
+
+def test_a_truth_may_be_another_parameter_value_and_measure_renamed_states():
+    """A truth that is the model with another parameter is the model's own loop there; a
+    measurement map reads the model's states from differently ordered truth states."""
+    from dataclasses import dataclass
+
+    from sdtrack.model.plants import KinematicCar
+
+    from sdtrack.laws.flat import FlatEstimatorPredictor
+
+    car = KinematicCar()
+    wrong = KinematicCar(wheelbase=1.2 * car.wheelbase)
+    law = FlatEstimatorPredictor()
+    ref = Sinusoid(amplitude=(2.0, 0.0), frequency=(0.5, 0.0), velocity=(0.0, 3.0))
+    x0 = np.asarray(ref.initial_state((0.5, 0.2)), float)
+    x0c = np.concatenate([x0, np.zeros(car.n_states - 4)])
+    mismatched = simulate(law, ref, x0c, 0.02, 1.0, plant=car, truth=wrong)
+    itself = simulate(law, ref, x0c, 0.02, 1.0, plant=wrong)
+    assert np.max(np.abs(mismatched.states - itself.states)) > 1e-6  # the law's model differs
+
+    @dataclass(frozen=True)
+    class Swapped(Unicycle):  # heading and speed stored the other way round
+        name = "swapped"
+        state_names = ("x1", "x2", "heading", "speed")
+
+        def vector_field(self, xp):
+            f = Unicycle.vector_field(self, xp)
+            return xp.function(lambda x, u: _swap(f(_swap(x), u)))
+
+        def zoh_step(self, xp):
+            return None
+
+    swapped = Truth(Swapped(), measure=(("x3", "speed"), ("x4", "heading")))
+    sd = EstimatorPredictor()
+    a = simulate(sd, REF, X0, T, 0.9, truth=swapped)
+    b = simulate(sd, REF, X0, T, 0.9)
+    # the swapped truth has no exact step: 16 RK4 steps per period against (25)'s closed form
+    np.testing.assert_allclose(a.states[:, [0, 1, 3, 2]], b.states, rtol=1e-7, atol=1e-7)
+
+
+def _swap(x):
+    return (x[0], x[1], x[3], x[2])
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(truth=perturb(Unicycle(), lag=0.01)), None),
+    (dict(truth="a truck"), "truth must be a plant"),
+    (dict(truth=Truth(perturb(Unicycle(), lag=0.01), measure=(("x3", "nope"),))),
+     "does not cover the model's state 'x3'"),
+])
+def test_bad_truths_are_refused_before_any_work(kwargs, message):
+    if message is None:
+        simulate(EstimatorPredictor(), REF, X0, T, 0.09, **kwargs)
+        return
+    with pytest.raises(ParameterError, match=message):
+        simulate(EstimatorPredictor(), REF, X0, T, 0.09, **kwargs)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(lag=0.0), r"lag.u1 must be > 0 \(seconds\), got 0.0"),
+    (dict(lag=-1.0), r"lag.u1 must be > 0"),
+    (dict(drag={"x3": float("inf")}), r"drag.x3 must be > 0"),
+    (dict(bias={"speed": 1.0}), r"bias: unknown name 'speed'; allowed: \['x1'"),
+    (dict(lag={"u3": 0.01}), r"lag: unknown name 'u3'"),
+    (dict(bias={"x3": "fast"}), r"bias.x3 must be a number"),
+    (dict(bias=[1.0]), r"bias must be a table"),
+])
+def test_bad_perturbations_name_the_parameter(kwargs, message):
+    with pytest.raises(ParameterError, match=message):
+        perturb(Unicycle(), **kwargs)
+
+
+def test_the_predictive_law_refuses_a_truth_with_the_registry_message():
+    with pytest.raises(ParameterError, match="does not support a truth plant"):
+        simulate(PredictiveSD(horizon=4), REF, X0, T, 0.3, truth=perturb(Unicycle(), lag=0.01))
+
+
+def test_a_scenario_truth_table_is_the_truth_simulate_gets(tmp_path):
+    """examples/truth_lag.toml through the CLI writes the metrics of simulate(truth=...)."""
+    import csv
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    from sdtrack.cli.main import app
+
+    example = Path(__file__).parent.parent / "examples" / "truth_lag.toml"
+    r = CliRunner().invoke(app, ["simulate", str(example), "--out", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    rows = list(csv.DictReader(open(next(tmp_path.glob("*.metrics.csv")))))
+    ours = simulate(EstimatorPredictor(estimator="rk4"), REF, X0, T, 7.98,
+                    truth=perturb(Unicycle(), lag=0.01, bias={"x4": 0.5}))
+    expected = ours.metrics(4.0)["max_error_after_2s_m"]
+    assert float(rows[0]["max_error_after_2s_m"]) == pytest.approx(float(expected), rel=1e-12)
+    nominal = simulate(EstimatorPredictor(estimator="rk4"), REF, X0, T, 7.98).metrics(4.0)
+    assert float(expected) > 5 * float(nominal["max_error_after_2s_m"])  # the truth acts
+
+
+@pytest.mark.parametrize("truth, message", [
+    ({"lag": 0.0}, r"truth.lag"),
+    ({"lag": {"u9": 0.01}}, r"lag: unknown name 'u9'"),
+    ({"drag": {"x3": -1.0}}, r"truth.drag.x3"),
+    ({"bias": {"x4": "high"}}, r"truth.bias.x4"),
+    ({"wind": 3.0}, r"truth.wind"),
+])
+def test_a_bad_truth_table_is_refused_naming_the_field(truth, message):
+    from sdtrack.config.scenario import check_scenario, parse_scenario
+    from sdtrack.errors import ConfigError
+
+    body = {"name": "x", "period": T, "t_end": 0.3, "steady_state_from": 0.1, "truth": truth}
+    with pytest.raises(ConfigError, match=message):
+        check_scenario(parse_scenario(body))
+
+
+def test_a_predictive_scenario_with_a_truth_is_refused_with_the_registry_message():
+    from sdtrack.config.scenario import parse_scenario
+    from sdtrack.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="does not support a truth plant"):
+        parse_scenario({"name": "x", "period": T, "t_end": 0.3, "steady_state_from": 0.1,
+                        "controller": {"kind": "predictive"}, "truth": {"lag": 0.01}})
