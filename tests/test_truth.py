@@ -182,9 +182,8 @@ def test_a_truth_may_be_another_parameter_value_and_measure_renamed_states():
     measurement map reads the model's states from differently ordered truth states."""
     from dataclasses import dataclass
 
-    from sdtrack.model.plants import KinematicCar
-
     from sdtrack.laws.flat import FlatEstimatorPredictor
+    from sdtrack.model.plants import KinematicCar
 
     car = KinematicCar()
     wrong = KinematicCar(wheelbase=1.2 * car.wheelbase)
