@@ -263,10 +263,10 @@ class FlatEstimatorPredictor(_FlatLaw):
         have = capabilities(plant)
         if self.mu is not None:
             return "mu excludes it (give no mu: the target (31))"
-        if "identity_input_gain" in have:
+        if "endpoint_averaging" in have:
             if self.nodes is not None:
-                return (f"on the plant {name!r} (x_a' = u) nodes excludes it: (11) is exact "
-                        "there, give no nodes")
+                return (f"on the plant {name!r} ((11) closed form from the ends) nodes "
+                        "excludes it: (11) is exact there, give no nodes")
             return plant_refusal("the traced general SD law (EndpointSD)", plant,
                                  EndpointSD.requires)
         if "diagonal_input_gain" in have:
@@ -527,7 +527,7 @@ class EndpointSD(DigitalController):
     """
 
     name = "sd"
-    requires = frozenset({"xp_dynamics", "xp_flag", "xp_beta", "identity_input_gain"})
+    requires = frozenset({"xp_dynamics", "xp_flag", "xp_beta", "endpoint_averaging"})
     equations = {  # noqa: RUF012 - read-only class data
         "period": "the sample period T (29)",
         "inv_period": "1/T in the averaging law (11)",
@@ -605,6 +605,8 @@ class EndpointSD(DigitalController):
             target.append(tuple(row))
         x_e = plant.state_from_flag(xp, zeta)
         x_t = plant.state_from_flag(xp, tuple(target))
+        if not plant.identity_input_gain:  # the plant's own closed form of (11)
+            return tuple(plant.endpoint_average(xp, x_e, x_t, inv))
         u = []
         for j, a in enumerate(plant.actuated):
             d = x_t[a] - x_e[a]

@@ -1,16 +1,19 @@
 """Plants: the flat, input-affine systems sdtrack simulates and controls."""
 
 from sdtrack.errors import ParameterError
+from sdtrack.model.plants.actuated import ActuatedPlant, ActuatedUnicycle, with_actuator_lag
 from sdtrack.model.plants.base import FlatPlant, FlatSystem
 from sdtrack.model.plants.car import KinematicCar
 from sdtrack.model.plants.curvature import CurvatureUnicycle
 from sdtrack.model.plants.unicycle import Unicycle
 
-PLANTS = {"unicycle": Unicycle, "curvature_unicycle": CurvatureUnicycle, "car": KinematicCar}
+PLANTS = {"unicycle": Unicycle, "curvature_unicycle": CurvatureUnicycle, "car": KinematicCar,
+          "actuated_unicycle": ActuatedUnicycle}
 
 
 def get_plant(name: str) -> FlatPlant:
-    """A plant by name: ``unicycle``, ``curvature_unicycle``, ``car``, or your own class as
+    """A plant by name: ``unicycle``, ``curvature_unicycle``, ``car``, ``actuated_unicycle``
+    (first-order actuators, 10 ms), or your own class as
     ``package.module:Class`` or ``path/to/file.py:Class`` (constructed without arguments)."""
     if name in PLANTS:
         return PLANTS[name]()
@@ -40,5 +43,5 @@ def get_plant(name: str) -> FlatPlant:
     return plant
 
 
-__all__ = ["PLANTS", "CurvatureUnicycle", "FlatPlant", "FlatSystem", "KinematicCar", "Unicycle",
-           "get_plant"]
+__all__ = ["PLANTS", "ActuatedPlant", "ActuatedUnicycle", "CurvatureUnicycle", "FlatPlant",
+           "FlatSystem", "KinematicCar", "Unicycle", "get_plant", "with_actuator_lag"]

@@ -28,6 +28,12 @@ The capabilities, from what the laws need of the class (1) and the maps (2):
 ``diagonal_input_gain``
     The actuated states obey ``x_a,j' = g_j(x) u_j`` and ``input_gain(xp, x)`` gives the
     ``g_j``: (11) needs only ``int g_j`` along the steering polynomial.
+``endpoint_averaging``
+    The averaging law (11) is closed form from the steering polynomial's two end states:
+    the actuated states obey ``x_a' = u`` (``identity_input_gain``: ``U = (x_a(T) -
+    x_a(0)) / T``), or the plant gives its own rule against ``xp``
+    (``endpoint_averaging = True`` and ``endpoint_average(xp, x_e, x_t, inv_period)``: the
+    plants with first-order actuators, :mod:`sdtrack.model.plants.actuated`).
 """
 
 from __future__ import annotations
@@ -69,6 +75,11 @@ CAPABILITIES: dict[str, Capability] = {c.name: c for c in (
     Capability("diagonal_input_gain", "actuated states obeying x_a,j' = g_j(x) u_j (g1 "
                "diagonal, no drift on them) with the g_j given",
                "set diagonal_input_gain = True and give input_gain(xp, x)"),
+    Capability("endpoint_averaging", "the averaging law (11) in closed form from the "
+               "steering polynomial's end states (x_a' = u, or the plant's own rule)",
+               "set identity_input_gain = True where x_a' = u holds, or set "
+               "endpoint_averaging = True and give endpoint_average(xp, x_e, x_t, "
+               "inv_period)"),
 )}
 """Every plant capability, by name."""
 
@@ -87,6 +98,9 @@ def _compute(plant: Any) -> frozenset[str]:
         found.add("identity_input_gain")
     if plant.diagonal_input_gain and plant.gives("input_gain"):
         found.add("diagonal_input_gain")
+    if plant.identity_input_gain or (getattr(plant, "endpoint_averaging", False) is True
+                                     and callable(getattr(plant, "endpoint_average", None))):
+        found.add("endpoint_averaging")
     if isinstance(plant, Unicycle):
         found.add("unicycle_states")
         if is_unicycle_model(plant):
