@@ -62,11 +62,13 @@ PLANTS = {"unicycle": Unicycle(), "curvature_unicycle": CurvatureUnicycle(),
           "fast_unicycle": FastUnicycle()}
 ALL_XP = {"xp_dynamics", "xp_flag", "xp_beta", "xp_alpha"}
 EXPECTED = {
-    "unicycle": {"unicycle_states", "unicycle_hold", "identity_input_gain", *ALL_XP},
+    "unicycle": {"unicycle_states", "unicycle_hold", "identity_input_gain",
+                 "endpoint_averaging", *ALL_XP},
     "curvature_unicycle": {"diagonal_input_gain", *ALL_XP},
-    "car": {"identity_input_gain", *ALL_XP},
+    "car": {"identity_input_gain", "endpoint_averaging", *ALL_XP},
     "dragged_unicycle": set(),
-    "fast_unicycle": {"unicycle_states", "identity_input_gain", *ALL_XP},
+    "fast_unicycle": {"unicycle_states", "identity_input_gain", "endpoint_averaging",
+                      *ALL_XP},
 }
 
 
@@ -143,7 +145,7 @@ def test_a_refused_law_names_the_law_the_plant_the_capability_and_the_way_out():
                                              r"requires the plant capabilities "
                                              r"'xp_dynamics'.*'xp_flag'.*"
                                              r"give flat_flag\(xp, x\).*'xp_beta'.*"
-                                             r"'identity_input_gain'"):
+                                             r"'endpoint_averaging'"):
         _law(EndpointSD, DraggedUnicycle()).supports(DraggedUnicycle())
 
 

@@ -154,8 +154,13 @@ class Scenario(_Model):
     """A validated scenario: plant, reference, controller, period, horizon, initial error."""
 
     name: Annotated[str, AfterValidator(name_field)] = "scenario"
-    plant: str = Field("unicycle", description="unicycle, curvature_unicycle, car, or "
-                       "module:Class / file.py:Class")
+    plant: str = Field("unicycle", description="unicycle, curvature_unicycle, car, "
+                       "unicycle_lag, or module:Class / file.py:Class")
+    plant_parameters: dict[str, Annotated[int, Field(strict=True)] | Finite
+                           | list[Finite]] | None = Field(
+        None, description="the plant's parameters by name (unicycle_lag: tau, s, one or one "
+        "per input; car: wheelbase); actuator_lag (s, > 0): first-order actuators on any "
+        "plant's inputs")
     period: PositiveFinite = Field(description="sample period T (s); output grid for ct")
     t_end: PositiveFinite = Field(description="horizon (s), a multiple of period")
     initial_error: Pair = (0.0, 0.0)
@@ -288,7 +293,7 @@ def check_scenario(sc: Scenario, base_dir: str | Path = "."):
     from sdtrack.validation import check_run_size, horizon_steps
 
     try:
-        plant = load_plant(sc.plant, base_dir)
+        plant = load_plant(sc.plant, base_dir, sc.plant_parameters)
         ref = build_reference(sc.reference)
         check_run_size(1, horizon_steps(sc.t_end, sc.period), plant.n_states, plant.n_inputs,
                        what=f"t_end = {sc.t_end:g} s at period = {sc.period:g} s",

@@ -1,4 +1,5 @@
-"""Loading a plant by name: a shipped one, ``package.module:Class`` or ``file.py:Class``.
+"""Loading a plant by name: a shipped one, ``package.module:Class`` or ``file.py:Class``,
+with a scenario's ``plant_parameters`` (its dataclass fields, and ``actuator_lag``).
 
 Whatever goes wrong while importing the file, finding the class, constructing it or
 evaluating its maps once is reported as a :class:`~sdtrack.errors.ParameterError` naming the
@@ -8,15 +9,17 @@ resolved from ``base_dir`` (a scenario's folder), as a scenario's ``type_table``
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import importlib.util
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from sdtrack.errors import ParameterError
-from sdtrack.model.plants import PLANTS, FlatPlant
+from sdtrack.model.plants import PLANTS, FlatPlant, with_actuator_lag
 from sdtrack.model.plants.base import check_dimensions
 
 REQUIRED_METHODS = {"f": "vector_field", "g1": "vector_field", "flat_output": "flat_flag",
@@ -96,16 +99,73 @@ def _smoke_test(name: str, plant: FlatPlant) -> None:
             x = value[0]
 
 
-def load_plant(name: str, base_dir: str | Path | None = None) -> FlatPlant:
-    """The plant ``name`` names, constructed without arguments and checked once.
+ACTUATOR_LAG = "actuator_lag"
+"""The parameter that puts first-order actuators on any plant
+(:func:`sdtrack.model.plants.with_actuator_lag`): a time constant > 0 (s), or one per input."""
+
+
+def plant_parameter_names(cls: type) -> tuple[str, ...]:
+    """The numeric parameters a scenario may give a plant class: its dataclass fields that
+    are not plants themselves (none for a class that is not a dataclass)."""
+    if not dataclasses.is_dataclass(cls):
+        return ()
+    out = []
+    for f in dataclasses.fields(cls):
+        default = (f.default_factory() if f.default_factory is not dataclasses.MISSING
+                   else f.default)
+        if f.init and not isinstance(default, FlatPlant):
+            out.append(f.name)
+    return tuple(out)
+
+
+def _named(err: Any, parameters: Mapping[str, Any]) -> str:
+    """A plant's refusal of one of its parameters, the parameter named as the scenario names
+    it (``tau must ...`` -> ``plant_parameters.tau must ...``)."""
+    message = str(err)
+    for key in parameters:
+        if message.startswith(f"{key} "):
+            return f"plant_parameters.{message}"
+    return f"plant_parameters: {message}"
+
+
+def _construct(name: str, cls: type, parameters: Mapping[str, Any]) -> FlatPlant:
+    """``cls(**parameters)``, each parameter checked by name first."""
+    allowed = plant_parameter_names(cls)
+    for key in parameters:
+        if key not in allowed:
+            have = ", ".join(allowed) if allowed else "none"
+            raise ParameterError(f"plant {name!r}: plant_parameters.{key} is not a parameter of "
+                                 f"{cls.__name__} (its parameters: {have}; "
+                                 f"{ACTUATOR_LAG} puts first-order actuators on any plant)")
+    kw = {k: tuple(v) if isinstance(v, list | tuple) else v for k, v in parameters.items()}
+    try:
+        return cls(**kw)
+    except ParameterError as err:
+        raise ParameterError(f"plant {name!r}: {_named(err, parameters)}") from None
+    except TypeError as err:
+        raise ParameterError(f"plant {name!r}: sdtrack constructs {cls.__name__}() without "
+                             f"arguments; give its parameters defaults ({err})") from None
+    except Exception as err:
+        raise ParameterError(f"plant {name!r}: {cls.__name__}() failed "
+                             f"({_describe(err)})") from None
+
+
+def load_plant(name: str, base_dir: str | Path | None = None,
+               parameters: Mapping[str, Any] | None = None) -> FlatPlant:
+    """The plant ``name`` names, constructed with ``parameters`` and checked once.
 
     Parameters
     ----------
     name : str
-        ``unicycle``, ``curvature_unicycle``, ``car``, ``package.module:Class`` or
-        ``path/to/file.py:Class``.
+        ``unicycle``, ``curvature_unicycle``, ``car``, ``unicycle_lag``,
+        ``package.module:Class`` or ``path/to/file.py:Class``.
     base_dir : path, optional
         Folder a relative ``file.py`` is resolved from (default: the working directory).
+    parameters : mapping, optional
+        A scenario's ``plant_parameters``: the plant's dataclass fields by name (e.g.
+        ``tau`` of ``unicycle_lag``, ``wheelbase`` of ``car``; a list for a tuple field),
+        and ``actuator_lag``: the plant with first-order actuators of that time constant
+        (s; one, or one per input) on its inputs.
 
     Raises
     ------
@@ -114,12 +174,27 @@ def load_plant(name: str, base_dir: str | Path | None = None) -> FlatPlant:
         class is missing, is not a :class:`FlatPlant` subclass, lacks one of
         :data:`REQUIRED_METHODS`, cannot be constructed without arguments, one of its maps
         fails or returns the wrong shape on a test point, or its declared dimensions disagree
-        (:func:`sdtrack.model.plants.base.check_dimensions`: ``flat_dim``, ``position_states``).
+        (:func:`sdtrack.model.plants.base.check_dimensions`: ``flat_dim``, ``position_states``);
+        or naming the parameter that the plant does not have or refuses (a lag <= 0).
     """
+    parameters = dict(parameters or {})
+    lag = parameters.pop(ACTUATOR_LAG, None)
+    plant = _load(name, base_dir, parameters)
+    if lag is None:
+        return plant
+    try:
+        return with_actuator_lag(plant, tuple(lag) if isinstance(lag, list | tuple) else lag)
+    except ParameterError as err:
+        message = str(err).replace("tau must", f"{ACTUATOR_LAG} must", 1)
+        raise ParameterError(f"plant {name!r}: "
+                             f"{_named(message, {ACTUATOR_LAG: lag})}") from None
+
+
+def _load(name: str, base_dir: str | Path | None, parameters: dict[str, Any]) -> FlatPlant:
     if not isinstance(name, str) or not name:
         raise ParameterError(f"plant must be a non-empty string, got {name!r}")
     if name in PLANTS:
-        return PLANTS[name]()
+        return _construct(name, PLANTS[name], parameters)
     if ":" not in name:
         raise ParameterError(f"plant must be one of {sorted(PLANTS)} or 'module:Class' / "
                              f"'file.py:Class', got {name!r}")
@@ -140,13 +215,7 @@ def load_plant(name: str, base_dir: str | Path | None = None) -> FlatPlant:
         need = ", ".join(f"{m} (or {xp}(xp, ...))" for m, xp in REQUIRED_METHODS.items())
         raise ParameterError(f"plant {name!r}: {cls_name} does not define {missing} "
                              f"(a FlatPlant needs {need})")
-    try:
-        plant = cls()
-    except TypeError as err:
-        raise ParameterError(f"plant {name!r}: sdtrack constructs {cls_name}() without "
-                             f"arguments; give its parameters defaults ({err})") from None
-    except Exception as err:
-        raise ParameterError(f"plant {name!r}: {cls_name}() failed ({_describe(err)})") from None
+    plant = _construct(name, cls, parameters)
     _smoke_test(name, plant)
     check_dimensions(plant)
     return plant

@@ -8,11 +8,11 @@ from sdtrack.model.plants.curvature import CurvatureUnicycle
 from sdtrack.model.plants.unicycle import Unicycle
 
 PLANTS = {"unicycle": Unicycle, "curvature_unicycle": CurvatureUnicycle, "car": KinematicCar,
-          "actuated_unicycle": ActuatedUnicycle}
+          "unicycle_lag": ActuatedUnicycle}
 
 
 def get_plant(name: str) -> FlatPlant:
-    """A plant by name: ``unicycle``, ``curvature_unicycle``, ``car``, ``actuated_unicycle``
+    """A plant by name: ``unicycle``, ``curvature_unicycle``, ``car``, ``unicycle_lag``
     (first-order actuators, 10 ms), or your own class as
     ``package.module:Class`` or ``path/to/file.py:Class`` (constructed without arguments)."""
     if name in PLANTS:

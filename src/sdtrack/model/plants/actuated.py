@@ -153,7 +153,7 @@ class ActuatedPlant(FlatPlant):
 
     @property
     def name(self) -> str:
-        return f"actuated_{self.base.name}"
+        return f"{self.base.name}_lag"
 
     @property
     def actuator_names(self) -> tuple[str, ...]:
