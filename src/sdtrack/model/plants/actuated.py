@@ -300,41 +300,58 @@ class ActuatedPlant(FlatPlant):
 
     def hold(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple]:
         """The state after holding ``u`` for ``h``: :meth:`zoh_step` where the plant has one
-        (:class:`ActuatedUnicycle`), else the actuators exactly and the plant's states by
-        ``hold_substeps`` classical RK4 steps with the actuator states at each stage's time
-        (an exponential integrator: the stiff actuator mode is solved, not integrated)."""
+        (:class:`ActuatedUnicycle`), else an exponential integrator: the actuators exactly,
+        ``a(s) = u + (a_0 - u) e^{-s/tau}``; where the plant's actuated states obey
+        ``x_a' = v`` (``identity_input_gain``) those too, ``x_a(s) = x_a,0 + u s - tau (a_0 -
+        u) (e^{-s/tau} - 1)``; the plant's other states by ``hold_substeps`` classical RK4
+        steps with these at each stage's time. The stiff actuator mode is solved, not
+        integrated: stable for every ``T / tau``, and 4th order in ``h / hold_substeps``
+        (the car at T = 30 ms, tau = 5 ms, 16 substeps: within 2e-8 m of DOP853, the error
+        falling 16-fold with twice the substeps, ``tests/test_actuator_lag.py``)."""
         exact = self.zoh_step(xp)
         if exact is not None:
             return exact
         inner = self.base.vector_field(xp)
         expm1 = expm1_neg(xp)
         n, p, m = self.base.n_states, self.base.n_inputs, self.hold_substeps
+        solved = tuple(self.base.actuated) if self.base.identity_input_gain else ()
+        rest = tuple(i for i in range(n) if i not in solved)
 
         def step(x, u, h):
             taus = self.time_constants(xp)
             half = h * (0.5 / m)
             decay = [1.0 + expm1(half / taus[j]) for j in range(p)]  # e^{-h / (2 m tau)}
-            gap = [x[n + j] - u[j] for j in range(p)]  # (a - u) e^{-s / tau} at s = 0
-
+            gap = [x[n + j] - u[j] for j in range(p)]  # a - u at s = 0
             powers = [[1.0] for _ in range(p)]  # e^{-k h / (2 m tau)}, k = 0 ... 2m
             for j in range(p):
                 for _ in range(2 * m):
                     powers[j].append(powers[j][-1] * decay[j])
 
-            def act(k):
+            def act(k):  # the actuator states at s = k h / (2 m)
                 return tuple(u[j] + gap[j] * powers[j][k] for j in range(p))
 
-            xs = x[:n]
+            def full(xr, k):  # the plant's state from its other states, at s = k h / (2 m)
+                out = dict(zip(rest, xr, strict=True))
+                for j, i in enumerate(solved):
+                    out[i] = (x[i] + u[j] * (half * k)
+                              - taus[j] * gap[j] * (powers[j][k] - 1.0))
+                return tuple(out[i] for i in range(n))
+
+            def rates(xr, k):
+                f = inner(full(xr, k), act(k))
+                return tuple(f[i] for i in rest)
+
+            xr = tuple(x[i] for i in rest)
             dt = h * (1.0 / m)
+            q = len(rest)
             for i in range(m):
-                a0, a1, a2 = act(2 * i), act(2 * i + 1), act(2 * i + 2)
-                k1 = inner(xs, a0)
-                k2 = inner(tuple(xs[j] + half * k1[j] for j in range(n)), a1)
-                k3 = inner(tuple(xs[j] + half * k2[j] for j in range(n)), a1)
-                k4 = inner(tuple(xs[j] + dt * k3[j] for j in range(n)), a2)
-                xs = tuple(xs[j] + dt * (1.0 / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-                           for j in range(n))
-            return (*xs, *act(2 * m))
+                k1 = rates(xr, 2 * i)
+                k2 = rates(tuple(xr[j] + half * k1[j] for j in range(q)), 2 * i + 1)
+                k3 = rates(tuple(xr[j] + half * k2[j] for j in range(q)), 2 * i + 1)
+                k4 = rates(tuple(xr[j] + dt * k3[j] for j in range(q)), 2 * i + 2)
+                xr = tuple(xr[j] + dt * (1.0 / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+                           for j in range(q))
+            return (*full(xr, 2 * m), *act(2 * m))
 
         return xp.function(step)
 
