@@ -197,7 +197,11 @@ class RungeKutta(Estimator):
 
 class ExactEstimator(Estimator):
     """The plant's own hold step as the estimator (no estimation error against the
-    simulated plant): the closed-form ZOH step, or the plant's fixed RK4 substeps."""
+    simulated plant): the closed-form ZOH step, or the plant's fixed RK4 substeps. On a plant
+    with first-order actuators (:mod:`sdtrack.model.plants.actuated`) it is the hold that
+    solves the actuator mode exactly, so it stays stable and accurate where the actuator is
+    stiff (``T / tau`` = 6 at T = 30 ms, tau = 5 ms, where one ``rk4`` step takes
+    ``e^{-6}`` for 31)."""
 
     name = "exact"
     order = None
