@@ -141,7 +141,7 @@ class ActuatedPlant(FlatPlant):
     """
 
     base: FlatPlant
-    tau: Any = 0.01
+    tau: float | tuple[float, ...] = 0.01
 
     hold_substeps = 16
 
@@ -382,7 +382,7 @@ class ActuatedUnicycle(ActuatedPlant):
     """
 
     base: Unicycle = field(default_factory=Unicycle)
-    tau: Any = 0.01
+    tau: float | tuple[float, ...] = 0.01
     nodes: int = 16
 
     def __post_init__(self) -> None:
