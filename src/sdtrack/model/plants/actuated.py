@@ -408,33 +408,42 @@ class ActuatedUnicycle(ActuatedPlant):
 
         exactly, and ``x1(h) = x1 + int_0^h V cos theta``, ``x2(h) = x2 + int_0^h V sin
         theta`` by the ``nodes``-point Gauss-Legendre rule (the integrand is analytic; 16
-        nodes are within 1e-11 m of an adaptive quadrature at T = 30 ms with heading changes
-        of several radians per period, ``tests/test_actuator_lag.py``). The heading is not
-        wrapped. ``1 + 2 nodes`` evaluations of ``e^{-x}`` and ``nodes`` of ``sin, cos``.
+        nodes are within 2e-11 m of DOP853 at T = 30 ms with heading changes of several
+        radians per period, ``tests/test_actuator_lag.py``). The nodes come in pairs
+        ``s, h - s``; ``e^{-x}`` is evaluated at the first of each and at ``h``, the second
+        from them, ``m(h - s) = (m(h) - m(s)) / (1 + m(s))`` (no cancellation: ``h - s >=
+        h / 2``). The heading is not wrapped. ``1 + ceil(nodes / 2)`` evaluations of
+        ``e^{-x}`` per actuator and ``nodes`` of ``sin, cos``.
         """
         expm1 = expm1_neg(xp)
         gx, gw = np.polynomial.legendre.leggauss(self.nodes)
-        where = tuple(float(v) for v in 0.5 * (gx + 1.0))
+        where = tuple(float(v) for v in 0.5 * (gx + 1.0))  # ascending, symmetric about 1/2
         weight = tuple(float(v) for v in 0.5 * gw)
+        last = self.nodes - 1
 
-        def speed_heading(x, u, s, taus):
-            m1 = expm1(s / taus[0])
-            m2 = expm1(s / taus[1])
+        def state_at(x, u, s, m, taus):  # (V, theta, a, w) at s from m_j(s) = e^{-s/tau_j} - 1
             g1, g2 = x[4] - u[0], x[5] - u[1]
-            v = x[2] + u[0] * s - taus[0] * g1 * m1
-            th = x[3] + u[1] * s - taus[1] * g2 * m2
-            return v, th, x[4] + g1 * m1, x[5] + g2 * m2
+            return (x[2] + u[0] * s - taus[0] * g1 * m[0],
+                    x[3] + u[1] * s - taus[1] * g2 * m[1],
+                    x[4] + g1 * m[0], x[5] + g2 * m[1])
 
         def step(x, u, h):
             taus = self.time_constants(xp)
+            m_end = tuple(expm1(h / t) for t in taus)
+            m_at: dict[int, tuple] = {}
             east = north = None
-            for c, w in zip(where, weight, strict=True):
-                v, th, _, _ = speed_heading(x, u, h * c, taus)
+            for i, (c, w) in enumerate(zip(where, weight, strict=True)):
+                if i <= last - i:
+                    m_at[i] = tuple(expm1((h * c) / t) for t in taus)
+                else:  # the mirror of node last - i
+                    first = m_at[last - i]
+                    m_at[i] = tuple((m_end[j] - first[j]) / (1.0 + first[j]) for j in range(2))
+                v, th, _, _ = state_at(x, u, h * c, m_at[i], taus)
                 ce = w * v * xp.cos(th)
                 no = w * v * xp.sin(th)
                 east = ce if east is None else east + ce
                 north = no if north is None else north + no
-            v, th, a, om = speed_heading(x, u, h, taus)
+            v, th, a, om = state_at(x, u, h, m_end, taus)
             return (x[0] + h * east, x[1] + h * north, v, th, a, om)
 
         return xp.function(step)
