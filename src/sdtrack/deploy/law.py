@@ -460,6 +460,17 @@ class _Generator:
                 "",
                 "#ifndef SDTRACK_NO_F64",
             ]
+        if self.fixed:
+            lines += [
+                "/* The ADC and the reference quantizer of sdtrack_step_f64 (the simulation's:",
+                "   same rounding, same saturation, counted where it counts them): y and ref",
+                "   of sampling instant k into the raw yr and rr that sdtrack_step takes. */",
+                "void sdtrack_quantize(sdtrack_state *s, const double y[SDTRACK_NX],",
+                "                      const double ref[2][SDTRACK_NDER][SDTRACK_NZ],",
+                "                      sdtrack_raw yr[SDTRACK_NX],",
+                "                      sdtrack_raw rr[2][SDTRACK_NDER][SDTRACK_NZ]);",
+                "",
+            ]
         lines += [
             "/* Sampling instant k: y = the sample y_k (as the board's ADC delivers it);",
             "   ref[0] = (z_d, z_d', ...) at t_k and ref[1] at t_{k+1}, each ref[i][j][m] = j-th",
@@ -668,13 +679,11 @@ class _Generator:
                  "",
                  "#ifndef SDTRACK_NO_F64",
                  _runtime("quantize_runtime.c"),
-                 "void sdtrack_step_f64(sdtrack_state *s, const double y[SDTRACK_NX],",
-                 "                      const double ref[2][SDTRACK_NDER][SDTRACK_NZ], "
-                 "double u[SDTRACK_NU])",
+                 "void sdtrack_quantize(sdtrack_state *s, const double y[SDTRACK_NX],",
+                 "                      const double ref[2][SDTRACK_NDER][SDTRACK_NZ],",
+                 "                      sdtrack_raw yr[SDTRACK_NX],",
+                 "                      sdtrack_raw rr[2][SDTRACK_NDER][SDTRACK_NZ])",
                  "{",
-                 "    sdtrack_raw yr[SDTRACK_NX];",
-                 "    sdtrack_raw rr[2][SDTRACK_NDER][SDTRACK_NZ];",
-                 "    sdtrack_raw ur[SDTRACK_NU];",
                  "    uint32_t ignored = 0u; /* counts of samples the law does not read */",
                  "    const int first = s->started == 0;",
                  "    int i, j, m;",
@@ -700,6 +709,16 @@ class _Generator:
                              f"{_pow2(t.fraction_length)}, {self.quant(t)}, "
                              f"{c_double(REFERENCE_LIMIT)}, {cnt}); /* {sig}, {t.describe()} */")
         lines += ["    (void)ignored;",
+                  "}",
+                  "",
+                  "void sdtrack_step_f64(sdtrack_state *s, const double y[SDTRACK_NX],",
+                  "                      const double ref[2][SDTRACK_NDER][SDTRACK_NZ], "
+                  "double u[SDTRACK_NU])",
+                  "{",
+                  "    sdtrack_raw yr[SDTRACK_NX];",
+                  "    sdtrack_raw rr[2][SDTRACK_NDER][SDTRACK_NZ];",
+                  "    sdtrack_raw ur[SDTRACK_NU];",
+                  "    sdtrack_quantize(s, y, ref, yr, rr);",
                   "    sdtrack_step(s, yr, (const sdtrack_raw (*)[SDTRACK_NDER][SDTRACK_NZ])rr,",
                   "                 ur);",
                   "    /* U_k: the real value of each raw output */"]

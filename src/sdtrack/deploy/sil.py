@@ -1,17 +1,23 @@
-"""Software in the loop: the generated C, compiled on the host, in closed loop with the plant.
+"""Software in the loop: the one loop with the deliverable ``sdtrack_law.c`` compiled in.
 
-:func:`run_sil` generates the law's C (:func:`sdtrack.deploy.generate`), compiles it with
-the strict flags (:mod:`sdtrack.engine.compiler`) into a shared library, and runs it through
-ctypes against sdtrack's plant (the same compiled hold step the simulation uses) for the
-whole horizon. It compares every output with the Python simulation of the same scenario:
-in LSBs of each input's type in fixed point (target: 0 at every step), as a relative error
-in floating point.
+:func:`run_sil` generates the law's C (:func:`sdtrack.deploy.generate`), compiles it as it
+is shipped, with the strict flags (:mod:`sdtrack.engine.compiler`), and links it as the law
+of the simulation's one C loop, ``engine/c/loop.c`` (the law unit ``deploy/c/sil_law.c``:
+the deliverable's API on one lane), with the plant's exact hold step. The loop, not a copy
+of it, supplies the sampler, the saturation, the hold and every timing rule (sample
+instants, the hold split at the actuation, skipped and aborted steps, lost samples and
+actuator messages). It compares every output with :func:`sdtrack.run.simulate.simulate` of
+the same scenario: in LSBs of each input's type in fixed point (target: 0 at every step,
+and the same overflow counts), as a relative error in floating point. The loop also
+records what the law read and wrote at each step (:class:`LawRecord`), raw in fixed point:
+what PIL sends the board and expects back (:mod:`sdtrack.deploy.pil`).
 """
 
 from __future__ import annotations
 
 import csv
 import ctypes
+import hashlib
 import io
 import tempfile
 from dataclasses import dataclass, field
@@ -21,8 +27,37 @@ from typing import Any
 import numpy as np
 
 from sdtrack.deploy.law import CLaw, generate
-from sdtrack.engine.compiler import compile_shared, load_library
 from sdtrack.run.results import atomic_write_text
+
+
+@dataclass(frozen=True)
+class LawRecord:
+    """What the law read and wrote at each step of the loop, as the loop called it.
+
+    Raw integers in fixed point (the board's ``sdtrack_step`` arguments), the double values
+    in floating point.
+
+    Attributes
+    ----------
+    y : array (N, n)
+        The sample the law read: the one at the step's sample instant, or the previous one
+        where it was lost.
+    ref : array (N, 2, nder, 2)
+        The reference samples at ``t_k`` and ``t_{k+1}``.
+    ti : array (N, n_ti) or None
+        The timestamps of a timestamp-aware law (``sdtrack_set_timestamps``).
+    u : array (N, p)
+        The law's outputs, before the saturation.
+    run : array (N,) of bool
+        Whether the loop kept the step's state and output (False: an aborted or skipped
+        overrun, whose state the board discards).
+    """
+
+    y: np.ndarray
+    ref: np.ndarray
+    ti: np.ndarray | None
+    u: np.ndarray
+    run: np.ndarray
 
 
 @dataclass
@@ -42,6 +77,8 @@ class SilResult:
         Total overflow count per signal, C and simulation (fixed point).
     claw : CLaw
         The generated code.
+    record : LawRecord or None
+        What the law read and wrote at each step (traced laws).
     """
 
     times: np.ndarray
@@ -54,6 +91,7 @@ class SilResult:
     claw: CLaw
     overflows_c: dict[str, int] = field(default_factory=dict)
     overflows_sim: dict[str, int] = field(default_factory=dict)
+    record: LawRecord | None = None
 
     @property
     def fixed(self) -> bool:
@@ -117,18 +155,15 @@ def run_sil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
             plant: Any, arithmetic: Any = None, float32: bool = False,
             workdir: str | Path | None = None, title: str = "",
             timing: Any = None, input_limits: Any = None) -> SilResult:
-    """Run the generated C of ``controller`` in closed loop and compare it with
+    """Run the generated C of ``controller`` in the one loop and compare it with
     :func:`sdtrack.run.simulate.simulate` of the same arguments.
 
     Parameters
     ----------
     controller, reference, x0, period, t_end, plant, arithmetic, timing, input_limits
-        As for :func:`sdtrack.run.simulate.simulate` (one loop, scalar gains; the plant gets
-        ``clip(U_k, -L, L)``, as the simulation's saturation). With ``timing``
-        the loop follows the same draws (:mod:`sdtrack.run.timing`): sample instants, the hold
-        split at the actuation, skipped or aborted steps (the C state is restored, as the
-        simulation discards it), lost samples and actuator messages; a timestamp-aware law
-        gets the step's timestamps through ``sdtrack_set_timestamps``.
+        As for :func:`sdtrack.run.simulate.simulate` (one loop, scalar gains). With
+        ``timing`` the loop follows the simulation's draws (:mod:`sdtrack.run.timing`); a
+        timestamp-aware law gets the step's timestamps through ``sdtrack_set_timestamps``.
     float32 : bool
         Generate ``float`` C (floating-point laws only).
     workdir : path, optional
@@ -148,166 +183,153 @@ def run_sil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
                                   title=title, float32=float32)
     sim = simulate(controller, reference, x0, period, t_end, plant=plant,
                    arithmetic=arithmetic, timing=timing, input_limits=input_limits)
-    limits = (np.full(len(plant.input_names), np.inf) if input_limits is None
-              else np.broadcast_to(np.asarray(input_limits, dtype=float),
-                                   (len(plant.input_names),)))
     claw = generate(controller, plant, period, arithmetic, float32=float32, title=title)
-    table = None
-    if timing is not None and not timing.perfect:
-        table = timing.table(float(period), len(sim.times) - 1, 1)[0]
+    n_steps = len(sim.times) - 1
+    table = loop_timing(timing, bool(claw.timing_leaves), float(period), n_steps)
     if workdir is None:
         with tempfile.TemporaryDirectory(prefix="sdtrack-sil-") as tmp:
-            return _closed_loop(claw, Path(tmp), sim, plant, reference, period, table,
-                                limits)
+            return _compare(claw, Path(tmp), sim, controller, plant, reference, period, table,
+                            input_limits)
     folder = Path(workdir)
     folder.mkdir(parents=True, exist_ok=True)
-    return _closed_loop(claw, folder, sim, plant, reference, period, table, limits)
+    return _compare(claw, folder, sim, controller, plant, reference, period, table,
+                    input_limits)
 
 
-class _Board:
-    """The compiled law through ctypes: the step on a sample, state saved and restored."""
+def loop_timing(timing: Any, reads_timestamps: bool, period: float,
+                n_steps: int) -> np.ndarray | None:
+    """The timing table ``(1, N+1, columns)`` the simulation's loop follows for one loop:
+    the scenario's draw, perfect timing for a law that reads timestamps, None (the nominal
+    loop) otherwise."""
+    from sdtrack.run.timing import perfect_table
 
-    def __init__(self, claw: CLaw, folder: Path, period: float, n_steps: int) -> None:
-        from sdtrack.ir.columns import COLUMNS
-        from sdtrack.run.timing import perfect_table
-
-        claw.write(folder)
-        self.lib = lib = load_library(compile_shared(folder))
-        self.state = ctypes.create_string_buffer(lib.sdtrack_sil_state_size())
-        lib.sdtrack_init(self.state)
-        self.claw = claw
-        dbl = ctypes.POINTER(ctypes.c_double)
-        self.y = np.empty(claw.n_states)
-        self.r = np.empty((2, claw.n_der, 2))
-        self.u = np.empty(claw.n_inputs)
-        self.ti = np.empty(max(len(claw.timing_leaves), 1))
-        self.ptr = [a.ctypes.data_as(dbl) for a in (self.y, self.r, self.u, self.ti)]
-        self.cols = [COLUMNS.index(c) for c in claw.timing_leaves]
-        if self.cols:
-            lib.sdtrack_set_timestamps.argtypes = [ctypes.c_void_p, dbl]
-        self.perfect = perfect_table(float(period), n_steps)[0]
-        self.off = lib.sdtrack_sil_overflows_offset()
-
-    def step(self, y, r_now, r_next, row) -> np.ndarray:
-        """U_k of the law on this sample (``row``: the step's timing row, None: perfect)."""
-        self.y[:] = y
-        self.r[0], self.r[1] = r_now, r_next
-        if self.cols:
-            self.ti[:len(self.cols)] = row[self.cols]
-            self.lib.sdtrack_set_timestamps(self.state, self.ptr[3])
-        self.lib.sdtrack_step_f64(self.state, self.ptr[0], self.ptr[1], self.ptr[2])
-        return self.u.copy()
-
-    def discard_since(self, saved: bytes) -> None:
-        """Restore the law's state to ``saved``, keeping the overflow counts (the simulation
-        counts the saturations of a discarded step too)."""
-        n = 4 * len(self.claw.signals) if self.claw.fixed else 0
-        counts = self.state.raw[self.off:self.off + n]
-        ctypes.memmove(self.state, saved, len(saved))
-        if n:
-            ctypes.memmove(ctypes.addressof(self.state) + self.off, counts, n)
-
-    def counts(self) -> np.ndarray:
-        n = len(self.claw.signals)
-        return np.frombuffer(self.state.raw[self.off:self.off + 4 * n], dtype=np.uint32)
+    if timing is not None and not timing.perfect:
+        return np.ascontiguousarray(timing.table(period, n_steps, 1), dtype=np.float64)
+    return perfect_table(period, n_steps) if reads_timestamps else None
 
 
-def _closed_loop(claw, folder, sim, plant, reference, period, table, limits) -> SilResult:
-    from sdtrack.engine.run import reference_hold
+def _compare(claw, folder, sim, controller, plant, reference, period, table,
+             input_limits) -> SilResult:
+    from sdtrack.deploy.law import engine_law
+    from sdtrack.ir.program import trace_loop
     from sdtrack.run.simulate import reference_grid
 
+    lp = trace_loop(engine_law(controller, plant), plant, fixed=claw.fixed)
     times = sim.times
-    n_steps = len(times) - 1
-    board = _Board(claw, folder, period, n_steps)
-    ref = np.ascontiguousarray(reference_grid([reference], times)[0, :, :claw.n_der, :])
-    hold = reference_hold(plant)
-    x0 = np.array(sim.states[0], dtype=float)
-    if table is None:
-        states, inputs = _nominal(board, hold, x0, ref, period, n_steps, limits)
-    else:
-        states, inputs = _timed(board, hold, x0, ref, period, n_steps, table, limits)
+    ref = np.zeros((1, len(times), 4, 2))
+    grid = reference_grid([reference], times)
+    ref[:, :, :grid.shape[2]] = grid[:, :, :4]
+    limits = (np.full(lp.n_inputs, np.inf) if input_limits is None
+              else np.broadcast_to(np.asarray(input_limits, dtype=float), (lp.n_inputs,)))
+    lib = build_sil_loop(claw, lp, folder)
+    states, inputs, counts, record = run_loop(lib, claw, lp, np.asarray(sim.states[0]), ref,
+                                              limits, period, table)
     lsb = None
     over_c: dict[str, int] = {}
     over_sim: dict[str, int] = {}
     if claw.fixed:
         lsb = np.array([t.lsb for t in claw.input_types])
-        over_c = {s: int(c) for s, c in zip(claw.signals, board.counts(), strict=True)}
+        over_c = {s: int(c) for s, c in zip(claw.signals, counts, strict=True)}
         over_sim = {s: int(np.sum(sim.overflow_counts.get(s, 0))) for s in claw.signals}
     return SilResult(times, inputs, np.asarray(sim.inputs), states, np.asarray(sim.states),
-                     tuple(plant.input_names), lsb, claw, over_c, over_sim)
+                     tuple(plant.input_names), lsb, claw, over_c, over_sim, record)
 
 
-def _clip(u: np.ndarray, limits: np.ndarray) -> np.ndarray:
-    """The actuator saturation, as ``array_math.clip`` (NaN passes)."""
-    m = np.where(-limits > u, -limits, u)
-    return np.where(limits < m, limits, m)
+LOOP_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fPIC")
+"""The loop around the deliverable: IEEE order, as the simulation's C engine builds it."""
 
 
-def _nominal(board, hold, x, ref, period, n_steps, limits):
-    states = np.empty((n_steps + 1, len(x)))
-    inputs = np.empty((n_steps, board.claw.n_inputs))
-    states[0] = x
-    for k in range(n_steps):
-        u = _clip(board.step(x, ref[k], ref[k + 1], board.perfect[k]), limits)
-        inputs[k] = u
-        x = np.asarray(hold(tuple(x), tuple(u), float(period)), dtype=float)
-        states[k + 1] = x
-    return states, inputs
-
-
-def _timed(board, hold, x, ref, period, n_steps, tm, limits):
-    """The timed loop of :mod:`sdtrack.engine.codegen` (``_timed_lines``) around the C step,
-    on the same timing table: a second implementation of its event order."""
+def sil_kernel_source(claw: CLaw, lp: Any) -> str:
+    """The C of the SIL loop: the plant's hold, the deliverable as the law of
+    ``engine/c/loop.c`` (``deploy/c/sil_law.c`` on its header) and ``sdtrack_kernel``."""
+    from sdtrack import __version__
+    from sdtrack.engine.c_fixed import LANE_HOLD, scalar_hold
+    from sdtrack.engine.c_lanes import export_lines, loop_defines, unit_begin, unit_end
     from sdtrack.ir.columns import COLUMNS
 
-    c = {name: j for j, name in enumerate(COLUMNS)}
-    period = float(period)  # as the table was built
-    states = np.empty((n_steps + 1, len(x)))
-    inputs = np.empty((n_steps, board.claw.n_inputs))
+    cols = ", ".join(str(COLUMNS.index(name)) for name in claw.timing_leaves)
+    lsb = ", ".join(repr(float(t.lsb)) for t in claw.input_types)
+    lines = [f"/* Generated by sdtrack {__version__}: SIL, the one loop with the deliverable "
+             "sdtrack_law.c as its law. */",
+             "#include <math.h>", "#include <stdint.h>", "#include <string.h>", "",
+             '#include "sdtrack_law.h"', "",
+             *scalar_hold(lp.hold, lp.hold_params, lp.n_states, lp.n_inputs), "",
+             *loop_defines(lp, "double", "double"),
+             *unit_begin(1),
+             *([f"#define SIL_TI_COLUMNS {{{cols}}}"] if cols else []),
+             *([f"static const double sil_lsb[N_U] = {{{lsb}}};"] if claw.fixed else []),
+             '#include "sil_law.c"', "",
+             *LANE_HOLD,
+             *unit_end(),
+             *export_lines((1,))]
+    return "\n".join(lines) + "\n"
 
-    def h(x0, u, tau):
-        return np.asarray(hold(tuple(x0), tuple(u), float(tau)), dtype=float)
 
-    def clip(u):
-        return _clip(u, limits)
+def build_sil_loop(claw: CLaw, lp: Any, folder: Path) -> Path:
+    """Write the deliverable and the loop into ``folder`` and build them: ``sdtrack_law.c``
+    alone with the strict flags (as a board builds it), the loop around it, one shared
+    library named by its content (a process cannot load two libraries from one path)."""
+    from sdtrack.engine.c_build import packaged_source
+    from sdtrack.engine.c_lanes import LOOP_FILES
+    from sdtrack.engine.compiler import HOST_FLAGS, STRICT_FLAGS, find_cc, harness_file, run_tool
 
-    states[0] = x
-    y = x.copy()
-    q = clip(board.step(y, ref[0], ref[1], tm[0]))  # the pending output
-    a = q.copy()  # the applied input: U_0 until the first actuation
-    glo = 1  # the next grid instant to write
-    for k in range(n_steps):
-        tk = tm[k]
-        if k > 0:
-            if tk[c["pre"]] > 0.5:
-                a = q
-            if tk[c["fresh"]] > 0.5:
-                y = x.copy()
-            saved = board.state.raw
-            u = board.step(y, ref[k], ref[k + 1], tk)
-            if tk[c["run"]] > 0.5:
-                q = clip(u)
-            else:
-                board.discard_since(saved)
-        xa, aa = x, a
-        x = h(x, a, tk[c["d1"]])
-        xb = x
-        if tk[c["apply"]] > 0.5:
-            a = q
-        x = h(x, a, tk[c["d2"]])
+    claw.write(folder)
+    files = {"kernel.c": sil_kernel_source(claw, lp), "sil_law.c": harness_file("sil_law.c"),
+             **{name: packaged_source(name) for name in LOOP_FILES}}
+    for name, text in files.items():
+        (folder / name).write_text(text, encoding="utf-8")
+    cc = find_cc()
+    key = hashlib.sha256("".join([claw.header, claw.source, *files.values()]).encode())
+    lib = folder / f"libsdtrack_sil_{key.hexdigest()[:16]}.so"
+    run_tool([*cc, *STRICT_FLAGS, *HOST_FLAGS, "-fPIC", "-c", "sdtrack_law.c", "-o",
+              "sdtrack_law.o"], "compiling the generated C", folder)
+    run_tool([*cc, *LOOP_FLAGS, "-shared", "kernel.c", "sdtrack_law.o", "-o", lib.name, "-lm"],
+             "compiling the SIL loop", folder)
+    return lib
 
-        def segment(tau, tk=tk, xa=xa, aa=aa, xb=xb, a=a):
-            inb = tau >= tk[c["d1"]]
-            return h(xb if inb else xa, a if inb else aa, tau - tk[c["d1"]] if inb else tau)
 
-        # every grid instant g T before the next sample, s_{k+1} (the loop's own test)
-        while glo <= n_steps and (glo - k - 1) * period - tm[k + 1, c["offset"]] < 0.0:
-            states[glo] = segment((glo - k) * period - tk[c["offset"]])
-            glo += 1
-        inputs[k] = a
-    tf = 0.0 * tm[n_steps, c["offset"]]  # after the last sample: held instant to instant
-    for g in range(glo, n_steps + 1):
-        tau = (g - n_steps) * period - tm[n_steps, c["offset"]]
-        x = states[g] = h(x, a, tau - tf)
-        tf = tau
-    return states, inputs
+def run_loop(lib: Path, claw: CLaw, lp: Any, x0: np.ndarray, ref: np.ndarray,
+             limits: np.ndarray, period: float, table: np.ndarray | None,
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, LawRecord]:
+    """One loop of the built SIL library from ``x0``: the states ``(N+1, n)``, the applied
+    inputs ``(N, p)``, the overflow counts per signal and the law's record."""
+    from sdtrack.engine.c_kernel import kernel_function
+
+    fn = kernel_function(lib)
+    n_steps = ref.shape[1] - 1
+    n, p = lp.n_states, lp.n_inputs
+    n_ti = len(claw.timing_leaves)
+    states = np.zeros((1, n_steps + 1, n))
+    states[0, 0] = x0
+    inputs = np.zeros((1, n_steps, p))
+    counts = np.zeros((1, max(len(claw.signals), 1)), dtype=np.int64)
+    rec = {"y": np.zeros((n_steps, n)), "ref": np.zeros((n_steps, 2, claw.n_der, 2)),
+           "ti": np.zeros((n_steps, max(n_ti, 1))), "u": np.zeros((n_steps, p)),
+           "run": np.zeros(n_steps)}
+    dp = ctypes.POINTER(ctypes.c_double)
+    ctx = _Record(*(rec[k].ctypes.data_as(dp) for k in ("y", "ref", "ti", "u", "run")))
+    ref8 = np.ascontiguousarray(ref.reshape(1, n_steps + 1, 8))
+    par = np.zeros((1, max(len(lp.param_names), 1)))
+    hp = np.array([v for _, v in lp.hold_params] or [0.0])
+    lim = np.ascontiguousarray(limits, dtype=np.float64).reshape(1, p)
+    tm = table if table is not None else np.zeros((1, 1, 1))
+    xs = np.zeros_like(states)
+    zero = np.zeros((1, 1, 2))
+    start = np.ascontiguousarray(states[:, 0])
+    fn(1, n_steps, start.ctypes.data, ref8.ctypes.data, 1, zero.ctypes.data,
+       par.ctypes.data, 1, hp.ctypes.data, lim.ctypes.data, 1, zero.ctypes.data, 0,
+       float(period), states.ctypes.data, inputs.ctypes.data, 1, zero.ctypes.data, 0, 0,
+       tm.ctypes.data, 1, int(table is not None), xs.ctypes.data, counts.ctypes.data,
+       ctypes.byref(ctx))
+    raw = np.int64 if claw.fixed else np.float64
+    record = LawRecord(rec["y"].astype(raw), rec["ref"].astype(raw),
+                       rec["ti"].astype(raw) if n_ti else None, rec["u"].astype(raw),
+                       rec["run"] > 0.5)
+    return states[0], inputs[0], counts[0, :len(claw.signals)], record
+
+
+class _Record(ctypes.Structure):
+    """``sil_record`` of ``deploy/c/sil_law.c``."""
+
+    _fields_ = [(name, ctypes.POINTER(ctypes.c_double))
+                for name in ("y", "ref", "ti", "u", "run")]

@@ -17,6 +17,57 @@ from sdtrack.ir.program import LoopProgram
 from sdtrack.ir.trace import TraceError
 
 
+def scalar_hold(hold: Any, hold_params: Any, n: int, p: int) -> list[str]:
+    """The plant's traced hold step as the scalar C function ``hold(x, u, tau, hp)`` (``x``
+    updated in place, ``hp`` the values of ``hold_params``), with the C library's scalar
+    ``sin``/``cos``: the reference engine's bits."""
+    from sdtrack.ir.emit_c import Context, emit_body
+
+    if hold is None:
+        raise TraceError("the plant's hold step cannot be traced: write its vector_field(xp) "
+                         "against xp to compile it")
+    if any(hold.instructions[i].op == "wrap" for i in hold.reachable()):
+        raise TraceError("the C engine's fixed-point loop cannot write a hold step that "
+                         "wraps angles; use engine='numpy'")
+    hold_index = {name: i for i, (name, _) in enumerate(hold_params)}
+
+    def hold_read(source: tuple) -> str:
+        kind, *idx = source
+        return {"x": lambda: f"x[{idx[0]}]", "u": lambda: f"u[{idx[0]}]",
+                "tau": lambda: "tau", "h": lambda: f"hp[{hold_index.get(idx[0], 0)}]"}[kind]()
+
+    def parameter(name: str) -> str:  # a plant parameter: its value in hp
+        return f"hp[{hold_index[name]}]"
+
+    ctx = Context(read=hold_read, parameter=parameter, table=None, equation=str)
+    body, outs = emit_body(hold, ctx, None)
+    return [f"static void hold(double x[{n}], const double u[{p}], double tau, const double *hp)",
+            "{",
+            *body,
+            *(f"    const double xn{j} = {o};" for j, o in enumerate(outs)),
+            *(f"    x[{j}] = xn{j};" for j in range(n)),
+            "    (void)u; (void)tau; (void)hp;",
+            "}"]
+
+
+LANE_HOLD = (
+    "static void UNIT(hold)(double X[N_X][W], const double UA[N_U][W], const double TAU[W],",
+    "                       const double *hp)",
+    "{",
+    "    double x[N_X], u[N_U];",
+    "    int l, j;",
+    "    for (l = 0; l < W; l++) {",
+    "        for (j = 0; j < N_X; j++) x[j] = X[j][l];",
+    "        for (j = 0; j < N_U; j++) u[j] = UA[j][l];",
+    "        hold(x, u, TAU[l], hp);",
+    "        for (j = 0; j < N_X; j++) X[j][l] = x[j];",
+    "    }",
+    "}",
+    "",
+)
+"""``UNIT(hold)`` of ``engine/c/loop.c`` over the lanes of a block by :func:`scalar_hold`."""
+
+
 def fixed_kernel_source(lp: LoopProgram, controller: Any, plant: Any,
                         fx: Any) -> tuple[str, str, str]:
     """The C of a fixed-point loop: the generated integer-only law (:mod:`sdtrack.deploy`,
@@ -27,26 +78,10 @@ def fixed_kernel_source(lp: LoopProgram, controller: Any, plant: Any,
     its source and the kernel's text."""
     from sdtrack.deploy.law import generate
     from sdtrack.engine.c_lanes import export_lines, loop_defines, unit_begin, unit_end
-    from sdtrack.ir.emit_c import Context, emit_body
 
     claw = generate(controller, plant, 1.0, fx, runtime_parameters=True)
-    n, p = lp.n_states, lp.n_inputs
+    p = lp.n_inputs
     nsig = len(lp.signals)
-    hold_index = {name: i for i, (name, _) in enumerate(lp.hold_params)}
-
-    def hold_read(source: tuple) -> str:
-        kind, *idx = source
-        return {"x": lambda: f"x[{idx[0]}]", "u": lambda: f"u[{idx[0]}]",
-                "tau": lambda: "tau", "h": lambda: f"hp[{hold_index.get(idx[0], 0)}]"}[kind]()
-
-    if lp.hold is None:
-        raise TraceError("the plant's hold step cannot be traced: write its vector_field(xp) "
-                         "against xp to compile it")
-    if any(lp.hold.instructions[i].op == "wrap" for i in lp.hold.reachable()):
-        raise TraceError("the C engine's fixed-point loop cannot write a hold step that "
-                         "wraps angles; use engine='numpy'")
-    ctx = Context(read=hold_read, parameter=str, table=None, equation=str)
-    body, outs = emit_body(lp.hold, ctx, None)
     lsb = [repr(t.lsb) for t in claw.input_types]
     ti = [COLUMNS.index(name) for name in lp.timing_leaves]
     stamps = ([f"        const double ti[{len(ti)}] = {{"
@@ -79,13 +114,7 @@ def fixed_kernel_source(lp: LoopProgram, controller: Any, plant: Any,
         "",
         '#include "sdtrack_law.c"',
         "",
-        f"static void hold(double x[{n}], const double u[{p}], double tau, const double *hp)",
-        "{",
-        *body,
-        *(f"    const double xn{j} = {o};" for j, o in enumerate(outs)),
-        *(f"    x[{j}] = xn{j};" for j in range(n)),
-        "    (void)u; (void)tau; (void)hp;",
-        "}",
+        *scalar_hold(lp.hold, lp.hold_params, lp.n_states, p),
         "",
         *loop_defines(lp, "int64_t", "int64_t"),
         *unit_begin(1),
@@ -145,19 +174,7 @@ def fixed_kernel_source(lp: LoopProgram, controller: Any, plant: Any,
         "        }",
         "}",
         "",
-        "static void UNIT(hold)(double X[N_X][W], const double UA[N_U][W], const double TAU[W],",
-        "                       const double *hp)",
-        "{",
-        "    double x[N_X], u[N_U];",
-        "    int l, j;",
-        "    for (l = 0; l < W; l++) {",
-        "        for (j = 0; j < N_X; j++) x[j] = X[j][l];",
-        "        for (j = 0; j < N_U; j++) u[j] = UA[j][l];",
-        "        hold(x, u, TAU[l], hp);",
-        "        for (j = 0; j < N_X; j++) X[j][l] = x[j];",
-        "    }",
-        "}",
-        "",
+        *LANE_HOLD,
         *unit_end(),
         "#undef LAW_IN_PLACE",
         *export_lines((1,)),
