@@ -25,7 +25,8 @@ from timing import median_time
 
 from sdtrack.config.scenario import digital_run, load_scenario
 from sdtrack.deploy import generate
-from sdtrack.deploy.pil import _c_array, raw_samples
+from sdtrack.deploy.pil import _c_array
+from sdtrack.deploy.sil import run_sil
 from sdtrack.engine.compiler import HOST_FLAGS, STRICT_FLAGS, find_cc
 from sdtrack.run.simulate import reference_grid, simulate
 
@@ -54,8 +55,10 @@ def c_step_ns(run, fixed: bool, repeats: int, extra: tuple[str, ...] = ()) -> fl
         d = Path(tmp)
         claw.write(d)
         n = len(sim.inputs)
-        if fixed:
-            y, r = raw_samples(claw, np.asarray(sim.states), ref)
+        if fixed:  # the raw samples the law read in the one loop (SIL's record)
+            rec = run_sil(run.controller, run.reference, run.x0, run.period, run.t_end,
+                          plant=run.plant, arithmetic=arith).record
+            y, r = rec.y, rec.ref
             data = (f"#define PIL_STEPS {n}\n#define BENCH_OUT sdtrack_raw\n"
                     "#define BENCH_STEP sdtrack_step\n"
                     + _c_array("pil_y", "sdtrack_raw", "[PIL_STEPS][SDTRACK_NX]", y)

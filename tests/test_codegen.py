@@ -316,12 +316,12 @@ def test_pil_paper_sd_16bit_bit_true_on_cortex_m4(tmp_path):
 @pytest.mark.parametrize("law", [EstimatorPredictor(timestamps=True), CTHold()],
                          ids=["sd_ts", "cthold"])
 def test_pil_under_timing_faults_is_bit_true(law, tmp_path, monkeypatch):
-    """The board replays the timed run: the sample the law read (the previous one when it
-    was lost), the raw timestamps of a timestamp-aware law, the state of an aborted or
-    skipped step discarded on the board; the applied inputs rebuilt from the board's outputs
-    by the release and actuation events are the simulation's, with the same overflow
-    counts. Jitter, latency, losses and overruns at once, with the abort policy (the one
-    that discards a computed state)."""
+    """The board replays the timed run as the one loop recorded it (SIL: the same
+    deliverable in loop.c): the sample the law read (the previous one when it was lost), the
+    raw timestamps of a timestamp-aware law, the state of an aborted or skipped step
+    discarded on the board; its raw outputs are the loop's, with the same overflow counts,
+    and the loop's are the simulation's. Jitter, latency, losses and overruns at once, with
+    the abort policy (the one that discards a computed state)."""
     from sdtrack.deploy.pil import run_pil
     from sdtrack.run.timing import Timing
 
@@ -331,23 +331,21 @@ def test_pil_under_timing_faults_is_bit_true(law, tmp_path, monkeypatch):
     fx = FixedPoint(autoscale(ranges, 16, 2.0))
     res = run_pil(law, REF, X0, PERIOD, T_END, plant=PLANT, arithmetic=fx, timing=tm,
                   workdir=tmp_path)
-    assert res.bit_true, res.report()
+    assert res.bit_true and res.loop_bit_true, res.report()
     from sdtrack.deploy import pil
     from sdtrack.run.timing import COLUMNS
 
     table = tm.table(PERIOD, round(T_END / PERIOD), 1)[0]
     assert (table[:, COLUMNS.index("run")] < 0.5).any()  # the draw does discard steps
     assert (table[:, COLUMNS.index("fresh")] < 0.5).any()  # and loses samples
-    keep_all = pil._Replay.data
+    board_data = pil.board_data
 
-    def no_discard(self):  # a board that keeps the state of every step
-        self.table = self.table.copy()
-        self.table[:, COLUMNS.index("run")] = 1.0
-        return keep_all(self)
+    def no_discard(rec):  # a board that keeps the state of every step
+        return board_data(dataclasses.replace(rec, run=np.ones_like(rec.run)))
 
-    monkeypatch.setattr(pil._Replay, "data", no_discard)
+    monkeypatch.setattr(pil, "board_data", no_discard)
     wrong = run_pil(law, REF, X0, PERIOD, T_END, plant=PLANT, arithmetic=fx, timing=tm)
-    assert not wrong.bit_true  # the replay's discards are what make it bit-true
+    assert wrong.loop_bit_true and not wrong.bit_true  # the discards make it bit-true
 
 
 # ---- the reference on the board (--with-reference) ---------------------------------------

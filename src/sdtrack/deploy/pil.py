@@ -2,9 +2,12 @@
 
 :func:`run_pil` generates the fixed-point law, cross-compiles it for ARM Cortex-M4 (Thumb-2,
 ``arm-none-eabi-gcc -Os``, newlib with semihosting), links it with a start-up file, a linker
-script for QEMU's ``mps2-an386`` board and a program that replays the simulation's raw samples
-(``y_k`` through the ADC, the reference samples), runs it under ``qemu-system-arm`` and
-compares every raw output with the simulation's, bit for bit. It reports:
+script for QEMU's ``mps2-an386`` board and a program that replays what the law read in the
+one loop (:func:`sdtrack.deploy.sil.run_sil`: the loop with the same deliverable compiled in,
+which records each step's raw sample, reference samples and timestamps, the raw outputs and
+which steps it kept), runs it under ``qemu-system-arm`` and compares every raw output with the
+loop's, bit for bit, and the overflow counts; the loop itself agrees with the simulation bit
+for bit (SIL). It reports:
 
 flash
     the program's code and constant bytes minus those of the same program with a stub law
@@ -30,10 +33,9 @@ from typing import Any
 
 import numpy as np
 
-from sdtrack.deploy.law import CLaw, generate
+from sdtrack.deploy.law import CLaw
 from sdtrack.engine.compiler import STRICT_FLAGS, ToolchainError, harness_file, run_tool
 from sdtrack.errors import ParameterError
-from sdtrack.fixed.fixedtypes import overflow_code, rounding_code
 
 CROSS_GCC = "arm-none-eabi-gcc"
 CROSS_SIZE = "arm-none-eabi-size"
@@ -74,7 +76,12 @@ def cross_available() -> bool:
 
 @dataclass
 class PilResult:
-    """A PIL run: the target's raw outputs beside the simulation's, and the footprint."""
+    """A PIL run: the target's raw outputs beside the one loop's, and the footprint.
+
+    ``outputs_sim`` are the law's raw outputs in the one loop with the deliverable compiled
+    in (SIL), which agrees with :func:`sdtrack.run.simulate.simulate` bit for bit when
+    ``loop_bit_true``; ``overflows_sim`` its counts of the signals the integer step
+    saturates (the ADC's and the reference quantizer's run on the host)."""
 
     outputs_target: np.ndarray  # (N, p) raw
     outputs_sim: np.ndarray  # (N, p) raw
@@ -87,18 +94,19 @@ class PilResult:
     overflows_target: dict[str, int]
     overflows_sim: dict[str, int]
     claw: CLaw
+    loop_bit_true: bool = True
     fixed_point = True  # raw integer outputs, compared bit for bit
 
     def mismatch(self) -> dict[str, int]:
-        """Per input: the largest ``|raw_target - raw_sim|`` (LSB)."""
+        """Per input: the largest ``|raw_target - raw_loop|`` (LSB)."""
         d = np.abs(self.outputs_target - self.outputs_sim)
         return {n: int(d[:, j].max()) if d.size else 0
                 for j, n in enumerate(self.input_names)}
 
     @property
     def bit_true(self) -> bool:
-        return all(v == 0 for v in self.mismatch().values()) and \
-            self.overflows_target == self.overflows_sim
+        return (all(v == 0 for v in self.mismatch().values())
+                and self.overflows_target == self.overflows_sim and self.loop_bit_true)
 
     @property
     def passed(self) -> bool:
@@ -110,6 +118,9 @@ class PilResult:
                  for n, v in self.mismatch().items()]
         same = self.overflows_target == self.overflows_sim
         lines += [f"overflow counts: {'same as' if same else 'DIFFERENT from'} the simulation",
+                  "the one loop with this C (SIL): "
+                  + ("bit-true against the simulation" if self.loop_bit_true
+                     else "DIFFERS from the simulation"),
                   *footprint_lines(self)]
         return "\n".join(lines)
 
@@ -125,34 +136,6 @@ def footprint_lines(res: Any, flash_note: str = "", state_note: str = "",
             f"stack: {res.stack_bytes} B (deepest call chain from sdtrack_step{stack_note})",
             f"instructions per step: ~{res.instructions_per_step:.0f} (QEMU icount"
             f"{step_note})"]
-
-
-def raw_samples(claw: CLaw, states: np.ndarray, ref: np.ndarray,
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """The raw ``y_k`` (through the ADC) and ``ref`` of each step, as the f64 API computes
-    them: ``(N, nx)`` and ``(N, 2, nder, 2)`` int64."""
-    from sdtrack.fixed.intops import NUMPY_INTOPS as I
-
-    n_steps = ref.shape[0] - 1
-
-    def q(values: np.ndarray, t: Any, limit_adc: bool) -> np.ndarray:
-        mode, ov = rounding_code(t.rounding), overflow_code(t.overflow)
-        if limit_adc:
-            cnt = np.zeros((1, values.size), dtype=np.int64)
-            return np.asarray(I.adc(values, t.fraction_length, mode, t.word_length,
-                                    int(t.signed), ov, cnt, 0), dtype=np.int64)
-        from sdtrack.fixed.fixedtypes import float_to_raw
-
-        return np.asarray(float_to_raw(values, t)[0], dtype=np.int64)
-
-    y = np.stack([q(states[:n_steps, j], t, True)
-                  for j, t in enumerate(claw.measurement_types)], axis=-1)
-    r = np.zeros((n_steps, 2, claw.n_der, 2), dtype=np.int64)
-    for (j, m), t in claw.reference_types.items():
-        raw = q(ref[:, j, m], t, False)
-        r[:, 0, j, m] = raw[:-1]
-        r[:, 1, j, m] = raw[1:]
-    return y, r
 
 
 def _c_array(name: str, ctype: str, dims: str, values: np.ndarray) -> str:
@@ -187,14 +170,14 @@ def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
             plant: Any, arithmetic: Any, workdir: str | Path | None = None,
             title: str = "", timeout: float = 120.0, input_limits: Any = None,
             timing: Any = None, float32: bool = False) -> PilResult:
-    """Replay the simulation's samples through the generated integer step on QEMU.
+    """Replay what the law read in the one loop through the generated integer step on QEMU.
 
-    Under ``timing`` (:class:`sdtrack.run.timing.Timing`) the replay is the timed run's: each step
-    gets the sample the law read (the one at the actual sample instant, or the previous one
-    when it was lost) and, for a timestamp-aware law, its raw timestamps; the board discards
-    the state of a step the simulation discarded; the applied inputs are rebuilt from the
-    board's outputs by the same release and actuation events, and compared with the
-    simulation's.
+    The loop is SIL's (:func:`sdtrack.deploy.sil.run_sil`: the same deliverable compiled in,
+    checked against the simulation), which records at each step the raw sample the law read
+    (under ``timing``, the one at the actual sample instant or the previous one when it was
+    lost), the raw reference samples, a timestamp-aware law's raw timestamps, the raw
+    outputs, and whether it kept the step. The board gets the same inputs, discards the state
+    of the steps the loop discarded, and must give the same raw outputs and overflow counts.
 
     Parameters
     ----------
@@ -210,7 +193,6 @@ def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
     from sdtrack.deploy.law import engine_law
     from sdtrack.ir.trace import TraceError
     from sdtrack.laws.registry import require
-    from sdtrack.run.simulate import reference_grid, simulate
 
     require(controller, "pil")
     from sdtrack.laws.predictive import PredictiveSD
@@ -232,137 +214,54 @@ def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
         raise ParameterError("PIL runs the integer-only step: give a fixed-point scenario "
                              "(arithmetic = 'fixed'; the laws sd and cthold)")
     tools = cross_tools()
-    sim = simulate(controller, reference, x0, period, t_end, plant=plant,
-                   arithmetic=arithmetic, input_limits=input_limits, timing=timing)
-    claw = generate(controller, plant, period, arithmetic, title=title)
-    ref = reference_grid([reference], sim.times)[0, :, :claw.n_der, :]
-    n_steps = len(sim.times) - 1
-    table = _timing_rows(timing, claw, period, n_steps)
-    sampled = np.asarray(sim.states if sim.sample_states is None else sim.sample_states)
-    if table is not None:  # the sample the law read: the previous one when it was lost
-        from sdtrack.ir.columns import COLUMNS
-
-        fresh = table[:, COLUMNS.index("fresh")] > 0.5
-        sampled = sampled.copy()
-        for k in range(1, n_steps):
-            if not fresh[k]:
-                sampled[k] = sampled[k - 1]
-    y, r = raw_samples(claw, sampled, ref)
-    ti = (None if table is None or not claw.timing_leaves
-          else raw_timestamps(claw, table, arithmetic.table))
-    lsb = np.array([t.lsb for t in claw.input_types])
-    limits = None if input_limits is None else np.broadcast_to(
-        np.asarray(input_limits, dtype=float), lsb.shape)
-    expected = np.asarray(sim.inputs) / lsb
-    if not np.all(np.isfinite(expected)):
-        raise ParameterError("the simulation's inputs are not finite; PIL replays runs whose "
-                             "outputs are numbers")
-    expected = np.rint(expected).astype(np.int64)
-    # The ADC and the reference quantizer run on the host here (raw_samples): the target
-    # counts what the integer step itself saturates.
-    over_sim = {s: 0 if s.startswith(("measurement.", "reference.", "timing.")) else
-                int(np.sum(sim.overflow_counts.get(s, 0))) for s in claw.signals}
-    replay = _Replay(y, r, ti, table)
     if workdir is None:
         with tempfile.TemporaryDirectory(prefix="sdtrack-pil-") as tmp:
-            return _build_and_run(Path(tmp), tools, claw, replay, expected, over_sim, plant,
-                                  timeout, limits)
+            return _pil(Path(tmp), tools, controller, reference, x0, period, t_end, plant,
+                        arithmetic, input_limits, timing, title, timeout)
     folder = Path(workdir)
     folder.mkdir(parents=True, exist_ok=True)
-    return _build_and_run(folder, tools, claw, replay, expected, over_sim, plant, timeout,
-                          limits)
+    return _pil(folder, tools, controller, reference, x0, period, t_end, plant, arithmetic,
+                input_limits, timing, title, timeout)
 
 
-def _timing_rows(timing: Any, claw: CLaw, period: float, n_steps: int) -> np.ndarray | None:
-    """The run's timing table ``(N+1, columns)``: the scenario's draw (one loop), perfect
-    timing for a timestamp-aware law, None for the nominal loop."""
-    from sdtrack.run.timing import perfect_table
+def _pil(folder, tools, controller, reference, x0, period, t_end, plant, arithmetic,
+         input_limits, timing, title, timeout) -> PilResult:
+    from sdtrack.deploy.sil import run_sil
 
-    if timing is not None and not timing.perfect:
-        return timing.table(period, n_steps, 1)[0]
-    return perfect_table(period, n_steps)[0] if claw.timing_leaves else None
-
-
-def raw_timestamps(claw: CLaw, table: np.ndarray, types: Any) -> np.ndarray:
-    """The raw timestamps of each step ``(N, n_ti)``, through the ADC of their
-    ``timing.<name>`` types, as ``sdtrack_set_timestamps`` quantizes them."""
-    from sdtrack.fixed.intops import NUMPY_INTOPS as I
-    from sdtrack.ir.columns import COLUMNS
-
-    cols = []
-    for name in claw.timing_leaves:
-        t = types[f"timing.{name}"]
-        values = table[:-1, COLUMNS.index(name)]
-        cnt = np.zeros((1, values.size), dtype=np.int64)
-        cols.append(np.asarray(I.adc(values, t.fraction_length, rounding_code(t.rounding),
-                                     t.word_length, int(t.signed), overflow_code(t.overflow),
-                                     cnt, 0), dtype=np.int64))
-    return np.stack(cols, axis=-1)
+    sil = run_sil(controller, reference, x0, period, t_end, plant=plant,
+                  arithmetic=arithmetic, input_limits=input_limits, timing=timing,
+                  title=title, workdir=folder / "sil")
+    rec = sil.record
+    # The ADC and the reference quantizer run on the host (sdtrack_quantize in the loop):
+    # the target counts what the integer step itself saturates.
+    over_loop = {s: 0 if s.startswith(("measurement.", "reference.", "timing.")) else c
+                 for s, c in sil.overflows_c.items()}
+    return _build_and_run(folder, tools, sil.claw, board_data(rec), rec.u, over_loop, plant,
+                          timeout, sil.bit_true)
 
 
-@dataclass
-class _Replay:
-    """What the board replays: raw samples, references and timestamps, and the timing table
-    (None: the nominal loop)."""
-
-    y: np.ndarray
-    r: np.ndarray
-    ti: np.ndarray | None
-    table: np.ndarray | None
-
-    def data(self) -> str:
-        text = (f"#define PIL_STEPS {len(self.y)}\n"
-                + _c_array("pil_y", "sdtrack_raw", "[PIL_STEPS][SDTRACK_NX]", self.y)
-                + _c_array("pil_ref", "sdtrack_raw",
-                           "[PIL_STEPS][2][SDTRACK_NDER][SDTRACK_NZ]", self.r))
-        if self.table is not None:
-            from sdtrack.ir.columns import COLUMNS
-
-            run = (self.table[:-1, COLUMNS.index("run")] > 0.5).astype(np.int64)
-            run[0] = 1  # the first step initializes the law
-            text = ("#define PIL_TIMED 1\n" + text
-                    + "static const unsigned char pil_run[PIL_STEPS] = {"
-                    + ", ".join(str(int(v)) for v in run) + "};\n")
-        if self.ti is not None:
-            text += _c_array("pil_ti", "sdtrack_raw", "[PIL_STEPS][SDTRACK_NTI]", self.ti)
-        return text
-
-    def applied(self, outputs: np.ndarray, lsb: np.ndarray,
-                limits: np.ndarray | None) -> np.ndarray:
-        """The raw inputs the plant got at the end of each step: the board's ``outputs``
-        through the actuator saturation and, under timing, the events of the timed loop
-        (``sdtrack.engine.codegen._timed_lines``): a late output released at ``s_k``, the
-        pending output applied at the actuation, a discarded step's output dropped."""
-        lim = np.full(lsb.shape, np.inf) if limits is None else limits
-        real = outputs * lsb
-        m = np.where(-lim > real, -lim, real)
-        clipped = np.where(lim < m, lim, m)
-        if self.table is not None:
-            from sdtrack.ir.columns import COLUMNS
-
-            c = {name: COLUMNS.index(name) for name in ("pre", "run", "apply")}
-            q = clipped[0]
-            a = q
-            rows = []
-            for k, tk in enumerate(self.table[:-1]):
-                if k > 0:
-                    if tk[c["pre"]] > 0.5:
-                        a = q
-                    if tk[c["run"]] > 0.5:
-                        q = clipped[k]
-                if tk[c["apply"]] > 0.5:
-                    a = q
-                rows.append(a)
-            clipped = np.array(rows)
-        return np.rint(clipped / lsb).astype(np.int64)
+def board_data(rec: Any) -> str:
+    """``pil_data.h``: what the loop's law read at each step (:class:`~sdtrack.deploy.sil.
+    LawRecord`: raw samples, reference samples and timestamps) and, where the loop discarded
+    a step's state (an aborted or skipped overrun), which steps it kept."""
+    text = (f"#define PIL_STEPS {len(rec.y)}\n"
+            + _c_array("pil_y", "sdtrack_raw", "[PIL_STEPS][SDTRACK_NX]", rec.y)
+            + _c_array("pil_ref", "sdtrack_raw", "[PIL_STEPS][2][SDTRACK_NDER][SDTRACK_NZ]",
+                       rec.ref))
+    if not rec.run.all():
+        text = ("#define PIL_TIMED 1\n" + text
+                + "static const unsigned char pil_run[PIL_STEPS] = {"
+                + ", ".join(str(int(v)) for v in rec.run) + "};\n")
+    if rec.ti is not None:
+        text += _c_array("pil_ti", "sdtrack_raw", "[PIL_STEPS][SDTRACK_NTI]", rec.ti)
+    return text
 
 
-def _build_and_run(folder, tools, claw, replay, expected, over_sim, plant, timeout,
-                   limits=None) -> PilResult:
+def _build_and_run(folder, tools, claw, data, expected, over_sim, plant, timeout,
+                   loop_bit_true) -> PilResult:
     claw.write(folder)
     for name in ("pil_main.c", "pil_startup.c", "pil_cortex_m4.ld"):
         (folder / name).write_text(harness_file(name), encoding="utf-8")
-    data = replay.data()
     (folder / "pil_data.h").write_text(data, encoding="utf-8")
     gcc = tools[CROSS_GCC]
     harness = [gcc, *TARGET_FLAGS, "-std=gnu99", "-Wall", "-ffunction-sections", "-c"]
@@ -389,8 +288,6 @@ def _build_and_run(folder, tools, claw, replay, expected, over_sim, plant, timeo
     out = proc.stdout
     rows = [list(map(int, m.group(1).split())) for m in re.finditer(r"^u (.+)$", out, re.M)]
     got = np.array([row[1:] for row in rows], dtype=np.int64).reshape(-1, claw.n_inputs)
-    if got.shape == expected.shape:  # the target's U_k as the plant got it, as simulated
-        got = replay.applied(got, np.array([t.lsb for t in claw.input_types]), limits)
     if got.shape != expected.shape:
         raise ToolchainError(f"the emulated program printed {len(got)} of {len(expected)} "
                              f"steps: {out.strip().splitlines()[-1:]}")
@@ -399,7 +296,8 @@ def _build_and_run(folder, tools, claw, replay, expected, over_sim, plant, timeo
     counts = list(map(int, re.search(r"^overflows(.*)$", out, re.M).group(1).split()))
     return PilResult(got, expected, tuple(plant.input_names), flash, state, static, stack,
                      ticks * INSTRUCTIONS_PER_TICK / len(expected),
-                     dict(zip(claw.signals, counts, strict=True)), over_sim, claw)
+                     dict(zip(claw.signals, counts, strict=True)), over_sim, claw,
+                     loop_bit_true)
 
 
 def _sizes(tools, path: Path) -> tuple[int, int, int]:
