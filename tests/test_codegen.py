@@ -367,8 +367,6 @@ def test_generated_reference_within_its_bound_of_the_quantized_exact_one(referen
     2^-30 each) and the angle's 2^-29 (SD reads z, z', CT+Hold z''). That is one LSB at 16
     and 24 bits for the paper's sinusoid. In float64 it is the formula to 1e-12."""
     from sdtrack.deploy.reference import error_bound_lsb, quantized_reference, sinusoid_parameters
-    from sdtrack.engine.compiler import compile_shared, load_library
-
     x0 = reference.initial_state((1.0, -1.0))
     ranges = record_ranges(law, reference, x0, PERIOD, T_END, plant=PLANT)
     fx = FixedPoint(autoscale(ranges, word, 2.0))
@@ -378,7 +376,9 @@ def test_generated_reference_within_its_bound_of_the_quantized_exact_one(referen
         d = tmp_path / ("fixed" if arithmetic else "float")
         d.mkdir()
         claw.write(d)
-        lib = load_library(compile_shared(d))
+        subprocess.run([CC, *STRICT_FLAGS, *HOST_FLAGS, "-fPIC", "-shared", "sdtrack_law.c",
+                        "-o", "law.so", "-lm"], cwd=d, check=True)
+        lib = ctypes.CDLL(str(d / "law.so"))
         el = ctypes.c_int32 if arithmetic else ctypes.c_double
         out = (el * (claw.n_der * 2))()
         got = np.empty((len(times), claw.n_der, 2))

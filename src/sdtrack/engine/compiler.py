@@ -1,4 +1,4 @@
-"""Compiling generated C on the host: finding the compiler, the strict flags, a shared library.
+"""Compiling generated C on the host: finding the compiler, the strict flags, running a tool.
 
 Every build uses the flags the generated code must pass warning-free
 (:data:`STRICT_FLAGS`), with ``-Werror``: a warning fails the build.
@@ -6,8 +6,6 @@ Every build uses the flags the generated code must pass warning-free
 
 from __future__ import annotations
 
-import ctypes
-import hashlib
 import importlib.util
 import os
 import shlex
@@ -82,30 +80,3 @@ def run_tool(cmd: list[str], what: str, cwd: Path | None = None,
         raise ToolchainError(f"{what} failed (exit {proc.returncode}): "
                              + (" | ".join(out[:8]) or f"no output from {cmd[0]}"))
     return proc
-
-
-def compile_shared(folder: Path, cc: tuple[str, ...] | None = None) -> Path:
-    """Compile ``folder/sdtrack_law.c`` and the SIL helpers into a shared library with the
-    command ``cc`` (default :func:`find_cc`)."""
-    cc = cc or find_cc()
-    (folder / "sil_harness.c").write_text(harness_file("sil_harness.c"), encoding="utf-8")
-    # Named by the content: a process cannot load two libraries from one path (the loader
-    # hands back the first), and two builds of one law are the same library.
-    text = (folder / "sdtrack_law.c").read_bytes() + (folder / "sdtrack_law.h").read_bytes()
-    lib = folder / f"libsdtrack_law_{hashlib.sha256(text).hexdigest()[:16]}.so"
-    run_tool([*cc, *STRICT_FLAGS, *HOST_FLAGS, "-fPIC", "-shared", "sdtrack_law.c",
-              "sil_harness.c", "-o", lib.name, "-lm"], "compiling the generated C", folder)
-    return lib
-
-
-def load_library(path: Path) -> ctypes.CDLL:
-    """Load a compiled law with its functions' signatures declared."""
-    lib = ctypes.CDLL(str(path.resolve()))
-    dbl = ctypes.POINTER(ctypes.c_double)
-    lib.sdtrack_init.argtypes = [ctypes.c_void_p]
-    lib.sdtrack_init.restype = None
-    lib.sdtrack_step_f64.argtypes = [ctypes.c_void_p, dbl, dbl, dbl]
-    lib.sdtrack_step_f64.restype = None
-    lib.sdtrack_sil_state_size.restype = ctypes.c_size_t
-    lib.sdtrack_sil_overflows_offset.restype = ctypes.c_size_t
-    return lib
