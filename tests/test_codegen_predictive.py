@@ -58,6 +58,23 @@ def test_sil_gives_the_simulation_s_inputs(law, limits, tmp_path):
         assert np.all(np.abs(res.inputs_c) <= np.asarray(limits))
 
 
+@pytest.mark.parametrize("policy", ["skip", "hold", "abort"])
+def test_sil_under_timing_faults_gives_the_simulation_s_inputs(policy, tmp_path):
+    """The deliverable in the one loop under jitter, latency, lost samples and messages and
+    overruns: the loop's timing rules (not a copy of them) around the generated C give the
+    simulation's inputs and states to 1e-12 (measured: bit for bit), and the faults do
+    move the run (it is not the nominal one)."""
+    _cc()
+    tm = Timing(jitter=0.003, latency=0.006, sample_loss=0.15, actuator_loss=0.1,
+                overrun_probability=0.2, overrun_time=0.04, overrun_policy=policy, seed=5)
+    law = PredictiveSD(5)
+    res = run_sil(law, PAPER, X0, T, 1.5, plant=Unicycle(), timing=tm, workdir=tmp_path)
+    assert max(res.mismatch().values()) <= 1e-12
+    np.testing.assert_allclose(res.states_c, res.states_sim, rtol=1e-12, atol=1e-12)
+    nominal = run_sil(law, PAPER, X0, T, 1.5, plant=Unicycle())
+    assert np.abs(nominal.states_c - res.states_c).max() > 1e-3
+
+
 def test_cli_codegen_and_sil_of_the_predictive_example(tmp_path):
     _cc()
     out = tmp_path / "c"
@@ -108,6 +125,8 @@ def test_the_deliverable_is_strict_c99_without_a_heap(tmp_path):
 
 
 def test_what_the_generated_predictive_law_cannot_do_is_refused():
+    from sdtrack.deploy.pil import run_pil
+
     law = PredictiveSD(5)
     with pytest.raises(ParameterError, match="takes its reference preview from the caller"):
         generate(law, Unicycle(), T, reference=PAPER)
@@ -119,9 +138,12 @@ def test_what_the_generated_predictive_law_cannot_do_is_refused():
         generate(law, KinematicCar(), T)
     with pytest.raises(ParameterError, match="one k1 and one k2"):
         generate(PredictiveSD(5, k1=np.array([10.0, 14.0])), Unicycle(), T)
+    with pytest.raises(ParameterError, match="lost_samples = 'predict' under"):
+        run_sil(PredictiveSD(5, lost_samples="predict"), PAPER, X0, T, 1.2, plant=Unicycle(),
+                timing=Timing(jitter=0.003))
     with pytest.raises(ParameterError, match="nominal sample instants"):
-        run_sil(law, PAPER, X0, T, 1.2, plant=Unicycle(), timing=Timing(jitter=0.003))
-    from sdtrack.deploy.pil import run_pil
+        run_pil(law, PAPER, X0, T, 1.2, plant=Unicycle(), arithmetic=None,
+                timing=Timing(jitter=0.003))
     from sdtrack.laws import EstimatorPredictor
 
     with pytest.raises(ParameterError, match="float32 applies to the predictive law only"):
@@ -150,7 +172,7 @@ def test_pil_closes_the_loop_on_the_cortex_m4(tmp_path):
         assert res.passed and max(res.mismatch().values()) <= 1e-9, res.report()
         sil = tmp_path / f"sil{h}"
         run_sil(law, PAPER, X0, T, 0.3, plant=Unicycle(), workdir=sil)
-        lib = ctypes.CDLL(str(next(sil.glob("libsdtrack_law_*.so")).resolve()))
+        lib = ctypes.CDLL(str(next(sil.glob("libsdtrack_sil_*.so")).resolve()))
         lib.sdtrack_state_size.restype = ctypes.c_size_t
         assert res.state_bytes == lib.sdtrack_state_size()
         assert res.flash_bytes > 0 and res.stack_bytes > 0
@@ -225,7 +247,7 @@ def test_float32_sil_stays_within_float_s_resolution_of_the_simulation(law, limi
     by T^2 / 2 = 4.5e-4 m per m/s^2, so each rounding of a residual moves a planned input by
     about u 50 / (T^2 / 2) = 6.6e-3; the pass mark is 7.5 of those (the residuals, the
     normal matrix and the line search all round; the loop tracks, so steps do not add up).
-    Measured: inputs 2.3e-3 (H10) and 8.3e-3 (H5 with limits), states 2.3e-4 and 1.9e-3.
+    Measured: inputs 8.5e-4 (H10) and 8.3e-3 (H5 with limits), states 8.4e-4 and 1.9e-3.
     The mismatch is not 0 either: above 1e-9, the C does compute in float."""
     _cc()
     res = run_sil(law, PAPER, X0, T, 3.99, plant=Unicycle(), input_limits=limits,

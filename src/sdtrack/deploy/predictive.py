@@ -11,15 +11,14 @@ generation: no heap, no recursion, no global mutable state. The reference previe
 per-step input: the positions at ``t_k + j T / M``, ``j = 0 ... H M``, and the velocities at
 ``t_k ... t_{k+H}``.
 
-SIL (:func:`run_predictive_sil`) compiles it with the strict flags and runs it through
-ctypes in closed loop with the simulation's plant step; in float64 it gives the
-simulation's inputs to 1e-12 relative (measured: bit for bit).
+SIL (:func:`run_predictive_sil`) compiles it with the strict flags and links it as the law
+of the one loop (``engine/c/loop.c``) with the simulation's plant step; in float64 it gives
+the simulation's inputs to 1e-12 relative (measured: bit for bit), under timing faults too.
 """
 
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import math
 import re
 import tempfile
@@ -347,34 +346,42 @@ def run_predictive_sil(law: Any, reference: Any, x0: Any, period: float, t_end: 
                        plant: Any, input_limits: Any = None, timing: Any = None,
                        workdir: str | Path | None = None, title: str = "",
                        float32: bool = False) -> Any:
-    """The generated C of ``law`` in closed loop with the simulation's plant step, beside
-    :func:`sdtrack.run.simulate.simulate` of the same arguments (a
-    :class:`~sdtrack.deploy.sil.SilResult`).
+    """The generated C of ``law`` in the one loop (``engine/c/loop.c``, with the
+    simulation's plant step), beside :func:`sdtrack.run.simulate.simulate` of the same
+    arguments (a :class:`~sdtrack.deploy.sil.SilResult`).
 
     With ``float32`` the law is the float build (:func:`generate_predictive`): it reads the
     sample and the preview rounded to float and its inputs drive the simulation's double
-    plant step (a board's float law on a real plant); see :data:`FLOAT32_TOLERANCE`.
+    plant step (a board's float law on a real plant); see :data:`FLOAT32_TOLERANCE`. Under
+    ``timing`` the loop follows the simulation's draws; a step the board does not run
+    leaves the law's state and output as they are, as in the simulation.
 
     Raises
     ------
     ParameterError
-        For a timing model (the generated law runs on the board's timer; SIL of the
-        predictive law replays the nominal instants only) or per-loop gains.
+        For a law that predicts over lost samples (``lost_samples = "predict"``) under
+        timing faults: the generated law reads every sample it is given; or per-loop gains.
     """
+    from sdtrack.deploy.sil import loop_timing
     from sdtrack.run.simulate import simulate
 
-    if timing is not None:
-        raise ParameterError("SIL of the predictive law runs the nominal sample instants; "
-                             "give timing=None (remove the [timing] table) for sdtrack sil")
-    sim = simulate(law, reference, x0, period, t_end, plant=plant, input_limits=input_limits)
+    if timing is not None and not timing.perfect and law.lost_samples == "predict":
+        raise ParameterError("lost_samples = 'predict' under [timing]: the generated "
+                             "predictive law reads every sample it is given, so SIL cannot "
+                             "follow the simulation's prediction over a lost one; give "
+                             "lost_samples = 'stale' or no [timing] table for sdtrack sil")
+    sim = simulate(law, reference, x0, period, t_end, plant=plant, input_limits=input_limits,
+                   timing=timing)
     claw = generate_predictive(law, period, title=title, input_limits=input_limits,
                                float32=float32)
+    table = loop_timing(timing, False, float(period), len(sim.inputs))
     if workdir is None:
         with tempfile.TemporaryDirectory(prefix="sdtrack-sil-") as tmp:
-            return _closed_loop(law, claw, Path(tmp), sim, reference, period)
+            return _closed_loop(law, claw, Path(tmp), sim, reference, period, input_limits,
+                                table)
     folder = Path(workdir)
     folder.mkdir(parents=True, exist_ok=True)
-    return _closed_loop(law, claw, folder, sim, reference, period)
+    return _closed_loop(law, claw, folder, sim, reference, period, input_limits, table)
 
 
 FLOAT32_TOLERANCE = 5e-2
@@ -396,55 +403,49 @@ other laws' ``--float32`` SIL passes at ``1e-3``
 (:data:`sdtrack.cli.codegen.FLOAT32_SIL_TOLERANCE`): their step fits no positions."""
 
 
-def _pointer(a: np.ndarray) -> Any:
-    ctype = ctypes.c_float if a.dtype == np.float32 else ctypes.c_double
-    return a.ctypes.data_as(ctypes.POINTER(ctype))
+class _Preview(ctypes.Structure):
+    """``sil_preview`` of ``deploy/c/sil_predictive.c``."""
+
+    _fields_ = [("zref", ctypes.c_void_p), ("zvel", ctypes.c_void_p), ("ref0", ctypes.c_void_p)]
 
 
-def _closed_loop(law, claw, folder, sim, reference, period) -> Any:
-    """SIL: the compiled law through ctypes, the plant by the simulation's own ZOH step."""
-    from sdtrack.deploy.sil import SilResult
-    from sdtrack.engine.c_predictive import zoh_state
-    from sdtrack.engine.compiler import HOST_FLAGS, STRICT_FLAGS, find_cc, run_tool
-
-    claw.write(folder)
-    lib = folder / f"libsdtrack_law_{hashlib.sha256(claw.source.encode()).hexdigest()[:16]}.so"
-    single = claw.real == "float"
-    real = np.float32 if single else np.float64
-    run_tool([*find_cc(), *STRICT_FLAGS, *HOST_FLAGS, *(FLOAT32_FLAGS if single else ()),
-              "-fPIC", "-shared", "sdtrack_law.c", "-o", lib.name, "-lm"],
-             "compiling the generated C", folder)
-    c = ctypes.CDLL(str(lib.resolve()))
-    dp = ctypes.POINTER(ctypes.c_float if single else ctypes.c_double)
-    c.sdtrack_state_size.restype = ctypes.c_size_t
-    c.sdtrack_start.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, dp]
-    c.sdtrack_step.argtypes = [ctypes.c_void_p, dp, dp, dp, dp]
-    state = ctypes.create_string_buffer(int(c.sdtrack_state_size()))
-    n = len(sim.inputs)
-    h, m = law.horizon, law.points
-    zref = law.reference_positions([reference], n, period)[0]
-    tv = np.arange(n + h + 1) * period
-    dz = reference.derivatives(tv)[:, 1, :]
+def preview(law: Any, reference: Any, n_steps: int, period: float,
+            real: Any = np.float64) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The reference preview of a run in the law's real type, as ``sdtrack_start`` and
+    ``sdtrack_step`` read it: ``zref`` (x, y pairs of ``z_d(j T / M)``, ``j = 0 ... (N + H)
+    M``), ``zvel`` (pairs of ``z_d'(i T)``, ``i = 0 ... N + H``) and ``ref0`` (``z_d(0)``,
+    ``z_d'(0)``, ``z_d'(T)``); step ``k`` reads them from pair ``k M`` and ``k``."""
+    zref = law.reference_positions([reference], n_steps, period)[0]
+    dz = reference.derivatives(np.arange(n_steps + law.horizon + 1) * period)[:, 1, :]
     d0 = reference.derivatives(np.array([0.0, period]))
-    ref0 = np.ascontiguousarray([*d0[0, 0], *d0[0, 1], *d0[1, 1]], dtype=real)
-    x = np.array(sim.states[0], dtype=float)
-    states, inputs = [x.copy()], []
-    u = np.zeros(2, dtype=real)
-    for k in range(n):
-        window = zref[k * m:k * m + h * m + 1]
-        zr = np.ascontiguousarray(np.stack([window.real, window.imag], -1).ravel(), dtype=real)
-        zv = np.ascontiguousarray(dz[k:k + h + 1].ravel(), dtype=real)
-        y = np.ascontiguousarray(x, dtype=real)
-        if k == 0:
-            c.sdtrack_start(state, _pointer(y), _pointer(ref0), _pointer(zr), _pointer(zv),
-                            _pointer(u))
-        else:
-            c.sdtrack_step(state, _pointer(y), _pointer(zr), _pointer(zv), _pointer(u))
-        inputs.append(u.astype(float))
-        x = zoh_state(x, float(u[0]), float(u[1]), float(period))
-        states.append(x.copy())
-    return SilResult(times=sim.times, inputs_c=np.array(inputs), inputs_sim=sim.inputs,
-                     states_c=np.array(states), states_sim=sim.states,
+    return (np.ascontiguousarray(np.stack([zref.real, zref.imag], -1).ravel(), dtype=real),
+            np.ascontiguousarray(dz.ravel(), dtype=real),
+            np.ascontiguousarray([*d0[0, 0], *d0[0, 1], *d0[1, 1]], dtype=real))
+
+
+def _closed_loop(law, claw, folder, sim, reference, period, input_limits, table) -> Any:
+    """SIL: the deliverable as the law of the one loop, the plant by the simulation's own
+    ZOH step (``deploy/c/sil_predictive.c``, ``deploy/c/sil_plant.c``)."""
+    from sdtrack.deploy.sil import SilResult, build_loop, call_loop
+    from sdtrack.engine import zoh_series as zs
+    from sdtrack.engine.c_build import packaged_source
+    from sdtrack.engine.compiler import harness_file
+
+    single = claw.real == "float"
+    files = {name: harness_file(name) for name in ("sil_predictive.c", "sil_plant.c")}
+    files["predictive_solver.c"] = packaged_source("predictive_solver.c")
+    lib = build_loop(claw, folder, "sil_predictive.c", files, sources=("sil_plant.c",),
+                     law_flags=FLOAT32_FLAGS if single else ())
+    n = len(sim.inputs)
+    zref, zvel, ref0 = preview(law, reference, n, period, np.float32 if single else np.float64)
+    ctx = _Preview(zref.ctypes.data, zvel.ctypes.data, ref0.ctypes.data)
+    limits = np.broadcast_to(np.inf if input_limits is None else
+                             np.asarray(input_limits, dtype=float), (2,))
+    states, inputs, _, _ = call_loop(lib, np.asarray(sim.states[0], dtype=float),
+                                     np.zeros((n + 1, 8)), limits, period, table,
+                                     np.concatenate([zs.SINC, zs.G, zs.H]), 0, ctx)
+    return SilResult(times=sim.times, inputs_c=inputs, inputs_sim=np.asarray(sim.inputs),
+                     states_c=states, states_sim=np.asarray(sim.states),
                      input_names=tuple(sim.plant.input_names), lsb=None, claw=claw)
 
 
@@ -575,23 +576,18 @@ def run_predictive_pil(law: Any, reference: Any, x0: Any, period: float, t_end: 
     claw = generate_predictive(law, period, title=title, input_limits=input_limits,
                                float32=float32)
     n = len(sim.inputs)
-    zref = law.reference_positions([reference], n, period)[0]
-    dz = reference.derivatives(np.arange(n + law.horizon + 1) * period)[:, 1, :]
-    d0 = reference.derivatives(np.array([0.0, period]))
+    zref, zvel, ref0 = preview(law, reference, n, period)
 
-    def rows(name: str, values: np.ndarray, dims: str) -> str:
+    def rows(name: str, values: np.ndarray) -> str:
         v = np.asarray(values, float).ravel()
         if float32:  # exact hexadecimal floats of the float roundings
             body = ", ".join(float(x).hex() + "f" for x in v.astype(np.float32))
         else:
             body = ", ".join(float(x).hex() for x in v)
-        return f"static const {claw.real} {name}{dims} = {{{body}}};\n"
+        return f"static const {claw.real} {name}[{v.size}] = {{{body}}};\n"
 
-    data = (f"#define PIL_STEPS {n}\n"
-            + rows("pil_x0", np.asarray(sim.states)[0], "[SDTRACK_NX]")
-            + rows("pil_ref0", [*d0[0, 0], *d0[0, 1], *d0[1, 1]], "[6]")
-            + rows("pil_zref", np.stack([zref.real, zref.imag], -1), f"[{2 * zref.size}]")
-            + rows("pil_zvel", dz, f"[{dz.size}]"))
+    data = (f"#define PIL_STEPS {n}\n" + rows("pil_x0", np.asarray(sim.states)[0])
+            + rows("pil_ref0", ref0) + rows("pil_zref", zref) + rows("pil_zvel", zvel))
     if workdir is None:
         with tempfile.TemporaryDirectory(prefix="sdtrack-pil-") as tmp:
             return _pil_build_and_run(Path(tmp), tools, claw, data, sim, law, timeout)

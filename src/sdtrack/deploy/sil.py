@@ -266,53 +266,59 @@ def sil_kernel_source(claw: CLaw, lp: Any) -> str:
 
 
 def build_sil_loop(claw: CLaw, lp: Any, folder: Path) -> Path:
-    """Write the deliverable and the loop into ``folder`` and build them: ``sdtrack_law.c``
-    alone with the strict flags (as a board builds it), the loop around it, one shared
-    library named by its content (a process cannot load two libraries from one path)."""
+    """The SIL library of a traced law in ``folder`` (:func:`build_loop`)."""
+    from sdtrack.engine.compiler import harness_file
+
+    return build_loop(claw, folder, "kernel.c", {"kernel.c": sil_kernel_source(claw, lp),
+                                                 "sil_law.c": harness_file("sil_law.c")})
+
+
+def build_loop(claw: Any, folder: Path, main: str, files: dict[str, str],
+               sources: tuple[str, ...] = (), law_flags: tuple[str, ...] = ()) -> Path:
+    """Write the deliverable, ``files`` and the one loop's C files into ``folder`` and build
+    them: ``sdtrack_law.c`` alone with the strict flags (and ``law_flags``), as a board
+    builds it, then ``main`` (and ``sources``) around it, into one shared library named by
+    its content (a process cannot load two libraries from one path)."""
     from sdtrack.engine.c_build import packaged_source
     from sdtrack.engine.c_lanes import LOOP_FILES
-    from sdtrack.engine.compiler import HOST_FLAGS, STRICT_FLAGS, find_cc, harness_file, run_tool
+    from sdtrack.engine.compiler import HOST_FLAGS, STRICT_FLAGS, find_cc, run_tool
 
     claw.write(folder)
-    files = {"kernel.c": sil_kernel_source(claw, lp), "sil_law.c": harness_file("sil_law.c"),
-             **{name: packaged_source(name) for name in LOOP_FILES}}
+    files = {**files, **{name: packaged_source(name) for name in LOOP_FILES}}
     for name, text in files.items():
         (folder / name).write_text(text, encoding="utf-8")
     cc = find_cc()
-    key = hashlib.sha256("".join([claw.header, claw.source, *files.values()]).encode())
+    key = hashlib.sha256("".join([claw.header, claw.source, *law_flags,
+                                  *files.values()]).encode())
     lib = folder / f"libsdtrack_sil_{key.hexdigest()[:16]}.so"
-    run_tool([*cc, *STRICT_FLAGS, *HOST_FLAGS, "-fPIC", "-c", "sdtrack_law.c", "-o",
-              "sdtrack_law.o"], "compiling the generated C", folder)
-    run_tool([*cc, *LOOP_FLAGS, "-shared", "kernel.c", "sdtrack_law.o", "-o", lib.name, "-lm"],
-             "compiling the SIL loop", folder)
+    run_tool([*cc, *STRICT_FLAGS, *HOST_FLAGS, *law_flags, "-fPIC", "-c", "sdtrack_law.c",
+              "-o", "sdtrack_law.o"], "compiling the generated C", folder)
+    run_tool([*cc, *LOOP_FLAGS, "-shared", main, *sources, "sdtrack_law.o", "-o", lib.name,
+              "-lm"], "compiling the SIL loop", folder)
     return lib
 
 
-def run_loop(lib: Path, claw: CLaw, lp: Any, x0: np.ndarray, ref: np.ndarray,
-             limits: np.ndarray, period: float, table: np.ndarray | None,
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, LawRecord]:
-    """One loop of the built SIL library from ``x0``: the states ``(N+1, n)``, the applied
-    inputs ``(N, p)``, the overflow counts per signal and the law's record."""
+def call_loop(lib: Path, x0: np.ndarray, ref: np.ndarray, limits: np.ndarray, period: float,
+              table: np.ndarray | None, hp: np.ndarray, n_signals: int,
+              ctx: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One loop of a SIL library (``sdtrack_kernel``, ``engine/c/loop_export.c``) from
+    ``x0`` on the reference rows ``ref (N+1, 8)``, under ``table (1, N+1, columns)`` if
+    given: the grid states ``(N+1, n)``, the applied inputs ``(N, p)``, the states at the
+    sample instants (timed) and the ``n_signals`` counters."""
     from sdtrack.engine.c_kernel import kernel_function
 
     fn = kernel_function(lib)
-    n_steps = ref.shape[1] - 1
-    n, p = lp.n_states, lp.n_inputs
-    n_ti = len(claw.timing_leaves)
+    n_steps = ref.shape[0] - 1
+    n, p = len(x0), len(limits)
     states = np.zeros((1, n_steps + 1, n))
     states[0, 0] = x0
     inputs = np.zeros((1, n_steps, p))
-    counts = np.zeros((1, max(len(claw.signals), 1)), dtype=np.int64)
-    rec = {"y": np.zeros((n_steps, n)), "ref": np.zeros((n_steps, 2, claw.n_der, 2)),
-           "ti": np.zeros((n_steps, max(n_ti, 1))), "u": np.zeros((n_steps, p)),
-           "run": np.zeros(n_steps)}
-    dp = ctypes.POINTER(ctypes.c_double)
-    ctx = _Record(*(rec[k].ctypes.data_as(dp) for k in ("y", "ref", "ti", "u", "run")))
-    ref8 = np.ascontiguousarray(ref.reshape(1, n_steps + 1, 8))
-    par = np.zeros((1, max(len(lp.param_names), 1)))
-    hp = np.array([v for _, v in lp.hold_params] or [0.0])
+    counts = np.zeros((1, max(n_signals, 1)), dtype=np.int64)
+    ref8 = np.ascontiguousarray(ref, dtype=np.float64)
+    par = np.zeros((1, 1))
+    hp = np.ascontiguousarray(hp, dtype=np.float64)
     lim = np.ascontiguousarray(limits, dtype=np.float64).reshape(1, p)
-    tm = table if table is not None else np.zeros((1, 1, 1))
+    tm = np.ascontiguousarray(table, dtype=np.float64) if table is not None else np.zeros(1)
     xs = np.zeros_like(states)
     zero = np.zeros((1, 1, 2))
     start = np.ascontiguousarray(states[:, 0])
@@ -321,11 +327,30 @@ def run_loop(lib: Path, claw: CLaw, lp: Any, x0: np.ndarray, ref: np.ndarray,
        float(period), states.ctypes.data, inputs.ctypes.data, 1, zero.ctypes.data, 0, 0,
        tm.ctypes.data, 1, int(table is not None), xs.ctypes.data, counts.ctypes.data,
        ctypes.byref(ctx))
+    return states[0], inputs[0], xs[0], counts[0, :n_signals]
+
+
+def run_loop(lib: Path, claw: CLaw, lp: Any, x0: np.ndarray, ref: np.ndarray,
+             limits: np.ndarray, period: float, table: np.ndarray | None,
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, LawRecord]:
+    """One loop of a traced law's SIL library from ``x0``: the states ``(N+1, n)``, the
+    applied inputs ``(N, p)``, the overflow counts per signal and the law's record."""
+    n_steps = ref.shape[1] - 1
+    n_ti = len(claw.timing_leaves)
+    rec = {"y": np.zeros((n_steps, lp.n_states)),
+           "ref": np.zeros((n_steps, 2, claw.n_der, 2)),
+           "ti": np.zeros((n_steps, max(n_ti, 1))), "u": np.zeros((n_steps, lp.n_inputs)),
+           "run": np.zeros(n_steps)}
+    dp = ctypes.POINTER(ctypes.c_double)
+    ctx = _Record(*(rec[k].ctypes.data_as(dp) for k in ("y", "ref", "ti", "u", "run")))
+    hp = np.array([v for _, v in lp.hold_params] or [0.0])
+    states, inputs, _, counts = call_loop(lib, x0, ref.reshape(n_steps + 1, 8), limits,
+                                          period, table, hp, len(claw.signals), ctx)
     raw = np.int64 if claw.fixed else np.float64
     record = LawRecord(rec["y"].astype(raw), rec["ref"].astype(raw),
                        rec["ti"].astype(raw) if n_ti else None, rec["u"].astype(raw),
                        rec["run"] > 0.5)
-    return states[0], inputs[0], counts[0, :len(claw.signals)], record
+    return states, inputs, counts, record
 
 
 class _Record(ctypes.Structure):
