@@ -493,3 +493,59 @@ def test_sil_under_actuator_limits(fixed):
                   input_limits=(200.0, 40.0))
     assert res.bit_true, res.report()
     assert np.array_equal(np.abs(res.inputs_c).max(axis=0), [200.0, 40.0])
+
+
+# ---- SIL's timing against the independent event-driven oracle -----------------------------
+
+@needs_cc
+@pytest.mark.parametrize("lose_late", [False, True], ids=["faults", "lost-late"])
+@pytest.mark.parametrize("policy", ["skip", "hold", "abort"])
+def test_sil_timing_matches_the_independent_event_simulation(policy, lose_late):
+    """The generated C of CT+Hold without delay in SIL's loop, under a trace of jitter,
+    overruns (steps 5, 12, 20, 27), lost samples and lost actuator messages (and, with
+    ``lose_late``, the messages of two overrunning jobs): its grid states and its states at
+    the sample instants are those of tests/independent_timing.py, an event-driven simulation
+    that shares no code with the loop, its law (27) in numpy and its plant DOP853 between
+    events. Tolerance: DOP853 at rtol 1e-12 over 40 steps through the loop's sensitivity,
+    as the simulation's own test (tests/test_timing.py). A wrong edit of a timing rule in
+    the loop SIL runs moves a state by far more."""
+    from independent_timing import cthold0, simulate_timed
+
+    from sdtrack.run.timing import Timing, TimingTrace
+
+    n, period = 40, 0.01
+    ref = Sinusoid(amplitude=(2.0, 0.0), frequency=(1.0, 0.0), velocity=(0.0, 1.0))
+    x0 = ref.initial_state((0.3, -0.2))
+    rng = np.random.default_rng(1)
+    times = np.arange(n + 1) * period + rng.uniform(-0.2, 0.2, n + 1) * period
+    times[0] = 0.0
+    comp = rng.uniform(0.1, 0.5, n + 1) * period
+    comp[[5, 12, 20, 27]] = np.array([1.3, 2.5, 1.05, 3.2]) * period
+    lost_s = np.zeros(n + 1, bool)
+    lost_s[[7, 8, 15, 30]] = True
+    lost_a = np.zeros(n + 1, bool)
+    lost_a[[10, 13, 22, 33] + ([5, 20] if lose_late else [])] = True
+    timing = Timing(trace=TimingTrace(times, comp, lost_s, lost_a), overrun_policy=policy)
+    res = run_sil(CTHold(delay=0), ref, x0, period, n * period, plant=PLANT, timing=timing)
+    assert res.bit_true, res.report()
+    grid, at_samples = simulate_timed(cthold0(ref, period=period), ref, x0, period, n, times,
+                                      comp, lost_s, lost_a, policy)
+    np.testing.assert_allclose(res.states_c, grid, rtol=1e-8, atol=1e-9)
+    np.testing.assert_allclose(res.sample_states_c, at_samples, rtol=1e-8, atol=1e-9)
+
+
+@needs_cc
+def test_c_engine_runs_the_fixed_point_car_with_the_reference_bits():
+    """The fixed-point loop of the C engine writes the hold's plant parameters (the car's
+    wheelbase) as values: it builds (it once wrote their names and fell back to numpy) and
+    gives the reference engine's bits."""
+    from sdtrack.config.scenario import digital_run, load_scenario
+    from sdtrack.run.simulate import simulate
+
+    sc = load_scenario(EXAMPLES / "car.toml")
+    run = digital_run(sc.model_copy(update={"arithmetic": "fixed", "word_length": 16}),
+                      EXAMPLES)
+    args = (run.controller, run.reference, run.x0, run.period, run.t_end)
+    ref = simulate(*args, plant=run.plant, arithmetic=run.arithmetic, engine="numpy")
+    c = simulate(*args, plant=run.plant, arithmetic=run.arithmetic, engine="c")
+    assert np.array_equal(c.states, ref.states) and np.array_equal(c.inputs, ref.inputs)

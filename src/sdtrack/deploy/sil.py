@@ -79,6 +79,8 @@ class SilResult:
         The generated code.
     record : LawRecord or None
         What the law read and wrote at each step (traced laws).
+    sample_states_c : array (N+1, n) or None
+        The C loop's states at the actual sample instants (under timing).
     """
 
     times: np.ndarray
@@ -92,6 +94,7 @@ class SilResult:
     overflows_c: dict[str, int] = field(default_factory=dict)
     overflows_sim: dict[str, int] = field(default_factory=dict)
     record: LawRecord | None = None
+    sample_states_c: np.ndarray | None = None
 
     @property
     def fixed(self) -> bool:
@@ -222,8 +225,8 @@ def _compare(claw, folder, sim, controller, plant, reference, period, table,
     limits = (np.full(lp.n_inputs, np.inf) if input_limits is None
               else np.broadcast_to(np.asarray(input_limits, dtype=float), (lp.n_inputs,)))
     lib = build_sil_loop(claw, lp, folder)
-    states, inputs, counts, record = run_loop(lib, claw, lp, np.asarray(sim.states[0]), ref,
-                                              limits, period, table)
+    states, inputs, xs, counts, record = run_loop(lib, claw, lp, np.asarray(sim.states[0]),
+                                                  ref, limits, period, table)
     lsb = None
     over_c: dict[str, int] = {}
     over_sim: dict[str, int] = {}
@@ -232,7 +235,8 @@ def _compare(claw, folder, sim, controller, plant, reference, period, table,
         over_c = {s: int(c) for s, c in zip(claw.signals, counts, strict=True)}
         over_sim = {s: int(np.sum(sim.overflow_counts.get(s, 0))) for s in claw.signals}
     return SilResult(times, inputs, np.asarray(sim.inputs), states, np.asarray(sim.states),
-                     tuple(plant.input_names), lsb, claw, over_c, over_sim, record)
+                     tuple(plant.input_names), lsb, claw, over_c, over_sim, record,
+                     None if table is None else xs)
 
 
 LOOP_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fPIC")
@@ -332,9 +336,10 @@ def call_loop(lib: Path, x0: np.ndarray, ref: np.ndarray, limits: np.ndarray, pe
 
 def run_loop(lib: Path, claw: CLaw, lp: Any, x0: np.ndarray, ref: np.ndarray,
              limits: np.ndarray, period: float, table: np.ndarray | None,
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, LawRecord]:
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, LawRecord]:
     """One loop of a traced law's SIL library from ``x0``: the states ``(N+1, n)``, the
-    applied inputs ``(N, p)``, the overflow counts per signal and the law's record."""
+    applied inputs ``(N, p)``, the states at the sample instants (timed), the overflow
+    counts per signal and the law's record."""
     n_steps = ref.shape[1] - 1
     n_ti = len(claw.timing_leaves)
     rec = {"y": np.zeros((n_steps, lp.n_states)),
@@ -344,13 +349,13 @@ def run_loop(lib: Path, claw: CLaw, lp: Any, x0: np.ndarray, ref: np.ndarray,
     dp = ctypes.POINTER(ctypes.c_double)
     ctx = _Record(*(rec[k].ctypes.data_as(dp) for k in ("y", "ref", "ti", "u", "run")))
     hp = np.array([v for _, v in lp.hold_params] or [0.0])
-    states, inputs, _, counts = call_loop(lib, x0, ref.reshape(n_steps + 1, 8), limits,
-                                          period, table, hp, len(claw.signals), ctx)
+    states, inputs, xs, counts = call_loop(lib, x0, ref.reshape(n_steps + 1, 8), limits,
+                                           period, table, hp, len(claw.signals), ctx)
     raw = np.int64 if claw.fixed else np.float64
     record = LawRecord(rec["y"].astype(raw), rec["ref"].astype(raw),
                        rec["ti"].astype(raw) if n_ti else None, rec["u"].astype(raw),
                        rec["run"] > 0.5)
-    return states, inputs, counts, record
+    return states, inputs, xs, counts, record
 
 
 class _Record(ctypes.Structure):
