@@ -257,45 +257,69 @@ def board_data(rec: Any) -> str:
     return text
 
 
-def _build_and_run(folder, tools, claw, data, expected, over_sim, plant, timeout,
-                   loop_bit_true) -> PilResult:
+@dataclass(frozen=True)
+class Image:
+    """A PIL image built and run: the emulator's output and the law's footprint."""
+
+    out: str
+    flash_bytes: int
+    static_ram_bytes: int
+    stack_bytes: int
+
+    def value(self, tag: str) -> int:
+        """The number the program printed after ``tag``."""
+        return int(re.search(rf"^{tag} (-?\d+)", self.out, re.M).group(1))
+
+
+def build_and_run(folder: Path, tools: dict[str, str], claw: Any, data: str, main: str,
+                  timeout: float, target: tuple[str, ...] = TARGET_FLAGS,
+                  startup: str = "pil_startup.c", law_flags: tuple[str, ...] = LAW_ONLY,
+                  defines: tuple[str, ...] = (), libs: tuple[str, ...] = ()) -> Image:
+    """Cross-compile the deliverable (strict flags, ``law_flags``), the start-up and the PIL
+    program ``main`` on ``data`` (``pil_data.h``) for ``target``, link the image and the
+    same image with a stub law (``-DPIL_NO_LAW``, the flash baseline), measure the law and
+    run the image under QEMU."""
     claw.write(folder)
-    for name in ("pil_main.c", "pil_startup.c", "pil_cortex_m4.ld"):
+    for name in (main, "pil_startup.c", "pil_startup_fpu.c", "pil_cortex_m4.ld"):
         (folder / name).write_text(harness_file(name), encoding="utf-8")
     (folder / "pil_data.h").write_text(data, encoding="utf-8")
     gcc = tools[CROSS_GCC]
-    harness = [gcc, *TARGET_FLAGS, "-std=gnu99", "-Wall", "-ffunction-sections", "-c"]
-    run_tool([gcc, *TARGET_FLAGS, *STRICT_FLAGS, *LAW_ONLY, "-ffunction-sections",
+    harness = [gcc, *target, "-std=gnu99", "-Wall", "-ffunction-sections", *defines, "-c"]
+    run_tool([gcc, *target, *STRICT_FLAGS, *law_flags, *defines, "-ffunction-sections",
               "-fstack-usage", "-fcallgraph-info=su", "-c", "sdtrack_law.c", "-o",
               "sdtrack_law.o"], "cross-compiling the generated C", folder)
-    run_tool([*harness, "pil_startup.c", "-o", "pil_startup.o"], "cross-compiling the start-up",
+    run_tool([*harness, startup, "-o", "pil_startup.o"], "cross-compiling the start-up",
              folder)
-    run_tool([*harness, "pil_main.c", "-o", "pil_main.o"], "cross-compiling the PIL program",
-             folder)
-    run_tool([*harness, "-DPIL_NO_LAW", "pil_main.c", "-o", "pil_stub.o"],
+    run_tool([*harness, main, "-o", "pil_main.o"], "cross-compiling the PIL program", folder)
+    run_tool([*harness, "-DPIL_NO_LAW", main, "-o", "pil_stub.o"],
              "cross-compiling the PIL baseline", folder)
-    link = [gcc, *TARGET_FLAGS, "--specs=rdimon.specs", "-T", "pil_cortex_m4.ld",
+    link = [gcc, *target, "--specs=rdimon.specs", "-T", "pil_cortex_m4.ld",
             "-Wl,--gc-sections"]
-    run_tool([*link, "pil_startup.o", "pil_main.o", "sdtrack_law.o", "-o", "pil.elf"],
+    run_tool([*link, "pil_startup.o", "pil_main.o", "sdtrack_law.o", "-o", "pil.elf", *libs],
              "linking the PIL image", folder)
-    run_tool([*link, "pil_startup.o", "pil_stub.o", "-o", "pil_stub.elf"],
+    run_tool([*link, "pil_startup.o", "pil_stub.o", "-o", "pil_stub.elf", *libs],
              "linking the PIL baseline", folder)
     flash = _flash(tools, folder / "pil.elf") - _flash(tools, folder / "pil_stub.elf")
     static = _ram(tools, folder / "sdtrack_law.o")
     stack = _stack_depth((folder / "sdtrack_law.ci").read_text(encoding="utf-8"))
-    proc = run_tool([tools[QEMU], *QEMU_ARGS, "-kernel", "pil.elf"], "running the emulator",
-                    folder, timeout=timeout)
-    out = proc.stdout
-    rows = [list(map(int, m.group(1).split())) for m in re.finditer(r"^u (.+)$", out, re.M)]
+    out = run_tool([tools[QEMU], *QEMU_ARGS, "-kernel", "pil.elf"], "running the emulator",
+                   folder, timeout=timeout).stdout
+    return Image(out, flash, static, stack)
+
+
+def _build_and_run(folder, tools, claw, data, expected, over_sim, plant, timeout,
+                   loop_bit_true) -> PilResult:
+    img = build_and_run(folder, tools, claw, data, "pil_main.c", timeout)
+    rows = [list(map(int, m.group(1).split())) for m in re.finditer(r"^u (.+)$", img.out,
+                                                                     re.M)]
     got = np.array([row[1:] for row in rows], dtype=np.int64).reshape(-1, claw.n_inputs)
     if got.shape != expected.shape:
         raise ToolchainError(f"the emulated program printed {len(got)} of {len(expected)} "
-                             f"steps: {out.strip().splitlines()[-1:]}")
-    ticks = int(re.search(r"^ticks (\d+)", out, re.M).group(1))
-    state = int(re.search(r"^state (\d+)", out, re.M).group(1))
-    counts = list(map(int, re.search(r"^overflows(.*)$", out, re.M).group(1).split()))
-    return PilResult(got, expected, tuple(plant.input_names), flash, state, static, stack,
-                     ticks * INSTRUCTIONS_PER_TICK / len(expected),
+                             f"steps: {img.out.strip().splitlines()[-1:]}")
+    counts = list(map(int, re.search(r"^overflows(.*)$", img.out, re.M).group(1).split()))
+    return PilResult(got, expected, tuple(plant.input_names), img.flash_bytes,
+                     img.value("state"), img.static_ram_bytes, img.stack_bytes,
+                     img.value("ticks") * INSTRUCTIONS_PER_TICK / len(expected),
                      dict(zip(claw.signals, counts, strict=True)), over_sim, claw,
                      loop_bit_true)
 

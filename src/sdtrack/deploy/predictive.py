@@ -18,7 +18,6 @@ the simulation's inputs to 1e-12 relative (measured: bit for bit), under timing 
 
 from __future__ import annotations
 
-import ctypes
 import math
 import re
 import tempfile
@@ -403,12 +402,6 @@ other laws' ``--float32`` SIL passes at ``1e-3``
 (:data:`sdtrack.cli.codegen.FLOAT32_SIL_TOLERANCE`): their step fits no positions."""
 
 
-class _Preview(ctypes.Structure):
-    """``sil_preview`` of ``deploy/c/sil_predictive.c``."""
-
-    _fields_ = [("zref", ctypes.c_void_p), ("zvel", ctypes.c_void_p), ("ref0", ctypes.c_void_p)]
-
-
 def preview(law: Any, reference: Any, n_steps: int, period: float,
             real: Any = np.float64) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The reference preview of a run in the law's real type, as ``sdtrack_start`` and
@@ -423,22 +416,39 @@ def preview(law: Any, reference: Any, n_steps: int, period: float,
             np.ascontiguousarray([*d0[0, 0], *d0[0, 1], *d0[1, 1]], dtype=real))
 
 
+PLANT_HOLD = [
+    "/* the unicycle's exact ZOH step (25) over tau, in place (deploy/c/sil_plant.c) */",
+    "void sil_plant_step(const double *coefficients, double x[4], double a, double w, "
+    "double tau);",
+    "static void hold(double x[4], const double u[2], double tau, const double *hp)",
+    "{",
+    "    sil_plant_step(hp, x, u[0], u[1], tau);",
+    "}"]
+"""SIL's plant for the predictive law: the simulation's, the solver's ZOH step in double
+(its own translation unit: the law's header may make the law's types float)."""
+PLANT_DEFINES = ['#include "loop.h"', "#define N_X 4", "#define N_U 2", "#define N_P 1",
+                 "#define SPEED 2", "#define POS_X 0", "#define POS_Y 1",
+                 "#define REF_T double", "#define PAR_T double"]
+"""The one loop's sizes for the predictive law on the unicycle (25)."""
+
+
 def _closed_loop(law, claw, folder, sim, reference, period, input_limits, table) -> Any:
-    """SIL: the deliverable as the law of the one loop, the plant by the simulation's own
-    ZOH step (``deploy/c/sil_predictive.c``, ``deploy/c/sil_plant.c``)."""
-    from sdtrack.deploy.sil import SilResult, build_loop, call_loop
+    """SIL: the deliverable as the law of the one loop (``deploy/c/sil_law.c``), the plant
+    by the simulation's own ZOH step (``deploy/c/sil_plant.c``)."""
+    from sdtrack.deploy.sil import SilContext, SilResult, build_loop, call_loop, sil_kernel_source
     from sdtrack.engine import zoh_series as zs
     from sdtrack.engine.c_build import packaged_source
     from sdtrack.engine.compiler import harness_file
 
     single = claw.real == "float"
-    files = {name: harness_file(name) for name in ("sil_predictive.c", "sil_plant.c")}
-    files["predictive_solver.c"] = packaged_source("predictive_solver.c")
-    lib = build_loop(claw, folder, "sil_predictive.c", files, sources=("sil_plant.c",),
+    kernel = sil_kernel_source(PLANT_HOLD, PLANT_DEFINES)
+    files = {"sil_plant.c": harness_file("sil_plant.c"),
+             "predictive_solver.c": packaged_source("predictive_solver.c")}
+    lib = build_loop(claw, folder, kernel, files, sources=("sil_plant.c",),
                      law_flags=FLOAT32_FLAGS if single else ())
     n = len(sim.inputs)
     zref, zvel, ref0 = preview(law, reference, n, period, np.float32 if single else np.float64)
-    ctx = _Preview(zref.ctypes.data, zvel.ctypes.data, ref0.ctypes.data)
+    ctx = SilContext(zref=zref.ctypes.data, zvel=zvel.ctypes.data, ref0=ref0.ctypes.data)
     limits = np.broadcast_to(np.inf if input_limits is None else
                              np.asarray(input_limits, dtype=float), (2,))
     states, inputs, _, _ = call_loop(lib, np.asarray(sim.states[0], dtype=float),
@@ -610,63 +620,29 @@ def double_routines(tools: dict[str, str], elf: Path) -> tuple[str, ...]:
 
 
 def _pil_build_and_run(folder, tools, claw, data, sim, law, timeout) -> PredictivePilResult:
-    from sdtrack.deploy.pil import (
-        CROSS_GCC,
-        INSTRUCTIONS_PER_TICK,
-        QEMU,
-        QEMU_ARGS,
-        TARGET_FLAGS,
-        _flash,
-        _ram,
-        _stack_depth,
-    )
-    from sdtrack.engine.compiler import STRICT_FLAGS, ToolchainError, harness_file, run_tool
+    from sdtrack.deploy.pil import INSTRUCTIONS_PER_TICK, TARGET_FLAGS, build_and_run
+    from sdtrack.engine.compiler import ToolchainError
 
     single = claw.real == "float"
-    target = (*TARGET_FLAGS, *(FPU_FLAGS if single else ()))
-    startup = "pil_startup_fpu.c" if single else "pil_startup.c"
-    claw.write(folder)
-    for name in ("pil_predictive_main.c", "pil_startup.c", "pil_startup_fpu.c",
-                 "pil_cortex_m4.ld"):
-        (folder / name).write_text(harness_file(name), encoding="utf-8")
-    (folder / "pil_data.h").write_text(data, encoding="utf-8")
-    gcc = tools[CROSS_GCC]
-    harness = [gcc, *target, "-std=gnu99", "-Wall", "-ffunction-sections", "-c"]
-    run_tool([gcc, *target, *STRICT_FLAGS, *(FLOAT32_FLAGS if single else ()),
-              "-DSDTRACK_PLANT_STEP", "-ffunction-sections", "-fstack-usage",
-              "-fcallgraph-info=su", "-c", "sdtrack_law.c", "-o", "sdtrack_law.o"],
-             "cross-compiling the generated C", folder)
-    run_tool([*harness, startup, "-o", "pil_startup.o"], "cross-compiling the start-up",
-             folder)
-    run_tool([*harness, "-DSDTRACK_PLANT_STEP", "pil_predictive_main.c", "-o", "pil_main.o"],
-             "cross-compiling the PIL program", folder)
-    run_tool([*harness, "-DSDTRACK_PLANT_STEP", "-DPIL_NO_LAW", "pil_predictive_main.c", "-o",
-              "pil_stub.o"], "cross-compiling the PIL baseline", folder)
-    link = [gcc, *target, "--specs=rdimon.specs", "-T", "pil_cortex_m4.ld",
-            "-Wl,--gc-sections"]
-    run_tool([*link, "pil_startup.o", "pil_main.o", "sdtrack_law.o", "-o", "pil.elf", "-lm"],
-             "linking the PIL image", folder)
-    run_tool([*link, "pil_startup.o", "pil_stub.o", "-o", "pil_stub.elf", "-lm"],
-             "linking the PIL baseline", folder)
-    flash = _flash(tools, folder / "pil.elf") - _flash(tools, folder / "pil_stub.elf")
-    static = _ram(tools, folder / "sdtrack_law.o")
-    stack = _stack_depth((folder / "sdtrack_law.ci").read_text(encoding="utf-8"))
-    out = run_tool([tools[QEMU], *QEMU_ARGS, "-kernel", "pil.elf"], "running the emulator",
-                   folder, timeout=timeout).stdout
+    img = build_and_run(folder, tools, claw, data, "pil_predictive_main.c", timeout,
+                        target=(*TARGET_FLAGS, *(FPU_FLAGS if single else ())),
+                        startup="pil_startup_fpu.c" if single else "pil_startup.c",
+                        law_flags=FLOAT32_FLAGS if single else (),
+                        defines=("-DSDTRACK_PLANT_STEP",), libs=("-lm",))
     word = ">f4" if single else ">f8"
 
     def read(tag: str) -> np.ndarray:
-        bits = [m.group(1).split() for m in re.finditer(rf"^{tag} \d+ (.+)$", out, re.M)]
+        bits = [m.group(1).split() for m in re.finditer(rf"^{tag} \d+ (.+)$", img.out, re.M)]
         return np.array([[float(np.frombuffer(bytes.fromhex(b), word)[0]) for b in row]
                          for row in bits])
 
     got, states = read("u"), read("x")
     if got.shape != np.shape(sim.inputs) or states.shape != np.shape(sim.states):
         raise ToolchainError(f"the emulated program printed {len(got)} of {len(sim.inputs)} "
-                             f"steps: {out.strip().splitlines()[-1:]}")
-    ticks = int(re.search(r"^ticks (\d+)", out, re.M).group(1))
-    state = int(re.search(r"^state (\d+)", out, re.M).group(1))
+                             f"steps: {img.out.strip().splitlines()[-1:]}")
     return PredictivePilResult(got, np.asarray(sim.inputs), states, np.asarray(sim.states),
-                               tuple(sim.plant.input_names), flash, state, static, stack,
-                               ticks * INSTRUCTIONS_PER_TICK / len(got), law.horizon, claw,
-                               claw.real, double_routines(tools, folder / "pil.elf"))
+                               tuple(sim.plant.input_names), img.flash_bytes,
+                               img.value("state"), img.static_ram_bytes, img.stack_bytes,
+                               img.value("ticks") * INSTRUCTIONS_PER_TICK / len(got),
+                               law.horizon, claw, claw.real,
+                               double_routines(tools, folder / "pil.elf"))
