@@ -32,10 +32,8 @@ from sdtrack.run.results import atomic_write_text
 
 @dataclass(frozen=True)
 class LawRecord:
-    """What the law read and wrote at each step of the loop, as the loop called it.
-
-    Raw integers in fixed point (the board's ``sdtrack_step`` arguments), the double values
-    in floating point.
+    """The raw values a fixed-point law read and wrote at each step of the loop (the board's
+    ``sdtrack_step`` arguments), as the loop called it.
 
     Attributes
     ----------
@@ -78,7 +76,7 @@ class SilResult:
     claw : CLaw
         The generated code.
     record : LawRecord or None
-        What the law read and wrote at each step (traced laws).
+        What the law read and wrote at each step (fixed point).
     sample_states_c : array (N+1, n) or None
         The C loop's states at the actual sample instants (under timing).
     """
@@ -224,23 +222,29 @@ def _compare(claw, folder, sim, controller, plant, reference, period, table,
     ref[:, :, :grid.shape[2]] = grid[:, :, :4]
     limits = (np.full(lp.n_inputs, np.inf) if input_limits is None
               else np.broadcast_to(np.asarray(input_limits, dtype=float), (lp.n_inputs,)))
-    lib = build_sil_loop(claw, lp, folder)
-    states, inputs, xs, counts, record = run_loop(lib, claw, lp, np.asarray(sim.states[0]),
-                                                  ref, limits, period, table)
-    lsb = None
+    n_steps, n_ti = len(times) - 1, len(claw.timing_leaves)
+    rec = {"y": np.zeros((n_steps, lp.n_states)),
+           "ref": np.zeros((n_steps, 2, claw.n_der, 2)),
+           "ti": np.zeros((n_steps, max(n_ti, 1))), "u": np.zeros((n_steps, lp.n_inputs)),
+           "run": np.zeros(n_steps)}
+    ctx = SilContext(*(rec[k].ctypes.data for k in ("y", "ref", "ti", "u", "run")))
+    hp = np.array([v for _, v in lp.hold_params] or [0.0])
+    states, inputs, xs, counts = call_loop(build_sil_loop(claw, lp, folder),
+                                           np.asarray(sim.states[0]), ref.reshape(-1, 8),
+                                           limits, period, table, hp, len(claw.signals), ctx)
+    lsb, record = None, None
     over_c: dict[str, int] = {}
     over_sim: dict[str, int] = {}
     if claw.fixed:
+        record = LawRecord(*(rec[k].astype(np.int64) for k in ("y", "ref")),
+                           rec["ti"].astype(np.int64) if n_ti else None,
+                           rec["u"].astype(np.int64), rec["run"] > 0.5)
         lsb = np.array([t.lsb for t in claw.input_types])
         over_c = {s: int(c) for s, c in zip(claw.signals, counts, strict=True)}
         over_sim = {s: int(np.sum(sim.overflow_counts.get(s, 0))) for s in claw.signals}
     return SilResult(times, inputs, np.asarray(sim.inputs), states, np.asarray(sim.states),
                      tuple(plant.input_names), lsb, claw, over_c, over_sim, record,
                      None if table is None else xs)
-
-
-LOOP_FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fPIC")
-"""The loop around the deliverable: IEEE order, as the simulation's C engine builds it."""
 
 
 def sil_kernel_source(hold: list[str], defines: list[str], ti_columns: tuple[int, ...] = (),
@@ -285,7 +289,7 @@ def build_loop(claw: Any, folder: Path, kernel: str, files: dict[str, str] | Non
     the strict flags (and ``law_flags``), as a board builds it, then the kernel (and the
     translation units ``sources`` of ``files``) around it, into one shared library named by
     its content (a process cannot load two libraries from one path)."""
-    from sdtrack.engine.c_build import packaged_source
+    from sdtrack.engine.c_build import PORTABLE_FLAGS, packaged_source
     from sdtrack.engine.c_lanes import LOOP_FILES
     from sdtrack.engine.compiler import HOST_FLAGS, STRICT_FLAGS, find_cc, harness_file, run_tool
 
@@ -300,7 +304,7 @@ def build_loop(claw: Any, folder: Path, kernel: str, files: dict[str, str] | Non
     lib = folder / f"libsdtrack_sil_{key.hexdigest()[:16]}.so"
     run_tool([*cc, *STRICT_FLAGS, *HOST_FLAGS, *law_flags, "-fPIC", "-c", "sdtrack_law.c",
               "-o", "sdtrack_law.o"], "compiling the generated C", folder)
-    run_tool([*cc, *LOOP_FLAGS, "-shared", "kernel.c", *sources, "sdtrack_law.o", "-o",
+    run_tool([*cc, *PORTABLE_FLAGS, "kernel.c", *sources, "sdtrack_law.o", "-o",
               lib.name, "-lm"], "compiling the SIL loop", folder)
     return lib
 
@@ -335,29 +339,6 @@ def call_loop(lib: Path, x0: np.ndarray, ref: np.ndarray, limits: np.ndarray, pe
        tm.ctypes.data, 1, int(table is not None), xs.ctypes.data, counts.ctypes.data,
        ctypes.byref(ctx))
     return states[0], inputs[0], xs[0], counts[0, :n_signals]
-
-
-def run_loop(lib: Path, claw: CLaw, lp: Any, x0: np.ndarray, ref: np.ndarray,
-             limits: np.ndarray, period: float, table: np.ndarray | None,
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, LawRecord]:
-    """One loop of a traced law's SIL library from ``x0``: the states ``(N+1, n)``, the
-    applied inputs ``(N, p)``, the states at the sample instants (timed), the overflow
-    counts per signal and the law's record."""
-    n_steps = ref.shape[1] - 1
-    n_ti = len(claw.timing_leaves)
-    rec = {"y": np.zeros((n_steps, lp.n_states)),
-           "ref": np.zeros((n_steps, 2, claw.n_der, 2)),
-           "ti": np.zeros((n_steps, max(n_ti, 1))), "u": np.zeros((n_steps, lp.n_inputs)),
-           "run": np.zeros(n_steps)}
-    ctx = SilContext(*(rec[k].ctypes.data for k in ("y", "ref", "ti", "u", "run")))
-    hp = np.array([v for _, v in lp.hold_params] or [0.0])
-    states, inputs, xs, counts = call_loop(lib, x0, ref.reshape(n_steps + 1, 8), limits,
-                                           period, table, hp, len(claw.signals), ctx)
-    raw = np.int64 if claw.fixed else np.float64
-    record = LawRecord(rec["y"].astype(raw), rec["ref"].astype(raw),
-                       rec["ti"].astype(raw) if n_ti else None, rec["u"].astype(raw),
-                       rec["run"] > 0.5)
-    return states, inputs, xs, counts, record
 
 
 class SilContext(ctypes.Structure):

@@ -6,9 +6,9 @@
  *
  * The including file defines, besides loop.c's sizes: SIL_TI_COLUMNS (the timing table's
  * column of each of the header's SDTRACK_NTI timestamps) and, in fixed point, sil_lsb[N_U]
- * (the real value of one LSB of each output). ctx is a sil_context: for a traced law the
- * record of each step k (what the law read and wrote, raw in fixed point: what PIL sends the
- * board and expects back; whether the loop kept the step), for the predictive law the run's
+ * (the real value of one LSB of each output). ctx is a sil_context: for a fixed-point law
+ * the record of each step k (the raw values the law read and wrote: what PIL sends the board
+ * and expects back; whether the loop kept the step), for the predictive law the run's
  * reference preview in the law's real type, from which step k reads its window. */
 #if W != 1
 #error "the deliverable runs one loop at a time: W must be 1"
@@ -49,7 +49,7 @@ static void sil_call(sdtrack_state *s, const double Y[N_X][W], const REF_T RK[N_
                      const sil_context *rec, int64_t k, int ran)
 {
     double y[N_X], ref[2][SDTRACK_NDER][SDTRACK_NZ];
-    int i, j, m;
+    int j, m;
     for (j = 0; j < N_X; j++) y[j] = Y[j][0];
     for (j = 0; j < SDTRACK_NDER; j++)
         for (m = 0; m < SDTRACK_NZ; m++) {
@@ -62,31 +62,38 @@ static void sil_call(sdtrack_state *s, const double Y[N_X][W], const REF_T RK[N_
         double ti[SDTRACK_NTI];
         for (j = 0; j < SDTRACK_NTI; j++) ti[j] = TI[col[j]][0];
         sdtrack_set_timestamps(s, ti);
+#if SDTRACK_FIXED_POINT
         for (j = 0; j < SDTRACK_NTI; j++) rec->ti[k * SDTRACK_NTI + j] = (double)s->ti[j];
+#endif
     }
 #endif
-#if SDTRACK_FIXED_POINT
+#if SDTRACK_FIXED_POINT /* the raw values recorded */
     {
         sdtrack_raw yr[N_X], rr[2][SDTRACK_NDER][SDTRACK_NZ], ur[N_U];
+        int i;
+        double *r = rec->ref + k * 2 * SDTRACK_NDER * SDTRACK_NZ;
         sdtrack_quantize(s, y, (const double (*)[SDTRACK_NDER][SDTRACK_NZ])ref, yr, rr);
         sdtrack_step(s, yr, (const sdtrack_raw (*)[SDTRACK_NDER][SDTRACK_NZ])rr, ur);
         for (j = 0; j < N_U; j++) {
             UN[j][0] = (double)ur[j] * sil_lsb[j];
             rec->u[k * N_U + j] = (double)ur[j];
         }
-        for (j = 0; j < N_X; j++) y[j] = (double)yr[j];
+        for (j = 0; j < N_X; j++) rec->y[k * N_X + j] = (double)yr[j];
         for (i = 0; i < 2; i++)
             for (j = 0; j < SDTRACK_NDER; j++)
-                for (m = 0; m < SDTRACK_NZ; m++) ref[i][j][m] = (double)rr[i][j][m];
+                for (m = 0; m < SDTRACK_NZ; m++)
+                    r[(i * SDTRACK_NDER + j) * SDTRACK_NZ + m] = (double)rr[i][j][m];
+        rec->run[k] = ran;
     }
 #else
-    sdtrack_step_f64(s, y, (const double (*)[SDTRACK_NDER][SDTRACK_NZ])ref, rec->u + k * N_U);
-    for (j = 0; j < N_U; j++) UN[j][0] = rec->u[k * N_U + j];
+    {
+        double u[N_U];
+        sdtrack_step_f64(s, y, (const double (*)[SDTRACK_NDER][SDTRACK_NZ])ref, u);
+        for (j = 0; j < N_U; j++) UN[j][0] = u[j];
+    }
+    (void)rec; (void)k; (void)ran;
 #endif
-    memcpy(rec->y + k * N_X, y, sizeof y);
-    memcpy(rec->ref + k * 2 * SDTRACK_NDER * SDTRACK_NZ, ref, sizeof ref);
-    rec->run[k] = ran;
-    (void)TI; (void)i;
+    (void)TI;
 }
 #endif
 
