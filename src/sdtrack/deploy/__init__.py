@@ -2,9 +2,8 @@
 
 :func:`generate` writes ``sdtrack_law.h``/``sdtrack_law.c`` from the program the simulation
 runs (:mod:`sdtrack.ir.emit_c` is the emitter); :mod:`sdtrack.deploy.sil` compiles it
-with the host's C compiler and runs it in closed loop against the exact plant;
-:mod:`sdtrack.deploy.pil` cross-compiles it for a Cortex-M4 and replays the samples under
-QEMU.
+with the host's C compiler into the simulation's one loop; :mod:`sdtrack.deploy.pil`
+cross-compiles it for a Cortex-M4 and replays that loop's samples under QEMU.
 """
 
 from sdtrack.deploy.law import CLaw, generate

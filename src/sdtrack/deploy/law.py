@@ -462,9 +462,8 @@ class _Generator:
             ]
         if self.fixed:
             lines += [
-                "/* The ADC and the reference quantizer of sdtrack_step_f64 (the simulation's:",
-                "   same rounding, same saturation, counted where it counts them): y and ref",
-                "   of sampling instant k into the raw yr and rr that sdtrack_step takes. */",
+                "/* The first half of sdtrack_step_f64: y and ref into the raw yr and rr of",
+                "   sdtrack_step, as the simulation's ADC and reference quantizer do. */",
                 "void sdtrack_quantize(sdtrack_state *s, const double y[SDTRACK_NX],",
                 "                      const double ref[2][SDTRACK_NDER][SDTRACK_NZ],",
                 "                      sdtrack_raw yr[SDTRACK_NX],",

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import re
 import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -213,31 +212,31 @@ def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
     if arithmetic is None:
         raise ParameterError("PIL runs the integer-only step: give a fixed-point scenario "
                              "(arithmetic = 'fixed'; the laws sd and cthold)")
+    from sdtrack.deploy.sil import folder_for, run_sil
+
     tools = cross_tools()
-    if workdir is None:
-        with tempfile.TemporaryDirectory(prefix="sdtrack-pil-") as tmp:
-            return _pil(Path(tmp), tools, controller, reference, x0, period, t_end, plant,
-                        arithmetic, input_limits, timing, title, timeout)
-    folder = Path(workdir)
-    folder.mkdir(parents=True, exist_ok=True)
-    return _pil(folder, tools, controller, reference, x0, period, t_end, plant, arithmetic,
-                input_limits, timing, title, timeout)
-
-
-def _pil(folder, tools, controller, reference, x0, period, t_end, plant, arithmetic,
-         input_limits, timing, title, timeout) -> PilResult:
-    from sdtrack.deploy.sil import run_sil
-
-    sil = run_sil(controller, reference, x0, period, t_end, plant=plant,
-                  arithmetic=arithmetic, input_limits=input_limits, timing=timing,
-                  title=title, workdir=folder / "sil")
-    rec = sil.record
-    # The ADC and the reference quantizer run on the host (sdtrack_quantize in the loop):
-    # the target counts what the integer step itself saturates.
-    over_loop = {s: 0 if s.startswith(("measurement.", "reference.", "timing.")) else c
-                 for s, c in sil.overflows_c.items()}
-    return _build_and_run(folder, tools, sil.claw, board_data(rec), rec.u, over_loop, plant,
-                          timeout, sil.bit_true)
+    with folder_for(workdir, "sdtrack-pil-") as folder:
+        sil = run_sil(controller, reference, x0, period, t_end, plant=plant,
+                      arithmetic=arithmetic, input_limits=input_limits, timing=timing,
+                      title=title, workdir=folder / "sil")
+        rec = sil.record
+        # The ADC and the reference quantizer run on the host (sdtrack_quantize in the
+        # loop): the target counts what the integer step itself saturates.
+        over_loop = {s: 0 if s.startswith(("measurement.", "reference.", "timing.")) else c
+                     for s, c in sil.overflows_c.items()}
+        img = build_and_run(folder, tools, sil.claw, board_data(rec), "pil_main.c", timeout)
+    rows = [list(map(int, m.group(1).split())) for m in re.finditer(r"^u (.+)$", img.out,
+                                                                     re.M)]
+    got = np.array([row[1:] for row in rows], dtype=np.int64).reshape(-1, sil.claw.n_inputs)
+    if got.shape != rec.u.shape:
+        raise ToolchainError(f"the emulated program printed {len(got)} of {len(rec.u)} "
+                             f"steps: {img.out.strip().splitlines()[-1:]}")
+    counts = list(map(int, re.search(r"^overflows(.*)$", img.out, re.M).group(1).split()))
+    return PilResult(got, rec.u, tuple(plant.input_names), img.flash_bytes,
+                     img.value("state"), img.static_ram_bytes, img.stack_bytes,
+                     img.value("ticks") * INSTRUCTIONS_PER_TICK / len(rec.u),
+                     dict(zip(sil.claw.signals, counts, strict=True)), over_loop, sil.claw,
+                     sil.bit_true)
 
 
 def board_data(rec: Any) -> str:
@@ -305,23 +304,6 @@ def build_and_run(folder: Path, tools: dict[str, str], claw: Any, data: str, mai
     out = run_tool([tools[QEMU], *QEMU_ARGS, "-kernel", "pil.elf"], "running the emulator",
                    folder, timeout=timeout).stdout
     return Image(out, flash, static, stack)
-
-
-def _build_and_run(folder, tools, claw, data, expected, over_sim, plant, timeout,
-                   loop_bit_true) -> PilResult:
-    img = build_and_run(folder, tools, claw, data, "pil_main.c", timeout)
-    rows = [list(map(int, m.group(1).split())) for m in re.finditer(r"^u (.+)$", img.out,
-                                                                     re.M)]
-    got = np.array([row[1:] for row in rows], dtype=np.int64).reshape(-1, claw.n_inputs)
-    if got.shape != expected.shape:
-        raise ToolchainError(f"the emulated program printed {len(got)} of {len(expected)} "
-                             f"steps: {img.out.strip().splitlines()[-1:]}")
-    counts = list(map(int, re.search(r"^overflows(.*)$", img.out, re.M).group(1).split()))
-    return PilResult(got, expected, tuple(plant.input_names), img.flash_bytes,
-                     img.value("state"), img.static_ram_bytes, img.stack_bytes,
-                     img.value("ticks") * INSTRUCTIONS_PER_TICK / len(expected),
-                     dict(zip(claw.signals, counts, strict=True)), over_sim, claw,
-                     loop_bit_true)
 
 
 def _sizes(tools, path: Path) -> tuple[int, int, int]:

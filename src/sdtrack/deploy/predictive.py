@@ -11,7 +11,7 @@ generation: no heap, no recursion, no global mutable state. The reference previe
 per-step input: the positions at ``t_k + j T / M``, ``j = 0 ... H M``, and the velocities at
 ``t_k ... t_{k+H}``.
 
-SIL (:func:`run_predictive_sil`) compiles it with the strict flags and links it as the law
+SIL (:func:`sdtrack.deploy.sil.run_sil`) compiles it with the strict flags and links it as the law
 of the one loop (``engine/c/loop.c``) with the simulation's plant step; in float64 it gives
 the simulation's inputs to 1e-12 relative (measured: bit for bit), under timing faults too.
 """
@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 import re
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -341,46 +340,15 @@ at their pass limit (a feasible, not an optimal, step).
 """
 
 
-def run_predictive_sil(law: Any, reference: Any, x0: Any, period: float, t_end: float, *,
-                       plant: Any, input_limits: Any = None, timing: Any = None,
-                       workdir: str | Path | None = None, title: str = "",
-                       float32: bool = False) -> Any:
-    """The generated C of ``law`` in the one loop (``engine/c/loop.c``, with the
-    simulation's plant step), beside :func:`sdtrack.run.simulate.simulate` of the same
-    arguments (a :class:`~sdtrack.deploy.sil.SilResult`).
-
-    With ``float32`` the law is the float build (:func:`generate_predictive`): it reads the
-    sample and the preview rounded to float and its inputs drive the simulation's double
-    plant step (a board's float law on a real plant); see :data:`FLOAT32_TOLERANCE`. Under
-    ``timing`` the loop follows the simulation's draws; a step the board does not run
-    leaves the law's state and output as they are, as in the simulation.
-
-    Raises
-    ------
-    ParameterError
-        For a law that predicts over lost samples (``lost_samples = "predict"``) under
-        timing faults: the generated law reads every sample it is given; or per-loop gains.
-    """
-    from sdtrack.deploy.sil import loop_timing
-    from sdtrack.run.simulate import simulate
-
+def sil_refusal(law: Any, timing: Any) -> None:
+    """Refuse what SIL of the generated law cannot follow: a law that predicts over lost
+    samples (``lost_samples = "predict"``) under timing faults, since the generated law
+    reads every sample it is given."""
     if timing is not None and not timing.perfect and law.lost_samples == "predict":
         raise ParameterError("lost_samples = 'predict' under [timing]: the generated "
                              "predictive law reads every sample it is given, so SIL cannot "
                              "follow the simulation's prediction over a lost one; give "
                              "lost_samples = 'stale' or no [timing] table for sdtrack sil")
-    sim = simulate(law, reference, x0, period, t_end, plant=plant, input_limits=input_limits,
-                   timing=timing)
-    claw = generate_predictive(law, period, title=title, input_limits=input_limits,
-                               float32=float32)
-    table = loop_timing(timing, False, float(period), len(sim.inputs))
-    if workdir is None:
-        with tempfile.TemporaryDirectory(prefix="sdtrack-sil-") as tmp:
-            return _closed_loop(law, claw, Path(tmp), sim, reference, period, input_limits,
-                                table)
-    folder = Path(workdir)
-    folder.mkdir(parents=True, exist_ok=True)
-    return _closed_loop(law, claw, folder, sim, reference, period, input_limits, table)
 
 
 FLOAT32_TOLERANCE = 5e-2
@@ -432,9 +400,13 @@ PLANT_DEFINES = ['#include "loop.h"', "#define N_X 4", "#define N_U 2", "#define
 """The one loop's sizes for the predictive law on the unicycle (25)."""
 
 
-def _closed_loop(law, claw, folder, sim, reference, period, input_limits, table) -> Any:
-    """SIL: the deliverable as the law of the one loop (``deploy/c/sil_law.c``), the plant
-    by the simulation's own ZOH step (``deploy/c/sil_plant.c``)."""
+def sil_loop(claw, folder, sim, law, plant, reference, period, table, input_limits) -> Any:
+    """SIL (:func:`sdtrack.deploy.sil.run_sil`): the deliverable as the law of the one loop
+    (``deploy/c/sil_law.c``), the plant by the simulation's own ZOH step in double
+    (``deploy/c/sil_plant.c``). With ``--float32`` the law reads the sample and the preview
+    rounded to float and its inputs drive that double step (a board's float law on a real
+    plant; :data:`FLOAT32_TOLERANCE`). Under timing faults a step the board does not run
+    leaves the law's state and output as they are, as in the simulation."""
     from sdtrack.deploy.sil import SilContext, SilResult, build_loop, call_loop, sil_kernel_source
     from sdtrack.engine import zoh_series as zs
     from sdtrack.engine.c_build import packaged_source
@@ -449,10 +421,8 @@ def _closed_loop(law, claw, folder, sim, reference, period, input_limits, table)
     n = len(sim.inputs)
     zref, zvel, ref0 = preview(law, reference, n, period, np.float32 if single else np.float64)
     ctx = SilContext(zref=zref.ctypes.data, zvel=zvel.ctypes.data, ref0=ref0.ctypes.data)
-    limits = np.broadcast_to(np.inf if input_limits is None else
-                             np.asarray(input_limits, dtype=float), (2,))
     states, inputs, _, _ = call_loop(lib, np.asarray(sim.states[0], dtype=float),
-                                     np.zeros((n + 1, 8)), limits, period, table,
+                                     np.zeros((n + 1, 8)), input_limits, 2, period, table,
                                      np.concatenate([zs.SINC, zs.G, zs.H]), 0, ctx)
     return SilResult(times=sim.times, inputs_c=inputs, inputs_sim=np.asarray(sim.inputs),
                      states_c=states, states_sim=np.asarray(sim.states),
@@ -598,12 +568,10 @@ def run_predictive_pil(law: Any, reference: Any, x0: Any, period: float, t_end: 
 
     data = (f"#define PIL_STEPS {n}\n" + rows("pil_x0", np.asarray(sim.states)[0])
             + rows("pil_ref0", ref0) + rows("pil_zref", zref) + rows("pil_zvel", zvel))
-    if workdir is None:
-        with tempfile.TemporaryDirectory(prefix="sdtrack-pil-") as tmp:
-            return _pil_build_and_run(Path(tmp), tools, claw, data, sim, law, timeout)
-    folder = Path(workdir)
-    folder.mkdir(parents=True, exist_ok=True)
-    return _pil_build_and_run(folder, tools, claw, data, sim, law, timeout)
+    from sdtrack.deploy.sil import folder_for
+
+    with folder_for(workdir, "sdtrack-pil-") as folder:
+        return _pil_build_and_run(folder, tools, claw, data, sim, law, timeout)
 
 
 def double_routines(tools: dict[str, str], elf: Path) -> tuple[str, ...]:

@@ -20,6 +20,8 @@ import ctypes
 import hashlib
 import io
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -38,8 +40,7 @@ class LawRecord:
     Attributes
     ----------
     y : array (N, n)
-        The sample the law read: the one at the step's sample instant, or the previous one
-        where it was lost.
+        The sample the law read (the previous one where a sample was lost).
     ref : array (N, 2, nder, 2)
         The reference samples at ``t_k`` and ``t_{k+1}``.
     ti : array (N, n_ti) or None
@@ -47,8 +48,7 @@ class LawRecord:
     u : array (N, p)
         The law's outputs, before the saturation.
     run : array (N,) of bool
-        Whether the loop kept the step's state and output (False: an aborted or skipped
-        overrun, whose state the board discards).
+        Whether the loop kept the step (False: an aborted or skipped overrun's).
     """
 
     y: np.ndarray
@@ -170,58 +170,60 @@ def run_sil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
     workdir : path, optional
         Where the C and the library are written (default: a temporary folder, removed).
     """
+    from sdtrack.laws.predictive import PredictiveSD
     from sdtrack.laws.registry import require
     from sdtrack.run.simulate import simulate
-
-    require(controller, "sil")
-    from sdtrack.laws.predictive import PredictiveSD
-
-    if isinstance(controller, PredictiveSD):  # not traced: its solver's own C text
-        from sdtrack.deploy.predictive import run_predictive_sil
-
-        return run_predictive_sil(controller, reference, x0, period, t_end, plant=plant,
-                                  input_limits=input_limits, timing=timing, workdir=workdir,
-                                  title=title, float32=float32)
-    sim = simulate(controller, reference, x0, period, t_end, plant=plant,
-                   arithmetic=arithmetic, timing=timing, input_limits=input_limits)
-    claw = generate(controller, plant, period, arithmetic, float32=float32, title=title)
-    n_steps = len(sim.times) - 1
-    table = loop_timing(timing, bool(claw.timing_leaves), float(period), n_steps)
-    if workdir is None:
-        with tempfile.TemporaryDirectory(prefix="sdtrack-sil-") as tmp:
-            return _compare(claw, Path(tmp), sim, controller, plant, reference, period, table,
-                            input_limits)
-    folder = Path(workdir)
-    folder.mkdir(parents=True, exist_ok=True)
-    return _compare(claw, folder, sim, controller, plant, reference, period, table,
-                    input_limits)
-
-
-def loop_timing(timing: Any, reads_timestamps: bool, period: float,
-                n_steps: int) -> np.ndarray | None:
-    """The timing table ``(1, N+1, columns)`` the simulation's loop follows for one loop:
-    the scenario's draw, perfect timing for a law that reads timestamps, None (the nominal
-    loop) otherwise."""
     from sdtrack.run.timing import perfect_table
 
-    if timing is not None and not timing.perfect:
-        return np.ascontiguousarray(timing.table(period, n_steps, 1), dtype=np.float64)
-    return perfect_table(period, n_steps) if reads_timestamps else None
+    require(controller, "sil")
+    predictive = isinstance(controller, PredictiveSD)  # not traced: its solver's own C text
+    if predictive:
+        from sdtrack.deploy.predictive import generate_predictive, sil_loop, sil_refusal
+
+        sil_refusal(controller, timing)
+        claw = generate_predictive(controller, period, title=title, input_limits=input_limits,
+                                   float32=float32)
+    else:
+        claw = generate(controller, plant, period, arithmetic, float32=float32, title=title)
+    sim = simulate(controller, reference, x0, period, t_end, plant=plant,
+                   arithmetic=arithmetic, timing=timing, input_limits=input_limits)
+    n_steps, table = len(sim.times) - 1, None  # the nominal loop, unless the simulation's
+    if timing is not None and not timing.perfect:  # loop follows a table: the draw, or
+        table = timing.table(float(period), n_steps, 1)
+    elif not predictive and claw.timing_leaves:  # perfect timing for a timestamp-aware law
+        table = perfect_table(float(period), n_steps)
+    with folder_for(workdir, "sdtrack-sil-") as folder:
+        return (sil_loop if predictive else _compare)(claw, folder, sim, controller, plant,
+                                                      reference, period, table, input_limits)
+
+
+@contextmanager
+def folder_for(workdir: str | Path | None, prefix: str) -> Iterator[Path]:
+    """``workdir`` (created if need be), or a temporary folder removed afterwards."""
+    if workdir is None:
+        with tempfile.TemporaryDirectory(prefix=prefix) as tmp:
+            yield Path(tmp)
+        return
+    folder = Path(workdir)
+    folder.mkdir(parents=True, exist_ok=True)
+    yield folder
 
 
 def _compare(claw, folder, sim, controller, plant, reference, period, table,
              input_limits) -> SilResult:
     from sdtrack.deploy.law import engine_law
+    from sdtrack.engine.c_fixed import scalar_hold
+    from sdtrack.engine.c_lanes import loop_defines
+    from sdtrack.ir.columns import COLUMNS
     from sdtrack.ir.program import trace_loop
     from sdtrack.run.simulate import reference_grid
 
     lp = trace_loop(engine_law(controller, plant), plant, fixed=claw.fixed)
+    kernel = sil_kernel_source(scalar_hold(lp.hold, lp.hold_params, lp.n_states, lp.n_inputs),
+                               loop_defines(lp, "double", "double"),
+                               tuple(COLUMNS.index(c) for c in claw.timing_leaves),
+                               tuple(t.lsb for t in claw.input_types))
     times = sim.times
-    ref = np.zeros((1, len(times), 4, 2))
-    grid = reference_grid([reference], times)
-    ref[:, :, :grid.shape[2]] = grid[:, :, :4]
-    limits = (np.full(lp.n_inputs, np.inf) if input_limits is None
-              else np.broadcast_to(np.asarray(input_limits, dtype=float), (lp.n_inputs,)))
     n_steps, n_ti = len(times) - 1, len(claw.timing_leaves)
     rec = {"y": np.zeros((n_steps, lp.n_states)),
            "ref": np.zeros((n_steps, 2, claw.n_der, 2)),
@@ -229,9 +231,10 @@ def _compare(claw, folder, sim, controller, plant, reference, period, table,
            "run": np.zeros(n_steps)}
     ctx = SilContext(*(rec[k].ctypes.data for k in ("y", "ref", "ti", "u", "run")))
     hp = np.array([v for _, v in lp.hold_params] or [0.0])
-    states, inputs, xs, counts = call_loop(build_sil_loop(claw, lp, folder),
-                                           np.asarray(sim.states[0]), ref.reshape(-1, 8),
-                                           limits, period, table, hp, len(claw.signals), ctx)
+    states, inputs, xs, counts = call_loop(
+        build_loop(claw, folder, kernel), np.asarray(sim.states[0]),
+        reference_grid([reference], times)[0].reshape(-1, 8), input_limits, lp.n_inputs,
+        period, table, hp, len(claw.signals), ctx)
     lsb, record = None, None
     over_c: dict[str, int] = {}
     over_sim: dict[str, int] = {}
@@ -269,19 +272,6 @@ def sil_kernel_source(hold: list[str], defines: list[str], ti_columns: tuple[int
     return "\n".join(lines) + "\n"
 
 
-def build_sil_loop(claw: CLaw, lp: Any, folder: Path) -> Path:
-    """The SIL library of a traced law in ``folder`` (:func:`build_loop`)."""
-    from sdtrack.engine.c_fixed import scalar_hold
-    from sdtrack.engine.c_lanes import loop_defines
-    from sdtrack.ir.columns import COLUMNS
-
-    source = sil_kernel_source(scalar_hold(lp.hold, lp.hold_params, lp.n_states, lp.n_inputs),
-                               loop_defines(lp, "double", "double"),
-                               tuple(COLUMNS.index(c) for c in claw.timing_leaves),
-                               tuple(t.lsb for t in claw.input_types))
-    return build_loop(claw, folder, source)
-
-
 def build_loop(claw: Any, folder: Path, kernel: str, files: dict[str, str] | None = None,
                sources: tuple[str, ...] = (), law_flags: tuple[str, ...] = ()) -> Path:
     """Write the deliverable, the SIL loop's C (``kernel``, ``deploy/c/sil_law.c``, the one
@@ -309,18 +299,18 @@ def build_loop(claw: Any, folder: Path, kernel: str, files: dict[str, str] | Non
     return lib
 
 
-def call_loop(lib: Path, x0: np.ndarray, ref: np.ndarray, limits: np.ndarray, period: float,
-              table: np.ndarray | None, hp: np.ndarray, n_signals: int,
+def call_loop(lib: Path, x0: np.ndarray, ref: np.ndarray, input_limits: Any, p: int,
+              period: float, table: np.ndarray | None, hp: np.ndarray, n_signals: int,
               ctx: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One loop of a SIL library (``sdtrack_kernel``, ``engine/c/loop_export.c``) from
-    ``x0`` on the reference rows ``ref (N+1, 8)``, under ``table (1, N+1, columns)`` if
-    given: the grid states ``(N+1, n)``, the applied inputs ``(N, p)``, the states at the
-    sample instants (timed) and the ``n_signals`` counters."""
+    ``x0`` on the reference rows ``ref (N+1, 8)``, its ``p`` inputs clipped to
+    ``input_limits`` (None: none), under ``table (1, N+1, columns)`` if given: the grid
+    states ``(N+1, n)``, the applied inputs ``(N, p)``, the states at the sample instants
+    (timed) and the ``n_signals`` counters."""
     from sdtrack.engine.c_kernel import kernel_function
 
     fn = kernel_function(lib)
-    n_steps = ref.shape[0] - 1
-    n, p = len(x0), len(limits)
+    n_steps, n = ref.shape[0] - 1, len(x0)
     states = np.zeros((1, n_steps + 1, n))
     states[0, 0] = x0
     inputs = np.zeros((1, n_steps, p))
@@ -328,7 +318,8 @@ def call_loop(lib: Path, x0: np.ndarray, ref: np.ndarray, limits: np.ndarray, pe
     ref8 = np.ascontiguousarray(ref, dtype=np.float64)
     par = np.zeros((1, 1))
     hp = np.ascontiguousarray(hp, dtype=np.float64)
-    lim = np.ascontiguousarray(limits, dtype=np.float64).reshape(1, p)
+    lim = np.ascontiguousarray(np.broadcast_to(
+        np.inf if input_limits is None else np.asarray(input_limits, dtype=float), (1, p)))
     tm = np.ascontiguousarray(table, dtype=np.float64) if table is not None else np.zeros(1)
     xs = np.zeros_like(states)
     zero = np.zeros((1, 1, 2))

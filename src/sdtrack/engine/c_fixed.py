@@ -31,15 +31,12 @@ def scalar_hold(hold: Any, hold_params: Any, n: int, p: int) -> list[str]:
                          "wraps angles; use engine='numpy'")
     hold_index = {name: i for i, (name, _) in enumerate(hold_params)}
 
-    def hold_read(source: tuple) -> str:
+    def hold_read(source: tuple) -> str:  # a state, an input, the hold's length
         kind, *idx = source
-        return {"x": lambda: f"x[{idx[0]}]", "u": lambda: f"u[{idx[0]}]",
-                "tau": lambda: "tau", "h": lambda: f"hp[{hold_index.get(idx[0], 0)}]"}[kind]()
+        return "tau" if kind == "tau" else f"{kind}[{idx[0]}]"
 
-    def parameter(name: str) -> str:  # a plant parameter: its value in hp
-        return f"hp[{hold_index[name]}]"
-
-    ctx = Context(read=hold_read, parameter=parameter, table=None, equation=str)
+    ctx = Context(read=hold_read, parameter=lambda name: f"hp[{hold_index[name]}]", table=None,
+                  equation=str)
     body, outs = emit_body(hold, ctx, None)
     return [f"static void hold(double x[{n}], const double u[{p}], double tau, const double *hp)",
             "{",

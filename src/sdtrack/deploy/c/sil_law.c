@@ -1,14 +1,12 @@
 /* SIL: the deliverable sdtrack_law.c (compiled as it is shipped, linked beside this file) as
- * the law of the one loop, engine/c/loop.c, on W = 1 lane of sdtrack_state, through the
- * deliverable's own API: sdtrack_init, sdtrack_set_timestamps and sdtrack_step_f64 (in fixed
- * point its two halves, sdtrack_quantize and sdtrack_step, so that the raw values a board
- * receives and sends are seen), or the predictive law's sdtrack_start and sdtrack_step.
- *
- * The including file defines, besides loop.c's sizes: SIL_TI_COLUMNS (the timing table's
- * column of each of the header's SDTRACK_NTI timestamps) and, in fixed point, sil_lsb[N_U]
- * (the real value of one LSB of each output). ctx is a sil_context: for a fixed-point law
- * the record of each step k (the raw values the law read and wrote: what PIL sends the board
- * and expects back; whether the loop kept the step), for the predictive law the run's
+ * the law of the one loop, engine/c/loop.c, on W = 1 lane of sdtrack_state, through its own
+ * API: sdtrack_init, sdtrack_set_timestamps and sdtrack_step_f64 (in fixed point its halves
+ * sdtrack_quantize and sdtrack_step, to see the raw values), or the predictive law's
+ * sdtrack_start and sdtrack_step. The including file defines loop.c's sizes, SIL_TI_COLUMNS
+ * (the timing table's column of each of the header's SDTRACK_NTI timestamps) and in fixed
+ * point sil_lsb[N_U] (each output's LSB). ctx is a sil_context: for a fixed-point law the
+ * record of each step k (the raw values the law read and wrote, what PIL sends the board and
+ * expects back, and whether the loop kept the step); for the predictive law the run's
  * reference preview in the law's real type, from which step k reads its window. */
 #if W != 1
 #error "the deliverable runs one loop at a time: W must be 1"
@@ -28,11 +26,11 @@ typedef struct {
     sdtrack_state s[W];
 } law_state;
 
-#ifdef SDTRACK_H /* the predictive law: a step the board does not run leaves it as it is */
 static void sil_call(sdtrack_state *s, const double Y[N_X][W], const REF_T RK[N_REF][W],
                      const REF_T RK1[N_REF][W], const double TI[N_TM][W], double UN[N_U][W],
                      const sil_context *cx, int64_t k, int ran)
 {
+#ifdef SDTRACK_H /* the predictive law: a step the board does not run leaves it as it is */
     sdtrack_real y[SDTRACK_NX], u[SDTRACK_NU];
     int j;
     for (j = 0; j < SDTRACK_NX; j++) y[j] = (sdtrack_real)Y[j][0];
@@ -41,14 +39,9 @@ static void sil_call(sdtrack_state *s, const double Y[N_X][W], const REF_T RK[N_
     else if (ran)
         sdtrack_step(s, y, cx->zref + 2 * k * SDTRACK_M, cx->zvel + 2 * k, u);
     for (j = 0; j < N_U; j++) UN[j][0] = (double)s->out[j];
-    (void)RK; (void)RK1; (void)TI;
-}
+    (void)RK; (void)RK1;
 #else
-static void sil_call(sdtrack_state *s, const double Y[N_X][W], const REF_T RK[N_REF][W],
-                     const REF_T RK1[N_REF][W], const double TI[N_TM][W], double UN[N_U][W],
-                     const sil_context *rec, int64_t k, int ran)
-{
-    double y[N_X], ref[2][SDTRACK_NDER][SDTRACK_NZ];
+    double y[N_X], ref[2][SDTRACK_NDER][SDTRACK_NZ], u[N_U];
     int j, m;
     for (j = 0; j < N_X; j++) y[j] = Y[j][0];
     for (j = 0; j < SDTRACK_NDER; j++)
@@ -63,7 +56,7 @@ static void sil_call(sdtrack_state *s, const double Y[N_X][W], const REF_T RK[N_
         for (j = 0; j < SDTRACK_NTI; j++) ti[j] = TI[col[j]][0];
         sdtrack_set_timestamps(s, ti);
 #if SDTRACK_FIXED_POINT
-        for (j = 0; j < SDTRACK_NTI; j++) rec->ti[k * SDTRACK_NTI + j] = (double)s->ti[j];
+        for (j = 0; j < SDTRACK_NTI; j++) cx->ti[k * SDTRACK_NTI + j] = (double)s->ti[j];
 #endif
     }
 #endif
@@ -71,31 +64,28 @@ static void sil_call(sdtrack_state *s, const double Y[N_X][W], const REF_T RK[N_
     {
         sdtrack_raw yr[N_X], rr[2][SDTRACK_NDER][SDTRACK_NZ], ur[N_U];
         int i;
-        double *r = rec->ref + k * 2 * SDTRACK_NDER * SDTRACK_NZ;
+        double *r = cx->ref + k * 2 * SDTRACK_NDER * SDTRACK_NZ;
         sdtrack_quantize(s, y, (const double (*)[SDTRACK_NDER][SDTRACK_NZ])ref, yr, rr);
         sdtrack_step(s, yr, (const sdtrack_raw (*)[SDTRACK_NDER][SDTRACK_NZ])rr, ur);
         for (j = 0; j < N_U; j++) {
-            UN[j][0] = (double)ur[j] * sil_lsb[j];
-            rec->u[k * N_U + j] = (double)ur[j];
+            UN[j][0] = u[j] = (double)ur[j] * sil_lsb[j];
+            cx->u[k * N_U + j] = (double)ur[j];
         }
-        for (j = 0; j < N_X; j++) rec->y[k * N_X + j] = (double)yr[j];
+        for (j = 0; j < N_X; j++) cx->y[k * N_X + j] = (double)yr[j];
         for (i = 0; i < 2; i++)
             for (j = 0; j < SDTRACK_NDER; j++)
                 for (m = 0; m < SDTRACK_NZ; m++)
                     r[(i * SDTRACK_NDER + j) * SDTRACK_NZ + m] = (double)rr[i][j][m];
-        rec->run[k] = ran;
+        cx->run[k] = ran;
     }
 #else
-    {
-        double u[N_U];
-        sdtrack_step_f64(s, y, (const double (*)[SDTRACK_NDER][SDTRACK_NZ])ref, u);
-        for (j = 0; j < N_U; j++) UN[j][0] = u[j];
-    }
-    (void)rec; (void)k; (void)ran;
+    sdtrack_step_f64(s, y, (const double (*)[SDTRACK_NDER][SDTRACK_NZ])ref, u);
+    for (j = 0; j < N_U; j++) UN[j][0] = u[j];
+    (void)cx; (void)k; (void)ran;
+#endif
 #endif
     (void)TI;
 }
-#endif
 
 static void UNIT(law_init)(const double Y[N_X][W], const REF_T RK[N_REF][W],
                            const REF_T RK1[N_REF][W], const PAR_T P[N_P][W],
