@@ -394,7 +394,8 @@ PLANT_HOLD = [
     "}"]
 """SIL's plant for the predictive law: the simulation's, the solver's ZOH step in double
 (its own translation unit: the law's header may make the law's types float)."""
-PLANT_DEFINES = ['#include "loop.h"', "#define N_X 4", "#define N_U 2", "#define N_P 1",
+PLANT_DEFINES = ['#include "loop.h"', "#define N_X 4", "#define N_U 2", "#define N_Y 4",
+                 "#define MEAS(j) (j)", "#define N_P 1",
                  "#define SPEED 2", "#define POS_X 0", "#define POS_Y 1",
                  "#define REF_T double", "#define PAR_T double"]
 """The one loop's sizes for the predictive law on the unicycle (25)."""

@@ -225,7 +225,7 @@ def _compare(claw, folder, sim, controller, plant, reference, period, table,
                                tuple(t.lsb for t in claw.input_types))
     times = sim.times
     n_steps, n_ti = len(times) - 1, len(claw.timing_leaves)
-    rec = {"y": np.zeros((n_steps, lp.n_states)),
+    rec = {"y": np.zeros((n_steps, lp.n_measured)),
            "ref": np.zeros((n_steps, 2, claw.n_der, 2)),
            "ti": np.zeros((n_steps, max(n_ti, 1))), "u": np.zeros((n_steps, lp.n_inputs)),
            "run": np.zeros(n_steps)}

@@ -13,7 +13,7 @@
 #endif
 
 typedef struct {
-    double *y, *ref, *ti, *u, *run; /* (N, N_X), (N, 2, NDER, NZ), (N, NTI), (N, N_U), (N) */
+    double *y, *ref, *ti, *u, *run; /* (N, N_Y), (N, 2, NDER, NZ), (N, NTI), (N, N_U), (N) */
 #ifdef SDTRACK_H
     const sdtrack_real *zref; /* z_d(j T / M), j = 0 ... (N + H) M, as (x, y) pairs */
     const sdtrack_real *zvel; /* z_d'(i T), i = 0 ... N + H, as (x, y) pairs */
@@ -26,7 +26,7 @@ typedef struct {
     sdtrack_state s[W];
 } law_state;
 
-static void sil_call(sdtrack_state *s, const double Y[N_X][W], const REF_T RK[N_REF][W],
+static void sil_call(sdtrack_state *s, const double Y[N_Y][W], const REF_T RK[N_REF][W],
                      const REF_T RK1[N_REF][W], const double TI[N_TM][W], double UN[N_U][W],
                      const sil_context *cx, int64_t k, int ran)
 {
@@ -41,9 +41,9 @@ static void sil_call(sdtrack_state *s, const double Y[N_X][W], const REF_T RK[N_
     for (j = 0; j < N_U; j++) UN[j][0] = (double)s->out[j];
     (void)RK; (void)RK1;
 #else
-    double y[N_X], ref[2][SDTRACK_NDER][SDTRACK_NZ], u[N_U];
+    double y[N_Y], ref[2][SDTRACK_NDER][SDTRACK_NZ], u[N_U];
     int j, m;
-    for (j = 0; j < N_X; j++) y[j] = Y[j][0];
+    for (j = 0; j < N_Y; j++) y[j] = Y[j][0];
     for (j = 0; j < SDTRACK_NDER; j++)
         for (m = 0; m < SDTRACK_NZ; m++) {
             ref[0][j][m] = RK[j * SDTRACK_NZ + m][0];
@@ -62,7 +62,7 @@ static void sil_call(sdtrack_state *s, const double Y[N_X][W], const REF_T RK[N_
 #endif
 #if SDTRACK_FIXED_POINT /* the raw values recorded */
     {
-        sdtrack_raw yr[N_X], rr[2][SDTRACK_NDER][SDTRACK_NZ], ur[N_U];
+        sdtrack_raw yr[N_Y], rr[2][SDTRACK_NDER][SDTRACK_NZ], ur[N_U];
         int i;
         double *r = cx->ref + k * 2 * SDTRACK_NDER * SDTRACK_NZ;
         sdtrack_quantize(s, y, (const double (*)[SDTRACK_NDER][SDTRACK_NZ])ref, yr, rr);
@@ -71,7 +71,7 @@ static void sil_call(sdtrack_state *s, const double Y[N_X][W], const REF_T RK[N_
             UN[j][0] = u[j] = (double)ur[j] * sil_lsb[j];
             cx->u[k * N_U + j] = (double)ur[j];
         }
-        for (j = 0; j < N_X; j++) cx->y[k * N_X + j] = (double)yr[j];
+        for (j = 0; j < N_Y; j++) cx->y[k * N_Y + j] = (double)yr[j];
         for (i = 0; i < 2; i++)
             for (j = 0; j < SDTRACK_NDER; j++)
                 for (m = 0; m < SDTRACK_NZ; m++)
@@ -87,7 +87,7 @@ static void sil_call(sdtrack_state *s, const double Y[N_X][W], const REF_T RK[N_
     (void)TI;
 }
 
-static void UNIT(law_init)(const double Y[N_X][W], const REF_T RK[N_REF][W],
+static void UNIT(law_init)(const double Y[N_Y][W], const REF_T RK[N_REF][W],
                            const REF_T RK1[N_REF][W], const PAR_T P[N_P][W],
                            const double TI[N_TM][W], law_state *SN, double UN[N_U][W],
                            const void *ctx, const int64_t b[W], int64_t k)
@@ -99,7 +99,7 @@ static void UNIT(law_init)(const double Y[N_X][W], const REF_T RK[N_REF][W],
     (void)P; (void)b;
 }
 
-static void UNIT(law_step)(const double Y[N_X][W], const REF_T RK[N_REF][W],
+static void UNIT(law_step)(const double Y[N_Y][W], const REF_T RK[N_REF][W],
                            const REF_T RK1[N_REF][W], const PAR_T P[N_P][W],
                            const law_state *S, const double TI[N_TM][W], law_state *SN,
                            double UN[N_U][W], const void *ctx, const int64_t b[W], int64_t k)
