@@ -465,8 +465,8 @@ def test_c_primitives_at_the_extremes_equal_the_numpy_primitives(prims):
 @pytest.mark.parametrize("law", [EstimatorPredictor(timestamps=True), EstimatorPredictor(),
                                  CTHold()], ids=["sd_ts", "sd", "cthold"])
 def test_sil_with_timing_faults_is_bit_true(law, timing):
-    """SIL follows the simulation's timing draws around the C step (its own implementation of
-    the timed loop's event order; the timestamp-aware law gets its timestamps through
+    """SIL's loop (the simulation's loop.c with the deliverable as its law) follows the
+    simulation's timing draws (the timestamp-aware law gets its timestamps through
     sdtrack_set_timestamps): the same inputs, states and overflow counts in float64 and in
     16-bit fixed point."""
     from sdtrack.run.timing import Timing

@@ -1,7 +1,7 @@
 """The predictive law on the board (issue 20): ``sdtrack codegen`` writes its C, SIL runs it.
 
 The deliverable is the simulation's own solver text with the law's constants written in;
-SIL drives it through ctypes with the simulation's plant step and compares every input
+SIL runs it as the law of the simulation's one loop with its plant step and compares every input
 with ``simulate()``: the same compiler semantics (IEEE order, ``-ffp-contract=off``) give
 the same bits, and 1e-12 relative is the tolerance the float SIL of every law has.
 """
