@@ -240,9 +240,9 @@ def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
 
 
 def board_data(rec: Any) -> str:
-    """``pil_data.h``: what the loop's law read at each step (:class:`~sdtrack.deploy.sil.
-    LawRecord`: raw samples, reference samples and timestamps) and, where the loop discarded
-    a step's state (an aborted or skipped overrun), which steps it kept."""
+    """``pil_data.h``: what the loop's law read at each step (the raw samples, reference
+    samples and timestamps of a :class:`~sdtrack.deploy.sil.LawRecord`) and, where the loop
+    discarded a step's state (an aborted or skipped overrun), which steps it kept."""
     text = (f"#define PIL_STEPS {len(rec.y)}\n"
             + _c_array("pil_y", "sdtrack_raw", "[PIL_STEPS][SDTRACK_NX]", rec.y)
             + _c_array("pil_ref", "sdtrack_raw", "[PIL_STEPS][2][SDTRACK_NDER][SDTRACK_NZ]",
