@@ -316,12 +316,12 @@ def test_pil_paper_sd_16bit_bit_true_on_cortex_m4(tmp_path):
 @pytest.mark.parametrize("law", [EstimatorPredictor(timestamps=True), CTHold()],
                          ids=["sd_ts", "cthold"])
 def test_pil_under_timing_faults_is_bit_true(law, tmp_path, monkeypatch):
-    """The board replays the timed run: the sample the law read (the previous one when it
-    was lost), the raw timestamps of a timestamp-aware law, the state of an aborted or
-    skipped step discarded on the board; the applied inputs rebuilt from the board's outputs
-    by the release and actuation events are the simulation's, with the same overflow
-    counts. Jitter, latency, losses and overruns at once, with the abort policy (the one
-    that discards a computed state)."""
+    """The board replays the timed run as the one loop recorded it (SIL: the same
+    deliverable in loop.c): the sample the law read (the previous one when it was lost), the
+    raw timestamps of a timestamp-aware law, the state of an aborted or skipped step
+    discarded on the board; its raw outputs are the loop's, with the same overflow counts,
+    and the loop's are the simulation's. Jitter, latency, losses and overruns at once, with
+    the abort policy (the one that discards a computed state)."""
     from sdtrack.deploy.pil import run_pil
     from sdtrack.run.timing import Timing
 
@@ -331,23 +331,21 @@ def test_pil_under_timing_faults_is_bit_true(law, tmp_path, monkeypatch):
     fx = FixedPoint(autoscale(ranges, 16, 2.0))
     res = run_pil(law, REF, X0, PERIOD, T_END, plant=PLANT, arithmetic=fx, timing=tm,
                   workdir=tmp_path)
-    assert res.bit_true, res.report()
+    assert res.bit_true and res.loop_bit_true, res.report()
     from sdtrack.deploy import pil
     from sdtrack.run.timing import COLUMNS
 
     table = tm.table(PERIOD, round(T_END / PERIOD), 1)[0]
     assert (table[:, COLUMNS.index("run")] < 0.5).any()  # the draw does discard steps
     assert (table[:, COLUMNS.index("fresh")] < 0.5).any()  # and loses samples
-    keep_all = pil._Replay.data
+    board_data = pil.board_data
 
-    def no_discard(self):  # a board that keeps the state of every step
-        self.table = self.table.copy()
-        self.table[:, COLUMNS.index("run")] = 1.0
-        return keep_all(self)
+    def no_discard(rec):  # a board that keeps the state of every step
+        return board_data(dataclasses.replace(rec, run=np.ones_like(rec.run)))
 
-    monkeypatch.setattr(pil._Replay, "data", no_discard)
+    monkeypatch.setattr(pil, "board_data", no_discard)
     wrong = run_pil(law, REF, X0, PERIOD, T_END, plant=PLANT, arithmetic=fx, timing=tm)
-    assert not wrong.bit_true  # the replay's discards are what make it bit-true
+    assert wrong.loop_bit_true and not wrong.bit_true  # the discards make it bit-true
 
 
 # ---- the reference on the board (--with-reference) ---------------------------------------
@@ -369,8 +367,6 @@ def test_generated_reference_within_its_bound_of_the_quantized_exact_one(referen
     2^-30 each) and the angle's 2^-29 (SD reads z, z', CT+Hold z''). That is one LSB at 16
     and 24 bits for the paper's sinusoid. In float64 it is the formula to 1e-12."""
     from sdtrack.deploy.reference import error_bound_lsb, quantized_reference, sinusoid_parameters
-    from sdtrack.engine.compiler import compile_shared, load_library
-
     x0 = reference.initial_state((1.0, -1.0))
     ranges = record_ranges(law, reference, x0, PERIOD, T_END, plant=PLANT)
     fx = FixedPoint(autoscale(ranges, word, 2.0))
@@ -380,7 +376,9 @@ def test_generated_reference_within_its_bound_of_the_quantized_exact_one(referen
         d = tmp_path / ("fixed" if arithmetic else "float")
         d.mkdir()
         claw.write(d)
-        lib = load_library(compile_shared(d))
+        subprocess.run([CC, *STRICT_FLAGS, *HOST_FLAGS, "-fPIC", "-shared", "sdtrack_law.c",
+                        "-o", "law.so", "-lm"], cwd=d, check=True)
+        lib = ctypes.CDLL(str(d / "law.so"))
         el = ctypes.c_int32 if arithmetic else ctypes.c_double
         out = (el * (claw.n_der * 2))()
         got = np.empty((len(times), claw.n_der, 2))
@@ -467,8 +465,8 @@ def test_c_primitives_at_the_extremes_equal_the_numpy_primitives(prims):
 @pytest.mark.parametrize("law", [EstimatorPredictor(timestamps=True), EstimatorPredictor(),
                                  CTHold()], ids=["sd_ts", "sd", "cthold"])
 def test_sil_with_timing_faults_is_bit_true(law, timing):
-    """SIL follows the simulation's timing draws around the C step (its own implementation of
-    the timed loop's event order; the timestamp-aware law gets its timestamps through
+    """SIL's loop (the simulation's loop.c with the deliverable as its law) follows the
+    simulation's timing draws (the timestamp-aware law gets its timestamps through
     sdtrack_set_timestamps): the same inputs, states and overflow counts in float64 and in
     16-bit fixed point."""
     from sdtrack.run.timing import Timing
@@ -495,3 +493,59 @@ def test_sil_under_actuator_limits(fixed):
                   input_limits=(200.0, 40.0))
     assert res.bit_true, res.report()
     assert np.array_equal(np.abs(res.inputs_c).max(axis=0), [200.0, 40.0])
+
+
+# ---- SIL's timing against the independent event-driven oracle -----------------------------
+
+@needs_cc
+@pytest.mark.parametrize("lose_late", [False, True], ids=["faults", "lost-late"])
+@pytest.mark.parametrize("policy", ["skip", "hold", "abort"])
+def test_sil_timing_matches_the_independent_event_simulation(policy, lose_late):
+    """The generated C of CT+Hold without delay in SIL's loop, under a trace of jitter,
+    overruns (steps 5, 12, 20, 27), lost samples and lost actuator messages (and, with
+    ``lose_late``, the messages of two overrunning jobs): its grid states and its states at
+    the sample instants are those of tests/independent_timing.py, an event-driven simulation
+    that shares no code with the loop, its law (27) in numpy and its plant DOP853 between
+    events. Tolerance: DOP853 at rtol 1e-12 over 40 steps through the loop's sensitivity,
+    as the simulation's own test (tests/test_timing.py). A wrong edit of a timing rule in
+    the loop SIL runs moves a state by far more."""
+    from independent_timing import cthold0, simulate_timed
+
+    from sdtrack.run.timing import Timing, TimingTrace
+
+    n, period = 40, 0.01
+    ref = Sinusoid(amplitude=(2.0, 0.0), frequency=(1.0, 0.0), velocity=(0.0, 1.0))
+    x0 = ref.initial_state((0.3, -0.2))
+    rng = np.random.default_rng(1)
+    times = np.arange(n + 1) * period + rng.uniform(-0.2, 0.2, n + 1) * period
+    times[0] = 0.0
+    comp = rng.uniform(0.1, 0.5, n + 1) * period
+    comp[[5, 12, 20, 27]] = np.array([1.3, 2.5, 1.05, 3.2]) * period
+    lost_s = np.zeros(n + 1, bool)
+    lost_s[[7, 8, 15, 30]] = True
+    lost_a = np.zeros(n + 1, bool)
+    lost_a[[10, 13, 22, 33] + ([5, 20] if lose_late else [])] = True
+    timing = Timing(trace=TimingTrace(times, comp, lost_s, lost_a), overrun_policy=policy)
+    res = run_sil(CTHold(delay=0), ref, x0, period, n * period, plant=PLANT, timing=timing)
+    assert res.bit_true, res.report()
+    grid, at_samples = simulate_timed(cthold0(ref, period=period), ref, x0, period, n, times,
+                                      comp, lost_s, lost_a, policy)
+    np.testing.assert_allclose(res.states_c, grid, rtol=1e-8, atol=1e-9)
+    np.testing.assert_allclose(res.sample_states_c, at_samples, rtol=1e-8, atol=1e-9)
+
+
+@needs_cc
+def test_c_engine_runs_the_fixed_point_car_with_the_reference_bits():
+    """The fixed-point loop of the C engine writes the hold's plant parameters (the car's
+    wheelbase) as values: it builds (it once wrote their names and fell back to numpy) and
+    gives the reference engine's bits."""
+    from sdtrack.config.scenario import digital_run, load_scenario
+    from sdtrack.run.simulate import simulate
+
+    sc = load_scenario(EXAMPLES / "car.toml")
+    run = digital_run(sc.model_copy(update={"arithmetic": "fixed", "word_length": 16}),
+                      EXAMPLES)
+    args = (run.controller, run.reference, run.x0, run.period, run.t_end)
+    ref = simulate(*args, plant=run.plant, arithmetic=run.arithmetic, engine="numpy")
+    c = simulate(*args, plant=run.plant, arithmetic=run.arithmetic, engine="c")
+    assert np.array_equal(c.states, ref.states) and np.array_equal(c.inputs, ref.inputs)

@@ -11,18 +11,15 @@ generation: no heap, no recursion, no global mutable state. The reference previe
 per-step input: the positions at ``t_k + j T / M``, ``j = 0 ... H M``, and the velocities at
 ``t_k ... t_{k+H}``.
 
-SIL (:func:`run_predictive_sil`) compiles it with the strict flags and runs it through
-ctypes in closed loop with the simulation's plant step; in float64 it gives the
-simulation's inputs to 1e-12 relative (measured: bit for bit).
+SIL (:func:`sdtrack.deploy.sil.run_sil`) compiles it with the strict flags and links it as the law
+of the one loop (``engine/c/loop.c``) with the simulation's plant step; in float64 it gives
+the simulation's inputs to 1e-12 relative (measured: bit for bit), under timing faults too.
 """
 
 from __future__ import annotations
 
-import ctypes
-import hashlib
 import math
 import re
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -343,38 +340,15 @@ at their pass limit (a feasible, not an optimal, step).
 """
 
 
-def run_predictive_sil(law: Any, reference: Any, x0: Any, period: float, t_end: float, *,
-                       plant: Any, input_limits: Any = None, timing: Any = None,
-                       workdir: str | Path | None = None, title: str = "",
-                       float32: bool = False) -> Any:
-    """The generated C of ``law`` in closed loop with the simulation's plant step, beside
-    :func:`sdtrack.run.simulate.simulate` of the same arguments (a
-    :class:`~sdtrack.deploy.sil.SilResult`).
-
-    With ``float32`` the law is the float build (:func:`generate_predictive`): it reads the
-    sample and the preview rounded to float and its inputs drive the simulation's double
-    plant step (a board's float law on a real plant); see :data:`FLOAT32_TOLERANCE`.
-
-    Raises
-    ------
-    ParameterError
-        For a timing model (the generated law runs on the board's timer; SIL of the
-        predictive law replays the nominal instants only) or per-loop gains.
-    """
-    from sdtrack.run.simulate import simulate
-
-    if timing is not None:
-        raise ParameterError("SIL of the predictive law runs the nominal sample instants; "
-                             "give timing=None (remove the [timing] table) for sdtrack sil")
-    sim = simulate(law, reference, x0, period, t_end, plant=plant, input_limits=input_limits)
-    claw = generate_predictive(law, period, title=title, input_limits=input_limits,
-                               float32=float32)
-    if workdir is None:
-        with tempfile.TemporaryDirectory(prefix="sdtrack-sil-") as tmp:
-            return _closed_loop(law, claw, Path(tmp), sim, reference, period)
-    folder = Path(workdir)
-    folder.mkdir(parents=True, exist_ok=True)
-    return _closed_loop(law, claw, folder, sim, reference, period)
+def sil_refusal(law: Any, timing: Any) -> None:
+    """Refuse what SIL of the generated law cannot follow: a law that predicts over lost
+    samples (``lost_samples = "predict"``) under timing faults, since the generated law
+    reads every sample it is given."""
+    if timing is not None and not timing.perfect and law.lost_samples == "predict":
+        raise ParameterError("lost_samples = 'predict' under [timing]: the generated "
+                             "predictive law reads every sample it is given, so SIL cannot "
+                             "follow the simulation's prediction over a lost one; give "
+                             "lost_samples = 'stale' or no [timing] table for sdtrack sil")
 
 
 FLOAT32_TOLERANCE = 5e-2
@@ -396,55 +370,63 @@ other laws' ``--float32`` SIL passes at ``1e-3``
 (:data:`sdtrack.cli.codegen.FLOAT32_SIL_TOLERANCE`): their step fits no positions."""
 
 
-def _pointer(a: np.ndarray) -> Any:
-    ctype = ctypes.c_float if a.dtype == np.float32 else ctypes.c_double
-    return a.ctypes.data_as(ctypes.POINTER(ctype))
-
-
-def _closed_loop(law, claw, folder, sim, reference, period) -> Any:
-    """SIL: the compiled law through ctypes, the plant by the simulation's own ZOH step."""
-    from sdtrack.deploy.sil import SilResult
-    from sdtrack.engine.c_predictive import zoh_state
-    from sdtrack.engine.compiler import HOST_FLAGS, STRICT_FLAGS, find_cc, run_tool
-
-    claw.write(folder)
-    lib = folder / f"libsdtrack_law_{hashlib.sha256(claw.source.encode()).hexdigest()[:16]}.so"
-    single = claw.real == "float"
-    real = np.float32 if single else np.float64
-    run_tool([*find_cc(), *STRICT_FLAGS, *HOST_FLAGS, *(FLOAT32_FLAGS if single else ()),
-              "-fPIC", "-shared", "sdtrack_law.c", "-o", lib.name, "-lm"],
-             "compiling the generated C", folder)
-    c = ctypes.CDLL(str(lib.resolve()))
-    dp = ctypes.POINTER(ctypes.c_float if single else ctypes.c_double)
-    c.sdtrack_state_size.restype = ctypes.c_size_t
-    c.sdtrack_start.argtypes = [ctypes.c_void_p, dp, dp, dp, dp, dp]
-    c.sdtrack_step.argtypes = [ctypes.c_void_p, dp, dp, dp, dp]
-    state = ctypes.create_string_buffer(int(c.sdtrack_state_size()))
-    n = len(sim.inputs)
-    h, m = law.horizon, law.points
-    zref = law.reference_positions([reference], n, period)[0]
-    tv = np.arange(n + h + 1) * period
-    dz = reference.derivatives(tv)[:, 1, :]
+def preview(law: Any, reference: Any, n_steps: int, period: float,
+            real: Any = np.float64) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The reference preview of a run in the law's real type, as ``sdtrack_start`` and
+    ``sdtrack_step`` read it: ``zref`` (x, y pairs of ``z_d(j T / M)``, ``j = 0 ... (N + H)
+    M``), ``zvel`` (pairs of ``z_d'(i T)``, ``i = 0 ... N + H``) and ``ref0`` (``z_d(0)``,
+    ``z_d'(0)``, ``z_d'(T)``); step ``k`` reads them from pair ``k M`` and ``k``."""
+    zref = law.reference_positions([reference], n_steps, period)[0]
+    dz = reference.derivatives(np.arange(n_steps + law.horizon + 1) * period)[:, 1, :]
     d0 = reference.derivatives(np.array([0.0, period]))
-    ref0 = np.ascontiguousarray([*d0[0, 0], *d0[0, 1], *d0[1, 1]], dtype=real)
-    x = np.array(sim.states[0], dtype=float)
-    states, inputs = [x.copy()], []
-    u = np.zeros(2, dtype=real)
-    for k in range(n):
-        window = zref[k * m:k * m + h * m + 1]
-        zr = np.ascontiguousarray(np.stack([window.real, window.imag], -1).ravel(), dtype=real)
-        zv = np.ascontiguousarray(dz[k:k + h + 1].ravel(), dtype=real)
-        y = np.ascontiguousarray(x, dtype=real)
-        if k == 0:
-            c.sdtrack_start(state, _pointer(y), _pointer(ref0), _pointer(zr), _pointer(zv),
-                            _pointer(u))
-        else:
-            c.sdtrack_step(state, _pointer(y), _pointer(zr), _pointer(zv), _pointer(u))
-        inputs.append(u.astype(float))
-        x = zoh_state(x, float(u[0]), float(u[1]), float(period))
-        states.append(x.copy())
-    return SilResult(times=sim.times, inputs_c=np.array(inputs), inputs_sim=sim.inputs,
-                     states_c=np.array(states), states_sim=sim.states,
+    return (np.ascontiguousarray(np.stack([zref.real, zref.imag], -1).ravel(), dtype=real),
+            np.ascontiguousarray(dz.ravel(), dtype=real),
+            np.ascontiguousarray([*d0[0, 0], *d0[0, 1], *d0[1, 1]], dtype=real))
+
+
+PLANT_HOLD = [
+    "/* the unicycle's exact ZOH step (25) over tau, in place (deploy/c/sil_plant.c) */",
+    "void sil_plant_step(const double *coefficients, double x[4], double a, double w, "
+    "double tau);",
+    "static void hold(double x[4], const double u[2], double tau, const double *hp)",
+    "{",
+    "    sil_plant_step(hp, x, u[0], u[1], tau);",
+    "}"]
+"""SIL's plant for the predictive law: the simulation's, the solver's ZOH step in double
+(its own translation unit: the law's header may make the law's types float)."""
+PLANT_DEFINES = ['#include "loop.h"', "#define N_X 4", "#define N_U 2", "#define N_Y 4",
+                 "#define MEAS(j) (j)", "#define N_P 1",
+                 "#define SPEED 2", "#define POS_X 0", "#define POS_Y 1",
+                 "#define REF_T double", "#define PAR_T double"]
+"""The one loop's sizes for the predictive law on the unicycle (25)."""
+
+
+def sil_loop(claw, folder, sim, law, plant, reference, period, table, input_limits) -> Any:
+    """SIL (:func:`sdtrack.deploy.sil.run_sil`): the deliverable as the law of the one loop
+    (``deploy/c/sil_law.c``), the plant by the simulation's own ZOH step in double
+    (``deploy/c/sil_plant.c``). With ``--float32`` the law reads the sample and the preview
+    rounded to float and its inputs drive that double step (a board's float law on a real
+    plant; :data:`FLOAT32_TOLERANCE`). Under timing faults a step the board does not run
+    leaves the law's state and output as they are, as in the simulation."""
+    from sdtrack.deploy.sil import SilContext, SilResult, build_loop, call_loop, sil_kernel_source
+    from sdtrack.engine import zoh_series as zs
+    from sdtrack.engine.c_build import packaged_source
+    from sdtrack.engine.compiler import harness_file
+
+    single = claw.real == "float"
+    kernel = sil_kernel_source(PLANT_HOLD, PLANT_DEFINES)
+    files = {"sil_plant.c": harness_file("sil_plant.c"),
+             "predictive_solver.c": packaged_source("predictive_solver.c")}
+    lib = build_loop(claw, folder, kernel, files, sources=("sil_plant.c",),
+                     law_flags=FLOAT32_FLAGS if single else ())
+    n = len(sim.inputs)
+    zref, zvel, ref0 = preview(law, reference, n, period, np.float32 if single else np.float64)
+    ctx = SilContext(zref=zref.ctypes.data, zvel=zvel.ctypes.data, ref0=ref0.ctypes.data)
+    states, inputs, _, _ = call_loop(lib, np.asarray(sim.states[0], dtype=float),
+                                     np.zeros((n + 1, 8)), input_limits, 2, period, table,
+                                     np.concatenate([zs.SINC, zs.G, zs.H]), 0, ctx)
+    return SilResult(times=sim.times, inputs_c=inputs, inputs_sim=np.asarray(sim.inputs),
+                     states_c=states, states_sim=np.asarray(sim.states),
                      input_names=tuple(sim.plant.input_names), lsb=None, claw=claw)
 
 
@@ -575,29 +557,22 @@ def run_predictive_pil(law: Any, reference: Any, x0: Any, period: float, t_end: 
     claw = generate_predictive(law, period, title=title, input_limits=input_limits,
                                float32=float32)
     n = len(sim.inputs)
-    zref = law.reference_positions([reference], n, period)[0]
-    dz = reference.derivatives(np.arange(n + law.horizon + 1) * period)[:, 1, :]
-    d0 = reference.derivatives(np.array([0.0, period]))
+    zref, zvel, ref0 = preview(law, reference, n, period)
 
-    def rows(name: str, values: np.ndarray, dims: str) -> str:
+    def rows(name: str, values: np.ndarray) -> str:
         v = np.asarray(values, float).ravel()
         if float32:  # exact hexadecimal floats of the float roundings
             body = ", ".join(float(x).hex() + "f" for x in v.astype(np.float32))
         else:
             body = ", ".join(float(x).hex() for x in v)
-        return f"static const {claw.real} {name}{dims} = {{{body}}};\n"
+        return f"static const {claw.real} {name}[{v.size}] = {{{body}}};\n"
 
-    data = (f"#define PIL_STEPS {n}\n"
-            + rows("pil_x0", np.asarray(sim.states)[0], "[SDTRACK_NX]")
-            + rows("pil_ref0", [*d0[0, 0], *d0[0, 1], *d0[1, 1]], "[6]")
-            + rows("pil_zref", np.stack([zref.real, zref.imag], -1), f"[{2 * zref.size}]")
-            + rows("pil_zvel", dz, f"[{dz.size}]"))
-    if workdir is None:
-        with tempfile.TemporaryDirectory(prefix="sdtrack-pil-") as tmp:
-            return _pil_build_and_run(Path(tmp), tools, claw, data, sim, law, timeout)
-    folder = Path(workdir)
-    folder.mkdir(parents=True, exist_ok=True)
-    return _pil_build_and_run(folder, tools, claw, data, sim, law, timeout)
+    data = (f"#define PIL_STEPS {n}\n" + rows("pil_x0", np.asarray(sim.states)[0])
+            + rows("pil_ref0", ref0) + rows("pil_zref", zref) + rows("pil_zvel", zvel))
+    from sdtrack.deploy.sil import folder_for
+
+    with folder_for(workdir, "sdtrack-pil-") as folder:
+        return _pil_build_and_run(folder, tools, claw, data, sim, law, timeout)
 
 
 def double_routines(tools: dict[str, str], elf: Path) -> tuple[str, ...]:
@@ -614,63 +589,29 @@ def double_routines(tools: dict[str, str], elf: Path) -> tuple[str, ...]:
 
 
 def _pil_build_and_run(folder, tools, claw, data, sim, law, timeout) -> PredictivePilResult:
-    from sdtrack.deploy.pil import (
-        CROSS_GCC,
-        INSTRUCTIONS_PER_TICK,
-        QEMU,
-        QEMU_ARGS,
-        TARGET_FLAGS,
-        _flash,
-        _ram,
-        _stack_depth,
-    )
-    from sdtrack.engine.compiler import STRICT_FLAGS, ToolchainError, harness_file, run_tool
+    from sdtrack.deploy.pil import INSTRUCTIONS_PER_TICK, TARGET_FLAGS, build_and_run
+    from sdtrack.engine.compiler import ToolchainError
 
     single = claw.real == "float"
-    target = (*TARGET_FLAGS, *(FPU_FLAGS if single else ()))
-    startup = "pil_startup_fpu.c" if single else "pil_startup.c"
-    claw.write(folder)
-    for name in ("pil_predictive_main.c", "pil_startup.c", "pil_startup_fpu.c",
-                 "pil_cortex_m4.ld"):
-        (folder / name).write_text(harness_file(name), encoding="utf-8")
-    (folder / "pil_data.h").write_text(data, encoding="utf-8")
-    gcc = tools[CROSS_GCC]
-    harness = [gcc, *target, "-std=gnu99", "-Wall", "-ffunction-sections", "-c"]
-    run_tool([gcc, *target, *STRICT_FLAGS, *(FLOAT32_FLAGS if single else ()),
-              "-DSDTRACK_PLANT_STEP", "-ffunction-sections", "-fstack-usage",
-              "-fcallgraph-info=su", "-c", "sdtrack_law.c", "-o", "sdtrack_law.o"],
-             "cross-compiling the generated C", folder)
-    run_tool([*harness, startup, "-o", "pil_startup.o"], "cross-compiling the start-up",
-             folder)
-    run_tool([*harness, "-DSDTRACK_PLANT_STEP", "pil_predictive_main.c", "-o", "pil_main.o"],
-             "cross-compiling the PIL program", folder)
-    run_tool([*harness, "-DSDTRACK_PLANT_STEP", "-DPIL_NO_LAW", "pil_predictive_main.c", "-o",
-              "pil_stub.o"], "cross-compiling the PIL baseline", folder)
-    link = [gcc, *target, "--specs=rdimon.specs", "-T", "pil_cortex_m4.ld",
-            "-Wl,--gc-sections"]
-    run_tool([*link, "pil_startup.o", "pil_main.o", "sdtrack_law.o", "-o", "pil.elf", "-lm"],
-             "linking the PIL image", folder)
-    run_tool([*link, "pil_startup.o", "pil_stub.o", "-o", "pil_stub.elf", "-lm"],
-             "linking the PIL baseline", folder)
-    flash = _flash(tools, folder / "pil.elf") - _flash(tools, folder / "pil_stub.elf")
-    static = _ram(tools, folder / "sdtrack_law.o")
-    stack = _stack_depth((folder / "sdtrack_law.ci").read_text(encoding="utf-8"))
-    out = run_tool([tools[QEMU], *QEMU_ARGS, "-kernel", "pil.elf"], "running the emulator",
-                   folder, timeout=timeout).stdout
+    img = build_and_run(folder, tools, claw, data, "pil_predictive_main.c", timeout,
+                        target=(*TARGET_FLAGS, *(FPU_FLAGS if single else ())),
+                        startup="pil_startup_fpu.c" if single else "pil_startup.c",
+                        law_flags=FLOAT32_FLAGS if single else (),
+                        defines=("-DSDTRACK_PLANT_STEP",), libs=("-lm",))
     word = ">f4" if single else ">f8"
 
     def read(tag: str) -> np.ndarray:
-        bits = [m.group(1).split() for m in re.finditer(rf"^{tag} \d+ (.+)$", out, re.M)]
+        bits = [m.group(1).split() for m in re.finditer(rf"^{tag} \d+ (.+)$", img.out, re.M)]
         return np.array([[float(np.frombuffer(bytes.fromhex(b), word)[0]) for b in row]
                          for row in bits])
 
     got, states = read("u"), read("x")
     if got.shape != np.shape(sim.inputs) or states.shape != np.shape(sim.states):
         raise ToolchainError(f"the emulated program printed {len(got)} of {len(sim.inputs)} "
-                             f"steps: {out.strip().splitlines()[-1:]}")
-    ticks = int(re.search(r"^ticks (\d+)", out, re.M).group(1))
-    state = int(re.search(r"^state (\d+)", out, re.M).group(1))
+                             f"steps: {img.out.strip().splitlines()[-1:]}")
     return PredictivePilResult(got, np.asarray(sim.inputs), states, np.asarray(sim.states),
-                               tuple(sim.plant.input_names), flash, state, static, stack,
-                               ticks * INSTRUCTIONS_PER_TICK / len(got), law.horizon, claw,
-                               claw.real, double_routines(tools, folder / "pil.elf"))
+                               tuple(sim.plant.input_names), img.flash_bytes,
+                               img.value("state"), img.static_ram_bytes, img.stack_bytes,
+                               img.value("ticks") * INSTRUCTIONS_PER_TICK / len(got),
+                               law.horizon, claw, claw.real,
+                               double_routines(tools, folder / "pil.elf"))

@@ -1,19 +1,27 @@
-"""Software in the loop: the generated C, compiled on the host, in closed loop with the plant.
+"""Software in the loop: the one loop with the deliverable ``sdtrack_law.c`` compiled in.
 
-:func:`run_sil` generates the law's C (:func:`sdtrack.deploy.generate`), compiles it with
-the strict flags (:mod:`sdtrack.engine.compiler`) into a shared library, and runs it through
-ctypes against sdtrack's plant (the same compiled hold step the simulation uses) for the
-whole horizon. It compares every output with the Python simulation of the same scenario:
-in LSBs of each input's type in fixed point (target: 0 at every step), as a relative error
-in floating point.
+:func:`run_sil` generates the law's C (:func:`sdtrack.deploy.generate`), compiles it as it
+is shipped, with the strict flags (:mod:`sdtrack.engine.compiler`), and links it as the law
+of the simulation's one C loop, ``engine/c/loop.c`` (the law unit ``deploy/c/sil_law.c``:
+the deliverable's API on one lane), with the plant's exact hold step. The loop, not a copy
+of it, supplies the sampler, the saturation, the hold and every timing rule (sample
+instants, the hold split at the actuation, skipped and aborted steps, lost samples and
+actuator messages). It compares every output with :func:`sdtrack.run.simulate.simulate` of
+the same scenario: in LSBs of each input's type in fixed point (target: 0 at every step,
+and the same overflow counts), as a relative error in floating point. The loop also
+records what the law read and wrote at each step (:class:`LawRecord`), raw in fixed point:
+what PIL sends the board and expects back (:mod:`sdtrack.deploy.pil`).
 """
 
 from __future__ import annotations
 
 import csv
 import ctypes
+import hashlib
 import io
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,8 +29,33 @@ from typing import Any
 import numpy as np
 
 from sdtrack.deploy.law import CLaw, generate
-from sdtrack.engine.compiler import compile_shared, load_library
 from sdtrack.run.results import atomic_write_text
+
+
+@dataclass(frozen=True)
+class LawRecord:
+    """The raw values a fixed-point law read and wrote at each step of the loop (the board's
+    ``sdtrack_step`` arguments), as the loop called it.
+
+    Attributes
+    ----------
+    y : array (N, n)
+        The sample the law read (the previous one where a sample was lost).
+    ref : array (N, 2, nder, 2)
+        The reference samples at ``t_k`` and ``t_{k+1}``.
+    ti : array (N, n_ti) or None
+        The timestamps of a timestamp-aware law (``sdtrack_set_timestamps``).
+    u : array (N, p)
+        The law's outputs, before the saturation.
+    run : array (N,) of bool
+        Whether the loop kept the step (False: an aborted or skipped overrun's).
+    """
+
+    y: np.ndarray
+    ref: np.ndarray
+    ti: np.ndarray | None
+    u: np.ndarray
+    run: np.ndarray
 
 
 @dataclass
@@ -42,6 +75,10 @@ class SilResult:
         Total overflow count per signal, C and simulation (fixed point).
     claw : CLaw
         The generated code.
+    record : LawRecord or None
+        What the law read and wrote at each step (fixed point).
+    sample_states_c : array (N+1, n) or None
+        The C loop's states at the actual sample instants (under timing).
     """
 
     times: np.ndarray
@@ -54,6 +91,8 @@ class SilResult:
     claw: CLaw
     overflows_c: dict[str, int] = field(default_factory=dict)
     overflows_sim: dict[str, int] = field(default_factory=dict)
+    record: LawRecord | None = None
+    sample_states_c: np.ndarray | None = None
 
     @property
     def fixed(self) -> bool:
@@ -117,197 +156,185 @@ def run_sil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
             plant: Any, arithmetic: Any = None, float32: bool = False,
             workdir: str | Path | None = None, title: str = "",
             timing: Any = None, input_limits: Any = None) -> SilResult:
-    """Run the generated C of ``controller`` in closed loop and compare it with
+    """Run the generated C of ``controller`` in the one loop and compare it with
     :func:`sdtrack.run.simulate.simulate` of the same arguments.
 
     Parameters
     ----------
     controller, reference, x0, period, t_end, plant, arithmetic, timing, input_limits
-        As for :func:`sdtrack.run.simulate.simulate` (one loop, scalar gains; the plant gets
-        ``clip(U_k, -L, L)``, as the simulation's saturation). With ``timing``
-        the loop follows the same draws (:mod:`sdtrack.run.timing`): sample instants, the hold
-        split at the actuation, skipped or aborted steps (the C state is restored, as the
-        simulation discards it), lost samples and actuator messages; a timestamp-aware law
-        gets the step's timestamps through ``sdtrack_set_timestamps``.
+        As for :func:`sdtrack.run.simulate.simulate` (one loop, scalar gains). With
+        ``timing`` the loop follows the simulation's draws (:mod:`sdtrack.run.timing`); a
+        timestamp-aware law gets the step's timestamps through ``sdtrack_set_timestamps``.
     float32 : bool
         Generate ``float`` C (floating-point laws only).
     workdir : path, optional
         Where the C and the library are written (default: a temporary folder, removed).
     """
+    from sdtrack.laws.predictive import PredictiveSD
     from sdtrack.laws.registry import require
     from sdtrack.run.simulate import simulate
+    from sdtrack.run.timing import perfect_table
 
     require(controller, "sil")
-    from sdtrack.laws.predictive import PredictiveSD
+    predictive = isinstance(controller, PredictiveSD)  # not traced: its solver's own C text
+    if predictive:
+        from sdtrack.deploy.predictive import generate_predictive, sil_loop, sil_refusal
 
-    if isinstance(controller, PredictiveSD):  # not traced: its solver's own C text
-        from sdtrack.deploy.predictive import run_predictive_sil
-
-        return run_predictive_sil(controller, reference, x0, period, t_end, plant=plant,
-                                  input_limits=input_limits, timing=timing, workdir=workdir,
-                                  title=title, float32=float32)
+        sil_refusal(controller, timing)
+        claw = generate_predictive(controller, period, title=title, input_limits=input_limits,
+                                   float32=float32)
+    else:
+        claw = generate(controller, plant, period, arithmetic, float32=float32, title=title)
     sim = simulate(controller, reference, x0, period, t_end, plant=plant,
                    arithmetic=arithmetic, timing=timing, input_limits=input_limits)
-    limits = (np.full(len(plant.input_names), np.inf) if input_limits is None
-              else np.broadcast_to(np.asarray(input_limits, dtype=float),
-                                   (len(plant.input_names),)))
-    claw = generate(controller, plant, period, arithmetic, float32=float32, title=title)
-    table = None
-    if timing is not None and not timing.perfect:
-        table = timing.table(float(period), len(sim.times) - 1, 1)[0]
+    n_steps, table = len(sim.times) - 1, None  # the nominal loop, unless the simulation's
+    if timing is not None and not timing.perfect:  # loop follows a table: the draw, or
+        table = timing.table(float(period), n_steps, 1)
+    elif not predictive and claw.timing_leaves:  # perfect timing for a timestamp-aware law
+        table = perfect_table(float(period), n_steps)
+    with folder_for(workdir, "sdtrack-sil-") as folder:
+        return (sil_loop if predictive else _compare)(claw, folder, sim, controller, plant,
+                                                      reference, period, table, input_limits)
+
+
+@contextmanager
+def folder_for(workdir: str | Path | None, prefix: str) -> Iterator[Path]:
+    """``workdir`` (created if need be), or a temporary folder removed afterwards."""
     if workdir is None:
-        with tempfile.TemporaryDirectory(prefix="sdtrack-sil-") as tmp:
-            return _closed_loop(claw, Path(tmp), sim, plant, reference, period, table,
-                                limits)
+        with tempfile.TemporaryDirectory(prefix=prefix) as tmp:
+            yield Path(tmp)
+        return
     folder = Path(workdir)
     folder.mkdir(parents=True, exist_ok=True)
-    return _closed_loop(claw, folder, sim, plant, reference, period, table, limits)
+    yield folder
 
 
-class _Board:
-    """The compiled law through ctypes: the step on a sample, state saved and restored."""
-
-    def __init__(self, claw: CLaw, folder: Path, period: float, n_steps: int) -> None:
-        from sdtrack.ir.columns import COLUMNS
-        from sdtrack.run.timing import perfect_table
-
-        claw.write(folder)
-        self.lib = lib = load_library(compile_shared(folder))
-        self.state = ctypes.create_string_buffer(lib.sdtrack_sil_state_size())
-        lib.sdtrack_init(self.state)
-        self.claw = claw
-        dbl = ctypes.POINTER(ctypes.c_double)
-        self.y = np.empty(claw.n_states)
-        self.r = np.empty((2, claw.n_der, 2))
-        self.u = np.empty(claw.n_inputs)
-        self.ti = np.empty(max(len(claw.timing_leaves), 1))
-        self.ptr = [a.ctypes.data_as(dbl) for a in (self.y, self.r, self.u, self.ti)]
-        self.cols = [COLUMNS.index(c) for c in claw.timing_leaves]
-        if self.cols:
-            lib.sdtrack_set_timestamps.argtypes = [ctypes.c_void_p, dbl]
-        self.perfect = perfect_table(float(period), n_steps)[0]
-        self.off = lib.sdtrack_sil_overflows_offset()
-
-    def step(self, y, r_now, r_next, row) -> np.ndarray:
-        """U_k of the law on this sample (``row``: the step's timing row, None: perfect)."""
-        self.y[:] = y
-        self.r[0], self.r[1] = r_now, r_next
-        if self.cols:
-            self.ti[:len(self.cols)] = row[self.cols]
-            self.lib.sdtrack_set_timestamps(self.state, self.ptr[3])
-        self.lib.sdtrack_step_f64(self.state, self.ptr[0], self.ptr[1], self.ptr[2])
-        return self.u.copy()
-
-    def discard_since(self, saved: bytes) -> None:
-        """Restore the law's state to ``saved``, keeping the overflow counts (the simulation
-        counts the saturations of a discarded step too)."""
-        n = 4 * len(self.claw.signals) if self.claw.fixed else 0
-        counts = self.state.raw[self.off:self.off + n]
-        ctypes.memmove(self.state, saved, len(saved))
-        if n:
-            ctypes.memmove(ctypes.addressof(self.state) + self.off, counts, n)
-
-    def counts(self) -> np.ndarray:
-        n = len(self.claw.signals)
-        return np.frombuffer(self.state.raw[self.off:self.off + 4 * n], dtype=np.uint32)
-
-
-def _closed_loop(claw, folder, sim, plant, reference, period, table, limits) -> SilResult:
-    from sdtrack.engine.run import reference_hold
+def _compare(claw, folder, sim, controller, plant, reference, period, table,
+             input_limits) -> SilResult:
+    from sdtrack.deploy.law import engine_law
+    from sdtrack.engine.c_fixed import scalar_hold
+    from sdtrack.engine.c_lanes import loop_defines
+    from sdtrack.ir.columns import COLUMNS
+    from sdtrack.ir.program import trace_loop
     from sdtrack.run.simulate import reference_grid
 
+    lp = trace_loop(engine_law(controller, plant), plant, fixed=claw.fixed)
+    kernel = sil_kernel_source(scalar_hold(lp.hold, lp.hold_params, lp.n_states, lp.n_inputs),
+                               loop_defines(lp, "double", "double"),
+                               tuple(COLUMNS.index(c) for c in claw.timing_leaves),
+                               tuple(t.lsb for t in claw.input_types))
     times = sim.times
-    n_steps = len(times) - 1
-    board = _Board(claw, folder, period, n_steps)
-    ref = np.ascontiguousarray(reference_grid([reference], times)[0, :, :claw.n_der, :])
-    hold = reference_hold(plant)
-    x0 = np.array(sim.states[0], dtype=float)
-    if table is None:
-        states, inputs = _nominal(board, hold, x0, ref, period, n_steps, limits)
-    else:
-        states, inputs = _timed(board, hold, x0, ref, period, n_steps, table, limits)
-    lsb = None
+    n_steps, n_ti = len(times) - 1, len(claw.timing_leaves)
+    rec = {"y": np.zeros((n_steps, lp.n_measured)),
+           "ref": np.zeros((n_steps, 2, claw.n_der, 2)),
+           "ti": np.zeros((n_steps, max(n_ti, 1))), "u": np.zeros((n_steps, lp.n_inputs)),
+           "run": np.zeros(n_steps)}
+    ctx = SilContext(*(rec[k].ctypes.data for k in ("y", "ref", "ti", "u", "run")))
+    hp = np.array([v for _, v in lp.hold_params] or [0.0])
+    states, inputs, xs, counts = call_loop(
+        build_loop(claw, folder, kernel), np.asarray(sim.states[0]),
+        reference_grid([reference], times)[0].reshape(-1, 8), input_limits, lp.n_inputs,
+        period, table, hp, len(claw.signals), ctx)
+    lsb, record = None, None
     over_c: dict[str, int] = {}
     over_sim: dict[str, int] = {}
     if claw.fixed:
+        record = LawRecord(*(rec[k].astype(np.int64) for k in ("y", "ref")),
+                           rec["ti"].astype(np.int64) if n_ti else None,
+                           rec["u"].astype(np.int64), rec["run"] > 0.5)
         lsb = np.array([t.lsb for t in claw.input_types])
-        over_c = {s: int(c) for s, c in zip(claw.signals, board.counts(), strict=True)}
+        over_c = {s: int(c) for s, c in zip(claw.signals, counts, strict=True)}
         over_sim = {s: int(np.sum(sim.overflow_counts.get(s, 0))) for s in claw.signals}
     return SilResult(times, inputs, np.asarray(sim.inputs), states, np.asarray(sim.states),
-                     tuple(plant.input_names), lsb, claw, over_c, over_sim)
+                     tuple(plant.input_names), lsb, claw, over_c, over_sim, record,
+                     None if table is None else xs)
 
 
-def _clip(u: np.ndarray, limits: np.ndarray) -> np.ndarray:
-    """The actuator saturation, as ``array_math.clip`` (NaN passes)."""
-    m = np.where(-limits > u, -limits, u)
-    return np.where(limits < m, limits, m)
+def sil_kernel_source(hold: list[str], defines: list[str], ti_columns: tuple[int, ...] = (),
+                      lsb: tuple[float, ...] = ()) -> str:
+    """The C of a SIL loop: the plant's ``hold``, the one loop's sizes (``defines``), the
+    deliverable as its law (``deploy/c/sil_law.c`` on its header, with the timing table's
+    column of each timestamp and, in fixed point, each output's LSB) and
+    ``sdtrack_kernel``."""
+    from sdtrack import __version__
+    from sdtrack.engine.c_fixed import LANE_HOLD
+    from sdtrack.engine.c_lanes import export_lines, unit_begin, unit_end
+
+    cols = ", ".join(str(c) for c in ti_columns)
+    values = ", ".join(repr(float(v)) for v in lsb)
+    lines = [f"/* Generated by sdtrack {__version__}: SIL, the one loop with the deliverable "
+             "sdtrack_law.c as its law. */",
+             "#include <math.h>", "#include <stdint.h>", "#include <string.h>", "",
+             '#include "sdtrack_law.h"', "", *hold, "", *defines, *unit_begin(1),
+             *([f"#define SIL_TI_COLUMNS {{{cols}}}"] if cols else []),
+             *([f"static const double sil_lsb[N_U] = {{{values}}};"] if lsb else []),
+             '#include "sil_law.c"', "", *LANE_HOLD, *unit_end(), *export_lines((1,))]
+    return "\n".join(lines) + "\n"
 
 
-def _nominal(board, hold, x, ref, period, n_steps, limits):
-    states = np.empty((n_steps + 1, len(x)))
-    inputs = np.empty((n_steps, board.claw.n_inputs))
-    states[0] = x
-    for k in range(n_steps):
-        u = _clip(board.step(x, ref[k], ref[k + 1], board.perfect[k]), limits)
-        inputs[k] = u
-        x = np.asarray(hold(tuple(x), tuple(u), float(period)), dtype=float)
-        states[k + 1] = x
-    return states, inputs
+def build_loop(claw: Any, folder: Path, kernel: str, files: dict[str, str] | None = None,
+               sources: tuple[str, ...] = (), law_flags: tuple[str, ...] = ()) -> Path:
+    """Write the deliverable, the SIL loop's C (``kernel``, ``deploy/c/sil_law.c``, the one
+    loop's files and ``files``) into ``folder`` and build them: ``sdtrack_law.c`` alone with
+    the strict flags (and ``law_flags``), as a board builds it, then the kernel (and the
+    translation units ``sources`` of ``files``) around it, into one shared library named by
+    its content (a process cannot load two libraries from one path)."""
+    from sdtrack.engine.c_build import PORTABLE_FLAGS, packaged_source
+    from sdtrack.engine.c_lanes import LOOP_FILES
+    from sdtrack.engine.compiler import HOST_FLAGS, STRICT_FLAGS, find_cc, harness_file, run_tool
+
+    claw.write(folder)
+    files = {**(files or {}), "kernel.c": kernel, "sil_law.c": harness_file("sil_law.c"),
+             **{name: packaged_source(name) for name in LOOP_FILES}}
+    for name, text in files.items():
+        (folder / name).write_text(text, encoding="utf-8")
+    cc = find_cc()
+    key = hashlib.sha256("".join([claw.header, claw.source, *law_flags,
+                                  *files.values()]).encode())
+    lib = folder / f"libsdtrack_sil_{key.hexdigest()[:16]}.so"
+    run_tool([*cc, *STRICT_FLAGS, *HOST_FLAGS, *law_flags, "-fPIC", "-c", "sdtrack_law.c",
+              "-o", "sdtrack_law.o"], "compiling the generated C", folder)
+    run_tool([*cc, *PORTABLE_FLAGS, "kernel.c", *sources, "sdtrack_law.o", "-o",
+              lib.name, "-lm"], "compiling the SIL loop", folder)
+    return lib
 
 
-def _timed(board, hold, x, ref, period, n_steps, tm, limits):
-    """The timed loop of :mod:`sdtrack.engine.codegen` (``_timed_lines``) around the C step,
-    on the same timing table: a second implementation of its event order."""
-    from sdtrack.ir.columns import COLUMNS
+def call_loop(lib: Path, x0: np.ndarray, ref: np.ndarray, input_limits: Any, p: int,
+              period: float, table: np.ndarray | None, hp: np.ndarray, n_signals: int,
+              ctx: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One loop of a SIL library (``sdtrack_kernel``, ``engine/c/loop_export.c``) from
+    ``x0`` on the reference rows ``ref (N+1, 8)``, its ``p`` inputs clipped to
+    ``input_limits`` (None: none), under ``table (1, N+1, columns)`` if given: the grid
+    states ``(N+1, n)``, the applied inputs ``(N, p)``, the states at the sample instants
+    (timed) and the ``n_signals`` counters."""
+    from sdtrack.engine.c_kernel import kernel_function
 
-    c = {name: j for j, name in enumerate(COLUMNS)}
-    period = float(period)  # as the table was built
-    states = np.empty((n_steps + 1, len(x)))
-    inputs = np.empty((n_steps, board.claw.n_inputs))
+    fn = kernel_function(lib)
+    n_steps, n = ref.shape[0] - 1, len(x0)
+    states = np.zeros((1, n_steps + 1, n))
+    states[0, 0] = x0
+    inputs = np.zeros((1, n_steps, p))
+    counts = np.zeros((1, max(n_signals, 1)), dtype=np.int64)
+    ref8 = np.ascontiguousarray(ref, dtype=np.float64)
+    par = np.zeros((1, 1))
+    hp = np.ascontiguousarray(hp, dtype=np.float64)
+    lim = np.ascontiguousarray(np.broadcast_to(
+        np.inf if input_limits is None else np.asarray(input_limits, dtype=float), (1, p)))
+    tm = np.ascontiguousarray(table, dtype=np.float64) if table is not None else np.zeros(1)
+    xs = np.zeros_like(states)
+    zero = np.zeros((1, 1, 2))
+    start = np.ascontiguousarray(states[:, 0])
+    fn(1, n_steps, start.ctypes.data, ref8.ctypes.data, 1, zero.ctypes.data,
+       par.ctypes.data, 1, hp.ctypes.data, lim.ctypes.data, 1, zero.ctypes.data, 0,
+       float(period), states.ctypes.data, inputs.ctypes.data, 1, zero.ctypes.data, 0, 0,
+       tm.ctypes.data, 1, int(table is not None), xs.ctypes.data, counts.ctypes.data,
+       ctypes.byref(ctx))
+    return states[0], inputs[0], xs[0], counts[0, :n_signals]
 
-    def h(x0, u, tau):
-        return np.asarray(hold(tuple(x0), tuple(u), float(tau)), dtype=float)
 
-    def clip(u):
-        return _clip(u, limits)
+class SilContext(ctypes.Structure):
+    """``sil_context`` of ``deploy/c/sil_law.c`` (the record, then the predictive law's
+    preview, which a traced law's C does not have)."""
 
-    states[0] = x
-    y = x.copy()
-    q = clip(board.step(y, ref[0], ref[1], tm[0]))  # the pending output
-    a = q.copy()  # the applied input: U_0 until the first actuation
-    glo = 1  # the next grid instant to write
-    for k in range(n_steps):
-        tk = tm[k]
-        if k > 0:
-            if tk[c["pre"]] > 0.5:
-                a = q
-            if tk[c["fresh"]] > 0.5:
-                y = x.copy()
-            saved = board.state.raw
-            u = board.step(y, ref[k], ref[k + 1], tk)
-            if tk[c["run"]] > 0.5:
-                q = clip(u)
-            else:
-                board.discard_since(saved)
-        xa, aa = x, a
-        x = h(x, a, tk[c["d1"]])
-        xb = x
-        if tk[c["apply"]] > 0.5:
-            a = q
-        x = h(x, a, tk[c["d2"]])
-
-        def segment(tau, tk=tk, xa=xa, aa=aa, xb=xb, a=a):
-            inb = tau >= tk[c["d1"]]
-            return h(xb if inb else xa, a if inb else aa, tau - tk[c["d1"]] if inb else tau)
-
-        # every grid instant g T before the next sample, s_{k+1} (the loop's own test)
-        while glo <= n_steps and (glo - k - 1) * period - tm[k + 1, c["offset"]] < 0.0:
-            states[glo] = segment((glo - k) * period - tk[c["offset"]])
-            glo += 1
-        inputs[k] = a
-    tf = 0.0 * tm[n_steps, c["offset"]]  # after the last sample: held instant to instant
-    for g in range(glo, n_steps + 1):
-        tau = (g - n_steps) * period - tm[n_steps, c["offset"]]
-        x = states[g] = h(x, a, tau - tf)
-        tf = tau
-    return states, inputs
+    _fields_ = [(name, ctypes.c_void_p)
+                for name in ("y", "ref", "ti", "u", "run", "zref", "zvel", "ref0")]
