@@ -296,3 +296,21 @@ def test_a_predictive_scenario_with_a_truth_is_refused_with_the_registry_message
     with pytest.raises(ConfigError, match="does not support a truth plant"):
         parse_scenario({"name": "x", "period": T, "t_end": 0.3, "steady_state_from": 0.1,
                         "controller": {"kind": "predictive"}, "truth": {"lag": 0.01}})
+
+
+def test_sil_drives_the_truth_with_the_generated_c():
+    """The generated C (fixed point) in the one loop on a lagged truth: 0 LSB and the same
+    overflow counts as the simulation on that truth."""
+    from sdtrack.deploy.sil import run_sil
+    from sdtrack.engine.compiler import ToolchainError, find_cc
+    from sdtrack.experiments.paper import paper_type_table
+
+    try:
+        find_cc()
+    except ToolchainError:
+        pytest.skip("no C compiler")
+    truth = perturb(Unicycle(), lag=0.01, bias={"x4": 0.3})
+    res = run_sil(CTHold(delay=1), REF, X0, T, 1.2, plant=Unicycle(), truth=truth,
+                  arithmetic=FixedPoint(paper_type_table("cthold")))
+    assert res.bit_true
+    assert res.states_c.shape[-1] == 6

@@ -21,15 +21,10 @@ FLOAT32_SIL_TOLERANCE = 1e-3
 paper scenario: 2e-4)."""
 
 
-def _digital(scenario: Path, command: str = "codegen"):
+def _digital(scenario: Path):
     from sdtrack.config.scenario import digital_run, load_scenario
 
-    sc = load_scenario(scenario)
-    if sc.truth is not None and command in ("sil", "pil"):
-        raise ParameterError(f"{scenario}: sdtrack {command} closes the loop on the law's "
-                             "model; a [truth] table is run by sdtrack simulate (remove it "
-                             f"for {command})")
-    return digital_run(sc, scenario.parent)
+    return digital_run(load_scenario(scenario), scenario.parent)
 
 
 def _check_empty(out: Path, force: bool) -> None:
@@ -98,7 +93,7 @@ def sil(
     try:
         check_output_dir(out)
         with _progress(3, f"sil {scenario.name}") as step:
-            run = _digital(scenario, "sil")
+            run = _digital(scenario)
             require(run.controller, "sil")
             find_cc()
             if float32 and run.arithmetic is not None:
@@ -107,7 +102,8 @@ def sil(
             step(f"scenario {run.name}")
             res = run_sil(run.controller, run.reference, run.x0, run.period, run.t_end,
                           plant=run.plant, arithmetic=run.arithmetic, float32=float32,
-                          title=run.name, timing=run.timing, input_limits=run.input_limits)
+                          title=run.name, timing=run.timing, input_limits=run.input_limits,
+                          truth=run.truth)
             step("compiled the C and ran it in closed loop")
             name = f"{run.name}.sil.csv"
             with staged_output(out) as stage:
@@ -147,13 +143,14 @@ def pil(
     try:
         check_output_dir(out)
         with _progress(3, f"pil {scenario.name}") as step:
-            run = _digital(scenario, "pil")
+            run = _digital(scenario)
             require(run.controller, "pil")  # the law's refusal before the toolchain's
             cross_tools()
             step(f"scenario {run.name}")
             res = run_pil(run.controller, run.reference, run.x0, run.period, run.t_end,
                           plant=run.plant, arithmetic=run.arithmetic, title=run.name,
-                          input_limits=run.input_limits, timing=run.timing, float32=float32)
+                          input_limits=run.input_limits, timing=run.timing, float32=float32,
+                          truth=run.truth)
             step("cross-compiled the step and ran it under QEMU")
             name = f"{run.name}.pil.md"
             with staged_output(out) as stage:

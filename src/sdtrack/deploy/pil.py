@@ -168,7 +168,7 @@ def _stack_depth(ci: str, root: str = "sdtrack_step") -> int:
 def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: float, *,
             plant: Any, arithmetic: Any, workdir: str | Path | None = None,
             title: str = "", timeout: float = 120.0, input_limits: Any = None,
-            timing: Any = None, float32: bool = False) -> PilResult:
+            timing: Any = None, float32: bool = False, truth: Any = None) -> PilResult:
     """Replay what the law read in the one loop through the generated integer step on QEMU.
 
     The loop is SIL's (:func:`sdtrack.deploy.sil.run_sil`: the same deliverable compiled in,
@@ -196,6 +196,8 @@ def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
     require(controller, "pil")
     from sdtrack.laws.predictive import PredictiveSD
 
+    if isinstance(controller, PredictiveSD) and truth is not None:
+        require(controller, "truth")
     if isinstance(controller, PredictiveSD):  # not traced: its solver's own C text
         from sdtrack.deploy.predictive import run_predictive_pil
 
@@ -218,7 +220,7 @@ def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
     with folder_for(workdir, "sdtrack-pil-") as folder:
         sil = run_sil(controller, reference, x0, period, t_end, plant=plant,
                       arithmetic=arithmetic, input_limits=input_limits, timing=timing,
-                      title=title, workdir=folder / "sil")
+                      title=title, workdir=folder / "sil", truth=truth)
         rec = sil.record
         # The ADC and the reference quantizer run on the host (sdtrack_quantize in the
         # loop): the target counts what the integer step itself saturates.

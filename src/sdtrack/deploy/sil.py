@@ -155,7 +155,7 @@ class SilResult:
 def run_sil(controller: Any, reference: Any, x0: Any, period: float, t_end: float, *,
             plant: Any, arithmetic: Any = None, float32: bool = False,
             workdir: str | Path | None = None, title: str = "",
-            timing: Any = None, input_limits: Any = None) -> SilResult:
+            timing: Any = None, input_limits: Any = None, truth: Any = None) -> SilResult:
     """Run the generated C of ``controller`` in the one loop and compare it with
     :func:`sdtrack.run.simulate.simulate` of the same arguments.
 
@@ -167,6 +167,9 @@ def run_sil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
         timestamp-aware law gets the step's timestamps through ``sdtrack_set_timestamps``.
     float32 : bool
         Generate ``float`` C (floating-point laws only).
+    truth : plant or Truth, optional
+        The vehicle the loop integrates apart from the law's model, as for
+        :func:`~sdtrack.run.simulate.simulate`: the generated C then drives the truth.
     workdir : path, optional
         Where the C and the library are written (default: a temporary folder, removed).
     """
@@ -186,15 +189,19 @@ def run_sil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
     else:
         claw = generate(controller, plant, period, arithmetic, float32=float32, title=title)
     sim = simulate(controller, reference, x0, period, t_end, plant=plant,
-                   arithmetic=arithmetic, timing=timing, input_limits=input_limits)
+                   arithmetic=arithmetic, timing=timing, input_limits=input_limits,
+                   truth=truth)  # a truth the law cannot run is refused here
     n_steps, table = len(sim.times) - 1, None  # the nominal loop, unless the simulation's
     if timing is not None and not timing.perfect:  # loop follows a table: the draw, or
         table = timing.table(float(period), n_steps, 1)
     elif not predictive and claw.timing_leaves:  # perfect timing for a timestamp-aware law
         table = perfect_table(float(period), n_steps)
     with folder_for(workdir, "sdtrack-sil-") as folder:
-        return (sil_loop if predictive else _compare)(claw, folder, sim, controller, plant,
-                                                      reference, period, table, input_limits)
+        if predictive:
+            return sil_loop(claw, folder, sim, controller, plant, reference, period, table,
+                            input_limits)
+        return _compare(claw, folder, sim, controller, plant, reference, period, table,
+                        input_limits, truth)
 
 
 @contextmanager
@@ -210,15 +217,17 @@ def folder_for(workdir: str | Path | None, prefix: str) -> Iterator[Path]:
 
 
 def _compare(claw, folder, sim, controller, plant, reference, period, table,
-             input_limits) -> SilResult:
+             input_limits, truth=None) -> SilResult:
     from sdtrack.deploy.law import engine_law
     from sdtrack.engine.c_fixed import scalar_hold
     from sdtrack.engine.c_lanes import loop_defines
     from sdtrack.ir.columns import COLUMNS
     from sdtrack.ir.program import trace_loop
+    from sdtrack.model.truth import as_truth
     from sdtrack.run.simulate import reference_grid
 
-    lp = trace_loop(engine_law(controller, plant), plant, fixed=claw.fixed)
+    lp = trace_loop(engine_law(controller, plant), plant, fixed=claw.fixed,
+                    truth=as_truth(plant, truth, period))
     kernel = sil_kernel_source(scalar_hold(lp.hold, lp.hold_params, lp.n_states, lp.n_inputs),
                                loop_defines(lp, "double", "double"),
                                tuple(COLUMNS.index(c) for c in claw.timing_leaves),
