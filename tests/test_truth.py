@@ -253,7 +253,8 @@ def test_the_predictive_law_refuses_a_truth_with_the_registry_message():
 
 
 def test_a_scenario_truth_table_is_the_truth_simulate_gets(tmp_path):
-    """examples/truth_lag.toml through the CLI writes the metrics of simulate(truth=...)."""
+    """examples/truth_observer.toml through the CLI writes the metrics of simulate(truth=...),
+    and the numbers its comment quotes: 0.059 m with the observer, 0.88 m without."""
     import csv
     from pathlib import Path
 
@@ -261,16 +262,18 @@ def test_a_scenario_truth_table_is_the_truth_simulate_gets(tmp_path):
 
     from sdtrack.cli.main import app
 
-    example = Path(__file__).parent.parent / "examples" / "truth_lag.toml"
+    example = Path(__file__).parent.parent / "examples" / "truth_observer.toml"
     r = CliRunner().invoke(app, ["simulate", str(example), "--out", str(tmp_path)])
     assert r.exit_code == 0, r.output
     rows = list(csv.DictReader(open(next(tmp_path.glob("*.metrics.csv")))))
-    ours = simulate(EstimatorPredictor(estimator="rk4"), REF, X0, T, 7.98,
-                    truth=perturb(Unicycle(), lag=0.01, bias={"x4": 0.5}))
-    expected = ours.metrics(4.0)["max_error_after_2s_m"]
-    assert float(rows[0]["max_error_after_2s_m"]) == pytest.approx(float(expected), rel=1e-12)
-    nominal = simulate(EstimatorPredictor(estimator="rk4"), REF, X0, T, 7.98).metrics(4.0)
-    assert float(expected) > 5 * float(nominal["max_error_after_2s_m"])  # the truth acts
+    truth = perturb(Unicycle(), bias={"x3": 5.0, "x4": 0.5})
+    ours = simulate(EstimatorPredictor(estimator="rk4", observer="constant"), REF, X0, T, 7.98,
+                    truth=truth)
+    expected = float(ours.metrics(4.0)["max_error_after_2s_m"])
+    assert float(rows[0]["max_error_after_2s_m"]) == pytest.approx(expected, rel=1e-12)
+    assert round(expected, 3) == 0.059
+    without = simulate(EstimatorPredictor(estimator="rk4"), REF, X0, T, 7.98, truth=truth)
+    assert round(float(without.metrics(4.0)["max_error_after_2s_m"]), 2) == 0.88
 
 
 @pytest.mark.parametrize("truth, message", [

@@ -137,6 +137,13 @@ class ControllerConfig(_Model):
     lost_samples: Literal["stale", "predict"] | None = Field(
         None, description="sd and predictive: on a lost sample read the stale one, or "
         "predict from the estimate (default: predict with timestamps, else stale)")
+    observer: Literal["constant", "ramp"] | None = Field(
+        None, description="sd on the unicycle: the causal input-disturbance observer "
+        "(sdtrack.laws.observer)")
+    observer_gain: (Annotated[float, Field(strict=True, gt=0, le=1, allow_inf_nan=False)]
+                    | list[Annotated[float, Field(strict=True, gt=0, le=1,
+                                                  allow_inf_nan=False)]]) = Field(
+        1.0, description="the observer's gain in (0, 1], one or one per input")
 
     @field_validator("nodes", mode="before")
     @classmethod
@@ -233,6 +240,9 @@ class Scenario(_Model):
                              "plants other than the unicycle (whose law (32) is exact)")
         if c.kind != "sd" and c.timestamps:
             raise ValueError(f"controller.timestamps applies to the sd law, not to {c.kind!r}")
+        if c.observer is not None and (c.kind != "sd" or self.plant != "unicycle"):
+            raise ValueError("controller.observer applies to the sd law on the unicycle "
+                             f"(plant = 'unicycle'), not to {c.kind!r} on {self.plant!r}")
         if c.kind not in ("sd", "predictive") and c.lost_samples is not None:
             raise ValueError(f"controller.lost_samples applies to the sd and predictive laws, "
                              f"not to {c.kind!r}")
@@ -382,7 +392,8 @@ def scenario_law(sc: Scenario, plant: Any) -> Any:
             raise ParameterError(f"controller.nodes applies to the general SD law on plants "
                                  f"other than the unicycle ({plant.name!r} here: its law (32) "
                                  "is exact)")
-        return (EstimatorPredictor(c.k1, c.k2, c.estimator, c.timestamps, c.lost_samples)
+        return (EstimatorPredictor(c.k1, c.k2, c.estimator, c.timestamps, c.lost_samples,
+                                   c.observer, c.observer_gain)
                 if c.kind == "sd" else CTHold(c.k1, c.k2, c.delay))
     gains = c.gains or (None if plant.flat_order != 2 else [c.k2, c.k1])
     return (FlatEstimatorPredictor(gains=gains, estimator=c.estimator, nodes=c.nodes,

@@ -1,7 +1,7 @@
 """The ``[truth]`` table of scenario and sweep files: the simulated vehicle apart from the
 law's model (:mod:`sdtrack.model.truth`), validated at the boundary.
 
-Example (``examples/truth_lag.toml``)::
+Example (``examples/truth_observer.toml`` has a biased one)::
 
     [truth]                # the scenario's plant, perturbed; the law keeps its model
     lag = 0.01             # first-order actuators on every input, tau = 10 ms (or by input:

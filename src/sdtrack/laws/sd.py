@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from sdtrack.laws import observer as obs
 from sdtrack.laws import timestamps as ts
 from sdtrack.laws.contract import DigitalController, gain_array
 from sdtrack.laws.registry import require_plant
@@ -100,6 +101,14 @@ class EstimatorPredictor(DigitalController):
         estimate ``x_hat_k`` instead, so that the next estimate predicts from it. Default:
         ``"predict"`` with ``timestamps``, else ``"stale"``. With ``"predict"`` the state is
         ``(m_{k-1}, U_{k-1})``, ``m`` the sample or, where it was lost, the estimate.
+    observer : {None, "constant", "ramp"}
+        A causal input-disturbance observer (:mod:`sdtrack.laws.observer`): the law
+        measures, from the residual of its own last estimate, the mean disturbance on each
+        input over the last period, and compensates it (a constant or a linearly
+        extrapolated model). Default None: the law as written.
+    observer_gain : float or (float, float)
+        The observer's gain per input, in (0, 1] (1: the last measurement; smaller: a
+        low-pass filter of the measurements).
     """
 
     name = "sd"
@@ -121,16 +130,20 @@ class EstimatorPredictor(DigitalController):
         "heading_change": "wrap(atan2(t) - atan2(e)) (32)",
         "u1": "U_k1 = (|t| - |e|) / T (32)",
         "u2": "U_k2 = wrap(atan2(t) - atan2(e)) / T (32)",
+        **obs.EQUATIONS,
     }
 
     def __init__(self, k1: Any = 14.0, k2: Any = 100.0, estimator: str | Estimator = "rk4",
-                 timestamps: bool = False, lost_samples: str | None = None):
+                 timestamps: bool = False, lost_samples: str | None = None,
+                 observer: str | None = None, observer_gain: Any = 1.0):
         self.k1 = gain_array("k1", k1)
         self.k2 = gain_array("k2", k2)
         self.estimator = get_estimator(estimator)
         self.timestamps, self.predict_lost = ts.timing_options(timestamps, lost_samples)
+        self.observer = obs.check_observer(observer, observer_gain, self.estimator,
+                                           self.timestamps, self.predict_lost, 2)
         self.param_names = ("period", "inv_period", "phi21", "phi22") + (
-            ("k1", "k2") if timestamps else ())
+            ("k1", "k2") if timestamps else ()) + obs.param_names(self.observer)
         self.timing_inputs = ts.timing_inputs(self.timestamps, self.predict_lost)
         if timestamps:
             self.name = "sd_ts"
@@ -138,7 +151,7 @@ class EstimatorPredictor(DigitalController):
     @property
     def structure(self) -> tuple:
         return ("sd", self.estimator.structure, *self.timing_inputs,
-                *(("predict",) if self.predict_lost else ()))
+                *(("predict",) if self.predict_lost else ()), *obs.structure(self.observer))
 
     def gains(self) -> tuple[np.ndarray, ...]:
         return (self.k1, self.k2)
@@ -151,6 +164,7 @@ class EstimatorPredictor(DigitalController):
                "phi22": phi[..., 1, 1]}
         if self.timestamps:
             out.update(k1=self.k1, k2=self.k2)
+        out.update(obs.params(self.observer))
         return out
 
     def supports(self, plant: Any) -> None:
@@ -167,15 +181,22 @@ class EstimatorPredictor(DigitalController):
         return averaging_law(xp, xh, r_s, r_t, p, tuple(rows[1]), ts.inverse_remaining(xp, p))
 
     def init(self, xp, plant, y, ref_now, ref_next, p):
-        return ts.sd_init(self, xp, plant, y,
-                          lambda xh: self._control(xp, xh, ref_now, ref_next, p))
+        control = lambda xh: self._control(xp, xh, ref_now, ref_next, p)  # noqa: E731
+        if self.observer is not None:
+            return obs.observer_init(self.observer, xp, plant, y, control)
+        return ts.sd_init(self, xp, plant, y, control)
 
     def step(self, xp, plant, state, y, ref_now, ref_next, p):
-        return ts.sd_step(self, xp, plant, state, y, p,
-                          lambda xh: self._control(xp, xh, ref_now, ref_next, p))
+        control = lambda xh: self._control(xp, xh, ref_now, ref_next, p)  # noqa: E731
+        if self.observer is not None:
+            return obs.observer_step(self.observer, self.estimator, xp, plant, state, y, p,
+                                     control)
+        return ts.sd_step(self, xp, plant, state, y, p, control)
 
     def __repr__(self) -> str:
         extra = (", timestamps=True" if self.timestamps else "") + (
-            ", lost_samples='predict'" if self.predict_lost and not self.timestamps else "")
+            ", lost_samples='predict'" if self.predict_lost and not self.timestamps else "") + (
+            f", observer={self.observer.model!r}, observer_gain={self.observer.gain}"
+            if self.observer is not None else "")
         return (f"EstimatorPredictor(k1={self.k1}, k2={self.k2}, "
                 f"estimator={self.estimator.name!r}{extra})")
