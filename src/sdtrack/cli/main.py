@@ -229,9 +229,21 @@ def _simulate_scenario(sc: Any, base_dir: Path, out: Path,
                        step: Callable[[str], None]) -> tuple[dict, Any, str]:
     """The work of ``simulate``: the run, its metrics row and its files in ``out``
     (``step`` after each of the three)."""
+    from sdtrack.config.scenario import run_scenario
+
+    res = run_scenario(sc, base_dir)  # checks the plant, size, table first
+    step(f"simulated {sc.name}")
+    row, rel = _write_scenario(sc, res, out, step)
+    return row, res, rel
+
+
+def _write_scenario(sc: Any, res: Any, out: Path,
+                    step: Callable[[str], None]) -> tuple[dict, str]:
+    """The files of ``simulate`` for the run ``res`` of ``sc``: its CSV, metrics and figure in
+    ``out`` (``step`` after the metrics and after the files); returns the metrics row and
+    the CSV's name."""
     import matplotlib.pyplot as plt
 
-    from sdtrack.config.scenario import run_scenario
     from sdtrack.experiments.bound_store import BOUND_COLUMNS
     from sdtrack.experiments.tables import (
         METRICS_COLUMNS,
@@ -242,8 +254,6 @@ def _simulate_scenario(sc: Any, base_dir: Path, out: Path,
     from sdtrack.run.outdir import staged_output
     from sdtrack.run.plots import save_figure
 
-    res = run_scenario(sc, base_dir)  # checks the plant, size, table first
-    step(f"simulated {sc.name}")
     rel = f"{sc.name}.csv"
     extra = {"estimator": sc.controller.estimator} if sc.controller.kind == "sd" else {}
     if sc.controller.kind == "cthold":
@@ -273,7 +283,7 @@ def _simulate_scenario(sc: Any, base_dir: Path, out: Path,
         finally:
             plt.close(fig)
     step(f"wrote {sc.name}")
-    return row, res, rel
+    return row, rel
 
 
 @app.command()
