@@ -1,0 +1,215 @@
+"""One law, one step at a time: the loop's law and saturation for a caller that owns the loop.
+
+:func:`sdtrack.run.simulate.simulate` runs a law over a whole horizon inside the one loop.
+A controller on a robot (the ROS 2 node of :mod:`sdtrack.deploy.ros`) receives its samples
+one by one instead: :class:`LawStepper` runs the *same* emitted ``law_init`` / ``law_step``
+of the reference loop (:mod:`sdtrack.engine.codegen`, the module the reference engine runs,
+one loop: ``B = 1``) and the loop's saturation (:func:`sdtrack.engine.array_math.clip`),
+so each step gives the bits of the loop's step on the same sample, reference rows and timing
+row. No law, estimator, limit or timing rule is written here.
+
+What the loop does around the law is the caller's: the sample (and, for a lost one, the last
+sample again: the loop's lost-sample rule), the reference at ``t_k`` and ``t_{k+1}``, and for
+a law that reads timing leaves (the timestamp-aware SD law) the step's timing row
+(:func:`timing_row`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from sdtrack.engine.array_math import clip
+from sdtrack.engine.run import feed, kernel_module, parameter_matrix
+from sdtrack.errors import ParameterError
+from sdtrack.ir.columns import COLUMNS
+from sdtrack.ir.program import LoopProgram, trace_loop
+from sdtrack.laws.contract import ArrayLaw, DigitalController
+
+PREDICTIVE_REFUSAL = (
+    "the predictive law runs only inside the C loop (engine/c/predictive.c: its plan_start "
+    "and plan_step are the loop's law_init and law_step, with no entry of their own to call "
+    "one step at a time); run it with `sdtrack simulate`, or use kind = 'sd' (with "
+    "timestamps = true for the board's stamps), 'sd_steer' or 'cthold' on a robot")
+
+
+@dataclass(frozen=True)
+class StepInput:
+    """What one step of the law is given (one loop).
+
+    Attributes
+    ----------
+    y : array (n,)
+        The sample as the law reads it (the last fresh one on a lost sample).
+    ref_now, ref_next : array (4, m)
+        ``[z_d, z_d', z_d'', z_d''']`` at ``t_k`` and ``t_{k+1}``.
+    timing : array (len(COLUMNS),) or None
+        The step's timing row, for a law that reads timing leaves.
+    """
+
+    y: np.ndarray
+    ref_now: np.ndarray
+    ref_next: np.ndarray
+    timing: np.ndarray | None = None
+
+
+def timing_row(interval: float, remaining: float, fresh: bool, delay: float) -> np.ndarray:
+    """A timing row (:data:`sdtrack.ir.columns.COLUMNS`) with the four columns a
+    timestamp-aware law reads, as the board measures them.
+
+    Parameters
+    ----------
+    interval : float
+        Board time since the sample of the last step the law ran (s); ``T`` at ``k = 0``.
+    remaining : float
+        Board time from this sample to the next nominal instant, ``(k + 1) T - sigma_k`` (s).
+    fresh : bool
+        False for a lost (or rejected) sample: the law then reads the last one.
+    delay : float
+        Board time from the last step's sample to the write of its output (s); 0 at ``k = 0``.
+    """
+    row = np.zeros(len(COLUMNS))
+    row[COLUMNS.index("interval")] = interval
+    row[COLUMNS.index("remaining")] = remaining
+    row[COLUMNS.index("fresh")] = 1.0 if fresh else 0.0
+    row[COLUMNS.index("delay")] = delay
+    row[COLUMNS.index("run")] = 1.0
+    return row
+
+
+def engine_law(controller: Any, plant: Any) -> DigitalController:
+    """The traced law the loop runs for ``controller`` on ``plant`` (the general method's
+    traced form where the plant allows it), or a :class:`ParameterError` saying why it cannot
+    run one step at a time."""
+    from sdtrack.laws.predictive import PredictiveSD
+
+    if isinstance(controller, PredictiveSD):
+        raise ParameterError(PREDICTIVE_REFUSAL)
+    controller.supports(plant)
+    traced = getattr(controller, "traced", None)
+    law = traced(plant) if traced is not None else None
+    law = controller if law is None else law
+    if isinstance(law, ArrayLaw) or not isinstance(law, DigitalController):
+        from sdtrack.laws.registry import traced_refusal
+
+        why = traced_refusal(controller, plant) or "it is not traced on this plant"
+        raise ParameterError(f"{type(controller).__name__} on the plant {plant.name!r} runs on "
+                             f"numpy arrays over a whole horizon only, not one step at a "
+                             f"time: {why}")
+    return law
+
+
+def _limits(input_limits: Any, p: int) -> np.ndarray:
+    """``input_limits`` as ``p`` limits (None: none, inf), or a :class:`ParameterError`."""
+    if input_limits is None:
+        return np.full(p, np.inf)
+    try:
+        lim = np.asarray(input_limits, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        lim = np.zeros(0)
+    if lim.shape != (p,) or np.any(np.isnan(lim)) or np.any(lim <= 0):
+        raise ParameterError(f"input_limits must be {p} numbers > 0 (inf for none), got "
+                             f"{input_limits!r}")
+    return lim
+
+
+class LawStepper:
+    """The loop's law and saturation, one step at a time, for one loop in float64.
+
+    Parameters
+    ----------
+    controller : DigitalController
+        A law as :func:`~sdtrack.run.simulate.simulate` takes it (SD, timestamp-aware SD,
+        CT+Hold, the steering and general-method laws where traced).
+    plant : FlatSystem
+        The plant the law is for.
+    period : float
+        Sample period ``T`` (s).
+    input_limits : sequence of float, optional
+        Actuator saturation ``|U_j| <= L_j`` as the loop applies it (None: none).
+
+    Notes
+    -----
+    ``step`` returns the input the loop writes (``clip(U_k, -L, L)``); the law keeps its own
+    unsaturated ``U_k`` in its state, as in the loop.
+    """
+
+    def __init__(self, controller: Any, plant: Any, period: float,
+                 input_limits: Any = None) -> None:
+        from sdtrack.validation import positive_finite
+
+        self.period = positive_finite("period", period)
+        self.plant = plant
+        self.law = engine_law(controller, plant)
+        self.program: LoopProgram = trace_loop(self.law, plant, fixed=False)
+        self._module = kernel_module(self.program, "numpy")
+        self._limits = _limits(input_limits, self.program.n_inputs)
+        params = parameter_matrix(self.program, self.law.params(self.period), ())
+        self._feed = feed(self.program, None, np.zeros((1, 2, 4, 2)), params,
+                          np.zeros((1, 0), dtype=np.int64))
+        self._c = np.ascontiguousarray(self._feed.params.T)
+        self._cnt = np.zeros((len(self.program.signals), 1), dtype=np.int64)
+        self._state: Any = None
+        self.steps = 0
+
+    @property
+    def timed(self) -> bool:
+        """True for a law that reads the step's timing row (the timestamp-aware SD law)."""
+        return bool(self.program.timing_leaves)
+
+    @property
+    def n_inputs(self) -> int:
+        return self.program.n_inputs
+
+    def reset(self) -> None:
+        """Forget the law's state: the next step is ``k = 0`` (``law_init``)."""
+        self._state = None
+        self.steps = 0
+
+    def step(self, inp: StepInput) -> np.ndarray:
+        """One step of the law: ``law_init`` at ``k = 0``, ``law_step`` after; returns the
+        saturated input ``(p,)`` the loop applies."""
+        n = self.program.n_states
+        y = np.asarray(inp.y, dtype=float).reshape(-1)
+        if y.shape != (n,):
+            raise ParameterError(f"y must have {n} values (the plant's states), got shape "
+                                 f"{np.shape(inp.y)}")
+        ys = tuple(np.array([v]) for v in y)
+        rk = np.asarray(inp.ref_now, dtype=float)[..., None]
+        rk1 = np.asarray(inp.ref_next, dtype=float)[..., None]
+        extra: tuple = ()
+        if self.timed:
+            if inp.timing is None:
+                raise ParameterError("this law reads the board's timing: give the step's "
+                                     "timing row (sdtrack.run.stepper.timing_row)")
+            extra = (np.asarray(inp.timing, dtype=float)[:, None],)
+        m, f = self._module, self._feed
+        with np.errstate(all="ignore"):
+            if self._state is None:
+                u, s = m.law_init(ys, rk, rk1, self._c, f.p_init, self._cnt, *extra)
+            else:
+                u, s = m.law_step(self._state, ys, rk, rk1, self._c, f.p_step, self._cnt,
+                                  *extra)
+            out = np.array([float(np.asarray(clip(u[j] * f.out_scale[j], self._limits[j]))
+                                  .reshape(-1)[0]) for j in range(len(u))])
+        self._state = s
+        self.steps += 1
+        return out
+
+    def set_law(self, controller: Any) -> None:
+        """Take the runtime parameters (gains) of ``controller``, a law of the same structure
+        (the same program): the law's state is kept."""
+        law = engine_law(controller, self.plant)
+        program = trace_loop(law, self.plant, fixed=False)
+        if program is not self.program:
+            raise ParameterError("the new law is another program (estimator, delay or "
+                                 "timestamps changed): restart the controller to change it")
+        params = parameter_matrix(program, law.params(self.period), ())
+        self.law = law
+        self._c = np.ascontiguousarray(params.T)
+
+    def set_limits(self, input_limits: Any) -> None:
+        """New actuator limits (as in the constructor)."""
+        self._limits = _limits(input_limits, self.n_inputs)

@@ -1,0 +1,122 @@
+"""The per-step law runner the ROS controller node runs (no ROS package needed).
+
+The stepper is given what a node has, one step at a time: the sample (the previous one
+again on a lost step), the reference rows at ``t_k`` and ``t_{k+1}`` and, for the
+timestamp-aware law, a timing row measured from the sample instants. Its inputs must be
+those of :func:`simulate` (the C loop, run over the whole horizon) on the samples that loop
+took: the same law, not a second implementation of it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sdtrack.errors import ParameterError
+from sdtrack.laws import CTHold, EstimatorPredictor
+from sdtrack.laws.predictive import PredictiveSD
+from sdtrack.laws.steering import SteeringSD
+from sdtrack.model.plants import Unicycle
+from sdtrack.model.references import Sinusoid
+from sdtrack.run.simulate import reference_grid, simulate
+from sdtrack.run.stepper import PREDICTIVE_REFUSAL, LawStepper, StepInput, timing_row
+from sdtrack.run.timing import Timing
+
+T = 0.03
+T_END = 3.99
+N = 133
+
+
+def _paper():
+    ref = Sinusoid.paper()
+    return ref, ref.initial_state(np.array([10.0, 2.0]))
+
+
+def _run_stepper(stepper, samples, grid, rows=None, fresh=None):
+    out = []
+    y = None
+    for k in range(N):
+        if fresh is None or fresh[k]:
+            y = samples[k]
+        ti = None if rows is None else rows[k]
+        out.append(stepper.step(StepInput(y, grid[k], grid[k + 1], ti)))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("law", [EstimatorPredictor(14.0, 100.0, "rk4"),
+                                 EstimatorPredictor(14.0, 100.0, "exact"),
+                                 CTHold(14.0, 100.0, 1)],
+                         ids=["sd-rk4", "sd-exact", "cthold"])
+def test_stepper_gives_the_loops_inputs(law):
+    ref, x0 = _paper()
+    res = simulate(law, ref, x0, T, T_END, engine="c")
+    grid = reference_grid([ref], res.times)[0]
+    u = _run_stepper(LawStepper(law, Unicycle(), T), res.states, grid)
+    assert np.array_equal(u, res.inputs)  # the same bits: the same law text, B = 1
+
+
+@pytest.mark.parametrize("law", [EstimatorPredictor(14.0, 100.0, "rk4"),
+                                 SteeringSD((400.0, 60.0), 0.5)], ids=["sd", "sd_steer"])
+def test_stepper_saturates_like_the_loop(law):
+    ref, x0 = _paper()
+    limits = (400.0, 60.0)
+    res = simulate(law, ref, x0, T, T_END, input_limits=limits, engine="c")
+    assert np.abs(res.inputs[:, 1]).max() == 60.0  # the limit acts
+    grid = reference_grid([ref], res.times)[0]
+    u = _run_stepper(LawStepper(law, Unicycle(), T, limits), res.states, grid)
+    assert np.array_equal(u, res.inputs)
+
+
+def test_timestamp_law_from_measured_instants():
+    """The timestamp-aware law under jitter and lost samples: the timing row measured from
+    the sample instants (interval since the last run, time to the next nominal instant,
+    fresh) gives the loop's inputs."""
+    ref, x0 = _paper()
+    law = EstimatorPredictor(14.0, 100.0, "rk4", timestamps=True)
+    timing = Timing(jitter=0.1 * T, sample_loss=0.1, seed=3)
+    res = simulate(law, ref, x0, T, T_END, timing=timing, engine="c")
+    grid = reference_grid([ref], res.times)[0]
+    table = timing.table(T, N, 1)[0]
+    fresh = table[:, 2] > 0.5
+    assert 5 < (~fresh).sum() < 30
+    s = res.sample_times
+    rows, last = [], 0.0
+    for k in range(N):
+        rows.append(timing_row(T if k == 0 else s[k] - last, (k + 1) * T - s[k],
+                               bool(fresh[k]), 0.0))
+        last = s[k]
+    u = _run_stepper(LawStepper(law, Unicycle(), T), res.sample_states, grid, rows, fresh)
+    np.testing.assert_allclose(u, res.inputs, rtol=1e-12, atol=1e-9)
+
+
+def test_stepper_refuses_what_it_cannot_step():
+    with pytest.raises(ParameterError, match="the predictive law runs only inside the C loop"):
+        LawStepper(PredictiveSD(horizon=5), Unicycle(), T)
+    assert "kind = 'sd'" in PREDICTIVE_REFUSAL
+    with pytest.raises(ParameterError, match="period"):
+        LawStepper(EstimatorPredictor(14.0, 100.0), Unicycle(), -1.0)
+    with pytest.raises(ParameterError, match="input_limits must be 2 numbers > 0"):
+        LawStepper(EstimatorPredictor(14.0, 100.0), Unicycle(), T, (0.0, 1.0))
+
+
+def test_new_gains_keep_the_state():
+    """A gain update takes effect at the next step with the law's state kept: U_10 is (29)-(32)
+    with the new gain from the state (y_9, U_9) of the old one (the independent loop's
+    formulas, tests/independent.py)."""
+    from independent import rk4, sd_control
+
+    ref, x0 = _paper()
+    law = EstimatorPredictor(14.0, 100.0, "rk4")
+    res = simulate(law, ref, x0, T, T_END, engine="c")
+    grid = reference_grid([ref], res.times)[0]
+    a = LawStepper(law, Unicycle(), T)
+    for k in range(10):
+        a.step(StepInput(res.states[k], grid[k], grid[k + 1]))
+    a.set_law(EstimatorPredictor(12.0, 100.0, "rk4"))
+    u10 = a.step(StepInput(res.states[10], grid[10], grid[11]))
+    expected = sd_control(rk4(res.states[9], res.inputs[9], T), grid[10], grid[11], T,
+                          12.0, 100.0)
+    np.testing.assert_allclose(u10, expected, rtol=1e-9)
+    assert not np.allclose(u10, res.inputs[10], rtol=1e-6)  # the new gain acts
+    with pytest.raises(ParameterError, match="another program"):
+        a.set_law(EstimatorPredictor(12.0, 100.0, "rk2"))
