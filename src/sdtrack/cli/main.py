@@ -662,6 +662,9 @@ def single_threaded_blas(environ: dict[str, str] | None = None) -> bool:
 
 
 from sdtrack.cli import codegen as cli_codegen  # noqa: E402, F401 - registers codegen, sil and pil
+from sdtrack.cli.ros import ros_app  # noqa: E402 - `sdtrack ros ...` (the extra 'ros')
+
+app.add_typer(ros_app, name="ros")
 
 
 def main() -> None:

@@ -1,0 +1,116 @@
+"""``sdtrack ros controller | sim | demo``: the commands of the ROS 2 nodes.
+
+This module imports no ROS package: each command first checks the extra ``ros``
+(:func:`sdtrack.deploy.ros.require_ros`) and says what to install when it is missing.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+ros_app = typer.Typer(
+    name="ros",
+    help="The law on a robot: a ROS 2 controller node and a simulated robot (extra 'ros').",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+)
+
+ScenarioArg = Annotated[Path, typer.Argument(help="Scenario TOML file (see examples/).")]
+ROS_ARGS = {"allow_extra_args": True, "ignore_unknown_options": True}
+
+
+def _load(scenario: Path):
+    from sdtrack.config.scenario import load_scenario
+    from sdtrack.deploy.ros import require_ros
+
+    require_ros()
+    return load_scenario(scenario)
+
+
+def _spin(node_factory, ros_args: list[str]) -> None:
+    """Run one node until Ctrl-C."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=["sdtrack", *ros_args])
+    node = None
+    try:
+        node = node_factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+
+
+@ros_app.command(context_settings=ROS_ARGS)
+def controller(ctx: typer.Context, scenario: ScenarioArg) -> None:
+    """Run the scenario's law as a ROS 2 node: odom in; cmd_vel, cmd_accel, /diagnostics out.
+
+    ROS arguments follow: --ros-args -p use_sim_time:=true --params-file params.yaml
+    -r odom:=/robot/odom.
+    """
+    from sdtrack.cli.main import _fail
+    from sdtrack.errors import SdtrackError
+
+    try:
+        sc = _load(scenario)
+        from sdtrack.deploy.ros.controller import ControllerNode
+
+        _spin(lambda: ControllerNode(sc, scenario.parent), list(ctx.args))
+    except (SdtrackError, ImportError, OSError) as err:
+        _fail(err)
+
+
+@ros_app.command(context_settings=ROS_ARGS)
+def sim(ctx: typer.Context, scenario: ScenarioArg) -> None:
+    """Run the scenario's plant as a simulated robot in sim time (publishes /clock, odom)."""
+    from sdtrack.cli.main import _fail
+    from sdtrack.errors import SdtrackError
+
+    try:
+        sc = _load(scenario)
+        from sdtrack.deploy.ros.robot import SimRobotNode
+
+        _spin(lambda: SimRobotNode(sc, scenario.parent, command_timeout=3600.0),
+              list(ctx.args))
+    except (SdtrackError, ImportError, OSError) as err:
+        _fail(err)
+
+
+@ros_app.command(context_settings=ROS_ARGS)
+def demo(
+    ctx: typer.Context,
+    scenario: ScenarioArg,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder (created if "
+                                      "missing).")] = Path("results"),
+) -> None:
+    """Run both nodes over DDS in sim time; write the CSV, metrics and figure of `simulate`."""
+    from sdtrack.cli.main import _fail, _progress, _say, _show_metrics, _write_scenario
+    from sdtrack.errors import SdtrackError
+    from sdtrack.validation import check_output_dir
+
+    try:
+        sc = _load(scenario)
+        check_output_dir(out)
+        from sdtrack.deploy.ros.demo import run_demo
+
+        with _progress(3, f"scenario {sc.name} through ROS 2") as step:
+            run = run_demo(sc, scenario.parent, args=list(ctx.args))
+            step(f"ran {sc.name} through both nodes")
+            row, rel = _write_scenario(sc, run.result, out, step)
+    except (SdtrackError, ImportError, OSError, RuntimeError) as err:
+        _fail(err)
+    _show_metrics([row], f"Scenario {sc.name} (ROS 2, sim time)")
+    c = run.controller_log.counters
+    _say(f"{c['steps']} steps over DDS in {run.wall_seconds:.1f} s of wall time; "
+         f"{c['lost']} on the lost-sample rule, {c['stale']} stale")
+    _say(f"Wrote {rel}, {sc.name}.metrics.csv, {sc.name}.metrics.md and {sc.name}.png to {out}")
