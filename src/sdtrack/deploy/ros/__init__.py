@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import importlib
 
-ROS_PACKAGES = ("ros-rclpy", "ros-rmw-fastrtps-cpp", "ros-geometry-msgs", "ros-nav-msgs",
-                "ros-std-msgs", "ros-rosgraph-msgs", "ros-builtin-interfaces",
-                "ros-visualization-msgs", "ros-diagnostic-msgs")
+ROS_PACKAGES = ("ros-rclpy", "ros-rmw-fastrtps-cpp", "ros-builtin-interfaces",
+                "ros-rosgraph-msgs", "ros-std-msgs", "ros-geometry-msgs", "ros-nav-msgs",
+                "ros-diagnostic-msgs")
 """The ROS 2 wheels of the extra ``ros`` (from the package index; no ROS distribution)."""
 
 MODULES = ("rclpy", "rmw_fastrtps_cpp", "geometry_msgs.msg", "nav_msgs.msg", "std_msgs.msg",
