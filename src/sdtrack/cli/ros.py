@@ -7,7 +7,7 @@ This module imports no ROS package: each command first checks the extra ``ros``
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -21,6 +21,8 @@ ros_app = typer.Typer(
 )
 
 ScenarioArg = Annotated[Path, typer.Argument(help="Scenario TOML file (see examples/).")]
+WallTimeOption = Annotated[bool, typer.Option(
+    "--wall-time", help="Run on the machine's clock (default: sim time on /clock).")]
 ROS_ARGS = {"allow_extra_args": True, "ignore_unknown_options": True}
 
 
@@ -32,8 +34,8 @@ def _load(scenario: Path):
     return load_scenario(scenario)
 
 
-def _spin(node_factory, ros_args: list[str]) -> None:
-    """Run one node until Ctrl-C."""
+def _spin(node_factory, ros_args: list[str], until=None) -> Any:
+    """Run one node until Ctrl-C (or until ``until(node)`` is true); returns the node."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
@@ -41,7 +43,8 @@ def _spin(node_factory, ros_args: list[str]) -> None:
     node = None
     try:
         node = node_factory()
-        rclpy.spin(node)
+        while rclpy.ok() and (until is None or not until(node)):
+            rclpy.spin_once(node, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -49,6 +52,7 @@ def _spin(node_factory, ros_args: list[str]) -> None:
             node.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
+    return node
 
 
 @ros_app.command(context_settings=ROS_ARGS)
@@ -71,19 +75,32 @@ def controller(ctx: typer.Context, scenario: ScenarioArg) -> None:
 
 
 @ros_app.command(context_settings=ROS_ARGS)
-def sim(ctx: typer.Context, scenario: ScenarioArg) -> None:
-    """Run the scenario's plant as a simulated robot in sim time (publishes /clock, odom)."""
-    from sdtrack.cli.main import _fail
+def sim(
+    ctx: typer.Context,
+    scenario: ScenarioArg,
+    wall_time: WallTimeOption = False,
+) -> None:
+    """Run the scenario's plant as a simulated robot: odom and /clock out, cmd_accel in.
+
+    In sim time (default) it waits for a controller, then runs the scenario's horizon in
+    lockstep with it and stops; run the controller with -p use_sim_time:=true.
+    """
+    from sdtrack.cli.main import _fail, _say
     from sdtrack.errors import SdtrackError
 
     try:
         sc = _load(scenario)
         from sdtrack.deploy.ros.robot import SimRobotNode
 
-        _spin(lambda: SimRobotNode(sc, scenario.parent, command_timeout=3600.0),
-              list(ctx.args))
+        robot = _spin(lambda: SimRobotNode(sc, scenario.parent, wall_time=wall_time,
+                                           command_timeout=3600.0),
+                      list(ctx.args), until=lambda node: node.done.is_set())
     except (SdtrackError, ImportError, OSError) as err:
         _fail(err)
+    if robot is not None and robot.done.is_set():
+        if robot.failure is not None:
+            _fail(RuntimeError(robot.failure))
+        _say(f"ran {robot.N} steps of {sc.name}; {robot.late_commands} commands lost or late")
 
 
 @ros_app.command(context_settings=ROS_ARGS)
@@ -92,6 +109,7 @@ def demo(
     scenario: ScenarioArg,
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder (created if "
                                       "missing).")] = Path("results"),
+    wall_time: WallTimeOption = False,
 ) -> None:
     """Run both nodes over DDS in sim time; write the CSV, metrics and figure of `simulate`."""
     from sdtrack.cli.main import _fail, _progress, _say, _show_metrics, _write_scenario
@@ -104,12 +122,12 @@ def demo(
         from sdtrack.deploy.ros.demo import run_demo
 
         with _progress(3, f"scenario {sc.name} through ROS 2") as step:
-            run = run_demo(sc, scenario.parent, args=list(ctx.args))
+            run = run_demo(sc, scenario.parent, args=list(ctx.args), wall_time=wall_time)
             step(f"ran {sc.name} through both nodes")
             row, rel = _write_scenario(sc, run.result, out, step)
     except (SdtrackError, ImportError, OSError, RuntimeError) as err:
         _fail(err)
-    _show_metrics([row], f"Scenario {sc.name} (ROS 2, sim time)")
+    _show_metrics([row], f"Scenario {sc.name} (ROS 2, {'wall' if wall_time else 'sim'} time)")
     c = run.controller_log.counters
     _say(f"{c['steps']} steps over DDS in {run.wall_seconds:.1f} s of wall time; "
          f"{c['lost']} on the lost-sample rule, {c['stale']} stale")
