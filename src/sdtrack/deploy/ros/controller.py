@@ -168,7 +168,8 @@ class ControllerNode(Node):
 
     def _declare_parameters(self) -> None:
         s = self.setup
-        ro = ParameterDescriptor(read_only=True)
+        ro = ParameterDescriptor(read_only=True, description="the scenario's; read-only (another "
+                                 "value is another program: restart the node)")
         self.declare_parameter("period", s.period, ParameterDescriptor(
             read_only=True, description="sample period T (s): the scenario's"))
         c = s.scenario.controller
