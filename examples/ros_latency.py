@@ -9,8 +9,9 @@ law the node runs one step at a time, and prints per law the median and p99 of
 * in wall time, the delay the robot sees: from its sample instant to the write of the
   command (the stamp), which the timestamp-aware law is told.
 
-The predictive law is not among them: the node refuses it (it runs only inside the C loop).
-Numbers depend on the machine and its load; docs/ros.md quotes a run.
+The laws: the paper's SD law, the timestamp-aware SD law and the predictive law at H = 10
+(examples/predictive.toml: its own C, stepped by the node). Numbers depend on the machine
+and its load; docs/ros.md quotes a run.
 
     python examples/ros_latency.py            # sim time and wall time, 8 s each
     python examples/ros_latency.py --quick    # sim time only
@@ -29,11 +30,14 @@ from sdtrack.config.scenario import load_scenario, parse_scenario
 HERE = Path(__file__).resolve().parent
 
 
-def scenario(timestamps: bool, t_end: float):
-    data = load_scenario(HERE / "paper.toml").model_dump(exclude_none=True)
+def scenario(law: str, t_end: float):
+    """The paper's scenario (``sd``, ``sd_ts``) or the predictive one, over ``t_end``."""
+    name = "predictive.toml" if law == "predictive" else "paper.toml"
+    data = load_scenario(HERE / name).model_dump(exclude_none=True)
     data["t_end"] = t_end
-    data["controller"]["timestamps"] = timestamps
-    return parse_scenario(data, "latency scenario")
+    if law != "predictive":
+        data["controller"]["timestamps"] = law == "sd_ts"
+    return parse_scenario(data, f"latency scenario ({law})")
 
 
 def quantiles(values) -> str:
@@ -53,11 +57,12 @@ def main() -> None:
     domain = int(os.environ.get("ROS_DOMAIN_ID", "37"))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     print("us (median, p99)          law step      receipt->publish   sample->write")
-    for wall in ((False,) if args.quick else (False, True)):
-        for ts in (False, True):
-            run = run_demo(scenario(ts, 7.98), HERE, domain_id=domain, wall_time=wall)
+    for i, wall in enumerate((False,) if args.quick else (False, True)):
+        for j, law in enumerate(("sd", "sd_ts", "predictive")):
+            run = run_demo(scenario(law, 7.98), HERE, domain_id=domain + 3 * i + j,
+                           wall_time=wall)
             steps = [r for r in run.controller_log.steps if r.fresh]
-            name = ("sd_ts" if ts else "sd") + (" (wall)" if wall else " (sim)")
+            name = law + (" (wall)" if wall else " (sim)")
             delay = "" if not wall else quantiles(run.timing.trace.computation_times[:-1])
             print(f"{name:20s} {quantiles([r.step_time for r in steps])}  "
                   f"{quantiles([r.published - r.received for r in steps])}  {delay}")

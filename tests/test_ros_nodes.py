@@ -115,6 +115,20 @@ def test_timestamp_law_with_loss_and_jitter_over_dds(request):
     assert dx <= 1e-12, dx
 
 
+def test_predictive_law_over_dds_equals_simulate(request):
+    """The predictive law (H = 10, under |u| <= (400, 60), V >= 0.5) through both nodes, its
+    own C stepped by the node: simulate()'s states within 1e-11 m and inputs within 1e-9
+    (measured 4.3e-13 m and 2.3e-11: the heading's quaternion round trip, 1e-15 rad, moves
+    the Gauss-Newton iterates by a few ulps of inputs in the hundreds)."""
+    sc = load_scenario(ROOT / "examples" / "predictive.toml")
+    run = run_demo(sc, PAPER.parent, domain_id=_domain(request), timeout=120)
+    res = digital_run(sc, PAPER.parent).simulate()
+    dx = np.abs(run.result.states - res.states).max()
+    du = np.abs(run.result.inputs - res.inputs).max()
+    assert dx <= 1e-11 and du <= 1e-9, (dx, du)
+    assert run.controller_log.counters["steps"] == 133
+
+
 # -- a controller alone, driven by a probe node --------------------------------------------
 
 class Probe(Node):
@@ -382,8 +396,6 @@ def test_parameter_file_and_bad_initial_value(graph, tmp_path):
 def test_scenarios_the_node_refuses():
     from sdtrack.errors import ConfigError
 
-    with pytest.raises(ConfigError, match="the predictive law runs only inside the C loop"):
-        ControllerNode(_paper(**{"controller.kind": "predictive"}), PAPER.parent)
     with pytest.raises(ConfigError, match="float64"):
         ControllerNode(parse_scenario({**_paper().model_dump(exclude_none=True),
                                        "arithmetic": "fixed", "word_length": 16}, "t"),
@@ -416,9 +428,11 @@ def test_wall_time_replays_as_a_timing_trace(request, timestamps):
     recorded instants (the samples, the writes of the commands, the samples the controller
     ran without, the commands that came after the next sample) as a timing trace gives the
     robot's states to 1e-9 m. The timestamp-aware law, told each command's delay from the
-    stamps, tracks within 25 % of perfect timing's max error for t >= 4 s; the paper's law
-    is not told and pays for the delay (printed, not asserted: it depends on the machine's
-    load). Commands later than one period are counted, not asserted."""
+    stamps, tracks within 25 % of perfect timing's max error for t >= 4 s when the machine
+    keeps the period (no sample late by half a period, no command after the next sample,
+    p99 of the delays under T/4); the paper's law is not told and pays for the delay
+    (printed, not asserted: it depends on the machine's load). Late commands are counted,
+    not asserted."""
     sc = _paper(t_end=7.98, **{"controller.timestamps": timestamps})
     run = run_demo(sc, PAPER.parent, domain_id=_domain(request), wall_time=True, timeout=120)
     d = digital_run(sc, PAPER.parent)
@@ -427,10 +441,13 @@ def test_wall_time_replays_as_a_timing_trace(request, timestamps):
                       timing=run.timing)
     # A step the controller ran without its sample (it came after half a period: the machine
     # was busy) has the node's own release instant, where the model's board releases at the
-    # sample instant: the timestamp-aware law's inputs from there on are the node's, not the
-    # replay's. Its states are compared up to that step (counted, not asserted beyond).
+    # sample instant; a command written after the next sample is dropped by the robot, where
+    # the model's board would have overrun. The timestamp-aware law reads those instants:
+    # its inputs from there on are the node's, not the replay's, and its states are compared
+    # up to the first such step (counted, not asserted beyond). The paper's law reads none.
     lost = [r.k for r in run.controller_log.steps if not r.fresh]
-    upto = min(lost) + 1 if timestamps and lost else len(replay.times)
+    odd = lost + [int(k) for k in np.flatnonzero(trace.actuator_lost)]
+    upto = min(odd) + 1 if timestamps and odd else len(replay.times)
     dx = np.abs(run.result.states[:upto] - replay.states[:upto]).max()
     perfect = simulate(d.controller, d.reference, d.x0, d.period, d.t_end, plant=d.plant)
     m_wall = float(run.result.metrics(4.0)["max_error_after_2s_m"])
@@ -441,5 +458,7 @@ def test_wall_time_replays_as_a_timing_trace(request, timestamps):
           f"{m_wall:.4f} m against {m_perfect:.4f} m (perfect timing), replay {dx:.2g} m "
           f"over {upto} grid instants")
     assert dx <= 1e-9, dx
-    if timestamps and len(lost) <= 2:
+    delays = trace.computation_times[:-1]
+    if timestamps and not odd and np.percentile(delays, 99) < T / 4:
+        # a machine that kept the period: every sample on time, every command in time
         assert m_wall <= 1.25 * m_perfect, (m_wall, m_perfect)

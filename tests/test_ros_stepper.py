@@ -89,10 +89,10 @@ def test_timestamp_law_from_measured_instants():
     np.testing.assert_allclose(u, res.inputs, rtol=1e-12, atol=1e-9)
 
 
-def test_stepper_refuses_what_it_cannot_step():
-    with pytest.raises(ParameterError, match="the predictive law runs only inside the C loop"):
+def test_the_loop_stepper_refuses_what_it_cannot_step():
+    with pytest.raises(ParameterError, match="the predictive law is not a traced program"):
         LawStepper(PredictiveSD(horizon=5), Unicycle(), T)
-    assert "kind = 'sd'" in PREDICTIVE_REFUSAL
+    assert "PredictiveStepper" in PREDICTIVE_REFUSAL
     with pytest.raises(ParameterError, match="period"):
         LawStepper(EstimatorPredictor(14.0, 100.0), Unicycle(), -1.0)
     with pytest.raises(ParameterError, match="input_limits must be 2 numbers > 0"):
@@ -120,3 +120,40 @@ def test_new_gains_keep_the_state():
     assert not np.allclose(u10, res.inputs[10], rtol=1e-6)  # the new gain acts
     with pytest.raises(ParameterError, match="another program"):
         a.set_law(EstimatorPredictor(12.0, 100.0, "rk2"))
+
+
+def _predictive_case():
+    from sdtrack.config.scenario import digital_run, load_scenario
+
+    root = __import__("pathlib").Path(__file__).resolve().parents[1] / "examples"
+    return digital_run(load_scenario(root / "predictive.toml"), root)
+
+
+@pytest.mark.parametrize("faults", [False, True], ids=["perfect", "jitter-loss"])
+def test_predictive_law_one_step_at_a_time(faults):
+    """The predictive law's own C (engine/c/predictive.c, through a wrapper that calls its
+    law_init/law_step for one loop) gives simulate()'s inputs bit for bit, with perfect
+    timing and with jitter and 10 % lost samples predicted over."""
+    from sdtrack.deploy.ros.predictive import PredictiveStepper
+    from sdtrack.laws.predictive import PredictiveSD
+
+    d = _predictive_case()
+    law = d.controller
+    timing = None
+    if faults:
+        law = PredictiveSD(horizon=law.horizon, limits=law.limits, v_min=law.v_min,
+                           lost_samples="predict")
+        timing = Timing(jitter=0.1 * T, sample_loss=0.1, seed=5)
+    res = simulate(law, d.reference, d.x0, T, T_END, plant=d.plant, timing=timing,
+                   input_limits=d.input_limits)
+    st = PredictiveStepper(law, d.plant, T, d.reference, N, d.x0, d.input_limits)
+    table = (timing.table(T, N, 1)[0] if faults else
+             np.array([timing_row(T, T, True, 0.0)] * (N + 1)))
+    samples = res.sample_states if faults else res.states
+    u, y = [], None
+    for k in range(N):
+        if table[k, 2] > 0.5 or y is None:
+            y = samples[k]
+        u.append(st.step(StepInput(y, None, None, table[k], k)))
+    assert np.array_equal(np.array(u), res.inputs)
+    assert st.qp_capped == 0

@@ -29,10 +29,10 @@ from sdtrack.ir.program import LoopProgram, trace_loop
 from sdtrack.laws.contract import ArrayLaw, DigitalController
 
 PREDICTIVE_REFUSAL = (
-    "the predictive law runs only inside the C loop (engine/c/predictive.c: its plan_start "
-    "and plan_step are the loop's law_init and law_step, with no entry of their own to call "
-    "one step at a time); run it with `sdtrack simulate`, or use kind = 'sd' (with "
-    "timestamps = true for the board's stamps), 'sd_steer' or 'cthold' on a robot")
+    "the predictive law is not a traced program: its one implementation is the C of "
+    "engine/c/predictive.c, whose plan_start and plan_step are the C loop's law_init and "
+    "law_step; step it one step at a time with sdtrack.deploy.ros.predictive."
+    "PredictiveStepper (that C, compiled with a wrapper), or run it with simulate()")
 
 
 @dataclass(frozen=True)
@@ -47,12 +47,15 @@ class StepInput:
         ``[z_d, z_d', z_d'', z_d''']`` at ``t_k`` and ``t_{k+1}``.
     timing : array (len(COLUMNS),) or None
         The step's timing row, for a law that reads timing leaves.
+    k : int or None
+        The step's index (a law that previews its reference needs it).
     """
 
     y: np.ndarray
     ref_now: np.ndarray
     ref_next: np.ndarray
     timing: np.ndarray | None = None
+    k: int | None = None
 
 
 def timing_row(interval: float, remaining: float, fresh: bool, delay: float) -> np.ndarray:

@@ -2,14 +2,16 @@
 
 Each step ``k`` runs the law of :func:`sdtrack.run.simulate.simulate` through
 :class:`sdtrack.run.stepper.LawStepper` (the loop's own ``law_init``/``law_step`` and
-saturation): the sample is the odometry of step ``k`` (``round((stamp - t0) / T) = k``, ``t0``
-the first sample's stamp); the reference rows are ``z_d`` at ``t_k = k T`` and ``t_{k+1}``;
-the timestamp-aware law's timing row is measured from the stamps
+saturation; for the predictive law its own C, :mod:`sdtrack.deploy.ros.predictive`). The
+sample is the odometry of step ``k`` (``round((stamp - t0) / T) = k``, ``t0`` the first
+sample's stamp); the reference rows are ``z_d`` at ``t_k = k T`` and ``t_{k+1}``; the
+timestamp-aware law's timing row is measured from the stamps
 (:func:`sdtrack.run.stepper.timing_row`). A step whose sample does not come (lost, or
 rejected) runs the loop's lost-sample rule: the law reads the last sample again and is told
 (``fresh = 0``).
 
-Published at each step (stamp: the step's nominal instant ``t0 + k T``):
+Published at each step (stamp: the instant the command is written, never before its
+sample):
 
 ``cmd_vel`` (``geometry_msgs/TwistStamped``)
     ``linear.x = v_k + U1 T``, the speed the held acceleration brings the robot to at the
@@ -43,17 +45,18 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from sdtrack.deploy.ros.messages import from_ns, read_odometry, stamp_ns, to_stamp, yaw_quaternion
 from sdtrack.errors import SdtrackError
-from sdtrack.run.stepper import LawStepper, StepInput, timing_row
+from sdtrack.run.stepper import StepInput, timing_row
 
 QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 """Commands and odometry: reliable, deep enough that a burst is not dropped by the queue."""
 
-COUNTERS = ("samples_received", "steps", "lost", "stale", "late", "nonfinite",
+COUNTERS = ("samples_received", "steps", "lost", "stale", "late", "duplicates", "nonfinite",
             "zero_quaternion", "stamp_backwards", "stamp_future", "path_rejected",
             "wrong_type_publishers", "reference_end")
 """What the diagnostics count (``lost``: steps run on the lost-sample rule; ``stale``:
 periods with only odometry older than ``stale_age``, a zero command published; ``late``: a
-sample for a step already run)."""
+sample for a step already run; ``duplicates``: a sample with the stamp of the last one,
+ignored)."""
 
 ODOMETRY_TYPE = "nav_msgs/msg/Odometry"
 PATH_TYPE = "nav_msgs/msg/Path"
@@ -103,7 +106,7 @@ class ControllerNode(Node):
     ------
     ConfigError, ParameterError
         A scenario the node cannot run (fixed point, a plant whose state is not a
-        unicycle's, the predictive law), before any ROS entity is created.
+        unicycle's), or a bad parameter, before any ROS entity is created.
     """
 
     def __init__(self, scenario: Any, base_dir: str | FilePath = ".", *, context: Any = None,
@@ -117,7 +120,7 @@ class ControllerNode(Node):
         self.log = ControllerLog()
         s = self.setup
         self.T = s.period
-        self.stepper = LawStepper(s.controller, s.plant, s.period, s.input_limits)
+        self.stepper = s.stepper()
         self._warm_up()
         self._declare_parameters()
         self._reference = s.reference
@@ -160,7 +163,7 @@ class ControllerNode(Node):
         for k in range(2):
             self.stepper.step(StepInput(self.setup.x0, grid[k], grid[k + 1],
                                         timing_row(self.T, self.T, True, 0.0)
-                                        if self.stepper.timed else None))
+                                        if self.stepper.timed else None, k))
         read_odometry(Odometry())
         self.stepper.reset()
 
@@ -267,6 +270,9 @@ class ControllerNode(Node):
         sample = read_odometry(msg)
         ns = stamp_ns(msg.header.stamp)
         clock_ns = self.get_clock().now().nanoseconds
+        if ns == self._last_ns and self._started:
+            self.log.counters["duplicates"] += 1  # the same sample again: nothing to do
+            return
         if ns <= self._last_ns:
             self._count("stamp_backwards", f"odometry stamp {ns / 1e9:.9f} s is not after "
                         f"the last one ({self._last_ns / 1e9:.9f} s): rejected")
@@ -377,7 +383,7 @@ class ControllerNode(Node):
             ti = timing_row(interval, (k + 1) * self.T - sigma, fresh,
                             self._last_delay if k > 0 else 0.0)
         t_start = time.perf_counter()
-        u = self.stepper.step(StepInput(np.asarray(self._last_y), rows[0], rows[1], ti))
+        u = self.stepper.step(StepInput(np.asarray(self._last_y), rows[0], rows[1], ti, k))
         t_law = time.perf_counter() - t_start
         write_ns = self._publish(k, u, sigma_ns)
         published = time.perf_counter()
@@ -431,6 +437,12 @@ class ControllerNode(Node):
 
     def _on_path(self, msg: Path) -> None:
         from sdtrack.deploy.ros.scenario import path_reference
+
+        if self.setup.predictive:
+            self._count("path_rejected", "reference_path rejected: the predictive law "
+                        "previews the scenario's reference over its horizon (its preview is "
+                        "laid out for the run); use a one-step law for a path")
+            return
 
         if not self._started:  # checked now, in the origin of the first sample later
             origin = stamp_ns(msg.poses[0].header.stamp) if msg.poses else 0
@@ -497,7 +509,10 @@ class ControllerNode(Node):
         times = [r.step_time for r in self.log.steps[-200:]]
         values = {**{k: str(v) for k, v in c.items()},
                   "law": self.setup.controller.name,
-                  "solver_status": "none (a one-step law: no solver)",
+                  "solver_status": (f"qp_capped {self.stepper.qp_capped} (subproblems "
+                                    "stopped at the pass limit: feasible, not optimal)"
+                                    if self.setup.predictive
+                                    else "none (a one-step law: no solver)"),
                   "step_time_median_us": f"{1e6 * float(np.median(times)):.1f}" if times else "",
                   "step_time_max_us": f"{1e6 * max(times):.1f}" if times else ""}
         st.values = [KeyValue(key=k, value=v) for k, v in values.items()]

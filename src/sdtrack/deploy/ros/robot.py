@@ -34,6 +34,9 @@ from sdtrack.deploy.ros.messages import from_ns, on_wire, stamp_ns, to_stamp, wr
 from sdtrack.ir.columns import COLUMNS
 
 _C = {name: j for j, name in enumerate(COLUMNS)}
+RESEND_AFTER = 0.5
+"""Sim time: wall seconds after which a sample still unanswered is sent again (the same
+message: a controller that matched after it was sent receives it)."""
 LATEST_SAMPLE = 0.45
 """Wall time: a sample is taken at most this many periods after its nominal instant (the
 library's timing model needs each within half a period); a sampler tick that comes later
@@ -137,6 +140,8 @@ class SimRobotNode(Node):
         self.actuator_lost = np.zeros(self.N + 1, dtype=bool)
         self.late_commands = 0
         self.late_samples = 0
+        self.resent = 0
+        self._resent_k = 0
         self.ignored_commands = 0
         self._x = tuple(float(v) for v in s.x0)
         self.states[0] = self._x
@@ -204,7 +209,16 @@ class SimRobotNode(Node):
                 else:
                     self._publish_sample()
             return
-        if not self.wall_time and time.monotonic() - self._waiting_since > self.command_timeout:
+        waited = time.monotonic() - self._waiting_since
+        if not self.wall_time and waited > RESEND_AFTER * (self._resent_k + 1) \
+                and waited <= self.command_timeout:
+            # a controller that matched after the sample was sent (discovery is not over
+            # when both ends see each other): the same sample again, the same stamp
+            self._resent_k += 1
+            self.resent += 1
+            self._send(self._k)
+            return
+        if not self.wall_time and waited > self.command_timeout:
             self.failure = (f"no command for step {self._k} within {self.command_timeout:g} s "
                             "of wall time")
             self.get_logger().error(self.failure)
@@ -213,7 +227,12 @@ class SimRobotNode(Node):
     # -- sim time: lockstep on /clock ---------------------------------------------------
 
     def _publish_sample(self) -> None:
-        k = self._k
+        self._resent_k = 0
+        self._send(self._k)
+        self._waiting_since = time.monotonic()
+
+    def _send(self, k: int) -> None:
+        """Publish the sample of step ``k`` (and in sim time the clock at its instant)."""
         if self.wall_time:
             if k == 0:
                 self._ns_now = self._ns0
@@ -225,9 +244,8 @@ class SimRobotNode(Node):
         self.sample_states[k] = self._x
         if self.wall_time or self.table[k, _C["fresh"]] > 0.5 or k == 0:
             msg = Odometry()
-            write_odometry(msg, stamp, self._x)
+            write_odometry(msg, stamp, self.sample_states[k])
             self.odom_pub.publish(msg)
-        self._waiting_since = time.monotonic()
 
     def _on_command(self, msg: AccelStamped) -> None:
         """A command answers the step whose sample interval holds its stamp (the instant it

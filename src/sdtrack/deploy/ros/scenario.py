@@ -80,8 +80,12 @@ class NodeScenario:
                     raise ConfigError(f"{where}: timing.{name} is not applied by the ROS "
                                       f"nodes: {why}; remove it (`sdtrack simulate` models "
                                       "it)")
+        from sdtrack.laws.predictive import PredictiveSD
+
+        self.predictive = isinstance(run.controller, PredictiveSD)
         try:
-            engine_law(run.controller, plant)
+            if not self.predictive:
+                engine_law(run.controller, plant)
         except ParameterError as err:
             raise ConfigError(f"{where}: {err}") from None
         self.controller = run.controller
@@ -92,6 +96,29 @@ class NodeScenario:
         self.t_end = float(run.t_end)
         self.input_limits = run.input_limits
         self.timing = run.timing
+
+    def stepper(self) -> Any:
+        """The law one step at a time: :class:`~sdtrack.run.stepper.LawStepper` (the traced
+        laws), or for the predictive law its C through
+        :class:`~sdtrack.deploy.ros.predictive.PredictiveStepper`.
+
+        Raises
+        ------
+        ConfigError
+            What the law refuses (naming the scenario).
+        """
+        from sdtrack.run.stepper import LawStepper
+
+        try:
+            if self.predictive:
+                from sdtrack.deploy.ros.predictive import PredictiveStepper
+
+                return PredictiveStepper(self.controller, self.plant, self.period,
+                                         self.reference, self.n_steps, self.x0,
+                                         self.input_limits)
+            return LawStepper(self.controller, self.plant, self.period, self.input_limits)
+        except ParameterError as err:
+            raise ConfigError(f"scenario {self.name!r}: {err}") from None
 
     @property
     def n_steps(self) -> int:
