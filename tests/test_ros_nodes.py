@@ -369,6 +369,8 @@ def test_parameters_validated_by_the_library(graph):
     assert not bad.successful and "limits.u1" in bad.reason
     bad = ctrl.set_parameters([Parameter("stale_age", Parameter.Type.DOUBLE, -0.1)])[0]
     assert not bad.successful and "stale_age" in bad.reason
+    bad = ctrl.set_parameters([Parameter("controller.k2", Parameter.Type.STRING, "fast")])[0]
+    assert not bad.successful and "controller.k2: Input should be a valid number" in bad.reason
     ro = ctrl.set_parameters([Parameter("period", Parameter.Type.DOUBLE, 0.02)])[0]
     assert not ro.successful
     ok = ctrl.set_parameters([Parameter("controller.k1", Parameter.Type.DOUBLE, 12.0)])[0]
@@ -381,7 +383,7 @@ def test_parameters_validated_by_the_library(graph):
 def test_parameter_file_and_bad_initial_value(graph, tmp_path):
     good = tmp_path / "params.yaml"
     good.write_text("sdtrack_controller:\n  ros__parameters:\n    controller:\n"
-                    "      k1: 20.0\n    stale_age: 0.2\n")
+                    "      k1: 20\n    stale_age: 0.2\n")  # an integer where a float is due
     ctrl, _ = _controller(graph, args=["--ros-args", "--params-file", str(good)])
     assert ctrl.get_parameter("controller.k1").value == 20.0
     assert ctrl.stepper.law.k1 == 20.0 and ctrl.stale_age == 0.2

@@ -114,15 +114,18 @@ class ControllerNode(Node):
                  parameter_overrides: list | None = None) -> None:
         from sdtrack.deploy.ros.scenario import NodeScenario
 
-        self.setup = NodeScenario(scenario, base_dir)  # refusals before any ROS entity
-        super().__init__(node_name, context=context,
-                         parameter_overrides=parameter_overrides or [])
-        self.log = ControllerLog()
-        s = self.setup
+        self.setup = s = NodeScenario(scenario, base_dir)  # refusals before any ROS entity
         self.T = s.period
         self.stepper = s.stepper()
         self._warm_up()
-        self._declare_parameters()
+        super().__init__(node_name, context=context,
+                         parameter_overrides=parameter_overrides or [])
+        self.log = ControllerLog()
+        try:
+            self._declare_parameters()
+        except SdtrackError:
+            self.destroy_node()  # a bad initial value: no half-made node left behind
+            raise
         self._reference = s.reference
         self._grid = s.reference_grid()  # (N+1, 4, 2): simulate()'s own rows
         self._end = s.t_end
@@ -170,6 +173,22 @@ class ControllerNode(Node):
     # -- parameters -----------------------------------------------------------------------
 
     def _declare_parameters(self) -> None:
+        from rclpy.exceptions import ParameterException
+
+        from sdtrack.errors import ParameterError
+
+        try:
+            self._declare()
+        except ParameterException as err:  # an override of the wrong type (a read-only one)
+            raise ParameterError(f"parameter {err}") from None
+        # the values the overrides gave: checked now, with the library's checks
+        values = {p: self.get_parameter(p).value for p in self._live_names()}
+        result = self._check(values)
+        if result is not None:
+            raise ParameterError(result)
+        self._apply(values)
+
+    def _declare(self) -> None:
         s = self.setup
         ro = ParameterDescriptor(read_only=True, description="the scenario's; read-only (another "
                                  "value is another program: restart the node)")
@@ -182,30 +201,26 @@ class ControllerNode(Node):
         self.declare_parameter("controller.delay", int(c.delay), ro)
         for name in ("k1", "k2"):
             self.declare_parameter(f"controller.{name}", float(getattr(c, name)),
-                                   ParameterDescriptor(description=f"gain {name} (> 0)"))
+                                   ParameterDescriptor(description=f"gain {name} (> 0)",
+                                                       dynamic_typing=True))
         lim = s.scenario.limits
         for name in ("u1", "u2"):
             self.declare_parameter(f"limits.{name}",
                                    float("inf") if lim is None else float(getattr(lim, name)),
                                    ParameterDescriptor(description=f"|{name}| limit (> 0, "
-                                                       ".inf: none)"))
+                                                       ".inf: none)", dynamic_typing=True))
         self.declare_parameter("stale_age", 3.0 * s.period, ParameterDescriptor(
-            description="odometry older than this (s) stops the robot (zero command)"))
+            description="odometry older than this (s) stops the robot (zero command)",
+            dynamic_typing=True))
         self.declare_parameter("lost_after", 0.1, ParameterDescriptor(
             description="sim time: wall seconds after the clock reaches a step before its "
-                        "sample is taken as lost (wall time: half a period after the step)"))
+                        "sample is taken as lost (wall time: half a period after the step)",
+            dynamic_typing=True))
         self.declare_parameter("publish_accel", True, ParameterDescriptor(
             description="also publish the raw inputs on cmd_accel"))
         self.declare_parameter("future_tolerance", s.period, ParameterDescriptor(
-            description="a stamp more than this (s) ahead of the node's clock is rejected"))
-        # the values the overrides gave: checked now, with the library's checks
-        values = {p: self.get_parameter(p).value for p in self._live_names()}
-        result = self._check(values)
-        if result is not None:
-            from sdtrack.errors import ParameterError
-
-            raise ParameterError(result)
-        self._apply(values)
+            description="a stamp more than this (s) ahead of the node's clock is rejected",
+            dynamic_typing=True))
 
     @staticmethod
     def _live_names() -> tuple[str, ...]:
