@@ -21,6 +21,7 @@ pytest.importorskip("nav_msgs.msg", reason='the ROS 2 extra is not installed: pi
                     '"sdtrack[ros]"')
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import AccelStamped, PoseStamped, TwistStamped
 from nav_msgs.msg import Odometry
 from nav_msgs.msg import Path as PathMsg
@@ -141,8 +142,11 @@ class Probe(Node):
         self.path = self.create_publisher(PathMsg, "reference_path", 1)
         self.accel: list = []
         self.cmd: list = []
+        self.diagnostics: list = []
         self.create_subscription(AccelStamped, "cmd_accel", self.accel.append, QOS)
         self.create_subscription(TwistStamped, "cmd_vel", self.cmd.append, QOS)
+        self.diag = self.create_subscription(DiagnosticArray, "/diagnostics",
+                                             self.diagnostics.append, 10)
 
     def tick(self, t):
         self.clock.publish(Clock(clock=to_stamp(t)))
@@ -299,8 +303,37 @@ def test_wire_faults_are_counted_never_a_crash(graph):
     for m in probe.accel:
         assert math.isfinite(m.accel.linear.x) and math.isfinite(m.accel.angular.z)
     assert not errors
-    ctrl.publish_diagnostics()  # the counters reach /diagnostics
     assert c["samples_received"] == 7
+    # the counters reach /diagnostics (published about once a second, and here at once)
+    assert _wait(lambda: ctrl.diag_pub.get_subscription_count() > 0)
+    ctrl.publish_diagnostics()
+    assert _wait(lambda: any(len(a.status) for a in probe.diagnostics))
+    values = {kv.key: kv.value for kv in probe.diagnostics[-1].status[0].values}
+    assert values["nonfinite"] == "2" and values["zero_quaternion"] == "1"
+    assert values["stamp_backwards"] == "1" and values["stamp_future"] == "1"
+    assert int(values["stale"]) >= 2 and values["law"] == "sd"
+    assert probe.diagnostics[-1].status[0].level == DiagnosticStatus.WARN
+
+
+def test_zero_command_at_the_reference_end(graph):
+    """A run of 3 periods: the law answers steps 0 to 2, and from step 3 on (the reference's
+    end) the node publishes a zero command and says so once."""
+    sc = _paper(t_end=0.09, steady_state_from=0.0)
+    ctrl, errors = _controller(graph, sc)
+    probe = _probe(graph)
+    assert _wait(lambda: probe.odom.get_subscription_count() > 0
+                 and ctrl.accel_pub.get_subscription_count() > 0)
+    x = np.asarray(digital_run(sc, PAPER.parent).x0, float)
+    for k in range(5):
+        probe.tick(k * T)
+        assert _wait(lambda k=k: abs(ctrl._now() - k * T) < 1e-9)
+        probe.send(k * T, x)
+        assert _wait(lambda k=k: len(probe.accel) == k + 1)
+    u = [(m.accel.linear.x, m.accel.angular.z) for m in probe.accel]
+    assert all(abs(a) > 0 for a, _ in u[:3])
+    assert u[3:] == [(0.0, 0.0), (0.0, 0.0)]
+    assert ctrl.log.counters["reference_end"] == 1 and ctrl.log.counters["steps"] == 3
+    assert not errors
 
 
 def test_wrong_message_type_is_a_log_line(graph):
