@@ -1,11 +1,12 @@
-"""Both nodes over DDS: the controller and the simulated robot, in sim time.
+"""Both nodes over DDS: the controller and the simulated robot.
 
 :func:`run_demo` starts the two nodes in one process, each in its own ROS 2 context (two
 DDS participants that find each other on the loopback, as two processes would) and its own
-executor thread, runs the scenario's horizon in lockstep on ``/clock`` and returns the
-run as a :class:`~sdtrack.run.results.SimulationResult`, the object
-:func:`~sdtrack.run.simulate.simulate` returns (so that ``sdtrack ros demo`` writes the files
-``sdtrack simulate`` writes).
+executor thread, runs the scenario's horizon (in lockstep on ``/clock``, or on the
+machine's clock) and returns the run as a :class:`~sdtrack.run.results.SimulationResult`,
+the object :func:`~sdtrack.run.simulate.simulate` returns (so that ``sdtrack ros demo``
+writes the files ``sdtrack simulate`` writes), with what each node recorded and the run's
+timing as a trace for a replay by ``simulate()``.
 """
 
 from __future__ import annotations

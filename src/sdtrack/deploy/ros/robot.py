@@ -2,19 +2,25 @@
 
 The plant moves by its own hold step (:func:`sdtrack.engine.run.reference_hold`: the exact
 ZOH step of the unicycle, the step the loop runs), the applied input held from one actuation
-to the next. It publishes ``nav_msgs/Odometry`` at its sample instants with the scenario's
-``[timing]`` faults applied to the messages and their stamps, drawn as
-:func:`~sdtrack.run.simulate.simulate` draws them (:meth:`sdtrack.run.timing.Timing.table`):
-jitter moves the sample instant and its stamp, a lost sample is not published, the latency
-delays the actuation of each command, a lost actuator message is not applied.
+to the next, and the states on the nominal grid ``t_k = k T`` come from an exact hold from
+the segment that holds each instant, as in the loop. It reads the raw inputs on
+``cmd_accel`` (exact) and publishes ``nav_msgs/Odometry``; a command answers the step whose
+sample interval ``[s_k, s_{k+1})`` holds its stamp.
 
-In sim time (the only mode of this node: it owns the clock) it publishes ``/clock`` and runs
-in lockstep with the controller: at step ``k`` it sets the clock to the sample instant
-``s_k``, publishes the odometry (unless lost) and waits for the command of step ``k``
-(``round(stamp / T) = k``, on ``cmd_accel``: the raw inputs, exact), then holds the plant to
-``s_{k+1}``. The sample instants are whole nanoseconds, as the stamps carry them, so that the
-run is :func:`~sdtrack.run.simulate.simulate` under the recorded trace
-(:attr:`SimRobotNode.trace`).
+Sim time (default): the node owns the clock and runs in lockstep with the controller. At
+step ``k`` it sets ``/clock`` to the sample instant ``s_k``, publishes the odometry (unless
+lost) and waits for the command of step ``k``, then holds the plant to ``s_{k+1}``. The
+scenario's ``[timing]`` faults are drawn as :func:`~sdtrack.run.simulate.simulate` draws
+them (:meth:`sdtrack.run.timing.Timing.table`) and applied to the messages and stamps: jitter
+moves the sample instant and its stamp, a lost sample is not published, the latency delays
+each command's actuation (a delay on the way to the plant: the controller, whose step takes
+no sim time, is not told it), a lost actuator message is not applied. The sample instants
+are whole nanoseconds, as the stamps carry them, so that the run is ``simulate()`` under
+the recorded trace (:attr:`SimRobotNode.timing`).
+
+Wall time: the node samples on a timer of period ``T`` with the machine's clock and applies
+each command at its stamp (the instant it was written); a command that comes after the next
+sample is lost. :meth:`SimRobotNode.wall_trace` gives the run as a timing trace.
 """
 
 from __future__ import annotations
