@@ -1,6 +1,7 @@
 """The ROS 2 nodes over real DDS (loopback only, each test its own ROS_DOMAIN_ID).
 
-Skipped where the extra 'ros' is not installed (pip install "sdtrack[ros]").
+They need the extra 'ros' (in the test extra): skipped without it (pip install
+"sdtrack[ros]"), except in CI, where they must run.
 """
 
 from __future__ import annotations
@@ -15,10 +16,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("rclpy", reason='the ROS 2 extra is not installed: pip install '
-                    '"sdtrack[ros]"')
-pytest.importorskip("nav_msgs.msg", reason='the ROS 2 extra is not installed: pip install '
-                    '"sdtrack[ros]"')
+if os.environ.get("CI") != "true":
+    pytest.importorskip("rclpy", reason='the ROS 2 extra is not installed: pip install '
+                        '"sdtrack[ros]"')
+    pytest.importorskip("nav_msgs.msg", reason='the ROS 2 extra is not installed: pip '
+                        'install "sdtrack[ros]"')
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -151,6 +153,9 @@ class Probe(Node):
         self.create_subscription(TwistStamped, "cmd_vel", self.cmd.append, QOS)
         self.diag = self.create_subscription(DiagnosticArray, "/diagnostics",
                                              self.diagnostics.append, 10)
+        self.paths: dict[str, list] = {"reference": [], "actual": []}
+        for name, got in self.paths.items():
+            self.create_subscription(PathMsg, f"sdtrack/{name}_path", got.append, 1)
 
     def tick(self, t):
         self.clock.publish(Clock(clock=to_stamp(t)))
@@ -337,6 +342,13 @@ def test_zero_command_at_the_reference_end(graph):
     assert all(abs(a) > 0 for a, _ in u[:3])
     assert u[3:] == [(0.0, 0.0), (0.0, 0.0)]
     assert ctrl.log.counters["reference_end"] == 1 and ctrl.log.counters["steps"] == 3
+    # the reference and the sampled positions as nav_msgs/Path, for RViz
+    assert _wait(lambda: ctrl.actual_pub.get_subscription_count() > 0)
+    ctrl.publish_paths()
+    assert _wait(lambda: probe.paths["actual"] and probe.paths["reference"])
+    assert len(probe.paths["actual"][-1].poses) == 3
+    assert probe.paths["actual"][-1].poses[0].pose.position.x == x[0]
+    assert len(probe.paths["reference"][-1].poses) >= 1
     assert not errors
 
 
