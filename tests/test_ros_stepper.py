@@ -12,6 +12,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from sdtrack.deploy.ros.compiled import CompiledLawStepper
+from sdtrack.engine.c_build import available
 from sdtrack.errors import ParameterError
 from sdtrack.laws import CTHold, EstimatorPredictor
 from sdtrack.laws.predictive import PredictiveSD
@@ -43,38 +45,49 @@ def _run_stepper(stepper, samples, grid, rows=None, fresh=None):
     return np.array(out)
 
 
+NO_CC = pytest.mark.skipif(not available(), reason="the C steppers need a C compiler (cc, "
+                           "gcc or clang, or the ziglang wheel)")
+STEPPERS = [LawStepper, pytest.param(CompiledLawStepper, marks=NO_CC)]
+STEPPER_IDS = ["numpy", "c"]
+
+
+@pytest.mark.parametrize("stepper", STEPPERS, ids=STEPPER_IDS)
 @pytest.mark.parametrize("law", [EstimatorPredictor(14.0, 100.0, "rk4"),
                                  EstimatorPredictor(14.0, 100.0, "exact"),
                                  CTHold(14.0, 100.0, 1)],
                          ids=["sd-rk4", "sd-exact", "cthold"])
-def test_stepper_gives_the_loops_inputs(law):
+def test_stepper_gives_the_loops_inputs(law, stepper):
+    """The reference loop's module (B = 1) and the C engine's kernel (one lane) one step at a
+    time give the C loop's inputs bit for bit (the same program, the engines' same bits)."""
     ref, x0 = _paper()
-    res = simulate(law, ref, x0, T, T_END, engine="c")
+    res = simulate(law, ref, x0, T, T_END)
     grid = reference_grid([ref], res.times)[0]
-    u = _run_stepper(LawStepper(law, Unicycle(), T), res.states, grid)
-    assert np.array_equal(u, res.inputs)  # the same bits: the same law text, B = 1
-
-
-@pytest.mark.parametrize("law", [EstimatorPredictor(14.0, 100.0, "rk4"),
-                                 SteeringSD((400.0, 60.0), 0.5)], ids=["sd", "sd_steer"])
-def test_stepper_saturates_like_the_loop(law):
-    ref, x0 = _paper()
-    limits = (400.0, 60.0)
-    res = simulate(law, ref, x0, T, T_END, input_limits=limits, engine="c")
-    assert np.abs(res.inputs[:, 1]).max() == 60.0  # the limit acts
-    grid = reference_grid([ref], res.times)[0]
-    u = _run_stepper(LawStepper(law, Unicycle(), T, limits), res.states, grid)
+    u = _run_stepper(stepper(law, Unicycle(), T), res.states, grid)
     assert np.array_equal(u, res.inputs)
 
 
-def test_timestamp_law_from_measured_instants():
+@pytest.mark.parametrize("stepper", STEPPERS, ids=STEPPER_IDS)
+@pytest.mark.parametrize("law", [EstimatorPredictor(14.0, 100.0, "rk4"),
+                                 SteeringSD((400.0, 60.0), 0.5)], ids=["sd", "sd_steer"])
+def test_stepper_saturates_like_the_loop(law, stepper):
+    ref, x0 = _paper()
+    limits = (400.0, 60.0)
+    res = simulate(law, ref, x0, T, T_END, input_limits=limits)
+    assert np.abs(res.inputs[:, 1]).max() == 60.0  # the limit acts
+    grid = reference_grid([ref], res.times)[0]
+    u = _run_stepper(stepper(law, Unicycle(), T, limits), res.states, grid)
+    assert np.array_equal(u, res.inputs)
+
+
+@pytest.mark.parametrize("stepper", STEPPERS, ids=STEPPER_IDS)
+def test_timestamp_law_from_measured_instants(stepper):
     """The timestamp-aware law under jitter and lost samples: the timing row measured from
     the sample instants (interval since the last run, time to the next nominal instant,
     fresh) gives the loop's inputs."""
     ref, x0 = _paper()
     law = EstimatorPredictor(14.0, 100.0, "rk4", timestamps=True)
     timing = Timing(jitter=0.1 * T, sample_loss=0.1, seed=3)
-    res = simulate(law, ref, x0, T, T_END, timing=timing, engine="c")
+    res = simulate(law, ref, x0, T, T_END, timing=timing)
     grid = reference_grid([ref], res.times)[0]
     table = timing.table(T, N, 1)[0]
     fresh = table[:, 2] > 0.5
@@ -85,7 +98,7 @@ def test_timestamp_law_from_measured_instants():
         rows.append(timing_row(T if k == 0 else s[k] - last, (k + 1) * T - s[k],
                                bool(fresh[k]), 0.0))
         last = s[k]
-    u = _run_stepper(LawStepper(law, Unicycle(), T), res.sample_states, grid, rows, fresh)
+    u = _run_stepper(stepper(law, Unicycle(), T), res.sample_states, grid, rows, fresh)
     np.testing.assert_allclose(u, res.inputs, rtol=1e-12, atol=1e-9)
 
 
@@ -99,7 +112,8 @@ def test_the_loop_stepper_refuses_what_it_cannot_step():
         LawStepper(EstimatorPredictor(14.0, 100.0), Unicycle(), T, (0.0, 1.0))
 
 
-def test_new_gains_keep_the_state():
+@pytest.mark.parametrize("stepper", STEPPERS, ids=STEPPER_IDS)
+def test_new_gains_keep_the_state(stepper):
     """A gain update takes effect at the next step with the law's state kept: U_10 is (29)-(32)
     with the new gain from the state (y_9, U_9) of the old one (the independent loop's
     formulas, tests/independent.py)."""
@@ -107,9 +121,9 @@ def test_new_gains_keep_the_state():
 
     ref, x0 = _paper()
     law = EstimatorPredictor(14.0, 100.0, "rk4")
-    res = simulate(law, ref, x0, T, T_END, engine="c")
+    res = simulate(law, ref, x0, T, T_END)
     grid = reference_grid([ref], res.times)[0]
-    a = LawStepper(law, Unicycle(), T)
+    a = stepper(law, Unicycle(), T)
     for k in range(10):
         a.step(StepInput(res.states[k], grid[k], grid[k + 1]))
     a.set_law(EstimatorPredictor(12.0, 100.0, "rk4"))
@@ -129,6 +143,7 @@ def _predictive_case():
     return digital_run(load_scenario(root / "predictive.toml"), root)
 
 
+@NO_CC
 @pytest.mark.parametrize("faults", [False, True], ids=["perfect", "jitter-loss"])
 def test_predictive_law_one_step_at_a_time(faults):
     """The predictive law's own C (engine/c/predictive.c, through a wrapper that calls its

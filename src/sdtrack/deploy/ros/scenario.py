@@ -98,16 +98,16 @@ class NodeScenario:
         self.timing = run.timing
 
     def stepper(self) -> Any:
-        """The law one step at a time: :class:`~sdtrack.run.stepper.LawStepper` (the traced
-        laws), or for the predictive law its C through
-        :class:`~sdtrack.deploy.ros.predictive.PredictiveStepper`.
+        """The law one step at a time: the traced laws' program on the engine ``simulate()``
+        would choose (:func:`sdtrack.deploy.ros.compiled.law_stepper`), or for the predictive
+        law its C through :class:`~sdtrack.deploy.ros.predictive.PredictiveStepper`.
 
         Raises
         ------
         ConfigError
             What the law refuses (naming the scenario).
         """
-        from sdtrack.run.stepper import LawStepper
+        from sdtrack.deploy.ros.compiled import law_stepper
 
         try:
             if self.predictive:
@@ -116,7 +116,7 @@ class NodeScenario:
                 return PredictiveStepper(self.controller, self.plant, self.period,
                                          self.reference, self.n_steps, self.x0,
                                          self.input_limits)
-            return LawStepper(self.controller, self.plant, self.period, self.input_limits)
+            return law_stepper(self.controller, self.plant, self.period, self.input_limits)
         except ParameterError as err:
             raise ConfigError(f"scenario {self.name!r}: {err}") from None
 
