@@ -495,7 +495,8 @@ def test_wall_time_replays_as_a_timing_trace(request, timestamps):
     # sample instant; a command written after the next sample is dropped by the robot, where
     # the model's board would have overrun. The timestamp-aware law reads those instants:
     # its inputs from there on are the node's, not the replay's, and its states are compared
-    # up to the first such step (counted, not asserted beyond). The paper's law reads none.
+    # up to the first such step (counted, not asserted beyond). The paper's law reads none:
+    # for it the trace (lost samples, dropped commands) is the whole story.
     lost = [r.k for r in run.controller_log.steps if not r.fresh]
     odd = lost + [int(k) for k in np.flatnonzero(trace.actuator_lost)]
     upto = min(odd) + 1 if timestamps and odd else len(replay.times)

@@ -157,6 +157,7 @@ class SimRobotNode(Node):
         self._ns0 = 0  # wall time: the first sample's clock (ns)
         self._ns_now = 0  # wall time: the clock of the sample being taken (ns)
         self._received: dict[int, tuple[float, tuple[float, float]]] = {}
+        self._owed = 0  # wall time: commands of past steps not come by their next sample
         self.command_timeout = float(command_timeout)
         self._waiting_since = time.monotonic()
         self.done = threading.Event()
@@ -255,13 +256,19 @@ class SimRobotNode(Node):
 
     def _on_command(self, msg: AccelStamped) -> None:
         """A command answers the step whose sample interval holds its stamp (the instant it
-        was written): ``s_k <= stamp < s_{k+1}``."""
+        was written): ``s_k <= stamp < s_{k+1}``. In wall time the commands come in the order
+        of their steps (one per step, reliable delivery): one still owed by a past step
+        (not there at the next sample) is that step's, come late, and is dropped."""
         if self.done.is_set() or not self._started:
             return
         ns = stamp_ns(msg.header.stamp)
         u = (float(msg.accel.linear.x), float(msg.accel.angular.z))
         k = self._k
         if self.wall_time:
+            if self._owed > 0:  # a past step's command, after its period: not applied
+                self._owed -= 1
+                self.ignored_commands += 1
+                return
             if ns < self._ns_now or k in self._received:
                 self.ignored_commands += 1
                 return
@@ -301,7 +308,9 @@ class SimRobotNode(Node):
         self._ns_now = ns
         s_next = (ns - self._ns0) / 1e9
         got = self._received.pop(k, None)
-        if got is not None and got[0] >= s_next - self.sample_times[k]:
+        if got is None:
+            self._owed += 1  # its command, when it comes, is late
+        elif got[0] >= s_next - self.sample_times[k]:
             got = None  # written at or after the next sample: too late
         if got is None:
             self.late_commands += 1
