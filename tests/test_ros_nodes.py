@@ -451,6 +451,8 @@ def test_scenarios_the_node_refuses():
         ControllerNode(parse_scenario({**_paper().model_dump(exclude_none=True),
                                        "arithmetic": "fixed", "word_length": 16}, "t"),
                        PAPER.parent)
+    with pytest.raises(ConfigError, match="the plant 'car' is not it"):
+        ControllerNode(load_scenario(ROOT / "examples" / "car.toml"), PAPER.parent)
     with pytest.raises(ConfigError, match=r"timing\.drift_ppm"):
         ControllerNode(_paper(timing={"drift_ppm": 50.0}), PAPER.parent)
 

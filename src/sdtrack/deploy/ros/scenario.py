@@ -21,12 +21,12 @@ ODOMETRY_STATES = "(x1, x2, x3, x4) = (px, py, v, theta)"
 
 
 def odometry_plant(plant: Any) -> bool:
-    """True for a plant whose state is the unicycle's: position, speed, heading."""
-    from sdtrack.model.plants import Unicycle
+    """True for the unicycle (25) itself: its state is what an Odometry carries (position,
+    speed, heading) and its inputs what the commands carry (acceleration, heading rate)."""
+    from sdtrack.model.plants.capabilities import capabilities
 
-    return (tuple(plant.state_names) == tuple(Unicycle().state_names)
-            and tuple(getattr(plant, "position_states", (0, 1))) == (0, 1)
-            and getattr(plant, "speed_index", 2) == 2)
+    return "unicycle_states" in capabilities(plant)
+
 
 MIN_PATH_SPEED = 1e-3
 """A reference path slower than this (m/s) somewhere is refused: the flatness maps (heading,
@@ -71,9 +71,10 @@ class NodeScenario:
         self.run = run
         plant = run.plant
         if not odometry_plant(plant):
-            raise ConfigError(f"{where}: the plant {plant.name!r} has the state "
-                              f"{tuple(plant.state_names)}; an Odometry message carries a "
-                              f"unicycle's {ODOMETRY_STATES} (position, speed, heading)")
+            raise ConfigError(f"{where}: the ROS nodes run the unicycle (25), whose state "
+                              f"{ODOMETRY_STATES} an Odometry message carries and whose "
+                              f"inputs (acceleration, heading rate) the commands carry; the "
+                              f"plant {plant.name!r} is not it")
         if scenario.timing is not None:
             for name, why in UNSUPPORTED_TIMING.items():
                 if getattr(scenario.timing, name):
