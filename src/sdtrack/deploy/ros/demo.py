@@ -126,8 +126,12 @@ def run_demo(scenario: Any, base_dir: str | Path = ".", *, args: list[str] | Non
             if elapsed > timeout:
                 raise RuntimeError(f"the run did not finish within {timeout:g} s (at step "
                                    f"{robot.step} of {robot.N})")
+        if errors:
+            raise RuntimeError(f"a node stopped on an error: {errors[0]!r}") from errors[0]
         if robot.failure is not None:
-            raise RuntimeError(robot.failure)
+            c = ctrl.log.counters
+            raise RuntimeError(f"{robot.failure} (the controller had received "
+                               f"{c['samples_received']} samples and run {c['steps']} steps)")
         wall = time.monotonic() - start
         s = robot.setup
         times = np.arange(robot.N + 1) * robot.T
