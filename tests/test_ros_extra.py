@@ -63,3 +63,17 @@ def test_ros_help_lists_the_commands():
     assert res.exit_code == 0
     for command in ("controller", "sim", "demo"):
         assert command in res.output
+
+
+def test_demo_refuses_an_empty_out_and_writes_nothing(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    res = CliRunner().invoke(app, ["ros", "demo", str(PAPER), "--out", ""])
+    assert res.exit_code == 2
+    assert "must be a folder path" in " ".join(res.output.split())
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_missing_scenario_is_a_message(tmp_path):
+    res = CliRunner().invoke(app, ["ros", "controller", str(tmp_path / "none.toml")])
+    assert res.exit_code == 2
+    assert "Traceback" not in res.output and "none.toml" in res.output

@@ -26,6 +26,13 @@ WallTimeOption = Annotated[bool, typer.Option(
 ROS_ARGS = {"allow_extra_args": True, "ignore_unknown_options": True}
 
 
+def _out_path(text: str | Path) -> Path:
+    """``--out`` as ``sdtrack simulate`` reads it (an empty one refused)."""
+    from sdtrack.cli.main import _out_path as out_path
+
+    return out_path(text)
+
+
 def _load(scenario: Path):
     from sdtrack.config.scenario import load_scenario
     from sdtrack.deploy.ros import require_ros
@@ -108,10 +115,10 @@ def demo(
     ctx: typer.Context,
     scenario: ScenarioArg,
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder (created if "
-                                      "missing).")] = Path("results"),
+                                      "missing).", parser=_out_path)] = Path("results"),
     wall_time: WallTimeOption = False,
 ) -> None:
-    """Run both nodes over DDS in sim time; write the CSV, metrics and figure of `simulate`."""
+    """Run both nodes over DDS (sim time, or --wall-time); write what `simulate` writes."""
     from sdtrack.cli.main import _fail, _progress, _say, _show_metrics, _write_scenario
     from sdtrack.errors import SdtrackError
     from sdtrack.validation import check_output_dir
