@@ -34,6 +34,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
 from sdtrack.config.scenario import digital_run, load_scenario, parse_scenario
+from sdtrack.deploy.ros import NO_LOG_FILES
 from sdtrack.deploy.ros.controller import QOS, ControllerNode
 from sdtrack.deploy.ros.demo import run_demo
 from sdtrack.deploy.ros.messages import to_stamp, write_odometry
@@ -178,7 +179,7 @@ class Graph:
 
     def context(self, args=()):
         ctx = rclpy.Context()
-        rclpy.init(context=ctx, args=["test", *args], domain_id=self.domain)
+        rclpy.init(context=ctx, args=["test", *NO_LOG_FILES, *args], domain_id=self.domain)
         return ctx
 
     def spin(self, node, ctx):

@@ -46,7 +46,9 @@ def _spin(node_factory, ros_args: list[str], until=None) -> Any:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    rclpy.init(args=["sdtrack", *ros_args])
+    from sdtrack.deploy.ros import NO_LOG_FILES
+
+    rclpy.init(args=["sdtrack", *NO_LOG_FILES, *ros_args])
     node = None
     try:
         node = node_factory()

@@ -21,6 +21,11 @@ MODULES = ("rclpy", "rmw_fastrtps_cpp", "geometry_msgs.msg", "nav_msgs.msg", "st
 
 INSTALL = 'pip install "sdtrack[ros]"'
 
+NO_LOG_FILES = ("--ros-args", "--disable-external-lib-logs")
+"""ROS arguments every context of sdtrack's nodes starts with: no log file under ``~/.ros``
+(the log goes to the console; ``--ros-args --enable-external-lib-logs`` given after them
+turns the files on again)."""
+
 
 class RosMissingError(ImportError):
     """The extra ``ros`` is not installed (the message says what to install)."""

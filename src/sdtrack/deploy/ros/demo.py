@@ -94,8 +94,11 @@ def run_demo(scenario: Any, base_dir: str | Path = ".", *, args: list[str] | Non
     if lost_after is not None:
         overrides.append(Parameter("lost_after", Parameter.Type.DOUBLE, float(lost_after)))
     ctx_c, ctx_r = rclpy.Context(), rclpy.Context()
-    rclpy.init(context=ctx_c, args=["sdtrack", *(args or [])], domain_id=domain_id)
-    rclpy.init(context=ctx_r, args=["sdtrack"], domain_id=domain_id)
+    from sdtrack.deploy.ros import NO_LOG_FILES
+
+    rclpy.init(context=ctx_c, args=["sdtrack", *NO_LOG_FILES, *(args or [])],
+               domain_id=domain_id)
+    rclpy.init(context=ctx_r, args=["sdtrack", *NO_LOG_FILES], domain_id=domain_id)
     nodes: list = []
     errors: list = []
     threads: list[threading.Thread] = []
