@@ -137,6 +137,21 @@ def test_predictive_law_over_dds_equals_simulate(request):
     assert run.controller_log.counters["steps"] == 133
 
 
+def test_truth_over_dds_equals_simulate(request):
+    """A scenario's [truth] (examples/truth_lag.toml: 10 ms first-order actuators and a
+    heading-rate bias the law's model does not have): the robot integrates the truth by its
+    own hold, publishes the model's states measured from it, and gives simulate()'s states
+    (the truth's six) within 1e-10 (measured 2.2e-12: the truth's RK4 substeps carry the
+    heading's quaternion round trip a little further than the exact ZOH step does)."""
+    sc = load_scenario(ROOT / "examples" / "truth_lag.toml")
+    run = run_demo(sc, PAPER.parent, domain_id=_domain(request), timeout=120)
+    res = digital_run(sc, PAPER.parent).simulate()
+    assert run.result.states.shape == res.states.shape == (267, 6)
+    dx = np.abs(run.result.states - res.states).max()
+    du = np.abs(run.result.inputs - res.inputs).max()
+    assert dx <= 1e-10 and du <= 1e-9, (dx, du)
+
+
 # -- a controller alone, driven by a probe node --------------------------------------------
 
 class Probe(Node):

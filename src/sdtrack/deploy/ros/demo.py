@@ -142,7 +142,7 @@ def run_demo(scenario: Any, base_dir: str | Path = ".", *, args: list[str] | Non
         result = SimulationResult(
             times=times, states=robot.states.copy(), inputs=robot.inputs.copy(),
             reference=grid[:, :3, :].copy(), controller=s.controller.name, period=robot.T,
-            arithmetic="float64", plant=s.plant, label=s.name,
+            arithmetic="float64", plant=s.vehicle, label=s.name,
             events=[f"through ROS 2 ({'wall' if wall_time else 'sim'} time): "
                     f"{ctrl.log.counters['steps']} steps, {ctrl.log.counters['lost']} on "
                     f"the lost-sample rule, {robot.late_commands} commands after the next "

@@ -1,11 +1,12 @@
 """The simulated robot: a scenario's plant, integrated exactly between commands.
 
-The plant moves by its own hold step (:func:`sdtrack.engine.run.reference_hold`: the exact
-ZOH step of the unicycle, the step the loop runs), the applied input held from one actuation
-to the next, and the states on the nominal grid ``t_k = k T`` come from an exact hold from
-the segment that holds each instant, as in the loop. It reads the raw inputs on
-``cmd_accel`` (exact) and publishes ``nav_msgs/Odometry``; a command answers the step whose
-sample interval ``[s_k, s_{k+1})`` holds its stamp.
+The vehicle (the scenario's ``[truth]`` where it has one, else its plant) moves by its own
+hold step (:func:`sdtrack.engine.run.reference_hold`: the exact ZOH step of the unicycle,
+the step the loop runs), the model's states measured from it as the loop samples them, the
+applied input held from one actuation to the next; the states on the nominal grid
+``t_k = k T`` come from a hold from the segment that holds each instant, as in the loop.
+It reads the raw inputs on ``cmd_accel`` (exact) and publishes ``nav_msgs/Odometry``; a
+command answers the step whose sample interval ``[s_k, s_{k+1})`` holds its stamp.
 
 Sim time (default): the node owns the clock and runs in lockstep with the controller. At
 step ``k`` it sets ``/clock`` to the sample instant ``s_k``, publishes the odometry (unless
@@ -128,13 +129,15 @@ class SimRobotNode(Node):
         super().__init__(node_name, context=context)
         self.wall_time = bool(wall_time)
         self.T, self.N = s.period, s.n_steps
-        self.hold = reference_hold(s.plant)
+        self.vehicle = s.vehicle  # the scenario's truth, else its plant
+        self.hold = reference_hold(self.vehicle)
+        self._measured = list(s.measured())
         if self.wall_time:
             self.timing, self.table = None, None
         else:
             self.timing, self.table = wire_timing(s)
         self.timed = self.wall_time or self.timing is not None
-        n, p = s.plant.n_states, s.plant.n_inputs
+        n, p = self.vehicle.n_states, s.plant.n_inputs
         self.states = np.full((self.N + 1, n), np.nan)
         self.inputs = np.full((self.N, p), np.nan)
         self.sample_states = np.full((self.N + 1, n), np.nan)
@@ -149,7 +152,7 @@ class SimRobotNode(Node):
         self.resent = 0
         self._resent_k = 0
         self.ignored_commands = 0
-        self._x = tuple(float(v) for v in s.x0)
+        self._x = tuple(float(v) for v in s.vehicle_state())
         self.states[0] = self._x
         self._a = None  # the applied input
         self._grid_next = 1
@@ -251,7 +254,7 @@ class SimRobotNode(Node):
         self.sample_states[k] = self._x
         if self.wall_time or self.table[k, _C["fresh"]] > 0.5 or k == 0:
             msg = Odometry()
-            write_odometry(msg, stamp, self.sample_states[k])
+            write_odometry(msg, stamp, self.sample_states[k, self._measured])
             self.odom_pub.publish(msg)
 
     def _on_command(self, msg: AccelStamped) -> None:

@@ -96,6 +96,10 @@ class NodeScenario:
         self.period = float(run.period)
         self.t_end = float(run.t_end)
         self.input_limits = run.input_limits
+        from sdtrack.model.truth import as_truth
+
+        # the vehicle apart from the law's model (a Truth ready for the period), as simulate()
+        self.truth = as_truth(plant, run.truth, self.period)
         self.timing = run.timing
 
     def stepper(self) -> Any:
@@ -120,6 +124,20 @@ class NodeScenario:
             return law_stepper(self.controller, self.plant, self.period, self.input_limits)
         except ParameterError as err:
             raise ConfigError(f"scenario {self.name!r}: {err}") from None
+
+    @property
+    def vehicle(self) -> Any:
+        """The plant the robot integrates: the scenario's ``[truth]``, else its plant."""
+        return self.plant if self.truth is None else self.truth.plant
+
+    def vehicle_state(self) -> np.ndarray:
+        """The vehicle's initial state (a truth's own states from its initial values)."""
+        return self.x0 if self.truth is None else self.truth.initial_state(self.plant, self.x0)
+
+    def measured(self) -> tuple[int, ...]:
+        """The vehicle's state each of the model's states is measured as (the sample)."""
+        n = self.plant.n_states
+        return tuple(range(n)) if self.truth is None else self.truth.indices(self.plant)
 
     @property
     def n_steps(self) -> int:
