@@ -390,6 +390,10 @@ class ControllerNode(Node):
             self._last_y = tuple(state)
         else:
             self.log.counters["lost"] += 1
+            if self._last_y is None:  # no sample accepted yet to hold: stay still
+                self._publish_zero(k)
+                self._k = k + 1
+                return
         sigma_ns = self._sample_ns if fresh else self.get_clock().now().nanoseconds
         sigma = self._rel(sigma_ns)
         ti = None
