@@ -340,6 +340,27 @@ def test_wire_faults_are_counted_never_a_crash(graph):
     assert probe.diagnostics[-1].status[0].level == DiagnosticStatus.WARN
 
 
+def test_a_stale_first_sample_then_a_bad_one(graph):
+    """The first odometry stale, the next one NaN: zero commands, the law never stepped on
+    nothing, then a good sample runs the law."""
+    ctrl, errors = _controller(graph)
+    probe = _probe(graph)
+    assert _wait(lambda: probe.odom.get_subscription_count() > 0
+                 and ctrl.cmd_pub.get_subscription_count() > 0)
+    x = np.asarray(digital_run(_paper(), PAPER.parent).x0, float)
+    probe.tick(1.0)
+    assert _wait(lambda: abs(ctrl._now() - 1.0) < 1e-9)
+    probe.send(1.0, x, stamp=0.5)  # 0.5 s old: stale
+    assert _wait(lambda: len(probe.cmd) == 1)
+    probe.send(1.0, x, stamp=0.5 + 10 * T,
+               mutate=lambda m: setattr(m.pose.pose.position, "y", math.nan))
+    assert _wait(lambda: ctrl.log.counters["nonfinite"] == 1)
+    probe.send(1.0, x, stamp=0.5 + 16 * T)  # 0.02 s old: fresh, step 16
+    assert _wait(lambda: ctrl.log.counters["steps"] == 1)
+    assert all((m.twist.linear.x, m.twist.angular.z) == (0.0, 0.0) for m in probe.cmd[:-1])
+    assert not errors
+
+
 def test_zero_command_at_the_reference_end(graph):
     """A run of 3 periods: the law answers steps 0 to 2, and from step 3 on (the reference's
     end) the node publishes a zero command and says so once."""

@@ -331,7 +331,13 @@ class ControllerNode(Node):
         return round(t / self.T)
 
     def _catch_up(self, k: int) -> None:
-        """Run the steps before ``k`` that had no sample, on the lost-sample rule."""
+        """Run the steps before ``k`` that had no sample, on the lost-sample rule (before
+        any sample was accepted, nothing to hold: one zero command for them all)."""
+        if self._last_y is None and self._k < k:
+            self.log.counters["lost"] += k - self._k
+            self._publish_zero(k - 1)
+            self._k = k
+            return
         while self._k < k and not self._ended:
             self._run(self._k, None, self._k * self.T, False, math.nan)
 
