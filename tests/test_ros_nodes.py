@@ -340,6 +340,26 @@ def test_wire_faults_are_counted_never_a_crash(graph):
     assert probe.diagnostics[-1].status[0].level == DiagnosticStatus.WARN
 
 
+def test_a_sample_sent_again_gets_the_same_command(graph):
+    """A robot that did not get its command sends the sample again: the node answers the
+    copy with the same command (the law is not stepped twice)."""
+    ctrl, errors = _controller(graph)
+    probe = _probe(graph)
+    assert _wait(lambda: probe.odom.get_subscription_count() > 0
+                 and ctrl.accel_pub.get_subscription_count() > 0)
+    x = np.asarray(digital_run(_paper(), PAPER.parent).x0, float)
+    probe.tick(0.0)
+    probe.send(0.0, x)
+    assert _wait(lambda: len(probe.accel) == 1)
+    probe.send(0.0, x)
+    assert _wait(lambda: len(probe.accel) == 2)
+    a, b = probe.accel
+    assert (a.accel.linear.x, a.accel.angular.z, a.header.stamp) == \
+        (b.accel.linear.x, b.accel.angular.z, b.header.stamp)
+    assert ctrl.log.counters["duplicates"] == 1 and ctrl.log.counters["steps"] == 1
+    assert not errors
+
+
 def test_a_stale_first_sample_then_a_bad_one(graph):
     """The first odometry stale, the next one NaN: zero commands, the law never stepped on
     nothing, then a good sample runs the law."""

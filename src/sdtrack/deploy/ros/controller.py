@@ -56,7 +56,7 @@ COUNTERS = ("samples_received", "steps", "lost", "stale", "late", "duplicates", 
 """What the diagnostics count (``lost``: steps run on the lost-sample rule; ``stale``:
 periods with only odometry older than ``stale_age``, a zero command published; ``late``: a
 sample for a step already run; ``duplicates``: a sample with the stamp of the last one,
-ignored)."""
+answered with the same command again)."""
 
 ODOMETRY_TYPE = "nav_msgs/msg/Odometry"
 PATH_TYPE = "nav_msgs/msg/Path"
@@ -137,6 +137,7 @@ class ControllerNode(Node):
         self._last_good = 0.0  # the last accepted sample's stamp (s from the origin)
         self._start = 0.0  # the reference's first instant (s from the origin)
         self._pending_path: Path | None = None
+        self._answer: tuple | None = None  # (sample stamp ns, the command messages) last sent
         self._last_run_sigma = 0.0  # board time of the sample of the last step run
         self._sample_ns = 0  # the stamp of the sample being stepped (ns)
         self._last_delay = 0.0
@@ -286,7 +287,9 @@ class ControllerNode(Node):
         ns = stamp_ns(msg.header.stamp)
         clock_ns = self.get_clock().now().nanoseconds
         if ns == self._last_ns and self._started:
-            self.log.counters["duplicates"] += 1  # the same sample again: nothing to do
+            self.log.counters["duplicates"] += 1  # the same sample again: the same answer
+            if self._answer is not None and self._answer[0] == ns:
+                self._publish_again()
             return
         if ns <= self._last_ns:
             self._count("stamp_backwards", f"odometry stamp {ns / 1e9:.9f} s is not after "
@@ -444,8 +447,20 @@ class ControllerNode(Node):
             acc.accel.linear.x = float(u[0])
             acc.accel.angular.z = float(u[1])
             self.accel_pub.publish(acc)
+        else:
+            acc = None
         self.cmd_pub.publish(cmd)
+        self._answer = (sample_ns, cmd, acc)
         return ns
+
+    def _publish_again(self) -> None:
+        """The last command again, for a copy of the sample it answered (a robot that did
+        not get it sends the sample again)."""
+        if self._answer is not None:
+            _, cmd, acc = self._answer
+            if acc is not None:
+                self.accel_pub.publish(acc)
+            self.cmd_pub.publish(cmd)
 
     def _publish_zero(self, k: int) -> None:
         cmd = TwistStamped()
