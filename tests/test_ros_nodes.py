@@ -540,7 +540,8 @@ def test_wall_time_replays_as_a_timing_trace(request, timestamps):
     robot's states to 1e-9 m. The timestamp-aware law, told each command's delay from the
     stamps, tracks within 25 % of perfect timing's max error for t >= 4 s when the machine
     keeps the period (no sample late by half a period, no command after the next sample,
-    p99 of the delays under T/4); the paper's law is not told and pays for the delay
+    each command's delay within 1 ms of the last one's, which is what the law is told, at
+    the 99th percentile); the paper's law is not told and pays for the delay
     (printed, not asserted: it depends on the machine's load). Late commands are counted,
     not asserted."""
     sc = _paper(t_end=7.98, **{"controller.timestamps": timestamps})
@@ -570,6 +571,9 @@ def test_wall_time_replays_as_a_timing_trace(request, timestamps):
           f"over {upto} grid instants")
     assert dx <= 1e-9, dx
     delays = trace.computation_times[:-1]
-    if timestamps and not odd and np.percentile(delays, 99) < T / 4:
-        # a machine that kept the period: every sample on time, every command in time
+    change = np.percentile(np.abs(np.diff(delays)), 99)
+    print(f"  delay from one step to the next: p99 {1e3 * change:.2f} ms")
+    if timestamps and not odd and change < 1e-3:
+        # a machine that kept the period: every sample on time, every command in time, and
+        # each command's delay within 1 ms of the last (the law is told the last one)
         assert m_wall <= 1.25 * m_perfect, (m_wall, m_perfect)
