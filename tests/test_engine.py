@@ -147,7 +147,7 @@ def _random_hold_cases(plant, rng, n=100):
 def test_rk_hold_step_agrees_with_dop853(plant, rng):
     """Plants without a closed form: hold_substeps RK4 steps per interval, within 1e-10
     (relative to max(1, |x|)) of DOP853 at rtol = atol = 1e-13, traced and on numpy alike."""
-    from traced_hold import reference_hold
+    from sdtrack.engine.run import reference_hold
 
     x, u = _random_hold_cases(plant, rng)
     step = reference_hold(plant)

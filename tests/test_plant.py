@@ -5,8 +5,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
-from traced_hold import reference_hold
 
+from sdtrack.engine.run import reference_hold
 from sdtrack.errors import SingularFlatOutputError
 from sdtrack.ir import FLOAT64
 from sdtrack.model.plants import Unicycle

@@ -319,3 +319,21 @@ def record_ranges(controller: Any, plant: Any, states: np.ndarray, inputs: np.nd
                   np.full((1, lp.n_inputs), np.inf), period, flavour="record", timing=timing)
     return {s: (float(lo), float(hi)) for s, (lo, hi) in zip(lp.signals, ranges, strict=True)
             if lo <= hi}
+
+
+def reference_hold(plant: Any) -> Any:
+    """The plant's traced hold step as the reference engine runs it, as ``step(x, u, tau)``
+    on one loop's scalars (the simulated robot of :mod:`sdtrack.deploy.ros`, tools and tests;
+    the loops run the same text)."""
+    from sdtrack.ir.program import trace_hold
+
+    program, params = trace_hold(plant)
+    hold = cache.load(codegen.hold_module_source(program, params)).hold
+    h = np.array([v for _, v in params], dtype=float)
+
+    def step(x: tuple, u: tuple, tau: float) -> tuple:
+        out = hold(tuple(np.float64(v) for v in x), tuple(np.float64(v) for v in u),
+                   np.float64(tau), h)
+        return tuple(float(v) for v in out)
+
+    return step

@@ -26,7 +26,7 @@ from sdtrack.engine.run import feed, kernel_module, parameter_matrix
 from sdtrack.errors import ParameterError
 from sdtrack.ir.columns import COLUMNS
 from sdtrack.ir.program import LoopProgram, trace_loop
-from sdtrack.laws.contract import ArrayLaw, DigitalController
+from sdtrack.laws.contract import DigitalController, GeneralLaw
 
 PREDICTIVE_REFUSAL = (
     "the predictive law is not a traced program: its one implementation is the C of "
@@ -90,17 +90,19 @@ def engine_law(controller: Any, plant: Any) -> DigitalController:
 
     if isinstance(controller, PredictiveSD):
         raise ParameterError(PREDICTIVE_REFUSAL)
+    from sdtrack.ir.program import trace_loop
+
     controller.supports(plant)
-    traced = getattr(controller, "traced", None)
-    law = traced(plant) if traced is not None else None
-    law = controller if law is None else law
-    if isinstance(law, ArrayLaw) or not isinstance(law, DigitalController):
+    law = controller.state_machine(plant) if isinstance(controller, GeneralLaw) else controller
+    if not isinstance(law, DigitalController):
+        raise ParameterError(f"{type(controller).__name__} is not a digital law")
+    if trace_loop(law, plant, fixed=False).externs:
         from sdtrack.laws.registry import traced_refusal
 
         why = traced_refusal(controller, plant) or "it is not traced on this plant"
-        raise ParameterError(f"{type(controller).__name__} on the plant {plant.name!r} runs on "
-                             f"numpy arrays over a whole horizon only, not one step at a "
-                             f"time: {why}")
+        raise ParameterError(f"{type(controller).__name__} on the plant {plant.name!r} calls "
+                             f"numpy functions (externs) in its step, which the node does "
+                             f"not run one step at a time: {why}")
     return law
 
 

@@ -3,7 +3,7 @@
 Only this subpackage imports ``rclpy`` and the ROS 2 message packages, and only in its
 modules (``controller``, ``robot``, ``demo``, ``messages``); importing
 :mod:`sdtrack.deploy.ros` itself needs nothing beyond sdtrack. :func:`require_ros` says
-exactly what to install when they are missing. See docs/ros.md.
+exactly what to install when they are missing. See docs/ros2.md.
 """
 
 from __future__ import annotations

@@ -11,10 +11,10 @@ law the node runs one step at a time, and prints per law the median and p99 of
 
 The laws: the paper's SD law, the timestamp-aware SD law and the predictive law at H = 10
 (examples/predictive.toml: its own C, stepped by the node). Numbers depend on the machine
-and its load; docs/ros.md quotes a run.
+and its load; docs/ros2.md quotes a run.
 
-    python examples/ros_latency.py            # sim time and wall time, 8 s each
-    python examples/ros_latency.py --quick    # sim time only
+    python benchmarks/bench_ros.py            # sim time and wall time, 8 s each
+    python benchmarks/bench_ros.py --quick    # sim time only
 """
 
 from __future__ import annotations
@@ -27,13 +27,13 @@ import numpy as np
 
 from sdtrack.config.scenario import load_scenario, parse_scenario
 
-HERE = Path(__file__).resolve().parent
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
 
 def scenario(law: str, t_end: float):
     """The paper's scenario (``sd``, ``sd_ts``) or the predictive one, over ``t_end``."""
     name = "predictive.toml" if law == "predictive" else "paper.toml"
-    data = load_scenario(HERE / name).model_dump(exclude_none=True)
+    data = load_scenario(EXAMPLES / name).model_dump(exclude_none=True)
     data["t_end"] = t_end
     if law != "predictive":
         data["controller"]["timestamps"] = law == "sd_ts"
@@ -59,7 +59,7 @@ def main() -> None:
     print("us (median, p99)          law step      receipt->publish   sample->write")
     for i, wall in enumerate((False,) if args.quick else (False, True)):
         for j, law in enumerate(("sd", "sd_ts", "predictive")):
-            run = run_demo(scenario(law, 7.98), HERE, domain_id=domain + 3 * i + j,
+            run = run_demo(scenario(law, 7.98), EXAMPLES, domain_id=domain + 3 * i + j,
                            wall_time=wall)
             steps = [r for r in run.controller_log.steps if r.fresh]
             name = law + (" (wall)" if wall else " (sim)")
