@@ -1,6 +1,6 @@
 # Parameters of the controller node (sdtrack ros controller SCENARIO.toml --ros-args
 # --params-file examples/ros_params.yaml); each overrides the scenario's value and is
-# checked as the scenario's field would be. docs/ros.md has the table.
+# checked as the scenario's field would be. docs/ros2.md has the table.
 sdtrack_controller:
   ros__parameters:
     controller:
