@@ -87,8 +87,9 @@ def test_the_loop_drives_the_truth_and_the_law_samples_the_model(case):
 @pytest.mark.parametrize("tau", [0.005, 0.01, 0.02])
 def test_a_lag_truth_holds_a_period_to_1e_9_m(tau):
     """The issue's accuracy: the hold over one period of a lagged truth within 1e-9 m of
-    DOP853 at rtol = 1e-13 (RK4 with the step of rk4_substeps; a 5 ms lag at T = 30 ms is
-    T / tau = 6, where a coarse RK4 goes unstable)."""
+    DOP853 at rtol = 1e-13 (the lag-aware model's semi-analytic hold; a 5 ms lag at
+    T = 30 ms is T / tau = 6, where a coarse RK4 goes unstable)."""
+    assert perturb(Unicycle(), lag=tau).lag_model is not None
     truth = perturb(Unicycle(), lag=tau).for_period(T)
     assert truth.hold_substeps == max(16, int(np.ceil(RK4_STEPS_PER_TAU * T / tau)))
     rng = np.random.default_rng(3)
@@ -102,6 +103,22 @@ def test_a_lag_truth_holds_a_period_to_1e_9_m(tau):
         ref = solve_ivp(lambda t, s, i=i: field(s, u[i]), (0.0, T), x[i], method="DOP853",
                         rtol=1e-13, atol=1e-13).y[:, -1]
         assert np.max(np.abs(got[i, :2] - ref[:2])) < 1e-9
+
+
+def test_the_rk4_hold_of_a_lag_with_drag_stays_within_2e_8_m():
+    """Drag and lag together have no closed form: RK4 at 48 steps per time constant."""
+    truth = perturb(Unicycle(), lag=0.01, drag={"x3": 1.0}).for_period(T)
+    assert truth.lag_model is None
+    rng = np.random.default_rng(4)
+    x = np.column_stack([rng.normal(0, 5, (10, 2)), rng.uniform(0.5, 20, 10),
+                         rng.uniform(-3, 3, 10), rng.normal(0, 30, (10, 2))])
+    u = np.column_stack([rng.normal(0, 50, 10), rng.normal(0, 10, 10)])
+    got = np.stack(truth.hold_step()(tuple(x.T), tuple(u.T), T), axis=-1)
+    field = _truth_field(drag_v=1.0, lag=0.01)
+    for i in range(10):
+        ref = solve_ivp(lambda t, s, i=i: field(s, u[i]), (0.0, T), x[i], method="DOP853",
+                        rtol=1e-13, atol=1e-13).y[:, -1]
+        assert np.max(np.abs(got[i, :2] - ref[:2])) < 2e-8
 
 
 def test_a_bias_on_an_integrator_is_the_exact_step_with_a_shifted_input():

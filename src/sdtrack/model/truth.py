@@ -18,10 +18,16 @@ first are :class:`Perturbed` (built by :func:`perturb`): the model's own dynamic
   place of ``u_i``.
 
 Its hold is exact where the model's is and the perturbation keeps it so (biases on states
-with ``x_a' = u``: the model's exact step with ``u + b``); otherwise ``hold_substeps``
-classical RK4 steps of the truth's vector field per hold interval, chosen by
-:func:`rk4_substeps` from the period and the fastest time constant so that a period's hold
-agrees with a tolerance-controlled reference to ``1e-9`` m (``tests/test_truth.py``).
+with ``x_a' = u``: the model's exact step with ``u + b``); with every input lagged and no
+drag it is the lag-aware model's hold (:func:`~sdtrack.model.plants.actuated.
+with_actuator_lag`: the unicycle's is semi-analytic, within ``1e-12`` m of DOP853 over a
+period, and short enough to compile quickly); otherwise ``hold_substeps`` classical RK4
+steps of the truth's vector field per hold interval, chosen by :func:`rk4_substeps` from the
+period and the fastest time constant (a period's hold within ``2e-8`` m of a
+tolerance-controlled reference with a 10 ms lag and a 1 s drag at speeds of 20 m/s and
+actuator states of 100 m/s^2; ``tests/test_truth.py``). Such a hold unrolls every RK4 step
+into the compiled loop: a fast time constant makes a long kernel that takes minutes to
+compile.
 """
 
 from __future__ import annotations
@@ -187,8 +193,33 @@ class Perturbed:
 
         return xp.function(field_)
 
+    @property
+    def lag_model(self) -> Any:
+        """The lag-aware plant (:func:`~sdtrack.model.plants.actuated.with_actuator_lag`)
+        whose hold is this truth's when every input lags, nothing drags and every bias is on
+        a state the model drives as ``x_a' = u``; else None. A bias ``b`` on a state driven
+        by the actuator ``a`` is ``x_a' = a + b = a~``, ``a~' = (u + b - a~) / tau``: the
+        lag model's hold with ``u + b`` and the actuator state shifted by ``b``."""
+        base = self.base
+        if (self.drag or not self.lag or len(self.lag) != self.n_inputs
+                or not getattr(base, "identity_input_gain", False)):
+            return None
+        actuated = {base.state_names[j] for j in base.actuated}
+        if any(name not in actuated for name, _ in self.bias):
+            return None
+        from sdtrack.model.plants.actuated import with_actuator_lag
+
+        try:
+            return with_actuator_lag(base, tuple(v for _, v in self.lag))
+        except ParameterError:
+            return None
+
     def zoh_step(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple] | None:
-        """The model's exact step with ``u + b`` (see :attr:`exact`), else None."""
+        """The model's exact step with ``u + b`` (see :attr:`exact`), the lag model's hold
+        (see :attr:`lag_model`), else None."""
+        lagged = self.lag_model
+        if lagged is not None:
+            return self._lag_step(xp, lagged)
         if not self.exact:
             return None
         step = self.base.zoh_step(xp)
@@ -201,6 +232,24 @@ class Perturbed:
                                  for i in range(len(u))), tau)
 
         return xp.function(exact)
+
+    def _lag_step(self, xp: Any, lagged: Any) -> Callable[[tuple, tuple, Any], tuple]:
+        step = lagged.hold(xp)
+        base = self.base
+        n = len(base.state_names)
+        inputs_of = {base.state_names[j]: i for i, j in enumerate(base.actuated)}
+        bias = {inputs_of[s]: xp.parameter(f"truth.bias.{s}", v) for s, v in self.bias}
+
+        def lag_step(x, u, tau):
+            shift = [bias.get(i, 0.0) for i in range(len(u))]
+            xs = (*x[:n], *(x[n + i] + shift[i] if i in bias else x[n + i]
+                            for i in range(len(u))))
+            us = tuple(u[i] + shift[i] if i in bias else u[i] for i in range(len(u)))
+            out = step(xs, us, tau)
+            return (*out[:n], *(out[n + i] - shift[i] if i in bias else out[n + i]
+                                for i in range(len(u))))
+
+        return xp.function(lag_step)
 
     def hold(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple]:
         """The state after holding ``u`` for ``tau``: :meth:`zoh_step` where it exists, else
