@@ -125,10 +125,24 @@ def test_the_observer_runs_in_fixed_point_and_as_bit_true_generated_c():
     (dict(observer="ramp", observer_gain="high"), r"a number or 2 numbers"),
     (dict(observer="constant", estimator="ideal"), r"needs a causal estimator"),
     (dict(observer="constant", timestamps=True), r"nominal timing options"),
+    (dict(observer_gain=0.5), r"observer_gain = 0.5 needs an observer"),
 ])
 def test_bad_observer_arguments_name_the_parameter(kwargs, message):
     with pytest.raises(ParameterError, match=message):
         EstimatorPredictor(**kwargs)
+
+
+def test_an_observer_with_input_limits_is_refused_before_any_work():
+    """The law is not told the loop's saturation: (O1) would read it as a disturbance (a
+    saturated run wound up to 165 m rms where the law without an observer kept 6.6 m)."""
+    law = EstimatorPredictor(observer="constant")
+    with pytest.raises(ParameterError, match="input_limits with an observer"):
+        simulate(law, REF, X0, T, 0.3, input_limits=(30.0, 30.0))
+    from sdtrack.run.timing import Timing
+
+    with pytest.raises(ParameterError, match="timing faults with an observer"):
+        simulate(law, REF, X0, T, 0.3, timing=Timing(sample_loss=0.1))
+    simulate(law, REF, X0, T, 0.3, timing=Timing())  # perfect timing is the nominal loop
 
 
 def test_a_scenario_names_the_observer_and_refuses_it_where_it_does_not_apply():
@@ -142,3 +156,8 @@ def test_a_scenario_names_the_observer_and_refuses_it_where_it_does_not_apply():
         parse_scenario({**body, "controller": {"kind": "cthold", "observer": "constant"}})
     with pytest.raises(ConfigError, match="observer_gain"):
         parse_scenario({**body, "controller": {"observer": "constant", "observer_gain": 2.0}})
+    with pytest.raises(ConfigError, match=r"observer_gain needs controller\.observer"):
+        parse_scenario({**body, "controller": {"observer_gain": 0.3}})
+    with pytest.raises(ConfigError, match=r"observer with \[limits\]"):
+        parse_scenario({**body, "controller": {"observer": "ramp"},
+                        "limits": {"u1": 30.0, "u2": 30.0}})

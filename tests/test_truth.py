@@ -240,7 +240,7 @@ def _swap(x):
     (dict(truth=perturb(Unicycle(), lag=0.01)), None),
     (dict(truth="a truck"), "truth must be a plant"),
     (dict(truth=Truth(perturb(Unicycle(), lag=0.01), measure=(("x3", "nope"),))),
-     "does not cover the model's state 'x3'"),
+     "maps the model's state 'x3' to 'nope'"),
 ])
 def test_bad_truths_are_refused_before_any_work(kwargs, message):
     if message is None:
@@ -251,9 +251,12 @@ def test_bad_truths_are_refused_before_any_work(kwargs, message):
 
 
 @pytest.mark.parametrize("kwargs, message", [
-    (dict(lag=0.0), r"lag.u1 must be > 0 \(seconds\), got 0.0"),
-    (dict(lag=-1.0), r"lag.u1 must be > 0"),
-    (dict(drag={"x3": float("inf")}), r"drag.x3 must be > 0"),
+    (dict(lag=0.0), r"lag.u1 must be in \(0, 1e\+09\] \(seconds\), got 0.0"),
+    (dict(lag=-1.0), r"lag.u1 must be in \(0"),
+    (dict(lag=True), r"lag.u1 must be a number, got True"),
+    (dict(lag="0.1"), r"lag.u1 must be a number, got '0.1'"),
+    (dict(drag={"x3": float("inf")}), r"drag.x3 must be in \(0"),
+    (dict(bias={"x1": 1e308}), r"bias.x1 must be finite, \|value\| <= 1e\+09"),
     (dict(bias={"speed": 1.0}), r"bias: unknown name 'speed'; allowed: \['x1'"),
     (dict(lag={"u3": 0.01}), r"lag: unknown name 'u3'"),
     (dict(bias={"x3": "fast"}), r"bias.x3 must be a number"),
@@ -262,6 +265,23 @@ def test_bad_truths_are_refused_before_any_work(kwargs, message):
 def test_bad_perturbations_name_the_parameter(kwargs, message):
     with pytest.raises(ParameterError, match=message):
         perturb(Unicycle(), **kwargs)
+
+
+def test_bad_models_and_measurements_are_refused_with_their_names():
+    from sdtrack.model.plants.actuated import with_actuator_lag
+
+    with pytest.raises(ParameterError, match="perturb: model must be a plant"):
+        perturb(5, lag=0.01)
+    with pytest.raises(ParameterError, match=r"already has the actuator states \['u1_act'"):
+        perturb(with_actuator_lag(Unicycle(), 0.01), lag=0.02)
+    lagged = perturb(Unicycle(), lag=0.01)
+    assert Truth(lagged, measure={"x1": "x1"}).measure == (("x1", "x1"),)
+    with pytest.raises(ParameterError, match=r"measure names \['q'\], not states"):
+        Truth(lagged, measure={"q": "x1"}).indices(Unicycle())
+    with pytest.raises(ParameterError, match=r"maps the model's state 'x1' to 'zz'"):
+        Truth(lagged, measure={"x1": "zz"}).indices(Unicycle())
+    with pytest.raises(ParameterError, match="measure must be a table"):
+        Truth(lagged, measure=[1, 2])
 
 
 def test_the_predictive_law_refuses_a_truth_with_the_registry_message():

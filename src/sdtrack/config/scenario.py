@@ -240,6 +240,17 @@ class Scenario(_Model):
                              "plants other than the unicycle (whose law (32) is exact)")
         if c.kind != "sd" and c.timestamps:
             raise ValueError(f"controller.timestamps applies to the sd law, not to {c.kind!r}")
+        if c.observer is not None and self.limits is not None:
+            raise ValueError("controller.observer with [limits]: the law is not told the "
+                             "limits, so a saturated input reads as a disturbance and winds "
+                             "the observer up; remove one of them")
+        if c.observer is not None and self.timing is not None:
+            raise ValueError("controller.observer with [timing]: the observer assumes the "
+                             "law's input was applied for T on a fresh sample; remove one "
+                             "of them")
+        if c.observer is None and c.observer_gain != 1.0:
+            raise ValueError("controller.observer_gain needs controller.observer "
+                             "('constant' or 'ramp')")
         if c.observer is not None and (c.kind != "sd" or self.plant != "unicycle"):
             raise ValueError("controller.observer applies to the sd law on the unicycle "
                              f"(plant = 'unicycle'), not to {c.kind!r} on {self.plant!r}")

@@ -1,5 +1,5 @@
-"""The ``[truth]`` table of scenario and sweep files: the simulated vehicle apart from the
-law's model (:mod:`sdtrack.model.truth`), validated at the boundary.
+"""The ``[truth]`` table of scenario files: the simulated vehicle apart from the law's model
+(:mod:`sdtrack.model.truth`), validated at the boundary.
 
 Example (``examples/truth_observer.toml`` has a biased one)::
 
@@ -40,7 +40,11 @@ class TruthConfig(BaseModel):
     def build(self, model: Any):
         """The truth on ``model`` (raises :class:`~sdtrack.errors.ParameterError` naming an
         unknown state or input)."""
+        from sdtrack.errors import ParameterError
         from sdtrack.model.truth import perturb
 
-        return perturb(model, bias=self.bias or None, drag=self.drag or None, lag=self.lag,
-                       initial=self.initial or None)
+        try:
+            return perturb(model, bias=self.bias or None, drag=self.drag or None,
+                           lag=self.lag, initial=self.initial or None)
+        except ParameterError as err:
+            raise ParameterError(f"truth.{err}") from None

@@ -23,7 +23,11 @@ and the law then predicts and compensates with a disturbance model:
     and two for the period ``U_k`` acts on: ``S_k = U_k - (f_k + 2 s_k)``.          (O3)
 
 with ``x_hat_k = R_q(y_{k-1}, S_{k-1} + d_e, T)`` (29) and ``U_k`` the law's (30)-(32) from
-it. ``g`` in (0, 1] per input (1: the last measurement). Both remove a constant input bias
+it. ``g`` in (0, 1] per input (1: the last measurement). The law is not told the loop's
+input limits: a saturated input would read as a disturbance and wind the observer up, so an
+observer with input limits is refused, and so are timing faults (a lost sample or actuator
+message, an overrun or jitter breaks (O1)'s assumption that ``S_{k-1}`` was applied for ``T``
+on a fresh sample). Both remove a constant input bias
 exactly after two periods; the ramp removes most of a drag. Neither can remove unmodelled
 *dynamics* (an actuator lag): the model must include it (:mod:`sdtrack.model.plants.
 actuated`). An observer that used ``y_k`` at ``t_k`` would not be causal under the one-period
@@ -70,6 +74,9 @@ def check_observer(model: Any, gain: Any, estimator: Any, timestamps: bool,
                    predict_lost: bool, n_inputs: int) -> Observer | None:
     """The :class:`Observer` a law's arguments ask for, checked (None: no observer)."""
     if model is None:
+        if not (_numeric(gain) and np.all(np.asarray(gain, dtype=float) == 1.0)):
+            raise ParameterError(f"observer_gain = {gain!r} needs an observer: give "
+                                 "observer='constant' or 'ramp' with it")
         return None
     if model not in MODELS:
         raise ParameterError(f"observer must be None or one of {MODELS}, got {model!r}")

@@ -50,6 +50,10 @@ stiff mode ``a' = -a / tau`` is about ``(h / tau)^4 / 120`` relative; at 48 step
 the position error over a 30 ms period stays below ``1e-10`` m on the paper's runs
 (``tests/test_truth.py`` measures it against DOP853 at ``rtol = 1e-13``)."""
 
+LARGEST = 1e9
+"""The largest magnitude of a bias or time constant (as in scenario files): beyond it the
+states overflow to inf within a period."""
+
 MAX_SUBSTEPS = 4096
 """The most RK4 steps a hold interval may take (a lag of ``T / 85`` at 48 steps per ``tau``);
 a faster truth is refused, naming the time constant."""
@@ -64,16 +68,20 @@ def _pairs(what: str, value: Any, names: tuple[str, ...], *, positive: bool
     if not isinstance(value, Mapping):
         raise ParameterError(f"{what} must be a table {{state or input name: value}}, got "
                              f"{type(value).__name__}")
+    from sdtrack.validation import is_number
+
     out = []
     for name, v in value.items():
         if name not in names:
-            raise ParameterError(f"{what}: unknown name {name!r}; allowed: {list(names)}")
-        try:
-            f = float(v)
-        except (TypeError, ValueError):
-            raise ParameterError(f"{what}.{name} must be a number, got {v!r}") from None
-        if not math.isfinite(f) or (positive and f <= 0):
-            rng = "> 0 (seconds)" if positive else "finite"
+            hint = " (actuator states exist with a lag only)" if not names else ""
+            raise ParameterError(f"{what}: unknown name {name!r}; allowed: {list(names)}"
+                                 f"{hint}")
+        if not is_number(v):
+            raise ParameterError(f"{what}.{name} must be a number, got {v!r}")
+        f = float(v)
+        if not math.isfinite(f) or abs(f) > LARGEST or (positive and f <= 0):
+            rng = (f"in (0, {LARGEST:g}] (seconds)" if positive
+                   else f"finite, |value| <= {LARGEST:g}")
             raise ParameterError(f"{what}.{name} must be {rng}, got {v!r}")
         out.append((str(name), f))
     return tuple(sorted(out))
@@ -337,6 +345,9 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
     """
     from sdtrack.model.plants.base import FlatPlant
 
+    if not all(hasattr(model, a) for a in ("state_names", "input_names", "vector_field")):
+        raise ParameterError(f"perturb: model must be a plant (with state_names, input_names "
+                             f"and vector_field(xp)), got {type(model).__name__}")
     if isinstance(model, FlatPlant) and not model.gives("vector_field"):
         raise ParameterError(f"truth: plant {model.name!r} defines its dynamics on numpy "
                              "arrays only; a truth needs vector_field(xp)")
@@ -344,6 +355,11 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
     inputs = tuple(model.input_names)
     if lag is not None and not isinstance(lag, Mapping):
         lag = {u: lag for u in inputs}
+    have = [f"{u}{ACT_SUFFIX}" for u in (lag or {}) if f"{u}{ACT_SUFFIX}" in states]
+    if have:
+        raise ParameterError(f"lag: the model already has the actuator states {have}; a "
+                             "truth lags a model without them (perturb the model's base "
+                             "plant, or give the lag-aware model as the plant)")
     lags = _pairs("lag", lag, inputs, positive=True)
     lags = tuple(sorted(lags, key=lambda p: inputs.index(p[0])))  # in input order
     act = tuple(f"{u}{ACT_SUFFIX}" for u, _ in lags)
@@ -370,17 +386,34 @@ class Truth:
     plant: Any
     measure: tuple[tuple[str, str], ...] = ()
 
+    def __post_init__(self) -> None:
+        m = self.measure
+        if isinstance(m, Mapping):
+            m = tuple(sorted(m.items()))
+        if not isinstance(m, tuple) or not all(
+                isinstance(p, tuple) and len(p) == 2 and all(isinstance(s, str) for s in p)
+                for p in m):
+            raise ParameterError(f"truth: measure must be a table {{model state: truth "
+                                 f"state}} of names, got {self.measure!r}")
+        object.__setattr__(self, "measure", m)
+
     def indices(self, model: Any) -> tuple[int, ...]:
         """The truth state each of ``model``'s states reads, in the model's order."""
         given = dict(self.measure)
         names = tuple(self.plant.state_names)
+        unknown = [s for s in given if s not in model.state_names]
+        if unknown:
+            raise ParameterError(f"truth: measure names {unknown}, not states of the model "
+                                 f"(its states are {list(model.state_names)})")
         out = []
         for s in model.state_names:
             t = given.get(s, s)
             if t not in names:
-                raise ParameterError(f"truth: the measurement does not cover the model's "
-                                     f"state {s!r} (the truth's states are {list(names)}; "
-                                     f"map it with measure = {{{s!r} = '<truth state>'}})")
+                what = (f"maps the model's state {s!r} to {t!r}, not a truth state"
+                        if s in given else f"does not cover the model's state {s!r}")
+                raise ParameterError(f"truth: the measurement {what} (the truth's states are "
+                                     f"{list(names)}; map it with measure = "
+                                     f"{{{s!r} = '<truth state>'}})")
             out.append(names.index(t))
         return tuple(out)
 

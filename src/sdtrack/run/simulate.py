@@ -302,6 +302,17 @@ def simulate(
     refs = _references(reference, n_steps * period)
     batch, x0 = _batch_setup(plant, controller, refs, x0)
     _check_speed_floor(controller, refs, n_steps * period)
+    if getattr(law, "observer", None) is not None and input_limits is not None:
+        raise ParameterError("input_limits with an observer (observer=...): the law is not "
+                             "told the limits, so a saturated input reads as a disturbance "
+                             "and winds the observer up; give input_limits=None or "
+                             "observer=None")
+    if (getattr(law, "observer", None) is not None and timing is not None
+            and not timing.perfect):
+        raise ParameterError("timing faults with an observer (observer=...): (O1) assumes the "
+                             "law's input was applied for T on a fresh sample, so a lost "
+                             "sample or message, an overrun or jitter reads as a disturbance; "
+                             "give timing=None or observer=None")
     truth = as_truth(plant, truth, period)
     loop_plant = plant if truth is None else truth.plant  # what the loop integrates
     if truth is not None:
