@@ -181,7 +181,7 @@ def _main(
 
 @app.command()
 def reproduce(out: OutOption = Path("results")) -> None:
-    """Reproduce the paper: CT, SD and CT+Hold at T = 30 and 5 ms; Figures 2-6, metrics, runs."""
+    """Reproduce the paper: CT, SD and CT+Hold at T = 30 and 5 ms; Figures 2-8, metrics, runs."""
     from sdtrack.experiments.paper import PAPER_FIGURES, PAPER_RUNS, Workers, summary
     from sdtrack.experiments.paper import reproduce as run_paper
     from sdtrack.run.outdir import staged_output

@@ -194,8 +194,17 @@ def figure7(runs: dict[str, SimulationResult]):
     return timing_study.figure()
 
 
+def figure8(runs: dict[str, SimulationResult]):
+    """Mismatch between the truth and the law's model: error against each mismatch
+    (:mod:`sdtrack.experiments.robustness`)."""
+    from sdtrack.experiments import robustness
+
+    return robustness.figure()
+
+
 PAPER_FIGURES = {"figure2": figure2, "figure3": figure3, "figure4": figure4,
-                 "figure5": figure5, "figure6": figure6, "figure7": figure7}
+                 "figure5": figure5, "figure6": figure6, "figure7": figure7,
+                 "figure8": figure8}
 
 
 def draw_figure(name: str, runs: dict[str, SimulationResult], out: Path) -> str:
@@ -219,6 +228,16 @@ def timing_study_figure(out: Path) -> tuple[dict, ...]:
 
     rows = timing_study.study()
     draw_timing_figure(rows, out)
+    return rows
+
+
+def robustness_figure(out: Path) -> tuple[dict, ...]:
+    """The robustness table's rows, with its Figure 8 drawn into ``out`` (one job for a
+    worker, as :func:`timing_study_figure`)."""
+    from sdtrack.experiments import robustness
+
+    rows = robustness.study()
+    save_figure(robustness.figure(rows), out / "figure8")
     return rows
 
 
@@ -354,7 +373,8 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None,
     """Run the paper's experiment and write everything into ``out``.
 
     Writes ``figure2.{png,pdf}`` ... ``figure7.*``, ``metrics.csv``, ``metrics.md``,
-    ``runs/<tag>.csv`` (one per run), the timing-fault table ``timing.csv``/``timing.md`` and
+    ``runs/<tag>.csv`` (one per run), the timing-fault table ``timing.csv``/``timing.md``, the
+    mismatch table ``robustness.csv``/``robustness.md`` (Figure 8, docs/robustness.md) and
     the predictive law's ``predictive.md`` and ``figure_predictive.*``. Returns the metric
     rows.
 
@@ -367,7 +387,7 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None,
     from contextlib import ExitStack
 
     from sdtrack.engine.predictive_run import c_required
-    from sdtrack.experiments import predictive, timing_study
+    from sdtrack.experiments import predictive, robustness, timing_study
 
     problem = c_required()  # before any work or file: the predictive study needs C
     if problem:
@@ -407,6 +427,7 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None,
         if auto_engine() == "c":  # what is missing compiled now, one compiler per core, so
             _prebuild_c().shutdown(wait=True)  # that no two processes build one library
         study = workers.submit(timing_study_figure, out)
+        mismatch = workers.submit(robustness_figure, out)
         for spec in PAPER_RUNS[1:]:
             keep(spec, run(spec))
         drawn: set[str] = set()
@@ -438,6 +459,8 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None,
         predictive.write_outputs(out, progress)
         timing_study.write_tables(out, study.result())
         note("wrote figure7")
+        robustness.write_tables(out, mismatch.result())
+        note("wrote figure8")
         for fut in figures:
             note(f"wrote {fut.result()}")
     return [rows[s.tag] for s in PAPER_RUNS]
