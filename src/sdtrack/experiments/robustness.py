@@ -17,7 +17,8 @@ models at gain 1; the lag-aware general SD law (lag rows only:
 ``FlatEstimatorPredictor(gains_from_poles([-7 +- 7.14j, -60]), estimator="exact")`` on the
 model ``with_actuator_lag(Unicycle(), tau)``, which is then the truth: the law measures
 its whole state, the actuator states ``u1_act``, ``u2_act`` beside the unicycle's);
-CT+Hold (delay 1) at ``T = 5 ms``, the baseline a user would otherwise pick. Integral action is not in sdtrack (no column).
+CT+Hold (delay 1) at ``T = 5 ms``, the baseline a user would otherwise pick. Integral
+action is not in sdtrack (no column).
 
 Bias and drag rows (and the nominal row): 8 s runs (``N = round(8 / T)`` periods), max
 position error at the samples for ``t >= 4 s``; lag rows: 4 s runs, ``t >= 2 s``. A loop the
