@@ -247,3 +247,46 @@ def figure(rows: tuple[dict, ...] | None = None) -> Figure:
     fig.suptitle("Figure 8: error against each mismatch, T = 30 ms "
                  "(x on the top edge: unstable or diverged)")
     return fig
+
+
+EXAMPLE_LAG = 0.015
+EXAMPLE_PERIODS = (0.030, 0.020, 0.010)
+EXAMPLE_GAINS = (0.25, 0.5, 1.0)
+
+
+def lag_example(tau: float = EXAMPLE_LAG) -> tuple[dict, ...]:
+    """docs/robustness.md's worked example: a robot whose motors lag ``tau`` (s). The lag
+    row's run (4 s, ``t >= 2 s``) for the SD law as written, with the constant observer at
+    each gain of :data:`EXAMPLE_GAINS`, and the lag-aware SD law, at each period of
+    :data:`EXAMPLE_PERIODS`; CT+Hold at 5 ms beside them."""
+    m = Mismatch("actuator lag", 1e3 * tau, "ms")
+    rows = []
+    for period in EXAMPLE_PERIODS:
+        cells = [("sd", None, law("sd"), None)]
+        cells += [("sd_observer_constant", g, law("sd_observer_constant", g), None)
+                  for g in EXAMPLE_GAINS]
+        cells.append(("lag_aware", None, law("lag_aware"), tau))
+        for name, gain, controller, lag in cells:
+            rows.append({"law": name, "observer_gain": gain,
+                         **run_cell(controller, m, period, lag)})
+    rows.append({"law": "cthold_5ms", "observer_gain": None,
+                 **run_cell(law("cthold_5ms"), m, CTHOLD_PERIOD)})
+    return tuple(rows)
+
+
+def example_markdown(rows: tuple[dict, ...]) -> str:
+    """The worked example's table: a row per law, a column per period (errors in m)."""
+    periods = sorted({r["period_s"] for r in rows if r["law"] != "cthold_5ms"}, reverse=True)
+    lines = ["| law | " + " | ".join(f"T = {1e3 * p:g} ms" for p in periods) + " |",
+             "|---|" + "---|" * len(periods)]
+    keys = dict.fromkeys((r["law"], r["observer_gain"]) for r in rows
+                         if r["law"] != "cthold_5ms")
+    for name, gain in keys:
+        label = LABELS[name] + ("" if gain is None else f", gain {gain:g}")
+        cells = [cell_text(next(r for r in rows if r["law"] == name
+                                and r["observer_gain"] == gain and r["period_s"] == p))
+                 for p in periods]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    ct = next(r for r in rows if r["law"] == "cthold_5ms")
+    lines.append(f"| CT+Hold at its own T = 5 ms | {cell_text(ct)} | | |")
+    return "\n".join(lines) + "\n"
