@@ -16,8 +16,8 @@ and the lag-aware law (poles -7 +- 7.14j, -60, ``exact`` estimator) on
 ``ActuatedUnicycle`` as its plant and truth. Ratios are against the nominal loop measured in
 the same run. Then the accuracy of each hold over one period against DOP853
 (rtol = atol = 1e-13) on a hand-written vector field, from random states and inputs (the
-issue requires 1e-9 m per period), and that ``truth=None`` traces the nominal loop: the
-same kernel text as a loop traced without any truth argument, with no measurement map.
+issue requires 1e-9 m per period), and that ``truth=None`` traces the nominal loop, with no
+measurement map.
 
 Run: ``python benchmarks/bench_truth.py [--quick]`` (the first run compiles the kernels).
 """
@@ -121,12 +121,17 @@ def accuracy() -> None:
 
 
 def no_cost() -> None:
+    """``truth=None`` traces the model's own loop: no measurement map, the law's samples
+    ``N_Y = N_X`` and ``MEAS(j) = j``, the indexing of the loop before truths existed (the
+    kernel text differs from that loop's only by those two defines)."""
     sd = EstimatorPredictor(estimator="rk4")
-    plain = trace_loop(sd, Unicycle(), False)
-    none = trace_loop(sd, Unicycle(), False, truth=None)
-    a, b = (hashlib.sha256(kernel_source(p).encode()).hexdigest()[:16] for p in (plain, none))
-    print(f"\n== truth=None: kernel {b} (no truth argument: {a}); measurement map "
-          f"{none.measure or 'none (MEAS(j) = j)'}; the same kernel: {a == b} ==")
+    lp = trace_loop(sd, Unicycle(), False, truth=None)
+    src = kernel_source(lp)
+    nominal = (not lp.measure and f"#define N_Y {lp.n_states}\n" in src
+               and "#define MEAS(j) (j)\n" in src and "sample_index" not in src)
+    digest = hashlib.sha256(src.encode()).hexdigest()[:16]
+    print(f"\n== truth=None: kernel {digest}, no measurement map, N_Y = N_X = {lp.n_states}, "
+          f"MEAS(j) = j: {nominal} ==")
 
 
 def main() -> None:

@@ -218,13 +218,14 @@ PANELS = (("acceleration bias", "acceleration bias b [m/s^2]"),
 
 def figure(rows: tuple[dict, ...] | None = None) -> Figure:
     """Figure 8: error against each mismatch, a panel per kind, a line per law; an
-    unstable or diverged loop is a cross on the panel's top edge, not a number."""
+    unstable or diverged loop is a cross near the panel's top edge (one height per law),
+    not a number."""
     rows = study() if rows is None else rows
     fig, axes = panel_figure(2, 2, (11, 7))
     colors = dict(zip(LAWS, ("C0", "C1", "C2", "C4", "C3"), strict=True))
     for ax, (kind, xlabel) in zip(axes.ravel(), PANELS, strict=True):
         top = 20.0
-        for name in LAWS:
+        for i, name in enumerate(LAWS):
             sel = [r for r in rows if r["law"] == name
                    and (r["kind"] == kind or (r["kind"] == "nominal" and kind != "actuator lag"))]
             if not sel:
@@ -236,16 +237,16 @@ def figure(rows: tuple[dict, ...] | None = None) -> Figure:
             order = np.argsort(x)
             ax.semilogy(x[order], y[order], "o-", color=colors[name], label=LABELS[name])
             if not ok.all():
-                ax.plot(x[~ok], np.full((~ok).sum(), top), "x", color=colors[name], ms=9,
-                        clip_on=False)
+                ax.plot(x[~ok], np.full((~ok).sum(), top / 1.5 ** i), "x", color=colors[name],
+                        ms=9, mew=2)  # one height per law: crosses do not hide each other
         ax.set_ylim(1e-2, top)
         ax.set_title(kind)
         ax.set_xlabel(xlabel)
         ax.set_ylabel("max position error [m]")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc="lower right" if kind == "actuator lag" else "best")
     fig.suptitle("Figure 8: error against each mismatch, T = 30 ms "
-                 "(x on the top edge: unstable or diverged)")
+                 "(x at the top: unstable or diverged)")
     return fig
 
 
