@@ -7,17 +7,19 @@ on
 * the nominal loop (``truth=None``);
 * a truth with an exact hold: ``perturb(Unicycle(), bias={"x4": 0.5})`` (the model's exact
   step with a shifted input);
-* an RK4 lag truth: ``perturb(Unicycle(), lag=0.005)`` (48 RK4 steps per time constant:
-  288 per period);
-* the semi-analytic lag hold as the truth: ``with_actuator_lag(Unicycle(), 0.005)``
+* an RK4 lag truth: ``perturb(Unicycle(), lag=0.02)`` (48 RK4 steps per time constant:
+  72 per period);
+* the semi-analytic lag hold as the truth: ``with_actuator_lag(Unicycle(), 0.02)``
   (lag, speed and heading in closed form, the position by Gauss-Legendre);
 
 and the lag-aware law (poles -7 +- 7.14j, -60, ``exact`` estimator) on
 ``ActuatedUnicycle`` as its plant and truth. Ratios are against the nominal loop measured in
-the same run. Then the accuracy of each hold over one period against DOP853
-(rtol = atol = 1e-13) on a hand-written vector field, from random states and inputs (the
-issue requires 1e-9 m per period), and that ``truth=None`` traces the nominal loop, with no
-measurement map.
+the same run; then the nominal loop and both lag truths on the numpy engine (the RK4 lag
+truth's kernel, its substeps unrolled, may exceed the C compiler's time limit on a loaded
+machine: the benchmark says so and goes on). Then the accuracy of each hold over one
+period against DOP853 (rtol = atol = 1e-13) on a hand-written vector field, from random
+states and inputs (the issue requires 1e-9 m per period), and that ``truth=None`` traces
+the nominal loop, with no measurement map.
 
 Run: ``python benchmarks/bench_truth.py [--quick]`` (the first run compiles the kernels).
 """
@@ -32,6 +34,7 @@ from scipy.integrate import solve_ivp
 from timing import median_time
 
 from sdtrack.engine.c_lanes import kernel_source
+from sdtrack.engine.compiler import ToolchainError
 from sdtrack.ir.program import trace_loop
 from sdtrack.laws import EstimatorPredictor
 from sdtrack.laws.flat import FlatEstimatorPredictor, gains_from_poles
@@ -43,7 +46,10 @@ from sdtrack.run.simulate import simulate
 
 T, N, B = 0.03, 133, 1000
 REF = Sinusoid.paper()
-LAG = 0.005
+LAG = 0.020
+"""The lag of the throughput rows: 72 RK4 steps per period. At 5 ms (288 steps, unrolled in
+the kernel) the C compiler takes minutes; the semi-analytic kernel is the same for every
+lag (``plant.tau`` is runtime data)."""
 ACCURACY_M = 1e-9
 
 
@@ -76,18 +82,24 @@ def cases():
             ("lag-aware SD on ActuatedUnicycle", aware, lagged, None, xl)]
 
 
-def throughput(repeats: int) -> None:
+def throughput(repeats: int, engine: str, only: tuple[int, ...] | None = None) -> None:
     print(f"== throughput: paper scenario, T = 30 ms, N = {N}, B = {B}, keep='metrics', "
-          f"C engine; median of {repeats} ==")
+          f"engine {engine!r}; median of {repeats} ==")
     print(f"{'loop':<40} {'steps/s':>12} {'x nominal':>10} {'max err t>=2s':>14}")
     base = None
-    for name, law, plant, truth, x0 in cases():
+    for i, (name, law, plant, truth, x0) in enumerate(cases()):
+        if only is not None and i not in only:
+            continue
         x = np.broadcast_to(x0, (B, x0.size))
 
         def run(law=law, plant=plant, truth=truth, x=x):
-            return simulate(law, REF, x, T, N * T, plant=plant, truth=truth, engine="c",
+            return simulate(law, REF, x, T, N * T, plant=plant, truth=truth, engine=engine,
                             keep="metrics")
-        err = float(np.max(run().metrics()["max_error_after_2s_m"]))  # compiles, warms
+        try:
+            err = float(np.max(run().metrics()["max_error_after_2s_m"]))  # compiles, warms
+        except ToolchainError as exc:  # the compiler's time limit: say so, measure the rest
+            print(f"{name:<40} not compiled: {exc}")
+            continue
         rate = B * N / median_time(run, repeats)
         base = rate if base is None else base
         print(f"{name:<40} {rate:12.4g} {rate / base:10.3f} {err:14.4f}")
@@ -138,7 +150,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="3 repeats instead of 7")
     args = ap.parse_args()
-    throughput(3 if args.quick else 7)
+    repeats = 3 if args.quick else 7
+    throughput(repeats, "c")
+    print()
+    throughput(max(1, repeats // 2), "numpy", only=(0, 2, 3))  # the lag holds on one engine
     accuracy()
     no_cost()
 
