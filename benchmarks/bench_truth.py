@@ -7,8 +7,8 @@ on
 * the nominal loop (``truth=None``);
 * a truth with an exact hold: ``perturb(Unicycle(), bias={"x4": 0.5})`` (the model's exact
   step with a shifted input);
-* an RK4 lag truth: ``perturb(Unicycle(), lag=0.02)`` (48 RK4 steps per time constant:
-  72 per period);
+* an RK4 lag truth: ``perturb(Unicycle(), lag=0.02, hold="rk4")`` (48 RK4 steps per time
+  constant: 72 per period);
 * the semi-analytic lag hold as the truth: ``with_actuator_lag(Unicycle(), 0.02)``
   (lag, speed and heading in closed form, the position by Gauss-Legendre);
 
@@ -77,7 +77,8 @@ def cases():
     return [("nominal (truth=None)", sd, Unicycle(), None, x0),
             ("bias truth, exact hold", sd, Unicycle(),
              perturb(Unicycle(), bias={"x4": 0.5}), x0),
-            (f"lag {1e3 * LAG:g} ms truth, RK4", sd, Unicycle(), perturb(Unicycle(), lag=LAG), x0),
+            (f"lag {1e3 * LAG:g} ms truth, RK4", sd, Unicycle(),
+             perturb(Unicycle(), lag=LAG, hold="rk4"), x0),
             (f"lag {1e3 * LAG:g} ms truth, semi-analytic", sd, Unicycle(), lagged, x0),
             ("lag-aware SD on ActuatedUnicycle", aware, lagged, None, xl)]
 
@@ -116,7 +117,8 @@ def accuracy() -> None:
               field(bias=(5.0, 0.5)), 4),
              ("drag 1 s: RK4", perturb(Unicycle(), drag={"x3": 1.0}), field(drag_v=1.0), 4)]
     for tau in (0.005, 0.01, 0.02):
-        holds += [(f"lag {1e3 * tau:g} ms: RK4", perturb(Unicycle(), lag=tau), field(lag=tau), 6),
+        holds += [(f"lag {1e3 * tau:g} ms: RK4", perturb(Unicycle(), lag=tau, hold="rk4"),
+                   field(lag=tau), 6),
                   (f"lag {1e3 * tau:g} ms: semi-analytic", with_actuator_lag(Unicycle(), tau),
                    field(lag=tau), 6)]
     for name, plant, f, n in holds:

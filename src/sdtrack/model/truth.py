@@ -112,6 +112,8 @@ class Perturbed:
     hold_substeps: int = 16
     initial: tuple[tuple[str, float], ...] = field(default=())
     """Initial values of the truth's own states (the actuator states), default 0."""
+    rk4: bool = False
+    """Integrate by RK4 even where a closed form exists (for comparisons and benchmarks)."""
 
     name = "perturbed"
 
@@ -168,7 +170,7 @@ class Perturbed:
         """True when the hold is the model's exact step with ``u + b``: no drag, no lag, and
         every bias on a state the model drives as ``x_a' = u``."""
         gives = getattr(self.base, "gives", None)
-        if self.drag or self.lag or gives is None or not gives("zoh_step"):
+        if self.rk4 or self.drag or self.lag or gives is None or not gives("zoh_step"):
             return False
         if not getattr(self.base, "identity_input_gain", False):
             return not self.bias
@@ -209,7 +211,7 @@ class Perturbed:
         by the actuator ``a`` is ``x_a' = a + b = a~``, ``a~' = (u + b - a~) / tau``: the
         lag model's hold with ``u + b`` and the actuator state shifted by ``b``."""
         base = self.base
-        if (self.drag or not self.lag or len(self.lag) != self.n_inputs
+        if (self.rk4 or self.drag or not self.lag or len(self.lag) != self.n_inputs
                 or not getattr(base, "identity_input_gain", False)):
             return None
         actuated = {base.state_names[j] for j in base.actuated}
@@ -320,7 +322,7 @@ def rk4_substeps(truth: Any, period: float) -> int:
 def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
             drag: Mapping[str, float] | None = None,
             lag: float | Mapping[str, float] | None = None,
-            initial: Mapping[str, float] | None = None) -> Perturbed:
+            initial: Mapping[str, float] | None = None, hold: str = "auto") -> Perturbed:
     """The truth ``model`` perturbed (see the module docstring).
 
     Parameters
@@ -336,6 +338,9 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
         input name.
     initial : {actuator state: value}, optional
         Initial actuator states (default 0).
+    hold : {"auto", "rk4"}
+        The truth's hold: the closed form where one exists (module docstring), or RK4
+        always (for comparisons: its kernel unrolls every RK4 step and compiles slowly).
 
     Raises
     ------
@@ -363,9 +368,12 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
     lags = _pairs("lag", lag, inputs, positive=True)
     lags = tuple(sorted(lags, key=lambda p: inputs.index(p[0])))  # in input order
     act = tuple(f"{u}{ACT_SUFFIX}" for u, _ in lags)
+    if hold not in ("auto", "rk4"):
+        raise ParameterError(f"hold must be 'auto' or 'rk4', got {hold!r}")
     return Perturbed(model, _pairs("bias", bias, states, positive=False),
                      _pairs("drag", drag, states, positive=True), lags,
-                     initial=_pairs("initial", initial, act, positive=False))
+                     initial=_pairs("initial", initial, act, positive=False),
+                     rk4=hold == "rk4")
 
 
 @dataclass(frozen=True)
