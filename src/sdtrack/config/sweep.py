@@ -63,10 +63,12 @@ from pydantic import (
     Field,
     ValidationError,
     field_validator,
+    model_validator,
 )
 
 from sdtrack.config.scenario import LARGEST, ReferenceConfig, SinusoidConfig, _format_validation
 from sdtrack.config.timing import TimingConfig
+from sdtrack.config.truth import TruthConfig
 from sdtrack.errors import ConfigError, ParameterError
 from sdtrack.laws.contract import MAX_GAIN
 from sdtrack.laws.predictive import MAX_QP_PASSES
@@ -81,6 +83,10 @@ GRID_AXES = ("period", "word_length", "arithmetic", "controller", "estimator", "
              "k2", "noise_std", "input_limit", "initial_error", "horizon", "v_min",
              "qp_passes")
 RANDOM_AXES = ("initial_error", "k1", "k2", "noise_std")
+TRUTH_KINDS = ("bias", "drag", "lag")
+"""The truth's parameters a sweep axis may reach: ``truth.lag`` (every input),
+``truth.lag.<input>``, ``truth.bias.<state>``, ``truth.drag.<state>``
+(:class:`sdtrack.config.truth.TruthConfig`)."""
 KERNEL_AXES = ("period", "word_length", "arithmetic", "controller", "estimator", "delay")
 DRAW_BLOCK = 1024
 """Samples per random-number block (see the module docstring)."""
@@ -100,6 +106,71 @@ MAX_JOINT_REFERENCE_POINTS = 10_000
 
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def _model_names() -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """The state and input names of the sweeps' model, the unicycle (25)."""
+    from sdtrack.model.plants.unicycle import Unicycle
+
+    plant = Unicycle()
+    return tuple(plant.state_names), tuple(plant.input_names)
+
+
+def truth_axis(axis: str) -> tuple[str, str | None]:
+    """``(kind, name)`` of a truth axis (``truth.lag`` -> ``("lag", None)``,
+    ``truth.bias.x4`` -> ``("bias", "x4")``).
+
+    Raises
+    ------
+    ValueError
+        Naming the axis and the allowed ones, for an unknown kind or name.
+    """
+    states, inputs = _model_names()
+    allowed = (["truth.lag", *(f"truth.lag.{u}" for u in inputs)]
+               + [f"truth.{k}.{x}" for k in ("bias", "drag") for x in states])
+    parts = axis.split(".")
+    if (len(parts) == 2 and parts[1] == "lag") or (
+            len(parts) == 3 and parts[1] in TRUTH_KINDS
+            and parts[2] in (inputs if parts[1] == "lag" else states)):
+        return parts[1], parts[2] if len(parts) == 3 else None
+    raise ValueError(f"unknown truth axis {axis!r}; allowed: {allowed}")
+
+
+def apply_truth(truth: dict[str, Any], axis: str, value: Any) -> dict[str, Any]:
+    """The ``[truth]`` table ``truth`` (as :meth:`TruthConfig.model_dump` gives it) with
+    the truth axis ``axis`` at ``value`` (a copy; ``truth.lag.<input>`` over a lag given
+    for every input keeps the others' lag)."""
+    kind, name = truth_axis(axis)
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in truth.items()}
+    if name is None:
+        out["lag"] = value
+    elif kind == "lag":
+        lag = out.get("lag")
+        lag = ({} if lag is None else dict(lag) if isinstance(lag, dict)
+               else dict.fromkeys(_model_names()[1], lag))
+        lag[name] = value
+        out["lag"] = lag
+    else:
+        out[kind] = {**(out.get(kind) or {}), name: value}
+    return out
+
+
+def _flatten_truth(table: Any, leaf: Any) -> Any:
+    """``{"truth": {"lag": {"u1": v}}}`` (dotted keys written unquoted in TOML) as
+    ``{"truth.lag.u1": v}``; ``leaf(v)`` says whether ``v`` is an axis's value."""
+    if not isinstance(table, dict) or not isinstance(table.get("truth"), dict):
+        return table
+    out = {k: v for k, v in table.items() if k != "truth"}
+
+    def walk(prefix: str, node: Any) -> None:
+        if isinstance(node, dict) and not leaf(node):
+            for k, v in node.items():
+                walk(f"{prefix}.{k}", v)
+        else:
+            out[prefix] = node
+
+    walk("truth", table["truth"])
+    return out
 
 
 class BaseCase(_Model):
@@ -125,6 +196,8 @@ class BaseCase(_Model):
     input_limit: tuple[PositiveFinite, PositiveFinite] | None = None  # None: no saturation
     reference: ReferenceConfig = SinusoidConfig(type="sinusoid")
     timing: TimingConfig | None = None
+    truth: TruthConfig | None = None
+    """The vehicle apart from the law's model, the unicycle (:mod:`sdtrack.model.truth`)."""
 
     @field_validator("estimator")
     @classmethod
@@ -137,7 +210,8 @@ class BaseCase(_Model):
         from sdtrack.laws.registry import refusal
 
         for feature, asked in (("fixed", self.arithmetic == "fixed"),
-                               ("timing", self.timing is not None)):
+                               ("timing", self.timing is not None),
+                               ("truth", self.truth is not None)):
             message = refusal(self.controller, feature) if asked else None
             if message is not None:
                 raise ValueError(message)
@@ -202,8 +276,39 @@ class RandomAxes(_Model):
     k1: Distribution | None = None
     k2: Distribution | None = None
     noise_std: Distribution | None = None
+    truth: dict[str, Distribution] = Field(default_factory=dict)
+    """Truth axes (:func:`truth_axis`: ``"truth.lag"``, ``"truth.bias.x4"``, ...), each
+    drawn per loop."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _collect_truth(cls, data: Any) -> Any:
+        if isinstance(data, dict) and isinstance(data.get("truth"), dict) and all(
+                str(k).startswith("truth.") for k in data["truth"]):
+            return data  # already by axis (a dumped spec)
+        data = _flatten_truth(data, lambda v: "distribution" in v)
+        if isinstance(data, dict):
+            axes = {k: data[k] for k in list(data) if k.startswith("truth.")}
+            if axes:
+                data = {k: v for k, v in data.items() if k not in axes}
+                data["truth"] = axes
+        return data
 
     def model_post_init(self, __context: Any) -> None:
+        for axis, d in self.truth.items():
+            kind, _ = truth_axis(axis)
+            if d.distribution == "disk":
+                raise ValueError(f"{axis}: 'disk' is for initial_error only")
+            if any(np.ndim(getattr(d, b)) != 0 for b in ("low", "high", "mean")
+                   if getattr(d, b) is not None):
+                raise ValueError(f"{axis}: low, high and mean must be numbers (a scalar axis)")
+            if kind != "bias" and d.distribution != "uniform":
+                raise ValueError(f"{axis}: a time constant must be > 0 s, and a "
+                                 f"{d.distribution!r} distribution can draw values <= 0; use "
+                                 "distribution = 'uniform' with low > 0")
+            if kind != "bias" and not d.low > 0:
+                raise ValueError(f"{axis}: a time constant must be > 0 s; uniform needs "
+                                 f"low > 0, got low = {d.low}")
         if self.initial_error is not None and self.initial_error.distribution != "disk" and any(
             np.ndim(getattr(self.initial_error, k)) not in (0, 1)
             for k in ("low", "high", "mean") if getattr(self.initial_error, k) is not None
@@ -257,7 +362,7 @@ class SweepSpec(_Model):
                 g = dict(g)
                 for k, v in g.pop(table).items():
                     g[f"{table}.{k}"] = v
-        return g
+        return _flatten_truth(g, lambda v: False)
 
     @field_validator("grid")
     @classmethod
@@ -266,9 +371,13 @@ class SweepSpec(_Model):
             if axis.startswith("timing.") and axis[7:] not in TimingConfig.model_fields:
                 raise ValueError(f"unknown grid axis {axis!r}; timing axes: "
                                  f"{['timing.' + f for f in TimingConfig.model_fields]}")
-            if axis not in GRID_AXES and not axis.startswith(("reference.", "timing.")):
+            if axis.startswith("truth."):
+                truth_axis(axis)
+            elif axis not in GRID_AXES and not axis.startswith(("reference.", "timing.")):
                 raise ValueError(f"unknown grid axis {axis!r}; allowed: {list(GRID_AXES)}, "
-                                 "reference.<parameter> and timing.<field>")
+                                 "reference.<parameter>, timing.<field> and truth.<...> "
+                                 "(truth.lag, truth.lag.<input>, truth.bias.<state>, "
+                                 "truth.drag.<state>)")
             if not isinstance(values, list) or not values:
                 raise ValueError(f"grid axis {axis!r} needs a non-empty list of values")
         return g
@@ -277,6 +386,7 @@ class SweepSpec(_Model):
         # an axis must reach the simulation: a random axis replaces the grid's values of the
         # same name, and a law's or the fixed point's own axis does nothing without them
         both = [a for a in RANDOM_AXES if a in self.grid and getattr(self.random, a)]
+        both += [a for a in self.random.truth if a in self.grid]
         if both:
             raise ValueError(f"{both} are both grid and random axes: the random draws would "
                              "replace the grid's values; keep one of each")
@@ -332,9 +442,75 @@ class SweepSpec(_Model):
                 raise ValueError(f"horizon H = {h} is longer than the run's {n} periods at "
                                  f"period = {p:g} s (t_end = {self.t_end:g} s); choose H in "
                                  f"[1, {n}]")
+        self._check_truth_axes()
         if self.steady_state_from >= self.t_end:
             raise ValueError(f"steady_state_from = {self.steady_state_from} s must lie before "
                              f"t_end = {self.t_end} s")
+
+    def _check_truth_axes(self) -> None:
+        """The truth axes act on one truth each: ``truth.lag`` (every input) and a
+        ``truth.lag.<input>`` axis would replace each other's values; the fastest time
+        constant any case draws must be integrable at the longest period."""
+        axes = [*(a for a in self.grid if a.startswith("truth.")), *self.random.truth]
+        if "truth.lag" in axes and any(a.startswith("truth.lag.") for a in axes):
+            raise ValueError("truth.lag (every input) and truth.lag.<input> axes would "
+                             "replace each other's values; keep one kind")
+        taus = self._time_constants()
+        if taus:
+            from sdtrack.model.truth import MAX_SUBSTEPS, RK4_STEPS_PER_TAU
+
+            fastest, where = min(taus)
+            period = max(self.periods())
+            if RK4_STEPS_PER_TAU * period / fastest > MAX_SUBSTEPS:
+                raise ValueError(
+                    f"{where}: a time constant of {fastest:g} s is too fast for the sample "
+                    f"period {period:g} s: at most {MAX_SUBSTEPS} RK4 steps per period, a "
+                    f"time constant >= {RK4_STEPS_PER_TAU * period / MAX_SUBSTEPS:.3g} s")
+
+    def fastest_time_constant(self) -> float | None:
+        """The smallest lag or drag time constant (s) any case of the sweep may have: the
+        base truth's, the grid's and the random axes' lower bounds (None: no lag or drag).
+        Every truth of the sweep integrates with the RK4 step chosen for it
+        (:func:`sdtrack.model.truth.rk4_substeps`), so its cases share one kernel."""
+        taus = self._time_constants()
+        return min(taus)[0] if taus else None
+
+    def _time_constants(self) -> list[tuple[float, str]]:
+        """Every lag and drag time constant a case may have (the random axes' lower
+        bounds), each with where it is given."""
+        taus: list[tuple[float, str]] = []
+        truth = self.base.truth
+        if truth is not None:
+            lag = truth.lag
+            given = {**{f"drag.{k}": v for k, v in truth.drag.items()},
+                     **({} if lag is None else {"lag": lag} if not isinstance(lag, dict)
+                        else {f"lag.{k}": v for k, v in lag.items()})}
+            taus += [(float(v), f"base.truth.{k}") for k, v in given.items()]
+        for axis, values in self.grid.items():
+            if axis.startswith("truth.") and truth_axis(axis)[0] != "bias":
+                taus += [(float(v), f"grid axis {axis}") for v in values]
+        for axis, d in self.random.truth.items():
+            if truth_axis(axis)[0] != "bias":
+                taus.append((float(d.low), f"random axis {axis} (low)"))
+        return taus
+
+    def case_truth(self, point: dict[str, Any], draws: dict[str, float] | None = None
+                   ) -> Any:
+        """The truth (:class:`~sdtrack.model.truth.Perturbed` on the unicycle) of a case:
+        the base truth with the grid point's and the random draws' truth values (None: the
+        case has none), its RK4 step chosen for :meth:`fastest_time_constant`."""
+        from dataclasses import replace
+
+        from sdtrack.model.plants.unicycle import Unicycle
+
+        base = self.case_base(point)
+        if base.truth is None:
+            return None
+        table = base.truth.model_dump()
+        for axis, v in (draws or {}).items():
+            table = apply_truth(table, axis, float(v))
+        truth = TruthConfig.model_validate(table).build(Unicycle())
+        return replace(truth, fastest=self.fastest_time_constant())
 
     # ---- expansion -----------------------------------------------------------------------
 
@@ -366,6 +542,11 @@ class SweepSpec(_Model):
         except ValidationError as err:
             return "; ".join((f"{'.'.join(map(str, e['loc']))}: " if e["loc"] else "")
                              + e["msg"].removeprefix("Value error, ") for e in err.errors())
+        if base.truth is not None:
+            try:
+                self.case_truth(point)
+            except SdtrackError as err:
+                return str(err)
         if law:
             try:
                 check_case(base, self.engine)
@@ -451,8 +632,13 @@ class SweepSpec(_Model):
         data = self.base.model_dump()
         ref = dict(data["reference"])
         timing = dict(data["timing"] or {})
+        if data["truth"] is None and (self.random.truth
+                                      or any(a.startswith("truth.") for a in self.grid)):
+            data["truth"] = {}  # the truth the axes perturb: the model itself
         for axis, v in point.items():
-            if axis.startswith("reference."):
+            if axis.startswith("truth."):
+                data["truth"] = apply_truth(data["truth"], axis, v)
+            elif axis.startswith("reference."):
                 ref[axis.split(".", 1)[1]] = v
             elif axis.startswith("timing."):
                 timing[axis.split(".", 1)[1]] = v
@@ -511,6 +697,9 @@ class SweepSpec(_Model):
                 if d is not None:
                     v = d.draw(rng, DRAW_BLOCK, dim)
                     parts.setdefault(axis, []).append(v if dim > 1 else v[:, 0])
+            for axis in sorted(self.random.truth):  # after the others: their draws keep
+                v = self.random.truth[axis].draw(rng, DRAW_BLOCK, 1)
+                parts.setdefault(axis, []).append(v[:, 0])
         start = lo - first * DRAW_BLOCK
         out = {k: np.concatenate(v)[start:start + hi - lo] for k, v in parts.items()}
         if "noise_std" in out:

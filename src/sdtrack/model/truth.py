@@ -98,6 +98,9 @@ class Perturbed:
     hold_substeps: int = 16
     initial: tuple[tuple[str, float], ...] = field(default=())
     """Initial values of the truth's own states (the actuator states), default 0."""
+    fastest: float | None = None
+    """A time constant (s) the RK4 step is chosen for beside the truth's own (a sweep gives
+    its fastest: its truths then share one step and one compiled kernel)."""
 
     name = "perturbed"
 
@@ -147,7 +150,8 @@ class Perturbed:
     @property
     def time_constants(self) -> tuple[float, ...]:
         """The drag and lag time constants (s): what the RK4 step is chosen from."""
-        return tuple(v for _, v in self.drag) + tuple(v for _, v in self.lag)
+        return (tuple(v for _, v in self.drag) + tuple(v for _, v in self.lag)
+                + (() if self.fastest is None else (self.fastest,)))
 
     @property
     def exact(self) -> bool:

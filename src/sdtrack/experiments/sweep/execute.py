@@ -157,8 +157,9 @@ def _encode(v: Any) -> Any:
 
 
 @lru_cache(maxsize=64)
-def _type_table(base_json: str, t_end: float):
-    """The autoscaled table of a grid point (from its nominal float run)."""
+def _type_table(base_json: str, t_end: float, spec_json: str = "", point: int = 0):
+    """The autoscaled table of a grid point (from its nominal float run: on the grid
+    point's truth, without the random axes' draws)."""
     from sdtrack.config.scenario import build_reference
     from sdtrack.config.sweep import BaseCase
     from sdtrack.fixed.formats import autoscale
@@ -167,9 +168,11 @@ def _type_table(base_json: str, t_end: float):
     base = BaseCase.model_validate_json(base_json)
     ref = build_reference(base.reference)
     timing = None if base.timing is None else base.timing.build(base.period, Path("."))
+    truth = (None if base.truth is None
+             else _spec_of(spec_json).case_truth(_spec_of(spec_json).grid_point(point)))
     ranges = record_ranges(_controller(base, base.k1, base.k2), ref,
                            ref.initial_state(base.initial_error), base.period, t_end,
-                           timing=timing)
+                           timing=timing, truth=truth)
     return autoscale(ranges, base.word_length, base.margin)
 
 
@@ -220,6 +223,8 @@ def check_case(base: Any, engine: str) -> None:
         require(law, "timing")
     if base.arithmetic == "fixed":
         require(law, "fixed")
+    if base.truth is not None:
+        require(law, "truth")
     if engine == "numpy" and base.controller == "predictive":
         raise ParameterError("engine = 'numpy' runs traced laws on numpy arrays, and the "
                              "predictive law's solver has no numpy form: use engine = 'auto' "
@@ -282,13 +287,29 @@ def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
         ]) * std[:, None, :]
     arithmetic = None
     if base.arithmetic == "fixed":
-        arithmetic = FixedPoint(_type_table(base.model_dump_json(), t_end))
-    res = simulate(_controller(base, k1, k2), ref, ref.initial_state(err0), base.period, t_end,
-                   arithmetic=arithmetic, measurement_noise=noise,
-                   input_limits=base.input_limit, timing=_timing(spec, base, case_ids),
-                   keep="metrics", steady_state_from=spec.steady_state_from,
-                   engine=spec.engine)
-    metrics = res.values  # folded in the loop: no trajectory is kept
+        arithmetic = FixedPoint(_type_table(base.model_dump_json(), t_end, spec_json,
+                                            point_index))
+    truths = {a: draws[a] for a in sorted(spec.random.truth)}
+
+    def run(rows: np.ndarray, truth: Any) -> Any:
+        return simulate(_controller(base, k1[rows], k2[rows]), ref,
+                        ref.initial_state(err0[rows]), base.period, t_end,
+                        arithmetic=arithmetic,
+                        measurement_noise=None if noise is None else noise[rows],
+                        input_limits=base.input_limit,
+                        timing=_timing(spec, base, case_ids[rows]), keep="metrics",
+                        steady_state_from=spec.steady_state_from, engine=spec.engine,
+                        truth=truth)
+
+    if not truths:
+        rows = np.arange(n)
+        res = run(rows, spec.case_truth(point))
+        metrics, diverged = res.values, res.diverged  # folded in the loop: no trajectory
+        counters = {k: np.asarray(v, dtype=np.int64).reshape(n) for k, v in res.counters.items()}
+        arithmetic_name = res.arithmetic
+    else:
+        metrics, diverged, counters, arithmetic_name = _run_truth_groups(
+            spec, point, truths, n, run)
     table: dict[str, Any] = {
         "case": case_ids,
         "point": np.full(n, point_index),
@@ -303,14 +324,50 @@ def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
     table["noise_std_value"] = std[:, 0]
     for k, v in metrics.items():
         table[k] = np.asarray(v, dtype=float)
-    table["diverged"] = res.diverged
-    table["lost_tracking"] = res.diverged | ~(metrics["max_error_after_2s_m"]
-                                              <= spec.failure_threshold)
+    for axis, v in truths.items():
+        table[f"{axis}_value"] = v
+    table["diverged"] = diverged
+    table["lost_tracking"] = diverged | ~(metrics["max_error_after_2s_m"]
+                                          <= spec.failure_threshold)
     for name, column in COUNTER_COLUMNS.items():  # the status channel, every counter
-        table[column] = (np.asarray(res.counters[name], dtype=np.int64).reshape(n)
-                         if name in res.counters else np.zeros(n, dtype=np.int64))
-    table["arithmetic_name"] = [res.arithmetic] * n
+        table[column] = counters[name] if name in counters else np.zeros(n, dtype=np.int64)
+    table["arithmetic_name"] = [arithmetic_name] * n
     return pd.DataFrame(table)
+
+
+def _run_truth_groups(spec: SweepSpec, point: dict[str, Any], truths: dict[str, np.ndarray],
+                      n: int, run: Callable[[np.ndarray, Any], Any]) -> tuple:
+    """Run a chunk whose loops draw their own truth parameters: the loops with the same
+    values as one call of ``run(rows, truth)`` (the loop's truth parameters are shared by
+    its loops), the results put back in the chunk's order.
+
+    Every truth of a sweep integrates with one RK4 step
+    (:meth:`~sdtrack.config.sweep.SweepSpec.fastest_time_constant`), so the calls share
+    one compiled kernel; its parameters are runtime data.
+
+    Returns
+    -------
+    tuple
+        ``(metrics, diverged, counters, arithmetic name)``, one entry per loop.
+    """
+    values = np.stack(list(truths.values()), axis=-1)
+    groups, which = np.unique(values, axis=0, return_inverse=True)
+    which = np.asarray(which).reshape(n)
+    metrics: dict[str, np.ndarray] = {}
+    diverged = np.zeros(n, dtype=bool)
+    counters: dict[str, np.ndarray] = {}
+    name = ""
+    for g, row in enumerate(groups):
+        rows = np.flatnonzero(which == g)
+        res = run(rows, spec.case_truth(point, dict(zip(truths, row, strict=True))))
+        for k, v in res.values.items():
+            metrics.setdefault(k, np.full(n, np.nan))[rows] = np.asarray(v, dtype=float)
+        diverged[rows] = np.asarray(res.diverged).reshape(len(rows))
+        for k, v in res.counters.items():
+            counters.setdefault(k, np.zeros(n, dtype=np.int64))[rows] = (
+                np.asarray(v, dtype=np.int64).reshape(len(rows)))
+        name = res.arithmetic
+    return metrics, diverged, counters, name
 
 
 def run_sweep(
