@@ -31,6 +31,13 @@ others), ``horizon`` and ``qp_passes`` (its QP's pass limit; default ``4 * 2H + 
 ``numpy.random.default_rng([timing.seed, sdtrack.run.timing.STREAM, seed, c])``.
 Random axes: ``initial_error`` (``disk`` of a radius, ``uniform``
 box, ``normal``), ``k1``, ``k2``, ``noise_std`` (``uniform`` or ``normal``, scalar).
+Truth axes, grid or random (:data:`TRUTH_KINDS`): ``truth.lag`` (every input),
+``truth.lag.<input>``, ``truth.bias.<state>``, ``truth.drag.<state>`` set that parameter of
+the base case's ``[base.truth]`` table (:class:`sdtrack.config.truth.TruthConfig`; the
+model itself when it has none); a random one draws it per loop (a time constant from a
+``uniform`` range with ``low > 0``; a bias also ``normal``), recorded as
+``<axis>_value``. Every truth of a sweep integrates with the RK4 step chosen for its fastest
+time constant (:meth:`SweepSpec.fastest_time_constant`).
 Every axis reaches the simulation: an axis is a grid or a random one, not both, and a grid
 axis only some cases use (``word_length``: fixed point; ``delay``: ``cthold``;
 ``estimator``: ``sd``, ``sd_ts``, ``sd_steer``; ``horizon``: ``predictive``) needs a case
