@@ -200,11 +200,35 @@ def trace_loop(controller: Any, plant: Any, fixed: bool, truth: Any = None) -> L
     if not _frozen(plant) or (truth is not None and not _frozen(getattr(truth.plant, "base",
                                                                          truth.plant))):
         return _trace(controller, plant, fixed, truth)
-    key = (type(controller), controller.structure, type(plant), plant, fixed, truth)
+    skeleton, values = _truth_values(truth)
+    key = (type(controller), controller.structure, type(plant), plant, fixed, skeleton)
     hit = _TRACED.get(key)
     if hit is None:
         hit = _TRACED[key] = _trace(controller, plant, fixed, truth)
+    if values:  # the truth's parameters are runtime leaves: the same program, its values
+        from dataclasses import replace
+
+        hit = replace(hit, hold_params=tuple((n, values.get(n, v)) for n, v in hit.hold_params))
     return hit
+
+
+def _truth_values(truth: Any) -> tuple[Any, dict[str, float]]:
+    """A truth whose perturbation values (runtime leaves ``truth.bias.<state>``,
+    ``truth.drag.<state>``, ``truth.lag.<input>`` of the hold) are set to 1, with the values
+    by leaf name: truths that differ only in those values trace to one program (a sweep
+    that draws them per loop traces once)."""
+    from dataclasses import replace
+
+    from sdtrack.model.truth import Perturbed
+
+    plant = getattr(truth, "plant", None)
+    if type(plant) is not Perturbed:
+        return truth, {}
+    values = {f"truth.{kind}.{name}": v for kind in ("bias", "drag", "lag")
+              for name, v in getattr(plant, kind)}
+    ones = {kind: tuple((name, 1.0) for name, _ in getattr(plant, kind))
+            for kind in ("bias", "drag", "lag")}
+    return replace(truth, plant=replace(plant, **ones)), values
 
 
 def _frozen(plant: Any) -> bool:
