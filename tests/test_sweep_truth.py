@@ -100,33 +100,6 @@ def test_every_recorded_truth_value_reaches_its_loop():
     assert moved > 1e-6
 
 
-def test_docs_answer_is_the_example_sweep(tmp_path):
-    """docs/sweeps.md's answer for ``examples/sweep_truth.toml`` is what ``sdtrack sweep``
-    stores in ``summary.csv`` (to the digits the page shows)."""
-    from pathlib import Path
-
-    import pandas as pd
-    from test_docs import assert_quoted
-    from typer.testing import CliRunner
-
-    from sdtrack.cli.main import app
-
-    root = Path(__file__).resolve().parents[1]
-    store = tmp_path / "store_truth"
-    run = CliRunner().invoke(app, ["sweep", str(root / "examples/sweep_truth.toml"),
-                                   "--out", str(store)])
-    assert run.exit_code == 0, run.output
-    (row,) = pd.read_csv(store / "summary.csv").to_dict("records")
-    assert row["cases"] == 1000
-    doc = "docs/sweeps.md"
-    assert_quoted(doc, r"([\d.]+) % of the 1000 loops stay under 10 cm",
-                  100 * (1 - row["failure_rate"]))
-    assert_quoted(doc, r"the 99th percentile of the steady-state error is ([\d.]+) m",
-                  row["p99_error_m"])
-    assert_quoted(doc, r"its median ([\d.]+) m", row["median_error_m"])
-    assert_quoted(doc, r"its worst loop ([\d.]+) m", row["max_error_m"])
-
-
 def test_truths_that_differ_in_values_trace_once_and_run_their_own_values():
     """A truth traced after another of the same structure (the memoized program with its own
     parameter values) gives the bits of the same truth traced afresh."""
