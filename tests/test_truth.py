@@ -354,3 +354,19 @@ def test_sil_drives_the_truth_with_the_generated_c():
                   arithmetic=FixedPoint(paper_type_table("cthold")))
     assert res.bit_true
     assert res.states_c.shape[-1] == 6
+
+
+def test_truths_that_differ_in_values_share_a_program_and_run_their_own_values():
+    """The trace memo keys a truth by its skeleton and fills in its values: a lag truth (held
+    by the lag-aware model's step, whose time constants are named plant.tau.*) must run its
+    own lag, not the one traced first."""
+    import sdtrack.ir.program as program
+
+    law = EstimatorPredictor(estimator="rk4")
+    first = perturb(Unicycle(), lag=0.01, bias={"x4": 0.3})
+    second = perturb(Unicycle(), lag=0.013, bias={"x4": -0.2})
+    simulate(law, REF, X0, T, 0.9, truth=first, engine="numpy")
+    cached = simulate(law, REF, X0, T, 0.9, truth=second, engine="numpy").states
+    program._TRACED.clear()
+    fresh = simulate(law, REF, X0, T, 0.9, truth=second, engine="numpy").states
+    np.testing.assert_array_equal(cached, fresh)
