@@ -1,5 +1,5 @@
-"""The ``[truth]`` table of scenario files: the simulated vehicle apart from the law's model
-(:mod:`sdtrack.model.truth`), validated at the boundary.
+"""The ``[truth]`` table of scenario files (``[base.truth]`` in sweep files): the vehicle
+apart from the law's model (:mod:`sdtrack.model.truth`), validated at the boundary.
 
 Example (``examples/truth_observer.toml`` has a biased one)::
 
