@@ -121,3 +121,28 @@ def test_truths_that_differ_in_values_trace_once_and_run_their_own_values():
     assert len(program._TRACED) == 1
     assert np.array_equal(fresh, reused)
     assert not np.array_equal(fresh, run(0.0499, -0.2))
+
+
+def test_the_example_sweep_gives_the_answer_docs_sweeps_md_quotes(tmp_path):
+    """examples/sweep_truth.toml, 1000 loops each with its own lag and turn-rate bias: the
+    share under 10 cm, the median and the 99th percentile that docs/sweeps.md quotes."""
+    import csv
+    import re
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    from sdtrack.cli.main import app
+
+    root = Path(__file__).resolve().parents[1]
+    r = CliRunner().invoke(app, ["sweep", str(root / "examples" / "sweep_truth.toml"),
+                                 "--out", str(tmp_path / "store")])
+    assert r.exit_code == 0, r.output
+    row = next(csv.DictReader(open(tmp_path / "store" / "summary.csv")))
+    doc = (root / "docs" / "sweeps.md").read_text()
+    quoted = re.search(r"median error is \*\*([0-9.]+) m\*\*\s+and the 99th percentile "
+                       r"\*\*([0-9.]+) m\*\*", doc)
+    assert quoted, "docs/sweeps.md no longer quotes the example's answer"
+    assert float(row["failure_rate"]) == 1.0 and "**none**" in doc
+    assert f"{float(row['median_error_m']):.2f}" == quoted.group(1)
+    assert f"{float(row['p99_error_m']):.2f}" == quoted.group(2)
