@@ -213,24 +213,17 @@ def trace_loop(controller: Any, plant: Any, fixed: bool, truth: Any = None) -> L
 
 
 def _truth_values(truth: Any) -> tuple[Any, dict[str, float]]:
-    """A truth whose perturbation values (runtime leaves ``truth.bias.<state>``,
-    ``truth.drag.<state>``, ``truth.lag.<input>`` of the hold) are set to 1, with the values
-    by leaf name: truths that differ only in those values trace to one program (a sweep
-    that draws them per loop traces once)."""
+    """A truth whose runtime parameter values are set aside (its plant's ``skeleton()``,
+    :meth:`sdtrack.model.truth.Perturbed.skeleton`), with the values by leaf name: truths
+    that differ only in those values trace to one program (a sweep that draws them per loop
+    traces once)."""
     from dataclasses import replace
 
-    from sdtrack.model.truth import Perturbed
-
-    plant = getattr(truth, "plant", None)
-    if type(plant) is not Perturbed:
+    skeleton = getattr(getattr(truth, "plant", None), "skeleton", None)
+    if skeleton is None:
         return truth, {}
-    values = {f"truth.{kind}.{name}": v for kind in ("bias", "drag", "lag")
-              for name, v in getattr(plant, kind)}
-    if plant.lag_model is not None:  # the lag-aware model's hold reads its own time constants
-        values.update({f"plant.tau.{name}": v for name, v in plant.lag})
-    ones = {kind: tuple((name, 1.0) for name, _ in getattr(plant, kind))
-            for kind in ("bias", "drag", "lag")}
-    return replace(truth, plant=replace(plant, **ones)), values
+    plant, values = skeleton()
+    return replace(truth, plant=plant), values
 
 
 def _frozen(plant: Any) -> bool:

@@ -284,6 +284,19 @@ class Perturbed:
         lead = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
         return np.stack([np.broadcast_to(c, lead) for c in out], axis=-1)
 
+    def skeleton(self) -> tuple[Perturbed, dict[str, float]]:
+        """This truth with every perturbation value set to 1, and the values by the name of
+        the hold's runtime leaf (``truth.bias.<state>``, ``truth.drag.<state>``,
+        ``truth.lag.<input>``, and the lag-aware hold's ``plant.tau.<input>``): truths that
+        differ only in values trace to one program (:func:`sdtrack.ir.program.trace_loop`)."""
+        values = {f"truth.{kind}.{name}": v for kind in ("bias", "drag", "lag")
+                  for name, v in getattr(self, kind)}
+        if self.lag_model is not None:  # the lag-aware model's hold reads its own taus
+            values.update({f"plant.tau.{name}": v for name, v in self.lag})
+        ones = {kind: tuple((name, 1.0) for name, _ in getattr(self, kind))
+                for kind in ("bias", "drag", "lag")}
+        return replace(self, **ones), values
+
     def hold_step(self) -> Callable[[tuple, tuple, float], tuple]:
         """:meth:`hold` on float64 numpy arrays."""
         from sdtrack.ir import FLOAT64
