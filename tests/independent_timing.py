@@ -113,3 +113,20 @@ def sd_timestamps_step(x_hat, ref, s_k, t_next, k1=14.0, k2=100.0):
     t = target[2:]
     turn = np.angle(np.exp(1j * (np.arctan2(t[1], t[0]) - np.arctan2(e[1], e[0]))))
     return np.array([(np.linalg.norm(t) - np.linalg.norm(e)) / h, turn / h])
+
+
+def mild_fault_trace(n, period, seed):
+    """Jitter +-2 %, computation 1-5 % of T, two overruns (1.05 T, 1.1 T), one lost sample,
+    one lost actuator message: faults the predictive law survives (under
+    tests/test_timing.py's ``_fault_trace`` it loses tracking, and its loop is then too
+    sensitive to rounding to compare trajectories); the NMPC peer's test uses it too."""
+    rng = np.random.default_rng(seed)
+    times = np.arange(n + 1) * period + rng.uniform(-0.02, 0.02, n + 1) * period
+    times[0] = 0.0
+    comp = rng.uniform(0.01, 0.05, n + 1) * period
+    comp[[9, 25]] = np.array([1.05, 1.1]) * period
+    lost_s = np.zeros(n + 1, bool)
+    lost_s[17] = True
+    lost_a = np.zeros(n + 1, bool)
+    lost_a[13] = True
+    return times, comp, lost_s, lost_a

@@ -9,6 +9,7 @@ import re
 
 import numpy as np
 import pytest
+from independent_timing import mild_fault_trace
 
 if os.environ.get("CI") != "true":
     pytest.importorskip("casadi")
@@ -40,21 +41,6 @@ def test_law_within_ten_percent_of_the_nmpc(lim):
     peer = nmpc_error(run, PAPER, 0.03)
     ours = float(simulate(law, PAPER, x0, 0.03, 3.99).metrics()["max_error_after_2s_m"])
     assert ours <= 1.1 * peer
-
-
-def _mild_faults(n, period, seed):
-    """Jitter +-2 %, computation 1-5 % of T, two overruns, a lost sample and a lost actuator
-    message (tests/test_timing.py's trace for the predictive law)."""
-    rng = np.random.default_rng(seed)
-    times = np.arange(n + 1) * period + rng.uniform(-0.02, 0.02, n + 1) * period
-    times[0] = 0.0
-    comp = rng.uniform(0.01, 0.05, n + 1) * period
-    comp[[9, 25]] = np.array([1.05, 1.1]) * period
-    lost_s = np.zeros(n + 1, bool)
-    lost_s[17] = True
-    lost_a = np.zeros(n + 1, bool)
-    lost_a[13] = True
-    return times, comp, lost_s, lost_a
 
 
 GENTLE = Sinusoid(amplitude=(2.0, 0.0), frequency=(1.0, 0.0), velocity=(0.0, 1.0))
@@ -104,7 +90,7 @@ def test_the_peer_runs_the_loop_s_timing_faults(policy):
     n, period = 40, 0.03
     x0 = GENTLE.initial_state((0.3, -0.2))
     peer = NMPCPeer(PredictiveSD(5), GENTLE, tol=1e-12, max_iter=300)
-    times, comp, lost_s, lost_a = _mild_faults(n, period, 1)
+    times, comp, lost_s, lost_a = mild_fault_trace(n, period, 1)
     timing = Timing(trace=TimingTrace(times, comp, lost_s, lost_a), overrun_policy=policy)
     ours = simulate(peer, GENTLE, x0, period, n * period, timing=timing)
     grid, _ = simulate_timed(_oracle_law(peer, period), GENTLE, x0, period, n, times, comp,

@@ -4,7 +4,7 @@ event-driven simulation, analytic limits and the issue's claims."""
 import numpy as np
 import pytest
 from independent import hold
-from independent_timing import cthold0, sd_timestamps_step, simulate_timed
+from independent_timing import cthold0, mild_fault_trace, sd_timestamps_step, simulate_timed
 
 from sdtrack.errors import ParameterError
 from sdtrack.experiments.paper import shipped_type_table
@@ -556,23 +556,6 @@ def _predictive_oracle_law(law, ref, period, n, lost):
     return step
 
 
-def _mild_fault_trace(n, period, seed):
-    """Jitter +-2 %, computation 1-5 % of T, two overruns (1.05 T, 1.1 T), one lost sample,
-    one lost actuator message: faults the predictive law survives (under
-    :func:`_fault_trace`'s it loses tracking, and its loop is then too sensitive to rounding
-    to compare trajectories)."""
-    rng = np.random.default_rng(seed)
-    times = np.arange(n + 1) * period + rng.uniform(-0.02, 0.02, n + 1) * period
-    times[0] = 0.0
-    comp = rng.uniform(0.01, 0.05, n + 1) * period
-    comp[[9, 25]] = np.array([1.05, 1.1]) * period
-    lost_s = np.zeros(n + 1, bool)
-    lost_s[17] = True
-    lost_a = np.zeros(n + 1, bool)
-    lost_a[13] = True
-    return times, comp, lost_s, lost_a
-
-
 @pytest.mark.parametrize("lost_samples", ["stale", "predict"])
 @pytest.mark.parametrize("policy", ["skip", "hold", "abort"])
 def test_predictive_law_under_faults_matches_an_independent_event_simulation(policy,
@@ -594,7 +577,7 @@ def test_predictive_law_under_faults_matches_an_independent_event_simulation(pol
     law = PredictiveSD(10, lost_samples=lost_samples)
     nominal = simulate(law, REF, x0, period, n * period)
     for seed in (1, 2):
-        times, comp, lost_s, lost_a = _mild_fault_trace(n, period, seed)
+        times, comp, lost_s, lost_a = mild_fault_trace(n, period, seed)
         timing = Timing(trace=TimingTrace(times, comp, lost_s, lost_a), overrun_policy=policy)
         ours = simulate(law, REF, x0, period, n * period, timing=timing, engine="c")
         grid, at_samples = simulate_timed(_predictive_oracle_law(law, REF, period, n, lost_s),

@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from sdtrack.errors import ParameterError
+from sdtrack.model.plants.base import FlatPlant
 
 ACT_SUFFIX = "_act"
 """An actuator state is named after its input: ``u1`` -> ``u1_act``."""
@@ -128,13 +129,8 @@ class Perturbed:
     def input_names(self) -> tuple[str, ...]:
         return tuple(self.base.input_names)
 
-    @property
-    def n_states(self) -> int:
-        return len(self.state_names)
-
-    @property
-    def n_inputs(self) -> int:
-        return len(self.input_names)
+    n_states = FlatPlant.n_states
+    n_inputs = FlatPlant.n_inputs
 
     @property
     def position_states(self) -> tuple[int, ...]:
@@ -269,7 +265,6 @@ class Perturbed:
         """The state after holding ``u`` for ``tau``: :meth:`zoh_step` where it exists, else
         ``hold_substeps`` classical RK4 steps of :meth:`vector_field` (the plants' own RK4
         hold, :meth:`~sdtrack.model.plants.base.FlatPlant.hold`)."""
-        from sdtrack.model.plants.base import FlatPlant
 
         return FlatPlant.hold(self, xp)
 
@@ -305,7 +300,6 @@ class Perturbed:
 
     def intersample(self, x: np.ndarray, u: np.ndarray, taus: np.ndarray) -> np.ndarray:
         """Dense output: states at ``taus`` after ``x`` with ``u`` held, ``(..., M, n)``."""
-        from sdtrack.model.plants.base import FlatPlant
 
         return FlatPlant.intersample(self, x, u, taus)
 
@@ -365,7 +359,6 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
         Naming the parameter: an unknown state or input name, a non-finite bias, a drag or
         lag time constant that is not > 0, a model without ``vector_field(xp)``.
     """
-    from sdtrack.model.plants.base import FlatPlant
 
     if not all(hasattr(model, a) for a in ("state_names", "input_names", "vector_field")):
         raise ParameterError(f"perturb: model must be a plant (with state_names, input_names "
