@@ -42,6 +42,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from sdtrack.errors import ParameterError
+from sdtrack.laws import observer as obs
 from sdtrack.laws import timestamps as ts
 from sdtrack.laws.averaging import (
     Integrals,
@@ -177,6 +178,14 @@ class FlatEstimatorPredictor(GeneralLaw):
     lost_samples : {"stale", "predict"}, optional
         As in :class:`~sdtrack.laws.EstimatorPredictor`; ``"predict"`` needs the
         traced law.
+    observer : {None, "constant", "ramp"}
+        The causal input-disturbance observer (:mod:`sdtrack.laws.observer`, (O1)-(O6)):
+        on a plant with ``x_a' = u`` the disturbance on ``u``, on a plant with first-order
+        actuators the disturbance at the actuators' output (a turn-rate bias ``theta' = w +
+        d``). Needs the traced law :class:`EndpointSD` and the plant capability
+        ``input_disturbance``; default None.
+    observer_gain : float or sequence of float
+        The observer's gain in (0, 1], one or one per input.
 
     Notes
     -----
@@ -191,7 +200,8 @@ class FlatEstimatorPredictor(GeneralLaw):
                  estimator: str | Estimator = "rk4", nodes: int | None = None,
                  rtol: float = 1e-12, max_depth: int = 30, max_intervals: int = 200,
                  max_condition: float = 1e10, timestamps: bool = False,
-                 lost_samples: str | None = None) -> None:
+                 lost_samples: str | None = None, observer: str | None = None,
+                 observer_gain: Any = 1.0) -> None:
         self.timestamps, self.predict_lost = ts.timing_options(timestamps, lost_samples)
         self.lost_samples = lost_samples
         if timestamps:
@@ -221,13 +231,15 @@ class FlatEstimatorPredictor(GeneralLaw):
         if not max_condition > 1:
             raise ParameterError("max_condition must be > 1")
         self.max_condition = float(max_condition)
+        self.observer = obs.check_observer(observer, observer_gain, self.estimator,
+                                           self.timestamps, self.predict_lost, None)
 
     @property
     def key(self) -> tuple:
         return ("flat-sd", self.estimator.name, self.gains_input, self.nodes, self.rtol,
                 self.max_depth, self.max_intervals,
                 None if self.mu is None else self.mu.tobytes(), self.timestamps,
-                self.predict_lost)
+                self.predict_lost, self.observer)
 
     def supports(self, plant: Any) -> None:
         super().supports(plant)
@@ -235,6 +247,11 @@ class FlatEstimatorPredictor(GeneralLaw):
             why = self.traced_refusal(plant)
             if why is not None:
                 raise ParameterError(f"timestamps need the traced general SD law: {why}")
+        if self.observer is not None:
+            obs.check_plant(self.observer, self, plant)
+            why = self.traced_refusal(plant)
+            if why is not None:
+                raise ParameterError(f"observer needs the traced general SD law: {why}")
 
     def traced_refusal(self, plant: Any) -> str | None:
         """Why :meth:`traced` gives None on ``plant`` with these options (None: it gives a
@@ -302,6 +319,9 @@ class FlatEstimatorPredictor(GeneralLaw):
         independent computation of the traced law's averaging step)."""
         from sdtrack.laws.flat_externs import AveragingSD
 
+        if self.observer is not None:
+            raise ParameterError("observer runs in the traced law only (EndpointSD): "
+                                 "give observer=None for the law with externs")
         return AveragingSD(self, plant)
 
     def traced(self, plant: Any) -> DigitalController | None:
@@ -322,13 +342,18 @@ class FlatEstimatorPredictor(GeneralLaw):
         r = plant.flat_order
         chain = chain_gains(self.gains_input or default_gains(plant), r)
         if self.nodes is None:
-            return EndpointSD(chain, self.estimator, r, self.timestamps, self.lost_samples)
+            ob = self.observer
+            return EndpointSD(chain, self.estimator, r, self.timestamps, self.lost_samples,
+                              observer=None if ob is None else ob.model,
+                              observer_gain=1.0 if ob is None else ob.gain)
         return QuadratureSD(chain, self.estimator, r, self.nodes, unit_gain_rows(plant),
                             self.lost_samples)
 
     def __repr__(self) -> str:
+        extra = ("" if self.observer is None else f", observer={self.observer.model!r}, "
+                 f"observer_gain={self.observer.gain}")
         return (f"FlatEstimatorPredictor(gains={self.gains_input}, estimator="
-                f"{self.estimator.name!r}, nodes={self.nodes}, rtol={self.rtol:g})")
+                f"{self.estimator.name!r}, nodes={self.nodes}, rtol={self.rtol:g}{extra})")
 
 
 def steering_average(plant: Any, start: np.ndarray, end: np.ndarray, period: float, *,
@@ -478,7 +503,9 @@ class EndpointSD(DigitalController):
     ``zeta^t = zeta_d(t_{k+1}) + e^{A_d T} (zeta(x_hat_k) - zeta_d(t_k))``. On the unicycle
     this is (29)-(32) operation for operation. The state is ``(y_{k-1}, U_{k-1})``.
     ``timestamps`` and ``lost_samples`` as in
-    :class:`~sdtrack.laws.EstimatorPredictor` (:mod:`sdtrack.laws.timestamps`).
+    :class:`~sdtrack.laws.EstimatorPredictor` (:mod:`sdtrack.laws.timestamps`);
+    ``observer`` and ``observer_gain`` as in :class:`FlatEstimatorPredictor` (the estimate
+    (O6) of :mod:`sdtrack.laws.observer`, the plant capability ``input_disturbance``).
     """
 
     name = "sd"
@@ -493,10 +520,12 @@ class EndpointSD(DigitalController):
         "turn": "an angle row of beta(target) - x_hat, shortest turn as in (32)",
         "u1": "U_k1, the endpoint average (11)",
         "u2": "U_k2, the endpoint average (11)",
+        **obs.EQUATIONS,
     }
 
     def __init__(self, chain: np.ndarray, estimator: str | Estimator, order: int,
-                 timestamps: bool = False, lost_samples: str | None = None) -> None:
+                 timestamps: bool = False, lost_samples: str | None = None,
+                 observer: str | None = None, observer_gain: Any = 1.0) -> None:
         if isinstance(order, bool) or not isinstance(order, int) or order < 1:
             raise ParameterError(f"order must be an integer >= 1 (the flat output's r), got "
                                  f"{order!r}")
@@ -510,11 +539,14 @@ class EndpointSD(DigitalController):
                             *((f"c.{j}" for j in range(order)) if timestamps else ()))
         if timestamps:
             self.name = "sd_ts"
+        self.observer = obs.check_observer(observer, observer_gain, self.estimator,
+                                           self.timestamps, self.predict_lost, None)
+        self.param_names += obs.param_names(self.observer)
 
     @property
     def structure(self) -> tuple:
         return ("flat-sd-endpoint", self.estimator.structure, self.order, *self.timing_inputs,
-                *(("predict",) if self.predict_lost else ()))
+                *(("predict",) if self.predict_lost else ()), *obs.structure(self.observer))
 
     def gains(self) -> tuple[np.ndarray, ...]:
         return ()
@@ -530,11 +562,13 @@ class EndpointSD(DigitalController):
                 out[f"phi.{i}.{j}"] = np.asarray(phi[i, j])
         if self.timestamps:
             out.update({f"c.{j}": np.asarray(c) for j, c in enumerate(self.chain)})
+        out.update(obs.params(self.observer))
         return out
 
     def supports(self, plant: Any) -> None:
         _order(self, plant)
         require_plant(self, plant)
+        obs.check_plant(self.observer, self, plant)
 
     def _control(self, xp: Any, plant: Any, xh: tuple, r_k: tuple, r_k1: tuple,
                  p: Any) -> tuple:
@@ -571,12 +605,17 @@ class EndpointSD(DigitalController):
         return tuple(u)
 
     def init(self, xp, plant, y, ref_now, ref_next, p):
-        return ts.sd_init(self, xp, plant, y,
-                          lambda xh: self._control(xp, plant, xh, ref_now, ref_next, p))
+        control = lambda xh: self._control(xp, plant, xh, ref_now, ref_next, p)  # noqa: E731
+        if self.observer is not None:
+            return obs.observer_init(self.observer, xp, plant, y, control)
+        return ts.sd_init(self, xp, plant, y, control)
 
     def step(self, xp, plant, state, y, ref_now, ref_next, p):
-        return ts.sd_step(self, xp, plant, state, y, p,
-                          lambda xh: self._control(xp, plant, xh, ref_now, ref_next, p))
+        control = lambda xh: self._control(xp, plant, xh, ref_now, ref_next, p)  # noqa: E731
+        if self.observer is not None:
+            return obs.observer_step(self.observer, self.estimator, xp, plant, state, y, p,
+                                     control)
+        return ts.sd_step(self, xp, plant, state, y, p, control)
 
 
 class LinearizingCTHold(CTHold):

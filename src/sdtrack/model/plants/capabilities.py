@@ -34,6 +34,13 @@ The capabilities, from what the laws need of the class (1) and the maps (2):
     x_a(0)) / T``), or the plant gives its own rule against ``xp``
     (``endpoint_averaging = True`` and ``endpoint_average(xp, x_e, x_t, inv_period)``: the
     plants with first-order actuators, :mod:`sdtrack.model.plants.actuated`).
+``input_disturbance``
+    An input disturbance ``d`` enters rows ``D`` obeying ``x_D' = v + d`` with ``v`` the same
+    along the truth and the law's estimate over a period, so that the residual of the estimate
+    is ``T`` times the disturbance's error: the actuated states of a plant with
+    ``identity_input_gain`` (``d`` on ``u``), or a plant with first-order actuators on such
+    a plant (``d`` at the actuators' output). The input-disturbance observer needs it
+    (eqs. (O4)-(O6) of :mod:`sdtrack.laws.observer`).
 """
 
 from __future__ import annotations
@@ -80,6 +87,12 @@ CAPABILITIES: dict[str, Capability] = {c.name: c for c in (
                "set identity_input_gain = True where x_a' = u holds, or set "
                "endpoint_averaging = True and give endpoint_average(xp, x_e, x_t, "
                "inv_period)"),
+    Capability("input_disturbance", "an input disturbance d entering rows that obey "
+               "x_D' = v + d with v known over the period (the observer's residual (O1) is "
+               "then T times its error, eq. (O5))",
+               "use a plant whose actuated states obey x_a' = u (identity_input_gain = True, "
+               "the disturbance on u), or with_actuator_lag(plant, tau) on such a plant (the "
+               "disturbance at the actuators' output)"),
 )}
 """Every plant capability, by name."""
 
@@ -101,6 +114,11 @@ def _compute(plant: Any) -> frozenset[str]:
     if plant.identity_input_gain or (getattr(plant, "endpoint_averaging", False) is True
                                      and callable(getattr(plant, "endpoint_average", None))):
         found.add("endpoint_averaging")
+    from sdtrack.model.plants.actuated import ActuatedPlant
+
+    if plant.identity_input_gain or (isinstance(plant, ActuatedPlant)
+                                     and plant.base.identity_input_gain):
+        found.add("input_disturbance")
     if isinstance(plant, Unicycle):
         found.add("unicycle_states")
         if is_unicycle_model(plant):
