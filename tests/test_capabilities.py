@@ -63,13 +63,20 @@ PLANTS = {"unicycle": Unicycle(), "curvature_unicycle": CurvatureUnicycle(),
 ALL_XP = {"xp_dynamics", "xp_flag", "xp_beta", "xp_alpha"}
 EXPECTED = {
     "unicycle": {"unicycle_states", "unicycle_hold", "identity_input_gain",
-                 "endpoint_averaging", *ALL_XP},
+                 "endpoint_averaging", "input_disturbance", *ALL_XP},
     "curvature_unicycle": {"diagonal_input_gain", *ALL_XP},
-    "car": {"identity_input_gain", "endpoint_averaging", *ALL_XP},
+    "car": {"identity_input_gain", "endpoint_averaging", "input_disturbance", *ALL_XP},
     "dragged_unicycle": set(),
     "fast_unicycle": {"unicycle_states", "identity_input_gain", "endpoint_averaging",
-                      *ALL_XP},
+                      "input_disturbance", *ALL_XP},
 }
+
+
+class ObservedEndpointSD(EndpointSD):
+    """The table's row of EndpointSD with the observer (its requirements the law's and the
+    observer's); the law itself is ``EndpointSD(..., observer=...)``."""
+
+    requires = EndpointSD.requires | frozenset({"input_disturbance"})
 
 
 def _law(cls, plant):
@@ -78,6 +85,8 @@ def _law(cls, plant):
     chain = np.array([100.0, 14.0] if r == 2 else [125.0, 75.0, 15.0])
     if cls is EndpointSD:
         return EndpointSD(chain, "rk4", r)
+    if cls is ObservedEndpointSD:
+        return EndpointSD(chain, "rk4", r, observer="constant")
     if cls is QuadratureSD:
         return QuadratureSD(chain, "rk4", r, 8, (True, False))
     if cls is LinearizingCTHold:
@@ -90,7 +99,7 @@ def _law(cls, plant):
 
 
 ROW_CLASSES = [EstimatorPredictor, SteeringSD, PredictiveSD, CTHold, FlatEstimatorPredictor,
-               EndpointSD, QuadratureSD, FlatCTHold, LinearizingCTHold]
+               EndpointSD, ObservedEndpointSD, QuadratureSD, FlatCTHold, LinearizingCTHold]
 
 
 def test_the_docs_table_is_the_registry():
@@ -120,7 +129,7 @@ def test_every_cell_accepts_or_refuses_with_the_one_message(cls, name):
     if not missing:
         law.supports(plant)  # no refusal for the capabilities it declares
         return
-    message = plant_refusal(cls.__name__, plant, cls.requires)
+    message = plant_refusal(type(law).__name__, plant, cls.requires)
     assert message is not None and f"the plant {plant.name!r} ({type(plant).__name__})" in message
     for cap in missing:
         assert repr(cap) in message and CAPABILITIES[cap].provide in message

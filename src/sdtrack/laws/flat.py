@@ -542,6 +542,8 @@ class EndpointSD(DigitalController):
         self.observer = obs.check_observer(observer, observer_gain, self.estimator,
                                            self.timestamps, self.predict_lost, None)
         self.param_names += obs.param_names(self.observer)
+        if self.observer is not None:  # (O5) on the disturbed rows, in the one message
+            self.requires = EndpointSD.requires | obs.REQUIRES
 
     @property
     def structure(self) -> tuple:

@@ -181,6 +181,7 @@ def requirement_rows() -> list[tuple[str, str, frozenset[str]]]:
         LinearizingCTHold,
         QuadratureSD,
     )
+    from sdtrack.laws.observer import REQUIRES as OBSERVER_REQUIRES
     from sdtrack.laws.predictive import PredictiveSD
     from sdtrack.laws.steering import SteeringSD
 
@@ -192,6 +193,8 @@ def requirement_rows() -> list[tuple[str, str, frozenset[str]]]:
         ("`FlatEstimatorPredictor` with externs: `AveragingSD`", "sd",
          FlatEstimatorPredictor.requires),
         ("`FlatEstimatorPredictor` traced: `EndpointSD`", "sd, sd_ts", EndpointSD.requires),
+        ("`FlatEstimatorPredictor(observer=...)` traced: `EndpointSD`", "sd",
+         EndpointSD.requires | OBSERVER_REQUIRES),
         ("`FlatEstimatorPredictor(nodes=N)` traced: `QuadratureSD`", "sd",
          QuadratureSD.requires),
         ("`FlatCTHold` with externs: `ArrayMapsCTHold`", "cthold", FlatCTHold.requires),
