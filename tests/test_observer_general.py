@@ -9,6 +9,8 @@ biases, written out by hand) both integrated by scipy's DOP853.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -24,6 +26,7 @@ from sdtrack.model.references import Sinusoid
 from sdtrack.model.truth import perturb
 from sdtrack.run.simulate import simulate
 
+ROOT = Path(__file__).resolve().parents[1]
 REF = Sinusoid.paper()
 T = 0.03
 POLES = (-7 + 7.14j, -7 - 7.14j, -60.0)
@@ -146,6 +149,10 @@ def test_issue_21_lag_and_turn_rate_bias_together_within_0_15_m():
             err = lo.run(lo.law(model, gain), both)
             assert err <= lo.COMBINED_TARGET_M
             assert err == pytest.approx(nominal, abs=1e-6)
+    text = (ROOT / "docs" / "robustness.md").read_text()
+    section = text[text.index("## The observer on the lag-aware law"):]
+    assert f"the lag-aware law alone {alone:.3f} m" in section
+    assert f"{nominal:.3f} m, the lag's own error" in section
 
 
 def test_the_monte_carlo_the_observer_does_not_help_a_wrong_lag():
