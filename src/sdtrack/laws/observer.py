@@ -44,9 +44,9 @@ estimate made with ``u + d_e`` from the same sample::
     (y_{k-1} - x_hat_{k-1})_a = int_{t_{k-2}}^{t_{k-1}} [f_a(x) - f_a(x_hat)
                                  + g1(x) (u + d) - g1(x_hat) (u + d_e)] dt               (O4)
 
-a function of ``d - d_e`` through both trajectories. It is ``T (d - d_e)`` exactly, so that
-(O1) measures ``d`` and (O2)-(O3) compensate it, where the rows ``D`` the disturbance enters
-obey::
+a function of ``d - d_e`` through both trajectories. It is ``T (d - d_e)`` exactly for a
+``d`` constant over the period, so that (O1) measures ``d`` and (O2)-(O3) compensate it,
+where the rows ``D`` the disturbance enters obey::
 
     x_D' = v + d,      v the same along the truth and the estimate over the period      (O5)
 
