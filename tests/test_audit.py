@@ -56,7 +56,7 @@ def test_exact_estimator_in_fixed_point_is_named():
     ({"base": {"controller": "predictive", "input_limit": [400.0, 60.0]},
       "grid": {"v_min": [5.0]}}, r"v_min = 5 m/s is not below the reference's speed"),
     ({"base": {"controller": "sd"}, "grid": {"v_min": [0.5]}},
-     r"v_min = 0\.5: v_min is kept by controller 'predictive' or 'sd_steer' only"),
+     r"v_min = 0\.5: limits.v_min is kept by kind = 'predictive' or 'sd_steer' only"),
     ({"grid": {"reference.amplitude": [[float(a), 0.0] for a in range(1, 102)],
                "reference.velocity": [[0.0, float(v)] for v in range(1, 101)]}},
      r"combine into 10,100 cases.*at most 10,000"),

@@ -146,11 +146,11 @@ def test_an_observer_with_input_limits_is_refused_before_any_work():
 
 
 def test_a_scenario_names_the_observer_and_refuses_it_where_it_does_not_apply():
-    from sdtrack.config.scenario import parse_scenario, scenario_law
+    from sdtrack.config.scenario import parse_scenario
 
     body = {"name": "x", "period": T, "t_end": 0.3, "steady_state_from": 0.1}
     sc = parse_scenario({**body, "controller": {"observer": "ramp", "observer_gain": [1.0, 0.5]}})
-    law = scenario_law(sc, Unicycle())
+    law = sc.build_law(Unicycle())
     assert law.observer.model == "ramp" and law.observer.gain == (1.0, 0.5)
     with pytest.raises(ConfigError, match=r"controller\.observer applies to the sd law"):
         parse_scenario({**body, "controller": {"kind": "cthold", "observer": "constant"}})

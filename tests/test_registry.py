@@ -161,8 +161,7 @@ def test_scenario_files_refuse_with_the_registry_message(kind):
             "controller": {"kind": "sd" if kind == "sd_ts" else kind,
                            **({"timestamps": True} if kind == "sd_ts" else {})}}
     asks = {"timing": {"timing": {"jitter_fraction": 0.1}},
-            "fixed": {"arithmetic": "fixed", "word_length": 16,
-                      "controller": {**base["controller"], "estimator": "rk4"}},
+            "fixed": {"arithmetic": "fixed", "word_length": 16},
             "limits": {"limits": {"u1": 100.0, "u2": 50.0}},
             "truth": {"truth": {"lag": 0.01}}}
     for feature, patch in asks.items():
@@ -214,11 +213,13 @@ def test_predictive_scenario_with_timing_runs_it():
 def _direct(spec, row, controller):
     base = spec.case_base({a: row[a] for a in spec.axes})
     x0 = PAPER.initial_state((row["initial_error_x"], row["initial_error_y"]))
+    limits = None if base.limits is None else (base.limits.u1, base.limits.u2)
     if controller == "predictive":
-        law = PredictiveSD(base.horizon, limits=base.input_limit, v_min=base.v_min,
+        law = PredictiveSD(base.controller.horizon, limits=limits,
+                           v_min=None if base.limits is None else base.limits.v_min,
                            k1=row["k1_value"], k2=row["k2_value"])
     else:
-        law = EstimatorPredictor(row["k1_value"], row["k2_value"], base.estimator)
+        law = EstimatorPredictor(row["k1_value"], row["k2_value"], base.controller.estimator)
     timing = None
     if base.timing is not None:
         from dataclasses import replace
@@ -228,7 +229,7 @@ def _direct(spec, row, controller):
     n = round(spec.t_end / base.period)
     return simulate(law, PAPER, x0, base.period, n * base.period, keep="metrics",
                     steady_state_from=spec.steady_state_from, timing=timing,
-                    input_limits=base.input_limit)
+                    input_limits=limits)
 
 
 @pytest.mark.parametrize("controller", ["predictive", "sd"])

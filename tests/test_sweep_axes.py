@@ -111,6 +111,27 @@ def _value(row: pd.Series, axis: str) -> Any:
     return json.loads(v) if isinstance(v, str) and v.startswith("[") else v
 
 
+LAW_DEFAULTS = {"estimator": "rk4", "delay": 1, "horizon": 10, "qp_passes": None,
+                "k1": 14.0, "k2": 100.0}
+"""The law options' defaults, as docs/sweeps.md states them."""
+
+
+def _flat_base(spec: Any) -> dict[str, Any]:
+    """The base case of ``spec`` in the sweep file's short names (``controller = "sd_ts"``,
+    ``k1``, ``input_limit``, ``v_min``): its case table read by hand."""
+    base = spec.base.model_dump()
+    law = base.pop("controller")
+    limits = base.pop("limits")
+    kind = law["kind"]
+    out = {**base, "controller": "sd_ts" if kind == "sd" and law.get("timestamps") else kind}
+    for k, default in LAW_DEFAULTS.items():
+        out[k] = law.get(k, spec.law_options.get(k, default))
+    out["v_min"] = None if limits is None else limits["v_min"]
+    out["input_limit"] = (None if limits is None or math.isinf(limits["u1"])
+                          else (limits["u1"], limits["u2"]))
+    return out
+
+
 def _param(row: pd.Series, base: dict[str, Any], name: str) -> Any:
     return _value(row, name) if name in row.index else base[name]
 
@@ -161,7 +182,7 @@ def _law(name: str, p: dict[str, Any], k1: float, k2: float) -> Any:
 def _direct(store: Path, row: pd.Series) -> Any:
     """Case ``row`` of ``store`` built by hand and run alone through ``simulate``."""
     spec = read_spec(store)
-    base = spec.base.model_dump()
+    base = _flat_base(spec)
     p = {k: _param(row, base, k) for k in base if k not in ("reference", "timing")}
     period = float(p["period"])
     n = max(round(spec.t_end / period), 1)
@@ -197,7 +218,7 @@ def _direct(store: Path, row: pd.Series) -> Any:
 
 def _assert_case(store: Path, row: pd.Series) -> None:
     spec = read_spec(store)
-    base = spec.base.model_dump()
+    base = _flat_base(spec)
     # the recorded values are the case's: its sample's draws, else its grid point's
     drawn = spec.draws(int(row["point"]), int(row["sample"]), int(row["sample"]) + 1)
     err0 = drawn.get("initial_error", [_param(row, base, "initial_error")])[0]
@@ -250,7 +271,7 @@ def test_the_sweeps_cover_every_axis_kind():
     from sdtrack.config.timing import TimingConfig
 
     grid = {a for s in SWEEPS.values() for a in s["grid"]}
-    assert set(GRID_AXES) <= grid
+    assert set(GRID_AXES) - {"plant", "margin"} <= grid  # (the plant's: tests/test_sweep_plants.py)
     timing = {a.split(".", 1)[1] for a in grid if a.startswith("timing.")}
     # jitter/latency/overrun_time are the fractions' twins in seconds (one of each pair)
     assert set(TimingConfig.model_fields) - timing == {"jitter", "latency", "overrun_time",
@@ -352,7 +373,7 @@ def test_a_store_without_the_counters_still_loads(tmp_path):
         ({"base": {"controller": "cthold"}, "grid": {"estimator": ["rk1", "rk2"]}},
          r"'estimator' is used by controller 'sd'"),
         ({"grid": {"horizon": [2, 3]}}, r"'horizon' is used by controller 'predictive'"),
-        ({"grid": {"qp_passes": [1]}}, "qp_passes is kept by controller 'predictive' only"),
+        ({"grid": {"qp_passes": [1]}}, r"'qp_passes' is used by controller 'predictive'"),
     ],
 )
 def test_an_axis_that_would_not_reach_the_simulation_is_refused(sweep, match):

@@ -38,22 +38,17 @@ INVALID: list[tuple[str, dict[str, Any], str, str]] = [
      {"grid": {"arithmetic": ["fixed"], "controller": ["sd_steer"]}},
      "controller = 'sd_steer' with arithmetic = 'fixed'", "float64 only"),
     ("fixed_predictive",
-     {"base": {"horizon": 3},
-      "grid": {"arithmetic": ["float64", "fixed"], "controller": ["sd", "predictive"]}},
+     {"grid": {"arithmetic": ["float64", "fixed"], "controller": ["sd", "predictive"]}},
      "controller = 'predictive' with arithmetic = 'fixed'", "double precision only"),
     ("exact_fixed",
      {"grid": {"arithmetic": ["float64", "fixed"], "estimator": ["rk4", "exact"]}},
      "arithmetic = 'fixed' with estimator = 'exact'", "runs in float64 only"),
-    ("qp_passes_mixed_laws",
-     {"base": {"controller": "predictive", "horizon": 3},
-      "grid": {"controller": ["predictive", "sd"], "qp_passes": [10, 40]}},
-     "controller = 'sd' with qp_passes = 10", "qp_passes is kept by controller 'predictive'"),
     ("v_min_mixed_laws",
      {"base": {"controller": "sd_steer", "input_limit": LIMITS},
       "grid": {"controller": ["sd_steer", "cthold"], "v_min": [0.5]}},
-     "controller = 'cthold' with v_min = 0.5", "v_min is kept by controller"),
+     "controller = 'cthold' with v_min = 0.5", "v_min is kept by kind = 'predictive' or 'sd_steer'"),
     ("numpy_engine_predictive",
-     {"engine": "numpy", "base": {"horizon": 3}, "grid": {"controller": ["sd", "predictive"]}},
+     {"engine": "numpy", "grid": {"controller": ["sd", "predictive"]}},
      "controller = 'predictive'", "no numpy form"),
 ]
 
@@ -134,9 +129,10 @@ def test_each_distinct_law_combination_is_checked_once(monkeypatch):
     calls: list[tuple[str, str, str]] = []
     check = execute.check_case
 
-    def counting(base: Any, engine: str) -> None:
-        calls.append((base.controller, base.arithmetic, base.estimator))
-        check(base, engine)
+    def counting(base: Any, engine: str, random: Any = None) -> None:
+        calls.append((base.controller.law_name, base.arithmetic,
+                      getattr(base.controller, "estimator", "rk4")))
+        check(base, engine, random)
 
     monkeypatch.setattr(execute, "check_case", counting)
     spec = parse_sweep(_sweep({"grid": {"controller": ["sd", "cthold", "sd"],
@@ -170,7 +166,12 @@ def test_too_many_law_combinations_are_refused(monkeypatch):
     {"base": {"input_limit": LIMITS, "horizon": 3},
      "grid": {"controller": ["sd_steer", "predictive"], "v_min": [0.5],
               "reference.amplitude": [[50.0, 0.0], [20.0, 0.0]]}},
-], ids=["base_law_replaced", "v_min_on_keepers", "v_min_with_reference_axes"])
+    # a law option of one kind on a grid of two: the predictive cases take it, the SD ones
+    # have no such option (the store records the value beside every case)
+    {"base": {"controller": "predictive", "horizon": 3},
+     "grid": {"controller": ["predictive", "sd"], "qp_passes": [10, 40]}},
+], ids=["base_law_replaced", "v_min_on_keepers", "v_min_with_reference_axes",
+        "qp_passes_on_its_law"])
 def test_valid_mixed_grids_are_accepted(data):
     spec = parse_sweep(_sweep(data))
     assert spec.n_points == math.prod(len(v) for v in data["grid"].values())

@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from sdtrack.config.scenario import SinusoidConfig, build_reference
+from sdtrack.config.case import SinusoidConfig, build_reference
 from sdtrack.config.sweep import parse_sweep
 from sdtrack.errors import ConfigError
 from sdtrack.experiments.sweep.execute import run_chunk
@@ -51,8 +51,8 @@ def test_axes_are_read_from_dotted_tables():
      "truth.lag: a time constant must be > 0 s; uniform needs low > 0, got low = 0.0"),
     ({}, {"truth.lag": {"distribution": "normal", "mean": 0.01, "std": 0.003}},
      "truth.lag: a time constant must be > 0 s"),
-    ({"truth.lag.u3": [0.01]}, {}, "unknown truth axis 'truth.lag.u3'"),
-    ({"truth.bias.x9": [1.0]}, {}, "unknown truth axis 'truth.bias.x9'"),
+    ({"truth.lag.u3": [0.01]}, {}, "truth.lag: unknown name 'u3'"),
+    ({"truth.bias.x9": [1.0]}, {}, "truth.bias: unknown name 'x9'"),
     ({"truth.lag": [0.01], "truth.lag.u1": [0.02]}, {}, "replace each other"),
     ({"truth.lag": [1e-5]}, {}, "too fast for the sample period"),
 ])

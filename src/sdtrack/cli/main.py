@@ -444,14 +444,7 @@ def autoscale(
     = Path("types.toml"),
 ) -> None:
     """Record every signal's range in a float64 run of a scenario; write a type table."""
-    from sdtrack.config.scenario import (
-        check_scenario,
-        load_scenario,
-        scenario_initial_state,
-        scenario_law,
-        scenario_timing,
-        scenario_truth,
-    )
+    from sdtrack.config.scenario import check_scenario, load_scenario, scenario_timing
     from sdtrack.errors import ConfigError
     from sdtrack.fixed.fixedtypes import MAX_WORD, MIN_WORD
     from sdtrack.fixed.formats import autoscale as make_table
@@ -469,10 +462,10 @@ def autoscale(
             raise ConfigError(f"{scenario}: autoscale needs a digital law (sd or cthold)")
         with _progress(2, f"recording the ranges of {sc.name} (float64 run)") as step:
             plant, ref, _ = check_scenario(sc, scenario.parent)
-            x0 = scenario_initial_state(sc, plant, ref)
-            ranges = record_ranges(scenario_law(sc, plant), ref, x0, sc.period, sc.t_end,
-                                   plant=plant, timing=scenario_timing(sc, scenario.parent),
-                                   truth=scenario_truth(sc, plant))
+            ranges = record_ranges(sc.build_law(plant), ref, sc.initial_states(plant, ref),
+                                   sc.period, sc.t_end, plant=plant,
+                                   timing=scenario_timing(sc, scenario.parent),
+                                   truth=sc.build_truth(plant))
             step(f"writing the {word}-bit table")
             table = make_table(ranges, word, margin)
             table.save(out)

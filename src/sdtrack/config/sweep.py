@@ -58,6 +58,7 @@ import hashlib
 import json
 import math
 from collections.abc import Sequence
+from functools import lru_cache
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -73,80 +74,181 @@ from pydantic import (
     model_validator,
 )
 
-from sdtrack.config.scenario import LARGEST, ReferenceConfig, SinusoidConfig, _format_validation
+from sdtrack.config.case import (
+    LARGEST,
+    LAW_OPTIONS,
+    Case,
+    LimitsConfig,
+)
+from sdtrack.config.scenario import _format_validation
 from sdtrack.config.timing import TimingConfig
 from sdtrack.config.truth import TruthConfig
 from sdtrack.errors import ConfigError, ParameterError
-from sdtrack.laws.contract import MAX_GAIN
-from sdtrack.laws.predictive import MAX_QP_PASSES
-from sdtrack.model.estimators import ESTIMATOR_NAMES, EXACT_IN_FLOAT64_ONLY
 from sdtrack.validation import integer_input, name_field
 
 PositiveFinite = Annotated[float, Field(strict=True, gt=0, le=LARGEST, allow_inf_nan=False)]
 Finite = Annotated[float, Field(strict=True, ge=-LARGEST, le=LARGEST, allow_inf_nan=False)]
-Gain = Annotated[float, Field(strict=True, gt=0, le=MAX_GAIN, allow_inf_nan=False)]
 
-GRID_AXES = ("period", "word_length", "arithmetic", "controller", "estimator", "delay", "k1",
-             "k2", "noise_std", "input_limit", "initial_error", "horizon", "v_min",
-             "qp_passes")
+ALIASES = {"k1": "controller.k1", "k2": "controller.k2", "estimator": "controller.estimator",
+           "delay": "controller.delay", "horizon": "controller.horizon",
+           "qp_passes": "controller.qp_passes", "v_min": "limits.v_min"}
+"""The short names of axes (and of ``[base]`` keys) and the paths into the case they set."""
+CASE_AXES = ("period", "word_length", "arithmetic", "noise_std", "initial_error", "plant",
+             "margin")
+"""The case's own fields a grid axis may set."""
+TABLES = ("controller", "limits", "plant_parameters", "reference", "timing", "truth")
+"""The case's tables a grid axis ``<table>.<field>`` may reach into."""
+GRID_AXES = ("controller", "input_limit", *ALIASES, *CASE_AXES)
+"""The grid axes by name (beside the paths ``<table>.<field>`` into :data:`TABLES`):
+``controller`` is the law kind (``sd_ts``: the SD law with timestamps), ``input_limit`` the
+pair ``(u1, u2)`` of ``[limits]``."""
 RANDOM_AXES = ("initial_error", "k1", "k2", "noise_std")
 TRUTH_KINDS = ("bias", "drag", "lag")
 """The truth's parameters a sweep axis may reach: ``truth.lag`` (every input),
 ``truth.lag.<input>``, ``truth.bias.<state>``, ``truth.drag.<state>``
 (:class:`sdtrack.config.truth.TruthConfig`)."""
-KERNEL_AXES = ("period", "word_length", "arithmetic", "controller", "estimator", "delay")
 DRAW_BLOCK = 1024
 """Samples per random-number block (see the module docstring)."""
 DRAW_SCHEME = f"blocks-{DRAW_BLOCK}"
 """Part of a store's fingerprint: a store drawn another way cannot be resumed."""
 LAW_AXES = ("controller", "arithmetic", "estimator", "v_min", "qp_passes", "horizon", "delay",
-            "input_limit")
-"""The grid axes a case's law is built from and checked with (the base case's rules across
-fields, the law's constructor, the law registry's features): they act together, and every
-distinct combination of their grid values is checked before the sweep starts."""
+            "input_limit", "plant")
+"""The grid axes a case's law is built from and checked with (with every ``controller.*``,
+``limits.*`` and ``plant_parameters.*`` path: the case's rules across fields, the law's
+constructor, the law registry's features): they act together, and every distinct
+combination of their grid values is checked before the sweep starts."""
 MAX_JOINT_LAW_POINTS = 10_000
 """Distinct combinations of the :data:`LAW_AXES` values a sweep may have."""
 MAX_JOINT_REFERENCE_POINTS = 10_000
 """Combinations of the grid values that act together (``reference.*``; ``period`` with
 ``timing.*``) a sweep may have: each is validated before it starts."""
+SWEEP_DEFAULTS = {"period": 0.03, "initial_error": (10.0, 2.0)}
+"""A sweep's base case where it gives none (the paper's; fixed point: a 16-bit table)."""
+
+
+def is_law_axis(axis: str) -> bool:
+    """Whether ``axis`` is one a case's law is built from (:data:`LAW_AXES`)."""
+    return axis in LAW_AXES or axis.startswith(("controller.", "limits.", "plant_parameters."))
+
+
+def check_axis(axis: str) -> None:
+    """Refuse an unknown grid axis, naming the allowed ones."""
+    table, _, field = axis.partition(".")
+    if axis in GRID_AXES or (field and table in ("reference", "plant_parameters")):
+        return
+    models = {"controller": [f for m in LAW_OPTIONS.values() for f in m.model_fields
+                             if f != "kind"],
+              "limits": list(LimitsConfig.model_fields),
+              "timing": list(TimingConfig.model_fields)}
+    if field and table in models:
+        if field not in models[table]:
+            raise ValueError(f"unknown grid axis {axis!r}; {table} axes: "
+                             f"{sorted({f'{table}.{f}' for f in models[table]})}")
+        return
+    if table == "truth":
+        truth_axis(axis)
+        return
+    raise ValueError(f"unknown grid axis {axis!r}; allowed: {list(GRID_AXES)} and the paths "
+                     f"<table>.<field> into {list(TABLES)} (truth.lag, truth.lag.<input>, "
+                     "truth.bias.<state>, truth.drag.<state>)")
+
+
+def apply_axis(case: dict[str, Any], axis: str, value: Any, inputs: tuple[str, ...],
+               options: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The case table ``case`` (:meth:`Case.model_dump`) with ``axis`` at ``value`` (a copy).
+
+    A law option the case's law kind does not have is left out (the grid's other kinds use
+    it); ``controller`` changes the kind and keeps the options the new kind has, from the
+    case's own and then from ``options`` (:attr:`SweepSpec.law_options`). ``inputs`` are the
+    plant's input names (for ``truth.lag.<input>``).
+    """
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in case.items()}
+    axis = ALIASES.get(axis, axis)
+    table, _, field = axis.partition(".")
+    if axis == "controller":
+        kind = "sd" if value in ("sd", "sd_ts") else value
+        old = out["controller"]
+        model = LAW_OPTIONS.get(kind)
+        fields = model.model_fields if model is not None else {}
+        new = {k: v for k, v in {**(options or {}), **old}.items()
+               if k in fields and k != "kind"}
+        new["kind"] = value if model is None else kind
+        if kind == "sd":
+            new["timestamps"] = value == "sd_ts"
+        out["controller"] = new
+    elif axis == "input_limit":
+        v_min = (out.get("limits") or {}).get("v_min")
+        out["limits"] = ({"v_min": v_min} if v_min is not None else None) if value is None \
+            else {"u1": value[0], "u2": value[1], "v_min": v_min}
+    elif table == "controller" and field:
+        if field in LAW_OPTIONS.get(out["controller"].get("kind"), Case).model_fields:
+            out["controller"][field] = value
+    elif table in ("limits", "plant_parameters", "reference", "timing") and field:
+        out[table] = {**(out.get(table) or {}), field: value}
+    elif table == "truth":
+        out["truth"] = apply_truth(out.get("truth") or {}, axis, value, inputs)
+    else:
+        out[axis] = value
+    return out
+
+
+def _legacy_base(data: Any) -> Any:
+    """A ``[base]`` table in the short names (``controller = "sd_ts"``, ``k1``,
+    ``input_limit``, ...) as the case it means, with :data:`SWEEP_DEFAULTS`."""
+    if not isinstance(data, dict):
+        return data
+    case: dict[str, Any] = {k: v for k, v in data.items()
+                            if k not in ALIASES and k not in ("controller", "input_limit")}
+    controller = data.get("controller", {})
+    if isinstance(controller, str):
+        case["controller"] = {"kind": "sd" if controller in ("sd", "sd_ts") else controller}
+        if controller == "sd_ts":
+            case["controller"]["timestamps"] = True
+    else:
+        case["controller"] = dict(controller)
+    for short, path in ALIASES.items():
+        if short in data:
+            table, field = path.split(".")
+            case[table] = {**(case.get(table) or {}), field: data[short]}
+    if data.get("input_limit") is not None:
+        pair = data["input_limit"]
+        if not isinstance(pair, list | tuple) or len(pair) != 2:
+            raise ValueError(f"input_limit must be a pair [u1, u2] of limits > 0, got {pair!r}")
+        case["limits"] = {**(case.get("limits") or {}), "u1": pair[0], "u2": pair[1]}
+    for k, v in SWEEP_DEFAULTS.items():
+        case.setdefault(k, v)
+    if case.get("word_length") is None and case.get("type_table") is None:
+        case["word_length"] = 16
+    return case
 
 
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-def _model_names() -> tuple[tuple[str, ...], tuple[str, ...]]:
-    """The state and input names of the sweeps' model, the unicycle (25)."""
-    from sdtrack.model.plants.unicycle import Unicycle
-
-    plant = Unicycle()
-    return tuple(plant.state_names), tuple(plant.input_names)
-
-
 def truth_axis(axis: str) -> tuple[str, str | None]:
     """``(kind, name)`` of a truth axis (``truth.lag`` -> ``("lag", None)``,
-    ``truth.bias.x4`` -> ``("bias", "x4")``).
+    ``truth.bias.x4`` -> ``("bias", "x4")``); the name is checked against the plant's
+    states and inputs when the case's truth is built.
 
     Raises
     ------
     ValueError
-        Naming the axis and the allowed ones, for an unknown kind or name.
+        Naming the axis and the allowed forms, for an unknown kind.
     """
-    states, inputs = _model_names()
-    allowed = (["truth.lag", *(f"truth.lag.{u}" for u in inputs)]
-               + [f"truth.{k}.{x}" for k in ("bias", "drag") for x in states])
     parts = axis.split(".")
-    if (len(parts) == 2 and parts[1] == "lag") or (
-            len(parts) == 3 and parts[1] in TRUTH_KINDS
-            and parts[2] in (inputs if parts[1] == "lag" else states)):
+    if (len(parts) == 2 and parts[1] == "lag") or (len(parts) == 3 and parts[1] in TRUTH_KINDS
+                                                   and parts[2]):
         return parts[1], parts[2] if len(parts) == 3 else None
-    raise ValueError(f"unknown truth axis {axis!r}; allowed: {allowed}")
+    raise ValueError(f"unknown truth axis {axis!r}; allowed: truth.lag, truth.lag.<input>, "
+                     "truth.bias.<state>, truth.drag.<state>")
 
 
-def apply_truth(truth: dict[str, Any], axis: str, value: Any) -> dict[str, Any]:
+def apply_truth(truth: dict[str, Any], axis: str, value: Any,
+                inputs: tuple[str, ...]) -> dict[str, Any]:
     """The ``[truth]`` table ``truth`` (as :meth:`TruthConfig.model_dump` gives it) with
     the truth axis ``axis`` at ``value`` (a copy; ``truth.lag.<input>`` over a lag given
-    for every input keeps the others' lag)."""
+    for every input keeps the others' lag; ``inputs``: the plant's input names)."""
     kind, name = truth_axis(axis)
     out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in truth.items()}
     if name is None:
@@ -154,7 +256,7 @@ def apply_truth(truth: dict[str, Any], axis: str, value: Any) -> dict[str, Any]:
     elif kind == "lag":
         lag = out.get("lag")
         lag = ({} if lag is None else dict(lag) if isinstance(lag, dict)
-               else dict.fromkeys(_model_names()[1], lag))
+               else dict.fromkeys(inputs, lag))
         lag[name] = value
         out["lag"] = lag
     else:
@@ -178,71 +280,6 @@ def _flatten_truth(table: Any, leaf: Any) -> Any:
 
     walk("truth", table["truth"])
     return out
-
-
-class BaseCase(_Model):
-    """The parameters of one closed loop (every case starts from these)."""
-
-    controller: Literal["sd", "sd_ts", "cthold", "predictive", "sd_steer"] = "sd"
-    # predictive only
-    horizon: Annotated[int, BeforeValidator(integer_input), Field(ge=1, le=64)] = 10
-    v_min: Finite | None = None  # predictive and sd_steer: V >= v_min
-    qp_passes: Annotated[int, BeforeValidator(integer_input),
-                         Field(ge=1, le=MAX_QP_PASSES)] | None = None  # predictive
-    estimator: str = "rk4"
-    delay: Annotated[int, BeforeValidator(integer_input), Field(ge=0, le=64)] = 1
-    k1: Gain = 14.0
-    k2: Gain = 100.0
-    period: PositiveFinite = 0.03
-    arithmetic: Literal["float64", "fixed"] = "float64"
-    word_length: Annotated[int, BeforeValidator(integer_input), Field(ge=2, le=32)] = 16
-    margin: Annotated[float, Field(strict=True, ge=1, allow_inf_nan=False)] = 2.0
-    initial_error: tuple[Finite, Finite] = (10.0, 2.0)
-    noise_std: tuple[Annotated[float, Field(strict=True, ge=0, le=LARGEST,
-                                            allow_inf_nan=False)], ...] = (0.0,) * 4
-    input_limit: tuple[PositiveFinite, PositiveFinite] | None = None  # None: no saturation
-    reference: ReferenceConfig = SinusoidConfig(type="sinusoid")
-    timing: TimingConfig | None = None
-    truth: TruthConfig | None = None
-    """The vehicle apart from the law's model, the unicycle (:mod:`sdtrack.model.truth`)."""
-
-    @field_validator("estimator")
-    @classmethod
-    def _estimator(cls, v: str) -> str:
-        if v.lower() not in ESTIMATOR_NAMES:
-            raise ValueError(f"must be one of {list(ESTIMATOR_NAMES)}, got {v!r}")
-        return v.lower()
-
-    def model_post_init(self, __context: Any) -> None:
-        from sdtrack.laws.registry import refusal
-
-        for feature, asked in (("fixed", self.arithmetic == "fixed"),
-                               ("timing", self.timing is not None),
-                               ("truth", self.truth is not None)):
-            message = refusal(self.controller, feature) if asked else None
-            if message is not None:
-                raise ValueError(message)
-        if self.v_min is not None and self.controller not in ("predictive", "sd_steer"):
-            raise ValueError("v_min is kept by controller 'predictive' or 'sd_steer' only")
-        if self.qp_passes is not None and self.controller != "predictive":
-            raise ValueError("qp_passes is kept by controller 'predictive' only")
-        if self.arithmetic == "fixed" and self.estimator == "exact":
-            raise ValueError(f"estimator = {EXACT_IN_FLOAT64_ONLY}")
-
-    @field_validator("noise_std", mode="before")
-    @classmethod
-    def _noise(cls, v: Any) -> Any:
-        from sdtrack.validation import is_number
-
-        if isinstance(v, np.ndarray) and v.ndim == 1:
-            v = v.tolist()
-        if is_number(v):
-            return (float(v),) * 4
-        if not isinstance(v, list | tuple):
-            raise ValueError(f"must be one number or a list of 4 numbers, got {v!r}")
-        if len(v) != 4:
-            raise ValueError("must be one number or a list of 4 (one per state component)")
-        return v
 
 
 class Distribution(_Model):
@@ -355,17 +392,46 @@ class SweepSpec(_Model):
     engine: Literal["auto", "numpy", "c", "c-vector"] = "auto"
     """The engine every chunk runs on (:func:`sdtrack.run.simulate.simulate`): ``auto`` gives
     every engine's bits; ``c-vector`` about twice the throughput, within 1e-12 relative."""
-    base: BaseCase = BaseCase()
+    base: Annotated[Case, BeforeValidator(_legacy_base)] = Case.model_validate(
+        _legacy_base({}))
+    """The case every one starts from (:class:`sdtrack.config.case.Case`; the short names
+    of :data:`ALIASES`, ``controller = "sd_ts"`` and ``input_limit`` are read as the paths
+    they mean; defaults :data:`SWEEP_DEFAULTS`)."""
+    law_options: dict[str, Any] = Field(default_factory=dict)
+    """The options ``[base]`` gives for the law kinds of a ``controller`` grid axis other
+    than its own (a predictive case's ``horizon`` beside a base SD law): each case's law
+    takes those of its kind."""
     grid: dict[str, list[Any]] = Field(default_factory=dict)
     random: RandomAxes = RandomAxes()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _other_kinds(cls, data: Any) -> Any:
+        """Set aside the ``[base]`` law options of the grid's other kinds
+        (:attr:`law_options`)."""
+        if not isinstance(data, dict) or not isinstance(data.get("base", {}), dict):
+            return data
+        grid = data.get("grid") if isinstance(data.get("grid"), dict) else {}
+        kinds = grid.get("controller")
+        base = _legacy_base(data.get("base", {}))
+        own = LAW_OPTIONS.get(base["controller"].get("kind", "sd"))
+        if not isinstance(kinds, list) or own is None:
+            return {**data, "base": base}
+        others = [LAW_OPTIONS["sd" if k == "sd_ts" else k] for k in kinds
+                  if isinstance(k, str) and ("sd" if k == "sd_ts" else k) in LAW_OPTIONS]
+        aside = {k: v for k, v in base["controller"].items()
+                 if k not in own.model_fields and any(k in m.model_fields for m in others)}
+        base["controller"] = {k: v for k, v in base["controller"].items() if k not in aside}
+        return {**data, "base": base,
+                "law_options": {**(data.get("law_options") or {}), **aside}}
 
     @field_validator("grid", mode="before")
     @classmethod
     def _dotted(cls, g: Any) -> Any:
         """``reference.amplitude = [...]`` written unquoted in ``[grid]`` is a nested TOML
         table ``{reference = {amplitude = [...]}}``: read it as the axis it means."""
-        for table in ("reference", "timing"):
-            if isinstance(g, dict) and isinstance(g.get(table), dict):
+        for table in TABLES:
+            if table != "truth" and isinstance(g, dict) and isinstance(g.get(table), dict):
                 g = dict(g)
                 for k, v in g.pop(table).items():
                     g[f"{table}.{k}"] = v
@@ -374,17 +440,14 @@ class SweepSpec(_Model):
     @field_validator("grid")
     @classmethod
     def _grid(cls, g: dict[str, list[Any]]) -> dict[str, list[Any]]:
+        paths: dict[str, str] = {}
         for axis, values in g.items():
-            if axis.startswith("timing.") and axis[7:] not in TimingConfig.model_fields:
-                raise ValueError(f"unknown grid axis {axis!r}; timing axes: "
-                                 f"{['timing.' + f for f in TimingConfig.model_fields]}")
-            if axis.startswith("truth."):
-                truth_axis(axis)
-            elif axis not in GRID_AXES and not axis.startswith(("reference.", "timing.")):
-                raise ValueError(f"unknown grid axis {axis!r}; allowed: {list(GRID_AXES)}, "
-                                 "reference.<parameter>, timing.<field> and truth.<...> "
-                                 "(truth.lag, truth.lag.<input>, truth.bias.<state>, "
-                                 "truth.drag.<state>)")
+            check_axis(axis)
+            path = ALIASES.get(axis, axis)
+            if path in paths:
+                raise ValueError(f"grid axes {paths[path]!r} and {axis!r} both set {path}; "
+                                 "keep one")
+            paths[path] = axis
             if not isinstance(values, list) or not values:
                 raise ValueError(f"grid axis {axis!r} needs a non-empty list of values")
         return g
@@ -397,17 +460,22 @@ class SweepSpec(_Model):
         if both:
             raise ValueError(f"{both} are both grid and random axes: the random draws would "
                              "replace the grid's values; keep one of each")
-        laws = set(self.grid.get("controller", [self.base.controller]))
-        for axis, used, by in (
-                ("word_length", "fixed" in self.grid.get("arithmetic", [self.base.arithmetic]),
-                 "arithmetic = 'fixed'"),
-                ("delay", "cthold" in laws, "controller 'cthold'"),
-                ("estimator", bool(laws & {"sd", "sd_ts", "sd_steer"}),
-                 "controller 'sd', 'sd_ts' or 'sd_steer'"),
-                ("horizon", "predictive" in laws, "controller 'predictive'")):
-            if axis in self.grid and not used:
-                raise ValueError(f"grid axis {axis!r} is used by {by} only, and no case of "
-                                 "this sweep has it: every case would be the same")
+        kinds = {"sd" if k == "sd_ts" else k for k in self.law_names()}
+        if ("word_length" in self.grid
+                and "fixed" not in self.grid.get("arithmetic", [self.base.arithmetic])):
+            raise ValueError("grid axis 'word_length' is used by arithmetic = 'fixed' only, and "
+                             "no case of this sweep has it: every case would be the same")
+        for axis in self.grid:
+            table, _, field = ALIASES.get(axis, axis).partition(".")
+            if table == "controller" and field:
+                users = [k for k, m in LAW_OPTIONS.items() if field in m.model_fields]
+                if not kinds & set(users):
+                    raise ValueError(f"grid axis {axis!r} is used by controller "
+                                     f"{' or '.join(map(repr, users))} only, and no case of "
+                                     "this sweep has it: every case would be the same")
+        if self.base.type_table is not None:
+            raise ValueError("base.type_table: a sweep autoscales each grid point's type table "
+                             "from its nominal run; give word_length instead")
         # every grid value must give a valid case. The axes the law is built from act
         # together (LAW_AXES): every distinct combination of theirs is built as the case
         # the sweep runs and checked, below. The others are independent of them and of one
@@ -415,9 +483,9 @@ class SweepSpec(_Model):
         # reference's parameters, and the timing's limits with the period, act together:
         # their combinations are checked jointly.
         # (the base case's law is built here only when no law axis replaces its values)
-        build = not any(a in self.grid for a in LAW_AXES)
+        build = not any(is_law_axis(a) for a in self.grid)
         for axis, values in self.grid.items():
-            if axis not in LAW_AXES:
+            if not is_law_axis(axis):
                 for v in values:
                     self._check_point({axis: v}, law=build)
         self._check_point({}, law=build)
@@ -441,8 +509,9 @@ class SweepSpec(_Model):
                 self._check_point({**_unravel({a: self.grid[a] for a in axes}, i), **fixed},
                                   law=False)
         # the longest horizon must fit the shortest run
-        if "predictive" in self.grid.get("controller", [self.base.controller]):
-            h = max(self.grid.get("horizon", [self.base.horizon]))
+        if "predictive" in kinds:
+            h = max(self.grid.get("horizon", self.grid.get(
+                "controller.horizon", [getattr(self.base.controller, "horizon", 10)])))
             p = max(self.grid.get("period", [self.base.period]))
             n = max(round(self.t_end / p), 1)
             if h > n:
@@ -503,20 +572,19 @@ class SweepSpec(_Model):
 
     def case_truth(self, point: dict[str, Any], draws: dict[str, float] | None = None
                    ) -> Any:
-        """The truth (:class:`~sdtrack.model.truth.Perturbed` on the unicycle) of a case:
+        """The truth (:class:`~sdtrack.model.truth.Perturbed` on the case's plant) of a case:
         the base truth with the grid point's and the random draws' truth values (None: the
         case has none), its RK4 step chosen for :meth:`fastest_time_constant`."""
         from dataclasses import replace
 
-        from sdtrack.model.plants.unicycle import Unicycle
-
         base = self.case_base(point)
         if base.truth is None:
             return None
+        plant = case_plant(base)
         table = base.truth.model_dump()
         for axis, v in (draws or {}).items():
-            table = apply_truth(table, axis, float(v))
-        truth = TruthConfig.model_validate(table).build(Unicycle())
+            table = apply_truth(table, axis, float(v), tuple(plant.input_names))
+        truth = TruthConfig.model_validate(table).build(plant)
         return replace(truth, fastest=self.fastest_time_constant())
 
     # ---- expansion -----------------------------------------------------------------------
@@ -556,23 +624,24 @@ class SweepSpec(_Model):
                 return str(err)
         if law:
             try:
-                check_case(base, self.engine)
+                check_case(base, self.engine, self.random)
             except SdtrackError as err:
                 return str(err)
         if reference:
             try:
                 ref = build_reference(base.reference)
-                ref.initial_state(base.initial_error)
+                base.initial_states(case_plant(base), ref)
                 if ref.domain[0] > 0:
                     raise ParameterError(f"the reference starts at t = {ref.domain[0]:g} s, "
                                          "after t = 0")
                 if ref.domain[1] < self.t_end:
                     raise ParameterError(f"the reference ends at t = {ref.domain[1]:g} s, "
                                          f"before t_end = {self.t_end:g} s")
-                if base.v_min is not None and base.controller in ("predictive", "sd_steer"):
+                v_min = None if base.limits is None else base.limits.v_min
+                if v_min is not None:
                     from sdtrack.laws.predictive import check_speed_bound
 
-                    check_speed_bound(ref, base.v_min, self.t_end)
+                    check_speed_bound(ref, v_min, self.t_end)
             except (SdtrackError, TypeError) as err:
                 return f"reference: {err}"
         if timing and base.timing is not None:
@@ -593,7 +662,8 @@ class SweepSpec(_Model):
         first value (whether the case has a timing is what matters to its law); the
         reference is checked here only when no ``reference.*`` axis replaces the base's.
         """
-        axes = [a for a in LAW_AXES if a in self.grid]
+        axes = [*(a for a in LAW_AXES if a in self.grid),
+                *(a for a in self.grid if is_law_axis(a) and a not in LAW_AXES)]
         if not axes:
             return {}
         values = {a: _distinct(self.grid[a]) for a in axes}
@@ -618,8 +688,9 @@ class SweepSpec(_Model):
                 culprits = _culprits(combo, values, refusal)
                 named = " with ".join(f"{a} = {v!r}" for a, v in culprits.items())
                 raise ValueError(f"grid: {named}: {reason}")
-            floor = combo.get("v_min", self.base.v_min)
-            keeps = combo.get("controller", self.base.controller) in ("predictive", "sd_steer")
+            case = self.case_base(combo)
+            floor = None if case.limits is None else case.limits.v_min
+            keeps = case.controller.kind in ("predictive", "sd_steer")
             if keeps and floor is not None and floor > best_floor:
                 best, best_floor = combo, floor
         return best or _unravel(values, 0)
@@ -634,26 +705,22 @@ class SweepSpec(_Model):
         """Every grid point, as a lazy sequence."""
         return _Lazy(self.n_points, self.grid_point)
 
-    def case_base(self, point: dict[str, Any]) -> BaseCase:
-        """The base case with a grid point's values."""
+    def case_base(self, point: dict[str, Any]) -> Case:
+        """The base case with a grid point's values (:func:`apply_axis`)."""
         data = self.base.model_dump()
-        ref = dict(data["reference"])
-        timing = dict(data["timing"] or {})
         if data["truth"] is None and (self.random.truth
                                       or any(a.startswith("truth.") for a in self.grid)):
             data["truth"] = {}  # the truth the axes perturb: the model itself
+        inputs: tuple[str, ...] = ()
+        if any(a.startswith("truth.lag.") for a in point):
+            inputs = tuple(case_plant(self.base).input_names)
         for axis, v in point.items():
-            if axis.startswith("truth."):
-                data["truth"] = apply_truth(data["truth"], axis, v)
-            elif axis.startswith("reference."):
-                ref[axis.split(".", 1)[1]] = v
-            elif axis.startswith("timing."):
-                timing[axis.split(".", 1)[1]] = v
-            else:
-                data[axis] = v
-        data["reference"] = ref
-        data["timing"] = timing if (timing or data["timing"] is not None) else None
-        return BaseCase.model_validate(data)
+            data = apply_axis(data, axis, v, inputs, self.law_options)
+        return Case.model_validate(data)
+
+    def law_names(self) -> set[str]:
+        """The law kinds (``sd_ts``: the SD law with timestamps) the sweep's cases have."""
+        return set(self.grid.get("controller", [self.base.controller.law_name]))
 
     @property
     def n_points(self) -> int:
@@ -719,6 +786,21 @@ class SweepSpec(_Model):
         text = json.dumps({"spec": self.model_dump(mode="json"), "draws": DRAW_SCHEME},
                           sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()
+
+
+@lru_cache(maxsize=16)
+def _plant(name: str, parameters: str) -> Any:
+    from sdtrack.model.plantfile import load_plant
+
+    return load_plant(name, ".", json.loads(parameters))
+
+
+def case_plant(case: Case) -> Any:
+    """The plant of a case (its ``noise_std`` and ``initial_state`` checked against it),
+    built once per process for each plant and parameters."""
+    plant = _plant(case.plant, json.dumps(case.plant_parameters, sort_keys=True))
+    case.check_plant(plant)
+    return plant
 
 
 class _Lazy(Sequence):
@@ -811,4 +893,8 @@ def load_sweep(path: str | Path) -> SweepSpec:
     timing = base.get("timing") if isinstance(base, dict) else None
     if isinstance(timing, dict) and isinstance(timing.get("trace"), str):
         timing["trace"] = str((Path(path).parent / timing["trace"]).resolve())
+    plant = base.get("plant") if isinstance(base, dict) else None
+    if isinstance(plant, str) and ".py:" in plant:  # a plant file, relative to the sweep's
+        file, _, cls = plant.rpartition(":")
+        base["plant"] = f"{(Path(path).parent / file).resolve()}:{cls}"
     return parse_sweep(data, str(path))

@@ -447,13 +447,12 @@ def stored_scenario_bound(sc, plant, ref, x0) -> dict | None:
     """The bound recorded for a scenario's problem
     (:mod:`sdtrack.experiments.bound_store`; the unicycle
     and a digital law only), or None: what ``sdtrack simulate`` adds to its metrics row."""
-    from sdtrack.config.scenario import scenario_input_limits
     from sdtrack.experiments import bound_store
     from sdtrack.model.plants.capabilities import capabilities
 
     if "unicycle_states" not in capabilities(plant) or sc.controller.kind == "ct":
         return None
-    return bound_store.lookup(ref, x0, sc.period, sc.t_end, scenario_input_limits(sc),
+    return bound_store.lookup(ref, x0, sc.period, sc.t_end, sc.input_limits(),
                               sc.limits.v_min if sc.limits else None, sc.steady_state_from)
 
 
@@ -474,12 +473,7 @@ def scenario_bound(sc, base_dir=".", objective: str = "ls",
     BoundNotConverged
         If the optimizer did not converge.
     """
-    from sdtrack.config.scenario import (
-        check_scenario,
-        scenario_initial_state,
-        scenario_input_limits,
-        scenario_law,
-    )
+    from sdtrack.config.scenario import check_scenario
     from sdtrack.errors import ConfigError
     from sdtrack.experiments.tables import metrics_row
     from sdtrack.laws import EstimatorPredictor
@@ -504,10 +498,10 @@ def scenario_bound(sc, base_dir=".", objective: str = "ls",
         raise ConfigError(f"scenario {sc.name!r}: the bound compares float64 laws; give "
                           "arithmetic = 'float64'")
     v_min = sc.limits.v_min if sc.limits else None
-    limits = scenario_input_limits(sc) or (math.inf, math.inf)
+    limits = sc.input_limits() or (math.inf, math.inf)
     try:
-        x0 = np.asarray(scenario_initial_state(sc, plant, ref), float)
-        laws = {"scenario": scenario_law(sc, plant)}
+        x0 = np.asarray(sc.initial_states(plant, ref), float)
+        laws = {"scenario": sc.build_law(plant)}
         if sc.controller.kind != "sd":
             laws["sd"] = EstimatorPredictor(sc.controller.k1, sc.controller.k2, "exact")
         if sc.controller.kind != "predictive":

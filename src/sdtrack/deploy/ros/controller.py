@@ -197,9 +197,9 @@ class ControllerNode(Node):
             read_only=True, description="sample period T (s): the scenario's"))
         c = s.scenario.controller
         self.declare_parameter("controller.kind", c.kind, ro)
-        self.declare_parameter("controller.estimator", c.estimator, ro)
-        self.declare_parameter("controller.timestamps", bool(c.timestamps), ro)
-        self.declare_parameter("controller.delay", int(c.delay), ro)
+        for name, kind in (("estimator", str), ("timestamps", bool), ("delay", int)):
+            if name in type(c).model_fields:  # the options of this law kind only
+                self.declare_parameter(f"controller.{name}", kind(getattr(c, name)), ro)
         for name in ("k1", "k2"):
             self.declare_parameter(f"controller.{name}", float(getattr(c, name)),
                                    ParameterDescriptor(description=f"gain {name} (> 0)",

@@ -163,11 +163,7 @@ class NodeScenario:
         ConfigError
             The scenario's message, naming the field and its range.
         """
-        from sdtrack.config.scenario import (
-            parse_scenario,
-            scenario_input_limits,
-            scenario_law,
-        )
+        from sdtrack.config.scenario import parse_scenario
 
         data = self.scenario.model_dump(exclude_none=True)
         data.setdefault("controller", {})
@@ -180,10 +176,10 @@ class NodeScenario:
             data["limits"] = {**data.get("limits", {}), "u1": u1, "u2": u2}
         sc = parse_scenario(data, f"parameter update of {self.name!r}")
         try:
-            law = scenario_law(sc, self.plant)
+            law = sc.build_law(self.plant)
         except (ParameterError, ValueError) as err:
             raise ConfigError(f"parameter update of {self.name!r}: {err}") from None
-        return law, scenario_input_limits(sc)
+        return law, sc.input_limits()
 
 
 def path_reference(times: list[float], points: list[tuple[float, float]],

@@ -12,7 +12,6 @@ on the spec and its index, so in-process, Dask and resumed runs give bit-identic
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 from collections.abc import Callable
@@ -23,6 +22,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from sdtrack.config.case import noise_draws
 from sdtrack.config.sweep import SweepSpec
 from sdtrack.errors import ConfigError, ParameterError
 from sdtrack.experiments.sweep.store import (
@@ -66,19 +66,23 @@ _SCHEDULER = re.compile(r"(tcp|tls|ucx|ws|wss|inproc)://[A-Za-z0-9._\-\[\]:]+(:\
 
 def sweep_size(spec: SweepSpec) -> tuple[float, float]:
     """Estimated memory of one chunk (bytes) and single-core time of the sweep (seconds)."""
+    from sdtrack.config.sweep import case_plant
     from sdtrack.validation import run_size
 
     steps = [max(round(spec.t_end / p), 1) for p in spec.periods()]
     points_per_period = spec.n_points / len(steps)
     loops = min(spec.chunk_size, spec.random.samples)
-    chunk_bytes, _ = run_size(loops, max(steps), 4, 2)
+    plant = case_plant(spec.base)
+    nx, nu = plant.n_states, plant.n_inputs
+    chunk_bytes, _ = run_size(loops, max(steps), nx, nu)
     fixed = spec.base.arithmetic == "fixed" or "fixed" in spec.grid.get("arithmetic", [])
     factor = FIXED_POINT_COST if fixed else 1.0
     if spec.base.timing is not None or any(a.startswith("timing.") for a in spec.grid):
         factor *= TIMING_COST
-    if spec.base.controller == "predictive" or "predictive" in spec.grid.get("controller", []):
-        factor *= PREDICTIVE_COST_PER_PERIOD * max(spec.grid.get("horizon", [spec.base.horizon]))
-    seconds = sum(run_size(spec.random.samples, n, 4, 2)[1] for n in steps)
+    if "predictive" in spec.law_names():
+        factor *= PREDICTIVE_COST_PER_PERIOD * max(spec.grid.get("horizon", spec.grid.get(
+            "controller.horizon", [getattr(spec.base.controller, "horizon", 10)])))
+    seconds = sum(run_size(spec.random.samples, n, nx, nu)[1] for n in steps)
     return chunk_bytes, seconds * points_per_period * factor + spec.n_chunks * CHUNK_SECONDS
 
 
@@ -97,6 +101,7 @@ def check_sweep(spec: SweepSpec, store: str | Path, *, resume: bool = False,
         If ``store`` already holds a sweep (without ``resume``), holds another one, or is a
         folder that is not a store.
     """
+    from sdtrack.config.sweep import case_plant
     from sdtrack.validation import (
         check_output_dir,
         check_run_size,
@@ -121,8 +126,10 @@ def check_sweep(spec: SweepSpec, store: str | Path, *, resume: bool = False,
             f"{spec.chunks_per_point:,}) exceed the limit of {MAX_CHUNKS:,}; every grid "
             "point is at least one chunk: use fewer grid points (or a larger chunk_size)")
     _, seconds = sweep_size(spec)
+    plant = case_plant(spec.base)
     check_run_size(min(spec.chunk_size, spec.random.samples),
-                   max(max(round(spec.t_end / p), 1) for p in spec.periods()), 4, 2,
+                   max(max(round(spec.t_end / p), 1) for p in spec.periods()), plant.n_states,
+                   plant.n_inputs,
                    what=f"sweep {spec.name!r}: one chunk",
                    way_out="a smaller chunk_size, a shorter t_end or longer periods")
     if seconds > MAX_SWEEP_SECONDS:
@@ -160,41 +167,23 @@ def _encode(v: Any) -> Any:
 def _type_table(base_json: str, t_end: float, spec_json: str = "", point: int = 0):
     """The autoscaled table of a grid point (from its nominal float run: on the grid
     point's truth, without the random axes' draws)."""
-    from sdtrack.config.scenario import build_reference
-    from sdtrack.config.sweep import BaseCase
+    from sdtrack.config.case import Case
+    from sdtrack.config.sweep import case_plant
     from sdtrack.fixed.formats import autoscale
     from sdtrack.run.simulate import record_ranges
 
-    base = BaseCase.model_validate_json(base_json)
-    ref = build_reference(base.reference)
-    timing = None if base.timing is None else base.timing.build(base.period, Path("."))
+    base = Case.model_validate_json(base_json)
+    plant = case_plant(base)
+    ref = base.build_reference()
     truth = (None if base.truth is None
              else _spec_of(spec_json).case_truth(_spec_of(spec_json).grid_point(point)))
-    ranges = record_ranges(_controller(base, base.k1, base.k2), ref,
-                           ref.initial_state(base.initial_error), base.period, t_end,
-                           timing=timing, truth=truth)
+    ranges = record_ranges(base.build_law(plant), ref, base.initial_states(plant, ref),
+                           base.period, t_end, plant=plant, timing=base.build_timing(),
+                           truth=truth)
     return autoscale(ranges, base.word_length, base.margin)
 
 
-def _controller(base: Any, k1: Any, k2: Any):
-    from sdtrack.laws import CTHold, EstimatorPredictor
-
-    if base.controller in ("sd", "sd_ts"):
-        return EstimatorPredictor(k1, k2, base.estimator, timestamps=base.controller == "sd_ts")
-    if base.controller == "predictive":
-        from sdtrack.laws.predictive import PredictiveSD
-
-        return PredictiveSD(base.horizon, limits=base.input_limit, v_min=base.v_min,
-                            k1=k1, k2=k2, qp_passes=base.qp_passes)
-    if base.controller == "sd_steer":
-        from sdtrack.laws.steering import SteeringSD
-
-        return SteeringSD(base.input_limit or (math.inf, math.inf), base.v_min, k1, k2,
-                          base.estimator)
-    return CTHold(k1, k2, base.delay)
-
-
-def check_case(base: Any, engine: str) -> None:
+def check_case(base: Any, engine: str, random: Any = None) -> None:
     """Build the law of a case as :func:`run_chunk` does and check what its run asks of it.
 
     The features are those :func:`sdtrack.run.simulate.simulate` requires of the law
@@ -203,20 +192,33 @@ def check_case(base: Any, engine: str) -> None:
 
     Parameters
     ----------
-    base : BaseCase
+    base : Case
         The case (:meth:`SweepSpec.case_base` of a grid point).
     engine : str
         The sweep's engine.
+    random : RandomAxes, optional
+        The sweep's random axes (per-loop gains need a law that takes them).
 
     Raises
     ------
     ParameterError
-        From the law's constructor or the registry, or for the predictive law on
+        From the plant, the law's constructor or the registry, or for the predictive law on
         ``engine = 'numpy'``.
     """
+    from sdtrack.config.sweep import case_plant
     from sdtrack.laws.registry import require
+    from sdtrack.model.plants.capabilities import capabilities
 
-    law = _controller(base, base.k1, base.k2)
+    plant = case_plant(base)
+    per_loop = [k for k in ("k1", "k2") if random is not None and getattr(random, k)]
+    if per_loop and "unicycle_states" not in capabilities(plant):
+        raise ParameterError(f"random {' and '.join(per_loop)} axes give each loop its own "
+                             "gains, which the unicycle's laws take; the general law on "
+                             f"{plant.name!r} takes one gain vector per run: use a grid axis")
+    if per_loop and getattr(base.controller, "gains", None) is not None:
+        raise ParameterError("random k1 and k2 axes with controller.gains: the gains replace "
+                             "k1 and k2; give one of them")
+    law = base.build_law(plant)
     require(law, "sweep")
     require(law, "metrics")
     if base.timing is not None:
@@ -225,7 +227,7 @@ def check_case(base: Any, engine: str) -> None:
         require(law, "fixed")
     if base.truth is not None:
         require(law, "truth")
-    if engine == "numpy" and base.controller == "predictive":
+    if engine == "numpy" and base.controller.kind == "predictive":
         raise ParameterError("engine = 'numpy' runs traced laws on numpy arrays, and the "
                              "predictive law's solver has no numpy form: use engine = 'auto' "
                              "or 'c'")
@@ -237,7 +239,7 @@ def _timing(spec: SweepSpec, base: Any, case_ids: np.ndarray):
         return None
     from dataclasses import replace
 
-    timing = base.timing.build(base.period, Path("."))
+    timing = base.build_timing()
     ids = np.stack([np.full(len(case_ids), spec.seed), case_ids], axis=-1)
     return replace(timing, loop_ids=ids)
 
@@ -260,7 +262,7 @@ def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
     A pure function of ``(spec, chunk)``: the same inputs give the same bits on any machine
     process or worker.
     """
-    from sdtrack.config.scenario import build_reference
+    from sdtrack.config.sweep import case_plant
     from sdtrack.fixed.fixed import FixedPoint
     from sdtrack.run.simulate import simulate
 
@@ -268,23 +270,22 @@ def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
     point_index, lo, hi = spec.chunk(chunk)
     point = spec.grid_point(point_index)
     base = spec.case_base(point)
+    plant = case_plant(base)
     draws = spec.draws(point_index, lo, hi)
     n = hi - lo
-    ref = build_reference(base.reference)
+    ref = base.build_reference()
     err0 = draws.get("initial_error", np.broadcast_to(base.initial_error, (n, 2)))
-    k1 = draws.get("k1", np.full(n, base.k1))
-    k2 = draws.get("k2", np.full(n, base.k2))
+    x0 = base.initial_states(plant, ref, err0)
+    gains = {k: draws.get(k) for k in ("k1", "k2")}
+    k1 = draws.get("k1", np.full(n, getattr(base.controller, "k1", np.nan)))
+    k2 = draws.get("k2", np.full(n, getattr(base.controller, "k2", np.nan)))
     n_steps = max(round(spec.t_end / base.period), 1)
     t_end = n_steps * base.period
     case_ids = point_index * spec.random.samples + np.arange(lo, hi)
-    std = (np.repeat(draws["noise_std"][:, None], 4, axis=1) if "noise_std" in draws
-           else np.broadcast_to(base.noise_std, (n, 4)))
-    noise = None
-    if np.any(std > 0):
-        noise = np.stack([
-            np.random.default_rng([spec.seed, 7919, int(c)]).standard_normal((n_steps + 1, 4))
-            for c in case_ids
-        ]) * std[:, None, :]
+    std = np.broadcast_to(np.asarray(base.noise_std, dtype=float), (n, plant.n_states))
+    if "noise_std" in draws:
+        std = np.repeat(draws["noise_std"][:, None], plant.n_states, axis=1)
+    noise = noise_draws(std, n_steps, spec.seed, case_ids)
     arithmetic = None
     if base.arithmetic == "fixed":
         arithmetic = FixedPoint(_type_table(base.model_dump_json(), t_end, spec_json,
@@ -292,11 +293,12 @@ def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
     truths = {a: draws[a] for a in sorted(spec.random.truth)}
 
     def run(rows: np.ndarray, truth: Any) -> Any:
-        return simulate(_controller(base, k1[rows], k2[rows]), ref,
-                        ref.initial_state(err0[rows]), base.period, t_end,
+        law = base.build_law(plant, *(None if g is None else g[rows]
+                                      for g in gains.values()))
+        return simulate(law, ref, x0[rows], base.period, t_end, plant=plant,
                         arithmetic=arithmetic,
                         measurement_noise=None if noise is None else noise[rows],
-                        input_limits=base.input_limit,
+                        input_limits=base.input_limits(),
                         timing=_timing(spec, base, case_ids[rows]), keep="metrics",
                         steady_state_from=spec.steady_state_from, engine=spec.engine,
                         truth=truth)
