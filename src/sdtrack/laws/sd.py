@@ -15,10 +15,13 @@ At step ``k`` (docs/conventions.md)::
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
+from sdtrack.errors import ParameterError
+from sdtrack.laws import integral as itg
 from sdtrack.laws import observer as obs
 from sdtrack.laws import timestamps as ts
 from sdtrack.laws.contract import DigitalController, gain_array
@@ -45,13 +48,16 @@ def error_transition(k1: Any, k2: Any, period: float) -> np.ndarray:
 
 
 def averaging_law(xp: Any, xh: tuple, r_k: tuple, r_k1: tuple, p: Any,
-                  phi: tuple | None = None, inv_period: Any = None) -> tuple:
+                  phi: tuple | None = None, inv_period: Any = None,
+                  target: Callable[[list], tuple] | None = None) -> tuple:
     """Steps 2-4 of the law at ``k`` from the estimate ``x_hat_k``: flat velocity (29),
     error ``xi`` (30), target (31) and averaging law (32).
 
     ``phi = (Phi21, Phi22)`` and ``inv_period`` default to the parameters of ``e^{A_d T}``
     and ``1/T``; a timestamp-aware law gives those of the actual time left
-    (:mod:`sdtrack.laws.timestamps`) and ``r_k`` at the sample's instant."""
+    (:mod:`sdtrack.laws.timestamps`) and ``r_k`` at the sample's instant. ``target``, given
+    the error ``[(xi_p1, xi_p2), (xi_v1, xi_v2)]``, gives the target velocity in place of
+    (31) (the integral action's (I3), :mod:`sdtrack.laws.integral`)."""
     c = xp.cast(xp.cos(xh[3]), "cos_heading")
     s = xp.cast(xp.sin(xh[3]), "sin_heading")
     e1 = xp.cast(xh[2] * c, "flat_velocity.1")
@@ -62,8 +68,11 @@ def averaging_law(xp: Any, xh: tuple, r_k: tuple, r_k1: tuple, p: Any,
     xi_v2 = xp.cast(e2 - r_k[1][1], "xi.velocity.2")
     phi21, phi22 = (p["phi21"], p["phi22"]) if phi is None else phi
     inv_period = p["inv_period"] if inv_period is None else inv_period
-    t1 = xp.cast(r_k1[1][0] + phi21 * xi_p1 + phi22 * xi_v1, "target_velocity.1")
-    t2 = xp.cast(r_k1[1][1] + phi21 * xi_p2 + phi22 * xi_v2, "target_velocity.2")
+    if target is not None:
+        t1, t2 = target([(xi_p1, xi_p2), (xi_v1, xi_v2)])
+    else:
+        t1 = xp.cast(r_k1[1][0] + phi21 * xi_p1 + phi22 * xi_v1, "target_velocity.1")
+        t2 = xp.cast(r_k1[1][1] + phi21 * xi_p2 + phi22 * xi_v2, "target_velocity.2")
     speed_t = xp.cast(xp.sqrt(t1 * t1 + t2 * t2), "target_speed")
     speed_e = xp.cast(xp.sqrt(e1 * e1 + e2 * e2), "estimated_speed")
     heading_t = xp.cast(xp.atan2(t2, t1), "target_heading")
@@ -109,6 +118,18 @@ class EstimatorPredictor(DigitalController):
     observer_gain : float or (float, float)
         The observer's gain per input, in (0, 1] (1: the last measurement; smaller: a
         low-pass filter of the measurements).
+    integral : float, optional
+        Integral action on the flat error (:mod:`sdtrack.laws.integral`): the extra pole
+        ``p_I < 0`` (1/s) of each flat output's error dynamics, ``(s - p_I)(s^2 + k1 s +
+        k2)`` (I1); the target (31) becomes (I3) with the integral ``sigma_k`` the law keeps
+        (I4). Default None: the law as written.
+    input_limits : (float, float), optional
+        With ``integral``: the actuator limits ``(L_1, L_2)`` (finite, > 0). The law sends
+        ``sat(U_k)`` itself, estimates with it, and holds the integral while an input
+        saturates (I5)-(I6). Give the loop the same limits.
+    anti_windup : bool
+        With ``input_limits``: hold the integral under saturation (I6) (default True;
+        False integrates regardless, for comparison).
     """
 
     name = "sd"
@@ -131,19 +152,29 @@ class EstimatorPredictor(DigitalController):
         "u1": "U_k1 = (|t| - |e|) / T (32)",
         "u2": "U_k2 = wrap(atan2(t) - atan2(e)) / T (32)",
         **obs.EQUATIONS,
+        **itg.EQUATIONS,
     }
 
     def __init__(self, k1: Any = 14.0, k2: Any = 100.0, estimator: str | Estimator = "rk4",
                  timestamps: bool = False, lost_samples: str | None = None,
-                 observer: str | None = None, observer_gain: Any = 1.0):
+                 observer: str | None = None, observer_gain: Any = 1.0,
+                 integral: float | None = None, input_limits: Any = None,
+                 anti_windup: bool = True):
         self.k1 = gain_array("k1", k1)
         self.k2 = gain_array("k2", k2)
         self.estimator = get_estimator(estimator)
         self.timestamps, self.predict_lost = ts.timing_options(timestamps, lost_samples)
         self.observer = obs.check_observer(observer, observer_gain, self.estimator,
                                            self.timestamps, self.predict_lost, 2)
+        self.integral = itg.check_integral(integral, input_limits, anti_windup,
+                                           self.timestamps, self.observer)
+        if self.integral is not None and self.integral.limits is not None and len(
+                self.integral.limits) != 2:
+            raise ParameterError(f"input_limits must be 2 numbers > 0 (L_1, L_2), got "
+                                 f"{input_limits!r}")
         self.param_names = ("period", "inv_period", "phi21", "phi22") + (
-            ("k1", "k2") if timestamps else ()) + obs.param_names(self.observer)
+            ("k1", "k2") if timestamps else ()) + obs.param_names(self.observer) + (
+            itg.param_names(self.integral, 2, 2))
         self.timing_inputs = ts.timing_inputs(self.timestamps, self.predict_lost)
         if timestamps:
             self.name = "sd_ts"
@@ -151,7 +182,8 @@ class EstimatorPredictor(DigitalController):
     @property
     def structure(self) -> tuple:
         return ("sd", self.estimator.structure, *self.timing_inputs,
-                *(("predict",) if self.predict_lost else ()), *obs.structure(self.observer))
+                *(("predict",) if self.predict_lost else ()), *obs.structure(self.observer),
+                *itg.structure(self.integral))
 
     def gains(self) -> tuple[np.ndarray, ...]:
         return (self.k1, self.k2)
@@ -165,6 +197,9 @@ class EstimatorPredictor(DigitalController):
         if self.timestamps:
             out.update(k1=self.k1, k2=self.k2)
         out.update(obs.params(self.observer))
+        if self.integral is not None:
+            chain = np.stack(np.broadcast_arrays(self.k2, self.k1), -1)
+            out.update(itg.params(self.integral, chain, 2, period))
         return out
 
     def supports(self, plant: Any) -> None:
@@ -184,6 +219,9 @@ class EstimatorPredictor(DigitalController):
         control = lambda xh: self._control(xp, xh, ref_now, ref_next, p)  # noqa: E731
         if self.observer is not None:
             return obs.observer_init(self.observer, xp, plant, y, control)
+        if self.integral is not None:
+            return itg.law_init(self, xp, plant, y, ref_next, p, 2, self._with_target(
+                xp, ref_now, ref_next, p), "target_velocity.{m}")
         return ts.sd_init(self, xp, plant, y, control)
 
     def step(self, xp, plant, state, y, ref_now, ref_next, p):
@@ -191,12 +229,26 @@ class EstimatorPredictor(DigitalController):
         if self.observer is not None:
             return obs.observer_step(self.observer, self.estimator, xp, plant, state, y, p,
                                      control)
+        if self.integral is not None:
+            return itg.law_step(self, xp, plant, state, y, ref_next, p, 2, self._with_target(
+                xp, ref_now, ref_next, p), "target_velocity.{m}")
         return ts.sd_step(self, xp, plant, state, y, p, control)
+
+    @staticmethod
+    def _with_target(xp: Any, ref_now: tuple, ref_next: tuple, p: Any) -> Callable:
+        """(30)-(32) with the target velocity (I3) of the integral action."""
+        return lambda xh, rows: averaging_law(xp, xh, ref_now, ref_next, p,
+                                              target=lambda xi: rows(xi)[0])
 
     def __repr__(self) -> str:
         extra = (", timestamps=True" if self.timestamps else "") + (
             ", lost_samples='predict'" if self.predict_lost and not self.timestamps else "") + (
             f", observer={self.observer.model!r}, observer_gain={self.observer.gain}"
-            if self.observer is not None else "")
+            if self.observer is not None else "") + (
+            f", integral={self.integral.pole}" if self.integral is not None else "") + (
+            f", input_limits={self.integral.limits}"
+            if self.integral is not None and self.integral.limits is not None else "") + (
+            ", anti_windup=False" if self.integral is not None and not
+            self.integral.anti_windup else "")
         return (f"EstimatorPredictor(k1={self.k1}, k2={self.k2}, "
                 f"estimator={self.estimator.name!r}{extra})")
