@@ -42,6 +42,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from sdtrack.errors import ParameterError
+from sdtrack.laws import integral as itg
 from sdtrack.laws import timestamps as ts
 from sdtrack.laws.averaging import (
     Integrals,
@@ -177,6 +178,11 @@ class FlatEstimatorPredictor(GeneralLaw):
     lost_samples : {"stale", "predict"}, optional
         As in :class:`~sdtrack.laws.EstimatorPredictor`; ``"predict"`` needs the
         traced law.
+    integral, input_limits, anti_windup : optional
+        Integral action on the flat error with anti-windup (:mod:`sdtrack.laws.integral`,
+        (I1)-(I5)), as in :class:`~sdtrack.laws.EstimatorPredictor`: the extra pole
+        ``p_I < 0`` of each flat output's error polynomial, the law's input limits (one per
+        input); needs the traced :class:`EndpointSD`.
 
     Notes
     -----
@@ -191,8 +197,11 @@ class FlatEstimatorPredictor(GeneralLaw):
                  estimator: str | Estimator = "rk4", nodes: int | None = None,
                  rtol: float = 1e-12, max_depth: int = 30, max_intervals: int = 200,
                  max_condition: float = 1e10, timestamps: bool = False,
-                 lost_samples: str | None = None) -> None:
+                 lost_samples: str | None = None, integral: float | None = None,
+                 input_limits: Any = None, anti_windup: bool = True) -> None:
         self.timestamps, self.predict_lost = ts.timing_options(timestamps, lost_samples)
+        self.integral = itg.check_integral(integral, input_limits, anti_windup,
+                                           self.timestamps, None)
         self.lost_samples = lost_samples
         if timestamps:
             self.name = "sd_ts"
@@ -227,14 +236,15 @@ class FlatEstimatorPredictor(GeneralLaw):
         return ("flat-sd", self.estimator.name, self.gains_input, self.nodes, self.rtol,
                 self.max_depth, self.max_intervals,
                 None if self.mu is None else self.mu.tobytes(), self.timestamps,
-                self.predict_lost)
+                self.predict_lost, self.integral)
 
     def supports(self, plant: Any) -> None:
         super().supports(plant)
-        if self.timestamps:  # (lost_samples='predict' runs with externs too)
-            why = self.traced_refusal(plant)
-            if why is not None:
-                raise ParameterError(f"timestamps need the traced general SD law: {why}")
+        itg.check_inputs(self.integral, plant)
+        for option, on in (("timestamps", self.timestamps), ("integral", self.integral)):
+            why = self.traced_refusal(plant) if on else None
+            if why is not None:  # (lost_samples='predict' runs with externs too)
+                raise ParameterError(f"{option} need the traced general SD law: {why}")
 
     def traced_refusal(self, plant: Any) -> str | None:
         """Why :meth:`traced` gives None on ``plant`` with these options (None: it gives a
@@ -248,6 +258,9 @@ class FlatEstimatorPredictor(GeneralLaw):
         have = capabilities(plant)
         if self.mu is not None:
             return "mu excludes it (give no mu: the target (31))"
+        if self.integral is not None and "endpoint_averaging" not in have:
+            return (f"with integral it is EndpointSD only, and the plant {name!r} lacks "
+                    "'endpoint_averaging' (x_a' = u on the actuated states)")
         if "endpoint_averaging" in have:
             if self.nodes is not None:
                 return (f"on the plant {name!r} ((11) closed form from the ends) nodes "
@@ -322,7 +335,8 @@ class FlatEstimatorPredictor(GeneralLaw):
         r = plant.flat_order
         chain = chain_gains(self.gains_input or default_gains(plant), r)
         if self.nodes is None:
-            return EndpointSD(chain, self.estimator, r, self.timestamps, self.lost_samples)
+            return EndpointSD(chain, self.estimator, r, self.timestamps, self.lost_samples,
+                              integral=self.integral)
         return QuadratureSD(chain, self.estimator, r, self.nodes, unit_gain_rows(plant),
                             self.lost_samples)
 
@@ -478,7 +492,10 @@ class EndpointSD(DigitalController):
     ``zeta^t = zeta_d(t_{k+1}) + e^{A_d T} (zeta(x_hat_k) - zeta_d(t_k))``. On the unicycle
     this is (29)-(32) operation for operation. The state is ``(y_{k-1}, U_{k-1})``.
     ``timestamps`` and ``lost_samples`` as in
-    :class:`~sdtrack.laws.EstimatorPredictor` (:mod:`sdtrack.laws.timestamps`).
+    :class:`~sdtrack.laws.EstimatorPredictor` (:mod:`sdtrack.laws.timestamps`). ``integral``
+    (an :class:`sdtrack.laws.integral.Integral`, from
+    :func:`~sdtrack.laws.integral.check_integral`): integral action on the flat error, the
+    target (I3) and the integral (I4)-(I5) after the state.
     """
 
     name = "sd"
@@ -493,10 +510,12 @@ class EndpointSD(DigitalController):
         "turn": "an angle row of beta(target) - x_hat, shortest turn as in (32)",
         "u1": "U_k1, the endpoint average (11)",
         "u2": "U_k2, the endpoint average (11)",
+        **itg.EQUATIONS,
     }
 
     def __init__(self, chain: np.ndarray, estimator: str | Estimator, order: int,
-                 timestamps: bool = False, lost_samples: str | None = None) -> None:
+                 timestamps: bool = False, lost_samples: str | None = None,
+                 integral: itg.Integral | None = None) -> None:
         if isinstance(order, bool) or not isinstance(order, int) or order < 1:
             raise ParameterError(f"order must be an integer >= 1 (the flat output's r), got "
                                  f"{order!r}")
@@ -508,13 +527,19 @@ class EndpointSD(DigitalController):
         self.param_names = ("period", "inv_period",
                             *(f"phi.{i}.{j}" for i in range(1, order) for j in range(order)),
                             *((f"c.{j}" for j in range(order)) if timestamps else ()))
+        if integral is not None and (not isinstance(integral, itg.Integral) or timestamps):
+            raise ParameterError(f"integral must be None or an Integral "
+                                 f"(sdtrack.laws.integral.check_integral), without "
+                                 f"timestamps, got {integral!r}")
+        self.integral = integral
+        self.param_names += itg.param_names(integral, order, None)
         if timestamps:
             self.name = "sd_ts"
 
     @property
     def structure(self) -> tuple:
         return ("flat-sd-endpoint", self.estimator.structure, self.order, *self.timing_inputs,
-                *(("predict",) if self.predict_lost else ()))
+                *(("predict",) if self.predict_lost else ()), *itg.structure(self.integral))
 
     def gains(self) -> tuple[np.ndarray, ...]:
         return ()
@@ -530,16 +555,22 @@ class EndpointSD(DigitalController):
                 out[f"phi.{i}.{j}"] = np.asarray(phi[i, j])
         if self.timestamps:
             out.update({f"c.{j}": np.asarray(c) for j, c in enumerate(self.chain)})
+        out.update(itg.params(self.integral, self.chain, self.order, float(period)))
         return out
 
     def supports(self, plant: Any) -> None:
         _order(self, plant)
         require_plant(self, plant)
+        itg.check_inputs(self.integral, plant)
 
     def _control(self, xp: Any, plant: Any, xh: tuple, r_k: tuple, r_k1: tuple,
-                 p: Any) -> tuple:
+                 p: Any, rows: Any = None) -> tuple:
         r = self.order
         zeta = plant.flat_flag(xp, xh)
+        if rows is not None:  # the integral's (I3), from the flag error (30)
+            xi = [tuple(xp.cast(zeta[j][m] - r_k[j][m], f"xi.{j}.{m + 1}")
+                        for m in range(len(zeta[0]))) for j in range(r)]
+            return self._average(xp, plant, zeta, (zeta[0], *rows(xi)), p["inv_period"])
         phi = {i: [p[f"phi.{i}.{j}"] for j in range(r)] for i in range(1, r)}
         inv = p["inv_period"]
         if self.timestamps:  # from the expected write of U_k, to the next nominal instant
@@ -558,8 +589,13 @@ class EndpointSD(DigitalController):
                     acc = acc + phi[i][j] * err
                 row.append(xp.cast(acc, f"target.{i}.{m + 1}"))
             target.append(tuple(row))
+        return self._average(xp, plant, zeta, tuple(target), inv)
+
+    @staticmethod
+    def _average(xp: Any, plant: Any, zeta: tuple, target: tuple, inv: Any) -> tuple:
+        """The endpoint average (11) from the estimate's flag to the target's."""
         x_e = plant.state_from_flag(xp, zeta)
-        x_t = plant.state_from_flag(xp, tuple(target))
+        x_t = plant.state_from_flag(xp, target)
         if not plant.identity_input_gain:  # the plant's own closed form of (11)
             return tuple(plant.endpoint_average(xp, x_e, x_t, inv))
         u = []
@@ -571,10 +607,17 @@ class EndpointSD(DigitalController):
         return tuple(u)
 
     def init(self, xp, plant, y, ref_now, ref_next, p):
+        if self.integral is not None:
+            return itg.law_init(self, xp, plant, y, ref_now, ref_next, p, lambda xh, rows:
+                                self._control(xp, plant, xh, ref_now, ref_next, p, rows))
         return ts.sd_init(self, xp, plant, y,
                           lambda xh: self._control(xp, plant, xh, ref_now, ref_next, p))
 
     def step(self, xp, plant, state, y, ref_now, ref_next, p):
+        if self.integral is not None:
+            return itg.law_step(self, xp, plant, state, y, ref_now, ref_next, p,
+                                lambda xh, rows: self._control(xp, plant, xh, ref_now,
+                                                               ref_next, p, rows))
         return ts.sd_step(self, xp, plant, state, y, p,
                           lambda xh: self._control(xp, plant, xh, ref_now, ref_next, p))
 

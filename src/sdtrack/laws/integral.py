@@ -11,34 +11,49 @@ get one more pole ``p_I < 0``: the error polynomial of each flat output becomes
 and the augmented error ``w = (sigma, z - z_d, ..., (z - z_d)^(r-1))`` obeys ``w' = A_I w``
 with ``A_I`` the companion matrix of ``q`` (``sigma' = z - z_d``). At step ``k``, from the
 estimate's flag error ``xi_k`` (30) and the integral ``sigma_k`` the law keeps, the target
-is the transition of the augmented error over the period::
+is the augmented error's transition over the period::
 
     w_k = (sigma_k, xi_k),    Psi = e^{A_I T}                                       (I2)
     zeta^t_i = zeta_d^(i)(t_{k+1}) + sum_j Psi_{i+1, j} w_{k, j}   (i = 1 ... r-1)  (I3)
-    sigma^+ = sum_j Psi_{0, j} w_{k, j}                                             (I4)
 
-``sigma^+`` is the integral at ``t_{k+1}`` along the error the target plans, i.e.
-``sigma_k`` plus the planned error's integral over the period; the next step starts again
-from the estimate's error. With ``sigma = 0`` and ``p_I -> -inf`` (I3) is (31). For the
-paper's unicycle (``r = 2``, ``s^2 + k1 s + k2``) ``q = s^3 + (k1 - p_I) s^2 +
-(k2 - p_I k1) s - p_I k2``: with ``p_I = -10`` and the paper's gains, ``(1000, 240, 24)``.
+and the integral accumulates the *measured* flat error, the sample's position against the
+reference at ``t_k`` (held over the period)::
+
+    sigma_{k+1} = sigma_k + omega_k T (z(y_k) - z_d(t_k))                          (I4)
+
+``omega_k = 1`` without input limits. ``y_k`` reaches ``sigma_{k+1}``, which acts on ``U_{k+1}``:
+the law stays causal under its one-period delay (as ``y_k`` reaches ``x_hat_{k+1}``). With
+``sigma = 0`` and ``p_I -> -inf`` (I3) is (31). For the paper's unicycle (``r = 2``,
+``s^2 + k1 s + k2``) ``q = s^3 + (k1 - p_I) s^2 + (k2 - p_I k1) s - p_I k2``: with
+``p_I = -10`` and the paper's gains, ``(d_0, d_1, d_2) = (1000, 240, 24)``.
+
+(I4) has the fixed point ``z(y_k) = z_d(t_k)``: a disturbance that is constant in the flat
+coordinates (an input bias on a straight reference) is removed at the samples. Propagating
+the integral with the first row of ``Psi`` instead (the integral along the planned error)
+does not: that row decays ``sigma`` as the plan drives it to 0, so it settles where the
+decay balances the error (3.3 mm left on a straight line at 5 m/s with a 3 m/s^2 bias,
+where the law as written leaves 53 mm: ``tests/test_integral.py``). On a curved reference
+a body-frame bias rotates in the flat frame, and the integral reduces it without removing
+it.
 
 **Anti-windup.** A law told its input limits ``L_i > 0`` sends the saturated input
 ``S_k = sat(U_k)`` itself (its estimator (29) then integrates what the actuator applied)
 and integrates only the share of the input that reaches the actuator (a conditional
 integration that freezes as the saturation deepens)::
 
-    a_i = |U_ki - sat(U_ki)|,    omega = prod_i L_i / (L_i + a_i)                   (I5)
-    sigma_{k+1} = sigma^+ - (1 - omega) (sigma^+ - sigma_k)                         (I6)
+    a_i = |U_ki - sat(U_ki)|,    omega_k = prod_i L_i / (L_i + a_i)                 (I5)
 
-``omega = 1`` exactly where no input saturates (then (I6) is ``sigma^+``, bit for bit), and
-tends to 0 (the integral held) as ``|U|`` exceeds its limit. ``sat`` and ``|.|`` are written
-with the operations every backend has (``|x| = sqrt(x x)``,
+``omega_k = 1`` exactly where no input saturates (then (I4) is the plain integral, bit for
+bit), and tends to 0 (the integral held) as ``|U|`` exceeds its limit. ``sat`` and ``|.|``
+are written with the operations every backend has (``|x| = sqrt(x x)``,
 ``U - sat(U) = (|U - L| + (U - L) - |U + L| + (U + L)) / 2``), so that the law runs in fixed
 point and as generated C; in float64 ``U - sat(U)`` is exactly 0 inside the limits.
+``anti_windup=False`` integrates with ``omega_k = 1`` regardless (for comparison).
 
 The state the law adds is ``sigma`` (one per flat output, initially 0), after the SD law's
-own state; every value is a named signal (``integral.*``).
+own state; on a lost sample a law with ``lost_samples="predict"`` integrates its held sample
+(the estimate), one with ``"stale"`` the previous sample, as the law reads them. Every value
+is a named signal (``integral.*``).
 """
 
 from __future__ import annotations
@@ -57,16 +72,14 @@ from sdtrack.laws import timestamps as ts
 
 EQUATIONS = {
     "integral.sigma": "sigma_k, the integral of the flat error (I2)",
-    "integral.planned": "sigma^+, the integral at t_{k+1} along the planned error (I4)",
+    "integral.error": "z(y_k) - z_d(t_k), the measured flat error (I4)",
     "integral.zero": "the integral's initial value",
     "integral.excess": "U_k - sat(U_k), the input beyond its limit (I5)",
     "integral.abs": "|.| of (I5), as sqrt(x x)",
-    "integral.share": "omega, the share of the input the actuator applies (I5)",
-    "integral.hold": "1 - omega, how much of the period's integration is held (I6)",
-    "integral.psi": "a row of e^{A_I T}, the augmented error transition (I2)-(I4)",
+    "integral.share": "omega_k, the share of the input the actuator applies (I5)",
+    "integral.psi": "a row of e^{A_I T}, the augmented error transition (I2)-(I3)",
     "integral.limit": "L_i, the law's input limit (I5)",
     "integral.half": "1/2 in U - sat(U) (I5)",
-    "integral.one": "1 in 1 - omega (I6)",
 }
 """What the integral's signals are, for generated C's comments."""
 
@@ -74,7 +87,7 @@ EQUATIONS = {
 @dataclass(frozen=True)
 class Integral:
     """The extra pole ``p_I`` of (I1), the law's input limits (None: none) and whether it
-    holds the integral under saturation (I6)."""
+    holds the integral under saturation (I4)-(I5)."""
 
     pole: float
     limits: tuple[float, ...] | None
@@ -161,11 +174,11 @@ def transition(chain: Any, pole: float, period: float) -> np.ndarray:
 
 
 def param_names(it: Integral | None, order: int, n_inputs: int | None) -> tuple[str, ...]:
-    """The rows ``0`` and ``2 ... r`` of ``Psi`` (row 1 would move the target position only),
-    then the limits."""
+    """The rows ``2 ... r`` of ``Psi`` (I3) (row 1 would move the target position only, which
+    no actuated state depends on), then the limits."""
     if it is None:
         return ()
-    rows = (0, *range(2, order + 1))
+    rows = range(2, order + 1)
     names = tuple(f"integral.psi.{i}.{j}" for i in rows for j in range(order + 1))
     if it.limits is not None:
         names += tuple(f"integral.limit.{i + 1}" for i in range(n_inputs or len(it.limits)))
@@ -178,7 +191,7 @@ def params(it: Integral | None, chain: Any, order: int, period: float) -> dict[s
         return {}
     psi = transition(chain, it.pole, period)
     out = {f"integral.psi.{i}.{j}": np.asarray(psi[..., i, j])
-           for i in (0, *range(2, order + 1)) for j in range(order + 1)}
+           for i in range(2, order + 1) for j in range(order + 1)}
     if it.limits is not None:
         out.update({f"integral.limit.{i + 1}": np.asarray(v) for i, v in enumerate(it.limits)})
     return out
@@ -198,31 +211,20 @@ def zeros(xp: Any, count: int) -> tuple:
 
 
 def target(xp: Any, sigma: tuple, xi: list, r_k1: tuple, p: Any,
-           row_name: str = "target.{i}.{m}") -> tuple[list, tuple]:
-    """(I3) and (I4): the target rows ``zeta^t_i`` for ``i = 1 ... r-1`` (a list of tuples
-    per flat output, named ``row_name.format(i=i, m=m + 1)``) and ``sigma^+``, from
-    ``xi[j][m]`` (flag error of order ``j``, output ``m``) and ``sigma[m]``."""
+           row_name: str = "target.{i}.{m}") -> list:
+    """(I3): the target rows ``zeta^t_i`` for ``i = 1 ... r-1`` (a list of tuples per flat
+    output, named ``row_name.format(i=i, m=m + 1)``) from ``xi[j][m]`` (flag error of order
+    ``j``, output ``m``) and ``sigma[m]``."""
     r = len(xi)
-    n_out = len(sigma)
 
-    def row(i: int, m: int, start: Any) -> Any:
-        acc = start + p[f"integral.psi.{i}.0"] * sigma[m]
+    def row(i: int, m: int) -> Any:
+        acc = r_k1[i][m] + p[f"integral.psi.{i + 1}.0"] * sigma[m]
         for j in range(r):
-            acc = acc + p[f"integral.psi.{i}.{j + 1}"] * xi[j][m]
+            acc = acc + p[f"integral.psi.{i + 1}.{j + 1}"] * xi[j][m]
         return acc
 
-    rows = [tuple(xp.cast(row(i + 1, m, r_k1[i][m]), row_name.format(i=i, m=m + 1))
-                  for m in range(n_out)) for i in range(1, r)]
-    planned = tuple(xp.cast(_planned(p, sigma, xi, m), f"integral.planned.{m + 1}")
-                    for m in range(n_out))
-    return rows, planned
-
-
-def _planned(p: Any, sigma: tuple, xi: list, m: int) -> Any:
-    acc = p["integral.psi.0.0"] * sigma[m]
-    for j in range(len(xi)):
-        acc = acc + p[f"integral.psi.0.{j + 1}"] * xi[j][m]
-    return acc
+    return [tuple(xp.cast(row(i, m), row_name.format(i=i, m=m + 1)) for m in range(len(sigma)))
+            for i in range(1, r)]
 
 
 def _abs(xp: Any, x: Any, name: str) -> Any:
@@ -230,8 +232,9 @@ def _abs(xp: Any, x: Any, name: str) -> Any:
 
 
 def saturate(xp: Any, it: Integral, u: tuple, names: tuple[str, ...], p: Any) -> tuple:
-    """``(S_k, 1 - omega)`` of (I5): the saturated input (named as the law's inputs) and the
-    held share of the integration (None without limits: ``S_k = U_k``)."""
+    """``(S_k, omega_k)`` of (I5): the saturated input (named as the law's inputs) and the
+    share of the period's error (I4) integrates (None without limits or anti-windup:
+    ``omega_k = 1``; without limits ``S_k = U_k``)."""
     if it.limits is None:
         return u, None
     sent, share = [], None
@@ -246,56 +249,57 @@ def saturate(xp: Any, it: Integral, u: tuple, names: tuple[str, ...], p: Any) ->
         a = _abs(xp, excess, f"integral.abs.excess.{i + 1}")
         w = xp.cast(lim / (lim + a), f"integral.share.{i + 1}")
         share = w if share is None else xp.cast(share * w, "integral.share")
-    one = xp.constant(1.0, "integral.one")
-    held = xp.cast(one - share, "integral.hold") if it.anti_windup else None
-    return tuple(sent), held
+    return tuple(sent), share if it.anti_windup else None
 
 
-def update(xp: Any, planned: tuple, sigma: tuple, held: Any) -> tuple:
-    """``sigma_{k+1}`` (I6) (``held`` None: ``sigma^+``)."""
-    if held is None:
-        return tuple(xp.cast(s, f"integral.sigma.{m + 1}") for m, s in enumerate(planned))
-    return tuple(xp.cast(s - held * (s - sigma[m]), f"integral.sigma.{m + 1}")
-                 for m, s in enumerate(planned))
+def update(xp: Any, plant: Any, sigma: tuple, m_k: tuple, r_k: tuple, share: Any,
+           p: Any) -> tuple:
+    """``sigma_{k+1}`` (I4) from the sample ``m_k`` the law keeps (``share`` None:
+    ``omega_k = 1``)."""
+    out = []
+    for m, j in enumerate(plant.position_states):
+        err = xp.cast(m_k[j] - r_k[0][m], f"integral.error.{m + 1}")
+        step = p["period"] * err if share is None else share * (p["period"] * err)
+        out.append(xp.cast(sigma[m] + step, f"integral.sigma.{m + 1}"))
+    return tuple(out)
 
 
 def _control(it: Integral, xp: Any, plant: Any, sigma: tuple, r_k1: tuple, p: Any,
              control: Callable, row_name: str, out: list) -> Callable:
     """``control(x_hat) -> S_k`` of an SD law with the integral: ``control(x_hat, target)``
-    is the law's own, ``target(xi)`` its (I3); (I4)-(I6) land in ``out``."""
+    is the law's own, ``target(xi)`` its (I3); ``omega_k`` (I5) lands in ``out``."""
     def run(xh: tuple) -> tuple:
-        box: dict[str, tuple] = {}
-
-        def rows(xi: list) -> list:
-            got, box["planned"] = target(xp, sigma, xi, r_k1, p, row_name)
-            return got
-
-        sent, held = saturate(xp, it, control(xh, rows), plant.input_names, p)
-        out.append(update(xp, box["planned"], sigma, held))
+        sent, share = saturate(xp, it, control(xh, lambda xi: target(xp, sigma, xi, r_k1, p,
+                                                                      row_name)),
+                               plant.input_names, p)
+        out.append(share)
         return sent
     return run
 
 
-def law_init(law: Any, xp: Any, plant: Any, y: tuple, r_k1: tuple, p: Any, n_out: int,
-             control: Callable, row_name: str = "target.{i}.{m}") -> tuple:
+def law_init(law: Any, xp: Any, plant: Any, y: tuple, ref_now: tuple, ref_next: tuple,
+             p: Any, control: Callable, row_name: str = "target.{i}.{m}") -> tuple:
     """``init`` of an SD law with the integral: :func:`sdtrack.laws.timestamps.sd_init` with
-    ``sigma_0 = 0`` (its state, then ``sigma_1``)."""
+    ``sigma_0 = 0``; its state, then ``sigma_1`` (I4)."""
     out: list = []
-    run = _control(law.integral, xp, plant, zeros(xp, n_out), r_k1, p, control, row_name, out)
+    sigma = zeros(xp, plant.flat_dim)
+    run = _control(law.integral, xp, plant, sigma, ref_next, p, control, row_name, out)
     u, state = ts.sd_init(law, xp, plant, y, run)
-    return u, (*state, *out[-1])
+    return u, (*state, *update(xp, plant, sigma, state[:plant.n_states], ref_now, out[-1], p))
 
 
-def law_step(law: Any, xp: Any, plant: Any, state: tuple, y: tuple, r_k1: tuple, p: Any,
-             n_out: int, control: Callable, row_name: str = "target.{i}.{m}") -> tuple:
+def law_step(law: Any, xp: Any, plant: Any, state: tuple, y: tuple, ref_now: tuple,
+             ref_next: tuple, p: Any, control: Callable,
+             row_name: str = "target.{i}.{m}") -> tuple:
     """``step`` of an SD law with the integral: the law's state is its own, then
-    ``sigma_k``; :func:`sdtrack.laws.timestamps.sd_step` on the first, ``sigma_{k+1}``
-    after it."""
+    ``sigma_k``; :func:`sdtrack.laws.timestamps.sd_step` on the first, then
+    ``sigma_{k+1}`` (I4) from the sample the law keeps (``y_k``, or its held sample)."""
     out: list = []
+    n_out = plant.flat_dim
     sigma = tuple(state[-n_out:])
-    run = _control(law.integral, xp, plant, sigma, r_k1, p, control, row_name, out)
+    run = _control(law.integral, xp, plant, sigma, ref_next, p, control, row_name, out)
     u, rest = ts.sd_step(law, xp, plant, tuple(state[:-n_out]), y, p, run)
-    return u, (*rest, *out[-1])
+    return u, (*rest, *update(xp, plant, sigma, rest[:plant.n_states], ref_now, out[-1], p))
 
 
 def structure(it: Integral | None) -> tuple:

@@ -121,14 +121,14 @@ class EstimatorPredictor(DigitalController):
     integral : float, optional
         Integral action on the flat error (:mod:`sdtrack.laws.integral`): the extra pole
         ``p_I < 0`` (1/s) of each flat output's error dynamics, ``(s - p_I)(s^2 + k1 s +
-        k2)`` (I1); the target (31) becomes (I3) with the integral ``sigma_k`` the law keeps
-        (I4). Default None: the law as written.
+        k2)`` (I1); the target (31) becomes (I3) with the integral ``sigma_k`` of the
+        measured position error the law keeps (I4). Default None: the law as written.
     input_limits : (float, float), optional
         With ``integral``: the actuator limits ``(L_1, L_2)`` (finite, > 0). The law sends
         ``sat(U_k)`` itself, estimates with it, and holds the integral while an input
-        saturates (I5)-(I6). Give the loop the same limits.
+        saturates (I4)-(I5). Give the loop the same limits.
     anti_windup : bool
-        With ``input_limits``: hold the integral under saturation (I6) (default True;
+        With ``input_limits``: hold the integral under saturation (I5) (default True;
         False integrates regardless, for comparison).
     """
 
@@ -220,7 +220,7 @@ class EstimatorPredictor(DigitalController):
         if self.observer is not None:
             return obs.observer_init(self.observer, xp, plant, y, control)
         if self.integral is not None:
-            return itg.law_init(self, xp, plant, y, ref_next, p, 2, self._with_target(
+            return itg.law_init(self, xp, plant, y, ref_now, ref_next, p, self._with_target(
                 xp, ref_now, ref_next, p), "target_velocity.{m}")
         return ts.sd_init(self, xp, plant, y, control)
 
@@ -230,8 +230,9 @@ class EstimatorPredictor(DigitalController):
             return obs.observer_step(self.observer, self.estimator, xp, plant, state, y, p,
                                      control)
         if self.integral is not None:
-            return itg.law_step(self, xp, plant, state, y, ref_next, p, 2, self._with_target(
-                xp, ref_now, ref_next, p), "target_velocity.{m}")
+            return itg.law_step(self, xp, plant, state, y, ref_now, ref_next, p,
+                                self._with_target(xp, ref_now, ref_next, p),
+                                "target_velocity.{m}")
         return ts.sd_step(self, xp, plant, state, y, p, control)
 
     @staticmethod
