@@ -244,7 +244,8 @@ class FlatEstimatorPredictor(GeneralLaw):
         for option, on in (("timestamps", self.timestamps), ("integral", self.integral)):
             why = self.traced_refusal(plant) if on else None
             if why is not None:  # (lost_samples='predict' runs with externs too)
-                raise ParameterError(f"{option} need the traced general SD law: {why}")
+                raise ParameterError(f"{option} {'need' if option == 'timestamps' else 'needs'}"
+                                     f" the traced general SD law: {why}")
 
     def traced_refusal(self, plant: Any) -> str | None:
         """Why :meth:`traced` gives None on ``plant`` with these options (None: it gives a
@@ -533,6 +534,8 @@ class EndpointSD(DigitalController):
                                  f"timestamps, got {integral!r}")
         self.integral = integral
         self.param_names += itg.param_names(integral, order, None)
+        if integral is not None:
+            self.equations = {**EndpointSD.equations, "target": "the target flag zeta^t (I3)"}
         if timestamps:
             self.name = "sd_ts"
 

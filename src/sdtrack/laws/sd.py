@@ -176,6 +176,9 @@ class EstimatorPredictor(DigitalController):
             ("k1", "k2") if timestamps else ()) + obs.param_names(self.observer) + (
             itg.param_names(self.integral, 2, 2))
         self.timing_inputs = ts.timing_inputs(self.timestamps, self.predict_lost)
+        if self.integral is not None:
+            self.equations = {**EstimatorPredictor.equations,
+                              "target_velocity": "t, the target flat velocity (I3)"}
         if timestamps:
             self.name = "sd_ts"
 

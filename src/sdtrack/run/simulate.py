@@ -313,6 +313,12 @@ def simulate(
                              "law's input was applied for T on a fresh sample, so a lost "
                              "sample or message, an overrun or jitter reads as a disturbance; "
                              "give timing=None or observer=None")
+    integral = getattr(law, "integral", None)
+    if integral is not None and integral.limits is None and input_limits is not None:
+        raise ParameterError("input_limits with integral action (integral=...) and the law "
+                             "not told them: a saturated input winds the integral up; give "
+                             "the law the same limits (input_limits=... on the law, its "
+                             "anti-windup) or give input_limits=None")
     truth = as_truth(plant, truth, period)
     loop_plant = plant if truth is None else truth.plant  # what the loop integrates
     if truth is not None:
