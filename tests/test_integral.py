@@ -9,6 +9,8 @@ saturation, and the truth written out by hand and integrated by DOP853.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import independent
 import numpy as np
 import pytest
@@ -28,6 +30,7 @@ PAPER = Sinusoid.paper()
 LINE = Sinusoid(amplitude=(0.0, 0.0), frequency=(0.0, 0.0), velocity=(5.0, 0.0))
 T = 0.03
 K1, K2 = 14.0, 100.0
+DOC = Path(__file__).resolve().parents[1] / "docs" / "robustness.md"
 
 
 def _augmented(pole):
@@ -146,16 +149,12 @@ ISSUE_21 = (  # truth, the issue's "SD as written" and "SD + integral (extra pol
 )
 
 
-def test_issue_21_table_for_the_integral_column():
-    """The issue's table (8 s runs, max position error for t >= 4 s, an independent
-    implementation). Its "SD as written" column is this harness's to the issue's rounding
-    (0.5 %): the scenario is the same. The integral column is within 6 %: the issue does not
-    say how its integral is discretised, and three discretisations of the same continuous
-    integral (I4, the first row of e^{A_I T}, Euler on the estimate's error) spread up to
-    7 % between themselves on these rows. The integral beats the law as written on every
-    mismatch."""
+@pytest.fixture(scope="module")
+def issue_table():
+    """label -> (SD as written, SD + integral at -10): 8 s runs, max error for t >= 4 s."""
     x0 = PAPER.initial_state((10.0, 2.0))
-    for label, kwargs, written, integral in ISSUE_21:
+    out = {}
+    for label, kwargs, _, _ in ISSUE_21:
         truth = None if kwargs is None else (
             with_actuator_lag(Unicycle(), kwargs["lag"]) if "lag" in kwargs
             else perturb(Unicycle(), **kwargs))
@@ -165,10 +164,35 @@ def test_issue_21_table_for_the_integral_column():
             r = simulate(law, PAPER, x0, T, 266 * T, truth=truth, keep="metrics",
                          steady_state_from=4.0)
             got.append(float(r.values["max_error_after_2s_m"]))
+        out[label] = tuple(got)
+    return out
+
+
+def test_issue_21_table_for_the_integral_column(issue_table):
+    """The issue's table (8 s runs, max position error for t >= 4 s, an independent
+    implementation). Its "SD as written" column is this harness's to the issue's rounding
+    (0.5 %): the scenario is the same. The integral column is within 6 %: the issue does not
+    say how its integral is discretised, and three discretisations of the same continuous
+    integral (I4, the first row of e^{A_I T}, Euler on the estimate's error) spread up to
+    7 % between themselves on these rows. The integral beats the law as written on every
+    mismatch."""
+    for label, kwargs, written, integral in ISSUE_21:
+        got = issue_table[label]
         assert got[0] == pytest.approx(written, rel=5e-3, abs=5e-4), label
         assert got[1] == pytest.approx(integral, rel=0.06), label
         if kwargs is not None:
             assert got[1] < 0.9 * got[0], label
+
+
+def test_docs_robustness_quotes_the_integral_table(issue_table):
+    """docs/robustness.md's integral table is this harness's output to 3 decimals."""
+    text = DOC.read_text()
+    header = "| truth | SD as written | SD + integral, pole -10 | issue 21's integral column |"
+    lines = text[text.index(header):].splitlines()[2:2 + len(ISSUE_21)]
+    for line, (label, _, _, issue) in zip(lines, ISSUE_21, strict=True):
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        assert cells[1:] == [f"{issue_table[label][0]:.3f}", f"{issue_table[label][1]:.3f}",
+                             f"{issue:g}"], label
 
 
 @pytest.mark.parametrize("bias", [{"x3": 3.0}, {"x4": 0.3}])

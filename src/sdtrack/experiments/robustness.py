@@ -17,8 +17,9 @@ models at gain 1; the lag-aware general SD law (lag rows only:
 ``FlatEstimatorPredictor(gains_from_poles([-7 +- 7.14j, -60]), estimator="exact")`` on the
 model ``with_actuator_lag(Unicycle(), tau)``, which is then the truth: the law measures
 its whole state, the actuator states ``u1_act``, ``u2_act`` beside the unicycle's);
-CT+Hold (delay 1) at ``T = 5 ms``, the baseline a user would otherwise pick. Integral
-action is not in sdtrack (no column).
+SD + integral: the law with integral action on the flat error
+(:mod:`sdtrack.laws.integral`), the extra pole :data:`INTEGRAL_POLE` (no input limits: the
+loop has none); CT+Hold (delay 1) at ``T = 5 ms``, the baseline a user would otherwise pick.
 
 Bias and drag rows (and the nominal row): 8 s runs (``N = round(8 / T)`` periods), max
 position error at the samples for ``t >= 4 s``; lag rows: 4 s runs, ``t >= 2 s``. A loop the
@@ -52,14 +53,17 @@ K1, K2 = 14.0, 100.0
 INITIAL_ERROR = (10.0, 2.0)
 LAG_AWARE_POLES = (-7 + 7.14j, -7 - 7.14j, -60.0)
 OBSERVER_GAIN = 1.0
+INTEGRAL_POLE = -10.0
+"""The integral action's extra pole (1/s) in the column ``sd_integral`` (issue 21's)."""
 LOST_M = 10.0
 """A windowed error beyond this (m) is reported as ``unstable``: on a reference of 50 m
 amplitude the loop has lost the track (every stable cell of the table is below 4 m)."""
 
-LAWS = ("sd", "sd_observer_constant", "sd_observer_ramp", "lag_aware", "cthold_5ms")
+LAWS = ("sd", "sd_observer_constant", "sd_observer_ramp", "sd_integral", "lag_aware",
+        "cthold_5ms")
 LABELS = {"sd": "SD as written", "sd_observer_constant": "SD + observer, constant",
-          "sd_observer_ramp": "SD + observer, ramp", "lag_aware": "lag-aware SD",
-          "cthold_5ms": "CT+Hold, T = 5 ms"}
+          "sd_observer_ramp": "SD + observer, ramp", "sd_integral": "SD + integral, pole -10",
+          "lag_aware": "lag-aware SD", "cthold_5ms": "CT+Hold, T = 5 ms"}
 COLUMNS = ("kind", "value", "unit", "law", "period_s", "t_end_s", "window_from_s",
            "max_error_m", "status")
 
@@ -120,6 +124,8 @@ def law(name: str, observer_gain: float = OBSERVER_GAIN) -> DigitalController | 
     if name in ("sd_observer_constant", "sd_observer_ramp"):
         return EstimatorPredictor(K1, K2, estimator="rk4", observer=name.rsplit("_", 1)[1],
                                   observer_gain=observer_gain)
+    if name == "sd_integral":
+        return EstimatorPredictor(K1, K2, estimator="rk4", integral=INTEGRAL_POLE)
     if name == "cthold_5ms":
         return CTHold(K1, K2, delay=1)
     if name == "lag_aware":
@@ -198,8 +204,9 @@ NOTES = ("Paper scenario (z_d = (50 sin 2t, t), initial error (10, 2) m), T = 30
          "over t >= 4 s of 8 s runs; lag rows over t >= 2 s of 4 s runs. Observer gain 1. "
          "Lag-aware SD: poles (-7 +- 7.14j, -60), `exact` estimator, model "
          "with_actuator_lag(Unicycle(), tau), measuring the actuator states too. "
+         f"SD + integral: extra pole {INTEGRAL_POLE:g} 1/s. "
          f"`unstable`: error beyond {LOST_M:g} m; `diverged`: the loop's state left the "
-         "engine's bounds. Integral action is not in sdtrack. See docs/robustness.md.")
+         "engine's bounds. See docs/robustness.md.")
 
 
 def write_tables(out: Path, rows: tuple[dict, ...] | None = None) -> None:
@@ -222,7 +229,7 @@ def figure(rows: tuple[dict, ...] | None = None) -> Figure:
     not a number."""
     rows = study() if rows is None else rows
     fig, axes = panel_figure(2, 2, (11, 7))
-    colors = dict(zip(LAWS, ("C0", "C1", "C2", "C4", "C3"), strict=True))
+    colors = dict(zip(LAWS, ("C0", "C1", "C2", "C5", "C4", "C3"), strict=True))
     for ax, (kind, xlabel) in zip(axes.ravel(), PANELS, strict=True):
         top = 20.0
         for i, name in enumerate(LAWS):
