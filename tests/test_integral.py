@@ -347,3 +347,25 @@ def test_the_general_law_refuses_the_integral_where_it_is_not_endpointsd():
             Unicycle())
     with pytest.raises(ParameterError, match="finite number < 0"):
         FlatEstimatorPredictor(integral=1.0)
+
+
+def test_lost_samples_need_the_law_that_predicts_them():
+    """With lost_samples='stale' a lost sample's error is integrated twice (measured: the loop
+    diverges at 20 % loss on a straight line), so it is refused; with 'predict' the integral
+    takes the law's held estimate, and on the paper run with a 0.5 rad/s turn-rate bias and
+    20 % of the samples lost it keeps under 0.6 m (measured 0.583 m) where the law without
+    the integral keeps 1.067 m (timing seed 0)."""
+    from sdtrack.run.timing import Timing
+
+    x0 = PAPER.initial_state((10.0, 2.0))
+    truth = perturb(Unicycle(), bias={"x4": 0.5})
+    lossy = Timing(sample_loss=0.2)
+    with pytest.raises(ParameterError, match="give the law lost_samples='predict'"):
+        simulate(EstimatorPredictor(integral=-10.0), PAPER, x0, T, 0.3, timing=lossy)
+    got = []
+    for kw in (dict(), dict(integral=-10.0)):
+        r = simulate(EstimatorPredictor(K1, K2, lost_samples="predict", **kw), PAPER, x0, T,
+                     266 * T, truth=truth, timing=lossy, keep="metrics",
+                     steady_state_from=4.0)
+        got.append(float(r.values["max_error_after_2s_m"]))
+    assert got[1] < 0.6 < got[0]

@@ -52,8 +52,10 @@ point and as generated C; in float64 ``U - sat(U)`` is exactly 0 inside the limi
 
 The state the law adds is ``sigma`` (one per flat output, initially 0), after the SD law's
 own state; on a lost sample a law with ``lost_samples="predict"`` integrates its held sample
-(the estimate), one with ``"stale"`` the previous sample, as the law reads them. Every value
-is a named signal (``integral.*``).
+(the estimate). With ``"stale"`` it would integrate the previous sample again (the loop
+degrades, and diverges at 20 % loss on a straight line), so a run with lost samples and a
+law that does not predict them is refused (:func:`sdtrack.run.simulate.simulate`), as are
+loop limits the law is not told. Every value is a named signal (``integral.*``).
 """
 
 from __future__ import annotations

@@ -319,6 +319,13 @@ def simulate(
                              "not told them: a saturated input winds the integral up; give "
                              "the law the same limits (input_limits=... on the law, its "
                              "anti-windup) or give input_limits=None")
+    if (integral is not None and not getattr(law, "predict_lost", False) and timing is not None
+            and (timing.sample_loss > 0 or (timing.trace is not None
+                                            and timing.trace.sample_lost is not None))):
+        raise ParameterError("lost samples with integral action (integral=...) and "
+                             "lost_samples='stale': the stale sample is integrated again and "
+                             "the loop degrades (it diverges at 20 % loss on a straight line); "
+                             "give the law lost_samples='predict' (it integrates its estimate)")
     truth = as_truth(plant, truth, period)
     loop_plant = plant if truth is None else truth.plant  # what the loop integrates
     if truth is not None:
