@@ -369,3 +369,13 @@ def test_lost_samples_need_the_law_that_predicts_them():
                      steady_state_from=4.0)
         got.append(float(r.values["max_error_after_2s_m"]))
     assert got[1] < 0.6 < got[0]
+
+
+def test_per_loop_gains_are_the_loops_run_one_by_one():
+    """A batch with per-loop gains (k1, k2): each loop's e^{A_I T} is its own."""
+    x0 = PAPER.initial_state((10.0, 2.0))
+    batch = simulate(EstimatorPredictor(k1=np.array([14.0, 10.0]), k2=np.array([100.0, 60.0]),
+                                        integral=-10.0), PAPER, np.stack([x0, x0]), T, 1.5)
+    for i, (k1, k2) in enumerate(((14.0, 100.0), (10.0, 60.0))):
+        one = simulate(EstimatorPredictor(k1=k1, k2=k2, integral=-10.0), PAPER, x0, T, 1.5)
+        np.testing.assert_array_equal(batch.states[i], one.states)
