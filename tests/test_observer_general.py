@@ -252,6 +252,14 @@ def test_plants_where_the_residual_is_not_t_times_d_are_refused_with_one_message
 
 
 def test_the_observer_needs_the_traced_law_and_the_nominal_loop():
+    with pytest.raises(ParameterError, match=r"integral and observer are two answers to one "
+                                             r"disturbance: give one of them"):
+        FlatEstimatorPredictor(integral=-10.0, observer="constant")
+    from sdtrack.laws.integral import check_integral
+
+    with pytest.raises(ParameterError, match=r"integral and observer are two answers"):
+        EndpointSD(np.array([100.0, 14.0]), "rk4", 2, observer="constant",
+                   integral=check_integral(-10.0, None, True, False, None))
     car = KinematicCar()
     FlatEstimatorPredictor(observer="ramp").supports(car)  # x_a' = u: it applies
     with pytest.raises(ParameterError, match=r"observer_gain must be a number or 2 numbers "
