@@ -189,6 +189,13 @@ class SDOptions(_Gains, _Estimated):
         "on the unicycle")
     observer_gain: ObserverGain | list[ObserverGain] = Field(
         1.0, description="the observer's gain in (0, 1], one or one per input")
+    integral: Annotated[float, Field(strict=True, lt=0, ge=-LARGEST,
+                                     allow_inf_nan=False)] | None = Field(
+        None, description="integral action on the flat error: the extra closed-loop pole "
+        "(1/s, < 0; sdtrack.laws.integral); the law is told [limits] for its anti-windup")
+    anti_windup: Annotated[bool, BeforeValidator(bool_input)] = Field(
+        True, description="with integral and [limits]: integrate only the share of the input "
+        "that is applied (I5)-(I6)")
 
     @field_validator("nodes", mode="before")
     @classmethod
@@ -208,6 +215,9 @@ class SDOptions(_Gains, _Estimated):
         from sdtrack.laws.flat import FlatEstimatorPredictor
         from sdtrack.model.plants.capabilities import capabilities
 
+        told = None if self.integral is None or limits is None else (limits.u1, limits.u2)
+        integral = {"integral": self.integral, "input_limits": told,
+                    "anti_windup": self.anti_windup}
         if "unicycle_states" in capabilities(plant):
             k1 = self.k1 if k1 is None else k1
             k2 = self.k2 if k2 is None else k2
@@ -216,13 +226,14 @@ class SDOptions(_Gains, _Estimated):
                     f"controller.nodes applies to the general SD law on plants other than "
                     f"the unicycle ({plant.name!r} here: its law (32) is exact)")
             return EstimatorPredictor(k1, k2, self.estimator, self.timestamps,
-                                      self.lost_samples, self.observer, self.observer_gain)
+                                      self.lost_samples, self.observer, self.observer_gain,
+                                      **integral)
         if self.observer is not None:
             raise ParameterError(f"controller.observer applies to the sd law on the unicycle, "
                                  f"not to the general law on {plant.name!r}")
         return FlatEstimatorPredictor(gains=self.chain(plant, k1, k2), estimator=self.estimator,
                                       nodes=self.nodes, timestamps=self.timestamps,
-                                      lost_samples=self.lost_samples)
+                                      lost_samples=self.lost_samples, **integral)
 
 
 class CTHoldOptions(_Gains):
@@ -428,6 +439,9 @@ class Case(Model):
             elif c.observer_gain != 1.0:
                 raise ValueError("controller.observer_gain needs controller.observer "
                                  "('constant' or 'ramp')")
+            if c.integral is None and not c.anti_windup:
+                raise ValueError("controller.anti_windup needs controller.integral (the "
+                                 "integral action's pole)")
         return self
 
     # ---- what the case builds ----------------------------------------------------------

@@ -1,0 +1,104 @@
+"""The case schema (sdtrack.config.case): one model per law kind, and every option of a case
+reaches its law in a scenario and in a sweep.
+
+Each run is compared with the law built by its own constructor and run by ``simulate``
+directly (none of the configuration code), bit for bit; each option is checked to change
+the run (an option that did not reach the law would give the run without it).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sdtrack.config.scenario import parse_scenario, run_scenario
+from sdtrack.errors import ConfigError
+from sdtrack.experiments.sweep import load_results, parse_sweep, run_sweep
+from sdtrack.laws import EstimatorPredictor
+from sdtrack.model.references import REFERENCES
+from sdtrack.model.truth import perturb
+from sdtrack.model.plants.unicycle import Unicycle
+from sdtrack.run.simulate import simulate
+
+T, T_END, STEADY = 0.03, 1.98, 1.0
+BASE = {"name": "c", "period": T, "t_end": T_END, "steady_state_from": STEADY,
+        "initial_error": [3.0, 1.0], "truth": {"bias": {"x4": 0.5}}}
+
+
+def _direct(law, limits=None, noise=None):
+    ref = REFERENCES["sinusoid"]()
+    return simulate(law, ref, ref.initial_state((3.0, 1.0)), T, T_END,
+                    truth=perturb(Unicycle(), bias={"x4": 0.5}), input_limits=limits,
+                    measurement_noise=noise)
+
+
+@pytest.mark.parametrize("controller, limits, law", [
+    ({"integral": -10.0}, None, EstimatorPredictor(integral=-10.0)),
+    ({"integral": -10.0}, (300.0, 3.0),
+     EstimatorPredictor(integral=-10.0, input_limits=(300.0, 3.0))),
+    ({"integral": -10.0, "anti_windup": False}, (300.0, 3.0),
+     EstimatorPredictor(integral=-10.0, input_limits=(300.0, 3.0), anti_windup=False)),
+    ({"observer": "constant", "observer_gain": 0.5}, None,
+     EstimatorPredictor(observer="constant", observer_gain=0.5)),
+    ({"estimator": "rk2", "k1": 10.0}, None, EstimatorPredictor(10.0, 100.0, "rk2")),
+])
+def test_a_scenario_option_reaches_its_law(controller, limits, law):
+    data = {**BASE, "controller": controller}
+    if limits is not None:
+        data["limits"] = {"u1": limits[0], "u2": limits[1]}
+    got = run_scenario(parse_scenario(data))
+    want = _direct(law, limits)
+    np.testing.assert_array_equal(got.states, want.states)
+    plain = _direct(EstimatorPredictor(), limits)
+    assert np.max(np.abs(got.states - plain.states)) > 1e-3
+
+
+def test_scenario_noise_is_the_sweeps_case_zero():
+    """``noise_std`` draws loop 0's noise from ``default_rng([seed, 7919, 0])``, as a
+    sweep's case 0 of the same seed does (docs/sweeps.md)."""
+    data = {**BASE, "noise_std": [0.01, 0.01, 0.002, 0.001], "seed": 3}
+    got = run_scenario(parse_scenario(data))
+    n = round(T_END / T)
+    noise = (np.random.default_rng([3, 7919, 0]).standard_normal((n + 1, 4))
+             * np.array([0.01, 0.01, 0.002, 0.001]))
+    np.testing.assert_array_equal(got.states, _direct(EstimatorPredictor(), None, noise).states)
+
+
+def test_a_sweep_axis_into_the_law_options_reaches_the_law(tmp_path):
+    """``controller.integral`` as a grid axis: each case is the law with that pole."""
+    spec = parse_sweep({"seed": 1, "t_end": T_END, "steady_state_from": STEADY,
+                        "chunk_size": 1,
+                        "base": {"period": T, "initial_error": [3.0, 1.0],
+                                 "truth": {"bias": {"x4": 0.5}}},
+                        "grid": {"controller.integral": [-5.0, -10.0]}})
+    run_sweep(spec, tmp_path / "s")
+    df = load_results(tmp_path / "s")
+    ref = REFERENCES["sinusoid"]()
+    for _, row in df.iterrows():
+        res = simulate(EstimatorPredictor(integral=float(row["controller.integral"])), ref,
+                       ref.initial_state((3.0, 1.0)), T, T_END,
+                       truth=perturb(Unicycle(), bias={"x4": 0.5}), keep="metrics",
+                       steady_state_from=STEADY)
+        assert row["max_error_after_2s_m"] == float(res.values["max_error_after_2s_m"])
+    assert df["max_error_after_2s_m"].nunique() == 2
+
+
+@pytest.mark.parametrize("controller, match", [
+    ({"kind": "cthold", "estimator": "rk2"}, r"controller.estimator: Extra inputs"),
+    ({"kind": "sd", "delay": 2}, r"controller.delay: Extra inputs"),
+    ({"kind": "predictive", "timestamps": True}, r"controller.timestamps: Extra inputs"),
+    ({"integral": 1.0}, r"controller.integral: Input should be less than 0"),
+    ({"anti_windup": False}, r"controller.anti_windup needs controller.integral"),
+    ({"kind": "nope"}, r"controller: Input tag 'nope' found using 'kind' does not match"),
+])
+def test_an_option_the_law_kind_does_not_have_is_refused(controller, match):
+    with pytest.raises(ConfigError, match=match):
+        parse_scenario({**BASE, "controller": controller})
+
+
+def test_k1_on_a_plant_of_another_flat_order_is_refused():
+    with pytest.raises(ConfigError, match=r"controller.k1: k1 and k2 are the gains of a plant "
+                                          r"of flat order 2, and 'car' has r = 3"):
+        run_scenario(parse_scenario({"name": "car", "plant": "car", "period": 0.05,
+                                     "t_end": 1.0, "steady_state_from": 0.5,
+                                     "controller": {"k1": 20.0}}))
