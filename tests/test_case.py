@@ -15,9 +15,9 @@ from sdtrack.config.scenario import parse_scenario, run_scenario
 from sdtrack.errors import ConfigError
 from sdtrack.experiments.sweep import load_results, parse_sweep, run_sweep
 from sdtrack.laws import EstimatorPredictor
+from sdtrack.model.plants.unicycle import Unicycle
 from sdtrack.model.references import REFERENCES
 from sdtrack.model.truth import perturb
-from sdtrack.model.plants.unicycle import Unicycle
 from sdtrack.run.simulate import simulate
 
 T, T_END, STEADY = 0.03, 1.98, 1.0
