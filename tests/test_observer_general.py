@@ -160,10 +160,10 @@ def test_the_monte_carlo_the_observer_does_not_help_a_wrong_lag():
     experiments/lag_observer.py draws its 1000): the law alone keeps every loop within
     0.25 m; no observer gain lowers its 99th percentile (the lag's error is dynamics, a
     residual proportional to the commanded actuator change, not an offset); the law told
-    each loop's lag does
-    (0.12 m); and with a turn-rate bias on top the observer is what keeps the loops
-    tracking, its errors those of the bias-free loops. (The ramp model's rows are the
-    experiment's; here the loops take milliseconds each, the kernels the time.)"""
+    each loop's lag does (0.12 m); and with a turn-rate bias on top the observer is what
+    keeps the loops tracking, its errors those of the bias-free loops. (The ramp model's
+    rows are the experiment's; here the loops take milliseconds each, the kernels the
+    time.)"""
     loops = 50
     rows = {r.label: r for r in lo.monte_carlo(loops, observers=(
         (None, 1.0), ("constant", 0.1), ("constant", 1.0)))}
