@@ -8,26 +8,44 @@ one sampled-data loop and lets the law sample the model's states from it (the lo
 
 A truth is any plant with a vector field written against ``xp`` (it need not be flat), plus a
 measurement map to the model's states: :class:`Truth`. The perturbations a user reaches for
-first are :class:`Perturbed` (built by :func:`perturb`): the model's own dynamics (1) with
+first are :class:`Perturbed` (built by :func:`perturb`), which compose: the model's own
+dynamics (1), ``x' = f(x) + G(x) a``, with
 
+* ``gain`` and ``input_bias``: the input the vehicle applies, ``v_i = (1 + e_i) u_i + c_i``
+  (a gain error ``e_i > -1``, dimensionless, and an offset ``c_i`` in the input's units);
+* ``lag``: first-order actuators, ``a_i' = (v_i - a_i) / tau_i``, the plant driven by the
+  actuator states ``a_i`` (named ``"<input>_act"``, appended after the model's states) in
+  place of ``v_i`` (without a lag ``a_i = v_i``);
+* ``parameters``: model parameter errors, the plant with some of its dataclass fields
+  changed (the car's ``wheelbase``, a lagged model's ``tau``); the law keeps the model's;
 * ``bias``: a constant added to a state's derivative, ``x_j' = ... + b_j`` (an acceleration
   or turn-rate bias, a constant wind);
 * ``drag``: a linear drag on a state, ``x_j' = ... - x_j / tau_j`` (``tau_j > 0`` seconds);
-* ``lag``: first-order actuators, ``a_i' = (u_i - a_i) / tau_i``, the plant driven by the
-  actuator states ``a_i`` (named ``"<input>_act"``, appended after the model's states) in
-  place of ``u_i``.
+* ``disturbance``: additive disturbances on named states as functions of time,
+  ``x_j' = ... + d_j(t)``: a ``constant`` (the ``bias``), ``sine`` waves
+  ``A sin(2 pi f t + phi)``, and a seeded random ``gust`` (:func:`gust_components`: a sum of
+  sinusoids over a band, of a flat one-sided spectrum ``rms^2 / (f_hi - f_lo)`` there). A
+  time-varying disturbance appends the truth state ``t`` (``t' = 1``, ``t(0) = 0``: the
+  loop's time), so the loop's hold ``hold(x, u, tau)`` needs no start time;
+* ``measurement_bias``: the law samples ``y = M x + b`` (beside ``measurement_noise``), by
+  model state name.
 
-Its hold is exact where the model's is and the perturbation keeps it so (biases on states
-with ``x_a' = u``: the model's exact step with ``u + b``); with every input lagged and no
-drag it is the lag-aware model's hold (:func:`~sdtrack.model.plants.actuated.
-with_actuator_lag`: the unicycle's is semi-analytic, within ``1e-12`` m of DOP853 over a
-period, and short enough to compile quickly); otherwise ``hold_substeps`` classical RK4
-steps of the truth's vector field per hold interval, chosen by :func:`rk4_substeps` from the
-period and the fastest time constant (a period's hold within ``2e-8`` m of a
-tolerance-controlled reference with a 10 ms lag and a 1 s drag at speeds of 20 m/s and
-actuator states of 100 m/s^2; ``tests/test_truth.py``). Such a hold unrolls every RK4 step
-into the compiled loop: a fast time constant makes a long kernel that takes minutes to
-compile.
+Its hold is exact where the model's is and the perturbation keeps it so (a gain error or an
+input bias: the model's exact step with ``v``; biases on states with ``x_a' = u``: with
+``v + b``); with every input lagged and no drag or time-varying disturbance it is the
+lag-aware model's hold (:func:`~sdtrack.model.plants.actuated.with_actuator_lag`: the
+unicycle's is semi-analytic, within ``1e-12`` m of DOP853 over a period, and short enough to
+compile quickly); otherwise ``hold_substeps`` classical RK4 steps of the truth's vector field
+per hold interval, chosen by :func:`rk4_substeps` from the period and the fastest time
+constant (a lag, a drag, or ``1 / (2 pi f)`` of a disturbance's highest frequency ``f``; a
+period's hold within ``2e-8`` m of a tolerance-controlled reference with a 10 ms lag and a
+1 s drag at speeds of 20 m/s and actuator states of 100 m/s^2; ``tests/test_truth.py``).
+Such a hold unrolls every RK4 step into the compiled loop: a fast time constant (or a gust of
+many components) makes a long kernel that takes minutes to compile.
+
+Not here yet: input rate limits and an input dead time (a transport delay). Both need the
+hold to see more than ``(x, u, tau)`` of one interval (a dead time the inputs of earlier
+periods and the interval's start within the period); see ``docs/robustness.md``.
 """
 
 from __future__ import annotations
@@ -60,46 +78,98 @@ MAX_SUBSTEPS = 4096
 a faster truth is refused, naming the time constant."""
 
 
-def _pairs(what: str, value: Any, names: tuple[str, ...], *, positive: bool
-           ) -> tuple[tuple[str, float], ...]:
+TIME_STATE = "t"
+"""The truth state a time-varying disturbance appends: ``t' = 1`` from ``t(0) = 0``."""
+
+MAX_GUST_COMPONENTS = 256
+"""The most sinusoids a gust may sum (each is a ``sin`` in every RK4 stage of the hold)."""
+
+Wave = tuple[str, float, float, float]
+"""``(state, amplitude, frequency in Hz, phase in rad)``: ``x_j' += A sin(2 pi f t + phi)``."""
+
+
+def _number(what: str, v: Any) -> float:
+    from sdtrack.validation import is_number
+
+    if not is_number(v):
+        raise ParameterError(f"{what} must be a number, got {v!r}")
+    return float(v)
+
+
+def _pairs(what: str, value: Any, names: tuple[str, ...], *, positive: bool,
+           above: float | None = None) -> tuple[tuple[str, float], ...]:
     """``{name: value}`` as sorted pairs, every name in ``names`` and every value finite
-    (and > 0 with ``positive``)."""
+    (and > 0 with ``positive``, > ``above`` if given)."""
     if value is None:
         return ()
     if not isinstance(value, Mapping):
         raise ParameterError(f"{what} must be a table {{state or input name: value}}, got "
                              f"{type(value).__name__}")
-    from sdtrack.validation import is_number
-
     out = []
     for name, v in value.items():
         if name not in names:
             hint = " (actuator states exist with a lag only)" if not names else ""
             raise ParameterError(f"{what}: unknown name {name!r}; allowed: {list(names)}"
                                  f"{hint}")
-        if not is_number(v):
-            raise ParameterError(f"{what}.{name} must be a number, got {v!r}")
-        f = float(v)
-        if not math.isfinite(f) or abs(f) > LARGEST or (positive and f <= 0):
+        f = _number(f"{what}.{name}", v)
+        low = 0.0 if positive else above
+        if not math.isfinite(f) or abs(f) > LARGEST or (low is not None and f <= low):
             rng = (f"in (0, {LARGEST:g}] (seconds)" if positive
+                   else f"in ({low:g}, {LARGEST:g}]" if low is not None
                    else f"finite, |value| <= {LARGEST:g}")
             raise ParameterError(f"{what}.{name} must be {rng}, got {v!r}")
         out.append((str(name), f))
     return tuple(sorted(out))
 
 
+def gust_components(rms: float, band: tuple[float, float], seed: int, components: int
+                    ) -> tuple[tuple[float, float, float], ...]:
+    """The sinusoids ``(amplitude, frequency Hz, phase rad)`` of a seeded random gust.
+
+    ``K = components`` sinusoids of one amplitude ``rms sqrt(2 / K)``, the ``k``-th at a
+    frequency drawn uniformly in the ``k``-th of ``K`` equal bins of ``band = (f_lo, f_hi)``
+    and a phase drawn uniformly in ``[0, 2 pi)``, from ``numpy.random.default_rng(seed)``
+    (first the ``K`` bin offsets, then the ``K`` phases). Its mean square over a long time is
+    ``rms^2`` (the frequencies differ); its expected one-sided power spectral density is
+    flat, ``rms^2 / (f_hi - f_lo)`` per Hz on the band, and zero outside it.
+
+    Parameters
+    ----------
+    rms : float
+        The gust's root mean square (units of the state per second), >= 0.
+    band : (float, float)
+        ``0 < f_lo < f_hi`` (Hz).
+    seed : int
+        >= 0: one seed, one gust.
+    components : int
+        ``K``, in ``[1, MAX_GUST_COMPONENTS]``.
+    """
+    lo, hi = band
+    rng = np.random.default_rng(seed)
+    offsets = rng.random(components)
+    phases = rng.uniform(0.0, 2.0 * math.pi, components)
+    width = (hi - lo) / components
+    amp = rms * math.sqrt(2.0 / components)
+    return tuple((amp, lo + (k + float(offsets[k])) * width, float(phases[k]))
+                 for k in range(components))
+
+
 @dataclass(frozen=True)
 class Perturbed:
-    """The model plant's dynamics (1) with biases, drags and first-order actuator lags.
+    """The model plant's dynamics (1) with the composable perturbations of the module
+    docstring.
 
     Build it with :func:`perturb` (which checks the names and values). Parameters enter the
     compiled hold as runtime data (``truth.bias.<state>``, ``truth.drag.<state>``,
-    ``truth.lag.<input>``): truths that differ only in values share one kernel.
+    ``truth.lag.<input>``, ``truth.gain.<input>``, ``truth.input_bias.<input>``,
+    ``truth.wave.<state>.<k>.<amplitude|frequency|phase>``): truths that differ only in
+    values share one kernel.
 
     Parameters
     ----------
     base : FlatPlant
-        The model whose dynamics are perturbed (its ``vector_field(xp)`` is used).
+        The plant whose dynamics are perturbed (its ``vector_field(xp)`` is used): the model,
+        or the model with ``parameters`` changed.
     bias, drag, lag : tuple of (name, float)
         See the module docstring; ``lag`` by input name, the others by state name.
     hold_substeps : int
@@ -118,12 +188,27 @@ class Perturbed:
     fastest: float | None = None
     """A time constant (s) the RK4 step is chosen for beside the truth's own (a sweep gives
     its fastest: its truths then share one step and one compiled kernel)."""
+    gain: tuple[tuple[str, float], ...] = ()
+    """Input gain errors ``e_i`` by input name: the vehicle applies ``(1 + e_i) u_i``."""
+    input_bias: tuple[tuple[str, float], ...] = ()
+    """Input offsets ``c_i`` by input name: the vehicle applies ``(1 + e_i) u_i + c_i``."""
+    parameters: tuple[tuple[str, Any], ...] = ()
+    """The model's dataclass fields ``base`` changes (for the record: ``base`` has them)."""
+    waves: tuple[Wave, ...] = ()
+    """Sinusoidal disturbances on state derivatives (``sine``, and every ``gust``'s
+    components), in the order given."""
+    gusts: tuple[tuple[str, float, float, float, int, int], ...] = ()
+    """The gusts as given, ``(state, rms, f_lo, f_hi, seed, components)`` (their components
+    are in ``waves``)."""
+    measurement_bias: tuple[tuple[str, float], ...] = ()
+    """``y_j = x_j + b_j`` on the law's samples, by model state name."""
 
     name = "perturbed"
 
     @property
     def state_names(self) -> tuple[str, ...]:
-        return tuple(self.base.state_names) + tuple(f"{u}{ACT_SUFFIX}" for u, _ in self.lag)
+        return (tuple(self.base.state_names) + tuple(f"{u}{ACT_SUFFIX}" for u, _ in self.lag)
+                + ((TIME_STATE,) if self.waves else ()))
 
     @property
     def input_names(self) -> tuple[str, ...]:
@@ -145,7 +230,8 @@ class Perturbed:
         return tuple(self.base.state_labels) + tuple(
             f"actuator {u} [{lab}]" for (u, _), lab in
             zip(self.lag, (self.base.input_labels[self.base.input_names.index(u)]
-                           for u, _ in self.lag), strict=True))
+                           for u, _ in self.lag), strict=True)) + (
+            ("time [s]",) if self.waves else ())
 
     @property
     def input_labels(self) -> tuple[str, ...]:
@@ -161,25 +247,64 @@ class Perturbed:
 
     @property
     def time_constants(self) -> tuple[float, ...]:
-        """The drag and lag time constants (s): what the RK4 step is chosen from."""
+        """The drag and lag time constants and ``1 / (2 pi f)`` of every disturbance
+        frequency ``f`` (s): what the RK4 step is chosen from."""
         return (tuple(v for _, v in self.drag) + tuple(v for _, v in self.lag)
+                + tuple(1.0 / (2.0 * math.pi * f) for _, _, f, _ in self.waves)
                 + (() if self.fastest is None else (self.fastest,)))
 
-    @property
-    def exact(self) -> bool:
-        """True when the hold is the model's exact step with ``u + b``: no drag, no lag, and
-        every bias on a state the model drives as ``x_a' = u``."""
-        gives = getattr(self.base, "gives", None)
-        if self.rk4 or self.drag or self.lag or gives is None or not gives("zoh_step"):
-            return False
+    def _bias_on_inputs(self) -> bool:
+        """Every state bias is on a state the model drives as ``x_a' = u`` (or none)."""
+        if not self.bias:
+            return True
         if not getattr(self.base, "identity_input_gain", False):
-            return not self.bias
+            return False
         actuated = {self.base.state_names[j] for j in self.base.actuated}
         return all(name in actuated for name, _ in self.bias)
 
+    @property
+    def exact(self) -> bool:
+        """True when the hold is the model's exact step with the applied input: no drag, no
+        lag, no time-varying disturbance, and every bias on a state the model drives as
+        ``x_a' = u``."""
+        gives = getattr(self.base, "gives", None)
+        if (self.rk4 or self.drag or self.lag or self.waves or gives is None
+                or not gives("zoh_step")):
+            return False
+        return self._bias_on_inputs()
+
+    def _applied(self, xp: Any) -> Callable[[tuple], tuple]:
+        """``v = (1 + e) u + c``: the input the vehicle applies (the gain errors and input
+        biases as runtime leaves)."""
+        inputs = tuple(self.base.input_names)
+        gain = {inputs.index(n): xp.parameter(f"truth.gain.{n}", v) for n, v in self.gain}
+        offset = {inputs.index(n): xp.parameter(f"truth.input_bias.{n}", v)
+                  for n, v in self.input_bias}
+
+        def applied(u: tuple) -> tuple:
+            out = []
+            for i, ui in enumerate(u):
+                v = ui + gain[i] * ui if i in gain else ui
+                out.append(v + offset[i] if i in offset else v)
+            return tuple(out)
+
+        return applied
+
+    def _wave_leaves(self, xp: Any) -> list[tuple[int, Any, Any, Any]]:
+        names = tuple(self.base.state_names)
+        count: dict[str, int] = {}
+        out = []
+        for s, a, f, ph in self.waves:
+            k = count[s] = count.get(s, -1) + 1
+            leaf = f"truth.wave.{s}.{k}"
+            out.append((names.index(s), xp.parameter(f"{leaf}.amplitude", a),
+                        xp.parameter(f"{leaf}.frequency", f), xp.parameter(f"{leaf}.phase", ph)))
+        return out
+
     def vector_field(self, xp: Any) -> Callable[[tuple, tuple], tuple]:
-        """``x' = f(x) + G(x) a + b - D x`` and ``a' = (u - a) / tau`` (the module
-        docstring), the model's ``vector_field(xp)`` inside."""
+        """``x' = f(x) + G(x) a + b + d(t) - D x``, ``a' = (v - a) / tau``, ``v = (1 + e) u +
+        c`` and ``t' = 1`` (the module docstring), the model's ``vector_field(xp)``
+        inside."""
         f = self.base.vector_field(xp)
         names = tuple(self.base.state_names)
         n = len(names)
@@ -187,18 +312,26 @@ class Perturbed:
         bias = {names.index(s): xp.parameter(f"truth.bias.{s}", v) for s, v in self.bias}
         drag = {names.index(s): xp.parameter(f"truth.drag.{s}", v) for s, v in self.drag}
         lag = [xp.parameter(f"truth.lag.{u}", v) for u, v in self.lag]
+        waves = self._wave_leaves(xp)
+        applied = self._applied(xp)
         inputs = tuple(self.base.input_names)
+        t_index = n + len(self.lag)
 
         def field_(x, u):
-            drive = tuple(x[n + lagged[name]] if name in lagged else u[i]
+            v = applied(tuple(u))
+            drive = tuple(x[n + lagged[name]] if name in lagged else v[i]
                           for i, name in enumerate(inputs))
             dx = list(f(tuple(x[:n]), drive))
             for j, b in bias.items():
                 dx[j] = dx[j] + b
+            for j, amp, freq, phase in waves:
+                dx[j] = dx[j] + amp * xp.sin((2.0 * math.pi) * freq * x[t_index] + phase)
             for j, tau in drag.items():
                 dx[j] = dx[j] - x[j] / tau
             for i, (name, _) in enumerate(self.lag):
-                dx.append((u[inputs.index(name)] - x[n + i]) / lag[i])
+                dx.append((v[inputs.index(name)] - x[n + i]) / lag[i])
+            if waves:
+                dx.append(1.0)  # t' = 1
             return tuple(dx)
 
         return xp.function(field_)
@@ -206,16 +339,17 @@ class Perturbed:
     @property
     def lag_model(self) -> Any:
         """The lag-aware plant (:func:`~sdtrack.model.plants.actuated.with_actuator_lag`)
-        whose hold is this truth's when every input lags, nothing drags and every bias is on
-        a state the model drives as ``x_a' = u``; else None. A bias ``b`` on a state driven
-        by the actuator ``a`` is ``x_a' = a + b = a~``, ``a~' = (u + b - a~) / tau``: the
-        lag model's hold with ``u + b`` and the actuator state shifted by ``b``."""
+        whose hold is this truth's when every input lags, nothing drags, no disturbance
+        varies in time and every bias is on a state the model drives as ``x_a' = u``; else
+        None. A bias ``b`` on a state driven by the actuator ``a`` is ``x_a' = a + b = a~``,
+        ``a~' = (v + b - a~) / tau``: the lag model's hold with ``v + b`` and the actuator
+        state shifted by ``b``."""
         base = self.base
-        if (self.rk4 or self.drag or not self.lag or len(self.lag) != self.n_inputs
+        if (self.rk4 or self.drag or self.waves or not self.lag
+                or len(self.lag) != self.n_inputs
                 or not getattr(base, "identity_input_gain", False)):
             return None
-        actuated = {base.state_names[j] for j in base.actuated}
-        if any(name not in actuated for name, _ in self.bias):
+        if not self._bias_on_inputs():
             return None
         from sdtrack.model.plants.actuated import with_actuator_lag
 
@@ -225,8 +359,8 @@ class Perturbed:
             return None
 
     def zoh_step(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple] | None:
-        """The model's exact step with ``u + b`` (see :attr:`exact`), the lag model's hold
-        (see :attr:`lag_model`), else None."""
+        """The model's exact step with the applied input (see :attr:`exact`), the lag
+        model's hold (see :attr:`lag_model`), else None."""
         lagged = self.lag_model
         if lagged is not None:
             return self._lag_step(xp, lagged)
@@ -236,10 +370,12 @@ class Perturbed:
         names = tuple(self.base.state_names)
         inputs_of = {names[j]: i for i, j in enumerate(self.base.actuated)}
         bias = {inputs_of[s]: xp.parameter(f"truth.bias.{s}", v) for s, v in self.bias}
+        applied = self._applied(xp)
 
         def exact(x, u, tau):
-            return step(x, tuple(u[i] + bias[i] if i in bias else u[i]
-                                 for i in range(len(u))), tau)
+            v = applied(tuple(u))
+            return step(x, tuple(v[i] + bias[i] if i in bias else v[i]
+                                 for i in range(len(v))), tau)
 
         return xp.function(exact)
 
@@ -249,15 +385,17 @@ class Perturbed:
         n = len(base.state_names)
         inputs_of = {base.state_names[j]: i for i, j in enumerate(base.actuated)}
         bias = {inputs_of[s]: xp.parameter(f"truth.bias.{s}", v) for s, v in self.bias}
+        applied = self._applied(xp)
 
         def lag_step(x, u, tau):
-            shift = [bias.get(i, 0.0) for i in range(len(u))]
+            v = applied(tuple(u))
+            shift = [bias.get(i, 0.0) for i in range(len(v))]
             xs = (*x[:n], *(x[n + i] + shift[i] if i in bias else x[n + i]
-                            for i in range(len(u))))
-            us = tuple(u[i] + shift[i] if i in bias else u[i] for i in range(len(u)))
+                            for i in range(len(v))))
+            us = tuple(v[i] + shift[i] if i in bias else v[i] for i in range(len(v)))
             out = step(xs, us, tau)
             return (*out[:n], *(out[n + i] - shift[i] if i in bias else out[n + i]
-                                for i in range(len(u))))
+                                for i in range(len(v))))
 
         return xp.function(lag_step)
 
@@ -279,17 +417,30 @@ class Perturbed:
         lead = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
         return np.stack([np.broadcast_to(c, lead) for c in out], axis=-1)
 
+    _VALUED = ("bias", "drag", "lag", "gain", "input_bias")
+
     def skeleton(self) -> tuple[Perturbed, dict[str, float]]:
         """This truth with every perturbation value set to 1, and the values by the name of
         the hold's runtime leaf (``truth.bias.<state>``, ``truth.drag.<state>``,
-        ``truth.lag.<input>``, and the lag-aware hold's ``plant.tau.<input>``): truths that
-        differ only in values trace to one program (:func:`sdtrack.ir.program.trace_loop`)."""
-        values = {f"truth.{kind}.{name}": v for kind in ("bias", "drag", "lag")
+        ``truth.lag.<input>``, ``truth.gain.<input>``, ``truth.input_bias.<input>``,
+        ``truth.wave.<state>.<k>.*``, and the lag-aware hold's ``plant.tau.<input>``): truths
+        that differ only in values trace to one program
+        (:func:`sdtrack.ir.program.trace_loop`). The measurement bias is not in the hold."""
+        values = {f"truth.{kind}.{name}": v for kind in self._VALUED
                   for name, v in getattr(self, kind)}
+        count: dict[str, int] = {}
+        for s, a, f, ph in self.waves:
+            k = count[s] = count.get(s, -1) + 1
+            values.update({f"truth.wave.{s}.{k}.amplitude": a,
+                           f"truth.wave.{s}.{k}.frequency": f,
+                           f"truth.wave.{s}.{k}.phase": ph})
         if self.lag_model is not None:  # the lag-aware model's hold reads its own taus
             values.update({f"plant.tau.{name}": v for name, v in self.lag})
-        ones = {kind: tuple((name, 1.0) for name, _ in getattr(self, kind))
-                for kind in ("bias", "drag", "lag")}
+        ones: dict[str, Any] = {kind: tuple((name, 1.0) for name, _ in getattr(self, kind))
+                                for kind in self._VALUED}
+        ones["waves"] = tuple((s, 1.0, 1.0, 1.0) for s, *_ in self.waves)
+        ones["gusts"] = tuple((g[0], 1.0, 1.0, 1.0, 0, g[5]) for g in self.gusts)
+        ones["measurement_bias"] = tuple((name, 1.0) for name, _ in self.measurement_bias)
         return replace(self, **ones), values
 
     def hold_step(self) -> Callable[[tuple, tuple, float], tuple]:
@@ -308,9 +459,18 @@ class Perturbed:
         return replace(self, hold_substeps=rk4_substeps(self, period))
 
     def __repr__(self) -> str:
-        parts = [f"{k}={dict(getattr(self, k))}" for k in ("bias", "drag", "lag")
-                 if getattr(self, k)]
+        kinds = ("parameters", "gain", "input_bias", "bias", "drag", "lag", "measurement_bias")
+        parts = [f"{k}={dict(getattr(self, k))}" for k in kinds if getattr(self, k)]
+        sines = [w for w in self.waves if not self.gusts or w not in self._gust_waves()]
+        if sines:
+            parts.append(f"sines={list(sines)}")
+        if self.gusts:
+            parts.append(f"gusts={list(self.gusts)}")
         return f"perturb({self.base!r}{''.join(', ' + p for p in parts)})"
+
+    def _gust_waves(self) -> tuple[Wave, ...]:
+        return tuple((g[0], *c) for g in self.gusts
+                     for c in gust_components(g[1], (g[2], g[3]), g[4], g[5]))
 
 
 def rk4_substeps(truth: Any, period: float) -> int:
@@ -326,15 +486,153 @@ def rk4_substeps(truth: Any, period: float) -> int:
         raise ParameterError(f"truth: a time constant of {min(taus):g} s is too fast for the "
                              f"sample period {period:g} s (it needs {need} RK4 steps per "
                              f"period; at most {MAX_SUBSTEPS}: a time constant >= "
-                             f"{RK4_STEPS_PER_TAU * period / MAX_SUBSTEPS:.3g} s)")
+                             f"{RK4_STEPS_PER_TAU * period / MAX_SUBSTEPS:.3g} s, a "
+                             f"disturbance frequency <= "
+                             f"{MAX_SUBSTEPS / (2 * math.pi * RK4_STEPS_PER_TAU * period):.3g}"
+                             " Hz)")
     return max(base, need)
+
+
+def _model_fields(model: Any) -> dict[str, Any]:
+    """The model's dataclass fields a truth may change: those holding a number or a tuple
+    of numbers (not a flag, an integer count or a nested plant)."""
+    import dataclasses
+
+    if not dataclasses.is_dataclass(model):
+        return {}
+    out = {}
+    for f in dataclasses.fields(model):
+        v = getattr(model, f.name)
+        if isinstance(v, float) or (isinstance(v, tuple) and v and all(
+                isinstance(e, float) for e in v)):
+            out[f.name] = v
+    return out
+
+
+def _parameters(model: Any, value: Any) -> tuple[Any, tuple[tuple[str, Any], ...]]:
+    """The model with the dataclass fields of ``value`` changed, and those as pairs."""
+    if value is None or (isinstance(value, Mapping) and not value):
+        return model, ()
+    if not isinstance(value, Mapping):
+        raise ParameterError(f"parameters must be a table {{field name: value}}, got "
+                             f"{type(value).__name__}")
+    allowed = _model_fields(model)
+    name = getattr(model, "name", type(model).__name__)
+    pairs = []
+    for key, v in value.items():
+        if key not in allowed:
+            raise ParameterError(f"parameters: unknown field {key!r} of the model {name!r}; "
+                                 f"allowed: {sorted(allowed)}")
+        if isinstance(allowed[key], tuple) and isinstance(v, list | tuple):
+            vals = tuple(_number(f"parameters.{key}", e) for e in v)
+        else:
+            vals = (_number(f"parameters.{key}", v),)
+        if not all(math.isfinite(e) and abs(e) <= LARGEST for e in vals):
+            raise ParameterError(f"parameters.{key} must be finite, |value| <= {LARGEST:g}, "
+                                 f"got {v!r}")
+        pairs.append((str(key), vals if isinstance(allowed[key], tuple) and len(vals) > 1
+                      else vals[0]))
+    try:
+        changed = replace(model, **dict(pairs))
+    except ParameterError as err:
+        raise ParameterError(f"parameters: {err}") from None
+    return changed, tuple(sorted(pairs))
+
+
+_SINE_KEYS = ("amplitude", "frequency", "phase")
+_GUST_KEYS = ("rms", "band", "seed", "components")
+
+
+def _frequency(what: str, v: Any) -> float:
+    f = _number(what, v)
+    if not (math.isfinite(f) and 0 < f <= LARGEST):
+        raise ParameterError(f"{what} must be in (0, {LARGEST:g}] (Hz), got {v!r}")
+    return f
+
+
+def _finite(what: str, v: Any, *, nonnegative: bool = False) -> float:
+    f = _number(what, v)
+    if not math.isfinite(f) or abs(f) > LARGEST or (nonnegative and f < 0):
+        rng = f"in [0, {LARGEST:g}]" if nonnegative else f"finite, |value| <= {LARGEST:g}"
+        raise ParameterError(f"{what} must be {rng}, got {v!r}")
+    return f
+
+
+def _table(what: str, v: Any, keys: tuple[str, ...], required: tuple[str, ...]) -> Mapping:
+    if not isinstance(v, Mapping):
+        raise ParameterError(f"{what} must be a table with {list(keys)}, got "
+                             f"{type(v).__name__}")
+    unknown = [k for k in v if k not in keys]
+    if unknown:
+        raise ParameterError(f"{what}: unknown key {unknown[0]!r}; allowed: {list(keys)}")
+    missing = [k for k in required if k not in v]
+    if missing:
+        raise ParameterError(f"{what}: missing {missing[0]!r} (it needs {list(required)})")
+    return v
+
+
+def _disturbances(value: Any, states: tuple[str, ...]
+                  ) -> tuple[dict[str, float], tuple[Wave, ...], tuple]:
+    """``{state: {"constant": c, "sine": {...} or [{...}], "gust": {...}}}`` as the constant
+    biases, the sinusoids (the gusts' components included) and the gusts."""
+    if value is None:
+        return {}, (), ()
+    if not isinstance(value, Mapping):
+        raise ParameterError(f"disturbance must be a table {{state name: {{constant, sine, "
+                             f"gust}}}}, got {type(value).__name__}")
+    constants: dict[str, float] = {}
+    waves: list[Wave] = []
+    gusts = []
+    for s, spec in value.items():
+        what = f"disturbance.{s}"
+        if s not in states:
+            raise ParameterError(f"disturbance: unknown state {s!r}; allowed: {list(states)}")
+        spec = _table(what, spec, ("constant", "sine", "gust"), ())
+        if spec.get("constant") is not None:
+            constants[s] = _finite(f"{what}.constant", spec["constant"])
+        sines = spec.get("sine")
+        sines = [] if sines is None else sines if isinstance(sines, list | tuple) else [sines]
+        for i, sine in enumerate(sines):
+            w = f"{what}.sine" + (f"[{i}]" if len(sines) > 1 else "")
+            sine = _table(w, sine, _SINE_KEYS, ("amplitude", "frequency"))
+            waves.append((s, _finite(f"{w}.amplitude", sine["amplitude"]),
+                          _frequency(f"{w}.frequency", sine["frequency"]),
+                          _finite(f"{w}.phase", sine.get("phase", 0.0))))
+        if spec.get("gust") is not None:
+            g = _table(f"{what}.gust", spec["gust"], _GUST_KEYS, ("rms", "band"))
+            rms = _finite(f"{what}.gust.rms", g["rms"], nonnegative=True)
+            band = g["band"]
+            if not (isinstance(band, list | tuple) and len(band) == 2):
+                raise ParameterError(f"{what}.gust.band must be [f_lo, f_hi] (Hz), got "
+                                     f"{band!r}")
+            lo = _frequency(f"{what}.gust.band[0]", band[0])
+            hi = _frequency(f"{what}.gust.band[1]", band[1])
+            if not lo < hi:
+                raise ParameterError(f"{what}.gust.band must be [f_lo, f_hi] with "
+                                     f"0 < f_lo < f_hi (Hz), got {list(band)!r}")
+            seed, k = g.get("seed", 0), g.get("components", 16)
+            for key, v, top in (("seed", seed, None), ("components", k, MAX_GUST_COMPONENTS)):
+                ok = (isinstance(v, int | np.integer) and not isinstance(v, bool)
+                      and v >= (0 if key == "seed" else 1) and (top is None or v <= top))
+                if not ok:
+                    rng = ("an integer >= 0" if top is None
+                           else f"an integer in [1, {MAX_GUST_COMPONENTS}]")
+                    raise ParameterError(f"{what}.gust.{key} must be {rng}, got {v!r}")
+            gusts.append((s, rms, lo, hi, int(seed), int(k)))
+            waves += [(s, *c) for c in gust_components(rms, (lo, hi), int(seed), int(k))]
+    return constants, tuple(waves), tuple(gusts)
 
 
 def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
             drag: Mapping[str, float] | None = None,
             lag: float | Mapping[str, float] | None = None,
-            initial: Mapping[str, float] | None = None, hold: str = "auto") -> Perturbed:
-    """The truth ``model`` perturbed (see the module docstring).
+            initial: Mapping[str, float] | None = None, hold: str = "auto",
+            gain: Mapping[str, float] | None = None,
+            input_bias: Mapping[str, float] | None = None,
+            parameters: Mapping[str, Any] | None = None,
+            disturbance: Mapping[str, Mapping[str, Any]] | None = None,
+            measurement_bias: Mapping[str, float] | None = None) -> Perturbed:
+    """The truth ``model`` perturbed (see the module docstring); the perturbations compose.
 
     Parameters
     ----------
@@ -352,12 +650,29 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
     hold : {"auto", "rk4"}
         The truth's hold: the closed form where one exists (module docstring), or RK4
         always (for comparisons: its kernel unrolls every RK4 step and compiles slowly).
+    gain : {input: e}, optional
+        Input gain errors, ``e > -1`` (dimensionless): the vehicle applies ``(1 + e) u``.
+    input_bias : {input: c}, optional
+        Input offsets (the input's units): the vehicle applies ``(1 + e) u + c``.
+    parameters : {field: value}, optional
+        Model parameter errors: the truth is ``dataclasses.replace(model, **parameters)``
+        (e.g. ``{"wheelbase": 2.8}`` on the car); the law keeps the model's. The fields a
+        model allows are its dataclass fields that hold numbers.
+    disturbance : {state: {"constant": c, "sine": {...} or [{...}], "gust": {...}}}, optional
+        ``x_j' += d_j(t)``, the sum of: ``constant`` (state units per second); ``sine``
+        tables ``{amplitude, frequency (Hz, > 0), phase (rad, default 0)}``,
+        ``amplitude * sin(2 pi frequency t + phase)``; a ``gust`` table ``{rms (>= 0), band
+        = [f_lo, f_hi] (Hz), seed (default 0), components (default 16)}``
+        (:func:`gust_components`). ``t`` is the loop's time (s), ``t_0 = 0``.
+    measurement_bias : {model state: b}, optional
+        The law samples ``y_j = x_j + b_j`` (state units), beside any measurement noise.
 
     Raises
     ------
     ParameterError
-        Naming the parameter: an unknown state or input name, a non-finite bias, a drag or
-        lag time constant that is not > 0, a model without ``vector_field(xp)``.
+        Naming the parameter: an unknown state, input or field name, a non-finite value, a
+        drag or lag time constant that is not > 0, a gain error <= -1, a frequency that is not
+        > 0, a model without ``vector_field(xp)``.
     """
 
     if not all(hasattr(model, a) for a in ("state_names", "input_names", "vector_field")):
@@ -380,10 +695,23 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
     act = tuple(f"{u}{ACT_SUFFIX}" for u, _ in lags)
     if hold not in ("auto", "rk4"):
         raise ParameterError(f"hold must be 'auto' or 'rk4', got {hold!r}")
-    return Perturbed(model, _pairs("bias", bias, states, positive=False),
-                     _pairs("drag", drag, states, positive=True), lags,
-                     initial=_pairs("initial", initial, act, positive=False),
-                     rk4=hold == "rk4")
+    gains = _pairs("gain", gain, inputs, positive=False, above=-1.0)
+    offsets = _pairs("input_bias", input_bias, inputs, positive=False)
+    biases = dict(_pairs("bias", bias, states, positive=False))
+    drags = _pairs("drag", drag, states, positive=True)
+    constants, waves, gusts = _disturbances(disturbance, states)
+    if waves and TIME_STATE in states:
+        raise ParameterError(f"disturbance: a time-varying disturbance appends the truth "
+                             f"state {TIME_STATE!r}, which the model {states} already has")
+    for s, c in constants.items():
+        biases[s] = biases.get(s, 0.0) + c
+    measured = _pairs("measurement_bias", measurement_bias, states, positive=False)
+    initials = _pairs("initial", initial, act, positive=False)
+    base, params = _parameters(model, parameters)
+    return Perturbed(base, tuple(sorted(biases.items())), drags, lags,
+                     initial=initials, rk4=hold == "rk4", gain=gains, input_bias=offsets,
+                     parameters=params, waves=waves, gusts=gusts,
+                     measurement_bias=measured)
 
 
 @dataclass(frozen=True)
@@ -434,6 +762,25 @@ class Truth:
                                      f"{{{s!r} = '<truth state>'}})")
             out.append(names.index(t))
         return tuple(out)
+
+    def measurement_offset(self, model: Any) -> np.ndarray | None:
+        """The measurement bias ``b`` of ``y = M x + b`` in ``model``'s state order (the
+        plant's ``measurement_bias``), or None when it has none."""
+        given = dict(getattr(self.plant, "measurement_bias", ()))
+        if not given:
+            return None
+        return np.array([given.get(s, 0.0) for s in model.state_names], dtype=float)
+
+    def sampled(self, model: Any, noise: np.ndarray | None, n_loops: int, n_steps: int
+                ) -> np.ndarray | None:
+        """The loop's additive measurement term ``(n_loops, n_steps + 1, n)``: ``noise`` plus
+        the measurement bias (``noise`` itself without one)."""
+        b = self.measurement_offset(model)
+        if b is None:
+            return noise
+        if noise is None:
+            return np.ascontiguousarray(np.broadcast_to(b, (n_loops, n_steps + 1, b.size)))
+        return np.ascontiguousarray(noise + b)
 
     def initial_state(self, model: Any, x0: np.ndarray) -> np.ndarray:
         """The truth's initial state from the model's ``x0 (..., n)``: the measured states

@@ -334,6 +334,8 @@ def simulate(
     inputs = np.empty((n_loops, 1 if ring else n_steps, plant.n_inputs))
     noise, limits = _disturbances(plant, batch, n_steps, measurement_noise, noise_std, seed,
                                   input_limits)
+    if truth is not None:  # a measurement bias: y = M x + b + noise
+        noise = truth.sampled(plant, noise, n_loops, n_steps)
     overflow_counts: dict[str, np.ndarray] = {}
     status = LoopStatus(n_loops)
     events = status.events
