@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from sdtrack.deploy.law import CLaw, generate
+from sdtrack.errors import ParameterError
 from sdtrack.run.results import atomic_write_text
 
 
@@ -179,6 +180,11 @@ def run_sil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
     from sdtrack.run.timing import perfect_table
 
     require(controller, "sil")
+    if getattr(getattr(truth, "plant", truth), "measurement_bias", ()):
+        raise ParameterError("truth: SIL cannot run a measurement bias (measurement_bias): "
+                             "its C loop feeds the law the truth's states with no "
+                             "measurement term; simulate() runs it, or give the truth "
+                             "without measurement_bias")
     predictive = isinstance(controller, PredictiveSD)  # not traced: its solver's own C text
     if predictive:
         from sdtrack.deploy.predictive import generate_predictive, sil_loop, sil_refusal

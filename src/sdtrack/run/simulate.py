@@ -594,8 +594,10 @@ def record_ranges(
     inputs = np.empty((n_loops, n_steps, plant.n_inputs))
     table = _timing_table(timing, controller, period, n_steps, n_loops)
     ref = reference_grid(refs, np.arange(n_steps + 1) * period)
+    noise = None if truth is None else truth.sampled(plant, None, n_loops, n_steps)
     ranges = engine_run.record_ranges(controller, plant, states, inputs, ref,
-                                      controller.params(period), batch, period, table, truth)
+                                      controller.params(period), batch, period, table, truth,
+                                      noise)  # a truth's measurement bias
     needed = trace_loop(controller, plant, fixed=True).signals
     missing = [s for s in needed if s not in ranges]
     if missing:

@@ -132,6 +132,7 @@ class SimRobotNode(Node):
         self.vehicle = s.vehicle  # the scenario's truth, else its plant
         self.hold = reference_hold(self.vehicle)
         self._measured = list(s.measured())
+        self._offset = s.measurement_offset()  # y = M x + b (a truth's measurement bias)
         if self.wall_time:
             self.timing, self.table = None, None
         else:
@@ -254,7 +255,7 @@ class SimRobotNode(Node):
         self.sample_states[k] = self._x
         if self.wall_time or self.table[k, _C["fresh"]] > 0.5 or k == 0:
             msg = Odometry()
-            write_odometry(msg, stamp, self.sample_states[k, self._measured])
+            write_odometry(msg, stamp, self.sample_states[k, self._measured] + self._offset)
             self.odom_pub.publish(msg)
 
     def _on_command(self, msg: AccelStamped) -> None:

@@ -139,6 +139,12 @@ class NodeScenario:
         n = self.plant.n_states
         return tuple(range(n)) if self.truth is None else self.truth.indices(self.plant)
 
+    def measurement_offset(self) -> np.ndarray:
+        """What the sample adds to the measured states: the truth's measurement bias (in the
+        model's state order; zeros without one)."""
+        b = None if self.truth is None else self.truth.measurement_offset(self.plant)
+        return np.zeros(self.plant.n_states) if b is None else b
+
     @property
     def n_steps(self) -> int:
         from sdtrack.validation import horizon_steps
