@@ -83,6 +83,14 @@ def test_a_parameter_error_in_a_car_scenario():
     assert truth.base == KinematicCar(wheelbase=2.8)
 
 
+def test_a_rate_limit_table_and_its_initial_applied_input():
+    cfg = TruthConfig.model_validate({"rate_limit": {"u2": 500.0},
+                                      "initial": {"u2_applied": 0.5}})
+    truth = cfg.build(Unicycle())
+    assert truth == perturb(Unicycle(), rate_limit={"u2": 500.0}, initial={"u2_applied": 0.5})
+    assert truth.state_names[-1] == "u2_applied"
+
+
 def test_a_sweep_base_truth_survives_its_dump_and_reload():
     """A sweep rebuilds each case's truth from ``TruthConfig.model_dump()`` (and records it
     as JSON): both reload to the same table and the same truth."""
@@ -108,6 +116,8 @@ def test_a_sweep_base_truth_survives_its_dump_and_reload():
      r"truth.disturbance.x3.gust.components: Input should be less than or equal to 256"),
     ({"disturbance": {"x3": {"wind": 1.0}}}, r"truth.disturbance.x3.wind: Extra inputs"),
     ({"disturbance": {"q": {"constant": 1.0}}}, r"truth.disturbance: unknown state 'q'"),
+    ({"rate_limit": {"u1": 0.0}}, r"truth.rate_limit.u1: Input should be greater than 0"),
+    ({"rate_limit": {"x1": 1.0}}, r"truth.rate_limit: unknown name 'x1'"),
     ({"dead_time": 0.01}, r"truth.dead_time: Extra inputs are not permitted"),
 ])
 def test_a_bad_truth_table_is_refused_naming_the_field(truth, message):

@@ -13,6 +13,7 @@ traced vector field, its time state or the loop.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import independent
@@ -369,3 +370,107 @@ def test_sil_refuses_a_measurement_bias_with_the_reason():
     with pytest.raises(ParameterError, match=r"SIL cannot run a measurement bias"):
         run_sil(CTHold(delay=1), REF, X0, T, 0.3, plant=Unicycle(),
                 truth=perturb(Unicycle(), measurement_bias={"x4": 0.01}))
+
+
+def _rate_limited_oracle(rates, w0, n):
+    """The SD loop of :func:`_oracle_sd` on the unicycle whose applied input ramps at
+    ``+-r_i`` from ``w_i`` towards ``U_k`` and then stays, written as an explicit function of
+    time on each hold interval (``w(s) = w0 + sign(U - w0) min(r s, |U - w0|)``) and
+    integrated by DOP853 piecewise between the instants the ramps end (no truth state)."""
+    xs, us, ws, u_prev = [np.asarray(X0, float)], [], [np.asarray(w0, float)], np.zeros(2)
+    r = np.asarray(rates, float)
+    for k in range(n):
+        d = REF.derivatives(np.array([k * T, (k + 1) * T]))
+        y = xs[max(k - 1, 0)]
+        x_hat = y if k == 0 else independent.rk4(y, u_prev, T)
+        u = independent.sd_control(x_hat, d[0], d[1], T, 14.0, 100.0)
+        w, gap = ws[k], u - ws[k]
+
+        def applied(s, w=w, gap=gap):
+            return w + np.sign(gap) * np.minimum(r * s, np.abs(gap))
+
+        cuts = sorted({0.0, T, *(min(abs(g) / ri, T) for g, ri in zip(gap, r, strict=True))})
+        x = xs[k]
+        for a, b in itertools.pairwise(cuts):
+            if b > a:
+                x = solve_ivp(lambda s, z: independent.unicycle(z, applied(s)), (a, b), x,
+                              method="DOP853", rtol=1e-12, atol=1e-12).y[:, -1]
+        xs.append(x)
+        ws.append(applied(T))
+        us.append(u)
+        u_prev = u
+    return np.array(xs), np.array(ws), np.array(us)
+
+
+def test_a_rate_limit_ramps_the_applied_input_in_the_loop():
+    """Rate limits of 1e4 m/s^3 and 1e4 rad/s^2 from rest (w = 0): the loop's states and
+    applied inputs against the oracle above. The truth splits each hold at the instants the
+    ramps end and takes 16 RK4 steps on each segment (a smooth field there): 8.7e-9 m and
+    1.2e-7 in the applied inputs measured over 40 periods; bounds 10x that."""
+    rates = (1e4, 1e4)
+    truth = perturb(Unicycle(), rate_limit={"u1": rates[0], "u2": rates[1]})
+    assert truth.state_names[4:] == ("u1_applied", "u2_applied")
+    ours = simulate(SD, REF, X0, T, N * T, truth=truth, engine="numpy")
+    xs, ws, us = _rate_limited_oracle(rates, (0.0, 0.0), N)
+    np.testing.assert_allclose(ours.states[:, :4], xs, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(ours.states[:, 4:], ws, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(ours.inputs, us, rtol=0, atol=1e-6)
+    assert np.any(np.abs(ws[1:] - us) > 1.0)  # the limit binds: the applied input lags U_k
+    nominal = simulate(SD, REF, X0, T, N * T, engine="numpy")
+    assert np.max(np.abs(nominal.states[:, :2] - ours.states[:, :2])) > 0.1
+
+
+def test_one_rate_limited_hold_is_the_piecewise_ramp():
+    """One hold from 20 random states, applied inputs and commands, against DOP853 on the
+    explicit ramp split at its corners (rtol 1e-13): the ramp ends exactly where it should
+    (``w`` to rounding), the position within 1e-10 m (RK4 on the smooth segments)."""
+    rng = np.random.default_rng(12)
+    r = np.array([50.0, 20.0])
+    truth = perturb(Unicycle(), rate_limit={"u1": r[0], "u2": r[1]}).for_period(T)
+    step = truth.hold_step()
+    for _ in range(20):
+        x = np.r_[rng.normal(0, 5, 2), rng.uniform(0.5, 20), rng.uniform(-3, 3),
+                  rng.normal(0, 1, 2)]
+        u = rng.normal(0, 1.5, 2)
+        got = np.array([float(c) for c in step(tuple(x), tuple(u), T)])
+        gap = u - x[4:]
+        cuts = sorted({0.0, T, *np.minimum(np.abs(gap) / r, T)})
+        z = x[:4]
+        for a, b in itertools.pairwise(cuts):
+            z = solve_ivp(lambda s, q, w0=x[4:], gap=gap: independent.unicycle(
+                q, w0 + np.sign(gap) * np.minimum(r * s, np.abs(gap))), (a, b), z,
+                method="DOP853", rtol=1e-13, atol=1e-13).y[:, -1]
+        w = x[4:] + np.sign(gap) * np.minimum(r * T, np.abs(gap))
+        np.testing.assert_allclose(got[4:], w, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(got[:4], z, rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(rate_limit={"u1": 0.0}), r"rate_limit.u1 must be in \(0, 1e\+09\] \(input units "
+                                   r"/ s\), got 0.0"),
+    (dict(rate_limit={"x3": 1.0}), r"rate_limit: unknown name 'x3'; allowed: \['u1', 'u2'\]"),
+    (dict(rate_limit={"u1": 1.0}, initial={"u2_applied": 1.0}),
+     r"initial: unknown name 'u2_applied'; allowed: \['u1_applied'\]"),
+])
+def test_bad_rate_limits_name_the_parameter(kwargs, message):
+    with pytest.raises(ParameterError, match=message):
+        perturb(Unicycle(), **kwargs)
+
+
+def test_the_c_engine_runs_a_rate_limit_under_timing_faults_with_the_numpy_bits():
+    """Jitter, latency and lost samples split the hold intervals: the rate-limited hold of
+    a partial interval, the same bits on both engines, and its initial applied input."""
+    from sdtrack.engine.compiler import ToolchainError, find_cc
+    from sdtrack.run.timing import Timing
+
+    try:
+        find_cc()
+    except ToolchainError:
+        pytest.skip("no C compiler")
+    truth = perturb(Unicycle(), rate_limit={"u1": 1e4, "u2": 1e4}, initial={"u1_applied": 2.0})
+    timing = Timing(jitter=0.003, latency=0.01, sample_loss=0.1, seed=2)
+    law = CTHold(delay=1)
+    runs = {e: simulate(law, REF, X0, T, 1.2, truth=truth, engine=e, timing=timing)
+            for e in ("numpy", "c")}
+    np.testing.assert_array_equal(runs["numpy"].states, runs["c"].states)
+    assert runs["c"].states[0, 4] == 2.0 and runs["c"].states[0, 5] == 0.0

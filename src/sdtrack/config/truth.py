@@ -8,12 +8,14 @@ Example (``examples/truth_observer.toml`` has a biased one)::
                            # lag = {u1 = 0.01, u2 = 0.02})
     bias = {x4 = 0.5}      # x4' = u2 + 0.5 (a turn-rate bias), by state name
     drag = {x3 = 10.0}     # x3' = u1 - x3 / 10 s, by state name
-    initial = {u1_act = 0.0}   # the actuator states' initial values (default 0)
+    initial = {u1_act = 0.0}   # the actuator and applied-input states' initial values
+                               # (default 0)
     gain = {u1 = -0.1}     # the vehicle applies 0.9 u1 (a gain error e > -1), by input name
     input_bias = {u2 = 0.02}   # ... and u2 + 0.02 (the input's units), by input name
     parameters = {}        # model parameter errors: the plant's dataclass fields changed
                            # (the car: parameters = {wheelbase = 2.8})
     measurement_bias = {x4 = 0.01}   # the law samples y4 = x4 + 0.01, by model state
+    rate_limit = {u1 = 1e4}    # the applied u1 (state u1_applied) moves at <= 1e4 m/s^3
 
     [truth.disturbance.x3]     # x3' += d(t), t the loop's time (s), the sum of:
     constant = 0.5
@@ -33,6 +35,7 @@ from pydantic import BaseModel, ConfigDict, Field
 Finite = Annotated[float, Field(strict=True, ge=-1e9, le=1e9, allow_inf_nan=False)]
 Seconds = Annotated[float, Field(strict=True, gt=0, le=1e9, allow_inf_nan=False)]
 Hertz = Annotated[float, Field(strict=True, gt=0, le=1e9, allow_inf_nan=False)]
+PerSecond = Annotated[float, Field(strict=True, gt=0, le=1e9, allow_inf_nan=False)]
 GainError = Annotated[float, Field(strict=True, gt=-1, le=1e9, allow_inf_nan=False)]
 
 
@@ -92,6 +95,8 @@ class TruthConfig(BaseModel):
         default_factory=dict, description="x_j' += d_j(t), by state name")
     measurement_bias: dict[str, Finite] = Field(
         default_factory=dict, description="y_j = x_j + b_j, by model state name")
+    rate_limit: dict[str, PerSecond] = Field(
+        default_factory=dict, description="|w_i'| <= r_i (input units / s), by input name")
 
     def build(self, model: Any):
         """The truth on ``model`` (raises :class:`~sdtrack.errors.ParameterError` naming an
@@ -106,6 +111,7 @@ class TruthConfig(BaseModel):
                            gain=self.gain or None, input_bias=self.input_bias or None,
                            parameters=self.parameters or None,
                            disturbance=disturbance or None,
-                           measurement_bias=self.measurement_bias or None)
+                           measurement_bias=self.measurement_bias or None,
+                           rate_limit=self.rate_limit or None)
         except ParameterError as err:
             raise ParameterError(f"truth.{err}") from None

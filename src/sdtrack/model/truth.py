@@ -28,7 +28,11 @@ dynamics (1), ``x' = f(x) + G(x) a``, with
   time-varying disturbance appends the truth state ``t`` (``t' = 1``, ``t(0) = 0``: the
   loop's time), so the loop's hold ``hold(x, u, tau)`` needs no start time;
 * ``measurement_bias``: the law samples ``y = M x + b`` (beside ``measurement_noise``), by
-  model state name.
+  model state name;
+* ``rate_limit``: the applied input ``w_i`` (the truth state ``"<input>_applied"``) moves
+  towards ``v_i`` at ``|w_i'| <= r_i`` (input units per second), ahead of a lag. Its hold
+  splits each interval at the instants the ramps reach their commands and takes
+  ``hold_substeps`` RK4 steps on each segment, where the field is smooth.
 
 Its hold is exact where the model's is and the perturbation keeps it so (a gain error or an
 input bias: the model's exact step with ``v``; biases on states with ``x_a' = u``: with
@@ -43,9 +47,9 @@ period's hold within ``2e-8`` m of a tolerance-controlled reference with a 10 ms
 Such a hold unrolls every RK4 step into the compiled loop: a fast time constant (or a gust of
 many components) makes a long kernel that takes minutes to compile.
 
-Not here yet: input rate limits and an input dead time (a transport delay). Both need the
-hold to see more than ``(x, u, tau)`` of one interval (a dead time the inputs of earlier
-periods and the interval's start within the period); see ``docs/robustness.md``.
+Not here yet: an input dead time (a transport delay). It needs the hold to see more than
+``(x, u, tau)`` of one interval: the inputs of earlier periods and the instant within the
+interval where the applied one switches; see ``docs/robustness.md``.
 """
 
 from __future__ import annotations
@@ -62,6 +66,9 @@ from sdtrack.model.plants.base import FlatPlant
 
 ACT_SUFFIX = "_act"
 """An actuator state is named after its input: ``u1`` -> ``u1_act``."""
+
+RATE_SUFFIX = "_applied"
+"""A rate-limited input's applied value is a truth state named after it: ``u1_applied``."""
 
 RK4_STEPS_PER_TAU = 48
 """RK4 steps per fastest time constant of a truth (lag or drag). RK4's global error on the
@@ -97,7 +104,8 @@ def _number(what: str, v: Any) -> float:
 
 
 def _pairs(what: str, value: Any, names: tuple[str, ...], *, positive: bool,
-           above: float | None = None) -> tuple[tuple[str, float], ...]:
+           above: float | None = None, unit: str = "seconds"
+           ) -> tuple[tuple[str, float], ...]:
     """``{name: value}`` as sorted pairs, every name in ``names`` and every value finite
     (and > 0 with ``positive``, > ``above`` if given)."""
     if value is None:
@@ -114,7 +122,7 @@ def _pairs(what: str, value: Any, names: tuple[str, ...], *, positive: bool,
         f = _number(f"{what}.{name}", v)
         low = 0.0 if positive else above
         if not math.isfinite(f) or abs(f) > LARGEST or (low is not None and f <= low):
-            rng = (f"in (0, {LARGEST:g}] (seconds)" if positive
+            rng = (f"in (0, {LARGEST:g}] ({unit})" if positive
                    else f"in ({low:g}, {LARGEST:g}]" if low is not None
                    else f"finite, |value| <= {LARGEST:g}")
             raise ParameterError(f"{what}.{name} must be {rng}, got {v!r}")
@@ -182,7 +190,8 @@ class Perturbed:
     lag: tuple[tuple[str, float], ...] = ()
     hold_substeps: int = 16
     initial: tuple[tuple[str, float], ...] = field(default=())
-    """Initial values of the truth's own states (the actuator states), default 0."""
+    """Initial values of the truth's own states (actuator and applied-input states),
+    default 0."""
     rk4: bool = False
     """Integrate by RK4 even where a closed form exists (for comparisons and benchmarks)."""
     fastest: float | None = None
@@ -202,12 +211,17 @@ class Perturbed:
     are in ``waves``)."""
     measurement_bias: tuple[tuple[str, float], ...] = ()
     """``y_j = x_j + b_j`` on the law's samples, by model state name."""
+    rate_limit: tuple[tuple[str, float], ...] = ()
+    """Input rate limits ``r_i > 0`` by input name (input units per second), in input
+    order: the applied input ``w_i`` (state ``<input>_applied``) moves towards ``v_i`` at
+    ``|w_i'| <= r_i``."""
 
     name = "perturbed"
 
     @property
     def state_names(self) -> tuple[str, ...]:
         return (tuple(self.base.state_names) + tuple(f"{u}{ACT_SUFFIX}" for u, _ in self.lag)
+                + tuple(f"{u}{RATE_SUFFIX}" for u, _ in self.rate_limit)
                 + ((TIME_STATE,) if self.waves else ()))
 
     @property
@@ -230,8 +244,9 @@ class Perturbed:
         return tuple(self.base.state_labels) + tuple(
             f"actuator {u} [{lab}]" for (u, _), lab in
             zip(self.lag, (self.base.input_labels[self.base.input_names.index(u)]
-                           for u, _ in self.lag), strict=True)) + (
-            ("time [s]",) if self.waves else ())
+                           for u, _ in self.lag), strict=True)) + tuple(
+            f"applied {self.base.input_labels[self.base.input_names.index(u)]}"
+            for u, _ in self.rate_limit) + (("time [s]",) if self.waves else ())
 
     @property
     def input_labels(self) -> tuple[str, ...]:
@@ -268,8 +283,8 @@ class Perturbed:
         lag, no time-varying disturbance, and every bias on a state the model drives as
         ``x_a' = u``."""
         gives = getattr(self.base, "gives", None)
-        if (self.rk4 or self.drag or self.lag or self.waves or gives is None
-                or not gives("zoh_step")):
+        if (self.rk4 or self.drag or self.lag or self.waves or self.rate_limit
+                or gives is None or not gives("zoh_step")):
             return False
         return self._bias_on_inputs()
 
@@ -302,24 +317,48 @@ class Perturbed:
         return out
 
     def vector_field(self, xp: Any) -> Callable[[tuple, tuple], tuple]:
-        """``x' = f(x) + G(x) a + b + d(t) - D x``, ``a' = (v - a) / tau``, ``v = (1 + e) u +
-        c`` and ``t' = 1`` (the module docstring), the model's ``vector_field(xp)``
-        inside."""
+        """``x' = f(x) + G(x) a + b + d(t) - D x``, ``a' = (w - a) / tau``, ``w' = r
+        sign(v - w)`` (``w = v`` without a rate limit), ``v = (1 + e) u + c`` and ``t' = 1``
+        (the module docstring), the model's ``vector_field(xp)`` inside."""
+        field_ = self._field(xp)
+        limits = [xp.parameter(f"truth.rate_limit.{n}", v) for n, v in self.rate_limit]
+        applied = self._applied(xp)
+        inputs = tuple(self.base.input_names)
+        first = len(self.base.state_names) + len(self.lag)
+
+        def with_rates(x, u):
+            v = applied(tuple(u))
+            rates = []
+            for i, (name, _) in enumerate(self.rate_limit):
+                gap = v[inputs.index(name)] - x[first + i]
+                rates.append(xp.where(gap > 0.0, limits[i],
+                                      xp.where(gap < 0.0, -1.0 * limits[i], 0.0 * gap)))
+            return field_(x, u, tuple(rates))
+
+        return xp.function(with_rates)
+
+    def _field(self, xp: Any) -> Callable[[tuple, tuple, tuple], tuple]:
+        """The vector field with the rate-limited inputs' rates ``w_i'`` given (constant on
+        each segment of a rate-limited hold)."""
         f = self.base.vector_field(xp)
         names = tuple(self.base.state_names)
         n = len(names)
         lagged = {u: i for i, (u, _) in enumerate(self.lag)}
+        limited = {u: i for i, (u, _) in enumerate(self.rate_limit)}
         bias = {names.index(s): xp.parameter(f"truth.bias.{s}", v) for s, v in self.bias}
         drag = {names.index(s): xp.parameter(f"truth.drag.{s}", v) for s, v in self.drag}
         lag = [xp.parameter(f"truth.lag.{u}", v) for u, v in self.lag]
         waves = self._wave_leaves(xp)
         applied = self._applied(xp)
         inputs = tuple(self.base.input_names)
-        t_index = n + len(self.lag)
+        first = n + len(self.lag)  # the applied (rate-limited) inputs, then the time
+        t_index = first + len(self.rate_limit)
 
-        def field_(x, u):
+        def field_(x, u, rates):
             v = applied(tuple(u))
-            drive = tuple(x[n + lagged[name]] if name in lagged else v[i]
+            w = tuple(x[first + limited[name]] if name in limited else v[i]
+                      for i, name in enumerate(inputs))
+            drive = tuple(x[n + lagged[name]] if name in lagged else w[i]
                           for i, name in enumerate(inputs))
             dx = list(f(tuple(x[:n]), drive))
             for j, b in bias.items():
@@ -329,12 +368,71 @@ class Perturbed:
             for j, tau in drag.items():
                 dx[j] = dx[j] - x[j] / tau
             for i, (name, _) in enumerate(self.lag):
-                dx.append((v[inputs.index(name)] - x[n + i]) / lag[i])
+                dx.append((w[inputs.index(name)] - x[n + i]) / lag[i])
+            dx += list(rates)
             if waves:
                 dx.append(1.0)  # t' = 1
             return tuple(dx)
 
-        return xp.function(field_)
+        return field_
+
+    def _rate_limited_hold(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple]:
+        """The hold with rate-limited inputs: each applied input ``w_i`` ramps at ``+-r_i``
+        until it reaches ``v_i`` (at ``s_i = min(|v_i - w_i| / r_i, tau)``), then stays. The
+        interval is split at the sorted ``s_i``; on each segment every ``w_i'`` is constant
+        (``+-r_i`` or 0), the field smooth, and ``hold_substeps`` RK4 steps integrate it;
+        each ``w_i`` ends exactly at ``v_i`` or ``w_i + r_i tau``."""
+        field_ = self._field(xp)
+        limits = [xp.parameter(f"truth.rate_limit.{n}", v) for n, v in self.rate_limit]
+        applied = self._applied(xp)
+        inputs = tuple(self.base.input_names)
+        first = len(self.base.state_names) + len(self.lag)
+        m, nx = self.hold_substeps, self.n_states
+
+        def rk4(x, u, rates, length):
+            h = length * (1.0 / m)
+            for _ in range(m):
+                k1 = field_(x, u, rates)
+                k2 = field_(tuple(x[j] + 0.5 * h * k1[j] for j in range(nx)), u, rates)
+                k3 = field_(tuple(x[j] + 0.5 * h * k2[j] for j in range(nx)), u, rates)
+                k4 = field_(tuple(x[j] + h * k3[j] for j in range(nx)), u, rates)
+                x = tuple(x[j] + h * (1.0 / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+                          for j in range(nx))
+            return x
+
+        def lesser(a, b):
+            return xp.where(a < b, a, b)
+
+        def greater(a, b):
+            return xp.where(a < b, b, a)
+
+        def hold(x, u, tau):
+            v = applied(tuple(u))
+            target, w0, slope, ends = [], [], [], []
+            for i, (name, _) in enumerate(self.rate_limit):
+                vi, wi = v[inputs.index(name)], x[first + i]
+                gap = vi - wi
+                target.append(vi)
+                w0.append(wi)
+                slope.append(xp.where(gap > 0.0, limits[i], -1.0 * limits[i]))
+                ends.append(lesser(xp.abs(gap) / limits[i], tau))
+            cuts = list(ends)  # sorted by a bubble network of min / max
+            for a in range(len(cuts)):
+                for b in range(len(cuts) - 1 - a):
+                    cuts[b], cuts[b + 1] = lesser(cuts[b], cuts[b + 1]), greater(cuts[b],
+                                                                                   cuts[b + 1])
+            start = 0.0 * tau
+            for end in (*cuts, tau):
+                rates = tuple(xp.where(ends[i] < end, 0.0 * slope[i], slope[i])
+                              for i in range(len(ends)))
+                x = rk4(x, u, rates, end - start)
+                start = end
+            reached = [xp.abs(target[i] - w0[i]) <= limits[i] * tau for i in range(len(ends))]
+            return tuple(xp.where(reached[j - first], target[j - first],
+                                  w0[j - first] + slope[j - first] * tau)
+                         if first <= j < first + len(ends) else x[j] for j in range(nx))
+
+        return xp.function(hold)
 
     @property
     def lag_model(self) -> Any:
@@ -345,7 +443,7 @@ class Perturbed:
         ``a~' = (v + b - a~) / tau``: the lag model's hold with ``v + b`` and the actuator
         state shifted by ``b``."""
         base = self.base
-        if (self.rk4 or self.drag or self.waves or not self.lag
+        if (self.rk4 or self.drag or self.waves or self.rate_limit or not self.lag
                 or len(self.lag) != self.n_inputs
                 or not getattr(base, "identity_input_gain", False)):
             return None
@@ -402,8 +500,10 @@ class Perturbed:
     def hold(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple]:
         """The state after holding ``u`` for ``tau``: :meth:`zoh_step` where it exists, else
         ``hold_substeps`` classical RK4 steps of :meth:`vector_field` (the plants' own RK4
-        hold, :meth:`~sdtrack.model.plants.base.FlatPlant.hold`)."""
-
+        hold, :meth:`~sdtrack.model.plants.base.FlatPlant.hold`); with a rate limit, RK4 on
+        the segments between the instants the applied inputs reach their commands."""
+        if self.rate_limit:
+            return self._rate_limited_hold(xp)
         return FlatPlant.hold(self, xp)
 
     def dynamics(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -417,15 +517,16 @@ class Perturbed:
         lead = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
         return np.stack([np.broadcast_to(c, lead) for c in out], axis=-1)
 
-    _VALUED = ("bias", "drag", "lag", "gain", "input_bias")
+    _VALUED = ("bias", "drag", "lag", "gain", "input_bias", "rate_limit")
 
     def skeleton(self) -> tuple[Perturbed, dict[str, float]]:
         """This truth with every perturbation value set to 1, and the values by the name of
         the hold's runtime leaf (``truth.bias.<state>``, ``truth.drag.<state>``,
         ``truth.lag.<input>``, ``truth.gain.<input>``, ``truth.input_bias.<input>``,
-        ``truth.wave.<state>.<k>.*``, and the lag-aware hold's ``plant.tau.<input>``): truths
-        that differ only in values trace to one program
-        (:func:`sdtrack.ir.program.trace_loop`). The measurement bias is not in the hold."""
+        ``truth.rate_limit.<input>``, ``truth.wave.<state>.<k>.*``, and the lag-aware
+        hold's ``plant.tau.<input>``): truths that differ only in values trace to one
+        program (:func:`sdtrack.ir.program.trace_loop`). The measurement bias is not in the
+        hold."""
         values = {f"truth.{kind}.{name}": v for kind in self._VALUED
                   for name, v in getattr(self, kind)}
         count: dict[str, int] = {}
@@ -459,7 +560,8 @@ class Perturbed:
         return replace(self, hold_substeps=rk4_substeps(self, period))
 
     def __repr__(self) -> str:
-        kinds = ("parameters", "gain", "input_bias", "bias", "drag", "lag", "measurement_bias")
+        kinds = ("parameters", "gain", "input_bias", "rate_limit", "bias", "drag", "lag",
+                 "measurement_bias")
         parts = [f"{k}={dict(getattr(self, k))}" for k in kinds if getattr(self, k)]
         sines = [w for w in self.waves if not self.gusts or w not in self._gust_waves()]
         if sines:
@@ -631,7 +733,8 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
             input_bias: Mapping[str, float] | None = None,
             parameters: Mapping[str, Any] | None = None,
             disturbance: Mapping[str, Mapping[str, Any]] | None = None,
-            measurement_bias: Mapping[str, float] | None = None) -> Perturbed:
+            measurement_bias: Mapping[str, float] | None = None,
+            rate_limit: Mapping[str, float] | None = None) -> Perturbed:
     """The truth ``model`` perturbed (see the module docstring); the perturbations compose.
 
     Parameters
@@ -645,8 +748,9 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
     lag : float or {input: tau}, optional
         First-order actuators with time constant ``tau > 0`` s: one for every input, or by
         input name.
-    initial : {actuator state: value}, optional
-        Initial actuator states (default 0).
+    initial : {actuator or applied-input state: value}, optional
+        Initial values of the truth's own states, ``<input>_act`` and ``<input>_applied``
+        (default 0).
     hold : {"auto", "rk4"}
         The truth's hold: the closed form where one exists (module docstring), or RK4
         always (for comparisons: its kernel unrolls every RK4 step and compiles slowly).
@@ -666,6 +770,10 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
         (:func:`gust_components`). ``t`` is the loop's time (s), ``t_0 = 0``.
     measurement_bias : {model state: b}, optional
         The law samples ``y_j = x_j + b_j`` (state units), beside any measurement noise.
+    rate_limit : {input: r}, optional
+        Input rate limits ``r > 0`` (input units per second): the applied input ``w``
+        (the truth state ``<input>_applied``, initial value from ``initial``, default 0)
+        moves towards ``v = (1 + e) u + c`` at ``|w'| <= r``; a lag acts after it.
 
     Raises
     ------
@@ -692,7 +800,13 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
                              "plant, or give the lag-aware model as the plant)")
     lags = _pairs("lag", lag, inputs, positive=True)
     lags = tuple(sorted(lags, key=lambda p: inputs.index(p[0])))  # in input order
-    act = tuple(f"{u}{ACT_SUFFIX}" for u, _ in lags)
+    rates = _pairs("rate_limit", rate_limit, inputs, positive=True, unit="input units / s")
+    rates = tuple(sorted(rates, key=lambda p: inputs.index(p[0])))
+    act = (tuple(f"{u}{ACT_SUFFIX}" for u, _ in lags)
+           + tuple(f"{u}{RATE_SUFFIX}" for u, _ in rates))
+    clash = [a for a in act if a in states]
+    if clash:
+        raise ParameterError(f"rate_limit: the model already has the states {clash}")
     if hold not in ("auto", "rk4"):
         raise ParameterError(f"hold must be 'auto' or 'rk4', got {hold!r}")
     gains = _pairs("gain", gain, inputs, positive=False, above=-1.0)
@@ -711,7 +825,7 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
     return Perturbed(base, tuple(sorted(biases.items())), drags, lags,
                      initial=initials, rk4=hold == "rk4", gain=gains, input_bias=offsets,
                      parameters=params, waves=waves, gusts=gusts,
-                     measurement_bias=measured)
+                     measurement_bias=measured, rate_limit=rates)
 
 
 @dataclass(frozen=True)
