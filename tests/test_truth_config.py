@@ -118,10 +118,21 @@ def test_a_sweep_base_truth_survives_its_dump_and_reload():
     ({"disturbance": {"q": {"constant": 1.0}}}, r"truth.disturbance: unknown state 'q'"),
     ({"rate_limit": {"u1": 0.0}}, r"truth.rate_limit.u1: Input should be greater than 0"),
     ({"rate_limit": {"x1": 1.0}}, r"truth.rate_limit: unknown name 'x1'"),
-    ({"dead_time": 0.01}, r"truth.dead_time: Extra inputs are not permitted"),
+    ({"dead_time": 0.0}, r"truth.dead_time: Input should be greater than 0"),
+    ({"wind": 0.01}, r"truth.wind: Extra inputs are not permitted"),
 ])
 def test_a_bad_truth_table_is_refused_naming_the_field(truth, message):
     body = {"name": "x", "period": 0.03, "t_end": 0.3, "steady_state_from": 0.1,
             "truth": truth}
     with pytest.raises(ConfigError, match=message):
         check_scenario(parse_scenario(body))
+
+
+def test_a_scenario_dead_time_beyond_its_horizon_is_refused_before_the_loop():
+    """The scenario's checks do not know the horizon's use by the truth; simulate() refuses
+    it before any work, and the scenario runner names the scenario."""
+    body = {"name": "late", "period": 0.03, "t_end": 0.3, "steady_state_from": 0.1,
+            "truth": {"dead_time": 0.3}}
+    with pytest.raises(ConfigError, match=r"scenario 'late': truth: dead_time = 0.3 s is "
+                                          r"beyond the horizon t_end = 0.3 s"):
+        run_scenario(parse_scenario(body))

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import replace
 
 import independent
 import numpy as np
@@ -474,3 +475,100 @@ def test_the_c_engine_runs_a_rate_limit_under_timing_faults_with_the_numpy_bits(
             for e in ("numpy", "c")}
     np.testing.assert_array_equal(runs["numpy"].states, runs["c"].states)
     assert runs["c"].states[0, 4] == 2.0 and runs["c"].states[0, 5] == 0.0
+
+
+def _dead_time_oracle(d, n, field=None, x0=X0):
+    """The SD loop of :func:`_oracle_sd` on the unicycle acting on the input applied ``d``
+    earlier, by index: on ``[t_k, t_k+1)`` the input sent at ``t_j`` acts from ``t_j + d``;
+    before ``d``, 0. DOP853 on each piece (no line of states)."""
+    xs, us, u_prev = [np.asarray(x0, float)], [], np.zeros(2)
+    field = field or (lambda s, z, v: independent.unicycle(z, v))
+    for k in range(n):
+        dk = REF.derivatives(np.array([k * T, (k + 1) * T]))
+        y = xs[max(k - 1, 0)][:4]
+        x_hat = y if k == 0 else independent.rk4(y, u_prev, T)
+        u = independent.sd_control(x_hat, dk[0], dk[1], T, 14.0, 100.0)
+        us.append(u)
+        sent = [(-np.inf, np.zeros(2))] + [(j * T, us[j]) for j in range(k + 1)]
+        cuts = sorted({k * T, (k + 1) * T, *(t + d for t, _ in sent
+                                             if k * T < t + d < (k + 1) * T)})
+        x = xs[k]
+        for a, b in itertools.pairwise(cuts):
+            active = [v for t, v in sent if t + d <= a + 1e-15][-1]
+            x = solve_ivp(lambda s, z, v=active: field(s, z, v), (a, b), x,
+                          method="DOP853", rtol=1e-12, atol=1e-12).y[:, -1]
+        xs.append(x)
+        u_prev = u
+    return np.array(xs), np.array(us)
+
+
+@pytest.mark.parametrize("d", [0.01, 0.045])
+def test_a_dead_time_acts_on_the_input_sent_d_earlier(d):
+    """A dead time within a period (10 ms) and past one (45 ms: the input of two periods
+    back, then of one): the loop against the oracle's indexing. Each piece is the
+    unicycle's exact step (DOP853's 1e-12 amplified by the loop, as for the gain test)."""
+    truth = perturb(Unicycle(), dead_time=d)
+    ours = simulate(SD, REF, X0, T, N * T, truth=truth, engine="numpy")
+    xs, us = _dead_time_oracle(d, N)
+    np.testing.assert_allclose(ours.states[:, :4], xs, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(ours.inputs, us, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(ours.states[:, 4], np.arange(N + 1) * T, rtol=0, atol=1e-13)
+    nominal = simulate(SD, REF, X0, T, N * T, engine="numpy")
+    assert np.max(np.abs(nominal.states[:, :2] - ours.states[:, :2])) > 1e-2
+
+
+def test_a_dead_time_runs_on_c_under_timing_faults_with_the_numpy_bits():
+    """A dead time ahead of a gain error and an input bias (each piece the exact step),
+    under jitter, latency and lost samples (the hold called on partial intervals): the same
+    bits on both engines. (A dead time ahead of an RK4 hold, a sine or a drag, unrolls one
+    RK4 hold per line entry: its kernel takes minutes to compile.)"""
+    from sdtrack.engine.compiler import ToolchainError, find_cc
+    from sdtrack.run.timing import Timing
+
+    try:
+        find_cc()
+    except ToolchainError:
+        pytest.skip("no C compiler")
+    truth = perturb(Unicycle(), dead_time=0.02, gain={"u1": 0.05}, input_bias={"u2": 0.1})
+    timing = Timing(jitter=0.003, latency=0.01, sample_loss=0.1, seed=2)
+    law = CTHold(delay=1)
+    runs = {e: simulate(law, REF, X0, T, 1.2, truth=truth, engine=e, timing=timing)
+            for e in ("numpy", "c")}
+    np.testing.assert_array_equal(runs["numpy"].states, runs["c"].states)
+    assert np.isfinite(runs["c"].states).all()
+
+
+def test_a_dead_time_ahead_of_a_gain_error_and_a_lag():
+    """Composition: the delayed input, 10 % high on u1, drives a 10 ms lag (each piece the
+    lag-aware model's semi-analytic hold), against the oracle's indexing with the
+    hand-written lagged unicycle. Relative 1e-9 too: the paper's law does not take 45 ms and
+    a lag, and the actuator states grow large within 40 periods."""
+    d, tau = 0.045, 0.01
+    truth = perturb(Unicycle(), dead_time=d, lag=tau, gain={"u1": 0.1})
+    assert replace(truth, dead_time=None).lag_model is not None
+    ours = simulate(SD, REF, X0, T, N * T, truth=truth, engine="numpy")
+    xs, us = _dead_time_oracle(d, N, _unicycle(gain=(0.1, 0.0), lag=tau), np.r_[X0, 0.0, 0.0])
+    np.testing.assert_allclose(ours.states[:, :6], xs, rtol=1e-9, atol=1e-8)
+    np.testing.assert_allclose(ours.inputs, us, rtol=1e-9, atol=1e-6)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(dead_time=0.0), r"dead_time must be in \(0, 1e\+09\] \(seconds, and shorter than "
+                          r"the horizon\), got 0.0"),
+    (dict(dead_time=-0.01), r"dead_time must be in \(0"),
+    (dict(dead_time="1 ms"), r"dead_time must be a number, got '1 ms'"),
+])
+def test_bad_dead_times_name_the_parameter(kwargs, message):
+    with pytest.raises(ParameterError, match=message):
+        perturb(Unicycle(), **kwargs)
+
+
+def test_a_dead_time_beyond_the_horizon_or_the_line_is_refused_before_any_work():
+    with pytest.raises(ParameterError, match=r"dead_time = 0.3 s is beyond the horizon "
+                                             r"t_end = 0.3 s"):
+        simulate(SD, REF, X0, T, 0.3, truth=perturb(Unicycle(), dead_time=0.3))
+    # 64 entries at most, 3 spare: 61 periods of 30 ms = 1.83 s
+    with pytest.raises(ParameterError, match=r"at most 61 \(dead_time <= 1.83 s"):
+        simulate(SD, REF, X0, T, 3.0, truth=perturb(Unicycle(), dead_time=2.0))
+    with pytest.raises(ParameterError, match=r"a dead-time truth has no vector field"):
+        perturb(Unicycle(), dead_time=0.01).dynamics(np.zeros(4), np.zeros(2))

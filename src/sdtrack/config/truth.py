@@ -16,6 +16,7 @@ Example (``examples/truth_observer.toml`` has a biased one)::
                            # (the car: parameters = {wheelbase = 2.8})
     measurement_bias = {x4 = 0.01}   # the law samples y4 = x4 + 0.01, by model state
     rate_limit = {u1 = 1e4}    # the applied u1 (state u1_applied) moves at <= 1e4 m/s^3
+    dead_time = 0.045          # the vehicle acts on the input applied 45 ms earlier
 
     [truth.disturbance.x3]     # x3' += d(t), t the loop's time (s), the sum of:
     constant = 0.5
@@ -97,6 +98,8 @@ class TruthConfig(BaseModel):
         default_factory=dict, description="y_j = x_j + b_j, by model state name")
     rate_limit: dict[str, PerSecond] = Field(
         default_factory=dict, description="|w_i'| <= r_i (input units / s), by input name")
+    dead_time: Seconds | None = Field(
+        None, description="input dead time d (s), < t_end: the vehicle acts on u(t - d)")
 
     def build(self, model: Any):
         """The truth on ``model`` (raises :class:`~sdtrack.errors.ParameterError` naming an
@@ -112,6 +115,7 @@ class TruthConfig(BaseModel):
                            parameters=self.parameters or None,
                            disturbance=disturbance or None,
                            measurement_bias=self.measurement_bias or None,
-                           rate_limit=self.rate_limit or None)
+                           rate_limit=self.rate_limit or None,
+                           dead_time=self.dead_time)
         except ParameterError as err:
             raise ParameterError(f"truth.{err}") from None

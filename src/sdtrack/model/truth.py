@@ -88,6 +88,18 @@ a faster truth is refused, naming the time constant."""
 TIME_STATE = "t"
 """The truth state a time-varying disturbance appends: ``t' = 1`` from ``t(0) = 0``."""
 
+DEAD_TIME_SPARE = 3
+"""Entries of a dead time's input line beyond ``ceil(d / T)``: the inputs sent within the last
+``d`` (one per period, a few more when timing faults move the actuation instants)."""
+
+MAX_DEAD_ENTRIES = 64
+"""The longest input line a dead time may keep (each entry is one hold of the truth in the
+compiled loop): a dead time of at most ``MAX_DEAD_ENTRIES - DEAD_TIME_SPARE`` periods."""
+
+SENT_PREFIX = "sent"
+"""A dead time's line entry ``k`` (oldest first) is the states ``sent<k>.<input>`` and
+``sent<k>.t`` (the input sent and the time it was sent)."""
+
 MAX_GUST_COMPONENTS = 256
 """The most sinusoids a gust may sum (each is a ``sin`` in every RK4 stage of the hold)."""
 
@@ -215,14 +227,33 @@ class Perturbed:
     """Input rate limits ``r_i > 0`` by input name (input units per second), in input
     order: the applied input ``w_i`` (state ``<input>_applied``) moves towards ``v_i`` at
     ``|w_i'| <= r_i``."""
+    dead_time: float | None = None
+    """An input dead time ``d > 0`` (s): the vehicle acts on the input the loop applied
+    ``d`` earlier (before ``t = d``: on 0)."""
+    dead_entries: int = 0
+    """The length of the dead time's input line (set by :meth:`for_period`:
+    ``ceil(d / T) + DEAD_TIME_SPARE``)."""
 
     name = "perturbed"
 
     @property
     def state_names(self) -> tuple[str, ...]:
+        timed = bool(self.waves) or self.dead_time is not None
         return (tuple(self.base.state_names) + tuple(f"{u}{ACT_SUFFIX}" for u, _ in self.lag)
                 + tuple(f"{u}{RATE_SUFFIX}" for u, _ in self.rate_limit)
-                + ((TIME_STATE,) if self.waves else ()))
+                + ((TIME_STATE,) if timed else ()) + self._line_names())
+
+    def _line_names(self) -> tuple[str, ...]:
+        return tuple(f"{SENT_PREFIX}{k}.{name}" for k in range(self.dead_entries)
+                     for name in (*self.base.input_names, TIME_STATE))
+
+    def initial_values(self) -> dict[str, float]:
+        """The initial values of the truth's own states: ``initial``'s (default 0), and a
+        dead time's line all sent at ``-d`` (so ``0`` acts from ``t = 0``)."""
+        out = {f"{SENT_PREFIX}{k}.{TIME_STATE}": -float(self.dead_time)
+               for k in range(self.dead_entries)}
+        out.update(dict(self.initial))
+        return out
 
     @property
     def input_names(self) -> tuple[str, ...]:
@@ -246,7 +277,9 @@ class Perturbed:
             zip(self.lag, (self.base.input_labels[self.base.input_names.index(u)]
                            for u, _ in self.lag), strict=True)) + tuple(
             f"applied {self.base.input_labels[self.base.input_names.index(u)]}"
-            for u, _ in self.rate_limit) + (("time [s]",) if self.waves else ())
+            for u, _ in self.rate_limit) + (
+            ("time [s]",) if self.waves or self.dead_time is not None else ()) + tuple(
+            f"input line {n}" for n in self._line_names())
 
     @property
     def input_labels(self) -> tuple[str, ...]:
@@ -319,7 +352,12 @@ class Perturbed:
     def vector_field(self, xp: Any) -> Callable[[tuple, tuple], tuple]:
         """``x' = f(x) + G(x) a + b + d(t) - D x``, ``a' = (w - a) / tau``, ``w' = r
         sign(v - w)`` (``w = v`` without a rate limit), ``v = (1 + e) u + c`` and ``t' = 1``
-        (the module docstring), the model's ``vector_field(xp)`` inside."""
+        (the module docstring), the model's ``vector_field(xp)`` inside. A dead-time truth
+        has none (the input it acts on is its line's, pushed at each hold)."""
+        if self.dead_time is not None:
+            raise ParameterError("truth: a dead-time truth has no vector field of (x, u): "
+                                 "the input it acts on is the one its line holds; use its "
+                                 "hold")
         field_ = self._field(xp)
         limits = [xp.parameter(f"truth.rate_limit.{n}", v) for n, v in self.rate_limit]
         applied = self._applied(xp)
@@ -502,9 +540,57 @@ class Perturbed:
         ``hold_substeps`` classical RK4 steps of :meth:`vector_field` (the plants' own RK4
         hold, :meth:`~sdtrack.model.plants.base.FlatPlant.hold`); with a rate limit, RK4 on
         the segments between the instants the applied inputs reach their commands."""
+        if self.dead_time is not None:
+            return self._dead_time_hold(xp)
         if self.rate_limit:
             return self._rate_limited_hold(xp)
         return FlatPlant.hold(self, xp)
+
+    def _dead_time_hold(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple]:
+        """The hold of a dead time ``d``. The truth keeps a line of the last
+        ``dead_entries`` inputs the loop applied and the times they were applied (oldest
+        first). A hold from ``t`` with ``u`` pushes ``(u, t)`` when ``u`` differs from the
+        newest entry; entry ``k`` acts on ``[t_k + d, t_k+1 + d)`` (the oldest from ``t``),
+        and the interval ``[t, t + tau]`` is held by the truth without the dead time
+        (:meth:`hold` of it: exact where that is) on each entry's part of it, in order."""
+        if not self.dead_entries:
+            raise ParameterError("truth: a dead time needs the sample period to size its "
+                                 "input line (for_period(period), which simulate() calls)")
+        inner = replace(self, dead_time=None, dead_entries=0)
+        step = inner.hold(xp)
+        d = xp.parameter("truth.dead_time", self.dead_time)
+        n_in, p, K = inner.n_states, self.n_inputs, self.dead_entries
+        t_index = n_in - 1 if self.waves else n_in  # the inner truth's own time, or ours
+        line = t_index + 1
+
+        def lesser(a, b):
+            return xp.where(a < b, a, b)
+
+        def greater(a, b):
+            return xp.where(a < b, b, a)
+
+        def hold(x, u, tau):
+            t = x[t_index]
+            vals = [[x[line + k * (p + 1) + i] for i in range(p)] for k in range(K)]
+            sent = [x[line + k * (p + 1) + p] for k in range(K)]
+            change = xp.abs(u[0] - vals[-1][0])
+            for i in range(1, p):
+                change = change + xp.abs(u[i] - vals[-1][i])
+            moved = change > 0.0
+            vals = [[xp.where(moved, (vals[k + 1][i] if k < K - 1 else u[i]), vals[k][i])
+                     for i in range(p)] for k in range(K)]
+            sent = [xp.where(moved, (sent[k + 1] if k < K - 1 else t), sent[k])
+                    for k in range(K)]
+            end = t + tau
+            starts = [t] + [lesser(greater(sent[k] + d, t), end) for k in range(1, K)]
+            y = tuple(x[:n_in])
+            for k in range(K):
+                y = step(y, tuple(vals[k]), (starts[k + 1] if k < K - 1 else end) - starts[k])
+            y = (*y[:t_index], end) if not self.waves else (*y[:t_index], end,
+                                                           *y[t_index + 1:])
+            return (*y, *(c for k in range(K) for c in (*vals[k], sent[k])))
+
+        return xp.function(hold)
 
     def dynamics(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """The vector field on float64 arrays ``(..., n)``, ``(..., p)`` (for references)."""
@@ -542,6 +628,9 @@ class Perturbed:
         ones["waves"] = tuple((s, 1.0, 1.0, 1.0) for s, *_ in self.waves)
         ones["gusts"] = tuple((g[0], 1.0, 1.0, 1.0, 0, g[5]) for g in self.gusts)
         ones["measurement_bias"] = tuple((name, 1.0) for name, _ in self.measurement_bias)
+        if self.dead_time is not None:
+            values["truth.dead_time"] = self.dead_time
+            ones["dead_time"] = 1.0
         return replace(self, **ones), values
 
     def hold_step(self) -> Callable[[tuple, tuple, float], tuple]:
@@ -556,13 +645,32 @@ class Perturbed:
         return FlatPlant.intersample(self, x, u, taus)
 
     def for_period(self, period: float) -> Perturbed:
-        """This truth with the RK4 step of :func:`rk4_substeps` for ``period``."""
-        return replace(self, hold_substeps=rk4_substeps(self, period))
+        """This truth with the RK4 step of :func:`rk4_substeps` for ``period`` (and a dead
+        time's input line sized for it)."""
+        entries = 0
+        if self.dead_time is not None:
+            entries = math.ceil(self.dead_time / period) + DEAD_TIME_SPARE
+            if entries > MAX_DEAD_ENTRIES:
+                most = (MAX_DEAD_ENTRIES - DEAD_TIME_SPARE) * period
+                raise ParameterError(f"truth: dead_time = {self.dead_time:g} s is "
+                                     f"{self.dead_time / period:.4g} sample periods; at most "
+                                     f"{MAX_DEAD_ENTRIES - DEAD_TIME_SPARE} (dead_time <= "
+                                     f"{most:g} s at the period {period:g} s)")
+        return replace(self, hold_substeps=rk4_substeps(self, period), dead_entries=entries)
+
+    def check_horizon(self, horizon: float) -> None:
+        """Refuse a dead time not shorter than the horizon (no input would act)."""
+        if self.dead_time is not None and self.dead_time >= horizon:
+            raise ParameterError(f"truth: dead_time = {self.dead_time:g} s is beyond the "
+                                 f"horizon t_end = {horizon:g} s: no input would reach the "
+                                 "vehicle; give dead_time < t_end")
 
     def __repr__(self) -> str:
         kinds = ("parameters", "gain", "input_bias", "rate_limit", "bias", "drag", "lag",
                  "measurement_bias")
         parts = [f"{k}={dict(getattr(self, k))}" for k in kinds if getattr(self, k)]
+        if self.dead_time is not None:
+            parts.append(f"dead_time={self.dead_time!r}")
         sines = [w for w in self.waves if not self.gusts or w not in self._gust_waves()]
         if sines:
             parts.append(f"sines={list(sines)}")
@@ -734,7 +842,8 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
             parameters: Mapping[str, Any] | None = None,
             disturbance: Mapping[str, Mapping[str, Any]] | None = None,
             measurement_bias: Mapping[str, float] | None = None,
-            rate_limit: Mapping[str, float] | None = None) -> Perturbed:
+            rate_limit: Mapping[str, float] | None = None,
+            dead_time: float | None = None) -> Perturbed:
     """The truth ``model`` perturbed (see the module docstring); the perturbations compose.
 
     Parameters
@@ -774,6 +883,12 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
         Input rate limits ``r > 0`` (input units per second): the applied input ``w``
         (the truth state ``<input>_applied``, initial value from ``initial``, default 0)
         moves towards ``v = (1 + e) u + c`` at ``|w'| <= r``; a lag acts after it.
+    dead_time : float, optional
+        An input dead time (transport delay) ``d > 0`` s, shorter than the run's horizon:
+        the vehicle acts on the input the loop applied ``d`` earlier (on 0 before ``t =
+        d``), ahead of every other input perturbation. It appends the time state ``t`` and
+        a line of the last ``ceil(d / T) + 3`` inputs and their times (``sent<k>.<input>``,
+        ``sent<k>.t``) to the truth's states.
 
     Raises
     ------
@@ -817,6 +932,14 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
     if waves and TIME_STATE in states:
         raise ParameterError(f"disturbance: a time-varying disturbance appends the truth "
                              f"state {TIME_STATE!r}, which the model {states} already has")
+    if dead_time is not None:
+        dead_time = _number("dead_time", dead_time)
+        if not (math.isfinite(dead_time) and 0 < dead_time <= LARGEST):
+            raise ParameterError(f"dead_time must be in (0, {LARGEST:g}] (seconds, and "
+                                 f"shorter than the horizon), got {dead_time!r}")
+        if TIME_STATE in states:
+            raise ParameterError(f"dead_time: a dead time appends the truth state "
+                                 f"{TIME_STATE!r}, which the model {states} already has")
     for s, c in constants.items():
         biases[s] = biases.get(s, 0.0) + c
     measured = _pairs("measurement_bias", measurement_bias, states, positive=False)
@@ -825,7 +948,7 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
     return Perturbed(base, tuple(sorted(biases.items())), drags, lags,
                      initial=initials, rk4=hold == "rk4", gain=gains, input_bias=offsets,
                      parameters=params, waves=waves, gusts=gusts,
-                     measurement_bias=measured, rate_limit=rates)
+                     measurement_bias=measured, rate_limit=rates, dead_time=dead_time)
 
 
 @dataclass(frozen=True)
@@ -900,7 +1023,8 @@ class Truth:
         """The truth's initial state from the model's ``x0 (..., n)``: the measured states
         from ``x0``, the truth's own states from its ``initial`` values (default 0)."""
         x0 = np.asarray(x0, dtype=float)
-        own = dict(getattr(self.plant, "initial", ()))
+        values = getattr(self.plant, "initial_values", None)
+        own = values() if callable(values) else dict(getattr(self.plant, "initial", ()))
         out = np.zeros((*x0.shape[:-1], len(self.plant.state_names)))
         for j, name in enumerate(self.plant.state_names):
             out[..., j] = own.get(name, 0.0)
@@ -908,9 +1032,11 @@ class Truth:
         return out
 
 
-def as_truth(model: Any, truth: Any, period: float) -> Truth | None:
+def as_truth(model: Any, truth: Any, period: float, horizon: float | None = None
+             ) -> Truth | None:
     """``truth`` (a plant or a :class:`Truth`) checked against ``model`` and made ready
-    for ``period`` (the RK4 step of a :class:`Perturbed`); None for ``truth=None``."""
+    for ``period`` (the RK4 step of a :class:`Perturbed`, its dead time's line), and a dead
+    time against ``horizon`` (s) if given; None for ``truth=None``."""
     if truth is None:
         return None
     if not isinstance(truth, Truth):
@@ -924,6 +1050,8 @@ def as_truth(model: Any, truth: Any, period: float) -> Truth | None:
         raise ParameterError(f"truth: its inputs {list(plant.input_names)} must be the "
                              f"model's {list(model.input_names)}, in that order")
     if isinstance(plant, Perturbed):
+        if horizon is not None:
+            plant.check_horizon(horizon)
         truth = replace(truth, plant=plant.for_period(period))
     truth.indices(model)
     return truth
