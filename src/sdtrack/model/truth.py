@@ -47,9 +47,17 @@ period's hold within ``2e-8`` m of a tolerance-controlled reference with a 10 ms
 Such a hold unrolls every RK4 step into the compiled loop: a fast time constant (or a gust of
 many components) makes a long kernel that takes minutes to compile.
 
-Not here yet: an input dead time (a transport delay). It needs the hold to see more than
-``(x, u, tau)`` of one interval: the inputs of earlier periods and the instant within the
-interval where the applied one switches; see ``docs/robustness.md``.
+* ``dead_time``: the vehicle acts on the input the loop applied ``d`` seconds earlier (0
+  before ``t = d``), ahead of every other input perturbation. The loop's hold is
+  ``hold(x, u, tau)``, one interval with one input, so the truth keeps what the delay needs
+  as states: the time ``t`` and a line of the last ``ceil(d / T) + 3`` inputs the loop
+  applied and the times it applied them (``sent<k>.<input>``, ``sent<k>.t``, oldest
+  first). A hold from ``t`` with ``u`` pushes ``(u, t)`` when ``u`` differs from the newest
+  entry (the loop applies a new input at the start of a hold interval, under timing faults
+  too), then holds the truth without the dead time on each entry's part of the interval,
+  ``[t_k + d, t_k+1 + d)`` (exact where that hold is). The line outlasts ``d`` by three
+  entries: a loop whose input changes more often than that within ``d`` (timing faults that
+  crowd actuation instants) would act on a newer input than the dropped one.
 """
 
 from __future__ import annotations
