@@ -1,0 +1,38 @@
+"""The new truth perturbations through the ROS 2 nodes over real DDS (as
+``tests/test_ros_nodes.py``): the robot integrates the truth by its own hold and publishes
+the model's states measured from it, with the truth's measurement bias added."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+if os.environ.get("CI") != "true":
+    pytest.importorskip("rclpy", reason='the ROS 2 extra is not installed: pip install '
+                        '"sdtrack[ros]"')
+
+from test_ros_nodes import PAPER, _domain, _paper
+
+from sdtrack.config.scenario import digital_run
+from sdtrack.deploy.ros.demo import run_demo
+
+
+def test_a_biased_delayed_truth_over_dds_equals_simulate(request):
+    """The paper scenario on a truth with a gain error, a 20 ms dead time and a measurement
+    bias on the heading: the robot's states (the truth's) and the commands agree with
+    simulate()'s within 1e-10 (the bound of the lag truth over DDS; the heading's quaternion
+    round trip carries the bias like any other heading). Without the bias the loop differs
+    by far more (the bias reaches the law)."""
+    sc = _paper(**{"truth.gain": {"u1": 0.05}, "truth.dead_time": 0.02,
+                   "truth.measurement_bias": {"x4": 0.01}})
+    run = run_demo(sc, PAPER.parent, domain_id=_domain(request), timeout=120)
+    res = digital_run(sc, PAPER.parent).simulate()
+    assert run.result.states.shape == res.states.shape
+    dx = np.abs(run.result.states - res.states).max()
+    du = np.abs(run.result.inputs - res.inputs).max()
+    assert dx <= 1e-10 and du <= 1e-9, (dx, du)
+    unbiased = digital_run(_paper(**{"truth.gain": {"u1": 0.05}, "truth.dead_time": 0.02}),
+                           PAPER.parent).simulate()
+    assert np.abs(unbiased.states - res.states).max() > 1e-3
