@@ -572,3 +572,23 @@ def test_a_dead_time_beyond_the_horizon_or_the_line_is_refused_before_any_work()
         simulate(SD, REF, X0, T, 3.0, truth=perturb(Unicycle(), dead_time=2.0))
     with pytest.raises(ParameterError, match=r"a dead-time truth has no vector field"):
         perturb(Unicycle(), dead_time=0.01).dynamics(np.zeros(4), np.zeros(2))
+
+
+def test_sil_drives_a_delayed_gain_error_truth_bit_true():
+    """The generated C (fixed point, the paper's CT+Hold type table) in the one loop on a
+    truth with a 20 ms dead time, a gain error and an input bias: 0 LSB against the
+    simulation, and the truth's 17 states (4, the time, a line of 4 entries)."""
+    from sdtrack.deploy.sil import run_sil
+    from sdtrack.engine.compiler import ToolchainError, find_cc
+    from sdtrack.experiments.paper import paper_type_table
+    from sdtrack.fixed.fixed import FixedPoint
+
+    try:
+        find_cc()
+    except ToolchainError:
+        pytest.skip("no C compiler")
+    truth = perturb(Unicycle(), dead_time=0.02, gain={"u1": 0.05}, input_bias={"u2": 0.1})
+    res = run_sil(CTHold(delay=1), REF, X0, T, 1.2, plant=Unicycle(), truth=truth,
+                  arithmetic=FixedPoint(paper_type_table("cthold")))
+    assert res.bit_true
+    assert res.states_c.shape[-1] == 4 + 1 + 4 * 3
