@@ -32,7 +32,18 @@ dynamics (1), ``x' = f(x) + G(x) a``, with
 * ``rate_limit``: the applied input ``w_i`` (the truth state ``"<input>_applied"``) moves
   towards ``v_i`` at ``|w_i'| <= r_i`` (input units per second), ahead of a lag. Its hold
   splits each interval at the instants the ramps reach their commands and takes
-  ``hold_substeps`` RK4 steps on each segment, where the field is smooth.
+  ``hold_substeps`` RK4 steps on each segment, where the field is smooth;
+* ``dead_time``: the vehicle acts on the input the loop applied ``d`` seconds earlier (0
+  before ``t = d``), ahead of every other input perturbation. The loop's hold is
+  ``hold(x, u, tau)``, one interval with one input, so the truth keeps what the delay needs
+  as states: the time ``t`` and a line of the last ``ceil(d / T) + 3`` inputs the loop
+  applied and the times it applied them (``sent<k>.<input>``, ``sent<k>.t``, oldest
+  first). A hold from ``t`` with ``u`` pushes ``(u, t)`` when ``u`` differs from the newest
+  entry (the loop applies a new input at the start of a hold interval, under timing faults
+  too), then holds the truth without the dead time on each entry's part of the interval,
+  ``[t_k + d, t_k+1 + d)`` (exact where that hold is). The line outlasts ``d`` by three
+  entries: a loop whose input changes more often than that within ``d`` (timing faults that
+  crowd actuation instants) would drop an entry still due and act on the next one early.
 
 Its hold is exact where the model's is and the perturbation keeps it so (a gain error or an
 input bias: the model's exact step with ``v``; biases on states with ``x_a' = u``: with
@@ -46,18 +57,6 @@ period's hold within ``2e-8`` m of a tolerance-controlled reference with a 10 ms
 1 s drag at speeds of 20 m/s and actuator states of 100 m/s^2; ``tests/test_truth.py``).
 Such a hold unrolls every RK4 step into the compiled loop: a fast time constant (or a gust of
 many components) makes a long kernel that takes minutes to compile.
-
-* ``dead_time``: the vehicle acts on the input the loop applied ``d`` seconds earlier (0
-  before ``t = d``), ahead of every other input perturbation. The loop's hold is
-  ``hold(x, u, tau)``, one interval with one input, so the truth keeps what the delay needs
-  as states: the time ``t`` and a line of the last ``ceil(d / T) + 3`` inputs the loop
-  applied and the times it applied them (``sent<k>.<input>``, ``sent<k>.t``, oldest
-  first). A hold from ``t`` with ``u`` pushes ``(u, t)`` when ``u`` differs from the newest
-  entry (the loop applies a new input at the start of a hold interval, under timing faults
-  too), then holds the truth without the dead time on each entry's part of the interval,
-  ``[t_k + d, t_k+1 + d)`` (exact where that hold is). The line outlasts ``d`` by three
-  entries: a loop whose input changes more often than that within ``d`` (timing faults that
-  crowd actuation instants) would act on a newer input than the dropped one.
 """
 
 from __future__ import annotations
@@ -902,8 +901,10 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
     ------
     ParameterError
         Naming the parameter: an unknown state, input or field name, a non-finite value, a
-        drag or lag time constant that is not > 0, a gain error <= -1, a frequency that is not
-        > 0, a model without ``vector_field(xp)``.
+        drag or lag time constant, a rate limit or a dead time that is not > 0, a gain error
+        <= -1, a frequency that is not > 0, a model without ``vector_field(xp)``. (A dead
+        time not shorter than the horizon is refused by :func:`as_truth` with the horizon,
+        as ``simulate`` calls it.)
     """
 
     if not all(hasattr(model, a) for a in ("state_names", "input_names", "vector_field")):
