@@ -592,3 +592,17 @@ def test_sil_drives_a_delayed_gain_error_truth_bit_true():
                   arithmetic=FixedPoint(paper_type_table("cthold")))
     assert res.bit_true
     assert res.states_c.shape[-1] == 4 + 1 + 4 * 3
+
+
+def test_the_fixed_point_ranges_see_the_measurement_bias():
+    """record_ranges (the input of a type table's autoscale) records what the law samples:
+    the range of measurement.x1 and .x4 is that of the loop's sampled states plus the bias
+    (the same float sums: equal)."""
+    from sdtrack.run.simulate import record_ranges
+
+    truth = perturb(Unicycle(), measurement_bias={"x1": 0.5, "x4": 0.01})
+    ranges = record_ranges(SD, REF, X0, T, 0.9, truth=truth)
+    states = simulate(SD, REF, X0, T, 0.9, truth=truth, engine="numpy").states[:-1]
+    for j, (name, b) in enumerate((("x1", 0.5), ("x4", 0.01))):
+        col = states[:, 0 if j == 0 else 3] + b
+        assert ranges[f"measurement.{name}"] == (col.min(), col.max())
