@@ -903,8 +903,8 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
         Naming the parameter: an unknown state, input or field name, a non-finite value, a
         drag or lag time constant, a rate limit or a dead time that is not > 0, a gain error
         <= -1, a frequency that is not > 0, a model without ``vector_field(xp)``. (A dead
-        time not shorter than the horizon is refused by :func:`as_truth` with the horizon,
-        as ``simulate`` calls it.)
+        time not shorter than the horizon is refused by :meth:`Truth.check_horizon`, which
+        ``simulate`` calls.)
     """
 
     if not all(hasattr(model, a) for a in ("state_names", "input_names", "vector_field")):
@@ -1009,6 +1009,13 @@ class Truth:
             out.append(names.index(t))
         return tuple(out)
 
+    def check_horizon(self, horizon: float) -> None:
+        """Refuse a truth the run's horizon (s) cannot hold: a dead time not shorter than it
+        (:meth:`Perturbed.check_horizon`)."""
+        check = getattr(self.plant, "check_horizon", None)
+        if callable(check):
+            check(horizon)
+
     def measurement_offset(self, model: Any) -> np.ndarray | None:
         """The measurement bias ``b`` of ``y = M x + b`` in ``model``'s state order (the
         plant's ``measurement_bias``), or None when it has none."""
@@ -1041,11 +1048,10 @@ class Truth:
         return out
 
 
-def as_truth(model: Any, truth: Any, period: float, horizon: float | None = None
-             ) -> Truth | None:
+def as_truth(model: Any, truth: Any, period: float) -> Truth | None:
     """``truth`` (a plant or a :class:`Truth`) checked against ``model`` and made ready
-    for ``period`` (the RK4 step of a :class:`Perturbed`, its dead time's line), and a dead
-    time against ``horizon`` (s) if given; None for ``truth=None``."""
+    for ``period`` (the RK4 step of a :class:`Perturbed`, its dead time's line); None for
+    ``truth=None``. (:meth:`Truth.check_horizon` checks it against the run's horizon.)"""
     if truth is None:
         return None
     if not isinstance(truth, Truth):
@@ -1059,8 +1065,6 @@ def as_truth(model: Any, truth: Any, period: float, horizon: float | None = None
         raise ParameterError(f"truth: its inputs {list(plant.input_names)} must be the "
                              f"model's {list(model.input_names)}, in that order")
     if isinstance(plant, Perturbed):
-        if horizon is not None:
-            plant.check_horizon(horizon)
         truth = replace(truth, plant=plant.for_period(period))
     truth.indices(model)
     return truth

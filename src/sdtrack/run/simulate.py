@@ -313,10 +313,11 @@ def simulate(
                              "law's input was applied for T on a fresh sample, so a lost "
                              "sample or message, an overrun or jitter reads as a disturbance; "
                              "give timing=None or observer=None")
-    truth = as_truth(plant, truth, period, n_steps * period)
+    truth = as_truth(plant, truth, period)
     loop_plant = plant if truth is None else truth.plant  # what the loop integrates
     if truth is not None:
         x0 = truth.initial_state(plant, x0)
+        truth.check_horizon(n_steps * period)  # a dead time shorter than t_end
     n_x = loop_plant.n_states
     check_run_size(int(np.prod(batch)), n_steps, n_x, plant.n_inputs,
                    what="simulate()", keep_trajectories=not metrics_only,
@@ -586,8 +587,9 @@ def record_ranges(
     n_loops = int(np.prod(batch))
     if truth is not None:
         _check_features(controller, None, None, "trajectories", truth)
-        truth = as_truth(plant, truth, period, n_steps * period)
+        truth = as_truth(plant, truth, period)
         x0 = truth.initial_state(plant, x0)
+        truth.check_horizon(n_steps * period)
     n_x = x0.shape[-1]
     states = np.empty((n_loops, n_steps + 1, n_x))
     states[:, 0] = x0.reshape(n_loops, n_x)
