@@ -10,7 +10,7 @@ import tomllib
 import numpy as np
 import pytest
 
-from sdtrack.config.scenario import check_scenario, parse_scenario, run_scenario, scenario_truth
+from sdtrack.config.scenario import check_scenario, digital_run, parse_scenario, run_scenario
 from sdtrack.config.truth import TruthConfig
 from sdtrack.errors import ConfigError
 from sdtrack.laws import EstimatorPredictor
@@ -65,7 +65,7 @@ def test_a_scenario_truth_table_is_the_truth_perturb_builds_and_the_loop_runs():
     disturbance folded into the bias: x3' = u1 + 0.75 + gust), and run_scenario's states
     are simulate(truth=...)'s, bit for bit."""
     sc = parse_scenario(tomllib.loads(SCENARIO))
-    truth = scenario_truth(sc, Unicycle())
+    truth = digital_run(sc).truth
     mine = perturb(Unicycle(), **EXPECTED)
     assert truth == mine
     assert truth.bias == (("x3", 0.75),)
