@@ -201,6 +201,18 @@ class Perturbed:
         See the module docstring; ``lag`` by input name, the others by state name.
     hold_substeps : int
         RK4 steps per hold interval when the hold is not exact (:func:`rk4_substeps`).
+    gain, input_bias, rate_limit : tuple of (input, float)
+        ``e_i``, ``c_i`` and ``r_i`` of the module docstring, by input name.
+    parameters : tuple of (field, value)
+        The model's dataclass fields ``base`` has changed (for the record).
+    waves, gusts : tuple
+        The sinusoidal disturbances (:data:`Wave`, the gusts' components included) and the
+        gusts as given.
+    measurement_bias : tuple of (model state, float)
+        ``b_j`` of ``y = M x + b``.
+    dead_time : float or None
+        The input dead time (s); ``dead_entries`` its line's length, set by
+        :meth:`for_period`.
     """
 
     base: Any
