@@ -330,6 +330,7 @@ def simulate(
     loop_plant = plant if truth is None else truth.plant  # what the loop integrates
     if truth is not None:
         x0 = truth.initial_state(plant, x0)
+        truth.check_horizon(n_steps * period)  # a dead time shorter than t_end
     n_x = loop_plant.n_states
     check_run_size(int(np.prod(batch)), n_steps, n_x, plant.n_inputs,
                    what="simulate()", keep_trajectories=not metrics_only,
@@ -347,6 +348,8 @@ def simulate(
     inputs = np.empty((n_loops, 1 if ring else n_steps, plant.n_inputs))
     noise, limits = _disturbances(plant, batch, n_steps, measurement_noise, noise_std, seed,
                                   input_limits)
+    if truth is not None:  # a measurement bias: y = M x + b + noise
+        noise = truth.sampled(plant, noise, n_loops, n_steps)
     overflow_counts: dict[str, np.ndarray] = {}
     status = LoopStatus(n_loops)
     events = status.events
@@ -599,14 +602,17 @@ def record_ranges(
         _check_features(controller, None, None, "trajectories", truth)
         truth = as_truth(plant, truth, period)
         x0 = truth.initial_state(plant, x0)
+        truth.check_horizon(n_steps * period)
     n_x = x0.shape[-1]
     states = np.empty((n_loops, n_steps + 1, n_x))
     states[:, 0] = x0.reshape(n_loops, n_x)
     inputs = np.empty((n_loops, n_steps, plant.n_inputs))
     table = _timing_table(timing, controller, period, n_steps, n_loops)
     ref = reference_grid(refs, np.arange(n_steps + 1) * period)
+    noise = None if truth is None else truth.sampled(plant, None, n_loops, n_steps)
     ranges = engine_run.record_ranges(controller, plant, states, inputs, ref,
-                                      controller.params(period), batch, period, table, truth)
+                                      controller.params(period), batch, period, table, truth,
+                                      noise)  # a truth's measurement bias
     needed = trace_loop(controller, plant, fixed=True).signals
     missing = [s for s in needed if s not in ranges]
     if missing:
