@@ -89,7 +89,8 @@ def test_a_sweep_axis_into_the_law_options_reaches_the_law(tmp_path):
     ({"kind": "predictive", "timestamps": True}, r"controller.timestamps: Extra inputs"),
     ({"integral": 1.0}, r"controller.integral: Input should be less than 0"),
     ({"anti_windup": False}, r"controller.anti_windup needs controller.integral"),
-    ({"kind": "nope"}, r"controller: Input tag 'nope' found using 'kind' does not match"),
+    ({"kind": "nope"}, r"controller.kind: Input should be 'sd', 'cthold', 'ct', 'predictive' "
+                         r"or 'sd_steer'"),
 ])
 def test_an_option_the_law_kind_does_not_have_is_refused(controller, match):
     with pytest.raises(ConfigError, match=match):
@@ -102,3 +103,23 @@ def test_k1_on_a_plant_of_another_flat_order_is_refused():
         run_scenario(parse_scenario({"name": "car", "plant": "car", "period": 0.05,
                                      "t_end": 1.0, "steady_state_from": 0.5,
                                      "controller": {"k1": 20.0}}))
+
+
+def test_the_lag_aware_observer_example_meets_issue_21s_target():
+    """examples/lag_aware_observer.toml: lag 10 ms and a turn-rate bias of 0.5 rad/s, the
+    lag-aware SD law with the observer <= 0.15 m for t >= 2 s (issue 21; 0.090 m measured,
+    the lag-only error), and 1.02 m without the observer."""
+    from pathlib import Path
+
+    from sdtrack.config.scenario import load_scenario
+
+    path = Path(__file__).parents[1] / "examples" / "lag_aware_observer.toml"
+    sc = load_scenario(path)
+    err = float(run_scenario(sc, path.parent).metrics()["max_error_after_2s_m"])
+    assert err <= 0.15 and abs(err - 0.090) < 0.0005
+    data = sc.model_dump(exclude_none=True)
+    data["controller"].pop("observer")
+    data["controller"].pop("observer_gain")
+    alone = float(run_scenario(parse_scenario(data), path.parent).metrics()[
+        "max_error_after_2s_m"])
+    assert abs(alone - 1.024) < 0.005

@@ -136,7 +136,7 @@ GOOD = {"period": 0.03, "t_end": 3.99, "initial_error": [10, 2]}
         ({"plant": "curvature_unicycle", "controller": {"nodes": "8"}},
          r"controller\.nodes.*must be an integer in \[2, 200\]"),
         ({"plant": "curvature_unicycle", "controller": {"kind": "cthold", "nodes": 8}},
-         r"controller\.nodes applies to the sd law of the general method"),
+         r"controller\.nodes: Extra inputs are not permitted"),
         ({"controller": {"nodes": 8}}, r"plants other than the unicycle"),
     ],
 )

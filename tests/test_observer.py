@@ -152,7 +152,8 @@ def test_a_scenario_names_the_observer_and_refuses_it_where_it_does_not_apply():
     sc = parse_scenario({**body, "controller": {"observer": "ramp", "observer_gain": [1.0, 0.5]}})
     law = sc.build_law(Unicycle())
     assert law.observer.model == "ramp" and law.observer.gain == (1.0, 0.5)
-    with pytest.raises(ConfigError, match=r"controller\.observer applies to the sd law"):
+    with pytest.raises(ConfigError, match=r"controller\.observer: Extra inputs are not "
+                                          r"permitted"):
         parse_scenario({**body, "controller": {"kind": "cthold", "observer": "constant"}})
     with pytest.raises(ConfigError, match="observer_gain"):
         parse_scenario({**body, "controller": {"observer": "constant", "observer_gain": 2.0}})

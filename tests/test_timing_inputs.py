@@ -162,11 +162,11 @@ def test_scenario_timing_applies_to_digital_laws_only():
     with pytest.raises(ConfigError, match=r"controller 'ct' .* does not support timing faults"):
         parse_scenario({**_toml(SCENARIO), "controller": {"kind": "ct"},
                         "timing": {"jitter": 0.001}})
-    with pytest.raises(ConfigError, match=r"controller.timestamps applies to the sd law, not "
-                                          r"to 'cthold'"):
+    with pytest.raises(ConfigError, match=r"controller.timestamps: Extra inputs are not "
+                                          r"permitted"):
         parse_scenario({**_toml(SCENARIO), "controller": {"kind": "cthold", "timestamps": True}})
-    with pytest.raises(ConfigError, match=r"controller.lost_samples applies to the sd and "
-                                          r"predictive laws, not to 'cthold'"):
+    with pytest.raises(ConfigError, match=r"controller.lost_samples: Extra inputs are not "
+                                          r"permitted"):
         parse_scenario({**_toml(SCENARIO), "controller": {"kind": "cthold",
                                                           "lost_samples": "predict"}})
 

@@ -186,7 +186,7 @@ class SDOptions(_Gains, _Estimated):
         "estimate (default: predict with timestamps, else stale)")
     observer: Literal["constant", "ramp"] | None = Field(
         None, description="the causal input-disturbance observer (sdtrack.laws.observer), "
-        "on the unicycle")
+        "on plants whose disturbance it can measure (the capability input_disturbance)")
     observer_gain: ObserverGain | list[ObserverGain] = Field(
         1.0, description="the observer's gain in (0, 1], one or one per input")
     integral: Annotated[float, Field(strict=True, lt=0, ge=-LARGEST,
@@ -228,12 +228,10 @@ class SDOptions(_Gains, _Estimated):
             return EstimatorPredictor(k1, k2, self.estimator, self.timestamps,
                                       self.lost_samples, self.observer, self.observer_gain,
                                       **integral)
-        if self.observer is not None:
-            raise ParameterError(f"controller.observer applies to the sd law on the unicycle, "
-                                 f"not to the general law on {plant.name!r}")
         return FlatEstimatorPredictor(gains=self.chain(plant, k1, k2), estimator=self.estimator,
                                       nodes=self.nodes, timestamps=self.timestamps,
-                                      lost_samples=self.lost_samples, **integral)
+                                      lost_samples=self.lost_samples, observer=self.observer,
+                                      observer_gain=self.observer_gain, **integral)
 
 
 class CTHoldOptions(_Gains):
@@ -321,6 +319,26 @@ class SteerOptions(_Gains, _Estimated):
 LAW_OPTIONS: dict[str, type[Model]] = {"sd": SDOptions, "cthold": CTHoldOptions, "ct": CTOptions,
                "predictive": PredictiveOptions, "sd_steer": SteerOptions}
 """The options model of each law kind (a case's ``[controller]`` by its ``kind``)."""
+
+
+def error_lines(err: Any) -> list[tuple[str, str]]:
+    """``(location, message)`` of each error of a pydantic ``ValidationError`` in a case's
+    names: a law option at ``controller.<option>`` (without the kind's tag), an unknown
+    kind at ``controller.kind``."""
+    out = []
+    for e in err.errors():
+        parts = [str(p) for p in e["loc"]]
+        msg = e["msg"].removeprefix("Value error, ")
+        for i in range(len(parts) - 1):  # the law kind's tag: controller.sd.k1 is controller.k1
+            if parts[i] == "controller" and parts[i + 1] in LAW_OPTIONS:
+                del parts[i + 1]
+                break
+        if e["type"] == "union_tag_invalid" and parts and parts[-1] == "controller":
+            parts.append("kind")
+            kinds = [repr(k) for k in LAW_OPTIONS]
+            msg = f"Input should be {', '.join(kinds[:-1])} or {kinds[-1]}"
+        out.append((".".join(parts), msg))
+    return out
 
 
 def _default_kind(v: Any) -> Any:
@@ -433,9 +451,6 @@ class Case(Model):
                     raise ValueError(
                         "controller.observer with [timing]: the observer assumes the law's "
                         "input was applied for T on a fresh sample; remove one of them")
-                if self.plant != "unicycle":
-                    raise ValueError("controller.observer applies to the sd law on the "
-                                     f"unicycle (plant = 'unicycle'), not to {self.plant!r}")
             elif c.observer_gain != 1.0:
                 raise ValueError("controller.observer_gain needs controller.observer "
                                  "('constant' or 'ramp')")
@@ -569,7 +584,11 @@ def check_built(case: Case, base_dir: str | Path, t_end: float) -> tuple[Any, An
         from sdtrack.laws.predictive import check_speed_bound
 
         check_speed_bound(ref, case.limits.v_min, t_end)
-    case.build_truth(plant)
+    truth = case.build_truth(plant)
+    if truth is not None:
+        from sdtrack.model.truth import as_truth
+
+        as_truth(plant, truth, case.period).check_horizon(t_end)  # a dead time < t_end
     return plant, ref
 
 

@@ -79,17 +79,11 @@ class Scenario(Case):
 
 def _format_validation(err: ValidationError, source: str) -> str:
     lines = [f"{source}: invalid scenario"]
-    from sdtrack.config.case import LAW_OPTIONS
+    from sdtrack.config.case import error_lines
 
-    for e in err.errors():
-        parts = [str(p) for p in e["loc"]]
-        for i in range(len(parts) - 1):  # the law kind's tag: controller.sd.k1 is controller.k1
-            if parts[i] == "controller" and parts[i + 1] in LAW_OPTIONS:
-                del parts[i + 1]
-                break
-        loc = ".".join(parts) or "(top level)"
+    for e, (loc, msg) in zip(err.errors(), error_lines(err), strict=True):
+        loc = loc or "(top level)"
         got = e.get("input")
-        msg = e["msg"].removeprefix("Value error, ")
         got_s = "" if isinstance(got, dict) or repr(got) in msg else f" (got {got!r})"
         lines.append(f"  {loc}: {msg}{got_s}")
     return "\n".join(lines)

@@ -79,6 +79,7 @@ from sdtrack.config.case import (
     LAW_OPTIONS,
     Case,
     LimitsConfig,
+    error_lines,
 )
 from sdtrack.config.scenario import _format_validation
 from sdtrack.config.timing import TimingConfig
@@ -122,6 +123,8 @@ MAX_JOINT_LAW_POINTS = 10_000
 MAX_JOINT_REFERENCE_POINTS = 10_000
 """Combinations of the grid values that act together (``reference.*``; ``period`` with
 ``timing.*``) a sweep may have: each is validated before it starts."""
+LAW_KINDS = ("sd", "sd_ts", "cthold", "predictive", "sd_steer")
+"""The law kinds of a sweep's ``controller`` (``sd_ts``: the SD law with timestamps)."""
 SWEEP_DEFAULTS = {"period": 0.03, "initial_error": (10.0, 2.0)}
 """A sweep's base case where it gives none (the paper's; fixed point: a 16-bit table)."""
 
@@ -200,20 +203,27 @@ def _legacy_base(data: Any) -> Any:
     case: dict[str, Any] = {k: v for k, v in data.items()
                             if k not in ALIASES and k not in ("controller", "input_limit")}
     controller = data.get("controller", {})
-    if isinstance(controller, str):
+    if isinstance(controller, str) and controller not in LAW_KINDS:
+        raise ValueError(f"controller must be one of {', '.join(map(repr, LAW_KINDS))}, got "
+                         f"{controller!r}")
+    if not isinstance(controller, str | dict):
+        case["controller"] = controller  # (refused as the case's controller table)
+    elif isinstance(controller, str):
         case["controller"] = {"kind": "sd" if controller in ("sd", "sd_ts") else controller}
         if controller == "sd_ts":
             case["controller"]["timestamps"] = True
     else:
         case["controller"] = dict(controller)
     for short, path in ALIASES.items():
-        if short in data:
-            table, field = path.split(".")
+        table, field = path.split(".")
+        if short in data and isinstance(case.get(table) or {}, dict):
             case[table] = {**(case.get(table) or {}), field: data[short]}
     if data.get("input_limit") is not None:
         pair = data["input_limit"]
         if not isinstance(pair, list | tuple) or len(pair) != 2:
             raise ValueError(f"input_limit must be a pair [u1, u2] of limits > 0, got {pair!r}")
+        if not isinstance(case.get("limits") or {}, dict):
+            raise ValueError("give input_limit or a [limits] table, not both")
         case["limits"] = {**(case.get("limits") or {}), "u1": pair[0], "u2": pair[1]}
     for k, v in SWEEP_DEFAULTS.items():
         case.setdefault(k, v)
@@ -414,6 +424,8 @@ class SweepSpec(_Model):
         grid = data.get("grid") if isinstance(data.get("grid"), dict) else {}
         kinds = grid.get("controller")
         base = _legacy_base(data.get("base", {}))
+        if not isinstance(base["controller"], dict):
+            return {**data, "base": base}  # (refused as the case's controller table)
         own = LAW_OPTIONS.get(base["controller"].get("kind", "sd"))
         if not isinstance(kinds, list) or own is None:
             return {**data, "base": base}
@@ -443,6 +455,12 @@ class SweepSpec(_Model):
         paths: dict[str, str] = {}
         for axis, values in g.items():
             check_axis(axis)
+            if axis == "controller" and isinstance(values, list):
+                bad = [v for v in values if v not in LAW_KINDS]
+                if bad:
+                    raise ValueError(f"controller: Input should be "
+                                     f"{', '.join(map(repr, LAW_KINDS[:-1]))} or "
+                                     f"{LAW_KINDS[-1]!r}, got {bad[0]!r}")
             path = ALIASES.get(axis, axis)
             if path in paths:
                 raise ValueError(f"grid axes {paths[path]!r} and {axis!r} both set {path}; "
@@ -615,8 +633,7 @@ class SweepSpec(_Model):
         try:
             base = self.case_base(point)
         except ValidationError as err:
-            return "; ".join((f"{'.'.join(map(str, e['loc']))}: " if e["loc"] else "")
-                             + e["msg"].removeprefix("Value error, ") for e in err.errors())
+            return "; ".join((f"{loc}: " if loc else "") + msg for loc, msg in error_lines(err))
         if base.truth is not None:
             try:
                 self.case_truth(point)
