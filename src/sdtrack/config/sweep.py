@@ -104,10 +104,16 @@ GRID_AXES = ("controller", "input_limit", *ALIASES, *CASE_AXES)
 ``controller`` is the law kind (``sd_ts``: the SD law with timestamps), ``input_limit`` the
 pair ``(u1, u2)`` of ``[limits]``."""
 RANDOM_AXES = ("initial_error", "k1", "k2", "noise_std")
-TRUTH_KINDS = ("bias", "drag", "lag")
-"""The truth's parameters a sweep axis may reach: ``truth.lag`` (every input),
-``truth.lag.<input>``, ``truth.bias.<state>``, ``truth.drag.<state>``
-(:class:`sdtrack.config.truth.TruthConfig`)."""
+TRUTH_KINDS = ("bias", "drag", "lag", "gain", "input_bias", "parameters", "measurement_bias",
+               "rate_limit", "dead_time")
+"""The truth's parameters a sweep axis may reach (:class:`sdtrack.config.truth.TruthConfig`):
+``truth.<kind>.<name>`` (a state's ``bias``, ``drag`` or ``measurement_bias``, an input's
+``lag``, ``gain``, ``input_bias`` or ``rate_limit``, a plant field of ``parameters``),
+``truth.lag`` (every input) and ``truth.dead_time``."""
+TRUTH_SCALARS = ("lag", "dead_time")
+"""The truth's kinds an axis may set as one value (``truth.lag``: every input)."""
+TRUTH_POSITIVE = ("drag", "lag", "rate_limit", "dead_time")
+"""The truth's kinds whose values must be > 0 (time constants, rates, a delay)."""
 DRAW_BLOCK = 1024
 """Samples per random-number block (see the module docstring)."""
 DRAW_SCHEME = f"blocks-{DRAW_BLOCK}"
@@ -247,11 +253,13 @@ def truth_axis(axis: str) -> tuple[str, str | None]:
         Naming the axis and the allowed forms, for an unknown kind.
     """
     parts = axis.split(".")
-    if (len(parts) == 2 and parts[1] == "lag") or (len(parts) == 3 and parts[1] in TRUTH_KINDS
-                                                   and parts[2]):
+    if (len(parts) == 2 and parts[1] in TRUTH_SCALARS) or (
+            len(parts) == 3 and parts[1] in TRUTH_KINDS and parts[1] != "dead_time"
+            and parts[2]):
         return parts[1], parts[2] if len(parts) == 3 else None
-    raise ValueError(f"unknown truth axis {axis!r}; allowed: truth.lag, truth.lag.<input>, "
-                     "truth.bias.<state>, truth.drag.<state>")
+    raise ValueError(f"unknown truth axis {axis!r}; allowed: truth.lag, truth.dead_time and "
+                     "truth.<kind>.<name> of the kinds "
+                     f"{[k for k in TRUTH_KINDS if k != 'dead_time']}")
 
 
 def apply_truth(truth: dict[str, Any], axis: str, value: Any,
@@ -262,7 +270,7 @@ def apply_truth(truth: dict[str, Any], axis: str, value: Any,
     kind, name = truth_axis(axis)
     out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in truth.items()}
     if name is None:
-        out["lag"] = value
+        out[kind] = value
     elif kind == "lag":
         lag = out.get("lag")
         lag = ({} if lag is None else dict(lag) if isinstance(lag, dict)
@@ -356,11 +364,16 @@ class RandomAxes(_Model):
             if any(np.ndim(getattr(d, b)) != 0 for b in ("low", "high", "mean")
                    if getattr(d, b) is not None):
                 raise ValueError(f"{axis}: low, high and mean must be numbers (a scalar axis)")
-            if kind != "bias" and d.distribution != "uniform":
+            if kind in TRUTH_POSITIVE and d.distribution != "uniform":
                 raise ValueError(f"{axis}: a time constant must be > 0 s, and a "
                                  f"{d.distribution!r} distribution can draw values <= 0; use "
                                  "distribution = 'uniform' with low > 0")
-            if kind != "bias" and not d.low > 0:
+            if kind in ("gain", "parameters") and d.distribution != "uniform":
+                raise ValueError(f"{axis}: its values are bounded (a gain error > -1, a plant "
+                                 f"parameter in its range), and a {d.distribution!r} "
+                                 "distribution can draw any value; use distribution = "
+                                 "'uniform' within the range")
+            if kind in TRUTH_POSITIVE and not d.low > 0:
                 raise ValueError(f"{axis}: a time constant must be > 0 s; uniform needs "
                                  f"low > 0, got low = {d.low}")
         if self.initial_error is not None and self.initial_error.distribution != "disk" and any(
@@ -549,6 +562,14 @@ class SweepSpec(_Model):
         if "truth.lag" in axes and any(a.startswith("truth.lag.") for a in axes):
             raise ValueError("truth.lag (every input) and truth.lag.<input> axes would "
                              "replace each other's values; keep one kind")
+        from sdtrack.errors import SdtrackError
+
+        for axis, d in self.random.truth.items():  # the ends of its range build a truth
+            for end in ((d.low, d.high) if d.distribution == "uniform" else (d.mean,)):
+                try:
+                    self.case_truth({}, {axis: end})
+                except SdtrackError as err:
+                    raise ValueError(f"random axis {axis} at {end:g}: {err}") from None
         taus = self._time_constants()
         if taus:
             from sdtrack.model.truth import MAX_SUBSTEPS, RK4_STEPS_PER_TAU
@@ -581,10 +602,10 @@ class SweepSpec(_Model):
                         else {f"lag.{k}": v for k, v in lag.items()})}
             taus += [(float(v), f"base.truth.{k}") for k, v in given.items()]
         for axis, values in self.grid.items():
-            if axis.startswith("truth.") and truth_axis(axis)[0] != "bias":
+            if axis.startswith("truth.") and truth_axis(axis)[0] in ("drag", "lag"):
                 taus += [(float(v), f"grid axis {axis}") for v in values]
         for axis, d in self.random.truth.items():
-            if truth_axis(axis)[0] != "bias":
+            if truth_axis(axis)[0] in ("drag", "lag"):
                 taus.append((float(d.low), f"random axis {axis} (low)"))
         return taus
 
