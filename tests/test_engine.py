@@ -475,6 +475,57 @@ def test_reference_engines_libm_twins_agree_bit_for_bit(rng):
                                   nb["atan2"](a.reshape(4, -1), 1.0))
 
 
+def test_one_value_libm_path_gives_the_c_loops_bits(rng):
+    """One value (a float, or an array of shape () or (1,), as a batch of one loop passes)
+    goes through Python's math module, not the C loop over arrays: the same bits and the same
+    types on 20 000 random arguments of every magnitude, random bit patterns (subnormals,
+    infinities, NaNs of any sign and payload) and the edge cases, and on atan2 of every pair
+    of edge cases (signed zeros, infinities and NaNs of either argument)."""
+    from sdtrack.engine import c_libm
+    from sdtrack.engine.c_build import available
+
+    if not available():
+        pytest.skip("no C compiler")
+    short, arrays = c_libm.functions(), c_libm.functions(short=False)
+    for name in ("sin", "cos", "atan2"):  # the load-time check chose the one-value path
+        assert short[name].__qualname__ != arrays[name].__qualname__
+    mags = np.exp(rng.uniform(-745.0, 709.0, 4000)) * rng.choice((-1.0, 1.0), 4000)
+    patterns = rng.integers(0, 2**64, 4000, dtype=np.uint64).view(np.float64)
+    a = np.concatenate([c_libm.probe_values(), rng.normal(size=4000),
+                        rng.normal(scale=1e3, size=4000), rng.normal(scale=1e15, size=4000),
+                        mags, patterns])
+
+    def bits(v):
+        return np.asarray(v, dtype=np.float64).view(np.int64)
+
+    def check(name, *args):
+        want = arrays[name](*args)
+        got = [short[name](*(x[i:i + 1] for x in args)) for i in range(want.size)]
+        assert all(type(g) is np.ndarray and g.shape == (1,) for g in got)
+        np.testing.assert_array_equal(bits(np.concatenate(got)), bits(want))
+        for form in (float, np.float64, np.asarray):
+            got = [short[name](*(form(x[i]) for x in args)) for i in range(want.size)]
+            assert all(type(g) is np.float64 for g in got)
+            np.testing.assert_array_equal(bits(got), bits(want))
+        for vector in range(len(args) if len(args) > 1 else 0):  # one of shape (1,), floats
+            mixed = [short[name](*(x[i:i + 1] if j == vector else float(x[i])
+                                   for j, x in enumerate(args))) for i in range(want.size)]
+            np.testing.assert_array_equal(bits(np.concatenate(mixed)), bits(want))
+
+    check("sin", a)
+    check("cos", a)
+    check("atan2", a, rng.permutation(a))
+    edges = c_libm.probe_values(size=0)
+    y, x = (v.ravel() for v in np.meshgrid(edges, edges))
+    check("atan2", y, x)
+    for name in ("sin", "cos"):  # arrays of more than one value: the C loop, unchanged
+        np.testing.assert_array_equal(bits(short[name](a)), bits(arrays[name](a)))
+    m = a[:a.size // 10 * 10].reshape(10, -1)
+    np.testing.assert_array_equal(bits(short["atan2"](m, 1.0)), bits(arrays["atan2"](m, 1.0)))
+    np.testing.assert_array_equal(bits(short["atan2"](m[:1], m.T[:, :1])),
+                                  bits(arrays["atan2"](m[:1], m.T[:, :1])))
+
+
 def test_without_a_compiler_the_reference_engine_runs_and_the_predictive_law_is_refused(
         tmp_path):
     """With no C compiler ($CC names none): engine='auto' runs the numpy reference loop (a
