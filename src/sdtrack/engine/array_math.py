@@ -73,6 +73,33 @@ def atan2(y, x):
     return _libm()["atan2"](y, x)
 
 
+_F64 = np.dtype(np.float64)
+
+
+def _one_value(v) -> bool:
+    return type(v) is np.ndarray and v.shape == (1,) and v.dtype is _F64
+
+
+def one_loop(hold):
+    """``hold(x, u, tau, h)`` (a traced hold step), on numpy floats where the batch is one
+    loop: every state and input an array of shape ``(1,)`` and ``tau`` a number or one
+    value. The same operations on scalars give the same bits (IEEE arithmetic, the same
+    ``sin`` and ``cos``) and cost a fraction of a one-element array's; the result is again
+    arrays of shape ``(1,)``. A larger batch runs ``hold`` as it is."""
+    def call(x, u, tau, h):
+        if all(map(_one_value, x)) and all(map(_one_value, u)):
+            if type(tau) is np.ndarray:
+                t = tau[0] if tau.shape == (1,) else tau[()] if tau.shape == () else None
+            else:
+                t = np.float64(tau)
+            if t is not None:
+                out = hold(tuple(v[0] for v in x), tuple(v[0] for v in u), t, h)
+                return tuple(np.array((v,), dtype=np.float64) for v in out)
+        return hold(x, u, tau, h)
+
+    return call
+
+
 def wrap_angle(a):
     """``a`` wrapped into ``(-pi, pi]``."""
     return a - TWO_PI * np.ceil((a - math.pi) / TWO_PI)

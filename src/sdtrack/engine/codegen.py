@@ -12,7 +12,8 @@ Python module with three functions, run on numpy arrays with the batch as a trai
     parameters, ``P`` the fixed-point layout (unused in float), ``cnt`` the overflow counters
     (then the rows of the status counters its externs count, :mod:`sdtrack.ir.externs`);
 ``hold(x, u, tau, h)``
-    the plant over one hold interval, in float64;
+    the plant over one hold interval, in float64 (``hold_arrays`` on the batch; a batch of
+    one loop runs it on numpy floats, :func:`sdtrack.engine.array_math.one_loop`);
 ``run_loop(X, U, R, Z, acc, c, Pi, Ps, h, cnt, W, L, out_scale, period, noisy, track,
 steady_k, TM, timed, XS)``
     the loop (sampler -> noise -> law -> saturation -> hold -> plant) for ``X[k, j]`` the
@@ -258,19 +259,21 @@ def module_source(lp: LoopProgram, flavour: str) -> str:
         "",
         "",
     ]
-    lines += _hold_lines(lp.hold, lp.hold_params)
-    lines += ["", "", *_keep_lines(lp.n_state),
+    lines += _hold_lines(lp.hold, lp.hold_params, "hold_arrays")
+    lines += ["", "", "hold = M.one_loop(hold_arrays)  # a batch of one loop: on numpy floats",
+              "", "", *_keep_lines(lp.n_state),
               *_loop_lines(lp.n_states, lp.n_inputs, lp.speed_index, bool(lp.timing_leaves),
                            lp.position_index, lp.sample_index)]
     return "\n".join(lines) + "\n"
 
 
-def _hold_lines(hold: Program | None, params: tuple[tuple[str, float], ...]) -> list[str]:
+def _hold_lines(hold: Program | None, params: tuple[tuple[str, float], ...],
+                name: str = "hold") -> list[str]:
     if hold is None:
         raise TraceError("the plant's hold step cannot be traced: write its vector_field(xp) "
                          "(or zoh_step(xp)) against xp to compile it")
     index = {name: i for i, (name, _) in enumerate(params)}
-    return emit_function(hold, "hold", "x, u, tau, h", param_index=index, signal_index={},
+    return emit_function(hold, name, "x, u, tau, h", param_index=index, signal_index={},
                          param_vector="h")
 
 
