@@ -526,6 +526,46 @@ def test_one_value_libm_path_gives_the_c_loops_bits(rng):
                                   bits(arrays["atan2"](m[:1], m.T[:, :1])))
 
 
+def test_one_loop_hold_gives_the_batch_holds_bits(rng):
+    """A batch of one loop runs the hold step on numpy floats (array_math.one_loop): bit for
+    bit the generated hold of a whole batch on arrays, loop by loop, for the car, the
+    curvature unicycle and the unicycle on random states, inputs and hold times (zero,
+    huge, infinite and NaN states among them), with tau a float or of shape (1,); the
+    result is arrays of shape (1,). A larger batch is handed over as arrays."""
+    from sdtrack.engine import array_math, run
+    from sdtrack.laws.flat import FlatEstimatorPredictor
+
+    seen = []
+
+    def spy(x, u, tau, h):
+        seen.append({type(v) for v in (*x, *u, tau)})
+        return x
+
+    array_math.one_loop(spy)((np.ones(1),), (np.ones(1),), 0.1, None)
+    array_math.one_loop(spy)((np.ones(2),), (np.ones(2),), 0.1, None)
+    assert seen == [{np.float64}, {np.ndarray, float}]
+    for plant in (KinematicCar(), CurvatureUnicycle(), Unicycle()):
+        lp = trace_loop(FlatEstimatorPredictor().state_machine(plant), plant, False)
+        module = run.kernel_module(lp, "numpy")
+        h = np.array([v for _, v in lp.hold_params], dtype=float)
+        b = 400
+        x = rng.normal(scale=3.0, size=(plant.n_states, b))
+        x[:, :8] = np.array([0.0, -0.0, 1e200, -1e300, np.inf, -np.inf, np.nan, 1e-310])[
+            rng.permutation(8)]
+        u = rng.normal(scale=2.0, size=(plant.n_inputs, b))
+        u[:, 8:12] = [[np.inf], [np.nan], [0.0], [1e250]][rng.integers(4)]
+        tau = rng.uniform(0.0, 0.1, b)
+        tau[:2] = 0.0, np.inf
+        with np.errstate(all="ignore"):
+            want = np.array(module.hold_arrays(tuple(x), tuple(u), tau, h)).view(np.int64)
+            for k in range(b):
+                for t in (tau[k:k + 1], float(tau[k])):
+                    got = module.hold(tuple(x[:, k:k + 1]), tuple(u[:, k:k + 1]), t, h)
+                    assert all(type(v) is np.ndarray and v.shape == (1,) for v in got)
+                    np.testing.assert_array_equal(np.concatenate(got).view(np.int64),
+                                                  want[:, k])
+
+
 def test_without_a_compiler_the_reference_engine_runs_and_the_predictive_law_is_refused(
         tmp_path):
     """With no C compiler ($CC names none): engine='auto' runs the numpy reference loop (a
