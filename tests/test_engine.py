@@ -477,10 +477,11 @@ def test_reference_engines_libm_twins_agree_bit_for_bit(rng):
 
 def test_one_value_libm_path_gives_the_c_loops_bits(rng):
     """One value (a float, or an array of shape () or (1,), as a batch of one loop passes)
-    goes through Python's math module, not the C loop over arrays: the same bits and the same
-    types on 20 000 random arguments of every magnitude, random bit patterns (subnormals,
-    infinities, NaNs of any sign and payload) and the edge cases, and on atan2 of every pair
-    of edge cases (signed zeros, infinities and NaNs of either argument)."""
+    and a small array go through Python's math module, not the C loop over arrays: the same
+    bits and the same types on 20 000 random arguments of every magnitude, random bit
+    patterns (subnormals, infinities, NaNs of any sign and payload) and the edge cases, in
+    arrays of every small size, and on atan2 of every pair of edge cases (signed zeros,
+    infinities and NaNs of either argument)."""
     from sdtrack.engine import c_libm
     from sdtrack.engine.c_build import available
 
@@ -518,8 +519,15 @@ def test_one_value_libm_path_gives_the_c_loops_bits(rng):
     edges = c_libm.probe_values(size=0)
     y, x = (v.ravel() for v in np.meshgrid(edges, edges))
     check("atan2", y, x)
-    for name in ("sin", "cos"):  # arrays of more than one value: the C loop, unchanged
-        np.testing.assert_array_equal(bits(short[name](a)), bits(arrays[name](a)))
+    for name in ("sin", "cos"):  # small arrays (math module), larger ones (the C loop)
+        want = bits(arrays[name](a))
+        cuts = np.cumsum(rng.integers(2, c_libm.SMALL + 8, a.size // 2))
+        parts = np.split(a, cuts[cuts < a.size])
+        np.testing.assert_array_equal(bits(np.concatenate([short[name](p) for p in parts])),
+                                      want)
+        np.testing.assert_array_equal(bits(short[name](a[::-1])), want[::-1])
+        strided = a[:2 * c_libm.SMALL:2]  # not contiguous
+        np.testing.assert_array_equal(bits(short[name](strided)), want[:2 * c_libm.SMALL:2])
     m = a[:a.size // 10 * 10].reshape(10, -1)
     np.testing.assert_array_equal(bits(short["atan2"](m, 1.0)), bits(arrays["atan2"](m, 1.0)))
     np.testing.assert_array_equal(bits(short["atan2"](m[:1], m.T[:, :1])),

@@ -5,14 +5,15 @@ is the default: the scalar functions the compiled kernels call, so it gives thei
 where Python's ``math`` module would go one element at a time.
 
 One value (a float, or an array of shape ``()`` or ``(1,)``: a batch of one loop, which a
-general law's hold step passes hundreds of times per step) goes through Python's ``math``
-module instead, which calls the same C library function on a finite argument (and on a
-NaN); a ctypes call over an array of one element costs ten times more. That path is used
-only where it is the C library's value: an infinite argument of ``sin`` and ``cos``, and
-the arguments of ``atan2`` that Python answers itself (a NaN, an infinity, ``y = 0``), go
-through the array path, and :func:`functions` checks the two paths against each other bit
-for bit on :func:`probe_values` before it uses the short one (``tests/test_engine.py``
-checks them over many more).
+general law's hold step passes hundreds of times per step), and for ``sin`` and ``cos`` a
+small 1-D array (:data:`SMALL`), go through Python's ``math`` module instead, which calls
+the same C library function on a finite argument (and on a NaN); a ctypes call over an
+array of one element costs ten times more. That path is used only where it is the C
+library's value: an infinite argument of ``sin`` and ``cos``, and the arguments of
+``atan2`` that Python answers itself (a NaN, an infinity, ``y = 0``), go through the array
+path, and :func:`functions` checks the two paths against each other bit for bit on
+:func:`probe_values` before it uses the short one (``tests/test_engine.py`` checks them
+over many more).
 """
 
 from __future__ import annotations
@@ -97,11 +98,22 @@ def _one_value(a: Any) -> tuple[float, bool] | None:
     return None
 
 
+SMALL = 48
+"""The largest array (1-D, float64) that :func:`functions` gives to Python's math module
+element by element: below about 50 values, a ctypes call costs more than the loop."""
+
+
 def _unary(array: Callable[[Any], Any], scalar: Callable[[float], float]
            ) -> Callable[[Any], Any]:
-    """``array``, with one value through ``scalar`` (the C library's function through Python's
-    math module) where the argument is finite or NaN (infinite: ``array``)."""
+    """``array``, with one value, or a 1-D array of at most :data:`SMALL`, through ``scalar``
+    (the C library's function through Python's math module) where every argument is finite
+    or NaN (one infinite: ``array``)."""
     def call(a: Any) -> Any:
+        if type(a) is _ARRAY and a.ndim == 1 and 1 < a.size <= SMALL and a.dtype is _F64:
+            try:
+                return np.fromiter(map(scalar, a.tolist()), np.float64, a.size)
+            except ValueError:  # an infinite argument: the C library gives NaN
+                return array(a)
         one = _one_value(a)
         if one is not None:
             v, vector = one
@@ -147,13 +159,22 @@ def _bits(v: Any) -> np.ndarray:
 
 
 def agree(short: Callable[..., Any], array: Callable[..., Any], *args: np.ndarray) -> bool:
-    """Whether ``short`` on each element (as an array of shape ``(1,)``, and as a float) gives
-    the bits of ``array`` on the whole arrays ``args``."""
+    """Whether ``short`` gives the bits of ``array`` on the whole arrays ``args`` element by
+    element (as floats and as arrays of shape ``(1,)``) and on their slices of 2, 7 and
+    :data:`SMALL` values."""
     want = _bits(array(*args))
     cols = [np.asarray(a, dtype=np.float64).reshape(-1) for a in args]
-    vectors = [short(*(c[i:i + 1] for c in cols))[0] for i in range(want.size)]
-    floats = [short(*(float(c[i]) for c in cols)) for i in range(want.size)]
-    return bool(np.array_equal(_bits(vectors), want) and np.array_equal(_bits(floats), want))
+    n = want.size
+    vectors = [short(*(c[i:i + 1] for c in cols))[0] for i in range(n)]
+    floats = [short(*(float(c[i]) for c in cols)) for i in range(n)]
+    if not (np.array_equal(_bits(vectors), want) and np.array_equal(_bits(floats), want)):
+        return False
+    for size in (2, 7, SMALL):
+        for i in range(0, n - size + 1, size):
+            if not np.array_equal(_bits(short(*(c[i:i + size] for c in cols))),
+                                  want[i:i + size]):
+                return False
+    return True
 
 
 def functions(short: bool = True) -> dict[str, Any]:
