@@ -143,7 +143,9 @@ def call(name: str, cnt: np.ndarray | None, slots: tuple[int, ...], *args: Any) 
     if ext.numpy is None:
         raise ParameterError(f"the extern {name!r} ({ext.title}) has no numpy implementation: "
                              "engine='c' runs it")
-    values = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in args))
+    values = [np.asarray(a, dtype=np.float64) for a in args]
+    if len({v.shape for v in values}) > 1:
+        values = np.broadcast_arrays(*values)
     shape = values[0].shape if values else ()
     if ext.vectorized:
         res = tuple(ext.numpy(*values))

@@ -50,12 +50,20 @@ def _same_plant(law: Any, plant: Any) -> None:
 
 def _rows(values: tuple, n: int) -> np.ndarray:
     """``n`` per-loop inputs as one array ``(B, n)``."""
-    return np.stack(np.broadcast_arrays(*values[:n]), -1)
+    first = values[:n]
+    shape = np.shape(first[0]) if first else None
+    if shape is not None and len(shape) == 1 and all(
+            type(v) is np.ndarray and v.shape == shape for v in first):
+        return np.array(first).T.copy()  # (np.stack's result, a third of its cost)
+    return np.stack(np.broadcast_arrays(*first), -1)
 
 
 def _period(value: np.ndarray) -> float:
     """The sample period of the run (one for every loop)."""
-    t = np.unique(np.asarray(value))
+    v = np.asarray(value)
+    if v.size and bool(np.all(v == v.flat[0])):
+        return float(v.flat[0])
+    t = np.unique(v)
     if t.size != 1:
         raise ParameterError("the general SD law's averaging runs with one period for every "
                              f"loop of a run, got {t.size} periods")
