@@ -11,10 +11,12 @@ within 1 m added to the example's).
 
 ``before``: the reference engine's ``sin`` and ``cos`` through one ctypes call over a numpy
 array on every call, a one-element array included (broadcast, contiguous copy, call: what
-``engine/c_libm.py`` did), and the hold step on arrays of shape ``(1,)`` for one loop.
-``after``: one value through Python's math module, the same C library function
-(``engine/c_libm.py``), and the hold step of one loop on numpy floats
-(``array_math.one_loop``). Each case checks that both give the same bits.
+``engine/c_libm.py`` did), the hold step on arrays of shape ``(1,)`` for one loop, and the
+externs' glue broadcasting every input (``ir/externs.call``, ``laws/flat_externs._rows``,
+``_period``), all kept in this file. ``after``: one value and small arrays through Python's
+math module, the same C library function (``engine/c_libm.py``), the hold step of one loop
+on numpy floats (``array_math.one_loop``), no broadcast of inputs that agree. Each case
+checks that both give the same bits.
 
 Run: ``python benchmarks/bench_general_law.py [--quick]``. The machine may be shared and
 noisy: every time is the median of several repeats, before and after interleaved.
@@ -37,7 +39,9 @@ import numpy as np
 from sdtrack.config.scenario import digital_run, load_scenario
 from sdtrack.engine import array_math, run
 from sdtrack.engine.c_build import available, packaged_library
+from sdtrack.ir import externs
 from sdtrack.ir.program import trace_loop
+from sdtrack.laws import flat_externs
 from sdtrack.run.simulate import simulate
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -66,19 +70,55 @@ def before_libm() -> dict[str, Callable[..., Any]]:
             "atan2": elementwise(lib.sdtrack_atan2)}
 
 
+def before_call(name: str, cnt: np.ndarray | None, slots: tuple[int, ...], *args: Any
+                ) -> tuple:
+    """``sdtrack.ir.externs.call`` as it was: every input broadcast."""
+    ext = externs._REGISTRY[name]
+    values = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in args))
+    shape = values[0].shape if values else ()
+    if ext.vectorized:
+        res = tuple(ext.numpy(*values))
+    else:
+        flat = [v.reshape(-1) for v in values]
+        size = flat[0].size if flat else 1
+        rows = [tuple(ext.numpy(*(float(f[b]) for f in flat))) for b in range(size)]
+        res = tuple(np.array([row[j] for row in rows], dtype=np.float64).reshape(shape)
+                    for j in range(ext.n_out + len(ext.counters)))
+    outs = tuple(np.broadcast_to(np.asarray(r, dtype=np.float64), shape) if shape
+                 else np.asarray(r, dtype=np.float64) for r in res[:ext.n_out])
+    if cnt is not None:
+        for slot, counts in zip(slots, res[ext.n_out:], strict=True):
+            cnt[slot] += np.broadcast_to(np.asarray(counts, dtype=np.int64), cnt[slot].shape)
+    return outs
+
+
+def before_rows(values: tuple, n: int) -> np.ndarray:
+    """``sdtrack.laws.flat_externs._rows`` as it was."""
+    return np.stack(np.broadcast_arrays(*values[:n]), -1)
+
+
+def before_period(value: np.ndarray) -> float:
+    """``sdtrack.laws.flat_externs._period`` as it was (one period in these runs)."""
+    return float(np.unique(np.asarray(value))[0])
+
+
 @contextmanager
 def before(case: dict[str, Any], libm: dict[str, Callable[..., Any]]):
-    """The case's loop module and the reference engine's libm as they were."""
+    """The case's loop module, the reference engine's libm and the externs' glue as they
+    were."""
     module = run.kernel_module(trace_loop(case["law"], case["plant"], False), "numpy")
     array_math.sin(0.0)  # the current functions, loaded
-    saved, hold = dict(array_math._LIBM), module.hold
+    saved = (dict(array_math._LIBM), module.hold, externs.call, flat_externs._rows,
+             flat_externs._period)
     array_math._LIBM.update(libm)
     module.hold = module.hold_arrays
+    externs.call = before_call
+    flat_externs._rows, flat_externs._period = before_rows, before_period
     try:
         yield
     finally:
-        array_math._LIBM.update(saved)
-        module.hold = hold
+        array_math._LIBM.update(saved[0])
+        module.hold, externs.call, flat_externs._rows, flat_externs._period = saved[1:]
 
 
 def cases(batch_car: int, batch_unicycle: int) -> list[dict[str, Any]]:
@@ -117,7 +157,7 @@ def main() -> None:
               "to compare)")
         sys.exit(0)
     repeats = 3 if args.quick else 5
-    all_cases = cases(20 if args.quick else 100, 100 if args.quick else 1000)
+    all_cases = cases(10 if args.quick else 20, 100 if args.quick else 1000)
     libm = before_libm()
     print("general SD law with externs, numpy reference engine, 10 s per run; median of "
           f"{repeats} runs, before and after interleaved")
