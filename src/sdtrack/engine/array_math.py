@@ -52,10 +52,13 @@ def _nan_outside(fn):
 
 def math_module_libm() -> dict:
     """``sin``, ``cos`` and ``atan2`` of Python's math module (the C library's) over arrays,
-    element by element: the reference engine's functions without a C compiler."""
-    return {"sin": np.vectorize(_nan_outside(math.sin), otypes=[float]),
-            "cos": np.vectorize(_nan_outside(math.cos), otypes=[float]),
-            "atan2": np.vectorize(math.atan2, otypes=[float])}
+    element by element: the reference engine's functions without a C compiler (one value
+    and small arrays without ``numpy.vectorize``, :func:`sdtrack.engine.c_libm.short_paths`)."""
+    from sdtrack.engine.c_libm import short_paths
+
+    return short_paths({"sin": np.vectorize(_nan_outside(math.sin), otypes=[float]),
+                        "cos": np.vectorize(_nan_outside(math.cos), otypes=[float]),
+                        "atan2": np.vectorize(math.atan2, otypes=[float])})
 
 
 def sin(a):

@@ -177,6 +177,14 @@ def agree(short: Callable[..., Any], array: Callable[..., Any], *args: np.ndarra
     return True
 
 
+def short_paths(arrays: dict[str, Callable[..., Any]]) -> dict[str, Callable[..., Any]]:
+    """``arrays`` (``sin``, ``cos`` and ``atan2`` over arrays) with one value, and small
+    arrays of ``sin`` and ``cos``, through Python's math module where that is the C library's
+    value (see the module docstring)."""
+    return {"sin": _unary(arrays["sin"], math.sin), "cos": _unary(arrays["cos"], math.cos),
+            "atan2": _atan2(arrays["atan2"])}
+
+
 def functions(short: bool = True) -> dict[str, Any]:
     """``{"sin": f, "cos": f, "atan2": f}`` on arrays (numbers broadcast like ufuncs).
 
@@ -192,8 +200,7 @@ def functions(short: bool = True) -> dict[str, Any]:
               "atan2": _array_path(lib.sdtrack_atan2, 2)}
     if not short:
         return arrays
-    shorts = {"sin": _unary(arrays["sin"], math.sin), "cos": _unary(arrays["cos"], math.cos),
-              "atan2": _atan2(arrays["atan2"])}
+    shorts = short_paths(arrays)
     a = probe_values(size=64)
     b = np.roll(a, 7)
     b[::5] = 1.0
