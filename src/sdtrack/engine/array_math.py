@@ -63,17 +63,17 @@ def math_module_libm() -> dict:
 
 def sin(a):
     """The C library's ``sin``, elementwise."""
-    return _libm()["sin"](a)
+    return (_LIBM or _libm())["sin"](a)
 
 
 def cos(a):
     """The C library's ``cos``, elementwise."""
-    return _libm()["cos"](a)
+    return (_LIBM or _libm())["cos"](a)
 
 
 def atan2(y, x):
     """The C library's ``atan2``, elementwise."""
-    return _libm()["atan2"](y, x)
+    return (_LIBM or _libm())["atan2"](y, x)
 
 
 _F64 = np.dtype(np.float64)

@@ -109,6 +109,11 @@ def _unary(array: Callable[[Any], Any], scalar: Callable[[float], float]
     (the C library's function through Python's math module) where every argument is finite
     or NaN (one infinite: ``array``)."""
     def call(a: Any) -> Any:
+        if type(a) is np.float64:  # the hold step of one loop (array_math.one_loop)
+            try:
+                return np.float64(scalar(a))
+            except ValueError:
+                return array(a)
         if type(a) is _ARRAY and a.ndim == 1 and 1 < a.size <= SMALL and a.dtype is _F64:
             try:
                 return np.fromiter(map(scalar, a.tolist()), np.float64, a.size)
