@@ -18,8 +18,10 @@ math module, the same C library function (``engine/c_libm.py``), the hold step o
 on numpy floats (``array_math.one_loop``), no broadcast of inputs that agree. Each case
 checks that both give the same bits.
 
-Run: ``python benchmarks/bench_general_law.py [--quick]``. The machine may be shared and
-noisy: every time is the median of several repeats, before and after interleaved.
+Run: ``python benchmarks/bench_general_law.py [--quick] [--repeats N] [--only TEXT]
+[--loops B]`` (``--only``/``--loops``: the cases whose label contains ``TEXT``, of batch
+size ``B``). The machine may be shared and noisy: every time is the median of several
+repeats, before and after interleaved.
 """
 
 from __future__ import annotations
@@ -151,13 +153,18 @@ def run_case(case: dict[str, Any]) -> np.ndarray:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats, smaller batches")
+    ap.add_argument("--repeats", type=int, help="runs per median (default 5, quick 3)")
+    ap.add_argument("--only", help="the cases whose label contains this text (e.g. 'car')")
+    ap.add_argument("--loops", type=int, help="the cases of this batch size only")
     args = ap.parse_args()
     if not available():
         print("no C compiler: the reference engine calls Python's math module (nothing "
               "to compare)")
         sys.exit(0)
-    repeats = 3 if args.quick else 5
-    all_cases = cases(10 if args.quick else 20, 100 if args.quick else 1000)
+    repeats = args.repeats or (3 if args.quick else 5)
+    all_cases = [c for c in cases(10 if args.quick else 20, 100 if args.quick else 1000)
+                 if (args.only is None or args.only in c["label"])
+                 and (args.loops is None or c["B"] == args.loops)]
     libm = before_libm()
     print("general SD law with externs, numpy reference engine, 10 s per run; median of "
           f"{repeats} runs, before and after interleaved")
