@@ -475,6 +475,105 @@ def test_reference_engines_libm_twins_agree_bit_for_bit(rng):
                                   nb["atan2"](a.reshape(4, -1), 1.0))
 
 
+def test_one_value_libm_path_gives_the_c_loops_bits(rng):
+    """One value (a float, or an array of shape () or (1,), as a batch of one loop passes)
+    and a small array go through Python's math module, not the C loop over arrays: the same
+    bits and the same types on 20 000 random arguments of every magnitude, random bit
+    patterns (subnormals, infinities, NaNs of any sign and payload) and the edge cases, in
+    arrays of every small size, and on atan2 of every pair of edge cases (signed zeros,
+    infinities and NaNs of either argument)."""
+    from sdtrack.engine import c_libm
+    from sdtrack.engine.c_build import available
+
+    if not available():
+        pytest.skip("no C compiler")
+    short, arrays = c_libm.functions(), c_libm.functions(short=False)
+    for name in ("sin", "cos", "atan2"):  # the load-time check chose the one-value path
+        assert short[name].__qualname__ != arrays[name].__qualname__
+    mags = np.exp(rng.uniform(-745.0, 709.0, 4000)) * rng.choice((-1.0, 1.0), 4000)
+    patterns = rng.integers(0, 2**64, 4000, dtype=np.uint64).view(np.float64)
+    a = np.concatenate([c_libm.probe_values(), rng.normal(size=4000),
+                        rng.normal(scale=1e3, size=4000), rng.normal(scale=1e15, size=4000),
+                        mags, patterns])
+
+    def bits(v):
+        return np.asarray(v, dtype=np.float64).view(np.int64)
+
+    def check(name, *args):
+        want = arrays[name](*args)
+        got = [short[name](*(x[i:i + 1] for x in args)) for i in range(want.size)]
+        assert all(type(g) is np.ndarray and g.shape == (1,) for g in got)
+        np.testing.assert_array_equal(bits(np.concatenate(got)), bits(want))
+        for form in (float, np.float64, np.asarray):
+            got = [short[name](*(form(x[i]) for x in args)) for i in range(want.size)]
+            assert all(type(g) is np.float64 for g in got)
+            np.testing.assert_array_equal(bits(got), bits(want))
+        for vector in range(len(args) if len(args) > 1 else 0):  # one of shape (1,), floats
+            mixed = [short[name](*(x[i:i + 1] if j == vector else float(x[i])
+                                   for j, x in enumerate(args))) for i in range(want.size)]
+            np.testing.assert_array_equal(bits(np.concatenate(mixed)), bits(want))
+
+    check("sin", a)
+    check("cos", a)
+    check("atan2", a, rng.permutation(a))
+    edges = c_libm.probe_values(size=0)
+    y, x = (v.ravel() for v in np.meshgrid(edges, edges))
+    check("atan2", y, x)
+    for name in ("sin", "cos"):  # small arrays (math module), larger ones (the C loop)
+        want = bits(arrays[name](a))
+        cuts = np.cumsum(rng.integers(2, c_libm.SMALL + 8, a.size // 2))
+        parts = np.split(a, cuts[cuts < a.size])
+        np.testing.assert_array_equal(bits(np.concatenate([short[name](p) for p in parts])),
+                                      want)
+        np.testing.assert_array_equal(bits(short[name](a[::-1])), want[::-1])
+        strided = a[:2 * c_libm.SMALL:2]  # not contiguous
+        np.testing.assert_array_equal(bits(short[name](strided)), want[:2 * c_libm.SMALL:2])
+    m = a[:a.size // 10 * 10].reshape(10, -1)
+    np.testing.assert_array_equal(bits(short["atan2"](m, 1.0)), bits(arrays["atan2"](m, 1.0)))
+    np.testing.assert_array_equal(bits(short["atan2"](m[:1], m.T[:, :1])),
+                                  bits(arrays["atan2"](m[:1], m.T[:, :1])))
+
+
+def test_one_loop_hold_gives_the_batch_holds_bits(rng):
+    """A batch of one loop runs the hold step on numpy floats (array_math.one_loop): bit for
+    bit the generated hold of a whole batch on arrays, loop by loop, for the car, the
+    curvature unicycle and the unicycle on random states, inputs and hold times (zero,
+    huge, infinite and NaN states among them), with tau a float or of shape (1,); the
+    result is arrays of shape (1,). A larger batch is handed over as arrays."""
+    from sdtrack.engine import array_math, run
+    from sdtrack.laws.flat import FlatEstimatorPredictor
+
+    seen = []
+
+    def spy(x, u, tau, h):
+        seen.append({type(v) for v in (*x, *u, tau)})
+        return x
+
+    array_math.one_loop(spy)((np.ones(1),), (np.ones(1),), 0.1, None)
+    array_math.one_loop(spy)((np.ones(2),), (np.ones(2),), 0.1, None)
+    assert seen == [{np.float64}, {np.ndarray, float}]
+    for plant in (KinematicCar(), CurvatureUnicycle(), Unicycle()):
+        lp = trace_loop(FlatEstimatorPredictor().state_machine(plant), plant, False)
+        module = run.kernel_module(lp, "numpy")
+        h = np.array([v for _, v in lp.hold_params], dtype=float)
+        b = 400
+        x = rng.normal(scale=3.0, size=(plant.n_states, b))
+        x[:, :8] = np.array([0.0, -0.0, 1e200, -1e300, np.inf, -np.inf, np.nan, 1e-310])[
+            rng.permutation(8)]
+        u = rng.normal(scale=2.0, size=(plant.n_inputs, b))
+        u[:, 8:12] = [[np.inf], [np.nan], [0.0], [1e250]][rng.integers(4)]
+        tau = rng.uniform(0.0, 0.1, b)
+        tau[:2] = 0.0, np.inf
+        with np.errstate(all="ignore"):
+            want = np.array(module.hold_arrays(tuple(x), tuple(u), tau, h)).view(np.int64)
+            for k in range(b):
+                for t in (tau[k:k + 1], float(tau[k])):
+                    got = module.hold(tuple(x[:, k:k + 1]), tuple(u[:, k:k + 1]), t, h)
+                    assert all(type(v) is np.ndarray and v.shape == (1,) for v in got)
+                    np.testing.assert_array_equal(np.concatenate(got).view(np.int64),
+                                                  want[:, k])
+
+
 def test_without_a_compiler_the_reference_engine_runs_and_the_predictive_law_is_refused(
         tmp_path):
     """With no C compiler ($CC names none): engine='auto' runs the numpy reference loop (a

@@ -52,25 +52,55 @@ def _nan_outside(fn):
 
 def math_module_libm() -> dict:
     """``sin``, ``cos`` and ``atan2`` of Python's math module (the C library's) over arrays,
-    element by element: the reference engine's functions without a C compiler."""
-    return {"sin": np.vectorize(_nan_outside(math.sin), otypes=[float]),
-            "cos": np.vectorize(_nan_outside(math.cos), otypes=[float]),
-            "atan2": np.vectorize(math.atan2, otypes=[float])}
+    element by element: the reference engine's functions without a C compiler (one value
+    and small arrays without ``numpy.vectorize``, :func:`sdtrack.engine.c_libm.short_paths`)."""
+    from sdtrack.engine.c_libm import short_paths
+
+    return short_paths({"sin": np.vectorize(_nan_outside(math.sin), otypes=[float]),
+                        "cos": np.vectorize(_nan_outside(math.cos), otypes=[float]),
+                        "atan2": np.vectorize(math.atan2, otypes=[float])})
 
 
 def sin(a):
     """The C library's ``sin``, elementwise."""
-    return _libm()["sin"](a)
+    return (_LIBM or _libm())["sin"](a)
 
 
 def cos(a):
     """The C library's ``cos``, elementwise."""
-    return _libm()["cos"](a)
+    return (_LIBM or _libm())["cos"](a)
 
 
 def atan2(y, x):
     """The C library's ``atan2``, elementwise."""
-    return _libm()["atan2"](y, x)
+    return (_LIBM or _libm())["atan2"](y, x)
+
+
+_F64 = np.dtype(np.float64)
+
+
+def _one_value(v) -> bool:
+    return type(v) is np.ndarray and v.shape == (1,) and v.dtype is _F64
+
+
+def one_loop(hold):
+    """``hold(x, u, tau, h)`` (a traced hold step), on numpy floats where the batch is one
+    loop: every state and input an array of shape ``(1,)`` and ``tau`` a number or one
+    value. The same operations on scalars give the same bits (IEEE arithmetic, the same
+    ``sin`` and ``cos``) and cost a fraction of a one-element array's; the result is again
+    arrays of shape ``(1,)``. A larger batch runs ``hold`` as it is."""
+    def call(x, u, tau, h):
+        if all(map(_one_value, x)) and all(map(_one_value, u)):
+            if type(tau) is np.ndarray:
+                t = tau[0] if tau.shape == (1,) else tau[()] if tau.shape == () else None
+            else:
+                t = np.float64(tau)
+            if t is not None:
+                out = hold(tuple(v[0] for v in x), tuple(v[0] for v in u), t, h)
+                return tuple(np.array((v,), dtype=np.float64) for v in out)
+        return hold(x, u, tau, h)
+
+    return call
 
 
 def wrap_angle(a):
