@@ -109,3 +109,35 @@ def test_bad_plant_sweeps_are_refused_before_work(sweep, match):
         match = r"k1"
     with pytest.raises(ConfigError, match=match):
         parse_sweep({**COMMON, **sweep})
+
+
+def test_the_lag_mismatch_sweep_gives_the_answer_docs_robustness_md_quotes(tmp_path):
+    """examples/sweep_lag_mismatch.toml: the lag-aware law with each loop's vehicle lagging
+    by its own tau in 7-13 ms (its model 10 ms), 1000 loops. Its summary is the answer
+    docs/robustness.md quotes, which is also the first row of the table there, measured by
+    another construction of the vehicle (the unicycle with a lag, not the lag model with a
+    parameter error; sdtrack.experiments.lag_observer): issue 21's target, 99 % of loops
+    <= 0.25 m."""
+    import csv
+    import re
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    from sdtrack.cli.main import app
+
+    root = Path(__file__).resolve().parents[1]
+    r = CliRunner().invoke(app, ["sweep", str(root / "examples" / "sweep_lag_mismatch.toml"),
+                                 "--out", str(tmp_path / "store")])
+    assert r.exit_code == 0, r.output
+    row = next(csv.DictReader(open(tmp_path / "store" / "summary.csv")))
+    doc = (root / "docs" / "robustness.md").read_text()
+    quoted = re.search(r"99th\s+percentile \*\*([0-9.]+) m\*\* and median \*\*([0-9.]+) m\*\*",
+                       doc)
+    assert quoted, "docs/robustness.md no longer quotes the sweep's answer"
+    assert float(row["failure_rate"]) == 0.0
+    assert f"{float(row['p99_error_m']):.3f}" == quoted.group(1)
+    assert f"{float(row['median_error_m']):.3f}" == quoted.group(2)
+    table = re.search(r"\| lag-aware SD \| ([0-9.]+) m \| ([0-9.]+) m \|", doc)
+    assert table and table.groups() == quoted.groups()
+    assert float(quoted.group(1)) <= 0.25
