@@ -123,3 +123,18 @@ def test_the_lag_aware_observer_example_meets_issue_21s_target():
     alone = float(run_scenario(parse_scenario(data), path.parent).metrics()[
         "max_error_after_2s_m"])
     assert abs(alone - 1.024) < 0.005
+
+
+def test_gains_on_the_unicycle_are_its_k2_and_k1():
+    """``gains = [c_0, c_1]`` on the unicycle's laws is ``k2 = c_0``, ``k1 = c_1`` (it was
+    silently ignored), and beside ``k1`` it is refused."""
+    got = run_scenario(parse_scenario({**BASE, "controller": {"gains": [90.0, 12.0]}}))
+    want = _direct(EstimatorPredictor(12.0, 90.0))
+    np.testing.assert_array_equal(got.states, want.states)
+    for kind in ("cthold", "predictive"):
+        with pytest.raises(ConfigError, match=r"controller.k1 with controller.gains"):
+            run_scenario(parse_scenario({**{k: v for k, v in BASE.items() if k != "truth"},
+                                         "controller": {"kind": kind, "gains": [90.0, 12.0],
+                                                        "k1": 10.0}}))
+    with pytest.raises(ConfigError, match=r"gains = \[c_0, c_1\] = \[k2, k1\]; got 3"):
+        run_scenario(parse_scenario({**BASE, "controller": {"gains": [1.0, 2.0, 3.0]}}))

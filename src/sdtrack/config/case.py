@@ -155,6 +155,29 @@ class _Gains(Model):
             return None
         return [self.k2 if k2 is None else k2, self.k1 if k1 is None else k1]
 
+    def pair(self, k1: Any = None, k2: Any = None) -> tuple[Any, Any]:
+        """``(k1, k2)`` of the unicycle's laws (27)-(32): the table's, the loops' own
+        ``k1``, ``k2``, or ``gains = [c_0, c_1] = [k2, k1]``.
+
+        Raises
+        ------
+        ParameterError
+            For gains not of length 2, or given beside ``k1`` or ``k2``.
+        """
+        if self.gains is None:
+            return (self.k1 if k1 is None else k1, self.k2 if k2 is None else k2)
+        if len(self.gains) != 2:
+            raise ParameterError(f"controller.gains: the unicycle's laws have flat order 2, "
+                                 f"so gains = [c_0, c_1] = [k2, k1]; got {len(self.gains)} "
+                                 "values")
+        self.chain(_Order2(), k1, k2)  # refuses k1 or k2 beside the gains
+        return self.gains[1], self.gains[0]
+
+
+class _Order2:
+    flat_order = 2
+    name = "the unicycle"
+
 
 class _Estimated(Model):
     estimator: str = "rk4"
@@ -219,8 +242,7 @@ class SDOptions(_Gains, _Estimated):
         integral = {"integral": self.integral, "input_limits": told,
                     "anti_windup": self.anti_windup}
         if "unicycle_states" in capabilities(plant):
-            k1 = self.k1 if k1 is None else k1
-            k2 = self.k2 if k2 is None else k2
+            k1, k2 = self.pair(k1, k2)
             if self.nodes is not None:
                 raise ParameterError(
                     f"controller.nodes applies to the general SD law on plants other than "
@@ -250,8 +272,7 @@ class CTHoldOptions(_Gains):
         from sdtrack.model.plants.capabilities import capabilities
 
         if "unicycle_states" in capabilities(plant):
-            return CTHold(self.k1 if k1 is None else k1, self.k2 if k2 is None else k2,
-                          self.delay)
+            return CTHold(*self.pair(k1, k2), self.delay)
         return FlatCTHold(gains=self.chain(plant, k1, k2), delay=self.delay)
 
 
@@ -268,7 +289,7 @@ class CTOptions(_Gains):
         from sdtrack.model.plants.capabilities import capabilities
 
         if "unicycle_states" in capabilities(plant):
-            return ContinuousLaw(self.k1 if k1 is None else k1, self.k2 if k2 is None else k2)
+            return ContinuousLaw(*self.pair(k1, k2))
         return ContinuousLaw(gains=self.chain(plant, k1, k2))
 
 
@@ -293,9 +314,9 @@ class PredictiveOptions(_Gains):
         from sdtrack.laws.predictive import PredictiveSD
 
         lim = limits or LimitsConfig()
+        k1, k2 = self.pair(k1, k2)
         return PredictiveSD(self.horizon, points=self.points, iterations=self.iterations,
-                            limits=(lim.u1, lim.u2), v_min=lim.v_min,
-                            k1=self.k1 if k1 is None else k1, k2=self.k2 if k2 is None else k2,
+                            limits=(lim.u1, lim.u2), v_min=lim.v_min, k1=k1, k2=k2,
                             qp_passes=self.qp_passes, lost_samples=self.lost_samples or "stale")
 
 
@@ -312,8 +333,7 @@ class SteerOptions(_Gains, _Estimated):
         from sdtrack.laws.steering import SteeringSD
 
         lim = limits or LimitsConfig()
-        return SteeringSD((lim.u1, lim.u2), lim.v_min, self.k1 if k1 is None else k1,
-                          self.k2 if k2 is None else k2, self.estimator)
+        return SteeringSD((lim.u1, lim.u2), lim.v_min, *self.pair(k1, k2), self.estimator)
 
 
 LAW_OPTIONS: dict[str, type[Model]] = {"sd": SDOptions, "cthold": CTHoldOptions, "ct": CTOptions,
