@@ -132,7 +132,7 @@ def test_the_lag_mismatch_sweep_gives_the_answer_docs_robustness_md_quotes(tmp_p
     assert r.exit_code == 0, r.output
     row = next(csv.DictReader(open(tmp_path / "store" / "summary.csv")))
     doc = (root / "docs" / "robustness.md").read_text()
-    quoted = re.search(r"99th\s+percentile \*\*([0-9.]+) m\*\* and median \*\*([0-9.]+) m\*\*",
+    quoted = re.search(r"99th\s+percentile \*\*([0-9.]+)\*\* m and median \*\*([0-9.]+)\*\* m",
                        doc)
     assert quoted, "docs/robustness.md no longer quotes the sweep's answer"
     assert float(row["failure_rate"]) == 0.0

@@ -19,29 +19,30 @@ Example (``examples/sweep_period_wordlength.toml``)::
     samples = 1000
     initial_error = { distribution = "disk", radius = 10.0 }
 
-Grid axes: ``period``, ``word_length``, ``arithmetic``, ``controller`` (``sd``, ``sd_ts``
-the SD law with timestamps, ``cthold``, ``predictive``, ``sd_steer``), ``estimator``,
-``delay``, ``k1``, ``k2``, ``noise_std`` (one value: the same standard deviation on every
-state component, or a list of 4), ``input_limit`` (pairs), ``initial_error`` (pairs),
-``reference.<parameter>``, ``timing.<field>`` (the fields of
-:class:`sdtrack.config.timing.TimingConfig`; the base case's ``timing`` table holds the
-others), ``horizon`` and ``qp_passes`` (its QP's pass limit; default ``4 * 2H + 4``) for
-``controller = "predictive"`` and ``v_min`` for it and ``"sd_steer"`` (both plan within
-``input_limit``). The timing draws of case ``c`` come from
+The ``[base]`` table is a case (:class:`sdtrack.config.case.Case`, the schema of scenario
+files, without their horizon and output options), with the short names of :data:`ALIASES`,
+``controller = "sd_ts"`` and ``input_limit`` read as the paths they mean. Grid axes are
+paths into it (:func:`apply_axis`): :data:`GRID_AXES` (``period``, ``word_length``,
+``arithmetic``, ``noise_std``, ``initial_error``, ``plant``, ``margin``, the law kind
+``controller`` and the short names) and ``<table>.<field>`` into :data:`TABLES`
+(``controller.integral``, ``limits.u1``, ``plant_parameters.tau``, ``reference.amplitude``,
+``timing.jitter_fraction``, the fields of :class:`sdtrack.config.timing.TimingConfig`). The
+timing draws of case ``c`` come from
 ``numpy.random.default_rng([timing.seed, sdtrack.run.timing.STREAM, seed, c])``.
 Random axes: ``initial_error`` (``disk`` of a radius, ``uniform``
 box, ``normal``), ``k1``, ``k2``, ``noise_std`` (``uniform`` or ``normal``, scalar).
 Truth axes, grid or random (:data:`TRUTH_KINDS`): ``truth.lag`` (every input),
-``truth.lag.<input>``, ``truth.bias.<state>``, ``truth.drag.<state>`` set that parameter of
-the base case's ``[base.truth]`` table (:class:`sdtrack.config.truth.TruthConfig`; the
-model itself when it has none); a random one draws it per loop (a time constant from a
-``uniform`` range with ``low > 0``; a bias also ``normal``), recorded as
-``<axis>_value``. Every truth of a sweep integrates with the RK4 step chosen for its fastest
-time constant (:meth:`SweepSpec.fastest_time_constant`).
+``truth.dead_time`` and ``truth.<kind>.<name>`` (``truth.bias.x4``, ``truth.lag.u1``,
+``truth.gain.u2``, ``truth.parameters.tau``, ...) set that parameter of the base case's
+``[base.truth]`` table (:class:`sdtrack.config.truth.TruthConfig`; the model itself when it
+has none); a random one draws it per loop (a time constant, rate, gain error or plant
+parameter from a ``uniform`` range, the ends built as truths before work; a bias also
+``normal``), recorded as ``<axis>_value``. Every truth of a sweep integrates with the RK4
+step chosen for its fastest time constant (:meth:`SweepSpec.fastest_time_constant`).
 Every axis reaches the simulation: an axis is a grid or a random one, not both, and a grid
 axis only some cases use (``word_length``: fixed point; ``delay``: ``cthold``;
 ``estimator``: ``sd``, ``sd_ts``, ``sd_steer``; ``horizon``: ``predictive``) needs a case
-that does. The axes a case's law is built from (:data:`LAW_AXES`) act together: every
+that does. The axes a case's law is built from (:func:`is_law_axis`) act together: every
 distinct combination of their values is built as the case the sweep runs and checked before
 it starts, and the first that cannot run (``controller = 'sd_steer'`` with
 ``arithmetic = 'fixed'``) is refused with the values that make it so.
@@ -209,9 +210,6 @@ def _legacy_base(data: Any) -> Any:
     case: dict[str, Any] = {k: v for k, v in data.items()
                             if k not in ALIASES and k not in ("controller", "input_limit")}
     controller = data.get("controller", {})
-    if isinstance(controller, str) and controller not in LAW_KINDS:
-        raise ValueError(f"controller must be one of {', '.join(map(repr, LAW_KINDS))}, got "
-                         f"{controller!r}")
     if not isinstance(controller, str | dict):
         case["controller"] = controller  # (refused as the case's controller table)
     elif isinstance(controller, str):
