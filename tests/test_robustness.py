@@ -13,6 +13,7 @@ import re
 from pathlib import Path
 
 import pytest
+from doc_tables import doc_rows
 
 from sdtrack.experiments import robustness
 
@@ -55,22 +56,10 @@ def test_the_lag_aware_law_meets_the_lag_targets_where_the_law_as_written_does_n
         assert cells["actuator lag", tau, "sd_observer_ramp"]["status"] != "ok"
 
 
-def _doc_rows(text: str, header: str) -> dict[str, list[str]]:
-    """The table under the line starting with ``header``: its first cell -> the others."""
-    lines = text[text.index(header):].splitlines()
-    out = {}
-    for line in lines[2:]:
-        if not line.startswith("|"):
-            break
-        parts = [c.strip() for c in line.strip().strip("|").split("|")]
-        out[parts[0]] = parts[1:]
-    return out
-
-
 def test_docs_robustness_quotes_the_module_s_table(cells):
     text = DOC.read_text()
     header = "| truth differs from the law's model by |"
-    quoted = _doc_rows(text, header)
+    quoted = doc_rows(text, header)
     assert text[text.index(header):].splitlines()[0].strip("| ").split(" | ")[1:] == [
         robustness.LABELS[n] for n in robustness.LAWS]
     assert set(quoted) == {m.label for m in robustness.MISMATCHES}
@@ -81,7 +70,7 @@ def test_docs_robustness_quotes_the_module_s_table(cells):
 
 def test_docs_robustness_quotes_the_worked_example():
     text = DOC.read_text()
-    expected = _doc_rows(robustness.example_markdown(robustness.lag_example()), "| law |")
-    assert _doc_rows(text, "| law | T = 30 ms |") == expected
+    expected = doc_rows(robustness.example_markdown(robustness.lag_example()), "| law |")
+    assert doc_rows(text, "| law | T = 30 ms |") == expected
     for number in re.findall(r"\*\*(\d+\.\d{3}) m\*\*", text):  # figures quoted in the text
         assert any(number in cells for cells in expected.values()), number

@@ -11,6 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from doc_tables import doc_rows
 
 from sdtrack.laws import EstimatorPredictor
 from sdtrack.model.plants import Unicycle
@@ -49,20 +50,8 @@ def _cell(law, kwargs) -> str:
     return "unstable" if err > 10.0 else f"{err:.3f}"
 
 
-def _doc_rows() -> dict[str, list[str]]:
-    text = DOC.read_text()
-    lines = text[text.index(HEADER):].splitlines()
-    out = {}
-    for line in lines[2:]:
-        if not line.startswith("|"):
-            break
-        parts = [c.strip() for c in line.strip().strip("|").split("|")]
-        out[parts[0]] = parts[1:]
-    return out
-
-
 def test_docs_robustness_quotes_the_perturbations_table():
     laws = (EstimatorPredictor(estimator="rk4"),
             EstimatorPredictor(estimator="rk4", observer="constant"))
     got = {label: [_cell(law, kw) for law in laws] for label, kw in ROWS.items()}
-    assert _doc_rows() == got
+    assert doc_rows(DOC.read_text(), HEADER) == got
