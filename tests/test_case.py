@@ -88,7 +88,7 @@ def test_a_sweep_axis_into_the_law_options_reaches_the_law(tmp_path):
     ({"kind": "sd", "delay": 2}, r"controller.delay: Extra inputs"),
     ({"kind": "predictive", "timestamps": True}, r"controller.timestamps: Extra inputs"),
     ({"integral": 1.0}, r"controller.integral: Input should be less than 0"),
-    ({"anti_windup": False}, r"controller.anti_windup needs controller.integral"),
+    ({"anti_windup": False}, r"controller.anti_windup = false needs controller.integral"),
     ({"kind": "nope"}, r"controller.kind: Input should be 'sd', 'cthold', 'ct', 'predictive' "
                          r"or 'sd_steer'"),
 ])
@@ -138,3 +138,84 @@ def test_gains_on_the_unicycle_are_its_k2_and_k1():
                                                         "k1": 10.0}}))
     with pytest.raises(ConfigError, match=r"gains = \[c_0, c_1\] = \[k2, k1\]; got 3"):
         run_scenario(parse_scenario({**BASE, "controller": {"gains": [1.0, 2.0, 3.0]}}))
+
+
+SHORT = {"seed": 3, "t_end": 0.6, "steady_state_from": 0.3, "chunk_size": 2}
+
+
+def _sweep_rows(tmp_path, data):
+    run_sweep(parse_sweep({**SHORT, **data}), tmp_path / "s")
+    return load_results(tmp_path / "s")
+
+
+def test_a_law_option_axis_before_the_kind_axis_reaches_its_law(tmp_path):
+    """``horizon`` listed before ``controller``: each predictive case plans its own H."""
+    from sdtrack.laws.predictive import PredictiveSD
+
+    df = _sweep_rows(tmp_path, {"grid": {"horizon": [2, 5], "controller": ["sd", "predictive"]}})
+    ref = REFERENCES["sinusoid"]()
+    x0 = ref.initial_state(np.array([[10.0, 2.0]]))
+    for _, row in df[df["controller"] == "predictive"].iterrows():
+        res = simulate(PredictiveSD(int(row["horizon"])), ref, x0, T, 0.6, keep="metrics",
+                       steady_state_from=0.3)
+        assert row["rms_error_m"] == float(res.values["rms_error_m"][0])
+    assert df[df["controller"] == "predictive"]["rms_error_m"].nunique() == 2
+
+
+def test_a_sweeps_fixed_point_options_and_gains_reach_the_run(tmp_path):
+    """``cordic_iterations`` and ``gains = [k2, k1]`` of a sweep's base: the run is the law
+    with those gains in that arithmetic (built here from the fixed-point module's own
+    constructors), and the store records the gains the law ran with."""
+    from sdtrack.fixed.fixed import FixedPoint
+    from sdtrack.fixed.formats import autoscale
+    from sdtrack.run.simulate import record_ranges
+
+    df = _sweep_rows(tmp_path, {"base": {"arithmetic": "fixed", "word_length": 16,
+                                         "cordic_iterations": 6,
+                                         "controller": {"gains": [90.0, 12.0]}}})
+    ref = REFERENCES["sinusoid"]()
+    x0 = ref.initial_state(np.array([[10.0, 2.0]]))
+    law = EstimatorPredictor(12.0, 90.0)
+    fx = FixedPoint(autoscale(record_ranges(law, ref, x0[0], T, 0.6), 16, 2.0), 6)
+    res = simulate(law, ref, x0, T, 0.6, arithmetic=fx, keep="metrics", steady_state_from=0.3)
+    row = df.iloc[0]
+    assert row["rms_error_m"] == float(res.values["rms_error_m"][0])
+    assert (row["k1_value"], row["k2_value"]) == (12.0, 90.0)
+    default = simulate(law, ref, x0, T, 0.6, keep="metrics", steady_state_from=0.3,
+                       arithmetic=FixedPoint(fx.table))
+    assert row["rms_error_m"] != float(default.values["rms_error_m"][0])
+
+
+def test_a_sweeps_initial_state_is_every_loops(tmp_path):
+    state = [1.0, -2.0, 3.0, 0.4]
+    df = _sweep_rows(tmp_path, {"base": {"initial_state": state}})
+    ref = REFERENCES["sinusoid"]()
+    res = simulate(EstimatorPredictor(), ref, np.array([state]), T, 0.6, keep="metrics",
+                   steady_state_from=0.3)
+    assert df.iloc[0]["rms_error_m"] == float(res.values["rms_error_m"][0])
+
+
+@pytest.mark.parametrize("data, match", [
+    ({"grid": {"truth.dead_time": [1.5]}}, r"dead_time = 1.5 s is beyond the horizon"),
+    ({"base": {"k1": 10.0, "controller": {"k1": 12.0}}}, r"give k1 or controller.k1, not both"),
+    ({"base": {"input_limit": [400.0, 60.0], "limits": {"u1": 100.0}}},
+     r"give input_limit or limits.u1 and limits.u2, not both"),
+    ({"law_options": {"foo": 1}}, r"law_options \['foo'\]"),
+    ({"grid": {"plant": ["unicycle", "car"], "noise_std": [[0.0, 0.0, 0.0, 0.01]]}},
+     r"noise_std must be one number or 6"),
+])
+def test_sweeps_refuse_before_work(tmp_path, data, match):
+    with pytest.raises(ConfigError, match=match):
+        parse_sweep({**SHORT, **data})
+
+
+@pytest.mark.parametrize("patch, match", [
+    ({"cordic_iterations": 6}, r"cordic_iterations: fixed-point options"),
+    ({"on_overflow": "error"}, r"on_overflow: fixed-point options"),
+    ({"arithmetic": "fixed", "type_table": "t.toml", "margin": 3.0}, r"margin is the autoscaled"),
+    ({"controller": {"integral": -10.0, "anti_windup": False}},
+     r"anti_windup = false needs controller.integral .* and \[limits\]"),
+])
+def test_options_that_would_do_nothing_are_refused(patch, match):
+    with pytest.raises(ConfigError, match=match):
+        parse_scenario({**BASE, **patch})

@@ -117,18 +117,17 @@ LAW_DEFAULTS = {"estimator": "rk4", "delay": 1, "horizon": 10, "qp_passes": None
 
 
 def _flat_base(spec: Any) -> dict[str, Any]:
-    """The base case of ``spec`` in the sweep file's short names (``controller = "sd_ts"``,
-    ``k1``, ``input_limit``, ``v_min``): its case table read by hand."""
+    """The base case of ``spec`` in the sweep file's short names: the law's options and
+    limits as :data:`SWEEPS` writes them (with the documented defaults), the rest (period,
+    arithmetic, reference, timing, ...) from the store's spec."""
+    raw = SWEEPS[spec.name]["base"]
     base = spec.base.model_dump()
-    law = base.pop("controller")
-    limits = base.pop("limits")
-    kind = law["kind"]
-    out = {**base, "controller": "sd_ts" if kind == "sd" and law.get("timestamps") else kind}
+    out = {k: v for k, v in base.items() if k not in ("controller", "limits")}
+    out["controller"] = raw.get("controller", "sd")
     for k, default in LAW_DEFAULTS.items():
-        out[k] = law.get(k, spec.law_options.get(k, default))
-    out["v_min"] = None if limits is None else limits["v_min"]
-    out["input_limit"] = (None if limits is None or math.isinf(limits["u1"])
-                          else (limits["u1"], limits["u2"]))
+        out[k] = raw.get(k, default)
+    out["v_min"] = raw.get("v_min")
+    out["input_limit"] = None if raw.get("input_limit") is None else tuple(raw["input_limit"])
     return out
 
 

@@ -312,9 +312,11 @@ class PredictiveOptions(_Gains):
     def build(self, plant: Any, limits: LimitsConfig | None, k1: Any = None,
               k2: Any = None) -> Any:
         from sdtrack.laws.predictive import PredictiveSD
+        from sdtrack.model.plants.capabilities import capabilities
 
         lim = limits or LimitsConfig()
-        k1, k2 = self.pair(k1, k2)
+        if "unicycle_states" in capabilities(plant):
+            k1, k2 = self.pair(k1, k2)
         return PredictiveSD(self.horizon, points=self.points, iterations=self.iterations,
                             limits=(lim.u1, lim.u2), v_min=lim.v_min, k1=k1, k2=k2,
                             qp_passes=self.qp_passes, lost_samples=self.lost_samples or "stale")
@@ -331,8 +333,11 @@ class SteerOptions(_Gains, _Estimated):
     def build(self, plant: Any, limits: LimitsConfig | None, k1: Any = None,
               k2: Any = None) -> Any:
         from sdtrack.laws.steering import SteeringSD
+        from sdtrack.model.plants.capabilities import capabilities
 
         lim = limits or LimitsConfig()
+        if "unicycle_states" not in capabilities(plant):  # (refused by the law: its plant)
+            return SteeringSD((lim.u1, lim.u2), lim.v_min, self.k1, self.k2, self.estimator)
         return SteeringSD((lim.u1, lim.u2), lim.v_min, *self.pair(k1, k2), self.estimator)
 
 
@@ -474,9 +479,10 @@ class Case(Model):
             elif c.observer_gain != 1.0:
                 raise ValueError("controller.observer_gain needs controller.observer "
                                  "('constant' or 'ramp')")
-            if c.integral is None and not c.anti_windup:
-                raise ValueError("controller.anti_windup needs controller.integral (the "
-                                 "integral action's pole)")
+            if not c.anti_windup and (c.integral is None or self.limits is None):
+                raise ValueError("controller.anti_windup = false needs controller.integral "
+                                 "(the integral action's pole) and [limits] (what it would "
+                                 "stop the integral winding up against)")
         return self
 
     # ---- what the case builds ----------------------------------------------------------

@@ -62,9 +62,15 @@ class Scenario(Case):
     def _over_the_horizon(self) -> Scenario:
         from sdtrack.validation import horizon_steps
 
-        if self.arithmetic != "fixed" and (self.word_length is not None
-                                           or self.type_table is not None):
-            raise ValueError("word_length and type_table need arithmetic = 'fixed'")
+        if self.arithmetic != "fixed":
+            given = [k for k in ("word_length", "type_table", "cordic_iterations", "margin",
+                                 "on_overflow") if getattr(self, k) != Case.model_fields[k].default]
+            if given:
+                raise ValueError(f"{', '.join(given)}: fixed-point options; word_length and "
+                                 "type_table need arithmetic = 'fixed'")
+        elif self.type_table is not None and self.margin != Case.model_fields["margin"].default:
+            raise ValueError("margin is the autoscaled table's head-room (word_length); a "
+                             "type_table fixes every type: give one of them")
         try:
             n = horizon_steps(self.t_end, self.period)
         except SdtrackError as err:

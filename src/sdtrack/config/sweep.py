@@ -221,13 +221,16 @@ def _legacy_base(data: Any) -> Any:
     for short, path in ALIASES.items():
         table, field = path.split(".")
         if short in data and isinstance(case.get(table) or {}, dict):
+            if field in (case.get(table) or {}):
+                raise ValueError(f"give {short} or {path}, not both")
             case[table] = {**(case.get(table) or {}), field: data[short]}
     if data.get("input_limit") is not None:
         pair = data["input_limit"]
         if not isinstance(pair, list | tuple) or len(pair) != 2:
             raise ValueError(f"input_limit must be a pair [u1, u2] of limits > 0, got {pair!r}")
-        if not isinstance(case.get("limits") or {}, dict):
-            raise ValueError("give input_limit or a [limits] table, not both")
+        if not isinstance(case.get("limits") or {}, dict) or {"u1", "u2"} & set(
+                case.get("limits") or {}):
+            raise ValueError("give input_limit or limits.u1 and limits.u2, not both")
         case["limits"] = {**(case.get("limits") or {}), "u1": pair[0], "u2": pair[1]}
     for k, v in SWEEP_DEFAULTS.items():
         case.setdefault(k, v)
@@ -490,6 +493,13 @@ class SweepSpec(_Model):
             raise ValueError(f"{both} are both grid and random axes: the random draws would "
                              "replace the grid's values; keep one of each")
         kinds = {"sd" if k == "sd_ts" else k for k in self.law_names()}
+        others = [LAW_OPTIONS[k] for k in kinds - {self.base.controller.kind}
+                  if k in LAW_OPTIONS]
+        stray = [k for k in self.law_options if not any(k in m.model_fields for m in others)]
+        if stray:
+            raise ValueError(f"law_options {stray}: the options [base] gives for the grid's "
+                             "other law kinds, and no kind of the grid's controller axis has "
+                             "them; give law options in [base] (or its controller table)")
         if ("word_length" in self.grid
                 and "fixed" not in self.grid.get("arithmetic", [self.base.arithmetic])):
             raise ValueError("grid axis 'word_length' is used by arithmetic = 'fixed' only, and "
@@ -513,10 +523,12 @@ class SweepSpec(_Model):
         # their combinations are checked jointly.
         # (the base case's law is built here only when no law axis replaces its values)
         build = not any(is_law_axis(a) for a in self.grid)
+        plants = [{"plant": p} for p in _distinct(self.grid.get("plant", []))] or [{}]
         for axis, values in self.grid.items():
             if not is_law_axis(axis):
                 for v in values:
-                    self._check_point({axis: v}, law=build)
+                    for plant in plants:  # its names and sizes are the plant's
+                        self._check_point({axis: v, **plant}, law=build)
         self._check_point({}, law=build)
         law = self._check_law_combinations()
         # axes that act together are checked on every combination: the reference's
@@ -539,8 +551,7 @@ class SweepSpec(_Model):
                                   law=False)
         # the longest horizon must fit the shortest run
         if "predictive" in kinds:
-            h = max(self.grid.get("horizon", self.grid.get(
-                "controller.horizon", [getattr(self.base.controller, "horizon", 10)])))
+            h = self.longest_horizon()
             p = max(self.grid.get("period", [self.base.period]))
             n = max(round(self.t_end / p), 1)
             if h > n:
@@ -565,7 +576,7 @@ class SweepSpec(_Model):
         for axis, d in self.random.truth.items():  # the ends of its range build a truth
             for end in ((d.low, d.high) if d.distribution == "uniform" else (d.mean,)):
                 try:
-                    self.case_truth({}, {axis: end})
+                    self._check_truth({}, {axis: end})
                 except SdtrackError as err:
                     raise ValueError(f"random axis {axis} at {end:g}: {err}") from None
         taus = self._time_constants()
@@ -579,6 +590,21 @@ class SweepSpec(_Model):
                     f"{where}: a time constant of {fastest:g} s is too fast for the sample "
                     f"period {period:g} s: at most {MAX_SUBSTEPS} RK4 steps per period, a "
                     f"time constant >= {RK4_STEPS_PER_TAU * period / MAX_SUBSTEPS:.3g} s")
+
+    def _check_truth(self, point: dict[str, Any], draws: dict[str, float] | None = None
+                     ) -> None:
+        """Build the truth of a case at every period of the sweep and check it against the
+        run's horizon (a dead time shorter than it, its delay line's length)."""
+        from sdtrack.model.truth import as_truth
+
+        truth = self.case_truth(point, draws)
+        fastest = self.fastest_time_constant()
+        if truth is None or (fastest is not None and not fastest > 0):
+            return  # (a time constant <= 0 is refused by _check_truth_axes, naming it)
+        plant = case_plant(self.case_base(point))
+        for period in ([point["period"]] if "period" in point else self.periods()):
+            n = max(round(self.t_end / period), 1)
+            as_truth(plant, truth, period).check_horizon(n * period)
 
     def fastest_time_constant(self) -> float | None:
         """The smallest lag or drag time constant (s) any case of the sweep may have: the
@@ -655,7 +681,7 @@ class SweepSpec(_Model):
             return "; ".join((f"{loc}: " if loc else "") + msg for loc, msg in error_lines(err))
         if base.truth is not None:
             try:
-                self.case_truth(point)
+                self._check_truth(point)
             except SdtrackError as err:
                 return str(err)
         if law:
@@ -749,10 +775,18 @@ class SweepSpec(_Model):
             data["truth"] = {}  # the truth the axes perturb: the model itself
         inputs: tuple[str, ...] = ()
         if any(a.startswith("truth.lag.") for a in point):
-            inputs = tuple(case_plant(self.base).input_names)
-        for axis, v in point.items():
-            data = apply_axis(data, axis, v, inputs, self.law_options)
+            plant = self.base if "plant" not in point else self.base.model_copy(
+                update={"plant": point["plant"]})
+            inputs = tuple(case_plant(plant).input_names)
+        # the law kind first: an option of the kind a point switches to reaches its law
+        for axis in sorted(point, key=lambda a: a != "controller"):
+            data = apply_axis(data, axis, point[axis], inputs, self.law_options)
         return Case.model_validate(data)
+
+    def longest_horizon(self) -> int:
+        """The longest horizon H a predictive case of the sweep has."""
+        own = getattr(self.base.controller, "horizon", self.law_options.get("horizon", 10))
+        return max(self.grid.get("horizon", self.grid.get("controller.horizon", [own])))
 
     def law_names(self) -> set[str]:
         """The law kinds (``sd_ts``: the SD law with timestamps) the sweep's cases have."""

@@ -12,6 +12,7 @@ on the spec and its index, so in-process, Dask and resumed runs give bit-identic
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 from collections.abc import Callable
@@ -80,8 +81,7 @@ def sweep_size(spec: SweepSpec) -> tuple[float, float]:
     if spec.base.timing is not None or any(a.startswith("timing.") for a in spec.grid):
         factor *= TIMING_COST
     if "predictive" in spec.law_names():
-        factor *= PREDICTIVE_COST_PER_PERIOD * max(spec.grid.get("horizon", spec.grid.get(
-            "controller.horizon", [getattr(spec.base.controller, "horizon", 10)])))
+        factor *= PREDICTIVE_COST_PER_PERIOD * spec.longest_horizon()
     seconds = sum(run_size(spec.random.samples, n, nx, nu)[1] for n in steps)
     return chunk_bytes, seconds * points_per_period * factor + spec.n_chunks * CHUNK_SECONDS
 
@@ -233,6 +233,19 @@ def check_case(base: Any, engine: str, random: Any = None) -> None:
                              "or 'c'")
 
 
+def _recorded_gains(base: Any, plant: Any) -> tuple[float, float]:
+    """The ``(k1, k2)`` a case's law runs with (``gains = [k2, k1]`` on the unicycle), NaN
+    where the law's gains are not a pair (``controller.gains`` of another flat order)."""
+    from sdtrack.model.plants.capabilities import capabilities
+
+    c = base.controller
+    if "unicycle_states" in capabilities(plant) or (c.gains is None and plant.flat_order == 2):
+        return c.pair() if "unicycle_states" in capabilities(plant) else (c.k1, c.k2)
+    if c.gains is not None and len(c.gains) == 2:
+        return c.gains[1], c.gains[0]
+    return math.nan, math.nan
+
+
 def _timing(spec: SweepSpec, base: Any, case_ids: np.ndarray):
     """The cases' timing (None: perfect): draws from ``(timing.seed, seed, case)``."""
     if base.timing is None:
@@ -275,10 +288,12 @@ def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
     n = hi - lo
     ref = base.build_reference()
     err0 = draws.get("initial_error", np.broadcast_to(base.initial_error, (n, 2)))
-    x0 = base.initial_states(plant, ref, err0)
+    x0 = (base.initial_states(plant, ref, err0) if "initial_error" in draws
+          else np.repeat(base.initial_states(plant, ref)[None], n, axis=0))
     gains = {k: draws.get(k) for k in ("k1", "k2")}
-    k1 = draws.get("k1", np.full(n, getattr(base.controller, "k1", np.nan)))
-    k2 = draws.get("k2", np.full(n, getattr(base.controller, "k2", np.nan)))
+    k1, k2 = _recorded_gains(base, plant)
+    k1 = draws.get("k1", np.full(n, k1))
+    k2 = draws.get("k2", np.full(n, k2))
     n_steps = max(round(spec.t_end / base.period), 1)
     t_end = n_steps * base.period
     case_ids = point_index * spec.random.samples + np.arange(lo, hi)
@@ -289,7 +304,8 @@ def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
     arithmetic = None
     if base.arithmetic == "fixed":
         arithmetic = FixedPoint(_type_table(base.model_dump_json(), t_end, spec_json,
-                                            point_index))
+                                            point_index), base.cordic_iterations,
+                                base.on_overflow)
     truths = {a: draws[a] for a in sorted(spec.random.truth)}
 
     def run(rows: np.ndarray, truth: Any) -> Any:
