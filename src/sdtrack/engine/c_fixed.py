@@ -26,7 +26,7 @@ def scalar_hold(hold: Any, hold_params: Any, n: int, p: int) -> list[str]:
     if hold is None:
         raise TraceError("the plant's hold step cannot be traced: write its vector_field(xp) "
                          "against xp to compile it")
-    if any(hold.instructions[i].op == "wrap" for i in hold.reachable()):
+    if any(hold.instructions[i].op == "wrap" for i in hold.every()):
         raise TraceError("the C engine's fixed-point loop cannot write a hold step that "
                          "wraps angles; use engine='numpy'")
     hold_index = {name: i for i, (name, _) in enumerate(hold_params)}

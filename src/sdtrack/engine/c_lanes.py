@@ -20,7 +20,7 @@ from typing import Any
 
 from sdtrack import __version__
 from sdtrack.ir.columns import COLUMNS
-from sdtrack.ir.emit_c import c_double, c_extern, extern_sources, wrap_angle_source
+from sdtrack.ir.emit_c import c_double, c_extern, extern_sources, loop_lines, wrap_angle_source
 from sdtrack.ir.program import LoopProgram
 from sdtrack.ir.trace import Program, TraceError
 
@@ -52,9 +52,12 @@ def _lanes(program: Program, read: Any, outputs: list[str], width: int = LANES) 
         lines.append("#pragma omp simd")
         lines.append(f"    for (l = 0; l < {width}; l++) {target}[l] = {value};")
 
-    for i in program.reachable():
+    for i in program.schedule():
         inst = ins[i]
         op = inst.op
+        if op in ("loop", "carried"):  # xp.repeat: a C loop around its body's lines
+            lines += loop_lines(ins, i, expr, width)
+            continue
         a = [expr[j] for j in inst.args] if op not in ("cos", "sin") else []
         if op in ("input", "leaf"):
             expr[i] = read(inst.source)

@@ -12,7 +12,9 @@ One emitter, two arithmetics:
     :func:`sdtrack.ir.trace.propagate`; nothing here depends on the type table.
 
 An external function call (``xp.call``, :mod:`sdtrack.ir.externs`) is written as a call of
-:func:`sdtrack.ir.externs.call` (``X.call``) on the batch, float programs only.
+:func:`sdtrack.ir.externs.call` (``X.call``) on the batch, float programs only. A loop
+(``xp.repeat``) is a Python ``for`` loop over its body's statements, the carry one tuple
+assignment at the end of each trip.
 
 The text depends on the program only, so it is the content the kernel cache is keyed by.
 """
@@ -21,7 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from sdtrack.ir.trace import Layout, Program, TraceError
+from sdtrack.ir.trace import Layout, Program, TraceError, loop_source
 
 _FLOAT_BINARY = {"add": "+", "sub": "-", "mul": "*", "div": "/", "lt": "<", "le": "<="}
 
@@ -109,11 +111,26 @@ def emit_function(
         alias[i] = value
         return None
 
-    for i in program.reachable():
+    pad = ["    "]  # the indentation of the current statement (deeper in a loop)
+    for i in program.schedule():
         inst = ins[i]
         a = [ref(j) for j in inst.args]
         op = inst.op
         expr: str | None = None
+        if op == "loop":
+            src = loop_source(inst)
+            lines += [f"{pad[-1]}v{c} = {a[j]}  # carry" for j, c in enumerate(src.carry)]
+            lines.append(f"{pad[-1]}for _ in range({src.count}):")
+            pad.append(pad[-1] + "    ")
+            continue
+        if op == "carried":
+            src = loop_source(ins[inst.args[0]])
+            if inst.source[1] == 0:  # the end of the body: the next trip's carry
+                lines.append(f"{pad[-1]}{', '.join(f'v{c}' for c in src.carry)}, = "
+                             f"{''.join(f'{ref(r)}, ' for r in src.results)}")
+                pad.pop()
+            alias[i] = f"v{src.carry[inst.source[1]]}"
+            continue
         if op in ("input", "leaf"):
             expr = _leaf(inst.source, param_index, param_vector)
             if record and op == "leaf" and inst.signal:
@@ -171,7 +188,7 @@ def emit_function(
             raise TraceError(f"unknown instruction {op!r}")
         if expr is not None:
             comment = f"  # {inst.signal}" if inst.signal else ""
-            lines.append(f"    v{i} = {expr}{comment}")
+            lines.append(f"{pad[-1]}v{i} = {expr}{comment}")
     outs = [ref(o) for o in program.outputs]
     groups = returns or (len(outs),)
     parts, at = [], 0

@@ -17,7 +17,10 @@ float
 
 An external function call (``xp.call``, :mod:`sdtrack.ir.externs`) is a call of the
 extern's C symbol, ``symbol(in, out)`` on arrays of ``double``; an extern without a C form is
-refused with the one message of :func:`sdtrack.ir.externs.no_c_form`.
+refused with the one message of :func:`sdtrack.ir.externs.no_c_form`. A loop (``xp.repeat``,
+float programs) is a C ``for`` loop over its body's statements, its carry variables updated
+at the end of each trip through copies (:func:`loop_lines` writes the same loop in lane
+form).
 
 Every named signal (a measurement, a reference sample, a parameter, a constant, each
 ``xp.cast``) becomes a commented local variable of its storage type, with the equation of the
@@ -34,7 +37,7 @@ from dataclasses import dataclass, field
 from sdtrack.fixed.fixedtypes import NumericType
 from sdtrack.ir.externs import Extern, no_c_form
 from sdtrack.ir.externs import get as get_extern
-from sdtrack.ir.trace import Layout, Program, TraceError
+from sdtrack.ir.trace import Instruction, Layout, Program, TraceError, loop_source
 
 ROUNDING_C = ("SD_FLOOR", "SD_CEILING", "SD_ZERO", "SD_NEAREST", "SD_ROUND", "SD_CONVERGENT")
 OVERFLOW_C = ("SD_SATURATE", "SD_WRAP")
@@ -80,7 +83,7 @@ def identifier(signal: str) -> str:
     """A C identifier for a signal name (``xi.position.1`` -> ``xi_position_1``)."""
     name = re.sub(r"[^0-9A-Za-z_]", "_", signal).strip("_") or "signal"
     if (name[0].isdigit() or name in _RESERVED or name.startswith(("sd_", "SD_"))
-            or re.fullmatch(r"v\d+(_cos|_sin)?", name)):  # the unnamed intermediates' names
+            or re.fullmatch(r"v\d+(_cos|_sin|_next)?", name)):  # the unnamed intermediates' names
         name = f"sig_{name}"
     return name
 
@@ -163,9 +166,36 @@ def emit_body(program: Program, ctx: Context, layout: Layout | None) -> tuple[li
     ``layout`` is the program's fixed-point layout (None: a float program).
     """
     w = _Writer(program, ctx, layout)
-    for i in program.reachable():
+    for i in program.schedule():
         w.instruction(i)
     return w.lines, [w.ref(o) for o in program.outputs]
+
+
+def loop_lines(ins: list[Instruction], i: int, expr: dict[int, str], width: int,
+               pad: str = "    ") -> list[str]:
+    """The lane-form C of the ``loop`` instruction ``i`` (at its start) or of a ``carried``
+    instruction (the first closes the loop): ``expr`` maps a node to its lane expression
+    (with ``[l]``) and gets the carry leaves' and the ``carried`` nodes'. Between the two the
+    body's instructions are written as everywhere else, inside the loop's braces."""
+    inst = ins[i]
+    if inst.op == "loop":
+        src = loop_source(inst)
+        out = []
+        for j, c in enumerate(src.carry):
+            out += [f"{pad}double v{c}[{width}]; /* carry */",
+                    f"{pad}for (l = 0; l < {width}; l++) v{c}[l] = {expr[inst.args[j]]};"]
+            expr[c] = f"v{c}[l]"
+        return [*out, f"{pad}for (int it{i} = 0; it{i} < {src.count}; it{i}++) {{"]
+    src = loop_source(ins[inst.args[0]])
+    j = inst.source[1]
+    expr[i] = f"v{src.carry[j]}[l]"
+    if j:
+        return []
+    out = [f"{pad}    double v{c}_next[{width}];" for c in src.carry]
+    out += [f"{pad}    for (l = 0; l < {width}; l++) v{c}_next[l] = {expr[r]};"
+            for c, r in zip(src.carry, src.results, strict=True)]
+    out += [f"{pad}    memcpy(v{c}, v{c}_next, sizeof v{c});" for c in src.carry]
+    return [*out, f"{pad}}}"]
 
 
 class _Writer:
@@ -180,6 +210,7 @@ class _Writer:
         self.lines: list[str] = []
         self.name: dict[int, str | tuple[str, str]] = {}
         self.ctype: dict[int, str] = {}
+        self.pad = "    "  # deeper in a loop's body
 
     # -- helpers
     def ref(self, j: int) -> str:
@@ -210,7 +241,7 @@ class _Writer:
         var = self.ctx.unique(identifier(signal) + suffix) if signal else f"v{i}"
         self.name[i] = var
         self.ctype[i] = ctype
-        self.lines.append(f"    const {ctype} {var} = {expr};"
+        self.lines.append(f"{self.pad}const {ctype} {var} = {expr};"
                           + (self.comment(signal) if signal else ""))
 
     def named_type(self, signal: str) -> str:
@@ -223,7 +254,25 @@ class _Writer:
     def instruction(self, i: int) -> None:
         inst = self.ins[i]
         op, sig = inst.op, inst.signal
-        if op == "input":
+        if op == "loop":
+            src = loop_source(inst)
+            for j, c in enumerate(src.carry):
+                self.name[c] = f"v{c}"
+                self.lines.append(f"{self.pad}{self.ctx.real} v{c} = {self.ref(inst.args[j])};"
+                                  "  /* carry */")
+            self.lines.append(f"{self.pad}for (int it{i} = 0; it{i} < {src.count}; it{i}++) {{")
+            self.pad += "    "
+        elif op == "carried":
+            src = loop_source(self.ins[inst.args[0]])
+            j = inst.source[1]
+            if j == 0:  # the end of the body: the next trip's carry, through copies
+                self.lines += [f"{self.pad}const {self.ctx.real} v{c}_next = {self.ref(r)};"
+                               for c, r in zip(src.carry, src.results, strict=True)]
+                self.lines += [f"{self.pad}v{c} = v{c}_next;" for c in src.carry]
+                self.pad = self.pad[:-4]
+                self.lines.append(f"{self.pad}}}")
+            self.name[i] = f"v{src.carry[j]}"
+        elif op == "input":
             if not self.fixed:  # fixed point: the ADC below reads the raw sample
                 self.name[i] = self.ctx.read(inst.source)
         elif op == "leaf":

@@ -19,6 +19,17 @@ outputs at 30 and 29 fractional bits, to be cast by the law.
 What the tracer cannot record is an external function call, ``xp.call(name, *args)``
 (:mod:`sdtrack.ir.externs`): one ``call`` instruction with the extern's name as its source
 and one ``out`` instruction per output; float programs only.
+
+A loop, ``xp.repeat(count, body, carry)`` (float programs; :func:`repeat` on any backend),
+is ``carry = body(carry)`` ``count`` times, ``count`` known when tracing, as
+``jax.lax.fori_loop`` with a carry of fixed structure (a tuple of values). The body is
+traced once: one ``carry`` leaf per entry, its instructions, one ``loop`` instruction (its
+source :class:`LoopSource`: the count, the carry leaves, the body's instructions in order and
+its results) and one ``carried`` instruction per entry, the value after the last trip. The
+body's instructions that do not depend on the carry are recorded before the loop (computed
+once: the same values); the others belong to the loop alone, and no instruction outside it
+may read them. The emitters write a real loop with the body's operations in the traced
+order, so the bits are those of the body traced ``count`` times in a row.
 """
 
 from __future__ import annotations
@@ -49,6 +60,43 @@ class Instruction:
     value: float | None = None  # the value of a law-internal constant
 
 
+LOOP_OPS = ("loop", "carried")
+"""The instructions of a loop besides its ``carry`` leaves (see the module docstring)."""
+
+
+def loop_source(inst: Instruction) -> LoopSource:
+    """The :class:`LoopSource` of a ``loop`` instruction."""
+    return LoopSource(*inst.source[1:])
+
+
+@dataclass(frozen=True)
+class LoopSource:
+    """What a ``loop`` instruction's source holds (``("loop", *fields)``).
+
+    Attributes
+    ----------
+    count : int
+        Trips (>= 0).
+    carry : tuple of int
+        The ``carry`` leaves: the values at the start of a trip (before the first: the
+        loop's arguments, in order).
+    body : tuple of int
+        The instructions of one trip, in execution order (``carry`` leaves excluded; a loop
+        inside is one of them, its body its own).
+    results : tuple of int
+        The carry at the end of a trip (a body instruction, a carry leaf or a value from
+        before the loop).
+    carried : tuple of int
+        The ``carried`` instructions: the carry after the last trip.
+    """
+
+    count: int
+    carry: tuple[int, ...]
+    body: tuple[int, ...]
+    results: tuple[int, ...]
+    carried: tuple[int, ...]
+
+
 @dataclass
 class Program:
     """A traced law: instructions in execution order and the output node ids."""
@@ -56,10 +104,40 @@ class Program:
     instructions: list[Instruction] = field(default_factory=list)
     outputs: tuple[int, ...] = ()
 
+    def schedule(self) -> list[int]:
+        """The order an emitter writes the instructions in: :meth:`reachable`, each loop
+        followed by its body (recursively), then its ``carried`` instructions (all of them,
+        in order: the first closes the loop). The ``carry`` leaves are the loop's to write
+        (at its start)."""
+        return self._scheduled(self.reachable())
+
+    def _scheduled(self, ids: list[int]) -> list[int]:
+        out: list[int] = []
+        for i in ids:
+            inst = self.instructions[i]
+            if inst.op == "carried":
+                continue  # after its loop's body
+            out.append(i)
+            if inst.op == "loop":
+                src = loop_source(inst)
+                out += self._scheduled(list(src.body))
+                out += list(src.carried)
+        return out
+
+    def every(self) -> list[int]:
+        """Every instruction the outputs depend on, loop bodies included (in
+        :meth:`schedule` order)."""
+        out: list[int] = []
+        for i in self.schedule():
+            if self.instructions[i].op == "loop":
+                out += list(loop_source(self.instructions[i]).carry)
+            out.append(i)
+        return out
+
     def externs(self) -> tuple[str, ...]:
         """The externs the outputs call (:mod:`sdtrack.ir.externs`), in call order."""
         names: list[str] = []
-        for i in self.reachable():
+        for i in self.every():
             inst = self.instructions[i]
             if inst.op == "call" and inst.source[1] not in names:
                 names.append(inst.source[1])
@@ -77,7 +155,7 @@ class Program:
         """Every named signal the outputs depend on (leaves, constants and casts)."""
         return {
             self.instructions[i].signal
-            for i in self.reachable()
+            for i in self.every()
             if self.instructions[i].signal is not None
         }
 
@@ -169,12 +247,16 @@ class Tracer:
         self.program = Program()
         self._memo: dict[tuple, Node] = {}
         self.parameters: dict[str, float] = {}
+        self._local: set[int] = set()  # the instructions of closed loop bodies
 
     # -- recording
     def _emit(self, op: str, *args: Node, signal: str | None = None, **kw: Any) -> Node:
         key = (op, tuple(a.id for a in args), signal, kw.get("source"), kw.get("value"))
         if key in self._memo:
             return self._memo[key]
+        if self._local and any(a.id in self._local for a in args):
+            raise TraceError("a value computed inside an xp.repeat body was used after the "
+                             "loop; return it in the carry")
         self.program.instructions.append(
             Instruction(op, tuple(a.id for a in args), signal, kw.get("source"), kw.get("value"))
         )
@@ -243,6 +325,62 @@ class Tracer:
             raise TraceError("where is not available in fixed-point laws")
         return self._emit("select", c, c._other(a), c._other(b))
 
+    def repeat(self, count: int, body: Any, carry: tuple) -> tuple:
+        """``carry = body(carry)`` ``count`` times (see the module docstring): the body traced
+        once as a loop in a float program; in a fixed-point program traced ``count`` times
+        (unrolled: every cast needs its own counters' place in the parameter vector)."""
+        count = _count(count)
+        carry = tuple(carry)
+        if not self.literals or not carry:
+            for _ in range(count):
+                carry = _carry(body(carry), len(carry))
+            return carry
+        init = [c if isinstance(c, Node) else self.literal(_number(c)) for c in carry]
+        ins = self.program.instructions
+        tag = len(ins)  # makes the carry leaves this loop's own
+        leaves = tuple(self._emit("carry", source=("carry", tag, j)) for j in range(len(init)))
+        start = len(ins)
+        out = _carry(body(leaves), len(leaves))
+        results = [o if isinstance(o, Node) else self.literal(_number(o)) for o in out]
+        # the body's instructions that read the carry (directly or not) are the loop's
+        variant = {c.id for c in leaves}
+        for i in range(start, len(ins)):
+            if ins[i].op in ("carry", "call", "out") or any(a in variant for a in ins[i].args):
+                variant.add(i)
+            elif ins[i].op == "loop":  # an inner loop reading the carry through its body
+                inner = loop_source(ins[i])
+                if any(a in variant for j in inner.body for a in ins[j].args):
+                    variant.add(i)
+        need = {r.id for r in results}
+        body_ids: list[int] = []
+        for i in range(len(ins) - 1, start - 1, -1):
+            if i in need and i in variant:
+                body_ids.append(i)
+                need.update(ins[i].args)
+        body_ids.reverse()
+        local = set(body_ids)
+        for i in body_ids:  # an inner loop's carry leaves and body are the loop's too
+            if ins[i].op == "loop":
+                inner = loop_source(ins[i])
+                local.update(inner.carry, inner.body)
+        captured = sorted({a for i in body_ids for a in ins[i].args
+                           if a not in local and a not in variant} - {c.id for c in leaves})
+        self._memo = {k: v for k, v in self._memo.items() if v.id not in variant}
+        loop_id = len(ins)
+        carried = tuple(range(loop_id + 1, loop_id + 1 + len(leaves)))
+        src = LoopSource(count, tuple(c.id for c in leaves), tuple(body_ids),
+                         tuple(r.id for r in results), carried)
+        ins.append(Instruction("loop", tuple(c.id for c in init) + tuple(captured),
+                               source=("loop", *(getattr(src, f) for f in
+                                                 ("count", "carry", "body", "results",
+                                                  "carried")))))
+        loop = Node(self, loop_id)
+        outs = tuple(self._emit("carried", loop, source=("carried", j))
+                     for j in range(len(leaves)))
+        assert tuple(o.id for o in outs) == carried
+        self._local |= variant | local
+        return outs
+
     def call(self, name: str, *args: Any) -> tuple[Node, ...]:
         """The outputs of the registered extern ``name`` on ``args``
         (:mod:`sdtrack.ir.externs`): one ``call`` instruction and one ``out`` per output.
@@ -265,6 +403,41 @@ class Tracer:
                                  f"{type(a).__name__}")
         node = self._emit("call", *nodes, source=("extern", name))
         return tuple(self._emit("out", node, source=("out", j)) for j in range(ext.n_out))
+
+
+def _count(count: Any) -> int:
+    if isinstance(count, bool) or not isinstance(count, int | np.integer) or count < 0:
+        raise TraceError(f"xp.repeat: the trip count must be an integer >= 0 known when "
+                         f"tracing, got {count!r}")
+    return int(count)
+
+
+def _number(v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise TraceError(f"xp.repeat: a carry entry must be a traced value or a number, got "
+                         f"{type(v).__name__}")
+    return float(v)
+
+
+def _carry(out: Any, n: int) -> tuple:
+    out = tuple(out)
+    if len(out) != n:
+        raise TraceError(f"xp.repeat: the body must return a carry of {n} values (the "
+                         f"structure it was given), got {len(out)}")
+    return out
+
+
+def repeat(xp: Any, count: int, body: Any, carry: tuple) -> tuple:
+    """``carry = body(carry)`` ``count`` times on the backend ``xp``: ``xp.repeat`` where the
+    backend has one (the tracer's loop), else a Python loop (numpy arrays: the same
+    operations in the same order)."""
+    own = getattr(xp, "repeat", None)
+    if own is not None:
+        return own(count, body, carry)
+    carry = tuple(carry)
+    for _ in range(_count(count)):
+        carry = _carry(body(carry), len(carry))
+    return carry
 
 
 @dataclass
@@ -402,8 +575,8 @@ def propagate(program: Program, table: Any, signal_index: dict[str, int],
             two_pi = max(1, round(2 * math.pi * 2.0**fa))
             put(i, [round(math.pi * 2.0**fa), two_pi])
             types[i] = (ia, fa)
-        elif op in ("call", "out"):  # the fixed-point Tracer refuses xp.call
-            raise TraceError("an external function call has no fixed-point form")
+        elif op in ("call", "out", "carry", *LOOP_OPS):  # float programs only
+            raise TraceError("an external function call or a loop has no fixed-point form")
         else:  # pragma: no cover - every op the Tracer emits is handled above
             raise TraceError(f"unknown instruction {op!r}")
     for o in program.outputs:

@@ -433,7 +433,8 @@ class Perturbed:
 
         return field_
 
-    def _rate_limited_hold(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple]:
+    def _rate_limited_hold(self, xp: Any, unrolled: bool = False
+                           ) -> Callable[[tuple, tuple, Any], tuple]:
         """The hold with rate-limited inputs: each applied input ``w_i`` ramps at ``+-r_i``
         until it reaches ``v_i`` (at ``s_i = min(|v_i - w_i| / r_i, tau)``), then stays. The
         interval is split at the sorted ``s_i``; on each segment every ``w_i'`` is constant
@@ -447,15 +448,8 @@ class Perturbed:
         m, nx = self.hold_substeps, self.n_states
 
         def rk4(x, u, rates, length):
-            h = length * (1.0 / m)
-            for _ in range(m):
-                k1 = field_(x, u, rates)
-                k2 = field_(tuple(x[j] + 0.5 * h * k1[j] for j in range(nx)), u, rates)
-                k3 = field_(tuple(x[j] + 0.5 * h * k2[j] for j in range(nx)), u, rates)
-                k4 = field_(tuple(x[j] + h * k3[j] for j in range(nx)), u, rates)
-                x = tuple(x[j] + h * (1.0 / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-                          for j in range(nx))
-            return x
+            return rk4_steps(xp, lambda y: field_(y, u, rates), x, length * (1.0 / m), m,
+                             unrolled)
 
         def lesser(a, b):
             return xp.where(a < b, a, b)
@@ -554,18 +548,46 @@ class Perturbed:
 
         return xp.function(lag_step)
 
-    def hold(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple]:
+    def hold(self, xp: Any, unrolled: bool = False) -> Callable[[tuple, tuple, Any], tuple]:
         """The state after holding ``u`` for ``tau``: :meth:`zoh_step` where it exists, else
-        ``hold_substeps`` classical RK4 steps of :meth:`vector_field` (the plants' own RK4
-        hold, :meth:`~sdtrack.model.plants.base.FlatPlant.hold`); with a rate limit, RK4 on
-        the segments between the instants the applied inputs reach their commands."""
-        if self.dead_time is not None:
-            return self._dead_time_hold(xp)
-        if self.rate_limit:
-            return self._rate_limited_hold(xp)
-        return FlatPlant.hold(self, xp)
+        ``hold_substeps`` classical RK4 steps of :meth:`vector_field` (the operations of the
+        plants' own RK4 hold, :meth:`~sdtrack.model.plants.base.FlatPlant.hold`); with a rate
+        limit, RK4 on the segments between the instants the applied inputs reach their
+        commands.
 
-    def _dead_time_hold(self, xp: Any) -> Callable[[tuple, tuple, Any], tuple]:
+        Parameters
+        ----------
+        xp : backend
+        unrolled : bool
+            False (the default): the RK4 steps are one ``xp.repeat`` loop (:func:`rk4_steps`):
+            traced once, a C ``for`` loop in the compiled hold. True: written out one after
+            another, as the plants' own RK4 hold traces (the same operations in the same
+            order, hence the same values; for comparisons and benchmarks).
+
+        Returns
+        -------
+        callable
+            ``step(x, u, tau) -> x(tau)`` on tuples of ``xp`` values.
+        """
+        if self.dead_time is not None:
+            return self._dead_time_hold(xp, unrolled)
+        if self.rate_limit:
+            return self._rate_limited_hold(xp, unrolled)
+        if unrolled:
+            return FlatPlant.hold(self, xp)
+        exact = self.zoh_step(xp)
+        if exact is not None:
+            return exact
+        f = self.vector_field(xp)
+        m = self.hold_substeps
+
+        def step(x, u, tau):
+            return rk4_steps(xp, lambda y: f(y, u), tuple(x), tau * (1.0 / m), m)
+
+        return xp.function(step)
+
+    def _dead_time_hold(self, xp: Any, unrolled: bool = False
+                        ) -> Callable[[tuple, tuple, Any], tuple]:
         """The hold of a dead time ``d``. The truth keeps a line of the last
         ``dead_entries`` inputs the loop applied and the times they were applied (oldest
         first). A hold from ``t`` with ``u`` pushes ``(u, t)`` when ``u`` differs from the
@@ -576,7 +598,7 @@ class Perturbed:
             raise ParameterError("truth: a dead time needs the sample period to size its "
                                  "input line (for_period(period), which simulate() calls)")
         inner = replace(self, dead_time=None, dead_entries=0)
-        step = inner.hold(xp)
+        step = inner.hold(xp, unrolled)
         d = xp.parameter("truth.dead_time", self.dead_time)
         n_in, p, K = inner.n_states, self.n_inputs, self.dead_entries
         t_index = n_in - 1 if self.waves else n_in  # the inner truth's own time, or ours
@@ -700,6 +722,55 @@ class Perturbed:
     def _gust_waves(self) -> tuple[Wave, ...]:
         return tuple((g[0], *c) for g in self.gusts
                      for c in gust_components(g[1], (g[2], g[3]), g[4], g[5]))
+
+
+def rk4_steps(xp: Any, f: Callable[[tuple], tuple], x: tuple, h: Any, m: int,
+              unrolled: bool = False) -> tuple:
+    """``m`` classical RK4 steps of length ``h`` of ``x' = f(x)`` from ``x``, on the backend
+    ``xp``.
+
+    One step is ``k1 = f(x)``, ``k2 = f(x + 0.5 h k1)``, ``k3 = f(x + 0.5 h k2)``,
+    ``k4 = f(x + h k3)``, ``x + h (1/6) (k1 + 2 k2 + 2 k3 + k4)``, componentwise in that
+    order (the operations of :meth:`~sdtrack.model.plants.base.FlatPlant.hold`). The steps
+    are one :func:`~sdtrack.ir.trace.repeat` loop whose carry is ``x``: a traced hold records
+    one step and the compiled one loops over it.
+
+    Parameters
+    ----------
+    xp : backend
+    f : callable
+        ``f(x) -> x'`` on tuples of ``xp`` values.
+    x : tuple
+        The state at the start.
+    h : value
+        The step length (an ``xp`` value or a number).
+    m : int
+        Steps (>= 0, known when tracing).
+    unrolled : bool
+        Write the steps out one after another (a Python loop) instead of one loop.
+
+    Returns
+    -------
+    tuple
+        The state after the ``m`` steps.
+    """
+    from sdtrack.ir.trace import repeat
+
+    n = len(x)
+
+    def one(x):
+        k1 = f(x)
+        k2 = f(tuple(x[j] + 0.5 * h * k1[j] for j in range(n)))
+        k3 = f(tuple(x[j] + 0.5 * h * k2[j] for j in range(n)))
+        k4 = f(tuple(x[j] + h * k3[j] for j in range(n)))
+        return tuple(x[j] + h * (1.0 / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+                     for j in range(n))
+
+    if unrolled:
+        for _ in range(m):
+            x = one(x)
+        return tuple(x)
+    return repeat(xp, m, one, tuple(x))
 
 
 def rk4_substeps(truth: Any, period: float) -> int:
