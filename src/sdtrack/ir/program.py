@@ -165,13 +165,16 @@ def hold_extern(plant: Any) -> Extern:
                                     "(write vector_field(xp) or zoh_step(xp) against xp)"))
 
 
-def trace_hold(plant: Any) -> tuple[Program | None, tuple[tuple[str, float], ...]]:
+def trace_hold(plant: Any, unrolled: bool = False
+               ) -> tuple[Program | None, tuple[tuple[str, float], ...]]:
     """The plant's hold step ``x(tau) = step(x, u, tau)`` as a float program and its plant
     parameters: traced, or for a plant whose dynamics are defined on numpy arrays only one
-    call of its numpy hold step (:func:`hold_extern`)."""
+    call of its numpy hold step (:func:`hold_extern`). With ``unrolled`` a truth's RK4
+    steps are written out one after another instead of one loop
+    (:meth:`sdtrack.model.truth.Perturbed.hold`; for comparisons and benchmarks)."""
     tr = Tracer(literals=True)
     try:
-        step = plant.hold(tr)
+        step = plant.hold(tr, unrolled=True) if unrolled else plant.hold(tr)
     except ParameterError:  # dynamics defined on numpy arrays only
         name = hold_extern(plant).name
 
