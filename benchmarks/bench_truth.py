@@ -14,12 +14,12 @@ on
 
 and the lag-aware law (poles -7 +- 7.14j, -60, ``exact`` estimator) on
 ``ActuatedUnicycle`` as its plant and truth. Ratios are against the nominal loop measured in
-the same run; then the nominal loop and both lag truths on the numpy engine (the RK4 lag
-truth's kernel, its substeps unrolled, may exceed the C compiler's time limit on a loaded
-machine: the benchmark says so and goes on). Then the accuracy of each hold over one
-period against DOP853 (rtol = atol = 1e-13) on a hand-written vector field, from random
-states and inputs (the issue requires 1e-9 m per period), and that ``truth=None`` traces
-the nominal loop, with no measurement map.
+the same run; then the nominal loop and both lag truths on the numpy engine (a kernel the C
+compiler does not finish in its time limit is reported and skipped; the RK4 hold is one loop,
+``benchmarks/bench_truth_loop.py`` compares it with its steps unrolled). Then the accuracy
+of each hold over one period against DOP853 (rtol = atol = 1e-13) on a hand-written vector
+field, from random states and inputs (the issue requires 1e-9 m per period), and that
+``truth=None`` traces the nominal loop, with no measurement map.
 
 Run: ``python benchmarks/bench_truth.py [--quick]`` (the first run compiles the kernels).
 """
@@ -47,9 +47,8 @@ from sdtrack.run.simulate import simulate
 T, N, B = 0.03, 133, 1000
 REF = Sinusoid.paper()
 LAG = 0.020
-"""The lag of the throughput rows: 72 RK4 steps per period. At 5 ms (288 steps, unrolled in
-the kernel) the C compiler takes minutes; the semi-analytic kernel is the same for every
-lag (``plant.tau`` is runtime data)."""
+"""The lag of the throughput rows: 72 RK4 steps per period (one loop in the kernel); the
+semi-analytic kernel is the same for every lag (``plant.tau`` is runtime data)."""
 ACCURACY_M = 1e-9
 
 

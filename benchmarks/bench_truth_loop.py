@@ -119,6 +119,8 @@ def main() -> None:
             except ToolchainError as exc:
                 print(f"{label:<9} source {size:>10,d} B   not compiled: {exc}")
                 continue
+            print(f"{label:<9} source {size:>10,d} B   compile {secs:8.2f} s", end="",
+                  flush=True)
             with unrolled_holds(unrolled):
                 def run(truth=truth):
                     return simulate(law, REF, x0, T, N * T, truth=truth, engine="c",
@@ -128,8 +130,7 @@ def main() -> None:
                 states[label] = simulate(law, REF, X0, T, N * T, truth=truth,
                                          engine="c").states
             row[label] = (size, secs, per_step)
-            print(f"{label:<9} source {size:>10,d} B   compile {secs:8.2f} s   "
-                  f"run {1e9 * per_step:9.1f} ns/loop-step")
+            print(f"   run {1e9 * per_step:9.1f} ns/loop-step")
         if len(row) == 2:
             (s0, c0, r0), (s1, c1, r1) = row["looped"], row["unrolled"]
             same = np.array_equal(states["looped"], states["unrolled"])

@@ -520,8 +520,7 @@ def test_a_dead_time_acts_on_the_input_sent_d_earlier(d):
 def test_a_dead_time_runs_on_c_under_timing_faults_with_the_numpy_bits():
     """A dead time ahead of a gain error and an input bias (each piece the exact step),
     under jitter, latency and lost samples (the hold called on partial intervals): the same
-    bits on both engines. (A dead time ahead of an RK4 hold, a sine or a drag, unrolls one
-    RK4 hold per line entry: its kernel takes minutes to compile.)"""
+    bits on both engines. (A dead time ahead of an RK4 hold: tests/test_truth_loop.py.)"""
     from sdtrack.engine.compiler import ToolchainError, find_cc
     from sdtrack.run.timing import Timing
 

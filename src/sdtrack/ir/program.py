@@ -10,6 +10,7 @@ allowed) and fixed point (every constant named and typed).
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -169,12 +170,13 @@ def trace_hold(plant: Any, unrolled: bool = False
                ) -> tuple[Program | None, tuple[tuple[str, float], ...]]:
     """The plant's hold step ``x(tau) = step(x, u, tau)`` as a float program and its plant
     parameters: traced, or for a plant whose dynamics are defined on numpy arrays only one
-    call of its numpy hold step (:func:`hold_extern`). With ``unrolled`` a truth's RK4
-    steps are written out one after another instead of one loop
-    (:meth:`sdtrack.model.truth.Perturbed.hold`; for comparisons and benchmarks)."""
+    call of its numpy hold step (:func:`hold_extern`). With ``unrolled`` a hold that takes
+    the option (a truth's, :meth:`sdtrack.model.truth.Perturbed.hold`) writes its RK4 steps
+    out one after another instead of one loop (for comparisons and benchmarks)."""
     tr = Tracer(literals=True)
     try:
-        step = plant.hold(tr, unrolled=True) if unrolled else plant.hold(tr)
+        takes = unrolled and "unrolled" in inspect.signature(plant.hold).parameters
+        step = plant.hold(tr, unrolled=True) if takes else plant.hold(tr)
     except ParameterError:  # dynamics defined on numpy arrays only
         name = hold_extern(plant).name
 

@@ -55,8 +55,9 @@ per hold interval, chosen by :func:`rk4_substeps` from the period and the fastes
 constant (a lag, a drag, or ``1 / (2 pi f)`` of a disturbance's highest frequency ``f``; a
 period's hold within ``2e-8`` m of a tolerance-controlled reference with a 10 ms lag and a
 1 s drag at speeds of 20 m/s and actuator states of 100 m/s^2; ``tests/test_truth.py``).
-Such a hold unrolls every RK4 step into the compiled loop: a fast time constant (or a gust of
-many components) makes a long kernel that takes minutes to compile.
+The RK4 steps are one loop of the IR (:func:`rk4_steps`, ``xp.repeat``): the compiled hold
+writes one step and loops over it, so a fast time constant makes a longer run, not a longer
+kernel (a gust's components are still one ``sin`` each in the step).
 """
 
 from __future__ import annotations
@@ -952,7 +953,7 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
         (default 0).
     hold : {"auto", "rk4"}
         The truth's hold: the closed form where one exists (module docstring), or RK4
-        always (for comparisons: its kernel unrolls every RK4 step and compiles slowly).
+        always (for comparisons).
     gain : {input: e}, optional
         Input gain errors, ``e > -1`` (dimensionless): the vehicle applies ``(1 + e) u``.
     input_bias : {input: c}, optional
