@@ -48,10 +48,14 @@ X0 = REF.initial_state((10.0, 2.0))
 
 
 def cases(quick: bool) -> list[tuple[str, object]]:
-    out = [("drag 1 s + lag 20 ms", perturb(Unicycle(), lag=0.02, drag={"x3": 1.0}))]
+    """(name, truth) of each kernel measured: a drag alone (the model's 16 RK4 steps), then
+    drag and lag (48 steps per lag time constant), then a dead time ahead of them (one RK4
+    hold per entry of its input line)."""
+    out = [("drag 1 s", perturb(Unicycle(), drag={"x3": 1.0}))]
     if not quick:
-        out += [("drag 1 s + lag 10 ms", perturb(Unicycle(), lag=0.01, drag={"x3": 1.0})),
-                ("dead time 20 ms, drag 1 s + lag 20 ms",
+        out += [("drag 1 s + lag 20 ms", perturb(Unicycle(), lag=0.02, drag={"x3": 1.0})),
+                ("drag 1 s + lag 10 ms", perturb(Unicycle(), lag=0.01, drag={"x3": 1.0})),
+                ("dead time 20 ms ahead of drag 1 s + lag 20 ms",
                  perturb(Unicycle(), dead_time=0.02, lag=0.02, drag={"x3": 1.0}))]
     return out
 
@@ -93,7 +97,7 @@ def compile_seconds(lp, count: int, keep: str) -> list[float]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="the first truth only")
+    ap.add_argument("--quick", action="store_true", help="the drag truth only")
     ap.add_argument("--compiles", type=int, default=3, help="compiles per kernel (median)")
     ap.add_argument("--repeats", type=int, default=7, help="timed runs per kernel (median)")
     ap.add_argument("--loops", type=int, default=256, help="B, loops per run")
