@@ -145,6 +145,16 @@ def test_the_c_emitters_write_the_loop_with_the_same_bits(tmp_path):
         np.testing.assert_array_equal(scalar(X[:, b]), want[:, b])
 
 
+def test_a_result_computed_once_in_the_body_reaches_the_carry():
+    """A body result that does not read the carry (computed before the loop) and a carry
+    entry that is a number."""
+    def fn(xp, x):
+        return repeat(xp, 3, lambda c: (c[0] * x[1], x[1] * 2.0, c[2] + 1.0), (x[0], 0.0, 1))
+
+    got = _numpy(_trace(fn, 2), 3)([np.float64(1.5), np.float64(3.0)])
+    assert [float(v) for v in got] == [1.5 * 3.0 * 3.0 * 3.0, 6.0, 4.0]
+
+
 def test_zero_trips_leave_the_carry_and_bad_loops_are_refused():
     prog = _trace(lambda xp, x: repeat(xp, 0, lambda c: (c[0] * 2.0, c[1] + 1.0), x), 2)
     assert [float(v) for v in _numpy(prog, 2)([np.float64(3.0), np.float64(4.0)])] == [3.0,

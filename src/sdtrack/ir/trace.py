@@ -363,8 +363,9 @@ class Tracer:
             if ins[i].op == "loop":
                 inner = loop_source(ins[i])
                 local.update(inner.carry, inner.body)
-        captured = sorted({a for i in body_ids for a in ins[i].args
-                           if a not in local and a not in variant} - {c.id for c in leaves})
+        # what the body reads from before the loop (or computes once), its results included
+        captured = sorted(({a for i in body_ids for a in ins[i].args} | {r.id for r in results})
+                          - local - variant)
         self._memo = {k: v for k, v in self._memo.items() if v.id not in variant}
         loop_id = len(ins)
         carried = tuple(range(loop_id + 1, loop_id + 1 + len(leaves)))
@@ -428,9 +429,27 @@ def _carry(out: Any, n: int) -> tuple:
 
 
 def repeat(xp: Any, count: int, body: Any, carry: tuple) -> tuple:
-    """``carry = body(carry)`` ``count`` times on the backend ``xp``: ``xp.repeat`` where the
-    backend has one (the tracer's loop), else a Python loop (numpy arrays: the same
-    operations in the same order)."""
+    """``carry = body(carry)`` ``count`` times on the backend ``xp``.
+
+    ``xp.repeat`` where the backend has one (:meth:`Tracer.repeat`: one loop in a float
+    program), else a Python loop (numpy arrays: the same operations in the same order, hence
+    the same values as the compiled loop).
+
+    Parameters
+    ----------
+    xp : backend
+    count : int
+        Trips, >= 0, known when tracing.
+    body : callable
+        ``body(carry) -> carry``, a tuple of the same length (values or numbers).
+    carry : tuple
+        The values before the first trip.
+
+    Returns
+    -------
+    tuple
+        The carry after the last trip.
+    """
     own = getattr(xp, "repeat", None)
     if own is not None:
         return own(count, body, carry)
