@@ -11,7 +11,9 @@ class Backend(Protocol):
     """Elementwise arithmetic a control law may use.
 
     Every function acts elementwise on whatever the backend's values are (numpy arrays with
-    leading batch axes, traced nodes, fixed-point arrays, ...).
+    leading batch axes, traced nodes, fixed-point arrays, ...). A backend may also have
+    ``repeat(count, body, carry)``, a loop (the tracer's, :meth:`sdtrack.ir.trace.Tracer.repeat`);
+    code calls it through :func:`sdtrack.ir.trace.repeat`, a Python loop elsewhere.
 
     Attributes
     ----------
