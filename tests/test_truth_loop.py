@@ -56,10 +56,11 @@ def _numpy(program, n_out: int):
     return f
 
 
-def _scalar_c(program, n: int, tmp_path):
+def _scalar_c(program, n_in: int, n: int, tmp_path):
     """The program through the scalar C emitter (the fixed-point loop's and SIL's hold,
     ``c_fixed.scalar_hold``) and the lane-form one (the float64 C engine's ``_lanes``, 8
-    lanes), compiled: ``(scalar(x), lanes(X))``."""
+    lanes), compiled: ``(scalar(x), lanes(X))`` of ``n_in`` inputs and ``n`` outputs (in
+    one array of ``n``, as the hold's state)."""
     from sdtrack.engine.c_fixed import scalar_hold
     from sdtrack.engine.c_lanes import FLAGS, _lanes
 
@@ -78,12 +79,13 @@ def _scalar_c(program, n: int, tmp_path):
     lib = ctypes.CDLL(str(tmp_path / "k.so"))
 
     def scalar(x):
-        buf = (ctypes.c_double * n)(*x)
+        buf = (ctypes.c_double * n)(*x, *[0.0] * (n - n_in))
         lib.scalar(buf)
         return np.array(buf[:])
 
     def lane(X):
-        buf = np.array(X, dtype=float).reshape(n, 8)  # a copy: the kernel writes it
+        buf = np.zeros((n, 8))  # the kernel writes it
+        buf[:n_in] = X
         lib.lanes(buf.ctypes.data_as(ctypes.c_void_p))
         return buf
 
@@ -91,39 +93,41 @@ def _scalar_c(program, n: int, tmp_path):
 
 
 def _newton_and_swap(xp, x):
-    """A loop whose carry is read outside (``a``), passed through, swapped and a literal,
-    with a loop inside a loop: ``(s, p, q, c)`` after 7 trips of ``s <- (s + a / s) / 2``
-    (Newton for sqrt(a)), ``(p, q) <- (q, p + s)``, ``c <- c + 1`` (3 inner trips of
-    ``+ 1/3``)."""
+    """A loop whose body reads a value from before it (``a``), whose carry is passed on,
+    swapped and starts from a literal, with a loop inside: ``(s, p, q, c, e, f)`` after 7
+    trips of ``s <- (s + a / s) / 2`` (Newton for sqrt(a)), ``(p, q) <- (q, p + s)``,
+    ``c <- c + 1`` (3 inner trips of ``+ 1/3``), ``(e, f) <- (f, e)``."""
     a = x[0] * x[0] + 2.0  # before the loop: read by the body
 
     def body(carry):
-        s, p, q, c = carry
+        s, p, q, c, e, f = carry
         s = 0.5 * (s + a / s)
         (c,) = repeat(xp, 3, lambda k: (k[0] + 1.0 / 3.0,), (c,))
-        return s, q, p + s, c
+        # carry entries passed on, some named (a cast: the same value)
+        return s, xp.cast(q, "q"), p + s, c, xp.cast(f, "f"), xp.cast(e, "e")
 
-    return repeat(xp, 7, body, (x[1], x[2], 0.0, x[3]))
+    return repeat(xp, 7, body, (x[1], x[2], 0.0, x[3], x[0], x[1]))
 
 
 def _newton_by_hand(x):
     a = x[0] * x[0] + 2.0
-    s, p, q, c = x[1], x[2], 0.0, x[3]
+    s, p, q, c, e, f = x[1], x[2], 0.0, x[3], x[0], x[1]
     for _ in range(7):
         s = 0.5 * (s + a / s)
         for _ in range(3):
             c = c + 1.0 / 3.0
         p, q = q, p + s
-    return s, p, q, c
+        e, f = f, e
+    return s, p, q, c, e, f
 
 
 def test_a_traced_loop_is_its_body_run_count_times_in_python():
     prog = _trace(_newton_and_swap, 4)
     ops = [i.op for i in prog.instructions]
-    assert ops.count("loop") == 2 and ops.count("carried") == 5  # traced once each
-    f = _numpy(prog, 4)
+    assert ops.count("loop") == 2 and ops.count("carried") == 7  # traced once each
+    f = _numpy(prog, 6)
     rng = np.random.default_rng(1)
-    for x in rng.uniform(0.5, 3.0, (20, 4)):
+    for x in rng.uniform(0.5, 3.0, (20, 4)):  # e, f start from x0, x1
         got = f([np.float64(v) for v in x])
         assert [float(v) for v in got] == [float(v) for v in _newton_by_hand(x)]
     # on numpy arrays (the batch): the same values element by element
@@ -131,12 +135,13 @@ def test_a_traced_loop_is_its_body_run_count_times_in_python():
     got = np.array(f(list(X)))
     want = np.array([_newton_by_hand(X[:, b]) for b in range(9)]).T
     np.testing.assert_array_equal(got, want)
+    assert np.array_equal(got[4], X[1]) and np.array_equal(got[5], X[0])  # 7 swaps
 
 
 @needs_cc
 def test_the_c_emitters_write_the_loop_with_the_same_bits(tmp_path):
     prog = _trace(_newton_and_swap, 4)
-    scalar, lanes = _scalar_c(prog, 4, tmp_path)
+    scalar, lanes = _scalar_c(prog, 4, 6, tmp_path)
     rng = np.random.default_rng(2)
     X = rng.uniform(0.5, 3.0, (4, 8))
     want = np.array([_newton_by_hand(X[:, b]) for b in range(8)]).T

@@ -191,10 +191,17 @@ def loop_lines(ins: list[Instruction], i: int, expr: dict[int, str], width: int,
     expr[i] = f"v{src.carry[j]}[l]"
     if j:
         return []
-    out = [f"{pad}    double v{c}_next[{width}];" for c in src.carry]
+    # a result that is a carry entry (passed on or swapped) goes through a copy; the others
+    # (the body's values, or values from before the loop) are written to the carry directly
+    pairs = list(zip(src.carry, src.results, strict=True))
+    carried = {f"v{c}[l]" for c in src.carry}  # (a named cast of one is the same array)
+    swapped = [(c, r) for c, r in pairs if expr[r] in carried]
+    out = [f"{pad}    double v{c}_next[{width}];" for c, _ in swapped]
     out += [f"{pad}    for (l = 0; l < {width}; l++) v{c}_next[l] = {expr[r]};"
-            for c, r in zip(src.carry, src.results, strict=True)]
-    out += [f"{pad}    memcpy(v{c}, v{c}_next, sizeof v{c});" for c in src.carry]
+            for c, r in swapped]
+    out += [f"{pad}    for (l = 0; l < {width}; l++) v{c}[l] = {expr[r]};"
+            for c, r in pairs if expr[r] not in carried]
+    out += [f"{pad}    memcpy(v{c}, v{c}_next, sizeof v{c});" for c, _ in swapped]
     return [*out, f"{pad}}}"]
 
 
