@@ -10,7 +10,8 @@ every step is written out. Per truth, the paper's SD law (29)-(32) at T = 30 ms,
 * its compile time (the C engine's flags, a fresh kernel cache each time: median of
   ``--compiles``);
 * the run time per loop-step (B loops, N periods, ``keep="metrics"``, C engine: median of
-  ``--repeats``, divided by B N), and whether both kernels give the same bits.
+  ``--repeats`` runs, the two kernels' runs interleaved, divided by B N), and whether both
+  kernels give the same bits.
 
 Run: ``python benchmarks/bench_truth_loop.py [--quick] [--compiles K] [--repeats R]``.
 An unrolled kernel that the C compiler does not finish within its time limit (300 s) is
@@ -30,7 +31,6 @@ from collections.abc import Iterator
 from dataclasses import replace
 
 import numpy as np
-from timing import median_time
 
 import sdtrack.ir.program as program
 from sdtrack.engine.c_kernel import float_library
@@ -113,7 +113,11 @@ def main() -> None:
     for name, truth in cases(args.quick):
         steps = as_truth(Unicycle(), truth, T).plant.hold_substeps
         print(f"\n-- {name}: {steps} RK4 steps per hold interval --")
-        row, states = {}, {}
+
+        def run(truth=truth):
+            return simulate(law, REF, x0, T, N * T, truth=truth, engine="c", keep="metrics")
+
+        built, memo, states = {}, {}, {}
         for unrolled in (False, True):
             label = "unrolled" if unrolled else "looped"
             lp = loop_program(law, truth, unrolled)
@@ -123,24 +127,33 @@ def main() -> None:
             except ToolchainError as exc:
                 print(f"{label:<9} source {size:>10,d} B   not compiled: {exc}")
                 continue
-            print(f"{label:<9} source {size:>10,d} B   compile {secs:8.2f} s", end="",
-                  flush=True)
+            print(f"{label:<9} source {size:>10,d} B   compile {secs:8.2f} s", flush=True)
             with unrolled_holds(unrolled):
-                def run(truth=truth):
-                    return simulate(law, REF, x0, T, N * T, truth=truth, engine="c",
-                                    keep="metrics")
-                run()  # loads the kernel built above and warms
-                per_step = median_time(run, args.repeats) / (B * N)
+                run()  # traces, loads the kernel built above, warms
+                memo[label] = dict(program._TRACED)  # this variant's traced loops
                 states[label] = simulate(law, REF, X0, T, N * T, truth=truth,
                                          engine="c").states
-            row[label] = (size, secs, per_step)
-            print(f"   run {1e9 * per_step:9.1f} ns/loop-step")
-        if len(row) == 2:
-            (s0, c0, r0), (s1, c1, r1) = row["looped"], row["unrolled"]
+            built[label] = (size, secs)
+        # the runs interleaved (looped, unrolled, looped, ...): a load that drifts during
+        # the benchmark weighs on both alike
+        times: dict[str, list[float]] = {label: [] for label in memo}
+        for _ in range(args.repeats):
+            for label in memo:
+                program._TRACED.clear()
+                program._TRACED.update(memo[label])
+                t0 = time.perf_counter()
+                run()
+                times[label].append(time.perf_counter() - t0)
+        program._TRACED.clear()
+        per_step = {label: statistics.median(t) / (B * N) for label, t in times.items()}
+        for label, value in per_step.items():
+            print(f"{label:<9} run {1e9 * value:9.1f} ns/loop-step (median of {args.repeats})")
+        if len(built) == 2:
+            (s0, c0), (s1, c1) = built["looped"], built["unrolled"]
+            r0, r1 = per_step["looped"], per_step["unrolled"]
             same = np.array_equal(states["looped"], states["unrolled"])
             print(f"unrolled / looped: source x{s1 / s0:.1f}, compile x{c1 / c0:.1f}, run "
                   f"x{r1 / r0:.2f}; the same bits: {same}")
-
 
 if __name__ == "__main__":
     main()
