@@ -239,7 +239,10 @@ def _compare(claw, folder, sim, controller, plant, reference, period, table,
            "ti": np.zeros((n_steps, max(n_ti, 1))), "u": np.zeros((n_steps, lp.n_inputs)),
            "run": np.zeros(n_steps)}
     ctx = SilContext(*(rec[k].ctypes.data for k in ("y", "ref", "ti", "u", "run")))
-    hp = np.array([v for _, v in lp.hold_params] or [0.0])
+    from sdtrack.engine.run import hold_matrix
+
+    hp = hold_matrix(lp)  # SIL runs one loop: its row
+    hp = (hp[0] if hp.ndim > 1 else hp) if hp.size else np.zeros(1)
     states, inputs, xs, counts = call_loop(
         build_loop(claw, folder, kernel), np.asarray(sim.states[0]),
         reference_grid([reference], times)[0].reshape(-1, 8), input_limits, lp.n_inputs,
@@ -334,7 +337,7 @@ def call_loop(lib: Path, x0: np.ndarray, ref: np.ndarray, input_limits: Any, p: 
     zero = np.zeros((1, 1, 2))
     start = np.ascontiguousarray(states[:, 0])
     fn(1, n_steps, start.ctypes.data, ref8.ctypes.data, 1, zero.ctypes.data,
-       par.ctypes.data, 1, hp.ctypes.data, lim.ctypes.data, 1, zero.ctypes.data, 0,
+       par.ctypes.data, 1, hp.ctypes.data, 0, lim.ctypes.data, 1, zero.ctypes.data, 0,
        float(period), states.ctypes.data, inputs.ctypes.data, 1, zero.ctypes.data, 0, 0,
        tm.ctypes.data, 1, int(table is not None), xs.ctypes.data, counts.ctypes.data,
        ctypes.byref(ctx))

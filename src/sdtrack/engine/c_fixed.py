@@ -48,21 +48,31 @@ def scalar_hold(hold: Any, hold_params: Any, n: int, p: int) -> list[str]:
 
 
 LANE_HOLD = (
+    "typedef struct { const double *row[W]; } UNIT(hold_par); /* each lane's row of hp */",
+    "",
+    "static void UNIT(hold_load)(const double *hp, int64_t hs, const int64_t b[W],",
+    "                            UNIT(hold_par) *H)",
+    "{",
+    "    int l;",
+    "    for (l = 0; l < W; l++) H->row[l] = hp + b[l] * hs;",
+    "}",
+    "",
     "static void UNIT(hold)(double X[N_X][W], const double UA[N_U][W], const double TAU[W],",
-    "                       const double *hp)",
+    "                       const UNIT(hold_par) *H)",
     "{",
     "    double x[N_X], u[N_U];",
     "    int l, j;",
     "    for (l = 0; l < W; l++) {",
     "        for (j = 0; j < N_X; j++) x[j] = X[j][l];",
     "        for (j = 0; j < N_U; j++) u[j] = UA[j][l];",
-    "        hold(x, u, TAU[l], hp);",
+    "        hold(x, u, TAU[l], H->row[l]);",
     "        for (j = 0; j < N_X; j++) X[j][l] = x[j];",
     "    }",
     "}",
     "",
 )
-"""``UNIT(hold)`` of ``engine/c/loop.c`` over the lanes of a block by :func:`scalar_hold`."""
+"""``UNIT(hold_par)``, ``UNIT(hold_load)`` and ``UNIT(hold)`` of ``engine/c/loop.c`` over the
+lanes of a block by :func:`scalar_hold` (``hp``: each lane's row of the hold's parameters)."""
 
 
 def fixed_kernel_source(lp: LoopProgram, controller: Any, plant: Any,

@@ -101,8 +101,8 @@ def kernel_function(lib: Path) -> Any:
     """``sdtrack_kernel`` of a compiled library (``engine/c/loop_export.c``)."""
     fn = ctypes.CDLL(str(lib)).sdtrack_kernel
     i64, dp = ctypes.c_int64, ctypes.c_void_p
-    fn.argtypes = [i64, i64, dp, dp, i64, dp, dp, i64, dp, dp, i64, dp, i64, ctypes.c_double,
-                   dp, dp, i64, dp, i64, i64, dp, i64, i64, dp, dp, dp]
+    fn.argtypes = [i64, i64, dp, dp, i64, dp, dp, i64, dp, i64, dp, i64, dp, i64,
+                   ctypes.c_double, dp, dp, i64, dp, i64, i64, dp, i64, i64, dp, dp, dp]
     fn.restype = None
     return fn
 
@@ -157,6 +157,8 @@ def run_c(lp: LoopProgram, f: Any, states: np.ndarray, inputs: np.ndarray,
     if fixed is not None and not (cnt.flags.c_contiguous and cnt.dtype == np.int64):
         raise ValueError("run_c needs C-contiguous int64 overflow counts")
     hp = arr(f.hold_params if f.hold_params.size else np.zeros(1))
+    if hp.ndim == 1:
+        hp = hp[None]  # one row shared by every loop (stride 0)
     lim = arr(limits)
     w = arr(noise) if noise is not None else None
     ref_pos = arr(tracking.ref_pos) if tracking is not None else np.zeros((1, 1, 2))
@@ -173,9 +175,10 @@ def run_c(lp: LoopProgram, f: Any, states: np.ndarray, inputs: np.ndarray,
         r, rp = batch_rows(ref, lo, hi), batch_rows(ref_pos, lo, hi)
         pa, li = batch_rows(par, lo, hi), batch_rows(lim, lo, hi)
         wn = w[lo:hi] if w is not None else np.zeros(1)
-        tl = batch_rows(tm, lo, hi)
+        tl, hr = batch_rows(tm, lo, hi), batch_rows(hp, lo, hi)
         fn(hi - lo, n_steps, x0[lo:hi].ctypes.data, r.ctypes.data, r.shape[0],
-           rp.ctypes.data, pa.ctypes.data, pa.shape[0], hp.ctypes.data, li.ctypes.data,
+           rp.ctypes.data, pa.ctypes.data, pa.shape[0], hr.ctypes.data,
+           hr.shape[1] if hr.shape[0] > 1 else 0, li.ctypes.data,
            li.shape[0], wn.ctypes.data, int(w is not None), float(period),
            states[lo:hi].ctypes.data, inputs[lo:hi].ctypes.data, int(tracking is None),
            acc[lo:hi].ctypes.data, int(tracking is not None),

@@ -146,7 +146,7 @@ def _hold_read(lp: LoopProgram):
         if kind == "tau":
             return "TAU[l]"
         if kind == "h":
-            return f"hp[{index[idx[0]]}]"
+            return f"H->v[{index[idx[0]]}][l]"
         raise TraceError(f"the C engine cannot read {source!r}")
 
     return read
@@ -221,6 +221,24 @@ def export_lines(widths: tuple[int, ...]) -> list[str]:
     return [*lines, '#include "loop_export.c"']
 
 
+def hold_par_lines(n_hp: int) -> list[str]:
+    """``UNIT(hold_par)`` of ``engine/c/loop.c`` as the lanes' values of the hold's ``n_hp``
+    parameters, loaded once per block from each loop's row (``hs = 0``: the one shared row;
+    the values, hence the bits, are the same either way)."""
+    load = (["    int l, j;", f"    for (j = 0; j < {n_hp}; j++)",
+             "        for (l = 0; l < W; l++) H->v[j][l] = hp[b[l] * hs + j];"] if n_hp
+            else ["    memset(H, 0, sizeof *H); /* no parameters: its one padding row */",
+                  "    (void)hp; (void)hs; (void)b;"])
+    return [f"typedef struct {{ double v[{max(n_hp, 1)}][W]; }} UNIT(hold_par);",
+            "",
+            "static void UNIT(hold_load)(const double *hp, int64_t hs, const int64_t b[W],",
+            "                            UNIT(hold_par) *H)",
+            "{",
+            *load,
+            "}",
+            ""]
+
+
 def _unit_lines(lp: LoopProgram, W: int) -> list[str]:
     """The law (a state machine on ``law_state``) and the hold for blocks of ``W`` lanes, as
     ``engine/c/loop.c`` calls them."""
@@ -268,14 +286,15 @@ def _unit_lines(lp: LoopProgram, W: int) -> list[str]:
         "}",
 
         "",
+        *hold_par_lines(len(lp.hold_params)),
         "static void UNIT(hold)(double X[N_X][W], const double UA[N_U][W], const double TAU[W],",
-        "                       const double *hp)",
+        "                       const UNIT(hold_par) *H)",
         "{",
         "    int l;",
         "    double XN[N_X][W]; /* X is read until the last instruction */",
         *_lanes(lp.hold, _hold_read(lp), [f"XN[{j}][l]" for j in range(lp.n_states)], W),
         "    memcpy(X, XN, sizeof XN);",
-        "    (void)hp; (void)TAU; (void)UA;",
+        "    (void)H; (void)TAU; (void)UA;",
         "}",
         "",
     ]

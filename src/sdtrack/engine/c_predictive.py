@@ -251,7 +251,7 @@ def run(states: np.ndarray, inputs: np.ndarray, zref: np.ndarray, zvel: np.ndarr
     def one(lo: int, hi: int) -> None:
         pa, li, tb = batch_rows(par, lo, hi), batch_rows(lim, lo, hi), batch_rows(tmc, lo, hi)
         fn(hi - lo, n_steps, x0[lo:hi].ctypes.data, ref.ctypes.data, 1, ref_pos.ctypes.data,
-           pa.ctypes.data, pa.shape[0], coef.ctypes.data, li.ctypes.data, li.shape[0],
+           pa.ctypes.data, pa.shape[0], coef.ctypes.data, 0, li.ctypes.data, li.shape[0],
            w[lo:hi].ctypes.data if noisy else w.ctypes.data, int(noisy), float(period),
            states[lo:hi].ctypes.data, inputs[lo:hi].ctypes.data, 1, acc[lo:hi].ctypes.data, 0,
            0, tb.ctypes.data, tb.shape[0], int(bool(timed)),

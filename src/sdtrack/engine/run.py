@@ -106,8 +106,19 @@ class Feed:
     params: np.ndarray  # (B or 1, n_params), float64 or raw int64
     p_init: np.ndarray  # fixed-point layouts (int64; empty in float)
     p_step: np.ndarray
-    hold_params: np.ndarray  # float64 plant parameters of the hold step
+    hold_params: np.ndarray  # float64 parameters of the hold: (n_hp,) shared, (B, n_hp) per loop
     out_scale: np.ndarray  # (p,)
+
+
+def hold_matrix(lp: LoopProgram) -> np.ndarray:
+    """The hold's parameter values: ``(n_hp,)`` when every loop shares them, else
+    ``(B, n_hp)``, a row per loop (a truth's per-loop values, in the batch's C order)."""
+    values = [np.asarray(v, dtype=float) for _, v in lp.hold_params]
+    sizes = {v.size for v in values if v.ndim}
+    if not sizes:
+        return np.array(values, dtype=float)
+    n = sizes.pop()
+    return np.stack([np.broadcast_to(v.ravel(), (n,)) for v in values], axis=1)
 
 
 def parameter_matrix(lp: LoopProgram, law_params: dict[str, np.ndarray],
@@ -129,7 +140,7 @@ def feed(lp: LoopProgram, fx: FixedPoint | None, ref: np.ndarray, params: np.nda
          counts: np.ndarray) -> Feed:
     """What ``fx`` (None: float64) feeds the loop; fixed-point inputs count their overflows
     in ``counts``."""
-    hold = np.array([v for _, v in lp.hold_params], dtype=float)
+    hold = hold_matrix(lp)
     if fx is None:
         empty = np.zeros(1, dtype=np.int64)
         return Feed(ref, params, empty, empty, hold, np.ones(lp.n_inputs))
@@ -184,7 +195,7 @@ def run_reference(lp: LoopProgram, f: Feed, states, inputs, cnt, noise, limits,
         kernel_module(lp, flavour).run_loop(
             states.transpose(1, 2, 0), inputs.transpose(1, 2, 0), f.ref.transpose(1, 2, 3, 0),
             tr.ref_pos.transpose(1, 2, 0), tr.acc.T, f.params.T, f.p_init, f.p_step,
-            f.hold_params, cnt, w, limits.T, f.out_scale, float(period), noisy,
+            f.hold_params.T, cnt, w, limits.T, f.out_scale, float(period), noisy,
             tracking is not None, tr.steady_k, tm, tm is not None,
             _sample_states(lp, sample_states, states.shape[0]).transpose(1, 2, 0))
 
@@ -276,7 +287,7 @@ def _raise_first_overflow(lp, fx, f, x0, noise, limits, period, times, counts, r
     u = np.full((1, len(times) - 1, lp.n_inputs), np.nan)
     sub = Feed(f.ref[one] if f.ref.shape[0] > 1 else f.ref,
                f.params[one] if f.params.shape[0] > 1 else f.params, f.p_init, f.p_step,
-               f.hold_params, f.out_scale)
+               f.hold_params[one] if f.hold_params.ndim > 1 else f.hold_params, f.out_scale)
     cnt = np.zeros((len(lp.signals), 1), dtype=np.int64)
     lim = limits[one] if limits.shape[0] > 1 else limits
     try:

@@ -55,7 +55,10 @@ class LoopProgram:
     init: Program
     step: Program
     hold: Program | None
-    hold_params: tuple[tuple[str, float], ...]
+    hold_params: tuple[tuple[str, Any], ...]
+    """The hold's runtime parameters and their values: a float shared by all loops, or an
+    array of one value per loop (a truth's per-loop values, :func:`sdtrack.model.truth.
+    perturb`)."""
     n_states: int
     n_inputs: int
     n_state: int
@@ -197,16 +200,17 @@ def trace_loop(controller: Any, plant: Any, fixed: bool, truth: Any = None) -> L
     leaf, hence the same compiled kernel. A plant that is not a frozen dataclass could change
     after tracing, so it is traced anew at every call (the kernel is still shared).
     """
+    skeleton, values = _truth_values(truth)
     if not _frozen(plant) or (truth is not None and not _frozen(getattr(truth.plant, "base",
                                                                          truth.plant))):
-        return _trace(controller, plant, fixed, truth)
-    skeleton, values = _truth_values(truth)
-    key = (type(controller), controller.structure, type(plant), plant, fixed, skeleton)
-    hit = _TRACED.get(key)
-    if hit is None:
-        hit = _TRACED[key] = _trace(controller, plant, fixed, truth)
+        hit = _trace(controller, plant, fixed, skeleton)
+    else:
+        key = (type(controller), controller.structure, type(plant), plant, fixed, skeleton)
+        hit = _TRACED.get(key)
+        if hit is None:
+            hit = _TRACED[key] = _trace(controller, plant, fixed, skeleton)
     if values:  # the truth's parameters are runtime leaves: the same program, its values
-        from dataclasses import replace
+        from dataclasses import replace  # (a float, or an array of one per loop)
 
         hit = replace(hit, hold_params=tuple((n, values.get(n, v)) for n, v in hit.hold_params))
     return hit

@@ -60,32 +60,71 @@ MAX_SUBSTEPS = 4096
 a faster truth is refused, naming the time constant."""
 
 
-def _pairs(what: str, value: Any, names: tuple[str, ...], *, positive: bool
-           ) -> tuple[tuple[str, float], ...]:
+def _pairs(what: str, value: Any, names: tuple[str, ...], *, positive: bool,
+           per_loop: bool = True) -> tuple[tuple[str, Any], ...]:
     """``{name: value}`` as sorted pairs, every name in ``names`` and every value finite
-    (and > 0 with ``positive``)."""
+    (and > 0 with ``positive``): a number, or with ``per_loop`` an array of one value per
+    loop (:func:`_value`)."""
     if value is None:
         return ()
     if not isinstance(value, Mapping):
         raise ParameterError(f"{what} must be a table {{state or input name: value}}, got "
                              f"{type(value).__name__}")
-    from sdtrack.validation import is_number
-
     out = []
     for name, v in value.items():
         if name not in names:
             hint = " (actuator states exist with a lag only)" if not names else ""
             raise ParameterError(f"{what}: unknown name {name!r}; allowed: {list(names)}"
                                  f"{hint}")
-        if not is_number(v):
-            raise ParameterError(f"{what}.{name} must be a number, got {v!r}")
-        f = float(v)
-        if not math.isfinite(f) or abs(f) > LARGEST or (positive and f <= 0):
-            rng = (f"in (0, {LARGEST:g}] (seconds)" if positive
-                   else f"finite, |value| <= {LARGEST:g}")
-            raise ParameterError(f"{what}.{name} must be {rng}, got {v!r}")
-        out.append((str(name), f))
+        out.append((str(name), _value(f"{what}.{name}", v, positive, per_loop)))
     return tuple(sorted(out))
+
+
+def _value(what: str, v: Any, positive: bool, per_loop: bool) -> float | np.ndarray:
+    """``v`` as a float, or (``per_loop``) as a read-only float64 array of one value per
+    loop; every value finite, ``|v| <= LARGEST`` (and > 0 with ``positive``)."""
+    from sdtrack.validation import is_number
+
+    rng = (f"in (0, {LARGEST:g}] (seconds)" if positive
+           else f"finite, |value| <= {LARGEST:g}")
+    if is_number(v):
+        a = np.asarray(float(v))
+    elif per_loop and isinstance(v, list | tuple | np.ndarray) and not isinstance(v, str):
+        try:
+            if np.asarray(v).dtype.kind not in "iuf":
+                raise TypeError
+            a = np.array(v, dtype=float)
+        except (TypeError, ValueError):
+            raise ParameterError(f"{what} must be a number or an array of numbers (one per "
+                                 f"loop), got {v!r}") from None
+        if a.ndim == 0 or a.size == 0:
+            raise ParameterError(f"{what}: an array of one value per loop must have the "
+                                 f"batch's shape, got shape {a.shape}")
+    else:
+        kind = "a number or an array of numbers (one per loop)" if per_loop else "a number"
+        raise ParameterError(f"{what} must be {kind}, got {v!r}")
+    bad = ~np.isfinite(a) | (np.abs(a) > LARGEST) | ((a <= 0) if positive else False)
+    if bad.any():
+        first = a.flat[int(np.argmax(bad.ravel()))]
+        where = "" if a.ndim == 0 else f" (loop {np.unravel_index(np.argmax(bad), a.shape)})"
+        raise ParameterError(f"{what} must be {rng}, got {first!r}{where}")
+    if a.ndim == 0:
+        return float(a)
+    a.setflags(write=False)
+    return a
+
+
+def batch_shape(truth: Any) -> tuple[int, ...] | None:
+    """The shape of the per-loop values of ``truth`` (a :class:`Perturbed`), None when every
+    value is one number shared by all loops."""
+    shapes = {np.shape(v) for _, v in _values(truth)} - {()}
+    return next(iter(shapes)) if shapes else None
+
+
+def _values(truth: Any) -> list[tuple[str, Any]]:
+    """``(leaf name, value)`` of every perturbation value of ``truth``."""
+    return [(f"truth.{kind}.{name}", v) for kind in ("bias", "drag", "lag")
+            for name, v in getattr(truth, kind, ())]
 
 
 @dataclass(frozen=True)
@@ -161,8 +200,9 @@ class Perturbed:
 
     @property
     def time_constants(self) -> tuple[float, ...]:
-        """The drag and lag time constants (s): what the RK4 step is chosen from."""
-        return (tuple(v for _, v in self.drag) + tuple(v for _, v in self.lag)
+        """The drag and lag time constants (s), every loop's: what the RK4 step is chosen
+        from (one step for the batch, so its loops share one kernel)."""
+        return (tuple(float(np.min(v)) for _, v in (*self.drag, *self.lag))
                 + (() if self.fastest is None else (self.fastest,)))
 
     @property
@@ -219,8 +259,8 @@ class Perturbed:
             return None
         from sdtrack.model.plants.actuated import with_actuator_lag
 
-        try:
-            return with_actuator_lag(base, tuple(v for _, v in self.lag))
+        try:  # per-loop lags: the hold's structure is every loop's (tau is runtime data)
+            return with_actuator_lag(base, tuple(float(np.min(v)) for _, v in self.lag))
         except ParameterError:
             return None
 
@@ -283,9 +323,9 @@ class Perturbed:
         """This truth with every perturbation value set to 1, and the values by the name of
         the hold's runtime leaf (``truth.bias.<state>``, ``truth.drag.<state>``,
         ``truth.lag.<input>``, and the lag-aware hold's ``plant.tau.<input>``): truths that
-        differ only in values trace to one program (:func:`sdtrack.ir.program.trace_loop`)."""
-        values = {f"truth.{kind}.{name}": v for kind in ("bias", "drag", "lag")
-                  for name, v in getattr(self, kind)}
+        differ only in values trace to one program (:func:`sdtrack.ir.program.trace_loop`).
+        A value is a float, or an array of one per loop (:func:`perturb`)."""
+        values = dict(_values(self))
         if self.lag_model is not None:  # the lag-aware model's hold reads its own taus
             values.update({f"plant.tau.{name}": v for name, v in self.lag})
         ones = {kind: tuple((name, 1.0) for name, _ in getattr(self, kind))
@@ -344,9 +384,15 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
         ``x_j' += value`` (units of the state per second).
     drag : {state: tau}, optional
         ``x_j' -= x_j / tau``, ``tau > 0`` seconds.
-    lag : float or {input: tau}, optional
+    lag : float, array or {input: tau}, optional
         First-order actuators with time constant ``tau > 0`` s: one for every input, or by
         input name.
+
+        Every value of ``bias``, ``drag`` and ``lag`` is a number shared by all loops, or an
+        array of one value per loop, of the batch's shape (:func:`~sdtrack.run.simulate.
+        simulate` checks it): each loop its own truth, all in one call and one compiled
+        kernel (the values are runtime data; an RK4 hold takes the step of the fastest time
+        constant of all loops).
     initial : {actuator state: value}, optional
         Initial actuator states (default 0).
     hold : {"auto", "rk4"}
@@ -357,7 +403,8 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
     ------
     ParameterError
         Naming the parameter: an unknown state or input name, a non-finite bias, a drag or
-        lag time constant that is not > 0, a model without ``vector_field(xp)``.
+        lag time constant that is not > 0, per-loop arrays of different shapes, a model
+        without ``vector_field(xp)``.
     """
 
     if not all(hasattr(model, a) for a in ("state_names", "input_names", "vector_field")):
@@ -380,10 +427,15 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
     act = tuple(f"{u}{ACT_SUFFIX}" for u, _ in lags)
     if hold not in ("auto", "rk4"):
         raise ParameterError(f"hold must be 'auto' or 'rk4', got {hold!r}")
-    return Perturbed(model, _pairs("bias", bias, states, positive=False),
-                     _pairs("drag", drag, states, positive=True), lags,
-                     initial=_pairs("initial", initial, act, positive=False),
-                     rk4=hold == "rk4")
+    out = Perturbed(model, _pairs("bias", bias, states, positive=False),
+                    _pairs("drag", drag, states, positive=True), lags,
+                    initial=_pairs("initial", initial, act, positive=False, per_loop=False),
+                    rk4=hold == "rk4")
+    shapes = {name: np.shape(v) for name, v in _values(out) if np.ndim(v)}
+    if len(set(shapes.values())) > 1:
+        raise ParameterError(f"perturb: the per-loop values must have one shape (the "
+                             f"batch's), got {shapes}")
+    return out
 
 
 @dataclass(frozen=True)
@@ -447,9 +499,11 @@ class Truth:
         return out
 
 
-def as_truth(model: Any, truth: Any, period: float) -> Truth | None:
+def as_truth(model: Any, truth: Any, period: float,
+             batch: tuple[int, ...] | None = None) -> Truth | None:
     """``truth`` (a plant or a :class:`Truth`) checked against ``model`` and made ready
-    for ``period`` (the RK4 step of a :class:`Perturbed`); None for ``truth=None``."""
+    for ``period`` (the RK4 step of a :class:`Perturbed`); None for ``truth=None``. With
+    ``batch``, per-loop values must have that shape."""
     if truth is None:
         return None
     if not isinstance(truth, Truth):
@@ -464,5 +518,11 @@ def as_truth(model: Any, truth: Any, period: float) -> Truth | None:
                              f"model's {list(model.input_names)}, in that order")
     if isinstance(plant, Perturbed):
         truth = replace(truth, plant=plant.for_period(period))
+        shape = batch_shape(plant)
+        if batch is not None and shape is not None and shape != tuple(batch):
+            names = [n for n, v in _values(plant) if np.ndim(v)]
+            raise ParameterError(f"truth: the per-loop values {names} have shape {shape}; "
+                                 f"they must have the batch's shape {tuple(batch)} (one value "
+                                 "per loop), or be numbers shared by all loops")
     truth.indices(model)
     return truth

@@ -261,6 +261,8 @@ def simulate(
         ``measure`` maps them), with ``measurement_noise`` on those. ``x0`` is the model's
         initial state; the truth's own states start at their ``initial`` values (default 0).
         The result's states are the truth's. Default: the loop integrates ``plant``.
+        ``perturb``'s values may be arrays of the batch's shape: each loop its own truth
+        parameters, in one call.
 
     Returns
     -------
@@ -313,7 +315,7 @@ def simulate(
                              "law's input was applied for T on a fresh sample, so a lost "
                              "sample or message, an overrun or jitter reads as a disturbance; "
                              "give timing=None or observer=None")
-    truth = as_truth(plant, truth, period)
+    truth = as_truth(plant, truth, period, batch)
     loop_plant = plant if truth is None else truth.plant  # what the loop integrates
     if truth is not None:
         x0 = truth.initial_state(plant, x0)
@@ -584,7 +586,7 @@ def record_ranges(
     n_loops = int(np.prod(batch))
     if truth is not None:
         _check_features(controller, None, None, "trajectories", truth)
-        truth = as_truth(plant, truth, period)
+        truth = as_truth(plant, truth, period, batch)
         x0 = truth.initial_state(plant, x0)
     n_x = x0.shape[-1]
     states = np.empty((n_loops, n_steps + 1, n_x))

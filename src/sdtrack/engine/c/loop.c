@@ -33,7 +33,11 @@
  *   LAW_IN_PLACE           (optional) law_step may be called with S == SN, and the state
  *                          keeps counting: the nominal loop then steps it in place and takes
  *                          its counts once, at the end
- *   UNIT(hold)(X, UA, TAU, hp)   the plant over a hold of TAU[l] with UA held
+ *   UNIT(hold_par)         the hold's parameters of a block's lanes (a struct)
+ *   UNIT(hold_load)(hp, hs, b, H)   H from the hold's parameters hp, a row of hs values per
+ *                          loop (hs = 0: one row shared by all loops), for the lanes' loops
+ *                          b (once per block)
+ *   UNIT(hold)(X, UA, TAU, H)   the plant over a hold of TAU[l] with UA held
  *
  * with engine/c/loop.h (its constants and the metrics-only accumulators) included once
  * before. Every operation on a value is the reference loop's, in its order (the C engine's
@@ -87,7 +91,7 @@ static void UNIT(timed_block)(int nl, const int64_t b[W], const int64_t rr[W],
                               const int64_t tr[W], int64_t n_steps, double X[N_X][W],
                               const PAR_T P[N_P][W], const double L[N_U][W], const REF_T *ref,
                               const double *ref_pos, const double *noise, int64_t noisy,
-                              double period, const double *hp, const double *tm,
+                              double period, const UNIT(hold_par) *H, const double *tm,
                               double *states, double *inputs, int64_t keep, double *acc,
                               int64_t track, int64_t steady_k, double *xs, int64_t *counts,
                               const void *ctx)
@@ -146,12 +150,12 @@ static void UNIT(timed_block)(int nl, const int64_t b[W], const int64_t rr[W],
         memcpy(XA, X, sizeof XA);
         memcpy(AA, A, sizeof AA);
         for (l = 0; l < W; l++) TT[l] = TK[TM_D1][l];
-        UNIT(hold)(X, A, TT, hp);
+        UNIT(hold)(X, A, TT, H);
         memcpy(XB, X, sizeof XB);
         for (j = 0; j < N_U; j++)
             for (l = 0; l < W; l++) A[j][l] = TK[TM_APPLY][l] > 0.5 ? Q[j][l] : A[j][l];
         for (l = 0; l < W; l++) TT[l] = TK[TM_D2][l];
-        UNIT(hold)(X, A, TT, hp);
+        UNIT(hold)(X, A, TT, H);
         memcpy(g0, glo, sizeof g0);
         for (m = 0; m < mg; m++) { /* the grid instants in [s_k, s_{k+1}) */
             for (l = 0; l < W; l++) {
@@ -164,7 +168,7 @@ static void UNIT(timed_block)(int nl, const int64_t b[W], const int64_t rr[W],
                 for (j = 0; j < N_U; j++) AT[j][l] = inb ? A[j][l] : AA[j][l];
                 TT[l] = inb ? tau - TK[TM_D1][l] : tau;
             }
-            UNIT(hold)(XT, AT, TT, hp);
+            UNIT(hold)(XT, AT, TT, H);
             for (l = 0; l < nl; l++) {
                 if (!ins[l]) continue;
                 if (keep)
@@ -195,7 +199,7 @@ static void UNIT(timed_block)(int nl, const int64_t b[W], const int64_t rr[W],
         memcpy(XT, X, sizeof XT);
         for (l = 0; l < W; l++)
             TT[l] = ((double)(g - n_steps) * period - TK[TM_OFFSET][l]) - TF[l];
-        UNIT(hold)(XT, A, TT, hp);
+        UNIT(hold)(XT, A, TT, H);
         for (l = 0; l < nl; l++) {
             if (g < glo[l]) continue;
             if (keep)
@@ -219,7 +223,7 @@ static void UNIT(timed_block)(int nl, const int64_t b[W], const int64_t rr[W],
 static void UNIT(kernel_block)(int64_t lo, int64_t n_loops, int64_t n_steps, const double *x0,
                                const REF_T *ref, int64_t n_ref, const double *ref_pos,
                                const PAR_T *par, int64_t n_par, const double *hp,
-                               const double *lim, int64_t n_lim, const double *noise,
+                               int64_t hs, const double *lim, int64_t n_lim, const double *noise,
                                int64_t noisy, double period, double *states, double *inputs,
                                int64_t keep, double *acc, int64_t track, int64_t steady_k,
                                const double *tm, int64_t n_tm, int64_t timed, double *xs,
@@ -231,6 +235,7 @@ static void UNIT(kernel_block)(int64_t lo, int64_t n_loops, int64_t n_steps, con
         double TAU[W], TI[N_TM][W];
         PAR_T P[N_P][W];
         REF_T RK[N_REF][W], RK1[N_REF][W];
+        UNIT(hold_par) H;
         law_state S, SN;
         int64_t b[W], rr[W], tr[W];
         int64_t k;
@@ -253,9 +258,10 @@ static void UNIT(kernel_block)(int64_t lo, int64_t n_loops, int64_t n_steps, con
                 track_state(acc + b[l] * (5 + N_U), X[POS_X][l], X[POS_Y][l], X[SPEED][l],
                             ref_pos + rr[l] * (n_steps + 1) * 2, 0, steady_k);
         }
+        UNIT(hold_load)(hp, hs, b, &H);
         if (timed) {
             UNIT(timed_block)(nl, b, rr, tr, n_steps, X, P, L, ref, ref_pos, noise, noisy,
-                              period, hp, tm, states, inputs, keep, acc, track, steady_k, xs,
+                              period, &H, tm, states, inputs, keep, acc, track, steady_k, xs,
                               counts, ctx);
             continue;
         }
@@ -283,7 +289,7 @@ static void UNIT(kernel_block)(int64_t lo, int64_t n_loops, int64_t n_steps, con
 #endif
             for (j = 0; j < N_U; j++)
                 for (l = 0; l < W; l++) UA[j][l] = UNIT(clip)(UN[j][l], L[j][l]);
-            UNIT(hold)(X, UA, TAU, hp);
+            UNIT(hold)(X, UA, TAU, &H);
             for (l = 0; l < nl; l++) {
                 if (keep) {
                     for (j = 0; j < N_U; j++) inputs[(b[l] * n_steps + k) * N_U + j] = UA[j][l];

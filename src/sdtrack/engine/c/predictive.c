@@ -296,11 +296,23 @@ static void UNIT(law_finish)(law_state *S, int nl)
     (void)nl;
 }
 
-/* The plant: the unicycle's exact ZOH step (25), the series coefficients in hp. */
-static void UNIT(hold)(double X[N_X][W], const double UA[N_U][W], const double TAU[W],
-                       const double *hp)
+/* The plant: the unicycle's exact ZOH step (25), the series coefficients in hp (shared by
+ * every loop: hs = 0). */
+typedef struct {
+    const double *coefficients;
+} UNIT(hold_par);
+
+static void UNIT(hold_load)(const double *hp, int64_t hs, const int64_t b[W], UNIT(hold_par) *H)
 {
-    const series c = series_of(hp);
+    H->coefficients = hp;
+    (void)hs;
+    (void)b;
+}
+
+static void UNIT(hold)(double X[N_X][W], const double UA[N_U][W], const double TAU[W],
+                       const UNIT(hold_par) *H)
+{
+    const series c = series_of(H->coefficients);
     double x[4];
     int l, j;
     for (l = 0; l < W; l++) {
