@@ -339,13 +339,14 @@ def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
 
 def _run_truth_groups(spec: SweepSpec, point: dict[str, Any], truths: dict[str, np.ndarray],
                       n: int, run: Callable[[np.ndarray, Any], Any]) -> tuple:
-    """Run a chunk whose loops draw their own truth parameters: the loops with the same
-    values as one call of ``run(rows, truth)`` (the loop's truth parameters are shared by
-    its loops), the results put back in the chunk's order.
+    """Run a chunk whose loops draw their own truth parameters as one call of
+    ``run(rows, truth)``: each distinct draw's truth is built and checked as a case's
+    (:meth:`~sdtrack.config.sweep.SweepSpec.case_truth`), and the loops' values are given to
+    the one truth as arrays, one value per loop (:func:`~sdtrack.model.truth.perturb`).
 
     Every truth of a sweep integrates with one RK4 step
-    (:meth:`~sdtrack.config.sweep.SweepSpec.fastest_time_constant`), so the calls share
-    one compiled kernel; its parameters are runtime data.
+    (:meth:`~sdtrack.config.sweep.SweepSpec.fastest_time_constant`), so its loops share
+    one compiled kernel; their parameters are runtime data.
 
     Returns
     -------
@@ -355,21 +356,33 @@ def _run_truth_groups(spec: SweepSpec, point: dict[str, Any], truths: dict[str, 
     values = np.stack(list(truths.values()), axis=-1)
     groups, which = np.unique(values, axis=0, return_inverse=True)
     which = np.asarray(which).reshape(n)
-    metrics: dict[str, np.ndarray] = {}
-    diverged = np.zeros(n, dtype=bool)
-    counters: dict[str, np.ndarray] = {}
-    name = ""
-    for g, row in enumerate(groups):
-        rows = np.flatnonzero(which == g)
-        res = run(rows, spec.case_truth(point, dict(zip(truths, row, strict=True))))
-        for k, v in res.values.items():
-            metrics.setdefault(k, np.full(n, np.nan))[rows] = np.asarray(v, dtype=float)
-        diverged[rows] = np.asarray(res.diverged).reshape(len(rows))
-        for k, v in res.counters.items():
-            counters.setdefault(k, np.zeros(n, dtype=np.int64))[rows] = (
-                np.asarray(v, dtype=np.int64).reshape(len(rows)))
-        name = res.arithmetic
-    return metrics, diverged, counters, name
+    built = [spec.case_truth(point, dict(zip(truths, row, strict=True))) for row in groups]
+    res = run(np.arange(n), _per_loop_truth([built[g] for g in which]))
+    metrics = {k: np.asarray(v, dtype=float).reshape(n) for k, v in res.values.items()}
+    counters = {k: np.asarray(v, dtype=np.int64).reshape(n) for k, v in res.counters.items()}
+    return metrics, np.asarray(res.diverged).reshape(n), counters, res.arithmetic
+
+
+def _per_loop_truth(truths: list[Any]) -> Any:
+    """One :class:`~sdtrack.model.truth.Perturbed` whose values are ``truths``' loop by
+    loop: a field the truths share is kept, a table of ``(name, value)`` pairs with the same
+    names in every truth becomes ``(name, array of one value per loop)``."""
+    from dataclasses import fields, replace
+
+    first = truths[0]
+    if first is None:
+        return None
+    change: dict[str, Any] = {}
+    for f in fields(first):
+        column = [getattr(t, f.name) for t in truths]
+        if all(c == column[0] for c in column):
+            continue
+        names = [tuple(name for name, _ in c) for c in column]
+        if any(nm != names[0] for nm in names):
+            raise ValueError(f"the sweep's truths differ in {f.name} beyond its values")
+        change[f.name] = tuple((name, np.array([dict(c)[name] for c in column]))
+                               for name in names[0])
+    return replace(first, **change)
 
 
 def run_sweep(
