@@ -105,9 +105,11 @@ def _value(what: str, v: Any, positive: bool, per_loop: bool) -> float | np.ndar
         raise ParameterError(f"{what} must be {kind}, got {v!r}")
     bad = ~np.isfinite(a) | (np.abs(a) > LARGEST) | ((a <= 0) if positive else False)
     if bad.any():
-        first = a.flat[int(np.argmax(bad.ravel()))]
-        where = "" if a.ndim == 0 else f" (loop {np.unravel_index(np.argmax(bad), a.shape)})"
-        raise ParameterError(f"{what} must be {rng}, got {first!r}{where}")
+        if a.ndim == 0:
+            raise ParameterError(f"{what} must be {rng}, got {v!r}")
+        at = tuple(int(i) for i in np.unravel_index(int(np.argmax(bad)), a.shape))
+        raise ParameterError(f"{what} must be {rng}, got {float(a[at])!r} (loop "
+                             f"{at[0] if a.ndim == 1 else at})")
     if a.ndim == 0:
         return float(a)
     a.setflags(write=False)

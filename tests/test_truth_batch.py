@@ -1,0 +1,196 @@
+"""Per-loop truth parameters (issue 21): ``perturb`` with arrays, one loop per value.
+
+A batch whose loops carry their own truth values must give, loop by loop, the bits each
+loop gives alone (a loop's result does not depend on the batch it runs in), on every engine
+and arithmetic, with and without timing faults; and two loops with different values must
+agree with the truth written out by hand below and integrated by DOP853 around a plain law
+loop (``tests/independent.py``), which shares no code with the traced truth or the loop.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import independent
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from sdtrack.errors import ParameterError
+from sdtrack.fixed.fixed import FixedPoint
+from sdtrack.laws import CTHold, EstimatorPredictor
+from sdtrack.model.plants import Unicycle
+from sdtrack.model.references import Sinusoid
+from sdtrack.model.truth import RK4_STEPS_PER_TAU, perturb, rk4_substeps
+from sdtrack.run.simulate import simulate
+from sdtrack.run.timing import Timing
+
+REF = Sinusoid.paper()
+T = 0.03
+B = 9
+"""Loops of a batch: a block of 8 lanes and a loop alone on the C engine."""
+RNG = np.random.default_rng(21)
+LAGS = RNG.uniform(0.007, 0.013, B)
+BIAS = RNG.uniform(-0.4, 0.4, B)
+ERRORS = RNG.uniform(-0.5, 0.5, (B, 2))
+X0 = np.stack([REF.initial_state(tuple(e)) for e in ERRORS])
+
+
+def _timing(rows: slice | None) -> Timing:
+    """Timing faults drawn per loop from its id: loop ``b`` draws the same alone or in the
+    batch."""
+    ids = np.arange(B) if rows is None else np.arange(B)[rows]
+    return Timing(jitter=0.003, latency=0.01, sample_loss=0.1, seed=2, loop_ids=ids)
+
+
+def _fixed() -> FixedPoint:
+    from sdtrack.experiments.paper import paper_type_table
+
+    return FixedPoint(paper_type_table("cthold"))
+
+
+@pytest.mark.parametrize("timed", [False, True], ids=["nominal", "timing faults"])
+@pytest.mark.parametrize("arithmetic", ["float64", "fixed"])
+@pytest.mark.parametrize("engine", ["numpy", "c"])
+def test_a_batch_of_lag_truths_is_each_loop_alone(engine, arithmetic, timed):
+    """Each loop's own lag and turn-rate bias (the lag-aware hold, ``plant.tau`` and
+    ``truth.bias`` per loop): states, inputs and overflow counts are each loop's alone."""
+    law = CTHold(delay=1)
+    fx = _fixed() if arithmetic == "fixed" else None
+    common = dict(engine=engine, arithmetic=fx)
+    batch = simulate(law, REF, X0, T, 0.9, truth=perturb(Unicycle(), lag=LAGS,
+                                                         bias={"x4": BIAS}),
+                     timing=_timing(None) if timed else None, **common)
+    assert batch.states.shape == (B, 31, 6)
+    assert np.isfinite(batch.states).all()
+    for b in range(B):
+        one = simulate(law, REF, X0[b], T, 0.9,
+                       truth=perturb(Unicycle(), lag=float(LAGS[b]),
+                                     bias={"x4": float(BIAS[b])}),
+                       timing=_timing(slice(b, b + 1)) if timed else None, **common)
+        np.testing.assert_array_equal(batch.states[b], one.states)
+        np.testing.assert_array_equal(batch.inputs[b], one.inputs)
+        for s, counts in one.overflow_counts.items():
+            assert batch.overflow_counts[s][b] == counts
+    # the loops differ: each ran its own values
+    assert np.min(np.abs(np.diff(batch.states[:, -1, 3]))) > 1e-6
+
+
+@pytest.mark.parametrize("timed", [False, True], ids=["nominal", "timing faults"])
+@pytest.mark.parametrize("engine", ["numpy", "c"])
+def test_a_batch_of_rk4_truths_shares_the_fastest_step_and_is_each_loop_alone(engine, timed):
+    """Lag, speed drag and acceleration bias per loop (the RK4 hold, ``truth.*`` per loop):
+    the batch takes the RK4 step of its fastest lag, and each loop, alone with that step
+    (``fastest``), gives the same bits."""
+    lags = np.linspace(0.05, 0.08, B)
+    drag = np.linspace(3.0, 9.0, B)[::-1]
+    bias = np.linspace(-2.0, 2.0, B)
+    truth = perturb(Unicycle(), lag=lags, drag={"x3": drag}, bias={"x3": bias})
+    need = max(16, int(np.ceil(RK4_STEPS_PER_TAU * T / lags.min())))
+    assert rk4_substeps(truth, T) == need  # the fastest loop's, for every loop
+    law = EstimatorPredictor(estimator="rk4")
+    batch = simulate(law, REF, X0, T, 0.6, truth=truth, engine=engine,
+                     timing=_timing(None) if timed else None)
+    for b in range(B):
+        alone = perturb(Unicycle(), lag=float(lags[b]), drag={"x3": float(drag[b])},
+                        bias={"x3": float(bias[b])})
+        alone = replace(alone, fastest=float(lags.min()))
+        assert rk4_substeps(alone, T) == need
+        one = simulate(law, REF, X0[b], T, 0.6, truth=alone, engine=engine,
+                       timing=_timing(slice(b, b + 1)) if timed else None)
+        np.testing.assert_array_equal(batch.states[b], one.states)
+        np.testing.assert_array_equal(batch.inputs[b], one.inputs)
+
+
+def test_a_metrics_only_batch_of_truths_is_each_loop_alone():
+    """keep='metrics' (how sweeps run): each loop's metrics are its own run's."""
+    law = EstimatorPredictor(estimator="rk4")
+    batch = simulate(law, REF, X0, T, 1.2, truth=perturb(Unicycle(), lag=LAGS),
+                     keep="metrics", engine="c")
+    for b in (0, 5, 8):
+        one = simulate(law, REF, X0[b], T, 1.2, truth=perturb(Unicycle(), lag=float(LAGS[b])),
+                       keep="metrics", engine="c")
+        for k, v in one.values.items():
+            assert batch.values[k][b] == v, k
+
+
+def _field(lag: float, bias_w: float):
+    """The unicycle (25) with first-order actuators of time constant ``lag`` on both inputs
+    and a turn-rate bias, written out by hand."""
+    def f(_t, x, u):
+        return [x[2] * np.cos(x[3]), x[2] * np.sin(x[3]), x[4], x[5] + bias_w,
+                (u[0] - x[4]) / lag, (u[1] - x[5]) / lag]
+    return f
+
+
+def _oracle(lag: float, bias_w: float, x0: np.ndarray, n: int) -> tuple:
+    """The SD law of tests/independent.py (RK4 estimator on the model) on the hand-written
+    truth, each hold interval integrated by DOP853."""
+    xs, us, u_prev = [np.concatenate([x0, np.zeros(2)])], [], np.zeros(2)
+    f = _field(lag, bias_w)
+    for k in range(n):
+        d = REF.derivatives(np.array([k * T, (k + 1) * T]))
+        x_hat = xs[0][:4] if k == 0 else independent.rk4(xs[k - 1][:4], u_prev, T)
+        u = independent.sd_control(x_hat, d[0], d[1], T, 14.0, 100.0)
+        sol = solve_ivp(f, (0.0, T), xs[k], method="DOP853", args=(u,), rtol=1e-12,
+                        atol=1e-12)
+        xs.append(sol.y[:, -1])
+        us.append(u)
+        u_prev = u
+    return np.array(xs), np.array(us)
+
+
+@pytest.mark.parametrize("engine", ["numpy", "c"])
+def test_two_loops_with_their_own_truth_follow_the_hand_written_truth(engine):
+    """Two loops, a lag of 8 ms with a turn-rate bias of 0.3 rad/s and 12 ms with -0.2,
+    in one call: each agrees with its own hand-written truth under DOP853 (the bound of
+    tests/test_truth.py), and the two differ by far more."""
+    lags, bias, n = np.array([0.008, 0.012]), np.array([0.3, -0.2]), 40
+    x0 = X0[:2]
+    ours = simulate(EstimatorPredictor(estimator="rk4"), REF, x0, T, n * T,
+                    truth=perturb(Unicycle(), lag=lags, bias={"x4": bias}), engine=engine)
+    for b in range(2):
+        xs, us = _oracle(float(lags[b]), float(bias[b]), x0[b], n)
+        np.testing.assert_allclose(ours.states[b], xs, rtol=1e-8, atol=1e-8)
+        np.testing.assert_allclose(ours.inputs[b], us, rtol=1e-7, atol=1e-7)
+    other, _ = _oracle(float(lags[1]), float(bias[1]), x0[0], n)
+    assert np.max(np.abs(other[:, :2] - ours.states[0, :, :2])) > 1e-3
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"lag": [0.01, 0.0]}, "lag.u1 must be in (0, 1e+09] (seconds), got 0.0 (loop 1)"),
+    ({"lag": np.array([0.01, -1.0])}, "lag.u1 must be in (0, 1e+09]"),
+    ({"drag": {"x3": [1.0, np.inf]}}, "drag.x3 must be in (0, 1e+09]"),
+    ({"bias": {"x4": [0.1, np.nan]}}, "bias.x4 must be finite"),
+    ({"bias": {"x4": [0.1, 2e9]}}, "bias.x4 must be finite, |value| <= 1e+09"),
+    ({"bias": {"x4": [True, False]}}, "bias.x4 must be a number or an array of numbers"),
+    ({"bias": {"x4": ["a", "b"]}}, "bias.x4 must be a number or an array of numbers"),
+    ({"bias": {"x4": []}}, "bias.x4: an array of one value per loop must have the batch's"),
+    ({"bias": {"x4": [0.1, 0.2]}, "lag": [0.01, 0.02, 0.03]},
+     "perturb: the per-loop values must have one shape"),
+    ({"initial": {"u1_act": [0.0, 1.0]}, "lag": 0.01}, "initial.u1_act must be a number"),
+])
+def test_bad_per_loop_values_name_the_parameter(kwargs, message):
+    with pytest.raises(ParameterError) as err:
+        perturb(Unicycle(), **kwargs)
+    assert message in str(err.value)
+
+
+def test_per_loop_values_of_another_shape_than_the_batch_are_refused():
+    truth = perturb(Unicycle(), lag=LAGS[:3], bias={"x4": BIAS[:3]})
+    with pytest.raises(ParameterError) as err:
+        simulate(CTHold(delay=1), REF, X0, T, 0.3, truth=truth, engine="numpy")
+    msg = str(err.value)
+    assert "truth.lag.u1" in msg and "truth.bias.x4" in msg
+    assert "shape (3,)" in msg and "batch's shape (9,)" in msg
+
+
+def test_a_two_dimensional_batch_reads_its_values_in_the_batch_order():
+    """Per-loop values of a (3, 3) batch: loop (i, j) runs value (i, j)."""
+    law = CTHold(delay=1)
+    lags = LAGS.reshape(3, 3)
+    batch = simulate(law, REF, X0.reshape(3, 3, 4), T, 0.3,
+                     truth=perturb(Unicycle(), lag=lags), engine="numpy")
+    one = simulate(law, REF, X0[5], T, 0.3, truth=perturb(Unicycle(), lag=float(LAGS[5])),
+                   engine="numpy")
+    np.testing.assert_array_equal(batch.states[1, 2], one.states)
