@@ -135,14 +135,16 @@ class Perturbed:
 
     Build it with :func:`perturb` (which checks the names and values). Parameters enter the
     compiled hold as runtime data (``truth.bias.<state>``, ``truth.drag.<state>``,
-    ``truth.lag.<input>``): truths that differ only in values share one kernel.
+    ``truth.lag.<input>``): truths that differ only in values share one kernel, and a value
+    may be an array of one per loop (each loop of a batch its own truth, in one call).
 
     Parameters
     ----------
     base : FlatPlant
         The model whose dynamics are perturbed (its ``vector_field(xp)`` is used).
-    bias, drag, lag : tuple of (name, float)
-        See the module docstring; ``lag`` by input name, the others by state name.
+    bias, drag, lag : tuple of (name, float or array)
+        See the module docstring; ``lag`` by input name, the others by state name; an array
+        holds one value per loop (read-only, the batch's shape).
     hold_substeps : int
         RK4 steps per hold interval when the hold is not exact (:func:`rk4_substeps`).
     """

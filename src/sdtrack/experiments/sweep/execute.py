@@ -365,8 +365,8 @@ def _run_truth_groups(spec: SweepSpec, point: dict[str, Any], truths: dict[str, 
 
 def _per_loop_truth(truths: list[Any]) -> Any:
     """One :class:`~sdtrack.model.truth.Perturbed` whose values are ``truths``' loop by
-    loop: a field the truths share is kept, a table of ``(name, value)`` pairs with the same
-    names in every truth becomes ``(name, array of one value per loop)``."""
+    loop: a field the truths share is kept; in a table of ``(name, value)`` pairs with the
+    same names in every truth, a value that differs becomes an array of one per loop."""
     from dataclasses import fields, replace
 
     first = truths[0]
@@ -380,8 +380,9 @@ def _per_loop_truth(truths: list[Any]) -> Any:
         names = [tuple(name for name, _ in c) for c in column]
         if any(nm != names[0] for nm in names):
             raise ValueError(f"the sweep's truths differ in {f.name} beyond its values")
-        change[f.name] = tuple((name, np.array([dict(c)[name] for c in column]))
-                               for name in names[0])
+        values = {name: np.array([dict(c)[name] for c in column]) for name in names[0]}
+        change[f.name] = tuple((name, float(v[0]) if (v == v[0]).all() else v)
+                               for name, v in values.items())
     return replace(first, **change)
 
 
