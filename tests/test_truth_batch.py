@@ -105,10 +105,10 @@ def test_a_batch_of_rk4_truths_shares_the_fastest_step_and_is_each_loop_alone(en
 def test_a_metrics_only_batch_of_truths_is_each_loop_alone():
     """keep='metrics' (how sweeps run): each loop's metrics are its own run's."""
     law = EstimatorPredictor(estimator="rk4")
-    batch = simulate(law, REF, X0, T, 1.2, truth=perturb(Unicycle(), lag=LAGS),
+    batch = simulate(law, REF, X0, T, 2.4, truth=perturb(Unicycle(), lag=LAGS),
                      keep="metrics", engine="c")
     for b in (0, 5, 8):
-        one = simulate(law, REF, X0[b], T, 1.2, truth=perturb(Unicycle(), lag=float(LAGS[b])),
+        one = simulate(law, REF, X0[b], T, 2.4, truth=perturb(Unicycle(), lag=float(LAGS[b])),
                        keep="metrics", engine="c")
         for k, v in one.values.items():
             assert batch.values[k][b] == v, k

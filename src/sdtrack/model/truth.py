@@ -327,9 +327,9 @@ class Perturbed:
         """This truth with every perturbation value set to 1, and the values by the name of
         the hold's runtime leaf (``truth.bias.<state>``, ``truth.drag.<state>``,
         ``truth.lag.<input>``, and the lag-aware hold's ``plant.tau.<input>``): truths that
-        differ only in values trace to one program (:func:`sdtrack.ir.program.trace_loop`).
-        A value is a float, or an array of one per loop (:func:`perturb`)."""
-        values = dict(_values(self))
+        differ only in values trace to one program (:func:`sdtrack.ir.program.trace_loop`)."""
+        values = {f"truth.{kind}.{name}": v for kind in ("bias", "drag", "lag")
+                  for name, v in getattr(self, kind)}
         if self.lag_model is not None:  # the lag-aware model's hold reads its own taus
             values.update({f"plant.tau.{name}": v for name, v in self.lag})
         ones = {kind: tuple((name, 1.0) for name, _ in getattr(self, kind))
