@@ -101,8 +101,7 @@ def _value(what: str, v: Any, positive: bool, per_loop: bool) -> float | np.ndar
             raise ParameterError(f"{what}: an array of one value per loop must have the "
                                  f"batch's shape, got shape {a.shape}")
     else:
-        kind = "a number or an array of numbers (one per loop)" if per_loop else "a number"
-        raise ParameterError(f"{what} must be {kind}, got {v!r}")
+        raise ParameterError(f"{what} must be a number, got {v!r}")
     bad = ~np.isfinite(a) | (np.abs(a) > LARGEST) | ((a <= 0) if positive else False)
     if bad.any():
         if a.ndim == 0:
