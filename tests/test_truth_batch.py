@@ -225,3 +225,20 @@ def test_a_sweep_chunk_of_drawn_truths_is_one_call_with_per_loop_values(monkeypa
     np.testing.assert_array_equal(dict(truth.drag)["x3"], rows["truth.drag.x3_value"])
     assert dict(truth.lag)["u2"] == 0.05  # the base truth's, shared
     assert len(set(rows["truth.lag.u1_value"])) == 4
+
+
+def test_threaded_slices_read_their_own_loops_values(monkeypatch):
+    """A batch cut into slices run at once on the C engine (each slice its rows of the
+    hold's parameters) gives the numpy engine's bits, loop by loop."""
+    from sdtrack.engine import c_build
+
+    monkeypatch.setattr(c_build, "PARALLEL_FROM", 16)
+    monkeypatch.setattr("os.cpu_count", lambda: 2)
+    n = 40
+    lags = np.random.default_rng(4).uniform(0.007, 0.013, n)
+    x0 = np.broadcast_to(X0[0], (n, 4))
+    law = CTHold(delay=1)
+    truth = perturb(Unicycle(), lag=lags, bias={"x4": np.linspace(-0.3, 0.3, n)})
+    runs = {e: simulate(law, REF, x0, T, 0.6, truth=truth, engine=e) for e in ("numpy", "c")}
+    np.testing.assert_array_equal(runs["c"].states, runs["numpy"].states)
+    assert len({float(s) for s in runs["c"].states[:, -1, 0]}) == n
