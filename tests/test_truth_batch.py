@@ -242,3 +242,22 @@ def test_threaded_slices_read_their_own_loops_values(monkeypatch):
     runs = {e: simulate(law, REF, x0, T, 0.6, truth=truth, engine=e) for e in ("numpy", "c")}
     np.testing.assert_array_equal(runs["c"].states, runs["numpy"].states)
     assert len({float(s) for s in runs["c"].states[:, -1, 0]}) == n
+
+
+def test_dense_output_and_the_float_hold_read_each_loops_values():
+    """Off the compiled loop, on float arrays: the truth's hold steps each loop by its own
+    values (the loop's next states), and a result's dense output is each loop's alone."""
+    law = EstimatorPredictor(estimator="rk4")
+    lags, bias = LAGS[:3], BIAS[:3]
+    truth = perturb(Unicycle(), lag=lags, bias={"x4": bias})
+    res = simulate(law, REF, X0[:3], T, 0.6, truth=truth, engine="numpy")
+    step = truth.for_period(T).hold_step()
+    k = 7
+    after = step(tuple(res.states[:, k].T), tuple(res.inputs[:, k].T), T)
+    np.testing.assert_array_equal(np.stack(after, axis=-1), res.states[:, k + 1])
+    _, dense, _ = res.dense(4)
+    for b in range(3):
+        one = simulate(law, REF, X0[b], T, 0.6, engine="numpy",
+                       truth=perturb(Unicycle(), lag=float(lags[b]),
+                                     bias={"x4": float(bias[b])}))
+        np.testing.assert_array_equal(dense[b], one.dense(4)[1])

@@ -128,6 +128,20 @@ def _values(truth: Any) -> list[tuple[str, Any]]:
             for name, v in getattr(truth, kind, ())]
 
 
+class _PerLoop:
+    """``xp`` whose parameters ``values`` are the given per-loop arrays (the lag-aware
+    model's ``plant.tau`` of a truth whose lags are per loop, on float arrays)."""
+
+    def __init__(self, xp: Any, values: dict[str, Any]) -> None:
+        self._xp, self._values = xp, values
+
+    def parameter(self, name: str, value: Any) -> Any:
+        return self._xp.parameter(name, self._values.get(name, value))
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._xp, name)
+
+
 @dataclass(frozen=True)
 class Perturbed:
     """The model plant's dynamics (1) with biases, drags and first-order actuator lags.
@@ -287,7 +301,8 @@ class Perturbed:
         return xp.function(exact)
 
     def _lag_step(self, xp: Any, lagged: Any) -> Callable[[tuple, tuple, Any], tuple]:
-        step = lagged.hold(xp)
+        per_loop = {f"plant.tau.{u}": v for u, v in self.lag if np.ndim(v)}
+        step = lagged.hold(_PerLoop(xp, per_loop) if per_loop else xp)
         base = self.base
         n = len(base.state_names)
         inputs_of = {base.state_names[j]: i for i, j in enumerate(base.actuated)}
@@ -342,9 +357,14 @@ class Perturbed:
         return self.hold(FLOAT64)
 
     def intersample(self, x: np.ndarray, u: np.ndarray, taus: np.ndarray) -> np.ndarray:
-        """Dense output: states at ``taus`` after ``x`` with ``u`` held, ``(..., M, n)``."""
-
-        return FlatPlant.intersample(self, x, u, taus)
+        """Dense output: states at ``taus`` after ``x`` with ``u`` held, ``(..., M, n)``;
+        with per-loop values, ``x (*batch, K, n)``: loop ``b``'s ``K`` states by its values."""
+        if batch_shape(self) is None:
+            return FlatPlant.intersample(self, x, u, taus)
+        spread = {kind: tuple((name, np.asarray(v)[..., None] if np.ndim(v) else v)
+                              for name, v in getattr(self, kind))
+                  for kind in ("bias", "drag", "lag")}
+        return FlatPlant.intersample(replace(self, **spread), x, u, taus)
 
     def for_period(self, period: float) -> Perturbed:
         """This truth with the RK4 step of :func:`rk4_substeps` for ``period``."""
