@@ -16,8 +16,8 @@ of 10 ms for all 1000 loops, the hold's parameters read with stride 0) against t
 value given as an array of 1000 equal values (stride ``n_hp``): the per-loop reading costs
 the shared loop nothing. With ``--baseline SRC`` (a source tree of the commit before the
 per-loop parameters, e.g. ``git worktree add /some/dir <commit>`` then ``SRC = /some/dir/src``)
-the shared loop is also timed on that tree, in fresh processes interleaved with this tree's:
-its throughput before and after.
+the shared loop and the nominal loop (``truth=None``) are also timed on that tree, in fresh
+processes interleaved with this tree's: their throughput before and after.
 
 Run: ``python benchmarks/bench_truth_batch.py [--quick] [--baseline SRC]`` (the first run
 compiles the kernel).
@@ -51,25 +51,27 @@ def _setup():
     return EstimatorPredictor(estimator="rk4"), ref, x0
 
 
-def _shared_times(repeats: int) -> list[float]:
-    """Wall times of the shared-lag loop (B loops, one lag), after one warm-up call; works
-    on the tree before per-loop parameters too (it uses only the public API of both)."""
+def _shared_times(repeats: int) -> dict[str, list[float]]:
+    """Wall times of the shared-lag loop (B loops, one lag) and of the nominal loop
+    (``truth=None``), after one warm-up call each; works on the tree before per-loop
+    parameters too (it uses only the public API of both)."""
     from sdtrack.model.plants import Unicycle
     from sdtrack.model.truth import perturb
     from sdtrack.run.simulate import simulate
 
     law, ref, x0 = _setup()
-    truth = perturb(Unicycle(), lag=SHARED_LAG)
+    out: dict[str, list[float]] = {}
+    for name, truth in (("shared lag", perturb(Unicycle(), lag=SHARED_LAG)),
+                        ("nominal", None)):
+        def run(truth=truth):
+            return simulate(law, ref, x0, T, N * T, truth=truth, engine="c", keep="metrics")
 
-    def run():
-        return simulate(law, ref, x0, T, N * T, truth=truth, engine="c", keep="metrics")
-
-    run()
-    out = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
         run()
-        out.append(time.perf_counter() - t0)
+        out[name] = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            run()
+            out[name].append(time.perf_counter() - t0)
     return out
 
 
@@ -134,7 +136,7 @@ def shared_vs_array(repeats: int) -> None:
     print(f"ratio array / shared time: {m_a / m_s:.3f}; the same bits: {same}")
 
 
-def _child(src: str, repeats: int) -> list[float]:
+def _child(src: str, repeats: int) -> dict[str, list[float]]:
     env = {**os.environ, "PYTHONPATH": src}
     out = subprocess.run([sys.executable, __file__, "--shared-times", str(repeats)],
                          env=env, capture_output=True, text=True, check=True,
@@ -146,16 +148,22 @@ def before_after(baseline: str, repeats: int, rounds: int) -> None:
     import sdtrack
 
     here = str(Path(sdtrack.__file__).resolve().parents[1])
-    before, after = [], []
+    before: dict[str, list[float]] = {}
+    after: dict[str, list[float]] = {}
     for _ in range(rounds):  # fresh processes, interleaved
-        before += _child(baseline, repeats)
-        after += _child(here, repeats)
-    m_b, m_a = statistics.median(before), statistics.median(after)
-    print(f"\n== the shared-parameter loop before and after ({rounds} rounds of {repeats} "
-          f"in fresh processes, interleaved; median) ==")
-    print(f"{'before (--baseline tree)':<40} {B * N / m_b:12.4g} steps/s")
-    print(f"{'after (this tree)':<40} {B * N / m_a:12.4g} steps/s")
-    print(f"ratio after / before time: {m_a / m_b:.3f}")
+        for into, src in ((before, baseline), (after, here)):
+            for name, times in _child(src, repeats).items():
+                into.setdefault(name, []).extend(times)
+    print(f"\n== before and after, {B} loops sharing their parameters ({rounds} rounds of "
+          f"{repeats} in fresh processes, interleaved; steps/s of the median and of the "
+          f"fastest run, which other processes on the machine disturb least) ==")
+    print(f"{'loop':<12} {'before':>10} {'after':>10} {'ratio':>7}   {'before min':>10} "
+          f"{'after min':>10} {'ratio':>7}   (ratio: after / before time)")
+    for name in before:
+        m_b, m_a = statistics.median(before[name]), statistics.median(after[name])
+        f_b, f_a = min(before[name]), min(after[name])
+        print(f"{name:<12} {B * N / m_b:10.4g} {B * N / m_a:10.4g} {m_a / m_b:7.3f}   "
+              f"{B * N / f_b:10.4g} {B * N / f_a:10.4g} {f_a / f_b:7.3f}")
 
 
 def main() -> None:
@@ -173,7 +181,7 @@ def main() -> None:
     batched_vs_per_loop(repeats)
     shared_vs_array(repeats)
     if args.baseline:
-        before_after(args.baseline, 3, 2 if args.quick else 4)
+        before_after(args.baseline, 3, 3 if args.quick else 8)
 
 
 if __name__ == "__main__":
