@@ -261,3 +261,18 @@ def test_dense_output_and_the_float_hold_read_each_loops_values():
                        truth=perturb(Unicycle(), lag=float(lags[b]),
                                      bias={"x4": float(bias[b])}))
         np.testing.assert_array_equal(dense[b], one.dense(4)[1])
+
+
+def test_the_vector_engine_reads_each_loops_values():
+    """engine='c-vector' (libmvec's sin/cos, <= 4 ulp): a batch of per-loop truths agrees
+    with the C engine to 1e-12 relative, and each loop gives its bits alone."""
+    law = CTHold(delay=1)
+    truth = perturb(Unicycle(), lag=LAGS, bias={"x4": BIAS})
+    v = simulate(law, REF, X0, T, 0.9, truth=truth, engine="c-vector")
+    c = simulate(law, REF, X0, T, 0.9, truth=truth, engine="c")
+    np.testing.assert_allclose(v.states, c.states, rtol=1e-12, atol=1e-12)
+    for b in (0, 8):  # a loop of the 8-lane block; the last, in a block of its own
+        one = simulate(law, REF, X0[b], T, 0.9, engine="c-vector",
+                       truth=perturb(Unicycle(), lag=float(LAGS[b]),
+                                     bias={"x4": float(BIAS[b])}))
+        np.testing.assert_array_equal(v.states[b], one.states)
