@@ -129,11 +129,14 @@ def shared_vs_array(repeats: int) -> None:
         t_s.append(median_time(lambda: run(shared), 1))
         t_a.append(median_time(lambda: run(equal), 1))
     m_s, m_a = statistics.median(t_s), statistics.median(t_a)
-    print(f"\n== shared parameters: {B} loops, one lag of {1e3 * SHARED_LAG:g} ms; median of "
-          f"{repeats} ==")
-    print(f"{'shared (stride 0)':<40} {B * N / m_s:12.4g} steps/s")
-    print(f"{'the same lag as an array (stride n_hp)':<40} {B * N / m_a:12.4g} steps/s")
-    print(f"ratio array / shared time: {m_a / m_s:.3f}; the same bits: {same}")
+    f_s, f_a = min(t_s), min(t_a)
+    print(f"\n== shared parameters: {B} loops, one lag of {1e3 * SHARED_LAG:g} ms; "
+          f"{repeats} runs each, interleaved: steps/s of the median and of the fastest ==")
+    print(f"{'shared (stride 0)':<40} {B * N / m_s:12.4g} {B * N / f_s:12.4g}")
+    print(f"{'the same lag as an array (stride n_hp)':<40} {B * N / m_a:12.4g} "
+          f"{B * N / f_a:12.4g}")
+    print(f"ratio array / shared time: {m_a / m_s:.3f} (median), {f_a / f_s:.3f} (fastest); "
+          f"the same bits: {same}")
 
 
 def _child(src: str, repeats: int) -> dict[str, list[float]]:
