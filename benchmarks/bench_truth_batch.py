@@ -16,7 +16,8 @@ of 10 ms for all 1000 loops, the hold's parameters read with stride 0) against t
 value given as an array of 1000 equal values (stride ``n_hp``): the per-loop reading costs
 the shared loop nothing. With ``--baseline SRC`` (a source tree of the commit before the
 per-loop parameters, e.g. ``git worktree add /some/dir <commit>`` then ``SRC = /some/dir/src``)
-the shared loop and the nominal loop (``truth=None``) are also timed on that tree, in fresh
+the shared loop, the nominal loop (``truth=None``) and a sweep's chunk of 1000 cases drawing
+their own lag (one call per case before, one call now) are also timed on that tree, in fresh
 processes interleaved with this tree's: their throughput before and after.
 
 Run: ``python benchmarks/bench_truth_batch.py [--quick] [--baseline SRC]`` (the first run
@@ -52,9 +53,10 @@ def _setup():
 
 
 def _shared_times(repeats: int) -> dict[str, list[float]]:
-    """Wall times of the shared-lag loop (B loops, one lag) and of the nominal loop
-    (``truth=None``), after one warm-up call each; works on the tree before per-loop
-    parameters too (it uses only the public API of both)."""
+    """Wall times of the shared-lag loop (B loops, one lag), of the nominal loop
+    (``truth=None``) and of a sweep's chunk of B cases that draw their own lag in
+    ``LAG_RANGE`` (``run_chunk``), after one warm-up call each; works on the tree before
+    per-loop parameters too (it uses only the public API of both)."""
     from sdtrack.model.plants import Unicycle
     from sdtrack.model.truth import perturb
     from sdtrack.run.simulate import simulate
@@ -66,12 +68,29 @@ def _shared_times(repeats: int) -> dict[str, list[float]]:
         def run(truth=truth):
             return simulate(law, ref, x0, T, N * T, truth=truth, engine="c", keep="metrics")
 
+        out[name] = _times(run, repeats)
+    from sdtrack.config.sweep import parse_sweep
+    from sdtrack.experiments.sweep.execute import run_chunk
+
+    spec = parse_sweep({  # one chunk of B cases, each its own lag: the sweep's loop
+        "name": "lags", "seed": 5, "t_end": N * T, "chunk_size": B, "engine": "c",
+        "base": {"controller": "sd", "period": T, "truth": {"lag": SHARED_LAG}},
+        "random": {"samples": B, "truth": {"lag": {"distribution": "uniform",
+                                                   "low": LAG_RANGE[0],
+                                                   "high": LAG_RANGE[1]}}}})
+    text = spec.model_dump_json()
+    out["sweep chunk"] = _times(lambda: run_chunk(text, 0), repeats)
+    return out
+
+
+def _times(run, repeats: int) -> list[float]:
+    """Wall times of ``repeats`` calls of ``run`` after one warm-up call."""
+    run()
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
         run()
-        out[name] = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            run()
-            out[name].append(time.perf_counter() - t0)
+        out.append(time.perf_counter() - t0)
     return out
 
 
@@ -157,7 +176,8 @@ def before_after(baseline: str, repeats: int, rounds: int) -> None:
         for into, src in ((before, baseline), (after, here)):
             for name, times in _child(src, repeats).items():
                 into.setdefault(name, []).extend(times)
-    print(f"\n== before and after, {B} loops sharing their parameters ({rounds} rounds of "
+    print(f"\n== before and after: {B} loops sharing their parameters, and a sweep chunk of "
+          f"{B} drawn lags ({rounds} rounds of "
           f"{repeats} in fresh processes, interleaved; steps/s of the median and of the "
           f"fastest run, which other processes on the machine disturb least) ==")
     print(f"{'loop':<12} {'before':>10} {'after':>10} {'ratio':>7}   {'before min':>10} "
