@@ -381,6 +381,8 @@ def _per_loop_truth(truths: list[Any]) -> Any:
         if any(nm != names[0] for nm in names):
             raise ValueError(f"the sweep's truths differ in {f.name} beyond its values")
         values = {name: np.array([dict(c)[name] for c in column]) for name in names[0]}
+        for v in values.values():
+            v.setflags(write=False)  # as perturb's per-loop arrays
         change[f.name] = tuple((name, float(v[0]) if (v == v[0]).all() else v)
                                for name, v in values.items())
     return replace(first, **change)
