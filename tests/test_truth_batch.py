@@ -10,6 +10,7 @@ loop (``tests/independent.py``), which shares no code with the traced truth or t
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import Any
 
 import independent
 import numpy as np
@@ -276,3 +277,113 @@ def test_the_vector_engine_reads_each_loops_values():
                        truth=perturb(Unicycle(), lag=float(LAGS[b]),
                                      bias={"x4": float(BIAS[b])}))
         np.testing.assert_array_equal(v.states[b], one.states)
+
+
+# ---- the composable perturbations (merged from main) -----------------------------------------
+
+@pytest.mark.parametrize("engine", ["numpy", "c"])
+def test_a_batch_of_gain_input_bias_and_rate_limit_truths_is_each_loop_alone(engine):
+    """Input gain errors, input offsets and rate limits per loop (runtime leaves of the hold,
+    ``truth.gain``, ``truth.input_bias``, ``truth.rate_limit``), beside a shared dead time
+    and measurement bias: each loop gives its bits alone, and the loops differ."""
+    n = 3
+    gain = np.array([-0.2, 0.0, 0.15])
+    offset = np.array([0.1, -0.05, 0.0])
+    rate = np.array([40.0, 60.0, 80.0])
+    shared = dict(dead_time=0.05, measurement_bias={"x1": 0.01})
+    law = CTHold(delay=1)
+    truth = perturb(Unicycle(), gain={"u1": gain}, input_bias={"u2": offset},
+                    rate_limit={"u1": rate}, **shared)
+    batch = simulate(law, REF, X0[:n], T, 0.6, truth=truth, engine=engine)
+    assert np.isfinite(batch.states).all()
+    for b in range(n):
+        alone = perturb(Unicycle(), gain={"u1": float(gain[b])},
+                        input_bias={"u2": float(offset[b])},
+                        rate_limit={"u1": float(rate[b])}, **shared)
+        one = simulate(law, REF, X0[b], T, 0.6, truth=alone, engine=engine)
+        np.testing.assert_array_equal(batch.states[b], one.states)
+        np.testing.assert_array_equal(batch.inputs[b], one.inputs)
+    assert np.min(np.abs(np.diff(batch.states[:, -1, 0]))) > 1e-9
+
+
+def test_the_float_hold_reads_each_loops_gain_and_rate_limit():
+    """Off the compiled loop: the float hold and the dense output step each loop by its own
+    gain error and rate limit."""
+    law = CTHold(delay=1)
+    gain, rate = np.array([-0.1, 0.2]), np.array([30.0, 70.0])
+    truth = perturb(Unicycle(), gain={"u2": gain}, rate_limit={"u1": rate})
+    res = simulate(law, REF, X0[:2], T, 0.3, truth=truth, engine="numpy")
+    step = truth.for_period(T).hold_step()
+    k = 4
+    after = step(tuple(res.states[:, k].T), tuple(res.inputs[:, k].T), T)
+    np.testing.assert_allclose(np.stack(after, axis=-1), res.states[:, k + 1], rtol=0,
+                               atol=1e-12)
+    _, dense, _ = res.dense(3)
+    for b in range(2):
+        one = simulate(law, REF, X0[b], T, 0.3, engine="numpy",
+                       truth=perturb(Unicycle(), gain={"u2": float(gain[b])},
+                                     rate_limit={"u1": float(rate[b])}))
+        np.testing.assert_allclose(dense[b], one.dense(3)[1], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"gain": {"u1": [0.1, -1.0]}}, "gain.u1 must be in (-1, 1e+09], got -1.0 (loop 1)"),
+    ({"rate_limit": {"u2": [1.0, 0.0]}}, "rate_limit.u2 must be in (0, 1e+09]"),
+    ({"input_bias": {"u1": [0.1, np.nan]}}, "input_bias.u1 must be finite"),
+    ({"gain": {"u1": [0.1, 0.2]}, "rate_limit": {"u1": [1.0, 2.0, 3.0]}},
+     "perturb: the per-loop values must have one shape"),
+    ({"measurement_bias": {"x1": [0.1, 0.2]}},
+     "measurement_bias.x1 must be a number, one value shared by the batch"),
+    ({"dead_time": [0.05, 0.06]}, "dead_time must be a number, one value shared by the batch"),
+    ({"parameters": {"singular_speed": [1e-9, 2e-9]}},
+     "parameters.singular_speed must be a number, one value shared by the batch"),
+    ({"disturbance": {"x4": {"constant": [0.1, 0.2]}}},
+     "disturbance.x4.constant must be a number, one value shared by the batch"),
+    ({"disturbance": {"x4": {"sine": {"amplitude": [0.1, 0.2], "frequency": 1.0}}}},
+     "disturbance.x4.sine.amplitude must be a number, one value shared by the batch"),
+])
+def test_per_loop_values_of_the_new_kinds_are_checked_or_refused(kwargs, message):
+    with pytest.raises(ParameterError) as err:
+        perturb(Unicycle(), **kwargs)
+    assert message in str(err.value)
+
+
+def _counting_chunk(monkeypatch, truth_axes: dict, base_truth: dict) -> tuple[list, Any]:
+    import sdtrack.run.simulate as sim
+    from sdtrack.config.sweep import parse_sweep
+    from sdtrack.experiments.sweep.execute import run_chunk
+
+    spec = parse_sweep({
+        "name": "truth", "seed": 5, "t_end": 0.6, "steady_state_from": 0.3, "chunk_size": 4,
+        "engine": "numpy", "base": {"controller": "sd", "period": T, "truth": base_truth},
+        "random": {"samples": 4, "truth": truth_axes}})
+    calls = []
+    real = sim.simulate
+
+    def counting(*args, **kwargs):
+        calls.append(kwargs["truth"])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(sim, "simulate", counting)
+    return calls, run_chunk(spec.model_dump_json(), 0)
+
+
+def test_a_sweep_chunk_of_drawn_gains_and_rate_limits_is_one_call(monkeypatch):
+    calls, rows = _counting_chunk(monkeypatch, {
+        "gain": {"u1": {"distribution": "uniform", "low": -0.2, "high": 0.2}},
+        "rate_limit": {"u2": {"distribution": "uniform", "low": 20.0, "high": 40.0}}},
+        {"lag": 0.05})
+    assert len(calls) == 1 and len(rows) == 4
+    np.testing.assert_array_equal(dict(calls[0].gain)["u1"], rows["truth.gain.u1_value"])
+    np.testing.assert_array_equal(dict(calls[0].rate_limit)["u2"],
+                                  rows["truth.rate_limit.u2_value"])
+
+
+def test_a_sweep_chunk_of_drawn_dead_times_runs_one_call_per_value(monkeypatch):
+    """A dead time (one value shared by a call's loops) cannot be stacked: the chunk falls
+    back to one call per distinct draw, and each row is its own draw's run."""
+    calls, rows = _counting_chunk(monkeypatch, {
+        "dead_time": {"distribution": "uniform", "low": 0.03, "high": 0.09}}, {"lag": 0.05})
+    assert len(calls) == 4 and len(rows) == 4
+    assert sorted(c.dead_time for c in calls) == sorted(rows["truth.dead_time_value"])
+    assert len(set(rows["max_error_after_2s_m"])) == 4

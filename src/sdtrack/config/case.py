@@ -155,6 +155,29 @@ class _Gains(Model):
             return None
         return [self.k2 if k2 is None else k2, self.k1 if k1 is None else k1]
 
+    def pair(self, k1: Any = None, k2: Any = None) -> tuple[Any, Any]:
+        """``(k1, k2)`` of the unicycle's laws (27)-(32): the table's, the loops' own
+        ``k1``, ``k2``, or ``gains = [c_0, c_1] = [k2, k1]``.
+
+        Raises
+        ------
+        ParameterError
+            For gains not of length 2, or given beside ``k1`` or ``k2``.
+        """
+        if self.gains is None:
+            return (self.k1 if k1 is None else k1, self.k2 if k2 is None else k2)
+        if len(self.gains) != 2:
+            raise ParameterError(f"controller.gains: the unicycle's laws have flat order 2, "
+                                 f"so gains = [c_0, c_1] = [k2, k1]; got {len(self.gains)} "
+                                 "values")
+        self.chain(_Order2(), k1, k2)  # refuses k1 or k2 beside the gains
+        return self.gains[1], self.gains[0]
+
+
+class _Order2:
+    flat_order = 2
+    name = "the unicycle"
+
 
 class _Estimated(Model):
     estimator: str = "rk4"
@@ -186,9 +209,16 @@ class SDOptions(_Gains, _Estimated):
         "estimate (default: predict with timestamps, else stale)")
     observer: Literal["constant", "ramp"] | None = Field(
         None, description="the causal input-disturbance observer (sdtrack.laws.observer), "
-        "on the unicycle")
+        "on plants whose disturbance it can measure (the capability input_disturbance)")
     observer_gain: ObserverGain | list[ObserverGain] = Field(
         1.0, description="the observer's gain in (0, 1], one or one per input")
+    integral: Annotated[float, Field(strict=True, lt=0, ge=-LARGEST,
+                                     allow_inf_nan=False)] | None = Field(
+        None, description="integral action on the flat error: the extra closed-loop pole "
+        "(1/s, < 0; sdtrack.laws.integral); the law is told [limits] for its anti-windup")
+    anti_windup: Annotated[bool, BeforeValidator(bool_input)] = Field(
+        True, description="with integral and [limits]: integrate only the share of the input "
+        "that is applied (I5)-(I6)")
 
     @field_validator("nodes", mode="before")
     @classmethod
@@ -208,21 +238,22 @@ class SDOptions(_Gains, _Estimated):
         from sdtrack.laws.flat import FlatEstimatorPredictor
         from sdtrack.model.plants.capabilities import capabilities
 
+        told = None if self.integral is None or limits is None else (limits.u1, limits.u2)
+        integral = {"integral": self.integral, "input_limits": told,
+                    "anti_windup": self.anti_windup}
         if "unicycle_states" in capabilities(plant):
-            k1 = self.k1 if k1 is None else k1
-            k2 = self.k2 if k2 is None else k2
+            k1, k2 = self.pair(k1, k2)
             if self.nodes is not None:
                 raise ParameterError(
                     f"controller.nodes applies to the general SD law on plants other than "
                     f"the unicycle ({plant.name!r} here: its law (32) is exact)")
             return EstimatorPredictor(k1, k2, self.estimator, self.timestamps,
-                                      self.lost_samples, self.observer, self.observer_gain)
-        if self.observer is not None:
-            raise ParameterError(f"controller.observer applies to the sd law on the unicycle, "
-                                 f"not to the general law on {plant.name!r}")
+                                      self.lost_samples, self.observer, self.observer_gain,
+                                      **integral)
         return FlatEstimatorPredictor(gains=self.chain(plant, k1, k2), estimator=self.estimator,
                                       nodes=self.nodes, timestamps=self.timestamps,
-                                      lost_samples=self.lost_samples)
+                                      lost_samples=self.lost_samples, observer=self.observer,
+                                      observer_gain=self.observer_gain, **integral)
 
 
 class CTHoldOptions(_Gains):
@@ -241,8 +272,7 @@ class CTHoldOptions(_Gains):
         from sdtrack.model.plants.capabilities import capabilities
 
         if "unicycle_states" in capabilities(plant):
-            return CTHold(self.k1 if k1 is None else k1, self.k2 if k2 is None else k2,
-                          self.delay)
+            return CTHold(*self.pair(k1, k2), self.delay)
         return FlatCTHold(gains=self.chain(plant, k1, k2), delay=self.delay)
 
 
@@ -259,7 +289,7 @@ class CTOptions(_Gains):
         from sdtrack.model.plants.capabilities import capabilities
 
         if "unicycle_states" in capabilities(plant):
-            return ContinuousLaw(self.k1 if k1 is None else k1, self.k2 if k2 is None else k2)
+            return ContinuousLaw(*self.pair(k1, k2))
         return ContinuousLaw(gains=self.chain(plant, k1, k2))
 
 
@@ -282,11 +312,13 @@ class PredictiveOptions(_Gains):
     def build(self, plant: Any, limits: LimitsConfig | None, k1: Any = None,
               k2: Any = None) -> Any:
         from sdtrack.laws.predictive import PredictiveSD
+        from sdtrack.model.plants.capabilities import capabilities
 
         lim = limits or LimitsConfig()
+        if "unicycle_states" in capabilities(plant):
+            k1, k2 = self.pair(k1, k2)
         return PredictiveSD(self.horizon, points=self.points, iterations=self.iterations,
-                            limits=(lim.u1, lim.u2), v_min=lim.v_min,
-                            k1=self.k1 if k1 is None else k1, k2=self.k2 if k2 is None else k2,
+                            limits=(lim.u1, lim.u2), v_min=lim.v_min, k1=k1, k2=k2,
                             qp_passes=self.qp_passes, lost_samples=self.lost_samples or "stale")
 
 
@@ -301,15 +333,37 @@ class SteerOptions(_Gains, _Estimated):
     def build(self, plant: Any, limits: LimitsConfig | None, k1: Any = None,
               k2: Any = None) -> Any:
         from sdtrack.laws.steering import SteeringSD
+        from sdtrack.model.plants.capabilities import capabilities
 
         lim = limits or LimitsConfig()
-        return SteeringSD((lim.u1, lim.u2), lim.v_min, self.k1 if k1 is None else k1,
-                          self.k2 if k2 is None else k2, self.estimator)
+        if "unicycle_states" not in capabilities(plant):  # (refused by the law: its plant)
+            return SteeringSD((lim.u1, lim.u2), lim.v_min, self.k1, self.k2, self.estimator)
+        return SteeringSD((lim.u1, lim.u2), lim.v_min, *self.pair(k1, k2), self.estimator)
 
 
 LAW_OPTIONS: dict[str, type[Model]] = {"sd": SDOptions, "cthold": CTHoldOptions, "ct": CTOptions,
                "predictive": PredictiveOptions, "sd_steer": SteerOptions}
 """The options model of each law kind (a case's ``[controller]`` by its ``kind``)."""
+
+
+def error_lines(err: Any) -> list[tuple[str, str]]:
+    """``(location, message)`` of each error of a pydantic ``ValidationError`` in a case's
+    names: a law option at ``controller.<option>`` (without the kind's tag), an unknown
+    kind at ``controller.kind``."""
+    out = []
+    for e in err.errors():
+        parts = [str(p) for p in e["loc"]]
+        msg = e["msg"].removeprefix("Value error, ")
+        for i in range(len(parts) - 1):  # the law kind's tag: controller.sd.k1 is controller.k1
+            if parts[i] == "controller" and parts[i + 1] in LAW_OPTIONS:
+                del parts[i + 1]
+                break
+        if e["type"] == "union_tag_invalid" and parts and parts[-1] == "controller":
+            parts.append("kind")
+            kinds = [repr(k) for k in LAW_OPTIONS]
+            msg = f"Input should be {', '.join(kinds[:-1])} or {kinds[-1]}"
+        out.append((".".join(parts), msg))
+    return out
 
 
 def _default_kind(v: Any) -> Any:
@@ -422,12 +476,13 @@ class Case(Model):
                     raise ValueError(
                         "controller.observer with [timing]: the observer assumes the law's "
                         "input was applied for T on a fresh sample; remove one of them")
-                if self.plant != "unicycle":
-                    raise ValueError("controller.observer applies to the sd law on the "
-                                     f"unicycle (plant = 'unicycle'), not to {self.plant!r}")
             elif c.observer_gain != 1.0:
                 raise ValueError("controller.observer_gain needs controller.observer "
                                  "('constant' or 'ramp')")
+            if not c.anti_windup and (c.integral is None or self.limits is None):
+                raise ValueError("controller.anti_windup = false needs controller.integral "
+                                 "(the integral action's pole) and [limits] (what it would "
+                                 "stop the integral winding up against)")
         return self
 
     # ---- what the case builds ----------------------------------------------------------
@@ -555,7 +610,11 @@ def check_built(case: Case, base_dir: str | Path, t_end: float) -> tuple[Any, An
         from sdtrack.laws.predictive import check_speed_bound
 
         check_speed_bound(ref, case.limits.v_min, t_end)
-    case.build_truth(plant)
+    truth = case.build_truth(plant)
+    if truth is not None:
+        from sdtrack.model.truth import as_truth
+
+        as_truth(plant, truth, case.period).check_horizon(t_end)  # a dead time < t_end
     return plant, ref
 
 

@@ -62,9 +62,15 @@ class Scenario(Case):
     def _over_the_horizon(self) -> Scenario:
         from sdtrack.validation import horizon_steps
 
-        if self.arithmetic != "fixed" and (self.word_length is not None
-                                           or self.type_table is not None):
-            raise ValueError("word_length and type_table need arithmetic = 'fixed'")
+        if self.arithmetic != "fixed":
+            given = [k for k in ("word_length", "type_table", "cordic_iterations", "margin",
+                                 "on_overflow") if getattr(self, k) != Case.model_fields[k].default]
+            if given:
+                raise ValueError(f"{', '.join(given)}: fixed-point options; word_length and "
+                                 "type_table need arithmetic = 'fixed'")
+        elif self.type_table is not None and self.margin != Case.model_fields["margin"].default:
+            raise ValueError("margin is the autoscaled table's head-room (word_length); a "
+                             "type_table fixes every type: give one of them")
         try:
             n = horizon_steps(self.t_end, self.period)
         except SdtrackError as err:
@@ -79,17 +85,11 @@ class Scenario(Case):
 
 def _format_validation(err: ValidationError, source: str) -> str:
     lines = [f"{source}: invalid scenario"]
-    from sdtrack.config.case import LAW_OPTIONS
+    from sdtrack.config.case import error_lines
 
-    for e in err.errors():
-        parts = [str(p) for p in e["loc"]]
-        for i in range(len(parts) - 1):  # the law kind's tag: controller.sd.k1 is controller.k1
-            if parts[i] == "controller" and parts[i + 1] in LAW_OPTIONS:
-                del parts[i + 1]
-                break
-        loc = ".".join(parts) or "(top level)"
+    for e, (loc, msg) in zip(err.errors(), error_lines(err), strict=True):
+        loc = loc or "(top level)"
         got = e.get("input")
-        msg = e["msg"].removeprefix("Value error, ")
         got_s = "" if isinstance(got, dict) or repr(got) in msg else f" (got {got!r})"
         lines.append(f"  {loc}: {msg}{got_s}")
     return "\n".join(lines)

@@ -19,29 +19,30 @@ Example (``examples/sweep_period_wordlength.toml``)::
     samples = 1000
     initial_error = { distribution = "disk", radius = 10.0 }
 
-Grid axes: ``period``, ``word_length``, ``arithmetic``, ``controller`` (``sd``, ``sd_ts``
-the SD law with timestamps, ``cthold``, ``predictive``, ``sd_steer``), ``estimator``,
-``delay``, ``k1``, ``k2``, ``noise_std`` (one value: the same standard deviation on every
-state component, or a list of 4), ``input_limit`` (pairs), ``initial_error`` (pairs),
-``reference.<parameter>``, ``timing.<field>`` (the fields of
-:class:`sdtrack.config.timing.TimingConfig`; the base case's ``timing`` table holds the
-others), ``horizon`` and ``qp_passes`` (its QP's pass limit; default ``4 * 2H + 4``) for
-``controller = "predictive"`` and ``v_min`` for it and ``"sd_steer"`` (both plan within
-``input_limit``). The timing draws of case ``c`` come from
+The ``[base]`` table is a case (:class:`sdtrack.config.case.Case`, the schema of scenario
+files, without their horizon and output options), with the short names of :data:`ALIASES`,
+``controller = "sd_ts"`` and ``input_limit`` read as the paths they mean. Grid axes are
+paths into it (:func:`apply_axis`): :data:`GRID_AXES` (``period``, ``word_length``,
+``arithmetic``, ``noise_std``, ``initial_error``, ``plant``, ``margin``, the law kind
+``controller`` and the short names) and ``<table>.<field>`` into :data:`TABLES`
+(``controller.integral``, ``limits.u1``, ``plant_parameters.tau``, ``reference.amplitude``,
+``timing.jitter_fraction``, the fields of :class:`sdtrack.config.timing.TimingConfig`). The
+timing draws of case ``c`` come from
 ``numpy.random.default_rng([timing.seed, sdtrack.run.timing.STREAM, seed, c])``.
 Random axes: ``initial_error`` (``disk`` of a radius, ``uniform``
 box, ``normal``), ``k1``, ``k2``, ``noise_std`` (``uniform`` or ``normal``, scalar).
 Truth axes, grid or random (:data:`TRUTH_KINDS`): ``truth.lag`` (every input),
-``truth.lag.<input>``, ``truth.bias.<state>``, ``truth.drag.<state>`` set that parameter of
-the base case's ``[base.truth]`` table (:class:`sdtrack.config.truth.TruthConfig`; the
-model itself when it has none); a random one draws it per loop (a time constant from a
-``uniform`` range with ``low > 0``; a bias also ``normal``), recorded as
-``<axis>_value``. Every truth of a sweep integrates with the RK4 step chosen for its fastest
-time constant (:meth:`SweepSpec.fastest_time_constant`).
+``truth.dead_time`` and ``truth.<kind>.<name>`` (``truth.bias.x4``, ``truth.lag.u1``,
+``truth.gain.u2``, ``truth.parameters.tau``, ...) set that parameter of the base case's
+``[base.truth]`` table (:class:`sdtrack.config.truth.TruthConfig`; the model itself when it
+has none); a random one draws it per loop (a time constant, rate, gain error or plant
+parameter from a ``uniform`` range, the ends built as truths before work; a bias also
+``normal``), recorded as ``<axis>_value``. Every truth of a sweep integrates with the RK4
+step chosen for its fastest time constant (:meth:`SweepSpec.fastest_time_constant`).
 Every axis reaches the simulation: an axis is a grid or a random one, not both, and a grid
 axis only some cases use (``word_length``: fixed point; ``delay``: ``cthold``;
 ``estimator``: ``sd``, ``sd_ts``, ``sd_steer``; ``horizon``: ``predictive``) needs a case
-that does. The axes a case's law is built from (:data:`LAW_AXES`) act together: every
+that does. The axes a case's law is built from (:func:`is_law_axis`) act together: every
 distinct combination of their values is built as the case the sweep runs and checked before
 it starts, and the first that cannot run (``controller = 'sd_steer'`` with
 ``arithmetic = 'fixed'``) is refused with the values that make it so.
@@ -79,6 +80,7 @@ from sdtrack.config.case import (
     LAW_OPTIONS,
     Case,
     LimitsConfig,
+    error_lines,
 )
 from sdtrack.config.scenario import _format_validation
 from sdtrack.config.timing import TimingConfig
@@ -103,10 +105,16 @@ GRID_AXES = ("controller", "input_limit", *ALIASES, *CASE_AXES)
 ``controller`` is the law kind (``sd_ts``: the SD law with timestamps), ``input_limit`` the
 pair ``(u1, u2)`` of ``[limits]``."""
 RANDOM_AXES = ("initial_error", "k1", "k2", "noise_std")
-TRUTH_KINDS = ("bias", "drag", "lag")
-"""The truth's parameters a sweep axis may reach: ``truth.lag`` (every input),
-``truth.lag.<input>``, ``truth.bias.<state>``, ``truth.drag.<state>``
-(:class:`sdtrack.config.truth.TruthConfig`)."""
+TRUTH_KINDS = ("bias", "drag", "lag", "gain", "input_bias", "parameters", "measurement_bias",
+               "rate_limit", "dead_time")
+"""The truth's parameters a sweep axis may reach (:class:`sdtrack.config.truth.TruthConfig`):
+``truth.<kind>.<name>`` (a state's ``bias``, ``drag`` or ``measurement_bias``, an input's
+``lag``, ``gain``, ``input_bias`` or ``rate_limit``, a plant field of ``parameters``),
+``truth.lag`` (every input) and ``truth.dead_time``."""
+TRUTH_SCALARS = ("lag", "dead_time")
+"""The truth's kinds an axis may set as one value (``truth.lag``: every input)."""
+TRUTH_POSITIVE = ("drag", "lag", "rate_limit", "dead_time")
+"""The truth's kinds whose values must be > 0 (time constants, rates, a delay)."""
 DRAW_BLOCK = 1024
 """Samples per random-number block (see the module docstring)."""
 DRAW_SCHEME = f"blocks-{DRAW_BLOCK}"
@@ -122,6 +130,8 @@ MAX_JOINT_LAW_POINTS = 10_000
 MAX_JOINT_REFERENCE_POINTS = 10_000
 """Combinations of the grid values that act together (``reference.*``; ``period`` with
 ``timing.*``) a sweep may have: each is validated before it starts."""
+LAW_KINDS = ("sd", "sd_ts", "cthold", "predictive", "sd_steer")
+"""The law kinds of a sweep's ``controller`` (``sd_ts``: the SD law with timestamps)."""
 SWEEP_DEFAULTS = {"period": 0.03, "initial_error": (10.0, 2.0)}
 """A sweep's base case where it gives none (the paper's; fixed point: a 16-bit table)."""
 
@@ -200,20 +210,27 @@ def _legacy_base(data: Any) -> Any:
     case: dict[str, Any] = {k: v for k, v in data.items()
                             if k not in ALIASES and k not in ("controller", "input_limit")}
     controller = data.get("controller", {})
-    if isinstance(controller, str):
+    if not isinstance(controller, str | dict):
+        case["controller"] = controller  # (refused as the case's controller table)
+    elif isinstance(controller, str):
         case["controller"] = {"kind": "sd" if controller in ("sd", "sd_ts") else controller}
         if controller == "sd_ts":
             case["controller"]["timestamps"] = True
     else:
         case["controller"] = dict(controller)
     for short, path in ALIASES.items():
-        if short in data:
-            table, field = path.split(".")
+        table, field = path.split(".")
+        if short in data and isinstance(case.get(table) or {}, dict):
+            if field in (case.get(table) or {}):
+                raise ValueError(f"give {short} or {path}, not both")
             case[table] = {**(case.get(table) or {}), field: data[short]}
     if data.get("input_limit") is not None:
         pair = data["input_limit"]
         if not isinstance(pair, list | tuple) or len(pair) != 2:
             raise ValueError(f"input_limit must be a pair [u1, u2] of limits > 0, got {pair!r}")
+        if not isinstance(case.get("limits") or {}, dict) or {"u1", "u2"} & set(
+                case.get("limits") or {}):
+            raise ValueError("give input_limit or limits.u1 and limits.u2, not both")
         case["limits"] = {**(case.get("limits") or {}), "u1": pair[0], "u2": pair[1]}
     for k, v in SWEEP_DEFAULTS.items():
         case.setdefault(k, v)
@@ -237,11 +254,13 @@ def truth_axis(axis: str) -> tuple[str, str | None]:
         Naming the axis and the allowed forms, for an unknown kind.
     """
     parts = axis.split(".")
-    if (len(parts) == 2 and parts[1] == "lag") or (len(parts) == 3 and parts[1] in TRUTH_KINDS
-                                                   and parts[2]):
+    if (len(parts) == 2 and parts[1] in TRUTH_SCALARS) or (
+            len(parts) == 3 and parts[1] in TRUTH_KINDS and parts[1] != "dead_time"
+            and parts[2]):
         return parts[1], parts[2] if len(parts) == 3 else None
-    raise ValueError(f"unknown truth axis {axis!r}; allowed: truth.lag, truth.lag.<input>, "
-                     "truth.bias.<state>, truth.drag.<state>")
+    raise ValueError(f"unknown truth axis {axis!r}; allowed: truth.lag, truth.dead_time and "
+                     "truth.<kind>.<name> of the kinds "
+                     f"{[k for k in TRUTH_KINDS if k != 'dead_time']}")
 
 
 def apply_truth(truth: dict[str, Any], axis: str, value: Any,
@@ -252,7 +271,7 @@ def apply_truth(truth: dict[str, Any], axis: str, value: Any,
     kind, name = truth_axis(axis)
     out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in truth.items()}
     if name is None:
-        out["lag"] = value
+        out[kind] = value
     elif kind == "lag":
         lag = out.get("lag")
         lag = ({} if lag is None else dict(lag) if isinstance(lag, dict)
@@ -346,11 +365,16 @@ class RandomAxes(_Model):
             if any(np.ndim(getattr(d, b)) != 0 for b in ("low", "high", "mean")
                    if getattr(d, b) is not None):
                 raise ValueError(f"{axis}: low, high and mean must be numbers (a scalar axis)")
-            if kind != "bias" and d.distribution != "uniform":
+            if kind in TRUTH_POSITIVE and d.distribution != "uniform":
                 raise ValueError(f"{axis}: a time constant must be > 0 s, and a "
                                  f"{d.distribution!r} distribution can draw values <= 0; use "
                                  "distribution = 'uniform' with low > 0")
-            if kind != "bias" and not d.low > 0:
+            if kind in ("gain", "parameters") and d.distribution != "uniform":
+                raise ValueError(f"{axis}: its values are bounded (a gain error > -1, a plant "
+                                 f"parameter in its range), and a {d.distribution!r} "
+                                 "distribution can draw any value; use distribution = "
+                                 "'uniform' within the range")
+            if kind in TRUTH_POSITIVE and not d.low > 0:
                 raise ValueError(f"{axis}: a time constant must be > 0 s; uniform needs "
                                  f"low > 0, got low = {d.low}")
         if self.initial_error is not None and self.initial_error.distribution != "disk" and any(
@@ -414,6 +438,8 @@ class SweepSpec(_Model):
         grid = data.get("grid") if isinstance(data.get("grid"), dict) else {}
         kinds = grid.get("controller")
         base = _legacy_base(data.get("base", {}))
+        if not isinstance(base["controller"], dict):
+            return {**data, "base": base}  # (refused as the case's controller table)
         own = LAW_OPTIONS.get(base["controller"].get("kind", "sd"))
         if not isinstance(kinds, list) or own is None:
             return {**data, "base": base}
@@ -443,6 +469,12 @@ class SweepSpec(_Model):
         paths: dict[str, str] = {}
         for axis, values in g.items():
             check_axis(axis)
+            if axis == "controller" and isinstance(values, list):
+                bad = [v for v in values if v not in LAW_KINDS]
+                if bad:
+                    raise ValueError(f"controller: Input should be "
+                                     f"{', '.join(map(repr, LAW_KINDS[:-1]))} or "
+                                     f"{LAW_KINDS[-1]!r}, got {bad[0]!r}")
             path = ALIASES.get(axis, axis)
             if path in paths:
                 raise ValueError(f"grid axes {paths[path]!r} and {axis!r} both set {path}; "
@@ -461,6 +493,13 @@ class SweepSpec(_Model):
             raise ValueError(f"{both} are both grid and random axes: the random draws would "
                              "replace the grid's values; keep one of each")
         kinds = {"sd" if k == "sd_ts" else k for k in self.law_names()}
+        others = [LAW_OPTIONS[k] for k in kinds - {self.base.controller.kind}
+                  if k in LAW_OPTIONS]
+        stray = [k for k in self.law_options if not any(k in m.model_fields for m in others)]
+        if stray:
+            raise ValueError(f"law_options {stray}: the options [base] gives for the grid's "
+                             "other law kinds, and no kind of the grid's controller axis has "
+                             "them; give law options in [base] (or its controller table)")
         if ("word_length" in self.grid
                 and "fixed" not in self.grid.get("arithmetic", [self.base.arithmetic])):
             raise ValueError("grid axis 'word_length' is used by arithmetic = 'fixed' only, and "
@@ -484,10 +523,12 @@ class SweepSpec(_Model):
         # their combinations are checked jointly.
         # (the base case's law is built here only when no law axis replaces its values)
         build = not any(is_law_axis(a) for a in self.grid)
+        plants = [{"plant": p} for p in _distinct(self.grid.get("plant", []))] or [{}]
         for axis, values in self.grid.items():
             if not is_law_axis(axis):
                 for v in values:
-                    self._check_point({axis: v}, law=build)
+                    for plant in plants:  # its names and sizes are the plant's
+                        self._check_point({axis: v, **plant}, law=build)
         self._check_point({}, law=build)
         law = self._check_law_combinations()
         # axes that act together are checked on every combination: the reference's
@@ -510,8 +551,7 @@ class SweepSpec(_Model):
                                   law=False)
         # the longest horizon must fit the shortest run
         if "predictive" in kinds:
-            h = max(self.grid.get("horizon", self.grid.get(
-                "controller.horizon", [getattr(self.base.controller, "horizon", 10)])))
+            h = self.longest_horizon()
             p = max(self.grid.get("period", [self.base.period]))
             n = max(round(self.t_end / p), 1)
             if h > n:
@@ -531,6 +571,14 @@ class SweepSpec(_Model):
         if "truth.lag" in axes and any(a.startswith("truth.lag.") for a in axes):
             raise ValueError("truth.lag (every input) and truth.lag.<input> axes would "
                              "replace each other's values; keep one kind")
+        from sdtrack.errors import SdtrackError
+
+        for axis, d in self.random.truth.items():  # the ends of its range build a truth
+            for end in ((d.low, d.high) if d.distribution == "uniform" else (d.mean,)):
+                try:
+                    self._check_truth({}, {axis: end})
+                except SdtrackError as err:
+                    raise ValueError(f"random axis {axis} at {end:g}: {err}") from None
         taus = self._time_constants()
         if taus:
             from sdtrack.model.truth import MAX_SUBSTEPS, RK4_STEPS_PER_TAU
@@ -542,6 +590,21 @@ class SweepSpec(_Model):
                     f"{where}: a time constant of {fastest:g} s is too fast for the sample "
                     f"period {period:g} s: at most {MAX_SUBSTEPS} RK4 steps per period, a "
                     f"time constant >= {RK4_STEPS_PER_TAU * period / MAX_SUBSTEPS:.3g} s")
+
+    def _check_truth(self, point: dict[str, Any], draws: dict[str, float] | None = None
+                     ) -> None:
+        """Build the truth of a case at every period of the sweep and check it against the
+        run's horizon (a dead time shorter than it, its delay line's length)."""
+        from sdtrack.model.truth import as_truth
+
+        truth = self.case_truth(point, draws)
+        fastest = self.fastest_time_constant()
+        if truth is None or (fastest is not None and not fastest > 0):
+            return  # (a time constant <= 0 is refused by _check_truth_axes, naming it)
+        plant = case_plant(self.case_base(point))
+        for period in ([point["period"]] if "period" in point else self.periods()):
+            n = max(round(self.t_end / period), 1)
+            as_truth(plant, truth, period).check_horizon(n * period)
 
     def fastest_time_constant(self) -> float | None:
         """The smallest lag or drag time constant (s) any case of the sweep may have: the
@@ -563,10 +626,10 @@ class SweepSpec(_Model):
                         else {f"lag.{k}": v for k, v in lag.items()})}
             taus += [(float(v), f"base.truth.{k}") for k, v in given.items()]
         for axis, values in self.grid.items():
-            if axis.startswith("truth.") and truth_axis(axis)[0] != "bias":
+            if axis.startswith("truth.") and truth_axis(axis)[0] in ("drag", "lag"):
                 taus += [(float(v), f"grid axis {axis}") for v in values]
         for axis, d in self.random.truth.items():
-            if truth_axis(axis)[0] != "bias":
+            if truth_axis(axis)[0] in ("drag", "lag"):
                 taus.append((float(d.low), f"random axis {axis} (low)"))
         return taus
 
@@ -615,11 +678,10 @@ class SweepSpec(_Model):
         try:
             base = self.case_base(point)
         except ValidationError as err:
-            return "; ".join((f"{'.'.join(map(str, e['loc']))}: " if e["loc"] else "")
-                             + e["msg"].removeprefix("Value error, ") for e in err.errors())
+            return "; ".join((f"{loc}: " if loc else "") + msg for loc, msg in error_lines(err))
         if base.truth is not None:
             try:
-                self.case_truth(point)
+                self._check_truth(point)
             except SdtrackError as err:
                 return str(err)
         if law:
@@ -713,10 +775,18 @@ class SweepSpec(_Model):
             data["truth"] = {}  # the truth the axes perturb: the model itself
         inputs: tuple[str, ...] = ()
         if any(a.startswith("truth.lag.") for a in point):
-            inputs = tuple(case_plant(self.base).input_names)
-        for axis, v in point.items():
-            data = apply_axis(data, axis, v, inputs, self.law_options)
+            plant = self.base if "plant" not in point else self.base.model_copy(
+                update={"plant": point["plant"]})
+            inputs = tuple(case_plant(plant).input_names)
+        # the law kind first: an option of the kind a point switches to reaches its law
+        for axis in sorted(point, key=lambda a: a != "controller"):
+            data = apply_axis(data, axis, point[axis], inputs, self.law_options)
         return Case.model_validate(data)
+
+    def longest_horizon(self) -> int:
+        """The longest horizon H a predictive case of the sweep has."""
+        own = getattr(self.base.controller, "horizon", self.law_options.get("horizon", 10))
+        return max(self.grid.get("horizon", self.grid.get("controller.horizon", [own])))
 
     def law_names(self) -> set[str]:
         """The law kinds (``sd_ts``: the SD law with timestamps) the sweep's cases have."""

@@ -315,10 +315,24 @@ def simulate(
                              "law's input was applied for T on a fresh sample, so a lost "
                              "sample or message, an overrun or jitter reads as a disturbance; "
                              "give timing=None or observer=None")
+    integral = getattr(law, "integral", None)
+    if integral is not None and integral.limits is None and input_limits is not None:
+        raise ParameterError("input_limits with integral action (integral=...) and the law "
+                             "not told them: a saturated input winds the integral up; give "
+                             "the law the same limits (input_limits=... on the law, its "
+                             "anti-windup) or give input_limits=None")
+    if (integral is not None and not getattr(law, "predict_lost", False) and timing is not None
+            and (timing.sample_loss > 0 or (timing.trace is not None
+                                            and timing.trace.sample_lost is not None))):
+        raise ParameterError("lost samples with integral action (integral=...) and "
+                             "lost_samples='stale': the stale sample is integrated again and "
+                             "the loop degrades (it diverges at 20 % loss on a straight line); "
+                             "give the law lost_samples='predict' (it integrates its estimate)")
     truth = as_truth(plant, truth, period, batch)
     loop_plant = plant if truth is None else truth.plant  # what the loop integrates
     if truth is not None:
         x0 = truth.initial_state(plant, x0)
+        truth.check_horizon(n_steps * period)  # a dead time shorter than t_end
     n_x = loop_plant.n_states
     check_run_size(int(np.prod(batch)), n_steps, n_x, plant.n_inputs,
                    what="simulate()", keep_trajectories=not metrics_only,
@@ -336,6 +350,8 @@ def simulate(
     inputs = np.empty((n_loops, 1 if ring else n_steps, plant.n_inputs))
     noise, limits = _disturbances(plant, batch, n_steps, measurement_noise, noise_std, seed,
                                   input_limits)
+    if truth is not None:  # a measurement bias: y = M x + b + noise
+        noise = truth.sampled(plant, noise, n_loops, n_steps)
     overflow_counts: dict[str, np.ndarray] = {}
     status = LoopStatus(n_loops)
     events = status.events
@@ -588,14 +604,17 @@ def record_ranges(
         _check_features(controller, None, None, "trajectories", truth)
         truth = as_truth(plant, truth, period, batch)
         x0 = truth.initial_state(plant, x0)
+        truth.check_horizon(n_steps * period)
     n_x = x0.shape[-1]
     states = np.empty((n_loops, n_steps + 1, n_x))
     states[:, 0] = x0.reshape(n_loops, n_x)
     inputs = np.empty((n_loops, n_steps, plant.n_inputs))
     table = _timing_table(timing, controller, period, n_steps, n_loops)
     ref = reference_grid(refs, np.arange(n_steps + 1) * period)
+    noise = None if truth is None else truth.sampled(plant, None, n_loops, n_steps)
     ranges = engine_run.record_ranges(controller, plant, states, inputs, ref,
-                                      controller.params(period), batch, period, table, truth)
+                                      controller.params(period), batch, period, table, truth,
+                                      noise)  # a truth's measurement bias
     needed = trace_loop(controller, plant, fixed=True).signals
     missing = [s for s in needed if s not in ranges]
     if missing:

@@ -12,6 +12,7 @@ on the spec and its index, so in-process, Dask and resumed runs give bit-identic
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 from collections.abc import Callable
@@ -80,8 +81,7 @@ def sweep_size(spec: SweepSpec) -> tuple[float, float]:
     if spec.base.timing is not None or any(a.startswith("timing.") for a in spec.grid):
         factor *= TIMING_COST
     if "predictive" in spec.law_names():
-        factor *= PREDICTIVE_COST_PER_PERIOD * max(spec.grid.get("horizon", spec.grid.get(
-            "controller.horizon", [getattr(spec.base.controller, "horizon", 10)])))
+        factor *= PREDICTIVE_COST_PER_PERIOD * spec.longest_horizon()
     seconds = sum(run_size(spec.random.samples, n, nx, nu)[1] for n in steps)
     return chunk_bytes, seconds * points_per_period * factor + spec.n_chunks * CHUNK_SECONDS
 
@@ -233,6 +233,19 @@ def check_case(base: Any, engine: str, random: Any = None) -> None:
                              "or 'c'")
 
 
+def _recorded_gains(base: Any, plant: Any) -> tuple[float, float]:
+    """The ``(k1, k2)`` a case's law runs with (``gains = [k2, k1]`` on the unicycle), NaN
+    where the law's gains are not a pair (``controller.gains`` of another flat order)."""
+    from sdtrack.model.plants.capabilities import capabilities
+
+    c = base.controller
+    if "unicycle_states" in capabilities(plant) or (c.gains is None and plant.flat_order == 2):
+        return c.pair() if "unicycle_states" in capabilities(plant) else (c.k1, c.k2)
+    if c.gains is not None and len(c.gains) == 2:
+        return c.gains[1], c.gains[0]
+    return math.nan, math.nan
+
+
 def _timing(spec: SweepSpec, base: Any, case_ids: np.ndarray):
     """The cases' timing (None: perfect): draws from ``(timing.seed, seed, case)``."""
     if base.timing is None:
@@ -275,10 +288,12 @@ def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
     n = hi - lo
     ref = base.build_reference()
     err0 = draws.get("initial_error", np.broadcast_to(base.initial_error, (n, 2)))
-    x0 = base.initial_states(plant, ref, err0)
+    x0 = (base.initial_states(plant, ref, err0) if "initial_error" in draws
+          else np.repeat(base.initial_states(plant, ref)[None], n, axis=0))
     gains = {k: draws.get(k) for k in ("k1", "k2")}
-    k1 = draws.get("k1", np.full(n, getattr(base.controller, "k1", np.nan)))
-    k2 = draws.get("k2", np.full(n, getattr(base.controller, "k2", np.nan)))
+    k1, k2 = _recorded_gains(base, plant)
+    k1 = draws.get("k1", np.full(n, k1))
+    k2 = draws.get("k2", np.full(n, k2))
     n_steps = max(round(spec.t_end / base.period), 1)
     t_end = n_steps * base.period
     case_ids = point_index * spec.random.samples + np.arange(lo, hi)
@@ -289,7 +304,8 @@ def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
     arithmetic = None
     if base.arithmetic == "fixed":
         arithmetic = FixedPoint(_type_table(base.model_dump_json(), t_end, spec_json,
-                                            point_index))
+                                            point_index), base.cordic_iterations,
+                                base.on_overflow)
     truths = {a: draws[a] for a in sorted(spec.random.truth)}
 
     def run(rows: np.ndarray, truth: Any) -> Any:
@@ -343,6 +359,8 @@ def _run_truth_groups(spec: SweepSpec, point: dict[str, Any], truths: dict[str, 
     ``run(rows, truth)``: each distinct draw's truth is built and checked as a case's
     (:meth:`~sdtrack.config.sweep.SweepSpec.case_truth`), and the loops' values are given to
     the one truth as arrays, one value per loop (:func:`~sdtrack.model.truth.perturb`).
+    Truths that differ beyond the values that may be per loop (:func:`_per_loop_truth`)
+    run as one call per distinct draw, the results put back in the chunk's order.
 
     Every truth of a sweep integrates with one RK4 step
     (:meth:`~sdtrack.config.sweep.SweepSpec.fastest_time_constant`), so its loops share
@@ -357,17 +375,47 @@ def _run_truth_groups(spec: SweepSpec, point: dict[str, Any], truths: dict[str, 
     groups, which = np.unique(values, axis=0, return_inverse=True)
     which = np.asarray(which).reshape(n)
     built = [spec.case_truth(point, dict(zip(truths, row, strict=True))) for row in groups]
-    res = run(np.arange(n), _per_loop_truth([built[g] for g in which]))
-    metrics = {k: np.asarray(v, dtype=float).reshape(n) for k, v in res.values.items()}
-    counters = {k: np.asarray(v, dtype=np.int64).reshape(n) for k, v in res.counters.items()}
-    return metrics, np.asarray(res.diverged).reshape(n), counters, res.arithmetic
+    stacked = _per_loop_truth([built[g] for g in which])
+    if stacked is not _UNSTACKABLE:
+        res = run(np.arange(n), stacked)
+        metrics = {k: np.asarray(v, dtype=float).reshape(n) for k, v in res.values.items()}
+        counters = {k: np.asarray(v, dtype=np.int64).reshape(n)
+                    for k, v in res.counters.items()}
+        return metrics, np.asarray(res.diverged).reshape(n), counters, res.arithmetic
+    # a truth axis the per-loop arrays cannot carry (parameters, dead_time, disturbance,
+    # measurement_bias): the loops with the same values as one call each
+    metrics = {}
+    diverged = np.zeros(n, dtype=bool)
+    counters = {}
+    name = ""
+    for g, truth in enumerate(built):
+        rows = np.flatnonzero(which == g)
+        res = run(rows, truth)
+        for k, v in res.values.items():
+            metrics.setdefault(k, np.full(n, np.nan))[rows] = np.asarray(v, dtype=float)
+        diverged[rows] = np.asarray(res.diverged).reshape(len(rows))
+        for k, v in res.counters.items():
+            counters.setdefault(k, np.zeros(n, dtype=np.int64))[rows] = (
+                np.asarray(v, dtype=np.int64).reshape(len(rows)))
+        name = res.arithmetic
+    return metrics, diverged, counters, name
+
+
+_UNSTACKABLE = object()
+"""What :func:`_per_loop_truth` returns for truths that differ beyond the per-loop values."""
 
 
 def _per_loop_truth(truths: list[Any]) -> Any:
     """One :class:`~sdtrack.model.truth.Perturbed` whose values are ``truths``' loop by
-    loop: a field the truths share is kept; in a table of ``(name, value)`` pairs with the
-    same names in every truth, a value that differs becomes an array of one per loop."""
+    loop: a field the truths share is kept; in a per-loop table
+    (:data:`~sdtrack.model.truth.PER_LOOP`: bias, drag, lag, gain, input_bias, rate_limit)
+    of ``(name, value)`` pairs with the same names in every truth, a value that differs
+    becomes an array of one per loop. :data:`_UNSTACKABLE` when the truths differ in
+    anything else (``parameters``, ``dead_time``, a disturbance, a measurement bias, or
+    which names a table holds): those run as one call per distinct truth."""
     from dataclasses import fields, replace
+
+    from sdtrack.model.truth import PER_LOOP
 
     first = truths[0]
     if first is None:
@@ -375,11 +423,13 @@ def _per_loop_truth(truths: list[Any]) -> Any:
     change: dict[str, Any] = {}
     for f in fields(first):
         column = [getattr(t, f.name) for t in truths]
-        if all(c == column[0] for c in column):
+        if all(c is column[0] or c == column[0] for c in column):
             continue
+        if f.name not in PER_LOOP:
+            return _UNSTACKABLE
         names = [tuple(name for name, _ in c) for c in column]
         if any(nm != names[0] for nm in names):
-            raise ValueError(f"the sweep's truths differ in {f.name} beyond its values")
+            return _UNSTACKABLE
         values = {name: np.array([dict(c)[name] for c in column]) for name in names[0]}
         for v in values.values():
             v.setflags(write=False)  # as perturb's per-loop arrays
