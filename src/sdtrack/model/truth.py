@@ -111,23 +111,36 @@ SENT_PREFIX = "sent"
 MAX_GUST_COMPONENTS = 256
 """The most sinusoids a gust may sum (each is a ``sin`` in every RK4 stage of the hold)."""
 
+PER_LOOP = ("bias", "drag", "lag", "gain", "input_bias", "rate_limit")
+"""The perturbations whose values may be arrays of one per loop (the hold's runtime
+parameters); every other value is one shared by the batch."""
+
 Wave = tuple[str, float, float, float]
 """``(state, amplitude, frequency in Hz, phase in rad)``: ``x_j' += A sin(2 pi f t + phi)``."""
+
+
+def _is_array(v: Any) -> bool:
+    return isinstance(v, list | tuple | np.ndarray) and not isinstance(v, str)
 
 
 def _number(what: str, v: Any) -> float:
     from sdtrack.validation import is_number
 
     if not is_number(v):
+        if _is_array(v):
+            raise ParameterError(f"{what} must be a number, one value shared by the batch "
+                                 f"(per-loop arrays are for {', '.join(PER_LOOP)}), got "
+                                 f"{v!r}")
         raise ParameterError(f"{what} must be a number, got {v!r}")
     return float(v)
 
 
 def _pairs(what: str, value: Any, names: tuple[str, ...], *, positive: bool,
-           above: float | None = None, unit: str = "seconds"
-           ) -> tuple[tuple[str, float], ...]:
+           above: float | None = None, unit: str = "seconds", per_loop: bool = False
+           ) -> tuple[tuple[str, Any], ...]:
     """``{name: value}`` as sorted pairs, every name in ``names`` and every value finite
-    (and > 0 with ``positive``, > ``above`` if given)."""
+    (and > 0 with ``positive``, > ``above`` if given): a number, or with ``per_loop`` an
+    array of one value per loop (:func:`_value`)."""
     if value is None:
         return ()
     if not isinstance(value, Mapping):
@@ -139,15 +152,73 @@ def _pairs(what: str, value: Any, names: tuple[str, ...], *, positive: bool,
             hint = " (actuator states exist with a lag only)" if not names else ""
             raise ParameterError(f"{what}: unknown name {name!r}; allowed: {list(names)}"
                                  f"{hint}")
-        f = _number(f"{what}.{name}", v)
         low = 0.0 if positive else above
-        if not math.isfinite(f) or abs(f) > LARGEST or (low is not None and f <= low):
-            rng = (f"in (0, {LARGEST:g}] ({unit})" if positive
-                   else f"in ({low:g}, {LARGEST:g}]" if low is not None
-                   else f"finite, |value| <= {LARGEST:g}")
-            raise ParameterError(f"{what}.{name} must be {rng}, got {v!r}")
-        out.append((str(name), f))
+        rng = (f"in (0, {LARGEST:g}] ({unit})" if positive
+               else f"in ({low:g}, {LARGEST:g}]" if low is not None
+               else f"finite, |value| <= {LARGEST:g}")
+        out.append((str(name), _value(f"{what}.{name}", v, low, rng, per_loop)))
     return tuple(sorted(out))
+
+
+def _value(what: str, v: Any, low: float | None, rng: str, per_loop: bool
+           ) -> float | np.ndarray:
+    """``v`` as a float, or (``per_loop``) as a read-only float64 array of one value per
+    loop; every value finite, ``|v| <= LARGEST`` (and > ``low`` if given); ``rng`` says so."""
+    from sdtrack.validation import is_number
+
+    if is_number(v):
+        a = np.asarray(float(v))
+    elif per_loop and _is_array(v):
+        try:
+            if np.asarray(v).dtype.kind not in "iuf":
+                raise TypeError
+            a = np.array(v, dtype=float)
+        except (TypeError, ValueError):
+            raise ParameterError(f"{what} must be a number or an array of numbers (one per "
+                                 f"loop), got {v!r}") from None
+        if a.ndim == 0 or a.size == 0:
+            raise ParameterError(f"{what}: an array of one value per loop must have the "
+                                 f"batch's shape, got shape {a.shape}")
+    else:
+        a = np.asarray(_number(what, v))
+    bad = ~np.isfinite(a) | (np.abs(a) > LARGEST) | ((a <= low) if low is not None else False)
+    if bad.any():
+        if a.ndim == 0:
+            raise ParameterError(f"{what} must be {rng}, got {v!r}")
+        at = tuple(int(i) for i in np.unravel_index(int(np.argmax(bad)), a.shape))
+        raise ParameterError(f"{what} must be {rng}, got {float(a[at])!r} (loop "
+                             f"{at[0] if a.ndim == 1 else at})")
+    if a.ndim == 0:
+        return float(a)
+    a.setflags(write=False)
+    return a
+
+
+def batch_shape(truth: Any) -> tuple[int, ...] | None:
+    """The shape of the per-loop values of ``truth`` (a :class:`Perturbed`), None when every
+    value is one number shared by all loops."""
+    shapes = {np.shape(v) for _, v in _values(truth)} - {()}
+    return next(iter(shapes)) if shapes else None
+
+
+def _values(truth: Any) -> list[tuple[str, Any]]:
+    """``(leaf name, value)`` of every value of ``truth`` that may be per loop."""
+    return [(f"truth.{kind}.{name}", v) for kind in PER_LOOP
+            for name, v in getattr(truth, kind, ())]
+
+
+class _PerLoop:
+    """``xp`` whose parameters ``values`` are the given per-loop arrays (the lag-aware
+    model's ``plant.tau`` of a truth whose lags are per loop, on float arrays)."""
+
+    def __init__(self, xp: Any, values: dict[str, Any]) -> None:
+        self._xp, self._values = xp, values
+
+    def parameter(self, name: str, value: Any) -> Any:
+        return self._xp.parameter(name, self._values.get(name, value))
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._xp, name)
 
 
 def gust_components(rms: float, band: tuple[float, float], seed: int, components: int
@@ -190,16 +261,19 @@ class Perturbed:
     Build it with :func:`perturb` (which checks the names and values). Parameters enter the
     compiled hold as runtime data (``truth.bias.<state>``, ``truth.drag.<state>``,
     ``truth.lag.<input>``, ``truth.gain.<input>``, ``truth.input_bias.<input>``,
-    ``truth.wave.<state>.<k>.<amplitude|frequency|phase>``): truths that differ only in
-    values share one kernel.
+    ``truth.rate_limit.<input>``, ``truth.wave.<state>.<k>.<amplitude|frequency|phase>``):
+    truths that differ only in values share one kernel, and a value of ``bias``, ``drag``,
+    ``lag``, ``gain``, ``input_bias`` or ``rate_limit`` may be an array of one per loop
+    (each loop of a batch its own truth, in one call).
 
     Parameters
     ----------
     base : FlatPlant
         The plant whose dynamics are perturbed (its ``vector_field(xp)`` is used): the model,
         or the model with ``parameters`` changed.
-    bias, drag, lag : tuple of (name, float)
-        See the module docstring; ``lag`` by input name, the others by state name.
+    bias, drag, lag : tuple of (name, float or array)
+        See the module docstring; ``lag`` by input name, the others by state name; an array
+        holds one value per loop (read-only, the batch's shape).
     hold_substeps : int
         RK4 steps per hold interval when the hold is not exact (:func:`rk4_substeps`).
     gain, input_bias, rate_limit : tuple of (input, float)
@@ -315,9 +389,10 @@ class Perturbed:
 
     @property
     def time_constants(self) -> tuple[float, ...]:
-        """The drag and lag time constants and ``1 / (2 pi f)`` of every disturbance
-        frequency ``f`` (s): what the RK4 step is chosen from."""
-        return (tuple(v for _, v in self.drag) + tuple(v for _, v in self.lag)
+        """The drag and lag time constants, every loop's, and ``1 / (2 pi f)`` of every
+        disturbance frequency ``f`` (s): what the RK4 step is chosen from (one step for the
+        batch, so its loops share one kernel)."""
+        return (tuple(float(np.min(v)) for _, v in (*self.drag, *self.lag))
                 + tuple(1.0 / (2.0 * math.pi * f) for _, _, f, _ in self.waves)
                 + (() if self.fastest is None else (self.fastest,)))
 
@@ -503,8 +578,8 @@ class Perturbed:
             return None
         from sdtrack.model.plants.actuated import with_actuator_lag
 
-        try:
-            return with_actuator_lag(base, tuple(v for _, v in self.lag))
+        try:  # per-loop lags: the hold's structure is every loop's (tau is runtime data)
+            return with_actuator_lag(base, tuple(float(np.min(v)) for _, v in self.lag))
         except ParameterError:
             return None
 
@@ -530,7 +605,8 @@ class Perturbed:
         return xp.function(exact)
 
     def _lag_step(self, xp: Any, lagged: Any) -> Callable[[tuple, tuple, Any], tuple]:
-        step = lagged.hold(xp)
+        per_loop = {f"plant.tau.{u}": v for u, v in self.lag if np.ndim(v)}
+        step = lagged.hold(_PerLoop(xp, per_loop) if per_loop else xp)
         base = self.base
         n = len(base.state_names)
         inputs_of = {base.state_names[j]: i for i, j in enumerate(base.actuated)}
@@ -682,9 +758,14 @@ class Perturbed:
         return self.hold(FLOAT64)
 
     def intersample(self, x: np.ndarray, u: np.ndarray, taus: np.ndarray) -> np.ndarray:
-        """Dense output: states at ``taus`` after ``x`` with ``u`` held, ``(..., M, n)``."""
-
-        return FlatPlant.intersample(self, x, u, taus)
+        """Dense output: states at ``taus`` after ``x`` with ``u`` held, ``(..., M, n)``;
+        with per-loop values, ``x (*batch, K, n)``: loop ``b``'s ``K`` states by its values."""
+        if batch_shape(self) is None:
+            return FlatPlant.intersample(self, x, u, taus)
+        spread = {kind: tuple((name, np.asarray(v)[..., None] if np.ndim(v) else v)
+                              for name, v in getattr(self, kind))
+                  for kind in PER_LOOP}
+        return FlatPlant.intersample(replace(self, **spread), x, u, taus)
 
     def for_period(self, period: float) -> Perturbed:
         """This truth with the RK4 step of :func:`rk4_substeps` for ``period`` (and a dead
@@ -945,7 +1026,7 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
         ``x_j' += value`` (units of the state per second).
     drag : {state: tau}, optional
         ``x_j' -= x_j / tau``, ``tau > 0`` seconds.
-    lag : float or {input: tau}, optional
+    lag : float, array or {input: tau}, optional
         First-order actuators with time constant ``tau > 0`` s: one for every input, or by
         input name.
     initial : {actuator or applied-input state: value}, optional
@@ -981,14 +1062,24 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
         a line of the last ``ceil(d / T) + 3`` inputs and their times (``sent<k>.<input>``,
         ``sent<k>.t``) to the truth's states.
 
+    Every value of ``bias``, ``drag``, ``lag``, ``gain``, ``input_bias`` and ``rate_limit``
+    is a number shared by all loops, or an array of one value per loop, of the batch's shape
+    (:func:`~sdtrack.run.simulate.simulate` checks it): each loop its own truth, all in one
+    call and one compiled kernel (the values are runtime data; an RK4 hold takes the step of
+    the fastest time constant of all loops). ``parameters``, ``disturbance``,
+    ``measurement_bias``, ``dead_time`` and ``initial`` take one value shared by the batch
+    (an array is refused, naming the parameter).
+
     Raises
     ------
     ParameterError
         Naming the parameter: an unknown state, input or field name, a non-finite value, a
         drag or lag time constant, a rate limit or a dead time that is not > 0, a gain error
-        <= -1, a frequency that is not > 0, a model without ``vector_field(xp)``. (A dead
-        time not shorter than the horizon is refused by :meth:`Truth.check_horizon`, which
-        ``simulate`` calls.)
+        <= -1, a frequency that is not > 0, per-loop arrays of different shapes, an array for
+        a value that is one shared by the batch (``parameters``, ``disturbance``,
+        ``measurement_bias``, ``dead_time``, ``initial``), a model without
+        ``vector_field(xp)``. (A dead time not shorter than the horizon is refused by
+        :meth:`Truth.check_horizon`, which ``simulate`` calls.)
     """
 
     if not all(hasattr(model, a) for a in ("state_names", "input_names", "vector_field")):
@@ -1006,9 +1097,10 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
         raise ParameterError(f"lag: the model already has the actuator states {have}; a "
                              "truth lags a model without them (perturb the model's base "
                              "plant, or give the lag-aware model as the plant)")
-    lags = _pairs("lag", lag, inputs, positive=True)
+    lags = _pairs("lag", lag, inputs, positive=True, per_loop=True)
     lags = tuple(sorted(lags, key=lambda p: inputs.index(p[0])))  # in input order
-    rates = _pairs("rate_limit", rate_limit, inputs, positive=True, unit="input units / s")
+    rates = _pairs("rate_limit", rate_limit, inputs, positive=True, unit="input units / s",
+                   per_loop=True)
     rates = tuple(sorted(rates, key=lambda p: inputs.index(p[0])))
     act = (tuple(f"{u}{ACT_SUFFIX}" for u, _ in lags)
            + tuple(f"{u}{RATE_SUFFIX}" for u, _ in rates))
@@ -1017,10 +1109,11 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
         raise ParameterError(f"rate_limit: the model already has the states {clash}")
     if hold not in ("auto", "rk4"):
         raise ParameterError(f"hold must be 'auto' or 'rk4', got {hold!r}")
-    gains = _pairs("gain", gain, inputs, positive=False, above=-1.0)
-    offsets = _pairs("input_bias", input_bias, inputs, positive=False)
-    biases = dict(_pairs("bias", bias, states, positive=False))
-    drags = _pairs("drag", drag, states, positive=True)
+    gains = _pairs("gain", gain, inputs, positive=False, above=-1.0,
+                   per_loop=True)
+    offsets = _pairs("input_bias", input_bias, inputs, positive=False, per_loop=True)
+    biases = dict(_pairs("bias", bias, states, positive=False, per_loop=True))
+    drags = _pairs("drag", drag, states, positive=True, per_loop=True)
     constants, waves, gusts = _disturbances(disturbance, states)
     if waves and TIME_STATE in states:
         raise ParameterError(f"disturbance: a time-varying disturbance appends the truth "
@@ -1035,13 +1128,20 @@ def perturb(model: Any, *, bias: Mapping[str, float] | None = None,
                                  f"{TIME_STATE!r}, which the model {states} already has")
     for s, c in constants.items():
         biases[s] = biases.get(s, 0.0) + c
+        if np.ndim(biases[s]):
+            biases[s].setflags(write=False)  # as the per-loop arrays of _value
     measured = _pairs("measurement_bias", measurement_bias, states, positive=False)
     initials = _pairs("initial", initial, act, positive=False)
     base, params = _parameters(model, parameters)
-    return Perturbed(base, tuple(sorted(biases.items())), drags, lags,
-                     initial=initials, rk4=hold == "rk4", gain=gains, input_bias=offsets,
-                     parameters=params, waves=waves, gusts=gusts,
-                     measurement_bias=measured, rate_limit=rates, dead_time=dead_time)
+    out = Perturbed(base, tuple(sorted(biases.items())), drags, lags,
+                    initial=initials, rk4=hold == "rk4", gain=gains, input_bias=offsets,
+                    parameters=params, waves=waves, gusts=gusts,
+                    measurement_bias=measured, rate_limit=rates, dead_time=dead_time)
+    shapes = {name: np.shape(v) for name, v in _values(out) if np.ndim(v)}
+    if len(set(shapes.values())) > 1:
+        raise ParameterError(f"perturb: the per-loop values must have one shape (the "
+                             f"batch's), got {shapes}")
+    return out
 
 
 @dataclass(frozen=True)
@@ -1132,10 +1232,12 @@ class Truth:
         return out
 
 
-def as_truth(model: Any, truth: Any, period: float) -> Truth | None:
+def as_truth(model: Any, truth: Any, period: float,
+             batch: tuple[int, ...] | None = None) -> Truth | None:
     """``truth`` (a plant or a :class:`Truth`) checked against ``model`` and made ready
     for ``period`` (the RK4 step of a :class:`Perturbed`, its dead time's line); None for
-    ``truth=None``. (:meth:`Truth.check_horizon` checks it against the run's horizon.)"""
+    ``truth=None``. With ``batch``, per-loop values must have that shape.
+    (:meth:`Truth.check_horizon` checks it against the run's horizon.)"""
     if truth is None:
         return None
     if not isinstance(truth, Truth):
@@ -1150,5 +1252,11 @@ def as_truth(model: Any, truth: Any, period: float) -> Truth | None:
                              f"model's {list(model.input_names)}, in that order")
     if isinstance(plant, Perturbed):
         truth = replace(truth, plant=plant.for_period(period))
+        shape = batch_shape(plant)
+        if batch is not None and shape is not None and shape != tuple(batch):
+            names = [n for n, v in _values(plant) if np.ndim(v)]
+            raise ParameterError(f"truth: the per-loop values {names} have shape {shape}; "
+                                 f"they must have the batch's shape {tuple(batch)} (one value "
+                                 "per loop), or be numbers shared by all loops")
     truth.indices(model)
     return truth

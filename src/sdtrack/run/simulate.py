@@ -261,6 +261,8 @@ def simulate(
         ``measure`` maps them), with ``measurement_noise`` on those. ``x0`` is the model's
         initial state; the truth's own states start at their ``initial`` values (default 0).
         The result's states are the truth's. Default: the loop integrates ``plant``.
+        ``perturb``'s values may be arrays of the batch's shape: each loop its own truth
+        parameters, in one call.
 
     Returns
     -------
@@ -326,7 +328,7 @@ def simulate(
                              "lost_samples='stale': the stale sample is integrated again and "
                              "the loop degrades (it diverges at 20 % loss on a straight line); "
                              "give the law lost_samples='predict' (it integrates its estimate)")
-    truth = as_truth(plant, truth, period)
+    truth = as_truth(plant, truth, period, batch)
     loop_plant = plant if truth is None else truth.plant  # what the loop integrates
     if truth is not None:
         x0 = truth.initial_state(plant, x0)
@@ -600,7 +602,7 @@ def record_ranges(
     n_loops = int(np.prod(batch))
     if truth is not None:
         _check_features(controller, None, None, "trajectories", truth)
-        truth = as_truth(plant, truth, period)
+        truth = as_truth(plant, truth, period, batch)
         x0 = truth.initial_state(plant, x0)
         truth.check_horizon(n_steps * period)
     n_x = x0.shape[-1]

@@ -355,13 +355,16 @@ def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
 
 def _run_truth_groups(spec: SweepSpec, point: dict[str, Any], truths: dict[str, np.ndarray],
                       n: int, run: Callable[[np.ndarray, Any], Any]) -> tuple:
-    """Run a chunk whose loops draw their own truth parameters: the loops with the same
-    values as one call of ``run(rows, truth)`` (the loop's truth parameters are shared by
-    its loops), the results put back in the chunk's order.
+    """Run a chunk whose loops draw their own truth parameters as one call of
+    ``run(rows, truth)``: each distinct draw's truth is built and checked as a case's
+    (:meth:`~sdtrack.config.sweep.SweepSpec.case_truth`), and the loops' values are given to
+    the one truth as arrays, one value per loop (:func:`~sdtrack.model.truth.perturb`).
+    Truths that differ beyond the values that may be per loop (:func:`_per_loop_truth`)
+    run as one call per distinct draw, the results put back in the chunk's order.
 
     Every truth of a sweep integrates with one RK4 step
-    (:meth:`~sdtrack.config.sweep.SweepSpec.fastest_time_constant`), so the calls share
-    one compiled kernel; its parameters are runtime data.
+    (:meth:`~sdtrack.config.sweep.SweepSpec.fastest_time_constant`), so its loops share
+    one compiled kernel; their parameters are runtime data.
 
     Returns
     -------
@@ -371,13 +374,23 @@ def _run_truth_groups(spec: SweepSpec, point: dict[str, Any], truths: dict[str, 
     values = np.stack(list(truths.values()), axis=-1)
     groups, which = np.unique(values, axis=0, return_inverse=True)
     which = np.asarray(which).reshape(n)
-    metrics: dict[str, np.ndarray] = {}
+    built = [spec.case_truth(point, dict(zip(truths, row, strict=True))) for row in groups]
+    stacked = _per_loop_truth([built[g] for g in which])
+    if stacked is not _UNSTACKABLE:
+        res = run(np.arange(n), stacked)
+        metrics = {k: np.asarray(v, dtype=float).reshape(n) for k, v in res.values.items()}
+        counters = {k: np.asarray(v, dtype=np.int64).reshape(n)
+                    for k, v in res.counters.items()}
+        return metrics, np.asarray(res.diverged).reshape(n), counters, res.arithmetic
+    # a truth axis the per-loop arrays cannot carry (parameters, dead_time, disturbance,
+    # measurement_bias): the loops with the same values as one call each
+    metrics = {}
     diverged = np.zeros(n, dtype=bool)
-    counters: dict[str, np.ndarray] = {}
+    counters = {}
     name = ""
-    for g, row in enumerate(groups):
+    for g, truth in enumerate(built):
         rows = np.flatnonzero(which == g)
-        res = run(rows, spec.case_truth(point, dict(zip(truths, row, strict=True))))
+        res = run(rows, truth)
         for k, v in res.values.items():
             metrics.setdefault(k, np.full(n, np.nan))[rows] = np.asarray(v, dtype=float)
         diverged[rows] = np.asarray(res.diverged).reshape(len(rows))
@@ -386,6 +399,43 @@ def _run_truth_groups(spec: SweepSpec, point: dict[str, Any], truths: dict[str, 
                 np.asarray(v, dtype=np.int64).reshape(len(rows)))
         name = res.arithmetic
     return metrics, diverged, counters, name
+
+
+_UNSTACKABLE = object()
+"""What :func:`_per_loop_truth` returns for truths that differ beyond the per-loop values."""
+
+
+def _per_loop_truth(truths: list[Any]) -> Any:
+    """One :class:`~sdtrack.model.truth.Perturbed` whose values are ``truths``' loop by
+    loop: a field the truths share is kept; in a per-loop table
+    (:data:`~sdtrack.model.truth.PER_LOOP`: bias, drag, lag, gain, input_bias, rate_limit)
+    of ``(name, value)`` pairs with the same names in every truth, a value that differs
+    becomes an array of one per loop. :data:`_UNSTACKABLE` when the truths differ in
+    anything else (``parameters``, ``dead_time``, a disturbance, a measurement bias, or
+    which names a table holds): those run as one call per distinct truth."""
+    from dataclasses import fields, replace
+
+    from sdtrack.model.truth import PER_LOOP
+
+    first = truths[0]
+    if first is None:
+        return None
+    change: dict[str, Any] = {}
+    for f in fields(first):
+        column = [getattr(t, f.name) for t in truths]
+        if all(c is column[0] or c == column[0] for c in column):
+            continue
+        if f.name not in PER_LOOP:
+            return _UNSTACKABLE
+        names = [tuple(name for name, _ in c) for c in column]
+        if any(nm != names[0] for nm in names):
+            return _UNSTACKABLE
+        values = {name: np.array([dict(c)[name] for c in column]) for name in names[0]}
+        for v in values.values():
+            v.setflags(write=False)  # as perturb's per-loop arrays
+        change[f.name] = tuple((name, float(v[0]) if (v == v[0]).all() else v)
+                               for name, v in values.items())
+    return replace(first, **change)
 
 
 def run_sweep(
