@@ -58,6 +58,11 @@ CHUNK_SECONDS = 0.02
 """Single-core time of a chunk beyond its loop-steps: building its case, starting the run,
 writing its file (an estimate: 600 chunks of two short loops take about 12 s of one core)."""
 
+TRUTH_COST = 3.5
+"""Cost of a loop-step with a truth apart from the law's model relative to a nominal one
+(an estimate: a 20 ms lag truth with its semi-analytic hold runs at 0.29x the nominal loop,
+benchmarks/bench_truth.py)."""
+
 PREDICTIVE_COST_PER_PERIOD = 50.0
 """Cost of a predictive loop-step per period of its horizon relative to a one-step law's
 (an estimate: a few microseconds per planned period, benchmarks/bench_predictive.py)."""
@@ -80,6 +85,9 @@ def sweep_size(spec: SweepSpec) -> tuple[float, float]:
     factor = FIXED_POINT_COST if fixed else 1.0
     if spec.base.timing is not None or any(a.startswith("timing.") for a in spec.grid):
         factor *= TIMING_COST
+    if (spec.base.truth is not None or spec.random.truth
+            or any(a.startswith("truth.") for a in spec.grid)):
+        factor *= TRUTH_COST
     if "predictive" in spec.law_names():
         factor *= PREDICTIVE_COST_PER_PERIOD * spec.longest_horizon()
     seconds = sum(run_size(spec.random.samples, n, nx, nu)[1] for n in steps)
