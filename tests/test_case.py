@@ -203,6 +203,9 @@ def test_a_sweeps_initial_state_is_every_loops(tmp_path):
     ({"law_options": {"foo": 1}}, r"law_options \['foo'\]"),
     ({"grid": {"plant": ["unicycle", "car"], "noise_std": [[0.0, 0.0, 0.0, 0.01]]}},
      r"noise_std must be one number or 6"),
+    ({"grid": {"margin": [1.0, 8.0]}}, r"grid axis 'margin' is used by arithmetic = 'fixed'"),
+    ({"base": {"cordic_iterations": 3, "on_overflow": "error"}},
+     r"base cordic_iterations, on_overflow: fixed-point options"),
 ])
 def test_sweeps_refuse_before_work(tmp_path, data, match):
     with pytest.raises(ConfigError, match=match):

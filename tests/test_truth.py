@@ -91,7 +91,7 @@ def test_a_lag_truth_holds_a_period_to_1e_9_m(tau):
     T = 30 ms is T / tau = 6, where a coarse RK4 goes unstable)."""
     assert perturb(Unicycle(), lag=tau).lag_model is not None
     truth = perturb(Unicycle(), lag=tau).for_period(T)
-    assert truth.hold_substeps == max(16, int(np.ceil(RK4_STEPS_PER_TAU * T / tau)))
+    assert truth.hold_substeps == Unicycle.hold_substeps  # no RK4 steps on its lag rows
     rng = np.random.default_rng(3)
     x = np.column_stack([rng.normal(0, 5, (20, 2)), rng.uniform(0.5, 20, 20),
                          rng.uniform(-3, 3, 20), rng.normal(0, 30, (20, 2))])
@@ -119,6 +119,31 @@ def test_the_rk4_hold_of_a_lag_with_drag_stays_within_2e_8_m():
         ref = solve_ivp(lambda t, s, i=i: field(s, u[i]), (0.0, T), x[i], method="DOP853",
                         rtol=1e-13, atol=1e-13).y[:, -1]
         assert np.max(np.abs(got[i, :2] - ref[:2])) < 2e-8
+
+
+def test_a_lag_faster_than_rk4_could_take_runs_on_the_semi_analytic_hold():
+    """A 0.3 ms lag at T = 30 ms (T / tau = 100) would need 4800 RK4 steps per period, more
+    than :data:`MAX_SUBSTEPS`; its hold has none on the lag rows, and it holds to 1e-9 m."""
+    truth = perturb(Unicycle(), lag=0.0003).for_period(T)
+    x, u = np.array([1.0, 2.0, 8.0, 0.4, 20.0, -1.0]), np.array([30.0, 2.0])
+    got = np.array(truth.hold_step()(tuple(x), tuple(u), T))
+    ref = solve_ivp(lambda t, s: _truth_field(lag=0.0003)(s, u), (0.0, T), x,
+                    method="Radau", rtol=1e-13, atol=1e-13).y[:, -1]
+    assert np.max(np.abs(got[:2] - ref[:2])) < 1e-9
+
+
+def test_rk4_on_a_lag_aware_model_steps_for_the_models_own_time_constant():
+    """A perturbation that takes a lag-aware model off its closed form (a bias on a position)
+    integrates the model's stiff actuator rows by RK4: its step follows the model's tau."""
+    from sdtrack.model.plants.actuated import with_actuator_lag
+
+    model = with_actuator_lag(Unicycle(), 0.01)
+    truth = perturb(model, bias={"x1": 0.0}).for_period(T)
+    assert truth.hold_substeps == int(np.ceil(RK4_STEPS_PER_TAU * T / 0.01))
+    x, u = np.array([1.0, 2.0, 20.0, 0.3, 100.0, 5.0]), np.array([50.0, -3.0])
+    got = np.array(truth.hold_step()(tuple(x), tuple(u), T))
+    ref = model.dop853_step(x, u, T)[0]
+    assert np.max(np.abs(got[:2] - ref[:2])) < 2e-8  # 9e-5 m at the model's 16 steps
 
 
 def test_a_bias_on_an_integrator_is_the_exact_step_with_a_shifted_input():

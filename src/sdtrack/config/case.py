@@ -392,6 +392,11 @@ def _noise_std(v: Any) -> Any:
     return tuple(v)
 
 
+FIXED_POINT_OPTIONS = ("word_length", "type_table", "cordic_iterations", "margin",
+                       "on_overflow")
+"""The case's fields only ``arithmetic = "fixed"`` reads."""
+
+
 class Case(Model):
     """One closed loop (see the module docstring): what every scenario and sweep case is.
 

@@ -41,7 +41,13 @@ from typing import Annotated, Any
 
 from pydantic import AfterValidator, BeforeValidator, Field, ValidationError, model_validator
 
-from sdtrack.config.case import Case, PositiveFinite, build_reference, check_built
+from sdtrack.config.case import (
+    FIXED_POINT_OPTIONS,
+    Case,
+    PositiveFinite,
+    build_reference,
+    check_built,
+)
 from sdtrack.errors import ConfigError, SdtrackError
 from sdtrack.validation import integer_input, name_field
 
@@ -63,8 +69,8 @@ class Scenario(Case):
         from sdtrack.validation import horizon_steps
 
         if self.arithmetic != "fixed":
-            given = [k for k in ("word_length", "type_table", "cordic_iterations", "margin",
-                                 "on_overflow") if getattr(self, k) != Case.model_fields[k].default]
+            given = [k for k in FIXED_POINT_OPTIONS
+                     if getattr(self, k) != Case.model_fields[k].default]
             if given:
                 raise ValueError(f"{', '.join(given)}: fixed-point options; word_length and "
                                  "type_table need arithmetic = 'fixed'")

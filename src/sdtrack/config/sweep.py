@@ -76,6 +76,7 @@ from pydantic import (
 )
 
 from sdtrack.config.case import (
+    FIXED_POINT_OPTIONS,
     LARGEST,
     LAW_OPTIONS,
     Case,
@@ -500,10 +501,18 @@ class SweepSpec(_Model):
             raise ValueError(f"law_options {stray}: the options [base] gives for the grid's "
                              "other law kinds, and no kind of the grid's controller axis has "
                              "them; give law options in [base] (or its controller table)")
-        if ("word_length" in self.grid
-                and "fixed" not in self.grid.get("arithmetic", [self.base.arithmetic])):
-            raise ValueError("grid axis 'word_length' is used by arithmetic = 'fixed' only, and "
-                             "no case of this sweep has it: every case would be the same")
+        if "fixed" not in self.grid.get("arithmetic", [self.base.arithmetic]):
+            for axis in ("word_length", "margin"):
+                if axis in self.grid:
+                    raise ValueError(f"grid axis {axis!r} is used by arithmetic = 'fixed' "
+                                     "only, and no case of this sweep has it: every case "
+                                     "would be the same")
+            given = [k for k in FIXED_POINT_OPTIONS if k != "word_length"  # 16 by default
+                     and getattr(self.base, k) != Case.model_fields[k].default]
+            if given:
+                raise ValueError(f"base {', '.join(given)}: fixed-point options, and no case "
+                                 "of this sweep has arithmetic = 'fixed': they would be "
+                                 "ignored")
         for axis in self.grid:
             table, _, field = ALIASES.get(axis, axis).partition(".")
             if table == "controller" and field:

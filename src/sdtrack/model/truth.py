@@ -390,9 +390,13 @@ class Perturbed:
     @property
     def time_constants(self) -> tuple[float, ...]:
         """The drag and lag time constants, every loop's, and ``1 / (2 pi f)`` of every
-        disturbance frequency ``f`` (s): what the RK4 step is chosen from (one step for the
-        batch, so its loops share one kernel)."""
-        return (tuple(float(np.min(v)) for _, v in (*self.drag, *self.lag))
+        disturbance frequency ``f`` (s), and a lag-aware model's own actuator time constants
+        (its stiff rows are in the vector field RK4 integrates): what the RK4 step is chosen
+        from (one step for the batch, so its loops share one kernel)."""
+        from sdtrack.model.plants.actuated import ActuatedPlant
+
+        own = tuple(self.base.tau) if isinstance(self.base, ActuatedPlant) else ()
+        return (own + tuple(float(np.min(v)) for _, v in (*self.drag, *self.lag))
                 + tuple(1.0 / (2.0 * math.pi * f) for _, _, f, _ in self.waves)
                 + (() if self.fastest is None else (self.fastest,)))
 
@@ -779,6 +783,8 @@ class Perturbed:
                                      f"{self.dead_time / period:.4g} sample periods; at most "
                                      f"{MAX_DEAD_ENTRIES - DEAD_TIME_SPARE} (dead_time <= "
                                      f"{most:g} s at the period {period:g} s)")
+        if self.lag_model is not None or self.exact:  # the hold of zoh_step: no RK4 steps
+            return replace(self, dead_entries=entries)
         return replace(self, hold_substeps=rk4_substeps(self, period), dead_entries=entries)
 
     def check_horizon(self, horizon: float) -> None:
