@@ -119,12 +119,17 @@ def test_bound_refuses_a_run_too_long_before_any_work(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
-def test_bound_refuses_a_timed_scenario(tmp_path):
+@pytest.mark.parametrize("extra, top, message", [
+    ("\n[timing]\njitter_fraction = 0.1\n", "", "remove the [timing] table"),
+    ("\n[truth]\nbias = {x4 = 2.0}\n", "", "remove the [truth] table"),
+    ("", "noise_std = 0.01\n", "give noise_std = 0"),
+])
+def test_bound_refuses_what_its_nominal_runs_would_ignore(tmp_path, extra, top, message):
     sc = tmp_path / "timed.toml"
-    sc.write_text((EXAMPLES / "predictive.toml").read_text()
-                  + "\n[timing]\njitter_fraction = 0.1\n")
+    sc.write_text(top + 'name = "b"\nperiod = 0.03\nt_end = 3.99\n[controller]\nkind = "sd"\n'
+                  + extra)
     res = runner.invoke(app, ["bound", str(sc), "--out", str(tmp_path / "o")])
-    assert res.exit_code == 2 and "remove the [timing] table" in res.output
+    assert res.exit_code == 2 and message in res.output, res.output
     assert not (tmp_path / "o").exists()
 
 

@@ -204,6 +204,9 @@ def test_a_sweeps_initial_state_is_every_loops(tmp_path):
     ({"grid": {"plant": ["unicycle", "car"], "noise_std": [[0.0, 0.0, 0.0, 0.01]]}},
      r"noise_std must be one number or 6"),
     ({"grid": {"margin": [1.0, 8.0]}}, r"grid axis 'margin' is used by arithmetic = 'fixed'"),
+    ({"base": {"controller": {"kind": "sd", "integral": -10.0}},
+      "grid": {"timing.sample_loss": [0.0, 0.2]}},
+     r"grid point \{'timing.sample_loss': 0.2\}: controller.integral with timing.sample_loss"),
     ({"base": {"cordic_iterations": 3, "on_overflow": "error"}},
      r"base cordic_iterations, on_overflow: fixed-point options"),
 ])
@@ -218,6 +221,10 @@ def test_sweeps_refuse_before_work(tmp_path, data, match):
     ({"arithmetic": "fixed", "type_table": "t.toml", "margin": 3.0}, r"margin is the autoscaled"),
     ({"controller": {"integral": -10.0, "anti_windup": False}},
      r"anti_windup = false needs controller.integral .* and \[limits\]"),
+    ({"controller": {"integral": -10.0}, "limits": {"u1": 50.0}},
+     r"controller.integral with \[limits\] needs every input's limit .* give limits.u2"),
+    ({"controller": {"integral": -10.0}, "timing": {"sample_loss": 0.2}},
+     r"controller.integral with timing.sample_loss > 0 needs controller.lost_samples"),
 ])
 def test_options_that_would_do_nothing_are_refused(patch, match):
     with pytest.raises(ConfigError, match=match):

@@ -29,6 +29,7 @@ truth) is the law registry's (:mod:`sdtrack.laws.registry`), checked here once.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
 
@@ -484,6 +485,18 @@ class Case(Model):
             elif c.observer_gain != 1.0:
                 raise ValueError("controller.observer_gain needs controller.observer "
                                  "('constant' or 'ramp')")
+            if c.integral is not None and self.limits is not None:
+                missing = [f"limits.{k}" for k in ("u1", "u2")
+                           if not math.isfinite(getattr(self.limits, k))]
+                if missing:
+                    raise ValueError(f"controller.integral with [limits] needs every input's "
+                                     f"limit (its anti-windup (I5) scales by it): give "
+                                     f"{' and '.join(missing)}, a finite number > 0")
+            if (c.integral is not None and c.lost_samples != "predict"
+                    and self.timing is not None and self.timing.sample_loss > 0):
+                raise ValueError("controller.integral with timing.sample_loss > 0 needs "
+                                 "controller.lost_samples = 'predict': a stale sample is "
+                                 "integrated again and the loop degrades")
             if not c.anti_windup and (c.integral is None or self.limits is None):
                 raise ValueError("controller.anti_windup = false needs controller.integral "
                                  "(the integral action's pole) and [limits] (what it would "

@@ -469,7 +469,8 @@ def scenario_bound(sc, base_dir=".", objective: str = "ls",
     ------
     ConfigError
         For a scenario the bound cannot take (not the unicycle, a continuous law, fixed
-        point) or a bad input (``v_min``, the start).
+        point, a ``[timing]`` or ``[truth]`` table, measurement noise) or a bad input
+        (``v_min``, the start).
     BoundNotConverged
         If the optimizer did not converge.
     """
@@ -487,6 +488,14 @@ def scenario_bound(sc, base_dir=".", objective: str = "ls",
         raise ConfigError(f"scenario {sc.name!r}: the bound is the best ZOH input sequence "
                           "held on the nominal grid t_k = k T; remove the [timing] table "
                           "(the laws' timed runs are for `sdtrack simulate`)")
+    if sc.truth is not None:
+        raise ConfigError(f"scenario {sc.name!r}: the bound is the best ZOH input sequence "
+                          "on the law's own model; remove the [truth] table (the laws' runs "
+                          "on a truth are for `sdtrack simulate`)")
+    if any(sc.noise_std):
+        raise ConfigError(f"scenario {sc.name!r}: the bound is computed from noise-free "
+                          "states; give noise_std = 0 (the laws' noisy runs are for "
+                          "`sdtrack simulate`)")
     try:
         check_bound_size(horizon_steps(sc.t_end, sc.period), 4)
     except ParameterError as err:
@@ -512,7 +521,7 @@ def scenario_bound(sc, base_dir=".", objective: str = "ls",
             laws["sd_steer"] = SteeringSD(limits, v_min, sc.controller.k1, sc.controller.k2)
         runs = {}
         for k, law in laws.items():
-            runs[k] = simulate(law, ref, x0, sc.period, sc.t_end, input_limits=limits,
+            runs[k] = simulate(law, ref, x0, sc.period, sc.t_end, input_limits=sc.input_limits(),
                                label=f"{sc.name}.{k}")
             if progress:
                 progress(f"simulated the {k} law")
