@@ -344,14 +344,23 @@ def test_a_scenario_truth_table_is_the_truth_simulate_gets(tmp_path):
     ({"drag": {"x3": -1.0}}, r"truth.drag.x3"),
     ({"bias": {"x4": "high"}}, r"truth.bias.x4"),
     ({"wind": 3.0}, r"truth.wind"),
+    # a union field's error is one line in the file's names, not one per member pydantic tried
+    ({"lag": -1.0}, r"\n  truth.lag: Input should be greater than 0 \(got -1.0\)$"),
+    ({"lag": "x"}, r"\n  truth.lag: Input should be a valid number or a valid dictionary"
+                   r" \(got 'x'\)$"),
+    ({"disturbance": {"x4": {"sine": {"amplitude": 1.0, "frequency": -1.0}}}},
+     r"\n  truth.disturbance.x4.sine.frequency: Input should be greater than 0 \(got -1.0\)$"),
+    ({"parameters": {"singular_speed": "a"}},
+     r"\n  truth.parameters.singular_speed: Input should be a valid number or a valid list"),
 ])
 def test_a_bad_truth_table_is_refused_naming_the_field(truth, message):
     from sdtrack.config.scenario import check_scenario, parse_scenario
     from sdtrack.errors import ConfigError
 
     body = {"name": "x", "period": T, "t_end": 0.3, "steady_state_from": 0.1, "truth": truth}
-    with pytest.raises(ConfigError, match=message):
+    with pytest.raises(ConfigError, match=message) as err:
         check_scenario(parse_scenario(body))
+    assert "invalid scenario" not in str(err.value) or str(err.value).count("\n") == 1
 
 
 def test_a_predictive_scenario_with_a_truth_is_refused_with_the_registry_message():

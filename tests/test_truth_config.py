@@ -109,7 +109,7 @@ def test_a_sweep_base_truth_survives_its_dump_and_reload():
     ({"parameters": {"mass": 3.0}}, r"truth.parameters: unknown field 'mass' of the model "
                                     r"'unicycle'; allowed: \['singular_speed'\]"),
     ({"disturbance": {"x3": {"sine": {"amplitude": 1.0, "frequency": 0.0}}}},
-     r"truth.disturbance.x3.sine.SineConfig.frequency: Input should be greater than 0"),
+     r"truth.disturbance.x3.sine.frequency: Input should be greater than 0"),
     ({"disturbance": {"x3": {"gust": {"rms": 1.0, "band": [2.0, 1.0]}}}},
      r"truth.disturbance.x3.gust.band must be \[f_lo, f_hi\] with 0 < f_lo < f_hi"),
     ({"disturbance": {"x3": {"gust": {"rms": 1.0, "band": [0.1, 1.0], "components": 300}}}},

@@ -30,6 +30,7 @@ truth) is the law registry's (:mod:`sdtrack.laws.registry`), checked here once.
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
 
@@ -219,7 +220,7 @@ class SDOptions(_Gains, _Estimated):
         "(1/s, < 0; sdtrack.laws.integral); the law is told [limits] for its anti-windup")
     anti_windup: Annotated[bool, BeforeValidator(bool_input)] = Field(
         True, description="with integral and [limits]: integrate only the share of the input "
-        "that is applied (I5)-(I6)")
+        "that is applied (I5)")
 
     @field_validator("nodes", mode="before")
     @classmethod
@@ -347,12 +348,58 @@ LAW_OPTIONS: dict[str, type[Model]] = {"sd": SDOptions, "cthold": CTHoldOptions,
 """The options model of each law kind (a case's ``[controller]`` by its ``kind``)."""
 
 
+_BRANCH = re.compile(r"(constrained-\w+|(list|dict|tuple)\[.*\]|[A-Z]\w*Config|int|float|str|bool)")
+"""A location part that names the member of a union pydantic tried (``list[SineConfig]``,
+``constrained-float``), not a field or a key."""
+
+
+def _union_errors(errors: list[dict]) -> list[dict]:
+    """The errors of a union field as one: where one member accepts the input's type, its
+    errors only (the others' "should be a valid list" are noise); where none does, one error
+    listing what the input should be. Locations lose their member names."""
+    groups: dict[tuple, list[dict]] = {}
+    out: list[dict | tuple] = []
+    for e in errors:
+        loc = tuple(e["loc"])
+        cut = next((i for i, p in enumerate(loc) if isinstance(p, str) and _BRANCH.fullmatch(p)),
+                   None)
+        if cut is None:
+            out.append(e)
+            continue
+        e = {**e, "loc": tuple(p for p in loc if not (isinstance(p, str)
+                                                        and _BRANCH.fullmatch(p)))}
+        if loc[:cut] not in groups:
+            groups[loc[:cut]] = []
+            out.append(loc[:cut])
+        groups[loc[:cut]].append(e)
+    merged: list[dict] = []
+    for item in out:
+        if isinstance(item, dict):
+            merged.append(item)
+            continue
+        group = groups[item]
+        fits = [e for e in group if not e["type"].endswith("_type")]
+        if fits:
+            merged += fits
+        else:
+            wants = dict.fromkeys(e["msg"].removeprefix("Input should be ") for e in group)
+            merged.append({**group[0], "loc": item, "msg": "Input should be "
+                           + " or ".join(wants)})
+    return merged
+
+
 def error_lines(err: Any) -> list[tuple[str, str]]:
     """``(location, message)`` of each error of a pydantic ``ValidationError`` in a case's
     names: a law option at ``controller.<option>`` (without the kind's tag), an unknown
-    kind at ``controller.kind``."""
+    kind at ``controller.kind``, a union field's errors as one field's
+    (:func:`_union_errors`)."""
+    return [(loc, msg) for loc, msg, _ in error_entries(err)]
+
+
+def error_entries(err: Any) -> list[tuple[str, str, Any]]:
+    """:func:`error_lines` with the input each error is about."""
     out = []
-    for e in err.errors():
+    for e in _union_errors(err.errors()):
         parts = [str(p) for p in e["loc"]]
         msg = e["msg"].removeprefix("Value error, ")
         for i in range(len(parts) - 1):  # the law kind's tag: controller.sd.k1 is controller.k1
@@ -363,7 +410,7 @@ def error_lines(err: Any) -> list[tuple[str, str]]:
             parts.append("kind")
             kinds = [repr(k) for k in LAW_OPTIONS]
             msg = f"Input should be {', '.join(kinds[:-1])} or {kinds[-1]}"
-        out.append((".".join(parts), msg))
+        out.append((".".join(parts), msg, e.get("input")))
     return out
 
 

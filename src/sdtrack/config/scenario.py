@@ -91,11 +91,10 @@ class Scenario(Case):
 
 def _format_validation(err: ValidationError, source: str) -> str:
     lines = [f"{source}: invalid scenario"]
-    from sdtrack.config.case import error_lines
+    from sdtrack.config.case import error_entries
 
-    for e, (loc, msg) in zip(err.errors(), error_lines(err), strict=True):
+    for loc, msg, got in error_entries(err):
         loc = loc or "(top level)"
-        got = e.get("input")
         got_s = "" if isinstance(got, dict) or repr(got) in msg else f" (got {got!r})"
         lines.append(f"  {loc}: {msg}{got_s}")
     return "\n".join(lines)

@@ -160,8 +160,8 @@ def check_axis(axis: str) -> None:
         truth_axis(axis)
         return
     raise ValueError(f"unknown grid axis {axis!r}; allowed: {list(GRID_AXES)} and the paths "
-                     f"<table>.<field> into {list(TABLES)} (truth.lag, truth.lag.<input>, "
-                     "truth.bias.<state>, truth.drag.<state>)")
+                     f"<table>.<field> into {list(TABLES)} (truth.lag, truth.dead_time, "
+                     f"truth.<kind>.<name> for the kinds {list(TRUTH_KINDS)})")
 
 
 def apply_axis(case: dict[str, Any], axis: str, value: Any, inputs: tuple[str, ...],

@@ -725,8 +725,6 @@ class Perturbed:
         lead = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
         return np.stack([np.broadcast_to(c, lead) for c in out], axis=-1)
 
-    _VALUED = ("bias", "drag", "lag", "gain", "input_bias", "rate_limit")
-
     def skeleton(self) -> tuple[Perturbed, dict[str, float]]:
         """This truth with every perturbation value set to 1, and the values by the name of
         the hold's runtime leaf (``truth.bias.<state>``, ``truth.drag.<state>``,
@@ -735,7 +733,7 @@ class Perturbed:
         hold's ``plant.tau.<input>``): truths that differ only in values trace to one
         program (:func:`sdtrack.ir.program.trace_loop`). The measurement bias is not in the
         hold."""
-        values = {f"truth.{kind}.{name}": v for kind in self._VALUED
+        values = {f"truth.{kind}.{name}": v for kind in PER_LOOP
                   for name, v in getattr(self, kind)}
         count: dict[str, int] = {}
         for s, a, f, ph in self.waves:
@@ -746,7 +744,7 @@ class Perturbed:
         if self.lag_model is not None:  # the lag-aware model's hold reads its own taus
             values.update({f"plant.tau.{name}": v for name, v in self.lag})
         ones: dict[str, Any] = {kind: tuple((name, 1.0) for name, _ in getattr(self, kind))
-                                for kind in self._VALUED}
+                                for kind in PER_LOOP}
         ones["waves"] = tuple((s, 1.0, 1.0, 1.0) for s, *_ in self.waves)
         ones["gusts"] = tuple((g[0], 1.0, 1.0, 1.0, 0, g[5]) for g in self.gusts)
         ones["measurement_bias"] = tuple((name, 1.0) for name, _ in self.measurement_bias)
