@@ -58,10 +58,10 @@ CHUNK_SECONDS = 0.02
 """Single-core time of a chunk beyond its loop-steps: building its case, starting the run,
 writing its file (an estimate: 600 chunks of two short loops take about 12 s of one core)."""
 
-TRUTH_COST = 3.5
+TRUTH_COST = 4.4
 """Cost of a loop-step with a truth apart from the law's model relative to a nominal one
-(an estimate: a 20 ms lag truth with its semi-analytic hold runs at 0.29x the nominal loop,
-benchmarks/bench_truth.py)."""
+(an estimate: a 20 ms lag truth with its semi-analytic hold runs at 0.23x the nominal loop
+on C, benchmarks/bench_truth.py; an RK4 hold costs more)."""
 
 PREDICTIVE_COST_PER_PERIOD = 50.0
 """Cost of a predictive loop-step per period of its horizon relative to a one-step law's
