@@ -26,6 +26,18 @@ def cells():
     return {(r["kind"], r["value"], r["law"]): r for r in robustness.study()}
 
 
+@pytest.mark.parametrize("law, index", [("sd", 4), ("sd_integral", 8)])
+def test_a_batched_row_is_the_row_run_alone(cells, law, index):
+    """study() runs a group of rows as one batch, each loop its own truth values
+    (:func:`robustness.group_truth`); a row alone (:func:`robustness.run_cell`, its own
+    truth: a scalar bias, the lagged unicycle as the truth plant) gives the same bits."""
+    m = robustness.MISMATCHES[index]
+    alone = robustness.run_cell(robustness.law(law), m)
+    batched = cells[m.kind, m.value, law]
+    assert (alone["status"], alone["max_error_m"]) == (batched["status"],
+                                                       batched["max_error_m"])
+
+
 def _error(cells, kind, value, law):
     row = cells[kind, value, law]
     assert row["status"] == "ok", (kind, value, law, row["status"])

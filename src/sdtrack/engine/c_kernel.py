@@ -31,7 +31,7 @@ import numpy as np
 
 from sdtrack.engine.c_build import batch_rows, build, native_target, packaged_source, run_sliced
 from sdtrack.engine.c_fixed import fixed_kernel_source
-from sdtrack.engine.c_lanes import FLAGS, LANES, LOOP_FILES, VECTOR_DEFINES, kernel_source
+from sdtrack.engine.c_lanes import LANES, LOOP_FILES, VECTOR_DEFINES, flags_for, kernel_source
 from sdtrack.ir.program import LoopProgram
 
 
@@ -42,7 +42,7 @@ def _loop_files() -> dict[str, str]:
 def float_library(lp: LoopProgram, vector: bool = False) -> Path:
     """The compiled library of a float program (built once into the kernel cache)."""
     source = kernel_source(lp, vector)
-    flags = FLAGS + (VECTOR_DEFINES if vector else ())
+    flags = flags_for(source) + (VECTOR_DEFINES if vector else ())
     files = {"kernel.c": source, **_loop_files()}
     return build(files, "kernel.c", "".join(files.values()) + native_target(), flags)
 

@@ -30,6 +30,24 @@ FLAGS = ("-std=c99", "-O2", "-march=native", "-fopenmp-simd", "-fno-math-errno",
          "-ffp-contract=off", "-fPIC", "-shared")
 """``-O2``: as fast as ``-O3`` here (the ``omp simd`` loops vectorize either way), compiled
 in a third of the time."""
+LARGE_SOURCE = 150_000
+"""Characters of kernel source beyond which a kernel compiles with :data:`LARGE_FLAGS`.
+The nominal loops of the shipped laws are 25-50 kB; a lagged truth's semi-analytic hold
+(16 Gauss-Legendre nodes, each its own exponential) makes 250-520 kB, which ``-O2`` takes
+about 24 s to compile on a 2-core machine."""
+LARGE_FLAGS = ("-std=c99", "-O1", "-ftree-vectorize", "-march=native", "-fopenmp-simd",
+               "-fno-math-errno", "-ffp-contract=off", "-fPIC", "-shared")
+"""``-O1 -ftree-vectorize`` for a large kernel: the same IEEE operations in the same order
+(``-ffp-contract=off``, no fast-math: the same bits), the ``omp simd`` loops still
+vectorized; compiled 5x faster (4.5 s against 24 s for the paper's law on a 10 ms lag) and
+run within 10 % of ``-O2`` (``benchmarks/bench_truth.py`` measures the lag truth's loop)."""
+
+
+def flags_for(source: str) -> tuple[str, ...]:
+    """The compiler flags of a kernel of this source (:data:`FLAGS`, or
+    :data:`LARGE_FLAGS` beyond :data:`LARGE_SOURCE` characters)."""
+    return LARGE_FLAGS if len(source) > LARGE_SOURCE else FLAGS
+
 VECTOR_DEFINES = ("-D__FAST_MATH__",)
 """For ``engine="c-vector"``: glibc declares the vector variants of ``sin``, ``cos`` and
 ``atan2`` (libmvec) under ``__FAST_MATH__`` only; the macro changes declarations, not the

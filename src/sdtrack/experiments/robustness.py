@@ -159,25 +159,81 @@ def run_cell(controller: Any, mismatch: Mismatch, period: float = PERIOD,
                    truth=None if lag_model is not None else truth, keep="metrics",
                    steady_state_from=start)
     err = float(res.metrics()["max_error_after_2s_m"])
-    status = ("diverged" if bool(np.any(res.diverged)) or not np.isfinite(err)
-              else "unstable" if err > LOST_M else "ok")
+    status = _status(err, bool(np.any(res.diverged)))
     return {"kind": mismatch.kind, "value": mismatch.value, "unit": mismatch.unit,
             "period_s": period, "t_end_s": t_end, "window_from_s": start,
             "max_error_m": err if status == "ok" else None, "status": status}
 
 
+GROUPS = (("nominal", "acceleration bias", "turn-rate bias"), ("speed drag",),
+          ("actuator lag",))
+"""The rows a law runs as one batch (one kernel): each loop its own truth parameters."""
+
+
+def group_truth(mismatches: tuple[Mismatch, ...]) -> Any:
+    """One truth for a batch of rows of one group, a loop per row (:func:`perturb` with
+    per-loop values): the biases (0 on the nominal row: the exact hold with ``u + 0``, the
+    model's own bits), the drags, or the lags (the semi-analytic hold of
+    :meth:`Mismatch.truth`, ``tau`` a runtime value per loop)."""
+    kinds = {m.kind for m in mismatches}
+    if kinds == {"speed drag"}:
+        return perturb(Unicycle(), drag={"x3": np.array([m.value for m in mismatches])})
+    if kinds == {"actuator lag"}:
+        return perturb(Unicycle(), lag=np.array([m.value * 1e-3 for m in mismatches]))
+    return perturb(Unicycle(), bias={
+        state: np.array([m.value if m.kind == kind else 0.0 for m in mismatches])
+        for state, kind in (("x3", "acceleration bias"), ("x4", "turn-rate bias"))})
+
+
+def _status(err: float, diverged: bool) -> str:
+    return ("diverged" if diverged or not np.isfinite(err)
+            else "unstable" if err > LOST_M else "ok")
+
+
+def run_group(controller: Any, mismatches: tuple[Mismatch, ...],
+              period: float = PERIOD) -> list[dict]:
+    """The rows of one group (:data:`GROUPS`, one horizon) in one ``simulate`` call, a loop
+    per row on :func:`group_truth`: each row what :func:`run_cell` gives it alone."""
+    ref = Sinusoid.paper()
+    t_end, start = mismatches[0].horizon
+    x0 = np.repeat(ref.initial_state(INITIAL_ERROR)[None], len(mismatches), axis=0)
+    res = simulate(controller, ref, x0, period, round(t_end / period) * period,
+                   truth=group_truth(mismatches), keep="metrics", steady_state_from=start)
+    errs = np.asarray(res.metrics()["max_error_after_2s_m"], dtype=float)
+    rows = []
+    for m, err, diverged in zip(mismatches, errs, np.asarray(res.diverged), strict=True):
+        status = _status(float(err), bool(diverged))
+        rows.append({"kind": m.kind, "value": m.value, "unit": m.unit, "period_s": period,
+                     "t_end_s": t_end, "window_from_s": start,
+                     "max_error_m": float(err) if status == "ok" else None, "status": status})
+    return rows
+
+
 @functools.lru_cache(maxsize=2)
 def study(observer_gain: float = OBSERVER_GAIN) -> tuple[dict, ...]:
-    """Every cell of the table: one row per (mismatch, law) that applies."""
-    rows = []
-    for m in MISMATCHES:
-        for name in LAWS:
-            if not applies(name, m):
-                continue
-            period = CTHOLD_PERIOD if name == "cthold_5ms" else PERIOD
-            lag = m.value * 1e-3 if name == "lag_aware" else None
-            rows.append({"law": name, **run_cell(law(name, observer_gain), m, period, lag)})
-    return tuple(rows)
+    """Every cell of the table: one row per (mismatch, law) that applies, in the order of
+    :data:`MISMATCHES` then :data:`LAWS`. A law runs each group of rows (:data:`GROUPS`) as
+    one batch, a kernel per group; the lag-aware law a call per lag (its model's ``tau`` is
+    the row's). The batches run on a thread per core: on an empty kernel cache their
+    kernels compile side by side (the compiler is a process of its own)."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    def batch(name: str, rows: tuple[Mismatch, ...]) -> list[dict]:
+        period = CTHOLD_PERIOD if name == "cthold_5ms" else PERIOD
+        if name == "lag_aware":
+            return [run_cell(law(name, observer_gain), m, period, m.value * 1e-3)
+                    for m in rows]
+        return run_group(law(name, observer_gain), rows, period)
+
+    batches = [(name, rows) for name in LAWS for kinds in GROUPS
+               if (rows := tuple(m for m in MISMATCHES if m.kind in kinds and applies(name, m)))]
+    with ThreadPoolExecutor(max(1, os.cpu_count() or 1)) as pool:
+        done = list(pool.map(lambda job: batch(*job), batches))
+    cells = {(m, name): row for (name, rows), out in zip(batches, done, strict=True)
+             for m, row in zip(rows, out, strict=True)}
+    return tuple({"law": name, **cells[m, name]} for m in MISMATCHES for name in LAWS
+                 if (m, name) in cells)
 
 
 def cell_text(row: dict | None) -> str:
