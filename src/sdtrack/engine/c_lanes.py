@@ -39,8 +39,9 @@ LARGE_FLAGS = ("-std=c99", "-O1", "-ftree-vectorize", "-march=native", "-fopenmp
                "-fno-math-errno", "-ffp-contract=off", "-fPIC", "-shared")
 """``-O1 -ftree-vectorize`` for a large kernel: the same IEEE operations in the same order
 (``-ffp-contract=off``, no fast-math: the same bits), the ``omp simd`` loops still
-vectorized; compiled 5x faster (4.5 s against 24 s for the paper's law on a 10 ms lag) and
-run within 10 % of ``-O2`` (``benchmarks/bench_truth.py`` measures the lag truth's loop)."""
+vectorized. On a 2-core machine the paper's law on a 10 ms lag truth compiled in 4.5 s
+against 24 s, and its loop ran about 6 % slower than at ``-O2`` (B = 1000, one
+measurement); ``benchmarks/bench_truth.py`` gives the lag truth's throughput as built."""
 
 
 def flags_for(source: str) -> tuple[str, ...]:
