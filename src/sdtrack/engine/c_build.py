@@ -128,6 +128,19 @@ def host_cc() -> tuple[tuple[str, ...], str]:
     return cc, compiler_id(cc)
 
 
+@cache
+def is_gcc() -> bool:
+    """Whether the host C compiler is GCC (its ``--version`` names the Free Software
+    Foundation; clang and ``zig cc`` do not): GCC-only flags are given to it alone."""
+    cc, _ = host_cc()
+    try:
+        out = subprocess.run([*cc, "--version"], capture_output=True, text=True, timeout=60,
+                             check=False)
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return "Free Software Foundation" in (out.stdout or "") and "clang" not in out.stdout
+
+
 _NOTICE_LOCK = threading.Lock()
 
 

@@ -31,23 +31,25 @@ FLAGS = ("-std=c99", "-O2", "-march=native", "-fopenmp-simd", "-fno-math-errno",
 """``-O2``: as fast as ``-O3`` here (the ``omp simd`` loops vectorize either way), compiled
 in a third of the time."""
 LARGE_SOURCE = 150_000
-"""Characters of kernel source beyond which a kernel compiles with :data:`LARGE_FLAGS`.
+"""Characters of kernel source beyond which GCC compiles a kernel with :data:`GCC_LARGE`.
 The nominal loops of the shipped laws are 25-50 kB; a lagged truth's semi-analytic hold
-(16 Gauss-Legendre nodes, each its own exponential) makes 250-520 kB, which ``-O2`` takes
-about 24 s to compile on a 2-core machine."""
-LARGE_FLAGS = ("-std=c99", "-O1", "-ftree-vectorize", "-march=native", "-fopenmp-simd",
-               "-fno-math-errno", "-ffp-contract=off", "-fPIC", "-shared")
-"""``-O1 -ftree-vectorize`` for a large kernel: the same IEEE operations in the same order
-(``-ffp-contract=off``, no fast-math: the same bits), the ``omp simd`` loops still
-vectorized. On a 2-core machine the paper's law on a 10 ms lag truth compiled in 4.5 s
-against 24 s, and its loop ran about 6 % slower than at ``-O2`` (B = 1000, one
-measurement); ``benchmarks/bench_truth.py`` gives the lag truth's throughput as built."""
+(16 Gauss-Legendre nodes, each its own exponential) makes 250-520 kB, the car's general SD
+law 300 kB."""
+GCC_LARGE = ("--param=sccvn-max-alias-queries-per-access=50",)
+"""For a large kernel under GCC: value numbering asks at most 50 alias queries per memory
+access (GCC's default is 1000). Its alias walk over the kernel's thousands of small lane
+arrays (each distinct, so the answers are easy and the code the same) is most of ``-O2``'s
+time there: the paper's law on a 10 ms lag truth compiled in 8.5 s against 24 s on a
+2-core machine, the same bits, and its loop ran as fast (one measurement, B = 1000)."""
 
 
 def flags_for(source: str) -> tuple[str, ...]:
-    """The compiler flags of a kernel of this source (:data:`FLAGS`, or
-    :data:`LARGE_FLAGS` beyond :data:`LARGE_SOURCE` characters)."""
-    return LARGE_FLAGS if len(source) > LARGE_SOURCE else FLAGS
+    """The compiler flags of a kernel of this source: :data:`FLAGS`, with :data:`GCC_LARGE`
+    for GCC beyond :data:`LARGE_SOURCE` characters."""
+    from sdtrack.engine.c_build import is_gcc
+
+    return FLAGS + GCC_LARGE if len(source) > LARGE_SOURCE and is_gcc() else FLAGS
+
 
 VECTOR_DEFINES = ("-D__FAST_MATH__",)
 """For ``engine="c-vector"``: glibc declares the vector variants of ``sin``, ``cos`` and
