@@ -76,3 +76,16 @@ def simulate_cthold(ref, x0, period, n_steps, delay=1, k1=14.0, k2=100.0):
         us.append(u)
         xs.append(hold(xs[k], u, period))
     return np.array(xs), np.array(us)
+
+
+def observer_update(model, gain, d, d_used, r, period):
+    """The causal input-disturbance observer's update from the residual ``r`` (the actuated
+    rows, angles wrapped) of the estimate made with ``d_used``: ``(d, d_est, d_comp)``, the
+    new state (constant: ``d_k``; ramp: the filtered mean ``f_k``), the disturbance the
+    estimator adds and the one the law subtracts (issue 21: constant ``d += g r / T``;
+    ramp ``f = d + g (d_used + r / T - d)`` extrapolated one and two periods ahead)."""
+    if model == "constant":
+        d = d + gain * r / period
+        return d, d, d
+    f = d + gain * (d_used + r / period - d)
+    return f, f + (f - d), f + 2 * (f - d)

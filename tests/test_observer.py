@@ -43,13 +43,7 @@ def _oracle(model, bias, drag_v, n, gain=1.0):
             y_prev = xs[k - 1]
             r = y_prev[2:] - xa_prev
             r[1] = np.angle(np.exp(1j * r[1]))
-            if model == "constant":
-                d = d + gain * r / T
-                d_est = d_comp = d
-            else:
-                f = d + gain * (d_used + r / T - d)
-                d_est, d_comp = f + (f - d), f + 2 * (f - d)
-                d = f
+            d, d_est, d_comp = independent.observer_update(model, gain, d, d_used, r, T)
             d_used = d_est
             x_hat = independent.rk4(y_prev, s_prev + d_est, T)
             sent = independent.sd_control(x_hat, dk[0], dk[1], T, 14.0, 100.0) - d_comp

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import independent
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -85,13 +86,7 @@ def _oracle(model, gain, tau, bias, x0, n):
             y_prev = xs[k - 1]
             r = y_prev[2:4] - xa_prev
             r[1] = _wrap(r[1])
-            if model == "constant":
-                d = d + gain * r / T
-                d_est = d_comp = d
-            else:
-                f = d + gain * (d_used + r / T - d)
-                d_est, d_comp = f + (f - d), f + 2 * (f - d)
-                d = f
+            d, d_est, d_comp = independent.observer_update(model, gain, d, d_used, r, T)
             d_used = d_est
             start = y_prev.copy()
             start[4:] += d_est  # (O6): the actuator states in the coordinates a + d

@@ -201,25 +201,9 @@ def test_a_sweep_chunk_of_drawn_truths_is_one_call_with_per_loop_values(monkeypa
     """A chunk whose loops draw their own lag and drag runs as one ``simulate`` call whose
     truth carries each loop's values (in the chunk's order), and its rows are the ones that
     call gives."""
-    import sdtrack.run.simulate as sim
-    from sdtrack.config.sweep import parse_sweep
-    from sdtrack.experiments.sweep.execute import run_chunk
-
-    spec = parse_sweep({
-        "name": "truth", "seed": 5, "t_end": 0.6, "steady_state_from": 0.3, "chunk_size": 4,
-        "engine": "numpy", "base": {"controller": "sd", "period": T, "truth": {"lag": 0.05}},
-        "random": {"samples": 4, "truth": {
-            "lag": {"u1": {"distribution": "uniform", "low": 0.04, "high": 0.06}},
-            "drag": {"x3": {"distribution": "uniform", "low": 5.0, "high": 10.0}}}}})
-    calls = []
-    real = sim.simulate
-
-    def counting(*args, **kwargs):
-        calls.append(kwargs["truth"])
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(sim, "simulate", counting)
-    rows = run_chunk(spec.model_dump_json(), 0)
+    calls, rows = _counting_chunk(monkeypatch, {
+        "lag": {"u1": {"distribution": "uniform", "low": 0.04, "high": 0.06}},
+        "drag": {"x3": {"distribution": "uniform", "low": 5.0, "high": 10.0}}}, {"lag": 0.05})
     assert len(calls) == 1 and len(rows) == 4
     truth = calls[0]
     np.testing.assert_array_equal(dict(truth.lag)["u1"], rows["truth.lag.u1_value"])
