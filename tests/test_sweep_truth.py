@@ -146,3 +146,28 @@ def test_the_example_sweep_gives_the_answer_docs_sweeps_md_quotes(tmp_path):
     assert float(row["failure_rate"]) == 1.0 and "**none**" in doc
     assert f"{float(row['median_error_m']):.2f}" == quoted.group(1)
     assert f"{float(row['p99_error_m']):.2f}" == quoted.group(2)
+
+
+def test_a_predictive_sweep_runs_every_recorded_truth():
+    """The predictive law's sweep over truths (it used to be refused): each row, rebuilt from
+    its recorded values and run by ``simulate``, gives the row's error to 1e-12 m."""
+    from sdtrack.laws.predictive import PredictiveSD
+
+    spec = parse_sweep({
+        "name": "truth", "seed": 5, "t_end": 1.2, "steady_state_from": 0.6, "chunk_size": 2,
+        "base": {"controller": "predictive", "period": T, "horizon": 5,
+                 "truth": {"lag": 0.01}},
+        "random": {"samples": 4,
+                   "truth": {"bias": {"x4": {"distribution": "uniform", "low": -0.5,
+                                             "high": 0.5}}}}})
+    ref = build_reference(SinusoidConfig(type="sinusoid"))
+    rows = [r for c in range(spec.n_chunks)
+            for r in run_chunk(spec.model_dump_json(), c).to_dict("records")]
+    assert len(rows) == 4 and len({r["truth.bias.x4_value"] for r in rows}) == 4
+    for row in rows:
+        truth = perturb(Unicycle(), lag=0.01, bias={"x4": float(row["truth.bias.x4_value"])})
+        x0 = ref.initial_state((row["initial_error_x"], row["initial_error_y"]))
+        res = simulate(PredictiveSD(5), ref, x0, T, spec.t_end, truth=truth, keep="metrics",
+                       steady_state_from=spec.steady_state_from)
+        assert abs(float(res.values["max_error_after_2s_m"])
+                   - row["max_error_after_2s_m"]) <= 1e-12

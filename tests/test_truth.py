@@ -309,9 +309,88 @@ def test_bad_models_and_measurements_are_refused_with_their_names():
         Truth(lagged, measure=[1, 2])
 
 
-def test_the_predictive_law_refuses_a_truth_with_the_registry_message():
-    with pytest.raises(ParameterError, match="does not support a truth plant"):
-        simulate(PredictiveSD(horizon=4), REF, X0, T, 0.3, truth=perturb(Unicycle(), lag=0.01))
+LIMITS = (400.0, 60.0)  # examples/predictive.toml's: the paper's reference runs at 100 m/s
+
+
+def _oracle_predictive(law, field, x0, n):
+    """The predictive law's loop written here: the estimate (29) by DOP853 on the *model*
+    (``independent.hold``) from the last sample and input, the plan shifted and improved by
+    the law's Gauss-Newton solver (checked against KKT, SLSQP and IPOPT in
+    tests/test_predictive.py and tests/test_nmpc.py; here the loop around it is under test),
+    the truth ``field`` integrated by DOP853 over every period."""
+    from sdtrack.engine import c_predictive as pk
+
+    m, h = law.points, law.horizon
+    z = REF.derivatives(np.arange((n + h) * m + 1) * (T / m))[:, 0, :]
+    zref = np.ascontiguousarray(z[:, 0] + 1j * z[:, 1])
+    dz = REF.derivatives(np.arange(n + h + 1) * T)[:, 1, :]
+    zvel = np.ascontiguousarray(dz[:, 0] + 1j * dz[:, 1])
+    weight = law.effort * (T * T / 2) ** 2
+    xs, us = [np.asarray(x0, float)], []
+    y_prev = u_prev = None  # the last sample and input the law read and sent
+    for k in range(n):
+        y = xs[k][:4]
+        if k == 0:
+            d = REF.derivatives(np.array([0.0, T]))
+            plan = np.tile(independent.sd_control(y, d[0], d[1], T, 14.0, 100.0), h)
+            x_hat, its = y, law.first_iterations
+        else:
+            x_hat, its = independent.hold(y_prev, u_prev, T), law.iterations
+            plan[:-2] = plan[2:].copy()
+        pk.gauss_newton(np.asarray(x_hat, float), plan, zref, zvel, k * m, T, m, its,
+                        law.damping, weight, law.terminal, *law.limits, -np.inf)
+        u = plan[:2].copy()
+        sol = solve_ivp(lambda t, s, u=u: field(s, u), (0.0, T), xs[k], method="DOP853",
+                        rtol=1e-12, atol=1e-12)
+        xs.append(sol.y[:, -1])
+        us.append(u)
+        y_prev, u_prev = y, u
+    return np.array(xs), np.array(us)
+
+
+@pytest.mark.parametrize(("ours_kw", "theirs_kw"), [
+    (dict(bias={"x4": 0.5}, lag=0.01), dict(bias=(0.0, 0.5), lag=0.01)),
+    (dict(drag={"x3": 1.0}, bias={"x3": 5.0}), dict(drag_v=1.0, bias=(5.0, 0.0))),
+], ids=["lag-and-turn-bias", "drag-and-acceleration-bias"])
+def test_the_predictive_law_drives_a_truth_and_predicts_with_its_model(ours_kw, theirs_kw):
+    """The predictive law in the one loop on a truth (it used to be refused): states and
+    inputs agree with the loop written here on the hand-written truth.
+
+    Tolerance: DOP853 at rtol 1e-12 against the truth's own hold (semi-analytic lag; RK4 at
+    48 steps per time constant for drag), through the closed loop and the solver's active
+    set over 40 periods: measured at most 7.6e-7 on states up to 400 (the lagged actuators)
+    and 8.3e-7 on inputs up to 400; rtol 1e-7 with atol 1e-6 leaves ten or more."""
+    x0 = REF.initial_state((0.3, -0.2))
+    law = PredictiveSD(10, limits=LIMITS)
+    n = 40
+    ours = simulate(law, REF, x0, T, n * T, truth=perturb(Unicycle(), **ours_kw))
+    start = np.concatenate([x0, np.zeros(2)]) if "lag" in theirs_kw else x0
+    xs, us = _oracle_predictive(law, _truth_field(**theirs_kw), start, n)
+    assert ours.states.shape == xs.shape
+    np.testing.assert_allclose(ours.states, xs, rtol=1e-7, atol=1e-6)
+    np.testing.assert_allclose(ours.inputs, us, rtol=1e-7, atol=1e-6)
+    nominal = simulate(law, REF, x0, T, n * T)
+    assert np.max(np.abs(nominal.states[:, :2] - ours.states[:, :2])) > 0.1  # it acts
+
+
+def test_the_predictive_law_runs_each_loop_s_own_truth():
+    """Per-loop truth values (a sweep's truth axes) on the predictive law: each loop of the
+    batch is, bit for bit, the loop alone with its own truth; faults and metrics-only runs
+    come from the same loop."""
+    x0 = np.broadcast_to(REF.initial_state((0.3, -0.2)), (3, 4))
+    law = PredictiveSD(5, limits=LIMITS)
+    bias, lag = np.array([0.0, 0.3, -0.4]), np.array([0.005, 0.01, 0.015])
+    batch = simulate(law, REF, x0, T, 0.6, truth=perturb(Unicycle(), bias={"x4": bias},
+                                                          lag=lag))
+    for i in range(3):
+        alone = simulate(law, REF, x0[i], T, 0.6,
+                         truth=perturb(Unicycle(), bias={"x4": float(bias[i])},
+                                       lag=float(lag[i])))
+        np.testing.assert_array_equal(batch.states[i], alone.states)
+    metrics = simulate(law, REF, x0, T, 0.6, keep="metrics", steady_state_from=0.3,
+                       truth=perturb(Unicycle(), bias={"x4": bias}, lag=lag))
+    np.testing.assert_allclose(metrics.values["rms_error_m"],
+                               batch.metrics(0.3)["rms_error_m"], rtol=1e-12)
 
 
 def test_a_scenario_truth_table_is_the_truth_simulate_gets(tmp_path):
@@ -363,13 +442,19 @@ def test_a_bad_truth_table_is_refused_naming_the_field(truth, message):
     assert "invalid scenario" not in str(err.value) or str(err.value).count("\n") == 1
 
 
-def test_a_predictive_scenario_with_a_truth_is_refused_with_the_registry_message():
-    from sdtrack.config.scenario import parse_scenario
-    from sdtrack.errors import ConfigError
+def test_a_predictive_scenario_runs_its_truth_table():
+    """A predictive scenario's [truth] reaches the loop: its run is simulate(truth=...)'s."""
+    from sdtrack.config.scenario import digital_run, parse_scenario, run_scenario
 
-    with pytest.raises(ConfigError, match="does not support a truth plant"):
-        parse_scenario({"name": "x", "period": T, "t_end": 0.3, "steady_state_from": 0.1,
-                        "controller": {"kind": "predictive"}, "truth": {"lag": 0.01}})
+    sc = parse_scenario({"name": "x", "period": T, "t_end": 0.3, "steady_state_from": 0.1,
+                         "controller": {"kind": "predictive", "horizon": 5},
+                         "truth": {"lag": 0.01, "bias": {"x4": 0.5}}})
+    run = digital_run(sc)
+    want = simulate(PredictiveSD(5), run.reference, run.x0, T, 0.3,
+                    truth=perturb(Unicycle(), lag=0.01, bias={"x4": 0.5}))
+    got = run_scenario(sc)
+    assert got.states.shape[-1] == 6
+    np.testing.assert_array_equal(got.states, want.states)
 
 
 def test_sil_drives_the_truth_with_the_generated_c():
@@ -388,6 +473,25 @@ def test_sil_drives_the_truth_with_the_generated_c():
                   arithmetic=FixedPoint(paper_type_table("cthold")))
     assert res.bit_true
     assert res.states_c.shape[-1] == 6
+
+
+def test_sil_drives_a_truth_with_the_generated_predictive_law(tmp_path):
+    """The predictive deliverable in the one loop on a lagged, biased truth (the truth's
+    traced hold, as in the simulation): the simulation's inputs and states to 1e-12 (the
+    tolerance of every float SIL)."""
+    from sdtrack.deploy.sil import run_sil
+    from sdtrack.engine.compiler import ToolchainError, find_cc
+
+    try:
+        find_cc()
+    except ToolchainError:
+        pytest.skip("no C compiler")
+    truth = perturb(Unicycle(), lag=0.01, bias={"x4": 0.3})
+    res = run_sil(PredictiveSD(5, limits=LIMITS), REF, X0, T, 1.2, plant=Unicycle(),
+                  truth=truth, input_limits=LIMITS, workdir=tmp_path)
+    assert res.states_c.shape[-1] == 6
+    assert max(res.mismatch().values()) <= 1e-12
+    np.testing.assert_allclose(res.states_c, res.states_sim, rtol=1e-12, atol=1e-12)
 
 
 def test_truths_that_differ_in_values_share_a_program_and_run_their_own_values():

@@ -401,20 +401,51 @@ PLANT_DEFINES = ['#include "loop.h"', "#define N_X 4", "#define N_U 2", "#define
 """The one loop's sizes for the predictive law on the unicycle (25)."""
 
 
-def sil_loop(claw, folder, sim, law, plant, reference, period, table, input_limits) -> Any:
+def truth_plant(plant: Any, truth: Any, period: float) -> tuple[list[str], list[str],
+                                                                np.ndarray]:
+    """SIL's plant for the predictive law on a truth apart from its model: the truth's traced
+    hold step as the scalar ``hold`` (the simulation's, :func:`sdtrack.engine.predictive_run.
+    truth_loop`), the one loop's sizes for it and its hold's parameters (one loop's row)."""
+    from sdtrack.engine.c_fixed import scalar_hold
+    from sdtrack.engine.c_predictive import truth_sizes
+    from sdtrack.engine.run import hold_matrix
+    from sdtrack.ir.emit_c import extern_sources
+    from sdtrack.ir.program import trace_truth_hold
+    from sdtrack.model.truth import as_truth
+
+    truth = as_truth(plant, truth, period)
+    hold, params = trace_truth_hold(truth)
+    tp = truth.plant
+    lines = [*extern_sources(hold), *scalar_hold(hold, params, tp.n_states, 2)]
+    defines = ['#include "loop.h"', "#define N_U 2", "#define N_P 1", "#define REF_T double",
+               "#define PAR_T double",
+               *truth_sizes(tp.n_states, truth.indices(plant), int(tp.speed_index),
+                            tuple(int(i) for i in tp.position_states))]
+    hp = hold_matrix(params)
+    hp = (hp[0] if hp.ndim > 1 else hp) if hp.size else np.zeros(1)
+    return lines, defines, np.ascontiguousarray(hp, dtype=float)
+
+
+def sil_loop(claw, folder, sim, law, plant, reference, period, table, input_limits,
+             truth=None) -> Any:
     """SIL (:func:`sdtrack.deploy.sil.run_sil`): the deliverable as the law of the one loop
     (``deploy/c/sil_law.c``), the plant by the simulation's own ZOH step in double
     (``deploy/c/sil_plant.c``). With ``--float32`` the law reads the sample and the preview
     rounded to float and its inputs drive that double step (a board's float law on a real
     plant; :data:`FLOAT32_TOLERANCE`). Under timing faults a step the board does not run
-    leaves the law's state and output as they are, as in the simulation."""
+    leaves the law's state and output as they are, as in the simulation. With ``truth``
+    the loop integrates the truth by the simulation's traced hold (:func:`truth_plant`)."""
     from sdtrack.deploy.sil import SilContext, SilResult, build_loop, call_loop, sil_kernel_source
     from sdtrack.engine import zoh_series as zs
     from sdtrack.engine.c_build import packaged_source
     from sdtrack.engine.compiler import harness_file
 
     single = claw.real == "float"
-    kernel = sil_kernel_source(PLANT_HOLD, PLANT_DEFINES)
+    hold, defines = PLANT_HOLD, PLANT_DEFINES
+    hp = np.concatenate([zs.SINC, zs.G, zs.H])
+    if truth is not None:
+        hold, defines, hp = truth_plant(plant, truth, period)
+    kernel = sil_kernel_source(hold, defines)
     files = {"sil_plant.c": harness_file("sil_plant.c"),
              "predictive_solver.c": packaged_source("predictive_solver.c")}
     lib = build_loop(claw, folder, kernel, files, sources=("sil_plant.c",),
@@ -424,7 +455,7 @@ def sil_loop(claw, folder, sim, law, plant, reference, period, table, input_limi
     ctx = SilContext(zref=zref.ctypes.data, zvel=zvel.ctypes.data, ref0=ref0.ctypes.data)
     states, inputs, _, _ = call_loop(lib, np.asarray(sim.states[0], dtype=float),
                                      np.zeros((n + 1, 8)), input_limits, 2, period, table,
-                                     np.concatenate([zs.SINC, zs.G, zs.H]), 0, ctx)
+                                     hp, 0, ctx)
     return SilResult(times=sim.times, inputs_c=inputs, inputs_sim=np.asarray(sim.inputs),
                      states_c=states, states_sim=np.asarray(sim.states),
                      input_names=tuple(sim.plant.input_names), lsb=None, claw=claw)

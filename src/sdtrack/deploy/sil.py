@@ -205,7 +205,7 @@ def run_sil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
     with folder_for(workdir, "sdtrack-sil-") as folder:
         if predictive:
             return sil_loop(claw, folder, sim, controller, plant, reference, period, table,
-                            input_limits)
+                            input_limits, truth)
         return _compare(claw, folder, sim, controller, plant, reference, period, table,
                         input_limits, truth)
 
@@ -247,7 +247,7 @@ def _compare(claw, folder, sim, controller, plant, reference, period, table,
     ctx = SilContext(*(rec[k].ctypes.data for k in ("y", "ref", "ti", "u", "run")))
     from sdtrack.engine.run import hold_matrix
 
-    hp = hold_matrix(lp)  # SIL runs one loop: its row
+    hp = hold_matrix(lp.hold_params)  # SIL runs one loop: its row
     hp = (hp[0] if hp.ndim > 1 else hp) if hp.size else np.zeros(1)
     states, inputs, xs, counts = call_loop(
         build_loop(claw, folder, kernel), np.asarray(sim.states[0]),

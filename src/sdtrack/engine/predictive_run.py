@@ -26,7 +26,8 @@ def run_predictive(law: Any, states: np.ndarray, inputs: np.ndarray, refs: list,
                    period: float, noise: np.ndarray | None, saturation: np.ndarray,
                    engine: str = "auto", batch: tuple[int, ...] | None = None,
                    table: np.ndarray | None = None,
-                   sample_states: np.ndarray | None = None) -> np.ndarray:
+                   sample_states: np.ndarray | None = None, truth: Any = None,
+                   model: Any = None) -> np.ndarray:
     """Fill ``states (B, N+1, 4)`` (``states[:, 0]`` given) and ``inputs (B, N, 2)`` with
     ``law``'s closed loops: on the C loop (``engine`` ``"c"``, or ``"auto"`` where a C
     compiler works; else a :class:`~sdtrack.errors.ParameterError` saying what to
@@ -38,6 +39,10 @@ def run_predictive(law: Any, states: np.ndarray, inputs: np.ndarray, refs: list,
     (the timed loop of ``engine/c/loop.c``), ``states`` stay on the nominal
     grid, ``inputs[:, k]`` is the input applied at the end of step ``k`` and
     ``sample_states`` (shaped like ``states``) receives the states at the sample instants.
+
+    ``truth`` (a :class:`~sdtrack.model.truth.Truth` checked against the law's ``model``):
+    the loop integrates it (``states`` are its states) and the law samples the model's
+    states of it, predicting with its own model (:func:`truth_loop`).
     """
     n_steps = inputs.shape[1]
     zref = law.reference_positions(refs, n_steps, period)
@@ -65,10 +70,34 @@ def run_predictive(law: Any, states: np.ndarray, inputs: np.ndarray, refs: list,
         if problem:
             raise ParameterError(problem)
     try:
-        c_predictive.run(*args, threads=(os.cpu_count() or 1) if parallel else 1)
+        kernel, hold_params = (None, None) if truth is None else truth_loop(truth, model)
+        c_predictive.run(*args, threads=(os.cpu_count() or 1) if parallel else 1,
+                         kernel=kernel, hold_params=hold_params)
     except ToolchainError as exc:
         raise ParameterError(f"{NEEDS_C} ({exc})") from None
     return capped
+
+
+def truth_loop(truth: Any, model: Any) -> tuple[Any, np.ndarray]:
+    """The predictive loop on ``truth`` (compiled once per truth structure) and the values of
+    its hold's parameters (:func:`sdtrack.engine.run.hold_matrix`): the truth's traced hold
+    step is the loop's plant, the law's samples the model's states of it."""
+    from sdtrack.engine import c_predictive
+    from sdtrack.engine.run import hold_matrix
+    from sdtrack.errors import ParameterError
+    from sdtrack.ir.program import trace_truth_hold
+    from sdtrack.ir.trace import TraceError
+
+    plant = truth.plant
+    hold, hold_params = trace_truth_hold(truth)
+    try:
+        source = c_predictive.truth_kernel_source(
+            hold, hold_params, plant.n_states, truth.indices(model), int(plant.speed_index),
+            tuple(int(i) for i in plant.position_states))
+    except TraceError as exc:
+        raise ParameterError(f"truth: the predictive law's compiled loop cannot integrate "
+                             f"it: {exc}") from None
+    return c_predictive.truth_kernel(source), hold_matrix(hold_params)
 
 
 def c_required() -> str | None:

@@ -110,10 +110,11 @@ class Feed:
     out_scale: np.ndarray  # (p,)
 
 
-def hold_matrix(lp: LoopProgram) -> np.ndarray:
-    """The hold's parameter values: ``(n_hp,)`` when every loop shares them, else
-    ``(B, n_hp)``, a row per loop (a truth's per-loop values, in the batch's C order)."""
-    values = [np.asarray(v, dtype=float) for _, v in lp.hold_params]
+def hold_matrix(hold_params: tuple[tuple[str, Any], ...]) -> np.ndarray:
+    """The values of a hold's parameters (a :class:`LoopProgram`'s ``hold_params``):
+    ``(n_hp,)`` when every loop shares them, else ``(B, n_hp)``, a row per loop (a truth's
+    per-loop values, in the batch's C order)."""
+    values = [np.asarray(v, dtype=float) for _, v in hold_params]
     sizes = {v.size for v in values if v.ndim}
     if not sizes:
         return np.array(values, dtype=float)
@@ -140,7 +141,7 @@ def feed(lp: LoopProgram, fx: FixedPoint | None, ref: np.ndarray, params: np.nda
          counts: np.ndarray) -> Feed:
     """What ``fx`` (None: float64) feeds the loop; fixed-point inputs count their overflows
     in ``counts``."""
-    hold = hold_matrix(lp)
+    hold = hold_matrix(lp.hold_params)
     if fx is None:
         empty = np.zeros(1, dtype=np.int64)
         return Feed(ref, params, empty, empty, hold, np.ones(lp.n_inputs))

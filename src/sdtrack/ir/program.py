@@ -221,6 +221,30 @@ def trace_loop(controller: Any, plant: Any, fixed: bool, truth: Any = None) -> L
     return hit
 
 
+_TRUTH_HOLDS: dict[Any, tuple[Program, tuple[tuple[str, Any], ...]]] = {}
+
+
+def trace_truth_hold(truth: Any) -> tuple[Program, tuple[tuple[str, Any], ...]]:
+    """A truth's hold step (:func:`trace_hold` of its plant) and its runtime parameters with
+    this truth's values (a float shared by all loops, or an array of one per loop), for a
+    law that is not traced but runs in the one loop on a truth (the predictive law). Traced
+    once per truth structure, as :func:`trace_loop` does."""
+    skeleton, values = _truth_values(truth)
+    try:
+        hit = _TRUTH_HOLDS.get(skeleton) if _frozen(getattr(skeleton.plant, "base",
+                                                            skeleton.plant)) else None
+    except TypeError:  # a truth that cannot be hashed: traced anew
+        hit = None
+    if hit is None:
+        hit = trace_hold(skeleton.plant)
+        try:
+            _TRUTH_HOLDS[skeleton] = hit
+        except TypeError:
+            pass
+    hold, params = hit
+    return hold, tuple((n, values.get(n, v)) for n, v in params)
+
+
 def _truth_values(truth: Any) -> tuple[Any, dict[str, float]]:
     """A truth whose runtime parameter values are set aside (its plant's ``skeleton()``,
     :meth:`sdtrack.model.truth.Perturbed.skeleton`), with the values by leaf name: truths

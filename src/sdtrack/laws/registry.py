@@ -69,9 +69,7 @@ LAWS: dict[str, LawKind] = {law.kind: law for law in (
                       "for fixed point",
              "pil": _PIL_FIXED}),
     LawKind("predictive", "the multistep predictive SD law",
-            {"fixed": f"{_PREDICTIVE_LOOP} fixed point",
-             "truth": "its compiled loop integrates its own model, the unicycle's exact "
-                      "step; use sd, sd_ts or cthold on a truth"}),
+            {"fixed": f"{_PREDICTIVE_LOOP} fixed point"}),
     LawKind("ct", "the continuous-time law (27)",
             {f: "it is not sampled: it runs in the continuous-time simulation "
                 "(simulate_continuous); use sd or cthold"

@@ -278,7 +278,7 @@ def simulate(
                                     measurement_noise=measurement_noise, noise_std=noise_std,
                                     seed=seed, input_limits=input_limits, label=label,
                                     keep=keep, steady_state_from=steady_state_from,
-                                    timing=timing)
+                                    timing=timing, truth=truth)
     if not isinstance(controller, DigitalController | GeneralLaw):
         raise ParameterError(
             f"controller must be a digital law (EstimatorPredictor, CTHold, "
@@ -434,10 +434,10 @@ def _timing_table(timing: Any, law: Any, period: float, n_steps: int,
 
 def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, engine,
                          arithmetic, measurement_noise, noise_std, seed, input_limits, label,
-                         keep, steady_state_from, timing):
-    """:func:`simulate` for the multistep predictive law (its own compiled loop,
-    ``engine/c/predictive.c``; float64; with or without
-    timing faults)."""
+                         keep, steady_state_from, timing, truth=None):
+    """:func:`simulate` for the multistep predictive law (the one loop with the law's
+    solver as its state machine, ``engine/c/predictive.c``; float64; with or without
+    timing faults, on the law's model or on a truth)."""
     controller.supports(plant)
     engine_run.check_engine(engine)
     if engine == "numpy":  # it would silently run another engine
@@ -453,7 +453,13 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
     batch, x0 = _batch_setup(plant, controller, refs, x0)
     controller.check_run(n_steps, x0)
     _check_speed_floor(controller, refs, n_steps * period)
-    check_run_size(int(np.prod(batch)), n_steps, plant.n_states, plant.n_inputs,
+    truth = as_truth(plant, truth, period, batch)
+    loop_plant = plant if truth is None else truth.plant  # what the loop integrates
+    if truth is not None:
+        x0 = truth.initial_state(plant, x0)
+        truth.check_horizon(n_steps * period)
+    n_x = loop_plant.n_states
+    check_run_size(int(np.prod(batch)), n_steps, n_x, plant.n_inputs,
                    what="simulate()", keep_trajectories=True,
                    way_out="a shorter t_end, a longer period or fewer loops per call")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)
@@ -462,16 +468,18 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
     times = np.arange(n_steps + 1) * period
     ref = reference_grid(refs, times)
     n_loops = int(np.prod(batch))
-    states = np.empty((n_loops, n_steps + 1, plant.n_states))
-    states[:, 0] = x0.reshape(n_loops, plant.n_states)
+    states = np.empty((n_loops, n_steps + 1, n_x))
+    states[:, 0] = x0.reshape(n_loops, n_x)
     inputs = np.empty((n_loops, n_steps, plant.n_inputs))
     noise, limits = _disturbances(plant, batch, n_steps, measurement_noise, noise_std, seed,
                                   input_limits)
+    if truth is not None:  # a measurement bias: y = M x + b + noise
+        noise = truth.sampled(plant, noise, n_loops, n_steps)
     table = _timing_table(timing, controller, period, n_steps, n_loops)
     sample_states = None if table is None else np.empty_like(states)
     capped = run_predictive(controller, states, inputs, refs, period, noise, limits,
                             engine=engine, batch=batch, table=table,
-                            sample_states=sample_states)
+                            sample_states=sample_states, truth=truth, model=plant)
     events = []
     counters = {"qp_capped": capped.reshape(batch)}
     if capped.any():  # a bounded solver's budget reached: said, not hidden
@@ -482,7 +490,7 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
                       f"{n_loops} loops: their steps are feasible, not optimal (raise "
                       "qp_passes)")
     full = _result(states, inputs, ref, refs, batch, times, controller, period, FLOAT64.name,
-                   plant, label, events, {}, counters)
+                   loop_plant, label, events, {}, counters)
     if sample_states is not None:
         full.sample_times = (times + table[:, :, COLUMNS.index("offset")]).reshape(
             (*batch, n_steps + 1))
@@ -493,8 +501,8 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
     return MetricsResult(
         values={k: np.asarray(v).reshape(batch) for k, v in values.items()},
         diverged=full.diverged.reshape(batch), steady_state_from=steady_state_from,
-        controller=controller.name, period=period, arithmetic=FLOAT64.name, plant=plant,
-        label=label or controller.name, events=events, overflow_counts={},
+        controller=controller.name, period=period, arithmetic=FLOAT64.name,
+        plant=loop_plant, label=label or controller.name, events=events, overflow_counts={},
         counters=counters)
 
 

@@ -2,7 +2,12 @@
  * as a state machine in the one loop of loop.c (sdtrack_kernel: the nominal loop and every
  * timing fault, as for the traced laws), and the solver's pieces exported for the bound,
  * the NMPC peer and the tests (sdtrack/engine/c_predictive.py). Work arrays are allocated
- * per loop (host code). */
+ * per loop (host code).
+ *
+ * Compiled alone, the loop integrates the law's model, the unicycle's exact step. A kernel
+ * for a truth plant apart from the model (sdtrack.engine.c_predictive.truth_kernel_source)
+ * defines PREDICTIVE_TRUTH, the truth's sizes (N_X, N_Y, MEAS, SPEED, POS_X, POS_Y) and,
+ * after including this file, the truth's hold and the loop. */
 #include <stdlib.h>
 #include <string.h>
 
@@ -165,12 +170,16 @@ typedef struct {
     int64_t capped, failed;
 } predictive_law;
 
+#ifndef PREDICTIVE_TRUTH /* the loop integrates the law's model, the unicycle (25) */
 #define N_X 4
-#define N_U 2
-#define N_P 7 /* L1, L2, V_min, phi21, phi22, the saturation's two limits */
+#define N_Y 4
+#define MEAS(j) (j)
 #define SPEED 2
 #define POS_X 0
 #define POS_Y 1
+#endif /* else the kernel that includes this file defines them and the truth's hold */
+#define N_U 2
+#define N_P 7 /* L1, L2, V_min, phi21, phi22, the saturation's two limits */
 #define REF_T double
 #define PAR_T double
 #define W 1
@@ -207,7 +216,7 @@ static void law_bind(predictive_law *p, const run_context *cx, const double P[N_
 }
 
 /* k = 0: the work arrays allocated, plan_start on the first sample. */
-static void UNIT(law_init)(const double Y[N_X][W], const double RK[N_REF][W],
+static void UNIT(law_init)(const double Y[N_Y][W], const double RK[N_REF][W],
                            const double RK1[N_REF][W], const double P[N_P][W],
                            const double TI[N_TM][W], law_state *SN, double UN[N_U][W],
                            const void *ctx, const int64_t b[W], int64_t k)
@@ -241,7 +250,7 @@ static void UNIT(law_init)(const double Y[N_X][W], const double RK[N_REF][W],
 
 /* k >= 1: plan_step from the sample (or, on a lost one with lost_samples = "predict", the
  * law's own estimate); a step the board does not run leaves the law as it is. */
-static void UNIT(law_step)(const double Y[N_X][W], const double RK[N_REF][W],
+static void UNIT(law_step)(const double Y[N_Y][W], const double RK[N_REF][W],
                            const double RK1[N_REF][W], const double P[N_P][W],
                            const law_state *S, const double TI[N_TM][W], law_state *SN,
                            double UN[N_U][W], const void *ctx, const int64_t b[W], int64_t k)
@@ -296,6 +305,7 @@ static void UNIT(law_finish)(law_state *S, int nl)
     (void)nl;
 }
 
+#ifndef PREDICTIVE_TRUTH
 /* The plant: the unicycle's exact ZOH step (25), the series coefficients in hp (shared by
  * every loop: hs = 0). */
 typedef struct {
@@ -326,3 +336,4 @@ static void UNIT(hold)(double X[N_X][W], const double UA[N_U][W], const double T
 #define KERNEL_FULL kernel_block_1
 #define KERNEL_FULL_W 1
 #include "loop_export.c"
+#endif
