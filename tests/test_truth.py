@@ -442,6 +442,44 @@ def test_a_bad_truth_table_is_refused_naming_the_field(truth, message):
     assert "invalid scenario" not in str(err.value) or str(err.value).count("\n") == 1
 
 
+def test_what_the_predictive_loop_cannot_do_on_a_truth_is_refused_with_one_message():
+    """A truth whose hold has no C form (a plant on numpy arrays only) and PIL on a truth
+    (the board integrates the law's model) are refused before any work, saying what to do;
+    a truth whose hold wraps angles runs (the float loop writes sd_wrap_angle)."""
+    import importlib.util
+    from dataclasses import dataclass
+    from pathlib import Path
+
+    from sdtrack.deploy.pil import run_pil
+
+    spec = importlib.util.spec_from_file_location(
+        "my_plant", Path(__file__).resolve().parents[1] / "examples" / "my_plant.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    law = PredictiveSD(5, limits=LIMITS)
+    with pytest.raises(ParameterError, match="must have a C form: its hold step calls") as err:
+        simulate(law, REF, X0, T, 0.3, truth=mod.DraggedUnicycle())
+    assert "engine=" not in str(err.value)
+    with pytest.raises(ParameterError, match="remove the \\[truth\\] table for sdtrack pil"):
+        run_pil(law, REF, X0, T, 0.3, plant=Unicycle(), arithmetic=None,
+                truth=perturb(Unicycle(), lag=0.01))
+
+    @dataclass(frozen=True)
+    class Wrapping(Unicycle):  # the unicycle, its heading wrapped before cos and sin
+        def vector_field(self, xp):
+            def f(x, u):
+                th = xp.wrap_angle(x[3])
+                return (x[2] * xp.cos(th), x[2] * xp.sin(th), u[0], u[1])
+            return xp.function(f)
+
+        def zoh_step(self, xp):
+            return None
+
+    wrapped = simulate(law, REF, X0, T, 0.3, truth=Wrapping())
+    nominal = simulate(law, REF, X0, T, 0.3)
+    np.testing.assert_allclose(wrapped.states, nominal.states, rtol=1e-6, atol=1e-6)
+
+
 def test_a_predictive_scenario_runs_its_truth_table():
     """A predictive scenario's [truth] reaches the loop: its run is simulate(truth=...)'s."""
     from sdtrack.config.scenario import digital_run, parse_scenario, run_scenario

@@ -196,14 +196,13 @@ def run_pil(controller: Any, reference: Any, x0: Any, period: float, t_end: floa
     require(controller, "pil")
     from sdtrack.laws.predictive import PredictiveSD
 
-    if isinstance(controller, PredictiveSD) and truth is not None:
-        require(controller, "truth")
     if isinstance(controller, PredictiveSD):  # not traced: its solver's own C text
         from sdtrack.deploy.predictive import run_predictive_pil
 
         return run_predictive_pil(controller, reference, x0, period, t_end, plant=plant,
                                   input_limits=input_limits, timing=timing, workdir=workdir,
-                                  title=title, timeout=max(timeout, 600.0), float32=float32)
+                                  title=title, timeout=max(timeout, 600.0), float32=float32,
+                                  truth=truth)
     if float32:
         raise ParameterError("float32=True (--float32): PIL runs the integer-only step of "
                              "this law; float32 applies to the predictive law only")

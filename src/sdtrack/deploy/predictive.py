@@ -406,17 +406,15 @@ def truth_plant(plant: Any, truth: Any, period: float) -> tuple[list[str], list[
     """SIL's plant for the predictive law on a truth apart from its model: the truth's traced
     hold step as the scalar ``hold`` (the simulation's, :func:`sdtrack.engine.predictive_run.
     truth_loop`), the one loop's sizes for it and its hold's parameters (one loop's row)."""
-    from sdtrack.engine.c_fixed import scalar_hold
-    from sdtrack.engine.c_predictive import truth_sizes
+    from sdtrack.engine.c_predictive import truth_hold, truth_sizes
     from sdtrack.engine.run import hold_matrix
-    from sdtrack.ir.emit_c import extern_sources
     from sdtrack.ir.program import trace_truth_hold
     from sdtrack.model.truth import as_truth
 
     truth = as_truth(plant, truth, period)
     hold, params = trace_truth_hold(truth)
     tp = truth.plant
-    lines = [*extern_sources(hold), *scalar_hold(hold, params, tp.n_states, 2)]
+    lines = truth_hold(hold, params, tp.n_states)
     defines = ['#include "loop.h"', "#define N_U 2", "#define N_P 1", "#define REF_T double",
                "#define PAR_T double",
                *truth_sizes(tp.n_states, truth.indices(plant), int(tp.speed_index),
@@ -546,7 +544,8 @@ class PredictivePilResult:
 def run_predictive_pil(law: Any, reference: Any, x0: Any, period: float, t_end: float, *,
                        plant: Any, input_limits: Any = None, timing: Any = None,
                        workdir: str | Path | None = None, title: str = "",
-                       timeout: float = 600.0, float32: bool = False) -> PredictivePilResult:
+                       timeout: float = 600.0, float32: bool = False,
+                       truth: Any = None) -> PredictivePilResult:
     """Run the generated predictive law on QEMU's Cortex-M4 (``mps2-an386``) in closed loop,
     from the simulation's ``x(0)`` and reference preview, the plant integrated on the target
     by the law's own ZOH step, and compare its inputs and states with the simulation's.
@@ -573,7 +572,8 @@ def run_predictive_pil(law: Any, reference: Any, x0: Any, period: float, t_end: 
     Raises
     ------
     ParameterError
-        For a timing model (the run is the nominal loop's).
+        For a timing model (the run is the nominal loop's) or a truth (``truth``: the board
+        integrates the law's model).
     ToolchainError
         If the cross toolchain or QEMU is missing.
     """
@@ -583,6 +583,11 @@ def run_predictive_pil(law: Any, reference: Any, x0: Any, period: float, t_end: 
     if timing is not None:
         raise ParameterError("PIL of the predictive law replays the nominal sample instants; "
                              "give timing=None (remove the [timing] table) for sdtrack pil")
+    if truth is not None:
+        raise ParameterError("PIL of the predictive law integrates the plant on the board by "
+                             "the law's own ZOH step, not a truth apart from it; remove the "
+                             "[truth] table for sdtrack pil (sdtrack sil drives the truth with "
+                             "the generated C)")
     tools = cross_tools()
     sim = simulate(law, reference, x0, period, t_end, plant=plant, input_limits=input_limits)
     claw = generate_predictive(law, period, title=title, input_limits=input_limits,

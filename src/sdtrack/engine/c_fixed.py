@@ -17,16 +17,18 @@ from sdtrack.ir.program import LoopProgram
 from sdtrack.ir.trace import TraceError
 
 
-def scalar_hold(hold: Any, hold_params: Any, n: int, p: int) -> list[str]:
+def scalar_hold(hold: Any, hold_params: Any, n: int, p: int, wraps: bool = False) -> list[str]:
     """The plant's traced hold step as the scalar C function ``hold(x, u, tau, hp)`` (``x``
     updated in place, ``hp`` the values of ``hold_params``), with the C library's scalar
-    ``sin``/``cos``: the reference engine's bits."""
+    ``sin``/``cos``: the reference engine's bits. ``wraps``: the text it goes into defines
+    the float ``sd_wrap_angle`` (:func:`sdtrack.ir.emit_c.wrap_angle_source`), so a hold
+    that wraps angles may be written."""
     from sdtrack.ir.emit_c import Context, emit_body
 
     if hold is None:
         raise TraceError("the plant's hold step cannot be traced: write its vector_field(xp) "
                          "against xp to compile it")
-    if any(hold.instructions[i].op == "wrap" for i in hold.every()):
+    if not wraps and any(hold.instructions[i].op == "wrap" for i in hold.every()):
         raise TraceError("the C engine's fixed-point loop cannot write a hold step that "
                          "wraps angles; use engine='numpy'")
     hold_index = {name: i for i, (name, _) in enumerate(hold_params)}

@@ -230,17 +230,15 @@ def trace_truth_hold(truth: Any) -> tuple[Program, tuple[tuple[str, Any], ...]]:
     law that is not traced but runs in the one loop on a truth (the predictive law). Traced
     once per truth structure, as :func:`trace_loop` does."""
     skeleton, values = _truth_values(truth)
+    keep = _frozen(getattr(skeleton.plant, "base", skeleton.plant))
     try:
-        hit = _TRUTH_HOLDS.get(skeleton) if _frozen(getattr(skeleton.plant, "base",
-                                                            skeleton.plant)) else None
+        hit = _TRUTH_HOLDS.get(skeleton) if keep else None
     except TypeError:  # a truth that cannot be hashed: traced anew
-        hit = None
+        hit, keep = None, False
     if hit is None:
         hit = trace_hold(skeleton.plant)
-        try:
+        if keep:  # a truth that could change after tracing is traced anew at every call
             _TRUTH_HOLDS[skeleton] = hit
-        except TypeError:
-            pass
     hold, params = hit
     return hold, tuple((n, values.get(n, v)) for n, v in params)
 
