@@ -58,3 +58,29 @@ def test_the_window_starts_at_its_first_sample():
         for got in (run.metrics(start)["max_error_after_2s_m"],
                     only.values["max_error_after_2s_m"]):
             np.testing.assert_allclose(got, e[j], rtol=1e-12)
+
+
+def test_the_timed_window_starts_at_its_first_sample():
+    """Under timing faults the metrics-only fold runs on the grid states of the timed loop
+    (``track_state_at``): its windowed maximum, rms and final error are the ones computed
+    here from the full timed run's states alone, on both engines."""
+    from sdtrack.laws import EstimatorPredictor
+    from sdtrack.model.references import Sinusoid
+    from sdtrack.run.simulate import simulate
+    from sdtrack.run.timing import Timing
+
+    ref = Sinusoid.paper()
+    x0 = ref.initial_state((10.0, 2.0))
+    period, timing = 0.03, Timing(jitter=0.004, latency=0.005, sample_loss=0.1, seed=2)
+    law = EstimatorPredictor(lost_samples="predict")
+    full = simulate(law, ref, x0, period, 3.99, timing=timing)
+    e = np.hypot(*(full.states[:, :2] - ref.derivatives(full.times)[:, 0, :]).T)
+    j = next(k for k in range(10, len(e) - 1) if e[k] > e[k + 1:].max())
+    start = float(full.times[j])
+    for engine in ("auto", "numpy"):
+        only = simulate(law, ref, x0, period, 3.99, engine=engine, timing=timing,
+                        keep="metrics", steady_state_from=start)
+        np.testing.assert_allclose(only.values["max_error_after_2s_m"], e[j], rtol=1e-12)
+        np.testing.assert_allclose(only.values["rms_error_m"], np.sqrt(np.mean(e**2)),
+                                   rtol=1e-12)
+        np.testing.assert_allclose(only.values["final_error_m"], e[-1], rtol=1e-12)

@@ -47,6 +47,20 @@ def test_exact_step_matches_dop853(x, a, wt, tau):
     assert np.max(np.abs(exact - ref)) <= 1e-12 * scale
 
 
+@pytest.mark.parametrize("phi", [0.2, 0.35, 0.45, 0.499, -0.3, -0.49])
+def test_series_branch_matches_dop853(phi):
+    """Inside the series branch (|phi| < 0.5, where the Hypothesis draws above rarely land
+    with |u2| tau up to 50) against DOP853 itself, with the acceleration's bend (0.5 a tau^2
+    g(phi)) large: a g series short of a term shows here (about 1e-10 relative near
+    |phi| = 0.5), not only as a jump at the switch."""
+    tau = 0.5
+    x, u = (3.0, -1.0, 12.0, 0.4), (20.0, 2 * phi / tau)
+    exact = np.array(STEP(x, u, tau))
+    ref = dop853(np.array(x), u, tau)
+    scale = 1.0 + np.max(np.abs(ref[:2])) + abs(x[2]) * tau + abs(u[0]) * tau**2
+    assert np.max(np.abs(exact - ref)) <= 1e-12 * scale
+
+
 def test_series_branch_is_continuous_at_switch():
     """sinc/g series and closed forms agree on both sides of |phi| = 0.5."""
     x = (1.0, -2.0, 3.0, 0.7)

@@ -81,11 +81,23 @@ def _lost_late_trace(n, period, seed):
     return times, comp, lost_s, lost_a
 
 
+@pytest.fixture(params=["c", "python"])
+def scheduler(request, monkeypatch):
+    """Each scheduler against the oracles: the C one (every run's where a compiler works)
+    and its Python twin (without one), each checked on its own, not only against the other."""
+    import sdtrack.run.timing as timing_module
+
+    if request.param == "python":
+        monkeypatch.setitem(timing_module._SCHEDULE_BY, "c", None)  # as with no compiler
+    return request.param
+
+
 @pytest.mark.parametrize("trace", [_fault_trace, _lost_late_trace], ids=["faults", "lost-late"])
 @pytest.mark.parametrize("policy", ["skip", "hold", "abort"])
-def test_loop_matches_an_independent_event_simulation(policy, trace):
+def test_loop_matches_an_independent_event_simulation(policy, trace, scheduler):
     """Jitter, latency, overruns, lost samples and actuator messages: the grid states and
-    the states at the sample instants agree with DOP853 over every event interval."""
+    the states at the sample instants agree with DOP853 over every event interval, with
+    either scheduler."""
     n, period = 40, 0.01
     ref = Sinusoid(amplitude=(2.0, 0.0), frequency=(1.0, 0.0), velocity=(0.0, 1.0))
     x0 = ref.initial_state((0.3, -0.2))
@@ -244,7 +256,7 @@ def _table(comp, policy, period=1.0):
     return Timing(trace=tr, overrun_policy=policy).table(period, n, 1)[0]
 
 
-def test_overrun_policies():
+def test_overrun_policies(scheduler):
     """Step 1 computes for 1.5 T (T = 1): abort discards it at the next release; skip
     applies it when done (0.5 into step 2, whose release it skipped); hold writes it at the
     first release after it (step 3, which runs)."""
