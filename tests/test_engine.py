@@ -283,7 +283,7 @@ def test_car_in_16_bit_fixed_point():
 def test_reference_engine_gives_the_kernel_bits_in_float(rng):
     """The numpy reference engine calls the C library's sin, cos and atan2 as the C engine
     does (numpy's own may be SIMD versions differing in the last ulp): the C engine's bits,
-    on a batch of 200 (lanes of 8)."""
+    on a batch of 200."""
     x0 = REF.initial_state(rng.uniform(-10, 10, (200, 2)))
     for law in (EstimatorPredictor(), CTHold()):
         a = simulate(law, REF, x0, 0.03, 1.5, engine="c")

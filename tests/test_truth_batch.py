@@ -29,7 +29,7 @@ from sdtrack.run.timing import Timing
 REF = Sinusoid.paper()
 T = 0.03
 B = 9
-"""Loops of a batch: a block of 8 lanes and a loop alone on the C engine."""
+"""Loops of a batch: with engine="c-vector", a block of 8 lanes and a partly filled one."""
 RNG = np.random.default_rng(21)
 LAGS = RNG.uniform(0.007, 0.013, B)
 BIAS = RNG.uniform(-0.4, 0.4, B)

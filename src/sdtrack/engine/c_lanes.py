@@ -1,13 +1,14 @@
 """The C engine's float64 loop in *lane form*: the text :mod:`sdtrack.engine.c_kernel` compiles.
 
-The loops of a batch are taken :data:`LANES` at a time, every traced instruction is one short
-``#pragma omp simd`` loop over the lanes (``v12[l] = v10[l] * v11[l]``), and the compiler turns
-the arithmetic into SIMD instructions. Every operation is IEEE arithmetic in the program's
-order (``-ffp-contract=off``, no fast-math). For ``engine="c"`` ``sin``, ``cos`` and
-``atan2`` are calls of the C library's scalar functions, as in the reference engine: the
-states are its bits. For ``engine="c-vector"`` (:data:`VECTOR_DEFINES`) they are
-glibc's vector variants (libmvec): about twice the throughput on large batches, accurate to
-4 ulp instead of libm's < 1, so the states differ from the other engines' in the last bits.
+Every traced instruction is one short ``#pragma omp simd`` loop over the lanes of a block
+(``v12[l] = v10[l] * v11[l]``), and every operation is IEEE arithmetic in the program's order
+(``-ffp-contract=off``, no fast-math). For ``engine="c"`` ``sin``, ``cos`` and ``atan2`` are
+calls of the C library's scalar functions, as in the reference engine: the states are its
+bits, and a block is one loop (:data:`C_LANES`). For ``engine="c-vector"``
+(:data:`VECTOR_DEFINES`) they are glibc's vector variants (libmvec), the loops of a batch
+are taken :data:`LANES` at a time and the compiler turns the arithmetic into SIMD
+instructions: about twice the throughput on large batches, accurate to 4 ulp instead of
+libm's < 1, so the states differ from the other engines' in the last bits.
 The loop around the law and the hold is the real C file ``engine/c/loop.c``, the C twin of
 the one loop of :mod:`sdtrack.engine.codegen` (sampler, noise, law, saturation, hold,
 metrics, timing faults), written once for float64 and fixed point (:mod:`sdtrack.engine.c_fixed`):
@@ -32,23 +33,26 @@ FLAGS = ("-std=c99", "-O2", "-march=native", "-fopenmp-simd", "-fno-math-errno",
 in a third of the time."""
 LARGE_SOURCE = 75_000
 """Characters of kernel source beyond which GCC compiles a kernel with :data:`GCC_LARGE`.
-The nominal loops of the shipped laws are 25-50 kB (both block widths); a lagged truth's
-semi-analytic hold (16 Gauss-Legendre nodes, each its own exponential) makes 250-520 kB, the
-car's general SD law 300 kB."""
-ONE_WIDTH_FROM = 150_000
-"""Characters of a two-width kernel's source beyond which (with the scalar C library) it is
-written for one-lane blocks only: the same bits (the lanes are independent, the functions
-scalar). Such a loop's lane arrays outgrow the L1 cache (a lagged truth's hold is 1375
-instructions, 88 kB of 8-lane arrays), and one loop at a time was both faster to compile
-and faster to run: the paper's law on a 10 ms lag truth compiled in 2.0 s against 7.4 s,
-and 1000 loops ran in 0.26 s against 0.34 s (one measurement each, a 2-core Zen 1
-machine)."""
+The nominal loops of the shipped laws are 12-25 kB in one-lane form (25-50 kB in 8 lanes);
+a lagged truth's semi-analytic hold (16 Gauss-Legendre nodes, each its own exponential)
+makes 130-260 kB, the car's general SD law about 150 kB."""
+C_LANES = 1
+"""Loops per block of ``engine="c"`` (scalar C library): one. With scalar ``sin``, ``cos``
+and ``atan2`` calls between them, 8-lane blocks vectorized little of the arithmetic, and
+their lane arrays (a value's 8 lanes per instruction) cost cache and compile time: on a
+2-core Zen 1 machine, 1 and 8 lanes gave the same bits, and one lane compiled the paper's
+SD and CT+Hold loops in 0.57 s and 0.49 s against 1.54 s and 1.22 s, ran 2000 loops as fast
+(SD, 2.86e6 against 2.83e6 trajectory-steps/s) or faster (CT+Hold, 7.2e6 against 4.2e6), and
+a 10 ms lag truth's loop (1375 instructions in its hold) compiled in 1.5 s against 13.1 s
+and ran 1000 loops in 0.20 s against 0.39 s (one measurement each)."""
+
+
 GCC_LARGE = ("--param=sccvn-max-alias-queries-per-access=50",)
 """For a large kernel under GCC: value numbering asks at most 50 alias queries per memory
 access (GCC's default is 1000). Its alias walk over the kernel's thousands of small lane
-arrays (each distinct, so the answers are easy and the code the same) is most of ``-O2``'s
-time there: the paper's law on a 10 ms lag truth compiled in 8.5 s against 24 s on a
-2-core machine, the same bits, and its loop ran as fast (one measurement, B = 1000)."""
+arrays (each distinct, so the answers are easy and the code the same) was most of ``-O2``'s
+time on 8-lane kernels: the paper's law on a 10 ms lag truth compiled in 8.5 s against 24 s
+on a 2-core machine, the same bits, and its loop ran as fast (one measurement, B = 1000)."""
 
 
 def flags_for(source: str) -> tuple[str, ...]:
@@ -185,23 +189,16 @@ def _hold_read(lp: LoopProgram):
 
 
 def kernel_source(lp: LoopProgram, vector: bool = False) -> str:
-    """The C text of ``lp``'s loop (float programs only): the law and the hold in lane form
-    for each block width, each followed by the one loop of ``engine/c/loop.c``, and
-    ``engine/c/loop_export.c``. A batch runs in blocks of :data:`LANES` loops; with the
-    scalar C library (not ``vector``) its last ``B mod LANES`` loops run one at a time (the
-    same bits: lanes are independent and the functions scalar), so that a small batch does
-    not pay for 8 lanes; a large kernel (:data:`ONE_WIDTH_FROM`) runs every loop one at a
-    time."""
+    """The C text of ``lp``'s loop (float programs only): the law and the hold in lane form,
+    followed by the one loop of ``engine/c/loop.c``, and ``engine/c/loop_export.c``. A batch
+    runs one loop at a time (:data:`C_LANES`) with the scalar C library, in blocks of
+    :data:`LANES` loops with libmvec (``vector``; the last block partly filled)."""
     if lp.fixed:
         raise TraceError("the C engine runs float64 programs")
     if lp.hold is None:
         raise TraceError("the plant's hold step cannot be traced: write its vector_field(xp) "
                          "against xp to compile it")
-    units = {w: [*unit_begin(w), *_unit_lines(lp, w), *unit_end()]
-             for w in ((LANES,) if vector else (LANES, 1))}
-    if not vector and sum(len(line) + 1 for u in units.values() for line in u) > ONE_WIDTH_FROM:
-        units = {1: units[1]}
-    widths = tuple(units)
+    widths = (LANES,) if vector else (C_LANES,)
     lines = [
         f"/* Generated by sdtrack {__version__}: the C engine's loop. Do not edit. */",
         "#include <math.h>",
@@ -214,7 +211,7 @@ def kernel_source(lp: LoopProgram, vector: bool = False) -> str:
         *loop_defines(lp, "double", "double"),
     ]
     for width in widths:
-        lines += units[width]
+        lines += [*unit_begin(width), *_unit_lines(lp, width), *unit_end()]
     lines += export_lines(widths)
     return "\n".join(lines) + "\n"
 
