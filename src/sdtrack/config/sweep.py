@@ -416,7 +416,8 @@ class SweepSpec(_Model):
     chunk_size: Annotated[int, BeforeValidator(integer_input), Field(ge=1, le=10**6)] = 10_000
     engine: Literal["auto", "numpy", "c", "c-vector"] = "auto"
     """The engine every chunk runs on (:func:`sdtrack.run.simulate.simulate`): ``auto`` gives
-    every engine's bits; ``c-vector`` about twice the throughput, within 1e-12 relative."""
+    every engine's bits; ``c-vector`` more throughput (1.2-1.3x here, README), within 1e-12
+    relative."""
     base: Annotated[Case, BeforeValidator(_legacy_base)] = Case.model_validate(
         _legacy_base({}))
     """The case every one starts from (:class:`sdtrack.config.case.Case`; the short names

@@ -5,12 +5,12 @@ law's ``init`` and ``step``, the plant's hold) are written as C and compiled onc
 kernel cache (:mod:`sdtrack.engine.c_build`):
 
 float64
-    :mod:`sdtrack.engine.c_lanes`: the loops of a batch :data:`~sdtrack.engine.c_lanes.LANES`
-    at a time, the arithmetic vectorized, IEEE arithmetic in the program's order
-    (``-ffp-contract=off``, no fast-math). ``engine="c"`` calls the C library's scalar
-    ``sin``, ``cos`` and ``atan2``: the states are the reference engine's bits
+    :mod:`sdtrack.engine.c_lanes`: one loop at a time (``engine="c"``) or
+    :data:`~sdtrack.engine.c_lanes.LANES` at a time (``"c-vector"``), IEEE arithmetic in the
+    program's order (``-ffp-contract=off``, no fast-math). ``engine="c"`` calls the C
+    library's scalar ``sin``, ``cos`` and ``atan2``: the states are the reference engine's bits
     (``tests/test_engine.py``). ``engine="c-vector"`` calls glibc's vector variants
-    (libmvec, <= 4 ulp): about twice the throughput on large batches, the states within
+    (libmvec, <= 4 ulp), 8 loops per block: more throughput on large batches, the states within
     1e-12 relative of the others (tested), not their bits;
 fixed point
     :mod:`sdtrack.engine.c_fixed`: the integer-only law of :mod:`sdtrack.deploy` with the

@@ -7,7 +7,8 @@ calls of the C library's scalar functions, as in the reference engine: the state
 bits, and a block is one loop (:data:`C_LANES`). For ``engine="c-vector"``
 (:data:`VECTOR_DEFINES`) they are glibc's vector variants (libmvec), the loops of a batch
 are taken :data:`LANES` at a time and the compiler turns the arithmetic into SIMD
-instructions: about twice the throughput on large batches, accurate to 4 ulp instead of
+instructions: more throughput on large batches (1.2x ``engine="c"`` on one core of a Zen 1
+machine, ``benchmarks/bench_core.py``), accurate to 4 ulp instead of
 libm's < 1, so the states differ from the other engines' in the last bits.
 The loop around the law and the hold is the real C file ``engine/c/loop.c``, the C twin of
 the one loop of :mod:`sdtrack.engine.codegen` (sampler, noise, law, saturation, hold,
