@@ -128,13 +128,27 @@ REFERENCE = st.one_of(
                            "times": field(st.just([0.0, 1.0, 2.0])),
                            "waypoints": field(st.lists(PAIR, min_size=3, max_size=3))}),
 )
-CONTROLLER = st.fixed_dictionaries({
-    "kind": field(st.sampled_from(["sd", "cthold", "ct"])),
-    "estimator": field(st.sampled_from(["rk4", "RK4"])),  # one kernel: few compilations
-    "delay": field(st.just(1)),
-    "k1": field(st.sampled_from([14.0, 10.0])),  # scalar gains are compiled in: few values
-    "k2": field(st.sampled_from([100.0, 60.0])),
-})
+GAINS = {"k1": field(st.sampled_from([14.0, 10.0])),  # few values: few compilations
+         "k2": field(st.sampled_from([100.0, 60.0]))}
+OPTIONS = {"estimator": field(st.sampled_from(["rk4", "RK4"])),  # one kernel
+           "delay": field(st.just(1))}
+KIND_OPTIONS = {"sd": ("estimator",), "cthold": ("delay",), "ct": ()}
+"""Each law kind's options (the case schema has one options model per kind)."""
+
+
+@st.composite
+def controllers(draw) -> dict:
+    """A ``[controller]`` table: a kind with its own options and gains, each field valid or
+    not (``field``); one time in ten an option of another kind, which must be refused."""
+    kind = draw(st.sampled_from(sorted(KIND_OPTIONS)))
+    names = list(KIND_OPTIONS[kind])
+    if draw(st.integers(0, 9)) == 0:
+        names.append(draw(st.sampled_from(sorted(set(OPTIONS) - set(names)))))
+    return draw(st.fixed_dictionaries({"kind": field(st.just(kind)), **GAINS,
+                                       **{n: OPTIONS[n] for n in names}}))
+
+
+CONTROLLER = controllers()
 PERIOD_STEPS = st.tuples(st.sampled_from([0.03, 0.05]), st.integers(2, 4))
 
 
