@@ -70,6 +70,15 @@ def _paper(**changes):
 
 # -- equivalence over DDS ----------------------------------------------------------------
 
+def _over_dds(sc, request):
+    """``(run, res, dx, du)``: scenario ``sc`` through both nodes over DDS, its simulate()
+    run, and their largest state and input differences."""
+    run = run_demo(sc, PAPER.parent, domain_id=_domain(request), timeout=120)
+    res = digital_run(sc, PAPER.parent).simulate()
+    return (run, res, np.abs(run.result.states - res.states).max(),
+            np.abs(run.result.inputs - res.inputs).max())
+
+
 def _compare(run, res, tol):
     dx = np.abs(run.result.states - res.states).max()
     du = np.abs(run.result.inputs - res.inputs).max()
@@ -128,11 +137,7 @@ def test_predictive_law_over_dds_equals_simulate(request):
     own C stepped by the node: simulate()'s states within 1e-11 m and inputs within 1e-9
     (measured 4.3e-13 m and 2.3e-11: the heading's quaternion round trip, 1e-15 rad, moves
     the Gauss-Newton iterates by a few ulps of inputs in the hundreds)."""
-    sc = load_scenario(ROOT / "examples" / "predictive.toml")
-    run = run_demo(sc, PAPER.parent, domain_id=_domain(request), timeout=120)
-    res = digital_run(sc, PAPER.parent).simulate()
-    dx = np.abs(run.result.states - res.states).max()
-    du = np.abs(run.result.inputs - res.inputs).max()
+    run, _, dx, du = _over_dds(load_scenario(ROOT / "examples" / "predictive.toml"), request)
     assert dx <= 1e-11 and du <= 1e-9, (dx, du)
     assert run.controller_log.counters["steps"] == 133
 
@@ -143,12 +148,9 @@ def test_truth_over_dds_equals_simulate(request):
     own hold, publishes the model's states measured from it, and gives simulate()'s states
     (the truth's six) within 1e-10 (measured 2.2e-12: the truth's RK4 substeps carry the
     heading's quaternion round trip a little further than the exact ZOH step does)."""
-    sc = load_scenario(ROOT / "tests" / "scenarios" / "truth_lag.toml")
-    run = run_demo(sc, PAPER.parent, domain_id=_domain(request), timeout=120)
-    res = digital_run(sc, PAPER.parent).simulate()
+    run, res, dx, du = _over_dds(load_scenario(ROOT / "tests" / "scenarios" / "truth_lag.toml"),
+                                 request)
     assert run.result.states.shape == res.states.shape == (267, 6)
-    dx = np.abs(run.result.states - res.states).max()
-    du = np.abs(run.result.inputs - res.inputs).max()
     assert dx <= 1e-10 and du <= 1e-9, (dx, du)
 
 

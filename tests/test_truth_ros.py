@@ -13,10 +13,9 @@ if os.environ.get("CI") != "true":
     pytest.importorskip("rclpy", reason='the ROS 2 extra is not installed: pip install '
                         '"sdtrack[ros]"')
 
-from test_ros_nodes import PAPER, _domain, _paper
+from test_ros_nodes import PAPER, _over_dds, _paper
 
 from sdtrack.config.scenario import digital_run
-from sdtrack.deploy.ros.demo import run_demo
 
 
 def test_a_biased_delayed_truth_over_dds_equals_simulate(request):
@@ -27,11 +26,8 @@ def test_a_biased_delayed_truth_over_dds_equals_simulate(request):
     by far more (the bias reaches the law)."""
     sc = _paper(**{"truth.gain": {"u1": 0.05}, "truth.dead_time": 0.02,
                    "truth.measurement_bias": {"x4": 0.01}})
-    run = run_demo(sc, PAPER.parent, domain_id=_domain(request), timeout=120)
-    res = digital_run(sc, PAPER.parent).simulate()
+    run, res, dx, du = _over_dds(sc, request)
     assert run.result.states.shape == res.states.shape
-    dx = np.abs(run.result.states - res.states).max()
-    du = np.abs(run.result.inputs - res.inputs).max()
     assert dx <= 1e-10 and du <= 1e-9, (dx, du)
     unbiased = digital_run(_paper(**{"truth.gain": {"u1": 0.05}, "truth.dead_time": 0.02}),
                            PAPER.parent).simulate()
@@ -53,11 +49,8 @@ def test_the_predictive_law_on_a_truth_over_dds_equals_simulate(request):
     data.update(t_end=1.2, steady_state_from=0.6,
                 truth={"bias": {"x4": 0.5}, "drag": {"x3": 1.0}})
     sc = parse_scenario(data, "test scenario")
-    run = run_demo(sc, PAPER.parent, domain_id=_domain(request), timeout=120)
-    res = digital_run(sc, PAPER.parent).simulate()
+    run, res, dx, du = _over_dds(sc, request)
     assert run.result.states.shape == res.states.shape == (41, 4)
-    dx = np.abs(run.result.states - res.states).max()
-    du = np.abs(run.result.inputs - res.inputs).max()
     assert dx <= 1e-11 and du <= 1e-9, (dx, du)
     data.pop("truth")
     nominal = digital_run(parse_scenario(data, "test scenario"), PAPER.parent).simulate()

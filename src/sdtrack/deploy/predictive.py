@@ -404,24 +404,17 @@ PLANT_DEFINES = ['#include "loop.h"', "#define N_X 4", "#define N_U 2", "#define
 def truth_plant(plant: Any, truth: Any, period: float) -> tuple[list[str], list[str],
                                                                 np.ndarray]:
     """SIL's plant for the predictive law on a truth apart from its model: the truth's traced
-    hold step as the scalar ``hold`` (the simulation's, :func:`sdtrack.engine.predictive_run.
-    truth_loop`), the one loop's sizes for it and its hold's parameters (one loop's row)."""
-    from sdtrack.engine.c_predictive import truth_hold, truth_sizes
-    from sdtrack.engine.run import hold_matrix
-    from sdtrack.ir.program import trace_truth_hold
+    hold step as the scalar ``hold`` and the one loop's sizes for it, as the simulation's
+    loop has them (:func:`sdtrack.engine.c_predictive.truth_parts`), and its hold's
+    parameters (one loop's row)."""
+    from sdtrack.engine.c_predictive import truth_parts
     from sdtrack.model.truth import as_truth
 
-    truth = as_truth(plant, truth, period)
-    hold, params = trace_truth_hold(truth)
-    tp = truth.plant
-    lines = truth_hold(hold, params, tp.n_states)
+    hold, sizes, hp = truth_parts(as_truth(plant, truth, period), plant)
     defines = ['#include "loop.h"', "#define N_U 2", "#define N_P 1", "#define REF_T double",
-               "#define PAR_T double",
-               *truth_sizes(tp.n_states, truth.indices(plant), int(tp.speed_index),
-                            tuple(int(i) for i in tp.position_states))]
-    hp = hold_matrix(params)
+               "#define PAR_T double", *sizes]
     hp = (hp[0] if hp.ndim > 1 else hp) if hp.size else np.zeros(1)
-    return lines, defines, np.ascontiguousarray(hp, dtype=float)
+    return hold, defines, np.ascontiguousarray(hp, dtype=float)
 
 
 def sil_loop(claw, folder, sim, law, plant, reference, period, table, input_limits,

@@ -80,24 +80,12 @@ def run_predictive(law: Any, states: np.ndarray, inputs: np.ndarray, refs: list,
 
 def truth_loop(truth: Any, model: Any) -> tuple[Any, np.ndarray]:
     """The predictive loop on ``truth`` (compiled once per truth structure) and the values of
-    its hold's parameters (:func:`sdtrack.engine.run.hold_matrix`): the truth's traced hold
-    step is the loop's plant, the law's samples the model's states of it."""
+    its hold's parameters: the truth's traced hold step is the loop's plant, the law's
+    samples the model's states of it (:func:`sdtrack.engine.c_predictive.truth_parts`)."""
     from sdtrack.engine import c_predictive
-    from sdtrack.engine.run import hold_matrix
-    from sdtrack.errors import ParameterError
-    from sdtrack.ir.program import trace_truth_hold
-    from sdtrack.ir.trace import TraceError
 
-    plant = truth.plant
-    hold, hold_params = trace_truth_hold(truth)
-    try:
-        source = c_predictive.truth_kernel_source(
-            hold, hold_params, plant.n_states, truth.indices(model), int(plant.speed_index),
-            tuple(int(i) for i in plant.position_states))
-    except TraceError as exc:
-        raise ParameterError(f"truth: the predictive law's compiled loop cannot integrate "
-                             f"it: {exc}") from None
-    return c_predictive.truth_kernel(source), hold_matrix(hold_params)
+    hold, sizes, hold_params = c_predictive.truth_parts(truth, model)
+    return c_predictive.truth_kernel(c_predictive.truth_kernel_source(hold, sizes)), hold_params
 
 
 def c_required() -> str | None:

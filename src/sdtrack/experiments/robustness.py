@@ -158,11 +158,8 @@ def run_cell(controller: Any, mismatch: Mismatch, period: float = PERIOD,
     res = simulate(controller, ref, x0, period, round(t_end / period) * period, plant=plant,
                    truth=None if lag_model is not None else truth, keep="metrics",
                    steady_state_from=start)
-    err = float(res.metrics()["max_error_after_2s_m"])
-    status = _status(err, bool(np.any(res.diverged)))
-    return {"kind": mismatch.kind, "value": mismatch.value, "unit": mismatch.unit,
-            "period_s": period, "t_end_s": t_end, "window_from_s": start,
-            "max_error_m": err if status == "ok" else None, "status": status}
+    return _row(mismatch, period, float(res.metrics()["max_error_after_2s_m"]),
+                bool(np.any(res.diverged)))
 
 
 GROUPS = (("nominal", "acceleration bias", "turn-rate bias"), ("speed drag",),
@@ -185,9 +182,15 @@ def group_truth(mismatches: tuple[Mismatch, ...]) -> Any:
         for state, kind in (("x3", "acceleration bias"), ("x4", "turn-rate bias"))})
 
 
-def _status(err: float, diverged: bool) -> str:
-    return ("diverged" if diverged or not np.isfinite(err)
-            else "unstable" if err > LOST_M else "ok")
+def _row(mismatch: Mismatch, period: float, err: float, diverged: bool) -> dict:
+    """A cell of the table: the mismatch, the run's horizon and window, its steady-state
+    error and status (``ok``, ``unstable`` beyond :data:`LOST_M`, ``diverged``)."""
+    t_end, start = mismatch.horizon
+    status = ("diverged" if diverged or not np.isfinite(err)
+              else "unstable" if err > LOST_M else "ok")
+    return {"kind": mismatch.kind, "value": mismatch.value, "unit": mismatch.unit,
+            "period_s": period, "t_end_s": t_end, "window_from_s": start,
+            "max_error_m": err if status == "ok" else None, "status": status}
 
 
 def run_group(controller: Any, mismatches: tuple[Mismatch, ...],
@@ -200,13 +203,8 @@ def run_group(controller: Any, mismatches: tuple[Mismatch, ...],
     res = simulate(controller, ref, x0, period, round(t_end / period) * period,
                    truth=group_truth(mismatches), keep="metrics", steady_state_from=start)
     errs = np.asarray(res.metrics()["max_error_after_2s_m"], dtype=float)
-    rows = []
-    for m, err, diverged in zip(mismatches, errs, np.asarray(res.diverged), strict=True):
-        status = _status(float(err), bool(diverged))
-        rows.append({"kind": m.kind, "value": m.value, "unit": m.unit, "period_s": period,
-                     "t_end_s": t_end, "window_from_s": start,
-                     "max_error_m": float(err) if status == "ok" else None, "status": status})
-    return rows
+    return [_row(m, period, float(err), bool(diverged))
+            for m, err, diverged in zip(mismatches, errs, np.asarray(res.diverged), strict=True)]
 
 
 @functools.lru_cache(maxsize=2)

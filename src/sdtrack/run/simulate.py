@@ -328,11 +328,7 @@ def simulate(
                              "lost_samples='stale': the stale sample is integrated again and "
                              "the loop degrades (it diverges at 20 % loss on a straight line); "
                              "give the law lost_samples='predict' (it integrates its estimate)")
-    truth = as_truth(plant, truth, period, batch)
-    loop_plant = plant if truth is None else truth.plant  # what the loop integrates
-    if truth is not None:
-        x0 = truth.initial_state(plant, x0)
-        truth.check_horizon(n_steps * period)  # a dead time shorter than t_end
+    truth, loop_plant, x0 = _truth_setup(plant, truth, period, batch, x0, n_steps)
     n_x = loop_plant.n_states
     check_run_size(int(np.prod(batch)), n_steps, n_x, plant.n_inputs,
                    what="simulate()", keep_trajectories=not metrics_only,
@@ -399,6 +395,19 @@ def simulate(
     return res
 
 
+def _truth_setup(plant: Any, truth: Any, period: float, batch: tuple[int, ...], x0: Any,
+                 n_steps: int) -> tuple[Any, Any, Any]:
+    """``(truth, loop_plant, x0)``: the truth checked and made ready for the period
+    (:func:`~sdtrack.model.truth.as_truth`; None without one), the plant the loop
+    integrates, and the initial state in its states (a truth's own from their initial
+    values); a dead time at or beyond the horizon is refused."""
+    truth = as_truth(plant, truth, period, batch)
+    if truth is None:
+        return None, plant, x0
+    truth.check_horizon(n_steps * period)
+    return truth, truth.plant, truth.initial_state(plant, x0)
+
+
 def _check_features(controller: Any, timing: Any, arithmetic: Any, keep: Any,
                     truth: Any = None) -> None:
     """The features a run asks for, against the law registry (one refusal each)."""
@@ -453,11 +462,7 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
     batch, x0 = _batch_setup(plant, controller, refs, x0)
     controller.check_run(n_steps, x0)
     _check_speed_floor(controller, refs, n_steps * period)
-    truth = as_truth(plant, truth, period, batch)
-    loop_plant = plant if truth is None else truth.plant  # what the loop integrates
-    if truth is not None:
-        x0 = truth.initial_state(plant, x0)
-        truth.check_horizon(n_steps * period)
+    truth, loop_plant, x0 = _truth_setup(plant, truth, period, batch, x0, n_steps)
     n_x = loop_plant.n_states
     check_run_size(int(np.prod(batch)), n_steps, n_x, plant.n_inputs,
                    what="simulate()", keep_trajectories=True,
@@ -610,9 +615,7 @@ def record_ranges(
     n_loops = int(np.prod(batch))
     if truth is not None:
         _check_features(controller, None, None, "trajectories", truth)
-        truth = as_truth(plant, truth, period, batch)
-        x0 = truth.initial_state(plant, x0)
-        truth.check_horizon(n_steps * period)
+    truth, _, x0 = _truth_setup(plant, truth, period, batch, x0, n_steps)
     n_x = x0.shape[-1]
     states = np.empty((n_loops, n_steps + 1, n_x))
     states[:, 0] = x0.reshape(n_loops, n_x)
