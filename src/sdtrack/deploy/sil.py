@@ -275,7 +275,6 @@ def sil_kernel_source(hold: list[str], defines: list[str], ti_columns: tuple[int
     column of each timestamp and, in fixed point, each output's LSB) and
     ``sdtrack_kernel``."""
     from sdtrack import __version__
-    from sdtrack.engine.c_fixed import LANE_HOLD
     from sdtrack.engine.c_lanes import export_lines, unit_begin, unit_end
 
     cols = ", ".join(str(c) for c in ti_columns)
@@ -286,7 +285,7 @@ def sil_kernel_source(hold: list[str], defines: list[str], ti_columns: tuple[int
              '#include "sdtrack_law.h"', "", *hold, "", *defines, *unit_begin(1),
              *([f"#define SIL_TI_COLUMNS {{{cols}}}"] if cols else []),
              *([f"static const double sil_lsb[N_U] = {{{values}}};"] if lsb else []),
-             '#include "sil_law.c"', "", *LANE_HOLD, *unit_end(), *export_lines((1,))]
+             '#include "sil_law.c"', '#include "lane_hold.c"', *unit_end(), *export_lines((1,))]
     return "\n".join(lines) + "\n"
 
 

@@ -217,8 +217,9 @@ def kernel_source(lp: LoopProgram, vector: bool = False) -> str:
     return "\n".join(lines) + "\n"
 
 
-LOOP_FILES = ("loop.h", "loop.c", "loop_export.c")
-"""The packaged C files of the one loop (``engine/c``), included by every kernel."""
+LOOP_FILES = ("loop.h", "loop.c", "loop_export.c", "lane_hold.c", "fixed_law.c")
+"""The packaged C files of the one loop (``engine/c``), included by the kernels: the loop
+itself, the scalar hold over lanes and the fixed-point law."""
 
 
 def loop_defines(lp: LoopProgram, ref_t: str, par_t: str) -> list[str]:
