@@ -205,7 +205,8 @@ def test_numpy_integers_and_bools_are_integers_and_bools():
     sc = parse_scenario({**BASE, "controller": {"kind": "predictive", "horizon": np.int64(5)}},
                         "s")
     assert sc.controller.horizon == 5
-    assert parse_scenario({**BASE, "timing": {"seed": np.int64(3)}}, "s").timing.seed == 3
+    assert parse_scenario({**BASE, "timing": {"seed": np.int64(3), "jitter_fraction": 0.1}},
+                          "s").timing.seed == 3
     assert parse_scenario({**BASE, "controller": {"timestamps": np.bool_(True)}},
                           "s").controller.timestamps is True
     assert parse_sweep({"t_end": 3.99, "base": {"noise_std": np.zeros(4)}},

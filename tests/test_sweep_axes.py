@@ -155,6 +155,7 @@ def _timing(cfg: dict[str, Any], period: float, loop_ids: Any) -> Timing | None:
 
     over = (cfg["overrun_periods"] * period if cfg.get("overrun_periods") is not None
             else cfg.get("overrun_time"))
+    over = over if cfg.get("overrun_probability", 0.0) > 0 else None  # (acts on overruns)
     return Timing(jitter=seconds("jitter", "jitter_fraction"),
                   latency=seconds("latency", "latency_fraction"),
                   overrun_probability=cfg.get("overrun_probability", 0.0), overrun_time=over,
@@ -224,8 +225,13 @@ def _assert_case(store: Path, row: pd.Series) -> None:
     assert (row["initial_error_x"], row["initial_error_y"]) == tuple(err0)
     for gain in ("k1", "k2"):
         assert row[f"{gain}_value"] == drawn.get(gain, [_param(row, base, gain)])[0]
-    std = drawn.get("noise_std", [np.ravel(_param(row, base, "noise_std"))[0]])[0]
-    assert row["noise_std_value"] == std
+    stds = np.broadcast_to(np.asarray(drawn["noise_std"][0] if "noise_std" in drawn
+                                      else _param(row, base, "noise_std"), dtype=float), (4,))
+    if np.all(stds == stds[0]):  # one for every state
+        assert row["noise_std_value"] == stds[0]
+    else:  # one per state, each in its column
+        assert np.isnan(row["noise_std_value"])
+        assert [row[f"noise_std_value.x{j + 1}"] for j in range(4)] == list(stds)
     res = _direct(store, row)
     for k, v in res.values.items():
         assert row[k] == float(v[0]) or (np.isnan(row[k]) and np.isnan(v[0])), \

@@ -9,7 +9,6 @@ from sdtrack.cli.main import app
 from sdtrack.config.scenario import load_scenario, parse_scenario, run_scenario
 from sdtrack.errors import ConfigError, ParameterError
 from sdtrack.experiments.sweep import parse_sweep
-from sdtrack.experiments.sweep.execute import check_sweep
 from sdtrack.laws import EstimatorPredictor
 from sdtrack.laws.flat import FlatEstimatorPredictor
 from sdtrack.model.plants import CurvatureUnicycle
@@ -199,7 +198,6 @@ def test_sweep_timing_axes_are_checked_with_every_period(tmp_path):
     with pytest.raises(ConfigError, match=r"controller: Input should be 'sd', 'sd_ts', "
                                           r"'cthold', 'predictive' or 'sd_steer'"):
         parse_sweep({**SWEEP, "grid": {"controller": ["sd_timestamps"]}})
-    spec = parse_sweep({**SWEEP, "base": {"timing": {"trace": str(tmp_path / "none.csv")}}})
     with pytest.raises(ConfigError, match="cannot read the timing trace"):
-        check_sweep(spec, tmp_path / "store")
+        parse_sweep({**SWEEP, "base": {"timing": {"trace": str(tmp_path / "none.csv")}}})
     assert not (tmp_path / "store").exists()

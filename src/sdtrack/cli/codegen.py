@@ -27,6 +27,35 @@ def _digital(scenario: Path):
     return digital_run(load_scenario(scenario), scenario.parent)
 
 
+def _noiseless(run, command: str) -> None:
+    """Refuse a scenario with measurement noise: ``command`` runs the deliverable on
+    noiseless samples (its API has no noise input), so the noise would be dropped."""
+    if run.noise is not None:
+        raise ParameterError(f"noise_std: sdtrack {command} runs the generated C on the "
+                             "plant's noiseless samples, so the scenario's measurement noise "
+                             f"would be dropped; set noise_std = 0 for {command} (simulate "
+                             "runs the law with noise)")
+
+
+def _limits_note(run) -> str:
+    """The README's word on a scenario's ``[limits]`` that the generated law does not apply
+    (the saturating actuator's, as in the simulation; the predictive and steering laws plan
+    within them), or ''."""
+    import math
+
+    from sdtrack.laws.predictive import PredictiveSD
+    from sdtrack.laws.steering import SteeringSD
+
+    if (run.input_limits is None or isinstance(run.controller, PredictiveSD | SteeringSD)
+            or not any(math.isfinite(v) for v in run.input_limits)):
+        return ""
+    names = run.plant.input_names
+    shown = ", ".join(f"|{n}| <= {v:g}" for n, v in zip(names, run.input_limits, strict=True))
+    return ("## Actuator limits\n\n"
+            f"The scenario's [limits] ({shown}) are the actuator's, as in the simulation: "
+            "sdtrack_step does not saturate its outputs, so the actuator or its driver must.")
+
+
 def _check_empty(out: Path, force: bool) -> None:
     from sdtrack.validation import check_output_dir
 
@@ -64,6 +93,11 @@ def codegen(
             claw = generate(run.controller, run.plant, run.period, run.arithmetic,
                             float32=float32, title=run.name,
                             reference=run.reference if with_reference else None)
+            limits_note = _limits_note(run)
+            if limits_note:
+                from dataclasses import replace
+
+                claw = replace(claw, readme=f"{claw.readme.rstrip()}\n\n{limits_note}\n")
             step("generated the C")
             with staged_output(out) as stage:
                 claw.write(stage)
@@ -72,6 +106,8 @@ def codegen(
         _fail(err)
     for w in run.warnings:
         _note(w)
+    if limits_note:
+        _note(limits_note.splitlines()[-1])
     kind = "integer-only fixed point" if claw.fixed else claw.real
     _say(f"Wrote sdtrack_law.h, sdtrack_law.c and README.md ({kind}) to {out}")
 
@@ -95,6 +131,7 @@ def sil(
         with _progress(3, f"sil {scenario.name}") as step:
             run = _digital(scenario)
             require(run.controller, "sil")
+            _noiseless(run, "sil")
             find_cc()
             if float32 and run.arithmetic is not None:
                 raise ParameterError("--float32 applies to floating-point scenarios; this one "
@@ -145,6 +182,7 @@ def pil(
         with _progress(3, f"pil {scenario.name}") as step:
             run = _digital(scenario)
             require(run.controller, "pil")  # the law's refusal before the toolchain's
+            _noiseless(run, "pil")
             cross_tools()
             step(f"scenario {run.name}")
             res = run_pil(run.controller, run.reference, run.x0, run.period, run.t_end,

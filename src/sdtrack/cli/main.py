@@ -435,10 +435,12 @@ def wordlength(
 @app.command()
 def autoscale(
     scenario: Annotated[Path, typer.Argument(help="Scenario TOML file (digital law).")],
-    word: Annotated[int, typer.Option(help="Word length of every signal [bits] (2-32).",
-                                      parser=_number("--word", "bits", integer=True))] = 16,
-    margin: Annotated[float, typer.Option(help="Head-room factor (>= 1).",
-                                          parser=_number("--margin", "a factor"))] = 2.0,
+    word: Annotated[int | None, typer.Option(
+        help="Word length of every signal [bits] (2-32; default: the scenario's word_length, "
+             "else 16).", parser=_number("--word", "bits", integer=True))] = None,
+    margin: Annotated[float | None, typer.Option(
+        help="Head-room factor (>= 1; default: the scenario's margin, 2 unless it says).",
+        parser=_number("--margin", "a factor"))] = None,
     out: Annotated[Path, typer.Option("--out", "-o", help="Type table TOML to write.",
                                       parser=_out_path)]
     = Path("types.toml"),
@@ -448,24 +450,36 @@ def autoscale(
     from sdtrack.errors import ConfigError
     from sdtrack.fixed.fixedtypes import MAX_WORD, MIN_WORD
     from sdtrack.fixed.formats import autoscale as make_table
+    from sdtrack.fixed.formats import check_margin
     from sdtrack.run.simulate import record_ranges
-    from sdtrack.validation import check_output_file
+    from sdtrack.validation import check_output_file, horizon_steps
 
     try:
-        _check_range("--word", word, "bits", MIN_WORD, MAX_WORD, lo_open=False,
-                     what="an integer")
-        _check_range("--margin", margin, "a head-room factor", 1.0, lo_open=False)
+        if word is not None:
+            _check_range("--word", word, "bits", MIN_WORD, MAX_WORD, lo_open=False,
+                         what="an integer")
+        if margin is not None:
+            _check_range("--margin", margin, "a head-room factor", 1.0, lo_open=False)
         sc = load_scenario(scenario)
+        word = word if word is not None else (sc.word_length or 16)
+        margin = margin if margin is not None else sc.margin
+        try:
+            check_margin(margin, word)
+        except ParameterError as err:
+            raise ParameterError(f"--margin: {err}") from None
         check_output_file(out)
         c = sc.controller
         if c.kind == "ct":
             raise ConfigError(f"{scenario}: autoscale needs a digital law (sd or cthold)")
         with _progress(2, f"recording the ranges of {sc.name} (float64 run)") as step:
             plant, ref, _ = check_scenario(sc, scenario.parent)
+            noise = sc.measurement_noise(plant, horizon_steps(sc.t_end, sc.period), sc.seed,
+                                         [0])  # the run digital_run autoscales from
             ranges = record_ranges(sc.build_law(plant), ref, sc.initial_states(plant, ref),
                                    sc.period, sc.t_end, plant=plant,
                                    timing=scenario_timing(sc, scenario.parent),
-                                   truth=sc.build_truth(plant))
+                                   truth=sc.build_truth(plant), input_limits=sc.input_limits(),
+                                   measurement_noise=None if noise is None else noise[0])
             step(f"writing the {word}-bit table")
             table = make_table(ranges, word, margin)
             table.save(out)

@@ -314,11 +314,11 @@ class PredictiveOptions(_Gains):
     def build(self, plant: Any, limits: LimitsConfig | None, k1: Any = None,
               k2: Any = None) -> Any:
         from sdtrack.laws.predictive import PredictiveSD
-        from sdtrack.model.plants.capabilities import capabilities
+        from sdtrack.laws.registry import require_plant
 
+        require_plant(PredictiveSD, plant, label="PredictiveSD")  # before its gains
         lim = limits or LimitsConfig()
-        if "unicycle_states" in capabilities(plant):
-            k1, k2 = self.pair(k1, k2)
+        k1, k2 = self.pair(k1, k2)
         return PredictiveSD(self.horizon, points=self.points, iterations=self.iterations,
                             limits=(lim.u1, lim.u2), v_min=lim.v_min, k1=k1, k2=k2,
                             qp_passes=self.qp_passes, lost_samples=self.lost_samples or "stale")
@@ -504,6 +504,9 @@ class Case(Model):
             message = refusal(c.law_name, feature) if asked else None
             if message is not None:
                 raise ValueError(message)
+        if self.initial_state is not None and tuple(self.initial_error) != (0.0, 0.0):
+            raise ValueError("initial_error with initial_state: initial_state fixes x(0), so "
+                             "the initial error would be ignored; give one of them")
         if (self.limits is not None and self.limits.v_min is not None
                 and c.kind not in ("predictive", "sd_steer")):
             raise ValueError("limits.v_min is kept by kind = 'predictive' or 'sd_steer' only "
@@ -515,6 +518,10 @@ class Case(Model):
             if (self.word_length is None) == (self.type_table is None):
                 raise ValueError("arithmetic = 'fixed' needs exactly one of word_length "
                                  "(autoscaled table) or type_table (a TOML file)")
+            if self.word_length is not None:
+                from sdtrack.fixed.formats import check_margin
+
+                check_margin(self.margin, self.word_length)
         if c.kind == "sd":
             if c.nodes is not None and self.plant == "unicycle":
                 raise ValueError("controller.nodes applies to the sd law of the general method "

@@ -68,6 +68,9 @@ class Scenario(Case):
     def _over_the_horizon(self) -> Scenario:
         from sdtrack.validation import horizon_steps
 
+        unused = None if self.timing is None else self.timing.unused_option()
+        if unused:
+            raise ValueError(unused)
         if self.arithmetic != "fixed":
             given = [k for k in FIXED_POINT_OPTIONS
                      if getattr(self, k) != Case.model_fields[k].default]
@@ -225,7 +228,8 @@ def digital_run(sc: Scenario, base_dir: str | Path = ".") -> DigitalRun:
         warnings: list[str] = []
         if sc.arithmetic == "fixed":
             ranges = record_ranges(ctrl, ref, x0, sc.period, sc.t_end, plant=plant,
-                                   timing=timing, truth=truth)
+                                   timing=timing, truth=truth, input_limits=sc.input_limits(),
+                                   measurement_noise=None if noise is None else noise[0])
             if table is None:
                 table = autoscale(ranges, sc.word_length, sc.margin)
             else:

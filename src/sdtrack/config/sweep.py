@@ -234,7 +234,8 @@ def _legacy_base(data: Any) -> Any:
             raise ValueError("give input_limit or limits.u1 and limits.u2, not both")
         case["limits"] = {**(case.get("limits") or {}), "u1": pair[0], "u2": pair[1]}
     for k, v in SWEEP_DEFAULTS.items():
-        case.setdefault(k, v)
+        if not (k == "initial_error" and case.get("initial_state") is not None):
+            case.setdefault(k, v)  # (initial_state fixes x(0): no initial error beside it)
     if case.get("word_length") is None and case.get("type_table") is None:
         case["word_length"] = 16
     return case
@@ -489,11 +490,30 @@ class SweepSpec(_Model):
     def model_post_init(self, __context: Any) -> None:
         # an axis must reach the simulation: a random axis replaces the grid's values of the
         # same name, and a law's or the fixed point's own axis does nothing without them
-        both = [a for a in RANDOM_AXES if a in self.grid and getattr(self.random, a)]
+        paths = {ALIASES.get(a, a) for a in self.grid}  # k1 and controller.k1 are one axis
+        both = [a for a in RANDOM_AXES if ALIASES.get(a, a) in paths and getattr(self.random, a)]
         both += [a for a in self.random.truth if a in self.grid]
         if both:
             raise ValueError(f"{both} are both grid and random axes: the random draws would "
                              "replace the grid's values; keep one of each")
+        kinds_axis = self.grid.get("controller", ())
+        if ("sd" in kinds_axis and "sd_ts" not in kinds_axis
+                and self.base.controller.kind == "sd" and self.base.controller.timestamps):
+            raise ValueError("base controller.timestamps = true with 'sd' on the controller "
+                             "axis: the axis names the SD law without timestamps 'sd' and "
+                             "with them 'sd_ts', so its 'sd' cases would drop the timestamps; "
+                             "write 'sd_ts' on the axis for the law with timestamps")
+        self._check_timing_combinations()
+        traces = [self.base.timing.trace] if self.base.timing is not None else []
+        traces += list(self.grid.get("timing.trace", ()))
+        for trace in (t for t in traces if isinstance(t, str)):  # readable before any work
+            from sdtrack.run.timing import read_trace
+
+            read_trace(trace)
+        if self.base.initial_state is not None and ("initial_error" in self.grid
+                                                    or self.random.initial_error is not None):
+            raise ValueError("an initial_error axis with base initial_state: initial_state "
+                             "fixes x(0), so the axis would not reach the runs; drop one")
         kinds = {"sd" if k == "sd_ts" else k for k in self.law_names()}
         others = [LAW_OPTIONS[k] for k in kinds - {self.base.controller.kind}
                   if k in LAW_OPTIONS]
@@ -508,8 +528,8 @@ class SweepSpec(_Model):
                     raise ValueError(f"grid axis {axis!r} is used by arithmetic = 'fixed' "
                                      "only, and no case of this sweep has it: every case "
                                      "would be the same")
-            given = [k for k in FIXED_POINT_OPTIONS if k != "word_length"  # 16 by default
-                     and getattr(self.base, k) != Case.model_fields[k].default]
+            given = [k for k in FIXED_POINT_OPTIONS if getattr(self.base, k) not in (
+                (None, 16) if k == "word_length" else (Case.model_fields[k].default,))]
             if given:
                 raise ValueError(f"base {', '.join(given)}: fixed-point options, and no case "
                                  "of this sweep has arithmetic = 'fixed': they would be "
@@ -572,6 +592,13 @@ class SweepSpec(_Model):
         if self.steady_state_from >= self.t_end:
             raise ValueError(f"steady_state_from = {self.steady_state_from} s must lie before "
                              f"t_end = {self.t_end} s")
+        for p in self.periods():  # a case runs a whole number of periods
+            horizon = max(round(self.t_end / p), 1) * p
+            if self.steady_state_from > horizon * (1 + 1e-9):
+                raise ValueError(f"steady_state_from = {self.steady_state_from} s lies after "
+                                 f"the horizon of the cases at period = {p:g} s: t_end = "
+                                 f"{self.t_end:g} s runs {horizon:g} s, a whole number of "
+                                 "periods; choose a smaller steady_state_from")
 
     def _check_truth_axes(self) -> None:
         """The truth axes act on one truth each: ``truth.lag`` (every input) and a
@@ -722,6 +749,40 @@ class SweepSpec(_Model):
             except SdtrackError as err:
                 return str(err)
         return None
+
+    def _check_timing_combinations(self) -> None:
+        """Refuse a timing option that acts in no case
+        (:meth:`~sdtrack.config.timing.TimingConfig.inert_options`): the base's table with
+        each combination of the grid's ``timing.*`` values (an overrun policy axis over a
+        base without overruns gives identical rows; beside an ``overrun_probability`` axis
+        that holds 0 as well as overruns, it acts in the cases with them)."""
+        axes = [a for a in self.grid if a.startswith("timing.")]
+        if self.base.timing is None and not axes:
+            return
+        values = {a: _distinct(self.grid[a]) for a in axes}
+        n = math.prod(len(v) for v in values.values())
+        if n > MAX_JOINT_LAW_POINTS:
+            return  # (each value is still checked against its range)
+        acts: set[str] = set()  # options that act in some case where they are set
+        inert: dict[str, str] = {}
+        for i in range(n):
+            combo = _unravel(values, i)
+            table = (self.base.timing.model_dump(exclude_defaults=True)
+                     if self.base.timing is not None else {})
+            table.update({a.partition(".")[2]: v for a, v in combo.items()})
+            try:
+                cfg = TimingConfig.model_validate(table)
+            except ValidationError:
+                continue  # (refused with the case's own message)
+            here = cfg.inert_options()
+            for k in cfg.model_dump(exclude_defaults=True):
+                if k in here:
+                    inert.setdefault(k, here[k])
+                else:
+                    acts.add(k)
+        for option, why in inert.items():
+            if option not in acts:
+                raise ValueError(f"timing.{option} acts in no case of this sweep: {why}")
 
     def _check_law_combinations(self) -> dict[str, Any]:
         """Refuse the first combination of the grid's :data:`LAW_AXES` values whose case
@@ -973,6 +1034,13 @@ def load_sweep(path: str | Path) -> SweepSpec:
     timing = base.get("timing") if isinstance(base, dict) else None
     if isinstance(timing, dict) and isinstance(timing.get("trace"), str):
         timing["trace"] = str((Path(path).parent / timing["trace"]).resolve())
+    grid = data.get("grid")
+    if isinstance(grid, dict):  # a timing.trace axis, quoted or as a nested table
+        nested = grid.get("timing") if isinstance(grid.get("timing"), dict) else {}
+        for table, key in ((grid, "timing.trace"), (nested, "trace")):
+            if isinstance(table.get(key), list):
+                table[key] = [str((Path(path).parent / v).resolve()) if isinstance(v, str)
+                              else v for v in table[key]]
     plant = base.get("plant") if isinstance(base, dict) else None
     if isinstance(plant, str) and ".py:" in plant:  # a plant file, relative to the sweep's
         file, _, cls = plant.rpartition(":")

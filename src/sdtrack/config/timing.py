@@ -66,6 +66,34 @@ class TimingConfig(BaseModel):
             raise ValueError("timing.overrun_probability > 0 needs overrun_periods (in [1, 10]) "
                              "or overrun_time (s)")
 
+    def inert_options(self) -> dict[str, str]:
+        """The options of this table that act on nothing, each with why: an overrun's length
+        or policy without overruns, a seed without faults to draw. A scenario's table must
+        have none (:meth:`unused_option`); a sweep's option must act in some case (its
+        ``overrun_probability`` axis may hold 0, the case without overruns)."""
+        inert = {}
+        if self.overrun_probability == 0:
+            given = [k for k in ("overrun_time", "overrun_periods") if getattr(self, k)
+                     is not None]
+            if self.overrun_policy != "skip" and self.trace is None:
+                given.append("overrun_policy")
+            for k in given:
+                inert[k] = (f"timing.{k} acts on overruns, and this timing has none: give "
+                            "timing.overrun_probability > 0" + (
+                                " (or a trace of computation times)"
+                                if k == "overrun_policy" else ""))
+        faults = (self.jitter, self.jitter_fraction, self.latency, self.latency_fraction,
+                  self.overrun_probability, self.sample_loss, self.actuator_loss,
+                  self.drift_ppm)
+        if self.seed != 0 and self.trace is None and not any(faults):
+            inert["seed"] = ("timing.seed draws the timing faults, and this timing has none: "
+                             "give a fault (jitter, latency, overruns, losses, drift)")
+        return inert
+
+    def unused_option(self) -> str | None:
+        """Why an option of this table would act on nothing (None: each acts)."""
+        return next(iter(self.inert_options().values()), None)
+
     def build(self, period: float, base_dir: str | Path | None = None,
               seed: int | None = None) -> Timing:
         """The :class:`~sdtrack.run.timing.Timing` at sample period ``period``; the trace (if any)
@@ -85,10 +113,13 @@ class TimingConfig(BaseModel):
         if self.trace is not None and base_dir is not None:
             trace = read_trace(Path(base_dir) / self.trace)
         over = self.overrun_time if self.overrun_periods is None else self.overrun_periods * period
+        overruns = self.overrun_probability > 0  # (else a sweep's case without them)
         return Timing(jitter=seconds(self.jitter, self.jitter_fraction),
                       latency=seconds(self.latency, self.latency_fraction),
-                      overrun_probability=self.overrun_probability, overrun_time=over,
-                      overrun_policy=self.overrun_policy, sample_loss=self.sample_loss,
+                      overrun_probability=self.overrun_probability,
+                      overrun_time=over if overruns else None,
+                      overrun_policy=self.overrun_policy if overruns or trace is not None
+                      else "skip", sample_loss=self.sample_loss,
                       actuator_loss=self.actuator_loss, drift_ppm=self.drift_ppm,
                       seed=self.seed if seed is None else seed, trace=trace)
 

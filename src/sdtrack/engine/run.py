@@ -321,16 +321,18 @@ def record_ranges(controller: Any, plant: Any, states: np.ndarray, inputs: np.nd
                   ref: np.ndarray, law_params: dict[str, np.ndarray], batch: tuple[int, ...],
                   period: float,
                   timing: np.ndarray | None = None,
-                  truth: Any = None, noise: np.ndarray | None = None
-                  ) -> dict[str, tuple[float, float]]:
+                  truth: Any = None, noise: np.ndarray | None = None,
+                  limits: np.ndarray | None = None) -> dict[str, tuple[float, float]]:
     """Run the float law on numpy recording the range of every named signal (under the
     timing table ``timing``, if given; on ``truth``, if given, as :func:`run_batch`; with
-    ``noise (B, N+1, n)`` added to the samples, if given)."""
+    ``noise (B, N+1, n)`` added to the samples, if given; the inputs saturated at
+    ``limits (B or 1, p)``, if given)."""
     lp = trace_loop(controller, plant, fixed=False, truth=truth)
     f = feed(lp, None, ref, parameter_matrix(lp, law_params, batch), np.zeros((0, 0)))
     ranges = np.tile([np.inf, -np.inf], (len(lp.signals), 1))
-    run_reference(lp, f, states, inputs, ranges, noise,
-                  np.full((1, lp.n_inputs), np.inf), period, flavour="record", timing=timing)
+    lim = np.full((1, lp.n_inputs), np.inf) if limits is None else limits
+    run_reference(lp, f, states, inputs, ranges, noise, lim, period, flavour="record",
+                  timing=timing)
     return {s: (float(lo), float(hi)) for s, (lo, hi) in zip(lp.signals, ranges, strict=True)
             if lo <= hi}
 

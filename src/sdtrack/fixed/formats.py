@@ -207,6 +207,19 @@ def fraction_length_for(max_abs: float, word: int, margin: float = DEFAULT_MARGI
     return min(max(word - 1 - int_bits, -lim), lim)
 
 
+def check_margin(margin: Any, word: int) -> float:
+    """``margin`` if it is a number in ``[1, max(2^(word - 2), 2)]`` (:func:`autoscale`),
+    else a :class:`ParameterError` naming the range."""
+    top = max(2.0 ** (int(word) - 2), 2.0)
+    if isinstance(margin, bool) or not isinstance(margin, int | float) or not (
+            math.isfinite(margin) and 1.0 <= margin <= top):
+        raise ParameterError(f"margin must be a number in [1, {top:g}] for {int(word)}-bit "
+                             f"types (beyond, a signal's largest recorded value is under two "
+                             f"LSBs, and its values quantize to a level or two, or to zero), "
+                             f"got {margin!r}")
+    return float(margin)
+
+
 def autoscale(
     ranges: Mapping[str, tuple[float, float]],
     word: int,
@@ -220,11 +233,12 @@ def autoscale(
     ----------
     ranges : mapping signal -> (min, max)
     word : int, 2 ... 32
-    margin : float, >= 1
-        Head-room factor on the largest magnitude (2: one spare integer bit).
+    margin : float, in [1, max(2^(word - 2), 2)]
+        Head-room factor on the largest magnitude (2: one spare integer bit). Beyond
+        ``2^(word - 2)`` a signal's largest recorded value is under two LSBs: every value
+        would be quantized to a level or two, or to zero.
     """
-    if not (math.isfinite(margin) and margin >= 1.0):
-        raise ParameterError(f"margin must be a finite number >= 1, got {margin!r}")
+    check_margin(margin, word)
     types = {
         name: NumericType(True, word, fraction_length_for(max(abs(lo), abs(hi)), word, margin),
                           rounding, overflow)

@@ -110,6 +110,8 @@ class SimulationResult:
     counters: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
     sample_times: np.ndarray | None = field(default=None, repr=False)
     sample_states: np.ndarray | None = field(default=None, repr=False)
+    steady_state_from: float = field(default=STEADY_STATE_FROM, repr=False)
+    """The start (s) of the steady-state window of :meth:`metrics` (``simulate``'s)."""
 
     def __post_init__(self) -> None:
         finite = np.all(np.isfinite(self.states), axis=-1)
@@ -164,28 +166,31 @@ class SimulationResult:
             zd = zd.reshape((*t.shape, 2))
         return position_error(positions(self.sample_states, self.plant.position_states), zd)
 
-    def max_sample_error(self, steady_state_from: float = STEADY_STATE_FROM) -> np.ndarray:
+    def max_sample_error(self, steady_state_from: float | None = None) -> np.ndarray:
         """Max of :meth:`sample_errors` over the samples at ``t_k >= steady_state_from``
-        (the nominal instants, as the grid's ``max_error_after_2s_m``)."""
+        (the nominal instants, as the grid's ``max_error_after_2s_m``; default: the run's
+        :attr:`steady_state_from`)."""
         from sdtrack.run.metrics import steady_window
 
-        return np.max(self.sample_errors()[..., steady_window(self.times, steady_state_from)],
-                      axis=-1)
+        start = self.steady_state_from if steady_state_from is None else steady_state_from
+        return np.max(self.sample_errors()[..., steady_window(self.times, start)], axis=-1)
 
     @property
     def diverged(self) -> np.ndarray:
         """True for loops whose state became non-finite."""
         return ~np.all(np.isfinite(self.states), axis=(-2, -1))
 
-    def metrics(self, steady_state_from: float = STEADY_STATE_FROM) -> dict[str, np.ndarray]:
-        """The tracking metrics of :func:`sdtrack.run.metrics.tracking_metrics`, per loop."""
+    def metrics(self, steady_state_from: float | None = None) -> dict[str, np.ndarray]:
+        """The tracking metrics of :func:`sdtrack.run.metrics.tracking_metrics`, per loop,
+        over the steady-state window from ``steady_state_from`` (default: the run's
+        :attr:`steady_state_from`)."""
         return tracking_metrics(
             self.times,
             self.positions,
             self.reference_positions,
             self.inputs,
             self.states[..., self.plant.speed_index],
-            steady_state_from,
+            self.steady_state_from if steady_state_from is None else steady_state_from,
         )
 
     def __getitem__(self, index: Any) -> SimulationResult:
@@ -209,6 +214,7 @@ class SimulationResult:
             counters={k: v[index] for k, v in self.counters.items()},
             sample_times=None if self.sample_times is None else self.sample_times[index],
             sample_states=None if self.sample_states is None else self.sample_states[index],
+            steady_state_from=self.steady_state_from,
         )
 
     def _refs_for(self, index: Any) -> list[Any]:

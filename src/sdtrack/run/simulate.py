@@ -56,7 +56,6 @@ from sdtrack.validation import (
     horizon_steps,
     number_array,
     positive_finite,
-    steady_state_start,
 )
 
 ENGINES = engine_run.ENGINES
@@ -187,7 +186,7 @@ def simulate(
     input_limits: Any = None,
     label: str | None = None,
     keep: str = "trajectories",
-    steady_state_from: float = STEADY_STATE_FROM,
+    steady_state_from: float | None = None,
     timing: Timing | None = None,
     truth: Any = None,
 ) -> SimulationResult | MetricsResult:
@@ -231,9 +230,10 @@ def simulate(
         ``result.overflow_counts``).
     measurement_noise : array (..., N+1, n), optional
         Additive noise on the sampled state, ``y_k = x(t_k) + n_k``, given sample by sample.
-    noise_std : array (..., n), optional
-        Or: Gaussian noise of these standard deviations per state component, drawn from
-        ``numpy.random.default_rng(seed)`` for the whole batch.
+    noise_std : float or array (..., n), optional
+        Or: Gaussian noise of these standard deviations per state component (a number: the
+        same for every state), drawn from ``numpy.random.default_rng(seed)`` for the whole
+        batch.
     seed : int, optional
         Seed of ``noise_std``'s generator.
     input_limits : array (..., p), optional
@@ -246,8 +246,10 @@ def simulate(
         the tracking metrics, folded in while the loop runs (a
         :class:`~sdtrack.run.results.MetricsResult`: memory independent of the horizon, for
         sweeps).
-    steady_state_from : float
-        Start (s) of the steady-state window of a metrics-only run.
+    steady_state_from : float, optional
+        Start (s) of the steady-state window of the metrics, at most the horizon: a
+        metrics-only run's, and the default of a full result's
+        :meth:`~sdtrack.run.results.SimulationResult.metrics` (default 2 s).
     timing : Timing, optional
         The board's timing faults (:class:`sdtrack.run.timing.Timing`: jitter, latency, overruns,
         lost samples and actuator messages, drift, or a trace), drawn per loop from its seed.
@@ -299,8 +301,7 @@ def simulate(
         raise ParameterError(f"keep must be one of {KEEP}, got {keep!r}")
     metrics_only = keep == "metrics"
     times = np.arange(n_steps + 1) * period
-    steady_state_start(steady_state_from)  # a finite number >= 0, whatever is kept
-    steady_k = int(np.argmax(steady_window(times, steady_state_from))) if metrics_only else 0
+    steady_state_from, steady_k = _steady_start(times, steady_state_from, metrics_only)
     refs = _references(reference, n_steps * period)
     batch, x0 = _batch_setup(plant, controller, refs, x0)
     _check_speed_floor(controller, refs, n_steps * period)
@@ -334,9 +335,7 @@ def simulate(
                    what="simulate()", keep_trajectories=not metrics_only,
                    way_out="a shorter t_end, a longer period, fewer loops per call or "
                            "keep='metrics'")
-    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)
-                             or seed < 0):
-        raise ParameterError(f"seed must be an integer >= 0 or None, got {seed!r}")
+    _check_seed(seed, noise_std)
     n_loops = int(np.prod(batch))
     table = _timing_table(timing, law, period, n_steps, n_loops)
     ref = reference_grid(refs, times)
@@ -378,7 +377,8 @@ def simulate(
             values, diverged = tracking.metrics(n_steps + 1), tracking.diverged
         else:
             full = _result(states, inputs, ref, refs, batch, times, controller, period,
-                           arith_name, loop_plant, label, events, overflow_counts, counters)
+                           arith_name, loop_plant, label, events, overflow_counts, counters,
+                           steady_state_from)
             values, diverged = full.metrics(steady_state_from), full.diverged.ravel()
         return MetricsResult(
             values={k: np.asarray(v).reshape(batch) for k, v in values.items()},
@@ -387,7 +387,7 @@ def simulate(
             plant=loop_plant, label=label or controller.name, events=events,
             overflow_counts=overflow_counts, counters=counters)
     res = _result(states, inputs, ref, refs, batch, times, controller, period, arith_name,
-                  loop_plant, label, events, overflow_counts, counters)
+                  loop_plant, label, events, overflow_counts, counters, steady_state_from)
     if sample_states is not None:
         offset = table[:, :, COLUMNS.index("offset")]
         res.sample_times = (times + offset).reshape((*batch, n_steps + 1))
@@ -436,6 +436,9 @@ def _timing_table(timing: Any, law: Any, period: float, n_steps: int,
     if timing is None:
         return None
     timing.check(period, n_steps, n_loops)
+    unused = timing.unused_option()
+    if unused:
+        raise ParameterError(unused)
     if timing.perfect:
         return None
     return timing.table(period, n_steps, n_loops)
@@ -457,7 +460,8 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
     n_steps = horizon_steps(t_end, period)
     if keep not in KEEP:
         raise ParameterError(f"keep must be one of {KEEP}, got {keep!r}")
-    steady_state_start(steady_state_from)
+    steady_state_from, _ = _steady_start(np.arange(n_steps + 1) * period, steady_state_from,
+                                         keep == "metrics")
     refs = _references(reference, n_steps * period)  # (the last plans preview past it)
     batch, x0 = _batch_setup(plant, controller, refs, x0)
     controller.check_run(n_steps, x0)
@@ -467,9 +471,7 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
     check_run_size(int(np.prod(batch)), n_steps, n_x, plant.n_inputs,
                    what="simulate()", keep_trajectories=True,
                    way_out="a shorter t_end, a longer period or fewer loops per call")
-    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)
-                             or seed < 0):
-        raise ParameterError(f"seed must be an integer >= 0 or None, got {seed!r}")
+    _check_seed(seed, noise_std)
     times = np.arange(n_steps + 1) * period
     ref = reference_grid(refs, times)
     n_loops = int(np.prod(batch))
@@ -495,7 +497,7 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
                       f"{n_loops} loops: their steps are feasible, not optimal (raise "
                       "qp_passes)")
     full = _result(states, inputs, ref, refs, batch, times, controller, period, FLOAT64.name,
-                   loop_plant, label, events, {}, counters)
+                   loop_plant, label, events, {}, counters, steady_state_from)
     if sample_states is not None:
         full.sample_times = (times + table[:, :, COLUMNS.index("offset")]).reshape(
             (*batch, n_steps + 1))
@@ -511,8 +513,31 @@ def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, eng
         counters=counters)
 
 
+def _check_seed(seed: Any, noise_std: Any) -> None:
+    """Refuse a ``seed`` that is no integer >= 0, or that draws nothing (no ``noise_std``)."""
+    if seed is None:
+        return
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ParameterError(f"seed must be an integer >= 0 or None, got {seed!r}")
+    if noise_std is None:
+        raise ParameterError("seed draws noise_std's measurement noise, and no noise_std is "
+                             "given: give noise_std, or leave seed out (timing faults take "
+                             "Timing(seed=...))")
+
+
+def _steady_start(times: np.ndarray, steady_state_from: float | None,
+                  metrics_only: bool) -> tuple[float, int]:
+    """The steady-state window's start (default :data:`STEADY_STATE_FROM`) and its first
+    sample; refused (:func:`~sdtrack.run.metrics.steady_window`) if it is no number >= 0 or
+    lies after the horizon, where a metrics-only run needs it or the caller gave it."""
+    if steady_state_from is None and not metrics_only:
+        return STEADY_STATE_FROM, 0  # a short run's metrics() names its own window
+    start = STEADY_STATE_FROM if steady_state_from is None else steady_state_from
+    return start, int(np.argmax(steady_window(times, start)))
+
+
 def _result(states, inputs, ref, refs, batch, times, controller, period, arith_name, plant,
-            label, events, overflow_counts, counters) -> SimulationResult:
+            label, events, overflow_counts, counters, steady_state_from) -> SimulationResult:
     return SimulationResult(
         times=times,
         states=states.reshape(batch + states.shape[1:]),
@@ -527,6 +552,7 @@ def _result(states, inputs, ref, refs, batch, times, controller, period, arith_n
         references=refs,
         overflow_counts=overflow_counts,
         counters=counters,
+        steady_state_from=steady_state_from,
     )
 
 
@@ -537,9 +563,14 @@ def _disturbances(plant, batch, n_steps, noise, noise_std, seed, limits):
     if noise is not None and noise_std is not None:
         raise ParameterError("give measurement_noise or noise_std, not both")
     if noise_std is not None:
-        std = finite_array("noise_std", noise_std, last_dim=n)
+        std = finite_array("noise_std", noise_std)
         if np.any(std < 0):
-            raise ParameterError("noise_std must be >= 0")
+            raise ParameterError(f"noise_std must be >= 0 (one standard deviation for every "
+                                 f"state, or one per state), got {noise_std!r}")
+        std = np.broadcast_to(std, (n,)) if std.ndim == 0 else std  # one for every state
+        if std.shape[-1] != n:
+            raise ParameterError(f"noise_std must be a number >= 0 or have shape (..., {n}) "
+                                 f"(one per state), got shape {std.shape}")
         try:
             std = np.broadcast_to(std, (*batch, n)).reshape(n_loops, 1, n)
         except ValueError:
@@ -586,13 +617,16 @@ def record_ranges(
     plant: FlatSystem | None = None,
     timing: Timing | None = None,
     truth: Any = None,
+    input_limits: Any = None,
+    measurement_noise: Any = None,
 ) -> dict[str, tuple[float, float]]:
     """Run the float law once and return the range ``(min, max)`` of every named signal
     (measurement, references, parameters, every ``xp.cast``): the input of
     :func:`sdtrack.fixed.formats.autoscale`. With ``timing`` the run follows its draws (the
     ranges of a timestamp-aware law's timing signals then cover its faults); with ``truth``
     (as :func:`simulate`'s) the law samples the truth, and the ranges are the ones it meets
-    there."""
+    there; ``input_limits`` and ``measurement_noise`` as :func:`simulate`'s (the law then
+    meets the saturated loop's and the noisy samples' values)."""
     plant = plant or Unicycle()
     if not isinstance(controller, DigitalController | GeneralLaw):
         raise ParameterError(f"the signal ranges of a type table come from a traced "
@@ -622,10 +656,13 @@ def record_ranges(
     inputs = np.empty((n_loops, n_steps, plant.n_inputs))
     table = _timing_table(timing, controller, period, n_steps, n_loops)
     ref = reference_grid(refs, np.arange(n_steps + 1) * period)
-    noise = None if truth is None else truth.sampled(plant, None, n_loops, n_steps)
+    noise, limits = _disturbances(plant, batch, n_steps, measurement_noise, None, None,
+                                  input_limits)
+    if truth is not None:  # a measurement bias
+        noise = truth.sampled(plant, noise, n_loops, n_steps)
     ranges = engine_run.record_ranges(controller, plant, states, inputs, ref,
                                       controller.params(period), batch, period, table, truth,
-                                      noise)  # a truth's measurement bias
+                                      noise, limits)
     needed = trace_loop(controller, plant, fixed=True).signals
     missing = [s for s in needed if s not in ranges]
     if missing:

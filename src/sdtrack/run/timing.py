@@ -255,6 +255,20 @@ class Timing:
                     raise ParameterError(f"timing.{name} and a trace that gives the same "
                                          "quantity cannot both be set")
 
+    def unused_option(self) -> str | None:
+        """Why an option would act on nothing in a run (None: each acts): an overrun's length
+        or policy without overruns (``simulate`` refuses it; a sweep's partial cases, whose
+        axes add the overruns, may hold one)."""
+        if self.overrun_probability == 0 and self.overrun_time is not None:
+            return ("timing.overrun_time acts on overruns, and this timing has none: give "
+                    "timing.overrun_probability > 0")
+        if (self.overrun_policy != "skip" and self.overrun_probability == 0
+                and (self.trace is None or self.trace.computation_times is None)):
+            return (f"timing.overrun_policy = {self.overrun_policy!r} acts on overruns, and "
+                    "this timing has none: give timing.overrun_probability > 0 or a trace of "
+                    "computation times")
+        return None
+
     @property
     def perfect(self) -> bool:
         """No fault at all (the nominal loop)."""

@@ -174,7 +174,8 @@ def _encode(v: Any) -> Any:
 @lru_cache(maxsize=64)
 def _type_table(base_json: str, t_end: float, spec_json: str = "", point: int = 0):
     """The autoscaled table of a grid point (from its nominal float run: on the grid
-    point's truth, without the random axes' draws)."""
+    point's truth, saturated at its limits, with the measurement noise its case 0 would
+    draw, without the random axes' draws)."""
     from sdtrack.config.case import Case
     from sdtrack.config.sweep import case_plant
     from sdtrack.fixed.formats import autoscale
@@ -185,9 +186,12 @@ def _type_table(base_json: str, t_end: float, spec_json: str = "", point: int = 
     ref = base.build_reference()
     truth = (None if base.truth is None
              else _spec_of(spec_json).case_truth(_spec_of(spec_json).grid_point(point)))
+    seed = _spec_of(spec_json).seed if spec_json else 0
+    noise = base.measurement_noise(plant, max(round(t_end / base.period), 1), seed, [0])
     ranges = record_ranges(base.build_law(plant), ref, base.initial_states(plant, ref),
                            base.period, t_end, plant=plant, timing=base.build_timing(),
-                           truth=truth)
+                           truth=truth, input_limits=base.input_limits(),
+                           measurement_noise=None if noise is None else noise[0])
     return autoscale(ranges, base.word_length, base.margin)
 
 
@@ -347,7 +351,12 @@ def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
     table["initial_error_y"] = err0[:, 1]
     table["k1_value"] = k1
     table["k2_value"] = k2
-    table["noise_std_value"] = std[:, 0]
+    if np.all(std == std[:, :1]):  # one standard deviation for every state
+        table["noise_std_value"] = std[:, 0]
+    else:  # one per state (a base noise_std of one value per state)
+        table["noise_std_value"] = np.full(n, np.nan)
+        for j, name in enumerate(plant.state_names):
+            table[f"noise_std_value.{name}"] = std[:, j]
     for k, v in metrics.items():
         table[k] = np.asarray(v, dtype=float)
     for axis, v in truths.items():
