@@ -231,7 +231,7 @@ def test_the_semi_analytic_hold_stays_finite_and_close_for_fast_lags(rng, tau):
     """The hold's mirrored nodes divided by ``1 + m(s)``, which is 0 once ``e^{-s/tau}``
     falls below 1e-16 (tau < T / 80 at T = 30 ms): NaN states, a run reported diverged. Now
     finite, and within 1e-5 m of an independent integration (the 16-point rule's own error
-    on the fast transient: 3e-6 m measured at tau = 1e-4 s, 7e-8 m at 2.8e-4 s)."""
+    on the fast transient: 2.7e-6 m measured at tau = 1e-4 s, 5.4e-8 m at 2.8e-4 s)."""
     step = with_actuator_lag(Unicycle(), tau).hold(FLOAT64)
     for _ in range(10):
         x = np.array([rng.uniform(-5, 5), rng.uniform(-5, 5), rng.uniform(1, 50),

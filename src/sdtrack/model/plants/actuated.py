@@ -88,45 +88,19 @@ def expm1_neg(xp: Any) -> Callable[[Any], Any]:
     return xp.function(expm1)
 
 
-MIRROR_FLOOR = 1e-4
-"""Below this ``e^{-s/tau}`` the hold takes a mirrored node's ``e^{-(h-s)/tau}`` from the
-exponentials themselves (:func:`exp_neg_pair`), not from ``m = e^{-x} - 1``: ``m`` is
-accurate to 1e-16 absolute, which a tiny ``e^{-s/tau}`` (a lag much faster than the
-period) divides by."""
+MIRROR_FLOOR = 1e-8
+"""Below this ``e^{-s/tau}`` (a lag much faster than the period) the hold takes a mirrored
+node's ``m(h - s) = e^{-(h - s)/tau} - 1`` as -1: ``m`` is accurate to 1e-16 absolute, which
+``(m(h) - m(s)) / (1 + m(s))`` would divide by, and ``e^{-(h - s)/tau} <= e^{-s/tau}``
+(``h - s >= s``), so either way the error in ``m`` is below about 1e-8."""
 
 
-def exp_neg_pair(xp: Any) -> Callable[[Any], tuple[Any, Any]]:
-    """``x -> (e^{-x} - 1, e^{-x})`` for ``x >= 0``: the first exactly as :func:`expm1_neg`
-    (the same operations), the second by squaring ``e^{-x / 2^8} = 1 + m(x / 2^8)`` eight
-    times, accurate in relative terms (about 2^8 roundings) where ``e^{-x}`` is far below
-    1e-16, which ``m`` cannot resolve. Arguments are clamped as there."""
-
-    def pair(x):
-        x = xp.where(x < EXPM1_LARGEST, x, EXPM1_LARGEST)
-        y = x * (1.0 / 2.0**EXPM1_HALVINGS)
-        acc = _EXPM1_SERIES[-1]
-        for c in _EXPM1_SERIES[-2::-1]:
-            acc = acc * y + c
-        m = acc * y
-        e = 1.0 + m
-        for _ in range(EXPM1_HALVINGS):
-            m = m * (m + 2.0)
-            e = e * e
-        return m, e
-
-    return xp.function(pair)
-
-
-def _mirror(xp: Any, m_end: Any, m_first: Any, e_end: Any, e_first: Any) -> Any:
+def _mirror(xp: Any, m_end: Any, m_first: Any) -> Any:
     """``m(h - s) = e^{-(h - s)/tau} - 1`` from the node ``s <= h / 2``: ``(m(h) - m(s)) /
-    (1 + m(s))`` (no cancellation while ``e^{-s/tau} >= MIRROR_FLOOR``), else
-    ``min(e^{-h/tau} / e^{-s/tau}, e^{-s/tau}) - 1`` (``h - s >= s``; the minimum also holds
-    where both exponentials are clamped)."""
+    (1 + m(s))`` while ``e^{-s/tau} >= MIRROR_FLOOR``, else -1 (see there)."""
     one_plus = 1.0 + m_first
     keep = one_plus >= MIRROR_FLOOR
-    ratio = e_end / e_first  # e_first >= e^{-128} > 0
-    ratio = xp.where(ratio < e_first, ratio, e_first)
-    return xp.where(keep, (m_end - m_first) / xp.where(keep, one_plus, 1.0), ratio - 1.0)
+    return xp.where(keep, (m_end - m_first) / xp.where(keep, one_plus, 1.0), -1.0)
 
 
 def _check_base(plant: Any) -> None:
@@ -453,12 +427,11 @@ class ActuatedUnicycle(ActuatedPlant):
         radians per period, ``tests/test_actuator_lag.py``). The nodes come in pairs
         ``s, h - s``; ``e^{-x}`` is evaluated at the first of each and at ``h``, the second
         from them, ``m(h - s) = (m(h) - m(s)) / (1 + m(s))`` (no cancellation: ``h - s >=
-        h / 2``; where ``e^{-s/tau}`` is below :data:`MIRROR_FLOOR`, a lag much faster than
-        the period, from the exponentials themselves, :func:`_mirror`). The heading is not
-        wrapped. ``1 + ceil(nodes / 2)`` evaluations of
-        ``e^{-x}`` per actuator and ``nodes`` of ``sin, cos``.
+        h / 2``; -1 where ``e^{-s/tau}`` is below :data:`MIRROR_FLOOR`, a lag much faster
+        than the period, :func:`_mirror`). The heading is not wrapped. ``1 + ceil(nodes /
+        2)`` evaluations of ``e^{-x}`` per actuator and ``nodes`` of ``sin, cos``.
         """
-        pair = exp_neg_pair(xp)
+        expm1 = expm1_neg(xp)
         gx, gw = np.polynomial.legendre.leggauss(self.nodes)
         where = tuple(float(v) for v in 0.5 * (gx + 1.0))  # ascending, symmetric about 1/2
         weight = tuple(float(v) for v in 0.5 * gw)
@@ -472,17 +445,15 @@ class ActuatedUnicycle(ActuatedPlant):
 
         def step(x, u, h):
             taus = self.time_constants(xp)
-            m_end, e_end = zip(*(pair(h / t) for t in taus), strict=True)
+            m_end = tuple(expm1(h / t) for t in taus)
             m_at: dict[int, tuple] = {}
-            e_at: dict[int, tuple] = {}
             east = north = None
             for i, (c, w) in enumerate(zip(where, weight, strict=True)):
                 if i <= last - i:
-                    m_at[i], e_at[i] = zip(*(pair((h * c) / t) for t in taus), strict=True)
+                    m_at[i] = tuple(expm1((h * c) / t) for t in taus)
                 else:  # the mirror of node last - i
-                    first, e_first = m_at[last - i], e_at[last - i]
-                    m_at[i] = tuple(_mirror(xp, m_end[j], first[j], e_end[j], e_first[j])
-                                    for j in range(2))
+                    first = m_at[last - i]
+                    m_at[i] = tuple(_mirror(xp, m_end[j], first[j]) for j in range(2))
                 v, th, _, _ = state_at(x, u, h * c, m_at[i], taus)
                 ce = w * v * xp.cos(th)
                 no = w * v * xp.sin(th)
