@@ -565,8 +565,10 @@ def _disturbances(plant, batch, n_steps, noise, noise_std, seed, limits):
     if noise_std is not None:
         std = finite_array("noise_std", noise_std)
         if np.any(std < 0):
+            got = (f"{float(std):g}" if std.ndim == 0
+                   else f"an array of shape {std.shape} with a value < 0")
             raise ParameterError(f"noise_std must be >= 0 (one standard deviation for every "
-                                 f"state, or one per state), got {noise_std!r}")
+                                 f"state, or one per state), got {got}")
         std = np.broadcast_to(std, (n,)) if std.ndim == 0 else std  # one for every state
         if std.shape[-1] != n:
             raise ParameterError(f"noise_std must be a number >= 0 or have shape (..., {n}) "
