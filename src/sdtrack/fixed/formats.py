@@ -17,6 +17,7 @@ signal from the range a float simulation recorded, with a safety margin.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -211,7 +212,7 @@ def check_margin(margin: Any, word: int) -> float:
     """``margin`` if it is a number in ``[1, max(2^(word - 2), 2)]`` (:func:`autoscale`),
     else a :class:`ParameterError` naming the range."""
     top = max(2.0 ** (int(word) - 2), 2.0)
-    if isinstance(margin, bool) or not isinstance(margin, int | float) or not (
+    if isinstance(margin, bool) or not isinstance(margin, numbers.Real) or not (
             math.isfinite(margin) and 1.0 <= margin <= top):
         raise ParameterError(f"margin must be a number in [1, {top:g}] for {int(word)}-bit "
                              f"types (beyond, a signal's largest recorded value is under two "
