@@ -180,6 +180,29 @@ def test_fixed_point_tables_are_scaled_on_the_saturated_loop(tmp_path):
     assert sum(int(np.sum(v)) for v in res.overflow_counts.values()) == 0
 
 
+def test_per_state_noise_has_its_columns_in_every_chunk(tmp_path):
+    spec = parse_sweep({**SWEEP, "chunk_size": 2, "random": {"samples": 2},
+                        "grid": {"noise_std": [[0.01, 0.01, 0.01, 0.01],
+                                               [0.01, 0.02, 0.0, 0.0]]}}, "sw")
+    run_sweep(spec, tmp_path / "store")
+    rows = load_results(tmp_path / "store").sort_values("case")
+    np.testing.assert_array_equal(rows["noise_std_value"], [0.01, 0.01, np.nan, np.nan])
+    np.testing.assert_array_equal(rows["noise_std_value.x2"], [0.01, 0.01, 0.02, 0.02])
+
+
+def test_an_overrun_policy_on_a_trace_without_computation_times_is_refused_before_the_store(
+        tmp_path):
+    from sdtrack.config.sweep import load_sweep
+
+    (tmp_path / "trace.csv").write_text("sample_time\n" + "".join(
+        f"{k * 0.03 + 0.001 * (k % 2):.6f}\n" for k in range(51)))
+    (tmp_path / "s.toml").write_text('name = "w"\nt_end = 1.5\nsteady_state_from = 1.0\n'
+                                     '[base]\ncontroller = "sd_ts"\n'
+                                     'timing = { trace = "trace.csv", overrun_policy = "hold" }\n')
+    with pytest.raises(ConfigError, match=r"timing.overrun_policy acts in no case"):
+        load_sweep(tmp_path / "s.toml")
+
+
 def test_per_state_noise_is_stored_per_state(tmp_path):
     spec = parse_sweep({**SWEEP, "base": {"noise_std": [0.0, 0.0, 0.0, 0.05]},
                         "random": {"samples": 2}}, "sw")

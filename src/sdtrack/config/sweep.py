@@ -774,7 +774,7 @@ class SweepSpec(_Model):
                 cfg = TimingConfig.model_validate(table)
             except ValidationError:
                 continue  # (refused with the case's own message)
-            here = cfg.inert_options()
+            here = cfg.inert_options(_trace_times(cfg.trace))
             for k in cfg.model_dump(exclude_defaults=True):
                 if k in here:
                     inert.setdefault(k, here[k])
@@ -1020,6 +1020,20 @@ def parse_sweep(data: dict, source: str = "sweep") -> SweepSpec:
     except ValidationError as err:
         raise ConfigError(_format_validation(err, source).replace("invalid scenario",
                                                                   "invalid sweep")) from None
+
+
+def _trace_times(trace: str | None) -> bool | None:
+    """Whether the timing trace file ``trace`` gives computation times (None: no trace, or
+    one that cannot be read, refused on its own)."""
+    from sdtrack.errors import SdtrackError
+    from sdtrack.run.timing import read_trace
+
+    if trace is None:
+        return None
+    try:
+        return read_trace(trace).computation_times is not None
+    except SdtrackError:
+        return None
 
 
 def load_sweep(path: str | Path) -> SweepSpec:

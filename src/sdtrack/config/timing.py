@@ -66,16 +66,19 @@ class TimingConfig(BaseModel):
             raise ValueError("timing.overrun_probability > 0 needs overrun_periods (in [1, 10]) "
                              "or overrun_time (s)")
 
-    def inert_options(self) -> dict[str, str]:
+    def inert_options(self, trace_times: bool | None = None) -> dict[str, str]:
         """The options of this table that act on nothing, each with why: an overrun's length
         or policy without overruns, a seed without faults to draw. A scenario's table must
         have none (:meth:`unused_option`); a sweep's option must act in some case (its
-        ``overrun_probability`` axis may hold 0, the case without overruns)."""
+        ``overrun_probability`` axis may hold 0, the case without overruns).
+        ``trace_times``: whether the trace has computation times (None: unknown, a trace
+        may overrun)."""
         inert = {}
         if self.overrun_probability == 0:
             given = [k for k in ("overrun_time", "overrun_periods") if getattr(self, k)
                      is not None]
-            if self.overrun_policy != "skip" and self.trace is None:
+            may_overrun = self.trace is not None and trace_times is not False
+            if self.overrun_policy != "skip" and not may_overrun:
                 given.append("overrun_policy")
             for k in given:
                 inert[k] = (f"timing.{k} acts on overruns, and this timing has none: give "

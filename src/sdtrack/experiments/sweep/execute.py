@@ -269,6 +269,13 @@ def _timing(spec: SweepSpec, base: Any, case_ids: np.ndarray):
     return replace(timing, loop_ids=ids)
 
 
+def _per_state_noise(spec: SweepSpec) -> bool:
+    """Whether some case of ``spec`` has a ``noise_std`` that differs between states (the
+    base's or a grid value): its store then has a ``noise_std_value.<state>`` column each."""
+    values = [spec.base.noise_std, *spec.grid.get("noise_std", ())]
+    return any(np.ndim(v) and len(set(np.ravel(v).tolist())) > 1 for v in values)
+
+
 @lru_cache(maxsize=4)
 def _spec_of(spec_json: str) -> SweepSpec:
     """The spec of a store, validated once per process (its checks visit every grid value:
@@ -351,10 +358,9 @@ def run_chunk(spec_json: str, chunk: int) -> pd.DataFrame:
     table["initial_error_y"] = err0[:, 1]
     table["k1_value"] = k1
     table["k2_value"] = k2
-    if np.all(std == std[:, :1]):  # one standard deviation for every state
-        table["noise_std_value"] = std[:, 0]
-    else:  # one per state (a base noise_std of one value per state)
-        table["noise_std_value"] = np.full(n, np.nan)
+    one = np.all(std == std[:, :1], axis=1)  # one standard deviation for every state
+    table["noise_std_value"] = np.where(one, std[:, 0], np.nan)
+    if _per_state_noise(spec):  # the same columns in every chunk of the store
         for j, name in enumerate(plant.state_names):
             table[f"noise_std_value.{name}"] = std[:, j]
     for k, v in metrics.items():
