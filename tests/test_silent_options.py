@@ -61,6 +61,9 @@ runner = CliRunner()
      "faults"),
     # a float64 sweep's word length
     ({"base": {"word_length": 12}}, r"base word_length: fixed-point options"),
+    # a column of the store holds one type: the chunk's parquet failed after the store existed
+    ({"grid": {"noise_std": [0.01, [0.01, 0.02, 0.0, 0.0]]}}, r"grid axis 'noise_std' mixes "
+     "numbers and lists"),
     # the horizon is a whole number of periods: 2.1 s at 0.4 s runs 2.0 s
     ({"t_end": 2.1, "steady_state_from": 2.05, "base": {"period": 0.4}},
      r"steady_state_from = 2.05 s lies after the horizon of the cases at period = 0.4 s"),

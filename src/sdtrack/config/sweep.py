@@ -485,6 +485,11 @@ class SweepSpec(_Model):
             paths[path] = axis
             if not isinstance(values, list) or not values:
                 raise ValueError(f"grid axis {axis!r} needs a non-empty list of values")
+            listed = {isinstance(v, list | tuple) for v in values if v is not None}
+            if len(listed) > 1:  # (the store holds one type per column)
+                raise ValueError(f"grid axis {axis!r} mixes numbers and lists; give every "
+                                 "value in one form (noise_std: each a number, every state's, "
+                                 "or each a list, one per state)")
         return g
 
     def model_post_init(self, __context: Any) -> None:
