@@ -171,7 +171,7 @@ def test_scalar_noise_std_is_every_states():
     np.testing.assert_array_equal(a.states, b.states)
 
 
-def test_fixed_point_tables_are_scaled_on_the_saturated_loop(tmp_path):
+def test_fixed_point_tables_are_scaled_on_the_saturated_loop():
     """The autoscaled table records the run that is simulated: with [limits] the saturated
     loop (its signals differ from the free loop's), so a 16-bit run with on_overflow =
     'error' meets no overflow."""

@@ -451,8 +451,7 @@ def autoscale(
     from sdtrack.fixed.fixedtypes import MAX_WORD, MIN_WORD
     from sdtrack.fixed.formats import autoscale as make_table
     from sdtrack.fixed.formats import check_margin
-    from sdtrack.run.simulate import record_ranges
-    from sdtrack.validation import check_output_file, horizon_steps
+    from sdtrack.validation import check_output_file
 
     try:
         if word is not None:
@@ -473,13 +472,9 @@ def autoscale(
             raise ConfigError(f"{scenario}: autoscale needs a digital law (sd or cthold)")
         with _progress(2, f"recording the ranges of {sc.name} (float64 run)") as step:
             plant, ref, _ = check_scenario(sc, scenario.parent)
-            noise = sc.measurement_noise(plant, horizon_steps(sc.t_end, sc.period), sc.seed,
-                                         [0])  # the run digital_run autoscales from
-            ranges = record_ranges(sc.build_law(plant), ref, sc.initial_states(plant, ref),
-                                   sc.period, sc.t_end, plant=plant,
-                                   timing=scenario_timing(sc, scenario.parent),
-                                   truth=sc.build_truth(plant), input_limits=sc.input_limits(),
-                                   measurement_noise=None if noise is None else noise[0])
+            ranges = sc.signal_ranges(plant, ref, sc.build_law(plant), sc.t_end, sc.seed,
+                                      scenario_timing(sc, scenario.parent),
+                                      sc.build_truth(plant))  # the run digital_run scales
             step(f"writing the {word}-bit table")
             table = make_table(ranges, word, margin)
             table.save(out)

@@ -631,6 +631,21 @@ class Case(Model):
         as_truth(plant, truth, self.period)  # names, inputs and the RK4 step at this period
         return truth
 
+    def signal_ranges(self, plant: Any, reference: Any, law: Any, t_end: float, seed: int,
+                      timing: Any = None, truth: Any = None) -> dict[str, tuple[float, float]]:
+        """The range of every named signal of ``law`` in the case's float run over
+        ``t_end`` (:func:`sdtrack.run.simulate.record_ranges`): on ``truth``, under
+        ``timing``, saturated at the case's limits, with the measurement noise loop 0 of
+        ``seed`` draws. An autoscaled table is scaled from this run, the one simulated."""
+        from sdtrack.run.simulate import record_ranges
+        from sdtrack.validation import horizon_steps
+
+        noise = self.measurement_noise(plant, horizon_steps(t_end, self.period), seed, [0])
+        return record_ranges(law, reference, self.initial_states(plant, reference),
+                             self.period, t_end, plant=plant, timing=timing, truth=truth,
+                             input_limits=self.input_limits(),
+                             measurement_noise=None if noise is None else noise[0])
+
     def measurement_noise(self, plant: Any, n_steps: int, seed: int, loops: Any) -> Any:
         """Each loop's measurement noise ``(B, N + 1, n)`` (None: none): loop ``c``'s from
         ``numpy.random.default_rng([seed, NOISE_STREAM, c])``, so a loop's noise does not

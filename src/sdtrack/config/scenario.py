@@ -211,7 +211,6 @@ def digital_run(sc: Scenario, base_dir: str | Path = ".") -> DigitalRun:
     """
     from sdtrack.fixed.fixed import FixedPoint
     from sdtrack.fixed.formats import autoscale, range_warnings
-    from sdtrack.run.simulate import record_ranges
     from sdtrack.validation import horizon_steps
 
     if sc.controller.kind == "ct":
@@ -227,9 +226,7 @@ def digital_run(sc: Scenario, base_dir: str | Path = ".") -> DigitalRun:
         arithmetic = None
         warnings: list[str] = []
         if sc.arithmetic == "fixed":
-            ranges = record_ranges(ctrl, ref, x0, sc.period, sc.t_end, plant=plant,
-                                   timing=timing, truth=truth, input_limits=sc.input_limits(),
-                                   measurement_noise=None if noise is None else noise[0])
+            ranges = sc.signal_ranges(plant, ref, ctrl, sc.t_end, sc.seed, timing, truth)
             if table is None:
                 table = autoscale(ranges, sc.word_length, sc.margin)
             else:

@@ -770,6 +770,7 @@ class SweepSpec(_Model):
             return  # (each value is still checked against its range)
         acts: set[str] = set()  # options that act in some case where they are set
         inert: dict[str, str] = {}
+        times: dict[str | None, bool | None] = {}  # each trace file read once
         for i in range(n):
             combo = _unravel(values, i)
             table = (self.base.timing.model_dump(exclude_defaults=True)
@@ -779,7 +780,9 @@ class SweepSpec(_Model):
                 cfg = TimingConfig.model_validate(table)
             except ValidationError:
                 continue  # (refused with the case's own message)
-            here = cfg.inert_options(_trace_times(cfg.trace))
+            if cfg.trace not in times:
+                times[cfg.trace] = _trace_times(cfg.trace)
+            here = cfg.inert_options(times[cfg.trace])
             for k in cfg.model_dump(exclude_defaults=True):
                 if k in here:
                     inert.setdefault(k, here[k])

@@ -179,7 +179,6 @@ def _type_table(base_json: str, t_end: float, spec_json: str = "", point: int = 
     from sdtrack.config.case import Case
     from sdtrack.config.sweep import case_plant
     from sdtrack.fixed.formats import autoscale
-    from sdtrack.run.simulate import record_ranges
 
     base = Case.model_validate_json(base_json)
     plant = case_plant(base)
@@ -187,11 +186,8 @@ def _type_table(base_json: str, t_end: float, spec_json: str = "", point: int = 
     truth = (None if base.truth is None
              else _spec_of(spec_json).case_truth(_spec_of(spec_json).grid_point(point)))
     seed = _spec_of(spec_json).seed if spec_json else 0
-    noise = base.measurement_noise(plant, max(round(t_end / base.period), 1), seed, [0])
-    ranges = record_ranges(base.build_law(plant), ref, base.initial_states(plant, ref),
-                           base.period, t_end, plant=plant, timing=base.build_timing(),
-                           truth=truth, input_limits=base.input_limits(),
-                           measurement_noise=None if noise is None else noise[0])
+    ranges = base.signal_ranges(plant, ref, base.build_law(plant), t_end, seed,
+                                base.build_timing(), truth)
     return autoscale(ranges, base.word_length, base.margin)
 
 
