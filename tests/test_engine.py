@@ -597,12 +597,15 @@ def test_without_a_compiler_the_reference_engine_runs_and_the_predictive_law_is_
 
 def test_the_engine_variable_reaches_the_predictive_law(monkeypatch):
     """$SDTRACK_ENGINE is checked for the predictive law too: a value that names no engine
-    is refused, and numpy (which has no form of its solver) is refused, not ignored."""
+    is refused, and numpy runs the reference loop's module (the law's solver is its C through
+    ctypes there): the C engine's bits, not another engine's."""
     from sdtrack.laws.predictive import PredictiveSD
 
     monkeypatch.setenv("SDTRACK_ENGINE", "gpu")
     with pytest.raises(ParameterError, match=r"\$SDTRACK_ENGINE must be 'c' or 'numpy'"):
         simulate(PredictiveSD(3), REF, X0, 0.03, 0.3)
     monkeypatch.setenv("SDTRACK_ENGINE", "numpy")
-    with pytest.raises(ParameterError, match=r"SDTRACK_ENGINE=numpy .* no numpy form"):
-        simulate(PredictiveSD(3), REF, X0, 0.03, 0.3)
+    on_numpy = simulate(PredictiveSD(3), REF, X0, 0.03, 0.3)
+    monkeypatch.delenv("SDTRACK_ENGINE")
+    on_c = simulate(PredictiveSD(3), REF, X0, 0.03, 0.3, engine="c")
+    np.testing.assert_array_equal(on_numpy.states, on_c.states)

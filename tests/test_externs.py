@@ -168,9 +168,6 @@ def test_the_tracer_checks_a_call_at_the_boundary():
     assert tr.program.instructions[a.id].op == "out"
     with pytest.raises(ParameterError, match="n_out must be an integer >= 1"):
         Extern("bad", 1, 0, lambda a: ())
-    with pytest.raises(ParameterError, match="counts nothing"):
-        Extern("bad", 1, 1, lambda a: (a, 0), c_symbol="f", c_source="",
-               counters=("averaging_fallback",))
     assert config_name("k", Unicycle()) == config_name("k", Unicycle())
     assert config_name("k", Unicycle()) != config_name("k", Unicycle(), 1)
 
@@ -187,3 +184,47 @@ def test_the_generated_c_calls_an_extern_s_c_form_and_sil_agrees(tmp_path):
     assert "test_scale(" in (tmp_path / "sdtrack_law.c").read_text()
     assert max(res.mismatch().values()) <= 1e-12
     np.testing.assert_allclose(res.states_c, res.states_sim, rtol=1e-12, atol=1e-12)
+
+
+CLAMP_C = """static void test_clamp(const double in[1], double out[2])
+{
+    out[0] = in[0] > 50.0 ? 50.0 : in[0];
+    out[1] = in[0] > 50.0 ? 1.0 : 0.0; /* the count: a clamped step */
+}
+"""
+CLAMP = register(Extern("test.clamp", 1, 1,
+                        lambda a: (np.minimum(a, 50.0), (a > 50.0).astype(np.int64)),
+                        c_symbol="test_clamp", c_source=CLAMP_C, counters=("averaging_fallback",),
+                        title="a clamp that counts"))
+
+
+class ClampedCTHold(CTHold):
+    """CT+Hold whose first input is clamped at 50 by the counting extern ``test.clamp``."""
+
+    name = "clamped_cthold"
+
+    @property
+    def structure(self):
+        return ("clamped-cthold", self.delay)
+
+    def kappa(self, xp, plant, y, ref, p):
+        u1, u2 = super().kappa(xp, plant, y, ref, p)
+        (c,) = xp.call("test.clamp", u1)
+        return c, u2
+
+
+@needs_cc
+@pytest.mark.parametrize("engine", ["c", "c-vector"])
+def test_an_extern_s_c_form_counts_into_the_loop_s_status_channel(engine):
+    """A C extern writes its counts after its outputs and the C loop adds them to the loop's
+    counters: per loop, the number of steps whose input (27) was above 50, as the numpy
+    implementation counts them on the reference engine and as the inputs themselves show
+    (the applied u1 equals 50 exactly at those steps, independent of either count)."""
+    batch = X0 + np.array([[0.0, 0, 0, 0], [1.5, -0.5, 0, 0], [-2.0, 1.0, 0, 0]])
+    on_c = simulate(ClampedCTHold(), REF, batch, T, N * T, engine=engine)
+    on_numpy = simulate(ClampedCTHold(), REF, batch, T, N * T, engine="numpy")
+    counted = on_c.counters["averaging_fallback"]
+    # CT+Hold holds U_k from step k + 1 (delay 1): the clamped inputs of steps 0 ... N - 2
+    clamped = (on_numpy.inputs[:, 1:, 0] == 50.0).sum(axis=1)
+    assert counted.tolist() == on_numpy.counters["averaging_fallback"].tolist()
+    assert counted.tolist() == clamped.tolist() and counted.max() > 0

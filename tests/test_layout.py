@@ -28,6 +28,8 @@ EXCEPTIONS = {
         "a timestamp-aware law under perfect timing reads the perfect table",
     ("sdtrack.laws.nmpc", "sdtrack.engine.c_predictive"):
         "the NMPC peer shares the predictive law's compiled ZOH step",
+    ("sdtrack.laws.predictive", "sdtrack.engine.c_predictive"):
+        "the law's solve is its solver's C, an extern the engine writes and builds",
     ("sdtrack.config.sweep", "sdtrack.experiments.sweep.execute"):
         "a sweep file's cases are checked by building them as the sweep does",
 }

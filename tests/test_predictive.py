@@ -68,6 +68,21 @@ def test_jacobian_against_central_differences():
     assert np.max(np.abs(jac - num)) <= 1e-6 * np.max(np.abs(jac))
 
 
+def test_preview_rows_are_the_reference_over_the_horizon():
+    """Row k of the preview is z_d(t_k + j T / M), j = 0 ... H M, then z_d'(t_k + i T),
+    i = 0 ... H, as (x, y) pairs: checked against the reference's own derivatives at those
+    instants, one instant at a time (an independent evaluation, to 1e-12 of its values)."""
+    law = PredictiveSD(3, points=2)
+    n = 7
+    rows = law.preview_rows([PAPER], n, T)
+    assert rows.shape == (1, n + 1, law.preview_width) == (1, 8, 2 * 7 + 2 * 4)
+    for k in (0, 4, n):
+        zr = [PAPER.derivatives(np.array([k * T + j * T / 2]))[0, 0] for j in range(7)]
+        zv = [PAPER.derivatives(np.array([(k + i) * T]))[0, 1] for i in range(4)]
+        np.testing.assert_allclose(rows[0, k], np.concatenate([*zr, *zv]), rtol=1e-12,
+                                   atol=1e-12)
+
+
 def test_law_is_causal():
     """U_k depends on y_{k-1}, never on y_k (estimator (29)): noise on the sample y_k
     changes U_{k+1} onward, not U_k."""
@@ -128,11 +143,12 @@ def test_pass_limit_is_reported_and_the_plan_stays_feasible():
     runs = [simulate(law, PAPER, X0, T, T_END)]
     for r in runs:
         msg = [e for e in r.events if "stopped at its limit of 1 pass in" in e]
-        assert len(msg) == 1 and "in 1 of 1 loops" in msg[0]
+        assert len(msg) == 1 and f"in {int(r.counters['qp_capped'])} subproblems" in msg[0]
+        assert int(r.counters["qp_capped"]) > 100  # many: the cap binds
         assert np.all(np.abs(r.inputs) <= np.asarray(lim) * (1 + 1e-12))
         assert r.states[:, 2].min() >= 0.5 - 1e-9
     m = simulate(law, PAPER, X0, T, T_END, keep="metrics")
-    assert m.events == runs[0].events
+    assert m.events == runs[0].events and m.counters == runs[0].counters
 
 
 def _qp_instance(rng, horizon):

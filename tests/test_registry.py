@@ -306,10 +306,12 @@ def test_features_are_the_documented_ones():
                              "codegen", "sil", "pil", "truth"}
 
 
-def test_the_predictive_law_refuses_the_engine_it_has_no_form_for():
+def test_the_predictive_law_runs_on_the_engine_it_is_given():
     """engine='numpy' once ran another engine without a word: an argument silently
-    ignored. It is refused, and so is the removed engine='numba', with what replaced it."""
-    with pytest.raises(ParameterError, match=r"engine='numpy' .* has no numpy form"):
-        _run(PredictiveSD(5), engine="numpy")
+    ignored. It now runs the reference loop's module, the law's solver its C through ctypes,
+    and gives the C engine's bits (its estimate and plant by the module's own operations);
+    the removed engine='numba' is refused with what replaced it."""
+    on_numpy = _run(PredictiveSD(5), engine="numpy")
+    np.testing.assert_array_equal(on_numpy.states, _run(PredictiveSD(5), engine="c").states)
     with pytest.raises(ParameterError, match=r"engine='numba' is gone"):
         _run(PredictiveSD(5), engine="numba")

@@ -21,7 +21,7 @@ from sdtrack.laws.steering import SteeringSD
 from sdtrack.model.plants import Unicycle
 from sdtrack.model.references import Sinusoid
 from sdtrack.run.simulate import reference_grid, simulate
-from sdtrack.run.stepper import PREDICTIVE_REFUSAL, LawStepper, StepInput, timing_row
+from sdtrack.run.stepper import LawStepper, StepInput, timing_row
 from sdtrack.run.timing import Timing
 
 T = 0.03
@@ -103,9 +103,11 @@ def test_timestamp_law_from_measured_instants(stepper):
 
 
 def test_the_loop_stepper_refuses_what_it_cannot_step():
-    with pytest.raises(ParameterError, match="the predictive law is not a traced program"):
-        LawStepper(PredictiveSD(horizon=5), Unicycle(), T)
-    assert "PredictiveStepper" in PREDICTIVE_REFUSAL
+    with pytest.raises(ParameterError, match=r"reads 54 values of reference preview per "
+                                             r"step: give its rows \(N \+ 1, 54\)"):
+        LawStepper(PredictiveSD(horizon=5), Unicycle(), T)  # the preview is missing
+    with pytest.raises(ParameterError, match="does not preview its reference"):
+        LawStepper(EstimatorPredictor(14.0, 100.0), Unicycle(), T, preview=np.zeros((3, 2)))
     with pytest.raises(ParameterError, match="period"):
         LawStepper(EstimatorPredictor(14.0, 100.0), Unicycle(), -1.0)
     with pytest.raises(ParameterError, match="input_limits must be 2 numbers > 0"):
@@ -144,12 +146,14 @@ def _predictive_case():
 
 
 @NO_CC
+@pytest.mark.parametrize("stepper", STEPPERS, ids=STEPPER_IDS)
 @pytest.mark.parametrize("faults", [False, True], ids=["perfect", "jitter-loss"])
-def test_predictive_law_one_step_at_a_time(faults):
-    """The predictive law's own C (engine/c/predictive.c, through a wrapper that calls its
-    law_init/law_step for one loop) gives simulate()'s inputs bit for bit, with perfect
-    timing and with jitter and 10 % lost samples predicted over."""
-    from sdtrack.deploy.ros.predictive import PredictiveStepper
+def test_predictive_law_one_step_at_a_time(faults, stepper):
+    """The predictive law one step at a time, on the reference module and on the C engine's
+    kernel (its state machine, the estimate by the plant's hold and one call of its solver's
+    C per step, with row k of its reference preview), gives simulate()'s inputs bit for bit,
+    with perfect timing and with jitter and 10 % lost samples predicted over; the capped
+    subproblems are counted as in simulate()."""
     from sdtrack.laws.predictive import PredictiveSD
 
     d = _predictive_case()
@@ -161,14 +165,18 @@ def test_predictive_law_one_step_at_a_time(faults):
         timing = Timing(jitter=0.1 * T, sample_loss=0.1, seed=5)
     res = simulate(law, d.reference, d.x0, T, T_END, plant=d.plant, timing=timing,
                    input_limits=d.input_limits)
-    st = PredictiveStepper(law, d.plant, T, d.reference, N, d.x0, d.input_limits)
+    st = stepper(law, d.plant, T, d.input_limits,
+                 preview=law.preview_rows([d.reference], N, T)[0])
     table = (timing.table(T, N, 1)[0] if faults else
              np.array([timing_row(T, T, True, 0.0)] * (N + 1)))
+    grid = reference_grid([d.reference], res.times)[0]
     samples = res.sample_states if faults else res.states
     u, y = [], None
     for k in range(N):
         if table[k, 2] > 0.5 or y is None:
             y = samples[k]
-        u.append(st.step(StepInput(y, None, None, table[k], k)))
+        u.append(st.step(StepInput(y, grid[k], grid[k + 1], table[k], k)))
     assert np.array_equal(np.array(u), res.inputs)
-    assert st.qp_capped == 0
+    assert st.counters == {"qp_capped": int(res.counters["qp_capped"])}
+    with pytest.raises(ParameterError, match=r"give the step's index k in \[0, 133\]"):
+        st.step(StepInput(y, grid[0], grid[1], table[0], None))

@@ -48,9 +48,6 @@ INVALID: list[tuple[str, dict[str, Any], str, str]] = [
       "grid": {"controller": ["sd_steer", "cthold"], "v_min": [0.5]}},
      "controller = 'cthold' with v_min = 0.5",
      "v_min is kept by kind = 'predictive' or 'sd_steer'"),
-    ("numpy_engine_predictive",
-     {"engine": "numpy", "grid": {"controller": ["sd", "predictive"]}},
-     "controller = 'predictive'", "no numpy form"),
 ]
 
 

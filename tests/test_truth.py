@@ -442,10 +442,12 @@ def test_a_bad_truth_table_is_refused_naming_the_field(truth, message):
     assert "invalid scenario" not in str(err.value) or str(err.value).count("\n") == 1
 
 
-def test_what_the_predictive_loop_cannot_do_on_a_truth_is_refused_with_one_message():
-    """A truth whose hold has no C form (a plant on numpy arrays only) and PIL on a truth
-    (the board integrates the law's model) are refused before any work, saying what to do;
-    a truth whose hold wraps angles runs (the float loop writes sd_wrap_angle)."""
+def test_the_predictive_law_on_any_truth_and_what_it_refuses():
+    """The predictive law is a law of the one loop: on a truth whose hold has no C form (a
+    plant on numpy arrays only) it runs on the reference engine, as every law does, and
+    engine='c' is refused with the one message of an extern without a C form; PIL on a truth
+    (the board integrates the law's model) is refused before any work, saying what to do; a
+    truth whose hold wraps angles runs (the float loop writes sd_wrap_angle)."""
     import importlib.util
     from dataclasses import dataclass
     from pathlib import Path
@@ -457,9 +459,12 @@ def test_what_the_predictive_loop_cannot_do_on_a_truth_is_refused_with_one_messa
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     law = PredictiveSD(5, limits=LIMITS)
-    with pytest.raises(ParameterError, match="must have a C form: its hold step calls") as err:
-        simulate(law, REF, X0, T, 0.3, truth=mod.DraggedUnicycle())
-    assert "engine=" not in str(err.value)
+    dragged = simulate(law, REF, X0, T, 0.3, truth=mod.DraggedUnicycle())
+    free = simulate(law, REF, X0, T, 0.3)
+    gap = np.abs(dragged.states - free.states).max()
+    assert np.isfinite(dragged.states).all() and gap > 1e-3  # the truth's drag acts
+    with pytest.raises(ParameterError, match="which has no C form"):
+        simulate(law, REF, X0, T, 0.3, truth=mod.DraggedUnicycle(), engine="c")
     with pytest.raises(ParameterError, match="remove the \\[truth\\] table for sdtrack pil"):
         run_pil(law, REF, X0, T, 0.3, plant=Unicycle(), arithmetic=None,
                 truth=perturb(Unicycle(), lag=0.01))

@@ -1,19 +1,22 @@
 """The predictive law (P1) as C for a board: ``sdtrack codegen`` and SIL for ``PredictiveSD``.
 
-The deliverable ``sdtrack_law.c`` is the simulation's own solver text,
-``engine/c/predictive_solver.c`` (the law's one implementation, which the simulation's C loop
-compiles too), with the law's constants written in and one state machine around it:
-``sdtrack_start`` at ``k = 0`` (the SD law's input (30)-(32) as the initial plan, then
-``first_iterations`` Gauss-Newton steps) and ``sdtrack_step`` at ``k >= 1`` (the estimate
-(29) from the last sample and the last input sent, the plan shifted by one period, then
+The deliverable ``sdtrack_law.c`` is the simulation's own text of the law's step: the
+solver ``engine/c/predictive_solver.c`` and its one period ``px_solve`` of
+``engine/c/predictive_extern.c`` (which the simulation's loop calls as an extern), with the
+law's constants written in, and the estimate (29) by the plant's traced hold step written as
+C (:func:`estimate_source`, the operations of the simulation's estimate). Around them one
+state machine: ``sdtrack_start`` at ``k = 0`` (the SD law's input (30)-(32) as the initial
+plan, then ``first_iterations`` Gauss-Newton steps) and ``sdtrack_step`` at ``k >= 1`` (the
+estimate from the last sample and the last input sent, the plan shifted by one period, then
 ``iterations`` steps). Every work array lives in ``sdtrack_state``, sized by the horizon at
 generation: no heap, no recursion, no global mutable state. The reference preview is a
 per-step input: the positions at ``t_k + j T / M``, ``j = 0 ... H M``, and the velocities at
 ``t_k ... t_{k+H}``.
 
 SIL (:func:`sdtrack.deploy.sil.run_sil`) compiles it with the strict flags and links it as the law
-of the one loop (``engine/c/loop.c``) with the simulation's plant step; in float64 it gives
-the simulation's inputs to 1e-12 relative (measured: bit for bit), under timing faults too.
+of the one loop (``engine/c/loop.c``) with the simulation's plant step (its traced hold); in
+float64 it gives the simulation's inputs to 1e-12 relative (measured: bit for bit), under
+timing faults too.
 """
 
 from __future__ import annotations
@@ -89,14 +92,16 @@ def work_sizes(horizon: int, points: int) -> tuple[int, int]:
 def state_bytes(horizon: int, points: int, float32: bool = False) -> int:
     """``sizeof(sdtrack_state)`` for ``H``, ``M`` with the C ABI's alignment (an ``int64_t``
     on an 8-byte boundary, as on x86-64 and the ARM EABI): the last sample and input (6
-    reals), the capped count, the reals and int64s of :func:`work_sizes`, ``2 H`` complex."""
+    reals), the plan (``2 H`` reals), the capped count, the reals and int64s of
+    :func:`work_sizes`, ``2 H`` complex."""
     reals, ints = work_sizes(horizon, points)
     size = 4 if float32 else 8
 
     def align(offset: int) -> int:
         return -(-offset // 8) * 8
 
-    end = align(align(6 * size) + 8 + reals * size) + 8 * ints + 4 * horizon * size
+    end = (align(align((6 + 2 * horizon) * size) + 8 + reals * size) + 8 * ints
+           + 4 * horizon * size)
     return align(end)
 
 
@@ -130,7 +135,6 @@ def generate_predictive(law: Any, period: float, *, float32: bool = False, title
     ParameterError
         For per-loop gains, or a bad period or limits.
     """
-    from sdtrack.engine import zoh_series as zs
     from sdtrack.engine.c_build import packaged_source
     from sdtrack.validation import positive_finite
 
@@ -143,8 +147,9 @@ def generate_predictive(law: Any, period: float, *, float32: bool = False, title
     if sat.shape != (2,) or np.any(~(sat > 0)):
         raise ParameterError(f"input_limits must be 2 numbers > 0 (inf for none), got shape "
                              f"{np.shape(input_limits)}")
-    lim1, lim2, v_min, phi21, phi22 = (float(v) for v in law.plan_rows(period, ())[0])
-    weight = law.effort * (period * period / 2) ** 2
+    par = law.params(period)
+    lim1, lim2, v_min, phi21, phi22, weight = (
+        float(par[n]) for n in ("limit.u1", "limit.u2", "v_min", "phi.1.0", "phi.1.1", "weight"))
     h, m = law.horizon, law.points
     doubles, ints = work_sizes(h, m)
     real = "float" if float32 else "double"
@@ -152,7 +157,10 @@ def generate_predictive(law: Any, period: float, *, float32: bool = False, title
     def lit(value: float) -> str:
         return _c(value, float32)
 
-    coef = ", ".join(lit(c) for c in (*zs.SINC, *zs.G, *zs.H))
+    from sdtrack.engine.c_predictive import solver_defines
+    from sdtrack.model.plants import Unicycle
+
+    options = "\n".join(solver_defines(law, lit))  # the simulation's extern's, in this type
     solver_type = ("#define SD_FLOAT32 /* the solver in float: float literals, sinf ... sqrtf */\n"
                    if float32 else "")
     what = (f"the multistep predictive SD law (P1), H = {h}, M = {m}, on the unicycle (25), "
@@ -185,21 +193,22 @@ typedef struct {{
 }} sdtrack_cplx;
 #endif
 
-/* The law's state: the last sample it read, the last input it sent, its plan (inside the
- * work arrays) and its solver's work arrays. */
+/* The law's state: the last sample it read, the last input it sent, its plan and its
+ * solver's work arrays. */
 typedef struct {{
     {real} y_prev[SDTRACK_NX];
     {real} out[SDTRACK_NU];
+    {real} plan[2 * SDTRACK_H];
     int64_t capped; /* subproblems stopped at the QP's pass limit so far */
     {real} work[SDTRACK_WORK_DOUBLES];
     int64_t iwork[SDTRACK_WORK_INTS];
     sdtrack_cplx dp[2 * SDTRACK_H];
 }} sdtrack_state;
 
-/* k = 0: y the first sample (x, y, V, theta); ref0 = z_d(0), z_d'(0), z_d'(T) (x, y each);
- * zref[2 j], zref[2 j + 1]: z_d(t_k + j T / M), j = 0 ... H M; zvel[2 i], zvel[2 i + 1]:
- * z_d'(t_k + i T), i = 0 ... H. Writes U_0 (u1 = V', u2 = theta') into u. */
-void sdtrack_start(sdtrack_state *s, const {real} y[SDTRACK_NX], const {real} ref0[6],
+/* k = 0: y the first sample (x, y, V, theta); zref[2 j], zref[2 j + 1]: z_d(t_k + j T / M),
+ * j = 0 ... H M; zvel[2 i], zvel[2 i + 1]: z_d'(t_k + i T), i = 0 ... H. Writes U_0
+ * (u1 = V', u2 = theta') into u. */
+void sdtrack_start(sdtrack_state *s, const {real} y[SDTRACK_NX],
                    const {real} zref[2 * SDTRACK_PREVIEW], const {real} zvel[2 * (SDTRACK_H + 1)],
                    {real} u[SDTRACK_NU]);
 
@@ -219,66 +228,55 @@ void sdtrack_plant_step(const {real} x[SDTRACK_NX], const {real} u[SDTRACK_NU], 
 
 #endif
 """
-    solver = packaged_source("predictive_solver.c")
+    solver = packaged_source("predictive_extern.c").replace(
+        '#include "predictive_solver.c"', packaged_source("predictive_solver.c"))
     source = f"""/* sdtrack_law.c: generated by sdtrack {__version__}. Do not edit.
  * {what}.
  * C99, {real}, no heap, no recursion, no global mutable state. */
 #include "sdtrack_law.h"
 
-{solver_type}{solver}
+{solver_type}{options}
+{solver}
 /* The state's work arrays are the solver's sizes (a compile error otherwise). */
-typedef char sd_work_doubles_fit[SDTRACK_WORK_DOUBLES == SD_WORK_DOUBLES(SDTRACK_H, SDTRACK_M)
-                                 ? 1 : -1];
-typedef char sd_work_ints_fit[SDTRACK_WORK_INTS == SD_QP_INTS(2 * SDTRACK_H) ? 1 : -1];
+typedef char sd_work_doubles_fit[SDTRACK_WORK_DOUBLES == PX_WORK ? 1 : -1];
+typedef char sd_work_ints_fit[SDTRACK_WORK_INTS == PX_IWORK ? 1 : -1];
 
-static const {real} SD_COEF[3 * N_SERIES] = {{{coef}}};
-static const series SD_SERIES = {{SD_COEF, SD_COEF + N_SERIES, SD_COEF + 2 * N_SERIES}};
+{chr(10).join(estimate_source(Unicycle(), real))}
 
-#define SD_PERIOD {lit(period)}
+/* px_solve's options: the plan's limits and speed floor, Phi_21, Phi_22 of e^(A_d T) (31)
+ * (the initial guess), T, the effort weight, the actuator saturation. */
+static const sd_real SD_OPTIONS[9] = {{{lit(lim1)}, {lit(lim2)}, {lit(v_min)}, {lit(phi21)},
+                                      {lit(phi22)}, {lit(period)}, {lit(weight)},
+                                      {lit(sat[0])}, {lit(sat[1])}}};
 
-static const plan_options SD_OPTIONS = {{
-    {lit(law.damping)}, {lit(weight)}, /* damping, weight */
-    {lit(lim1)}, {lit(lim2)}, {lit(v_min)}, /* the plan's limits and speed floor */
-    {lit(sat[0])}, {lit(sat[1])}, /* the actuator saturation */
-    {lit(phi21)}, {lit(phi22)}, /* Phi_21, Phi_22 of e^(A_d T) (31): the initial guess */
-    {lit(zs.MAX_DV)}, {lit(zs.MAX_DTH)}, /* the trust region per period */
-    {law.iterations}, {law.first_iterations}, {law.qp_passes or 0}}};
-
-static void sd_problem(problem *pb, const {real} *zref, const {real} *zvel)
+static void sd_remember(sdtrack_state *s, const sd_real y[SDTRACK_NX], const sd_real u[2],
+                        {real} out[SDTRACK_NU])
 {{
-    pb->zref = (const cplx *)(const void *)zref;
-    pb->zvel = (const cplx *)(const void *)zvel;
-    pb->period = SD_PERIOD;
-    pb->terminal = {lit(law.terminal)};
-    pb->n_pts = SDTRACK_M;
-    pb->horizon = SDTRACK_H;
-    pb->c = &SD_SERIES;
+    int j;
+    for (j = 0; j < SDTRACK_NX; j++) s->y_prev[j] = y[j];
+    s->out[0] = out[0] = u[0];
+    s->out[1] = out[1] = u[1];
 }}
 
-void sdtrack_start(sdtrack_state *s, const {real} y[SDTRACK_NX], const {real} ref0[6],
+void sdtrack_start(sdtrack_state *s, const {real} y[SDTRACK_NX],
                    const {real} zref[2 * SDTRACK_PREVIEW], const {real} zvel[2 * (SDTRACK_H + 1)],
                    {real} u[SDTRACK_NU])
 {{
-    problem pb;
-    work wk;
-    sd_problem(&pb, zref, zvel);
-    work_layout(&wk, s->work, s->iwork, s->dp, SDTRACK_H, SDTRACK_M);
-    s->capped = plan_start(&pb, &wk, &SD_OPTIONS, y, ref0, s->y_prev, s->out);
-    u[0] = s->out[0];
-    u[1] = s->out[1];
+    sd_real un[2];
+    s->capped = px_solve(y, 1, SD_OPTIONS, s->plan, zref, zvel, s->plan, un, s->work,
+                         s->iwork, s->dp);
+    sd_remember(s, y, un, u);
 }}
 
 void sdtrack_step(sdtrack_state *s, const {real} y[SDTRACK_NX],
                   const {real} zref[2 * SDTRACK_PREVIEW], const {real} zvel[2 * (SDTRACK_H + 1)],
                   {real} u[SDTRACK_NU])
 {{
-    problem pb;
-    work wk;
-    sd_problem(&pb, zref, zvel);
-    work_layout(&wk, s->work, s->iwork, s->dp, SDTRACK_H, SDTRACK_M);
-    s->capped += plan_step(&pb, &wk, &SD_OPTIONS, y, 0, 0, s->y_prev, s->out);
-    u[0] = s->out[0];
-    u[1] = s->out[1];
+    sd_real x_hat[SDTRACK_NX], un[2];
+    sd_estimate(s->y_prev, s->out, SD_OPTIONS[5], x_hat); /* (29) */
+    s->capped += px_solve(x_hat, 0, SD_OPTIONS, s->plan, zref, zvel, s->plan, un, s->work,
+                          s->iwork, s->dp);
+    sd_remember(s, y, un, u);
 }}
 
 size_t sdtrack_state_size(void)
@@ -287,12 +285,12 @@ size_t sdtrack_state_size(void)
 }}
 
 #ifdef SDTRACK_PLANT_STEP
-/* The unicycle's exact ZOH step (25), the solver's own, for a processor-in-the-loop run
- * that closes the loop on the target (sdtrack pil). */
+/* The plant's exact ZOH step, the estimator's own, for a processor-in-the-loop run that
+ * closes the loop on the target (sdtrack pil). */
 void sdtrack_plant_step(const {real} x[SDTRACK_NX], const {real} u[SDTRACK_NU], {real} tau,
                         {real} out[SDTRACK_NX])
 {{
-    zoh_state(&SD_SERIES, x, u[0], u[1], tau, out);
+    sd_estimate(x, u, tau, out);
 }}
 #endif
 """
@@ -304,8 +302,9 @@ void sdtrack_plant_step(const {real} x[SDTRACK_NX], const {real} u[SDTRACK_NU], 
 def _readme(what: str, h: int, m: int, period: float, real: str, size: int) -> str:
     return f"""# Generated law: {what}
 
-`sdtrack_law.h` and `sdtrack_law.c` hold the law's solver, the text the simulation's C loop
-compiles (`engine/c/predictive_solver.c`), with its constants written in. C99, {real}, no
+`sdtrack_law.h` and `sdtrack_law.c` hold the law's step, the text the simulation's C loop
+compiles (`engine/c/predictive_solver.c`, `engine/c/predictive_extern.c`, and the estimate by
+the plant's exact ZOH step), with its constants written in. C99, {real}, no
 heap, no recursion, no global mutable state, no VLAs. `sdtrack_state` holds every work
 array: {size} bytes at H = {h}, M = {m}.
 
@@ -323,9 +322,7 @@ void control_timer_isr(void)   /* every SDTRACK_PERIOD = {period:g} s, at t_k */
     read_sensors(y);           /* y_k = (x, y, V, theta) */
     reference_preview(k, zref, zvel);  /* z_d(t_k + j T / M), j = 0 ... H M; z_d'(t_k + i T) */
     if (k == 0) {{
-        {real} ref0[6];        /* z_d(0), z_d'(0), z_d'(T) */
-        reference_start(ref0);
-        sdtrack_start(&law, y, ref0, zref, zvel, u);
+        sdtrack_start(&law, y, zref, zvel, u);
     }} else {{
         sdtrack_step(&law, y, zref, zvel, u);
     }}
@@ -371,46 +368,89 @@ other laws' ``--float32`` SIL passes at ``1e-3``
 
 
 def preview(law: Any, reference: Any, n_steps: int, period: float,
-            real: Any = np.float64) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            real: Any = np.float64) -> tuple[np.ndarray, np.ndarray]:
     """The reference preview of a run in the law's real type, as ``sdtrack_start`` and
     ``sdtrack_step`` read it: ``zref`` (x, y pairs of ``z_d(j T / M)``, ``j = 0 ... (N + H)
-    M``), ``zvel`` (pairs of ``z_d'(i T)``, ``i = 0 ... N + H``) and ``ref0`` (``z_d(0)``,
-    ``z_d'(0)``, ``z_d'(T)``); step ``k`` reads them from pair ``k M`` and ``k``."""
+    M``) and ``zvel`` (pairs of ``z_d'(i T)``, ``i = 0 ... N + H``); step ``k`` reads them
+    from pair ``k M`` and ``k`` (the values of the simulation's per-step preview rows,
+    :meth:`~sdtrack.laws.predictive.PredictiveSD.preview_rows`)."""
     zref = law.reference_positions([reference], n_steps, period)[0]
     dz = reference.derivatives(np.arange(n_steps + law.horizon + 1) * period)[:, 1, :]
-    d0 = reference.derivatives(np.array([0.0, period]))
     return (np.ascontiguousarray(np.stack([zref.real, zref.imag], -1).ravel(), dtype=real),
-            np.ascontiguousarray(dz.ravel(), dtype=real),
-            np.ascontiguousarray([*d0[0, 0], *d0[0, 1], *d0[1, 1]], dtype=real))
+            np.ascontiguousarray(dz.ravel(), dtype=real))
 
 
-PLANT_HOLD = [
-    "/* the unicycle's exact ZOH step (25) over tau, in place (deploy/c/sil_plant.c) */",
-    "void sil_plant_step(const double *coefficients, double x[4], double a, double w, "
-    "double tau);",
-    "static void hold(double x[4], const double u[2], double tau, const double *hp)",
-    "{",
-    "    sil_plant_step(hp, x, u[0], u[1], tau);",
-    "}"]
-"""SIL's plant for the predictive law: the simulation's, the solver's ZOH step in double
-(its own translation unit: the law's header may make the law's types float)."""
-PLANT_DEFINES = ['#include "loop.h"', "#define N_X 4", "#define N_U 2", "#define N_Y 4",
-                 "#define MEAS(j) (j)", "#define N_P 1",
-                 "#define SPEED 2", "#define POS_X 0", "#define POS_Y 1",
-                 "#define REF_T double", "#define PAR_T double"]
-"""The one loop's sizes for the predictive law on the unicycle (25)."""
+def truth_parts(truth: Any, model: Any) -> tuple[list[str], list[str], np.ndarray]:
+    """What SIL's loop of the predictive law needs of the plant it integrates (``truth``, the
+    model ``model`` itself or a truth apart from it): its traced hold step as the scalar C
+    ``hold(x, u, tau, hp)`` (:func:`truth_hold`; the simulation's hold, the same
+    operations), the sizes ``engine/c/loop.c`` reads (:func:`truth_sizes`) and the values of
+    the hold's parameters (:func:`sdtrack.engine.run.hold_matrix`: ``(n_hp,)`` shared or
+    ``(B, n_hp)`` per loop). A hold the loop cannot write is refused with a
+    :class:`~sdtrack.errors.ParameterError` naming the truth."""
+    from sdtrack.engine.run import hold_matrix
+    from sdtrack.errors import ParameterError
+    from sdtrack.ir.program import trace_truth_hold
+    from sdtrack.ir.trace import TraceError
+
+    plant = truth.plant
+    hold, hold_params = trace_truth_hold(truth)
+    try:
+        lines = truth_hold(hold, hold_params, plant.n_states)
+    except TraceError as exc:
+        raise ParameterError(f"truth: SIL's loop cannot integrate it: {exc}") from None
+    sizes = truth_sizes(plant.n_states, truth.indices(model), int(plant.speed_index),
+                        tuple(int(i) for i in plant.position_states))
+    return lines, sizes, hold_matrix(hold_params)
 
 
-def truth_plant(plant: Any, truth: Any, period: float) -> tuple[list[str], list[str],
-                                                                np.ndarray]:
-    """SIL's plant for the predictive law on a truth apart from its model: the truth's traced
-    hold step as the scalar ``hold`` and the one loop's sizes for it, as the simulation's
-    loop has them (:func:`sdtrack.engine.c_predictive.truth_parts`), and its hold's
-    parameters (one loop's row)."""
-    from sdtrack.engine.c_predictive import truth_parts
+def truth_hold(hold: Any, hold_params: Any, n_states: int) -> list[str]:
+    """A truth's traced hold step as the scalar C ``hold(x, u, tau, hp)``
+    (:func:`sdtrack.engine.c_fixed.scalar_hold`), with the C of the externs it calls and of
+    ``sd_wrap_angle``; refused, in the one message of :data:`TRUTH_NEEDS_C`, where an
+    extern has no C form."""
+    from sdtrack.engine.c_fixed import scalar_hold
+    from sdtrack.errors import ParameterError
+    from sdtrack.ir import externs
+    from sdtrack.ir.emit_c import extern_sources, wrap_angle_source
+
+    for name in hold.externs():
+        ext = externs.get(name)
+        if ext.c_symbol is None:
+            why = f" ({ext.why_no_c})" if ext.why_no_c else ""
+            raise ParameterError(f"{TRUTH_NEEDS_C}: its hold step calls {ext.title}, which "
+                                 f"has no C form{why}")
+    return [*wrap_angle_source(), *extern_sources(hold),
+            *scalar_hold(hold, hold_params, n_states, 2, wraps=True)]
+
+
+TRUTH_NEEDS_C = ("truth: SIL of the predictive law runs compiled C only, so the truth's hold "
+                 "step must have a C form")
+"""The start of the one refusal of a truth whose hold step SIL's loop cannot write."""
+
+
+def truth_sizes(n_states: int, measure: tuple[int, ...], speed: int,
+                position: tuple[int, int]) -> list[str]:
+    """The sizes ``engine/c/loop.c`` reads for the predictive law on a plant of ``n_states``
+    states, the law's four samples reading its states ``measure``."""
+    if len(measure) != 4:
+        raise ValueError(f"the predictive law samples 4 states, got a measurement of "
+                         f"{len(measure)}")
+    return [f"#define N_X {int(n_states)}", "#define N_Y 4",
+            f"static const int sample_index[N_Y] = {{{', '.join(map(str, measure))}}};",
+            "#define MEAS(j) sample_index[j]", f"#define SPEED {int(speed)}",
+            f"#define POS_X {int(position[0])}", f"#define POS_Y {int(position[1])}"]
+
+
+def sil_plant(plant: Any, truth: Any, period: float) -> tuple[list[str], list[str],
+                                                              np.ndarray]:
+    """SIL's plant for the predictive law: the simulation's, the traced hold step of the
+    plant (or of a truth apart from it) as the scalar ``hold``, the one loop's sizes for it
+    (:func:`truth_parts`) and its hold's parameters (one loop's row)."""
     from sdtrack.model.truth import as_truth
 
-    hold, sizes, hp = truth_parts(as_truth(plant, truth, period), plant)
+    hold, sizes, hp = truth_parts(as_truth(plant, plant if truth is None else truth, period),
+                                  plant)
     defines = ['#include "loop.h"', "#define N_U 2", "#define N_P 1", "#define REF_T double",
                "#define PAR_T double", *sizes]
     hp = (hp[0] if hp.ndim > 1 else hp) if hp.size else np.zeros(1)
@@ -420,30 +460,20 @@ def truth_plant(plant: Any, truth: Any, period: float) -> tuple[list[str], list[
 def sil_loop(claw, folder, sim, law, plant, reference, period, table, input_limits,
              truth=None) -> Any:
     """SIL (:func:`sdtrack.deploy.sil.run_sil`): the deliverable as the law of the one loop
-    (``deploy/c/sil_law.c``), the plant by the simulation's own ZOH step in double
-    (``deploy/c/sil_plant.c``). With ``--float32`` the law reads the sample and the preview
-    rounded to float and its inputs drive that double step (a board's float law on a real
-    plant; :data:`FLOAT32_TOLERANCE`). Under timing faults a step the board does not run
-    leaves the law's state and output as they are, as in the simulation. With ``truth``
-    the loop integrates the truth by the simulation's traced hold (:func:`truth_plant`)."""
+    (``deploy/c/sil_law.c``), the plant (or the truth) by the simulation's own traced hold
+    step in double (:func:`sil_plant`). With ``--float32`` the law reads the sample and the
+    preview rounded to float and its inputs drive that double step (a board's float law on a
+    real plant; :data:`FLOAT32_TOLERANCE`). Under timing faults a step the board does not
+    run leaves the law's state and output as they are, as in the simulation."""
     from sdtrack.deploy.sil import SilContext, SilResult, build_loop, call_loop, sil_kernel_source
-    from sdtrack.engine import zoh_series as zs
-    from sdtrack.engine.c_build import packaged_source
-    from sdtrack.engine.compiler import harness_file
 
     single = claw.real == "float"
-    hold, defines = PLANT_HOLD, PLANT_DEFINES
-    hp = np.concatenate([zs.SINC, zs.G, zs.H])
-    if truth is not None:
-        hold, defines, hp = truth_plant(plant, truth, period)
+    hold, defines, hp = sil_plant(plant, truth, period)
     kernel = sil_kernel_source(hold, defines)
-    files = {"sil_plant.c": harness_file("sil_plant.c"),
-             "predictive_solver.c": packaged_source("predictive_solver.c")}
-    lib = build_loop(claw, folder, kernel, files, sources=("sil_plant.c",),
-                     law_flags=FLOAT32_FLAGS if single else ())
+    lib = build_loop(claw, folder, kernel, {}, law_flags=FLOAT32_FLAGS if single else ())
     n = len(sim.inputs)
-    zref, zvel, ref0 = preview(law, reference, n, period, np.float32 if single else np.float64)
-    ctx = SilContext(zref=zref.ctypes.data, zvel=zvel.ctypes.data, ref0=ref0.ctypes.data)
+    zref, zvel = preview(law, reference, n, period, np.float32 if single else np.float64)
+    ctx = SilContext(zref=zref.ctypes.data, zvel=zvel.ctypes.data)
     states, inputs, _, _ = call_loop(lib, np.asarray(sim.states[0], dtype=float),
                                      np.zeros((n + 1, 8)), input_limits, 2, period, table,
                                      hp, 0, ctx)
@@ -534,6 +564,37 @@ class PredictivePilResult:
         return "\n".join(lines)
 
 
+def estimate_source(plant: Any, real: str = "double") -> list[str]:
+    """The estimator (29) of the deliverable: the plant's traced hold step (the simulation's
+    estimate, :meth:`PredictiveSD.step`, and its plant) as the C function
+    ``sd_estimate(x, u, tau, out)`` in ``real`` (``double``: the simulation's operations, in
+    its order; ``float``: the same in float)."""
+    from sdtrack.ir.emit_c import Context, c_double, emit_body
+    from sdtrack.ir.program import trace_hold
+
+    hold, hold_params = trace_hold(plant)
+    if hold is None:
+        raise ParameterError(f"the plant {plant!r} has no traced hold step to estimate with")
+    values = dict(hold_params)
+    single = real == "float"
+
+    def read(source: tuple) -> str:
+        kind, *idx = source
+        return "tau" if kind == "tau" else f"{kind}[{idx[0]}]"
+
+    ctx = Context(read=read, parameter=lambda name: c_double(float(values[name]), single),
+                  table=None, equation=str, real=real)
+    body, outs = emit_body(hold, ctx, None)
+    n = plant.n_states
+    return ["/* The estimate (29): the plant's exact ZOH step over tau, out = Phi_tau(x, u) (out",
+            " * may be x). */",
+            f"static void sd_estimate(const {real} x[{n}], const {real} u[{plant.n_inputs}], "
+            f"{real} tau, {real} out[{n}])",
+            "{", *body, *(f"    const {real} xn{j} = {o};" for j, o in enumerate(outs)),
+            *(f"    out[{j}] = xn{j};" for j in range(n)),
+            "    (void)u; (void)tau;", "}"]
+
+
 def run_predictive_pil(law: Any, reference: Any, x0: Any, period: float, t_end: float, *,
                        plant: Any, input_limits: Any = None, timing: Any = None,
                        workdir: str | Path | None = None, title: str = "",
@@ -586,7 +647,7 @@ def run_predictive_pil(law: Any, reference: Any, x0: Any, period: float, t_end: 
     claw = generate_predictive(law, period, title=title, input_limits=input_limits,
                                float32=float32)
     n = len(sim.inputs)
-    zref, zvel, ref0 = preview(law, reference, n, period)
+    zref, zvel = preview(law, reference, n, period)
 
     def rows(name: str, values: np.ndarray) -> str:
         v = np.asarray(values, float).ravel()
@@ -597,7 +658,7 @@ def run_predictive_pil(law: Any, reference: Any, x0: Any, period: float, t_end: 
         return f"static const {claw.real} {name}[{v.size}] = {{{body}}};\n"
 
     data = (f"#define PIL_STEPS {n}\n" + rows("pil_x0", np.asarray(sim.states)[0])
-            + rows("pil_ref0", ref0) + rows("pil_zref", zref) + rows("pil_zvel", zvel))
+            + rows("pil_zref", zref) + rows("pil_zvel", zvel))
     from sdtrack.deploy.sil import folder_for
 
     with folder_for(workdir, "sdtrack-pil-") as folder:

@@ -354,4 +354,4 @@ class SilContext(ctypes.Structure):
     preview, which a traced law's C does not have)."""
 
     _fields_ = [(name, ctypes.c_void_p)
-                for name in ("y", "ref", "ti", "u", "run", "zref", "zvel", "ref0")]
+                for name in ("y", "ref", "ti", "u", "run", "zref", "zvel")]

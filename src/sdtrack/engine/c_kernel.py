@@ -31,7 +31,14 @@ import numpy as np
 
 from sdtrack.engine.c_build import batch_rows, build, native_target, packaged_source, run_sliced
 from sdtrack.engine.c_fixed import fixed_kernel_source
-from sdtrack.engine.c_lanes import LANES, LOOP_FILES, VECTOR_DEFINES, flags_for, kernel_source
+from sdtrack.engine.c_lanes import (
+    LANES,
+    LOOP_FILES,
+    VECTOR_DEFINES,
+    flags_for,
+    kernel_files,
+    kernel_source,
+)
 from sdtrack.ir.program import LoopProgram
 
 
@@ -43,7 +50,7 @@ def float_library(lp: LoopProgram, vector: bool = False) -> Path:
     """The compiled library of a float program (built once into the kernel cache)."""
     source = kernel_source(lp, vector)
     flags = flags_for(source) + (VECTOR_DEFINES if vector else ())
-    files = {"kernel.c": source, **_loop_files()}
+    files = {"kernel.c": source, **kernel_files(lp)}
     return build(files, "kernel.c", "".join(files.values()) + native_target(), flags)
 
 

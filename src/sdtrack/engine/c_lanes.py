@@ -74,9 +74,12 @@ if COLUMNS != ("interval", "remaining", "fresh", "offset", "d1", "d2", "run", "p
 _BINARY = {"add": "+", "sub": "-", "mul": "*", "div": "/", "lt": "<", "le": "<="}
 
 
-def _lanes(program: Program, read: Any, outputs: list[str], width: int = LANES) -> list[str]:
+def _lanes(program: Program, read: Any, outputs: list[str], width: int = LANES,
+           counter_slot: dict[str, int] | None = None) -> list[str]:
     """``program`` in lane form: one loop over the lanes per instruction. ``read(source)``
-    gives the lane expression of a leaf; ``outputs[i]`` the lane lvalue of output ``i``."""
+    gives the lane expression of a leaf; ``outputs[i]`` the lane lvalue of output ``i``;
+    ``counter_slot`` the row of ``SN->c`` each status counter an extern counts adds to
+    (None: a program that counts nothing, the hold)."""
     ins = program.instructions
     lines: list[str] = []
     expr: dict[int, str] = {}  # node -> lane expression (with [l])
@@ -108,12 +111,15 @@ def _lanes(program: Program, read: Any, outputs: list[str], width: int = LANES) 
         if op == "call":  # an extern's C symbol, lane by lane (refused without one)
             ext = c_extern(inst.source[1])
             args = ", ".join(a) or "0.0"
+            n_all = ext.n_out + len(ext.counters)
             lines += [f"    double v{i}[{ext.n_out}][{width}];",
                       f"    for (l = 0; l < {width}; l++) {{",
                       f"        const double in_[] = {{{args}}};",
-                      f"        double out_[{ext.n_out}];",
+                      f"        double out_[{n_all}];",
                       f"        {ext.c_symbol}(in_, out_);",
                       f"        for (int j_ = 0; j_ < {ext.n_out}; j_++) v{i}[j_][l] = out_[j_];",
+                      *(f"        SN->c[{counter_slot[c]}][l] += (int64_t)out_[{ext.n_out + j}];"
+                        for j, c in enumerate(ext.counters) if counter_slot is not None),
                       "    }"]
             expr[i] = f"v{i}"
             continue
@@ -222,6 +228,18 @@ LOOP_FILES = ("loop.h", "loop.c", "loop_export.c", "lane_hold.c", "fixed_law.c")
 itself, the scalar hold over lanes and the fixed-point law."""
 
 
+def kernel_files(lp: LoopProgram) -> dict[str, str]:
+    """The packaged C files a kernel of ``lp`` includes, by name: :data:`LOOP_FILES` and
+    those its externs' C sources include (``Extern.c_includes``)."""
+    from sdtrack.engine.c_build import packaged_source
+    from sdtrack.ir.externs import get as get_extern
+
+    names = list(LOOP_FILES)
+    for name in lp.externs:
+        names += [n for n in get_extern(name).c_includes if n not in names]
+    return {n: packaged_source(n) for n in names}
+
+
 def loop_defines(lp: LoopProgram, ref_t: str, par_t: str) -> list[str]:
     """The sizes and types ``engine/c/loop.c`` reads, for ``lp``."""
     truth = [f"#define N_Y {lp.n_measured}", "#define MEAS(j) (j)"]
@@ -229,7 +247,10 @@ def loop_defines(lp: LoopProgram, ref_t: str, par_t: str) -> list[str]:
         truth = [f"#define N_Y {lp.n_measured}",
                  f"static const int sample_index[N_Y] = {{{', '.join(map(str, lp.measure))}}};",
                  "#define MEAS(j) sample_index[j]"]
-    return ['#include "loop.h"', f"#define N_X {lp.n_states}", f"#define N_U {lp.n_inputs}",
+    preview = ([f"#define N_REF {8 + lp.n_preview} /* z_d to z_d(3), then the preview */"]
+               if lp.n_preview else [])
+    return [*preview, '#include "loop.h"', f"#define N_X {lp.n_states}",
+            f"#define N_U {lp.n_inputs}",
             *truth,
             f"#define N_P {max(len(lp.param_names), 1)}", f"#define SPEED {lp.speed_index}",
             f"#define POS_X {lp.position_index[0]}", f"#define POS_Y {lp.position_index[1]}",
@@ -279,12 +300,25 @@ def _unit_lines(lp: LoopProgram, W: int) -> list[str]:
     """The law (a state machine on ``law_state``) and the hold for blocks of ``W`` lanes, as
     ``engine/c/loop.c`` calls them."""
     ns = max(lp.n_state, 1)
+    nc = len(lp.counters)
+    slot = {c: j for j, c in enumerate(lp.counters)}
+    n_rows = len(lp.signals) + nc  # the counts array's columns: signals, then counters
+    state_type = (f"typedef struct {{ double v[{ns}][W]; int64_t c[{nc}][W]; }} law_state;"
+                  if nc else f"typedef struct {{ double v[{ns}][W]; }} law_state;")
+    head = ("static void UNIT(law_counts)(law_state *SN, int64_t *counts, const int64_t b[W], "
+            "int nl)")
+    counts = ([head, "{", "    int l, j;", "    for (l = 0; l < nl; l++)",
+               f"        for (j = 0; j < {nc}; j++) "
+               f"counts[b[l] * {n_rows} + {len(lp.signals)} + j] += SN->c[j][l];",
+               "    memset(SN->c, 0, sizeof SN->c);", "}"] if nc else
+              [head, "{", "    (void)SN; (void)counts; (void)b; (void)nl; /* it counts nothing */",
+               "}"])
     law_args = ("const double Y[N_Y][W], const double RK[N_REF][W], const double RK1[N_REF][W], "
                 "const double P[N_P][W]")
     outs = [f"UN[{j}][l]" for j in range(lp.n_inputs)] + [f"SN->v[{j}][l]"
                                                           for j in range(lp.n_state)]
     return [
-        f"typedef struct {{ double v[{ns}][W]; }} law_state;",
+        state_type,
         "",
         f"static void UNIT(law_init)({law_args},",
         "                            const double TI[N_TM][W], law_state *SN, double UN[N_U][W],",
@@ -292,7 +326,7 @@ def _unit_lines(lp: LoopProgram, W: int) -> list[str]:
         "{",
         "    int l;",
         "    memset(SN, 0, sizeof *SN);",
-        *_lanes(lp.init, _law_read(lp), outs, W),
+        *_lanes(lp.init, _law_read(lp), outs, W, slot),
         "    (void)Y; (void)RK; (void)RK1; (void)P; (void)TI; (void)ctx; (void)b; (void)k;",
         "}",
         "",
@@ -304,7 +338,9 @@ def _unit_lines(lp: LoopProgram, W: int) -> list[str]:
         "    int l;",
         *(["    memset(SN, 0, sizeof *SN); /* no state: its one padding row */"]
           if lp.n_state == 0 else []),
-        *_lanes(lp.step, _law_read(lp), outs, W),
+        *(["    memset(SN->c, 0, sizeof SN->c); /* this step's counts */"]
+          if nc and lp.n_state else []),
+        *_lanes(lp.step, _law_read(lp), outs, W, slot),
         "    (void)Y; (void)RK; (void)RK1; (void)P; (void)S; (void)TI; (void)SN; (void)ctx;",
         "    (void)b; (void)k;",
         "}",
@@ -316,10 +352,7 @@ def _unit_lines(lp: LoopProgram, W: int) -> list[str]:
         "        for (l = 0; l < W; l++) S->v[j][l] = ran[l] ? SN->v[j][l] : S->v[j][l];",
         "}",
         "",
-        "static void UNIT(law_counts)(law_state *SN, int64_t *counts, const int64_t b[W], int nl)",
-        "{",
-        "    (void)SN; (void)counts; (void)b; (void)nl; /* float64: no overflow counters */",
-        "}",
+        *counts,
 
         "",
         *hold_par_lines(len(lp.hold_params)),

@@ -355,17 +355,19 @@ class Workers:
 def _prebuild_c():
     """Start compiling every C library ``reproduce`` needs, one compiler per core (each
     takes a fraction of a second; one after the other they would add seconds)."""
-    from sdtrack.engine import c_kernel, c_predictive, c_schedule
+    from sdtrack.engine import c_kernel, c_schedule
     from sdtrack.experiments import predictive, timing_study
+    from sdtrack.laws.predictive import PredictiveSD
     from sdtrack.laws.steering import SteeringSD
 
     laws = [paper_controller("sd"), paper_controller("cthold"), timing_study.law("sd_ts"),
             timing_study.law("cthold", True),
             SteeringSD(predictive.LIMIT_SETS[1], predictive.V_MIN)]
+    laws += [PredictiveSD(h) for h in predictive.HORIZONS]  # one program per horizon
     jobs: list = [(law, Unicycle(), None) for law in laws]
     jobs += [(paper_controller(c), Unicycle(), FixedPoint(shipped_type_table(c)))
              for c in ("sd", "cthold")]
-    return c_kernel.prebuild([c_predictive.library, c_schedule.library, *jobs])
+    return c_kernel.prebuild([c_schedule.library, *jobs])
 
 
 def reproduce(out: Path, progress: Callable[[str], None] | None = None,
@@ -386,7 +388,7 @@ def reproduce(out: Path, progress: Callable[[str], None] | None = None,
     """
     from contextlib import ExitStack
 
-    from sdtrack.engine.predictive_run import c_required
+    from sdtrack.engine.c_predictive import c_required
     from sdtrack.experiments import predictive, robustness, timing_study
 
     problem = c_required()  # before any work or file: the predictive study needs C

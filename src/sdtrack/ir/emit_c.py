@@ -413,7 +413,7 @@ class _Writer:
             ext = c_extern(inst.source[1])
             self.name[i] = f"v{i}"
             args = ", ".join(f"(double){v}" for v in a) or "0.0"
-            self.lines += [f"    double v{i}[{ext.n_out}];",
+            self.lines += [f"    double v{i}[{ext.n_out + len(ext.counters)}]; /* then counts */",
                            f"    {ext.c_symbol}((const double[]){{{args}}}, v{i});"]
         elif op == "out":
             self.declare(i, real, f"({real})v{inst.args[0]}[{inst.source[1]}]")

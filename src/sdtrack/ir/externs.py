@@ -15,9 +15,10 @@ implicit solver:
 * fixed point refuses every extern (:func:`no_fixed_form`): an extern computes in float64.
 
 An extern may count, loop by loop, what the run's status channel reports
-(:data:`sdtrack.laws.status.COUNTERS`, e.g. the averaging fallback (8)): its numpy
-implementation returns, after its outputs, one count per loop for each of its ``counters``,
-which :func:`call` adds to the loop's counter rows.
+(:data:`sdtrack.laws.status.COUNTERS`, e.g. the averaging fallback (8), the predictive law's
+capped subproblems): its numpy implementation returns, after its outputs, one count per loop
+for each of its ``counters``, and its C symbol writes them after its outputs, which
+:func:`call` and the C loop add to the loop's counter rows.
 """
 
 from __future__ import annotations
@@ -49,12 +50,16 @@ class Extern:
     vectorized : bool
         Whether ``numpy`` takes the whole batch at once.
     c_symbol : str, optional
-        ``void c_symbol(const double in[n_in], double out[n_out])``, defined by ``c_source``.
+        ``void c_symbol(const double in[n_in], double out[n_out + len(counters)])``, defined
+        by ``c_source``: the outputs, then one count per counter.
     c_source : str, optional
-        The C text defining ``c_symbol`` (``<math.h>`` is included before it).
+        The C text defining ``c_symbol`` (``<math.h>`` and ``<stdint.h>`` are included
+        before it).
+    c_includes : tuple of str
+        Packaged C files (``sdtrack/engine/c``) that ``c_source`` includes: written beside
+        the kernel that calls the extern, and part of its cache key.
     counters : tuple of str
-        The status counters the numpy implementation returns after its outputs (an extern
-        with a C form has none).
+        The status counters both implementations return after their outputs.
     title : str
         What it computes, for messages.
     why_no_c : str
@@ -68,6 +73,7 @@ class Extern:
     vectorized: bool = True
     c_symbol: str | None = None
     c_source: str | None = None
+    c_includes: tuple[str, ...] = ()
     counters: tuple[str, ...] = ()
     title: str = "an external function"
     why_no_c: str = ""
@@ -81,9 +87,6 @@ class Extern:
         if self.numpy is None and self.c_symbol is None:
             raise ParameterError(f"the extern {self.name!r} needs a numpy implementation or a "
                                  "C symbol")
-        if self.c_symbol is not None and self.counters:
-            raise ParameterError(f"the extern {self.name!r}: an extern with a C form counts "
-                                 "nothing (the C loop's counters are the law's own)")
         if (self.c_symbol is None) != (self.c_source is None):
             raise ParameterError(f"the extern {self.name!r}: give c_symbol and c_source "
                                  "together")

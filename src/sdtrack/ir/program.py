@@ -80,6 +80,10 @@ class LoopProgram:
     ``len(signals) + j`` of the loop's counter array."""
     externs: tuple[str, ...] = ()
     """Every extern the law and the hold call (:mod:`sdtrack.ir.externs`)."""
+    n_preview: int = 0
+    """The values of the law's reference preview per step (``preview_width``, even): rows
+    ``4 ...`` of the step's reference after the four derivatives of ``z_d`` (pairs, as
+    ``("rk", 4 + i // 2, i % 2)``), read by ``p["preview"]``."""
     modules: dict = field(default_factory=dict, compare=False, repr=False)
     """The generated kernel modules of this program by flavour (filled on first use)."""
 
@@ -120,13 +124,16 @@ def _references(tr: Tracer, kind: str) -> tuple:
 
 
 def _inputs(tr: Tracer, plant: Any, law_params: tuple[str, ...],
-            timing_leaves: tuple[str, ...] = ()) -> tuple:
+            timing_leaves: tuple[str, ...] = (), n_preview: int = 0) -> tuple:
     from sdtrack.ir.columns import COLUMNS
 
     y = tuple(tr.sample(f"measurement.{s}", ("y", j)) for j, s in enumerate(plant.state_names))
     p = {name: tr.leaf(name, ("p", name)) for name in law_params}
     for name in timing_leaves:  # per-step inputs, read by p["timing.<name>"]
         p[f"timing.{name}"] = tr.sample(f"timing.{name}", ("ti", COLUMNS.index(name)))
+    if n_preview:  # the step's reference preview, rows after z_d''': p["preview"]
+        p["preview"] = tuple(tr.leaf(f"reference.preview.{i}", ("rk", 4 + i // 2, i % 2))
+                             for i in range(n_preview))
     return y, _references(tr, "rk"), _references(tr, "rk1"), p
 
 
@@ -283,11 +290,23 @@ def _timing_leaves(controller: Any) -> tuple[str, ...]:
     return tuple(c for c in LAW_COLUMNS if c in wanted)
 
 
+def _preview_width(controller: Any) -> int:
+    """How many values of reference preview the law reads per step (``preview_width``: the
+    columns of :meth:`preview_rows`; 0 for every law that reads ``z_d^(j)`` at ``t_k`` and
+    ``t_{k+1}`` only)."""
+    width = getattr(controller, "preview_width", 0)
+    if isinstance(width, bool) or not isinstance(width, int) or width < 0 or width % 2:
+        raise TraceError(f"a law's preview_width must be an even integer >= 0 (pairs), got "
+                         f"{width!r}")
+    return width
+
+
 def _trace(controller: Any, plant: Any, fixed: bool, truth: Any = None) -> LoopProgram:
     law_params = tuple(controller.param_names)
     timing_leaves = _timing_leaves(controller)
+    n_preview = _preview_width(controller)
     tr = Tracer(literals=not fixed)
-    y, rk, rk1, p = _inputs(tr, plant, law_params, timing_leaves)
+    y, rk, rk1, p = _inputs(tr, plant, law_params, timing_leaves, n_preview)
     u, state = controller.init(tr, plant, y, rk, rk1, p)
     init = _outputs(tr, plant, u, state, fixed, "init")
     n_state = len(init.outputs) - plant.n_inputs
@@ -296,7 +315,7 @@ def _trace(controller: Any, plant: Any, fixed: bool, truth: Any = None) -> LoopP
     parameters = dict(tr.parameters)
 
     tr = Tracer(literals=not fixed)
-    y, rk, rk1, p = _inputs(tr, plant, law_params, timing_leaves)
+    y, rk, rk1, p = _inputs(tr, plant, law_params, timing_leaves, n_preview)
     s = tuple(tr.leaf(sig, ("s", j)) for j, sig in enumerate(state_signals))
     u, state = controller.step(tr, plant, s, y, rk, rk1, p)
     step = _outputs(tr, plant, u, state, fixed, "step")
@@ -323,4 +342,4 @@ def _trace(controller: Any, plant: Any, fixed: bool, truth: Any = None) -> LoopP
                        n_state, law_params, tuple(sorted(parameters.items())),
                        tuple(sorted(signals)), fixed, int(loop_plant.speed_index),
                        timing_leaves, tuple(int(i) for i in loop_plant.position_states),
-                       measure, tuple(counters), tuple(externs))
+                       measure, tuple(counters), tuple(externs), n_preview)

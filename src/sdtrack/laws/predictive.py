@@ -8,13 +8,22 @@ At step ``k`` (docs/predictive.md)::
         subject to |u_1| <= L_1, |u_2| <= L_2, V(t_{k+i+1}) >= V_min                 (P1)
     apply U_k; shift the plan; repeat at k + 1.
 
-``Phi_T`` is the exact ZOH step of (25) (``systems.unicycle.Unicycle.zoh_step``), used both
-as the estimator (29) and as the predictor over the ``H`` periods of (P1). (P1) is solved
-by a fixed number of Gauss-Newton steps with the exact Jacobian, each subproblem (a convex
-QP within the limits, the speed floors and a trust region) solved by a bounded active-set
-method (``engine/c/predictive_solver.c``, :mod:`sdtrack.engine.c_predictive`), warm-started
-from the previous plan shifted by one period, and at ``k = 0`` from the SD law's (30)-(32)
-input held over the horizon: the cost per step is bounded and deterministic.
+``Phi_T`` is the exact ZOH step of (25): the plant's own hold step as the estimator (29),
+and the solver's moment form of it (with its exact derivatives in the inputs) as the
+predictor over the ``H`` periods of (P1). (P1) is solved by a fixed number of Gauss-Newton
+steps with the exact Jacobian, each subproblem (a convex QP within the limits, the speed
+floors and a trust region) solved by a bounded active-set method
+(``engine/c/predictive_solver.c``, :mod:`sdtrack.engine.c_predictive`), warm-started from
+the previous plan shifted by one period, and at ``k = 0`` from the SD law's (30)-(32) input
+held over the horizon: the cost per step is bounded and deterministic.
+
+:class:`PredictiveSD` is a state machine of the one loop like every law: its state is the
+last sample (or, over a lost one, its own estimate) and the plan; its solve is one extern
+per period (:func:`~sdtrack.engine.c_predictive.solve_extern`, the C of
+``engine/c/predictive_extern.c``), and the
+reference preview of (P1) is a per-step input row (:meth:`PredictiveSD.preview_rows`).
+Timing faults, limits, noise, truth plants, metrics-only runs and the per-loop count of
+capped subproblems are the loop's.
 """
 
 from __future__ import annotations
@@ -26,6 +35,8 @@ from typing import Any
 import numpy as np
 
 from sdtrack.errors import ParameterError
+from sdtrack.ir.externs import Extern
+from sdtrack.laws.contract import DigitalController
 from sdtrack.laws.registry import require_plant
 from sdtrack.laws.sd import error_transition
 
@@ -53,14 +64,15 @@ def _limit(name: str, value: Any) -> float:
     return v
 
 
-class PredictiveSD:
+class PredictiveSD(DigitalController):
     """The multistep predictive SD law (P1) on the unicycle (25).
 
-    It is not traced like the one-step laws: a Gauss-Newton solve over ``2H`` inputs is a
-    loop over small matrices, which its compiled loops
-    (:mod:`sdtrack.engine.predictive_run`) run directly (straight-line tracing of it
-    is tens of thousands of operations for ``H = 10``). It keeps the laws' causality: the
-    estimate is (29) from ``y_{k-1}, U_{k-1}``.
+    A state machine of the one loop (see the module docstring): the estimate (29) from
+    ``y_{k-1}, U_{k-1}`` by the plant's hold step, then one call of the solver
+    (:func:`~sdtrack.engine.c_predictive.solve_extern`: a Gauss-Newton solve over ``2H``
+    inputs is a loop over small
+    matrices, which straight-line tracing would unroll into tens of thousands of
+    operations for ``H = 10``).
 
     Parameters
     ----------
@@ -101,6 +113,11 @@ class PredictiveSD:
 
     name = "predictive"
     requires = frozenset({"unicycle_states", "unicycle_hold"})
+    param_names = ("period", "limit.u1", "limit.u2", "v_min", "phi.1.0", "phi.1.1", "weight",
+                   "saturation.0", "saturation.1")
+    reads_saturation = True
+    """The loop gives the law the actuator's limits (``saturation.<j>``, default its own
+    limits): it sends and estimates with its plan's first input within them."""
 
     def __init__(self, horizon: int = 10, *, points: int = 4, iterations: int = 3,
                  first_iterations: int = 20, damping: float = 1e-3, effort: float = 1e-4,
@@ -150,11 +167,91 @@ class PredictiveSD:
                                  f"{lost_samples!r}")
         self.lost_samples = lost_samples
 
+    def gains(self) -> tuple[np.ndarray, ...]:
+        """``k1``, ``k2``: a batch of loops may give each its own (a sweep's gain axes)."""
+        return self.k1, self.k2
+
     @property
-    def batch_shape(self) -> tuple[int, ...]:
-        """The broadcast shape of the gains (``()`` for scalar gains): a batch of loops may
-        give each its own ``k1``, ``k2`` (a sweep's gain axes)."""
-        return np.broadcast_shapes(self.k1.shape, self.k2.shape)
+    def timing_inputs(self) -> tuple[str, ...]:
+        """``fresh`` with ``lost_samples = "predict"`` (the law keeps its estimate in a lost
+        sample's place), else none."""
+        return ("fresh",) if self.lost_samples == "predict" else ()
+
+    @property
+    def preview_width(self) -> int:
+        """The values of the step's reference preview (:meth:`preview_rows`)."""
+        return 2 * (self.horizon * self.points + 1) + 2 * (self.horizon + 1)
+
+    @property
+    def structure(self) -> tuple:
+        return ("predictive", self.solve.name, self.lost_samples)
+
+    @functools.cached_property
+    def solve(self) -> Extern:
+        """The solver of (P1) as the extern this law calls
+        (:func:`sdtrack.engine.c_predictive.solve_extern`)."""
+        from sdtrack.engine.c_predictive import solve_extern
+
+        return solve_extern(self)
+
+    def params(self, period: float) -> dict[str, np.ndarray]:
+        """``T``, the plan's limits and speed floor (``-inf``: none), the error transition's
+        second row (31) for the SD start at ``k = 0`` (per loop with per-loop gains), the
+        effort weight ``effort (T^2 / 2)^2`` and the actuator's limits (the law's own; a run
+        with ``input_limits`` gives its own, :data:`reads_saturation`)."""
+        phi = error_transition(self.k1, self.k2, period)
+        return {"period": np.asarray(float(period)),
+                "limit.u1": np.asarray(self.limits[0]), "limit.u2": np.asarray(self.limits[1]),
+                "v_min": np.asarray(-math.inf if self.v_min is None else self.v_min),
+                "phi.1.0": np.asarray(phi[..., 1, 0]), "phi.1.1": np.asarray(phi[..., 1, 1]),
+                "weight": np.asarray(self.effort * (period * period / 2) ** 2),
+                "saturation.0": np.asarray(self.limits[0]),
+                "saturation.1": np.asarray(self.limits[1])}
+
+    def _solve(self, xp: Any, x_hat: tuple, first: float, plan: tuple, p: Any) -> tuple:
+        names = ("limit.u1", "limit.u2", "v_min", "phi.1.0", "phi.1.1", "period", "weight",
+                 "saturation.0", "saturation.1")
+        out = xp.call(self.solve.name, *x_hat, first, *(p[n] for n in names), *plan,
+                      *p["preview"])
+        return tuple(out)  # the plan (2 H), then U_k within the actuator's limits
+
+    def init(self, xp, plant, y, ref_now, ref_next, p):
+        """``k = 0``: the SD law's input held over the horizon, refined from ``y_0``; the
+        state is ``(y_0, U_0, plan)``."""
+        from sdtrack.laws.timestamps import held_sample
+
+        out = self._solve(xp, y, 1.0, (0.0,) * (2 * self.horizon), p)
+        u = out[2 * self.horizon:]
+        return u, (*held_sample(xp, plant, y, y, None), *u, *out[:2 * self.horizon])
+
+    def step(self, xp, plant, state, y, ref_now, ref_next, p):
+        """``k >= 1``: the estimate (29) from ``y_{k-1}`` and ``U_{k-1}`` (the plan's first
+        input) by the plant's hold step, the plan shifted and refined from it."""
+        from sdtrack.laws.timestamps import held_sample
+
+        x_hat = plant.hold(xp)(state[:4], state[4:6], p["period"])  # (29)
+        out = self._solve(xp, x_hat, 0.0, state[6:], p)
+        u = out[2 * self.horizon:]
+        fresh = p["timing.fresh"] if self.lost_samples == "predict" else None
+        return u, (*held_sample(xp, plant, y, x_hat, fresh), *u, *out[:2 * self.horizon])
+
+    def preview_rows(self, refs: list, n_steps: int, period: float) -> np.ndarray:
+        """The reference preview of every step, ``(R, N + 1, preview_width)``: at step ``k``
+        the pairs ``z_d(t_k + j T / M)``, ``j = 0 ... H M``, then ``z_d'(t_k + i T)``,
+        ``i = 0 ... H`` (the layout of ``engine/c/predictive_extern.c`` and of the
+        deliverable's ``sdtrack_step``)."""
+        h, m = self.horizon, self.points
+        zref = self.reference_positions(refs, n_steps, period)  # (R, (N + H) M + 1)
+        tv = np.arange(n_steps + h + 1) * period
+        dz = np.stack([r.derivatives(tv)[:, 1, :] for r in refs])  # (R, N + H + 1, 2)
+        pos = np.stack([zref.real, zref.imag], -1)
+        k = np.arange(n_steps + 1)
+        rows_z = pos[:, k[:, None] * m + np.arange(h * m + 1)]  # (R, N + 1, H M + 1, 2)
+        rows_v = dz[:, k[:, None] + np.arange(h + 1)]  # (R, N + 1, H + 1, 2)
+        n_r = len(refs)
+        return np.ascontiguousarray(np.concatenate(
+            [rows_z.reshape(n_r, n_steps + 1, -1), rows_v.reshape(n_r, n_steps + 1, -1)],
+            axis=2))
 
     def supports(self, plant: Any) -> None:
         """The unicycle (25) itself: the solver predicts with the exact ZOH of (25), so a
@@ -182,17 +279,14 @@ class PredictiveSD:
         z = np.stack([r.derivatives(t)[:, 0, :] for r in refs])
         return np.ascontiguousarray(z[..., 0] + 1j * z[..., 1])
 
-    def plan_rows(self, period: float, batch: tuple[int, ...]) -> np.ndarray:
-        """The kernel's per-loop constants ``(L1, L2, V_min, Phi_21, Phi_22)`` (31): one row
-        shared by every loop for scalar gains, else one per loop of ``batch``."""
-        phi = error_transition(self.k1, self.k2, period)
-        if phi.ndim > 2:
-            phi = np.broadcast_to(phi, (*batch, 2, 2)).reshape(-1, 2, 2)
-        phi = phi.reshape(-1, 2, 2)
-        rows = np.empty((phi.shape[0], 5))
-        rows[:, :3] = [*self.limits, -math.inf if self.v_min is None else self.v_min]
-        rows[:, 3], rows[:, 4] = phi[:, 1, 0], phi[:, 1, 1]
-        return rows
+    def counter_events(self, totals: dict[str, int]) -> list[str]:
+        n = totals.get("qp_capped", 0)
+        if not n:
+            return []
+        passes = self.qp_passes or 4 * 2 * self.horizon + 4
+        return [f"the predictive law's QP stopped at its limit of {passes} "
+                f"pass{'' if passes == 1 else 'es'} in {n} subproblems: their steps are "
+                "feasible, not optimal (raise qp_passes)"]
 
     def __repr__(self) -> str:
         return (f"PredictiveSD(horizon={self.horizon}, points={self.points}, "

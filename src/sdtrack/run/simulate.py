@@ -31,7 +31,6 @@ from typing import Any
 import numpy as np
 
 from sdtrack.engine import run as engine_run
-from sdtrack.engine.predictive_run import run_predictive
 from sdtrack.errors import ParameterError
 from sdtrack.fixed.fixed import FixedPoint
 from sdtrack.ir import FLOAT64
@@ -274,13 +273,6 @@ def simulate(
     """
     plant = plant or Unicycle()
     _check_features(controller, timing, arithmetic, keep, truth)
-    if isinstance(controller, PredictiveSD):
-        return _simulate_predictive(controller, reference, x0, period, t_end, plant=plant,
-                                    engine=engine, arithmetic=arithmetic,
-                                    measurement_noise=measurement_noise, noise_std=noise_std,
-                                    seed=seed, input_limits=input_limits, label=label,
-                                    keep=keep, steady_state_from=steady_state_from,
-                                    timing=timing, truth=truth)
     if not isinstance(controller, DigitalController | GeneralLaw):
         raise ParameterError(
             f"controller must be a digital law (EstimatorPredictor, CTHold, "
@@ -304,6 +296,8 @@ def simulate(
     steady_state_from, steady_k = _steady_start(times, steady_state_from, metrics_only)
     refs = _references(reference, n_steps * period)
     batch, x0 = _batch_setup(plant, controller, refs, x0)
+    if isinstance(law, PredictiveSD):
+        _check_predictive(law, n_steps, x0)
     _check_speed_floor(controller, refs, n_steps * period)
     if getattr(law, "observer", None) is not None and input_limits is not None:
         raise ParameterError("input_limits with an observer (observer=...): the law is not "
@@ -339,6 +333,10 @@ def simulate(
     n_loops = int(np.prod(batch))
     table = _timing_table(timing, law, period, n_steps, n_loops)
     ref = reference_grid(refs, times)
+    loop_ref = ref  # with the law's reference preview, if it reads one, as rows after z_d'''
+    if getattr(law, "preview_width", 0):
+        pv = law.preview_rows(refs, n_steps, period)
+        loop_ref = np.concatenate([ref, pv.reshape(*pv.shape[:2], -1, 2)], axis=2)
     ring = metrics_only
     states = np.empty((n_loops, 2 if ring else n_steps + 1, n_x))
     states[:, 0] = x0.reshape(n_loops, n_x)
@@ -354,8 +352,9 @@ def simulate(
                 else None)
     sample_states = (np.empty((n_loops, n_steps + 1, n_x))
                      if table is not None and not metrics_only else None)
-    lp, counts = engine_run.run_batch(law, plant, fx, engine, states, inputs, ref,
-                                      law.params(period), batch, period, times,
+    lp, counts = engine_run.run_batch(law, plant, fx, engine, states, inputs, loop_ref,
+                                      law_parameters(law, period, limits, batch), batch,
+                                      period, times,
                                       noise, limits, tracking, table, sample_states,
                                       truth)
     n_sig = len(lp.signals)
@@ -444,73 +443,30 @@ def _timing_table(timing: Any, law: Any, period: float, n_steps: int,
     return timing.table(period, n_steps, n_loops)
 
 
-def _simulate_predictive(controller, reference, x0, period, t_end, *, plant, engine,
-                         arithmetic, measurement_noise, noise_std, seed, input_limits, label,
-                         keep, steady_state_from, timing, truth=None):
-    """:func:`simulate` for the multistep predictive law (the one loop with the law's
-    solver as its state machine, ``engine/c/predictive.c``; float64; with or without
-    timing faults, on the law's model or on a truth)."""
-    controller.supports(plant)
-    engine_run.check_engine(engine)
-    if engine == "numpy":  # it would silently run another engine
-        raise ParameterError("engine='numpy' runs traced laws on numpy arrays, and the "
-                             "predictive law's solver has no numpy form: use engine='auto' "
-                             "or 'c'")
-    period = positive_finite("period", period)
-    n_steps = horizon_steps(t_end, period)
-    if keep not in KEEP:
-        raise ParameterError(f"keep must be one of {KEEP}, got {keep!r}")
-    steady_state_from, _ = _steady_start(np.arange(n_steps + 1) * period, steady_state_from,
-                                         keep == "metrics")
-    refs = _references(reference, n_steps * period)  # (the last plans preview past it)
-    batch, x0 = _batch_setup(plant, controller, refs, x0)
-    controller.check_run(n_steps, x0)
-    _check_speed_floor(controller, refs, n_steps * period)
-    truth, loop_plant, x0 = _truth_setup(plant, truth, period, batch, x0, n_steps)
-    n_x = loop_plant.n_states
-    check_run_size(int(np.prod(batch)), n_steps, n_x, plant.n_inputs,
-                   what="simulate()", keep_trajectories=True,
-                   way_out="a shorter t_end, a longer period or fewer loops per call")
-    _check_seed(seed, noise_std)
-    times = np.arange(n_steps + 1) * period
-    ref = reference_grid(refs, times)
-    n_loops = int(np.prod(batch))
-    states = np.empty((n_loops, n_steps + 1, n_x))
-    states[:, 0] = x0.reshape(n_loops, n_x)
-    inputs = np.empty((n_loops, n_steps, plant.n_inputs))
-    noise, limits = _disturbances(plant, batch, n_steps, measurement_noise, noise_std, seed,
-                                  input_limits)
-    if truth is not None:  # a measurement bias: y = M x + b + noise
-        noise = truth.sampled(plant, noise, n_loops, n_steps)
-    table = _timing_table(timing, controller, period, n_steps, n_loops)
-    sample_states = None if table is None else np.empty_like(states)
-    capped = run_predictive(controller, states, inputs, refs, period, noise, limits,
-                            engine=engine, batch=batch, table=table,
-                            sample_states=sample_states, truth=truth, model=plant)
-    events = []
-    counters = {"qp_capped": capped.reshape(batch)}
-    if capped.any():  # a bounded solver's budget reached: said, not hidden
-        passes = controller.qp_passes or 4 * 2 * controller.horizon + 4
-        events.append(f"the predictive law's QP stopped at its limit of {passes} "
-                      f"pass{'' if passes == 1 else 'es'} in "
-                      f"{int(capped.sum())} subproblems, in {int(np.count_nonzero(capped))} of "
-                      f"{n_loops} loops: their steps are feasible, not optimal (raise "
-                      "qp_passes)")
-    full = _result(states, inputs, ref, refs, batch, times, controller, period, FLOAT64.name,
-                   loop_plant, label, events, {}, counters, steady_state_from)
-    if sample_states is not None:
-        full.sample_times = (times + table[:, :, COLUMNS.index("offset")]).reshape(
-            (*batch, n_steps + 1))
-        full.sample_states = sample_states.reshape((*batch, *sample_states.shape[1:]))
-    if keep == "trajectories":
-        return full
-    values = full.metrics(steady_state_from)
-    return MetricsResult(
-        values={k: np.asarray(v).reshape(batch) for k, v in values.items()},
-        diverged=full.diverged.reshape(batch), steady_state_from=steady_state_from,
-        controller=controller.name, period=period, arithmetic=FLOAT64.name,
-        plant=loop_plant, label=label or controller.name, events=events, overflow_counts={},
-        counters=counters)
+def _check_predictive(law: PredictiveSD, n_steps: int, x0: np.ndarray) -> None:
+    """The predictive law's run, before any work: its solver compiled (no C compiler:
+    the one refusal of :data:`~sdtrack.engine.c_predictive.NEEDS_C`), its horizon within the run
+    and its start above ``v_min``."""
+    from sdtrack.engine.c_predictive import c_required
+
+    problem = c_required()
+    if problem:
+        raise ParameterError(problem)
+    law.check_run(n_steps, x0)
+
+
+def law_parameters(law: Any, period: float, limits: np.ndarray,
+                   batch: tuple[int, ...]) -> dict[str, np.ndarray]:
+    """The law's runtime parameters for a run with the actuator limits ``limits`` (``(B or
+    1, n_u)``): :meth:`params`, and for a law told the actuator's limits
+    (``reads_saturation``, the predictive law) ``saturation.<j>``, per loop."""
+    params = law.params(period)
+    if getattr(law, "reads_saturation", False):
+        lim = np.asarray(limits, dtype=float)
+        for j in range(lim.shape[1]):
+            params[f"saturation.{j}"] = (np.asarray(lim[0, j]) if lim.shape[0] == 1
+                                         else lim[:, j].reshape(batch))
+    return params
 
 
 def _check_seed(seed: Any, noise_std: Any) -> None:

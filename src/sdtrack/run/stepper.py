@@ -28,12 +28,6 @@ from sdtrack.ir.columns import COLUMNS
 from sdtrack.ir.program import LoopProgram, trace_loop
 from sdtrack.laws.contract import DigitalController, GeneralLaw
 
-PREDICTIVE_REFUSAL = (
-    "the predictive law is not a traced program: its one implementation is the C of "
-    "engine/c/predictive.c, whose plan_start and plan_step are the C loop's law_init and "
-    "law_step; step it one step at a time with sdtrack.deploy.ros.predictive."
-    "PredictiveStepper (that C, compiled with a wrapper), or run it with simulate()")
-
 
 @dataclass(frozen=True)
 class StepInput:
@@ -48,7 +42,8 @@ class StepInput:
     timing : array (len(COLUMNS),) or None
         The step's timing row, for a law that reads timing leaves.
     k : int or None
-        The step's index (a law that previews its reference needs it).
+        The step's index: a law that previews its reference (the predictive law) reads row
+        ``k`` of the stepper's preview.
     """
 
     y: np.ndarray
@@ -83,20 +78,18 @@ def timing_row(interval: float, remaining: float, fresh: bool, delay: float) -> 
 
 
 def engine_law(controller: Any, plant: Any) -> DigitalController:
-    """The traced law the loop runs for ``controller`` on ``plant`` (the general method's
-    traced form where the plant allows it), or a :class:`ParameterError` saying why it cannot
-    run one step at a time."""
-    from sdtrack.laws.predictive import PredictiveSD
-
-    if isinstance(controller, PredictiveSD):
-        raise ParameterError(PREDICTIVE_REFUSAL)
+    """The law the loop runs for ``controller`` on ``plant`` (the general method's traced form
+    where the plant allows it), or a :class:`ParameterError` saying why it cannot run one
+    step at a time: a law whose externs have no C form (numpy functions, e.g. the general
+    SD law's adaptive quadrature) is refused; the predictive law's solver is C."""
+    from sdtrack.engine.run import c_refusal
     from sdtrack.ir.program import trace_loop
 
     controller.supports(plant)
     law = controller.state_machine(plant) if isinstance(controller, GeneralLaw) else controller
     if not isinstance(law, DigitalController):
         raise ParameterError(f"{type(controller).__name__} is not a digital law")
-    if trace_loop(law, plant, fixed=False).externs:
+    if c_refusal(trace_loop(law, plant, fixed=False)) is not None:
         from sdtrack.laws.registry import traced_refusal
 
         why = traced_refusal(controller, plant) or "it is not traced on this plant"
@@ -104,6 +97,22 @@ def engine_law(controller: Any, plant: Any) -> DigitalController:
                              f"numpy functions (externs) in its step, which the node does "
                              f"not run one step at a time: {why}")
     return law
+
+
+def _preview(program: LoopProgram, preview: Any) -> np.ndarray | None:
+    """``preview`` checked against the law: rows of ``program.n_preview`` values for a law that
+    previews its reference, None (and refused if given) for every other."""
+    if not program.n_preview:
+        if preview is not None:
+            raise ParameterError("preview: this law does not preview its reference; give "
+                                 "preview=None")
+        return None
+    rows = np.asarray(preview, dtype=float) if preview is not None else np.zeros((0, 0))
+    if rows.ndim != 2 or rows.shape[1] != program.n_preview or not len(rows):
+        raise ParameterError(f"preview: this law reads {program.n_preview} values of reference "
+                             f"preview per step: give its rows (N + 1, {program.n_preview}) "
+                             f"(law.preview_rows), got shape {rows.shape}")
+    return np.ascontiguousarray(rows)
 
 
 def _limits(input_limits: Any, p: int) -> np.ndarray:
@@ -134,15 +143,21 @@ class LawStepper:
         Sample period ``T`` (s).
     input_limits : sequence of float, optional
         Actuator saturation ``|U_j| <= L_j`` as the loop applies it (None: none).
+    preview : array (N + 1, preview_width), optional
+        For a law that previews its reference (``preview_width``, the predictive law): its
+        per-step rows (:meth:`~sdtrack.laws.predictive.PredictiveSD.preview_rows` of the
+        run's reference), row ``k`` read at step ``StepInput.k``.
 
     Notes
     -----
     ``step`` returns the input the loop writes (``clip(U_k, -L, L)``); the law keeps its own
-    unsaturated ``U_k`` in its state, as in the loop.
+    unsaturated ``U_k`` in its state, as in the loop (a law told the limits,
+    ``reads_saturation``, is given them as in ``simulate()``). The status counters its
+    externs count (:data:`sdtrack.laws.status.COUNTERS`) add up in :attr:`counters`.
     """
 
     def __init__(self, controller: Any, plant: Any, period: float,
-                 input_limits: Any = None) -> None:
+                 input_limits: Any = None, preview: Any = None) -> None:
         from sdtrack.validation import positive_finite
 
         self.period = positive_finite("period", period)
@@ -151,13 +166,41 @@ class LawStepper:
         self.program: LoopProgram = trace_loop(self.law, plant, fixed=False)
         self._module = kernel_module(self.program, "numpy")
         self._limits = _limits(input_limits, self.program.n_inputs)
-        params = parameter_matrix(self.program, self.law.params(self.period), ())
-        self._feed = feed(self.program, None, np.zeros((1, 2, 4, 2)), params,
+        self._preview = _preview(self.program, preview)
+        self._feed = feed(self.program, None, np.zeros((1, 2, 4, 2)), self._params(self.law),
                           np.zeros((1, 0), dtype=np.int64))
         self._c = np.ascontiguousarray(self._feed.params.T)
-        self._cnt = np.zeros((len(self.program.signals), 1), dtype=np.int64)
+        self._cnt = np.zeros((len(self.program.signals) + len(self.program.counters), 1),
+                             dtype=np.int64)
         self._state: Any = None
         self.steps = 0
+
+    def _params(self, law: Any) -> np.ndarray:
+        from sdtrack.run.simulate import law_parameters
+
+        return parameter_matrix(self.program,
+                                law_parameters(law, self.period, self._limits[None], ()), ())
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """The status counters of the law's externs, summed over the steps so far."""
+        n_sig = len(self.program.signals)
+        return {c: int(self._cnt[n_sig + j].sum()) for j, c in enumerate(self.program.counters)}
+
+    def _rows(self, inp: StepInput) -> tuple[np.ndarray, np.ndarray]:
+        """The reference rows of the step: ``ref_now`` (with the preview's row ``k`` after it,
+        for a law that reads one) and ``ref_next``, as ``(rows, 2)`` arrays."""
+        now = np.asarray(inp.ref_now, dtype=float)
+        nxt = np.asarray(inp.ref_next, dtype=float)
+        if self._preview is None:
+            return now, nxt
+        k = inp.k
+        if isinstance(k, bool) or not isinstance(k, int | np.integer) or not (
+                0 <= k < len(self._preview)):
+            raise ParameterError(f"this law previews its reference: give the step's index k "
+                                 f"in [0, {len(self._preview) - 1}], got {k!r}")
+        pv = self._preview[int(k)].reshape(-1, now.shape[-1])
+        return np.concatenate([now, pv]), np.concatenate([nxt, np.zeros_like(pv)])
 
     @property
     def timed(self) -> bool:
@@ -169,8 +212,9 @@ class LawStepper:
         return self.program.n_inputs
 
     def reset(self) -> None:
-        """Forget the law's state: the next step is ``k = 0`` (``law_init``)."""
+        """Forget the law's state and counts: the next step is ``k = 0`` (``law_init``)."""
         self._state = None
+        self._cnt[:] = 0
         self.steps = 0
 
     def step(self, inp: StepInput) -> np.ndarray:
@@ -182,8 +226,8 @@ class LawStepper:
             raise ParameterError(f"y must have {n} values (the plant's states), got shape "
                                  f"{np.shape(inp.y)}")
         ys = tuple(np.array([v]) for v in y)
-        rk = np.asarray(inp.ref_now, dtype=float)[..., None]
-        rk1 = np.asarray(inp.ref_next, dtype=float)[..., None]
+        now, nxt = self._rows(inp)
+        rk, rk1 = now[..., None], nxt[..., None]
         extra: tuple = ()
         if self.timed:
             if inp.timing is None:
@@ -211,10 +255,11 @@ class LawStepper:
         if program is not self.program:
             raise ParameterError("the new law is another program (estimator, delay or "
                                  "timestamps changed): restart the controller to change it")
-        params = parameter_matrix(program, law.params(self.period), ())
         self.law = law
-        self._c = np.ascontiguousarray(params.T)
+        self._c = np.ascontiguousarray(self._params(law).T)
 
     def set_limits(self, input_limits: Any) -> None:
-        """New actuator limits (as in the constructor)."""
+        """New actuator limits (as in the constructor; a law told them is told the new
+        ones)."""
         self._limits = _limits(input_limits, self.n_inputs)
+        self._c = np.ascontiguousarray(self._params(self.law).T)

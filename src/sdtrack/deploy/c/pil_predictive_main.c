@@ -13,11 +13,11 @@
 
 #ifdef PIL_NO_LAW /* the same program without the law: its flash is the baseline */
 void sdtrack_start(sdtrack_state *s, const sdtrack_real y[SDTRACK_NX],
-                   const sdtrack_real ref0[6], const sdtrack_real zref[2 * SDTRACK_PREVIEW],
+                   const sdtrack_real zref[2 * SDTRACK_PREVIEW],
                    const sdtrack_real zvel[2 * (SDTRACK_H + 1)], sdtrack_real u[SDTRACK_NU])
 {
     s->capped = 0;
-    u[0] = y[0] + ref0[0];
+    u[0] = y[0] + zref[2];
     u[1] = zref[0] + zvel[0];
 }
 
@@ -70,7 +70,7 @@ int main(void)
         SYST_CSR = 5u; /* enabled, processor clock, no interrupt */
         before = SYST_CVR;
         if (k == 0)
-            sdtrack_start(&law, x, pil_ref0, pil_zref, pil_zvel, u);
+            sdtrack_start(&law, x, pil_zref, pil_zvel, u);
         else
             sdtrack_step(&law, x, pil_zref + 2 * k * SDTRACK_M, pil_zvel + 2 * k, u);
         after = SYST_CVR;

@@ -17,7 +17,6 @@ typedef struct {
 #ifdef SDTRACK_H
     const sdtrack_real *zref; /* z_d(j T / M), j = 0 ... (N + H) M, as (x, y) pairs */
     const sdtrack_real *zvel; /* z_d'(i T), i = 0 ... N + H, as (x, y) pairs */
-    const sdtrack_real *ref0; /* z_d(0), z_d'(0), z_d'(T) */
 #endif
 } sil_context;
 
@@ -35,7 +34,7 @@ static void sil_call(sdtrack_state *s, const double Y[N_Y][W], const REF_T RK[N_
     int j;
     for (j = 0; j < SDTRACK_NX; j++) y[j] = (sdtrack_real)Y[j][0];
     if (k == 0)
-        sdtrack_start(s, y, cx->ref0, cx->zref, cx->zvel, u);
+        sdtrack_start(s, y, cx->zref, cx->zvel, u);
     else if (ran)
         sdtrack_step(s, y, cx->zref + 2 * k * SDTRACK_M, cx->zvel + 2 * k, u);
     for (j = 0; j < N_U; j++) UN[j][0] = (double)s->out[j];

@@ -28,17 +28,18 @@ def _library(program: Any) -> Any:
     lib = program.modules.get("ros-step")
     if lib is not None:
         return lib
-    from sdtrack.engine.c_build import build, native_target, packaged_source
-    from sdtrack.engine.c_lanes import LOOP_FILES, flags_for, kernel_source
+    from sdtrack.engine.c_build import build, native_target
+    from sdtrack.engine.c_lanes import flags_for, kernel_files, kernel_source
 
     source = kernel_source(program)
     files = {WRAPPER: resources.files("sdtrack.deploy.ros").joinpath(WRAPPER)
              .read_text(encoding="utf-8"), "kernel.c": source,
-             **{n: packaged_source(n) for n in LOOP_FILES}}
+             **kernel_files(program)}
     lib = ctypes.CDLL(str(build(files, WRAPPER, "".join(files.values()) + native_target(),
                                 flags_for(source))))
     lib.sdtrack_law_state_size.restype = ctypes.c_int64
-    lib.sdtrack_law_step.argtypes = [ctypes.c_void_p] * 7 + [ctypes.c_int64, ctypes.c_void_p]
+    lib.sdtrack_law_step.argtypes = [ctypes.c_void_p] * 7 + [ctypes.c_int64, ctypes.c_void_p,
+                                                              ctypes.c_void_p]
     lib.sdtrack_law_step.restype = None
     program.modules["ros-step"] = lib
     return lib
@@ -48,11 +49,12 @@ class CompiledLawStepper(LawStepper):
     """:class:`~sdtrack.run.stepper.LawStepper` on the C engine (the same parameters)."""
 
     def __init__(self, controller: Any, plant: Any, period: float,
-                 input_limits: Any = None) -> None:
-        super().__init__(controller, plant, period, input_limits)
+                 input_limits: Any = None, preview: Any = None) -> None:
+        super().__init__(controller, plant, period, input_limits, preview)
         self._lib = _library(self.program)
         self._cstate = ctypes.create_string_buffer(int(self._lib.sdtrack_law_state_size()))
         self._no_timing = timing_row(self.period, self.period, True, 0.0)
+        self._row = np.zeros(self._cnt.shape[0], dtype=np.int64)  # one step's counts
 
     def step(self, inp: StepInput) -> np.ndarray:
         """One step of the law (``law_init`` at ``k = 0``); the saturated input ``(p,)``."""
@@ -65,8 +67,9 @@ class CompiledLawStepper(LawStepper):
         if self.timed and inp.timing is None:
             raise ParameterError("this law reads the board's timing: give the step's "
                                  "timing row (sdtrack.run.stepper.timing_row)")
-        rk = np.ascontiguousarray(inp.ref_now, dtype=float).reshape(-1)
-        rk1 = np.ascontiguousarray(inp.ref_next, dtype=float).reshape(-1)
+        now, nxt = self._rows(inp)
+        rk = np.ascontiguousarray(now, dtype=float).reshape(-1)
+        rk1 = np.ascontiguousarray(nxt, dtype=float).reshape(-1)
         ti = np.ascontiguousarray(self._no_timing if inp.timing is None else inp.timing,
                                   dtype=float)
         par = np.ascontiguousarray(self._c[:, 0])
@@ -75,7 +78,9 @@ class CompiledLawStepper(LawStepper):
         self._lib.sdtrack_law_step(ctypes.addressof(self._cstate), y.ctypes.data,
                                    rk.ctypes.data, rk1.ctypes.data, par.ctypes.data,
                                    ti.ctypes.data, lim.ctypes.data, 0 if self.steps == 0 else 1,
-                                   u.ctypes.data)
+                                   u.ctypes.data, self._row.ctypes.data)
+        self._cnt[:, 0] += self._row
+        self._row[:] = 0
         self.steps += 1
         return u
 
@@ -84,17 +89,19 @@ class CompiledLawStepper(LawStepper):
         super().reset()
 
 
-def law_stepper(controller: Any, plant: Any, period: float, input_limits: Any = None) -> Any:
-    """The traced law one step at a time on the engine ``simulate()`` would choose: C where a
+def law_stepper(controller: Any, plant: Any, period: float, input_limits: Any = None,
+                preview: Any = None) -> Any:
+    """The law one step at a time on the engine ``simulate()`` would choose: C where a
     compiler works (the kernel of :class:`CompiledLawStepper`), else (or with
-    ``$SDTRACK_ENGINE=numpy``) the reference loop's module (:class:`LawStepper`)."""
+    ``$SDTRACK_ENGINE=numpy``) the reference loop's module (:class:`LawStepper`).
+    ``preview``: a previewing law's rows (:class:`~sdtrack.run.stepper.LawStepper`)."""
     from sdtrack.engine.c_build import ENGINE_VAR, auto_engine
     from sdtrack.engine.compiler import ToolchainError
 
     if os.environ.get(ENGINE_VAR, "") != "numpy" and auto_engine() == "c":
         try:
-            return CompiledLawStepper(controller, plant, period, input_limits)
+            return CompiledLawStepper(controller, plant, period, input_limits, preview)
         except (ToolchainError, OSError):
             if os.environ.get(ENGINE_VAR, "") == "c":
                 raise
-    return LawStepper(controller, plant, period, input_limits)
+    return LawStepper(controller, plant, period, input_limits, preview)

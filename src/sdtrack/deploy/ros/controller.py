@@ -2,7 +2,7 @@
 
 Each step ``k`` runs the law of :func:`sdtrack.run.simulate.simulate` through
 :class:`sdtrack.run.stepper.LawStepper` (the loop's own ``law_init``/``law_step`` and
-saturation; for the predictive law its own C, :mod:`sdtrack.deploy.ros.predictive`). The
+saturation; for the predictive law with its reference preview, row ``k``). The
 sample is the odometry of step ``k`` (``round((stamp - t0) / T) = k``, ``t0`` the first
 sample's stamp); the reference rows are ``z_d`` at ``t_k = k T`` and ``t_{k+1}``; the
 timestamp-aware law's timing row is measured from the stamps
@@ -549,7 +549,8 @@ class ControllerNode(Node):
         times = [r.step_time for r in self.log.steps[-200:]]
         values = {**{k: str(v) for k, v in c.items()},
                   "law": self.setup.controller.name,
-                  "solver_status": (f"qp_capped {self.stepper.qp_capped} (subproblems "
+                  "solver_status": (f"qp_capped {self.stepper.counters['qp_capped']} "
+                                    "(subproblems "
                                     "stopped at the pass limit: feasible, not optimal)"
                                     if self.setup.predictive
                                     else "none (a one-step law: no solver)"),

@@ -12,12 +12,13 @@ int64_t sdtrack_law_state_size(void)
 }
 
 /* Step k of the law (k = 0: law_init) on the sample y (N_X), the reference rows at t_k and
- * t_{k+1} (N_REF each: z_d, z_d', z_d'', z_d''' by component), the parameters par (N_P) and
- * the timing row ti (N_TM); u (N_U) receives the input clipped to lim (N_U), as the loop
- * writes it. */
+ * t_{k+1} (N_REF each: z_d, z_d', z_d'', z_d''' by component, then a law's preview), the
+ * parameters par (N_P) and the timing row ti (N_TM); u (N_U) receives the input clipped to
+ * lim (N_U), as the loop writes it, and counts (the loop's row: signals, then the status
+ * counters) the step's counts. */
 void sdtrack_law_step(law_state_1 *S, const double *y, const double *rk, const double *rk1,
                       const double *par, const double *ti, const double *lim, int64_t k,
-                      double *u)
+                      double *u, int64_t *counts)
 {
     double Y[N_X][1], RK[N_REF][1], RK1[N_REF][1], P[N_P][1], TI[N_TM][1], UN[N_U][1];
     const int64_t b[1] = {0};
@@ -36,5 +37,6 @@ void sdtrack_law_step(law_state_1 *S, const double *y, const double *rk, const d
         law_step_1(Y, RK, RK1, P, S, TI, &SN, UN, NULL, b, k);
         *S = SN;
     }
+    law_counts_1(S, counts, b, 1);
     for (j = 0; j < N_U; j++) u[j] = clip_1(UN[j][0], lim[j]);
 }

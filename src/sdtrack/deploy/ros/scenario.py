@@ -85,8 +85,7 @@ class NodeScenario:
 
         self.predictive = isinstance(run.controller, PredictiveSD)
         try:
-            if not self.predictive:
-                engine_law(run.controller, plant)
+            engine_law(run.controller, plant)
         except ParameterError as err:
             raise ConfigError(f"{where}: {err}") from None
         self.controller = run.controller
@@ -103,9 +102,10 @@ class NodeScenario:
         self.timing = run.timing
 
     def stepper(self) -> Any:
-        """The law one step at a time: the traced laws' program on the engine ``simulate()``
-        would choose (:func:`sdtrack.deploy.ros.compiled.law_stepper`), or for the predictive
-        law its C through :class:`~sdtrack.deploy.ros.predictive.PredictiveStepper`.
+        """The law one step at a time: its program on the engine ``simulate()`` would
+        choose (:func:`sdtrack.deploy.ros.compiled.law_stepper`), for the predictive law
+        with the reference preview of the run and its checks (the horizon within the run,
+        the start and the reference above the speed floor).
 
         Raises
         ------
@@ -115,13 +115,20 @@ class NodeScenario:
         from sdtrack.deploy.ros.compiled import law_stepper
 
         try:
+            preview = None
             if self.predictive:
-                from sdtrack.deploy.ros.predictive import PredictiveStepper
+                from sdtrack.engine.c_predictive import c_required
+                from sdtrack.laws.predictive import check_speed_bound
 
-                return PredictiveStepper(self.controller, self.plant, self.period,
-                                         self.reference, self.n_steps, self.x0,
-                                         self.input_limits)
-            return law_stepper(self.controller, self.plant, self.period, self.input_limits)
+                problem = c_required()
+                if problem:
+                    raise ParameterError(problem)
+                law = self.controller
+                law.check_run(self.n_steps, self.x0)
+                check_speed_bound(self.reference, law.v_min, self.n_steps * self.period)
+                preview = law.preview_rows([self.reference], self.n_steps, self.period)[0]
+            return law_stepper(self.controller, self.plant, self.period, self.input_limits,
+                               preview)
         except ParameterError as err:
             raise ConfigError(f"scenario {self.name!r}: {err}") from None
 

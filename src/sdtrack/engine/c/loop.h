@@ -51,5 +51,7 @@ static void track_input(double *acc, int j, double u)
 #define TM_PRE 7
 #define TM_APPLY 8
 #define TM_GRID 10
+#ifndef N_REF /* a law that reads a reference preview defines more columns before */
 #define N_REF 8 /* z_d, z_d', z_d'', z_d''' of two components */
+#endif
 #endif

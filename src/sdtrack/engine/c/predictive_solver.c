@@ -22,8 +22,9 @@
  * real factor promoted to (x + 0 i) first; compiled with -ffp-contract=off.
  *
  * Every function is static and works on the caller's arrays (the work struct): no heap.
- * Two files include this text: engine/c/predictive.c (the simulation's loop) and the
- * deliverable sdtrack_law.c that `sdtrack codegen` writes for the predictive law.
+ * Two files include this text: engine/c/predictive_extern.c (the law's one period, which
+ * the simulation's loop calls as an extern and the deliverable sdtrack_law.c that `sdtrack
+ * codegen` writes holds) and engine/c/predictive.c (its pieces for the host's tests).
  *
  * The real type sd_real is SD_REAL: double unless SD_FLOAT32 is defined before this text
  * (the deliverable's float32 build, for a single-precision FPU such as the Cortex-M4's).
@@ -159,18 +160,6 @@ static void zoh_moments(const series *c, sd_real theta, sd_real w, sd_real tau, 
     *j0 = rmul(tau * sinc, e);
     *j1 = cmul(rmul(SD_K(0.5) * tau * tau, cx(sinc, g)), e);
     *j2 = cmul(rmul(SD_K(0.25) * tau * tau * tau, cx(sinc + h, SD_K(2.0) * g)), e);
-}
-
-static void zoh_state(const series *c, const sd_real x[4], sd_real a, sd_real w, sd_real tau,
-                      sd_real out[4])
-{
-    cplx j0, j1, j2, d;
-    zoh_moments(c, x[3], w, tau, &j0, &j1, &j2);
-    d = cadd(rmul(x[2], j0), rmul(a, j1));
-    out[0] = x[0] + d.re;
-    out[1] = x[1] + d.im;
-    out[2] = x[2] + a * tau;
-    out[3] = x[3] + w * tau;
 }
 
 typedef struct {
@@ -499,7 +488,7 @@ static int64_t qp_step(const sd_real *a, const sd_real *g, const sd_real *lo, co
      + SD_QP_DOUBLES(2 * (h)))
 
 /* Where each work array of qp_step for n = 2H inputs lies in blocks of qp_doubles(n)
- * reals and qp_ints(n) int64s (engine/c/predictive.c; one layout for the loop, the tests'
+ * reals and qp_ints(n) int64s (one layout for the law's period, the tests'
  * entry point and the deliverable). */
 static void qp_layout(work *wk, sd_real *mem, int64_t *imem, int64_t n)
 {
@@ -613,58 +602,4 @@ static void work_layout(work *wk, sd_real *mem, int64_t *imem, cplx *dp, int64_t
     wk->slack = wk->a + n * n;
     qp_layout(wk, wk->slack + horizon, imem, n);
     wk->dp = dp;
-}
-
-/* The law's options: limits, weights, gains of the initial guess, iteration counts. */
-typedef struct {
-    sd_real damping, weight, lim1, lim2, v_min, sat1, sat2, phi21, phi22, max_dv, max_dth;
-    int64_t iterations, first_iterations, qp_passes;
-} plan_options;
-
-/* The law's memory after a step: the sample it read (y_prev; with keep_estimate, the
- * estimate in a lost sample's place) and the saturated first input of the plan (out). */
-static void plan_remember(const work *wk, const plan_options *o, const sd_real y[4],
-                          sd_real y_prev[4], sd_real out[2])
-{
-    int j;
-    for (j = 0; j < 4; j++) y_prev[j] = y[j];
-    out[0] = pmin(pmax(wk->u[0], -o->sat1), o->sat1);
-    out[1] = pmin(pmax(wk->u[1], -o->sat2), o->sat2);
-}
-
-/* k = 0 of the law's state machine: the SD law's input (30)-(32) from the first sample y as
- * the plan, first_iterations Gauss-Newton steps from y. ref0 = z_d(0), z_d'(0), z_d'(T).
- * Returns the subproblems stopped at the pass limit. */
-static int64_t plan_start(const problem *pb, work *wk, const plan_options *o,
-                          const sd_real y[4], const sd_real ref0[6], sd_real y_prev[4],
-                          sd_real out[2])
-{
-    sd_real a0, w0;
-    int64_t i, capped;
-    sd_input(y, ref0, ref0 + 2, ref0 + 4, o->phi21, o->phi22, pb->period, &a0, &w0);
-    for (i = 0; i < pb->horizon; i++) {
-        wk->u[2 * i] = a0;
-        wk->u[2 * i + 1] = w0;
-    }
-    capped = gauss_newton(pb, y, wk->u, 0, o->first_iterations, o->damping, o->weight,
-                          o->lim1, o->lim2, o->v_min, wk, o->qp_passes, o->max_dv, o->max_dth);
-    plan_remember(wk, o, y, y_prev, out);
-    return capped;
-}
-
-/* k >= 1: the estimate (29) from the memory, the plan shifted by one period (the warm
- * start), iterations Gauss-Newton steps from the estimate (k0: the preview's offset in
- * pb->zref), then the new memory from the sample y (or, with keep_estimate, from the
- * estimate: lost_samples = "predict"). Returns the subproblems stopped at the pass limit. */
-static int64_t plan_step(const problem *pb, work *wk, const plan_options *o, const sd_real y[4],
-                         int keep_estimate, int64_t k0, sd_real y_prev[4], sd_real out[2])
-{
-    sd_real xh[4];
-    int64_t i, capped;
-    zoh_state(pb->c, y_prev, out[0], out[1], pb->period, xh); /* (29) */
-    for (i = 0; i < 2 * pb->horizon - 2; i++) wk->u[i] = wk->u[i + 2];
-    capped = gauss_newton(pb, xh, wk->u, k0, o->iterations, o->damping, o->weight, o->lim1,
-                          o->lim2, o->v_min, wk, o->qp_passes, o->max_dv, o->max_dth);
-    plan_remember(wk, o, keep_estimate ? xh : y, y_prev, out);
-    return capped;
 }

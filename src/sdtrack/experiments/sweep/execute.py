@@ -235,10 +235,12 @@ def check_case(base: Any, engine: str, random: Any = None) -> None:
         require(law, "fixed")
     if base.truth is not None:
         require(law, "truth")
-    if engine == "numpy" and base.controller.kind == "predictive":
-        raise ParameterError("engine = 'numpy' runs traced laws on numpy arrays, and the "
-                             "predictive law's solver has no numpy form: use engine = 'auto' "
-                             "or 'c'")
+    if base.controller.kind == "predictive":  # its solver's C, on every engine
+        from sdtrack.engine.c_predictive import c_required
+
+        problem = c_required()
+        if problem:
+            raise ParameterError(problem)
 
 
 def _recorded_gains(base: Any, plant: Any) -> tuple[float, float]:
