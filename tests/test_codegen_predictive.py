@@ -280,7 +280,7 @@ def test_float32_pil_runs_on_the_cortex_m4_s_fpu(tmp_path):
     enabled at reset (CPACR, pil_startup_fpu.c), the loop closed on the target by the law's
     own float ZOH step: within FLOAT32_TOLERANCE of the double simulation (its derivation:
     test_float32_sil_...; the target adds the plant's float step and newlib's sinf, cosf;
-    measured 1.0e-2 at H = 5, 6.2e-4 at H = 10 with the example's limits). The image holds no
+    measured on the example, its limits on: 8.2e-3 at H = 5, 2.2e-3 at H = 10). The image holds no
     soft double routine (the double image does); the state is the host's sizeof; and the
     FPU does the work: the same image started without CPACR faults at the first float
     instruction, and each step takes fewer instructions than the double step."""

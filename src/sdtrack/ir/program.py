@@ -46,7 +46,8 @@ class LoopProgram:
 
     Leaf sources (``Instruction.source`` of the ``input``/``leaf`` instructions, which an
     emitter maps to its arguments): ``("y", j)`` the sampled state ``j`` (through the ADC);
-    ``("rk", j, c)``/``("rk1", j, c)`` component ``c`` of ``z_d^(j)`` at ``t_k``/``t_{k+1}``;
+    ``("rk", j, c)``/``("rk1", j, c)`` component ``c`` of ``z_d^(j)`` at ``t_k``/``t_{k+1}``
+    (``j >= 4``: the law's reference preview, :attr:`n_preview`);
     ``("p", name)`` a law parameter; ``("h", name)`` a plant parameter; ``("s", j)`` the law
     state entry ``j``; ``("ti", c)`` column ``c`` of the step's timing row (through the ADC:
     signals ``timing.interval``, ``timing.remaining``, ``timing.fresh``, ``timing.delay``, see

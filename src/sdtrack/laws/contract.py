@@ -95,6 +95,16 @@ class DigitalController(ABC):
     ``equations`` : dict, optional
         Signal name (or the prefix before a ``.``) -> what it is, with its equation number;
         the comments of generated C (:mod:`sdtrack.deploy`) quote it.
+    ``timing_inputs`` : tuple of str, optional
+        The board's timestamps the law reads (``p["timing.<name>"]``,
+        :data:`sdtrack.ir.columns.LAW_COLUMNS`).
+    ``preview_width`` : int, optional
+        Values of reference preview the law reads per step (even; ``p["preview"]``), which
+        the run gives as rows after ``z_d'''`` from the law's ``preview_rows(refs,
+        n_steps, period)`` (the predictive law's horizon).
+    ``reads_saturation`` : bool, optional
+        The run tells the law the actuator's limits, as parameters ``saturation.<j>`` (its
+        :meth:`params` gives their default).
     """
 
     name: str
