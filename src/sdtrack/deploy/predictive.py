@@ -157,10 +157,12 @@ def generate_predictive(law: Any, period: float, *, float32: bool = False, title
     def lit(value: float) -> str:
         return _c(value, float32)
 
-    from sdtrack.engine.c_predictive import solver_defines
+    from sdtrack.engine.c_predictive import series_define, solver_options
     from sdtrack.model.plants import Unicycle
 
-    options = "\n".join(solver_defines(law, lit))  # the simulation's extern's, in this type
+    o = solver_options(law)  # the simulation's extern's first inputs, in this type
+    options = (f"static const px_options SD_PX = {{{', '.join(str(int(v)) for v in o[:5])}, "
+               f"{', '.join(lit(v) for v in o[5:])}}};")
     solver_type = ("#define SD_FLOAT32 /* the solver in float: float literals, sinf ... sqrtf */\n"
                    if float32 else "")
     what = (f"the multistep predictive SD law (P1), H = {h}, M = {m}, on the unicycle (25), "
@@ -235,11 +237,16 @@ void sdtrack_plant_step(const {real} x[SDTRACK_NX], const {real} u[SDTRACK_NU], 
  * C99, {real}, no heap, no recursion, no global mutable state. */
 #include "sdtrack_law.h"
 
-{solver_type}{options}
+{solver_type}{series_define(lit)}
 {solver}
 /* The state's work arrays are the solver's sizes (a compile error otherwise). */
-typedef char sd_work_doubles_fit[SDTRACK_WORK_DOUBLES == PX_WORK ? 1 : -1];
-typedef char sd_work_ints_fit[SDTRACK_WORK_INTS == PX_IWORK ? 1 : -1];
+typedef char sd_work_doubles_fit[SDTRACK_WORK_DOUBLES == SD_WORK_DOUBLES(SDTRACK_H, SDTRACK_M)
+                                 ? 1 : -1];
+typedef char sd_work_ints_fit[SDTRACK_WORK_INTS == SD_QP_INTS(2 * SDTRACK_H) ? 1 : -1];
+
+/* px_solve's options that are not per loop: H, M, the iteration counts, the pass limit,
+ * the damping, the terminal weight, the trust region. */
+{options}
 
 {chr(10).join(estimate_source(Unicycle(), real))}
 
@@ -263,8 +270,8 @@ void sdtrack_start(sdtrack_state *s, const {real} y[SDTRACK_NX],
                    {real} u[SDTRACK_NU])
 {{
     sd_real un[2];
-    s->capped = px_solve(y, 1, SD_OPTIONS, s->plan, zref, zvel, s->plan, un, s->work,
-                         s->iwork, s->dp);
+    s->capped = px_solve(&SD_PX, y, 1, SD_OPTIONS, s->plan, zref, zvel, s->plan, un,
+                         s->work, s->iwork, s->dp);
     sd_remember(s, y, un, u);
 }}
 
@@ -274,8 +281,8 @@ void sdtrack_step(sdtrack_state *s, const {real} y[SDTRACK_NX],
 {{
     sd_real x_hat[SDTRACK_NX], un[2];
     sd_estimate(s->y_prev, s->out, SD_OPTIONS[5], x_hat); /* (29) */
-    s->capped += px_solve(x_hat, 0, SD_OPTIONS, s->plan, zref, zvel, s->plan, un, s->work,
-                          s->iwork, s->dp);
+    s->capped += px_solve(&SD_PX, x_hat, 0, SD_OPTIONS, s->plan, zref, zvel, s->plan, un,
+                          s->work, s->iwork, s->dp);
     sd_remember(s, y, un, u);
 }}
 

@@ -159,22 +159,28 @@ def _compile_notice() -> Iterator[None]:
         _NOTICE_LOCK.release()
 
 
-def build(files: dict[str, str], main: str, key_text: str, flags: tuple[str, ...]) -> Path:
-    """Compile ``main`` (with the other ``files`` beside it) into a cached shared library."""
+def build(files: dict[str, str], main: str, key_text: str, flags: tuple[str, ...],
+          libs: tuple[Path, ...] = ()) -> Path:
+    """Compile ``main`` (with the other ``files`` beside it) into a cached shared library,
+    named by its content (and given that name as its ``SONAME``). ``libs``: libraries of the
+    kernel cache it links (:func:`build`'s own), found beside it when it is loaded."""
     from sdtrack.engine.cache import cache_dir
     from sdtrack.engine.compiler import run_tool
 
     cc, ident = host_cc()
-    key = hashlib.sha256("\n".join([__version__, ident, *flags, key_text]).encode())
+    key = hashlib.sha256("\n".join([__version__, ident, *flags, key_text,
+                                     *(lib.name for lib in libs)]).encode())
     folder = cache_dir()
     folder.mkdir(parents=True, exist_ok=True)
     lib = folder / f"sdtrack_c_{key.hexdigest()[:24]}.so"
     if not lib.exists():
+        link = [f"-L{folder}", *(f"-l:{dep.name}" for dep in libs),
+                "-Wl,-rpath,$ORIGIN"] if libs else []
         with _compile_notice(), tempfile.TemporaryDirectory(dir=folder, prefix=".build-") as tmp:
             for name, text in files.items():
                 (Path(tmp) / name).write_text(text, encoding="utf-8")
-            run_tool([*cc, *flags, main, "-o", "kernel.so", "-lm"],
-                     "compiling the C engine's kernel", Path(tmp))
+            run_tool([*cc, *flags, main, "-o", "kernel.so", f"-Wl,-soname,{lib.name}", *link,
+                      "-lm"], "compiling the C engine's kernel", Path(tmp))
             os.replace(Path(tmp) / "kernel.so", lib)  # atomic for concurrent processes
     return lib
 

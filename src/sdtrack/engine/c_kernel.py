@@ -36,7 +36,7 @@ from sdtrack.engine.c_lanes import (
     LOOP_FILES,
     VECTOR_DEFINES,
     flags_for,
-    kernel_files,
+    kernel_libraries,
     kernel_source,
 )
 from sdtrack.ir.program import LoopProgram
@@ -50,8 +50,9 @@ def float_library(lp: LoopProgram, vector: bool = False) -> Path:
     """The compiled library of a float program (built once into the kernel cache)."""
     source = kernel_source(lp, vector)
     flags = flags_for(source) + (VECTOR_DEFINES if vector else ())
-    files = {"kernel.c": source, **kernel_files(lp)}
-    return build(files, "kernel.c", "".join(files.values()) + native_target(), flags)
+    files = {"kernel.c": source, **_loop_files()}
+    return build(files, "kernel.c", "".join(files.values()) + native_target(), flags,
+                 kernel_libraries(lp))
 
 
 def fixed_library(lp: LoopProgram, controller: Any, plant: Any, fx: Any) -> Path:

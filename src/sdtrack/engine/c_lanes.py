@@ -228,16 +228,17 @@ LOOP_FILES = ("loop.h", "loop.c", "loop_export.c", "lane_hold.c", "fixed_law.c")
 itself, the scalar hold over lanes and the fixed-point law."""
 
 
-def kernel_files(lp: LoopProgram) -> dict[str, str]:
-    """The packaged C files a kernel of ``lp`` includes, by name: :data:`LOOP_FILES` and
-    those its externs' C sources include (``Extern.c_includes``)."""
-    from sdtrack.engine.c_build import packaged_source
+def kernel_libraries(lp: LoopProgram) -> tuple[Any, ...]:
+    """The shared libraries a kernel of ``lp`` links: those of its externs that define
+    their C symbol in one (``Extern.c_library``), each built once into the kernel cache."""
     from sdtrack.ir.externs import get as get_extern
 
-    names = list(LOOP_FILES)
+    libs: list[Any] = []
     for name in lp.externs:
-        names += [n for n in get_extern(name).c_includes if n not in names]
-    return {n: packaged_source(n) for n in names}
+        make = get_extern(name).c_library
+        if make is not None and make() not in libs:
+            libs.append(make())
+    return tuple(libs)
 
 
 def loop_defines(lp: LoopProgram, ref_t: str, par_t: str) -> list[str]:

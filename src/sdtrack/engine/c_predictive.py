@@ -13,11 +13,12 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import threading
 from typing import Any
 
 import numpy as np
 
-from sdtrack.engine.c_build import packaged_library
+from sdtrack.engine.c_build import available, packaged_library
 from sdtrack.ir.externs import Extern, config_name, register
 
 FLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-math-errno", "-fPIC", "-shared")
@@ -181,85 +182,95 @@ NEEDS_C = ("the predictive law's solver runs compiled C only, and no C compiler 
 solver's C: the C engine in the kernel, the numpy reference engine through ctypes)."""
 
 
-def solver_defines(law: Any, literal: Any = None) -> list[str]:
-    """The macros ``engine/c/predictive_extern.c`` reads for ``law`` (``PX_H`` ... ``PX_COEF``):
-    its horizon, points per period, iteration counts, pass limit, damping, terminal weight,
-    trust region and the series coefficients (:mod:`sdtrack.engine.zoh_series`), written by
-    ``literal`` (default: the shortest double literal; the deliverable's float build gives
-    float literals)."""
+def solver_options(law: Any) -> tuple[float, ...]:
+    """``px_options`` of ``engine/c/predictive_extern.c`` for ``law``, the first inputs of its
+    extern: ``H``, ``M``, the iteration counts, the pass limit (0: ``4 (2 H) + 4``), the
+    damping, the terminal weight and the trust region of :mod:`sdtrack.engine.zoh_series`."""
+    from sdtrack.engine import zoh_series as zs
+
+    return (float(law.horizon), float(law.points), float(law.iterations),
+            float(law.first_iterations), float(law.qp_passes or 0), float(law.damping),
+            float(law.terminal), float(zs.MAX_DV), float(zs.MAX_DTH))
+
+
+def series_define(literal: Any = None) -> str:
+    """``#define PX_COEF ...``: the series coefficients of :mod:`sdtrack.engine.zoh_series`
+    written by ``literal`` (default the shortest double literal; the deliverable's float
+    build gives float literals)."""
     from sdtrack.engine import zoh_series as zs
     from sdtrack.ir.emit_c import c_double
 
     lit = literal or c_double
-    coef = ", ".join(lit(float(c)) for c in (*zs.SINC, *zs.G, *zs.H))
-    return [f"#define PX_H {law.horizon}", f"#define PX_M {law.points}",
-            f"#define PX_ITERATIONS {law.iterations}",
-            f"#define PX_FIRST {law.first_iterations}",
-            f"#define PX_QP_PASSES {law.qp_passes or 0}",
-            f"#define PX_DAMPING {lit(law.damping)}", f"#define PX_TERMINAL {lit(law.terminal)}",
-            f"#define PX_MAX_DV {lit(float(zs.MAX_DV))}",
-            f"#define PX_MAX_DTH {lit(float(zs.MAX_DTH))}", f"#define PX_COEF {coef}"]
+    return "#define PX_COEF " + ", ".join(lit(float(c)) for c in (*zs.SINC, *zs.G, *zs.H))
+
+
+SOLVE_SYMBOL = "sdtrack_predictive_solve"
+
+
+def solver_library() -> Any:
+    """The law's extern in C, ``sdtrack_predictive_solve`` of ``engine/c/predictive_extern.c``
+    (``PX_HOST``), compiled once into the kernel cache: every kernel of the law links it,
+    and the reference engine calls it through ctypes. A missing compiler is the one refusal
+    of :data:`NEEDS_C`."""
+    from sdtrack.engine.c_build import build, native_target, packaged_source
+    from sdtrack.engine.c_lanes import FLAGS as KERNEL_FLAGS
+    from sdtrack.engine.compiler import ToolchainError
+    from sdtrack.errors import ParameterError
+
+    with _SOLVER_LOCK:  # kernels built at once on several threads wait for one build
+        lib = _LIB.get("solver")
+        if lib is None:
+            files = {"solve.c": f"#define PX_HOST\n{series_define()}\n"
+                                '#include "predictive_extern.c"\n',
+                     **{n: packaged_source(n)
+                        for n in ("predictive_extern.c", "predictive_solver.c")}}
+            try:
+                lib = _LIB["solver"] = build(files, "solve.c",
+                                             "".join(files.values()) + native_target(),
+                                             KERNEL_FLAGS)
+            except ToolchainError as exc:
+                raise ParameterError(f"{NEEDS_C} ({exc})") from None
+    return lib
+
+
+_SOLVER_LOCK = threading.Lock()
 
 
 def solve_extern(law: Any) -> Extern:
-    """One period of ``law``'s solver as an extern of the one loop (registered under a name
-    of its options): ``engine/c/predictive_extern.c`` with :func:`solver_defines` compiled
-    in; the inputs that vary per loop or per step (the estimate, ``first``, the limits, the
-    SD start's gains, ``T``, the effort weight, the actuator's limits, the plan, the
-    preview) are its arguments. Counts ``qp_capped``. Its float64 form for the numpy
-    reference engine and the one-step stepper is the same C, compiled alone and called one
-    loop at a time (ctypes): the solver has one implementation."""
-    defines = solver_defines(law)
-    name = config_name("predictive.solve", *defines)
-    symbol = "sd_predictive_solve_" + name.rsplit(".", 1)[1]
-    source = "\n".join([
-        "/* one period of the predictive law (P1): engine/c/predictive_extern.c */",
-        f"#define PX_SYMBOL {symbol}", *defines, '#include "predictive_extern.c"', ""])
-    h = law.horizon
-    n_in = 14 + 2 * h + law.preview_width
+    """One period of ``law``'s solver as an extern of the one loop, for its horizon and points
+    per period (the sizes of its inputs): ``sdtrack_predictive_solve`` of
+    :func:`solver_library`, which the kernels link (the solver is compiled once, not into
+    each kernel); its inputs are :func:`solver_options`, then what varies per loop or per
+    step (the estimate, ``first``, the limits, the SD start's gains, ``T``, the effort
+    weight, the actuator's limits, the plan, the preview). Counts ``qp_capped``. Its
+    float64 form for the numpy reference engine and the one-step stepper is the same
+    function, called one loop at a time through ctypes: the solver has one
+    implementation."""
+    h, m = law.horizon, law.points
+    n_in = 9 + 14 + 2 * h + law.preview_width
     n_out = 2 * h + 2
-    compiled: dict[str, Any] = {}
 
     def numpy(*args: float) -> tuple:
-        fn = compiled.get("fn")
+        fn = _LIB.get("solve")
         if fn is None:
-            fn = compiled["fn"] = _standalone(symbol, source)
+            fn = getattr(ctypes.CDLL(str(solver_library())), SOLVE_SYMBOL)
+            fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+            fn.restype = None
+            _LIB["solve"] = fn
         a = np.ascontiguousarray(args, dtype=np.float64)
         out = np.empty(n_out + 1)
         fn(a.ctypes.data, out.ctypes.data)
         return (*out[:n_out], int(out[n_out]))
 
-    return register(Extern(name, n_in, n_out, numpy, vectorized=False, c_symbol=symbol,
-                           c_source=source,
-                           c_includes=("predictive_extern.c", "predictive_solver.c"),
-                           counters=("qp_capped",),
+    source = (f"/* one period of the predictive law (P1): engine/c/predictive_extern.c, "
+              f"linked */\nvoid {SOLVE_SYMBOL}(const double *in, double *out);\n")
+    return register(Extern(config_name("predictive.solve", h, m), n_in, n_out, numpy,
+                           vectorized=False, c_symbol=SOLVE_SYMBOL, c_source=source,
+                           c_library=solver_library, counters=("qp_capped",),
                            title="one period of the predictive law's solver (P1)"))
-
-
-def _standalone(symbol: str, source: str) -> Any:
-    """The extern's C compiled alone into the kernel cache, as a ctypes function (the
-    reference engine's and the stepper's form of it; refused with
-    :data:`NEEDS_C` where no C compiler works)."""
-    import ctypes
-
-    from sdtrack.engine.c_build import build, packaged_source
-    from sdtrack.engine.compiler import ToolchainError
-    from sdtrack.errors import ParameterError
-    files = {"solve.c": "#include <math.h>\n#include <stdint.h>\n" + source,
-             **{n: packaged_source(n) for n in ("predictive_extern.c", "predictive_solver.c")}}
-    try:
-        lib = ctypes.CDLL(str(build(files, "solve.c", "".join(files.values()), FLAGS)))
-    except ToolchainError as exc:
-        raise ParameterError(f"{NEEDS_C} ({exc})") from None
-    fn = getattr(lib, symbol)
-    fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
-    fn.restype = None
-    return fn
 
 
 def c_required() -> str | None:
     """Why the predictive law cannot run here (None: it can): no working C compiler, which
     its solver needs on every engine (:data:`NEEDS_C`)."""
-    from sdtrack.engine import c_build
-
-    return None if c_build.available() else NEEDS_C
+    return None if available() else NEEDS_C

@@ -355,7 +355,7 @@ class Workers:
 def _prebuild_c():
     """Start compiling every C library ``reproduce`` needs, one compiler per core (each
     takes a fraction of a second; one after the other they would add seconds)."""
-    from sdtrack.engine import c_kernel, c_schedule
+    from sdtrack.engine import c_kernel, c_predictive, c_schedule
     from sdtrack.experiments import predictive, timing_study
     from sdtrack.laws.predictive import PredictiveSD
     from sdtrack.laws.steering import SteeringSD
@@ -367,7 +367,7 @@ def _prebuild_c():
     jobs: list = [(law, Unicycle(), None) for law in laws]
     jobs += [(paper_controller(c), Unicycle(), FixedPoint(shipped_type_table(c)))
              for c in ("sd", "cthold")]
-    return c_kernel.prebuild([c_schedule.library, *jobs])
+    return c_kernel.prebuild([c_predictive.solver_library, c_schedule.library, *jobs])
 
 
 def reproduce(out: Path, progress: Callable[[str], None] | None = None,

@@ -55,9 +55,10 @@ class Extern:
     c_source : str, optional
         The C text defining ``c_symbol`` (``<math.h>`` and ``<stdint.h>`` are included
         before it).
-    c_includes : tuple of str
-        Packaged C files (``sdtrack/engine/c``) that ``c_source`` includes: written beside
-        the kernel that calls the extern, and part of its cache key.
+    c_library : callable, optional
+        ``c_library() -> Path``: a shared library of the kernel cache that defines
+        ``c_symbol`` (``c_source`` then only declares it), built once and linked by every
+        kernel that calls the extern (a solver compiled once, not into each kernel).
     counters : tuple of str
         The status counters both implementations return after their outputs.
     title : str
@@ -73,7 +74,7 @@ class Extern:
     vectorized: bool = True
     c_symbol: str | None = None
     c_source: str | None = None
-    c_includes: tuple[str, ...] = ()
+    c_library: Callable[[], Any] | None = None
     counters: tuple[str, ...] = ()
     title: str = "an external function"
     why_no_c: str = ""

@@ -184,7 +184,9 @@ class PredictiveSD(DigitalController):
 
     @property
     def structure(self) -> tuple:
-        return ("predictive", self.solve.name, self.lost_samples)
+        from sdtrack.engine.c_predictive import solver_options
+
+        return ("predictive", self.solve.name, solver_options(self), self.lost_samples)
 
     @functools.cached_property
     def solve(self) -> Extern:
@@ -209,10 +211,12 @@ class PredictiveSD(DigitalController):
                 "saturation.1": np.asarray(self.limits[1])}
 
     def _solve(self, xp: Any, x_hat: tuple, first: float, plan: tuple, p: Any) -> tuple:
+        from sdtrack.engine.c_predictive import solver_options
+
         names = ("limit.u1", "limit.u2", "v_min", "phi.1.0", "phi.1.1", "period", "weight",
                  "saturation.0", "saturation.1")
-        out = xp.call(self.solve.name, *x_hat, first, *(p[n] for n in names), *plan,
-                      *p["preview"])
+        out = xp.call(self.solve.name, *solver_options(self), *x_hat, first,
+                      *(p[n] for n in names), *plan, *p["preview"])
         return tuple(out)  # the plan (2 H), then U_k within the actuator's limits
 
     def init(self, xp, plant, y, ref_now, ref_next, p):

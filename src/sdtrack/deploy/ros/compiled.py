@@ -28,15 +28,15 @@ def _library(program: Any) -> Any:
     lib = program.modules.get("ros-step")
     if lib is not None:
         return lib
-    from sdtrack.engine.c_build import build, native_target
-    from sdtrack.engine.c_lanes import flags_for, kernel_files, kernel_source
+    from sdtrack.engine.c_build import build, native_target, packaged_source
+    from sdtrack.engine.c_lanes import LOOP_FILES, flags_for, kernel_libraries, kernel_source
 
     source = kernel_source(program)
     files = {WRAPPER: resources.files("sdtrack.deploy.ros").joinpath(WRAPPER)
              .read_text(encoding="utf-8"), "kernel.c": source,
-             **kernel_files(program)}
+             **{n: packaged_source(n) for n in LOOP_FILES}}
     lib = ctypes.CDLL(str(build(files, WRAPPER, "".join(files.values()) + native_target(),
-                                flags_for(source))))
+                                flags_for(source), kernel_libraries(program))))
     lib.sdtrack_law_state_size.restype = ctypes.c_int64
     lib.sdtrack_law_step.argtypes = [ctypes.c_void_p] * 7 + [ctypes.c_int64, ctypes.c_void_p,
                                                               ctypes.c_void_p]
