@@ -10,8 +10,8 @@ law the node runs one step at a time, and prints per law the median and p99 of
   command (the stamp), which the timestamp-aware law is told.
 
 The laws: the paper's SD law, the timestamp-aware SD law and the predictive law at H = 10
-(examples/predictive.toml: its own C, stepped by the node). Numbers depend on the machine
-and its load; docs/ros2.md quotes a run.
+(examples/predictive.toml: its traced step and its solver's C, stepped by the node). Numbers
+depend on the machine and its load; docs/ros2.md quotes a run.
 
     python benchmarks/bench_ros.py            # sim time and wall time, 8 s each
     python benchmarks/bench_ros.py --quick    # sim time only

@@ -83,6 +83,18 @@ def test_preview_rows_are_the_reference_over_the_horizon():
                                    atol=1e-12)
 
 
+def test_the_law_pickles_after_it_is_traced():
+    """A law whose solver extern was built (its structure read, as a trace does) still
+    pickles, and the copy runs to the same bits (a sweep's workers may receive laws)."""
+    import pickle
+
+    law = PredictiveSD(3)
+    assert law.structure  # builds and registers its extern
+    copy = pickle.loads(pickle.dumps(law))
+    np.testing.assert_array_equal(simulate(copy, PAPER, X0, T, 0.3).states,
+                                  simulate(law, PAPER, X0, T, 0.3).states)
+
+
 def test_law_is_causal():
     """U_k depends on y_{k-1}, never on y_k (estimator (29)): noise on the sample y_k
     changes U_{k+1} onward, not U_k."""

@@ -108,6 +108,15 @@ def test_the_loop_stepper_refuses_what_it_cannot_step():
         LawStepper(PredictiveSD(horizon=5), Unicycle(), T)  # the preview is missing
     with pytest.raises(ParameterError, match="does not preview its reference"):
         LawStepper(EstimatorPredictor(14.0, 100.0), Unicycle(), T, preview=np.zeros((3, 2)))
+    with pytest.raises(ParameterError, match=r"give its rows \(N \+ 1, 54\).*got shape \(0, 0\)"):
+        LawStepper(PredictiveSD(horizon=5), Unicycle(), T, preview="rows")
+    with pytest.raises(ParameterError, match="preview: every value must be finite"):
+        LawStepper(PredictiveSD(horizon=5), Unicycle(), T, preview=np.full((3, 54), np.nan))
+    ref, _ = _paper()
+    st = LawStepper(PredictiveSD(horizon=5), Unicycle(), T,
+                    preview=PredictiveSD(horizon=5).preview_rows([ref], 10, T))  # (1, 11, 54)
+    with pytest.raises(ParameterError, match=r"ref_now and ref_next must be \(4, 2\) arrays"):
+        st.step(StepInput(np.zeros(4), np.zeros(8), np.zeros(8), None, 0))
     with pytest.raises(ParameterError, match="period"):
         LawStepper(EstimatorPredictor(14.0, 100.0), Unicycle(), -1.0)
     with pytest.raises(ParameterError, match="input_limits must be 2 numbers > 0"):

@@ -26,7 +26,7 @@ for law, fx in cases:
     c = simulate(law, ref, x0, 0.03, 1.5, arithmetic=fx, engine="c")
     assert np.array_equal(a.states, c.states, equal_nan=True), (law, fx)
     assert np.array_equal(a.inputs, c.inputs, equal_nan=True), (law, fx)
-p = simulate(PredictiveSD(5), ref, x0, 0.03, 1.5)  # its C loop, built by zig cc
+p = simulate(PredictiveSD(5), ref, x0, 0.03, 1.5, engine="c")  # kernel and solver by zig cc
 assert p.metrics(1.0)["max_error_after_2s_m"].max() < 1e-3  # measured 2.1e-5 with gcc
 for fx in (None, FixedPoint(shipped_type_table("sd"))):
     sil = run_sil(EstimatorPredictor(), ref, x0[0], 0.03, 1.5, plant=Unicycle(),

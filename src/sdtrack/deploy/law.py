@@ -255,7 +255,7 @@ def generate(controller: Any, plant: Any, period: float, arithmetic: FixedPoint 
         require(controller, "fixed")
     from sdtrack.laws.predictive import PredictiveSD
 
-    if isinstance(controller, PredictiveSD):  # not traced: its solver's own C text
+    if isinstance(controller, PredictiveSD):  # its solver's C text and its traced estimate
         from sdtrack.deploy.predictive import generate_predictive
 
         controller.supports(plant)  # the unicycle (25): the solver predicts with its ZOH
@@ -271,6 +271,10 @@ def generate(controller: Any, plant: Any, period: float, arithmetic: FixedPoint 
         raise ParameterError("float32 applies to floating-point laws, not to fixed point")
     law = engine_law(controller, plant)
     lp = trace_loop(law, plant, fixed=fixed)
+    if lp.n_preview:
+        raise ParameterError(f"{type(controller).__name__} previews its reference "
+                             "(preview_width): the generated step's API carries z_d and its "
+                             "derivatives at t_k and t_(k+1) only")
     values = {} if runtime_parameters else _scalar_params(law, period, lp)
     n, p = lp.n_states, lp.n_inputs
     refs = _reference_slots((lp.init, lp.step))

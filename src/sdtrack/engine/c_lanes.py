@@ -79,7 +79,9 @@ def _lanes(program: Program, read: Any, outputs: list[str], width: int = LANES,
     """``program`` in lane form: one loop over the lanes per instruction. ``read(source)``
     gives the lane expression of a leaf; ``outputs[i]`` the lane lvalue of output ``i``;
     ``counter_slot`` the row of ``SN->c`` each status counter an extern counts adds to
-    (None: a program that counts nothing, the hold)."""
+    (None: the hold, which counts nothing). In the law's programs an extern is not called
+    again on a block's padding lanes (``b[l]`` repeating the last loop): they take the
+    lane before's outputs, so a batch of one loop in 8-lane blocks solves once."""
     ins = program.instructions
     lines: list[str] = []
     expr: dict[int, str] = {}  # node -> lane expression (with [l])
@@ -114,12 +116,19 @@ def _lanes(program: Program, read: Any, outputs: list[str], width: int = LANES,
             n_all = ext.n_out + len(ext.counters)
             lines += [f"    double v{i}[{ext.n_out}][{width}];",
                       f"    for (l = 0; l < {width}; l++) {{",
+                      *(["        if (l > 0 && b[l] == b[l - 1]) { /* a padding lane */",
+                         f"            for (int j_ = 0; j_ < {ext.n_out}; j_++) "
+                         f"v{i}[j_][l] = v{i}[j_][l - 1];",
+                         "            continue;",
+                         "        }"] if counter_slot is not None and width > 1 else []),
+                      "        {",
                       f"        const double in_[] = {{{args}}};",
                       f"        double out_[{n_all}];",
                       f"        {ext.c_symbol}(in_, out_);",
                       f"        for (int j_ = 0; j_ < {ext.n_out}; j_++) v{i}[j_][l] = out_[j_];",
                       *(f"        SN->c[{counter_slot[c]}][l] += (int64_t)out_[{ext.n_out + j}];"
                         for j, c in enumerate(ext.counters) if counter_slot is not None),
+                      "        }",
                       "    }"]
             expr[i] = f"v{i}"
             continue

@@ -1,9 +1,10 @@
-"""The predictive law's solver on the host: ``engine/c/predictive.c``, compiled once.
+"""The predictive law's solver in C on the host: its extern and its exported pieces.
 
 The law's one product implementation is its C: the solver ``engine/c/predictive_solver.c``
 and its one period ``engine/c/predictive_extern.c``, which the law's state machine calls as
 an extern in the one loop of ``engine/c/loop.c`` (:mod:`sdtrack.laws.predictive`) and the
-deliverable compiles. This module loads the solver's pieces, exported by
+deliverable compiles. This module builds that extern (:func:`solve_extern`, the library of
+:func:`solver_library` that the law's kernels link) and loads the solver's pieces, exported by
 ``engine/c/predictive.c``, for the bound, the NMPC peer and the tests. Their oracles: the
 KKT conditions and SLSQP for the QP, the event-driven timing oracle, the NMPC peer
 (``tests/test_predictive.py``, ``tests/test_timing.py``, ``tests/test_nmpc.py``).
@@ -209,27 +210,31 @@ SOLVE_SYMBOL = "sdtrack_predictive_solve"
 
 def solver_library() -> Any:
     """The law's extern in C, ``sdtrack_predictive_solve`` of ``engine/c/predictive_extern.c``
-    (``PX_HOST``), compiled once into the kernel cache: every kernel of the law links it,
-    and the reference engine calls it through ctypes. A missing compiler is the one refusal
-    of :data:`NEEDS_C`."""
+    (``PX_HOST``), compiled once into the kernel cache (with the kernels' flags: the same
+    bits, and ``-march=native`` makes it 17 % faster): every kernel of the law links it, and
+    the reference engine calls it through ctypes. A missing compiler is the one refusal of
+    :data:`NEEDS_C`; a compiler that fails on it says so."""
     from sdtrack.engine.c_build import build, native_target, packaged_source
     from sdtrack.engine.c_lanes import FLAGS as KERNEL_FLAGS
+    from sdtrack.engine.cache import cache_dir
     from sdtrack.engine.compiler import ToolchainError
     from sdtrack.errors import ParameterError
 
+    where = ("solver", str(cache_dir()))  # the cache folder may change within a process
     with _SOLVER_LOCK:  # kernels built at once on several threads wait for one build
-        lib = _LIB.get("solver")
+        lib = _LIB.get(where)
         if lib is None:
             files = {"solve.c": f"#define PX_HOST\n{series_define()}\n"
                                 '#include "predictive_extern.c"\n',
                      **{n: packaged_source(n)
                         for n in ("predictive_extern.c", "predictive_solver.c")}}
             try:
-                lib = _LIB["solver"] = build(files, "solve.c",
-                                             "".join(files.values()) + native_target(),
-                                             KERNEL_FLAGS)
+                lib = _LIB[where] = build(files, "solve.c",
+                                          "".join(files.values()) + native_target(),
+                                          KERNEL_FLAGS)
             except ToolchainError as exc:
-                raise ParameterError(f"{NEEDS_C} ({exc})") from None
+                why = NEEDS_C if not available() else "the predictive law's solver did not compile"
+                raise ParameterError(f"{why} ({exc})") from None
     return lib
 
 
@@ -244,30 +249,39 @@ def solve_extern(law: Any) -> Extern:
     step (the estimate, ``first``, the limits, the SD start's gains, ``T``, the effort
     weight, the actuator's limits, the plan, the preview). Counts ``qp_capped``. Its
     float64 form for the numpy reference engine and the one-step stepper is the same
-    function, called one loop at a time through ctypes: the solver has one
+    function, called on the whole batch through ctypes: the solver has one
     implementation."""
     h, m = law.horizon, law.points
     n_in = 9 + 14 + 2 * h + law.preview_width
     n_out = 2 * h + 2
-
-    def numpy(*args: float) -> tuple:
-        fn = _LIB.get("solve")
-        if fn is None:
-            fn = getattr(ctypes.CDLL(str(solver_library())), SOLVE_SYMBOL)
-            fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
-            fn.restype = None
-            _LIB["solve"] = fn
-        a = np.ascontiguousarray(args, dtype=np.float64)
-        out = np.empty(n_out + 1)
-        fn(a.ctypes.data, out.ctypes.data)
-        return (*out[:n_out], int(out[n_out]))
-
+    numpy = functools.partial(_solve_rows, n_out)  # a module function: the law pickles
     source = (f"/* one period of the predictive law (P1): engine/c/predictive_extern.c, "
               f"linked */\nvoid {SOLVE_SYMBOL}(const double *in, double *out);\n")
     return register(Extern(config_name("predictive.solve", h, m), n_in, n_out, numpy,
-                           vectorized=False, c_symbol=SOLVE_SYMBOL, c_source=source,
+                           vectorized=True, c_symbol=SOLVE_SYMBOL, c_source=source,
                            c_library=solver_library, counters=("qp_capped",),
                            title="one period of the predictive law's solver (P1)"))
+
+
+def _solve_rows(n_out: int, *args: Any) -> tuple:
+    """The extern's float64 form on a batch: every loop's inputs (arrays of one value per
+    loop, or shared numbers) as the rows of one call of ``sdtrack_predictive_solve_rows``
+    through ctypes; its ``n_out`` outputs and its count, each of the batch's shape."""
+    where = ("solve", str(solver_library()))
+    fn = _LIB.get(where)
+    if fn is None:
+        fn = getattr(ctypes.CDLL(where[1]), SOLVE_SYMBOL + "_rows")
+        fn.argtypes = [ctypes.c_int64, ctypes.c_int64, ctypes.c_void_p, ctypes.c_int64,
+                       ctypes.c_void_p]
+        fn.restype = None
+        _LIB[where] = fn
+    values = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in args))
+    shape = values[0].shape
+    rows = np.ascontiguousarray(np.stack([v.reshape(-1) for v in values], axis=1))
+    out = np.empty((rows.shape[0], n_out + 1))
+    fn(rows.shape[0], rows.shape[1], rows.ctypes.data, n_out + 1, out.ctypes.data)
+    return (*(out[:, j].reshape(shape) for j in range(n_out)),
+            out[:, n_out].astype(np.int64).reshape(shape))
 
 
 def c_required() -> str | None:

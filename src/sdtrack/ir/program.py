@@ -306,6 +306,9 @@ def _trace(controller: Any, plant: Any, fixed: bool, truth: Any = None) -> LoopP
     law_params = tuple(controller.param_names)
     timing_leaves = _timing_leaves(controller)
     n_preview = _preview_width(controller)
+    if fixed and n_preview:
+        raise TraceError("a law that previews its reference (preview_width) runs in float64: "
+                         "fixed point types z_d and its three derivatives only")
     tr = Tracer(literals=not fixed)
     y, rk, rk1, p = _inputs(tr, plant, law_params, timing_leaves, n_preview)
     u, state = controller.init(tr, plant, y, rk, rk1, p)

@@ -116,8 +116,10 @@ class PredictiveSD(DigitalController):
     param_names = ("period", "limit.u1", "limit.u2", "v_min", "phi.1.0", "phi.1.1", "weight",
                    "saturation.0", "saturation.1")
     reads_saturation = True
-    """The loop gives the law the actuator's limits (``saturation.<j>``, default its own
-    limits): it sends and estimates with its plan's first input within them."""
+    """The loop gives the law the actuator's limits (``saturation.<j>``: a run's
+    ``input_limits``, inf where none; :meth:`params` gives the law's own limits to a caller
+    that has no actuator limits to give): it sends and estimates with its plan's first input
+    within them."""
 
     def __init__(self, horizon: int = 10, *, points: int = 4, iterations: int = 3,
                  first_iterations: int = 20, damping: float = 1e-3, effort: float = 1e-4,

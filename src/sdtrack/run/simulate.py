@@ -197,8 +197,8 @@ def simulate(
         :class:`~sdtrack.laws.EstimatorPredictor`, :class:`~sdtrack.laws.CTHold`,
         a general-method law (:mod:`sdtrack.laws.flat`; where it is not traced to the end,
         it calls externs and runs on the numpy reference engine) or the multistep predictive
-        law :class:`~sdtrack.laws.predictive.PredictiveSD` (its own compiled loop,
-        float64, both engines running it).
+        law :class:`~sdtrack.laws.predictive.PredictiveSD` (a law of the loop whose solver is
+        C on every engine, float64).
     reference : Reference or sequence of Reference
         One reference for every loop, or one per loop (1-D batch).
     x0 : array (..., n)
@@ -221,8 +221,9 @@ def simulate(
         runs, else ``"numpy"`` (e.g. a law calling an extern without a C form,
         :mod:`sdtrack.ir.externs`; ``"c"`` refuses it with the extern's message);
         ``$SDTRACK_ENGINE`` (``c`` or ``numpy``) overrides the
-        choice. The predictive law runs on C only (its solver calls no vectorizable ``sin``
-        or ``cos``: ``"c-vector"`` runs it as ``"c"``, with the same bits).
+        choice. The predictive law's solver is C on every engine (the reference engine calls
+        it through ctypes, with the C engine's bits); ``"c-vector"`` vectorizes its estimate
+        and plant, not its solver.
     arithmetic : None, "float64" or FixedPoint
         The digital law's arithmetic: float64 (default) or bit-true fixed point
         (:class:`~sdtrack.fixed.fixed.FixedPoint`; its overflow counts land in
@@ -237,8 +238,9 @@ def simulate(
         Seed of ``noise_std``'s generator.
     input_limits : array (..., p), optional
         Actuator saturation: the plant receives ``clip(U_k, -L, L)`` (> 0, inf allowed). The
-        law is not told (it keeps its own ``U_{k-1}``); the result's inputs are the applied
-        ones.
+        law is not told (it keeps its own ``U_{k-1}``), unless it asks (``reads_saturation``:
+        the predictive law sends and estimates with its input within them); the result's
+        inputs are the applied ones.
     label : str, optional
     keep : {"trajectories", "metrics"}
         Keep every state and input (a :class:`~sdtrack.run.results.SimulationResult`), or only

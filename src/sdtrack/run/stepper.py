@@ -107,7 +107,14 @@ def _preview(program: LoopProgram, preview: Any) -> np.ndarray | None:
             raise ParameterError("preview: this law does not preview its reference; give "
                                  "preview=None")
         return None
-    rows = np.asarray(preview, dtype=float) if preview is not None else np.zeros((0, 0))
+    try:
+        rows = np.asarray(preview, dtype=float) if preview is not None else np.zeros((0, 0))
+    except (TypeError, ValueError):
+        rows = np.zeros((0, 0))
+    if rows.ndim == 3 and rows.shape[0] == 1:  # preview_rows of one reference
+        rows = rows[0]
+    if rows.ndim == 2 and len(rows) and not np.all(np.isfinite(rows)):
+        raise ParameterError("preview: every value must be finite (the reference's)")
     if rows.ndim != 2 or rows.shape[1] != program.n_preview or not len(rows):
         raise ParameterError(f"preview: this law reads {program.n_preview} values of reference "
                              f"preview per step: give its rows (N + 1, {program.n_preview}) "
@@ -136,7 +143,8 @@ class LawStepper:
     ----------
     controller : DigitalController
         A law as :func:`~sdtrack.run.simulate.simulate` takes it (SD, timestamp-aware SD,
-        CT+Hold, the steering and general-method laws where traced).
+        CT+Hold, the steering and general-method laws where traced, the predictive law with
+        its ``preview``).
     plant : FlatSystem
         The plant the law is for.
     period : float
@@ -192,6 +200,10 @@ class LawStepper:
         for a law that reads one) and ``ref_next``, as ``(rows, 2)`` arrays."""
         now = np.asarray(inp.ref_now, dtype=float)
         nxt = np.asarray(inp.ref_next, dtype=float)
+        if now.shape != (4, 2) or nxt.shape != (4, 2):
+            raise ParameterError(f"ref_now and ref_next must be (4, 2) arrays (z_d and its "
+                                 f"three derivatives, by component), got shapes {now.shape} "
+                                 f"and {nxt.shape}")
         if self._preview is None:
             return now, nxt
         k = inp.k

@@ -4,8 +4,8 @@
  *
  * It is written once, in lane form: the loops of a batch are taken W at a time and every
  * per-loop value is an array of W lanes. The file that includes it (the C engine's kernel,
- * written by sdtrack/engine/c_lanes.py for float64 or c_fixed.py for fixed point, and
- * engine/c/predictive.c for the predictive law) defines, before each #include:
+ * written by sdtrack/engine/c_lanes.py for float64 or c_fixed.py for fixed point, and SIL's
+ * loop around a deliverable) defines, before each #include:
  *
  *   W                      the lanes of a block (8 or 1)
  *   UNIT(name)             the block's name for a function (name ## _8)
@@ -22,14 +22,14 @@
  *                          and t_{k+1}, the parameters, the step's timing row TI (in the
  *                          nominal loop: fresh and run, nothing else), the state S in, SN
  *                          out, the outputs UN (in input units); ctx is the run's context
- *                          (what a law that is not traced needs: the predictive law's
- *                          preview and options), b the lanes' loops, k the step
+ *                          (SIL's record and preview for the deliverable it runs; NULL for
+ *                          the traced laws), b the lanes' loops, k the step
  *   UNIT(law_finish)(S, nl)     the law's resources released at the end of a block, with
  *                          LAW_FINISH defined (a law that holds none leaves both out)
  *   UNIT(law_keep)(ran, SN, S)   S = SN in the lanes where ran
  *   UNIT(law_counts)(SN, counts, b, nl)   the law's counters of the last call (overflows,
- *                          the predictive law's capped subproblems) into the loops' counts,
- *                          and zero them in SN (float64 traced laws: nothing)
+ *                          its externs' status counts: the predictive law's capped
+ *                          subproblems) into the loops' counts, and zero them in SN
  *   LAW_IN_PLACE           (optional) law_step may be called with S == SN, and the state
  *                          keeps counting: the nominal loop then steps it in place and takes
  *                          its counts once, at the end

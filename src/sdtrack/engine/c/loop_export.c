@@ -5,10 +5,10 @@
  *
  * states (B, N+1, n) and inputs (B, N, p) are written when keep != 0; acc (B, 5 + p) is
  * folded when track != 0; tm (n_tm, N+1, columns) is followed when timed != 0, the states at
- * the sample instants written to xs if given; counts (B, signals) receives the fixed-point
- * overflow counts (unused in float64; the predictive law's counters). ref and par hold REF_T
- * and PAR_T values; hp the hold's parameters, a row of hs values per loop (hs = 0: one row
- * shared by all loops); ctx is the law's run context (NULL for a traced law). */
+ * the sample instants written to xs if given; counts (B, signals + counters) receives the
+ * fixed-point overflow counts, then the status counters of the law's externs. ref and par
+ * hold REF_T and PAR_T values; hp the hold's parameters, a row of hs values per loop (hs = 0:
+ * one row shared by all loops); ctx is the law's run context (NULL for the traced laws). */
 void sdtrack_kernel(int64_t n_loops, int64_t n_steps, const double *x0, const void *ref,
                     int64_t n_ref, const double *ref_pos, const void *par, int64_t n_par,
                     const double *hp, int64_t hs, const double *lim, int64_t n_lim,

@@ -24,8 +24,8 @@
  *
  * At k = 0 the plan is the SD law's input (30)-(32) held over the horizon, refined by
  * first_iterations steps; after, the previous plan shifted by one period, refined by
- * iterations steps: plan_start and plan_step of the solver without their memory, which is
- * the traced law's. */
+ * iterations steps; the law's memory (its last sample and input, the plan) is the traced
+ * law's state. */
 #include "predictive_solver.c"
 
 static const sd_real px_coef[3 * N_SERIES] = {PX_COEF};
@@ -108,5 +108,14 @@ void sdtrack_predictive_solve(const double *in, double *out)
     free(mem);
     free(imem);
     free(dp);
+}
+
+/* The extern on n loops at once (the reference engine's call on a batch): row r of in
+ * (n_in values) and of out (n_out values, the outputs and the count). */
+void sdtrack_predictive_solve_rows(int64_t n, int64_t n_in, const double *in, int64_t n_out,
+                                   double *out)
+{
+    int64_t r;
+    for (r = 0; r < n; r++) sdtrack_predictive_solve(in + r * n_in, out + r * n_out);
 }
 #endif
