@@ -245,8 +245,9 @@ def kernel_libraries(lp: LoopProgram) -> tuple[Any, ...]:
     libs: list[Any] = []
     for name in lp.externs:
         make = get_extern(name).c_library
-        if make is not None and make() not in libs:
-            libs.append(make())
+        lib = None if make is None else make()
+        if lib is not None and lib not in libs:
+            libs.append(lib)
     return tuple(libs)
 
 
